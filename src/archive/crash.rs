@@ -1,0 +1,22 @@
+//! Pause points for crash tests: with `FLORARCH_TEST_PAUSE_AT=<point>` a writer stops at that
+//! point (after creating the file named by `FLORARCH_TEST_PAUSE_FILE`, if set) and waits to be
+//! killed. The crash tests SIGKILL it there, so every point between two durable steps of an
+//! archive commit is exercised with a real killed process. Unset, this costs one env lookup.
+
+use std::time::Duration;
+
+pub fn point(name: &str) {
+    let Ok(wanted) = std::env::var("FLORARCH_TEST_PAUSE_AT") else {
+        return;
+    };
+    if wanted != name {
+        return;
+    }
+    if let Ok(file) = std::env::var("FLORARCH_TEST_PAUSE_FILE") {
+        let _ = std::fs::write(file, name);
+    }
+    eprintln!("florarch: paused at {name} (FLORARCH_TEST_PAUSE_AT); waiting to be killed");
+    loop {
+        std::thread::sleep(Duration::from_secs(3600));
+    }
+}

@@ -1,0 +1,213 @@
+//! The Delta Lake operations florarch uses, each a thin call into the `deltalake` crate.
+
+use super::{ArchiveError, Result};
+use crate::schema::{ColumnSpec, TableSchema};
+use deltalake::kernel::engine::arrow_conversion::TryIntoKernel;
+use deltalake::kernel::transaction::{CommitBuilder, CommitProperties};
+use deltalake::kernel::{Action, Add, StructField, StructType, Transaction};
+use deltalake::protocol::{DeltaOperation, SaveMode};
+use deltalake::{DeltaTable, TableProperty};
+use futures::TryStreamExt;
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+use url::Url;
+
+/// The application id of florarch's idempotent Delta transactions: each table commit carries
+/// `txn(florarch, archive version)`, so a table version can be traced to its archive commit.
+pub const APP_ID: &str = "florarch";
+
+/// A growth history is never vacuumed away: keep removed files and log entries for a century.
+const RETENTION: &str = "interval 36500 days";
+
+/// Creates the Delta table of `schema` at `url`, with history-keeping properties.
+pub async fn create_table(url: Url, schema: &TableSchema) -> Result<DeltaTable> {
+    let arrow = schema.arrow_schema();
+    let kernel: StructType = arrow
+        .as_ref()
+        .try_into_kernel()
+        .map_err(|e| ArchiveError::delta(&schema.name, e))?;
+    let fields: Vec<StructField> = kernel.fields().cloned().collect();
+    if let Ok(dir) = url.to_file_path() {
+        std::fs::create_dir_all(&dir).map_err(|e| ArchiveError::io(&dir, e))?;
+    }
+    let table = DeltaTable::try_from_url(url)
+        .await
+        .map_err(|e| ArchiveError::delta(&schema.name, e))?;
+    table
+        .create()
+        .with_table_name(&schema.name)
+        .with_comment(&schema.description)
+        .with_columns(fields)
+        .with_partition_columns(schema.partition_by.clone())
+        .with_save_mode(SaveMode::Ignore)
+        .with_configuration_property(TableProperty::LogRetentionDuration, Some(RETENTION))
+        .with_configuration_property(TableProperty::DeletedFileRetentionDuration, Some(RETENTION))
+        .with_configuration_property(TableProperty::EnableExpiredLogCleanup, Some("false"))
+        .await
+        .map_err(|e| ArchiveError::delta(&schema.name, e))
+}
+
+/// Loads a table at a version (the latest when `None`).
+pub async fn load(table: &str, url: Url, version: Option<u64>) -> Result<DeltaTable> {
+    let result = match version {
+        Some(v) => deltalake::open_table_with_version(url, v).await,
+        None => deltalake::open_table(url).await,
+    };
+    result.map_err(|e| ArchiveError::delta(table, e))
+}
+
+pub fn version_of(table: &DeltaTable) -> u64 {
+    table.version().unwrap_or(0)
+}
+
+/// One active data file of a loaded table version.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub struct ActiveFile {
+    /// Path relative to the table folder, decoded.
+    pub path: String,
+    pub bytes: i64,
+}
+
+pub async fn active_files(name: &str, table: &DeltaTable) -> Result<Vec<ActiveFile>> {
+    let views: Vec<_> = table
+        .get_active_add_actions_by_partitions(&[])
+        .try_collect()
+        .await
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    let mut out: Vec<ActiveFile> = views
+        .iter()
+        .map(|v| ActiveFile {
+            path: v.path().into_owned(),
+            bytes: v.size(),
+        })
+        .collect();
+    out.sort();
+    Ok(out)
+}
+
+/// The local path of a table's data file.
+pub fn local_path(table_dir: &std::path::Path, relative: &str) -> PathBuf {
+    table_dir.join(relative)
+}
+
+/// Column names and Arrow types of a loaded table version.
+pub fn columns(name: &str, table: &DeltaTable) -> Result<Vec<(String, arrow::datatypes::DataType)>> {
+    let snapshot = table.snapshot().map_err(|e| ArchiveError::delta(name, e))?;
+    let schema = snapshot.schema();
+    let arrow: arrow::datatypes::Schema = deltalake::kernel::engine::arrow_conversion::TryIntoArrow::try_into_arrow(schema.as_ref())
+        .map_err(|e: deltalake::arrow::error::ArrowError| ArchiveError::delta(name, e))?;
+    Ok(arrow
+        .fields()
+        .iter()
+        .map(|f| (f.name().clone(), f.data_type().clone()))
+        .collect())
+}
+
+pub fn partition_columns(name: &str, table: &DeltaTable) -> Result<Vec<String>> {
+    let snapshot = table.snapshot().map_err(|e| ArchiveError::delta(name, e))?;
+    Ok(snapshot.metadata().partition_columns().to_vec())
+}
+
+fn commit_properties(archive_version: u64, run_id: &str) -> CommitProperties {
+    CommitProperties::default()
+        .with_application_transaction(Transaction::new(APP_ID, archive_version as i64))
+        .with_metadata([
+            ("florarch.archiveVersion".to_string(), serde_json::json!(archive_version)),
+            ("florarch.runId".to_string(), serde_json::json!(run_id)),
+        ])
+}
+
+/// Commits data files written by a writer as one append (one new table version).
+pub async fn commit_adds(
+    name: &str,
+    table: &mut DeltaTable,
+    adds: Vec<Add>,
+    archive_version: u64,
+    run_id: &str,
+) -> Result<u64> {
+    let snapshot = table.snapshot().map_err(|e| ArchiveError::delta(name, e))?;
+    let partition_cols: Vec<String> = snapshot.metadata().partition_columns().to_vec();
+    let operation = DeltaOperation::Write {
+        mode: SaveMode::Append,
+        partition_by: (!partition_cols.is_empty()).then_some(partition_cols),
+        predicate: None,
+    };
+    let actions: Vec<Action> = adds.into_iter().map(Action::Add).collect();
+    let finalized = CommitBuilder::from(commit_properties(archive_version, run_id))
+        .with_actions(actions)
+        .build(Some(snapshot), table.log_store(), operation)
+        .await
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    let version = finalized.version();
+    table
+        .update_state()
+        .await
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    Ok(version)
+}
+
+/// Restores a table's content to `version` (a new table version; no file is deleted).
+pub async fn restore(name: &str, table: DeltaTable, version: u64, archive_version: u64, run_id: &str) -> Result<DeltaTable> {
+    let (table, _metrics) = table
+        .restore()
+        .with_version_to_restore(version)
+        .with_commit_properties(commit_properties(archive_version, run_id))
+        .await
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    Ok(table)
+}
+
+/// Adds nullable columns (schema evolution of partitioned and unpartitioned tables alike).
+pub async fn add_columns(
+    name: &str,
+    table: DeltaTable,
+    columns: &[ColumnSpec],
+    archive_version: u64,
+    run_id: &str,
+) -> Result<DeltaTable> {
+    let arrow = arrow::datatypes::Schema::new(
+        columns
+            .iter()
+            .map(|c| arrow::datatypes::Field::new(&c.name, c.ty.arrow(), true))
+            .collect::<Vec<_>>(),
+    );
+    let kernel: StructType = (&arrow)
+        .try_into_kernel()
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    table
+        .add_columns()
+        .with_fields(kernel.fields().cloned().collect::<Vec<_>>())
+        .with_commit_properties(commit_properties(archive_version, run_id))
+        .await
+        .map_err(|e| ArchiveError::delta(name, e))
+}
+
+/// Compacts small files into files of about `target_bytes` (Delta `optimize`). Removed files
+/// stay on disk, so earlier versions remain readable. Returns the new table and whether a new
+/// version was written.
+pub async fn compact(
+    name: &str,
+    table: DeltaTable,
+    target_bytes: u64,
+    writer_properties: parquet::file::properties::WriterProperties,
+    archive_version: u64,
+    run_id: &str,
+) -> Result<(DeltaTable, u64, u64)> {
+    let before = version_of(&table);
+    let (table, metrics) = table
+        .optimize()
+        .with_target_size(std::num::NonZeroU64::new(target_bytes.max(1)).expect("max(1) > 0"))
+        .with_writer_properties(writer_properties)
+        .with_commit_properties(commit_properties(archive_version, run_id))
+        .await
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    let _ = before;
+    Ok((table, metrics.num_files_added, metrics.num_files_removed))
+}
+
+/// The set of active files of two versions differ (used to detect leftover versions).
+pub fn same_files(a: &[ActiveFile], b: &[ActiveFile]) -> bool {
+    let sa: BTreeSet<&str> = a.iter().map(|f| f.path.as_str()).collect();
+    let sb: BTreeSet<&str> = b.iter().map(|f| f.path.as_str()).collect();
+    sa == sb
+}

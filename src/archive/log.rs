@@ -1,0 +1,220 @@
+//! The archive log: one JSON file per archive version, created with put-if-absent.
+//!
+//! Each entry pins every table (Delta version and schema version), so resolving an archive
+//! version needs only its own entry. It also lists the data files the commit added with their
+//! sha256, which is what `verify` checks.
+
+use super::{ArchiveError, Result};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// One table's pinned state at an archive version.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TablePin {
+    pub delta_version: u64,
+    pub schema_version: u32,
+}
+
+/// A source file a commit read, and what became of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SourceRef {
+    pub sha256: String,
+    pub path: String,
+    pub status: String,
+}
+
+/// A data file a commit added to a table, with the sha256 of its bytes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FileRecord {
+    /// Path relative to the table folder, as on disk (not percent-encoded).
+    pub path: String,
+    pub bytes: u64,
+    pub sha256: String,
+}
+
+/// One archive version.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LogEntry {
+    pub version: u64,
+    /// The archive version this commit started from (none for the first).
+    pub parent: Option<u64>,
+    /// Commit time, RFC 3339 UTC.
+    pub time: String,
+    pub run_id: String,
+    pub operation: String,
+    pub command: String,
+    pub florarch_version: String,
+    /// Every table of the archive at this version.
+    pub tables: BTreeMap<String, TablePin>,
+    /// Rows added per table by this commit (tables it did not touch are absent).
+    pub rows: BTreeMap<String, u64>,
+    pub sources: Vec<SourceRef>,
+    /// Data files added per table by this commit.
+    #[serde(default)]
+    pub files: BTreeMap<String, Vec<FileRecord>>,
+    /// Data files this commit removed from the active set (compaction), per table.
+    #[serde(default)]
+    pub removed_files: BTreeMap<String, Vec<String>>,
+    /// What the writer repaired before it wrote (table versions a killed writer left).
+    #[serde(default)]
+    pub repaired: Vec<String>,
+}
+
+impl LogEntry {
+    pub fn time_utc(&self) -> Option<chrono::DateTime<chrono::Utc>> {
+        chrono::DateTime::parse_from_rfc3339(&self.time)
+            .ok()
+            .map(|t| t.with_timezone(&chrono::Utc))
+    }
+}
+
+fn entry_name(version: u64) -> String {
+    format!("{version:020}.json")
+}
+
+fn parse_name(name: &str) -> Option<u64> {
+    let stem = name.strip_suffix(".json")?;
+    (stem.len() == 20 && stem.bytes().all(|b| b.is_ascii_digit()))
+        .then(|| stem.parse().ok())
+        .flatten()
+}
+
+/// Committed versions in the log folder, ascending.
+pub fn versions(dir: &Path) -> Result<Vec<u64>> {
+    let rd = match std::fs::read_dir(dir) {
+        Ok(rd) => rd,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(vec![]),
+        Err(e) => return Err(ArchiveError::io(dir, e)),
+    };
+    let mut out = Vec::new();
+    for e in rd {
+        let e = e.map_err(|e| ArchiveError::io(dir, e))?;
+        if let Some(v) = parse_name(&e.file_name().to_string_lossy()) {
+            out.push(v);
+        }
+    }
+    out.sort_unstable();
+    Ok(out)
+}
+
+pub fn read(dir: &Path, version: u64) -> Result<LogEntry> {
+    let path = dir.join(entry_name(version));
+    let text = std::fs::read_to_string(&path).map_err(|e| ArchiveError::io(&path, e))?;
+    let entry: LogEntry = serde_json::from_str(&text).map_err(|e| ArchiveError::CorruptLog {
+        file: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    if entry.version != version {
+        return Err(ArchiveError::CorruptLog {
+            file: path.display().to_string(),
+            message: format!("it says version {}", entry.version),
+        });
+    }
+    Ok(entry)
+}
+
+pub fn head(dir: &Path) -> Result<Option<LogEntry>> {
+    match versions(dir)?.last() {
+        Some(&v) => read(dir, v).map(Some),
+        None => Ok(None),
+    }
+}
+
+pub fn read_all(dir: &Path) -> Result<Vec<LogEntry>> {
+    versions(dir)?.into_iter().map(|v| read(dir, v)).collect()
+}
+
+/// Writes `entry` as a new version: the file is written and synced under a temporary name,
+/// then hard-linked to its final name, which fails if that version already exists. So an
+/// entry appears complete or not at all, and two writers can never both commit one version.
+pub fn write_new(dir: &Path, entry: &LogEntry) -> Result<PathBuf> {
+    std::fs::create_dir_all(dir).map_err(|e| ArchiveError::io(dir, e))?;
+    let final_path = dir.join(entry_name(entry.version));
+    let tmp = dir.join(format!(".tmp-{}-{}", entry.version, uuid::Uuid::new_v4()));
+    let text = serde_json::to_vec_pretty(entry).expect("log entries serialise");
+    {
+        let mut f = std::fs::File::create(&tmp).map_err(|e| ArchiveError::io(&tmp, e))?;
+        f.write_all(&text).map_err(|e| ArchiveError::io(&tmp, e))?;
+        f.sync_all().map_err(|e| ArchiveError::io(&tmp, e))?;
+    }
+    let linked = std::fs::hard_link(&tmp, &final_path);
+    let _ = std::fs::remove_file(&tmp);
+    match linked {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            return Err(ArchiveError::Conflict {
+                path: dir.display().to_string(),
+                message: format!(
+                    "archive version {} was committed by another writer meanwhile",
+                    entry.version
+                ),
+            })
+        }
+        Err(e) => return Err(ArchiveError::io(&final_path, e)),
+    }
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(final_path)
+}
+
+/// Removes temporary files a killed writer left in the log folder.
+pub fn clean_temporaries(dir: &Path) {
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            if e.file_name().to_string_lossy().starts_with(".tmp-") {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn entry(v: u64) -> LogEntry {
+        LogEntry {
+            version: v,
+            parent: v.checked_sub(1),
+            time: "2026-01-01T00:00:00Z".into(),
+            run_id: "r".into(),
+            operation: "test".into(),
+            command: "c".into(),
+            florarch_version: "0".into(),
+            tables: BTreeMap::new(),
+            rows: BTreeMap::new(),
+            sources: vec![],
+            files: BTreeMap::new(),
+            removed_files: BTreeMap::new(),
+            repaired: vec![],
+        }
+    }
+
+    #[test]
+    fn put_if_absent_and_ordering() {
+        let d = tempfile::tempdir().unwrap();
+        assert!(head(d.path()).unwrap().is_none());
+        for v in [0, 1, 2, 10] {
+            write_new(d.path(), &entry(v)).unwrap();
+        }
+        assert_eq!(versions(d.path()).unwrap(), vec![0, 1, 2, 10]);
+        assert_eq!(head(d.path()).unwrap().unwrap().version, 10);
+        let err = write_new(d.path(), &entry(2)).unwrap_err();
+        assert!(matches!(err, ArchiveError::Conflict { .. }), "{err}");
+        // no temporary file is left behind by the failed attempt
+        let names: Vec<_> = std::fs::read_dir(d.path()).unwrap().flatten().collect();
+        assert_eq!(names.len(), 4);
+    }
+
+    #[test]
+    fn corrupt_entry_is_named() {
+        let d = tempfile::tempdir().unwrap();
+        write_new(d.path(), &entry(0)).unwrap();
+        std::fs::write(d.path().join(entry_name(1)), b"{\"version\": 1, trunc").unwrap();
+        let err = head(d.path()).unwrap_err().to_string();
+        assert!(err.contains("00000000000000000001.json"), "{err}");
+    }
+}

@@ -1,0 +1,232 @@
+//! The archive: one Delta Lake table per kind of record, and an archive log that pins the
+//! Delta version of every table at each archive version.
+//!
+//! Layout of an archive folder:
+//!
+//! ```text
+//! <archive>/florarch-archive.json     marker: format, id, creation time
+//! <archive>/_archive_log/<20 digits>.json   one archive version each, written last
+//! <archive>/.florarch.lock            the writer lock (flock), held by one writer at a time
+//! <archive>/<table>/_delta_log/...    a Delta table per schema in schemas/
+//! ```
+//!
+//! An archive version is visible only once its log entry exists; the entry is created with
+//! put-if-absent (hard link), so it appears whole or not at all. Table versions a killed
+//! writer left behind are never pinned, so readers never see them, and the next writer
+//! restores those tables to their pinned versions before it writes ([`txn`]).
+
+pub mod crash;
+pub mod delta;
+pub mod lineage;
+pub mod lock;
+pub mod log;
+pub mod snapshot;
+pub mod txn;
+pub mod verify;
+
+pub use log::{FileRecord, LogEntry, SourceRef, TablePin};
+pub use snapshot::{AsOf, Snapshot};
+pub use txn::{SourceOutcome, SourceRecord, Stage, Txn, TxnOptions};
+
+use crate::schema::{SchemaError, SchemaSet};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use url::Url;
+
+/// Errors of the archive layer. Each names the archive, table or file it concerns.
+#[derive(Debug, thiserror::Error)]
+pub enum ArchiveError {
+    #[error("{0} is not a florarch archive (no florarch-archive.json); create one with `florarch init --archive {0}`")]
+    NotAnArchive(String),
+    #[error("archive {path} is busy: {holder}; try again later or raise --lock-timeout")]
+    Busy { path: String, holder: String },
+    #[error("archive {path}: conflict: {message}")]
+    Conflict { path: String, message: String },
+    #[error("archive log entry {file} is unreadable: {message}")]
+    CorruptLog { file: String, message: String },
+    #[error("table {table}: {message}")]
+    Delta { table: String, message: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Schema(#[from] SchemaError),
+    #[error("archive version {asked} does not exist (versions 0..={latest})")]
+    NoSuchVersion { asked: u64, latest: u64 },
+    #[error("no archive version was committed at or before {0}")]
+    NoVersionAt(String),
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl ArchiveError {
+    pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
+        ArchiveError::Io {
+            path: path.display().to_string(),
+            source,
+        }
+    }
+    pub(crate) fn delta(table: &str, e: impl std::fmt::Display) -> Self {
+        ArchiveError::Delta {
+            table: table.to_string(),
+            message: e.to_string(),
+        }
+    }
+}
+
+pub type Result<T, E = ArchiveError> = std::result::Result<T, E>;
+
+const MARKER: &str = "florarch-archive.json";
+const FORMAT: u32 = 1;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct Marker {
+    format: u32,
+    archive_id: String,
+    created: String,
+}
+
+/// An archive folder and the schemas its tables follow.
+#[derive(Debug, Clone)]
+pub struct Archive {
+    root: PathBuf,
+    schemas: SchemaSet,
+}
+
+impl Archive {
+    /// Opens an existing archive with the embedded schemas.
+    pub fn open(root: impl AsRef<Path>) -> Result<Archive> {
+        Self::open_with_schemas(root, SchemaSet::embedded().clone())
+    }
+
+    /// Opens an existing archive whose tables follow `schemas` (newer schema versions are
+    /// applied by the next writer as added nullable columns).
+    pub fn open_with_schemas(root: impl AsRef<Path>, schemas: SchemaSet) -> Result<Archive> {
+        let root = absolute(root.as_ref())?;
+        let marker_path = root.join(MARKER);
+        let text = match std::fs::read_to_string(&marker_path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Err(ArchiveError::NotAnArchive(root.display().to_string()))
+            }
+            Err(e) => return Err(ArchiveError::io(&marker_path, e)),
+        };
+        let marker: Marker = serde_json::from_str(&text).map_err(|e| {
+            ArchiveError::Invalid(format!("{}: not a valid archive marker: {e}", marker_path.display()))
+        })?;
+        if marker.format != FORMAT {
+            return Err(ArchiveError::Invalid(format!(
+                "{}: archive format {} is not supported by this florarch (format {FORMAT})",
+                marker_path.display(),
+                marker.format
+            )));
+        }
+        Ok(Archive { root, schemas })
+    }
+
+    /// Creates an archive (or finishes creating one an earlier `init` left half-done) and
+    /// commits archive version 0 with every table empty. Returns the archive and whether it
+    /// was created now (false: it already had a committed version).
+    pub async fn init(root: impl AsRef<Path>, command: &str) -> Result<(Archive, bool)> {
+        Self::init_with_schemas(root, SchemaSet::embedded().clone(), command).await
+    }
+
+    pub async fn init_with_schemas(
+        root: impl AsRef<Path>,
+        schemas: SchemaSet,
+        command: &str,
+    ) -> Result<(Archive, bool)> {
+        let root = absolute(root.as_ref())?;
+        check_path_is_usable(&root)?;
+        std::fs::create_dir_all(&root).map_err(|e| ArchiveError::io(&root, e))?;
+        let marker_path = root.join(MARKER);
+        if !marker_path.exists() {
+            let nonempty = std::fs::read_dir(&root)
+                .map_err(|e| ArchiveError::io(&root, e))?
+                .next()
+                .is_some();
+            if nonempty {
+                return Err(ArchiveError::Invalid(format!(
+                    "{} is not empty and not an archive; init needs an empty or new folder",
+                    root.display()
+                )));
+            }
+            let marker = Marker {
+                format: FORMAT,
+                archive_id: uuid::Uuid::new_v4().to_string(),
+                created: chrono::Utc::now().to_rfc3339(),
+            };
+            let text = serde_json::to_string_pretty(&marker).expect("marker serialises");
+            std::fs::write(&marker_path, text).map_err(|e| ArchiveError::io(&marker_path, e))?;
+        }
+        let archive = Archive::open_with_schemas(&root, schemas)?;
+        let txn = Txn::begin_init(&archive, command).await?;
+        let created = txn.is_some();
+        if let Some(txn) = txn {
+            txn.commit().await?;
+        }
+        Ok((archive, created))
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    pub fn schemas(&self) -> &SchemaSet {
+        &self.schemas
+    }
+
+    pub fn table_path(&self, table: &str) -> PathBuf {
+        self.root.join(table)
+    }
+
+    pub fn table_url(&self, table: &str) -> Result<Url> {
+        Url::from_directory_path(self.table_path(table)).map_err(|_| {
+            ArchiveError::Invalid(format!("{}: not an absolute path", self.root.display()))
+        })
+    }
+
+    pub(crate) fn log_dir(&self) -> PathBuf {
+        self.root.join("_archive_log")
+    }
+
+    /// The newest committed archive version.
+    pub fn head(&self) -> Result<LogEntry> {
+        log::head(&self.log_dir())?.ok_or_else(|| {
+            ArchiveError::Invalid(format!(
+                "archive {} has no committed version; run `florarch init --archive {}` to finish creating it",
+                self.root.display(),
+                self.root.display()
+            ))
+        })
+    }
+
+    /// Every committed archive version, oldest first.
+    pub fn log(&self) -> Result<Vec<LogEntry>> {
+        log::read_all(&self.log_dir())
+    }
+
+    /// The snapshot of the archive at a version or time.
+    pub fn snapshot(&self, as_of: &AsOf) -> Result<Snapshot> {
+        Snapshot::resolve(self, as_of)
+    }
+}
+
+fn absolute(p: &Path) -> Result<PathBuf> {
+    std::path::absolute(p).map_err(|e| ArchiveError::io(p, e))
+}
+
+/// Parquet readers parse `key=value` folders as hive partitions, so the archive's own path
+/// must not contain one.
+fn check_path_is_usable(root: &Path) -> Result<()> {
+    if root.to_string_lossy().contains('=') {
+        return Err(ArchiveError::Invalid(format!(
+            "{}: an archive path must not contain '=' (readers would take it for a partition)",
+            root.display()
+        )));
+    }
+    Ok(())
+}

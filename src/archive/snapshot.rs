@@ -1,0 +1,117 @@
+//! Snapshots: an archive version resolved to the Delta version of every table.
+
+use super::{delta, log, Archive, ArchiveError, LogEntry, Result};
+use deltalake::DeltaTable;
+use std::path::PathBuf;
+
+/// Which archive version to read.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AsOf {
+    Head,
+    Version(u64),
+    /// The newest version committed at or before this time.
+    Time(chrono::DateTime<chrono::Utc>),
+}
+
+impl std::str::FromStr for AsOf {
+    type Err = String;
+    /// An integer is a version; anything else must be an RFC 3339 time.
+    fn from_str(s: &str) -> std::result::Result<AsOf, String> {
+        if let Ok(v) = s.parse::<u64>() {
+            return Ok(AsOf::Version(v));
+        }
+        chrono::DateTime::parse_from_rfc3339(s)
+            .map(|t| AsOf::Time(t.with_timezone(&chrono::Utc)))
+            .map_err(|e| format!("'{s}' is neither an archive version (an integer) nor an RFC 3339 time: {e}"))
+    }
+}
+
+/// A table of a snapshot: its loaded Delta version and the local paths of its data files.
+pub struct SnapshotTable {
+    pub name: String,
+    pub table: DeltaTable,
+    pub files: Vec<PathBuf>,
+}
+
+/// The archive as of one archive version.
+#[derive(Debug, Clone)]
+pub struct Snapshot {
+    archive: Archive,
+    entry: LogEntry,
+}
+
+impl Snapshot {
+    pub fn resolve(archive: &Archive, as_of: &AsOf) -> Result<Snapshot> {
+        let dir = archive.log_dir();
+        let versions = log::versions(&dir)?;
+        let Some(&latest) = versions.last() else {
+            return Err(archive.head().unwrap_err());
+        };
+        let version = match as_of {
+            AsOf::Head => latest,
+            AsOf::Version(v) => {
+                if !versions.contains(v) {
+                    return Err(ArchiveError::NoSuchVersion { asked: *v, latest });
+                }
+                *v
+            }
+            AsOf::Time(t) => {
+                // Entries are few and small; read them newest first until one is old enough.
+                let mut found = None;
+                for &v in versions.iter().rev() {
+                    let e = log::read(&dir, v)?;
+                    if e.time_utc().is_some_and(|et| et <= *t) {
+                        found = Some(v);
+                        break;
+                    }
+                }
+                found.ok_or_else(|| ArchiveError::NoVersionAt(t.to_rfc3339()))?
+            }
+        };
+        Ok(Snapshot {
+            archive: archive.clone(),
+            entry: log::read(&dir, version)?,
+        })
+    }
+
+    pub fn version(&self) -> u64 {
+        self.entry.version
+    }
+
+    pub fn entry(&self) -> &LogEntry {
+        &self.entry
+    }
+
+    pub fn archive(&self) -> &Archive {
+        &self.archive
+    }
+
+    /// Tables pinned at this version.
+    pub fn table_names(&self) -> impl Iterator<Item = &str> {
+        self.entry.tables.keys().map(|s| s.as_str())
+    }
+
+    /// Loads one table at its pinned version, with the paths of its active files.
+    pub async fn table(&self, name: &str) -> Result<SnapshotTable> {
+        let pin = self.entry.tables.get(name).ok_or_else(|| {
+            ArchiveError::Invalid(format!(
+                "no table '{name}' in archive version {} (tables: {})",
+                self.entry.version,
+                self.table_names().collect::<Vec<_>>().join(", ")
+            ))
+        })?;
+        let url = self.archive.table_url(name)?;
+        let table = delta::load(name, url, Some(pin.delta_version)).await?;
+        let dir = self.archive.table_path(name);
+        let files = delta::active_files(name, &table)
+            .await?
+            .into_iter()
+            .map(|f| dir.join(f.path))
+            .collect();
+        Ok(SnapshotTable {
+            name: name.to_string(),
+            table,
+            files,
+        })
+    }
+}

@@ -1,0 +1,110 @@
+//! Integrity: recompute the sha256 of every data file of a snapshot and compare it with the
+//! hash recorded in the archive log when the file was written.
+
+use super::{delta, log, Archive, AsOf, Result};
+use crate::util::sha256_file;
+use serde::Serialize;
+use std::collections::HashMap;
+use std::time::Instant;
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Problem {
+    pub table: String,
+    /// The data file (path relative to the table), or the table's log for an unreadable table.
+    pub path: String,
+    /// missing, modified, unrecorded or unreadable.
+    pub kind: String,
+    pub detail: String,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct VerifyReport {
+    pub archive_version: u64,
+    pub tables: usize,
+    pub files: usize,
+    pub bytes: u64,
+    pub seconds: f64,
+    pub mb_per_s: f64,
+    pub problems: Vec<Problem>,
+}
+
+pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
+    let start = Instant::now();
+    let snapshot = archive.snapshot(as_of)?;
+    let mut recorded: HashMap<(String, String), (u64, String)> = HashMap::new();
+    for v in log::versions(&archive.log_dir())?.into_iter().filter(|&v| v <= snapshot.version()) {
+        let entry = log::read(&archive.log_dir(), v)?;
+        for (table, files) in entry.files {
+            for f in files {
+                recorded.insert((table.clone(), f.path), (f.bytes, f.sha256));
+            }
+        }
+    }
+    let mut report = VerifyReport {
+        archive_version: snapshot.version(),
+        tables: 0,
+        files: 0,
+        bytes: 0,
+        seconds: 0.0,
+        mb_per_s: 0.0,
+        problems: vec![],
+    };
+    let names: Vec<String> = snapshot.table_names().map(String::from).collect();
+    for name in names {
+        report.tables += 1;
+        let pin = snapshot.entry().tables[&name];
+        let url = archive.table_url(&name)?;
+        let table = match delta::load(&name, url, Some(pin.delta_version)).await {
+            Ok(t) => t,
+            Err(e) => {
+                report.problems.push(Problem {
+                    table: name.clone(),
+                    path: format!("_delta_log (version {})", pin.delta_version),
+                    kind: "unreadable".into(),
+                    detail: e.to_string(),
+                });
+                continue;
+            }
+        };
+        let dir = archive.table_path(&name);
+        for file in delta::active_files(&name, &table).await? {
+            report.files += 1;
+            let problem = |kind: &str, detail: String| Problem {
+                table: name.clone(),
+                path: file.path.clone(),
+                kind: kind.into(),
+                detail,
+            };
+            let path = dir.join(&file.path);
+            let Some((bytes, sha)) = recorded.get(&(name.clone(), file.path.clone())) else {
+                report.problems.push(problem(
+                    "unrecorded",
+                    "the Delta log lists this file but no archive commit recorded its sha256 (written by another tool?)".into(),
+                ));
+                continue;
+            };
+            match sha256_file(&path) {
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                    report.problems.push(problem("missing", format!("{} does not exist", path.display())))
+                }
+                Err(e) => report.problems.push(problem("unreadable", e.to_string())),
+                Ok((actual, n)) => {
+                    report.bytes += n;
+                    if &actual != sha || n != *bytes {
+                        report.problems.push(problem(
+                            "modified",
+                            format!("sha256 {actual} ({n} bytes), recorded {sha} ({bytes} bytes)"),
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    report.seconds = start.elapsed().as_secs_f64();
+    report.mb_per_s = if report.seconds > 0.0 {
+        report.bytes as f64 / 1e6 / report.seconds
+    } else {
+        0.0
+    };
+    Ok(report)
+}

@@ -1,0 +1,284 @@
+//! One function per subcommand: call the library, print the result.
+
+use super::{Cli, Command, IngestCommand, QueryArgs, EXIT_OK, EXIT_REJECTED};
+use crate::archive::{verify, Archive, ArchiveError, AsOf, LogEntry, Txn, TxnOptions};
+use crate::ingest::{self, sensors, IngestReport};
+use crate::query::{self, QueryError};
+use crate::schema::{SchemaError, SchemaSet, TableSchema};
+use std::time::Duration;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error(transparent)]
+    Archive(#[from] ArchiveError),
+    #[error(transparent)]
+    Query(#[from] QueryError),
+    #[error(transparent)]
+    Schema(#[from] SchemaError),
+    #[error("{0}")]
+    Usage(String),
+    #[error("cannot start the async runtime: {0}")]
+    Runtime(std::io::Error),
+}
+
+type CliResult = Result<i32, CliError>;
+
+fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(CliError::Runtime)
+}
+
+fn parse_as_of(s: Option<&str>) -> Result<AsOf, CliError> {
+    match s {
+        None => Ok(AsOf::Head),
+        Some(s) => s.parse().map_err(CliError::Usage),
+    }
+}
+
+pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
+    let g = &cli.global;
+    let dir = g.archive_dir();
+    let txn_opts = |operation: &str| TxnOptions {
+        operation: operation.into(),
+        command: command_line.to_string(),
+        lock_timeout: Duration::from_secs_f64(g.lock_timeout.max(0.0)),
+    };
+    match &cli.command {
+        Command::Init => {
+            let (archive, created) = runtime()?.block_on(Archive::init(&dir, command_line))?;
+            let head = archive.head()?;
+            if g.json {
+                println!("{}", serde_json::json!({"archive": archive.root(), "created": created, "version": head.version}));
+            } else if created {
+                println!("created archive {} (version 0, {} tables)", archive.root().display(), head.tables.len());
+            } else {
+                println!("{} is already an archive (newest version {})", archive.root().display(), head.version);
+            }
+            Ok(EXIT_OK)
+        }
+        Command::Schema { table } => schema(table.as_deref(), g.json),
+        Command::Ingest(IngestCommand::Sensors { files, kind, device }) => {
+            let archive = Archive::open(&dir)?;
+            let reader = sensors::reader_for(sensors::SensorOptions {
+                kind: kind.clone(),
+                device_id: device.clone(),
+            })
+            .map_err(CliError::Usage)?;
+            let report = runtime()?.block_on(ingest::ingest_files(&archive, files, reader.as_ref(), txn_opts("ingest")))?;
+            print_ingest(&report, g.json);
+            Ok(if report.has_rejections() { EXIT_REJECTED } else { EXIT_OK })
+        }
+        Command::Query(args) => run_query(&dir, args),
+        Command::Log { table } => log(&dir, table.as_deref(), g.json),
+        Command::Verify { as_of } => {
+            let archive = Archive::open(&dir)?;
+            let as_of = parse_as_of(as_of.as_deref())?;
+            let report = runtime()?.block_on(verify::verify(&archive, &as_of))?;
+            if g.json {
+                println!("{}", serde_json::to_string(&report).expect("report serialises"));
+            } else {
+                for p in &report.problems {
+                    println!("{}\t{}/{}\t{}", p.kind, p.table, p.path, p.detail);
+                }
+                println!(
+                    "archive version {}: {} tables, {} files, {:.1} MB hashed in {:.2} s ({:.0} MB/s): {}",
+                    report.archive_version,
+                    report.tables,
+                    report.files,
+                    report.bytes as f64 / 1e6,
+                    report.seconds,
+                    report.mb_per_s,
+                    if report.problems.is_empty() { "all files intact".to_string() } else { format!("{} problem(s)", report.problems.len()) }
+                );
+            }
+            Ok(if report.problems.is_empty() { EXIT_OK } else { EXIT_REJECTED })
+        }
+        Command::Compact { tables, target_mib } => {
+            let archive = Archive::open(&dir)?;
+            let names: Vec<String> = if tables.is_empty() {
+                archive.schemas().names().map(String::from).collect()
+            } else {
+                for t in tables {
+                    archive.schemas().get(t)?;
+                }
+                tables.clone()
+            };
+            let rt = runtime()?;
+            let (entry, results) = rt.block_on(async {
+                let mut txn = Txn::begin(&archive, txn_opts("compact")).await?;
+                let mut results = Vec::new();
+                for t in &names {
+                    results.push((t.clone(), txn.compact(t, target_mib << 20).await?));
+                }
+                let entry = txn.commit().await?;
+                Ok::<_, ArchiveError>((entry, results))
+            })?;
+            if g.json {
+                let per: serde_json::Map<String, serde_json::Value> = results
+                    .iter()
+                    .map(|(t, (a, r))| (t.clone(), serde_json::json!({"files_added": a, "files_removed": r})))
+                    .collect();
+                println!("{}", serde_json::json!({"version": entry.version, "tables": per}));
+            } else {
+                for (t, (a, r)) in &results {
+                    if *a > 0 || *r > 0 {
+                        println!("{t}: {r} files compacted into {a}");
+                    }
+                }
+                println!("archive version {}", entry.version);
+            }
+            Ok(EXIT_OK)
+        }
+        Command::Repair => {
+            let archive = Archive::open(&dir)?;
+            let repaired = runtime()?.block_on(async {
+                let txn = Txn::begin(&archive, txn_opts("repair")).await?;
+                let repaired = txn.repaired().to_vec();
+                if !repaired.is_empty() {
+                    txn.commit().await?;
+                }
+                Ok::<_, ArchiveError>(repaired)
+            })?;
+            if g.json {
+                println!("{}", serde_json::json!({"repaired": repaired}));
+            } else if repaired.is_empty() {
+                println!("nothing to repair");
+            } else {
+                for r in repaired {
+                    println!("{r}");
+                }
+            }
+            Ok(EXIT_OK)
+        }
+    }
+}
+
+fn schema(table: Option<&str>, json: bool) -> CliResult {
+    let set = SchemaSet::embedded();
+    let tables: Vec<&TableSchema> = match table {
+        Some(t) => vec![set.get(t)?],
+        None => set.iter().collect(),
+    };
+    if json {
+        let v = if table.is_some() {
+            serde_json::to_value(tables[0])
+        } else {
+            serde_json::to_value(&tables)
+        };
+        println!("{}", v.expect("schemas serialise"));
+        return Ok(EXIT_OK);
+    }
+    for t in tables {
+        println!("{} (schema version {})", t.name, t.version);
+        println!("  {}", t.description);
+        if !t.partition_by.is_empty() {
+            println!("  partitioned by: {}", t.partition_by.join(", "));
+        }
+        for c in &t.columns {
+            println!(
+                "  {:<22} {:<8} {:<9} {:<12} {}",
+                c.name,
+                c.ty.name(),
+                if c.nullable { "nullable" } else { "required" },
+                c.unit,
+                c.description
+            );
+        }
+        println!();
+    }
+    Ok(EXIT_OK)
+}
+
+fn print_ingest(report: &IngestReport, json: bool) {
+    if json {
+        println!("{}", serde_json::to_string(report).expect("report serialises"));
+        return;
+    }
+    for r in &report.repaired {
+        eprintln!("florarch: repaired: {r}");
+    }
+    for s in &report.sources {
+        match s.status.as_str() {
+            "skipped" => println!(
+                "{}: already in the archive ({}), nothing to do",
+                s.path,
+                s.already_in.as_deref().unwrap_or("")
+            ),
+            "rejected" => println!("{}: rejected: {}", s.path, s.error.as_deref().unwrap_or("")),
+            st => println!(
+                "{}: {st}, {} rows, {} quarantined ({})",
+                s.path,
+                s.rows,
+                s.quarantined,
+                s.format.as_deref().unwrap_or("?")
+            ),
+        }
+    }
+    match report.archive_version {
+        Some(v) => println!("committed archive version {v}"),
+        None => println!("nothing new; the archive is unchanged"),
+    }
+}
+
+fn run_query(dir: &std::path::Path, args: &QueryArgs) -> CliResult {
+    let archive = Archive::open(dir)?;
+    let as_of = parse_as_of(args.as_of.as_deref())?;
+    let snapshot = archive.snapshot(&as_of)?;
+    // Resolve the snapshot's files with deltalake, then leave the async runtime: polars
+    // runs its own.
+    let plans = runtime()?.block_on(query::plan(&snapshot, &args.sql))?;
+    let known: Vec<String> = snapshot.table_names().map(String::from).collect();
+    let mut df = query::execute(&plans, &args.sql, &known)?;
+    query::write_output(&mut df, args.format, args.out.as_deref())?;
+    eprintln!("florarch: {} rows from archive version {}", df.height(), snapshot.version());
+    Ok(EXIT_OK)
+}
+
+fn log(dir: &std::path::Path, table: Option<&str>, json: bool) -> CliResult {
+    let archive = Archive::open(dir)?;
+    if let Some(t) = table {
+        if !archive.head()?.tables.contains_key(t) {
+            return Err(CliError::Usage(format!("no table '{t}' in the archive")));
+        }
+    }
+    let entries: Vec<LogEntry> = archive
+        .log()?
+        .into_iter()
+        .filter(|e| table.is_none_or(|t| e.rows.contains_key(t) || e.version == 0))
+        .collect();
+    if json {
+        let v: Vec<serde_json::Value> = entries
+            .iter()
+            .map(|e| {
+                serde_json::json!({
+                    "version": e.version,
+                    "time": e.time,
+                    "command": e.command,
+                    "operation": e.operation,
+                    "run_id": e.run_id,
+                    "rows": e.rows,
+                    "sources": e.sources,
+                    "tables": e.tables,
+                    "repaired": e.repaired,
+                })
+            })
+            .collect();
+        println!("{}", serde_json::Value::Array(v));
+        return Ok(EXIT_OK);
+    }
+    for e in &entries {
+        let rows: Vec<String> = e.rows.iter().map(|(t, n)| format!("{t}+{n}")).collect();
+        println!(
+            "{:>5}  {}  {:<8}  sources {:<3}  {}  `{}`",
+            e.version,
+            e.time,
+            e.operation,
+            e.sources.len(),
+            if rows.is_empty() { "-".to_string() } else { rows.join(" ") },
+            e.command
+        );
+    }
+    Ok(EXIT_OK)
+}

@@ -1,0 +1,130 @@
+//! The command line: argument parsing and output only; every action is a library call.
+//!
+//! Exit status: 0 success; 1 some inputs rejected (the rest committed) or `verify` found
+//! problems; 2 nothing done (bad arguments, archive unusable or busy).
+
+mod commands;
+
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+/// Exit statuses a nightly job can rely on.
+pub const EXIT_OK: i32 = 0;
+pub const EXIT_REJECTED: i32 = 1;
+pub const EXIT_FAILED: i32 = 2;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "florarch",
+    version,
+    about = "Versioned Delta Lake growth histories for flora robotica: ingest, archive, query.",
+    after_help = "Exit status: 0 success; 1 some inputs rejected (the rest committed) or verify found problems; 2 nothing done."
+)]
+pub struct Cli {
+    #[command(flatten)]
+    pub global: GlobalArgs,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Args)]
+pub struct GlobalArgs {
+    /// Archive folder (default: $FLORARCH_ARCHIVE, else ./archive).
+    #[arg(long, global = true, env = "FLORARCH_ARCHIVE", value_name = "DIR")]
+    pub archive: Option<PathBuf>,
+    /// Machine-readable JSON on stdout.
+    #[arg(long, global = true)]
+    pub json: bool,
+    /// Seconds to wait for another writer to release the archive before giving up.
+    #[arg(long, global = true, default_value_t = 60.0, value_name = "SECONDS")]
+    pub lock_timeout: f64,
+    /// Log more (-v info, -vv debug) on stderr.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub verbose: u8,
+}
+
+impl GlobalArgs {
+    pub fn archive_dir(&self) -> PathBuf {
+        self.archive.clone().unwrap_or_else(|| PathBuf::from("archive"))
+    }
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Create an archive with every table empty (archive version 0).
+    Init,
+    /// Print table schemas (all, or one): columns, types, units, partitions.
+    Schema {
+        /// Table name.
+        table: Option<String>,
+    },
+    /// Ingest source files into the archive (one archive version per command).
+    #[command(subcommand)]
+    Ingest(IngestCommand),
+    /// Run polars SQL over a snapshot of the archive; tables are named as in `florarch schema`.
+    Query(QueryArgs),
+    /// List archive versions: time, command, rows per table, sources.
+    Log {
+        /// Only versions that added rows to this table.
+        table: Option<String>,
+    },
+    /// Recompute the sha256 of every data file and compare with the recorded one.
+    Verify {
+        /// Archive version or RFC 3339 time to verify (default: the newest).
+        #[arg(long, value_name = "VERSION|TIME")]
+        as_of: Option<String>,
+    },
+    /// Compact small data files (Delta optimize), keeping time travel to older versions.
+    Compact {
+        /// Tables to compact (default: all).
+        tables: Vec<String>,
+        /// Target file size in MiB.
+        #[arg(long, default_value_t = 256)]
+        target_mib: u64,
+    },
+    /// Repair what an interrupted writer left (every writing command does this first).
+    Repair,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum IngestCommand {
+    /// Sensor logs into sensor_readings (long format).
+    Sensors {
+        /// Log files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Kind of sensor: ultrasonic (HC-SR04 wide CSV).
+        #[arg(long)]
+        kind: String,
+        /// Logging device id.
+        #[arg(long, default_value = "unknown")]
+        device: String,
+    },
+}
+
+#[derive(Debug, Args)]
+pub struct QueryArgs {
+    /// SQL (polars dialect).
+    pub sql: String,
+    /// Archive version (integer) or RFC 3339 time to read (default: the newest).
+    #[arg(long, value_name = "VERSION|TIME")]
+    pub as_of: Option<String>,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = crate::query::OutputFormat::Table)]
+    pub format: crate::query::OutputFormat,
+    /// Write the result to FILE instead of stdout.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+}
+
+/// Parses `args` and runs the command; returns the exit status.
+pub fn run(cli: Cli, argv: &[String]) -> i32 {
+    let command_line = argv.join(" ");
+    match commands::dispatch(&cli, &command_line) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("florarch: error: {e:#}");
+            EXIT_FAILED
+        }
+    }
+}

@@ -1,0 +1,271 @@
+//! Ingest: readers (one module per format) and the driver that runs them into one archive
+//! commit with lineage, idempotence and quarantine.
+//!
+//! A reader knows one file format and nothing about storage: it streams [`Chunk`]s — Arrow
+//! batches for a table, or records it rejects — in bounded memory. The driver hashes each
+//! file, skips files already in the archive, writes each file through its own stage so that a
+//! file that fails is committed not at all, and commits once for the whole command.
+
+pub mod quarantine;
+pub mod sensors;
+
+use crate::archive::{self, Archive, SourceOutcome, SourceRecord, Txn, TxnOptions};
+use crate::util::{now_ns, sha256_file};
+use arrow::array::RecordBatch;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+pub use quarantine::Rejected;
+
+/// A reader's error: the file and the place in it (line, byte offset, scan, frame).
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {place}: {message}")]
+pub struct IngestError {
+    pub path: String,
+    pub place: String,
+    pub message: String,
+}
+
+impl IngestError {
+    pub fn new(path: &Path, place: impl Into<String>, message: impl Into<String>) -> Self {
+        IngestError {
+            path: path.display().to_string(),
+            place: place.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// What a reader yields.
+pub enum Chunk {
+    /// Rows for a table, matching its schema.
+    Rows { table: &'static str, batch: RecordBatch },
+    /// A record the reader could not use; it goes to quarantine with its reason.
+    Rejected(Rejected),
+}
+
+/// What a reader knows about the file it reads.
+#[derive(Debug, Clone)]
+pub struct SourceContext {
+    pub path: PathBuf,
+    pub sha256: String,
+}
+
+/// One file format.
+pub trait Reader {
+    /// The kind of record (ultrasonic, e57, ...), as given to `ingest`.
+    fn kind(&self) -> &str;
+    /// The format recognised in the file, e.g. `hcsr04-wide-csv`. Called before `read`.
+    fn detect(&self, ctx: &SourceContext) -> Result<String, IngestError>;
+    /// Streams the file's chunks. An `Err` item rejects the whole file.
+    fn read<'a>(
+        &'a self,
+        ctx: &'a SourceContext,
+    ) -> Result<Box<dyn Iterator<Item = Result<Chunk, IngestError>> + 'a>, IngestError>;
+}
+
+/// What became of one file of an ingest command.
+#[derive(Debug, Clone, Serialize)]
+pub struct SourceReport {
+    pub path: String,
+    pub sha256: Option<String>,
+    /// ingested, empty, skipped (already in the archive) or rejected.
+    pub status: String,
+    pub format: Option<String>,
+    pub rows: u64,
+    pub quarantined: u64,
+    pub error: Option<String>,
+    /// For skipped files: the archive version that recorded them, and under which path.
+    pub already_in: Option<String>,
+    pub seconds: f64,
+}
+
+/// What an ingest command did.
+#[derive(Debug, Clone, Serialize)]
+pub struct IngestReport {
+    /// The archive version committed (none when every file was already in the archive).
+    pub archive_version: Option<u64>,
+    pub sources: Vec<SourceReport>,
+    pub repaired: Vec<String>,
+}
+
+impl IngestReport {
+    /// True when some file was rejected or some record quarantined (exit status 1).
+    pub fn has_rejections(&self) -> bool {
+        self.sources
+            .iter()
+            .any(|s| s.status == "rejected" || s.quarantined > 0)
+    }
+}
+
+/// Ingests `files` with `reader` into one archive commit.
+pub async fn ingest_files(
+    archive: &Archive,
+    files: &[PathBuf],
+    reader: &dyn Reader,
+    opts: TxnOptions,
+) -> archive::Result<IngestReport> {
+    let mut txn = Txn::begin(archive, opts).await?;
+    let mut reports = Vec::new();
+    for file in files {
+        let report = ingest_one(&mut txn, file, reader).await?;
+        tracing::info!(
+            "{}: {} ({} rows, {} quarantined)",
+            report.path,
+            report.status,
+            report.rows,
+            report.quarantined
+        );
+        reports.push(report);
+    }
+    let repaired = txn.repaired().to_vec();
+    let wrote = reports.iter().any(|r| r.status != "skipped") || !repaired.is_empty();
+    let archive_version = if wrote {
+        Some(txn.commit().await?.version)
+    } else {
+        None
+    };
+    Ok(IngestReport {
+        archive_version,
+        sources: reports,
+        repaired,
+    })
+}
+
+async fn ingest_one(txn: &mut Txn<'_>, file: &Path, reader: &dyn Reader) -> archive::Result<SourceReport> {
+    let start = Instant::now();
+    let path = std::path::absolute(file).unwrap_or_else(|_| file.to_path_buf());
+    let shown = path.display().to_string();
+    let mut report = SourceReport {
+        path: shown.clone(),
+        sha256: None,
+        status: "rejected".into(),
+        format: None,
+        rows: 0,
+        quarantined: 0,
+        error: None,
+        already_in: None,
+        seconds: 0.0,
+    };
+    let meta = std::fs::metadata(&path);
+    let hashed = meta.as_ref().map_err(|e| e.to_string()).and_then(|m| {
+        if m.is_file() {
+            sha256_file(&path).map_err(|e| e.to_string())
+        } else {
+            Err("not a regular file".into())
+        }
+    });
+    let (sha256, bytes) = match hashed {
+        Ok(h) => h,
+        Err(e) => {
+            // Unreadable files have no content identity, so they are reported, not recorded.
+            report.error = Some(format!("{shown}: cannot read: {e}"));
+            report.seconds = start.elapsed().as_secs_f64();
+            return Ok(report);
+        }
+    };
+    report.sha256 = Some(sha256.clone());
+    if let Some(known) = txn.known_source(&sha256).await? {
+        txn.note_skipped();
+        report.status = "skipped".into();
+        report.already_in = Some(format!(
+            "archive version {} as {} ({})",
+            known.archive_version, known.path, known.status
+        ));
+        report.seconds = start.elapsed().as_secs_f64();
+        return Ok(report);
+    }
+    let mtime_ns = meta
+        .ok()
+        .and_then(|m| m.modified().ok())
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map(|d| d.as_nanos() as i64);
+    let ctx = SourceContext {
+        path: path.clone(),
+        sha256: sha256.clone(),
+    };
+    let mut record = SourceRecord {
+        sha256,
+        path: shown,
+        bytes,
+        mtime_ns,
+        format: "unknown".into(),
+        kind: reader.kind().to_string(),
+        outcome: SourceOutcome::Ingested,
+        error: None,
+        rows: 0,
+        quarantined: 0,
+        tables: vec![],
+        ingested_ns: now_ns(),
+    };
+    let mut stage = txn.stage();
+    let result = run_reader(txn, &mut stage, reader, &ctx, &mut record).await;
+    report.format = Some(record.format.clone());
+    match result {
+        Ok(()) => {
+            let data_rows: u64 = stage_rows(&stage);
+            if data_rows == 0 && stage.rows("quarantine") == 0 {
+                record.outcome = SourceOutcome::Empty;
+            }
+            txn.accept(stage, record.clone()).await?;
+            let accepted = txn_last_source(txn);
+            report.status = accepted.outcome.as_str().into();
+            report.rows = accepted.rows;
+            report.quarantined = accepted.quarantined;
+        }
+        Err(ReadFailure::Input(e)) => {
+            record.error = Some(e.to_string());
+            report.error = Some(e.to_string());
+            txn.reject(stage, record);
+        }
+        Err(ReadFailure::Archive(e)) => return Err(e),
+    }
+    report.seconds = start.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+fn stage_rows(stage: &archive::Stage) -> u64 {
+    // Every data table a reader may write; quarantine is counted apart.
+    ["sensor_readings", "points", "scans", "marker_frames", "marker_points", "stem_tracks"]
+        .iter()
+        .map(|t| stage.rows(t))
+        .sum()
+}
+
+fn txn_last_source(txn: &Txn<'_>) -> SourceRecord {
+    txn.last_source().cloned().expect("accept pushed a source")
+}
+
+enum ReadFailure {
+    Input(IngestError),
+    Archive(archive::ArchiveError),
+}
+
+async fn run_reader(
+    txn: &mut Txn<'_>,
+    stage: &mut archive::Stage,
+    reader: &dyn Reader,
+    ctx: &SourceContext,
+    record: &mut SourceRecord,
+) -> Result<(), ReadFailure> {
+    record.format = reader.detect(ctx).map_err(ReadFailure::Input)?;
+    let chunks = reader.read(ctx).map_err(ReadFailure::Input)?;
+    let mut rejected = quarantine::Buffer::new(ctx, txn.run_id());
+    for chunk in chunks {
+        match chunk.map_err(ReadFailure::Input)? {
+            Chunk::Rows { table, batch } => {
+                txn.write(stage, table, batch).await.map_err(ReadFailure::Archive)?
+            }
+            Chunk::Rejected(r) => {
+                if let Some(batch) = rejected.push(r).map_err(ReadFailure::Archive)? {
+                    txn.write(stage, "quarantine", batch).await.map_err(ReadFailure::Archive)?;
+                }
+            }
+        }
+    }
+    if let Some(batch) = rejected.finish().map_err(ReadFailure::Archive)? {
+        txn.write(stage, "quarantine", batch).await.map_err(ReadFailure::Archive)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,162 @@
+//! Sensor logs into the long `sensor_readings` table. One module per log format; they share
+//! the row builder and the quality flags defined here.
+
+pub mod hcsr04;
+
+use super::{IngestError, Reader};
+use crate::schema::SchemaSet;
+use arrow::array::{
+    ArrayRef, Date32Builder, Float64Builder, Int32Builder, Int64Builder, RecordBatch, StringBuilder,
+};
+
+/// Quality bit flags of `sensor_readings.quality` (0 = good). Documented in the schema.
+pub mod quality {
+    pub const MISSING: i32 = 1;
+    pub const OUT_OF_RANGE: i32 = 2;
+    pub const SENTINEL: i32 = 4;
+    pub const CLOCK_JUMP: i32 = 8;
+    pub const DUPLICATE: i32 = 16;
+    pub const AMBIGUOUS_TIME: i32 = 32;
+}
+
+/// Readings per batch handed to the archive.
+pub const BATCH_ROWS: usize = 65_536;
+
+/// Options of `florarch ingest sensors`.
+#[derive(Debug, Clone)]
+pub struct SensorOptions {
+    pub kind: String,
+    pub device_id: String,
+}
+
+/// The reader for a sensor kind.
+pub fn reader_for(opts: SensorOptions) -> Result<Box<dyn Reader>, String> {
+    match opts.kind.as_str() {
+        "ultrasonic" => Ok(Box::new(hcsr04::Hcsr04Reader::new(opts))),
+        other => Err(format!(
+            "sensor kind '{other}' is not supported yet (supported: ultrasonic)"
+        )),
+    }
+}
+
+/// One reading, as a format module produces it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reading<'a> {
+    pub ts_ns: i64,
+    pub ts_source: &'a str,
+    pub sensor_id: &'a str,
+    pub quantity: &'a str,
+    pub value: Option<f64>,
+    pub unit: &'a str,
+    pub raw_value: Option<f64>,
+    pub quality: i32,
+    pub seq: i64,
+    pub label: Option<&'a str>,
+    pub source_line: i64,
+}
+
+/// Builds `sensor_readings` batches column by column.
+pub struct ReadingsBuilder {
+    device_id: String,
+    kind: String,
+    source_sha256: String,
+    ts_ns: Int64Builder,
+    ts_source: StringBuilder,
+    device: StringBuilder,
+    sensor_id: StringBuilder,
+    kind_col: StringBuilder,
+    quantity: StringBuilder,
+    value: Float64Builder,
+    unit: StringBuilder,
+    raw_value: Float64Builder,
+    quality: Int32Builder,
+    seq: Int64Builder,
+    label: StringBuilder,
+    sha: StringBuilder,
+    line: Int64Builder,
+    date: Date32Builder,
+    len: usize,
+}
+
+const NS_PER_DAY: i64 = 86_400_000_000_000;
+
+impl ReadingsBuilder {
+    pub fn new(device_id: &str, kind: &str, source_sha256: &str) -> Self {
+        ReadingsBuilder {
+            device_id: device_id.into(),
+            kind: kind.into(),
+            source_sha256: source_sha256.into(),
+            ts_ns: Int64Builder::new(),
+            ts_source: StringBuilder::new(),
+            device: StringBuilder::new(),
+            sensor_id: StringBuilder::new(),
+            kind_col: StringBuilder::new(),
+            quantity: StringBuilder::new(),
+            value: Float64Builder::new(),
+            unit: StringBuilder::new(),
+            raw_value: Float64Builder::new(),
+            quality: Int32Builder::new(),
+            seq: Int64Builder::new(),
+            label: StringBuilder::new(),
+            sha: StringBuilder::new(),
+            line: Int64Builder::new(),
+            date: Date32Builder::new(),
+            len: 0,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn push(&mut self, r: &Reading<'_>) {
+        self.ts_ns.append_value(r.ts_ns);
+        self.ts_source.append_value(r.ts_source);
+        self.device.append_value(&self.device_id);
+        self.sensor_id.append_value(r.sensor_id);
+        self.kind_col.append_value(&self.kind);
+        self.quantity.append_value(r.quantity);
+        self.value.append_option(r.value);
+        self.unit.append_value(r.unit);
+        self.raw_value.append_option(r.raw_value);
+        self.quality.append_value(r.quality);
+        self.seq.append_value(r.seq);
+        self.label.append_option(r.label);
+        self.sha.append_value(&self.source_sha256);
+        self.line.append_value(r.source_line);
+        self.date.append_value(r.ts_ns.div_euclid(NS_PER_DAY) as i32);
+        self.len += 1;
+    }
+
+    /// The rows pushed so far as one batch; the builder is empty afterwards.
+    pub fn finish(&mut self) -> Result<RecordBatch, IngestError> {
+        let columns: Vec<ArrayRef> = vec![
+            std::sync::Arc::new(self.ts_ns.finish()),
+            std::sync::Arc::new(self.ts_source.finish()),
+            std::sync::Arc::new(self.device.finish()),
+            std::sync::Arc::new(self.sensor_id.finish()),
+            std::sync::Arc::new(self.kind_col.finish()),
+            std::sync::Arc::new(self.quantity.finish()),
+            std::sync::Arc::new(self.value.finish()),
+            std::sync::Arc::new(self.unit.finish()),
+            std::sync::Arc::new(self.raw_value.finish()),
+            std::sync::Arc::new(self.quality.finish()),
+            std::sync::Arc::new(self.seq.finish()),
+            std::sync::Arc::new(self.label.finish()),
+            std::sync::Arc::new(self.sha.finish()),
+            std::sync::Arc::new(self.line.finish()),
+            std::sync::Arc::new(self.date.finish()),
+        ];
+        self.len = 0;
+        let schema = SchemaSet::embedded()
+            .get("sensor_readings")
+            .map_err(|e| IngestError::new(std::path::Path::new("-"), "schema", e.to_string()))?
+            .arrow_schema();
+        RecordBatch::try_new(schema, columns)
+            .map_err(|e| IngestError::new(std::path::Path::new("-"), "batch", e.to_string()))
+    }
+}

@@ -1,0 +1,14 @@
+//! florarch: raw records of growing artifacts (scans, image sequences, sensor logs) into
+//! versioned Delta Lake growth histories, and those histories out to the models that steer growth.
+//!
+//! Layers, from the bottom: [`schema`] (table definitions from `schemas/`), [`archive`]
+//! (Delta tables, archive commits, lineage, time travel, integrity), [`ingest`] (one reader
+//! per format, streaming Arrow batches), [`query`] (polars SQL over a pinned snapshot) and
+//! [`cli`] (argument parsing only). Dependencies point downwards only.
+
+pub mod archive;
+pub mod cli;
+pub mod ingest;
+pub mod query;
+pub mod schema;
+pub mod util;

@@ -1,0 +1,25 @@
+//! The `florarch` binary: parse arguments, set up logging, run the command, exit with its status.
+
+use clap::Parser;
+
+fn main() {
+    let argv: Vec<String> = std::env::args().collect();
+    let cli = florarch::cli::Cli::parse();
+    let level = match cli.global.verbose {
+        0 => "warn",
+        1 => "info",
+        _ => "debug",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_env("FLORARCH_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("florarch={level}")));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+    // Tables printed for people show up to 50 rows unless the user chose otherwise.
+    if std::env::var_os("POLARS_FMT_MAX_ROWS").is_none() {
+        // SAFETY: single-threaded here, before any other thread starts.
+        unsafe { std::env::set_var("POLARS_FMT_MAX_ROWS", "50") };
+    }
+    std::process::exit(florarch::cli::run(cli, &argv));
+}

@@ -1,0 +1,190 @@
+//! Query: polars SQL over a snapshot. Every table is registered under its name as a lazy scan
+//! of exactly the Parquet files of its pinned Delta version, so projections and predicates
+//! (row-group statistics, hive partitions) are pushed down into the scan.
+
+use crate::archive::{delta, ArchiveError, Snapshot};
+use polars::prelude::*;
+use polars::sql::SQLContext;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum QueryError {
+    #[error(transparent)]
+    Archive(#[from] ArchiveError),
+    #[error("query failed: {message}{hint}")]
+    Sql { message: String, hint: String },
+    #[error("table {table}: {message}")]
+    Scan { table: String, message: String },
+    #[error("{path}: {message}")]
+    Output { path: String, message: String },
+}
+
+/// Output formats of `florarch query`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OutputFormat {
+    Table,
+    Csv,
+    Json,
+    Parquet,
+}
+
+/// A table of a snapshot, resolved to what polars needs to scan it.
+#[derive(Debug, Clone)]
+pub struct ScanPlan {
+    pub table: String,
+    pub files: Vec<PathBuf>,
+    /// Columns in table order: (name, Arrow type).
+    pub columns: Vec<(String, arrow::datatypes::DataType)>,
+    pub partition_by: Vec<String>,
+}
+
+/// Tables of the snapshot that `sql` mentions (whole-word, case-insensitive), resolved to
+/// their files. Resolving only those keeps a query from loading every table's log.
+pub async fn plan(snapshot: &Snapshot, sql: &str) -> Result<Vec<ScanPlan>, QueryError> {
+    let words: std::collections::HashSet<String> = sql
+        .split(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+        .filter(|w| !w.is_empty())
+        .map(|w| w.to_ascii_lowercase())
+        .collect();
+    let names: Vec<String> = snapshot
+        .table_names()
+        .filter(|n| words.contains(*n))
+        .map(String::from)
+        .collect();
+    let mut plans = Vec::new();
+    for name in names {
+        let t = snapshot.table(&name).await?;
+        plans.push(ScanPlan {
+            columns: delta::columns(&name, &t.table)?,
+            partition_by: delta::partition_columns(&name, &t.table)?,
+            files: t.files,
+            table: name,
+        });
+    }
+    Ok(plans)
+}
+
+fn polars_type(t: &arrow::datatypes::DataType) -> Option<DataType> {
+    use arrow::datatypes::DataType as A;
+    Some(match t {
+        A::Utf8 | A::LargeUtf8 | A::Utf8View => DataType::String,
+        A::Boolean => DataType::Boolean,
+        A::Int8 => DataType::Int8,
+        A::Int16 => DataType::Int16,
+        A::Int32 => DataType::Int32,
+        A::Int64 => DataType::Int64,
+        A::Float32 => DataType::Float32,
+        A::Float64 => DataType::Float64,
+        A::Date32 => DataType::Date,
+        A::Binary | A::LargeBinary | A::BinaryView => DataType::Binary,
+        // The schema types (src/schema) map to the types above only.
+        _ => return None,
+    })
+}
+
+/// A lazy frame over one table's snapshot files (an empty frame for a table with no files).
+pub fn lazy_table(plan: &ScanPlan) -> Result<LazyFrame, QueryError> {
+    let scan_err = |e: PolarsError| QueryError::Scan {
+        table: plan.table.clone(),
+        message: e.to_string(),
+    };
+    let mut full = Schema::with_capacity(plan.columns.len());
+    for (n, t) in &plan.columns {
+        let dtype = polars_type(t).ok_or_else(|| QueryError::Scan {
+            table: plan.table.clone(),
+            message: format!("column {n} has type {t}, which florarch schemas do not use"),
+        })?;
+        full.insert(n.as_str().into(), dtype);
+    }
+    if plan.files.is_empty() {
+        return Ok(DataFrame::empty_with_schema(&full).lazy());
+    }
+    let file_schema: Schema = full
+        .iter_fields()
+        .filter(|f| !plan.partition_by.iter().any(|p| p.as_str() == f.name().as_str()))
+        .collect();
+    let hive_schema: Schema = full
+        .iter_fields()
+        .filter(|f| plan.partition_by.iter().any(|p| p.as_str() == f.name().as_str()))
+        .collect();
+    let mut args = ScanArgsParquet {
+        schema: Some(Arc::new(file_schema)),
+        allow_missing_columns: true,
+        glob: false,
+        ..Default::default()
+    };
+    args.hive_options = if plan.partition_by.is_empty() {
+        HiveOptions::new_disabled()
+    } else {
+        let mut h = HiveOptions::new_enabled();
+        h.schema = Some(Arc::new(hive_schema));
+        h
+    };
+    let paths: Vec<PlRefPath> = plan
+        .files
+        .iter()
+        .map(|p| PlRefPath::new(p.to_string_lossy().as_ref()))
+        .collect();
+    let lf = LazyFrame::scan_parquet_files(paths.into_iter().collect(), args).map_err(scan_err)?;
+    let order: Vec<Expr> = plan.columns.iter().map(|(n, _)| col(n.as_str())).collect();
+    Ok(lf.select(order))
+}
+
+/// Runs `sql` over the planned tables.
+pub fn execute(plans: &[ScanPlan], sql: &str, known_tables: &[String]) -> Result<DataFrame, QueryError> {
+    let mut ctx = SQLContext::new();
+    for p in plans {
+        ctx.register(&p.table, lazy_table(p)?);
+    }
+    let sql_err = |e: PolarsError| {
+        let message = e.to_string();
+        let hint = if message.contains("not found") || message.contains("relation") {
+            format!(" (tables: {})", known_tables.join(", "))
+        } else {
+            String::new()
+        };
+        QueryError::Sql { message, hint }
+    };
+    ctx.execute(sql).and_then(|lf| lf.collect()).map_err(sql_err)
+}
+
+/// Writes a result: `table` for people, `csv` with a header row, `json` as one array of
+/// objects, `parquet` (to `out`, or to stdout when it is not a terminal).
+pub fn write_output(df: &mut DataFrame, format: OutputFormat, out: Option<&Path>) -> Result<(), QueryError> {
+    let shown = out.map(|p| p.display().to_string()).unwrap_or_else(|| "stdout".into());
+    let out_err = |e: String| QueryError::Output {
+        path: shown.clone(),
+        message: e,
+    };
+    let mut sink: Box<dyn Write> = match out {
+        Some(p) => Box::new(std::io::BufWriter::new(
+            std::fs::File::create(p).map_err(|e| out_err(e.to_string()))?,
+        )),
+        None => Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
+    };
+    match format {
+        OutputFormat::Table => writeln!(sink, "{df}").map_err(|e| out_err(e.to_string()))?,
+        OutputFormat::Csv => CsvWriter::new(&mut sink)
+            .include_header(true)
+            .finish(df)
+            .map_err(|e| out_err(e.to_string()))?,
+        OutputFormat::Json => {
+            JsonWriter::new(&mut sink)
+                .with_json_format(JsonFormat::Json)
+                .finish(df)
+                .map_err(|e| out_err(e.to_string()))?;
+            writeln!(sink).map_err(|e| out_err(e.to_string()))?;
+        }
+        OutputFormat::Parquet => {
+            if out.is_none() && std::io::IsTerminal::is_terminal(&std::io::stdout()) {
+                return Err(out_err("refusing to write Parquet to a terminal; give --out FILE".into()));
+            }
+            ParquetWriter::new(&mut sink)
+                .with_compression(ParquetCompression::Zstd(None))
+                .finish(df)
+                .map_err(|e| out_err(e.to_string()))?;
+        }
+    }
+    sink.flush().map_err(|e| out_err(e.to_string()))
+}
