@@ -119,7 +119,11 @@ pub struct QueryArgs {
 
 /// Parses `args` and runs the command; returns the exit status.
 pub fn run(cli: Cli, argv: &[String]) -> i32 {
-    let command_line = argv.join(" ");
+    // The program as users call it, whatever path it was started from.
+    let command_line = std::iter::once("florarch")
+        .chain(argv.iter().skip(1).map(String::as_str))
+        .collect::<Vec<_>>()
+        .join(" ");
     match commands::dispatch(&cli, &command_line) {
         Ok(code) => code,
         Err(e) => {

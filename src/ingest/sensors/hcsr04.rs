@@ -361,7 +361,7 @@ mod tests {
 
     #[test]
     fn bad_lines_are_quarantined_with_line_and_offset() {
-        let text = b"Time,S1,S2\n1,100,100\nTime,S1,S2\nabc,1,2\n3,1\n4,x,2\n5,100,10";
+        let text = b"Time,S1,S2\n1,100,100\nTime,S1,S2\nabc,1,2\n3,1\n4,x,2\n5,100";
         let (batches, rejected) = read_all(text);
         assert_eq!(batches.iter().map(|b| b.num_rows()).sum::<usize>(), 2);
         let reasons: Vec<(i64, &str)> = rejected

@@ -1,0 +1,215 @@
+//! Init, ingest, idempotence, lineage, quarantine, log, query formats, time travel, compaction.
+
+use crate::common::*;
+
+#[test]
+fn fixtures_round_trip_with_lineage_quarantine_and_idempotence() {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let files = fixture_logs();
+    let o = ingest(&a, &files);
+    // The day-2 log holds a repeated header and a truncated last line: exit 1, rest committed.
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    let (mut want_n, mut want_sum) = (0, 0.0);
+    for f in &files {
+        let (n, s) = expected_readings(f);
+        want_n += n;
+        want_sum += s;
+    }
+    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings", None) as usize, want_n);
+    let sum = scalar(&a, "SELECT sum(value) FROM sensor_readings", None);
+    assert!((sum - want_sum).abs() < 1e-6 * want_sum, "{sum} vs {want_sum}");
+    // Quarantine names the file, the line and the reason.
+    let q = query_csv(&a, "SELECT source_path, line, reason FROM quarantine ORDER BY line", None);
+    assert_eq!(q.len(), 3, "{q:?}");
+    assert!(q[1].contains("garden_20161108.csv,73,") && q[1].contains("header"), "{q:?}");
+    assert!(q[2].contains(",152,") && q[2].contains("truncated"), "{q:?}");
+    // Every reading traces to a source row with sha256, path and size.
+    let orphans = scalar(
+        &a,
+        "SELECT count(*) FROM sensor_readings r LEFT JOIN sources s ON r.source_sha256 = s.sha256 WHERE s.path IS NULL",
+        None,
+    );
+    assert_eq!(orphans, 0.0);
+    let src = query_csv(&a, "SELECT path, status, bytes FROM sources ORDER BY path", None);
+    assert_eq!(src.len(), 4);
+    assert!(src[3].contains("garden_20161109_crashed.csv,empty,0"), "{src:?}");
+    // Re-ingest: a no-op that says so, and no new archive version.
+    let before = ok(&a, &["log", "--json"], 0);
+    let o = ingest(&a, &files);
+    assert_eq!(code(&o), 0);
+    assert!(stdout(&o).contains("already in the archive") && stdout(&o).contains("archive is unchanged"));
+    assert_eq!(ok(&a, &["log", "--json"], 0), before);
+    // The same name with other content is a new source; the old rows stay.
+    let tmp = d.path().join("garden_20161107.csv");
+    let mut text = std::fs::read_to_string(&files[0]).unwrap();
+    text.push_str("1478600000,50.00,60.00,70.00,80.00,EMPTY\n");
+    std::fs::write(&tmp, &text).unwrap();
+    let o = ingest(&a, &[tmp]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings", None) as usize, want_n + 4 * 121);
+    assert_eq!(scalar(&a, "SELECT count(*) FROM sources WHERE path LIKE '%garden_20161107.csv'", None), 2.0);
+}
+
+#[test]
+fn log_json_and_time_travel_by_version_and_time() {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let files = fixture_logs();
+    assert_eq!(code(&ingest(&a, &files[..1])), 0);
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    assert_eq!(code(&ingest(&a, &files[1..2])), 1);
+    let log: serde_json::Value = serde_json::from_str(&ok(&a, &["log", "--json"], 0)).unwrap();
+    let entries = log.as_array().unwrap();
+    assert_eq!(entries.len(), 3);
+    for (i, e) in entries.iter().enumerate() {
+        assert_eq!(e["version"].as_u64(), Some(i as u64));
+        assert!(e["time"].is_string() && e["command"].as_str().unwrap().starts_with("florarch"));
+        assert!(e["rows"].is_object());
+    }
+    assert_eq!(entries[1]["rows"]["sensor_readings"].as_u64(), Some(480));
+    let n = |as_of: &str| scalar(&a, "SELECT count(*) FROM sensor_readings", Some(as_of));
+    assert_eq!(n("0"), 0.0);
+    assert_eq!(n("1"), 480.0);
+    assert_eq!(n("2"), 480.0 + 596.0);
+    // A time between the two ingests resolves to version 1.
+    let t1 = chrono::DateTime::parse_from_rfc3339(entries[1]["time"].as_str().unwrap()).unwrap();
+    let between = (t1 + chrono::Duration::microseconds(1)).to_rfc3339();
+    assert_eq!(n(&between), 480.0);
+    let o = florarch(&a, &["query", "SELECT 1", "--as-of", "1999-01-01T00:00:00Z"]);
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("no archive version"), "{}", stderr(&o));
+    let o = florarch(&a, &["query", "SELECT 1", "--as-of", "9"]);
+    assert!(code(&o) == 2 && stderr(&o).contains("does not exist"));
+    // log TABLE lists only versions that wrote to it.
+    let q: serde_json::Value = serde_json::from_str(&ok(&a, &["log", "quarantine", "--json"], 0)).unwrap();
+    let versions: Vec<u64> = q.as_array().unwrap().iter().map(|e| e["version"].as_u64().unwrap()).collect();
+    assert_eq!(versions, vec![0, 2]);
+}
+
+#[test]
+fn query_formats_and_pushdown_of_partition_predicates() {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    ingest(&a, &fixture_logs());
+    let json = ok(&a, &["query", "SELECT sensor_id, count(*) AS n FROM sensor_readings GROUP BY sensor_id ORDER BY sensor_id", "--format", "json"], 0);
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let rows = v.as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    assert_eq!(rows[0]["sensor_id"], "HCSR04_001");
+    assert_eq!(rows[0]["n"].as_u64(), Some(269));
+    // Partition columns come back typed (date) and filter correctly.
+    let by_day = query_csv(&a, "SELECT date, count(*) AS n FROM sensor_readings WHERE kind = 'ultrasonic' GROUP BY date ORDER BY date", None);
+    assert_eq!(by_day, vec!["date,n", "2016-11-07,480", "2016-11-08,596"]);
+    let out = d.path().join("r.parquet");
+    ok(&a, &["query", "SELECT * FROM sensor_readings WHERE date = '2016-11-08'", "--format", "parquet", "--out", out.to_str().unwrap()], 0);
+    let f = std::fs::File::open(&out).unwrap();
+    let meta = parquet::file::reader::SerializedFileReader::new(f).unwrap();
+    use parquet::file::reader::FileReader;
+    assert_eq!(meta.metadata().file_metadata().num_rows(), 596);
+    // An unknown table: a clear error listing the tables, exit 2.
+    let o = florarch(&a, &["query", "SELECT * FROM sensor_readingz"]);
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("sensor_readingz") && stderr(&o).contains("sensor_readings"));
+}
+
+#[test]
+fn compaction_keeps_content_and_time_travel() {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let files = fixture_logs();
+    for f in &files {
+        ingest(&a, std::slice::from_ref(f));
+    }
+    let before = content(&a);
+    let head: serde_json::Value = serde_json::from_str(&ok(&a, &["log", "--json"], 0)).unwrap();
+    let v_before = head.as_array().unwrap().last().unwrap()["version"].as_u64().unwrap();
+    let files_of = |t: &str| {
+        walk(&a.join(t)).into_iter().filter(|p| p.ends_with(".parquet")).count()
+    };
+    let sources_files = files_of("sources");
+    let out = ok(&a, &["compact", "sources", "runs", "--json"], 0);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(v["tables"]["sources"]["files_removed"].as_u64().unwrap() >= 2, "{out}");
+    assert_eq!(v["tables"]["sources"]["files_added"].as_u64(), Some(1));
+    assert_eq!(content(&a), before);
+    // Old versions still read the files the compaction replaced.
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sources", Some(&v_before.to_string())),
+        scalar(&a, "SELECT count(*) FROM sources", None)
+    );
+    assert_eq!(files_of("sources"), sources_files + 1, "removed files stay on disk");
+    ok(&a, &["verify"], 0);
+}
+
+pub fn walk(dir: &std::path::Path) -> Vec<String> {
+    let mut out = vec![];
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                out.extend(walk(&p));
+            } else {
+                out.push(p.display().to_string());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn real_hcsr04_logs_match_an_independent_parse() {
+    let Some(dir) = shared("data/sensors/hcsr04") else { return };
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    let o = ingest(&a, &files);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let (mut n, mut sum) = (0, 0.0);
+    for f in &files {
+        let (fn_, fs) = expected_readings(f);
+        n += fn_;
+        sum += fs;
+    }
+    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings", None) as usize, n);
+    let got = scalar(&a, "SELECT sum(value) FROM sensor_readings", None);
+    assert!((got - sum).abs() < 1e-6 * sum);
+    // The known faults are flagged, not dropped: the 5,180 cm echo and readings under 2 cm.
+    assert!(scalar(&a, "SELECT count(*) FROM sensor_readings WHERE raw_value > 5000 AND quality = 2", None) > 0.0);
+    assert!(scalar(&a, "SELECT count(*) FROM sensor_readings WHERE raw_value < 2 AND quality = 2", None) > 0.0);
+    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings WHERE value > 4000 AND quality = 0", None), 0.0);
+    // The 0-byte file is recorded as empty.
+    assert_eq!(scalar(&a, "SELECT count(*) FROM sources WHERE status = 'empty' AND bytes = 0", None), 1.0);
+}
+
+#[test]
+fn schema_command_prints_every_table() {
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("x");
+    let all: serde_json::Value = serde_json::from_str(&ok(&a, &["schema", "--json"], 0)).unwrap();
+    assert_eq!(all.as_array().unwrap().len(), 13);
+    let one: serde_json::Value = serde_json::from_str(&ok(&a, &["schema", "sensor_readings", "--json"], 0)).unwrap();
+    assert_eq!(one["partition_by"], serde_json::json!(["kind", "date"]));
+    let human = ok(&a, &["schema", "sensor_readings"], 0);
+    assert!(human.contains("ts_ns") && human.contains("ns") && human.contains("schema version 1"));
+    let o = florarch(&a, &["schema", "nope"]);
+    assert_eq!(code(&o), 2);
+}
+
+#[test]
+fn committed_fixtures_are_what_the_generator_makes() {
+    let d = tempfile::tempdir().unwrap();
+    let gen = fixture("make_fixtures.py");
+    let o = std::process::Command::new("python3").arg(&gen).arg(d.path()).output();
+    let Ok(o) = o else {
+        eprintln!("SKIPPED: python3 not found");
+        return;
+    };
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in fixture_logs() {
+        let name = f.file_name().unwrap();
+        let fresh = std::fs::read(d.path().join("sensors/hcsr04").join(name)).unwrap();
+        assert_eq!(std::fs::read(&f).unwrap(), fresh, "{} differs from the generator's output", f.display());
+    }
+}

@@ -1,0 +1,149 @@
+//! Helpers: run the binary, locate fixtures and shared data, read query results.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_florarch")
+}
+
+pub fn florarch(archive: &Path, args: &[&str]) -> Output {
+    Command::new(bin())
+        .arg("--archive")
+        .arg(archive)
+        .args(args)
+        .env_remove("FLORARCH_TEST_PAUSE_AT")
+        .output()
+        .expect("florarch runs")
+}
+
+pub fn code(o: &Output) -> i32 {
+    o.status.code().unwrap_or(-1)
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Runs and asserts the exit status, showing stderr on failure.
+pub fn ok(archive: &Path, args: &[&str], want: i32) -> String {
+    let o = florarch(archive, args);
+    assert_eq!(code(&o), want, "florarch {args:?}\nstdout: {}\nstderr: {}", stdout(&o), stderr(&o));
+    stdout(&o)
+}
+
+pub fn fixture(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(rel)
+}
+
+pub fn fixture_logs() -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(fixture("sensors/hcsr04"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    v.sort();
+    v
+}
+
+/// The shared public sample data, or None (with a plain "skipped" line) when absent.
+pub fn shared(rel: &str) -> Option<PathBuf> {
+    let mut candidates = vec![];
+    if let Some(s) = std::env::var_os("FLORARCH_SHARED") {
+        candidates.push(PathBuf::from(s));
+    }
+    candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"));
+    candidates.push(PathBuf::from("/work/shared"));
+    for c in candidates {
+        let p = c.join(rel);
+        if p.exists() {
+            return Some(p);
+        }
+    }
+    eprintln!("SKIPPED: shared data {rel} not found (set FLORARCH_SHARED); CI has it");
+    None
+}
+
+pub fn init(dir: &Path) -> PathBuf {
+    let a = dir.join("archive");
+    ok(&a, &["init"], 0);
+    a
+}
+
+pub fn ingest(archive: &Path, files: &[PathBuf]) -> Output {
+    let mut args: Vec<String> = vec!["ingest".into(), "sensors".into()];
+    args.extend(files.iter().map(|f| f.display().to_string()));
+    args.extend(["--kind".into(), "ultrasonic".into(), "--device".into(), "pi".into()]);
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    florarch(archive, &refs)
+}
+
+/// A query's CSV output as lines (header first).
+pub fn query_csv(archive: &Path, sql: &str, as_of: Option<&str>) -> Vec<String> {
+    let mut args = vec!["query", sql, "--format", "csv"];
+    if let Some(v) = as_of {
+        args.extend(["--as-of", v]);
+    }
+    ok(archive, &args, 0).lines().map(String::from).collect()
+}
+
+/// A single number from a one-row, one-column query.
+pub fn scalar(archive: &Path, sql: &str, as_of: Option<&str>) -> f64 {
+    let lines = query_csv(archive, sql, as_of);
+    assert_eq!(lines.len(), 2, "{lines:?}");
+    lines[1].parse().unwrap_or_else(|_| panic!("not a number: {lines:?}"))
+}
+
+/// The content a run leaves that must not depend on how it got there: every reading, and the
+/// sources with their outcome (run ids and times differ between runs by design).
+pub fn content(archive: &Path) -> Vec<String> {
+    let mut v = query_csv(
+        archive,
+        "SELECT source_sha256, source_line, sensor_id, ts_ns, value, quality, seq, device_id FROM sensor_readings ORDER BY source_sha256, source_line, sensor_id",
+        None,
+    );
+    v.extend(query_csv(
+        archive,
+        "SELECT sha256, path, status, rows, quarantined FROM sources WHERE status <> 'rejected' ORDER BY sha256",
+        None,
+    ));
+    v.extend(query_csv(
+        archive,
+        "SELECT source_sha256, line, reason FROM quarantine ORDER BY source_sha256, line",
+        None,
+    ));
+    v
+}
+
+/// Independent count of readings in a wide CSV: data lines with the header's field count,
+/// times the number of sensor columns (parsed here without florarch).
+pub fn expected_readings(path: &Path) -> (usize, f64) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let Some(header) = lines.next() else { return (0, 0.0) };
+    let names: Vec<&str> = header.split(',').collect();
+    let sensors: Vec<usize> = (0..names.len())
+        .filter(|&i| names[i] != "Time" && names[i] != "ObjectClass")
+        .collect();
+    let complete = text.ends_with('\n');
+    let all: Vec<&str> = text.lines().skip(1).collect();
+    let (mut n, mut sum) = (0, 0.0);
+    for (i, l) in all.iter().enumerate() {
+        let f: Vec<&str> = l.split(',').collect();
+        if *l == header || f.len() != names.len() || (!complete && i == all.len() - 1) {
+            continue;
+        }
+        for &s in &sensors {
+            n += 1;
+            if let Ok(v) = f[s].parse::<f64>() {
+                sum += v * 10.0;
+            }
+        }
+    }
+    (n, sum)
+}

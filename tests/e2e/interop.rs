@@ -1,0 +1,33 @@
+//! Interoperability: python deltalake, polars and DuckDB read every table of an archive the
+//! tests build, with the same rows and columns (../shared/tools/check_delta_interop.py).
+//! Runs where FLORARCH_PEERS_PYTHON names the peers' python (CI sets it); skipped otherwise.
+
+use crate::common::*;
+
+#[test]
+fn python_deltalake_polars_and_duckdb_read_every_table() {
+    let Some(python) = std::env::var_os("FLORARCH_PEERS_PYTHON") else {
+        eprintln!("SKIPPED: FLORARCH_PEERS_PYTHON is not set (CI sets it via setup-peers.sh)");
+        return;
+    };
+    let Some(checker) = shared("tools/check_delta_interop.py") else {
+        panic!("FLORARCH_PEERS_PYTHON is set but check_delta_interop.py was not found");
+    };
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let logs = fixture_logs();
+    ingest(&a, &logs[..1]);
+    ingest(&a, &logs[1..]);
+    ok(&a, &["compact", "sources"], 0);
+    let o = std::process::Command::new(python)
+        .arg(checker)
+        .arg(&a)
+        .arg("--content")
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "interop check failed:\n{out}\n{}", String::from_utf8_lossy(&o.stderr));
+    let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(last["agree"], serde_json::json!(true), "{out}");
+    assert_eq!(last["tables"].as_u64(), Some(13), "{out}");
+}

@@ -1,0 +1,11 @@
+//! End-to-end tests: the real `florarch` binary over the project's fixtures and the shared
+//! public sample data. One test binary (modules below) keeps the link step single.
+
+mod common;
+
+mod archive_basics;
+mod crash;
+mod concurrency;
+mod damage;
+mod evolution;
+mod interop;
