@@ -14,7 +14,11 @@ const NS: i64 = 1_000_000_000;
 const T0: i64 = 1_478_502_000 * NS;
 
 fn opts(op: &str) -> TxnOptions {
-    TxnOptions { operation: op.into(), command: format!("bench {op}"), lock_timeout: Duration::from_secs(10) }
+    TxnOptions {
+        operation: op.into(),
+        command: format!("bench {op}"),
+        lock_timeout: Duration::from_secs(10),
+    }
 }
 
 /// `n` readings of 8 sensors at 1 s cadence starting `start_s` seconds after T0.
@@ -43,16 +47,27 @@ fn batch(start_s: i64, n: usize, sha: &str) -> arrow::array::RecordBatch {
 
 fn record(sha: &str) -> SourceRecord {
     SourceRecord {
-        sha256: sha.into(), path: "bench".into(), bytes: 0, mtime_ns: None, format: "bench".into(),
-        kind: "ultrasonic".into(), outcome: SourceOutcome::Ingested, error: None, rows: 0,
-        quarantined: 0, tables: vec![], ingested_ns: 0,
+        sha256: sha.into(),
+        path: "bench".into(),
+        bytes: 0,
+        mtime_ns: None,
+        format: "bench".into(),
+        kind: "ultrasonic".into(),
+        outcome: SourceOutcome::Ingested,
+        error: None,
+        rows: 0,
+        quarantined: 0,
+        tables: vec![],
+        ingested_ns: 0,
     }
 }
 
 /// One archive commit of `batches` (each `rows` readings); returns seconds (begin to commit).
 async fn commit(archive: &Archive, tag: &str, start_s: i64, rows: usize, batches: usize) -> f64 {
     let sha = format!("{tag:0>64}");
-    let prepared: Vec<_> = (0..batches).map(|k| batch(start_s + (k * rows / 8) as i64, rows, &sha)).collect();
+    let prepared: Vec<_> = (0..batches)
+        .map(|k| batch(start_s + (k * rows / 8) as i64, rows, &sha))
+        .collect();
     let t = Instant::now();
     let mut txn = Txn::begin(archive, opts("bench")).await.unwrap();
     let mut stage = txn.stage();
@@ -84,22 +99,54 @@ fn time_query(archive: &Archive, rt: &tokio::runtime::Runtime, sql: &str) -> (f6
 }
 
 fn peak_rss_mib() -> f64 {
-    std::fs::read_to_string("/proc/self/status").ok().and_then(|s| {
-        s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
-    }).map(|kib| kib / 1024.0).unwrap_or(0.0)
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map(|kib| kib / 1024.0)
+        .unwrap_or(0.0)
 }
 
 fn main() {
-    let total: usize = std::env::var("FLORARCH_BENCH_ROWS").ok().and_then(|s| s.parse().ok()).unwrap_or(20_000_000);
+    let total: usize = std::env::var("FLORARCH_BENCH_ROWS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20_000_000);
     let dir = tempfile::tempdir().unwrap();
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
-    let (archive, _) = rt.block_on(Archive::init(dir.path().join("a"), "bench init")).unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let (archive, _) = rt
+        .block_on(Archive::init(dir.path().join("a"), "bench init"))
+        .unwrap();
 
-    let one: Vec<f64> = (0..7).map(|i| rt.block_on(commit(&archive, &format!("a{i}"), i, 1, 1))).collect();
-    let million: Vec<f64> = (0..3).map(|i| rt.block_on(commit(&archive, &format!("b{i}"), 10_000 + i * 200_000, 1_000_000, 1))).collect();
+    let one: Vec<f64> = (0..7)
+        .map(|i| rt.block_on(commit(&archive, &format!("a{i}"), i, 1, 1)))
+        .collect();
+    let million: Vec<f64> = (0..3)
+        .map(|i| {
+            rt.block_on(commit(
+                &archive,
+                &format!("b{i}"),
+                10_000 + i * 200_000,
+                1_000_000,
+                1,
+            ))
+        })
+        .collect();
     // The 20 M-reading table: one commit of 1 M-row batches spanning about 29 days.
     let rest = total.saturating_sub(3_000_000 + 7);
-    let bulk = rt.block_on(commit(&archive, "c", 1_000_000, 1_000_000, rest / 1_000_000));
+    let bulk = rt.block_on(commit(
+        &archive,
+        "c",
+        1_000_000,
+        1_000_000,
+        rest / 1_000_000,
+    ));
     let bulk_rows = (rest / 1_000_000) * 1_000_000;
     let rows = 7 + 3_000_000 + bulk_rows;
 
@@ -115,18 +162,45 @@ fn main() {
     assert!(v.problems.is_empty());
 
     println!("archive benchmark ({rows} readings in sensor_readings)");
-    println!("  commit of 1 row          median {:8.1} ms   (7 runs)", median(one.clone()) * 1e3);
-    println!("  commit of 1 M rows       median {:8.1} ms   (3 runs, {:.2} M rows/s)", median(million.clone()) * 1e3, 1.0 / median(million.clone()));
-    println!("  commit of {} M rows      {:8.1} s      ({:.2} M rows/s)", rest / 1_000_000, bulk, (rest / 1_000_000) as f64 / bulk);
-    println!("  query, 1 % time range    median {:8.1} ms   -> {r_sel}", t_sel * 1e3);
-    println!("  query, full scan         median {:8.1} ms   -> {r_full}", t_full * 1e3);
+    println!(
+        "  commit of 1 row          median {:8.1} ms   (7 runs)",
+        median(one.clone()) * 1e3
+    );
+    println!(
+        "  commit of 1 M rows       median {:8.1} ms   (3 runs, {:.2} M rows/s)",
+        median(million.clone()) * 1e3,
+        1.0 / median(million.clone())
+    );
+    println!(
+        "  commit of {} M rows      {:8.1} s      ({:.2} M rows/s)",
+        rest / 1_000_000,
+        bulk,
+        (rest / 1_000_000) as f64 / bulk
+    );
+    println!(
+        "  query, 1 % time range    median {:8.1} ms   -> {r_sel}",
+        t_sel * 1e3
+    );
+    println!(
+        "  query, full scan         median {:8.1} ms   -> {r_full}",
+        t_full * 1e3
+    );
     println!("  selective / full         {:8.3}", t_sel / t_full);
-    println!("  verify                   {:8.1} MB in {:.2} s = {:.0} MB/s ({} files)", v.bytes as f64 / 1e6, v.seconds, v.mb_per_s, v.files);
+    println!(
+        "  verify                   {:8.1} MB in {:.2} s = {:.0} MB/s ({} files)",
+        v.bytes as f64 / 1e6,
+        v.seconds,
+        v.mb_per_s,
+        v.files
+    );
     println!("  peak RSS                 {:8.0} MiB", peak_rss_mib());
-    println!("{}", serde_json::json!({
-        "rows": rows, "commit_1row_ms": median(one) * 1e3, "commit_1m_ms": median(million) * 1e3,
-        "bulk_commit_s": bulk, "query_selective_ms": t_sel * 1e3, "query_full_ms": t_full * 1e3,
-        "selective_over_full": t_sel / t_full, "verify_mb_per_s": v.mb_per_s, "verify_mb": v.bytes as f64 / 1e6,
-        "peak_rss_mib": peak_rss_mib(),
-    }));
+    println!(
+        "{}",
+        serde_json::json!({
+            "rows": rows, "commit_1row_ms": median(one) * 1e3, "commit_1m_ms": median(million) * 1e3,
+            "bulk_commit_s": bulk, "query_selective_ms": t_sel * 1e3, "query_full_ms": t_full * 1e3,
+            "selective_over_full": t_sel / t_full, "verify_mb_per_s": v.mb_per_s, "verify_mb": v.bytes as f64 / 1e6,
+            "peak_rss_mib": peak_rss_mib(),
+        })
+    );
 }

@@ -23,9 +23,7 @@ pub fn sha256_file(path: &Path) -> std::io::Result<(String, u64)> {
 
 /// Now as UTC nanoseconds since the Unix epoch.
 pub fn now_ns() -> i64 {
-    chrono::Utc::now()
-        .timestamp_nanos_opt()
-        .unwrap_or(i64::MAX)
+    chrono::Utc::now().timestamp_nanos_opt().unwrap_or(i64::MAX)
 }
 
 #[cfg(test)]
@@ -40,6 +38,9 @@ mod tests {
         let (h, n) = sha256_file(&p).unwrap();
         assert_eq!(n, 3);
         // FIPS 180-2 test vector.
-        assert_eq!(h, "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+        assert_eq!(
+            h,
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
     }
 }

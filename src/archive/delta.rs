@@ -9,7 +9,6 @@ use deltalake::protocol::{DeltaOperation, SaveMode};
 use deltalake::{DeltaTable, TableProperty};
 use futures::TryStreamExt;
 use std::collections::BTreeSet;
-use std::path::PathBuf;
 use url::Url;
 
 /// The application id of florarch's idempotent Delta transactions: each table commit carries
@@ -85,17 +84,16 @@ pub async fn active_files(name: &str, table: &DeltaTable) -> Result<Vec<ActiveFi
     Ok(out)
 }
 
-/// The local path of a table's data file.
-pub fn local_path(table_dir: &std::path::Path, relative: &str) -> PathBuf {
-    table_dir.join(relative)
-}
-
 /// Column names and Arrow types of a loaded table version.
-pub fn columns(name: &str, table: &DeltaTable) -> Result<Vec<(String, arrow::datatypes::DataType)>> {
+pub fn columns(
+    name: &str,
+    table: &DeltaTable,
+) -> Result<Vec<(String, arrow::datatypes::DataType)>> {
     let snapshot = table.snapshot().map_err(|e| ArchiveError::delta(name, e))?;
     let schema = snapshot.schema();
-    let arrow: arrow::datatypes::Schema = deltalake::kernel::engine::arrow_conversion::TryIntoArrow::try_into_arrow(schema.as_ref())
-        .map_err(|e: deltalake::arrow::error::ArrowError| ArchiveError::delta(name, e))?;
+    let arrow: arrow::datatypes::Schema =
+        deltalake::kernel::engine::arrow_conversion::TryIntoArrow::try_into_arrow(schema.as_ref())
+            .map_err(|e: deltalake::arrow::error::ArrowError| ArchiveError::delta(name, e))?;
     Ok(arrow
         .fields()
         .iter()
@@ -112,7 +110,10 @@ fn commit_properties(archive_version: u64, run_id: &str) -> CommitProperties {
     CommitProperties::default()
         .with_application_transaction(Transaction::new(APP_ID, archive_version as i64))
         .with_metadata([
-            ("florarch.archiveVersion".to_string(), serde_json::json!(archive_version)),
+            (
+                "florarch.archiveVersion".to_string(),
+                serde_json::json!(archive_version),
+            ),
             ("florarch.runId".to_string(), serde_json::json!(run_id)),
         ])
 }
@@ -147,7 +148,13 @@ pub async fn commit_adds(
 }
 
 /// Restores a table's content to `version` (a new table version; no file is deleted).
-pub async fn restore(name: &str, table: DeltaTable, version: u64, archive_version: u64, run_id: &str) -> Result<DeltaTable> {
+pub async fn restore(
+    name: &str,
+    table: DeltaTable,
+    version: u64,
+    archive_version: u64,
+    run_id: &str,
+) -> Result<DeltaTable> {
     let (table, _metrics) = table
         .restore()
         .with_version_to_restore(version)
@@ -183,8 +190,8 @@ pub async fn add_columns(
 }
 
 /// Compacts small files into files of about `target_bytes` (Delta `optimize`). Removed files
-/// stay on disk, so earlier versions remain readable. Returns the new table and whether a new
-/// version was written.
+/// stay on disk, so earlier versions remain readable. Returns the table with the numbers of
+/// files added and removed.
 pub async fn compact(
     name: &str,
     table: DeltaTable,
@@ -193,7 +200,6 @@ pub async fn compact(
     archive_version: u64,
     run_id: &str,
 ) -> Result<(DeltaTable, u64, u64)> {
-    let before = version_of(&table);
     let (table, metrics) = table
         .optimize()
         .with_target_size(std::num::NonZeroU64::new(target_bytes.max(1)).expect("max(1) > 0"))
@@ -201,11 +207,10 @@ pub async fn compact(
         .with_commit_properties(commit_properties(archive_version, run_id))
         .await
         .map_err(|e| ArchiveError::delta(name, e))?;
-    let _ = before;
     Ok((table, metrics.num_files_added, metrics.num_files_removed))
 }
 
-/// The set of active files of two versions differ (used to detect leftover versions).
+/// Whether two versions have the same active files (a leftover version that changed nothing).
 pub fn same_files(a: &[ActiveFile], b: &[ActiveFile]) -> bool {
     let sa: BTreeSet<&str> = a.iter().map(|f| f.path.as_str()).collect();
     let sb: BTreeSet<&str> = b.iter().map(|f| f.path.as_str()).collect();

@@ -130,7 +130,10 @@ pub fn runs_batch(schema: arrow::datatypes::SchemaRef, run: &RunRecord<'_>) -> R
 }
 
 /// Sources with status ingested or empty in a loaded `sources` table, by sha256.
-pub async fn known_sources(table: &DeltaTable, table_dir: &std::path::Path) -> Result<HashMap<String, KnownSource>> {
+pub async fn known_sources(
+    table: &DeltaTable,
+    table_dir: &std::path::Path,
+) -> Result<HashMap<String, KnownSource>> {
     use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
     use parquet::arrow::ProjectionMask;
     let mut out = HashMap::new();
@@ -150,14 +153,19 @@ pub async fn known_sources(table: &DeltaTable, table_dir: &std::path::Path) -> R
             .build()
             .map_err(|e| ArchiveError::delta("sources", e))?;
         for batch in reader {
-            let batch = batch.map_err(|e| ArchiveError::delta("sources", format!("{}: {e}", path.display())))?;
+            let batch = batch
+                .map_err(|e| ArchiveError::delta("sources", format!("{}: {e}", path.display())))?;
             let col = |n: &str| -> Result<ArrayRef> {
-                batch
-                    .column_by_name(n)
-                    .cloned()
-                    .ok_or_else(|| ArchiveError::delta("sources", format!("{}: no column {n}", path.display())))
+                batch.column_by_name(n).cloned().ok_or_else(|| {
+                    ArchiveError::delta("sources", format!("{}: no column {n}", path.display()))
+                })
             };
-            let (sha, p, st, av) = (col("sha256")?, col("path")?, col("status")?, col("archive_version")?);
+            let (sha, p, st, av) = (
+                col("sha256")?,
+                col("path")?,
+                col("status")?,
+                col("archive_version")?,
+            );
             let sha = string_array(&sha)?;
             let p = string_array(&p)?;
             let st = string_array(&st)?;

@@ -115,7 +115,10 @@ impl Archive {
             Err(e) => return Err(ArchiveError::io(&marker_path, e)),
         };
         let marker: Marker = serde_json::from_str(&text).map_err(|e| {
-            ArchiveError::Invalid(format!("{}: not a valid archive marker: {e}", marker_path.display()))
+            ArchiveError::Invalid(format!(
+                "{}: not a valid archive marker: {e}",
+                marker_path.display()
+            ))
         })?;
         if marker.format != FORMAT {
             return Err(ArchiveError::Invalid(format!(

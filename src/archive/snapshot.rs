@@ -22,7 +22,11 @@ impl std::str::FromStr for AsOf {
         }
         chrono::DateTime::parse_from_rfc3339(s)
             .map(|t| AsOf::Time(t.with_timezone(&chrono::Utc)))
-            .map_err(|e| format!("'{s}' is neither an archive version (an integer) nor an RFC 3339 time: {e}"))
+            .map_err(|e| {
+                format!(
+                    "'{s}' is neither an archive version (an integer) nor an RFC 3339 time: {e}"
+                )
+            })
     }
 }
 

@@ -31,7 +31,9 @@ const TARGET_FILE_BYTES: u64 = 256 << 20;
 
 pub fn writer_properties() -> WriterProperties {
     WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).expect("level 3 is valid")))
+        .set_compression(Compression::ZSTD(
+            ZstdLevel::try_new(3).expect("level 3 is valid"),
+        ))
         .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
         .build()
 }
@@ -55,6 +57,11 @@ impl Stage {
     /// Rows written to `table` through this stage so far.
     pub fn rows(&self, table: &str) -> u64 {
         self.writers.get(table).map(|w| w.1).unwrap_or(0)
+    }
+
+    /// Rows written to all tables (quarantine included) through this stage so far.
+    pub fn total_rows(&self) -> u64 {
+        self.writers.values().map(|w| w.1).sum()
     }
 }
 
@@ -108,7 +115,13 @@ impl<'a> Txn<'a> {
         Ok(Some(txn))
     }
 
-    fn new(archive: &'a Archive, lock: WriterLock, parent: Option<u64>, version: u64, opts: TxnOptions) -> Txn<'a> {
+    fn new(
+        archive: &'a Archive,
+        lock: WriterLock,
+        parent: Option<u64>,
+        version: u64,
+        opts: TxnOptions,
+    ) -> Txn<'a> {
         Txn {
             archive,
             _lock: lock,
@@ -178,7 +191,9 @@ impl<'a> Txn<'a> {
                     delta::active_files(&name, &pinned).await?,
                 );
                 if !delta::same_files(&now, &then) {
-                    table = delta::restore(&name, table, pin.delta_version, self.version, &self.run_id).await?;
+                    table =
+                        delta::restore(&name, table, pin.delta_version, self.version, &self.run_id)
+                            .await?;
                     let msg = format!(
                         "table {name}: versions {}..={latest} were left by an interrupted writer and never committed to the archive; restored the content of version {}",
                         pin.delta_version + 1,
@@ -191,15 +206,24 @@ impl<'a> Txn<'a> {
             let current = delta::columns(&name, &table)?;
             let added = schema.added_columns_since(&current)?;
             if !added.is_empty() {
-                table = delta::add_columns(&name, table, &added, self.version, &self.run_id).await?;
+                table =
+                    delta::add_columns(&name, table, &added, self.version, &self.run_id).await?;
                 tracing::info!(
                     "table {name}: schema version {} adds column(s) {}",
                     schema.version,
-                    added.iter().map(|c| c.name.as_str()).collect::<Vec<_>>().join(", ")
+                    added
+                        .iter()
+                        .map(|c| c.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 );
             }
             let changed = delta::version_of(&table) != latest || !exists || !added.is_empty();
-            let delta_version = if changed { delta::version_of(&table) } else { pin.delta_version };
+            let delta_version = if changed {
+                delta::version_of(&table)
+            } else {
+                pin.delta_version
+            };
             self.pins.insert(
                 name.clone(),
                 TablePin {
@@ -218,7 +242,12 @@ impl<'a> Txn<'a> {
     }
 
     /// Checks `batch` against its table's schema and streams it into the stage's writer.
-    pub async fn write(&mut self, stage: &mut Stage, table: &str, batch: RecordBatch) -> Result<()> {
+    pub async fn write(
+        &mut self,
+        stage: &mut Stage,
+        table: &str,
+        batch: RecordBatch,
+    ) -> Result<()> {
         let schema = self.archive.schemas().get(table)?;
         check_batch(schema, &batch)?;
         if batch.num_rows() == 0 {
@@ -237,7 +266,10 @@ impl<'a> Txn<'a> {
         }
         let (writer, rows) = stage.writers.get_mut(table).expect("inserted above");
         *rows += batch.num_rows() as u64;
-        writer.write(batch).await.map_err(|e| ArchiveError::delta(table, e))
+        writer
+            .write(batch)
+            .await
+            .map_err(|e| ArchiveError::delta(table, e))
     }
 
     /// The source's writes join the commit; `record` goes to `sources` with the row counts.
@@ -245,7 +277,10 @@ impl<'a> Txn<'a> {
         let mut total = 0;
         let mut tables = Vec::new();
         for (table, (mut writer, rows)) in stage.writers {
-            let adds = writer.flush().await.map_err(|e| ArchiveError::delta(&table, e))?;
+            let adds = writer
+                .flush()
+                .await
+                .map_err(|e| ArchiveError::delta(&table, e))?;
             self.pending.entry(table.clone()).or_default().extend(adds);
             *self.rows.entry(table.clone()).or_default() += rows;
             if table != "quarantine" {
@@ -291,7 +326,8 @@ impl<'a> Txn<'a> {
                 .tables
                 .get("sources")
                 .ok_or_else(|| ArchiveError::Invalid("table sources is not open".into()))?;
-            self.known = Some(lineage::known_sources(table, &self.archive.table_path("sources")).await?);
+            self.known =
+                Some(lineage::known_sources(table, &self.archive.table_path("sources")).await?);
         }
         Ok(self.known.as_ref().and_then(|k| k.get(sha256).cloned()))
     }
@@ -314,15 +350,27 @@ impl<'a> Txn<'a> {
             .remove(table)
             .ok_or_else(|| ArchiveError::Invalid(format!("unknown table {table}")))?;
         let before = delta::active_files(table, &t).await?;
-        let (t, added, removed) =
-            delta::compact(table, t, target_bytes, writer_properties(), self.version, &self.run_id).await?;
+        let (t, added, removed) = delta::compact(
+            table,
+            t,
+            target_bytes,
+            writer_properties(),
+            self.version,
+            &self.run_id,
+        )
+        .await?;
         if added > 0 || removed > 0 {
             let after = delta::active_files(table, &t).await?;
             let dir = self.archive.table_path(table);
-            let old: std::collections::BTreeSet<&str> = before.iter().map(|f| f.path.as_str()).collect();
-            let new: std::collections::BTreeSet<&str> = after.iter().map(|f| f.path.as_str()).collect();
+            let old: std::collections::BTreeSet<&str> =
+                before.iter().map(|f| f.path.as_str()).collect();
+            let new: std::collections::BTreeSet<&str> =
+                after.iter().map(|f| f.path.as_str()).collect();
             for f in after.iter().filter(|f| !old.contains(f.path.as_str())) {
-                self.files.entry(table.to_string()).or_default().push(record_file(&dir, &f.path)?);
+                self.files
+                    .entry(table.to_string())
+                    .or_default()
+                    .push(record_file(&dir, &f.path)?);
             }
             self.removed_files.insert(
                 table.to_string(),
@@ -339,7 +387,11 @@ impl<'a> Txn<'a> {
     /// Writes the `sources` and `runs` rows, commits one Delta version per touched table, and
     /// finally the archive log entry. Returns the committed entry.
     pub async fn commit(mut self) -> Result<LogEntry> {
-        let rejected = self.sources.iter().filter(|s| s.outcome == SourceOutcome::Rejected).count() as u64;
+        let rejected = self
+            .sources
+            .iter()
+            .filter(|s| s.outcome == SourceOutcome::Rejected)
+            .count() as u64;
         let ingested = self.sources.len() as u64 - rejected;
         let quarantined: u64 = self.sources.iter().map(|s| s.quarantined).sum();
         if !self.sources.is_empty() {
@@ -351,7 +403,11 @@ impl<'a> Txn<'a> {
         }
         let mut rows = self.rows.clone();
         rows.insert("runs".into(), 1);
-        let status = if rejected > 0 || quarantined > 0 { "partial" } else { "ok" };
+        let status = if rejected > 0 || quarantined > 0 {
+            "partial"
+        } else {
+            "ok"
+        };
         let rows_json = serde_json::to_string(&rows).expect("map serialises");
         let command = self.opts.command.clone();
         let operation = self.opts.operation.clone();
@@ -389,7 +445,10 @@ impl<'a> Txn<'a> {
             }
             let table = self.tables.get_mut(&name).expect("pending tables are open");
             let v = delta::commit_adds(&name, table, adds, self.version, &self.run_id).await?;
-            self.pins.get_mut(&name).expect("open tables are pinned").delta_version = v;
+            self.pins
+                .get_mut(&name)
+                .expect("open tables are pinned")
+                .delta_version = v;
             self.files.entry(name.clone()).or_default().extend(records);
             crash::point(&format!("after-commit:{name}"));
         }
@@ -425,7 +484,10 @@ impl<'a> Txn<'a> {
     /// Lineage rows are accepted like a source's, without a sources row of their own.
     async fn flush_lineage(&mut self, stage: Stage) -> Result<()> {
         for (table, (mut writer, rows)) in stage.writers {
-            let adds = writer.flush().await.map_err(|e| ArchiveError::delta(&table, e))?;
+            let adds = writer
+                .flush()
+                .await
+                .map_err(|e| ArchiveError::delta(&table, e))?;
             self.pending.entry(table.clone()).or_default().extend(adds);
             if table != "runs" {
                 *self.rows.entry(table).or_default() += rows;

@@ -32,7 +32,10 @@ pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
     let start = Instant::now();
     let snapshot = archive.snapshot(as_of)?;
     let mut recorded: HashMap<(String, String), (u64, String)> = HashMap::new();
-    for v in log::versions(&archive.log_dir())?.into_iter().filter(|&v| v <= snapshot.version()) {
+    for v in log::versions(&archive.log_dir())?
+        .into_iter()
+        .filter(|&v| v <= snapshot.version())
+    {
         let entry = log::read(&archive.log_dir(), v)?;
         for (table, files) in entry.files {
             for f in files {
@@ -84,9 +87,9 @@ pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
                 continue;
             };
             match sha256_file(&path) {
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                    report.problems.push(problem("missing", format!("{} does not exist", path.display())))
-                }
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => report.problems.push(
+                    problem("missing", format!("{} does not exist", path.display())),
+                ),
                 Err(e) => report.problems.push(problem("unreadable", e.to_string())),
                 Ok((actual, n)) => {
                     report.bytes += n;

@@ -50,25 +50,49 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             let (archive, created) = runtime()?.block_on(Archive::init(&dir, command_line))?;
             let head = archive.head()?;
             if g.json {
-                println!("{}", serde_json::json!({"archive": archive.root(), "created": created, "version": head.version}));
+                println!(
+                    "{}",
+                    serde_json::json!({"archive": archive.root(), "created": created, "version": head.version})
+                );
             } else if created {
-                println!("created archive {} (version 0, {} tables)", archive.root().display(), head.tables.len());
+                println!(
+                    "created archive {} (version 0, {} tables)",
+                    archive.root().display(),
+                    head.tables.len()
+                );
             } else {
-                println!("{} is already an archive (newest version {})", archive.root().display(), head.version);
+                println!(
+                    "{} is already an archive (newest version {})",
+                    archive.root().display(),
+                    head.version
+                );
             }
             Ok(EXIT_OK)
         }
         Command::Schema { table } => schema(table.as_deref(), g.json),
-        Command::Ingest(IngestCommand::Sensors { files, kind, device }) => {
+        Command::Ingest(IngestCommand::Sensors {
+            files,
+            kind,
+            device,
+        }) => {
             let archive = Archive::open(&dir)?;
             let reader = sensors::reader_for(sensors::SensorOptions {
                 kind: kind.clone(),
                 device_id: device.clone(),
             })
             .map_err(CliError::Usage)?;
-            let report = runtime()?.block_on(ingest::ingest_files(&archive, files, reader.as_ref(), txn_opts("ingest")))?;
+            let report = runtime()?.block_on(ingest::ingest_files(
+                &archive,
+                files,
+                reader.as_ref(),
+                txn_opts("ingest"),
+            ))?;
             print_ingest(&report, g.json);
-            Ok(if report.has_rejections() { EXIT_REJECTED } else { EXIT_OK })
+            Ok(if report.has_rejections() {
+                EXIT_REJECTED
+            } else {
+                EXIT_OK
+            })
         }
         Command::Query(args) => run_query(&dir, args),
         Command::Log { table } => log(&dir, table.as_deref(), g.json),
@@ -77,7 +101,10 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             let as_of = parse_as_of(as_of.as_deref())?;
             let report = runtime()?.block_on(verify::verify(&archive, &as_of))?;
             if g.json {
-                println!("{}", serde_json::to_string(&report).expect("report serialises"));
+                println!(
+                    "{}",
+                    serde_json::to_string(&report).expect("report serialises")
+                );
             } else {
                 for p in &report.problems {
                     println!("{}\t{}/{}\t{}", p.kind, p.table, p.path, p.detail);
@@ -93,7 +120,11 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
                     if report.problems.is_empty() { "all files intact".to_string() } else { format!("{} problem(s)", report.problems.len()) }
                 );
             }
-            Ok(if report.problems.is_empty() { EXIT_OK } else { EXIT_REJECTED })
+            Ok(if report.problems.is_empty() {
+                EXIT_OK
+            } else {
+                EXIT_REJECTED
+            })
         }
         Command::Compact { tables, target_mib } => {
             let archive = Archive::open(&dir)?;
@@ -118,9 +149,17 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             if g.json {
                 let per: serde_json::Map<String, serde_json::Value> = results
                     .iter()
-                    .map(|(t, (a, r))| (t.clone(), serde_json::json!({"files_added": a, "files_removed": r})))
+                    .map(|(t, (a, r))| {
+                        (
+                            t.clone(),
+                            serde_json::json!({"files_added": a, "files_removed": r}),
+                        )
+                    })
                     .collect();
-                println!("{}", serde_json::json!({"version": entry.version, "tables": per}));
+                println!(
+                    "{}",
+                    serde_json::json!({"version": entry.version, "tables": per})
+                );
             } else {
                 for (t, (a, r)) in &results {
                     if *a > 0 || *r > 0 {
@@ -193,7 +232,10 @@ fn schema(table: Option<&str>, json: bool) -> CliResult {
 
 fn print_ingest(report: &IngestReport, json: bool) {
     if json {
-        println!("{}", serde_json::to_string(report).expect("report serialises"));
+        println!(
+            "{}",
+            serde_json::to_string(report).expect("report serialises")
+        );
         return;
     }
     for r in &report.repaired {
@@ -232,7 +274,11 @@ fn run_query(dir: &std::path::Path, args: &QueryArgs) -> CliResult {
     let known: Vec<String> = snapshot.table_names().map(String::from).collect();
     let mut df = query::execute(&plans, &args.sql, &known)?;
     query::write_output(&mut df, args.format, args.out.as_deref())?;
-    eprintln!("florarch: {} rows from archive version {}", df.height(), snapshot.version());
+    eprintln!(
+        "florarch: {} rows from archive version {}",
+        df.height(),
+        snapshot.version()
+    );
     Ok(EXIT_OK)
 }
 
@@ -276,7 +322,11 @@ fn log(dir: &std::path::Path, table: Option<&str>, json: bool) -> CliResult {
             e.time,
             e.operation,
             e.sources.len(),
-            if rows.is_empty() { "-".to_string() } else { rows.join(" ") },
+            if rows.is_empty() {
+                "-".to_string()
+            } else {
+                rows.join(" ")
+            },
             e.command
         );
     }

@@ -45,7 +45,9 @@ pub struct GlobalArgs {
 
 impl GlobalArgs {
     pub fn archive_dir(&self) -> PathBuf {
-        self.archive.clone().unwrap_or_else(|| PathBuf::from("archive"))
+        self.archive
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("archive"))
     }
 }
 

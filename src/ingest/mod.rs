@@ -40,7 +40,10 @@ impl IngestError {
 /// What a reader yields.
 pub enum Chunk {
     /// Rows for a table, matching its schema.
-    Rows { table: &'static str, batch: RecordBatch },
+    Rows {
+        table: &'static str,
+        batch: RecordBatch,
+    },
     /// A record the reader could not use; it goes to quarantine with its reason.
     Rejected(Rejected),
 }
@@ -133,7 +136,11 @@ pub async fn ingest_files(
     })
 }
 
-async fn ingest_one(txn: &mut Txn<'_>, file: &Path, reader: &dyn Reader) -> archive::Result<SourceReport> {
+async fn ingest_one(
+    txn: &mut Txn<'_>,
+    file: &Path,
+    reader: &dyn Reader,
+) -> archive::Result<SourceReport> {
     let start = Instant::now();
     let path = std::path::absolute(file).unwrap_or_else(|_| file.to_path_buf());
     let shown = path.display().to_string();
@@ -204,8 +211,7 @@ async fn ingest_one(txn: &mut Txn<'_>, file: &Path, reader: &dyn Reader) -> arch
     report.format = Some(record.format.clone());
     match result {
         Ok(()) => {
-            let data_rows: u64 = stage_rows(&stage);
-            if data_rows == 0 && stage.rows("quarantine") == 0 {
+            if stage.total_rows() == 0 {
                 record.outcome = SourceOutcome::Empty;
             }
             txn.accept(stage, record.clone()).await?;
@@ -223,14 +229,6 @@ async fn ingest_one(txn: &mut Txn<'_>, file: &Path, reader: &dyn Reader) -> arch
     }
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
-}
-
-fn stage_rows(stage: &archive::Stage) -> u64 {
-    // Every data table a reader may write; quarantine is counted apart.
-    ["sensor_readings", "points", "scans", "marker_frames", "marker_points", "stem_tracks"]
-        .iter()
-        .map(|t| stage.rows(t))
-        .sum()
 }
 
 fn txn_last_source(txn: &Txn<'_>) -> SourceRecord {
@@ -254,18 +252,23 @@ async fn run_reader(
     let mut rejected = quarantine::Buffer::new(ctx, txn.run_id());
     for chunk in chunks {
         match chunk.map_err(ReadFailure::Input)? {
-            Chunk::Rows { table, batch } => {
-                txn.write(stage, table, batch).await.map_err(ReadFailure::Archive)?
-            }
+            Chunk::Rows { table, batch } => txn
+                .write(stage, table, batch)
+                .await
+                .map_err(ReadFailure::Archive)?,
             Chunk::Rejected(r) => {
                 if let Some(batch) = rejected.push(r).map_err(ReadFailure::Archive)? {
-                    txn.write(stage, "quarantine", batch).await.map_err(ReadFailure::Archive)?;
+                    txn.write(stage, "quarantine", batch)
+                        .await
+                        .map_err(ReadFailure::Archive)?;
                 }
             }
         }
     }
     if let Some(batch) = rejected.finish().map_err(ReadFailure::Archive)? {
-        txn.write(stage, "quarantine", batch).await.map_err(ReadFailure::Archive)?;
+        txn.write(stage, "quarantine", batch)
+            .await
+            .map_err(ReadFailure::Archive)?;
     }
     Ok(())
 }

@@ -23,7 +23,13 @@ pub struct Rejected {
 
 impl Rejected {
     /// A rejected line of a text source; `raw` is cut to 4096 bytes at a char boundary.
-    pub fn line(table: &'static str, line: u64, byte_offset: u64, raw: &str, reason: impl Into<String>) -> Self {
+    pub fn line(
+        table: &'static str,
+        line: u64,
+        byte_offset: u64,
+        raw: &str,
+        reason: impl Into<String>,
+    ) -> Self {
         let mut end = raw.len().min(MAX_RAW_BYTES);
         while !raw.is_char_boundary(end) {
             end -= 1;
@@ -74,8 +80,12 @@ impl<'a> Buffer<'a> {
         let columns: Vec<ArrayRef> = vec![
             s(vec![Some(self.ctx.sha256.as_str()); n]),
             s(vec![Some(path.as_str()); n]),
-            Arc::new(Int64Array::from(rows.iter().map(|r| r.line).collect::<Vec<_>>())),
-            Arc::new(Int64Array::from(rows.iter().map(|r| r.byte_offset).collect::<Vec<_>>())),
+            Arc::new(Int64Array::from(
+                rows.iter().map(|r| r.line).collect::<Vec<_>>(),
+            )),
+            Arc::new(Int64Array::from(
+                rows.iter().map(|r| r.byte_offset).collect::<Vec<_>>(),
+            )),
             s(rows.iter().map(|r| r.locator.as_deref()).collect()),
             s(rows.iter().map(|r| Some(r.reason.as_str())).collect()),
             s(rows.iter().map(|r| r.raw.as_deref()).collect()),

@@ -102,11 +102,20 @@ pub fn lazy_table(plan: &ScanPlan) -> Result<LazyFrame, QueryError> {
     }
     let file_schema: Schema = full
         .iter_fields()
-        .filter(|f| !plan.partition_by.iter().any(|p| p.as_str() == f.name().as_str()))
+        .filter(|f| {
+            !plan
+                .partition_by
+                .iter()
+                .any(|p| p.as_str() == f.name().as_str())
+        })
         .collect();
     let hive_schema: Schema = full
         .iter_fields()
-        .filter(|f| plan.partition_by.iter().any(|p| p.as_str() == f.name().as_str()))
+        .filter(|f| {
+            plan.partition_by
+                .iter()
+                .any(|p| p.as_str() == f.name().as_str())
+        })
         .collect();
     let mut args = ScanArgsParquet {
         schema: Some(Arc::new(file_schema)),
@@ -132,7 +141,11 @@ pub fn lazy_table(plan: &ScanPlan) -> Result<LazyFrame, QueryError> {
 }
 
 /// Runs `sql` over the planned tables.
-pub fn execute(plans: &[ScanPlan], sql: &str, known_tables: &[String]) -> Result<DataFrame, QueryError> {
+pub fn execute(
+    plans: &[ScanPlan],
+    sql: &str,
+    known_tables: &[String],
+) -> Result<DataFrame, QueryError> {
     let mut ctx = SQLContext::new();
     for p in plans {
         ctx.register(&p.table, lazy_table(p)?);
@@ -146,13 +159,21 @@ pub fn execute(plans: &[ScanPlan], sql: &str, known_tables: &[String]) -> Result
         };
         QueryError::Sql { message, hint }
     };
-    ctx.execute(sql).and_then(|lf| lf.collect()).map_err(sql_err)
+    ctx.execute(sql)
+        .and_then(|lf| lf.collect())
+        .map_err(sql_err)
 }
 
 /// Writes a result: `table` for people, `csv` with a header row, `json` as one array of
 /// objects, `parquet` (to `out`, or to stdout when it is not a terminal).
-pub fn write_output(df: &mut DataFrame, format: OutputFormat, out: Option<&Path>) -> Result<(), QueryError> {
-    let shown = out.map(|p| p.display().to_string()).unwrap_or_else(|| "stdout".into());
+pub fn write_output(
+    df: &mut DataFrame,
+    format: OutputFormat,
+    out: Option<&Path>,
+) -> Result<(), QueryError> {
+    let shown = out
+        .map(|p| p.display().to_string())
+        .unwrap_or_else(|| "stdout".into());
     let out_err = |e: String| QueryError::Output {
         path: shown.clone(),
         message: e,
@@ -178,7 +199,9 @@ pub fn write_output(df: &mut DataFrame, format: OutputFormat, out: Option<&Path>
         }
         OutputFormat::Parquet => {
             if out.is_none() && std::io::IsTerminal::is_terminal(&std::io::stdout()) {
-                return Err(out_err("refusing to write Parquet to a terminal; give --out FILE".into()));
+                return Err(out_err(
+                    "refusing to write Parquet to a terminal; give --out FILE".into(),
+                ));
             }
             ParquetWriter::new(&mut sink)
                 .with_compression(ParquetCompression::Zstd(None))

@@ -22,7 +22,11 @@ pub fn check_batch(schema: &TableSchema, batch: &RecordBatch) -> Result<(), Sche
         if field.data_type() != &col.ty.arrow() {
             return Err(schema.mismatch(
                 &col.name,
-                format!("type {} in the batch, {} in the schema", field.data_type(), col.ty.name()),
+                format!(
+                    "type {} in the batch, {} in the schema",
+                    field.data_type(),
+                    col.ty.name()
+                ),
             ));
         }
         let array = batch.column(idx);
@@ -88,7 +92,10 @@ mod tests {
             ("b", Arc::new(StringArray::from(vec!["x"]))),
         ]);
         let e = check_batch(&s, &wrong_type).unwrap_err().to_string();
-        assert!(e.contains("table t") && e.contains("'a'") && e.contains("Int32"), "{e}");
+        assert!(
+            e.contains("table t") && e.contains("'a'") && e.contains("Int32"),
+            "{e}"
+        );
         let nulls = batch(vec![
             ("a", Arc::new(Int64Array::from(vec![Some(1), None]))),
             ("b", Arc::new(StringArray::from(vec!["x", "y"]))),
@@ -96,12 +103,18 @@ mod tests {
         let e = check_batch(&s, &nulls).unwrap_err().to_string();
         assert!(e.contains("'a'") && e.contains("row 1"), "{e}");
         let missing = batch(vec![("a", Arc::new(Int64Array::from(vec![1])))]);
-        assert!(check_batch(&s, &missing).unwrap_err().to_string().contains("'b'"));
+        assert!(check_batch(&s, &missing)
+            .unwrap_err()
+            .to_string()
+            .contains("'b'"));
         let extra = batch(vec![
             ("a", Arc::new(Int64Array::from(vec![1]))),
             ("b", Arc::new(StringArray::from(vec!["x"]))),
             ("c", Arc::new(StringArray::from(vec!["x"]))),
         ]);
-        assert!(check_batch(&s, &extra).unwrap_err().to_string().contains("'c'"));
+        assert!(check_batch(&s, &extra)
+            .unwrap_err()
+            .to_string()
+            .contains("'c'"));
     }
 }

@@ -131,7 +131,12 @@ impl TableSchema {
             let col = schema
                 .column(p)
                 .ok_or_else(|| invalid(format!("partition column '{p}' is not a column")))?;
-            if col.nullable || matches!(col.ty, ColumnType::Binary | ColumnType::Float32 | ColumnType::Float64) {
+            if col.nullable
+                || matches!(
+                    col.ty,
+                    ColumnType::Binary | ColumnType::Float32 | ColumnType::Float64
+                )
+            {
                 return Err(invalid(format!(
                     "partition column '{p}' must be a non-nullable string, integer, boolean or date"
                 )));
@@ -162,7 +167,10 @@ impl TableSchema {
 
     /// Columns of `self` missing from `older`, if the change from `older` to `self` only adds
     /// nullable columns; an error naming the first column that changed otherwise.
-    pub fn added_columns_since(&self, older_names: &[(String, DataType)]) -> Result<Vec<ColumnSpec>, SchemaError> {
+    pub fn added_columns_since(
+        &self,
+        older_names: &[(String, DataType)],
+    ) -> Result<Vec<ColumnSpec>, SchemaError> {
         for (name, ty) in older_names {
             match self.column(name) {
                 None => {
@@ -171,7 +179,10 @@ impl TableSchema {
                 Some(c) if &c.ty.arrow() != ty => {
                     return Err(self.mismatch(
                         name,
-                        format!("type changed from {ty} to {}: needs a migration", c.ty.name()),
+                        format!(
+                            "type changed from {ty} to {}: needs a migration",
+                            c.ty.name()
+                        ),
                     ))
                 }
                 _ => {}
@@ -211,17 +222,44 @@ pub struct SchemaSet {
 const EMBEDDED: &[(&str, &str)] = &[
     ("sources.toml", include_str!("../../schemas/sources.toml")),
     ("runs.toml", include_str!("../../schemas/runs.toml")),
-    ("quarantine.toml", include_str!("../../schemas/quarantine.toml")),
+    (
+        "quarantine.toml",
+        include_str!("../../schemas/quarantine.toml"),
+    ),
     ("scans.toml", include_str!("../../schemas/scans.toml")),
     ("points.toml", include_str!("../../schemas/points.toml")),
-    ("sensor_readings.toml", include_str!("../../schemas/sensor_readings.toml")),
-    ("marker_frames.toml", include_str!("../../schemas/marker_frames.toml")),
-    ("marker_points.toml", include_str!("../../schemas/marker_points.toml")),
-    ("stem_tracks.toml", include_str!("../../schemas/stem_tracks.toml")),
-    ("growth_metrics.toml", include_str!("../../schemas/growth_metrics.toml")),
-    ("height_maps.toml", include_str!("../../schemas/height_maps.toml")),
-    ("calibration_runs.toml", include_str!("../../schemas/calibration_runs.toml")),
-    ("formation_runs.toml", include_str!("../../schemas/formation_runs.toml")),
+    (
+        "sensor_readings.toml",
+        include_str!("../../schemas/sensor_readings.toml"),
+    ),
+    (
+        "marker_frames.toml",
+        include_str!("../../schemas/marker_frames.toml"),
+    ),
+    (
+        "marker_points.toml",
+        include_str!("../../schemas/marker_points.toml"),
+    ),
+    (
+        "stem_tracks.toml",
+        include_str!("../../schemas/stem_tracks.toml"),
+    ),
+    (
+        "growth_metrics.toml",
+        include_str!("../../schemas/growth_metrics.toml"),
+    ),
+    (
+        "height_maps.toml",
+        include_str!("../../schemas/height_maps.toml"),
+    ),
+    (
+        "calibration_runs.toml",
+        include_str!("../../schemas/calibration_runs.toml"),
+    ),
+    (
+        "formation_runs.toml",
+        include_str!("../../schemas/formation_runs.toml"),
+    ),
 ];
 
 impl SchemaSet {
@@ -256,7 +294,10 @@ impl SchemaSet {
 
     pub fn get(&self, table: &str) -> Result<&TableSchema, SchemaError> {
         self.tables.get(table).ok_or_else(|| {
-            SchemaError::UnknownTable(table.to_string(), self.names().collect::<Vec<_>>().join(", "))
+            SchemaError::UnknownTable(
+                table.to_string(),
+                self.names().collect::<Vec<_>>().join(", "),
+            )
         })
     }
 
@@ -305,11 +346,16 @@ mod tests {
             format!("[[column]]\nname='{n}'\ntype='int64'\nunit='1'\ndescription='x'\n{extra}\n")
         };
         let dup = format!("{base}{}{}", col("a", ""), col("a", ""));
-        assert!(TableSchema::from_toml("t.toml", &dup).unwrap_err().to_string().contains("twice"));
+        assert!(TableSchema::from_toml("t.toml", &dup)
+            .unwrap_err()
+            .to_string()
+            .contains("twice"));
         let part = format!("{base}partition_by=['b']\n{}", col("a", ""));
         assert!(TableSchema::from_toml("t.toml", &part).is_err());
         let unknown = format!("{base}{}", col("a", "colour='red'"));
-        let err = TableSchema::from_toml("t.toml", &unknown).unwrap_err().to_string();
+        let err = TableSchema::from_toml("t.toml", &unknown)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("t.toml") && err.contains("colour"), "{err}");
         let nullable_part = format!("{base}partition_by=['a']\n{}", col("a", "nullable=true"));
         assert!(TableSchema::from_toml("t.toml", &nullable_part).is_err());
@@ -338,6 +384,10 @@ mod tests {
         assert!(err.contains("command") && err.contains("nullable"), "{err}");
         let mut changed = old.clone();
         changed[0].1 = DataType::Int32;
-        assert!(runs.added_columns_since(&changed).unwrap_err().to_string().contains("type changed"));
+        assert!(runs
+            .added_columns_since(&changed)
+            .unwrap_err()
+            .to_string()
+            .contains("type changed"));
     }
 }

@@ -16,14 +16,30 @@ fn fixtures_round_trip_with_lineage_quarantine_and_idempotence() {
         want_n += n;
         want_sum += s;
     }
-    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings", None) as usize, want_n);
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sensor_readings", None) as usize,
+        want_n
+    );
     let sum = scalar(&a, "SELECT sum(value) FROM sensor_readings", None);
-    assert!((sum - want_sum).abs() < 1e-6 * want_sum, "{sum} vs {want_sum}");
+    assert!(
+        (sum - want_sum).abs() < 1e-6 * want_sum,
+        "{sum} vs {want_sum}"
+    );
     // Quarantine names the file, the line and the reason.
-    let q = query_csv(&a, "SELECT source_path, line, reason FROM quarantine ORDER BY line", None);
+    let q = query_csv(
+        &a,
+        "SELECT source_path, line, reason FROM quarantine ORDER BY line",
+        None,
+    );
     assert_eq!(q.len(), 3, "{q:?}");
-    assert!(q[1].contains("garden_20161108.csv,73,") && q[1].contains("header"), "{q:?}");
-    assert!(q[2].contains(",152,") && q[2].contains("truncated"), "{q:?}");
+    assert!(
+        q[1].contains("garden_20161108.csv,73,") && q[1].contains("header"),
+        "{q:?}"
+    );
+    assert!(
+        q[2].contains(",152,") && q[2].contains("truncated"),
+        "{q:?}"
+    );
     // Every reading traces to a source row with sha256, path and size.
     let orphans = scalar(
         &a,
@@ -31,14 +47,24 @@ fn fixtures_round_trip_with_lineage_quarantine_and_idempotence() {
         None,
     );
     assert_eq!(orphans, 0.0);
-    let src = query_csv(&a, "SELECT path, status, bytes FROM sources ORDER BY path", None);
+    let src = query_csv(
+        &a,
+        "SELECT path, status, bytes FROM sources ORDER BY path",
+        None,
+    );
     assert_eq!(src.len(), 4);
-    assert!(src[3].contains("garden_20161109_crashed.csv,empty,0"), "{src:?}");
+    assert!(
+        src[3].contains("garden_20161109_crashed.csv,empty,0"),
+        "{src:?}"
+    );
     // Re-ingest: a no-op that says so, and no new archive version.
     let before = ok(&a, &["log", "--json"], 0);
     let o = ingest(&a, &files);
     assert_eq!(code(&o), 0);
-    assert!(stdout(&o).contains("already in the archive") && stdout(&o).contains("archive is unchanged"));
+    assert!(
+        stdout(&o).contains("already in the archive")
+            && stdout(&o).contains("archive is unchanged")
+    );
     assert_eq!(ok(&a, &["log", "--json"], 0), before);
     // The same name with other content is a new source; the old rows stay.
     let tmp = d.path().join("garden_20161107.csv");
@@ -47,8 +73,18 @@ fn fixtures_round_trip_with_lineage_quarantine_and_idempotence() {
     std::fs::write(&tmp, &text).unwrap();
     let o = ingest(&a, &[tmp]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings", None) as usize, want_n + 4 * 121);
-    assert_eq!(scalar(&a, "SELECT count(*) FROM sources WHERE path LIKE '%garden_20161107.csv'", None), 2.0);
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sensor_readings", None) as usize,
+        want_n + 4 * 121
+    );
+    assert_eq!(
+        scalar(
+            &a,
+            "SELECT count(*) FROM sources WHERE path LIKE '%garden_20161107.csv'",
+            None
+        ),
+        2.0
+    );
 }
 
 #[test]
@@ -76,14 +112,23 @@ fn log_json_and_time_travel_by_version_and_time() {
     let t1 = chrono::DateTime::parse_from_rfc3339(entries[1]["time"].as_str().unwrap()).unwrap();
     let between = (t1 + chrono::Duration::microseconds(1)).to_rfc3339();
     assert_eq!(n(&between), 480.0);
-    let o = florarch(&a, &["query", "SELECT 1", "--as-of", "1999-01-01T00:00:00Z"]);
+    let o = florarch(
+        &a,
+        &["query", "SELECT 1", "--as-of", "1999-01-01T00:00:00Z"],
+    );
     assert_eq!(code(&o), 2);
     assert!(stderr(&o).contains("no archive version"), "{}", stderr(&o));
     let o = florarch(&a, &["query", "SELECT 1", "--as-of", "9"]);
     assert!(code(&o) == 2 && stderr(&o).contains("does not exist"));
     // log TABLE lists only versions that wrote to it.
-    let q: serde_json::Value = serde_json::from_str(&ok(&a, &["log", "quarantine", "--json"], 0)).unwrap();
-    let versions: Vec<u64> = q.as_array().unwrap().iter().map(|e| e["version"].as_u64().unwrap()).collect();
+    let q: serde_json::Value =
+        serde_json::from_str(&ok(&a, &["log", "quarantine", "--json"], 0)).unwrap();
+    let versions: Vec<u64> = q
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["version"].as_u64().unwrap())
+        .collect();
     assert_eq!(versions, vec![0, 2]);
 }
 
@@ -102,7 +147,18 @@ fn query_formats_and_pushdown_of_partition_predicates() {
     let by_day = query_csv(&a, "SELECT date, count(*) AS n FROM sensor_readings WHERE kind = 'ultrasonic' GROUP BY date ORDER BY date", None);
     assert_eq!(by_day, vec!["date,n", "2016-11-07,480", "2016-11-08,596"]);
     let out = d.path().join("r.parquet");
-    ok(&a, &["query", "SELECT * FROM sensor_readings WHERE date = '2016-11-08'", "--format", "parquet", "--out", out.to_str().unwrap()], 0);
+    ok(
+        &a,
+        &[
+            "query",
+            "SELECT * FROM sensor_readings WHERE date = '2016-11-08'",
+            "--format",
+            "parquet",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        0,
+    );
     let f = std::fs::File::open(&out).unwrap();
     let meta = parquet::file::reader::SerializedFileReader::new(f).unwrap();
     use parquet::file::reader::FileReader;
@@ -123,22 +179,38 @@ fn compaction_keeps_content_and_time_travel() {
     }
     let before = content(&a);
     let head: serde_json::Value = serde_json::from_str(&ok(&a, &["log", "--json"], 0)).unwrap();
-    let v_before = head.as_array().unwrap().last().unwrap()["version"].as_u64().unwrap();
+    let v_before = head.as_array().unwrap().last().unwrap()["version"]
+        .as_u64()
+        .unwrap();
     let files_of = |t: &str| {
-        walk(&a.join(t)).into_iter().filter(|p| p.ends_with(".parquet")).count()
+        walk(&a.join(t))
+            .into_iter()
+            .filter(|p| p.ends_with(".parquet"))
+            .count()
     };
     let sources_files = files_of("sources");
     let out = ok(&a, &["compact", "sources", "runs", "--json"], 0);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
-    assert!(v["tables"]["sources"]["files_removed"].as_u64().unwrap() >= 2, "{out}");
+    assert!(
+        v["tables"]["sources"]["files_removed"].as_u64().unwrap() >= 2,
+        "{out}"
+    );
     assert_eq!(v["tables"]["sources"]["files_added"].as_u64(), Some(1));
     assert_eq!(content(&a), before);
     // Old versions still read the files the compaction replaced.
     assert_eq!(
-        scalar(&a, "SELECT count(*) FROM sources", Some(&v_before.to_string())),
+        scalar(
+            &a,
+            "SELECT count(*) FROM sources",
+            Some(&v_before.to_string())
+        ),
         scalar(&a, "SELECT count(*) FROM sources", None)
     );
-    assert_eq!(files_of("sources"), sources_files + 1, "removed files stay on disk");
+    assert_eq!(
+        files_of("sources"),
+        sources_files + 1,
+        "removed files stay on disk"
+    );
     ok(&a, &["verify"], 0);
 }
 
@@ -159,10 +231,15 @@ pub fn walk(dir: &std::path::Path) -> Vec<String> {
 
 #[test]
 fn real_hcsr04_logs_match_an_independent_parse() {
-    let Some(dir) = shared("data/sensors/hcsr04") else { return };
+    let Some(dir) = shared("data/sensors/hcsr04") else {
+        return;
+    };
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
-    let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     files.sort();
     let o = ingest(&a, &files);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
@@ -172,15 +249,44 @@ fn real_hcsr04_logs_match_an_independent_parse() {
         n += fn_;
         sum += fs;
     }
-    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings", None) as usize, n);
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sensor_readings", None) as usize,
+        n
+    );
     let got = scalar(&a, "SELECT sum(value) FROM sensor_readings", None);
     assert!((got - sum).abs() < 1e-6 * sum);
     // The known faults are flagged, not dropped: the 5,180 cm echo and readings under 2 cm.
-    assert!(scalar(&a, "SELECT count(*) FROM sensor_readings WHERE raw_value > 5000 AND quality = 2", None) > 0.0);
-    assert!(scalar(&a, "SELECT count(*) FROM sensor_readings WHERE raw_value < 2 AND quality = 2", None) > 0.0);
-    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings WHERE value > 4000 AND quality = 0", None), 0.0);
+    assert!(
+        scalar(
+            &a,
+            "SELECT count(*) FROM sensor_readings WHERE raw_value > 5000 AND quality = 2",
+            None
+        ) > 0.0
+    );
+    assert!(
+        scalar(
+            &a,
+            "SELECT count(*) FROM sensor_readings WHERE raw_value < 2 AND quality = 2",
+            None
+        ) > 0.0
+    );
+    assert_eq!(
+        scalar(
+            &a,
+            "SELECT count(*) FROM sensor_readings WHERE value > 4000 AND quality = 0",
+            None
+        ),
+        0.0
+    );
     // The 0-byte file is recorded as empty.
-    assert_eq!(scalar(&a, "SELECT count(*) FROM sources WHERE status = 'empty' AND bytes = 0", None), 1.0);
+    assert_eq!(
+        scalar(
+            &a,
+            "SELECT count(*) FROM sources WHERE status = 'empty' AND bytes = 0",
+            None
+        ),
+        1.0
+    );
 }
 
 #[test]
@@ -189,7 +295,8 @@ fn schema_command_prints_every_table() {
     let a = d.path().join("x");
     let all: serde_json::Value = serde_json::from_str(&ok(&a, &["schema", "--json"], 0)).unwrap();
     assert_eq!(all.as_array().unwrap().len(), 13);
-    let one: serde_json::Value = serde_json::from_str(&ok(&a, &["schema", "sensor_readings", "--json"], 0)).unwrap();
+    let one: serde_json::Value =
+        serde_json::from_str(&ok(&a, &["schema", "sensor_readings", "--json"], 0)).unwrap();
     assert_eq!(one["partition_by"], serde_json::json!(["kind", "date"]));
     let human = ok(&a, &["schema", "sensor_readings"], 0);
     assert!(human.contains("ts_ns") && human.contains("ns") && human.contains("schema version 1"));
@@ -201,7 +308,10 @@ fn schema_command_prints_every_table() {
 fn committed_fixtures_are_what_the_generator_makes() {
     let d = tempfile::tempdir().unwrap();
     let gen = fixture("make_fixtures.py");
-    let o = std::process::Command::new("python3").arg(&gen).arg(d.path()).output();
+    let o = std::process::Command::new("python3")
+        .arg(&gen)
+        .arg(d.path())
+        .output();
     let Ok(o) = o else {
         eprintln!("SKIPPED: python3 not found");
         return;
@@ -210,6 +320,11 @@ fn committed_fixtures_are_what_the_generator_makes() {
     for f in fixture_logs() {
         let name = f.file_name().unwrap();
         let fresh = std::fs::read(d.path().join("sensors/hcsr04").join(name)).unwrap();
-        assert_eq!(std::fs::read(&f).unwrap(), fresh, "{} differs from the generator's output", f.display());
+        assert_eq!(
+            std::fs::read(&f).unwrap(),
+            fresh,
+            "{} differs from the generator's output",
+            f.display()
+        );
     }
 }

@@ -34,12 +34,20 @@ pub fn stderr(o: &Output) -> String {
 /// Runs and asserts the exit status, showing stderr on failure.
 pub fn ok(archive: &Path, args: &[&str], want: i32) -> String {
     let o = florarch(archive, args);
-    assert_eq!(code(&o), want, "florarch {args:?}\nstdout: {}\nstderr: {}", stdout(&o), stderr(&o));
+    assert_eq!(
+        code(&o),
+        want,
+        "florarch {args:?}\nstdout: {}\nstderr: {}",
+        stdout(&o),
+        stderr(&o)
+    );
     stdout(&o)
 }
 
 pub fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(rel)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures")
+        .join(rel)
 }
 
 pub fn fixture_logs() -> Vec<PathBuf> {
@@ -78,7 +86,12 @@ pub fn init(dir: &Path) -> PathBuf {
 pub fn ingest(archive: &Path, files: &[PathBuf]) -> Output {
     let mut args: Vec<String> = vec!["ingest".into(), "sensors".into()];
     args.extend(files.iter().map(|f| f.display().to_string()));
-    args.extend(["--kind".into(), "ultrasonic".into(), "--device".into(), "pi".into()]);
+    args.extend([
+        "--kind".into(),
+        "ultrasonic".into(),
+        "--device".into(),
+        "pi".into(),
+    ]);
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     florarch(archive, &refs)
 }
@@ -96,7 +109,9 @@ pub fn query_csv(archive: &Path, sql: &str, as_of: Option<&str>) -> Vec<String> 
 pub fn scalar(archive: &Path, sql: &str, as_of: Option<&str>) -> f64 {
     let lines = query_csv(archive, sql, as_of);
     assert_eq!(lines.len(), 2, "{lines:?}");
-    lines[1].parse().unwrap_or_else(|_| panic!("not a number: {lines:?}"))
+    lines[1]
+        .parse()
+        .unwrap_or_else(|_| panic!("not a number: {lines:?}"))
 }
 
 /// The content a run leaves that must not depend on how it got there: every reading, and the
@@ -125,7 +140,9 @@ pub fn content(archive: &Path) -> Vec<String> {
 pub fn expected_readings(path: &Path) -> (usize, f64) {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
-    let Some(header) = lines.next() else { return (0, 0.0) };
+    let Some(header) = lines.next() else {
+        return (0, 0.0);
+    };
     let names: Vec<&str> = header.split(',').collect();
     let sensors: Vec<usize> = (0..names.len())
         .filter(|&i| names[i] != "Time" && names[i] != "ObjectClass")

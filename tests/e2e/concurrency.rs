@@ -4,7 +4,11 @@ use crate::common::*;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn spawn_ingest(archive: &std::path::Path, file: &std::path::Path, extra: &[&str]) -> std::process::Child {
+fn spawn_ingest(
+    archive: &std::path::Path,
+    file: &std::path::Path,
+    extra: &[&str],
+) -> std::process::Child {
     Command::new(bin())
         .arg("--archive")
         .arg(archive)
@@ -25,16 +29,31 @@ fn two_writers_at_once_both_commit_without_duplicates() {
     let a = init(d.path());
     let logs = fixture_logs();
     for round in 0..3 {
-        let a = if round == 0 { a.clone() } else { init(&d.path().join(format!("r{round}"))) };
+        let a = if round == 0 {
+            a.clone()
+        } else {
+            init(&d.path().join(format!("r{round}")))
+        };
         let p1 = spawn_ingest(&a, &logs[0], &[]);
         let p2 = spawn_ingest(&a, &logs[1], &[]);
-        let (o1, o2) = (p1.wait_with_output().unwrap(), p2.wait_with_output().unwrap());
+        let (o1, o2) = (
+            p1.wait_with_output().unwrap(),
+            p2.wait_with_output().unwrap(),
+        );
         assert_eq!(code(&o1), 0, "{}", stderr(&o1));
         assert_eq!(code(&o2), 1, "{}", stderr(&o2)); // the day-2 log has quarantined lines
         let log: serde_json::Value = serde_json::from_str(&ok(&a, &["log", "--json"], 0)).unwrap();
-        let versions: Vec<u64> = log.as_array().unwrap().iter().map(|e| e["version"].as_u64().unwrap()).collect();
+        let versions: Vec<u64> = log
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["version"].as_u64().unwrap())
+            .collect();
         assert_eq!(versions, vec![0, 1, 2]);
-        assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings", None), 480.0 + 596.0);
+        assert_eq!(
+            scalar(&a, "SELECT count(*) FROM sensor_readings", None),
+            480.0 + 596.0
+        );
         ok(&a, &["verify"], 0);
     }
 }
@@ -46,11 +65,17 @@ fn the_same_file_from_two_writers_is_ingested_once() {
     let logs = fixture_logs();
     let p1 = spawn_ingest(&a, &logs[0], &[]);
     let p2 = spawn_ingest(&a, &logs[0], &[]);
-    let (o1, o2) = (p1.wait_with_output().unwrap(), p2.wait_with_output().unwrap());
+    let (o1, o2) = (
+        p1.wait_with_output().unwrap(),
+        p2.wait_with_output().unwrap(),
+    );
     assert_eq!((code(&o1), code(&o2)), (0, 0));
     let said = stdout(&o1) + &stdout(&o2);
     assert_eq!(said.matches("already in the archive").count(), 1, "{said}");
-    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings", None), 480.0);
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sensor_readings", None),
+        480.0
+    );
     assert_eq!(scalar(&a, "SELECT count(*) FROM sources", None), 1.0);
 }
 
@@ -77,12 +102,17 @@ fn a_writer_that_cannot_wait_gets_a_clear_busy_error() {
         assert!(start.elapsed() < Duration::from_secs(60));
         std::thread::sleep(Duration::from_millis(20));
     }
-    let o = spawn_ingest(&a, &logs[1], &["--lock-timeout", "0.3"]).wait_with_output().unwrap();
+    let o = spawn_ingest(&a, &logs[1], &["--lock-timeout", "0.3"])
+        .wait_with_output()
+        .unwrap();
     assert_eq!(code(&o), 2);
     let e = stderr(&o);
     assert!(e.contains("busy") && e.contains("pid"), "{e}");
     // Readers are not blocked by a writer.
-    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings", None), 0.0);
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sensor_readings", None),
+        0.0
+    );
     holder.kill().unwrap();
     holder.wait().unwrap();
     let o = ingest(&a, &logs[1..2]);

@@ -9,8 +9,11 @@ use std::time::{Duration, Instant};
 
 fn spawn_paused(archive: &Path, files: &[std::path::PathBuf], point: &str, marker: &Path) -> Child {
     let mut cmd = Command::new(bin());
-    cmd.arg("--archive").arg(archive).args(["ingest", "sensors"]);
-    cmd.args(files).args(["--kind", "ultrasonic", "--device", "pi"]);
+    cmd.arg("--archive")
+        .arg(archive)
+        .args(["ingest", "sensors"]);
+    cmd.args(files)
+        .args(["--kind", "ultrasonic", "--device", "pi"]);
     cmd.env("FLORARCH_TEST_PAUSE_AT", point)
         .env("FLORARCH_TEST_PAUSE_FILE", marker)
         .stdout(Stdio::null())
@@ -24,13 +27,20 @@ fn wait_for(marker: &Path, child: &mut Child) {
         if let Ok(Some(status)) = child.try_wait() {
             panic!("writer exited ({status}) before reaching its pause point");
         }
-        assert!(start.elapsed() < Duration::from_secs(60), "pause point not reached");
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "pause point not reached"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
 
 /// The content of an archive that ingested `files` without interruption.
-fn reference(dir: &Path, first: &[std::path::PathBuf], files: &[std::path::PathBuf]) -> Vec<String> {
+fn reference(
+    dir: &Path,
+    first: &[std::path::PathBuf],
+    files: &[std::path::PathBuf],
+) -> Vec<String> {
     let a = dir.join("reference");
     ok(&a, &["init"], 0);
     ingest(&a, first);
@@ -64,16 +74,32 @@ fn sigkill_at_every_commit_step_is_invisible_and_repaired() {
         child.kill().expect("SIGKILL");
         child.wait().unwrap();
         // Nothing of the killed run is visible, and the archive stays usable.
-        assert_eq!(content(&a), before, "killed at {point}: readers saw the unfinished commit");
-        assert_eq!(ok(&a, &["log", "--json"], 0), log_before, "killed at {point}");
+        assert_eq!(
+            content(&a),
+            before,
+            "killed at {point}: readers saw the unfinished commit"
+        );
+        assert_eq!(
+            ok(&a, &["log", "--json"], 0),
+            log_before,
+            "killed at {point}"
+        );
         ok(&a, &["verify"], 0);
         // The next run repairs, then ingests what the killed run did not commit.
         let o = ingest(&a, &rest);
         assert_eq!(code(&o), 1, "killed at {point}: {}", stderr(&o));
         if point != "before-table-commits" {
-            assert!(stderr(&o).contains("repaired"), "killed at {point}: {}", stderr(&o));
+            assert!(
+                stderr(&o).contains("repaired"),
+                "killed at {point}: {}",
+                stderr(&o)
+            );
         }
-        assert_eq!(content(&a), want, "killed at {point}: content differs from an uninterrupted run");
+        assert_eq!(
+            content(&a),
+            want,
+            "killed at {point}: content differs from an uninterrupted run"
+        );
         ok(&a, &["verify"], 0);
     }
 }
@@ -102,7 +128,11 @@ fn sigkill_at_random_times_never_corrupts() {
     let big = d.path().join("big.csv");
     let mut text = String::from("Time,S1,S2,S3,S4,S5,S6,S7,S8\n");
     for i in 0..40_000 {
-        text.push_str(&format!("{},{},55.5,66.6,77.7,88.8,99.9,11.1,22.2\n", 1_600_000_000 + i * 17, i % 400));
+        text.push_str(&format!(
+            "{},{},55.5,66.6,77.7,88.8,99.9,11.1,22.2\n",
+            1_600_000_000 + i * 17,
+            i % 400
+        ));
     }
     std::fs::write(&big, text).unwrap();
     let files = vec![big];
@@ -125,7 +155,10 @@ fn sigkill_at_random_times_never_corrupts() {
         child.wait().unwrap();
         // Either the commit happened or it did not; never half.
         let n = scalar(&a, "SELECT count(*) FROM sensor_readings", None);
-        assert!(n == 0.0 || n == 320_000.0, "after a kill at {delay_ms} ms: {n} rows visible");
+        assert!(
+            n == 0.0 || n == 320_000.0,
+            "after a kill at {delay_ms} ms: {n} rows visible"
+        );
         let o = ingest(&a, &files);
         assert_eq!(code(&o), 0, "{}", stderr(&o));
         assert_eq!(content(&a), want, "kill at {delay_ms} ms");

@@ -1,7 +1,7 @@
 //! Bad input and a damaged archive: clear errors, right exit statuses, nothing else harmed.
 
-use crate::common::*;
 use crate::archive_basics::walk;
+use crate::common::*;
 
 fn data_file(archive: &std::path::Path, table: &str) -> std::path::PathBuf {
     let mut files: Vec<String> = walk(&archive.join(table))
@@ -31,8 +31,14 @@ fn verify_names_every_modified_and_missing_file() {
     assert_eq!(code(&o), 1);
     let text = stdout(&o);
     let name = |p: &std::path::Path| p.file_name().unwrap().to_string_lossy().into_owned();
-    assert!(text.contains("modified") && text.contains(&name(&modified)), "{text}");
-    assert!(text.contains("missing") && text.contains(&name(&missing)), "{text}");
+    assert!(
+        text.contains("modified") && text.contains(&name(&modified)),
+        "{text}"
+    );
+    assert!(
+        text.contains("missing") && text.contains(&name(&missing)),
+        "{text}"
+    );
     // A query over the deleted file fails clearly; other tables still answer.
     let o = florarch(&a, &["query", "SELECT count(*) FROM sources"]);
     assert_eq!(code(&o), 2);
@@ -47,7 +53,11 @@ fn not_an_archive_and_bad_arguments_exit_2() {
     for args in [&["log"][..], &["query", "SELECT 1"], &["verify"]] {
         let o = florarch(&nowhere, args);
         assert_eq!(code(&o), 2, "{args:?}");
-        assert!(stderr(&o).contains("not a florarch archive") && stderr(&o).contains("florarch init"), "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains("not a florarch archive") && stderr(&o).contains("florarch init"),
+            "{}",
+            stderr(&o)
+        );
     }
     let o = ingest(&nowhere, &fixture_logs());
     assert_eq!(code(&o), 2);
@@ -76,11 +86,24 @@ fn a_rejected_file_commits_nothing_and_the_rest_proceeds() {
     let o = ingest(&a, &[bad.clone(), missing, logs[0].clone()]);
     assert_eq!(code(&o), 1);
     let out = stdout(&o);
-    assert!(out.contains("not_a_log.csv: rejected") && out.contains("line 1"), "{out}");
+    assert!(
+        out.contains("not_a_log.csv: rejected") && out.contains("line 1"),
+        "{out}"
+    );
     assert!(out.contains("gone.csv: rejected"), "{out}");
-    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings", None), 480.0);
-    let r = query_csv(&a, "SELECT status, error FROM sources WHERE path LIKE '%not_a_log.csv'", None);
-    assert!(r[1].starts_with("rejected,") && r[1].contains("Time"), "{r:?}");
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sensor_readings", None),
+        480.0
+    );
+    let r = query_csv(
+        &a,
+        "SELECT status, error FROM sources WHERE path LIKE '%not_a_log.csv'",
+        None,
+    );
+    assert!(
+        r[1].starts_with("rejected,") && r[1].contains("Time"),
+        "{r:?}"
+    );
     // A rejected file is tried again next time (the reader may have learned its format).
     let o = ingest(&a, &[bad]);
     assert!(stdout(&o).contains("rejected"));
@@ -105,5 +128,9 @@ fn corrupt_logs_are_named() {
     std::fs::write(a.join("_archive_log/00000000000000000001.json"), b"{oops").unwrap();
     let o = florarch(&a, &["log"]);
     assert_eq!(code(&o), 2);
-    assert!(stderr(&o).contains("00000000000000000001.json"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("00000000000000000001.json"),
+        "{}",
+        stderr(&o)
+    );
 }

@@ -34,7 +34,10 @@ fn formation_row(schema: &TableSchema, seed: i64) -> RecordBatch {
 
 fn rows(archive: &Archive, as_of: AsOf, sql: &str) -> polars::prelude::DataFrame {
     let snap = archive.snapshot(&as_of).unwrap();
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
     let plans = rt.block_on(query::plan(&snap, sql)).unwrap();
     query::execute(&plans, sql, &[]).unwrap()
 }
@@ -50,16 +53,29 @@ fn added_nullable_column_is_a_new_schema_version() {
     v2.version = 2;
     let old_set = SchemaSet::embedded().clone().with_table(v1.clone());
     let new_set = SchemaSet::embedded().clone().with_table(v2.clone());
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
 
-    let (archive, _) = rt.block_on(Archive::init_with_schemas(&root, old_set, "init")).unwrap();
+    let (archive, _) = rt
+        .block_on(Archive::init_with_schemas(&root, old_set, "init"))
+        .unwrap();
     rt.block_on(async {
         let mut txn = Txn::begin(&archive, opts()).await.unwrap();
         let mut stage = txn.stage();
-        txn.write(&mut stage, "formation_runs", formation_row(&v1, 1)).await.unwrap();
+        txn.write(&mut stage, "formation_runs", formation_row(&v1, 1))
+            .await
+            .unwrap();
         // A v2 batch does not match the v1 table: the error names table and column.
-        let err = txn.write(&mut stage, "formation_runs", formation_row(&v2, 9)).await.unwrap_err();
-        assert!(err.to_string().contains("formation_runs") && err.to_string().contains("archive_version_read"));
+        let err = txn
+            .write(&mut stage, "formation_runs", formation_row(&v2, 9))
+            .await
+            .unwrap_err();
+        assert!(
+            err.to_string().contains("formation_runs")
+                && err.to_string().contains("archive_version_read")
+        );
         flush(&mut txn, stage).await;
         txn.commit().await.unwrap();
     });
@@ -68,15 +84,25 @@ fn added_nullable_column_is_a_new_schema_version() {
     let entry = rt.block_on(async {
         let mut txn = Txn::begin(&archive2, opts()).await.unwrap();
         let mut stage = txn.stage();
-        txn.write(&mut stage, "formation_runs", formation_row(&v2, 2)).await.unwrap();
+        txn.write(&mut stage, "formation_runs", formation_row(&v2, 2))
+            .await
+            .unwrap();
         flush(&mut txn, stage).await;
         txn.commit().await.unwrap()
     });
     assert_eq!(entry.tables["formation_runs"].schema_version, 2);
-    let df = rows(&archive2, AsOf::Head, "SELECT seed, archive_version_read FROM formation_runs ORDER BY seed");
+    let df = rows(
+        &archive2,
+        AsOf::Head,
+        "SELECT seed, archive_version_read FROM formation_runs ORDER BY seed",
+    );
     assert_eq!(df.height(), 2);
     let col = df.column("archive_version_read").unwrap();
-    assert_eq!(col.null_count(), 1, "the old file has no value for the new column");
+    assert_eq!(
+        col.null_count(),
+        1,
+        "the old file has no value for the new column"
+    );
     assert_eq!(col.get(1).unwrap().extract::<i64>(), Some(7));
     // Version 1 still has the old schema and one row.
     let old = rows(&archive2, AsOf::Version(1), "SELECT * FROM formation_runs");
@@ -86,9 +112,18 @@ fn added_nullable_column_is_a_new_schema_version() {
     // Changing a column's type is refused as a migration.
     let mut bad = current.clone();
     bad.version = 3;
-    bad.columns.iter_mut().find(|c| c.name == "seed").unwrap().ty = florarch::schema::ColumnType::Int32;
-    let archive3 = Archive::open_with_schemas(&root, SchemaSet::embedded().clone().with_table(bad)).unwrap();
-    let err = rt.block_on(Txn::begin(&archive3, opts())).err().unwrap().to_string();
+    bad.columns
+        .iter_mut()
+        .find(|c| c.name == "seed")
+        .unwrap()
+        .ty = florarch::schema::ColumnType::Int32;
+    let archive3 =
+        Archive::open_with_schemas(&root, SchemaSet::embedded().clone().with_table(bad)).unwrap();
+    let err = rt
+        .block_on(Txn::begin(&archive3, opts()))
+        .err()
+        .unwrap()
+        .to_string();
     assert!(err.contains("seed") && err.contains("migration"), "{err}");
 }
 

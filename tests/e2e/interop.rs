@@ -26,7 +26,11 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
         .output()
         .unwrap();
     let out = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "interop check failed:\n{out}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "interop check failed:\n{out}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
     assert_eq!(last["agree"], serde_json::json!(true), "{out}");
     assert_eq!(last["tables"].as_u64(), Some(13), "{out}");

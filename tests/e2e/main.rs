@@ -4,8 +4,8 @@
 mod common;
 
 mod archive_basics;
-mod crash;
 mod concurrency;
+mod crash;
 mod damage;
 mod evolution;
 mod interop;

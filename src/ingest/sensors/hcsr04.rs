@@ -90,7 +90,8 @@ impl Lines {
 }
 
 fn open_lines(ctx: &SourceContext) -> Result<Lines, IngestError> {
-    let f = File::open(&ctx.path).map_err(|e| IngestError::new(&ctx.path, "open", e.to_string()))?;
+    let f =
+        File::open(&ctx.path).map_err(|e| IngestError::new(&ctx.path, "open", e.to_string()))?;
     Ok(Lines {
         reader: BufReader::with_capacity(1 << 16, f),
         buf: Vec::new(),
@@ -103,9 +104,13 @@ fn open_lines(ctx: &SourceContext) -> Result<Lines, IngestError> {
 fn read_header(ctx: &SourceContext) -> Result<Option<(Layout, Lines)>, IngestError> {
     let mut lines = open_lines(ctx)?;
     loop {
-        let next = lines
-            .next_line()
-            .map_err(|e| IngestError::new(&ctx.path, format!("line {}", lines.line_no + 1), e.to_string()))?;
+        let next = lines.next_line().map_err(|e| {
+            IngestError::new(
+                &ctx.path,
+                format!("line {}", lines.line_no + 1),
+                e.to_string(),
+            )
+        })?;
         let Some((no, off, text, _)) = next else {
             return Ok(None);
         };
@@ -217,7 +222,11 @@ impl WideRows<'_> {
             };
             cells.push(raw);
         }
-        let label = self.layout.label.map(|i| fields[i]).filter(|l| !l.is_empty());
+        let label = self
+            .layout
+            .label
+            .map(|i| fields[i])
+            .filter(|l| !l.is_empty());
         for ((_, name), raw) in self.layout.sensors.iter().zip(cells) {
             let (value, q) = match raw {
                 None => (None, quality::MISSING),
@@ -246,15 +255,25 @@ impl WideRows<'_> {
             let next = self.lines.next_line().map_err(|e| {
                 IngestError::new(
                     &self.ctx.path,
-                    format!("line {}, byte {}", self.lines.line_no + 1, self.lines.offset),
+                    format!(
+                        "line {}, byte {}",
+                        self.lines.line_no + 1,
+                        self.lines.offset
+                    ),
                     e.to_string(),
                 )
             })?;
             let Some((no, off, text, terminated)) = next else {
                 self.done = true;
                 if !self.builder.is_empty() {
-                    let b = self.builder.finish().map_err(|e| IngestError::new(&self.ctx.path, "batch", e.message))?;
-                    self.out.push_back(Chunk::Rows { table: "sensor_readings", batch: b });
+                    let b = self
+                        .builder
+                        .finish()
+                        .map_err(|e| IngestError::new(&self.ctx.path, "batch", e.message))?;
+                    self.out.push_back(Chunk::Rows {
+                        table: "sensor_readings",
+                        batch: b,
+                    });
                 }
                 break;
             };
@@ -277,12 +296,23 @@ impl WideRows<'_> {
                 } else {
                     format!("truncated last line (no line end): {reason}")
                 };
-                self.out
-                    .push_back(Chunk::Rejected(Rejected::line("sensor_readings", no, off, &text, reason)));
+                self.out.push_back(Chunk::Rejected(Rejected::line(
+                    "sensor_readings",
+                    no,
+                    off,
+                    &text,
+                    reason,
+                )));
             }
             if self.builder.len() >= BATCH_ROWS {
-                let b = self.builder.finish().map_err(|e| IngestError::new(&self.ctx.path, "batch", e.message))?;
-                self.out.push_back(Chunk::Rows { table: "sensor_readings", batch: b });
+                let b = self
+                    .builder
+                    .finish()
+                    .map_err(|e| IngestError::new(&self.ctx.path, "batch", e.message))?;
+                self.out.push_back(Chunk::Rows {
+                    table: "sensor_readings",
+                    batch: b,
+                });
             }
         }
         Ok(())
@@ -338,10 +368,22 @@ mod tests {
         assert!(rejected.is_empty());
         let b = &batches[0];
         assert_eq!(b.num_rows(), 6);
-        let value = b.column_by_name("value").unwrap().as_primitive::<Float64Type>();
-        let raw = b.column_by_name("raw_value").unwrap().as_primitive::<Float64Type>();
-        let q = b.column_by_name("quality").unwrap().as_primitive::<Int32Type>();
-        let ts = b.column_by_name("ts_ns").unwrap().as_primitive::<Int64Type>();
+        let value = b
+            .column_by_name("value")
+            .unwrap()
+            .as_primitive::<Float64Type>();
+        let raw = b
+            .column_by_name("raw_value")
+            .unwrap()
+            .as_primitive::<Float64Type>();
+        let q = b
+            .column_by_name("quality")
+            .unwrap()
+            .as_primitive::<Int32Type>();
+        let ts = b
+            .column_by_name("ts_ns")
+            .unwrap()
+            .as_primitive::<Int64Type>();
         assert!((value.value(0) - 370.5).abs() < 1e-9);
         assert_eq!(raw.value(0), 37.05);
         assert_eq!(q.value(0), 0);
@@ -355,7 +397,10 @@ mod tests {
         let label = b.column_by_name("label").unwrap().as_string::<i32>();
         assert_eq!(label.value(0), "A");
         assert!(label.is_null(4));
-        let date = b.column_by_name("date").unwrap().as_primitive::<arrow::datatypes::Date32Type>();
+        let date = b
+            .column_by_name("date")
+            .unwrap()
+            .as_primitive::<arrow::datatypes::Date32Type>();
         assert_eq!(date.value(0), 18627); // 2020-12-31
     }
 
@@ -392,7 +437,10 @@ mod tests {
             device_id: "pi".into(),
         });
         let e = r.detect(&ctx).unwrap_err().to_string();
-        assert!(e.contains("x.csv") && e.contains("line 2") && e.contains("Time"), "{e}");
+        assert!(
+            e.contains("x.csv") && e.contains("line 2") && e.contains("Time"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -128,7 +128,8 @@ impl ReadingsBuilder {
         self.label.append_option(r.label);
         self.sha.append_value(&self.source_sha256);
         self.line.append_value(r.source_line);
-        self.date.append_value(r.ts_ns.div_euclid(NS_PER_DAY) as i32);
+        self.date
+            .append_value(r.ts_ns.div_euclid(NS_PER_DAY) as i32);
         self.len += 1;
     }
 
