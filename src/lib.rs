@@ -9,6 +9,7 @@
 pub mod archive;
 pub mod cli;
 pub mod ingest;
+pub mod pipeline;
 pub mod query;
 pub mod schema;
 pub mod util;

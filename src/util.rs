@@ -21,6 +21,24 @@ pub fn sha256_file(path: &Path) -> std::io::Result<(String, u64)> {
     Ok((hex::encode(hasher.finalize()), total))
 }
 
+/// An absolute path with `.` and `..` resolved lexically (no symlinks followed), so one file
+/// has one name however it was reached (`pipelines/../fixtures/x` is `fixtures/x`).
+pub fn normalize_path(p: &Path) -> std::path::PathBuf {
+    use std::path::Component;
+    let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    let mut out = std::path::PathBuf::new();
+    for c in abs.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                out.pop();
+            }
+            other => out.push(other),
+        }
+    }
+    out
+}
+
 /// Now as UTC nanoseconds since the Unix epoch.
 pub fn now_ns() -> i64 {
     chrono::Utc::now().timestamp_nanos_opt().unwrap_or(i64::MAX)
@@ -29,6 +47,15 @@ pub fn now_ns() -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn paths_are_normalised_lexically() {
+        assert_eq!(
+            normalize_path(Path::new("/a/b/../c/./d")),
+            Path::new("/a/c/d")
+        );
+        assert!(normalize_path(Path::new("x/../y")).is_absolute());
+    }
 
     #[test]
     fn sha256_of_known_bytes() {

@@ -48,9 +48,20 @@ pub struct SourceRecord {
 /// A source already in the archive.
 #[derive(Debug, Clone, PartialEq)]
 pub struct KnownSource {
+    pub sha256: String,
     pub path: String,
     pub status: String,
     pub archive_version: i64,
+    pub bytes: i64,
+    pub mtime_ns: Option<i64>,
+}
+
+/// The sources of an archive version that were ingested (or empty), by content and by path
+/// (the newest one per path).
+#[derive(Debug, Clone, Default)]
+pub struct KnownSources {
+    pub by_sha256: HashMap<String, KnownSource>,
+    pub by_path: HashMap<String, KnownSource>,
 }
 
 fn strings<'a>(v: impl IntoIterator<Item = Option<&'a str>>) -> ArrayRef {
@@ -103,6 +114,8 @@ pub struct RunRecord<'a> {
     pub skipped: u64,
     pub rejected: u64,
     pub rows_json: String,
+    pub pipeline: Option<String>,
+    pub report_json: Option<String>,
 }
 
 pub fn runs_batch(schema: arrow::datatypes::SchemaRef, run: &RunRecord<'_>) -> Result<RecordBatch> {
@@ -125,6 +138,8 @@ pub fn runs_batch(schema: arrow::datatypes::SchemaRef, run: &RunRecord<'_>) -> R
         strings([Some(run.rows_json.as_str())]),
         strings([Some(env!("CARGO_PKG_VERSION"))]),
         strings([host.as_deref()]),
+        strings([run.pipeline.as_deref()]),
+        strings([run.report_json.as_deref()]),
     ];
     RecordBatch::try_new(schema, columns).map_err(|e| ArchiveError::delta("runs", e))
 }
@@ -133,16 +148,23 @@ pub fn runs_batch(schema: arrow::datatypes::SchemaRef, run: &RunRecord<'_>) -> R
 pub async fn known_sources(
     table: &DeltaTable,
     table_dir: &std::path::Path,
-) -> Result<HashMap<String, KnownSource>> {
+) -> Result<KnownSources> {
     use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
     use parquet::arrow::ProjectionMask;
-    let mut out = HashMap::new();
+    let mut out = KnownSources::default();
     for file in delta::active_files("sources", table).await? {
         let path = table_dir.join(&file.path);
         let f = std::fs::File::open(&path).map_err(|e| ArchiveError::io(&path, e))?;
         let builder = ParquetRecordBatchReaderBuilder::try_new(f)
             .map_err(|e| ArchiveError::delta("sources", format!("{}: {e}", path.display())))?;
-        let wanted = ["sha256", "path", "status", "archive_version"];
+        let wanted = [
+            "sha256",
+            "path",
+            "status",
+            "archive_version",
+            "bytes",
+            "mtime_ns",
+        ];
         let descr = builder.parquet_schema();
         let indices: Vec<usize> = (0..descr.num_columns())
             .filter(|&i| wanted.contains(&descr.column(i).name()))
@@ -160,30 +182,36 @@ pub async fn known_sources(
                     ArchiveError::delta("sources", format!("{}: no column {n}", path.display()))
                 })
             };
-            let (sha, p, st, av) = (
-                col("sha256")?,
-                col("path")?,
-                col("status")?,
-                col("archive_version")?,
-            );
-            let sha = string_array(&sha)?;
-            let p = string_array(&p)?;
-            let st = string_array(&st)?;
-            let av = av
-                .as_any()
-                .downcast_ref::<Int64Array>()
-                .ok_or_else(|| ArchiveError::delta("sources", "archive_version is not int64"))?;
+            let sha = string_array(&col("sha256")?)?;
+            let p = string_array(&col("path")?)?;
+            let st = string_array(&col("status")?)?;
+            let int = |n: &str| -> Result<Int64Array> {
+                col(n)?
+                    .as_any()
+                    .downcast_ref::<Int64Array>()
+                    .cloned()
+                    .ok_or_else(|| ArchiveError::delta("sources", format!("{n} is not int64")))
+            };
+            let (av, bytes, mtime) = (int("archive_version")?, int("bytes")?, int("mtime_ns")?);
             for i in 0..batch.num_rows() {
                 let status = st.value(i);
                 if status == "ingested" || status == "empty" {
-                    out.insert(
-                        sha.value(i).to_string(),
-                        KnownSource {
-                            path: p.value(i).to_string(),
-                            status: status.to_string(),
-                            archive_version: av.value(i),
-                        },
-                    );
+                    let known = KnownSource {
+                        sha256: sha.value(i).to_string(),
+                        path: p.value(i).to_string(),
+                        status: status.to_string(),
+                        archive_version: av.value(i),
+                        bytes: bytes.value(i),
+                        mtime_ns: mtime.is_valid(i).then(|| mtime.value(i)),
+                    };
+                    let newer = out
+                        .by_path
+                        .get(&known.path)
+                        .is_none_or(|k| k.archive_version <= known.archive_version);
+                    if newer {
+                        out.by_path.insert(known.path.clone(), known.clone());
+                    }
+                    out.by_sha256.insert(known.sha256.clone(), known);
                 }
             }
         }

@@ -219,7 +219,7 @@ impl Archive {
 }
 
 fn absolute(p: &Path) -> Result<PathBuf> {
-    std::path::absolute(p).map_err(|e| ArchiveError::io(p, e))
+    Ok(crate::util::normalize_path(p))
 }
 
 /// Parquet readers parse `key=value` folders as hive partitions, so the archive's own path

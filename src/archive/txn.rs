@@ -7,7 +7,7 @@
 //! a bad file is committed. `commit` then makes one Delta version per touched table, and
 //! writes the archive log entry last: until that entry exists, none of it is visible.
 
-use super::lineage::{self, KnownSource, RunRecord};
+use super::lineage::{self, KnownSource, KnownSources, RunRecord};
 use super::lock::WriterLock;
 use super::log::{self, FileRecord, LogEntry, SourceRef, TablePin};
 use super::{crash, delta, Archive, ArchiveError, Result};
@@ -19,7 +19,7 @@ use deltalake::writer::{DeltaWriter, RecordBatchWriter};
 use deltalake::DeltaTable;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::time::Duration;
 
 pub use super::lineage::{SourceOutcome, SourceRecord};
@@ -82,8 +82,10 @@ pub struct Txn<'a> {
     files: BTreeMap<String, Vec<FileRecord>>,
     removed_files: BTreeMap<String, Vec<String>>,
     repaired: Vec<String>,
-    known: Option<HashMap<String, KnownSource>>,
+    known: Option<KnownSources>,
     skipped: u64,
+    pipeline: Option<String>,
+    report_json: Option<String>,
 }
 
 impl<'a> Txn<'a> {
@@ -140,6 +142,8 @@ impl<'a> Txn<'a> {
             repaired: Vec::new(),
             known: None,
             skipped: 0,
+            pipeline: None,
+            report_json: None,
         }
     }
 
@@ -296,15 +300,39 @@ impl<'a> Txn<'a> {
         Ok(())
     }
 
-    /// Nothing of the source is committed; `record` (with its error) goes to `sources`.
-    pub fn reject(&mut self, stage: Stage, mut record: SourceRecord) {
-        for (_, (mut writer, _)) in stage.writers {
-            writer.reset();
-        }
+    /// Nothing of the source's data is committed; `record` (with its error) goes to
+    /// `sources`, and `quarantine` (the rejection as a record, if given) to `quarantine`.
+    pub async fn reject(
+        &mut self,
+        stage: Stage,
+        mut record: SourceRecord,
+        quarantine: Option<RecordBatch>,
+    ) -> Result<()> {
+        self.discard(stage);
         record.outcome = SourceOutcome::Rejected;
         record.rows = 0;
         record.tables.clear();
+        if let Some(batch) = quarantine {
+            record.quarantined = batch.num_rows() as u64;
+            let mut stage = self.stage();
+            self.write(&mut stage, "quarantine", batch).await?;
+            self.flush_lineage(stage).await?;
+        }
         self.sources.push(record);
+        Ok(())
+    }
+
+    /// Drops a stage's writes; nothing of them is committed or recorded.
+    pub fn discard(&mut self, stage: Stage) {
+        for (_, (mut writer, _)) in stage.writers {
+            writer.reset();
+        }
+    }
+
+    /// The report of the run (a JSON document) and the pipeline file, stored in `runs`.
+    pub fn set_report(&mut self, pipeline: Option<String>, report_json: String) {
+        self.pipeline = pipeline;
+        self.report_json = Some(report_json);
     }
 
     /// A file whose sha256 is already in the archive (ingested, or empty) or earlier in this
@@ -316,11 +344,19 @@ impl<'a> Txn<'a> {
             .find(|r| r.sha256 == sha256 && r.outcome != SourceOutcome::Rejected)
         {
             return Ok(Some(KnownSource {
+                sha256: r.sha256.clone(),
                 path: r.path.clone(),
                 status: r.outcome.as_str().to_string(),
                 archive_version: self.version as i64,
+                bytes: r.bytes as i64,
+                mtime_ns: r.mtime_ns,
             }));
         }
+        Ok(self.known_sources().await?.by_sha256.get(sha256).cloned())
+    }
+
+    /// The sources the archive already holds (as of the version this transaction started from).
+    pub async fn known_sources(&mut self) -> Result<&KnownSources> {
         if self.known.is_none() {
             let table = self
                 .tables
@@ -329,7 +365,7 @@ impl<'a> Txn<'a> {
             self.known =
                 Some(lineage::known_sources(table, &self.archive.table_path("sources")).await?);
         }
-        Ok(self.known.as_ref().and_then(|k| k.get(sha256).cloned()))
+        Ok(self.known.as_ref().expect("loaded above"))
     }
 
     /// The source record accepted or rejected last.
@@ -425,6 +461,8 @@ impl<'a> Txn<'a> {
             skipped: self.skipped,
             rejected,
             rows_json,
+            pipeline: self.pipeline.clone(),
+            report_json: self.report_json.clone(),
         };
         let batch = lineage::runs_batch(self.archive.schemas().get("runs")?.arrow_schema(), &run)?;
         let mut stage = self.stage();

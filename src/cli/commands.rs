@@ -1,8 +1,9 @@
 //! One function per subcommand: call the library, print the result.
 
-use super::{Cli, Command, IngestCommand, QueryArgs, EXIT_OK, EXIT_REJECTED};
+use super::{Cli, Command, IngestCommand, QueryArgs, RunArgs, EXIT_OK, EXIT_REJECTED};
 use crate::archive::{verify, Archive, ArchiveError, AsOf, LogEntry, Txn, TxnOptions};
 use crate::ingest::{self, sensors, IngestReport};
+use crate::pipeline::{self, Pipeline, RunReport};
 use crate::query::{self, QueryError};
 use crate::schema::{SchemaError, SchemaSet, TableSchema};
 use std::time::Duration;
@@ -17,6 +18,8 @@ pub enum CliError {
     Schema(#[from] SchemaError),
     #[error("{0}")]
     Usage(String),
+    #[error(transparent)]
+    Pipeline(#[from] pipeline::ConfigError),
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
 }
@@ -43,7 +46,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
     let txn_opts = |operation: &str| TxnOptions {
         operation: operation.into(),
         command: command_line.to_string(),
-        lock_timeout: Duration::from_secs_f64(g.lock_timeout.max(0.0)),
+        lock_timeout: Duration::from_secs_f64(g.lock_timeout.unwrap_or(60.0).max(0.0)),
     };
     match &cli.command {
         Command::Init => {
@@ -170,6 +173,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             }
             Ok(EXIT_OK)
         }
+        Command::Run(args) => run_pipeline(cli, args, command_line),
         Command::Repair => {
             let archive = Archive::open(&dir)?;
             let repaired = runtime()?.block_on(async {
@@ -331,4 +335,99 @@ fn log(dir: &std::path::Path, table: Option<&str>, json: bool) -> CliResult {
         );
     }
     Ok(EXIT_OK)
+}
+
+fn run_pipeline(cli: &Cli, args: &RunArgs, command_line: &str) -> CliResult {
+    let g = &cli.global;
+    let p = Pipeline::load(&args.pipeline)?;
+    // --archive (or $FLORARCH_ARCHIVE) overrides the pipeline file's archive.
+    let dir = g
+        .archive
+        .clone()
+        .or_else(|| p.archive.clone())
+        .unwrap_or_else(|| std::path::PathBuf::from("archive"));
+    let rt = runtime()?;
+    let archive = match Archive::open(&dir) {
+        Ok(a) => a,
+        // A pipeline's archive that does not exist yet is created.
+        Err(ArchiveError::NotAnArchive(_)) if !dir.exists() && !args.dry_run => {
+            rt.block_on(Archive::init(&dir, command_line))?.0
+        }
+        Err(e) => return Err(e.into()),
+    };
+    let lock_timeout = match (args.wait, g.lock_timeout) {
+        (false, _) => Duration::ZERO,
+        (true, Some(s)) => Duration::from_secs_f64(s.max(0.0)),
+        (true, None) => Duration::from_secs(7 * 24 * 3600),
+    };
+    let opts = pipeline::RunOptions {
+        dry_run: args.dry_run,
+        settle_seconds: args.settle,
+        txn: TxnOptions {
+            operation: "run".into(),
+            command: command_line.to_string(),
+            lock_timeout,
+        },
+        progress_bar: std::io::IsTerminal::is_terminal(&std::io::stderr()) && !g.json,
+    };
+    let report = rt.block_on(pipeline::run(&archive, &p, opts))?;
+    print_run(&report, g.json);
+    Ok(if report.has_rejections() {
+        EXIT_REJECTED
+    } else {
+        EXIT_OK
+    })
+}
+
+fn print_run(r: &RunReport, json: bool) {
+    if json {
+        println!("{}", serde_json::to_string(r).expect("reports serialise"));
+        return;
+    }
+    for x in &r.repaired {
+        eprintln!("florarch: repaired: {x}");
+    }
+    println!(
+        "{:<20} {:<10} {:>8} {:>11} {:>8}  file / error",
+        "source", "status", "rows", "quarantined", "seconds"
+    );
+    for s in &r.sources {
+        let name = std::path::Path::new(&s.path)
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| s.path.clone());
+        let detail = match (&s.error, &s.already_in) {
+            (Some(e), _) => format!("{name}: {e}"),
+            (None, Some(k)) => format!("{name} (in {k})"),
+            _ => name,
+        };
+        println!(
+            "{:<20} {:<10} {:>8} {:>11} {:>8.2}  {}",
+            s.source.as_deref().unwrap_or("-"),
+            s.status,
+            s.rows,
+            s.quarantined,
+            s.seconds,
+            detail
+        );
+    }
+    let count = |st: &str| r.sources.iter().filter(|s| s.status == st).count();
+    let summary = format!(
+        "{} files: {} ingested, {} empty, {} rejected, {} already in the archive, {} unsettled; {} rows, {} quarantined, {:.2} s",
+        r.sources.len(),
+        count("ingested"),
+        count("empty"),
+        count("rejected"),
+        count("skipped") + count("unchanged"),
+        count("unsettled"),
+        r.sources.iter().map(|s| s.rows).sum::<u64>(),
+        r.sources.iter().map(|s| s.quarantined).sum::<u64>(),
+        r.seconds
+    );
+    println!("{summary}");
+    match (r.dry_run, r.archive_version) {
+        (true, _) => println!("dry run: nothing was changed"),
+        (false, Some(v)) => println!("committed archive version {v}"),
+        (false, None) => println!("nothing new; the archive is unchanged"),
+    }
 }

@@ -35,9 +35,10 @@ pub struct GlobalArgs {
     /// Machine-readable JSON on stdout.
     #[arg(long, global = true)]
     pub json: bool,
-    /// Seconds to wait for another writer to release the archive before giving up.
-    #[arg(long, global = true, default_value_t = 60.0, value_name = "SECONDS")]
-    pub lock_timeout: f64,
+    /// Seconds to wait for another writer to release the archive before giving up
+    /// (default 60; `run` does not wait unless given --wait).
+    #[arg(long, global = true, value_name = "SECONDS")]
+    pub lock_timeout: Option<f64>,
     /// Log more (-v info, -vv debug) on stderr.
     #[arg(short, long, global = true, action = clap::ArgAction::Count)]
     pub verbose: u8,
@@ -86,6 +87,25 @@ pub enum Command {
     },
     /// Repair what an interrupted writer left (every writing command does this first).
     Repair,
+    /// Run a pipeline file: ingest what is new in its sources, in one archive commit.
+    Run(RunArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// The pipeline file (pipelines/*.toml).
+    pub pipeline: PathBuf,
+    /// Say what would be ingested, skipped or left for later; change nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Wait for a run that holds the archive (default: exit 2 at once). With --lock-timeout,
+    /// wait at most that long.
+    #[arg(long)]
+    pub wait: bool,
+    /// Leave files modified less than this many seconds ago for the next run (overrides the
+    /// pipeline's settle_seconds).
+    #[arg(long, value_name = "SECONDS")]
+    pub settle: Option<f64>,
 }
 
 #[derive(Debug, Subcommand)]

@@ -59,6 +59,8 @@ pub struct SourceContext {
 pub trait Reader {
     /// The kind of record (ultrasonic, e57, ...), as given to `ingest`.
     fn kind(&self) -> &str;
+    /// The data table the reader writes (named in quarantine rows of rejected files).
+    fn table(&self) -> &'static str;
     /// The format recognised in the file, e.g. `hcsr04-wide-csv`. Called before `read`.
     fn detect(&self, ctx: &SourceContext) -> Result<String, IngestError>;
     /// Streams the file's chunks. An `Err` item rejects the whole file.
@@ -68,20 +70,46 @@ pub trait Reader {
     ) -> Result<Box<dyn Iterator<Item = Result<Chunk, IngestError>> + 'a>, IngestError>;
 }
 
-/// What became of one file of an ingest command.
+/// What became of one file of an ingest command or pipeline run.
 #[derive(Debug, Clone, Serialize)]
 pub struct SourceReport {
+    /// The pipeline source the file belongs to (none for `florarch ingest`).
+    pub source: Option<String>,
     pub path: String,
     pub sha256: Option<String>,
-    /// ingested, empty, skipped (already in the archive) or rejected.
+    /// ingested, empty, rejected; or, with nothing written: skipped (content already in the
+    /// archive), unchanged (same path, size and mtime as an ingested file), unsettled (still
+    /// being written; left for the next run).
     pub status: String,
     pub format: Option<String>,
     pub rows: u64,
     pub quarantined: u64,
     pub error: Option<String>,
-    /// For skipped files: the archive version that recorded them, and under which path.
+    /// For skipped and unchanged files: the archive version that recorded them, and as what.
     pub already_in: Option<String>,
     pub seconds: f64,
+}
+
+impl SourceReport {
+    pub fn new(source: Option<&str>, path: &Path) -> Self {
+        SourceReport {
+            source: source.map(String::from),
+            path: path.display().to_string(),
+            sha256: None,
+            status: "rejected".into(),
+            format: None,
+            rows: 0,
+            quarantined: 0,
+            error: None,
+            already_in: None,
+            seconds: 0.0,
+        }
+    }
+
+    /// The file was read and something of it is committed (rows, quarantine or its rejection).
+    pub fn writes(&self) -> bool {
+        matches!(self.status.as_str(), "ingested" | "empty" | "rejected")
+    }
 }
 
 /// What an ingest command did.
@@ -93,12 +121,16 @@ pub struct IngestReport {
     pub repaired: Vec<String>,
 }
 
+/// True when some file was rejected or some record quarantined (exit status 1).
+pub fn has_rejections(sources: &[SourceReport]) -> bool {
+    sources
+        .iter()
+        .any(|s| s.status == "rejected" || s.quarantined > 0)
+}
+
 impl IngestReport {
-    /// True when some file was rejected or some record quarantined (exit status 1).
     pub fn has_rejections(&self) -> bool {
-        self.sources
-            .iter()
-            .any(|s| s.status == "rejected" || s.quarantined > 0)
+        has_rejections(&self.sources)
     }
 }
 
@@ -112,18 +144,10 @@ pub async fn ingest_files(
     let mut txn = Txn::begin(archive, opts).await?;
     let mut reports = Vec::new();
     for file in files {
-        let report = ingest_one(&mut txn, file, reader).await?;
-        tracing::info!(
-            "{}: {} ({} rows, {} quarantined)",
-            report.path,
-            report.status,
-            report.rows,
-            report.quarantined
-        );
-        reports.push(report);
+        reports.push(ingest_one(&mut txn, file, reader, None).await?);
     }
     let repaired = txn.repaired().to_vec();
-    let wrote = reports.iter().any(|r| r.status != "skipped") || !repaired.is_empty();
+    let wrote = reports.iter().any(SourceReport::writes) || !repaired.is_empty();
     let archive_version = if wrote {
         Some(txn.commit().await?.version)
     } else {
@@ -136,25 +160,29 @@ pub async fn ingest_files(
     })
 }
 
-async fn ingest_one(
+fn file_state(m: &std::fs::Metadata) -> (u64, Option<i64>) {
+    let mtime = m
+        .modified()
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map(|d| d.as_nanos() as i64);
+    (m.len(), mtime)
+}
+
+/// Reads one file into the transaction: hashed, skipped if its content is in the archive,
+/// else read through its own stage and accepted, or rejected (nothing of it committed but its
+/// `sources` row and a quarantine row with the reason). A file whose size or mtime changed
+/// while it was read is still being written: nothing is kept and it is reported unsettled.
+pub async fn ingest_one(
     txn: &mut Txn<'_>,
     file: &Path,
     reader: &dyn Reader,
+    source: Option<&str>,
 ) -> archive::Result<SourceReport> {
     let start = Instant::now();
-    let path = std::path::absolute(file).unwrap_or_else(|_| file.to_path_buf());
-    let shown = path.display().to_string();
-    let mut report = SourceReport {
-        path: shown.clone(),
-        sha256: None,
-        status: "rejected".into(),
-        format: None,
-        rows: 0,
-        quarantined: 0,
-        error: None,
-        already_in: None,
-        seconds: 0.0,
-    };
+    let path = crate::util::normalize_path(file);
+    let mut report = SourceReport::new(source, &path);
+    let shown = report.path.clone();
     let meta = std::fs::metadata(&path);
     let hashed = meta.as_ref().map_err(|e| e.to_string()).and_then(|m| {
         if m.is_file() {
@@ -183,11 +211,7 @@ async fn ingest_one(
         report.seconds = start.elapsed().as_secs_f64();
         return Ok(report);
     }
-    let mtime_ns = meta
-        .ok()
-        .and_then(|m| m.modified().ok())
-        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
-        .map(|d| d.as_nanos() as i64);
+    let before = meta.as_ref().ok().map(file_state);
     let ctx = SourceContext {
         path: path.clone(),
         sha256: sha256.clone(),
@@ -196,7 +220,7 @@ async fn ingest_one(
         sha256,
         path: shown,
         bytes,
-        mtime_ns,
+        mtime_ns: before.and_then(|b| b.1),
         format: "unknown".into(),
         kind: reader.kind().to_string(),
         outcome: SourceOutcome::Ingested,
@@ -209,13 +233,24 @@ async fn ingest_one(
     let mut stage = txn.stage();
     let result = run_reader(txn, &mut stage, reader, &ctx, &mut record).await;
     report.format = Some(record.format.clone());
+    let after = std::fs::metadata(&path).ok().map(|m| file_state(&m));
+    if after != before || after.map(|a| a.0) != Some(bytes) {
+        txn.discard(stage);
+        report.status = "unsettled".into();
+        report.error = Some(
+            "the file changed while it was read (still being written?); left for the next run"
+                .into(),
+        );
+        report.seconds = start.elapsed().as_secs_f64();
+        return Ok(report);
+    }
     match result {
         Ok(()) => {
             if stage.total_rows() == 0 {
                 record.outcome = SourceOutcome::Empty;
             }
-            txn.accept(stage, record.clone()).await?;
-            let accepted = txn_last_source(txn);
+            txn.accept(stage, record).await?;
+            let accepted = txn.last_source().expect("accept pushed a source");
             report.status = accepted.outcome.as_str().into();
             report.rows = accepted.rows;
             report.quarantined = accepted.quarantined;
@@ -223,16 +258,23 @@ async fn ingest_one(
         Err(ReadFailure::Input(e)) => {
             record.error = Some(e.to_string());
             report.error = Some(e.to_string());
-            txn.reject(stage, record);
+            let table = reader.table();
+            let mut q = quarantine::Buffer::new(&ctx, txn.run_id());
+            q.push(Rejected {
+                line: None,
+                byte_offset: None,
+                locator: Some(e.place.clone()),
+                reason: format!("file rejected: {}", e.message),
+                raw: None,
+                table,
+            })?;
+            let batch = q.finish()?;
+            txn.reject(stage, record, batch).await?;
         }
         Err(ReadFailure::Archive(e)) => return Err(e),
     }
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
-}
-
-fn txn_last_source(txn: &Txn<'_>) -> SourceRecord {
-    txn.last_source().cloned().expect("accept pushed a source")
 }
 
 enum ReadFailure {

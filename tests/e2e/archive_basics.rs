@@ -196,7 +196,7 @@ fn compaction_keeps_content_and_time_travel() {
         "{out}"
     );
     assert_eq!(v["tables"]["sources"]["files_added"].as_u64(), Some(1));
-    assert_eq!(content(&a), before);
+    assert_same(&content(&a), &before, "content after compaction");
     // Old versions still read the files the compaction replaced.
     assert_eq!(
         scalar(

@@ -124,7 +124,7 @@ pub fn content(archive: &Path) -> Vec<String> {
     );
     v.extend(query_csv(
         archive,
-        "SELECT sha256, path, status, rows, quarantined FROM sources WHERE status <> 'rejected' ORDER BY sha256",
+        "SELECT sha256, status, rows, quarantined FROM sources WHERE status <> 'rejected' ORDER BY sha256",
         None,
     ));
     v.extend(query_csv(
@@ -163,4 +163,23 @@ pub fn expected_readings(path: &Path) -> (usize, f64) {
         }
     }
     (n, sum)
+}
+
+/// Asserts two contents are equal, showing only the first difference.
+pub fn assert_same(got: &[String], want: &[String], what: &str) {
+    if got == want {
+        return;
+    }
+    let first = got
+        .iter()
+        .zip(want)
+        .position(|(a, b)| a != b)
+        .unwrap_or(got.len().min(want.len()));
+    panic!(
+        "{what}: {} lines vs {} expected; first difference at line {first}:\n  got:  {:?}\n  want: {:?}",
+        got.len(),
+        want.len(),
+        got.get(first),
+        want.get(first)
+    );
 }

@@ -74,10 +74,10 @@ fn sigkill_at_every_commit_step_is_invisible_and_repaired() {
         child.kill().expect("SIGKILL");
         child.wait().unwrap();
         // Nothing of the killed run is visible, and the archive stays usable.
-        assert_eq!(
-            content(&a),
-            before,
-            "killed at {point}: readers saw the unfinished commit"
+        assert_same(
+            &content(&a),
+            &before,
+            &format!("killed at {point}: readers saw the unfinished commit"),
         );
         assert_eq!(
             ok(&a, &["log", "--json"], 0),
@@ -95,10 +95,10 @@ fn sigkill_at_every_commit_step_is_invisible_and_repaired() {
                 stderr(&o)
             );
         }
-        assert_eq!(
-            content(&a),
-            want,
-            "killed at {point}: content differs from an uninterrupted run"
+        assert_same(
+            &content(&a),
+            &want,
+            &format!("killed at {point}: content differs from an uninterrupted run"),
         );
         ok(&a, &["verify"], 0);
     }
@@ -115,7 +115,7 @@ fn sigkill_after_the_log_entry_keeps_the_commit() {
     child.kill().unwrap();
     child.wait().unwrap();
     let want = reference(d.path(), &[], &logs);
-    assert_eq!(content(&a), want);
+    assert_same(&content(&a), &want, "killed after the log entry");
     let o = ingest(&a, &logs);
     assert_eq!(code(&o), 0);
     assert!(stdout(&o).contains("archive is unchanged"));
@@ -161,6 +161,6 @@ fn sigkill_at_random_times_never_corrupts() {
         );
         let o = ingest(&a, &files);
         assert_eq!(code(&o), 0, "{}", stderr(&o));
-        assert_eq!(content(&a), want, "kill at {delay_ms} ms");
+        assert_same(&content(&a), &want, &format!("kill at {delay_ms} ms"));
     }
 }

@@ -9,3 +9,4 @@ mod crash;
 mod damage;
 mod evolution;
 mod interop;
+mod pipelines;

@@ -136,6 +136,10 @@ impl Reader for Hcsr04Reader {
         &self.opts.kind
     }
 
+    fn table(&self) -> &'static str {
+        "sensor_readings"
+    }
+
     fn detect(&self, ctx: &SourceContext) -> Result<String, IngestError> {
         read_header(ctx).map(|_| FORMAT.to_string())
     }

@@ -29,14 +29,25 @@ pub struct SensorOptions {
     pub device_id: String,
 }
 
+/// Sensor kinds with a reader.
+pub const KINDS: &[&str] = &["ultrasonic"];
+
+/// An error naming the supported kinds unless `kind` is one of them.
+pub fn check_kind(kind: &str) -> Result<(), String> {
+    if KINDS.contains(&kind) {
+        Ok(())
+    } else {
+        Err(format!(
+            "sensor kind '{kind}' is not supported yet (supported: {})",
+            KINDS.join(", ")
+        ))
+    }
+}
+
 /// The reader for a sensor kind.
 pub fn reader_for(opts: SensorOptions) -> Result<Box<dyn Reader>, String> {
-    match opts.kind.as_str() {
-        "ultrasonic" => Ok(Box::new(hcsr04::Hcsr04Reader::new(opts))),
-        other => Err(format!(
-            "sensor kind '{other}' is not supported yet (supported: ultrasonic)"
-        )),
-    }
+    check_kind(&opts.kind)?;
+    Ok(Box::new(hcsr04::Hcsr04Reader::new(opts)))
 }
 
 /// One reading, as a format module produces it.

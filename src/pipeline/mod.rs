@@ -1,0 +1,13 @@
+//! Pipelines: declarative pipeline files and the runner that ingests what is new in their
+//! drop folders, for unattended nightly jobs.
+//!
+//! `florarch run PIPELINE` expands each source's glob, leaves out files already in the
+//! archive (same path, size and mtime without reading them; else same sha256), leaves files
+//! still being written for the next run, ingests the rest into one archive commit, and
+//! reports per file. The report is printed and stored in `runs`.
+
+pub mod config;
+mod runner;
+
+pub use config::{ConfigError, Pipeline, ReaderSpec, SourceSpec};
+pub use runner::{plan_files, run, RunOptions, RunReport};

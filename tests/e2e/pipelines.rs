@@ -1,0 +1,394 @@
+//! `florarch run` over drop folders, as a nightly job uses it.
+
+use crate::common::*;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A drop folder holding copies of the fixtures, and a pipeline over it.
+fn setup(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    let drop = dir.join("drop");
+    std::fs::create_dir_all(&drop).unwrap();
+    for f in fixture_logs() {
+        std::fs::copy(&f, drop.join(f.file_name().unwrap())).unwrap();
+    }
+    let archive = dir.join("archive");
+    let pipeline = dir.join("nightly.toml");
+    std::fs::write(
+        &pipeline,
+        format!(
+            "archive = \"archive\"\n\n[[source]]\nname = \"garden\"\nreader = \"sensors\"\nglob = \"{}/*.csv\"\nkind = \"ultrasonic\"\ndevice = \"pi\"\n",
+            drop.display()
+        ),
+    )
+    .unwrap();
+    (drop, archive, pipeline)
+}
+
+fn run(pipeline: &Path, extra: &[&str]) -> std::process::Output {
+    Command::new(bin())
+        .arg("run")
+        .arg(pipeline)
+        .args(extra)
+        .env_remove("FLORARCH_TEST_PAUSE_AT")
+        .env_remove("FLORARCH_ARCHIVE")
+        .output()
+        .unwrap()
+}
+
+fn report(o: &std::process::Output) -> serde_json::Value {
+    serde_json::from_str(stdout(o).lines().last().unwrap_or(""))
+        .unwrap_or_else(|e| panic!("{e}: {}", stdout(o)))
+}
+
+fn statuses(r: &serde_json::Value) -> Vec<(String, String)> {
+    r["sources"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            let p = s["path"].as_str().unwrap();
+            (
+                Path::new(p)
+                    .file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .into_owned(),
+                s["status"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect()
+}
+
+fn st(v: &[(&str, &str)]) -> Vec<(String, String)> {
+    v.iter()
+        .map(|(a, b)| (a.to_string(), b.to_string()))
+        .collect()
+}
+
+#[test]
+fn nightly_runs_ingest_only_what_is_new_and_retry_failures() {
+    let d = tempfile::tempdir().unwrap();
+    let (drop, archive, pipeline) = setup(d.path());
+    // First run: the archive is created and every fixture ingested.
+    let o = run(&pipeline, &["--json"]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o)); // fixtures hold quarantined lines
+    let r = report(&o);
+    assert_eq!(
+        statuses(&r),
+        st(&[
+            ("garden_20161107.csv", "ingested"),
+            ("garden_20161108.csv", "ingested"),
+            ("garden_20161109_crashed.csv", "empty")
+        ])
+    );
+    assert_eq!(r["archive_version"].as_u64(), Some(1));
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
+        1076.0
+    );
+    // Second run: a no-op without reading a file.
+    let log = ok(&archive, &["log", "--json"], 0);
+    let o = run(&pipeline, &["--json"]);
+    assert_eq!(code(&o), 0);
+    let r = report(&o);
+    assert!(statuses(&r).iter().all(|(_, s)| s == "unchanged"), "{r}");
+    assert!(r["archive_version"].is_null());
+    assert_eq!(ok(&archive, &["log", "--json"], 0), log);
+    // A new file is the only thing the next run ingests; a corrupt one is rejected with its
+    // reason in the report and in quarantine, the rest committed.
+    let mut new_log = std::fs::read_to_string(&fixture_logs()[0]).unwrap();
+    new_log = new_log.replace("14785", "14790");
+    std::fs::write(drop.join("garden_20161113.csv"), new_log).unwrap();
+    std::fs::write(
+        drop.join("garden_20161114.csv"),
+        b"\x00\x01PK\x03\x04 zip, not a log\n",
+    )
+    .unwrap();
+    let o = run(&pipeline, &["--json"]);
+    assert_eq!(code(&o), 1);
+    let r = report(&o);
+    let s = statuses(&r);
+    assert_eq!(
+        s.iter().filter(|(_, x)| x == "unchanged").count(),
+        3,
+        "{s:?}"
+    );
+    assert!(
+        s.contains(&("garden_20161113.csv".into(), "ingested".into())),
+        "{s:?}"
+    );
+    assert!(
+        s.contains(&("garden_20161114.csv".into(), "rejected".into())),
+        "{s:?}"
+    );
+    let rejected = r["sources"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["status"] == "rejected")
+        .unwrap();
+    assert!(
+        rejected["error"]
+            .as_str()
+            .unwrap()
+            .contains("garden_20161114.csv"),
+        "{rejected}"
+    );
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
+        1076.0 + 480.0
+    );
+    let q = query_csv(
+        &archive,
+        "SELECT source_path, reason FROM quarantine WHERE reason LIKE 'file rejected%'",
+        None,
+    );
+    assert_eq!(q.len(), 2, "{q:?}");
+    assert!(
+        q[1].contains("garden_20161114.csv") && q[1].contains("HC-SR04"),
+        "{q:?}"
+    );
+    // The report is stored in runs.
+    let runs = query_csv(&archive, "SELECT pipeline, report_json FROM runs WHERE report_json IS NOT NULL ORDER BY archive_version_written", None);
+    assert_eq!(runs.len(), 3, "{runs:?}");
+    assert!(runs[2].contains("garden_20161114.csv") && runs[2].contains("rejected"));
+    // The failed file is tried again next run; the others are not read.
+    let o = run(&pipeline, &["--json"]);
+    assert_eq!(code(&o), 1);
+    let s = statuses(&report(&o));
+    assert_eq!(
+        s.iter().filter(|(_, x)| x == "unchanged").count(),
+        4,
+        "{s:?}"
+    );
+    assert!(s.contains(&("garden_20161114.csv".into(), "rejected".into())));
+}
+
+#[test]
+fn files_still_being_written_wait_for_the_next_run() {
+    let d = tempfile::tempdir().unwrap();
+    let (_drop, archive, pipeline) = setup(d.path());
+    let o = run(&pipeline, &["--settle", "3600", "--json"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let r = report(&o);
+    assert!(statuses(&r).iter().all(|(_, s)| s == "unsettled"), "{r}");
+    assert!(r["archive_version"].is_null());
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
+        0.0
+    );
+    let o = run(&pipeline, &["--settle", "0", "--json"]);
+    assert_eq!(code(&o), 1);
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
+        1076.0
+    );
+}
+
+#[test]
+fn dry_run_says_what_would_happen_and_changes_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let (drop, archive, pipeline) = setup(d.path());
+    ok(&archive, &["init"], 0);
+    let o = run(&pipeline, &["--dry-run", "--json"]);
+    assert_eq!(code(&o), 0);
+    assert!(statuses(&report(&o)).iter().all(|(_, s)| s == "new"));
+    assert_eq!(scalar(&archive, "SELECT count(*) FROM sources", None), 0.0);
+    run(&pipeline, &[]);
+    let f = drop.join("garden_20161107.csv");
+    let mut text = std::fs::read_to_string(&f).unwrap();
+    text.push_str("1478600000,1,2,3,4,EMPTY\n");
+    std::fs::write(&f, text).unwrap();
+    let s = statuses(&report(&run(&pipeline, &["--dry-run", "--json"])));
+    assert_eq!(s[0], ("garden_20161107.csv".into(), "changed".into()));
+    assert_eq!(s[1].1, "unchanged");
+}
+
+#[test]
+fn bad_pipeline_files_are_refused_with_their_line() {
+    let d = tempfile::tempdir().unwrap();
+    let (_drop, _archive, pipeline) = setup(d.path());
+    let text = std::fs::read_to_string(&pipeline).unwrap();
+    std::fs::write(
+        &pipeline,
+        text.replace("device = \"pi\"", "device = \"pi\"\ntimezone = 3"),
+    )
+    .unwrap();
+    let o = run(&pipeline, &[]);
+    assert_eq!(code(&o), 2);
+    assert!(
+        stderr(&o).contains("nightly.toml:9") && stderr(&o).contains("timezone"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::write(&pipeline, text.replace("/*.csv", "/missing/*.csv")).unwrap();
+    let o = run(&pipeline, &[]);
+    assert!(
+        code(&o) == 2
+            && stderr(&o).contains("nightly.toml:6")
+            && stderr(&o).contains("does not exist"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(
+        !d.path().join("archive").exists(),
+        "nothing is created for an invalid pipeline"
+    );
+}
+
+#[test]
+fn a_killed_run_is_repaired_by_the_next_and_overlapping_runs_never_double_ingest() {
+    let d = tempfile::tempdir().unwrap();
+    let (_drop, archive, pipeline) = setup(d.path());
+    let reference = {
+        let (_, a2, p2) = setup(&d.path().join("ref"));
+        run(&p2, &[]);
+        content(&a2)
+    };
+    let marker = d.path().join("paused");
+    let mut child = Command::new(bin())
+        .arg("run")
+        .arg(&pipeline)
+        .env("FLORARCH_TEST_PAUSE_AT", "after-commit:sensor_readings")
+        .env("FLORARCH_TEST_PAUSE_FILE", &marker)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while !marker.exists() {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "pause point not reached"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // While it holds the archive, an overlapping run says so and exits 2 (also with a short --wait).
+    let o = run(&pipeline, &[]);
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("busy"), "{}", stderr(&o));
+    let o = run(&pipeline, &["--wait", "--lock-timeout", "0.3"]);
+    assert_eq!(code(&o), 2);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
+        0.0
+    );
+    // Two runs at once with --wait: one ingests, the other finds everything unchanged.
+    let spawn = || {
+        Command::new(bin())
+            .arg("run")
+            .arg(&pipeline)
+            .args(["--wait", "--json"])
+            .env_remove("FLORARCH_TEST_PAUSE_AT")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let (a, b) = (spawn(), spawn());
+    let (oa, ob) = (a.wait_with_output().unwrap(), b.wait_with_output().unwrap());
+    let mut codes = vec![code(&oa), code(&ob)];
+    codes.sort();
+    assert_eq!(codes, vec![0, 1], "{} / {}", stderr(&oa), stderr(&ob));
+    let repaired = [&oa, &ob]
+        .iter()
+        .any(|o| !report(o)["repaired"].as_array().unwrap().is_empty());
+    assert!(repaired, "the run after the kill reports its repair");
+    assert_same(
+        &content(&archive),
+        &reference,
+        "content differs from an uninterrupted run",
+    );
+    ok(&archive, &["verify"], 0);
+}
+
+/// A reader that appends to its file while reading it, as a logger still writing would.
+struct GrowingFile(Box<dyn florarch::ingest::Reader>);
+
+impl florarch::ingest::Reader for GrowingFile {
+    fn kind(&self) -> &str {
+        self.0.kind()
+    }
+    fn table(&self) -> &'static str {
+        self.0.table()
+    }
+    fn detect(
+        &self,
+        ctx: &florarch::ingest::SourceContext,
+    ) -> Result<String, florarch::ingest::IngestError> {
+        use std::io::Write;
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&ctx.path)
+            .unwrap();
+        f.write_all(b"1478600000,1,2,3,4,EMPTY\n").unwrap();
+        self.0.detect(ctx)
+    }
+    fn read<'a>(
+        &'a self,
+        ctx: &'a florarch::ingest::SourceContext,
+    ) -> Result<
+        Box<
+            dyn Iterator<Item = Result<florarch::ingest::Chunk, florarch::ingest::IngestError>>
+                + 'a,
+        >,
+        florarch::ingest::IngestError,
+    > {
+        self.0.read(ctx)
+    }
+}
+
+#[test]
+fn a_file_growing_while_it_is_read_is_left_for_the_next_run() {
+    use florarch::archive::{Archive, TxnOptions};
+    let d = tempfile::tempdir().unwrap();
+    let f = d.path().join("growing.csv");
+    std::fs::copy(&fixture_logs()[0], &f).unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let (archive, _) = rt
+        .block_on(Archive::init(d.path().join("a"), "init"))
+        .unwrap();
+    let reader = GrowingFile(
+        florarch::ingest::sensors::reader_for(florarch::ingest::sensors::SensorOptions {
+            kind: "ultrasonic".into(),
+            device_id: "pi".into(),
+        })
+        .unwrap(),
+    );
+    let opts = TxnOptions {
+        operation: "test".into(),
+        command: "test".into(),
+        lock_timeout: Duration::from_secs(5),
+    };
+    let report = rt
+        .block_on(florarch::ingest::ingest_files(
+            &archive,
+            std::slice::from_ref(&f),
+            &reader,
+            opts,
+        ))
+        .unwrap();
+    assert_eq!(
+        report.sources[0].status, "unsettled",
+        "{:?}",
+        report.sources[0]
+    );
+    assert!(report.archive_version.is_none());
+    // Settled now: a plain ingest takes it, with the appended line.
+    let o = ingest(&d.path().join("a"), &[f]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(
+        scalar(
+            &d.path().join("a"),
+            "SELECT count(*) FROM sensor_readings",
+            None
+        ),
+        484.0
+    );
+}
