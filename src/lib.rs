@@ -8,6 +8,7 @@
 
 pub mod archive;
 pub mod cli;
+pub mod derive;
 pub mod ingest;
 pub mod pipeline;
 pub mod query;

@@ -216,3 +216,22 @@ pub fn same_files(a: &[ActiveFile], b: &[ActiveFile]) -> bool {
     let sb: BTreeSet<&str> = b.iter().map(|f| f.path.as_str()).collect();
     sa == sb
 }
+
+/// Replaces a table's whole content with `batches` (one new version; the old files stay on
+/// disk for time travel). Used for derived tables, which are recomputed whole.
+pub async fn overwrite(
+    name: &str,
+    table: DeltaTable,
+    batches: Vec<arrow::array::RecordBatch>,
+    writer_properties: parquet::file::properties::WriterProperties,
+    archive_version: u64,
+    run_id: &str,
+) -> Result<DeltaTable> {
+    table
+        .write(batches)
+        .with_save_mode(SaveMode::Overwrite)
+        .with_writer_properties(writer_properties)
+        .with_commit_properties(commit_properties(archive_version, run_id))
+        .await
+        .map_err(|e| ArchiveError::delta(name, e))
+}

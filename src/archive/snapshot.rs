@@ -30,6 +30,31 @@ impl std::str::FromStr for AsOf {
     }
 }
 
+/// What a reader needs to scan one table version: its data files, columns and partitions.
+#[derive(Debug, Clone)]
+pub struct TableFiles {
+    pub table: String,
+    pub files: Vec<PathBuf>,
+    /// Columns in table order: (name, Arrow type), from the Delta metadata of the version.
+    pub columns: Vec<(String, arrow::datatypes::DataType)>,
+    pub partition_by: Vec<String>,
+}
+
+impl TableFiles {
+    pub async fn of(name: &str, table: &DeltaTable, dir: &std::path::Path) -> Result<TableFiles> {
+        Ok(TableFiles {
+            table: name.to_string(),
+            files: delta::active_files(name, table)
+                .await?
+                .into_iter()
+                .map(|f| dir.join(f.path))
+                .collect(),
+            columns: delta::columns(name, table)?,
+            partition_by: delta::partition_columns(name, table)?,
+        })
+    }
+}
+
 /// A table of a snapshot: its loaded Delta version and the local paths of its data files.
 pub struct SnapshotTable {
     pub name: String,
@@ -93,6 +118,12 @@ impl Snapshot {
     /// Tables pinned at this version.
     pub fn table_names(&self) -> impl Iterator<Item = &str> {
         self.entry.tables.keys().map(|s| s.as_str())
+    }
+
+    /// The files and columns of one table at its pinned version.
+    pub async fn table_files(&self, name: &str) -> Result<TableFiles> {
+        let t = self.table(name).await?;
+        TableFiles::of(name, &t.table, &self.archive.table_path(name)).await
     }
 
     /// Loads one table at its pinned version, with the paths of its active files.

@@ -86,6 +86,8 @@ pub struct Txn<'a> {
     skipped: u64,
     pipeline: Option<String>,
     report_json: Option<String>,
+    /// Tables this transaction has written a Delta version of.
+    touched: std::collections::BTreeSet<String>,
 }
 
 impl<'a> Txn<'a> {
@@ -144,7 +146,12 @@ impl<'a> Txn<'a> {
             skipped: 0,
             pipeline: None,
             report_json: None,
+            touched: Default::default(),
         }
+    }
+
+    pub fn schemas(&self) -> &crate::schema::SchemaSet {
+        self.archive.schemas()
     }
 
     pub fn run_id(&self) -> &str {
@@ -397,24 +404,11 @@ impl<'a> Txn<'a> {
         .await?;
         if added > 0 || removed > 0 {
             let after = delta::active_files(table, &t).await?;
-            let dir = self.archive.table_path(table);
-            let old: std::collections::BTreeSet<&str> =
-                before.iter().map(|f| f.path.as_str()).collect();
-            let new: std::collections::BTreeSet<&str> =
-                after.iter().map(|f| f.path.as_str()).collect();
-            for f in after.iter().filter(|f| !old.contains(f.path.as_str())) {
-                self.files
-                    .entry(table.to_string())
-                    .or_default()
-                    .push(record_file(&dir, &f.path)?);
-            }
-            self.removed_files.insert(
-                table.to_string(),
-                old.difference(&new).map(|s| s.to_string()).collect(),
-            );
+            self.record_file_changes(table, &before, &after)?;
             if let Some(pin) = self.pins.get_mut(table) {
                 pin.delta_version = delta::version_of(&t);
             }
+            self.touched.insert(table.to_string());
         }
         self.tables.insert(table.to_string(), t);
         Ok((added, removed))
@@ -470,26 +464,7 @@ impl<'a> Txn<'a> {
         self.flush_lineage(stage).await?;
 
         crash::point("before-table-commits");
-        let pending = std::mem::take(&mut self.pending);
-        for (name, adds) in pending {
-            if adds.is_empty() {
-                continue;
-            }
-            let dir = self.archive.table_path(&name);
-            let mut records = Vec::with_capacity(adds.len());
-            for add in &adds {
-                let rel = percent_encoding::percent_decode_str(&add.path).decode_utf8_lossy();
-                records.push(record_file(&dir, &rel)?);
-            }
-            let table = self.tables.get_mut(&name).expect("pending tables are open");
-            let v = delta::commit_adds(&name, table, adds, self.version, &self.run_id).await?;
-            self.pins
-                .get_mut(&name)
-                .expect("open tables are pinned")
-                .delta_version = v;
-            self.files.entry(name.clone()).or_default().extend(records);
-            crash::point(&format!("after-commit:{name}"));
-        }
+        self.commit_pending().await?;
         crash::point("before-log");
         let entry = LogEntry {
             version: self.version,
@@ -517,6 +492,117 @@ impl<'a> Txn<'a> {
         log::write_new(&self.archive.log_dir(), &entry)?;
         crash::point("after-log");
         Ok(entry)
+    }
+
+    /// Commits every table's accepted files as one Delta version each (the archive version is
+    /// still not visible: its log entry comes last).
+    async fn commit_pending(&mut self) -> Result<()> {
+        let pending = std::mem::take(&mut self.pending);
+        for (name, adds) in pending {
+            if adds.is_empty() {
+                continue;
+            }
+            let dir = self.archive.table_path(&name);
+            let mut records = Vec::with_capacity(adds.len());
+            for add in &adds {
+                let rel = percent_encoding::percent_decode_str(&add.path).decode_utf8_lossy();
+                records.push(record_file(&dir, &rel)?);
+            }
+            let table = self.tables.get_mut(&name).expect("pending tables are open");
+            let v = delta::commit_adds(&name, table, adds, self.version, &self.run_id).await?;
+            self.pins
+                .get_mut(&name)
+                .expect("open tables are pinned")
+                .delta_version = v;
+            self.files.entry(name.clone()).or_default().extend(records);
+            self.touched.insert(name.clone());
+            crash::point(&format!("after-commit:{name}"));
+        }
+        Ok(())
+    }
+
+    /// Makes what was accepted so far readable to derivations in this transaction (one Delta
+    /// version per table; still invisible to archive readers until `commit`).
+    pub async fn flush_tables(&mut self) -> Result<()> {
+        self.commit_pending().await
+    }
+
+    /// The archive version a derivation reading `table` now reads: this transaction's own
+    /// version if it changed the table, else the version it started from.
+    pub fn version_read(&self, table: &str) -> Option<u64> {
+        if self.touched.contains(table) {
+            Some(self.version)
+        } else {
+            self.parent
+        }
+    }
+
+    /// The data files of `table` as this transaction sees it now, with its columns.
+    pub async fn scan_plan(&self, table: &str) -> Result<crate::archive::snapshot::TableFiles> {
+        let t = self
+            .tables
+            .get(table)
+            .ok_or_else(|| ArchiveError::Invalid(format!("unknown table {table}")))?;
+        crate::archive::snapshot::TableFiles::of(table, t, &self.archive.table_path(table)).await
+    }
+
+    /// Replaces a derived table's content (a Delta overwrite; earlier versions keep theirs).
+    pub async fn replace(&mut self, table: &str, batches: Vec<RecordBatch>) -> Result<u64> {
+        let schema = self.archive.schemas().get(table)?;
+        for b in &batches {
+            check_batch(schema, b)?;
+        }
+        let rows: u64 = batches.iter().map(|b| b.num_rows() as u64).sum();
+        let t = self
+            .tables
+            .remove(table)
+            .ok_or_else(|| ArchiveError::Invalid(format!("unknown table {table}")))?;
+        let before = delta::active_files(table, &t).await?;
+        let t = delta::overwrite(
+            table,
+            t,
+            batches,
+            writer_properties(),
+            self.version,
+            &self.run_id,
+        )
+        .await?;
+        let after = delta::active_files(table, &t).await?;
+        self.record_file_changes(table, &before, &after)?;
+        if let Some(pin) = self.pins.get_mut(table) {
+            pin.delta_version = delta::version_of(&t);
+        }
+        self.tables.insert(table.to_string(), t);
+        self.touched.insert(table.to_string());
+        *self.rows.entry(table.to_string()).or_default() += rows;
+        crash::point(&format!("after-replace:{table}"));
+        Ok(rows)
+    }
+
+    fn record_file_changes(
+        &mut self,
+        table: &str,
+        before: &[delta::ActiveFile],
+        after: &[delta::ActiveFile],
+    ) -> Result<()> {
+        let dir = self.archive.table_path(table);
+        let old: std::collections::BTreeSet<&str> =
+            before.iter().map(|f| f.path.as_str()).collect();
+        let new: std::collections::BTreeSet<&str> = after.iter().map(|f| f.path.as_str()).collect();
+        for f in after.iter().filter(|f| !old.contains(f.path.as_str())) {
+            self.files
+                .entry(table.to_string())
+                .or_default()
+                .push(record_file(&dir, &f.path)?);
+        }
+        let removed: Vec<String> = old.difference(&new).map(|s| s.to_string()).collect();
+        if !removed.is_empty() {
+            self.removed_files
+                .entry(table.to_string())
+                .or_default()
+                .extend(removed);
+        }
+        Ok(())
     }
 
     /// Lineage rows are accepted like a source's, without a sources row of their own.

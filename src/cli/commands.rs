@@ -1,7 +1,10 @@
 //! One function per subcommand: call the library, print the result.
 
-use super::{Cli, Command, IngestCommand, QueryArgs, RunArgs, EXIT_OK, EXIT_REJECTED};
+use super::{
+    Cli, Command, DeriveCommand, IngestCommand, QueryArgs, RunArgs, EXIT_OK, EXIT_REJECTED,
+};
 use crate::archive::{verify, Archive, ArchiveError, AsOf, LogEntry, Txn, TxnOptions};
+use crate::derive::{Derivation, OccupancyParams};
 use crate::ingest::{self, sensors, IngestReport};
 use crate::pipeline::{self, Pipeline, RunReport};
 use crate::query::{self, QueryError};
@@ -174,6 +177,45 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             Ok(EXIT_OK)
         }
         Command::Run(args) => run_pipeline(cli, args, command_line),
+        Command::Derive(DeriveCommand::Occupancy {
+            baseline_label,
+            window_seconds,
+            min_drop_mm,
+            mad_k,
+        }) => {
+            let archive = Archive::open(&dir)?;
+            let d = Derivation::Occupancy(OccupancyParams {
+                baseline_label: baseline_label.clone(),
+                window_seconds: *window_seconds,
+                min_drop_mm: *min_drop_mm,
+                mad_k: *mad_k,
+            });
+            let (report, version) = runtime()?.block_on(async {
+                let mut txn = Txn::begin(&archive, txn_opts("derive")).await?;
+                let report = d.run(&mut txn).await?;
+                let entry = txn.commit().await?;
+                Ok::<_, ArchiveError>((report, entry.version))
+            })?;
+            if g.json {
+                println!(
+                    "{}",
+                    serde_json::json!({"version": version, "derive": report})
+                );
+            } else {
+                let rows: Vec<String> = report
+                    .rows
+                    .iter()
+                    .map(|(t, n)| format!("{t}: {n} rows"))
+                    .collect();
+                println!(
+                    "{} from archive version {}: {}; committed archive version {version}",
+                    report.derivation,
+                    report.archive_version_read,
+                    rows.join(", ")
+                );
+            }
+            Ok(EXIT_OK)
+        }
         Command::Repair => {
             let archive = Archive::open(&dir)?;
             let repaired = runtime()?.block_on(async {
@@ -425,6 +467,18 @@ fn print_run(r: &RunReport, json: bool) {
         r.seconds
     );
     println!("{summary}");
+    for d in &r.derived {
+        let rows: Vec<String> = d
+            .rows
+            .iter()
+            .map(|(t, n)| format!("{t}: {n} rows"))
+            .collect();
+        println!(
+            "derived {} from the ingested readings: {}",
+            d.derivation,
+            rows.join(", ")
+        );
+    }
     match (r.dry_run, r.archive_version) {
         (true, _) => println!("dry run: nothing was changed"),
         (false, Some(v)) => println!("committed archive version {v}"),

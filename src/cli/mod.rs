@@ -89,6 +89,28 @@ pub enum Command {
     Repair,
     /// Run a pipeline file: ingest what is new in its sources, in one archive commit.
     Run(RunArgs),
+    /// Recompute a derived product from the newest archive version (one archive commit).
+    #[command(subcommand)]
+    Derive(DeriveCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DeriveCommand {
+    /// Presence per ultrasonic sensor and occupancy per window (tables presence, occupancy).
+    Occupancy {
+        /// Readings whose label starts with this are the empty scene (the baseline).
+        #[arg(long, default_value = "EMPTY")]
+        baseline_label: String,
+        /// Window length in seconds.
+        #[arg(long, default_value_t = 60)]
+        window_seconds: u32,
+        /// Smallest drop below the baseline that counts as a person, in mm.
+        #[arg(long, default_value_t = 100.0)]
+        min_drop_mm: f64,
+        /// Drops within this many robust standard deviations of the baseline are noise.
+        #[arg(long, default_value_t = 3.0)]
+        mad_k: f64,
+    },
 }
 
 #[derive(Debug, Args)]

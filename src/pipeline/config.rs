@@ -34,6 +34,8 @@ struct RawPipeline {
     settle_seconds: Option<Spanned<f64>>,
     #[serde(default, rename = "source")]
     sources: Vec<Spanned<RawSource>>,
+    #[serde(default, rename = "derive")]
+    derive: Vec<Spanned<toml::Table>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -67,6 +69,8 @@ pub struct Pipeline {
     pub archive: Option<PathBuf>,
     pub settle_seconds: f64,
     pub sources: Vec<SourceSpec>,
+    /// Derivations to run after the ingest when their inputs changed.
+    pub derive: Vec<crate::derive::Derivation>,
 }
 
 fn line_of(text: &str, offset: usize) -> usize {
@@ -179,11 +183,41 @@ impl Pipeline {
                 reader,
             });
         }
+        let mut derive = Vec::new();
+        for d in &raw.derive {
+            let at = d.span().start;
+            let mut table = d.get_ref().clone();
+            let name = match table.remove("name") {
+                Some(toml::Value::String(n)) => n,
+                _ => return Err(err(at, "a [[derive]] needs name = \"occupancy\"".into())),
+            };
+            let derivation = match name.as_str() {
+                "occupancy" => {
+                    let params: crate::derive::OccupancyParams = toml::Value::Table(table)
+                        .try_into()
+                        .map_err(|e: toml::de::Error| {
+                            err(at, format!("derive occupancy: {}", e.message()))
+                        })?;
+                    params
+                        .check()
+                        .map_err(|e| err(at, format!("derive occupancy: {e}")))?;
+                    crate::derive::Derivation::Occupancy(params)
+                }
+                other => {
+                    return Err(err(
+                        at,
+                        format!("unknown derivation '{other}' (available: occupancy)"),
+                    ))
+                }
+            };
+            derive.push(derivation);
+        }
         Ok(Pipeline {
             file: file.to_path_buf(),
             archive: raw.archive.map(|a| resolve(a.get_ref())),
             settle_seconds,
             sources,
+            derive,
         })
     }
 }

@@ -28,6 +28,8 @@ pub struct RunReport {
     /// The archive version committed; none when nothing was new.
     pub archive_version: Option<u64>,
     pub sources: Vec<SourceReport>,
+    /// Derivations run because their inputs changed.
+    pub derived: Vec<crate::derive::DeriveReport>,
     pub repaired: Vec<String>,
     pub seconds: f64,
 }
@@ -67,6 +69,15 @@ fn reader_for(spec: &ReaderSpec) -> Box<dyn Reader> {
         })
         .expect("kinds are validated when the pipeline is loaded"),
     }
+}
+
+/// The data table the reader of a report's source writes.
+fn readers_table(readers: &[Box<dyn Reader>], p: &Pipeline, r: &SourceReport) -> &'static str {
+    p.sources
+        .iter()
+        .position(|s| Some(s.name.as_str()) == r.source.as_deref())
+        .map(|i| readers[i].table())
+        .unwrap_or("")
 }
 
 fn mtime_ns(m: &std::fs::Metadata) -> Option<i64> {
@@ -168,6 +179,7 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> archive::
         dry_run: opts.dry_run,
         archive_version: None,
         sources: Vec::new(),
+        derived: Vec::new(),
         repaired: Vec::new(),
         seconds: 0.0,
     };
@@ -227,6 +239,18 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> archive::
         report.sources.push(r);
     }
     progress.finish();
+    // Derivations whose input tables this run changed, reading them as the run leaves them.
+    let changed: std::collections::BTreeSet<&str> = report
+        .sources
+        .iter()
+        .filter(|s| s.rows > 0)
+        .map(|s| readers_table(&readers, p, s))
+        .collect();
+    for d in &p.derive {
+        if d.inputs().iter().any(|t| changed.contains(t)) {
+            report.derived.push(d.run(&mut txn).await?);
+        }
+    }
     report.repaired = txn.repaired().to_vec();
     if report.sources.iter().any(SourceReport::writes) || !report.repaired.is_empty() {
         report.archive_version = Some(txn.version());

@@ -2,11 +2,12 @@
 //! of exactly the Parquet files of its pinned Delta version, so projections and predicates
 //! (row-group statistics, hive partitions) are pushed down into the scan.
 
-use crate::archive::{delta, ArchiveError, Snapshot};
+use crate::archive::snapshot::TableFiles;
+use crate::archive::{ArchiveError, Snapshot};
 use polars::prelude::*;
 use polars::sql::SQLContext;
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 #[derive(Debug, thiserror::Error)]
 pub enum QueryError {
@@ -29,15 +30,8 @@ pub enum OutputFormat {
     Parquet,
 }
 
-/// A table of a snapshot, resolved to what polars needs to scan it.
-#[derive(Debug, Clone)]
-pub struct ScanPlan {
-    pub table: String,
-    pub files: Vec<PathBuf>,
-    /// Columns in table order: (name, Arrow type).
-    pub columns: Vec<(String, arrow::datatypes::DataType)>,
-    pub partition_by: Vec<String>,
-}
+/// A table resolved to what polars needs to scan it.
+pub type ScanPlan = TableFiles;
 
 /// Tables of the snapshot that `sql` mentions (whole-word, case-insensitive), resolved to
 /// their files. Resolving only those keeps a query from loading every table's log.
@@ -54,13 +48,7 @@ pub async fn plan(snapshot: &Snapshot, sql: &str) -> Result<Vec<ScanPlan>, Query
         .collect();
     let mut plans = Vec::new();
     for name in names {
-        let t = snapshot.table(&name).await?;
-        plans.push(ScanPlan {
-            columns: delta::columns(&name, &t.table)?,
-            partition_by: delta::partition_columns(&name, &t.table)?,
-            files: t.files,
-            table: name,
-        });
+        plans.push(snapshot.table_files(&name).await?);
     }
     Ok(plans)
 }

@@ -260,6 +260,11 @@ const EMBEDDED: &[(&str, &str)] = &[
         "formation_runs.toml",
         include_str!("../../schemas/formation_runs.toml"),
     ),
+    ("presence.toml", include_str!("../../schemas/presence.toml")),
+    (
+        "occupancy.toml",
+        include_str!("../../schemas/occupancy.toml"),
+    ),
 ];
 
 impl SchemaSet {
@@ -333,7 +338,7 @@ mod tests {
         embedded.sort();
         assert_eq!(on_disk, embedded, "schemas/ and the EMBEDDED list differ");
         let set = SchemaSet::embedded();
-        assert_eq!(set.names().count(), 13);
+        assert_eq!(set.names().count(), EMBEDDED.len());
         for t in set.iter() {
             assert!(t.arrow_schema().fields().len() == t.columns.len());
         }

@@ -18,6 +18,7 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
     let logs = fixture_logs();
     ingest(&a, &logs[..1]);
     ingest(&a, &logs[1..]);
+    ok(&a, &["derive", "occupancy"], 0);
     ok(&a, &["compact", "sources"], 0);
     let o = std::process::Command::new(python)
         .arg(checker)
@@ -33,5 +34,5 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
     );
     let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
     assert_eq!(last["agree"], serde_json::json!(true), "{out}");
-    assert_eq!(last["tables"].as_u64(), Some(13), "{out}");
+    assert_eq!(last["tables"].as_u64(), Some(15), "{out}");
 }

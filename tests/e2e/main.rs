@@ -7,6 +7,7 @@ mod archive_basics;
 mod concurrency;
 mod crash;
 mod damage;
+mod derive;
 mod evolution;
 mod interop;
 mod pipelines;

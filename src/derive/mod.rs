@@ -1,0 +1,104 @@
+//! Derived products: computed from tables of the archive as one transaction sees them, and
+//! written back through the same transaction, each row naming the archive version it read.
+//!
+//! A derivation is recomputed whole and replaces its tables' content (earlier archive
+//! versions keep theirs). Its computation is pure (a polars frame in, frames out); this
+//! module only feeds it the files and writes its results.
+
+pub mod occupancy;
+
+use crate::archive::{ArchiveError, Result, Txn};
+use crate::query;
+use serde::Serialize;
+
+pub use occupancy::OccupancyParams;
+
+/// A derivation a pipeline can run after its ingest, with its parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Derivation {
+    Occupancy(OccupancyParams),
+}
+
+impl Derivation {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Derivation::Occupancy(_) => "occupancy",
+        }
+    }
+
+    /// The tables whose change makes the derivation stale.
+    pub fn inputs(&self) -> &'static [&'static str] {
+        match self {
+            Derivation::Occupancy(_) => &["sensor_readings"],
+        }
+    }
+
+    pub async fn run(&self, txn: &mut Txn<'_>) -> Result<DeriveReport> {
+        match self {
+            Derivation::Occupancy(p) => run_occupancy(txn, p).await,
+        }
+    }
+}
+
+/// What a derivation wrote.
+#[derive(Debug, Clone, Serialize)]
+pub struct DeriveReport {
+    pub derivation: String,
+    pub archive_version_read: u64,
+    /// Rows written per table (each table's whole new content).
+    pub rows: std::collections::BTreeMap<String, u64>,
+    pub seconds: f64,
+}
+
+/// Presence and occupancy from the ultrasonic readings (see [`occupancy`]).
+pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<DeriveReport> {
+    let start = std::time::Instant::now();
+    p.check().map_err(ArchiveError::Invalid)?;
+    txn.flush_tables().await?;
+    let version_read = txn.version_read("sensor_readings").ok_or_else(|| {
+        ArchiveError::Invalid("occupancy needs an archive version to read".into())
+    })?;
+    let input = txn.scan_plan("sensor_readings").await?;
+    let presence_schema = txn.schemas().get("presence")?.arrow_schema();
+    let occupancy_schema = txn.schemas().get("occupancy")?.arrow_schema();
+    let params = p.clone();
+    // polars runs its own async runtime: give it a thread outside ours.
+    let computed = std::thread::scope(|s| {
+        s.spawn(|| -> std::result::Result<_, String> {
+            let lf = query::lazy_table(&input).map_err(|e| e.to_string())?;
+            let (presence, occupancy) =
+                occupancy::compute(lf, &params).map_err(|e| e.to_string())?;
+            let pb = occupancy::presence_batches(&presence, presence_schema, &params, version_read)
+                .map_err(|e| e.to_string())?;
+            let ob =
+                occupancy::occupancy_batches(&occupancy, occupancy_schema, &params, version_read)
+                    .map_err(|e| e.to_string())?;
+            Ok((pb, ob))
+        })
+        .join()
+    });
+    let (presence, occupancy) = match computed {
+        Ok(Ok(r)) => r,
+        Ok(Err(e)) => return Err(ArchiveError::Invalid(format!("occupancy: {e}"))),
+        Err(_) => {
+            return Err(ArchiveError::Invalid(
+                "occupancy: the computation panicked".into(),
+            ))
+        }
+    };
+    let mut rows = std::collections::BTreeMap::new();
+    rows.insert(
+        "presence".to_string(),
+        txn.replace("presence", presence).await?,
+    );
+    rows.insert(
+        "occupancy".to_string(),
+        txn.replace("occupancy", occupancy).await?,
+    );
+    Ok(DeriveReport {
+        derivation: "occupancy".into(),
+        archive_version_read: version_read,
+        rows,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
