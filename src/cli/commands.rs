@@ -76,20 +76,13 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             Ok(EXIT_OK)
         }
         Command::Schema { table } => schema(table.as_deref(), g.json),
-        Command::Ingest(IngestCommand::Sensors {
-            files,
-            kind,
-            device,
-        }) => {
+        Command::Ingest(IngestCommand::Sensors(args)) => {
+            let reader = sensors::reader_for(args.options().map_err(CliError::Usage)?)
+                .map_err(CliError::Usage)?;
             let archive = Archive::open(&dir)?;
-            let reader = sensors::reader_for(sensors::SensorOptions {
-                kind: kind.clone(),
-                device_id: device.clone(),
-            })
-            .map_err(CliError::Usage)?;
             let report = runtime()?.block_on(ingest::ingest_files(
                 &archive,
-                files,
+                &args.files,
                 reader.as_ref(),
                 txn_opts("ingest"),
             ))?;

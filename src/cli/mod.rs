@@ -133,17 +133,63 @@ pub struct RunArgs {
 #[derive(Debug, Subcommand)]
 pub enum IngestCommand {
     /// Sensor logs into sensor_readings (long format).
-    Sensors {
-        /// Log files.
-        #[arg(required = true)]
-        files: Vec<PathBuf>,
-        /// Kind of sensor: ultrasonic (HC-SR04 wide CSV).
-        #[arg(long)]
-        kind: String,
-        /// Logging device id.
-        #[arg(long, default_value = "unknown")]
-        device: String,
-    },
+    Sensors(SensorArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct SensorArgs {
+    /// Log files.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Kind of sensor: ultrasonic, phytosensor, photoresistor, ir_proximity, force_tester.
+    #[arg(long)]
+    pub kind: String,
+    /// Logging device id.
+    #[arg(long, default_value = "unknown")]
+    pub device: String,
+    /// Time zone of local times in the logs (IANA name, e.g. Europe/Copenhagen).
+    #[arg(long)]
+    pub timezone: Option<String>,
+    /// Ultrasonic: unit of the logged distances (mm, cm, m; default from the header, else cm).
+    #[arg(long)]
+    pub unit: Option<String>,
+    /// Ultrasonic: the configured maximum distance in metres; readings equal to it are clamps.
+    #[arg(long)]
+    pub max_distance_m: Option<f64>,
+    /// Photoresistor, IR proximity: ADC bit depth (8, 10, 12, 16; default detected).
+    #[arg(long)]
+    pub adc_bits: Option<u32>,
+    /// Photoresistor: ADC reference voltage in volts (default 3.3).
+    #[arg(long)]
+    pub vref: Option<f64>,
+    /// Force tester: start of the test (RFC 3339, or local with --timezone).
+    #[arg(long)]
+    pub start_time: Option<String>,
+}
+
+impl SensorArgs {
+    pub fn options(&self) -> Result<crate::ingest::sensors::SensorOptions, String> {
+        use crate::ingest::sensors;
+        let timezone = self
+            .timezone
+            .as_deref()
+            .map(sensors::parse_timezone)
+            .transpose()?;
+        Ok(sensors::SensorOptions {
+            kind: self.kind.clone(),
+            device_id: self.device.clone(),
+            timezone,
+            unit: self.unit.clone(),
+            max_distance_m: self.max_distance_m,
+            adc_bits: self.adc_bits,
+            vref: self.vref,
+            start_time_ns: self
+                .start_time
+                .as_deref()
+                .map(|t| sensors::parse_start_time(t, timezone))
+                .transpose()?,
+        })
+    }
 }
 
 #[derive(Debug, Args)]

@@ -46,12 +46,18 @@ struct RawSource {
     glob: Spanned<String>,
     kind: Option<Spanned<String>>,
     device: Option<Spanned<String>>,
+    timezone: Option<Spanned<String>>,
+    unit: Option<Spanned<String>>,
+    max_distance_m: Option<Spanned<f64>>,
+    adc_bits: Option<Spanned<u32>>,
+    vref: Option<Spanned<f64>>,
+    start_time: Option<Spanned<String>>,
 }
 
 /// What reads a source's files, with its options.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ReaderSpec {
-    Sensors { kind: String, device: String },
+    Sensors(crate::ingest::sensors::SensorOptions),
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -158,17 +164,43 @@ impl Pipeline {
                             ),
                         ));
                     };
-                    if let Err(e) = crate::ingest::sensors::check_kind(kind.get_ref()) {
+                    use crate::ingest::sensors;
+                    if let Err(e) = sensors::check_kind(kind.get_ref()) {
                         return Err(err(kind.span().start, e));
                     }
-                    ReaderSpec::Sensors {
+                    let timezone = match &src.timezone {
+                        Some(t) => Some(
+                            sensors::parse_timezone(t.get_ref())
+                                .map_err(|e| err(t.span().start, e))?,
+                        ),
+                        None => None,
+                    };
+                    let start_time_ns = match &src.start_time {
+                        Some(t) => Some(
+                            sensors::parse_start_time(t.get_ref(), timezone)
+                                .map_err(|e| err(t.span().start, e))?,
+                        ),
+                        None => None,
+                    };
+                    let opts = sensors::SensorOptions {
                         kind: kind.get_ref().clone(),
-                        device: src
+                        device_id: src
                             .device
                             .as_ref()
                             .map(|d| d.get_ref().clone())
                             .unwrap_or_else(|| "unknown".into()),
+                        timezone,
+                        unit: src.unit.as_ref().map(|u| u.get_ref().clone()),
+                        max_distance_m: src.max_distance_m.as_ref().map(|m| *m.get_ref()),
+                        adc_bits: src.adc_bits.as_ref().map(|b| *b.get_ref()),
+                        vref: src.vref.as_ref().map(|v| *v.get_ref()),
+                        start_time_ns,
+                    };
+                    // The reader checks its own options (bit depth, ...) once here.
+                    if let Err(e) = sensors::reader_for(opts.clone()) {
+                        return Err(err(s.span().start, format!("source '{name}': {e}")));
                     }
+                    ReaderSpec::Sensors(opts)
                 }
                 other => {
                     return Err(err(
@@ -258,12 +290,10 @@ mod tests {
             p.sources[0].glob.ends_with("logs/*.csv")
                 && Path::new(&p.sources[0].glob).is_absolute()
         );
+        let ReaderSpec::Sensors(o) = &p.sources[0].reader;
         assert_eq!(
-            p.sources[0].reader,
-            ReaderSpec::Sensors {
-                kind: "ultrasonic".into(),
-                device: "pi".into()
-            }
+            (o.kind.as_str(), o.device_id.as_str()),
+            ("ultrasonic", "pi")
         );
     }
 
@@ -278,6 +308,13 @@ mod tests {
         assert!(e.to_string().contains("does not exist"), "{e}");
         let e = parse(&GOOD.replace("ultrasonic", "seismic")).unwrap_err();
         assert_eq!(e.line, 8, "{e}");
+        let e = parse(&GOOD.replace(
+            "device = \"pi\"",
+            "device = \"pi\"\ntimezone = \"Mars/Olympus\"",
+        ))
+        .unwrap_err();
+        assert_eq!(e.line, 10, "{e}");
+        assert!(e.to_string().contains("Mars/Olympus"), "{e}");
         let e = parse(&GOOD.replace("reader = \"sensors\"", "reader = \"lidar\"")).unwrap_err();
         assert_eq!(e.line, 6, "{e}");
         let e = parse(&GOOD.replace("settle_seconds = 5", "settle_seconds = -1")).unwrap_err();

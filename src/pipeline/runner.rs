@@ -63,11 +63,8 @@ pub fn plan_files(p: &Pipeline) -> Result<Vec<(usize, PathBuf)>, String> {
 
 fn reader_for(spec: &ReaderSpec) -> Box<dyn Reader> {
     match spec {
-        ReaderSpec::Sensors { kind, device } => sensors::reader_for(sensors::SensorOptions {
-            kind: kind.clone(),
-            device_id: device.clone(),
-        })
-        .expect("kinds are validated when the pipeline is loaded"),
+        ReaderSpec::Sensors(opts) => sensors::reader_for(opts.clone())
+            .expect("sensor options are validated when the pipeline is loaded"),
     }
 }
 

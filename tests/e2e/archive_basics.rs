@@ -299,7 +299,7 @@ fn schema_command_prints_every_table() {
         serde_json::from_str(&ok(&a, &["schema", "sensor_readings", "--json"], 0)).unwrap();
     assert_eq!(one["partition_by"], serde_json::json!(["kind", "date"]));
     let human = ok(&a, &["schema", "sensor_readings"], 0);
-    assert!(human.contains("ts_ns") && human.contains("ns") && human.contains("schema version 1"));
+    assert!(human.contains("ts_ns") && human.contains("ns") && human.contains("schema version 2"));
     let o = florarch(&a, &["schema", "nope"]);
     assert_eq!(code(&o), 2);
 }

@@ -11,3 +11,4 @@ mod derive;
 mod evolution;
 mod interop;
 mod pipelines;
+mod sensors;

@@ -146,7 +146,7 @@ fn nightly_runs_ingest_only_what_is_new_and_retry_failures() {
     );
     assert_eq!(q.len(), 2, "{q:?}");
     assert!(
-        q[1].contains("garden_20161114.csv") && q[1].contains("HC-SR04"),
+        q[1].contains("garden_20161114.csv") && q[1].contains("ultrasonic log"),
         "{q:?}"
     );
     // The report is stored in runs.
@@ -212,13 +212,13 @@ fn bad_pipeline_files_are_refused_with_their_line() {
     let text = std::fs::read_to_string(&pipeline).unwrap();
     std::fs::write(
         &pipeline,
-        text.replace("device = \"pi\"", "device = \"pi\"\ntimezone = 3"),
+        text.replace("device = \"pi\"", "device = \"pi\"\ncolour = 3"),
     )
     .unwrap();
     let o = run(&pipeline, &[]);
     assert_eq!(code(&o), 2);
     assert!(
-        stderr(&o).contains("nightly.toml:9") && stderr(&o).contains("timezone"),
+        stderr(&o).contains("nightly.toml:9") && stderr(&o).contains("colour"),
         "{}",
         stderr(&o)
     );
@@ -358,6 +358,7 @@ fn a_file_growing_while_it_is_read_is_left_for_the_next_run() {
         florarch::ingest::sensors::reader_for(florarch::ingest::sensors::SensorOptions {
             kind: "ultrasonic".into(),
             device_id: "pi".into(),
+            ..Default::default()
         })
         .unwrap(),
     );

@@ -1,7 +1,8 @@
 //! Sensor logs into the long `sensor_readings` table. One module per log format; they share
 //! the row builder and the quality flags defined here.
 
-pub mod hcsr04;
+pub mod csvlog;
+pub mod formats;
 
 use super::{IngestError, Reader};
 use crate::schema::SchemaSet;
@@ -17,20 +18,65 @@ pub mod quality {
     pub const CLOCK_JUMP: i32 = 8;
     pub const DUPLICATE: i32 = 16;
     pub const AMBIGUOUS_TIME: i32 = 32;
+    pub const NONEXISTENT_TIME: i32 = 64;
+    pub const STUCK: i32 = 128;
+    pub const FLOATING: i32 = 256;
+    pub const SATURATED: i32 = 512;
 }
 
 /// Readings per batch handed to the archive.
 pub const BATCH_ROWS: usize = 65_536;
 
-/// Options of `florarch ingest sensors`.
-#[derive(Debug, Clone)]
+/// Options of `florarch ingest sensors` (and of a pipeline's sensor source).
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct SensorOptions {
     pub kind: String,
     pub device_id: String,
+    /// Time zone of loggers that write local times without a zone.
+    pub timezone: Option<chrono_tz::Tz>,
+    /// Ultrasonic: unit of the logged distances (mm, cm, m); default from the header, else cm.
+    pub unit: Option<String>,
+    /// Ultrasonic: the configured maximum distance in metres (gpiozero clamps to it).
+    pub max_distance_m: Option<f64>,
+    /// Photoresistor, IR proximity: ADC bit depth (default: detected from the counts).
+    pub adc_bits: Option<u32>,
+    /// Photoresistor: ADC reference voltage (default 3.3 V).
+    pub vref: Option<f64>,
+    /// Force tester: start of the test (UTC ns), when the log does not say.
+    pub start_time_ns: Option<i64>,
 }
 
 /// Sensor kinds with a reader.
-pub const KINDS: &[&str] = &["ultrasonic"];
+pub const KINDS: &[&str] = &[
+    "ultrasonic",
+    "phytosensor",
+    "photoresistor",
+    "ir_proximity",
+    "force_tester",
+];
+
+/// A start time: RFC 3339, or a local date-time in `tz`.
+pub fn parse_start_time(text: &str, tz: Option<chrono_tz::Tz>) -> Result<i64, String> {
+    if let Ok(t) = chrono::DateTime::parse_from_rfc3339(text.trim()) {
+        return t
+            .timestamp_nanos_opt()
+            .ok_or_else(|| format!("start time '{text}' is out of range"));
+    }
+    let local = csvlog::parse_local(text)
+        .ok_or_else(|| format!("start time '{text}' is not a date-time"))?;
+    let tz = tz.ok_or_else(|| {
+        format!("start time '{text}' has no zone: give --timezone or an RFC 3339 time")
+    })?;
+    csvlog::local_to_utc(local, tz, None)
+        .map(|(t, _)| t)
+        .ok_or_else(|| format!("start time '{text}' is out of range"))
+}
+
+/// Parses a time zone name (IANA, e.g. Europe/Copenhagen).
+pub fn parse_timezone(name: &str) -> Result<chrono_tz::Tz, String> {
+    name.parse::<chrono_tz::Tz>()
+        .map_err(|_| format!("'{name}' is not an IANA time zone (e.g. Europe/Copenhagen, UTC)"))
+}
 
 /// An error naming the supported kinds unless `kind` is one of them.
 pub fn check_kind(kind: &str) -> Result<(), String> {
@@ -47,7 +93,12 @@ pub fn check_kind(kind: &str) -> Result<(), String> {
 /// The reader for a sensor kind.
 pub fn reader_for(opts: SensorOptions) -> Result<Box<dyn Reader>, String> {
     check_kind(&opts.kind)?;
-    Ok(Box::new(hcsr04::Hcsr04Reader::new(opts)))
+    if let Some(b) = opts.adc_bits {
+        if ![8, 10, 12, 16].contains(&b) {
+            return Err(format!("ADC bit depth {b} is not 8, 10, 12 or 16"));
+        }
+    }
+    Ok(Box::new(formats::SensorLogReader::new(opts)))
 }
 
 /// One reading, as a format module produces it.
@@ -64,6 +115,8 @@ pub struct Reading<'a> {
     pub seq: i64,
     pub label: Option<&'a str>,
     pub source_line: i64,
+    /// How value was computed from raw_value, when it was.
+    pub conversion: Option<&'a str>,
 }
 
 /// Builds `sensor_readings` batches column by column.
@@ -86,6 +139,7 @@ pub struct ReadingsBuilder {
     sha: StringBuilder,
     line: Int64Builder,
     date: Date32Builder,
+    conversion: StringBuilder,
     len: usize,
 }
 
@@ -112,6 +166,7 @@ impl ReadingsBuilder {
             sha: StringBuilder::new(),
             line: Int64Builder::new(),
             date: Date32Builder::new(),
+            conversion: StringBuilder::new(),
             len: 0,
         }
     }
@@ -141,6 +196,7 @@ impl ReadingsBuilder {
         self.line.append_value(r.source_line);
         self.date
             .append_value(r.ts_ns.div_euclid(NS_PER_DAY) as i32);
+        self.conversion.append_option(r.conversion);
         self.len += 1;
     }
 
@@ -162,6 +218,7 @@ impl ReadingsBuilder {
             std::sync::Arc::new(self.sha.finish()),
             std::sync::Arc::new(self.line.finish()),
             std::sync::Arc::new(self.date.finish()),
+            std::sync::Arc::new(self.conversion.finish()),
         ];
         self.len = 0;
         let schema = SchemaSet::embedded()

@@ -1,0 +1,586 @@
+//! The engine shared by the CSV sensor logs: lines with their number and byte offset, times
+//! (Unix seconds, local date-times in an explicit time zone, seconds since a start), cells to
+//! readings through a [`Layout`], and the faults found along the way (quality flags).
+//!
+//! A format module only says how a header maps to a [`Layout`] (see `formats.rs`).
+
+use super::{quality, Reading, ReadingsBuilder, BATCH_ROWS};
+use crate::ingest::{Chunk, IngestError, Rejected, SourceContext};
+use chrono::{LocalResult, NaiveDateTime, TimeZone};
+use std::collections::{HashMap, HashSet, VecDeque};
+use std::fs::File;
+use std::io::{BufRead, BufReader};
+
+/// How a raw number becomes a value in the channel's unit.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Conversion {
+    Identity,
+    /// value = raw × factor (e.g. cm → mm).
+    Scale(f64),
+    /// value = (raw − offset) / divisor (e.g. CYBRES potentials: counts − 512000, ÷ 1000 → mV).
+    Affine {
+        offset: f64,
+        divisor: f64,
+    },
+    /// An ADC count to volts: raw / (2^bits − 1) × vref.
+    Adc {
+        bits: u32,
+        vref: f64,
+    },
+}
+
+impl Conversion {
+    pub fn apply(&self, raw: f64) -> f64 {
+        match self {
+            Conversion::Identity => raw,
+            Conversion::Scale(f) => raw * f,
+            Conversion::Affine { offset, divisor } => (raw - offset) / divisor,
+            Conversion::Adc { bits, vref } => raw / (2f64.powi(*bits as i32) - 1.0) * vref,
+        }
+    }
+
+    /// Recorded in `sensor_readings.conversion`.
+    pub fn describe(&self) -> Option<String> {
+        match self {
+            Conversion::Identity => None,
+            Conversion::Scale(f) => Some(format!("raw x {f}")),
+            Conversion::Affine { offset, divisor } => Some(format!("(raw - {offset}) / {divisor}")),
+            Conversion::Adc { bits, vref } => Some(format!(
+                "adc {bits}-bit, vref {vref} V: raw / {} x {vref}",
+                (1u64 << bits) - 1
+            )),
+        }
+    }
+}
+
+/// One column of a wide log (or the value column of a long one).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Channel {
+    pub col: usize,
+    pub sensor_id: String,
+    pub quantity: String,
+    pub unit: String,
+    pub conversion: Conversion,
+    /// Valid range of the converted value; outside it OUT_OF_RANGE.
+    pub valid: Option<(f64, f64)>,
+    /// Raw values that mean "no reading" (timeouts, clamps): SENTINEL.
+    pub sentinels: Vec<f64>,
+    /// Raw full scale of an ADC channel: enables SATURATED, STUCK and FLOATING.
+    pub adc_full_scale: Option<f64>,
+}
+
+/// Where the time of a line comes from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Times {
+    /// Unix seconds (integer or decimal).
+    UnixSeconds,
+    /// A local date-time without zone, converted with this zone; an RFC 3339 time with an
+    /// offset is taken as it is.
+    Local(chrono_tz::Tz),
+    /// Seconds since `start_ns` (UTC ns).
+    Elapsed { start_ns: i64 },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Shape {
+    Wide(Vec<Channel>),
+    /// `time, sensor, value`: the template's sensor_id is replaced by the sensor cell.
+    Long {
+        sensor_col: usize,
+        template: Channel,
+    },
+}
+
+/// What a format module makes of a header.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layout {
+    pub format: String,
+    pub header_line: String,
+    pub fields: usize,
+    pub time_col: usize,
+    pub label_col: Option<usize>,
+    pub shape: Shape,
+    pub times: Times,
+    pub ts_source: &'static str,
+    /// A forward jump larger than this is a clock jump.
+    pub max_gap_ns: i64,
+}
+
+/// Reads lines with their 1-based number and byte offset, without holding the file.
+pub struct Lines {
+    reader: BufReader<File>,
+    buf: Vec<u8>,
+    pub line_no: u64,
+    pub offset: u64,
+}
+
+impl Lines {
+    pub fn open(ctx: &SourceContext) -> Result<Lines, IngestError> {
+        let f = File::open(&ctx.path)
+            .map_err(|e| IngestError::new(&ctx.path, "open", e.to_string()))?;
+        Ok(Lines {
+            reader: BufReader::with_capacity(1 << 16, f),
+            buf: Vec::new(),
+            line_no: 0,
+            offset: 0,
+        })
+    }
+
+    /// (line number, byte offset, text without line ending, ended with a newline)
+    pub fn next_line(
+        &mut self,
+        ctx: &SourceContext,
+    ) -> Result<Option<(u64, u64, String, bool)>, IngestError> {
+        self.buf.clear();
+        let n = self.reader.read_until(b'\n', &mut self.buf).map_err(|e| {
+            IngestError::new(
+                &ctx.path,
+                format!("line {}, byte {}", self.line_no + 1, self.offset),
+                e.to_string(),
+            )
+        })?;
+        if n == 0 {
+            return Ok(None);
+        }
+        let start = self.offset;
+        self.offset += n as u64;
+        self.line_no += 1;
+        let terminated = self.buf.ends_with(b"\n");
+        let text = String::from_utf8_lossy(&self.buf);
+        Ok(Some((
+            self.line_no,
+            start,
+            text.trim_end_matches(['\n', '\r']).to_string(),
+            terminated,
+        )))
+    }
+}
+
+/// Unix seconds (integer or decimal) to nanoseconds, exactly for integers.
+pub fn parse_unix_seconds(s: &str) -> Option<i64> {
+    if let Ok(secs) = s.parse::<i64>() {
+        return secs.checked_mul(1_000_000_000);
+    }
+    let f: f64 = s.parse().ok()?;
+    let ns = (f * 1e9).round();
+    (f.is_finite() && ns.abs() < 9.2e18).then_some(ns as i64)
+}
+
+/// A local date-time as loggers write it: `2016-11-07 09:00:00`, with `:` or `.` before a
+/// fractional part (`09:00:00:000000`, `09:00:00.25`), `T` instead of the space, or
+/// `20161107-090000`.
+pub fn parse_local(s: &str) -> Option<NaiveDateTime> {
+    let s = s.trim();
+    if let Ok(t) = NaiveDateTime::parse_from_str(s, "%Y%m%d-%H%M%S") {
+        return Some(t);
+    }
+    let (date, time) = s.split_once([' ', 'T'])?;
+    let parts: Vec<&str> = time.split(':').collect();
+    let time = match parts.len() {
+        3 => time.to_string(),
+        4 => format!("{}:{}:{}.{}", parts[0], parts[1], parts[2], parts[3]),
+        _ => return None,
+    };
+    NaiveDateTime::parse_from_str(&format!("{date} {time}"), "%Y-%m-%d %H:%M:%S%.f").ok()
+}
+
+/// A local time in `tz` to UTC ns, with the flags of a daylight-saving change: an ambiguous
+/// time (the repeated hour) takes the earlier instant unless that would go back before
+/// `prev_ns`; a time that does not exist (the skipped hour) is moved an hour later.
+pub fn local_to_utc(
+    t: NaiveDateTime,
+    tz: chrono_tz::Tz,
+    prev_ns: Option<i64>,
+) -> Option<(i64, i32)> {
+    let ns = |d: chrono::DateTime<chrono_tz::Tz>| d.timestamp_nanos_opt();
+    match tz.from_local_datetime(&t) {
+        LocalResult::Single(d) => Some((ns(d)?, 0)),
+        LocalResult::Ambiguous(early, late) => {
+            let (e, l) = (ns(early)?, ns(late)?);
+            let pick = if prev_ns.is_some_and(|p| p > e) { l } else { e };
+            Some((pick, quality::AMBIGUOUS_TIME))
+        }
+        LocalResult::None => {
+            let shifted = tz
+                .from_local_datetime(&(t + chrono::Duration::hours(1)))
+                .earliest()?;
+            Some((ns(shifted)?, quality::NONEXISTENT_TIME))
+        }
+    }
+}
+
+/// Per-channel state of the ADC checks.
+#[derive(Default)]
+struct ChannelState {
+    prev: Option<f64>,
+    prev_diff: f64,
+    run: u32,
+}
+
+/// Consecutive equal raw readings from which an ADC channel counts as stuck.
+const STUCK_RUN: u32 = 20;
+/// Remembered (sensor, time, value) keys for duplicate detection.
+const DUP_WINDOW: usize = 200_000;
+
+/// Streams the readings of a log with a known layout.
+pub struct LogRows<'a> {
+    ctx: &'a SourceContext,
+    layout: Layout,
+    lines: Lines,
+    builder: ReadingsBuilder,
+    out: VecDeque<Chunk>,
+    seq: i64,
+    done: bool,
+    max_ts: Option<i64>,
+    prev_ts: Option<i64>,
+    seen: HashSet<(String, i64, u64)>,
+    seen_order: VecDeque<(String, i64, u64)>,
+    states: HashMap<String, ChannelState>,
+}
+
+impl<'a> LogRows<'a> {
+    pub fn new(
+        ctx: &'a SourceContext,
+        layout: Layout,
+        lines: Lines,
+        device_id: &str,
+        kind: &str,
+    ) -> Self {
+        LogRows {
+            builder: ReadingsBuilder::new(device_id, kind, &ctx.sha256),
+            ctx,
+            layout,
+            lines,
+            out: VecDeque::new(),
+            seq: 0,
+            done: false,
+            max_ts: None,
+            prev_ts: None,
+            seen: HashSet::new(),
+            seen_order: VecDeque::new(),
+            states: HashMap::new(),
+        }
+    }
+
+    fn time_of(&self, cell: &str) -> Result<(i64, i32), String> {
+        let bad = || {
+            format!(
+                "time '{cell}' is not a {}",
+                match self.layout.times {
+                    Times::UnixSeconds => "Unix time in seconds",
+                    Times::Local(_) => "date-time (YYYY-MM-DD HH:MM:SS[.:]ffffff)",
+                    Times::Elapsed { .. } => "number of seconds",
+                }
+            )
+        };
+        match &self.layout.times {
+            Times::UnixSeconds => parse_unix_seconds(cell).map(|t| (t, 0)).ok_or_else(bad),
+            Times::Elapsed { start_ns } => {
+                let s: f64 = cell.parse().map_err(|_| bad())?;
+                if !s.is_finite() {
+                    return Err(bad());
+                }
+                Ok((start_ns + (s * 1e9).round() as i64, 0))
+            }
+            Times::Local(tz) => {
+                if let Ok(t) = chrono::DateTime::parse_from_rfc3339(cell) {
+                    return t.timestamp_nanos_opt().map(|t| (t, 0)).ok_or_else(bad);
+                }
+                let t = parse_local(cell).ok_or_else(bad)?;
+                local_to_utc(t, *tz, self.prev_ts).ok_or_else(bad)
+            }
+        }
+    }
+
+    /// Flags of the ADC checks for one raw reading of a channel.
+    fn adc_flags(&mut self, sensor: &str, raw: f64, full: f64) -> i32 {
+        let st = self.states.entry(sensor.to_string()).or_default();
+        let mut q = 0;
+        if raw <= 0.0 || raw >= full {
+            q |= quality::SATURATED;
+        }
+        if let Some(p) = st.prev {
+            let d = raw - p;
+            st.run = if d == 0.0 { st.run + 1 } else { 1 };
+            // Noise swinging by a quarter of full scale each way: an unconnected input.
+            if d.abs() > 0.25 * full
+                && st.prev_diff.abs() > 0.25 * full
+                && d.signum() != st.prev_diff.signum()
+            {
+                q |= quality::FLOATING;
+            }
+            st.prev_diff = d;
+        } else {
+            st.run = 1;
+        }
+        // A channel held at 0 or full scale is saturated; only one stuck elsewhere is stuck.
+        if st.run >= STUCK_RUN && q & quality::SATURATED == 0 {
+            q |= quality::STUCK;
+        }
+        st.prev = Some(raw);
+        q
+    }
+
+    fn is_duplicate(&mut self, sensor: &str, ts: i64, raw: Option<f64>) -> bool {
+        let key = (
+            sensor.to_string(),
+            ts,
+            raw.map(f64::to_bits).unwrap_or(u64::MAX),
+        );
+        if self.seen.contains(&key) {
+            return true;
+        }
+        if self.seen_order.len() >= DUP_WINDOW {
+            if let Some(old) = self.seen_order.pop_front() {
+                self.seen.remove(&old);
+            }
+        }
+        self.seen.insert(key.clone());
+        self.seen_order.push_back(key);
+        false
+    }
+
+    /// One data line: its readings, or the reason it is rejected.
+    fn parse_line(&mut self, no: u64, text: &str) -> Result<(), String> {
+        let fields: Vec<&str> = text.split(',').map(str::trim).collect();
+        if fields.len() != self.layout.fields {
+            return Err(format!(
+                "expected {} fields as in the header, found {}",
+                self.layout.fields,
+                fields.len()
+            ));
+        }
+        let (ts_ns, time_flags) = self.time_of(fields[self.layout.time_col])?;
+        let channels: Vec<Channel> = match &self.layout.shape {
+            Shape::Wide(chs) => chs.clone(),
+            Shape::Long {
+                sensor_col,
+                template,
+            } => {
+                let sensor = fields[*sensor_col];
+                if sensor.is_empty() {
+                    return Err("empty sensor id".into());
+                }
+                vec![Channel {
+                    sensor_id: sensor.to_string(),
+                    ..template.clone()
+                }]
+            }
+        };
+        let mut raws = Vec::with_capacity(channels.len());
+        for ch in &channels {
+            let cell = fields[ch.col];
+            let raw = if cell.is_empty() {
+                None
+            } else {
+                let v: f64 = cell
+                    .parse()
+                    .map_err(|_| format!("{}: '{cell}' is not a number", ch.sensor_id))?;
+                if !v.is_finite() {
+                    return Err(format!("{}: '{cell}' is not a finite number", ch.sensor_id));
+                }
+                Some(v)
+            };
+            raws.push(raw);
+        }
+        // Clock: backwards past the newest time seen, or forwards by more than max_gap.
+        let line_flags = time_flags;
+        let backwards = self.max_ts.is_some_and(|m| ts_ns < m - 1_000_000_000);
+        let forwards = self
+            .prev_ts
+            .is_some_and(|p| ts_ns > p + self.layout.max_gap_ns);
+        let label = self
+            .layout
+            .label_col
+            .map(|i| fields[i])
+            .filter(|l| !l.is_empty())
+            .map(String::from);
+        let mut readings = Vec::with_capacity(channels.len());
+        for (ch, raw) in channels.iter().zip(raws) {
+            let mut q = line_flags;
+            if self.is_duplicate(&ch.sensor_id, ts_ns, raw) {
+                q |= quality::DUPLICATE;
+            } else if backwards || forwards {
+                q |= quality::CLOCK_JUMP;
+            }
+            let value = match raw {
+                None => {
+                    q |= quality::MISSING;
+                    None
+                }
+                Some(r) => {
+                    if ch.sentinels.contains(&r) {
+                        q |= quality::SENTINEL;
+                    }
+                    let v = ch.conversion.apply(r);
+                    if q & quality::SENTINEL == 0 {
+                        if let Some((lo, hi)) = ch.valid {
+                            if !(lo..=hi).contains(&v) {
+                                q |= quality::OUT_OF_RANGE;
+                            }
+                        }
+                    }
+                    if let Some(full) = ch.adc_full_scale {
+                        q |= self.adc_flags(&ch.sensor_id, r, full);
+                    }
+                    Some(v)
+                }
+            };
+            readings.push((ch, raw, value, q));
+        }
+        for (ch, raw, value, q) in readings {
+            self.builder.push(&Reading {
+                ts_ns,
+                ts_source: self.layout.ts_source,
+                sensor_id: &ch.sensor_id,
+                quantity: &ch.quantity,
+                value,
+                unit: &ch.unit,
+                raw_value: raw,
+                quality: q,
+                seq: self.seq,
+                label: label.as_deref(),
+                source_line: no as i64,
+                conversion: ch.conversion.describe().as_deref(),
+            });
+        }
+        self.max_ts = Some(self.max_ts.map_or(ts_ns, |m| m.max(ts_ns)));
+        self.prev_ts = Some(ts_ns);
+        self.seq += 1;
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<(), IngestError> {
+        if !self.builder.is_empty() {
+            let b = self
+                .builder
+                .finish()
+                .map_err(|e| IngestError::new(&self.ctx.path, "batch", e.message))?;
+            self.out.push_back(Chunk::Rows {
+                table: "sensor_readings",
+                batch: b,
+            });
+        }
+        Ok(())
+    }
+
+    fn fill(&mut self) -> Result<(), IngestError> {
+        while self.out.is_empty() && !self.done {
+            let Some((no, off, text, terminated)) = self.lines.next_line(self.ctx)? else {
+                self.done = true;
+                self.flush()?;
+                break;
+            };
+            if text.trim().is_empty() || text.starts_with('#') {
+                continue;
+            }
+            if text.trim() == self.layout.header_line {
+                self.out.push_back(Chunk::Rejected(Rejected::line(
+                    "sensor_readings",
+                    no,
+                    off,
+                    &text,
+                    "header line repeated mid-file (a logger restart?)",
+                )));
+                continue;
+            }
+            if let Err(reason) = self.parse_line(no, &text) {
+                let reason = if terminated {
+                    reason
+                } else {
+                    format!("truncated last line (no line end): {reason}")
+                };
+                self.out.push_back(Chunk::Rejected(Rejected::line(
+                    "sensor_readings",
+                    no,
+                    off,
+                    &text,
+                    reason,
+                )));
+            }
+            if self.builder.len() >= BATCH_ROWS {
+                self.flush()?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Iterator for LogRows<'_> {
+    type Item = Result<Chunk, IngestError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if let Err(e) = self.fill() {
+            self.done = true;
+            self.out.clear();
+            return Some(Err(e));
+        }
+        self.out.pop_front().map(Ok)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use chrono_tz::Europe::Copenhagen;
+
+    #[test]
+    fn local_times_in_every_logged_spelling() {
+        let want = NaiveDateTime::parse_from_str("2016-11-07 09:00:00.25", "%Y-%m-%d %H:%M:%S%.f")
+            .unwrap();
+        assert_eq!(parse_local("2016-11-07 09:00:00:250000"), Some(want));
+        assert_eq!(parse_local("2016-11-07 09:00:00.25"), Some(want));
+        assert_eq!(parse_local("2016-11-07T09:00:00.250"), Some(want));
+        assert!(parse_local("20161107-090000").is_some());
+        assert!(parse_local("07/11/2016 09:00").is_none());
+    }
+
+    #[test]
+    fn daylight_saving_changes_are_flagged() {
+        // 2016-10-30 02:30 happened twice in Copenhagen; 2016-03-27 02:30 never.
+        let amb = parse_local("2016-10-30 02:30:00").unwrap();
+        let (first, q) = local_to_utc(amb, Copenhagen, None).unwrap();
+        assert_eq!(q, quality::AMBIGUOUS_TIME);
+        assert_eq!(first, 1_477_787_400_000_000_000); // 00:30 UTC (CEST)
+        let (second, _) = local_to_utc(amb, Copenhagen, Some(first + 1)).unwrap();
+        assert_eq!(
+            second - first,
+            3_600_000_000_000,
+            "after the first pass, the later instant"
+        );
+        let gap = parse_local("2016-03-27 02:30:00").unwrap();
+        let (t, q) = local_to_utc(gap, Copenhagen, None).unwrap();
+        assert_eq!(q, quality::NONEXISTENT_TIME);
+        assert_eq!(t, 1_459_042_200_000_000_000); // 03:30 CEST = 01:30 UTC
+        let (t, q) = local_to_utc(
+            parse_local("2016-07-01 12:00:00").unwrap(),
+            Copenhagen,
+            None,
+        )
+        .unwrap();
+        assert_eq!((t, q), (1_467_367_200_000_000_000, 0));
+    }
+
+    #[test]
+    fn conversions() {
+        assert_eq!(Conversion::Scale(10.0).apply(37.05), 370.5);
+        assert_eq!(
+            Conversion::Affine {
+                offset: 512000.0,
+                divisor: 1000.0
+            }
+            .apply(512250.0),
+            0.25
+        );
+        assert!(
+            (Conversion::Adc {
+                bits: 10,
+                vref: 3.3
+            }
+            .apply(1023.0)
+                - 3.3)
+                .abs()
+                < 1e-12
+        );
+    }
+}

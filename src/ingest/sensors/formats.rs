@@ -1,0 +1,764 @@
+//! The sensor log formats: how each kind's header (and its first lines, where a unit must be
+//! decided from the range) maps to a [`Layout`]. The formats are written down in the README
+//! ("Sensor logs").
+
+use super::csvlog::{Channel, Conversion, Layout, Lines, LogRows, Shape, Times};
+use super::SensorOptions;
+use crate::ingest::{Chunk, IngestError, Reader, SourceContext};
+
+/// Lines looked at before reading, to decide units and time formats.
+const PEEK_LINES: usize = 64;
+const SIX_HOURS_NS: i64 = 6 * 3600 * 1_000_000_000;
+
+/// The header, the `#` preamble before it, the first data lines, and a reader after the header.
+struct Head {
+    header: String,
+    header_line_no: u64,
+    header_offset: u64,
+    preamble: Vec<String>,
+    first: Vec<Vec<String>>,
+}
+
+fn read_head(ctx: &SourceContext) -> Result<Option<Head>, IngestError> {
+    let mut lines = Lines::open(ctx)?;
+    let mut preamble = Vec::new();
+    let mut head: Option<Head> = None;
+    while let Some((no, off, text, _)) = lines.next_line(ctx)? {
+        if text.trim().is_empty() {
+            continue;
+        }
+        match &mut head {
+            None if text.starts_with('#') => {
+                preamble.push(text.trim_start_matches('#').trim().to_string())
+            }
+            None => {
+                head = Some(Head {
+                    header: text.trim().to_string(),
+                    header_line_no: no,
+                    header_offset: off,
+                    preamble: std::mem::take(&mut preamble),
+                    first: Vec::new(),
+                })
+            }
+            Some(h) => {
+                if text.trim() != h.header {
+                    h.first
+                        .push(text.split(',').map(|c| c.trim().to_string()).collect());
+                }
+                if h.first.len() >= PEEK_LINES {
+                    break;
+                }
+            }
+        }
+    }
+    Ok(head)
+}
+
+fn names(header: &str) -> Vec<String> {
+    header.split(',').map(|n| n.trim().to_string()).collect()
+}
+
+fn find(names: &[String], wanted: &[&str]) -> Option<usize> {
+    names
+        .iter()
+        .position(|n| wanted.contains(&n.to_ascii_lowercase().as_str()))
+}
+
+fn column_values(h: &Head, col: usize) -> Vec<f64> {
+    h.first
+        .iter()
+        .filter_map(|r| r.get(col)?.parse::<f64>().ok())
+        .collect()
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+fn channel(
+    col: usize,
+    sensor_id: &str,
+    quantity: &str,
+    unit: &str,
+    conversion: Conversion,
+) -> Channel {
+    Channel {
+        col,
+        sensor_id: sensor_id.to_string(),
+        quantity: quantity.to_string(),
+        unit: unit.to_string(),
+        conversion,
+        valid: None,
+        sentinels: vec![],
+        adc_full_scale: None,
+    }
+}
+
+/// The time column and how to read it: numbers are Unix seconds; anything else a local
+/// date-time, which needs the logger's time zone.
+fn times(h: &Head, names: &[String], opts: &SensorOptions) -> Result<(usize, Times), String> {
+    let col = find(names, &["time", "timestamp", "datetime", "date_time"]).ok_or_else(|| {
+        format!(
+            "no time column (Time, timestamp or datetime) in header '{}'",
+            h.header
+        )
+    })?;
+    let numeric = h
+        .first
+        .first()
+        .and_then(|r| r.get(col))
+        .is_none_or(|c| c.parse::<f64>().is_ok());
+    if numeric {
+        return Ok((col, Times::UnixSeconds));
+    }
+    let offset_given = h
+        .first
+        .first()
+        .and_then(|r| r.get(col))
+        .is_some_and(|c| chrono::DateTime::parse_from_rfc3339(c).is_ok());
+    match opts.timezone {
+        Some(tz) => Ok((col, Times::Local(tz))),
+        None if offset_given => Ok((col, Times::Local(chrono_tz::UTC))),
+        None => Err(format!(
+            "times such as '{}' are local times without a zone: give the logger's --timezone (e.g. Europe/Copenhagen)",
+            h.first[0][col]
+        )),
+    }
+}
+
+fn layout_base(h: &Head, format: String, time_col: usize, times: Times, shape: Shape) -> Layout {
+    Layout {
+        format,
+        header_line: h.header.clone(),
+        fields: names(&h.header).len(),
+        time_col,
+        label_col: None,
+        shape,
+        times,
+        ts_source: "host_wall",
+        max_gap_ns: SIX_HOURS_NS,
+    }
+}
+
+/// HC-SR04: wide `Time,<sensor>...[,ObjectClass]` or long `Time,SensorId,Value`; distances in
+/// cm (hand-written loops, adafruit_hcsr04), m (gpiozero) or mm.
+fn ultrasonic(h: &Head, opts: &SensorOptions) -> Result<Layout, String> {
+    let n = names(&h.header);
+    let (time_col, times) = times(h, &n, opts)?;
+    let suffix_unit = n.iter().find_map(|c| {
+        let c = c.to_ascii_lowercase();
+        ["_mm", "_cm", "_m"]
+            .iter()
+            .find(|s| c.ends_with(*s))
+            .map(|s| s[1..].to_string())
+    });
+    let unit = opts
+        .unit
+        .clone()
+        .or(suffix_unit)
+        .unwrap_or_else(|| "cm".into());
+    let (conversion, per_m) = match unit.as_str() {
+        "cm" => (Conversion::Scale(10.0), 100.0),
+        "m" => (Conversion::Scale(1000.0), 1.0),
+        "mm" => (Conversion::Identity, 1000.0),
+        other => {
+            return Err(format!(
+                "unit '{other}' of ultrasonic distances is not one of mm, cm, m"
+            ))
+        }
+    };
+    let mut sentinels = vec![0.0, -1.0];
+    if let Some(max_m) = opts.max_distance_m {
+        sentinels.push(max_m * per_m); // gpiozero clamps to max_distance
+    }
+    let template = |col: usize, id: &str| Channel {
+        valid: Some((20.0, 4000.0)),
+        sentinels: sentinels.clone(),
+        ..channel(col, id, "distance", "mm", conversion.clone())
+    };
+    let sensor_col = find(&n, &["sensorid", "sensor_id", "sensor"]);
+    let value_col = find(&n, &["value", "distance"]);
+    if let (Some(sensor_col), Some(value_col)) = (sensor_col, value_col) {
+        let shape = Shape::Long {
+            sensor_col,
+            template: template(value_col, ""),
+        };
+        return Ok(layout_base(
+            h,
+            format!("hcsr04-long-csv ({unit})"),
+            time_col,
+            times,
+            shape,
+        ));
+    }
+    let label_col = find(&n, &["objectclass", "label", "class"]);
+    let channels: Vec<Channel> = n
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| *i != time_col && Some(*i) != label_col)
+        .map(|(i, name)| template(i, name))
+        .collect();
+    if channels.is_empty() || channels.iter().any(|c| c.sensor_id.is_empty()) {
+        return Err(format!("no sensor columns in header '{}'", h.header));
+    }
+    let format = if unit == "cm" {
+        "hcsr04-wide-csv".to_string()
+    } else {
+        format!("hcsr04-wide-csv ({unit})")
+    };
+    let mut l = layout_base(h, format, time_col, times, Shape::Wide(channels));
+    l.label_col = label_col;
+    Ok(l)
+}
+
+/// Quantity and unit of a CYBRES MU field (WatchPlant mu_interface names).
+fn mu_field(name: &str) -> (&'static str, &'static str) {
+    let n = name.to_ascii_lowercase();
+    match n.as_str() {
+        "temp_external" | "temp_pcb" | "temp_thermostat" | "soil_temperature" => {
+            ("temperature", "Cel")
+        }
+        "light_external" | "ambient_light" => ("illuminance", "lx"),
+        "humidity_external" => ("relative_humidity", "%"),
+        "air_pressure" => ("air_pressure", "mbar"),
+        "transpiration" => ("transpiration", "%"),
+        "soil_moisture" => ("soil_moisture", "1"),
+        "mag_x" | "mag_y" | "mag_z" => ("magnetic_flux_density", "uT"),
+        "acc_x" | "acc_y" | "acc_z" => ("acceleration", "1"),
+        _ if n.starts_with("differential_potential") || n == "filtered" => {
+            ("electric_potential", "mV")
+        }
+        _ => ("raw", "1"),
+    }
+}
+
+/// Potentials near 512000 are raw counts ((x − 512000) / 1000 gives mV); smaller ones are mV
+/// already. Decided per file from the median of the first lines.
+fn potential_conversion(h: &Head, cols: &[usize]) -> (Conversion, &'static str) {
+    let values: Vec<f64> = cols.iter().flat_map(|&c| column_values(h, c)).collect();
+    match median(values) {
+        Some(m) if m > 100_000.0 => (
+            Conversion::Affine {
+                offset: 512_000.0,
+                divisor: 1000.0,
+            },
+            "potentials as raw counts",
+        ),
+        _ => (Conversion::Identity, "potentials in mV"),
+    }
+}
+
+/// CYBRES MU (`datetime,<fields>`) and PhytoNode (`timestamp,differential_potential,filtered`).
+fn phytosensor(h: &Head, opts: &SensorOptions) -> Result<Layout, String> {
+    let n = names(&h.header);
+    let (time_col, times) = times(h, &n, opts)?;
+    let potential_cols: Vec<usize> = (0..n.len())
+        .filter(|&i| mu_field(&n[i]).0 == "electric_potential")
+        .collect();
+    let (pconv, decided) = potential_conversion(h, &potential_cols);
+    let channels: Vec<Channel> = (0..n.len())
+        .filter(|&i| i != time_col)
+        .map(|i| {
+            let (q, unit) = mu_field(&n[i]);
+            let conv = if q == "electric_potential" {
+                pconv.clone()
+            } else {
+                Conversion::Identity
+            };
+            channel(i, &n[i], q, unit, conv)
+        })
+        .collect();
+    let base = if n[time_col].eq_ignore_ascii_case("datetime") {
+        "cybres-mu-csv"
+    } else {
+        "phytonode-csv"
+    };
+    Ok(layout_base(
+        h,
+        format!("{base} ({decided})"),
+        time_col,
+        times,
+        Shape::Wide(channels),
+    ))
+}
+
+/// ADC channels (MCP3008 10-bit, MCP3208 12-bit, Adafruit AnalogIn 16-bit scaled): the bit
+/// depth as given, else the smallest that holds the first lines' largest count.
+fn adc_bits(h: &Head, cols: &[usize], opts: &SensorOptions) -> (u32, bool) {
+    if let Some(b) = opts.adc_bits {
+        return (b, false);
+    }
+    let max = cols
+        .iter()
+        .flat_map(|&c| column_values(h, c))
+        .fold(0.0, f64::max);
+    let bits = [10, 12, 16]
+        .into_iter()
+        .find(|b| max <= ((1u64 << b) - 1) as f64)
+        .unwrap_or(16);
+    (bits, true)
+}
+
+/// Photoresistors (divider voltages through an ADC) and IR proximity (raw reflectance).
+fn adc_log(h: &Head, opts: &SensorOptions, photo: bool) -> Result<Layout, String> {
+    let n = names(&h.header);
+    let (time_col, times) = times(h, &n, opts)?;
+    let cols: Vec<usize> = (0..n.len()).filter(|&i| i != time_col).collect();
+    if cols.is_empty() {
+        return Err(format!("no channel columns in header '{}'", h.header));
+    }
+    let (bits, detected) = adc_bits(h, &cols, opts);
+    let vref = opts.vref.unwrap_or(3.3);
+    let full = ((1u64 << bits) - 1) as f64;
+    let channels = cols
+        .iter()
+        .map(|&i| {
+            let (q, unit, conv) = if photo {
+                ("divider_voltage", "V", Conversion::Adc { bits, vref })
+            } else {
+                ("reflectance", "1", Conversion::Identity)
+            };
+            Channel {
+                adc_full_scale: Some(full),
+                ..channel(i, &n[i], q, unit, conv)
+            }
+        })
+        .collect();
+    let how = if detected { "detected" } else { "given" };
+    let name = if photo {
+        format!("adc-csv ({bits}-bit {how}, vref {vref} V)")
+    } else {
+        format!("ir-proximity-csv ({bits}-bit {how})")
+    };
+    Ok(layout_base(h, name, time_col, times, Shape::Wide(channels)))
+}
+
+/// The force tester (Mecmesin style): `time_s,displacement_mm,force_N` at 50 Hz, seconds since
+/// the test's start, given with --start-time or a `# start: <time>` line before the header.
+fn force_tester(h: &Head, opts: &SensorOptions) -> Result<Layout, String> {
+    let n = names(&h.header);
+    let time_col = find(&n, &["time_s", "time"])
+        .ok_or_else(|| format!("no time_s column in header '{}'", h.header))?;
+    let disp = find(&n, &["displacement_mm", "displacement"]).ok_or("no displacement_mm column")?;
+    let force = find(&n, &["force_n", "force"]).ok_or("no force_N column")?;
+    let from_preamble = h.preamble.iter().find_map(|l| {
+        let (k, v) = l.split_once([':', '='])?;
+        matches!(
+            k.trim().to_ascii_lowercase().as_str(),
+            "start" | "start_time" | "started"
+        )
+        .then(|| v.trim().to_string())
+    });
+    let start_ns = match (opts.start_time_ns, from_preamble) {
+        (Some(t), _) => t,
+        (None, Some(text)) => super::parse_start_time(&text, opts.timezone)?,
+        (None, None) => return Err("the force-tester log needs its start time: give --start-time or a '# start: <time>' line".into()),
+    };
+    let channels = vec![
+        channel(
+            disp,
+            "displacement",
+            "displacement",
+            "mm",
+            Conversion::Identity,
+        ),
+        channel(force, "force", "force", "N", Conversion::Identity),
+    ];
+    let mut l = layout_base(
+        h,
+        "force-tester-csv".into(),
+        time_col,
+        Times::Elapsed { start_ns },
+        Shape::Wide(channels),
+    );
+    l.ts_source = "device_rtc";
+    Ok(l)
+}
+
+/// One reader for every sensor kind; the kind picks the format family.
+pub struct SensorLogReader {
+    opts: SensorOptions,
+}
+
+impl SensorLogReader {
+    pub fn new(opts: SensorOptions) -> Self {
+        SensorLogReader { opts }
+    }
+
+    fn layout(&self, ctx: &SourceContext) -> Result<Option<(Layout, u64, u64)>, IngestError> {
+        let Some(h) = read_head(ctx)? else {
+            return Ok(None);
+        };
+        let made = match self.opts.kind.as_str() {
+            "ultrasonic" => ultrasonic(&h, &self.opts),
+            "phytosensor" => phytosensor(&h, &self.opts),
+            "photoresistor" => adc_log(&h, &self.opts, true),
+            "ir_proximity" => adc_log(&h, &self.opts, false),
+            "force_tester" => force_tester(&h, &self.opts),
+            other => Err(format!("sensor kind '{other}' has no format")),
+        };
+        let place = format!("line {}, byte {}", h.header_line_no, h.header_offset);
+        made.map(|l| Some((l, h.header_line_no, h.header_offset)))
+            .map_err(|e| {
+                IngestError::new(
+                    &ctx.path,
+                    place,
+                    format!("cannot be read as a {} log: {e}", self.opts.kind),
+                )
+            })
+    }
+}
+
+impl Reader for SensorLogReader {
+    fn kind(&self) -> &str {
+        &self.opts.kind
+    }
+
+    fn table(&self) -> &'static str {
+        "sensor_readings"
+    }
+
+    fn detect(&self, ctx: &SourceContext) -> Result<String, IngestError> {
+        Ok(self
+            .layout(ctx)?
+            .map(|l| l.0.format)
+            .unwrap_or_else(|| "empty".into()))
+    }
+
+    fn read<'a>(
+        &'a self,
+        ctx: &'a SourceContext,
+    ) -> Result<Box<dyn Iterator<Item = Result<Chunk, IngestError>> + 'a>, IngestError> {
+        let Some((layout, header_line, _)) = self.layout(ctx)? else {
+            return Ok(Box::new(std::iter::empty()));
+        };
+        let mut lines = Lines::open(ctx)?;
+        while lines.line_no < header_line {
+            if lines.next_line(ctx)?.is_none() {
+                break;
+            }
+        }
+        Ok(Box::new(LogRows::new(
+            ctx,
+            layout,
+            lines,
+            &self.opts.device_id,
+            &self.opts.kind,
+        )))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ingest::sensors::quality;
+    use crate::ingest::Rejected;
+    use arrow::array::{Array, AsArray};
+    use arrow::datatypes::{Float64Type, Int32Type, Int64Type};
+
+    fn read_all(text: &[u8]) -> (Vec<arrow::array::RecordBatch>, Vec<Rejected>) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("log.csv");
+        std::fs::write(&path, text).unwrap();
+        let ctx = SourceContext {
+            path,
+            sha256: "x".into(),
+        };
+        let reader = SensorLogReader::new(SensorOptions {
+            kind: "ultrasonic".into(),
+            device_id: "pi".into(),
+            ..Default::default()
+        });
+        reader.detect(&ctx).unwrap();
+        let (mut batches, mut rejected) = (vec![], vec![]);
+        for c in reader.read(&ctx).unwrap() {
+            match c.unwrap() {
+                Chunk::Rows { batch, .. } => batches.push(batch),
+                Chunk::Rejected(r) => rejected.push(r),
+            }
+        }
+        (batches, rejected)
+    }
+
+    #[test]
+    fn wide_rows_become_long_readings_in_mm_with_flags() {
+        let text = b"Time,S1,S2,ObjectClass\n1609430059,37.05,5073.14,A\n1609430060,0,,B\n1609430061,1.5,400,\n";
+        let (batches, rejected) = read_all(text);
+        assert!(rejected.is_empty());
+        let b = &batches[0];
+        assert_eq!(b.num_rows(), 6);
+        let value = b
+            .column_by_name("value")
+            .unwrap()
+            .as_primitive::<Float64Type>();
+        let raw = b
+            .column_by_name("raw_value")
+            .unwrap()
+            .as_primitive::<Float64Type>();
+        let q = b
+            .column_by_name("quality")
+            .unwrap()
+            .as_primitive::<Int32Type>();
+        let ts = b
+            .column_by_name("ts_ns")
+            .unwrap()
+            .as_primitive::<Int64Type>();
+        assert!((value.value(0) - 370.5).abs() < 1e-9);
+        assert_eq!(raw.value(0), 37.05);
+        assert_eq!(q.value(0), 0);
+        assert_eq!(q.value(1), quality::OUT_OF_RANGE); // 50 m echo
+        assert_eq!(q.value(2), quality::SENTINEL); // 0 = timeout
+        assert!(value.is_null(3));
+        assert_eq!(q.value(3), quality::MISSING);
+        assert_eq!(q.value(4), quality::OUT_OF_RANGE); // 15 mm, under 20 mm
+        assert_eq!(q.value(5), 0); // exactly 4000 mm is valid
+        assert_eq!(ts.value(0), 1_609_430_059_000_000_000);
+        let label = b.column_by_name("label").unwrap().as_string::<i32>();
+        assert_eq!(label.value(0), "A");
+        assert!(label.is_null(4));
+        let date = b
+            .column_by_name("date")
+            .unwrap()
+            .as_primitive::<arrow::datatypes::Date32Type>();
+        assert_eq!(date.value(0), 18627); // 2020-12-31
+    }
+
+    #[test]
+    fn bad_lines_are_quarantined_with_line_and_offset() {
+        let text = b"Time,S1,S2\n1,100,100\nTime,S1,S2\nabc,1,2\n3,1\n4,x,2\n5,100";
+        let (batches, rejected) = read_all(text);
+        assert_eq!(batches.iter().map(|b| b.num_rows()).sum::<usize>(), 2);
+        let reasons: Vec<(i64, &str)> = rejected
+            .iter()
+            .map(|r| (r.line.unwrap(), r.reason.as_str()))
+            .collect();
+        assert_eq!(reasons.len(), 5, "{reasons:?}");
+        assert!(reasons[0].0 == 3 && reasons[0].1.contains("header"));
+        assert!(reasons[1].0 == 4 && reasons[1].1.contains("time 'abc'"));
+        assert!(reasons[2].0 == 5 && reasons[2].1.contains("expected 3 fields"));
+        assert!(reasons[3].0 == 6 && reasons[3].1.contains("S1: 'x'"));
+        assert!(reasons[4].0 == 7 && reasons[4].1.contains("truncated"));
+        assert_eq!(rejected[0].byte_offset, Some(21));
+        assert_eq!(rejected[0].raw.as_deref(), Some("Time,S1,S2"));
+    }
+
+    #[test]
+    fn not_a_wide_csv_is_an_error_naming_the_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x.csv");
+        std::fs::write(&path, b"\nfoo,bar\n1,2\n").unwrap();
+        let ctx = SourceContext {
+            path: path.clone(),
+            sha256: "x".into(),
+        };
+        let r = SensorLogReader::new(SensorOptions {
+            kind: "ultrasonic".into(),
+            device_id: "pi".into(),
+            ..Default::default()
+        });
+        let e = r.detect(&ctx).unwrap_err().to_string();
+        assert!(
+            e.contains("x.csv") && e.contains("line 2") && e.contains("Time"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn empty_file_reads_nothing() {
+        let (batches, rejected) = read_all(b"");
+        assert!(batches.is_empty() && rejected.is_empty());
+    }
+}
+
+#[cfg(test)]
+mod more_tests {
+    use super::*;
+    use crate::ingest::sensors::quality;
+    use arrow::array::AsArray;
+    use arrow::datatypes::{Float64Type, Int32Type, Int64Type};
+
+    fn read(
+        kind: &str,
+        text: &str,
+        opts: SensorOptions,
+    ) -> Result<(String, Vec<arrow::array::RecordBatch>), String> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("log.csv");
+        std::fs::write(&path, text).unwrap();
+        let ctx = SourceContext {
+            path,
+            sha256: "x".into(),
+        };
+        let r = SensorLogReader::new(SensorOptions {
+            kind: kind.into(),
+            device_id: "d".into(),
+            ..opts
+        });
+        let format = r.detect(&ctx).map_err(|e| e.to_string())?;
+        let mut out = vec![];
+        for c in r.read(&ctx).map_err(|e| e.to_string())? {
+            if let Chunk::Rows { batch, .. } = c.unwrap() {
+                out.push(batch);
+            }
+        }
+        Ok((format, out))
+    }
+
+    #[test]
+    fn local_times_need_a_time_zone() {
+        let text = "datetime,temp_external\n2016-11-07 09:00:00:000000,10.5\n";
+        let e = read("phytosensor", text, SensorOptions::default()).unwrap_err();
+        assert!(e.contains("--timezone") && e.contains("line 1"), "{e}");
+        let tz = Some(chrono_tz::Europe::Copenhagen);
+        let (format, b) = read(
+            "phytosensor",
+            text,
+            SensorOptions {
+                timezone: tz,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!(format.starts_with("cybres-mu-csv"));
+        let ts = b[0]
+            .column_by_name("ts_ns")
+            .unwrap()
+            .as_primitive::<Int64Type>()
+            .value(0);
+        assert_eq!(ts, 1_478_505_600_000_000_000); // 08:00 UTC (CET)
+        let unit = b[0]
+            .column_by_name("unit")
+            .unwrap()
+            .as_string::<i32>()
+            .value(0)
+            .to_string();
+        assert_eq!(unit, "Cel");
+    }
+
+    #[test]
+    fn potentials_unit_is_decided_from_the_range() {
+        let tz = Some(chrono_tz::UTC);
+        let counts = "datetime,differential_potential_ch1\n2016-11-07 09:00:00,512250\n2016-11-07 09:00:10,511750\n";
+        let (f, b) = read(
+            "phytosensor",
+            counts,
+            SensorOptions {
+                timezone: tz,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!(f.contains("raw counts"), "{f}");
+        let v = b[0]
+            .column_by_name("value")
+            .unwrap()
+            .as_primitive::<Float64Type>();
+        assert_eq!((v.value(0), v.value(1)), (0.25, -0.25));
+        let mv = "datetime,differential_potential_ch1\n2016-11-07 09:00:00,12.5\n";
+        let (f, b) = read(
+            "phytosensor",
+            mv,
+            SensorOptions {
+                timezone: tz,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!(f.contains("in mV"), "{f}");
+        assert_eq!(
+            b[0].column_by_name("value")
+                .unwrap()
+                .as_primitive::<Float64Type>()
+                .value(0),
+            12.5
+        );
+    }
+
+    #[test]
+    fn gpiozero_metres_and_the_max_distance_clamp() {
+        let text = "Time,front_m\n1.5,0.5\n2.5,1.0\n3.5,0.01\n";
+        let (f, b) = read(
+            "ultrasonic",
+            text,
+            SensorOptions {
+                max_distance_m: Some(1.0),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!(f.contains("(m)"), "{f}");
+        let v = b[0]
+            .column_by_name("value")
+            .unwrap()
+            .as_primitive::<Float64Type>();
+        let q = b[0]
+            .column_by_name("quality")
+            .unwrap()
+            .as_primitive::<Int32Type>();
+        assert_eq!(v.value(0), 500.0);
+        assert_eq!(q.value(1), quality::SENTINEL);
+        assert_eq!(q.value(2), quality::OUT_OF_RANGE); // 10 mm
+        let ts = b[0]
+            .column_by_name("ts_ns")
+            .unwrap()
+            .as_primitive::<Int64Type>();
+        assert_eq!(ts.value(0), 1_500_000_000);
+    }
+
+    #[test]
+    fn force_tester_needs_a_start_and_counts_from_it() {
+        let text = "time_s,displacement_mm,force_N\n0.00,0.0,0.0\n0.02,0.1,1.5\n";
+        assert!(read("force_tester", text, SensorOptions::default())
+            .unwrap_err()
+            .contains("start time"));
+        let with = format!("# start: 2016-05-10T09:00:00+02:00\n{text}");
+        let (_, b) = read("force_tester", &with, SensorOptions::default()).unwrap();
+        let ts = b[0]
+            .column_by_name("ts_ns")
+            .unwrap()
+            .as_primitive::<Int64Type>();
+        assert_eq!(ts.value(0), 1_462_863_600_000_000_000);
+        assert_eq!(ts.value(3) - ts.value(0), 20_000_000);
+        let ids = b[0].column_by_name("sensor_id").unwrap().as_string::<i32>();
+        assert_eq!((ids.value(0), ids.value(1)), ("displacement", "force"));
+    }
+
+    #[test]
+    fn adc_counts_to_volts_with_the_bit_depth() {
+        let text = "time,a,b\n1,1023,0\n2,511,4\n";
+        let (f, b) = read(
+            "photoresistor",
+            text,
+            SensorOptions {
+                vref: Some(5.0),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!(f.contains("10-bit detected") && f.contains("5 V"), "{f}");
+        let v = b[0]
+            .column_by_name("value")
+            .unwrap()
+            .as_primitive::<Float64Type>();
+        assert!((v.value(0) - 5.0).abs() < 1e-12);
+        let q = b[0]
+            .column_by_name("quality")
+            .unwrap()
+            .as_primitive::<Int32Type>();
+        assert_eq!(
+            (q.value(0), q.value(1)),
+            (quality::SATURATED, quality::SATURATED)
+        );
+        let conv = b[0]
+            .column_by_name("conversion")
+            .unwrap()
+            .as_string::<i32>()
+            .value(0)
+            .to_string();
+        assert!(conv.contains("10-bit"), "{conv}");
+    }
+}
