@@ -49,10 +49,22 @@ pub enum Chunk {
 }
 
 /// What a reader knows about the file it reads.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct SourceContext {
     pub path: PathBuf,
     pub sha256: String,
+    /// Records the archive already holds in the file's span (see [`Reader::span`]), as
+    /// (sensor, time ns, raw value bits): the overlap of files split at midnight or noon.
+    pub prior: std::sync::Arc<std::collections::HashSet<(String, i64, u64)>>,
+}
+
+/// The records a file may repeat from earlier files: a device's readings in a time span.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Span {
+    pub device_id: String,
+    pub kind: String,
+    pub from_ns: i64,
+    pub to_ns: i64,
 }
 
 /// One file format.
@@ -63,6 +75,11 @@ pub trait Reader {
     fn table(&self) -> &'static str;
     /// The format recognised in the file, e.g. `hcsr04-wide-csv`. Called before `read`.
     fn detect(&self, ctx: &SourceContext) -> Result<String, IngestError>;
+    /// The span of records this file may share with files already archived; the driver then
+    /// looks them up and passes them in [`SourceContext::prior`]. None: no such overlap.
+    fn span(&self, _ctx: &SourceContext) -> Result<Option<Span>, IngestError> {
+        Ok(None)
+    }
     /// Streams the file's chunks. An `Err` item rejects the whole file.
     fn read<'a>(
         &'a self,
@@ -212,10 +229,17 @@ pub async fn ingest_one(
         return Ok(report);
     }
     let before = meta.as_ref().ok().map(file_state);
-    let ctx = SourceContext {
+    let mut ctx = SourceContext {
         path: path.clone(),
         sha256: sha256.clone(),
+        ..Default::default()
     };
+    match reader.span(&ctx) {
+        Ok(Some(span)) => ctx.prior = std::sync::Arc::new(prior_records(txn, &span).await?),
+        Ok(None) => {}
+        // The read below reports the file's error with its place.
+        Err(_) => {}
+    }
     let mut record = SourceRecord {
         sha256,
         path: shown,
@@ -275,6 +299,70 @@ pub async fn ingest_one(
     }
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// The archived readings of a span, as this transaction sees them (files accepted earlier in
+/// it included, so both halves of a split file in one run are compared too).
+async fn prior_records(
+    txn: &mut Txn<'_>,
+    span: &Span,
+) -> archive::Result<std::collections::HashSet<(String, i64, u64)>> {
+    use polars::prelude::*;
+    txn.flush_tables().await?;
+    let plan = txn.scan_plan("sensor_readings").await?;
+    if plan.files.is_empty() {
+        return Ok(Default::default());
+    }
+    let span = span.clone();
+    // polars runs its own async runtime: give it a thread outside ours.
+    let found = std::thread::scope(|s| {
+        s.spawn(
+            || -> Result<std::collections::HashSet<(String, i64, u64)>, String> {
+                let df = crate::query::lazy_table(&plan)
+                    .map_err(|e| e.to_string())?
+                    .filter(
+                        col("device_id")
+                            .eq(lit(span.device_id.clone()))
+                            .and(col("kind").eq(lit(span.kind.clone())))
+                            .and(col("ts_ns").gt_eq(lit(span.from_ns)))
+                            .and(col("ts_ns").lt_eq(lit(span.to_ns))),
+                    )
+                    .select([col("sensor_id"), col("ts_ns"), col("raw_value")])
+                    .collect()
+                    .map_err(|e| e.to_string())?;
+                let ids = df
+                    .column("sensor_id")
+                    .and_then(|c| c.str().cloned())
+                    .map_err(|e| e.to_string())?;
+                let ts = df
+                    .column("ts_ns")
+                    .and_then(|c| c.i64().cloned())
+                    .map_err(|e| e.to_string())?;
+                let raw = df
+                    .column("raw_value")
+                    .and_then(|c| c.f64().cloned())
+                    .map_err(|e| e.to_string())?;
+                Ok(ids
+                    .iter()
+                    .zip(ts.iter())
+                    .zip(raw.iter())
+                    .filter_map(|((i, t), r)| {
+                        Some((i?.to_string(), t?, r.map(f64::to_bits).unwrap_or(u64::MAX)))
+                    })
+                    .collect())
+            },
+        )
+        .join()
+    });
+    match found {
+        Ok(Ok(set)) => Ok(set),
+        Ok(Err(e)) => Err(archive::ArchiveError::Invalid(format!(
+            "looking up earlier readings: {e}"
+        ))),
+        Err(_) => Err(archive::ArchiveError::Invalid(
+            "looking up earlier readings panicked".into(),
+        )),
+    }
 }
 
 enum ReadFailure {

@@ -85,7 +85,7 @@ fn every_format_flags_exactly_the_injected_faults() {
     // The night the clocks went back: the repeated hour resolved so that time only moves on.
     let steps = query_csv(
         &a,
-        "SELECT ts_ns FROM sensor_readings WHERE sensor_id = 'temp_external' ORDER BY seq",
+        "SELECT r.ts_ns FROM sensor_readings r JOIN sources s ON r.source_sha256 = s.sha256 WHERE r.sensor_id = 'temp_external' AND s.path LIKE '%00-00-00.csv' ORDER BY r.seq",
         None,
     );
     let ts: Vec<i64> = steps[1..].iter().map(|s| s.parse().unwrap()).collect();

@@ -209,6 +209,29 @@ pub fn local_to_utc(
     }
 }
 
+/// A time cell to UTC ns under `times` (None if it does not parse); `prev_ns` resolves the
+/// repeated hour of a daylight-saving change.
+pub fn time_of(times: &Times, cell: &str, prev_ns: Option<i64>) -> Option<i64> {
+    time_and_flags(times, cell, prev_ns).map(|t| t.0)
+}
+
+fn time_and_flags(times: &Times, cell: &str, prev_ns: Option<i64>) -> Option<(i64, i32)> {
+    match times {
+        Times::UnixSeconds => parse_unix_seconds(cell).map(|t| (t, 0)),
+        Times::Elapsed { start_ns } => {
+            let s: f64 = cell.parse().ok()?;
+            s.is_finite()
+                .then(|| (start_ns + (s * 1e9).round() as i64, 0))
+        }
+        Times::Local(tz) => {
+            if let Ok(t) = chrono::DateTime::parse_from_rfc3339(cell) {
+                return t.timestamp_nanos_opt().map(|t| (t, 0));
+            }
+            local_to_utc(parse_local(cell)?, *tz, prev_ns)
+        }
+    }
+}
+
 /// Per-channel state of the ADC checks.
 #[derive(Default)]
 struct ChannelState {
@@ -327,7 +350,7 @@ impl<'a> LogRows<'a> {
             ts,
             raw.map(f64::to_bits).unwrap_or(u64::MAX),
         );
-        if self.seen.contains(&key) {
+        if self.seen.contains(&key) || self.ctx.prior.contains(&key) {
             return true;
         }
         if self.seen_order.len() >= DUP_WINDOW {

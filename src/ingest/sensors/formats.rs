@@ -4,7 +4,7 @@
 
 use super::csvlog::{Channel, Conversion, Layout, Lines, LogRows, Shape, Times};
 use super::SensorOptions;
-use crate::ingest::{Chunk, IngestError, Reader, SourceContext};
+use crate::ingest::{Chunk, IngestError, Reader, SourceContext, Span};
 
 /// Lines looked at before reading, to decide units and time formats.
 const PEEK_LINES: usize = 64;
@@ -429,6 +429,35 @@ impl Reader for SensorLogReader {
             .unwrap_or_else(|| "empty".into()))
     }
 
+    /// The file's first and last times (a pass over its time column), widened by a day so
+    /// that daylight-saving and clock faults cannot hide an overlap.
+    fn span(&self, ctx: &SourceContext) -> Result<Option<Span>, IngestError> {
+        let Some((layout, header_line, _)) = self.layout(ctx)? else {
+            return Ok(None);
+        };
+        let mut lines = Lines::open(ctx)?;
+        let (mut lo, mut hi) = (i64::MAX, i64::MIN);
+        while let Some((no, _, text, _)) = lines.next_line(ctx)? {
+            if no <= header_line || text.starts_with('#') {
+                continue;
+            }
+            let Some(cell) = text.split(',').nth(layout.time_col) else {
+                continue;
+            };
+            if let Some(t) = super::csvlog::time_of(&layout.times, cell.trim(), None) {
+                lo = lo.min(t);
+                hi = hi.max(t);
+            }
+        }
+        const DAY: i64 = 86_400_000_000_000;
+        Ok((lo <= hi).then(|| Span {
+            device_id: self.opts.device_id.clone(),
+            kind: self.opts.kind.clone(),
+            from_ns: lo.saturating_sub(DAY),
+            to_ns: hi.saturating_add(DAY),
+        }))
+    }
+
     fn read<'a>(
         &'a self,
         ctx: &'a SourceContext,
@@ -467,6 +496,7 @@ mod tests {
         let ctx = SourceContext {
             path,
             sha256: "x".into(),
+            ..Default::default()
         };
         let reader = SensorLogReader::new(SensorOptions {
             kind: "ultrasonic".into(),
@@ -554,6 +584,7 @@ mod tests {
         let ctx = SourceContext {
             path: path.clone(),
             sha256: "x".into(),
+            ..Default::default()
         };
         let r = SensorLogReader::new(SensorOptions {
             kind: "ultrasonic".into(),
@@ -592,6 +623,7 @@ mod more_tests {
         let ctx = SourceContext {
             path,
             sha256: "x".into(),
+            ..Default::default()
         };
         let r = SensorLogReader::new(SensorOptions {
             kind: kind.into(),
