@@ -13,8 +13,8 @@ florarch run pipelines/example.toml || status=$?
 if [ "$status" -gt 1 ]; then exit "$status"; fi
 
 echo
-echo "== readings per sensor (flagged = quality flags set; see florarch schema sensor_readings)"
+echo "== readings per kind and quantity (flagged = quality flags set; see florarch schema sensor_readings)"
 florarch query \
-  "SELECT sensor_id, count(*) AS readings, sum(CASE WHEN quality = 0 THEN 0 ELSE 1 END) AS flagged,
-          round(avg(CASE WHEN quality = 0 THEN value END), 1) AS mean_valid_mm
-   FROM sensor_readings GROUP BY sensor_id ORDER BY sensor_id"
+  "SELECT kind, quantity, unit, count(*) AS readings, sum(CASE WHEN quality = 0 THEN 0 ELSE 1 END) AS flagged,
+          round(avg(CASE WHEN quality = 0 THEN value END), 2) AS mean_valid
+   FROM sensor_readings GROUP BY kind, quantity, unit ORDER BY kind, quantity"
