@@ -40,6 +40,7 @@ fn batch(start_s: i64, n: usize, sha: &str) -> arrow::array::RecordBatch {
             seq: (i / 8) as i64,
             label: None,
             source_line: (i / 8) as i64 + 2,
+            conversion: None,
         });
     }
     b.finish().unwrap()

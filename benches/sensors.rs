@@ -1,0 +1,191 @@
+//! Sensor-log ingest benchmark (issue 4), side by side in one run: a wide HC-SR04 CSV from
+//! ../shared/tools/make_big_csv.py into the archive (parse, validate, flag, write Delta, commit)
+//! against ../shared/tools/peer_csv_long_parquet.py with polars and with DuckDB (wide to long
+//! Parquet, no validation).
+//!
+//!     cargo bench --bench sensors      # FLORARCH_BENCH_CSV_ROWS=5000000 by default
+//!
+//! Needs the peers' venv (FLORARCH_PEERS_PYTHON, or ~/.cache/florarch-peers from
+//! setup-peers.sh) and /usr/bin/time for florarch's peak RSS. Prints a table and a JSON line.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn shared() -> PathBuf {
+    for c in [
+        std::env::var("FLORARCH_SHARED").unwrap_or_default(),
+        "../shared".into(),
+        "/work/shared".into(),
+    ] {
+        if !c.is_empty() && Path::new(&c).join("tools").is_dir() {
+            return PathBuf::from(c);
+        }
+    }
+    panic!("../shared not found; set FLORARCH_SHARED");
+}
+
+fn python() -> String {
+    std::env::var("FLORARCH_PEERS_PYTHON").unwrap_or_else(|_| {
+        format!(
+            "{}/.cache/florarch-peers/bin/python",
+            std::env::var("HOME").unwrap_or_default()
+        )
+    })
+}
+
+fn last_json(out: &[u8]) -> serde_json::Value {
+    let text = String::from_utf8_lossy(out);
+    serde_json::from_str(text.lines().last().unwrap_or("{}"))
+        .unwrap_or_else(|e| panic!("{e}: {text}"))
+}
+
+/// Runs a command under /usr/bin/time: (wall seconds, peak RSS MiB, stdout).
+fn timed(cmd: &mut Command) -> (f64, f64, Vec<u8>) {
+    let marker = std::env::temp_dir().join(format!("florarch-bench-time-{}", std::process::id()));
+    let prog = cmd.get_program().to_owned();
+    let args: Vec<_> = cmd.get_args().map(|a| a.to_owned()).collect();
+    let out = Command::new("/usr/bin/time")
+        .args(["-f", "%e %M", "-o"])
+        .arg(&marker)
+        .arg(prog)
+        .args(args)
+        .output()
+        .expect("/usr/bin/time runs");
+    assert!(
+        out.status.code().unwrap_or(9) <= 1,
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let t = std::fs::read_to_string(&marker).unwrap();
+    let mut f = t.split_whitespace();
+    let secs: f64 = f.next().unwrap().parse().unwrap();
+    let kib: f64 = f.next().unwrap().parse().unwrap();
+    (secs, kib / 1024.0, out.stdout)
+}
+
+fn main() {
+    let rows: usize = std::env::var("FLORARCH_BENCH_CSV_ROWS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(5_000_000);
+    let tools = shared().join("tools");
+    let py = python();
+    let work = std::env::temp_dir().join("florarch-bench-sensors");
+    std::fs::create_dir_all(&work).unwrap();
+    let csv = work.join(format!("big_{rows}.csv"));
+    if !csv.exists() {
+        let o = Command::new(&py)
+            .arg(tools.join("make_big_csv.py"))
+            .arg(&csv)
+            .args(["--rows", &rows.to_string()])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let csv_mb = std::fs::metadata(&csv).unwrap().len() as f64 / 1e6;
+    let bin = env!("CARGO_BIN_EXE_florarch");
+    let archive = work.join("archive");
+    let _ = std::fs::remove_dir_all(&archive);
+    let o = Command::new(bin)
+        .arg("init")
+        .arg("--archive")
+        .arg(&archive)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let (ours_s, ours_mib, _) = timed(
+        Command::new(bin)
+            .arg("--archive")
+            .arg(&archive)
+            .args(["ingest", "sensors"])
+            .arg(&csv)
+            .args(["--kind", "ultrasonic", "--json"]),
+    );
+    let long_rows = {
+        let o = Command::new(bin)
+            .arg("--archive")
+            .arg(&archive)
+            .args([
+                "query",
+                "SELECT count(*) AS n FROM sensor_readings",
+                "--format",
+                "json",
+            ])
+            .output()
+            .unwrap();
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()[0]["n"]
+            .as_u64()
+            .unwrap()
+    };
+    let archive_mb = walk_bytes(&archive.join("sensor_readings")) as f64 / 1e6;
+    let mut peers = vec![];
+    for engine in ["polars", "duckdb"] {
+        let out = work.join(format!("peer_{engine}.parquet"));
+        let o = Command::new(&py)
+            .arg(tools.join("peer_csv_long_parquet.py"))
+            .arg(&csv)
+            .arg(&out)
+            .args(["--engine", engine, "--threads", "2"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let j = last_json(&o.stdout);
+        peers.push((
+            engine,
+            j["seconds"].as_f64().unwrap(),
+            j["peak_rss_kib"].as_f64().unwrap() / 1024.0,
+            j["long_rows"].as_u64().unwrap(),
+            j["out_bytes"].as_f64().unwrap() / 1e6,
+        ));
+    }
+    let fastest = peers.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+    println!("sensor ingest benchmark: {rows} wide rows ({csv_mb:.0} MB CSV)");
+    println!(
+        "  {:<28} {:>9} {:>10} {:>12} {:>10} {:>9}",
+        "", "seconds", "peak MiB", "long rows", "out MB", "vs best"
+    );
+    println!(
+        "  {:<28} {:>9.2} {:>10.0} {:>12} {:>10.1} {:>9.2}",
+        "florarch ingest (validated)",
+        ours_s,
+        ours_mib,
+        long_rows,
+        archive_mb,
+        ours_s / fastest
+    );
+    for (e, s, m, n, mb) in &peers {
+        println!(
+            "  {:<28} {:>9.2} {:>10.0} {:>12} {:>10.1} {:>9.2}",
+            format!("peer {e}"),
+            s,
+            m,
+            n,
+            mb,
+            s / fastest
+        );
+    }
+    println!(
+        "{}",
+        serde_json::json!({
+            "rows": rows, "long_rows": long_rows, "florarch_seconds": ours_s, "florarch_peak_mib": ours_mib,
+            "florarch_archive_mb": archive_mb,
+            "peers": peers.iter().map(|(e, s, m, n, mb)| serde_json::json!({"engine": e, "seconds": s, "peak_mib": m, "long_rows": n, "out_mb": mb})).collect::<Vec<_>>(),
+            "ratio_to_fastest_peer": ours_s / fastest,
+        })
+    );
+}
+
+fn walk_bytes(dir: &Path) -> u64 {
+    let mut n = 0;
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            let p = e.path();
+            n += if p.is_dir() {
+                walk_bytes(&p)
+            } else {
+                e.metadata().map(|m| m.len()).unwrap_or(0)
+            };
+        }
+    }
+    n
+}
