@@ -47,21 +47,46 @@ pub struct TxnOptions {
     pub lock_timeout: Duration,
 }
 
+/// Rows a stage's writer holds before it finishes its files: an open Parquet file keeps its
+/// current row group in memory, one per partition, so this bounds a stage's memory.
+const FLUSH_ROWS: u64 = 2_000_000;
+
+/// One table's writer in a stage, with the files it has finished so far.
+struct StageWriter {
+    writer: RecordBatchWriter,
+    rows: u64,
+    unflushed: u64,
+    adds: Vec<Add>,
+}
+
+impl StageWriter {
+    /// Finishes the open files; returns every file this writer wrote.
+    async fn finish(mut self, table: &str) -> Result<(Vec<Add>, u64)> {
+        let adds = self
+            .writer
+            .flush()
+            .await
+            .map_err(|e| ArchiveError::delta(table, e))?;
+        self.adds.extend(adds);
+        Ok((self.adds, self.rows))
+    }
+}
+
 /// The writes of one source file, committed only if the source is accepted.
 #[derive(Default)]
 pub struct Stage {
-    writers: BTreeMap<String, (RecordBatchWriter, u64)>,
+    writers: BTreeMap<String, StageWriter>,
 }
 
 impl Stage {
     /// Rows written to `table` through this stage so far.
     pub fn rows(&self, table: &str) -> u64 {
-        self.writers.get(table).map(|w| w.1).unwrap_or(0)
+        self.writers.get(table).map(|w| w.rows).unwrap_or(0)
     }
 
     /// Rows written to all tables (quarantine included) through this stage so far.
     pub fn total_rows(&self) -> u64 {
-        self.writers.values().map(|w| w.1).sum()
+        self.writers.values().map(|w| w.rows).sum()
     }
 }
 
@@ -273,25 +298,41 @@ impl<'a> Txn<'a> {
                 .map_err(|e| ArchiveError::delta(table, e))?
                 .with_writer_properties(writer_properties())
                 .with_target_file_size(TARGET_FILE_BYTES);
-            stage.writers.insert(table.to_string(), (writer, 0));
+            stage.writers.insert(
+                table.to_string(),
+                StageWriter {
+                    writer,
+                    rows: 0,
+                    unflushed: 0,
+                    adds: Vec::new(),
+                },
+            );
         }
-        let (writer, rows) = stage.writers.get_mut(table).expect("inserted above");
-        *rows += batch.num_rows() as u64;
-        writer
+        let w = stage.writers.get_mut(table).expect("inserted above");
+        w.rows += batch.num_rows() as u64;
+        w.unflushed += batch.num_rows() as u64;
+        w.writer
             .write(batch)
             .await
-            .map_err(|e| ArchiveError::delta(table, e))
+            .map_err(|e| ArchiveError::delta(table, e))?;
+        if w.unflushed >= FLUSH_ROWS {
+            let adds = w
+                .writer
+                .flush()
+                .await
+                .map_err(|e| ArchiveError::delta(table, e))?;
+            w.adds.extend(adds);
+            w.unflushed = 0;
+        }
+        Ok(())
     }
 
     /// The source's writes join the commit; `record` goes to `sources` with the row counts.
     pub async fn accept(&mut self, stage: Stage, mut record: SourceRecord) -> Result<()> {
         let mut total = 0;
         let mut tables = Vec::new();
-        for (table, (mut writer, rows)) in stage.writers {
-            let adds = writer
-                .flush()
-                .await
-                .map_err(|e| ArchiveError::delta(&table, e))?;
+        for (table, w) in stage.writers {
+            let (adds, rows) = w.finish(&table).await?;
             self.pending.entry(table.clone()).or_default().extend(adds);
             *self.rows.entry(table.clone()).or_default() += rows;
             if table != "quarantine" {
@@ -329,10 +370,16 @@ impl<'a> Txn<'a> {
         Ok(())
     }
 
-    /// Drops a stage's writes; nothing of them is committed or recorded.
+    /// Drops a stage's writes; nothing of them is committed or recorded, and the files it had
+    /// finished are deleted.
     pub fn discard(&mut self, stage: Stage) {
-        for (_, (mut writer, _)) in stage.writers {
-            writer.reset();
+        for (table, mut w) in stage.writers {
+            w.writer.reset();
+            let dir = self.archive.table_path(&table);
+            for add in &w.adds {
+                let rel = percent_encoding::percent_decode_str(&add.path).decode_utf8_lossy();
+                let _ = std::fs::remove_file(dir.join(rel.as_ref()));
+            }
         }
     }
 
@@ -607,11 +654,8 @@ impl<'a> Txn<'a> {
 
     /// Lineage rows are accepted like a source's, without a sources row of their own.
     async fn flush_lineage(&mut self, stage: Stage) -> Result<()> {
-        for (table, (mut writer, rows)) in stage.writers {
-            let adds = writer
-                .flush()
-                .await
-                .map_err(|e| ArchiveError::delta(&table, e))?;
+        for (table, w) in stage.writers {
+            let (adds, rows) = w.finish(&table).await?;
             self.pending.entry(table.clone()).or_default().extend(adds);
             if table != "runs" {
                 *self.rows.entry(table).or_default() += rows;

@@ -7,7 +7,7 @@
 use super::{quality, Reading, ReadingsBuilder, BATCH_ROWS};
 use crate::ingest::{Chunk, IngestError, Rejected, SourceContext};
 use chrono::{LocalResult, NaiveDateTime, TimeZone};
-use std::collections::{HashMap, HashSet, VecDeque};
+use std::collections::{HashMap, VecDeque};
 use std::fs::File;
 use std::io::{BufRead, BufReader};
 
@@ -242,8 +242,53 @@ struct ChannelState {
 
 /// Consecutive equal raw readings from which an ADC channel counts as stuck.
 const STUCK_RUN: u32 = 20;
-/// Remembered (sensor, time, value) keys for duplicate detection.
-const DUP_WINDOW: usize = 200_000;
+/// Readings remembered for duplicate detection: a restarted logger repeats recent lines.
+const DUP_WINDOW: usize = 65_536;
+
+/// Flags of the ADC checks for one raw reading of a channel.
+fn adc_flags(st: &mut ChannelState, raw: f64, full: f64) -> i32 {
+    let mut q = 0;
+    if raw <= 0.0 || raw >= full {
+        q |= quality::SATURATED;
+    }
+    if let Some(p) = st.prev {
+        let d = raw - p;
+        st.run = if d == 0.0 { st.run + 1 } else { 1 };
+        // Noise swinging by a quarter of full scale each way: an unconnected input.
+        if d.abs() > 0.25 * full
+            && st.prev_diff.abs() > 0.25 * full
+            && d.signum() != st.prev_diff.signum()
+        {
+            q |= quality::FLOATING;
+        }
+        st.prev_diff = d;
+    } else {
+        st.run = 1;
+    }
+    // A channel held at 0 or full scale is saturated; only one stuck elsewhere is stuck.
+    if st.run >= STUCK_RUN && q & quality::SATURATED == 0 {
+        q |= quality::STUCK;
+    }
+    st.prev = Some(raw);
+    q
+}
+
+/// A channel of this file with what is worked out once for it.
+struct FileChannel {
+    spec: Channel,
+    conversion_text: Option<String>,
+    state: ChannelState,
+}
+
+impl FileChannel {
+    fn new(spec: Channel) -> Self {
+        FileChannel {
+            conversion_text: spec.conversion.describe(),
+            spec,
+            state: ChannelState::default(),
+        }
+    }
+}
 
 /// Streams the readings of a log with a known layout.
 pub struct LogRows<'a> {
@@ -256,9 +301,13 @@ pub struct LogRows<'a> {
     done: bool,
     max_ts: Option<i64>,
     prev_ts: Option<i64>,
-    seen: HashSet<(String, i64, u64)>,
-    seen_order: VecDeque<(String, i64, u64)>,
-    states: HashMap<String, ChannelState>,
+    channels: Vec<FileChannel>,
+    /// Long logs: sensor id to its index in `channels`.
+    by_sensor: HashMap<String, usize>,
+    /// (channel, time, raw value bits) of the last readings, for duplicate detection.
+    recent: VecDeque<(usize, i64, u64)>,
+    line_channels: Vec<usize>,
+    raws: Vec<Option<f64>>,
 }
 
 impl<'a> LogRows<'a> {
@@ -269,6 +318,10 @@ impl<'a> LogRows<'a> {
         device_id: &str,
         kind: &str,
     ) -> Self {
+        let channels = match &layout.shape {
+            Shape::Wide(chs) => chs.iter().cloned().map(FileChannel::new).collect(),
+            Shape::Long { .. } => Vec::new(),
+        };
         LogRows {
             builder: ReadingsBuilder::new(device_id, kind, &ctx.sha256),
             ctx,
@@ -279,14 +332,16 @@ impl<'a> LogRows<'a> {
             done: false,
             max_ts: None,
             prev_ts: None,
-            seen: HashSet::new(),
-            seen_order: VecDeque::new(),
-            states: HashMap::new(),
+            channels,
+            by_sensor: HashMap::new(),
+            recent: VecDeque::new(),
+            line_channels: Vec::new(),
+            raws: Vec::new(),
         }
     }
 
     fn time_of(&self, cell: &str) -> Result<(i64, i32), String> {
-        let bad = || {
+        time_and_flags(&self.layout.times, cell, self.prev_ts).ok_or_else(|| {
             format!(
                 "time '{cell}' is not a {}",
                 match self.layout.times {
@@ -295,72 +350,51 @@ impl<'a> LogRows<'a> {
                     Times::Elapsed { .. } => "number of seconds",
                 }
             )
+        })
+    }
+
+    /// Seen before: in the last readings of this file (only possible when time did not move
+    /// on), or in the archive's readings of the file's span.
+    fn is_duplicate(&mut self, ch: usize, ts: i64, raw: Option<f64>, advancing: bool) -> bool {
+        let bits = raw.map(f64::to_bits).unwrap_or(u64::MAX);
+        // Newest first, back to the first older time: a restart repeats the latest lines.
+        let dup = (!advancing
+            && self
+                .recent
+                .iter()
+                .rev()
+                .take_while(|k| k.1 >= ts)
+                .any(|k| *k == (ch, ts, bits)))
+            || (!self.ctx.prior.is_empty()
+                && self
+                    .ctx
+                    .prior
+                    .contains(&(self.channels[ch].spec.sensor_id.clone(), ts, bits)));
+        // A repeat is not remembered again: the newest entries stay the newest times.
+        if !dup {
+            if self.recent.len() >= DUP_WINDOW {
+                self.recent.pop_front();
+            }
+            self.recent.push_back((ch, ts, bits));
+        }
+        dup
+    }
+
+    /// The channel of a long log's sensor, made from the template on first sight.
+    fn long_channel(&mut self, sensor: &str) -> usize {
+        if let Some(&i) = self.by_sensor.get(sensor) {
+            return i;
+        }
+        let Shape::Long { template, .. } = &self.layout.shape else {
+            unreachable!("long_channel is only called for long layouts")
         };
-        match &self.layout.times {
-            Times::UnixSeconds => parse_unix_seconds(cell).map(|t| (t, 0)).ok_or_else(bad),
-            Times::Elapsed { start_ns } => {
-                let s: f64 = cell.parse().map_err(|_| bad())?;
-                if !s.is_finite() {
-                    return Err(bad());
-                }
-                Ok((start_ns + (s * 1e9).round() as i64, 0))
-            }
-            Times::Local(tz) => {
-                if let Ok(t) = chrono::DateTime::parse_from_rfc3339(cell) {
-                    return t.timestamp_nanos_opt().map(|t| (t, 0)).ok_or_else(bad);
-                }
-                let t = parse_local(cell).ok_or_else(bad)?;
-                local_to_utc(t, *tz, self.prev_ts).ok_or_else(bad)
-            }
-        }
-    }
-
-    /// Flags of the ADC checks for one raw reading of a channel.
-    fn adc_flags(&mut self, sensor: &str, raw: f64, full: f64) -> i32 {
-        let st = self.states.entry(sensor.to_string()).or_default();
-        let mut q = 0;
-        if raw <= 0.0 || raw >= full {
-            q |= quality::SATURATED;
-        }
-        if let Some(p) = st.prev {
-            let d = raw - p;
-            st.run = if d == 0.0 { st.run + 1 } else { 1 };
-            // Noise swinging by a quarter of full scale each way: an unconnected input.
-            if d.abs() > 0.25 * full
-                && st.prev_diff.abs() > 0.25 * full
-                && d.signum() != st.prev_diff.signum()
-            {
-                q |= quality::FLOATING;
-            }
-            st.prev_diff = d;
-        } else {
-            st.run = 1;
-        }
-        // A channel held at 0 or full scale is saturated; only one stuck elsewhere is stuck.
-        if st.run >= STUCK_RUN && q & quality::SATURATED == 0 {
-            q |= quality::STUCK;
-        }
-        st.prev = Some(raw);
-        q
-    }
-
-    fn is_duplicate(&mut self, sensor: &str, ts: i64, raw: Option<f64>) -> bool {
-        let key = (
-            sensor.to_string(),
-            ts,
-            raw.map(f64::to_bits).unwrap_or(u64::MAX),
-        );
-        if self.seen.contains(&key) || self.ctx.prior.contains(&key) {
-            return true;
-        }
-        if self.seen_order.len() >= DUP_WINDOW {
-            if let Some(old) = self.seen_order.pop_front() {
-                self.seen.remove(&old);
-            }
-        }
-        self.seen.insert(key.clone());
-        self.seen_order.push_back(key);
-        false
+        self.channels.push(FileChannel::new(Channel {
+            sensor_id: sensor.to_string(),
+            ..template.clone()
+        }));
+        self.by_sensor
+            .insert(sensor.to_string(), self.channels.len() - 1);
+        self.channels.len() - 1
     }
 
     /// One data line: its readings, or the reason it is rejected.
@@ -374,24 +408,21 @@ impl<'a> LogRows<'a> {
             ));
         }
         let (ts_ns, time_flags) = self.time_of(fields[self.layout.time_col])?;
-        let channels: Vec<Channel> = match &self.layout.shape {
-            Shape::Wide(chs) => chs.clone(),
-            Shape::Long {
-                sensor_col,
-                template,
-            } => {
+        self.line_channels.clear();
+        match &self.layout.shape {
+            Shape::Wide(_) => self.line_channels.extend(0..self.channels.len()),
+            Shape::Long { sensor_col, .. } => {
                 let sensor = fields[*sensor_col];
                 if sensor.is_empty() {
                     return Err("empty sensor id".into());
                 }
-                vec![Channel {
-                    sensor_id: sensor.to_string(),
-                    ..template.clone()
-                }]
+                let i = self.long_channel(sensor);
+                self.line_channels.push(i);
             }
-        };
-        let mut raws = Vec::with_capacity(channels.len());
-        for ch in &channels {
+        }
+        self.raws.clear();
+        for &i in &self.line_channels {
+            let ch = &self.channels[i].spec;
             let cell = fields[ch.col];
             let raw = if cell.is_empty() {
                 None
@@ -404,10 +435,10 @@ impl<'a> LogRows<'a> {
                 }
                 Some(v)
             };
-            raws.push(raw);
+            self.raws.push(raw);
         }
         // Clock: backwards past the newest time seen, or forwards by more than max_gap.
-        let line_flags = time_flags;
+        let advancing = self.max_ts.is_none_or(|m| ts_ns > m);
         let backwards = self.max_ts.is_some_and(|m| ts_ns < m - 1_000_000_000);
         let forwards = self
             .prev_ts
@@ -416,55 +447,52 @@ impl<'a> LogRows<'a> {
             .layout
             .label_col
             .map(|i| fields[i])
-            .filter(|l| !l.is_empty())
-            .map(String::from);
-        let mut readings = Vec::with_capacity(channels.len());
-        for (ch, raw) in channels.iter().zip(raws) {
-            let mut q = line_flags;
-            if self.is_duplicate(&ch.sensor_id, ts_ns, raw) {
+            .filter(|l| !l.is_empty());
+        for k in 0..self.line_channels.len() {
+            let (i, raw) = (self.line_channels[k], self.raws[k]);
+            let mut q = time_flags;
+            if self.is_duplicate(i, ts_ns, raw, advancing) {
                 q |= quality::DUPLICATE;
             } else if backwards || forwards {
                 q |= quality::CLOCK_JUMP;
             }
+            let fc = &mut self.channels[i];
             let value = match raw {
                 None => {
                     q |= quality::MISSING;
                     None
                 }
                 Some(r) => {
-                    if ch.sentinels.contains(&r) {
+                    if fc.spec.sentinels.contains(&r) {
                         q |= quality::SENTINEL;
                     }
-                    let v = ch.conversion.apply(r);
+                    let v = fc.spec.conversion.apply(r);
                     if q & quality::SENTINEL == 0 {
-                        if let Some((lo, hi)) = ch.valid {
+                        if let Some((lo, hi)) = fc.spec.valid {
                             if !(lo..=hi).contains(&v) {
                                 q |= quality::OUT_OF_RANGE;
                             }
                         }
                     }
-                    if let Some(full) = ch.adc_full_scale {
-                        q |= self.adc_flags(&ch.sensor_id, r, full);
+                    if let Some(full) = fc.spec.adc_full_scale {
+                        q |= adc_flags(&mut fc.state, r, full);
                     }
                     Some(v)
                 }
             };
-            readings.push((ch, raw, value, q));
-        }
-        for (ch, raw, value, q) in readings {
             self.builder.push(&Reading {
                 ts_ns,
                 ts_source: self.layout.ts_source,
-                sensor_id: &ch.sensor_id,
-                quantity: &ch.quantity,
+                sensor_id: &fc.spec.sensor_id,
+                quantity: &fc.spec.quantity,
                 value,
-                unit: &ch.unit,
+                unit: &fc.spec.unit,
                 raw_value: raw,
                 quality: q,
                 seq: self.seq,
-                label: label.as_deref(),
+                label,
                 source_line: no as i64,
-                conversion: ch.conversion.describe().as_deref(),
+                conversion: fc.conversion_text.as_deref(),
             });
         }
         self.max_ts = Some(self.max_ts.map_or(ts_ns, |m| m.max(ts_ns)));
