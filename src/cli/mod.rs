@@ -165,6 +165,15 @@ pub struct SensorArgs {
     /// Force tester: start of the test (RFC 3339, or local with --timezone).
     #[arg(long)]
     pub start_time: Option<String>,
+    /// The time column, when the header does not name it Time, timestamp or datetime.
+    #[arg(long)]
+    pub time_column: Option<String>,
+    /// The label column (kept as `label`, not read as a sensor).
+    #[arg(long)]
+    pub label_column: Option<String>,
+    /// Columns to leave out (neither time nor sensor); repeat the option for several.
+    #[arg(long = "skip-column")]
+    pub skip_columns: Vec<String>,
 }
 
 impl SensorArgs {
@@ -188,6 +197,10 @@ impl SensorArgs {
                 .as_deref()
                 .map(|t| sensors::parse_start_time(t, timezone))
                 .transpose()?,
+            time_column: self.time_column.clone(),
+            label_column: self.label_column.clone(),
+            skip_columns: self.skip_columns.clone(),
+            rename: Default::default(),
         })
     }
 }

@@ -52,6 +52,12 @@ struct RawSource {
     adc_bits: Option<Spanned<u32>>,
     vref: Option<Spanned<f64>>,
     start_time: Option<Spanned<String>>,
+    time_column: Option<Spanned<String>>,
+    label_column: Option<Spanned<String>>,
+    #[serde(default)]
+    skip_columns: Vec<String>,
+    #[serde(default)]
+    rename: std::collections::BTreeMap<String, String>,
 }
 
 /// What reads a source's files, with its options.
@@ -195,6 +201,10 @@ impl Pipeline {
                         adc_bits: src.adc_bits.as_ref().map(|b| *b.get_ref()),
                         vref: src.vref.as_ref().map(|v| *v.get_ref()),
                         start_time_ns,
+                        time_column: src.time_column.as_ref().map(|c| c.get_ref().clone()),
+                        label_column: src.label_column.as_ref().map(|c| c.get_ref().clone()),
+                        skip_columns: src.skip_columns.clone(),
+                        rename: src.rename.clone(),
                     };
                     // The reader checks its own options (bit depth, ...) once here.
                     if let Err(e) = sensors::reader_for(opts.clone()) {

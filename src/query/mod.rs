@@ -30,6 +30,39 @@ pub enum OutputFormat {
     Parquet,
 }
 
+/// The wide view of `sensor_readings`: one row per device, kind and time, one column per
+/// sensor id with its value.
+pub const WIDE_VIEW: &str = "sensor_readings_wide";
+
+fn wide_view(readings: LazyFrame) -> PolarsResult<LazyFrame> {
+    let ids = readings
+        .clone()
+        .select([col("sensor_id")])
+        .unique(None, UniqueKeepStrategy::Any)
+        .sort(["sensor_id"], Default::default())
+        .collect()?;
+    let ids: Vec<String> = ids
+        .column("sensor_id")?
+        .str()?
+        .iter()
+        .flatten()
+        .map(String::from)
+        .collect();
+    let per_sensor: Vec<Expr> = ids
+        .iter()
+        .map(|id| {
+            col("value")
+                .filter(col("sensor_id").eq(lit(id.clone())))
+                .first()
+                .alias(id.as_str())
+        })
+        .collect();
+    Ok(readings
+        .group_by([col("device_id"), col("kind"), col("ts_ns")])
+        .agg(per_sensor)
+        .sort(["device_id", "kind", "ts_ns"], Default::default()))
+}
+
 /// A table resolved to what polars needs to scan it.
 pub type ScanPlan = TableFiles;
 
@@ -43,7 +76,7 @@ pub async fn plan(snapshot: &Snapshot, sql: &str) -> Result<Vec<ScanPlan>, Query
         .collect();
     let names: Vec<String> = snapshot
         .table_names()
-        .filter(|n| words.contains(*n))
+        .filter(|n| words.contains(*n) || (*n == "sensor_readings" && words.contains(WIDE_VIEW)))
         .map(String::from)
         .collect();
     let mut plans = Vec::new();
@@ -136,7 +169,15 @@ pub fn execute(
 ) -> Result<DataFrame, QueryError> {
     let mut ctx = SQLContext::new();
     for p in plans {
-        ctx.register(&p.table, lazy_table(p)?);
+        let lf = lazy_table(p)?;
+        if p.table == "sensor_readings" && sql.to_ascii_lowercase().contains(WIDE_VIEW) {
+            let wide = wide_view(lf.clone()).map_err(|e| QueryError::Scan {
+                table: WIDE_VIEW.into(),
+                message: e.to_string(),
+            })?;
+            ctx.register(WIDE_VIEW, wide);
+        }
+        ctx.register(&p.table, lf);
     }
     let sql_err = |e: PolarsError| {
         let message = e.to_string();

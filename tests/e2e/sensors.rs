@@ -119,6 +119,15 @@ fn every_format_flags_exactly_the_injected_faults() {
     );
     assert_eq!(wide.len(), 201);
     assert_eq!(wide[101], "1462863602000000000,1.8,42.0");
+    // The same through the wide view.
+    let view = query_csv(
+        &a,
+        "SELECT ts_ns, displacement, force FROM sensor_readings_wide WHERE kind = 'force_tester' ORDER BY ts_ns",
+        None,
+    );
+    let mut want = wide.clone();
+    want[0] = "ts_ns,displacement,force".into();
+    assert_eq!(view, want);
 }
 
 #[test]

@@ -64,6 +64,53 @@ fn find(names: &[String], wanted: &[&str]) -> Option<usize> {
         .position(|n| wanted.contains(&n.to_ascii_lowercase().as_str()))
 }
 
+/// The index of a column a mapping names.
+fn column(names: &[String], name: &str, option: &str) -> Result<usize, String> {
+    names.iter().position(|n| n == name).ok_or_else(|| {
+        format!(
+            "column '{name}' ({option}) is not in the header '{}'",
+            names.join(",")
+        )
+    })
+}
+
+/// Applies the column mapping of a pipeline or the command line to a layout.
+fn apply_mapping(mut l: Layout, names: &[String], opts: &SensorOptions) -> Result<Layout, String> {
+    let mut skip: Vec<usize> = Vec::new();
+    for c in &opts.skip_columns {
+        skip.push(column(names, c, "skip_columns")?);
+    }
+    if let Some(c) = &opts.label_column {
+        let i = column(names, c, "label_column")?;
+        l.label_col = Some(i);
+        skip.push(i);
+    }
+    for c in opts.rename.keys() {
+        column(names, c, "rename")?;
+    }
+    match &mut l.shape {
+        Shape::Wide(chs) => {
+            chs.retain(|ch| !skip.contains(&ch.col));
+            for ch in chs.iter_mut() {
+                if let Some(id) = opts.rename.get(&names[ch.col]) {
+                    ch.sensor_id = id.clone();
+                }
+            }
+            if chs.is_empty() {
+                return Err("the column mapping leaves no sensor column".into());
+            }
+        }
+        Shape::Long { .. } => {
+            if !opts.rename.is_empty() {
+                return Err(
+                    "rename applies to wide logs (a long log names its sensors in a column)".into(),
+                );
+            }
+        }
+    }
+    Ok(l)
+}
+
 fn column_values(h: &Head, col: usize) -> Vec<f64> {
     h.first
         .iter()
@@ -101,7 +148,11 @@ fn channel(
 /// The time column and how to read it: numbers are Unix seconds; anything else a local
 /// date-time, which needs the logger's time zone.
 fn times(h: &Head, names: &[String], opts: &SensorOptions) -> Result<(usize, Times), String> {
-    let col = find(names, &["time", "timestamp", "datetime", "date_time"]).ok_or_else(|| {
+    let col = match &opts.time_column {
+        Some(c) => Some(column(names, c, "time_column")?),
+        None => find(names, &["time", "timestamp", "datetime", "date_time"]),
+    };
+    let col = col.ok_or_else(|| {
         format!(
             "no time column (Time, timestamp or datetime) in header '{}'",
             h.header
@@ -401,6 +452,7 @@ impl SensorLogReader {
             "force_tester" => force_tester(&h, &self.opts),
             other => Err(format!("sensor kind '{other}' has no format")),
         };
+        let made = made.and_then(|l| apply_mapping(l, &names(&h.header), &self.opts));
         let place = format!("line {}, byte {}", h.header_line_no, h.header_offset);
         made.map(|l| Some((l, h.header_line_no, h.header_offset)))
             .map_err(|e| {
@@ -792,5 +844,57 @@ mod more_tests {
             .value(0)
             .to_string();
         assert!(conv.contains("10-bit"), "{conv}");
+    }
+}
+
+#[cfg(test)]
+mod mapping_tests {
+    use super::*;
+    use arrow::array::AsArray;
+
+    #[test]
+    fn a_column_mapping_overrides_the_header() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("odd.csv");
+        std::fs::write(&path, "when,battery,left,right,note\n100,3.7,50.0,60.0,x\n").unwrap();
+        let ctx = SourceContext {
+            path,
+            sha256: "x".into(),
+            ..Default::default()
+        };
+        let opts = SensorOptions {
+            kind: "ultrasonic".into(),
+            device_id: "d".into(),
+            time_column: Some("when".into()),
+            label_column: Some("note".into()),
+            skip_columns: vec!["battery".into()],
+            rename: [("left".to_string(), "entrance".to_string())].into(),
+            ..Default::default()
+        };
+        let r = SensorLogReader::new(opts.clone());
+        r.detect(&ctx).unwrap();
+        let mut batches = vec![];
+        for c in r.read(&ctx).unwrap() {
+            if let Chunk::Rows { batch, .. } = c.unwrap() {
+                batches.push(batch);
+            }
+        }
+        let b = &batches[0];
+        assert_eq!(b.num_rows(), 2);
+        let ids = b.column_by_name("sensor_id").unwrap().as_string::<i32>();
+        assert_eq!((ids.value(0), ids.value(1)), ("entrance", "right"));
+        assert_eq!(
+            b.column_by_name("label")
+                .unwrap()
+                .as_string::<i32>()
+                .value(0),
+            "x"
+        );
+        let bad = SensorLogReader::new(SensorOptions {
+            skip_columns: vec!["nope".into()],
+            ..opts
+        });
+        let e = bad.detect(&ctx).unwrap_err().to_string();
+        assert!(e.contains("'nope'") && e.contains("skip_columns"), "{e}");
     }
 }

@@ -44,6 +44,12 @@ pub struct SensorOptions {
     pub vref: Option<f64>,
     /// Force tester: start of the test (UTC ns), when the log does not say.
     pub start_time_ns: Option<i64>,
+    /// Column mapping, overriding what the header suggests: the time column, the label
+    /// column, columns to leave out, and sensor ids for columns (`column -> sensor id`).
+    pub time_column: Option<String>,
+    pub label_column: Option<String>,
+    pub skip_columns: Vec<String>,
+    pub rename: std::collections::BTreeMap<String, String>,
 }
 
 /// Sensor kinds with a reader.
