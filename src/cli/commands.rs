@@ -30,7 +30,9 @@ pub enum CliError {
 type CliResult = Result<i32, CliError>;
 
 fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
-    tokio::runtime::Builder::new_current_thread()
+    // Two workers: ingest parses on one thread while another encodes and writes.
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
         .enable_all()
         .build()
         .map_err(CliError::Runtime)

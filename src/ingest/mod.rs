@@ -68,7 +68,8 @@ pub struct Span {
 }
 
 /// One file format.
-pub trait Reader {
+/// A reader is shared with the thread that runs it, so it is `Sync` and its chunks `Send`.
+pub trait Reader: Sync {
     /// The kind of record (ultrasonic, e57, ...), as given to `ingest`.
     fn kind(&self) -> &str;
     /// The data table the reader writes (named in quarantine rows of rejected files).
@@ -81,11 +82,11 @@ pub trait Reader {
         Ok(None)
     }
     /// Streams the file's chunks. An `Err` item rejects the whole file.
-    fn read<'a>(
-        &'a self,
-        ctx: &'a SourceContext,
-    ) -> Result<Box<dyn Iterator<Item = Result<Chunk, IngestError>> + 'a>, IngestError>;
+    fn read<'a>(&'a self, ctx: &'a SourceContext) -> Result<Chunks<'a>, IngestError>;
 }
+
+/// The chunks of one file, in order.
+pub type Chunks<'a> = Box<dyn Iterator<Item = Result<Chunk, IngestError>> + Send + 'a>;
 
 /// What became of one file of an ingest command or pipeline run.
 #[derive(Debug, Clone, Serialize)]
@@ -379,6 +380,35 @@ async fn run_reader(
 ) -> Result<(), ReadFailure> {
     record.format = reader.detect(ctx).map_err(ReadFailure::Input)?;
     let chunks = reader.read(ctx).map_err(ReadFailure::Input)?;
+    let handle = tokio::runtime::Handle::current();
+    if handle.runtime_flavor() != tokio::runtime::RuntimeFlavor::MultiThread {
+        return consume(txn, stage, ctx, chunks).await;
+    }
+    // Parse on a thread of its own while this one encodes and writes: two cores, two stages.
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Chunk, IngestError>>(4);
+    tokio::task::block_in_place(|| {
+        std::thread::scope(|s| {
+            s.spawn(move || {
+                for c in chunks {
+                    if tx.send(c).is_err() {
+                        break; // the writer stopped: nothing more is wanted
+                    }
+                }
+            });
+            let result = handle.block_on(consume(txn, stage, ctx, Box::new(rx.iter())));
+            drop(rx);
+            result
+        })
+    })
+}
+
+/// Writes a file's chunks: rows to their tables, rejected records to quarantine.
+async fn consume(
+    txn: &mut Txn<'_>,
+    stage: &mut archive::Stage,
+    ctx: &SourceContext,
+    chunks: impl Iterator<Item = Result<Chunk, IngestError>>,
+) -> Result<(), ReadFailure> {
     let mut rejected = quarantine::Buffer::new(ctx, txn.run_id());
     for chunk in chunks {
         match chunk.map_err(ReadFailure::Input)? {

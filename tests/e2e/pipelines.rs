@@ -330,13 +330,7 @@ impl florarch::ingest::Reader for GrowingFile {
     fn read<'a>(
         &'a self,
         ctx: &'a florarch::ingest::SourceContext,
-    ) -> Result<
-        Box<
-            dyn Iterator<Item = Result<florarch::ingest::Chunk, florarch::ingest::IngestError>>
-                + 'a,
-        >,
-        florarch::ingest::IngestError,
-    > {
+    ) -> Result<florarch::ingest::Chunks<'a>, florarch::ingest::IngestError> {
         self.0.read(ctx)
     }
 }

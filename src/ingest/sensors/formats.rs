@@ -4,7 +4,7 @@
 
 use super::csvlog::{Channel, Conversion, Layout, Lines, LogRows, Shape, Times};
 use super::SensorOptions;
-use crate::ingest::{Chunk, IngestError, Reader, SourceContext, Span};
+use crate::ingest::{Chunks, IngestError, Reader, SourceContext, Span};
 
 /// Lines looked at before reading, to decide units and time formats.
 const PEEK_LINES: usize = 64;
@@ -510,10 +510,7 @@ impl Reader for SensorLogReader {
         }))
     }
 
-    fn read<'a>(
-        &'a self,
-        ctx: &'a SourceContext,
-    ) -> Result<Box<dyn Iterator<Item = Result<Chunk, IngestError>> + 'a>, IngestError> {
+    fn read<'a>(&'a self, ctx: &'a SourceContext) -> Result<Chunks<'a>, IngestError> {
         let Some((layout, header_line, _)) = self.layout(ctx)? else {
             return Ok(Box::new(std::iter::empty()));
         };
@@ -537,6 +534,7 @@ impl Reader for SensorLogReader {
 mod tests {
     use super::*;
     use crate::ingest::sensors::quality;
+    use crate::ingest::Chunk;
     use crate::ingest::Rejected;
     use arrow::array::{Array, AsArray};
     use arrow::datatypes::{Float64Type, Int32Type, Int64Type};
@@ -661,6 +659,7 @@ mod tests {
 mod more_tests {
     use super::*;
     use crate::ingest::sensors::quality;
+    use crate::ingest::Chunk;
     use arrow::array::AsArray;
     use arrow::datatypes::{Float64Type, Int32Type, Int64Type};
 
@@ -850,6 +849,7 @@ mod more_tests {
 #[cfg(test)]
 mod mapping_tests {
     use super::*;
+    use crate::ingest::Chunk;
     use arrow::array::AsArray;
 
     #[test]
