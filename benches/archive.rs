@@ -140,7 +140,7 @@ fn main() {
         })
         .collect();
     // The 20 M-reading table: one commit of 1 M-row batches spanning about 29 days.
-    let rest = total.saturating_sub(3_000_000 + 7);
+    let rest = total.saturating_sub(3_000_000);
     let bulk = rt.block_on(commit(
         &archive,
         "c",
