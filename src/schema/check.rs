@@ -6,7 +6,7 @@ use arrow::array::RecordBatch;
 /// Every column present, in order, with the schema's type; no nulls in non-nullable columns.
 pub fn check_batch(schema: &TableSchema, batch: &RecordBatch) -> Result<(), SchemaError> {
     let fields = batch.schema_ref().fields();
-    for extra in fields.iter().filter(|f| schema.column(f.name()).is_none()) {
+    if let Some(extra) = fields.iter().find(|f| schema.column(f.name()).is_none()) {
         return Err(schema.mismatch(extra.name(), "column is not in the table's schema".into()));
     }
     for (i, col) in schema.columns.iter().enumerate() {

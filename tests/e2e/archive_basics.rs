@@ -231,18 +231,9 @@ pub fn walk(dir: &std::path::Path) -> Vec<String> {
 
 #[test]
 fn real_hcsr04_logs_match_an_independent_parse() {
-    let Some(dir) = shared("data/sensors/hcsr04") else {
+    let Some((_d, a, files)) = shared_hcsr04_archive() else {
         return;
     };
-    let d = tempfile::tempdir().unwrap();
-    let a = init(d.path());
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
-    let o = ingest(&a, &files);
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
     let (mut n, mut sum) = (0, 0.0);
     for f in &files {
         let (fn_, fs) = expected_readings(f);

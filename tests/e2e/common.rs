@@ -183,3 +183,49 @@ pub fn assert_same(got: &[String], want: &[String], what: &str) {
         want.get(first)
     );
 }
+
+/// Spawns florarch with `args`, to pause at `point` (see src/archive/crash.rs), and waits
+/// until it is there; the caller then kills it or lets it hold the archive.
+pub fn spawn_paused(args: &[&std::ffi::OsStr], point: &str, marker: &Path) -> std::process::Child {
+    let mut child = Command::new(bin())
+        .args(args)
+        .env("FLORARCH_TEST_PAUSE_AT", point)
+        .env("FLORARCH_TEST_PAUSE_FILE", marker)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawn florarch");
+    wait_for(marker, &mut child);
+    child
+}
+
+/// Waits for a paused writer's marker file.
+pub fn wait_for(marker: &Path, child: &mut std::process::Child) {
+    let start = std::time::Instant::now();
+    while !marker.exists() {
+        if let Ok(Some(status)) = child.try_wait() {
+            panic!("writer exited ({status}) before reaching its pause point");
+        }
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(60),
+            "pause point not reached"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// A new archive with the real HC-SR04 logs of ../shared ingested, and the files; None (with
+/// a SKIPPED line) where the shared data is absent.
+pub fn shared_hcsr04_archive() -> Option<(tempfile::TempDir, PathBuf, Vec<PathBuf>)> {
+    let dir = shared("data/sensors/hcsr04")?;
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let o = ingest(&a, &files);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    Some((d, a, files))
+}

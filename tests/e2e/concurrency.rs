@@ -2,7 +2,6 @@
 
 use crate::common::*;
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
 
 fn spawn_ingest(
     archive: &std::path::Path,
@@ -85,23 +84,16 @@ fn a_writer_that_cannot_wait_gets_a_clear_busy_error() {
     let a = init(d.path());
     let logs = fixture_logs();
     let marker = d.path().join("holding.paused");
-    let mut holder = Command::new(bin())
-        .arg("--archive")
-        .arg(&a)
-        .args(["ingest", "sensors"])
-        .arg(&logs[0])
-        .args(["--kind", "ultrasonic"])
-        .env("FLORARCH_TEST_PAUSE_AT", "before-log")
-        .env("FLORARCH_TEST_PAUSE_FILE", &marker)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let start = Instant::now();
-    while !marker.exists() {
-        assert!(start.elapsed() < Duration::from_secs(60));
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let args: Vec<&std::ffi::OsStr> = vec![
+        "--archive".as_ref(),
+        a.as_os_str(),
+        "ingest".as_ref(),
+        "sensors".as_ref(),
+        logs[0].as_os_str(),
+        "--kind".as_ref(),
+        "ultrasonic".as_ref(),
+    ];
+    let mut holder = spawn_paused(&args, "before-log", &marker);
     let o = spawn_ingest(&a, &logs[1], &["--lock-timeout", "0.3"])
         .wait_with_output()
         .unwrap();

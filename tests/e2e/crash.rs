@@ -5,7 +5,7 @@
 use crate::common::*;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn spawn_paused(archive: &Path, files: &[std::path::PathBuf], point: &str, marker: &Path) -> Child {
     let mut cmd = Command::new(bin());
@@ -19,20 +19,6 @@ fn spawn_paused(archive: &Path, files: &[std::path::PathBuf], point: &str, marke
         .stdout(Stdio::null())
         .stderr(Stdio::null());
     cmd.spawn().expect("spawn florarch")
-}
-
-fn wait_for(marker: &Path, child: &mut Child) {
-    let start = Instant::now();
-    while !marker.exists() {
-        if let Ok(Some(status)) = child.try_wait() {
-            panic!("writer exited ({status}) before reaching its pause point");
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "pause point not reached"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 /// The content of an archive that ingested `files` without interruption.

@@ -3,7 +3,7 @@
 use crate::common::*;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// A drop folder holding copies of the fixtures, and a pipeline over it.
 fn setup(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
@@ -247,23 +247,8 @@ fn a_killed_run_is_repaired_by_the_next_and_overlapping_runs_never_double_ingest
         content(&a2)
     };
     let marker = d.path().join("paused");
-    let mut child = Command::new(bin())
-        .arg("run")
-        .arg(&pipeline)
-        .env("FLORARCH_TEST_PAUSE_AT", "after-commit:sensor_readings")
-        .env("FLORARCH_TEST_PAUSE_FILE", &marker)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let start = Instant::now();
-    while !marker.exists() {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "pause point not reached"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let args: Vec<&std::ffi::OsStr> = vec!["run".as_ref(), pipeline.as_os_str()];
+    let mut child = spawn_paused(&args, "after-commit:sensor_readings", &marker);
     // While it holds the archive, an overlapping run says so and exits 2 (also with a short --wait).
     let o = run(&pipeline, &[]);
     assert_eq!(code(&o), 2);

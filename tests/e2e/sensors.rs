@@ -132,17 +132,9 @@ fn every_format_flags_exactly_the_injected_faults() {
 
 #[test]
 fn real_hcsr04_fault_counts_match_an_independent_count() {
-    let Some(dir) = shared("data/sensors/hcsr04") else {
+    let Some((_d, a, files)) = shared_hcsr04_archive() else {
         return;
     };
-    let d = tempfile::tempdir().unwrap();
-    let a = init(d.path());
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
-    assert_eq!(code(&ingest(&a, &files)), 0);
     // Counted here from the CSV text, without florarch: cm values out of 2..=400, and 0 / -1.
     let (mut out_of_range, mut sentinel, mut ok) = (0, 0, 0);
     for f in &files {
