@@ -97,6 +97,34 @@ fn every_format_flags_exactly_the_injected_faults() {
         ts[0], 1_477_778_400_000_000_000,
         "00:00 CEST is 22:00 UTC the day before"
     );
+    // The Pi that booted at a stale time: its readings until the NTP jump are re-dated
+    // (ts_source inferred), so that time runs on in regular steps into the corrected clock.
+    assert_eq!(
+        scalar(
+            &a,
+            "SELECT count(*) FROM sensor_readings WHERE ts_source = 'inferred'",
+            None
+        ),
+        30.0
+    );
+    let us0 = query_csv(
+        &a,
+        "SELECT ts_ns, ts_source FROM sensor_readings WHERE sensor_id = 'US0' AND (quality & 16) = 0 ORDER BY seq",
+        None,
+    );
+    let times: Vec<(i64, String)> = us0[1..]
+        .iter()
+        .map(|l| {
+            let (t, s) = l.split_once(',').unwrap();
+            (t.parse().unwrap(), s.to_string())
+        })
+        .collect();
+    assert!(times.windows(2).all(|w| w[1].0 > w[0].0), "time runs on");
+    let last_inferred = times.iter().rposition(|t| t.1 == "inferred").unwrap();
+    assert_eq!(
+        times[last_inferred + 1].0 - times[last_inferred].0,
+        20_000_000_000
+    );
     // Units and conversions.
     let v = |sql: &str| scalar(&a, sql, None);
     assert!((v("SELECT max(abs(value - (raw_value - 512000) / 1000)) FROM sensor_readings WHERE quantity = 'electric_potential' AND unit = 'mV' AND raw_value > 100000")) < 1e-9);

@@ -290,6 +290,22 @@ impl FileChannel {
     }
 }
 
+/// A reading held back while its time is suspect: after a logger restart a Pi without a
+/// real-time clock runs from its last shutdown time until NTP corrects it.
+struct Held {
+    ch: usize,
+    ts_ns: i64,
+    raw: Option<f64>,
+    value: Option<f64>,
+    quality: i32,
+    seq: i64,
+    label: Option<String>,
+    line: i64,
+}
+
+/// Readings held at most after a restart; beyond, they are written with their logged times.
+const HOLD_MAX: usize = 200_000;
+
 /// Streams the readings of a log with a known layout.
 pub struct LogRows<'a> {
     ctx: &'a SourceContext,
@@ -308,6 +324,11 @@ pub struct LogRows<'a> {
     recent: VecDeque<(usize, i64, u64)>,
     line_channels: Vec<usize>,
     raws: Vec<Option<f64>>,
+    /// Since a restart (a repeated header, or time going back): readings held until an NTP
+    /// jump dates them, or the file ends.
+    held: Option<Vec<Held>>,
+    /// The last regular step between two times of the file.
+    step_ns: i64,
 }
 
 impl<'a> LogRows<'a> {
@@ -337,6 +358,43 @@ impl<'a> LogRows<'a> {
             recent: VecDeque::new(),
             line_channels: Vec::new(),
             raws: Vec::new(),
+            held: None,
+            step_ns: 0,
+        }
+    }
+
+    /// A restart: hold readings until their clock is known to be right.
+    fn begin_hold(&mut self) {
+        if self.held.is_none() {
+            self.held = Some(Vec::new());
+        }
+    }
+
+    /// Writes the held readings; with `shift_ns`, dated that much later (the clock ran from a
+    /// stale time: NTP moved it by the jump less one regular step), as `inferred` times.
+    fn release_held(&mut self, shift_ns: Option<i64>) {
+        let Some(held) = self.held.take() else { return };
+        for h in held {
+            let dup = h.quality & quality::DUPLICATE != 0;
+            let (ts_ns, ts_source, q) = match shift_ns {
+                Some(d) if !dup => (h.ts_ns + d, "inferred", h.quality | quality::CLOCK_JUMP),
+                _ => (h.ts_ns, self.layout.ts_source, h.quality),
+            };
+            let fc = &self.channels[h.ch];
+            self.builder.push(&Reading {
+                ts_ns,
+                ts_source,
+                sensor_id: &fc.spec.sensor_id,
+                quantity: &fc.spec.quantity,
+                value: h.value,
+                unit: &fc.spec.unit,
+                raw_value: h.raw,
+                quality: q,
+                seq: h.seq,
+                label: h.label.as_deref(),
+                source_line: h.line,
+                conversion: fc.conversion_text.as_deref(),
+            });
         }
     }
 
@@ -448,6 +506,17 @@ impl<'a> LogRows<'a> {
             .label_col
             .map(|i| fields[i])
             .filter(|l| !l.is_empty());
+        if backwards {
+            self.begin_hold();
+        }
+        if forwards && self.held.is_some() {
+            let last = self.prev_ts.unwrap_or(ts_ns);
+            self.release_held(Some(ts_ns - last - self.step_ns));
+        } else if let (Some(p), false) = (self.prev_ts, forwards) {
+            if ts_ns > p {
+                self.step_ns = ts_ns - p;
+            }
+        }
         for k in 0..self.line_channels.len() {
             let (i, raw) = (self.line_channels[k], self.raws[k]);
             let mut q = time_flags;
@@ -480,6 +549,19 @@ impl<'a> LogRows<'a> {
                     Some(v)
                 }
             };
+            if let Some(held) = &mut self.held {
+                held.push(Held {
+                    ch: i,
+                    ts_ns,
+                    raw,
+                    value,
+                    quality: q,
+                    seq: self.seq,
+                    label: label.map(String::from),
+                    line: no as i64,
+                });
+                continue;
+            }
             self.builder.push(&Reading {
                 ts_ns,
                 ts_source: self.layout.ts_source,
@@ -494,6 +576,9 @@ impl<'a> LogRows<'a> {
                 source_line: no as i64,
                 conversion: fc.conversion_text.as_deref(),
             });
+        }
+        if self.held.as_ref().is_some_and(|h| h.len() >= HOLD_MAX) {
+            self.release_held(None);
         }
         self.max_ts = Some(self.max_ts.map_or(ts_ns, |m| m.max(ts_ns)));
         self.prev_ts = Some(ts_ns);
@@ -519,6 +604,7 @@ impl<'a> LogRows<'a> {
         while self.out.is_empty() && !self.done {
             let Some((no, off, text, terminated)) = self.lines.next_line(self.ctx)? else {
                 self.done = true;
+                self.release_held(None);
                 self.flush()?;
                 break;
             };
@@ -526,6 +612,7 @@ impl<'a> LogRows<'a> {
                 continue;
             }
             if text.trim() == self.layout.header_line {
+                self.begin_hold();
                 self.out.push_back(Chunk::Rejected(Rejected::line(
                     "sensor_readings",
                     no,
