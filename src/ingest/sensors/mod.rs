@@ -6,9 +6,7 @@ pub mod formats;
 
 use super::{IngestError, Reader};
 use crate::schema::SchemaSet;
-use arrow::array::{
-    ArrayRef, Date32Builder, Float64Builder, Int32Builder, Int64Builder, RecordBatch, StringBuilder,
-};
+use arrow::array::{ArrayRef, Float64Builder, RecordBatch};
 
 /// Quality bit flags of `sensor_readings.quality` (0 = good). Documented in the schema.
 pub mod quality {
@@ -125,28 +123,44 @@ pub struct Reading<'a> {
     pub conversion: Option<&'a str>,
 }
 
-/// Builds `sensor_readings` batches column by column.
+/// What readings of one channel share: written once per channel, not once per reading.
+#[derive(Debug, Clone, PartialEq)]
+struct ChannelKey {
+    ts_source: String,
+    sensor_id: String,
+    quantity: String,
+    unit: String,
+    conversion: Option<String>,
+}
+
+impl ChannelKey {
+    fn matches(&self, r: &Reading<'_>) -> bool {
+        self.sensor_id == r.sensor_id
+            && self.ts_source == r.ts_source
+            && self.quantity == r.quantity
+            && self.unit == r.unit
+            && self.conversion.as_deref() == r.conversion
+    }
+}
+
+/// Builds `sensor_readings` batches column by column. The strings that repeat (device, kind,
+/// source, and a channel's sensor, quantity, unit, conversion and time source) are kept once
+/// and expanded when the batch is finished.
 pub struct ReadingsBuilder {
     device_id: String,
     kind: String,
     source_sha256: String,
-    ts_ns: Int64Builder,
-    ts_source: StringBuilder,
-    device: StringBuilder,
-    sensor_id: StringBuilder,
-    kind_col: StringBuilder,
-    quantity: StringBuilder,
+    keys: Vec<ChannelKey>,
+    last_key: usize,
+    key_of_row: Vec<u32>,
+    labels: Vec<String>,
+    label_of_row: Vec<Option<u32>>,
+    ts_ns: Vec<i64>,
     value: Float64Builder,
-    unit: StringBuilder,
     raw_value: Float64Builder,
-    quality: Int32Builder,
-    seq: Int64Builder,
-    label: StringBuilder,
-    sha: StringBuilder,
-    line: Int64Builder,
-    date: Date32Builder,
-    conversion: StringBuilder,
-    len: usize,
+    quality: Vec<i32>,
+    seq: Vec<i64>,
+    line: Vec<i64>,
 }
 
 const NS_PER_DAY: i64 = 86_400_000_000_000;
@@ -157,76 +171,118 @@ impl ReadingsBuilder {
             device_id: device_id.into(),
             kind: kind.into(),
             source_sha256: source_sha256.into(),
-            ts_ns: Int64Builder::new(),
-            ts_source: StringBuilder::new(),
-            device: StringBuilder::new(),
-            sensor_id: StringBuilder::new(),
-            kind_col: StringBuilder::new(),
-            quantity: StringBuilder::new(),
+            keys: Vec::new(),
+            last_key: 0,
+            key_of_row: Vec::new(),
+            labels: Vec::new(),
+            label_of_row: Vec::new(),
+            ts_ns: Vec::new(),
             value: Float64Builder::new(),
-            unit: StringBuilder::new(),
             raw_value: Float64Builder::new(),
-            quality: Int32Builder::new(),
-            seq: Int64Builder::new(),
-            label: StringBuilder::new(),
-            sha: StringBuilder::new(),
-            line: Int64Builder::new(),
-            date: Date32Builder::new(),
-            conversion: StringBuilder::new(),
-            len: 0,
+            quality: Vec::new(),
+            seq: Vec::new(),
+            line: Vec::new(),
         }
     }
 
     pub fn len(&self) -> usize {
-        self.len
+        self.ts_ns.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.ts_ns.is_empty()
+    }
+
+    /// The channel key of a reading: wide logs cycle through their channels, so the one after
+    /// the last is tried first.
+    fn key(&mut self, r: &Reading<'_>) -> u32 {
+        let n = self.keys.len();
+        for guess in [self.last_key + 1, self.last_key] {
+            if n > 0 && self.keys[guess % n].matches(r) {
+                self.last_key = guess % n;
+                return self.last_key as u32;
+            }
+        }
+        let i = match self.keys.iter().position(|k| k.matches(r)) {
+            Some(i) => i,
+            None => {
+                self.keys.push(ChannelKey {
+                    ts_source: r.ts_source.into(),
+                    sensor_id: r.sensor_id.into(),
+                    quantity: r.quantity.into(),
+                    unit: r.unit.into(),
+                    conversion: r.conversion.map(String::from),
+                });
+                n
+            }
+        };
+        self.last_key = i;
+        i as u32
+    }
+
+    fn label(&mut self, label: Option<&str>) -> Option<u32> {
+        let l = label?;
+        if self.labels.last().is_some_and(|x| x == l) {
+            return Some(self.labels.len() as u32 - 1);
+        }
+        match self.labels.iter().rposition(|x| x == l) {
+            Some(i) => Some(i as u32),
+            None => {
+                self.labels.push(l.to_string());
+                Some(self.labels.len() as u32 - 1)
+            }
+        }
     }
 
     pub fn push(&mut self, r: &Reading<'_>) {
-        self.ts_ns.append_value(r.ts_ns);
-        self.ts_source.append_value(r.ts_source);
-        self.device.append_value(&self.device_id);
-        self.sensor_id.append_value(r.sensor_id);
-        self.kind_col.append_value(&self.kind);
-        self.quantity.append_value(r.quantity);
+        let k = self.key(r);
+        self.key_of_row.push(k);
+        let l = self.label(r.label);
+        self.label_of_row.push(l);
+        self.ts_ns.push(r.ts_ns);
         self.value.append_option(r.value);
-        self.unit.append_value(r.unit);
         self.raw_value.append_option(r.raw_value);
-        self.quality.append_value(r.quality);
-        self.seq.append_value(r.seq);
-        self.label.append_option(r.label);
-        self.sha.append_value(&self.source_sha256);
-        self.line.append_value(r.source_line);
-        self.date
-            .append_value(r.ts_ns.div_euclid(NS_PER_DAY) as i32);
-        self.conversion.append_option(r.conversion);
-        self.len += 1;
+        self.quality.push(r.quality);
+        self.seq.push(r.seq);
+        self.line.push(r.source_line);
     }
 
     /// The rows pushed so far as one batch; the builder is empty afterwards.
     pub fn finish(&mut self) -> Result<RecordBatch, IngestError> {
+        use arrow::array::{Date32Array, Int32Array, Int64Array, StringArray, UInt32Array};
+        let fail = |e: arrow::error::ArrowError| IngestError::new(std::path::Path::new("-"), "batch", e.to_string());
+        let n = self.ts_ns.len();
+        let keys = UInt32Array::from(std::mem::take(&mut self.key_of_row));
+        let per_key = |f: &dyn Fn(&ChannelKey) -> Option<&str>| -> Result<ArrayRef, IngestError> {
+            let values: StringArray = self.keys.iter().map(f).collect();
+            arrow::compute::take(&values, &keys, None).map_err(fail)
+        };
+        let constant = |v: &str| -> ArrayRef { std::sync::Arc::new(StringArray::from_iter_values(std::iter::repeat_n(v, n))) };
+        let labels: ArrayRef = {
+            let values: StringArray = self.labels.iter().map(|l| Some(l.as_str())).collect();
+            let idx = UInt32Array::from(std::mem::take(&mut self.label_of_row));
+            arrow::compute::take(&values, &idx, None).map_err(fail)?
+        };
+        let ts = std::mem::take(&mut self.ts_ns);
+        let dates = Date32Array::from(ts.iter().map(|t| t.div_euclid(NS_PER_DAY) as i32).collect::<Vec<_>>());
         let columns: Vec<ArrayRef> = vec![
-            std::sync::Arc::new(self.ts_ns.finish()),
-            std::sync::Arc::new(self.ts_source.finish()),
-            std::sync::Arc::new(self.device.finish()),
-            std::sync::Arc::new(self.sensor_id.finish()),
-            std::sync::Arc::new(self.kind_col.finish()),
-            std::sync::Arc::new(self.quantity.finish()),
+            std::sync::Arc::new(Int64Array::from(ts)),
+            per_key(&|k| Some(k.ts_source.as_str()))?,
+            constant(&self.device_id),
+            per_key(&|k| Some(k.sensor_id.as_str()))?,
+            constant(&self.kind),
+            per_key(&|k| Some(k.quantity.as_str()))?,
             std::sync::Arc::new(self.value.finish()),
-            std::sync::Arc::new(self.unit.finish()),
+            per_key(&|k| Some(k.unit.as_str()))?,
             std::sync::Arc::new(self.raw_value.finish()),
-            std::sync::Arc::new(self.quality.finish()),
-            std::sync::Arc::new(self.seq.finish()),
-            std::sync::Arc::new(self.label.finish()),
-            std::sync::Arc::new(self.sha.finish()),
-            std::sync::Arc::new(self.line.finish()),
-            std::sync::Arc::new(self.date.finish()),
-            std::sync::Arc::new(self.conversion.finish()),
+            std::sync::Arc::new(Int32Array::from(std::mem::take(&mut self.quality))),
+            std::sync::Arc::new(Int64Array::from(std::mem::take(&mut self.seq))),
+            labels,
+            constant(&self.source_sha256),
+            std::sync::Arc::new(Int64Array::from(std::mem::take(&mut self.line))),
+            std::sync::Arc::new(dates),
+            per_key(&|k| k.conversion.as_deref())?,
         ];
-        self.len = 0;
         let schema = SchemaSet::embedded()
             .get("sensor_readings")
             .map_err(|e| IngestError::new(std::path::Path::new("-"), "schema", e.to_string()))?
