@@ -311,10 +311,17 @@ impl<'a> Txn<'a> {
         let w = stage.writers.get_mut(table).expect("inserted above");
         w.rows += batch.num_rows() as u64;
         w.unflushed += batch.num_rows() as u64;
-        w.writer
-            .write(batch)
-            .await
-            .map_err(|e| ArchiveError::delta(table, e))?;
+        // Readers cut batches at partition boundaries where they can; such a batch goes
+        // straight to its partition's file instead of being divided row by row.
+        match single_partition(&batch, &schema.partition_by) {
+            Some(values) => w
+                .writer
+                .write_partition(batch, &values, deltalake::writer::WriteMode::Default)
+                .await
+                .map(|_| ()),
+            None => w.writer.write(batch).await,
+        }
+        .map_err(|e| ArchiveError::delta(table, e))?;
         if w.unflushed >= FLUSH_ROWS {
             let adds = w
                 .writer
@@ -663,6 +670,31 @@ impl<'a> Txn<'a> {
         }
         Ok(())
     }
+}
+
+/// The partition values of a batch whose partition columns are constant (none if they vary,
+/// or the table is not partitioned).
+fn single_partition<S: deltalake::kernel::scalars::ScalarExt>(
+    batch: &RecordBatch,
+    partition_by: &[String],
+) -> Option<indexmap::IndexMap<String, S>> {
+    if partition_by.is_empty() || batch.num_rows() == 0 {
+        return None;
+    }
+    let mut values = indexmap::IndexMap::new();
+    for p in partition_by {
+        let a = batch.column_by_name(p)?;
+        if a.null_count() > 0 {
+            return None;
+        }
+        let first = arrow::array::Scalar::new(a.slice(0, 1));
+        let same = arrow::compute::kernels::cmp::eq(a, &first).ok()?;
+        if same.true_count() != a.len() {
+            return None;
+        }
+        values.insert(p.clone(), S::from_array(a.as_ref(), 0)?);
+    }
+    Some(values)
 }
 
 fn record_file(table_dir: &std::path::Path, relative: &str) -> Result<FileRecord> {

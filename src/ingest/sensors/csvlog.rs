@@ -232,6 +232,12 @@ fn time_and_flags(times: &Times, cell: &str, prev_ns: Option<i64>) -> Option<(i6
     }
 }
 
+const NS_PER_DAY: i64 = 86_400_000_000_000;
+
+fn day_of(ts_ns: i64) -> i32 {
+    ts_ns.div_euclid(NS_PER_DAY) as i32
+}
+
 /// Per-channel state of the ADC checks.
 #[derive(Default)]
 struct ChannelState {
@@ -466,6 +472,14 @@ impl<'a> LogRows<'a> {
             ));
         }
         let (ts_ns, time_flags) = self.time_of(fields[self.layout.time_col])?;
+        // One batch per day (the table's date partition), so the writer need not divide it.
+        if self
+            .builder
+            .first_date()
+            .is_some_and(|d| d != day_of(ts_ns))
+        {
+            self.flush().map_err(|e| e.message)?;
+        }
         self.line_channels.clear();
         match &self.layout.shape {
             Shape::Wide(_) => self.line_channels.extend(0..self.channels.len()),

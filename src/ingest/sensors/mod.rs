@@ -193,6 +193,11 @@ impl ReadingsBuilder {
         self.ts_ns.is_empty()
     }
 
+    /// The UTC day of the first reading pushed since the last batch.
+    pub fn first_date(&self) -> Option<i32> {
+        self.ts_ns.first().map(|t| t.div_euclid(NS_PER_DAY) as i32)
+    }
+
     /// The channel key of a reading: wide logs cycle through their channels, so the one after
     /// the last is tried first.
     fn key(&mut self, r: &Reading<'_>) -> u32 {
@@ -250,21 +255,29 @@ impl ReadingsBuilder {
     /// The rows pushed so far as one batch; the builder is empty afterwards.
     pub fn finish(&mut self) -> Result<RecordBatch, IngestError> {
         use arrow::array::{Date32Array, Int32Array, Int64Array, StringArray, UInt32Array};
-        let fail = |e: arrow::error::ArrowError| IngestError::new(std::path::Path::new("-"), "batch", e.to_string());
+        let fail = |e: arrow::error::ArrowError| {
+            IngestError::new(std::path::Path::new("-"), "batch", e.to_string())
+        };
         let n = self.ts_ns.len();
         let keys = UInt32Array::from(std::mem::take(&mut self.key_of_row));
         let per_key = |f: &dyn Fn(&ChannelKey) -> Option<&str>| -> Result<ArrayRef, IngestError> {
             let values: StringArray = self.keys.iter().map(f).collect();
             arrow::compute::take(&values, &keys, None).map_err(fail)
         };
-        let constant = |v: &str| -> ArrayRef { std::sync::Arc::new(StringArray::from_iter_values(std::iter::repeat_n(v, n))) };
+        let constant = |v: &str| -> ArrayRef {
+            std::sync::Arc::new(StringArray::from_iter_values(std::iter::repeat_n(v, n)))
+        };
         let labels: ArrayRef = {
             let values: StringArray = self.labels.iter().map(|l| Some(l.as_str())).collect();
             let idx = UInt32Array::from(std::mem::take(&mut self.label_of_row));
             arrow::compute::take(&values, &idx, None).map_err(fail)?
         };
         let ts = std::mem::take(&mut self.ts_ns);
-        let dates = Date32Array::from(ts.iter().map(|t| t.div_euclid(NS_PER_DAY) as i32).collect::<Vec<_>>());
+        let dates = Date32Array::from(
+            ts.iter()
+                .map(|t| t.div_euclid(NS_PER_DAY) as i32)
+                .collect::<Vec<_>>(),
+        );
         let columns: Vec<ArrayRef> = vec![
             std::sync::Arc::new(Int64Array::from(ts)),
             per_key(&|k| Some(k.ts_source.as_str()))?,
