@@ -21,6 +21,7 @@ pub mod lineage;
 pub mod lock;
 pub mod log;
 pub mod snapshot;
+mod stage;
 pub mod txn;
 pub mod verify;
 

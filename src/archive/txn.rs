@@ -10,33 +10,19 @@
 use super::lineage::{self, KnownSource, KnownSources, RunRecord};
 use super::lock::WriterLock;
 use super::log::{self, FileRecord, LogEntry, SourceRef, TablePin};
+use super::stage::{record_file, single_partition, StageWriter, FLUSH_ROWS, TARGET_FILE_BYTES};
+pub use super::stage::{writer_properties, Stage, ROW_GROUP_ROWS};
 use super::{crash, delta, Archive, ArchiveError, Result};
 use crate::schema::check_batch;
-use crate::util::{now_ns, sha256_file};
+use crate::util::now_ns;
 use arrow::array::RecordBatch;
 use deltalake::kernel::Add;
 use deltalake::writer::{DeltaWriter, RecordBatchWriter};
 use deltalake::DeltaTable;
-use parquet::basic::{Compression, ZstdLevel};
-use parquet::file::properties::WriterProperties;
 use std::collections::BTreeMap;
 use std::time::Duration;
 
 pub use super::lineage::{SourceOutcome, SourceRecord};
-
-/// Rows per Parquet row group (~1 M, so row-group statistics prune well).
-pub const ROW_GROUP_ROWS: usize = 1 << 20;
-/// A writer rolls to a new data file past this size.
-const TARGET_FILE_BYTES: u64 = 256 << 20;
-
-pub fn writer_properties() -> WriterProperties {
-    WriterProperties::builder()
-        .set_compression(Compression::ZSTD(
-            ZstdLevel::try_new(3).expect("level 3 is valid"),
-        ))
-        .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
-        .build()
-}
 
 /// Options of a write transaction.
 #[derive(Debug, Clone)]
@@ -45,49 +31,6 @@ pub struct TxnOptions {
     pub command: String,
     /// How long to wait for another writer to release the archive.
     pub lock_timeout: Duration,
-}
-
-/// Rows a stage's writer holds before it finishes its files: an open Parquet file keeps its
-/// current row group in memory, one per partition, so this bounds a stage's memory.
-const FLUSH_ROWS: u64 = 2_000_000;
-
-/// One table's writer in a stage, with the files it has finished so far.
-struct StageWriter {
-    writer: RecordBatchWriter,
-    rows: u64,
-    unflushed: u64,
-    adds: Vec<Add>,
-}
-
-impl StageWriter {
-    /// Finishes the open files; returns every file this writer wrote.
-    async fn finish(mut self, table: &str) -> Result<(Vec<Add>, u64)> {
-        let adds = self
-            .writer
-            .flush()
-            .await
-            .map_err(|e| ArchiveError::delta(table, e))?;
-        self.adds.extend(adds);
-        Ok((self.adds, self.rows))
-    }
-}
-
-/// The writes of one source file, committed only if the source is accepted.
-#[derive(Default)]
-pub struct Stage {
-    writers: BTreeMap<String, StageWriter>,
-}
-
-impl Stage {
-    /// Rows written to `table` through this stage so far.
-    pub fn rows(&self, table: &str) -> u64 {
-        self.writers.get(table).map(|w| w.rows).unwrap_or(0)
-    }
-
-    /// Rows written to all tables (quarantine included) through this stage so far.
-    pub fn total_rows(&self) -> u64 {
-        self.writers.values().map(|w| w.rows).sum()
-    }
 }
 
 /// An archive write transaction (see the module docs).
@@ -670,39 +613,4 @@ impl<'a> Txn<'a> {
         }
         Ok(())
     }
-}
-
-/// The partition values of a batch whose partition columns are constant (none if they vary,
-/// or the table is not partitioned).
-fn single_partition<S: deltalake::kernel::scalars::ScalarExt>(
-    batch: &RecordBatch,
-    partition_by: &[String],
-) -> Option<indexmap::IndexMap<String, S>> {
-    if partition_by.is_empty() || batch.num_rows() == 0 {
-        return None;
-    }
-    let mut values = indexmap::IndexMap::new();
-    for p in partition_by {
-        let a = batch.column_by_name(p)?;
-        if a.null_count() > 0 {
-            return None;
-        }
-        let first = arrow::array::Scalar::new(a.slice(0, 1));
-        let same = arrow::compute::kernels::cmp::eq(a, &first).ok()?;
-        if same.true_count() != a.len() {
-            return None;
-        }
-        values.insert(p.clone(), S::from_array(a.as_ref(), 0)?);
-    }
-    Some(values)
-}
-
-fn record_file(table_dir: &std::path::Path, relative: &str) -> Result<FileRecord> {
-    let path = table_dir.join(relative);
-    let (sha256, bytes) = sha256_file(&path).map_err(|e| ArchiveError::io(&path, e))?;
-    Ok(FileRecord {
-        path: relative.to_string(),
-        bytes,
-        sha256,
-    })
 }

@@ -3,6 +3,7 @@
 
 pub mod csvlog;
 pub mod formats;
+pub mod times;
 
 use super::{IngestError, Reader};
 use crate::schema::SchemaSet;
