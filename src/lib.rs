@@ -10,6 +10,7 @@ pub mod archive;
 pub mod cli;
 pub mod derive;
 pub mod ingest;
+pub mod models;
 pub mod pipeline;
 pub mod query;
 pub mod schema;
