@@ -9,6 +9,7 @@
 pub mod archive;
 pub mod cli;
 pub mod derive;
+pub mod formation;
 pub mod ingest;
 pub mod models;
 pub mod pipeline;

@@ -543,6 +543,13 @@ impl<'a> Txn<'a> {
         crate::archive::snapshot::TableFiles::of(table, t, &self.archive.table_path(table)).await
     }
 
+    /// Appends rows a model or derivation computed (no source file: lineage is the run).
+    pub async fn append_derived(&mut self, table: &str, batch: RecordBatch) -> Result<()> {
+        let mut stage = self.stage();
+        self.write(&mut stage, table, batch).await?;
+        self.flush_lineage(stage).await
+    }
+
     /// Replaces a derived table's content (a Delta overwrite; earlier versions keep theirs).
     pub async fn replace(&mut self, table: &str, batches: Vec<RecordBatch>) -> Result<u64> {
         let schema = self.archive.schemas().get(table)?;

@@ -27,9 +27,9 @@ pub enum CliError {
     Runtime(std::io::Error),
 }
 
-type CliResult = Result<i32, CliError>;
+pub(super) type CliResult = Result<i32, CliError>;
 
-fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
+pub(super) fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
     // Two workers: ingest parses on one thread while another encodes and writes.
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -172,6 +172,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             Ok(EXIT_OK)
         }
         Command::Run(args) => run_pipeline(cli, args, command_line),
+        Command::Formation(f) => super::formation::dispatch(f, &dir, g.json, txn_opts("formation")),
         Command::Derive(DeriveCommand::Occupancy {
             baseline_label,
             window_seconds,

@@ -4,6 +4,7 @@
 //! problems; 2 nothing done (bad arguments, archive unusable or busy).
 
 mod commands;
+mod formation;
 
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
@@ -92,6 +93,68 @@ pub enum Command {
     /// Recompute a derived product from the newest archive version (one archive commit).
     #[command(subcommand)]
     Derive(DeriveCommand),
+    /// Formation-space evaluators: majority-rule automata, their attractors and phase spaces.
+    #[command(subcommand)]
+    Formation(FormationCommand),
+}
+
+/// The options shared by the formation commands: the rule's variants.
+#[derive(Debug, Args, Clone)]
+pub struct RuleArgs {
+    #[arg(long, value_enum, default_value_t = crate::models::ca::Neighbourhood::Moore)]
+    pub neighbourhood: crate::models::ca::Neighbourhood,
+    /// Windows wider than the grid: wrap counts a cell once per offset reaching it (PyCX),
+    /// distinct once.
+    #[arg(long, value_enum, default_value_t = crate::models::ca::Counting::Wrap)]
+    pub counting: crate::models::ca::Counting,
+    #[arg(long, value_enum, default_value_t = crate::models::ca::Boundary::Periodic)]
+    pub boundary: crate::models::ca::Boundary,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum FormationCommand {
+    /// Runs of every setup (states x radius) from seeded random grids, into formation_runs,
+    /// with the attractor estimate of each characteristic per setup.
+    Simulate {
+        /// States: a number, a range 2..5, or a list 2,3,5.
+        #[arg(long, default_value = "2..5")]
+        states: String,
+        /// Radii: a number, a range 1..5, or a list.
+        #[arg(long, default_value = "1..5")]
+        radius: String,
+        /// Grid edge in cells (square grids).
+        #[arg(long, default_value_t = 100)]
+        size: usize,
+        /// Updates at most per run (a run stops at its steady state).
+        #[arg(long, default_value_t = 100)]
+        steps: usize,
+        /// Runs per setup.
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+        /// Seed of the experiment; every run's own seed is derived from it and stored.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, value_enum, default_value_t = crate::models::ca::Tie::Random)]
+        tie: crate::models::ca::Tie,
+        #[command(flatten)]
+        rule: RuleArgs,
+    },
+    /// The whole phase space of a small automaton: attractors, basins, Garden of Eden, and
+    /// the configurations grouped by boundary length.
+    Enumerate {
+        #[arg(long)]
+        width: usize,
+        #[arg(long)]
+        height: usize,
+        #[arg(long, default_value_t = 2)]
+        states: u8,
+        #[arg(long, default_value_t = 1)]
+        radius: u32,
+        #[arg(long, value_enum, default_value_t = crate::models::ca::Tie::Keep)]
+        tie: crate::models::ca::Tie,
+        #[command(flatten)]
+        rule: RuleArgs,
+    },
 }
 
 #[derive(Debug, Subcommand)]

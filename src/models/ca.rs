@@ -301,6 +301,29 @@ mod tests {
     }
 
     #[test]
+    fn the_box_filter_equals_the_direct_count() {
+        for (w, h, s, r) in [
+            (7, 5, 3, 1),
+            (6, 6, 2, 2),
+            (3, 4, 4, 3),
+            (2, 2, 2, 1),
+            (9, 8, 5, 5),
+        ] {
+            let g = Grid::random(w, h, s, (w * h + r) as u64);
+            let rl = rule(s, r as u32, Counting::Wrap, Tie::Lowest);
+            let mut a = Stepper::new(w, h, rl, 0);
+            let direct = {
+                let mut counts = vec![0u32; s as usize];
+                let cells = (0..g.cells.len())
+                    .map(|i| a.next_cell(&g.cells, i, &mut counts))
+                    .collect();
+                Grid::new(w, h, cells)
+            };
+            assert_eq!(a.step(&g), direct, "{w}x{h} s={s} r={r}");
+        }
+    }
+
+    #[test]
     fn seeded_runs_repeat() {
         let g = Grid::random(30, 30, 3, 7);
         let r = rule(3, 1, Counting::Wrap, Tie::Random);

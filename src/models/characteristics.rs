@@ -5,18 +5,20 @@ use super::ca::Grid;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
-/// 4-adjacent pairs of cells in different states (W·H horizontal and W·H vertical pairs on a
-/// torus; only the pairs inside the grid when `periodic` is false).
+/// 4-adjacent pairs of cells in different states, each pair of cells once: W·H horizontal and
+/// W·H vertical pairs on a torus at least 3 wide and high (on a 2-wide torus the wrap pair is
+/// the inner pair again and is not counted twice); only the pairs inside the grid when
+/// `periodic` is false.
 pub fn boundary_pairs(g: &Grid, periodic: bool) -> u64 {
     let (w, h) = (g.width, g.height);
     let mut n = 0;
     for y in 0..h {
         for x in 0..w {
             let c = g.get(x, y);
-            if (x + 1 < w || periodic) && c != g.get((x + 1) % w, y) {
+            if (x + 1 < w || (periodic && w > 2)) && c != g.get((x + 1) % w, y) {
                 n += 1;
             }
-            if (y + 1 < h || periodic) && c != g.get(x, (y + 1) % h) {
+            if (y + 1 < h || (periodic && h > 2)) && c != g.get(x, (y + 1) % h) {
                 n += 1;
             }
         }

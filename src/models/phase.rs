@@ -135,11 +135,14 @@ pub fn enumerate(w: usize, h: usize, rule: Rule) -> Result<PhaseSpace, String> {
     // The mapping by boundary length.
     let mut groups: BTreeMap<u64, (Group, std::collections::BTreeSet<u32>)> = BTreeMap::new();
     let s = rule.states as u64;
+    let mut grid = Grid::new(w, h, vec![0; w * h]);
     for c in 0..total {
-        let cells: Vec<u8> = (0..w * h)
-            .map(|i| ((c / s.pow(i as u32)) % s) as u8)
-            .collect();
-        let b = boundary_pairs(&Grid::new(w, h, cells), true);
+        let mut rest = c;
+        for cell in grid.cells.iter_mut() {
+            *cell = (rest % s) as u8;
+            rest /= s;
+        }
+        let b = boundary_pairs(&grid, true);
         let e = groups.entry(b).or_insert_with(|| {
             (
                 Group {
@@ -221,6 +224,26 @@ mod tests {
                 .map(|g| g.configurations)
                 .sum::<u64>(),
             65_536
+        );
+    }
+
+    #[test]
+    fn distinct_counting_with_keep_reproduces_fig_6() {
+        // §3.1.5, Fig. 6: two equal basins lead to all dark and all light; the fixed points
+        // without predecessors fall into boundary lengths 2 (the stripes) and 4 (the
+        // checkerboards).
+        let p = enumerate(2, 2, rule(Tie::Keep, Counting::Distinct)).unwrap();
+        assert_eq!(p.basin_sizes, vec![5, 5, 1, 1, 1, 1, 1, 1]);
+        assert_eq!(p.fixed_points, 8);
+        let isolated = |b: u64| p.by_boundary_pairs[&b].fixed_points;
+        assert_eq!((isolated(2), isolated(4)), (4, 2));
+        assert_eq!(
+            p.by_boundary_pairs[&0].fixed_points, 2,
+            "all dark and all light"
+        );
+        assert_eq!(
+            p.by_boundary_pairs[&2].garden_of_eden + p.by_boundary_pairs[&4].garden_of_eden,
+            8
         );
     }
 
