@@ -9,6 +9,7 @@ mod crash;
 mod damage;
 mod derive;
 mod evolution;
+mod formation;
 mod interop;
 mod pipelines;
 mod sensors;

@@ -1,0 +1,324 @@
+//! The formation-space models against ../shared/tools/peer_ca_numpy.py (the PyCX rule in
+//! numpy): phase-space figures exactly, deterministic runs exactly from the same initial grid,
+//! the random tie rule statistically. Needs FLORARCH_PEERS_PYTHON (CI sets it).
+
+use crate::common::*;
+use florarch::models::ca::{self, Boundary, Counting, Grid, Neighbourhood, Rule, Tie};
+use florarch::models::characteristics::characteristics;
+
+fn peers() -> Option<(String, std::path::PathBuf)> {
+    let Some(py) = std::env::var_os("FLORARCH_PEERS_PYTHON") else {
+        eprintln!("SKIPPED: FLORARCH_PEERS_PYTHON is not set (CI sets it via setup-peers.sh)");
+        return None;
+    };
+    let tools =
+        shared("tools").expect("FLORARCH_PEERS_PYTHON is set but ../shared/tools is not found");
+    Some((py.to_string_lossy().into_owned(), tools))
+}
+
+fn json_of(out: &std::process::Output) -> serde_json::Value {
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(text.lines().last().unwrap()).unwrap()
+}
+
+#[test]
+fn phase_spaces_match_the_peer() {
+    let Some((py, tools)) = peers() else { return };
+    for (w, h, s, tie) in [
+        (2, 2, 2, "keep"),
+        (3, 3, 2, "keep"),
+        (4, 4, 2, "keep"),
+        (2, 2, 3, "lowest"),
+        (3, 2, 3, "lowest"),
+        (3, 3, 2, "lowest"),
+    ] {
+        let (ws, hs, ss) = (w.to_string(), h.to_string(), s.to_string());
+        let peer = json_of(
+            &std::process::Command::new(&py)
+                .arg(tools.join("peer_ca_numpy.py"))
+                .args([
+                    "--enumerate",
+                    "--width",
+                    &ws,
+                    "--height",
+                    &hs,
+                    "--states",
+                    &ss,
+                    "--tie",
+                    tie,
+                ])
+                .output()
+                .unwrap(),
+        );
+        let d = tempfile::tempdir().unwrap();
+        let ours: serde_json::Value = serde_json::from_str(&ok(
+            d.path(),
+            &[
+                "formation",
+                "enumerate",
+                "--width",
+                &ws,
+                "--height",
+                &hs,
+                "--states",
+                &ss,
+                "--tie",
+                tie,
+                "--json",
+            ],
+            0,
+        ))
+        .unwrap();
+        let what = format!("{w}x{h} s={s} {tie}");
+        for k in [
+            "configurations",
+            "attractors",
+            "fixed_points",
+            "garden_of_eden",
+        ] {
+            assert_eq!(ours[k], peer[k], "{what}: {k}");
+        }
+        let by_period: serde_json::Map<String, serde_json::Value> =
+            ours["cycles_by_period"].as_object().unwrap().clone();
+        assert_eq!(
+            serde_json::Value::Object(by_period),
+            peer["cycles_by_period"],
+            "{what}"
+        );
+        let sizes = ours["basin_sizes"].as_array().unwrap();
+        match peer.get("basin_sizes") {
+            Some(all) => assert_eq!(&serde_json::Value::Array(sizes.clone()), all, "{what}"),
+            None => assert_eq!(
+                &serde_json::Value::Array(sizes[..20].to_vec()),
+                &peer["basin_sizes_top20"],
+                "{what}"
+            ),
+        }
+    }
+}
+
+/// Runs the peer's own update and measures on `grid` (written here) for `steps` steps.
+fn peer_run(
+    py: &str,
+    tools: &std::path::Path,
+    g: &Grid,
+    states: u8,
+    radius: u32,
+    tie: &str,
+    steps: usize,
+) -> serde_json::Value {
+    let d = tempfile::tempdir().unwrap();
+    let f = d.path().join("grid.txt");
+    let rows: Vec<String> = (0..g.height)
+        .map(|y| {
+            (0..g.width)
+                .map(|x| g.get(x, y).to_string())
+                .collect::<Vec<_>>()
+                .join(" ")
+        })
+        .collect();
+    std::fs::write(&f, rows.join("\n")).unwrap();
+    let script = format!(
+        "import sys, json, numpy as np\nsys.path.insert(0, {tools:?})\nimport peer_ca_numpy as p\n\
+         g = np.loadtxt({f:?}, dtype=np.int8, ndmin=2)\n\
+         for _ in range({steps}): g = p.choose(p.window_counts(g, {states}, {radius}), g, '{tie}')\n\
+         out = dict(grid=g.ravel().tolist(), boundary_pairs=p.boundary_pairs(g), clusters=p.clusters(g, {states}))\n\
+         out['ms'] = p.marching_squares(g) if {states} == 2 else None\n\
+         print(json.dumps(out))",
+        tools = tools.display().to_string(),
+        f = f.display().to_string(),
+    );
+    json_of(
+        &std::process::Command::new(py)
+            .args(["-c", &script])
+            .output()
+            .unwrap(),
+    )
+}
+
+#[test]
+fn deterministic_runs_match_the_peer_from_the_same_grid() {
+    let Some((py, tools)) = peers() else { return };
+    for (size, states, radius, tie, t) in [
+        (40, 2, 1, Tie::Keep, 30),
+        (30, 3, 2, Tie::Lowest, 20),
+        (25, 4, 3, Tie::Keep, 15),
+        (6, 2, 4, Tie::Keep, 5),
+    ] {
+        let g = Grid::random(size, size, states, (size * 7 + radius as usize) as u64);
+        let rule = Rule {
+            states,
+            radius,
+            neighbourhood: Neighbourhood::Moore,
+            counting: Counting::Wrap,
+            boundary: Boundary::Periodic,
+            tie,
+        };
+        let (last, _) = ca::run(&g, rule, t, 0, false);
+        let tie_name = if tie == Tie::Keep { "keep" } else { "lowest" };
+        let peer = peer_run(&py, &tools, &g, states, radius, tie_name, t);
+        let what = format!("{size}x{size} s={states} r={radius} {tie_name}");
+        let peer_grid: Vec<u8> = peer["grid"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap() as u8)
+            .collect();
+        assert_eq!(last.cells, peer_grid, "{what}: final grid");
+        let c = characteristics(&last, states, true);
+        assert_eq!(
+            c.boundary_pairs,
+            peer["boundary_pairs"].as_u64().unwrap(),
+            "{what}"
+        );
+        for (k, v) in peer["clusters"].as_object().unwrap() {
+            assert_eq!(
+                c.clusters4[&k.parse::<u8>().unwrap()] as u64,
+                v.as_u64().unwrap(),
+                "{what}: clusters of {k}"
+            );
+        }
+        if let Some(ms) = peer["ms"].as_f64() {
+            assert!(
+                (c.marching_squares_length.unwrap() - ms).abs() < 1e-9,
+                "{what}: marching squares"
+            );
+        }
+    }
+}
+
+#[test]
+fn random_ties_agree_with_the_peer_statistically() {
+    let Some((py, tools)) = peers() else { return };
+    // 3 states, r = 1: ties are frequent. Mean final boundary over 8 seeds each.
+    let rule = Rule {
+        states: 3,
+        radius: 1,
+        neighbourhood: Neighbourhood::Moore,
+        counting: Counting::Wrap,
+        boundary: Boundary::Periodic,
+        tie: Tie::Random,
+    };
+    let ours: Vec<f64> = (0..8u64)
+        .map(|seed| {
+            let (g, _) = ca::run(&Grid::random(60, 60, 3, seed), rule, 40, seed + 100, false);
+            characteristics(&g, 3, true).boundary_pairs as f64
+        })
+        .collect();
+    let peer: Vec<f64> = (0..8)
+        .map(|seed| {
+            let out = std::process::Command::new(&py)
+                .arg(tools.join("peer_ca_numpy.py"))
+                .args([
+                    "--size",
+                    "60",
+                    "--states",
+                    "3",
+                    "--radius",
+                    "1",
+                    "--steps",
+                    "40",
+                    "--seed",
+                    &seed.to_string(),
+                ])
+                .output()
+                .unwrap();
+            json_of(&out)["boundary_pairs"].as_f64().unwrap()
+        })
+        .collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let sd = |v: &[f64]| {
+        (v.iter().map(|x| (x - mean(v)).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+    };
+    let (a, b) = (mean(&ours), mean(&peer));
+    let se = ((sd(&ours).powi(2) + sd(&peer).powi(2)) / 8.0).sqrt();
+    assert!(
+        (a - b).abs() < 4.0 * se.max(1.0),
+        "ours {a:.1} vs peer {b:.1} (se {se:.1})"
+    );
+}
+
+#[test]
+fn simulate_writes_seeded_runs_into_formation_runs() {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let out = ok(
+        &a,
+        &[
+            "formation",
+            "simulate",
+            "--states",
+            "2..3",
+            "--radius",
+            "1,2",
+            "--size",
+            "30",
+            "--steps",
+            "40",
+            "--runs",
+            "3",
+            "--seed",
+            "9",
+            "--json",
+        ],
+        0,
+    );
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["runs"].as_u64(), Some(12));
+    let est = v["estimates"].as_array().unwrap();
+    let bp = est
+        .iter()
+        .find(|e| e["states"] == 2 && e["radius"] == 1 && e["characteristic"] == "boundary_pairs")
+        .unwrap();
+    assert_eq!(bp["running_mean"].as_array().unwrap().len(), 3);
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM formation_runs", None),
+        12.0
+    );
+    assert_eq!(
+        scalar(&a, "SELECT count(DISTINCT seed) FROM formation_runs", None),
+        12.0
+    );
+    let mean = scalar(
+        &a,
+        "SELECT avg(boundary_pairs) FROM formation_runs WHERE states = 2 AND radius = 1",
+        None,
+    );
+    assert!((mean - bp["mean"].as_f64().unwrap()).abs() < 1e-9);
+    // The same seed gives the same runs: a second experiment adds identical characteristics.
+    ok(
+        &a,
+        &[
+            "formation",
+            "simulate",
+            "--states",
+            "2..3",
+            "--radius",
+            "1,2",
+            "--size",
+            "30",
+            "--steps",
+            "40",
+            "--runs",
+            "3",
+            "--seed",
+            "9",
+        ],
+        0,
+    );
+    assert_eq!(
+        scalar(
+            &a,
+            "SELECT count(DISTINCT characteristics_json) FROM formation_runs",
+            None
+        ),
+        scalar(&a, "SELECT count(*) FROM formation_runs", None) / 2.0
+    );
+    let bad = florarch(&a, &["formation", "simulate", "--states", "five"]);
+    assert_eq!(code(&bad), 2);
+}
