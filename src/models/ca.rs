@@ -196,8 +196,8 @@ impl Stepper {
             c /= s;
         }
         let mut counts = vec![0u32; s as usize];
-        for i in 0..digits.len() {
-            next[i] = self.next_cell(digits, i, &mut counts);
+        for (i, out) in next.iter_mut().enumerate() {
+            *out = self.next_cell(digits, i, &mut counts);
         }
         next.iter().rev().fold(0u64, |acc, &d| acc * s + d as u64)
     }

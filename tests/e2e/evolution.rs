@@ -17,13 +17,14 @@ fn opts() -> TxnOptions {
     }
 }
 
-fn formation_row(schema: &TableSchema, seed: i64) -> RecordBatch {
+/// A `calibration_runs` row (model, run_id, parameters_json, fitness, seed[, archive_version_read]).
+fn calibration_row(schema: &TableSchema, seed: i64) -> RecordBatch {
     let s = |v: &str| -> ArrayRef { Arc::new(StringArray::from(vec![v])) };
     let mut cols: Vec<ArrayRef> = vec![
-        s("majority_ca"),
+        s("vmc"),
         s("run"),
-        s("{\"states\":2}"),
-        s("{\"boundary\":12}"),
+        s("{\"alpha\":0.9}"),
+        Arc::new(arrow::array::Float64Array::from(vec![Some(0.5)])),
         Arc::new(Int64Array::from(vec![seed])),
     ];
     if schema.column("archive_version_read").is_some() {
@@ -46,11 +47,22 @@ fn rows(archive: &Archive, as_of: AsOf, sql: &str) -> polars::prelude::DataFrame
 fn added_nullable_column_is_a_new_schema_version() {
     let d = tempfile::tempdir().unwrap();
     let root = d.path().join("a");
-    let current = SchemaSet::embedded().get("formation_runs").unwrap().clone();
+    let current = SchemaSet::embedded()
+        .get("calibration_runs")
+        .unwrap()
+        .clone();
     let mut v1 = current.clone();
     v1.columns.retain(|c| c.name != "archive_version_read");
     let mut v2 = current.clone();
     v2.version = 2;
+    // The column v2 adds must be nullable: old files do not have it.
+    for c in v2
+        .columns
+        .iter_mut()
+        .filter(|c| c.name == "archive_version_read")
+    {
+        c.nullable = true;
+    }
     let old_set = SchemaSet::embedded().clone().with_table(v1.clone());
     let new_set = SchemaSet::embedded().clone().with_table(v2.clone());
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -64,16 +76,16 @@ fn added_nullable_column_is_a_new_schema_version() {
     rt.block_on(async {
         let mut txn = Txn::begin(&archive, opts()).await.unwrap();
         let mut stage = txn.stage();
-        txn.write(&mut stage, "formation_runs", formation_row(&v1, 1))
+        txn.write(&mut stage, "calibration_runs", calibration_row(&v1, 1))
             .await
             .unwrap();
         // A v2 batch does not match the v1 table: the error names table and column.
         let err = txn
-            .write(&mut stage, "formation_runs", formation_row(&v2, 9))
+            .write(&mut stage, "calibration_runs", calibration_row(&v2, 9))
             .await
             .unwrap_err();
         assert!(
-            err.to_string().contains("formation_runs")
+            err.to_string().contains("calibration_runs")
                 && err.to_string().contains("archive_version_read")
         );
         flush(&mut txn, stage).await;
@@ -84,17 +96,17 @@ fn added_nullable_column_is_a_new_schema_version() {
     let entry = rt.block_on(async {
         let mut txn = Txn::begin(&archive2, opts()).await.unwrap();
         let mut stage = txn.stage();
-        txn.write(&mut stage, "formation_runs", formation_row(&v2, 2))
+        txn.write(&mut stage, "calibration_runs", calibration_row(&v2, 2))
             .await
             .unwrap();
         flush(&mut txn, stage).await;
         txn.commit().await.unwrap()
     });
-    assert_eq!(entry.tables["formation_runs"].schema_version, 2);
+    assert_eq!(entry.tables["calibration_runs"].schema_version, 2);
     let df = rows(
         &archive2,
         AsOf::Head,
-        "SELECT seed, archive_version_read FROM formation_runs ORDER BY seed",
+        "SELECT seed, archive_version_read FROM calibration_runs ORDER BY seed",
     );
     assert_eq!(df.height(), 2);
     let col = df.column("archive_version_read").unwrap();
@@ -105,7 +117,11 @@ fn added_nullable_column_is_a_new_schema_version() {
     );
     assert_eq!(col.get(1).unwrap().extract::<i64>(), Some(7));
     // Version 1 still has the old schema and one row.
-    let old = rows(&archive2, AsOf::Version(1), "SELECT * FROM formation_runs");
+    let old = rows(
+        &archive2,
+        AsOf::Version(1),
+        "SELECT * FROM calibration_runs",
+    );
     assert_eq!(old.height(), 1);
     assert!(old.column("archive_version_read").is_err());
 
