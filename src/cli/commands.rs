@@ -38,7 +38,7 @@ pub(super) fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
         .map_err(CliError::Runtime)
 }
 
-fn parse_as_of(s: Option<&str>) -> Result<AsOf, CliError> {
+pub(super) fn parse_as_of(s: Option<&str>) -> Result<AsOf, CliError> {
     match s {
         None => Ok(AsOf::Head),
         Some(s) => s.parse().map_err(CliError::Usage),
@@ -173,6 +173,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         }
         Command::Run(args) => run_pipeline(cli, args, command_line),
         Command::Formation(f) => super::formation::dispatch(f, &dir, g.json, txn_opts("formation")),
+        Command::Render(r) => super::formation::render(r, g.json),
         Command::Derive(DeriveCommand::Occupancy {
             baseline_label,
             window_seconds,

@@ -1,7 +1,7 @@
 //! `florarch formation ...`: run the formation-space models and print or archive the results.
 
-use super::commands::{runtime, CliError, CliResult};
-use super::{FormationCommand, RuleArgs, EXIT_OK};
+use super::commands::{parse_as_of, runtime, CliError, CliResult};
+use super::{FormationCommand, RenderCommand, RuleArgs, EXIT_OK};
 use crate::archive::{Archive, ArchiveError, Txn, TxnOptions};
 use crate::formation::{self, Experiment};
 use crate::models::ca::{Rule, Tie};
@@ -35,6 +35,12 @@ pub fn dispatch(
     opts: TxnOptions,
 ) -> CliResult {
     match cmd {
+        FormationCommand::Evaluate {
+            raster,
+            states,
+            radius,
+            as_of,
+        } => evaluate(dir, raster, *states, *radius, as_of.as_deref(), json),
         FormationCommand::Enumerate {
             width,
             height,
@@ -78,9 +84,19 @@ pub fn dispatch(
             seed,
             tie,
             rule,
+            init,
         } => {
+            let states_set = parse_set::<u8>(states, "states")?;
+            let init = match init {
+                Some(p) => Some(
+                    formation::raster::read(p, states_set.iter().copied().min().unwrap_or(2))
+                        .map_err(CliError::Usage)?,
+                ),
+                None => None,
+            };
             let e = Experiment {
-                states: parse_set::<u8>(states, "states")?,
+                init,
+                states: states_set,
                 radii: parse_set::<u32>(radius, "radius")?,
                 size: *size,
                 steps: *steps,
@@ -131,6 +147,139 @@ pub fn dispatch(
             Ok(EXIT_OK)
         }
     }
+}
+
+pub fn render(cmd: &RenderCommand, json: bool) -> CliResult {
+    let RenderCommand::Ca {
+        states,
+        radius,
+        size,
+        steps,
+        seed,
+        tie,
+        rule,
+        scale,
+        out,
+    } = cmd;
+    let e = Experiment {
+        states: parse_set::<u8>(states, "states")?,
+        radii: parse_set::<u32>(radius, "radius")?,
+        size: *size,
+        steps: *steps,
+        runs: 1,
+        seed: *seed,
+        neighbourhood: rule.neighbourhood,
+        counting: rule.counting,
+        boundary: rule.boundary,
+        tie: *tie,
+        init: None,
+    };
+    let grids = e.final_grids();
+    let rows: Vec<Vec<(crate::models::ca::Grid, u8)>> = e
+        .states
+        .iter()
+        .map(|&s| {
+            grids
+                .iter()
+                .filter(|(r, _)| r.states == s)
+                .map(|(r, g)| (g.clone(), r.states))
+                .collect()
+        })
+        .collect();
+    std::fs::create_dir_all(out).map_err(|e| CliError::Usage(format!("{}: {e}", out.display())))?;
+    let mut written = Vec::new();
+    for (name, boundaries) in [("ca_contact_sheet.png", false), ("ca_boundaries.png", true)] {
+        let path = out.join(name);
+        formation::render::sheet(&rows, *scale, boundaries)
+            .save(&path)
+            .map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
+        written.push(path.display().to_string());
+    }
+    if json {
+        println!("{}", serde_json::json!({"written": written, "seed": seed}));
+    } else {
+        for w in written {
+            println!("{w}");
+        }
+    }
+    Ok(EXIT_OK)
+}
+
+fn evaluate(
+    dir: &std::path::Path,
+    raster: &std::path::Path,
+    states: u8,
+    radius: u32,
+    as_of: Option<&str>,
+    json: bool,
+) -> CliResult {
+    let g = formation::raster::read(raster, states).map_err(CliError::Usage)?;
+    let c = crate::models::characteristics::characteristics(&g, states, true);
+    let archive = Archive::open(dir)?;
+    let snapshot = archive.snapshot(&parse_as_of(as_of)?)?;
+    let sql = format!(
+        "SELECT heterogeneity, largest_open_area, marching_squares_length, width, height FROM formation_runs WHERE states = {states} AND radius = {radius}"
+    );
+    let plans = runtime()?.block_on(crate::query::plan(&snapshot, &sql))?;
+    let df = crate::query::execute(&plans, &sql, &[])?;
+    let col_f = |n: &str| -> Vec<Option<f64>> {
+        df.column(n)
+            .ok()
+            .and_then(|c| c.cast(&polars::prelude::DataType::Float64).ok())
+            .map(|c| c.f64().map(|ca| ca.iter().collect()).unwrap_or_default())
+            .unwrap_or_default()
+    };
+    let (het, open, ms, w, h) = (
+        col_f("heterogeneity"),
+        col_f("largest_open_area"),
+        col_f("marching_squares_length"),
+        col_f("width"),
+        col_f("height"),
+    );
+    let runs: Vec<formation::evaluate::RunPoint> = (0..het.len())
+        .filter_map(|i| {
+            let cells = w[i]? * h[i]?;
+            Some((het[i]?, open[i]? / cells, ms[i].map(|m| m / cells)))
+        })
+        .collect();
+    if runs.is_empty() {
+        return Err(CliError::Usage(format!(
+            "formation_runs holds no runs with {states} states and radius {radius} at archive version {}; run `florarch formation simulate` first",
+            snapshot.version()
+        )));
+    }
+    let placements = formation::evaluate::place(&c, g.cells.len(), &runs);
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "raster": raster.display().to_string(), "width": g.width, "height": g.height,
+                "states": states, "radius": radius, "archive_version_read": snapshot.version(),
+                "characteristics": c, "placements": placements,
+            })
+        );
+    } else {
+        println!(
+            "{} ({}x{}) against {} runs of {states} states, radius {radius} (archive version {}):",
+            raster.display(),
+            g.width,
+            g.height,
+            runs.len(),
+            snapshot.version()
+        );
+        for p in &placements {
+            println!(
+                "  {:<20} {:>10.4}   runs {:>10.4} ± {:<8.4} z {:>7}   percentile {:>5.1}",
+                p.characteristic,
+                p.value,
+                p.mean,
+                p.sd,
+                p.z.map(|z| format!("{z:.2}")).unwrap_or_else(|| "-".into()),
+                p.percentile
+            );
+        }
+    }
+    Ok(EXIT_OK)
 }
 
 fn rule_of(states: u8, radius: u32, tie: Tie, r: &RuleArgs) -> Result<Rule, CliError> {

@@ -96,6 +96,38 @@ pub enum Command {
     /// Formation-space evaluators: majority-rule automata, their attractors and phase spaces.
     #[command(subcommand)]
     Formation(FormationCommand),
+    /// Pictures (PNG).
+    #[command(subcommand)]
+    Render(RenderCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum RenderCommand {
+    /// The contact sheet of final grids (D3.1 Fig. 8: rows of states, columns of radii) and
+    /// their boundaries (Fig. 9), from the first run of each setup as `formation simulate`
+    /// runs it with the same seed.
+    Ca {
+        #[arg(long, default_value = "2..5")]
+        states: String,
+        #[arg(long, default_value = "1..5")]
+        radius: String,
+        #[arg(long, default_value_t = 100)]
+        size: usize,
+        #[arg(long, default_value_t = 100)]
+        steps: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, value_enum, default_value_t = crate::models::ca::Tie::Random)]
+        tie: crate::models::ca::Tie,
+        #[command(flatten)]
+        rule: RuleArgs,
+        /// Pixels per cell.
+        #[arg(long, default_value_t = 2)]
+        scale: u32,
+        /// Folder for ca_contact_sheet.png and ca_boundaries.png.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 /// The options shared by the formation commands: the rule's variants.
@@ -138,6 +170,22 @@ pub enum FormationCommand {
         tie: crate::models::ca::Tie,
         #[command(flatten)]
         rule: RuleArgs,
+        /// Start every run from this raster (text grid or greyscale PNG) instead of a random grid.
+        #[arg(long, value_name = "RASTER")]
+        init: Option<PathBuf>,
+    },
+    /// Place a raster's characteristics (e.g. a recorded occupancy raster) against the runs of
+    /// one setup in formation_runs: percentile and z-score per characteristic.
+    Evaluate {
+        /// Text grid (integers per row) or greyscale PNG.
+        raster: PathBuf,
+        #[arg(long, default_value_t = 2)]
+        states: u8,
+        #[arg(long, default_value_t = 1)]
+        radius: u32,
+        /// Archive version or RFC 3339 time of the runs to compare with (default: newest).
+        #[arg(long, value_name = "VERSION|TIME")]
+        as_of: Option<String>,
     },
     /// The whole phase space of a small automaton: attractors, basins, Garden of Eden, and
     /// the configurations grouped by boundary length.

@@ -2,6 +2,10 @@
 //! their final characteristics into `formation_runs`, and per setup the attractor estimate of
 //! each characteristic (mean and spread, and how the mean settles as runs are added).
 
+pub mod evaluate;
+pub mod raster;
+pub mod render;
+
 use crate::models::ca::{self, Boundary, Counting, Grid, Neighbourhood, Rule, Tie};
 use crate::models::characteristics::{characteristics, Characteristics};
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
@@ -21,13 +25,17 @@ pub struct Experiment {
     pub counting: Counting,
     pub boundary: Boundary,
     pub tie: Tie,
+    /// Start every run from this raster instead of a seeded random grid.
+    pub init: Option<Grid>,
 }
 
 /// One run: its setup, seed, end and final characteristics.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunResult {
     pub rule: Rule,
+    /// Grid width and height.
     pub size: usize,
+    pub height: usize,
     pub run_index: usize,
     /// The run's own seed (initial grid and random ties), derived from the experiment's.
     pub seed: u64,
@@ -91,13 +99,29 @@ impl Experiment {
         results.into_iter().map(|(_, r)| r).collect()
     }
 
+    /// The final grid of the first run of every setup (for pictures), as `run` computes it.
+    pub fn final_grids(&self) -> Vec<(Rule, Grid)> {
+        self.rules()
+            .into_iter()
+            .map(|r| (r, self.one_with_grid(r, 0).1))
+            .collect()
+    }
+
     fn one(&self, rule: Rule, run_index: usize) -> RunResult {
+        self.one_with_grid(rule, run_index).0
+    }
+
+    fn one_with_grid(&self, rule: Rule, run_index: usize) -> (RunResult, Grid) {
         let seed = run_seed(self.seed, rule.states, rule.radius, run_index);
-        let g = Grid::random(self.size, self.size, rule.states, seed);
+        let g = match &self.init {
+            Some(g) => g.clone(),
+            None => Grid::random(self.size, self.size, rule.states, seed),
+        };
         let (last, end) = ca::run(&g, rule, self.steps, seed ^ 0x9E37_79B9_7F4A_7C15, true);
-        RunResult {
+        let result = RunResult {
             rule,
-            size: self.size,
+            size: g.width,
+            height: g.height,
             run_index,
             seed,
             end,
@@ -106,7 +130,8 @@ impl Experiment {
                 rule.states,
                 self.boundary == Boundary::Periodic,
             ),
-        }
+        };
+        (result, last)
     }
 }
 
@@ -200,7 +225,9 @@ pub fn batch(
     let i32s = |v: Vec<Option<i32>>| -> ArrayRef { Arc::new(Int32Array::from(v)) };
     let setup: Vec<String> = results
         .iter()
-        .map(|r| serde_json::json!({"rule": r.rule, "width": r.size, "height": r.size}).to_string())
+        .map(|r| {
+            serde_json::json!({"rule": r.rule, "width": r.size, "height": r.height}).to_string()
+        })
         .collect();
     let chars: Vec<String> = results
         .iter()
@@ -223,7 +250,7 @@ pub fn batch(
         i32s(results.iter().map(|r| Some(r.rule.states as i32)).collect()),
         i32s(results.iter().map(|r| Some(r.rule.radius as i32)).collect()),
         i32s(results.iter().map(|r| Some(r.size as i32)).collect()),
-        i32s(results.iter().map(|r| Some(r.size as i32)).collect()),
+        i32s(results.iter().map(|r| Some(r.height as i32)).collect()),
         s(results
             .iter()
             .map(|r| name(&r.rule.neighbourhood))
@@ -290,6 +317,7 @@ mod tests {
             counting: Counting::Wrap,
             boundary: Boundary::Periodic,
             tie: Tie::Random,
+            init: None,
         };
         let a = e.run();
         assert_eq!(a.len(), 12);

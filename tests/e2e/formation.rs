@@ -322,3 +322,128 @@ fn simulate_writes_seeded_runs_into_formation_runs() {
     let bad = florarch(&a, &["formation", "simulate", "--states", "five"]);
     assert_eq!(code(&bad), 2);
 }
+
+#[test]
+fn render_evaluate_and_runs_from_a_raster() {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    // Pictures: one tile per setup, reproducible from the seed.
+    let out = d.path().join("png");
+    let args = [
+        "render", "ca", "--states", "2..3", "--radius", "1..3", "--size", "30", "--steps", "30",
+        "--scale", "2", "--out",
+    ];
+    let mut full: Vec<&str> = args.to_vec();
+    let out_s = out.display().to_string();
+    full.push(&out_s);
+    ok(&a, &full, 0);
+    let sheet = image::open(out.join("ca_contact_sheet.png")).unwrap();
+    assert_eq!(
+        (sheet.width(), sheet.height()),
+        (3 * (60 + 4) + 4, 2 * (60 + 4) + 4)
+    );
+    let first = std::fs::read(out.join("ca_boundaries.png")).unwrap();
+    ok(&a, &full, 0);
+    assert_eq!(std::fs::read(out.join("ca_boundaries.png")).unwrap(), first);
+    // The attractor distribution of a setup, then a raster placed against it: an unsmoothed
+    // random grid is far more heterogeneous than any settled run.
+    ok(
+        &a,
+        &[
+            "formation",
+            "simulate",
+            "--states",
+            "2",
+            "--radius",
+            "1",
+            "--size",
+            "30",
+            "--steps",
+            "50",
+            "--runs",
+            "6",
+        ],
+        0,
+    );
+    let raster = d.path().join("noise.txt");
+    let g = Grid::random(30, 30, 2, 77);
+    let text: Vec<String> = (0..30)
+        .map(|y| {
+            (0..30)
+                .map(|x| g.get(x, y).to_string())
+                .collect::<Vec<_>>()
+                .join(" ")
+        })
+        .collect();
+    std::fs::write(&raster, text.join("\n")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&ok(
+        &a,
+        &[
+            "formation",
+            "evaluate",
+            raster.to_str().unwrap(),
+            "--states",
+            "2",
+            "--radius",
+            "1",
+            "--json",
+        ],
+        0,
+    ))
+    .unwrap();
+    assert_eq!(v["archive_version_read"].as_u64(), Some(1));
+    let het = v["placements"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["characteristic"] == "heterogeneity")
+        .unwrap();
+    assert_eq!(het["runs"].as_u64(), Some(6));
+    assert_eq!(het["percentile"].as_f64(), Some(100.0));
+    assert!(het["z"].as_f64().unwrap() > 3.0, "{het}");
+    // Runs may start from the raster: every run then has its size.
+    ok(
+        &a,
+        &[
+            "formation",
+            "simulate",
+            "--states",
+            "2",
+            "--radius",
+            "2",
+            "--steps",
+            "20",
+            "--runs",
+            "2",
+            "--init",
+            raster.to_str().unwrap(),
+        ],
+        0,
+    );
+    assert_eq!(
+        scalar(
+            &a,
+            "SELECT count(*) FROM formation_runs WHERE radius = 2 AND width = 30 AND height = 30",
+            None
+        ),
+        2.0
+    );
+    // A setup without runs is a clear error.
+    let o = florarch(
+        &a,
+        &[
+            "formation",
+            "evaluate",
+            raster.to_str().unwrap(),
+            "--states",
+            "2",
+            "--radius",
+            "4",
+        ],
+    );
+    assert!(
+        code(&o) == 2 && stderr(&o).contains("formation simulate"),
+        "{}",
+        stderr(&o)
+    );
+}
