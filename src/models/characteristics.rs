@@ -112,6 +112,9 @@ pub struct Characteristics {
     pub clusters4: BTreeMap<u8, usize>,
     /// Clusters per state, 8-connected: count.
     pub clusters8: BTreeMap<u8, usize>,
+    /// The size distribution: cluster sizes per state, largest first, 4- and 8-connected.
+    pub cluster_sizes4: BTreeMap<u8, Vec<usize>>,
+    pub cluster_sizes8: BTreeMap<u8, Vec<usize>>,
     /// Share of cells per state.
     pub density: BTreeMap<u8, f64>,
     /// Cells of the largest 4-connected area of state 0, the open (unoccupied) state.
@@ -144,6 +147,8 @@ pub fn characteristics(g: &Grid, states: u8, periodic: bool) -> Characteristics 
             .map(|s| (s, g.cells.iter().filter(|&&c| c == s).count() as f64 / n))
             .collect(),
         largest_open_area: c4.get(&0).and_then(|v| v.first().copied()).unwrap_or(0),
+        cluster_sizes4: c4.clone(),
+        cluster_sizes8: c8.clone(),
         heterogeneity: if pairs == 0 {
             0.0
         } else {
@@ -173,6 +178,8 @@ mod tests {
         assert_eq!(c.heterogeneity, 1.0);
         assert_eq!(c.clusters4[&1], 8);
         assert_eq!(c.clusters8[&1], 1);
+        assert_eq!(c.cluster_sizes4[&1], vec![1; 8]);
+        assert_eq!(c.cluster_sizes8[&0], vec![8]);
         // one dark cell: a diamond of four corner cuts
         let mut cells = vec![0u8; 16];
         cells[5] = 1;
