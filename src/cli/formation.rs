@@ -1,7 +1,7 @@
 //! `florarch formation ...`: run the formation-space models and print or archive the results.
 
 use super::commands::{parse_as_of, runtime, CliError, CliResult};
-use super::{FormationCommand, RenderCommand, RuleArgs, EXIT_OK};
+use super::{FormationCommand, RenderCommand, RuleArgs, SetupArgs, EXIT_OK};
 use crate::archive::{Archive, ArchiveError, Txn, TxnOptions};
 use crate::formation::{self, Experiment};
 use crate::models::ca::{Rule, Tie};
@@ -75,42 +75,11 @@ pub fn dispatch(
             }
             Ok(EXIT_OK)
         }
-        FormationCommand::Simulate {
-            states,
-            radius,
-            size,
-            steps,
-            runs,
-            seed,
-            tie,
-            rule,
-            init,
-        } => {
-            let states_set = parse_set::<u8>(states, "states")?;
-            let init = match init {
-                Some(p) => Some(
-                    formation::raster::read(p, states_set.iter().copied().min().unwrap_or(2))
-                        .map_err(CliError::Usage)?,
-                ),
-                None => None,
-            };
-            let e = Experiment {
-                init,
-                states: states_set,
-                radii: parse_set::<u32>(radius, "radius")?,
-                size: *size,
-                steps: *steps,
-                runs: *runs,
-                seed: *seed,
-                neighbourhood: rule.neighbourhood,
-                counting: rule.counting,
-                boundary: rule.boundary,
-                tie: *tie,
-            };
-            if e.states.iter().any(|&s| s < 2) || *size == 0 || *runs == 0 {
-                return Err(CliError::Usage(
-                    "--states must be 2 or more, --size and --runs 1 or more".into(),
-                ));
+        FormationCommand::Simulate { setups, runs, init } => {
+            let mut e = experiment(setups, *runs)?;
+            if let Some(p) = init {
+                let states = e.states.iter().copied().min().unwrap_or(2);
+                e.init = Some(formation::raster::read(p, states).map_err(CliError::Usage)?);
             }
             let archive = Archive::open(dir)?;
             let results = e.run();
@@ -150,30 +119,8 @@ pub fn dispatch(
 }
 
 pub fn render(cmd: &RenderCommand, json: bool) -> CliResult {
-    let RenderCommand::Ca {
-        states,
-        radius,
-        size,
-        steps,
-        seed,
-        tie,
-        rule,
-        scale,
-        out,
-    } = cmd;
-    let e = Experiment {
-        states: parse_set::<u8>(states, "states")?,
-        radii: parse_set::<u32>(radius, "radius")?,
-        size: *size,
-        steps: *steps,
-        runs: 1,
-        seed: *seed,
-        neighbourhood: rule.neighbourhood,
-        counting: rule.counting,
-        boundary: rule.boundary,
-        tie: *tie,
-        init: None,
-    };
+    let RenderCommand::Ca { setups, scale, out } = cmd;
+    let e = experiment(setups, 1)?;
     let grids = e.final_grids();
     let rows: Vec<Vec<(crate::models::ca::Grid, u8)>> = e
         .states
@@ -196,7 +143,10 @@ pub fn render(cmd: &RenderCommand, json: bool) -> CliResult {
         written.push(path.display().to_string());
     }
     if json {
-        println!("{}", serde_json::json!({"written": written, "seed": seed}));
+        println!(
+            "{}",
+            serde_json::json!({"written": written, "seed": e.seed})
+        );
     } else {
         for w in written {
             println!("{w}");
@@ -280,6 +230,29 @@ fn evaluate(
         }
     }
     Ok(EXIT_OK)
+}
+
+/// The experiment a command's setup options describe.
+fn experiment(a: &SetupArgs, runs: usize) -> Result<Experiment, CliError> {
+    let e = Experiment {
+        states: parse_set::<u8>(&a.states, "states")?,
+        radii: parse_set::<u32>(&a.radius, "radius")?,
+        size: a.size,
+        steps: a.steps,
+        runs,
+        seed: a.seed,
+        neighbourhood: a.rule.neighbourhood,
+        counting: a.rule.counting,
+        boundary: a.rule.boundary,
+        tie: a.tie,
+        init: None,
+    };
+    if e.states.iter().any(|&s| !(2..=32).contains(&s)) || e.size == 0 || runs == 0 {
+        return Err(CliError::Usage(
+            "--states must be 2 to 32, --size and --runs 1 or more".into(),
+        ));
+    }
+    Ok(e)
 }
 
 fn rule_of(states: u8, radius: u32, tie: Tie, r: &RuleArgs) -> Result<Rule, CliError> {

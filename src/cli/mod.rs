@@ -107,20 +107,8 @@ pub enum RenderCommand {
     /// their boundaries (Fig. 9), from the first run of each setup as `formation simulate`
     /// runs it with the same seed.
     Ca {
-        #[arg(long, default_value = "2..5")]
-        states: String,
-        #[arg(long, default_value = "1..5")]
-        radius: String,
-        #[arg(long, default_value_t = 100)]
-        size: usize,
-        #[arg(long, default_value_t = 100)]
-        steps: usize,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        #[arg(long, value_enum, default_value_t = crate::models::ca::Tie::Random)]
-        tie: crate::models::ca::Tie,
         #[command(flatten)]
-        rule: RuleArgs,
+        setups: SetupArgs,
         /// Pixels per cell.
         #[arg(long, default_value_t = 2)]
         scale: u32,
@@ -128,6 +116,30 @@ pub enum RenderCommand {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+/// The setups of a formation experiment (simulate, render ca).
+#[derive(Debug, Args, Clone)]
+pub struct SetupArgs {
+    /// States: a number, a range 2..5, or a list 2,3,5.
+    #[arg(long, default_value = "2..5")]
+    pub states: String,
+    /// Radii: a number, a range 1..5, or a list.
+    #[arg(long, default_value = "1..5")]
+    pub radius: String,
+    /// Grid edge in cells (square grids).
+    #[arg(long, default_value_t = 100)]
+    pub size: usize,
+    /// Updates at most per run (a run stops at its steady state).
+    #[arg(long, default_value_t = 100)]
+    pub steps: usize,
+    /// Seed of the experiment; every run's own seed is derived from it and stored.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value_t = crate::models::ca::Tie::Random)]
+    pub tie: crate::models::ca::Tie,
+    #[command(flatten)]
+    pub rule: RuleArgs,
 }
 
 /// The options shared by the formation commands: the rule's variants.
@@ -148,28 +160,11 @@ pub enum FormationCommand {
     /// Runs of every setup (states x radius) from seeded random grids, into formation_runs,
     /// with the attractor estimate of each characteristic per setup.
     Simulate {
-        /// States: a number, a range 2..5, or a list 2,3,5.
-        #[arg(long, default_value = "2..5")]
-        states: String,
-        /// Radii: a number, a range 1..5, or a list.
-        #[arg(long, default_value = "1..5")]
-        radius: String,
-        /// Grid edge in cells (square grids).
-        #[arg(long, default_value_t = 100)]
-        size: usize,
-        /// Updates at most per run (a run stops at its steady state).
-        #[arg(long, default_value_t = 100)]
-        steps: usize,
+        #[command(flatten)]
+        setups: SetupArgs,
         /// Runs per setup.
         #[arg(long, default_value_t = 5)]
         runs: usize,
-        /// Seed of the experiment; every run's own seed is derived from it and stored.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        #[arg(long, value_enum, default_value_t = crate::models::ca::Tie::Random)]
-        tie: crate::models::ca::Tie,
-        #[command(flatten)]
-        rule: RuleArgs,
         /// Start every run from this raster (text grid or greyscale PNG) instead of a random grid.
         #[arg(long, value_name = "RASTER")]
         init: Option<PathBuf>,
