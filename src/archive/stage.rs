@@ -38,14 +38,21 @@ pub(super) struct StageWriter {
 }
 
 impl StageWriter {
-    /// Finishes the open files; returns every file this writer wrote.
-    pub(super) async fn finish(mut self, table: &str) -> Result<(Vec<Add>, u64)> {
+    /// Finishes the open files and keeps their Add actions (a bound on the stage's memory).
+    pub(super) async fn finish_files(&mut self, table: &str) -> Result<()> {
         let adds = self
             .writer
             .flush()
             .await
             .map_err(|e| ArchiveError::delta(table, e))?;
         self.adds.extend(adds);
+        self.unflushed = 0;
+        Ok(())
+    }
+
+    /// Finishes the open files; returns every file this writer wrote.
+    pub(super) async fn finish(mut self, table: &str) -> Result<(Vec<Add>, u64)> {
+        self.finish_files(table).await?;
         Ok((self.adds, self.rows))
     }
 }

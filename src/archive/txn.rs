@@ -266,13 +266,7 @@ impl<'a> Txn<'a> {
         }
         .map_err(|e| ArchiveError::delta(table, e))?;
         if w.unflushed >= FLUSH_ROWS {
-            let adds = w
-                .writer
-                .flush()
-                .await
-                .map_err(|e| ArchiveError::delta(table, e))?;
-            w.adds.extend(adds);
-            w.unflushed = 0;
+            w.finish_files(table).await?;
         }
         Ok(())
     }

@@ -247,27 +247,23 @@ fn random_ties_agree_with_the_peer_statistically() {
 fn simulate_writes_seeded_runs_into_formation_runs() {
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
-    let out = ok(
-        &a,
-        &[
-            "formation",
-            "simulate",
-            "--states",
-            "2..3",
-            "--radius",
-            "1,2",
-            "--size",
-            "30",
-            "--steps",
-            "40",
-            "--runs",
-            "3",
-            "--seed",
-            "9",
-            "--json",
-        ],
-        0,
-    );
+    const RUNS: [&str; 14] = [
+        "formation",
+        "simulate",
+        "--states",
+        "2..3",
+        "--radius",
+        "1,2",
+        "--size",
+        "30",
+        "--steps",
+        "40",
+        "--runs",
+        "3",
+        "--seed",
+        "9",
+    ];
+    let out = ok(&a, &[&RUNS[..], &["--json"]].concat(), 0);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["runs"].as_u64(), Some(12));
     let est = v["estimates"].as_array().unwrap();
@@ -291,26 +287,7 @@ fn simulate_writes_seeded_runs_into_formation_runs() {
     );
     assert!((mean - bp["mean"].as_f64().unwrap()).abs() < 1e-9);
     // The same seed gives the same runs: a second experiment adds identical characteristics.
-    ok(
-        &a,
-        &[
-            "formation",
-            "simulate",
-            "--states",
-            "2..3",
-            "--radius",
-            "1,2",
-            "--size",
-            "30",
-            "--steps",
-            "40",
-            "--runs",
-            "3",
-            "--seed",
-            "9",
-        ],
-        0,
-    );
+    ok(&a, &RUNS, 0);
     assert_eq!(
         scalar(
             &a,
