@@ -8,6 +8,9 @@ use std::path::Path;
 /// Reads a raster with `states` states; errors name the file and the line or pixel.
 pub fn read(path: &Path, states: u8) -> Result<Grid, String> {
     let shown = path.display();
+    if states < 2 {
+        return Err(format!("{shown}: a raster needs 2 or more states"));
+    }
     let is_png = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("png"));
@@ -16,6 +19,9 @@ pub fn read(path: &Path, states: u8) -> Result<Grid, String> {
             .map_err(|e| format!("{shown}: not a readable PNG: {e}"))?
             .to_luma8();
         let (w, h) = (img.width() as usize, img.height() as usize);
+        if w == 0 || h == 0 {
+            return Err(format!("{shown}: no cells"));
+        }
         let top = (states - 1) as f64;
         let cells = img
             .pixels()
