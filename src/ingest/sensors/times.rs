@@ -61,9 +61,8 @@ pub fn local_to_utc(
             Some((pick, quality::AMBIGUOUS_TIME))
         }
         LocalResult::None => {
-            let shifted = tz
-                .from_local_datetime(&(t + chrono::Duration::hours(1)))
-                .earliest()?;
+            let later = t.checked_add_signed(chrono::Duration::hours(1))?;
+            let shifted = tz.from_local_datetime(&later).earliest()?;
             Some((ns(shifted)?, quality::NONEXISTENT_TIME))
         }
     }
@@ -84,8 +83,11 @@ pub(super) fn time_and_flags(
         Times::UnixSeconds => parse_unix_seconds(cell).map(|t| (t, 0)),
         Times::Elapsed { start_ns } => {
             let s: f64 = cell.parse().ok()?;
-            s.is_finite()
-                .then(|| (start_ns + (s * 1e9).round() as i64, 0))
+            let ns = (s * 1e9).round();
+            if !ns.is_finite() || ns.abs() >= 9.2e18 {
+                return None;
+            }
+            start_ns.checked_add(ns as i64).map(|t| (t, 0))
         }
         Times::Local(tz) => {
             if let Ok(t) = chrono::DateTime::parse_from_rfc3339(cell) {
