@@ -247,17 +247,26 @@ fn experiment(a: &SetupArgs, runs: usize) -> Result<Experiment, CliError> {
         tie: a.tie,
         init: None,
     };
-    if e.states.iter().any(|&s| !(2..=32).contains(&s)) || e.size == 0 || runs == 0 {
-        return Err(CliError::Usage(
-            "--states must be 2 to 32, --size and --runs 1 or more".into(),
-        ));
+    if e.states.iter().any(|&s| !(2..=32).contains(&s))
+        || e.radii.iter().any(|&r| r > MAX_RADIUS)
+        || e.size == 0
+        || runs == 0
+    {
+        return Err(CliError::Usage(format!(
+            "--states must be 2 to 32, --radius at most {MAX_RADIUS}, --size and --runs 1 or more"
+        )));
     }
     Ok(e)
 }
 
+/// Windows wider than this are not useful and would only take long.
+const MAX_RADIUS: u32 = 64;
+
 fn rule_of(states: u8, radius: u32, tie: Tie, r: &RuleArgs) -> Result<Rule, CliError> {
-    if states < 2 {
-        return Err(CliError::Usage("--states must be 2 or more".into()));
+    if states < 2 || radius > MAX_RADIUS {
+        return Err(CliError::Usage(format!(
+            "--states must be 2 or more and --radius at most {MAX_RADIUS}"
+        )));
     }
     Ok(Rule {
         states,
