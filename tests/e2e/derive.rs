@@ -33,16 +33,20 @@ fn pipeline_with_derive(dir: &Path) -> (std::path::PathBuf, std::path::PathBuf) 
     (p, archive)
 }
 
+fn run_json(pipeline: &Path) -> std::process::Output {
+    std::process::Command::new(bin())
+        .arg("run")
+        .arg(pipeline)
+        .arg("--json")
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn presence_matches_the_known_visits() {
     let d = tempfile::tempdir().unwrap();
     let (p, archive) = pipeline_with_derive(d.path());
-    let o = std::process::Command::new(bin())
-        .arg("run")
-        .arg(&p)
-        .arg("--json")
-        .output()
-        .unwrap();
+    let o = run_json(&p);
     assert_eq!(code(&o), 1, "{}", stderr(&o));
     let report: serde_json::Value =
         serde_json::from_str(stdout(&o).lines().last().unwrap()).unwrap();
@@ -87,12 +91,7 @@ fn presence_matches_the_known_visits() {
     );
     assert_eq!(mismatch, 0.0);
     // Nothing new: no derivation, no new version.
-    let o = std::process::Command::new(bin())
-        .arg("run")
-        .arg(&p)
-        .arg("--json")
-        .output()
-        .unwrap();
+    let o = run_json(&p);
     let again: serde_json::Value =
         serde_json::from_str(stdout(&o).lines().last().unwrap()).unwrap();
     assert!(again["derived"].as_array().unwrap().is_empty() && again["archive_version"].is_null());

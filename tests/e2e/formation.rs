@@ -38,39 +38,21 @@ fn phase_spaces_match_the_peer() {
         (3, 3, 2, "lowest"),
     ] {
         let (ws, hs, ss) = (w.to_string(), h.to_string(), s.to_string());
+        let setup: &[&str] = &[
+            "--width", &ws, "--height", &hs, "--states", &ss, "--tie", tie,
+        ];
         let peer = json_of(
             &std::process::Command::new(&py)
                 .arg(tools.join("peer_ca_numpy.py"))
-                .args([
-                    "--enumerate",
-                    "--width",
-                    &ws,
-                    "--height",
-                    &hs,
-                    "--states",
-                    &ss,
-                    "--tie",
-                    tie,
-                ])
+                .arg("--enumerate")
+                .args(setup)
                 .output()
                 .unwrap(),
         );
         let d = tempfile::tempdir().unwrap();
         let ours: serde_json::Value = serde_json::from_str(&ok(
             d.path(),
-            &[
-                "formation",
-                "enumerate",
-                "--width",
-                &ws,
-                "--height",
-                &hs,
-                "--states",
-                &ss,
-                "--tie",
-                tie,
-                "--json",
-            ],
+            &[&["formation", "enumerate"][..], setup, &["--json"]].concat(),
             0,
         ))
         .unwrap();

@@ -190,19 +190,18 @@ mod more_tests {
         assert_eq!(unit, "Cel");
     }
 
+    fn phyto_utc(text: &str) -> (String, Vec<arrow::array::RecordBatch>) {
+        let opts = SensorOptions {
+            timezone: Some(chrono_tz::UTC),
+            ..Default::default()
+        };
+        read("phytosensor", text, opts).unwrap()
+    }
+
     #[test]
     fn potentials_unit_is_decided_from_the_range() {
-        let tz = Some(chrono_tz::UTC);
         let counts = "datetime,differential_potential_ch1\n2016-11-07 09:00:00,512250\n2016-11-07 09:00:10,511750\n";
-        let (f, b) = read(
-            "phytosensor",
-            counts,
-            SensorOptions {
-                timezone: tz,
-                ..Default::default()
-            },
-        )
-        .unwrap();
+        let (f, b) = phyto_utc(counts);
         assert!(f.contains("raw counts"), "{f}");
         let v = b[0]
             .column_by_name("value")
@@ -210,15 +209,7 @@ mod more_tests {
             .as_primitive::<Float64Type>();
         assert_eq!((v.value(0), v.value(1)), (0.25, -0.25));
         let mv = "datetime,differential_potential_ch1\n2016-11-07 09:00:00,12.5\n";
-        let (f, b) = read(
-            "phytosensor",
-            mv,
-            SensorOptions {
-                timezone: tz,
-                ..Default::default()
-            },
-        )
-        .unwrap();
+        let (f, b) = phyto_utc(mv);
         assert!(f.contains("in mV"), "{f}");
         assert_eq!(
             b[0].column_by_name("value")
