@@ -1,36 +1,48 @@
 //! Tests of the sensor formats, each on a small log written here.
 
+use super::*;
+use crate::ingest::{Chunk, Rejected};
+
+/// Reads `text` as a `kind` log: the format, the batches and the rejected records.
+fn read_log(
+    kind: &str,
+    text: &[u8],
+    opts: SensorOptions,
+) -> Result<(String, Vec<arrow::array::RecordBatch>, Vec<Rejected>), String> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("log.csv");
+    std::fs::write(&path, text).unwrap();
+    let ctx = SourceContext {
+        path,
+        sha256: "x".into(),
+        ..Default::default()
+    };
+    let r = SensorLogReader::new(SensorOptions {
+        kind: kind.into(),
+        device_id: "d".into(),
+        ..opts
+    });
+    let format = r.detect(&ctx).map_err(|e| e.to_string())?;
+    let (mut batches, mut rejected) = (vec![], vec![]);
+    for c in r.read(&ctx).map_err(|e| e.to_string())? {
+        match c.map_err(|e| e.to_string())? {
+            Chunk::Rows { batch, .. } => batches.push(batch),
+            Chunk::Rejected(x) => rejected.push(x),
+        }
+    }
+    Ok((format, batches, rejected))
+}
+
 mod basics {
-    use super::super::*;
+    use super::*;
     use crate::ingest::sensors::quality;
-    use crate::ingest::Chunk;
     use crate::ingest::Rejected;
     use arrow::array::{Array, AsArray};
     use arrow::datatypes::{Float64Type, Int32Type, Int64Type};
 
     fn read_all(text: &[u8]) -> (Vec<arrow::array::RecordBatch>, Vec<Rejected>) {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("log.csv");
-        std::fs::write(&path, text).unwrap();
-        let ctx = SourceContext {
-            path,
-            sha256: "x".into(),
-            ..Default::default()
-        };
-        let reader = SensorLogReader::new(SensorOptions {
-            kind: "ultrasonic".into(),
-            device_id: "pi".into(),
-            ..Default::default()
-        });
-        reader.detect(&ctx).unwrap();
-        let (mut batches, mut rejected) = (vec![], vec![]);
-        for c in reader.read(&ctx).unwrap() {
-            match c.unwrap() {
-                Chunk::Rows { batch, .. } => batches.push(batch),
-                Chunk::Rejected(r) => rejected.push(r),
-            }
-        }
-        (batches, rejected)
+        let (_, b, r) = read_log("ultrasonic", text, SensorOptions::default()).unwrap();
+        (b, r)
     }
 
     #[test]
@@ -125,9 +137,8 @@ mod basics {
 }
 
 mod more_tests {
-    use super::super::*;
+    use super::*;
     use crate::ingest::sensors::quality;
-    use crate::ingest::Chunk;
     use arrow::array::AsArray;
     use arrow::datatypes::{Float64Type, Int32Type, Int64Type};
 
@@ -136,27 +147,7 @@ mod more_tests {
         text: &str,
         opts: SensorOptions,
     ) -> Result<(String, Vec<arrow::array::RecordBatch>), String> {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("log.csv");
-        std::fs::write(&path, text).unwrap();
-        let ctx = SourceContext {
-            path,
-            sha256: "x".into(),
-            ..Default::default()
-        };
-        let r = SensorLogReader::new(SensorOptions {
-            kind: kind.into(),
-            device_id: "d".into(),
-            ..opts
-        });
-        let format = r.detect(&ctx).map_err(|e| e.to_string())?;
-        let mut out = vec![];
-        for c in r.read(&ctx).map_err(|e| e.to_string())? {
-            if let Chunk::Rows { batch, .. } = c.unwrap() {
-                out.push(batch);
-            }
-        }
-        Ok((format, out))
+        read_log(kind, text.as_bytes(), opts).map(|(f, b, _)| (f, b))
     }
 
     #[test]
@@ -306,7 +297,7 @@ mod more_tests {
 }
 
 mod mapping_tests {
-    use super::super::*;
+    use super::*;
     use crate::ingest::Chunk;
     use arrow::array::AsArray;
 
