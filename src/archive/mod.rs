@@ -27,7 +27,7 @@ pub mod verify;
 
 pub use log::{FileRecord, LogEntry, SourceRef, TablePin};
 pub use snapshot::{AsOf, Snapshot};
-pub use txn::{SourceOutcome, SourceRecord, Stage, Txn, TxnOptions};
+pub use txn::{row_group_rows, SourceOutcome, SourceRecord, Stage, Txn, TxnOptions};
 
 use crate::schema::{SchemaError, SchemaSet};
 use serde::{Deserialize, Serialize};

@@ -16,12 +16,22 @@ pub const ROW_GROUP_ROWS: usize = 1 << 20;
 /// A writer rolls to a new data file past this size.
 pub(super) const TARGET_FILE_BYTES: u64 = 256 << 20;
 
+/// Rows per row group: [`ROW_GROUP_ROWS`], or `FLORARCH_ROW_GROUP_ROWS` (a tuning knob; the
+/// tests use small groups to see pruning on small files).
+pub fn row_group_rows() -> usize {
+    std::env::var("FLORARCH_ROW_GROUP_ROWS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or(ROW_GROUP_ROWS)
+}
+
 pub fn writer_properties() -> WriterProperties {
     WriterProperties::builder()
         .set_compression(Compression::ZSTD(
             ZstdLevel::try_new(3).expect("level 3 is valid"),
         ))
-        .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
+        .set_max_row_group_row_count(Some(row_group_rows()))
         .build()
 }
 

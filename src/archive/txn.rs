@@ -11,7 +11,7 @@ use super::lineage::{self, KnownSource, KnownSources, RunRecord};
 use super::lock::WriterLock;
 use super::log::{self, FileRecord, LogEntry, SourceRef, TablePin};
 use super::stage::{record_file, single_partition, StageWriter, FLUSH_ROWS, TARGET_FILE_BYTES};
-pub use super::stage::{writer_properties, Stage, ROW_GROUP_ROWS};
+pub use super::stage::{row_group_rows, writer_properties, Stage, ROW_GROUP_ROWS};
 use super::{crash, delta, Archive, ArchiveError, Result};
 use crate::schema::check_batch;
 use crate::util::now_ns;
@@ -124,6 +124,13 @@ impl<'a> Txn<'a> {
 
     pub fn run_id(&self) -> &str {
         &self.run_id
+    }
+
+    /// A folder for temporary files of this transaction's readers, inside the archive (same
+    /// file system, not a RAM-backed /tmp). Removed by the readers; `.florarch-tmp` may be
+    /// deleted whenever no writer runs.
+    pub fn scratch_dir(&self) -> std::path::PathBuf {
+        self.archive.root().join(".florarch-tmp")
     }
 
     /// The archive version this transaction will commit.
@@ -267,6 +274,17 @@ impl<'a> Txn<'a> {
         .map_err(|e| ArchiveError::delta(table, e))?;
         if w.unflushed >= FLUSH_ROWS {
             w.finish_files(table).await?;
+        }
+        Ok(())
+    }
+
+    /// Ends `table`'s open files in the stage: the rows written since end a file, and so a
+    /// row group (readers that order rows spatially choose where row groups end).
+    pub async fn close_files(&mut self, stage: &mut Stage, table: &str) -> Result<()> {
+        if let Some(w) = stage.writers.get_mut(table) {
+            if w.unflushed > 0 {
+                w.finish_files(table).await?;
+            }
         }
         Ok(())
     }

@@ -1,11 +1,12 @@
 //! One function per subcommand: call the library, print the result.
 
 use super::{
-    Cli, Command, DeriveCommand, IngestCommand, QueryArgs, RunArgs, EXIT_OK, EXIT_REJECTED,
+    BoxArgs, Cli, Command, DeriveCommand, IngestCommand, PointCloudArgs, QueryArgs, RunArgs,
+    EXIT_OK, EXIT_REJECTED,
 };
 use crate::archive::{verify, Archive, ArchiveError, AsOf, LogEntry, Txn, TxnOptions};
 use crate::derive::{Derivation, OccupancyParams};
-use crate::ingest::{self, sensors, IngestReport};
+use crate::ingest::{self, pointcloud, sensors, IngestReport};
 use crate::pipeline::{self, Pipeline, RunReport};
 use crate::query::{self, QueryError};
 use crate::schema::{SchemaError, SchemaSet, TableSchema};
@@ -43,6 +44,30 @@ pub(super) fn parse_as_of(s: Option<&str>) -> Result<AsOf, CliError> {
         None => Ok(AsOf::Head),
         Some(s) => s.parse().map_err(CliError::Usage),
     }
+}
+
+fn ingest_points(
+    dir: &std::path::Path,
+    args: &PointCloudArgs,
+    format: pointcloud::Format,
+    json: bool,
+    txn_opts: &dyn Fn(&str) -> TxnOptions,
+) -> CliResult {
+    let archive = Archive::open(dir)?;
+    let opts = args.options().map_err(CliError::Usage)?;
+    let reader = pointcloud::PointCloudReader::new(format, opts, archive.schemas());
+    let report = runtime()?.block_on(ingest::ingest_files(
+        &archive,
+        &args.files,
+        &reader,
+        txn_opts("ingest"),
+    ))?;
+    print_ingest(&report, json);
+    Ok(if report.has_rejections() {
+        EXIT_REJECTED
+    } else {
+        EXIT_OK
+    })
 }
 
 pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
@@ -95,7 +120,14 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
                 EXIT_OK
             })
         }
+        Command::Ingest(IngestCommand::E57(args)) => {
+            ingest_points(&dir, args, pointcloud::Format::E57, g.json, &txn_opts)
+        }
+        Command::Ingest(IngestCommand::Las(args)) => {
+            ingest_points(&dir, args, pointcloud::Format::Las, g.json, &txn_opts)
+        }
         Command::Query(args) => run_query(&dir, args),
+        Command::Bbox(args) => run_box(&dir, args, g.json),
         Command::Log { table } => log(&dir, table.as_deref(), g.json),
         Command::Verify { as_of } => {
             let archive = Archive::open(&dir)?;
@@ -320,6 +352,56 @@ fn run_query(dir: &std::path::Path, args: &QueryArgs) -> CliResult {
     eprintln!(
         "florarch: {} rows from archive version {}",
         df.height(),
+        snapshot.version()
+    );
+    Ok(EXIT_OK)
+}
+
+fn run_box(dir: &std::path::Path, args: &BoxArgs, json: bool) -> CliResult {
+    let archive = Archive::open(dir)?;
+    let snapshot = archive.snapshot(&parse_as_of(args.as_of.as_deref())?)?;
+    let plans = runtime()?.block_on(query::plan(&snapshot, "points"))?;
+    let points = plans
+        .iter()
+        .find(|p| p.table == "points")
+        .ok_or_else(|| CliError::Usage("the archive has no points table".into()))?;
+    let bbox = query::bbox::BoundingBox {
+        min: args.min,
+        max: args.max,
+    };
+    let pruning = query::bbox::pruning(points, args.site.as_deref(), args.timestep, &bbox)?;
+    let figures = serde_json::json!({
+        "archive_version": snapshot.version(), "box": bbox, "pruning": pruning,
+    });
+    if args.stats_only {
+        if json {
+            println!("{figures}");
+        } else {
+            println!(
+                "row groups needed: {} of {} ({} files, archive version {})",
+                pruning.row_groups_needed,
+                pruning.row_groups,
+                pruning.files,
+                snapshot.version()
+            );
+        }
+        return Ok(EXIT_OK);
+    }
+    let mut sql = format!("SELECT * FROM points WHERE {}", bbox.sql_condition());
+    if let Some(site) = &args.site {
+        sql.push_str(&format!(" AND site = '{}'", site.replace('\'', "''")));
+    }
+    if let Some(t) = args.timestep {
+        sql.push_str(&format!(" AND timestep = {t}"));
+    }
+    let known: Vec<String> = snapshot.table_names().map(String::from).collect();
+    let mut df = query::execute(&plans, &sql, &known)?;
+    query::write_output(&mut df, args.format, args.out.as_deref())?;
+    eprintln!(
+        "florarch: {} points in the box; row groups needed: {} of {}; archive version {}",
+        df.height(),
+        pruning.row_groups_needed,
+        pruning.row_groups,
         snapshot.version()
     );
     Ok(EXIT_OK)

@@ -67,6 +67,10 @@ pub enum Command {
     Ingest(IngestCommand),
     /// Run polars SQL over a snapshot of the archive; tables are named as in `florarch schema`.
     Query(QueryArgs),
+    /// Points inside a bounding box; reports how many row groups the box needs (the others
+    /// are skipped by their x/y/z statistics).
+    #[command(name = "box")]
+    Bbox(BoxArgs),
     /// List archive versions: time, command, rows per table, sources.
     Log {
         /// Only versions that added rows to this table.
@@ -240,6 +244,57 @@ pub struct RunArgs {
 pub enum IngestCommand {
     /// Sensor logs into sensor_readings (long format).
     Sensors(SensorArgs),
+    /// E57 scans (several registered scans per file) into points, scans and scan_images.
+    #[command(name = "e57")]
+    E57(PointCloudArgs),
+    /// LAS, LAZ and COPC files into points and scans.
+    Las(PointCloudArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct PointCloudArgs {
+    /// Point-cloud files.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Site the files scan, e.g. bonsai, poplar (a partition of points).
+    #[arg(long)]
+    pub site: String,
+    /// Recording timestep of the site (a partition of points).
+    #[arg(long)]
+    pub timestep: i32,
+    /// When the site was scanned (RFC 3339), stored in scans.captured_at_ns.
+    #[arg(long, value_name = "TIME")]
+    pub captured_at: Option<String>,
+    /// Scans decoded in parallel (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+impl PointCloudArgs {
+    pub fn options(&self) -> Result<crate::ingest::pointcloud::PointCloudOptions, String> {
+        if self.site.trim().is_empty() || self.site.contains(['/', '\\', '=']) {
+            return Err(format!(
+                "--site '{}' must be a non-empty name without / \\ or =",
+                self.site
+            ));
+        }
+        let captured_at_ns = self
+            .captured_at
+            .as_deref()
+            .map(|t| {
+                chrono::DateTime::parse_from_rfc3339(t)
+                    .ok()
+                    .and_then(|d| d.timestamp_nanos_opt())
+                    .ok_or_else(|| format!("--captured-at '{t}' is not an RFC 3339 time"))
+            })
+            .transpose()?;
+        Ok(crate::ingest::pointcloud::PointCloudOptions {
+            site: self.site.clone(),
+            timestep: self.timestep,
+            captured_at_ns,
+            threads: self.threads,
+        })
+    }
 }
 
 #[derive(Debug, Args)]
@@ -309,6 +364,46 @@ impl SensorArgs {
             rename: Default::default(),
         })
     }
+}
+
+#[derive(Debug, Args)]
+pub struct BoxArgs {
+    /// Lower corner x,y,z (m).
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_xyz, allow_hyphen_values = true)]
+    pub min: [f64; 3],
+    /// Upper corner x,y,z (m).
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_xyz, allow_hyphen_values = true)]
+    pub max: [f64; 3],
+    /// Only this site.
+    #[arg(long)]
+    pub site: Option<String>,
+    /// Only this timestep.
+    #[arg(long)]
+    pub timestep: Option<i32>,
+    /// Archive version (integer) or RFC 3339 time to read (default: the newest).
+    #[arg(long, value_name = "VERSION|TIME")]
+    pub as_of: Option<String>,
+    /// Print only the row-group figures (JSON with --json).
+    #[arg(long)]
+    pub stats_only: bool,
+    /// Output format of the points.
+    #[arg(long, value_enum, default_value_t = crate::query::OutputFormat::Table)]
+    pub format: crate::query::OutputFormat,
+    /// Write the points to FILE instead of stdout.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+}
+
+fn parse_xyz(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|p| {
+            p.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("'{p}' is not a number"))
+        })
+        .collect::<Result<_, _>>()?;
+    v.try_into().map_err(|_| format!("'{s}' is not X,Y,Z"))
 }
 
 #[derive(Debug, Args)]

@@ -6,6 +6,7 @@
 //! file, skips files already in the archive, writes each file through its own stage so that a
 //! file that fails is committed not at all, and commits once for the whole command.
 
+pub mod pointcloud;
 pub mod quarantine;
 pub mod sensors;
 
@@ -46,6 +47,9 @@ pub enum Chunk {
     },
     /// A record the reader could not use; it goes to quarantine with its reason.
     Rejected(Rejected),
+    /// The rows of `table` so far end a data file (and so a row group): readers that order
+    /// rows spatially end row groups at cell boundaries of their curve.
+    EndFile { table: &'static str },
 }
 
 /// What a reader knows about the file it reads.
@@ -56,6 +60,8 @@ pub struct SourceContext {
     /// Records the archive already holds in the file's span (see [`Reader::span`]), as
     /// (sensor, time ns, raw value bits): the overlap of files split at midnight or noon.
     pub prior: std::sync::Arc<std::collections::HashSet<(String, i64, u64)>>,
+    /// A folder for a reader's temporary files (on the archive's file system), if any.
+    pub scratch: Option<PathBuf>,
 }
 
 /// The records a file may repeat from earlier files: a device's readings in a time span.
@@ -233,6 +239,7 @@ pub async fn ingest_one(
     let mut ctx = SourceContext {
         path: path.clone(),
         sha256: sha256.clone(),
+        scratch: Some(txn.scratch_dir()),
         ..Default::default()
     };
     match reader.span(&ctx) {
@@ -414,6 +421,10 @@ async fn consume(
         match chunk.map_err(ReadFailure::Input)? {
             Chunk::Rows { table, batch } => txn
                 .write(stage, table, batch)
+                .await
+                .map_err(ReadFailure::Archive)?,
+            Chunk::EndFile { table } => txn
+                .close_files(stage, table)
                 .await
                 .map_err(ReadFailure::Archive)?,
             Chunk::Rejected(r) => {

@@ -2,6 +2,8 @@
 //! of exactly the Parquet files of its pinned Delta version, so projections and predicates
 //! (row-group statistics, hive partitions) are pushed down into the scan.
 
+pub mod bbox;
+
 use crate::archive::snapshot::TableFiles;
 use crate::archive::{ArchiveError, Snapshot};
 use polars::prelude::*;

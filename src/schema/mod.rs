@@ -229,6 +229,10 @@ const EMBEDDED: &[(&str, &str)] = &[
     ("scans.toml", include_str!("../../schemas/scans.toml")),
     ("points.toml", include_str!("../../schemas/points.toml")),
     (
+        "scan_images.toml",
+        include_str!("../../schemas/scan_images.toml"),
+    ),
+    (
         "sensor_readings.toml",
         include_str!("../../schemas/sensor_readings.toml"),
     ),

@@ -12,4 +12,5 @@ mod evolution;
 mod formation;
 mod interop;
 mod pipelines;
+mod pointclouds;
 mod sensors;

@@ -1,0 +1,421 @@
+//! E57 (ASTM E2807) decoding with the `e57` crate: one scan at a time, raw values, our own
+//! conversions — pose applied in f64, spherical to Cartesian, intensity and colour kept raw
+//! (the crate's simple reader normalises them and invents grey colour from intensity).
+
+use super::block::{Attributes, ScanTally};
+use super::order::{CurveGrid, RunBuilder};
+use super::{Pose, ScanInfo};
+use crate::ingest::IngestError;
+use e57::{E57Reader, PointCloud, RecordDataType, RecordName, RecordValue};
+use std::path::Path;
+
+/// The message of an e57 error with its causes.
+pub fn message(e: &e57::Error) -> String {
+    let mut m = e.to_string();
+    let mut src = std::error::Error::source(e);
+    while let Some(s) = src {
+        m.push_str(&format!(": {s}"));
+        src = s.source();
+    }
+    m
+}
+
+pub fn open(path: &Path) -> Result<E57Reader<std::io::BufReader<std::fs::File>>, IngestError> {
+    // The length check comes first: a cut file otherwise fails later with a vaguer message.
+    let mut head = [0u8; 24];
+    let bytes = std::fs::File::open(path)
+        .and_then(|mut f| {
+            use std::io::Read;
+            f.read_exact(&mut head)?;
+            Ok(f.metadata()?.len())
+        })
+        .map_err(|e| {
+            IngestError::new(path, "byte 0", format!("cannot read the E57 header: {e}"))
+        })?;
+    if &head[..8] != b"ASTM-E57" {
+        return Err(IngestError::new(
+            path,
+            "byte 0",
+            "not an E57 file: the signature is not ASTM-E57",
+        ));
+    }
+    let declared = u64::from_le_bytes(head[16..24].try_into().expect("8 bytes"));
+    if declared != bytes {
+        return Err(IngestError::new(
+            path,
+            format!("byte {}", bytes.min(declared)),
+            format!("truncated or padded: the header says the file has {declared} bytes, it has {bytes}"),
+        ));
+    }
+    E57Reader::from_file(path).map_err(|e| IngestError::new(path, "header", message(&e)))
+}
+
+/// Field positions of a scan's prototype.
+struct Fields {
+    cartesian: Option<[usize; 3]>,
+    cartesian_state: Option<usize>,
+    spherical: Option<[usize; 3]>,
+    spherical_state: Option<usize>,
+    intensity: Option<usize>,
+    intensity_invalid: Option<usize>,
+    color: Option<[usize; 3]>,
+    color_invalid: Option<usize>,
+    row: Option<usize>,
+    column: Option<usize>,
+    return_index: Option<usize>,
+    return_count: Option<usize>,
+    time: Option<usize>,
+    time_invalid: Option<usize>,
+}
+
+fn fields(pc: &PointCloud) -> Fields {
+    let at = |n: RecordName| pc.prototype.iter().position(|r| r.name == n);
+    let three = |a, b, c| Some([at(a)?, at(b)?, at(c)?]);
+    Fields {
+        cartesian: three(
+            RecordName::CartesianX,
+            RecordName::CartesianY,
+            RecordName::CartesianZ,
+        ),
+        cartesian_state: at(RecordName::CartesianInvalidState),
+        spherical: three(
+            RecordName::SphericalRange,
+            RecordName::SphericalAzimuth,
+            RecordName::SphericalElevation,
+        ),
+        spherical_state: at(RecordName::SphericalInvalidState),
+        intensity: at(RecordName::Intensity),
+        intensity_invalid: at(RecordName::IsIntensityInvalid),
+        color: three(
+            RecordName::ColorRed,
+            RecordName::ColorGreen,
+            RecordName::ColorBlue,
+        ),
+        color_invalid: at(RecordName::IsColorInvalid),
+        row: at(RecordName::RowIndex),
+        column: at(RecordName::ColumnIndex),
+        return_index: at(RecordName::ReturnIndex),
+        return_count: at(RecordName::ReturnCount),
+        time: at(RecordName::TimeStamp),
+        time_invalid: at(RecordName::IsTimeStampInvalid),
+    }
+}
+
+fn type_name(t: &RecordDataType) -> String {
+    match t {
+        RecordDataType::Single { .. } => "float32".into(),
+        RecordDataType::Double { .. } => "float64".into(),
+        RecordDataType::ScaledInteger { scale, .. } => format!("scaled({scale})"),
+        RecordDataType::Integer { .. } => "integer".into(),
+    }
+}
+
+fn field_name(n: &RecordName) -> String {
+    match n {
+        RecordName::Unknown { namespace, name } if namespace.is_empty() => name.clone(),
+        RecordName::Unknown { namespace, name } => format!("{namespace}:{name}"),
+        other => {
+            let s = format!("{other:?}");
+            let mut c = s.chars();
+            c.next()
+                .map(|f| f.to_lowercase().collect::<String>() + c.as_str())
+                .unwrap_or_default()
+        }
+    }
+}
+
+fn limit(v: &Option<RecordValue>, dt: Option<&RecordDataType>) -> Option<f64> {
+    let v = v.as_ref()?;
+    match (v, dt) {
+        (RecordValue::ScaledInteger(_), Some(dt)) => v.to_f64(dt).ok(),
+        (RecordValue::ScaledInteger(i), None) => Some(*i as f64),
+        (RecordValue::Single(s), _) => Some(*s as f64),
+        (RecordValue::Double(d), _) => Some(*d),
+        (RecordValue::Integer(i), _) => Some(*i as f64),
+    }
+}
+
+/// The declared range of a field's data type (the fallback for missing limits).
+fn type_range(dt: &RecordDataType) -> (Option<f64>, Option<f64>) {
+    match dt {
+        RecordDataType::Single { min, max } => (min.map(f64::from), max.map(f64::from)),
+        RecordDataType::Double { min, max } => (*min, *max),
+        RecordDataType::ScaledInteger {
+            min,
+            max,
+            scale,
+            offset,
+        } => (
+            Some(*min as f64 * scale + offset),
+            Some(*max as f64 * scale + offset),
+        ),
+        RecordDataType::Integer { min, max } => (Some(*min as f64), Some(*max as f64)),
+    }
+}
+
+/// What `scans` records of an E57 scan before its points are read.
+pub fn describe(pc: &PointCloud) -> ScanInfo {
+    let f = fields(pc);
+    let dt = |i: Option<usize>| i.map(|i| &pc.prototype[i].data_type);
+    let names: Vec<String> = pc
+        .prototype
+        .iter()
+        .map(|r| format!("{}:{}", field_name(&r.name), type_name(&r.data_type)))
+        .collect();
+    let not_stored: Vec<String> = pc
+        .prototype
+        .iter()
+        .filter(|r| matches!(r.name, RecordName::Unknown { .. }))
+        .map(|r| field_name(&r.name))
+        .collect();
+    let (mut imin, mut imax) = (None, None);
+    if let Some(l) = &pc.intensity_limits {
+        imin = limit(&l.intensity_min, dt(f.intensity));
+        imax = limit(&l.intensity_max, dt(f.intensity));
+    }
+    if let Some(d) = dt(f.intensity) {
+        let (a, b) = type_range(d);
+        imin = imin.or(a);
+        imax = imax.or(b);
+    }
+    let color_limits = f.color.map(|c| {
+        let l = pc.color_limits.as_ref();
+        let none = None;
+        let pick = |v: &Option<RecordValue>, i: usize, lo: bool| {
+            limit(v, dt(Some(i))).or_else(|| {
+                let (a, b) = type_range(&pc.prototype[i].data_type);
+                if lo {
+                    a
+                } else {
+                    b
+                }
+            })
+        };
+        serde_json::json!({
+            "red": [pick(l.map_or(&none, |l| &l.red_min), c[0], true),
+                    pick(l.map_or(&none, |l| &l.red_max), c[0], false)],
+            "green": [pick(l.map_or(&none, |l| &l.green_min), c[1], true),
+                      pick(l.map_or(&none, |l| &l.green_max), c[1], false)],
+            "blue": [pick(l.map_or(&none, |l| &l.blue_min), c[2], true),
+                     pick(l.map_or(&none, |l| &l.blue_max), c[2], false)],
+        })
+        .to_string()
+    });
+    let pose = pc
+        .transform
+        .as_ref()
+        .map(|t| Pose {
+            rotation: [t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z],
+            translation: [t.translation.x, t.translation.y, t.translation.z],
+        })
+        .unwrap_or_default();
+    let sensor: Vec<&str> = [&pc.sensor_vendor, &pc.sensor_model, &pc.sensor_serial]
+        .into_iter()
+        .filter_map(|s| s.as_deref())
+        .collect();
+    ScanInfo {
+        guid: pc.guid.clone(),
+        name: pc.name.clone(),
+        records: pc.records,
+        coordinates: if f.cartesian.is_some() {
+            "cartesian"
+        } else if f.spherical.is_some() {
+            "spherical"
+        } else {
+            "none"
+        }
+        .into(),
+        pose,
+        intensity_limits: (imin, imax),
+        color_limits_json: color_limits,
+        fields: names.join(","),
+        fields_not_stored: not_stored.join(","),
+        acquisition_start_ns: pc
+            .acquisition_start
+            .as_ref()
+            .and_then(|d| gps_to_unix_ns(d.gps_time)),
+        sensor: (!sensor.is_empty()).then(|| sensor.join(" ")),
+        header_json: None,
+    }
+}
+
+/// GPS seconds (since 1980-01-06, no leap seconds) to Unix ns (18 leap seconds since 2017).
+fn gps_to_unix_ns(gps: f64) -> Option<i64> {
+    const GPS_EPOCH_UNIX_S: f64 = 315_964_800.0;
+    const LEAP_S: f64 = 18.0;
+    let s = gps + GPS_EPOCH_UNIX_S - LEAP_S;
+    (s.is_finite() && s.abs() < 9.2e9).then(|| (s * 1e9).round() as i64)
+}
+
+/// The e57 crate reads a compressed-vector header only when there are records to read:
+/// check its section id (1) for every scan, so a bad header is an error even with 0 records.
+fn check_section_header(path: &Path, scan_index: usize, offset: u64) -> Result<(), IngestError> {
+    use std::io::{Read, Seek, SeekFrom};
+    let place = format!("scan {scan_index}, byte {offset}");
+    let mut id = [0u8; 1];
+    std::fs::File::open(path)
+        .and_then(|mut f| {
+            f.seek(SeekFrom::Start(offset))?;
+            f.read_exact(&mut id)
+        })
+        .map_err(|e| {
+            IngestError::new(
+                path,
+                &place,
+                format!("cannot read the compressed-vector header: {e}"),
+            )
+        })?;
+    if id[0] != 1 {
+        return Err(IngestError::new(
+            path,
+            place,
+            format!(
+                "bad compressed-vector header: section id {} (must be 1)",
+                id[0]
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Decodes one scan into `runs`; counts every record.
+pub fn decode_scan(
+    path: &Path,
+    scan_index: usize,
+    pc: &PointCloud,
+    grid: &CurveGrid,
+    runs: &mut RunBuilder,
+) -> Result<ScanTally, IngestError> {
+    let place = |record: u64| match &pc.name {
+        Some(n) => format!("scan {scan_index} ('{n}'), record {record}"),
+        None => format!("scan {scan_index}, record {record}"),
+    };
+    let mut tally = ScanTally::new();
+    let f = fields(pc);
+    if f.cartesian.is_none() && f.spherical.is_none() && pc.records > 0 {
+        return Err(IngestError::new(
+            path,
+            place(0),
+            "the scan has neither Cartesian nor spherical coordinates",
+        ));
+    }
+    check_section_header(path, scan_index, pc.file_offset)?;
+    let pose = describe(pc).pose;
+    let rot = pose.matrix();
+    let t = pose.translation;
+    let mut reader = open(path)?;
+    let iter = reader
+        .pointcloud_raw(pc)
+        .map_err(|e| IngestError::new(path, place(0), message(&e)))?;
+    if pc.records == 0 {
+        // Opening the reader checked the compressed-vector header; there is nothing to read.
+        return Ok(tally);
+    }
+    let proto = &pc.prototype;
+    let bad = |record: u64, e: e57::Error| IngestError::new(path, place(record), message(&e));
+    let scan = scan_index as i32;
+    for (n, values) in iter.enumerate() {
+        let n = n as u64;
+        let v = values.map_err(|e| bad(n, e))?;
+        let num = |i: usize| v[i].to_f64(&proto[i].data_type).map_err(|e| bad(n, e));
+        let int = |i: usize| v[i].to_i64(&proto[i].data_type).map_err(|e| bad(n, e));
+        let local = if let Some([ix, iy, iz]) = f.cartesian {
+            let state = f.cartesian_state.map(int).transpose()?.unwrap_or(0);
+            match state {
+                0 => [num(ix)?, num(iy)?, num(iz)?],
+                1 => {
+                    tally.direction_only += 1;
+                    continue;
+                }
+                2 => {
+                    tally.invalid += 1;
+                    continue;
+                }
+                s => {
+                    return Err(IngestError::new(
+                        path,
+                        place(n),
+                        format!("cartesianInvalidState is {s} (0, 1 or 2 allowed)"),
+                    ))
+                }
+            }
+        } else {
+            let [ir, ia, ie] = f.spherical.expect("checked above");
+            let state = f.spherical_state.map(int).transpose()?.unwrap_or(0);
+            match state {
+                0 => {
+                    let (r, az, el) = (num(ir)?, num(ia)?, num(ie)?);
+                    let (sa, ca) = az.sin_cos();
+                    let (se, ce) = el.sin_cos();
+                    [r * ce * ca, r * ce * sa, r * se]
+                }
+                1 => {
+                    tally.direction_only += 1;
+                    continue;
+                }
+                2 => {
+                    tally.invalid += 1;
+                    continue;
+                }
+                s => {
+                    return Err(IngestError::new(
+                        path,
+                        place(n),
+                        format!("sphericalInvalidState is {s} (0, 1 or 2 allowed)"),
+                    ))
+                }
+            }
+        };
+        let p = [
+            rot[0] * local[0] + rot[1] * local[1] + rot[2] * local[2] + t[0],
+            rot[3] * local[0] + rot[4] * local[1] + rot[5] * local[2] + t[1],
+            rot[6] * local[0] + rot[7] * local[1] + rot[8] * local[2] + t[2],
+        ];
+        let mut a = Attributes::default();
+        if let Some(i) = f.intensity {
+            if f.intensity_invalid.map(int).transpose()?.unwrap_or(0) == 0 {
+                a.intensity = Some(num(i)? as f32);
+            }
+        }
+        if let Some([r, g, b]) = f.color {
+            if f.color_invalid.map(int).transpose()?.unwrap_or(0) == 0 {
+                a.rgb = Some([
+                    num(r)?.round() as i32,
+                    num(g)?.round() as i32,
+                    num(b)?.round() as i32,
+                ]);
+            }
+        }
+        if f.row.is_some() || f.column.is_some() {
+            let rc = |i: Option<usize>| -> Result<i32, IngestError> {
+                Ok(i.map(int).transpose()?.unwrap_or(-1) as i32)
+            };
+            a.row_column = Some([rc(f.row)?, rc(f.column)?]);
+        }
+        if let Some(i) = f.return_index {
+            a.return_number = Some(int(i)? as i16 + 1);
+        }
+        if let Some(i) = f.return_count {
+            a.return_count = Some(int(i)? as i16);
+        }
+        if let Some(i) = f.time {
+            if f.time_invalid.map(int).transpose()?.unwrap_or(0) == 0 {
+                a.time_offset_s = Some(num(i)?);
+            }
+        }
+        tally.add(p, a.intensity);
+        runs.block().push(grid.key(p), scan, p, &a);
+        runs.maybe_spill().map_err(|e| {
+            IngestError::new(path, place(n), format!("spilling sorted points: {e}"))
+        })?;
+    }
+    let read = tally.valid + tally.direction_only + tally.invalid;
+    if read != pc.records {
+        return Err(IngestError::new(
+            path,
+            place(read),
+            format!("the scan declares {} records, {read} were read", pc.records),
+        ));
+    }
+    Ok(tally)
+}

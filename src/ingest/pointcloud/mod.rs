@@ -1,0 +1,639 @@
+//! Point clouds into `points`, `scans` and `scan_images`: E57 (several registered scans per
+//! file) and LAS/LAZ/COPC.
+//!
+//! A file is read in two phases with bounded memory. Decode: scans are decoded in parallel
+//! (one reader per scan), world coordinates computed in f64, and points collected into sorted
+//! runs of curve keys, spilled to the scratch folder ([`order`]). Merge: the runs stream in
+//! key order into `points`, so row groups cover compact boxes. `scans` gets one row per scan
+//! with its pose, fields, limits, bounds and the count of every record by state.
+
+pub mod block;
+pub mod e57_format;
+pub mod group;
+pub mod las_format;
+pub mod order;
+
+use super::{Chunk, Chunks, IngestError, Reader, SourceContext};
+use crate::schema::SchemaSet;
+use arrow::array::{
+    ArrayRef, Float64Builder, Int32Builder, Int64Builder, RecordBatch, StringBuilder,
+};
+use arrow::datatypes::SchemaRef;
+use block::ScanTally;
+use order::{CurveGrid, Run, RunBuilder};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Rows per `points` batch handed to the archive.
+const POINTS_BATCH_ROWS: usize = 65_536;
+
+/// Options of `florarch ingest e57|las`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointCloudOptions {
+    pub site: String,
+    pub timestep: i32,
+    /// When the site was scanned (UTC ns), recorded in `scans.captured_at_ns`.
+    pub captured_at_ns: Option<i64>,
+    /// Decoding threads (default: the machine's cores).
+    pub threads: Option<usize>,
+}
+
+/// A scan's pose: unit quaternion (w, x, y, z) and translation (m), local to world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub rotation: [f64; 4],
+    pub translation: [f64; 3],
+}
+
+impl Default for Pose {
+    fn default() -> Self {
+        Pose {
+            rotation: [1.0, 0.0, 0.0, 0.0],
+            translation: [0.0; 3],
+        }
+    }
+}
+
+impl Pose {
+    /// The rotation as a row-major 3x3 matrix (the quaternion normalised first).
+    pub fn matrix(&self) -> [f64; 9] {
+        let [w, x, y, z] = self.rotation;
+        let n = (w * w + x * x + y * y + z * z).sqrt();
+        let (w, x, y, z) = if n > 0.0 {
+            (w / n, x / n, y / n, z / n)
+        } else {
+            (1.0, 0.0, 0.0, 0.0)
+        };
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ]
+    }
+}
+
+/// What `scans` records of a scan besides its tallies.
+#[derive(Debug, Clone, Default)]
+pub struct ScanInfo {
+    pub guid: Option<String>,
+    pub name: Option<String>,
+    pub records: u64,
+    pub coordinates: String,
+    pub pose: Pose,
+    pub intensity_limits: (Option<f64>, Option<f64>),
+    pub color_limits_json: Option<String>,
+    pub fields: String,
+    pub fields_not_stored: String,
+    pub acquisition_start_ns: Option<i64>,
+    pub sensor: Option<String>,
+    pub header_json: Option<String>,
+}
+
+/// One image listed in `scan_images`.
+#[derive(Debug, Clone, Default)]
+pub struct ImageInfo {
+    pub guid: Option<String>,
+    pub name: Option<String>,
+    pub scan_guid: Option<String>,
+    pub kind: String,
+    pub format: Option<String>,
+    pub size_px: Option<(u32, u32)>,
+    pub bytes: Option<u64>,
+    pub pose: Option<Pose>,
+}
+
+/// The point-cloud formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    E57,
+    Las,
+}
+
+/// Reads E57 or LAS/LAZ files into the point tables.
+pub struct PointCloudReader {
+    format: Format,
+    opts: PointCloudOptions,
+    points: SchemaRef,
+    scans: SchemaRef,
+    images: SchemaRef,
+}
+
+impl PointCloudReader {
+    pub fn new(format: Format, opts: PointCloudOptions, schemas: &SchemaSet) -> Self {
+        let s = |t: &str| {
+            schemas
+                .get(t)
+                .expect("point tables are embedded")
+                .arrow_schema()
+        };
+        PointCloudReader {
+            format,
+            opts,
+            points: s("points"),
+            scans: s("scans"),
+            images: s("scan_images"),
+        }
+    }
+}
+
+/// A scratch folder removed when dropped.
+struct Scratch(PathBuf);
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// The result of the decode phase.
+struct Decoded {
+    runs: Vec<Run>,
+    scans: Vec<(ScanInfo, ScanTally)>,
+    images: Vec<ImageInfo>,
+    format: String,
+}
+
+impl PointCloudReader {
+    fn threads(&self) -> usize {
+        self.opts
+            .threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .max(1)
+    }
+
+    fn decode(&self, path: &Path, scratch: &Path) -> Result<Decoded, IngestError> {
+        match self.format {
+            Format::E57 => self.decode_e57(path, scratch),
+            Format::Las => {
+                let mut file = las_format::open(path)?;
+                let info = las_format::describe(&file);
+                let grid = CurveGrid {
+                    anchor: las_format::centre(&file),
+                };
+                let mut runs = RunBuilder::new(scratch, "las");
+                let tally = las_format::decode(path, &mut file, &grid, &mut runs)?;
+                let runs = runs
+                    .finish()
+                    .map_err(|e| IngestError::new(path, "sort", e.to_string()))?;
+                Ok(Decoded {
+                    runs,
+                    scans: vec![(info, tally)],
+                    images: vec![],
+                    format: file.format.to_string(),
+                })
+            }
+        }
+    }
+
+    fn decode_e57(&self, path: &Path, scratch: &Path) -> Result<Decoded, IngestError> {
+        let reader = e57_format::open(path)?;
+        let clouds = reader.pointclouds();
+        let images = reader.images().iter().map(image_info).collect();
+        drop(reader);
+        let infos: Vec<ScanInfo> = clouds.iter().map(e57_format::describe).collect();
+        let anchor = infos
+            .iter()
+            .zip(&clouds)
+            .find(|(_, c)| c.records > 0)
+            .map(|(i, _)| i.pose.translation)
+            .unwrap_or([0.0; 3]);
+        let grid = CurveGrid { anchor };
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let threads = self.threads().min(clouds.len()).max(1);
+        let results: Vec<Result<(Vec<Run>, Vec<(usize, ScanTally)>), IngestError>> =
+            std::thread::scope(|s| {
+                let handles: Vec<_> = (0..threads)
+                    .map(|t| {
+                        let (clouds, next, grid) = (&clouds, &next, &grid);
+                        s.spawn(move || {
+                            let mut runs = RunBuilder::new(scratch, &format!("t{t}"));
+                            let mut tallies = Vec::new();
+                            loop {
+                                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                                let Some(pc) = clouds.get(i) else { break };
+                                tallies.push((
+                                    i,
+                                    e57_format::decode_scan(path, i, pc, grid, &mut runs)?,
+                                ));
+                            }
+                            let runs = runs
+                                .finish()
+                                .map_err(|e| IngestError::new(path, "sort", e.to_string()))?;
+                            Ok((runs, tallies))
+                        })
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| {
+                        h.join().unwrap_or_else(|_| {
+                            Err(IngestError::new(
+                                path,
+                                "decode",
+                                "a decoding thread panicked",
+                            ))
+                        })
+                    })
+                    .collect()
+            });
+        let mut runs = Vec::new();
+        let mut tallies: Vec<Option<ScanTally>> = vec![None; clouds.len()];
+        for r in results {
+            let (r, t) = r?;
+            runs.extend(r);
+            for (i, tally) in t {
+                tallies[i] = Some(tally);
+            }
+        }
+        let scans = infos
+            .into_iter()
+            .zip(tallies)
+            .map(|(i, t)| (i, t.unwrap_or_else(ScanTally::new)))
+            .collect();
+        Ok(Decoded {
+            runs,
+            scans,
+            images,
+            format: "e57".into(),
+        })
+    }
+}
+
+fn image_info(img: &::e57::Image) -> ImageInfo {
+    use ::e57::{ImageFormat, Projection};
+    let fmt = |f: &ImageFormat| match f {
+        ImageFormat::Jpeg => "jpeg".to_string(),
+        ImageFormat::Png => "png".to_string(),
+    };
+    let (kind, format, size, bytes) = match (&img.projection, &img.visual_reference) {
+        (Some(Projection::Pinhole(p)), _) => (
+            "pinhole",
+            fmt(&p.blob.format),
+            (p.properties.width, p.properties.height),
+            p.blob.data.length,
+        ),
+        (Some(Projection::Spherical(p)), _) => (
+            "spherical",
+            fmt(&p.blob.format),
+            (p.properties.width, p.properties.height),
+            p.blob.data.length,
+        ),
+        (Some(Projection::Cylindrical(p)), _) => (
+            "cylindrical",
+            fmt(&p.blob.format),
+            (p.properties.width, p.properties.height),
+            p.blob.data.length,
+        ),
+        (None, Some(v)) => (
+            "visual_reference",
+            fmt(&v.blob.format),
+            (v.properties.width, v.properties.height),
+            v.blob.data.length,
+        ),
+        (None, None) => {
+            return ImageInfo {
+                guid: img.guid.clone(),
+                name: img.name.clone(),
+                scan_guid: img.pointcloud_guid.clone(),
+                kind: "none".into(),
+                ..Default::default()
+            }
+        }
+    };
+    ImageInfo {
+        guid: img.guid.clone(),
+        name: img.name.clone(),
+        scan_guid: img.pointcloud_guid.clone(),
+        kind: kind.into(),
+        format: Some(format),
+        size_px: Some(size),
+        bytes: Some(bytes),
+        pose: img.transform.as_ref().map(|t| Pose {
+            rotation: [t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z],
+            translation: [t.translation.x, t.translation.y, t.translation.z],
+        }),
+    }
+}
+
+impl Reader for PointCloudReader {
+    fn kind(&self) -> &str {
+        match self.format {
+            Format::E57 => "e57",
+            Format::Las => "las",
+        }
+    }
+
+    fn table(&self) -> &'static str {
+        "points"
+    }
+
+    fn detect(&self, ctx: &SourceContext) -> Result<String, IngestError> {
+        match self.format {
+            Format::E57 => {
+                let r = e57_format::open(&ctx.path)?;
+                let h = r.header();
+                Ok(format!("e57-{}.{}", h.major, h.minor))
+            }
+            Format::Las => {
+                let f = las_format::open(&ctx.path)?;
+                Ok(format!("{}-{}.{}", f.format, f.version.0, f.version.1))
+            }
+        }
+    }
+
+    fn read<'a>(&'a self, ctx: &'a SourceContext) -> Result<Chunks<'a>, IngestError> {
+        Ok(Box::new(PointChunks {
+            reader: self,
+            ctx,
+            state: State::Start,
+            ready: Default::default(),
+        }))
+    }
+}
+
+enum State {
+    Start,
+    Merging {
+        merge: order::Merge,
+        groups: group::Grouper,
+        tail: Vec<Chunk>,
+        _scratch: Scratch,
+    },
+    Done,
+}
+
+struct PointChunks<'a> {
+    reader: &'a PointCloudReader,
+    ctx: &'a SourceContext,
+    state: State,
+    /// Chunks ready to hand out, in order.
+    ready: std::collections::VecDeque<Chunk>,
+}
+
+impl PointChunks<'_> {
+    fn start(&mut self) -> Result<(), IngestError> {
+        let path = &self.ctx.path;
+        let base = self.ctx.scratch.clone().unwrap_or_else(std::env::temp_dir);
+        let dir = base.join(format!("points-{}", uuid::Uuid::new_v4()));
+        std::fs::create_dir_all(&dir).map_err(|e| {
+            IngestError::new(
+                path,
+                "scratch",
+                format!("cannot create {}: {e}", dir.display()),
+            )
+        })?;
+        let scratch = Scratch(dir);
+        let d = self.reader.decode(path, &scratch.0)?;
+        let r = self.reader;
+        let o = &r.opts;
+        let scans = scans_batch(&r.scans, &d, o, &self.ctx.sha256)
+            .map_err(|e| IngestError::new(path, "scans", e.to_string()))?;
+        let mut tail = vec![Chunk::Rows {
+            table: "scans",
+            batch: scans,
+        }];
+        if !d.images.is_empty() {
+            let batch = images_batch(&r.images, &d.images, o, &self.ctx.sha256)
+                .map_err(|e| IngestError::new(path, "images", e.to_string()))?;
+            tail.push(Chunk::Rows {
+                table: "scan_images",
+                batch,
+            });
+        }
+        let merge = order::merge(d.runs, POINTS_BATCH_ROWS)
+            .map_err(|e| IngestError::new(path, "sort", e.to_string()))?;
+        self.state = State::Merging {
+            merge,
+            groups: group::Grouper::new(crate::archive::row_group_rows()),
+            tail,
+            _scratch: scratch,
+        };
+        Ok(())
+    }
+
+    /// Queues a group's rows as `points` batches, then the end of their file.
+    fn queue_group(&mut self, group: Vec<RecordBatch>) -> Result<(), IngestError> {
+        let o = &self.reader.opts;
+        for rows in group {
+            let batch = block::points_batch(
+                &self.reader.points,
+                &rows,
+                &o.site,
+                o.timestep,
+                &self.ctx.sha256,
+            )
+            .map_err(|e| IngestError::new(&self.ctx.path, "points", e.to_string()))?;
+            self.ready.push_back(Chunk::Rows {
+                table: "points",
+                batch,
+            });
+        }
+        self.ready.push_back(Chunk::EndFile { table: "points" });
+        Ok(())
+    }
+
+    /// Advances the merge until some chunk is ready or the file is done.
+    fn advance(&mut self) -> Result<(), IngestError> {
+        match &mut self.state {
+            State::Start => self.start(),
+            State::Merging {
+                merge,
+                groups,
+                tail,
+                ..
+            } => {
+                let rows = merge
+                    .next()
+                    .transpose()
+                    .map_err(|e| IngestError::new(&self.ctx.path, "sort", e.to_string()))?;
+                let at_end = rows.is_none();
+                if let Some(rows) = rows {
+                    groups.push(rows);
+                }
+                let mut full = vec![];
+                while let Some(g) = groups.pop(at_end) {
+                    full.push(g);
+                }
+                let tail = if at_end { std::mem::take(tail) } else { vec![] };
+                for g in full {
+                    self.queue_group(g)?;
+                }
+                if at_end {
+                    self.ready.extend(tail);
+                    self.state = State::Done;
+                }
+                Ok(())
+            }
+            State::Done => Ok(()),
+        }
+    }
+}
+
+impl Iterator for PointChunks<'_> {
+    type Item = Result<Chunk, IngestError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            if let Some(c) = self.ready.pop_front() {
+                return Some(Ok(c));
+            }
+            if matches!(self.state, State::Done) {
+                return None;
+            }
+            if let Err(e) = self.advance() {
+                self.state = State::Done;
+                return Some(Err(e));
+            }
+        }
+    }
+}
+
+/// Builds a batch column by column from per-row values, in the schema's column order.
+struct Columns {
+    schema: SchemaRef,
+    columns: Vec<(String, ArrayRef)>,
+}
+
+impl Columns {
+    fn new(schema: &SchemaRef) -> Self {
+        Columns {
+            schema: schema.clone(),
+            columns: vec![],
+        }
+    }
+    fn str<T>(&mut self, name: &str, rows: &[T], f: impl Fn(&T) -> Option<String>) {
+        let mut b = StringBuilder::new();
+        rows.iter().for_each(|r| b.append_option(f(r)));
+        self.columns.push((name.into(), Arc::new(b.finish())));
+    }
+    fn i64<T>(&mut self, name: &str, rows: &[T], f: impl Fn(&T) -> Option<i64>) {
+        let mut b = Int64Builder::new();
+        rows.iter().for_each(|r| b.append_option(f(r)));
+        self.columns.push((name.into(), Arc::new(b.finish())));
+    }
+    fn i32<T>(&mut self, name: &str, rows: &[T], f: impl Fn(&T) -> Option<i32>) {
+        let mut b = Int32Builder::new();
+        rows.iter().for_each(|r| b.append_option(f(r)));
+        self.columns.push((name.into(), Arc::new(b.finish())));
+    }
+    fn f64<T>(&mut self, name: &str, rows: &[T], f: impl Fn(&T) -> Option<f64>) {
+        let mut b = Float64Builder::new();
+        rows.iter().for_each(|r| b.append_option(f(r)));
+        self.columns.push((name.into(), Arc::new(b.finish())));
+    }
+    /// Pose columns (rotation_w .. translation_z).
+    fn pose<T>(&mut self, rows: &[T], f: impl Fn(&T) -> Option<Pose>) {
+        for (i, n) in ["rotation_w", "rotation_x", "rotation_y", "rotation_z"]
+            .iter()
+            .enumerate()
+        {
+            self.f64(n, rows, |r| f(r).map(|p| p.rotation[i]));
+        }
+        for (i, n) in ["translation_x", "translation_y", "translation_z"]
+            .iter()
+            .enumerate()
+        {
+            self.f64(n, rows, |r| f(r).map(|p| p.translation[i]));
+        }
+    }
+    fn finish(self) -> Result<RecordBatch, arrow::error::ArrowError> {
+        let mut by_name: std::collections::HashMap<String, ArrayRef> =
+            self.columns.into_iter().collect();
+        let columns = self
+            .schema
+            .fields()
+            .iter()
+            .map(|f| {
+                by_name.remove(f.name()).ok_or_else(|| {
+                    arrow::error::ArrowError::SchemaError(format!(
+                        "no value for column {}",
+                        f.name()
+                    ))
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        RecordBatch::try_new(self.schema, columns)
+    }
+}
+
+fn scans_batch(
+    schema: &SchemaRef,
+    d: &Decoded,
+    o: &PointCloudOptions,
+    sha: &str,
+) -> Result<RecordBatch, arrow::error::ArrowError> {
+    let rows: Vec<(usize, &ScanInfo, &ScanTally)> = d
+        .scans
+        .iter()
+        .enumerate()
+        .map(|(i, (s, t))| (i, s, t))
+        .collect();
+    let mut c = Columns::new(schema);
+    c.str("site", &rows, |_| Some(o.site.clone()));
+    c.i32("timestep", &rows, |_| Some(o.timestep));
+    c.i32("scan_index", &rows, |r| Some(r.0 as i32));
+    c.str("guid", &rows, |r| r.1.guid.clone());
+    c.str("name", &rows, |r| r.1.name.clone());
+    c.i64("points", &rows, |r| Some(r.2.valid as i64));
+    c.str("source_sha256", &rows, |_| Some(sha.to_string()));
+    c.str("format", &rows, |_| Some(d.format.clone()));
+    c.i64("records", &rows, |r| Some(r.1.records as i64));
+    c.i64("direction_only", &rows, |r| Some(r.2.direction_only as i64));
+    c.i64("invalid", &rows, |r| Some(r.2.invalid as i64));
+    c.str("coordinates", &rows, |r| Some(r.1.coordinates.clone()));
+    c.pose(&rows, |r| Some(r.1.pose));
+    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+        c.f64(&format!("{axis}_min"), &rows, |r| {
+            r.2.bounds().map(|b| b.0[i])
+        });
+        c.f64(&format!("{axis}_max"), &rows, |r| {
+            r.2.bounds().map(|b| b.1[i])
+        });
+    }
+    c.f64("intensity_limit_min", &rows, |r| r.1.intensity_limits.0);
+    c.f64("intensity_limit_max", &rows, |r| r.1.intensity_limits.1);
+    c.f64("intensity_min", &rows, |r| r.2.intensity_min);
+    c.f64("intensity_max", &rows, |r| r.2.intensity_max);
+    c.str("color_limits_json", &rows, |r| {
+        r.1.color_limits_json.clone()
+    });
+    c.str("fields", &rows, |r| Some(r.1.fields.clone()));
+    c.str("fields_not_stored", &rows, |r| {
+        Some(r.1.fields_not_stored.clone())
+    });
+    c.i64("acquisition_start_ns", &rows, |r| r.1.acquisition_start_ns);
+    c.i64("captured_at_ns", &rows, |_| o.captured_at_ns);
+    c.str("sensor", &rows, |r| r.1.sensor.clone());
+    c.str("header_json", &rows, |r| r.1.header_json.clone());
+    c.finish()
+}
+
+fn images_batch(
+    schema: &SchemaRef,
+    images: &[ImageInfo],
+    o: &PointCloudOptions,
+    sha: &str,
+) -> Result<RecordBatch, arrow::error::ArrowError> {
+    let rows: Vec<(usize, &ImageInfo)> = images.iter().enumerate().collect();
+    let mut c = Columns::new(schema);
+    c.str("site", &rows, |_| Some(o.site.clone()));
+    c.i32("timestep", &rows, |_| Some(o.timestep));
+    c.i32("image_index", &rows, |r| Some(r.0 as i32));
+    c.str("guid", &rows, |r| r.1.guid.clone());
+    c.str("name", &rows, |r| r.1.name.clone());
+    c.str("scan_guid", &rows, |r| r.1.scan_guid.clone());
+    c.str("kind", &rows, |r| Some(r.1.kind.clone()));
+    c.str("format", &rows, |r| r.1.format.clone());
+    c.i64("width_px", &rows, |r| r.1.size_px.map(|s| s.0 as i64));
+    c.i64("height_px", &rows, |r| r.1.size_px.map(|s| s.1 as i64));
+    c.i64("bytes", &rows, |r| r.1.bytes.map(|b| b as i64));
+    c.pose(&rows, |r| r.1.pose);
+    c.str("source_sha256", &rows, |_| Some(sha.to_string()));
+    c.finish()
+}

@@ -1,0 +1,357 @@
+//! Spatially coherent row order for the points of one file: Hilbert-curve keys on a fine
+//! grid, and an external merge sort that keeps memory bounded whatever the point count.
+//!
+//! Decoders append points to a [`RunBuilder`]; every `RUN_ROWS` points it sorts them by key
+//! and spills the run to an Arrow IPC file in the scratch folder. [`merge`] then streams all
+//! runs in key order, so consecutive rows — and so Parquet row groups — cover compact boxes,
+//! and a bounding-box query skips most row groups by their min/max statistics.
+
+use super::block::{PointBlock, SPILL_BATCH_ROWS};
+use arrow::array::{Array, ArrayRef, RecordBatch, UInt64Array};
+use arrow::datatypes::SchemaRef;
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+use std::path::{Path, PathBuf};
+
+/// Grid cell of the curve key (m). The order only depends on the coarse levels of the curve,
+/// so the cell is small; 21 bits per axis then span 8.4 km around the anchor.
+pub const CELL_M: f64 = 0.004;
+const HALF_RANGE_CELLS: f64 = (1u64 << 20) as f64;
+const MAX_CELL: f64 = ((1u64 << 21) - 1) as f64;
+
+/// Points sorted and spilled together; bounds the memory of each decoding thread.
+pub const RUN_ROWS: usize = 1 << 19;
+
+/// Maps world coordinates to keys along a space-filling curve around an anchor (a point near
+/// the data). Hilbert rather than Hilbert order: consecutive Hilbert cells are neighbours, so a
+/// run of points (a row group) covers one compact region instead of pieces joined by the
+/// Z-curve's long jumps, and its min/max statistics stay tight.
+#[derive(Debug, Clone, Copy)]
+pub struct CurveGrid {
+    pub anchor: [f64; 3],
+}
+
+impl CurveGrid {
+    pub fn key(&self, p: [f64; 3]) -> u64 {
+        let q = |v: f64, a: f64| -> u32 {
+            let c = ((v - a) / CELL_M + HALF_RANGE_CELLS).floor();
+            // Points beyond the grid share its edge: order degrades there, nothing is lost.
+            c.clamp(0.0, MAX_CELL) as u32
+        };
+        hilbert3(
+            [
+                q(p[0], self.anchor[0]),
+                q(p[1], self.anchor[1]),
+                q(p[2], self.anchor[2]),
+            ],
+            BITS,
+        )
+    }
+}
+
+const BITS: u32 = 21;
+
+/// The Hilbert index of a cell of a 2^bits grid (J. Skilling, "Programming the Hilbert curve",
+/// AIP Conf. Proc. 707, 2004: axes to transposed form, then bit interleaving).
+fn hilbert3(mut x: [u32; 3], bits: u32) -> u64 {
+    let m = 1u32 << (bits - 1);
+    let mut q = m;
+    while q > 1 {
+        let p = q - 1;
+        for i in 0..3 {
+            if x[i] & q != 0 {
+                x[0] ^= p;
+            } else {
+                let t = (x[0] ^ x[i]) & p;
+                x[0] ^= t;
+                x[i] ^= t;
+            }
+        }
+        q >>= 1;
+    }
+    x[1] ^= x[0];
+    x[2] ^= x[1];
+    let mut t = 0;
+    let mut q = m;
+    while q > 1 {
+        if x[2] & q != 0 {
+            t ^= q - 1;
+        }
+        q >>= 1;
+    }
+    for v in &mut x {
+        *v ^= t;
+    }
+    spread(x[0] as u64) << 2 | spread(x[1] as u64) << 1 | spread(x[2] as u64)
+}
+
+/// Spreads the low 21 bits of `v` to every third bit.
+fn spread(v: u64) -> u64 {
+    let mut x = v & 0x1f_ffff;
+    x = (x | x << 32) & 0x001f_0000_0000_ffff;
+    x = (x | x << 16) & 0x001f_0000_ff00_00ff;
+    x = (x | x << 8) & 0x100f_00f0_0f00_f00f;
+    x = (x | x << 4) & 0x10c3_0c30_c30c_30c3;
+    x = (x | x << 2) & 0x1249_2492_4924_9249;
+    x
+}
+
+/// A sorted run: in memory (the last, partial one of a decoder) or spilled to a file.
+pub enum Run {
+    Memory(Vec<RecordBatch>),
+    File(PathBuf),
+}
+
+/// Collects a decoder's points into sorted runs.
+pub struct RunBuilder {
+    block: PointBlock,
+    scratch: PathBuf,
+    prefix: String,
+    runs: Vec<Run>,
+}
+
+impl RunBuilder {
+    pub fn new(scratch: &Path, prefix: &str) -> Self {
+        RunBuilder {
+            block: PointBlock::with_capacity(RUN_ROWS),
+            scratch: scratch.to_path_buf(),
+            prefix: prefix.to_string(),
+            runs: Vec::new(),
+        }
+    }
+
+    pub fn block(&mut self) -> &mut PointBlock {
+        &mut self.block
+    }
+
+    /// Spills the block if it is full.
+    pub fn maybe_spill(&mut self) -> std::io::Result<()> {
+        if self.block.len() >= RUN_ROWS {
+            let batches = self.take_sorted()?;
+            let path = self
+                .scratch
+                .join(format!("{}-{}.arrow", self.prefix, self.runs.len()));
+            spill(&path, &batches)?;
+            self.runs.push(Run::File(path));
+        }
+        Ok(())
+    }
+
+    fn take_sorted(&mut self) -> std::io::Result<Vec<RecordBatch>> {
+        let block = std::mem::replace(&mut self.block, PointBlock::with_capacity(RUN_ROWS));
+        let batch = block.finish().map_err(std::io::Error::other)?;
+        sort_by_key(&batch).map_err(std::io::Error::other)
+    }
+
+    /// The runs, the last one kept in memory.
+    pub fn finish(mut self) -> std::io::Result<Vec<Run>> {
+        if self.block.len() > 0 {
+            let batches = self.take_sorted()?;
+            self.runs.push(Run::Memory(batches));
+        }
+        Ok(self.runs)
+    }
+}
+
+/// Sorts a block by its key column (column 0), cut into spill-sized batches.
+fn sort_by_key(batch: &RecordBatch) -> Result<Vec<RecordBatch>, arrow::error::ArrowError> {
+    let keys = batch
+        .column(0)
+        .as_any()
+        .downcast_ref::<UInt64Array>()
+        .expect("column 0 of a point block is the key");
+    let mut order: Vec<u32> = (0..keys.len() as u32).collect();
+    let k = keys.values();
+    order.sort_unstable_by_key(|&i| k[i as usize]);
+    let indices = arrow::array::UInt32Array::from(order);
+    let sorted = arrow::compute::take_record_batch(batch, &indices)?;
+    Ok((0..sorted.num_rows())
+        .step_by(SPILL_BATCH_ROWS)
+        .map(|o| sorted.slice(o, SPILL_BATCH_ROWS.min(sorted.num_rows() - o)))
+        .collect())
+}
+
+fn spill(path: &Path, batches: &[RecordBatch]) -> std::io::Result<()> {
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let schema = batches[0].schema();
+    let mut w =
+        arrow::ipc::writer::FileWriter::try_new(file, &schema).map_err(std::io::Error::other)?;
+    for b in batches {
+        w.write(b).map_err(std::io::Error::other)?;
+    }
+    w.finish().map_err(std::io::Error::other)?;
+    Ok(())
+}
+
+/// Batches of one run, in order.
+type RunBatches = Box<dyn Iterator<Item = std::io::Result<RecordBatch>> + Send>;
+
+fn open(run: Run) -> std::io::Result<RunBatches> {
+    match run {
+        Run::Memory(b) => Ok(Box::new(b.into_iter().map(Ok))),
+        Run::File(path) => {
+            let file = std::io::BufReader::new(std::fs::File::open(&path)?);
+            let reader = arrow::ipc::reader::FileReader::try_new(file, None)
+                .map_err(std::io::Error::other)?;
+            // The file is unlinked now: its blocks go when the reader is dropped.
+            let _ = std::fs::remove_file(&path);
+            Ok(Box::new(reader.map(|r| r.map_err(std::io::Error::other))))
+        }
+    }
+}
+
+struct Cursor {
+    batches: RunBatches,
+    /// Index of the current batch in the merger's `slots`.
+    slot: usize,
+    row: usize,
+    len: usize,
+    keys: UInt64Array,
+}
+
+/// Streams the rows of all runs in key order, `out_rows` at a time (the key still column 0).
+pub struct Merge {
+    cursors: Vec<Cursor>,
+    heap: BinaryHeap<Reverse<(u64, u32)>>,
+    slots: Vec<RecordBatch>,
+    picks: Vec<(usize, usize)>,
+    out_rows: usize,
+    schema: Option<SchemaRef>,
+}
+
+pub fn merge(runs: Vec<Run>, out_rows: usize) -> std::io::Result<Merge> {
+    let mut m = Merge {
+        cursors: Vec::new(),
+        heap: BinaryHeap::new(),
+        slots: Vec::new(),
+        picks: Vec::with_capacity(out_rows),
+        out_rows,
+        schema: None,
+    };
+    for run in runs {
+        let mut batches = open(run)?;
+        if let Some(first) = next_nonempty(&mut batches)? {
+            let i = m.cursors.len();
+            m.schema.get_or_insert_with(|| first.schema());
+            let keys = key_column(&first);
+            m.heap.push(Reverse((keys.value(0), i as u32)));
+            m.slots.push(first.clone());
+            m.cursors.push(Cursor {
+                batches,
+                slot: m.slots.len() - 1,
+                row: 0,
+                len: first.num_rows(),
+                keys,
+            });
+        }
+    }
+    Ok(m)
+}
+
+fn next_nonempty(b: &mut RunBatches) -> std::io::Result<Option<RecordBatch>> {
+    for batch in b.by_ref() {
+        let batch = batch?;
+        if batch.num_rows() > 0 {
+            return Ok(Some(batch));
+        }
+    }
+    Ok(None)
+}
+
+fn key_column(b: &RecordBatch) -> UInt64Array {
+    b.column(0)
+        .as_any()
+        .downcast_ref::<UInt64Array>()
+        .expect("column 0 of a run is the key")
+        .clone()
+}
+
+impl Merge {
+    fn emit(&mut self) -> std::io::Result<RecordBatch> {
+        let schema = self.schema.clone().expect("a merge with rows has a schema");
+        let mut columns: Vec<ArrayRef> = Vec::with_capacity(schema.fields().len());
+        for c in 0..schema.fields().len() {
+            let arrays: Vec<&dyn Array> = self.slots.iter().map(|s| s.column(c).as_ref()).collect();
+            columns.push(
+                arrow::compute::interleave(&arrays, &self.picks).map_err(std::io::Error::other)?,
+            );
+        }
+        let out = RecordBatch::try_new(schema, columns).map_err(std::io::Error::other)?;
+        self.picks.clear();
+        // Keep only the batches cursors still point into, renumbered.
+        let mut kept = Vec::with_capacity(self.cursors.len());
+        for c in &mut self.cursors {
+            if c.row < c.len {
+                kept.push(self.slots[c.slot].clone());
+                c.slot = kept.len() - 1;
+            }
+        }
+        self.slots = kept;
+        Ok(out)
+    }
+
+    fn step(&mut self) -> std::io::Result<Option<RecordBatch>> {
+        while let Some(&Reverse((_, run))) = self.heap.peek() {
+            let c = &mut self.cursors[run as usize];
+            self.picks.push((c.slot, c.row));
+            c.row += 1;
+            if c.row < c.len {
+                let next = c.keys.value(c.row);
+                // Replacing the top sifts it down when the guard drops.
+                *self.heap.peek_mut().expect("peeked above") = Reverse((next, run));
+            } else {
+                self.heap.pop();
+                if let Some(b) = next_nonempty(&mut c.batches)? {
+                    c.keys = key_column(&b);
+                    c.row = 0;
+                    c.len = b.num_rows();
+                    self.slots.push(b);
+                    c.slot = self.slots.len() - 1;
+                    self.heap.push(Reverse((c.keys.value(0), run)));
+                }
+            }
+            if self.picks.len() >= self.out_rows {
+                return self.emit().map(Some);
+            }
+        }
+        if self.picks.is_empty() {
+            Ok(None)
+        } else {
+            self.emit().map(Some)
+        }
+    }
+}
+
+impl Iterator for Merge {
+    type Item = std::io::Result<RecordBatch>;
+    fn next(&mut self) -> Option<Self::Item> {
+        self.step().transpose()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hilbert_order_visits_neighbours() {
+        assert_eq!(spread(0b101), 0b1_000_001);
+        // Every cell of an 8x8x8 grid once, each step to a face neighbour.
+        let mut cells: Vec<(u64, [u32; 3])> = (0..512u32)
+            .map(|i| {
+                let c = [i & 7, (i >> 3) & 7, i >> 6];
+                (hilbert3(c, 3), c)
+            })
+            .collect();
+        cells.sort();
+        assert!(cells.iter().enumerate().all(|(i, (k, _))| *k == i as u64));
+        for w in cells.windows(2) {
+            let d: u32 = (0..3).map(|a| w[0].1[a].abs_diff(w[1].1[a])).sum();
+            assert_eq!(d, 1, "{:?} -> {:?}", w[0], w[1]);
+        }
+        // Far points are clamped, not wrapped.
+        let g = CurveGrid { anchor: [0.0; 3] };
+        assert_eq!(g.key([-1e9, -1e9, -1e9]), 0);
+        assert_eq!(g.key([1e9, 1e9, 1e9]), g.key([1e12, 1e12, 1e12]));
+    }
+}

@@ -1,0 +1,98 @@
+//! Bounding-box queries over `points`: which row groups a box needs, from the x/y/z min/max
+//! statistics in the Parquet footers — what polars, DuckDB, Spark and Trino use to skip the
+//! others. Points are written in Hilbert-curve order, so a small box needs few row groups.
+
+use super::QueryError;
+use crate::archive::snapshot::TableFiles;
+use parquet::file::reader::{FileReader, SerializedFileReader};
+use parquet::file::statistics::Statistics;
+use serde::Serialize;
+
+/// An axis-aligned box in world coordinates (m), bounds included.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BoundingBox {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+}
+
+impl BoundingBox {
+    /// The SQL condition selecting the box's points.
+    pub fn sql_condition(&self) -> String {
+        ["x", "y", "z"]
+            .iter()
+            .enumerate()
+            .map(|(i, c)| format!("{c} >= {:?} AND {c} <= {:?}", self.min[i], self.max[i]))
+            .collect::<Vec<_>>()
+            .join(" AND ")
+    }
+}
+
+/// How many row groups a box needs.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Pruning {
+    pub files: usize,
+    pub row_groups: usize,
+    pub row_groups_needed: usize,
+    pub rows: u64,
+    pub rows_in_needed_groups: u64,
+}
+
+fn partition_matches(path: &std::path::Path, key: &str, want: Option<&str>) -> bool {
+    let Some(want) = want else { return true };
+    path.components().any(|c| {
+        let c = c.as_os_str().to_string_lossy();
+        c.strip_prefix(&format!("{key}="))
+            .map(|v| percent_encoding::percent_decode_str(v).decode_utf8_lossy() == want)
+            .unwrap_or(false)
+    })
+}
+
+/// The row groups of the points files of `site`/`timestep` (all when None) that `b` needs.
+pub fn pruning(
+    points: &TableFiles,
+    site: Option<&str>,
+    timestep: Option<i32>,
+    b: &BoundingBox,
+) -> Result<Pruning, QueryError> {
+    let timestep = timestep.map(|t| t.to_string());
+    let mut p = Pruning::default();
+    for path in &points.files {
+        if !partition_matches(path, "site", site)
+            || !partition_matches(path, "timestep", timestep.as_deref())
+        {
+            continue;
+        }
+        let err = |e: String| QueryError::Scan {
+            table: "points".into(),
+            message: format!("{}: {e}", path.display()),
+        };
+        let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+        let reader = SerializedFileReader::new(file).map_err(|e| err(e.to_string()))?;
+        let meta = reader.metadata();
+        let schema = meta.file_metadata().schema_descr();
+        let index =
+            |name: &str| (0..schema.num_columns()).find(|&i| schema.column(i).name() == name);
+        let axes = [index("x"), index("y"), index("z")];
+        p.files += 1;
+        for rg in meta.row_groups() {
+            p.row_groups += 1;
+            p.rows += rg.num_rows() as u64;
+            let needed = axes.iter().enumerate().all(|(i, col)| {
+                let stats = col.and_then(|c| rg.column(c).statistics());
+                match stats {
+                    Some(Statistics::Double(s)) => match (s.min_opt(), s.max_opt()) {
+                        (Some(lo), Some(hi)) => *hi >= b.min[i] && *lo <= b.max[i],
+                        _ => true,
+                    },
+                    // Without statistics a reader must read the group.
+                    _ => true,
+                }
+            });
+            if needed {
+                p.row_groups_needed += 1;
+                p.rows_in_needed_groups += rg.num_rows() as u64;
+            }
+        }
+    }
+    Ok(p)
+}
