@@ -285,7 +285,7 @@ fn schema_command_prints_every_table() {
     let d = tempfile::tempdir().unwrap();
     let a = d.path().join("x");
     let all: serde_json::Value = serde_json::from_str(&ok(&a, &["schema", "--json"], 0)).unwrap();
-    assert_eq!(all.as_array().unwrap().len(), 15);
+    assert_eq!(all.as_array().unwrap().len(), 16);
     let one: serde_json::Value =
         serde_json::from_str(&ok(&a, &["schema", "sensor_readings", "--json"], 0)).unwrap();
     assert_eq!(one["partition_by"], serde_json::json!(["kind", "date"]));

@@ -20,6 +20,37 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
     ingest(&a, &logs[1..]);
     ok(&a, &["derive", "occupancy"], 0);
     ok(&a, &["compact", "sources"], 0);
+    // Point clouds too: scans with different fields (nulls), images, a LAZ file.
+    let pc = |rel: &str| {
+        shared(&format!("data/pointclouds/{rel}"))
+            .unwrap()
+            .display()
+            .to_string()
+    };
+    let (pump, dims) = (
+        pc("e57/pye57/pumpAVisualReferenceImage.e57"),
+        pc("e57/pdal/A_B_different_dims.e57"),
+    );
+    ok(
+        &a,
+        &[
+            "ingest",
+            "e57",
+            &pump,
+            &dims,
+            "--site",
+            "lab",
+            "--timestep",
+            "1",
+        ],
+        0,
+    );
+    let laz = pc("las/pdal/simple.laz");
+    ok(
+        &a,
+        &["ingest", "las", &laz, "--site", "lab", "--timestep", "2"],
+        0,
+    );
     let o = std::process::Command::new(python)
         .arg(checker)
         .arg(&a)
@@ -34,5 +65,5 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
     );
     let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
     assert_eq!(last["agree"], serde_json::json!(true), "{out}");
-    assert_eq!(last["tables"].as_u64(), Some(15), "{out}");
+    assert_eq!(last["tables"].as_u64(), Some(16), "{out}");
 }

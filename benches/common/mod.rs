@@ -1,0 +1,73 @@
+//! Helpers shared by the benchmarks: the shared folder, the peers' python, timing a command.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+pub fn shared() -> PathBuf {
+    for c in [
+        std::env::var("FLORARCH_SHARED").unwrap_or_default(),
+        "../shared".into(),
+        "/work/shared".into(),
+    ] {
+        if !c.is_empty() && Path::new(&c).join("tools").is_dir() {
+            return PathBuf::from(c);
+        }
+    }
+    panic!("../shared not found; set FLORARCH_SHARED");
+}
+
+pub fn python() -> String {
+    std::env::var("FLORARCH_PEERS_PYTHON").unwrap_or_else(|_| {
+        format!(
+            "{}/.cache/florarch-peers/bin/python",
+            std::env::var("HOME").unwrap_or_default()
+        )
+    })
+}
+
+pub fn last_json(out: &[u8]) -> serde_json::Value {
+    let text = String::from_utf8_lossy(out);
+    serde_json::from_str(text.lines().last().unwrap_or("{}"))
+        .unwrap_or_else(|e| panic!("{e}: {text}"))
+}
+
+/// Runs a command under /usr/bin/time: (wall seconds, peak RSS MiB, stdout).
+pub fn timed(cmd: &mut Command) -> (f64, f64, Vec<u8>) {
+    let marker = std::env::temp_dir().join(format!("florarch-bench-time-{}", std::process::id()));
+    let prog = cmd.get_program().to_owned();
+    let args: Vec<_> = cmd.get_args().map(|a| a.to_owned()).collect();
+    let out = Command::new("/usr/bin/time")
+        .args(["-f", "%e %M", "-o"])
+        .arg(&marker)
+        .arg(prog)
+        .args(args)
+        .output()
+        .expect("/usr/bin/time runs");
+    assert!(
+        out.status.code().unwrap_or(9) <= 1,
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let t = std::fs::read_to_string(&marker).unwrap();
+    let mut f = t.split_whitespace();
+    let secs: f64 = f.next().unwrap().parse().unwrap();
+    let kib: f64 = f.next().unwrap().parse().unwrap();
+    (secs, kib / 1024.0, out.stdout)
+}
+
+pub fn walk_bytes(dir: &Path) -> u64 {
+    let mut n = 0;
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            let p = e.path();
+            n += if p.is_dir() {
+                walk_bytes(&p)
+            } else {
+                e.metadata().map(|m| m.len()).unwrap_or(0)
+            };
+        }
+    }
+    n
+}

@@ -1,0 +1,231 @@
+//! Point-cloud ingest benchmark (issue 3), side by side in one run on a synthetic FARO-like E57
+//! from ../shared/tools/make_big_e57.py (3 scans, 20 % invalid points):
+//!
+//! - florarch ingest e57: file to committed archive version (decode in parallel, Hilbert-order
+//!   external sort, Parquet + Delta commit), wall time and peak RSS of the process;
+//! - ../shared/tools/peer_e57_to_parquet.py: pye57 + pyarrow, what a Python user would write;
+//! - the e57 crate's own iteration over the same file, one scan after another in this process
+//!   (raw values, and the simple iterator): the decode floor.
+//!
+//! Then a larger file (FLORARCH_BENCH_BIG_POINTS, default 100 M; 0 skips it) through florarch
+//! only, to show that peak RSS does not grow with the point count.
+//!
+//!     cargo bench --bench pointclouds    # FLORARCH_BENCH_POINTS=20000000 by default
+//!
+//! Generated files are kept in $FLORARCH_BENCH_DIR (default /tmp/florarch-bench-points) and
+//! reused. Needs the peers' venv and /usr/bin/time. Prints a table and a JSON line.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+mod common;
+use common::*;
+
+fn env_usize(name: &str, default: usize) -> usize {
+    std::env::var(name)
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
+}
+
+fn make_e57(py: &str, tools: &Path, dir: &Path, points: usize) -> PathBuf {
+    let file = dir.join(format!("big_{points}.e57"));
+    if !file.exists() || !file.with_extension("truth.json").exists() {
+        let partial = dir.join(format!("partial_{points}.e57"));
+        let o = Command::new(py)
+            .arg(tools.join("make_big_e57.py"))
+            .arg(&partial)
+            .args([
+                "--points",
+                &points.to_string(),
+                "--scans",
+                "3",
+                "--seed",
+                "7",
+            ])
+            .args(["--chunk", "100000"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::rename(
+            partial.with_extension("truth.json"),
+            file.with_extension("truth.json"),
+        )
+        .unwrap();
+        std::fs::rename(&partial, &file).unwrap();
+    }
+    file
+}
+
+/// The e57 crate's iteration over every scan, one after another: (seconds, records).
+fn crate_floor(file: &Path, raw: bool) -> (f64, u64) {
+    let start = Instant::now();
+    let mut reader = e57::E57Reader::from_file(file).unwrap();
+    let mut n = 0u64;
+    let mut sink = 0.0f64;
+    for pc in reader.pointclouds() {
+        if raw {
+            for p in reader.pointcloud_raw(&pc).unwrap() {
+                let p = p.unwrap();
+                if let Some(e57::RecordValue::Double(v)) = p.first() {
+                    sink += v;
+                }
+                n += 1;
+            }
+        } else {
+            for p in reader.pointcloud_simple(&pc).unwrap() {
+                if let e57::CartesianCoordinate::Valid { x, .. } = p.unwrap().cartesian {
+                    sink += x;
+                }
+                n += 1;
+            }
+        }
+    }
+    std::hint::black_box(sink);
+    (start.elapsed().as_secs_f64(), n)
+}
+
+struct Ingest {
+    seconds: f64,
+    peak_mib: f64,
+    points: u64,
+    archive_bytes: u64,
+}
+
+fn ingest(bin: &str, dir: &Path, file: &Path) -> Ingest {
+    let archive = dir.join("archive");
+    let _ = std::fs::remove_dir_all(&archive);
+    let o = Command::new(bin)
+        .arg("--archive")
+        .arg(&archive)
+        .arg("init")
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let (seconds, peak_mib, _) = timed(
+        Command::new(bin)
+            .arg("--archive")
+            .arg(&archive)
+            .args(["ingest", "e57"])
+            .arg(file)
+            .args(["--site", "bench", "--timestep", "1"]),
+    );
+    let o = Command::new(bin)
+        .arg("--archive")
+        .arg(&archive)
+        .args([
+            "query",
+            "SELECT count(*) AS n FROM points",
+            "--format",
+            "json",
+        ])
+        .output()
+        .unwrap();
+    let points = serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()[0]["n"]
+        .as_u64()
+        .unwrap();
+    let archive_bytes = walk_bytes(&archive.join("points"));
+    let _ = std::fs::remove_dir_all(&archive);
+    Ingest {
+        seconds,
+        peak_mib,
+        points,
+        archive_bytes,
+    }
+}
+
+fn main() {
+    let points = env_usize("FLORARCH_BENCH_POINTS", 20_000_000);
+    let big = env_usize("FLORARCH_BENCH_BIG_POINTS", 100_000_000);
+    let tools = shared().join("tools");
+    let py = python();
+    let dir = PathBuf::from(
+        std::env::var("FLORARCH_BENCH_DIR").unwrap_or_else(|_| "/tmp/florarch-bench-points".into()),
+    );
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = make_e57(&py, &tools, &dir, points);
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(file.with_extension("truth.json")).unwrap())
+            .unwrap();
+    let valid = truth["valid"].as_u64().unwrap();
+    let e57_bytes = std::fs::metadata(&file).unwrap().len();
+    let bin = env!("CARGO_BIN_EXE_florarch");
+
+    let ours = ingest(bin, &dir, &file);
+    assert_eq!(ours.points, valid, "florarch stored every valid point");
+    let out = dir.join("peer.parquet");
+    let (peer_s, peer_mib, peer_out) = timed(
+        Command::new(&py)
+            .arg(tools.join("peer_e57_to_parquet.py"))
+            .arg(&file)
+            .arg(&out),
+    );
+    let peer = last_json(&peer_out);
+    assert_eq!(peer["points"].as_u64().unwrap(), valid);
+    let _ = std::fs::remove_file(&out);
+    let (raw_s, raw_n) = crate_floor(&file, true);
+    let (simple_s, simple_n) = crate_floor(&file, false);
+    assert_eq!(raw_n, points as u64);
+    assert_eq!(simple_n, points as u64);
+
+    // Throughput counts records of the file (valid or not): every one is decoded.
+    let rate = |s: f64| points as f64 / s / 1e6;
+    println!(
+        "point-cloud ingest benchmark: {points} records, 3 scans, {valid} valid ({:.0} MB E57)",
+        e57_bytes as f64 / 1e6
+    );
+    println!(
+        "  {:<44} {:>8} {:>10} {:>10} {:>10}",
+        "", "seconds", "M rec/s", "peak MiB", "vs ours"
+    );
+    let row = |name: &str, s: f64, mib: Option<f64>| {
+        println!(
+            "  {:<44} {:>8.2} {:>10.2} {:>10} {:>10.2}",
+            name,
+            s,
+            rate(s),
+            mib.map(|m| format!("{m:.0}")).unwrap_or_else(|| "-".into()),
+            ours.seconds / s
+        );
+    };
+    row(
+        "florarch ingest e57 (file to commit)",
+        ours.seconds,
+        Some(ours.peak_mib),
+    );
+    row("peer pye57 + pyarrow", peer_s, Some(peer_mib));
+    row("e57 crate raw iteration (decode floor)", raw_s, None);
+    row("e57 crate simple iteration", simple_s, None);
+    println!(
+        "  archive {:.1} bytes/point vs E57 {:.1} bytes/record ({:.1} per valid point)",
+        ours.archive_bytes as f64 / valid as f64,
+        e57_bytes as f64 / points as f64,
+        e57_bytes as f64 / valid as f64
+    );
+    let mut big_run = serde_json::Value::Null;
+    if big > 0 {
+        let big_file = make_e57(&py, &tools, &dir, big);
+        let b = ingest(bin, &dir, &big_file);
+        println!(
+            "  florarch, {big} records: {:.1} s, {:.2} M rec/s, peak {:.0} MiB ({} points)",
+            b.seconds,
+            big as f64 / b.seconds / 1e6,
+            b.peak_mib,
+            b.points
+        );
+        big_run = serde_json::json!({"records": big, "seconds": b.seconds, "peak_mib": b.peak_mib, "points": b.points});
+    }
+    println!(
+        "{}",
+        serde_json::json!({
+            "records": points, "valid": valid, "e57_bytes": e57_bytes,
+            "florarch": {"seconds": ours.seconds, "peak_mib": ours.peak_mib, "archive_bytes": ours.archive_bytes},
+            "peer": {"seconds": peer_s, "peak_mib": peer_mib},
+            "crate_raw_seconds": raw_s, "crate_simple_seconds": simple_s,
+            "throughput_vs_peer": peer_s / ours.seconds,
+            "throughput_vs_decode_floor": raw_s / ours.seconds,
+            "big": big_run,
+        })
+    );
+}
