@@ -65,6 +65,8 @@ impl<'a> Txn<'a> {
         let lock = WriterLock::acquire(archive.root(), &opts.command, opts.lock_timeout)?;
         let head = archive.head()?;
         let mut txn = Txn::new(archive, lock, Some(head.version), head.version + 1, opts);
+        // Scratch files of a killed writer: only a writer uses them, and we hold the lock.
+        let _ = std::fs::remove_dir_all(txn.scratch_dir());
         txn.pins = head.tables.clone();
         txn.prepare_tables().await?;
         Ok(txn)

@@ -679,3 +679,52 @@ fn synthetic_e57_matches_its_truth_and_boxes_prune_row_groups() {
     );
     assert!(sorted.iter().all(|f| *f < 0.20), "{fractions:?}");
 }
+
+#[test]
+fn a_killed_point_cloud_ingest_leaves_nothing_and_the_next_run_completes() {
+    let Some(pump) = e57("pye57/pumpAVisualReferenceImage.e57") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let a = init(dir.path());
+    let args = [
+        "--archive",
+        a.to_str().unwrap(),
+        "ingest",
+        "e57",
+        pump.to_str().unwrap(),
+        "--site",
+        "lab",
+        "--timestep",
+        "1",
+    ];
+    // Small runs, so the kill lands while sorted runs are spilled to the scratch folder.
+    let mut child = std::process::Command::new(bin())
+        .args(args)
+        .env("FLORARCH_ROW_GROUP_ROWS", "8192")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let scratch = a.join(".florarch-tmp");
+    let start = std::time::Instant::now();
+    while !scratch.exists() && start.elapsed().as_secs() < 20 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM points", None),
+        0.0,
+        "nothing committed"
+    );
+    let o = florarch(&a, &args[2..]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(
+        !scratch.exists() || std::fs::read_dir(&scratch).unwrap().next().is_none(),
+        "scratch cleaned"
+    );
+    assert_eq!(scalar(&a, "SELECT count(*) FROM points", None), 155_201.0);
+    assert_eq!(scalar(&a, "SELECT count(*) FROM scans", None), 1.0);
+    ok(&a, &["verify"], 0);
+}
