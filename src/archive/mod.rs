@@ -16,6 +16,7 @@
 //! restores those tables to their pinned versions before it writes ([`txn`]).
 
 pub mod crash;
+pub mod datafile;
 pub mod delta;
 pub mod lineage;
 pub mod lock;

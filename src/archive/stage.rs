@@ -27,12 +27,16 @@ pub fn row_group_rows() -> usize {
 }
 
 pub fn writer_properties() -> WriterProperties {
+    writer_properties_builder().build()
+}
+
+/// The properties of every data file (zstd level 3, row groups of [`row_group_rows`]).
+pub(super) fn writer_properties_builder() -> parquet::file::properties::WriterPropertiesBuilder {
     WriterProperties::builder()
         .set_compression(Compression::ZSTD(
             ZstdLevel::try_new(3).expect("level 3 is valid"),
         ))
         .set_max_row_group_row_count(Some(row_group_rows()))
-        .build()
 }
 
 /// Rows a stage's writer holds before it finishes its files: an open Parquet file keeps its
@@ -71,17 +75,24 @@ impl StageWriter {
 #[derive(Default)]
 pub struct Stage {
     pub(super) writers: BTreeMap<String, StageWriter>,
+    /// Files readers wrote themselves (see `datafile`), per table.
+    pub(super) files: BTreeMap<String, Vec<super::datafile::WrittenFile>>,
 }
 
 impl Stage {
     /// Rows written to `table` through this stage so far.
     pub fn rows(&self, table: &str) -> u64 {
         self.writers.get(table).map(|w| w.rows).unwrap_or(0)
+            + self
+                .files
+                .get(table)
+                .map_or(0, |f| f.iter().map(|f| f.rows).sum())
     }
 
     /// Rows written to all tables (quarantine included) through this stage so far.
     pub fn total_rows(&self) -> u64 {
-        self.writers.values().map(|w| w.rows).sum()
+        self.writers.values().map(|w| w.rows).sum::<u64>()
+            + self.files.values().flatten().map(|f| f.rows).sum::<u64>()
     }
 }
 

@@ -48,6 +48,8 @@ pub struct Txn<'a> {
     rows: BTreeMap<String, u64>,
     sources: Vec<SourceRecord>,
     files: BTreeMap<String, Vec<FileRecord>>,
+    /// Records of files written by readers, known without reading them again.
+    written: std::collections::HashMap<(String, String), FileRecord>,
     removed_files: BTreeMap<String, Vec<String>>,
     repaired: Vec<String>,
     known: Option<KnownSources>,
@@ -110,6 +112,7 @@ impl<'a> Txn<'a> {
             rows: BTreeMap::new(),
             sources: Vec::new(),
             files: BTreeMap::new(),
+            written: Default::default(),
             removed_files: BTreeMap::new(),
             repaired: Vec::new(),
             known: None,
@@ -280,23 +283,56 @@ impl<'a> Txn<'a> {
         Ok(())
     }
 
-    /// Ends `table`'s open files in the stage: the rows written since end a file, and so a
-    /// row group (readers that order rows spatially choose where row groups end).
-    pub async fn close_files(&mut self, stage: &mut Stage, table: &str) -> Result<()> {
-        if let Some(w) = stage.writers.get_mut(table) {
-            if w.unflushed > 0 {
-                w.finish_files(table).await?;
-            }
-        }
-        Ok(())
+    /// Adds a data file a reader wrote into `table`'s folder (see `datafile`) to the stage.
+    pub fn add_file(&mut self, stage: &mut Stage, table: &str, file: super::datafile::WrittenFile) {
+        stage.files.entry(table.to_string()).or_default().push(file);
+    }
+
+    /// The folder of a table's data files.
+    pub fn table_dir(&self, table: &str) -> std::path::PathBuf {
+        self.archive.table_path(table)
     }
 
     /// The source's writes join the commit; `record` goes to `sources` with the row counts.
     pub async fn accept(&mut self, stage: Stage, mut record: SourceRecord) -> Result<()> {
         let mut total = 0;
         let mut tables = Vec::new();
+        let mut writers: BTreeMap<String, (Vec<Add>, u64)> = BTreeMap::new();
         for (table, w) in stage.writers {
-            let (adds, rows) = w.finish(&table).await?;
+            writers.insert(table.clone(), w.finish(&table).await?);
+        }
+        for (table, files) in stage.files {
+            let entry = writers.entry(table.clone()).or_default();
+            for f in files {
+                entry.1 += f.rows;
+                self.written.insert(
+                    (table.clone(), f.path.clone()),
+                    FileRecord {
+                        path: f.path.clone(),
+                        bytes: f.bytes,
+                        sha256: f.sha256.clone(),
+                    },
+                );
+                entry.0.push(Add {
+                    path: f.path,
+                    partition_values: f
+                        .partition_values
+                        .into_iter()
+                        .map(|(k, v)| (k, Some(v)))
+                        .collect(),
+                    size: f.bytes as i64,
+                    modification_time: now_ns() / 1_000_000,
+                    data_change: true,
+                    stats: Some(f.stats_json),
+                    tags: None,
+                    deletion_vector: None,
+                    base_row_id: None,
+                    default_row_commit_version: None,
+                    clustering_provider: None,
+                });
+            }
+        }
+        for (table, (adds, rows)) in writers {
             self.pending.entry(table.clone()).or_default().extend(adds);
             *self.rows.entry(table.clone()).or_default() += rows;
             if table != "quarantine" {
@@ -337,6 +373,12 @@ impl<'a> Txn<'a> {
     /// Drops a stage's writes; nothing of them is committed or recorded, and the files it had
     /// finished are deleted.
     pub fn discard(&mut self, stage: Stage) {
+        for (table, files) in stage.files {
+            let dir = self.archive.table_path(&table);
+            for f in files {
+                let _ = std::fs::remove_file(dir.join(&f.path));
+            }
+        }
         for (table, mut w) in stage.writers {
             w.writer.reset();
             let dir = self.archive.table_path(&table);
@@ -517,7 +559,10 @@ impl<'a> Txn<'a> {
             let mut records = Vec::with_capacity(adds.len());
             for add in &adds {
                 let rel = percent_encoding::percent_decode_str(&add.path).decode_utf8_lossy();
-                records.push(record_file(&dir, &rel)?);
+                match self.written.remove(&(name.clone(), rel.to_string())) {
+                    Some(known) => records.push(known),
+                    None => records.push(record_file(&dir, &rel)?),
+                }
             }
             let table = self.tables.get_mut(&name).expect("pending tables are open");
             let v = delta::commit_adds(&name, table, adds, self.version, &self.run_id).await?;

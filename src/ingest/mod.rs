@@ -47,9 +47,12 @@ pub enum Chunk {
     },
     /// A record the reader could not use; it goes to quarantine with its reason.
     Rejected(Rejected),
-    /// The rows of `table` so far end a data file (and so a row group): readers that order
-    /// rows spatially end row groups at cell boundaries of their curve.
-    EndFile { table: &'static str },
+    /// A data file the reader wrote itself into the table's folder (readers that choose
+    /// their row groups; see `archive::datafile`).
+    File {
+        table: &'static str,
+        file: crate::archive::datafile::WrittenFile,
+    },
 }
 
 /// What a reader knows about the file it reads.
@@ -62,6 +65,9 @@ pub struct SourceContext {
     pub prior: std::sync::Arc<std::collections::HashSet<(String, i64, u64)>>,
     /// A folder for a reader's temporary files (on the archive's file system), if any.
     pub scratch: Option<PathBuf>,
+    /// The folder holding the archive's table folders, for readers that write data files
+    /// themselves ([`Chunk::File`]).
+    pub tables_dir: Option<PathBuf>,
 }
 
 /// The records a file may repeat from earlier files: a device's readings in a time span.
@@ -240,6 +246,7 @@ pub async fn ingest_one(
         path: path.clone(),
         sha256: sha256.clone(),
         scratch: Some(txn.scratch_dir()),
+        tables_dir: txn.table_dir("points").parent().map(Path::to_path_buf),
         ..Default::default()
     };
     match reader.span(&ctx) {
@@ -423,10 +430,7 @@ async fn consume(
                 .write(stage, table, batch)
                 .await
                 .map_err(ReadFailure::Archive)?,
-            Chunk::EndFile { table } => txn
-                .close_files(stage, table)
-                .await
-                .map_err(ReadFailure::Archive)?,
+            Chunk::File { table, file } => txn.add_file(stage, table, file),
             Chunk::Rejected(r) => {
                 if let Some(batch) = rejected.push(r).map_err(ReadFailure::Archive)? {
                     txn.write(stage, "quarantine", batch)

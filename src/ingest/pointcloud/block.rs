@@ -2,7 +2,7 @@
 //! ordered blocks into `points` rows.
 
 use arrow::array::{
-    ArrayRef, Float32Builder, Float64Builder, Int16Builder, Int32Builder, RecordBatch, StringArray,
+    ArrayRef, Float32Builder, Float64Builder, Int16Builder, Int32Builder, RecordBatch,
     UInt64Builder,
 };
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
@@ -147,35 +147,29 @@ impl PointBlock {
     }
 }
 
-/// Turns merged run rows (key dropped) into a `points` batch: adds site, timestep and source.
-pub fn points_batch(
-    schema: &SchemaRef,
+/// Turns merged run rows into a batch of a `points` data file (the table's columns without
+/// the partition columns): the source as a one-value dictionary, the rest by name.
+pub fn file_batch(
+    file_schema: &SchemaRef,
     merged: &RecordBatch,
-    site: &str,
-    timestep: i32,
     source_sha256: &str,
 ) -> Result<RecordBatch, arrow::error::ArrowError> {
     let n = merged.num_rows();
-    let columns = schema
+    let columns = file_schema
         .fields()
         .iter()
         .map(|f| -> Result<ArrayRef, arrow::error::ArrowError> {
-            Ok(match f.name().as_str() {
-                "site" => Arc::new(StringArray::from_iter_values(std::iter::repeat_n(site, n))),
-                "timestep" => Arc::new(arrow::array::Int32Array::from_value(timestep, n)),
-                "source_sha256" => Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
-                    source_sha256,
-                    n,
-                ))),
+            match f.name().as_str() {
+                "source_sha256" => Ok(crate::archive::datafile::constant_string(source_sha256, n)),
                 name => merged.column_by_name(name).cloned().ok_or_else(|| {
                     arrow::error::ArrowError::SchemaError(format!(
                         "points column {name} has no source"
                     ))
-                })?,
-            })
+                }),
+            }
         })
         .collect::<Result<Vec<_>, _>>()?;
-    RecordBatch::try_new(schema.clone(), columns)
+    RecordBatch::try_new(file_schema.clone(), columns)
 }
 
 /// Per-scan tallies kept while decoding.

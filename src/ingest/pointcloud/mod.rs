@@ -14,6 +14,7 @@ pub mod las_format;
 pub mod order;
 
 use super::{Chunk, Chunks, IngestError, Reader, SourceContext};
+use crate::archive::datafile::DataFileWriter;
 use crate::schema::SchemaSet;
 use arrow::array::{
     ArrayRef, Float64Builder, Int32Builder, Int64Builder, RecordBatch, StringBuilder,
@@ -24,8 +25,20 @@ use order::{CurveGrid, Run, RunBuilder};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// Rows per `points` batch handed to the archive.
+/// Rows per batch of the merge.
 const POINTS_BATCH_ROWS: usize = 65_536;
+
+/// `points` columns with few distinct values, worth a Parquet dictionary.
+const DICTIONARY_COLUMNS: [&str; 8] = [
+    "scan_index",
+    "source_sha256",
+    "red",
+    "green",
+    "blue",
+    "return_number",
+    "return_count",
+    "classification",
+];
 
 /// Options of `florarch ingest e57|las`.
 #[derive(Debug, Clone, PartialEq)]
@@ -119,7 +132,7 @@ pub enum Format {
 pub struct PointCloudReader {
     format: Format,
     opts: PointCloudOptions,
-    points: SchemaRef,
+    points_table: crate::schema::TableSchema,
     scans: SchemaRef,
     images: SchemaRef,
 }
@@ -135,7 +148,7 @@ impl PointCloudReader {
         PointCloudReader {
             format,
             opts,
-            points: s("points"),
+            points_table: schemas.get("points").expect("points is embedded").clone(),
             scans: s("scans"),
             images: s("scan_images"),
         }
@@ -389,7 +402,16 @@ impl PointChunks<'_> {
             )
         })?;
         let scratch = Scratch(dir);
+        let started = std::time::Instant::now();
         let d = self.reader.decode(path, &scratch.0)?;
+        tracing::info!(
+            "{}: decoded {} scans ({} points) in {:.2} s; merging {} sorted runs",
+            path.display(),
+            d.scans.len(),
+            d.scans.iter().map(|s| s.1.valid).sum::<u64>(),
+            started.elapsed().as_secs_f64(),
+            d.runs.len()
+        );
         let r = self.reader;
         let o = &r.opts;
         let scans = scans_batch(&r.scans, &d, o, &self.ctx.sha256)
@@ -417,24 +439,46 @@ impl PointChunks<'_> {
         Ok(())
     }
 
-    /// Queues a group's rows as `points` batches, then the end of their file.
+    /// Writes a group as one `points` data file (one row group) and queues it.
     fn queue_group(&mut self, group: Vec<RecordBatch>) -> Result<(), IngestError> {
-        let o = &self.reader.opts;
-        for rows in group {
-            let batch = block::points_batch(
-                &self.reader.points,
-                &rows,
-                &o.site,
-                o.timestep,
-                &self.ctx.sha256,
-            )
-            .map_err(|e| IngestError::new(&self.ctx.path, "points", e.to_string()))?;
-            self.ready.push_back(Chunk::Rows {
-                table: "points",
-                batch,
-            });
-        }
-        self.ready.push_back(Chunk::EndFile { table: "points" });
+        let r = self.reader;
+        let path = &self.ctx.path;
+        let fail = |e: String| IngestError::new(path, "points", e);
+        let dir = self
+            .ctx
+            .tables_dir
+            .as_ref()
+            .ok_or_else(|| fail("no archive to write data files into".into()))?
+            .join("points");
+        let partition = [
+            ("site".to_string(), r.opts.site.clone()),
+            ("timestep".to_string(), r.opts.timestep.to_string()),
+        ];
+        let mut writer = DataFileWriter::create(
+            &dir,
+            &r.points_table,
+            &partition,
+            &DICTIONARY_COLUMNS,
+            &[(
+                "source_sha256",
+                crate::archive::datafile::constant_string_type(),
+            )],
+        )
+        .map_err(|e| fail(e.to_string()))?;
+        let batches = group
+            .iter()
+            .map(|rows| block::file_batch(writer.schema(), rows, &self.ctx.sha256))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| fail(e.to_string()))?;
+        drop(group);
+        writer
+            .write_group(&batches, r.threads())
+            .map_err(|e| fail(e.to_string()))?;
+        let file = writer.finish().map_err(|e| fail(e.to_string()))?;
+        self.ready.push_back(Chunk::File {
+            table: "points",
+            file,
+        });
         Ok(())
     }
 
@@ -465,6 +509,7 @@ impl PointChunks<'_> {
                     self.queue_group(g)?;
                 }
                 if at_end {
+                    tracing::info!("{}: points merged", self.ctx.path.display());
                     self.ready.extend(tail);
                     self.state = State::Done;
                 }

@@ -28,7 +28,7 @@ fn read_log(
         match c.map_err(|e| e.to_string())? {
             Chunk::Rows { batch, .. } => batches.push(batch),
             Chunk::Rejected(x) => rejected.push(x),
-            Chunk::EndFile { .. } => {}
+            Chunk::File { .. } => {}
         }
     }
     Ok((format, batches, rejected))

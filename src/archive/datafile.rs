@@ -1,0 +1,344 @@
+//! Data files a reader writes itself, straight into a table's folder, for readers that choose
+//! their row groups (the point-cloud reader ends them on curve cells) and need more speed than
+//! the Delta writer gives: columns of a row group are encoded in parallel, a constant column
+//! is written from a one-value dictionary, and the file's sha256 is computed while it is
+//! written. The file joins a commit like any other through [`super::Txn::add_file`].
+
+use super::stage::writer_properties_builder;
+use super::{ArchiveError, Result};
+use crate::schema::TableSchema;
+use arrow::array::{ArrayRef, RecordBatch};
+use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use parquet::arrow::arrow_writer::{compute_leaves, ArrowRowGroupWriterFactory};
+use parquet::arrow::ArrowSchemaConverter;
+use parquet::file::metadata::RowGroupMetaData;
+use parquet::file::properties::WriterProperties;
+use parquet::file::statistics::Statistics;
+use parquet::file::writer::SerializedFileWriter;
+use sha2::{Digest, Sha256};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// A finished data file: what the commit records.
+#[derive(Debug, Clone)]
+pub struct WrittenFile {
+    /// Path relative to the table folder (`site=a/timestep=1/part-....parquet`).
+    pub path: String,
+    pub partition_values: Vec<(String, String)>,
+    pub bytes: u64,
+    pub rows: u64,
+    pub sha256: String,
+    /// Delta statistics (numRecords, minValues, maxValues, nullCount) as JSON.
+    pub stats_json: String,
+}
+
+/// Counts and hashes what goes through it.
+struct HashingFile {
+    file: std::io::BufWriter<std::fs::File>,
+    hasher: Sha256,
+    bytes: u64,
+}
+
+impl Write for HashingFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.file.write(buf)?;
+        self.hasher.update(&buf[..n]);
+        self.bytes += n as u64;
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.flush()
+    }
+}
+
+/// Writes one Parquet data file of a table, one row group per [`DataFileWriter::write_group`].
+pub struct DataFileWriter {
+    table: String,
+    path: PathBuf,
+    relative: String,
+    partition_values: Vec<(String, String)>,
+    /// The file's columns: the table's, without the partition columns.
+    schema: SchemaRef,
+    writer: Option<SerializedFileWriter<HashingFile>>,
+    factory: ArrowRowGroupWriterFactory,
+    row_groups: usize,
+    rows: u64,
+}
+
+impl DataFileWriter {
+    /// A new file under `table_dir` in the partition `partition_values` (in the table's
+    /// partition order; values must be plain names). `dictionary` lists columns worth a
+    /// dictionary (few distinct values); the others are written plain.
+    pub fn create(
+        table_dir: &Path,
+        schema: &TableSchema,
+        partition_values: &[(String, String)],
+        dictionary: &[&str],
+        file_types: &[(&str, DataType)],
+    ) -> Result<Self> {
+        let table = schema.name.clone();
+        let full = schema.arrow_schema();
+        let fields: Vec<Field> = full
+            .fields()
+            .iter()
+            .filter(|f| !schema.partition_by.contains(f.name()))
+            .map(|f| match file_types.iter().find(|(n, _)| n == f.name()) {
+                Some((_, t)) => f.as_ref().clone().with_data_type(t.clone()),
+                None => f.as_ref().clone(),
+            })
+            .collect();
+        let file_schema = Arc::new(Schema::new(fields));
+        let mut dir = PathBuf::new();
+        for (k, v) in partition_values {
+            dir.push(format!("{k}={v}"));
+        }
+        let name = format!("part-{}-c000.zstd.parquet", uuid::Uuid::new_v4());
+        let relative = dir.join(&name).to_string_lossy().replace('\\', "/");
+        let path = table_dir.join(&relative);
+        let io = |e: std::io::Error| ArchiveError::io(&path, e);
+        std::fs::create_dir_all(path.parent().expect("a file has a parent")).map_err(io)?;
+        let file = std::fs::File::create(&path).map_err(io)?;
+        let mut props = writer_properties_builder().set_dictionary_enabled(false);
+        for f in file_schema.fields() {
+            let c = parquet::schema::types::ColumnPath::from(f.name().as_str());
+            if dictionary.contains(&f.name().as_str()) {
+                props = props.set_column_dictionary_enabled(c, true);
+            } else if matches!(f.data_type(), DataType::Float64 | DataType::Float32) {
+                // Floats compress far better with their bytes split into streams.
+                props = props.set_column_encoding(c, parquet::basic::Encoding::BYTE_STREAM_SPLIT);
+            }
+        }
+        let props: Arc<WriterProperties> = Arc::new(props.build());
+        let parquet_err = |e: parquet::errors::ParquetError| {
+            ArchiveError::Invalid(format!("{table}: writing {}: {e}", path.display()))
+        };
+        let descr = ArrowSchemaConverter::new()
+            .with_coerce_types(props.coerce_types())
+            .convert(&file_schema)
+            .map_err(parquet_err)?;
+        let writer = SerializedFileWriter::new(
+            HashingFile {
+                file: std::io::BufWriter::with_capacity(1 << 20, file),
+                hasher: Sha256::new(),
+                bytes: 0,
+            },
+            descr.root_schema_ptr(),
+            props,
+        )
+        .map_err(parquet_err)?;
+        let factory = ArrowRowGroupWriterFactory::new(&writer, file_schema.clone());
+        Ok(DataFileWriter {
+            table,
+            path,
+            relative,
+            partition_values: partition_values.to_vec(),
+            schema: file_schema,
+            writer: Some(writer),
+            factory,
+            row_groups: 0,
+            rows: 0,
+        })
+    }
+
+    /// The file's columns (what a batch given to [`Self::write_group`] must have).
+    pub fn schema(&self) -> &SchemaRef {
+        &self.schema
+    }
+
+    fn err(&self, e: impl std::fmt::Display) -> ArchiveError {
+        ArchiveError::Invalid(format!(
+            "{}: writing {}: {e}",
+            self.table,
+            self.path.display()
+        ))
+    }
+
+    /// Writes `batches` as one row group, the columns encoded on up to `threads` threads.
+    pub fn write_group(&mut self, batches: &[RecordBatch], threads: usize) -> Result<()> {
+        let rows: usize = batches.iter().map(|b| b.num_rows()).sum();
+        if rows == 0 {
+            return Ok(());
+        }
+        let writers = self
+            .factory
+            .create_column_writers(self.row_groups)
+            .map_err(|e| self.err(e))?;
+        let threads = threads.clamp(1, writers.len().max(1));
+        // Deal the columns out round-robin; each thread encodes its columns of every batch.
+        let mut shares: Vec<Vec<(usize, parquet::arrow::arrow_writer::ArrowColumnWriter)>> =
+            (0..threads).map(|_| Vec::new()).collect();
+        for (i, w) in writers.into_iter().enumerate() {
+            shares[i % threads].push((i, w));
+        }
+        let schema = &self.schema;
+        let results: Vec<std::result::Result<Vec<(usize, _)>, String>> = std::thread::scope(|s| {
+            let handles: Vec<_> = shares
+                .into_iter()
+                .map(|share| {
+                    s.spawn(move || -> std::result::Result<Vec<_>, String> {
+                        let mut out = Vec::with_capacity(share.len());
+                        for (i, mut w) in share {
+                            let field = schema.field(i);
+                            for b in batches {
+                                let column: &ArrayRef = b.column(i);
+                                for leaf in
+                                    compute_leaves(field, column).map_err(|e| e.to_string())?
+                                {
+                                    w.write(&leaf).map_err(|e| e.to_string())?;
+                                }
+                            }
+                            out.push((i, w.close().map_err(|e| e.to_string())?));
+                        }
+                        Ok(out)
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err("an encoding thread panicked".into()))
+                })
+                .collect()
+        });
+        let mut chunks = Vec::new();
+        for r in results {
+            chunks.extend(r.map_err(|e| self.err(e))?);
+        }
+        chunks.sort_by_key(|(i, _)| *i);
+        let writer = self.writer.as_mut().expect("open until finish");
+        let mut rg = writer
+            .next_row_group()
+            .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
+        for (_, chunk) in chunks {
+            chunk
+                .append_to_row_group(&mut rg)
+                .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
+        }
+        rg.close()
+            .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
+        self.row_groups += 1;
+        self.rows += rows as u64;
+        Ok(())
+    }
+
+    /// Closes the file: its size, hash and Delta statistics.
+    pub fn finish(mut self) -> Result<WrittenFile> {
+        let writer = self.writer.take().expect("open until finish");
+        let row_groups = writer.flushed_row_groups().to_vec();
+        // Writes the footer.
+        let mut inner = writer.into_inner().map_err(|e| self.err(e))?;
+        inner.flush().map_err(|e| ArchiveError::io(&self.path, e))?;
+        Ok(WrittenFile {
+            path: self.relative.clone(),
+            partition_values: self.partition_values.clone(),
+            bytes: inner.bytes,
+            rows: self.rows,
+            sha256: hex::encode(inner.hasher.finalize()),
+            stats_json: stats_json(&row_groups, self.rows),
+        })
+    }
+}
+
+/// Delta file statistics from the row-group statistics of a Parquet footer.
+fn stats_json(row_groups: &[RowGroupMetaData], rows: u64) -> String {
+    use serde_json::{json, Map, Value};
+    let (mut mins, mut maxs, mut nulls) = (Map::new(), Map::new(), Map::new());
+    let Some(first) = row_groups.first() else {
+        return json!({"numRecords": rows}).to_string();
+    };
+    let schema = first.schema_descr();
+    for c in 0..schema.num_columns() {
+        let name = schema.column(c).name().to_string();
+        let (mut lo, mut hi, mut null_count, mut complete) =
+            (None::<Value>, None::<Value>, 0u64, true);
+        for rg in row_groups {
+            let Some(s) = rg.column(c).statistics() else {
+                complete = false;
+                continue;
+            };
+            null_count += s.null_count_opt().unwrap_or(0);
+            let (a, b) = match s {
+                Statistics::Int32(s) => {
+                    (s.min_opt().map(|v| json!(v)), s.max_opt().map(|v| json!(v)))
+                }
+                Statistics::Int64(s) => {
+                    (s.min_opt().map(|v| json!(v)), s.max_opt().map(|v| json!(v)))
+                }
+                Statistics::Float(s) => {
+                    (s.min_opt().map(|v| json!(v)), s.max_opt().map(|v| json!(v)))
+                }
+                Statistics::Double(s) => {
+                    (s.min_opt().map(|v| json!(v)), s.max_opt().map(|v| json!(v)))
+                }
+                Statistics::ByteArray(s) => (
+                    s.min_opt().and_then(|v| v.as_utf8().ok()).map(|v| json!(v)),
+                    s.max_opt().and_then(|v| v.as_utf8().ok()).map(|v| json!(v)),
+                ),
+                _ => (None, None),
+            };
+            let cmp = |x: &Value, y: &Value| match (x.as_f64(), y.as_f64(), x.as_str(), y.as_str())
+            {
+                (Some(x), Some(y), _, _) => x.partial_cmp(&y),
+                (_, _, Some(x), Some(y)) => Some(x.cmp(y)),
+                _ => None,
+            };
+            match (a, b) {
+                (Some(a), Some(b)) => {
+                    if lo
+                        .as_ref()
+                        .is_none_or(|l| cmp(&a, l) == Some(std::cmp::Ordering::Less))
+                    {
+                        lo = Some(a);
+                    }
+                    if hi
+                        .as_ref()
+                        .is_none_or(|h| cmp(&b, h) == Some(std::cmp::Ordering::Greater))
+                    {
+                        hi = Some(b);
+                    }
+                }
+                // A row group of nulls only has no min/max; the others still bound the file.
+                _ if s.null_count_opt() == Some(rg.num_rows() as u64) => {}
+                _ => complete = false,
+            }
+        }
+        if complete {
+            if let (Some(lo), Some(hi)) = (lo, hi) {
+                mins.insert(name.clone(), lo);
+                maxs.insert(name.clone(), hi);
+            }
+        }
+        nulls.insert(name, json!(null_count));
+    }
+    json!({"numRecords": rows, "minValues": mins, "maxValues": maxs, "nullCount": nulls})
+        .to_string()
+}
+
+/// A column of `n` copies of `value`, as a one-value dictionary (cheap to build and write).
+pub fn constant_string(value: &str, n: usize) -> ArrayRef {
+    let keys = arrow::array::Int8Array::from(vec![0i8; n]);
+    let values = arrow::array::StringArray::from(vec![value]);
+    Arc::new(
+        arrow::array::DictionaryArray::<arrow::datatypes::Int8Type>::try_new(
+            keys,
+            Arc::new(values),
+        )
+        .expect("key 0 is in range"),
+    )
+}
+
+/// The dictionary type of [`constant_string`] columns.
+pub fn constant_string_type() -> DataType {
+    DataType::Dictionary(Box::new(DataType::Int8), Box::new(DataType::Utf8))
+}
+
+impl Drop for DataFileWriter {
+    /// A file never finished (its reader failed) is not left behind.
+    fn drop(&mut self) {
+        if self.writer.take().is_some() {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
