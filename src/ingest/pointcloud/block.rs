@@ -1,10 +1,7 @@
 //! Column buffers for decoded points, shared by the E57 and LAS readers, and the conversion of
 //! ordered blocks into `points` rows.
 
-use arrow::array::{
-    ArrayRef, Float32Builder, Float64Builder, Int16Builder, Int32Builder, RecordBatch,
-    UInt64Builder,
-};
+use arrow::array::{ArrayRef, Float64Builder, Int32Builder, RecordBatch, UInt64Builder};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use std::sync::{Arc, OnceLock};
 
@@ -52,6 +49,52 @@ pub fn run_schema() -> SchemaRef {
     .clone()
 }
 
+/// An optional column: no buffer until a first value arrives (then earlier rows are null),
+/// and a column that never gets a value costs nothing per point.
+struct Optional<T: arrow::datatypes::ArrowPrimitiveType> {
+    builder: Option<arrow::array::PrimitiveBuilder<T>>,
+}
+
+impl<T: arrow::datatypes::ArrowPrimitiveType> Optional<T> {
+    fn new() -> Self {
+        Optional { builder: None }
+    }
+
+    #[inline]
+    fn push(&mut self, len: usize, v: Option<T::Native>) {
+        match (v, &mut self.builder) {
+            (Some(v), Some(b)) => b.append_value(v),
+            (None, Some(b)) => b.append_null(),
+            (Some(v), None) => {
+                let mut b = arrow::array::PrimitiveBuilder::<T>::with_capacity(RUN_CAPACITY_HINT);
+                b.append_nulls(len);
+                b.append_value(v);
+                self.builder = Some(b);
+            }
+            (None, None) => {}
+        }
+    }
+
+    fn finish(self, len: usize, dt: &DataType) -> ArrayRef {
+        match self.builder {
+            Some(mut b) => Arc::new(b.finish()),
+            None => arrow::array::new_null_array(dt, len),
+        }
+    }
+}
+
+/// Initial capacity of an optional column (it grows as needed).
+const RUN_CAPACITY_HINT: usize = 1 << 16;
+
+/// Positions in [`run_schema`] of the key and coordinates plus the optional `present`
+/// columns: what a file's runs carry.
+pub fn run_columns(present: &[&str]) -> Vec<usize> {
+    let schema = run_schema();
+    (0..schema.fields().len())
+        .filter(|&i| i < 5 || present.contains(&schema.field(i).name().as_str()))
+        .collect()
+}
+
 /// Column buffers for up to one run of points.
 pub struct PointBlock {
     key: UInt64Builder,
@@ -59,32 +102,31 @@ pub struct PointBlock {
     x: Float64Builder,
     y: Float64Builder,
     z: Float64Builder,
-    intensity: Float32Builder,
-    rgb: [Int32Builder; 3],
-    rc: [Int32Builder; 2],
-    ret: [Int16Builder; 2],
-    class: Int16Builder,
-    gps: Float64Builder,
-    toff: Float64Builder,
+    intensity: Optional<arrow::datatypes::Float32Type>,
+    rgb: [Optional<arrow::datatypes::Int32Type>; 3],
+    rc: [Optional<arrow::datatypes::Int32Type>; 2],
+    ret: [Optional<arrow::datatypes::Int16Type>; 2],
+    class: Optional<arrow::datatypes::Int16Type>,
+    gps: Optional<arrow::datatypes::Float64Type>,
+    toff: Optional<arrow::datatypes::Float64Type>,
     len: usize,
 }
 
 impl PointBlock {
     pub fn with_capacity(n: usize) -> Self {
-        let i32s = || Int32Builder::with_capacity(n);
         PointBlock {
             key: UInt64Builder::with_capacity(n),
-            scan: i32s(),
+            scan: Int32Builder::with_capacity(n),
             x: Float64Builder::with_capacity(n),
             y: Float64Builder::with_capacity(n),
             z: Float64Builder::with_capacity(n),
-            intensity: Float32Builder::with_capacity(n),
-            rgb: [i32s(), i32s(), i32s()],
-            rc: [i32s(), i32s()],
-            ret: [Int16Builder::new(), Int16Builder::new()],
-            class: Int16Builder::new(),
-            gps: Float64Builder::new(),
-            toff: Float64Builder::new(),
+            intensity: Optional::new(),
+            rgb: [Optional::new(), Optional::new(), Optional::new()],
+            rc: [Optional::new(), Optional::new()],
+            ret: [Optional::new(), Optional::new()],
+            class: Optional::new(),
+            gps: Optional::new(),
+            toff: Optional::new(),
             len: 0,
         }
     }
@@ -99,51 +141,53 @@ impl PointBlock {
 
     #[inline]
     pub fn push(&mut self, key: u64, scan: i32, p: [f64; 3], a: &Attributes) {
+        let n = self.len;
         self.key.append_value(key);
         self.scan.append_value(scan);
         self.x.append_value(p[0]);
         self.y.append_value(p[1]);
         self.z.append_value(p[2]);
-        self.intensity.append_option(a.intensity);
-        match a.rgb {
-            Some(c) => (0..3).for_each(|i| self.rgb[i].append_value(c[i])),
-            None => self.rgb.iter_mut().for_each(|b| b.append_null()),
+        self.intensity.push(n, a.intensity);
+        for i in 0..3 {
+            self.rgb[i].push(n, a.rgb.map(|c| c[i]));
         }
-        match a.row_column {
-            Some(c) => (0..2).for_each(|i| self.rc[i].append_value(c[i])),
-            None => self.rc.iter_mut().for_each(|b| b.append_null()),
+        for i in 0..2 {
+            self.rc[i].push(n, a.row_column.map(|c| c[i]));
         }
-        self.ret[0].append_option(a.return_number);
-        self.ret[1].append_option(a.return_count);
-        self.class.append_option(a.classification);
-        self.gps.append_option(a.gps_time);
-        self.toff.append_option(a.time_offset_s);
+        self.ret[0].push(n, a.return_number);
+        self.ret[1].push(n, a.return_count);
+        self.class.push(n, a.classification);
+        self.gps.push(n, a.gps_time);
+        self.toff.push(n, a.time_offset_s);
         self.len += 1;
     }
 
     pub fn finish(mut self) -> Result<RecordBatch, arrow::error::ArrowError> {
-        let [r, g, b] = &mut self.rgb;
-        let [row, col] = &mut self.rc;
-        let [rn, rcnt] = &mut self.ret;
+        let n = self.len;
+        let schema = run_schema();
+        let dt = |i: usize| schema.field(i).data_type().clone();
+        let [r, g, b] = self.rgb;
+        let [row, col] = self.rc;
+        let [rn, rcnt] = self.ret;
         let columns: Vec<ArrayRef> = vec![
             Arc::new(self.key.finish()),
             Arc::new(self.scan.finish()),
             Arc::new(self.x.finish()),
             Arc::new(self.y.finish()),
             Arc::new(self.z.finish()),
-            Arc::new(self.intensity.finish()),
-            Arc::new(r.finish()),
-            Arc::new(g.finish()),
-            Arc::new(b.finish()),
-            Arc::new(row.finish()),
-            Arc::new(col.finish()),
-            Arc::new(rn.finish()),
-            Arc::new(rcnt.finish()),
-            Arc::new(self.class.finish()),
-            Arc::new(self.gps.finish()),
-            Arc::new(self.toff.finish()),
+            self.intensity.finish(n, &dt(5)),
+            r.finish(n, &dt(6)),
+            g.finish(n, &dt(7)),
+            b.finish(n, &dt(8)),
+            row.finish(n, &dt(9)),
+            col.finish(n, &dt(10)),
+            rn.finish(n, &dt(11)),
+            rcnt.finish(n, &dt(12)),
+            self.class.finish(n, &dt(13)),
+            self.gps.finish(n, &dt(14)),
+            self.toff.finish(n, &dt(15)),
         ];
-        RecordBatch::try_new(run_schema(), columns)
+        RecordBatch::try_new(schema, columns)
     }
 }
 
@@ -161,11 +205,11 @@ pub fn file_batch(
         .map(|f| -> Result<ArrayRef, arrow::error::ArrowError> {
             match f.name().as_str() {
                 "source_sha256" => Ok(crate::archive::datafile::constant_string(source_sha256, n)),
-                name => merged.column_by_name(name).cloned().ok_or_else(|| {
-                    arrow::error::ArrowError::SchemaError(format!(
-                        "points column {name} has no source"
-                    ))
-                }),
+                // A column the file has no values for was not carried through the sort.
+                name => Ok(merged
+                    .column_by_name(name)
+                    .cloned()
+                    .unwrap_or_else(|| arrow::array::new_null_array(f.data_type(), n))),
             }
         })
         .collect::<Result<Vec<_>, _>>()?;

@@ -153,6 +153,31 @@ fn type_range(dt: &RecordDataType) -> (Option<f64>, Option<f64>) {
     }
 }
 
+/// The optional `points` columns a scan has values for.
+pub fn stored_columns(pc: &PointCloud) -> Vec<&'static str> {
+    let f = fields(pc);
+    let mut c = vec![];
+    if f.intensity.is_some() {
+        c.push("intensity");
+    }
+    if f.color.is_some() {
+        c.extend(["red", "green", "blue"]);
+    }
+    if f.row.is_some() || f.column.is_some() {
+        c.extend(["row_index", "column_index"]);
+    }
+    if f.return_index.is_some() {
+        c.push("return_number");
+    }
+    if f.return_count.is_some() {
+        c.push("return_count");
+    }
+    if f.time.is_some() {
+        c.push("time_offset_s");
+    }
+    c
+}
+
 /// What `scans` records of an E57 scan before its points are read.
 pub fn describe(pc: &PointCloud) -> ScanInfo {
     let f = fields(pc);

@@ -116,6 +116,24 @@ pub fn describe(file: &LasFile) -> ScanInfo {
     }
 }
 
+/// The optional `points` columns a LAS file has values for.
+pub fn stored_columns(file: &LasFile) -> Vec<&'static str> {
+    let f = file.reader.header().point_format();
+    let mut c = vec![
+        "intensity",
+        "return_number",
+        "return_count",
+        "classification",
+    ];
+    if f.has_gps_time {
+        c.push("gps_time");
+    }
+    if f.has_color {
+        c.extend(["red", "green", "blue"]);
+    }
+    c
+}
+
 /// The centre of the header's bounds: the curve grid's anchor.
 pub fn centre(file: &LasFile) -> [f64; 3] {
     let b = file.reader.header().bounds();

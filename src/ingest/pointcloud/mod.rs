@@ -189,7 +189,8 @@ impl PointCloudReader {
                 let grid = CurveGrid {
                     anchor: las_format::centre(&file),
                 };
-                let mut runs = RunBuilder::new(scratch, "las");
+                let columns = block::run_columns(&las_format::stored_columns(&file));
+                let mut runs = RunBuilder::new(scratch, "las", &columns);
                 let tally = las_format::decode(path, &mut file, &grid, &mut runs)?;
                 let runs = runs
                     .finish()
@@ -217,15 +218,19 @@ impl PointCloudReader {
             .map(|(i, _)| i.pose.translation)
             .unwrap_or([0.0; 3]);
         let grid = CurveGrid { anchor };
+        let present: Vec<&str> = clouds.iter().flat_map(e57_format::stored_columns).collect();
+        let columns = block::run_columns(&present);
         let next = std::sync::atomic::AtomicUsize::new(0);
-        let threads = self.threads().min(clouds.len()).max(1);
+        // One thread per scan, even beyond the cores: a scan cannot be split, and 3 scans on 2
+        // cores would otherwise leave one idle for a third of the time.
+        let threads = clouds.len().clamp(1, 2 * self.threads());
         let results: Vec<Result<(Vec<Run>, Vec<(usize, ScanTally)>), IngestError>> =
             std::thread::scope(|s| {
                 let handles: Vec<_> = (0..threads)
                     .map(|t| {
-                        let (clouds, next, grid) = (&clouds, &next, &grid);
+                        let (clouds, next, grid, columns) = (&clouds, &next, &grid, &columns);
                         s.spawn(move || {
-                            let mut runs = RunBuilder::new(scratch, &format!("t{t}"));
+                            let mut runs = RunBuilder::new(scratch, &format!("t{t}"), columns);
                             let mut tallies = Vec::new();
                             loop {
                                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -366,6 +371,7 @@ impl Reader for PointCloudReader {
             ctx,
             state: State::Start,
             ready: Default::default(),
+            encoding: None,
         }))
     }
 }
@@ -387,6 +393,10 @@ struct PointChunks<'a> {
     state: State,
     /// Chunks ready to hand out, in order.
     ready: std::collections::VecDeque<Chunk>,
+    /// The group being encoded into its data file.
+    encoding: Option<
+        std::thread::JoinHandle<crate::archive::Result<crate::archive::datafile::WrittenFile>>,
+    >,
 }
 
 impl PointChunks<'_> {
@@ -471,10 +481,27 @@ impl PointChunks<'_> {
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| fail(e.to_string()))?;
         drop(group);
-        writer
-            .write_group(&batches, r.threads())
-            .map_err(|e| fail(e.to_string()))?;
-        let file = writer.finish().map_err(|e| fail(e.to_string()))?;
+        // Encode on other threads while the merge goes on; one group at a time, which bounds
+        // memory to the group being merged plus the one being encoded.
+        self.wait_for_encoding()?;
+        let threads = r.threads();
+        self.encoding = Some(std::thread::spawn(move || {
+            writer.write_group(&batches, threads)?;
+            writer.finish()
+        }));
+        Ok(())
+    }
+
+    /// Waits for the group being encoded and queues its file.
+    fn wait_for_encoding(&mut self) -> Result<(), IngestError> {
+        let Some(handle) = self.encoding.take() else {
+            return Ok(());
+        };
+        let path = &self.ctx.path;
+        let file = handle
+            .join()
+            .map_err(|_| IngestError::new(path, "points", "an encoding thread panicked"))?
+            .map_err(|e| IngestError::new(path, "points", e.to_string()))?;
         self.ready.push_back(Chunk::File {
             table: "points",
             file,
@@ -509,6 +536,7 @@ impl PointChunks<'_> {
                     self.queue_group(g)?;
                 }
                 if at_end {
+                    self.wait_for_encoding()?;
                     tracing::info!("{}: points merged", self.ctx.path.display());
                     self.ready.extend(tail);
                     self.state = State::Done;

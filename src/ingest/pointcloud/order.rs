@@ -13,14 +13,16 @@ use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::path::{Path, PathBuf};
 
-/// Grid cell of the curve key (m). The order only depends on the coarse levels of the curve,
-/// so the cell is small; 21 bits per axis then span 8.4 km around the anchor.
-pub const CELL_M: f64 = 0.004;
-const HALF_RANGE_CELLS: f64 = (1u64 << 20) as f64;
-const MAX_CELL: f64 = ((1u64 << 21) - 1) as f64;
+/// Grid cell of the curve key (m): 16 bits per axis span 8.4 km around the anchor. Order
+/// within a cell is arbitrary; row groups hold thousands of cells, so finer cells would cost
+/// key time and gain nothing.
+pub const CELL_M: f64 = 0.128;
+const BITS: u32 = 16;
+const HALF_RANGE_CELLS: f64 = (1u64 << (BITS - 1)) as f64;
+const MAX_CELL: f64 = ((1u64 << BITS) - 1) as f64;
 
 /// Points sorted and spilled together; bounds the memory of each decoding thread.
-pub const RUN_ROWS: usize = 1 << 19;
+pub const RUN_ROWS: usize = 1 << 18;
 
 /// Maps world coordinates to keys along a space-filling curve around an anchor (a point near
 /// the data). Hilbert rather than Hilbert order: consecutive Hilbert cells are neighbours, so a
@@ -48,8 +50,6 @@ impl CurveGrid {
         )
     }
 }
-
-const BITS: u32 = 21;
 
 /// The Hilbert index of a cell of a 2^bits grid (J. Skilling, "Programming the Hilbert curve",
 /// AIP Conf. Proc. 707, 2004: axes to transposed form, then bit interleaving).
@@ -108,15 +108,19 @@ pub struct RunBuilder {
     scratch: PathBuf,
     prefix: String,
     runs: Vec<Run>,
+    columns: Vec<usize>,
 }
 
 impl RunBuilder {
-    pub fn new(scratch: &Path, prefix: &str) -> Self {
+    /// `columns`: the run-schema columns the file has values for (see `block::run_columns`);
+    /// the others are null throughout and are not carried.
+    pub fn new(scratch: &Path, prefix: &str, columns: &[usize]) -> Self {
         RunBuilder {
             block: PointBlock::with_capacity(RUN_ROWS),
             scratch: scratch.to_path_buf(),
             prefix: prefix.to_string(),
             runs: Vec::new(),
+            columns: columns.to_vec(),
         }
     }
 
@@ -139,7 +143,10 @@ impl RunBuilder {
 
     fn take_sorted(&mut self) -> std::io::Result<Vec<RecordBatch>> {
         let block = std::mem::replace(&mut self.block, PointBlock::with_capacity(RUN_ROWS));
-        let batch = block.finish().map_err(std::io::Error::other)?;
+        let batch = block
+            .finish()
+            .and_then(|b| b.project(&self.columns))
+            .map_err(std::io::Error::other)?;
         sort_by_key(&batch).map_err(std::io::Error::other)
     }
 
