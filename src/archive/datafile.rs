@@ -9,7 +9,9 @@ use super::{ArchiveError, Result};
 use crate::schema::TableSchema;
 use arrow::array::{ArrayRef, RecordBatch};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
-use parquet::arrow::arrow_writer::{compute_leaves, ArrowRowGroupWriterFactory};
+use parquet::arrow::arrow_writer::{
+    compute_leaves, ArrowColumnChunk, ArrowColumnWriter, ArrowRowGroupWriterFactory,
+};
 use parquet::arrow::ArrowSchemaConverter;
 use parquet::file::metadata::RowGroupMetaData;
 use parquet::file::properties::WriterProperties;
@@ -63,6 +65,15 @@ pub struct DataFileWriter {
     writer: Option<SerializedFileWriter<HashingFile>>,
     factory: ArrowRowGroupWriterFactory,
     row_groups: usize,
+    rows: u64,
+    group: Option<Group>,
+}
+
+/// A row group being encoded: a channel to each encoding thread.
+struct Group {
+    senders: Vec<std::sync::mpsc::SyncSender<RecordBatch>>,
+    handles:
+        Vec<std::thread::JoinHandle<std::result::Result<Vec<(usize, ArrowColumnChunk)>, String>>>,
     rows: u64,
 }
 
@@ -138,6 +149,7 @@ impl DataFileWriter {
             factory,
             row_groups: 0,
             rows: 0,
+            group: None,
         })
     }
 
@@ -154,57 +166,86 @@ impl DataFileWriter {
         ))
     }
 
-    /// Writes `batches` as one row group, the columns encoded on up to `threads` threads.
-    pub fn write_group(&mut self, batches: &[RecordBatch], threads: usize) -> Result<()> {
-        let rows: usize = batches.iter().map(|b| b.num_rows()).sum();
-        if rows == 0 {
-            return Ok(());
-        }
+    /// Starts a row group whose columns are encoded on up to `threads` threads, fed by
+    /// [`Self::write`] as rows arrive (so a group is never held whole in memory).
+    pub fn begin_group(&mut self, threads: usize) -> Result<()> {
         let writers = self
             .factory
             .create_column_writers(self.row_groups)
             .map_err(|e| self.err(e))?;
         let threads = threads.clamp(1, writers.len().max(1));
+        let mut shares: Vec<Vec<(usize, ArrowColumnWriter)>> =
+            (0..threads).map(|_| vec![]).collect();
         // Deal the columns out round-robin; each thread encodes its columns of every batch.
-        let mut shares: Vec<Vec<(usize, parquet::arrow::arrow_writer::ArrowColumnWriter)>> =
-            (0..threads).map(|_| Vec::new()).collect();
         for (i, w) in writers.into_iter().enumerate() {
             shares[i % threads].push((i, w));
         }
-        let schema = &self.schema;
-        let results: Vec<std::result::Result<Vec<(usize, _)>, String>> = std::thread::scope(|s| {
-            let handles: Vec<_> = shares
-                .into_iter()
-                .map(|share| {
-                    s.spawn(move || -> std::result::Result<Vec<_>, String> {
-                        let mut out = Vec::with_capacity(share.len());
-                        for (i, mut w) in share {
-                            let field = schema.field(i);
-                            for b in batches {
-                                let column: &ArrayRef = b.column(i);
-                                for leaf in
-                                    compute_leaves(field, column).map_err(|e| e.to_string())?
-                                {
-                                    w.write(&leaf).map_err(|e| e.to_string())?;
-                                }
-                            }
-                            out.push((i, w.close().map_err(|e| e.to_string())?));
+        let mut group = Group {
+            senders: vec![],
+            handles: vec![],
+            rows: 0,
+        };
+        for share in shares {
+            let (tx, rx) = std::sync::mpsc::sync_channel::<RecordBatch>(2);
+            let schema = self.schema.clone();
+            group.senders.push(tx);
+            group.handles.push(std::thread::spawn(move || {
+                let mut share = share;
+                for batch in rx {
+                    for (i, w) in &mut share {
+                        let field = schema.field(*i);
+                        for leaf in
+                            compute_leaves(field, batch.column(*i)).map_err(|e| e.to_string())?
+                        {
+                            w.write(&leaf).map_err(|e| e.to_string())?;
                         }
-                        Ok(out)
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| {
-                    h.join()
-                        .unwrap_or_else(|_| Err("an encoding thread panicked".into()))
-                })
-                .collect()
-        });
+                    }
+                }
+                share
+                    .into_iter()
+                    .map(|(i, w)| w.close().map(|c| (i, c)).map_err(|e| e.to_string()))
+                    .collect()
+            }));
+        }
+        self.group = Some(group);
+        Ok(())
+    }
+
+    /// Adds rows (with the file's columns) to the open row group.
+    pub fn write(&mut self, batch: &RecordBatch) -> Result<()> {
+        let group = self.group.as_mut().expect("write needs begin_group");
+        group.rows += batch.num_rows() as u64;
+        for tx in &group.senders {
+            if tx.send(batch.clone()).is_err() {
+                // The encoder stopped on an error: end_group reports it.
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    /// Ends the open row group: waits for its columns and appends them to the file.
+    pub fn end_group(&mut self) -> Result<()> {
+        let Group {
+            senders,
+            handles,
+            rows,
+        } = self.group.take().expect("end_group needs begin_group");
+        drop(senders);
         let mut chunks = Vec::new();
-        for r in results {
-            chunks.extend(r.map_err(|e| self.err(e))?);
+        let mut failed = None;
+        for h in handles {
+            match h.join() {
+                Ok(Ok(c)) => chunks.extend(c),
+                Ok(Err(e)) => failed = Some(e),
+                Err(_) => failed = Some("an encoding thread panicked".into()),
+            }
+        }
+        if let Some(e) = failed {
+            return Err(self.err(e));
+        }
+        if rows == 0 {
+            return Ok(());
         }
         chunks.sort_by_key(|(i, _)| *i);
         let writer = self.writer.as_mut().expect("open until finish");
@@ -219,12 +260,15 @@ impl DataFileWriter {
         rg.close()
             .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
         self.row_groups += 1;
-        self.rows += rows as u64;
+        self.rows += rows;
         Ok(())
     }
 
     /// Closes the file: its size, hash and Delta statistics.
     pub fn finish(mut self) -> Result<WrittenFile> {
+        if self.group.is_some() {
+            self.end_group()?;
+        }
         let writer = self.writer.take().expect("open until finish");
         let row_groups = writer.flushed_row_groups().to_vec();
         // Writes the footer.

@@ -2,77 +2,120 @@
 //! target size, each cut where consecutive keys differ in their highest bit — the boundary of
 //! the largest curve cell in reach — so a group covers few whole cells and its x/y/z
 //! statistics stay tight.
+//!
+//! Streaming: the first half of a group is certain to belong to it and passes straight
+//! through; only the second half (where the cut may fall) is held until the cut is known.
 
 use arrow::array::{RecordBatch, UInt64Array};
 use std::collections::VecDeque;
 
-/// Buffers key-ordered batches (the key in column 0) and yields groups of them.
+/// What the grouper hands on, in order.
+#[derive(Debug)]
+pub enum Out {
+    /// Rows of the current group.
+    Rows(RecordBatch),
+    /// The current group ends here.
+    EndGroup,
+}
+
+/// Cuts key-ordered batches (the key in column 0) into groups.
 pub struct Grouper {
     target: usize,
-    buffered: VecDeque<RecordBatch>,
-    rows: usize,
+    /// Rows of the current group already handed on.
+    in_group: usize,
+    /// Rows held back: group positions target/2 onwards.
+    window: VecDeque<RecordBatch>,
+    window_rows: usize,
 }
 
 impl Grouper {
     pub fn new(target_rows: usize) -> Self {
         Grouper {
             target: target_rows.max(2),
-            buffered: VecDeque::new(),
-            rows: 0,
+            in_group: 0,
+            window: VecDeque::new(),
+            window_rows: 0,
         }
     }
 
-    pub fn push(&mut self, batch: RecordBatch) {
-        self.rows += batch.num_rows();
-        self.buffered.push_back(batch);
+    fn half(&self) -> usize {
+        self.target / 2
     }
 
-    /// The next whole group: once a full target is buffered, or (at the end) what is left.
-    pub fn pop(&mut self, at_end: bool) -> Option<Vec<RecordBatch>> {
-        if self.rows == 0 || (!at_end && self.rows < self.target) {
-            return None;
+    pub fn push(&mut self, batch: RecordBatch, out: &mut Vec<Out>) {
+        let direct = self
+            .half()
+            .saturating_sub(self.in_group)
+            .min(batch.num_rows());
+        if self.window_rows == 0 && direct > 0 {
+            out.push(Out::Rows(batch.slice(0, direct)));
+            self.in_group += direct;
         }
-        let cut = if self.rows <= self.target {
-            self.rows
-        } else {
-            self.best_cut()
-        };
-        let mut group = Vec::new();
-        let mut need = cut;
-        while need > 0 {
-            let b = self.buffered.pop_front().expect("rows are buffered");
-            if b.num_rows() <= need {
-                need -= b.num_rows();
-                group.push(b);
-            } else {
-                group.push(b.slice(0, need));
-                self.buffered.push_front(b.slice(need, b.num_rows() - need));
-                need = 0;
+        let rest = if self.window_rows == 0 { direct } else { 0 };
+        if rest < batch.num_rows() {
+            let b = batch.slice(rest, batch.num_rows() - rest);
+            self.window_rows += b.num_rows();
+            self.window.push_back(b);
+        }
+        while self.in_group + self.window_rows >= self.target {
+            let cut = self.best_cut();
+            self.emit_window(cut, out);
+            out.push(Out::EndGroup);
+            self.in_group = 0;
+            // What stays belongs to the next group: pass it through again.
+            let held: Vec<RecordBatch> = self.window.drain(..).collect();
+            self.window_rows = 0;
+            for b in held {
+                self.push(b, out);
             }
         }
-        self.rows -= cut;
-        Some(group)
     }
 
-    /// The row count in [target/2, target] before which the key changes in its highest bit.
+    /// Hands on the rest: the last group.
+    pub fn finish(&mut self, out: &mut Vec<Out>) {
+        let rows = self.window_rows;
+        self.emit_window(rows, out);
+        if self.in_group > 0 {
+            out.push(Out::EndGroup);
+        }
+        self.in_group = 0;
+    }
+
+    /// Hands on the first `n` rows of the window as rows of the current group.
+    fn emit_window(&mut self, mut n: usize, out: &mut Vec<Out>) {
+        while n > 0 {
+            let b = self.window.pop_front().expect("rows are held");
+            let take = b.num_rows().min(n);
+            out.push(Out::Rows(b.slice(0, take)));
+            if take < b.num_rows() {
+                self.window.push_front(b.slice(take, b.num_rows() - take));
+            }
+            n -= take;
+            self.window_rows -= take;
+            self.in_group += take;
+        }
+    }
+
+    /// Window rows before the cut: the place in reach (the group at most `target` rows)
+    /// where consecutive keys differ in the highest bit.
     fn best_cut(&self) -> usize {
-        let (lo, hi) = (self.target / 2, self.target);
-        let (mut best, mut best_bit) = (hi, 0u32);
+        let reach = self.target - self.in_group;
+        let (mut best, mut best_bit) = (reach, 0u32);
         let mut previous: Option<u64> = None;
         let mut at = 0usize;
-        'batches: for b in &self.buffered {
+        'batches: for b in &self.window {
             let keys = b
                 .column(0)
                 .as_any()
                 .downcast_ref::<UInt64Array>()
                 .expect("column 0 is the curve key");
             for &k in keys.values() {
-                if at > hi {
+                if at > reach {
                     break 'batches;
                 }
                 if let Some(p) = previous {
                     let bit = 64 - (p ^ k).leading_zeros();
-                    if at >= lo && bit > best_bit {
+                    if bit > best_bit {
                         (best, best_bit) = (at, bit);
                     }
                 }
@@ -93,17 +136,52 @@ mod tests {
         RecordBatch::try_from_iter([("k", Arc::new(UInt64Array::from(keys)) as _)]).unwrap()
     }
 
+    /// Group sizes from the grouper's output.
+    fn sizes(out: &[Out]) -> Vec<usize> {
+        let mut v = vec![0];
+        for o in out {
+            match o {
+                Out::Rows(b) => *v.last_mut().unwrap() += b.num_rows(),
+                Out::EndGroup => v.push(0),
+            }
+        }
+        v.pop();
+        v
+    }
+
     #[test]
     fn groups_end_at_the_largest_cell_boundary_in_reach() {
         let mut g = Grouper::new(8);
-        // Keys 0..3 share cell 0, then 16.. another cell of a higher level: the cut is at 4.
-        g.push(batch(vec![0, 1, 2, 3]));
-        g.push(batch(vec![16, 17, 18, 19, 20, 21]));
-        let first = g.pop(false).unwrap();
-        assert_eq!(first.iter().map(|b| b.num_rows()).sum::<usize>(), 4);
-        assert!(g.pop(false).is_none(), "6 rows left, less than a target");
-        let rest = g.pop(true).unwrap();
-        assert_eq!(rest.iter().map(|b| b.num_rows()).sum::<usize>(), 6);
-        assert!(g.pop(true).is_none());
+        let mut out = vec![];
+        // Keys 0..5 share a cell, 64.. lie in another of a higher level: the cut is at 6.
+        g.push(batch(vec![0, 1, 2, 3, 4, 5]), &mut out);
+        g.push(batch(vec![64, 65, 66, 67, 68, 69]), &mut out);
+        assert_eq!(sizes(&out), vec![6]);
+        g.finish(&mut out);
+        assert_eq!(sizes(&out), vec![6, 6]);
+    }
+
+    #[test]
+    fn every_row_is_handed_on_once_in_order_and_groups_stay_in_bounds() {
+        let keys: Vec<u64> = (0..10_000u64).map(|i| i * i / 7).collect();
+        let mut g = Grouper::new(1000);
+        let mut out = vec![];
+        for chunk in keys.chunks(333) {
+            g.push(batch(chunk.to_vec()), &mut out);
+        }
+        g.finish(&mut out);
+        let mut seen = vec![];
+        for o in &out {
+            if let Out::Rows(b) = o {
+                let k = b.column(0).as_any().downcast_ref::<UInt64Array>().unwrap();
+                seen.extend(k.values().iter().copied());
+            }
+        }
+        assert_eq!(seen, keys);
+        let s = sizes(&out);
+        assert!(
+            s[..s.len() - 1].iter().all(|&n| (500..=1000).contains(&n)),
+            "{s:?}"
+        );
     }
 }

@@ -371,7 +371,7 @@ impl Reader for PointCloudReader {
             ctx,
             state: State::Start,
             ready: Default::default(),
-            encoding: None,
+            file: None,
         }))
     }
 }
@@ -393,10 +393,8 @@ struct PointChunks<'a> {
     state: State,
     /// Chunks ready to hand out, in order.
     ready: std::collections::VecDeque<Chunk>,
-    /// The group being encoded into its data file.
-    encoding: Option<
-        std::thread::JoinHandle<crate::archive::Result<crate::archive::datafile::WrittenFile>>,
-    >,
+    /// The data file of the group being written.
+    file: Option<DataFileWriter>,
 }
 
 impl PointChunks<'_> {
@@ -449,63 +447,58 @@ impl PointChunks<'_> {
         Ok(())
     }
 
-    /// Writes a group as one `points` data file (one row group) and queues it.
-    fn queue_group(&mut self, group: Vec<RecordBatch>) -> Result<(), IngestError> {
+    /// Hands grouped rows to the data file of their group: a new file per group (one row
+    /// group each), queued when the group ends.
+    fn write_out(&mut self, out: Vec<group::Out>) -> Result<(), IngestError> {
         let r = self.reader;
         let path = &self.ctx.path;
         let fail = |e: String| IngestError::new(path, "points", e);
-        let dir = self
-            .ctx
-            .tables_dir
-            .as_ref()
-            .ok_or_else(|| fail("no archive to write data files into".into()))?
-            .join("points");
-        let partition = [
-            ("site".to_string(), r.opts.site.clone()),
-            ("timestep".to_string(), r.opts.timestep.to_string()),
-        ];
-        let mut writer = DataFileWriter::create(
-            &dir,
-            &r.points_table,
-            &partition,
-            &DICTIONARY_COLUMNS,
-            &[(
-                "source_sha256",
-                crate::archive::datafile::constant_string_type(),
-            )],
-        )
-        .map_err(|e| fail(e.to_string()))?;
-        let batches = group
-            .iter()
-            .map(|rows| block::file_batch(writer.schema(), rows, &self.ctx.sha256))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| fail(e.to_string()))?;
-        drop(group);
-        // Encode on other threads while the merge goes on; one group at a time, which bounds
-        // memory to the group being merged plus the one being encoded.
-        self.wait_for_encoding()?;
-        let threads = r.threads();
-        self.encoding = Some(std::thread::spawn(move || {
-            writer.write_group(&batches, threads)?;
-            writer.finish()
-        }));
-        Ok(())
-    }
-
-    /// Waits for the group being encoded and queues its file.
-    fn wait_for_encoding(&mut self) -> Result<(), IngestError> {
-        let Some(handle) = self.encoding.take() else {
-            return Ok(());
-        };
-        let path = &self.ctx.path;
-        let file = handle
-            .join()
-            .map_err(|_| IngestError::new(path, "points", "an encoding thread panicked"))?
-            .map_err(|e| IngestError::new(path, "points", e.to_string()))?;
-        self.ready.push_back(Chunk::File {
-            table: "points",
-            file,
-        });
+        for o in out {
+            match o {
+                group::Out::Rows(rows) => {
+                    if self.file.is_none() {
+                        let dir = self
+                            .ctx
+                            .tables_dir
+                            .as_ref()
+                            .ok_or_else(|| fail("no archive to write data files into".into()))?
+                            .join("points");
+                        let partition = [
+                            ("site".to_string(), r.opts.site.clone()),
+                            ("timestep".to_string(), r.opts.timestep.to_string()),
+                        ];
+                        let mut writer = DataFileWriter::create(
+                            &dir,
+                            &r.points_table,
+                            &partition,
+                            &DICTIONARY_COLUMNS,
+                            &[(
+                                "source_sha256",
+                                crate::archive::datafile::constant_string_type(),
+                            )],
+                        )
+                        .map_err(|e| fail(e.to_string()))?;
+                        writer
+                            .begin_group(r.threads())
+                            .map_err(|e| fail(e.to_string()))?;
+                        self.file = Some(writer);
+                    }
+                    let writer = self.file.as_mut().expect("created above");
+                    let batch = block::file_batch(writer.schema(), &rows, &self.ctx.sha256)
+                        .map_err(|e| fail(e.to_string()))?;
+                    writer.write(&batch).map_err(|e| fail(e.to_string()))?;
+                }
+                group::Out::EndGroup => {
+                    if let Some(writer) = self.file.take() {
+                        let file = writer.finish().map_err(|e| fail(e.to_string()))?;
+                        self.ready.push_back(Chunk::File {
+                            table: "points",
+                            file,
+                        });
+                    }
+                }
+            }
+        }
         Ok(())
     }
 
@@ -523,20 +516,20 @@ impl PointChunks<'_> {
                     .next()
                     .transpose()
                     .map_err(|e| IngestError::new(&self.ctx.path, "sort", e.to_string()))?;
-                let at_end = rows.is_none();
-                if let Some(rows) = rows {
-                    groups.push(rows);
-                }
-                let mut full = vec![];
-                while let Some(g) = groups.pop(at_end) {
-                    full.push(g);
-                }
+                let mut out = vec![];
+                let at_end = match rows {
+                    Some(rows) => {
+                        groups.push(rows, &mut out);
+                        false
+                    }
+                    None => {
+                        groups.finish(&mut out);
+                        true
+                    }
+                };
                 let tail = if at_end { std::mem::take(tail) } else { vec![] };
-                for g in full {
-                    self.queue_group(g)?;
-                }
+                self.write_out(out)?;
                 if at_end {
-                    self.wait_for_encoding()?;
                     tracing::info!("{}: points merged", self.ctx.path.display());
                     self.ready.extend(tail);
                     self.state = State::Done;
