@@ -6,7 +6,7 @@ use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use std::sync::{Arc, OnceLock};
 
 /// Rows per batch of a spilled run (small, because a merge holds one batch of every run).
-pub const SPILL_BATCH_ROWS: usize = 4096;
+pub const SPILL_BATCH_ROWS: usize = 2048;
 
 /// The optional attributes of a point; absent ones are null.
 #[derive(Debug, Clone, Copy, Default)]

@@ -404,11 +404,14 @@ pub fn decode_scan(
         }
         if let Some([r, g, b]) = f.color {
             if f.color_invalid.map(int).transpose()?.unwrap_or(0) == 0 {
-                a.rgb = Some([
-                    num(r)?.round() as i32,
-                    num(g)?.round() as i32,
-                    num(b)?.round() as i32,
-                ]);
+                // Integer colours as they are; others (scaled, float) rounded.
+                let colour = |i: usize| -> Result<i32, IngestError> {
+                    match (&v[i], &proto[i].data_type) {
+                        (RecordValue::Integer(c), RecordDataType::Integer { .. }) => Ok(*c as i32),
+                        _ => Ok(num(i)?.round() as i32),
+                    }
+                };
+                a.rgb = Some([colour(r)?, colour(g)?, colour(b)?]);
             }
         }
         if f.row.is_some() || f.column.is_some() {

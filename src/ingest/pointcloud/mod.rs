@@ -14,7 +14,7 @@ pub mod las_format;
 pub mod order;
 
 use super::{Chunk, Chunks, IngestError, Reader, SourceContext};
-use crate::archive::datafile::DataFileWriter;
+use crate::archive::datafile::{DataFileWriter, WrittenFile};
 use crate::schema::SchemaSet;
 use arrow::array::{
     ArrayRef, Float64Builder, Int32Builder, Int64Builder, RecordBatch, StringBuilder,
@@ -369,32 +369,19 @@ impl Reader for PointCloudReader {
         Ok(Box::new(PointChunks {
             reader: self,
             ctx,
-            state: State::Start,
+            started: false,
             ready: Default::default(),
-            file: None,
         }))
     }
 }
 
-enum State {
-    Start,
-    Merging {
-        merge: order::Merge,
-        groups: group::Grouper,
-        tail: Vec<Chunk>,
-        _scratch: Scratch,
-    },
-    Done,
-}
-
+/// The chunks of one file: everything is done on the first call (decode, sort, write the
+/// data files), then the chunks are handed out.
 struct PointChunks<'a> {
     reader: &'a PointCloudReader,
     ctx: &'a SourceContext,
-    state: State,
-    /// Chunks ready to hand out, in order.
+    started: bool,
     ready: std::collections::VecDeque<Chunk>,
-    /// The data file of the group being written.
-    file: Option<DataFileWriter>,
 }
 
 impl PointChunks<'_> {
@@ -411,7 +398,9 @@ impl PointChunks<'_> {
         })?;
         let scratch = Scratch(dir);
         let started = std::time::Instant::now();
-        let d = self.reader.decode(path, &scratch.0)?;
+        let mut d = self.reader.decode(path, &scratch.0)?;
+        let r = self.reader;
+        let threads = r.threads();
         tracing::info!(
             "{}: decoded {} scans ({} points) in {:.2} s; merging {} sorted runs",
             path.display(),
@@ -420,39 +409,101 @@ impl PointChunks<'_> {
             started.elapsed().as_secs_f64(),
             d.runs.len()
         );
-        let r = self.reader;
+        let sort_err = |e: std::io::Error| IngestError::new(path, "sort", e.to_string());
+        let runs = std::mem::take(&mut d.runs);
+        let runs = order::reduce(runs, &scratch.0, threads).map_err(sort_err)?;
+        // The key space cut in parts of about equal rows, merged and written in parallel.
+        let ranges = order::split(&runs, threads);
+        let encoders = (threads / ranges.len()).max(1);
+        let written: Vec<Result<Vec<WrittenFile>, IngestError>> = std::thread::scope(|s| {
+            let handles: Vec<_> = ranges
+                .iter()
+                .map(|range| {
+                    let (runs, ctx) = (&runs, self.ctx);
+                    s.spawn(move || write_range(r, ctx, runs, *range, encoders))
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(IngestError::new(
+                            path,
+                            "points",
+                            "a writing thread panicked",
+                        ))
+                    })
+                })
+                .collect()
+        });
+        for w in written {
+            for file in w? {
+                self.ready.push_back(Chunk::File {
+                    table: "points",
+                    file,
+                });
+            }
+        }
+        tracing::info!("{}: points written", path.display());
         let o = &r.opts;
         let scans = scans_batch(&r.scans, &d, o, &self.ctx.sha256)
             .map_err(|e| IngestError::new(path, "scans", e.to_string()))?;
-        let mut tail = vec![Chunk::Rows {
+        self.ready.push_back(Chunk::Rows {
             table: "scans",
             batch: scans,
-        }];
+        });
         if !d.images.is_empty() {
             let batch = images_batch(&r.images, &d.images, o, &self.ctx.sha256)
                 .map_err(|e| IngestError::new(path, "images", e.to_string()))?;
-            tail.push(Chunk::Rows {
+            self.ready.push_back(Chunk::Rows {
                 table: "scan_images",
                 batch,
             });
         }
-        let merge = order::merge(d.runs, POINTS_BATCH_ROWS)
-            .map_err(|e| IngestError::new(path, "sort", e.to_string()))?;
-        self.state = State::Merging {
-            merge,
-            groups: group::Grouper::new(crate::archive::row_group_rows()),
-            tail,
-            _scratch: scratch,
-        };
         Ok(())
     }
+}
 
-    /// Hands grouped rows to the data file of their group: a new file per group (one row
-    /// group each), queued when the group ends.
-    fn write_out(&mut self, out: Vec<group::Out>) -> Result<(), IngestError> {
-        let r = self.reader;
-        let path = &self.ctx.path;
-        let fail = |e: String| IngestError::new(path, "points", e);
+/// Merges the rows of `runs` in `range` and writes them as `points` data files, one per
+/// row group.
+fn write_range(
+    r: &PointCloudReader,
+    ctx: &SourceContext,
+    runs: &[Run],
+    range: order::KeyRange,
+    encoders: usize,
+) -> Result<Vec<WrittenFile>, IngestError> {
+    let sort_err = |e: std::io::Error| IngestError::new(&ctx.path, "sort", e.to_string());
+    let mut sink = PointsSink {
+        r,
+        ctx,
+        encoders,
+        file: None,
+        files: vec![],
+    };
+    let mut groups = group::Grouper::new(crate::archive::row_group_rows());
+    let mut out = vec![];
+    for rows in order::merge(runs, range, POINTS_BATCH_ROWS).map_err(sort_err)? {
+        groups.push(rows.map_err(sort_err)?, &mut out);
+        sink.take(out.drain(..))?;
+    }
+    groups.finish(&mut out);
+    sink.take(out.drain(..))?;
+    Ok(sink.files)
+}
+
+/// Grouped rows into data files: a new file per group (one row group each).
+struct PointsSink<'a> {
+    r: &'a PointCloudReader,
+    ctx: &'a SourceContext,
+    encoders: usize,
+    file: Option<DataFileWriter>,
+    files: Vec<WrittenFile>,
+}
+
+impl PointsSink<'_> {
+    fn take(&mut self, out: impl Iterator<Item = group::Out>) -> Result<(), IngestError> {
+        let fail = |e: String| IngestError::new(&self.ctx.path, "points", e);
         for o in out {
             match o {
                 group::Out::Rows(rows) => {
@@ -464,12 +515,12 @@ impl PointChunks<'_> {
                             .ok_or_else(|| fail("no archive to write data files into".into()))?
                             .join("points");
                         let partition = [
-                            ("site".to_string(), r.opts.site.clone()),
-                            ("timestep".to_string(), r.opts.timestep.to_string()),
+                            ("site".to_string(), self.r.opts.site.clone()),
+                            ("timestep".to_string(), self.r.opts.timestep.to_string()),
                         ];
-                        let mut writer = DataFileWriter::create(
+                        let mut w = DataFileWriter::create(
                             &dir,
-                            &r.points_table,
+                            &self.r.points_table,
                             &partition,
                             &DICTIONARY_COLUMNS,
                             &[(
@@ -478,66 +529,24 @@ impl PointChunks<'_> {
                             )],
                         )
                         .map_err(|e| fail(e.to_string()))?;
-                        writer
-                            .begin_group(r.threads())
+                        w.begin_group(self.encoders)
                             .map_err(|e| fail(e.to_string()))?;
-                        self.file = Some(writer);
+                        self.file = Some(w);
                     }
-                    let writer = self.file.as_mut().expect("created above");
-                    let batch = block::file_batch(writer.schema(), &rows, &self.ctx.sha256)
+                    let w = self.file.as_mut().expect("created above");
+                    let batch = block::file_batch(w.schema(), &rows, &self.ctx.sha256)
                         .map_err(|e| fail(e.to_string()))?;
-                    writer.write(&batch).map_err(|e| fail(e.to_string()))?;
+                    w.write(&batch).map_err(|e| fail(e.to_string()))?;
                 }
                 group::Out::EndGroup => {
-                    if let Some(writer) = self.file.take() {
-                        let file = writer.finish().map_err(|e| fail(e.to_string()))?;
-                        self.ready.push_back(Chunk::File {
-                            table: "points",
-                            file,
-                        });
+                    if let Some(w) = self.file.take() {
+                        self.files
+                            .push(w.finish().map_err(|e| fail(e.to_string()))?);
                     }
                 }
             }
         }
         Ok(())
-    }
-
-    /// Advances the merge until some chunk is ready or the file is done.
-    fn advance(&mut self) -> Result<(), IngestError> {
-        match &mut self.state {
-            State::Start => self.start(),
-            State::Merging {
-                merge,
-                groups,
-                tail,
-                ..
-            } => {
-                let rows = merge
-                    .next()
-                    .transpose()
-                    .map_err(|e| IngestError::new(&self.ctx.path, "sort", e.to_string()))?;
-                let mut out = vec![];
-                let at_end = match rows {
-                    Some(rows) => {
-                        groups.push(rows, &mut out);
-                        false
-                    }
-                    None => {
-                        groups.finish(&mut out);
-                        true
-                    }
-                };
-                let tail = if at_end { std::mem::take(tail) } else { vec![] };
-                self.write_out(out)?;
-                if at_end {
-                    tracing::info!("{}: points merged", self.ctx.path.display());
-                    self.ready.extend(tail);
-                    self.state = State::Done;
-                }
-                Ok(())
-            }
-            State::Done => Ok(()),
-        }
     }
 }
 
@@ -545,18 +554,14 @@ impl Iterator for PointChunks<'_> {
     type Item = Result<Chunk, IngestError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        loop {
-            if let Some(c) = self.ready.pop_front() {
-                return Some(Ok(c));
-            }
-            if matches!(self.state, State::Done) {
-                return None;
-            }
-            if let Err(e) = self.advance() {
-                self.state = State::Done;
+        if !self.started {
+            self.started = true;
+            if let Err(e) = self.start() {
+                self.ready.clear();
                 return Some(Err(e));
             }
         }
+        self.ready.pop_front().map(Ok)
     }
 }
 

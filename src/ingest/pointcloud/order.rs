@@ -56,6 +56,8 @@ impl CurveGrid {
 fn hilbert3(mut x: [u32; 3], bits: u32) -> u64 {
     let m = 1u32 << (bits - 1);
     let mut q = m;
+    // Branchy on purpose: neighbouring points share their high bits, so the branches are
+    // well predicted (a branch-free version measured slower).
     while q > 1 {
         let p = q - 1;
         for i in 0..3 {
@@ -96,10 +98,58 @@ fn spread(v: u64) -> u64 {
     x
 }
 
-/// A sorted run: in memory (the last, partial one of a decoder) or spilled to a file.
+/// A sorted run: in memory (the last, partial one of a decoder) or spilled to a file, with
+/// the first key of each of its batches (to start reading at a key).
 pub enum Run {
     Memory(Vec<RecordBatch>),
-    File(PathBuf),
+    File { path: PathBuf, first_keys: Vec<u64> },
+}
+
+impl Run {
+    fn first_keys(&self) -> Vec<u64> {
+        match self {
+            Run::Memory(b) => b
+                .iter()
+                .filter(|b| b.num_rows() > 0)
+                .map(|b| key_column(b).value(0))
+                .collect(),
+            Run::File { first_keys, .. } => first_keys.clone(),
+        }
+    }
+}
+
+/// Keys from `from` (included) to `to` (excluded).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KeyRange {
+    pub from: u64,
+    pub to: u64,
+}
+
+impl KeyRange {
+    pub const ALL: KeyRange = KeyRange {
+        from: 0,
+        to: u64::MAX,
+    };
+}
+
+/// Up to `parts` key ranges holding about equal shares of the runs' rows (judged by the first
+/// keys of their batches).
+pub fn split(runs: &[Run], parts: usize) -> Vec<KeyRange> {
+    let mut keys: Vec<u64> = runs.iter().flat_map(Run::first_keys).collect();
+    keys.sort_unstable();
+    let mut cuts: Vec<u64> = (1..parts.max(1))
+        .filter_map(|i| keys.get(i * keys.len() / parts).copied())
+        .filter(|&k| k > 0)
+        .collect();
+    cuts.dedup();
+    let mut ranges = vec![];
+    let mut from = 0;
+    for c in cuts {
+        ranges.push(KeyRange { from, to: c });
+        from = c;
+    }
+    ranges.push(KeyRange { from, to: u64::MAX });
+    ranges
 }
 
 /// Collects a decoder's points into sorted runs.
@@ -135,8 +185,8 @@ impl RunBuilder {
             let path = self
                 .scratch
                 .join(format!("{}-{}.arrow", self.prefix, self.runs.len()));
-            spill(&path, &batches)?;
-            self.runs.push(Run::File(path));
+            let first_keys = spill(&path, &batches)?;
+            self.runs.push(Run::File { path, first_keys });
         }
         Ok(())
     }
@@ -167,10 +217,15 @@ fn sort_by_key(batch: &RecordBatch) -> Result<Vec<RecordBatch>, arrow::error::Ar
         .as_any()
         .downcast_ref::<UInt64Array>()
         .expect("column 0 of a point block is the key");
-    let mut order: Vec<u32> = (0..keys.len() as u32).collect();
-    let k = keys.values();
-    order.sort_unstable_by_key(|&i| k[i as usize]);
-    let indices = arrow::array::UInt32Array::from(order);
+    // Sorting (key, row) pairs in place beats sorting rows through their keys.
+    let mut pairs: Vec<(u64, u32)> = keys
+        .values()
+        .iter()
+        .zip(0u32..)
+        .map(|(&k, i)| (k, i))
+        .collect();
+    pairs.sort_unstable();
+    let indices = arrow::array::UInt32Array::from_iter_values(pairs.into_iter().map(|(_, i)| i));
     let sorted = arrow::compute::take_record_batch(batch, &indices)?;
     Ok((0..sorted.num_rows())
         .step_by(SPILL_BATCH_ROWS)
@@ -178,32 +233,149 @@ fn sort_by_key(batch: &RecordBatch) -> Result<Vec<RecordBatch>, arrow::error::Ar
         .collect())
 }
 
-fn spill(path: &Path, batches: &[RecordBatch]) -> std::io::Result<()> {
+fn spill(path: &Path, batches: &[RecordBatch]) -> std::io::Result<Vec<u64>> {
+    spill_from(path, &batches[0].schema(), batches.iter().cloned().map(Ok))
+}
+
+/// Writes batches to an IPC file; returns the first key of each.
+fn spill_from(
+    path: &Path,
+    schema: &SchemaRef,
+    batches: impl Iterator<Item = std::io::Result<RecordBatch>>,
+) -> std::io::Result<Vec<u64>> {
     let file = std::io::BufWriter::new(std::fs::File::create(path)?);
-    let schema = batches[0].schema();
     let mut w =
-        arrow::ipc::writer::FileWriter::try_new(file, &schema).map_err(std::io::Error::other)?;
+        arrow::ipc::writer::FileWriter::try_new(file, schema).map_err(std::io::Error::other)?;
+    let mut first_keys = vec![];
     for b in batches {
-        w.write(b).map_err(std::io::Error::other)?;
+        let b = b?;
+        if b.num_rows() > 0 {
+            first_keys.push(key_column(&b).value(0));
+            w.write(&b).map_err(std::io::Error::other)?;
+        }
     }
     w.finish().map_err(std::io::Error::other)?;
-    Ok(())
+    Ok(first_keys)
+}
+
+/// Runs merged at once at most: a merge holds one batch of each, so this bounds its memory
+/// whatever the point count; beyond it, runs are first merged into longer ones.
+pub const MAX_FAN_IN: usize = 96;
+
+/// Merges runs into at most [`MAX_FAN_IN`] longer ones in `scratch` (groups merged on up to
+/// `threads` threads), deleting the shorter ones.
+pub fn reduce(mut runs: Vec<Run>, scratch: &Path, threads: usize) -> std::io::Result<Vec<Run>> {
+    let mut pass = 0;
+    while runs.len() > MAX_FAN_IN {
+        let mut groups: Vec<Vec<Run>> = vec![];
+        let mut rest = runs.into_iter().peekable();
+        while rest.peek().is_some() {
+            groups.push(rest.by_ref().take(MAX_FAN_IN).collect());
+        }
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let results: Vec<std::io::Result<Vec<(usize, Run)>>> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..threads.max(1))
+                .map(|_| {
+                    let (groups, next) = (&groups, &next);
+                    s.spawn(move || -> std::io::Result<Vec<(usize, Run)>> {
+                        let mut out = vec![];
+                        loop {
+                            let g = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            let Some(group) = groups.get(g) else { break };
+                            let m = merge(group, KeyRange::ALL, SPILL_BATCH_ROWS)?;
+                            let Some(schema) = m.schema.clone() else {
+                                continue;
+                            };
+                            let path = scratch.join(format!("merged-{pass}-{g}.arrow"));
+                            let first_keys = spill_from(&path, &schema, m)?;
+                            out.push((g, Run::File { path, first_keys }));
+                        }
+                        Ok(out)
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(std::io::Error::other("a merge thread panicked")))
+                })
+                .collect()
+        });
+        for g in &groups {
+            for r in g {
+                if let Run::File { path, .. } = r {
+                    let _ = std::fs::remove_file(path);
+                }
+            }
+        }
+        let mut merged = vec![];
+        for r in results {
+            merged.extend(r?);
+        }
+        merged.sort_by_key(|(g, _)| *g);
+        runs = merged.into_iter().map(|(_, r)| r).collect();
+        pass += 1;
+    }
+    Ok(runs)
 }
 
 /// Batches of one run, in order.
 type RunBatches = Box<dyn Iterator<Item = std::io::Result<RecordBatch>> + Send>;
 
-fn open(run: Run) -> std::io::Result<RunBatches> {
-    match run {
-        Run::Memory(b) => Ok(Box::new(b.into_iter().map(Ok))),
-        Run::File(path) => {
-            let file = std::io::BufReader::new(std::fs::File::open(&path)?);
-            let reader = arrow::ipc::reader::FileReader::try_new(file, None)
+/// The batches of a run clipped to `range`.
+fn open(run: &Run, range: KeyRange) -> std::io::Result<RunBatches> {
+    let batches: RunBatches = match run {
+        Run::Memory(b) => Box::new(b.clone().into_iter().map(Ok)),
+        Run::File { path, first_keys } => {
+            let file = std::io::BufReader::new(std::fs::File::open(path)?);
+            let mut reader = arrow::ipc::reader::FileReader::try_new(file, None)
                 .map_err(std::io::Error::other)?;
-            // The file is unlinked now: its blocks go when the reader is dropped.
-            let _ = std::fs::remove_file(&path);
-            Ok(Box::new(reader.map(|r| r.map_err(std::io::Error::other))))
+            // Batch i holds keys from first_keys[i] to first_keys[i + 1]: start at the last
+            // batch that begins before `from`.
+            let start = first_keys
+                .partition_point(|&k| k < range.from)
+                .saturating_sub(1);
+            if start > 0 {
+                reader.set_index(start).map_err(std::io::Error::other)?;
+            }
+            Box::new(reader.map(|r| r.map_err(std::io::Error::other)))
         }
+    };
+    Ok(Box::new(
+        batches
+            .map(move |b| b.map(|b| clip(b, range)))
+            .take_while(|b| !matches!(b, Ok(Clipped::Past)))
+            .filter_map(|b| match b {
+                Ok(Clipped::Rows(b)) => Some(Ok(b)),
+                Ok(_) => None,
+                Err(e) => Some(Err(e)),
+            }),
+    ))
+}
+
+enum Clipped {
+    Before,
+    Rows(RecordBatch),
+    Past,
+}
+
+/// The rows of a sorted batch within `range`.
+fn clip(b: RecordBatch, range: KeyRange) -> Clipped {
+    let keys = key_column(&b);
+    let k = keys.values();
+    if k.is_empty() || k[k.len() - 1] < range.from {
+        return Clipped::Before;
+    }
+    if k[0] >= range.to {
+        return Clipped::Past;
+    }
+    let lo = k.partition_point(|&x| x < range.from);
+    let hi = k.partition_point(|&x| x < range.to);
+    if lo == 0 && hi == k.len() {
+        Clipped::Rows(b)
+    } else {
+        Clipped::Rows(b.slice(lo, hi - lo))
     }
 }
 
@@ -226,7 +398,9 @@ pub struct Merge {
     schema: Option<SchemaRef>,
 }
 
-pub fn merge(runs: Vec<Run>, out_rows: usize) -> std::io::Result<Merge> {
+/// Streams the rows of `runs` within `range` in key order, `out_rows` at a time (the key
+/// still column 0). Several merges may read the same runs (different ranges) at once.
+pub fn merge(runs: &[Run], range: KeyRange, out_rows: usize) -> std::io::Result<Merge> {
     let mut m = Merge {
         cursors: Vec::new(),
         heap: BinaryHeap::new(),
@@ -236,7 +410,7 @@ pub fn merge(runs: Vec<Run>, out_rows: usize) -> std::io::Result<Merge> {
         schema: None,
     };
     for run in runs {
-        let mut batches = open(run)?;
+        let mut batches = open(run, range)?;
         if let Some(first) = next_nonempty(&mut batches)? {
             let i = m.cursors.len();
             m.schema.get_or_insert_with(|| first.schema());
@@ -339,6 +513,41 @@ impl Iterator for Merge {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn merges_more_runs_than_the_fan_in_in_passes() {
+        use arrow::array::UInt64Array;
+        let dir = tempfile::tempdir().unwrap();
+        let schema = std::sync::Arc::new(arrow::datatypes::Schema::new(vec![
+            arrow::datatypes::Field::new("k", arrow::datatypes::DataType::UInt64, false),
+        ]));
+        let runs: Vec<Run> = (0..MAX_FAN_IN as u64 * 2 + 7)
+            .map(|r| {
+                let keys: Vec<u64> = (0..50u64).map(|i| i * 1000 + r).collect();
+                let b = RecordBatch::try_new(
+                    schema.clone(),
+                    vec![std::sync::Arc::new(UInt64Array::from(keys))],
+                )
+                .unwrap();
+                Run::Memory(vec![b.slice(0, 20), b.slice(20, 30)])
+            })
+            .collect();
+        let n = runs.len() as u64 * 50;
+        let mut all = vec![];
+        let runs = reduce(runs, dir.path(), 2).unwrap();
+        assert!(runs.len() <= MAX_FAN_IN);
+        let ranges = split(&runs, 2);
+        assert_eq!(ranges.len(), 2);
+        for b in ranges.iter().flat_map(|r| merge(&runs, *r, 64).unwrap()) {
+            let b = b.unwrap();
+            let k = b.column(0).as_any().downcast_ref::<UInt64Array>().unwrap();
+            all.extend(k.values().iter().copied());
+        }
+        assert_eq!(all.len() as u64, n);
+        assert!(all.windows(2).all(|w| w[0] <= w[1]));
+        // Only the longer runs are left.
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), runs.len());
+    }
 
     #[test]
     fn hilbert_order_visits_neighbours() {
