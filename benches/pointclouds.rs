@@ -91,9 +91,169 @@ struct Ingest {
     peak_mib: f64,
     points: u64,
     archive_bytes: u64,
+    /// Coordinate storage alternatives measured on one data file of the run.
+    storage: Vec<Storage>,
 }
 
-fn ingest(bin: &str, dir: &Path, file: &Path) -> Ingest {
+/// One way to store x, y, z: bytes per point (zstd level 3, as the archive writes) and the
+/// largest error, on the file's points and on the same points moved 1 km away.
+#[derive(Debug, serde::Serialize)]
+struct Storage {
+    name: &'static str,
+    bytes_per_point: f64,
+    max_error_m: f64,
+    max_error_1km_m: f64,
+}
+
+fn storage_alternatives(file: &Path) -> Vec<Storage> {
+    use arrow::array::{Array, ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch};
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+    use parquet::basic::{Compression, Encoding, ZstdLevel};
+    use parquet::file::properties::WriterProperties;
+    use std::sync::Arc;
+    let reader = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(file).unwrap())
+        .unwrap()
+        .build()
+        .unwrap();
+    let mut xyz: [Vec<f64>; 3] = [vec![], vec![], vec![]];
+    for b in reader {
+        let b = b.unwrap();
+        for (i, c) in ["x", "y", "z"].iter().enumerate() {
+            let a = b
+                .column_by_name(c)
+                .unwrap()
+                .as_any()
+                .downcast_ref::<Float64Array>()
+                .unwrap();
+            xyz[i].extend(a.values().iter());
+        }
+    }
+    let n = xyz[0].len();
+    let size = |cols: Vec<ArrayRef>, encoding: Option<Encoding>| -> f64 {
+        let batch = RecordBatch::try_from_iter(["x", "y", "z"].into_iter().zip(cols)).unwrap();
+        let mut props = WriterProperties::builder()
+            .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).unwrap()))
+            .set_dictionary_enabled(false);
+        if let Some(e) = encoding {
+            props = props.set_encoding(e);
+        }
+        let mut out = vec![];
+        let mut w =
+            parquet::arrow::ArrowWriter::try_new(&mut out, batch.schema(), Some(props.build()))
+                .unwrap();
+        w.write(&batch).unwrap();
+        w.close().unwrap();
+        out.len() as f64 / n as f64
+    };
+    let f64s = |shift: f64| -> Vec<ArrayRef> {
+        (0..3)
+            .map(|i| {
+                Arc::new(Float64Array::from_iter_values(
+                    xyz[i].iter().map(|v| v + if i == 0 { shift } else { 0.0 }),
+                )) as ArrayRef
+            })
+            .collect()
+    };
+    // f32 after subtracting an offset (the file's mean, as a per-scan offset would be).
+    let offset: Vec<f64> = (0..3)
+        .map(|i| xyz[i].iter().sum::<f64>() / n as f64)
+        .collect();
+    let f32_err = |shift: f64| -> f64 {
+        (0..3)
+            .flat_map(|i| {
+                let o = offset[i];
+                xyz[i].iter().map(move |v| {
+                    let v = v + if i == 0 { shift } else { 0.0 };
+                    ((((v - o) as f32) as f64 + o) - v).abs()
+                })
+            })
+            .fold(0.0, f64::max)
+    };
+    let f32s: Vec<ArrayRef> = (0..3)
+        .map(|i| {
+            Arc::new(Float32Array::from_iter_values(
+                xyz[i].iter().map(|v| (v - offset[i]) as f32),
+            )) as ArrayRef
+        })
+        .collect();
+    // Scaled integers at 0.1 mm (LAS style), offset as above.
+    const SCALE: f64 = 1e-4;
+    let i32_err = |shift: f64| -> f64 {
+        (0..3)
+            .flat_map(|i| {
+                let o = offset[i];
+                xyz[i].iter().map(move |v| {
+                    let v = v + if i == 0 { shift } else { 0.0 };
+                    ((((v - o) / SCALE).round() * SCALE + o) - v).abs()
+                })
+            })
+            .fold(0.0, f64::max)
+    };
+    let i32s: Vec<ArrayRef> = (0..3)
+        .map(|i| {
+            Arc::new(Int32Array::from_iter_values(
+                xyz[i]
+                    .iter()
+                    .map(|v| ((v - offset[i]) / SCALE).round() as i32),
+            )) as ArrayRef
+        })
+        .collect();
+    vec![
+        Storage {
+            name: "float64, byte-stream split (chosen)",
+            bytes_per_point: size(f64s(0.0), Some(Encoding::BYTE_STREAM_SPLIT)),
+            max_error_m: 0.0,
+            max_error_1km_m: 0.0,
+        },
+        Storage {
+            name: "float64, plain",
+            bytes_per_point: size(f64s(0.0), None),
+            max_error_m: 0.0,
+            max_error_1km_m: 0.0,
+        },
+        Storage {
+            name: "float32 after an offset, byte-stream split",
+            bytes_per_point: size(f32s, Some(Encoding::BYTE_STREAM_SPLIT)),
+            max_error_m: f32_err(0.0),
+            max_error_1km_m: f32_err(1000.0),
+        },
+        Storage {
+            name: "int32 at 0.1 mm after an offset, delta",
+            bytes_per_point: size(i32s.clone(), Some(Encoding::DELTA_BINARY_PACKED)),
+            max_error_m: i32_err(0.0),
+            max_error_1km_m: i32_err(1000.0),
+        },
+        Storage {
+            name: "int32 at 0.1 mm after an offset, plain",
+            bytes_per_point: size(i32s, None),
+            max_error_m: i32_err(0.0),
+            max_error_1km_m: i32_err(1000.0),
+        },
+    ]
+}
+
+/// The largest data file of a table folder.
+fn largest_parquet(dir: &Path) -> Option<PathBuf> {
+    let mut best: Option<(u64, PathBuf)> = None;
+    for e in std::fs::read_dir(dir).ok()?.flatten() {
+        let p = e.path();
+        let cand = if p.is_dir() {
+            largest_parquet(&p).map(|f| (std::fs::metadata(&f).unwrap().len(), f))
+        } else if p.extension().is_some_and(|x| x == "parquet") {
+            Some((e.metadata().unwrap().len(), p))
+        } else {
+            None
+        };
+        if let Some(c) = cand {
+            if best.as_ref().is_none_or(|b| c.0 > b.0) {
+                best = Some(c);
+            }
+        }
+    }
+    best.map(|b| b.1)
+}
+
+fn ingest(bin: &str, dir: &Path, file: &Path, measure_storage: bool) -> Ingest {
     let archive = dir.join("archive");
     let _ = std::fs::remove_dir_all(&archive);
     let o = Command::new(bin)
@@ -126,12 +286,20 @@ fn ingest(bin: &str, dir: &Path, file: &Path) -> Ingest {
         .as_u64()
         .unwrap();
     let archive_bytes = walk_bytes(&archive.join("points"));
+    let storage = if measure_storage {
+        largest_parquet(&archive.join("points"))
+            .map(|f| storage_alternatives(&f))
+            .unwrap_or_default()
+    } else {
+        vec![]
+    };
     let _ = std::fs::remove_dir_all(&archive);
     Ingest {
         seconds,
         peak_mib,
         points,
         archive_bytes,
+        storage,
     }
 }
 
@@ -152,7 +320,7 @@ fn main() {
     let e57_bytes = std::fs::metadata(&file).unwrap().len();
     let bin = env!("CARGO_BIN_EXE_florarch");
 
-    let ours = ingest(bin, &dir, &file);
+    let ours = ingest(bin, &dir, &file, true);
     assert_eq!(ours.points, valid, "florarch stored every valid point");
     let out = dir.join("peer.parquet");
     let (peer_s, peer_mib, peer_out) = timed(
@@ -203,10 +371,17 @@ fn main() {
         e57_bytes as f64 / points as f64,
         e57_bytes as f64 / valid as f64
     );
+    println!("  coordinate storage, measured on one data file of the run:");
+    for st in &ours.storage {
+        println!(
+            "    {:<44} {:>6.2} bytes/point  max error {:.1e} m, 1 km away {:.1e} m",
+            st.name, st.bytes_per_point, st.max_error_m, st.max_error_1km_m
+        );
+    }
     let mut big_run = serde_json::Value::Null;
     if big > 0 {
         let big_file = make_e57(&py, &tools, &dir, big);
-        let b = ingest(bin, &dir, &big_file);
+        let b = ingest(bin, &dir, &big_file, false);
         println!(
             "  florarch, {big} records: {:.1} s, {:.2} M rec/s, peak {:.0} MiB ({} points)",
             b.seconds,
@@ -225,7 +400,7 @@ fn main() {
             "crate_raw_seconds": raw_s, "crate_simple_seconds": simple_s,
             "throughput_vs_peer": peer_s / ours.seconds,
             "throughput_vs_decode_floor": raw_s / ours.seconds,
-            "big": big_run,
+            "big": big_run, "storage": ours.storage,
         })
     );
 }

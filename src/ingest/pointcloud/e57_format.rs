@@ -178,6 +178,47 @@ pub fn stored_columns(pc: &PointCloud) -> Vec<&'static str> {
     c
 }
 
+/// A world box holding every scan's points, from the headers: Cartesian bounds through the
+/// pose, or the maximum range around the scanner. None when a scan with records has neither.
+pub fn world_bounds(clouds: &[PointCloud]) -> Option<([f64; 3], [f64; 3])> {
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for pc in clouds.iter().filter(|c| c.records > 0) {
+        let pose = describe(pc).pose;
+        let (r, t) = (pose.matrix(), pose.translation);
+        let mut add = |p: [f64; 3]| {
+            for i in 0..3 {
+                let w = r[3 * i] * p[0] + r[3 * i + 1] * p[1] + r[3 * i + 2] * p[2] + t[i];
+                lo[i] = lo[i].min(w);
+                hi[i] = hi[i].max(w);
+            }
+        };
+        let cart = pc
+            .cartesian_bounds
+            .as_ref()
+            .and_then(|b| Some([b.x_min?, b.x_max?, b.y_min?, b.y_max?, b.z_min?, b.z_max?]));
+        let range = pc.spherical_bounds.as_ref().and_then(|b| b.range_max);
+        match (cart, range) {
+            (Some([x0, x1, y0, y1, z0, z1]), _) => {
+                for x in [x0, x1] {
+                    for y in [y0, y1] {
+                        for z in [z0, z1] {
+                            add([x, y, z]);
+                        }
+                    }
+                }
+            }
+            (None, Some(r)) => {
+                for i in 0..3 {
+                    lo[i] = lo[i].min(t[i] - r);
+                    hi[i] = hi[i].max(t[i] + r);
+                }
+            }
+            (None, None) => return None,
+        }
+    }
+    (lo[0] <= hi[0]).then_some((lo, hi))
+}
+
 /// What `scans` records of an E57 scan before its points are read.
 pub fn describe(pc: &PointCloud) -> ScanInfo {
     let f = fields(pc);

@@ -134,6 +134,12 @@ pub fn stored_columns(file: &LasFile) -> Vec<&'static str> {
     c
 }
 
+/// The header's bounds (min, max).
+pub fn bounds(file: &LasFile) -> ([f64; 3], [f64; 3]) {
+    let b = file.reader.header().bounds();
+    ([b.min.x, b.min.y, b.min.z], [b.max.x, b.max.y, b.max.z])
+}
+
 /// The centre of the header's bounds: the curve grid's anchor.
 pub fn centre(file: &LasFile) -> [f64; 3] {
     let b = file.reader.header().bounds();

@@ -186,9 +186,9 @@ impl PointCloudReader {
             Format::Las => {
                 let mut file = las_format::open(path)?;
                 let info = las_format::describe(&file);
-                let grid = CurveGrid {
-                    anchor: las_format::centre(&file),
-                };
+                let (min, max) = las_format::bounds(&file);
+                let grid = CurveGrid::over(min, max)
+                    .unwrap_or_else(|| CurveGrid::around(las_format::centre(&file)));
                 let columns = block::run_columns(&las_format::stored_columns(&file));
                 let mut runs = RunBuilder::new(scratch, "las", &columns);
                 let tally = las_format::decode(path, &mut file, &grid, &mut runs)?;
@@ -217,7 +217,9 @@ impl PointCloudReader {
             .find(|(_, c)| c.records > 0)
             .map(|(i, _)| i.pose.translation)
             .unwrap_or([0.0; 3]);
-        let grid = CurveGrid { anchor };
+        let grid = e57_format::world_bounds(&clouds)
+            .and_then(|(min, max)| CurveGrid::over(min, max))
+            .unwrap_or_else(|| CurveGrid::around(anchor));
         let present: Vec<&str> = clouds.iter().flat_map(e57_format::stored_columns).collect();
         let columns = block::run_columns(&present);
         let next = std::sync::atomic::AtomicUsize::new(0);

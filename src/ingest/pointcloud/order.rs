@@ -13,41 +13,63 @@ use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::path::{Path, PathBuf};
 
-/// Grid cell of the curve key (m): 16 bits per axis span 8.4 km around the anchor. Order
-/// within a cell is arbitrary; row groups hold thousands of cells, so finer cells would cost
-/// key time and gain nothing.
-pub const CELL_M: f64 = 0.128;
-const BITS: u32 = 16;
-const HALF_RANGE_CELLS: f64 = (1u64 << (BITS - 1)) as f64;
-const MAX_CELL: f64 = ((1u64 << BITS) - 1) as f64;
-
 /// Points sorted and spilled together; bounds the memory of each decoding thread.
 pub const RUN_ROWS: usize = 1 << 18;
 
-/// Maps world coordinates to keys along a space-filling curve around an anchor (a point near
-/// the data). Hilbert rather than Hilbert order: consecutive Hilbert cells are neighbours, so a
-/// run of points (a row group) covers one compact region instead of pieces joined by the
-/// Z-curve's long jumps, and its min/max statistics stay tight.
+/// Maps world coordinates to keys along a space-filling curve. Hilbert rather than Morton
+/// order: consecutive Hilbert cells are neighbours, so a run of points (a row group) covers one
+/// compact region instead of pieces joined by the Z-curve's long jumps, and its min/max
+/// statistics stay tight. Order within a cell is arbitrary; row groups hold thousands of
+/// cells, so finer cells would cost key time and gain nothing.
 #[derive(Debug, Clone, Copy)]
 pub struct CurveGrid {
-    pub anchor: [f64; 3],
+    origin: [f64; 3],
+    inv_cell_m: f64,
+    bits: u32,
 }
 
 impl CurveGrid {
+    /// 2^10 cells along the longest side of a box that holds the points (from the file's
+    /// header), or None for a box that is not finite.
+    pub fn over(min: [f64; 3], max: [f64; 3]) -> Option<CurveGrid> {
+        const BITS: u32 = 10;
+        let finite = (0..3).all(|i| min[i].is_finite() && max[i].is_finite() && max[i] >= min[i]);
+        if !finite {
+            return None;
+        }
+        let extent = (0..3).map(|i| max[i] - min[i]).fold(0.0, f64::max);
+        // A margin: header bounds are rounded.
+        let side = (extent * 1.04).max(1e-3);
+        let pad = side * 0.02;
+        Some(CurveGrid {
+            origin: [min[0] - pad, min[1] - pad, min[2] - pad],
+            inv_cell_m: (1u64 << BITS) as f64 / side,
+            bits: BITS,
+        })
+    }
+
+    /// 12.8 cm cells, 2^16 along each axis (8.4 km) centred on a point near the data, for
+    /// files whose extent is not known.
+    pub fn around(anchor: [f64; 3]) -> CurveGrid {
+        const BITS: u32 = 16;
+        const CELL_M: f64 = 0.128;
+        let half = (1u64 << (BITS - 1)) as f64 * CELL_M;
+        CurveGrid {
+            origin: [anchor[0] - half, anchor[1] - half, anchor[2] - half],
+            inv_cell_m: 1.0 / CELL_M,
+            bits: BITS,
+        }
+    }
+
     pub fn key(&self, p: [f64; 3]) -> u64 {
-        let q = |v: f64, a: f64| -> u32 {
-            let c = ((v - a) / CELL_M + HALF_RANGE_CELLS).floor();
-            // Points beyond the grid share its edge: order degrades there, nothing is lost.
-            c.clamp(0.0, MAX_CELL) as u32
+        let max = ((1u64 << self.bits) - 1) as f64;
+        // Points beyond the grid share its edge cells: order degrades there, nothing is lost.
+        let q = |i: usize| {
+            ((p[i] - self.origin[i]) * self.inv_cell_m)
+                .floor()
+                .clamp(0.0, max) as u32
         };
-        hilbert3(
-            [
-                q(p[0], self.anchor[0]),
-                q(p[1], self.anchor[1]),
-                q(p[2], self.anchor[2]),
-            ],
-            BITS,
-        )
+        hilbert3([q(0), q(1), q(2)], self.bits)
     }
 }
 
@@ -566,8 +588,12 @@ mod tests {
             assert_eq!(d, 1, "{:?} -> {:?}", w[0], w[1]);
         }
         // Far points are clamped, not wrapped.
-        let g = CurveGrid { anchor: [0.0; 3] };
+        let g = CurveGrid::around([0.0; 3]);
         assert_eq!(g.key([-1e9, -1e9, -1e9]), 0);
         assert_eq!(g.key([1e9, 1e9, 1e9]), g.key([1e12, 1e12, 1e12]));
+        let g = CurveGrid::over([0.0; 3], [10.0, 5.0, 2.0]).unwrap();
+        assert_eq!(g.key([-1.0, -1.0, -1.0]), 0);
+        assert_ne!(g.key([1.0, 1.0, 1.0]), g.key([9.0, 1.0, 1.0]));
+        assert!(CurveGrid::over([0.0; 3], [f64::NAN, 1.0, 1.0]).is_none());
     }
 }
