@@ -110,7 +110,11 @@ impl DataFileWriter {
         let io = |e: std::io::Error| ArchiveError::io(&path, e);
         std::fs::create_dir_all(path.parent().expect("a file has a parent")).map_err(io)?;
         let file = std::fs::File::create(&path).map_err(io)?;
-        let mut props = writer_properties_builder().set_dictionary_enabled(false);
+        let mut props = writer_properties_builder()
+            .set_dictionary_enabled(false)
+            .set_compression(parquet::basic::Compression::ZSTD(
+                parquet::basic::ZstdLevel::try_new(1).expect("level 1 is valid"),
+            ));
         for f in file_schema.fields() {
             let c = parquet::schema::types::ColumnPath::from(f.name().as_str());
             if dictionary.contains(&f.name().as_str()) {

@@ -26,6 +26,7 @@ mod stage;
 pub mod txn;
 pub mod verify;
 
+pub use lineage::KnownSource;
 pub use log::{FileRecord, LogEntry, SourceRef, TablePin};
 pub use snapshot::{AsOf, Snapshot};
 pub use txn::{row_group_rows, SourceOutcome, SourceRecord, Stage, Txn, TxnOptions};

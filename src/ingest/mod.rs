@@ -68,6 +68,9 @@ pub struct SourceContext {
     /// The folder holding the archive's table folders, for readers that write data files
     /// themselves ([`Chunk::File`]).
     pub tables_dir: Option<PathBuf>,
+    /// The sha256 being computed alongside the read (then `sha256` is empty until the read
+    /// ends): see [`SourceContext::sha256`].
+    pub pending_sha256: Option<std::sync::Arc<PendingHash>>,
 }
 
 /// The records a file may repeat from earlier files: a device's readings in a time span.
@@ -95,6 +98,11 @@ pub trait Reader: Sync {
     }
     /// Streams the file's chunks. An `Err` item rejects the whole file.
     fn read<'a>(&'a self, ctx: &'a SourceContext) -> Result<Chunks<'a>, IngestError>;
+    /// True for readers that decode for long before they need the file's sha256 (through
+    /// [`SourceContext::sha256`]): the file is then hashed on another thread meanwhile.
+    fn hashes_alongside(&self) -> bool {
+        false
+    }
 }
 
 /// The chunks of one file, in order.
@@ -199,10 +207,57 @@ fn file_state(m: &std::fs::Metadata) -> (u64, Option<i64>) {
     (m.len(), mtime)
 }
 
+/// A file's sha256 computed on a thread of its own, for readers that decode for long before
+/// they need it ([`Reader::hashes_alongside`]).
+#[derive(Debug, Default)]
+pub struct PendingHash {
+    result: std::sync::Mutex<Option<Result<(String, u64), String>>>,
+    ready: std::sync::Condvar,
+}
+
+impl PendingHash {
+    fn start(path: &Path) -> std::sync::Arc<PendingHash> {
+        let pending = std::sync::Arc::new(PendingHash::default());
+        let (p, path) = (pending.clone(), path.to_path_buf());
+        std::thread::spawn(move || {
+            let r = sha256_file(&path).map_err(|e| e.to_string());
+            *p.result.lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            p.ready.notify_all();
+        });
+        pending
+    }
+
+    /// Waits for the hash: (sha256, bytes).
+    pub fn wait(&self) -> Result<(String, u64), String> {
+        let mut r = self.result.lock().unwrap_or_else(|e| e.into_inner());
+        while r.is_none() {
+            r = self.ready.wait(r).unwrap_or_else(|e| e.into_inner());
+        }
+        r.clone().expect("set above")
+    }
+}
+
+impl SourceContext {
+    /// The file's sha256 (waiting for it if it is being computed alongside the read).
+    pub fn sha256(&self) -> Result<String, IngestError> {
+        match &self.pending_sha256 {
+            Some(p) if self.sha256.is_empty() => p
+                .wait()
+                .map(|h| h.0)
+                .map_err(|e| IngestError::new(&self.path, "file", format!("cannot hash: {e}"))),
+            _ => Ok(self.sha256.clone()),
+        }
+    }
+}
+
 /// Reads one file into the transaction: hashed, skipped if its content is in the archive,
 /// else read through its own stage and accepted, or rejected (nothing of it committed but its
 /// `sources` row and a quarantine row with the reason). A file whose size or mtime changed
 /// while it was read is still being written: nothing is kept and it is reported unsettled.
+///
+/// For readers that hash alongside, the read starts at once while another thread hashes; a
+/// file found in the archive afterwards is then discarded (and one with the same path, size
+/// and mtime as an archived file is skipped without reading).
 pub async fn ingest_one(
     txn: &mut Txn<'_>,
     file: &Path,
@@ -214,51 +269,86 @@ pub async fn ingest_one(
     let mut report = SourceReport::new(source, &path);
     let shown = report.path.clone();
     let meta = std::fs::metadata(&path);
-    let hashed = meta.as_ref().map_err(|e| e.to_string()).and_then(|m| {
-        if m.is_file() {
-            sha256_file(&path).map_err(|e| e.to_string())
-        } else {
-            Err("not a regular file".into())
-        }
-    });
-    let (sha256, bytes) = match hashed {
-        Ok(h) => h,
-        Err(e) => {
-            // Unreadable files have no content identity, so they are reported, not recorded.
-            report.error = Some(format!("{shown}: cannot read: {e}"));
-            report.seconds = start.elapsed().as_secs_f64();
+    let before = meta.as_ref().ok().map(file_state);
+    let unreadable = |report: &mut SourceReport, e: String| {
+        // Unreadable files have no content identity, so they are reported, not recorded.
+        report.error = Some(format!("{shown}: cannot read: {e}"));
+        report.seconds = start.elapsed().as_secs_f64();
+    };
+    match &meta {
+        Ok(m) if m.is_file() => {}
+        Ok(_) => {
+            unreadable(&mut report, "not a regular file".into());
             return Ok(report);
         }
+        Err(e) => {
+            unreadable(&mut report, e.to_string());
+            return Ok(report);
+        }
+    }
+    let alongside = reader.hashes_alongside();
+    let mut ctx = SourceContext {
+        path: path.clone(),
+        scratch: Some(txn.scratch_dir()),
+        tables_dir: txn.table_dir("points").parent().map(Path::to_path_buf),
+        ..Default::default()
     };
-    report.sha256 = Some(sha256.clone());
-    if let Some(known) = txn.known_source(&sha256).await? {
-        txn.note_skipped();
+    let mut hashed = None;
+    if alongside {
+        if let Some(b) = before {
+            let same = txn.known_sources().await?.by_path.get(&shown).cloned();
+            if let Some(k) = same {
+                if k.bytes == b.0 as i64 && k.mtime_ns.is_some() && k.mtime_ns == b.1 {
+                    txn.note_skipped();
+                    report.sha256 = Some(k.sha256.clone());
+                    report.status = "skipped".into();
+                    report.already_in = Some(format!(
+                        "archive version {} as {} ({}; same path, size and mtime)",
+                        k.archive_version, k.path, k.status
+                    ));
+                    report.seconds = start.elapsed().as_secs_f64();
+                    return Ok(report);
+                }
+            }
+        }
+        ctx.pending_sha256 = Some(PendingHash::start(&path));
+    } else {
+        match sha256_file(&path) {
+            Ok(h) => hashed = Some(h),
+            Err(e) => {
+                unreadable(&mut report, e.to_string());
+                return Ok(report);
+            }
+        }
+    }
+    // Known content is skipped before reading; with the hash alongside, after.
+    let skip = |report: &mut SourceReport, known: &archive::KnownSource| {
         report.status = "skipped".into();
         report.already_in = Some(format!(
             "archive version {} as {} ({})",
             known.archive_version, known.path, known.status
         ));
         report.seconds = start.elapsed().as_secs_f64();
-        return Ok(report);
-    }
-    let before = meta.as_ref().ok().map(file_state);
-    let mut ctx = SourceContext {
-        path: path.clone(),
-        sha256: sha256.clone(),
-        scratch: Some(txn.scratch_dir()),
-        tables_dir: txn.table_dir("points").parent().map(Path::to_path_buf),
-        ..Default::default()
     };
-    match reader.span(&ctx) {
-        Ok(Some(span)) => ctx.prior = std::sync::Arc::new(prior_records(txn, &span).await?),
-        Ok(None) => {}
-        // The read below reports the file's error with its place.
-        Err(_) => {}
+    if let Some((sha256, _)) = &hashed {
+        report.sha256 = Some(sha256.clone());
+        if let Some(known) = txn.known_source(sha256).await? {
+            txn.note_skipped();
+            skip(&mut report, &known);
+            return Ok(report);
+        }
+        ctx.sha256 = sha256.clone();
+        match reader.span(&ctx) {
+            Ok(Some(span)) => ctx.prior = std::sync::Arc::new(prior_records(txn, &span).await?),
+            Ok(None) => {}
+            // The read below reports the file's error with its place.
+            Err(_) => {}
+        }
     }
     let mut record = SourceRecord {
-        sha256,
-        path: shown,
-        bytes,
+        sha256: ctx.sha256.clone(),
+        path: shown.clone(),
+        bytes: before.map_or(0, |b| b.0),
         mtime_ns: before.and_then(|b| b.1),
         format: "unknown".into(),
         kind: reader.kind().to_string(),
@@ -272,6 +362,29 @@ pub async fn ingest_one(
     let mut stage = txn.stage();
     let result = run_reader(txn, &mut stage, reader, &ctx, &mut record).await;
     report.format = Some(record.format.clone());
+    if let Some(pending) = &ctx.pending_sha256 {
+        match pending.wait() {
+            Ok((sha256, bytes)) => {
+                report.sha256 = Some(sha256.clone());
+                if let Some(known) = txn.known_source(&sha256).await? {
+                    txn.discard(stage);
+                    txn.note_skipped();
+                    skip(&mut report, &known);
+                    return Ok(report);
+                }
+                ctx.sha256 = sha256.clone();
+                record.sha256 = sha256;
+                record.bytes = bytes;
+            }
+            Err(e) => {
+                txn.discard(stage);
+                unreadable(&mut report, e);
+                return Ok(report);
+            }
+        }
+    }
+    let bytes = hashed.as_ref().map_or(record.bytes, |h| h.1);
+    record.bytes = bytes;
     let after = std::fs::metadata(&path).ok().map(|m| file_state(&m));
     if after != before || after.map(|a| a.0) != Some(bytes) {
         txn.discard(stage);

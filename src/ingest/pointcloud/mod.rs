@@ -353,6 +353,10 @@ impl Reader for PointCloudReader {
         "points"
     }
 
+    fn hashes_alongside(&self) -> bool {
+        true
+    }
+
     fn detect(&self, ctx: &SourceContext) -> Result<String, IngestError> {
         match self.format {
             Format::E57 => {
@@ -412,6 +416,8 @@ impl PointChunks<'_> {
             d.runs.len()
         );
         let sort_err = |e: std::io::Error| IngestError::new(path, "sort", e.to_string());
+        // Rows name their source: the hash computed alongside the decode is needed now.
+        let sha = self.ctx.sha256()?;
         let runs = std::mem::take(&mut d.runs);
         let runs = order::reduce(runs, &scratch.0, threads).map_err(sort_err)?;
         // The key space cut in parts of about equal rows, merged and written in parallel.
@@ -421,8 +427,8 @@ impl PointChunks<'_> {
             let handles: Vec<_> = ranges
                 .iter()
                 .map(|range| {
-                    let (runs, ctx) = (&runs, self.ctx);
-                    s.spawn(move || write_range(r, ctx, runs, *range, encoders))
+                    let (runs, ctx, sha) = (&runs, self.ctx, sha.as_str());
+                    s.spawn(move || write_range(r, ctx, sha, runs, *range, encoders))
                 })
                 .collect();
             handles
@@ -448,14 +454,14 @@ impl PointChunks<'_> {
         }
         tracing::info!("{}: points written", path.display());
         let o = &r.opts;
-        let scans = scans_batch(&r.scans, &d, o, &self.ctx.sha256)
+        let scans = scans_batch(&r.scans, &d, o, &sha)
             .map_err(|e| IngestError::new(path, "scans", e.to_string()))?;
         self.ready.push_back(Chunk::Rows {
             table: "scans",
             batch: scans,
         });
         if !d.images.is_empty() {
-            let batch = images_batch(&r.images, &d.images, o, &self.ctx.sha256)
+            let batch = images_batch(&r.images, &d.images, o, &sha)
                 .map_err(|e| IngestError::new(path, "images", e.to_string()))?;
             self.ready.push_back(Chunk::Rows {
                 table: "scan_images",
@@ -471,6 +477,7 @@ impl PointChunks<'_> {
 fn write_range(
     r: &PointCloudReader,
     ctx: &SourceContext,
+    sha: &str,
     runs: &[Run],
     range: order::KeyRange,
     encoders: usize,
@@ -479,6 +486,7 @@ fn write_range(
     let mut sink = PointsSink {
         r,
         ctx,
+        sha,
         encoders,
         file: None,
         files: vec![],
@@ -498,6 +506,7 @@ fn write_range(
 struct PointsSink<'a> {
     r: &'a PointCloudReader,
     ctx: &'a SourceContext,
+    sha: &'a str,
     encoders: usize,
     file: Option<DataFileWriter>,
     files: Vec<WrittenFile>,
@@ -536,7 +545,7 @@ impl PointsSink<'_> {
                         self.file = Some(w);
                     }
                     let w = self.file.as_mut().expect("created above");
-                    let batch = block::file_batch(w.schema(), &rows, &self.ctx.sha256)
+                    let batch = block::file_batch(w.schema(), &rows, self.sha)
                         .map_err(|e| fail(e.to_string()))?;
                     w.write(&batch).map_err(|e| fail(e.to_string()))?;
                 }
