@@ -39,6 +39,17 @@ pub fn normalize_path(p: &Path) -> std::path::PathBuf {
     out
 }
 
+/// Returns memory freed by finished threads to the system. glibc keeps freed memory in
+/// per-thread arenas; between the phases of a large read (different threads, large
+/// buffers) that would add up to the peak.
+pub fn release_free_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only releases free memory; it has no preconditions.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
+
 /// Now as UTC nanoseconds since the Unix epoch.
 pub fn now_ns() -> i64 {
     chrono::Utc::now().timestamp_nanos_opt().unwrap_or(i64::MAX)

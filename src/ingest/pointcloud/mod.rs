@@ -415,12 +415,14 @@ impl PointChunks<'_> {
             started.elapsed().as_secs_f64(),
             d.runs.len()
         );
+        crate::util::release_free_memory();
         let sort_err = |e: std::io::Error| IngestError::new(path, "sort", e.to_string());
         // Rows name their source: the hash computed alongside the decode is needed now.
         let sha = self.ctx.sha256()?;
         let runs = std::mem::take(&mut d.runs);
         let runs = order::reduce(runs, &scratch.0, threads).map_err(sort_err)?;
         // The key space cut in parts of about equal rows, merged and written in parallel.
+        crate::util::release_free_memory();
         let ranges = order::split(&runs, threads);
         let encoders = (threads / ranges.len()).max(1);
         let written: Vec<Result<Vec<WrittenFile>, IngestError>> = std::thread::scope(|s| {
