@@ -61,22 +61,22 @@ impl CurveGrid {
         }
     }
 
+    #[inline]
     pub fn key(&self, p: [f64; 3]) -> u64 {
         let max = ((1u64 << self.bits) - 1) as f64;
         // Points beyond the grid share its edge cells: order degrades there, nothing is lost.
-        let q = |i: usize| {
-            ((p[i] - self.origin[i]) * self.inv_cell_m)
-                .floor()
-                .clamp(0.0, max) as u32
-        };
-        hilbert3([q(0), q(1), q(2)], self.bits)
+        // (Clamped to be non-negative first, the cast truncates as floor would.)
+        let q = |i: usize| ((p[i] - self.origin[i]) * self.inv_cell_m).clamp(0.0, max) as u32;
+        let cell = [q(0), q(1), q(2)];
+        hilbert_by_table(cell, self.bits)
     }
 }
 
 /// The Hilbert index of a cell of a 2^bits grid (J. Skilling, "Programming the Hilbert curve",
 /// AIP Conf. Proc. 707, 2004: axes to transposed form, then bit interleaving).
-fn hilbert3(mut x: [u32; 3], bits: u32) -> u64 {
-    let m = 1u32 << (bits - 1);
+#[inline]
+fn hilbert3<const BITS: u32>(mut x: [u32; 3]) -> u64 {
+    let m = 1u32 << (BITS - 1);
     let mut q = m;
     // Branchy on purpose: neighbouring points share their high bits, so the branches are
     // well predicted (a branch-free version measured slower).
@@ -107,6 +107,80 @@ fn hilbert3(mut x: [u32; 3], bits: u32) -> u64 {
         *v ^= t;
     }
     spread(x[0] as u64) << 2 | spread(x[1] as u64) << 1 | spread(x[2] as u64)
+}
+
+/// The Hilbert curve as a state machine: in state `s`, the cell's octant at the next level
+/// gives the key's next 3 bits and the next state. One table lookup per level instead of
+/// Skilling's per-axis loop; the table is derived from [`hilbert3`] (see `hilbert_table`).
+fn hilbert_by_table(x: [u32; 3], bits: u32) -> u64 {
+    let table = hilbert_table();
+    let (mut state, mut key) = (0usize, 0u64);
+    for level in (0..bits).rev() {
+        let o = (((x[0] >> level) & 1) << 2 | ((x[1] >> level) & 1) << 1 | ((x[2] >> level) & 1))
+            as usize;
+        let (digit, next) = table[state][o];
+        key = key << 3 | digit as u64;
+        state = next as usize;
+    }
+    key
+}
+
+/// (digit, next state) per state and octant (octant = x bit << 2 | y bit << 1 | z bit).
+type HilbertTable = Vec<[(u8, u8); 8]>;
+
+/// Derives the state table from Skilling's algorithm: a state is identified by the order in
+/// which it visits its 8 octants, found by evaluating [`hilbert3`] on cells along a witness
+/// path; states are explored breadth first until no new one appears.
+fn hilbert_table() -> &'static HilbertTable {
+    static TABLE: std::sync::OnceLock<HilbertTable> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        const DEPTH: u32 = 10;
+        // The cell at the end of `path` (octants from the top), then `octant` one level down,
+        // padded with zeros to DEPTH levels.
+        let cell = |path: &[usize], octant: usize| -> [u32; 3] {
+            let mut c = [0u32; 3];
+            for (level, &o) in path.iter().chain(std::iter::once(&octant)).enumerate() {
+                let shift = DEPTH - 1 - level as u32;
+                c[0] |= ((o >> 2) as u32 & 1) << shift;
+                c[1] |= ((o >> 1) as u32 & 1) << shift;
+                c[2] |= (o as u32 & 1) << shift;
+            }
+            c
+        };
+        // The digit of each octant at depth len(path) + 1 below `path`.
+        let order = |path: &[usize]| -> [u8; 8] {
+            let shift = 3 * (DEPTH - 1 - path.len() as u32);
+            std::array::from_fn(|o| ((hilbert3::<DEPTH>(cell(path, o)) >> shift) & 7) as u8)
+        };
+        let mut states: Vec<([u8; 8], Vec<usize>)> = vec![(order(&[]), vec![])];
+        let mut table: HilbertTable = vec![];
+        let mut i = 0;
+        while i < states.len() {
+            let path = states[i].1.clone();
+            let digits = states[i].0;
+            let mut row = [(0u8, 0u8); 8];
+            for o in 0..8 {
+                let mut child = path.clone();
+                child.push(o);
+                let key = order(&child);
+                let next = match states.iter().position(|s| s.0 == key) {
+                    Some(n) => n,
+                    None => {
+                        states.push((key, child));
+                        states.len() - 1
+                    }
+                };
+                row[o] = (digits[o], next as u8);
+            }
+            table.push(row);
+            i += 1;
+            assert!(
+                path.len() + 2 < DEPTH as usize,
+                "the Hilbert state table did not close"
+            );
+        }
+        table
+    })
 }
 
 /// Spreads the low 21 bits of `v` to every third bit.
@@ -578,7 +652,7 @@ mod tests {
         let mut cells: Vec<(u64, [u32; 3])> = (0..512u32)
             .map(|i| {
                 let c = [i & 7, (i >> 3) & 7, i >> 6];
-                (hilbert3(c, 3), c)
+                (hilbert3::<3>(c), c)
             })
             .collect();
         cells.sort();
@@ -586,6 +660,21 @@ mod tests {
         for w in cells.windows(2) {
             let d: u32 = (0..3).map(|a| w[0].1[a].abs_diff(w[1].1[a])).sum();
             assert_eq!(d, 1, "{:?} -> {:?}", w[0], w[1]);
+        }
+        // The state table gives Skilling's keys exactly.
+        let mut seed = 12345u64;
+        for _ in 0..20_000 {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let c = [
+                (seed >> 16) as u32 & 0xffff,
+                (seed >> 32) as u32 & 0xffff,
+                (seed >> 48) as u32,
+            ];
+            assert_eq!(hilbert_by_table(c, 16), hilbert3::<16>(c), "{c:?}");
+            let c10 = [c[0] & 1023, c[1] & 1023, c[2] & 1023];
+            assert_eq!(hilbert_by_table(c10, 10), hilbert3::<10>(c10), "{c10:?}");
         }
         // Far points are clamped, not wrapped.
         let g = CurveGrid::around([0.0; 3]);
