@@ -3,7 +3,8 @@
 //! (the crate's simple reader normalises them and invents grey colour from intensity).
 
 use super::block::{Attributes, ScanTally};
-use super::order::{CurveGrid, RunBuilder};
+use super::curve::CurveGrid;
+use super::order::RunBuilder;
 use super::{Pose, ScanInfo};
 use crate::ingest::IngestError;
 use e57::{E57Reader, PointCloud, RecordDataType, RecordName, RecordValue};
@@ -344,6 +345,22 @@ fn check_section_header(path: &Path, scan_index: usize, offset: u64) -> Result<(
     Ok(())
 }
 
+/// True for a valid record; direction-only (1) and invalid (2) records are counted.
+fn count_state(state: i64, tally: &mut ScanTally, field: &str) -> Result<bool, String> {
+    match state {
+        0 => Ok(true),
+        1 => {
+            tally.direction_only += 1;
+            Ok(false)
+        }
+        2 => {
+            tally.invalid += 1;
+            Ok(false)
+        }
+        s => Err(format!("{field} is {s} (0, 1 or 2 allowed)")),
+    }
+}
+
 /// Decodes one scan into `runs`; counts every record.
 pub fn decode_scan(
     path: &Path,
@@ -387,50 +404,24 @@ pub fn decode_scan(
         let int = |i: usize| v[i].to_i64(&proto[i].data_type).map_err(|e| bad(n, e));
         let local = if let Some([ix, iy, iz]) = f.cartesian {
             let state = f.cartesian_state.map(int).transpose()?.unwrap_or(0);
-            match state {
-                0 => [num(ix)?, num(iy)?, num(iz)?],
-                1 => {
-                    tally.direction_only += 1;
-                    continue;
-                }
-                2 => {
-                    tally.invalid += 1;
-                    continue;
-                }
-                s => {
-                    return Err(IngestError::new(
-                        path,
-                        place(n),
-                        format!("cartesianInvalidState is {s} (0, 1 or 2 allowed)"),
-                    ))
-                }
+            if !count_state(state, &mut tally, "cartesianInvalidState")
+                .map_err(|e| IngestError::new(path, place(n), e))?
+            {
+                continue;
             }
+            [num(ix)?, num(iy)?, num(iz)?]
         } else {
             let [ir, ia, ie] = f.spherical.expect("checked above");
             let state = f.spherical_state.map(int).transpose()?.unwrap_or(0);
-            match state {
-                0 => {
-                    let (r, az, el) = (num(ir)?, num(ia)?, num(ie)?);
-                    let (sa, ca) = az.sin_cos();
-                    let (se, ce) = el.sin_cos();
-                    [r * ce * ca, r * ce * sa, r * se]
-                }
-                1 => {
-                    tally.direction_only += 1;
-                    continue;
-                }
-                2 => {
-                    tally.invalid += 1;
-                    continue;
-                }
-                s => {
-                    return Err(IngestError::new(
-                        path,
-                        place(n),
-                        format!("sphericalInvalidState is {s} (0, 1 or 2 allowed)"),
-                    ))
-                }
+            if !count_state(state, &mut tally, "sphericalInvalidState")
+                .map_err(|e| IngestError::new(path, place(n), e))?
+            {
+                continue;
             }
+            let (r, az, el) = (num(ir)?, num(ia)?, num(ie)?);
+            let (sa, ca) = az.sin_cos();
+            let (se, ce) = el.sin_cos();
+            [r * ce * ca, r * ce * sa, r * se]
         };
         let p = [
             rot[0] * local[0] + rot[1] * local[1] + rot[2] * local[2] + t[0],

@@ -2,7 +2,8 @@
 //! scan: coordinates with scale and offset applied, all points valid.
 
 use super::block::{Attributes, ScanTally};
-use super::order::{CurveGrid, RunBuilder};
+use super::curve::CurveGrid;
+use super::order::RunBuilder;
 use super::{Pose, ScanInfo};
 use crate::ingest::IngestError;
 use las::{PointDataBuilder, Reader};

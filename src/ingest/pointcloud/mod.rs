@@ -8,22 +8,21 @@
 //! with its pose, fields, limits, bounds and the count of every record by state.
 
 pub mod block;
+pub mod curve;
 pub mod e57_format;
 pub mod group;
 pub mod las_format;
 pub mod order;
+mod rows;
 
 use super::{Chunk, Chunks, IngestError, Reader, SourceContext};
 use crate::archive::datafile::{DataFileWriter, WrittenFile};
 use crate::schema::SchemaSet;
-use arrow::array::{
-    ArrayRef, Float64Builder, Int32Builder, Int64Builder, RecordBatch, StringBuilder,
-};
 use arrow::datatypes::SchemaRef;
 use block::ScanTally;
-use order::{CurveGrid, Run, RunBuilder};
+use curve::CurveGrid;
+use order::{Run, RunBuilder};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 /// Rows per batch of the merge.
 const POINTS_BATCH_ROWS: usize = 65_536;
@@ -249,18 +248,7 @@ impl PointCloudReader {
                         })
                     })
                     .collect();
-                handles
-                    .into_iter()
-                    .map(|h| {
-                        h.join().unwrap_or_else(|_| {
-                            Err(IngestError::new(
-                                path,
-                                "decode",
-                                "a decoding thread panicked",
-                            ))
-                        })
-                    })
-                    .collect()
+                join_all(handles, path, "decoding")
             });
         let mut runs = Vec::new();
         let mut tallies: Vec<Option<ScanTally>> = vec![None; clouds.len()];
@@ -433,18 +421,7 @@ impl PointChunks<'_> {
                     s.spawn(move || write_range(r, ctx, sha, runs, *range, encoders))
                 })
                 .collect();
-            handles
-                .into_iter()
-                .map(|h| {
-                    h.join().unwrap_or_else(|_| {
-                        Err(IngestError::new(
-                            path,
-                            "points",
-                            "a writing thread panicked",
-                        ))
-                    })
-                })
-                .collect()
+            join_all(handles, path, "writing")
         });
         for w in written {
             for file in w? {
@@ -456,14 +433,14 @@ impl PointChunks<'_> {
         }
         tracing::info!("{}: points written", path.display());
         let o = &r.opts;
-        let scans = scans_batch(&r.scans, &d, o, &sha)
+        let scans = rows::scans_batch(&r.scans, &d, o, &sha)
             .map_err(|e| IngestError::new(path, "scans", e.to_string()))?;
         self.ready.push_back(Chunk::Rows {
             table: "scans",
             batch: scans,
         });
         if !d.images.is_empty() {
-            let batch = images_batch(&r.images, &d.images, o, &sha)
+            let batch = rows::images_batch(&r.images, &d.images, o, &sha)
                 .map_err(|e| IngestError::new(path, "images", e.to_string()))?;
             self.ready.push_back(Chunk::Rows {
                 table: "scan_images",
@@ -472,6 +449,26 @@ impl PointChunks<'_> {
         }
         Ok(())
     }
+}
+
+/// Joins threads; a thread that panicked is an error of the file.
+fn join_all<T>(
+    handles: Vec<std::thread::ScopedJoinHandle<'_, Result<T, IngestError>>>,
+    path: &Path,
+    what: &str,
+) -> Vec<Result<T, IngestError>> {
+    handles
+        .into_iter()
+        .map(|h| {
+            h.join().unwrap_or_else(|_| {
+                Err(IngestError::new(
+                    path,
+                    what,
+                    format!("a {what} thread panicked"),
+                ))
+            })
+        })
+        .collect()
 }
 
 /// Merges the rows of `runs` in `range` and writes them as `points` data files, one per
@@ -576,148 +573,4 @@ impl Iterator for PointChunks<'_> {
         }
         self.ready.pop_front().map(Ok)
     }
-}
-
-/// Builds a batch column by column from per-row values, in the schema's column order.
-struct Columns {
-    schema: SchemaRef,
-    columns: Vec<(String, ArrayRef)>,
-}
-
-impl Columns {
-    fn new(schema: &SchemaRef) -> Self {
-        Columns {
-            schema: schema.clone(),
-            columns: vec![],
-        }
-    }
-    fn str<T>(&mut self, name: &str, rows: &[T], f: impl Fn(&T) -> Option<String>) {
-        let mut b = StringBuilder::new();
-        rows.iter().for_each(|r| b.append_option(f(r)));
-        self.columns.push((name.into(), Arc::new(b.finish())));
-    }
-    fn i64<T>(&mut self, name: &str, rows: &[T], f: impl Fn(&T) -> Option<i64>) {
-        let mut b = Int64Builder::new();
-        rows.iter().for_each(|r| b.append_option(f(r)));
-        self.columns.push((name.into(), Arc::new(b.finish())));
-    }
-    fn i32<T>(&mut self, name: &str, rows: &[T], f: impl Fn(&T) -> Option<i32>) {
-        let mut b = Int32Builder::new();
-        rows.iter().for_each(|r| b.append_option(f(r)));
-        self.columns.push((name.into(), Arc::new(b.finish())));
-    }
-    fn f64<T>(&mut self, name: &str, rows: &[T], f: impl Fn(&T) -> Option<f64>) {
-        let mut b = Float64Builder::new();
-        rows.iter().for_each(|r| b.append_option(f(r)));
-        self.columns.push((name.into(), Arc::new(b.finish())));
-    }
-    /// Pose columns (rotation_w .. translation_z).
-    fn pose<T>(&mut self, rows: &[T], f: impl Fn(&T) -> Option<Pose>) {
-        for (i, n) in ["rotation_w", "rotation_x", "rotation_y", "rotation_z"]
-            .iter()
-            .enumerate()
-        {
-            self.f64(n, rows, |r| f(r).map(|p| p.rotation[i]));
-        }
-        for (i, n) in ["translation_x", "translation_y", "translation_z"]
-            .iter()
-            .enumerate()
-        {
-            self.f64(n, rows, |r| f(r).map(|p| p.translation[i]));
-        }
-    }
-    fn finish(self) -> Result<RecordBatch, arrow::error::ArrowError> {
-        let mut by_name: std::collections::HashMap<String, ArrayRef> =
-            self.columns.into_iter().collect();
-        let columns = self
-            .schema
-            .fields()
-            .iter()
-            .map(|f| {
-                by_name.remove(f.name()).ok_or_else(|| {
-                    arrow::error::ArrowError::SchemaError(format!(
-                        "no value for column {}",
-                        f.name()
-                    ))
-                })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        RecordBatch::try_new(self.schema, columns)
-    }
-}
-
-fn scans_batch(
-    schema: &SchemaRef,
-    d: &Decoded,
-    o: &PointCloudOptions,
-    sha: &str,
-) -> Result<RecordBatch, arrow::error::ArrowError> {
-    let rows: Vec<(usize, &ScanInfo, &ScanTally)> = d
-        .scans
-        .iter()
-        .enumerate()
-        .map(|(i, (s, t))| (i, s, t))
-        .collect();
-    let mut c = Columns::new(schema);
-    c.str("site", &rows, |_| Some(o.site.clone()));
-    c.i32("timestep", &rows, |_| Some(o.timestep));
-    c.i32("scan_index", &rows, |r| Some(r.0 as i32));
-    c.str("guid", &rows, |r| r.1.guid.clone());
-    c.str("name", &rows, |r| r.1.name.clone());
-    c.i64("points", &rows, |r| Some(r.2.valid as i64));
-    c.str("source_sha256", &rows, |_| Some(sha.to_string()));
-    c.str("format", &rows, |_| Some(d.format.clone()));
-    c.i64("records", &rows, |r| Some(r.1.records as i64));
-    c.i64("direction_only", &rows, |r| Some(r.2.direction_only as i64));
-    c.i64("invalid", &rows, |r| Some(r.2.invalid as i64));
-    c.str("coordinates", &rows, |r| Some(r.1.coordinates.clone()));
-    c.pose(&rows, |r| Some(r.1.pose));
-    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
-        c.f64(&format!("{axis}_min"), &rows, |r| {
-            r.2.bounds().map(|b| b.0[i])
-        });
-        c.f64(&format!("{axis}_max"), &rows, |r| {
-            r.2.bounds().map(|b| b.1[i])
-        });
-    }
-    c.f64("intensity_limit_min", &rows, |r| r.1.intensity_limits.0);
-    c.f64("intensity_limit_max", &rows, |r| r.1.intensity_limits.1);
-    c.f64("intensity_min", &rows, |r| r.2.intensity_min);
-    c.f64("intensity_max", &rows, |r| r.2.intensity_max);
-    c.str("color_limits_json", &rows, |r| {
-        r.1.color_limits_json.clone()
-    });
-    c.str("fields", &rows, |r| Some(r.1.fields.clone()));
-    c.str("fields_not_stored", &rows, |r| {
-        Some(r.1.fields_not_stored.clone())
-    });
-    c.i64("acquisition_start_ns", &rows, |r| r.1.acquisition_start_ns);
-    c.i64("captured_at_ns", &rows, |_| o.captured_at_ns);
-    c.str("sensor", &rows, |r| r.1.sensor.clone());
-    c.str("header_json", &rows, |r| r.1.header_json.clone());
-    c.finish()
-}
-
-fn images_batch(
-    schema: &SchemaRef,
-    images: &[ImageInfo],
-    o: &PointCloudOptions,
-    sha: &str,
-) -> Result<RecordBatch, arrow::error::ArrowError> {
-    let rows: Vec<(usize, &ImageInfo)> = images.iter().enumerate().collect();
-    let mut c = Columns::new(schema);
-    c.str("site", &rows, |_| Some(o.site.clone()));
-    c.i32("timestep", &rows, |_| Some(o.timestep));
-    c.i32("image_index", &rows, |r| Some(r.0 as i32));
-    c.str("guid", &rows, |r| r.1.guid.clone());
-    c.str("name", &rows, |r| r.1.name.clone());
-    c.str("scan_guid", &rows, |r| r.1.scan_guid.clone());
-    c.str("kind", &rows, |r| Some(r.1.kind.clone()));
-    c.str("format", &rows, |r| r.1.format.clone());
-    c.i64("width_px", &rows, |r| r.1.size_px.map(|s| s.0 as i64));
-    c.i64("height_px", &rows, |r| r.1.size_px.map(|s| s.1 as i64));
-    c.i64("bytes", &rows, |r| r.1.bytes.map(|b| b as i64));
-    c.pose(&rows, |r| r.1.pose);
-    c.str("source_sha256", &rows, |_| Some(sha.to_string()));
-    c.finish()
 }
