@@ -728,3 +728,46 @@ fn a_killed_point_cloud_ingest_leaves_nothing_and_the_next_run_completes() {
     assert_eq!(scalar(&a, "SELECT count(*) FROM scans", None), 1.0);
     ok(&a, &["verify"], 0);
 }
+
+#[test]
+fn truncated_las_and_laz_files_are_rejected_alone() {
+    let Some(las) = shared("data/pointclouds/las/pdal/simple.las") else {
+        return;
+    };
+    let laz = shared("data/pointclouds/las/pdal/simple.laz").unwrap();
+    let good = shared("data/pointclouds/las/pdal/100-points.las").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let a = init(dir.path());
+    let cut = |src: &Path, name: &str| {
+        let bytes = std::fs::read(src).unwrap();
+        let p = dir.path().join(name);
+        std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
+        p
+    };
+    let (cut_las, cut_laz) = (cut(&las, "cut.las"), cut(&laz, "cut.laz"));
+    let (status, report) = ingest_pc(
+        &a,
+        "las",
+        &[cut_las.clone(), good.clone(), cut_laz.clone()],
+        &[],
+    );
+    assert_eq!(status, 1, "{report}");
+    let err = status_of(&report, &cut_las)["error"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("cut.las") && err.contains("truncated: the header declares 1065 points"),
+        "{err}"
+    );
+    let err = status_of(&report, &cut_laz)["error"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("cut.laz") && err.contains("truncated"),
+        "{err}"
+    );
+    assert_eq!(status_of(&report, &good)["status"], "ingested");
+    assert_eq!(scalar(&a, "SELECT count(*) FROM points", None), 100.0);
+}

@@ -21,9 +21,12 @@ pub struct LasFile {
 }
 
 pub fn open(path: &Path) -> Result<LasFile, IngestError> {
-    let mut head = [0u8; 26];
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_exact(&mut head))
+    let mut head = [0u8; 100];
+    let bytes = std::fs::File::open(path)
+        .and_then(|mut f| {
+            f.read_exact(&mut head)?;
+            Ok(f.metadata()?.len())
+        })
         .map_err(|e| {
             IngestError::new(path, "byte 0", format!("cannot read the LAS header: {e}"))
         })?;
@@ -34,9 +37,24 @@ pub fn open(path: &Path) -> Result<LasFile, IngestError> {
             "not a LAS file: the signature is not LASF",
         ));
     }
-    let reader =
-        Reader::from_path(path).map_err(|e| IngestError::new(path, "header", e.to_string()))?;
+    let reader = Reader::from_path(path)
+        .map_err(|e| IngestError::new(path, "header", explain(e.to_string())))?;
     let h = reader.header();
+    if !h.point_format().is_compressed {
+        let offset = u32::from_le_bytes(head[96..100].try_into().expect("4 bytes")) as u64;
+        let record = h.point_format().len() as u64;
+        let end = offset + h.number_of_points() * record;
+        if bytes < end {
+            return Err(IngestError::new(
+                path,
+                format!("byte {bytes}"),
+                format!(
+                    "truncated: the header declares {} points of {record} bytes from byte {offset} (to byte {end}), the file has {bytes} bytes",
+                    h.number_of_points()
+                ),
+            ));
+        }
+    }
     let copc = h.all_vlrs().any(|v| v.user_id == "copc");
     let format = if copc {
         "copc"
@@ -117,6 +135,15 @@ pub fn describe(file: &LasFile) -> ScanInfo {
     }
 }
 
+/// The las crate's error for a file that ends early, said plainly.
+fn explain(message: String) -> String {
+    if message.contains("failed to fill whole buffer") {
+        format!("the file ends early (truncated?): {message}")
+    } else {
+        message
+    }
+}
+
 /// The optional `points` columns a LAS file has values for.
 pub fn stored_columns(file: &LasFile) -> Vec<&'static str> {
     let f = file.reader.header().point_format();
@@ -174,7 +201,7 @@ pub fn decode(
         let n = file
             .reader
             .fill_points(BATCH_POINTS.min(declared - read), &mut pd)
-            .map_err(|e| IngestError::new(path, format!("point {read}"), e.to_string()))?;
+            .map_err(|e| IngestError::new(path, format!("point {read}"), explain(e.to_string())))?;
         if n == 0 {
             break;
         }
