@@ -771,3 +771,88 @@ fn truncated_las_and_laz_files_are_rejected_alone() {
     assert_eq!(status_of(&report, &good)["status"], "ingested");
     assert_eq!(scalar(&a, "SELECT count(*) FROM points", None), 100.0);
 }
+
+#[test]
+fn box_returns_exactly_the_points_inside() {
+    let Some(pump) = e57("pye57/pumpAVisualReferenceImage.e57") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let a = init(dir.path());
+    let o = std::process::Command::new(bin())
+        .arg("--archive")
+        .arg(&a)
+        .args([
+            "ingest",
+            "e57",
+            pump.to_str().unwrap(),
+            "--site",
+            "pump",
+            "--timestep",
+            "1",
+        ])
+        .env("FLORARCH_ROW_GROUP_ROWS", "8192")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let b = query_df(&a, "SELECT min(x) AS x0, max(x) AS x1, min(y) AS y0, max(y) AS y1, min(z) AS z0, max(z) AS z1 FROM points");
+    let v = |c: &str| f64s(&b, c)[0];
+    // The lower-x quarter of the scan's extent, full in y and z.
+    let x_cut = v("x0") + (v("x1") - v("x0")) / 4.0;
+    let min = format!("{},{},{}", v("x0"), v("y0"), v("z0"));
+    let max = format!("{},{},{}", x_cut, v("y1"), v("z1"));
+    let want = scalar(
+        &a,
+        &format!("SELECT count(*) FROM points WHERE x <= {x_cut:?}"),
+        None,
+    );
+    let out = ok(
+        &a,
+        &[
+            "box", "--min", &min, "--max", &max, "--site", "pump", "--format", "json",
+        ],
+        0,
+    );
+    let rows: Vec<serde_json::Value> = serde_json::from_str(&out).unwrap();
+    assert_eq!(rows.len() as f64, want);
+    assert!(rows.iter().all(|r| r["x"].as_f64().unwrap() <= x_cut));
+    let stats: serde_json::Value = serde_json::from_str(
+        ok(
+            &a,
+            &[
+                "--json",
+                "box",
+                "--min",
+                &min,
+                "--max",
+                &max,
+                "--stats-only",
+            ],
+            0,
+        )
+        .trim(),
+    )
+    .unwrap();
+    let p = &stats["pruning"];
+    assert_eq!(p["rows"].as_f64().unwrap(), 155_201.0);
+    let needed = p["row_groups_needed"].as_f64().unwrap() / p["row_groups"].as_f64().unwrap();
+    // A quarter of the extent needs a fraction of the row groups, not all of them.
+    assert!(needed < 0.6, "{p}");
+    // Another site reads nothing.
+    let none = ok(
+        &a,
+        &[
+            "--json",
+            "box",
+            "--min",
+            &min,
+            "--max",
+            &max,
+            "--site",
+            "elsewhere",
+            "--stats-only",
+        ],
+        0,
+    );
+    assert!(none.contains("\"row_groups\":0"), "{none}");
+}
