@@ -81,6 +81,14 @@ impl<T: arrow::datatypes::ArrowPrimitiveType> Optional<T> {
             None => arrow::array::new_null_array(dt, len),
         }
     }
+
+    /// `finish` for later: a column of a block is only built if the block's file has it.
+    fn into_any(self) -> Box<dyn FnOnce(usize, &DataType) -> ArrayRef>
+    where
+        T: 'static,
+    {
+        Box::new(move |len, dt| self.finish(len, dt))
+    }
 }
 
 /// Initial capacity of an optional column (it grows as needed).
@@ -162,57 +170,106 @@ impl PointBlock {
         self.len += 1;
     }
 
-    pub fn finish(mut self) -> Result<RecordBatch, arrow::error::ArrowError> {
+    /// The block as a batch of the run-schema `columns` (see [`run_columns`]); the others
+    /// are not built at all.
+    pub fn finish(self, columns: &[usize]) -> Result<RecordBatch, arrow::error::ArrowError> {
         let n = self.len;
         let schema = run_schema();
         let dt = |i: usize| schema.field(i).data_type().clone();
         let [r, g, b] = self.rgb;
         let [row, col] = self.rc;
         let [rn, rcnt] = self.ret;
-        let columns: Vec<ArrayRef> = vec![
-            Arc::new(self.key.finish()),
-            Arc::new(self.scan.finish()),
-            Arc::new(self.x.finish()),
-            Arc::new(self.y.finish()),
-            Arc::new(self.z.finish()),
-            self.intensity.finish(n, &dt(5)),
-            r.finish(n, &dt(6)),
-            g.finish(n, &dt(7)),
-            b.finish(n, &dt(8)),
-            row.finish(n, &dt(9)),
-            col.finish(n, &dt(10)),
-            rn.finish(n, &dt(11)),
-            rcnt.finish(n, &dt(12)),
-            self.class.finish(n, &dt(13)),
-            self.gps.finish(n, &dt(14)),
-            self.toff.finish(n, &dt(15)),
+        let mut key = self.key;
+        let mut scan = self.scan;
+        let (mut x, mut y, mut z) = (self.x, self.y, self.z);
+        let mut optional = [
+            Some(self.intensity.into_any()),
+            Some(r.into_any()),
+            Some(g.into_any()),
+            Some(b.into_any()),
+            Some(row.into_any()),
+            Some(col.into_any()),
+            Some(rn.into_any()),
+            Some(rcnt.into_any()),
+            Some(self.class.into_any()),
+            Some(self.gps.into_any()),
+            Some(self.toff.into_any()),
         ];
-        RecordBatch::try_new(schema, columns)
+        let arrays: Vec<ArrayRef> = columns
+            .iter()
+            .map(|&i| -> ArrayRef {
+                match i {
+                    0 => Arc::new(key.finish()),
+                    1 => Arc::new(scan.finish()),
+                    2 => Arc::new(x.finish()),
+                    3 => Arc::new(y.finish()),
+                    4 => Arc::new(z.finish()),
+                    i => optional[i - 5].take().expect("each column once")(n, &dt(i)),
+                }
+            })
+            .collect();
+        RecordBatch::try_new(Arc::new(schema.project(columns)?), arrays)
+    }
+}
+
+/// Columns every `points` batch of a file shares (its source, the nulls of the fields it
+/// lacks), built once and sliced: building them per batch zeroed hundreds of MB.
+pub struct SharedColumns {
+    rows: usize,
+    sha: ArrayRef,
+    nulls: std::collections::HashMap<String, ArrayRef>,
+}
+
+impl SharedColumns {
+    pub fn new(source_sha256: &str, rows: usize) -> Self {
+        SharedColumns {
+            rows,
+            sha: crate::archive::datafile::constant_string(source_sha256, rows),
+            nulls: Default::default(),
+        }
+    }
+
+    fn sha(&self, n: usize) -> Option<ArrayRef> {
+        (n <= self.rows).then(|| self.sha.slice(0, n))
+    }
+
+    fn nulls(&mut self, name: &str, dt: &DataType, n: usize) -> ArrayRef {
+        if n > self.rows {
+            return arrow::array::new_null_array(dt, n);
+        }
+        let rows = self.rows;
+        self.nulls
+            .entry(name.to_string())
+            .or_insert_with(|| arrow::array::new_null_array(dt, rows))
+            .slice(0, n)
     }
 }
 
 /// Turns merged run rows into a batch of a `points` data file (the table's columns without
-/// the partition columns): the source as a one-value dictionary, the rest by name.
+/// the partition columns): the source as a one-value dictionary, the rest by name, nulls
+/// for the columns the file has no values for (not carried through the sort).
 pub fn file_batch(
     file_schema: &SchemaRef,
     merged: &RecordBatch,
     source_sha256: &str,
+    shared: &mut SharedColumns,
 ) -> Result<RecordBatch, arrow::error::ArrowError> {
     let n = merged.num_rows();
     let columns = file_schema
         .fields()
         .iter()
-        .map(|f| -> Result<ArrayRef, arrow::error::ArrowError> {
+        .map(|f| -> ArrayRef {
             match f.name().as_str() {
-                "source_sha256" => Ok(crate::archive::datafile::constant_string(source_sha256, n)),
-                // A column the file has no values for was not carried through the sort.
-                name => Ok(merged
+                "source_sha256" => shared
+                    .sha(n)
+                    .unwrap_or_else(|| crate::archive::datafile::constant_string(source_sha256, n)),
+                name => merged
                     .column_by_name(name)
                     .cloned()
-                    .unwrap_or_else(|| arrow::array::new_null_array(f.data_type(), n))),
+                    .unwrap_or_else(|| shared.nulls(name, f.data_type(), n)),
             }
         })
-        .collect::<Result<Vec<_>, _>>()?;
+        .collect::<Vec<_>>();
     RecordBatch::try_new(file_schema.clone(), columns)
 }
 

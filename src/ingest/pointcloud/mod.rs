@@ -486,6 +486,7 @@ fn write_range(
         r,
         ctx,
         sha,
+        shared: block::SharedColumns::new(sha, POINTS_BATCH_ROWS),
         encoders,
         file: None,
         files: vec![],
@@ -506,6 +507,7 @@ struct PointsSink<'a> {
     r: &'a PointCloudReader,
     ctx: &'a SourceContext,
     sha: &'a str,
+    shared: block::SharedColumns,
     encoders: usize,
     file: Option<DataFileWriter>,
     files: Vec<WrittenFile>,
@@ -544,7 +546,7 @@ impl PointsSink<'_> {
                         self.file = Some(w);
                     }
                     let w = self.file.as_mut().expect("created above");
-                    let batch = block::file_batch(w.schema(), &rows, self.sha)
+                    let batch = block::file_batch(w.schema(), &rows, self.sha, &mut self.shared)
                         .map_err(|e| fail(e.to_string()))?;
                     w.write(&batch).map_err(|e| fail(e.to_string()))?;
                 }
