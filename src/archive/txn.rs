@@ -288,9 +288,9 @@ impl<'a> Txn<'a> {
         stage.files.entry(table.to_string()).or_default().push(file);
     }
 
-    /// The folder of a table's data files.
-    pub fn table_dir(&self, table: &str) -> std::path::PathBuf {
-        self.archive.table_path(table)
+    /// The folder holding every table's folder (the archive's root).
+    pub fn tables_dir(&self) -> std::path::PathBuf {
+        self.archive.root().to_path_buf()
     }
 
     /// The source's writes join the commit; `record` goes to `sources` with the row counts.

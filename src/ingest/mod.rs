@@ -290,7 +290,7 @@ pub async fn ingest_one(
     let mut ctx = SourceContext {
         path: path.clone(),
         scratch: Some(txn.scratch_dir()),
-        tables_dir: txn.table_dir("points").parent().map(Path::to_path_buf),
+        tables_dir: Some(txn.tables_dir()),
         ..Default::default()
     };
     let mut hashed = None;

@@ -111,9 +111,7 @@ impl RunBuilder {
 
     fn take_sorted(&mut self) -> std::io::Result<Vec<RecordBatch>> {
         let block = std::mem::replace(&mut self.block, PointBlock::with_capacity(RUN_ROWS));
-        let batch = block
-            .finish(&self.columns)
-            .map_err(std::io::Error::other)?;
+        let batch = block.finish(&self.columns).map_err(std::io::Error::other)?;
         sort_by_key(&batch).map_err(std::io::Error::other)
     }
 
