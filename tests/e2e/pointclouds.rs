@@ -84,6 +84,31 @@ fn sha(p: &Path) -> String {
     florarch::util::sha256_file(p).unwrap().0
 }
 
+/// Ingests point-cloud files with row groups of `rows` (small files then have enough of
+/// them to see pruning); asserts success.
+fn ingest_small_groups(archive: &Path, format: &str, files: &[PathBuf], site: &str, rows: usize) {
+    let o = std::process::Command::new(bin())
+        .arg("--archive")
+        .arg(archive)
+        .args(["ingest", format])
+        .args(files)
+        .args(["--site", site, "--timestep", "1"])
+        .env("FLORARCH_ROW_GROUP_ROWS", rows.to_string())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+/// `florarch --json box ... --stats-only`: the `pruning` figures of a box.
+fn box_pruning(archive: &Path, min: &str, max: &str, site: Option<&str>) -> serde_json::Value {
+    let mut args = vec!["--json", "box", "--min", min, "--max", max, "--stats-only"];
+    if let Some(site) = site {
+        args.extend(["--site", site, "--timestep", "1"]);
+    }
+    let v: serde_json::Value = serde_json::from_str(ok(archive, &args, 0).trim()).unwrap();
+    v["pruning"].clone()
+}
+
 fn f64s(df: &DataFrame, c: &str) -> Vec<f64> {
     df.column(c)
         .unwrap()
@@ -569,17 +594,7 @@ fn synthetic_e57_matches_its_truth_and_boxes_prune_row_groups() {
         files.push(f);
     }
     // Small row groups, so that a file of this size has enough of them to see pruning.
-    let mut args: Vec<String> = vec!["ingest".into(), "e57".into()];
-    args.extend(files.iter().map(|f| f.display().to_string()));
-    args.extend(["--site", "synthetic", "--timestep", "1"].map(String::from));
-    let o = std::process::Command::new(bin())
-        .arg("--archive")
-        .arg(&a)
-        .args(&args)
-        .env("FLORARCH_ROW_GROUP_ROWS", "4096")
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
+    ingest_small_groups(&a, "e57", &files, "synthetic", 4096);
     for f in &files {
         let truth: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(f.with_extension("truth.json")).unwrap())
@@ -638,25 +653,7 @@ fn synthetic_e57_matches_its_truth_and_boxes_prune_row_groups() {
         assert!((0.008..0.02).contains(&held), "box holds {held}");
         let min = format!("{},{},{}", cx - h, cy - h, cz - h);
         let max = format!("{},{},{}", cx + h, cy + h, cz + h);
-        let out = ok(
-            &a,
-            &[
-                "--json",
-                "box",
-                "--min",
-                &min,
-                "--max",
-                &max,
-                "--site",
-                "synthetic",
-                "--timestep",
-                "1",
-                "--stats-only",
-            ],
-            0,
-        );
-        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-        let p = &v["pruning"];
+        let p = &box_pruning(&a, &min, &max, Some("synthetic"));
         let fraction = p["row_groups_needed"].as_f64().unwrap() / p["row_groups"].as_f64().unwrap();
         eprintln!(
             "box {i}: holds {:.2} % of scan 0, needs {} of {} row groups",
@@ -779,22 +776,7 @@ fn box_returns_exactly_the_points_inside() {
     };
     let dir = tempfile::tempdir().unwrap();
     let a = init(dir.path());
-    let o = std::process::Command::new(bin())
-        .arg("--archive")
-        .arg(&a)
-        .args([
-            "ingest",
-            "e57",
-            pump.to_str().unwrap(),
-            "--site",
-            "pump",
-            "--timestep",
-            "1",
-        ])
-        .env("FLORARCH_ROW_GROUP_ROWS", "8192")
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
+    ingest_small_groups(&a, "e57", &[pump.clone()], "pump", 8192);
     let b = query_df(&a, "SELECT min(x) AS x0, max(x) AS x1, min(y) AS y0, max(y) AS y1, min(z) AS z0, max(z) AS z1 FROM points");
     let v = |c: &str| f64s(&b, c)[0];
     // The lower-x quarter of the scan's extent, full in y and z.
@@ -816,43 +798,14 @@ fn box_returns_exactly_the_points_inside() {
     let rows: Vec<serde_json::Value> = serde_json::from_str(&out).unwrap();
     assert_eq!(rows.len() as f64, want);
     assert!(rows.iter().all(|r| r["x"].as_f64().unwrap() <= x_cut));
-    let stats: serde_json::Value = serde_json::from_str(
-        ok(
-            &a,
-            &[
-                "--json",
-                "box",
-                "--min",
-                &min,
-                "--max",
-                &max,
-                "--stats-only",
-            ],
-            0,
-        )
-        .trim(),
-    )
-    .unwrap();
-    let p = &stats["pruning"];
+    let p = &box_pruning(&a, &min, &max, None);
     assert_eq!(p["rows"].as_f64().unwrap(), 155_201.0);
     let needed = p["row_groups_needed"].as_f64().unwrap() / p["row_groups"].as_f64().unwrap();
     // A quarter of the extent needs a fraction of the row groups, not all of them.
     assert!(needed < 0.6, "{p}");
     // Another site reads nothing.
-    let none = ok(
-        &a,
-        &[
-            "--json",
-            "box",
-            "--min",
-            &min,
-            "--max",
-            &max,
-            "--site",
-            "elsewhere",
-            "--stats-only",
-        ],
-        0,
+    assert_eq!(
+        box_pruning(&a, &min, &max, Some("elsewhere"))["row_groups"],
+        0
     );
-    assert!(none.contains("\"row_groups\":0"), "{none}");
 }
