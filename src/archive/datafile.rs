@@ -4,6 +4,7 @@
 //! is written from a one-value dictionary, and the file's sha256 is computed while it is
 //! written. The file joins a commit like any other through [`super::Txn::add_file`].
 
+use super::coded::{self, CodedStrings};
 use super::stage::writer_properties_builder;
 use super::{ArchiveError, Result};
 use crate::schema::TableSchema;
@@ -21,6 +22,93 @@ use sha2::{Digest, Sha256};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+
+/// How a data file's columns are encoded: by default plain (floats byte-stream split), zstd.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct FileColumns<'a> {
+    /// Columns worth a dictionary (few distinct values).
+    pub dictionary: &'a [&'a str],
+    /// Columns with an encoding of their own (e.g. DELTA_BINARY_PACKED for times and counters).
+    pub encodings: &'a [(&'a str, parquet::basic::Encoding)],
+    /// Columns whose Arrow type in the file differs from the table's (e.g. a dictionary type).
+    pub types: &'a [(&'a str, DataType)],
+    /// Columns left uncompressed: encoded small already (deltas of even steps, dictionary
+    /// codes), where a compressor per column chunk would cost more than it saves.
+    pub uncompressed: &'a [&'a str],
+    /// The codec of the other columns, if not zstd level 1.
+    pub compression: Option<parquet::basic::Compression>,
+}
+
+/// One column of a [`ColumnGroup`].
+#[derive(Debug, Clone)]
+pub enum GroupColumn {
+    Array(ArrayRef),
+    /// A string column as dictionary codes (see `coded`): no per-row string work at all.
+    Coded(CodedStrings),
+}
+
+/// A whole row group of one data file, written by [`DataFileWriter::write_columns`].
+#[derive(Debug, Clone)]
+pub struct ColumnGroup {
+    /// The partition of the rows (the table's partition columns, in order).
+    pub partition_values: Vec<(String, String)>,
+    /// The file's columns (the table's without its partition columns), in order.
+    pub columns: Vec<GroupColumn>,
+    pub rows: usize,
+    /// The order in which the rows are written (indices into the columns), if not as given.
+    pub order: Option<Vec<u32>>,
+}
+
+impl ColumnGroup {
+    /// The group's rows as a batch of `table` (its columns in the table's order, partition
+    /// columns from `extra` or else from the partition values), in the order given (the
+    /// group's `order` is only how a file stores them).
+    pub fn to_batch(
+        &self,
+        table: &TableSchema,
+        extra: &[(&str, ArrayRef)],
+    ) -> std::result::Result<RecordBatch, arrow::error::ArrowError> {
+        let rows = self.order.as_ref().map(|o| {
+            let mut o = o.clone();
+            o.sort_unstable();
+            arrow::array::UInt32Array::from(o)
+        });
+        let pick = |a: &ArrayRef| match &rows {
+            Some(r) => arrow::compute::take(a, r, None),
+            None => Ok(a.clone()),
+        };
+        let n = rows.as_ref().map_or(self.rows, |r| r.len());
+        let schema = table.arrow_schema();
+        let mut file_columns = self.columns.iter();
+        let mut columns: Vec<ArrayRef> = Vec::new();
+        for f in schema.fields() {
+            let name = f.name().as_str();
+            if let Some((_, a)) = extra.iter().find(|(e, _)| *e == name) {
+                columns.push(pick(a)?);
+            } else if let Some((_, v)) = self.partition_values.iter().find(|(p, _)| p == name) {
+                let text = arrow::array::StringArray::from_iter_values(std::iter::repeat_n(v, n));
+                columns.push(arrow::compute::cast(&text, f.data_type())?);
+            } else {
+                let c = file_columns.next().ok_or_else(|| {
+                    arrow::error::ArrowError::SchemaError(format!("no column {name} in the group"))
+                })?;
+                columns.push(match c {
+                    GroupColumn::Array(a) => pick(a)?,
+                    GroupColumn::Coded(c) => {
+                        Arc::new(c.to_array(rows.as_ref().map(|r| r.values().as_ref())))
+                    }
+                });
+            }
+        }
+        RecordBatch::try_new(schema, columns)
+    }
+}
+
+/// A column chunk encoded by one of the writer's threads.
+enum Encoded {
+    Arrow(ArrowColumnChunk),
+    Raw(Vec<u8>, parquet::column::writer::ColumnCloseResult),
+}
 
 /// A finished data file: what the commit records.
 #[derive(Debug, Clone)]
@@ -79,14 +167,12 @@ struct Group {
 
 impl DataFileWriter {
     /// A new file under `table_dir` in the partition `partition_values` (in the table's
-    /// partition order; values must be plain names). `dictionary` lists columns worth a
-    /// dictionary (few distinct values); the others are written plain.
+    /// partition order; values must be plain names), its columns encoded as `columns` says.
     pub fn create(
         table_dir: &Path,
         schema: &TableSchema,
         partition_values: &[(String, String)],
-        dictionary: &[&str],
-        file_types: &[(&str, DataType)],
+        columns: &FileColumns<'_>,
     ) -> Result<Self> {
         let table = schema.name.clone();
         let full = schema.arrow_schema();
@@ -94,10 +180,12 @@ impl DataFileWriter {
             .fields()
             .iter()
             .filter(|f| !schema.partition_by.contains(f.name()))
-            .map(|f| match file_types.iter().find(|(n, _)| n == f.name()) {
-                Some((_, t)) => f.as_ref().clone().with_data_type(t.clone()),
-                None => f.as_ref().clone(),
-            })
+            .map(
+                |f| match columns.types.iter().find(|(n, _)| n == f.name()) {
+                    Some((_, t)) => f.as_ref().clone().with_data_type(t.clone()),
+                    None => f.as_ref().clone(),
+                },
+            )
             .collect();
         let file_schema = Arc::new(Schema::new(fields));
         let mut dir = PathBuf::new();
@@ -112,12 +200,22 @@ impl DataFileWriter {
         let file = std::fs::File::create(&path).map_err(io)?;
         let mut props = writer_properties_builder()
             .set_dictionary_enabled(false)
-            .set_compression(parquet::basic::Compression::ZSTD(
-                parquet::basic::ZstdLevel::try_new(1).expect("level 1 is valid"),
-            ));
+            .set_compression(
+                columns
+                    .compression
+                    .unwrap_or(parquet::basic::Compression::ZSTD(
+                        parquet::basic::ZstdLevel::try_new(1).expect("level 1 is valid"),
+                    )),
+            );
         for f in file_schema.fields() {
             let c = parquet::schema::types::ColumnPath::from(f.name().as_str());
-            if dictionary.contains(&f.name().as_str()) {
+            if columns.uncompressed.contains(&f.name().as_str()) {
+                props = props
+                    .set_column_compression(c.clone(), parquet::basic::Compression::UNCOMPRESSED);
+            }
+            if let Some((_, e)) = columns.encodings.iter().find(|(n, _)| n == f.name()) {
+                props = props.set_column_encoding(c, *e);
+            } else if columns.dictionary.contains(&f.name().as_str()) {
                 props = props.set_column_dictionary_enabled(c, true);
             } else if matches!(f.data_type(), DataType::Float64 | DataType::Float32) {
                 // Floats compress far better with their bytes split into streams.
@@ -265,6 +363,140 @@ impl DataFileWriter {
             .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
         self.row_groups += 1;
         self.rows += rows;
+        Ok(())
+    }
+
+    /// The partition the file is in.
+    pub fn partition_values(&self) -> &[(String, String)] {
+        &self.partition_values
+    }
+
+    /// Rows written so far.
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    /// Writes `group` as one row group, its columns encoded on up to `threads` threads.
+    pub fn write_columns(&mut self, group: &ColumnGroup, threads: usize) -> Result<()> {
+        if group.columns.len() != self.schema.fields().len() {
+            return Err(self.err(format!(
+                "a group of {} columns for a file of {}",
+                group.columns.len(),
+                self.schema.fields().len()
+            )));
+        }
+        let len_of = |c: &GroupColumn| match c {
+            GroupColumn::Array(a) => a.len(),
+            GroupColumn::Coded(c) => c.codes.len(),
+        };
+        let max_index = group.order.as_ref().and_then(|o| o.iter().max().copied());
+        for (c, f) in group.columns.iter().zip(self.schema.fields()) {
+            let (ty, len, nulls) = match c {
+                GroupColumn::Array(a) => (a.data_type().clone(), a.len(), a.null_count()),
+                GroupColumn::Coded(c) => (
+                    DataType::Utf8,
+                    c.codes.len(),
+                    c.codes.iter().filter(|&&x| x == coded::NULL_CODE).count(),
+                ),
+            };
+            let rows = group.order.as_ref().map_or(len, Vec::len);
+            let in_range = max_index.is_none_or(|m| (m as usize) < len_of(c));
+            if &ty != f.data_type()
+                || rows != group.rows
+                || !in_range
+                || (nulls > 0 && !f.is_nullable())
+            {
+                return Err(self.err(format!(
+                    "column {}: {len} values of {ty} ({nulls} null) for {} rows of {}{}",
+                    f.name(),
+                    group.rows,
+                    f.data_type(),
+                    if f.is_nullable() { "" } else { ", not null" }
+                )));
+            }
+        }
+        if group.rows == 0 {
+            return Ok(());
+        }
+        let writer = self.writer.as_ref().expect("open until finish");
+        let descrs: Vec<_> = (0..self.schema.fields().len())
+            .map(|i| writer.schema_descr().column(i))
+            .collect();
+        let writers: Vec<std::sync::Mutex<Option<ArrowColumnWriter>>> = self
+            .factory
+            .create_column_writers(self.row_groups)
+            .map_err(|e| self.err(e))?
+            .into_iter()
+            .map(|w| std::sync::Mutex::new(Some(w)))
+            .collect();
+        let order = group
+            .order
+            .as_ref()
+            .map(|o| arrow::array::UInt32Array::from(o.clone()));
+        let encode = |i: usize| -> std::result::Result<Encoded, String> {
+            let w = writers[i].lock().map_err(|e| e.to_string())?.take();
+            match &group.columns[i] {
+                GroupColumn::Coded(c) => coded::encode(&descrs[i], c, group.order.as_deref())
+                    .map(|(b, close)| Encoded::Raw(b, close))
+                    .map_err(|e| e.to_string()),
+                GroupColumn::Array(a) => {
+                    let mut w = w.ok_or("a column encoded twice")?;
+                    let a = match &order {
+                        Some(o) => arrow::compute::take(a, o, None).map_err(|e| e.to_string())?,
+                        None => a.clone(),
+                    };
+                    for leaf in
+                        compute_leaves(self.schema.field(i), &a).map_err(|e| e.to_string())?
+                    {
+                        w.write(&leaf).map_err(|e| e.to_string())?;
+                    }
+                    w.close().map(Encoded::Arrow).map_err(|e| e.to_string())
+                }
+            }
+        };
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let n = group.columns.len();
+        let results: Vec<(usize, std::result::Result<Encoded, String>)> = std::thread::scope(|s| {
+            let workers: Vec<_> = (0..threads.clamp(1, n))
+                .map(|_| {
+                    s.spawn(|| {
+                        let mut done = vec![];
+                        loop {
+                            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            if i >= n {
+                                return done;
+                            }
+                            done.push((i, encode(i)));
+                        }
+                    })
+                })
+                .collect();
+            workers
+                .into_iter()
+                .flat_map(|h| h.join().unwrap_or_default())
+                .collect()
+        });
+        let mut chunks: Vec<Option<Encoded>> = (0..n).map(|_| None).collect();
+        for (i, r) in results {
+            chunks[i] = Some(r.map_err(|e| self.err(e))?);
+        }
+        let writer = self.writer.as_mut().expect("open until finish");
+        let mut rg = writer
+            .next_row_group()
+            .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
+        for chunk in chunks {
+            match chunk
+                .ok_or_else(|| ArchiveError::Invalid("an encoding thread panicked".into()))?
+            {
+                Encoded::Arrow(c) => c.append_to_row_group(&mut rg),
+                Encoded::Raw(bytes, close) => rg.append_column(&bytes::Bytes::from(bytes), close),
+            }
+            .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
+        }
+        rg.close()
+            .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
+        self.row_groups += 1;
+        self.rows += group.rows as u64;
         Ok(())
     }
 

@@ -15,9 +15,11 @@
 //! writer left behind are never pinned, so readers never see them, and the next writer
 //! restores those tables to their pinned versions before it writes ([`txn`]).
 
+pub mod coded;
 pub mod crash;
 pub mod datafile;
 pub mod delta;
+mod groups;
 pub mod lineage;
 pub mod lock;
 pub mod log;

@@ -1,8 +1,11 @@
 //! The writes of one source (a [`Stage`]), how data files are written, and the helpers that
 //! turn written files into what an archive commit records.
 
+use super::datafile::{ColumnGroup, FileColumns, WrittenFile};
+use super::groups::GroupPool;
 use super::log::FileRecord;
 use super::{ArchiveError, Result};
+use crate::schema::TableSchema;
 use crate::util::sha256_file;
 use arrow::array::{Array, RecordBatch};
 use deltalake::kernel::Add;
@@ -75,8 +78,10 @@ impl StageWriter {
 #[derive(Default)]
 pub struct Stage {
     pub(super) writers: BTreeMap<String, StageWriter>,
-    /// Files readers wrote themselves (see `datafile`), per table.
-    pub(super) files: BTreeMap<String, Vec<super::datafile::WrittenFile>>,
+    /// Files readers wrote themselves (see `datafile`), and files of groups, per table.
+    pub(super) files: BTreeMap<String, Vec<WrittenFile>>,
+    /// The writers of each table's column groups.
+    groups: BTreeMap<String, GroupPool>,
 }
 
 impl Stage {
@@ -87,12 +92,38 @@ impl Stage {
                 .files
                 .get(table)
                 .map_or(0, |f| f.iter().map(|f| f.rows).sum())
+            + self.groups.get(table).map_or(0, GroupPool::rows)
     }
 
     /// Rows written to all tables (quarantine included) through this stage so far.
     pub fn total_rows(&self) -> u64 {
         self.writers.values().map(|w| w.rows).sum::<u64>()
             + self.files.values().flatten().map(|f| f.rows).sum::<u64>()
+            + self.groups.values().map(GroupPool::rows).sum::<u64>()
+    }
+
+    /// Hands a row group to the table's data-file writers (see `groups`).
+    pub(super) fn write_group(
+        &mut self,
+        table_dir: &std::path::Path,
+        schema: &TableSchema,
+        group: ColumnGroup,
+        columns: FileColumns<'static>,
+        threads: usize,
+    ) -> Result<()> {
+        let pool = self.groups.entry(schema.name.clone()).or_insert_with(|| {
+            GroupPool::new(table_dir.to_path_buf(), schema.clone(), columns, threads)
+        });
+        pool.write(group)
+    }
+
+    /// Waits for the data files of column groups (before the stage is accepted).
+    pub(super) fn finish_groups(&mut self) -> Result<()> {
+        for (table, pool) in std::mem::take(&mut self.groups) {
+            let files = pool.finish()?;
+            self.files.entry(table).or_default().extend(files);
+        }
+        Ok(())
     }
 }
 

@@ -288,6 +288,26 @@ impl<'a> Txn<'a> {
         stage.files.entry(table.to_string()).or_default().push(file);
     }
 
+    /// Writes a whole row group of `table` (rows a reader ordered and encoded itself, see
+    /// `datafile::ColumnGroup`) into the stage's current file of that partition.
+    pub fn write_group(
+        &mut self,
+        stage: &mut Stage,
+        table: &str,
+        group: super::datafile::ColumnGroup,
+        columns: super::datafile::FileColumns<'static>,
+    ) -> Result<()> {
+        let schema = self.archive.schemas().get(table)?;
+        let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+        stage.write_group(
+            &self.archive.table_path(table),
+            schema,
+            group,
+            columns,
+            threads,
+        )
+    }
+
     /// The folder holding every table's folder (the archive's root).
     pub fn tables_dir(&self) -> std::path::PathBuf {
         self.archive.root().to_path_buf()
@@ -295,6 +315,8 @@ impl<'a> Txn<'a> {
 
     /// The source's writes join the commit; `record` goes to `sources` with the row counts.
     pub async fn accept(&mut self, stage: Stage, mut record: SourceRecord) -> Result<()> {
+        let mut stage = stage;
+        stage.finish_groups()?;
         let mut total = 0;
         let mut tables = Vec::new();
         let mut writers: BTreeMap<String, (Vec<Add>, u64)> = BTreeMap::new();

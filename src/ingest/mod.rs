@@ -47,6 +47,13 @@ pub enum Chunk {
     },
     /// A record the reader could not use; it goes to quarantine with its reason.
     Rejected(Rejected),
+    /// A whole row group the reader ordered and encoded itself (string columns as codes; see
+    /// `archive::datafile::ColumnGroup`), written into the table's file of its partition.
+    Group {
+        table: &'static str,
+        group: crate::archive::datafile::ColumnGroup,
+        columns: crate::archive::datafile::FileColumns<'static>,
+    },
     /// A data file the reader wrote itself into the table's folder (readers that choose
     /// their row groups; see `archive::datafile`).
     File {
@@ -338,11 +345,17 @@ pub async fn ingest_one(
             return Ok(report);
         }
         ctx.sha256 = sha256.clone();
-        match reader.span(&ctx) {
-            Ok(Some(span)) => ctx.prior = std::sync::Arc::new(prior_records(txn, &span).await?),
-            Ok(None) => {}
-            // The read below reports the file's error with its place.
-            Err(_) => {}
+        // Only where the archive holds records of this kind can the file repeat some: the
+        // span (a pass over the file) is worked out only then.
+        if let Some(plan) = earlier_files(txn, reader.kind()).await? {
+            match reader.span(&ctx) {
+                Ok(Some(span)) => {
+                    ctx.prior = std::sync::Arc::new(prior_records(plan, &span).await?)
+                }
+                Ok(None) => {}
+                // The read below reports the file's error with its place.
+                Err(_) => {}
+            }
         }
     }
     let mut record = SourceRecord {
@@ -429,18 +442,29 @@ pub async fn ingest_one(
     Ok(report)
 }
 
-/// The archived readings of a span, as this transaction sees them (files accepted earlier in
-/// it included, so both halves of a split file in one run are compared too).
-async fn prior_records(
+/// The files of `sensor_readings` in the partition of `kind`, as this transaction sees them
+/// (files accepted earlier in it included, so both halves of a split file in one run are
+/// compared too); None if there are none.
+async fn earlier_files(
     txn: &mut Txn<'_>,
+    kind: &str,
+) -> archive::Result<Option<archive::snapshot::TableFiles>> {
+    txn.flush_tables().await?;
+    let mut plan = txn.scan_plan("sensor_readings").await?;
+    let partition = std::ffi::OsString::from(format!("kind={kind}"));
+    plan.files.retain(|f| {
+        f.components()
+            .any(|c| c.as_os_str() == partition.as_os_str())
+    });
+    Ok((!plan.files.is_empty()).then_some(plan))
+}
+
+/// The archived readings of a span in the files of `plan`.
+async fn prior_records(
+    plan: archive::snapshot::TableFiles,
     span: &Span,
 ) -> archive::Result<std::collections::HashSet<(String, i64, u64)>> {
     use polars::prelude::*;
-    txn.flush_tables().await?;
-    let plan = txn.scan_plan("sensor_readings").await?;
-    if plan.files.is_empty() {
-        return Ok(Default::default());
-    }
     let span = span.clone();
     // polars runs its own async runtime: give it a thread outside ours.
     let found = std::thread::scope(|s| {
@@ -544,6 +568,13 @@ async fn consume(
                 .await
                 .map_err(ReadFailure::Archive)?,
             Chunk::File { table, file } => txn.add_file(stage, table, file),
+            Chunk::Group {
+                table,
+                group,
+                columns,
+            } => txn
+                .write_group(stage, table, group, columns)
+                .map_err(ReadFailure::Archive)?,
             Chunk::Rejected(r) => {
                 if let Some(batch) = rejected.push(r).map_err(ReadFailure::Archive)? {
                     txn.write(stage, "quarantine", batch)

@@ -534,11 +534,14 @@ impl PointsSink<'_> {
                             &dir,
                             &self.r.points_table,
                             &partition,
-                            &DICTIONARY_COLUMNS,
-                            &[(
-                                "source_sha256",
-                                crate::archive::datafile::constant_string_type(),
-                            )],
+                            &crate::archive::datafile::FileColumns {
+                                dictionary: &DICTIONARY_COLUMNS,
+                                types: &[(
+                                    "source_sha256",
+                                    crate::archive::datafile::constant_string_type(),
+                                )],
+                                ..Default::default()
+                            },
                         )
                         .map_err(|e| fail(e.to_string()))?;
                         w.begin_group(self.encoders)

@@ -4,9 +4,11 @@
 //!
 //! A format module only says how a header maps to a [`Layout`] (see `formats.rs`).
 
+use super::readings::{Values, FILE_COLUMNS};
 use super::times::time_and_flags;
 pub use super::times::{local_to_utc, parse_local, parse_unix_seconds, time_of, Times};
 use super::{quality, Reading, ReadingsBuilder, BATCH_ROWS};
+use crate::archive::coded::NULL_CODE;
 use crate::ingest::{Chunk, IngestError, Rejected, SourceContext};
 use std::collections::{HashMap, VecDeque};
 use std::fs::File;
@@ -143,6 +145,37 @@ impl Lines {
             terminated,
         )))
     }
+
+    /// The next line into `text`, without its line ending (the hot path: no allocation):
+    /// (line number, byte offset, ended with a newline), or None at the end of the file.
+    pub fn read_line(
+        &mut self,
+        ctx: &SourceContext,
+        text: &mut String,
+    ) -> Result<Option<(u64, u64, bool)>, IngestError> {
+        let mut bytes = std::mem::take(text).into_bytes();
+        bytes.clear();
+        let n = self.reader.read_until(b'\n', &mut bytes).map_err(|e| {
+            IngestError::new(
+                &ctx.path,
+                format!("line {}, byte {}", self.line_no + 1, self.offset),
+                e.to_string(),
+            )
+        })?;
+        if n == 0 {
+            return Ok(None);
+        }
+        let start = self.offset;
+        self.offset += n as u64;
+        self.line_no += 1;
+        let terminated = bytes.ends_with(b"\n");
+        while bytes.last().is_some_and(|b| *b == b'\n' || *b == b'\r') {
+            bytes.pop();
+        }
+        *text = String::from_utf8(bytes)
+            .unwrap_or_else(|e| String::from_utf8_lossy(e.as_bytes()).into_owned());
+        Ok(Some((self.line_no, start, terminated)))
+    }
 }
 
 const NS_PER_DAY: i64 = 86_400_000_000_000;
@@ -197,6 +230,8 @@ struct FileChannel {
     spec: Channel,
     conversion_text: Option<String>,
     state: ChannelState,
+    /// Its code in the builder (readings with the layout's time source).
+    code: Option<u32>,
 }
 
 impl FileChannel {
@@ -205,7 +240,20 @@ impl FileChannel {
             conversion_text: spec.conversion.describe(),
             spec,
             state: ChannelState::default(),
+            code: None,
         }
+    }
+
+    fn code(&mut self, builder: &mut ReadingsBuilder, ts_source: &str) -> u32 {
+        *self.code.get_or_insert_with(|| {
+            builder.channel(
+                ts_source,
+                &self.spec.sensor_id,
+                &self.spec.quantity,
+                &self.spec.unit,
+                self.conversion_text.as_deref(),
+            )
+        })
     }
 }
 
@@ -248,6 +296,9 @@ pub struct LogRows<'a> {
     held: Option<Vec<Held>>,
     /// The last regular step between two times of the file.
     step_ns: i64,
+    /// The current line, and where its cells are in it (reused from line to line).
+    text: String,
+    cells: Vec<(usize, usize)>,
 }
 
 impl<'a> LogRows<'a> {
@@ -279,6 +330,8 @@ impl<'a> LogRows<'a> {
             raws: Vec::new(),
             held: None,
             step_ns: 0,
+            text: String::new(),
+            cells: Vec::new(),
         }
     }
 
@@ -376,15 +429,29 @@ impl<'a> LogRows<'a> {
 
     /// One data line: its readings, or the reason it is rejected.
     fn parse_line(&mut self, no: u64, text: &str) -> Result<(), String> {
-        let fields: Vec<&str> = text.split(',').map(str::trim).collect();
-        if fields.len() != self.layout.fields {
+        let mut cells = std::mem::take(&mut self.cells);
+        cells.clear();
+        let base = text.as_ptr() as usize;
+        cells.extend(text.split(',').map(|c| {
+            let c = c.trim();
+            let start = c.as_ptr() as usize - base;
+            (start, start + c.len())
+        }));
+        let r = self.parse_cells(no, text, &cells);
+        self.cells = cells;
+        r
+    }
+
+    fn parse_cells(&mut self, no: u64, text: &str, cells: &[(usize, usize)]) -> Result<(), String> {
+        let field = |i: usize| &text[cells[i].0..cells[i].1];
+        if cells.len() != self.layout.fields {
             return Err(format!(
                 "expected {} fields as in the header, found {}",
                 self.layout.fields,
-                fields.len()
+                cells.len()
             ));
         }
-        let (ts_ns, time_flags) = self.time_of(fields[self.layout.time_col])?;
+        let (ts_ns, time_flags) = self.time_of(field(self.layout.time_col))?;
         // One batch per day (the table's date partition), so the writer need not divide it.
         if self
             .builder
@@ -397,7 +464,7 @@ impl<'a> LogRows<'a> {
         match &self.layout.shape {
             Shape::Wide(_) => self.line_channels.extend(0..self.channels.len()),
             Shape::Long { sensor_col, .. } => {
-                let sensor = fields[*sensor_col];
+                let sensor = field(*sensor_col);
                 if sensor.is_empty() {
                     return Err("empty sensor id".into());
                 }
@@ -408,12 +475,11 @@ impl<'a> LogRows<'a> {
         self.raws.clear();
         for &i in &self.line_channels {
             let ch = &self.channels[i].spec;
-            let cell = fields[ch.col];
+            let cell = field(ch.col);
             let raw = if cell.is_empty() {
                 None
             } else {
-                let v: f64 = cell
-                    .parse()
+                let v: f64 = fast_float2::parse(cell)
                     .map_err(|_| format!("{}: '{cell}' is not a number", ch.sensor_id))?;
                 if !v.is_finite() {
                     return Err(format!("{}: '{cell}' is not a finite number", ch.sensor_id));
@@ -428,11 +494,7 @@ impl<'a> LogRows<'a> {
         let forwards = self
             .prev_ts
             .is_some_and(|p| ts_ns > p + self.layout.max_gap_ns);
-        let label = self
-            .layout
-            .label_col
-            .map(|i| fields[i])
-            .filter(|l| !l.is_empty());
+        let label = self.layout.label_col.map(field).filter(|l| !l.is_empty());
         if backwards {
             self.begin_hold();
         }
@@ -444,6 +506,11 @@ impl<'a> LogRows<'a> {
                 self.step_ns = ts_ns - p;
             }
         }
+        let label_code = if self.held.is_none() {
+            self.builder.label(label)
+        } else {
+            NULL_CODE
+        };
         for k in 0..self.line_channels.len() {
             let (i, raw) = (self.line_channels[k], self.raws[k]);
             let mut q = time_flags;
@@ -489,20 +556,19 @@ impl<'a> LogRows<'a> {
                 });
                 continue;
             }
-            self.builder.push(&Reading {
-                ts_ns,
-                ts_source: self.layout.ts_source,
-                sensor_id: &fc.spec.sensor_id,
-                quantity: &fc.spec.quantity,
-                value,
-                unit: &fc.spec.unit,
-                raw_value: raw,
-                quality: q,
-                seq: self.seq,
-                label,
-                source_line: no as i64,
-                conversion: fc.conversion_text.as_deref(),
-            });
+            let code = fc.code(&mut self.builder, self.layout.ts_source);
+            self.builder.push_coded(
+                code,
+                label_code,
+                Values {
+                    ts_ns,
+                    value,
+                    raw_value: raw,
+                    quality: q,
+                    seq: self.seq,
+                    source_line: no as i64,
+                },
+            );
         }
         if self.held.as_ref().is_some_and(|h| h.len() >= HOLD_MAX) {
             self.release_held(None);
@@ -514,14 +580,11 @@ impl<'a> LogRows<'a> {
     }
 
     fn flush(&mut self) -> Result<(), IngestError> {
-        if !self.builder.is_empty() {
-            let b = self
-                .builder
-                .finish()
-                .map_err(|e| IngestError::new(&self.ctx.path, "batch", e.message))?;
-            self.out.push_back(Chunk::Rows {
+        for group in self.builder.finish_groups() {
+            self.out.push_back(Chunk::Group {
                 table: "sensor_readings",
-                batch: b,
+                group,
+                columns: FILE_COLUMNS,
             });
         }
         Ok(())
@@ -529,43 +592,56 @@ impl<'a> LogRows<'a> {
 
     fn fill(&mut self) -> Result<(), IngestError> {
         while self.out.is_empty() && !self.done {
-            let Some((no, off, text, terminated)) = self.lines.next_line(self.ctx)? else {
-                self.done = true;
-                self.release_held(None);
-                self.flush()?;
-                break;
+            let mut text = std::mem::take(&mut self.text);
+            let line = self.lines.read_line(self.ctx, &mut text);
+            let r = self.line(line, &text);
+            self.text = text;
+            r?;
+        }
+        Ok(())
+    }
+
+    /// Handles one line of the file (None: its end).
+    fn line(
+        &mut self,
+        line: Result<Option<(u64, u64, bool)>, IngestError>,
+        text: &str,
+    ) -> Result<(), IngestError> {
+        let Some((no, off, terminated)) = line? else {
+            self.done = true;
+            self.release_held(None);
+            return self.flush();
+        };
+        if text.trim().is_empty() || text.starts_with('#') {
+            return Ok(());
+        }
+        if text.trim() == self.layout.header_line {
+            self.begin_hold();
+            self.out.push_back(Chunk::Rejected(Rejected::line(
+                "sensor_readings",
+                no,
+                off,
+                text,
+                "header line repeated mid-file (a logger restart?)",
+            )));
+            return Ok(());
+        }
+        if let Err(reason) = self.parse_line(no, text) {
+            let reason = if terminated {
+                reason
+            } else {
+                format!("truncated last line (no line end): {reason}")
             };
-            if text.trim().is_empty() || text.starts_with('#') {
-                continue;
-            }
-            if text.trim() == self.layout.header_line {
-                self.begin_hold();
-                self.out.push_back(Chunk::Rejected(Rejected::line(
-                    "sensor_readings",
-                    no,
-                    off,
-                    &text,
-                    "header line repeated mid-file (a logger restart?)",
-                )));
-                continue;
-            }
-            if let Err(reason) = self.parse_line(no, &text) {
-                let reason = if terminated {
-                    reason
-                } else {
-                    format!("truncated last line (no line end): {reason}")
-                };
-                self.out.push_back(Chunk::Rejected(Rejected::line(
-                    "sensor_readings",
-                    no,
-                    off,
-                    &text,
-                    reason,
-                )));
-            }
-            if self.builder.len() >= BATCH_ROWS {
-                self.flush()?;
-            }
+            self.out.push_back(Chunk::Rejected(Rejected::line(
+                "sensor_readings",
+                no,
+                off,
+                text,
+                reason,
+            )));
+        }
+        if self.builder.len() >= BATCH_ROWS {
+            self.flush()?;
         }
         Ok(())
     }

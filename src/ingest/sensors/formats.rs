@@ -489,7 +489,8 @@ impl Reader for SensorLogReader {
         };
         let mut lines = Lines::open(ctx)?;
         let (mut lo, mut hi) = (i64::MAX, i64::MIN);
-        while let Some((no, _, text, _)) = lines.next_line(ctx)? {
+        let mut text = String::new();
+        while let Some((no, _, _)) = lines.read_line(ctx, &mut text)? {
             if no <= header_line || text.starts_with('#') {
                 continue;
             }

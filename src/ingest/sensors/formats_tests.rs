@@ -26,9 +26,13 @@ fn read_log(
     let (mut batches, mut rejected) = (vec![], vec![]);
     for c in r.read(&ctx).map_err(|e| e.to_string())? {
         match c.map_err(|e| e.to_string())? {
-            Chunk::Rows { batch, .. } => batches.push(batch),
             Chunk::Rejected(x) => rejected.push(x),
             Chunk::File { .. } => {}
+            Chunk::Group { table, group, .. } => {
+                let schema = crate::schema::SchemaSet::embedded().get(table).unwrap();
+                batches.push(group.to_batch(schema, &[]).unwrap());
+            }
+            Chunk::Rows { .. } => {}
         }
     }
     Ok((format, batches, rejected))
@@ -325,8 +329,11 @@ mod mapping_tests {
         r.detect(&ctx).unwrap();
         let mut batches = vec![];
         for c in r.read(&ctx).unwrap() {
-            if let Chunk::Rows { batch, .. } = c.unwrap() {
-                batches.push(batch);
+            if let Chunk::Group { group, .. } = c.unwrap() {
+                let schema = crate::schema::SchemaSet::embedded()
+                    .get("sensor_readings")
+                    .unwrap();
+                batches.push(group.to_batch(schema, &[]).unwrap());
             }
         }
         let b = &batches[0];

@@ -21,7 +21,7 @@ pub fn parse_unix_seconds(s: &str) -> Option<i64> {
     if let Ok(secs) = s.parse::<i64>() {
         return secs.checked_mul(1_000_000_000);
     }
-    let f: f64 = s.parse().ok()?;
+    let f: f64 = fast_float2::parse(s).ok()?;
     let ns = (f * 1e9).round();
     (f.is_finite() && ns.abs() < 9.2e18).then_some(ns as i64)
 }
@@ -82,7 +82,7 @@ pub(super) fn time_and_flags(
     match times {
         Times::UnixSeconds => parse_unix_seconds(cell).map(|t| (t, 0)),
         Times::Elapsed { start_ns } => {
-            let s: f64 = cell.parse().ok()?;
+            let s: f64 = fast_float2::parse(cell).ok()?;
             let ns = (s * 1e9).round();
             if !ns.is_finite() || ns.abs() >= 9.2e18 {
                 return None;
