@@ -21,11 +21,20 @@ use parquet::schema::types::ColumnDescPtr;
 /// The code of a null.
 pub const NULL_CODE: u32 = u32::MAX;
 
-/// A string column as a dictionary and one code (index into `values`, or [`NULL_CODE`]) per row.
-#[derive(Debug, Clone, Default, PartialEq)]
+/// A string column as a dictionary and codes (indices into `values`, or [`NULL_CODE`]).
+#[derive(Debug, Clone, PartialEq)]
 pub struct CodedStrings {
     pub values: Vec<String>,
-    pub codes: Vec<u32>,
+    pub codes: Codes,
+}
+
+/// The codes of a column's rows.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Codes {
+    /// One code per row.
+    Rows(Vec<u32>),
+    /// (code, rows) runs: a constant column is one run.
+    Runs(Vec<(u32, usize)>),
 }
 
 impl CodedStrings {
@@ -33,17 +42,59 @@ impl CodedStrings {
     pub fn constant(value: &str, n: usize) -> Self {
         CodedStrings {
             values: vec![value.to_string()],
-            codes: vec![0; n],
+            codes: Codes::Runs(vec![(0, n)]),
         }
     }
 
-    /// The column as an Arrow string array (rows in `order` if given).
-    pub fn to_array(&self, order: Option<&[u32]>) -> arrow::array::StringArray {
-        let value = |c: u32| (c != NULL_CODE).then(|| self.values[c as usize].as_str());
-        match order {
-            Some(o) => o.iter().map(|&i| value(self.codes[i as usize])).collect(),
-            None => self.codes.iter().map(|&c| value(c)).collect(),
+    pub fn len(&self) -> usize {
+        match &self.codes {
+            Codes::Rows(c) => c.len(),
+            Codes::Runs(r) => r.iter().map(|r| r.1).sum(),
         }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn null_count(&self) -> usize {
+        match &self.codes {
+            Codes::Rows(c) => c.iter().filter(|&&x| x == NULL_CODE).count(),
+            Codes::Runs(r) => r.iter().filter(|r| r.0 == NULL_CODE).map(|r| r.1).sum(),
+        }
+    }
+
+    /// Calls `f(code, rows)` for each run of equal codes.
+    fn for_each_run(&self, mut f: impl FnMut(u32, usize)) {
+        match &self.codes {
+            Codes::Runs(r) => r.iter().filter(|r| r.1 > 0).for_each(|&(c, n)| f(c, n)),
+            Codes::Rows(codes) => {
+                let mut i = 0;
+                while i < codes.len() {
+                    let c = codes[i];
+                    let mut j = i + 1;
+                    while j < codes.len() && codes[j] == c {
+                        j += 1;
+                    }
+                    f(c, j - i);
+                    i = j;
+                }
+            }
+        }
+    }
+
+    /// The column as an Arrow string array.
+    pub fn to_array(&self) -> arrow::array::StringArray {
+        let mut b = arrow::array::StringBuilder::new();
+        self.for_each_run(|c, n| {
+            for _ in 0..n {
+                match c {
+                    NULL_CODE => b.append_null(),
+                    c => b.append_value(&self.values[c as usize]),
+                }
+            }
+        });
+        b.finish()
     }
 }
 
@@ -150,21 +201,20 @@ fn bit_width(n: usize) -> u8 {
     (usize::BITS - n.saturating_sub(1).leading_zeros()).max(1) as u8
 }
 
-/// Encodes `col` (rows in `order` if given) as one column chunk of column `descr`: the
-/// chunk's bytes, starting at offset 0, and what the row group records of it.
+/// Encodes `col` as one column chunk of column `descr`: the chunk's bytes, starting at
+/// offset 0, and what the row group records of it.
 pub fn encode(
     descr: &ColumnDescPtr,
     col: &CodedStrings,
-    order: Option<&[u32]>,
 ) -> parquet::errors::Result<(Vec<u8>, ColumnCloseResult)> {
-    let rows = order.map_or(col.codes.len(), <[u32]>::len);
+    let rows = col.len();
     let nullable = descr.max_def_level() > 0;
     let mut defs = Hybrid::new(1);
     let mut codes = Hybrid::new(bit_width(col.values.len()));
     let mut used = vec![false; col.values.len()];
     let mut nulls = 0u64;
     // Whole runs at a time: the columns written this way are mostly long runs.
-    let mut put = |c: u32, len: usize| {
+    col.for_each_run(|c: u32, len: usize| {
         if c == NULL_CODE {
             nulls += len as u64;
             defs.put_run(0, len);
@@ -175,21 +225,7 @@ pub fn encode(
             }
             codes.put_run(c, len);
         }
-    };
-    let code_at = |i: usize| match order {
-        Some(o) => col.codes[o[i] as usize],
-        None => col.codes[i],
-    };
-    let mut i = 0;
-    while i < rows {
-        let c = code_at(i);
-        let mut j = i + 1;
-        while j < rows && code_at(j) == c {
-            j += 1;
-        }
-        put(c, j - i);
-        i = j;
-    }
+    });
     if nulls > 0 && !nullable {
         return Err(parquet::errors::ParquetError::General(format!(
             "column {} is not nullable but has {nulls} nulls",

@@ -55,36 +55,24 @@ pub struct ColumnGroup {
     /// The file's columns (the table's without its partition columns), in order.
     pub columns: Vec<GroupColumn>,
     pub rows: usize,
-    /// The order in which the rows are written (indices into the columns), if not as given.
-    pub order: Option<Vec<u32>>,
 }
 
 impl ColumnGroup {
     /// The group's rows as a batch of `table` (its columns in the table's order, partition
-    /// columns from `extra` or else from the partition values), in the order given (the
-    /// group's `order` is only how a file stores them).
+    /// columns from `extra` or else from the partition values).
     pub fn to_batch(
         &self,
         table: &TableSchema,
         extra: &[(&str, ArrayRef)],
     ) -> std::result::Result<RecordBatch, arrow::error::ArrowError> {
-        let rows = self.order.as_ref().map(|o| {
-            let mut o = o.clone();
-            o.sort_unstable();
-            arrow::array::UInt32Array::from(o)
-        });
-        let pick = |a: &ArrayRef| match &rows {
-            Some(r) => arrow::compute::take(a, r, None),
-            None => Ok(a.clone()),
-        };
-        let n = rows.as_ref().map_or(self.rows, |r| r.len());
+        let n = self.rows;
         let schema = table.arrow_schema();
         let mut file_columns = self.columns.iter();
         let mut columns: Vec<ArrayRef> = Vec::new();
         for f in schema.fields() {
             let name = f.name().as_str();
             if let Some((_, a)) = extra.iter().find(|(e, _)| *e == name) {
-                columns.push(pick(a)?);
+                columns.push(a.clone());
             } else if let Some((_, v)) = self.partition_values.iter().find(|(p, _)| p == name) {
                 let text = arrow::array::StringArray::from_iter_values(std::iter::repeat_n(v, n));
                 columns.push(arrow::compute::cast(&text, f.data_type())?);
@@ -93,10 +81,8 @@ impl ColumnGroup {
                     arrow::error::ArrowError::SchemaError(format!("no column {name} in the group"))
                 })?;
                 columns.push(match c {
-                    GroupColumn::Array(a) => pick(a)?,
-                    GroupColumn::Coded(c) => {
-                        Arc::new(c.to_array(rows.as_ref().map(|r| r.values().as_ref())))
-                    }
+                    GroupColumn::Array(a) => a.clone(),
+                    GroupColumn::Coded(c) => Arc::new(c.to_array()),
                 });
             }
         }
@@ -385,27 +371,12 @@ impl DataFileWriter {
                 self.schema.fields().len()
             )));
         }
-        let len_of = |c: &GroupColumn| match c {
-            GroupColumn::Array(a) => a.len(),
-            GroupColumn::Coded(c) => c.codes.len(),
-        };
-        let max_index = group.order.as_ref().and_then(|o| o.iter().max().copied());
         for (c, f) in group.columns.iter().zip(self.schema.fields()) {
             let (ty, len, nulls) = match c {
                 GroupColumn::Array(a) => (a.data_type().clone(), a.len(), a.null_count()),
-                GroupColumn::Coded(c) => (
-                    DataType::Utf8,
-                    c.codes.len(),
-                    c.codes.iter().filter(|&&x| x == coded::NULL_CODE).count(),
-                ),
+                GroupColumn::Coded(c) => (DataType::Utf8, c.len(), c.null_count()),
             };
-            let rows = group.order.as_ref().map_or(len, Vec::len);
-            let in_range = max_index.is_none_or(|m| (m as usize) < len_of(c));
-            if &ty != f.data_type()
-                || rows != group.rows
-                || !in_range
-                || (nulls > 0 && !f.is_nullable())
-            {
+            if &ty != f.data_type() || len != group.rows || (nulls > 0 && !f.is_nullable()) {
                 return Err(self.err(format!(
                     "column {}: {len} values of {ty} ({nulls} null) for {} rows of {}{}",
                     f.name(),
@@ -429,22 +400,14 @@ impl DataFileWriter {
             .into_iter()
             .map(|w| std::sync::Mutex::new(Some(w)))
             .collect();
-        let order = group
-            .order
-            .as_ref()
-            .map(|o| arrow::array::UInt32Array::from(o.clone()));
         let encode = |i: usize| -> std::result::Result<Encoded, String> {
             let w = writers[i].lock().map_err(|e| e.to_string())?.take();
             match &group.columns[i] {
-                GroupColumn::Coded(c) => coded::encode(&descrs[i], c, group.order.as_deref())
+                GroupColumn::Coded(c) => coded::encode(&descrs[i], c)
                     .map(|(b, close)| Encoded::Raw(b, close))
                     .map_err(|e| e.to_string()),
                 GroupColumn::Array(a) => {
                     let mut w = w.ok_or("a column encoded twice")?;
-                    let a = match &order {
-                        Some(o) => arrow::compute::take(a, o, None).map_err(|e| e.to_string())?,
-                        None => a.clone(),
-                    };
                     for leaf in
                         compute_leaves(self.schema.field(i), &a).map_err(|e| e.to_string())?
                     {

@@ -110,7 +110,7 @@ impl Lines {
         let f = File::open(&ctx.path)
             .map_err(|e| IngestError::new(&ctx.path, "open", e.to_string()))?;
         Ok(Lines {
-            reader: BufReader::with_capacity(1 << 16, f),
+            reader: BufReader::with_capacity(1 << 20, f),
             buf: Vec::new(),
             line_no: 0,
             offset: 0,

@@ -35,7 +35,25 @@ fn read_log(
             Chunk::Rows { .. } => {}
         }
     }
-    Ok((format, batches, rejected))
+    Ok((format, in_line_order(batches), rejected))
+}
+
+/// The readings as one batch in the order of their lines (within a line, the order of the
+/// columns): the reader hands them over channel by channel.
+fn in_line_order(batches: Vec<arrow::array::RecordBatch>) -> Vec<arrow::array::RecordBatch> {
+    use arrow::array::AsArray;
+    let Some(first) = batches.first() else {
+        return batches;
+    };
+    let all = arrow::compute::concat_batches(&first.schema(), &batches).unwrap();
+    let lines = all
+        .column_by_name("source_line")
+        .unwrap()
+        .as_primitive::<arrow::datatypes::Int64Type>();
+    let mut idx: Vec<u32> = (0..all.num_rows() as u32).collect();
+    idx.sort_by_key(|&i| lines.value(i as usize)); // stable: a line's channels keep their order
+    let idx = arrow::array::UInt32Array::from(idx);
+    vec![arrow::compute::take_record_batch(&all, &idx).unwrap()]
 }
 
 mod basics {
@@ -336,6 +354,7 @@ mod mapping_tests {
                 batches.push(group.to_batch(schema, &[]).unwrap());
             }
         }
+        let batches = in_line_order(batches);
         let b = &batches[0];
         assert_eq!(b.num_rows(), 2);
         let ids = b.column_by_name("sensor_id").unwrap().as_string::<i32>();

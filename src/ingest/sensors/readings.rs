@@ -2,17 +2,18 @@
 //! column. What repeats (device, source, and a channel's time source, sensor, quantity, unit
 //! and conversion) is kept once per channel, and a row holds only the channel's code.
 //!
-//! Finished, the rows become row groups for the archive ([`ReadingsBuilder::finish_groups`]):
-//! one per UTC day (the table's date partition), rows ordered channel by channel (times and
-//! counters then compress to almost nothing and a sensor's readings are contiguous), the
-//! string columns as dictionary codes (`archive::coded`). Or one Arrow batch in arrival order
-//! ([`ReadingsBuilder::finish`]) for callers that want the rows themselves.
+//! Rows are kept channel by channel, and finished they become row groups for the archive
+//! ([`ReadingsBuilder::finish_groups`]): one per UTC day (the table's date partition), the
+//! rows channel after channel (times and counters then compress to almost nothing, a sensor's
+//! readings are contiguous, and a channel's strings are one run), the string columns as
+//! dictionary codes (`archive::coded`). Or one Arrow batch ([`ReadingsBuilder::finish`]).
 
-use crate::archive::coded::{CodedStrings, NULL_CODE};
+use crate::archive::coded::{Codes, CodedStrings, NULL_CODE};
 use crate::archive::datafile::{ColumnGroup, FileColumns, GroupColumn};
 use crate::ingest::IngestError;
 use crate::schema::SchemaSet;
-use arrow::array::{ArrayRef, Float64Array, Float64Builder, Int32Array, Int64Array, RecordBatch};
+use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch};
+use arrow::buffer::NullBuffer;
 use std::collections::HashMap;
 use std::sync::Arc;
 
@@ -76,36 +77,69 @@ pub const FILE_COLUMNS: FileColumns<'static> = FileColumns {
     compression: Some(parquet::basic::Compression::LZ4_RAW),
 };
 
+/// The rows of one channel in the current group.
+#[derive(Default)]
+struct ChannelRows {
+    ts_ns: Vec<i64>,
+    value: Vec<f64>,
+    value_ok: Vec<bool>,
+    raw_value: Vec<f64>,
+    raw_ok: Vec<bool>,
+    quality: Vec<i32>,
+    seq: Vec<i64>,
+    line: Vec<i64>,
+    label: Vec<u32>,
+}
+
+impl ChannelRows {
+    fn clear(&mut self) {
+        self.ts_ns.clear();
+        self.value.clear();
+        self.value_ok.clear();
+        self.raw_value.clear();
+        self.raw_ok.clear();
+        self.quality.clear();
+        self.seq.clear();
+        self.line.clear();
+        self.label.clear();
+    }
+}
+
 /// Builds the rows of one source file.
 pub struct ReadingsBuilder {
     device_id: String,
     kind: String,
     source_sha256: String,
     keys: Vec<ChannelKey>,
-    key_of_row: Vec<u32>,
-    /// Labels of the rows since the last finish, and each row's code.
+    /// Rows of the current group (one UTC day), per channel code.
+    channels: Vec<ChannelRows>,
+    rows: usize,
+    day: Option<i32>,
+    /// Groups of earlier days, finished when a reading of another day came.
+    ready: Vec<ColumnGroup>,
+    /// Labels (codes valid until [`Self::finish_groups`]).
     labels: Vec<String>,
     label_codes: HashMap<String, u32>,
     last_label: u32,
-    label_of_row: Vec<u32>,
-    ts_ns: Vec<i64>,
-    value: Float64Builder,
-    raw_value: Float64Builder,
-    quality: Vec<i32>,
-    seq: Vec<i64>,
-    line: Vec<i64>,
 }
 
-/// The columns taken out of the builder.
-struct Taken {
-    ts_ns: Vec<i64>,
-    value: Float64Array,
-    raw_value: Float64Array,
-    quality: Vec<i32>,
-    seq: Vec<i64>,
-    line: Vec<i64>,
-    key_of_row: Vec<u32>,
-    labels: CodedStrings,
+fn day_of(ts_ns: i64) -> i32 {
+    ts_ns.div_euclid(NS_PER_DAY) as i32
+}
+
+/// Concatenates one column of every channel.
+fn concat<T: Copy>(chs: &[ChannelRows], f: impl Fn(&ChannelRows) -> &Vec<T>) -> Vec<T> {
+    let mut out = Vec::with_capacity(chs.iter().map(|c| f(c).len()).sum());
+    for c in chs {
+        out.extend_from_slice(f(c));
+    }
+    out
+}
+
+/// A float column with its nulls.
+fn floats(values: Vec<f64>, ok: Vec<bool>) -> Float64Array {
+    let nulls = ok.contains(&false).then(|| NullBuffer::from(ok));
+    Float64Array::new(values.into(), nulls)
 }
 
 impl ReadingsBuilder {
@@ -115,31 +149,28 @@ impl ReadingsBuilder {
             kind: kind.into(),
             source_sha256: source_sha256.into(),
             keys: Vec::new(),
-            key_of_row: Vec::new(),
+            channels: Vec::new(),
+            rows: 0,
+            day: None,
+            ready: Vec::new(),
             labels: Vec::new(),
             label_codes: HashMap::new(),
             last_label: NULL_CODE,
-            label_of_row: Vec::new(),
-            ts_ns: Vec::new(),
-            value: Float64Builder::new(),
-            raw_value: Float64Builder::new(),
-            quality: Vec::new(),
-            seq: Vec::new(),
-            line: Vec::new(),
         }
     }
 
+    /// Rows pushed since the last finish.
     pub fn len(&self) -> usize {
-        self.ts_ns.len()
+        self.rows + self.ready.iter().map(|g| g.rows).sum::<usize>()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.ts_ns.is_empty()
+        self.len() == 0
     }
 
-    /// The UTC day of the first reading pushed since the last finish.
+    /// The UTC day of the readings of the current group.
     pub fn first_date(&self) -> Option<i32> {
-        self.ts_ns.first().map(|t| t.div_euclid(NS_PER_DAY) as i32)
+        self.day.filter(|_| self.rows > 0)
     }
 
     /// The code of a channel (its readings' shared strings); the same strings, the same code.
@@ -166,11 +197,12 @@ impl ReadingsBuilder {
                 unit: unit.into(),
                 conversion: conversion.map(String::from),
             });
+            self.channels.push(ChannelRows::default());
             self.keys.len() - 1
         }) as u32
     }
 
-    /// The code of a label, valid until the next finish.
+    /// The code of a label, valid until the next [`Self::finish_groups`].
     pub fn label(&mut self, label: Option<&str>) -> u32 {
         let Some(l) = label else { return NULL_CODE };
         if self.last_label != NULL_CODE && self.labels[self.last_label as usize] == l {
@@ -190,16 +222,27 @@ impl ReadingsBuilder {
     }
 
     /// Adds a reading of channel `channel` with label code `label` (see [`Self::channel`],
-    /// [`Self::label`]).
+    /// [`Self::label`]). A reading of another UTC day than the ones before ends the group.
     pub fn push_coded(&mut self, channel: u32, label: u32, v: Values) {
-        self.key_of_row.push(channel);
-        self.label_of_row.push(label);
-        self.ts_ns.push(v.ts_ns);
-        self.value.append_option(v.value);
-        self.raw_value.append_option(v.raw_value);
-        self.quality.push(v.quality);
-        self.seq.push(v.seq);
-        self.line.push(v.source_line);
+        let day = day_of(v.ts_ns);
+        if self.day != Some(day) {
+            if self.rows > 0 {
+                let g = self.take_group();
+                self.ready.push(g);
+            }
+            self.day = Some(day);
+        }
+        let c = &mut self.channels[channel as usize];
+        c.ts_ns.push(v.ts_ns);
+        c.value.push(v.value.unwrap_or(0.0));
+        c.value_ok.push(v.value.is_some());
+        c.raw_value.push(v.raw_value.unwrap_or(0.0));
+        c.raw_ok.push(v.raw_value.is_some());
+        c.quality.push(v.quality);
+        c.seq.push(v.seq);
+        c.line.push(v.source_line);
+        c.label.push(label);
+        self.rows += 1;
     }
 
     pub fn push(&mut self, r: &Reading<'_>) {
@@ -219,171 +262,107 @@ impl ReadingsBuilder {
         );
     }
 
-    fn take(&mut self) -> Taken {
-        self.label_codes.clear();
-        self.last_label = NULL_CODE;
-        Taken {
-            ts_ns: std::mem::take(&mut self.ts_ns),
-            value: self.value.finish(),
-            raw_value: self.raw_value.finish(),
-            quality: std::mem::take(&mut self.quality),
-            seq: std::mem::take(&mut self.seq),
-            line: std::mem::take(&mut self.line),
-            key_of_row: std::mem::take(&mut self.key_of_row),
-            labels: CodedStrings {
-                values: std::mem::take(&mut self.labels),
-                codes: std::mem::take(&mut self.label_of_row),
-            },
-        }
-    }
-
-    /// A channel column: one value per channel, deduplicated, coded per row.
-    fn per_channel(&self, keys: &[u32], f: impl Fn(&ChannelKey) -> Option<&str>) -> CodedStrings {
+    /// A column with one value per channel: runs of the channels' row counts.
+    fn per_channel(&self, f: impl Fn(&ChannelKey) -> Option<&str>) -> CodedStrings {
         let mut values: Vec<String> = Vec::new();
-        let remap: Vec<u32> = self
+        let runs = self
             .keys
             .iter()
-            .map(|k| match f(k) {
-                None => NULL_CODE,
-                Some(v) => match values.iter().position(|x| x == v) {
-                    Some(i) => i as u32,
-                    None => {
-                        values.push(v.to_string());
-                        values.len() as u32 - 1
-                    }
-                },
+            .zip(&self.channels)
+            .map(|(k, c)| {
+                let code = match f(k) {
+                    None => NULL_CODE,
+                    Some(v) => match values.iter().position(|x| x == v) {
+                        Some(i) => i as u32,
+                        None => {
+                            values.push(v.to_string());
+                            values.len() as u32 - 1
+                        }
+                    },
+                };
+                (code, c.ts_ns.len())
             })
             .collect();
         CodedStrings {
             values,
-            codes: keys.iter().map(|&k| remap[k as usize]).collect(),
+            codes: Codes::Runs(runs),
         }
     }
 
-    /// The file columns of `sensor_readings` (the table's, less its partition columns).
-    fn file_columns(&self, t: Taken) -> Vec<GroupColumn> {
-        let n = t.ts_ns.len();
-        let k = &t.key_of_row;
+    /// The current group (the file columns of `sensor_readings`: the table's, less its
+    /// partition columns); the channels are empty afterwards.
+    fn take_group(&mut self) -> ColumnGroup {
+        let n = self.rows;
+        let date = self
+            .day
+            .and_then(|d| chrono::DateTime::from_timestamp(d as i64 * 86_400, 0))
+            .map(|d| d.format("%Y-%m-%d").to_string())
+            .unwrap_or_default();
+        let chs = &self.channels;
         let coded = GroupColumn::Coded;
-        vec![
-            GroupColumn::Array(Arc::new(Int64Array::from(t.ts_ns))),
-            coded(self.per_channel(k, |c| Some(&c.ts_source))),
+        let array = |a: ArrayRef| GroupColumn::Array(a);
+        let columns = vec![
+            array(Arc::new(Int64Array::from(concat(chs, |c| &c.ts_ns)))),
+            coded(self.per_channel(|c| Some(&c.ts_source))),
             coded(CodedStrings::constant(&self.device_id, n)),
-            coded(self.per_channel(k, |c| Some(&c.sensor_id))),
-            coded(self.per_channel(k, |c| Some(&c.quantity))),
-            GroupColumn::Array(Arc::new(t.value)),
-            coded(self.per_channel(k, |c| Some(&c.unit))),
-            GroupColumn::Array(Arc::new(t.raw_value)),
-            GroupColumn::Array(Arc::new(Int32Array::from(t.quality))),
-            GroupColumn::Array(Arc::new(Int64Array::from(t.seq))),
-            coded(t.labels),
+            coded(self.per_channel(|c| Some(&c.sensor_id))),
+            coded(self.per_channel(|c| Some(&c.quantity))),
+            array(Arc::new(floats(
+                concat(chs, |c| &c.value),
+                concat(chs, |c| &c.value_ok),
+            ))),
+            coded(self.per_channel(|c| Some(&c.unit))),
+            array(Arc::new(floats(
+                concat(chs, |c| &c.raw_value),
+                concat(chs, |c| &c.raw_ok),
+            ))),
+            array(Arc::new(Int32Array::from(concat(chs, |c| &c.quality)))),
+            array(Arc::new(Int64Array::from(concat(chs, |c| &c.seq)))),
+            coded(CodedStrings {
+                values: self.labels.clone(),
+                codes: Codes::Rows(concat(chs, |c| &c.label)),
+            }),
             coded(CodedStrings::constant(&self.source_sha256, n)),
-            GroupColumn::Array(Arc::new(Int64Array::from(t.line))),
-            coded(self.per_channel(k, |c| c.conversion.as_deref())),
-        ]
+            array(Arc::new(Int64Array::from(concat(chs, |c| &c.line)))),
+            coded(self.per_channel(|c| c.conversion.as_deref())),
+        ];
+        // Kept with their capacity: the next day's rows need no new memory.
+        self.channels.iter_mut().for_each(ChannelRows::clear);
+        self.rows = 0;
+        ColumnGroup {
+            partition_values: vec![("kind".into(), self.kind.clone()), ("date".into(), date)],
+            columns,
+            rows: n,
+        }
     }
 
-    /// The rows since the last finish as row groups, one per UTC day, each in channel order;
-    /// the builder is empty afterwards.
+    /// The rows since the last finish as row groups, one per UTC day; the builder is empty
+    /// afterwards.
     pub fn finish_groups(&mut self) -> Vec<ColumnGroup> {
-        let t = self.take();
-        let n = t.ts_ns.len();
-        if n == 0 {
-            return vec![];
+        let mut groups = std::mem::take(&mut self.ready);
+        if self.rows > 0 {
+            groups.push(self.take_group());
         }
-        // Sort by (day, channel), keeping arrival order within: a counting sort on the
-        // channel code inside each day (days are nearly always one).
-        let day = |x: &i64| x.div_euclid(NS_PER_DAY) as i32;
-        let first_day = day(&t.ts_ns[0]);
-        let one_day = t.ts_ns.iter().all(|x| day(x) == first_day);
-        let days: Vec<i32> = if one_day {
-            vec![]
-        } else {
-            t.ts_ns.iter().map(day).collect()
-        };
-        let in_day = |i: usize, d: i32| one_day || days[i] == d;
-        let mut day_list: Vec<i32> = if one_day {
-            vec![first_day]
-        } else {
-            days.clone()
-        };
-        day_list.sort_unstable();
-        day_list.dedup();
-        let channels = self.keys.len();
-        let mut groups = Vec::new();
-        let orders: Vec<(i32, Vec<u32>)> = day_list
-            .iter()
-            .map(|&day| {
-                let mut counts = vec![0usize; channels + 1];
-                for (i, &k) in t.key_of_row.iter().enumerate() {
-                    if in_day(i, day) {
-                        counts[k as usize + 1] += 1;
-                    }
-                }
-                for c in 1..counts.len() {
-                    counts[c] += counts[c - 1];
-                }
-                let mut order = vec![0u32; counts[channels]];
-                for (i, &k) in t.key_of_row.iter().enumerate() {
-                    if in_day(i, day) {
-                        order[counts[k as usize]] = i as u32;
-                        counts[k as usize] += 1;
-                    }
-                }
-                (day, order)
-            })
-            .collect();
-        let mut columns = Some(self.file_columns(t));
-        let last = orders.len() - 1;
-        for (n, (day, order)) in orders.into_iter().enumerate() {
-            let date = chrono::DateTime::from_timestamp(day as i64 * 86_400, 0)
-                .map(|d| d.format("%Y-%m-%d").to_string())
-                .unwrap_or_default();
-            groups.push(ColumnGroup {
-                partition_values: vec![("kind".into(), self.kind.clone()), ("date".into(), date)],
-                // The days' groups share the columns (each writes its own rows).
-                columns: if n == last {
-                    columns.take().unwrap_or_default()
-                } else {
-                    columns.clone().unwrap_or_default()
-                },
-                rows: order.len(),
-                order: Some(order),
-            });
-        }
+        self.labels.clear();
+        self.label_codes.clear();
+        self.last_label = NULL_CODE;
         groups
     }
 
-    /// The rows since the last finish as one batch, in the order pushed; the builder is
-    /// empty afterwards.
+    /// The rows since the last finish as one batch (channel after channel within each day);
+    /// the builder is empty afterwards.
     pub fn finish(&mut self) -> Result<RecordBatch, IngestError> {
+        let fail = |e: String| IngestError::new(std::path::Path::new("-"), "batch", e);
         let schema = SchemaSet::embedded()
             .get("sensor_readings")
-            .map_err(|e| IngestError::new(std::path::Path::new("-"), "schema", e.to_string()))?;
-        let t = self.take();
-        let n = t.ts_ns.len();
-        let dates: Vec<i32> = t
-            .ts_ns
+            .map_err(|e| fail(e.to_string()))?;
+        let batches = self
+            .finish_groups()
             .iter()
-            .map(|x| x.div_euclid(NS_PER_DAY) as i32)
-            .collect();
-        let group = ColumnGroup {
-            partition_values: vec![],
-            columns: self.file_columns(t),
-            rows: n,
-            order: None,
-        };
-        let extra: Vec<(&str, ArrayRef)> = vec![
-            (
-                "kind",
-                Arc::new(arrow::array::StringArray::from_iter_values(
-                    std::iter::repeat_n(&self.kind, n),
-                )),
-            ),
-            ("date", Arc::new(arrow::array::Date32Array::from(dates))),
-        ];
-        group
-            .to_batch(schema, &extra)
-            .map_err(|e| IngestError::new(std::path::Path::new("-"), "batch", e.to_string()))
+            .map(|g| g.to_batch(schema, &[]))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| fail(e.to_string()))?;
+        arrow::compute::concat_batches(&schema.arrow_schema(), &batches)
+            .map_err(|e| fail(e.to_string()))
     }
 }
