@@ -174,3 +174,158 @@ impl Drop for GroupPool {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::archive::coded::{CodedStrings, Codes, NULL_CODE};
+    use crate::archive::datafile::GroupColumn;
+    use crate::ingest::sensors::{Reading, ReadingsBuilder};
+    use arrow::array::{Array, AsArray};
+
+    /// Two days of readings of three sensors, some with labels, values and nulls.
+    fn groups() -> Vec<ColumnGroup> {
+        let mut b = ReadingsBuilder::new("pi", "ultrasonic", &"ab".repeat(32));
+        let day = 86_400_000_000_000i64;
+        for i in 0..3000i64 {
+            let label = ["A", "B", "C"][(i / 700) as usize % 3];
+            b.push(&Reading {
+                ts_ns: 20_000 * day + i * 60_000_000_000,
+                ts_source: "host_wall",
+                sensor_id: ["s1", "s2", "s3"][i as usize % 3],
+                quantity: "distance",
+                value: (i % 11 != 0).then_some(i as f64 * 0.5),
+                unit: "mm",
+                raw_value: Some(i as f64 * 0.05),
+                quality: (i % 7 == 0) as i32 * 2,
+                seq: i,
+                label: (i % 5 != 0).then_some(label),
+                source_line: i + 2,
+                conversion: (i % 3 == 1).then_some("raw x 10"),
+            });
+        }
+        b.finish_groups()
+    }
+
+    fn schema() -> TableSchema {
+        crate::schema::SchemaSet::embedded()
+            .get("sensor_readings")
+            .unwrap()
+            .clone()
+    }
+
+    /// Reads a data file back with the parquet crate's own Arrow reader.
+    fn read(path: &std::path::Path) -> arrow::array::RecordBatch {
+        let f = std::fs::File::open(path).unwrap();
+        let r = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f)
+            .unwrap()
+            .build()
+            .unwrap();
+        let batches: Vec<_> = r.map(|b| b.unwrap()).collect();
+        arrow::compute::concat_batches(&batches[0].schema(), &batches).unwrap()
+    }
+
+    #[test]
+    fn groups_become_one_file_per_day_that_reads_back_equal() {
+        let dir = tempfile::tempdir().unwrap();
+        let groups = groups();
+        assert_eq!(groups.len(), 3, "3000 minutes span three UTC days");
+        let schema = schema();
+        let expected: Vec<_> = groups
+            .iter()
+            .map(|g| g.to_batch(&schema, &[]).unwrap())
+            .collect();
+        let mut pool = GroupPool::new(
+            dir.path().to_path_buf(),
+            schema.clone(),
+            crate::ingest::sensors::readings::FILE_COLUMNS,
+            2,
+        );
+        for g in groups {
+            pool.write(g).unwrap();
+        }
+        assert_eq!(pool.rows(), 3000);
+        let mut files = pool.finish().unwrap();
+        files.sort_by(|a, b| a.path.cmp(&b.path));
+        assert_eq!(files.len(), 3);
+        for (f, want) in files.iter().zip(&expected) {
+            assert!(
+                f.path.starts_with("kind=ultrasonic/date=2024-"),
+                "{}",
+                f.path
+            );
+            let got = read(&dir.path().join(&f.path));
+            assert_eq!(got.num_rows() as u64, f.rows);
+            for c in got.schema().fields() {
+                let (g, w) = (
+                    got.column_by_name(c.name()).unwrap(),
+                    want.column_by_name(c.name()).unwrap(),
+                );
+                assert_eq!(g.as_ref(), w.as_ref(), "column {}", c.name());
+            }
+            // Statistics of a coded column: the values present, and its nulls.
+            let stats: serde_json::Value = serde_json::from_str(&f.stats_json).unwrap();
+            let labels = want.column_by_name("label").unwrap().as_string::<i32>();
+            let present: Vec<&str> = labels.iter().flatten().collect();
+            assert_eq!(stats["minValues"]["label"], *present.iter().min().unwrap());
+            assert_eq!(stats["maxValues"]["label"], *present.iter().max().unwrap());
+            assert_eq!(stats["nullCount"]["label"], labels.null_count());
+            assert_eq!(
+                stats["nullCount"]["conversion"],
+                want.column_by_name("conversion").unwrap().null_count()
+            );
+            assert_eq!(stats["minValues"]["device_id"], "pi");
+        }
+    }
+
+    #[test]
+    fn a_pool_dropped_unfinished_leaves_no_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut pool = GroupPool::new(
+            dir.path().to_path_buf(),
+            schema(),
+            crate::ingest::sensors::readings::FILE_COLUMNS,
+            2,
+        );
+        for g in groups() {
+            pool.write(g).unwrap();
+        }
+        drop(pool);
+        let left: Vec<_> = walk(dir.path());
+        assert!(left.is_empty(), "{left:?}");
+    }
+
+    #[test]
+    fn a_bad_group_is_an_error_naming_the_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut g = groups().remove(0);
+        // A null in a column that is not nullable.
+        g.columns[3] = GroupColumn::Coded(CodedStrings {
+            values: vec!["s1".into()],
+            codes: Codes::Runs(vec![(0, g.rows - 1), (NULL_CODE, 1)]),
+        });
+        let mut pool = GroupPool::new(
+            dir.path().to_path_buf(),
+            schema(),
+            crate::ingest::sensors::readings::FILE_COLUMNS,
+            1,
+        );
+        pool.write(g).unwrap();
+        let e = pool.finish().unwrap_err().to_string();
+        assert!(e.contains("sensor_id") && e.contains("not null"), "{e}");
+        assert!(walk(dir.path()).is_empty());
+    }
+
+    fn walk(dir: &std::path::Path) -> Vec<PathBuf> {
+        let mut out = vec![];
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                out.extend(walk(&p));
+            } else {
+                out.push(p);
+            }
+        }
+        out
+    }
+}

@@ -8,7 +8,7 @@
 //! readings are contiguous, and a channel's strings are one run), the string columns as
 //! dictionary codes (`archive::coded`). Or one Arrow batch ([`ReadingsBuilder::finish`]).
 
-use crate::archive::coded::{Codes, CodedStrings, NULL_CODE};
+use crate::archive::coded::{CodedStrings, Codes, NULL_CODE};
 use crate::archive::datafile::{ColumnGroup, FileColumns, GroupColumn};
 use crate::ingest::IngestError;
 use crate::schema::SchemaSet;
