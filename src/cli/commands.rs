@@ -1,8 +1,8 @@
 //! One function per subcommand: call the library, print the result.
 
 use super::{
-    BoxArgs, Cli, Command, DeriveCommand, IngestCommand, PointCloudArgs, QueryArgs, RunArgs,
-    EXIT_OK, EXIT_REJECTED,
+    BoxArgs, Cli, Command, DeriveCommand, IngestCommand, PointCloudArgs, QueryArgs, RenderCommand,
+    RunArgs, EXIT_OK, EXIT_REJECTED,
 };
 use crate::archive::{verify, Archive, ArchiveError, AsOf, LogEntry, Txn, TxnOptions};
 use crate::derive::{Derivation, OccupancyParams};
@@ -205,7 +205,15 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         }
         Command::Run(args) => run_pipeline(cli, args, command_line),
         Command::Formation(f) => super::formation::dispatch(f, &dir, g.json, txn_opts("formation")),
+        Command::Render(RenderCommand::Tracks {
+            sequence,
+            out,
+            as_of,
+        }) => super::markers::render_tracks(&dir, sequence, out, as_of.as_deref()),
         Command::Render(r) => super::formation::render(r, g.json),
+        Command::Ingest(IngestCommand::Markers(args)) => {
+            super::markers::ingest(&dir, args, g.json, txn_opts("ingest"))
+        }
         Command::Derive(DeriveCommand::Occupancy {
             baseline_label,
             window_seconds,
@@ -305,7 +313,7 @@ fn schema(table: Option<&str>, json: bool) -> CliResult {
     Ok(EXIT_OK)
 }
 
-fn print_ingest(report: &IngestReport, json: bool) {
+pub(super) fn print_ingest(report: &IngestReport, json: bool) {
     if json {
         println!(
             "{}",

@@ -119,7 +119,9 @@ pub fn dispatch(
 }
 
 pub fn render(cmd: &RenderCommand, json: bool) -> CliResult {
-    let RenderCommand::Ca { setups, scale, out } = cmd;
+    let RenderCommand::Ca { setups, scale, out } = cmd else {
+        unreachable!("dispatched by kind")
+    };
     let e = experiment(setups, 1)?;
     let grids = e.final_grids();
     let rows: Vec<Vec<(crate::models::ca::Grid, u8)>> = e

@@ -5,6 +5,7 @@
 
 mod commands;
 mod formation;
+mod markers;
 
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
@@ -107,6 +108,18 @@ pub enum Command {
 
 #[derive(Debug, Subcommand)]
 pub enum RenderCommand {
+    /// Each frame of a marker sequence with its polyline (markers in order) drawn over it.
+    Tracks {
+        /// The sequence, as given to `ingest markers`.
+        #[arg(long)]
+        sequence: String,
+        /// Folder for the pictures (one PNG per frame).
+        #[arg(long)]
+        out: PathBuf,
+        /// Archive version or time to read (default: the newest).
+        #[arg(long)]
+        as_of: Option<String>,
+    },
     /// The contact sheet of final grids (D3.1 Fig. 8: rows of states, columns of radii) and
     /// their boundaries (Fig. 9), from the first run of each setup as `formation simulate`
     /// runs it with the same seed.
@@ -249,6 +262,42 @@ pub enum IngestCommand {
     E57(PointCloudArgs),
     /// LAS, LAZ and COPC files into points and scans.
     Las(PointCloudArgs),
+    /// A folder of red-marker frames (a braid under load) into marker_frames and
+    /// marker_points: dots found, ordered along the braid, tracked, joined to the force log.
+    Markers(MarkerArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct MarkerArgs {
+    /// Folder of frame images (jpg, png); frame k is the number in the file name.
+    pub dir: PathBuf,
+    /// Name of the sequence (a partition of the marker tables).
+    #[arg(long)]
+    pub sequence: String,
+    /// The force tester's log (time_s, displacement_mm, force_N), joined by frame time.
+    #[arg(long)]
+    pub force_log: Option<PathBuf>,
+    /// Frames per second: frame k at START_OFFSET + k / FPS in the force log's time base.
+    #[arg(long, conflicts_with = "frame_times")]
+    pub fps: Option<f64>,
+    /// Force-log time of frame 0, in seconds (with --fps).
+    #[arg(long, default_value_t = 0.0, requires = "fps")]
+    pub start_offset: f64,
+    /// A CSV frame,time_s of frame times in the force log's time base.
+    #[arg(long)]
+    pub frame_times: Option<PathBuf>,
+    /// Scale for x_mm and y_mm.
+    #[arg(long)]
+    pub mm_per_px: Option<f64>,
+    /// The end of the braid its polyline starts at: top, bottom, left, right.
+    #[arg(long, default_value = "top")]
+    pub start: String,
+    /// Largest gap in seconds between a frame time and the force reading used for it.
+    #[arg(long, default_value_t = 0.05)]
+    pub tolerance: f64,
+    /// Frames decoded in parallel (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
 }
 
 #[derive(Debug, Args)]

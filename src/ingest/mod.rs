@@ -6,6 +6,7 @@
 //! file, skips files already in the archive, writes each file through its own stage so that a
 //! file that fails is committed not at all, and commits once for the whole command.
 
+pub mod markers;
 pub mod pointcloud;
 pub mod quarantine;
 pub mod sensors;

@@ -11,6 +11,7 @@ mod derive;
 mod evolution;
 mod formation;
 mod interop;
+mod markers;
 mod pipelines;
 mod pointclouds;
 mod sensors;

@@ -1,0 +1,427 @@
+//! Red dots in one frame: a redness threshold that survives uneven light and exposure changes,
+//! a morphological open, connected components, a shape and area filter, and a sub-pixel
+//! centroid weighted by redness.
+//!
+//! Redness is taken from hue and saturation, which an exposure gain or a light gradient does
+//! not change: a pixel is red when red is its largest channel, its saturation (max − min) / max
+//! is high enough, and its hue is within a few degrees of red on either side of 0° (the hue
+//! wrap, which OpenCV handles with two ranges). Orange and magenta fail the hue test, the
+//! fibrous grey background the saturation test.
+
+use image::RgbImage;
+
+/// Thresholds of the detector.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectOptions {
+    /// Least saturation (max − min) / max of a red pixel.
+    pub s_min: f32,
+    /// Least red value (0-255): dark pixels have no reliable hue.
+    pub v_min: u8,
+    /// Largest distance of a red pixel's hue from 0°, in degrees.
+    pub hue_max_deg: f32,
+    /// Blob area bounds in pixels.
+    pub min_area_px: u32,
+    pub max_area_px: u32,
+    /// Blob area bounds relative to the frame's median blob area (specks and big blobs).
+    pub min_area_ratio: f32,
+    pub max_area_ratio: f32,
+    /// Largest ratio of a blob's long to short axis (streaks).
+    pub max_elongation: f32,
+    /// Least ratio of a blob's area to the area of its moment ellipse (rings, crescents).
+    pub min_solidity: f32,
+}
+
+impl Default for DetectOptions {
+    fn default() -> Self {
+        DetectOptions {
+            s_min: 0.45,
+            v_min: 40,
+            hue_max_deg: 18.0,
+            min_area_px: 15,
+            max_area_px: 5000,
+            min_area_ratio: 0.4,
+            max_area_ratio: 1.6,
+            max_elongation: 2.5,
+            min_solidity: 0.75,
+        }
+    }
+}
+
+/// One dot found in a frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Dot {
+    /// Centroid, pixel j centred at coordinate j.
+    pub x_px: f64,
+    pub y_px: f64,
+    pub area_px: u32,
+    /// Mean saturation of the blob's pixels (0-1).
+    pub redness: f32,
+}
+
+/// Saturation of a red pixel (0 when the pixel is not red).
+#[inline]
+fn red_saturation(p: [u8; 3], o: &DetectOptions) -> f32 {
+    let [r, g, b] = p;
+    if r < o.v_min || r <= g || r <= b {
+        return 0.0;
+    }
+    let mn = g.min(b) as f32;
+    let (r, g, b) = (r as f32, g as f32, b as f32);
+    let chroma = r - mn;
+    let s = chroma / r;
+    // Hue in degrees for a red-max pixel: 60 (g − b) / chroma, in (−60, 60).
+    let hue = 60.0 * (g - b) / chroma;
+    if s >= o.s_min && hue.abs() <= o.hue_max_deg {
+        s
+    } else {
+        0.0
+    }
+}
+
+/// Weight of a pixel in a dot's centroid: the square of how much redder than the background
+/// it is, so blurred edge pixels count less and noise in the background not at all (chosen by
+/// measurement on synth_markers.py sequences: mean error 0.17-0.19 px, against 0.19-0.20 px
+/// with linear weights and 0.21-0.22 px with the blob's pixels alone).
+#[inline]
+fn centroid_weight(p: [u8; 3]) -> f64 {
+    let [r, g, b] = p;
+    let r = r as f64;
+    let other = g.max(b) as f64;
+    if r <= other || r == 0.0 {
+        return 0.0;
+    }
+    let excess = ((r - other) / r - BACKGROUND_RATIO).max(0.0);
+    excess * excess
+}
+
+/// (r − max(g, b)) / r below which a pixel does not count: above the grey background's ~0.1.
+const BACKGROUND_RATIO: f64 = 0.25;
+/// How far around a blob its soft edge is looked for, in pixels.
+const EDGE_PX: i64 = 2;
+
+#[derive(Default, Clone)]
+struct Blob {
+    area: u32,
+    sx: f64,
+    sy: f64,
+    sxx: f64,
+    syy: f64,
+    sxy: f64,
+    x0: u32,
+    y0: u32,
+    x1: u32,
+    y1: u32,
+}
+
+impl Blob {
+    /// Adds the pixels x0..x1 of row y (moments in closed form).
+    fn add_run(&mut self, y: u32, x0: u32, x1: u32) {
+        let n = (x1 - x0) as f64;
+        let (a, b) = (x0 as f64, (x1 - 1) as f64);
+        let sx = (a + b) * n / 2.0;
+        // Σ x² over a..=b.
+        let sq = |k: f64| k * (k + 1.0) * (2.0 * k + 1.0) / 6.0;
+        let sxx = sq(b) - if a > 0.0 { sq(a - 1.0) } else { 0.0 };
+        let fy = y as f64;
+        if self.area == 0 {
+            (self.x0, self.y0, self.x1, self.y1) = (x0, y, x1 - 1, y);
+        }
+        self.area += x1 - x0;
+        self.sx += sx;
+        self.sy += fy * n;
+        self.sxx += sxx;
+        self.syy += fy * fy * n;
+        self.sxy += fy * sx;
+        self.x0 = self.x0.min(x0);
+        self.x1 = self.x1.max(x1 - 1);
+        self.y0 = self.y0.min(y);
+        self.y1 = self.y1.max(y);
+    }
+}
+
+/// The red mask of a frame, one byte per pixel (1 = red).
+fn red_mask(img: &RgbImage, o: &DetectOptions) -> Vec<u8> {
+    // Integer forms of the thresholds: s >= s_min, |hue| <= hue_max.
+    let s_num = (o.s_min * 1000.0).round() as i32;
+    let h_num = (o.hue_max_deg * 1000.0).round() as i32;
+    img.as_raw()
+        .chunks_exact(3)
+        .map(|p| {
+            let (r, g, b) = (p[0] as i32, p[1] as i32, p[2] as i32);
+            let chroma = r - g.min(b);
+            let red = r >= o.v_min as i32
+                && r > g
+                && r > b
+                && chroma * 1000 >= s_num * r
+                && 60_000 * (g - b).abs() <= h_num * chroma;
+            red as u8
+        })
+        .collect()
+}
+
+/// A 3×3 binary opening (erosion, then dilation), each as two separable passes over bytes.
+/// imageproc's `open` does the same through distance transforms at 4.3 ms per 720p frame;
+/// this takes a fraction of that.
+fn open3x3(mask: &mut [u8], w: usize, h: usize) {
+    let mut tmp = vec![0u8; mask.len()];
+    let pass = |src: &[u8], dst: &mut [u8], op: fn(u8, u8) -> u8, horizontal: bool| {
+        if horizontal {
+            for (s, d) in src.chunks_exact(w).zip(dst.chunks_exact_mut(w)) {
+                for x in 0..w {
+                    let l = if x > 0 { s[x - 1] } else { 0 };
+                    let r = if x + 1 < w { s[x + 1] } else { 0 };
+                    d[x] = op(op(l, s[x]), r);
+                }
+            }
+        } else {
+            for y in 0..h {
+                let row = |k: usize| &src[k * w..(k + 1) * w];
+                let zero = vec![0u8; w];
+                let up = if y > 0 { row(y - 1) } else { &zero[..] };
+                let down = if y + 1 < h { row(y + 1) } else { &zero[..] };
+                let mid = row(y);
+                let d = &mut dst[y * w..(y + 1) * w];
+                for x in 0..w {
+                    d[x] = op(op(up[x], mid[x]), down[x]);
+                }
+            }
+        }
+    };
+    let and = |a: u8, b: u8| a & b;
+    let or = |a: u8, b: u8| a | b;
+    pass(mask, &mut tmp, and, true);
+    pass(&tmp, mask, and, false);
+    pass(mask, &mut tmp, or, true);
+    pass(&tmp, mask, or, false);
+}
+
+/// Connected components (8-connected) of a sparse mask, by runs: each row's runs are joined
+/// to the runs of the row above they touch.
+fn blobs_of(mask: &[u8], w: usize) -> Vec<Blob> {
+    struct Run {
+        y: u32,
+        x0: u32,
+        x1: u32,
+    }
+    let mut runs: Vec<Run> = Vec::new();
+    let mut parent: Vec<u32> = Vec::new();
+    fn find(parent: &mut [u32], mut i: u32) -> u32 {
+        while parent[i as usize] != i {
+            let p = parent[parent[i as usize] as usize];
+            parent[i as usize] = p;
+            i = p;
+        }
+        i
+    }
+    let mut prev = 0..0;
+    for (y, row) in mask.chunks_exact(w).enumerate() {
+        let start = runs.len();
+        let mut x = 0;
+        while x < w {
+            if row[x] == 0 {
+                x += 1;
+                continue;
+            }
+            let x0 = x;
+            while x < w && row[x] != 0 {
+                x += 1;
+            }
+            runs.push(Run {
+                y: y as u32,
+                x0: x0 as u32,
+                x1: x as u32,
+            });
+            parent.push(runs.len() as u32 - 1);
+        }
+        let cur = start..runs.len();
+        // Two pointers over the runs above: 8-connected when they overlap or touch diagonally.
+        let mut j = prev.start;
+        for i in cur.clone() {
+            while j < prev.end && runs[j].x1 < runs[i].x0 {
+                j += 1;
+            }
+            let mut k = j;
+            while k < prev.end && runs[k].x0 <= runs[i].x1 {
+                let (a, b) = (find(&mut parent, i as u32), find(&mut parent, k as u32));
+                if a != b {
+                    parent[a.max(b) as usize] = a.min(b);
+                }
+                k += 1;
+            }
+        }
+        prev = cur;
+    }
+    let mut index: Vec<u32> = vec![u32::MAX; runs.len()];
+    let mut blobs: Vec<Blob> = Vec::new();
+    for i in 0..runs.len() {
+        let root = find(&mut parent, i as u32) as usize;
+        if index[root] == u32::MAX {
+            index[root] = blobs.len() as u32;
+            blobs.push(Blob::default());
+        }
+        let r = &runs[i];
+        blobs[index[root] as usize].add_run(r.y, r.x0, r.x1);
+    }
+    blobs
+}
+
+/// The dots of a frame, in no particular order.
+pub fn detect(img: &RgbImage, o: &DetectOptions) -> Vec<Dot> {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let mut mask = red_mask(img, o);
+    open3x3(&mut mask, w, h);
+    let blobs = blobs_of(&mask, w);
+    // Shape: elongation and solidity from the second moments.
+    let shaped: Vec<&Blob> = blobs
+        .iter()
+        .filter(|b| b.area >= o.min_area_px && b.area <= o.max_area_px)
+        .filter(|b| {
+            let n = b.area as f64;
+            let (mx, my) = (b.sx / n, b.sy / n);
+            // Covariance of a pixel grid: add 1/12 per axis for the pixels' own extent.
+            let cxx = b.sxx / n - mx * mx + 1.0 / 12.0;
+            let cyy = b.syy / n - my * my + 1.0 / 12.0;
+            let cxy = b.sxy / n - mx * my;
+            let tr = cxx + cyy;
+            let det = (cxx * cyy - cxy * cxy).max(1e-12);
+            let disc = (tr * tr / 4.0 - det).max(0.0).sqrt();
+            let (l1, l2) = (tr / 2.0 + disc, (tr / 2.0 - disc).max(1e-12));
+            let elongation = (l1 / l2).sqrt();
+            let solidity = n / (4.0 * std::f64::consts::PI * det.sqrt());
+            elongation <= o.max_elongation as f64 && solidity >= o.min_solidity as f64
+        })
+        .collect();
+    let mut areas: Vec<u32> = shaped.iter().map(|b| b.area).collect();
+    areas.sort_unstable();
+    let Some(&median) = areas.get(areas.len() / 2) else {
+        return vec![];
+    };
+    let (lo, hi) = (
+        median as f64 * o.min_area_ratio as f64,
+        median as f64 * o.max_area_ratio as f64,
+    );
+    let kept: Vec<&Blob> = shaped
+        .into_iter()
+        .filter(|b| (lo..=hi).contains(&(b.area as f64)))
+        .collect();
+    // Every blob's box, so that a dot's soft edge never takes pixels of another blob.
+    let boxes: Vec<[i64; 4]> = blobs
+        .iter()
+        .map(|b| [b.x0 as i64, b.y0 as i64, b.x1 as i64, b.y1 as i64])
+        .collect();
+    kept.iter().map(|b| centroid(img, b, &boxes, o)).collect()
+}
+
+/// The redness-weighted centroid of a blob over its box widened by [`EDGE_PX`] (its soft
+/// edge), leaving out the boxes of other blobs.
+fn centroid(img: &RgbImage, b: &Blob, boxes: &[[i64; 4]], o: &DetectOptions) -> Dot {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    let own = [b.x0 as i64, b.y0 as i64, b.x1 as i64, b.y1 as i64];
+    let [x0, y0, x1, y1] = [
+        (own[0] - EDGE_PX).max(0),
+        (own[1] - EDGE_PX).max(0),
+        (own[2] + EDGE_PX).min(w - 1),
+        (own[3] + EDGE_PX).min(h - 1),
+    ];
+    let others: Vec<&[i64; 4]> = boxes
+        .iter()
+        .filter(|q| **q != own && q[0] <= x1 && q[2] >= x0 && q[1] <= y1 && q[3] >= y0)
+        .collect();
+    let (mut sw, mut swx, mut swy, mut sat, mut n_sat) = (0.0, 0.0, 0.0, 0.0, 0u32);
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            if others
+                .iter()
+                .any(|q| x >= q[0] && x <= q[2] && y >= q[1] && y <= q[3])
+            {
+                continue;
+            }
+            let p = img.get_pixel(x as u32, y as u32).0;
+            let wgt = centroid_weight(p);
+            sw += wgt;
+            swx += wgt * x as f64;
+            swy += wgt * y as f64;
+            let s = red_saturation(p, o);
+            if s > 0.0 {
+                sat += s as f64;
+                n_sat += 1;
+            }
+        }
+    }
+    let n = b.area as f64;
+    let (x_px, y_px) = if sw > 0.0 {
+        (swx / sw, swy / sw)
+    } else {
+        (b.sx / n, b.sy / n)
+    };
+    Dot {
+        x_px,
+        y_px,
+        area_px: b.area,
+        redness: if n_sat > 0 {
+            (sat / n_sat as f64) as f32
+        } else {
+            0.0
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A frame with anti-aliased red ellipses on a grey gradient, drawn here by supersampling.
+    fn frame(dots: &[(f64, f64)], gain: f32) -> RgbImage {
+        let (w, h) = (200u32, 120u32);
+        let mut img = RgbImage::new(w, h);
+        for (x, y, p) in img.enumerate_pixels_mut() {
+            let light = 0.6 + 0.5 * x as f32 / w as f32;
+            let mut cover = 0.0f32;
+            for sy in 0..8 {
+                for sx in 0..8 {
+                    let fx = x as f64 + (sx as f64 + 0.5) / 8.0 - 0.5;
+                    let fy = y as f64 + (sy as f64 + 0.5) / 8.0 - 0.5;
+                    if dots.iter().any(|(cx, cy)| {
+                        ((fx - cx) / 6.0).powi(2) + ((fy - cy) / 4.5).powi(2) <= 1.0
+                    }) {
+                        cover += 1.0 / 64.0;
+                    }
+                }
+            }
+            let bg = [110.0, 99.0, 93.5];
+            let red = [200.0, 40.0, 35.0];
+            for c in 0..3 {
+                let v = (bg[c] * (1.0 - cover) + red[c] * cover) * light * gain;
+                p.0[c] = v.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn dots_are_found_to_a_tenth_of_a_pixel_under_any_exposure() {
+        let truth = [(30.3, 40.7), (100.0, 60.25), (160.6, 30.1), (60.45, 95.5)];
+        for gain in [0.7, 1.0, 1.25] {
+            let found = detect(&frame(&truth, gain), &DetectOptions::default());
+            assert_eq!(found.len(), truth.len(), "gain {gain}");
+            for (tx, ty) in truth {
+                let d = found
+                    .iter()
+                    .map(|d| ((d.x_px - tx).powi(2) + (d.y_px - ty).powi(2)).sqrt())
+                    .fold(f64::INFINITY, f64::min);
+                assert!(d < 0.1, "gain {gain}: ({tx}, {ty}) found {d:.3} px off");
+            }
+        }
+    }
+
+    #[test]
+    fn grey_orange_and_magenta_are_not_red() {
+        let o = DetectOptions::default();
+        assert!(red_saturation([200, 40, 35], &o) > 0.0);
+        assert!(red_saturation([35, 40, 200], &o) == 0.0);
+        assert!(red_saturation([215, 100, 30], &o) == 0.0, "orange");
+        assert!(red_saturation([200, 50, 140], &o) == 0.0, "magenta");
+        assert!(red_saturation([110, 99, 93], &o) == 0.0, "grey");
+        assert!(red_saturation([30, 5, 4], &o) == 0.0, "too dark for a hue");
+    }
+}

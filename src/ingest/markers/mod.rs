@@ -1,0 +1,561 @@
+//! Image sequences of red markers on a braid under load: dots per frame (`detect`), ordered
+//! into the braid's polyline (`order`), tracked through the sequence (`track`), joined to the
+//! force tester's log by time (`force`), into `marker_frames` and `marker_points`.
+
+pub mod detect;
+pub mod force;
+pub mod order;
+pub mod render;
+pub mod track;
+
+use crate::archive::{self, Archive, SourceOutcome, SourceRecord, Txn, TxnOptions};
+use crate::ingest::{quarantine, IngestReport, Rejected, SourceContext, SourceReport};
+use crate::util::now_ns;
+use arrow::array::{ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch, StringArray};
+use detect::{detect, DetectOptions, Dot};
+use force::{ForceLog, Load};
+use order::Start;
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use track::Tracker;
+
+/// Options of `florarch ingest markers`.
+#[derive(Debug, Clone, Default)]
+pub struct MarkerOptions {
+    pub sequence: String,
+    pub force_log: Option<PathBuf>,
+    /// Frame k at `start_offset_s + k / fps` in the force log's time base.
+    pub fps: Option<f64>,
+    pub start_offset_s: f64,
+    /// A CSV `frame,time_s` instead of fps.
+    pub frame_times: Option<PathBuf>,
+    pub mm_per_px: Option<f64>,
+    /// The end of the braid its polyline starts at.
+    pub start: Start,
+    /// Largest gap between a frame time and the force reading used for it.
+    pub tolerance_s: f64,
+    pub threads: Option<usize>,
+    pub detect: DetectOptions,
+}
+
+/// Quality flags of `marker_frames.quality`.
+pub mod quality {
+    pub const NO_TIME: i32 = 1;
+    pub const OUTSIDE_FORCE_LOG: i32 = 2;
+    pub const NO_FORCE_WITHIN: i32 = 4;
+}
+
+/// A frame file of the folder.
+#[derive(Debug, Clone)]
+struct FrameFile {
+    frame: i32,
+    path: PathBuf,
+    sha256: String,
+    bytes: u64,
+}
+
+/// The frame files of `dir`, numbered by the number in their names (else by their position
+/// in name order), in frame order.
+fn frame_files(dir: &Path) -> Result<Vec<(i32, PathBuf)>, String> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| format!("{}: {e}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
+        })
+        .collect();
+    files.sort();
+    let number = |p: &Path| -> Option<i32> {
+        let stem = p.file_stem()?.to_str()?;
+        let digits: String = stem
+            .chars()
+            .rev()
+            .skip_while(|c| !c.is_ascii_digit())
+            .take_while(|c| c.is_ascii_digit())
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect();
+        digits.parse().ok()
+    };
+    let numbers: Vec<Option<i32>> = files.iter().map(|p| number(p)).collect();
+    let mut out: Vec<(i32, PathBuf)> = if numbers.iter().all(Option::is_some) {
+        files
+            .into_iter()
+            .zip(numbers)
+            .map(|(p, n)| (n.expect("all some"), p))
+            .collect()
+    } else {
+        files
+            .into_iter()
+            .enumerate()
+            .map(|(i, p)| (i as i32, p))
+            .collect()
+    };
+    out.sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
+    if let Some(w) = out.windows(2).find(|w| w[0].0 == w[1].0) {
+        return Err(format!(
+            "{} and {} both have frame number {}",
+            w[0].1.display(),
+            w[1].1.display(),
+            w[0].0
+        ));
+    }
+    Ok(out)
+}
+
+/// Runs `f` over `items` on `threads` threads, results in item order.
+fn parallel<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut out: Vec<(usize, R)> = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..threads.clamp(1, items.len().max(1)))
+            .map(|_| {
+                s.spawn(|| {
+                    let mut done = vec![];
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if i >= items.len() {
+                            return done;
+                        }
+                        done.push((i, f(&items[i])));
+                    }
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .flat_map(|h| h.join().expect("a frame worker panicked"))
+            .collect()
+    });
+    out.sort_by_key(|(i, _)| *i);
+    out.into_iter().map(|(_, r)| r).collect()
+}
+
+/// A frame decoded and searched: its size and dots.
+struct Found {
+    width: u32,
+    height: u32,
+    dots: Vec<Dot>,
+}
+
+/// Decodes a frame file (telling a truncated or unreadable image by name) and finds its dots.
+pub fn detect_file(path: &Path, o: &DetectOptions) -> Result<(u32, u32, Vec<Dot>), String> {
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    check_jpeg_end(&bytes)?;
+    let img = image::load_from_memory(&bytes)
+        .map_err(|e| format!("not a readable image: {e}"))?
+        .to_rgb8();
+    Ok((img.width(), img.height(), detect(&img, o)))
+}
+
+/// A JPEG must end its last scan with an end-of-image marker: the decoder fills a truncated
+/// scan with grey without an error, which would pass for a frame with fewer markers.
+fn check_jpeg_end(bytes: &[u8]) -> Result<(), String> {
+    if !bytes.starts_with(&[0xFF, 0xD8]) {
+        return Ok(());
+    }
+    let last = |m: u8| bytes.windows(2).rposition(|w| w == [0xFF, m]);
+    match (last(0xDA), last(0xD9)) {
+        (Some(sos), Some(eoi)) if eoi > sos => Ok(()),
+        _ => Err(format!(
+            "truncated JPEG: no end-of-image marker after its last scan ({} bytes)",
+            bytes.len()
+        )),
+    }
+}
+
+fn sha256_bytes(path: &Path) -> Result<(String, u64), String> {
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    Ok((hex::encode(Sha256::digest(&bytes)), bytes.len() as u64))
+}
+
+/// The markers of a sequence archived earlier, in its last frame before `before`:
+/// (id, x_px, y_px), to resume tracking from.
+async fn archived_markers(
+    txn: &mut Txn<'_>,
+    sequence: &str,
+    before: i32,
+) -> archive::Result<Vec<(i32, f64, f64)>> {
+    use polars::prelude::*;
+    txn.flush_tables().await?;
+    let plan = txn.scan_plan("marker_points").await?;
+    if plan.files.is_empty() {
+        return Ok(vec![]);
+    }
+    let seq = sequence.to_string();
+    let found = std::thread::scope(|s| {
+        s.spawn(|| -> Result<Vec<(i32, f64, f64)>, String> {
+            let df = crate::query::lazy_table(&plan)
+                .map_err(|e| e.to_string())?
+                .filter(
+                    col("sequence")
+                        .eq(lit(seq))
+                        .and(col("frame").lt(lit(before))),
+                )
+                .select([col("frame"), col("marker_id"), col("x_px"), col("y_px")])
+                .collect()
+                .map_err(|e| e.to_string())?;
+            let get_i = |c: &str| {
+                df.column(c)
+                    .and_then(|c| c.i32().cloned())
+                    .map_err(|e| e.to_string())
+            };
+            let get_f = |c: &str| {
+                df.column(c)
+                    .and_then(|c| c.f64().cloned())
+                    .map_err(|e| e.to_string())
+            };
+            let (frame, id, x, y) = (
+                get_i("frame")?,
+                get_i("marker_id")?,
+                get_f("x_px")?,
+                get_f("y_px")?,
+            );
+            let last = frame.max().unwrap_or(i32::MIN);
+            Ok((0..df.height())
+                .filter(|&i| frame.get(i) == Some(last))
+                .filter_map(|i| Some((id.get(i)?, x.get(i)?, y.get(i)?)))
+                .collect())
+        })
+        .join()
+    });
+    match found {
+        Ok(Ok(m)) => Ok(m),
+        Ok(Err(e)) => Err(archive::ArchiveError::Invalid(format!(
+            "reading the archived markers of sequence {sequence}: {e}"
+        ))),
+        Err(_) => Err(archive::ArchiveError::Invalid(
+            "reading archived markers panicked".into(),
+        )),
+    }
+}
+
+fn record(path: &Path, sha256: &str, bytes: u64, format: &str, kind: &str) -> SourceRecord {
+    SourceRecord {
+        sha256: sha256.to_string(),
+        path: crate::util::normalize_path(path).display().to_string(),
+        bytes,
+        mtime_ns: std::fs::metadata(path)
+            .ok()
+            .and_then(|m| m.modified().ok())
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map(|d| d.as_nanos() as i64),
+        format: format.to_string(),
+        kind: kind.to_string(),
+        outcome: SourceOutcome::Ingested,
+        error: None,
+        rows: 0,
+        quarantined: 0,
+        tables: vec![],
+        ingested_ns: now_ns(),
+    }
+}
+
+/// Ingests the frames of `dir` as sequence `opts.sequence`: every new frame a source, with
+/// one `marker_frames` row and its `marker_points`; frames already archived are skipped and
+/// tracking resumes from them. One archive version for the whole command.
+pub async fn ingest_sequence(
+    archive: &Archive,
+    dir: &Path,
+    opts: &MarkerOptions,
+    txn_opts: TxnOptions,
+) -> archive::Result<IngestReport> {
+    let invalid = archive::ArchiveError::Invalid;
+    let files = frame_files(dir).map_err(invalid)?;
+    if files.is_empty() {
+        return Err(invalid(format!(
+            "{}: no frame images (jpg, png)",
+            dir.display()
+        )));
+    }
+    let times: std::collections::HashMap<i32, f64> = match (&opts.frame_times, opts.fps) {
+        (Some(p), _) => force::read_frame_times(p)
+            .map_err(|e| invalid(e.to_string()))?
+            .into_iter()
+            .collect(),
+        (None, Some(fps)) => files
+            .iter()
+            .map(|(f, _)| (*f, opts.start_offset_s + *f as f64 / fps))
+            .collect(),
+        (None, None) => Default::default(),
+    };
+    let force = match &opts.force_log {
+        Some(p) => Some((
+            p.clone(),
+            ForceLog::read(p).map_err(|e| invalid(e.to_string()))?,
+        )),
+        None => None,
+    };
+    let threads = opts
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
+    let mut txn = Txn::begin(archive, txn_opts).await?;
+    let mut reports = Vec::new();
+
+    // Hash every frame; frames already archived are skipped.
+    let hashed = parallel(&files, threads, |(_, p)| sha256_bytes(p));
+    let mut new_frames: Vec<FrameFile> = Vec::new();
+    for ((frame, path), h) in files.iter().zip(hashed) {
+        let mut report = SourceReport::new(None, path);
+        match h {
+            Err(e) => {
+                report.error = Some(format!("{}: cannot read: {e}", path.display()));
+                reports.push(report);
+            }
+            Ok((sha256, bytes)) => match txn.known_source(&sha256).await? {
+                Some(k) => {
+                    txn.note_skipped();
+                    report.sha256 = Some(sha256);
+                    report.status = "skipped".into();
+                    report.already_in = Some(format!(
+                        "archive version {} as {} ({})",
+                        k.archive_version, k.path, k.status
+                    ));
+                    reports.push(report);
+                }
+                None => new_frames.push(FrameFile {
+                    frame: *frame,
+                    path: path.clone(),
+                    sha256,
+                    bytes,
+                }),
+            },
+        }
+    }
+    let force_sha = match &force {
+        Some((p, _)) => {
+            let (sha, bytes) =
+                sha256_bytes(p).map_err(|e| invalid(format!("{}: {e}", p.display())))?;
+            if !new_frames.is_empty() && txn.known_source(&sha).await?.is_none() {
+                let rec = record(p, &sha, bytes, "force-tester-csv", "force_tester");
+                txn.accept(txn.stage(), rec).await?;
+                let mut r = SourceReport::new(None, p);
+                r.sha256 = Some(sha.clone());
+                r.status = "ingested".into();
+                r.format = Some("force log (joined to the frames)".into());
+                reports.push(r);
+            }
+            Some(sha)
+        }
+        None => None,
+    };
+
+    // Decode and search the new frames in parallel.
+    let found: Vec<Result<Found, String>> = parallel(&new_frames, threads, |f| {
+        detect_file(&f.path, &opts.detect).map(|(width, height, dots)| Found {
+            width,
+            height,
+            dots,
+        })
+    });
+    let size = found.iter().flatten().map(|f| (f.width, f.height)).next();
+    let mut tracker = match new_frames.first() {
+        Some(first) => {
+            let earlier = archived_markers(&mut txn, &opts.sequence, first.frame).await?;
+            if earlier.is_empty() {
+                Tracker::new(opts.start)
+            } else {
+                Tracker::resume(opts.start, &earlier)
+            }
+        }
+        None => Tracker::new(opts.start),
+    };
+    let schemas = archive.schemas().clone();
+    for (f, result) in new_frames.iter().zip(found) {
+        let mut report = SourceReport::new(None, &f.path);
+        report.sha256 = Some(f.sha256.clone());
+        let result = result.and_then(|found| match size {
+            Some((w, h)) if (found.width, found.height) != (w, h) => Err(format!(
+                "the frame is {}x{} px, the sequence's frames {w}x{h} px",
+                found.width, found.height
+            )),
+            _ => Ok(found),
+        });
+        let mut rec = record(&f.path, &f.sha256, f.bytes, "image", "markers");
+        match result {
+            Ok(found) => {
+                rec.format = format!("image {}x{}", found.width, found.height);
+                let points: Vec<(f64, f64)> = found.dots.iter().map(|d| (d.x_px, d.y_px)).collect();
+                let tracked = tracker.frame(&points);
+                let ts_s = times.get(&f.frame).copied();
+                let (load, mut q) = match (ts_s, &force) {
+                    (None, _) => (None, quality::NO_TIME),
+                    (Some(_), None) => (None, 0),
+                    (Some(t), Some((_, log))) => match log.at(t, opts.tolerance_s) {
+                        Load::At {
+                            force_n,
+                            displacement_mm,
+                        } => (Some((force_n, displacement_mm)), 0),
+                        Load::OutsideLog => (None, quality::OUTSIDE_FORCE_LOG),
+                        Load::NoneWithin => (None, quality::NO_FORCE_WITHIN),
+                    },
+                };
+                if force.is_none() {
+                    q &= !quality::NO_FORCE_WITHIN;
+                }
+                let name = f.path.file_name().map(|n| n.to_string_lossy().into_owned());
+                let frame_row = FrameRow {
+                    sequence: &opts.sequence,
+                    frame: f.frame,
+                    ts_s,
+                    sha256: &f.sha256,
+                    width: found.width,
+                    height: found.height,
+                    load,
+                    quality: q,
+                    force_sha: force_sha.as_deref(),
+                    file: name.as_deref(),
+                };
+                let mut stage = txn.stage();
+                txn.write(
+                    &mut stage,
+                    "marker_frames",
+                    frame_batch(&schemas, &frame_row, found.dots.len())?,
+                )
+                .await?;
+                if !found.dots.is_empty() {
+                    let batch =
+                        points_batch(&schemas, &frame_row, &found.dots, &tracked, opts.mm_per_px)?;
+                    txn.write(&mut stage, "marker_points", batch).await?;
+                }
+                txn.accept(stage, rec).await?;
+                let accepted = txn.last_source().expect("accept pushed a source");
+                report.status = "ingested".into();
+                report.rows = accepted.rows;
+                report.format = Some(accepted.format.clone());
+            }
+            Err(reason) => {
+                let msg = format!("{}: frame {}: {reason}", f.path.display(), f.frame);
+                rec.error = Some(msg.clone());
+                report.error = Some(msg);
+                let ctx = SourceContext {
+                    path: f.path.clone(),
+                    sha256: f.sha256.clone(),
+                    ..Default::default()
+                };
+                let mut q = quarantine::Buffer::new(&ctx, txn.run_id());
+                q.push(Rejected {
+                    line: None,
+                    byte_offset: None,
+                    locator: Some(format!("frame {}", f.frame)),
+                    reason: format!("frame rejected: {reason}"),
+                    raw: None,
+                    table: "marker_frames",
+                })?;
+                let batch = q.finish()?;
+                let stage = txn.stage();
+                txn.reject(stage, rec, batch).await?;
+                report.quarantined = 1;
+            }
+        }
+        reports.push(report);
+    }
+    let repaired = txn.repaired().to_vec();
+    let wrote = reports.iter().any(SourceReport::writes) || !repaired.is_empty();
+    let archive_version = if wrote {
+        Some(txn.commit().await?.version)
+    } else {
+        None
+    };
+    Ok(IngestReport {
+        archive_version,
+        sources: reports,
+        repaired,
+    })
+}
+
+/// What a frame's rows share.
+struct FrameRow<'a> {
+    sequence: &'a str,
+    frame: i32,
+    ts_s: Option<f64>,
+    sha256: &'a str,
+    width: u32,
+    height: u32,
+    load: Option<(f64, f64)>,
+    quality: i32,
+    force_sha: Option<&'a str>,
+    file: Option<&'a str>,
+}
+
+fn batch(
+    schemas: &crate::schema::SchemaSet,
+    table: &str,
+    columns: Vec<ArrayRef>,
+) -> archive::Result<RecordBatch> {
+    let schema = schemas.get(table)?.arrow_schema();
+    RecordBatch::try_new(schema, columns)
+        .map_err(|e| archive::ArchiveError::Invalid(format!("{table}: {e}")))
+}
+
+fn frame_batch(
+    schemas: &crate::schema::SchemaSet,
+    r: &FrameRow<'_>,
+    markers: usize,
+) -> archive::Result<RecordBatch> {
+    let s = |v: Option<&str>| -> ArrayRef { Arc::new(StringArray::from(vec![v])) };
+    let i = |v: i32| -> ArrayRef { Arc::new(Int32Array::from(vec![v])) };
+    let f = |v: Option<f64>| -> ArrayRef { Arc::new(Float64Array::from(vec![v])) };
+    batch(
+        schemas,
+        "marker_frames",
+        vec![
+            s(Some(r.sequence)),
+            i(r.frame),
+            f(r.ts_s),
+            s(Some(r.sha256)),
+            i(r.width as i32),
+            i(r.height as i32),
+            i(markers as i32),
+            f(r.load.map(|l| l.0)),
+            f(r.load.map(|l| l.1)),
+            s(Some(r.sha256)),
+            Arc::new(Int32Array::from(vec![Some(r.quality)])),
+            s(r.force_sha),
+            s(r.file),
+        ],
+    )
+}
+
+fn points_batch(
+    schemas: &crate::schema::SchemaSet,
+    r: &FrameRow<'_>,
+    dots: &[Dot],
+    tracked: &track::Tracked,
+    mm_per_px: Option<f64>,
+) -> archive::Result<RecordBatch> {
+    let n = dots.len();
+    let mm = |v: f64| mm_per_px.map(|s| v * s);
+    batch(
+        schemas,
+        "marker_points",
+        vec![
+            Arc::new(StringArray::from(vec![r.sequence; n])),
+            Arc::new(Int32Array::from(vec![r.frame; n])),
+            Arc::new(Int32Array::from(tracked.ids.clone())),
+            Arc::new(Int32Array::from(tracked.order.clone())),
+            Arc::new(Float64Array::from(
+                dots.iter().map(|d| d.x_px).collect::<Vec<_>>(),
+            )),
+            Arc::new(Float64Array::from(
+                dots.iter().map(|d| d.y_px).collect::<Vec<_>>(),
+            )),
+            Arc::new(Float64Array::from(
+                dots.iter().map(|d| mm(d.x_px)).collect::<Vec<_>>(),
+            )),
+            Arc::new(Float64Array::from(
+                dots.iter().map(|d| mm(d.y_px)).collect::<Vec<_>>(),
+            )),
+            Arc::new(Int32Array::from(
+                dots.iter().map(|d| d.area_px as i32).collect::<Vec<_>>(),
+            )),
+            Arc::new(Float32Array::from(
+                dots.iter().map(|d| d.redness).collect::<Vec<_>>(),
+            )),
+            Arc::new(StringArray::from(vec![r.sha256; n])),
+        ],
+    )
+}

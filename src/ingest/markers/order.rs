@@ -1,0 +1,210 @@
+//! The dots of a frame as the braid's polyline. Greedy nearest-neighbour ordering (the
+//! reference document's method) fails where the braid folds back with its arms closer than
+//! the dot spacing, or where a dot is missing; here the path is found by a beam search that
+//! scores length, bending and jumps: a fold is one long bend, a zigzag between the arms many
+//! sharp ones, and a gap left by a missing dot costs a jump but is not refused.
+
+/// Which end of the braid the polyline starts at: the dot furthest in that direction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Start {
+    #[default]
+    Top,
+    Bottom,
+    Left,
+    Right,
+}
+
+impl std::str::FromStr for Start {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "top" => Ok(Start::Top),
+            "bottom" => Ok(Start::Bottom),
+            "left" => Ok(Start::Left),
+            "right" => Ok(Start::Right),
+            _ => Err(format!(
+                "start '{s}' is not one of top, bottom, left, right"
+            )),
+        }
+    }
+}
+
+/// Weight of bending: a step turning by θ costs its length × (1 + BEND (1 − cos θ)).
+const BEND: f64 = 1.5;
+/// Steps longer than this many dot spacings are jumps (a missing dot), costed double.
+const JUMP_SPACINGS: f64 = 1.8;
+/// Paths kept at each step of the search.
+const BEAM: usize = 48;
+/// Candidates tried from each path end: its nearest unvisited dots.
+const CANDIDATES: usize = 6;
+
+fn dist(a: (f64, f64), b: (f64, f64)) -> f64 {
+    ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt()
+}
+
+/// The median distance from a dot to its nearest neighbour (the dot spacing).
+pub fn spacing(points: &[(f64, f64)]) -> f64 {
+    let mut nn: Vec<f64> = points
+        .iter()
+        .enumerate()
+        .map(|(i, &p)| {
+            points
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, &q)| dist(p, q))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .filter(|d| d.is_finite())
+        .collect();
+    nn.sort_by(f64::total_cmp);
+    nn.get(nn.len() / 2).copied().unwrap_or(1.0)
+}
+
+#[derive(Clone)]
+struct Path {
+    order: Vec<usize>,
+    visited: Vec<bool>,
+    cost: f64,
+}
+
+/// Indices of `points` along the polyline from the `start` end.
+pub fn order(points: &[(f64, f64)], start: Start) -> Vec<usize> {
+    let n = points.len();
+    if n == 0 {
+        return vec![];
+    }
+    let key = |p: (f64, f64)| match start {
+        Start::Top => p.1,
+        Start::Bottom => -p.1,
+        Start::Left => p.0,
+        Start::Right => -p.0,
+    };
+    let first = (0..n)
+        .min_by(|&a, &b| key(points[a]).total_cmp(&key(points[b])))
+        .expect("not empty");
+    let s = spacing(points);
+    let mut visited = vec![false; n];
+    visited[first] = true;
+    let mut beam = vec![Path {
+        order: vec![first],
+        visited,
+        cost: 0.0,
+    }];
+    for _ in 1..n {
+        let mut next: Vec<Path> = Vec::with_capacity(beam.len() * CANDIDATES);
+        for path in &beam {
+            let last = *path.order.last().expect("a path has a start");
+            let p = points[last];
+            let heading = (path.order.len() >= 2).then(|| {
+                let q = points[path.order[path.order.len() - 2]];
+                let d = dist(q, p).max(1e-9);
+                ((p.0 - q.0) / d, (p.1 - q.1) / d)
+            });
+            let mut near: Vec<(f64, usize)> = (0..n)
+                .filter(|&j| !path.visited[j])
+                .map(|j| (dist(p, points[j]), j))
+                .collect();
+            near.sort_by(|a, b| a.0.total_cmp(&b.0));
+            for &(d, j) in near.iter().take(CANDIDATES) {
+                let q = points[j];
+                let bend = heading.map_or(0.0, |h| {
+                    let cos = (h.0 * (q.0 - p.0) + h.1 * (q.1 - p.1)) / d.max(1e-9);
+                    1.0 - cos
+                });
+                let jump = if d > JUMP_SPACINGS * s { 2.0 } else { 1.0 };
+                let mut np = path.clone();
+                np.order.push(j);
+                np.visited[j] = true;
+                np.cost += d * jump * (1.0 + BEND * bend);
+                next.push(np);
+            }
+        }
+        next.sort_by(|a, b| a.cost.total_cmp(&b.cost));
+        // Paths ending at the same dot having visited the same dots: keep the cheapest.
+        let mut kept: Vec<Path> = Vec::with_capacity(BEAM);
+        for p in next {
+            let dup = kept.iter().any(|k| {
+                k.order.last() == p.order.last()
+                    && k.order.get(k.order.len().wrapping_sub(2))
+                        == p.order.get(p.order.len().wrapping_sub(2))
+                    && k.visited == p.visited
+            });
+            if !dup {
+                kept.push(p);
+                if kept.len() == BEAM {
+                    break;
+                }
+            }
+        }
+        beam = kept;
+    }
+    beam.into_iter().next().map(|p| p.order).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A hairpin: down one arm, round, up the other, the arms closer than the dot spacing.
+    fn hairpin(per_arm: usize, spacing: f64, gap: f64) -> Vec<(f64, f64)> {
+        let mut pts = vec![];
+        for i in 0..per_arm {
+            pts.push((100.0, 50.0 + i as f64 * spacing));
+        }
+        let bottom = 50.0 + (per_arm - 1) as f64 * spacing;
+        pts.push((100.0 + gap / 2.0, bottom + spacing * 0.8));
+        for i in 0..per_arm {
+            pts.push((100.0 + gap, bottom - i as f64 * spacing - spacing * 0.3));
+        }
+        pts
+    }
+
+    fn greedy(points: &[(f64, f64)], first: usize) -> Vec<usize> {
+        let mut out = vec![first];
+        while out.len() < points.len() {
+            let p = points[*out.last().unwrap()];
+            let j = (0..points.len())
+                .filter(|j| !out.contains(j))
+                .min_by(|&a, &b| dist(p, points[a]).total_cmp(&dist(p, points[b])))
+                .unwrap();
+            out.push(j);
+        }
+        out
+    }
+
+    #[test]
+    fn a_fold_is_followed_where_greedy_nearest_neighbour_zigzags() {
+        let pts = hairpin(10, 25.0, 18.0);
+        let truth: Vec<usize> = (0..pts.len()).collect();
+        assert_ne!(
+            greedy(&pts, 0),
+            truth,
+            "the case must defeat greedy ordering"
+        );
+        assert_eq!(order(&pts, Start::Top), truth);
+    }
+
+    #[test]
+    fn a_missing_dot_leaves_a_gap_not_a_detour() {
+        // A gently curving line with dot 6 missing, and the order shuffled.
+        let line: Vec<(f64, f64)> = (0..16)
+            .filter(|&i| i != 6)
+            .map(|i| {
+                (
+                    200.0 + 30.0 * (i as f64 / 5.0).sin(),
+                    40.0 + 24.0 * i as f64,
+                )
+            })
+            .collect();
+        let mut shuffled: Vec<usize> = (0..line.len()).collect();
+        shuffled.reverse();
+        shuffled.swap(2, 9);
+        let pts: Vec<(f64, f64)> = shuffled.iter().map(|&i| line[i]).collect();
+        let got: Vec<usize> = order(&pts, Start::Top)
+            .iter()
+            .map(|&k| shuffled[k])
+            .collect();
+        assert_eq!(got, (0..line.len()).collect::<Vec<_>>());
+    }
+}
