@@ -155,7 +155,7 @@ mod tests {
         let bottom = 50.0 + (per_arm - 1) as f64 * spacing;
         pts.push((100.0 + gap / 2.0, bottom + spacing * 0.8));
         for i in 0..per_arm {
-            pts.push((100.0 + gap, bottom - i as f64 * spacing - spacing * 0.3));
+            pts.push((100.0 + gap, bottom - i as f64 * spacing + spacing * 0.3));
         }
         pts
     }
