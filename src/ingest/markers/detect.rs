@@ -141,22 +141,26 @@ impl Blob {
 
 /// The red mask of a frame, one byte per pixel (1 = red).
 fn red_mask(img: &RgbImage, o: &DetectOptions) -> Vec<u8> {
-    // Integer forms of the thresholds: s >= s_min, |hue| <= hue_max.
-    let s_num = (o.s_min * 1000.0).round() as i32;
-    let h_num = (o.hue_max_deg * 1000.0).round() as i32;
-    img.as_raw()
-        .chunks_exact(3)
-        .map(|p| {
-            let (r, g, b) = (p[0] as i32, p[1] as i32, p[2] as i32);
-            let chroma = r - g.min(b);
-            let red = r >= o.v_min as i32
-                && r > g
-                && r > b
-                && chroma * 1000 >= s_num * r
-                && 60_000 * (g - b).abs() <= h_num * chroma;
-            red as u8
-        })
-        .collect()
+    // The thresholds as small integer ratios (sixty-fourths), so the test is 16-bit integer
+    // arithmetic without branches, which the compiler vectorises: s >= s_min is
+    // 64 chroma >= s_num r; |hue| <= hue_max is 240 |g - b| <= h_num chroma.
+    let s_num = (o.s_min * 64.0).round().clamp(0.0, 255.0) as u16;
+    let h_num = (o.hue_max_deg * 4.0).round().clamp(0.0, 240.0) as u16;
+    let v_min = o.v_min as u16;
+    let raw = img.as_raw();
+    let mut mask = vec![0u8; raw.len() / 3];
+    for (m, p) in mask.iter_mut().zip(raw.chunks_exact(3)) {
+        let (r, g, b) = (p[0] as u16, p[1] as u16, p[2] as u16);
+        let chroma = r.saturating_sub(g.min(b));
+        let diff = g.abs_diff(b);
+        let red = (r >= v_min)
+            & (r > g)
+            & (r > b)
+            & (64 * chroma >= s_num * r)
+            & ((240 * diff as u32) <= (h_num as u32 * chroma as u32));
+        *m = red as u8;
+    }
+    mask
 }
 
 /// A 3×3 binary opening (erosion, then dilation), each as two separable passes over bytes.
