@@ -431,12 +431,21 @@ impl<'a> LogRows<'a> {
     fn parse_line(&mut self, no: u64, text: &str) -> Result<(), String> {
         let mut cells = std::mem::take(&mut self.cells);
         cells.clear();
-        let base = text.as_ptr() as usize;
-        cells.extend(text.split(',').map(|c| {
-            let c = c.trim();
-            let start = c.as_ptr() as usize - base;
-            (start, start + c.len())
-        }));
+        // Commas found in one vectorised scan of the line; a cell is trimmed only when it
+        // starts or ends with whitespace (rare in logs).
+        let bytes = text.as_bytes();
+        let mut start = 0;
+        for end in memchr::memchr_iter(b',', bytes).chain(std::iter::once(bytes.len())) {
+            let (mut a, mut b) = (start, end);
+            let spacey = |c: u8| c.is_ascii_whitespace() || c >= 0x80; // non-ASCII: maybe a Unicode space
+            if a < b && (spacey(bytes[a]) || spacey(bytes[b - 1])) {
+                let cell = text[a..b].trim();
+                a = cell.as_ptr() as usize - text.as_ptr() as usize;
+                b = a + cell.len();
+            }
+            cells.push((a, b));
+            start = end + 1;
+        }
         let r = self.parse_cells(no, text, &cells);
         self.cells = cells;
         r
