@@ -40,11 +40,32 @@ pub struct FileColumns<'a> {
 }
 
 /// One column of a [`ColumnGroup`].
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub enum GroupColumn {
     Array(ArrayRef),
     /// A string column as dictionary codes (see `coded`): no per-row string work at all.
     Coded(CodedStrings),
+    /// `rows` copies of a string known later (a source's sha256 computed alongside the read):
+    /// the group is encoded at once and joins its file when the value is known.
+    Late {
+        value: LateString,
+        rows: usize,
+    },
+}
+
+/// A string that becomes known later: `get(false)` asks without waiting (None: not yet),
+/// `get(true)` waits for it.
+pub type LateString =
+    Arc<dyn Fn(bool) -> Option<std::result::Result<String, String>> + Send + Sync>;
+
+impl std::fmt::Debug for GroupColumn {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            GroupColumn::Array(a) => write!(f, "Array({} rows)", a.len()),
+            GroupColumn::Coded(c) => write!(f, "Coded({c:?})"),
+            GroupColumn::Late { rows, .. } => write!(f, "Late({rows} rows)"),
+        }
+    }
 }
 
 /// A whole row group of one data file, written by [`DataFileWriter::write_columns`].
@@ -83,6 +104,14 @@ impl ColumnGroup {
                 columns.push(match c {
                     GroupColumn::Array(a) => a.clone(),
                     GroupColumn::Coded(c) => Arc::new(c.to_array()),
+                    GroupColumn::Late { value, rows } => {
+                        let v = value(true)
+                            .expect("waited")
+                            .map_err(|e| arrow::error::ArrowError::ComputeError(e))?;
+                        Arc::new(arrow::array::StringArray::from_iter_values(
+                            std::iter::repeat_n(v, *rows),
+                        ))
+                    }
                 });
             }
         }
@@ -141,6 +170,7 @@ pub struct DataFileWriter {
     row_groups: usize,
     rows: u64,
     group: Option<Group>,
+    layout: FileLayout,
 }
 
 /// A row group being encoded: a channel to each encoding thread.
@@ -151,15 +181,39 @@ struct Group {
     rows: u64,
 }
 
-impl DataFileWriter {
-    /// A new file under `table_dir` in the partition `partition_values` (in the table's
-    /// partition order; values must be plain names), its columns encoded as `columns` says.
-    pub fn create(
-        table_dir: &Path,
-        schema: &TableSchema,
-        partition_values: &[(String, String)],
-        columns: &FileColumns<'_>,
-    ) -> Result<Self> {
+/// The columns of a table's data files and how they are encoded.
+#[derive(Clone)]
+pub struct FileLayout {
+    table: String,
+    schema: SchemaRef,
+    props: Arc<WriterProperties>,
+    descr: Arc<parquet::schema::types::SchemaDescriptor>,
+    /// Column writers for encoding groups away from any file.
+    factory: Arc<ArrowRowGroupWriterFactory>,
+}
+
+/// A row group encoded (all but its late columns), waiting to be appended to a file.
+pub struct EncodedGroup {
+    pub partition_values: Vec<(String, String)>,
+    rows: usize,
+    chunks: Vec<Option<Encoded>>,
+    late: Vec<(usize, LateString, usize)>,
+}
+
+impl EncodedGroup {
+    /// True when every late value is known (asks without waiting).
+    pub fn ready(&self) -> bool {
+        self.late.iter().all(|(_, v, _)| v(false).is_some())
+    }
+
+    /// Bytes held (an estimate: the rows times the encoded width of a reading).
+    pub fn bytes(&self) -> usize {
+        self.rows * 16
+    }
+}
+
+impl FileLayout {
+    pub fn new(schema: &TableSchema, columns: &FileColumns<'_>) -> Result<Self> {
         let table = schema.name.clone();
         let full = schema.arrow_schema();
         let fields: Vec<Field> = full
@@ -174,16 +228,6 @@ impl DataFileWriter {
             )
             .collect();
         let file_schema = Arc::new(Schema::new(fields));
-        let mut dir = PathBuf::new();
-        for (k, v) in partition_values {
-            dir.push(format!("{k}={v}"));
-        }
-        let name = format!("part-{}-c000.zstd.parquet", uuid::Uuid::new_v4());
-        let relative = dir.join(&name).to_string_lossy().replace('\\', "/");
-        let path = table_dir.join(&relative);
-        let io = |e: std::io::Error| ArchiveError::io(&path, e);
-        std::fs::create_dir_all(path.parent().expect("a file has a parent")).map_err(io)?;
-        let file = std::fs::File::create(&path).map_err(io)?;
         let mut props = writer_properties_builder()
             .set_dictionary_enabled(false)
             .set_compression(
@@ -209,13 +253,146 @@ impl DataFileWriter {
             }
         }
         let props: Arc<WriterProperties> = Arc::new(props.build());
-        let parquet_err = |e: parquet::errors::ParquetError| {
-            ArchiveError::Invalid(format!("{table}: writing {}: {e}", path.display()))
-        };
         let descr = ArrowSchemaConverter::new()
             .with_coerce_types(props.coerce_types())
             .convert(&file_schema)
-            .map_err(parquet_err)?;
+            .map_err(|e| ArchiveError::Invalid(format!("{table}: {e}")))?;
+        // The factory only borrows the schema and properties of a writer; one over a sink
+        // serves every group.
+        let sink =
+            SerializedFileWriter::new(std::io::sink(), descr.root_schema_ptr(), props.clone())
+                .map_err(|e| ArchiveError::Invalid(format!("{table}: {e}")))?;
+        let factory = Arc::new(ArrowRowGroupWriterFactory::new(&sink, file_schema.clone()));
+        Ok(FileLayout {
+            table,
+            schema: file_schema,
+            props,
+            descr: Arc::new(descr),
+            factory,
+        })
+    }
+
+    fn err(&self, e: impl std::fmt::Display) -> ArchiveError {
+        ArchiveError::Invalid(format!("{}: {e}", self.table))
+    }
+
+    /// Encodes a whole row group (not its late columns) on up to `threads` threads.
+    pub fn encode(&self, group: ColumnGroup, threads: usize) -> Result<EncodedGroup> {
+        if group.columns.len() != self.schema.fields().len() {
+            return Err(self.err(format!(
+                "a group of {} columns for a file of {}",
+                group.columns.len(),
+                self.schema.fields().len()
+            )));
+        }
+        for (c, f) in group.columns.iter().zip(self.schema.fields()) {
+            let (ty, len, nulls) = match c {
+                GroupColumn::Array(a) => (a.data_type().clone(), a.len(), a.null_count()),
+                GroupColumn::Coded(c) => (DataType::Utf8, c.len(), c.null_count()),
+                GroupColumn::Late { rows, .. } => (DataType::Utf8, *rows, 0),
+            };
+            if &ty != f.data_type() || len != group.rows || (nulls > 0 && !f.is_nullable()) {
+                return Err(self.err(format!(
+                    "column {}: {len} values of {ty} ({nulls} null) for {} rows of {}{}",
+                    f.name(),
+                    group.rows,
+                    f.data_type(),
+                    if f.is_nullable() { "" } else { ", not null" }
+                )));
+            }
+        }
+        let writers: Vec<std::sync::Mutex<Option<ArrowColumnWriter>>> = self
+            .factory
+            .create_column_writers(0)
+            .map_err(|e| self.err(e))?
+            .into_iter()
+            .map(|w| std::sync::Mutex::new(Some(w)))
+            .collect();
+        let encode = |i: usize| -> std::result::Result<Option<Encoded>, String> {
+            let w = writers[i].lock().map_err(|e| e.to_string())?.take();
+            match &group.columns[i] {
+                GroupColumn::Coded(c) => coded::encode(&self.descr.column(i), c)
+                    .map(|(b, close)| Some(Encoded::Raw(b, close)))
+                    .map_err(|e| e.to_string()),
+                GroupColumn::Late { .. } => Ok(None),
+                GroupColumn::Array(a) => {
+                    let mut w = w.ok_or("a column encoded twice")?;
+                    for leaf in
+                        compute_leaves(self.schema.field(i), a).map_err(|e| e.to_string())?
+                    {
+                        w.write(&leaf).map_err(|e| e.to_string())?;
+                    }
+                    w.close()
+                        .map(|c| Some(Encoded::Arrow(c)))
+                        .map_err(|e| e.to_string())
+                }
+            }
+        };
+        let n = group.columns.len();
+        let mut chunks: Vec<Option<Encoded>> = (0..n).map(|_| None).collect();
+        if group.rows > 0 {
+            let results = crate::util::parallel(n, threads, encode);
+            for (i, r) in results.into_iter().enumerate() {
+                chunks[i] = r.map_err(|e| self.err(e))?;
+            }
+        }
+        let late = group
+            .columns
+            .iter()
+            .enumerate()
+            .filter_map(|(i, c)| match c {
+                GroupColumn::Late { value, rows } => Some((i, value.clone(), *rows)),
+                _ => None,
+            })
+            .collect();
+        Ok(EncodedGroup {
+            partition_values: group.partition_values,
+            rows: group.rows,
+            chunks,
+            late,
+        })
+    }
+}
+
+impl DataFileWriter {
+    /// A new file under `table_dir` in the partition `partition_values` (in the table's
+    /// partition order; values must be plain names), its columns encoded as `columns` says.
+    pub fn create(
+        table_dir: &Path,
+        schema: &TableSchema,
+        partition_values: &[(String, String)],
+        columns: &FileColumns<'_>,
+    ) -> Result<Self> {
+        Self::create_with(
+            table_dir,
+            &FileLayout::new(schema, columns)?,
+            partition_values,
+        )
+    }
+
+    /// A new file of `layout` under `table_dir` in the partition `partition_values`.
+    pub fn create_with(
+        table_dir: &Path,
+        layout: &FileLayout,
+        partition_values: &[(String, String)],
+    ) -> Result<Self> {
+        let table = layout.table.clone();
+        let file_schema = layout.schema.clone();
+        let mut dir = PathBuf::new();
+        for (k, v) in partition_values {
+            dir.push(format!("{k}={v}"));
+        }
+        let name = format!("part-{}-c000.zstd.parquet", uuid::Uuid::new_v4());
+        let relative = dir.join(&name).to_string_lossy().replace('\\', "/");
+        let path = table_dir.join(&relative);
+        let io = |e: std::io::Error| ArchiveError::io(&path, e);
+        std::fs::create_dir_all(path.parent().expect("a file has a parent")).map_err(io)?;
+        let file = std::fs::File::create(&path).map_err(io)?;
+        let parquet_err = |e: parquet::errors::ParquetError| {
+            ArchiveError::Invalid(format!("{table}: writing {}: {e}", path.display()))
+        };
+        let props = layout.props.clone();
+        let descr = &layout.descr;
         let writer = SerializedFileWriter::new(
             HashingFile {
                 file: std::io::BufWriter::with_capacity(1 << 20, file),
@@ -238,6 +415,7 @@ impl DataFileWriter {
             row_groups: 0,
             rows: 0,
             group: None,
+            layout: layout.clone(),
         })
     }
 
@@ -362,95 +540,35 @@ impl DataFileWriter {
         self.rows
     }
 
-    /// Writes `group` as one row group, its columns encoded on up to `threads` threads.
+    /// Writes `group` as one row group, its columns encoded on up to `threads` threads
+    /// (waiting for late columns).
     pub fn write_columns(&mut self, group: &ColumnGroup, threads: usize) -> Result<()> {
-        if group.columns.len() != self.schema.fields().len() {
-            return Err(self.err(format!(
-                "a group of {} columns for a file of {}",
-                group.columns.len(),
-                self.schema.fields().len()
-            )));
-        }
-        for (c, f) in group.columns.iter().zip(self.schema.fields()) {
-            let (ty, len, nulls) = match c {
-                GroupColumn::Array(a) => (a.data_type().clone(), a.len(), a.null_count()),
-                GroupColumn::Coded(c) => (DataType::Utf8, c.len(), c.null_count()),
-            };
-            if &ty != f.data_type() || len != group.rows || (nulls > 0 && !f.is_nullable()) {
-                return Err(self.err(format!(
-                    "column {}: {len} values of {ty} ({nulls} null) for {} rows of {}{}",
-                    f.name(),
-                    group.rows,
-                    f.data_type(),
-                    if f.is_nullable() { "" } else { ", not null" }
-                )));
-            }
-        }
+        let encoded = self.layout.encode(group.clone(), threads)?;
+        self.append(encoded)
+    }
+
+    /// Appends an encoded row group (waiting for its late columns).
+    pub fn append(&mut self, mut group: EncodedGroup) -> Result<()> {
         if group.rows == 0 {
             return Ok(());
         }
-        let writer = self.writer.as_ref().expect("open until finish");
-        let descrs: Vec<_> = (0..self.schema.fields().len())
-            .map(|i| writer.schema_descr().column(i))
-            .collect();
-        let writers: Vec<std::sync::Mutex<Option<ArrowColumnWriter>>> = self
-            .factory
-            .create_column_writers(self.row_groups)
-            .map_err(|e| self.err(e))?
-            .into_iter()
-            .map(|w| std::sync::Mutex::new(Some(w)))
-            .collect();
-        let encode = |i: usize| -> std::result::Result<Encoded, String> {
-            let w = writers[i].lock().map_err(|e| e.to_string())?.take();
-            match &group.columns[i] {
-                GroupColumn::Coded(c) => coded::encode(&descrs[i], c)
-                    .map(|(b, close)| Encoded::Raw(b, close))
-                    .map_err(|e| e.to_string()),
-                GroupColumn::Array(a) => {
-                    let mut w = w.ok_or("a column encoded twice")?;
-                    for leaf in
-                        compute_leaves(self.schema.field(i), &a).map_err(|e| e.to_string())?
-                    {
-                        w.write(&leaf).map_err(|e| e.to_string())?;
-                    }
-                    w.close().map(Encoded::Arrow).map_err(|e| e.to_string())
-                }
-            }
-        };
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let n = group.columns.len();
-        let results: Vec<(usize, std::result::Result<Encoded, String>)> = std::thread::scope(|s| {
-            let workers: Vec<_> = (0..threads.clamp(1, n))
-                .map(|_| {
-                    s.spawn(|| {
-                        let mut done = vec![];
-                        loop {
-                            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                            if i >= n {
-                                return done;
-                            }
-                            done.push((i, encode(i)));
-                        }
-                    })
-                })
-                .collect();
-            workers
-                .into_iter()
-                .flat_map(|h| h.join().unwrap_or_default())
-                .collect()
-        });
-        let mut chunks: Vec<Option<Encoded>> = (0..n).map(|_| None).collect();
-        for (i, r) in results {
-            chunks[i] = Some(r.map_err(|e| self.err(e))?);
+        for (i, value, rows) in std::mem::take(&mut group.late) {
+            let v = value(true)
+                .expect("waited for")
+                .map_err(|e| self.err(format!("column {}: {e}", self.schema.field(i).name())))?;
+            let (bytes, close) = coded::encode(
+                &self.layout.descr.column(i),
+                &CodedStrings::constant(&v, rows),
+            )
+            .map_err(|e| self.err(e))?;
+            group.chunks[i] = Some(Encoded::Raw(bytes, close));
         }
         let writer = self.writer.as_mut().expect("open until finish");
         let mut rg = writer
             .next_row_group()
             .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
-        for chunk in chunks {
-            match chunk
-                .ok_or_else(|| ArchiveError::Invalid("an encoding thread panicked".into()))?
-            {
+        for chunk in group.chunks {
+            match chunk.ok_or_else(|| ArchiveError::Invalid("a column was not encoded".into()))? {
                 Encoded::Arrow(c) => c.append_to_row_group(&mut rg),
                 Encoded::Raw(bytes, close) => rg.append_column(&bytes::Bytes::from(bytes), close),
             }

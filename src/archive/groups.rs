@@ -5,10 +5,15 @@
 //! and another worker encodes a third (per-file costs — creating the file, a compressor per
 //! column chunk, the footer — overlap too), and a dense day still spreads over every core.
 //!
+//! A group with a late column (its source's sha256, still being hashed) is encoded at once
+//! and waits, encoded, until the value is known (at most [`WAITING_BYTES`] per worker).
+//!
 //! The files join the stage when the workers finish; a pool dropped without [`GroupPool::finish`]
 //! (the source was rejected) deletes every file its workers wrote.
 
-use super::datafile::{ColumnGroup, DataFileWriter, FileColumns, WrittenFile};
+use super::datafile::{
+    ColumnGroup, DataFileWriter, EncodedGroup, FileColumns, FileLayout, WrittenFile,
+};
 use super::{ArchiveError, Result};
 use crate::schema::TableSchema;
 use std::path::PathBuf;
@@ -17,6 +22,8 @@ use std::thread::JoinHandle;
 
 /// Rows in one data file before the worker starts the next.
 const FILE_ROWS: u64 = 8 << 20;
+/// Encoded groups a worker holds while a late column is unknown, before it waits for it.
+const WAITING_BYTES: usize = 96 << 20;
 
 enum Job {
     Group(ColumnGroup),
@@ -52,9 +59,15 @@ impl GroupPool {
                 let handle = std::thread::spawn(move || {
                     let mut open: Option<DataFileWriter> = None;
                     let mut done: Vec<WrittenFile> = Vec::new();
-                    let run = |open: &mut Option<DataFileWriter>,
-                               done: &mut Vec<WrittenFile>,
-                               group: ColumnGroup|
+                    // Encoded groups waiting for a late column (a hash still being computed).
+                    let mut waiting: std::collections::VecDeque<EncodedGroup> = Default::default();
+                    let layout = match FileLayout::new(&schema, &columns) {
+                        Ok(l) => l,
+                        Err(e) => return Err(e),
+                    };
+                    let append = |open: &mut Option<DataFileWriter>,
+                                  done: &mut Vec<WrittenFile>,
+                                  group: EncodedGroup|
                      -> Result<()> {
                         let fits = open.as_ref().is_some_and(|w| {
                             w.partition_values() == group.partition_values.as_slice()
@@ -64,22 +77,40 @@ impl GroupPool {
                             if let Some(w) = open.take() {
                                 done.push(w.finish()?);
                             }
-                            *open = Some(DataFileWriter::create(
+                            *open = Some(DataFileWriter::create_with(
                                 &dir,
-                                &schema,
+                                &layout,
                                 &group.partition_values,
-                                &columns,
                             )?);
                         }
-                        open.as_mut()
-                            .expect("opened above")
-                            .write_columns(&group, 1)
+                        open.as_mut().expect("opened above").append(group)
+                    };
+                    // Appends the waiting groups in order, as far as they are ready (all of
+                    // them, waiting, when `wait`).
+                    let drain = |open: &mut Option<DataFileWriter>,
+                                 done: &mut Vec<WrittenFile>,
+                                 waiting: &mut std::collections::VecDeque<EncodedGroup>,
+                                 wait: bool|
+                     -> Result<()> {
+                        while let Some(g) = waiting.front() {
+                            if !wait && !g.ready() {
+                                break;
+                            }
+                            let g = waiting.pop_front().expect("checked above");
+                            append(open, done, g)?;
+                        }
+                        Ok(())
                     };
                     let mut failed = None;
                     for job in rx {
                         match job {
                             Job::Group(g) if failed.is_none() => {
-                                if let Err(e) = run(&mut open, &mut done, g) {
+                                let r = layout.encode(g, 1).and_then(|e| {
+                                    waiting.push_back(e);
+                                    let held: usize = waiting.iter().map(EncodedGroup::bytes).sum();
+                                    drain(&mut open, &mut done, &mut waiting, held > WAITING_BYTES)
+                                });
+                                if let Err(e) = r {
                                     failed = Some(e);
                                 }
                             }
@@ -88,6 +119,7 @@ impl GroupPool {
                                 if let Some(e) = failed {
                                     return Err(e);
                                 }
+                                drain(&mut open, &mut done, &mut waiting, true)?;
                                 if let Some(w) = open.take() {
                                     done.push(w.finish()?);
                                 }

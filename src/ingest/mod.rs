@@ -235,6 +235,26 @@ impl PendingHash {
         pending
     }
 
+    /// The hash if it is ready (not waiting).
+    pub fn try_get(&self) -> Option<Result<(String, u64), String>> {
+        self.result
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+
+    /// The sha256 as a value known later (see `archive::datafile::LateString`).
+    pub fn late(self: std::sync::Arc<Self>) -> crate::archive::datafile::LateString {
+        std::sync::Arc::new(move |wait| {
+            let r = if wait {
+                Some(self.wait())
+            } else {
+                self.try_get()
+            };
+            r.map(|r| r.map(|h| h.0))
+        })
+    }
+
     /// Waits for the hash: (sha256, bytes).
     pub fn wait(&self) -> Result<(String, u64), String> {
         let mut r = self.result.lock().unwrap_or_else(|e| e.into_inner());
@@ -346,8 +366,10 @@ pub async fn ingest_one(
             return Ok(report);
         }
         ctx.sha256 = sha256.clone();
-        // Only where the archive holds records of this kind can the file repeat some: the
-        // span (a pass over the file) is worked out only then.
+    }
+    // Only where the archive holds records of this kind can the file repeat some: the span
+    // (a pass over the file) is worked out only then.
+    if reader.table() == "sensor_readings" {
         if let Some(plan) = earlier_files(txn, reader.kind()).await? {
             match reader.span(&ctx) {
                 Ok(Some(span)) => {

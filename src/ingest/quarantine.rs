@@ -75,10 +75,15 @@ impl<'a> Buffer<'a> {
         }
         let rows = std::mem::take(&mut self.rows);
         let path = self.ctx.path.display().to_string();
+        // Readers hashing alongside know the sha256 only when the hash is done.
+        let sha256 = self
+            .ctx
+            .sha256()
+            .map_err(|e| crate::archive::ArchiveError::Invalid(e.to_string()))?;
         let s = |v: Vec<Option<&str>>| -> ArrayRef { Arc::new(StringArray::from(v)) };
         let n = rows.len();
         let columns: Vec<ArrayRef> = vec![
-            s(vec![Some(self.ctx.sha256.as_str()); n]),
+            s(vec![Some(sha256.as_str()); n]),
             s(vec![Some(path.as_str()); n]),
             Arc::new(Int64Array::from(
                 rows.iter().map(|r| r.line).collect::<Vec<_>>(),

@@ -474,6 +474,12 @@ impl Reader for SensorLogReader {
         "sensor_readings"
     }
 
+    /// The file is hashed on another thread while it is read: rows name their source once
+    /// the hash is known (see `archive::groups`), so the read does not wait for it.
+    fn hashes_alongside(&self) -> bool {
+        true
+    }
+
     fn detect(&self, ctx: &SourceContext) -> Result<String, IngestError> {
         Ok(self
             .layout(ctx)?

@@ -9,7 +9,7 @@
 //! dictionary codes (`archive::coded`). Or one Arrow batch ([`ReadingsBuilder::finish`]).
 
 use crate::archive::coded::{CodedStrings, Codes, NULL_CODE};
-use crate::archive::datafile::{ColumnGroup, FileColumns, GroupColumn};
+use crate::archive::datafile::{ColumnGroup, FileColumns, GroupColumn, LateString};
 use crate::ingest::IngestError;
 use crate::schema::SchemaSet;
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch};
@@ -110,6 +110,8 @@ pub struct ReadingsBuilder {
     device_id: String,
     kind: String,
     source_sha256: String,
+    /// The source's sha256 when it is being computed alongside the read.
+    late_source: Option<LateString>,
     keys: Vec<ChannelKey>,
     /// Rows of the current group (one UTC day), per channel code.
     channels: Vec<ChannelRows>,
@@ -148,6 +150,7 @@ impl ReadingsBuilder {
             device_id: device_id.into(),
             kind: kind.into(),
             source_sha256: source_sha256.into(),
+            late_source: None,
             keys: Vec::new(),
             channels: Vec::new(),
             rows: 0,
@@ -157,6 +160,12 @@ impl ReadingsBuilder {
             label_codes: HashMap::new(),
             last_label: NULL_CODE,
         }
+    }
+
+    /// The source's sha256 is `value`, known later (hashed alongside the read).
+    pub fn with_late_source(mut self, value: LateString) -> Self {
+        self.late_source = Some(value);
+        self
     }
 
     /// Rows pushed since the last finish.
@@ -322,7 +331,13 @@ impl ReadingsBuilder {
                 values: self.labels.clone(),
                 codes: Codes::Rows(concat(chs, |c| &c.label)),
             }),
-            coded(CodedStrings::constant(&self.source_sha256, n)),
+            match &self.late_source {
+                Some(value) => GroupColumn::Late {
+                    value: value.clone(),
+                    rows: n,
+                },
+                None => coded(CodedStrings::constant(&self.source_sha256, n)),
+            },
             array(Arc::new(Int64Array::from(concat(chs, |c| &c.line)))),
             coded(self.per_channel(|c| c.conversion.as_deref())),
         ];
