@@ -192,6 +192,14 @@ pub async fn ingest_files(
     for file in files {
         reports.push(ingest_one(&mut txn, file, reader, None).await?);
     }
+    finish_ingest(txn, reports).await
+}
+
+/// Commits what the files of a command wrote (nothing if every one was skipped).
+pub async fn finish_ingest(
+    txn: Txn<'_>,
+    reports: Vec<SourceReport>,
+) -> archive::Result<IngestReport> {
     let repaired = txn.repaired().to_vec();
     let wrote = reports.iter().any(SourceReport::writes) || !repaired.is_empty();
     let archive_version = if wrote {
@@ -489,55 +497,40 @@ async fn prior_records(
 ) -> archive::Result<std::collections::HashSet<(String, i64, u64)>> {
     use polars::prelude::*;
     let span = span.clone();
-    // polars runs its own async runtime: give it a thread outside ours.
-    let found = std::thread::scope(|s| {
-        s.spawn(
-            || -> Result<std::collections::HashSet<(String, i64, u64)>, String> {
-                let df = crate::query::lazy_table(&plan)
-                    .map_err(|e| e.to_string())?
-                    .filter(
-                        col("device_id")
-                            .eq(lit(span.device_id.clone()))
-                            .and(col("kind").eq(lit(span.kind.clone())))
-                            .and(col("ts_ns").gt_eq(lit(span.from_ns)))
-                            .and(col("ts_ns").lt_eq(lit(span.to_ns))),
-                    )
-                    .select([col("sensor_id"), col("ts_ns"), col("raw_value")])
-                    .collect()
-                    .map_err(|e| e.to_string())?;
-                let ids = df
-                    .column("sensor_id")
-                    .and_then(|c| c.str().cloned())
-                    .map_err(|e| e.to_string())?;
-                let ts = df
-                    .column("ts_ns")
-                    .and_then(|c| c.i64().cloned())
-                    .map_err(|e| e.to_string())?;
-                let raw = df
-                    .column("raw_value")
-                    .and_then(|c| c.f64().cloned())
-                    .map_err(|e| e.to_string())?;
-                Ok(ids
-                    .iter()
-                    .zip(ts.iter())
-                    .zip(raw.iter())
-                    .filter_map(|((i, t), r)| {
-                        Some((i?.to_string(), t?, r.map(f64::to_bits).unwrap_or(u64::MAX)))
-                    })
-                    .collect())
-            },
-        )
-        .join()
-    });
-    match found {
-        Ok(Ok(set)) => Ok(set),
-        Ok(Err(e)) => Err(archive::ArchiveError::Invalid(format!(
-            "looking up earlier readings: {e}"
-        ))),
-        Err(_) => Err(archive::ArchiveError::Invalid(
-            "looking up earlier readings panicked".into(),
-        )),
-    }
+    crate::query::off_runtime("looking up earlier readings", || {
+        let df = crate::query::lazy_table(&plan)
+            .map_err(|e| e.to_string())?
+            .filter(
+                col("device_id")
+                    .eq(lit(span.device_id.clone()))
+                    .and(col("kind").eq(lit(span.kind.clone())))
+                    .and(col("ts_ns").gt_eq(lit(span.from_ns)))
+                    .and(col("ts_ns").lt_eq(lit(span.to_ns))),
+            )
+            .select([col("sensor_id"), col("ts_ns"), col("raw_value")])
+            .collect()
+            .map_err(|e| e.to_string())?;
+        let ids = df
+            .column("sensor_id")
+            .and_then(|c| c.str().cloned())
+            .map_err(|e| e.to_string())?;
+        let ts = df
+            .column("ts_ns")
+            .and_then(|c| c.i64().cloned())
+            .map_err(|e| e.to_string())?;
+        let raw = df
+            .column("raw_value")
+            .and_then(|c| c.f64().cloned())
+            .map_err(|e| e.to_string())?;
+        Ok(ids
+            .iter()
+            .zip(ts.iter())
+            .zip(raw.iter())
+            .filter_map(|((i, t), r)| {
+                Some((i?.to_string(), t?, r.map(f64::to_bits).unwrap_or(u64::MAX)))
+            })
+            .collect())
+    })
 }
 
 enum ReadFailure {

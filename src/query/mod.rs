@@ -242,3 +242,21 @@ pub fn write_output(
     }
     sink.flush().map_err(|e| out_err(e.to_string()))
 }
+
+/// Runs `f` — polars work, which drives an async runtime of its own — on a thread outside
+/// the caller's runtime; `what` names the work in its error.
+pub fn off_runtime<T: Send>(
+    what: &str,
+    f: impl FnOnce() -> Result<T, String> + Send,
+) -> Result<T, crate::archive::ArchiveError> {
+    let found = std::thread::scope(|s| s.spawn(f).join());
+    match found {
+        Ok(Ok(v)) => Ok(v),
+        Ok(Err(e)) => Err(crate::archive::ArchiveError::Invalid(format!(
+            "{what}: {e}"
+        ))),
+        Err(_) => Err(crate::archive::ArchiveError::Invalid(format!(
+            "{what} panicked"
+        ))),
+    }
+}

@@ -164,51 +164,40 @@ async fn archived_markers(
         return Ok(vec![]);
     }
     let seq = sequence.to_string();
-    let found = std::thread::scope(|s| {
-        s.spawn(|| -> Result<Vec<(i32, f64, f64)>, String> {
-            let df = crate::query::lazy_table(&plan)
-                .map_err(|e| e.to_string())?
-                .filter(
-                    col("sequence")
-                        .eq(lit(seq))
-                        .and(col("frame").lt(lit(before))),
-                )
-                .select([col("frame"), col("marker_id"), col("x_px"), col("y_px")])
-                .collect()
-                .map_err(|e| e.to_string())?;
-            let get_i = |c: &str| {
-                df.column(c)
-                    .and_then(|c| c.i32().cloned())
-                    .map_err(|e| e.to_string())
-            };
-            let get_f = |c: &str| {
-                df.column(c)
-                    .and_then(|c| c.f64().cloned())
-                    .map_err(|e| e.to_string())
-            };
-            let (frame, id, x, y) = (
-                get_i("frame")?,
-                get_i("marker_id")?,
-                get_f("x_px")?,
-                get_f("y_px")?,
-            );
-            let last = frame.max().unwrap_or(i32::MIN);
-            Ok((0..df.height())
-                .filter(|&i| frame.get(i) == Some(last))
-                .filter_map(|i| Some((id.get(i)?, x.get(i)?, y.get(i)?)))
-                .collect())
-        })
-        .join()
-    });
-    match found {
-        Ok(Ok(m)) => Ok(m),
-        Ok(Err(e)) => Err(archive::ArchiveError::Invalid(format!(
-            "reading the archived markers of sequence {sequence}: {e}"
-        ))),
-        Err(_) => Err(archive::ArchiveError::Invalid(
-            "reading archived markers panicked".into(),
-        )),
-    }
+    let what = format!("reading the archived markers of sequence {sequence}");
+    crate::query::off_runtime(&what, || {
+        let df = crate::query::lazy_table(&plan)
+            .map_err(|e| e.to_string())?
+            .filter(
+                col("sequence")
+                    .eq(lit(seq))
+                    .and(col("frame").lt(lit(before))),
+            )
+            .select([col("frame"), col("marker_id"), col("x_px"), col("y_px")])
+            .collect()
+            .map_err(|e| e.to_string())?;
+        let get_i = |c: &str| {
+            df.column(c)
+                .and_then(|c| c.i32().cloned())
+                .map_err(|e| e.to_string())
+        };
+        let get_f = |c: &str| {
+            df.column(c)
+                .and_then(|c| c.f64().cloned())
+                .map_err(|e| e.to_string())
+        };
+        let (frame, id, x, y) = (
+            get_i("frame")?,
+            get_i("marker_id")?,
+            get_f("x_px")?,
+            get_f("y_px")?,
+        );
+        let last = frame.max().unwrap_or(i32::MIN);
+        Ok((0..df.height())
+            .filter(|&i| frame.get(i) == Some(last))
+            .filter_map(|i| Some((id.get(i)?, x.get(i)?, y.get(i)?)))
+            .collect())
+    })
 }
 
 fn record(path: &Path, sha256: &str, bytes: u64, format: &str, kind: &str) -> SourceRecord {
@@ -431,18 +420,7 @@ pub async fn ingest_sequence(
         }
         reports.push(report);
     }
-    let repaired = txn.repaired().to_vec();
-    let wrote = reports.iter().any(SourceReport::writes) || !repaired.is_empty();
-    let archive_version = if wrote {
-        Some(txn.commit().await?.version)
-    } else {
-        None
-    };
-    Ok(IngestReport {
-        archive_version,
-        sources: reports,
-        repaired,
-    })
+    crate::ingest::finish_ingest(txn, reports).await
 }
 
 /// What a frame's rows share.

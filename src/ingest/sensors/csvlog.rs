@@ -100,7 +100,6 @@ pub struct Layout {
 /// Reads lines with their 1-based number and byte offset, without holding the file.
 pub struct Lines {
     reader: BufReader<File>,
-    buf: Vec<u8>,
     pub line_no: u64,
     pub offset: u64,
 }
@@ -111,7 +110,6 @@ impl Lines {
             .map_err(|e| IngestError::new(&ctx.path, "open", e.to_string()))?;
         Ok(Lines {
             reader: BufReader::with_capacity(1 << 20, f),
-            buf: Vec::new(),
             line_no: 0,
             offset: 0,
         })
@@ -122,28 +120,10 @@ impl Lines {
         &mut self,
         ctx: &SourceContext,
     ) -> Result<Option<(u64, u64, String, bool)>, IngestError> {
-        self.buf.clear();
-        let n = self.reader.read_until(b'\n', &mut self.buf).map_err(|e| {
-            IngestError::new(
-                &ctx.path,
-                format!("line {}, byte {}", self.line_no + 1, self.offset),
-                e.to_string(),
-            )
-        })?;
-        if n == 0 {
-            return Ok(None);
-        }
-        let start = self.offset;
-        self.offset += n as u64;
-        self.line_no += 1;
-        let terminated = self.buf.ends_with(b"\n");
-        let text = String::from_utf8_lossy(&self.buf);
-        Ok(Some((
-            self.line_no,
-            start,
-            text.trim_end_matches(['\n', '\r']).to_string(),
-            terminated,
-        )))
+        let mut text = String::new();
+        Ok(self
+            .read_line(ctx, &mut text)?
+            .map(|(no, off, terminated)| (no, off, text, terminated)))
     }
 
     /// The next line into `text`, without its line ending (the hot path: no allocation):
