@@ -262,7 +262,7 @@ pub async fn ingest_sequence(
     let mut txn = Txn::begin(archive, txn_opts).await?;
     let mut reports = Vec::new();
 
-    // Hash every frame; frames already archived are skipped.
+    // Hash every frame first (a cheap pass): frames already archived are skipped, not decoded.
     let hashed = parallel(&files, threads, |(_, p)| sha256_bytes(p));
     let mut new_frames: Vec<FrameFile> = Vec::new();
     for ((frame, path), h) in files.iter().zip(hashed) {
@@ -348,7 +348,7 @@ pub async fn ingest_sequence(
                 let points: Vec<(f64, f64)> = found.dots.iter().map(|d| (d.x_px, d.y_px)).collect();
                 let tracked = tracker.frame(&points);
                 let ts_s = times.get(&f.frame).copied();
-                let (load, mut q) = match (ts_s, &force) {
+                let (load, q) = match (ts_s, &force) {
                     (None, _) => (None, quality::NO_TIME),
                     (Some(_), None) => (None, 0),
                     (Some(t), Some((_, log))) => match log.at(t, opts.tolerance_s) {
@@ -360,9 +360,6 @@ pub async fn ingest_sequence(
                         Load::NoneWithin => (None, quality::NO_FORCE_WITHIN),
                     },
                 };
-                if force.is_none() {
-                    q &= !quality::NO_FORCE_WITHIN;
-                }
                 let name = f.path.file_name().map(|n| n.to_string_lossy().into_owned());
                 let frame_row = FrameRow {
                     sequence: &opts.sequence,
