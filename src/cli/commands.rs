@@ -214,6 +214,9 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         Command::Ingest(IngestCommand::Markers(args)) => {
             super::markers::ingest(&dir, args, g.json, txn_opts("ingest"))
         }
+        Command::Ingest(IngestCommand::Stems(args)) => {
+            super::markers::ingest_stems(&dir, args, g.json, txn_opts("ingest"))
+        }
         Command::Derive(DeriveCommand::Occupancy {
             baseline_label,
             window_seconds,

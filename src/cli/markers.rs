@@ -1,7 +1,8 @@
-//! `florarch ingest markers` and `florarch render tracks`.
+//! The image sequences: `florarch ingest markers`, `florarch ingest stems` and
+//! `florarch render tracks`.
 
 use super::commands::{parse_as_of, print_ingest, runtime, CliError, CliResult};
-use super::{MarkerArgs, EXIT_OK, EXIT_REJECTED};
+use super::{MarkerArgs, StemArgs, EXIT_OK, EXIT_REJECTED};
 use crate::archive::{Archive, TxnOptions};
 use crate::ingest::markers::{self, MarkerOptions};
 use crate::query;
@@ -33,6 +34,30 @@ pub fn ingest(dir: &Path, args: &MarkerArgs, json: bool, txn_opts: TxnOptions) -
     };
     let archive = Archive::open(dir)?;
     let report = runtime()?.block_on(markers::ingest_sequence(
+        &archive, &args.dir, &opts, txn_opts,
+    ))?;
+    print_ingest(&report, json);
+    Ok(if report.has_rejections() {
+        EXIT_REJECTED
+    } else {
+        EXIT_OK
+    })
+}
+
+pub fn ingest_stems(dir: &Path, args: &StemArgs, json: bool, txn_opts: TxnOptions) -> CliResult {
+    if args.plant.trim().is_empty() || args.plant.contains(['/', '\\', '=']) {
+        return Err(CliError::Usage(format!(
+            "--plant '{}' must be a non-empty name without / \\ or =",
+            args.plant
+        )));
+    }
+    let opts = crate::ingest::stems::StemOptions {
+        plant: args.plant.clone(),
+        baseline: args.baseline.clone(),
+        threads: args.threads,
+    };
+    let archive = Archive::open(dir)?;
+    let report = runtime()?.block_on(crate::ingest::stems::ingest_stems(
         &archive, &args.dir, &opts, txn_opts,
     ))?;
     print_ingest(&report, json);

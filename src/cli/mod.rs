@@ -265,6 +265,23 @@ pub enum IngestCommand {
     /// A folder of red-marker frames (a braid under load) into marker_frames and
     /// marker_points: dots found, ordered along the braid, tracked, joined to the force log.
     Markers(MarkerArgs),
+    /// A folder of plant frames into stem_tracks: each traced against a background baseline.
+    Stems(StemArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct StemArgs {
+    /// Folder of frame images (jpg, png); frame k is the number in the file name.
+    pub dir: PathBuf,
+    /// Name of the plant (a partition of stem_tracks).
+    #[arg(long)]
+    pub plant: String,
+    /// The background without the plant, same framing and size as the frames.
+    #[arg(long)]
+    pub baseline: PathBuf,
+    /// Frames traced in parallel (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
 }
 
 #[derive(Debug, Args)]

@@ -6,10 +6,12 @@
 //! file, skips files already in the archive, writes each file through its own stage so that a
 //! file that fails is committed not at all, and commits once for the whole command.
 
+pub mod frames;
 pub mod markers;
 pub mod pointcloud;
 pub mod quarantine;
 pub mod sensors;
+pub mod stems;
 
 use crate::archive::{self, Archive, SourceOutcome, SourceRecord, Txn, TxnOptions};
 use crate::util::{now_ns, sha256_file};

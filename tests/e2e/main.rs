@@ -15,3 +15,4 @@ mod markers;
 mod pipelines;
 mod pointclouds;
 mod sensors;
+mod stems;

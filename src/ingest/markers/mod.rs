@@ -8,14 +8,13 @@ pub mod order;
 pub mod render;
 pub mod track;
 
-use crate::archive::{self, Archive, SourceOutcome, SourceRecord, Txn, TxnOptions};
+use crate::archive::{self, Archive, Txn, TxnOptions};
+use crate::ingest::frames::{frame_files, load_rgb, parallel, record, sha256_bytes, FrameFile};
 use crate::ingest::{quarantine, IngestReport, Rejected, SourceContext, SourceReport};
-use crate::util::now_ns;
 use arrow::array::{ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch, StringArray};
 use detect::{detect, DetectOptions, Dot};
 use force::{ForceLog, Load};
 use order::Start;
-use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use track::Tracker;
@@ -46,72 +45,6 @@ pub mod quality {
     pub const NO_FORCE_WITHIN: i32 = 4;
 }
 
-/// A frame file of the folder.
-#[derive(Debug, Clone)]
-struct FrameFile {
-    frame: i32,
-    path: PathBuf,
-    sha256: String,
-    bytes: u64,
-}
-
-/// The frame files of `dir`, numbered by the number in their names (else by their position
-/// in name order), in frame order.
-fn frame_files(dir: &Path) -> Result<Vec<(i32, PathBuf)>, String> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| format!("{}: {e}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.extension()
-                .and_then(|e| e.to_str())
-                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
-        })
-        .collect();
-    files.sort();
-    let number = |p: &Path| -> Option<i32> {
-        let stem = p.file_stem()?.to_str()?;
-        let digits: String = stem
-            .chars()
-            .rev()
-            .skip_while(|c| !c.is_ascii_digit())
-            .take_while(|c| c.is_ascii_digit())
-            .collect::<Vec<_>>()
-            .into_iter()
-            .rev()
-            .collect();
-        digits.parse().ok()
-    };
-    let numbers: Vec<Option<i32>> = files.iter().map(|p| number(p)).collect();
-    let mut out: Vec<(i32, PathBuf)> = if numbers.iter().all(Option::is_some) {
-        files
-            .into_iter()
-            .zip(numbers)
-            .map(|(p, n)| (n.expect("all some"), p))
-            .collect()
-    } else {
-        files
-            .into_iter()
-            .enumerate()
-            .map(|(i, p)| (i as i32, p))
-            .collect()
-    };
-    out.sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
-    if let Some(w) = out.windows(2).find(|w| w[0].0 == w[1].0) {
-        return Err(format!(
-            "{} and {} both have frame number {}",
-            w[0].1.display(),
-            w[1].1.display(),
-            w[0].0
-        ));
-    }
-    Ok(out)
-}
-
-/// Runs `f` over `items` on `threads` threads, results in item order.
-fn parallel<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) -> R + Sync) -> Vec<R> {
-    crate::util::parallel(items.len(), threads, |i| f(&items[i]))
-}
-
 /// A frame decoded and searched: its size and dots.
 struct Found {
     width: u32,
@@ -121,33 +54,8 @@ struct Found {
 
 /// Decodes a frame file (telling a truncated or unreadable image by name) and finds its dots.
 pub fn detect_file(path: &Path, o: &DetectOptions) -> Result<(u32, u32, Vec<Dot>), String> {
-    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
-    check_jpeg_end(&bytes)?;
-    let img = image::load_from_memory(&bytes)
-        .map_err(|e| format!("not a readable image: {e}"))?
-        .to_rgb8();
+    let img = load_rgb(path)?;
     Ok((img.width(), img.height(), detect(&img, o)))
-}
-
-/// A JPEG must end its last scan with an end-of-image marker: the decoder fills a truncated
-/// scan with grey without an error, which would pass for a frame with fewer markers.
-fn check_jpeg_end(bytes: &[u8]) -> Result<(), String> {
-    if !bytes.starts_with(&[0xFF, 0xD8]) {
-        return Ok(());
-    }
-    let last = |m: u8| bytes.windows(2).rposition(|w| w == [0xFF, m]);
-    match (last(0xDA), last(0xD9)) {
-        (Some(sos), Some(eoi)) if eoi > sos => Ok(()),
-        _ => Err(format!(
-            "truncated JPEG: no end-of-image marker after its last scan ({} bytes)",
-            bytes.len()
-        )),
-    }
-}
-
-fn sha256_bytes(path: &Path) -> Result<(String, u64), String> {
-    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
-    Ok((hex::encode(Sha256::digest(&bytes)), bytes.len() as u64))
 }
 
 /// The markers of a sequence archived earlier, in its last frame before `before`:
@@ -198,27 +106,6 @@ async fn archived_markers(
             .filter_map(|i| Some((id.get(i)?, x.get(i)?, y.get(i)?)))
             .collect())
     })
-}
-
-fn record(path: &Path, sha256: &str, bytes: u64, format: &str, kind: &str) -> SourceRecord {
-    SourceRecord {
-        sha256: sha256.to_string(),
-        path: crate::util::normalize_path(path).display().to_string(),
-        bytes,
-        mtime_ns: std::fs::metadata(path)
-            .ok()
-            .and_then(|m| m.modified().ok())
-            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
-            .map(|d| d.as_nanos() as i64),
-        format: format.to_string(),
-        kind: kind.to_string(),
-        outcome: SourceOutcome::Ingested,
-        error: None,
-        rows: 0,
-        quarantined: 0,
-        tables: vec![],
-        ingested_ns: now_ns(),
-    }
 }
 
 /// Ingests the frames of `dir` as sequence `opts.sequence`: every new frame a source, with

@@ -1,0 +1,203 @@
+//! Plant stem sequences: each frame traced against a background baseline (`trace`) into
+//! `stem_tracks`, one row per point of the smoothed stem from base to tip.
+
+pub mod trace;
+
+use crate::archive::{self, Archive, SourceOutcome, Txn, TxnOptions};
+use crate::ingest::frames::{frame_files, load_rgb, parallel, record, sha256_bytes, FrameFile};
+use crate::ingest::{quarantine, IngestReport, Rejected, SourceContext, SourceReport};
+use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int32Array, RecordBatch, StringArray};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use trace::{trace, Stem, STEP_PX};
+
+/// Options of `florarch ingest stems`.
+#[derive(Debug, Clone, Default)]
+pub struct StemOptions {
+    pub plant: String,
+    /// The background without the plant (same framing and size).
+    pub baseline: PathBuf,
+    pub threads: Option<usize>,
+}
+
+fn rows(
+    schemas: &crate::schema::SchemaSet,
+    plant: &str,
+    frame: i32,
+    stem: &Stem,
+    sha256: &str,
+    baseline_sha256: &str,
+) -> archive::Result<RecordBatch> {
+    let n = stem.points.len();
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from(vec![plant; n])),
+        Arc::new(Int32Array::from(vec![frame; n])),
+        Arc::new(Int32Array::from((0..n as i32).collect::<Vec<_>>())),
+        Arc::new(Float64Array::from(
+            stem.points.iter().map(|p| p.0).collect::<Vec<_>>(),
+        )),
+        Arc::new(Float64Array::from(
+            stem.points.iter().map(|p| p.1).collect::<Vec<_>>(),
+        )),
+        Arc::new(Float64Array::from(
+            stem.curvature
+                .iter()
+                .map(|k| (!k.is_nan()).then_some(*k))
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(BooleanArray::from(
+            (0..n).map(|i| i + 1 == n).collect::<Vec<_>>(),
+        )),
+        Arc::new(StringArray::from(vec![sha256; n])),
+        Arc::new(Float64Array::from(
+            (0..n).map(|i| Some(i as f64 * STEP_PX)).collect::<Vec<_>>(),
+        )),
+        Arc::new(BooleanArray::from(
+            (0..n).map(|i| Some(i == stem.apex)).collect::<Vec<_>>(),
+        )),
+        Arc::new(BooleanArray::from(
+            (0..n)
+                .map(|i| Some(stem.inflections.contains(&i)))
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(StringArray::from(vec![Some(baseline_sha256); n])),
+    ];
+    let schema = schemas.get("stem_tracks")?.arrow_schema();
+    RecordBatch::try_new(schema, columns)
+        .map_err(|e| archive::ArchiveError::Invalid(format!("stem_tracks: {e}")))
+}
+
+/// Ingests the frames of `dir` as plant `opts.plant`: every new frame a source with its
+/// stem's points in `stem_tracks`; frames already archived are skipped.
+pub async fn ingest_stems(
+    archive: &Archive,
+    dir: &Path,
+    opts: &StemOptions,
+    txn_opts: TxnOptions,
+) -> archive::Result<IngestReport> {
+    let invalid = archive::ArchiveError::Invalid;
+    let baseline_path = crate::util::normalize_path(&opts.baseline);
+    let files: Vec<(i32, PathBuf)> = frame_files(dir)
+        .map_err(invalid)?
+        .into_iter()
+        .filter(|(_, p)| crate::util::normalize_path(p) != baseline_path)
+        .collect();
+    if files.is_empty() {
+        return Err(invalid(format!(
+            "{}: no frame images (jpg, png)",
+            dir.display()
+        )));
+    }
+    let baseline = load_rgb(&opts.baseline)
+        .map_err(|e| invalid(format!("{}: baseline: {e}", opts.baseline.display())))?;
+    let (baseline_sha, baseline_bytes) = sha256_bytes(&opts.baseline)
+        .map_err(|e| invalid(format!("{}: {e}", opts.baseline.display())))?;
+    let threads = opts
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
+    let mut txn = Txn::begin(archive, txn_opts).await?;
+    let mut reports = Vec::new();
+    let hashed = parallel(&files, threads, |(_, p)| sha256_bytes(p));
+    let mut new_frames: Vec<FrameFile> = Vec::new();
+    for ((frame, path), h) in files.iter().zip(hashed) {
+        let mut report = SourceReport::new(None, path);
+        match h {
+            Err(e) => {
+                report.error = Some(format!("{}: cannot read: {e}", path.display()));
+                reports.push(report);
+            }
+            Ok((sha256, bytes)) => match txn.known_source(&sha256).await? {
+                Some(k) => {
+                    txn.note_skipped();
+                    report.sha256 = Some(sha256);
+                    report.status = "skipped".into();
+                    report.already_in = Some(format!(
+                        "archive version {} as {} ({})",
+                        k.archive_version, k.path, k.status
+                    ));
+                    reports.push(report);
+                }
+                None => new_frames.push(FrameFile {
+                    frame: *frame,
+                    path: path.clone(),
+                    sha256,
+                    bytes,
+                }),
+            },
+        }
+    }
+    if !new_frames.is_empty() && txn.known_source(&baseline_sha).await?.is_none() {
+        let rec = record(
+            &opts.baseline,
+            &baseline_sha,
+            baseline_bytes,
+            "image",
+            "stem_baseline",
+        );
+        txn.accept(txn.stage(), rec).await?;
+    }
+    let (bw, bh) = baseline.dimensions();
+    let traced: Vec<Result<Option<Stem>, String>> = parallel(&new_frames, threads, |f| {
+        let img = load_rgb(&f.path)?;
+        if img.dimensions() != (bw, bh) {
+            return Err(format!(
+                "the frame is {}x{} px, the baseline {bw}x{bh} px",
+                img.width(),
+                img.height()
+            ));
+        }
+        Ok(trace(&img, &baseline))
+    });
+    let schemas = archive.schemas().clone();
+    for (f, result) in new_frames.iter().zip(traced) {
+        let mut report = SourceReport::new(None, &f.path);
+        report.sha256 = Some(f.sha256.clone());
+        let mut rec = record(&f.path, &f.sha256, f.bytes, "image", "stems");
+        match result {
+            Ok(stem) => {
+                let mut stage = txn.stage();
+                match &stem {
+                    Some(s) => {
+                        let batch =
+                            rows(&schemas, &opts.plant, f.frame, s, &f.sha256, &baseline_sha)?;
+                        txn.write(&mut stage, "stem_tracks", batch).await?;
+                    }
+                    // No plant against the baseline: recorded, with nothing traced.
+                    None => rec.outcome = SourceOutcome::Empty,
+                }
+                txn.accept(stage, rec).await?;
+                let accepted = txn.last_source().expect("accept pushed a source");
+                report.status = accepted.outcome.as_str().into();
+                report.rows = accepted.rows;
+                report.format = Some(match &stem {
+                    Some(s) => format!("image; stem of {} points", s.points.len()),
+                    None => "image; no plant found".into(),
+                });
+            }
+            Err(reason) => {
+                let msg = format!("{}: frame {}: {reason}", f.path.display(), f.frame);
+                rec.error = Some(msg.clone());
+                report.error = Some(msg);
+                let ctx = SourceContext {
+                    path: f.path.clone(),
+                    sha256: f.sha256.clone(),
+                    ..Default::default()
+                };
+                let mut q = quarantine::Buffer::new(&ctx, txn.run_id());
+                q.push(Rejected {
+                    line: None,
+                    byte_offset: None,
+                    locator: Some(format!("frame {}", f.frame)),
+                    reason: format!("frame rejected: {reason}"),
+                    raw: None,
+                    table: "stem_tracks",
+                })?;
+                let batch = q.finish()?;
+                txn.reject(txn.stage(), rec, batch).await?;
+                report.quarantined = 1;
+            }
+        }
+        reports.push(report);
+    }
+    crate::ingest::finish_ingest(txn, reports).await
+}
