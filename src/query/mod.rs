@@ -65,6 +65,35 @@ fn wide_view(readings: LazyFrame) -> PolarsResult<LazyFrame> {
         .sort(["device_id", "kind", "ts_ns"], Default::default()))
 }
 
+/// The view of per-frame stem features: one row per plant and frame of `stem_tracks`.
+pub const STEM_VIEW: &str = "stem_frames";
+
+fn stem_view(tracks: LazyFrame) -> LazyFrame {
+    let at = |flag: &str, c: &str, name: &str| {
+        col(c).filter(col(flag).eq(lit(true))).first().alias(name)
+    };
+    tracks
+        .group_by([col("plant"), col("frame")])
+        .agg([
+            col("point_index").count().alias("points"),
+            col("arc_length_px").max().alias("length_px"),
+            at("is_tip", "x_px", "tip_x_px"),
+            at("is_tip", "y_px", "tip_y_px"),
+            at("is_apex", "x_px", "apex_x_px"),
+            at("is_apex", "y_px", "apex_y_px"),
+            col("is_inflection")
+                .cast(DataType::Int32)
+                .sum()
+                .alias("inflections"),
+            col("curvature_per_px")
+                .abs()
+                .max()
+                .alias("max_abs_curvature_per_px"),
+            col("source_sha256").first(),
+        ])
+        .sort(["plant", "frame"], Default::default())
+}
+
 /// A table resolved to what polars needs to scan it.
 pub type ScanPlan = TableFiles;
 
@@ -78,7 +107,11 @@ pub async fn plan(snapshot: &Snapshot, sql: &str) -> Result<Vec<ScanPlan>, Query
         .collect();
     let names: Vec<String> = snapshot
         .table_names()
-        .filter(|n| words.contains(*n) || (*n == "sensor_readings" && words.contains(WIDE_VIEW)))
+        .filter(|n| {
+            words.contains(*n)
+                || (*n == "sensor_readings" && words.contains(WIDE_VIEW))
+                || (*n == "stem_tracks" && words.contains(STEM_VIEW))
+        })
         .map(String::from)
         .collect();
     let mut plans = Vec::new();
@@ -178,6 +211,9 @@ pub fn execute(
                 message: e.to_string(),
             })?;
             ctx.register(WIDE_VIEW, wide);
+        }
+        if p.table == "stem_tracks" && sql.to_ascii_lowercase().contains(STEM_VIEW) {
+            ctx.register(STEM_VIEW, stem_view(lf.clone()));
         }
         ctx.register(&p.table, lf);
     }

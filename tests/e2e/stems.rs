@@ -154,6 +154,22 @@ fn stems_are_traced_to_the_tip_with_the_right_curvature() {
             "frame {k}: inflections at {inflection_t:?}, the curve's at t = 0.667"
         );
     }
+    // Per-frame features: the tip and length grow frame by frame, one inflection each.
+    let f = query_csv(
+        &a,
+        "SELECT frame, points, length_px, tip_x_px, tip_y_px, inflections FROM stem_frames WHERE plant = 'p1' ORDER BY frame",
+        None,
+    );
+    assert_eq!(f.len(), 7, "{f:?}");
+    let mut last_length = 0.0;
+    for (k, l) in f.iter().skip(1).enumerate() {
+        let c: Vec<&str> = l.split(',').collect();
+        let (len, ty): (f64, f64) = (c[2].parse().unwrap(), c[4].parse().unwrap());
+        assert!(len > last_length, "{f:?}");
+        last_length = len;
+        assert!((ty - tip(k as u32).1).abs() <= 1.0, "{l}");
+        assert_eq!(c[5], "1", "{l}");
+    }
     // Again: nothing new.
     let out = ok(
         &a,
