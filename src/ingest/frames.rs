@@ -1,7 +1,8 @@
 //! What the image-sequence readers share: a folder's frame files in frame order, their
 //! hashes, decoding with truncation caught, and the `sources` record of a frame.
 
-use crate::archive::{SourceOutcome, SourceRecord};
+use crate::archive::{self, SourceOutcome, SourceRecord, Txn};
+use crate::ingest::{quarantine, Rejected, SourceContext, SourceReport};
 use crate::util::now_ns;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -125,4 +126,77 @@ pub fn record(path: &Path, sha256: &str, bytes: u64, format: &str, kind: &str) -
         tables: vec![],
         ingested_ns: now_ns(),
     }
+}
+
+/// The frames of `files` not archived yet, hashed on `threads` threads; a report for each
+/// frame that is skipped (its content archived already) or cannot be read goes to `reports`.
+pub async fn new_frames(
+    txn: &mut Txn<'_>,
+    files: &[(i32, PathBuf)],
+    threads: usize,
+    reports: &mut Vec<SourceReport>,
+) -> archive::Result<Vec<FrameFile>> {
+    let hashed = parallel(files, threads, |(_, p)| sha256_bytes(p));
+    let mut new = Vec::new();
+    for ((frame, path), h) in files.iter().zip(hashed) {
+        let mut report = SourceReport::new(None, path);
+        match h {
+            Err(e) => {
+                report.error = Some(format!("{}: cannot read: {e}", path.display()));
+                reports.push(report);
+            }
+            Ok((sha256, bytes)) => match txn.known_source(&sha256).await? {
+                Some(k) => {
+                    txn.note_skipped();
+                    report.sha256 = Some(sha256);
+                    report.status = "skipped".into();
+                    report.already_in = Some(format!(
+                        "archive version {} as {} ({})",
+                        k.archive_version, k.path, k.status
+                    ));
+                    reports.push(report);
+                }
+                None => new.push(FrameFile {
+                    frame: *frame,
+                    path: path.clone(),
+                    sha256,
+                    bytes,
+                }),
+            },
+        }
+    }
+    Ok(new)
+}
+
+/// Records frame `f` as rejected for `reason`, with a quarantine row naming it (for `table`).
+pub async fn reject_frame(
+    txn: &mut Txn<'_>,
+    f: &FrameFile,
+    mut rec: SourceRecord,
+    table: &'static str,
+    reason: &str,
+    report: &mut SourceReport,
+) -> archive::Result<()> {
+    let msg = format!("{}: frame {}: {reason}", f.path.display(), f.frame);
+    rec.error = Some(msg.clone());
+    report.error = Some(msg);
+    let ctx = SourceContext {
+        path: f.path.clone(),
+        sha256: f.sha256.clone(),
+        ..Default::default()
+    };
+    let mut q = quarantine::Buffer::new(&ctx, txn.run_id());
+    q.push(Rejected {
+        line: None,
+        byte_offset: None,
+        locator: Some(format!("frame {}", f.frame)),
+        reason: format!("frame rejected: {reason}"),
+        raw: None,
+        table,
+    })?;
+    let batch = q.finish()?;
+    let stage = txn.stage();
+    txn.reject(stage, rec, batch).await?;
+    report.quarantined = 1;
+    Ok(())
 }

@@ -9,8 +9,10 @@ pub mod render;
 pub mod track;
 
 use crate::archive::{self, Archive, Txn, TxnOptions};
-use crate::ingest::frames::{frame_files, load_rgb, parallel, record, sha256_bytes, FrameFile};
-use crate::ingest::{quarantine, IngestReport, Rejected, SourceContext, SourceReport};
+use crate::ingest::frames::{
+    frame_files, load_rgb, new_frames, parallel, record, reject_frame, sha256_bytes,
+};
+use crate::ingest::{IngestReport, SourceReport};
 use arrow::array::{ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch, StringArray};
 use detect::{detect, DetectOptions, Dot};
 use force::{ForceLog, Load};
@@ -150,35 +152,7 @@ pub async fn ingest_sequence(
     let mut reports = Vec::new();
 
     // Hash every frame first (a cheap pass): frames already archived are skipped, not decoded.
-    let hashed = parallel(&files, threads, |(_, p)| sha256_bytes(p));
-    let mut new_frames: Vec<FrameFile> = Vec::new();
-    for ((frame, path), h) in files.iter().zip(hashed) {
-        let mut report = SourceReport::new(None, path);
-        match h {
-            Err(e) => {
-                report.error = Some(format!("{}: cannot read: {e}", path.display()));
-                reports.push(report);
-            }
-            Ok((sha256, bytes)) => match txn.known_source(&sha256).await? {
-                Some(k) => {
-                    txn.note_skipped();
-                    report.sha256 = Some(sha256);
-                    report.status = "skipped".into();
-                    report.already_in = Some(format!(
-                        "archive version {} as {} ({})",
-                        k.archive_version, k.path, k.status
-                    ));
-                    reports.push(report);
-                }
-                None => new_frames.push(FrameFile {
-                    frame: *frame,
-                    path: path.clone(),
-                    sha256,
-                    bytes,
-                }),
-            },
-        }
-    }
+    let new_frames = new_frames(&mut txn, &files, threads, &mut reports).await?;
     let force_sha = match &force {
         Some((p, _)) => {
             let (sha, bytes) =
@@ -279,27 +253,7 @@ pub async fn ingest_sequence(
                 report.format = Some(accepted.format.clone());
             }
             Err(reason) => {
-                let msg = format!("{}: frame {}: {reason}", f.path.display(), f.frame);
-                rec.error = Some(msg.clone());
-                report.error = Some(msg);
-                let ctx = SourceContext {
-                    path: f.path.clone(),
-                    sha256: f.sha256.clone(),
-                    ..Default::default()
-                };
-                let mut q = quarantine::Buffer::new(&ctx, txn.run_id());
-                q.push(Rejected {
-                    line: None,
-                    byte_offset: None,
-                    locator: Some(format!("frame {}", f.frame)),
-                    reason: format!("frame rejected: {reason}"),
-                    raw: None,
-                    table: "marker_frames",
-                })?;
-                let batch = q.finish()?;
-                let stage = txn.stage();
-                txn.reject(stage, rec, batch).await?;
-                report.quarantined = 1;
+                reject_frame(&mut txn, f, rec, "marker_frames", &reason, &mut report).await?;
             }
         }
         reports.push(report);

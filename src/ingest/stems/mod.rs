@@ -4,8 +4,10 @@
 pub mod trace;
 
 use crate::archive::{self, Archive, SourceOutcome, Txn, TxnOptions};
-use crate::ingest::frames::{frame_files, load_rgb, parallel, record, sha256_bytes, FrameFile};
-use crate::ingest::{quarantine, IngestReport, Rejected, SourceContext, SourceReport};
+use crate::ingest::frames::{
+    frame_files, load_rgb, new_frames, parallel, record, reject_frame, sha256_bytes,
+};
+use crate::ingest::{IngestReport, SourceReport};
 use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int32Array, RecordBatch, StringArray};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -97,35 +99,7 @@ pub async fn ingest_stems(
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
     let mut txn = Txn::begin(archive, txn_opts).await?;
     let mut reports = Vec::new();
-    let hashed = parallel(&files, threads, |(_, p)| sha256_bytes(p));
-    let mut new_frames: Vec<FrameFile> = Vec::new();
-    for ((frame, path), h) in files.iter().zip(hashed) {
-        let mut report = SourceReport::new(None, path);
-        match h {
-            Err(e) => {
-                report.error = Some(format!("{}: cannot read: {e}", path.display()));
-                reports.push(report);
-            }
-            Ok((sha256, bytes)) => match txn.known_source(&sha256).await? {
-                Some(k) => {
-                    txn.note_skipped();
-                    report.sha256 = Some(sha256);
-                    report.status = "skipped".into();
-                    report.already_in = Some(format!(
-                        "archive version {} as {} ({})",
-                        k.archive_version, k.path, k.status
-                    ));
-                    reports.push(report);
-                }
-                None => new_frames.push(FrameFile {
-                    frame: *frame,
-                    path: path.clone(),
-                    sha256,
-                    bytes,
-                }),
-            },
-        }
-    }
+    let new_frames = new_frames(&mut txn, &files, threads, &mut reports).await?;
     if !new_frames.is_empty() && txn.known_source(&baseline_sha).await?.is_none() {
         let rec = record(
             &opts.baseline,
@@ -175,26 +149,7 @@ pub async fn ingest_stems(
                 });
             }
             Err(reason) => {
-                let msg = format!("{}: frame {}: {reason}", f.path.display(), f.frame);
-                rec.error = Some(msg.clone());
-                report.error = Some(msg);
-                let ctx = SourceContext {
-                    path: f.path.clone(),
-                    sha256: f.sha256.clone(),
-                    ..Default::default()
-                };
-                let mut q = quarantine::Buffer::new(&ctx, txn.run_id());
-                q.push(Rejected {
-                    line: None,
-                    byte_offset: None,
-                    locator: Some(format!("frame {}", f.frame)),
-                    reason: format!("frame rejected: {reason}"),
-                    raw: None,
-                    table: "stem_tracks",
-                })?;
-                let batch = q.finish()?;
-                txn.reject(txn.stage(), rec, batch).await?;
-                report.quarantined = 1;
+                reject_frame(&mut txn, f, rec, "stem_tracks", &reason, &mut report).await?;
             }
         }
         reports.push(report);
