@@ -155,7 +155,11 @@ impl GroupPool {
         let i = self.next % self.workers.len();
         self.next += 1;
         self.rows += group.rows as u64;
-        let w = self.workers[i].as_ref().expect("workers live until finish");
+        let Some(w) = self.workers[i].as_ref() else {
+            return Err(ArchiveError::Invalid(
+                "a data-file writer stopped on an error before".into(),
+            ));
+        };
         if w.tx.send(Job::Group(group)).is_err() {
             // The worker ended on an error: report it.
             let w = self.workers[i].take().expect("checked above");
