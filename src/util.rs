@@ -109,3 +109,8 @@ pub fn parallel<R: Send>(n: usize, threads: usize, f: impl Fn(usize) -> R + Sync
     out.sort_by_key(|(i, _)| *i);
     out.into_iter().map(|(_, r)| r).collect()
 }
+
+/// The machine's cores (2 when it cannot tell).
+pub fn cores() -> usize {
+    std::thread::available_parallelism().map_or(2, |n| n.get())
+}

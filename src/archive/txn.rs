@@ -298,7 +298,7 @@ impl<'a> Txn<'a> {
         columns: super::datafile::FileColumns<'static>,
     ) -> Result<()> {
         let schema = self.archive.schemas().get(table)?;
-        let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+        let threads = crate::util::cores();
         stage.write_group(
             &self.archive.table_path(table),
             schema,

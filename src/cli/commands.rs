@@ -62,12 +62,7 @@ fn ingest_points(
         &reader,
         txn_opts("ingest"),
     ))?;
-    print_ingest(&report, json);
-    Ok(if report.has_rejections() {
-        EXIT_REJECTED
-    } else {
-        EXIT_OK
-    })
+    ingest_outcome(&report, json)
 }
 
 pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
@@ -113,12 +108,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
                 reader.as_ref(),
                 txn_opts("ingest"),
             ))?;
-            print_ingest(&report, g.json);
-            Ok(if report.has_rejections() {
-                EXIT_REJECTED
-            } else {
-                EXIT_OK
-            })
+            ingest_outcome(&report, g.json)
         }
         Command::Ingest(IngestCommand::E57(args)) => {
             ingest_points(&dir, args, pointcloud::Format::E57, g.json, &txn_opts)
@@ -316,7 +306,17 @@ fn schema(table: Option<&str>, json: bool) -> CliResult {
     Ok(EXIT_OK)
 }
 
-pub(super) fn print_ingest(report: &IngestReport, json: bool) {
+/// Prints an ingest report; the exit status says whether anything was rejected.
+pub(super) fn ingest_outcome(report: &IngestReport, json: bool) -> CliResult {
+    print_ingest(report, json);
+    Ok(if report.has_rejections() {
+        EXIT_REJECTED
+    } else {
+        EXIT_OK
+    })
+}
+
+fn print_ingest(report: &IngestReport, json: bool) {
     if json {
         println!(
             "{}",

@@ -1,8 +1,8 @@
 //! The image sequences: `florarch ingest markers`, `florarch ingest stems` and
 //! `florarch render tracks`.
 
-use super::commands::{parse_as_of, print_ingest, runtime, CliError, CliResult};
-use super::{MarkerArgs, StemArgs, EXIT_OK, EXIT_REJECTED};
+use super::commands::{ingest_outcome, parse_as_of, runtime, CliError, CliResult};
+use super::{MarkerArgs, StemArgs, EXIT_OK};
 use crate::archive::{Archive, TxnOptions};
 use crate::ingest::markers::{self, MarkerOptions};
 use crate::query;
@@ -36,12 +36,7 @@ pub fn ingest(dir: &Path, args: &MarkerArgs, json: bool, txn_opts: TxnOptions) -
     let report = runtime()?.block_on(markers::ingest_sequence(
         &archive, &args.dir, &opts, txn_opts,
     ))?;
-    print_ingest(&report, json);
-    Ok(if report.has_rejections() {
-        EXIT_REJECTED
-    } else {
-        EXIT_OK
-    })
+    ingest_outcome(&report, json)
 }
 
 pub fn ingest_stems(dir: &Path, args: &StemArgs, json: bool, txn_opts: TxnOptions) -> CliResult {
@@ -60,12 +55,7 @@ pub fn ingest_stems(dir: &Path, args: &StemArgs, json: bool, txn_opts: TxnOption
     let report = runtime()?.block_on(crate::ingest::stems::ingest_stems(
         &archive, &args.dir, &opts, txn_opts,
     ))?;
-    print_ingest(&report, json);
-    Ok(if report.has_rejections() {
-        EXIT_REJECTED
-    } else {
-        EXIT_OK
-    })
+    ingest_outcome(&report, json)
 }
 
 /// Draws each archived frame of `sequence` with its markers joined in order.
@@ -88,23 +78,12 @@ pub fn render_tracks(dir: &Path, sequence: &str, out: &Path, as_of: Option<&str>
             snapshot.version()
         )));
     }
-    let col = |c: &str| df.column(c).map_err(|e| CliError::Usage(e.to_string()));
-    let frames = col("frame")?
-        .i32()
-        .map_err(|e| CliError::Usage(e.to_string()))?
-        .clone();
-    let xs = col("x_px")?
-        .f64()
-        .map_err(|e| CliError::Usage(e.to_string()))?
-        .clone();
-    let ys = col("y_px")?
-        .f64()
-        .map_err(|e| CliError::Usage(e.to_string()))?
-        .clone();
-    let paths = col("path")?
-        .str()
-        .map_err(|e| CliError::Usage(e.to_string()))?
-        .clone();
+    let bad = |e: polars::prelude::PolarsError| CliError::Usage(e.to_string());
+    let col = |c: &str| df.column(c).map_err(bad);
+    let frames = col("frame")?.i32().map_err(bad)?.clone();
+    let xs = col("x_px")?.f64().map_err(bad)?.clone();
+    let ys = col("y_px")?.f64().map_err(bad)?.clone();
+    let paths = col("path")?.str().map_err(bad)?.clone();
     std::fs::create_dir_all(out).map_err(|e| CliError::Usage(format!("{}: {e}", out.display())))?;
     let mut written = 0;
     let mut i = 0;

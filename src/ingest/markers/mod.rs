@@ -145,9 +145,7 @@ pub async fn ingest_sequence(
         )),
         None => None,
     };
-    let threads = opts
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
+    let threads = opts.threads.unwrap_or_else(crate::util::cores);
     let mut txn = Txn::begin(archive, txn_opts).await?;
     let mut reports = Vec::new();
 

@@ -94,9 +94,7 @@ pub async fn ingest_stems(
         .map_err(|e| invalid(format!("{}: baseline: {e}", opts.baseline.display())))?;
     let (baseline_sha, baseline_bytes) = sha256_bytes(&opts.baseline)
         .map_err(|e| invalid(format!("{}: {e}", opts.baseline.display())))?;
-    let threads = opts
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
+    let threads = opts.threads.unwrap_or_else(crate::util::cores);
     let mut txn = Txn::begin(archive, txn_opts).await?;
     let mut reports = Vec::new();
     let new_frames = new_frames(&mut txn, &files, threads, &mut reports).await?;
