@@ -171,6 +171,8 @@ pub struct DataFileWriter {
     rows: u64,
     group: Option<Group>,
     layout: FileLayout,
+    /// Columns with one value on every row (see [`Self::set_constant`]).
+    constants: Vec<(usize, String)>,
 }
 
 /// A row group being encoded: a channel to each encoding thread.
@@ -416,6 +418,7 @@ impl DataFileWriter {
             rows: 0,
             group: None,
             layout: layout.clone(),
+            constants: vec![],
         })
     }
 
@@ -432,19 +435,37 @@ impl DataFileWriter {
         ))
     }
 
+    /// Declares that `column` holds `value` on every row of the groups begun later: it is
+    /// written from the value when a group ends (no per-row work), and its values in the
+    /// batches given to [`Self::write`] are not read.
+    pub fn set_constant(&mut self, column: &str, value: &str) -> Result<()> {
+        let i = self
+            .schema
+            .index_of(column)
+            .map_err(|_| self.err(format!("no column {column}")))?;
+        self.constants.retain(|(c, _)| *c != i);
+        self.constants.push((i, value.to_string()));
+        Ok(())
+    }
+
     /// Starts a row group whose columns are encoded on up to `threads` threads, fed by
     /// [`Self::write`] as rows arrive (so a group is never held whole in memory).
     pub fn begin_group(&mut self, threads: usize) -> Result<()> {
-        let writers = self
+        let constants = &self.constants;
+        let writers: Vec<(usize, ArrowColumnWriter)> = self
             .factory
             .create_column_writers(self.row_groups)
-            .map_err(|e| self.err(e))?;
+            .map_err(|e| self.err(e))?
+            .into_iter()
+            .enumerate()
+            .filter(|(i, _)| !constants.iter().any(|(c, _)| c == i))
+            .collect();
         let threads = threads.clamp(1, writers.len().max(1));
         let mut shares: Vec<Vec<(usize, ArrowColumnWriter)>> =
             (0..threads).map(|_| vec![]).collect();
         // Deal the columns out round-robin; each thread encodes its columns of every batch.
-        for (i, w) in writers.into_iter().enumerate() {
-            shares[i % threads].push((i, w));
+        for (n, (i, w)) in writers.into_iter().enumerate() {
+            shares[n % threads].push((i, w));
         }
         let mut group = Group {
             senders: vec![],
@@ -513,21 +534,26 @@ impl DataFileWriter {
         if rows == 0 {
             return Ok(());
         }
-        chunks.sort_by_key(|(i, _)| *i);
-        let writer = self.writer.as_mut().expect("open until finish");
-        let mut rg = writer
-            .next_row_group()
-            .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
-        for (_, chunk) in chunks {
-            chunk
-                .append_to_row_group(&mut rg)
-                .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
+        let mut encoded: Vec<Option<Encoded>> =
+            (0..self.schema.fields().len()).map(|_| None).collect();
+        for (i, chunk) in chunks {
+            encoded[i] = Some(Encoded::Arrow(chunk));
         }
-        rg.close()
-            .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
-        self.row_groups += 1;
-        self.rows += rows;
-        Ok(())
+        let late = self
+            .constants
+            .iter()
+            .map(|(i, v)| {
+                let v = v.clone();
+                let value: LateString = Arc::new(move |_| Some(Ok(v.clone())));
+                (*i, value, rows as usize)
+            })
+            .collect();
+        self.append(EncodedGroup {
+            partition_values: self.partition_values.clone(),
+            rows: rows as usize,
+            chunks: encoded,
+            late,
+        })
     }
 
     /// The partition the file is in.

@@ -32,11 +32,12 @@ impl CurveGrid {
         })
     }
 
-    /// 12.8 cm cells, 2^16 along each axis (8.4 km) centred on a point near the data, for
-    /// files whose extent is not known.
+    /// 51.2 cm cells, 2^14 along each axis (8.4 km) centred on a point near the data, for
+    /// files whose extent is not known. (At most 15 levels: keys fit in 45 bits, which the
+    /// sort of `order` relies on.)
     pub fn around(anchor: [f64; 3]) -> CurveGrid {
-        const BITS: u32 = 16;
-        const CELL_M: f64 = 0.128;
+        const BITS: u32 = 14;
+        const CELL_M: f64 = 0.512;
         let half = (1u64 << (BITS - 1)) as f64 * CELL_M;
         CurveGrid {
             origin: [anchor[0] - half, anchor[1] - half, anchor[2] - half],
@@ -94,19 +95,46 @@ fn hilbert3<const BITS: u32>(mut x: [u32; 3]) -> u64 {
 }
 
 /// The Hilbert curve as a state machine: in state `s`, the cell's octant at the next level
-/// gives the key's next 3 bits and the next state. One table lookup per level instead of
-/// Skilling's per-axis loop; the table is derived from [`hilbert3`] (see `hilbert_table`).
+/// gives the key's next 3 bits and the next state. Table lookups instead of Skilling's
+/// per-axis loop, two levels per lookup (the lookups form a chain: fewer is faster); the
+/// tables are derived from [`hilbert3`] (see `hilbert_table`).
+#[inline]
 fn hilbert_by_table(x: [u32; 3], bits: u32) -> u64 {
-    let table = hilbert_table();
+    let pairs = hilbert_pair_table();
+    let octant = |level: u32| {
+        (((x[0] >> level) & 1) << 2 | ((x[1] >> level) & 1) << 1 | ((x[2] >> level) & 1)) as usize
+    };
     let (mut state, mut key) = (0usize, 0u64);
-    for level in (0..bits).rev() {
-        let o = (((x[0] >> level) & 1) << 2 | ((x[1] >> level) & 1) << 1 | ((x[2] >> level) & 1))
-            as usize;
-        let (digit, next) = table[state][o];
+    let mut level = bits;
+    while level >= 2 {
+        level -= 2;
+        let e = pairs[state][octant(level + 1) << 3 | octant(level)];
+        key = key << 6 | (e & 63) as u64;
+        state = (e >> 6) as usize;
+    }
+    if level == 1 {
+        let (digit, _) = hilbert_table()[state][octant(0)];
         key = key << 3 | digit as u64;
-        state = next as usize;
     }
     key
+}
+
+/// Two levels of [`hilbert_table`] at once: per state and pair of octants (upper << 3 |
+/// lower), the 6 key bits and the next state as `digits | state << 6`.
+fn hilbert_pair_table() -> &'static [[u16; 64]] {
+    static TABLE: std::sync::OnceLock<Vec<[u16; 64]>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let one = hilbert_table();
+        one.iter()
+            .map(|row| {
+                std::array::from_fn(|i| {
+                    let (d1, s1) = row[i >> 3];
+                    let (d2, s2) = one[s1 as usize][i & 7];
+                    (d1 as u16) << 3 | d2 as u16 | (s2 as u16) << 6
+                })
+            })
+            .collect()
+    })
 }
 
 /// (digit, next state) per state and octant (octant = x bit << 2 | y bit << 1 | z bit).
@@ -212,6 +240,9 @@ mod tests {
             assert_eq!(hilbert_by_table(c, 16), hilbert3::<16>(c), "{c:?}");
             let c10 = [c[0] & 1023, c[1] & 1023, c[2] & 1023];
             assert_eq!(hilbert_by_table(c10, 10), hilbert3::<10>(c10), "{c10:?}");
+            // An odd number of levels ends with a single-level step.
+            let c9 = [c[0] & 511, c[1] & 511, c[2] & 511];
+            assert_eq!(hilbert_by_table(c9, 9), hilbert3::<9>(c9), "{c9:?}");
         }
         // Far points are clamped, not wrapped.
         let g = CurveGrid::around([0.0; 3]);

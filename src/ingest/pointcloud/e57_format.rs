@@ -21,7 +21,58 @@ pub fn message(e: &e57::Error) -> String {
     m
 }
 
-pub fn open(path: &Path) -> Result<E57Reader<std::io::BufReader<std::fs::File>>, IngestError> {
+/// A buffered file whose absolute seeks stay inside the buffer when they can. The crate's
+/// page reader seeks before every 1 KiB page; `BufReader` drops its buffer on every seek, so
+/// `E57Reader::from_file` reads 8 KiB from the kernel for each page it uses.
+pub struct SeekBuffered {
+    inner: std::io::BufReader<std::fs::File>,
+    pos: u64,
+}
+
+/// Read buffer of an E57 reader.
+const READ_BUFFER_BYTES: usize = 1 << 20;
+
+impl SeekBuffered {
+    pub fn new(file: std::fs::File) -> Self {
+        SeekBuffered {
+            inner: std::io::BufReader::with_capacity(READ_BUFFER_BYTES, file),
+            pos: 0,
+        }
+    }
+}
+
+impl std::io::Read for SeekBuffered {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.pos += n as u64;
+        Ok(n)
+    }
+}
+
+impl std::io::Seek for SeekBuffered {
+    fn seek(&mut self, to: std::io::SeekFrom) -> std::io::Result<u64> {
+        match to {
+            std::io::SeekFrom::Start(n) => {
+                let delta = i64::try_from(n)
+                    .ok()
+                    .and_then(|n| n.checked_sub(self.pos as i64));
+                match delta {
+                    Some(d) => self.inner.seek_relative(d)?,
+                    None => {
+                        self.inner.seek(to)?;
+                    }
+                }
+                self.pos = n;
+            }
+            other => self.pos = self.inner.seek(other)?,
+        }
+        Ok(self.pos)
+    }
+}
+
+pub type FileReader = E57Reader<SeekBuffered>;
+
+pub fn open(path: &Path) -> Result<FileReader, IngestError> {
     // The length check comes first: a cut file otherwise fails later with a vaguer message.
     let mut head = [0u8; 24];
     let bytes = std::fs::File::open(path)
@@ -48,7 +99,10 @@ pub fn open(path: &Path) -> Result<E57Reader<std::io::BufReader<std::fs::File>>,
             format!("truncated or padded: the header says the file has {declared} bytes, it has {bytes}"),
         ));
     }
-    E57Reader::from_file(path).map_err(|e| IngestError::new(path, "header", message(&e)))
+    let file = std::fs::File::open(path)
+        .map_err(|e| IngestError::new(path, "byte 0", format!("cannot open: {e}")))?;
+    E57Reader::new(SeekBuffered::new(file))
+        .map_err(|e| IngestError::new(path, "header", message(&e)))
 }
 
 /// Field positions of a scan's prototype.
@@ -345,19 +399,44 @@ fn check_section_header(path: &Path, scan_index: usize, offset: u64) -> Result<(
     Ok(())
 }
 
-/// True for a valid record; direction-only (1) and invalid (2) records are counted.
-fn count_state(state: i64, tally: &mut ScanTally, field: &str) -> Result<bool, String> {
-    match state {
-        0 => Ok(true),
-        1 => {
-            tally.direction_only += 1;
-            Ok(false)
-        }
-        2 => {
-            tally.invalid += 1;
-            Ok(false)
-        }
-        s => Err(format!("{field} is {s} (0, 1 or 2 allowed)")),
+/// What turns a stored integer into its value (1 and 0 for other types).
+#[derive(Debug, Clone, Copy)]
+struct Scale {
+    scale: f64,
+    offset: f64,
+}
+
+fn scale_of(dt: &RecordDataType) -> Scale {
+    match dt {
+        RecordDataType::ScaledInteger { scale, offset, .. } => Scale {
+            scale: *scale,
+            offset: *offset,
+        },
+        _ => Scale {
+            scale: 1.0,
+            offset: 0.0,
+        },
+    }
+}
+
+/// `RecordValue::to_f64` without its data-type lookup and error path: the crate makes each
+/// value of the variant its field's type names.
+#[inline]
+fn number(v: &RecordValue, s: Scale) -> f64 {
+    match *v {
+        RecordValue::Double(d) => d,
+        RecordValue::Single(x) => x as f64,
+        RecordValue::ScaledInteger(i) => i as f64 * s.scale + s.offset,
+        RecordValue::Integer(i) => i as f64,
+    }
+}
+
+/// `RecordValue::to_i64` likewise (scaled integers scaled, floats truncated).
+#[inline]
+fn integer(v: &RecordValue, s: Scale) -> i64 {
+    match *v {
+        RecordValue::Integer(i) => i,
+        _ => number(v, s) as i64,
     }
 }
 
@@ -394,31 +473,61 @@ pub fn decode_scan(
         // Opening the reader checked the compressed-vector header; there is nothing to read.
         return Ok(tally);
     }
-    let proto = &pc.prototype;
+    let scales: Vec<Scale> = pc
+        .prototype
+        .iter()
+        .map(|r| scale_of(&r.data_type))
+        .collect();
+    let num = |v: &[RecordValue], i: usize| number(&v[i], scales[i]);
+    let int = |v: &[RecordValue], i: usize| integer(&v[i], scales[i]);
+    // A flag that is absent reads as 0 (valid).
+    let flag = |v: &[RecordValue], i: Option<usize>| i.map_or(0, |i| int(v, i));
     let bad = |record: u64, e: e57::Error| IngestError::new(path, place(record), message(&e));
+    let (state_field, state_name) = match f.cartesian {
+        Some(_) => (f.cartesian_state, "cartesianInvalidState"),
+        None => (f.spherical_state, "sphericalInvalidState"),
+    };
+    // Integer colours as they are; others (scaled, float) rounded.
+    let integer_colour: Vec<bool> = pc
+        .prototype
+        .iter()
+        .map(|r| matches!(r.data_type, RecordDataType::Integer { .. }))
+        .collect();
+    let colour = |v: &[RecordValue], i: usize| -> i32 {
+        if integer_colour[i] {
+            int(v, i) as i32
+        } else {
+            num(v, i).round() as i32
+        }
+    };
+    let has_row_column = f.row.is_some() || f.column.is_some();
     let scan = scan_index as i32;
     for (n, values) in iter.enumerate() {
-        let n = n as u64;
-        let v = values.map_err(|e| bad(n, e))?;
-        let num = |i: usize| v[i].to_f64(&proto[i].data_type).map_err(|e| bad(n, e));
-        let int = |i: usize| v[i].to_i64(&proto[i].data_type).map_err(|e| bad(n, e));
-        let local = if let Some([ix, iy, iz]) = f.cartesian {
-            let state = f.cartesian_state.map(int).transpose()?.unwrap_or(0);
-            if !count_state(state, &mut tally, "cartesianInvalidState")
-                .map_err(|e| IngestError::new(path, place(n), e))?
-            {
+        let v = values.map_err(|e| bad(n as u64, e))?;
+        let v = v.as_slice();
+        match flag(v, state_field) {
+            0 => {}
+            1 => {
+                tally.direction_only += 1;
                 continue;
             }
-            [num(ix)?, num(iy)?, num(iz)?]
+            2 => {
+                tally.invalid += 1;
+                continue;
+            }
+            s => {
+                return Err(IngestError::new(
+                    path,
+                    place(n as u64),
+                    format!("{state_name} is {s} (0, 1 or 2 allowed)"),
+                ))
+            }
+        }
+        let local = if let Some([ix, iy, iz]) = f.cartesian {
+            [num(v, ix), num(v, iy), num(v, iz)]
         } else {
             let [ir, ia, ie] = f.spherical.expect("checked above");
-            let state = f.spherical_state.map(int).transpose()?.unwrap_or(0);
-            if !count_state(state, &mut tally, "sphericalInvalidState")
-                .map_err(|e| IngestError::new(path, place(n), e))?
-            {
-                continue;
-            }
-            let (r, az, el) = (num(ir)?, num(ia)?, num(ie)?);
+            let (r, az, el) = (num(v, ir), num(v, ia), num(v, ie));
             let (sa, ca) = az.sin_cos();
             let (se, ce) = el.sin_cos();
             [r * ce * ca, r * ce * sa, r * se]
@@ -428,45 +537,36 @@ pub fn decode_scan(
             rot[3] * local[0] + rot[4] * local[1] + rot[5] * local[2] + t[1],
             rot[6] * local[0] + rot[7] * local[1] + rot[8] * local[2] + t[2],
         ];
-        let mut a = Attributes::default();
-        if let Some(i) = f.intensity {
-            if f.intensity_invalid.map(int).transpose()?.unwrap_or(0) == 0 {
-                a.intensity = Some(num(i)? as f32);
-            }
-        }
-        if let Some([r, g, b]) = f.color {
-            if f.color_invalid.map(int).transpose()?.unwrap_or(0) == 0 {
-                // Integer colours as they are; others (scaled, float) rounded.
-                let colour = |i: usize| -> Result<i32, IngestError> {
-                    match (&v[i], &proto[i].data_type) {
-                        (RecordValue::Integer(c), RecordDataType::Integer { .. }) => Ok(*c as i32),
-                        _ => Ok(num(i)?.round() as i32),
-                    }
-                };
-                a.rgb = Some([colour(r)?, colour(g)?, colour(b)?]);
-            }
-        }
-        if f.row.is_some() || f.column.is_some() {
-            let rc = |i: Option<usize>| -> Result<i32, IngestError> {
-                Ok(i.map(int).transpose()?.unwrap_or(-1) as i32)
-            };
-            a.row_column = Some([rc(f.row)?, rc(f.column)?]);
-        }
-        if let Some(i) = f.return_index {
-            a.return_number = Some(int(i)? as i16 + 1);
-        }
-        if let Some(i) = f.return_count {
-            a.return_count = Some(int(i)? as i16);
-        }
-        if let Some(i) = f.time {
-            if f.time_invalid.map(int).transpose()?.unwrap_or(0) == 0 {
-                a.time_offset_s = Some(num(i)?);
-            }
-        }
+        let a = Attributes {
+            intensity: f
+                .intensity
+                .filter(|_| flag(v, f.intensity_invalid) == 0)
+                .map(|i| num(v, i) as f32),
+            rgb: f
+                .color
+                .filter(|_| flag(v, f.color_invalid) == 0)
+                .map(|[r, g, b]| [colour(v, r), colour(v, g), colour(v, b)]),
+            row_column: has_row_column.then(|| {
+                let rc = |i: Option<usize>| i.map_or(-1, |i| int(v, i) as i32);
+                [rc(f.row), rc(f.column)]
+            }),
+            return_number: f.return_index.map(|i| int(v, i) as i16 + 1),
+            return_count: f.return_count.map(|i| int(v, i) as i16),
+            classification: None,
+            gps_time: None,
+            time_offset_s: f
+                .time
+                .filter(|_| flag(v, f.time_invalid) == 0)
+                .map(|i| num(v, i)),
+        };
         tally.add(p, a.intensity);
         runs.block().push(grid.key(p), scan, p, &a);
         runs.maybe_spill().map_err(|e| {
-            IngestError::new(path, place(n), format!("spilling sorted points: {e}"))
+            IngestError::new(
+                path,
+                place(n as u64),
+                format!("spilling sorted points: {e}"),
+            )
         })?;
     }
     let read = tally.valid + tally.direction_only + tally.invalid;

@@ -27,10 +27,10 @@ use std::path::{Path, PathBuf};
 /// Rows per batch of the merge.
 const POINTS_BATCH_ROWS: usize = 65_536;
 
-/// `points` columns with few distinct values, worth a Parquet dictionary.
-const DICTIONARY_COLUMNS: [&str; 8] = [
+/// `points` columns with few distinct values, worth a Parquet dictionary (`source_sha256`,
+/// one value per file, is written from its value: see `DataFileWriter::set_constant`).
+const DICTIONARY_COLUMNS: [&str; 7] = [
     "scan_index",
-    "source_sha256",
     "red",
     "green",
     "blue",
@@ -540,10 +540,13 @@ impl PointsSink<'_> {
                                     "source_sha256",
                                     crate::archive::datafile::constant_string_type(),
                                 )],
+                                compression: Some(parquet::basic::Compression::LZ4_RAW),
                                 ..Default::default()
                             },
                         )
                         .map_err(|e| fail(e.to_string()))?;
+                        w.set_constant("source_sha256", self.sha)
+                            .map_err(|e| fail(e.to_string()))?;
                         w.begin_group(self.encoders)
                             .map_err(|e| fail(e.to_string()))?;
                         self.file = Some(w);

@@ -132,15 +132,22 @@ fn sort_by_key(batch: &RecordBatch) -> Result<Vec<RecordBatch>, arrow::error::Ar
         .as_any()
         .downcast_ref::<UInt64Array>()
         .expect("column 0 of a point block is the key");
-    // Sorting (key, row) pairs in place beats sorting rows through their keys.
-    let mut pairs: Vec<(u64, u32)> = keys
+    // Key and row packed in one u64 (keys have at most 3 x 15 bits, rows 18): sorting those
+    // beats sorting (key, row) pairs, which beats sorting rows through their keys.
+    const ROW_BITS: u32 = RUN_ROWS.trailing_zeros();
+    debug_assert!(keys.len() <= RUN_ROWS);
+    debug_assert!(keys.values().iter().all(|&k| k >> (64 - ROW_BITS) == 0));
+    let mut packed: Vec<u64> = keys
         .values()
         .iter()
-        .zip(0u32..)
-        .map(|(&k, i)| (k, i))
+        .zip(0u64..)
+        .map(|(&k, i)| k << ROW_BITS | i)
         .collect();
-    pairs.sort_unstable();
-    let indices = arrow::array::UInt32Array::from_iter_values(pairs.into_iter().map(|(_, i)| i));
+    packed.sort_unstable();
+    let row_mask = (1u64 << ROW_BITS) - 1;
+    let indices = arrow::array::UInt32Array::from_iter_values(
+        packed.into_iter().map(|p| (p & row_mask) as u32),
+    );
     let sorted = arrow::compute::take_record_batch(batch, &indices)?;
     Ok((0..sorted.num_rows())
         .step_by(SPILL_BATCH_ROWS)
