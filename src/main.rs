@@ -3,6 +3,7 @@
 use clap::Parser;
 
 fn main() {
+    florarch::util::reuse_freed_memory();
     let argv: Vec<String> = std::env::args().collect();
     let cli = florarch::cli::Cli::parse();
     let level = match cli.global.verbose {

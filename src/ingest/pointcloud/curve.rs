@@ -47,13 +47,82 @@ impl CurveGrid {
     }
 
     #[inline]
-    pub fn key(&self, p: [f64; 3]) -> u64 {
+    fn cell(&self, p: [f64; 3]) -> [u32; 3] {
         let max = ((1u64 << self.bits) - 1) as f64;
         // Points beyond the grid share its edge cells: order degrades there, nothing is lost.
         // (Clamped to be non-negative first, the cast truncates as floor would.)
         let q = |i: usize| ((p[i] - self.origin[i]) * self.inv_cell_m).clamp(0.0, max) as u32;
-        let cell = [q(0), q(1), q(2)];
-        hilbert_by_table(cell, self.bits)
+        [q(0), q(1), q(2)]
+    }
+
+    #[inline]
+    pub fn key(&self, p: [f64; 3]) -> u64 {
+        hilbert_by_table(self.cell(p), self.bits)
+    }
+
+    /// Keys for a stream of points (see [`Keys`]).
+    pub fn keys(&self) -> Keys {
+        Keys {
+            grid: *self,
+            last: None,
+            steps: [(0, 0); MAX_STEPS + 1],
+        }
+    }
+}
+
+/// Two-level steps of the deepest grid (15 levels).
+const MAX_STEPS: usize = 8;
+
+/// Keys of consecutive points. A scanner records neighbours one after another, whose cells
+/// share their upper levels: the curve's state after the shared levels is kept from the last
+/// point, and only the levels below are looked up (the same keys as [`CurveGrid::key`]).
+pub struct Keys {
+    grid: CurveGrid,
+    last: Option<([u32; 3], u64)>,
+    /// (state, key so far) before each two-level step of the last point.
+    steps: [(u16, u64); MAX_STEPS + 1],
+}
+
+impl Keys {
+    #[inline]
+    pub fn key(&mut self, p: [f64; 3]) -> u64 {
+        let x = self.grid.cell(p);
+        let bits = self.grid.bits;
+        let first = match self.last {
+            Some((c, key)) => {
+                let differ = (c[0] ^ x[0]) | (c[1] ^ x[1]) | (c[2] ^ x[2]);
+                if differ == 0 {
+                    return key;
+                }
+                // Levels above the highest differing bit are shared.
+                let shared = bits - (32 - differ.leading_zeros());
+                (shared / 2) as usize
+            }
+            None => 0,
+        };
+        let pairs = hilbert_pair_table();
+        let octant = |level: u32| {
+            (((x[0] >> level) & 1) << 2 | ((x[1] >> level) & 1) << 1 | ((x[2] >> level) & 1))
+                as usize
+        };
+        let (state, mut key) = self.steps[first];
+        let mut state = state as usize;
+        let mut step = first;
+        let mut level = bits - 2 * first as u32;
+        while level >= 2 {
+            level -= 2;
+            let e = pairs[state][octant(level + 1) << 3 | octant(level)];
+            key = key << 6 | (e & 63) as u64;
+            state = (e >> 6) as usize;
+            step += 1;
+            self.steps[step] = (state as u16, key);
+        }
+        if level == 1 {
+            let (digit, _) = hilbert_table()[state][octant(0)];
+            key = key << 3 | digit as u64;
+        }
+        self.last = Some((x, key));
+        key
     }
 }
 
@@ -243,6 +312,25 @@ mod tests {
             // An odd number of levels ends with a single-level step.
             let c9 = [c[0] & 511, c[1] & 511, c[2] & 511];
             assert_eq!(hilbert_by_table(c9, 9), hilbert3::<9>(c9), "{c9:?}");
+        }
+        // Keys of a stream equal the keys one at a time, for every grid depth: a walk with
+        // small steps (shared upper levels) and jumps (none shared).
+        for (bits, grid) in [
+            (10, CurveGrid::over([0.0; 3], [10.0, 5.0, 2.0]).unwrap()),
+            (14, CurveGrid::around([0.0; 3])),
+        ] {
+            assert_eq!(grid.bits, bits);
+            let mut keys = grid.keys();
+            let mut p = [1.0, 1.0, 1.0];
+            for i in 0..20_000 {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let r = |k: u32| ((seed >> k) & 0xffff) as f64 / 65536.0 - 0.5;
+                let step = if i % 97 == 0 { 8.0 } else { 0.02 };
+                p = [p[0] + step * r(0), p[1] + step * r(16), p[2] + step * r(32)];
+                assert_eq!(keys.key(p), grid.key(p), "{p:?}");
+            }
         }
         // Far points are clamped, not wrapped.
         let g = CurveGrid::around([0.0; 3]);

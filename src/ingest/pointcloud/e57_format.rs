@@ -502,6 +502,7 @@ pub fn decode_scan(
     };
     let has_row_column = f.row.is_some() || f.column.is_some();
     let scan = scan_index as i32;
+    let mut keys = grid.keys();
     for (n, values) in iter.enumerate() {
         let v = values.map_err(|e| bad(n as u64, e))?;
         let v = v.as_slice();
@@ -560,7 +561,7 @@ pub fn decode_scan(
                 .map(|i| num(v, i)),
         };
         tally.add(p, a.intensity);
-        runs.block().push(grid.key(p), scan, p, &a);
+        runs.block().push(keys.key(p), scan, p, &a);
         runs.maybe_spill().map_err(|e| {
             IngestError::new(
                 path,

@@ -215,6 +215,7 @@ pub fn decode(
             .zip(pd.return_number())
             .zip(pd.number_of_returns())
             .zip(pd.classification());
+        let mut keys = grid.keys();
         for ((((((x, y), z), i), rn), nr), c) in cols {
             let p = [x, y, z];
             let a = Attributes {
@@ -230,7 +231,7 @@ pub fn decode(
                 ..Default::default()
             };
             tally.add(p, a.intensity);
-            runs.block().push(grid.key(p), 0, p, &a);
+            runs.block().push(keys.key(p), 0, p, &a);
             runs.maybe_spill().map_err(|e| {
                 IngestError::new(
                     path,
