@@ -95,7 +95,7 @@ struct Ingest {
     storage: Vec<Storage>,
 }
 
-/// One way to store x, y, z: bytes per point (zstd level 3, as the archive writes) and the
+/// One way to store x, y, z: bytes per point (LZ4, as the archive writes `points`) and the
 /// largest error, on the file's points and on the same points moved 1 km away.
 #[derive(Debug, serde::Serialize)]
 struct Storage {
@@ -108,7 +108,7 @@ struct Storage {
 fn storage_alternatives(file: &Path) -> Vec<Storage> {
     use arrow::array::{Array, ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch};
     use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-    use parquet::basic::{Compression, Encoding, ZstdLevel};
+    use parquet::basic::{Compression, Encoding};
     use parquet::file::properties::WriterProperties;
     use std::sync::Arc;
     let reader = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(file).unwrap())
@@ -132,7 +132,7 @@ fn storage_alternatives(file: &Path) -> Vec<Storage> {
     let size = |cols: Vec<ArrayRef>, encoding: Option<Encoding>| -> f64 {
         let batch = RecordBatch::try_from_iter(["x", "y", "z"].into_iter().zip(cols)).unwrap();
         let mut props = WriterProperties::builder()
-            .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).unwrap()))
+            .set_compression(Compression::LZ4_RAW)
             .set_dictionary_enabled(false);
         if let Some(e) = encoding {
             props = props.set_encoding(e);

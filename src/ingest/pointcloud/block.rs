@@ -1,7 +1,7 @@
 //! Column buffers for decoded points, shared by the E57 and LAS readers, and the conversion of
 //! ordered blocks into `points` rows.
 
-use arrow::array::{ArrayRef, Float64Builder, Int32Builder, RecordBatch, UInt64Builder};
+use arrow::array::{ArrayRef, RecordBatch};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use std::sync::{Arc, OnceLock};
 
@@ -50,34 +50,61 @@ pub fn run_schema() -> SchemaRef {
 }
 
 /// An optional column: no buffer until a first value arrives (then earlier rows are null),
-/// and a column that never gets a value costs nothing per point.
+/// and a column that never gets a value costs nothing per point. Values go to a plain vector
+/// (arrow's builders are calls in the decoding loop, a vector's push is inlined), validity
+/// only once a null arrives.
 struct Optional<T: arrow::datatypes::ArrowPrimitiveType> {
-    builder: Option<arrow::array::PrimitiveBuilder<T>>,
+    values: Option<Vec<T::Native>>,
+    valid: Option<arrow::array::BooleanBufferBuilder>,
 }
 
 impl<T: arrow::datatypes::ArrowPrimitiveType> Optional<T> {
     fn new() -> Self {
-        Optional { builder: None }
+        Optional {
+            values: None,
+            valid: None,
+        }
     }
 
+    /// Adds row `len` (the rows so far).
     #[inline]
     fn push(&mut self, len: usize, v: Option<T::Native>) {
-        match (v, &mut self.builder) {
-            (Some(v), Some(b)) => b.append_value(v),
-            (None, Some(b)) => b.append_null(),
+        match (v, &mut self.values) {
+            (Some(v), Some(values)) => {
+                values.push(v);
+                if let Some(valid) = &mut self.valid {
+                    valid.append(true);
+                }
+            }
+            (None, Some(values)) => {
+                values.push(T::Native::default());
+                self.valid
+                    .get_or_insert_with(|| validity(len, true))
+                    .append(false);
+            }
             (Some(v), None) => {
-                let mut b = arrow::array::PrimitiveBuilder::<T>::with_capacity(RUN_CAPACITY_HINT);
-                b.append_nulls(len);
-                b.append_value(v);
-                self.builder = Some(b);
+                let mut values = Vec::with_capacity(RUN_CAPACITY_HINT.max(len + 1));
+                values.resize(len, T::Native::default());
+                values.push(v);
+                if len > 0 {
+                    let mut valid = validity(len, false);
+                    valid.append(true);
+                    self.valid = Some(valid);
+                }
+                self.values = Some(values);
             }
             (None, None) => {}
         }
     }
 
     fn finish(self, len: usize, dt: &DataType) -> ArrayRef {
-        match self.builder {
-            Some(mut b) => Arc::new(b.finish()),
+        match self.values {
+            Some(values) => {
+                let nulls = self
+                    .valid
+                    .map(|mut v| arrow::buffer::NullBuffer::new(v.finish()));
+                Arc::new(arrow::array::PrimitiveArray::<T>::new(values.into(), nulls))
+            }
             None => arrow::array::new_null_array(dt, len),
         }
     }
@@ -89,6 +116,13 @@ impl<T: arrow::datatypes::ArrowPrimitiveType> Optional<T> {
     {
         Box::new(move |len, dt| self.finish(len, dt))
     }
+}
+
+/// `len` rows of one validity.
+fn validity(len: usize, valid: bool) -> arrow::array::BooleanBufferBuilder {
+    let mut b = arrow::array::BooleanBufferBuilder::new(RUN_CAPACITY_HINT.max(len + 1));
+    b.append_n(len, valid);
+    b
 }
 
 /// Initial capacity of an optional column (it grows as needed).
@@ -105,11 +139,11 @@ pub fn run_columns(present: &[&str]) -> Vec<usize> {
 
 /// Column buffers for up to one run of points.
 pub struct PointBlock {
-    key: UInt64Builder,
-    scan: Int32Builder,
-    x: Float64Builder,
-    y: Float64Builder,
-    z: Float64Builder,
+    key: Vec<u64>,
+    scan: Vec<i32>,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    z: Vec<f64>,
     intensity: Optional<arrow::datatypes::Float32Type>,
     rgb: [Optional<arrow::datatypes::Int32Type>; 3],
     rc: [Optional<arrow::datatypes::Int32Type>; 2],
@@ -123,11 +157,11 @@ pub struct PointBlock {
 impl PointBlock {
     pub fn with_capacity(n: usize) -> Self {
         PointBlock {
-            key: UInt64Builder::with_capacity(n),
-            scan: Int32Builder::with_capacity(n),
-            x: Float64Builder::with_capacity(n),
-            y: Float64Builder::with_capacity(n),
-            z: Float64Builder::with_capacity(n),
+            key: Vec::with_capacity(n),
+            scan: Vec::with_capacity(n),
+            x: Vec::with_capacity(n),
+            y: Vec::with_capacity(n),
+            z: Vec::with_capacity(n),
             intensity: Optional::new(),
             rgb: [Optional::new(), Optional::new(), Optional::new()],
             rc: [Optional::new(), Optional::new()],
@@ -150,11 +184,11 @@ impl PointBlock {
     #[inline]
     pub fn push(&mut self, key: u64, scan: i32, p: [f64; 3], a: &Attributes) {
         let n = self.len;
-        self.key.append_value(key);
-        self.scan.append_value(scan);
-        self.x.append_value(p[0]);
-        self.y.append_value(p[1]);
-        self.z.append_value(p[2]);
+        self.key.push(key);
+        self.scan.push(scan);
+        self.x.push(p[0]);
+        self.y.push(p[1]);
+        self.z.push(p[2]);
         self.intensity.push(n, a.intensity);
         for i in 0..3 {
             self.rgb[i].push(n, a.rgb.map(|c| c[i]));
@@ -179,9 +213,13 @@ impl PointBlock {
         let [r, g, b] = self.rgb;
         let [row, col] = self.rc;
         let [rn, rcnt] = self.ret;
-        let mut key = self.key;
-        let mut scan = self.scan;
-        let (mut x, mut y, mut z) = (self.x, self.y, self.z);
+        let mut required = [
+            Some(Arc::new(arrow::array::UInt64Array::from(self.key)) as ArrayRef),
+            Some(Arc::new(arrow::array::Int32Array::from(self.scan))),
+            Some(Arc::new(arrow::array::Float64Array::from(self.x))),
+            Some(Arc::new(arrow::array::Float64Array::from(self.y))),
+            Some(Arc::new(arrow::array::Float64Array::from(self.z))),
+        ];
         let mut optional = [
             Some(self.intensity.into_any()),
             Some(r.into_any()),
@@ -199,11 +237,7 @@ impl PointBlock {
             .iter()
             .map(|&i| -> ArrayRef {
                 match i {
-                    0 => Arc::new(key.finish()),
-                    1 => Arc::new(scan.finish()),
-                    2 => Arc::new(x.finish()),
-                    3 => Arc::new(y.finish()),
-                    4 => Arc::new(z.finish()),
+                    0..5 => required[i].take().expect("each column once"),
                     i => optional[i - 5].take().expect("each column once")(n, &dt(i)),
                 }
             })

@@ -27,17 +27,11 @@ use std::path::{Path, PathBuf};
 /// Rows per batch of the merge.
 const POINTS_BATCH_ROWS: usize = 65_536;
 
-/// `points` columns with few distinct values, worth a Parquet dictionary (`source_sha256`,
-/// one value per file, is written from its value: see `DataFileWriter::set_constant`).
-const DICTIONARY_COLUMNS: [&str; 7] = [
-    "scan_index",
-    "red",
-    "green",
-    "blue",
-    "return_number",
-    "return_count",
-    "classification",
-];
+/// `points` columns with few distinct values, worth a Parquet dictionary. (`source_sha256`,
+/// one value per file, is written from its value: see `DataFileWriter::set_constant`. Scan
+/// index and colours were dictionaries too: 1 % smaller, but the writer hashes every value, a
+/// tenth of the merge phase.)
+const DICTIONARY_COLUMNS: [&str; 3] = ["return_number", "return_count", "classification"];
 
 /// Options of `florarch ingest e57|las`.
 #[derive(Debug, Clone, PartialEq)]
