@@ -128,13 +128,81 @@ fn validity(len: usize, valid: bool) -> arrow::array::BooleanBufferBuilder {
 /// Initial capacity of an optional column (it grows as needed).
 const RUN_CAPACITY_HINT: usize = 1 << 16;
 
-/// Positions in [`run_schema`] of the key and coordinates plus the optional `present`
-/// columns: what a file's runs carry.
-pub fn run_columns(present: &[&str]) -> Vec<usize> {
-    let schema = run_schema();
-    (0..schema.fields().len())
-        .filter(|&i| i < 5 || present.contains(&schema.field(i).name().as_str()))
-        .collect()
+/// What a file's runs carry: the key, the coordinates and the optional columns the file has
+/// values for, integer columns as the narrowest type their declared range allows (the spill
+/// is written and read back once, a third of an ingest's I/O; FARO-like scans carry 44 bytes
+/// a point instead of 60). They are cast back to the table's types when written.
+#[derive(Debug, Clone)]
+pub struct RunLayout {
+    columns: Vec<usize>,
+    schema: SchemaRef,
+}
+
+/// A declared integer range of a column (None: not known, the column stays Int32).
+pub type DeclaredRange<'a> = (&'a str, Option<(i64, i64)>);
+
+impl RunLayout {
+    /// `present`: the optional columns with values; `ranges`: declared ranges, several per
+    /// column allowed (one per scan: their union is used).
+    pub fn new(present: &[&str], ranges: &[DeclaredRange<'_>]) -> Self {
+        let full = run_schema();
+        let columns: Vec<usize> = (0..full.fields().len())
+            .filter(|&i| i < 5 || present.contains(&full.field(i).name().as_str()))
+            .collect();
+        let fields: Vec<Field> = columns
+            .iter()
+            .map(|&i| {
+                let f = full.field(i);
+                let mut union: Option<Option<(i64, i64)>> = None;
+                for (_, r) in ranges.iter().filter(|(n, _)| n == f.name()) {
+                    union = Some(match (union, r) {
+                        (None, r) => *r,
+                        (Some(Some((a, b))), Some((c, d))) => Some((a.min(*c), b.max(*d))),
+                        _ => None,
+                    });
+                }
+                match union.flatten() {
+                    Some((lo, hi)) if f.data_type() == &DataType::Int32 => {
+                        f.clone().with_data_type(narrowest(lo, hi))
+                    }
+                    _ => f.clone(),
+                }
+            })
+            .collect();
+        RunLayout {
+            columns,
+            schema: Arc::new(Schema::new(fields)),
+        }
+    }
+
+    pub fn schema(&self) -> &SchemaRef {
+        &self.schema
+    }
+}
+
+/// The narrowest integer type holding `lo..=hi` (Int32 beyond 16 bits).
+fn narrowest(lo: i64, hi: i64) -> DataType {
+    if lo >= 0 && hi <= u8::MAX as i64 {
+        DataType::UInt8
+    } else if lo >= 0 && hi <= u16::MAX as i64 {
+        DataType::UInt16
+    } else if lo >= i16::MIN as i64 && hi <= i16::MAX as i64 {
+        DataType::Int16
+    } else {
+        DataType::Int32
+    }
+}
+
+/// `a` as `to`; a value that does not fit is an error, never a null.
+pub fn cast_exact(a: &ArrayRef, to: &DataType) -> Result<ArrayRef, arrow::error::ArrowError> {
+    if a.data_type() == to {
+        return Ok(a.clone());
+    }
+    let options = arrow::compute::CastOptions {
+        safe: false,
+        ..Default::default()
+    };
+    arrow::compute::cast_with_options(a, to, &options)
 }
 
 /// Column buffers for up to one run of points.
@@ -206,7 +274,8 @@ impl PointBlock {
 
     /// The block as a batch of the run-schema `columns` (see [`run_columns`]); the others
     /// are not built at all.
-    pub fn finish(self, columns: &[usize]) -> Result<RecordBatch, arrow::error::ArrowError> {
+    pub fn finish(self, layout: &RunLayout) -> Result<RecordBatch, arrow::error::ArrowError> {
+        let columns = &layout.columns;
         let n = self.len;
         let schema = run_schema();
         let dt = |i: usize| schema.field(i).data_type().clone();
@@ -233,16 +302,18 @@ impl PointBlock {
             Some(self.gps.into_any()),
             Some(self.toff.into_any()),
         ];
-        let arrays: Vec<ArrayRef> = columns
+        let arrays = columns
             .iter()
-            .map(|&i| -> ArrayRef {
-                match i {
+            .zip(layout.schema.fields())
+            .map(|(&i, f)| {
+                let a = match i {
                     0..5 => required[i].take().expect("each column once"),
                     i => optional[i - 5].take().expect("each column once")(n, &dt(i)),
-                }
+                };
+                cast_exact(&a, f.data_type())
             })
-            .collect();
-        RecordBatch::try_new(Arc::new(schema.project(columns)?), arrays)
+            .collect::<Result<Vec<_>, _>>()?;
+        RecordBatch::try_new(layout.schema.clone(), arrays)
     }
 }
 
@@ -292,18 +363,19 @@ pub fn file_batch(
     let columns = file_schema
         .fields()
         .iter()
-        .map(|f| -> ArrayRef {
-            match f.name().as_str() {
+        .map(|f| -> Result<ArrayRef, arrow::error::ArrowError> {
+            Ok(match f.name().as_str() {
                 "source_sha256" => shared
                     .sha(n)
                     .unwrap_or_else(|| crate::archive::datafile::constant_string(source_sha256, n)),
-                name => merged
-                    .column_by_name(name)
-                    .cloned()
-                    .unwrap_or_else(|| shared.nulls(name, f.data_type(), n)),
-            }
+                name => match merged.column_by_name(name) {
+                    // Carried narrow through the sort (see `RunLayout`).
+                    Some(c) => cast_exact(c, f.data_type())?,
+                    None => shared.nulls(name, f.data_type(), n),
+                },
+            })
         })
-        .collect::<Vec<_>>();
+        .collect::<Result<Vec<_>, arrow::error::ArrowError>>()?;
     RecordBatch::try_new(file_schema.clone(), columns)
 }
 
@@ -345,5 +417,51 @@ impl ScanTally {
     /// World bounds, or none without points.
     pub fn bounds(&self) -> Option<([f64; 3], [f64; 3])> {
         (self.valid > 0).then_some((self.min, self.max))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn runs_carry_integers_narrow_and_never_lose_a_value() {
+        let layout = RunLayout::new(
+            &["red", "green", "blue", "row_index", "column_index"],
+            &[
+                ("scan_index", Some((0, 2))),
+                ("red", Some((0, 255))),
+                ("green", Some((0, 255))),
+                // Two scans: the union of their ranges.
+                ("blue", Some((0, 255))),
+                ("blue", Some((0, 4095))),
+                ("row_index", Some((-1, 1665))),
+                // A scan whose range is not known keeps the column at Int32.
+                ("column_index", Some((-1, 4001))),
+                ("column_index", None),
+            ],
+        );
+        let ty = |n: &str| {
+            layout
+                .schema()
+                .field_with_name(n)
+                .unwrap()
+                .data_type()
+                .clone()
+        };
+        assert_eq!(ty("scan_index"), DataType::UInt8);
+        assert_eq!(ty("red"), DataType::UInt8);
+        assert_eq!(ty("blue"), DataType::UInt16);
+        assert_eq!(ty("row_index"), DataType::Int16);
+        assert_eq!(ty("column_index"), DataType::Int32);
+        assert_eq!(ty("x"), DataType::Float64);
+        assert!(layout.schema().field_with_name("intensity").is_err());
+        // A value beyond the declared range is an error, not a null.
+        let a: ArrayRef = Arc::new(arrow::array::Int32Array::from(vec![Some(255), None]));
+        let narrow = cast_exact(&a, &DataType::UInt8).unwrap();
+        assert_eq!(narrow.null_count(), 1);
+        assert_eq!(&cast_exact(&narrow, &DataType::Int32).unwrap(), &a);
+        let over: ArrayRef = Arc::new(arrow::array::Int32Array::from(vec![256]));
+        assert!(cast_exact(&over, &DataType::UInt8).is_err());
     }
 }

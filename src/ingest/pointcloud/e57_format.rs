@@ -2,7 +2,7 @@
 //! conversions — pose applied in f64, spherical to Cartesian, intensity and colour kept raw
 //! (the crate's simple reader normalises them and invents grey colour from intensity).
 
-use super::block::{Attributes, ScanTally};
+use super::block::{Attributes, DeclaredRange, ScanTally};
 use super::curve::CurveGrid;
 use super::order::RunBuilder;
 use super::{Pose, ScanInfo};
@@ -231,6 +231,36 @@ pub fn stored_columns(pc: &PointCloud) -> Vec<&'static str> {
         c.push("time_offset_s");
     }
     c
+}
+
+/// The declared ranges of the integer columns the scans fill (see `block::RunLayout`).
+pub fn declared_ranges(clouds: &[PointCloud]) -> Vec<DeclaredRange<'static>> {
+    let integer = |pc: &PointCloud, i: usize| match pc.prototype[i].data_type {
+        RecordDataType::Integer { min, max } => Some((min, max)),
+        _ => None,
+    };
+    let mut ranges = vec![("scan_index", Some((0, clouds.len().max(1) as i64 - 1)))];
+    for pc in clouds {
+        let f = fields(pc);
+        if let Some([r, g, b]) = f.color {
+            ranges.push(("red", integer(pc, r)));
+            ranges.push(("green", integer(pc, g)));
+            ranges.push(("blue", integer(pc, b)));
+        }
+        // A missing row or column is stored as -1.
+        let with_missing = |r: Option<(i64, i64)>| r.map(|(lo, hi)| (lo.min(-1), hi));
+        if f.row.is_some() || f.column.is_some() {
+            ranges.push((
+                "row_index",
+                f.row.and_then(|i| with_missing(integer(pc, i))),
+            ));
+            ranges.push((
+                "column_index",
+                f.column.and_then(|i| with_missing(integer(pc, i))),
+            ));
+        }
+    }
+    ranges
 }
 
 /// A world box holding every scan's points, from the headers: Cartesian bounds through the

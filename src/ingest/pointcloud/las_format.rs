@@ -162,6 +162,14 @@ pub fn stored_columns(file: &LasFile) -> Vec<&'static str> {
     c
 }
 
+/// LAS colours are 16-bit; a file is one scan.
+pub const DECLARED_RANGES: [super::block::DeclaredRange<'static>; 4] = [
+    ("scan_index", Some((0, 0))),
+    ("red", Some((0, u16::MAX as i64))),
+    ("green", Some((0, u16::MAX as i64))),
+    ("blue", Some((0, u16::MAX as i64))),
+];
+
 /// The header's bounds (min, max).
 pub fn bounds(file: &LasFile) -> ([f64; 3], [f64; 3]) {
     let b = file.reader.header().bounds();

@@ -182,8 +182,11 @@ impl PointCloudReader {
                 let (min, max) = las_format::bounds(&file);
                 let grid = CurveGrid::over(min, max)
                     .unwrap_or_else(|| CurveGrid::around(las_format::centre(&file)));
-                let columns = block::run_columns(&las_format::stored_columns(&file));
-                let mut runs = RunBuilder::new(scratch, "las", &columns);
+                let layout = block::RunLayout::new(
+                    &las_format::stored_columns(&file),
+                    &las_format::DECLARED_RANGES,
+                );
+                let mut runs = RunBuilder::new(scratch, "las", &layout);
                 let tally = las_format::decode(path, &mut file, &grid, &mut runs)?;
                 let runs = runs
                     .finish()
@@ -214,7 +217,7 @@ impl PointCloudReader {
             .and_then(|(min, max)| CurveGrid::over(min, max))
             .unwrap_or_else(|| CurveGrid::around(anchor));
         let present: Vec<&str> = clouds.iter().flat_map(e57_format::stored_columns).collect();
-        let columns = block::run_columns(&present);
+        let layout = block::RunLayout::new(&present, &e57_format::declared_ranges(&clouds));
         let next = std::sync::atomic::AtomicUsize::new(0);
         // One thread per scan, even beyond the cores: a scan cannot be split, and 3 scans on 2
         // cores would otherwise leave one idle for a third of the time.
@@ -223,9 +226,9 @@ impl PointCloudReader {
             std::thread::scope(|s| {
                 let handles: Vec<_> = (0..threads)
                     .map(|t| {
-                        let (clouds, next, grid, columns) = (&clouds, &next, &grid, &columns);
+                        let (clouds, next, grid, layout) = (&clouds, &next, &grid, &layout);
                         s.spawn(move || {
-                            let mut runs = RunBuilder::new(scratch, &format!("t{t}"), columns);
+                            let mut runs = RunBuilder::new(scratch, &format!("t{t}"), layout);
                             let mut tallies = Vec::new();
                             loop {
                                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);

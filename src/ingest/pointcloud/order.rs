@@ -6,7 +6,7 @@
 //! runs in key order, so consecutive rows — and so Parquet row groups — cover compact boxes,
 //! and a bounding-box query skips most row groups by their min/max statistics.
 
-use super::block::{PointBlock, SPILL_BATCH_ROWS};
+use super::block::{PointBlock, RunLayout, SPILL_BATCH_ROWS};
 use arrow::array::{Array, ArrayRef, RecordBatch, UInt64Array};
 use arrow::datatypes::SchemaRef;
 use std::cmp::Reverse;
@@ -76,19 +76,19 @@ pub struct RunBuilder {
     scratch: PathBuf,
     prefix: String,
     runs: Vec<Run>,
-    columns: Vec<usize>,
+    layout: RunLayout,
 }
 
 impl RunBuilder {
-    /// `columns`: the run-schema columns the file has values for (see `block::run_columns`);
-    /// the others are null throughout and are not carried.
-    pub fn new(scratch: &Path, prefix: &str, columns: &[usize]) -> Self {
+    /// `layout`: the columns the file has values for and their types (the others are null
+    /// throughout and are not carried).
+    pub fn new(scratch: &Path, prefix: &str, layout: &RunLayout) -> Self {
         RunBuilder {
             block: PointBlock::with_capacity(RUN_ROWS),
             scratch: scratch.to_path_buf(),
             prefix: prefix.to_string(),
             runs: Vec::new(),
-            columns: columns.to_vec(),
+            layout: layout.clone(),
         }
     }
 
@@ -111,7 +111,7 @@ impl RunBuilder {
 
     fn take_sorted(&mut self) -> std::io::Result<Vec<RecordBatch>> {
         let block = std::mem::replace(&mut self.block, PointBlock::with_capacity(RUN_ROWS));
-        let batch = block.finish(&self.columns).map_err(std::io::Error::other)?;
+        let batch = block.finish(&self.layout).map_err(std::io::Error::other)?;
         sort_by_key(&batch).map_err(std::io::Error::other)
     }
 
