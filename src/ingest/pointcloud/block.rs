@@ -52,17 +52,21 @@ pub fn run_schema() -> SchemaRef {
 /// An optional column: no buffer until a first value arrives (then earlier rows are null),
 /// and a column that never gets a value costs nothing per point. Values go to a plain vector
 /// (arrow's builders are calls in the decoding loop, a vector's push is inlined), validity
-/// only once a null arrives.
+/// only once a null arrives; the vector is kept for the next run.
 struct Optional<T: arrow::datatypes::ArrowPrimitiveType> {
     values: Option<Vec<T::Native>>,
     valid: Option<arrow::array::BooleanBufferBuilder>,
+    spare: Vec<T::Native>,
+    capacity: usize,
 }
 
 impl<T: arrow::datatypes::ArrowPrimitiveType> Optional<T> {
-    fn new() -> Self {
+    fn new(capacity: usize) -> Self {
         Optional {
             values: None,
             valid: None,
+            spare: Vec::new(),
+            capacity,
         }
     }
 
@@ -83,7 +87,8 @@ impl<T: arrow::datatypes::ArrowPrimitiveType> Optional<T> {
                     .append(false);
             }
             (Some(v), None) => {
-                let mut values = Vec::with_capacity(RUN_CAPACITY_HINT.max(len + 1));
+                let mut values = std::mem::take(&mut self.spare);
+                values.reserve(self.capacity.max(len + 1));
                 values.resize(len, T::Native::default());
                 values.push(v);
                 if len > 0 {
@@ -97,25 +102,34 @@ impl<T: arrow::datatypes::ArrowPrimitiveType> Optional<T> {
         }
     }
 
-    fn finish(self, len: usize, dt: &DataType) -> ArrayRef {
-        match self.values {
-            Some(values) => {
-                let nulls = self
-                    .valid
-                    .map(|mut v| arrow::buffer::NullBuffer::new(v.finish()));
-                Arc::new(arrow::array::PrimitiveArray::<T>::new(values.into(), nulls))
+    /// The rows in `order` (all null without a value); the column is emptied.
+    fn take_in(&mut self, order: &[u32], dt: &DataType) -> ArrayRef {
+        let valid = self.valid.take();
+        match self.values.take() {
+            Some(mut values) => {
+                let nulls = valid.map(|v| {
+                    let mut b = arrow::array::BooleanBufferBuilder::new(order.len());
+                    for &r in order {
+                        b.append(v.get_bit(r as usize));
+                    }
+                    arrow::buffer::NullBuffer::new(b.finish())
+                });
+                let gathered = gather(&values, order);
+                values.clear();
+                self.spare = values;
+                Arc::new(arrow::array::PrimitiveArray::<T>::new(
+                    gathered.into(),
+                    nulls,
+                ))
             }
-            None => arrow::array::new_null_array(dt, len),
+            None => arrow::array::new_null_array(dt, order.len()),
         }
     }
+}
 
-    /// `finish` for later: a column of a block is only built if the block's file has it.
-    fn into_any(self) -> Box<dyn FnOnce(usize, &DataType) -> ArrayRef>
-    where
-        T: 'static,
-    {
-        Box::new(move |len, dt| self.finish(len, dt))
-    }
+/// `values` in `order`.
+fn gather<T: Copy>(values: &[T], order: &[u32]) -> Vec<T> {
+    order.iter().map(|&r| values[r as usize]).collect()
 }
 
 /// `len` rows of one validity.
@@ -123,6 +137,27 @@ fn validity(len: usize, valid: bool) -> arrow::array::BooleanBufferBuilder {
     let mut b = arrow::array::BooleanBufferBuilder::new(RUN_CAPACITY_HINT.max(len + 1));
     b.append_n(len, valid);
     b
+}
+
+/// The keys sorted, and the rows they came from. Key and row are packed in one u64 (keys
+/// have at most 3 x 15 bits, rows 18): sorting those beats sorting (key, row) pairs, which
+/// beats sorting rows through their keys.
+fn sort_rows(keys: &[u64]) -> (Vec<u64>, Vec<u32>) {
+    const ROW_BITS: u32 = super::order::RUN_ROWS.trailing_zeros();
+    assert!(keys.len() <= 1 << ROW_BITS, "a block holds at most one run");
+    debug_assert!(keys.iter().all(|&k| k >> (64 - ROW_BITS) == 0));
+    let mut packed: Vec<u64> = keys
+        .iter()
+        .zip(0u64..)
+        .map(|(&k, i)| k << ROW_BITS | i)
+        .collect();
+    packed.sort_unstable();
+    let row_mask = (1u64 << ROW_BITS) - 1;
+    let order = packed.iter().map(|&p| (p & row_mask) as u32).collect();
+    for p in &mut packed {
+        *p >>= ROW_BITS;
+    }
+    (packed, order)
 }
 
 /// Initial capacity of an optional column (it grows as needed).
@@ -230,13 +265,13 @@ impl PointBlock {
             x: Vec::with_capacity(n),
             y: Vec::with_capacity(n),
             z: Vec::with_capacity(n),
-            intensity: Optional::new(),
-            rgb: [Optional::new(), Optional::new(), Optional::new()],
-            rc: [Optional::new(), Optional::new()],
-            ret: [Optional::new(), Optional::new()],
-            class: Optional::new(),
-            gps: Optional::new(),
-            toff: Optional::new(),
+            intensity: Optional::new(n),
+            rgb: [Optional::new(n), Optional::new(n), Optional::new(n)],
+            rc: [Optional::new(n), Optional::new(n)],
+            ret: [Optional::new(n), Optional::new(n)],
+            class: Optional::new(n),
+            gps: Optional::new(n),
+            toff: Optional::new(n),
             len: 0,
         }
     }
@@ -272,47 +307,57 @@ impl PointBlock {
         self.len += 1;
     }
 
-    /// The block as a batch of the run-schema `columns` (see [`run_columns`]); the others
-    /// are not built at all.
-    pub fn finish(self, layout: &RunLayout) -> Result<RecordBatch, arrow::error::ArrowError> {
-        let columns = &layout.columns;
-        let n = self.len;
+    /// The block's rows in key order as a batch of `layout` (the columns it lacks are not
+    /// built at all). The block is emptied and keeps its buffers for the next run.
+    pub fn take_sorted(
+        &mut self,
+        layout: &RunLayout,
+    ) -> Result<RecordBatch, arrow::error::ArrowError> {
+        let (keys, order) = sort_rows(&self.key);
+        let mut keys = Some(keys);
         let schema = run_schema();
-        let dt = |i: usize| schema.field(i).data_type().clone();
-        let [r, g, b] = self.rgb;
-        let [row, col] = self.rc;
-        let [rn, rcnt] = self.ret;
-        let mut required = [
-            Some(Arc::new(arrow::array::UInt64Array::from(self.key)) as ArrayRef),
-            Some(Arc::new(arrow::array::Int32Array::from(self.scan))),
-            Some(Arc::new(arrow::array::Float64Array::from(self.x))),
-            Some(Arc::new(arrow::array::Float64Array::from(self.y))),
-            Some(Arc::new(arrow::array::Float64Array::from(self.z))),
-        ];
-        let mut optional = [
-            Some(self.intensity.into_any()),
-            Some(r.into_any()),
-            Some(g.into_any()),
-            Some(b.into_any()),
-            Some(row.into_any()),
-            Some(col.into_any()),
-            Some(rn.into_any()),
-            Some(rcnt.into_any()),
-            Some(self.class.into_any()),
-            Some(self.gps.into_any()),
-            Some(self.toff.into_any()),
-        ];
-        let arrays = columns
-            .iter()
-            .zip(layout.schema.fields())
-            .map(|(&i, f)| {
-                let a = match i {
-                    0..5 => required[i].take().expect("each column once"),
-                    i => optional[i - 5].take().expect("each column once")(n, &dt(i)),
-                };
-                cast_exact(&a, f.data_type())
-            })
-            .collect::<Result<Vec<_>, _>>()?;
+        let mut arrays = Vec::with_capacity(layout.columns.len());
+        for (&i, f) in layout.columns.iter().zip(layout.schema.fields()) {
+            let dt = schema.field(i).data_type();
+            let a: ArrayRef = match i {
+                0 => Arc::new(arrow::array::UInt64Array::from(
+                    keys.take().expect("the key once"),
+                )),
+                1 => Arc::new(arrow::array::Int32Array::from(gather(&self.scan, &order))),
+                2 => Arc::new(arrow::array::Float64Array::from(gather(&self.x, &order))),
+                3 => Arc::new(arrow::array::Float64Array::from(gather(&self.y, &order))),
+                4 => Arc::new(arrow::array::Float64Array::from(gather(&self.z, &order))),
+                5 => self.intensity.take_in(&order, dt),
+                6..=8 => self.rgb[i - 6].take_in(&order, dt),
+                9 | 10 => self.rc[i - 9].take_in(&order, dt),
+                11 | 12 => self.ret[i - 11].take_in(&order, dt),
+                13 => self.class.take_in(&order, dt),
+                14 => self.gps.take_in(&order, dt),
+                _ => self.toff.take_in(&order, dt),
+            };
+            arrays.push(cast_exact(&a, f.data_type())?);
+        }
+        // Columns outside the layout never had a value; empty them all the same.
+        let none: [u32; 0] = [];
+        self.intensity.take_in(&none, &DataType::Float32);
+        for c in &mut self.rgb {
+            c.take_in(&none, &DataType::Int32);
+        }
+        for c in &mut self.rc {
+            c.take_in(&none, &DataType::Int32);
+        }
+        for c in &mut self.ret {
+            c.take_in(&none, &DataType::Int16);
+        }
+        self.class.take_in(&none, &DataType::Int16);
+        self.gps.take_in(&none, &DataType::Float64);
+        self.toff.take_in(&none, &DataType::Float64);
+        self.key.clear();
+        self.scan.clear();
+        self.x.clear();
+        self.y.clear();
+        self.z.clear();
+        self.len = 0;
         RecordBatch::try_new(layout.schema.clone(), arrays)
     }
 }

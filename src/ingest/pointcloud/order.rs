@@ -109,10 +109,16 @@ impl RunBuilder {
         Ok(())
     }
 
+    /// The block sorted by key, cut into spill-sized batches.
     fn take_sorted(&mut self) -> std::io::Result<Vec<RecordBatch>> {
-        let block = std::mem::replace(&mut self.block, PointBlock::with_capacity(RUN_ROWS));
-        let batch = block.finish(&self.layout).map_err(std::io::Error::other)?;
-        sort_by_key(&batch).map_err(std::io::Error::other)
+        let sorted = self
+            .block
+            .take_sorted(&self.layout)
+            .map_err(std::io::Error::other)?;
+        Ok((0..sorted.num_rows())
+            .step_by(SPILL_BATCH_ROWS)
+            .map(|o| sorted.slice(o, SPILL_BATCH_ROWS.min(sorted.num_rows() - o)))
+            .collect())
     }
 
     /// The runs, the last one kept in memory.
@@ -123,36 +129,6 @@ impl RunBuilder {
         }
         Ok(self.runs)
     }
-}
-
-/// Sorts a block by its key column (column 0), cut into spill-sized batches.
-fn sort_by_key(batch: &RecordBatch) -> Result<Vec<RecordBatch>, arrow::error::ArrowError> {
-    let keys = batch
-        .column(0)
-        .as_any()
-        .downcast_ref::<UInt64Array>()
-        .expect("column 0 of a point block is the key");
-    // Key and row packed in one u64 (keys have at most 3 x 15 bits, rows 18): sorting those
-    // beats sorting (key, row) pairs, which beats sorting rows through their keys.
-    const ROW_BITS: u32 = RUN_ROWS.trailing_zeros();
-    debug_assert!(keys.len() <= RUN_ROWS);
-    debug_assert!(keys.values().iter().all(|&k| k >> (64 - ROW_BITS) == 0));
-    let mut packed: Vec<u64> = keys
-        .values()
-        .iter()
-        .zip(0u64..)
-        .map(|(&k, i)| k << ROW_BITS | i)
-        .collect();
-    packed.sort_unstable();
-    let row_mask = (1u64 << ROW_BITS) - 1;
-    let indices = arrow::array::UInt32Array::from_iter_values(
-        packed.into_iter().map(|p| (p & row_mask) as u32),
-    );
-    let sorted = arrow::compute::take_record_batch(batch, &indices)?;
-    Ok((0..sorted.num_rows())
-        .step_by(SPILL_BATCH_ROWS)
-        .map(|o| sorted.slice(o, SPILL_BATCH_ROWS.min(sorted.num_rows() - o)))
-        .collect())
 }
 
 fn spill(path: &Path, batches: &[RecordBatch]) -> std::io::Result<Vec<u64>> {
