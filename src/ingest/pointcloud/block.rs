@@ -470,6 +470,56 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_block_sorts_its_rows_with_their_nulls_and_starts_the_next_run_empty() {
+        use arrow::array::{Float32Array, Float64Array, UInt8Array};
+        let layout = RunLayout::new(
+            &["intensity", "red", "green", "blue"],
+            &[
+                ("scan_index", Some((0, 0))),
+                ("red", Some((0, 255))),
+                ("green", Some((0, 255))),
+                ("blue", Some((0, 255))),
+            ],
+        );
+        let mut block = PointBlock::with_capacity(8);
+        let point = |i: Option<f32>, c: Option<i32>| Attributes {
+            intensity: i,
+            rgb: c.map(|c| [c, c + 1, c + 2]),
+            ..Default::default()
+        };
+        // Keys out of order; colour arrives late, intensity has a null.
+        for (key, i, c) in [
+            (5, Some(0.5), None),
+            (1, None, None),
+            (3, Some(0.3), Some(30)),
+            (2, Some(0.2), Some(20)),
+            (4, Some(0.4), None),
+        ] {
+            block.push(key, 0, [key as f64, 0.0, 0.0], &point(i, c));
+        }
+        let b = block.take_sorted(&layout).unwrap();
+        let col = |n: &str| b.column_by_name(n).unwrap().clone();
+        let x = col("x");
+        let x = x.as_any().downcast_ref::<Float64Array>().unwrap();
+        assert_eq!(x.values().to_vec(), vec![1.0, 2.0, 3.0, 4.0, 5.0]);
+        let i = col("intensity");
+        let i = i.as_any().downcast_ref::<Float32Array>().unwrap();
+        let i: Vec<Option<f32>> = i.iter().collect();
+        assert_eq!(i, vec![None, Some(0.2), Some(0.3), Some(0.4), Some(0.5)]);
+        let g = col("green");
+        let g = g.as_any().downcast_ref::<UInt8Array>().unwrap();
+        let g: Vec<Option<u8>> = g.iter().collect();
+        assert_eq!(g, vec![None, Some(21), Some(31), None, None]);
+        // The next run reuses the buffers and holds only its own rows.
+        block.push(7, 0, [7.0, 0.0, 0.0], &point(None, None));
+        assert_eq!(block.len(), 1);
+        let b = block.take_sorted(&layout).unwrap();
+        assert_eq!(b.num_rows(), 1);
+        assert_eq!(b.column_by_name("red").unwrap().null_count(), 1);
+        assert_eq!(b.column_by_name("intensity").unwrap().null_count(), 1);
+    }
+
+    #[test]
     fn runs_carry_integers_narrow_and_never_lose_a_value() {
         let layout = RunLayout::new(
             &["red", "green", "blue", "row_index", "column_index"],
