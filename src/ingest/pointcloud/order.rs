@@ -141,7 +141,8 @@ fn spill_from(
     schema: &SchemaRef,
     batches: impl Iterator<Item = std::io::Result<RecordBatch>>,
 ) -> std::io::Result<Vec<u64>> {
-    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    // A batch is a dozen small buffers: written through 1 MiB, not one call each.
+    let file = std::io::BufWriter::with_capacity(1 << 20, std::fs::File::create(path)?);
     let mut w =
         arrow::ipc::writer::FileWriter::try_new(file, schema).map_err(std::io::Error::other)?;
     let mut first_keys = vec![];
