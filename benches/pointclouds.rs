@@ -12,6 +12,9 @@
 //!
 //!     cargo bench --bench pointclouds    # FLORARCH_BENCH_POINTS=20000000 by default
 //!
+//! The four are run FLORARCH_BENCH_REPEAT times (default 3), alternated; medians are reported
+//! with their ranges.
+//!
 //! Generated files are kept in $FLORARCH_BENCH_DIR (default /tmp/florarch-bench-points) and
 //! reused. Needs the peers' venv and /usr/bin/time. Prints a table and a JSON line.
 
@@ -27,6 +30,17 @@ fn env_usize(name: &str, default: usize) -> usize {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(default)
+}
+
+/// The median (the mean of the middle two for an even count).
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
 }
 
 fn make_e57(py: &str, tools: &Path, dir: &Path, points: usize) -> PathBuf {
@@ -320,22 +334,56 @@ fn main() {
     let e57_bytes = std::fs::metadata(&file).unwrap().len();
     let bin = env!("CARGO_BIN_EXE_florarch");
 
-    let ours = ingest(bin, &dir, &file, true);
-    assert_eq!(ours.points, valid, "florarch stored every valid point");
-    let out = dir.join("peer.parquet");
-    let (peer_s, peer_mib, peer_out) = timed(
-        Command::new(&py)
-            .arg(tools.join("peer_e57_to_parquet.py"))
-            .arg(&file)
-            .arg(&out),
+    // Rounds of all four side by side, alternated, and their medians: this machine's speed
+    // drifts by 10-20 % between runs a minute apart.
+    let rounds = env_usize("FLORARCH_BENCH_REPEAT", 3).max(1);
+    let (mut ours_s, mut peer_s, mut raw_s, mut simple_s) = (vec![], vec![], vec![], vec![]);
+    let (mut ours_mib, mut peer_mib) = (0.0f64, 0.0f64);
+    let mut ours = None;
+    for round in 0..rounds {
+        let o = ingest(bin, &dir, &file, round == 0);
+        assert_eq!(o.points, valid, "florarch stored every valid point");
+        ours_s.push(o.seconds);
+        ours_mib = ours_mib.max(o.peak_mib);
+        ours.get_or_insert(o);
+        let out = dir.join("peer.parquet");
+        let (s, mib, peer_out) = timed(
+            Command::new(&py)
+                .arg(tools.join("peer_e57_to_parquet.py"))
+                .arg(&file)
+                .arg(&out),
+        );
+        let peer = last_json(&peer_out);
+        assert_eq!(peer["points"].as_u64().unwrap(), valid);
+        let _ = std::fs::remove_file(&out);
+        peer_s.push(s);
+        peer_mib = peer_mib.max(mib);
+        let (s, n) = crate_floor(&file, true);
+        assert_eq!(n, points as u64);
+        raw_s.push(s);
+        let (s, n) = crate_floor(&file, false);
+        assert_eq!(n, points as u64);
+        simple_s.push(s);
+    }
+    let mut ours = ours.expect("one round at least");
+    let spread = |v: &[f64]| {
+        let lo = v.iter().cloned().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        format!("{lo:.2}-{hi:.2}")
+    };
+    let spreads = [
+        spread(&ours_s),
+        spread(&peer_s),
+        spread(&raw_s),
+        spread(&simple_s),
+    ];
+    ours.seconds = median(&mut ours_s);
+    ours.peak_mib = ours_mib;
+    let (peer_s, raw_s, simple_s) = (
+        median(&mut peer_s),
+        median(&mut raw_s),
+        median(&mut simple_s),
     );
-    let peer = last_json(&peer_out);
-    assert_eq!(peer["points"].as_u64().unwrap(), valid);
-    let _ = std::fs::remove_file(&out);
-    let (raw_s, raw_n) = crate_floor(&file, true);
-    let (simple_s, simple_n) = crate_floor(&file, false);
-    assert_eq!(raw_n, points as u64);
-    assert_eq!(simple_n, points as u64);
 
     // Throughput counts records of the file (valid or not): every one is decoded.
     let rate = |s: f64| points as f64 / s / 1e6;
@@ -343,15 +391,17 @@ fn main() {
         "point-cloud ingest benchmark: {points} records, 3 scans, {valid} valid ({:.0} MB E57)",
         e57_bytes as f64 / 1e6
     );
+    println!("  medians of {rounds} alternated rounds (range in brackets)");
     println!(
-        "  {:<44} {:>8} {:>10} {:>10} {:>10}",
-        "", "seconds", "M rec/s", "peak MiB", "vs ours"
+        "  {:<44} {:>8} {:>13} {:>10} {:>10} {:>10}",
+        "", "seconds", "range", "M rec/s", "peak MiB", "vs ours"
     );
-    let row = |name: &str, s: f64, mib: Option<f64>| {
+    let row = |name: &str, s: f64, range: &str, mib: Option<f64>| {
         println!(
-            "  {:<44} {:>8.2} {:>10.2} {:>10} {:>10.2}",
+            "  {:<44} {:>8.2} {:>13} {:>10.2} {:>10} {:>10.2}",
             name,
             s,
+            format!("[{range}]"),
             rate(s),
             mib.map(|m| format!("{m:.0}")).unwrap_or_else(|| "-".into()),
             ours.seconds / s
@@ -360,11 +410,17 @@ fn main() {
     row(
         "florarch ingest e57 (file to commit)",
         ours.seconds,
+        &spreads[0],
         Some(ours.peak_mib),
     );
-    row("peer pye57 + pyarrow", peer_s, Some(peer_mib));
-    row("e57 crate raw iteration (decode floor)", raw_s, None);
-    row("e57 crate simple iteration", simple_s, None);
+    row("peer pye57 + pyarrow", peer_s, &spreads[1], Some(peer_mib));
+    row(
+        "e57 crate raw iteration (decode floor)",
+        raw_s,
+        &spreads[2],
+        None,
+    );
+    row("e57 crate simple iteration", simple_s, &spreads[3], None);
     println!(
         "  archive {:.1} bytes/point vs E57 {:.1} bytes/record ({:.1} per valid point)",
         ours.archive_bytes as f64 / valid as f64,
@@ -397,7 +453,8 @@ fn main() {
             "records": points, "valid": valid, "e57_bytes": e57_bytes,
             "florarch": {"seconds": ours.seconds, "peak_mib": ours.peak_mib, "archive_bytes": ours.archive_bytes},
             "peer": {"seconds": peer_s, "peak_mib": peer_mib},
-            "crate_raw_seconds": raw_s, "crate_simple_seconds": simple_s,
+            "crate_raw_seconds": raw_s, "crate_simple_seconds": simple_s, "rounds": rounds,
+            "ranges_s": {"florarch": spreads[0], "peer": spreads[1], "crate_raw": spreads[2], "crate_simple": spreads[3]},
             "throughput_vs_peer": peer_s / ours.seconds,
             "throughput_vs_decode_floor": raw_s / ours.seconds,
             "big": big_run, "storage": ours.storage,
