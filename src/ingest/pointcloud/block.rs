@@ -160,12 +160,12 @@ fn sort_rows(keys: &[u64]) -> (Vec<u64>, Vec<u32>) {
     (packed, order)
 }
 
-/// Initial capacity of an optional column (it grows as needed).
+/// Initial capacity of a validity buffer (it grows as needed; most columns never need one).
 const RUN_CAPACITY_HINT: usize = 1 << 16;
 
 /// What a file's runs carry: the key, the coordinates and the optional columns the file has
 /// values for, integer columns as the narrowest type their declared range allows (the spill
-/// is written and read back once, a third of an ingest's I/O; FARO-like scans carry 44 bytes
+/// is written and read back once, a third of an ingest's I/O; FARO-like scans carry 43 bytes
 /// a point instead of 60). They are cast back to the table's types when written.
 #[derive(Debug, Clone)]
 pub struct RunLayout {

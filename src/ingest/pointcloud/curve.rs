@@ -34,7 +34,7 @@ impl CurveGrid {
 
     /// 51.2 cm cells, 2^14 along each axis (8.4 km) centred on a point near the data, for
     /// files whose extent is not known. (At most 15 levels: keys fit in 45 bits, which the
-    /// sort of `order` relies on.)
+    /// run sort, `block::sort_rows`, relies on.)
     pub fn around(anchor: [f64; 3]) -> CurveGrid {
         const BITS: u32 = 14;
         const CELL_M: f64 = 0.512;

@@ -29,8 +29,8 @@ const POINTS_BATCH_ROWS: usize = 65_536;
 
 /// `points` columns with few distinct values, worth a Parquet dictionary. (`source_sha256`,
 /// one value per file, is written from its value: see `DataFileWriter::set_constant`. Scan
-/// index and colours were dictionaries too: 1 % smaller, but the writer hashes every value, a
-/// tenth of the merge phase.)
+/// index and colours were dictionaries too: 1 % smaller, but the writer hashes every value, 8 %
+/// of the merge phase.)
 const DICTIONARY_COLUMNS: [&str; 3] = ["return_number", "return_count", "classification"];
 
 /// Options of `florarch ingest e57|las`.
