@@ -227,20 +227,12 @@ fn open(run: &Run, range: KeyRange) -> std::io::Result<RunBatches> {
     let batches: RunBatches = match run {
         Run::Memory(b) => Box::new(b.clone().into_iter().map(Ok)),
         Run::File { path, first_keys } => {
-            // A batch is read as a few small pieces and its body: 256 KiB reads, not a call
-            // each (4 % of an ingest; a merge of 96 runs holds 24 MiB of these buffers).
-            let file = std::io::BufReader::with_capacity(1 << 18, std::fs::File::open(path)?);
-            let mut reader = arrow::ipc::reader::FileReader::try_new(file, None)
-                .map_err(std::io::Error::other)?;
             // Batch i holds keys from first_keys[i] to first_keys[i + 1]: start at the last
             // batch that begins before `from`.
             let start = first_keys
                 .partition_point(|&k| k < range.from)
                 .saturating_sub(1);
-            if start > 0 {
-                reader.set_index(start).map_err(std::io::Error::other)?;
-            }
-            Box::new(reader.map(|r| r.map_err(std::io::Error::other)))
+            Box::new(super::spill::read(path, start)?)
         }
     };
     Ok(Box::new(
