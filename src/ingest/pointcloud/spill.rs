@@ -102,3 +102,50 @@ impl Iterator for RunReader {
         self.batch(&block).transpose()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arrow::array::{Array, Float64Array, UInt64Array};
+
+    #[test]
+    fn a_run_reads_back_from_any_batch_and_a_cut_run_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.arrow");
+        let schema = Arc::new(arrow::datatypes::Schema::new(vec![
+            arrow::datatypes::Field::new("k", arrow::datatypes::DataType::UInt64, false),
+            arrow::datatypes::Field::new("x", arrow::datatypes::DataType::Float64, true),
+        ]));
+        let batches: Vec<RecordBatch> = (0..4u64)
+            .map(|b| {
+                let k: Vec<u64> = (0..1000).map(|i| b * 1000 + i).collect();
+                let x: Vec<Option<f64>> = (0..1000)
+                    .map(|i| (i % 7 != 0).then_some(i as f64 * 0.5))
+                    .collect();
+                RecordBatch::try_new(
+                    schema.clone(),
+                    vec![
+                        Arc::new(UInt64Array::from(k)),
+                        Arc::new(Float64Array::from(x)),
+                    ],
+                )
+                .unwrap()
+            })
+            .collect();
+        let mut w =
+            arrow::ipc::writer::FileWriter::try_new(std::fs::File::create(&path).unwrap(), &schema)
+                .unwrap();
+        for b in &batches {
+            w.write(b).unwrap();
+        }
+        w.finish().unwrap();
+        let back: Vec<RecordBatch> = read(&path, 1).unwrap().map(|b| b.unwrap()).collect();
+        assert_eq!(back, batches[1..].to_vec());
+        assert_eq!(back[0].column(1).null_count(), 143);
+        // Cut in the middle: the footer is gone, an error names the file.
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        let e = read(&path, 0).err().expect("a cut run is an error");
+        assert!(e.to_string().contains("run.arrow"), "{e}");
+    }
+}
