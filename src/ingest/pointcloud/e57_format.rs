@@ -5,6 +5,7 @@
 use super::block::{Attributes, DeclaredRange, ScanTally};
 use super::curve::CurveGrid;
 use super::order::RunBuilder;
+use super::seek_buffer::SeekBuffered;
 use super::{Pose, ScanInfo};
 use crate::ingest::IngestError;
 use e57::{E57Reader, PointCloud, RecordDataType, RecordName, RecordValue};
@@ -19,55 +20,6 @@ pub fn message(e: &e57::Error) -> String {
         src = s.source();
     }
     m
-}
-
-/// A buffered file whose absolute seeks stay inside the buffer when they can. The crate's
-/// page reader seeks before every 1 KiB page; `BufReader` drops its buffer on every seek, so
-/// `E57Reader::from_file` reads 8 KiB from the kernel for each page it uses.
-pub struct SeekBuffered {
-    inner: std::io::BufReader<std::fs::File>,
-    pos: u64,
-}
-
-/// Read buffer of an E57 reader.
-const READ_BUFFER_BYTES: usize = 1 << 20;
-
-impl SeekBuffered {
-    pub fn new(file: std::fs::File) -> Self {
-        SeekBuffered {
-            inner: std::io::BufReader::with_capacity(READ_BUFFER_BYTES, file),
-            pos: 0,
-        }
-    }
-}
-
-impl std::io::Read for SeekBuffered {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
-        self.pos += n as u64;
-        Ok(n)
-    }
-}
-
-impl std::io::Seek for SeekBuffered {
-    fn seek(&mut self, to: std::io::SeekFrom) -> std::io::Result<u64> {
-        match to {
-            std::io::SeekFrom::Start(n) => {
-                let delta = i64::try_from(n)
-                    .ok()
-                    .and_then(|n| n.checked_sub(self.pos as i64));
-                match delta {
-                    Some(d) => self.inner.seek_relative(d)?,
-                    None => {
-                        self.inner.seek(to)?;
-                    }
-                }
-                self.pos = n;
-            }
-            other => self.pos = self.inner.seek(other)?,
-        }
-        Ok(self.pos)
-    }
 }
 
 pub type FileReader = E57Reader<SeekBuffered>;

@@ -14,6 +14,7 @@ pub mod group;
 pub mod las_format;
 pub mod order;
 mod rows;
+mod seek_buffer;
 mod spill;
 
 use super::{Chunk, Chunks, IngestError, Reader, SourceContext};
