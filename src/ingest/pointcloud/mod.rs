@@ -26,8 +26,9 @@ use curve::CurveGrid;
 use order::{Run, RunBuilder};
 use std::path::{Path, PathBuf};
 
-/// Rows per batch of the merge.
-const POINTS_BATCH_ROWS: usize = 65_536;
+/// Rows per batch of the merge (a batch of all columns stays within a core's 2 MiB cache
+/// while it is encoded; 65,536 measured no faster and held 25 MiB more).
+const POINTS_BATCH_ROWS: usize = 16_384;
 
 /// `points` columns with few distinct values, worth a Parquet dictionary. (`source_sha256`,
 /// one value per file, is written from its value: see `DataFileWriter::set_constant`. Scan
