@@ -45,6 +45,33 @@ pub struct SourceRecord {
     pub ingested_ns: i64,
 }
 
+impl SourceRecord {
+    /// A source about to be ingested: no rows yet, no error, stamped now.
+    pub fn ingesting(
+        sha256: &str,
+        path: String,
+        bytes: u64,
+        mtime_ns: Option<i64>,
+        format: &str,
+        kind: &str,
+    ) -> Self {
+        SourceRecord {
+            sha256: sha256.to_string(),
+            path,
+            bytes,
+            mtime_ns,
+            format: format.to_string(),
+            kind: kind.to_string(),
+            outcome: SourceOutcome::Ingested,
+            error: None,
+            rows: 0,
+            quarantined: 0,
+            tables: vec![],
+            ingested_ns: crate::util::now_ns(),
+        }
+    }
+}
+
 /// A source already in the archive.
 #[derive(Debug, Clone, PartialEq)]
 pub struct KnownSource {

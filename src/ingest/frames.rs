@@ -1,9 +1,8 @@
 //! What the image-sequence readers share: a folder's frame files in frame order, their
 //! hashes, decoding with truncation caught, and the `sources` record of a frame.
 
-use crate::archive::{self, SourceOutcome, SourceRecord, Txn};
+use crate::archive::{self, SourceRecord, Txn};
 use crate::ingest::{quarantine, Rejected, SourceContext, SourceReport};
-use crate::util::now_ns;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
@@ -108,24 +107,13 @@ pub fn sha256_bytes(path: &Path) -> Result<(String, u64), String> {
 }
 
 pub fn record(path: &Path, sha256: &str, bytes: u64, format: &str, kind: &str) -> SourceRecord {
-    SourceRecord {
-        sha256: sha256.to_string(),
-        path: crate::util::normalize_path(path).display().to_string(),
-        bytes,
-        mtime_ns: std::fs::metadata(path)
-            .ok()
-            .and_then(|m| m.modified().ok())
-            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
-            .map(|d| d.as_nanos() as i64),
-        format: format.to_string(),
-        kind: kind.to_string(),
-        outcome: SourceOutcome::Ingested,
-        error: None,
-        rows: 0,
-        quarantined: 0,
-        tables: vec![],
-        ingested_ns: now_ns(),
-    }
+    let mtime_ns = std::fs::metadata(path)
+        .ok()
+        .and_then(|m| m.modified().ok())
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map(|d| d.as_nanos() as i64);
+    let shown = crate::util::normalize_path(path).display().to_string();
+    SourceRecord::ingesting(sha256, shown, bytes, mtime_ns, format, kind)
 }
 
 /// The frames of `files` not archived yet, hashed on `threads` threads; a report for each

@@ -14,7 +14,7 @@ pub mod sensors;
 pub mod stems;
 
 use crate::archive::{self, Archive, SourceOutcome, SourceRecord, Txn, TxnOptions};
-use crate::util::{now_ns, sha256_file};
+use crate::util::sha256_file;
 use arrow::array::RecordBatch;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -391,20 +391,14 @@ pub async fn ingest_one(
             }
         }
     }
-    let mut record = SourceRecord {
-        sha256: ctx.sha256.clone(),
-        path: shown.clone(),
-        bytes: before.map_or(0, |b| b.0),
-        mtime_ns: before.and_then(|b| b.1),
-        format: "unknown".into(),
-        kind: reader.kind().to_string(),
-        outcome: SourceOutcome::Ingested,
-        error: None,
-        rows: 0,
-        quarantined: 0,
-        tables: vec![],
-        ingested_ns: now_ns(),
-    };
+    let mut record = SourceRecord::ingesting(
+        &ctx.sha256,
+        shown.clone(),
+        before.map_or(0, |b| b.0),
+        before.and_then(|b| b.1),
+        "unknown",
+        reader.kind(),
+    );
     let mut stage = txn.stage();
     let result = run_reader(txn, &mut stage, reader, &ctx, &mut record).await;
     report.format = Some(record.format.clone());
