@@ -128,3 +128,12 @@ pub fn parallel<R: Send>(n: usize, threads: usize, f: impl Fn(usize) -> R + Sync
 pub fn cores() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get())
 }
+
+/// A name that becomes a partition value (site, sequence, plant): non-empty, without path or
+/// partition separators.
+pub fn check_partition_name(name: &str) -> Result<(), String> {
+    if name.trim().is_empty() || name.contains(['/', '\\', '=']) {
+        return Err(format!("'{name}' must be a non-empty name without / \\ or ="));
+    }
+    Ok(())
+}

@@ -1,69 +1,15 @@
 //! One function per subcommand: call the library, print the result.
 
 use super::{
-    BoxArgs, Cli, Command, DeriveCommand, IngestCommand, PointCloudArgs, QueryArgs, RenderCommand,
-    RunArgs, EXIT_OK, EXIT_REJECTED,
+    parse_as_of, runtime, BoxArgs, Cli, CliError, CliResult, Command, DeriveCommand, QueryArgs,
+    RenderCommand, RunArgs, EXIT_OK, EXIT_REJECTED,
 };
-use crate::archive::{verify, Archive, ArchiveError, AsOf, LogEntry, Txn, TxnOptions};
+use crate::archive::{verify, Archive, ArchiveError, LogEntry, Txn, TxnOptions};
 use crate::derive::{Derivation, OccupancyParams};
-use crate::ingest::{self, pointcloud, sensors, IngestReport};
 use crate::pipeline::{self, Pipeline, RunReport};
-use crate::query::{self, QueryError};
-use crate::schema::{SchemaError, SchemaSet, TableSchema};
+use crate::query;
+use crate::schema::{SchemaSet, TableSchema};
 use std::time::Duration;
-
-#[derive(Debug, thiserror::Error)]
-pub enum CliError {
-    #[error(transparent)]
-    Archive(#[from] ArchiveError),
-    #[error(transparent)]
-    Query(#[from] QueryError),
-    #[error(transparent)]
-    Schema(#[from] SchemaError),
-    #[error("{0}")]
-    Usage(String),
-    #[error(transparent)]
-    Pipeline(#[from] pipeline::ConfigError),
-    #[error("cannot start the async runtime: {0}")]
-    Runtime(std::io::Error),
-}
-
-pub(super) type CliResult = Result<i32, CliError>;
-
-pub(super) fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
-    // Two workers: ingest parses on one thread while another encodes and writes.
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .map_err(CliError::Runtime)
-}
-
-pub(super) fn parse_as_of(s: Option<&str>) -> Result<AsOf, CliError> {
-    match s {
-        None => Ok(AsOf::Head),
-        Some(s) => s.parse().map_err(CliError::Usage),
-    }
-}
-
-fn ingest_points(
-    dir: &std::path::Path,
-    args: &PointCloudArgs,
-    format: pointcloud::Format,
-    json: bool,
-    txn_opts: &dyn Fn(&str) -> TxnOptions,
-) -> CliResult {
-    let archive = Archive::open(dir)?;
-    let opts = args.options().map_err(CliError::Usage)?;
-    let reader = pointcloud::PointCloudReader::new(format, opts, archive.schemas());
-    let report = runtime()?.block_on(ingest::ingest_files(
-        &archive,
-        &args.files,
-        &reader,
-        txn_opts("ingest"),
-    ))?;
-    ingest_outcome(&report, json)
-}
 
 pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
     let g = &cli.global;
@@ -98,24 +44,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             Ok(EXIT_OK)
         }
         Command::Schema { table } => schema(table.as_deref(), g.json),
-        Command::Ingest(IngestCommand::Sensors(args)) => {
-            let reader = sensors::reader_for(args.options().map_err(CliError::Usage)?)
-                .map_err(CliError::Usage)?;
-            let archive = Archive::open(&dir)?;
-            let report = runtime()?.block_on(ingest::ingest_files(
-                &archive,
-                &args.files,
-                reader.as_ref(),
-                txn_opts("ingest"),
-            ))?;
-            ingest_outcome(&report, g.json)
-        }
-        Command::Ingest(IngestCommand::E57(args)) => {
-            ingest_points(&dir, args, pointcloud::Format::E57, g.json, &txn_opts)
-        }
-        Command::Ingest(IngestCommand::Las(args)) => {
-            ingest_points(&dir, args, pointcloud::Format::Las, g.json, &txn_opts)
-        }
+        Command::Ingest(cmd) => super::ingest::ingest(&dir, cmd, g.json, txn_opts("ingest")),
         Command::Query(args) => run_query(&dir, args),
         Command::Bbox(args) => run_box(&dir, args, g.json),
         Command::Log { table } => log(&dir, table.as_deref(), g.json),
@@ -201,12 +130,6 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             as_of,
         }) => super::markers::render_tracks(&dir, sequence, out, as_of.as_deref()),
         Command::Render(r) => super::formation::render(r, g.json),
-        Command::Ingest(IngestCommand::Markers(args)) => {
-            super::markers::ingest(&dir, args, g.json, txn_opts("ingest"))
-        }
-        Command::Ingest(IngestCommand::Stems(args)) => {
-            super::markers::ingest_stems(&dir, args, g.json, txn_opts("ingest"))
-        }
         Command::Derive(DeriveCommand::Occupancy {
             baseline_label,
             window_seconds,
@@ -304,50 +227,6 @@ fn schema(table: Option<&str>, json: bool) -> CliResult {
         println!();
     }
     Ok(EXIT_OK)
-}
-
-/// Prints an ingest report; the exit status says whether anything was rejected.
-pub(super) fn ingest_outcome(report: &IngestReport, json: bool) -> CliResult {
-    print_ingest(report, json);
-    Ok(if report.has_rejections() {
-        EXIT_REJECTED
-    } else {
-        EXIT_OK
-    })
-}
-
-fn print_ingest(report: &IngestReport, json: bool) {
-    if json {
-        println!(
-            "{}",
-            serde_json::to_string(report).expect("report serialises")
-        );
-        return;
-    }
-    for r in &report.repaired {
-        eprintln!("florarch: repaired: {r}");
-    }
-    for s in &report.sources {
-        match s.status.as_str() {
-            "skipped" => println!(
-                "{}: already in the archive ({}), nothing to do",
-                s.path,
-                s.already_in.as_deref().unwrap_or("")
-            ),
-            "rejected" => println!("{}: rejected: {}", s.path, s.error.as_deref().unwrap_or("")),
-            st => println!(
-                "{}: {st}, {} rows, {} quarantined ({})",
-                s.path,
-                s.rows,
-                s.quarantined,
-                s.format.as_deref().unwrap_or("?")
-            ),
-        }
-    }
-    match report.archive_version {
-        Some(v) => println!("committed archive version {v}"),
-        None => println!("nothing new; the archive is unchanged"),
-    }
 }
 
 fn run_query(dir: &std::path::Path, args: &QueryArgs) -> CliResult {
@@ -543,15 +422,16 @@ fn print_run(r: &RunReport, json: bool) {
             detail
         );
     }
-    let count = |st: &str| r.sources.iter().filter(|s| s.status == st).count();
+    use crate::ingest::SourceStatus as S;
+    let count = |st: S| r.sources.iter().filter(|s| s.status == st).count();
     let summary = format!(
         "{} files: {} ingested, {} empty, {} rejected, {} already in the archive, {} unsettled; {} rows, {} quarantined, {:.2} s",
         r.sources.len(),
-        count("ingested"),
-        count("empty"),
-        count("rejected"),
-        count("skipped") + count("unchanged"),
-        count("unsettled"),
+        count(S::Ingested),
+        count(S::Empty),
+        count(S::Rejected),
+        count(S::Skipped) + count(S::Unchanged),
+        count(S::Unsettled),
         r.sources.iter().map(|s| s.rows).sum::<u64>(),
         r.sources.iter().map(|s| s.quarantined).sum::<u64>(),
         r.seconds

@@ -1,6 +1,6 @@
 //! `florarch formation ...`: run the formation-space models and print or archive the results.
 
-use super::commands::{parse_as_of, runtime, CliError, CliResult};
+use super::{parse_as_of, runtime, CliError, CliResult};
 use super::{FormationCommand, RenderCommand, RuleArgs, SetupArgs, EXIT_OK};
 use crate::archive::{Archive, ArchiveError, Txn, TxnOptions};
 use crate::formation::{self, Experiment};

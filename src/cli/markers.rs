@@ -1,62 +1,10 @@
-//! The image sequences: `florarch ingest markers`, `florarch ingest stems` and
-//! `florarch render tracks`.
+//! `florarch render tracks`: the frames of a marker sequence with their polylines.
 
-use super::commands::{ingest_outcome, parse_as_of, runtime, CliError, CliResult};
-use super::{MarkerArgs, StemArgs, EXIT_OK};
-use crate::archive::{Archive, TxnOptions};
-use crate::ingest::markers::{self, MarkerOptions};
+use super::{parse_as_of, runtime, CliError, CliResult, EXIT_OK};
+use crate::archive::Archive;
+use crate::ingest::markers;
 use crate::query;
 use std::path::Path;
-
-pub fn ingest(dir: &Path, args: &MarkerArgs, json: bool, txn_opts: TxnOptions) -> CliResult {
-    if args.sequence.trim().is_empty() || args.sequence.contains(['/', '\\', '=']) {
-        return Err(CliError::Usage(format!(
-            "--sequence '{}' must be a non-empty name without / \\ or =",
-            args.sequence
-        )));
-    }
-    if let Some(f) = args.fps.filter(|f| !(*f > 0.0 && f.is_finite())) {
-        return Err(CliError::Usage(format!(
-            "--fps {f} must be a positive number"
-        )));
-    }
-    let opts = MarkerOptions {
-        sequence: args.sequence.clone(),
-        force_log: args.force_log.clone(),
-        fps: args.fps,
-        start_offset_s: args.start_offset,
-        frame_times: args.frame_times.clone(),
-        mm_per_px: args.mm_per_px,
-        start: args.start.parse().map_err(CliError::Usage)?,
-        tolerance_s: args.tolerance,
-        threads: args.threads,
-        detect: Default::default(),
-    };
-    let archive = Archive::open(dir)?;
-    let report = runtime()?.block_on(markers::ingest_sequence(
-        &archive, &args.dir, &opts, txn_opts,
-    ))?;
-    ingest_outcome(&report, json)
-}
-
-pub fn ingest_stems(dir: &Path, args: &StemArgs, json: bool, txn_opts: TxnOptions) -> CliResult {
-    if args.plant.trim().is_empty() || args.plant.contains(['/', '\\', '=']) {
-        return Err(CliError::Usage(format!(
-            "--plant '{}' must be a non-empty name without / \\ or =",
-            args.plant
-        )));
-    }
-    let opts = crate::ingest::stems::StemOptions {
-        plant: args.plant.clone(),
-        baseline: args.baseline.clone(),
-        threads: args.threads,
-    };
-    let archive = Archive::open(dir)?;
-    let report = runtime()?.block_on(crate::ingest::stems::ingest_stems(
-        &archive, &args.dir, &opts, txn_opts,
-    ))?;
-    ingest_outcome(&report, json)
-}
 
 /// Draws each archived frame of `sequence` with its markers joined in order.
 pub fn render_tracks(dir: &Path, sequence: &str, out: &Path, as_of: Option<&str>) -> CliResult {

@@ -5,10 +5,53 @@
 
 mod commands;
 mod formation;
+mod ingest;
 mod markers;
 
+use crate::archive::{ArchiveError, AsOf};
+use crate::pipeline;
+use crate::query::QueryError;
+use crate::schema::SchemaError;
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error(transparent)]
+    Archive(#[from] ArchiveError),
+    #[error(transparent)]
+    Query(#[from] QueryError),
+    #[error(transparent)]
+    Schema(#[from] SchemaError),
+    #[error("{0}")]
+    Usage(String),
+    /// An input the command was given cannot be read (a force log, a baseline).
+    #[error(transparent)]
+    Input(#[from] crate::ingest::IngestError),
+    #[error(transparent)]
+    Pipeline(#[from] pipeline::ConfigError),
+    #[error("cannot start the async runtime: {0}")]
+    Runtime(std::io::Error),
+}
+
+pub type CliResult = Result<i32, CliError>;
+
+pub fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
+    // Two workers: ingest parses on one thread while another encodes and writes.
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(CliError::Runtime)
+}
+
+pub fn parse_as_of(s: Option<&str>) -> Result<AsOf, CliError> {
+    match s {
+        None => Ok(AsOf::Head),
+        Some(s) => s.parse().map_err(CliError::Usage),
+    }
+}
+
 
 /// Exit statuses a nightly job can rely on.
 pub const EXIT_OK: i32 = 0;

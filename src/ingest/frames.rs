@@ -1,10 +1,16 @@
-//! What the image-sequence readers share: a folder's frame files in frame order, their
-//! hashes, decoding with truncation caught, and the `sources` record of a frame.
+//! Image sequences: the contract of their readers ([`FrameReader`]), and the driver's part
+//! for them — a folder's frames in frame order, each frame a source of its own, hashed and
+//! skipped when archived; companion files (force log, baseline) recorded with the first new
+//! frames; rejected frames quarantined with their number.
 
-use crate::archive::{self, SourceRecord, Txn};
-use crate::ingest::{quarantine, Rejected, SourceContext, SourceReport};
+use super::driver::{age_seconds, Checks};
+use super::report::{SourceReport, SourceStatus};
+use super::{quarantine, IngestError, Rejected, SourceContext};
+use crate::archive::{self, SourceOutcome, SourceRecord, Txn};
+use arrow::array::RecordBatch;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// A frame file of the folder.
 #[derive(Debug, Clone)]
@@ -15,48 +21,120 @@ pub struct FrameFile {
     pub bytes: u64,
 }
 
-/// The frame files of `dir`, numbered by the number in their names (else by their position
-/// in name order), in frame order.
-pub fn frame_files(dir: &Path) -> Result<Vec<(i32, PathBuf)>, String> {
+/// A file a sequence's frames are read with (the force log, the baseline), hashed: recorded
+/// as a source of its own when new frames are ingested with it.
+#[derive(Debug, Clone)]
+pub struct Companion {
+    pub path: PathBuf,
+    pub sha256: String,
+    pub bytes: u64,
+    pub format: String,
+    pub kind: String,
+}
+
+impl Companion {
+    /// Hashes `path` (an error names it).
+    pub fn hash(path: &Path, format: &str, kind: &str) -> Result<Companion, IngestError> {
+        let (sha256, bytes) =
+            sha256_bytes(path).map_err(|e| IngestError::new(path, "file", e))?;
+        Ok(Companion {
+            path: path.to_path_buf(),
+            sha256,
+            bytes,
+            format: format.into(),
+            kind: kind.into(),
+        })
+    }
+}
+
+/// Archived rows a reader resumes from (a tracker's last positions): the rows of `table`
+/// matching `filter`, with `columns`.
+pub struct PriorQuery {
+    pub table: &'static str,
+    pub filter: polars::prelude::Expr,
+    pub columns: Vec<&'static str>,
+}
+
+/// The rows of one frame, for the tables its reader writes.
+#[derive(Debug, Default)]
+pub struct FrameRows {
+    pub batches: Vec<(&'static str, RecordBatch)>,
+    /// What was found, for the `sources` row (`image 1280x720`, ...).
+    pub format: String,
+}
+
+/// A reader of image sequences. It knows its images and nothing about storage: the driver
+/// hands it the new frames (and the archived rows it asked for, to resume), it gives back
+/// each frame's rows or the reason the frame is unusable.
+pub trait FrameReader: Sync {
+    /// The kind recorded in `sources` (markers, stems).
+    fn kind(&self) -> &'static str;
+    /// The data table named in quarantine rows of rejected frames.
+    fn table(&self) -> &'static str;
+    /// Files read with the frames, recorded as sources with the first new frames.
+    fn companions(&self) -> &[Companion];
+    /// The archived rows to resume from, given the first new frame.
+    fn resume(&self, _first_new: i32) -> Option<PriorQuery> {
+        None
+    }
+    /// Reads the new frames, in frame order (decoding on up to `threads` threads); one
+    /// result per frame.
+    fn read_frames(
+        &self,
+        frames: &[FrameFile],
+        resume: Option<polars::prelude::DataFrame>,
+        threads: usize,
+    ) -> Vec<Result<FrameRows, String>>;
+}
+
+/// What a sequence folder holds: its frames, numbered by the number in their file names, and
+/// the images that are not frames.
+#[derive(Debug, Default)]
+pub struct FrameFiles {
+    pub frames: Vec<(i32, PathBuf)>,
+    /// Images without a number in their name among numbered frames.
+    pub not_frames: Vec<PathBuf>,
+}
+
+/// The frame files of `dir` but `exclude` (a baseline, say). A frame's number is the number
+/// its name ends with (`frame_012.png` is frame 12); only when no image of the folder has one
+/// are frames numbered by their position in name order. Two files with one number are an
+/// error.
+pub fn frame_files(dir: &Path, exclude: &[PathBuf]) -> Result<FrameFiles, String> {
+    let excluded: Vec<PathBuf> = exclude.iter().map(|p| crate::util::normalize_path(p)).collect();
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| format!("{}: {e}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
-            p.extension()
-                .and_then(|e| e.to_str())
-                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
+            p.is_file()
+                && p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| {
+                        matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png")
+                    })
+                && !excluded.contains(&crate::util::normalize_path(p))
         })
         .collect();
     files.sort();
-    let number = |p: &Path| -> Option<i32> {
-        let stem = p.file_stem()?.to_str()?;
-        let digits: String = stem
-            .chars()
-            .rev()
-            .skip_while(|c| !c.is_ascii_digit())
-            .take_while(|c| c.is_ascii_digit())
-            .collect::<Vec<_>>()
-            .into_iter()
-            .rev()
-            .collect();
-        digits.parse().ok()
-    };
-    let numbers: Vec<Option<i32>> = files.iter().map(|p| number(p)).collect();
-    let mut out: Vec<(i32, PathBuf)> = if numbers.iter().all(Option::is_some) {
-        files
-            .into_iter()
-            .zip(numbers)
-            .map(|(p, n)| (n.expect("all some"), p))
-            .collect()
-    } else {
-        files
+    let numbers: Vec<Option<i32>> = files.iter().map(|p| frame_number(p)).collect();
+    let mut out = FrameFiles::default();
+    if numbers.iter().all(Option::is_none) {
+        out.frames = files
             .into_iter()
             .enumerate()
             .map(|(i, p)| (i as i32, p))
-            .collect()
-    };
-    out.sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
-    if let Some(w) = out.windows(2).find(|w| w[0].0 == w[1].0) {
+            .collect();
+    } else {
+        for (p, n) in files.into_iter().zip(numbers) {
+            match n {
+                Some(n) => out.frames.push((n, p)),
+                None => out.not_frames.push(p),
+            }
+        }
+    }
+    out.frames
+        .sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
+    if let Some(w) = out.frames.windows(2).find(|w| w[0].0 == w[1].0) {
         return Err(format!(
             "{} and {} both have frame number {}",
             w[0].1.display(),
@@ -65,6 +143,18 @@ pub fn frame_files(dir: &Path) -> Result<Vec<(i32, PathBuf)>, String> {
         ));
     }
     Ok(out)
+}
+
+/// The number a file's stem ends with (`frame_012` → 12), if any.
+fn frame_number(p: &Path) -> Option<i32> {
+    let stem = p.file_stem()?.to_str()?;
+    let digits: Vec<char> = stem
+        .chars()
+        .rev()
+        .skip_while(|c| !c.is_ascii_digit())
+        .take_while(|c| c.is_ascii_digit())
+        .collect();
+    digits.into_iter().rev().collect::<String>().parse().ok()
 }
 
 /// Runs `f` over `items` on `threads` threads, results in item order.
@@ -106,42 +196,85 @@ pub fn sha256_bytes(path: &Path) -> Result<(String, u64), String> {
     Ok((hex::encode(Sha256::digest(&bytes)), bytes.len() as u64))
 }
 
-pub fn record(path: &Path, sha256: &str, bytes: u64, format: &str, kind: &str) -> SourceRecord {
+fn record(path: &Path, sha256: &str, bytes: u64, format: &str, kind: &str) -> SourceRecord {
     let mtime_ns = std::fs::metadata(path)
         .ok()
-        .and_then(|m| m.modified().ok())
-        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
-        .map(|d| d.as_nanos() as i64);
+        .and_then(|m| super::driver::mtime_ns(&m));
     let shown = crate::util::normalize_path(path).display().to_string();
     SourceRecord::ingesting(sha256, shown, bytes, mtime_ns, format, kind)
 }
 
-/// The frames of `files` not archived yet, hashed on `threads` threads; a report for each
-/// frame that is skipped (its content archived already) or cannot be read goes to `reports`.
-pub async fn new_frames(
+/// Ingests the new frames of the sequence folder `dir` into the transaction: frames already
+/// archived are skipped (and tracking resumes from them), frames younger than the settle time
+/// are left for the next run, every other frame is a source accepted with its rows or
+/// rejected with a quarantine row naming its number.
+pub async fn ingest_sequence(
     txn: &mut Txn<'_>,
-    files: &[(i32, PathBuf)],
-    threads: usize,
-    reports: &mut Vec<SourceReport>,
-) -> archive::Result<Vec<FrameFile>> {
-    let hashed = parallel(files, threads, |(_, p)| sha256_bytes(p));
+    dir: &Path,
+    reader: &dyn FrameReader,
+    source: Option<&str>,
+    checks: Checks,
+) -> archive::Result<Vec<SourceReport>> {
+    let start = Instant::now();
+    let table = reader.table();
+    let shown_dir = crate::util::normalize_path(dir);
+    let mut reports = Vec::new();
+    // Companions in the folder (a baseline) are neither frames nor counted among them.
+    let companions: Vec<PathBuf> = reader.companions().iter().map(|c| c.path.clone()).collect();
+    let listing = frame_files(dir, &companions).and_then(|l| {
+        if l.frames.is_empty() {
+            Err(format!("{}: no frame images (jpg, png)", dir.display()))
+        } else {
+            Ok(l)
+        }
+    });
+    let listing = match listing {
+        Ok(l) => l,
+        Err(e) => {
+            let mut r = SourceReport::new(source, &shown_dir, table);
+            r.error = Some(e);
+            return Ok(vec![r]);
+        }
+    };
+    for p in &listing.not_frames {
+        let mut r = SourceReport::new(source, &crate::util::normalize_path(p), table);
+        r.status = SourceStatus::Ignored;
+        r.error = Some("not a frame: no frame number in its name".into());
+        reports.push(r);
+    }
+    let threads = checks.threads.unwrap_or_else(crate::util::cores).max(1);
+    let mut files = Vec::new();
+    for (frame, path) in listing.frames {
+        if let Some(settle) = checks.settle_seconds {
+            if let Ok(age) = std::fs::metadata(&path).map(|m| age_seconds(&m)) {
+                if age < settle {
+                    let mut r = SourceReport::new(source, &crate::util::normalize_path(&path), table);
+                    r.status = SourceStatus::Unsettled;
+                    r.error = Some(format!(
+                        "frame {frame}: modified {age:.0} s ago, less than the settle time of {settle} s; left for the next run"
+                    ));
+                    reports.push(r);
+                    continue;
+                }
+            }
+        }
+        files.push((frame, path));
+    }
+
+    // Hash every frame first (a cheap pass): frames already archived are skipped, not decoded.
+    let hashed = parallel(&files, threads, |(_, p)| sha256_bytes(p));
     let mut new = Vec::new();
     for ((frame, path), h) in files.iter().zip(hashed) {
-        let mut report = SourceReport::new(None, path);
+        let mut report = SourceReport::new(source, &crate::util::normalize_path(path), table);
         match h {
             Err(e) => {
-                report.error = Some(format!("{}: cannot read: {e}", path.display()));
+                report.error = Some(format!("{}: frame {frame}: cannot read: {e}", path.display()));
                 reports.push(report);
             }
             Ok((sha256, bytes)) => match txn.known_source(&sha256).await? {
                 Some(k) => {
                     txn.note_skipped();
-                    report.sha256 = Some(sha256);
-                    report.status = "skipped".into();
-                    report.already_in = Some(format!(
-                        "archive version {} as {} ({})",
-                        k.archive_version, k.path, k.status
-                    ));
+                    report.skipped(&k, "");
                     reports.push(report);
                 }
                 None => new.push(FrameFile {
@@ -153,11 +286,79 @@ pub async fn new_frames(
             },
         }
     }
-    Ok(new)
+    if new.is_empty() {
+        return Ok(reports);
+    }
+    for c in reader.companions() {
+        if txn.known_source(&c.sha256).await?.is_none() {
+            let rec = record(&c.path, &c.sha256, c.bytes, &c.format, &c.kind);
+            txn.accept(txn.stage(), rec).await?;
+            let mut r = SourceReport::new(source, &crate::util::normalize_path(&c.path), table);
+            r.sha256 = Some(c.sha256.clone());
+            r.status = SourceStatus::Ingested;
+            r.format = Some(format!("{} (read with the frames)", c.format));
+            reports.push(r);
+        }
+    }
+    let resume = match reader.resume(new[0].frame) {
+        Some(q) => prior_rows(txn, q).await?,
+        None => None,
+    };
+    let results = reader.read_frames(&new, resume, threads);
+    for (f, result) in new.iter().zip(results) {
+        let mut report = SourceReport::new(source, &crate::util::normalize_path(&f.path), table);
+        report.sha256 = Some(f.sha256.clone());
+        let mut rec = record(&f.path, &f.sha256, f.bytes, "image", reader.kind());
+        match result {
+            Ok(rows) => {
+                let mut stage = txn.stage();
+                for (table, batch) in rows.batches {
+                    txn.write(&mut stage, table, batch).await?;
+                }
+                rec.format = rows.format;
+                if stage.total_rows() == 0 {
+                    rec.outcome = SourceOutcome::Empty;
+                }
+                txn.accept(stage, rec).await?;
+                let accepted = txn.last_source().expect("accept pushed a source");
+                report.status = accepted.outcome.into();
+                report.rows = accepted.rows;
+                report.format = Some(accepted.format.clone());
+            }
+            Err(reason) => reject_frame(txn, f, rec, table, &reason, &mut report).await?,
+        }
+        report.seconds = start.elapsed().as_secs_f64() / new.len() as f64;
+        reports.push(report);
+    }
+    Ok(reports)
+}
+
+/// The archived rows a reader asked for, as this transaction sees them; None when its table
+/// has no files yet.
+async fn prior_rows(
+    txn: &mut Txn<'_>,
+    q: PriorQuery,
+) -> archive::Result<Option<polars::prelude::DataFrame>> {
+    use polars::prelude::*;
+    txn.flush_tables().await?;
+    let plan = txn.scan_plan(q.table).await?;
+    if plan.files.is_empty() {
+        return Ok(None);
+    }
+    let what = format!("reading archived rows of {}", q.table);
+    let df = crate::query::off_runtime(&what, move || {
+        crate::query::lazy_table(&plan)
+            .map_err(|e| e.to_string())?
+            .filter(q.filter)
+            .select(q.columns.iter().map(|c| col(*c)).collect::<Vec<_>>())
+            .collect()
+            .map_err(|e| e.to_string())
+    })?;
+    Ok(Some(df))
 }
 
 /// Records frame `f` as rejected for `reason`, with a quarantine row naming it (for `table`).
-pub async fn reject_frame(
+async fn reject_frame(
     txn: &mut Txn<'_>,
     f: &FrameFile,
     mut rec: SourceRecord,
@@ -187,4 +388,59 @@ pub async fn reject_frame(
     txn.reject(stage, rec, batch).await?;
     report.quarantined = 1;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_are_numbered_by_their_names_whatever_else_the_folder_holds() {
+        let dir = tempfile::tempdir().unwrap();
+        for name in [
+            "background.png",
+            "frame_000.png",
+            "frame_001.png",
+            "frame_005.png",
+            "notes.png",
+            "force.csv",
+        ] {
+            std::fs::write(dir.path().join(name), b"x").unwrap();
+        }
+        let baseline = dir.path().join("background.png");
+        let l = frame_files(dir.path(), &[baseline]).unwrap();
+        let got: Vec<(i32, String)> = l
+            .frames
+            .iter()
+            .map(|(n, p)| (*n, p.file_name().unwrap().to_string_lossy().into_owned()))
+            .collect();
+        assert_eq!(
+            got,
+            vec![
+                (0, "frame_000.png".to_string()),
+                (1, "frame_001.png".to_string()),
+                (5, "frame_005.png".to_string())
+            ]
+        );
+        assert_eq!(l.not_frames, vec![dir.path().join("notes.png")]);
+        // Without the exclusion the baseline is listed as not a frame, never numbered.
+        let l = frame_files(dir.path(), &[]).unwrap();
+        assert_eq!(l.frames.len(), 3);
+        assert_eq!(l.not_frames.len(), 2);
+    }
+
+    #[test]
+    fn unnumbered_frames_go_by_name_order_and_a_repeated_number_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        for name in ["b.jpg", "a.jpg"] {
+            std::fs::write(dir.path().join(name), b"x").unwrap();
+        }
+        let l = frame_files(dir.path(), &[]).unwrap();
+        assert_eq!(l.frames[0], (0, dir.path().join("a.jpg")));
+        assert_eq!(l.frames[1], (1, dir.path().join("b.jpg")));
+        std::fs::write(dir.path().join("x_1.png"), b"x").unwrap();
+        std::fs::write(dir.path().join("y_001.png"), b"x").unwrap();
+        let e = frame_files(dir.path(), &[]).unwrap_err();
+        assert!(e.contains("both have frame number 1"), "{e}");
+    }
 }

@@ -6,14 +6,26 @@
 //!
 //! [[source]]
 //! name = "garden-ultrasonic"         # names the source in reports
-//! reader = "sensors"                 # the ingest reader: sensors
+//! reader = "sensors"                 # sensors | e57 | las | markers | stems
 //! glob = "../fixtures/sensors/hcsr04/*.csv"
 //! kind = "ultrasonic"                # reader option: sensor kind
 //! device = "social-garden-pi"        # reader option: device id
+//!
+//! [[source]]
+//! name = "bonsai-scans"
+//! reader = "e57"
+//! glob = "../scans/{site}/t{timestep}/*.e57"   # site and timestep from the path
+//!
+//! [[source]]
+//! name = "load-tests"
+//! reader = "markers"
+//! glob = "../loadtests/{sequence}/"  # a folder per sequence (trailing /)
+//! force_log = "force.csv"            # relative to the sequence folder
 //! ```
 //!
 //! Everything is validated before anything runs: an unknown key, a folder that does not
-//! exist, or an option a reader does not take is an error naming the file and line.
+//! exist, an option a reader does not take, or a reader option that is neither a key nor a
+//! placeholder of the glob is an error naming the file and line.
 
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -58,19 +70,126 @@ struct RawSource {
     skip_columns: Vec<String>,
     #[serde(default)]
     rename: std::collections::BTreeMap<String, String>,
+    // Point clouds (e57, las).
+    site: Option<Spanned<String>>,
+    timestep: Option<Spanned<i32>>,
+    captured_at: Option<Spanned<String>>,
+    threads: Option<Spanned<usize>>,
+    // Image sequences (markers, stems); files relative to the sequence folder.
+    sequence: Option<Spanned<String>>,
+    force_log: Option<Spanned<String>>,
+    fps: Option<Spanned<f64>>,
+    start_offset_s: Option<Spanned<f64>>,
+    frame_times: Option<Spanned<String>>,
+    mm_per_px: Option<Spanned<f64>>,
+    start: Option<Spanned<String>>,
+    tolerance_s: Option<Spanned<f64>>,
+    plant: Option<Spanned<String>>,
+    baseline: Option<Spanned<String>>,
+}
+
+impl RawSource {
+    /// The reader options present, with where they are.
+    fn options(&self) -> Vec<(&'static str, usize)> {
+        fn at<T>(o: &Option<Spanned<T>>) -> Option<usize> {
+            o.as_ref().map(|s| s.span().start)
+        }
+        let all = [
+            ("kind", at(&self.kind)),
+            ("device", at(&self.device)),
+            ("timezone", at(&self.timezone)),
+            ("unit", at(&self.unit)),
+            ("max_distance_m", at(&self.max_distance_m)),
+            ("adc_bits", at(&self.adc_bits)),
+            ("vref", at(&self.vref)),
+            ("start_time", at(&self.start_time)),
+            ("time_column", at(&self.time_column)),
+            ("label_column", at(&self.label_column)),
+            ("site", at(&self.site)),
+            ("timestep", at(&self.timestep)),
+            ("captured_at", at(&self.captured_at)),
+            ("threads", at(&self.threads)),
+            ("sequence", at(&self.sequence)),
+            ("force_log", at(&self.force_log)),
+            ("fps", at(&self.fps)),
+            ("start_offset_s", at(&self.start_offset_s)),
+            ("frame_times", at(&self.frame_times)),
+            ("mm_per_px", at(&self.mm_per_px)),
+            ("start", at(&self.start)),
+            ("tolerance_s", at(&self.tolerance_s)),
+            ("plant", at(&self.plant)),
+            ("baseline", at(&self.baseline)),
+        ];
+        let mut out: Vec<(&'static str, usize)> =
+            all.into_iter().filter_map(|(k, a)| Some((k, a?))).collect();
+        if !self.skip_columns.is_empty() {
+            out.push(("skip_columns", 0));
+        }
+        if !self.rename.is_empty() {
+            out.push(("rename", 0));
+        }
+        out
+    }
+}
+
+/// The options each reader takes.
+const READER_OPTIONS: &[(&str, &[&str])] = &[
+    (
+        "sensors",
+        &[
+            "kind", "device", "timezone", "unit", "max_distance_m", "adc_bits", "vref",
+            "start_time", "time_column", "label_column", "skip_columns", "rename",
+        ],
+    ),
+    ("e57", &["site", "timestep", "captured_at", "threads"]),
+    ("las", &["site", "timestep", "captured_at", "threads"]),
+    (
+        "markers",
+        &[
+            "sequence", "force_log", "fps", "start_offset_s", "frame_times", "mm_per_px",
+            "start", "tolerance_s", "threads",
+        ],
+    ),
+    ("stems", &["plant", "baseline", "threads"]),
+];
+
+/// A value given as a key, or taken from the glob's placeholder of the same name.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FromPath<T> {
+    Fixed(T),
+    Placeholder,
 }
 
 /// What reads a source's files, with its options.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ReaderSpec {
     Sensors(crate::ingest::sensors::SensorOptions),
+    PointCloud {
+        format: crate::ingest::pointcloud::Format,
+        site: FromPath<String>,
+        timestep: FromPath<i32>,
+        captured_at_ns: Option<i64>,
+        threads: Option<usize>,
+    },
+    /// `opts.force_log` and `opts.frame_times` relative to each sequence folder.
+    Markers {
+        sequence: FromPath<String>,
+        opts: crate::ingest::markers::MarkerOptions,
+    },
+    /// `baseline` relative to each sequence folder.
+    Stems {
+        plant: FromPath<String>,
+        baseline: PathBuf,
+        threads: Option<usize>,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct SourceSpec {
     pub name: String,
-    /// Absolute glob pattern.
+    /// Absolute glob pattern, placeholders as written.
     pub glob: String,
+    pub pattern: super::pattern::Pattern,
     pub reader: ReaderSpec,
 }
 
@@ -146,82 +265,156 @@ impl Pipeline {
                 ));
             }
             let glob = resolve(src.glob.get_ref());
-            let glob_s = glob.to_string_lossy().into_owned();
-            if let Err(e) = glob::Pattern::new(&glob_s) {
+            let mut glob_s = glob.to_string_lossy().into_owned();
+            if src.glob.get_ref().ends_with('/') {
+                glob_s.push('/');
+            }
+            let at_glob = src.glob.span().start;
+            let pattern = super::pattern::Pattern::parse(&glob_s).map_err(|e| err(at_glob, e))?;
+            if let Err(e) = glob::Pattern::new(&pattern.glob) {
                 return Err(err(
-                    src.glob.span().start,
+                    at_glob,
                     format!("bad glob '{}': {e}", src.glob.get_ref()),
                 ));
             }
-            let folder = literal_prefix_dir(&glob);
+            let folder = literal_prefix_dir(Path::new(&pattern.glob));
             if !folder.is_dir() {
                 return Err(err(
-                    src.glob.span().start,
+                    at_glob,
                     format!("folder {} does not exist", folder.display()),
                 ));
             }
-            let reader = match src.reader.get_ref().as_str() {
-                "sensors" => {
-                    let Some(kind) = &src.kind else {
-                        return Err(err(
-                            s.span().start,
-                            format!(
-                                "source '{name}': reader 'sensors' needs kind = \"ultrasonic\""
-                            ),
-                        ));
-                    };
-                    use crate::ingest::sensors;
-                    if let Err(e) = sensors::check_kind(kind.get_ref()) {
-                        return Err(err(kind.span().start, e));
-                    }
-                    let timezone = match &src.timezone {
-                        Some(t) => Some(
-                            sensors::parse_timezone(t.get_ref())
-                                .map_err(|e| err(t.span().start, e))?,
-                        ),
-                        None => None,
-                    };
-                    let start_time_ns = match &src.start_time {
-                        Some(t) => Some(
-                            sensors::parse_start_time(t.get_ref(), timezone)
-                                .map_err(|e| err(t.span().start, e))?,
-                        ),
-                        None => None,
-                    };
-                    let opts = sensors::SensorOptions {
-                        kind: kind.get_ref().clone(),
-                        device_id: src
-                            .device
-                            .as_ref()
-                            .map(|d| d.get_ref().clone())
-                            .unwrap_or_else(|| "unknown".into()),
-                        timezone,
-                        unit: src.unit.as_ref().map(|u| u.get_ref().clone()),
-                        max_distance_m: src.max_distance_m.as_ref().map(|m| *m.get_ref()),
-                        adc_bits: src.adc_bits.as_ref().map(|b| *b.get_ref()),
-                        vref: src.vref.as_ref().map(|v| *v.get_ref()),
-                        start_time_ns,
-                        time_column: src.time_column.as_ref().map(|c| c.get_ref().clone()),
-                        label_column: src.label_column.as_ref().map(|c| c.get_ref().clone()),
-                        skip_columns: src.skip_columns.clone(),
-                        rename: src.rename.clone(),
-                    };
-                    // The reader checks its own options (bit depth, ...) once here.
-                    if let Err(e) = sensors::reader_for(opts.clone()) {
-                        return Err(err(s.span().start, format!("source '{name}': {e}")));
-                    }
-                    ReaderSpec::Sensors(opts)
-                }
-                other => {
+            let reader_name = src.reader.get_ref().as_str();
+            let Some((_, allowed)) = READER_OPTIONS.iter().find(|(r, _)| *r == reader_name) else {
+                let names: Vec<&str> = READER_OPTIONS.iter().map(|r| r.0).collect();
+                return Err(err(
+                    src.reader.span().start,
+                    format!("unknown reader '{reader_name}' (available: {})", names.join(", ")),
+                ));
+            };
+            for (key, at) in src.options() {
+                if !allowed.contains(&key) {
+                    let at = if at == 0 { s.span().start } else { at };
                     return Err(err(
-                        src.reader.span().start,
-                        format!("unknown reader '{other}' (available: sensors)"),
-                    ))
+                        at,
+                        format!(
+                            "source '{name}': reader '{reader_name}' does not take '{key}' (it takes: {})",
+                            allowed.join(", ")
+                        ),
+                    ));
                 }
+            }
+            for p in &pattern.names {
+                if !allowed.contains(&p.as_str()) || !matches!(p.as_str(), "site" | "timestep" | "sequence" | "plant") {
+                    return Err(err(
+                        at_glob,
+                        format!("source '{name}': placeholder {{{p}}} is not an option of reader '{reader_name}' taken from paths"),
+                    ));
+                }
+            }
+            let folders = matches!(reader_name, "markers" | "stems");
+            if folders != pattern.folders {
+                return Err(err(
+                    at_glob,
+                    if folders {
+                        format!("source '{name}': reader '{reader_name}' reads sequence folders: end the glob with '/' (e.g. \"loadtests/{{sequence}}/\")")
+                    } else {
+                        format!("source '{name}': reader '{reader_name}' reads files, not folders: drop the trailing '/'")
+                    },
+                ));
+            }
+            // A value from a key, else from the glob's placeholder, else an error.
+            let from_path = |key: &'static str, given: Option<(String, usize)>| -> Result<FromPath<String>, ConfigError> {
+                let placeholder = pattern.names.iter().any(|n| n == key);
+                match (given, placeholder) {
+                    (Some((_, at)), true) => Err(err(at, format!("source '{name}': {key} is given both as a key and as {{{key}}} in the glob"))),
+                    (Some((v, at)), false) => {
+                        crate::util::check_partition_name(&v).map_err(|e| err(at, format!("source '{name}': {key}: {e}")))?;
+                        Ok(FromPath::Fixed(v))
+                    }
+                    (None, true) => Ok(FromPath::Placeholder),
+                    (None, false) => Err(err(s.span().start, format!("source '{name}': reader '{reader_name}' needs {key} = \"...\" or {{{key}}} in the glob"))),
+                }
+            };
+            let spanned = |o: &Option<Spanned<String>>| o.as_ref().map(|v| (v.get_ref().clone(), v.span().start));
+            let threads = src.threads.as_ref().map(|t| *t.get_ref());
+            let relative = |o: &Option<Spanned<String>>| -> Result<Option<PathBuf>, ConfigError> {
+                match o {
+                    Some(v) if v.get_ref().trim().is_empty() => Err(err(v.span().start, format!("source '{name}': an empty file name"))),
+                    Some(v) => Ok(Some(PathBuf::from(v.get_ref()))),
+                    None => Ok(None),
+                }
+            };
+            let reader = match reader_name {
+                "sensors" => sensor_spec(src, &name, s.span().start, &err)?,
+                "e57" | "las" => {
+                    let timestep = match (&src.timestep, pattern.names.iter().any(|n| n == "timestep")) {
+                        (Some(t), true) => return Err(err(t.span().start, format!("source '{name}': timestep is given both as a key and as {{timestep}} in the glob"))),
+                        (Some(t), false) => FromPath::Fixed(*t.get_ref()),
+                        (None, true) => FromPath::Placeholder,
+                        (None, false) => return Err(err(s.span().start, format!("source '{name}': reader '{reader_name}' needs timestep = N or {{timestep}} in the glob"))),
+                    };
+                    let captured_at_ns = match &src.captured_at {
+                        Some(t) => Some(
+                            chrono::DateTime::parse_from_rfc3339(t.get_ref())
+                                .ok()
+                                .and_then(|d| d.timestamp_nanos_opt())
+                                .ok_or_else(|| err(t.span().start, format!("captured_at '{}' is not an RFC 3339 time", t.get_ref())))?,
+                        ),
+                        None => None,
+                    };
+                    ReaderSpec::PointCloud {
+                        format: if reader_name == "e57" {
+                            crate::ingest::pointcloud::Format::E57
+                        } else {
+                            crate::ingest::pointcloud::Format::Las
+                        },
+                        site: from_path("site", spanned(&src.site))?,
+                        timestep,
+                        captured_at_ns,
+                        threads,
+                    }
+                }
+                "markers" => {
+                    if let Some(f) = src.fps.as_ref().filter(|f| !(*f.get_ref() > 0.0 && f.get_ref().is_finite())) {
+                        return Err(err(f.span().start, format!("source '{name}': fps must be a positive number")));
+                    }
+                    if let (Some(_), Some(t)) = (&src.fps, &src.frame_times) {
+                        return Err(err(t.span().start, format!("source '{name}': give fps or frame_times, not both")));
+                    }
+                    let start = match &src.start {
+                        Some(v) => v.get_ref().parse().map_err(|e: String| err(v.span().start, e))?,
+                        None => Default::default(),
+                    };
+                    ReaderSpec::Markers {
+                        sequence: from_path("sequence", spanned(&src.sequence))?,
+                        opts: crate::ingest::markers::MarkerOptions {
+                            sequence: String::new(),
+                            force_log: relative(&src.force_log)?,
+                            fps: src.fps.as_ref().map(|f| *f.get_ref()),
+                            start_offset_s: src.start_offset_s.as_ref().map_or(0.0, |v| *v.get_ref()),
+                            frame_times: relative(&src.frame_times)?,
+                            mm_per_px: src.mm_per_px.as_ref().map(|v| *v.get_ref()),
+                            start,
+                            tolerance_s: src.tolerance_s.as_ref().map_or(0.05, |v| *v.get_ref()),
+                            threads,
+                            detect: Default::default(),
+                        },
+                    }
+                }
+                "stems" => ReaderSpec::Stems {
+                    plant: from_path("plant", spanned(&src.plant))?,
+                    baseline: relative(&src.baseline)?.ok_or_else(|| {
+                        err(s.span().start, format!("source '{name}': reader 'stems' needs baseline = \"background.png\" (relative to the sequence folder)"))
+                    })?,
+                    threads,
+                },
+                _ => unreachable!("readers are listed in READER_OPTIONS"),
             };
             sources.push(SourceSpec {
                 name,
                 glob: glob_s,
+                pattern,
                 reader,
             });
         }
@@ -264,6 +457,58 @@ impl Pipeline {
     }
 }
 
+/// The options of a sensor source.
+fn sensor_spec(
+    src: &RawSource,
+    name: &str,
+    at: usize,
+    err: &dyn Fn(usize, String) -> ConfigError,
+) -> Result<ReaderSpec, ConfigError> {
+    use crate::ingest::sensors;
+    let Some(kind) = &src.kind else {
+        return Err(err(
+            at,
+            format!("source '{name}': reader 'sensors' needs kind = \"ultrasonic\""),
+        ));
+    };
+    if let Err(e) = sensors::check_kind(kind.get_ref()) {
+        return Err(err(kind.span().start, e));
+    }
+    let timezone = match &src.timezone {
+        Some(t) => Some(sensors::parse_timezone(t.get_ref()).map_err(|e| err(t.span().start, e))?),
+        None => None,
+    };
+    let start_time_ns = match &src.start_time {
+        Some(t) => Some(
+            sensors::parse_start_time(t.get_ref(), timezone).map_err(|e| err(t.span().start, e))?,
+        ),
+        None => None,
+    };
+    let opts = sensors::SensorOptions {
+        kind: kind.get_ref().clone(),
+        device_id: src
+            .device
+            .as_ref()
+            .map(|d| d.get_ref().clone())
+            .unwrap_or_else(|| "unknown".into()),
+        timezone,
+        unit: src.unit.as_ref().map(|u| u.get_ref().clone()),
+        max_distance_m: src.max_distance_m.as_ref().map(|m| *m.get_ref()),
+        adc_bits: src.adc_bits.as_ref().map(|b| *b.get_ref()),
+        vref: src.vref.as_ref().map(|v| *v.get_ref()),
+        start_time_ns,
+        time_column: src.time_column.as_ref().map(|c| c.get_ref().clone()),
+        label_column: src.label_column.as_ref().map(|c| c.get_ref().clone()),
+        skip_columns: src.skip_columns.clone(),
+        rename: src.rename.clone(),
+    };
+    // The reader checks its own options (bit depth, ...) once here.
+    if let Err(e) = sensors::reader_for(opts.clone()) {
+        return Err(err(at, format!("source '{name}': {e}")));
+    }
+    Ok(ReaderSpec::Sensors(opts))
+}
+
 /// The folder part of a glob before its first wildcard.
 fn literal_prefix_dir(glob: &Path) -> PathBuf {
     let mut out = PathBuf::new();
@@ -300,7 +545,9 @@ mod tests {
             p.sources[0].glob.ends_with("logs/*.csv")
                 && Path::new(&p.sources[0].glob).is_absolute()
         );
-        let ReaderSpec::Sensors(o) = &p.sources[0].reader;
+        let ReaderSpec::Sensors(o) = &p.sources[0].reader else {
+            panic!("a sensor source")
+        };
         assert_eq!(
             (o.kind.as_str(), o.device_id.as_str()),
             ("ultrasonic", "pi")

@@ -7,7 +7,9 @@
 //! reports per file. The report is printed and stored in `runs`.
 
 pub mod config;
+pub mod pattern;
 mod runner;
 
-pub use config::{ConfigError, Pipeline, ReaderSpec, SourceSpec};
+pub use config::{ConfigError, FromPath, Pipeline, ReaderSpec, SourceSpec};
+pub use pattern::Pattern;
 pub use runner::{plan_files, run, RunOptions, RunReport};

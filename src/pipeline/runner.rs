@@ -1,13 +1,18 @@
 //! `florarch run`: decide which files are new, ingest them in one commit, report.
 
-use super::config::{Pipeline, ReaderSpec};
-use crate::archive::lineage::{self, KnownSources};
+use super::config::{FromPath, Pipeline, ReaderSpec, SourceSpec};
+use crate::archive::lineage;
 use crate::archive::{self, Archive, AsOf, Txn, TxnOptions};
-use crate::ingest::{self, sensors, Reader, SourceReport};
+use crate::ingest::driver::{self, Checks};
+use crate::ingest::markers::MarkerReader;
+use crate::ingest::pointcloud::{PointCloudOptions, PointCloudReader};
+use crate::ingest::stems::{StemOptions, StemReader};
+use crate::ingest::{self, sensors, AnyReader, IngestError, Input, SourceReport, SourceStatus};
+use crate::schema::{tables, SchemaSet};
 use crate::util::sha256_file;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
-use std::time::{Instant, SystemTime};
+use std::time::Instant;
 
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -41,17 +46,24 @@ impl RunReport {
     }
 }
 
-/// Every file the pipeline's globs match, with the index of its source; sorted per source,
-/// each file once (under the first source that matches it).
+/// Every input the pipeline's globs match (files, or sequence folders for frame readers),
+/// with the index of its source; sorted per source, each path once (under the first source
+/// that matches it).
 pub fn plan_files(p: &Pipeline) -> Result<Vec<(usize, PathBuf)>, String> {
     let mut seen = std::collections::HashSet::new();
     let mut out = Vec::new();
     for (i, s) in p.sources.iter().enumerate() {
-        let entries = glob::glob(&s.glob).map_err(|e| format!("source '{}': {e}", s.name))?;
+        let entries =
+            glob::glob(&s.pattern.glob).map_err(|e| format!("source '{}': {e}", s.name))?;
         let mut files = Vec::new();
         for e in entries {
             let path = e.map_err(|e| format!("source '{}': {e}", s.name))?;
-            if path.is_file() && seen.insert(path.clone()) {
+            let kind_ok = if s.pattern.folders {
+                path.is_dir()
+            } else {
+                path.is_file()
+            };
+            if kind_ok && seen.insert(path.clone()) {
                 files.push(path);
             }
         }
@@ -61,66 +73,108 @@ pub fn plan_files(p: &Pipeline) -> Result<Vec<(usize, PathBuf)>, String> {
     Ok(out)
 }
 
-fn reader_for(spec: &ReaderSpec) -> Box<dyn Reader> {
-    match spec {
-        ReaderSpec::Sensors(opts) => sensors::reader_for(opts.clone())
-            .expect("sensor options are validated when the pipeline is loaded"),
-    }
-}
-
-/// The data table the reader of a report's source writes.
-fn readers_table(readers: &[Box<dyn Reader>], p: &Pipeline, r: &SourceReport) -> &'static str {
-    p.sources
-        .iter()
-        .position(|s| Some(s.name.as_str()) == r.source.as_deref())
-        .map(|i| readers[i].table())
-        .unwrap_or("")
-}
-
-fn mtime_ns(m: &std::fs::Metadata) -> Option<i64> {
-    m.modified()
-        .ok()
-        .and_then(|t| t.duration_since(SystemTime::UNIX_EPOCH).ok())
-        .map(|d| d.as_nanos() as i64)
-}
-
-/// The cheap checks that decide a file without reading it: `unchanged` (same path, size and
-/// mtime as a source in the archive) or `unsettled` (modified less than `settle` seconds ago).
-fn precheck(
-    path: &Path,
-    known: &KnownSources,
-    settle_seconds: f64,
-    report: &mut SourceReport,
-) -> bool {
-    let Ok(meta) = std::fs::metadata(path) else {
-        return false;
+/// The ingest input of one matched path: its reader with the options of its source and the
+/// values of the glob's placeholders (an unusable value, or a sequence's missing force log,
+/// makes the input rejected alone, named by its path).
+pub fn input(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Input {
+    let table = match &spec.reader {
+        ReaderSpec::Sensors(_) => tables::SENSOR_READINGS,
+        ReaderSpec::PointCloud { .. } => tables::POINTS,
+        ReaderSpec::Markers { .. } => tables::MARKER_FRAMES,
+        ReaderSpec::Stems { .. } => tables::STEM_TRACKS,
     };
-    let shown = report.path.clone();
-    if let Some(k) = known.by_path.get(&shown) {
-        if k.bytes == meta.len() as i64 && k.mtime_ns.is_some() && k.mtime_ns == mtime_ns(&meta) {
-            report.status = "unchanged".into();
-            report.sha256 = Some(k.sha256.clone());
-            report.already_in = Some(format!(
-                "archive version {} ({}; same size and mtime)",
-                k.archive_version, k.status
-            ));
-            return true;
+    Input {
+        source: Some(spec.name.clone()),
+        path: path.to_path_buf(),
+        reader: reader(spec, path, schemas),
+        table,
+    }
+}
+
+fn reader(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Result<AnyReader, IngestError> {
+    let captures = spec.pattern.captures(path).ok_or_else(|| {
+        IngestError::new(path, "path", format!("does not match the glob {}", spec.glob))
+    })?;
+    let value = |key: &str, fixed: &FromPath<String>| -> Result<String, IngestError> {
+        match fixed {
+            FromPath::Fixed(v) => Ok(v.clone()),
+            FromPath::Placeholder => {
+                let v = captures.get(key).cloned().unwrap_or_default();
+                crate::util::check_partition_name(&v)
+                    .map_err(|e| IngestError::new(path, "path", format!("{{{key}}}: {e}")))?;
+                Ok(v)
+            }
         }
-    }
-    let age = meta
-        .modified()
-        .ok()
-        .and_then(|t| SystemTime::now().duration_since(t).ok())
-        .map(|d| d.as_secs_f64())
-        .unwrap_or(f64::INFINITY);
-    if age < settle_seconds {
-        report.status = "unsettled".into();
-        report.error = Some(format!(
-            "modified {age:.0} s ago, less than the settle time of {settle_seconds} s; left for the next run"
-        ));
-        return true;
-    }
-    false
+    };
+    Ok(match &spec.reader {
+        ReaderSpec::Sensors(opts) => AnyReader::File(
+            sensors::reader_for(opts.clone())
+                .map_err(|e| IngestError::new(path, "options", e))?,
+        ),
+        ReaderSpec::PointCloud {
+            format,
+            site,
+            timestep,
+            captured_at_ns,
+            threads,
+        } => {
+            let timestep = match timestep {
+                FromPath::Fixed(t) => *t,
+                FromPath::Placeholder => {
+                    let text = captures.get("timestep").cloned().unwrap_or_default();
+                    text.parse().map_err(|_| {
+                        IngestError::new(
+                            path,
+                            "path",
+                            format!("{{timestep}} is '{text}', not a timestep (an integer)"),
+                        )
+                    })?
+                }
+            };
+            let opts = PointCloudOptions {
+                site: value("site", site)?,
+                timestep,
+                captured_at_ns: *captured_at_ns,
+                threads: *threads,
+            };
+            AnyReader::File(Box::new(PointCloudReader::new(*format, opts, schemas)))
+        }
+        ReaderSpec::Markers { sequence, opts } => {
+            let mut opts = opts.clone();
+            opts.sequence = value("sequence", sequence)?;
+            opts.force_log = opts.force_log.map(|f| path.join(f));
+            opts.frame_times = opts.frame_times.map(|f| path.join(f));
+            for f in opts.force_log.iter().chain(&opts.frame_times) {
+                if !f.is_file() {
+                    return Err(IngestError::new(
+                        path,
+                        "sequence folder",
+                        format!("has no {} (named by the pipeline)", f.display()),
+                    ));
+                }
+            }
+            AnyReader::Frames(Box::new(MarkerReader::open(opts, schemas)?))
+        }
+        ReaderSpec::Stems {
+            plant,
+            baseline,
+            threads,
+        } => {
+            let opts = StemOptions {
+                plant: value("plant", plant)?,
+                baseline: path.join(baseline),
+                threads: *threads,
+            };
+            if !opts.baseline.is_file() {
+                return Err(IngestError::new(
+                    path,
+                    "sequence folder",
+                    format!("has no baseline {}", opts.baseline.display()),
+                ));
+            }
+            AnyReader::Frames(Box::new(StemReader::open(&opts, schemas)?))
+        }
+    })
 }
 
 struct Progress {
@@ -168,7 +222,10 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> archive::
     let start = Instant::now();
     let files = plan_files(p).map_err(archive::ArchiveError::Invalid)?;
     let settle = opts.settle_seconds.unwrap_or(p.settle_seconds);
-    let readers: Vec<Box<dyn Reader>> = p.sources.iter().map(|s| reader_for(&s.reader)).collect();
+    let inputs: Vec<Input> = files
+        .iter()
+        .map(|(i, f)| input(&p.sources[*i], f, archive.schemas()))
+        .collect();
     let progress = Progress::new(files.len(), opts.progress_bar);
     let mut report = RunReport {
         pipeline: p.file.display().to_string(),
@@ -182,37 +239,14 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> archive::
     };
     if opts.dry_run {
         let snapshot = archive.snapshot(&AsOf::Head)?;
-        let sources = snapshot.table("sources").await?;
-        let known = lineage::known_sources(&sources.table, &archive.table_path("sources")).await?;
-        for (i, file) in &files {
-            let t = Instant::now();
-            let path = crate::util::normalize_path(file);
-            let mut r = SourceReport::new(Some(&p.sources[*i].name), &path);
-            if !precheck(&path, &known, settle, &mut r) {
-                match sha256_file(&path) {
-                    Err(e) => r.error = Some(format!("cannot read: {e}")),
-                    Ok((sha, _)) => {
-                        r.status = match (
-                            known.by_sha256.get(&sha),
-                            known.by_path.contains_key(&r.path),
-                        ) {
-                            (Some(k), _) => {
-                                r.already_in = Some(format!(
-                                    "archive version {} as {}",
-                                    k.archive_version, k.path
-                                ));
-                                "skipped".into()
-                            }
-                            (None, true) => "changed".into(),
-                            (None, false) => "new".into(),
-                        };
-                        r.sha256 = Some(sha);
-                    }
-                }
+        let sources = snapshot.table(tables::SOURCES).await?;
+        let known =
+            lineage::known_sources(&sources.table, &archive.table_path(tables::SOURCES)).await?;
+        for input in &inputs {
+            for r in plan_input(input, &known, settle) {
+                progress.file_done(&r);
+                report.sources.push(r);
             }
-            r.seconds = t.elapsed().as_secs_f64();
-            progress.file_done(&r);
-            report.sources.push(r);
         }
         progress.finish();
         report.seconds = start.elapsed().as_secs_f64();
@@ -220,20 +254,15 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> archive::
     }
 
     let mut txn = Txn::begin(archive, opts.txn.clone()).await?;
-    for (i, file) in &files {
-        let name = &p.sources[*i].name;
-        let path = crate::util::normalize_path(file);
-        let mut r = SourceReport::new(Some(name), &path);
-        let decided = precheck(&path, txn.known_sources().await?, settle, &mut r);
-        if decided {
-            if r.status == "unchanged" {
-                txn.note_skipped();
-            }
-        } else {
-            r = ingest::ingest_one(&mut txn, &path, readers[*i].as_ref(), Some(name)).await?;
+    let checks = Checks {
+        settle_seconds: Some(settle),
+        threads: None,
+    };
+    for input in &inputs {
+        for r in driver::ingest_input(&mut txn, input, checks).await? {
+            progress.file_done(&r);
+            report.sources.push(r);
         }
-        progress.file_done(&r);
-        report.sources.push(r);
     }
     progress.finish();
     // Derivations whose input tables this run changed, reading them as the run leaves them.
@@ -241,7 +270,7 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> archive::
         .sources
         .iter()
         .filter(|s| s.rows > 0)
-        .map(|s| readers_table(&readers, p, s))
+        .map(|s| s.table)
         .collect();
     for d in &p.derive {
         if d.inputs().iter().any(|t| changed.contains(t)) {
@@ -258,4 +287,61 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> archive::
     }
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// What a run would do with one input (`--dry-run`): per file, or per frame of a sequence.
+fn plan_input(input: &Input, known: &lineage::KnownSources, settle: f64) -> Vec<SourceReport> {
+    let source = input.source.as_deref();
+    let paths: Vec<PathBuf> = match &input.reader {
+        Err(e) => {
+            let mut r = SourceReport::new(source, &input.path, input.table);
+            r.error = Some(e.to_string());
+            return vec![r];
+        }
+        Ok(AnyReader::File(_)) => vec![input.path.clone()],
+        Ok(AnyReader::Frames(reader)) => {
+            let companions: Vec<PathBuf> =
+                reader.companions().iter().map(|c| c.path.clone()).collect();
+            match ingest::frames::frame_files(&input.path, &companions) {
+                Ok(l) => l.frames.into_iter().map(|f| f.1).collect(),
+                Err(e) => {
+                    let mut r = SourceReport::new(source, &input.path, input.table);
+                    r.error = Some(e);
+                    return vec![r];
+                }
+            }
+        }
+    };
+    paths
+        .iter()
+        .map(|file| {
+            let t = Instant::now();
+            let path = crate::util::normalize_path(file);
+            let mut r = SourceReport::new(source, &path, input.table);
+            if !driver::precheck(&path, known, settle, &mut r) {
+                match sha256_file(&path) {
+                    Err(e) => r.error = Some(format!("cannot read: {e}")),
+                    Ok((sha, _)) => {
+                        r.status = match (
+                            known.by_sha256.get(&sha),
+                            known.by_path.contains_key(&r.path),
+                        ) {
+                            (Some(k), _) => {
+                                r.already_in = Some(format!(
+                                    "archive version {} as {}",
+                                    k.archive_version, k.path
+                                ));
+                                SourceStatus::Skipped
+                            }
+                            (None, true) => SourceStatus::Changed,
+                            (None, false) => SourceStatus::New,
+                        };
+                        r.sha256 = Some(sha);
+                    }
+                }
+            }
+            r.seconds = t.elapsed().as_secs_f64();
+            r
+        })
+        .collect()
 }

@@ -6,6 +6,7 @@
 //! [`TableSchema::added_columns_since`]); anything else needs a migration of its own.
 
 mod check;
+pub mod tables;
 
 pub use check::check_batch;
 

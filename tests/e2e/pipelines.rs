@@ -347,15 +347,21 @@ fn a_file_growing_while_it_is_read_is_left_for_the_next_run() {
         lock_timeout: Duration::from_secs(5),
     };
     let report = rt
-        .block_on(florarch::ingest::ingest_files(
+        .block_on(florarch::ingest::ingest_inputs(
             &archive,
-            std::slice::from_ref(&f),
-            &reader,
+            &[florarch::ingest::Input {
+                source: None,
+                path: f.clone(),
+                table: "sensor_readings",
+                reader: Ok(florarch::ingest::AnyReader::File(Box::new(reader))),
+            }],
+            Default::default(),
             opts,
         ))
         .unwrap();
     assert_eq!(
-        report.sources[0].status, "unsettled",
+        report.sources[0].status,
+        florarch::ingest::SourceStatus::Unsettled,
         "{:?}",
         report.sources[0]
     );

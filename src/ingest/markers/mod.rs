@@ -8,21 +8,21 @@ pub mod order;
 pub mod render;
 pub mod track;
 
-use crate::archive::{self, Archive, Txn, TxnOptions};
-use crate::ingest::frames::{
-    frame_files, load_rgb, new_frames, parallel, record, reject_frame, sha256_bytes,
-};
-use crate::ingest::{IngestReport, SourceReport};
+use crate::archive;
+use crate::ingest::frames::{load_rgb, parallel};
+use crate::ingest::{Companion, FrameFile, FrameReader, FrameRows, IngestError, PriorQuery};
+use crate::schema::tables;
 use arrow::array::{ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch, StringArray};
 use detect::{detect, DetectOptions, Dot};
 use force::{ForceLog, Load};
 use order::Start;
 use std::path::{Path, PathBuf};
+
 use std::sync::Arc;
 use track::Tracker;
 
 /// Options of `florarch ingest markers`.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct MarkerOptions {
     pub sequence: String,
     pub force_log: Option<PathBuf>,
@@ -60,203 +60,198 @@ pub fn detect_file(path: &Path, o: &DetectOptions) -> Result<(u32, u32, Vec<Dot>
     Ok((img.width(), img.height(), detect(&img, o)))
 }
 
-/// The markers of a sequence archived earlier, in its last frame before `before`:
-/// (id, x_px, y_px), to resume tracking from.
-async fn archived_markers(
-    txn: &mut Txn<'_>,
-    sequence: &str,
-    before: i32,
-) -> archive::Result<Vec<(i32, f64, f64)>> {
-    use polars::prelude::*;
-    txn.flush_tables().await?;
-    let plan = txn.scan_plan("marker_points").await?;
-    if plan.files.is_empty() {
-        return Ok(vec![]);
-    }
-    let seq = sequence.to_string();
-    let what = format!("reading the archived markers of sequence {sequence}");
-    crate::query::off_runtime(&what, || {
-        let df = crate::query::lazy_table(&plan)
-            .map_err(|e| e.to_string())?
-            .filter(
-                col("sequence")
-                    .eq(lit(seq))
-                    .and(col("frame").lt(lit(before))),
-            )
-            .select([col("frame"), col("marker_id"), col("x_px"), col("y_px")])
-            .collect()
-            .map_err(|e| e.to_string())?;
-        let get_i = |c: &str| {
-            df.column(c)
-                .and_then(|c| c.i32().cloned())
-                .map_err(|e| e.to_string())
-        };
-        let get_f = |c: &str| {
-            df.column(c)
-                .and_then(|c| c.f64().cloned())
-                .map_err(|e| e.to_string())
-        };
-        let (frame, id, x, y) = (
-            get_i("frame")?,
-            get_i("marker_id")?,
-            get_f("x_px")?,
-            get_f("y_px")?,
-        );
-        let last = frame.max().unwrap_or(i32::MIN);
-        Ok((0..df.height())
-            .filter(|&i| frame.get(i) == Some(last))
-            .filter_map(|i| Some((id.get(i)?, x.get(i)?, y.get(i)?)))
-            .collect())
-    })
+/// The reader of one marker sequence: its folder's frames with the force log and frame times
+/// loaded (a missing or unreadable one is an error naming it).
+pub struct MarkerReader {
+    opts: MarkerOptions,
+    /// Frame times from a frame-times file (else from fps).
+    times: Option<std::collections::HashMap<i32, f64>>,
+    force: Option<ForceLog>,
+    force_sha: Option<String>,
+    companions: Vec<Companion>,
+    schemas: crate::schema::SchemaSet,
 }
 
-/// Ingests the frames of `dir` as sequence `opts.sequence`: every new frame a source, with
-/// one `marker_frames` row and its `marker_points`; frames already archived are skipped and
-/// tracking resumes from them. One archive version for the whole command.
-pub async fn ingest_sequence(
-    archive: &Archive,
-    dir: &Path,
-    opts: &MarkerOptions,
-    txn_opts: TxnOptions,
-) -> archive::Result<IngestReport> {
-    let invalid = archive::ArchiveError::Invalid;
-    let files = frame_files(dir).map_err(invalid)?;
-    if files.is_empty() {
-        return Err(invalid(format!(
-            "{}: no frame images (jpg, png)",
-            dir.display()
-        )));
-    }
-    let times: std::collections::HashMap<i32, f64> = match (&opts.frame_times, opts.fps) {
-        (Some(p), _) => force::read_frame_times(p)
-            .map_err(|e| invalid(e.to_string()))?
-            .into_iter()
-            .collect(),
-        (None, Some(fps)) => files
-            .iter()
-            .map(|(f, _)| (*f, opts.start_offset_s + *f as f64 / fps))
-            .collect(),
-        (None, None) => Default::default(),
-    };
-    let force = match &opts.force_log {
-        Some(p) => Some((
-            p.clone(),
-            ForceLog::read(p).map_err(|e| invalid(e.to_string()))?,
-        )),
-        None => None,
-    };
-    let threads = opts.threads.unwrap_or_else(crate::util::cores);
-    let mut txn = Txn::begin(archive, txn_opts).await?;
-    let mut reports = Vec::new();
-
-    // Hash every frame first (a cheap pass): frames already archived are skipped, not decoded.
-    let new_frames = new_frames(&mut txn, &files, threads, &mut reports).await?;
-    let force_sha = match &force {
-        Some((p, _)) => {
-            let (sha, bytes) =
-                sha256_bytes(p).map_err(|e| invalid(format!("{}: {e}", p.display())))?;
-            if !new_frames.is_empty() && txn.known_source(&sha).await?.is_none() {
-                let rec = record(p, &sha, bytes, "force-tester-csv", "force_tester");
-                txn.accept(txn.stage(), rec).await?;
-                let mut r = SourceReport::new(None, p);
-                r.sha256 = Some(sha.clone());
-                r.status = "ingested".into();
-                r.format = Some("force log (joined to the frames)".into());
-                reports.push(r);
+impl MarkerReader {
+    /// Loads the sequence's force log and frame times.
+    pub fn open(opts: MarkerOptions, schemas: &crate::schema::SchemaSet) -> Result<Self, IngestError> {
+        let mut companions = Vec::new();
+        let times = match &opts.frame_times {
+            Some(p) => {
+                let t = force::read_frame_times(p)?;
+                companions.push(Companion::hash(p, "frame-times-csv", "frame_times")?);
+                Some(t.into_iter().collect())
             }
-            Some(sha)
-        }
-        None => None,
-    };
-
-    // Decode and search the new frames in parallel.
-    let found: Vec<Result<Found, String>> = parallel(&new_frames, threads, |f| {
-        detect_file(&f.path, &opts.detect).map(|(width, height, dots)| Found {
-            width,
-            height,
-            dots,
+            None => None,
+        };
+        let (force, force_sha) = match &opts.force_log {
+            Some(p) => {
+                let log = ForceLog::read(p)?;
+                let c = Companion::hash(p, "force-tester-csv", "force_tester")?;
+                let sha = c.sha256.clone();
+                companions.push(c);
+                (Some(log), Some(sha))
+            }
+            None => (None, None),
+        };
+        Ok(MarkerReader {
+            opts,
+            times,
+            force,
+            force_sha,
+            companions,
+            schemas: schemas.clone(),
         })
-    });
-    let size = found.iter().flatten().map(|f| (f.width, f.height)).next();
-    let mut tracker = match new_frames.first() {
-        Some(first) => {
-            let earlier = archived_markers(&mut txn, &opts.sequence, first.frame).await?;
-            if earlier.is_empty() {
-                Tracker::new(opts.start)
-            } else {
-                Tracker::resume(opts.start, &earlier)
-            }
-        }
-        None => Tracker::new(opts.start),
-    };
-    let schemas = archive.schemas().clone();
-    for (f, result) in new_frames.iter().zip(found) {
-        let mut report = SourceReport::new(None, &f.path);
-        report.sha256 = Some(f.sha256.clone());
-        let result = result.and_then(|found| match size {
-            Some((w, h)) if (found.width, found.height) != (w, h) => Err(format!(
-                "the frame is {}x{} px, the sequence's frames {w}x{h} px",
-                found.width, found.height
-            )),
-            _ => Ok(found),
-        });
-        let mut rec = record(&f.path, &f.sha256, f.bytes, "image", "markers");
-        match result {
-            Ok(found) => {
-                rec.format = format!("image {}x{}", found.width, found.height);
-                let points: Vec<(f64, f64)> = found.dots.iter().map(|d| (d.x_px, d.y_px)).collect();
-                let tracked = tracker.frame(&points);
-                let ts_s = times.get(&f.frame).copied();
-                let (load, q) = match (ts_s, &force) {
-                    (None, _) => (None, quality::NO_TIME),
-                    (Some(_), None) => (None, 0),
-                    (Some(t), Some((_, log))) => match log.at(t, opts.tolerance_s) {
-                        Load::At {
-                            force_n,
-                            displacement_mm,
-                        } => (Some((force_n, displacement_mm)), 0),
-                        Load::OutsideLog => (None, quality::OUTSIDE_FORCE_LOG),
-                        Load::NoneWithin => (None, quality::NO_FORCE_WITHIN),
-                    },
-                };
-                let name = f.path.file_name().map(|n| n.to_string_lossy().into_owned());
-                let frame_row = FrameRow {
-                    sequence: &opts.sequence,
-                    frame: f.frame,
-                    ts_s,
-                    sha256: &f.sha256,
-                    width: found.width,
-                    height: found.height,
-                    load,
-                    quality: q,
-                    force_sha: force_sha.as_deref(),
-                    file: name.as_deref(),
-                };
-                let mut stage = txn.stage();
-                txn.write(
-                    &mut stage,
-                    "marker_frames",
-                    frame_batch(&schemas, &frame_row, found.dots.len())?,
-                )
-                .await?;
-                if !found.dots.is_empty() {
-                    let batch =
-                        points_batch(&schemas, &frame_row, &found.dots, &tracked, opts.mm_per_px)?;
-                    txn.write(&mut stage, "marker_points", batch).await?;
-                }
-                txn.accept(stage, rec).await?;
-                let accepted = txn.last_source().expect("accept pushed a source");
-                report.status = "ingested".into();
-                report.rows = accepted.rows;
-                report.format = Some(accepted.format.clone());
-            }
-            Err(reason) => {
-                reject_frame(&mut txn, f, rec, "marker_frames", &reason, &mut report).await?;
-            }
-        }
-        reports.push(report);
     }
-    crate::ingest::finish_ingest(txn, reports).await
+
+    fn time_of(&self, frame: i32) -> Option<f64> {
+        match (&self.times, self.opts.fps) {
+            (Some(t), _) => t.get(&frame).copied(),
+            (None, Some(fps)) => Some(self.opts.start_offset_s + frame as f64 / fps),
+            (None, None) => None,
+        }
+    }
+}
+
+impl FrameReader for MarkerReader {
+    fn kind(&self) -> &'static str {
+        "markers"
+    }
+
+    fn table(&self) -> &'static str {
+        tables::MARKER_FRAMES
+    }
+
+    fn companions(&self) -> &[Companion] {
+        &self.companions
+    }
+
+    /// Tracking resumes from the markers of the sequence's archived frames before the first
+    /// new one.
+    fn resume(&self, first_new: i32) -> Option<PriorQuery> {
+        use polars::prelude::*;
+        Some(PriorQuery {
+            table: tables::MARKER_POINTS,
+            filter: col("sequence")
+                .eq(lit(self.opts.sequence.clone()))
+                .and(col("frame").lt(lit(first_new))),
+            columns: vec!["frame", "marker_id", "x_px", "y_px"],
+        })
+    }
+
+    fn read_frames(
+        &self,
+        frames: &[FrameFile],
+        resume: Option<polars::prelude::DataFrame>,
+        threads: usize,
+    ) -> Vec<Result<FrameRows, String>> {
+        // Decode and search the frames in parallel; track them in order.
+        let found: Vec<Result<Found, String>> = parallel(frames, threads, |f| {
+            detect_file(&f.path, &self.opts.detect).map(|(width, height, dots)| Found {
+                width,
+                height,
+                dots,
+            })
+        });
+        let earlier = resume.map(|df| last_frame_markers(&df)).unwrap_or_default();
+        let mut tracker = if earlier.is_empty() {
+            Tracker::new(self.opts.start)
+        } else {
+            Tracker::resume(self.opts.start, &earlier)
+        };
+        let size = found.iter().flatten().map(|f| (f.width, f.height)).next();
+        frames
+            .iter()
+            .zip(found)
+            .map(|(f, result)| {
+                let found = result.and_then(|found| match size {
+                    Some((w, h)) if (found.width, found.height) != (w, h) => Err(format!(
+                        "the frame is {}x{} px, the sequence's frames {w}x{h} px",
+                        found.width, found.height
+                    )),
+                    _ => Ok(found),
+                })?;
+                self.frame_rows(f, &found, &mut tracker)
+                    .map_err(|e| e.to_string())
+            })
+            .collect()
+    }
+}
+
+impl MarkerReader {
+    fn frame_rows(
+        &self,
+        f: &FrameFile,
+        found: &Found,
+        tracker: &mut Tracker,
+    ) -> archive::Result<FrameRows> {
+        let points: Vec<(f64, f64)> = found.dots.iter().map(|d| (d.x_px, d.y_px)).collect();
+        let tracked = tracker.frame(&points);
+        let ts_s = self.time_of(f.frame);
+        let (load, q) = match (ts_s, &self.force) {
+            (None, _) => (None, quality::NO_TIME),
+            (Some(_), None) => (None, 0),
+            (Some(t), Some(log)) => match log.at(t, self.opts.tolerance_s) {
+                Load::At {
+                    force_n,
+                    displacement_mm,
+                } => (Some((force_n, displacement_mm)), 0),
+                Load::OutsideLog => (None, quality::OUTSIDE_FORCE_LOG),
+                Load::NoneWithin => (None, quality::NO_FORCE_WITHIN),
+            },
+        };
+        let name = f.path.file_name().map(|n| n.to_string_lossy().into_owned());
+        let frame_row = FrameRow {
+            sequence: &self.opts.sequence,
+            frame: f.frame,
+            ts_s,
+            sha256: &f.sha256,
+            width: found.width,
+            height: found.height,
+            load,
+            quality: q,
+            force_sha: self.force_sha.as_deref(),
+            file: name.as_deref(),
+        };
+        let mut batches = vec![(
+            tables::MARKER_FRAMES,
+            frame_batch(&self.schemas, &frame_row, found.dots.len())?,
+        )];
+        if !found.dots.is_empty() {
+            let batch = points_batch(
+                &self.schemas,
+                &frame_row,
+                &found.dots,
+                &tracked,
+                self.opts.mm_per_px,
+            )?;
+            batches.push((tables::MARKER_POINTS, batch));
+        }
+        Ok(FrameRows {
+            batches,
+            format: format!("image {}x{}", found.width, found.height),
+        })
+    }
+}
+
+/// The markers of the last archived frame: (id, x_px, y_px), to resume tracking from.
+fn last_frame_markers(df: &polars::prelude::DataFrame) -> Vec<(i32, f64, f64)> {
+    use polars::prelude::ChunkAgg;
+    let get_i = |c: &str| df.column(c).ok().and_then(|c| c.i32().ok().cloned());
+    let get_f = |c: &str| df.column(c).ok().and_then(|c| c.f64().ok().cloned());
+    let (Some(frame), Some(id), Some(x), Some(y)) = (
+        get_i("frame"),
+        get_i("marker_id"),
+        get_f("x_px"),
+        get_f("y_px"),
+    ) else {
+        return vec![];
+    };
+    let last = frame.max().unwrap_or(i32::MIN);
+    (0..df.height())
+        .filter(|&i| frame.get(i) == Some(last))
+        .filter_map(|i| Some((id.get(i)?, x.get(i)?, y.get(i)?)))
+        .collect()
 }
 
 /// What a frame's rows share.
@@ -293,7 +288,7 @@ fn frame_batch(
     let f = |v: Option<f64>| -> ArrayRef { Arc::new(Float64Array::from(vec![v])) };
     batch(
         schemas,
-        "marker_frames",
+        tables::MARKER_FRAMES,
         vec![
             s(Some(r.sequence)),
             i(r.frame),
@@ -323,7 +318,7 @@ fn points_batch(
     let mm = |v: f64| mm_per_px.map(|s| v * s);
     batch(
         schemas,
-        "marker_points",
+        tables::MARKER_POINTS,
         vec![
             Arc::new(StringArray::from(vec![r.sequence; n])),
             Arc::new(Int32Array::from(vec![r.frame; n])),

@@ -471,7 +471,15 @@ impl Reader for SensorLogReader {
     }
 
     fn table(&self) -> &'static str {
-        "sensor_readings"
+        crate::schema::tables::SENSOR_READINGS
+    }
+
+    /// Logs split at midnight or noon repeat the readings around the split.
+    fn overlap(&self) -> Option<crate::ingest::Overlap> {
+        Some(crate::ingest::Overlap {
+            table: crate::schema::tables::SENSOR_READINGS,
+            partition: ("kind", self.opts.kind.clone()),
+        })
     }
 
     /// The file is hashed on another thread while it is read: rows name their source once

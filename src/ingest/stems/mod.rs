@@ -3,13 +3,12 @@
 
 pub mod trace;
 
-use crate::archive::{self, Archive, SourceOutcome, Txn, TxnOptions};
-use crate::ingest::frames::{
-    frame_files, load_rgb, new_frames, parallel, record, reject_frame, sha256_bytes,
-};
-use crate::ingest::{IngestReport, SourceReport};
+use crate::archive;
+use crate::ingest::frames::{load_rgb, parallel};
+use crate::ingest::{Companion, FrameFile, FrameReader, FrameRows, IngestError};
+use crate::schema::tables;
 use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int32Array, RecordBatch, StringArray};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use trace::{trace, Stem, STEP_PX};
 
@@ -64,93 +63,79 @@ fn rows(
         )),
         Arc::new(StringArray::from(vec![Some(baseline_sha256); n])),
     ];
-    let schema = schemas.get("stem_tracks")?.arrow_schema();
+    let schema = schemas.get(tables::STEM_TRACKS)?.arrow_schema();
     RecordBatch::try_new(schema, columns)
         .map_err(|e| archive::ArchiveError::Invalid(format!("stem_tracks: {e}")))
 }
 
-/// Ingests the frames of `dir` as plant `opts.plant`: every new frame a source with its
-/// stem's points in `stem_tracks`; frames already archived are skipped.
-pub async fn ingest_stems(
-    archive: &Archive,
-    dir: &Path,
-    opts: &StemOptions,
-    txn_opts: TxnOptions,
-) -> archive::Result<IngestReport> {
-    let invalid = archive::ArchiveError::Invalid;
-    let baseline_path = crate::util::normalize_path(&opts.baseline);
-    let files: Vec<(i32, PathBuf)> = frame_files(dir)
-        .map_err(invalid)?
-        .into_iter()
-        .filter(|(_, p)| crate::util::normalize_path(p) != baseline_path)
-        .collect();
-    if files.is_empty() {
-        return Err(invalid(format!(
-            "{}: no frame images (jpg, png)",
-            dir.display()
-        )));
+/// The reader of one plant's stem sequence, its baseline loaded.
+pub struct StemReader {
+    plant: String,
+    baseline: image::RgbImage,
+    companions: Vec<Companion>,
+    schemas: crate::schema::SchemaSet,
+}
+
+impl StemReader {
+    /// Loads the baseline (an error names it).
+    pub fn open(opts: &StemOptions, schemas: &crate::schema::SchemaSet) -> Result<Self, IngestError> {
+        let baseline = load_rgb(&opts.baseline)
+            .map_err(|e| IngestError::new(&opts.baseline, "baseline", e))?;
+        let companion = Companion::hash(&opts.baseline, "image", "stem_baseline")?;
+        Ok(StemReader {
+            plant: opts.plant.clone(),
+            baseline,
+            companions: vec![companion],
+            schemas: schemas.clone(),
+        })
     }
-    let baseline = load_rgb(&opts.baseline)
-        .map_err(|e| invalid(format!("{}: baseline: {e}", opts.baseline.display())))?;
-    let (baseline_sha, baseline_bytes) = sha256_bytes(&opts.baseline)
-        .map_err(|e| invalid(format!("{}: {e}", opts.baseline.display())))?;
-    let threads = opts.threads.unwrap_or_else(crate::util::cores);
-    let mut txn = Txn::begin(archive, txn_opts).await?;
-    let mut reports = Vec::new();
-    let new_frames = new_frames(&mut txn, &files, threads, &mut reports).await?;
-    if !new_frames.is_empty() && txn.known_source(&baseline_sha).await?.is_none() {
-        let rec = record(
-            &opts.baseline,
-            &baseline_sha,
-            baseline_bytes,
-            "image",
-            "stem_baseline",
-        );
-        txn.accept(txn.stage(), rec).await?;
+}
+
+impl FrameReader for StemReader {
+    fn kind(&self) -> &'static str {
+        "stems"
     }
-    let (bw, bh) = baseline.dimensions();
-    let traced: Vec<Result<Option<Stem>, String>> = parallel(&new_frames, threads, |f| {
-        let img = load_rgb(&f.path)?;
-        if img.dimensions() != (bw, bh) {
-            return Err(format!(
-                "the frame is {}x{} px, the baseline {bw}x{bh} px",
-                img.width(),
-                img.height()
-            ));
-        }
-        Ok(trace(&img, &baseline))
-    });
-    let schemas = archive.schemas().clone();
-    for (f, result) in new_frames.iter().zip(traced) {
-        let mut report = SourceReport::new(None, &f.path);
-        report.sha256 = Some(f.sha256.clone());
-        let mut rec = record(&f.path, &f.sha256, f.bytes, "image", "stems");
-        match result {
-            Ok(stem) => {
-                let mut stage = txn.stage();
-                match &stem {
-                    Some(s) => {
-                        let batch =
-                            rows(&schemas, &opts.plant, f.frame, s, &f.sha256, &baseline_sha)?;
-                        txn.write(&mut stage, "stem_tracks", batch).await?;
-                    }
-                    // No plant against the baseline: recorded, with nothing traced.
-                    None => rec.outcome = SourceOutcome::Empty,
-                }
-                txn.accept(stage, rec).await?;
-                let accepted = txn.last_source().expect("accept pushed a source");
-                report.status = accepted.outcome.as_str().into();
-                report.rows = accepted.rows;
-                report.format = Some(match &stem {
-                    Some(s) => format!("image; stem of {} points", s.points.len()),
-                    None => "image; no plant found".into(),
-                });
+
+    fn table(&self) -> &'static str {
+        tables::STEM_TRACKS
+    }
+
+    fn companions(&self) -> &[Companion] {
+        &self.companions
+    }
+
+    fn read_frames(
+        &self,
+        frames: &[FrameFile],
+        _resume: Option<polars::prelude::DataFrame>,
+        threads: usize,
+    ) -> Vec<Result<FrameRows, String>> {
+        let (bw, bh) = self.baseline.dimensions();
+        let baseline_sha = &self.companions[0].sha256;
+        parallel(frames, threads, |f| {
+            let img = load_rgb(&f.path)?;
+            if img.dimensions() != (bw, bh) {
+                return Err(format!(
+                    "the frame is {}x{} px, the baseline {bw}x{bh} px",
+                    img.width(),
+                    img.height()
+                ));
             }
-            Err(reason) => {
-                reject_frame(&mut txn, f, rec, "stem_tracks", &reason, &mut report).await?;
-            }
-        }
-        reports.push(report);
+            Ok(match trace(&img, &self.baseline) {
+                Some(stem) => FrameRows {
+                    batches: vec![(
+                        tables::STEM_TRACKS,
+                        rows(&self.schemas, &self.plant, f.frame, &stem, &f.sha256, baseline_sha)
+                            .map_err(|e| e.to_string())?,
+                    )],
+                    format: format!("image; stem of {} points", stem.points.len()),
+                },
+                // No plant against the baseline: recorded, with nothing traced.
+                None => FrameRows {
+                    batches: vec![],
+                    format: "image; no plant found".into(),
+                },
+            })
+        })
     }
-    crate::ingest::finish_ingest(txn, reports).await
 }
