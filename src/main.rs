@@ -3,6 +3,13 @@
 use clap::Parser;
 
 fn main() {
+    // A closed pipe (`florarch query ... | head`) ends the program quietly, as for other
+    // Unix tools, instead of a panic in the next print.
+    #[cfg(unix)]
+    // SAFETY: restoring the default action of a signal before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     florarch::util::reuse_freed_memory();
     let argv: Vec<String> = std::env::args().collect();
     let cli = florarch::cli::Cli::parse();

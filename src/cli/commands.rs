@@ -46,6 +46,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         Command::Schema { table } => schema(table.as_deref(), g.json),
         Command::Ingest(cmd) => super::ingest::ingest(&dir, cmd, g.json, txn_opts("ingest")),
         Command::Query(args) => run_query(&dir, args),
+        Command::Summary { as_of } => summary(&dir, as_of.as_deref(), g.json),
         Command::Bbox(args) => run_box(&dir, args, g.json),
         Command::Log { table } => log(&dir, table.as_deref(), g.json),
         Command::Verify { as_of } => {
@@ -225,6 +226,34 @@ fn schema(table: Option<&str>, json: bool) -> CliResult {
             );
         }
         println!();
+    }
+    Ok(EXIT_OK)
+}
+
+fn summary(dir: &std::path::Path, as_of: Option<&str>, json: bool) -> CliResult {
+    let archive = Archive::open(dir)?;
+    let snapshot = archive.snapshot(&parse_as_of(as_of)?)?;
+    let summary = runtime()?.block_on(query::summary::summary(&snapshot))?;
+    if json {
+        let mut out = serde_json::Map::new();
+        out.insert("archive_version".into(), summary.archive_version.into());
+        for s in &summary.sections {
+            out.insert(s.title.into(), query::to_json_rows(&s.rows)?);
+        }
+        println!("{}", serde_json::Value::Object(out));
+        return Ok(EXIT_OK);
+    }
+    let entry = snapshot.entry();
+    println!(
+        "archive {} at version {} ({}, {})",
+        archive.root().display(),
+        summary.archive_version,
+        entry.time,
+        entry.command
+    );
+    for s in &summary.sections {
+        println!("\n== {}", s.title);
+        print!("{}", query::plain_table(&s.rows));
     }
     Ok(EXIT_OK)
 }

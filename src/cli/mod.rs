@@ -115,6 +115,13 @@ pub enum Command {
     /// are skipped by their x/y/z statistics).
     #[command(name = "box")]
     Bbox(BoxArgs),
+    /// What an archive version holds, on one screen: rows per table, points per scan
+    /// timestep, load and markers per load-test frame, stems, sensor readings, quarantine.
+    Summary {
+        /// Archive version or RFC 3339 time (default: the newest).
+        #[arg(long, value_name = "VERSION|TIME")]
+        as_of: Option<String>,
+    },
     /// List archive versions: time, command, rows per table, sources.
     Log {
         /// Only versions that added rows to this table.

@@ -3,7 +3,7 @@
 //! skipped when archived; companion files (force log, baseline) recorded with the first new
 //! frames; rejected frames quarantined with their number.
 
-use super::driver::{age_seconds, Checks};
+use super::driver::{self, Checks};
 use super::report::{SourceReport, SourceStatus};
 use super::{quarantine, IngestError, Rejected, SourceContext};
 use crate::archive::{self, SourceOutcome, SourceRecord, Txn};
@@ -245,17 +245,17 @@ pub async fn ingest_sequence(
     let threads = checks.threads.unwrap_or_else(crate::util::cores).max(1);
     let mut files = Vec::new();
     for (frame, path) in listing.frames {
+        // In a pipeline run: frames with the path, size and mtime of archived ones are not
+        // even hashed, and frames still being written are left for the next run.
         if let Some(settle) = checks.settle_seconds {
-            if let Ok(age) = std::fs::metadata(&path).map(|m| age_seconds(&m)) {
-                if age < settle {
-                    let mut r = SourceReport::new(source, &crate::util::normalize_path(&path), table);
-                    r.status = SourceStatus::Unsettled;
-                    r.error = Some(format!(
-                        "frame {frame}: modified {age:.0} s ago, less than the settle time of {settle} s; left for the next run"
-                    ));
-                    reports.push(r);
-                    continue;
+            let shown = crate::util::normalize_path(&path);
+            let mut r = SourceReport::new(source, &shown, table);
+            if driver::precheck(&shown, txn.known_sources().await?, settle, &mut r) {
+                if r.status == SourceStatus::Unchanged {
+                    txn.note_skipped();
                 }
+                reports.push(r);
+                continue;
             }
         }
         files.push((frame, path));

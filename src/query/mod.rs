@@ -3,6 +3,8 @@
 //! (row-group statistics, hive partitions) are pushed down into the scan.
 
 pub mod bbox;
+mod names;
+pub mod summary;
 
 use crate::archive::snapshot::TableFiles;
 use crate::archive::{ArchiveError, Snapshot};
@@ -226,7 +228,7 @@ pub fn execute(
         };
         QueryError::Sql { message, hint }
     };
-    ctx.execute(sql)
+    ctx.execute(&names::name_outputs(sql))
         .and_then(|lf| lf.collect())
         .map_err(sql_err)
 }
@@ -295,4 +297,84 @@ pub fn off_runtime<T: Send>(
             "{what} panicked"
         ))),
     }
+}
+
+/// Runs `sql` over `snapshot`: the tables it names resolved, the query run off the async
+/// runtime (polars drives one of its own).
+pub async fn sql(snapshot: &Snapshot, sql: &str) -> Result<DataFrame, QueryError> {
+    let plans = plan(snapshot, sql).await?;
+    let known: Vec<String> = snapshot.table_names().map(String::from).collect();
+    let sql = sql.to_string();
+    let found = std::thread::scope(|s| s.spawn(|| execute(&plans, &sql, &known)).join());
+    found.unwrap_or_else(|_| {
+        Err(QueryError::Sql {
+            message: "the query panicked".into(),
+            hint: String::new(),
+        })
+    })
+}
+
+/// A frame as plain text: a header and one line per row, columns padded to their widest
+/// cell, numbers right-aligned (for summaries read in a terminal or a mail).
+pub fn plain_table(df: &DataFrame) -> String {
+    let names: Vec<String> = df.get_column_names().iter().map(|n| n.to_string()).collect();
+    let numeric: Vec<bool> = df.columns().iter().map(|c| c.dtype().is_primitive_numeric()).collect();
+    let mut cells: Vec<Vec<String>> = vec![names];
+    for i in 0..df.height() {
+        cells.push(
+            df.columns()
+                .iter()
+                .map(|c| match c.get(i) {
+                    Ok(AnyValue::Null) | Err(_) => "-".to_string(),
+                    Ok(AnyValue::String(s)) => s.to_string(),
+                    Ok(AnyValue::Float64(v)) => format_number(v),
+                    Ok(AnyValue::Float32(v)) => format_number(v as f64),
+                    Ok(v) => v.to_string(),
+                })
+                .collect(),
+        );
+    }
+    let widths: Vec<usize> = (0..numeric.len())
+        .map(|j| cells.iter().map(|r| r[j].chars().count()).max().unwrap_or(0))
+        .collect();
+    let mut out = String::new();
+    for row in &cells {
+        let line: Vec<String> = row
+            .iter()
+            .enumerate()
+            .map(|(j, c)| {
+                if numeric[j] {
+                    format!("{c:>w$}", w = widths[j])
+                } else {
+                    format!("{c:<w$}", w = widths[j])
+                }
+            })
+            .collect();
+        out.push_str(line.join("  ").trim_end());
+        out.push('\n');
+    }
+    out
+}
+
+/// A float with at most 4 decimals, trailing zeros dropped.
+fn format_number(v: f64) -> String {
+    let s = format!("{v:.4}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" { "0".into() } else { s.into() }
+}
+
+/// A frame as JSON rows (objects keyed by column).
+pub fn to_json_rows(df: &DataFrame) -> Result<serde_json::Value, QueryError> {
+    let mut buf = Vec::new();
+    JsonWriter::new(&mut buf)
+        .with_json_format(JsonFormat::Json)
+        .finish(&mut df.clone())
+        .map_err(|e| QueryError::Output {
+            path: "json".into(),
+            message: e.to_string(),
+        })?;
+    serde_json::from_slice(&buf).map_err(|e| QueryError::Output {
+        path: "json".into(),
+        message: e.to_string(),
+    })
 }

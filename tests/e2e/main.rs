@@ -12,6 +12,7 @@ mod evolution;
 mod formation;
 mod interop;
 mod markers;
+mod nightly;
 mod pipelines;
 mod pointclouds;
 mod sensors;

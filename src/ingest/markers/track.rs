@@ -1,8 +1,10 @@
 //! Marker ids through a sequence. The first frame's polyline order gives the ids (id = place
 //! along the braid); each later frame's dots are matched to where the markers are expected —
-//! a marker seen in the frame before moves as it did then, a hidden one moves with its
-//! nearest visible neighbours along the braid — nearest pairs first, within a gate of half
-//! the dot spacing. So an occluded marker keeps its id when it reappears, and a dot that
+//! a marker seen in the frame before moves as it did then (or stays where it was: a load
+//! test reverses its motion at the peak load, where the moving guess is off by twice a step),
+//! a hidden one moves with its nearest visible neighbours along the braid — nearest pairs
+//! first, a pair's distance the nearer of the two guesses, within a gate of half the dot
+//! spacing. So an occluded marker keeps its id when it reappears, and a dot that
 //! matches nothing gets a new id.
 
 use super::order::{order, spacing, Start};
@@ -14,6 +16,9 @@ struct Known {
     /// Expected position in the next frame.
     x: f64,
     y: f64,
+    /// Where it was in the last frame (seen, or moved with its neighbours).
+    at_x: f64,
+    at_y: f64,
     /// Motion per frame when last seen.
     vx: f64,
     vy: f64,
@@ -58,6 +63,8 @@ impl Tracker {
                 id,
                 x,
                 y,
+                at_x: x,
+                at_y: y,
                 vx: 0.0,
                 vy: 0.0,
                 seen_last_frame: true,
@@ -76,7 +83,9 @@ impl Tracker {
         let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
         for (k, m) in self.known.iter().enumerate() {
             for (d, &(x, y)) in dots.iter().enumerate() {
-                let e = ((m.x - x).powi(2) + (m.y - y).powi(2)).sqrt();
+                let moving = (m.x - x).powi(2) + (m.y - y).powi(2);
+                let still = (m.at_x - x).powi(2) + (m.at_y - y).powi(2);
+                let e = moving.min(still).sqrt();
                 if e <= gate {
                     pairs.push((e, k, d));
                 }
@@ -95,11 +104,11 @@ impl Tracker {
         for (k, m) in self.known.iter_mut().enumerate() {
             if let Some(d) = dot_of_known[k] {
                 let (x, y) = dots[d];
-                let (px, py) = (m.x - m.vx, m.y - m.vy); // where it was
                 if m.seen_last_frame {
-                    (m.vx, m.vy) = (x - px, y - py);
+                    (m.vx, m.vy) = (x - m.at_x, y - m.at_y);
                 }
                 (m.x, m.y) = (x + m.vx, y + m.vy);
+                (m.at_x, m.at_y) = (x, y);
                 m.seen_last_frame = true;
             }
         }
@@ -121,6 +130,7 @@ impl Tracker {
             if !near.is_empty() {
                 let (vx, vy) = near.iter().fold((0.0, 0.0), |a, s| (a.0 + s.1, a.1 + s.2));
                 (m.vx, m.vy) = (vx / near.len() as f64, vy / near.len() as f64);
+                (m.at_x, m.at_y) = (m.x, m.y);
                 m.x += m.vx;
                 m.y += m.vy;
             }
@@ -138,6 +148,8 @@ impl Tracker {
                         id,
                         x: dots[d].0,
                         y: dots[d].1,
+                        at_x: dots[d].0,
+                        at_y: dots[d].1,
                         vx: 0.0,
                         vy: 0.0,
                         seen_last_frame: true,
@@ -191,6 +203,8 @@ impl Tracker {
                 id: place as i32,
                 x: dots[d].0,
                 y: dots[d].1,
+                at_x: dots[d].0,
+                at_y: dots[d].1,
                 vx: 0.0,
                 vy: 0.0,
                 seen_last_frame: true,
@@ -204,6 +218,22 @@ impl Tracker {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ids_survive_the_reversal_of_a_load_cycle() {
+        // 8 dots 18 px apart stretching 6 px a frame at the far end, then relaxing: at the
+        // turn the moving guess is 12 px off, more than half the spacing.
+        let strain = [0.0, 0.06, 0.12, 0.18, 0.24, 0.18, 0.12, 0.06];
+        let mut t = Tracker::new(Start::Top);
+        for (f, s) in strain.iter().enumerate() {
+            let dots: Vec<(f64, f64)> = (0..8)
+                .map(|i| (100.0 + (i % 2) as f64, 20.0 + 18.0 * i as f64 * (1.0 + s)))
+                .collect();
+            let tr = t.frame(&dots);
+            assert_eq!(tr.ids, (0..8).collect::<Vec<_>>(), "frame {f}");
+            assert_eq!(tr.order, (0..8).collect::<Vec<_>>(), "frame {f}");
+        }
+    }
 
     #[test]
     fn ids_survive_stretching_and_an_occlusion() {
