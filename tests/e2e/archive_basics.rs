@@ -295,6 +295,21 @@ fn schema_command_prints_every_table() {
     assert_eq!(code(&o), 2);
 }
 
+/// Every file under `dir` (relative paths), but the generator's own sources.
+fn data_files(dir: &std::path::Path, base: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        if p.is_dir() {
+            if name != "__pycache__" {
+                data_files(&p, base, out);
+            }
+        } else if !name.ends_with(".py") {
+            out.push(p.strip_prefix(base).unwrap().to_path_buf());
+        }
+    }
+}
+
 #[test]
 fn committed_fixtures_are_what_the_generator_makes() {
     let d = tempfile::tempdir().unwrap();
@@ -302,20 +317,29 @@ fn committed_fixtures_are_what_the_generator_makes() {
     let o = std::process::Command::new("python3")
         .arg(&gen)
         .arg(d.path())
+        .env("PYTHONDONTWRITEBYTECODE", "1")
         .output();
-    let Ok(o) = o else {
-        eprintln!("SKIPPED: python3 not found");
-        return;
+    let o = match o {
+        Ok(o) => o,
+        Err(e) if std::env::var_os("CI").is_some() => panic!("python3 is needed under CI: {e}"),
+        Err(_) => {
+            eprintln!("SKIPPED: committed_fixtures_are_what_the_generator_makes: python3 not found");
+            return;
+        }
     };
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    for f in fixture_logs() {
-        let name = f.file_name().unwrap();
-        let fresh = std::fs::read(d.path().join("sensors/hcsr04").join(name)).unwrap();
-        assert_eq!(
-            std::fs::read(&f).unwrap(),
-            fresh,
-            "{} differs from the generator's output",
-            f.display()
+    let (mut committed, mut fresh) = (Vec::new(), Vec::new());
+    data_files(&fixture(""), &fixture(""), &mut committed);
+    data_files(d.path(), d.path(), &mut fresh);
+    committed.sort();
+    fresh.sort();
+    assert_eq!(committed, fresh, "the committed fixtures are not the files the generator makes");
+    assert!(committed.len() >= 30, "{committed:?}");
+    for rel in &committed {
+        assert!(
+            std::fs::read(fixture("").join(rel)).unwrap() == std::fs::read(d.path().join(rel)).unwrap(),
+            "fixtures/{} differs from the generator's output",
+            rel.display()
         );
     }
 }
