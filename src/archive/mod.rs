@@ -23,6 +23,7 @@ mod groups;
 pub mod lineage;
 pub mod lock;
 pub mod log;
+pub mod maintain;
 pub mod snapshot;
 mod stage;
 pub mod txn;
@@ -30,6 +31,7 @@ pub mod verify;
 
 pub use lineage::KnownSource;
 pub use log::{FileRecord, LogEntry, SourceRef, TablePin};
+pub use maintain::{compact, repair, CompactReport};
 pub use snapshot::{AsOf, Snapshot};
 pub use txn::{row_group_rows, SourceOutcome, SourceRecord, Stage, Txn, TxnOptions};
 

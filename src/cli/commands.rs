@@ -4,7 +4,7 @@ use super::{
     parse_as_of, runtime, BoxArgs, Cli, CliError, CliResult, Command, DeriveCommand, QueryArgs,
     RenderCommand, RunArgs, EXIT_OK, EXIT_REJECTED,
 };
-use crate::archive::{verify, Archive, ArchiveError, LogEntry, Txn, TxnOptions};
+use crate::archive::{verify, Archive, ArchiveError, LogEntry, TxnOptions};
 use crate::derive::{Derivation, OccupancyParams};
 use crate::pipeline::{self, Pipeline, RunReport};
 use crate::query;
@@ -81,45 +81,24 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         }
         Command::Compact { tables, target_mib } => {
             let archive = Archive::open(&dir)?;
-            let names: Vec<String> = if tables.is_empty() {
-                archive.schemas().names().map(String::from).collect()
-            } else {
-                for t in tables {
-                    archive.schemas().get(t)?;
-                }
-                tables.clone()
-            };
-            let rt = runtime()?;
-            let (entry, results) = rt.block_on(async {
-                let mut txn = Txn::begin(&archive, txn_opts("compact")).await?;
-                let mut results = Vec::new();
-                for t in &names {
-                    results.push((t.clone(), txn.compact(t, target_mib << 20).await?));
-                }
-                let entry = txn.commit().await?;
-                Ok::<_, ArchiveError>((entry, results))
-            })?;
+            let report = runtime()?.block_on(crate::archive::compact(
+                &archive,
+                tables,
+                target_mib << 20,
+                txn_opts("compact"),
+            ))?;
             if g.json {
-                let per: serde_json::Map<String, serde_json::Value> = results
-                    .iter()
-                    .map(|(t, (a, r))| {
-                        (
-                            t.clone(),
-                            serde_json::json!({"files_added": a, "files_removed": r}),
-                        )
-                    })
-                    .collect();
-                println!(
-                    "{}",
-                    serde_json::json!({"version": entry.version, "tables": per})
-                );
+                println!("{}", serde_json::to_string(&report).expect("reports serialise"));
             } else {
-                for (t, (a, r)) in &results {
-                    if *a > 0 || *r > 0 {
-                        println!("{t}: {r} files compacted into {a}");
+                for t in &report.tables {
+                    if t.files_added > 0 || t.files_removed > 0 {
+                        println!(
+                            "{}: {} files compacted into {}",
+                            t.table, t.files_removed, t.files_added
+                        );
                     }
                 }
-                println!("archive version {}", entry.version);
+                println!("archive version {}", report.version);
             }
             Ok(EXIT_OK)
         }
@@ -144,12 +123,8 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
                 min_drop_mm: *min_drop_mm,
                 mad_k: *mad_k,
             });
-            let (report, version) = runtime()?.block_on(async {
-                let mut txn = Txn::begin(&archive, txn_opts("derive")).await?;
-                let report = d.run(&mut txn).await?;
-                let entry = txn.commit().await?;
-                Ok::<_, ArchiveError>((report, entry.version))
-            })?;
+            let (report, version) =
+                runtime()?.block_on(crate::derive::derive(&archive, &d, txn_opts("derive")))?;
             if g.json {
                 println!(
                     "{}",
@@ -172,14 +147,8 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         }
         Command::Repair => {
             let archive = Archive::open(&dir)?;
-            let repaired = runtime()?.block_on(async {
-                let txn = Txn::begin(&archive, txn_opts("repair")).await?;
-                let repaired = txn.repaired().to_vec();
-                if !repaired.is_empty() {
-                    txn.commit().await?;
-                }
-                Ok::<_, ArchiveError>(repaired)
-            })?;
+            let repaired =
+                runtime()?.block_on(crate::archive::repair(&archive, txn_opts("repair")))?;
             if g.json {
                 println!("{}", serde_json::json!({"repaired": repaired}));
             } else if repaired.is_empty() {
@@ -260,13 +229,8 @@ fn summary(dir: &std::path::Path, as_of: Option<&str>, json: bool) -> CliResult 
 
 fn run_query(dir: &std::path::Path, args: &QueryArgs) -> CliResult {
     let archive = Archive::open(dir)?;
-    let as_of = parse_as_of(args.as_of.as_deref())?;
-    let snapshot = archive.snapshot(&as_of)?;
-    // Resolve the snapshot's files with deltalake, then leave the async runtime: polars
-    // runs its own.
-    let plans = runtime()?.block_on(query::plan(&snapshot, &args.sql))?;
-    let known: Vec<String> = snapshot.table_names().map(String::from).collect();
-    let mut df = query::execute(&plans, &args.sql, &known)?;
+    let snapshot = archive.snapshot(&parse_as_of(args.as_of.as_deref())?)?;
+    let mut df = runtime()?.block_on(query::sql(&snapshot, &args.sql))?;
     query::write_output(&mut df, args.format, args.out.as_deref())?;
     eprintln!(
         "florarch: {} rows from archive version {}",
@@ -279,21 +243,21 @@ fn run_query(dir: &std::path::Path, args: &QueryArgs) -> CliResult {
 fn run_box(dir: &std::path::Path, args: &BoxArgs, json: bool) -> CliResult {
     let archive = Archive::open(dir)?;
     let snapshot = archive.snapshot(&parse_as_of(args.as_of.as_deref())?)?;
-    let plans = runtime()?.block_on(query::plan(&snapshot, "points"))?;
-    let points = plans
-        .iter()
-        .find(|p| p.table == "points")
-        .ok_or_else(|| CliError::Usage("the archive has no points table".into()))?;
-    let bbox = query::bbox::BoundingBox {
-        min: args.min,
-        max: args.max,
+    let q = query::bbox::BoxQuery {
+        bbox: query::bbox::BoundingBox {
+            min: args.min,
+            max: args.max,
+        },
+        site: args.site.clone(),
+        timestep: args.timestep,
     };
-    let pruning = query::bbox::pruning(points, args.site.as_deref(), args.timestep, &bbox)?;
-    let figures = serde_json::json!({
-        "archive_version": snapshot.version(), "box": bbox, "pruning": pruning,
-    });
+    let rt = runtime()?;
     if args.stats_only {
+        let pruning = rt.block_on(q.pruning(&snapshot))?;
         if json {
+            let figures = serde_json::json!({
+                "archive_version": snapshot.version(), "box": q.bbox, "pruning": pruning,
+            });
             println!("{figures}");
         } else {
             println!(
@@ -306,15 +270,7 @@ fn run_box(dir: &std::path::Path, args: &BoxArgs, json: bool) -> CliResult {
         }
         return Ok(EXIT_OK);
     }
-    let mut sql = format!("SELECT * FROM points WHERE {}", bbox.sql_condition());
-    if let Some(site) = &args.site {
-        sql.push_str(&format!(" AND site = '{}'", site.replace('\'', "''")));
-    }
-    if let Some(t) = args.timestep {
-        sql.push_str(&format!(" AND timestep = {t}"));
-    }
-    let known: Vec<String> = snapshot.table_names().map(String::from).collect();
-    let mut df = query::execute(&plans, &sql, &known)?;
+    let (mut df, pruning) = rt.block_on(q.points(&snapshot))?;
     query::write_output(&mut df, args.format, args.out.as_deref())?;
     eprintln!(
         "florarch: {} points in the box; row groups needed: {} of {}; archive version {}",

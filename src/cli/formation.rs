@@ -2,7 +2,9 @@
 
 use super::{parse_as_of, runtime, CliError, CliResult};
 use super::{FormationCommand, RenderCommand, RuleArgs, SetupArgs, EXIT_OK};
-use crate::archive::{Archive, ArchiveError, Txn, TxnOptions};
+use crate::archive::{Archive, TxnOptions};
+use crate::formation::render::{Output, Picture};
+use crate::formation::runs::MAX_RADIUS;
 use crate::formation::{self, Experiment};
 use crate::models::ca::{Rule, Tie};
 use crate::models::phase;
@@ -82,35 +84,26 @@ pub fn dispatch(
                 e.init = Some(formation::raster::read(p, states).map_err(CliError::Usage)?);
             }
             let archive = Archive::open(dir)?;
-            let results = e.run();
-            let estimates = formation::estimates(&results);
-            let version = runtime()?.block_on(async {
-                let mut txn = Txn::begin(&archive, opts).await?;
-                let schema = txn.schemas().get("formation_runs")?.arrow_schema();
-                let batch = formation::batch(&results, schema, txn.run_id(), None)
-                    .map_err(|e| ArchiveError::delta("formation_runs", e))?;
-                txn.append_derived("formation_runs", batch).await?;
-                Ok::<_, ArchiveError>(txn.commit().await?.version)
-            })?;
+            let done = runtime()?.block_on(formation::simulate(&archive, &e, opts))?;
             if json {
                 println!(
                     "{}",
-                    serde_json::json!({"version": version, "runs": results.len(), "estimates": estimates})
+                    serde_json::json!({"version": done.version, "runs": done.runs, "seed": done.seed, "estimates": done.estimates})
                 );
             } else {
                 println!(
                     "{:>6} {:>6} {:<24} {:>6} {:>12} {:>10}",
                     "states", "radius", "characteristic", "runs", "mean", "sd"
                 );
-                for x in &estimates {
+                for x in &done.estimates {
                     println!(
                         "{:>6} {:>6} {:<24} {:>6} {:>12.3} {:>10.3}",
                         x.states, x.radius, x.characteristic, x.runs, x.mean, x.sd
                     );
                 }
                 println!(
-                    "{} runs into formation_runs; committed archive version {version}",
-                    results.len()
+                    "{} runs into formation_runs (seed {}); committed archive version {}",
+                    done.runs, done.seed, done.version
                 );
             }
             Ok(EXIT_OK)
@@ -119,31 +112,32 @@ pub fn dispatch(
 }
 
 pub fn render(cmd: &RenderCommand, json: bool) -> CliResult {
-    let RenderCommand::Ca { setups, scale, out } = cmd else {
+    let RenderCommand::Ca {
+        setups,
+        scale,
+        out,
+        boundaries,
+    } = cmd
+    else {
         unreachable!("dispatched by kind")
     };
     let e = experiment(setups, 1)?;
-    let grids = e.final_grids();
-    let rows: Vec<Vec<(crate::models::ca::Grid, u8)>> = e
-        .states
-        .iter()
-        .map(|&s| {
-            grids
-                .iter()
-                .filter(|(r, _)| r.states == s)
-                .map(|(r, g)| (g.clone(), r.states))
-                .collect()
-        })
-        .collect();
-    std::fs::create_dir_all(out).map_err(|e| CliError::Usage(format!("{}: {e}", out.display())))?;
-    let mut written = Vec::new();
-    for (name, boundaries) in [("ca_contact_sheet.png", false), ("ca_boundaries.png", true)] {
-        let path = out.join(name);
-        formation::render::sheet(&rows, *scale, boundaries)
-            .save(&path)
-            .map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
-        written.push(path.display().to_string());
-    }
+    let picture = if *boundaries {
+        Picture::Boundaries
+    } else {
+        Picture::ContactSheet
+    };
+    let out = match super::one_picture(out) {
+        true => Output::File(out.clone(), picture),
+        false if *boundaries => {
+            return Err(CliError::Usage(format!(
+                "--boundaries chooses the one picture of --out FILE.png; the folder {} gets both",
+                out.display()
+            )))
+        }
+        false => Output::Folder(out.clone()),
+    };
+    let written = formation::render::render_ca(&e, *scale, &out)?;
     if json {
         println!(
             "{}",
@@ -151,7 +145,7 @@ pub fn render(cmd: &RenderCommand, json: bool) -> CliResult {
         );
     } else {
         for w in written {
-            println!("{w}");
+            println!("{}", w.display());
         }
     }
     Ok(EXIT_OK)
@@ -166,60 +160,23 @@ fn evaluate(
     json: bool,
 ) -> CliResult {
     let g = formation::raster::read(raster, states).map_err(CliError::Usage)?;
-    let c = crate::models::characteristics::characteristics(&g, states, true);
     let archive = Archive::open(dir)?;
     let snapshot = archive.snapshot(&parse_as_of(as_of)?)?;
-    let sql = format!(
-        "SELECT heterogeneity, largest_open_area, marching_squares_length, width, height FROM formation_runs WHERE states = {states} AND radius = {radius}"
-    );
-    let plans = runtime()?.block_on(crate::query::plan(&snapshot, &sql))?;
-    let df = crate::query::execute(&plans, &sql, &[])?;
-    let col_f = |n: &str| -> Vec<Option<f64>> {
-        df.column(n)
-            .ok()
-            .and_then(|c| c.cast(&polars::prelude::DataType::Float64).ok())
-            .map(|c| c.f64().map(|ca| ca.iter().collect()).unwrap_or_default())
-            .unwrap_or_default()
-    };
-    let (het, open, ms, w, h) = (
-        col_f("heterogeneity"),
-        col_f("largest_open_area"),
-        col_f("marching_squares_length"),
-        col_f("width"),
-        col_f("height"),
-    );
-    let runs: Vec<formation::evaluate::RunPoint> = (0..het.len())
-        .filter_map(|i| {
-            let cells = w[i]? * h[i]?;
-            Some((het[i]?, open[i]? / cells, ms[i].map(|m| m / cells)))
-        })
-        .collect();
-    if runs.is_empty() {
-        return Err(CliError::Usage(format!(
-            "formation_runs holds no runs with {states} states and radius {radius} at archive version {}; run `florarch formation simulate` first",
-            snapshot.version()
-        )));
-    }
-    let placements = formation::evaluate::place(&c, g.cells.len(), &runs);
+    let ev = runtime()?.block_on(formation::evaluate(&snapshot, &g, states, radius))?;
     if json {
-        println!(
-            "{}",
-            serde_json::json!({
-                "raster": raster.display().to_string(), "width": g.width, "height": g.height,
-                "states": states, "radius": radius, "archive_version_read": snapshot.version(),
-                "characteristics": c, "placements": placements,
-            })
-        );
+        let mut v = serde_json::to_value(&ev).expect("evaluations serialise");
+        v["raster"] = raster.display().to_string().into();
+        println!("{v}");
     } else {
         println!(
             "{} ({}x{}) against {} runs of {states} states, radius {radius} (archive version {}):",
             raster.display(),
-            g.width,
-            g.height,
-            runs.len(),
-            snapshot.version()
+            ev.width,
+            ev.height,
+            ev.runs,
+            ev.archive_version_read
         );
-        for p in &placements {
+        for p in &ev.placements {
             println!(
                 "  {:<20} {:>10.4}   runs {:>10.4} ± {:<8.4} z {:>7}   percentile {:>5.1}",
                 p.characteristic,
@@ -249,20 +206,9 @@ fn experiment(a: &SetupArgs, runs: usize) -> Result<Experiment, CliError> {
         tie: a.tie,
         init: None,
     };
-    if e.states.iter().any(|&s| !(2..=32).contains(&s))
-        || e.radii.iter().any(|&r| r > MAX_RADIUS)
-        || e.size == 0
-        || runs == 0
-    {
-        return Err(CliError::Usage(format!(
-            "--states must be 2 to 32, --radius at most {MAX_RADIUS}, --size and --runs 1 or more"
-        )));
-    }
+    e.check().map_err(|err| CliError::Usage(format!("--{err}")))?;
     Ok(e)
 }
-
-/// Windows wider than this are not useful and would only take long.
-const MAX_RADIUS: u32 = 64;
 
 fn rule_of(states: u8, radius: u32, tie: Tie, r: &RuleArgs) -> Result<Rule, CliError> {
     if states < 2 || radius > MAX_RADIUS {

@@ -30,6 +30,10 @@ pub enum CliError {
     Input(#[from] crate::ingest::IngestError),
     #[error(transparent)]
     Pipeline(#[from] pipeline::ConfigError),
+    #[error(transparent)]
+    Formation(#[from] crate::formation::FormationError),
+    #[error(transparent)]
+    Render(#[from] crate::ingest::markers::render::RenderError),
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
 }
@@ -164,7 +168,7 @@ pub enum RenderCommand {
         #[arg(long)]
         sequence: String,
         /// Folder for the pictures (one PNG per frame).
-        #[arg(long)]
+        #[arg(long, value_name = "DIR")]
         out: PathBuf,
         /// Archive version or time to read (default: the newest).
         #[arg(long)]
@@ -179,9 +183,13 @@ pub enum RenderCommand {
         /// Pixels per cell.
         #[arg(long, default_value_t = 2)]
         scale: u32,
-        /// Folder for ca_contact_sheet.png and ca_boundaries.png.
+        /// FILE.png for one picture (the contact sheet, or the boundaries with --boundaries),
+        /// else a folder for both (ca_contact_sheet.png, ca_boundaries.png).
         #[arg(long)]
         out: PathBuf,
+        /// The boundaries (Fig. 9) instead of the final grids, with --out FILE.png.
+        #[arg(long)]
+        boundaries: bool,
     },
 }
 
@@ -535,6 +543,13 @@ pub struct QueryArgs {
     /// Write the result to FILE instead of stdout.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+}
+
+/// True when `--out` names one picture (a `.png` file) rather than a folder.
+pub fn one_picture(out: &std::path::Path) -> bool {
+    out.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
 }
 
 /// Parses `args` and runs the command; returns the exit status.

@@ -102,3 +102,16 @@ pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<Der
         seconds: start.elapsed().as_secs_f64(),
     })
 }
+
+/// Runs `d` over the newest archive version and commits its outputs: the report and the
+/// archive version written.
+pub async fn derive(
+    archive: &crate::archive::Archive,
+    d: &Derivation,
+    opts: crate::archive::TxnOptions,
+) -> Result<(DeriveReport, u64)> {
+    let mut txn = Txn::begin(archive, opts).await?;
+    let report = d.run(&mut txn).await?;
+    let entry = txn.commit().await?;
+    Ok((report, entry.version))
+}

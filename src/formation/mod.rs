@@ -5,6 +5,9 @@
 pub mod evaluate;
 pub mod raster;
 pub mod render;
+pub mod runs;
+
+pub use runs::{evaluate, simulate, Evaluation, FormationError, Simulated};
 
 use crate::models::ca::{self, Boundary, Counting, Grid, Neighbourhood, Rule, Tie};
 use crate::models::characteristics::{characteristics, Characteristics};

@@ -96,3 +96,40 @@ pub fn pruning(
     }
     Ok(p)
 }
+
+/// A box query: where, and which partitions (all sites or timesteps when None).
+#[derive(Debug, Clone)]
+pub struct BoxQuery {
+    pub bbox: BoundingBox,
+    pub site: Option<String>,
+    pub timestep: Option<i32>,
+}
+
+impl BoxQuery {
+    /// The SQL selecting the box's points.
+    pub fn sql(&self) -> String {
+        let mut sql = format!("SELECT * FROM points WHERE {}", self.bbox.sql_condition());
+        if let Some(site) = &self.site {
+            sql.push_str(&format!(" AND site = '{}'", site.replace('\'', "''")));
+        }
+        if let Some(t) = self.timestep {
+            sql.push_str(&format!(" AND timestep = {t}"));
+        }
+        sql
+    }
+
+    /// How many row groups of the snapshot's points the box needs.
+    pub async fn pruning(&self, snapshot: &crate::archive::Snapshot) -> Result<Pruning, QueryError> {
+        let points = snapshot.table_files(crate::schema::tables::POINTS).await?;
+        pruning(&points, self.site.as_deref(), self.timestep, &self.bbox)
+    }
+
+    /// The points inside the box, with the pruning figures.
+    pub async fn points(
+        &self,
+        snapshot: &crate::archive::Snapshot,
+    ) -> Result<(polars::prelude::DataFrame, Pruning), QueryError> {
+        let pruning = self.pruning(snapshot).await?;
+        Ok((super::sql(snapshot, &self.sql()).await?, pruning))
+    }
+}

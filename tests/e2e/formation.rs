@@ -296,14 +296,35 @@ fn render_evaluate_and_runs_from_a_raster() {
     let out_s = out.display().to_string();
     full.push(&out_s);
     ok(&a, &full, 0);
-    let sheet = image::open(out.join("ca_contact_sheet.png")).unwrap();
+    let sheet = image::open(out.join("ca_contact_sheet.png")).unwrap().to_rgb8();
+    // The tiles, and margins for the state and radius labels (left 36 px, top 18 px).
     assert_eq!(
         (sheet.width(), sheet.height()),
-        (3 * (60 + 4) + 4, 2 * (60 + 4) + 4)
+        (3 * (60 + 4) + 4 + 36, 2 * (60 + 4) + 4 + 18)
     );
+    let black_in = |x0: u32, x1: u32, y0: u32, y1: u32| {
+        (y0..y1).any(|y| (x0..x1).any(|x| sheet.get_pixel(x, y)[0] == 0))
+    };
+    assert!(black_in(0, 36, 18, sheet.height()), "state labels");
+    assert!(black_in(36, sheet.width(), 0, 18), "radius labels");
     let first = std::fs::read(out.join("ca_boundaries.png")).unwrap();
     ok(&a, &full, 0);
     assert_eq!(std::fs::read(out.join("ca_boundaries.png")).unwrap(), first);
+    // --out FILE.png makes one picture, and --boundaries chooses which: the same pictures.
+    let one = d.path().join("sheet.png");
+    let mut single: Vec<&str> = args.to_vec();
+    let one_s = one.display().to_string();
+    single.push(&one_s);
+    ok(&a, &single, 0);
+    assert!(one.is_file());
+    assert_eq!(std::fs::read(&one).unwrap(), std::fs::read(out.join("ca_contact_sheet.png")).unwrap());
+    single.push("--boundaries");
+    ok(&a, &single, 0);
+    assert_eq!(std::fs::read(&one).unwrap(), first);
+    // Several pictures need a folder.
+    let o = florarch(&a, &["render", "tracks", "--sequence", "s", "--out", &one_s]);
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("--out names a folder"), "{}", stderr(&o));
     // The attractor distribution of a setup, then a raster placed against it: an unsmoothed
     // random grid is far more heterogeneous than any settled run.
     ok(

@@ -21,3 +21,78 @@ pub fn draw_tracks(frame: &Path, points: &[(f32, f32)], out: &Path) -> Result<()
     img.save_with_format(out, image::ImageFormat::Png)
         .map_err(|e| format!("cannot write {}: {e}", out.display()))
 }
+
+/// Errors of `render tracks`.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error(transparent)]
+    Query(#[from] crate::query::QueryError),
+    #[error("no markers of sequence '{sequence}' in archive version {version}")]
+    NoMarkers { sequence: String, version: u64 },
+    #[error("frame {frame} ({path}): {message}")]
+    Frame {
+        frame: i32,
+        path: String,
+        message: String,
+    },
+    #[error("{path}: {message}")]
+    Output { path: String, message: String },
+}
+
+/// Draws every archived frame of `sequence` with its markers joined in order into the folder
+/// `out` (one PNG per frame, `<sequence>_frame_<frame>.png`): the number of frames drawn.
+pub async fn render_sequence(
+    snapshot: &crate::archive::Snapshot,
+    sequence: &str,
+    out: &Path,
+) -> Result<usize, RenderError> {
+    let quoted = sequence.replace('\'', "''");
+    let sql = format!(
+        "SELECT p.frame, p.\"order\", p.x_px, p.y_px, s.path FROM marker_points p \
+         JOIN marker_frames f ON p.sequence = f.sequence AND p.frame = f.frame \
+         JOIN sources s ON f.image_sha256 = s.sha256 \
+         WHERE p.sequence = '{quoted}' ORDER BY p.frame, p.\"order\""
+    );
+    let df = crate::query::sql(snapshot, &sql).await?;
+    if df.height() == 0 {
+        return Err(RenderError::NoMarkers {
+            sequence: sequence.into(),
+            version: snapshot.version(),
+        });
+    }
+    let bad = |e: polars::prelude::PolarsError| {
+        RenderError::Query(crate::query::QueryError::Sql {
+            message: e.to_string(),
+            hint: String::new(),
+        })
+    };
+    let frames = df.column("frame").and_then(|c| c.i32().cloned()).map_err(bad)?;
+    let xs = df.column("x_px").and_then(|c| c.f64().cloned()).map_err(bad)?;
+    let ys = df.column("y_px").and_then(|c| c.f64().cloned()).map_err(bad)?;
+    let paths = df.column("path").and_then(|c| c.str().cloned()).map_err(bad)?;
+    std::fs::create_dir_all(out).map_err(|e| RenderError::Output {
+        path: out.display().to_string(),
+        message: e.to_string(),
+    })?;
+    let (mut written, mut i) = (0, 0);
+    while i < df.height() {
+        let frame = frames.get(i).unwrap_or_default();
+        let mut j = i;
+        while j < df.height() && frames.get(j) == Some(frame) {
+            j += 1;
+        }
+        let path = paths.get(i).unwrap_or_default();
+        let pts: Vec<(f32, f32)> = (i..j)
+            .filter_map(|k| Some((xs.get(k)? as f32, ys.get(k)? as f32)))
+            .collect();
+        let png = out.join(format!("{sequence}_frame_{frame:04}.png"));
+        draw_tracks(Path::new(path), &pts, &png).map_err(|message| RenderError::Frame {
+            frame,
+            path: path.into(),
+            message,
+        })?;
+        written += 1;
+        i = j;
+    }
+    Ok(written)
+}

@@ -1,0 +1,141 @@
+//! The formation experiments as archive commands: `simulate` commits its runs into
+//! `formation_runs`; `evaluate` places a raster against the runs of one setup that a pinned
+//! archive version holds.
+
+use super::evaluate::{place, Placement, RunPoint};
+use super::{batch, estimates, Estimate, Experiment};
+use crate::archive::{Archive, ArchiveError, Snapshot, Txn, TxnOptions};
+use crate::models::characteristics::{characteristics, Characteristics};
+use crate::models::ca::Grid;
+use crate::schema::tables;
+use serde::Serialize;
+
+/// Errors of the formation commands.
+#[derive(Debug, thiserror::Error)]
+pub enum FormationError {
+    #[error(transparent)]
+    Archive(#[from] ArchiveError),
+    #[error(transparent)]
+    Query(#[from] crate::query::QueryError),
+    /// The experiment or raster cannot be run as given.
+    #[error("{0}")]
+    Invalid(String),
+    /// The archive version read holds no runs of the setup.
+    #[error("formation_runs holds no runs with {states} states and radius {radius} at archive version {version}; run `florarch formation simulate` first")]
+    NoRuns { states: u8, radius: u32, version: u64 },
+}
+
+/// What `simulate` committed.
+#[derive(Debug, Clone, Serialize)]
+pub struct Simulated {
+    pub version: u64,
+    pub runs: usize,
+    pub seed: u64,
+    pub estimates: Vec<Estimate>,
+}
+
+/// Windows wider than this are not useful and would only take long.
+pub const MAX_RADIUS: u32 = 64;
+
+impl Experiment {
+    /// An error unless the experiment can run.
+    pub fn check(&self) -> Result<(), FormationError> {
+        if self.states.iter().any(|&s| !(2..=32).contains(&s))
+            || self.radii.iter().any(|&r| r > MAX_RADIUS)
+            || self.size == 0
+            || self.runs == 0
+        {
+            return Err(FormationError::Invalid(format!(
+                "states must be 2 to 32, radius at most {MAX_RADIUS}, size and runs 1 or more"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Runs every setup of `e` and commits the runs into `formation_runs` (one archive version).
+pub async fn simulate(
+    archive: &Archive,
+    e: &Experiment,
+    opts: TxnOptions,
+) -> Result<Simulated, FormationError> {
+    e.check()?;
+    let results = e.run();
+    let mut txn = Txn::begin(archive, opts).await?;
+    let schema = txn.schemas().get(tables::FORMATION_RUNS).map_err(ArchiveError::from)?.arrow_schema();
+    let rows = batch(&results, schema, txn.run_id(), None)
+        .map_err(|err| ArchiveError::delta(tables::FORMATION_RUNS, err))?;
+    txn.append_derived(tables::FORMATION_RUNS, rows).await?;
+    let version = txn.commit().await?.version;
+    Ok(Simulated {
+        version,
+        runs: results.len(),
+        seed: e.seed,
+        estimates: estimates(&results),
+    })
+}
+
+/// A raster placed against the runs of one setup.
+#[derive(Debug, Clone, Serialize)]
+pub struct Evaluation {
+    pub width: usize,
+    pub height: usize,
+    pub states: u8,
+    pub radius: u32,
+    pub archive_version_read: u64,
+    pub runs: usize,
+    pub characteristics: Characteristics,
+    pub placements: Vec<Placement>,
+}
+
+/// Places `raster` against the runs with `states` and `radius` that `snapshot` holds.
+pub async fn evaluate(
+    snapshot: &Snapshot,
+    raster: &Grid,
+    states: u8,
+    radius: u32,
+) -> Result<Evaluation, FormationError> {
+    let c = characteristics(raster, states, true);
+    let sql = format!(
+        "SELECT heterogeneity, largest_open_area, marching_squares_length, width, height \
+         FROM formation_runs WHERE states = {states} AND radius = {radius}"
+    );
+    let df = crate::query::sql(snapshot, &sql).await?;
+    let col_f = |n: &str| -> Vec<Option<f64>> {
+        df.column(n)
+            .ok()
+            .and_then(|c| c.cast(&polars::prelude::DataType::Float64).ok())
+            .map(|c| c.f64().map(|ca| ca.iter().collect()).unwrap_or_default())
+            .unwrap_or_default()
+    };
+    let (het, open, ms, w, h) = (
+        col_f("heterogeneity"),
+        col_f("largest_open_area"),
+        col_f("marching_squares_length"),
+        col_f("width"),
+        col_f("height"),
+    );
+    let runs: Vec<RunPoint> = (0..het.len())
+        .filter_map(|i| {
+            let cells = w[i]? * h[i]?;
+            Some((het[i]?, open[i]? / cells, ms[i].map(|m| m / cells)))
+        })
+        .collect();
+    if runs.is_empty() {
+        return Err(FormationError::NoRuns {
+            states,
+            radius,
+            version: snapshot.version(),
+        });
+    }
+    Ok(Evaluation {
+        width: raster.width,
+        height: raster.height,
+        states,
+        radius,
+        archive_version_read: snapshot.version(),
+        runs: runs.len(),
+        placements: place(&c, raster.cells.len(), &runs),
+        characteristics: c,
+    })
+}
