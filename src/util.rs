@@ -124,7 +124,27 @@ pub fn parallel<R: Send>(n: usize, threads: usize, f: impl Fn(usize) -> R + Sync
     out.into_iter().map(|(_, r)| r).collect()
 }
 
-/// The machine's cores (2 when it cannot tell).
+/// `f(start, chunk)` over `data` cut into one contiguous chunk per thread (up to
+/// `threads`), `start` the index of the chunk's first element: the pool's form for work
+/// that fills one large output in place.
+pub fn parallel_chunks_mut<T: Send>(
+    data: &mut [T],
+    threads: usize,
+    f: impl Fn(usize, &mut [T]) + Sync,
+) {
+    if data.is_empty() {
+        return;
+    }
+    let chunk = data.len().div_ceil(threads.max(1));
+    std::thread::scope(|s| {
+        for (k, part) in data.chunks_mut(chunk).enumerate() {
+            let f = &f;
+            s.spawn(move || f(k * chunk, part));
+        }
+    });
+}
+
+/// The machine's cores (2 when it cannot tell): the one default of every worker count.
 pub fn cores() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get())
 }

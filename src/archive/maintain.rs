@@ -6,7 +6,6 @@ use serde::Serialize;
 /// What `compact` did to one table.
 #[derive(Debug, Clone, Serialize)]
 pub struct Compacted {
-    pub table: String,
     pub files_added: u64,
     pub files_removed: u64,
 }
@@ -15,7 +14,8 @@ pub struct Compacted {
 #[derive(Debug, Clone, Serialize)]
 pub struct CompactReport {
     pub version: u64,
-    pub tables: Vec<Compacted>,
+    /// Per table (every table compacted, also those with nothing to do).
+    pub tables: std::collections::BTreeMap<String, Compacted>,
 }
 
 /// Compacts the small files of `tables` (all when empty) towards `target_bytes` each, in one
@@ -35,14 +35,16 @@ pub async fn compact(
         tables.to_vec()
     };
     let mut txn = Txn::begin(archive, opts).await?;
-    let mut out = Vec::new();
+    let mut out = std::collections::BTreeMap::new();
     for t in names {
         let (files_added, files_removed) = txn.compact(&t, target_bytes).await?;
-        out.push(Compacted {
-            table: t,
-            files_added,
-            files_removed,
-        });
+        out.insert(
+            t,
+            Compacted {
+                files_added,
+                files_removed,
+            },
+        );
     }
     let entry = txn.commit().await?;
     Ok(CompactReport {

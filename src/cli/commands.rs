@@ -90,11 +90,11 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             if g.json {
                 println!("{}", serde_json::to_string(&report).expect("reports serialise"));
             } else {
-                for t in &report.tables {
+                for (table, t) in &report.tables {
                     if t.files_added > 0 || t.files_removed > 0 {
                         println!(
-                            "{}: {} files compacted into {}",
-                            t.table, t.files_removed, t.files_added
+                            "{table}: {} files compacted into {}",
+                            t.files_removed, t.files_added
                         );
                     }
                 }

@@ -79,27 +79,10 @@ impl Experiment {
             .into_iter()
             .flat_map(|r| (0..self.runs).map(move |k| (r, k)))
             .collect();
-        let threads = std::thread::available_parallelism()
-            .map(|p| p.get())
-            .unwrap_or(1);
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let results = std::sync::Mutex::new(Vec::with_capacity(jobs.len()));
-        std::thread::scope(|s| {
-            for _ in 0..threads {
-                s.spawn(|| loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(&(rule, k)) = jobs.get(i) else { break };
-                    let r = self.one(rule, k);
-                    results
-                        .lock()
-                        .expect("no thread panics holding it")
-                        .push((i, r));
-                });
-            }
-        });
-        let mut results = results.into_inner().expect("threads are done");
-        results.sort_by_key(|(i, _)| *i);
-        results.into_iter().map(|(_, r)| r).collect()
+        crate::util::parallel(jobs.len(), crate::util::cores(), |i| {
+            let (rule, k) = jobs[i];
+            self.one(rule, k)
+        })
     }
 
     /// The final grid of the first run of every setup (for pictures), as `run` computes it.

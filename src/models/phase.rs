@@ -42,22 +42,12 @@ pub struct PhaseSpace {
 fn successors(w: usize, h: usize, rule: Rule) -> Vec<u32> {
     let n = w * h;
     let total = (rule.states as u64).pow(n as u32);
-    let threads = std::thread::available_parallelism()
-        .map(|p| p.get())
-        .unwrap_or(1)
-        .min(8) as u64;
-    let chunk = total.div_ceil(threads);
     let mut out = vec![0u32; total as usize];
-    std::thread::scope(|s| {
-        for (k, part) in out.chunks_mut(chunk as usize).enumerate() {
-            s.spawn(move || {
-                let mut st = Stepper::new(w, h, rule, 0);
-                let (mut d, mut nx) = (vec![0u8; n], vec![0u8; n]);
-                let start = k as u64 * chunk;
-                for (i, slot) in part.iter_mut().enumerate() {
-                    *slot = st.successor_code(start + i as u64, &mut d, &mut nx) as u32;
-                }
-            });
+    crate::util::parallel_chunks_mut(&mut out, crate::util::cores().min(8), |start, part| {
+        let mut st = Stepper::new(w, h, rule, 0);
+        let (mut d, mut nx) = (vec![0u8; n], vec![0u8; n]);
+        for (i, slot) in part.iter_mut().enumerate() {
+            *slot = st.successor_code((start + i) as u64, &mut d, &mut nx) as u32;
         }
     });
     out

@@ -172,7 +172,7 @@ impl PointCloudReader {
     fn threads(&self) -> usize {
         self.opts
             .threads
-            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .unwrap_or_else(crate::util::cores)
             .max(1)
     }
 
