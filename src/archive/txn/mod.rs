@@ -1,0 +1,179 @@
+//! Archive commits: one command or run writes one archive version.
+//!
+//! A [`Txn`] holds the writer lock from [`Txn::begin`] to [`Txn::commit`]. It first repairs
+//! what a killed writer left (table versions newer than the head pins, restored to the pinned
+//! content) and applies schema evolution. Each source file is written through its own
+//! [`Stage`]: accepted, its files join the commit; rejected, they are discarded, so nothing of
+//! a bad file is committed. `commit` then makes one Delta version per touched table, and
+//! writes the archive log entry last: until that entry exists, none of it is visible.
+//!
+//! One file per concern: `repair` (before writing), `staging` (sources), `derived`
+//! (derivations and maintenance), `commit`.
+
+mod commit;
+mod derived;
+mod repair;
+mod staging;
+
+use super::lineage::{self, KnownSource, KnownSources, RunRecord};
+use super::lock::WriterLock;
+use super::log::{self, FileRecord, LogEntry, SourceRef, TablePin};
+use super::stage::{record_file, single_partition, StageWriter, FLUSH_ROWS, TARGET_FILE_BYTES};
+pub use super::stage::{row_group_rows, writer_properties, Stage, ROW_GROUP_ROWS};
+use super::{crash, delta, Archive, ArchiveError, Result};
+use crate::schema::check_batch;
+use crate::util::now_ns;
+use arrow::array::RecordBatch;
+use deltalake::kernel::Add;
+use deltalake::writer::{DeltaWriter, RecordBatchWriter};
+use deltalake::DeltaTable;
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+pub use super::lineage::{SourceOutcome, SourceRecord};
+
+/// Options of a write transaction.
+#[derive(Debug, Clone)]
+pub struct TxnOptions {
+    pub operation: String,
+    pub command: String,
+    /// How long to wait for another writer to release the archive.
+    pub lock_timeout: Duration,
+}
+
+/// An archive write transaction (see the module docs).
+pub struct Txn<'a> {
+    archive: &'a Archive,
+    _lock: WriterLock,
+    parent: Option<u64>,
+    version: u64,
+    run_id: String,
+    opts: TxnOptions,
+    started_ns: i64,
+    pins: BTreeMap<String, TablePin>,
+    tables: BTreeMap<String, DeltaTable>,
+    pending: BTreeMap<String, Vec<Add>>,
+    rows: BTreeMap<String, u64>,
+    sources: Vec<SourceRecord>,
+    files: BTreeMap<String, Vec<FileRecord>>,
+    /// Records of files written by readers, known without reading them again.
+    written: std::collections::HashMap<(String, String), FileRecord>,
+    removed_files: BTreeMap<String, Vec<String>>,
+    repaired: Vec<String>,
+    known: Option<KnownSources>,
+    skipped: u64,
+    pipeline: Option<String>,
+    report_json: Option<String>,
+    /// Tables this transaction has written a Delta version of.
+    touched: std::collections::BTreeSet<String>,
+}
+
+impl<'a> Txn<'a> {
+    /// Takes the writer lock, repairs leftovers of killed writers, evolves schemas, and
+    /// prepares archive version head + 1.
+    pub async fn begin(archive: &'a Archive, opts: TxnOptions) -> Result<Txn<'a>> {
+        let lock = WriterLock::acquire(archive.root(), &opts.command, opts.lock_timeout)?;
+        let head = archive.head()?;
+        let mut txn = Txn::new(archive, lock, Some(head.version), head.version + 1, opts);
+        // Scratch files of a killed writer: only a writer uses them, and we hold the lock.
+        let _ = std::fs::remove_dir_all(txn.scratch_dir());
+        txn.pins = head.tables.clone();
+        txn.prepare_tables().await?;
+        Ok(txn)
+    }
+
+    /// The transaction of `init`: archive version 0 with every table created. `None` if the
+    /// archive already has a committed version.
+    pub(crate) async fn begin_init(archive: &'a Archive, command: &str) -> Result<Option<Txn<'a>>> {
+        let opts = TxnOptions {
+            operation: "init".into(),
+            command: command.into(),
+            lock_timeout: Duration::from_secs(60),
+        };
+        let lock = WriterLock::acquire(archive.root(), command, opts.lock_timeout)?;
+        if log::head(&archive.log_dir())?.is_some() {
+            return Ok(None);
+        }
+        let mut txn = Txn::new(archive, lock, None, 0, opts);
+        txn.prepare_tables().await?;
+        Ok(Some(txn))
+    }
+
+    fn new(
+        archive: &'a Archive,
+        lock: WriterLock,
+        parent: Option<u64>,
+        version: u64,
+        opts: TxnOptions,
+    ) -> Txn<'a> {
+        Txn {
+            archive,
+            _lock: lock,
+            parent,
+            version,
+            run_id: uuid::Uuid::new_v4().to_string(),
+            opts,
+            started_ns: now_ns(),
+            pins: BTreeMap::new(),
+            tables: BTreeMap::new(),
+            pending: BTreeMap::new(),
+            rows: BTreeMap::new(),
+            sources: Vec::new(),
+            files: BTreeMap::new(),
+            written: Default::default(),
+            removed_files: BTreeMap::new(),
+            repaired: Vec::new(),
+            known: None,
+            skipped: 0,
+            pipeline: None,
+            report_json: None,
+            touched: Default::default(),
+        }
+    }
+
+    pub fn schemas(&self) -> &crate::schema::SchemaSet {
+        self.archive.schemas()
+    }
+
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    /// A folder for temporary files of this transaction's readers, inside the archive (same
+    /// file system, not a RAM-backed /tmp). Removed by the readers; `.florarch-tmp` may be
+    /// deleted whenever no writer runs.
+    pub fn scratch_dir(&self) -> std::path::PathBuf {
+        self.archive.root().join(".florarch-tmp")
+    }
+
+    /// The archive version this transaction will commit.
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// What was repaired before writing (empty when the last writer finished cleanly).
+    pub fn repaired(&self) -> &[String] {
+        &self.repaired
+    }
+
+    /// The folder holding every table's folder (the archive's root).
+    pub fn tables_dir(&self) -> std::path::PathBuf {
+        self.archive.root().to_path_buf()
+    }
+
+    /// The report of the run (a JSON document) and the pipeline file, stored in `runs`.
+    pub fn set_report(&mut self, pipeline: Option<String>, report_json: String) {
+        self.pipeline = pipeline;
+        self.report_json = Some(report_json);
+    }
+
+    /// The source record accepted or rejected last.
+    pub fn last_source(&self) -> Option<&SourceRecord> {
+        self.sources.last()
+    }
+
+    /// Counts a source skipped because it is already in the archive (for the runs row).
+    pub fn note_skipped(&mut self) {
+        self.skipped += 1;
+    }
+}

@@ -1,0 +1,85 @@
+//! Before a transaction writes: tables created, tables a killed writer left ahead of their
+//! pins restored, and the nullable columns of newer schema versions added.
+
+use super::*;
+
+impl<'a> Txn<'a> {
+    /// Creates missing tables, restores tables a killed writer left ahead of their pins, and
+    /// adds the nullable columns of newer schema versions.
+    pub(super) async fn prepare_tables(&mut self) -> Result<()> {
+        log::clean_temporaries(&self.archive.log_dir());
+        let schemas: Vec<_> = self.archive.schemas().iter().cloned().collect();
+        for schema in schemas {
+            let name = schema.name.clone();
+            let url = self.archive.table_url(&name)?;
+            let exists = self.archive.table_path(&name).join("_delta_log").is_dir();
+            let mut table = if exists {
+                delta::load(&name, url.clone(), None).await?
+            } else {
+                delta::create_table(url.clone(), &schema).await?
+            };
+            // A table never pinned was created by a writer that died before its commit:
+            // its version 0 (the empty create) is the content to keep.
+            let pin = self.pins.get(&name).copied().unwrap_or(TablePin {
+                delta_version: 0,
+                schema_version: schema.version,
+            });
+            if pin.schema_version > schema.version {
+                return Err(ArchiveError::Invalid(format!(
+                    "table {name} has schema version {}, newer than this florarch's {}; upgrade florarch",
+                    pin.schema_version, schema.version
+                )));
+            }
+            let latest = delta::version_of(&table);
+            if latest > pin.delta_version {
+                let pinned = delta::load(&name, url.clone(), Some(pin.delta_version)).await?;
+                let (now, then) = (
+                    delta::active_files(&name, &table).await?,
+                    delta::active_files(&name, &pinned).await?,
+                );
+                if !delta::same_files(&now, &then) {
+                    table =
+                        delta::restore(&name, table, pin.delta_version, self.version, &self.run_id)
+                            .await?;
+                    let msg = format!(
+                        "table {name}: versions {}..={latest} were left by an interrupted writer and never committed to the archive; restored the content of version {}",
+                        pin.delta_version + 1,
+                        pin.delta_version
+                    );
+                    tracing::warn!("{msg}");
+                    self.repaired.push(msg);
+                }
+            }
+            let current = delta::columns(&name, &table)?;
+            let added = schema.added_columns_since(&current)?;
+            if !added.is_empty() {
+                table =
+                    delta::add_columns(&name, table, &added, self.version, &self.run_id).await?;
+                tracing::info!(
+                    "table {name}: schema version {} adds column(s) {}",
+                    schema.version,
+                    added
+                        .iter()
+                        .map(|c| c.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
+            }
+            let changed = delta::version_of(&table) != latest || !exists || !added.is_empty();
+            let delta_version = if changed {
+                delta::version_of(&table)
+            } else {
+                pin.delta_version
+            };
+            self.pins.insert(
+                name.clone(),
+                TablePin {
+                    delta_version,
+                    schema_version: schema.version,
+                },
+            );
+            self.tables.insert(name, table);
+        }
+        Ok(())
+    }
+}
