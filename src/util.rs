@@ -153,7 +153,9 @@ pub fn cores() -> usize {
 /// partition separators.
 pub fn check_partition_name(name: &str) -> Result<(), String> {
     if name.trim().is_empty() || name.contains(['/', '\\', '=']) {
-        return Err(format!("'{name}' must be a non-empty name without / \\ or ="));
+        return Err(format!(
+            "'{name}' must be a non-empty name without / \\ or ="
+        ));
     }
     Ok(())
 }

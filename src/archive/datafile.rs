@@ -594,7 +594,7 @@ impl DataFileWriter {
             .next_row_group()
             .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
         for chunk in group.chunks {
-            match chunk.ok_or_else(|| ArchiveError::Invalid("a column was not encoded".into()))? {
+            match chunk.ok_or_else(|| ArchiveError::Worker("a column was not encoded".into()))? {
                 Encoded::Arrow(c) => c.append_to_row_group(&mut rg),
                 Encoded::Raw(bytes, close) => rg.append_column(&bytes::Bytes::from(bytes), close),
             }

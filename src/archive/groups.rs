@@ -165,7 +165,7 @@ impl GroupPool {
             let w = self.workers[i].take().expect("checked above");
             return Err(join(w.handle)
                 .err()
-                .unwrap_or_else(|| ArchiveError::Invalid("a data-file writer stopped".into())));
+                .unwrap_or_else(|| ArchiveError::Worker("a data-file writer stopped".into())));
         }
         Ok(())
     }
@@ -198,7 +198,7 @@ impl GroupPool {
 
 fn join(h: JoinHandle<Result<Vec<WrittenFile>>>) -> Result<Vec<WrittenFile>> {
     h.join()
-        .map_err(|_| ArchiveError::Invalid("a data-file writer panicked".into()))?
+        .map_err(|_| ArchiveError::Worker("a data-file writer panicked".into()))?
 }
 
 impl Drop for GroupPool {
@@ -245,7 +245,7 @@ mod tests {
 
     fn schema() -> TableSchema {
         crate::schema::SchemaSet::embedded()
-            .get("sensor_readings")
+            .get(crate::schema::tables::SENSOR_READINGS)
             .unwrap()
             .clone()
     }

@@ -123,7 +123,8 @@ pub fn sources_batch(
         ints(records.iter().map(|_| Some(archive_version as i64))),
         ints(records.iter().map(|r| Some(r.ingested_ns))),
     ];
-    RecordBatch::try_new(schema, columns).map_err(|e| ArchiveError::delta("sources", e))
+    RecordBatch::try_new(schema, columns)
+        .map_err(|e| ArchiveError::delta(crate::schema::tables::SOURCES, e))
 }
 
 /// What a run row says about its run.
@@ -168,7 +169,8 @@ pub fn runs_batch(schema: arrow::datatypes::SchemaRef, run: &RunRecord<'_>) -> R
         strings([run.pipeline.as_deref()]),
         strings([run.report_json.as_deref()]),
     ];
-    RecordBatch::try_new(schema, columns).map_err(|e| ArchiveError::delta("runs", e))
+    RecordBatch::try_new(schema, columns)
+        .map_err(|e| ArchiveError::delta(crate::schema::tables::RUNS, e))
 }
 
 /// Sources with status ingested or empty in a loaded `sources` table, by sha256.
@@ -179,11 +181,15 @@ pub async fn known_sources(
     use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
     use parquet::arrow::ProjectionMask;
     let mut out = KnownSources::default();
-    for file in delta::active_files("sources", table).await? {
+    for file in delta::active_files(crate::schema::tables::SOURCES, table).await? {
         let path = table_dir.join(&file.path);
         let f = std::fs::File::open(&path).map_err(|e| ArchiveError::io(&path, e))?;
-        let builder = ParquetRecordBatchReaderBuilder::try_new(f)
-            .map_err(|e| ArchiveError::delta("sources", format!("{}: {e}", path.display())))?;
+        let builder = ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| {
+            ArchiveError::delta(
+                crate::schema::tables::SOURCES,
+                format!("{}: {e}", path.display()),
+            )
+        })?;
         let wanted = [
             "sha256",
             "path",
@@ -200,13 +206,20 @@ pub async fn known_sources(
         let reader = builder
             .with_projection(mask)
             .build()
-            .map_err(|e| ArchiveError::delta("sources", e))?;
+            .map_err(|e| ArchiveError::delta(crate::schema::tables::SOURCES, e))?;
         for batch in reader {
-            let batch = batch
-                .map_err(|e| ArchiveError::delta("sources", format!("{}: {e}", path.display())))?;
+            let batch = batch.map_err(|e| {
+                ArchiveError::delta(
+                    crate::schema::tables::SOURCES,
+                    format!("{}: {e}", path.display()),
+                )
+            })?;
             let col = |n: &str| -> Result<ArrayRef> {
                 batch.column_by_name(n).cloned().ok_or_else(|| {
-                    ArchiveError::delta("sources", format!("{}: no column {n}", path.display()))
+                    ArchiveError::delta(
+                        crate::schema::tables::SOURCES,
+                        format!("{}: no column {n}", path.display()),
+                    )
                 })
             };
             let sha = string_array(&col("sha256")?)?;
@@ -217,7 +230,12 @@ pub async fn known_sources(
                     .as_any()
                     .downcast_ref::<Int64Array>()
                     .cloned()
-                    .ok_or_else(|| ArchiveError::delta("sources", format!("{n} is not int64")))
+                    .ok_or_else(|| {
+                        ArchiveError::delta(
+                            crate::schema::tables::SOURCES,
+                            format!("{n} is not int64"),
+                        )
+                    })
             };
             let (av, bytes, mtime) = (int("archive_version")?, int("bytes")?, int("mtime_ns")?);
             for i in 0..batch.num_rows() {
@@ -248,7 +266,7 @@ pub async fn known_sources(
 
 fn string_array(a: &ArrayRef) -> Result<StringArray> {
     let casted = arrow::compute::cast(a, &arrow::datatypes::DataType::Utf8)
-        .map_err(|e| ArchiveError::delta("sources", e))?;
+        .map_err(|e| ArchiveError::delta(crate::schema::tables::SOURCES, e))?;
     Ok(casted
         .as_any()
         .downcast_ref::<StringArray>()

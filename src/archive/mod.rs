@@ -65,6 +65,19 @@ pub enum ArchiveError {
     NoSuchVersion { asked: u64, latest: u64 },
     #[error("no archive version was committed at or before {0}")]
     NoVersionAt(String),
+    /// A table this archive's schemas do not have (or that the writer has not opened).
+    #[error("unknown table {0}")]
+    UnknownTable(String),
+    /// Rows that do not fit their table's columns (a reader's or model's fault).
+    #[error("table {table}: the rows do not fit its schema: {message}")]
+    Rows { table: String, message: String },
+    /// Archived rows that could not be read back (a query over the archive's own files).
+    #[error("{what}: {message}")]
+    Read { what: String, message: String },
+    /// A worker of the writer stopped or panicked.
+    #[error("a writer thread failed: {0}")]
+    Worker(String),
+    /// The archive or a request to it is not usable as it stands.
     #[error("{0}")]
     Invalid(String),
 }

@@ -88,7 +88,10 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
                 txn_opts("compact"),
             ))?;
             if g.json {
-                println!("{}", serde_json::to_string(&report).expect("reports serialise"));
+                println!(
+                    "{}",
+                    serde_json::to_string(&report).expect("reports serialise")
+                );
             } else {
                 for (table, t) in &report.tables {
                     if t.files_added > 0 || t.files_removed > 0 {

@@ -206,7 +206,8 @@ fn experiment(a: &SetupArgs, runs: usize) -> Result<Experiment, CliError> {
         tie: a.tie,
         init: None,
     };
-    e.check().map_err(|err| CliError::Usage(format!("--{err}")))?;
+    e.check()
+        .map_err(|err| CliError::Usage(format!("--{err}")))?;
     Ok(e)
 }
 

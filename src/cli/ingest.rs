@@ -11,13 +11,18 @@ use crate::ingest::markers::{MarkerOptions, MarkerReader};
 use crate::ingest::stems::{StemOptions, StemReader};
 use crate::ingest::{self, pointcloud, sensors, AnyReader, IngestReport, Input, SourceStatus};
 
-pub fn ingest(dir: &std::path::Path, cmd: &IngestCommand, json: bool, opts: TxnOptions) -> CliResult {
+pub fn ingest(
+    dir: &std::path::Path,
+    cmd: &IngestCommand,
+    json: bool,
+    opts: TxnOptions,
+) -> CliResult {
     let archive = Archive::open(dir)?;
     let (inputs, threads) = match cmd {
         IngestCommand::Sensors(args) => {
-            let opts = args.options().map_err(CliError::Usage)?;
+            let opts = args.options()?;
             let files = args.files.iter().map(|f| {
-                let reader = sensors::reader_for(opts.clone()).map_err(CliError::Usage)?;
+                let reader = sensors::reader_for(opts.clone())?;
                 Ok(file_input(f, AnyReader::File(reader)))
             });
             (files.collect::<Result<Vec<_>, CliError>>()?, None)
@@ -45,7 +50,8 @@ pub fn ingest(dir: &std::path::Path, cmd: &IngestCommand, json: bool, opts: TxnO
         settle_seconds: None,
         threads,
     };
-    let report = super::runtime()?.block_on(ingest::ingest_inputs(&archive, &inputs, checks, opts))?;
+    let report =
+        super::runtime()?.block_on(ingest::ingest_inputs(&archive, &inputs, checks, opts))?;
     print_ingest(&report, json);
     Ok(if report.has_rejections() {
         EXIT_REJECTED

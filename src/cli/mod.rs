@@ -33,6 +33,8 @@ pub enum CliError {
     #[error(transparent)]
     Formation(#[from] crate::formation::FormationError),
     #[error(transparent)]
+    SensorOptions(#[from] crate::ingest::sensors::OptionError),
+    #[error(transparent)]
     Render(#[from] crate::ingest::markers::render::RenderError),
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
@@ -55,7 +57,6 @@ pub fn parse_as_of(s: Option<&str>) -> Result<AsOf, CliError> {
         Some(s) => s.parse().map_err(CliError::Usage),
     }
 }
-
 
 /// Exit statuses a nightly job can rely on.
 pub const EXIT_OK: i32 = 0;
@@ -462,7 +463,9 @@ pub struct SensorArgs {
 }
 
 impl SensorArgs {
-    pub fn options(&self) -> Result<crate::ingest::sensors::SensorOptions, String> {
+    pub fn options(
+        &self,
+    ) -> Result<crate::ingest::sensors::SensorOptions, crate::ingest::sensors::OptionError> {
         use crate::ingest::sensors;
         let timezone = self
             .timezone

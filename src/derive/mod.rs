@@ -29,7 +29,7 @@ impl Derivation {
     /// The tables whose change makes the derivation stale.
     pub fn inputs(&self) -> &'static [&'static str] {
         match self {
-            Derivation::Occupancy(_) => &["sensor_readings"],
+            Derivation::Occupancy(_) => &[crate::schema::tables::SENSOR_READINGS],
         }
     }
 
@@ -55,12 +55,22 @@ pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<Der
     let start = std::time::Instant::now();
     p.check().map_err(ArchiveError::Invalid)?;
     txn.flush_tables().await?;
-    let version_read = txn.version_read("sensor_readings").ok_or_else(|| {
-        ArchiveError::Invalid("occupancy needs an archive version to read".into())
-    })?;
-    let input = txn.scan_plan("sensor_readings").await?;
-    let presence_schema = txn.schemas().get("presence")?.arrow_schema();
-    let occupancy_schema = txn.schemas().get("occupancy")?.arrow_schema();
+    let version_read = txn
+        .version_read(crate::schema::tables::SENSOR_READINGS)
+        .ok_or_else(|| {
+            ArchiveError::Invalid("occupancy needs an archive version to read".into())
+        })?;
+    let input = txn
+        .scan_plan(crate::schema::tables::SENSOR_READINGS)
+        .await?;
+    let presence_schema = txn
+        .schemas()
+        .get(crate::schema::tables::PRESENCE)?
+        .arrow_schema();
+    let occupancy_schema = txn
+        .schemas()
+        .get(crate::schema::tables::OCCUPANCY)?
+        .arrow_schema();
     let params = p.clone();
     // polars runs its own async runtime: give it a thread outside ours.
     let computed = std::thread::scope(|s| {
@@ -88,12 +98,14 @@ pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<Der
     };
     let mut rows = std::collections::BTreeMap::new();
     rows.insert(
-        "presence".to_string(),
-        txn.replace("presence", presence).await?,
+        crate::schema::tables::PRESENCE.to_string(),
+        txn.replace(crate::schema::tables::PRESENCE, presence)
+            .await?,
     );
     rows.insert(
-        "occupancy".to_string(),
-        txn.replace("occupancy", occupancy).await?,
+        crate::schema::tables::OCCUPANCY.to_string(),
+        txn.replace(crate::schema::tables::OCCUPANCY, occupancy)
+            .await?,
     );
     Ok(DeriveReport {
         derivation: "occupancy".into(),

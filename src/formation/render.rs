@@ -99,10 +99,8 @@ fn draw_label(img: &mut RgbImage, x: u32, y: u32, text: &str) {
                 }
                 for dy in 0..LABEL_SCALE {
                     for dx in 0..LABEL_SCALE {
-                        let (px, py) = (
-                            cx + rx * LABEL_SCALE + dx,
-                            y + ry as u32 * LABEL_SCALE + dy,
-                        );
+                        let (px, py) =
+                            (cx + rx * LABEL_SCALE + dx, y + ry as u32 * LABEL_SCALE + dy);
                         if px < img.width() && py < img.height() {
                             img.put_pixel(px, py, Rgb([0, 0, 0]));
                         }
@@ -119,7 +117,11 @@ fn draw_label(img: &mut RgbImage, x: u32, y: u32, text: &str) {
 pub fn labelled(sheet: &RgbImage, states: &[u8], radii: &[u32]) -> RgbImage {
     let gap = 4;
     let (left, top) = (4 * 4 * LABEL_SCALE + gap, 5 * LABEL_SCALE + 2 * gap);
-    let mut img = RgbImage::from_pixel(sheet.width() + left, sheet.height() + top, Rgb([255, 255, 255]));
+    let mut img = RgbImage::from_pixel(
+        sheet.width() + left,
+        sheet.height() + top,
+        Rgb([255, 255, 255]),
+    );
     image::imageops::replace(&mut img, sheet, left as i64, top as i64);
     let rows = states.len().max(1) as u32;
     let cols = radii.len().max(1) as u32;
@@ -199,7 +201,9 @@ pub fn render_ca(
         let plain = sheet(&rows, scale, picture == Picture::Boundaries);
         labelled(&plain, &e.states, &e.radii)
             .save(&path)
-            .map_err(|err| super::runs::FormationError::Invalid(format!("{}: {err}", path.display())))?;
+            .map_err(|err| {
+                super::runs::FormationError::Invalid(format!("{}: {err}", path.display()))
+            })?;
         written.push(path);
     }
     Ok(written)
@@ -227,7 +231,14 @@ mod tests {
     #[test]
     fn labels_name_each_row_and_column() {
         let g = Grid::new(4, 4, vec![0; 16]);
-        let plain = sheet(&[vec![(g.clone(), 2), (g.clone(), 2)], vec![(g.clone(), 3), (g, 3)]], 4, false);
+        let plain = sheet(
+            &[
+                vec![(g.clone(), 2), (g.clone(), 2)],
+                vec![(g.clone(), 3), (g, 3)],
+            ],
+            4,
+            false,
+        );
         let img = labelled(&plain, &[2, 3], &[1, 2]);
         let dark = |x0: u32, y0: u32, x1: u32, y1: u32| {
             (y0..y1)

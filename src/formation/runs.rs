@@ -5,8 +5,8 @@
 use super::evaluate::{place, Placement, RunPoint};
 use super::{batch, estimates, Estimate, Experiment};
 use crate::archive::{Archive, ArchiveError, Snapshot, Txn, TxnOptions};
-use crate::models::characteristics::{characteristics, Characteristics};
 use crate::models::ca::Grid;
+use crate::models::characteristics::{characteristics, Characteristics};
 use crate::schema::tables;
 use serde::Serialize;
 
@@ -22,7 +22,11 @@ pub enum FormationError {
     Invalid(String),
     /// The archive version read holds no runs of the setup.
     #[error("formation_runs holds no runs with {states} states and radius {radius} at archive version {version}; run `florarch formation simulate` first")]
-    NoRuns { states: u8, radius: u32, version: u64 },
+    NoRuns {
+        states: u8,
+        radius: u32,
+        version: u64,
+    },
 }
 
 /// What `simulate` committed.
@@ -62,7 +66,11 @@ pub async fn simulate(
     e.check()?;
     let results = e.run();
     let mut txn = Txn::begin(archive, opts).await?;
-    let schema = txn.schemas().get(tables::FORMATION_RUNS).map_err(ArchiveError::from)?.arrow_schema();
+    let schema = txn
+        .schemas()
+        .get(tables::FORMATION_RUNS)
+        .map_err(ArchiveError::from)?
+        .arrow_schema();
     let rows = batch(&results, schema, txn.run_id(), None)
         .map_err(|err| ArchiveError::delta(tables::FORMATION_RUNS, err))?;
     txn.append_derived(tables::FORMATION_RUNS, rows).await?;

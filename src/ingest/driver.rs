@@ -6,8 +6,7 @@
 use super::frames::{self, FrameReader};
 use super::report::{IngestReport, SourceReport, SourceStatus};
 use super::{
-    file_state, quarantine, Chunk, IngestError, PendingHash, Reader, Rejected, SourceContext,
-    Span,
+    file_state, quarantine, Chunk, IngestError, PendingHash, Reader, Rejected, SourceContext, Span,
 };
 use crate::archive::{self, Archive, SourceOutcome, SourceRecord, Txn, TxnOptions};
 use crate::schema::tables;
@@ -79,7 +78,11 @@ pub async fn ingest_input(
     let source = input.source.as_deref();
     match &input.reader {
         Err(e) => {
-            let mut r = SourceReport::new(source, &crate::util::normalize_path(&input.path), input.table);
+            let mut r = SourceReport::new(
+                source,
+                &crate::util::normalize_path(&input.path),
+                input.table,
+            );
             r.error = Some(e.to_string());
             Ok(vec![r])
         }
@@ -349,7 +352,8 @@ async fn earlier_files(
 ) -> archive::Result<Option<archive::snapshot::TableFiles>> {
     txn.flush_tables().await?;
     let mut plan = txn.scan_plan(lookup.table).await?;
-    let partition = std::ffi::OsString::from(format!("{}={}", lookup.partition.0, lookup.partition.1));
+    let partition =
+        std::ffi::OsString::from(format!("{}={}", lookup.partition.0, lookup.partition.1));
     plan.files.retain(|f| {
         f.components()
             .any(|c| c.as_os_str() == partition.as_os_str())

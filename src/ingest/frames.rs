@@ -12,6 +12,42 @@ use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// Why a sequence folder or one of its frames cannot be used (the driver adds the file and
+/// frame number).
+#[derive(Debug, thiserror::Error)]
+pub enum FrameError {
+    #[error("cannot read: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("not a readable image: {0}")]
+    NotAnImage(String),
+    #[error("truncated JPEG: no end-of-image marker after its last scan ({bytes} bytes)")]
+    TruncatedJpeg { bytes: usize },
+    #[error("the frame is {}x{} px, {of} {}x{} px", got.0, got.1, want.0, want.1)]
+    Size {
+        got: (u32, u32),
+        want: (u32, u32),
+        /// What it is compared with: the sequence's frames, the baseline.
+        of: &'static str,
+    },
+    #[error("{} and {} both have frame number {frame}", first.display(), second.display())]
+    SameNumber {
+        first: PathBuf,
+        second: PathBuf,
+        frame: i32,
+    },
+    #[error("{}: no frame images (jpg, png)", .0.display())]
+    NoFrames(PathBuf),
+    #[error("{}: {source}", dir.display())]
+    Folder {
+        dir: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The frame's rows do not fit their table (a bug of the reader, named with the frame).
+    #[error("{0}")]
+    Rows(#[from] crate::archive::ArchiveError),
+}
+
 /// A frame file of the folder.
 #[derive(Debug, Clone)]
 pub struct FrameFile {
@@ -36,7 +72,7 @@ impl Companion {
     /// Hashes `path` (an error names it).
     pub fn hash(path: &Path, format: &str, kind: &str) -> Result<Companion, IngestError> {
         let (sha256, bytes) =
-            sha256_bytes(path).map_err(|e| IngestError::new(path, "file", e))?;
+            sha256_bytes(path).map_err(|e| IngestError::new(path, "file", e.to_string()))?;
         Ok(Companion {
             path: path.to_path_buf(),
             sha256,
@@ -84,7 +120,7 @@ pub trait FrameReader: Sync {
         frames: &[FrameFile],
         resume: Option<polars::prelude::DataFrame>,
         threads: usize,
-    ) -> Vec<Result<FrameRows, String>>;
+    ) -> Vec<Result<FrameRows, FrameError>>;
 }
 
 /// What a sequence folder holds: its frames, numbered by the number in their file names, and
@@ -100,18 +136,22 @@ pub struct FrameFiles {
 /// its name ends with (`frame_012.png` is frame 12); only when no image of the folder has one
 /// are frames numbered by their position in name order. Two files with one number are an
 /// error.
-pub fn frame_files(dir: &Path, exclude: &[PathBuf]) -> Result<FrameFiles, String> {
-    let excluded: Vec<PathBuf> = exclude.iter().map(|p| crate::util::normalize_path(p)).collect();
+pub fn frame_files(dir: &Path, exclude: &[PathBuf]) -> Result<FrameFiles, FrameError> {
+    let excluded: Vec<PathBuf> = exclude
+        .iter()
+        .map(|p| crate::util::normalize_path(p))
+        .collect();
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| format!("{}: {e}", dir.display()))?
+        .map_err(|source| FrameError::Folder {
+            dir: dir.to_path_buf(),
+            source,
+        })?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
             p.is_file()
-                && p.extension()
-                    .and_then(|e| e.to_str())
-                    .is_some_and(|e| {
-                        matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png")
-                    })
+                && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png")
+                })
                 && !excluded.contains(&crate::util::normalize_path(p))
         })
         .collect();
@@ -135,12 +175,11 @@ pub fn frame_files(dir: &Path, exclude: &[PathBuf]) -> Result<FrameFiles, String
     out.frames
         .sort_by(|a, b| a.0.cmp(&b.0).then_with(|| a.1.cmp(&b.1)));
     if let Some(w) = out.frames.windows(2).find(|w| w[0].0 == w[1].0) {
-        return Err(format!(
-            "{} and {} both have frame number {}",
-            w[0].1.display(),
-            w[1].1.display(),
-            w[0].0
-        ));
+        return Err(FrameError::SameNumber {
+            first: w[0].1.clone(),
+            second: w[1].1.clone(),
+            frame: w[0].0,
+        });
     }
     Ok(out)
 }
@@ -167,32 +206,29 @@ pub fn parallel<T: Sync, R: Send>(
 }
 
 /// Decodes an image file, telling an unreadable or truncated one.
-pub fn load_rgb(path: &Path) -> Result<image::RgbImage, String> {
-    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+pub fn load_rgb(path: &Path) -> Result<image::RgbImage, FrameError> {
+    let bytes = std::fs::read(path)?;
     check_jpeg_end(&bytes)?;
     Ok(image::load_from_memory(&bytes)
-        .map_err(|e| format!("not a readable image: {e}"))?
+        .map_err(|e| FrameError::NotAnImage(e.to_string()))?
         .to_rgb8())
 }
 
 /// A JPEG must end its last scan with an end-of-image marker: the decoder fills a truncated
 /// scan with grey without an error, which would pass for a frame with fewer markers.
-fn check_jpeg_end(bytes: &[u8]) -> Result<(), String> {
+fn check_jpeg_end(bytes: &[u8]) -> Result<(), FrameError> {
     if !bytes.starts_with(&[0xFF, 0xD8]) {
         return Ok(());
     }
     let last = |m: u8| bytes.windows(2).rposition(|w| w == [0xFF, m]);
     match (last(0xDA), last(0xD9)) {
         (Some(sos), Some(eoi)) if eoi > sos => Ok(()),
-        _ => Err(format!(
-            "truncated JPEG: no end-of-image marker after its last scan ({} bytes)",
-            bytes.len()
-        )),
+        _ => Err(FrameError::TruncatedJpeg { bytes: bytes.len() }),
     }
 }
 
-pub fn sha256_bytes(path: &Path) -> Result<(String, u64), String> {
-    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+pub fn sha256_bytes(path: &Path) -> Result<(String, u64), std::io::Error> {
+    let bytes = std::fs::read(path)?;
     Ok((hex::encode(Sha256::digest(&bytes)), bytes.len() as u64))
 }
 
@@ -223,7 +259,7 @@ pub async fn ingest_sequence(
     let companions: Vec<PathBuf> = reader.companions().iter().map(|c| c.path.clone()).collect();
     let listing = frame_files(dir, &companions).and_then(|l| {
         if l.frames.is_empty() {
-            Err(format!("{}: no frame images (jpg, png)", dir.display()))
+            Err(FrameError::NoFrames(dir.to_path_buf()))
         } else {
             Ok(l)
         }
@@ -232,7 +268,7 @@ pub async fn ingest_sequence(
         Ok(l) => l,
         Err(e) => {
             let mut r = SourceReport::new(source, &shown_dir, table);
-            r.error = Some(e);
+            r.error = Some(e.to_string());
             return Ok(vec![r]);
         }
     };
@@ -268,7 +304,10 @@ pub async fn ingest_sequence(
         let mut report = SourceReport::new(source, &crate::util::normalize_path(path), table);
         match h {
             Err(e) => {
-                report.error = Some(format!("{}: frame {frame}: cannot read: {e}", path.display()));
+                report.error = Some(format!(
+                    "{}: frame {frame}: cannot read: {e}",
+                    path.display()
+                ));
                 reports.push(report);
             }
             Ok((sha256, bytes)) => match txn.known_source(&sha256).await? {
@@ -325,7 +364,9 @@ pub async fn ingest_sequence(
                 report.rows = accepted.rows;
                 report.format = Some(accepted.format.clone());
             }
-            Err(reason) => reject_frame(txn, f, rec, table, &reason, &mut report).await?,
+            Err(reason) => {
+                reject_frame(txn, f, rec, table, &reason.to_string(), &mut report).await?
+            }
         }
         report.seconds = start.elapsed().as_secs_f64() / new.len() as f64;
         reports.push(report);
@@ -440,7 +481,7 @@ mod tests {
         assert_eq!(l.frames[1], (1, dir.path().join("b.jpg")));
         std::fs::write(dir.path().join("x_1.png"), b"x").unwrap();
         std::fs::write(dir.path().join("y_001.png"), b"x").unwrap();
-        let e = frame_files(dir.path(), &[]).unwrap_err();
+        let e = frame_files(dir.path(), &[]).unwrap_err().to_string();
         assert!(e.contains("both have frame number 1"), "{e}");
     }
 }

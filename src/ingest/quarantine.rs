@@ -79,7 +79,10 @@ impl<'a> Buffer<'a> {
         let sha256 = self
             .ctx
             .sha256()
-            .map_err(|e| crate::archive::ArchiveError::Invalid(e.to_string()))?;
+            .map_err(|e| crate::archive::ArchiveError::Rows {
+                table: crate::schema::tables::QUARANTINE.into(),
+                message: e.to_string(),
+            })?;
         let s = |v: Vec<Option<&str>>| -> ArrayRef { Arc::new(StringArray::from(v)) };
         let n = rows.len();
         let columns: Vec<ArrayRef> = vec![
@@ -97,9 +100,11 @@ impl<'a> Buffer<'a> {
             s(rows.iter().map(|r| Some(r.table)).collect()),
             s(vec![Some(self.run_id.as_str()); n]),
         ];
-        let schema = SchemaSet::embedded().get("quarantine")?.arrow_schema();
+        let schema = SchemaSet::embedded()
+            .get(crate::schema::tables::QUARANTINE)?
+            .arrow_schema();
         RecordBatch::try_new(schema, columns)
             .map(Some)
-            .map_err(|e| ArchiveError::delta("quarantine", e))
+            .map_err(|e| ArchiveError::delta(crate::schema::tables::QUARANTINE, e))
     }
 }

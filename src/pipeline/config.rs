@@ -137,8 +137,18 @@ const READER_OPTIONS: &[(&str, &[&str])] = &[
     (
         "sensors",
         &[
-            "kind", "device", "timezone", "unit", "max_distance_m", "adc_bits", "vref",
-            "start_time", "time_column", "label_column", "skip_columns", "rename",
+            "kind",
+            "device",
+            "timezone",
+            "unit",
+            "max_distance_m",
+            "adc_bits",
+            "vref",
+            "start_time",
+            "time_column",
+            "label_column",
+            "skip_columns",
+            "rename",
         ],
     ),
     ("e57", &["site", "timestep", "captured_at", "threads"]),
@@ -146,8 +156,15 @@ const READER_OPTIONS: &[(&str, &[&str])] = &[
     (
         "markers",
         &[
-            "sequence", "force_log", "fps", "start_offset_s", "frame_times", "mm_per_px",
-            "start", "tolerance_s", "threads",
+            "sequence",
+            "force_log",
+            "fps",
+            "start_offset_s",
+            "frame_times",
+            "mm_per_px",
+            "start",
+            "tolerance_s",
+            "threads",
         ],
     ),
     ("stems", &["plant", "baseline", "threads"]),
@@ -289,7 +306,10 @@ impl Pipeline {
                 let names: Vec<&str> = READER_OPTIONS.iter().map(|r| r.0).collect();
                 return Err(err(
                     src.reader.span().start,
-                    format!("unknown reader '{reader_name}' (available: {})", names.join(", ")),
+                    format!(
+                        "unknown reader '{reader_name}' (available: {})",
+                        names.join(", ")
+                    ),
                 ));
             };
             for (key, at) in src.options() {
@@ -305,7 +325,9 @@ impl Pipeline {
                 }
             }
             for p in &pattern.names {
-                if !allowed.contains(&p.as_str()) || !matches!(p.as_str(), "site" | "timestep" | "sequence" | "plant") {
+                if !allowed.contains(&p.as_str())
+                    || !matches!(p.as_str(), "site" | "timestep" | "sequence" | "plant")
+                {
                     return Err(err(
                         at_glob,
                         format!("source '{name}': placeholder {{{p}}} is not an option of reader '{reader_name}' taken from paths"),
@@ -324,7 +346,9 @@ impl Pipeline {
                 ));
             }
             // A value from a key, else from the glob's placeholder, else an error.
-            let from_path = |key: &'static str, given: Option<(String, usize)>| -> Result<FromPath<String>, ConfigError> {
+            let from_path = |key: &'static str,
+                             given: Option<(String, usize)>|
+             -> Result<FromPath<String>, ConfigError> {
                 let placeholder = pattern.names.iter().any(|n| n == key);
                 match (given, placeholder) {
                     (Some((_, at)), true) => Err(err(at, format!("source '{name}': {key} is given both as a key and as {{{key}}} in the glob"))),
@@ -336,11 +360,16 @@ impl Pipeline {
                     (None, false) => Err(err(s.span().start, format!("source '{name}': reader '{reader_name}' needs {key} = \"...\" or {{{key}}} in the glob"))),
                 }
             };
-            let spanned = |o: &Option<Spanned<String>>| o.as_ref().map(|v| (v.get_ref().clone(), v.span().start));
+            let spanned = |o: &Option<Spanned<String>>| {
+                o.as_ref().map(|v| (v.get_ref().clone(), v.span().start))
+            };
             let threads = src.threads.as_ref().map(|t| *t.get_ref());
             let relative = |o: &Option<Spanned<String>>| -> Result<Option<PathBuf>, ConfigError> {
                 match o {
-                    Some(v) if v.get_ref().trim().is_empty() => Err(err(v.span().start, format!("source '{name}': an empty file name"))),
+                    Some(v) if v.get_ref().trim().is_empty() => Err(err(
+                        v.span().start,
+                        format!("source '{name}': an empty file name"),
+                    )),
                     Some(v) => Ok(Some(PathBuf::from(v.get_ref()))),
                     None => Ok(None),
                 }
@@ -472,15 +501,18 @@ fn sensor_spec(
         ));
     };
     if let Err(e) = sensors::check_kind(kind.get_ref()) {
-        return Err(err(kind.span().start, e));
+        return Err(err(kind.span().start, e.to_string()));
     }
     let timezone = match &src.timezone {
-        Some(t) => Some(sensors::parse_timezone(t.get_ref()).map_err(|e| err(t.span().start, e))?),
+        Some(t) => Some(
+            sensors::parse_timezone(t.get_ref()).map_err(|e| err(t.span().start, e.to_string()))?,
+        ),
         None => None,
     };
     let start_time_ns = match &src.start_time {
         Some(t) => Some(
-            sensors::parse_start_time(t.get_ref(), timezone).map_err(|e| err(t.span().start, e))?,
+            sensors::parse_start_time(t.get_ref(), timezone)
+                .map_err(|e| err(t.span().start, e.to_string()))?,
         ),
         None => None,
     };

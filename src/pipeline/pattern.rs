@@ -39,11 +39,15 @@ impl Pattern {
                 match c {
                     '{' => {
                         let name: String = chars.by_ref().take_while(|&c| c != '}').collect();
-                        if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+                        if name.is_empty()
+                            || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+                        {
                             return Err(format!("bad placeholder '{{{name}}}' in '{text}' (a name in braces, like {{site}})"));
                         }
                         if names.contains(&name) {
-                            return Err(format!("placeholder {{{name}}} appears twice in '{text}'"));
+                            return Err(format!(
+                                "placeholder {{{name}}} appears twice in '{text}'"
+                            ));
                         }
                         if matches!(tokens.last(), Some(Token::Placeholder(_) | Token::Any)) {
                             return Err(format!("placeholder {{{name}}} must not follow another wildcard directly in '{text}'"));
@@ -164,7 +168,14 @@ mod tests {
 
     #[test]
     fn bad_placeholders_are_errors() {
-        for bad in ["/d/{}/x", "/d/{a b}/x", "/d/{a}{b}/x", "/d/{a}/{a}", "/d/**/{a}/x", "/d/a}/x"] {
+        for bad in [
+            "/d/{}/x",
+            "/d/{a b}/x",
+            "/d/{a}{b}/x",
+            "/d/{a}/{a}",
+            "/d/**/{a}/x",
+            "/d/a}/x",
+        ] {
             assert!(Pattern::parse(bad).is_err(), "{bad}");
         }
     }

@@ -48,29 +48,41 @@ impl RunReport {
 
 /// Every input the pipeline's globs match (files, or sequence folders for frame readers),
 /// with the index of its source; sorted per source, each path once (under the first source
-/// that matches it).
-pub fn plan_files(p: &Pipeline) -> Result<Vec<(usize, PathBuf)>, String> {
+/// that matches it). A path the walk cannot read (a folder without permission) is an input
+/// of its own, rejected with the reason.
+pub fn plan_files(p: &Pipeline) -> Vec<(usize, Result<PathBuf, glob::GlobError>)> {
     let mut seen = std::collections::HashSet::new();
     let mut out = Vec::new();
     for (i, s) in p.sources.iter().enumerate() {
-        let entries =
-            glob::glob(&s.pattern.glob).map_err(|e| format!("source '{}': {e}", s.name))?;
+        // The pattern was checked when the pipeline was loaded.
+        let Ok(entries) = glob::glob(&s.pattern.glob) else {
+            continue;
+        };
         let mut files = Vec::new();
         for e in entries {
-            let path = e.map_err(|e| format!("source '{}': {e}", s.name))?;
-            let kind_ok = if s.pattern.folders {
-                path.is_dir()
-            } else {
-                path.is_file()
-            };
-            if kind_ok && seen.insert(path.clone()) {
-                files.push(path);
+            match e {
+                Ok(path) => {
+                    let kind_ok = if s.pattern.folders {
+                        path.is_dir()
+                    } else {
+                        path.is_file()
+                    };
+                    if kind_ok && seen.insert(path.clone()) {
+                        files.push(Ok(path));
+                    }
+                }
+                Err(e) => files.push(Err(e)),
             }
         }
-        files.sort();
+        files.sort_by(|a, b| match (a, b) {
+            (Ok(a), Ok(b)) => a.cmp(b),
+            (Ok(_), Err(_)) => std::cmp::Ordering::Less,
+            (Err(_), Ok(_)) => std::cmp::Ordering::Greater,
+            (Err(a), Err(b)) => a.path().cmp(b.path()),
+        });
         out.extend(files.into_iter().map(|f| (i, f)));
     }
-    Ok(out)
+    out
 }
 
 /// The ingest input of one matched path: its reader with the options of its source and the
@@ -93,7 +105,11 @@ pub fn input(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Input {
 
 fn reader(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Result<AnyReader, IngestError> {
     let captures = spec.pattern.captures(path).ok_or_else(|| {
-        IngestError::new(path, "path", format!("does not match the glob {}", spec.glob))
+        IngestError::new(
+            path,
+            "path",
+            format!("does not match the glob {}", spec.glob),
+        )
     })?;
     let value = |key: &str, fixed: &FromPath<String>| -> Result<String, IngestError> {
         match fixed {
@@ -109,7 +125,7 @@ fn reader(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Result<AnyRead
     Ok(match &spec.reader {
         ReaderSpec::Sensors(opts) => AnyReader::File(
             sensors::reader_for(opts.clone())
-                .map_err(|e| IngestError::new(path, "options", e))?,
+                .map_err(|e| IngestError::new(path, "options", e.to_string()))?,
         ),
         ReaderSpec::PointCloud {
             format,
@@ -220,11 +236,19 @@ impl Progress {
 /// Runs the pipeline over `archive` (one archive commit), or plans it with `dry_run`.
 pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> archive::Result<RunReport> {
     let start = Instant::now();
-    let files = plan_files(p).map_err(archive::ArchiveError::Invalid)?;
+    let files = plan_files(p);
     let settle = opts.settle_seconds.unwrap_or(p.settle_seconds);
     let inputs: Vec<Input> = files
         .iter()
-        .map(|(i, f)| input(&p.sources[*i], f, archive.schemas()))
+        .map(|(i, f)| match f {
+            Ok(f) => input(&p.sources[*i], f, archive.schemas()),
+            Err(e) => {
+                let mut unreadable = input(&p.sources[*i], e.path(), archive.schemas());
+                unreadable.reader =
+                    Err(IngestError::new(e.path(), "folder", e.error().to_string()));
+                unreadable
+            }
+        })
         .collect();
     let progress = Progress::new(files.len(), opts.progress_bar);
     let mut report = RunReport {
@@ -306,7 +330,7 @@ fn plan_input(input: &Input, known: &lineage::KnownSources, settle: f64) -> Vec<
                 Ok(l) => l.frames.into_iter().map(|f| f.1).collect(),
                 Err(e) => {
                     let mut r = SourceReport::new(source, &input.path, input.table);
-                    r.error = Some(e);
+                    r.error = Some(e.to_string());
                     return vec![r];
                 }
             }

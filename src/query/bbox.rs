@@ -63,7 +63,7 @@ pub fn pruning(
             continue;
         }
         let err = |e: String| QueryError::Scan {
-            table: "points".into(),
+            table: crate::schema::tables::POINTS.into(),
             message: format!("{}: {e}", path.display()),
         };
         let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
@@ -119,7 +119,10 @@ impl BoxQuery {
     }
 
     /// How many row groups of the snapshot's points the box needs.
-    pub async fn pruning(&self, snapshot: &crate::archive::Snapshot) -> Result<Pruning, QueryError> {
+    pub async fn pruning(
+        &self,
+        snapshot: &crate::archive::Snapshot,
+    ) -> Result<Pruning, QueryError> {
         let points = snapshot.table_files(crate::schema::tables::POINTS).await?;
         pruning(&points, self.site.as_deref(), self.timestep, &self.bbox)
     }

@@ -111,8 +111,8 @@ pub async fn plan(snapshot: &Snapshot, sql: &str) -> Result<Vec<ScanPlan>, Query
         .table_names()
         .filter(|n| {
             words.contains(*n)
-                || (*n == "sensor_readings" && words.contains(WIDE_VIEW))
-                || (*n == "stem_tracks" && words.contains(STEM_VIEW))
+                || (*n == crate::schema::tables::SENSOR_READINGS && words.contains(WIDE_VIEW))
+                || (*n == crate::schema::tables::STEM_TRACKS && words.contains(STEM_VIEW))
         })
         .map(String::from)
         .collect();
@@ -207,14 +207,18 @@ pub fn execute(
     let mut ctx = SQLContext::new();
     for p in plans {
         let lf = lazy_table(p)?;
-        if p.table == "sensor_readings" && sql.to_ascii_lowercase().contains(WIDE_VIEW) {
+        if p.table == crate::schema::tables::SENSOR_READINGS
+            && sql.to_ascii_lowercase().contains(WIDE_VIEW)
+        {
             let wide = wide_view(lf.clone()).map_err(|e| QueryError::Scan {
                 table: WIDE_VIEW.into(),
                 message: e.to_string(),
             })?;
             ctx.register(WIDE_VIEW, wide);
         }
-        if p.table == "stem_tracks" && sql.to_ascii_lowercase().contains(STEM_VIEW) {
+        if p.table == crate::schema::tables::STEM_TRACKS
+            && sql.to_ascii_lowercase().contains(STEM_VIEW)
+        {
             ctx.register(STEM_VIEW, stem_view(lf.clone()));
         }
         ctx.register(&p.table, lf);
@@ -290,10 +294,11 @@ pub fn off_runtime<T: Send>(
     let found = std::thread::scope(|s| s.spawn(f).join());
     match found {
         Ok(Ok(v)) => Ok(v),
-        Ok(Err(e)) => Err(crate::archive::ArchiveError::Invalid(format!(
-            "{what}: {e}"
-        ))),
-        Err(_) => Err(crate::archive::ArchiveError::Invalid(format!(
+        Ok(Err(message)) => Err(crate::archive::ArchiveError::Read {
+            what: what.into(),
+            message,
+        }),
+        Err(_) => Err(crate::archive::ArchiveError::Worker(format!(
             "{what} panicked"
         ))),
     }
@@ -317,8 +322,16 @@ pub async fn sql(snapshot: &Snapshot, sql: &str) -> Result<DataFrame, QueryError
 /// A frame as plain text: a header and one line per row, columns padded to their widest
 /// cell, numbers right-aligned (for summaries read in a terminal or a mail).
 pub fn plain_table(df: &DataFrame) -> String {
-    let names: Vec<String> = df.get_column_names().iter().map(|n| n.to_string()).collect();
-    let numeric: Vec<bool> = df.columns().iter().map(|c| c.dtype().is_primitive_numeric()).collect();
+    let names: Vec<String> = df
+        .get_column_names()
+        .iter()
+        .map(|n| n.to_string())
+        .collect();
+    let numeric: Vec<bool> = df
+        .columns()
+        .iter()
+        .map(|c| c.dtype().is_primitive_numeric())
+        .collect();
     let mut cells: Vec<Vec<String>> = vec![names];
     for i in 0..df.height() {
         cells.push(
@@ -335,7 +348,13 @@ pub fn plain_table(df: &DataFrame) -> String {
         );
     }
     let widths: Vec<usize> = (0..numeric.len())
-        .map(|j| cells.iter().map(|r| r[j].chars().count()).max().unwrap_or(0))
+        .map(|j| {
+            cells
+                .iter()
+                .map(|r| r[j].chars().count())
+                .max()
+                .unwrap_or(0)
+        })
         .collect();
     let mut out = String::new();
     for row in &cells {
@@ -360,7 +379,11 @@ pub fn plain_table(df: &DataFrame) -> String {
 fn format_number(v: f64) -> String {
     let s = format!("{v:.4}");
     let s = s.trim_end_matches('0').trim_end_matches('.');
-    if s == "-0" { "0".into() } else { s.into() }
+    if s == "-0" {
+        "0".into()
+    } else {
+        s.into()
+    }
 }
 
 /// A frame as JSON rows (objects keyed by column).

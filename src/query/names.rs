@@ -115,9 +115,7 @@ fn duckdb_name(e: &Expr) -> String {
     if let Expr::Function(f) = e {
         let is_count = f.name.to_string().eq_ignore_ascii_case("count");
         let star = match &f.args {
-            FunctionArguments::List(l) => {
-                l.args.len() == 1 && l.args[0].to_string() == "*"
-            }
+            FunctionArguments::List(l) => l.args.len() == 1 && l.args[0].to_string() == "*",
             _ => false,
         };
         if is_count && star {
@@ -145,7 +143,12 @@ mod tests {
         let plain = "SELECT x AS y, count(*) AS n FROM points GROUP BY x";
         assert_eq!(name_outputs(plain), plain);
         // Inside CTEs and derived tables too.
-        let got = name_outputs("WITH c AS (SELECT max(x) FROM p) SELECT * FROM (SELECT min(y) FROM p) AS d");
-        assert!(got.contains("max(x) AS \"max(x)\"") && got.contains("min(y) AS \"min(y)\""), "{got}");
+        let got = name_outputs(
+            "WITH c AS (SELECT max(x) FROM p) SELECT * FROM (SELECT min(y) FROM p) AS d",
+        );
+        assert!(
+            got.contains("max(x) AS \"max(x)\"") && got.contains("min(y) AS \"min(y)\""),
+            "{got}"
+        );
     }
 }

@@ -323,7 +323,9 @@ fn committed_fixtures_are_what_the_generator_makes() {
         Ok(o) => o,
         Err(e) if std::env::var_os("CI").is_some() => panic!("python3 is needed under CI: {e}"),
         Err(_) => {
-            eprintln!("SKIPPED: committed_fixtures_are_what_the_generator_makes: python3 not found");
+            eprintln!(
+                "SKIPPED: committed_fixtures_are_what_the_generator_makes: python3 not found"
+            );
             return;
         }
     };
@@ -333,11 +335,15 @@ fn committed_fixtures_are_what_the_generator_makes() {
     data_files(d.path(), d.path(), &mut fresh);
     committed.sort();
     fresh.sort();
-    assert_eq!(committed, fresh, "the committed fixtures are not the files the generator makes");
+    assert_eq!(
+        committed, fresh,
+        "the committed fixtures are not the files the generator makes"
+    );
     assert!(committed.len() >= 30, "{committed:?}");
     for rel in &committed {
         assert!(
-            std::fs::read(fixture("").join(rel)).unwrap() == std::fs::read(d.path().join(rel)).unwrap(),
+            std::fs::read(fixture("").join(rel)).unwrap()
+                == std::fs::read(d.path().join(rel)).unwrap(),
             "fixtures/{} differs from the generator's output",
             rel.display()
         );

@@ -296,7 +296,9 @@ fn render_evaluate_and_runs_from_a_raster() {
     let out_s = out.display().to_string();
     full.push(&out_s);
     ok(&a, &full, 0);
-    let sheet = image::open(out.join("ca_contact_sheet.png")).unwrap().to_rgb8();
+    let sheet = image::open(out.join("ca_contact_sheet.png"))
+        .unwrap()
+        .to_rgb8();
     // The tiles, and margins for the state and radius labels (left 36 px, top 18 px).
     assert_eq!(
         (sheet.width(), sheet.height()),
@@ -317,14 +319,24 @@ fn render_evaluate_and_runs_from_a_raster() {
     single.push(&one_s);
     ok(&a, &single, 0);
     assert!(one.is_file());
-    assert_eq!(std::fs::read(&one).unwrap(), std::fs::read(out.join("ca_contact_sheet.png")).unwrap());
+    assert_eq!(
+        std::fs::read(&one).unwrap(),
+        std::fs::read(out.join("ca_contact_sheet.png")).unwrap()
+    );
     single.push("--boundaries");
     ok(&a, &single, 0);
     assert_eq!(std::fs::read(&one).unwrap(), first);
     // Several pictures need a folder.
-    let o = florarch(&a, &["render", "tracks", "--sequence", "s", "--out", &one_s]);
+    let o = florarch(
+        &a,
+        &["render", "tracks", "--sequence", "s", "--out", &one_s],
+    );
     assert_eq!(code(&o), 2);
-    assert!(stderr(&o).contains("--out names a folder"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("--out names a folder"),
+        "{}",
+        stderr(&o)
+    );
     // The attractor distribution of a setup, then a raster placed against it: an unsmoothed
     // random grid is far more heterogeneous than any settled run.
     ok(

@@ -96,7 +96,11 @@ fn statuses(r: &serde_json::Value) -> Vec<(String, String)> {
         .iter()
         .map(|s| {
             let p = s["path"].as_str().unwrap();
-            let name = Path::new(p).file_name().unwrap().to_string_lossy().into_owned();
+            let name = Path::new(p)
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .into_owned();
             (name, s["status"].as_str().unwrap().to_string())
         })
         .collect()
@@ -160,7 +164,11 @@ fn one_pipeline_over_every_reader_matches_the_truth_and_runs_again_as_a_no_op() 
             near(f[8 + i], &step["world_sum"][i], 1e-6);
         }
     }
-    let scans = query_csv(&a, "SELECT timestep, count(*) FROM scans GROUP BY timestep ORDER BY timestep", None);
+    let scans = query_csv(
+        &a,
+        "SELECT timestep, count(*) FROM scans GROUP BY timestep ORDER BY timestep",
+        None,
+    );
     assert_eq!(scans[1..], ["0,2", "1,2", "2,2", "3,1"]);
 
     // Load test: every marker where the truth has it, each frame's load from the force log.
@@ -187,7 +195,11 @@ fn one_pipeline_over_every_reader_matches_the_truth_and_runs_again_as_a_no_op() 
     }
 
     // Stems: frames 0-3 by their names, the baseline beside them not counted; tips near truth.
-    let tips = query_csv(&a, "SELECT frame, tip_x_px, tip_y_px FROM stem_frames WHERE plant = 'ivy' ORDER BY frame", None);
+    let tips = query_csv(
+        &a,
+        "SELECT frame, tip_x_px, tip_y_px FROM stem_frames WHERE plant = 'ivy' ORDER BY frame",
+        None,
+    );
     let truth_tips = std::fs::read_to_string(fixture("truth/stems_ivy.csv")).unwrap();
     assert_eq!(tips.len(), 5, "{tips:?}");
     for (g, w) in tips.iter().skip(1).zip(truth_tips.lines().skip(1)) {
@@ -197,7 +209,10 @@ fn one_pipeline_over_every_reader_matches_the_truth_and_runs_again_as_a_no_op() 
         let err = ((g[1] - w[1]).powi(2) + (g[2] - w[2]).powi(2)).sqrt();
         assert!(err < 2.5, "stem frame {}: tip {err} px off", w[0]);
     }
-    assert_eq!(scalar(&a, "SELECT count(*) FROM sensor_readings", None), 480.0);
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sensor_readings", None),
+        480.0
+    );
 
     // The summary names every part of the night.
     let s = ok(&a, &["summary"], 0);
@@ -301,19 +316,39 @@ fn a_corrupt_scan_and_a_corrupt_frame_are_rejected_alone_with_their_place() {
     };
     let bad_scan = by_name("bonsai_t05.e57");
     assert_eq!(bad_scan["status"], "rejected");
-    assert!(bad_scan["error"].as_str().unwrap().contains("bonsai_t05.e57"), "{bad_scan}");
+    assert!(
+        bad_scan["error"]
+            .as_str()
+            .unwrap()
+            .contains("bonsai_t05.e57"),
+        "{bad_scan}"
+    );
     let bad_frame = by_name("frame_007.png");
     assert_eq!(bad_frame["status"], "rejected");
     let e = bad_frame["error"].as_str().unwrap();
     assert!(e.contains("frame_007.png") && e.contains("frame 7"), "{e}");
     // Everything else is committed; the rejections are in quarantine with their reason.
     let st = statuses(&r);
-    assert_eq!(st.iter().filter(|(_, s)| s == "ingested").count(), 17, "{st:?}");
+    assert_eq!(
+        st.iter().filter(|(_, s)| s == "ingested").count(),
+        17,
+        "{st:?}"
+    );
     assert_eq!(scalar(&a, "SELECT count(*) FROM marker_frames", None), 6.0);
-    assert_eq!(scalar(&a, "SELECT count(DISTINCT timestep) FROM points", None), 4.0);
-    let q = query_csv(&a, "SELECT table_name, locator, reason FROM quarantine ORDER BY table_name", None);
+    assert_eq!(
+        scalar(&a, "SELECT count(DISTINCT timestep) FROM points", None),
+        4.0
+    );
+    let q = query_csv(
+        &a,
+        "SELECT table_name, locator, reason FROM quarantine ORDER BY table_name",
+        None,
+    );
     assert_eq!(q.len(), 3, "{q:?}");
-    assert!(q[1].starts_with("marker_frames,frame 7,frame rejected"), "{q:?}");
+    assert!(
+        q[1].starts_with("marker_frames,frame 7,frame rejected"),
+        "{q:?}"
+    );
     assert!(q[2].starts_with("points,"), "{q:?}");
 }
 
@@ -325,10 +360,17 @@ fn bad_placeholders_and_a_missing_force_log_name_their_path_and_the_rest_proceed
     // A timestep folder whose name is not a number, and a sequence without its force log.
     let odd = drop.join("scans/bonsai/t1x");
     std::fs::create_dir_all(&odd).unwrap();
-    std::fs::copy(drop.join("scans/bonsai/t00/bonsai_t00.e57"), odd.join("x.e57")).unwrap();
+    std::fs::copy(
+        drop.join("scans/bonsai/t00/bonsai_t00.e57"),
+        odd.join("x.e57"),
+    )
+    .unwrap();
     let seq = drop.join("loadtests/braid-b");
     std::fs::create_dir_all(&seq).unwrap();
-    altered_frame(&drop.join("loadtests/braid-a/frame_000.png"), &seq.join("frame_000.png"));
+    altered_frame(
+        &drop.join("loadtests/braid-a/frame_000.png"),
+        &seq.join("frame_000.png"),
+    );
     let o = run(&drop, &["--json"]);
     assert_eq!(code(&o), 1, "{}", stderr(&o));
     let r = report(&o);
@@ -341,14 +383,21 @@ fn bad_placeholders_and_a_missing_force_log_name_their_path_and_the_rest_proceed
         .collect();
     assert_eq!(errors.len(), 2, "{errors:?}");
     assert!(
-        errors.iter().any(|e| e.contains("t1x/x.e57") && e.contains("{timestep} is '1x'")),
+        errors
+            .iter()
+            .any(|e| e.contains("t1x/x.e57") && e.contains("{timestep} is '1x'")),
         "{errors:?}"
     );
     assert!(
-        errors.iter().any(|e| e.contains("loadtests/braid-b") && e.contains("force.csv")),
+        errors
+            .iter()
+            .any(|e| e.contains("loadtests/braid-b") && e.contains("force.csv")),
         "{errors:?}"
     );
-    assert_eq!(scalar(&a, "SELECT count(DISTINCT timestep) FROM points", None), 4.0);
+    assert_eq!(
+        scalar(&a, "SELECT count(DISTINCT timestep) FROM points", None),
+        4.0
+    );
     assert_eq!(scalar(&a, "SELECT count(*) FROM marker_frames", None), 6.0);
 }
 
@@ -358,11 +407,40 @@ fn pipeline_files_for_every_reader_are_checked_before_anything_runs() {
     let drop = drop_folder(t.path());
     let cases = [
         // (change, line, message part)
-        (("glob = \"loadtests/{sequence}/\"", "glob = \"loadtests/{sequence}\""), 17, "end the glob with '/'"),
-        (("baseline = \"background.png\"", "baseline = \"background.png\"\nfps = 3"), 28, "does not take 'fps'"),
-        (("glob = \"scans/{site}/t{timestep}/*.e57\"", "glob = \"scans/bonsai/t{timestep}/*.e57\""), 4, "needs site"),
-        (("glob = \"stems/{plant}/\"", "glob = \"stems/{plnt}/\""), 26, "placeholder {plnt}"),
-        (("reader = \"las\"", "reader = \"ply\""), 11, "available: sensors, e57, las, markers, stems"),
+        (
+            (
+                "glob = \"loadtests/{sequence}/\"",
+                "glob = \"loadtests/{sequence}\"",
+            ),
+            17,
+            "end the glob with '/'",
+        ),
+        (
+            (
+                "baseline = \"background.png\"",
+                "baseline = \"background.png\"\nfps = 3",
+            ),
+            28,
+            "does not take 'fps'",
+        ),
+        (
+            (
+                "glob = \"scans/{site}/t{timestep}/*.e57\"",
+                "glob = \"scans/bonsai/t{timestep}/*.e57\"",
+            ),
+            4,
+            "needs site",
+        ),
+        (
+            ("glob = \"stems/{plant}/\"", "glob = \"stems/{plnt}/\""),
+            26,
+            "placeholder {plnt}",
+        ),
+        (
+            ("reader = \"las\"", "reader = \"ply\""),
+            11,
+            "available: sensors, e57, las, markers, stems",
+        ),
     ];
     for ((from, to), line, part) in cases {
         let text = PIPELINE.replace(from, to);
@@ -371,8 +449,14 @@ fn pipeline_files_for_every_reader_are_checked_before_anything_runs() {
         let o = run(&drop, &[]);
         assert_eq!(code(&o), 2, "{to}: {}", stderr(&o));
         let e = stderr(&o);
-        assert!(e.contains(&format!("nightly.toml:{line}:")) && e.contains(part), "{to}: {e}");
-        assert!(!drop.join("archive").exists(), "{to}: an archive was created");
+        assert!(
+            e.contains(&format!("nightly.toml:{line}:")) && e.contains(part),
+            "{to}: {e}"
+        );
+        assert!(
+            !drop.join("archive").exists(),
+            "{to}: an archive was created"
+        );
     }
 }
 
@@ -386,7 +470,11 @@ fn a_run_over_scans_killed_half_way_is_invisible_and_the_next_run_repairs() {
         .into_iter()
         .map(|l| l.replace(&reference.display().to_string(), "DROP"))
         .collect::<Vec<_>>();
-    for point in ["after-commit:points", "after-commit:marker_points", "before-log"] {
+    for point in [
+        "after-commit:points",
+        "after-commit:marker_points",
+        "before-log",
+    ] {
         let root = t.path().join(point.replace(':', "-"));
         let drop = drop_folder(&root);
         let a = drop.join("archive");
@@ -404,12 +492,24 @@ fn a_run_over_scans_killed_half_way_is_invisible_and_the_next_run_repairs() {
         wait_for(&marker, &mut child);
         child.kill().unwrap();
         child.wait().unwrap();
-        assert_eq!(scalar(&a, "SELECT count(*) FROM points", None), 0.0, "killed at {point}");
-        assert_eq!(scalar(&a, "SELECT count(*) FROM sources", None), 0.0, "killed at {point}");
+        assert_eq!(
+            scalar(&a, "SELECT count(*) FROM points", None),
+            0.0,
+            "killed at {point}"
+        );
+        assert_eq!(
+            scalar(&a, "SELECT count(*) FROM sources", None),
+            0.0,
+            "killed at {point}"
+        );
         ok(&a, &["verify"], 0);
         let o = run(&drop, &[]);
         assert_eq!(code(&o), 0, "killed at {point}: {}", stderr(&o));
-        assert!(stderr(&o).contains("repaired"), "killed at {point}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("repaired"),
+            "killed at {point}: {}",
+            stderr(&o)
+        );
         let got: Vec<String> = content_all(&a)
             .into_iter()
             .map(|l| l.replace(&drop.display().to_string(), "DROP"))

@@ -15,14 +15,19 @@ impl<'a> Txn<'a> {
         let ingested = self.sources.len() as u64 - rejected;
         let quarantined: u64 = self.sources.iter().map(|s| s.quarantined).sum();
         if !self.sources.is_empty() {
-            let schema = self.archive.schemas().get("sources")?.arrow_schema();
+            let schema = self
+                .archive
+                .schemas()
+                .get(crate::schema::tables::SOURCES)?
+                .arrow_schema();
             let batch = lineage::sources_batch(schema, &self.sources, &self.run_id, self.version)?;
             let mut stage = self.stage();
-            self.write(&mut stage, "sources", batch).await?;
+            self.write(&mut stage, crate::schema::tables::SOURCES, batch)
+                .await?;
             self.flush_lineage(stage).await?;
         }
         let mut rows = self.rows.clone();
-        rows.insert("runs".into(), 1);
+        rows.insert(crate::schema::tables::RUNS.into(), 1);
         let status = if rejected > 0 || quarantined > 0 {
             "partial"
         } else {
@@ -48,9 +53,16 @@ impl<'a> Txn<'a> {
             pipeline: self.pipeline.clone(),
             report_json: self.report_json.clone(),
         };
-        let batch = lineage::runs_batch(self.archive.schemas().get("runs")?.arrow_schema(), &run)?;
+        let batch = lineage::runs_batch(
+            self.archive
+                .schemas()
+                .get(crate::schema::tables::RUNS)?
+                .arrow_schema(),
+            &run,
+        )?;
         let mut stage = self.stage();
-        self.write(&mut stage, "runs", batch).await?;
+        self.write(&mut stage, crate::schema::tables::RUNS, batch)
+            .await?;
         self.flush_lineage(stage).await?;
 
         crash::point("before-table-commits");

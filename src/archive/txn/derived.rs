@@ -10,7 +10,7 @@ impl<'a> Txn<'a> {
         let t = self
             .tables
             .remove(table)
-            .ok_or_else(|| ArchiveError::Invalid(format!("unknown table {table}")))?;
+            .ok_or_else(|| ArchiveError::UnknownTable(table.to_string()))?;
         let before = delta::active_files(table, &t).await?;
         let (t, added, removed) = delta::compact(
             table,
@@ -54,7 +54,7 @@ impl<'a> Txn<'a> {
         let t = self
             .tables
             .get(table)
-            .ok_or_else(|| ArchiveError::Invalid(format!("unknown table {table}")))?;
+            .ok_or_else(|| ArchiveError::UnknownTable(table.to_string()))?;
         crate::archive::snapshot::TableFiles::of(table, t, &self.archive.table_path(table)).await
     }
 
@@ -75,7 +75,7 @@ impl<'a> Txn<'a> {
         let t = self
             .tables
             .remove(table)
-            .ok_or_else(|| ArchiveError::Invalid(format!("unknown table {table}")))?;
+            .ok_or_else(|| ArchiveError::UnknownTable(table.to_string()))?;
         let before = delta::active_files(table, &t).await?;
         let t = delta::overwrite(
             table,

@@ -21,7 +21,7 @@ use super::log::{self, FileRecord, LogEntry, SourceRef, TablePin};
 use super::stage::{record_file, single_partition, StageWriter, FLUSH_ROWS, TARGET_FILE_BYTES};
 pub use super::stage::{row_group_rows, writer_properties, Stage, ROW_GROUP_ROWS};
 use super::{crash, delta, Archive, ArchiveError, Result};
-use crate::schema::check_batch;
+use crate::schema::{check_batch, tables};
 use crate::util::now_ns;
 use arrow::array::RecordBatch;
 use deltalake::kernel::Add;

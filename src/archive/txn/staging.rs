@@ -26,7 +26,7 @@ impl<'a> Txn<'a> {
             let t = self
                 .tables
                 .get(table)
-                .ok_or_else(|| ArchiveError::Invalid(format!("table {table} is not open")))?;
+                .ok_or_else(|| ArchiveError::UnknownTable(table.to_string()))?;
             let writer = RecordBatchWriter::for_table(t)
                 .map_err(|e| ArchiveError::delta(table, e))?
                 .with_writer_properties(writer_properties())
@@ -62,7 +62,12 @@ impl<'a> Txn<'a> {
     }
 
     /// Adds a data file a reader wrote into `table`'s folder (see `datafile`) to the stage.
-    pub fn add_file(&mut self, stage: &mut Stage, table: &str, file: crate::archive::datafile::WrittenFile) {
+    pub fn add_file(
+        &mut self,
+        stage: &mut Stage,
+        table: &str,
+        file: crate::archive::datafile::WrittenFile,
+    ) {
         stage.files.entry(table.to_string()).or_default().push(file);
     }
 
@@ -130,7 +135,7 @@ impl<'a> Txn<'a> {
         for (table, (adds, rows)) in writers {
             self.pending.entry(table.clone()).or_default().extend(adds);
             *self.rows.entry(table.clone()).or_default() += rows;
-            if table != "quarantine" {
+            if table != crate::schema::tables::QUARANTINE {
                 total += rows;
                 tables.push(table);
             } else {
@@ -158,7 +163,8 @@ impl<'a> Txn<'a> {
         if let Some(batch) = quarantine {
             record.quarantined = batch.num_rows() as u64;
             let mut stage = self.stage();
-            self.write(&mut stage, "quarantine", batch).await?;
+            self.write(&mut stage, crate::schema::tables::QUARANTINE, batch)
+                .await?;
             self.flush_lineage(stage).await?;
         }
         self.sources.push(record);
@@ -209,10 +215,15 @@ impl<'a> Txn<'a> {
         if self.known.is_none() {
             let table = self
                 .tables
-                .get("sources")
-                .ok_or_else(|| ArchiveError::Invalid("table sources is not open".into()))?;
-            self.known =
-                Some(lineage::known_sources(table, &self.archive.table_path("sources")).await?);
+                .get(crate::schema::tables::SOURCES)
+                .ok_or_else(|| ArchiveError::UnknownTable(tables::SOURCES.into()))?;
+            self.known = Some(
+                lineage::known_sources(
+                    table,
+                    &self.archive.table_path(crate::schema::tables::SOURCES),
+                )
+                .await?,
+            );
         }
         Ok(self.known.as_ref().expect("loaded above"))
     }
@@ -222,7 +233,7 @@ impl<'a> Txn<'a> {
         for (table, w) in stage.writers {
             let (adds, rows) = w.finish(&table).await?;
             self.pending.entry(table.clone()).or_default().extend(adds);
-            if table != "runs" {
+            if table != crate::schema::tables::RUNS {
                 *self.rows.entry(table).or_default() += rows;
             }
         }

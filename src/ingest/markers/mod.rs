@@ -9,7 +9,7 @@ pub mod render;
 pub mod track;
 
 use crate::archive;
-use crate::ingest::frames::{load_rgb, parallel};
+use crate::ingest::frames::{load_rgb, parallel, FrameError};
 use crate::ingest::{Companion, FrameFile, FrameReader, FrameRows, IngestError, PriorQuery};
 use crate::schema::tables;
 use arrow::array::{ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch, StringArray};
@@ -55,7 +55,7 @@ struct Found {
 }
 
 /// Decodes a frame file (telling a truncated or unreadable image by name) and finds its dots.
-pub fn detect_file(path: &Path, o: &DetectOptions) -> Result<(u32, u32, Vec<Dot>), String> {
+pub fn detect_file(path: &Path, o: &DetectOptions) -> Result<(u32, u32, Vec<Dot>), FrameError> {
     let img = load_rgb(path)?;
     Ok((img.width(), img.height(), detect(&img, o)))
 }
@@ -74,7 +74,10 @@ pub struct MarkerReader {
 
 impl MarkerReader {
     /// Loads the sequence's force log and frame times.
-    pub fn open(opts: MarkerOptions, schemas: &crate::schema::SchemaSet) -> Result<Self, IngestError> {
+    pub fn open(
+        opts: MarkerOptions,
+        schemas: &crate::schema::SchemaSet,
+    ) -> Result<Self, IngestError> {
         let mut companions = Vec::new();
         let times = match &opts.frame_times {
             Some(p) => {
@@ -144,9 +147,9 @@ impl FrameReader for MarkerReader {
         frames: &[FrameFile],
         resume: Option<polars::prelude::DataFrame>,
         threads: usize,
-    ) -> Vec<Result<FrameRows, String>> {
+    ) -> Vec<Result<FrameRows, FrameError>> {
         // Decode and search the frames in parallel; track them in order.
-        let found: Vec<Result<Found, String>> = parallel(frames, threads, |f| {
+        let found: Vec<Result<Found, FrameError>> = parallel(frames, threads, |f| {
             detect_file(&f.path, &self.opts.detect).map(|(width, height, dots)| Found {
                 width,
                 height,
@@ -165,14 +168,16 @@ impl FrameReader for MarkerReader {
             .zip(found)
             .map(|(f, result)| {
                 let found = result.and_then(|found| match size {
-                    Some((w, h)) if (found.width, found.height) != (w, h) => Err(format!(
-                        "the frame is {}x{} px, the sequence's frames {w}x{h} px",
-                        found.width, found.height
-                    )),
+                    Some((w, h)) if (found.width, found.height) != (w, h) => {
+                        Err(FrameError::Size {
+                            got: (found.width, found.height),
+                            want: (w, h),
+                            of: "the sequence's frames",
+                        })
+                    }
                     _ => Ok(found),
                 })?;
-                self.frame_rows(f, &found, &mut tracker)
-                    .map_err(|e| e.to_string())
+                Ok(self.frame_rows(f, &found, &mut tracker)?)
             })
             .collect()
     }
@@ -274,8 +279,10 @@ fn batch(
     columns: Vec<ArrayRef>,
 ) -> archive::Result<RecordBatch> {
     let schema = schemas.get(table)?.arrow_schema();
-    RecordBatch::try_new(schema, columns)
-        .map_err(|e| archive::ArchiveError::Invalid(format!("{table}: {e}")))
+    RecordBatch::try_new(schema, columns).map_err(|e| archive::ArchiveError::Rows {
+        table: table.into(),
+        message: e.to_string(),
+    })
 }
 
 fn frame_batch(

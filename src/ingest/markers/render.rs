@@ -6,10 +6,12 @@ use std::path::Path;
 
 /// Draws `points` (in polyline order) over the image at `frame` into the PNG `out`: the
 /// polyline in green, each marker ringed, the start marker in yellow.
-pub fn draw_tracks(frame: &Path, points: &[(f32, f32)], out: &Path) -> Result<(), String> {
-    let mut img = image::open(frame)
-        .map_err(|e| format!("cannot read the frame: {e}"))?
-        .to_rgb8();
+pub fn draw_tracks(frame: &Path, points: &[(f32, f32)], out: &Path) -> Result<(), RenderError> {
+    let frame_err = |e: image::ImageError| RenderError::Frame {
+        path: frame.display().to_string(),
+        message: format!("cannot read the frame: {e}"),
+    };
+    let mut img = image::open(frame).map_err(frame_err)?.to_rgb8();
     let green = Rgb([40u8, 230, 60]);
     for w in points.windows(2) {
         draw_line_segment_mut(&mut img, w[0], w[1], green);
@@ -19,7 +21,10 @@ pub fn draw_tracks(frame: &Path, points: &[(f32, f32)], out: &Path) -> Result<()
         draw_hollow_circle_mut(&mut img, (x.round() as i32, y.round() as i32), 9, colour);
     }
     img.save_with_format(out, image::ImageFormat::Png)
-        .map_err(|e| format!("cannot write {}: {e}", out.display()))
+        .map_err(|e| RenderError::Output {
+            path: out.display().to_string(),
+            message: e.to_string(),
+        })
 }
 
 /// Errors of `render tracks`.
@@ -29,12 +34,8 @@ pub enum RenderError {
     Query(#[from] crate::query::QueryError),
     #[error("no markers of sequence '{sequence}' in archive version {version}")]
     NoMarkers { sequence: String, version: u64 },
-    #[error("frame {frame} ({path}): {message}")]
-    Frame {
-        frame: i32,
-        path: String,
-        message: String,
-    },
+    #[error("{path}: {message}")]
+    Frame { path: String, message: String },
     #[error("{path}: {message}")]
     Output { path: String, message: String },
 }
@@ -66,10 +67,22 @@ pub async fn render_sequence(
             hint: String::new(),
         })
     };
-    let frames = df.column("frame").and_then(|c| c.i32().cloned()).map_err(bad)?;
-    let xs = df.column("x_px").and_then(|c| c.f64().cloned()).map_err(bad)?;
-    let ys = df.column("y_px").and_then(|c| c.f64().cloned()).map_err(bad)?;
-    let paths = df.column("path").and_then(|c| c.str().cloned()).map_err(bad)?;
+    let frames = df
+        .column("frame")
+        .and_then(|c| c.i32().cloned())
+        .map_err(bad)?;
+    let xs = df
+        .column("x_px")
+        .and_then(|c| c.f64().cloned())
+        .map_err(bad)?;
+    let ys = df
+        .column("y_px")
+        .and_then(|c| c.f64().cloned())
+        .map_err(bad)?;
+    let paths = df
+        .column("path")
+        .and_then(|c| c.str().cloned())
+        .map_err(bad)?;
     std::fs::create_dir_all(out).map_err(|e| RenderError::Output {
         path: out.display().to_string(),
         message: e.to_string(),
@@ -86,11 +99,7 @@ pub async fn render_sequence(
             .filter_map(|k| Some((xs.get(k)? as f32, ys.get(k)? as f32)))
             .collect();
         let png = out.join(format!("{sequence}_frame_{frame:04}.png"));
-        draw_tracks(Path::new(path), &pts, &png).map_err(|message| RenderError::Frame {
-            frame,
-            path: path.into(),
-            message,
-        })?;
+        draw_tracks(Path::new(path), &pts, &png)?;
         written += 1;
         i = j;
     }

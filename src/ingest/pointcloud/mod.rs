@@ -144,9 +144,12 @@ impl PointCloudReader {
         PointCloudReader {
             format,
             opts,
-            points_table: schemas.get("points").expect("points is embedded").clone(),
-            scans: s("scans"),
-            images: s("scan_images"),
+            points_table: schemas
+                .get(crate::schema::tables::POINTS)
+                .expect("points is embedded")
+                .clone(),
+            scans: s(crate::schema::tables::SCANS),
+            images: s(crate::schema::tables::SCAN_IMAGES),
         }
     }
 }
@@ -170,10 +173,7 @@ struct Decoded {
 
 impl PointCloudReader {
     fn threads(&self) -> usize {
-        self.opts
-            .threads
-            .unwrap_or_else(crate::util::cores)
-            .max(1)
+        self.opts.threads.unwrap_or_else(crate::util::cores).max(1)
     }
 
     fn decode(&self, path: &Path, scratch: &Path) -> Result<Decoded, IngestError> {
@@ -338,7 +338,7 @@ impl Reader for PointCloudReader {
     }
 
     fn table(&self) -> &'static str {
-        "points"
+        crate::schema::tables::POINTS
     }
 
     fn hashes_alongside(&self) -> bool {
@@ -426,7 +426,7 @@ impl PointChunks<'_> {
         for w in written {
             for file in w? {
                 self.ready.push_back(Chunk::File {
-                    table: "points",
+                    table: crate::schema::tables::POINTS,
                     file,
                 });
             }
@@ -436,14 +436,14 @@ impl PointChunks<'_> {
         let scans = rows::scans_batch(&r.scans, &d, o, &sha)
             .map_err(|e| IngestError::new(path, "scans", e.to_string()))?;
         self.ready.push_back(Chunk::Rows {
-            table: "scans",
+            table: crate::schema::tables::SCANS,
             batch: scans,
         });
         if !d.images.is_empty() {
             let batch = rows::images_batch(&r.images, &d.images, o, &sha)
                 .map_err(|e| IngestError::new(path, "images", e.to_string()))?;
             self.ready.push_back(Chunk::Rows {
-                table: "scan_images",
+                table: crate::schema::tables::SCAN_IMAGES,
                 batch,
             });
         }
@@ -525,7 +525,7 @@ impl PointsSink<'_> {
                             .tables_dir
                             .as_ref()
                             .ok_or_else(|| fail("no archive to write data files into".into()))?
-                            .join("points");
+                            .join(crate::schema::tables::POINTS);
                         let partition = [
                             ("site".to_string(), self.r.opts.site.clone()),
                             ("timestep".to_string(), self.r.opts.timestep.to_string()),

@@ -577,7 +577,7 @@ impl<'a> LogRows<'a> {
     fn flush(&mut self) -> Result<(), IngestError> {
         for group in self.builder.finish_groups() {
             self.out.push_back(Chunk::Group {
-                table: "sensor_readings",
+                table: crate::schema::tables::SENSOR_READINGS,
                 group,
                 columns: FILE_COLUMNS,
             });
@@ -613,7 +613,7 @@ impl<'a> LogRows<'a> {
         if text.trim() == self.layout.header_line {
             self.begin_hold();
             self.out.push_back(Chunk::Rejected(Rejected::line(
-                "sensor_readings",
+                crate::schema::tables::SENSOR_READINGS,
                 no,
                 off,
                 text,
@@ -628,7 +628,7 @@ impl<'a> LogRows<'a> {
                 format!("truncated last line (no line end): {reason}")
             };
             self.out.push_back(Chunk::Rejected(Rejected::line(
-                "sensor_readings",
+                crate::schema::tables::SENSOR_READINGS,
                 no,
                 off,
                 text,

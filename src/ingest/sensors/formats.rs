@@ -406,7 +406,7 @@ fn force_tester(h: &Head, opts: &SensorOptions) -> Result<Layout, String> {
     });
     let start_ns = match (opts.start_time_ns, from_preamble) {
         (Some(t), _) => t,
-        (None, Some(text)) => super::parse_start_time(&text, opts.timezone)?,
+        (None, Some(text)) => super::parse_start_time(&text, opts.timezone).map_err(|e| e.to_string())?,
         (None, None) => return Err("the force-tester log needs its start time: give --start-time or a '# start: <time>' line".into()),
     };
     let channels = vec![

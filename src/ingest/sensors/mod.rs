@@ -60,47 +60,61 @@ pub const KINDS: &[&str] = &[
     "force_tester",
 ];
 
+/// A sensor option that cannot be used (from the command line or a pipeline file).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum OptionError {
+    #[error("sensor kind '{kind}' is not supported yet (supported: {supported})")]
+    UnknownKind { kind: String, supported: String },
+    #[error("'{0}' is not an IANA time zone (e.g. Europe/Copenhagen, UTC)")]
+    TimeZone(String),
+    #[error("start time '{0}' is not a date-time")]
+    NotATime(String),
+    #[error("start time '{0}' has no zone: give --timezone or an RFC 3339 time")]
+    NoZone(String),
+    #[error("start time '{0}' is out of range")]
+    OutOfRange(String),
+    #[error("ADC bit depth {0} is not 8, 10, 12 or 16")]
+    AdcBits(u32),
+}
+
 /// A start time: RFC 3339, or a local date-time in `tz`.
-pub fn parse_start_time(text: &str, tz: Option<chrono_tz::Tz>) -> Result<i64, String> {
+pub fn parse_start_time(text: &str, tz: Option<chrono_tz::Tz>) -> Result<i64, OptionError> {
     if let Ok(t) = chrono::DateTime::parse_from_rfc3339(text.trim()) {
         return t
             .timestamp_nanos_opt()
-            .ok_or_else(|| format!("start time '{text}' is out of range"));
+            .ok_or_else(|| OptionError::OutOfRange(text.into()));
     }
-    let local = csvlog::parse_local(text)
-        .ok_or_else(|| format!("start time '{text}' is not a date-time"))?;
-    let tz = tz.ok_or_else(|| {
-        format!("start time '{text}' has no zone: give --timezone or an RFC 3339 time")
-    })?;
+    let local = csvlog::parse_local(text).ok_or_else(|| OptionError::NotATime(text.into()))?;
+    let tz = tz.ok_or_else(|| OptionError::NoZone(text.into()))?;
     csvlog::local_to_utc(local, tz, None)
         .map(|(t, _)| t)
-        .ok_or_else(|| format!("start time '{text}' is out of range"))
+        .ok_or_else(|| OptionError::OutOfRange(text.into()))
 }
 
 /// Parses a time zone name (IANA, e.g. Europe/Copenhagen).
-pub fn parse_timezone(name: &str) -> Result<chrono_tz::Tz, String> {
+pub fn parse_timezone(name: &str) -> Result<chrono_tz::Tz, OptionError> {
     name.parse::<chrono_tz::Tz>()
-        .map_err(|_| format!("'{name}' is not an IANA time zone (e.g. Europe/Copenhagen, UTC)"))
+        .map_err(|_| OptionError::TimeZone(name.into()))
 }
 
 /// An error naming the supported kinds unless `kind` is one of them.
-pub fn check_kind(kind: &str) -> Result<(), String> {
+pub fn check_kind(kind: &str) -> Result<(), OptionError> {
     if KINDS.contains(&kind) {
         Ok(())
     } else {
-        Err(format!(
-            "sensor kind '{kind}' is not supported yet (supported: {})",
-            KINDS.join(", ")
-        ))
+        Err(OptionError::UnknownKind {
+            kind: kind.into(),
+            supported: KINDS.join(", "),
+        })
     }
 }
 
 /// The reader for a sensor kind.
-pub fn reader_for(opts: SensorOptions) -> Result<Box<dyn Reader>, String> {
+pub fn reader_for(opts: SensorOptions) -> Result<Box<dyn Reader>, OptionError> {
     check_kind(&opts.kind)?;
     if let Some(b) = opts.adc_bits {
         if ![8, 10, 12, 16].contains(&b) {
-            return Err(format!("ADC bit depth {b} is not 8, 10, 12 or 16"));
+            return Err(OptionError::AdcBits(b));
         }
     }
     Ok(Box::new(formats::SensorLogReader::new(opts)))

@@ -369,7 +369,7 @@ impl ReadingsBuilder {
     pub fn finish(&mut self) -> Result<RecordBatch, IngestError> {
         let fail = |e: String| IngestError::new(std::path::Path::new("-"), "batch", e);
         let schema = SchemaSet::embedded()
-            .get("sensor_readings")
+            .get(crate::schema::tables::SENSOR_READINGS)
             .map_err(|e| fail(e.to_string()))?;
         let batches = self
             .finish_groups()

@@ -4,7 +4,7 @@
 pub mod trace;
 
 use crate::archive;
-use crate::ingest::frames::{load_rgb, parallel};
+use crate::ingest::frames::{load_rgb, parallel, FrameError};
 use crate::ingest::{Companion, FrameFile, FrameReader, FrameRows, IngestError};
 use crate::schema::tables;
 use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int32Array, RecordBatch, StringArray};
@@ -64,8 +64,10 @@ fn rows(
         Arc::new(StringArray::from(vec![Some(baseline_sha256); n])),
     ];
     let schema = schemas.get(tables::STEM_TRACKS)?.arrow_schema();
-    RecordBatch::try_new(schema, columns)
-        .map_err(|e| archive::ArchiveError::Invalid(format!("stem_tracks: {e}")))
+    RecordBatch::try_new(schema, columns).map_err(|e| archive::ArchiveError::Rows {
+        table: tables::STEM_TRACKS.into(),
+        message: e.to_string(),
+    })
 }
 
 /// The reader of one plant's stem sequence, its baseline loaded.
@@ -78,9 +80,12 @@ pub struct StemReader {
 
 impl StemReader {
     /// Loads the baseline (an error names it).
-    pub fn open(opts: &StemOptions, schemas: &crate::schema::SchemaSet) -> Result<Self, IngestError> {
+    pub fn open(
+        opts: &StemOptions,
+        schemas: &crate::schema::SchemaSet,
+    ) -> Result<Self, IngestError> {
         let baseline = load_rgb(&opts.baseline)
-            .map_err(|e| IngestError::new(&opts.baseline, "baseline", e))?;
+            .map_err(|e| IngestError::new(&opts.baseline, "baseline", e.to_string()))?;
         let companion = Companion::hash(&opts.baseline, "image", "stem_baseline")?;
         Ok(StemReader {
             plant: opts.plant.clone(),
@@ -109,24 +114,30 @@ impl FrameReader for StemReader {
         frames: &[FrameFile],
         _resume: Option<polars::prelude::DataFrame>,
         threads: usize,
-    ) -> Vec<Result<FrameRows, String>> {
+    ) -> Vec<Result<FrameRows, FrameError>> {
         let (bw, bh) = self.baseline.dimensions();
         let baseline_sha = &self.companions[0].sha256;
         parallel(frames, threads, |f| {
             let img = load_rgb(&f.path)?;
             if img.dimensions() != (bw, bh) {
-                return Err(format!(
-                    "the frame is {}x{} px, the baseline {bw}x{bh} px",
-                    img.width(),
-                    img.height()
-                ));
+                return Err(FrameError::Size {
+                    got: img.dimensions(),
+                    want: (bw, bh),
+                    of: "the baseline",
+                });
             }
             Ok(match trace(&img, &self.baseline) {
                 Some(stem) => FrameRows {
                     batches: vec![(
                         tables::STEM_TRACKS,
-                        rows(&self.schemas, &self.plant, f.frame, &stem, &f.sha256, baseline_sha)
-                            .map_err(|e| e.to_string())?,
+                        rows(
+                            &self.schemas,
+                            &self.plant,
+                            f.frame,
+                            &stem,
+                            &f.sha256,
+                            baseline_sha,
+                        )?,
                     )],
                     format: format!("image; stem of {} points", stem.points.len()),
                 },
