@@ -6,7 +6,8 @@
 use super::frames::{self, FrameReader};
 use super::report::{IngestReport, SourceReport, SourceStatus};
 use super::{
-    file_state, quarantine, Chunk, IngestError, PendingHash, Reader, Rejected, SourceContext, Span,
+    file_state, quarantine, Chunk, IngestError, PendingHash, PriorQuery, Reader, Rejected,
+    SourceContext,
 };
 use crate::archive::{self, Archive, SourceOutcome, SourceRecord, Txn, TxnOptions};
 use crate::schema::tables;
@@ -250,13 +251,13 @@ pub async fn ingest_one(
         }
         ctx.sha256 = sha256.clone();
     }
-    // Only where the archive holds records of this kind can the file repeat some: the span
-    // (a pass over the file) is worked out only then.
+    // Only where the archive holds records of this kind can the file repeat some: the
+    // reader's query (a pass over the file for its time span) is worked out only then.
     if let Some(lookup) = reader.overlap() {
         if let Some(plan) = earlier_files(txn, lookup).await? {
-            match reader.span(&ctx) {
-                Ok(Some(span)) => {
-                    ctx.prior = std::sync::Arc::new(prior_records(plan, &span).await?)
+            match reader.prior(&ctx) {
+                Ok(Some(q)) => {
+                    ctx.prior_rows = Some(std::sync::Arc::new(query_prior(plan, q).await?))
                 }
                 Ok(None) => {}
                 // The read below reports the file's error with its place.
@@ -361,46 +362,20 @@ async fn earlier_files(
     Ok((!plan.files.is_empty()).then_some(plan))
 }
 
-/// The archived readings of a span in the files of `plan`.
-async fn prior_records(
+/// The rows of `plan`'s files a reader asked for.
+pub(crate) async fn query_prior(
     plan: archive::snapshot::TableFiles,
-    span: &Span,
-) -> archive::Result<std::collections::HashSet<(String, i64, u64)>> {
+    q: PriorQuery,
+) -> archive::Result<polars::prelude::DataFrame> {
     use polars::prelude::*;
-    let span = span.clone();
-    crate::query::off_runtime("looking up earlier readings", || {
-        let df = crate::query::lazy_table(&plan)
+    let what = format!("reading archived rows of {}", q.table);
+    crate::query::off_runtime(&what, move || {
+        crate::query::lazy_table(&plan)
             .map_err(|e| e.to_string())?
-            .filter(
-                col("device_id")
-                    .eq(lit(span.device_id.clone()))
-                    .and(col("kind").eq(lit(span.kind.clone())))
-                    .and(col("ts_ns").gt_eq(lit(span.from_ns)))
-                    .and(col("ts_ns").lt_eq(lit(span.to_ns))),
-            )
-            .select([col("sensor_id"), col("ts_ns"), col("raw_value")])
+            .filter(q.filter)
+            .select(q.columns.iter().map(|c| col(*c)).collect::<Vec<_>>())
             .collect()
-            .map_err(|e| e.to_string())?;
-        let ids = df
-            .column("sensor_id")
-            .and_then(|c| c.str().cloned())
-            .map_err(|e| e.to_string())?;
-        let ts = df
-            .column("ts_ns")
-            .and_then(|c| c.i64().cloned())
-            .map_err(|e| e.to_string())?;
-        let raw = df
-            .column("raw_value")
-            .and_then(|c| c.f64().cloned())
-            .map_err(|e| e.to_string())?;
-        Ok(ids
-            .iter()
-            .zip(ts.iter())
-            .zip(raw.iter())
-            .filter_map(|((i, t), r)| {
-                Some((i?.to_string(), t?, r.map(f64::to_bits).unwrap_or(u64::MAX)))
-            })
-            .collect())
+            .map_err(|e| e.to_string())
     })
 }
 

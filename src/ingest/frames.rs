@@ -5,7 +5,7 @@
 
 use super::driver::{self, Checks};
 use super::report::{SourceReport, SourceStatus};
-use super::{quarantine, IngestError, Rejected, SourceContext};
+use super::{quarantine, IngestError, PriorQuery, Rejected, SourceContext};
 use crate::archive::{self, SourceOutcome, SourceRecord, Txn};
 use arrow::array::RecordBatch;
 use sha2::{Digest, Sha256};
@@ -81,14 +81,6 @@ impl Companion {
             kind: kind.into(),
         })
     }
-}
-
-/// Archived rows a reader resumes from (a tracker's last positions): the rows of `table`
-/// matching `filter`, with `columns`.
-pub struct PriorQuery {
-    pub table: &'static str,
-    pub filter: polars::prelude::Expr,
-    pub columns: Vec<&'static str>,
 }
 
 /// The rows of one frame, for the tables its reader writes.
@@ -380,22 +372,12 @@ async fn prior_rows(
     txn: &mut Txn<'_>,
     q: PriorQuery,
 ) -> archive::Result<Option<polars::prelude::DataFrame>> {
-    use polars::prelude::*;
     txn.flush_tables().await?;
     let plan = txn.scan_plan(q.table).await?;
     if plan.files.is_empty() {
         return Ok(None);
     }
-    let what = format!("reading archived rows of {}", q.table);
-    let df = crate::query::off_runtime(&what, move || {
-        crate::query::lazy_table(&plan)
-            .map_err(|e| e.to_string())?
-            .filter(q.filter)
-            .select(q.columns.iter().map(|c| col(*c)).collect::<Vec<_>>())
-            .collect()
-            .map_err(|e| e.to_string())
-    })?;
-    Ok(Some(df))
+    super::driver::query_prior(plan, q).await.map(Some)
 }
 
 /// Records frame `f` as rejected for `reason`, with a quarantine row naming it (for `table`).

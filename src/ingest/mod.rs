@@ -26,7 +26,7 @@ use arrow::array::RecordBatch;
 use std::path::{Path, PathBuf};
 
 pub use driver::{ingest_inputs, AnyReader, Input};
-pub use frames::{Companion, FrameFile, FrameReader, FrameRows, PriorQuery};
+pub use frames::{Companion, FrameFile, FrameReader, FrameRows};
 pub use quarantine::Rejected;
 pub use report::{has_rejections, IngestReport, SourceReport, SourceStatus};
 
@@ -78,9 +78,9 @@ pub enum Chunk {
 pub struct SourceContext {
     pub path: PathBuf,
     pub sha256: String,
-    /// Records the archive already holds in the file's span (see [`Reader::span`]), as
-    /// (sensor, time ns, raw value bits): the overlap of files split at midnight or noon.
-    pub prior: std::sync::Arc<std::collections::HashSet<(String, i64, u64)>>,
+    /// The archived rows the reader asked for ([`Reader::prior`]), if the archive has any
+    /// in the reader's partition.
+    pub prior_rows: Option<std::sync::Arc<polars::prelude::DataFrame>>,
     /// A folder for a reader's temporary files (on the archive's file system), if any.
     pub scratch: Option<PathBuf>,
     /// The folder holding the archive's table folders, for readers that write data files
@@ -91,13 +91,14 @@ pub struct SourceContext {
     pub pending_sha256: Option<std::sync::Arc<PendingHash>>,
 }
 
-/// The records a file may repeat from earlier files: a device's readings in a time span.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Span {
-    pub device_id: String,
-    pub kind: String,
-    pub from_ns: i64,
-    pub to_ns: i64,
+/// Archived rows a reader asks for before it reads: the records a file may repeat from
+/// earlier files (a sensor log split at midnight), or where a tracker resumes (a sequence's
+/// last frame) — the rows of `table` matching `filter`, with `columns`.
+#[derive(Clone)]
+pub struct PriorQuery {
+    pub table: &'static str,
+    pub filter: polars::prelude::Expr,
+    pub columns: Vec<&'static str>,
 }
 
 /// The table partition a reader's files may overlap in (see [`Reader::overlap`]).
@@ -119,13 +120,13 @@ pub trait Reader: Sync {
     fn detect(&self, ctx: &SourceContext) -> Result<String, IngestError>;
     /// Where files of this reader may repeat records of earlier files (a table and its
     /// partition); None for formats whose files never overlap. Only when that partition holds
-    /// files does the driver ask for [`Reader::span`].
+    /// files does the driver ask for [`Reader::prior`].
     fn overlap(&self) -> Option<Overlap> {
         None
     }
-    /// The span of records this file may share with files already archived; the driver then
-    /// looks them up and passes them in [`SourceContext::prior`]. None: no such overlap.
-    fn span(&self, _ctx: &SourceContext) -> Result<Option<Span>, IngestError> {
+    /// The archived rows this file may repeat; the driver looks them up in the partition of
+    /// [`Reader::overlap`] and passes them in [`SourceContext::prior_rows`]. None: none.
+    fn prior(&self, _ctx: &SourceContext) -> Result<Option<PriorQuery>, IngestError> {
         Ok(None)
     }
     /// Streams the file's chunks. An `Err` item rejects the whole file.

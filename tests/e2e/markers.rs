@@ -153,6 +153,7 @@ fn ingest_sequence(
 
 fn assert_goals(name: &str, s: &Score) {
     assert_eq!(s.missed, 0, "{name}: every visible marker found: {s:?}");
+    assert!(s.matched > 0, "{name}: markers matched: {s:?}");
     assert_eq!(s.false_positives, 0, "{name}: no distractor taken: {s:?}");
     assert!(s.mean_error_px <= 0.2, "{name}: mean centroid error {s:?}");
     assert_eq!(

@@ -253,6 +253,25 @@ struct Held {
 /// Readings held at most after a restart; beyond, they are written with their logged times.
 const HOLD_MAX: usize = 200_000;
 
+/// The archived readings a file may repeat (sensor_id, ts_ns, raw_value rows) as (sensor,
+/// time, raw value bits); a missing raw value is all bits set, as in the duplicate check.
+pub fn prior_set(df: &polars::prelude::DataFrame) -> std::collections::HashSet<(String, i64, u64)> {
+    let (Ok(ids), Ok(ts), Ok(raw)) = (
+        df.column("sensor_id").and_then(|c| c.str().cloned()),
+        df.column("ts_ns").and_then(|c| c.i64().cloned()),
+        df.column("raw_value").and_then(|c| c.f64().cloned()),
+    ) else {
+        return Default::default();
+    };
+    ids.iter()
+        .zip(ts.iter())
+        .zip(raw.iter())
+        .filter_map(|((i, t), r)| {
+            Some((i?.to_string(), t?, r.map(f64::to_bits).unwrap_or(u64::MAX)))
+        })
+        .collect()
+}
+
 /// Streams the readings of a log with a known layout.
 pub struct LogRows<'a> {
     ctx: &'a SourceContext,
@@ -269,6 +288,8 @@ pub struct LogRows<'a> {
     by_sensor: HashMap<String, usize>,
     /// (channel, time, raw value bits) of the last readings, for duplicate detection.
     recent: VecDeque<(usize, i64, u64)>,
+    /// (sensor, time, raw value bits) of the archived readings this file may repeat.
+    prior: std::collections::HashSet<(String, i64, u64)>,
     line_channels: Vec<usize>,
     raws: Vec<Option<f64>>,
     /// Since a restart (a repeated header, or time going back): readings held until an NTP
@@ -312,6 +333,7 @@ impl<'a> LogRows<'a> {
             channels,
             by_sensor: HashMap::new(),
             recent: VecDeque::new(),
+            prior: ctx.prior_rows.as_deref().map(prior_set).unwrap_or_default(),
             line_channels: Vec::new(),
             raws: Vec::new(),
             held: None,
@@ -381,9 +403,8 @@ impl<'a> LogRows<'a> {
                 .rev()
                 .take_while(|k| k.1 >= ts)
                 .any(|k| *k == (ch, ts, bits)))
-            || (!self.ctx.prior.is_empty()
+            || (!self.prior.is_empty()
                 && self
-                    .ctx
                     .prior
                     .contains(&(self.channels[ch].spec.sensor_id.clone(), ts, bits)));
         // A repeat is not remembered again: the newest entries stay the newest times.

@@ -4,7 +4,7 @@
 
 use super::csvlog::{Channel, Conversion, Layout, Lines, LogRows, Shape, Times};
 use super::SensorOptions;
-use crate::ingest::{Chunks, IngestError, Reader, SourceContext, Span};
+use crate::ingest::{Chunks, IngestError, PriorQuery, Reader, SourceContext};
 
 /// Lines looked at before reading, to decide units and time formats.
 const PEEK_LINES: usize = 64;
@@ -495,9 +495,10 @@ impl Reader for SensorLogReader {
             .unwrap_or_else(|| "empty".into()))
     }
 
-    /// The file's first and last times (a pass over its time column), widened by a day so
-    /// that daylight-saving and clock faults cannot hide an overlap.
-    fn span(&self, ctx: &SourceContext) -> Result<Option<Span>, IngestError> {
+    /// The device's readings between the file's first and last times (a pass over its time
+    /// column), widened by a day so that daylight-saving and clock faults cannot hide an
+    /// overlap: what a log split at midnight or noon repeats (see `csvlog::prior_set`).
+    fn prior(&self, ctx: &SourceContext) -> Result<Option<PriorQuery>, IngestError> {
         let Some((layout, header_line, _)) = self.layout(ctx)? else {
             return Ok(None);
         };
@@ -517,11 +518,15 @@ impl Reader for SensorLogReader {
             }
         }
         const DAY: i64 = 86_400_000_000_000;
-        Ok((lo <= hi).then(|| Span {
-            device_id: self.opts.device_id.clone(),
-            kind: self.opts.kind.clone(),
-            from_ns: lo.saturating_sub(DAY),
-            to_ns: hi.saturating_add(DAY),
+        use polars::prelude::{col, lit};
+        Ok((lo <= hi).then(|| PriorQuery {
+            table: crate::schema::tables::SENSOR_READINGS,
+            filter: col("device_id")
+                .eq(lit(self.opts.device_id.clone()))
+                .and(col("kind").eq(lit(self.opts.kind.clone())))
+                .and(col("ts_ns").gt_eq(lit(lo.saturating_sub(DAY))))
+                .and(col("ts_ns").lt_eq(lit(hi.saturating_add(DAY)))),
+            columns: vec!["sensor_id", "ts_ns", "raw_value"],
         }))
     }
 
