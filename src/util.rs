@@ -149,13 +149,16 @@ pub fn cores() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get())
 }
 
+/// A name that cannot be a partition value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("'{0}' must be a non-empty name without / \\ or =")]
+pub struct PartitionNameError(pub String);
+
 /// A name that becomes a partition value (site, sequence, plant): non-empty, without path or
 /// partition separators.
-pub fn check_partition_name(name: &str) -> Result<(), String> {
+pub fn check_partition_name(name: &str) -> Result<(), PartitionNameError> {
     if name.trim().is_empty() || name.contains(['/', '\\', '=']) {
-        return Err(format!(
-            "'{name}' must be a non-empty name without / \\ or ="
-        ));
+        return Err(PartitionNameError(name.into()));
     }
     Ok(())
 }

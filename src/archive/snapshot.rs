@@ -13,19 +13,26 @@ pub enum AsOf {
     Time(chrono::DateTime<chrono::Utc>),
 }
 
+/// An `--as-of` that is neither a version nor a time.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("'{text}' is neither an archive version (an integer) nor an RFC 3339 time: {reason}")]
+pub struct ParseAsOfError {
+    pub text: String,
+    pub reason: String,
+}
+
 impl std::str::FromStr for AsOf {
-    type Err = String;
+    type Err = ParseAsOfError;
     /// An integer is a version; anything else must be an RFC 3339 time.
-    fn from_str(s: &str) -> std::result::Result<AsOf, String> {
+    fn from_str(s: &str) -> std::result::Result<AsOf, ParseAsOfError> {
         if let Ok(v) = s.parse::<u64>() {
             return Ok(AsOf::Version(v));
         }
         chrono::DateTime::parse_from_rfc3339(s)
             .map(|t| AsOf::Time(t.with_timezone(&chrono::Utc)))
-            .map_err(|e| {
-                format!(
-                    "'{s}' is neither an archive version (an integer) nor an RFC 3339 time: {e}"
-                )
+            .map_err(|e| ParseAsOfError {
+                text: s.into(),
+                reason: e.to_string(),
             })
     }
 }

@@ -52,7 +52,7 @@ pub fn dispatch(
             rule,
         } => {
             let r = rule_of(*states, *radius, *tie, rule)?;
-            let p = phase::enumerate(*width, *height, r).map_err(CliError::Usage)?;
+            let p = phase::enumerate(*width, *height, r)?;
             if json {
                 println!(
                     "{}",
@@ -81,7 +81,7 @@ pub fn dispatch(
             let mut e = experiment(setups, *runs)?;
             if let Some(p) = init {
                 let states = e.states.iter().copied().min().unwrap_or(2);
-                e.init = Some(formation::raster::read(p, states).map_err(CliError::Usage)?);
+                e.init = Some(formation::raster::read(p, states)?);
             }
             let archive = Archive::open(dir)?;
             let done = runtime()?.block_on(formation::simulate(&archive, &e, opts))?;
@@ -159,7 +159,7 @@ fn evaluate(
     as_of: Option<&str>,
     json: bool,
 ) -> CliResult {
-    let g = formation::raster::read(raster, states).map_err(CliError::Usage)?;
+    let g = formation::raster::read(raster, states)?;
     let archive = Archive::open(dir)?;
     let snapshot = archive.snapshot(&parse_as_of(as_of)?)?;
     let ev = runtime()?.block_on(formation::evaluate(&snapshot, &g, states, radius))?;

@@ -35,6 +35,12 @@ pub enum CliError {
     #[error(transparent)]
     SensorOptions(#[from] crate::ingest::sensors::OptionError),
     #[error(transparent)]
+    Raster(#[from] crate::formation::raster::RasterError),
+    #[error(transparent)]
+    AsOf(#[from] crate::archive::snapshot::ParseAsOfError),
+    #[error(transparent)]
+    Phase(#[from] crate::models::phase::PhaseError),
+    #[error(transparent)]
     Render(#[from] crate::ingest::markers::render::RenderError),
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
@@ -54,7 +60,7 @@ pub fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
 pub fn parse_as_of(s: Option<&str>) -> Result<AsOf, CliError> {
     match s {
         None => Ok(AsOf::Head),
-        Some(s) => s.parse().map_err(CliError::Usage),
+        Some(s) => Ok(s.parse()?),
     }
 }
 

@@ -5,8 +5,24 @@
 use crate::models::ca::Grid;
 use std::path::Path;
 
+/// A raster that cannot be read: the file, and what is wrong where.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{message}")]
+pub struct RasterError {
+    pub path: std::path::PathBuf,
+    /// The message, naming the file and the line.
+    pub message: String,
+}
+
 /// Reads a raster with `states` states; errors name the file and the line or pixel.
-pub fn read(path: &Path, states: u8) -> Result<Grid, String> {
+pub fn read(path: &Path, states: u8) -> Result<Grid, RasterError> {
+    read_text_or_png(path, states).map_err(|message| RasterError {
+        path: path.to_path_buf(),
+        message,
+    })
+}
+
+fn read_text_or_png(path: &Path, states: u8) -> Result<Grid, String> {
     let shown = path.display();
     if states < 2 {
         return Err(format!("{shown}: a raster needs 2 or more states"));
@@ -82,15 +98,21 @@ mod tests {
             (3, 2, vec![0, 1, 1, 1, 0, 0])
         );
         std::fs::write(&t, "0 1\n1 2\n").unwrap();
-        let e = read(&t, 2).unwrap_err();
+        let e = read(&t, 2).unwrap_err().message;
         assert!(e.contains("line 2") && e.contains("'2'"), "{e}");
         std::fs::write(&t, "0 1\n1\n").unwrap();
-        assert!(read(&t, 2).unwrap_err().contains("the first row has 2"));
+        assert!(read(&t, 2)
+            .unwrap_err()
+            .message
+            .contains("the first row has 2"));
         let p = d.path().join("g.png");
         let img = image::GrayImage::from_raw(2, 1, vec![0, 255]).unwrap();
         img.save(&p).unwrap();
         assert_eq!(read(&p, 2).unwrap().cells, vec![0, 1]);
         std::fs::write(&p, b"not a png").unwrap();
-        assert!(read(&p, 2).unwrap_err().contains("not a readable PNG"));
+        assert!(read(&p, 2)
+            .unwrap_err()
+            .message
+            .contains("not a readable PNG"));
     }
 }

@@ -53,20 +53,28 @@ fn successors(w: usize, h: usize, rule: Rule) -> Vec<u32> {
     out
 }
 
+/// Why a phase space cannot be enumerated.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PhaseError {
+    #[error("the phase space needs a deterministic tie rule: keep or lowest")]
+    RandomTies,
+    #[error(
+        "{states}^{cells} configurations is more than the {MAX_CONFIGURATIONS} enumerated at most"
+    )]
+    TooLarge { states: u8, cells: usize },
+}
+
 /// Enumerates the phase space (deterministic tie rules only).
-pub fn enumerate(w: usize, h: usize, rule: Rule) -> Result<PhaseSpace, String> {
+pub fn enumerate(w: usize, h: usize, rule: Rule) -> Result<PhaseSpace, PhaseError> {
     if rule.tie == Tie::Random {
-        return Err("the phase space needs a deterministic tie rule: keep or lowest".into());
+        return Err(PhaseError::RandomTies);
     }
     let total = (rule.states as u64)
         .checked_pow((w * h) as u32)
         .filter(|&t| t <= MAX_CONFIGURATIONS)
-        .ok_or_else(|| {
-            format!(
-                "{}^{} configurations is more than the {MAX_CONFIGURATIONS} enumerated at most",
-                rule.states,
-                w * h
-            )
+        .ok_or(PhaseError::TooLarge {
+            states: rule.states,
+            cells: w * h,
         })?;
     let succ = successors(w, h, rule);
     const UNKNOWN: u32 = u32::MAX;

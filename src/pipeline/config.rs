@@ -287,7 +287,8 @@ impl Pipeline {
                 glob_s.push('/');
             }
             let at_glob = src.glob.span().start;
-            let pattern = super::pattern::Pattern::parse(&glob_s).map_err(|e| err(at_glob, e))?;
+            let pattern =
+                super::pattern::Pattern::parse(&glob_s).map_err(|e| err(at_glob, e.to_string()))?;
             if let Err(e) = glob::Pattern::new(&pattern.glob) {
                 return Err(err(
                     at_glob,

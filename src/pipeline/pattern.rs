@@ -4,6 +4,11 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+/// What is wrong with a glob's placeholders.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct PatternError(pub String);
+
 /// A glob whose components may hold `{name}` placeholders (each matching one or more
 /// characters other than `/`).
 #[derive(Debug, Clone, PartialEq)]
@@ -26,7 +31,11 @@ enum Token {
 
 impl Pattern {
     /// Parses `text` (an absolute glob); errors say what is wrong with a placeholder.
-    pub fn parse(text: &str) -> Result<Pattern, String> {
+    pub fn parse(text: &str) -> Result<Pattern, PatternError> {
+        Self::parse_text(text).map_err(PatternError)
+    }
+
+    fn parse_text(text: &str) -> Result<Pattern, String> {
         let folders = text.ends_with('/');
         let trimmed = text.trim_end_matches('/');
         let mut glob = String::new();
