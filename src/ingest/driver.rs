@@ -311,16 +311,7 @@ pub async fn ingest_one(
         return Ok(report);
     }
     match result {
-        Ok(()) => {
-            if stage.total_rows() == 0 {
-                record.outcome = SourceOutcome::Empty;
-            }
-            txn.accept(stage, record).await?;
-            let accepted = txn.last_source().expect("accept pushed a source");
-            report.status = accepted.outcome.into();
-            report.rows = accepted.rows;
-            report.quarantined = accepted.quarantined;
-        }
+        Ok(()) => accept(txn, stage, record, &mut report).await?,
         Err(ReadFailure::Input(e)) => {
             record.error = Some(e.to_string());
             report.error = Some(e.to_string());
@@ -342,6 +333,25 @@ pub async fn ingest_one(
     }
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// Accepts a source read through `stage` (empty when it wrote no rows) and reports it.
+pub(crate) async fn accept(
+    txn: &mut Txn<'_>,
+    stage: archive::Stage,
+    mut record: SourceRecord,
+    report: &mut SourceReport,
+) -> archive::Result<()> {
+    if stage.total_rows() == 0 {
+        record.outcome = SourceOutcome::Empty;
+    }
+    txn.accept(stage, record).await?;
+    let accepted = txn.last_source().expect("accept pushed a source");
+    report.status = accepted.outcome.into();
+    report.rows = accepted.rows;
+    report.quarantined = accepted.quarantined;
+    report.format = Some(accepted.format.clone());
+    Ok(())
 }
 
 /// The files of the reader's table in its partition, as this transaction sees them (files

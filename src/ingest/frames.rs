@@ -6,7 +6,7 @@
 use super::driver::{self, Checks};
 use super::report::{SourceReport, SourceStatus};
 use super::{quarantine, IngestError, PriorQuery, Rejected, SourceContext};
-use crate::archive::{self, SourceOutcome, SourceRecord, Txn};
+use crate::archive::{self, SourceRecord, Txn};
 use arrow::array::RecordBatch;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -347,14 +347,7 @@ pub async fn ingest_sequence(
                     txn.write(&mut stage, table, batch).await?;
                 }
                 rec.format = rows.format;
-                if stage.total_rows() == 0 {
-                    rec.outcome = SourceOutcome::Empty;
-                }
-                txn.accept(stage, rec).await?;
-                let accepted = txn.last_source().expect("accept pushed a source");
-                report.status = accepted.outcome.into();
-                report.rows = accepted.rows;
-                report.format = Some(accepted.format.clone());
+                driver::accept(txn, stage, rec, &mut report).await?;
             }
             Err(reason) => {
                 reject_frame(txn, f, rec, table, &reason.to_string(), &mut report).await?

@@ -229,3 +229,27 @@ pub fn shared_hcsr04_archive() -> Option<(tempfile::TempDir, PathBuf, Vec<PathBu
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     Some((d, a, files))
 }
+
+/// The JSON report a command printed (`--json`: its last line of stdout).
+pub fn report(o: &Output) -> serde_json::Value {
+    serde_json::from_str(stdout(o).lines().last().unwrap_or(""))
+        .unwrap_or_else(|e| panic!("{e}: {}", stdout(o)))
+}
+
+/// (file name, status) of every source of a run or ingest report.
+pub fn statuses(r: &serde_json::Value) -> Vec<(String, String)> {
+    r["sources"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            let p = s["path"].as_str().unwrap();
+            let name = Path::new(p)
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .into_owned();
+            (name, s["status"].as_str().unwrap().to_string())
+        })
+        .collect()
+}

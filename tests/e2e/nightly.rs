@@ -84,28 +84,6 @@ fn run(drop: &Path, extra: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
-fn report(o: &std::process::Output) -> serde_json::Value {
-    serde_json::from_str(&stdout(o)).unwrap_or_else(|e| panic!("{e}: {}", stdout(o)))
-}
-
-/// (file name, status) of every source of a run report.
-fn statuses(r: &serde_json::Value) -> Vec<(String, String)> {
-    r["sources"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| {
-            let p = s["path"].as_str().unwrap();
-            let name = Path::new(p)
-                .file_name()
-                .unwrap()
-                .to_string_lossy()
-                .into_owned();
-            (name, s["status"].as_str().unwrap().to_string())
-        })
-        .collect()
-}
-
 /// What the archive holds, table by table, in a comparable form.
 fn content_all(a: &Path) -> Vec<String> {
     let mut out = Vec::new();

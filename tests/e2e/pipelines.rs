@@ -36,30 +36,6 @@ fn run(pipeline: &Path, extra: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
-fn report(o: &std::process::Output) -> serde_json::Value {
-    serde_json::from_str(stdout(o).lines().last().unwrap_or(""))
-        .unwrap_or_else(|e| panic!("{e}: {}", stdout(o)))
-}
-
-fn statuses(r: &serde_json::Value) -> Vec<(String, String)> {
-    r["sources"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| {
-            let p = s["path"].as_str().unwrap();
-            (
-                Path::new(p)
-                    .file_name()
-                    .unwrap()
-                    .to_string_lossy()
-                    .into_owned(),
-                s["status"].as_str().unwrap().to_string(),
-            )
-        })
-        .collect()
-}
-
 fn st(v: &[(&str, &str)]) -> Vec<(String, String)> {
     v.iter()
         .map(|(a, b)| (a.to_string(), b.to_string()))
