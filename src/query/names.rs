@@ -9,7 +9,7 @@
 //! stores such a result.
 
 use sqlparser::ast::{
-    Expr, FunctionArguments, Ident, Query, SelectItem, SetExpr, Statement, TableFactor,
+    Expr, FunctionArguments, Ident, OrderByKind, Query, SelectItem, SetExpr, Statement, TableFactor,
 };
 use sqlparser::dialect::GenericDialect;
 use sqlparser::parser::Parser;
@@ -43,10 +43,24 @@ fn query(q: &mut Query) -> bool {
             changed |= query(&mut cte.query);
         }
     }
-    changed | set_expr(&mut q.body)
+    let mut aliases = Vec::new();
+    changed |= set_expr(&mut q.body, &mut aliases);
+    // `ORDER BY count(*)` over the select's `count(*) AS "count_star()"`: order by the
+    // output column, as the unaliased query did.
+    if let Some(OrderByKind::Expressions(items)) = q.order_by.as_mut().map(|o| &mut o.kind) {
+        for item in items {
+            let text = item.expr.to_string();
+            if let Some((_, alias)) = aliases.iter().find(|(e, _)| *e == text) {
+                item.expr = Expr::Identifier(alias.clone());
+                changed = true;
+            }
+        }
+    }
+    changed
 }
 
-fn set_expr(body: &mut SetExpr) -> bool {
+/// Names the outputs of `body`; `aliases` gets (expression text, alias) of the top select.
+fn set_expr(body: &mut SetExpr, aliases: &mut Vec<(String, Ident)>) -> bool {
     match body {
         SetExpr::Select(select) => {
             let mut changed = false;
@@ -56,11 +70,13 @@ fn set_expr(body: &mut SetExpr) -> bool {
                     changed |= table(&mut j.relation);
                 }
             }
-            changed | projection(&mut select.projection)
+            changed | projection(&mut select.projection, aliases)
         }
         SetExpr::Query(q) => query(q),
         // The names of a union are its first branch's.
-        SetExpr::SetOperation { left, right, .. } => set_expr(left) | set_expr(right),
+        SetExpr::SetOperation { left, right, .. } => {
+            set_expr(left, aliases) | set_expr(right, &mut Vec::new())
+        }
         _ => false,
     }
 }
@@ -72,7 +88,7 @@ fn table(t: &mut TableFactor) -> bool {
     }
 }
 
-fn projection(items: &mut [SelectItem]) -> bool {
+fn projection(items: &mut [SelectItem], aliases: &mut Vec<(String, Ident)>) -> bool {
     let mut used: Vec<String> = Vec::new();
     let mut changed = false;
     for item in items.iter_mut() {
@@ -99,10 +115,9 @@ fn projection(items: &mut [SelectItem]) -> bool {
                 SelectItem::ExprWithAlias { expr, .. } => expr.clone(),
                 _ => unreachable!("only expressions are named"),
             };
-            *item = SelectItem::ExprWithAlias {
-                expr,
-                alias: Ident::with_quote('"', unique.clone()),
-            };
+            let alias = Ident::with_quote('"', unique.clone());
+            aliases.push((expr.to_string(), alias.clone()));
+            *item = SelectItem::ExprWithAlias { expr, alias };
             changed = true;
         }
         used.push(unique);
@@ -139,6 +154,9 @@ mod tests {
         let got = name_outputs("SELECT a.id, b.id, a.x + 1 FROM t AS a JOIN t AS b ON a.k = b.k");
         assert!(got.contains("b.id AS \"id_1\""), "{got}");
         assert!(got.contains("a.x + 1 AS \"a.x + 1\""), "{got}");
+        // ORDER BY an unaliased expression orders by its output column.
+        let got = name_outputs("SELECT s, count(*) FROM t GROUP BY s ORDER BY count(*) DESC");
+        assert!(got.ends_with("ORDER BY \"count_star()\" DESC"), "{got}");
         // Aliased and plain queries are left as written.
         let plain = "SELECT x AS y, count(*) AS n FROM points GROUP BY x";
         assert_eq!(name_outputs(plain), plain);
