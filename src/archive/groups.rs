@@ -274,7 +274,7 @@ mod tests {
         let mut pool = GroupPool::new(
             dir.path().to_path_buf(),
             schema.clone(),
-            crate::ingest::sensors::readings::FILE_COLUMNS,
+            crate::archive::layout::file_columns(crate::schema::tables::SENSOR_READINGS),
             2,
         );
         for g in groups {
@@ -320,7 +320,7 @@ mod tests {
         let mut pool = GroupPool::new(
             dir.path().to_path_buf(),
             schema(),
-            crate::ingest::sensors::readings::FILE_COLUMNS,
+            crate::archive::layout::file_columns(crate::schema::tables::SENSOR_READINGS),
             2,
         );
         for g in groups() {
@@ -343,7 +343,7 @@ mod tests {
         let mut pool = GroupPool::new(
             dir.path().to_path_buf(),
             schema(),
-            crate::ingest::sensors::readings::FILE_COLUMNS,
+            crate::archive::layout::file_columns(crate::schema::tables::SENSOR_READINGS),
             1,
         );
         pool.write(g).unwrap();

@@ -20,6 +20,7 @@ pub mod crash;
 pub mod datafile;
 pub mod delta;
 mod groups;
+pub mod layout;
 pub mod lineage;
 pub mod lock;
 pub mod log;

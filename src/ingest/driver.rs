@@ -440,12 +440,8 @@ async fn consume(
                 .await
                 .map_err(ReadFailure::Archive)?,
             Chunk::File { table, file } => txn.add_file(stage, table, file),
-            Chunk::Group {
-                table,
-                group,
-                columns,
-            } => txn
-                .write_group(stage, table, group, columns)
+            Chunk::Group { table, group } => txn
+                .write_group(stage, table, group)
                 .map_err(ReadFailure::Archive)?,
             Chunk::Rejected(r) => {
                 if let Some(batch) = rejected.push(r).map_err(ReadFailure::Archive)? {

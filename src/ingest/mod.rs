@@ -63,7 +63,6 @@ pub enum Chunk {
     Group {
         table: &'static str,
         group: crate::archive::datafile::ColumnGroup,
-        columns: crate::archive::datafile::FileColumns<'static>,
     },
     /// A data file the reader wrote itself into the table's folder (readers that choose
     /// their row groups; see `archive::datafile`).

@@ -78,7 +78,6 @@ impl<'a> Txn<'a> {
         stage: &mut Stage,
         table: &str,
         group: crate::archive::datafile::ColumnGroup,
-        columns: crate::archive::datafile::FileColumns<'static>,
     ) -> Result<()> {
         let schema = self.archive.schemas().get(table)?;
         let threads = crate::util::cores();
@@ -86,7 +85,7 @@ impl<'a> Txn<'a> {
             &self.archive.table_path(table),
             schema,
             group,
-            columns,
+            crate::archive::layout::file_columns(table),
             threads,
         )
     }

@@ -30,12 +30,6 @@ use std::path::{Path, PathBuf};
 /// while it is encoded; 65,536 measured no faster and held 25 MiB more).
 const POINTS_BATCH_ROWS: usize = 16_384;
 
-/// `points` columns with few distinct values, worth a Parquet dictionary. (`source_sha256`,
-/// one value per file, is written from its value: see `DataFileWriter::set_constant`. Scan
-/// index and colours were dictionaries too: 1 % smaller, but the writer hashes every value, 8 %
-/// of the merge phase.)
-const DICTIONARY_COLUMNS: [&str; 3] = ["return_number", "return_count", "classification"];
-
 /// Options of `florarch ingest e57|las`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PointCloudOptions {
@@ -534,15 +528,7 @@ impl PointsSink<'_> {
                             &dir,
                             &self.r.points_table,
                             &partition,
-                            &crate::archive::datafile::FileColumns {
-                                dictionary: &DICTIONARY_COLUMNS,
-                                types: &[(
-                                    "source_sha256",
-                                    crate::archive::datafile::constant_string_type(),
-                                )],
-                                compression: Some(parquet::basic::Compression::LZ4_RAW),
-                                ..Default::default()
-                            },
+                            &crate::archive::layout::file_columns(crate::schema::tables::POINTS),
                         )
                         .map_err(|e| fail(e.to_string()))?;
                         w.set_constant("source_sha256", self.sha)

@@ -4,7 +4,7 @@
 //!
 //! A format module only says how a header maps to a [`Layout`] (see `formats.rs`).
 
-use super::readings::{Values, FILE_COLUMNS};
+use super::readings::Values;
 use super::times::time_and_flags;
 pub use super::times::{local_to_utc, parse_local, parse_unix_seconds, time_of, Times};
 use super::{quality, Reading, ReadingsBuilder, BATCH_ROWS};
@@ -600,7 +600,6 @@ impl<'a> LogRows<'a> {
             self.out.push_back(Chunk::Group {
                 table: crate::schema::tables::SENSOR_READINGS,
                 group,
-                columns: FILE_COLUMNS,
             });
         }
         Ok(())

@@ -9,7 +9,7 @@
 //! dictionary codes (`archive::coded`). Or one Arrow batch ([`ReadingsBuilder::finish`]).
 
 use crate::archive::coded::{CodedStrings, Codes, NULL_CODE};
-use crate::archive::datafile::{ColumnGroup, FileColumns, GroupColumn, LateString};
+use crate::archive::datafile::{ColumnGroup, GroupColumn, LateString};
 use crate::ingest::IngestError;
 use crate::schema::SchemaSet;
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch};
@@ -64,18 +64,6 @@ const NS_PER_DAY: i64 = 86_400_000_000_000;
 /// makes a zstd compressor (and decompressor) per column chunk, which with the compression
 /// itself took a fifth of the ingest (measured on the 5 M-line benchmark log: 4.6 s with zstd,
 /// 3.7 s with LZ4; 8.2 against 11 bytes per reading).
-pub const FILE_COLUMNS: FileColumns<'static> = FileColumns {
-    dictionary: &[],
-    encodings: &[
-        ("ts_ns", parquet::basic::Encoding::DELTA_BINARY_PACKED),
-        ("quality", parquet::basic::Encoding::DELTA_BINARY_PACKED),
-        ("seq", parquet::basic::Encoding::DELTA_BINARY_PACKED),
-        ("source_line", parquet::basic::Encoding::DELTA_BINARY_PACKED),
-    ],
-    types: &[],
-    uncompressed: &["seq", "source_line", "quality"],
-    compression: Some(parquet::basic::Compression::LZ4_RAW),
-};
 
 /// The rows of one channel in the current group.
 #[derive(Default)]
