@@ -28,6 +28,34 @@ const SENSOR_READINGS: FileColumns<'static> = FileColumns {
 /// of the merge phase.)
 const POINTS_DICTIONARY: [&str; 3] = ["return_number", "return_count", "classification"];
 
+/// Where readers that order their own rows (point clouds in curve order) write data files:
+/// the archive's table folders, each file laid out as [`file_columns`] says. The files join
+/// the commit when the reader hands them over (`Chunk::File`) and its source is accepted.
+#[derive(Debug, Clone)]
+pub struct FileSink {
+    root: std::path::PathBuf,
+}
+
+impl FileSink {
+    pub(crate) fn new(root: std::path::PathBuf) -> FileSink {
+        FileSink { root }
+    }
+
+    /// A new data file of `table` in `partition` (partition column, value).
+    pub fn create(
+        &self,
+        table: &crate::schema::TableSchema,
+        partition: &[(String, String)],
+    ) -> super::Result<super::datafile::DataFileWriter> {
+        super::datafile::DataFileWriter::create(
+            &self.root.join(&table.name),
+            table,
+            partition,
+            &file_columns(&table.name),
+        )
+    }
+}
+
 /// The layout of `table`'s data files written directly (not through the Delta writer).
 pub fn file_columns(table: &str) -> FileColumns<'static> {
     match table {

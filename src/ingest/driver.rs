@@ -211,7 +211,7 @@ pub async fn ingest_one(
     let mut ctx = SourceContext {
         path: path.clone(),
         scratch: Some(txn.scratch_dir()),
-        tables_dir: Some(txn.tables_dir()),
+        files: Some(txn.file_sink()),
         ..Default::default()
     };
     let mut hashed = None;

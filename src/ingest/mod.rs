@@ -82,9 +82,8 @@ pub struct SourceContext {
     pub prior_rows: Option<std::sync::Arc<polars::prelude::DataFrame>>,
     /// A folder for a reader's temporary files (on the archive's file system), if any.
     pub scratch: Option<PathBuf>,
-    /// The folder holding the archive's table folders, for readers that write data files
-    /// themselves ([`Chunk::File`]).
-    pub tables_dir: Option<PathBuf>,
+    /// Where readers that order their own rows write data files ([`Chunk::File`]).
+    pub files: Option<crate::archive::layout::FileSink>,
     /// The sha256 being computed alongside the read (then `sha256` is empty until the read
     /// ends): see [`SourceContext::sha256`].
     pub pending_sha256: Option<std::sync::Arc<PendingHash>>,

@@ -156,9 +156,9 @@ impl<'a> Txn<'a> {
         &self.repaired
     }
 
-    /// The folder holding every table's folder (the archive's root).
-    pub fn tables_dir(&self) -> std::path::PathBuf {
-        self.archive.root().to_path_buf()
+    /// Where readers write data files themselves (see `archive::layout::FileSink`).
+    pub fn file_sink(&self) -> crate::archive::layout::FileSink {
+        crate::archive::layout::FileSink::new(self.archive.root().to_path_buf())
     }
 
     /// The report of the run (a JSON document) and the pipeline file, stored in `runs`.

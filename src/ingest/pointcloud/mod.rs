@@ -514,23 +514,17 @@ impl PointsSink<'_> {
             match o {
                 group::Out::Rows(rows) => {
                     if self.file.is_none() {
-                        let dir = self
-                            .ctx
-                            .tables_dir
-                            .as_ref()
-                            .ok_or_else(|| fail("no archive to write data files into".into()))?
-                            .join(crate::schema::tables::POINTS);
+                        let files =
+                            self.ctx.files.as_ref().ok_or_else(|| {
+                                fail("no archive to write data files into".into())
+                            })?;
                         let partition = [
                             ("site".to_string(), self.r.opts.site.clone()),
                             ("timestep".to_string(), self.r.opts.timestep.to_string()),
                         ];
-                        let mut w = DataFileWriter::create(
-                            &dir,
-                            &self.r.points_table,
-                            &partition,
-                            &crate::archive::layout::file_columns(crate::schema::tables::POINTS),
-                        )
-                        .map_err(|e| fail(e.to_string()))?;
+                        let mut w = files
+                            .create(&self.r.points_table, &partition)
+                            .map_err(|e| fail(e.to_string()))?;
                         w.set_constant("source_sha256", self.sha)
                             .map_err(|e| fail(e.to_string()))?;
                         w.begin_group(self.encoders)
