@@ -18,37 +18,31 @@ pub fn ingest(
     opts: TxnOptions,
 ) -> CliResult {
     let archive = Archive::open(dir)?;
-    let (inputs, threads) = match cmd {
+    let inputs = match cmd {
         IngestCommand::Sensors(args) => {
             let opts = args.options()?;
             let files = args.files.iter().map(|f| {
                 let reader = sensors::reader_for(opts.clone())?;
                 Ok(file_input(f, AnyReader::File(reader)))
             });
-            (files.collect::<Result<Vec<_>, CliError>>()?, None)
+            files.collect::<Result<Vec<_>, CliError>>()?
         }
-        IngestCommand::E57(args) => (points(&archive, args, pointcloud::Format::E57)?, None),
-        IngestCommand::Las(args) => (points(&archive, args, pointcloud::Format::Las)?, None),
+        IngestCommand::E57(args) => points(&archive, args, pointcloud::Format::E57)?,
+        IngestCommand::Las(args) => points(&archive, args, pointcloud::Format::Las)?,
         IngestCommand::Markers(args) => {
             let reader = MarkerReader::open(marker_options(args)?, archive.schemas())
                 .map_err(CliError::Input)?;
-            (
-                vec![file_input(&args.dir, AnyReader::Frames(Box::new(reader)))],
-                args.threads,
-            )
+            vec![file_input(&args.dir, AnyReader::Frames(Box::new(reader)))]
         }
         IngestCommand::Stems(args) => {
             let reader = StemReader::open(&stem_options(args)?, archive.schemas())
                 .map_err(CliError::Input)?;
-            (
-                vec![file_input(&args.dir, AnyReader::Frames(Box::new(reader)))],
-                args.threads,
-            )
+            vec![file_input(&args.dir, AnyReader::Frames(Box::new(reader)))]
         }
     };
+    // The command line reads what it is given: no settle time, no path-and-mtime shortcut.
     let checks = Checks {
         settle_seconds: None,
-        threads,
     };
     let report =
         super::runtime()?.block_on(ingest::ingest_inputs(&archive, &inputs, checks, opts))?;

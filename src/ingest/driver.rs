@@ -50,8 +50,6 @@ pub struct Checks {
     /// Files modified less than this many seconds ago are left for the next run, and files
     /// with the path, size and mtime of an archived one are not read (`florarch run`).
     pub settle_seconds: Option<f64>,
-    /// Worker threads of frame sequences (default: the machine's cores).
-    pub threads: Option<usize>,
 }
 
 /// Ingests `inputs` into one archive commit (none when nothing was new).

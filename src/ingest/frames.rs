@@ -101,6 +101,10 @@ pub trait FrameReader: Sync {
     fn table(&self) -> &'static str;
     /// Files read with the frames, recorded as sources with the first new frames.
     fn companions(&self) -> &[Companion];
+    /// Worker threads for hashing and decoding (None: the machine's cores).
+    fn threads(&self) -> Option<usize> {
+        None
+    }
     /// The archived rows to resume from, given the first new frame.
     fn resume(&self, _first_new: i32) -> Option<PriorQuery> {
         None
@@ -270,7 +274,7 @@ pub async fn ingest_sequence(
         r.error = Some("not a frame: no frame number in its name".into());
         reports.push(r);
     }
-    let threads = checks.threads.unwrap_or_else(crate::util::cores).max(1);
+    let threads = reader.threads().unwrap_or_else(crate::util::cores).max(1);
     let mut files = Vec::new();
     for (frame, path) in listing.frames {
         // In a pipeline run: frames with the path, size and mtime of archived ones are not

@@ -280,7 +280,6 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> archive::
     let mut txn = Txn::begin(archive, opts.txn.clone()).await?;
     let checks = Checks {
         settle_seconds: Some(settle),
-        threads: None,
     };
     for input in &inputs {
         for r in driver::ingest_input(&mut txn, input, checks).await? {

@@ -129,6 +129,10 @@ impl FrameReader for MarkerReader {
         &self.companions
     }
 
+    fn threads(&self) -> Option<usize> {
+        self.opts.threads
+    }
+
     /// Tracking resumes from the markers of the sequence's archived frames before the first
     /// new one.
     fn resume(&self, first_new: i32) -> Option<PriorQuery> {

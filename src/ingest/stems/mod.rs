@@ -75,6 +75,7 @@ pub struct StemReader {
     plant: String,
     baseline: image::RgbImage,
     companions: Vec<Companion>,
+    threads: Option<usize>,
     schemas: crate::schema::SchemaSet,
 }
 
@@ -91,6 +92,7 @@ impl StemReader {
             plant: opts.plant.clone(),
             baseline,
             companions: vec![companion],
+            threads: opts.threads,
             schemas: schemas.clone(),
         })
     }
@@ -107,6 +109,10 @@ impl FrameReader for StemReader {
 
     fn companions(&self) -> &[Companion] {
         &self.companions
+    }
+
+    fn threads(&self) -> Option<usize> {
+        self.threads
     }
 
     fn read_frames(
