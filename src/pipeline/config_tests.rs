@@ -1,0 +1,56 @@
+//! Tests of pipeline files: paths, validation, line numbers.
+
+use super::*;
+
+fn parse(text: &str) -> Result<Pipeline, ConfigError> {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("logs")).unwrap();
+    let file = dir.path().join("p.toml");
+    std::fs::write(&file, text).unwrap();
+    Pipeline::load(&file)
+}
+
+const GOOD: &str = "archive = \"arch\"\nsettle_seconds = 5\n\n[[source]]\nname = \"u\"\nreader = \"sensors\"\nglob = \"logs/*.csv\"\nkind = \"ultrasonic\"\ndevice = \"pi\"\n";
+
+#[test]
+fn a_good_pipeline_resolves_paths_against_its_folder() {
+    let p = parse(GOOD).unwrap();
+    assert!(p.archive.unwrap().ends_with("arch"));
+    assert_eq!(p.settle_seconds, 5.0);
+    assert!(
+        p.sources[0].glob.ends_with("logs/*.csv") && Path::new(&p.sources[0].glob).is_absolute()
+    );
+    let ReaderSpec::Sensors(o) = &p.sources[0].reader else {
+        panic!("a sensor source")
+    };
+    assert_eq!(
+        (o.kind.as_str(), o.device_id.as_str()),
+        ("ultrasonic", "pi")
+    );
+}
+
+#[test]
+fn errors_name_the_line() {
+    let e =
+        parse(&GOOD.replace("device = \"pi\"", "device = \"pi\"\ncolour = \"red\"")).unwrap_err();
+    assert_eq!(e.line, 10, "{e}");
+    assert!(e.to_string().contains("colour"), "{e}");
+    let e = parse(&GOOD.replace("logs/*.csv", "nowhere/*.csv")).unwrap_err();
+    assert_eq!(e.line, 7, "{e}");
+    assert!(e.to_string().contains("does not exist"), "{e}");
+    let e = parse(&GOOD.replace("ultrasonic", "seismic")).unwrap_err();
+    assert_eq!(e.line, 8, "{e}");
+    let e = parse(&GOOD.replace(
+        "device = \"pi\"",
+        "device = \"pi\"\ntimezone = \"Mars/Olympus\"",
+    ))
+    .unwrap_err();
+    assert_eq!(e.line, 10, "{e}");
+    assert!(e.to_string().contains("Mars/Olympus"), "{e}");
+    let e = parse(&GOOD.replace("reader = \"sensors\"", "reader = \"lidar\"")).unwrap_err();
+    assert_eq!(e.line, 6, "{e}");
+    let e = parse(&GOOD.replace("settle_seconds = 5", "settle_seconds = -1")).unwrap_err();
+    assert_eq!(e.line, 2, "{e}");
+    let e = parse(&GOOD.replace("settle_seconds = 5", "settle_seconds = \"soon\"")).unwrap_err();
+    assert_eq!(e.line, 2, "{e}");
+}
