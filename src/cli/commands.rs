@@ -418,7 +418,7 @@ fn print_run(r: &RunReport, json: bool) {
         count(S::Ingested),
         count(S::Empty),
         count(S::Rejected),
-        count(S::Skipped) + count(S::Unchanged),
+        r.sources.iter().filter(|s| s.status.already_archived()).count(),
         count(S::Unsettled),
         r.sources.iter().map(|s| s.rows).sum::<u64>(),
         r.sources.iter().map(|s| s.quarantined).sum::<u64>(),

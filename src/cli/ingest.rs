@@ -81,12 +81,7 @@ fn points(
 
 /// A partition name given on the command line: non-empty, no path or partition separators.
 fn check_name(flag: &str, name: &str) -> Result<(), CliError> {
-    if name.trim().is_empty() || name.contains(['/', '\\', '=']) {
-        return Err(CliError::Usage(format!(
-            "--{flag} '{name}' must be a non-empty name without / \\ or ="
-        )));
-    }
-    Ok(())
+    crate::util::check_partition_name(name).map_err(|e| CliError::Usage(format!("--{flag} {e}")))
 }
 
 fn marker_options(args: &MarkerArgs) -> Result<MarkerOptions, CliError> {

@@ -403,12 +403,7 @@ pub struct PointCloudArgs {
 
 impl PointCloudArgs {
     pub fn options(&self) -> Result<crate::ingest::pointcloud::PointCloudOptions, String> {
-        if self.site.trim().is_empty() || self.site.contains(['/', '\\', '=']) {
-            return Err(format!(
-                "--site '{}' must be a non-empty name without / \\ or =",
-                self.site
-            ));
-        }
+        crate::util::check_partition_name(&self.site).map_err(|e| format!("--site {e}"))?;
         let captured_at_ns = self
             .captured_at
             .as_deref()

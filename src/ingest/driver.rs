@@ -251,8 +251,8 @@ pub async fn ingest_one(
     }
     // Only where the archive holds records of this kind can the file repeat some: the
     // reader's query (a pass over the file for its time span) is worked out only then.
-    if let Some(lookup) = reader.overlap() {
-        if let Some(plan) = earlier_files(txn, lookup).await? {
+    if let Some(partition) = reader.overlap() {
+        if let Some(plan) = earlier_files(txn, reader.table(), partition).await? {
             match reader.prior(&ctx) {
                 Ok(Some(q)) => {
                     ctx.prior_rows = Some(std::sync::Arc::new(query_prior(plan, q).await?))
@@ -357,12 +357,12 @@ pub(crate) async fn accept(
 /// too); None if there are none.
 async fn earlier_files(
     txn: &mut Txn<'_>,
-    lookup: super::Overlap,
+    table: &str,
+    (column, value): (&'static str, String),
 ) -> archive::Result<Option<archive::snapshot::TableFiles>> {
     txn.flush_tables().await?;
-    let mut plan = txn.scan_plan(lookup.table).await?;
-    let partition =
-        std::ffi::OsString::from(format!("{}={}", lookup.partition.0, lookup.partition.1));
+    let mut plan = txn.scan_plan(table).await?;
+    let partition = std::ffi::OsString::from(format!("{column}={value}"));
     plan.files.retain(|f| {
         f.components()
             .any(|c| c.as_os_str() == partition.as_os_str())

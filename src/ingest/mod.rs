@@ -99,14 +99,6 @@ pub struct PriorQuery {
     pub columns: Vec<&'static str>,
 }
 
-/// The table partition a reader's files may overlap in (see [`Reader::overlap`]).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Overlap {
-    pub table: &'static str,
-    /// Partition column and value, e.g. (`kind`, `ultrasonic`).
-    pub partition: (&'static str, String),
-}
-
 /// One file format.
 /// A reader is shared with the thread that runs it, so it is `Sync` and its chunks `Send`.
 pub trait Reader: Sync {
@@ -116,10 +108,10 @@ pub trait Reader: Sync {
     fn table(&self) -> &'static str;
     /// The format recognised in the file, e.g. `hcsr04-wide-csv`. Called before `read`.
     fn detect(&self, ctx: &SourceContext) -> Result<String, IngestError>;
-    /// Where files of this reader may repeat records of earlier files (a table and its
-    /// partition); None for formats whose files never overlap. Only when that partition holds
-    /// files does the driver ask for [`Reader::prior`].
-    fn overlap(&self) -> Option<Overlap> {
+    /// The partition of [`Reader::table`] (column, value) in which files of this reader may
+    /// repeat records of earlier files; None for formats whose files never overlap. Only
+    /// when that partition holds files does the driver ask for [`Reader::prior`].
+    fn overlap(&self) -> Option<(&'static str, String)> {
         None
     }
     /// The archived rows this file may repeat; the driver looks them up in the partition of

@@ -201,6 +201,19 @@ pub enum ReaderSpec {
     },
 }
 
+impl ReaderSpec {
+    /// The data table the reader writes (named in reports of inputs it could not open).
+    pub fn table(&self) -> &'static str {
+        use crate::schema::tables;
+        match self {
+            ReaderSpec::Sensors(_) => tables::SENSOR_READINGS,
+            ReaderSpec::PointCloud { .. } => tables::POINTS,
+            ReaderSpec::Markers { .. } => tables::MARKER_FRAMES,
+            ReaderSpec::Stems { .. } => tables::STEM_TRACKS,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct SourceSpec {
     pub name: String,

@@ -89,18 +89,18 @@ pub fn plan_files(p: &Pipeline) -> Vec<(usize, Result<PathBuf, glob::GlobError>)
 /// values of the glob's placeholders (an unusable value, or a sequence's missing force log,
 /// makes the input rejected alone, named by its path).
 pub fn input(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Input {
-    let table = match &spec.reader {
-        ReaderSpec::Sensors(_) => tables::SENSOR_READINGS,
-        ReaderSpec::PointCloud { .. } => tables::POINTS,
-        ReaderSpec::Markers { .. } => tables::MARKER_FRAMES,
-        ReaderSpec::Stems { .. } => tables::STEM_TRACKS,
-    };
     Input {
         source: Some(spec.name.clone()),
         path: path.to_path_buf(),
         reader: reader(spec, path, schemas),
-        table,
+        table: spec.reader.table(),
     }
+}
+
+/// A sequence's file (force log, frame times, baseline) that cannot be read, named with the
+/// sequence folder it belongs to.
+fn in_folder(dir: &Path, e: IngestError) -> IngestError {
+    IngestError::new(dir, "sequence folder", e.to_string())
 }
 
 fn reader(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Result<AnyReader, IngestError> {
@@ -160,16 +160,9 @@ fn reader(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Result<AnyRead
             opts.sequence = value("sequence", sequence)?;
             opts.force_log = opts.force_log.map(|f| path.join(f));
             opts.frame_times = opts.frame_times.map(|f| path.join(f));
-            for f in opts.force_log.iter().chain(&opts.frame_times) {
-                if !f.is_file() {
-                    return Err(IngestError::new(
-                        path,
-                        "sequence folder",
-                        format!("has no {} (named by the pipeline)", f.display()),
-                    ));
-                }
-            }
-            AnyReader::Frames(Box::new(MarkerReader::open(opts, schemas)?))
+            AnyReader::Frames(Box::new(
+                MarkerReader::open(opts, schemas).map_err(|e| in_folder(path, e))?,
+            ))
         }
         ReaderSpec::Stems {
             plant,
@@ -181,14 +174,9 @@ fn reader(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Result<AnyRead
                 baseline: path.join(baseline),
                 threads: *threads,
             };
-            if !opts.baseline.is_file() {
-                return Err(IngestError::new(
-                    path,
-                    "sequence folder",
-                    format!("has no baseline {}", opts.baseline.display()),
-                ));
-            }
-            AnyReader::Frames(Box::new(StemReader::open(&opts, schemas)?))
+            AnyReader::Frames(Box::new(
+                StemReader::open(&opts, schemas).map_err(|e| in_folder(path, e))?,
+            ))
         }
     })
 }
@@ -242,12 +230,12 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> archive::
         .iter()
         .map(|(i, f)| match f {
             Ok(f) => input(&p.sources[*i], f, archive.schemas()),
-            Err(e) => {
-                let mut unreadable = input(&p.sources[*i], e.path(), archive.schemas());
-                unreadable.reader =
-                    Err(IngestError::new(e.path(), "folder", e.error().to_string()));
-                unreadable
-            }
+            Err(e) => Input {
+                source: Some(p.sources[*i].name.clone()),
+                path: e.path().to_path_buf(),
+                reader: Err(IngestError::new(e.path(), "folder", e.error().to_string())),
+                table: p.sources[*i].reader.table(),
+            },
         })
         .collect();
     let progress = Progress::new(files.len(), opts.progress_bar);

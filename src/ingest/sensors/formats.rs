@@ -475,11 +475,8 @@ impl Reader for SensorLogReader {
     }
 
     /// Logs split at midnight or noon repeat the readings around the split.
-    fn overlap(&self) -> Option<crate::ingest::Overlap> {
-        Some(crate::ingest::Overlap {
-            table: crate::schema::tables::SENSOR_READINGS,
-            partition: ("kind", self.opts.kind.clone()),
-        })
+    fn overlap(&self) -> Option<(&'static str, String)> {
+        Some(("kind", self.opts.kind.clone()))
     }
 
     /// The file is hashed on another thread while it is read: rows name their source once
