@@ -72,30 +72,15 @@ pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<Der
         .get(crate::schema::tables::OCCUPANCY)?
         .arrow_schema();
     let params = p.clone();
-    // polars runs its own async runtime: give it a thread outside ours.
-    let computed = std::thread::scope(|s| {
-        s.spawn(|| -> std::result::Result<_, String> {
-            let lf = query::lazy_table(&input).map_err(|e| e.to_string())?;
-            let (presence, occupancy) =
-                occupancy::compute(lf, &params).map_err(|e| e.to_string())?;
-            let pb = occupancy::presence_batches(&presence, presence_schema, &params, version_read)
-                .map_err(|e| e.to_string())?;
-            let ob =
-                occupancy::occupancy_batches(&occupancy, occupancy_schema, &params, version_read)
-                    .map_err(|e| e.to_string())?;
-            Ok((pb, ob))
-        })
-        .join()
-    });
-    let (presence, occupancy) = match computed {
-        Ok(Ok(r)) => r,
-        Ok(Err(e)) => return Err(ArchiveError::Invalid(format!("occupancy: {e}"))),
-        Err(_) => {
-            return Err(ArchiveError::Invalid(
-                "occupancy: the computation panicked".into(),
-            ))
-        }
-    };
+    let (presence, occupancy) = query::off_runtime("occupancy", || {
+        let lf = query::lazy_table(&input).map_err(|e| e.to_string())?;
+        let (presence, occupancy) = occupancy::compute(lf, &params).map_err(|e| e.to_string())?;
+        let pb = occupancy::presence_batches(&presence, presence_schema, &params, version_read)
+            .map_err(|e| e.to_string())?;
+        let ob = occupancy::occupancy_batches(&occupancy, occupancy_schema, &params, version_read)
+            .map_err(|e| e.to_string())?;
+        Ok((pb, ob))
+    })?;
     let mut rows = std::collections::BTreeMap::new();
     rows.insert(
         crate::schema::tables::PRESENCE.to_string(),

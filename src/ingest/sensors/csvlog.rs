@@ -14,6 +14,26 @@ use std::collections::{HashMap, VecDeque};
 use std::fs::File;
 use std::io::{BufRead, BufReader};
 
+/// Why a data line is rejected (its reason in quarantine).
+#[derive(Debug, thiserror::Error)]
+pub enum LineError {
+    #[error("expected {expected} fields as in the header, found {found}")]
+    Fields { expected: usize, found: usize },
+    #[error("time '{cell}' is not a {expected}")]
+    Time {
+        cell: String,
+        expected: &'static str,
+    },
+    #[error("empty sensor id")]
+    EmptySensorId,
+    #[error("{sensor}: '{cell}' is not {what}")]
+    NotANumber {
+        sensor: String,
+        cell: String,
+        what: &'static str,
+    },
+}
+
 /// How a raw number becomes a value in the channel's unit.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Conversion {
@@ -378,16 +398,14 @@ impl<'a> LogRows<'a> {
         }
     }
 
-    fn time_of(&self, cell: &str) -> Result<(i64, i32), String> {
-        time_and_flags(&self.layout.times, cell, self.prev_ts).ok_or_else(|| {
-            format!(
-                "time '{cell}' is not a {}",
-                match self.layout.times {
-                    Times::UnixSeconds => "Unix time in seconds",
-                    Times::Local(_) => "date-time (YYYY-MM-DD HH:MM:SS[.:]ffffff)",
-                    Times::Elapsed { .. } => "number of seconds",
-                }
-            )
+    fn time_of(&self, cell: &str) -> Result<(i64, i32), LineError> {
+        time_and_flags(&self.layout.times, cell, self.prev_ts).ok_or_else(|| LineError::Time {
+            cell: cell.to_string(),
+            expected: match self.layout.times {
+                Times::UnixSeconds => "Unix time in seconds",
+                Times::Local(_) => "date-time (YYYY-MM-DD HH:MM:SS[.:]ffffff)",
+                Times::Elapsed { .. } => "number of seconds",
+            },
         })
     }
 
@@ -435,7 +453,7 @@ impl<'a> LogRows<'a> {
     }
 
     /// One data line: its readings, or the reason it is rejected.
-    fn parse_line(&mut self, no: u64, text: &str) -> Result<(), String> {
+    fn parse_line(&mut self, no: u64, text: &str) -> Result<(), LineError> {
         let mut cells = std::mem::take(&mut self.cells);
         cells.clear();
         // Commas found in one vectorised scan of the line; a cell is trimmed only when it
@@ -458,14 +476,18 @@ impl<'a> LogRows<'a> {
         r
     }
 
-    fn parse_cells(&mut self, no: u64, text: &str, cells: &[(usize, usize)]) -> Result<(), String> {
+    fn parse_cells(
+        &mut self,
+        no: u64,
+        text: &str,
+        cells: &[(usize, usize)],
+    ) -> Result<(), LineError> {
         let field = |i: usize| &text[cells[i].0..cells[i].1];
         if cells.len() != self.layout.fields {
-            return Err(format!(
-                "expected {} fields as in the header, found {}",
-                self.layout.fields,
-                cells.len()
-            ));
+            return Err(LineError::Fields {
+                expected: self.layout.fields,
+                found: cells.len(),
+            });
         }
         let (ts_ns, time_flags) = self.time_of(field(self.layout.time_col))?;
         // One batch per day (the table's date partition), so the writer need not divide it.
@@ -474,7 +496,7 @@ impl<'a> LogRows<'a> {
             .first_date()
             .is_some_and(|d| d != day_of(ts_ns))
         {
-            self.flush().map_err(|e| e.message)?;
+            self.flush();
         }
         self.line_channels.clear();
         match &self.layout.shape {
@@ -482,7 +504,7 @@ impl<'a> LogRows<'a> {
             Shape::Long { sensor_col, .. } => {
                 let sensor = field(*sensor_col);
                 if sensor.is_empty() {
-                    return Err("empty sensor id".into());
+                    return Err(LineError::EmptySensorId);
                 }
                 let i = self.long_channel(sensor);
                 self.line_channels.push(i);
@@ -495,10 +517,17 @@ impl<'a> LogRows<'a> {
             let raw = if cell.is_empty() {
                 None
             } else {
-                let v: f64 = fast_float2::parse(cell)
-                    .map_err(|_| format!("{}: '{cell}' is not a number", ch.sensor_id))?;
+                let v: f64 = fast_float2::parse(cell).map_err(|_| LineError::NotANumber {
+                    sensor: ch.sensor_id.clone(),
+                    cell: cell.to_string(),
+                    what: "a number",
+                })?;
                 if !v.is_finite() {
-                    return Err(format!("{}: '{cell}' is not a finite number", ch.sensor_id));
+                    return Err(LineError::NotANumber {
+                        sensor: ch.sensor_id.clone(),
+                        cell: cell.to_string(),
+                        what: "a finite number",
+                    });
                 }
                 Some(v)
             };
@@ -595,14 +624,13 @@ impl<'a> LogRows<'a> {
         Ok(())
     }
 
-    fn flush(&mut self) -> Result<(), IngestError> {
+    fn flush(&mut self) {
         for group in self.builder.finish_groups() {
             self.out.push_back(Chunk::Group {
                 table: crate::schema::tables::SENSOR_READINGS,
                 group,
             });
         }
-        Ok(())
     }
 
     fn fill(&mut self) -> Result<(), IngestError> {
@@ -625,7 +653,8 @@ impl<'a> LogRows<'a> {
         let Some((no, off, terminated)) = line? else {
             self.done = true;
             self.release_held(None);
-            return self.flush();
+            self.flush();
+            return Ok(());
         };
         if text.trim().is_empty() || text.starts_with('#') {
             return Ok(());
@@ -643,7 +672,7 @@ impl<'a> LogRows<'a> {
         }
         if let Err(reason) = self.parse_line(no, text) {
             let reason = if terminated {
-                reason
+                reason.to_string()
             } else {
                 format!("truncated last line (no line end): {reason}")
             };
@@ -656,7 +685,7 @@ impl<'a> LogRows<'a> {
             )));
         }
         if self.builder.len() >= BATCH_ROWS {
-            self.flush()?;
+            self.flush();
         }
         Ok(())
     }

@@ -6,6 +6,40 @@ use super::csvlog::{Channel, Conversion, Layout, Lines, LogRows, Shape, Times};
 use super::SensorOptions;
 use crate::ingest::{Chunks, IngestError, PriorQuery, Reader, SourceContext};
 
+/// Why a log's header (and first lines) cannot be read as its kind's format.
+#[derive(Debug, thiserror::Error)]
+pub enum HeaderError {
+    #[error("column '{name}' ({option}) is not in the header '{header}'")]
+    MissingColumn {
+        name: String,
+        option: &'static str,
+        header: String,
+    },
+    #[error("the column mapping leaves no sensor column")]
+    NothingLeft,
+    #[error("rename applies to wide logs (a long log names its sensors in a column)")]
+    RenameOnLongLog,
+    #[error("no {wanted} column in header '{header}'")]
+    NoColumn {
+        wanted: &'static str,
+        header: String,
+    },
+    #[error("no {what} columns in header '{header}'")]
+    NoChannels { what: &'static str, header: String },
+    #[error("times such as '{example}' are local times without a zone: give the logger's --timezone (e.g. Europe/Copenhagen)")]
+    LocalTimesWithoutZone { example: String },
+    #[error("unit '{0}' of ultrasonic distances is not one of mm, cm, m")]
+    UnknownUnit(String),
+    #[error(
+        "the force-tester log needs its start time: give --start-time or a '# start: <time>' line"
+    )]
+    NoStartTime,
+    #[error(transparent)]
+    StartTime(#[from] super::OptionError),
+    #[error("sensor kind '{0}' has no format")]
+    UnknownKind(String),
+}
+
 /// Lines looked at before reading, to decide units and time formats.
 const PEEK_LINES: usize = 64;
 const SIX_HOURS_NS: i64 = 6 * 3600 * 1_000_000_000;
@@ -65,17 +99,23 @@ fn find(names: &[String], wanted: &[&str]) -> Option<usize> {
 }
 
 /// The index of a column a mapping names.
-fn column(names: &[String], name: &str, option: &str) -> Result<usize, String> {
-    names.iter().position(|n| n == name).ok_or_else(|| {
-        format!(
-            "column '{name}' ({option}) is not in the header '{}'",
-            names.join(",")
-        )
-    })
+fn column(names: &[String], name: &str, option: &'static str) -> Result<usize, HeaderError> {
+    names
+        .iter()
+        .position(|n| n == name)
+        .ok_or_else(|| HeaderError::MissingColumn {
+            name: name.to_string(),
+            option,
+            header: names.join(","),
+        })
 }
 
 /// Applies the column mapping of a pipeline or the command line to a layout.
-fn apply_mapping(mut l: Layout, names: &[String], opts: &SensorOptions) -> Result<Layout, String> {
+fn apply_mapping(
+    mut l: Layout,
+    names: &[String],
+    opts: &SensorOptions,
+) -> Result<Layout, HeaderError> {
     let mut skip: Vec<usize> = Vec::new();
     for c in &opts.skip_columns {
         skip.push(column(names, c, "skip_columns")?);
@@ -97,14 +137,12 @@ fn apply_mapping(mut l: Layout, names: &[String], opts: &SensorOptions) -> Resul
                 }
             }
             if chs.is_empty() {
-                return Err("the column mapping leaves no sensor column".into());
+                return Err(HeaderError::NothingLeft);
             }
         }
         Shape::Long { .. } => {
             if !opts.rename.is_empty() {
-                return Err(
-                    "rename applies to wide logs (a long log names its sensors in a column)".into(),
-                );
+                return Err(HeaderError::RenameOnLongLog);
             }
         }
     }
@@ -147,17 +185,12 @@ fn channel(
 
 /// The time column and how to read it: numbers are Unix seconds; anything else a local
 /// date-time, which needs the logger's time zone.
-fn times(h: &Head, names: &[String], opts: &SensorOptions) -> Result<(usize, Times), String> {
+fn times(h: &Head, names: &[String], opts: &SensorOptions) -> Result<(usize, Times), HeaderError> {
     let col = match &opts.time_column {
         Some(c) => Some(column(names, c, "time_column")?),
         None => find(names, &["time", "timestamp", "datetime", "date_time"]),
     };
-    let col = col.ok_or_else(|| {
-        format!(
-            "no time column (Time, timestamp or datetime) in header '{}'",
-            h.header
-        )
-    })?;
+    let col = col.ok_or_else(|| no_column(h, "time (Time, timestamp or datetime)"))?;
     let numeric = h
         .first
         .first()
@@ -174,10 +207,23 @@ fn times(h: &Head, names: &[String], opts: &SensorOptions) -> Result<(usize, Tim
     match opts.timezone {
         Some(tz) => Ok((col, Times::Local(tz))),
         None if offset_given => Ok((col, Times::Local(chrono_tz::UTC))),
-        None => Err(format!(
-            "times such as '{}' are local times without a zone: give the logger's --timezone (e.g. Europe/Copenhagen)",
-            h.first[0][col]
-        )),
+        None => Err(HeaderError::LocalTimesWithoutZone {
+            example: h.first[0][col].clone(),
+        }),
+    }
+}
+
+fn no_column(h: &Head, wanted: &'static str) -> HeaderError {
+    HeaderError::NoColumn {
+        wanted,
+        header: h.header.clone(),
+    }
+}
+
+fn no_channels(h: &Head, what: &'static str) -> HeaderError {
+    HeaderError::NoChannels {
+        what,
+        header: h.header.clone(),
     }
 }
 
@@ -197,7 +243,7 @@ fn layout_base(h: &Head, format: String, time_col: usize, times: Times, shape: S
 
 /// HC-SR04: wide `Time,<sensor>...[,ObjectClass]` or long `Time,SensorId,Value`; distances in
 /// cm (hand-written loops, adafruit_hcsr04), m (gpiozero) or mm.
-fn ultrasonic(h: &Head, opts: &SensorOptions) -> Result<Layout, String> {
+fn ultrasonic(h: &Head, opts: &SensorOptions) -> Result<Layout, HeaderError> {
     let n = names(&h.header);
     let (time_col, times) = times(h, &n, opts)?;
     let suffix_unit = n.iter().find_map(|c| {
@@ -216,11 +262,7 @@ fn ultrasonic(h: &Head, opts: &SensorOptions) -> Result<Layout, String> {
         "cm" => (Conversion::Scale(10.0), 100.0),
         "m" => (Conversion::Scale(1000.0), 1.0),
         "mm" => (Conversion::Identity, 1000.0),
-        other => {
-            return Err(format!(
-                "unit '{other}' of ultrasonic distances is not one of mm, cm, m"
-            ))
-        }
+        other => return Err(HeaderError::UnknownUnit(other.to_string())),
     };
     let mut sentinels = vec![0.0, -1.0];
     if let Some(max_m) = opts.max_distance_m {
@@ -254,7 +296,7 @@ fn ultrasonic(h: &Head, opts: &SensorOptions) -> Result<Layout, String> {
         .map(|(i, name)| template(i, name))
         .collect();
     if channels.is_empty() || channels.iter().any(|c| c.sensor_id.is_empty()) {
-        return Err(format!("no sensor columns in header '{}'", h.header));
+        return Err(no_channels(h, "sensor"));
     }
     let format = if unit == "cm" {
         "hcsr04-wide-csv".to_string()
@@ -304,7 +346,7 @@ fn potential_conversion(h: &Head, cols: &[usize]) -> (Conversion, &'static str) 
 }
 
 /// CYBRES MU (`datetime,<fields>`) and PhytoNode (`timestamp,differential_potential,filtered`).
-fn phytosensor(h: &Head, opts: &SensorOptions) -> Result<Layout, String> {
+fn phytosensor(h: &Head, opts: &SensorOptions) -> Result<Layout, HeaderError> {
     let n = names(&h.header);
     let (time_col, times) = times(h, &n, opts)?;
     let potential_cols: Vec<usize> = (0..n.len())
@@ -355,12 +397,12 @@ fn adc_bits(h: &Head, cols: &[usize], opts: &SensorOptions) -> (u32, bool) {
 }
 
 /// Photoresistors (divider voltages through an ADC) and IR proximity (raw reflectance).
-fn adc_log(h: &Head, opts: &SensorOptions, photo: bool) -> Result<Layout, String> {
+fn adc_log(h: &Head, opts: &SensorOptions, photo: bool) -> Result<Layout, HeaderError> {
     let n = names(&h.header);
     let (time_col, times) = times(h, &n, opts)?;
     let cols: Vec<usize> = (0..n.len()).filter(|&i| i != time_col).collect();
     if cols.is_empty() {
-        return Err(format!("no channel columns in header '{}'", h.header));
+        return Err(no_channels(h, "channel"));
     }
     let (bits, detected) = adc_bits(h, &cols, opts);
     let vref = opts.vref.unwrap_or(3.3);
@@ -390,12 +432,12 @@ fn adc_log(h: &Head, opts: &SensorOptions, photo: bool) -> Result<Layout, String
 
 /// The force tester (Mecmesin style): `time_s,displacement_mm,force_N` at 50 Hz, seconds since
 /// the test's start, given with --start-time or a `# start: <time>` line before the header.
-fn force_tester(h: &Head, opts: &SensorOptions) -> Result<Layout, String> {
+fn force_tester(h: &Head, opts: &SensorOptions) -> Result<Layout, HeaderError> {
     let n = names(&h.header);
-    let time_col = find(&n, &["time_s", "time"])
-        .ok_or_else(|| format!("no time_s column in header '{}'", h.header))?;
-    let disp = find(&n, &["displacement_mm", "displacement"]).ok_or("no displacement_mm column")?;
-    let force = find(&n, &["force_n", "force"]).ok_or("no force_N column")?;
+    let time_col = find(&n, &["time_s", "time"]).ok_or_else(|| no_column(h, "time_s"))?;
+    let disp = find(&n, &["displacement_mm", "displacement"])
+        .ok_or_else(|| no_column(h, "displacement_mm"))?;
+    let force = find(&n, &["force_n", "force"]).ok_or_else(|| no_column(h, "force_N"))?;
     let from_preamble = h.preamble.iter().find_map(|l| {
         let (k, v) = l.split_once([':', '='])?;
         matches!(
@@ -406,8 +448,8 @@ fn force_tester(h: &Head, opts: &SensorOptions) -> Result<Layout, String> {
     });
     let start_ns = match (opts.start_time_ns, from_preamble) {
         (Some(t), _) => t,
-        (None, Some(text)) => super::parse_start_time(&text, opts.timezone).map_err(|e| e.to_string())?,
-        (None, None) => return Err("the force-tester log needs its start time: give --start-time or a '# start: <time>' line".into()),
+        (None, Some(text)) => super::parse_start_time(&text, opts.timezone)?,
+        (None, None) => return Err(HeaderError::NoStartTime),
     };
     let channels = vec![
         channel(
@@ -450,7 +492,7 @@ impl SensorLogReader {
             "photoresistor" => adc_log(&h, &self.opts, true),
             "ir_proximity" => adc_log(&h, &self.opts, false),
             "force_tester" => force_tester(&h, &self.opts),
-            other => Err(format!("sensor kind '{other}' has no format")),
+            other => Err(HeaderError::UnknownKind(other.to_string())),
         };
         let made = made.and_then(|l| apply_mapping(l, &names(&h.header), &self.opts));
         let place = format!("line {}, byte {}", h.header_line_no, h.header_offset);
