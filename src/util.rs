@@ -125,17 +125,20 @@ pub fn parallel<R: Send>(n: usize, threads: usize, f: impl Fn(usize) -> R + Sync
 }
 
 /// `f(start, chunk)` over `data` cut into one contiguous chunk per thread (up to
-/// `threads`), `start` the index of the chunk's first element: the pool's form for work
-/// that fills one large output in place.
+/// `threads`), each a multiple of `align` elements long (a grid's rows) but the last,
+/// `start` the index of the chunk's first element: the pool's form for work that fills one
+/// large output in place.
 pub fn parallel_chunks_mut<T: Send>(
     data: &mut [T],
     threads: usize,
+    align: usize,
     f: impl Fn(usize, &mut [T]) + Sync,
 ) {
     if data.is_empty() {
         return;
     }
-    let chunk = data.len().div_ceil(threads.max(1));
+    let align = align.max(1);
+    let chunk = data.len().div_ceil(threads.max(1)).div_ceil(align) * align;
     std::thread::scope(|s| {
         for (k, part) in data.chunks_mut(chunk).enumerate() {
             let f = &f;

@@ -88,7 +88,7 @@ pub fn dispatch(
             if json {
                 println!(
                     "{}",
-                    serde_json::json!({"version": done.version, "runs": done.runs, "seed": done.seed, "estimates": done.estimates})
+                    serde_json::to_string(&done).expect("results serialise")
                 );
             } else {
                 println!(
@@ -102,8 +102,8 @@ pub fn dispatch(
                     );
                 }
                 println!(
-                    "{} runs into formation_runs (seed {}); committed archive version {}",
-                    done.runs, done.seed, done.version
+                    "{} runs ({} updates in {:.3} s) into formation_runs (seed {}); committed archive version {}",
+                    done.runs, done.steps_computed, done.simulate_seconds, done.seed, done.version
                 );
             }
             Ok(EXIT_OK)
@@ -205,6 +205,8 @@ fn experiment(a: &SetupArgs, runs: usize) -> Result<Experiment, CliError> {
         boundary: a.rule.boundary,
         tie: a.tie,
         init: None,
+        stop_at_steady: !a.run_to_limit,
+        threads: a.threads.unwrap_or_else(crate::util::cores),
     };
     e.check()
         .map_err(|err| CliError::Usage(format!("--{err}")))?;

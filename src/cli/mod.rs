@@ -215,6 +215,12 @@ pub struct SetupArgs {
     /// Updates at most per run (a run stops at its steady state).
     #[arg(long, default_value_t = 100)]
     pub steps: usize,
+    /// Run every run to --steps, past its steady state.
+    #[arg(long)]
+    pub run_to_limit: bool,
+    /// Threads (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// Seed of the experiment; every run's own seed is derived from it and stored.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,

@@ -30,6 +30,9 @@ pub struct Experiment {
     pub tie: Tie,
     /// Start every run from this raster instead of a seeded random grid.
     pub init: Option<Grid>,
+    /// Stop a run at its steady state (else run it to `steps`).
+    pub stop_at_steady: bool,
+    pub threads: usize,
 }
 
 /// One run: its setup, seed, end and final characteristics.
@@ -44,6 +47,9 @@ pub struct RunResult {
     pub seed: u64,
     pub end: ca::RunEnd,
     pub characteristics: Characteristics,
+    /// Wall time of the run's updates (not of its grid's characteristics).
+    #[serde(skip)]
+    pub update_seconds: f64,
 }
 
 /// The seed of one run: setups and runs get distinct, reproducible seeds.
@@ -72,16 +78,19 @@ impl Experiment {
         out
     }
 
-    /// Runs every setup `runs` times, on all cores; results in setup and run order.
+    /// Runs every setup `runs` times, on all cores (runs side by side, or a run's rows
+    /// split when there are fewer runs than cores); results in setup and run order.
     pub fn run(&self) -> Vec<RunResult> {
         let jobs: Vec<(Rule, usize)> = self
             .rules()
             .into_iter()
             .flat_map(|r| (0..self.runs).map(move |k| (r, k)))
             .collect();
-        crate::util::parallel(jobs.len(), crate::util::cores(), |i| {
+        let threads = self.threads.max(1);
+        let inner = (threads / jobs.len().max(1)).max(1);
+        crate::util::parallel(jobs.len(), threads, |i| {
             let (rule, k) = jobs[i];
-            self.one(rule, k)
+            self.one_with_grid(rule, k, inner).0
         })
     }
 
@@ -89,21 +98,21 @@ impl Experiment {
     pub fn final_grids(&self) -> Vec<(Rule, Grid)> {
         self.rules()
             .into_iter()
-            .map(|r| (r, self.one_with_grid(r, 0).1))
+            .map(|r| (r, self.one_with_grid(r, 0, self.threads).1))
             .collect()
     }
 
-    fn one(&self, rule: Rule, run_index: usize) -> RunResult {
-        self.one_with_grid(rule, run_index).0
-    }
-
-    fn one_with_grid(&self, rule: Rule, run_index: usize) -> (RunResult, Grid) {
+    fn one_with_grid(&self, rule: Rule, run_index: usize, threads: usize) -> (RunResult, Grid) {
         let seed = run_seed(self.seed, rule.states, rule.radius, run_index);
         let g = match &self.init {
             Some(g) => g.clone(),
             None => Grid::random(self.size, self.size, rule.states, seed),
         };
-        let (last, end) = ca::run(&g, rule, self.steps, seed ^ 0x9E37_79B9_7F4A_7C15, true);
+        let tie_seed = seed ^ 0x9E37_79B9_7F4A_7C15;
+        let started = std::time::Instant::now();
+        let (last, end) =
+            ca::run_with(&g, rule, self.steps, tie_seed, self.stop_at_steady, threads);
+        let update_seconds = started.elapsed().as_secs_f64();
         let result = RunResult {
             rule,
             size: g.width,
@@ -111,6 +120,7 @@ impl Experiment {
             run_index,
             seed,
             end,
+            update_seconds,
             characteristics: characteristics(
                 &last,
                 rule.states,
@@ -140,10 +150,7 @@ fn numbers(c: &Characteristics, end: &ca::RunEnd) -> Vec<(&'static str, f64)> {
         ("heterogeneity", c.heterogeneity),
         ("largest_open_area", c.largest_open_area as f64),
         ("clusters", c.clusters4.values().sum::<usize>() as f64),
-        (
-            "steps_to_steady",
-            end.fixed_at.or(end.period2_at).unwrap_or(end.steps) as f64,
-        ),
+        ("steps_to_steady", end.steady_at.unwrap_or(end.steps) as f64),
     ];
     if let Some(m) = c.marching_squares_length {
         v.push(("marching_squares_length", m));
@@ -249,7 +256,7 @@ pub fn batch(
         i32s(
             results
                 .iter()
-                .map(|r| r.end.fixed_at.or(r.end.period2_at).map(|t| t as i32))
+                .map(|r| r.end.steady_at.map(|t| t as i32))
                 .collect(),
         ),
         i32s(
@@ -258,6 +265,7 @@ pub fn batch(
                 .map(|r| r.end.period.map(|p| p as i32))
                 .collect(),
         ),
+        s(results.iter().map(|r| name(&r.end.ending)).collect()),
         Arc::new(Int64Array::from(
             results
                 .iter()
@@ -304,6 +312,8 @@ mod tests {
             boundary: Boundary::Periodic,
             tie: Tie::Random,
             init: None,
+            stop_at_steady: true,
+            threads: 2,
         };
         let a = e.run();
         assert_eq!(a.len(), 12);

@@ -35,6 +35,11 @@ pub struct Simulated {
     pub version: u64,
     pub runs: usize,
     pub seed: u64,
+    /// Updates computed over all runs, the wall time of the runs (commit apart), and the
+    /// time in updates summed over the runs (grids' characteristics apart).
+    pub steps_computed: usize,
+    pub simulate_seconds: f64,
+    pub update_seconds: f64,
     pub estimates: Vec<Estimate>,
 }
 
@@ -64,7 +69,9 @@ pub async fn simulate(
     opts: TxnOptions,
 ) -> Result<Simulated, FormationError> {
     e.check()?;
+    let started = std::time::Instant::now();
     let results = e.run();
+    let simulate_seconds = started.elapsed().as_secs_f64();
     let mut txn = Txn::begin(archive, opts).await?;
     let schema = txn
         .schemas()
@@ -79,6 +86,9 @@ pub async fn simulate(
         version,
         runs: results.len(),
         seed: e.seed,
+        steps_computed: results.iter().map(|r| r.end.steps).sum(),
+        simulate_seconds,
+        update_seconds: results.iter().map(|r| r.update_seconds).sum(),
         estimates: estimates(&results),
     })
 }

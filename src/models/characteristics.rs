@@ -161,6 +161,28 @@ pub fn characteristics(g: &Grid, states: u8, periodic: bool) -> Characteristics 
 mod tests {
     use super::*;
 
+    /// On a torus 2 cells wide the wrap pair of a row is its inner pair again: counted once
+    /// here (the reference document's Fig. 6 gives the 2x2 stripes length 2, the
+    /// checkerboards 4), twice by numpy's `g != roll(g)` (the peer's W·H + W·H pairs).
+    #[test]
+    fn a_2_wide_torus_counts_each_pair_of_cells_once() {
+        let stripes = Grid::new(2, 2, vec![0, 1, 0, 1]);
+        let checker = Grid::new(2, 2, vec![0, 1, 1, 0]);
+        assert_eq!(boundary_pairs(&stripes, true), 2);
+        assert_eq!(boundary_pairs(&checker, true), 4);
+        // 2 wide, 4 high: the rolled count doubles the horizontal pairs only.
+        let g = Grid::new(2, 4, vec![0, 1, 1, 1, 0, 0, 1, 0]);
+        let rolled = |dx: usize, dy: usize| {
+            (0..4)
+                .flat_map(|y| (0..2).map(move |x| (x, y)))
+                .filter(|&(x, y)| g.get(x, y) != g.get((x + dx) % 2, (y + dy) % 4))
+                .count() as u64
+        };
+        let (horizontal, vertical) = (rolled(1, 0), rolled(0, 1));
+        assert_eq!((horizontal, vertical), (4, 6));
+        assert_eq!(boundary_pairs(&g, true), horizontal / 2 + vertical);
+    }
+
     #[test]
     fn on_small_known_grids() {
         // A vertical stripe on a 4x4 torus: two straight boundaries of 4 cells each.

@@ -5,7 +5,7 @@
 //! Configuration `c` encodes cell i as base-s digit i. Memory is 8 bytes per configuration
 //! (a packed successor array and a basin index) plus a bit: 5×5 binary (2^25) takes 270 MB.
 
-use super::ca::{Grid, Rule, Stepper, Tie};
+use super::ca::{neighbourhood, Grid, Rule, Stepper, Tie};
 use super::characteristics::boundary_pairs;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -43,13 +43,133 @@ fn successors(w: usize, h: usize, rule: Rule) -> Vec<u32> {
     let n = w * h;
     let total = (rule.states as u64).pow(n as u32);
     let mut out = vec![0u32; total as usize];
-    crate::util::parallel_chunks_mut(&mut out, crate::util::cores().min(8), |start, part| {
-        let mut st = Stepper::new(w, h, rule, 0);
+    let binary = (rule.states == 2).then(|| Binary::new(w, h, rule));
+    crate::util::parallel_chunks_mut(&mut out, crate::util::cores(), 1, |start, part| {
+        if let Some(b) = &binary {
+            b.successors(start as u64, part);
+            return;
+        }
+        let mut st = Stepper::direct(w, h, rule, 0);
         let (mut d, mut nx) = (vec![0u8; n], vec![0u8; n]);
         for (i, slot) in part.iter_mut().enumerate() {
-            *slot = st.successor_code((start + i) as u64, &mut d, &mut nx) as u32;
+            *slot = st.successor_code(rule.states, (start + i) as u64, &mut d, &mut nx) as u32;
         }
     });
+    out
+}
+
+/// A binary automaton by bit operations: a configuration is a word whose bit i is cell i, a
+/// cell's count of ones is the popcount of the word under the masks of its neighbourhood (one
+/// mask per bit of the times a cell is counted), and the boundary length is four popcounts.
+struct Binary {
+    /// Per cell: (mask, weight) pairs, and the window's size with multiplicity.
+    cells: Vec<(Vec<(u32, u32)>, u32)>,
+    /// Per offset j − i of a boundary pair (i, j): the cells i of such pairs.
+    pairs: Vec<(i64, u32)>,
+    keep: bool,
+}
+
+impl Binary {
+    fn new(w: usize, h: usize, rule: Rule) -> Binary {
+        let cells = (0..w * h)
+            .map(|i| {
+                let nb = neighbourhood(w, h, &rule, i % w, i / w);
+                let size = nb.iter().map(|e| e.1).sum();
+                let top = nb.iter().map(|e| e.1).max().unwrap_or(0);
+                let masks = (0..32 - top.leading_zeros())
+                    .map(|b| {
+                        let mask = nb
+                            .iter()
+                            .filter(|e| e.1 >> b & 1 == 1)
+                            .fold(0u32, |m, e| m | 1 << e.0);
+                        (mask, 1 << b)
+                    })
+                    .filter(|m| m.0 != 0)
+                    .collect();
+                (masks, size)
+            })
+            .collect();
+        let mut pairs: Vec<(i64, u32)> = Vec::new();
+        for (i, j) in boundary_pair_cells(w, h) {
+            let d = j as i64 - i as i64;
+            match pairs.iter_mut().find(|p| p.0 == d) {
+                Some(p) => p.1 |= 1 << i,
+                None => pairs.push((d, 1 << i)),
+            }
+        }
+        Binary {
+            cells,
+            pairs,
+            keep: rule.tie == Tie::Keep,
+        }
+    }
+
+    #[inline(always)]
+    fn successor(&self, c: u32) -> u32 {
+        let mut next = 0u32;
+        for (i, (masks, size)) in self.cells.iter().enumerate() {
+            let ones: u32 = masks.iter().map(|&(m, k)| (c & m).count_ones() * k).sum();
+            let bit = match (2 * ones).cmp(size) {
+                std::cmp::Ordering::Greater => 1,
+                std::cmp::Ordering::Less => 0,
+                std::cmp::Ordering::Equal => (self.keep as u32) & (c >> i),
+            };
+            next |= bit << i;
+        }
+        next
+    }
+
+    fn successors(&self, start: u64, out: &mut [u32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("popcnt") {
+            // SAFETY: the CPU has the instruction, as just checked.
+            unsafe { self.successors_popcnt(start, out) };
+            return;
+        }
+        self.successors_plain(start, out);
+    }
+
+    /// The same loop compiled with the popcount instruction.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "popcnt")]
+    unsafe fn successors_popcnt(&self, start: u64, out: &mut [u32]) {
+        self.successors_plain(start, out)
+    }
+
+    #[inline(always)]
+    fn successors_plain(&self, start: u64, out: &mut [u32]) {
+        for (k, slot) in out.iter_mut().enumerate() {
+            *slot = self.successor((start + k as u64) as u32);
+        }
+    }
+
+    /// 4-adjacent pairs in different states, as `characteristics::boundary_pairs` counts them.
+    fn boundary(&self, c: u32) -> u64 {
+        self.pairs
+            .iter()
+            .map(|&(d, mask)| {
+                let moved = if d >= 0 { c >> d } else { c << -d };
+                ((c ^ moved) & mask).count_ones() as u64
+            })
+            .sum()
+    }
+}
+
+/// The (i, j) cells of the 4-adjacent pairs `boundary_pairs` counts on a periodic grid.
+fn boundary_pair_cells(w: usize, h: usize) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if x + 1 < w || w > 2 {
+                out.push((i, y * w + (x + 1) % w));
+            }
+            if y + 1 < h || h > 2 {
+                out.push((i, ((y + 1) % h) * w + x));
+            }
+        }
+    }
+    out.retain(|(i, j)| i != j);
     out
 }
 
@@ -130,32 +250,51 @@ pub fn enumerate(w: usize, h: usize, rule: Rule) -> Result<PhaseSpace, PhaseErro
         .count() as u64;
     let eden = |c: usize| has_pred[c / 64] & (1 << (c % 64)) == 0;
     let garden_of_eden = (0..total as usize).filter(|&c| eden(c)).count() as u64;
-    // The mapping by boundary length.
-    let mut groups: BTreeMap<u64, (Group, std::collections::BTreeSet<u32>)> = BTreeMap::new();
+    // The mapping by boundary length: per length, the configurations, fixed points and
+    // Garden-of-Eden configurations, and a bit per attractor whose basin it meets.
+    let words = periods.len().div_ceil(64);
+    let mut groups: BTreeMap<u64, (Group, Vec<u64>)> = BTreeMap::new();
     let s = rule.states as u64;
+    let binary = (rule.states == 2).then(|| Binary::new(w, h, rule));
     let mut grid = Grid::new(w, h, vec![0; w * h]);
+    let mut last: Option<(u64, (Group, Vec<u64>))> = None;
     for c in 0..total {
-        let mut rest = c;
-        for cell in grid.cells.iter_mut() {
-            *cell = (rest % s) as u8;
-            rest /= s;
-        }
-        let b = boundary_pairs(&grid, true);
-        let e = groups.entry(b).or_insert_with(|| {
-            (
-                Group {
+        let b = match &binary {
+            Some(bin) => bin.boundary(c as u32),
+            None => {
+                let mut rest = c;
+                for cell in grid.cells.iter_mut() {
+                    *cell = (rest % s) as u8;
+                    rest /= s;
+                }
+                boundary_pairs(&grid, true)
+            }
+        };
+        // Consecutive configurations often share a length: keep that group at hand.
+        if last.as_ref().is_none_or(|l| l.0 != b) {
+            if let Some((k, g)) = last.take() {
+                groups.insert(k, g);
+            }
+            let g = groups.remove(&b).unwrap_or_else(|| {
+                let empty = Group {
                     configurations: 0,
                     fixed_points: 0,
                     garden_of_eden: 0,
                     basins: 0,
-                },
-                Default::default(),
-            )
-        });
-        e.0.configurations += 1;
-        e.0.fixed_points += u64::from(succ[c as usize] as u64 == c);
-        e.0.garden_of_eden += u64::from(eden(c as usize));
-        e.1.insert(basin[c as usize]);
+                };
+                (empty, vec![0u64; words])
+            });
+            last = Some((b, g));
+        }
+        let (_, (g, met)) = last.as_mut().expect("set above");
+        g.configurations += 1;
+        g.fixed_points += u64::from(succ[c as usize] as u64 == c);
+        g.garden_of_eden += u64::from(eden(c as usize));
+        let id = basin[c as usize] as usize;
+        met[id / 64] |= 1 << (id % 64);
+    }
+    if let Some((k, g)) = last.take() {
+        groups.insert(k, g);
     }
     let mut basin_sizes = sizes;
     basin_sizes.sort_unstable_by(|a, b| b.cmp(a));
@@ -171,8 +310,8 @@ pub fn enumerate(w: usize, h: usize, rule: Rule) -> Result<PhaseSpace, PhaseErro
         garden_of_eden,
         by_boundary_pairs: groups
             .into_iter()
-            .map(|(b, (mut g, set))| {
-                g.basins = set.len();
+            .map(|(b, (mut g, met))| {
+                g.basins = met.iter().map(|w| w.count_ones() as usize).sum();
                 (b, g)
             })
             .collect(),
@@ -192,6 +331,48 @@ mod tests {
             counting,
             boundary: Boundary::Periodic,
             tie,
+        }
+    }
+
+    /// The bit operations against the direct count and `boundary_pairs`, for every counting
+    /// mode, neighbourhood, boundary and deterministic tie rule, on shapes from 1 to 5 wide.
+    #[test]
+    fn binary_bit_operations_equal_the_direct_count() {
+        for (w, h) in [(1, 3), (2, 2), (2, 3), (3, 3), (4, 2), (5, 5)] {
+            for radius in [0, 1, 2, 3] {
+                for neighbourhood in [Neighbourhood::Moore, Neighbourhood::VonNeumann] {
+                    for counting in [Counting::Wrap, Counting::Distinct] {
+                        for boundary in [Boundary::Periodic, Boundary::Fixed] {
+                            for tie in [Tie::Keep, Tie::Lowest] {
+                                let r = Rule {
+                                    radius,
+                                    neighbourhood,
+                                    boundary,
+                                    ..rule(tie, counting)
+                                };
+                                let b = Binary::new(w, h, r);
+                                let mut st = Stepper::direct(w, h, r, 0);
+                                let (mut d, mut nx) = (vec![0u8; w * h], vec![0u8; w * h]);
+                                let n = 1u64 << (w * h);
+                                for c in (0..n).step_by((n as usize / 300).max(1)) {
+                                    let want = st.successor_code(2, c, &mut d, &mut nx);
+                                    assert_eq!(
+                                        b.successor(c as u32) as u64,
+                                        want,
+                                        "{w}x{h} {r:?} {c}"
+                                    );
+                                    let g = Grid::new(w, h, d.clone());
+                                    assert_eq!(
+                                        b.boundary(c as u32),
+                                        boundary_pairs(&g, true),
+                                        "{w}x{h} {c}"
+                                    );
+                                }
+                            }
+                        }
+                    }
+                }
+            }
         }
     }
 

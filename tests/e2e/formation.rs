@@ -278,6 +278,29 @@ fn simulate_writes_seeded_runs_into_formation_runs() {
         ),
         scalar(&a, "SELECT count(*) FROM formation_runs", None) / 2.0
     );
+    // How each run ended: a steady state with its step and period, or the step limit.
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM formation_runs WHERE ending = 'step_limit' AND steps_run = 40 AND steady_at IS NULL", None)
+            + scalar(&a, "SELECT count(*) FROM formation_runs WHERE ending = 'fixed_point' AND period = 1 AND steady_at = steps_run", None)
+            + scalar(&a, "SELECT count(*) FROM formation_runs WHERE ending = 'cycle' AND period >= 2 AND steady_at = steps_run", None),
+        24.0
+    );
+    // --run-to-limit: every run computes all its steps, and (the draws being the same) the
+    // runs reach their steady states at the same steps as when they stopped there.
+    let early = "SELECT count(*) FROM formation_runs WHERE steps_run < 40";
+    let steady = "SELECT count(*) FROM formation_runs WHERE steady_at IS NOT NULL";
+    let (early_before, steady_before) = (scalar(&a, early, None), scalar(&a, steady, None));
+    assert!(steady_before > 0.0, "some runs reach a steady state");
+    let out = ok(
+        &a,
+        &[&RUNS[..], &["--run-to-limit", "--threads", "1", "--json"]].concat(),
+        0,
+    );
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["steps_computed"].as_u64(), Some(12 * 40));
+    assert!(v["update_seconds"].as_f64().unwrap() > 0.0);
+    assert_eq!(scalar(&a, early, None), early_before);
+    assert_eq!(scalar(&a, steady, None), steady_before * 1.5);
     let bad = florarch(&a, &["formation", "simulate", "--states", "five"]);
     assert_eq!(code(&bad), 2);
 }
