@@ -53,7 +53,8 @@ pub struct DeriveReport {
 /// Presence and occupancy from the ultrasonic readings (see [`occupancy`]).
 pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<DeriveReport> {
     let start = std::time::Instant::now();
-    p.check().map_err(ArchiveError::Invalid)?;
+    p.check()
+        .map_err(|e| ArchiveError::Invalid(format!("occupancy: {e}")))?;
     txn.flush_tables().await?;
     let version_read = txn
         .version_read(crate::schema::tables::SENSOR_READINGS)

@@ -56,17 +56,26 @@ impl Default for OccupancyParams {
     }
 }
 
+/// Occupancy parameters out of their ranges.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    #[error("window_seconds must be 1 or more")]
+    Window,
+    #[error("min_drop_mm and mad_k must be numbers, 0 or more")]
+    Thresholds,
+}
+
 impl OccupancyParams {
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), ParamError> {
         if self.window_seconds == 0 {
-            return Err("window_seconds must be 1 or more".into());
+            return Err(ParamError::Window);
         }
         if !(self.min_drop_mm.is_finite()
             && self.min_drop_mm >= 0.0
             && self.mad_k.is_finite()
             && self.mad_k >= 0.0)
         {
-            return Err("min_drop_mm and mad_k must be numbers, 0 or more".into());
+            return Err(ParamError::Thresholds);
         }
         Ok(())
     }
