@@ -319,15 +319,8 @@ fn committed_fixtures_are_what_the_generator_makes() {
         .arg(d.path())
         .env("PYTHONDONTWRITEBYTECODE", "1")
         .output();
-    let o = match o {
-        Ok(o) => o,
-        Err(e) if std::env::var_os("CI").is_some() => panic!("python3 is needed under CI: {e}"),
-        Err(_) => {
-            eprintln!(
-                "SKIPPED: committed_fixtures_are_what_the_generator_makes: python3 not found"
-            );
-            return;
-        }
+    let Some(o) = o.ok().or_else(|| skip("python3 not found")) else {
+        return;
     };
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (mut committed, mut fresh) = (Vec::new(), Vec::new());

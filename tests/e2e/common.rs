@@ -59,7 +59,34 @@ pub fn fixture_logs() -> Vec<PathBuf> {
     v
 }
 
-/// The shared public sample data, or None (with a plain "skipped" line) when absent.
+/// A prerequisite (shared data, the Python peers) is missing: under CI that fails the test;
+/// elsewhere the test is skipped with one line on the terminal (written past the test
+/// harness's capture, so that `cargo test` shows what it did not run).
+pub fn skip<T>(reason: &str) -> Option<T> {
+    let test = std::thread::current()
+        .name()
+        .unwrap_or("a test")
+        .to_string();
+    if std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "false") {
+        panic!("{test}: missing prerequisite under CI: {reason}");
+    }
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "SKIPPED {test}: {reason}");
+    None
+}
+
+/// The peers' python (FLORARCH_PEERS_PYTHON, from setup-peers.sh) and ../shared/tools.
+pub fn peers() -> Option<(String, PathBuf)> {
+    let Some(py) = std::env::var_os("FLORARCH_PEERS_PYTHON") else {
+        return skip(
+            "FLORARCH_PEERS_PYTHON is not set (bash ../shared/tools/setup-peers.sh makes the venv)",
+        );
+    };
+    let tools = shared("tools")?;
+    Some((py.to_string_lossy().into_owned(), tools))
+}
+
+/// The shared public sample data, or None (skipped, see [`skip`]) when absent.
 pub fn shared(rel: &str) -> Option<PathBuf> {
     let mut candidates = vec![];
     if let Some(s) = std::env::var_os("FLORARCH_SHARED") {
@@ -73,8 +100,9 @@ pub fn shared(rel: &str) -> Option<PathBuf> {
             return Some(p);
         }
     }
-    eprintln!("SKIPPED: shared data {rel} not found (set FLORARCH_SHARED); CI has it");
-    None
+    skip(&format!(
+        "shared data {rel} not found (set FLORARCH_SHARED)"
+    ))
 }
 
 pub fn init(dir: &Path) -> PathBuf {
@@ -214,8 +242,8 @@ pub fn wait_for(marker: &Path, child: &mut std::process::Child) {
     }
 }
 
-/// A new archive with the real HC-SR04 logs of ../shared ingested, and the files; None (with
-/// a SKIPPED line) where the shared data is absent.
+/// A new archive with the real HC-SR04 logs of ../shared ingested, and the files; None
+/// (skipped, see [`skip`]) where the shared data is absent.
 pub fn shared_hcsr04_archive() -> Option<(tempfile::TempDir, PathBuf, Vec<PathBuf>)> {
     let dir = shared("data/sensors/hcsr04")?;
     let d = tempfile::tempdir().unwrap();

@@ -6,16 +6,6 @@ use crate::common::*;
 use florarch::models::ca::{self, Boundary, Counting, Grid, Neighbourhood, Rule, Tie};
 use florarch::models::characteristics::characteristics;
 
-fn peers() -> Option<(String, std::path::PathBuf)> {
-    let Some(py) = std::env::var_os("FLORARCH_PEERS_PYTHON") else {
-        eprintln!("SKIPPED: FLORARCH_PEERS_PYTHON is not set (CI sets it via setup-peers.sh)");
-        return None;
-    };
-    let tools =
-        shared("tools").expect("FLORARCH_PEERS_PYTHON is set but ../shared/tools is not found");
-    Some((py.to_string_lossy().into_owned(), tools))
-}
-
 fn json_of(out: &std::process::Output) -> serde_json::Value {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(

@@ -6,13 +6,10 @@ use crate::common::*;
 
 #[test]
 fn python_deltalake_polars_and_duckdb_read_every_table() {
-    let Some(python) = std::env::var_os("FLORARCH_PEERS_PYTHON") else {
-        eprintln!("SKIPPED: FLORARCH_PEERS_PYTHON is not set (CI sets it via setup-peers.sh)");
+    let Some((python, tools)) = peers() else {
         return;
     };
-    let Some(checker) = shared("tools/check_delta_interop.py") else {
-        panic!("FLORARCH_PEERS_PYTHON is set but check_delta_interop.py was not found");
-    };
+    let checker = tools.join("check_delta_interop.py");
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
     let logs = fixture_logs();

@@ -168,12 +168,10 @@ fn assert_goals(name: &str, s: &Score) {
 
 #[test]
 fn synthetic_sequences_meet_the_accuracy_goals() {
-    let Some(py) = std::env::var_os("FLORARCH_PEERS_PYTHON") else {
-        eprintln!("SKIPPED: FLORARCH_PEERS_PYTHON is not set (CI sets it via setup-peers.sh)");
+    let Some((py, tools)) = peers() else {
         return;
     };
-    let tool = shared("tools/synth_markers.py")
-        .expect("FLORARCH_PEERS_PYTHON is set but ../shared/tools is not found");
+    let tool = tools.join("synth_markers.py");
     let t = tempfile::tempdir().unwrap();
     let a = init(t.path());
     let cases: [(&str, &[&str]); 4] = [

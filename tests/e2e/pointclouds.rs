@@ -11,16 +11,6 @@ fn e57(rel: &str) -> Option<PathBuf> {
     shared(&format!("data/pointclouds/e57/{rel}"))
 }
 
-fn peers() -> Option<(String, PathBuf)> {
-    let Some(py) = std::env::var_os("FLORARCH_PEERS_PYTHON") else {
-        eprintln!("SKIPPED: FLORARCH_PEERS_PYTHON is not set (CI sets it via setup-peers.sh)");
-        return None;
-    };
-    let tools =
-        shared("tools").expect("FLORARCH_PEERS_PYTHON is set but ../shared/tools is missing");
-    Some((py.to_string_lossy().into_owned(), tools))
-}
-
 fn run_json(cmd: &mut std::process::Command) -> serde_json::Value {
     let out = cmd.output().expect("runs");
     let text = String::from_utf8_lossy(&out.stdout);
