@@ -12,6 +12,7 @@
 //! committed not at all (its rejection goes to quarantine with its reason), and the caller
 //! commits once for the whole command.
 
+pub mod csvcells;
 pub mod driver;
 pub mod frames;
 pub mod markers;

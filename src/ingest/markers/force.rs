@@ -26,9 +26,9 @@ pub enum Load {
 }
 
 fn columns(header: &str, path: &Path) -> Result<[usize; 3], IngestError> {
-    let names: Vec<String> = header
-        .split(',')
-        .map(|c| c.trim().to_ascii_lowercase())
+    let names: Vec<String> = crate::ingest::csvcells::cells(header)
+        .iter()
+        .map(|c| c.to_ascii_lowercase())
         .collect();
     let find = |wanted: &[&str]| names.iter().position(|n| wanted.contains(&n.as_str()));
     match (
@@ -62,7 +62,7 @@ impl ForceLog {
         let [t, d, f] = columns(header, path)?;
         let mut log = ForceLog::default();
         for (i, line) in lines {
-            let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+            let cells = crate::ingest::csvcells::cells(line);
             let num = |c: usize| cells.get(c).and_then(|v| v.parse::<f64>().ok());
             match (num(t), num(d), num(f)) {
                 (Some(t), Some(d), Some(f)) => {
@@ -117,7 +117,7 @@ pub fn read_frame_times(path: &Path) -> Result<Vec<(i32, f64)>, IngestError> {
         if line.trim().is_empty() {
             continue;
         }
-        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        let cells = crate::ingest::csvcells::cells(line);
         match (
             cells.first().and_then(|c| c.parse::<i32>().ok()),
             cells.get(1).and_then(|c| c.parse::<f64>().ok()),

@@ -320,6 +320,8 @@ pub struct LogRows<'a> {
     /// The current line, and where its cells are in it (reused from line to line).
     text: String,
     cells: Vec<(usize, usize)>,
+    /// A quoted line's cells, unquoted one after another (see `csvcells::split_quoted`).
+    unquoted: String,
 }
 
 impl<'a> LogRows<'a> {
@@ -360,6 +362,7 @@ impl<'a> LogRows<'a> {
             step_ns: 0,
             text: String::new(),
             cells: Vec::new(),
+            unquoted: String::new(),
         }
     }
 
@@ -456,9 +459,17 @@ impl<'a> LogRows<'a> {
     fn parse_line(&mut self, no: u64, text: &str) -> Result<(), LineError> {
         let mut cells = std::mem::take(&mut self.cells);
         cells.clear();
+        let bytes = text.as_bytes();
+        if memchr::memchr(b'"', bytes).is_some() {
+            // Quoted cells (a label holding a comma): split properly, then parse the same way.
+            let mut unquoted = std::mem::take(&mut self.unquoted);
+            crate::ingest::csvcells::split_quoted(text, &mut unquoted, &mut cells);
+            let r = self.parse_cells(no, &unquoted, &cells);
+            (self.cells, self.unquoted) = (cells, unquoted);
+            return r;
+        }
         // Commas found in one vectorised scan of the line; a cell is trimmed only when it
         // starts or ends with whitespace (rare in logs).
-        let bytes = text.as_bytes();
         let mut start = 0;
         for end in memchr::memchr_iter(b',', bytes).chain(std::iter::once(bytes.len())) {
             let (mut a, mut b) = (start, end);

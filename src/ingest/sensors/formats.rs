@@ -76,8 +76,7 @@ fn read_head(ctx: &SourceContext) -> Result<Option<Head>, IngestError> {
             }
             Some(h) => {
                 if text.trim() != h.header {
-                    h.first
-                        .push(text.split(',').map(|c| c.trim().to_string()).collect());
+                    h.first.push(crate::ingest::csvcells::cells(&text));
                 }
                 if h.first.len() >= PEEK_LINES {
                     break;
@@ -89,7 +88,7 @@ fn read_head(ctx: &SourceContext) -> Result<Option<Head>, IngestError> {
 }
 
 fn names(header: &str) -> Vec<String> {
-    header.split(',').map(|n| n.trim().to_string()).collect()
+    crate::ingest::csvcells::cells(header)
 }
 
 fn find(names: &[String], wanted: &[&str]) -> Option<usize> {
@@ -548,10 +547,10 @@ impl Reader for SensorLogReader {
             if no <= header_line || text.starts_with('#') {
                 continue;
             }
-            let Some(cell) = text.split(',').nth(layout.time_col) else {
+            let Some(cell) = crate::ingest::csvcells::cell(&text, layout.time_col) else {
                 continue;
             };
-            if let Some(t) = super::csvlog::time_of(&layout.times, cell.trim(), None) {
+            if let Some(t) = super::csvlog::time_of(&layout.times, &cell, None) {
                 lo = lo.min(t);
                 hi = hi.max(t);
             }

@@ -111,6 +111,28 @@ mod basics {
         assert_eq!(date.value(0), 18627); // 2020-12-31
     }
 
+    /// A spreadsheet's export: the header quoted, a label holding a comma and quotes.
+    #[test]
+    fn quoted_headers_and_labels_are_read_as_csv() {
+        let text = b"\"Time\",\"S1\",\"S2\",\"ObjectClass\"\n\
+            1609430059,37.05,40.0,\"person, \"\"walking\"\"\"\n\
+            1609430060,\"38.0\",41.0,EMPTY\n";
+        let (batches, rejected) = read_all(text);
+        assert!(rejected.is_empty(), "{:?}", rejected);
+        let b = &batches[0];
+        assert_eq!(b.num_rows(), 4);
+        let sensor = b.column_by_name("sensor_id").unwrap().as_string::<i32>();
+        assert_eq!((sensor.value(0), sensor.value(1)), ("S1", "S2"));
+        let label = b.column_by_name("label").unwrap().as_string::<i32>();
+        assert_eq!(label.value(0), "person, \"walking\"");
+        assert_eq!(label.value(2), "EMPTY");
+        let raw = b
+            .column_by_name("raw_value")
+            .unwrap()
+            .as_primitive::<Float64Type>();
+        assert_eq!(raw.value(2), 38.0);
+    }
+
     #[test]
     fn bad_lines_are_quarantined_with_line_and_offset() {
         let text = b"Time,S1,S2\n1,100,100\nTime,S1,S2\nabc,1,2\n3,1\n4,x,2\n5,100";

@@ -1,0 +1,74 @@
+//! One CSV line split into cells, quotes and all: a quoted cell may hold commas and doubled
+//! quotes (RFC 4180, as spreadsheets and pandas write them). Lines without a quote keep the
+//! callers' fast split; a line with one goes through csv-core.
+
+/// The cells of `line`, unquoted and trimmed.
+pub fn cells(line: &str) -> Vec<String> {
+    if !line.contains('"') {
+        return line.split(',').map(|c| c.trim().to_string()).collect();
+    }
+    let (mut text, mut ranges) = (String::new(), Vec::new());
+    split_quoted(line, &mut text, &mut ranges);
+    ranges
+        .iter()
+        .map(|&(a, b)| text[a..b].to_string())
+        .collect()
+}
+
+/// Cell `i` of `line`, unquoted and trimmed (without copying when the line has no quote).
+pub fn cell(line: &str, i: usize) -> Option<std::borrow::Cow<'_, str>> {
+    if !line.contains('"') {
+        return line.split(',').nth(i).map(|c| c.trim().into());
+    }
+    cells(line).into_iter().nth(i).map(Into::into)
+}
+
+/// Splits a line that holds quotes: the unquoted, trimmed cells one after another in `text`,
+/// and each cell's byte range in it in `ranges`.
+pub fn split_quoted(line: &str, text: &mut String, ranges: &mut Vec<(usize, usize)>) {
+    text.clear();
+    ranges.clear();
+    let mut reader = csv_core::Reader::new();
+    let mut input = line.as_bytes();
+    let mut out = vec![0u8; line.len() + 1];
+    let mut field: Vec<u8> = Vec::new();
+    loop {
+        // An empty input tells the reader the line has ended.
+        let (result, read, written) = reader.read_field(input, &mut out);
+        input = &input[read..];
+        field.extend_from_slice(&out[..written]);
+        match result {
+            csv_core::ReadFieldResult::InputEmpty | csv_core::ReadFieldResult::OutputFull => {}
+            csv_core::ReadFieldResult::Field { record_end } => {
+                // The reader only removes ASCII quotes from the valid UTF-8 it was given.
+                let cell = String::from_utf8_lossy(&field);
+                let cell = cell.trim();
+                ranges.push((text.len(), text.len() + cell.len()));
+                text.push_str(cell);
+                field.clear();
+                if record_end {
+                    return;
+                }
+            }
+            csv_core::ReadFieldResult::End => return,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quoted_cells_keep_their_commas_and_quotes() {
+        assert_eq!(cells("a, b ,c"), ["a", "b", "c"]);
+        assert_eq!(
+            cells(r#""Time","Sensor, left","say ""hi""",,x"#),
+            ["Time", "Sensor, left", "say \"hi\"", "", "x"]
+        );
+        assert_eq!(cells(r#"1,"""#), ["1", ""]);
+        assert_eq!(cells(""), [""]);
+        assert_eq!(cell(r#""a,b", c"#, 1).as_deref(), Some("c"));
+        assert_eq!(cell("a, b", 1).as_deref(), Some("b"));
+    }
+}
