@@ -279,6 +279,33 @@ fn spread(v: u64) -> u64 {
 mod tests {
     use super::*;
 
+    /// The state tables are derived from `hilbert3`, so comparing the two only checks the
+    /// derivation; this checks the tables on their own against what makes a Hilbert curve:
+    /// on a 2^bits grid the keys are each of 0..8^bits once, starting at the origin, and
+    /// consecutive keys are face neighbours — for an even depth (pairs of levels only) and an
+    /// odd one (a single-level step at the end).
+    #[test]
+    fn the_tables_alone_give_a_continuous_curve_through_every_cell() {
+        for bits in [5u32, 6] {
+            let n = 1u32 << bits;
+            let mut cell_of = vec![[u32::MAX; 3]; 1 << (3 * bits)];
+            for x in 0..n {
+                for y in 0..n {
+                    for z in 0..n {
+                        let k = hilbert_by_table([x, y, z], bits) as usize;
+                        assert_eq!(cell_of[k][0], u32::MAX, "key {k} given twice");
+                        cell_of[k] = [x, y, z];
+                    }
+                }
+            }
+            assert_eq!(cell_of[0], [0, 0, 0]);
+            for w in cell_of.windows(2) {
+                let d: u32 = (0..3).map(|a| w[0][a].abs_diff(w[1][a])).sum();
+                assert_eq!(d, 1, "{bits} bits: {:?} -> {:?}", w[0], w[1]);
+            }
+        }
+    }
+
     #[test]
     fn hilbert_order_visits_neighbours() {
         assert_eq!(spread(0b101), 0b1_000_001);
