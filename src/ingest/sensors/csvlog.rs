@@ -14,6 +14,10 @@ use std::collections::{HashMap, VecDeque};
 use std::fs::File;
 use std::io::{BufRead, BufReader};
 
+/// Lines longer than this reject their file (a sensor log's lines are short; a file without
+/// line ends is not a log).
+pub const MAX_LINE_BYTES: u64 = 1 << 20;
+
 /// Why a data line is rejected (its reason in quarantine).
 #[derive(Debug, thiserror::Error)]
 pub enum LineError {
@@ -155,15 +159,20 @@ impl Lines {
     ) -> Result<Option<(u64, u64, bool)>, IngestError> {
         let mut bytes = std::mem::take(text).into_bytes();
         bytes.clear();
-        let n = self.reader.read_until(b'\n', &mut bytes).map_err(|e| {
-            IngestError::new(
-                &ctx.path,
-                format!("line {}, byte {}", self.line_no + 1, self.offset),
-                e.to_string(),
-            )
-        })?;
+        let place = || format!("line {}, byte {}", self.line_no + 1, self.offset);
+        // A line is read up to its limit only: a file without line ends cannot fill memory.
+        let n = std::io::Read::take(&mut self.reader, MAX_LINE_BYTES + 1)
+            .read_until(b'\n', &mut bytes)
+            .map_err(|e| IngestError::new(&ctx.path, place(), e.to_string()))?;
         if n == 0 {
             return Ok(None);
+        }
+        if n as u64 > MAX_LINE_BYTES {
+            return Err(IngestError::new(
+                &ctx.path,
+                place(),
+                format!("a line longer than {MAX_LINE_BYTES} bytes: not a sensor log"),
+            ));
         }
         let start = self.offset;
         self.offset += n as u64;

@@ -38,7 +38,12 @@ pub enum HeaderError {
     StartTime(#[from] super::OptionError),
     #[error("sensor kind '{0}' has no format")]
     UnknownKind(String),
+    #[error("the header has {found} columns; a sensor log has at most {MAX_COLUMNS}")]
+    TooManyColumns { found: usize },
 }
+
+/// Columns a log's header may have: more is not a sensor log (and would cost a channel each).
+pub const MAX_COLUMNS: usize = 4096;
 
 /// Lines looked at before reading, to decide units and time formats.
 const PEEK_LINES: usize = 64;
@@ -485,7 +490,9 @@ impl SensorLogReader {
         let Some(h) = read_head(ctx)? else {
             return Ok(None);
         };
+        let columns = names(&h.header).len();
         let made = match self.opts.kind.as_str() {
+            _ if columns > MAX_COLUMNS => Err(HeaderError::TooManyColumns { found: columns }),
             "ultrasonic" => ultrasonic(&h, &self.opts),
             "phytosensor" => phytosensor(&h, &self.opts),
             "photoresistor" => adc_log(&h, &self.opts, true),

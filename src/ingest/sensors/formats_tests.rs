@@ -111,6 +111,29 @@ mod basics {
         assert_eq!(date.value(0), 18627); // 2020-12-31
     }
 
+    /// Crafted sizes are refused before any large allocation, with the file and the place.
+    #[test]
+    fn too_many_columns_and_endless_lines_are_refused() {
+        let header: Vec<String> = (0..5000).map(|i| format!("s{i}")).collect();
+        let text = format!(
+            "Time,{}\n1,{}\n",
+            header.join(","),
+            vec!["1"; 5000].join(",")
+        );
+        let err = read_log("ultrasonic", text.as_bytes(), SensorOptions::default()).unwrap_err();
+        assert!(
+            err.contains("line 1") && err.contains("5001 columns"),
+            "{err}"
+        );
+        let mut endless = b"Time,S1\n1,".to_vec();
+        endless.resize(endless.len() + (2 << 20), b'7');
+        let err = read_log("ultrasonic", &endless, SensorOptions::default()).unwrap_err();
+        assert!(
+            err.contains("line 2, byte 8") && err.contains("longer than"),
+            "{err}"
+        );
+    }
+
     /// A spreadsheet's export: the header quoted, a label holding a comma and quotes.
     #[test]
     fn quoted_headers_and_labels_are_read_as_csv() {
