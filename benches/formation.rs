@@ -37,25 +37,37 @@ struct Sides {
     bin: &'static str,
 }
 
+/// One grid workload, as both sides take it.
+#[derive(Clone, Copy)]
+struct Workload {
+    size: usize,
+    states: u8,
+    radius: u32,
+    steps: usize,
+    seed: u64,
+}
+
+impl Workload {
+    fn args(&self) -> Vec<String> {
+        [
+            ("--size", self.size.to_string()),
+            ("--states", self.states.to_string()),
+            ("--radius", self.radius.to_string()),
+            ("--steps", self.steps.to_string()),
+            ("--seed", self.seed.to_string()),
+        ]
+        .into_iter()
+        .flat_map(|(k, v)| [k.to_string(), v])
+        .collect()
+    }
+}
+
 impl Sides {
-    fn peer_steps_per_s(
-        &self,
-        size: usize,
-        states: u8,
-        radius: u32,
-        steps: usize,
-        seed: u64,
-    ) -> f64 {
+    fn peer_steps_per_s(&self, w: Workload) -> f64 {
         let o = Command::new(&self.py)
             .arg(self.tools.join("peer_ca_numpy.py"))
-            .args(["--size", &size.to_string(), "--states", &states.to_string()])
-            .args([
-                "--radius",
-                &radius.to_string(),
-                "--steps",
-                &steps.to_string(),
-            ])
-            .args(["--seed", &seed.to_string(), "--tie", "random"])
+            .args(w.args())
+            .args(["--tie", "random"])
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -63,35 +75,18 @@ impl Sides {
     }
 
     /// florarch's updates per second over `runs` runs on `threads` threads.
-    #[allow(clippy::too_many_arguments)]
-    fn ours_steps_per_s(
-        &self,
-        size: usize,
-        states: u8,
-        radius: u32,
-        steps: usize,
-        runs: usize,
-        threads: usize,
-        seed: u64,
-    ) -> f64 {
+    fn ours_steps_per_s(&self, w: Workload, runs: usize, threads: usize) -> f64 {
         let o = Command::new(self.bin)
             .arg("--archive")
             .arg(&self.archive)
             .args(["formation", "simulate", "--json", "--run-to-limit"])
-            .args(["--size", &size.to_string(), "--states", &states.to_string()])
-            .args([
-                "--radius",
-                &radius.to_string(),
-                "--steps",
-                &steps.to_string(),
-            ])
+            .args(w.args())
             .args([
                 "--runs",
                 &runs.to_string(),
                 "--threads",
                 &threads.to_string(),
             ])
-            .args(["--seed", &seed.to_string()])
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -150,14 +145,21 @@ fn main() {
             for radius in [1u32, 3, 5] {
                 let (mut peer, mut one, mut two) = (vec![], vec![], vec![]);
                 for round in 0..ROUNDS {
-                    let seed = round as u64 + 1;
-                    peer.push(sides.peer_steps_per_s(size, states, radius, peer_steps, seed));
-                    one.push(sides.ours_steps_per_s(size, states, radius, our_steps, 1, 1, seed));
+                    let w = Workload {
+                        size,
+                        states,
+                        radius,
+                        steps: our_steps,
+                        seed: round as u64 + 1,
+                    };
+                    peer.push(sides.peer_steps_per_s(Workload {
+                        steps: peer_steps,
+                        ..w
+                    }));
+                    one.push(sides.ours_steps_per_s(w, 1, 1));
                     // Both cores: two runs side by side, or one run's rows split.
                     let runs = if size <= 100 { 2 } else { 1 };
-                    two.push(
-                        sides.ours_steps_per_s(size, states, radius, our_steps, runs, 2, seed),
-                    );
+                    two.push(sides.ours_steps_per_s(w, runs, 2));
                 }
                 let (p, o, t) = (median_range(peer), median_range(one), median_range(two));
                 println!(

@@ -52,7 +52,7 @@ fn successors(w: usize, h: usize, rule: Rule) -> Vec<u32> {
         let mut st = Stepper::direct(w, h, rule, 0);
         let (mut d, mut nx) = (vec![0u8; n], vec![0u8; n]);
         for (i, slot) in part.iter_mut().enumerate() {
-            *slot = st.successor_code(rule.states, (start + i) as u64, &mut d, &mut nx) as u32;
+            *slot = st.successor_code((start + i) as u64, &mut d, &mut nx) as u32;
         }
     });
     out
@@ -355,7 +355,7 @@ mod tests {
                                 let (mut d, mut nx) = (vec![0u8; w * h], vec![0u8; w * h]);
                                 let n = 1u64 << (w * h);
                                 for c in (0..n).step_by((n as usize / 300).max(1)) {
-                                    let want = st.successor_code(2, c, &mut d, &mut nx);
+                                    let want = st.successor_code(c, &mut d, &mut nx);
                                     assert_eq!(
                                         b.successor(c as u32) as u64,
                                         want,

@@ -166,6 +166,7 @@ enum Counter {
 pub struct Stepper {
     width: usize,
     height: usize,
+    states: u8,
     seed: u64,
     step_no: u64,
     threads: usize,
@@ -180,19 +181,20 @@ impl Stepper {
         } else {
             Counter::Direct(direct::Direct::new(width, height, rule))
         };
-        Stepper::with(width, height, seed, counter)
+        Stepper::with(width, height, rule.states, seed, counter)
     }
 
     /// The reference: every cell's neighbourhood counted cell by cell.
     pub fn direct(width: usize, height: usize, rule: Rule, seed: u64) -> Stepper {
         let counter = Counter::Direct(direct::Direct::new(width, height, rule));
-        Stepper::with(width, height, seed, counter)
+        Stepper::with(width, height, rule.states, seed, counter)
     }
 
-    fn with(width: usize, height: usize, seed: u64, counter: Counter) -> Stepper {
+    fn with(width: usize, height: usize, states: u8, seed: u64, counter: Counter) -> Stepper {
         Stepper {
             width,
             height,
+            states,
             seed,
             step_no: 0,
             threads: 1,
@@ -227,14 +229,8 @@ impl Stepper {
     }
 
     /// The successor of a configuration given as base-`states` digits (cell i = digit i).
-    pub fn successor_code(
-        &mut self,
-        states: u8,
-        code: u64,
-        digits: &mut [u8],
-        next: &mut [u8],
-    ) -> u64 {
-        let s = states as u64;
+    pub fn successor_code(&mut self, code: u64, digits: &mut [u8], next: &mut [u8]) -> u64 {
+        let s = self.states as u64;
         let mut c = code;
         for d in digits.iter_mut() {
             *d = (c % s) as u8;

@@ -190,7 +190,7 @@ fn successor_codes_match_steps() {
     let mut st = Stepper::direct(3, 2, r, 0);
     let (mut d, mut n) = (vec![0u8; 6], vec![0u8; 6]);
     for code in [0u64, 17, 400, 728] {
-        let next = st.successor_code(3, code, &mut d, &mut n);
+        let next = st.successor_code(code, &mut d, &mut n);
         let digits: Vec<u8> = (0..6).map(|i| ((code / 3u64.pow(i)) % 3) as u8).collect();
         let stepped = Stepper::new(3, 2, r, 0).step(&Grid::new(3, 2, digits));
         let want = stepped

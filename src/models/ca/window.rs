@@ -50,7 +50,8 @@ pub(super) struct Window {
     /// Cells in each cell's window, with multiplicity.
     sizes: Vec<u16>,
     padded: Vec<u8>,
-    scratch: Scratch,
+    /// Work space kept from step to step, one per thread that steps rows.
+    scratch: std::sync::Mutex<Vec<Scratch>>,
 }
 
 /// Per-thread work space.
@@ -100,7 +101,7 @@ impl Window {
             whole_cols,
             sizes: vec![],
             padded: vec![],
-            scratch: Scratch::default(),
+            scratch: Default::default(),
         };
         w.pad(&vec![0; width * height]);
         let mut sizes = vec![0u16; width * height];
@@ -336,16 +337,23 @@ impl Window {
     ) -> StepStats {
         self.pad(cur);
         let (w, h) = (self.w, self.h);
+        let this = &*self;
+        let rows = |part: &mut [u8], y0: usize, y1: usize| {
+            let taken = this.scratch.lock().unwrap_or_else(|e| e.into_inner()).pop();
+            let mut s = taken.unwrap_or_default();
+            let stats = this.step_rows(cur, part, y0..y1, (seed, step), &mut s);
+            this.scratch
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(s);
+            stats
+        };
         if threads < 2 || w * h < PARALLEL_CELLS {
-            let mut s = std::mem::take(&mut self.scratch);
-            let stats = self.step_rows(cur, next, 0..h, (seed, step), &mut s);
-            self.scratch = s;
-            return stats;
+            return rows(next, 0, h);
         }
         let bands = std::sync::Mutex::new(Vec::new());
         crate::util::parallel_chunks_mut(next, threads, w, |start, part| {
-            let (y0, y1) = (start / w, (start + part.len()) / w);
-            let stats = self.step_rows(cur, part, y0..y1, (seed, step), &mut Scratch::default());
+            let stats = rows(part, start / w, (start + part.len()) / w);
             bands.lock().unwrap_or_else(|e| e.into_inner()).push(stats);
         });
         let bands = bands.into_inner().unwrap_or_else(|e| e.into_inner());
