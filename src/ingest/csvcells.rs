@@ -2,6 +2,27 @@
 //! quotes (RFC 4180, as spreadsheets and pandas write them). Lines without a quote keep the
 //! callers' fast split; a line with one goes through csv-core.
 
+/// The lines of a small CSV file (a force log, frame times), read as a stream: (line
+/// number from 1, text), an unreadable line an error naming it.
+pub fn lines(
+    path: &std::path::Path,
+) -> Result<
+    impl Iterator<Item = Result<(usize, String), super::IngestError>> + '_,
+    super::IngestError,
+> {
+    use std::io::BufRead;
+    let file = std::fs::File::open(path)
+        .map_err(|e| super::IngestError::new(path, "file", e.to_string()))?;
+    Ok(std::io::BufReader::new(file)
+        .lines()
+        .enumerate()
+        .map(move |(i, line)| {
+            line.map(|l| (i + 1, l)).map_err(|e| {
+                super::IngestError::new(path, format!("line {}", i + 1), e.to_string())
+            })
+        }))
+}
+
 /// The cells of `line`, unquoted and trimmed.
 pub fn cells(line: &str) -> Vec<String> {
     if !line.contains('"') {

@@ -50,19 +50,18 @@ fn columns(header: &str, path: &Path) -> Result<[usize; 3], IngestError> {
 impl ForceLog {
     /// Reads a force log; a line that does not parse is an error naming it.
     pub fn read(path: &Path) -> Result<ForceLog, IngestError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| IngestError::new(path, "file", e.to_string()))?;
-        let mut lines = text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
-        let Some((_, header)) = lines.next() else {
+        let mut lines = crate::ingest::csvcells::lines(path)?.filter(|l| {
+            l.as_ref()
+                .map_or(true, |(_, l)| !l.trim().is_empty() && !l.starts_with('#'))
+        });
+        let Some((_, header)) = lines.next().transpose()? else {
             return Err(IngestError::new(path, "file", "the force log is empty"));
         };
-        let [t, d, f] = columns(header, path)?;
+        let [t, d, f] = columns(&header, path)?;
         let mut log = ForceLog::default();
-        for (i, line) in lines {
-            let cells = crate::ingest::csvcells::cells(line);
+        for line in lines {
+            let (no, line) = line?;
+            let cells = crate::ingest::csvcells::cells(&line);
             let num = |c: usize| cells.get(c).and_then(|v| v.parse::<f64>().ok());
             match (num(t), num(d), num(f)) {
                 (Some(t), Some(d), Some(f)) => {
@@ -73,7 +72,7 @@ impl ForceLog {
                 _ => {
                     return Err(IngestError::new(
                         path,
-                        format!("line {}", i + 1),
+                        format!("line {no}"),
                         format!("'{line}' is not time_s, displacement_mm, force_N"),
                     ))
                 }
@@ -110,14 +109,13 @@ impl ForceLog {
 
 /// Frame times from a CSV `frame,time_s`.
 pub fn read_frame_times(path: &Path) -> Result<Vec<(i32, f64)>, IngestError> {
-    let text =
-        std::fs::read_to_string(path).map_err(|e| IngestError::new(path, "file", e.to_string()))?;
     let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate().skip(1) {
+    for line in crate::ingest::csvcells::lines(path)?.skip(1) {
+        let (no, line) = line?;
         if line.trim().is_empty() {
             continue;
         }
-        let cells = crate::ingest::csvcells::cells(line);
+        let cells = crate::ingest::csvcells::cells(&line);
         match (
             cells.first().and_then(|c| c.parse::<i32>().ok()),
             cells.get(1).and_then(|c| c.parse::<f64>().ok()),
@@ -126,7 +124,7 @@ pub fn read_frame_times(path: &Path) -> Result<Vec<(i32, f64)>, IngestError> {
             _ => {
                 return Err(IngestError::new(
                     path,
-                    format!("line {}", i + 1),
+                    format!("line {no}"),
                     format!("'{line}' is not frame,time_s"),
                 ))
             }
