@@ -1,10 +1,11 @@
-//! Data files a reader writes itself, straight into a table's folder, for readers that choose
-//! their row groups (the point-cloud reader ends them on curve cells) and need more speed than
-//! the Delta writer gives: columns of a row group are encoded in parallel, a constant column
-//! is written from a one-value dictionary, and the file's sha256 is computed while it is
-//! written. The file joins a commit like any other through [`super::Txn::add_file`].
+//! Data files written straight into a table's folder, where the archive chooses the row groups
+//! (points end them on curve cells, sensor readings per day) and needs more speed than the
+//! Delta writer gives: columns of a row group are encoded in parallel, a constant column is
+//! written from a one-value dictionary, and the file's sha256 is computed while it is written.
+//! The file joins a commit like any other through the transaction's stage.
 
 use super::coded::{self, CodedStrings};
+pub use super::column_group::{ColumnGroup, GroupColumn, LateString, SourceSha};
 use super::stage::writer_properties_builder;
 use super::{ArchiveError, Result};
 use crate::schema::TableSchema;
@@ -37,86 +38,6 @@ pub struct FileColumns<'a> {
     pub uncompressed: &'a [&'a str],
     /// The codec of the other columns, if not zstd level 1.
     pub compression: Option<parquet::basic::Compression>,
-}
-
-/// One column of a [`ColumnGroup`].
-#[derive(Clone)]
-pub enum GroupColumn {
-    Array(ArrayRef),
-    /// A string column as dictionary codes (see `coded`): no per-row string work at all.
-    Coded(CodedStrings),
-    /// `rows` copies of a string known later (a source's sha256 computed alongside the read):
-    /// the group is encoded at once and joins its file when the value is known.
-    Late {
-        value: LateString,
-        rows: usize,
-    },
-}
-
-/// A string that becomes known later: `get(false)` asks without waiting (None: not yet),
-/// `get(true)` waits for it.
-pub type LateString =
-    Arc<dyn Fn(bool) -> Option<std::result::Result<String, String>> + Send + Sync>;
-
-impl std::fmt::Debug for GroupColumn {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            GroupColumn::Array(a) => write!(f, "Array({} rows)", a.len()),
-            GroupColumn::Coded(c) => write!(f, "Coded({c:?})"),
-            GroupColumn::Late { rows, .. } => write!(f, "Late({rows} rows)"),
-        }
-    }
-}
-
-/// A whole row group of one data file, written by [`DataFileWriter::write_columns`].
-#[derive(Debug, Clone)]
-pub struct ColumnGroup {
-    /// The partition of the rows (the table's partition columns, in order).
-    pub partition_values: Vec<(String, String)>,
-    /// The file's columns (the table's without its partition columns), in order.
-    pub columns: Vec<GroupColumn>,
-    pub rows: usize,
-}
-
-impl ColumnGroup {
-    /// The group's rows as a batch of `table` (its columns in the table's order, partition
-    /// columns from `extra` or else from the partition values).
-    pub fn to_batch(
-        &self,
-        table: &TableSchema,
-        extra: &[(&str, ArrayRef)],
-    ) -> std::result::Result<RecordBatch, arrow::error::ArrowError> {
-        let n = self.rows;
-        let schema = table.arrow_schema();
-        let mut file_columns = self.columns.iter();
-        let mut columns: Vec<ArrayRef> = Vec::new();
-        for f in schema.fields() {
-            let name = f.name().as_str();
-            if let Some((_, a)) = extra.iter().find(|(e, _)| *e == name) {
-                columns.push(a.clone());
-            } else if let Some((_, v)) = self.partition_values.iter().find(|(p, _)| p == name) {
-                let text = arrow::array::StringArray::from_iter_values(std::iter::repeat_n(v, n));
-                columns.push(arrow::compute::cast(&text, f.data_type())?);
-            } else {
-                let c = file_columns.next().ok_or_else(|| {
-                    arrow::error::ArrowError::SchemaError(format!("no column {name} in the group"))
-                })?;
-                columns.push(match c {
-                    GroupColumn::Array(a) => a.clone(),
-                    GroupColumn::Coded(c) => Arc::new(c.to_array()),
-                    GroupColumn::Late { value, rows } => {
-                        let v = value(true)
-                            .expect("waited")
-                            .map_err(|e| arrow::error::ArrowError::ComputeError(e))?;
-                        Arc::new(arrow::array::StringArray::from_iter_values(
-                            std::iter::repeat_n(v, *rows),
-                        ))
-                    }
-                });
-            }
-        }
-        RecordBatch::try_new(schema, columns)
-    }
 }
 
 /// A column chunk encoded by one of the writer's threads.
@@ -292,6 +213,11 @@ impl FileLayout {
                 GroupColumn::Array(a) => (a.data_type().clone(), a.len(), a.null_count()),
                 GroupColumn::Coded(c) => (DataType::Utf8, c.len(), c.null_count()),
                 GroupColumn::Late { rows, .. } => (DataType::Utf8, *rows, 0),
+                GroupColumn::Source { .. } => {
+                    return Err(
+                        self.err(format!("column {}: the source was not filled in", f.name()))
+                    )
+                }
             };
             if &ty != f.data_type() || len != group.rows || (nulls > 0 && !f.is_nullable()) {
                 return Err(self.err(format!(
@@ -316,7 +242,7 @@ impl FileLayout {
                 GroupColumn::Coded(c) => coded::encode(&self.descr.column(i), c)
                     .map(|(b, close)| Some(Encoded::Raw(b, close)))
                     .map_err(|e| e.to_string()),
-                GroupColumn::Late { .. } => Ok(None),
+                GroupColumn::Late { .. } | GroupColumn::Source { .. } => Ok(None),
                 GroupColumn::Array(a) => {
                     let mut w = w.ok_or("a column encoded twice")?;
                     for leaf in

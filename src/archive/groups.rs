@@ -221,7 +221,7 @@ mod tests {
 
     /// Two days of readings of three sensors, some with labels, values and nulls.
     fn groups() -> Vec<ColumnGroup> {
-        let mut b = ReadingsBuilder::new("pi", "ultrasonic", &"ab".repeat(32));
+        let mut b = ReadingsBuilder::new("pi", "ultrasonic");
         let day = 86_400_000_000_000i64;
         for i in 0..3000i64 {
             let label = ["A", "B", "C"][(i / 700) as usize % 3];
@@ -240,7 +240,11 @@ mod tests {
                 conversion: (i % 3 == 1).then_some("raw x 10"),
             });
         }
+        let sha = crate::archive::datafile::SourceSha::Known("ab".repeat(32));
         b.finish_groups()
+            .into_iter()
+            .map(|g| g.with_source(&sha))
+            .collect()
     }
 
     fn schema() -> TableSchema {

@@ -16,6 +16,7 @@
 //! restores those tables to their pinned versions before it writes ([`txn`]).
 
 pub mod coded;
+mod column_group;
 pub mod crash;
 pub mod datafile;
 pub mod delta;
@@ -25,6 +26,7 @@ pub mod lineage;
 pub mod lock;
 pub mod log;
 pub mod maintain;
+pub mod points;
 pub mod snapshot;
 mod stage;
 pub mod txn;

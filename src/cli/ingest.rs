@@ -68,7 +68,7 @@ fn points(
     args: &PointCloudArgs,
     format: pointcloud::Format,
 ) -> Result<Vec<Input>, CliError> {
-    let opts = args.options().map_err(CliError::Usage)?;
+    let opts = args.options()?;
     Ok(args
         .files
         .iter()
@@ -98,7 +98,10 @@ fn marker_options(args: &MarkerArgs) -> Result<MarkerOptions, CliError> {
         start_offset_s: args.start_offset,
         frame_times: args.frame_times.clone(),
         mm_per_px: args.mm_per_px,
-        start: args.start.parse().map_err(CliError::Usage)?,
+        start: args
+            .start
+            .parse()
+            .map_err(|e: ingest::markers::UnknownStart| CliError::Usage(e.to_string()))?,
         tolerance_s: args.tolerance,
         threads: args.threads,
         detect: Default::default(),

@@ -408,8 +408,9 @@ pub struct PointCloudArgs {
 }
 
 impl PointCloudArgs {
-    pub fn options(&self) -> Result<crate::ingest::pointcloud::PointCloudOptions, String> {
-        crate::util::check_partition_name(&self.site).map_err(|e| format!("--site {e}"))?;
+    pub fn options(&self) -> Result<crate::ingest::pointcloud::PointCloudOptions, CliError> {
+        crate::util::check_partition_name(&self.site)
+            .map_err(|e| CliError::Usage(format!("--site {e}")))?;
         let captured_at_ns = self
             .captured_at
             .as_deref()
@@ -417,7 +418,9 @@ impl PointCloudArgs {
                 chrono::DateTime::parse_from_rfc3339(t)
                     .ok()
                     .and_then(|d| d.timestamp_nanos_opt())
-                    .ok_or_else(|| format!("--captured-at '{t}' is not an RFC 3339 time"))
+                    .ok_or_else(|| {
+                        CliError::Usage(format!("--captured-at '{t}' is not an RFC 3339 time"))
+                    })
             })
             .transpose()?;
         Ok(crate::ingest::pointcloud::PointCloudOptions {

@@ -80,7 +80,7 @@ pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<Der
             .map_err(|e| e.to_string())?;
         let ob = occupancy::occupancy_batches(&occupancy, occupancy_schema, &params, version_read)
             .map_err(|e| e.to_string())?;
-        Ok((pb, ob))
+        Ok::<_, String>((pb, ob))
     })?;
     let mut rows = std::collections::BTreeMap::new();
     rows.insert(

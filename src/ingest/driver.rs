@@ -9,6 +9,7 @@ use super::{
     file_state, quarantine, Chunk, IngestError, PendingHash, PriorQuery, Reader, Rejected,
     SourceContext,
 };
+use crate::archive::datafile::SourceSha;
 use crate::archive::{self, Archive, SourceOutcome, SourceRecord, Txn, TxnOptions};
 use crate::schema::tables;
 use crate::util::sha256_file;
@@ -209,7 +210,6 @@ pub async fn ingest_one(
     let mut ctx = SourceContext {
         path: path.clone(),
         scratch: Some(txn.scratch_dir()),
-        files: Some(txn.file_sink()),
         ..Default::default()
     };
     let mut hashed = None;
@@ -290,7 +290,7 @@ pub async fn ingest_one(
             }
             Err(e) => {
                 txn.discard(stage);
-                unreadable(&mut report, e);
+                unreadable(&mut report, e.to_string());
                 return Ok(report);
             }
         }
@@ -431,15 +431,29 @@ async fn consume(
     chunks: impl Iterator<Item = Result<Chunk, IngestError>>,
 ) -> Result<(), ReadFailure> {
     let mut rejected = quarantine::Buffer::new(ctx, txn.run_id());
+    // Lineage of the rows handed over as groups: the source's hash, known or being computed.
+    let source = match &ctx.pending_sha256 {
+        Some(p) if ctx.sha256.is_empty() => SourceSha::Pending(p.clone().late()),
+        _ => SourceSha::Known(ctx.sha256.clone()),
+    };
     for chunk in chunks {
         match chunk.map_err(ReadFailure::Input)? {
             Chunk::Rows { table, batch } => txn
                 .write(stage, table, batch)
                 .await
                 .map_err(ReadFailure::Archive)?,
-            Chunk::File { table, file } => txn.add_file(stage, table, file),
+            Chunk::Points {
+                table,
+                partition,
+                points,
+            } => {
+                // Rows name their source: a hash computed alongside the decode is needed now.
+                let sha = ctx.sha256().map_err(ReadFailure::Input)?;
+                txn.write_points(stage, table, &partition, &sha, points)
+                    .map_err(ReadFailure::Archive)?
+            }
             Chunk::Group { table, group } => txn
-                .write_group(stage, table, group)
+                .write_group(stage, table, group.with_source(&source))
                 .map_err(ReadFailure::Archive)?,
             Chunk::Rejected(r) => {
                 if let Some(batch) = rejected.push(r).map_err(ReadFailure::Archive)? {

@@ -3,7 +3,9 @@
 //!
 //! There are two shapes of source and one contract for each, both run by [`driver`]:
 //! - a file ([`Reader`]: sensor logs, E57, LAS/LAZ) streams [`Chunk`]s — rows for a table, or
-//!   records it rejects — in bounded memory;
+//!   records it rejects — in bounded memory; readers never choose files, encodings or row
+//!   order of the archive (the archive's sinks do: `archive::points::PointSink`, row groups
+//!   per day in `archive::groups`, layouts in `archive::layout`);
 //! - a sequence folder ([`FrameReader`]: markers with their force log, stems with their
 //!   baseline), whose frames are sources of their own, gives the rows of each new frame.
 //!
@@ -59,17 +61,19 @@ pub enum Chunk {
     },
     /// A record the reader could not use; it goes to quarantine with its reason.
     Rejected(Rejected),
-    /// A whole row group the reader ordered and encoded itself (string columns as codes; see
-    /// `archive::datafile::ColumnGroup`), written into the table's file of its partition.
+    /// A whole row group the reader ordered itself (string columns as dictionary codes, the
+    /// source's column left to the driver; see `archive::datafile::ColumnGroup`), written by
+    /// the archive into the table's file of its partition as `archive::layout` says.
     Group {
         table: &'static str,
         group: crate::archive::datafile::ColumnGroup,
     },
-    /// A data file the reader wrote itself into the table's folder (readers that choose
-    /// their row groups; see `archive::datafile`).
-    File {
+    /// A source's points, collected through the archive's [`crate::archive::points::PointSink`]
+    /// (which keeps them in curve order), for `table` in `partition` (column, value).
+    Points {
         table: &'static str,
-        file: crate::archive::datafile::WrittenFile,
+        partition: Vec<(String, String)>,
+        points: crate::archive::points::SortedPoints,
     },
 }
 
@@ -83,8 +87,6 @@ pub struct SourceContext {
     pub prior_rows: Option<std::sync::Arc<polars::prelude::DataFrame>>,
     /// A folder for a reader's temporary files (on the archive's file system), if any.
     pub scratch: Option<PathBuf>,
-    /// Where readers that order their own rows write data files ([`Chunk::File`]).
-    pub files: Option<crate::archive::layout::FileSink>,
     /// The sha256 being computed alongside the read (then `sha256` is empty until the read
     /// ends): see [`SourceContext::sha256`].
     pub pending_sha256: Option<std::sync::Arc<PendingHash>>,
@@ -141,11 +143,14 @@ pub(crate) fn file_state(m: &std::fs::Metadata) -> (u64, Option<i64>) {
     (m.len(), mtime)
 }
 
+/// (sha256, bytes) of a file, or why it could not be read (shared by the threads that wait).
+pub type HashResult = Result<(String, u64), std::sync::Arc<std::io::Error>>;
+
 /// A file's sha256 computed on a thread of its own, for readers that decode for long before
 /// they need it ([`Reader::hashes_alongside`]).
 #[derive(Debug, Default)]
 pub struct PendingHash {
-    result: std::sync::Mutex<Option<Result<(String, u64), String>>>,
+    result: std::sync::Mutex<Option<HashResult>>,
     ready: std::sync::Condvar,
 }
 
@@ -154,7 +159,7 @@ impl PendingHash {
         let pending = std::sync::Arc::new(PendingHash::default());
         let (p, path) = (pending.clone(), path.to_path_buf());
         std::thread::spawn(move || {
-            let r = sha256_file(&path).map_err(|e| e.to_string());
+            let r = sha256_file(&path).map_err(std::sync::Arc::new);
             *p.result.lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
             p.ready.notify_all();
         });
@@ -162,7 +167,7 @@ impl PendingHash {
     }
 
     /// The hash if it is ready (not waiting).
-    pub fn try_get(&self) -> Option<Result<(String, u64), String>> {
+    pub fn try_get(&self) -> Option<HashResult> {
         self.result
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -182,7 +187,7 @@ impl PendingHash {
     }
 
     /// Waits for the hash: (sha256, bytes).
-    pub fn wait(&self) -> Result<(String, u64), String> {
+    pub fn wait(&self) -> HashResult {
         let mut r = self.result.lock().unwrap_or_else(|e| e.into_inner());
         while r.is_none() {
             r = self.ready.wait(r).unwrap_or_else(|e| e.into_inner());

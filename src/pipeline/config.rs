@@ -426,7 +426,7 @@ impl Pipeline {
                         return Err(err(t.span().start, format!("source '{name}': give fps or frame_times, not both")));
                     }
                     let start = match &src.start {
-                        Some(v) => v.get_ref().parse().map_err(|e: String| err(v.span().start, e))?,
+                        Some(v) => v.get_ref().parse().map_err(|e: crate::ingest::markers::UnknownStart| err(v.span().start, e.to_string()))?,
                         None => Default::default(),
                     };
                     ReaderSpec::Markers {

@@ -287,16 +287,16 @@ pub fn write_output(
 
 /// Runs `f` — polars work, which drives an async runtime of its own — on a thread outside
 /// the caller's runtime; `what` names the work in its error.
-pub fn off_runtime<T: Send>(
+pub fn off_runtime<T: Send, E: std::fmt::Display + Send>(
     what: &str,
-    f: impl FnOnce() -> Result<T, String> + Send,
+    f: impl FnOnce() -> Result<T, E> + Send,
 ) -> Result<T, crate::archive::ArchiveError> {
     let found = std::thread::scope(|s| s.spawn(f).join());
     match found {
         Ok(Ok(v)) => Ok(v),
-        Ok(Err(message)) => Err(crate::archive::ArchiveError::Read {
+        Ok(Err(e)) => Err(crate::archive::ArchiveError::Read {
             what: what.into(),
-            message,
+            message: e.to_string(),
         }),
         Err(_) => Err(crate::archive::ArchiveError::Worker(format!(
             "{what} panicked"

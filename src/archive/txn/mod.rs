@@ -156,11 +156,6 @@ impl<'a> Txn<'a> {
         &self.repaired
     }
 
-    /// Where readers write data files themselves (see `archive::layout::FileSink`).
-    pub fn file_sink(&self) -> crate::archive::layout::FileSink {
-        crate::archive::layout::FileSink::new(self.archive.root().to_path_buf())
-    }
-
     /// The report of the run (a JSON document) and the pipeline file, stored in `runs`.
     pub fn set_report(&mut self, pipeline: Option<String>, report_json: String) {
         self.pipeline = pipeline;

@@ -61,14 +61,34 @@ impl<'a> Txn<'a> {
         Ok(())
     }
 
-    /// Adds a data file a reader wrote into `table`'s folder (see `datafile`) to the stage.
-    pub fn add_file(
+    /// Adds a data file written into `table`'s folder (see `datafile`) to the stage.
+    fn add_file(
         &mut self,
         stage: &mut Stage,
         table: &str,
         file: crate::archive::datafile::WrittenFile,
     ) {
         stage.files.entry(table.to_string()).or_default().push(file);
+    }
+
+    /// Merges a source's sorted points (see `archive::points`) into data files of `table` in
+    /// `partition` and adds them to the stage.
+    pub fn write_points(
+        &mut self,
+        stage: &mut Stage,
+        table: &str,
+        partition: &[(String, String)],
+        source_sha256: &str,
+        points: crate::archive::points::SortedPoints,
+    ) -> Result<()> {
+        let schema = self.archive.schemas().get(table)?;
+        let sink = crate::archive::layout::FileSink::new(self.archive.root().to_path_buf());
+        for file in
+            crate::archive::points::write_sorted(&sink, schema, partition, source_sha256, points)?
+        {
+            self.add_file(stage, table, file);
+        }
+        Ok(())
     }
 
     /// Writes a whole row group of `table` (rows a reader ordered and encoded itself, see

@@ -15,7 +15,7 @@ use crate::schema::tables;
 use arrow::array::{ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch, StringArray};
 use detect::{detect, DetectOptions, Dot};
 use force::{ForceLog, Load};
-use order::Start;
+pub use order::{Start, UnknownStart};
 use std::path::{Path, PathBuf};
 
 use std::sync::Arc;

@@ -14,17 +14,20 @@ pub enum Start {
     Right,
 }
 
+/// A `--start` / `start =` that names no end.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("start '{0}' is not one of top, bottom, left, right")]
+pub struct UnknownStart(pub String);
+
 impl std::str::FromStr for Start {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownStart;
+    fn from_str(s: &str) -> Result<Self, UnknownStart> {
         match s {
             "top" => Ok(Start::Top),
             "bottom" => Ok(Start::Bottom),
             "left" => Ok(Start::Left),
             "right" => Ok(Start::Right),
-            _ => Err(format!(
-                "start '{s}' is not one of top, bottom, left, right"
-            )),
+            _ => Err(UnknownStart(s.to_string())),
         }
     }
 }

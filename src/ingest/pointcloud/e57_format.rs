@@ -2,11 +2,10 @@
 //! conversions — pose applied in f64, spherical to Cartesian, intensity and colour kept raw
 //! (the crate's simple reader normalises them and invents grey colour from intensity).
 
-use super::block::{Attributes, DeclaredRange, ScanTally};
-use super::curve::CurveGrid;
-use super::order::RunBuilder;
 use super::seek_buffer::SeekBuffered;
+use super::tally::ScanTally;
 use super::{Pose, ScanInfo};
+use crate::archive::points::{Attributes, Collector, DeclaredRange};
 use crate::ingest::IngestError;
 use e57::{E57Reader, PointCloud, RecordDataType, RecordName, RecordValue};
 use std::path::Path;
@@ -185,7 +184,7 @@ pub fn stored_columns(pc: &PointCloud) -> Vec<&'static str> {
     c
 }
 
-/// The declared ranges of the integer columns the scans fill (see `block::RunLayout`).
+/// The declared ranges of the integer columns the scans fill (see `archive::points`).
 pub fn declared_ranges(clouds: &[PointCloud]) -> Vec<DeclaredRange<'static>> {
     let integer = |pc: &PointCloud, i: usize| match pc.prototype[i].data_type {
         RecordDataType::Integer { min, max } => Some((min, max)),
@@ -422,13 +421,12 @@ fn integer(v: &RecordValue, s: Scale) -> i64 {
     }
 }
 
-/// Decodes one scan into `runs`; counts every record.
+/// Decodes one scan into `points`; counts every record.
 pub fn decode_scan(
     path: &Path,
     scan_index: usize,
     pc: &PointCloud,
-    grid: &CurveGrid,
-    runs: &mut RunBuilder,
+    points: &mut Collector,
 ) -> Result<ScanTally, IngestError> {
     let place = |record: u64| match &pc.name {
         Some(n) => format!("scan {scan_index} ('{n}'), record {record}"),
@@ -484,7 +482,6 @@ pub fn decode_scan(
     };
     let has_row_column = f.row.is_some() || f.column.is_some();
     let scan = scan_index as i32;
-    let mut keys = grid.keys();
     for (n, values) in iter.enumerate() {
         let v = values.map_err(|e| bad(n as u64, e))?;
         let v = v.as_slice();
@@ -543,8 +540,7 @@ pub fn decode_scan(
                 .map(|i| num(v, i)),
         };
         tally.add(p, a.intensity);
-        runs.block().push(keys.key(p), scan, p, &a);
-        runs.maybe_spill().map_err(|e| {
+        points.push(scan, p, &a).map_err(|e| {
             IngestError::new(
                 path,
                 place(n as u64),

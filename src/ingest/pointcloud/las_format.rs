@@ -1,10 +1,9 @@
 //! LAS 1.0–1.4, LAZ and COPC decoding with the `las` crate's column batches. A LAS file is one
 //! scan: coordinates with scale and offset applied, all points valid.
 
-use super::block::{Attributes, ScanTally};
-use super::curve::CurveGrid;
-use super::order::RunBuilder;
+use super::tally::ScanTally;
 use super::{Pose, ScanInfo};
+use crate::archive::points::{Attributes, Collector, DeclaredRange};
 use crate::ingest::IngestError;
 use las::{PointDataBuilder, Reader};
 use std::io::Read;
@@ -163,7 +162,7 @@ pub fn stored_columns(file: &LasFile) -> Vec<&'static str> {
 }
 
 /// LAS colours are 16-bit; a file is one scan.
-pub const DECLARED_RANGES: [super::block::DeclaredRange<'static>; 4] = [
+pub const DECLARED_RANGES: [DeclaredRange<'static>; 4] = [
     ("scan_index", Some((0, 0))),
     ("red", Some((0, u16::MAX as i64))),
     ("green", Some((0, u16::MAX as i64))),
@@ -176,7 +175,7 @@ pub fn bounds(file: &LasFile) -> ([f64; 3], [f64; 3]) {
     ([b.min.x, b.min.y, b.min.z], [b.max.x, b.max.y, b.max.z])
 }
 
-/// The centre of the header's bounds: the curve grid's anchor.
+/// The centre of the header's bounds (where the curve is anchored when they are unusable).
 pub fn centre(file: &LasFile) -> [f64; 3] {
     let b = file.reader.header().bounds();
     let mid = |a: f64, b: f64| {
@@ -196,8 +195,7 @@ pub fn centre(file: &LasFile) -> [f64; 3] {
 pub fn decode(
     path: &Path,
     file: &mut LasFile,
-    grid: &CurveGrid,
-    runs: &mut RunBuilder,
+    points: &mut Collector,
 ) -> Result<ScanTally, IngestError> {
     let mut tally = ScanTally::new();
     let declared = file.reader.header().number_of_points();
@@ -223,7 +221,6 @@ pub fn decode(
             .zip(pd.return_number())
             .zip(pd.number_of_returns())
             .zip(pd.classification());
-        let mut keys = grid.keys();
         for ((((((x, y), z), i), rn), nr), c) in cols {
             let p = [x, y, z];
             let a = Attributes {
@@ -239,8 +236,7 @@ pub fn decode(
                 ..Default::default()
             };
             tally.add(p, a.intensity);
-            runs.block().push(keys.key(p), 0, p, &a);
-            runs.maybe_spill().map_err(|e| {
+            points.push(0, p, &a).map_err(|e| {
                 IngestError::new(
                     path,
                     format!("point {read}"),

@@ -1,34 +1,23 @@
 //! Point clouds into `points`, `scans` and `scan_images`: E57 (several registered scans per
 //! file) and LAS/LAZ/COPC.
 //!
-//! A file is read in two phases with bounded memory. Decode: scans are decoded in parallel
-//! (one reader per scan), world coordinates computed in f64, and points collected into sorted
-//! runs of curve keys, spilled to the scratch folder ([`order`]). Merge: the runs stream in
-//! key order into `points`, so row groups cover compact boxes. `scans` gets one row per scan
-//! with its pose, fields, limits, bounds and the count of every record by state.
+//! Scans are decoded in parallel (one reader per scan), world coordinates computed in f64,
+//! and the points handed to the archive's [`PointSink`] (which keeps them in curve order with
+//! bounded memory: see `archive::points`). `scans` gets one row per scan with its pose,
+//! fields, limits, bounds and the count of every record by state.
 
-pub mod block;
-pub mod curve;
 pub mod e57_format;
-pub mod group;
 pub mod las_format;
-pub mod order;
 mod rows;
 mod seek_buffer;
-mod spill;
+mod tally;
 
 use super::{Chunk, Chunks, IngestError, Reader, SourceContext};
-use crate::archive::datafile::{DataFileWriter, WrittenFile};
+use crate::archive::points::{Collected, PointSink, SortedPoints};
 use crate::schema::SchemaSet;
 use arrow::datatypes::SchemaRef;
-use block::ScanTally;
-use curve::CurveGrid;
-use order::{Run, RunBuilder};
-use std::path::{Path, PathBuf};
-
-/// Rows per batch of the merge (a batch of all columns stays within a core's 2 MiB cache
-/// while it is encoded; 65,536 measured no faster and held 25 MiB more).
-const POINTS_BATCH_ROWS: usize = 16_384;
+use std::path::Path;
+use tally::ScanTally;
 
 /// Options of `florarch ingest e57|las`.
 #[derive(Debug, Clone, PartialEq)]
@@ -122,7 +111,6 @@ pub enum Format {
 pub struct PointCloudReader {
     format: Format,
     opts: PointCloudOptions,
-    points_table: crate::schema::TableSchema,
     scans: SchemaRef,
     images: SchemaRef,
 }
@@ -138,28 +126,15 @@ impl PointCloudReader {
         PointCloudReader {
             format,
             opts,
-            points_table: schemas
-                .get(crate::schema::tables::POINTS)
-                .expect("points is embedded")
-                .clone(),
             scans: s(crate::schema::tables::SCANS),
             images: s(crate::schema::tables::SCAN_IMAGES),
         }
     }
 }
 
-/// A scratch folder removed when dropped.
-struct Scratch(PathBuf);
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// The result of the decode phase.
+/// What a file decoded to.
 struct Decoded {
-    runs: Vec<Run>,
+    points: SortedPoints,
     scans: Vec<(ScanInfo, ScanTally)>,
     images: Vec<ImageInfo>,
     format: String,
@@ -176,20 +151,19 @@ impl PointCloudReader {
             Format::Las => {
                 let mut file = las_format::open(path)?;
                 let info = las_format::describe(&file);
-                let (min, max) = las_format::bounds(&file);
-                let grid = CurveGrid::over(min, max)
-                    .unwrap_or_else(|| CurveGrid::around(las_format::centre(&file)));
-                let layout = block::RunLayout::new(
+                let sink = PointSink::new(
+                    scratch,
+                    Some(las_format::bounds(&file)),
+                    las_format::centre(&file),
                     &las_format::stored_columns(&file),
                     &las_format::DECLARED_RANGES,
-                );
-                let mut runs = RunBuilder::new(scratch, "las", &layout);
-                let tally = las_format::decode(path, &mut file, &grid, &mut runs)?;
-                let runs = runs
-                    .finish()
-                    .map_err(|e| IngestError::new(path, "sort", e.to_string()))?;
+                )
+                .map_err(|e| scratch_error(path, scratch, e))?;
+                let mut points = sink.collector("las");
+                let tally = las_format::decode(path, &mut file, &mut points)?;
+                let collected = points.finish().map_err(|e| sort_error(path, e))?;
                 Ok(Decoded {
-                    runs,
+                    points: sink.sorted(vec![collected], self.threads()),
                     scans: vec![(info, tally)],
                     images: vec![],
                     format: file.format.to_string(),
@@ -210,45 +184,45 @@ impl PointCloudReader {
             .find(|(_, c)| c.records > 0)
             .map(|(i, _)| i.pose.translation)
             .unwrap_or([0.0; 3]);
-        let grid = e57_format::world_bounds(&clouds)
-            .and_then(|(min, max)| CurveGrid::over(min, max))
-            .unwrap_or_else(|| CurveGrid::around(anchor));
         let present: Vec<&str> = clouds.iter().flat_map(e57_format::stored_columns).collect();
-        let layout = block::RunLayout::new(&present, &e57_format::declared_ranges(&clouds));
+        let sink = PointSink::new(
+            scratch,
+            e57_format::world_bounds(&clouds),
+            anchor,
+            &present,
+            &e57_format::declared_ranges(&clouds),
+        )
+        .map_err(|e| scratch_error(path, scratch, e))?;
         let next = std::sync::atomic::AtomicUsize::new(0);
         // One thread per scan, even beyond the cores: a scan cannot be split, and 3 scans on 2
         // cores would otherwise leave one idle for a third of the time.
         let threads = clouds.len().clamp(1, 2 * self.threads());
-        let results: Vec<Result<(Vec<Run>, Vec<(usize, ScanTally)>), IngestError>> =
+        let results: Vec<Result<(Collected, Vec<(usize, ScanTally)>), IngestError>> =
             std::thread::scope(|s| {
                 let handles: Vec<_> = (0..threads)
                     .map(|t| {
-                        let (clouds, next, grid, layout) = (&clouds, &next, &grid, &layout);
+                        let (clouds, next, sink) = (&clouds, &next, &sink);
                         s.spawn(move || {
-                            let mut runs = RunBuilder::new(scratch, &format!("t{t}"), layout);
+                            let mut points = sink.collector(&format!("t{t}"));
                             let mut tallies = Vec::new();
                             loop {
                                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                                 let Some(pc) = clouds.get(i) else { break };
-                                tallies.push((
-                                    i,
-                                    e57_format::decode_scan(path, i, pc, grid, &mut runs)?,
-                                ));
+                                tallies
+                                    .push((i, e57_format::decode_scan(path, i, pc, &mut points)?));
                             }
-                            let runs = runs
-                                .finish()
-                                .map_err(|e| IngestError::new(path, "sort", e.to_string()))?;
-                            Ok((runs, tallies))
+                            let collected = points.finish().map_err(|e| sort_error(path, e))?;
+                            Ok((collected, tallies))
                         })
                     })
                     .collect();
                 join_all(handles, path, "decoding")
             });
-        let mut runs = Vec::new();
+        let mut collected = Vec::new();
         let mut tallies: Vec<Option<ScanTally>> = vec![None; clouds.len()];
         for r in results {
-            let (r, t) = r?;
-            runs.extend(r);
+            let (c, t) = r?;
+            collected.push(c);
             for (i, tally) in t {
                 tallies[i] = Some(tally);
             }
@@ -259,7 +233,7 @@ impl PointCloudReader {
             .map(|(i, t)| (i, t.unwrap_or_else(ScanTally::new)))
             .collect();
         Ok(Decoded {
-            runs,
+            points: sink.sorted(collected, self.threads()),
             scans,
             images,
             format: "e57".into(),
@@ -375,67 +349,44 @@ struct PointChunks<'a> {
 impl PointChunks<'_> {
     fn start(&mut self) -> Result<(), IngestError> {
         let path = &self.ctx.path;
-        let base = self.ctx.scratch.clone().unwrap_or_else(std::env::temp_dir);
-        let dir = base.join(format!("points-{}", uuid::Uuid::new_v4()));
-        std::fs::create_dir_all(&dir).map_err(|e| {
-            IngestError::new(
-                path,
-                "scratch",
-                format!("cannot create {}: {e}", dir.display()),
-            )
-        })?;
-        let scratch = Scratch(dir);
+        let scratch = self.ctx.scratch.clone().unwrap_or_else(std::env::temp_dir);
         let started = std::time::Instant::now();
-        let mut d = self.reader.decode(path, &scratch.0)?;
+        let d = self.reader.decode(path, &scratch)?;
         let r = self.reader;
-        let threads = r.threads();
         tracing::info!(
-            "{}: decoded {} scans ({} points) in {:.2} s; merging {} sorted runs",
+            "{}: decoded {} scans ({} points) in {:.2} s; {} sorted runs",
             path.display(),
             d.scans.len(),
             d.scans.iter().map(|s| s.1.valid).sum::<u64>(),
             started.elapsed().as_secs_f64(),
-            d.runs.len()
+            d.points.runs()
         );
-        crate::util::release_free_memory();
-        let sort_err = |e: std::io::Error| IngestError::new(path, "sort", e.to_string());
         // Rows name their source: the hash computed alongside the decode is needed now.
         let sha = self.ctx.sha256()?;
-        let runs = std::mem::take(&mut d.runs);
-        let runs = order::reduce(runs, &scratch.0, threads).map_err(sort_err)?;
-        // The key space cut in parts of about equal rows, merged and written in parallel.
-        crate::util::release_free_memory();
-        let ranges = order::split(&runs, threads);
-        let encoders = (threads / ranges.len()).max(1);
-        let written: Vec<Result<Vec<WrittenFile>, IngestError>> = std::thread::scope(|s| {
-            let handles: Vec<_> = ranges
-                .iter()
-                .map(|range| {
-                    let (runs, ctx, sha) = (&runs, self.ctx, sha.as_str());
-                    s.spawn(move || write_range(r, ctx, sha, runs, *range, encoders))
-                })
-                .collect();
-            join_all(handles, path, "writing")
-        });
-        for w in written {
-            for file in w? {
-                self.ready.push_back(Chunk::File {
-                    table: crate::schema::tables::POINTS,
-                    file,
-                });
-            }
-        }
-        tracing::info!("{}: points written", path.display());
         let o = &r.opts;
         let scans = rows::scans_batch(&r.scans, &d, o, &sha)
             .map_err(|e| IngestError::new(path, "scans", e.to_string()))?;
+        let images = if d.images.is_empty() {
+            None
+        } else {
+            Some(
+                rows::images_batch(&r.images, &d.images, o, &sha)
+                    .map_err(|e| IngestError::new(path, "images", e.to_string()))?,
+            )
+        };
+        self.ready.push_back(Chunk::Points {
+            table: crate::schema::tables::POINTS,
+            partition: vec![
+                ("site".to_string(), o.site.clone()),
+                ("timestep".to_string(), o.timestep.to_string()),
+            ],
+            points: d.points,
+        });
         self.ready.push_back(Chunk::Rows {
             table: crate::schema::tables::SCANS,
             batch: scans,
         });
-        if !d.images.is_empty() {
-            let batch = rows::images_batch(&r.images, &d.images, o, &sha)
-                .map_err(|e| IngestError::new(path, "images", e.to_string()))?;
+        if let Some(batch) = images {
             self.ready.push_back(Chunk::Rows {
                 table: crate::schema::tables::SCAN_IMAGES,
                 batch,
@@ -443,6 +394,18 @@ impl PointChunks<'_> {
         }
         Ok(())
     }
+}
+
+fn scratch_error(path: &Path, scratch: &Path, e: std::io::Error) -> IngestError {
+    IngestError::new(
+        path,
+        "scratch",
+        format!("cannot create a folder in {}: {e}", scratch.display()),
+    )
+}
+
+fn sort_error(path: &Path, e: std::io::Error) -> IngestError {
+    IngestError::new(path, "sort", format!("spilling sorted points: {e}"))
 }
 
 /// Joins threads; a thread that panicked is an error of the file.
@@ -463,89 +426,6 @@ fn join_all<T>(
             })
         })
         .collect()
-}
-
-/// Merges the rows of `runs` in `range` and writes them as `points` data files, one per
-/// row group.
-fn write_range(
-    r: &PointCloudReader,
-    ctx: &SourceContext,
-    sha: &str,
-    runs: &[Run],
-    range: order::KeyRange,
-    encoders: usize,
-) -> Result<Vec<WrittenFile>, IngestError> {
-    let sort_err = |e: std::io::Error| IngestError::new(&ctx.path, "sort", e.to_string());
-    let mut sink = PointsSink {
-        r,
-        ctx,
-        sha,
-        shared: block::SharedColumns::new(sha, POINTS_BATCH_ROWS),
-        encoders,
-        file: None,
-        files: vec![],
-    };
-    let mut groups = group::Grouper::new(crate::archive::row_group_rows());
-    let mut out = vec![];
-    for rows in order::merge(runs, range, POINTS_BATCH_ROWS).map_err(sort_err)? {
-        groups.push(rows.map_err(sort_err)?, &mut out);
-        sink.take(out.drain(..))?;
-    }
-    groups.finish(&mut out);
-    sink.take(out.drain(..))?;
-    Ok(sink.files)
-}
-
-/// Grouped rows into data files: a new file per group (one row group each).
-struct PointsSink<'a> {
-    r: &'a PointCloudReader,
-    ctx: &'a SourceContext,
-    sha: &'a str,
-    shared: block::SharedColumns,
-    encoders: usize,
-    file: Option<DataFileWriter>,
-    files: Vec<WrittenFile>,
-}
-
-impl PointsSink<'_> {
-    fn take(&mut self, out: impl Iterator<Item = group::Out>) -> Result<(), IngestError> {
-        let fail = |e: String| IngestError::new(&self.ctx.path, "points", e);
-        for o in out {
-            match o {
-                group::Out::Rows(rows) => {
-                    if self.file.is_none() {
-                        let files =
-                            self.ctx.files.as_ref().ok_or_else(|| {
-                                fail("no archive to write data files into".into())
-                            })?;
-                        let partition = [
-                            ("site".to_string(), self.r.opts.site.clone()),
-                            ("timestep".to_string(), self.r.opts.timestep.to_string()),
-                        ];
-                        let mut w = files
-                            .create(&self.r.points_table, &partition)
-                            .map_err(|e| fail(e.to_string()))?;
-                        w.set_constant("source_sha256", self.sha)
-                            .map_err(|e| fail(e.to_string()))?;
-                        w.begin_group(self.encoders)
-                            .map_err(|e| fail(e.to_string()))?;
-                        self.file = Some(w);
-                    }
-                    let w = self.file.as_mut().expect("created above");
-                    let batch = block::file_batch(w.schema(), &rows, self.sha, &mut self.shared)
-                        .map_err(|e| fail(e.to_string()))?;
-                    w.write(&batch).map_err(|e| fail(e.to_string()))?;
-                }
-                group::Out::EndGroup => {
-                    if let Some(w) = self.file.take() {
-                        self.files
-                            .push(w.finish().map_err(|e| fail(e.to_string()))?);
-                    }
-                }
-            }
-        }
-        Ok(())
-    }
 }
 
 impl Iterator for PointChunks<'_> {

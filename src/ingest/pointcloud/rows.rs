@@ -1,6 +1,6 @@
 //! The `scans` and `scan_images` rows of a point-cloud file.
 
-use super::block::ScanTally;
+use super::tally::ScanTally;
 use super::{Decoded, ImageInfo, PointCloudOptions, Pose, ScanInfo};
 use arrow::array::{ArrayRef, PrimitiveBuilder, RecordBatch, StringBuilder};
 use arrow::datatypes::{ArrowPrimitiveType, Float64Type, Int32Type, Int64Type, SchemaRef};

@@ -346,13 +346,7 @@ impl<'a> LogRows<'a> {
             Shape::Long { .. } => Vec::new(),
         };
         LogRows {
-            builder: match &ctx.pending_sha256 {
-                // Hashed alongside: the rows name their source once the hash is known.
-                Some(p) if ctx.sha256.is_empty() => {
-                    ReadingsBuilder::new(device_id, kind, "").with_late_source(p.clone().late())
-                }
-                _ => ReadingsBuilder::new(device_id, kind, &ctx.sha256),
-            },
+            builder: ReadingsBuilder::new(device_id, kind),
             ctx,
             layout,
             lines,

@@ -1,6 +1,7 @@
 //! Tests of the sensor formats, each on a small log written here.
 
 use super::*;
+use crate::archive::datafile::SourceSha;
 use crate::ingest::{Chunk, Rejected};
 
 /// Reads `text` as a `kind` log: the format, the batches and the rejected records.
@@ -27,9 +28,11 @@ fn read_log(
     for c in r.read(&ctx).map_err(|e| e.to_string())? {
         match c.map_err(|e| e.to_string())? {
             Chunk::Rejected(x) => rejected.push(x),
-            Chunk::File { .. } => {}
+            Chunk::Points { .. } => {}
             Chunk::Group { table, group, .. } => {
                 let schema = crate::schema::SchemaSet::embedded().get(table).unwrap();
+                let group = group.with_source(&SourceSha::Known("x".into()));
+                let group = group.with_source(&SourceSha::Known("x".into()));
                 batches.push(group.to_batch(schema, &[]).unwrap());
             }
             Chunk::Rows { .. } => {}
@@ -396,6 +399,7 @@ mod mapping_tests {
                 let schema = crate::schema::SchemaSet::embedded()
                     .get("sensor_readings")
                     .unwrap();
+                let group = group.with_source(&SourceSha::Known("x".into()));
                 batches.push(group.to_batch(schema, &[]).unwrap());
             }
         }

@@ -6,13 +6,11 @@
 //! ([`ReadingsBuilder::finish_groups`]): one per UTC day (the table's date partition), the
 //! rows channel after channel (times and counters then compress to almost nothing, a sensor's
 //! readings are contiguous, and a channel's strings are one run), the string columns as
-//! dictionary codes (`archive::coded`). Or one Arrow batch ([`ReadingsBuilder::finish`]).
+//! dictionary codes (`archive::coded`), the source's column left to the driver (lineage).
 
 use crate::archive::coded::{CodedStrings, Codes, NULL_CODE};
-use crate::archive::datafile::{ColumnGroup, GroupColumn, LateString};
-use crate::ingest::IngestError;
-use crate::schema::SchemaSet;
-use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch};
+use crate::archive::datafile::{ColumnGroup, GroupColumn};
+use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array};
 use arrow::buffer::NullBuffer;
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -97,9 +95,6 @@ impl ChannelRows {
 pub struct ReadingsBuilder {
     device_id: String,
     kind: String,
-    source_sha256: String,
-    /// The source's sha256 when it is being computed alongside the read.
-    late_source: Option<LateString>,
     keys: Vec<ChannelKey>,
     /// Rows of the current group (one UTC day), per channel code.
     channels: Vec<ChannelRows>,
@@ -133,12 +128,10 @@ fn floats(values: Vec<f64>, ok: Vec<bool>) -> Float64Array {
 }
 
 impl ReadingsBuilder {
-    pub fn new(device_id: &str, kind: &str, source_sha256: &str) -> Self {
+    pub fn new(device_id: &str, kind: &str) -> Self {
         ReadingsBuilder {
             device_id: device_id.into(),
             kind: kind.into(),
-            source_sha256: source_sha256.into(),
-            late_source: None,
             keys: Vec::new(),
             channels: Vec::new(),
             rows: 0,
@@ -148,12 +141,6 @@ impl ReadingsBuilder {
             label_codes: HashMap::new(),
             last_label: NULL_CODE,
         }
-    }
-
-    /// The source's sha256 is `value`, known later (hashed alongside the read).
-    pub fn with_late_source(mut self, value: LateString) -> Self {
-        self.late_source = Some(value);
-        self
     }
 
     /// Rows pushed since the last finish.
@@ -319,13 +306,8 @@ impl ReadingsBuilder {
                 values: self.labels.clone(),
                 codes: Codes::Rows(concat(chs, |c| &c.label)),
             }),
-            match &self.late_source {
-                Some(value) => GroupColumn::Late {
-                    value: value.clone(),
-                    rows: n,
-                },
-                None => coded(CodedStrings::constant(&self.source_sha256, n)),
-            },
+            // Lineage: the driver fills in the source.
+            GroupColumn::Source { rows: n },
             array(Arc::new(Int64Array::from(concat(chs, |c| &c.line)))),
             coded(self.per_channel(|c| c.conversion.as_deref())),
         ];
@@ -350,22 +332,5 @@ impl ReadingsBuilder {
         self.label_codes.clear();
         self.last_label = NULL_CODE;
         groups
-    }
-
-    /// The rows since the last finish as one batch (channel after channel within each day);
-    /// the builder is empty afterwards.
-    pub fn finish(&mut self) -> Result<RecordBatch, IngestError> {
-        let fail = |e: String| IngestError::new(std::path::Path::new("-"), "batch", e);
-        let schema = SchemaSet::embedded()
-            .get(crate::schema::tables::SENSOR_READINGS)
-            .map_err(|e| fail(e.to_string()))?;
-        let batches = self
-            .finish_groups()
-            .iter()
-            .map(|g| g.to_batch(schema, &[]))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| fail(e.to_string()))?;
-        arrow::compute::concat_batches(&schema.arrow_schema(), &batches)
-            .map_err(|e| fail(e.to_string()))
     }
 }

@@ -55,7 +55,8 @@ impl CurveGrid {
         [q(0), q(1), q(2)]
     }
 
-    #[inline]
+    /// One point's key: the reference the streaming [`Keys`] is tested against.
+    #[cfg(test)]
     pub fn key(&self, p: [f64; 3]) -> u64 {
         hilbert_by_table(self.cell(p), self.bits)
     }
@@ -167,7 +168,7 @@ fn hilbert3<const BITS: u32>(mut x: [u32; 3]) -> u64 {
 /// gives the key's next 3 bits and the next state. Table lookups instead of Skilling's
 /// per-axis loop, two levels per lookup (the lookups form a chain: fewer is faster); the
 /// tables are derived from [`hilbert3`] (see `hilbert_table`).
-#[inline]
+#[cfg(test)]
 fn hilbert_by_table(x: [u32; 3], bits: u32) -> u64 {
     let pairs = hilbert_pair_table();
     let octant = |level: u32| {

@@ -1,0 +1,138 @@
+//! The write phase: a source's sorted runs merged in key order into `points` data files.
+
+use super::block::{self, SharedColumns};
+use super::order::{self, Run};
+use super::{group, SortedPoints};
+use crate::archive::datafile::{DataFileWriter, WrittenFile};
+use crate::archive::layout::FileSink;
+use crate::archive::{ArchiveError, Result};
+use crate::schema::TableSchema;
+
+/// Rows per batch of the merge (a batch of all columns stays within a core's 2 MiB cache
+/// while it is encoded; 65,536 measured no faster and held 25 MiB more).
+const POINTS_BATCH_ROWS: usize = 16_384;
+
+/// Merges `points` in key order into data files of `table` in `partition`, every row naming
+/// `source_sha256`: the key space is cut in parts of about equal rows, merged and written in
+/// parallel, one file per row group. The scratch runs are removed when this returns.
+pub(crate) fn write_sorted(
+    files: &FileSink,
+    table: &TableSchema,
+    partition: &[(String, String)],
+    source_sha256: &str,
+    points: SortedPoints,
+) -> Result<Vec<WrittenFile>> {
+    let SortedPoints {
+        runs,
+        scratch,
+        threads,
+    } = points;
+    let sort_err = |e: std::io::Error| ArchiveError::io(&scratch.0, e);
+    crate::util::release_free_memory();
+    let runs = order::reduce(runs, &scratch.0, threads).map_err(sort_err)?;
+    crate::util::release_free_memory();
+    let ranges = order::split(&runs, threads);
+    let encoders = (threads / ranges.len()).max(1);
+    let out = File {
+        files,
+        table,
+        partition,
+        sha: source_sha256,
+        encoders,
+    };
+    let written: Vec<Result<Vec<WrittenFile>>> = std::thread::scope(|s| {
+        let handles: Vec<_> = ranges
+            .iter()
+            .map(|range| {
+                let (runs, out, scratch) = (&runs, &out, &scratch.0);
+                s.spawn(move || write_range(out, runs, *range, scratch))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(ArchiveError::Worker("a points writer panicked".into()))
+                })
+            })
+            .collect()
+    });
+    let mut all = Vec::new();
+    for w in written {
+        all.extend(w?);
+    }
+    Ok(all)
+}
+
+/// What every file of one source shares.
+struct File<'a> {
+    files: &'a FileSink,
+    table: &'a TableSchema,
+    partition: &'a [(String, String)],
+    sha: &'a str,
+    encoders: usize,
+}
+
+/// Merges the rows of `runs` in `range` and writes them as data files, one per row group.
+fn write_range(
+    out: &File<'_>,
+    runs: &[Run],
+    range: order::KeyRange,
+    scratch: &std::path::Path,
+) -> Result<Vec<WrittenFile>> {
+    let sort_err = |e: std::io::Error| ArchiveError::io(scratch, e);
+    let mut files = Files {
+        out,
+        shared: SharedColumns::new(out.sha, POINTS_BATCH_ROWS),
+        file: None,
+        written: vec![],
+    };
+    let mut groups = group::Grouper::new(crate::archive::row_group_rows());
+    let mut cut = vec![];
+    for rows in order::merge(runs, range, POINTS_BATCH_ROWS).map_err(sort_err)? {
+        groups.push(rows.map_err(sort_err)?, &mut cut);
+        files.take(cut.drain(..))?;
+    }
+    groups.finish(&mut cut);
+    files.take(cut.drain(..))?;
+    Ok(files.written)
+}
+
+/// Grouped rows into data files: a new file per group.
+struct Files<'a> {
+    out: &'a File<'a>,
+    shared: SharedColumns,
+    file: Option<DataFileWriter>,
+    written: Vec<WrittenFile>,
+}
+
+impl Files<'_> {
+    fn take(&mut self, cut: impl Iterator<Item = group::Out>) -> Result<()> {
+        for o in cut {
+            match o {
+                group::Out::Rows(rows) => {
+                    if self.file.is_none() {
+                        let mut w = self.out.files.create(self.out.table, self.out.partition)?;
+                        w.set_constant("source_sha256", self.out.sha)?;
+                        w.begin_group(self.out.encoders)?;
+                        self.file = Some(w);
+                    }
+                    let w = self.file.as_mut().expect("created above");
+                    let batch =
+                        block::file_batch(w.schema(), &rows, self.out.sha, &mut self.shared)
+                            .map_err(|e| ArchiveError::Rows {
+                                table: self.out.table.name.clone(),
+                                message: e.to_string(),
+                            })?;
+                    w.write(&batch)?;
+                }
+                group::Out::EndGroup => {
+                    if let Some(w) = self.file.take() {
+                        self.written.push(w.finish()?);
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
