@@ -15,9 +15,7 @@ use parquet::arrow::arrow_writer::{
     compute_leaves, ArrowColumnChunk, ArrowColumnWriter, ArrowRowGroupWriterFactory,
 };
 use parquet::arrow::ArrowSchemaConverter;
-use parquet::file::metadata::RowGroupMetaData;
 use parquet::file::properties::WriterProperties;
-use parquet::file::statistics::Statistics;
 use parquet::file::writer::SerializedFileWriter;
 use sha2::{Digest, Sha256};
 use std::io::Write;
@@ -549,85 +547,11 @@ impl DataFileWriter {
             bytes: inner.bytes,
             rows: self.rows,
             sha256: hex::encode(inner.hasher.finalize()),
-            stats_json: stats_json(&row_groups, self.rows),
+            stats_json: super::file_stats::stats_json(&row_groups, self.rows),
         })
     }
 }
 
-/// Delta file statistics from the row-group statistics of a Parquet footer.
-fn stats_json(row_groups: &[RowGroupMetaData], rows: u64) -> String {
-    use serde_json::{json, Map, Value};
-    let (mut mins, mut maxs, mut nulls) = (Map::new(), Map::new(), Map::new());
-    let Some(first) = row_groups.first() else {
-        return json!({"numRecords": rows}).to_string();
-    };
-    let schema = first.schema_descr();
-    for c in 0..schema.num_columns() {
-        let name = schema.column(c).name().to_string();
-        let (mut lo, mut hi, mut null_count, mut complete) =
-            (None::<Value>, None::<Value>, 0u64, true);
-        for rg in row_groups {
-            let Some(s) = rg.column(c).statistics() else {
-                complete = false;
-                continue;
-            };
-            null_count += s.null_count_opt().unwrap_or(0);
-            let (a, b) = match s {
-                Statistics::Int32(s) => {
-                    (s.min_opt().map(|v| json!(v)), s.max_opt().map(|v| json!(v)))
-                }
-                Statistics::Int64(s) => {
-                    (s.min_opt().map(|v| json!(v)), s.max_opt().map(|v| json!(v)))
-                }
-                Statistics::Float(s) => {
-                    (s.min_opt().map(|v| json!(v)), s.max_opt().map(|v| json!(v)))
-                }
-                Statistics::Double(s) => {
-                    (s.min_opt().map(|v| json!(v)), s.max_opt().map(|v| json!(v)))
-                }
-                Statistics::ByteArray(s) => (
-                    s.min_opt().and_then(|v| v.as_utf8().ok()).map(|v| json!(v)),
-                    s.max_opt().and_then(|v| v.as_utf8().ok()).map(|v| json!(v)),
-                ),
-                _ => (None, None),
-            };
-            let cmp = |x: &Value, y: &Value| match (x.as_f64(), y.as_f64(), x.as_str(), y.as_str())
-            {
-                (Some(x), Some(y), _, _) => x.partial_cmp(&y),
-                (_, _, Some(x), Some(y)) => Some(x.cmp(y)),
-                _ => None,
-            };
-            match (a, b) {
-                (Some(a), Some(b)) => {
-                    if lo
-                        .as_ref()
-                        .is_none_or(|l| cmp(&a, l) == Some(std::cmp::Ordering::Less))
-                    {
-                        lo = Some(a);
-                    }
-                    if hi
-                        .as_ref()
-                        .is_none_or(|h| cmp(&b, h) == Some(std::cmp::Ordering::Greater))
-                    {
-                        hi = Some(b);
-                    }
-                }
-                // A row group of nulls only has no min/max; the others still bound the file.
-                _ if s.null_count_opt() == Some(rg.num_rows() as u64) => {}
-                _ => complete = false,
-            }
-        }
-        if complete {
-            if let (Some(lo), Some(hi)) = (lo, hi) {
-                mins.insert(name.clone(), lo);
-                maxs.insert(name.clone(), hi);
-            }
-        }
-        nulls.insert(name, json!(null_count));
-    }
-    json!({"numRecords": rows, "minValues": mins, "maxValues": maxs, "nullCount": nulls})
-        .to_string()
-}
 
 /// A column of `n` copies of `value`, as a one-value dictionary (cheap to build and write).
 pub fn constant_string(value: &str, n: usize) -> ArrayRef {

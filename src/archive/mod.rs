@@ -20,6 +20,7 @@ mod column_group;
 pub mod crash;
 pub mod datafile;
 pub mod delta;
+mod file_stats;
 mod groups;
 pub mod layout;
 pub mod lineage;

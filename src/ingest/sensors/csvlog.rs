@@ -4,6 +4,8 @@
 //!
 //! A format module only says how a header maps to a [`Layout`] (see `formats.rs`).
 
+pub use super::layout::{Channel, Conversion, Layout, Shape};
+pub use super::lines::{Lines, MAX_LINE_BYTES};
 use super::readings::Values;
 use super::times::time_and_flags;
 pub use super::times::{local_to_utc, parse_local, parse_unix_seconds, time_of, Times};
@@ -11,12 +13,6 @@ use super::{quality, Reading, ReadingsBuilder, BATCH_ROWS};
 use crate::archive::coded::NULL_CODE;
 use crate::ingest::{Chunk, IngestError, Rejected, SourceContext};
 use std::collections::{HashMap, VecDeque};
-use std::fs::File;
-use std::io::{BufRead, BufReader};
-
-/// Lines longer than this reject their file (a sensor log's lines are short; a file without
-/// line ends is not a log).
-pub const MAX_LINE_BYTES: u64 = 1 << 20;
 
 /// Why a data line is rejected (its reason in quarantine).
 #[derive(Debug, thiserror::Error)]
@@ -36,155 +32,6 @@ pub enum LineError {
         cell: String,
         what: &'static str,
     },
-}
-
-/// How a raw number becomes a value in the channel's unit.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Conversion {
-    Identity,
-    /// value = raw × factor (e.g. cm → mm).
-    Scale(f64),
-    /// value = (raw − offset) / divisor (e.g. CYBRES potentials: counts − 512000, ÷ 1000 → mV).
-    Affine {
-        offset: f64,
-        divisor: f64,
-    },
-    /// An ADC count to volts: raw / (2^bits − 1) × vref.
-    Adc {
-        bits: u32,
-        vref: f64,
-    },
-}
-
-impl Conversion {
-    pub fn apply(&self, raw: f64) -> f64 {
-        match self {
-            Conversion::Identity => raw,
-            Conversion::Scale(f) => raw * f,
-            Conversion::Affine { offset, divisor } => (raw - offset) / divisor,
-            Conversion::Adc { bits, vref } => raw / (2f64.powi(*bits as i32) - 1.0) * vref,
-        }
-    }
-
-    /// Recorded in `sensor_readings.conversion`.
-    pub fn describe(&self) -> Option<String> {
-        match self {
-            Conversion::Identity => None,
-            Conversion::Scale(f) => Some(format!("raw x {f}")),
-            Conversion::Affine { offset, divisor } => Some(format!("(raw - {offset}) / {divisor}")),
-            Conversion::Adc { bits, vref } => Some(format!(
-                "adc {bits}-bit, vref {vref} V: raw / {} x {vref}",
-                (1u64 << bits) - 1
-            )),
-        }
-    }
-}
-
-/// One column of a wide log (or the value column of a long one).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Channel {
-    pub col: usize,
-    pub sensor_id: String,
-    pub quantity: String,
-    pub unit: String,
-    pub conversion: Conversion,
-    /// Valid range of the converted value; outside it OUT_OF_RANGE.
-    pub valid: Option<(f64, f64)>,
-    /// Raw values that mean "no reading" (timeouts, clamps): SENTINEL.
-    pub sentinels: Vec<f64>,
-    /// Raw full scale of an ADC channel: enables SATURATED, STUCK and FLOATING.
-    pub adc_full_scale: Option<f64>,
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub enum Shape {
-    Wide(Vec<Channel>),
-    /// `time, sensor, value`: the template's sensor_id is replaced by the sensor cell.
-    Long {
-        sensor_col: usize,
-        template: Channel,
-    },
-}
-
-/// What a format module makes of a header.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Layout {
-    pub format: String,
-    pub header_line: String,
-    pub fields: usize,
-    pub time_col: usize,
-    pub label_col: Option<usize>,
-    pub shape: Shape,
-    pub times: Times,
-    pub ts_source: &'static str,
-    /// A forward jump larger than this is a clock jump.
-    pub max_gap_ns: i64,
-}
-
-/// Reads lines with their 1-based number and byte offset, without holding the file.
-pub struct Lines {
-    reader: BufReader<File>,
-    pub line_no: u64,
-    pub offset: u64,
-}
-
-impl Lines {
-    pub fn open(ctx: &SourceContext) -> Result<Lines, IngestError> {
-        let f = File::open(&ctx.path)
-            .map_err(|e| IngestError::new(&ctx.path, "open", e.to_string()))?;
-        Ok(Lines {
-            reader: BufReader::with_capacity(1 << 20, f),
-            line_no: 0,
-            offset: 0,
-        })
-    }
-
-    /// (line number, byte offset, text without line ending, ended with a newline)
-    pub fn next_line(
-        &mut self,
-        ctx: &SourceContext,
-    ) -> Result<Option<(u64, u64, String, bool)>, IngestError> {
-        let mut text = String::new();
-        Ok(self
-            .read_line(ctx, &mut text)?
-            .map(|(no, off, terminated)| (no, off, text, terminated)))
-    }
-
-    /// The next line into `text`, without its line ending (the hot path: no allocation):
-    /// (line number, byte offset, ended with a newline), or None at the end of the file.
-    pub fn read_line(
-        &mut self,
-        ctx: &SourceContext,
-        text: &mut String,
-    ) -> Result<Option<(u64, u64, bool)>, IngestError> {
-        let mut bytes = std::mem::take(text).into_bytes();
-        bytes.clear();
-        let place = || format!("line {}, byte {}", self.line_no + 1, self.offset);
-        // A line is read up to its limit only: a file without line ends cannot fill memory.
-        let n = std::io::Read::take(&mut self.reader, MAX_LINE_BYTES + 1)
-            .read_until(b'\n', &mut bytes)
-            .map_err(|e| IngestError::new(&ctx.path, place(), e.to_string()))?;
-        if n == 0 {
-            return Ok(None);
-        }
-        if n as u64 > MAX_LINE_BYTES {
-            return Err(IngestError::new(
-                &ctx.path,
-                place(),
-                format!("a line longer than {MAX_LINE_BYTES} bytes: not a sensor log"),
-            ));
-        }
-        let start = self.offset;
-        self.offset += n as u64;
-        self.line_no += 1;
-        let terminated = bytes.ends_with(b"\n");
-        while bytes.last().is_some_and(|b| *b == b'\n' || *b == b'\r') {
-            bytes.pop();
-        }
-        *text = String::from_utf8(bytes)
-            .unwrap_or_else(|e| String::from_utf8_lossy(e.as_bytes()).into_owned());
-        Ok(Some((self.line_no, start, terminated)))
-    }
 }
 
 const NS_PER_DAY: i64 = 86_400_000_000_000;

@@ -3,6 +3,8 @@
 
 pub mod csvlog;
 pub mod formats;
+mod layout;
+mod lines;
 pub mod readings;
 pub mod times;
 
