@@ -177,12 +177,12 @@ impl FileLayout {
         let descr = ArrowSchemaConverter::new()
             .with_coerce_types(props.coerce_types())
             .convert(&file_schema)
-            .map_err(|e| ArchiveError::Invalid(format!("{table}: {e}")))?;
+            .map_err(|e| write_error(&table, e))?;
         // The factory only borrows the schema and properties of a writer; one over a sink
         // serves every group.
         let sink =
             SerializedFileWriter::new(std::io::sink(), descr.root_schema_ptr(), props.clone())
-                .map_err(|e| ArchiveError::Invalid(format!("{table}: {e}")))?;
+                .map_err(|e| write_error(&table, e))?;
         let factory = Arc::new(ArrowRowGroupWriterFactory::new(&sink, file_schema.clone()));
         Ok(FileLayout {
             table,
@@ -194,7 +194,7 @@ impl FileLayout {
     }
 
     fn err(&self, e: impl std::fmt::Display) -> ArchiveError {
-        ArchiveError::Invalid(format!("{}: {e}", self.table))
+        write_error(&self.table, e)
     }
 
     /// Encodes a whole row group (not its late columns) on up to `threads` threads.
@@ -315,7 +315,7 @@ impl DataFileWriter {
         std::fs::create_dir_all(path.parent().expect("a file has a parent")).map_err(io)?;
         let file = std::fs::File::create(&path).map_err(io)?;
         let parquet_err = |e: parquet::errors::ParquetError| {
-            ArchiveError::Invalid(format!("{table}: writing {}: {e}", path.display()))
+            write_error(&table, format!("{}: {e}", path.display()))
         };
         let props = layout.props.clone();
         let descr = &layout.descr;
@@ -352,11 +352,7 @@ impl DataFileWriter {
     }
 
     fn err(&self, e: impl std::fmt::Display) -> ArchiveError {
-        ArchiveError::Invalid(format!(
-            "{}: writing {}: {e}",
-            self.table,
-            self.path.display()
-        ))
+        write_error(&self.table, format!("{}: {e}", self.path.display()))
     }
 
     /// Declares that `column` holds `value` on every row of the groups begun later: it is
@@ -513,19 +509,20 @@ impl DataFileWriter {
             .map_err(|e| self.err(e))?;
             group.chunks[i] = Some(Encoded::Raw(bytes, close));
         }
+        let fail = {
+            let (table, path) = (self.table.clone(), self.path.display().to_string());
+            move |e: parquet::errors::ParquetError| write_error(&table, format!("{path}: {e}"))
+        };
         let writer = self.writer.as_mut().expect("open until finish");
-        let mut rg = writer
-            .next_row_group()
-            .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
+        let mut rg = writer.next_row_group().map_err(&fail)?;
         for chunk in group.chunks {
             match chunk.ok_or_else(|| ArchiveError::Worker("a column was not encoded".into()))? {
                 Encoded::Arrow(c) => c.append_to_row_group(&mut rg),
                 Encoded::Raw(bytes, close) => rg.append_column(&bytes::Bytes::from(bytes), close),
             }
-            .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
+            .map_err(&fail)?;
         }
-        rg.close()
-            .map_err(|e| ArchiveError::Invalid(e.to_string()))?;
+        rg.close().map_err(&fail)?;
         self.row_groups += 1;
         self.rows += group.rows as u64;
         Ok(())
@@ -552,7 +549,6 @@ impl DataFileWriter {
     }
 }
 
-
 /// A column of `n` copies of `value`, as a one-value dictionary (cheap to build and write).
 pub fn constant_string(value: &str, n: usize) -> ArrayRef {
     let keys = arrow::array::Int8Array::from(vec![0i8; n]);
@@ -577,5 +573,12 @@ impl Drop for DataFileWriter {
         if self.writer.take().is_some() {
             let _ = std::fs::remove_file(&self.path);
         }
+    }
+}
+
+fn write_error(table: &str, e: impl std::fmt::Display) -> ArchiveError {
+    ArchiveError::Write {
+        table: table.to_string(),
+        message: e.to_string(),
     }
 }

@@ -156,7 +156,7 @@ impl GroupPool {
         self.next += 1;
         self.rows += group.rows as u64;
         let Some(w) = self.workers[i].as_ref() else {
-            return Err(ArchiveError::Invalid(
+            return Err(ArchiveError::Worker(
                 "a data-file writer stopped on an error before".into(),
             ));
         };

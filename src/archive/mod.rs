@@ -78,6 +78,9 @@ pub enum ArchiveError {
     /// Archived rows that could not be read back (a query over the archive's own files).
     #[error("{what}: {message}")]
     Read { what: String, message: String },
+    /// A data file could not be laid out or written (the Parquet writer's error).
+    #[error("table {table}: writing a data file: {message}")]
+    Write { table: String, message: String },
     /// A worker of the writer stopped or panicked.
     #[error("a writer thread failed: {0}")]
     Worker(String),

@@ -42,6 +42,10 @@ pub enum CliError {
     Phase(#[from] crate::models::phase::PhaseError),
     #[error(transparent)]
     Render(#[from] crate::ingest::markers::render::RenderError),
+    #[error(transparent)]
+    Derive(#[from] crate::derive::DeriveError),
+    #[error(transparent)]
+    Run(#[from] pipeline::RunError),
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
 }

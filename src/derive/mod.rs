@@ -7,7 +7,30 @@
 
 pub mod occupancy;
 
-use crate::archive::{ArchiveError, Result, Txn};
+use crate::archive::{ArchiveError, Txn};
+
+/// Errors of a derivation: the archive's, or a derivation that cannot run as asked.
+#[derive(Debug, thiserror::Error)]
+pub enum DeriveError {
+    #[error(transparent)]
+    Archive(#[from] ArchiveError),
+    #[error(transparent)]
+    Schema(#[from] crate::schema::SchemaError),
+    #[error("{derivation}: {source}")]
+    Params {
+        derivation: &'static str,
+        #[source]
+        source: occupancy::ParamError,
+    },
+    /// The archive holds no version of the table the derivation reads.
+    #[error("{derivation} needs an archive version of {table} to read")]
+    NothingToRead {
+        derivation: &'static str,
+        table: &'static str,
+    },
+}
+
+pub type Result<T, E = DeriveError> = std::result::Result<T, E>;
 use crate::query;
 use serde::Serialize;
 
@@ -53,13 +76,16 @@ pub struct DeriveReport {
 /// Presence and occupancy from the ultrasonic readings (see [`occupancy`]).
 pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<DeriveReport> {
     let start = std::time::Instant::now();
-    p.check()
-        .map_err(|e| ArchiveError::Invalid(format!("occupancy: {e}")))?;
+    p.check().map_err(|source| DeriveError::Params {
+        derivation: "occupancy",
+        source,
+    })?;
     txn.flush_tables().await?;
     let version_read = txn
         .version_read(crate::schema::tables::SENSOR_READINGS)
-        .ok_or_else(|| {
-            ArchiveError::Invalid("occupancy needs an archive version to read".into())
+        .ok_or(DeriveError::NothingToRead {
+            derivation: "occupancy",
+            table: crate::schema::tables::SENSOR_READINGS,
         })?;
     let input = txn
         .scan_plan(crate::schema::tables::SENSOR_READINGS)

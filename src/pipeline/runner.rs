@@ -221,8 +221,17 @@ impl Progress {
     }
 }
 
+/// Why a pipeline run stopped (inputs it rejected are in its report, not here).
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Archive(#[from] archive::ArchiveError),
+    #[error(transparent)]
+    Derive(#[from] crate::derive::DeriveError),
+}
+
 /// Runs the pipeline over `archive` (one archive commit), or plans it with `dry_run`.
-pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> archive::Result<RunReport> {
+pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<RunReport, RunError> {
     let start = Instant::now();
     let files = plan_files(p);
     let settle = opts.settle_seconds.unwrap_or(p.settle_seconds);
