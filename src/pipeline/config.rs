@@ -261,8 +261,12 @@ impl Pipeline {
         };
         let raw: RawPipeline = toml::from_str(text).map_err(|e| {
             let offset = e.span().map(|s| s.start).unwrap_or(0);
-            // toml's message repeats the position; keep its first line after ours.
-            let msg = e.message().to_string();
+            // toml's message repeats the position; keep its first line after ours. Some of
+            // its errors (a control character in a string, say) have an empty message.
+            let msg = match e.message().trim() {
+                "" => "not valid TOML here (a control character or a broken string?)".to_string(),
+                m => m.to_string(),
+            };
             err(offset, msg)
         })?;
         let base = std::path::absolute(file)

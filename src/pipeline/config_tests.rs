@@ -54,3 +54,13 @@ fn errors_name_the_line() {
     let e = parse(&GOOD.replace("settle_seconds = 5", "settle_seconds = \"soon\"")).unwrap_err();
     assert_eq!(e.line, 2, "{e}");
 }
+
+/// Found by the fuzzer (tests/fuzz, seed 0 case 47: a NUL in a comment): toml gives some
+/// errors no message.
+#[test]
+fn a_control_character_is_an_error_with_a_reason_and_its_line() {
+    let text = GOOD.replace("[[source]]", "# a comment\0\n[[source]]");
+    let e = parse(&text).unwrap_err();
+    assert_eq!(e.line, 4, "{e}");
+    assert!(!e.message.trim().is_empty(), "{e:?}");
+}

@@ -12,4 +12,4 @@ mod runner;
 
 pub use config::{ConfigError, FromPath, Pipeline, ReaderSpec, SourceSpec};
 pub use pattern::Pattern;
-pub use runner::{plan_files, run, RunError, RunOptions, RunReport};
+pub use runner::{input, plan_files, run, RunError, RunOptions, RunReport};
