@@ -183,7 +183,10 @@ fn read_alone(spec: &SourceSpec, path: &Path, scratch: &Path) -> Result<Outcome,
                     return Err("a quarantined record without a reason".into());
                 }
                 if r.line.is_none() && r.byte_offset.is_none() && r.locator.is_none() {
-                    return Err(format!("a quarantined record without a place: {}", r.reason));
+                    return Err(format!(
+                        "a quarantined record without a place: {}",
+                        r.reason
+                    ));
                 }
                 quarantined += 1;
             }
@@ -259,7 +262,10 @@ fn bounded(
         Err(_) => panic!("hang: {label} ran longer than {CASE_SECONDS} s"),
     };
     let peak = PEAK.load(Ordering::Relaxed).saturating_sub(base) >> 20;
-    assert!(peak <= CASE_MIB, "memory: {label} allocated {peak} MiB at once");
+    assert!(
+        peak <= CASE_MIB,
+        "memory: {label} allocated {peak} MiB at once"
+    );
     match r {
         Ok(Ok(o)) => (o, peak),
         Ok(Err(finding)) => panic!("finding: {label}: {finding}"),
@@ -292,8 +298,14 @@ fn every_reader_survives_damaged_input() {
     std::fs::create_dir_all(&scratch).unwrap();
     let rasters = root.join("rasters");
     std::fs::create_dir_all(&rasters).unwrap();
-    std::fs::write(rasters.join("grid.txt"), "0 1 2 1\n2 2 0 1\n1,0,0,2\n0 0 1 1\n").unwrap();
-    let png = image::GrayImage::from_fn(12, 9, |x, y| image::Luma([((x * 7 + y * 13) % 2 * 255) as u8]));
+    std::fs::write(
+        rasters.join("grid.txt"),
+        "0 1 2 1\n2 2 0 1\n1,0,0,2\n0 0 1 1\n",
+    )
+    .unwrap();
+    let png = image::GrayImage::from_fn(12, 9, |x, y| {
+        image::Luma([((x * 7 + y * 13) % 2 * 255) as u8])
+    });
     png.save(rasters.join("grid.png")).unwrap();
 
     let rt = Arc::new(
@@ -328,7 +340,8 @@ fn every_reader_survives_damaged_input() {
                     is_text(f)
                         || frames.first() == Some(f)
                         || frames.last() == Some(f)
-                        || f.file_name().is_some_and(|n| n.to_string_lossy().contains("background"))
+                        || f.file_name()
+                            .is_some_and(|n| n.to_string_lossy().contains("background"))
                 })
                 .cloned()
                 .collect();
@@ -361,7 +374,8 @@ fn every_reader_survives_damaged_input() {
             continue;
         }
         let mut rng = rand::rngs::StdRng::seed_from_u64(
-            seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (case as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
+            seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                ^ (case as u64).wrapping_mul(0xD1B5_4A32_D192_ED03),
         );
         let path = t.path().to_path_buf();
         let original = std::fs::read(&path).unwrap();
@@ -369,10 +383,15 @@ fn every_reader_survives_damaged_input() {
         std::fs::write(&path, &bytes).unwrap();
         if only.is_some() {
             // One case asked for: its damaged file kept for a regression test.
-            let keep = Path::new(env!("CARGO_TARGET_TMPDIR"))
-                .join(format!("fuzz-case-{case}-{}", path.file_name().unwrap().to_string_lossy()));
+            let keep = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!(
+                "fuzz-case-{case}-{}",
+                path.file_name().unwrap().to_string_lossy()
+            ));
             std::fs::write(&keep, &bytes).unwrap();
-            eprintln!("fuzz: the damaged file of case {case} is {}", keep.display());
+            eprintln!(
+                "fuzz: the damaged file of case {case} is {}",
+                keep.display()
+            );
         }
         let label = format!(
             "case {case} (FLORARCH_FUZZ_SEED={seed} FLORARCH_FUZZ_CASE={case}): {} — {what}",

@@ -86,8 +86,13 @@ fn byte_edit(rng: &mut StdRng, b: &mut Vec<u8>) -> String {
             // A huge count or length: 4 or 8 bytes of a header field.
             let i = near(rng);
             let wide = rng.random_bool(0.5);
-            let v: u64 = [u64::MAX, 1 << 40, 1_000_000_000_000, u32::MAX as u64, 1 << 31]
-                [rng.random_range(0..5)];
+            let v: u64 = [
+                u64::MAX,
+                1 << 40,
+                1_000_000_000_000,
+                u32::MAX as u64,
+                1 << 31,
+            ][rng.random_range(0..5)];
             let bytes = v.to_le_bytes();
             let w = if wide { 8 } else { 4 };
             for k in 0..w {
@@ -132,8 +137,16 @@ fn text_edit(rng: &mut StdRng, b: &mut Vec<u8>) -> String {
         3 if nl > 0 => {
             // A number replaced by an extreme or broken one.
             let i = at(rng, nl);
-            let v = ["1e308", "-1e308", "99999999999999999999999", "NaN", "inf", "", "-0", "0x10"]
-                [rng.random_range(0..8)];
+            let v = [
+                "1e308",
+                "-1e308",
+                "99999999999999999999999",
+                "NaN",
+                "inf",
+                "",
+                "-0",
+                "0x10",
+            ][rng.random_range(0..8)];
             let cells: Vec<&str> = lines[i].split(',').collect();
             let k = at(rng, cells.len());
             let mut cells: Vec<String> = cells.into_iter().map(String::from).collect();
@@ -144,7 +157,10 @@ fn text_edit(rng: &mut StdRng, b: &mut Vec<u8>) -> String {
         4 if nl > 0 => {
             let i = at(rng, nl);
             let pos = at(rng, lines[i].len() + 1);
-            let pos = (0..=pos).rev().find(|p| lines[i].is_char_boundary(*p)).unwrap_or(0);
+            let pos = (0..=pos)
+                .rev()
+                .find(|p| lines[i].is_char_boundary(*p))
+                .unwrap_or(0);
             lines[i].insert(pos, '"');
             format!("a quote in line {}", i + 1)
         }

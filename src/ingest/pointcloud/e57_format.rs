@@ -23,9 +23,12 @@ pub fn message(e: &e57::Error) -> String {
 
 pub type FileReader = E57Reader<SeekBuffered>;
 
+/// The page size of every E57 file (ASTM E2807: 1,020 bytes of data and a CRC-32C).
+const E57_PAGE_BYTES: u64 = 1024;
+
 pub fn open(path: &Path) -> Result<FileReader, IngestError> {
     // The length check comes first: a cut file otherwise fails later with a vaguer message.
-    let mut head = [0u8; 24];
+    let mut head = [0u8; 48];
     let bytes = std::fs::File::open(path)
         .and_then(|mut f| {
             use std::io::Read;
@@ -48,6 +51,29 @@ pub fn open(path: &Path) -> Result<FileReader, IngestError> {
             path,
             format!("byte {}", bytes.min(declared)),
             format!("truncated or padded: the header says the file has {declared} bytes, it has {bytes}"),
+        ));
+    }
+    // The e57 crate allocates a page and the whole XML section from these fields: a crafted
+    // header must not make it allocate gigabytes (or abort on an impossible size).
+    let field = |at: usize| u64::from_le_bytes(head[at..at + 8].try_into().expect("8 bytes"));
+    let (xml_offset, xml_length, page_size) = (field(24), field(32), field(40));
+    if page_size != E57_PAGE_BYTES {
+        return Err(IngestError::new(
+            path,
+            "byte 40",
+            format!("a page size of {page_size} bytes: E57 pages have {E57_PAGE_BYTES}"),
+        ));
+    }
+    if xml_offset
+        .checked_add(xml_length)
+        .is_none_or(|end| end > bytes)
+    {
+        return Err(IngestError::new(
+            path,
+            "byte 24",
+            format!(
+                "the XML section ({xml_length} bytes from byte {xml_offset}) runs past the end of the file ({bytes} bytes)"
+            ),
         ));
     }
     let file = std::fs::File::open(path)

@@ -42,7 +42,12 @@ pub fn open(path: &Path) -> Result<LasFile, IngestError> {
     if !h.point_format().is_compressed {
         let offset = u32::from_le_bytes(head[96..100].try_into().expect("4 bytes")) as u64;
         let record = h.point_format().len() as u64;
-        let end = offset + h.number_of_points() * record;
+        // Checked: a crafted count (10^12 points, say) must not overflow into a small end.
+        let end = h
+            .number_of_points()
+            .checked_mul(record)
+            .and_then(|n| n.checked_add(offset))
+            .unwrap_or(u64::MAX);
         if bytes < end {
             return Err(IngestError::new(
                 path,

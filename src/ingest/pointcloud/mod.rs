@@ -442,3 +442,7 @@ impl Iterator for PointChunks<'_> {
         self.ready.pop_front().map(Ok)
     }
 }
+
+#[cfg(test)]
+#[path = "crafted_tests.rs"]
+mod crafted_tests;
