@@ -2,6 +2,10 @@
 //! point (after creating the file named by `FLORARCH_TEST_PAUSE_FILE`, if set) and waits to be
 //! killed. The crash tests SIGKILL it there, so every point between two durable steps of an
 //! archive commit is exercised with a real killed process. Unset, this costs one env lookup.
+//!
+//! A barrier for concurrency tests: with `FLORARCH_TEST_BARRIER=<file>` a writer announces
+//! itself (`<file>.waiting.<pid>`) and waits for `<file>` to exist before it asks for the
+//! writer lock, so that a test releases many writers at one instant.
 
 use std::time::Duration;
 
@@ -18,5 +22,17 @@ pub fn point(name: &str) {
     eprintln!("florarch: paused at {name} (FLORARCH_TEST_PAUSE_AT); waiting to be killed");
     loop {
         std::thread::sleep(Duration::from_secs(3600));
+    }
+}
+
+/// Waits at the test barrier, if one is set (see the module docs).
+pub fn barrier() {
+    let Ok(file) = std::env::var("FLORARCH_TEST_BARRIER") else {
+        return;
+    };
+    let go = std::path::PathBuf::from(&file);
+    let _ = std::fs::write(format!("{file}.waiting.{}", std::process::id()), "");
+    while !go.exists() {
+        std::thread::sleep(Duration::from_millis(1));
     }
 }

@@ -19,6 +19,7 @@ pub struct WriterLock {
 impl WriterLock {
     /// Takes the lock, waiting up to `timeout` for another writer to finish.
     pub fn acquire(root: &Path, command: &str, timeout: Duration) -> Result<WriterLock> {
+        super::crash::barrier();
         let path = root.join(".florarch.lock");
         let mut file = OpenOptions::new()
             .read(true)

@@ -1,4 +1,5 @@
-//! Two real processes committing to one archive at once.
+//! Real processes committing to one archive at once: two, or eight released together at a
+//! barrier while a reader queries in a loop.
 
 use crate::common::*;
 use std::process::{Command, Stdio};
@@ -109,4 +110,149 @@ fn a_writer_that_cannot_wait_gets_a_clear_busy_error() {
     holder.wait().unwrap();
     let o = ingest(&a, &logs[1..2]);
     assert_eq!(code(&o), 1, "{}", stderr(&o));
+}
+
+/// A sensor log of `rows` readings of its own (distinct times, so nothing overlaps).
+fn distinct_log(dir: &std::path::Path, i: usize, rows: usize) -> std::path::PathBuf {
+    let mut text = String::from("Time,HCSR04_001\n");
+    for k in 0..rows {
+        let t = 1_478_563_200 + i as i64 * 86_400 + k as i64 * 60;
+        text.push_str(&format!("{t},{}\n", 100 + (k % 50)));
+    }
+    let path = dir.join(format!("writer_{i}.csv"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// `writers` processes wait at a barrier, then all ask for the lock at once (with
+/// `shared_file`, the last two with the same file) while a reader queries the head in a loop:
+/// every writer commits or finds its file in, no source twice, versions consecutive, and
+/// every count the reader saw is the count of a committed version, never of a half-written
+/// one.
+fn released_together(writers: usize, shared_file: bool) {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let rows = 40;
+    let distinct = writers - shared_file as usize;
+    let logs: Vec<_> = (0..distinct)
+        .map(|i| distinct_log(d.path(), i, rows))
+        .collect();
+    let go = d.path().join("go");
+    let children: Vec<_> = (0..writers)
+        .map(|w| {
+            Command::new(bin())
+                .arg("--archive")
+                .arg(&a)
+                .args(["--lock-timeout", "120", "ingest", "sensors"])
+                .arg(&logs[w.min(distinct - 1)])
+                .args(["--kind", "ultrasonic", "--device", "pi"])
+                .env("FLORARCH_TEST_BARRIER", &go)
+                .env_remove("FLORARCH_TEST_PAUSE_AT")
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    // Every writer at the barrier before any is released.
+    let start = std::time::Instant::now();
+    loop {
+        let waiting = std::fs::read_dir(d.path())
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .starts_with("go.waiting.")
+            })
+            .count();
+        if waiting == writers {
+            break;
+        }
+        assert!(
+            start.elapsed().as_secs() < 120,
+            "{waiting} of {writers} writers at the barrier"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let reader = {
+        let (a, done) = (a.clone(), done.clone());
+        std::thread::spawn(move || {
+            let mut seen = vec![];
+            while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                seen.push(scalar(&a, "SELECT count(*) FROM sensor_readings", None) as u64);
+            }
+            seen
+        })
+    };
+    std::fs::write(&go, "").unwrap();
+    let outputs: Vec<_> = children
+        .into_iter()
+        .map(|c| c.wait_with_output().unwrap())
+        .collect();
+    done.store(true, std::sync::atomic::Ordering::Relaxed);
+    let seen = reader.join().unwrap();
+    for o in &outputs {
+        assert_eq!(code(o), 0, "{}", stderr(o));
+    }
+    let said: String = outputs.iter().map(stdout).collect();
+    assert_eq!(
+        said.matches("already in the archive").count(),
+        shared_file as usize,
+        "{said}"
+    );
+    let log: serde_json::Value = serde_json::from_str(&ok(&a, &["log", "--json"], 0)).unwrap();
+    let versions: Vec<u64> = log
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["version"].as_u64().unwrap())
+        .collect();
+    assert_eq!(versions, (0..=distinct as u64).collect::<Vec<_>>());
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sources", None),
+        distinct as f64
+    );
+    assert_eq!(
+        scalar(
+            &a,
+            "SELECT count(DISTINCT source_sha256) FROM sensor_readings",
+            None
+        ),
+        distinct as f64
+    );
+    // Each version holds one more file than the one before; the reader saw only those counts,
+    // in order.
+    let committed: Vec<u64> = versions
+        .iter()
+        .map(|v| {
+            scalar(
+                &a,
+                "SELECT count(*) FROM sensor_readings",
+                Some(&v.to_string()),
+            ) as u64
+        })
+        .collect();
+    assert_eq!(
+        committed,
+        (0..=distinct as u64)
+            .map(|k| k * rows as u64)
+            .collect::<Vec<_>>()
+    );
+    assert!(!seen.is_empty());
+    assert!(seen.iter().all(|c| committed.contains(c)), "{seen:?}");
+    assert!(seen.windows(2).all(|w| w[0] <= w[1]), "{seen:?}");
+    ok(&a, &["verify"], 0);
+}
+
+#[test]
+fn two_writers_released_together_at_a_barrier() {
+    released_together(2, false);
+}
+
+#[test]
+fn eight_writers_released_together_while_a_reader_queries() {
+    released_together(8, true);
 }
