@@ -3,6 +3,9 @@
 //! killed. The crash tests SIGKILL it there, so every point between two durable steps of an
 //! archive commit is exercised with a real killed process. Unset, this costs one env lookup.
 //!
+//! With `FLORARCH_TEST_TRACE_POINTS=<file>` every point a writer passes is appended to the
+//! file: the crash matrix learns a command's points from an uninterrupted run.
+//!
 //! A barrier for concurrency tests: with `FLORARCH_TEST_BARRIER=<file>` a writer announces
 //! itself (`<file>.waiting.<pid>`) and waits for `<file>` to exist before it asks for the
 //! writer lock, so that a test releases many writers at one instant.
@@ -10,6 +13,16 @@
 use std::time::Duration;
 
 pub fn point(name: &str) {
+    if let Ok(trace) = std::env::var("FLORARCH_TEST_TRACE_POINTS") {
+        use std::io::Write;
+        if let Ok(mut f) = std::fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(trace)
+        {
+            let _ = writeln!(f, "{name}");
+        }
+    }
     let Ok(wanted) = std::env::var("FLORARCH_TEST_PAUSE_AT") else {
         return;
     };

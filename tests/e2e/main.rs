@@ -6,6 +6,7 @@ mod common;
 mod archive_basics;
 mod concurrency;
 mod crash;
+mod crash_matrix;
 mod damage;
 mod derive;
 mod evolution;

@@ -30,6 +30,9 @@ impl<'a> Txn<'a> {
             self.touched.insert(table.to_string());
         }
         self.tables.insert(table.to_string(), t);
+        if added > 0 || removed > 0 {
+            crash::point(&format!("after-compact:{table}"));
+        }
         Ok((added, removed))
     }
 

@@ -48,6 +48,7 @@ impl<'a> Txn<'a> {
                     );
                     tracing::warn!("{msg}");
                     self.repaired.push(msg);
+                    crash::point(&format!("after-restore:{name}"));
                 }
             }
             let current = delta::columns(&name, &table)?;
