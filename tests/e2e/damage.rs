@@ -134,3 +134,70 @@ fn corrupt_logs_are_named() {
         stderr(&o)
     );
 }
+
+/// A long sensor log (900,000 readings of noisy values: megabytes of Parquet).
+fn long_log(dir: &std::path::Path) -> std::path::PathBuf {
+    let mut text = String::from("Time,HCSR04_001,HCSR04_002,HCSR04_003\n");
+    // Values that do not compress away (a linear congruential sequence).
+    let mut x: u64 = 7;
+    let mut next = || {
+        x = x
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        2 + (x >> 33) % 398
+    };
+    for k in 0..300_000i64 {
+        let t = 1_478_563_200 + k;
+        text.push_str(&format!("{t},{},{},{}\n", next(), next(), next()));
+    }
+    let path = dir.join("long.csv");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// The disk fills during a commit (a file-size limit, RLIMIT_FSIZE, with SIGXFSZ ignored, so
+/// a write past it fails as a write to a full disk does): a clear error naming the file, exit
+/// 2, the previous version as it was, and the next run without the limit completes.
+#[test]
+fn a_full_disk_during_an_ingest_is_a_clear_error_and_the_previous_version_stands() {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let logs = fixture_logs();
+    assert_eq!(code(&ingest(&a, &logs[..1])), 0);
+    let before = content(&a);
+    let log_before = ok(&a, &["log", "--json"], 0);
+    let long = long_log(d.path());
+    let o = std::process::Command::new("bash")
+        .arg("-c")
+        // 1 MiB: the log entries fit, the data files do not.
+        .arg("trap '' XFSZ; ulimit -f 1024; exec \"$0\" \"$@\"")
+        .arg(bin())
+        .arg("--archive")
+        .arg(&a)
+        .args(["ingest", "sensors"])
+        .arg(&long)
+        .args(["--kind", "ultrasonic", "--device", "pi"])
+        .env_remove("FLORARCH_TEST_PAUSE_AT")
+        .output()
+        .unwrap();
+    let e = stderr(&o);
+    assert_eq!(code(&o), 2, "{e}");
+    assert!(
+        e.contains("File too large") || e.contains("No space"),
+        "{e}"
+    );
+    assert!(
+        e.contains(&a.display().to_string()),
+        "the error names the file: {e}"
+    );
+    assert_same(&content(&a), &before, "after the failed write");
+    assert_eq!(ok(&a, &["log", "--json"], 0), log_before);
+    ok(&a, &["verify"], 0);
+    let o = ingest(&a, &[long]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sensor_readings", None),
+        480.0 + 900_000.0
+    );
+    ok(&a, &["verify"], 0);
+}
