@@ -107,46 +107,119 @@ fn sigkill_after_the_log_entry_keeps_the_commit() {
     assert!(stdout(&o).contains("archive is unchanged"));
 }
 
+/// Bytes under the archive's table folders (what a writer has put down so far), and the
+/// number of log entries.
+fn written(a: &Path) -> (u64, usize) {
+    fn walk(p: &Path, total: &mut u64) {
+        if let Ok(rd) = std::fs::read_dir(p) {
+            for e in rd.flatten() {
+                match e.file_type() {
+                    Ok(t) if t.is_dir() => walk(&e.path(), total),
+                    Ok(_) => *total += e.metadata().map(|m| m.len()).unwrap_or(0),
+                    Err(_) => {}
+                }
+            }
+        }
+    }
+    let mut total = 0;
+    walk(a, &mut total);
+    let entries = std::fs::read_dir(a.join("_archive_log")).map_or(0, |rd| rd.count());
+    (total, entries)
+}
+
 #[test]
-fn sigkill_at_random_times_never_corrupts() {
-    // A bigger log so that a kill lands inside the write as well as around it.
+fn sigkill_at_random_byte_counts_lands_mid_write_and_never_corrupts() {
+    // A long log of noisy readings: megabytes written over a few seconds.
     let d = tempfile::tempdir().unwrap();
     let big = d.path().join("big.csv");
     let mut text = String::from("Time,S1,S2,S3,S4,S5,S6,S7,S8\n");
-    for i in 0..40_000 {
-        text.push_str(&format!(
-            "{},{},55.5,66.6,77.7,88.8,99.9,11.1,22.2\n",
-            1_600_000_000 + i * 17,
-            i % 400
-        ));
+    let mut x: u64 = 11;
+    let mut next = || {
+        x = x
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        2 + (x >> 33) % 398
+    };
+    for i in 0..60_000 {
+        text.push_str(&format!("{}", 1_600_000_000 + i * 17));
+        for _ in 0..8 {
+            text.push_str(&format!(",{}", next()));
+        }
+        text.push('\n');
     }
     std::fs::write(&big, text).unwrap();
     let files = vec![big];
     let want = reference(d.path(), &[], &files);
-    for (i, delay_ms) in [5u64, 40, 120, 250, 500].into_iter().enumerate() {
-        let a = d.path().join(format!("r{i}"));
-        ok(&a, &["init"], 0);
+    let empty = d.path().join("empty");
+    ok(&empty, &["init"], 0);
+    let (start_bytes, start_entries) = written(&empty);
+    let (end_bytes, _) = written(&d.path().join("reference"));
+    let span = end_bytes - start_bytes;
+    // The kill points: 20 byte counts drawn (seed 5) over the first 90 % of what the ingest
+    // writes, so each lands before the log entry.
+    let mut seed: u64 = 5;
+    let mut draw = || {
+        seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+        start_bytes + 1 + (seed >> 11) % (span * 9 / 10)
+    };
+    let mut landed = 0;
+    for k in 0..20 {
+        let at = draw();
+        let a = d.path().join(format!("r{k}"));
+        copy_tree(&empty, &a);
         let mut child = Command::new(bin())
             .arg("--archive")
             .arg(&a)
             .args(["ingest", "sensors"])
             .args(&files)
             .args(["--kind", "ultrasonic", "--device", "pi"])
+            .env_remove("FLORARCH_TEST_PAUSE_AT")
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
             .unwrap();
-        std::thread::sleep(Duration::from_millis(delay_ms));
+        let (bytes, entries) = loop {
+            let w = written(&a);
+            if w.0 >= at || child.try_wait().unwrap().is_some() {
+                break w;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        };
         let _ = child.kill();
-        child.wait().unwrap();
-        // Either the commit happened or it did not; never half.
+        let exited_first = matches!(child.wait().unwrap().code(), Some(_));
+        // Landed mid-write: bytes were down, the log entry was not, and the writer was alive.
+        let mid_write = bytes > start_bytes && entries == start_entries && !exited_first;
+        landed += mid_write as usize;
         let n = scalar(&a, "SELECT count(*) FROM sensor_readings", None);
-        assert!(
-            n == 0.0 || n == 320_000.0,
-            "after a kill at {delay_ms} ms: {n} rows visible"
+        assert_eq!(
+            n, 0.0,
+            "kill {k} at {bytes} bytes (wanted {at}): {n} rows visible"
         );
-        let o = ingest(&a, &files);
-        assert_eq!(code(&o), 0, "{}", stderr(&o));
-        assert_same(&content(&a), &want, &format!("kill at {delay_ms} ms"));
+        ok(&a, &["verify"], 0);
+        // Every fifth archive is also completed by a rerun (the rest only checked intact).
+        if k % 5 == 0 {
+            let o = ingest(&a, &files);
+            assert_eq!(code(&o), 0, "{}", stderr(&o));
+            assert_same(&content(&a), &want, &format!("kill {k} at {bytes} bytes"));
+        }
+        std::fs::remove_dir_all(&a).unwrap();
+    }
+    eprintln!("random kills: {landed} of 20 landed mid-write ({span} bytes written per ingest)");
+    assert_eq!(
+        landed, 20,
+        "every kill landed between the first byte and the log entry"
+    );
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        let dest = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            copy_tree(&p, &dest);
+        } else {
+            std::fs::copy(&p, &dest).unwrap();
+        }
     }
 }
