@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# A/B of two florarch binaries on the same inputs, rounds alternated: wall seconds and peak
+# RSS (MiB) of `ingest e57` (make_big_e57.py, 20 M records in 3 scans) and `ingest sensors`
+# (make_big_csv.py, 5 M rows). Used to check that a redesign keeps each figure within 5 %.
+#   bash benches/ab.sh OLD_BINARY NEW_BINARY [ROUNDS] [WORK_DIR]
+set -euo pipefail
+old=$1 new=$2 rounds=${3:-4} work=${4:-/tmp/florarch-ab}
+shared=${FLORARCH_SHARED:-$(cd "$(dirname "$0")/../../shared" && pwd)}
+py=${FLORARCH_PEERS_PYTHON:-$HOME/.cache/florarch-peers/bin/python}
+mkdir -p "$work" && cd "$work"
+[ -f big.e57 ] || "$py" "$shared/tools/make_big_e57.py" big.e57 --points 20000000 --scans 3 --seed 7 --chunk 100000 >/dev/null
+[ -f big.csv ] || "$py" "$shared/tools/make_big_csv.py" big.csv --rows 5000000 >/dev/null
+echo "round binary workload seconds peak_mib"
+for round in $(seq "$rounds"); do
+  for b in old new; do
+    bin=$old; [ $b = new ] && bin=$new
+    for w in e57 csv; do
+      rm -rf "arch-$b-$w"; "$bin" init --archive "arch-$b-$w" >/dev/null 2>&1
+      if [ $w = e57 ]; then args=(ingest e57 big.e57 --site s --timestep 0)
+      else args=(ingest sensors big.csv --kind ultrasonic --device pi); fi
+      s=$(date +%s.%N)
+      /usr/bin/time -f "%M" -o rss.txt "$bin" --archive "arch-$b-$w" "${args[@]}" >/dev/null 2>&1 || true
+      e=$(date +%s.%N)
+      echo "$round $b $w $(echo "$e - $s" | bc) $(( $(cat rss.txt) / 1024 ))"
+    done
+  done
+done
