@@ -1,4 +1,4 @@
-//! Column buffers for decoded points, shared by the E57 and LAS readers, and the conversion of
+//! Column buffers for the points a sink collects (from any point reader), and the conversion of
 //! ordered blocks into `points` rows.
 
 use arrow::array::{ArrayRef, RecordBatch};

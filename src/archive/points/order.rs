@@ -1,7 +1,7 @@
 //! Spatially coherent row order for the points of one file (keys from `curve`): an external
 //! merge sort that keeps memory bounded whatever the point count.
 //!
-//! Decoders append points to a [`RunBuilder`]; every `RUN_ROWS` points it sorts them by key
+//! Collectors append points to a [`RunBuilder`]; every `RUN_ROWS` points it sorts them by key
 //! and spills the run to an Arrow IPC file in the scratch folder. [`merge`] then streams all
 //! runs in key order, so consecutive rows — and so Parquet row groups — cover compact boxes,
 //! and a bounding-box query skips most row groups by their min/max statistics.
