@@ -17,6 +17,11 @@ pub fn lines(
         .lines()
         .enumerate()
         .map(move |(i, line)| {
+            // A UTF-8 byte order mark (spreadsheets write one) is not part of the header.
+            let line = line.map(|l| match l.strip_prefix('\u{feff}') {
+                Some(rest) if i == 0 => rest.to_string(),
+                _ => l,
+            });
             line.map(|l| (i + 1, l)).map_err(|e| {
                 super::IngestError::new(path, format!("line {}", i + 1), e.to_string())
             })
@@ -91,5 +96,16 @@ mod tests {
         assert_eq!(cells(""), [""]);
         assert_eq!(cell(r#""a,b", c"#, 1).as_deref(), Some("c"));
         assert_eq!(cell("a, b", 1).as_deref(), Some("b"));
+    }
+
+    #[test]
+    fn lines_drop_a_byte_order_mark_before_the_header_only() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("force.csv");
+        std::fs::write(&path, "\u{feff}time_s,force_n\r\n0.5,1.25\r\n\u{feff}x\n").unwrap();
+        let got: Vec<(usize, String)> = lines(&path).unwrap().map(Result::unwrap).collect();
+        assert_eq!(got[0], (1, "time_s,force_n".to_string()));
+        assert_eq!(got[1], (2, "0.5,1.25".to_string()));
+        assert_eq!(got[2], (3, "\u{feff}x".to_string()));
     }
 }

@@ -159,6 +159,24 @@ mod basics {
         assert_eq!(raw.value(2), 38.0);
     }
 
+    /// A spreadsheet's CSV: a UTF-8 byte order mark before the header and CRLF line ends
+    /// (the BOM made the time column unknown and the file rejected).
+    #[test]
+    fn a_byte_order_mark_and_crlf_line_ends_are_read_as_csv() {
+        let text = b"\xEF\xBB\xBFTime,S1,S2\r\n1609430059,37.05,40.0\r\n1609430060,38.0,41.0\r\n";
+        let (batches, rejected) = read_all(text);
+        assert!(rejected.is_empty(), "{:?}", rejected);
+        let b = &batches[0];
+        assert_eq!(b.num_rows(), 4);
+        let sensor = b.column_by_name("sensor_id").unwrap().as_string::<i32>();
+        assert_eq!((sensor.value(0), sensor.value(1)), ("S1", "S2"));
+        let raw = b
+            .column_by_name("raw_value")
+            .unwrap()
+            .as_primitive::<Float64Type>();
+        assert_eq!(raw.value(3), 41.0);
+    }
+
     #[test]
     fn bad_lines_are_quarantined_with_line_and_offset() {
         let text = b"Time,S1,S2\n1,100,100\nTime,S1,S2\nabc,1,2\n3,1\n4,x,2\n5,100";

@@ -9,6 +9,8 @@ use std::io::{BufRead, BufReader};
 /// line ends is not a log).
 pub const MAX_LINE_BYTES: u64 = 1 << 20;
 
+const UTF8_BOM: &[u8] = b"\xEF\xBB\xBF";
+
 /// Reads lines with their 1-based number and byte offset, without holding the file.
 pub struct Lines {
     reader: BufReader<File>,
@@ -68,6 +70,10 @@ impl Lines {
         let terminated = bytes.ends_with(b"\n");
         while bytes.last().is_some_and(|b| *b == b'\n' || *b == b'\r') {
             bytes.pop();
+        }
+        // Spreadsheets save CSV with a UTF-8 byte order mark before the header.
+        if self.line_no == 1 && bytes.starts_with(UTF8_BOM) {
+            bytes.drain(..UTF8_BOM.len());
         }
         *text = String::from_utf8(bytes)
             .unwrap_or_else(|e| String::from_utf8_lossy(e.as_bytes()).into_owned());
