@@ -3,16 +3,19 @@
 //!
 //! - florarch ingest e57: file to committed archive version (decode in parallel, Hilbert-order
 //!   external sort, Parquet + Delta commit), wall time and peak RSS of the process;
-//! - ../shared/tools/peer_e57_to_parquet.py: pye57 + pyarrow, what a Python user would write;
-//! - the e57 crate's own iteration over the same file, one scan after another in this process
-//!   (raw values, and the simple iterator): the decode floor.
+//! - the peer, pye57 + pyarrow (what a Python user would write), given as many processes as
+//!   florarch has cores (benches/peer_e57_processes.py: the shared peer's own per-scan code in
+//!   a process pool, a Parquet file per scan), and as ../shared/tools/peer_e57_to_parquet.py
+//!   alone in one process;
+//! - the e57 crate's own iteration over the same file in this process, the scans shared by as
+//!   many threads (raw values: the decode floor; and the simple iterator), and on one thread.
 //!
 //! Then a larger file (FLORARCH_BENCH_BIG_POINTS, default 100 M; 0 skips it) through florarch
 //! only, to show that peak RSS does not grow with the point count.
 //!
 //!     cargo bench --bench pointclouds    # FLORARCH_BENCH_POINTS=20000000 by default
 //!
-//! The four are run FLORARCH_BENCH_REPEAT times (default 3), alternated; medians are reported
+//! All are run FLORARCH_BENCH_REPEAT times (default 3), alternated; medians are reported
 //! with their ranges.
 //!
 //! Generated files are kept in $FLORARCH_BENCH_DIR (default /tmp/florarch-bench-points) and
@@ -72,31 +75,50 @@ fn make_e57(py: &str, tools: &Path, dir: &Path, points: usize) -> PathBuf {
     file
 }
 
-/// The e57 crate's iteration over every scan, one after another: (seconds, records).
-fn crate_floor(file: &Path, raw: bool) -> (f64, u64) {
+/// The e57 crate's iteration over every scan, the scans shared by `threads` threads (each
+/// with a reader of its own, as florarch decodes): (seconds, records).
+fn crate_floor(file: &Path, raw: bool, threads: usize) -> (f64, u64) {
     let start = Instant::now();
-    let mut reader = e57::E57Reader::from_file(file).unwrap();
-    let mut n = 0u64;
-    let mut sink = 0.0f64;
-    for pc in reader.pointclouds() {
-        if raw {
-            for p in reader.pointcloud_raw(&pc).unwrap() {
-                let p = p.unwrap();
-                if let Some(e57::RecordValue::Double(v)) = p.first() {
-                    sink += v;
-                }
-                n += 1;
-            }
-        } else {
-            for p in reader.pointcloud_simple(&pc).unwrap() {
-                if let e57::CartesianCoordinate::Valid { x, .. } = p.unwrap().cartesian {
-                    sink += x;
-                }
-                n += 1;
-            }
-        }
-    }
-    std::hint::black_box(sink);
+    let scans = e57::E57Reader::from_file(file).unwrap().pointclouds().len();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let n: u64 = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads)
+            .map(|_| {
+                s.spawn(|| {
+                    let mut reader = e57::E57Reader::from_file(file).unwrap();
+                    let clouds = reader.pointclouds();
+                    let (mut n, mut sink) = (0u64, 0.0f64);
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if i >= scans {
+                            break;
+                        }
+                        let pc = &clouds[i];
+                        if raw {
+                            for p in reader.pointcloud_raw(pc).unwrap() {
+                                if let Some(e57::RecordValue::Double(v)) = p.unwrap().first() {
+                                    sink += v;
+                                }
+                                n += 1;
+                            }
+                        } else {
+                            for p in reader.pointcloud_simple(pc).unwrap() {
+                                if let e57::CartesianCoordinate::Valid { x, .. } =
+                                    p.unwrap().cartesian
+                                {
+                                    sink += x;
+                                }
+                                n += 1;
+                            }
+                        }
+                    }
+                    std::hint::black_box(sink);
+                    n
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).sum()
+    });
     (start.elapsed().as_secs_f64(), n)
 }
 
@@ -338,7 +360,10 @@ fn main() {
     // drifts by 10-20 % between runs a minute apart.
     let rounds = env_usize("FLORARCH_BENCH_REPEAT", 3).max(1);
     let (mut ours_s, mut peer_s, mut raw_s, mut simple_s) = (vec![], vec![], vec![], vec![]);
-    let (mut ours_mib, mut peer_mib) = (0.0f64, 0.0f64);
+    let (mut peer_par_s, mut raw1_s) = (vec![], vec![]);
+    let (mut ours_mib, mut peer_mib, mut peer_par_mib) = (0.0f64, 0.0f64, 0.0f64);
+    // florarch decodes on every core; the peer and the floor get as many.
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
     let mut ours = None;
     for round in 0..rounds {
         let o = ingest(bin, &dir, &file, round == 0);
@@ -358,10 +383,29 @@ fn main() {
         let _ = std::fs::remove_file(&out);
         peer_s.push(s);
         peer_mib = peer_mib.max(mib);
-        let (s, n) = crate_floor(&file, true);
+        // The same peer with as many processes as florarch has threads (fair), and alone.
+        let parts = dir.join("peer-parts");
+        let _ = std::fs::remove_dir_all(&parts);
+        let (s, mib, out2) = timed(
+            Command::new(&py)
+                .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/peer_e57_processes.py"))
+                .arg(&file)
+                .arg(&parts)
+                .args(["--processes", &cores.to_string()])
+                .arg("--tools")
+                .arg(&tools),
+        );
+        assert_eq!(last_json(&out2)["points"].as_u64().unwrap(), valid);
+        let _ = std::fs::remove_dir_all(&parts);
+        peer_par_s.push(s);
+        peer_par_mib = peer_par_mib.max(mib);
+        let (s, n) = crate_floor(&file, true, cores);
         assert_eq!(n, points as u64);
         raw_s.push(s);
-        let (s, n) = crate_floor(&file, false);
+        let (s, n) = crate_floor(&file, true, 1);
+        assert_eq!(n, points as u64);
+        raw1_s.push(s);
+        let (s, n) = crate_floor(&file, false, cores);
         assert_eq!(n, points as u64);
         simple_s.push(s);
     }
@@ -376,13 +420,17 @@ fn main() {
         spread(&peer_s),
         spread(&raw_s),
         spread(&simple_s),
+        spread(&peer_par_s),
+        spread(&raw1_s),
     ];
     ours.seconds = median(&mut ours_s);
     ours.peak_mib = ours_mib;
-    let (peer_s, raw_s, simple_s) = (
+    let (peer_s, raw_s, simple_s, peer_par_s, raw1_s) = (
         median(&mut peer_s),
         median(&mut raw_s),
         median(&mut simple_s),
+        median(&mut peer_par_s),
+        median(&mut raw1_s),
     );
 
     // Throughput counts records of the file (valid or not): every one is decoded.
@@ -413,14 +461,24 @@ fn main() {
         &spreads[0],
         Some(ours.peak_mib),
     );
-    row("peer pye57 + pyarrow", peer_s, &spreads[1], Some(peer_mib));
+    let par = format!("peer pye57 + pyarrow, {cores} processes");
+    row(&par, peer_par_s, &spreads[4], Some(peer_par_mib));
     row(
-        "e57 crate raw iteration (decode floor)",
-        raw_s,
-        &spreads[2],
+        "peer pye57 + pyarrow, 1 process",
+        peer_s,
+        &spreads[1],
+        Some(peer_mib),
+    );
+    let floor = format!("e57 crate raw iteration, {cores} threads (floor)");
+    row(&floor, raw_s, &spreads[2], None);
+    row(
+        "e57 crate raw iteration, 1 thread",
+        raw1_s,
+        &spreads[5],
         None,
     );
-    row("e57 crate simple iteration", simple_s, &spreads[3], None);
+    let simple = format!("e57 crate simple iteration, {cores} threads");
+    row(&simple, simple_s, &spreads[3], None);
     println!(
         "  archive {:.1} bytes/point vs E57 {:.1} bytes/record ({:.1} per valid point)",
         ours.archive_bytes as f64 / valid as f64,
@@ -452,10 +510,14 @@ fn main() {
         serde_json::json!({
             "records": points, "valid": valid, "e57_bytes": e57_bytes,
             "florarch": {"seconds": ours.seconds, "peak_mib": ours.peak_mib, "archive_bytes": ours.archive_bytes},
-            "peer": {"seconds": peer_s, "peak_mib": peer_mib},
-            "crate_raw_seconds": raw_s, "crate_simple_seconds": simple_s, "rounds": rounds,
-            "ranges_s": {"florarch": spreads[0], "peer": spreads[1], "crate_raw": spreads[2], "crate_simple": spreads[3]},
-            "throughput_vs_peer": peer_s / ours.seconds,
+            "cores": cores,
+            "peer": {"seconds": peer_par_s, "peak_mib": peer_par_mib, "processes": cores},
+            "peer_one_process": {"seconds": peer_s, "peak_mib": peer_mib},
+            "crate_raw_seconds": raw_s, "crate_raw_one_thread_seconds": raw1_s,
+            "crate_simple_seconds": simple_s, "rounds": rounds,
+            "ranges_s": {"florarch": spreads[0], "peer": spreads[4], "peer_one_process": spreads[1], "crate_raw": spreads[2], "crate_raw_one_thread": spreads[5], "crate_simple": spreads[3]},
+            "throughput_vs_peer": peer_par_s / ours.seconds,
+            "throughput_vs_peer_one_process": peer_s / ours.seconds,
             "throughput_vs_decode_floor": raw_s / ours.seconds,
             "big": big_run, "storage": ours.storage,
         })
