@@ -281,3 +281,17 @@ pub fn statuses(r: &serde_json::Value) -> Vec<(String, String)> {
         })
         .collect()
 }
+
+/// Copies a folder tree (fixtures into a drop folder, an archive before a kill).
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        let dest = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            copy_dir(&p, &dest);
+        } else {
+            std::fs::copy(&p, &dest).unwrap();
+        }
+    }
+}

@@ -110,19 +110,10 @@ fn sigkill_after_the_log_entry_keeps_the_commit() {
 /// Bytes under the archive's table folders (what a writer has put down so far), and the
 /// number of log entries.
 fn written(a: &Path) -> (u64, usize) {
-    fn walk(p: &Path, total: &mut u64) {
-        if let Ok(rd) = std::fs::read_dir(p) {
-            for e in rd.flatten() {
-                match e.file_type() {
-                    Ok(t) if t.is_dir() => walk(&e.path(), total),
-                    Ok(_) => *total += e.metadata().map(|m| m.len()).unwrap_or(0),
-                    Err(_) => {}
-                }
-            }
-        }
-    }
-    let mut total = 0;
-    walk(a, &mut total);
+    let total = crate::archive_basics::walk(a)
+        .iter()
+        .map(|p| std::fs::metadata(p).map_or(0, |m| m.len()))
+        .sum();
     let entries = std::fs::read_dir(a.join("_archive_log")).map_or(0, |rd| rd.count());
     (total, entries)
 }
@@ -166,7 +157,7 @@ fn sigkill_at_random_byte_counts_lands_mid_write_and_never_corrupts() {
     for k in 0..20 {
         let at = draw();
         let a = d.path().join(format!("r{k}"));
-        copy_tree(&empty, &a);
+        copy_dir(&empty, &a);
         let mut child = Command::new(bin())
             .arg("--archive")
             .arg(&a)
@@ -209,17 +200,4 @@ fn sigkill_at_random_byte_counts_lands_mid_write_and_never_corrupts() {
         landed, 20,
         "every kill landed between the first byte and the log entry"
     );
-}
-
-fn copy_tree(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let p = e.unwrap().path();
-        let dest = to.join(p.file_name().unwrap());
-        if p.is_dir() {
-            copy_tree(&p, &dest);
-        } else {
-            std::fs::copy(&p, &dest).unwrap();
-        }
-    }
 }

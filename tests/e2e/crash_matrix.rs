@@ -76,19 +76,6 @@ fn verified(a: &Path) {
     assert!(r.problems.is_empty(), "{}: {:?}", a.display(), r.problems);
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let p = e.unwrap().path();
-        let dest = to.join(p.file_name().unwrap());
-        if p.is_dir() {
-            copy_dir(&p, &dest);
-        } else {
-            std::fs::copy(&p, &dest).unwrap();
-        }
-    }
-}
-
 fn florarch(archive: &Path, args: &[String]) -> Command {
     let mut c = Command::new(bin());
     c.arg("--archive")

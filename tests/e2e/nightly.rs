@@ -44,19 +44,6 @@ kind = "ultrasonic"
 device = "pi"
 "#;
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let p = e.unwrap().path();
-        let dest = to.join(p.file_name().unwrap());
-        if p.is_dir() {
-            copy_dir(&p, &dest);
-        } else {
-            std::fs::copy(&p, &dest).unwrap();
-        }
-    }
-}
-
 /// A drop folder with the fixtures of every kind and the pipeline over it.
 fn drop_folder(root: &Path) -> PathBuf {
     let d = root.join("drop");
