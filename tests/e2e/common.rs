@@ -227,6 +227,13 @@ pub fn spawn_paused(args: &[&std::ffi::OsStr], point: &str, marker: &Path) -> st
     child
 }
 
+/// Runs florarch with `args` to `point` and SIGKILLs it there.
+pub fn killed_at(args: &[&std::ffi::OsStr], point: &str, marker: &Path) {
+    let mut child = spawn_paused(args, point, marker);
+    child.kill().expect("SIGKILL");
+    child.wait().unwrap();
+}
+
 /// Waits for a paused writer's marker file.
 pub fn wait_for(marker: &Path, child: &mut std::process::Child) {
     let start = std::time::Instant::now();

@@ -4,6 +4,16 @@
 use crate::common::*;
 use std::process::{Command, Stdio};
 
+/// The archive versions `florarch log` lists.
+fn log_versions(a: &std::path::Path) -> Vec<u64> {
+    let log: serde_json::Value = serde_json::from_str(&ok(a, &["log", "--json"], 0)).unwrap();
+    log.as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["version"].as_u64().unwrap())
+        .collect()
+}
+
 fn spawn_ingest(
     archive: &std::path::Path,
     file: &std::path::Path,
@@ -42,13 +52,7 @@ fn two_writers_at_once_both_commit_without_duplicates() {
         );
         assert_eq!(code(&o1), 0, "{}", stderr(&o1));
         assert_eq!(code(&o2), 1, "{}", stderr(&o2)); // the day-2 log has quarantined lines
-        let log: serde_json::Value = serde_json::from_str(&ok(&a, &["log", "--json"], 0)).unwrap();
-        let versions: Vec<u64> = log
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|e| e["version"].as_u64().unwrap())
-            .collect();
+        let versions = log_versions(&a);
         assert_eq!(versions, vec![0, 1, 2]);
         assert_eq!(
             scalar(&a, "SELECT count(*) FROM sensor_readings", None),
@@ -203,13 +207,7 @@ fn released_together(writers: usize, shared_file: bool) {
         shared_file as usize,
         "{said}"
     );
-    let log: serde_json::Value = serde_json::from_str(&ok(&a, &["log", "--json"], 0)).unwrap();
-    let versions: Vec<u64> = log
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e["version"].as_u64().unwrap())
-        .collect();
+    let versions = log_versions(&a);
     assert_eq!(versions, (0..=distinct as u64).collect::<Vec<_>>());
     assert_eq!(
         scalar(&a, "SELECT count(*) FROM sources", None),

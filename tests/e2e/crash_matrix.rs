@@ -7,7 +7,7 @@
 
 use crate::common::*;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 
 /// What the archive holds, every table a command writes, in a comparable form (queried in
 /// this process: a process per query made the matrix too slow for CI), and its log entries.
@@ -84,6 +84,17 @@ fn florarch(archive: &Path, args: &[String]) -> Command {
         .env_remove("FLORARCH_TEST_PAUSE_AT")
         .env_remove("FLORARCH_ARCHIVE");
     c
+}
+
+/// `--archive ARCHIVE` and then `args`.
+fn with_archive(archive: &Path, args: &[String]) -> Vec<std::ffi::OsString> {
+    let mut v: Vec<std::ffi::OsString> = vec!["--archive".into(), archive.into()];
+    v.extend(args.iter().map(std::ffi::OsString::from));
+    v
+}
+
+fn refs(v: &[std::ffi::OsString]) -> Vec<&std::ffi::OsStr> {
+    v.iter().map(|a| a.as_os_str()).collect()
 }
 
 fn run(archive: &Path, args: &[String]) -> Output {
@@ -227,19 +238,8 @@ fn cases(work: &Path) -> Vec<Case> {
             setup: Box::new(move |a: &Path| {
                 ok(a, &["init"], 0);
                 ingest(a, std::slice::from_ref(&second));
-                let marker = a.with_extension("paused");
-                let args = sensors(&logs[2..]);
-                let mut cmd = florarch(a, &args);
-                let mut child = cmd
-                    .env("FLORARCH_TEST_PAUSE_AT", "before-log")
-                    .env("FLORARCH_TEST_PAUSE_FILE", &marker)
-                    .stdout(Stdio::null())
-                    .stderr(Stdio::null())
-                    .spawn()
-                    .unwrap();
-                wait_for(&marker, &mut child);
-                child.kill().unwrap();
-                child.wait().unwrap();
+                let args = with_archive(a, &sensors(&logs[2..]));
+                killed_at(&refs(&args), "before-log", &a.with_extension("paused"));
             }),
         },
     ]
@@ -293,16 +293,7 @@ fn matrix(names: &[&str]) {
             let a = dir.join(format!("killed-{}", point.replace(':', "-")));
             copy_dir(&start, &a);
             let marker = dir.join(format!("{}.paused", point.replace(':', "-")));
-            let mut child = florarch(&a, &case.args)
-                .env("FLORARCH_TEST_PAUSE_AT", point)
-                .env("FLORARCH_TEST_PAUSE_FILE", &marker)
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .spawn()
-                .unwrap();
-            wait_for(&marker, &mut child);
-            child.kill().unwrap();
-            child.wait().unwrap();
+            killed_at(&refs(&with_archive(&a, &case.args)), point, &marker);
             kills += 1;
             let what = format!("{} killed at {point}", case.name);
             if point == "after-log" {

@@ -6,7 +6,7 @@
 
 use crate::common::*;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 const PIPELINE: &str = r#"archive = "archive"
 settle_seconds = 0
@@ -444,19 +444,12 @@ fn a_run_over_scans_killed_half_way_is_invisible_and_the_next_run_repairs() {
         let drop = drop_folder(&root);
         let a = drop.join("archive");
         ok(&a, &["init"], 0);
-        let marker = root.join("paused");
-        let mut child = Command::new(bin())
-            .arg("run")
-            .arg(drop.join("nightly.toml"))
-            .env("FLORARCH_TEST_PAUSE_AT", point)
-            .env("FLORARCH_TEST_PAUSE_FILE", &marker)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        wait_for(&marker, &mut child);
-        child.kill().unwrap();
-        child.wait().unwrap();
+        let pipeline = drop.join("nightly.toml");
+        killed_at(
+            &["run".as_ref(), pipeline.as_os_str()],
+            point,
+            &root.join("paused"),
+        );
         assert_eq!(
             scalar(&a, "SELECT count(*) FROM points", None),
             0.0,
