@@ -23,7 +23,7 @@ fn opts(op: &str) -> TxnOptions {
 
 /// `n` readings of 8 sensors at 1 s cadence starting `start_s` seconds after T0.
 fn batch(start_s: i64, n: usize, sha: &str) -> arrow::array::RecordBatch {
-    let mut b = ReadingsBuilder::new("bench-pi", "ultrasonic", sha);
+    let mut b = ReadingsBuilder::new("bench-pi", "ultrasonic");
     let names = ["S1", "S2", "S3", "S4", "S5", "S6", "S7", "S8"];
     for i in 0..n {
         let s = start_s + (i / 8) as i64;
@@ -43,7 +43,7 @@ fn batch(start_s: i64, n: usize, sha: &str) -> arrow::array::RecordBatch {
             conversion: None,
         });
     }
-    b.finish().unwrap()
+    b.finish(sha).unwrap()
 }
 
 fn record(sha: &str) -> SourceRecord {

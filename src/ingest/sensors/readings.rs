@@ -6,7 +6,8 @@
 //! ([`ReadingsBuilder::finish_groups`]): one per UTC day (the table's date partition), the
 //! rows channel after channel (times and counters then compress to almost nothing, a sensor's
 //! readings are contiguous, and a channel's strings are one run), the string columns as
-//! dictionary codes (`archive::coded`), the source's column left to the driver (lineage).
+//! dictionary codes (`archive::coded`), the source's column left to the driver (lineage). Or
+//! one Arrow batch ([`ReadingsBuilder::finish`]).
 
 use crate::archive::coded::{CodedStrings, Codes, NULL_CODE};
 use crate::archive::datafile::{ColumnGroup, GroupColumn};
@@ -319,6 +320,26 @@ impl ReadingsBuilder {
             columns,
             rows: n,
         }
+    }
+
+    /// The rows since the last finish as one batch of `sensor_readings` naming
+    /// `source_sha256` (channel after channel within each day): for callers that write rows
+    /// through the Delta writer; the builder is empty afterwards.
+    pub fn finish(
+        &mut self,
+        source_sha256: &str,
+    ) -> Result<arrow::array::RecordBatch, arrow::error::ArrowError> {
+        let schema = crate::schema::SchemaSet::embedded()
+            .get(crate::schema::tables::SENSOR_READINGS)
+            .map_err(|e| arrow::error::ArrowError::SchemaError(e.to_string()))?
+            .clone();
+        let source = crate::archive::datafile::SourceSha::Known(source_sha256.to_string());
+        let batches = self
+            .finish_groups()
+            .into_iter()
+            .map(|g| g.with_source(&source).to_batch(&schema, &[]))
+            .collect::<Result<Vec<_>, _>>()?;
+        arrow::compute::concat_batches(&schema.arrow_schema(), &batches)
     }
 
     /// The rows since the last finish as row groups, one per UTC day; the builder is empty
