@@ -21,11 +21,6 @@ use common::*;
 
 const ROUNDS: usize = 3;
 
-fn median_range(mut v: Vec<f64>) -> (f64, f64, f64) {
-    v.sort_by(f64::total_cmp);
-    (v[v.len() / 2], v[0], v[v.len() - 1])
-}
-
 fn show((m, lo, hi): (f64, f64, f64)) -> String {
     format!("{m:.0} ({lo:.0}–{hi:.0})")
 }

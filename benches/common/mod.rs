@@ -38,7 +38,15 @@ pub fn timed(cmd: &mut Command) -> (f64, f64, Vec<u8>) {
     let marker = std::env::temp_dir().join(format!("florarch-bench-time-{}", std::process::id()));
     let prog = cmd.get_program().to_owned();
     let args: Vec<_> = cmd.get_args().map(|a| a.to_owned()).collect();
-    let out = Command::new("/usr/bin/time")
+    let mut time = Command::new("/usr/bin/time");
+    // The command's own environment goes with it (a child selected by a variable).
+    for (k, v) in cmd.get_envs() {
+        match v {
+            Some(v) => time.env(k, v),
+            None => time.env_remove(k),
+        };
+    }
+    let out = time
         .args(["-f", "%e %M", "-o"])
         .arg(&marker)
         .arg(prog)
@@ -55,6 +63,12 @@ pub fn timed(cmd: &mut Command) -> (f64, f64, Vec<u8>) {
     let secs: f64 = f.next().unwrap().parse().unwrap();
     let kib: f64 = f.next().unwrap().parse().unwrap();
     (secs, kib / 1024.0, out.stdout)
+}
+
+/// (median, lowest, highest) of a round's figures.
+pub fn median_range(mut v: Vec<f64>) -> (f64, f64, f64) {
+    v.sort_by(f64::total_cmp);
+    (v[v.len() / 2], v[0], v[v.len() - 1])
 }
 
 pub fn walk_bytes(dir: &Path) -> u64 {
