@@ -36,7 +36,10 @@ fn frames(dir: &Path) -> Vec<std::path::PathBuf> {
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| {
-            p.file_name().unwrap().to_string_lossy().starts_with("frame_")
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("frame_")
                 && p.extension().is_some_and(|e| e == "jpg" || e == "png")
         })
         .collect();
@@ -88,7 +91,8 @@ impl Side {
         let (_, rss, stdout) = timed(cmd);
         let j = last_json(&stdout);
         self.ms.push(j["ms_per_frame"].as_f64().unwrap());
-        self.decode_ms.push(j["decode_ms_per_frame"].as_f64().unwrap());
+        self.decode_ms
+            .push(j["decode_ms_per_frame"].as_f64().unwrap());
         self.rss_mib.push(rss);
         if j.get("mean_err_px").is_some() {
             self.score = j;
@@ -116,7 +120,12 @@ fn command_ms(dir: &Path, work: &Path) -> f64 {
     let bin = env!("CARGO_BIN_EXE_florarch");
     let archive = work.join("archive");
     let _ = std::fs::remove_dir_all(&archive);
-    let init = Command::new(bin).arg("init").arg("--archive").arg(&archive).output().unwrap();
+    let init = Command::new(bin)
+        .arg("init")
+        .arg("--archive")
+        .arg(&archive)
+        .output()
+        .unwrap();
     assert!(init.status.success());
     let t = Instant::now();
     let o = Command::new(bin)
@@ -144,19 +153,41 @@ fn main() {
         ("720p JPEG, 24 markers", &["--frames", "20", "--seed", "0"]),
         (
             "1080p PNG, 40 markers",
-            &["--frames", "10", "--seed", "0", "--width", "1920", "--height", "1080", "--png", "--markers", "40"],
+            &[
+                "--frames",
+                "10",
+                "--seed",
+                "0",
+                "--width",
+                "1920",
+                "--height",
+                "1080",
+                "--png",
+                "--markers",
+                "40",
+            ],
         ),
     ];
     let mut json = vec![];
-    println!("markers: ms per frame, find dots + order them (decode apart), one cold pass per process,");
-    println!("median (range) of {ROUNDS} alternated rounds; errors scored by benches/score_markers.py");
+    println!(
+        "markers: ms per frame, find dots + order them (decode apart), one cold pass per process,"
+    );
+    println!(
+        "median (range) of {ROUNDS} alternated rounds; errors scored by benches/score_markers.py"
+    );
     for (name, args) in sets {
         let dir = work.join(name.split(',').next().unwrap().replace(' ', "_"));
         if !dir.join("gt.csv").exists() {
-            let o = Command::new(&py).arg(tools.join("synth_markers.py")).arg(&dir).args(args).output().unwrap();
+            let o = Command::new(&py)
+                .arg(tools.join("synth_markers.py"))
+                .arg(&dir)
+                .args(args)
+                .output()
+                .unwrap();
             assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         }
-        let (mut ours, mut plain, mut weighted) = (Side::default(), Side::default(), Side::default());
+        let (mut ours, mut plain, mut weighted) =
+            (Side::default(), Side::default(), Side::default());
         for round in 0..ROUNDS {
             let peer = |side: &mut Side, w: bool| {
                 let mut c = Command::new(&py);
@@ -165,7 +196,11 @@ fn main() {
                     c.arg("--weighted");
                 }
                 side.run(&mut c);
-                let kept = dir.join(if w { "opencv_weighted.csv" } else { "opencv_plain.csv" });
+                let kept = dir.join(if w {
+                    "opencv_weighted.csv"
+                } else {
+                    "opencv_plain.csv"
+                });
                 std::fs::rename(dir.join("opencv_markers.csv"), kept).unwrap();
             };
             let florarch = |side: &mut Side| side.run(Command::new(&me).env(CHILD, &dir));
@@ -180,11 +215,17 @@ fn main() {
             }
         }
         // One scorer for both sides; on the peer's CSVs it must agree with the peer's figures.
-        for (side, csv) in [(&plain, "opencv_plain.csv"), (&weighted, "opencv_weighted.csv")] {
+        for (side, csv) in [
+            (&plain, "opencv_plain.csv"),
+            (&weighted, "opencv_weighted.csv"),
+        ] {
             let ours_of_peer = score(&py, &dir, &dir.join(csv));
             let peer_own = &side.score;
             assert!(
-                (ours_of_peer["mean_err_px"].as_f64().unwrap() - peer_own["mean_err_px"].as_f64().unwrap()).abs() < 1e-3
+                (ours_of_peer["mean_err_px"].as_f64().unwrap()
+                    - peer_own["mean_err_px"].as_f64().unwrap())
+                .abs()
+                    < 1e-3
                     && ours_of_peer["matched"] == peer_own["matched"]
                     && ours_of_peer["order_ok_frames"] == peer_own["order_ok_frames"],
                 "score_markers.py disagrees with the peer on {csv}: {ours_of_peer} vs {peer_own}"
@@ -192,9 +233,17 @@ fn main() {
         }
         ours.score = score(&py, &dir, &dir.join(OURS_CSV));
         let cmd = command_ms(&dir, &work);
-        let (o, p, w) = (median_range(ours.ms.clone()), median_range(plain.ms.clone()), median_range(weighted.ms.clone()));
+        let (o, p, w) = (
+            median_range(ours.ms.clone()),
+            median_range(plain.ms.clone()),
+            median_range(weighted.ms.clone()),
+        );
         println!("  {name}");
-        for (label, side, m) in [("florarch", &ours, o), ("OpenCV", &plain, p), ("OpenCV weighted", &weighted, w)] {
+        for (label, side, m) in [
+            ("florarch", &ours, o),
+            ("OpenCV", &plain, p),
+            ("OpenCV weighted", &weighted, w),
+        ] {
             let s = &side.score;
             println!(
                 "    {label:<16} {:>22} ms  decode {:>6.2} ms  {:>4.0} MiB  matched {} missed {} FP {}  error mean {} p95 {} max {} px  ordered {}/{}",

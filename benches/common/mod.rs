@@ -46,6 +46,8 @@ pub fn timed(cmd: &mut Command) -> (f64, f64, Vec<u8>) {
             None => time.env_remove(k),
         };
     }
+    // Wall time measured here (`%e` has 10 ms steps); the peak RSS from /usr/bin/time.
+    let start = std::time::Instant::now();
     let out = time
         .args(["-f", "%e %M", "-o"])
         .arg(&marker)
@@ -59,8 +61,10 @@ pub fn timed(cmd: &mut Command) -> (f64, f64, Vec<u8>) {
         String::from_utf8_lossy(&out.stderr)
     );
     let t = std::fs::read_to_string(&marker).unwrap();
-    let mut f = t.split_whitespace();
-    let secs: f64 = f.next().unwrap().parse().unwrap();
+    // After "Command exited with non-zero status 1" when it did.
+    let mut f = t.lines().last().unwrap_or_default().split_whitespace();
+    let _: f64 = f.next().unwrap().parse().unwrap();
+    let secs = start.elapsed().as_secs_f64();
     let kib: f64 = f.next().unwrap().parse().unwrap();
     (secs, kib / 1024.0, out.stdout)
 }

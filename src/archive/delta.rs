@@ -84,6 +84,34 @@ pub async fn active_files(name: &str, table: &DeltaTable) -> Result<Vec<ActiveFi
     Ok(out)
 }
 
+/// Data files (relative paths) whose add-action statistics put every value of the Int64
+/// `column` outside `lo..=hi`. A file without statistics for the column is not listed.
+pub async fn files_outside(
+    name: &str,
+    table: &DeltaTable,
+    (column, lo, hi): (&str, i64, i64),
+) -> Result<std::collections::HashSet<String>> {
+    let views: Vec<_> = table
+        .get_active_add_actions_by_partitions(&[])
+        .try_collect()
+        .await
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    let bound = |stats: &serde_json::Value, which: &str| stats[which][column].as_i64();
+    Ok(views
+        .iter()
+        .filter(|v| {
+            let Some(stats) = v.stats().and_then(|s| serde_json::from_str(&s).ok()) else {
+                return false;
+            };
+            match (bound(&stats, "minValues"), bound(&stats, "maxValues")) {
+                (Some(min), Some(max)) => max < lo || min > hi,
+                _ => false,
+            }
+        })
+        .map(|v| v.path().into_owned())
+        .collect())
+}
+
 /// Column names and Arrow types of a loaded table version.
 pub fn columns(
     name: &str,
@@ -106,8 +134,14 @@ pub fn partition_columns(name: &str, table: &DeltaTable) -> Result<Vec<String>> 
     Ok(snapshot.metadata().partition_columns().to_vec())
 }
 
+/// A checkpoint every this many table versions (delta-rs's own hook, at 100, is turned off):
+/// loading a version then replays at most this many JSON commits after the checkpoint, so a
+/// nightly run costs the same in its tenth year as in its first week (the soak benchmark).
+pub const CHECKPOINT_EVERY: u64 = 10;
+
 fn commit_properties(archive_version: u64, run_id: &str) -> CommitProperties {
     CommitProperties::default()
+        .with_create_checkpoint(false)
         .with_application_transaction(Transaction::new(APP_ID, archive_version as i64))
         .with_metadata([
             (
@@ -116,6 +150,19 @@ fn commit_properties(archive_version: u64, run_id: &str) -> CommitProperties {
             ),
             ("florarch.runId".to_string(), serde_json::json!(run_id)),
         ])
+}
+
+/// Writes the checkpoint of a table's loaded version when it is due. A checkpoint only
+/// speeds up loading (its parquet and `_last_checkpoint` are each written whole, then
+/// renamed), so a writer killed while writing one leaves every version readable.
+pub async fn checkpoint_if_due(name: &str, table: &DeltaTable) -> Result<()> {
+    let version = version_of(table);
+    if version > 0 && version % CHECKPOINT_EVERY == 0 {
+        deltalake::checkpoints::create_checkpoint(table, None)
+            .await
+            .map_err(|e| ArchiveError::delta(name, e))?;
+    }
+    Ok(())
 }
 
 /// Commits data files written by a writer as one append (one new table version).
@@ -144,6 +191,7 @@ pub async fn commit_adds(
         .update_state()
         .await
         .map_err(|e| ArchiveError::delta(name, e))?;
+    checkpoint_if_due(name, table).await?;
     Ok(version)
 }
 
@@ -161,6 +209,7 @@ pub async fn restore(
         .with_commit_properties(commit_properties(archive_version, run_id))
         .await
         .map_err(|e| ArchiveError::delta(name, e))?;
+    checkpoint_if_due(name, &table).await?;
     Ok(table)
 }
 
@@ -181,12 +230,14 @@ pub async fn add_columns(
     let kernel: StructType = (&arrow)
         .try_into_kernel()
         .map_err(|e| ArchiveError::delta(name, e))?;
-    table
+    let table = table
         .add_columns()
         .with_fields(kernel.fields().cloned().collect::<Vec<_>>())
         .with_commit_properties(commit_properties(archive_version, run_id))
         .await
-        .map_err(|e| ArchiveError::delta(name, e))
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    checkpoint_if_due(name, &table).await?;
+    Ok(table)
 }
 
 /// Compacts small files into files of about `target_bytes` (Delta `optimize`). Removed files
@@ -207,6 +258,7 @@ pub async fn compact(
         .with_commit_properties(commit_properties(archive_version, run_id))
         .await
         .map_err(|e| ArchiveError::delta(name, e))?;
+    checkpoint_if_due(name, &table).await?;
     Ok((table, metrics.num_files_added, metrics.num_files_removed))
 }
 
@@ -227,11 +279,13 @@ pub async fn overwrite(
     archive_version: u64,
     run_id: &str,
 ) -> Result<DeltaTable> {
-    table
+    let table = table
         .write(batches)
         .with_save_mode(SaveMode::Overwrite)
         .with_writer_properties(writer_properties)
         .with_commit_properties(commit_properties(archive_version, run_id))
         .await
-        .map_err(|e| ArchiveError::delta(name, e))
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    checkpoint_if_due(name, &table).await?;
+    Ok(table)
 }

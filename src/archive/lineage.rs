@@ -16,6 +16,9 @@ pub enum SourceOutcome {
     Empty,
     /// Nothing committed; the error says why.
     Rejected,
+    /// The content of a source already archived, under another path (or the same path with
+    /// another mtime): recorded so that the path is `unchanged` next time, not read again.
+    Copy,
 }
 
 impl SourceOutcome {
@@ -24,6 +27,7 @@ impl SourceOutcome {
             SourceOutcome::Ingested => "ingested",
             SourceOutcome::Empty => "empty",
             SourceOutcome::Rejected => "rejected",
+            SourceOutcome::Copy => "copy",
         }
     }
 }
@@ -240,7 +244,8 @@ pub async fn known_sources(
             let (av, bytes, mtime) = (int("archive_version")?, int("bytes")?, int("mtime_ns")?);
             for i in 0..batch.num_rows() {
                 let status = st.value(i);
-                if status == "ingested" || status == "empty" {
+                let copy = status == "copy";
+                if status == "ingested" || status == "empty" || copy {
                     let known = KnownSource {
                         sha256: sha.value(i).to_string(),
                         path: p.value(i).to_string(),
@@ -256,7 +261,11 @@ pub async fn known_sources(
                     if newer {
                         out.by_path.insert(known.path.clone(), known.clone());
                     }
-                    out.by_sha256.insert(known.sha256.clone(), known);
+                    // A copy names a path, not content: the archived original stays the
+                    // content's identity.
+                    if !copy {
+                        out.by_sha256.insert(known.sha256.clone(), known);
+                    }
                 }
             }
         }

@@ -45,7 +45,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         }
         Command::Schema { table } => schema(table.as_deref(), g.json),
         Command::Ingest(cmd) => super::ingest::ingest(&dir, cmd, g.json, txn_opts("ingest")),
-        Command::Query(args) => run_query(&dir, args),
+        Command::Query(args) => run_query(&dir, args, g.json),
         Command::Summary { as_of } => summary(&dir, as_of.as_deref(), g.json),
         Command::Bbox(args) => run_box(&dir, args, g.json),
         Command::Log { table } => log(&dir, table.as_deref(), g.json),
@@ -230,11 +230,16 @@ fn summary(dir: &std::path::Path, as_of: Option<&str>, json: bool) -> CliResult 
     Ok(EXIT_OK)
 }
 
-fn run_query(dir: &std::path::Path, args: &QueryArgs) -> CliResult {
+fn run_query(dir: &std::path::Path, args: &QueryArgs, json: bool) -> CliResult {
     let archive = Archive::open(dir)?;
     let snapshot = archive.snapshot(&parse_as_of(args.as_of.as_deref())?)?;
     let mut df = runtime()?.block_on(query::sql(&snapshot, &args.sql))?;
-    query::write_output(&mut df, args.format, args.out.as_deref())?;
+    // `--json`, as for every command, unless another format is asked for.
+    let format = match args.format {
+        query::OutputFormat::Table if json => query::OutputFormat::Json,
+        f => f,
+    };
+    query::write_output(&mut df, format, args.out.as_deref())?;
     eprintln!(
         "florarch: {} rows from archive version {}",
         df.height(),

@@ -111,7 +111,9 @@ pub async fn finish_ingest(
     reports: Vec<SourceReport>,
 ) -> archive::Result<IngestReport> {
     let repaired = txn.repaired().to_vec();
-    let wrote = reports.iter().any(SourceReport::writes) || !repaired.is_empty();
+    let wrote = reports.iter().any(SourceReport::writes)
+        || !repaired.is_empty()
+        || txn.recorded_sources() > 0;
     let archive_version = if wrote {
         Some(txn.commit().await?.version)
     } else {
@@ -240,10 +242,21 @@ pub async fn ingest_one(
         report.skipped(known, "");
         report.seconds = start.elapsed().as_secs_f64();
     };
-    if let Some((sha256, _)) = &hashed {
+    // A copy is recorded under its own path, so that it is not read again.
+    let copy = |sha256: &str, bytes: u64| {
+        SourceRecord::ingesting(
+            sha256,
+            shown.clone(),
+            bytes,
+            before.and_then(|b| b.1),
+            "copy",
+            reader.kind(),
+        )
+    };
+    if let Some((sha256, bytes)) = &hashed {
         report.sha256 = Some(sha256.clone());
         if let Some(known) = txn.known_source(sha256).await? {
-            txn.note_skipped();
+            txn.note_copy(copy(sha256, *bytes)).await?;
             skip(&mut report, &known);
             return Ok(report);
         }
@@ -255,7 +268,13 @@ pub async fn ingest_one(
         if let Some(plan) = earlier_files(txn, reader.table(), partition).await? {
             match reader.prior(&ctx) {
                 Ok(Some(q)) => {
-                    ctx.prior_rows = Some(std::sync::Arc::new(query_prior(plan, q).await?))
+                    let plan = match q.within {
+                        Some(within) => txn.narrow(plan, within).await?,
+                        None => plan,
+                    };
+                    if !plan.files.is_empty() {
+                        ctx.prior_rows = Some(std::sync::Arc::new(query_prior(plan, q).await?))
+                    }
                 }
                 Ok(None) => {}
                 // The read below reports the file's error with its place.
@@ -280,7 +299,7 @@ pub async fn ingest_one(
                 report.sha256 = Some(sha256.clone());
                 if let Some(known) = txn.known_source(&sha256).await? {
                     txn.discard(stage);
-                    txn.note_skipped();
+                    txn.note_copy(copy(&sha256, bytes)).await?;
                     skip(&mut report, &known);
                     return Ok(report);
                 }

@@ -308,7 +308,16 @@ pub async fn ingest_sequence(
             }
             Ok((sha256, bytes)) => match txn.known_source(&sha256).await? {
                 Some(k) => {
-                    txn.note_skipped();
+                    let meta = std::fs::metadata(path).ok();
+                    let copy = SourceRecord::ingesting(
+                        &sha256,
+                        report.path.clone(),
+                        bytes,
+                        meta.as_ref().and_then(driver::mtime_ns),
+                        "copy",
+                        reader.kind(),
+                    );
+                    txn.note_copy(copy).await?;
                     report.skipped(&k, "");
                     reports.push(report);
                 }

@@ -100,6 +100,10 @@ pub struct PriorQuery {
     pub table: &'static str,
     pub filter: polars::prelude::Expr,
     pub columns: Vec<&'static str>,
+    /// An Int64 column and the bounds (inclusive) the filter keeps its rows within: files
+    /// whose Delta statistics lie outside are not opened, so the cost of the lookup follows
+    /// the rows it may find, not the table's history.
+    pub within: Option<(&'static str, i64, i64)>,
 }
 
 /// One file format.

@@ -64,6 +64,7 @@ impl From<crate::archive::SourceOutcome> for SourceStatus {
             crate::archive::SourceOutcome::Ingested => SourceStatus::Ingested,
             crate::archive::SourceOutcome::Empty => SourceStatus::Empty,
             crate::archive::SourceOutcome::Rejected => SourceStatus::Rejected,
+            crate::archive::SourceOutcome::Copy => SourceStatus::Skipped,
         }
     }
 }

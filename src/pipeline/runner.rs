@@ -298,10 +298,25 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         }
     }
     report.repaired = txn.repaired().to_vec();
-    if report.sources.iter().any(SourceReport::writes) || !report.repaired.is_empty() {
+    if report.sources.iter().any(SourceReport::writes)
+        || !report.repaired.is_empty()
+        || txn.recorded_sources() > 0
+    {
         report.archive_version = Some(txn.version());
         report.seconds = start.elapsed().as_secs_f64();
-        let json = serde_json::to_string(&report).expect("reports serialise");
+        // Stored without the files that were unchanged (a count instead): a drop folder
+        // keeps every night's files, and the runs table should not grow with it.
+        let mut stored = serde_json::to_value(&report).expect("reports serialise");
+        let unchanged = report
+            .sources
+            .iter()
+            .filter(|s| s.status == SourceStatus::Unchanged)
+            .count();
+        if let Some(list) = stored["sources"].as_array_mut() {
+            list.retain(|s| s["status"] != "unchanged");
+        }
+        stored["unchanged_files"] = serde_json::json!(unchanged);
+        let json = stored.to_string();
         txn.set_report(Some(report.pipeline.clone()), json);
         txn.commit().await?;
     }

@@ -143,6 +143,12 @@ fn query_formats_and_pushdown_of_partition_predicates() {
     assert_eq!(rows.len(), 4);
     assert_eq!(rows[0]["sensor_id"], "HCSR04_001");
     assert_eq!(rows[0]["n"].as_u64(), Some(269));
+    // `--json`, as for every command, is the same JSON.
+    let global = ok(&a, &["--json", "query", "SELECT sensor_id, count(*) AS n FROM sensor_readings GROUP BY sensor_id ORDER BY sensor_id"], 0);
+    assert_eq!(
+        serde_json::from_str::<serde_json::Value>(&global).unwrap(),
+        v
+    );
     // Partition columns come back typed (date) and filter correctly.
     let by_day = query_csv(&a, "SELECT date, count(*) AS n FROM sensor_readings WHERE kind = 'ultrasonic' GROUP BY date ORDER BY date", None);
     assert_eq!(by_day, vec!["date,n", "2016-11-07,480", "2016-11-08,596"]);

@@ -354,3 +354,125 @@ fn a_file_growing_while_it_is_read_is_left_for_the_next_run() {
         484.0
     );
 }
+
+/// A garden log of one day (HC-SR04 wide CSV, a row a minute), distinct per `day`.
+fn day_log(path: &Path, day: i64) {
+    let mut text = String::from("Time,HCSR04_001,HCSR04_002,ObjectClass\n");
+    for k in 0..60 {
+        let t = 1_478_476_800 + day * 86_400 + k * 60;
+        text += &format!(
+            "{t},{:.2},{:.2},EMPTY\n",
+            2800.0 + k as f64,
+            1500.0 + day as f64
+        );
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+#[test]
+fn a_long_life_keeps_runs_cheap_copies_recorded_checkpoints_and_lineage_compacted() {
+    let d = tempfile::tempdir().unwrap();
+    let drop = d.path().join("drop");
+    std::fs::create_dir_all(drop.join("garden")).unwrap();
+    let pipeline = d.path().join("nightly.toml");
+    std::fs::write(
+        &pipeline,
+        format!(
+            "archive = \"archive\"\nsettle_seconds = 0\n\n[[source]]\nname = \"garden\"\nreader = \"sensors\"\nglob = \"{}/garden*/*.csv\"\nkind = \"ultrasonic\"\ndevice = \"pi\"\n",
+            drop.display()
+        ),
+    )
+    .unwrap();
+    let archive = d.path().join("archive");
+    // 20 nights, a new log each.
+    for day in 0..20 {
+        day_log(&drop.join(format!("garden/day_{day:02}.csv")), day);
+        let o = run(&pipeline, &["--json"]);
+        assert_eq!(code(&o), 0, "{}", stderr(&o));
+    }
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
+        20.0 * 120.0
+    );
+    // Delta checkpoints every 10 table versions, so loading a version replays few commits;
+    // the versions before them still read as they did.
+    for table in ["sources", "runs", "sensor_readings"] {
+        let log = archive.join(table).join("_delta_log");
+        assert!(
+            log.join("00000000000000000010.checkpoint.parquet")
+                .is_file(),
+            "{table}: no checkpoint at 10"
+        );
+    }
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM sensor_readings", Some("3")),
+        3.0 * 120.0
+    );
+    // The lineage tables were compacted in a commit once they held 16 files (an OPTIMIZE
+    // version in their Delta log), and hold every row.
+    let optimized = std::fs::read_dir(archive.join("sources/_delta_log"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.path().extension().is_some_and(|x| x == "json"))
+        .any(|e| {
+            std::fs::read_to_string(e.path())
+                .unwrap()
+                .contains("\"operation\":\"OPTIMIZE\"")
+        });
+    assert!(optimized, "sources was never compacted");
+    assert_eq!(scalar(&archive, "SELECT count(*) FROM sources", None), 20.0);
+    assert_eq!(scalar(&archive, "SELECT count(*) FROM runs", None), 21.0); // and the init
+                                                                           // A copied folder: each copy is skipped, recorded once as a copy (a new version) ...
+    copy_dir(&drop.join("garden"), &drop.join("garden-backup"));
+    let o = run(&pipeline, &["--json"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let r = report(&o);
+    let s = statuses(&r);
+    assert_eq!(
+        s.iter().filter(|(_, x)| x == "skipped").count(),
+        20,
+        "{s:?}"
+    );
+    assert!(r["archive_version"].is_u64(), "{r}");
+    assert_eq!(
+        scalar(
+            &archive,
+            "SELECT count(*) FROM sources WHERE status = 'copy'",
+            None
+        ),
+        20.0
+    );
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
+        20.0 * 120.0
+    );
+    // ... and the next night every file is unchanged: nothing read, nothing committed, and
+    // the stored report lists none of them.
+    let o = run(&pipeline, &["--json"]);
+    let r = report(&o);
+    assert!(statuses(&r).iter().all(|(_, x)| x == "unchanged"), "{r}");
+    assert!(r["archive_version"].is_null(), "{r}");
+    let stored = query_csv(
+        &archive,
+        "SELECT report_json FROM runs ORDER BY archive_version_written DESC LIMIT 1",
+        None,
+    );
+    assert!(
+        stored[1].contains("unchanged_files") && !stored[1].contains("\"\"unchanged\"\""),
+        "{stored:?}"
+    );
+    // A touched file (same content, new mtime) is a copy of itself once, then unchanged.
+    let f = drop.join("garden/day_05.csv");
+    let text = std::fs::read(&f).unwrap();
+    std::thread::sleep(Duration::from_millis(20));
+    std::fs::write(&f, text).unwrap();
+    let r = report(&run(&pipeline, &["--json"]));
+    assert_eq!(
+        statuses(&r).iter().filter(|(_, x)| x == "skipped").count(),
+        1,
+        "{r}"
+    );
+    let r = report(&run(&pipeline, &["--json"]));
+    assert!(statuses(&r).iter().all(|(_, x)| x == "unchanged"), "{r}");
+    ok(&archive, &["verify"], 0);
+}

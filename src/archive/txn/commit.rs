@@ -3,6 +3,10 @@
 
 use super::*;
 
+/// Files a lineage table may hold before a commit compacts it, and the compacted size.
+const LINEAGE_FILES: usize = 16;
+const LINEAGE_TARGET_BYTES: u64 = 256 << 20;
+
 impl<'a> Txn<'a> {
     /// Writes the `sources` and `runs` rows, commits one Delta version per touched table, and
     /// finally the archive log entry. Returns the committed entry.
@@ -67,6 +71,7 @@ impl<'a> Txn<'a> {
 
         crash::point("before-table-commits");
         self.commit_pending().await?;
+        self.compact_lineage().await?;
         crash::point("before-log");
         let entry = LogEntry {
             version: self.version,
@@ -94,6 +99,22 @@ impl<'a> Txn<'a> {
         log::write_new(&self.archive.log_dir(), &entry)?;
         crash::point("after-log");
         Ok(entry)
+    }
+
+    /// Every commit adds a small file to `sources` and `runs` (and often `quarantine`), which
+    /// every writer reads whole (the known sources) and readers scan: once a table holds
+    /// `LINEAGE_FILES` files they are compacted into one, in this commit, so that the cost
+    /// of a commit stays flat over years of nightly runs (the soak benchmark).
+    async fn compact_lineage(&mut self) -> Result<()> {
+        for table in [tables::SOURCES, tables::RUNS, tables::QUARANTINE] {
+            let Some(t) = self.tables.get(table) else {
+                continue;
+            };
+            if delta::active_files(table, t).await?.len() >= LINEAGE_FILES {
+                self.compact(table, LINEAGE_TARGET_BYTES).await?;
+            }
+        }
+        Ok(())
     }
 
     /// Commits every table's accepted files as one Delta version each (the archive version is

@@ -61,6 +61,26 @@ impl<'a> Txn<'a> {
         crate::archive::snapshot::TableFiles::of(table, t, &self.archive.table_path(table)).await
     }
 
+    /// `plan` (from [`Txn::scan_plan`]) without the files whose statistics put every value
+    /// of an Int64 column outside the bounds.
+    pub async fn narrow(
+        &self,
+        mut plan: crate::archive::snapshot::TableFiles,
+        within: (&str, i64, i64),
+    ) -> Result<crate::archive::snapshot::TableFiles> {
+        let t = self
+            .tables
+            .get(&plan.table)
+            .ok_or_else(|| ArchiveError::UnknownTable(plan.table.clone()))?;
+        let outside = delta::files_outside(&plan.table, t, within).await?;
+        let dir = self.archive.table_path(&plan.table);
+        plan.files.retain(|f| {
+            f.strip_prefix(&dir)
+                .map_or(true, |rel| !outside.contains(&*rel.to_string_lossy()))
+        });
+        Ok(plan)
+    }
+
     /// Appends rows a model or derivation computed (no source file: lineage is the run).
     pub async fn append_derived(&mut self, table: &str, batch: RecordBatch) -> Result<()> {
         let mut stage = self.stage();

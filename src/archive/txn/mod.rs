@@ -171,4 +171,33 @@ impl<'a> Txn<'a> {
     pub fn note_skipped(&mut self) {
         self.skipped += 1;
     }
+
+    /// Counts a skipped source, and records it as a copy when its path, size or mtime are
+    /// not those the archive knows for that path: a copied folder or a touched file is then
+    /// `unchanged` in later runs instead of read again every night.
+    pub async fn note_copy(&mut self, record: SourceRecord) -> Result<()> {
+        self.skipped += 1;
+        let known = self.known_sources().await?.by_path.get(&record.path);
+        let same = known.is_some_and(|k| {
+            k.bytes == record.bytes as i64 && k.mtime_ns.is_some() && k.mtime_ns == record.mtime_ns
+        });
+        let recorded = self.sources.iter().any(|r| r.path == record.path);
+        if !same && !recorded {
+            self.sources.push(SourceRecord {
+                outcome: SourceOutcome::Copy,
+                format: "copy".into(),
+                rows: 0,
+                quarantined: 0,
+                tables: vec![],
+                ..record
+            });
+        }
+        Ok(())
+    }
+
+    /// Sources this transaction records (ingested, empty, rejected or copies): a commit has
+    /// something to write when there is one.
+    pub fn recorded_sources(&self) -> usize {
+        self.sources.len()
+    }
 }

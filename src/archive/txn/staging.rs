@@ -212,11 +212,10 @@ impl<'a> Txn<'a> {
     /// A file whose sha256 is already in the archive (ingested, or empty) or earlier in this
     /// transaction: where and when it was recorded.
     pub async fn known_source(&mut self, sha256: &str) -> Result<Option<KnownSource>> {
-        if let Some(r) = self
-            .sources
-            .iter()
-            .find(|r| r.sha256 == sha256 && r.outcome != SourceOutcome::Rejected)
-        {
+        if let Some(r) = self.sources.iter().find(|r| {
+            r.sha256 == sha256
+                && !matches!(r.outcome, SourceOutcome::Rejected | SourceOutcome::Copy)
+        }) {
             return Ok(Some(KnownSource {
                 sha256: r.sha256.clone(),
                 path: r.path.clone(),

@@ -143,6 +143,7 @@ impl FrameReader for MarkerReader {
                 .eq(lit(self.opts.sequence.clone()))
                 .and(col("frame").lt(lit(first_new))),
             columns: vec!["frame", "marker_id", "x_px", "y_px"],
+            within: None,
         })
     }
 

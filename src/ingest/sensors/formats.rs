@@ -564,14 +564,16 @@ impl Reader for SensorLogReader {
         }
         const DAY: i64 = 86_400_000_000_000;
         use polars::prelude::{col, lit};
+        let (lo, hi) = (lo.saturating_sub(DAY), hi.saturating_add(DAY));
         Ok((lo <= hi).then(|| PriorQuery {
             table: crate::schema::tables::SENSOR_READINGS,
             filter: col("device_id")
                 .eq(lit(self.opts.device_id.clone()))
                 .and(col("kind").eq(lit(self.opts.kind.clone())))
-                .and(col("ts_ns").gt_eq(lit(lo.saturating_sub(DAY))))
-                .and(col("ts_ns").lt_eq(lit(hi.saturating_add(DAY)))),
+                .and(col("ts_ns").gt_eq(lit(lo)))
+                .and(col("ts_ns").lt_eq(lit(hi))),
             columns: vec!["sensor_id", "ts_ns", "raw_value"],
+            within: Some(("ts_ns", lo, hi)),
         }))
     }
 

@@ -1,0 +1,373 @@
+//! A year of nightly runs on one archive (issue 14): 365 runs of one pipeline, each over a
+//! day of sensor logs (an HC-SR04 garden log, a tower robot's photoresistors), with a weekly
+//! LAS scan timestep of a growing poplar and a monthly load test (frames and force log), all
+//! generated seeded (FLORARCH_SOAK_SEED) into a drop folder that keeps growing, as a lab's does.
+//! Faults: on day 100 the run is SIGKILLed after its first table commit (the next night repairs
+//! it); on day 200 the tower log is garbage (rejected every night until the operator puts the
+//! good file back on day 207); on day 300 the garden folder is copied whole beside itself.
+//!
+//! Per run: the run's wall time (file to committed version, as cron sees it), its peak RSS,
+//! and the wall time of a fixed query (last week's readings per kind), each as its own process.
+//! At the end the archive's counts are checked against the generator's tally, `verify` must
+//! pass, and the curve goes to soak.csv and soak.png beside the archive. The goal: the last
+//! runs cost at most 1.2× the tenth (medians over runs 6–15 and the last ten of the days
+//! with sensor logs only, as weekly and monthly inputs make their days heavier).
+//!
+//!     cargo bench --bench soak            # FLORARCH_SOAK_DAYS=365, FLORARCH_SOAK_DIR=/tmp/...
+
+use chrono::{Datelike, Duration, NaiveDate};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+#[path = "../common/mod.rs"]
+mod common;
+mod data;
+mod plot;
+use common::*;
+
+const KILLED_DAY: usize = 100;
+const CORRUPT_DAY: usize = 200;
+const FIXED_DAY: usize = 207;
+const COPY_DAY: usize = 300;
+
+const PIPELINE: &str = r#"# The soak's nightly job (benches/soak).
+archive = "../archive"
+settle_seconds = 0
+
+[[source]]
+name = "garden"
+reader = "sensors"
+glob = "sensors/garden*/*.csv"
+kind = "ultrasonic"
+device = "garden-pi"
+
+[[source]]
+name = "tower"
+reader = "sensors"
+glob = "sensors/tower/*.csv"
+kind = "photoresistor"
+device = "tower-robot"
+adc_bits = 12
+
+[[source]]
+name = "poplar"
+reader = "las"
+glob = "scans/{site}/t{timestep}/*.las"
+
+[[source]]
+name = "load-tests"
+reader = "markers"
+glob = "loadtests/{sequence}/"
+force_log = "force.csv"
+fps = 2
+start_offset_s = 0.5
+mm_per_px = 0.25
+"#;
+
+/// What the generator wrote and what the archive must hold at the end.
+#[derive(Default, Debug)]
+struct Tally {
+    readings: usize,
+    points: usize,
+    markers: usize,
+    files: usize,
+}
+
+/// One night's figures.
+struct Night {
+    day: usize,
+    run_s: f64,
+    rss_mib: f64,
+    query_s: f64,
+    heavy: bool,
+    statuses: String,
+}
+
+fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+fn florarch() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_florarch"))
+}
+
+fn query(archive: &Path, sql: &str) -> serde_json::Value {
+    let o = florarch()
+        .arg("--archive")
+        .arg(archive)
+        .args(["query", "--json", sql])
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "{sql}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+fn count(archive: &Path, sql: &str) -> usize {
+    let rows = query(archive, sql);
+    let row = &rows.as_array().expect("rows")[0];
+    row.as_object()
+        .unwrap()
+        .values()
+        .next()
+        .unwrap()
+        .as_u64()
+        .unwrap() as usize
+}
+
+/// Runs the night's pipeline killed after its first table commit; the next night repairs.
+fn killed_run(pipeline: &Path, root: &Path) {
+    let paused = root.join("paused");
+    let mut child = florarch()
+        .arg("run")
+        .arg(pipeline)
+        .env("FLORARCH_TEST_PAUSE_AT", "after-commit:sensor_readings")
+        .env("FLORARCH_TEST_PAUSE_FILE", &paused)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    while !paused.exists() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run to kill ended before its pause point"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    std::fs::remove_file(paused).unwrap();
+}
+
+fn copy_dir(from: &Path, to: &Path) -> usize {
+    std::fs::create_dir_all(to).unwrap();
+    let mut n = 0;
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, to.join(p.file_name().unwrap())).unwrap();
+        n += 1;
+    }
+    n
+}
+
+fn median(v: impl Iterator<Item = f64>) -> f64 {
+    median_range(v.collect()).0
+}
+
+fn main() {
+    let days: usize = env_or("FLORARCH_SOAK_DAYS", 365);
+    let seed: u64 = env_or("FLORARCH_SOAK_SEED", 2027);
+    let root = PathBuf::from(std::env::var("FLORARCH_SOAK_DIR").unwrap_or_else(|_| {
+        std::env::temp_dir()
+            .join("florarch-bench-soak")
+            .display()
+            .to_string()
+    }));
+    let _ = std::fs::remove_dir_all(&root);
+    let (drop, archive) = (root.join("drop"), root.join("archive"));
+    for d in [
+        "sensors/garden",
+        "sensors/tower",
+        "scans/poplar",
+        "loadtests",
+    ] {
+        std::fs::create_dir_all(drop.join(d)).unwrap();
+    }
+    let pipeline = drop.join("nightly.toml");
+    std::fs::write(&pipeline, PIPELINE).unwrap();
+    let first = NaiveDate::from_ymd_opt(2027, 1, 1).unwrap();
+    let last_week = |date: NaiveDate| {
+        let ns =
+            |d: NaiveDate| d.and_hms_opt(0, 0, 0).unwrap().and_utc().timestamp() * 1_000_000_000;
+        format!(
+            "SELECT kind, count(*) AS n, avg(value) AS mean FROM sensor_readings \
+             WHERE ts_ns >= {} AND ts_ns < {} GROUP BY kind ORDER BY kind",
+            ns(date - Duration::days(6)),
+            ns(date + Duration::days(1))
+        )
+    };
+    let mut tally = Tally::default();
+    let mut nights = vec![];
+    let mut good_tower = None;
+    println!(
+        "soak: {days} nightly runs, seed {seed}, in {}",
+        root.display()
+    );
+    for day in 1..=days {
+        let date = first + Duration::days(day as i64 - 1);
+        let stamp = date.format("%Y%m%d");
+        tally.readings += data::garden_log(
+            &drop.join(format!("sensors/garden/garden_{stamp}.csv")),
+            seed,
+            day,
+            date,
+        );
+        let tower = drop.join(format!("sensors/tower/tower_{stamp}.csv"));
+        tally.readings += data::tower_log(&tower, seed, day, date);
+        tally.files += 2;
+        let mut heavy = false;
+        if day % 7 == 0 {
+            let dir = drop.join(format!("scans/poplar/t{:03}", day / 7));
+            std::fs::create_dir_all(&dir).unwrap();
+            tally.points += data::scan(&dir.join("poplar.las"), seed, day / 7);
+            tally.files += 1;
+            heavy = true;
+        }
+        if date.day() == 15 {
+            tally.markers += data::load_test(
+                &drop.join(format!("loadtests/braid-{:02}", date.month())),
+                seed,
+                day,
+            );
+            tally.files += data::FRAMES + 1;
+            heavy = true;
+        }
+        if day == CORRUPT_DAY {
+            let good = std::fs::read(&tower).unwrap();
+            let junk: Vec<u8> = (0..good.len()).map(|i| (i * 7919 % 251) as u8).collect();
+            std::fs::write(&tower, junk).unwrap();
+            good_tower = Some((tower.clone(), good));
+        }
+        if day == FIXED_DAY {
+            let (path, good) = good_tower.take().unwrap();
+            std::fs::write(path, good).unwrap();
+        }
+        if day == COPY_DAY {
+            copy_dir(
+                &drop.join("sensors/garden"),
+                &drop.join("sensors/garden-backup"),
+            );
+        }
+        if day == KILLED_DAY {
+            killed_run(&pipeline, &root);
+            nights.push(Night {
+                day,
+                run_s: f64::NAN,
+                rss_mib: f64::NAN,
+                query_s: f64::NAN,
+                heavy,
+                statuses: "killed".into(),
+            });
+            continue;
+        }
+        let (run_s, rss_mib, out) = timed(florarch().arg("run").arg(&pipeline).arg("--json"));
+        let report: serde_json::Value = serde_json::from_slice(&out).unwrap();
+        let mut statuses = std::collections::BTreeMap::<String, usize>::new();
+        for s in report["sources"].as_array().unwrap() {
+            *statuses
+                .entry(s["status"].as_str().unwrap().to_string())
+                .or_default() += 1;
+        }
+        let statuses = statuses
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let (query_s, _, _) = timed(florarch().arg("--archive").arg(&archive).args([
+            "query",
+            "--json",
+            &last_week(date),
+        ]));
+        if day <= 3
+            || day % 30 == 0
+            || [KILLED_DAY + 1, CORRUPT_DAY, FIXED_DAY, COPY_DAY].contains(&day)
+        {
+            println!("  day {day:>3} {date}: run {run_s:.2} s, {rss_mib:.0} MiB, query {query_s:.2} s  [{statuses}]");
+        }
+        nights.push(Night {
+            day,
+            run_s,
+            rss_mib,
+            query_s,
+            heavy,
+            statuses,
+        });
+    }
+    // Nothing lost: the archive against the generator's tally.
+    let held = Tally {
+        readings: count(&archive, "SELECT count(*) AS n FROM sensor_readings"),
+        points: count(&archive, "SELECT count(*) AS n FROM points"),
+        markers: count(&archive, "SELECT count(*) AS n FROM marker_points"),
+        files: count(
+            &archive,
+            "SELECT count(DISTINCT path) AS n FROM sources WHERE status IN ('ingested', 'empty')",
+        ),
+    };
+    println!("  tally  {tally:?}\n  archive {held:?}");
+    if days >= COPY_DAY {
+        // The copied folder is recorded once, path by path, and then left alone.
+        let copies = count(
+            &archive,
+            "SELECT count(*) AS n FROM sources WHERE status = 'copy'",
+        );
+        assert_eq!(
+            copies, COPY_DAY,
+            "one copy row per file of the copied folder"
+        );
+    }
+    let verify = florarch()
+        .arg("--archive")
+        .arg(&archive)
+        .arg("verify")
+        .output()
+        .unwrap();
+    assert!(
+        verify.status.success(),
+        "verify: {}",
+        String::from_utf8_lossy(&verify.stdout)
+    );
+    assert_eq!(
+        (held.readings, held.points, held.markers, held.files),
+        (tally.readings, tally.points, tally.markers, tally.files),
+        "the archive holds what was generated"
+    );
+    // The curve.
+    let mut csv = String::from("day,run_s,peak_rss_mib,query_s,heavy,statuses\n");
+    for n in &nights {
+        csv += &format!(
+            "{},{:.4},{:.1},{:.4},{},\"{}\"\n",
+            n.day, n.run_s, n.rss_mib, n.query_s, n.heavy, n.statuses
+        );
+    }
+    std::fs::write(root.join("soak.csv"), csv).unwrap();
+    plot::curve(
+        &root.join("soak.png"),
+        &nights
+            .iter()
+            .map(|n| (n.day, n.run_s, n.query_s, n.rss_mib))
+            .collect::<Vec<_>>(),
+    );
+    let light = |lo: usize, hi: usize| {
+        nights
+            .iter()
+            .filter(move |n| !n.heavy && n.run_s.is_finite() && (lo..=hi).contains(&n.day))
+    };
+    let tenth = (
+        median(light(6, 15).map(|n| n.run_s)),
+        median(light(6, 15).map(|n| n.query_s)),
+        median(light(6, 15).map(|n| n.rss_mib)),
+    );
+    let end = (
+        median(light(days - 9, days).map(|n| n.run_s)),
+        median(light(days - 9, days).map(|n| n.query_s)),
+        median(light(days - 9, days).map(|n| n.rss_mib)),
+    );
+    println!(
+        "  runs 6–15: run {:.3} s, query {:.3} s, {:.0} MiB; the last ten: run {:.3} s ({:.2}×), query {:.3} s ({:.2}×), {:.0} MiB (goal ≤ 1.2×)",
+        tenth.0, tenth.1, tenth.2, end.0, end.0 / tenth.0, end.1, end.1 / tenth.1, end.2
+    );
+    println!("  soak.csv and soak.png in {}", root.display());
+    println!(
+        "{}",
+        serde_json::json!({"days": days, "seed": seed, "tally_readings": tally.readings, "tally_points": tally.points,
+            "tally_markers": tally.markers, "run_s_tenth": tenth.0, "run_s_last": end.0, "run_ratio": end.0 / tenth.0,
+            "query_s_tenth": tenth.1, "query_s_last": end.1, "query_ratio": end.1 / tenth.1,
+            "rss_mib_tenth": tenth.2, "rss_mib_last": end.2})
+    );
+}
