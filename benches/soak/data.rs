@@ -20,7 +20,7 @@ pub const FRAMES: usize = 4;
 pub const MARKERS: usize = 12;
 
 fn rng(seed: u64, day: usize, what: u64) -> StdRng {
-    StdRng::seed_from_u64(seed ^ (day as u64) << 8 ^ what)
+    StdRng::seed_from_u64(seed ^ ((day as u64) << 8) ^ what)
 }
 
 fn midnight(date: NaiveDate) -> i64 {

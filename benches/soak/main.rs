@@ -94,19 +94,25 @@ fn florarch() -> Command {
     Command::new(env!("CARGO_BIN_EXE_florarch"))
 }
 
-fn query(archive: &Path, sql: &str) -> serde_json::Value {
+/// A command on the archive that must succeed: its stdout.
+fn on_archive(archive: &Path, args: &[&str]) -> Vec<u8> {
     let o = florarch()
         .arg("--archive")
         .arg(archive)
-        .args(["query", "--json", sql])
+        .args(args)
         .output()
         .unwrap();
     assert!(
         o.status.success(),
-        "{sql}: {}",
+        "{args:?}: {}{}",
+        String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     );
-    serde_json::from_slice(&o.stdout).unwrap()
+    o.stdout
+}
+
+fn query(archive: &Path, sql: &str) -> serde_json::Value {
+    serde_json::from_slice(&on_archive(archive, &["query", "--json", sql])).unwrap()
 }
 
 fn count(archive: &Path, sql: &str) -> usize {
@@ -311,17 +317,7 @@ fn main() {
             "one copy row per file of the copied folder"
         );
     }
-    let verify = florarch()
-        .arg("--archive")
-        .arg(&archive)
-        .arg("verify")
-        .output()
-        .unwrap();
-    assert!(
-        verify.status.success(),
-        "verify: {}",
-        String::from_utf8_lossy(&verify.stdout)
-    );
+    on_archive(&archive, &["verify"]);
     assert_eq!(
         (held.readings, held.points, held.markers, held.files),
         (tally.readings, tally.points, tally.markers, tally.files),

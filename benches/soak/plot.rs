@@ -56,16 +56,17 @@ pub fn curve(path: &Path, nights: &[(usize, f64, f64, f64)]) {
                 .map(move |n| (n.0 as f64, pick(n)))
                 .collect::<Vec<_>>()
         };
-        chart
-            .draw_series(LineSeries::new(series(|n| n.1), &BLUE))
-            .unwrap()
-            .label("run (file to committed version)")
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
-        chart
-            .draw_series(LineSeries::new(series(|n| n.2), &GREEN))
-            .unwrap()
-            .label("fixed query (last week per kind)")
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], GREEN));
+        let times: [(fn(&(usize, f64, f64, f64)) -> f64, &str, RGBColor); 2] = [
+            (|n| n.1, "run (file to committed version)", BLUE),
+            (|n| n.2, "fixed query (last week per kind)", GREEN),
+        ];
+        for (pick, label, colour) in times {
+            chart
+                .draw_series(LineSeries::new(series(pick), &colour))
+                .unwrap()
+                .label(label)
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour));
+        }
         chart
             .draw_secondary_series(LineSeries::new(series(|n| n.3), &RED))
             .unwrap()

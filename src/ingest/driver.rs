@@ -111,10 +111,7 @@ pub async fn finish_ingest(
     reports: Vec<SourceReport>,
 ) -> archive::Result<IngestReport> {
     let repaired = txn.repaired().to_vec();
-    let wrote = reports.iter().any(SourceReport::writes)
-        || !repaired.is_empty()
-        || txn.recorded_sources() > 0;
-    let archive_version = if wrote {
+    let archive_version = if txn.has_writes() {
         Some(txn.commit().await?.version)
     } else {
         None

@@ -298,10 +298,7 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         }
     }
     report.repaired = txn.repaired().to_vec();
-    if report.sources.iter().any(SourceReport::writes)
-        || !report.repaired.is_empty()
-        || txn.recorded_sources() > 0
-    {
+    if txn.has_writes() {
         report.archive_version = Some(txn.version());
         report.seconds = start.elapsed().as_secs_f64();
         // Stored without the files that were unchanged (a count instead): a drop folder

@@ -195,9 +195,9 @@ impl<'a> Txn<'a> {
         Ok(())
     }
 
-    /// Sources this transaction records (ingested, empty, rejected or copies): a commit has
-    /// something to write when there is one.
-    pub fn recorded_sources(&self) -> usize {
-        self.sources.len()
+    /// Whether a commit has something to write: a source recorded (ingested, empty,
+    /// rejected or a copy; every reported write records one) or a table repaired.
+    pub fn has_writes(&self) -> bool {
+        !self.sources.is_empty() || !self.repaired.is_empty()
     }
 }

@@ -71,12 +71,17 @@ mod basics {
         (b, r)
     }
 
+    /// The one batch of a log read without a rejected line.
+    fn read_clean(text: &[u8]) -> arrow::array::RecordBatch {
+        let (mut batches, rejected) = read_all(text);
+        assert!(rejected.is_empty(), "{rejected:?}");
+        batches.swap_remove(0)
+    }
+
     #[test]
     fn wide_rows_become_long_readings_in_mm_with_flags() {
         let text = b"Time,S1,S2,ObjectClass\n1609430059,37.05,5073.14,A\n1609430060,0,,B\n1609430061,1.5,400,\n";
-        let (batches, rejected) = read_all(text);
-        assert!(rejected.is_empty());
-        let b = &batches[0];
+        let b = &read_clean(text);
         assert_eq!(b.num_rows(), 6);
         let value = b
             .column_by_name("value")
@@ -143,9 +148,7 @@ mod basics {
         let text = b"\"Time\",\"S1\",\"S2\",\"ObjectClass\"\n\
             1609430059,37.05,40.0,\"person, \"\"walking\"\"\"\n\
             1609430060,\"38.0\",41.0,EMPTY\n";
-        let (batches, rejected) = read_all(text);
-        assert!(rejected.is_empty(), "{:?}", rejected);
-        let b = &batches[0];
+        let b = &read_clean(text);
         assert_eq!(b.num_rows(), 4);
         let sensor = b.column_by_name("sensor_id").unwrap().as_string::<i32>();
         assert_eq!((sensor.value(0), sensor.value(1)), ("S1", "S2"));
@@ -164,9 +167,7 @@ mod basics {
     #[test]
     fn a_byte_order_mark_and_crlf_line_ends_are_read_as_csv() {
         let text = b"\xEF\xBB\xBFTime,S1,S2\r\n1609430059,37.05,40.0\r\n1609430060,38.0,41.0\r\n";
-        let (batches, rejected) = read_all(text);
-        assert!(rejected.is_empty(), "{:?}", rejected);
-        let b = &batches[0];
+        let b = &read_clean(text);
         assert_eq!(b.num_rows(), 4);
         let sensor = b.column_by_name("sensor_id").unwrap().as_string::<i32>();
         assert_eq!((sensor.value(0), sensor.value(1)), ("S1", "S2"));
