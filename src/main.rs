@@ -20,8 +20,10 @@ fn main() {
     };
     let filter = tracing_subscriber::EnvFilter::try_from_env("FLORARCH_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("florarch={level}")));
+    // With -vv, each timed step (a span) logs its duration when it closes.
     tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_span_events(tracing_subscriber::fmt::format::FmtSpan::CLOSE)
         .with_writer(std::io::stderr)
         .init();
     // Tables printed for people show up to 50 rows unless the user chose otherwise.

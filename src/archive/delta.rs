@@ -9,6 +9,7 @@ use deltalake::protocol::{DeltaOperation, SaveMode};
 use deltalake::{DeltaTable, TableProperty};
 use futures::TryStreamExt;
 use std::collections::BTreeSet;
+use tracing::Instrument;
 use url::Url;
 
 /// The application id of florarch's idempotent Delta transactions: each table commit carries
@@ -48,10 +49,14 @@ pub async fn create_table(url: Url, schema: &TableSchema) -> Result<DeltaTable> 
 
 /// Loads a table at a version (the latest when `None`).
 pub async fn load(table: &str, url: Url, version: Option<u64>) -> Result<DeltaTable> {
-    let result = match version {
-        Some(v) => deltalake::open_table_with_version(url, v).await,
-        None => deltalake::open_table(url).await,
-    };
+    let result = async {
+        match version {
+            Some(v) => deltalake::open_table_with_version(url, v).await,
+            None => deltalake::open_table(url).await,
+        }
+    }
+    .instrument(tracing::debug_span!("load", table))
+    .await;
     result.map_err(|e| ArchiveError::delta(table, e))
 }
 
@@ -84,32 +89,34 @@ pub async fn active_files(name: &str, table: &DeltaTable) -> Result<Vec<ActiveFi
     Ok(out)
 }
 
-/// Data files (relative paths) whose add-action statistics put every value of the Int64
-/// `column` outside `lo..=hi`. A file without statistics for the column is not listed.
-pub async fn files_outside(
+/// Active data files of a loaded table version with their statistics (the JSON of the
+/// add action), in one pass over the log; paths relative to the table folder, decoded.
+pub async fn active_files_with_stats(
     name: &str,
     table: &DeltaTable,
-    (column, lo, hi): (&str, i64, i64),
-) -> Result<std::collections::HashSet<String>> {
+) -> Result<Vec<(String, Option<String>)>> {
     let views: Vec<_> = table
         .get_active_add_actions_by_partitions(&[])
         .try_collect()
         .await
         .map_err(|e| ArchiveError::delta(name, e))?;
-    let bound = |stats: &serde_json::Value, which: &str| stats[which][column].as_i64();
     Ok(views
         .iter()
-        .filter(|v| {
-            let Some(stats) = v.stats().and_then(|s| serde_json::from_str(&s).ok()) else {
-                return false;
-            };
-            match (bound(&stats, "minValues"), bound(&stats, "maxValues")) {
-                (Some(min), Some(max)) => max < lo || min > hi,
-                _ => false,
-            }
-        })
-        .map(|v| v.path().into_owned())
+        .map(|v| (v.path().into_owned(), v.stats()))
         .collect())
+}
+
+/// Whether a file's statistics put every value of an Int64 column outside `lo..=hi`; a
+/// file without statistics for the column may hold any value.
+pub fn stats_outside(stats: Option<&str>, (column, lo, hi): (&str, i64, i64)) -> bool {
+    let Some(stats) = stats.and_then(|s| serde_json::from_str::<serde_json::Value>(s).ok()) else {
+        return false;
+    };
+    let bound = |which: &str| stats[which][column].as_i64();
+    match (bound("minValues"), bound("maxValues")) {
+        (Some(min), Some(max)) => max < lo || min > hi,
+        _ => false,
+    }
 }
 
 /// Column names and Arrow types of a loaded table version.
@@ -187,10 +194,9 @@ pub async fn commit_adds(
         .await
         .map_err(|e| ArchiveError::delta(name, e))?;
     let version = finalized.version();
-    table
-        .update_state()
-        .await
-        .map_err(|e| ArchiveError::delta(name, e))?;
+    // The commit's post-commit hook already advanced the snapshot to the new version
+    // (reloading it would list and replay the log once more).
+    table.state = Some(finalized.snapshot);
     checkpoint_if_due(name, table).await?;
     Ok(version)
 }

@@ -49,13 +49,20 @@ pub struct TableFiles {
 
 impl TableFiles {
     pub async fn of(name: &str, table: &DeltaTable, dir: &std::path::Path) -> Result<TableFiles> {
+        let mut plan = TableFiles::of_columns(name, table)?;
+        plan.files = delta::active_files(name, table)
+            .await?
+            .into_iter()
+            .map(|f| dir.join(f.path))
+            .collect();
+        Ok(plan)
+    }
+
+    /// The table's columns and partitions, without its files (no pass over the log).
+    pub fn of_columns(name: &str, table: &DeltaTable) -> Result<TableFiles> {
         Ok(TableFiles {
             table: name.to_string(),
-            files: delta::active_files(name, table)
-                .await?
-                .into_iter()
-                .map(|f| dir.join(f.path))
-                .collect(),
+            files: Vec::new(),
             columns: delta::columns(name, table)?,
             partition_by: delta::partition_columns(name, table)?,
         })
@@ -129,21 +136,34 @@ impl Snapshot {
 
     /// The files and columns of one table at its pinned version.
     pub async fn table_files(&self, name: &str) -> Result<TableFiles> {
-        let t = self.table(name).await?;
-        TableFiles::of(name, &t.table, &self.archive.table_path(name)).await
+        self.table_files_within(name, &[]).await
+    }
+
+    /// As [`Snapshot::table_files`], without the files whose statistics put every value of
+    /// an Int64 column outside its bounds (column, lo, hi): rows outside them are not asked
+    /// for, so such files need not be opened.
+    pub async fn table_files_within(
+        &self,
+        name: &str,
+        bounds: &[(&str, i64, i64)],
+    ) -> Result<TableFiles> {
+        let table = self.load(name).await?;
+        let mut plan = TableFiles::of_columns(name, &table)?;
+        let dir = self.archive.table_path(name);
+        let mut files = delta::active_files_with_stats(name, &table).await?;
+        files.retain(|(_, stats)| {
+            !bounds
+                .iter()
+                .any(|b| delta::stats_outside(stats.as_deref(), *b))
+        });
+        files.sort();
+        plan.files = files.into_iter().map(|(rel, _)| dir.join(rel)).collect();
+        Ok(plan)
     }
 
     /// Loads one table at its pinned version, with the paths of its active files.
     pub async fn table(&self, name: &str) -> Result<SnapshotTable> {
-        let pin = self.entry.tables.get(name).ok_or_else(|| {
-            ArchiveError::Invalid(format!(
-                "no table '{name}' in archive version {} (tables: {})",
-                self.entry.version,
-                self.table_names().collect::<Vec<_>>().join(", ")
-            ))
-        })?;
-        let url = self.archive.table_url(name)?;
-        let table = delta::load(name, url, Some(pin.delta_version)).await?;
+        let table = self.load(name).await?;
         let dir = self.archive.table_path(name);
         let files = delta::active_files(name, &table)
             .await?
@@ -155,5 +175,18 @@ impl Snapshot {
             table,
             files,
         })
+    }
+
+    /// One table's Delta table at its pinned version.
+    async fn load(&self, name: &str) -> Result<DeltaTable> {
+        let pin = self.entry.tables.get(name).ok_or_else(|| {
+            ArchiveError::Invalid(format!(
+                "no table '{name}' in archive version {} (tables: {})",
+                self.entry.version,
+                self.table_names().collect::<Vec<_>>().join(", ")
+            ))
+        })?;
+        let url = self.archive.table_url(name)?;
+        delta::load(name, url, Some(pin.delta_version)).await
     }
 }

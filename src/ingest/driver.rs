@@ -262,12 +262,16 @@ pub async fn ingest_one(
     // Only where the archive holds records of this kind can the file repeat some: the
     // reader's query (a pass over the file for its time span) is worked out only then.
     if let Some(partition) = reader.overlap() {
-        if let Some(plan) = earlier_files(txn, reader.table(), partition).await? {
+        let (column, value) = partition;
+        let seen = txn
+            .files_seen(reader.table(), Some((column, &value)))
+            .await?;
+        if !seen.plan.files.is_empty() {
             match reader.prior(&ctx) {
                 Ok(Some(q)) => {
                     let plan = match q.within {
-                        Some(within) => txn.narrow(plan, within).await?,
-                        None => plan,
+                        Some(within) => seen.within(within),
+                        None => seen.plan,
                     };
                     if !plan.files.is_empty() {
                         ctx.prior_rows = Some(std::sync::Arc::new(query_prior(plan, q).await?))
@@ -366,24 +370,6 @@ pub(crate) async fn accept(
     report.quarantined = accepted.quarantined;
     report.format = Some(accepted.format.clone());
     Ok(())
-}
-
-/// The files of the reader's table in its partition, as this transaction sees them (files
-/// accepted earlier in it included, so both halves of a split file in one run are compared
-/// too); None if there are none.
-async fn earlier_files(
-    txn: &mut Txn<'_>,
-    table: &str,
-    (column, value): (&'static str, String),
-) -> archive::Result<Option<archive::snapshot::TableFiles>> {
-    txn.flush_tables().await?;
-    let mut plan = txn.scan_plan(table).await?;
-    let partition = std::ffi::OsString::from(format!("{column}={value}"));
-    plan.files.retain(|f| {
-        f.components()
-            .any(|c| c.as_os_str() == partition.as_os_str())
-    });
-    Ok((!plan.files.is_empty()).then_some(plan))
 }
 
 /// The rows of `plan`'s files a reader asked for.

@@ -378,8 +378,7 @@ async fn prior_rows(
     txn: &mut Txn<'_>,
     q: PriorQuery,
 ) -> archive::Result<Option<polars::prelude::DataFrame>> {
-    txn.flush_tables().await?;
-    let plan = txn.scan_plan(q.table).await?;
+    let plan = txn.files_seen(q.table, None).await?.plan;
     if plan.files.is_empty() {
         return Ok(None);
     }

@@ -13,6 +13,7 @@ use crate::util::sha256_file;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use tracing::Instrument;
 
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -183,6 +184,9 @@ fn reader(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Result<AnyRead
 
 struct Progress {
     bar: Option<indicatif::ProgressBar>,
+    /// Files unchanged since an earlier run: counted, not listed (a drop folder keeps
+    /// every night's files).
+    unchanged: std::cell::Cell<usize>,
 }
 
 impl Progress {
@@ -197,7 +201,10 @@ impl Progress {
             );
             b
         });
-        Progress { bar }
+        Progress {
+            bar,
+            unchanged: Default::default(),
+        }
     }
 
     fn file_done(&self, r: &SourceReport) {
@@ -207,6 +214,9 @@ impl Progress {
                 b.set_message(format!("[{name}] {}: {}", r.path, r.status));
                 b.inc(1);
             }
+            None if r.status == SourceStatus::Unchanged => {
+                self.unchanged.set(self.unchanged.get() + 1)
+            }
             None => eprintln!(
                 "florarch: [{name}] {}: {} ({} rows, {} quarantined, {:.2} s)",
                 r.path, r.status, r.rows, r.quarantined, r.seconds
@@ -215,8 +225,12 @@ impl Progress {
     }
 
     fn finish(&self) {
-        if let Some(b) = &self.bar {
-            b.finish_and_clear();
+        match &self.bar {
+            Some(b) => b.finish_and_clear(),
+            None if self.unchanged.get() > 0 => {
+                eprintln!("florarch: {} files unchanged", self.unchanged.get())
+            }
+            None => {}
         }
     }
 }
@@ -233,7 +247,7 @@ pub enum RunError {
 /// Runs the pipeline over `archive` (one archive commit), or plans it with `dry_run`.
 pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<RunReport, RunError> {
     let start = Instant::now();
-    let files = plan_files(p);
+    let files = tracing::debug_span!("plan_files").in_scope(|| plan_files(p));
     let settle = opts.settle_seconds.unwrap_or(p.settle_seconds);
     let inputs: Vec<Input> = files
         .iter()
@@ -274,12 +288,18 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         return Ok(report);
     }
 
-    let mut txn = Txn::begin(archive, opts.txn.clone()).await?;
+    let mut txn = Txn::begin(archive, opts.txn.clone())
+        .instrument(tracing::debug_span!("begin"))
+        .await?;
     let checks = Checks {
         settle_seconds: Some(settle),
     };
     for input in &inputs {
-        for r in driver::ingest_input(&mut txn, input, checks).await? {
+        let span = tracing::debug_span!("input", path = %input.path.display());
+        for r in driver::ingest_input(&mut txn, input, checks)
+            .instrument(span)
+            .await?
+        {
             progress.file_done(&r);
             report.sources.push(r);
         }
@@ -315,7 +335,9 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         stored["unchanged_files"] = serde_json::json!(unchanged);
         let json = stored.to_string();
         txn.set_report(Some(report.pipeline.clone()), json);
-        txn.commit().await?;
+        txn.commit()
+            .instrument(tracing::debug_span!("txn_commit"))
+            .await?;
     }
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)

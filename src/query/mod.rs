@@ -4,6 +4,7 @@
 
 pub mod bbox;
 mod names;
+pub mod prune;
 pub mod summary;
 
 use crate::archive::snapshot::TableFiles;
@@ -116,9 +117,18 @@ pub async fn plan(snapshot: &Snapshot, sql: &str) -> Result<Vec<ScanPlan>, Query
         })
         .map(String::from)
         .collect();
+    // The table a simple query reads alone is opened only where its WHERE can match.
+    let bounded = prune::int_bounds(sql);
     let mut plans = Vec::new();
     for name in names {
-        plans.push(snapshot.table_files(&name).await?);
+        let bounds: Vec<(&str, i64, i64)> = match &bounded {
+            Some((table, bounds)) if *table == name => bounds
+                .iter()
+                .map(|b| (b.column.as_str(), b.lo, b.hi))
+                .collect(),
+            _ => vec![],
+        };
+        plans.push(snapshot.table_files_within(&name, &bounds).await?);
     }
     Ok(plans)
 }

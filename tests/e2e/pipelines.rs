@@ -476,3 +476,87 @@ fn a_long_life_keeps_runs_cheap_copies_recorded_checkpoints_and_lineage_compacte
     assert!(statuses(&r).iter().all(|(_, x)| x == "unchanged"), "{r}");
     ok(&archive, &["verify"], 0);
 }
+
+/// Hourly logs of one day land in one partition of `sensor_readings`: the commit after which
+/// it holds 16 small files compacts them, and the versions before read as they did. A query
+/// bounded by `ts_ns` opens only the files whose statistics allow it, with the same result.
+#[test]
+fn hourly_logs_are_compacted_in_their_day_and_a_bounded_query_opens_only_its_files() {
+    let d = tempfile::tempdir().unwrap();
+    let drop = d.path().join("drop");
+    std::fs::create_dir_all(&drop).unwrap();
+    let pipeline = d.path().join("hourly.toml");
+    std::fs::write(
+        &pipeline,
+        format!(
+            "archive = \"archive\"\nsettle_seconds = 0\n\n[[source]]\nname = \"garden\"\nreader = \"sensors\"\nglob = \"{}/*.csv\"\nkind = \"ultrasonic\"\ndevice = \"pi\"\n",
+            drop.display()
+        ),
+    )
+    .unwrap();
+    let archive = d.path().join("archive");
+    let day0 = 1_478_476_800_i64;
+    let log = |name: &str, start_s: i64| {
+        let mut text = String::from("Time,HCSR04_001,HCSR04_002,ObjectClass\n");
+        for k in 0..30 {
+            text += &format!(
+                "{},{:.2},1500.00,EMPTY\n",
+                start_s + k * 60,
+                2800.0 + k as f64
+            );
+        }
+        std::fs::write(drop.join(name), text).unwrap();
+    };
+    let partition_files = |as_of: &florarch::archive::AsOf| {
+        let a = florarch::archive::Archive::open(&archive).unwrap();
+        let snapshot = a.snapshot(as_of).unwrap();
+        let rt = tokio::runtime::Runtime::new().unwrap();
+        rt.block_on(snapshot.table_files("sensor_readings"))
+            .unwrap()
+            .files
+            .len()
+    };
+    let mut versions = vec![];
+    for hour in 0..17 {
+        log(&format!("h{hour:02}.csv"), day0 + hour * 3600);
+        let r = report(&run(&pipeline, &["--json"]));
+        versions.push(r["archive_version"].as_u64().unwrap());
+    }
+    // 15 files after 15 runs; the 16th run's commit compacted the day's 16 into one.
+    let at = |v: u64| florarch::archive::AsOf::Version(v);
+    assert_eq!(partition_files(&at(versions[14])), 15);
+    assert_eq!(partition_files(&at(versions[15])), 1);
+    assert_eq!(partition_files(&florarch::archive::AsOf::Head), 2);
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
+        17.0 * 60.0
+    );
+    let v14 = versions[14].to_string();
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM sensor_readings", Some(&v14)),
+        15.0 * 60.0
+    );
+    ok(&archive, &["verify"], 0);
+    // Three more days, one file each: a query of the last two opens two files of five,
+    // and counts what an unprunable form of the same condition counts.
+    for day in 1..=3 {
+        log(&format!("day{day}.csv"), day0 + day * 86_400);
+    }
+    report(&run(&pipeline, &["--json"]));
+    let from = (day0 + 2 * 86_400) * 1_000_000_000;
+    let bounded = format!("SELECT count(*) FROM sensor_readings WHERE ts_ns >= {from}");
+    let a = florarch::archive::Archive::open(&archive).unwrap();
+    let snapshot = a.snapshot(&florarch::archive::AsOf::Head).unwrap();
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let plans = rt
+        .block_on(florarch::query::plan(&snapshot, &bounded))
+        .unwrap();
+    assert_eq!(plans[0].files.len(), 2, "{:?}", plans[0].files);
+    let unbounded = format!("SELECT count(*) FROM sensor_readings WHERE ts_ns + 0 >= {from}");
+    let plans = rt
+        .block_on(florarch::query::plan(&snapshot, &unbounded))
+        .unwrap();
+    assert_eq!(plans[0].files.len(), 5);
+    assert_eq!(scalar(&archive, &bounded, None), 2.0 * 60.0);
+    assert_eq!(scalar(&archive, &unbounded, None), 2.0 * 60.0);
+}

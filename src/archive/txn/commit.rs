@@ -2,10 +2,24 @@
 //! log entry written last.
 
 use super::*;
+use tracing::Instrument;
 
-/// Files a lineage table may hold before a commit compacts it, and the compacted size.
-const LINEAGE_FILES: usize = 16;
-const LINEAGE_TARGET_BYTES: u64 = 256 << 20;
+/// Small files a partition may hold before a commit that wrote to its table compacts them
+/// (compaction merges files within a partition only).
+const SMALL_FILES: usize = 16;
+/// Tables compacted that way, each towards its file size (a file this large is not small).
+/// The lineage tables are small whole; appended records grow by a file per source, and a
+/// file of 32 MB is large enough to stop rewriting it. (`sensor_readings` is partitioned
+/// by day: a nightly log is one file in a new partition, hourly logs are 24 in one.)
+const COMPACTED: [(&str, u64); 7] = [
+    (tables::SOURCES, 256 << 20),
+    (tables::RUNS, 256 << 20),
+    (tables::QUARANTINE, 256 << 20),
+    (tables::SENSOR_READINGS, 32 << 20),
+    (tables::MARKER_FRAMES, 32 << 20),
+    (tables::MARKER_POINTS, 32 << 20),
+    (tables::STEM_TRACKS, 32 << 20),
+];
 
 impl<'a> Txn<'a> {
     /// Writes the `sources` and `runs` rows, commits one Delta version per touched table, and
@@ -71,7 +85,9 @@ impl<'a> Txn<'a> {
 
         crash::point("before-table-commits");
         self.commit_pending().await?;
-        self.compact_lineage().await?;
+        self.compact_small_files()
+            .instrument(tracing::debug_span!("compact_small_files"))
+            .await?;
         crash::point("before-log");
         let entry = LogEntry {
             version: self.version,
@@ -101,17 +117,25 @@ impl<'a> Txn<'a> {
         Ok(entry)
     }
 
-    /// Every commit adds a small file to `sources` and `runs` (and often `quarantine`), which
-    /// every writer reads whole (the known sources) and readers scan: once a table holds
-    /// `LINEAGE_FILES` files they are compacted into one, in this commit, so that the cost
-    /// of a commit stays flat over years of nightly runs (the soak benchmark).
-    async fn compact_lineage(&mut self) -> Result<()> {
-        for table in [tables::SOURCES, tables::RUNS, tables::QUARANTINE] {
-            let Some(t) = self.tables.get(table) else {
+    /// Every commit adds a small file to `sources` and `runs` (and often `quarantine`), and
+    /// every source one to the tables it fills. Writers read these tables' logs, and readers
+    /// open every file: once a partition of a table this commit wrote holds `SMALL_FILES`
+    /// small files, they are compacted in this commit, so that a night's run and query cost
+    /// the same after years as in the first weeks (the soak benchmark).
+    async fn compact_small_files(&mut self) -> Result<()> {
+        for (table, target_bytes) in COMPACTED {
+            if !self.touched.contains(table) {
                 continue;
-            };
-            if delta::active_files(table, t).await?.len() >= LINEAGE_FILES {
-                self.compact(table, LINEAGE_TARGET_BYTES).await?;
+            }
+            let t = self.table(table).await?;
+            let mut small = std::collections::HashMap::<&str, usize>::new();
+            let files = delta::active_files(table, t).await?;
+            for f in files.iter().filter(|f| (f.bytes as u64) < target_bytes) {
+                let partition = f.path.rsplit_once('/').map_or("", |(dir, _)| dir);
+                *small.entry(partition).or_default() += 1;
+            }
+            if small.values().any(|&n| n >= SMALL_FILES) {
+                self.compact(table, target_bytes).await?;
             }
         }
         Ok(())
@@ -134,8 +158,11 @@ impl<'a> Txn<'a> {
                     None => records.push(record_file(&dir, &rel)?),
                 }
             }
-            let table = self.tables.get_mut(&name).expect("pending tables are open");
-            let v = delta::commit_adds(&name, table, adds, self.version, &self.run_id).await?;
+            let (version, run_id) = (self.version, self.run_id.clone());
+            let table = self.table(&name).await?;
+            let v = delta::commit_adds(&name, table, adds, version, &run_id)
+                .instrument(tracing::debug_span!("commit", table = name.as_str()))
+                .await?;
             self.pins
                 .get_mut(&name)
                 .expect("open tables are pinned")

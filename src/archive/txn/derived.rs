@@ -7,10 +7,8 @@ impl<'a> Txn<'a> {
     /// Compacts a table's small files (Delta optimize). Time travel is kept: removed files
     /// stay on disk and earlier versions still read them.
     pub async fn compact(&mut self, table: &str, target_bytes: u64) -> Result<(u64, u64)> {
-        let t = self
-            .tables
-            .remove(table)
-            .ok_or_else(|| ArchiveError::UnknownTable(table.to_string()))?;
+        self.table(table).await?;
+        let t = self.tables.remove(table).expect("loaded above");
         let before = delta::active_files(table, &t).await?;
         let (t, added, removed) = delta::compact(
             table,
@@ -53,32 +51,37 @@ impl<'a> Txn<'a> {
     }
 
     /// The data files of `table` as this transaction sees it now, with its columns.
-    pub async fn scan_plan(&self, table: &str) -> Result<crate::archive::snapshot::TableFiles> {
-        let t = self
-            .tables
-            .get(table)
-            .ok_or_else(|| ArchiveError::UnknownTable(table.to_string()))?;
-        crate::archive::snapshot::TableFiles::of(table, t, &self.archive.table_path(table)).await
+    pub async fn scan_plan(&mut self, table: &str) -> Result<crate::archive::snapshot::TableFiles> {
+        let dir = self.archive.table_path(table);
+        let t = self.table(table).await?;
+        crate::archive::snapshot::TableFiles::of(table, t, &dir).await
     }
 
-    /// `plan` (from [`Txn::scan_plan`]) without the files whose statistics put every value
-    /// of an Int64 column outside the bounds.
-    pub async fn narrow(
-        &self,
-        mut plan: crate::archive::snapshot::TableFiles,
-        within: (&str, i64, i64),
-    ) -> Result<crate::archive::snapshot::TableFiles> {
-        let t = self
-            .tables
-            .get(&plan.table)
-            .ok_or_else(|| ArchiveError::UnknownTable(plan.table.clone()))?;
-        let outside = delta::files_outside(&plan.table, t, within).await?;
-        let dir = self.archive.table_path(&plan.table);
-        plan.files.retain(|f| {
-            f.strip_prefix(&dir)
-                .map_or(true, |rel| !outside.contains(&*rel.to_string_lossy()))
-        });
-        Ok(plan)
+    /// The data files of `table` as this transaction sees them, without committing
+    /// anything: its committed files and those it accepted since (so two files of one run
+    /// that overlap are compared too), only those in the partition `column=value` if given,
+    /// each with its statistics so that [`SeenFiles::within`] can prune them.
+    pub async fn files_seen(
+        &mut self,
+        table: &str,
+        partition: Option<(&str, &str)>,
+    ) -> Result<SeenFiles> {
+        let dir = self.archive.table_path(table);
+        let t = self.table(table).await?;
+        let mut plan = crate::archive::snapshot::TableFiles::of_columns(table, t)?;
+        let mut files = delta::active_files_with_stats(table, t).await?;
+        for add in self.pending.get(table).into_iter().flatten() {
+            let rel = percent_encoding::percent_decode_str(&add.path).decode_utf8_lossy();
+            files.push((rel.into_owned(), add.stats.clone()));
+        }
+        if let Some((column, value)) = partition {
+            let part = format!("{column}={value}");
+            files.retain(|(rel, _)| rel.split('/').any(|c| c == part));
+        }
+        files.sort();
+        let (paths, stats) = files.into_iter().map(|(rel, s)| (dir.join(rel), s)).unzip();
+        plan.files = paths;
+        Ok(SeenFiles { plan, stats })
     }
 
     /// Appends rows a model or derivation computed (no source file: lineage is the run).
@@ -95,10 +98,8 @@ impl<'a> Txn<'a> {
             check_batch(schema, b)?;
         }
         let rows: u64 = batches.iter().map(|b| b.num_rows() as u64).sum();
-        let t = self
-            .tables
-            .remove(table)
-            .ok_or_else(|| ArchiveError::UnknownTable(table.to_string()))?;
+        self.table(table).await?;
+        let t = self.tables.remove(table).expect("loaded above");
         let before = delta::active_files(table, &t).await?;
         let t = delta::overwrite(
             table,
@@ -145,5 +146,26 @@ impl<'a> Txn<'a> {
                 .extend(removed);
         }
         Ok(())
+    }
+}
+
+/// Files of a table with their Delta statistics (see [`Txn::files_seen`]).
+pub struct SeenFiles {
+    pub plan: crate::archive::snapshot::TableFiles,
+    stats: Vec<Option<String>>,
+}
+
+impl SeenFiles {
+    /// Without the files whose statistics put every value of an Int64 column outside the
+    /// bounds.
+    pub fn within(self, bounds: (&str, i64, i64)) -> crate::archive::snapshot::TableFiles {
+        let mut plan = self.plan;
+        plan.files = std::mem::take(&mut plan.files)
+            .into_iter()
+            .zip(&self.stats)
+            .filter(|(_, s)| !delta::stats_outside(s.as_deref(), bounds))
+            .map(|(f, _)| f)
+            .collect();
+        plan
     }
 }

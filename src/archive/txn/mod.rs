@@ -29,8 +29,10 @@ use deltalake::writer::{DeltaWriter, RecordBatchWriter};
 use deltalake::DeltaTable;
 use std::collections::BTreeMap;
 use std::time::Duration;
+use tracing::Instrument;
 
 pub use super::lineage::{SourceOutcome, SourceRecord};
+pub use derived::SeenFiles;
 
 /// Options of a write transaction.
 #[derive(Debug, Clone)]
@@ -78,7 +80,9 @@ impl<'a> Txn<'a> {
         // Scratch files of a killed writer: only a writer uses them, and we hold the lock.
         let _ = std::fs::remove_dir_all(txn.scratch_dir());
         txn.pins = head.tables.clone();
-        txn.prepare_tables().await?;
+        txn.prepare_tables()
+            .instrument(tracing::debug_span!("prepare_tables"))
+            .await?;
         Ok(txn)
     }
 

@@ -1,5 +1,6 @@
 //! Before a transaction writes: tables created, tables a killed writer left ahead of their
-//! pins restored, and the nullable columns of newer schema versions added.
+//! pins restored, and the nullable columns of newer schema versions added; the tables a
+//! transaction uses, loaded when it first uses them.
 
 use super::*;
 
@@ -12,7 +13,18 @@ impl<'a> Txn<'a> {
         for schema in schemas {
             let name = schema.name.clone();
             let url = self.archive.table_url(&name)?;
-            let exists = self.archive.table_path(&name).join("_delta_log").is_dir();
+            let log_dir = self.archive.table_path(&name).join("_delta_log");
+            let exists = log_dir.is_dir();
+            // A table the head pins at its latest version and current schema is loaded only
+            // when this transaction uses it (`Txn::table`): a killed writer's leftovers start
+            // with the version after the pin, so one file test finds them. A nightly run then
+            // opens the few tables it writes, not every table of the archive.
+            if let Some(pin) = self.pins.get(&name) {
+                let next = log_dir.join(format!("{:020}.json", pin.delta_version + 1));
+                if exists && pin.schema_version == schema.version && !next.exists() {
+                    continue;
+                }
+            }
             let mut table = if exists {
                 delta::load(&name, url.clone(), None).await?
             } else {
@@ -82,5 +94,17 @@ impl<'a> Txn<'a> {
             self.tables.insert(name, table);
         }
         Ok(())
+    }
+
+    /// A table of the archive as this transaction sees it, loaded on first use.
+    pub(super) async fn table(&mut self, name: &str) -> Result<&mut DeltaTable> {
+        if !self.pins.contains_key(name) {
+            return Err(ArchiveError::UnknownTable(name.to_string()));
+        }
+        if !self.tables.contains_key(name) {
+            let table = delta::load(name, self.archive.table_url(name)?, None).await?;
+            self.tables.insert(name.to_string(), table);
+        }
+        Ok(self.tables.get_mut(name).expect("loaded above"))
     }
 }

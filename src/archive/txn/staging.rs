@@ -23,10 +23,7 @@ impl<'a> Txn<'a> {
             return Ok(());
         }
         if !stage.writers.contains_key(table) {
-            let t = self
-                .tables
-                .get(table)
-                .ok_or_else(|| ArchiveError::UnknownTable(table.to_string()))?;
+            let t = self.table(table).await?;
             let writer = RecordBatchWriter::for_table(t)
                 .map_err(|e| ArchiveError::delta(table, e))?
                 .with_writer_properties(writer_properties())
@@ -231,16 +228,12 @@ impl<'a> Txn<'a> {
     /// The sources the archive already holds (as of the version this transaction started from).
     pub async fn known_sources(&mut self) -> Result<&KnownSources> {
         if self.known.is_none() {
-            let table = self
-                .tables
-                .get(crate::schema::tables::SOURCES)
-                .ok_or_else(|| ArchiveError::UnknownTable(tables::SOURCES.into()))?;
+            let dir = self.archive.table_path(tables::SOURCES);
+            let table = self.table(tables::SOURCES).await?;
             self.known = Some(
-                lineage::known_sources(
-                    table,
-                    &self.archive.table_path(crate::schema::tables::SOURCES),
-                )
-                .await?,
+                lineage::known_sources(table, &dir)
+                    .instrument(tracing::debug_span!("known_sources"))
+                    .await?,
             );
         }
         Ok(self.known.as_ref().expect("loaded above"))
