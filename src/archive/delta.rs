@@ -164,7 +164,7 @@ fn commit_properties(archive_version: u64, run_id: &str) -> CommitProperties {
 /// renamed), so a writer killed while writing one leaves every version readable.
 pub async fn checkpoint_if_due(name: &str, table: &DeltaTable) -> Result<()> {
     let version = version_of(table);
-    if version > 0 && version % CHECKPOINT_EVERY == 0 {
+    if version > 0 && version.is_multiple_of(CHECKPOINT_EVERY) {
         deltalake::checkpoints::create_checkpoint(table, None)
             .await
             .map_err(|e| ArchiveError::delta(name, e))?;
