@@ -27,6 +27,29 @@ pub async fn create_table(url: Url, schema: &TableSchema) -> Result<DeltaTable> 
         .try_into_kernel()
         .map_err(|e| ArchiveError::delta(&schema.name, e))?;
     let fields: Vec<StructField> = kernel.fields().cloned().collect();
+    create_with(url, schema, fields, schema.partition_by.clone()).await
+}
+
+/// Creates a table at `url` with the columns and partitions `source` has at its loaded
+/// version (an export keeps the schema a version had).
+pub async fn create_like(url: Url, name: &str, source: &DeltaTable) -> Result<DeltaTable> {
+    let snapshot = source
+        .snapshot()
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    let fields: Vec<StructField> = snapshot.schema().fields().cloned().collect();
+    let partitions = snapshot.metadata().partition_columns().to_vec();
+    let schema = crate::schema::SchemaSet::embedded()
+        .get(name)
+        .map_err(|_| ArchiveError::UnknownTable(name.to_string()))?;
+    create_with(url, schema, fields, partitions).await
+}
+
+async fn create_with(
+    url: Url,
+    schema: &TableSchema,
+    fields: Vec<StructField>,
+    partitions: Vec<String>,
+) -> Result<DeltaTable> {
     if let Ok(dir) = url.to_file_path() {
         std::fs::create_dir_all(&dir).map_err(|e| ArchiveError::io(&dir, e))?;
     }
@@ -38,7 +61,7 @@ pub async fn create_table(url: Url, schema: &TableSchema) -> Result<DeltaTable> 
         .with_table_name(&schema.name)
         .with_comment(&schema.description)
         .with_columns(fields)
-        .with_partition_columns(schema.partition_by.clone())
+        .with_partition_columns(partitions)
         .with_save_mode(SaveMode::Ignore)
         .with_configuration_property(TableProperty::LogRetentionDuration, Some(RETENTION))
         .with_configuration_property(TableProperty::DeletedFileRetentionDuration, Some(RETENTION))
@@ -72,13 +95,21 @@ pub struct ActiveFile {
     pub bytes: i64,
 }
 
-pub async fn active_files(name: &str, table: &DeltaTable) -> Result<Vec<ActiveFile>> {
-    let views: Vec<_> = table
+/// Every active data file of a loaded table version, in one pass over its log.
+async fn active_views(
+    name: &str,
+    table: &DeltaTable,
+) -> Result<Vec<deltalake::kernel::LogicalFileView>> {
+    table
         .get_active_add_actions_by_partitions(&[])
         .try_collect()
         .await
-        .map_err(|e| ArchiveError::delta(name, e))?;
-    let mut out: Vec<ActiveFile> = views
+        .map_err(|e| ArchiveError::delta(name, e))
+}
+
+pub async fn active_files(name: &str, table: &DeltaTable) -> Result<Vec<ActiveFile>> {
+    let mut out: Vec<ActiveFile> = active_views(name, table)
+        .await?
         .iter()
         .map(|v| ActiveFile {
             path: v.path().into_owned(),
@@ -90,19 +121,27 @@ pub async fn active_files(name: &str, table: &DeltaTable) -> Result<Vec<ActiveFi
 }
 
 /// Active data files of a loaded table version with their statistics (the JSON of the
-/// add action), in one pass over the log; paths relative to the table folder, decoded.
+/// add action); paths relative to the table folder, decoded.
 pub async fn active_files_with_stats(
     name: &str,
     table: &DeltaTable,
 ) -> Result<Vec<(String, Option<String>)>> {
-    let views: Vec<_> = table
-        .get_active_add_actions_by_partitions(&[])
-        .try_collect()
-        .await
-        .map_err(|e| ArchiveError::delta(name, e))?;
-    Ok(views
+    Ok(active_views(name, table)
+        .await?
         .iter()
         .map(|v| (v.path().into_owned(), v.stats()))
+        .collect())
+}
+
+/// The add action of every active data file (with its statistics), by decoded relative path.
+/// (`add_action` is deprecated in favour of reading Arrow arrays; an export needs the action
+/// itself, path encoding, partition values and statistics exactly as the log had them.)
+#[allow(deprecated)]
+pub async fn active_adds(name: &str, table: &DeltaTable) -> Result<Vec<(String, Add)>> {
+    Ok(active_views(name, table)
+        .await?
+        .iter()
+        .map(|v| (v.path().into_owned(), v.add_action()))
         .collect())
 }
 

@@ -122,6 +122,23 @@ pub fn head(dir: &Path) -> Result<Option<LogEntry>> {
     }
 }
 
+/// The size and sha256 of every data file the commits up to `version` recorded, by table and
+/// path.
+pub fn recorded_files(
+    dir: &Path,
+    version: u64,
+) -> Result<std::collections::HashMap<(String, String), (u64, String)>> {
+    let mut recorded = std::collections::HashMap::new();
+    for v in versions(dir)?.into_iter().filter(|&v| v <= version) {
+        for (table, files) in read(dir, v)?.files {
+            for f in files {
+                recorded.insert((table.clone(), f.path), (f.bytes, f.sha256));
+            }
+        }
+    }
+    Ok(recorded)
+}
+
 pub fn read_all(dir: &Path) -> Result<Vec<LogEntry>> {
     versions(dir)?.into_iter().map(|v| read(dir, v)).collect()
 }

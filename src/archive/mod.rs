@@ -20,6 +20,7 @@ mod column_group;
 pub mod crash;
 pub mod datafile;
 pub mod delta;
+pub mod export;
 mod file_stats;
 mod groups;
 pub mod layout;
@@ -30,6 +31,7 @@ pub mod maintain;
 pub mod points;
 pub mod snapshot;
 mod stage;
+pub mod tags;
 pub mod txn;
 pub mod verify;
 
@@ -157,6 +159,33 @@ impl Archive {
         Ok(Archive { root, schemas })
     }
 
+    /// Makes `root` (a new or empty folder) an archive folder without any version yet: what
+    /// `init` and `export` start from.
+    pub(crate) fn create_folder(root: &Path, schemas: SchemaSet) -> Result<Archive> {
+        let root = absolute(root)?;
+        check_path_is_usable(&root)?;
+        std::fs::create_dir_all(&root).map_err(|e| ArchiveError::io(&root, e))?;
+        let nonempty = std::fs::read_dir(&root)
+            .map_err(|e| ArchiveError::io(&root, e))?
+            .next()
+            .is_some();
+        if nonempty {
+            return Err(ArchiveError::Invalid(format!(
+                "{} is not empty and not an archive; an archive is made in an empty or new folder",
+                root.display()
+            )));
+        }
+        let marker = Marker {
+            format: FORMAT,
+            archive_id: uuid::Uuid::new_v4().to_string(),
+            created: chrono::Utc::now().to_rfc3339(),
+        };
+        let marker_path = root.join(MARKER);
+        let text = serde_json::to_string_pretty(&marker).expect("marker serialises");
+        std::fs::write(&marker_path, text).map_err(|e| ArchiveError::io(&marker_path, e))?;
+        Archive::open_with_schemas(&root, schemas)
+    }
+
     /// Creates an archive (or finishes creating one an earlier `init` left half-done) and
     /// commits archive version 0 with every table empty. Returns the archive and whether it
     /// was created now (false: it already had a committed version).
@@ -170,29 +199,11 @@ impl Archive {
         command: &str,
     ) -> Result<(Archive, bool)> {
         let root = absolute(root.as_ref())?;
-        check_path_is_usable(&root)?;
-        std::fs::create_dir_all(&root).map_err(|e| ArchiveError::io(&root, e))?;
-        let marker_path = root.join(MARKER);
-        if !marker_path.exists() {
-            let nonempty = std::fs::read_dir(&root)
-                .map_err(|e| ArchiveError::io(&root, e))?
-                .next()
-                .is_some();
-            if nonempty {
-                return Err(ArchiveError::Invalid(format!(
-                    "{} is not empty and not an archive; init needs an empty or new folder",
-                    root.display()
-                )));
-            }
-            let marker = Marker {
-                format: FORMAT,
-                archive_id: uuid::Uuid::new_v4().to_string(),
-                created: chrono::Utc::now().to_rfc3339(),
-            };
-            let text = serde_json::to_string_pretty(&marker).expect("marker serialises");
-            std::fs::write(&marker_path, text).map_err(|e| ArchiveError::io(&marker_path, e))?;
-        }
-        let archive = Archive::open_with_schemas(&root, schemas)?;
+        let archive = if root.join(MARKER).exists() {
+            Archive::open_with_schemas(&root, schemas)?
+        } else {
+            Archive::create_folder(&root, schemas)?
+        };
         let txn = Txn::begin_init(&archive, command).await?;
         let created = txn.is_some();
         if let Some(txn) = txn {
@@ -245,7 +256,21 @@ impl Archive {
     }
 }
 
+/// The archive's folder as an absolute path. A URL (`s3://bucket/prefix`) is refused: until
+/// object storage is supported, it would otherwise be taken for a relative folder `s3:`.
 fn absolute(p: &Path) -> Result<PathBuf> {
+    let text = p.to_string_lossy();
+    if let Some((scheme, _)) = text.split_once("://") {
+        if !scheme.is_empty()
+            && scheme
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '+')
+        {
+            return Err(ArchiveError::Invalid(format!(
+                "{text}: archives on object storage ({scheme}://) are not supported yet; give a local folder"
+            )));
+        }
+    }
     Ok(crate::util::normalize_path(p))
 }
 

@@ -11,11 +11,15 @@ pub enum AsOf {
     Version(u64),
     /// The newest version committed at or before this time.
     Time(chrono::DateTime<chrono::Utc>),
+    /// The version a tag names (`florarch tag`).
+    Tag(String),
 }
 
-/// An `--as-of` that is neither a version nor a time.
+/// An `--as-of` that is neither a version, a time nor a tag name.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("'{text}' is neither an archive version (an integer) nor an RFC 3339 time: {reason}")]
+#[error(
+    "'{text}' is neither an archive version (an integer), an RFC 3339 time nor a tag: {reason}"
+)]
 pub struct ParseAsOfError {
     pub text: String,
     pub reason: String,
@@ -23,10 +27,19 @@ pub struct ParseAsOfError {
 
 impl std::str::FromStr for AsOf {
     type Err = ParseAsOfError;
-    /// An integer is a version; anything else must be an RFC 3339 time.
+    /// An integer is a version, a name that starts with a letter a tag; anything else must
+    /// be an RFC 3339 time.
     fn from_str(s: &str) -> std::result::Result<AsOf, ParseAsOfError> {
         if let Ok(v) = s.parse::<u64>() {
             return Ok(AsOf::Version(v));
+        }
+        if s.starts_with(|c: char| c.is_ascii_alphabetic()) {
+            return super::tags::check_name(s)
+                .map(|()| AsOf::Tag(s.to_string()))
+                .map_err(|reason| ParseAsOfError {
+                    text: s.into(),
+                    reason,
+                });
         }
         chrono::DateTime::parse_from_rfc3339(s)
             .map(|t| AsOf::Time(t.with_timezone(&chrono::Utc)))
@@ -81,6 +94,8 @@ pub struct SnapshotTable {
 pub struct Snapshot {
     archive: Archive,
     entry: LogEntry,
+    /// The tag the version was named by, when it was resolved from one.
+    tag: Option<String>,
 }
 
 impl Snapshot {
@@ -92,6 +107,7 @@ impl Snapshot {
         };
         let version = match as_of {
             AsOf::Head => latest,
+            AsOf::Tag(name) => super::tags::version_of(archive, name)?,
             AsOf::Version(v) => {
                 if !versions.contains(v) {
                     return Err(ArchiveError::NoSuchVersion { asked: *v, latest });
@@ -114,7 +130,16 @@ impl Snapshot {
         Ok(Snapshot {
             archive: archive.clone(),
             entry: log::read(&dir, version)?,
+            tag: match as_of {
+                AsOf::Tag(name) => Some(name.clone()),
+                _ => None,
+            },
         })
+    }
+
+    /// The tag this snapshot was resolved from (`--as-of TAG`), for results to record.
+    pub fn tag(&self) -> Option<&str> {
+        self.tag.as_deref()
     }
 
     pub fn version(&self) -> u64 {

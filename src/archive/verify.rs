@@ -4,7 +4,6 @@
 use super::{delta, log, Archive, AsOf, Result};
 use crate::util::sha256_file;
 use serde::Serialize;
-use std::collections::HashMap;
 use std::time::Instant;
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -31,18 +30,7 @@ pub struct VerifyReport {
 pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
     let start = Instant::now();
     let snapshot = archive.snapshot(as_of)?;
-    let mut recorded: HashMap<(String, String), (u64, String)> = HashMap::new();
-    for v in log::versions(&archive.log_dir())?
-        .into_iter()
-        .filter(|&v| v <= snapshot.version())
-    {
-        let entry = log::read(&archive.log_dir(), v)?;
-        for (table, files) in entry.files {
-            for f in files {
-                recorded.insert((table.clone(), f.path), (f.bytes, f.sha256));
-            }
-        }
-    }
+    let recorded = log::recorded_files(&archive.log_dir(), snapshot.version())?;
     let mut report = VerifyReport {
         archive_version: snapshot.version(),
         tables: 0,

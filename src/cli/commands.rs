@@ -4,7 +4,7 @@ use super::{
     parse_as_of, runtime, BoxArgs, Cli, CliError, CliResult, Command, DeriveCommand, QueryArgs,
     RenderCommand, RunArgs, EXIT_OK, EXIT_REJECTED,
 };
-use crate::archive::{verify, Archive, ArchiveError, LogEntry, TxnOptions};
+use crate::archive::{tags, verify, Archive, ArchiveError, LogEntry, TxnOptions};
 use crate::derive::{Derivation, OccupancyParams};
 use crate::pipeline::{self, Pipeline, RunReport};
 use crate::query;
@@ -49,6 +49,45 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         Command::Summary { as_of } => summary(&dir, as_of.as_deref(), g.json),
         Command::Bbox(args) => run_box(&dir, args, g.json),
         Command::Log { table } => log(&dir, table.as_deref(), g.json),
+        Command::Export { dest, as_of } => {
+            let archive = Archive::open(&dir)?;
+            let as_of = parse_as_of(as_of.as_deref())?;
+            let r = runtime()?.block_on(crate::archive::export::export(
+                &archive,
+                &as_of,
+                dest,
+                command_line,
+            ))?;
+            if g.json {
+                println!("{}", serde_json::to_string(&r).expect("reports serialise"));
+            } else {
+                eprintln!(
+                    "florarch: archive version {} exported to {}: {} tables, {} files, {} bytes{}",
+                    r.archive_version,
+                    r.destination,
+                    r.tables,
+                    r.files,
+                    r.bytes,
+                    if r.tags.is_empty() {
+                        String::new()
+                    } else {
+                        format!(", tags {}", r.tags.join(", "))
+                    }
+                );
+            }
+            Ok(EXIT_OK)
+        }
+        Command::Tag {
+            name,
+            as_of,
+            message,
+        } => tag(
+            &dir,
+            name.as_deref(),
+            as_of.as_deref(),
+            message.as_deref(),
+            g.json,
+        ),
         Command::Verify { as_of } => {
             let archive = Archive::open(&dir)?;
             let as_of = parse_as_of(as_of.as_deref())?;
@@ -290,8 +329,47 @@ fn run_box(dir: &std::path::Path, args: &BoxArgs, json: bool) -> CliResult {
     Ok(EXIT_OK)
 }
 
+/// `tag NAME`: names a version; `tag`: lists the tags.
+fn tag(
+    dir: &std::path::Path,
+    name: Option<&str>,
+    as_of: Option<&str>,
+    message: Option<&str>,
+    json: bool,
+) -> CliResult {
+    let archive = Archive::open(dir)?;
+    let Some(name) = name else {
+        let tags = tags::list(&archive)?;
+        if json {
+            println!("{}", serde_json::to_string(&tags).expect("tags serialise"));
+        }
+        for t in tags.iter().filter(|_| !json) {
+            let message = t.message.as_deref().unwrap_or("");
+            println!("{:<20} {:>5}  {}  {message}", t.name, t.version, t.time);
+        }
+        return Ok(EXIT_OK);
+    };
+    let t = tags::create(&archive, name, &parse_as_of(as_of)?, message)?;
+    if json {
+        println!("{}", serde_json::to_string(&t).expect("tags serialise"));
+    } else {
+        eprintln!(
+            "florarch: tag {} names archive version {}",
+            t.name, t.version
+        );
+    }
+    Ok(EXIT_OK)
+}
+
 fn log(dir: &std::path::Path, table: Option<&str>, json: bool) -> CliResult {
     let archive = Archive::open(dir)?;
+    let tags = tags::list(&archive)?;
+    let tags_of = |v: u64| -> Vec<&str> {
+        tags.iter()
+            .filter(|t| t.version == v)
+            .map(|t| t.name.as_str())
+            .collect()
+    };
     if let Some(t) = table {
         if !archive.head()?.tables.contains_key(t) {
             return Err(CliError::Usage(format!("no table '{t}' in the archive")));
@@ -316,6 +394,7 @@ fn log(dir: &std::path::Path, table: Option<&str>, json: bool) -> CliResult {
                     "sources": e.sources,
                     "tables": e.tables,
                     "repaired": e.repaired,
+                    "tags": tags_of(e.version),
                 })
             })
             .collect();
@@ -324,8 +403,9 @@ fn log(dir: &std::path::Path, table: Option<&str>, json: bool) -> CliResult {
     }
     for e in &entries {
         let rows: Vec<String> = e.rows.iter().map(|(t, n)| format!("{t}+{n}")).collect();
+        let tagged = tags_of(e.version);
         println!(
-            "{:>5}  {}  {:<8}  sources {:<3}  {}  `{}`",
+            "{:>5}  {}  {:<8}  sources {:<3}  {}  `{}`{}",
             e.version,
             e.time,
             e.operation,
@@ -335,7 +415,12 @@ fn log(dir: &std::path::Path, table: Option<&str>, json: bool) -> CliResult {
             } else {
                 rows.join(" ")
             },
-            e.command
+            e.command,
+            if tagged.is_empty() {
+                String::new()
+            } else {
+                format!("  [tag {}]", tagged.join(", "))
+            }
         );
     }
     Ok(EXIT_OK)

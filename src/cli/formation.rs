@@ -168,8 +168,13 @@ fn evaluate(
         v["raster"] = raster.display().to_string().into();
         println!("{v}");
     } else {
+        let tag = ev
+            .tag_read
+            .as_deref()
+            .map(|t| format!(", tag {t}"))
+            .unwrap_or_default();
         println!(
-            "{} ({}x{}) against {} runs of {states} states, radius {radius} (archive version {}):",
+            "{} ({}x{}) against {} runs of {states} states, radius {radius} (archive version {}{tag}):",
             raster.display(),
             ev.width,
             ev.height,

@@ -133,19 +133,40 @@ pub enum Command {
     /// What an archive version holds, on one screen: rows per table, points per scan
     /// timestep, load and markers per load-test frame, stems, sensor readings, quarantine.
     Summary {
-        /// Archive version or RFC 3339 time (default: the newest).
-        #[arg(long, value_name = "VERSION|TIME")]
+        /// Archive version, RFC 3339 time or tag (default: the newest).
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
         as_of: Option<String>,
     },
-    /// List archive versions: time, command, rows per table, sources.
+    /// Name an archive version (a paper's data, a calibration's input): an immutable tag,
+    /// accepted wherever --as-of is. Without NAME, list the tags.
+    Tag {
+        /// The tag: a letter, then letters, digits, '.', '_' or '-'.
+        name: Option<String>,
+        /// The version to name (default: the newest).
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
+        as_of: Option<String>,
+        /// Why this version is named (stored with the tag).
+        #[arg(long, short)]
+        message: Option<String>,
+    },
+    /// Write one archive version as an archive of its own (its data files, Delta logs that
+    /// read them, lineage, the version's log entry and tags), to hand a paper's data over.
+    Export {
+        /// A new or empty folder.
+        dest: PathBuf,
+        /// The version to export (default: the newest).
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
+        as_of: Option<String>,
+    },
+    /// List archive versions: time, command, rows per table, sources, tags.
     Log {
         /// Only versions that added rows to this table.
         table: Option<String>,
     },
     /// Recompute the sha256 of every data file and compare with the recorded one.
     Verify {
-        /// Archive version or RFC 3339 time to verify (default: the newest).
-        #[arg(long, value_name = "VERSION|TIME")]
+        /// Archive version, RFC 3339 time or tag to verify (default: the newest).
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
         as_of: Option<String>,
     },
     /// Compact small data files (Delta optimize), keeping time travel to older versions.
@@ -270,8 +291,8 @@ pub enum FormationCommand {
         states: u8,
         #[arg(long, default_value_t = 1)]
         radius: u32,
-        /// Archive version or RFC 3339 time of the runs to compare with (default: newest).
-        #[arg(long, value_name = "VERSION|TIME")]
+        /// Archive version, RFC 3339 time or tag of the runs to compare with (default: newest).
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
         as_of: Option<String>,
     },
     /// The whole phase space of a small automaton: attractors, basins, Garden of Eden, and
@@ -521,8 +542,8 @@ pub struct BoxArgs {
     /// Only this timestep.
     #[arg(long)]
     pub timestep: Option<i32>,
-    /// Archive version (integer) or RFC 3339 time to read (default: the newest).
-    #[arg(long, value_name = "VERSION|TIME")]
+    /// Archive version (integer), RFC 3339 time or tag to read (default: the newest).
+    #[arg(long, value_name = "VERSION|TIME|TAG")]
     pub as_of: Option<String>,
     /// Print only the row-group figures (JSON with --json).
     #[arg(long)]
@@ -551,8 +572,8 @@ fn parse_xyz(s: &str) -> Result<[f64; 3], String> {
 pub struct QueryArgs {
     /// SQL (polars dialect).
     pub sql: String,
-    /// Archive version (integer) or RFC 3339 time to read (default: the newest).
-    #[arg(long, value_name = "VERSION|TIME")]
+    /// Archive version (integer), RFC 3339 time or tag to read (default: the newest).
+    #[arg(long, value_name = "VERSION|TIME|TAG")]
     pub as_of: Option<String>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = crate::query::OutputFormat::Table)]

@@ -101,6 +101,8 @@ pub struct Evaluation {
     pub states: u8,
     pub radius: u32,
     pub archive_version_read: u64,
+    /// The tag of that version, when it was asked for by tag.
+    pub tag_read: Option<String>,
     pub runs: usize,
     pub characteristics: Characteristics,
     pub placements: Vec<Placement>,
@@ -152,6 +154,7 @@ pub async fn evaluate(
         states,
         radius,
         archive_version_read: snapshot.version(),
+        tag_read: snapshot.tag().map(String::from),
         runs: runs.len(),
         placements: place(&c, raster.cells.len(), &runs),
         characteristics: c,

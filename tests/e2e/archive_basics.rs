@@ -132,6 +132,165 @@ fn log_json_and_time_travel_by_version_and_time() {
     assert_eq!(versions, vec![0, 2]);
 }
 
+/// A tag names a version for good: `--as-of TAG` reads it after later commits (query,
+/// summary, verify), `log` shows it, and a second tag of the same name, a numeric name and an
+/// unknown tag are errors that change nothing.
+#[test]
+fn a_tag_names_a_version_for_as_of_and_log() {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let files = fixture_logs();
+    assert_eq!(code(&ingest(&a, &files[..1])), 0);
+    let made: serde_json::Value = serde_json::from_str(&ok(
+        &a,
+        &[
+            "tag",
+            "paper-2027.v1",
+            "--message",
+            "data of the paper",
+            "--json",
+        ],
+        0,
+    ))
+    .unwrap();
+    assert_eq!(made["version"].as_u64(), Some(1), "{made}");
+    ok(&a, &["tag", "before-data", "--as-of", "0"], 0);
+    assert_eq!(code(&ingest(&a, &files[1..2])), 1);
+    let n = |as_of: &str| scalar(&a, "SELECT count(*) FROM sensor_readings", Some(as_of));
+    assert_eq!(n("paper-2027.v1"), n("1"));
+    assert_eq!(n("paper-2027.v1"), 480.0);
+    assert_eq!(n("before-data"), 0.0);
+    assert!(n("2") > 480.0);
+    let summary: serde_json::Value = serde_json::from_str(&ok(
+        &a,
+        &["summary", "--as-of", "paper-2027.v1", "--json"],
+        0,
+    ))
+    .unwrap();
+    assert_eq!(summary["archive_version"].as_u64(), Some(1), "{summary}");
+    ok(&a, &["verify", "--as-of", "paper-2027.v1"], 0);
+    let log: serde_json::Value = serde_json::from_str(&ok(&a, &["log", "--json"], 0)).unwrap();
+    let tags: Vec<String> = log
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["tags"].to_string())
+        .collect();
+    assert_eq!(
+        tags,
+        vec![r#"["before-data"]"#, r#"["paper-2027.v1"]"#, "[]"]
+    );
+    assert!(ok(&a, &["log"], 0).contains("[tag paper-2027.v1]"));
+    let listed = ok(&a, &["tag"], 0);
+    assert!(
+        listed.contains("paper-2027.v1") && listed.contains("data of the paper"),
+        "{listed}"
+    );
+    // Tags never change, and names that could read as versions or times are refused.
+    let o = florarch(&a, &["tag", "paper-2027.v1", "--as-of", "2"]);
+    assert_eq!(code(&o), 2);
+    assert!(
+        stderr(&o).contains("exists already (archive version 1)"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(n("paper-2027.v1"), 480.0);
+    for bad in ["2027", "7up", "a b", "../x", ""] {
+        let o = florarch(&a, &["tag", bad]);
+        assert_eq!(code(&o), 2, "{bad}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("not a tag name"),
+            "{bad}: {}",
+            stderr(&o)
+        );
+    }
+    // An object-storage URL is refused, not taken for a local folder named `s3:`.
+    let o = std::process::Command::new(bin())
+        .current_dir(d.path())
+        .args(["--archive", "s3://bucket/archive", "init"])
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("not supported yet"), "{}", stderr(&o));
+    assert!(!d.path().join("s3:").exists());
+    let o = florarch(&a, &["query", "SELECT 1", "--as-of", "no-such-tag"]);
+    assert_eq!(code(&o), 2);
+    assert!(
+        stderr(&o).contains("no tag 'no-such-tag'") && stderr(&o).contains("before-data"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+/// `export --as-of TAG DEST` makes an archive of that version alone: `verify` passes on it,
+/// its queries equal the source's at that version (lineage and quarantine included), it
+/// keeps the version's number and tags, and it takes new commits like any archive.
+#[test]
+fn an_exported_version_is_an_archive_of_its_own() {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let files = fixture_logs();
+    assert_eq!(code(&ingest(&a, &files[..2])), 1); // one log has quarantined lines
+    ok(&a, &["tag", "paper", "-m", "the paper's data"], 0);
+    assert_eq!(code(&ingest(&a, &files[2..])), 0); // an empty (crashed) log
+    let out = d.path().join("handed-over");
+    let r: serde_json::Value = serde_json::from_str(&ok(
+        &a,
+        &[
+            "export",
+            out.to_str().unwrap(),
+            "--as-of",
+            "paper",
+            "--json",
+        ],
+        0,
+    ))
+    .unwrap();
+    assert_eq!(r["archive_version"].as_u64(), Some(1), "{r}");
+    assert_eq!(r["tags"], serde_json::json!(["paper"]));
+    let v: serde_json::Value = serde_json::from_str(&ok(&out, &["verify", "--json"], 0)).unwrap();
+    assert!(v["problems"].as_array().unwrap().is_empty(), "{v}");
+    assert_eq!(v["files"].as_u64(), r["files"].as_u64());
+    for sql in [
+        "SELECT count(*) FROM sensor_readings",
+        "SELECT sum(value) FROM sensor_readings",
+        "SELECT count(*) FROM sources",
+        "SELECT count(*) FROM quarantine",
+        "SELECT count(*) FROM runs",
+    ] {
+        let there = query_csv(&out, sql, None);
+        assert_eq!(there, query_csv(&a, sql, Some("paper")), "{sql}");
+        assert_eq!(there, query_csv(&out, sql, Some("paper")), "{sql}");
+    }
+    // The later version (an empty log's source row) is not in the export.
+    let sources = "SELECT count(*) FROM sources";
+    assert_eq!(scalar(&a, sources, None), scalar(&out, sources, None) + 1.0);
+    let log: serde_json::Value = serde_json::from_str(&ok(&out, &["log", "--json"], 0)).unwrap();
+    let entries = log.as_array().unwrap();
+    assert_eq!(entries.len(), 1, "{log}");
+    assert_eq!(entries[0]["version"].as_u64(), Some(1));
+    assert_eq!(entries[0]["operation"], "export");
+    // The newest version exported equals the source whole; a used folder is refused.
+    let whole = d.path().join("whole");
+    ok(&a, &["export", whole.to_str().unwrap()], 0);
+    assert_same(
+        &content(&whole),
+        &content(&a),
+        "the exported newest version",
+    );
+    let o = florarch(&a, &["export", out.to_str().unwrap()]);
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("not empty"), "{}", stderr(&o));
+    // The export takes commits of its own.
+    assert_eq!(code(&ingest(&out, &files[2..])), 0);
+    ok(&out, &["verify"], 0);
+    assert_same(
+        &content(&out),
+        &content(&a),
+        "the export after the same ingest",
+    );
+}
+
 #[test]
 fn query_formats_and_pushdown_of_partition_predicates() {
     let d = tempfile::tempdir().unwrap();

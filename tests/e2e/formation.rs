@@ -381,9 +381,8 @@ fn render_evaluate_and_runs_from_a_raster() {
         })
         .collect();
     std::fs::write(&raster, text.join("\n")).unwrap();
-    let v: serde_json::Value = serde_json::from_str(&ok(
-        &a,
-        &[
+    let evaluate = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
             "formation",
             "evaluate",
             raster.to_str().unwrap(),
@@ -392,11 +391,18 @@ fn render_evaluate_and_runs_from_a_raster() {
             "--radius",
             "1",
             "--json",
-        ],
-        0,
-    ))
-    .unwrap();
+        ];
+        args.extend_from_slice(extra);
+        serde_json::from_str(&ok(&a, &args, 0)).unwrap()
+    };
+    let v = evaluate(&[]);
     assert_eq!(v["archive_version_read"].as_u64(), Some(1));
+    assert!(v["tag_read"].is_null(), "{v}");
+    // Asked for by tag, the evaluation says which tag it read.
+    ok(&a, &["tag", "fig8-runs"], 0);
+    let tagged = evaluate(&["--as-of", "fig8-runs"]);
+    assert_eq!(tagged["tag_read"], "fig8-runs", "{tagged}");
+    assert_eq!(tagged["archive_version_read"].as_u64(), Some(1));
     let het = v["placements"]
         .as_array()
         .unwrap()
