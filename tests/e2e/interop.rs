@@ -1,5 +1,6 @@
 //! Interoperability: python deltalake, polars and DuckDB read every table of an archive the
-//! tests build, with the same rows and columns (../shared/tools/check_delta_interop.py).
+//! tests build, and an export of it, with the same rows and columns
+//! (../shared/tools/check_delta_interop.py).
 //! Runs where FLORARCH_PEERS_PYTHON names the peers' python (CI sets it); skipped otherwise.
 
 use crate::common::*;
@@ -48,19 +49,27 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
         &["ingest", "las", &laz, "--site", "lab", "--timestep", "2"],
         0,
     );
-    let o = std::process::Command::new(python)
-        .arg(checker)
-        .arg(&a)
-        .arg("--content")
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "interop check failed:\n{out}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
-    assert_eq!(last["agree"], serde_json::json!(true), "{out}");
-    assert_eq!(last["tables"].as_u64(), Some(16), "{out}");
+    // An exported version is read the same way: its tables are Delta tables of their own.
+    let exported = d.path().join("exported");
+    ok(&a, &["export", exported.to_str().unwrap()], 0);
+    for archive in [&a, &exported] {
+        let o = std::process::Command::new(&python)
+            .arg(&checker)
+            .arg(archive)
+            .arg("--content")
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success(),
+            "interop check of {} failed:\n{out}\n{}",
+            archive.display(),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+        assert_eq!(last["agree"], serde_json::json!(true), "{out}");
+        assert_eq!(last["tables"].as_u64(), Some(16), "{out}");
+    }
+    assert_same(&content(&exported), &content(&a), "the exported archive");
+    ok(&exported, &["verify"], 0);
 }
