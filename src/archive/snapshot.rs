@@ -173,6 +173,9 @@ impl Snapshot {
         bounds: &[(&str, i64, i64)],
     ) -> Result<TableFiles> {
         let table = self.load(name).await?;
+        if bounds.is_empty() {
+            return TableFiles::of(name, &table, &self.archive.table_path(name)).await;
+        }
         let mut plan = TableFiles::of_columns(name, &table)?;
         let dir = self.archive.table_path(name);
         let mut files = delta::active_files_with_stats(name, &table).await?;
