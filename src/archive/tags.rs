@@ -110,7 +110,7 @@ pub fn version_of(archive: &Archive, name: &str) -> Result<u64> {
     if !path.is_file() {
         let known: Vec<String> = list(archive)?.into_iter().map(|t| t.name).collect();
         return Err(ArchiveError::Invalid(format!(
-            "no tag '{name}' in the archive (tags: {})",
+            "no tag '{name}' in the archive (tags: {}); --as-of takes an archive version (an integer), an RFC 3339 time or a tag",
             if known.is_empty() {
                 "none".to_string()
             } else {
