@@ -356,6 +356,19 @@ fn a_file_growing_while_it_is_read_is_left_for_the_next_run() {
 }
 
 /// A garden log of one day (HC-SR04 wide CSV, a row a minute), distinct per `day`.
+/// A pipeline file in `dir` with one HC-SR04 source over `glob`, into `dir/archive`.
+fn garden_pipeline(dir: &Path, glob: &str) -> PathBuf {
+    let pipeline = dir.join("garden.toml");
+    std::fs::write(
+        &pipeline,
+        format!(
+            "archive = \"archive\"\nsettle_seconds = 0\n\n[[source]]\nname = \"garden\"\nreader = \"sensors\"\nglob = \"{glob}\"\nkind = \"ultrasonic\"\ndevice = \"pi\"\n"
+        ),
+    )
+    .unwrap();
+    pipeline
+}
+
 fn day_log(path: &Path, day: i64) {
     let mut text = String::from("Time,HCSR04_001,HCSR04_002,ObjectClass\n");
     for k in 0..60 {
@@ -374,15 +387,7 @@ fn a_long_life_keeps_runs_cheap_copies_recorded_checkpoints_and_lineage_compacte
     let d = tempfile::tempdir().unwrap();
     let drop = d.path().join("drop");
     std::fs::create_dir_all(drop.join("garden")).unwrap();
-    let pipeline = d.path().join("nightly.toml");
-    std::fs::write(
-        &pipeline,
-        format!(
-            "archive = \"archive\"\nsettle_seconds = 0\n\n[[source]]\nname = \"garden\"\nreader = \"sensors\"\nglob = \"{}/garden*/*.csv\"\nkind = \"ultrasonic\"\ndevice = \"pi\"\n",
-            drop.display()
-        ),
-    )
-    .unwrap();
+    let pipeline = garden_pipeline(d.path(), &format!("{}/garden*/*.csv", drop.display()));
     let archive = d.path().join("archive");
     // 20 nights, a new log each.
     for day in 0..20 {
@@ -485,15 +490,7 @@ fn hourly_logs_are_compacted_in_their_day_and_a_bounded_query_opens_only_its_fil
     let d = tempfile::tempdir().unwrap();
     let drop = d.path().join("drop");
     std::fs::create_dir_all(&drop).unwrap();
-    let pipeline = d.path().join("hourly.toml");
-    std::fs::write(
-        &pipeline,
-        format!(
-            "archive = \"archive\"\nsettle_seconds = 0\n\n[[source]]\nname = \"garden\"\nreader = \"sensors\"\nglob = \"{}/*.csv\"\nkind = \"ultrasonic\"\ndevice = \"pi\"\n",
-            drop.display()
-        ),
-    )
-    .unwrap();
+    let pipeline = garden_pipeline(d.path(), &format!("{}/*.csv", drop.display()));
     let archive = d.path().join("archive");
     let day0 = 1_478_476_800_i64;
     let log = |name: &str, start_s: i64| {
