@@ -16,3 +16,4 @@ pub mod pipeline;
 pub mod query;
 pub mod schema;
 pub mod util;
+pub mod vmc;

@@ -4,3 +4,4 @@
 pub mod ca;
 pub mod characteristics;
 pub mod phase;
+pub mod vmc;

@@ -1,0 +1,15 @@
+//! The Vascular Morphogenesis Controller of D3.1 §3.2 steering a 2-D modular robot: the
+//! controller (`controller`), its parameters (`params`), the robot and its physics (`robot`),
+//! the environments (`world`) and one growth (`simulate`).
+
+pub mod controller;
+pub mod params;
+pub mod robot;
+pub mod simulate;
+pub mod world;
+#[cfg(test)]
+mod tests;
+
+pub use params::{Params, Settings};
+pub use simulate::{grow, Grown, Impulse, Outcome, Setup};
+pub use world::Environment;
