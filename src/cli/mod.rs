@@ -7,6 +7,8 @@ mod commands;
 mod formation;
 mod ingest;
 mod markers;
+mod vmc;
+pub use vmc::VmcCommand;
 
 use crate::archive::{ArchiveError, AsOf};
 use crate::pipeline;
@@ -46,6 +48,8 @@ pub enum CliError {
     Derive(#[from] crate::derive::DeriveError),
     #[error(transparent)]
     Run(#[from] pipeline::RunError),
+    #[error(transparent)]
+    Vmc(#[from] crate::vmc::VmcError),
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
 }
@@ -187,6 +191,9 @@ pub enum Command {
     /// Formation-space evaluators: majority-rule automata, their attractors and phase spaces.
     #[command(subcommand)]
     Formation(FormationCommand),
+    /// The Vascular Morphogenesis Controller growing a 2-D modular robot: simulate, evolve.
+    #[command(subcommand)]
+    Vmc(VmcCommand),
     /// Pictures (PNG).
     #[command(subcommand)]
     Render(RenderCommand),

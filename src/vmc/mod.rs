@@ -1,3 +1,205 @@
-//! The VMC as commands: grow one structure, evolve parameters, and write the results.
+//! The VMC as commands: grow one structure (`simulate`, no archive), and evolve parameters
+//! into `calibration_runs` (`evolve`, one archive commit naming the version it ran against).
 
 pub mod render;
+
+use crate::archive::{Archive, ArchiveError, AsOf, Txn, TxnOptions};
+use crate::models::vmc::evolve::{self, Evolution, Run};
+use crate::models::vmc::params::ParamError;
+use crate::models::vmc::{grow, Environment, Grown, Outcome, Params, Setup};
+use crate::schema::tables;
+use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
+use serde::Serialize;
+use std::path::Path;
+use std::sync::Arc;
+
+#[derive(Debug, thiserror::Error)]
+pub enum VmcError {
+    #[error(transparent)]
+    Params(#[from] ParamError),
+    #[error(transparent)]
+    Archive(#[from] ArchiveError),
+    /// The command cannot run as given.
+    #[error("{0}")]
+    Invalid(String),
+    #[error("{path}: {message}")]
+    Output { path: String, message: String },
+}
+
+/// What `vmc simulate` grew.
+#[derive(Debug, Clone, Serialize)]
+pub struct Simulated {
+    #[serde(flatten)]
+    pub outcome: Outcome,
+    pub environment: Environment,
+    pub params: Params,
+    pub setup: Setup,
+}
+
+/// Grows one structure; draws it into `render` when given.
+pub fn simulate(
+    params: Params,
+    setup: &Setup,
+    seed: u64,
+    render: Option<&Path>,
+) -> Result<(Simulated, Grown), VmcError> {
+    if setup.modules < 1 {
+        return Err(VmcError::Invalid("--modules must be 1 or more".into()));
+    }
+    let grown = grow(params, setup, seed);
+    if let Some(path) = render {
+        save_png(&render::structure(&grown, setup.environment), path)?;
+    }
+    let simulated = Simulated {
+        outcome: grown.outcome.clone(),
+        environment: setup.environment,
+        params,
+        setup: *setup,
+    };
+    Ok((simulated, grown))
+}
+
+pub(crate) fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), VmcError> {
+    img.save_with_format(path, image::ImageFormat::Png)
+        .map_err(|e| VmcError::Output {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// What `vmc evolve` found and committed.
+#[derive(Debug, Clone, Serialize)]
+pub struct Evolved {
+    pub version: u64,
+    pub archive_version_read: u64,
+    pub evolution: Evolution,
+    pub simulations: usize,
+    pub seconds: f64,
+    /// Per run.
+    pub best_fitness: Vec<f64>,
+    pub best_params: Vec<Params>,
+    /// Over the runs, per generation: mean, median and quartiles of the generation's best.
+    pub mean_best_by_generation: Vec<f64>,
+    pub median_best_by_generation: Vec<f64>,
+    pub q1_best_by_generation: Vec<f64>,
+    pub q3_best_by_generation: Vec<f64>,
+    #[serde(skip)]
+    pub runs: Vec<Run>,
+}
+
+/// Checks `e`, runs it, and commits one `calibration_runs` row per run.
+pub async fn evolve(
+    archive: &Archive,
+    e: &Evolution,
+    opts: TxnOptions,
+) -> Result<Evolved, VmcError> {
+    if e.runs == 0 || e.generations == 0 || e.population < 2 || e.evaluations == 0 {
+        return Err(VmcError::Invalid(
+            "--runs, --generations and --evaluations must be 1 or more, --population 2 or more"
+                .into(),
+        ));
+    }
+    let read = archive.snapshot(&AsOf::Head)?.version();
+    let started = std::time::Instant::now();
+    let runs = evolve::evolve(e);
+    let seconds = started.elapsed().as_secs_f64();
+    let mut txn = Txn::begin(archive, opts).await?;
+    let schema = txn
+        .schemas()
+        .get(tables::CALIBRATION_RUNS)
+        .map_err(ArchiveError::from)?
+        .arrow_schema();
+    let rows = calibration_rows(&runs, e, schema, txn.run_id(), read)
+        .map_err(|err| ArchiveError::delta(tables::CALIBRATION_RUNS, err))?;
+    txn.append_derived(tables::CALIBRATION_RUNS, rows).await?;
+    let version = txn.commit().await?.version;
+    let by_generation = |q: f64| -> Vec<f64> {
+        (0..e.generations)
+            .map(|g| {
+                let mut xs: Vec<f64> = runs
+                    .iter()
+                    .filter_map(|r| r.best_by_generation.get(g).copied())
+                    .collect();
+                quantile(&mut xs, q)
+            })
+            .collect()
+    };
+    Ok(Evolved {
+        version,
+        archive_version_read: read,
+        evolution: *e,
+        simulations: runs.iter().map(|r| r.simulations).sum(),
+        seconds,
+        best_fitness: runs.iter().map(|r| r.best_fitness).collect(),
+        best_params: runs.iter().map(|r| r.best_params).collect(),
+        mean_best_by_generation: (0..e.generations)
+            .map(|g| {
+                let xs: Vec<f64> = runs
+                    .iter()
+                    .filter_map(|r| r.best_by_generation.get(g).copied())
+                    .collect();
+                xs.iter().sum::<f64>() / xs.len().max(1) as f64
+            })
+            .collect(),
+        median_best_by_generation: by_generation(0.5),
+        q1_best_by_generation: by_generation(0.25),
+        q3_best_by_generation: by_generation(0.75),
+        runs,
+    })
+}
+
+/// The `q` quantile with linear interpolation (numpy's default).
+pub fn quantile(xs: &mut [f64], q: f64) -> f64 {
+    if xs.is_empty() {
+        return f64::NAN;
+    }
+    xs.sort_by(f64::total_cmp);
+    let h = q * (xs.len() - 1) as f64;
+    let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
+    xs[lo] + (h - lo as f64) * (xs[hi] - xs[lo])
+}
+
+fn calibration_rows(
+    runs: &[Run],
+    e: &Evolution,
+    schema: arrow::datatypes::SchemaRef,
+    run_id: &str,
+    read: u64,
+) -> Result<RecordBatch, arrow::error::ArrowError> {
+    let n = runs.len();
+    let strings = |v: Vec<String>| -> ArrayRef { Arc::new(StringArray::from(v)) };
+    let setup = serde_json::json!({
+        "evolution": e,
+        "setup": e.objective.setup(e.impulse),
+        "genes": e.objective.genes().iter().map(|&i| crate::models::vmc::params::PARAMS[i].name).collect::<Vec<_>>(),
+    })
+    .to_string();
+    let columns: Vec<ArrayRef> = vec![
+        strings(vec!["vmc".into(); n]),
+        strings(vec![run_id.to_string(); n]),
+        strings(runs.iter().map(|r| serde_json::to_string(&r.best_params).expect("parameters serialise")).collect()),
+        Arc::new(Float64Array::from(runs.iter().map(|r| Some(r.best_fitness)).collect::<Vec<_>>())),
+        Arc::new(Int64Array::from(runs.iter().map(|r| r.seed as i64).collect::<Vec<_>>())),
+        Arc::new(Int64Array::from(vec![read as i64; n])),
+        strings(vec![serde_name(&e.objective); n]),
+        strings(vec![serde_name(&e.optimizer); n]),
+        Arc::new(Int32Array::from(runs.iter().map(|r| Some(r.run as i32)).collect::<Vec<_>>())),
+        Arc::new(Int64Array::from(runs.iter().map(|r| Some(r.simulations as i64)).collect::<Vec<_>>())),
+        strings(vec![setup; n]),
+        strings(
+            runs.iter()
+                .map(|r| serde_json::json!({"best_by_generation": r.best_by_generation, "mean_by_generation": r.mean_by_generation}).to_string())
+                .collect(),
+        ),
+        Arc::new(StringArray::from(vec![None::<String>; n])),
+    ];
+    RecordBatch::try_new(schema, columns)
+}
+
+/// The serde name of a unit enum value (`tall`, `cmaes`).
+fn serde_name<T: Serialize>(v: &T) -> String {
+    serde_json::to_value(v)
+        .ok()
+        .and_then(|v| v.as_str().map(String::from))
+        .unwrap_or_default()
+}

@@ -40,10 +40,20 @@ pub fn structure(grown: &Grown, env: Environment) -> RgbImage {
         Rgb([120, 90, 60]),
     );
     for bar in env.obstacles() {
-        thick(&mut img, px([bar.x0, bar.y]), px([bar.x1, bar.y]), 3, Rgb([0, 0, 0]));
+        thick(
+            &mut img,
+            px([bar.x0, bar.y]),
+            px([bar.x1, bar.y]),
+            3,
+            Rgb([0, 0, 0]),
+        );
     }
     for (k, m) in grown.robot.modules.iter().enumerate() {
-        let colour = if k == 0 { Rgb([30, 30, 120]) } else { Rgb([60, 90, 200]) };
+        let colour = if k == 0 {
+            Rgb([30, 30, 120])
+        } else {
+            Rgb([60, 90, 200])
+        };
         thick(&mut img, px(m.p), px(m.q), 3, colour);
         let (x, y) = px(m.q);
         draw_filled_circle_mut(&mut img, (x as i32, y as i32), 4, Rgb([20, 20, 60]));
@@ -68,6 +78,11 @@ fn thick(img: &mut RgbImage, a: (f32, f32), b: (f32, f32), half: i32, colour: Rg
     let (nx, ny) = (-dy / len, dx / len);
     for k in -half..=half {
         let o = k as f32 * 0.7;
-        draw_line_segment_mut(img, (a.0 + nx * o, a.1 + ny * o), (b.0 + nx * o, b.1 + ny * o), colour);
+        draw_line_segment_mut(
+            img,
+            (a.0 + nx * o, a.1 + ny * o),
+            (b.0 + nx * o, b.1 + ny * o),
+            colour,
+        );
     }
 }

@@ -17,7 +17,8 @@ fn opts() -> TxnOptions {
     }
 }
 
-/// A `calibration_runs` row (model, run_id, parameters_json, fitness, seed[, archive_version_read]).
+/// A `calibration_runs` row (model, run_id, parameters_json, fitness, seed[,
+/// archive_version_read]; the later columns null).
 fn calibration_row(schema: &TableSchema, seed: i64) -> RecordBatch {
     let s = |v: &str| -> ArrayRef { Arc::new(StringArray::from(vec![v])) };
     let mut cols: Vec<ArrayRef> = vec![
@@ -30,7 +31,11 @@ fn calibration_row(schema: &TableSchema, seed: i64) -> RecordBatch {
     if schema.column("archive_version_read").is_some() {
         cols.push(Arc::new(Int64Array::from(vec![Some(7)])));
     }
-    RecordBatch::try_new(schema.arrow_schema(), cols).unwrap()
+    let arrow_schema = schema.arrow_schema();
+    for field in &arrow_schema.fields()[cols.len()..] {
+        cols.push(arrow::array::new_null_array(field.data_type(), 1));
+    }
+    RecordBatch::try_new(arrow_schema, cols).unwrap()
 }
 
 fn rows(archive: &Archive, as_of: AsOf, sql: &str) -> polars::prelude::DataFrame {
@@ -53,6 +58,7 @@ fn added_nullable_column_is_a_new_schema_version() {
         .clone();
     let mut v1 = current.clone();
     v1.columns.retain(|c| c.name != "archive_version_read");
+    v1.version = 1;
     let mut v2 = current.clone();
     v2.version = 2;
     // The column v2 adds must be nullable: old files do not have it.

@@ -18,3 +18,4 @@ mod pipelines;
 mod pointclouds;
 mod sensors;
 mod stems;
+mod vmc;

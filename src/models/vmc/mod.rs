@@ -3,12 +3,13 @@
 //! the environments (`world`) and one growth (`simulate`).
 
 pub mod controller;
+pub mod evolve;
 pub mod params;
 pub mod robot;
 pub mod simulate;
-pub mod world;
 #[cfg(test)]
 mod tests;
+pub mod world;
 
 pub use params::{Params, Settings};
 pub use simulate::{grow, Grown, Impulse, Outcome, Setup};

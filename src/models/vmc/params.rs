@@ -194,8 +194,7 @@ impl Params {
             reason,
         };
         let text = std::fs::read_to_string(path).map_err(|e| file(e.to_string()))?;
-        let table: std::collections::BTreeMap<String, f64> = if text.trim_start().starts_with('{')
-        {
+        let table: std::collections::BTreeMap<String, f64> = if text.trim_start().starts_with('{') {
             serde_json::from_str(&text).map_err(|e| file(e.to_string()))?
         } else {
             toml::from_str(&text).map_err(|e| file(e.to_string()))?
@@ -255,7 +254,11 @@ mod tests {
             Err(ParamError::Unknown("gamma".into()))
         );
         let e = Params::parse_assignments(Params::HAND_SET, "alpha=2").unwrap_err();
-        assert!(e.to_string().contains("alpha = 2 is outside its range [0, 1]"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("alpha = 2 is outside its range [0, 1]"),
+            "{e}"
+        );
         assert_eq!(
             Params::parse_assignments(Params::HAND_SET, "beta=x"),
             Err(ParamError::NotANumber("beta".into()))

@@ -152,9 +152,11 @@ impl Robot {
             }
         }
         s.moment.clear();
-        s.moment.extend(self.modules.iter().enumerate().map(|(i, m)| {
-            (s.mx[i] - s.mass[i] * m.p[0]) + shake * (s.my[i] - s.mass[i] * m.p[1])
-        }));
+        s.moment.extend(
+            self.modules.iter().enumerate().map(|(i, m)| {
+                (s.mx[i] - s.mass[i] * m.p[0]) + shake * (s.my[i] - s.mass[i] * m.p[1])
+            }),
+        );
     }
 
     /// Moment at the base.
@@ -347,7 +349,10 @@ mod tests {
 
     #[test]
     fn segments_that_cross_touch_or_stand_apart() {
-        assert_eq!(segment_distance([0.0, 0.0], [2.0, 2.0], [0.0, 2.0], [2.0, 0.0]), 0.0);
+        assert_eq!(
+            segment_distance([0.0, 0.0], [2.0, 2.0], [0.0, 2.0], [2.0, 0.0]),
+            0.0
+        );
         let d = segment_distance([0.0, 0.0], [1.0, 0.0], [2.0, 1.0], [2.0, 3.0]);
         assert!((d - 2f64.sqrt()).abs() < 1e-12);
         let d = segment_distance([0.0, 0.0], [4.0, 0.0], [1.0, 0.5], [3.0, 0.5]);
@@ -363,7 +368,10 @@ mod tests {
         r.settle();
         r.moments(0.0);
         for (i, m) in r.modules.iter().enumerate() {
-            assert!((m.bend * m.stiffness - r.scratch.moment[i]).abs() < 1e-4, "joint {i}");
+            assert!(
+                (m.bend * m.stiffness - r.scratch.moment[i]).abs() < 1e-4,
+                "joint {i}"
+            );
         }
         // The right-leaning arm bends further right.
         assert!(r.modules[b].bend > 0.0 && r.modules[0].bend > 0.0);
@@ -381,7 +389,11 @@ mod tests {
         }
         r.settle();
         assert!(r.collapsed);
-        let lowest = r.modules.iter().map(|m| m.p[1].min(m.q[1])).fold(f64::MAX, f64::min);
+        let lowest = r
+            .modules
+            .iter()
+            .map(|m| m.p[1].min(m.q[1]))
+            .fold(f64::MAX, f64::min);
         assert!(lowest.abs() < 1e-6 || lowest < 0.0, "lowest {lowest}");
     }
 

@@ -39,7 +39,9 @@ impl PlainIgp {
                 for &c in &node.children {
                     total += self.nodes[c].s;
                 }
-                let rate = (self.rho_const + self.rho_sensor * node.light).min(1.0).max(0.0);
+                let rate = (self.rho_const + self.rho_sensor * node.light)
+                    .min(1.0)
+                    .max(0.0);
                 new_s[i] = total * rate;
             }
         }
@@ -141,7 +143,10 @@ fn the_controller_steps_a_three_level_tree_as_the_igp_rules_do() {
         plain.step();
         for (i, p) in plain.nodes.iter().enumerate() {
             for (what, a, b) in [("S", fast.s[i], p.s), ("R", fast.r[i], p.r)] {
-                assert!((a - b).abs() <= 1e-12, "step {step} node {i} {what}: {a} vs {b}");
+                assert!(
+                    (a - b).abs() <= 1e-12,
+                    "step {step} node {i} {what}: {a} vs {b}"
+                );
             }
             if i > 0 {
                 assert!((fast.v[i] - p.v).abs() <= 1e-12, "step {step} node {i} V");
@@ -181,12 +186,18 @@ fn a_sweep_settles_to_the_closed_form_successin_and_a_full_split_of_resource() {
         for _ in 0..n {
             stepped.step();
         }
-        assert_eq!((&fast.s, &fast.v, &fast.r), (&stepped.s, &stepped.v, &stepped.r), "{n} steps");
+        assert_eq!(
+            (&fast.s, &fast.v, &fast.r),
+            (&stepped.s, &stepped.v, &stepped.r),
+            "{n} steps"
+        );
         stepped = c.clone();
     }
     c.advance(500);
     let p = Params::HAND_SET;
-    let leaf = |i: usize| (p.omega_const + p.omega_acc * 0.1 * i as f64 + p.omega_light * 0.2).clamp(0.0, 1.0);
+    let leaf = |i: usize| {
+        (p.omega_const + p.omega_acc * 0.1 * i as f64 + p.omega_light * 0.2).clamp(0.0, 1.0)
+    };
     let rho = p.rho_const + p.rho_light * 0.2;
     assert!((c.s[3] - rho * (leaf(4) + leaf(5))).abs() < 1e-15);
     // With nothing consumed the leaves share the root's resource whole.
@@ -226,4 +237,3 @@ fn the_hand_set_parameters_grow_bushier_in_light_and_taller_in_shadow() {
     assert!(h(&shadow) > h(&light), "taller in shadow");
     assert!(b(&light) > b(&shadow), "bushier in light");
 }
-

@@ -1,0 +1,373 @@
+//! Evolving the VMC's parameters (§3.2.3): the text's genetic algorithm, and CMA-ES (the
+//! `cmaes` crate) at the same budget of growth simulations.
+//!
+//! Every growth's seed is derived from the run's seed and the growth's place in the run, so
+//! a run gives the same genomes whatever the number of threads, and the same seed the same
+//! best genomes.
+
+use super::params::{Params, PARAMS};
+use super::simulate::{grow, Impulse, Setup};
+use super::world::Environment;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// The height of the highest module of 10 (uniform light, impulses at the base).
+    Tall,
+    /// Modules with no children, of 10 (uniform light).
+    Bushy,
+    /// Light at the leaves of 80 modules in the layered environment.
+    Light,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Optimizer {
+    Ga,
+    Cmaes,
+}
+
+impl Objective {
+    /// The setup the text grows each objective in.
+    pub fn setup(self, impulse: Impulse) -> Setup {
+        match self {
+            Objective::Tall => Setup {
+                impulse,
+                ..Setup::new(Environment::Uniform, 10)
+            },
+            Objective::Bushy => Setup::new(Environment::Uniform, 10),
+            Objective::Light => Setup::new(Environment::Layered, 80),
+        }
+    }
+
+    /// The parameters a genome holds (indices into `PARAMS`): the sensors each setup uses
+    /// (accelerometers at the leaves; light too in the layered environment, at junctions as
+    /// well), then ρ_const, α, β and c. The others stay 0 (the competition exponent 1).
+    pub fn genes(self) -> &'static [usize] {
+        match self {
+            Objective::Tall | Objective::Bushy => &[0, 1, 3, 5, 6, 7],
+            Objective::Light => &[0, 1, 2, 3, 4, 5, 6, 7],
+        }
+    }
+
+    pub fn fitness(self, o: &super::Outcome) -> f64 {
+        match self {
+            Objective::Tall => o.height,
+            Objective::Bushy => o.childless_modules as f64,
+            Objective::Light => o.light,
+        }
+    }
+}
+
+/// The budget and operators of an evolution.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Evolution {
+    pub objective: Objective,
+    pub optimizer: Optimizer,
+    pub impulse: Impulse,
+    pub runs: usize,
+    pub generations: usize,
+    pub population: usize,
+    /// Growths per genome; its fitness is their minimum.
+    pub evaluations: usize,
+    pub seed: u64,
+    /// GA: genomes kept unchanged, the share of children bred by crossover, the standard
+    /// deviation of the mutation of every gene of every other genome, the tournament size.
+    pub elitism: usize,
+    pub crossover: f64,
+    pub mutation_sd: f64,
+    pub tournament: usize,
+    pub threads: usize,
+}
+
+impl Evolution {
+    /// The text's experiment for `objective`.
+    pub fn text(objective: Objective, optimizer: Optimizer, seed: u64) -> Evolution {
+        Evolution {
+            objective,
+            optimizer,
+            impulse: Impulse::Low,
+            runs: 20,
+            generations: 24,
+            population: 20,
+            evaluations: 3,
+            seed,
+            elitism: 1,
+            crossover: 0.2,
+            mutation_sd: 0.2,
+            tournament: 2,
+            threads: crate::util::cores(),
+        }
+    }
+}
+
+/// One run of an evolution.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Run {
+    pub run: usize,
+    pub seed: u64,
+    /// Best fitness in each generation.
+    pub best_by_generation: Vec<f64>,
+    /// Mean fitness in each generation.
+    pub mean_by_generation: Vec<f64>,
+    pub best_fitness: f64,
+    pub best_params: Params,
+    pub simulations: usize,
+}
+
+/// A run's seed, and the seed of each growth (run, generation, genome, evaluation).
+pub fn derive_seed(parts: &[u64]) -> u64 {
+    // SplitMix64 over the parts: well-mixed and the same on every machine.
+    let mut h: u64 = 0x9e37_79b9_7f4a_7c15;
+    for &p in parts {
+        h = h.wrapping_add(p).wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = h;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        h = z ^ (z >> 31);
+    }
+    h
+}
+
+/// The parameters of a genome (genes in `PARAMS` order of `objective.genes()`).
+pub fn params_of(objective: Objective, genome: &[f64]) -> Params {
+    let mut a = [0.0; 9];
+    a[8] = 1.0;
+    for (&i, &g) in objective.genes().iter().zip(genome) {
+        a[i] = g.clamp(PARAMS[i].min, PARAMS[i].max);
+    }
+    Params::from_array(a)
+}
+
+/// The minimum of `evaluations` growths of `genome`, each with its own seed.
+fn evaluate(e: &Evolution, setup: &Setup, genome: &[f64], seeds: &[u64]) -> f64 {
+    let p = params_of(e.objective, genome);
+    seeds
+        .iter()
+        .map(|&s| e.objective.fitness(&grow(p, setup, s).outcome))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Runs every run of `e`, on `e.threads` threads (one run per thread at a time).
+pub fn evolve(e: &Evolution) -> Vec<Run> {
+    crate::util::parallel(e.runs, e.threads, |r| {
+        let seed = derive_seed(&[e.seed, r as u64]);
+        match e.optimizer {
+            Optimizer::Ga => ga(e, r, seed),
+            Optimizer::Cmaes => cmaes(e, r, seed),
+        }
+    })
+}
+
+fn eval_seeds(e: &Evolution, run_seed: u64, generation: usize, genome: usize) -> Vec<u64> {
+    (0..e.evaluations)
+        .map(|k| derive_seed(&[run_seed, generation as u64, genome as u64, k as u64]))
+        .collect()
+}
+
+fn ga(e: &Evolution, r: usize, seed: u64) -> Run {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let genes = e.objective.genes();
+    let setup = e.objective.setup(e.impulse);
+    let range = |i: usize| (PARAMS[i].min, PARAMS[i].max);
+    // §3.2.3: sensor weights in [−1, 1), the others in [0, 1).
+    let mut pop: Vec<Vec<f64>> = (0..e.population)
+        .map(|_| {
+            genes
+                .iter()
+                .map(|&i| {
+                    if PARAMS[i].sensor {
+                        rng.random_range(-1.0..1.0)
+                    } else {
+                        rng.random_range(0.0..1.0)
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let normal = rand_distr::Normal::new(0.0, e.mutation_sd).expect("a positive deviation");
+    let (mut best_by, mut mean_by) = (vec![], vec![]);
+    let (mut best_fitness, mut best_genome) = (f64::NEG_INFINITY, pop[0].clone());
+    let mut simulations = 0;
+    for g in 0..e.generations {
+        let fitness: Vec<f64> = pop
+            .iter()
+            .enumerate()
+            .map(|(k, genome)| evaluate(e, &setup, genome, &eval_seeds(e, seed, g, k)))
+            .collect();
+        simulations += pop.len() * e.evaluations;
+        let mut order: Vec<usize> = (0..pop.len()).collect();
+        order.sort_by(|&a, &b| fitness[b].total_cmp(&fitness[a]).then(a.cmp(&b)));
+        best_by.push(fitness[order[0]]);
+        mean_by.push(fitness.iter().sum::<f64>() / fitness.len() as f64);
+        if fitness[order[0]] > best_fitness {
+            best_fitness = fitness[order[0]];
+            best_genome = pop[order[0]].clone();
+        }
+        if g + 1 == e.generations {
+            break;
+        }
+        let pick = |rng: &mut rand::rngs::StdRng| {
+            (0..e.tournament.max(1))
+                .map(|_| rng.random_range(0..pop.len()))
+                .max_by(|&a, &b| fitness[a].total_cmp(&fitness[b]).then(b.cmp(&a)))
+                .expect("a tournament of one or more")
+        };
+        let mut next: Vec<Vec<f64>> = order[..e.elitism.min(pop.len())]
+            .iter()
+            .map(|&k| pop[k].clone())
+            .collect();
+        while next.len() < e.population {
+            let a = pick(&mut rng);
+            let mut child = pop[a].clone();
+            if rng.random_bool(e.crossover) {
+                let b = pick(&mut rng);
+                for (x, y) in child.iter_mut().zip(&pop[b]) {
+                    if rng.random_bool(0.5) {
+                        *x = *y;
+                    }
+                }
+            }
+            for (x, &i) in child.iter_mut().zip(genes) {
+                let (lo, hi) = range(i);
+                *x = (*x + rng.sample(normal)).clamp(lo, hi);
+            }
+            next.push(child);
+        }
+        pop = next;
+    }
+    Run {
+        run: r,
+        seed,
+        best_by_generation: best_by,
+        mean_by_generation: mean_by,
+        best_fitness,
+        best_params: params_of(e.objective, &best_genome),
+        simulations,
+    }
+}
+
+fn cmaes(e: &Evolution, r: usize, seed: u64) -> Run {
+    let genes = e.objective.genes();
+    let setup = e.objective.setup(e.impulse);
+    // CMA-ES searches the unit cube; each coordinate maps onto its parameter's range.
+    let to_genome = |x: &cmaes::DVector<f64>| -> Vec<f64> {
+        genes
+            .iter()
+            .zip(x.iter())
+            .map(|(&i, &u)| PARAMS[i].min + u.clamp(0.0, 1.0) * (PARAMS[i].max - PARAMS[i].min))
+            .collect()
+    };
+    let mut evaluated = 0usize;
+    let mut generation_fitness: Vec<f64> = vec![];
+    let objective = |x: &cmaes::DVector<f64>| {
+        let (g, k) = (evaluated / e.population, evaluated % e.population);
+        evaluated += 1;
+        let f = evaluate(e, &setup, &to_genome(x), &eval_seeds(e, seed, g, k));
+        generation_fitness.push(f);
+        -f
+    };
+    let mut state = cmaes::CMAESOptions::new(vec![0.5; genes.len()], 0.3)
+        .population_size(e.population)
+        .max_generations(e.generations)
+        .tol_fun(0.0)
+        .tol_fun_hist(0.0)
+        .seed(seed)
+        .build(objective)
+        .expect("valid CMA-ES options");
+    while state.next().is_none() {}
+    let best = state
+        .overall_best_individual()
+        .map(|b| (-b.value, to_genome(&b.point)));
+    drop(state);
+    let (mut best_by, mut mean_by) = (vec![], vec![]);
+    for gen in generation_fitness.chunks(e.population) {
+        best_by.push(gen.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+        mean_by.push(gen.iter().sum::<f64>() / gen.len() as f64);
+    }
+    let (best_fitness, best_genome) = best.unwrap_or((f64::NEG_INFINITY, vec![0.0; genes.len()]));
+    Run {
+        run: r,
+        seed,
+        best_by_generation: best_by,
+        mean_by_generation: mean_by,
+        best_fitness,
+        best_params: params_of(e.objective, &best_genome),
+        simulations: evaluated * e.evaluations,
+    }
+}
+
+/// The Mann–Whitney U test of two samples (normal approximation with the tie correction,
+/// two-sided): U of `a`, and the p-value.
+pub fn mann_whitney(a: &[f64], b: &[f64]) -> (f64, f64) {
+    use statrs::distribution::{ContinuousCDF, Normal};
+    let (n1, n2) = (a.len() as f64, b.len() as f64);
+    let mut all: Vec<(f64, usize)> = a
+        .iter()
+        .map(|&x| (x, 0))
+        .chain(b.iter().map(|&x| (x, 1)))
+        .collect();
+    all.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let (mut rank_a, mut ties) = (0.0, 0.0);
+    let mut i = 0;
+    while i < all.len() {
+        let j = (i..all.len())
+            .find(|&j| all[j].0 != all[i].0)
+            .unwrap_or(all.len());
+        let rank = (i + j + 1) as f64 / 2.0;
+        let t = (j - i) as f64;
+        ties += t * t * t - t;
+        rank_a += rank * all[i..j].iter().filter(|x| x.1 == 0).count() as f64;
+        i = j;
+    }
+    let u = rank_a - n1 * (n1 + 1.0) / 2.0;
+    let n = n1 + n2;
+    let sd = (n1 * n2 / 12.0 * ((n + 1.0) - ties / (n * (n - 1.0)))).sqrt();
+    if sd == 0.0 {
+        return (u, 1.0);
+    }
+    let z = (u - n1 * n2 / 2.0).abs() / sd;
+    let p = 2.0 * (1.0 - Normal::standard().cdf(z));
+    (u, p.min(1.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rank_test_matches_scipy_on_a_small_case() {
+        // scipy.stats.mannwhitneyu([1, 2, 3, 4, 5], [3, 6, 7, 8, 9], method="asymptotic",
+        // use_continuity=False): U = 2.5, p = 0.03614514204656228.
+        let (u, p) = mann_whitney(&[1.0, 2.0, 3.0, 4.0, 5.0], &[3.0, 6.0, 7.0, 8.0, 9.0]);
+        assert_eq!(u, 2.5);
+        assert!((p - 0.03614514204656228).abs() < 1e-10, "{p}");
+    }
+
+    #[test]
+    fn an_evolution_is_reproducible_and_improves_on_its_start() {
+        let mut e = Evolution::text(Objective::Tall, Optimizer::Ga, 7);
+        (e.runs, e.generations, e.population, e.threads) = (2, 6, 8, 2);
+        let a = evolve(&e);
+        e.threads = 1;
+        let b = evolve(&e);
+        assert_eq!(a, b, "the same seed gives the same runs on 1 and 2 threads");
+        for r in &a {
+            assert_eq!(r.simulations, 6 * 8 * 3);
+            assert!(r.best_fitness >= r.best_by_generation[0]);
+            assert!(r.best_by_generation[1..]
+                .iter()
+                .all(|&f| f >= r.best_by_generation[0] - 3.0));
+        }
+        e.optimizer = Optimizer::Cmaes;
+        let c = evolve(&e);
+        assert_eq!(c, evolve(&e));
+        assert!(
+            c.iter().all(|r| r.simulations == 6 * 8 * 3),
+            "{:?}",
+            c.iter().map(|r| r.simulations).collect::<Vec<_>>()
+        );
+    }
+}
