@@ -39,6 +39,14 @@ pub fn ingest(
                 .map_err(CliError::Input)?;
             vec![file_input(&args.dir, AnyReader::Frames(Box::new(reader)))]
         }
+        IngestCommand::Growth { files } => {
+            let reader = || -> Result<AnyReader, CliError> {
+                let r = ingest::growth::GrowthLogReader::new(archive.schemas())?;
+                Ok(AnyReader::File(Box::new(r)))
+            };
+            let inputs = files.iter().map(|f| Ok(file_input(f, reader()?)));
+            inputs.collect::<Result<Vec<_>, CliError>>()?
+        }
     };
     // The command line reads what it is given: no settle time, no path-and-mtime shortcut.
     let checks = Checks {

@@ -8,7 +8,7 @@ mod formation;
 mod ingest;
 mod markers;
 mod vmc;
-pub use vmc::VmcCommand;
+pub use vmc::{CalibrateCommand, VmcCommand};
 
 use crate::archive::{ArchiveError, AsOf};
 use crate::pipeline;
@@ -194,6 +194,9 @@ pub enum Command {
     /// The Vascular Morphogenesis Controller growing a 2-D modular robot: simulate, evolve.
     #[command(subcommand)]
     Vmc(VmcCommand),
+    /// Fit a model to recorded data at a pinned archive version (into calibration_runs).
+    #[command(subcommand)]
+    Calibrate(CalibrateCommand),
     /// Pictures (PNG).
     #[command(subcommand)]
     Render(RenderCommand),
@@ -370,6 +373,13 @@ pub enum IngestCommand {
     Markers(MarkerArgs),
     /// A folder of plant frames into stem_tracks: each traced against a background baseline.
     Stems(StemArgs),
+    /// Growth-event logs (JSONL: which leaf grew when, with every node's readings) into
+    /// growth_events.
+    Growth {
+        /// Log files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
 }
 
 #[derive(Debug, Args)]

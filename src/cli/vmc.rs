@@ -3,8 +3,9 @@
 use super::{runtime, CliResult, EXIT_OK};
 use crate::archive::{Archive, TxnOptions};
 use crate::models::vmc::evolve::{Evolution, Objective, Optimizer};
+use crate::models::vmc::search::Search;
 use crate::models::vmc::params::{UpdateOrder, VesselLaw};
-use crate::models::vmc::{Environment, Impulse, Params, Settings, Setup};
+use crate::models::vmc::{Choice, Environment, Impulse, Params, Settings, Setup};
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
 
@@ -31,6 +32,16 @@ pub enum VmcCommand {
         /// Draw the grown structure into this PNG.
         #[arg(long, value_name = "F.png")]
         render: Option<PathBuf>,
+        /// Write its history (which leaf grew when, with every node's readings) as a
+        /// growth-event log, for `ingest growth` and `calibrate vmc`.
+        #[arg(long, value_name = "F.jsonl")]
+        history: Option<PathBuf>,
+        /// The structure's name in the history.
+        #[arg(long, default_value = "simulated")]
+        structure: String,
+        /// How the growing leaf is chosen: the VMC's richest, or at random (a null history).
+        #[arg(long, value_enum, default_value_t = Choice::Richest)]
+        choice: Choice,
     },
     /// Evolve the parameters for an objective (§3.2.3), one calibration_runs row per run.
     Evolve {
@@ -69,6 +80,16 @@ pub struct ControllerArgs {
     pub steps_per_module: usize,
 }
 
+impl ControllerArgs {
+    pub fn settings(&self) -> Settings {
+        Settings {
+            vessel_law: self.vessel_law,
+            update_order: self.update_order,
+            ..Settings::default()
+        }
+    }
+}
+
 pub fn dispatch(
     cmd: &VmcCommand,
     dir: &std::path::Path,
@@ -84,6 +105,9 @@ pub fn dispatch(
             impulse,
             controller,
             render,
+            history,
+            structure,
+            choice,
         } => {
             let p = match params {
                 Some(arg) => {
@@ -96,13 +120,13 @@ pub fn dispatch(
                 impulse: *impulse,
                 modules: *modules,
                 steps_per_module: controller.steps_per_module,
-                settings: Settings {
-                    vessel_law: controller.vessel_law,
-                    update_order: controller.update_order,
-                    ..Settings::default()
-                },
+                settings: controller.settings(),
             };
-            let (done, _) = crate::vmc::simulate(p, &setup, *seed, render.as_deref())?;
+            let out = crate::vmc::SimulateOutputs {
+                render: render.as_deref(),
+                history: history.as_deref().map(|h| (h, structure.as_str())),
+            };
+            let (done, _) = crate::vmc::simulate(p, &setup, *seed, *choice, out)?;
             if json {
                 println!(
                     "{}",
@@ -172,4 +196,134 @@ pub fn dispatch(
             Ok(EXIT_OK)
         }
     }
+}
+
+#[derive(Debug, Subcommand)]
+pub enum CalibrateCommand {
+    /// Fit the VMC's parameters to a structure's recorded growth (growth_events): the
+    /// controller's resources should rank the chosen leaf first. Reports the accuracy on
+    /// events held out of the fit; one calibration_runs row per run.
+    Vmc(CalibrateVmcArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct CalibrateVmcArgs {
+    /// The structure, as its growth-event log names it.
+    #[arg(long)]
+    pub structure: String,
+    /// Archive version, RFC 3339 time or tag to read (default: the newest).
+    #[arg(long)]
+    pub as_of: Option<String>,
+    #[arg(long, value_enum, default_value_t = Optimizer::Cmaes)]
+    pub optimizer: Optimizer,
+    /// Independent runs; the best fit to the training events is reported.
+    #[arg(long, default_value_t = 4)]
+    pub runs: usize,
+    #[arg(long, default_value_t = 100)]
+    pub generations: usize,
+    #[arg(long, default_value_t = 20)]
+    pub population: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Share of the events held out of the fit (drawn by the seed) and scored after it.
+    #[arg(long, default_value_t = 0.25)]
+    pub holdout_share: f64,
+    /// Score these parameters instead of fitting (nothing is written): FILE or k=v,...
+    /// over the hand-set parameters.
+    #[arg(long, value_name = "FILE|k=v,...")]
+    pub params: Option<String>,
+    /// The softmax temperature with --params.
+    #[arg(long, default_value_t = 0.01)]
+    pub temperature: f64,
+    #[command(flatten)]
+    pub controller: ControllerArgs,
+    /// Worker threads (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+pub fn calibrate(
+    cmd: &CalibrateCommand,
+    dir: &std::path::Path,
+    json: bool,
+    opts: TxnOptions,
+) -> CliResult {
+    let CalibrateCommand::Vmc(a) = cmd;
+    let c = crate::models::vmc::calibrate::Calibration {
+        search: Search {
+            optimizer: a.optimizer,
+            generations: a.generations,
+            population: a.population,
+            ..Search::CALIBRATION
+        },
+        runs: a.runs,
+        seed: a.seed,
+        holdout_share: a.holdout_share,
+        settings: a.controller.settings(),
+        steps_per_module: a.controller.steps_per_module,
+        threads: a.threads.unwrap_or_else(crate::util::cores).max(1),
+    };
+    let archive = Archive::open(dir)?;
+    let as_of = super::parse_as_of(a.as_of.as_deref())?;
+    if let Some(arg) = &a.params {
+        let p = Params::parse(Params::HAND_SET, arg).map_err(crate::vmc::VmcError::from)?;
+        if !(a.temperature > 0.0 && a.temperature.is_finite()) {
+            return Err(super::CliError::Usage("--temperature must be a positive number".into()));
+        }
+        let s = runtime()?.block_on(crate::vmc::calibrate::score(
+            &archive,
+            &a.structure,
+            &as_of,
+            p,
+            a.temperature,
+            &c,
+        ))?;
+        if json {
+            println!("{}", serde_json::to_string(&s).expect("results serialise"));
+        } else {
+            println!(
+                "{}: {} events, top-1 accuracy {:.3} (held out: {:.3} of {}; chance {:.3}), mean log-likelihood {:.3} at temperature {} (archive version {})",
+                s.structure,
+                s.all.events,
+                s.all.accuracy,
+                s.held_out.accuracy,
+                s.held_out.events,
+                s.held_out.chance_accuracy,
+                s.all.log_likelihood,
+                s.temperature,
+                s.archive_version_read
+            );
+        }
+        return Ok(EXIT_OK);
+    }
+    let done = runtime()?.block_on(crate::vmc::calibrate::calibrate(
+        &archive,
+        &a.structure,
+        &as_of,
+        &c,
+        opts,
+    ))?;
+    if json {
+        println!("{}", serde_json::to_string(&done).expect("results serialise"));
+    } else {
+        println!(
+            "{}: {} events; best of {} runs by {:?}: held-out top-1 accuracy {:.3} over {} events (chance {:.3}), held-out mean log-likelihood {:.3}, temperature {:.2e}; {} replays in {:.1} s",
+            done.structure,
+            done.events,
+            c.runs,
+            c.search.optimizer,
+            done.held_out_accuracy,
+            done.held_out_events,
+            done.chance_accuracy,
+            done.held_out_log_likelihood,
+            done.temperature,
+            done.replays,
+            done.seconds
+        );
+        println!(
+            "into calibration_runs (seed {}, read archive version {}); committed archive version {}",
+            c.seed, done.archive_version_read, done.version
+        );
+    }
+    Ok(EXIT_OK)
 }

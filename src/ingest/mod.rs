@@ -17,6 +17,8 @@
 pub mod csvcells;
 pub mod driver;
 pub mod frames;
+pub mod growth;
+pub mod lines;
 pub mod markers;
 pub mod pointcloud;
 pub mod quarantine;

@@ -6,7 +6,7 @@
 //!
 //! [[source]]
 //! name = "garden-ultrasonic"         # names the source in reports
-//! reader = "sensors"                 # sensors | e57 | las | markers | stems
+//! reader = "sensors"                 # sensors | e57 | las | markers | stems | growth
 //! glob = "../fixtures/sensors/hcsr04/*.csv"
 //! kind = "ultrasonic"                # reader option: sensor kind
 //! device = "social-garden-pi"        # reader option: device id
@@ -168,6 +168,7 @@ const READER_OPTIONS: &[(&str, &[&str])] = &[
         ],
     ),
     ("stems", &["plant", "baseline", "threads"]),
+    ("growth", &[]),
 ];
 
 /// A value given as a key, or taken from the glob's placeholder of the same name.
@@ -199,6 +200,8 @@ pub enum ReaderSpec {
         baseline: PathBuf,
         threads: Option<usize>,
     },
+    /// Growth-event logs (each line names its structure).
+    Growth,
 }
 
 impl ReaderSpec {
@@ -210,6 +213,7 @@ impl ReaderSpec {
             ReaderSpec::PointCloud { .. } => tables::POINTS,
             ReaderSpec::Markers { .. } => tables::MARKER_FRAMES,
             ReaderSpec::Stems { .. } => tables::STEM_TRACKS,
+            ReaderSpec::Growth => tables::GROWTH_EVENTS,
         }
     }
 }
@@ -456,6 +460,7 @@ impl Pipeline {
                     })?,
                     threads,
                 },
+                "growth" => ReaderSpec::Growth,
                 _ => unreachable!("readers are listed in READER_OPTIONS"),
             };
             sources.push(SourceSpec {

@@ -179,6 +179,10 @@ fn reader(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Result<AnyRead
                 StemReader::open(&opts, schemas).map_err(|e| in_folder(path, e))?,
             ))
         }
+        ReaderSpec::Growth => AnyReader::File(Box::new(
+            crate::ingest::growth::GrowthLogReader::new(schemas)
+                .map_err(|e| IngestError::new(path, "schemas", e.to_string()))?,
+        )),
     })
 }
 

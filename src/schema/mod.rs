@@ -267,6 +267,10 @@ const EMBEDDED: &[(&str, &str)] = &[
     ),
     ("presence.toml", include_str!("../../schemas/presence.toml")),
     (
+        "growth_events.toml",
+        include_str!("../../schemas/growth_events.toml"),
+    ),
+    (
         "occupancy.toml",
         include_str!("../../schemas/occupancy.toml"),
     ),

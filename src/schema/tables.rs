@@ -13,6 +13,7 @@ pub const SCAN_IMAGES: &str = "scan_images";
 pub const MARKER_FRAMES: &str = "marker_frames";
 pub const MARKER_POINTS: &str = "marker_points";
 pub const STEM_TRACKS: &str = "stem_tracks";
+pub const GROWTH_EVENTS: &str = "growth_events";
 pub const FORMATION_RUNS: &str = "formation_runs";
 pub const CALIBRATION_RUNS: &str = "calibration_runs";
 pub const GROWTH_METRICS: &str = "growth_metrics";
@@ -32,6 +33,7 @@ pub const ALL: &[&str] = &[
     MARKER_FRAMES,
     MARKER_POINTS,
     STEM_TRACKS,
+    GROWTH_EVENTS,
     FORMATION_RUNS,
     CALIBRATION_RUNS,
     GROWTH_METRICS,

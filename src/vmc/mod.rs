@@ -1,12 +1,13 @@
 //! The VMC as commands: grow one structure (`simulate`, no archive), and evolve parameters
 //! into `calibration_runs` (`evolve`, one archive commit naming the version it ran against).
 
+pub mod calibrate;
 pub mod render;
 
 use crate::archive::{Archive, ArchiveError, AsOf, Txn, TxnOptions};
 use crate::models::vmc::evolve::{self, Evolution, Run};
 use crate::models::vmc::params::ParamError;
-use crate::models::vmc::{grow, Environment, Grown, Outcome, Params, Setup};
+use crate::models::vmc::{grow_with, Choice, Environment, Grown, Outcome, Params, Setup};
 use crate::schema::tables;
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
 use serde::Serialize;
@@ -36,19 +37,36 @@ pub struct Simulated {
     pub setup: Setup,
 }
 
-/// Grows one structure; draws it into `render` when given.
+/// Where `vmc simulate` writes what it grew, besides its outcome.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SimulateOutputs<'a> {
+    /// A picture of the structure.
+    pub render: Option<&'a Path>,
+    /// Its history as a growth-event log, and the structure's name in it.
+    pub history: Option<(&'a Path, &'a str)>,
+}
+
+/// Grows one structure, choosing leaves by `choice`; writes `out`.
 pub fn simulate(
     params: Params,
     setup: &Setup,
     seed: u64,
-    render: Option<&Path>,
+    choice: Choice,
+    out: SimulateOutputs,
 ) -> Result<(Simulated, Grown), VmcError> {
     if setup.modules < 1 {
         return Err(VmcError::Invalid("--modules must be 1 or more".into()));
     }
-    let grown = grow(params, setup, seed);
-    if let Some(path) = render {
+    if let Some((_, name)) = out.history {
+        crate::util::check_partition_name(name)
+            .map_err(|e| VmcError::Invalid(format!("--structure {e}")))?;
+    }
+    let grown = grow_with(params, setup, seed, choice, out.history.is_some());
+    if let Some(path) = out.render {
         save_png(&render::structure(&grown, setup.environment), path)?;
+    }
+    if let Some((path, name)) = out.history {
+        write_history(path, name, &grown)?;
     }
     let simulated = Simulated {
         outcome: grown.outcome.clone(),
@@ -57,6 +75,21 @@ pub fn simulate(
         setup: *setup,
     };
     Ok((simulated, grown))
+}
+
+/// A grown structure's events as a growth-event log (one JSON object per line).
+fn write_history(path: &Path, structure: &str, grown: &Grown) -> Result<(), VmcError> {
+    use std::io::Write;
+    let fail = |e: std::io::Error| VmcError::Output {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path).map_err(fail)?);
+    for e in crate::models::vmc::history::events_of(structure, grown) {
+        serde_json::to_writer(&mut w, &e).map_err(|e| fail(e.into()))?;
+        w.write_all(b"\n").map_err(fail)?;
+    }
+    w.flush().map_err(fail)
 }
 
 pub(crate) fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), VmcError> {
@@ -197,7 +230,7 @@ fn calibration_rows(
 }
 
 /// The serde name of a unit enum value (`tall`, `cmaes`).
-fn serde_name<T: Serialize>(v: &T) -> String {
+pub(crate) fn serde_name<T: Serialize>(v: &T) -> String {
     serde_json::to_value(v)
         .ok()
         .and_then(|v| v.as_str().map(String::from))

@@ -19,3 +19,4 @@ mod pointclouds;
 mod sensors;
 mod stems;
 mod vmc;
+mod vmc_calibrate;

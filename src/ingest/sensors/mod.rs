@@ -4,7 +4,6 @@
 pub mod csvlog;
 pub mod formats;
 mod layout;
-mod lines;
 pub mod readings;
 pub mod times;
 

@@ -46,7 +46,14 @@ const UNSETTLED: u64 = u64::MAX;
 impl Controller {
     /// A root with one leaf (the base module's one extension point).
     pub fn new(params: Params, settings: Settings) -> Controller {
-        let mut c = Controller {
+        let mut c = Controller::root(params, settings);
+        c.grow(0, 1);
+        c
+    }
+
+    /// A root alone (a recorded structure builds its own first tree).
+    pub fn root(params: Params, settings: Settings) -> Controller {
+        Controller {
             params,
             settings,
             parent: vec![NONE],
@@ -58,9 +65,7 @@ impl Controller {
             blocked: vec![false],
             reading: vec![Reading::default()],
             settled_under: vec![UNSETTLED],
-        };
-        c.grow(0, 1);
-        c
+        }
     }
 
     pub fn len(&self) -> usize {

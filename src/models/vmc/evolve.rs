@@ -6,9 +6,10 @@
 //! best genomes.
 
 use super::params::{Params, PARAMS};
+pub use super::search::Optimizer;
+use super::search::{search, Found, Gene, Search};
 use super::simulate::{grow, Impulse, Setup};
 use super::world::Environment;
-use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -20,13 +21,6 @@ pub enum Objective {
     Bushy,
     /// Light at the leaves of 80 modules in the layered environment.
     Light,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum Optimizer {
-    Ga,
-    Cmaes,
 }
 
 impl Objective {
@@ -150,153 +144,55 @@ fn evaluate(e: &Evolution, setup: &Setup, genome: &[f64], seeds: &[u64]) -> f64 
         .fold(f64::INFINITY, f64::min)
 }
 
-/// Runs every run of `e`, on `e.threads` threads (one run per thread at a time).
-pub fn evolve(e: &Evolution) -> Vec<Run> {
-    crate::util::parallel(e.runs, e.threads, |r| {
-        let seed = derive_seed(&[e.seed, r as u64]);
-        match e.optimizer {
-            Optimizer::Ga => ga(e, r, seed),
-            Optimizer::Cmaes => cmaes(e, r, seed),
-        }
-    })
-}
-
-fn eval_seeds(e: &Evolution, run_seed: u64, generation: usize, genome: usize) -> Vec<u64> {
-    (0..e.evaluations)
-        .map(|k| derive_seed(&[run_seed, generation as u64, genome as u64, k as u64]))
+/// The genes of a genome of `objective`: §3.2.3 draws sensor weights in [−1, 1), the others
+/// in [0, 1).
+pub fn genes_of(objective: Objective) -> Vec<Gene> {
+    objective
+        .genes()
+        .iter()
+        .map(|&i| {
+            let p = PARAMS[i];
+            Gene {
+                min: p.min,
+                max: p.max,
+                init: if p.sensor { (-1.0, 1.0) } else { (0.0, 1.0) },
+            }
+        })
         .collect()
 }
 
-fn ga(e: &Evolution, r: usize, seed: u64) -> Run {
-    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-    let genes = e.objective.genes();
+/// Runs every run of `e`, on `e.threads` threads (one run per thread at a time).
+pub fn evolve(e: &Evolution) -> Vec<Run> {
     let setup = e.objective.setup(e.impulse);
-    let range = |i: usize| (PARAMS[i].min, PARAMS[i].max);
-    // §3.2.3: sensor weights in [−1, 1), the others in [0, 1).
-    let mut pop: Vec<Vec<f64>> = (0..e.population)
-        .map(|_| {
-            genes
-                .iter()
-                .map(|&i| {
-                    if PARAMS[i].sensor {
-                        rng.random_range(-1.0..1.0)
-                    } else {
-                        rng.random_range(0.0..1.0)
-                    }
-                })
-                .collect()
-        })
-        .collect();
-    let normal = rand_distr::Normal::new(0.0, e.mutation_sd).expect("a positive deviation");
-    let (mut best_by, mut mean_by) = (vec![], vec![]);
-    let (mut best_fitness, mut best_genome) = (f64::NEG_INFINITY, pop[0].clone());
-    let mut simulations = 0;
-    for g in 0..e.generations {
-        let fitness: Vec<f64> = pop
-            .iter()
-            .enumerate()
-            .map(|(k, genome)| evaluate(e, &setup, genome, &eval_seeds(e, seed, g, k)))
-            .collect();
-        simulations += pop.len() * e.evaluations;
-        let mut order: Vec<usize> = (0..pop.len()).collect();
-        order.sort_by(|&a, &b| fitness[b].total_cmp(&fitness[a]).then(a.cmp(&b)));
-        best_by.push(fitness[order[0]]);
-        mean_by.push(fitness.iter().sum::<f64>() / fitness.len() as f64);
-        if fitness[order[0]] > best_fitness {
-            best_fitness = fitness[order[0]];
-            best_genome = pop[order[0]].clone();
-        }
-        if g + 1 == e.generations {
-            break;
-        }
-        let pick = |rng: &mut rand::rngs::StdRng| {
-            (0..e.tournament.max(1))
-                .map(|_| rng.random_range(0..pop.len()))
-                .max_by(|&a, &b| fitness[a].total_cmp(&fitness[b]).then(b.cmp(&a)))
-                .expect("a tournament of one or more")
-        };
-        let mut next: Vec<Vec<f64>> = order[..e.elitism.min(pop.len())]
-            .iter()
-            .map(|&k| pop[k].clone())
-            .collect();
-        while next.len() < e.population {
-            let a = pick(&mut rng);
-            let mut child = pop[a].clone();
-            if rng.random_bool(e.crossover) {
-                let b = pick(&mut rng);
-                for (x, y) in child.iter_mut().zip(&pop[b]) {
-                    if rng.random_bool(0.5) {
-                        *x = *y;
-                    }
-                }
-            }
-            for (x, &i) in child.iter_mut().zip(genes) {
-                let (lo, hi) = range(i);
-                *x = (*x + rng.sample(normal)).clamp(lo, hi);
-            }
-            next.push(child);
-        }
-        pop = next;
-    }
-    Run {
-        run: r,
-        seed,
-        best_by_generation: best_by,
-        mean_by_generation: mean_by,
-        best_fitness,
-        best_params: params_of(e.objective, &best_genome),
-        simulations,
-    }
-}
-
-fn cmaes(e: &Evolution, r: usize, seed: u64) -> Run {
-    let genes = e.objective.genes();
-    let setup = e.objective.setup(e.impulse);
-    // CMA-ES searches the unit cube; each coordinate maps onto its parameter's range.
-    let to_genome = |x: &cmaes::DVector<f64>| -> Vec<f64> {
-        genes
-            .iter()
-            .zip(x.iter())
-            .map(|(&i, &u)| PARAMS[i].min + u.clamp(0.0, 1.0) * (PARAMS[i].max - PARAMS[i].min))
-            .collect()
+    let genes = genes_of(e.objective);
+    let s = Search {
+        optimizer: e.optimizer,
+        generations: e.generations,
+        population: e.population,
+        elitism: e.elitism,
+        crossover: e.crossover,
+        mutation_sd: e.mutation_sd,
+        mutation_sd_last: e.mutation_sd,
+        tournament: e.tournament,
     };
-    let mut evaluated = 0usize;
-    let mut generation_fitness: Vec<f64> = vec![];
-    let objective = |x: &cmaes::DVector<f64>| {
-        let (g, k) = (evaluated / e.population, evaluated % e.population);
-        evaluated += 1;
-        let f = evaluate(e, &setup, &to_genome(x), &eval_seeds(e, seed, g, k));
-        generation_fitness.push(f);
-        -f
-    };
-    let mut state = cmaes::CMAESOptions::new(vec![0.5; genes.len()], 0.3)
-        .population_size(e.population)
-        .max_generations(e.generations)
-        .tol_fun(0.0)
-        .tol_fun_hist(0.0)
-        .seed(seed)
-        .build(objective)
-        .expect("valid CMA-ES options");
-    while state.next().is_none() {}
-    let best = state
-        .overall_best_individual()
-        .map(|b| (-b.value, to_genome(&b.point)));
-    drop(state);
-    let (mut best_by, mut mean_by) = (vec![], vec![]);
-    for gen in generation_fitness.chunks(e.population) {
-        best_by.push(gen.iter().copied().fold(f64::NEG_INFINITY, f64::max));
-        mean_by.push(gen.iter().sum::<f64>() / gen.len() as f64);
-    }
-    let (best_fitness, best_genome) = best.unwrap_or((f64::NEG_INFINITY, vec![0.0; genes.len()]));
-    Run {
-        run: r,
-        seed,
-        best_by_generation: best_by,
-        mean_by_generation: mean_by,
-        best_fitness,
-        best_params: params_of(e.objective, &best_genome),
-        simulations: evaluated * e.evaluations,
-    }
+    crate::util::parallel(e.runs, e.threads, |r| {
+        let seed = derive_seed(&[e.seed, r as u64]);
+        let found: Found = search(&s, &genes, seed, |g, k, genome| {
+            let seeds: Vec<u64> = (0..e.evaluations)
+                .map(|j| derive_seed(&[seed, g as u64, k as u64, j as u64]))
+                .collect();
+            evaluate(e, &setup, genome, &seeds)
+        });
+        Run {
+            run: r,
+            seed,
+            simulations: found.evaluated * e.evaluations,
+            best_params: params_of(e.objective, &found.best_genome),
+            best_fitness: found.best_fitness,
+            best_by_generation: found.best_by_generation,
+            mean_by_generation: found.mean_by_generation,
+        }
+    })
 }
 
 /// The Mann–Whitney U test of two samples (normal approximation with the tie correction,

@@ -2,15 +2,20 @@
 //! controller (`controller`), its parameters (`params`), the robot and its physics (`robot`),
 //! the environments (`world`) and one growth (`simulate`).
 
+pub mod calibrate;
 pub mod controller;
 pub mod evolve;
+pub mod history;
 pub mod params;
 pub mod robot;
+pub mod search;
 pub mod simulate;
 #[cfg(test)]
 mod tests;
 pub mod world;
 
 pub use params::{Params, Settings};
-pub use simulate::{grow, Grown, Impulse, Outcome, Setup};
+pub use simulate::{grow, grow_with, Choice, Grown, Impulse, Outcome, Setup};
 pub use world::Environment;
+#[cfg(test)]
+mod history_tests;

@@ -71,13 +71,25 @@ pub struct Outcome {
     pub seed: u64,
 }
 
+/// How the leaf that grows is chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Choice {
+    /// The VMC's: the growable leaf with the most resource.
+    Richest,
+    /// A growable leaf drawn uniformly (a history no controller steered, for comparison).
+    Random,
+}
+
 /// A growth event: at `step`, leaf `leaf` (a node of the controller, numbered in the order
-/// the nodes appeared) was chosen and grew, or was blocked by an obstacle.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// the nodes appeared) was chosen and grew, or was blocked by an obstacle; `readings` are
+/// those of every node at that moment, when the growth was recorded (else empty).
+#[derive(Debug, Clone, PartialEq)]
 pub struct Event {
     pub step: usize,
     pub leaf: usize,
     pub grew: bool,
+    pub readings: Vec<Reading>,
 }
 
 /// A grown structure, for rendering and histories.
@@ -99,6 +111,12 @@ pub enum Place {
 
 /// Grows one structure; the same seed gives the same structure.
 pub fn grow(params: Params, setup: &Setup, seed: u64) -> Grown {
+    grow_with(params, setup, seed, Choice::Richest, false)
+}
+
+/// Grows one structure choosing leaves by `choice`; with `record`, every event keeps the
+/// readings of every node (for a history).
+pub fn grow_with(params: Params, setup: &Setup, seed: u64, choice: Choice, record: bool) -> Grown {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let mut robot = Robot::new(&mut rng);
     robot.settle();
@@ -115,7 +133,17 @@ pub fn grow(params: Params, setup: &Setup, seed: u64) -> Grown {
         }
         controller.advance(setup.steps_per_module);
         steps += setup.steps_per_module;
-        let Some(leaf) = controller.richest_leaf() else {
+        let chosen = match choice {
+            Choice::Richest => controller.richest_leaf(),
+            Choice::Random => {
+                let growable: Vec<usize> = controller
+                    .leaves()
+                    .filter(|&i| !controller.blocked[i])
+                    .collect();
+                (!growable.is_empty()).then(|| growable[rng.random_range(0..growable.len())])
+            }
+        };
+        let Some(leaf) = chosen else {
             break;
         };
         let Place::Slot(module, slot) = place[leaf] else {
@@ -126,6 +154,11 @@ pub fn grow(params: Params, setup: &Setup, seed: u64) -> Grown {
             step: steps,
             leaf,
             grew,
+            readings: if record {
+                controller.reading.clone()
+            } else {
+                vec![]
+            },
         });
         if grew {
             let new = robot.attach(module, slot, &mut rng);

@@ -1,4 +1,4 @@
-//! A sensor log's lines, one at a time, with their number and byte offset (the places errors
+//! A text log's lines, one at a time, with their number and byte offset (the places errors
 //! and quarantine rows name), each bounded in length.
 
 use crate::ingest::{IngestError, SourceContext};

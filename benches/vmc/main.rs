@@ -6,13 +6,16 @@
 //! the same best genomes (the same seed). Then GA against CMA-ES on the best fitness of the
 //! 20 runs: medians and the Mann–Whitney U test.
 //!
-//!     cargo bench --bench vmc
+//!     cargo bench --bench vmc     # FLORARCH_VMC_DIR=/tmp/florarch-bench-vmc for the pictures
 //!
-//! Goal: the experiment in under 30 s on this 2-core machine.
+//! Goal: the experiment in under 30 s on this 2-core machine. The pictures (Fig. 15 and 16 of
+//! the text, from the GA's runs and CMA-ES's) go to vmc_fitness.png and vmc_parameters.png.
 
 use std::process::Command;
 
+#[path = "../common/mod.rs"]
 mod common;
+mod plot;
 use common::*;
 
 const ROUNDS: usize = 3;
@@ -60,6 +63,7 @@ fn main() {
     assert!(init.status.success());
     println!("objective optimizer  seconds (median, range)  simulations  best fitness of the 20 runs: median (range)");
     let mut best: std::collections::BTreeMap<(String, String), Vec<f64>> = Default::default();
+    let mut curves: Vec<((String, String), serde_json::Value)> = vec![];
     for objective in ["light", "tall", "bushy"] {
         let rounds = if objective == "light" { ROUNDS } else { 1 };
         let mut secs: std::collections::BTreeMap<&str, Vec<f64>> = Default::default();
@@ -86,8 +90,62 @@ fn main() {
                 json["simulations"]
             );
             best.insert((objective.to_string(), optimizer.to_string()), fitness);
+            curves.push(((objective.to_string(), optimizer.to_string()), json.clone()));
         }
     }
+    let out = std::path::PathBuf::from(
+        std::env::var("FLORARCH_VMC_DIR").unwrap_or_else(|_| "/tmp/florarch-bench-vmc".into()),
+    );
+    std::fs::create_dir_all(&out).unwrap();
+    let panels: Vec<plot::Curves> = curves
+        .iter()
+        .map(|((objective, optimizer), json)| plot::Curves {
+            title: format!("{objective}, {optimizer}: best fitness (median, quartiles)"),
+            median: floats(&json["median_best_by_generation"]),
+            q1: floats(&json["q1_best_by_generation"]),
+            q3: floats(&json["q3_best_by_generation"]),
+        })
+        .collect();
+    plot::fitness(&out.join("vmc_fitness.png"), &panels);
+    let names = ["ω_const", "ω_acc", "ω_light", "ρ_const", "ρ_light", "α", "β", "c"];
+    let keys = ["omega_const", "omega_acc", "omega_light", "rho_const", "rho_light", "alpha", "beta", "c"];
+    let genomes: Vec<(String, Vec<Vec<f64>>)> = curves
+        .iter()
+        .filter(|((_, optimizer), _)| optimizer == "ga")
+        .map(|((objective, _), json)| {
+            let g = json["best_params"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|p| keys.iter().map(|k| p[*k].as_f64().unwrap()).collect())
+                .collect();
+            (format!("{objective}: best genomes of the GA's runs"), g)
+        })
+        .collect();
+    plot::parameters(&out.join("vmc_parameters.png"), &names, &genomes);
+    // The text's observations on Fig. 16: a parameter's median and quartiles per objective,
+    // and whether β differs between objectives (it did not in the text).
+    println!("\nthe GA's best genomes, per parameter: median [q1, q3] over the 20 runs");
+    println!("  {:<9} {}", "objective", names.map(|n| format!("{n:>18}")).join(""));
+    for (objective, g) in &genomes {
+        let cells: Vec<String> = (0..names.len())
+            .map(|i| {
+                let mut xs: Vec<f64> = g.iter().map(|x| x[i]).collect();
+                let q = |p: f64| florarch::vmc::quantile(&mut xs, p);
+                format!("{:>6.2} [{:>5.2},{:>5.2}]", q(0.5), q(0.25), q(0.75))
+            })
+            .collect();
+        println!("  {:<9} {}", objective.split(':').next().unwrap(), cells.join(""));
+    }
+    for i in [6usize, 7, 5] {
+        for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+            let pick = |k: usize| -> Vec<f64> { genomes[k].1.iter().map(|x| x[i]).collect() };
+            let (_, p) = florarch::models::vmc::evolve::mann_whitney(&pick(a), &pick(b));
+            let name = |k: usize| genomes[k].0.split(':').next().unwrap().to_string();
+            println!("  {} {} vs {}: Mann–Whitney p = {p:.3}", names[i], name(a), name(b));
+        }
+    }
+    println!("fitness curves and parameters: {} and {}", out.join("vmc_fitness.png").display(), out.join("vmc_parameters.png").display());
     println!("\nGA against CMA-ES, best fitness of the 20 runs (two-sided Mann–Whitney U, normal approximation):");
     for objective in ["light", "tall", "bushy"] {
         let ga = &best[&(objective.to_string(), "ga".to_string())];
