@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The main job over the project's own fixtures: `florarch run pipelines/example.toml` (which
 # creates ./archive on first use and ingests what is new: sensor logs, the bonsai site's scan
-# timesteps, a marker load test with its force log, a plant stem sequence), then the summary
+# timesteps, a marker load test with its force log, a plant stem sequence, a growth-event log), then the summary
 # of the archive version it leaves. Running it again ingests nothing.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -450,7 +450,8 @@ fn schema_command_prints_every_table() {
     let d = tempfile::tempdir().unwrap();
     let a = d.path().join("x");
     let all: serde_json::Value = serde_json::from_str(&ok(&a, &["schema", "--json"], 0)).unwrap();
-    assert_eq!(all.as_array().unwrap().len(), 16);
+    assert_eq!(all.as_array().unwrap().len(), 17);
+    assert!(all.as_array().unwrap().iter().any(|t| t["name"] == "growth_events"));
     let one: serde_json::Value =
         serde_json::from_str(&ok(&a, &["schema", "sensor_readings", "--json"], 0)).unwrap();
     assert_eq!(one["partition_by"], serde_json::json!(["kind", "date"]));
@@ -466,7 +467,8 @@ fn data_files(dir: &std::path::Path, base: &std::path::Path, out: &mut Vec<std::
         let p = e.unwrap().path();
         let name = p.file_name().unwrap().to_string_lossy().into_owned();
         if p.is_dir() {
-            if name != "__pycache__" {
+            // growth/ is written by `florarch vmc simulate` (tests/e2e/vmc_calibrate.rs).
+            if name != "__pycache__" && !(dir == base && name == "growth") {
                 data_files(&p, base, out);
             }
         } else if !name.ends_with(".py") {

@@ -49,6 +49,8 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
         &["ingest", "las", &laz, "--site", "lab", "--timestep", "2"],
         0,
     );
+    let growth = fixture("growth/tower.jsonl");
+    ok(&a, &["ingest", "growth", growth.to_str().unwrap()], 0);
     // An exported version is read the same way: its tables are Delta tables of their own.
     let exported = d.path().join("exported");
     ok(&a, &["export", exported.to_str().unwrap()], 0);
@@ -68,7 +70,7 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
         );
         let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
         assert_eq!(last["agree"], serde_json::json!(true), "{out}");
-        assert_eq!(last["tables"].as_u64(), Some(16), "{out}");
+        assert_eq!(last["tables"].as_u64(), Some(17), "{out}");
     }
     assert_same(&content(&exported), &content(&a), "the exported archive");
     ok(&exported, &["verify"], 0);

@@ -115,3 +115,22 @@ fn a_history_naming_a_leaf_that_does_not_exist_is_refused_with_its_line() {
     }
     assert_eq!(scalar(&archive, "SELECT count(*) FROM calibration_runs", None), 0.0);
 }
+
+#[test]
+fn the_growth_fixture_is_what_vmc_simulate_writes_and_calibrates() {
+    // fixtures/growth/tower.jsonl (the main job's growth source) is made by this command.
+    let d = tempfile::tempdir().unwrap();
+    let path = d.path().join("tower.jsonl");
+    let args = [
+        "vmc", "simulate", "--environment", "half-shadow", "--modules", "12", "--seed", "1",
+        "--structure", "tower", "--history", path.to_str().unwrap(),
+    ];
+    ok(&d.path().join("unused"), &args, 0);
+    let want = std::fs::read(fixture("growth/tower.jsonl")).unwrap();
+    assert!(std::fs::read(&path).unwrap() == want, "fixtures/growth/tower.jsonl differs from what vmc simulate writes");
+    let archive = init(d.path());
+    ingest_growth(&archive, &[&fixture("growth/tower.jsonl")], 0);
+    let s = ok(&archive, &["--json", "calibrate", "vmc", "--structure", "tower", "--params", "omega_acc=0.6"], 0);
+    let s: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
+    assert_eq!(s["all"]["accuracy"], 1.0, "{s}");
+}
