@@ -178,10 +178,10 @@ pub fn dispatch(
             } else {
                 let mut best = done.best_fitness.clone();
                 println!(
-                    "{} runs of {:?} by {:?}: best fitness median {:.3} (min {:.3}, max {:.3}); {} growth simulations in {:.1} s",
+                    "{} runs of {} by {}: best fitness median {:.3} (min {:.3}, max {:.3}); {} growth simulations in {:.1} s",
                     e.runs,
-                    e.objective,
-                    e.optimizer,
+                    crate::vmc::serde_name(&e.objective),
+                    crate::vmc::serde_name(&e.optimizer),
                     crate::vmc::quantile(&mut best, 0.5),
                     best.first().copied().unwrap_or(f64::NAN),
                     best.last().copied().unwrap_or(f64::NAN),
@@ -307,11 +307,11 @@ pub fn calibrate(
         println!("{}", serde_json::to_string(&done).expect("results serialise"));
     } else {
         println!(
-            "{}: {} events; best of {} runs by {:?}: held-out top-1 accuracy {:.3} over {} events (chance {:.3}), held-out mean log-likelihood {:.3}, temperature {:.2e}; {} replays in {:.1} s",
+            "{}: {} events; best of {} runs by {}: held-out top-1 accuracy {:.3} over {} events (chance {:.3}), held-out mean log-likelihood {:.3}, temperature {:.2e}; {} replays in {:.1} s",
             done.structure,
             done.events,
             c.runs,
-            c.search.optimizer,
+            crate::vmc::serde_name(&c.search.optimizer),
             done.held_out_accuracy,
             done.held_out_events,
             done.chance_accuracy,

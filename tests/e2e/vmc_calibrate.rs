@@ -63,10 +63,10 @@ fn a_history_simulated_with_known_parameters_is_recovered_and_random_choices_are
     assert_eq!(a.len(), b.len());
     let agree = a.iter().zip(b).filter(|(x, y)| x[2] == y[2]).count();
     assert!(agree as f64 >= 0.9 * a.len() as f64, "{agree} of {} agree", a.len());
-    // The GA at the same budget: well above chance, short of the fine ranking.
+    // The GA at the same budget.
     let v = calibrate(&archive, &["--structure", "known", "--seed", "3", "--optimizer", "ga"]);
-    let (acc, chance) = (v["held_out_accuracy"].as_f64().unwrap(), v["chance_accuracy"].as_f64().unwrap());
-    assert!(acc > 2.0 * chance, "GA: held-out accuracy {acc}, chance {chance}");
+    let acc = v["held_out_accuracy"].as_f64().unwrap();
+    assert!(acc >= 0.9, "GA: held-out top-1 accuracy {acc}");
     // Random choices: the fit finds nothing that carries over to held-out events.
     let v = calibrate(&archive, &["--structure", "random", "--seed", "3"]);
     let (acc, chance) = (v["held_out_accuracy"].as_f64().unwrap(), v["chance_accuracy"].as_f64().unwrap());

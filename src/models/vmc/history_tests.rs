@@ -97,7 +97,7 @@ fn calibration_recovers_a_known_history_and_finds_nothing_in_random_choices() {
     let fit = best(calibrate(&known, &c));
     assert!(fit.held_out.events >= 5, "{:?}", fit.held_out);
     assert!(fit.held_out.accuracy >= 0.9, "CMA-ES: {:?}", fit.held_out);
-    // The GA, at the same budget, finds the region but not the fine ranking.
+    // The GA at the same budget.
     let ga = Calibration {
         search: Search {
             optimizer: Optimizer::Ga,
@@ -106,10 +106,11 @@ fn calibration_recovers_a_known_history_and_finds_nothing_in_random_choices() {
         ..c
     };
     let fit = best(calibrate(&known, &ga));
-    assert!(fit.held_out.accuracy > 2.0 * fit.held_out.chance_accuracy, "GA: {:?}", fit.held_out);
+    assert!(fit.held_out.accuracy >= 0.9, "GA: {:?}", fit.held_out);
     let random = Replay::new(&history_in(Environment::Shadow, Choice::Random, 40, 2)).unwrap();
     for f in calibrate(&random, &c) {
         assert!(f.held_out.accuracy <= f.held_out.chance_accuracy + 0.25, "{:?}", f.held_out);
     }
 }
+
 

@@ -55,12 +55,15 @@ impl Search {
 
 impl Search {
     /// The budget and operators of a calibration against a history: 100 generations of 20,
-    /// CMA-ES (which recovers known parameters at that budget; the GA's fixed steps do not
-    /// reach the fine ranking of the leaves), the GA's mutation shrinking from 0.2 to 0.005.
+    /// CMA-ES by default; the GA with tournaments of 4, 50 % crossover and its mutation
+    /// shrinking from 0.2 to 0.01 (the text's fixed steps do not reach the fine ranking of
+    /// the leaves that a history asks for).
     pub const CALIBRATION: Search = Search {
         optimizer: Optimizer::Cmaes,
         generations: 100,
-        mutation_sd_last: 0.005,
+        tournament: 4,
+        crossover: 0.5,
+        mutation_sd_last: 0.01,
         ..Search::TEXT
     };
 }
