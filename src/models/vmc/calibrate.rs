@@ -2,9 +2,9 @@
 //! which the controller's resources best predict the leaves that were chosen, by the GA or
 //! CMA-ES, scored on events held out of the fit.
 
-use super::evolve::derive_seed;
+use super::evolve::{derive_seed, param_gene, params_at};
 use super::history::{Choice, Replay};
-use super::params::{Params, Settings, VesselLaw, PARAMS};
+use super::params::{Params, Settings, VesselLaw};
 use super::search::{search, Gene, Search};
 use serde::{Deserialize, Serialize};
 
@@ -81,14 +81,7 @@ fn genes(settings: Settings) -> (Vec<usize>, Vec<Gene>) {
     if settings.vessel_law == VesselLaw::A {
         idx.push(8);
     }
-    let mut genes: Vec<Gene> = idx
-        .iter()
-        .map(|&i| Gene {
-            min: PARAMS[i].min,
-            max: PARAMS[i].max,
-            init: if PARAMS[i].sensor { (-1.0, 1.0) } else { (0.0, 1.0) },
-        })
-        .collect();
+    let mut genes: Vec<Gene> = idx.iter().map(|&i| param_gene(i)).collect();
     let (lo, hi) = LOG10_TEMPERATURE;
     genes.push(Gene {
         min: lo,
@@ -99,13 +92,8 @@ fn genes(settings: Settings) -> (Vec<usize>, Vec<Gene>) {
 }
 
 fn decode(idx: &[usize], genome: &[f64]) -> (Params, f64) {
-    let mut a = [0.0; 9];
-    a[8] = 1.0;
-    for (&i, &g) in idx.iter().zip(genome) {
-        a[i] = g.clamp(PARAMS[i].min, PARAMS[i].max);
-    }
     let t = genome[idx.len()].clamp(LOG10_TEMPERATURE.0, LOG10_TEMPERATURE.1);
-    (Params::from_array(a), 10f64.powf(t))
+    (params_at(idx, genome), 10f64.powf(t))
 }
 
 /// Fits `c.runs` runs to `replay`, on `c.threads` threads; the fitness is the mean

@@ -127,9 +127,15 @@ pub fn derive_seed(parts: &[u64]) -> u64 {
 
 /// The parameters of a genome (genes in `PARAMS` order of `objective.genes()`).
 pub fn params_of(objective: Objective, genome: &[f64]) -> Params {
+    params_at(objective.genes(), genome)
+}
+
+/// The parameters a genome gives to the parameters `idx` (of `PARAMS`), each clamped to its
+/// range; the others 0, the competition exponent 1.
+pub fn params_at(idx: &[usize], genome: &[f64]) -> Params {
     let mut a = [0.0; 9];
     a[8] = 1.0;
-    for (&i, &g) in objective.genes().iter().zip(genome) {
+    for (&i, &g) in idx.iter().zip(genome) {
         a[i] = g.clamp(PARAMS[i].min, PARAMS[i].max);
     }
     Params::from_array(a)
@@ -144,21 +150,20 @@ fn evaluate(e: &Evolution, setup: &Setup, genome: &[f64], seeds: &[u64]) -> f64 
         .fold(f64::INFINITY, f64::min)
 }
 
-/// The genes of a genome of `objective`: §3.2.3 draws sensor weights in [−1, 1), the others
-/// in [0, 1).
+/// The gene of parameter `i` (of `PARAMS`): its range; §3.2.3 draws sensor weights in
+/// [−1, 1), the others in [0, 1).
+pub fn param_gene(i: usize) -> Gene {
+    let p = PARAMS[i];
+    Gene {
+        min: p.min,
+        max: p.max,
+        init: if p.sensor { (-1.0, 1.0) } else { (0.0, 1.0) },
+    }
+}
+
+/// The genes of a genome of `objective`.
 pub fn genes_of(objective: Objective) -> Vec<Gene> {
-    objective
-        .genes()
-        .iter()
-        .map(|&i| {
-            let p = PARAMS[i];
-            Gene {
-                min: p.min,
-                max: p.max,
-                init: if p.sensor { (-1.0, 1.0) } else { (0.0, 1.0) },
-            }
-        })
-        .collect()
+    objective.genes().iter().map(|&i| param_gene(i)).collect()
 }
 
 /// Runs every run of `e`, on `e.threads` threads (one run per thread at a time).
