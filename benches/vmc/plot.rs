@@ -22,7 +22,8 @@ fn save(path: &Path, buf: Vec<u8>, size: (u32, u32)) {
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
 }
 
-/// One panel per (objective, optimizer): median, q1 and q3 of the best fitness per generation.
+/// One panel per (objective, optimizer), an objective per row and an optimizer per column:
+/// median, q1 and q3 of the best fitness per generation.
 pub struct Curves {
     pub title: String,
     pub median: Vec<f64>,
@@ -32,12 +33,13 @@ pub struct Curves {
 
 pub fn fitness(path: &Path, panels: &[Curves]) {
     register_font();
-    let size = (420 * panels.len() as u32, 360);
+    let rows = panels.len().div_ceil(2);
+    let size = (2 * 480, 300 * rows as u32);
     let mut buf = vec![0u8; (size.0 * size.1 * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
         root.fill(&WHITE).unwrap();
-        for (area, p) in root.split_evenly((1, panels.len())).iter().zip(panels) {
+        for (area, p) in root.split_evenly((rows, 2)).iter().zip(panels) {
             let n = p.median.len() as f64;
             let top = p.q3.iter().copied().fold(0.0, f64::max) * 1.1 + 1e-9;
             let mut chart = ChartBuilder::on(area)
