@@ -350,6 +350,7 @@ pub fn plain_table(df: &DataFrame) -> String {
                 .map(|c| match c.get(i) {
                     Ok(AnyValue::Null) | Err(_) => "-".to_string(),
                     Ok(AnyValue::String(s)) => s.to_string(),
+                    Ok(AnyValue::StringOwned(s)) => s.to_string(),
                     Ok(AnyValue::Float64(v)) => format_number(v),
                     Ok(AnyValue::Float32(v)) => format_number(v as f64),
                     Ok(v) => v.to_string(),

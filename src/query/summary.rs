@@ -1,6 +1,7 @@
 //! `florarch summary`: what an archive version holds, on one screen — the morning-after view
 //! of a nightly run: rows per table, points per scan timestep, load and markers per load-test
-//! frame, stems per frame, sensor readings per kind, and the quarantined records with why.
+//! frame, stems per frame, sensor readings per kind, growth histories, calibration runs, and
+//! the quarantined records with why.
 
 use super::QueryError;
 use crate::archive::Snapshot;
@@ -43,6 +44,19 @@ const SECTIONS: &[(&str, &str)] = &[
         "SELECT kind, device_id, count(*) AS readings, \
          sum(CASE WHEN quality = 0 THEN 0 ELSE 1 END) AS flagged FROM sensor_readings \
          GROUP BY kind, device_id ORDER BY kind, device_id",
+    ),
+    (
+        "growth histories per structure",
+        "SELECT structure, count(DISTINCT event) AS events, count(DISTINCT node) AS nodes, \
+         sum(CASE WHEN chosen AND outcome = 'blocked' THEN 1 ELSE 0 END) AS blocked \
+         FROM growth_events GROUP BY structure ORDER BY structure",
+    ),
+    (
+        "calibration runs",
+        "SELECT model, objective, optimizer, archive_version_read, count(*) AS runs, \
+         max(fitness) AS best_fitness FROM calibration_runs \
+         GROUP BY model, objective, optimizer, archive_version_read \
+         ORDER BY model, objective, optimizer, archive_version_read",
     ),
     (
         "quarantined records and why",

@@ -1,5 +1,5 @@
 //! The crash matrix: every writing command — ingest of each kind, `run`, `derive`, `compact`,
-//! `repair` — SIGKILLed at every durable write it makes. An uninterrupted run lists the
+//! `repair`, `calibrate vmc`, `vmc evolve` — SIGKILLed at every durable write it makes. An uninterrupted run lists the
 //! command's points (`FLORARCH_TEST_TRACE_POINTS`); then, from the same starting archive,
 //! the command is paused at each point and killed there. Before the log entry the previous
 //! version must read exactly as before; after it, the commit is whole; either way `verify`
@@ -30,6 +30,8 @@ fn content_all(a: &Path) -> Vec<String> {
         "SELECT count(*) AS n, sum(sensors_present) AS s FROM occupancy",
         "SELECT sha256, status, rows FROM sources WHERE status <> 'rejected' ORDER BY sha256",
         "SELECT source_sha256, line, reason FROM quarantine ORDER BY source_sha256, line",
+        "SELECT structure, count(*) AS n, sum(light) AS sl FROM growth_events GROUP BY structure ORDER BY structure",
+        "SELECT objective, optimizer, run_index, seed, fitness, archive_version_read FROM calibration_runs ORDER BY objective, run_index",
     ] {
         let df = rt.block_on(florarch::query::sql(&snapshot, sql)).unwrap();
         for i in 0..df.height() {
@@ -232,6 +234,24 @@ fn cases(work: &Path) -> Vec<Case> {
             }),
         },
         Case {
+            name: "ingest growth",
+            args: vec!["ingest".into(), "growth".into(), path(&fixture("growth/tower.jsonl"))],
+            setup: Box::new(init),
+        },
+        Case {
+            name: "calibrate vmc",
+            args: s(&["calibrate", "vmc", "--structure", "tower", "--runs", "2", "--generations", "3", "--population", "4"]),
+            setup: Box::new(|a: &Path| {
+                ok(a, &["init"], 0);
+                ok(a, &["ingest", "growth", &path(&fixture("growth/tower.jsonl"))], 0);
+            }),
+        },
+        Case {
+            name: "vmc evolve",
+            args: s(&["vmc", "evolve", "--objective", "bushy", "--runs", "2", "--generations", "2", "--population", "4", "--evaluations", "1"]),
+            setup: Box::new(init),
+        },
+        Case {
             name: "repair",
             args: s(&["repair"]),
             // A writer killed before its log entry left table versions to restore.
@@ -311,6 +331,13 @@ fn matrix(names: &[&str]) {
                 assert_eq!(log_entries(&a).len(), log_before.len(), "{what}");
             }
             verified(&a);
+            // A calibration or an evolution adds a result each time it runs: once its commit
+            // stands, a rerun adds another, by design.
+            let appends = matches!(case.name, "calibrate vmc" | "vmc evolve");
+            if appends && point == "after-log" {
+                std::fs::remove_dir_all(&a).unwrap();
+                continue;
+            }
             let again = run(&a, &case.args);
             assert!(code(&again) <= 1, "{what}: the rerun: {}", stderr(&again));
             assert_same(&content_all(&a), &want, &format!("{what}: after the rerun"));
@@ -337,6 +364,11 @@ fn every_ingest_killed_at_every_durable_write_is_invisible_or_whole() {
 #[test]
 fn run_and_derive_killed_at_every_durable_write_are_invisible_or_whole() {
     matrix(&["run", "derive"]);
+}
+
+#[test]
+fn growth_logs_calibration_and_evolution_killed_at_every_durable_write_are_invisible_or_whole() {
+    matrix(&["ingest growth", "calibrate vmc", "vmc evolve"]);
 }
 
 #[test]
