@@ -107,8 +107,19 @@ fn main() {
         })
         .collect();
     plot::fitness(&out.join("vmc_fitness.png"), &panels);
-    let names = ["ω_const", "ω_acc", "ω_light", "ρ_const", "ρ_light", "α", "β", "c"];
-    let keys = ["omega_const", "omega_acc", "omega_light", "rho_const", "rho_light", "alpha", "beta", "c"];
+    let names = [
+        "ω_const", "ω_acc", "ω_light", "ρ_const", "ρ_light", "α", "β", "c",
+    ];
+    let keys = [
+        "omega_const",
+        "omega_acc",
+        "omega_light",
+        "rho_const",
+        "rho_light",
+        "alpha",
+        "beta",
+        "c",
+    ];
     let genomes: Vec<(String, Vec<Vec<f64>>)> = curves
         .iter()
         .filter(|((_, optimizer), _)| optimizer == "ga")
@@ -126,7 +137,11 @@ fn main() {
     // The text's observations on Fig. 16: a parameter's median and quartiles per objective,
     // and whether β differs between objectives (it did not in the text).
     println!("\nthe GA's best genomes, per parameter: median [q1, q3] over the 20 runs");
-    println!("  {:<9} {}", "objective", names.map(|n| format!("{n:>18}")).join(""));
+    println!(
+        "  {:<9} {}",
+        "objective",
+        names.map(|n| format!("{n:>18}")).join("")
+    );
     for (objective, g) in &genomes {
         let cells: Vec<String> = (0..names.len())
             .map(|i| {
@@ -136,17 +151,30 @@ fn main() {
                 format!("{median:>6.2} [{q1:>5.2},{q3:>5.2}]")
             })
             .collect();
-        println!("  {:<9} {}", objective.split(':').next().unwrap(), cells.join(""));
+        println!(
+            "  {:<9} {}",
+            objective.split(':').next().unwrap(),
+            cells.join("")
+        );
     }
     for i in [6usize, 7, 5] {
         for (a, b) in [(0, 1), (0, 2), (1, 2)] {
             let pick = |k: usize| -> Vec<f64> { genomes[k].1.iter().map(|x| x[i]).collect() };
             let (_, p) = florarch::models::vmc::evolve::mann_whitney(&pick(a), &pick(b));
             let name = |k: usize| genomes[k].0.split(':').next().unwrap().to_string();
-            println!("  {} {} vs {}: Mann–Whitney p = {p:.3}", names[i], name(a), name(b));
+            println!(
+                "  {} {} vs {}: Mann–Whitney p = {p:.3}",
+                names[i],
+                name(a),
+                name(b)
+            );
         }
     }
-    println!("fitness curves and parameters: {} and {}", out.join("vmc_fitness.png").display(), out.join("vmc_parameters.png").display());
+    println!(
+        "fitness curves and parameters: {} and {}",
+        out.join("vmc_fitness.png").display(),
+        out.join("vmc_parameters.png").display()
+    );
     println!("\nGA against CMA-ES, best fitness of the 20 runs (two-sided Mann–Whitney U, normal approximation):");
     for objective in ["light", "tall", "bushy"] {
         let ga = &best[&(objective.to_string(), "ga".to_string())];

@@ -10,9 +10,13 @@ const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 fn register_font() {
     let font = std::fs::read(FONT)
         .unwrap_or_else(|e| panic!("{FONT}: {e} (apt install fonts-dejavu-core)"));
-    plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(font.into_boxed_slice()))
-        .map_err(|_| "the font does not load")
-        .unwrap();
+    plotters::style::register_font(
+        "sans-serif",
+        FontStyle::Normal,
+        Box::leak(font.into_boxed_slice()),
+    )
+    .map_err(|_| "the font does not load")
+    .unwrap();
 }
 
 fn save(path: &Path, buf: Vec<u8>, size: (u32, u32)) {
@@ -49,18 +53,32 @@ pub fn fitness(path: &Path, panels: &[Curves]) {
                 .y_label_area_size(48)
                 .build_cartesian_2d(0f64..n, 0f64..top)
                 .unwrap();
-            chart.configure_mesh().x_desc("generation").y_desc("best fitness").draw().unwrap();
-            let band: Vec<(f64, f64)> = p
-                .q3
-                .iter()
-                .enumerate()
-                .map(|(g, &y)| (g as f64 + 1.0, y))
-                .chain(p.q1.iter().enumerate().rev().map(|(g, &y)| (g as f64 + 1.0, y)))
-                .collect();
-            chart.draw_series(std::iter::once(Polygon::new(band, BLUE.mix(0.2)))).unwrap();
+            chart
+                .configure_mesh()
+                .x_desc("generation")
+                .y_desc("best fitness")
+                .draw()
+                .unwrap();
+            let band: Vec<(f64, f64)> =
+                p.q3.iter()
+                    .enumerate()
+                    .map(|(g, &y)| (g as f64 + 1.0, y))
+                    .chain(
+                        p.q1.iter()
+                            .enumerate()
+                            .rev()
+                            .map(|(g, &y)| (g as f64 + 1.0, y)),
+                    )
+                    .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(band, BLUE.mix(0.2))))
+                .unwrap();
             chart
                 .draw_series(LineSeries::new(
-                    p.median.iter().enumerate().map(|(g, &y)| (g as f64 + 1.0, y)),
+                    p.median
+                        .iter()
+                        .enumerate()
+                        .map(|(g, &y)| (g as f64 + 1.0, y)),
                     BLUE.stroke_width(2),
                 ))
                 .unwrap();
@@ -77,7 +95,11 @@ pub fn parameters(path: &Path, names: &[&str], objectives: &[(String, Vec<Vec<f6
     {
         let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
         root.fill(&WHITE).unwrap();
-        for (area, (title, genomes)) in root.split_evenly((1, objectives.len())).iter().zip(objectives) {
+        for (area, (title, genomes)) in root
+            .split_evenly((1, objectives.len()))
+            .iter()
+            .zip(objectives)
+        {
             let mut chart = ChartBuilder::on(area)
                 .caption(title, ("sans-serif", 18))
                 .margin(12)
@@ -103,7 +125,11 @@ pub fn parameters(path: &Path, names: &[&str], objectives: &[(String, Vec<Vec<f6
                 // Runs side by side within each parameter's slot, so that dots do not hide.
                 let dx = (k as f64 / genomes.len().max(1) as f64 - 0.5) * 0.6;
                 chart
-                    .draw_series(g.iter().enumerate().map(|(i, &v)| Circle::new((i as f64 + dx, v), 3, RED.filled())))
+                    .draw_series(
+                        g.iter()
+                            .enumerate()
+                            .map(|(i, &v)| Circle::new((i as f64 + dx, v), 3, RED.filled())),
+                    )
                     .unwrap();
             }
         }

@@ -3,8 +3,8 @@
 use super::{runtime, CliResult, EXIT_OK};
 use crate::archive::{Archive, TxnOptions};
 use crate::models::vmc::evolve::{Evolution, Objective, Optimizer};
-use crate::models::vmc::search::Search;
 use crate::models::vmc::params::{UpdateOrder, VesselLaw};
+use crate::models::vmc::search::Search;
 use crate::models::vmc::{Choice, Environment, Impulse, Params, Settings, Setup};
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
@@ -268,7 +268,9 @@ pub fn calibrate(
     if let Some(arg) = &a.params {
         let p = Params::parse(Params::HAND_SET, arg).map_err(crate::vmc::VmcError::from)?;
         if !(a.temperature > 0.0 && a.temperature.is_finite()) {
-            return Err(super::CliError::Usage("--temperature must be a positive number".into()));
+            return Err(super::CliError::Usage(
+                "--temperature must be a positive number".into(),
+            ));
         }
         let s = runtime()?.block_on(crate::vmc::calibrate::score(
             &archive,
@@ -304,7 +306,10 @@ pub fn calibrate(
         opts,
     ))?;
     if json {
-        println!("{}", serde_json::to_string(&done).expect("results serialise"));
+        println!(
+            "{}",
+            serde_json::to_string(&done).expect("results serialise")
+        );
     } else {
         println!(
             "{}: {} events; best of {} runs by {}: held-out top-1 accuracy {:.3} over {} events (chance {:.3}), held-out mean log-likelihood {:.3}, temperature {:.2e}; {} replays in {:.1} s",

@@ -59,7 +59,11 @@ impl Reader for GrowthLogReader {
             }
             return Ok(FORMAT.into());
         }
-        Err(IngestError::new(&ctx.path, "file", "holds no growth events"))
+        Err(IngestError::new(
+            &ctx.path,
+            "file",
+            "holds no growth events",
+        ))
     }
 
     fn read<'a>(&'a self, ctx: &'a SourceContext) -> Result<Chunks<'a>, IngestError> {
@@ -104,11 +108,11 @@ impl Events<'_> {
                 continue;
             }
             let place = || format!("line {no}, byte {off}");
-            let event: GrowthEvent = serde_json::from_str(&text)
-                .map_err(|e| IngestError::new(&ctx.path, place(), format!("not a growth event: {e}")))?;
-            crate::util::check_partition_name(&event.structure).map_err(|e| {
-                IngestError::new(&ctx.path, place(), format!("structure {e}"))
+            let event: GrowthEvent = serde_json::from_str(&text).map_err(|e| {
+                IngestError::new(&ctx.path, place(), format!("not a growth event: {e}"))
             })?;
+            crate::util::check_partition_name(&event.structure)
+                .map_err(|e| IngestError::new(&ctx.path, place(), format!("structure {e}")))?;
             let leaves = self
                 .checks
                 .entry(event.structure.clone())

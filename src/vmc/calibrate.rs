@@ -70,14 +70,33 @@ pub async fn load_history(snapshot: &Snapshot, structure: &str) -> Result<Replay
     Replay::new(&events).map_err(|e| VmcError::Invalid(e.to_string()))
 }
 
-fn events_of_frame(structure: &str, df: &DataFrame) -> polars::prelude::PolarsResult<Vec<GrowthEvent>> {
+fn events_of_frame(
+    structure: &str,
+    df: &DataFrame,
+) -> polars::prelude::PolarsResult<Vec<GrowthEvent>> {
     let ints = |n: &str| -> polars::prelude::PolarsResult<Vec<Option<i64>>> {
-        Ok(df.column(n)?.cast(&DataType::Int64)?.i64()?.iter().collect())
+        Ok(df
+            .column(n)?
+            .cast(&DataType::Int64)?
+            .i64()?
+            .iter()
+            .collect())
     };
     let floats = |n: &str| -> polars::prelude::PolarsResult<Vec<Option<f64>>> {
-        Ok(df.column(n)?.cast(&DataType::Float64)?.f64()?.iter().collect())
+        Ok(df
+            .column(n)?
+            .cast(&DataType::Float64)?
+            .f64()?
+            .iter()
+            .collect())
     };
-    let (event, ts, step, node, parent) = (ints("event")?, ints("ts_ns")?, ints("step")?, ints("node")?, ints("parent")?);
+    let (event, ts, step, node, parent) = (
+        ints("event")?,
+        ints("ts_ns")?,
+        ints("step")?,
+        ints("node")?,
+        ints("parent")?,
+    );
     let (acc, light) = (floats("acc")?, floats("light")?);
     let chosen: Vec<Option<bool>> = df.column("chosen")?.bool()?.iter().collect();
     let outcome: Vec<Option<String>> = df
@@ -132,7 +151,9 @@ pub async fn calibrate(
         ));
     }
     if !(0.0..1.0).contains(&c.holdout_share) {
-        return Err(VmcError::Invalid("--holdout-share must be in [0, 1)".into()));
+        return Err(VmcError::Invalid(
+            "--holdout-share must be in [0, 1)".into(),
+        ));
     }
     let snapshot = archive.snapshot(as_of)?;
     let replay = load_history(&snapshot, structure).await?;
@@ -141,7 +162,12 @@ pub async fn calibrate(
     let seconds = started.elapsed().as_secs_f64();
     let best = runs
         .iter()
-        .max_by(|a, b| a.train.log_likelihood.total_cmp(&b.train.log_likelihood).then(b.run.cmp(&a.run)))
+        .max_by(|a, b| {
+            a.train
+                .log_likelihood
+                .total_cmp(&b.train.log_likelihood)
+                .then(b.run.cmp(&a.run))
+        })
         .expect("one run or more")
         .clone();
     let (read, tag) = (snapshot.version(), snapshot.tag().map(String::from));
@@ -151,8 +177,17 @@ pub async fn calibrate(
         .get(tables::CALIBRATION_RUNS)
         .map_err(ArchiveError::from)?
         .arrow_schema();
-    let rows = rows(&runs, c, structure, replay.events(), schema, txn.run_id(), read, tag.as_deref())
-        .map_err(|err| ArchiveError::delta(tables::CALIBRATION_RUNS, err))?;
+    let rows = rows(
+        &runs,
+        c,
+        structure,
+        replay.events(),
+        schema,
+        txn.run_id(),
+        read,
+        tag.as_deref(),
+    )
+    .map_err(|err| ArchiveError::delta(tables::CALIBRATION_RUNS, err))?;
     txn.append_derived(tables::CALIBRATION_RUNS, rows).await?;
     let version = txn.commit().await?.version;
     Ok(Calibrated {
@@ -195,7 +230,9 @@ pub async fn score(
         params,
         temperature,
         all: assess(&choices, temperature, |_| true),
-        held_out: assess(&choices, temperature, |e| held_out(c.seed, e, c.holdout_share)),
+        held_out: assess(&choices, temperature, |e| {
+            held_out(c.seed, e, c.holdout_share)
+        }),
     })
 }
 
@@ -232,13 +269,25 @@ fn rows(
         strings(vec!["vmc".into(); n]),
         strings(vec![run_id.to_string(); n]),
         strings(runs.iter().map(params).collect()),
-        Arc::new(Float64Array::from(runs.iter().map(|r| Some(r.train.log_likelihood)).collect::<Vec<_>>())),
-        Arc::new(Int64Array::from(runs.iter().map(|r| r.seed as i64).collect::<Vec<_>>())),
+        Arc::new(Float64Array::from(
+            runs.iter()
+                .map(|r| Some(r.train.log_likelihood))
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(Int64Array::from(
+            runs.iter().map(|r| r.seed as i64).collect::<Vec<_>>(),
+        )),
         Arc::new(Int64Array::from(vec![read as i64; n])),
         strings(vec!["replay".into(); n]),
         strings(vec![serde_name(&c.search.optimizer); n]),
-        Arc::new(Int32Array::from(runs.iter().map(|r| Some(r.run as i32)).collect::<Vec<_>>())),
-        Arc::new(Int64Array::from(runs.iter().map(|r| Some(r.replays as i64)).collect::<Vec<_>>())),
+        Arc::new(Int32Array::from(
+            runs.iter().map(|r| Some(r.run as i32)).collect::<Vec<_>>(),
+        )),
+        Arc::new(Int64Array::from(
+            runs.iter()
+                .map(|r| Some(r.replays as i64))
+                .collect::<Vec<_>>(),
+        )),
         strings(vec![setup; n]),
         strings(runs.iter().map(trajectory).collect()),
         Arc::new(StringArray::from(vec![tag; n])),

@@ -451,7 +451,11 @@ fn schema_command_prints_every_table() {
     let a = d.path().join("x");
     let all: serde_json::Value = serde_json::from_str(&ok(&a, &["schema", "--json"], 0)).unwrap();
     assert_eq!(all.as_array().unwrap().len(), 17);
-    assert!(all.as_array().unwrap().iter().any(|t| t["name"] == "growth_events"));
+    assert!(all
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|t| t["name"] == "growth_events"));
     let one: serde_json::Value =
         serde_json::from_str(&ok(&a, &["schema", "sensor_readings", "--json"], 0)).unwrap();
     assert_eq!(one["partition_by"], serde_json::json!(["kind", "date"]));

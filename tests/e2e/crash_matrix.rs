@@ -235,20 +235,52 @@ fn cases(work: &Path) -> Vec<Case> {
         },
         Case {
             name: "ingest growth",
-            args: vec!["ingest".into(), "growth".into(), path(&fixture("growth/tower.jsonl"))],
+            args: vec![
+                "ingest".into(),
+                "growth".into(),
+                path(&fixture("growth/tower.jsonl")),
+            ],
             setup: Box::new(init),
         },
         Case {
             name: "calibrate vmc",
-            args: s(&["calibrate", "vmc", "--structure", "tower", "--runs", "2", "--generations", "3", "--population", "4"]),
+            args: s(&[
+                "calibrate",
+                "vmc",
+                "--structure",
+                "tower",
+                "--runs",
+                "2",
+                "--generations",
+                "3",
+                "--population",
+                "4",
+            ]),
             setup: Box::new(|a: &Path| {
                 ok(a, &["init"], 0);
-                ok(a, &["ingest", "growth", &path(&fixture("growth/tower.jsonl"))], 0);
+                ok(
+                    a,
+                    &["ingest", "growth", &path(&fixture("growth/tower.jsonl"))],
+                    0,
+                );
             }),
         },
         Case {
             name: "vmc evolve",
-            args: s(&["vmc", "evolve", "--objective", "bushy", "--runs", "2", "--generations", "2", "--population", "4", "--evaluations", "1"]),
+            args: s(&[
+                "vmc",
+                "evolve",
+                "--objective",
+                "bushy",
+                "--runs",
+                "2",
+                "--generations",
+                "2",
+                "--population",
+                "4",
+                "--evaluations",
+                "1",
+            ]),
             setup: Box::new(init),
         },
         Case {

@@ -10,8 +10,20 @@ use std::path::{Path, PathBuf};
 fn simulated_history(dir: &Path, name: &str, choice: &str, seed: &str) -> PathBuf {
     let path = dir.join(format!("{name}.jsonl"));
     let args = [
-        "vmc", "simulate", "--environment", "shadow", "--modules", "40", "--seed", seed,
-        "--choice", choice, "--structure", name, "--history", path.to_str().unwrap(),
+        "vmc",
+        "simulate",
+        "--environment",
+        "shadow",
+        "--modules",
+        "40",
+        "--seed",
+        seed,
+        "--choice",
+        choice,
+        "--structure",
+        name,
+        "--history",
+        path.to_str().unwrap(),
     ];
     ok(&dir.join("unused"), &args, 0);
     path
@@ -34,14 +46,36 @@ fn a_history_simulated_with_known_parameters_is_recovered_and_random_choices_are
     assert!(first.lines().count() >= 39, "one line per growth event");
     ingest_growth(&archive, &[&known, &random], 0);
     // One row per node per event, the chosen leaf marked once per event.
-    let events = scalar(&archive, "SELECT count(DISTINCT event) FROM growth_events WHERE structure = 'known'", None);
+    let events = scalar(
+        &archive,
+        "SELECT count(DISTINCT event) FROM growth_events WHERE structure = 'known'",
+        None,
+    );
     assert_eq!(events as usize, first.lines().count());
     assert_eq!(
-        scalar(&archive, "SELECT count(*) FROM growth_events WHERE structure = 'known' AND chosen", None),
+        scalar(
+            &archive,
+            "SELECT count(*) FROM growth_events WHERE structure = 'known' AND chosen",
+            None
+        ),
         events
     );
     // The true parameters predict every recorded choice: the replay is the simulation's.
-    let truth = ok(&archive, &["--json", "calibrate", "vmc", "--structure", "known", "--seed", "3", "--params", "omega_acc=0.6"], 0);
+    let truth = ok(
+        &archive,
+        &[
+            "--json",
+            "calibrate",
+            "vmc",
+            "--structure",
+            "known",
+            "--seed",
+            "3",
+            "--params",
+            "omega_acc=0.6",
+        ],
+        0,
+    );
     let truth: serde_json::Value = serde_json::from_str(truth.trim()).unwrap();
     assert_eq!(truth["all"]["accuracy"], 1.0, "{truth}");
     let truth_predictions = &truth["held_out"]["predictions"];
@@ -57,21 +91,51 @@ fn a_history_simulated_with_known_parameters_is_recovered_and_random_choices_are
         "omega_const={},omega_acc={},omega_light={},rho_const={},rho_light={},alpha={},beta={},c={}",
         p["omega_const"], p["omega_acc"], p["omega_light"], p["rho_const"], p["rho_light"], p["alpha"], p["beta"], p["c"]
     );
-    let s = ok(&archive, &["--json", "calibrate", "vmc", "--structure", "known", "--seed", "3", "--params", &fitted], 0);
+    let s = ok(
+        &archive,
+        &[
+            "--json",
+            "calibrate",
+            "vmc",
+            "--structure",
+            "known",
+            "--seed",
+            "3",
+            "--params",
+            &fitted,
+        ],
+        0,
+    );
     let s: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
-    let (a, b) = (s["held_out"]["predictions"].as_array().unwrap(), truth_predictions.as_array().unwrap());
+    let (a, b) = (
+        s["held_out"]["predictions"].as_array().unwrap(),
+        truth_predictions.as_array().unwrap(),
+    );
     assert_eq!(a.len(), b.len());
     let agree = a.iter().zip(b).filter(|(x, y)| x[2] == y[2]).count();
-    assert!(agree as f64 >= 0.9 * a.len() as f64, "{agree} of {} agree", a.len());
+    assert!(
+        agree as f64 >= 0.9 * a.len() as f64,
+        "{agree} of {} agree",
+        a.len()
+    );
     // The GA at the same budget.
-    let v = calibrate(&archive, &["--structure", "known", "--seed", "3", "--optimizer", "ga"]);
+    let v = calibrate(
+        &archive,
+        &["--structure", "known", "--seed", "3", "--optimizer", "ga"],
+    );
     let acc = v["held_out_accuracy"].as_f64().unwrap();
     assert!(acc >= 0.9, "GA: held-out top-1 accuracy {acc}");
     // Random choices: the fit finds nothing that carries over to held-out events.
     let v = calibrate(&archive, &["--structure", "random", "--seed", "3"]);
-    let (acc, chance) = (v["held_out_accuracy"].as_f64().unwrap(), v["chance_accuracy"].as_f64().unwrap());
+    let (acc, chance) = (
+        v["held_out_accuracy"].as_f64().unwrap(),
+        v["chance_accuracy"].as_f64().unwrap(),
+    );
     assert!(chance < 0.2, "{v}");
-    assert!(acc <= chance + 0.25, "held-out accuracy {acc} on random choices, chance {chance}");
+    assert!(
+        acc <= chance + 0.25,
+        "held-out accuracy {acc} on random choices, chance {chance}"
+    );
     // Every run is a calibration_runs row naming what it read.
     assert_eq!(
         scalar(&archive, "SELECT count(*) FROM calibration_runs WHERE objective = 'replay' AND archive_version_read = 1", None),
@@ -91,29 +155,87 @@ fn a_history_naming_a_leaf_that_does_not_exist_is_refused_with_its_line() {
     let archive = init(d.path());
     let good = simulated_history(d.path(), "good", "richest", "1");
     let text = std::fs::read_to_string(&good).unwrap();
-    let mut lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let mut lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     lines[4]["leaf"] = 999.into();
     let bad = d.path().join("bad.jsonl");
-    let body: Vec<String> = lines.iter().map(|l| l.to_string().replace("\"good\"", "\"bad\"")).collect();
+    let body: Vec<String> = lines
+        .iter()
+        .map(|l| l.to_string().replace("\"good\"", "\"bad\""))
+        .collect();
     std::fs::write(&bad, body.join("\n") + "\n").unwrap();
     let out = ingest_growth(&archive, &[&good, &bad], 1);
-    assert!(out.contains("line 5") && out.contains("leaf 999 does not exist"), "{out}");
+    assert!(
+        out.contains("line 5") && out.contains("leaf 999 does not exist"),
+        "{out}"
+    );
     // The good file landed, the bad one is in quarantine with its reason, nothing of it in the table.
-    assert_eq!(scalar(&archive, "SELECT count(*) FROM growth_events WHERE structure = 'bad'", None), 0.0);
-    assert!(scalar(&archive, "SELECT count(*) FROM growth_events WHERE structure = 'good'", None) > 0.0);
-    assert_eq!(scalar(&archive, "SELECT count(*) FROM quarantine WHERE reason LIKE '%leaf 999 does not exist%'", None), 1.0);
+    assert_eq!(
+        scalar(
+            &archive,
+            "SELECT count(*) FROM growth_events WHERE structure = 'bad'",
+            None
+        ),
+        0.0
+    );
+    assert!(
+        scalar(
+            &archive,
+            "SELECT count(*) FROM growth_events WHERE structure = 'good'",
+            None
+        ) > 0.0
+    );
+    assert_eq!(
+        scalar(
+            &archive,
+            "SELECT count(*) FROM quarantine WHERE reason LIKE '%leaf 999 does not exist%'",
+            None
+        ),
+        1.0
+    );
     // Calibrating a structure with no history, or with a bad name, writes nothing: exit 2.
     for (args, says) in [
-        (vec!["calibrate", "vmc", "--structure", "bad"], "no growth events of structure 'bad'"),
-        (vec!["calibrate", "vmc", "--structure", "a/b"], "--structure"),
-        (vec!["calibrate", "vmc", "--structure", "good", "--params", "beta=2"], "beta = 2 is outside"),
-        (vec!["calibrate", "vmc", "--structure", "good", "--holdout-share", "1"], "--holdout-share"),
+        (
+            vec!["calibrate", "vmc", "--structure", "bad"],
+            "no growth events of structure 'bad'",
+        ),
+        (
+            vec!["calibrate", "vmc", "--structure", "a/b"],
+            "--structure",
+        ),
+        (
+            vec![
+                "calibrate",
+                "vmc",
+                "--structure",
+                "good",
+                "--params",
+                "beta=2",
+            ],
+            "beta = 2 is outside",
+        ),
+        (
+            vec![
+                "calibrate",
+                "vmc",
+                "--structure",
+                "good",
+                "--holdout-share",
+                "1",
+            ],
+            "--holdout-share",
+        ),
     ] {
         let o = florarch(&archive, &args);
         assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
         assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
     }
-    assert_eq!(scalar(&archive, "SELECT count(*) FROM calibration_runs", None), 0.0);
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM calibration_runs", None),
+        0.0
+    );
 }
 
 #[test]
@@ -122,15 +244,40 @@ fn the_growth_fixture_is_what_vmc_simulate_writes_and_calibrates() {
     let d = tempfile::tempdir().unwrap();
     let path = d.path().join("tower.jsonl");
     let args = [
-        "vmc", "simulate", "--environment", "half-shadow", "--modules", "12", "--seed", "1",
-        "--structure", "tower", "--history", path.to_str().unwrap(),
+        "vmc",
+        "simulate",
+        "--environment",
+        "half-shadow",
+        "--modules",
+        "12",
+        "--seed",
+        "1",
+        "--structure",
+        "tower",
+        "--history",
+        path.to_str().unwrap(),
     ];
     ok(&d.path().join("unused"), &args, 0);
     let want = std::fs::read(fixture("growth/tower.jsonl")).unwrap();
-    assert!(std::fs::read(&path).unwrap() == want, "fixtures/growth/tower.jsonl differs from what vmc simulate writes");
+    assert!(
+        std::fs::read(&path).unwrap() == want,
+        "fixtures/growth/tower.jsonl differs from what vmc simulate writes"
+    );
     let archive = init(d.path());
     ingest_growth(&archive, &[&fixture("growth/tower.jsonl")], 0);
-    let s = ok(&archive, &["--json", "calibrate", "vmc", "--structure", "tower", "--params", "omega_acc=0.6"], 0);
+    let s = ok(
+        &archive,
+        &[
+            "--json",
+            "calibrate",
+            "vmc",
+            "--structure",
+            "tower",
+            "--params",
+            "omega_acc=0.6",
+        ],
+        0,
+    );
     let s: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
     assert_eq!(s["all"]["accuracy"], 1.0, "{s}");
 }

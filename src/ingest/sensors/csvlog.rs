@@ -5,12 +5,12 @@
 //! A format module only says how a header maps to a [`Layout`] (see `formats.rs`).
 
 pub use super::layout::{Channel, Conversion, Layout, Shape};
-pub use crate::ingest::lines::{Lines, MAX_LINE_BYTES};
 use super::readings::Values;
 use super::times::time_and_flags;
 pub use super::times::{local_to_utc, parse_local, parse_unix_seconds, time_of, Times};
 use super::{quality, Reading, ReadingsBuilder, BATCH_ROWS};
 use crate::archive::coded::NULL_CODE;
+pub use crate::ingest::lines::{Lines, MAX_LINE_BYTES};
 use crate::ingest::{Chunk, IngestError, Rejected, SourceContext};
 use std::collections::{HashMap, VecDeque};
 

@@ -65,8 +65,16 @@ pub fn assess(choices: &[Choice], temperature: f64, keep: impl Fn(u32) -> bool) 
     Assessment {
         events: kept.len(),
         accuracy: kept.iter().filter(|c| c.observed == c.predicted).count() as f64 / n,
-        log_likelihood: kept.iter().map(|c| c.log_likelihood(temperature)).sum::<f64>() / n,
-        chance_accuracy: kept.iter().map(|c| 1.0 / c.resources.len() as f64).sum::<f64>() / n,
+        log_likelihood: kept
+            .iter()
+            .map(|c| c.log_likelihood(temperature))
+            .sum::<f64>()
+            / n,
+        chance_accuracy: kept
+            .iter()
+            .map(|c| 1.0 / c.resources.len() as f64)
+            .sum::<f64>()
+            / n,
         predictions: kept
             .iter()
             .map(|c| (c.event, c.observed_leaf, c.predicted_leaf))

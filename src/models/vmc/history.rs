@@ -140,7 +140,10 @@ impl HistoryCheck {
         if self.next == 0 {
             self.structure = e.structure.clone();
         } else if e.structure != self.structure {
-            return Err(fail(format!("belongs to {}, not {}", e.structure, self.structure)));
+            return Err(fail(format!(
+                "belongs to {}, not {}",
+                e.structure, self.structure
+            )));
         }
         if e.event != self.next {
             return Err(fail(match self.next {
@@ -154,17 +157,25 @@ impl HistoryCheck {
                 return Err(fail(format!("node {} is listed twice", n.node)));
             }
             if !(n.light.is_finite() && n.acc.is_none_or(f64::is_finite)) {
-                return Err(fail(format!("node {} has a reading that is not a number", n.node)));
+                return Err(fail(format!(
+                    "node {} has a reading that is not a number",
+                    n.node
+                )));
             }
         }
         let roots = e.nodes.iter().filter(|n| n.parent.is_none()).count();
         if roots != 1 {
-            return Err(fail(format!("{roots} nodes without a parent; a tree has one root")));
+            return Err(fail(format!(
+                "{roots} nodes without a parent; a tree has one root"
+            )));
         }
         for n in &e.nodes {
             if let Some(p) = n.parent {
                 if !parent.contains_key(&p) {
-                    return Err(fail(format!("node {}: its parent {p} does not exist", n.node)));
+                    return Err(fail(format!(
+                        "node {}: its parent {p} does not exist",
+                        n.node
+                    )));
                 }
             }
         }
@@ -182,7 +193,9 @@ impl HistoryCheck {
         } else {
             for (node, p) in &self.parent {
                 match parent.get(node) {
-                    None => return Err(fail(format!("node {node} of the event before is missing"))),
+                    None => {
+                        return Err(fail(format!("node {node} of the event before is missing")))
+                    }
                     Some(q) if q != p => {
                         return Err(fail(format!("node {node} changed its parent")))
                     }
@@ -210,7 +223,11 @@ impl HistoryCheck {
             }
         }
         let inner: HashSet<u32> = e.nodes.iter().filter_map(|n| n.parent).collect();
-        let leaves: HashSet<u32> = parent.keys().filter(|n| !inner.contains(n)).copied().collect();
+        let leaves: HashSet<u32> = parent
+            .keys()
+            .filter(|n| !inner.contains(n))
+            .copied()
+            .collect();
         if !parent.contains_key(&e.leaf) {
             return Err(fail(format!("leaf {} does not exist", e.leaf)));
         }
@@ -220,8 +237,15 @@ impl HistoryCheck {
         if self.blocked.contains(&e.leaf) {
             return Err(fail(format!("leaf {} was blocked before", e.leaf)));
         }
-        if let Some(n) = e.nodes.iter().find(|n| leaves.contains(&n.node) && n.acc.is_none()) {
-            return Err(fail(format!("leaf {} has no accelerometer reading (acc)", n.node)));
+        if let Some(n) = e
+            .nodes
+            .iter()
+            .find(|n| leaves.contains(&n.node) && n.acc.is_none())
+        {
+            return Err(fail(format!(
+                "leaf {} has no accelerometer reading (acc)",
+                n.node
+            )));
         }
         match e.outcome {
             GrowthOutcome::Grew => self.grew = Some(e.leaf),
@@ -279,8 +303,16 @@ impl Choice {
     /// temperature serves its first events and its last.
     pub fn log_likelihood(&self, temperature: f64) -> f64 {
         let mean = self.resources.iter().sum::<f64>() / self.resources.len() as f64;
-        let scale = if mean > 0.0 { mean * temperature } else { temperature };
-        let max = self.resources.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let scale = if mean > 0.0 {
+            mean * temperature
+        } else {
+            temperature
+        };
+        let max = self
+            .resources
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
         let sum: f64 = self
             .resources
             .iter()
@@ -353,7 +385,10 @@ impl Replay {
             grew = (e.outcome == GrowthOutcome::Grew).then_some(e.leaf);
         }
         Ok(Replay {
-            structure: events.first().map(|e| e.structure.clone()).unwrap_or_default(),
+            structure: events
+                .first()
+                .map(|e| e.structure.clone())
+                .unwrap_or_default(),
             first,
             steps,
             ids,
@@ -366,7 +401,12 @@ impl Replay {
 
     /// Replays the history under `params`: the controller runs `steps_per_module` steps
     /// before each choice, under that event's readings, as it does while growing.
-    pub fn replay(&self, params: Params, settings: Settings, steps_per_module: usize) -> Vec<Choice> {
+    pub fn replay(
+        &self,
+        params: Params,
+        settings: Settings,
+        steps_per_module: usize,
+    ) -> Vec<Choice> {
         let mut c = Controller::root(params, settings);
         for &(node, n) in &self.first {
             c.grow(node, n);
@@ -380,7 +420,9 @@ impl Replay {
                 c.reading.copy_from_slice(&s.readings);
                 c.advance(steps_per_module);
                 let growable: Vec<usize> = c.leaves().filter(|&i| !c.blocked[i]).collect();
-                let predicted = c.richest_leaf().expect("a checked event has a growable leaf");
+                let predicted = c
+                    .richest_leaf()
+                    .expect("a checked event has a growable leaf");
                 let choice = Choice {
                     event: s.event,
                     resources: growable.iter().map(|&i| c.r[i]).collect(),

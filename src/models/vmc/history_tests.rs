@@ -50,7 +50,10 @@ fn a_history_that_names_leaves_that_do_not_exist_is_refused_with_the_event() {
 
     let mut bad = events.clone();
     bad[2].leaf = 0; // the root is not a leaf
-    assert!(Replay::new(&bad).unwrap_err().message.contains("not a leaf"));
+    assert!(Replay::new(&bad)
+        .unwrap_err()
+        .message
+        .contains("not a leaf"));
 
     let mut bad = events.clone();
     bad[4].nodes.remove(1);
@@ -64,11 +67,17 @@ fn a_history_that_names_leaves_that_do_not_exist_is_refused_with_the_event() {
 
     let mut bad = events.clone();
     bad.remove(2);
-    assert!(Replay::new(&bad).unwrap_err().message.contains("follows event 1"));
+    assert!(Replay::new(&bad)
+        .unwrap_err()
+        .message
+        .contains("follows event 1"));
 
     let mut bad = events;
     bad[1].outcome = GrowthOutcome::Blocked;
-    assert!(Replay::new(&bad).is_err(), "a blocked leaf cannot make new nodes");
+    assert!(
+        Replay::new(&bad).is_err(),
+        "a blocked leaf cannot make new nodes"
+    );
 }
 
 #[test]
@@ -109,8 +118,10 @@ fn calibration_recovers_a_known_history_and_finds_nothing_in_random_choices() {
     assert!(fit.held_out.accuracy >= 0.9, "GA: {:?}", fit.held_out);
     let random = Replay::new(&history_in(Environment::Shadow, Choice::Random, 40, 2)).unwrap();
     for f in calibrate(&random, &c) {
-        assert!(f.held_out.accuracy <= f.held_out.chance_accuracy + 0.25, "{:?}", f.held_out);
+        assert!(
+            f.held_out.accuracy <= f.held_out.chance_accuracy + 0.25,
+            "{:?}",
+            f.held_out
+        );
     }
 }
-
-

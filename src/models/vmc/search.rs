@@ -206,7 +206,9 @@ fn cmaes(
         let start: Vec<f64> = if restart == 0 {
             vec![0.5; genes.len()]
         } else {
-            (0..genes.len()).map(|_| rng.random_range(0.0..1.0)).collect()
+            (0..genes.len())
+                .map(|_| rng.random_range(0.0..1.0))
+                .collect()
         };
         let objective = |x: &cmaes::DVector<f64>| {
             let n = all_fitness.len();
@@ -219,7 +221,11 @@ fn cmaes(
             .max_generations(generations_left)
             .tol_fun(0.0)
             .tol_fun_hist(0.0)
-            .seed(if restart == 0 { seed } else { super::evolve::derive_seed(&[seed, restart]) })
+            .seed(if restart == 0 {
+                seed
+            } else {
+                super::evolve::derive_seed(&[seed, restart])
+            })
             .build(objective)
             .expect("valid CMA-ES options");
         while state.next().is_none() {}
