@@ -4,20 +4,11 @@
 use plotters::prelude::*;
 use std::path::Path;
 
-const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 const SIZE: (u32, u32) = (1200, 600);
 
 /// `nights`: (day, run seconds, query seconds, peak RSS MiB); NaN for the killed run.
 pub fn curve(path: &Path, nights: &[(usize, f64, f64, f64)]) {
-    let font = std::fs::read(FONT)
-        .unwrap_or_else(|e| panic!("{FONT}: {e} (apt install fonts-dejavu-core)"));
-    plotters::style::register_font(
-        "sans-serif",
-        FontStyle::Normal,
-        Box::leak(font.into_boxed_slice()),
-    )
-    .map_err(|_| "the font does not load")
-    .unwrap();
+    crate::common::register_plot_font();
     let mut buf = vec![0u8; (SIZE.0 * SIZE.1 * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();

@@ -5,20 +5,6 @@
 use plotters::prelude::*;
 use std::path::Path;
 
-const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
-
-fn register_font() {
-    let font = std::fs::read(FONT)
-        .unwrap_or_else(|e| panic!("{FONT}: {e} (apt install fonts-dejavu-core)"));
-    plotters::style::register_font(
-        "sans-serif",
-        FontStyle::Normal,
-        Box::leak(font.into_boxed_slice()),
-    )
-    .map_err(|_| "the font does not load")
-    .unwrap();
-}
-
 fn save(path: &Path, buf: Vec<u8>, size: (u32, u32)) {
     image::RgbImage::from_raw(size.0, size.1, buf)
         .expect("a full buffer")
@@ -36,7 +22,7 @@ pub struct Curves {
 }
 
 pub fn fitness(path: &Path, panels: &[Curves]) {
-    register_font();
+    crate::common::register_plot_font();
     let rows = panels.len().div_ceil(2);
     let size = (2 * 480, 300 * rows as u32);
     let mut buf = vec![0u8; (size.0 * size.1 * 3) as usize];
@@ -89,7 +75,7 @@ pub fn fitness(path: &Path, panels: &[Curves]) {
 
 /// Per objective: every run's best genome, a dot per parameter (x: the parameter).
 pub fn parameters(path: &Path, names: &[&str], objectives: &[(String, Vec<Vec<f64>>)]) {
-    register_font();
+    crate::common::register_plot_font();
     let size = (420 * objectives.len() as u32, 360);
     let mut buf = vec![0u8; (size.0 * size.1 * 3) as usize];
     {

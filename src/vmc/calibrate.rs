@@ -3,11 +3,10 @@
 //! `calibration_runs` row per run in one archive commit; or given parameters scored.
 
 use super::{serde_name, VmcError};
-use crate::archive::{Archive, ArchiveError, AsOf, Snapshot, Txn, TxnOptions};
+use crate::archive::{Archive, AsOf, Snapshot, TxnOptions};
 use crate::models::vmc::calibrate::{self, assess, held_out, Assessment, Calibration, Fitted};
 use crate::models::vmc::history::{GrowthEvent, GrowthOutcome, NodeRecord, Replay};
 use crate::models::vmc::Params;
-use crate::schema::tables;
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
 use polars::prelude::{DataFrame, DataType};
 use serde::Serialize;
@@ -171,25 +170,19 @@ pub async fn calibrate(
         .expect("one run or more")
         .clone();
     let (read, tag) = (snapshot.version(), snapshot.tag().map(String::from));
-    let mut txn = Txn::begin(archive, opts).await?;
-    let schema = txn
-        .schemas()
-        .get(tables::CALIBRATION_RUNS)
-        .map_err(ArchiveError::from)?
-        .arrow_schema();
-    let rows = rows(
-        &runs,
-        c,
-        structure,
-        replay.events(),
-        schema,
-        txn.run_id(),
-        read,
-        tag.as_deref(),
-    )
-    .map_err(|err| ArchiveError::delta(tables::CALIBRATION_RUNS, err))?;
-    txn.append_derived(tables::CALIBRATION_RUNS, rows).await?;
-    let version = txn.commit().await?.version;
+    let version = super::commit_calibration_runs(archive, opts, |schema, run_id| {
+        rows(
+            &runs,
+            c,
+            structure,
+            replay.events(),
+            schema,
+            run_id,
+            read,
+            tag.as_deref(),
+        )
+    })
+    .await?;
     Ok(Calibrated {
         structure: structure.to_string(),
         events: replay.events(),

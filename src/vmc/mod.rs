@@ -136,16 +136,10 @@ pub async fn evolve(
     let started = std::time::Instant::now();
     let runs = evolve::evolve(e);
     let seconds = started.elapsed().as_secs_f64();
-    let mut txn = Txn::begin(archive, opts).await?;
-    let schema = txn
-        .schemas()
-        .get(tables::CALIBRATION_RUNS)
-        .map_err(ArchiveError::from)?
-        .arrow_schema();
-    let rows = calibration_rows(&runs, e, schema, txn.run_id(), read)
-        .map_err(|err| ArchiveError::delta(tables::CALIBRATION_RUNS, err))?;
-    txn.append_derived(tables::CALIBRATION_RUNS, rows).await?;
-    let version = txn.commit().await?.version;
+    let version = commit_calibration_runs(archive, opts, |schema, run_id| {
+        calibration_rows(&runs, e, schema, run_id, read)
+    })
+    .await?;
     let by_generation = |q: f64| -> Vec<f64> {
         (0..e.generations)
             .map(|g| {
@@ -179,6 +173,28 @@ pub async fn evolve(
         q3_best_by_generation: by_generation(0.75),
         runs,
     })
+}
+
+/// Commits the `calibration_runs` rows `rows` builds (given the table's schema and the run's
+/// id) as one archive version; returns it.
+pub(crate) async fn commit_calibration_runs(
+    archive: &Archive,
+    opts: TxnOptions,
+    rows: impl FnOnce(
+        arrow::datatypes::SchemaRef,
+        &str,
+    ) -> Result<RecordBatch, arrow::error::ArrowError>,
+) -> Result<u64, VmcError> {
+    let mut txn = Txn::begin(archive, opts).await?;
+    let schema = txn
+        .schemas()
+        .get(tables::CALIBRATION_RUNS)
+        .map_err(ArchiveError::from)?
+        .arrow_schema();
+    let rows = rows(schema, txn.run_id())
+        .map_err(|err| ArchiveError::delta(tables::CALIBRATION_RUNS, err))?;
+    txn.append_derived(tables::CALIBRATION_RUNS, rows).await?;
+    Ok(txn.commit().await?.version)
 }
 
 /// The `q` quantile with linear interpolation (numpy's default).

@@ -80,6 +80,26 @@ pub struct Found {
     pub evaluated: usize,
 }
 
+impl Found {
+    /// What a search found from the fitness of every evaluation, in order (`population` a
+    /// generation), and its best.
+    fn of(all: &[f64], population: usize, best_fitness: f64, best_genome: Vec<f64>) -> Found {
+        let generations = all.chunks(population);
+        Found {
+            best_by_generation: generations
+                .clone()
+                .map(|g| g.iter().copied().fold(f64::NEG_INFINITY, f64::max))
+                .collect(),
+            mean_by_generation: generations
+                .map(|g| g.iter().sum::<f64>() / g.len() as f64)
+                .collect(),
+            best_fitness,
+            best_genome,
+            evaluated: all.len(),
+        }
+    }
+}
+
 /// Maximises `fitness(generation, index in the generation, genome)` over `genes`; `seed`
 /// fixes every random choice of the optimiser.
 pub fn search(
@@ -114,20 +134,17 @@ fn ga(
     } else {
         1.0
     };
-    let (mut best_by, mut mean_by) = (vec![], vec![]);
+    let mut all_fitness: Vec<f64> = Vec::with_capacity(s.generations * s.population);
     let (mut best_fitness, mut best_genome) = (f64::NEG_INFINITY, pop[0].clone());
-    let mut evaluated = 0;
     for g in 0..s.generations {
         let fit: Vec<f64> = pop
             .iter()
             .enumerate()
             .map(|(k, genome)| fitness(g, k, genome))
             .collect();
-        evaluated += pop.len();
+        all_fitness.extend_from_slice(&fit);
         let mut order: Vec<usize> = (0..pop.len()).collect();
         order.sort_by(|&a, &b| fit[b].total_cmp(&fit[a]).then(a.cmp(&b)));
-        best_by.push(fit[order[0]]);
-        mean_by.push(fit.iter().sum::<f64>() / fit.len() as f64);
         if fit[order[0]] > best_fitness {
             best_fitness = fit[order[0]];
             best_genome = pop[order[0]].clone();
@@ -165,13 +182,7 @@ fn ga(
         }
         pop = next;
     }
-    Found {
-        best_by_generation: best_by,
-        mean_by_generation: mean_by,
-        best_fitness,
-        best_genome,
-        evaluated,
-    }
+    Found::of(&all_fitness, s.population, best_fitness, best_genome)
 }
 
 fn cmaes(
@@ -237,18 +248,6 @@ fn cmaes(
         restart += 1;
         population *= 2;
     }
-    let evaluated = all_fitness.len();
-    let (mut best_by, mut mean_by) = (vec![], vec![]);
-    for gen in all_fitness.chunks(s.population) {
-        best_by.push(gen.iter().copied().fold(f64::NEG_INFINITY, f64::max));
-        mean_by.push(gen.iter().sum::<f64>() / gen.len() as f64);
-    }
     let (best_fitness, best_genome) = best.unwrap_or((f64::NEG_INFINITY, vec![0.0; genes.len()]));
-    Found {
-        best_by_generation: best_by,
-        mean_by_generation: mean_by,
-        best_fitness,
-        best_genome,
-        evaluated,
-    }
+    Found::of(&all_fitness, s.population, best_fitness, best_genome)
 }
