@@ -1,6 +1,7 @@
 //! Models: pure code over plain data (no archive, no Parquet), so they are easy to test and to
-//! reuse. The formation-space evaluators of §3.1 live here; the VMC and the braid model follow.
+//! reuse: the formation-space evaluators of §3.1, the VMC of §3.2 and the braid model of §5.1.
 
+pub mod braid;
 pub mod ca;
 pub mod characteristics;
 pub mod phase;
