@@ -7,6 +7,7 @@
 //! [`cli`] (argument parsing only). Dependencies point downwards only.
 
 pub mod archive;
+pub mod braid;
 pub mod cli;
 pub mod derive;
 pub mod formation;

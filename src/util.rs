@@ -165,3 +165,23 @@ pub fn check_partition_name(name: &str) -> Result<(), PartitionNameError> {
     }
     Ok(())
 }
+
+/// The font of charts: DejaVu Sans (`$FLORARCH_FONT` for another TTF), registered with
+/// plotters as "sans-serif" once.
+pub fn register_plot_font() -> Result<(), String> {
+    static DONE: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    DONE.get_or_init(|| {
+        let path = std::env::var("FLORARCH_FONT")
+            .unwrap_or_else(|_| "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf".into());
+        let font = std::fs::read(&path).map_err(|e| {
+            format!("{path}: {e} (the charts' font: apt install fonts-dejavu-core, or set FLORARCH_FONT)")
+        })?;
+        plotters::style::register_font(
+            "sans-serif",
+            plotters::style::FontStyle::Normal,
+            Box::leak(font.into_boxed_slice()),
+        )
+        .map_err(|_| format!("{path}: not a font plotters can load"))
+    })
+    .clone()
+}

@@ -93,14 +93,5 @@ pub fn walk_bytes(dir: &Path) -> u64 {
 /// Registers DejaVu Sans as plotters' "sans-serif" (the benchmarks' pictures).
 #[allow(dead_code)]
 pub fn register_plot_font() {
-    const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
-    let font = std::fs::read(FONT)
-        .unwrap_or_else(|e| panic!("{FONT}: {e} (apt install fonts-dejavu-core)"));
-    plotters::style::register_font(
-        "sans-serif",
-        plotters::style::FontStyle::Normal,
-        Box::leak(font.into_boxed_slice()),
-    )
-    .map_err(|_| "the font does not load")
-    .unwrap();
+    florarch::util::register_plot_font().unwrap_or_else(|e| panic!("{e}"));
 }

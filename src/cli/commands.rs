@@ -153,6 +153,9 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             out,
             as_of,
         }) => super::markers::render_tracks(&dir, sequence, out, as_of.as_deref()),
+        Command::Render(RenderCommand::BraidFit { test, out }) => {
+            super::braid::render_fit(test, out, &dir)
+        }
         Command::Render(r) => super::formation::render(r, g.json),
         Command::Derive(DeriveCommand::Occupancy {
             baseline_label,

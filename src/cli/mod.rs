@@ -7,6 +7,7 @@ mod commands;
 mod formation;
 mod ingest;
 mod markers;
+mod braid;
 mod vmc;
 pub use vmc::{CalibrateCommand, VmcCommand};
 
@@ -50,6 +51,8 @@ pub enum CliError {
     Run(#[from] pipeline::RunError),
     #[error(transparent)]
     Vmc(#[from] crate::vmc::VmcError),
+    #[error(transparent)]
+    Braid(#[from] crate::braid::BraidError),
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
 }
@@ -204,6 +207,15 @@ pub enum Command {
 
 #[derive(Debug, Subcommand)]
 pub enum RenderCommand {
+    /// A braid load test's fit (`calibrate braid`): with --out DIR one picture per frame
+    /// (observed markers against the predicted rod), with --out F.png the force–deflection
+    /// loop.
+    BraidFit {
+        #[command(flatten)]
+        test: braid::LoadTestArgs,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Each frame of a marker sequence with its polyline (markers in order) drawn over it.
     Tracks {
         /// The sequence, as given to `ingest markers`.

@@ -204,6 +204,12 @@ pub enum CalibrateCommand {
     /// controller's resources should rank the chosen leaf first. Reports the accuracy on
     /// events held out of the fit; one calibration_runs row per run.
     Vmc(CalibrateVmcArgs),
+    /// Fit the braid's bending stiffness EI (large-deflection elastic rod) to a load test's
+    /// marker tracks, and its residual deformation to the unloading frames.
+    Braid(super::braid::LoadTestArgs),
+    /// Fit creep laws (Burgers, power law; chosen by AIC) to the tip deflection over time of
+    /// a braid's repeated records.
+    BraidSettling(super::braid::SettlingArgs),
 }
 
 #[derive(Debug, Args)]
@@ -248,7 +254,13 @@ pub fn calibrate(
     json: bool,
     opts: TxnOptions,
 ) -> CliResult {
-    let CalibrateCommand::Vmc(a) = cmd;
+    let a = match cmd {
+        CalibrateCommand::Vmc(a) => a,
+        CalibrateCommand::Braid(b) => return super::braid::calibrate_braid(b, dir, json, opts),
+        CalibrateCommand::BraidSettling(b) => {
+            return super::braid::calibrate_settling(b, dir, json, opts)
+        }
+    };
     let c = crate::models::vmc::calibrate::Calibration {
         search: Search {
             optimizer: a.optimizer,

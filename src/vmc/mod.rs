@@ -184,12 +184,11 @@ pub(crate) async fn commit_calibration_runs(
         arrow::datatypes::SchemaRef,
         &str,
     ) -> Result<RecordBatch, arrow::error::ArrowError>,
-) -> Result<u64, VmcError> {
+) -> Result<u64, ArchiveError> {
     let mut txn = Txn::begin(archive, opts).await?;
     let schema = txn
         .schemas()
-        .get(tables::CALIBRATION_RUNS)
-        .map_err(ArchiveError::from)?
+        .get(tables::CALIBRATION_RUNS)?
         .arrow_schema();
     let rows = rows(schema, txn.run_id())
         .map_err(|err| ArchiveError::delta(tables::CALIBRATION_RUNS, err))?;
