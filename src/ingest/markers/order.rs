@@ -32,7 +32,11 @@ impl std::str::FromStr for Start {
     }
 }
 
-/// Weight of bending: a step turning by θ costs its length × (1 + BEND (1 − cos θ)).
+/// Weight of bending: a step turning by θ costs its length plus BEND (1 − cos θ) dot spacings.
+/// The bend's cost does not depend on the step's length, so a path costs the same in both
+/// directions: weighting it by the step after the bend made a fold's short step at its turn
+/// a saving that could outweigh a whole extra bend, and a hairpin with both ends at the top
+/// was walked from the first dot across to the other arm's end and back (0, 19, 18, …, 1).
 const BEND: f64 = 1.5;
 /// Steps longer than this many dot spacings are jumps (a missing dot), costed double.
 const JUMP_SPACINGS: f64 = 1.8;
@@ -119,7 +123,7 @@ pub fn order(points: &[(f64, f64)], start: Start) -> Vec<usize> {
                 let mut np = path.clone();
                 np.order.push(j);
                 np.visited[j] = true;
-                np.cost += d * jump * (1.0 + BEND * bend);
+                np.cost += d * jump + BEND * s * bend;
                 next.push(np);
             }
         }
@@ -209,5 +213,50 @@ mod tests {
             .map(|&k| shuffled[k])
             .collect();
         assert_eq!(got, (0..line.len()).collect::<Vec<_>>());
+    }
+
+    /// Dots `spacing` apart along a hairpin whose arms are `gap` apart and whose two ends are
+    /// both at the top (the second `drop` lower).
+    fn hairpin_up(dots: usize, spacing: f64, gap: f64, drop: f64) -> Vec<(f64, f64)> {
+        let r = gap / 2.0;
+        let arm = (spacing * (dots - 1) as f64 - std::f64::consts::PI * r + drop) / 2.0;
+        (0..dots)
+            .map(|i| {
+                let u = i as f64 * spacing;
+                let turn = std::f64::consts::PI * r;
+                if u <= arm {
+                    (100.0, 50.0 + u)
+                } else if u <= arm + turn {
+                    let a = (u - arm) / r;
+                    (100.0 + r - r * a.cos(), 50.0 + arm + r * a.sin())
+                } else {
+                    (100.0 + gap, 50.0 + arm - (u - arm - turn))
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_hairpin_with_both_ends_at_the_top_starts_along_its_arm() {
+        for (gap, drop) in [(62.0, 0.0), (62.0, 3.0), (62.0, 20.0), (50.0, 5.0), (70.0, 1.0)] {
+            let pts = hairpin_up(20, 62.0, gap, drop);
+            let truth: Vec<usize> = (0..pts.len()).collect();
+            assert_eq!(order(&pts, Start::Top), truth, "gap {gap}, drop {drop}");
+        }
+        // The case found by hand: synth_markers.py --fold --markers 20 (720p), frame 0's
+        // detected dots. The other arm's end is as near the start as the next dot is, and the
+        // turn's steps are uneven.
+        let found = [
+            (618.968, 70.105), (622.715, 132.467), (618.651, 195.082), (615.473, 257.500),
+            (619.969, 319.886), (622.489, 382.524), (617.732, 444.906), (615.450, 507.469),
+            (620.819, 569.980), (622.263, 632.293), (644.994, 671.916), (658.030, 616.323),
+            (663.288, 553.963), (663.731, 491.228), (658.459, 428.947), (658.702, 366.280),
+            (663.969, 303.786), (662.640, 241.287), (657.671, 178.796), (659.571, 116.527),
+        ];
+        let mut shuffled: Vec<usize> = (0..20).collect();
+        shuffled.rotate_left(7);
+        let pts: Vec<(f64, f64)> = shuffled.iter().map(|&i| found[i]).collect();
+        let got: Vec<usize> = order(&pts, Start::Top).iter().map(|&k| shuffled[k]).collect();
+        assert_eq!(got, (0..20).collect::<Vec<_>>());
     }
 }

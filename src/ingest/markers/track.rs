@@ -23,6 +23,8 @@ struct Known {
     vx: f64,
     vy: f64,
     seen_last_frame: bool,
+    /// Arc length along the first frame's polyline (NaN for a marker found later).
+    s_ref: f64,
 }
 
 /// One frame's dots with their ids and places along the polyline.
@@ -68,8 +70,20 @@ impl Tracker {
                 vx: 0.0,
                 vy: 0.0,
                 seen_last_frame: true,
+                s_ref: f64::NAN,
             })
             .collect();
+        // Arc lengths along the resumed markers in id order (ids follow the braid).
+        let mut by_id: Vec<usize> = (0..t.known.len()).collect();
+        by_id.sort_by_key(|&k| t.known[k].id);
+        let mut s = 0.0;
+        for w in 0..by_id.len() {
+            if w > 0 {
+                let (a, b) = (&t.known[by_id[w - 1]], &t.known[by_id[w]]);
+                s += (a.x - b.x).hypot(a.y - b.y);
+            }
+            t.known[by_id[w]].s_ref = s;
+        }
         t.next_id = markers.iter().map(|m| m.0 + 1).max().unwrap_or(0);
         t
     }
@@ -100,6 +114,7 @@ impl Tracker {
                 dot_of_known[k] = Some(d);
             }
         }
+        self.match_along_the_braid(dots, &mut id_of_dot, &mut dot_of_known);
         // Seen markers: new position and motion.
         for (k, m) in self.known.iter_mut().enumerate() {
             if let Some(d) = dot_of_known[k] {
@@ -153,6 +168,7 @@ impl Tracker {
                         vx: 0.0,
                         vy: 0.0,
                         seen_last_frame: true,
+                        s_ref: f64::NAN,
                     });
                     ids.push(id);
                 }
@@ -196,6 +212,7 @@ impl Tracker {
         self.spacing = spacing(dots);
         let mut ids = vec![0; dots.len()];
         let mut places = vec![0; dots.len()];
+        let arc = arc_along(dots, &along);
         for (place, &d) in along.iter().enumerate() {
             ids[d] = place as i32;
             places[d] = place as i32;
@@ -208,11 +225,156 @@ impl Tracker {
                 vx: 0.0,
                 vy: 0.0,
                 seen_last_frame: true,
+                s_ref: arc[place],
             });
         }
         self.next_id = dots.len() as i32;
         Tracked { ids, order: places }
     }
+}
+
+/// Cumulative distance along `along` (dot indices in polyline order).
+fn arc_along(dots: &[(f64, f64)], along: &[usize]) -> Vec<f64> {
+    let mut arc = Vec::with_capacity(along.len());
+    let mut s = 0.0;
+    for (i, &d) in along.iter().enumerate() {
+        if i > 0 {
+            let p = dots[along[i - 1]];
+            s += (p.0 - dots[d].0).hypot(p.1 - dots[d].1);
+        }
+        arc.push(s);
+    }
+    arc
+}
+
+/// Motion per frame up to which ids follow the braid's order, in dot spacings.
+const ORDER_GATE_SPACINGS: f64 = 1.25;
+
+impl Tracker {
+    /// Where nearest-dot matching left dots unmatched (motion over half the spacing), and the
+    /// matched ones run in id order along the frame's polyline: the unmatched dots between two
+    /// matched ones take the unmatched ids between theirs, in order, placed by arc length from
+    /// the matched neighbour (so a hidden marker leaves its gap), each within
+    /// [`ORDER_GATE_SPACINGS`] of where its marker was or was expected.
+    fn match_along_the_braid(
+        &self,
+        dots: &[(f64, f64)],
+        id_of_dot: &mut [Option<usize>],
+        dot_of_known: &mut [Option<usize>],
+    ) {
+        if id_of_dot.iter().all(Option::is_some) || dot_of_known.iter().all(Option::is_some) {
+            return;
+        }
+        let along = order(dots, self.start);
+        let arc = arc_along(dots, &along);
+        let anchors: Vec<(usize, i32)> = along
+            .iter()
+            .enumerate()
+            .filter_map(|(place, &d)| id_of_dot[d].map(|k| (place, self.known[k].id)))
+            .collect();
+        if anchors.windows(2).any(|w| w[1].1 <= w[0].1) {
+            return; // the polyline disagrees with the ids: leave the rest new
+        }
+        let gate = ORDER_GATE_SPACINGS * self.spacing;
+        // Runs of unmatched places between anchors (None: before the first / after the last).
+        let mut bounds: Vec<(Option<(usize, i32)>, Option<(usize, i32)>)> = vec![];
+        let mut prev = None;
+        for &a in &anchors {
+            bounds.push((prev, Some(a)));
+            prev = Some(a);
+        }
+        bounds.push((prev, None));
+        for (lo, hi) in bounds {
+            let first = lo.map_or(0, |a| a.0 + 1);
+            let last = hi.map_or(along.len(), |a| a.0);
+            if first >= last {
+                continue;
+            }
+            let places: Vec<usize> = (first..last).collect();
+            let mut cands: Vec<usize> = (0..self.known.len())
+                .filter(|&k| dot_of_known[k].is_none() && self.known[k].s_ref.is_finite())
+                .filter(|&k| {
+                    let id = self.known[k].id;
+                    lo.is_none_or(|a| id > a.1) && hi.is_none_or(|b| id < b.1)
+                })
+                .collect();
+            cands.sort_by_key(|&k| self.known[k].id);
+            if cands.is_empty() {
+                continue;
+            }
+            // Offsets along the braid from the anchor before (or back from the one after).
+            let s_of_id = |id: i32| {
+                self.known
+                    .iter()
+                    .find(|m| m.id == id)
+                    .map_or(f64::NAN, |m| m.s_ref)
+            };
+            let (dot_off, cand_off): (Vec<f64>, Vec<f64>) = match (lo, hi) {
+                (Some(a), _) => (
+                    places.iter().map(|&p| arc[p] - arc[a.0]).collect(),
+                    cands.iter().map(|&k| self.known[k].s_ref - s_of_id(a.1)).collect(),
+                ),
+                (None, Some(b)) => (
+                    places.iter().map(|&p| arc[b.0] - arc[p]).collect(),
+                    cands.iter().map(|&k| s_of_id(b.1) - self.known[k].s_ref).collect(),
+                ),
+                (None, None) => (
+                    places.iter().map(|&p| arc[p]).collect(),
+                    cands.iter().map(|&k| self.known[k].s_ref).collect(),
+                ),
+            };
+            for (i, j) in monotone_match(&dot_off, &cand_off, self.spacing) {
+                let (d, k) = (along[places[i]], cands[j]);
+                let m = &self.known[k];
+                let e = (m.x - dots[d].0)
+                    .hypot(m.y - dots[d].1)
+                    .min((m.at_x - dots[d].0).hypot(m.at_y - dots[d].1));
+                if e <= gate {
+                    id_of_dot[d] = Some(k);
+                    dot_of_known[k] = Some(d);
+                }
+            }
+        }
+    }
+}
+
+/// Order-keeping matching of dots to candidates by their offsets along the braid: the pairs
+/// (dot, candidate) that cost least, a pair costing its offset difference and a dot left
+/// unmatched one `spacing` (so a hidden marker is skipped, not taken by the next dot).
+fn monotone_match(dots: &[f64], cands: &[f64], spacing: f64) -> Vec<(usize, usize)> {
+    let (n, m) = (dots.len(), cands.len());
+    // cost[i][j]: best for the first i dots and j candidates.
+    let mut cost = vec![vec![f64::INFINITY; m + 1]; n + 1];
+    let mut step = vec![vec![0u8; m + 1]; n + 1];
+    cost[0].fill(0.0);
+    for i in 1..=n {
+        cost[i][0] = i as f64 * spacing;
+        step[i][0] = 1;
+        for j in 1..=m {
+            let pair = cost[i - 1][j - 1] + (dots[i - 1] - cands[j - 1]).abs();
+            let skip_dot = cost[i - 1][j] + spacing;
+            let skip_cand = cost[i][j - 1];
+            let (c, s) = [(pair, 0u8), (skip_dot, 1), (skip_cand, 2)]
+                .into_iter()
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .expect("three choices");
+            cost[i][j] = c;
+            step[i][j] = s;
+        }
+    }
+    let (mut i, mut j, mut out) = (n, m, vec![]);
+    while i > 0 {
+        match step[i][j] {
+            0 => {
+                out.push((i - 1, j - 1));
+                (i, j) = (i - 1, j - 1);
+            }
+            1 => i -= 1,
+            _ => j -= 1,
+        }
+    }
+    out.reverse();
+    out
 }
 
 #[cfg(test)]
@@ -263,6 +425,70 @@ mod tests {
             let mut sorted = visible.clone();
             sorted.sort();
             assert_eq!(ids_in_order, sorted, "frame {f}: order along the braid");
+        }
+    }
+
+    /// 16 dots 40 px apart up a braid bending into an arc from a standing start, the tip
+    /// moving up to `peak_motion` spacings a frame; `hidden` ids absent in frames 5 to 9.
+    fn bending(peak_motion: f64, hidden: &[i32]) -> (Vec<Vec<(f64, f64)>>, Vec<Vec<i32>>, f64) {
+        let len = 15.0 * 40.0;
+        let pos = |id: i32, bend: f64| {
+            let s = id as f64 * 40.0;
+            if bend.abs() < 1e-12 {
+                return (300.0, 700.0 - s);
+            }
+            let k = bend / len;
+            (300.0 + (1.0 - (k * s).cos()) / k, 700.0 - (k * s).sin() / k)
+        };
+        // Bend angle per frame from a standing start, as a load ramp bends a stiffening
+        // braid: b = B (1 − (1 − f/15)²), the first step the largest; B so that it moves the
+        // tip `peak_motion` spacings.
+        let tip_step = |big: f64| {
+            let (a, c) = (pos(15, 0.0), pos(15, big * (1.0 - (14.0f64 / 15.0).powi(2))));
+            (a.0 - c.0).hypot(a.1 - c.1) / 40.0
+        };
+        let (mut lo, mut hi) = (0.0, 3.0);
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if tip_step(mid) < peak_motion {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let bends: Vec<f64> = (0..16)
+            .map(|f| lo * (1.0 - (1.0 - f as f64 / 15.0).powi(2)))
+            .collect();
+        let mut max_motion: f64 = 0.0;
+        for w in bends.windows(2) {
+            let (a, c) = (pos(15, w[0]), pos(15, w[1]));
+            max_motion = max_motion.max((a.0 - c.0).hypot(a.1 - c.1) / 40.0);
+        }
+        let (mut frames, mut ids) = (vec![], vec![]);
+        for (f, &b) in bends.iter().enumerate() {
+            let visible: Vec<i32> = (0..16)
+                .filter(|id| !((5..=9).contains(&f) && hidden.contains(id)))
+                .collect();
+            // Scrambled, as detection gives them.
+            let mut v = visible.clone();
+            v.rotate_left(f % 7);
+            frames.push(v.iter().map(|&id| pos(id, b)).collect());
+            ids.push(v);
+        }
+        (frames, ids, max_motion)
+    }
+
+    #[test]
+    fn ids_follow_the_braid_when_the_tip_moves_most_of_a_spacing_a_frame() {
+        for hidden in [vec![], vec![9, 12]] {
+            let (frames, truth, motion) = bending(0.9, &hidden);
+            assert!(motion > 0.84, "the case must move fast: {motion}");
+            let mut t = Tracker::new(Start::Bottom);
+            for (f, dots) in frames.iter().enumerate() {
+                let tr = t.frame(dots);
+                assert_eq!(tr.ids, truth[f], "hidden {hidden:?}, frame {f}");
+            }
+            assert_eq!(t.next_id, 16, "no new ids");
         }
     }
 }
