@@ -43,7 +43,10 @@ pub struct ArchivedFrame {
 }
 
 /// Every frame of `sequence` in `snapshot`, in frame order, markers in polyline order.
-pub async fn frames_of(snapshot: &Snapshot, sequence: &str) -> Result<Vec<ArchivedFrame>, BraidError> {
+pub async fn frames_of(
+    snapshot: &Snapshot,
+    sequence: &str,
+) -> Result<Vec<ArchivedFrame>, BraidError> {
     let bad = |message: String| BraidError::Sequence {
         sequence: sequence.to_string(),
         message,
@@ -80,13 +83,28 @@ pub async fn frames_of(snapshot: &Snapshot, sequence: &str) -> Result<Vec<Archiv
 
 fn collect_frames(df: &DataFrame) -> polars::prelude::PolarsResult<Vec<ArchivedFrame>> {
     let ints = |n: &str| -> polars::prelude::PolarsResult<Vec<Option<i32>>> {
-        Ok(df.column(n)?.cast(&DataType::Int32)?.i32()?.iter().collect())
+        Ok(df
+            .column(n)?
+            .cast(&DataType::Int32)?
+            .i32()?
+            .iter()
+            .collect())
     };
     let floats = |n: &str| -> polars::prelude::PolarsResult<Vec<Option<f64>>> {
-        Ok(df.column(n)?.cast(&DataType::Float64)?.f64()?.iter().collect())
+        Ok(df
+            .column(n)?
+            .cast(&DataType::Float64)?
+            .f64()?
+            .iter()
+            .collect())
     };
     let (frame, id, order) = (ints("frame")?, ints("marker_id")?, ints("order")?);
-    let (ts, force, x, y) = (floats("ts_s")?, floats("force_n")?, floats("x_mm")?, floats("y_mm")?);
+    let (ts, force, x, y) = (
+        floats("ts_s")?,
+        floats("force_n")?,
+        floats("x_mm")?,
+        floats("y_mm")?,
+    );
     let mut out: Vec<ArchivedFrame> = vec![];
     for i in 0..df.height() {
         let f = frame[i].unwrap_or(-1);
@@ -100,8 +118,12 @@ fn collect_frames(df: &DataFrame) -> polars::prelude::PolarsResult<Vec<ArchivedF
         }
         if let (Some(id), Some(order)) = (id[i], order[i]) {
             let last = out.last_mut().expect("pushed above");
-            last.markers
-                .push((id, order, x[i].unwrap_or(f64::NAN), y[i].unwrap_or(f64::NAN)));
+            last.markers.push((
+                id,
+                order,
+                x[i].unwrap_or(f64::NAN),
+                y[i].unwrap_or(f64::NAN),
+            ));
         }
     }
     Ok(out)
@@ -236,7 +258,9 @@ pub struct SettlingCalibrated {
 
 /// Tip deflection over time of `frames` (days since the first record, mm from its tip).
 pub fn tip_history(frames: &[ArchivedFrame]) -> Option<(i32, Vec<(f64, f64)>, usize)> {
-    let first = frames.iter().find(|f| f.ts_s.is_some() && !f.markers.is_empty())?;
+    let first = frames
+        .iter()
+        .find(|f| f.ts_s.is_some() && !f.markers.is_empty())?;
     let tip = *first.markers.iter().max_by_key(|m| m.1)?;
     let t0 = first.ts_s?;
     let mut out = vec![];
@@ -272,8 +296,11 @@ pub async fn settling(
     })?;
     let (read, tag) = (snapshot.version(), snapshot.tag().map(String::from));
     let law = |l: &creep::LawFit| {
-        let mut o: serde_json::Map<String, serde_json::Value> =
-            l.params.iter().map(|(k, v)| (k.to_string(), (*v).into())).collect();
+        let mut o: serde_json::Map<String, serde_json::Value> = l
+            .params
+            .iter()
+            .map(|(k, v)| (k.to_string(), (*v).into()))
+            .collect();
         o.insert("aic".into(), l.aic.into());
         o.insert("rms_mm".into(), l.rms_mm.into());
         serde_json::Value::Object(o)
@@ -292,8 +319,9 @@ pub async fn settling(
         parameters: parameters.to_string(),
         fitness: chosen.rms_mm,
         evaluations: 0,
-        setup: serde_json::json!({"sequence": sequence, "tip_marker": tip, "records": history.len()})
-            .to_string(),
+        setup:
+            serde_json::json!({"sequence": sequence, "tip_marker": tip, "records": history.len()})
+                .to_string(),
         trajectory: serde_json::json!({"t_days_deflection_mm": history}).to_string(),
         read,
         tag: tag.as_deref(),
@@ -370,10 +398,10 @@ pub async fn render_fit(
     };
     let fit = fit::fit(&reference, &after, setup).map_err(fitted)?;
     let predicted: Vec<_> = fit::predict(&reference, &after, setup, &fit)
-            .map_err(fitted)?
-            .into_iter()
-            .map(|(shape, markers)| (shape.nodes_mm, markers))
-            .collect();
+        .map_err(fitted)?
+        .into_iter()
+        .map(|(shape, markers)| (shape.nodes_mm, markers))
+        .collect();
     let is_png = out
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("png"));

@@ -40,9 +40,26 @@ fn draw(path: &Path, f: impl FnOnce(&mut [u8]) -> Chart<'_>) -> Result<(), Braid
 
 /// The range of `xs` widened by a margin.
 fn span(xs: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
-    let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |a, x| (a.0.min(x), a.1.max(x)));
+    let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |a, x| {
+        (a.0.min(x), a.1.max(x))
+    });
     let m = ((hi - lo) * 0.06).max(1.0);
     lo - m..hi + m
+}
+
+/// The ranges widened so that a mm is as long across as down (the plot area is about
+/// 816 × 640 pixels): shapes are drawn undistorted.
+fn equal_scale(
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    let (w, h) = (816.0, 640.0);
+    let per_px = ((x.end - x.start) / w).max((y.end - y.start) / h);
+    let widen = |r: std::ops::Range<f64>, px: f64| {
+        let mid = 0.5 * (r.start + r.end);
+        mid - 0.5 * per_px * px..mid + 0.5 * per_px * px
+    };
+    (widen(x, w), widen(y, h))
 }
 
 /// One PNG per frame in `out`: `<sequence>_fit_<frame>.png`, the observed markers (red) over
@@ -64,13 +81,15 @@ pub fn fit_frames(
         .flat_map(|o| o.markers.iter().map(|m| m.1))
         .chain(predicted.iter().flat_map(|p| p.0.iter().copied()));
     let pts: Vec<Xy> = all.collect();
-    let (xr, yr) = (span(pts.iter().map(|p| p.0)), span(pts.iter().map(|p| p.1)));
+    let (xr, yr) = equal_scale(span(pts.iter().map(|p| p.0)), span(pts.iter().map(|p| p.1)));
     for (o, (rod, markers)) in frames.iter().zip(predicted) {
         let rms = fit
             .frames
             .iter()
             .find(|f| f.frame == o.frame)
-            .map_or(String::new(), |f| format!(", rms {:.2} mm ({})", f.rms_mm, f.phase));
+            .map_or(String::new(), |f| {
+                format!(", rms {:.2} mm ({})", f.rms_mm, f.phase)
+            });
         let path = out.join(format!("{sequence}_fit_{:04}.png", o.frame));
         draw(&path, |buf| {
             let root = BitMapBackend::with_buffer(buf, SIZE).into_drawing_area();
@@ -90,9 +109,12 @@ pub fn fit_frames(
                 .y_desc("y (mm)")
                 .label_style(("sans-serif", 15))
                 .draw()?;
-            c.draw_series(LineSeries::new(rod.iter().copied(), PREDICTED.stroke_width(2)))?
-                .label("predicted rod")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], PREDICTED));
+            c.draw_series(LineSeries::new(
+                rod.iter().copied(),
+                PREDICTED.stroke_width(2),
+            ))?
+            .label("predicted rod")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], PREDICTED));
             c.draw_series(
                 markers
                     .iter()
@@ -134,7 +156,10 @@ pub fn force_loop(
     fit: &BraidFit,
     out: &Path,
 ) -> Result<(), BraidError> {
-    let peak = frames.iter().position(|o| o.frame == fit.peak_frame).unwrap_or(0);
+    let peak = frames
+        .iter()
+        .position(|o| o.frame == fit.peak_frame)
+        .unwrap_or(0);
     let obs: Vec<(f64, f64, bool)> = frames
         .iter()
         .enumerate()
@@ -171,7 +196,8 @@ pub fn force_loop(
             .y_desc("force (N)")
             .label_style(("sans-serif", 15))
             .draw()?;
-        for (after, colour, name) in [(false, OBSERVED, "loading"), (true, UNLOADING, "unloading")] {
+        for (after, colour, name) in [(false, OBSERVED, "loading"), (true, UNLOADING, "unloading")]
+        {
             let line: Vec<(f64, f64)> = model
                 .iter()
                 .filter(|p| p.2 == after)

@@ -51,11 +51,15 @@ impl LoadTestArgs {
             return Err(CliError::Usage("--unloaded-n must be 0 or more".into()));
         }
         if !(self.weight_n_per_mm >= 0.0 && self.weight_n_per_mm.is_finite()) {
-            return Err(CliError::Usage("--weight-n-per-mm must be 0 or more".into()));
+            return Err(CliError::Usage(
+                "--weight-n-per-mm must be 0 or more".into(),
+            ));
         }
         if let Some(a) = self.attach_mm {
             if !(a > 0.0 && a.is_finite()) {
-                return Err(CliError::Usage("--attach-mm must be a positive number".into()));
+                return Err(CliError::Usage(
+                    "--attach-mm must be a positive number".into(),
+                ));
             }
         }
         if self.segments == 0 || self.segments > 100_000 {
@@ -95,7 +99,10 @@ pub fn calibrate_braid(a: &LoadTestArgs, dir: &Path, json: bool, opts: TxnOption
         opts,
     ))?;
     if json {
-        println!("{}", serde_json::to_string(&done).expect("results serialise"));
+        println!(
+            "{}",
+            serde_json::to_string(&done).expect("results serialise")
+        );
         return Ok(EXIT_OK);
     }
     let f = &done.fit;
@@ -126,7 +133,11 @@ pub fn calibrate_braid(a: &LoadTestArgs, dir: &Path, json: bool, opts: TxnOption
         done.seconds
     );
     if f.ei_by_region_n_mm2.len() > 1 {
-        let r: Vec<String> = f.ei_by_region_n_mm2.iter().map(|e| format!("{e:.4e}")).collect();
+        let r: Vec<String> = f
+            .ei_by_region_n_mm2
+            .iter()
+            .map(|e| format!("{e:.4e}"))
+            .collect();
         println!("EI by region from the base: {}", r.join(", "));
     }
     println!(
@@ -141,11 +152,18 @@ pub fn calibrate_settling(a: &SettlingArgs, dir: &Path, json: bool, opts: TxnOpt
     let as_of = super::parse_as_of(a.as_of.as_deref())?;
     let done = runtime()?.block_on(crate::braid::settling(&archive, &a.sequence, &as_of, opts))?;
     if json {
-        println!("{}", serde_json::to_string(&done).expect("results serialise"));
+        println!(
+            "{}",
+            serde_json::to_string(&done).expect("results serialise")
+        );
         return Ok(EXIT_OK);
     }
     for law in [&done.settling.burgers, &done.settling.power] {
-        let p: Vec<String> = law.params.iter().map(|(k, v)| format!("{k} {v:.5}")).collect();
+        let p: Vec<String> = law
+            .params
+            .iter()
+            .map(|(k, v)| format!("{k} {v:.5}"))
+            .collect();
         println!(
             "{:<8} {}  rms {:.4} mm  AIC {:.2}",
             law.law,

@@ -3,11 +3,11 @@
 //! Exit status: 0 success; 1 some inputs rejected (the rest committed) or `verify` found
 //! problems; 2 nothing done (bad arguments, archive unusable or busy).
 
+mod braid;
 mod commands;
 mod formation;
 mod ingest;
 mod markers;
-mod braid;
 mod vmc;
 pub use vmc::{CalibrateCommand, VmcCommand};
 

@@ -186,10 +186,7 @@ pub(crate) async fn commit_calibration_runs(
     ) -> Result<RecordBatch, arrow::error::ArrowError>,
 ) -> Result<u64, ArchiveError> {
     let mut txn = Txn::begin(archive, opts).await?;
-    let schema = txn
-        .schemas()
-        .get(tables::CALIBRATION_RUNS)?
-        .arrow_schema();
+    let schema = txn.schemas().get(tables::CALIBRATION_RUNS)?.arrow_schema();
     let rows = rows(schema, txn.run_id())
         .map_err(|err| ArchiveError::delta(tables::CALIBRATION_RUNS, err))?;
     txn.append_derived(tables::CALIBRATION_RUNS, rows).await?;

@@ -4,6 +4,7 @@
 mod common;
 
 mod archive_basics;
+mod braid;
 mod concurrency;
 mod crash;
 mod crash_matrix;

@@ -5,15 +5,15 @@ an elastica solved here independently of florarch, with exact ground truth.
 Usage:
   python synth_braid.py OUT_DIR [--markers 16] [--ei 2e4] [--length-mm 250] [--peak-alpha 4]
          [--up 20] [--down 10] [--set 0.15] [--noise 0.02] [--hide 5,9] [--seed 0]
-         [--settle burgers|power] [--records 24] [--fps 5] [--mm-per-px 0.5]
+         [--settle burgers|power] [--records 24] [--fps 5] [--mm-per-px 0.5] [--pull-angle-deg 0]
 
 The rod: straight and upright, clamped at its base (the bottom marker), loaded at its top
-marker by a dead force along +x (pull angle 0). Its shape is the elastica
+marker by a dead force along --pull-angle-deg (0: +x; 90: +y of the images, down). Its shape is the elastica
 θ' = M/EI + κ₀, M' = −(t × F), M(L) = 0, integrated by scipy's DOP853 (tolerance 1e-12) and
 shot on the clamp moment (brentq, continued from the last frame). The load rises over --up frames to α = F L²/EI = --peak-alpha and falls back to 0
 over --down frames; after the peak the rest curvature is --set times the peak's (the
-residual set). --noise: each drawn dot is moved by Gaussian noise of σ = that fraction of its
-displacement from rest (plus 0.02 of the dot spacing). --hide: marker ids not drawn in loaded
+residual set). --noise: each drawn dot is moved by Gaussian noise (per axis) of σ = that fraction of
+the dot spacing, on top of the rendering's own noise. --hide: marker ids not drawn in loaded
 frames. --settle LAW: instead, --records frames of a braid settling over 180 days, its tip
 deflection following the law (tip loads found by bisection), with frame_times.csv.
 
@@ -76,12 +76,17 @@ def main():
     ap.add_argument("--seed", type=int, default=0); ap.add_argument("--settle", choices=["burgers", "power"])
     ap.add_argument("--records", type=int, default=24); ap.add_argument("--fps", type=float, default=5.0)
     ap.add_argument("--mm-per-px", type=float, default=0.5)
+    ap.add_argument("--pull-angle-deg", type=float, default=0.0)
     ap.add_argument("--width", type=int, default=640); ap.add_argument("--height", type=int, default=640)
     a = ap.parse_args()
     rng = np.random.default_rng(a.seed); os.makedirs(a.out, exist_ok=True)
     L, ei, M, W, H = a.length_mm, a.ei, a.markers, a.width, a.height
     hidden = {int(v) for v in a.hide.split(",") if v}
     marker_s = np.linspace(0, L, M)
+    # The pull direction in the images' mm coordinates (y down) is (cos, sin); here y is up.
+    pa = np.deg2rad(a.pull_angle_deg)
+    pull = lambda F: (F * np.cos(pa), -F * np.sin(pa))
+    tip_angle = []
     straight = lambda s: 0.0
     base_px = (W * 0.3, H - 50.0)
     to_px = lambda x, y: (base_px[0] + x / a.mm_per_px, base_px[1] - y / a.mm_per_px)
@@ -98,21 +103,25 @@ def main():
                 kp = a.set * at(peak_sol, grid)[1] / ei   # the set: a share of the peak's curvature
                 kappa0 = lambda s, kp=kp, grid=grid: np.interp(s, grid, kp)
                 m0 = None
-            m0, sol = equilibrium(ei, (F, 0.0), L, kappa0, m0)
+            m0, sol = equilibrium(ei, pull(F), L, kappa0, m0)
             if k == a.up:
                 peak_sol = sol
             st = at(sol, marker_s)
+            tip_angle.append(float(np.rad2deg(np.pi / 2 - st[0][-1])))
             frames.append((k / a.fps, F, st[2], st[3]))
     else:
         days = 180.0 * (np.arange(a.records) / (a.records - 1)) ** 1.5
         law = (lambda t: 2.0 + 30.0 * (1 - np.exp(-t / 25.0)) + 0.08 * t) if a.settle == "burgers" \
             else (lambda t: 2.0 + 6.0 * t ** 0.4)
+        last = [None]
         for t, want in zip(days, law(days)):
             def excess(F):
-                st = at(equilibrium(ei, (F, 0.0), L, straight)[1], marker_s)
+                m0, sol = equilibrium(ei, pull(F), L, straight, last[0])
+                last[0] = m0
+                st = at(sol, marker_s)
                 return np.hypot(st[2][-1], st[3][-1] - L) - want
-            F = brentq(excess, 1e-9, 3.0 * ei / L ** 2, xtol=1e-12)
-            st = at(equilibrium(ei, (F, 0.0), L, straight)[1], marker_s)
+            F = brentq(excess, 1e-9, 3.0 * ei / L ** 2, xtol=1e-9 * ei / L ** 2)
+            st = at(equilibrium(ei, pull(F), L, straight, last[0])[1], marker_s)
             frames.append((t * 86400.0, 0.0, st[2], st[3]))
     times = [f[0] for f in frames]
 
@@ -135,14 +144,12 @@ def main():
     fib = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), sigmaX=6, sigmaY=0.7)
     tex = 110 + 25 * np.sin(xx / 7 + yy / 5) * np.sin(xx / 5 - yy / 7) + 40 * fib
     light = (0.6 + 0.5 * xx / W) * (1 - 0.35 * (((xx - W / 2) / W) ** 2 + ((yy - H / 2) / H) ** 2))
-    rest = [to_px(frames[0][2][m], frames[0][3][m]) for m in range(M)]
     gt = []
     for f, (t, F, xs, ys) in enumerate(frames):
         img = np.dstack([tex * 0.85, tex * 0.9, tex]) * light[..., None]
         for m in range(M):
             cx, cy = to_px(xs[m], ys[m])
-            disp = np.hypot(cx - rest[m][0], cy - rest[m][1])
-            sd = a.noise * disp + (0.02 * spacing if a.noise > 0 else 0.0)
+            sd = a.noise * spacing
             cx, cy = cx + rng.normal(0, sd) if sd else cx, cy + rng.normal(0, sd) if sd else cy
             drawn = not (m in hidden and F > 0)
             if drawn:
@@ -161,7 +168,7 @@ def main():
                 noise=a.noise, hidden=sorted(hidden), fps=a.fps, mm_per_px=a.mm_per_px, seed=a.seed,
                 settle=a.settle, frames=len(frames), forces_n=[f[1] for f in frames], times_s=times,
                 tip_deflection_mm=[float(np.hypot(f[2][-1], f[3][-1] - L)) for f in frames],
-                base_px=base_px, pull_angle_deg=0.0,
+                base_px=base_px, pull_angle_deg=a.pull_angle_deg, tip_bend_deg=tip_angle,
                 note="y_mm grows downwards as in the images; the rod stands up (towards −y_mm)")
     with open(os.path.join(a.out, "meta.json"), "w") as fh:
         json.dump(meta, fh, indent=1)

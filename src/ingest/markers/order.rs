@@ -238,7 +238,13 @@ mod tests {
 
     #[test]
     fn a_hairpin_with_both_ends_at_the_top_starts_along_its_arm() {
-        for (gap, drop) in [(62.0, 0.0), (62.0, 3.0), (62.0, 20.0), (50.0, 5.0), (70.0, 1.0)] {
+        for (gap, drop) in [
+            (62.0, 0.0),
+            (62.0, 3.0),
+            (62.0, 20.0),
+            (50.0, 5.0),
+            (70.0, 1.0),
+        ] {
             let pts = hairpin_up(20, 62.0, gap, drop);
             let truth: Vec<usize> = (0..pts.len()).collect();
             assert_eq!(order(&pts, Start::Top), truth, "gap {gap}, drop {drop}");
@@ -247,16 +253,34 @@ mod tests {
         // detected dots. The other arm's end is as near the start as the next dot is, and the
         // turn's steps are uneven.
         let found = [
-            (618.968, 70.105), (622.715, 132.467), (618.651, 195.082), (615.473, 257.500),
-            (619.969, 319.886), (622.489, 382.524), (617.732, 444.906), (615.450, 507.469),
-            (620.819, 569.980), (622.263, 632.293), (644.994, 671.916), (658.030, 616.323),
-            (663.288, 553.963), (663.731, 491.228), (658.459, 428.947), (658.702, 366.280),
-            (663.969, 303.786), (662.640, 241.287), (657.671, 178.796), (659.571, 116.527),
+            (618.968, 70.105),
+            (622.715, 132.467),
+            (618.651, 195.082),
+            (615.473, 257.500),
+            (619.969, 319.886),
+            (622.489, 382.524),
+            (617.732, 444.906),
+            (615.450, 507.469),
+            (620.819, 569.980),
+            (622.263, 632.293),
+            (644.994, 671.916),
+            (658.030, 616.323),
+            (663.288, 553.963),
+            (663.731, 491.228),
+            (658.459, 428.947),
+            (658.702, 366.280),
+            (663.969, 303.786),
+            (662.640, 241.287),
+            (657.671, 178.796),
+            (659.571, 116.527),
         ];
         let mut shuffled: Vec<usize> = (0..20).collect();
         shuffled.rotate_left(7);
         let pts: Vec<(f64, f64)> = shuffled.iter().map(|&i| found[i]).collect();
-        let got: Vec<usize> = order(&pts, Start::Top).iter().map(|&k| shuffled[k]).collect();
+        let got: Vec<usize> = order(&pts, Start::Top)
+            .iter()
+            .map(|&k| shuffled[k])
+            .collect();
         assert_eq!(got, (0..20).collect::<Vec<_>>());
     }
 }

@@ -312,11 +312,17 @@ impl Tracker {
             let (dot_off, cand_off): (Vec<f64>, Vec<f64>) = match (lo, hi) {
                 (Some(a), _) => (
                     places.iter().map(|&p| arc[p] - arc[a.0]).collect(),
-                    cands.iter().map(|&k| self.known[k].s_ref - s_of_id(a.1)).collect(),
+                    cands
+                        .iter()
+                        .map(|&k| self.known[k].s_ref - s_of_id(a.1))
+                        .collect(),
                 ),
                 (None, Some(b)) => (
                     places.iter().map(|&p| arc[b.0] - arc[p]).collect(),
-                    cands.iter().map(|&k| s_of_id(b.1) - self.known[k].s_ref).collect(),
+                    cands
+                        .iter()
+                        .map(|&k| s_of_id(b.1) - self.known[k].s_ref)
+                        .collect(),
                 ),
                 (None, None) => (
                     places.iter().map(|&p| arc[p]).collect(),
@@ -444,7 +450,10 @@ mod tests {
         // braid: b = B (1 − (1 − f/15)²), the first step the largest; B so that it moves the
         // tip `peak_motion` spacings.
         let tip_step = |big: f64| {
-            let (a, c) = (pos(15, 0.0), pos(15, big * (1.0 - (14.0f64 / 15.0).powi(2))));
+            let (a, c) = (
+                pos(15, 0.0),
+                pos(15, big * (1.0 - (14.0f64 / 15.0).powi(2))),
+            );
             (a.0 - c.0).hypot(a.1 - c.1) / 40.0
         };
         let (mut lo, mut hi) = (0.0, 3.0);
