@@ -72,6 +72,7 @@ impl LoadTestArgs {
             regions: self.regions,
             weight_n_per_mm: self.weight_n_per_mm,
             segments: self.segments,
+            threads: crate::util::cores(),
         })
     }
 }

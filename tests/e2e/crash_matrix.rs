@@ -266,6 +266,42 @@ fn cases(work: &Path) -> Vec<Case> {
             }),
         },
         Case {
+            name: "calibrate braid",
+            // The fixture's load test stretches the braid; fitted as a bend from its lightest
+            // frame it still exercises the command's commit.
+            args: s(&[
+                "calibrate",
+                "braid",
+                "--sequence",
+                "braid-a",
+                "--unloaded-n",
+                "6",
+                "--pull-angle-deg",
+                "90",
+            ]),
+            setup: Box::new(|a: &Path| {
+                ok(a, &["init"], 0);
+                let dir = fixture("loadtests/braid-a");
+                let force = path(&dir.join("force.csv"));
+                let args = [
+                    "ingest",
+                    "markers",
+                    &path(&dir),
+                    "--sequence",
+                    "braid-a",
+                    "--force-log",
+                    &force,
+                    "--fps",
+                    "2",
+                    "--start-offset",
+                    "0.5",
+                    "--mm-per-px",
+                    "0.25",
+                ];
+                ok(a, &args, 0);
+            }),
+        },
+        Case {
             name: "vmc evolve",
             args: s(&[
                 "vmc",
@@ -365,7 +401,10 @@ fn matrix(names: &[&str]) {
             verified(&a);
             // A calibration or an evolution adds a result each time it runs: once its commit
             // stands, a rerun adds another, by design.
-            let appends = matches!(case.name, "calibrate vmc" | "vmc evolve");
+            let appends = matches!(
+                case.name,
+                "calibrate vmc" | "calibrate braid" | "vmc evolve"
+            );
             if appends && point == "after-log" {
                 std::fs::remove_dir_all(&a).unwrap();
                 continue;
@@ -400,7 +439,12 @@ fn run_and_derive_killed_at_every_durable_write_are_invisible_or_whole() {
 
 #[test]
 fn growth_logs_calibration_and_evolution_killed_at_every_durable_write_are_invisible_or_whole() {
-    matrix(&["ingest growth", "calibrate vmc", "vmc evolve"]);
+    matrix(&[
+        "ingest growth",
+        "calibrate vmc",
+        "calibrate braid",
+        "vmc evolve",
+    ]);
 }
 
 #[test]

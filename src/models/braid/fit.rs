@@ -10,7 +10,7 @@
 use super::lsq::{self, NotConverged};
 use super::rod::{PointLoad, Rod, Shape, Xy};
 use serde::Serialize;
-use std::cell::RefCell;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// One frame's markers (id, position in mm) and load.
 #[derive(Debug, Clone, PartialEq)]
@@ -35,6 +35,9 @@ pub struct LoadSetup {
     pub weight_n_per_mm: f64,
     /// Segments of the discrete rod (about; a whole number per marker interval).
     pub segments: usize,
+    /// Worker threads over the frames.
+    #[serde(skip)]
+    pub threads: usize,
 }
 
 impl Default for LoadSetup {
@@ -46,6 +49,7 @@ impl Default for LoadSetup {
             regions: 1,
             weight_n_per_mm: 0.0,
             segments: 120,
+            threads: crate::util::cores(),
         }
     }
 }
@@ -234,43 +238,65 @@ impl Model {
     }
 }
 
-/// Equilibria of many frames, each continued from its last solution.
+/// Equilibria of many frames, each continued from its last solution (its clamp moment, as f64
+/// bits; NaN: none yet), solved on `threads` workers.
 struct Frames<'a> {
     model: &'a Model,
     obs: Vec<&'a Observation>,
-    last_m0: RefCell<Vec<Option<f64>>>,
+    last_m0: Vec<AtomicU64>,
+    threads: usize,
 }
 
 impl<'a> Frames<'a> {
-    fn new(model: &'a Model, obs: Vec<&'a Observation>) -> Self {
-        let n = obs.len();
+    fn new(model: &'a Model, obs: Vec<&'a Observation>, threads: usize) -> Self {
+        let last_m0 = (0..obs.len())
+            .map(|_| AtomicU64::new(f64::NAN.to_bits()))
+            .collect();
         Frames {
             model,
             obs,
-            last_m0: RefCell::new(vec![None; n]),
+            last_m0,
+            threads,
+        }
+    }
+
+    /// Forgets the last solutions (the next solve scans every equilibrium).
+    fn forget(&self) {
+        for m in &self.last_m0 {
+            m.store(f64::NAN.to_bits(), Ordering::Relaxed);
         }
     }
 
     fn shape(&self, k: usize, rod: &Rod) -> Option<Shape> {
         let load = [self.model.load(self.obs[k].force_n)];
-        let guess = self.last_m0.borrow()[k];
-        let s = match guess {
-            Some(g) => rod.solve_near(&load, g),
-            None => rod.solve(&load),
+        let guess = f64::from_bits(self.last_m0[k].load(Ordering::Relaxed));
+        let s = if guess.is_nan() {
+            rod.solve(&load)
+        } else {
+            rod.solve_near(&load, guess)
         }
         .ok()?;
-        self.last_m0.borrow_mut()[k] = Some(s.clamp_moment_n_mm);
+        self.last_m0[k].store(s.clamp_moment_n_mm.to_bits(), Ordering::Relaxed);
         Some(s)
     }
 
     fn residuals(&self, rod: &Rod) -> Option<Vec<f64>> {
-        let mut out = Vec::new();
-        for k in 0..self.obs.len() {
+        let per_frame = crate::util::parallel(self.obs.len(), self.threads, |k| {
             let s = self.shape(k, rod)?;
+            let mut out = Vec::with_capacity(2 * self.obs[k].markers.len());
             self.model.residuals(&s, self.obs[k], &mut out);
+            Some(out)
+        });
+        let mut out = Vec::new();
+        for r in per_frame {
+            out.extend_from_slice(&r?);
         }
         Some(out)
     }
+}
+
+fn sum_sq(r: &[f64]) -> f64 {
+    r.iter().map(|v| v * v).sum()
 }
 
 fn rms(r: &[f64]) -> f64 {
@@ -306,20 +332,20 @@ pub fn fit(
     let few: Vec<&Observation> = (0..12)
         .map(|i| loading[i * (loading.len() - 1) / 11])
         .collect();
-    let coarse = Frames::new(&model, few);
+    let coarse = Frames::new(&model, few, setup.threads);
     let mut start = scale.ln();
     let mut best = f64::INFINITY;
     for g in 0..=40 {
-        let ln_ei = scale.ln() + (-4.0 + 8.0 * g as f64 / 40.0) * std::f64::consts::LN_10 / 2.0;
-        coarse.last_m0.borrow_mut().fill(None);
+        // Stiff to soft, each grid point continued from the last.
+        let ln_ei = scale.ln() + (4.0 - 8.0 * g as f64 / 40.0) * std::f64::consts::LN_10 / 2.0;
         if let Some(r) = coarse.residuals(&model.rod(&vec![ln_ei.exp(); k], None)) {
-            let ss: f64 = r.iter().map(|v| v * v).sum();
+            let ss = sum_sq(&r);
             if ss < best {
                 (best, start) = (ss, ln_ei);
             }
         }
     }
-    let loaded = Frames::new(&model, loading.clone());
+    let loaded = Frames::new(&model, loading.clone(), setup.threads);
     let residuals = |p: &[f64]| {
         let ei: Vec<f64> = p.iter().map(|v| v.exp()).collect();
         loaded.residuals(&model.rod(&ei, None))
@@ -346,19 +372,18 @@ pub fn fit(
     let (rho, rho_ci) = if unloading.is_empty() {
         (None, None)
     } else {
-        let after = Frames::new(&model, unloading.clone());
+        let after = Frames::new(&model, unloading.clone(), setup.threads);
         let residuals = |p: &[f64]| after.residuals(&model.rod(&ei, Some((p[0], &peak_shape))));
-        let start = (0..=12)
-            .map(|g| g as f64 * 0.05)
-            .min_by(|a, b| {
-                let ss = |r: f64| {
-                    after.last_m0.borrow_mut().fill(None);
-                    residuals(&[r]).map_or(f64::INFINITY, |v| v.iter().map(|x| x * x).sum())
-                };
-                ss(*a).total_cmp(&ss(*b))
-            })
-            .unwrap_or(0.0);
-        after.last_m0.borrow_mut().fill(None);
+        let mut start = (f64::INFINITY, 0.0);
+        for g in 0..=12 {
+            let rho = g as f64 * 0.05;
+            let ss = residuals(&[rho]).map_or(f64::INFINITY, |v| sum_sq(&v));
+            if ss < start.0 {
+                start = (ss, rho);
+            }
+        }
+        let start = start.1;
+        after.forget();
         let f =
             lsq::fit(&residuals, &[start], &[1e-5]).map_err(|source| FitError::NotConverged {
                 what: "the residual deformation",
@@ -380,7 +405,7 @@ pub fn fit(
             set_rod.as_ref().unwrap_or(&loaded_rod),
         ),
     ] {
-        let frames = Frames::new(&model, obs.clone());
+        let frames = Frames::new(&model, obs.clone(), 1);
         for (i, o) in obs.iter().enumerate() {
             let s = frames
                 .shape(i, rod)
