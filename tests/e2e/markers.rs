@@ -364,3 +364,118 @@ fn bad_frames_are_quarantined_and_the_rest_proceeds() {
         .count();
     assert_eq!(n as usize, want);
 }
+
+/// Issue 19's case: a load test of 16 frames at 2 frames per second over a 0–2 N ramp, the tip
+/// moving up to most of the 40 px dot spacing between frames from a standing start
+/// (tests/tools/synth_braid.py: a braid bending as an elastica). Every dot keeps the id of its
+/// marker, in order along the braid.
+#[test]
+fn ids_follow_the_braid_when_a_ramp_moves_the_tip_most_of_a_spacing_a_frame() {
+    let Some((py, tools)) = peers() else {
+        return;
+    };
+    let t = tempfile::tempdir().unwrap();
+    let a = init(t.path());
+    let dir = t.path().join("ramp");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/synth_braid.py");
+    let args = [
+        "--markers",
+        "16",
+        "--length-mm",
+        "300",
+        "--ei",
+        "70588",
+        "--peak-alpha",
+        "2.55",
+        "--up",
+        "15",
+        "--down",
+        "0",
+        "--fps",
+        "2",
+        "--width",
+        "720",
+        "--height",
+        "720",
+    ];
+    let o = std::process::Command::new(&py)
+        .arg(&script)
+        .arg(&dir)
+        .args(args)
+        .env("FLORARCH_SHARED", tools.parent().unwrap())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // gt.csv: frame, marker_id, x_px, y_px, x_mm, y_mm, drawn.
+    let gt: Vec<(i32, i32, f64, f64)> = std::fs::read_to_string(dir.join("gt.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[0].parse().unwrap(),
+                f[1].parse().unwrap(),
+                f[2].parse().unwrap(),
+                f[3].parse().unwrap(),
+            )
+        })
+        .collect();
+    let at = |f: i32, m: i32| {
+        gt.iter()
+            .find(|g| g.0 == f && g.1 == m)
+            .map(|g| (g.2, g.3))
+            .unwrap()
+    };
+    let step = |f: i32| {
+        let (p, q) = (at(f - 1, 15), at(f, 15));
+        (p.0 - q.0).hypot(p.1 - q.1)
+    };
+    let spacing = 300.0 / 15.0 / 0.5;
+    let fastest = (1..16).map(step).fold(0.0, f64::max);
+    assert!(
+        fastest > 0.8 * spacing && fastest < spacing,
+        "the tip's largest step {fastest:.1} px"
+    );
+    assert!(
+        step(1) > 0.5 * spacing,
+        "from a standing start: {:.1} px",
+        step(1)
+    );
+    let force = dir.join("force.csv").display().to_string();
+    ingest_sequence(
+        &a,
+        &dir,
+        "ramp",
+        &[
+            "--force-log",
+            &force,
+            "--fps",
+            "2",
+            "--start-offset",
+            "0",
+            "--start",
+            "bottom",
+        ],
+        0,
+    );
+    let ours = found(&a, "ramp");
+    assert_eq!(ours.len(), 16 * 16, "every dot found");
+    for (frame, id, order, x, y) in ours {
+        let (gx, gy) = at(frame, id);
+        assert!(
+            (gx - x).hypot(gy - y) < 1.0,
+            "frame {frame}: id {id} is the marker it names"
+        );
+        assert_eq!(order, id, "frame {frame}: order along the braid");
+    }
+    let loads = query_csv(
+        &a,
+        "SELECT max(force_n) FROM marker_frames WHERE sequence = 'ramp'",
+        None,
+    );
+    assert!(
+        (loads[1].parse::<f64>().unwrap() - 2.0).abs() < 1e-3,
+        "a 0–2 N ramp: {loads:?}"
+    );
+}
