@@ -174,10 +174,20 @@ fn synthetic_sequences_meet_the_accuracy_goals() {
     let tool = tools.join("synth_markers.py");
     let t = tempfile::tempdir().unwrap();
     let a = init(t.path());
-    let cases: [(&str, &[&str]); 4] = [
+    let cases: [(&str, &[&str]); 6] = [
         ("distractors", &["--seed", "4", "--distractors", "12"]),
         ("flicker", &["--seed", "3", "--flicker", "--frames", "14"]),
         ("fold", &["--seed", "2", "--fold"]),
+        // A hairpin with both ends at the top, the other arm's end as near the first dot as
+        // the next dot is (issue 19); dots half under the occluder from frame 6.
+        (
+            "fold-ends-up-0",
+            &["--seed", "0", "--fold", "--markers", "20"],
+        ),
+        (
+            "fold-ends-up-2",
+            &["--seed", "2", "--fold", "--markers", "20"],
+        ),
         (
             "all",
             &["--seed", "1", "--distractors", "12", "--flicker", "--fold"],

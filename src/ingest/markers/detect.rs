@@ -56,6 +56,10 @@ pub struct Dot {
     pub area_px: u32,
     /// Mean saturation of the blob's pixels (0-1).
     pub redness: f32,
+    /// A dot cut by an occluder or the image's edge: where its centre is if the cut is on one
+    /// side, and on the other (the centroid above is of what remains). Which one is the
+    /// tracker's to say, from where the marker was expected.
+    pub cut: Option<[(f64, f64); 2]>,
 }
 
 /// Saturation of a red pixel (0 when the pixel is not red).
@@ -313,7 +317,85 @@ pub fn detect(img: &RgbImage, o: &DetectOptions) -> Vec<Dot> {
         .iter()
         .map(|b| [b.x0 as i64, b.y0 as i64, b.x1 as i64, b.y1 as i64])
         .collect();
-    kept.iter().map(|b| centroid(img, b, &boxes, o)).collect()
+    let mut dots: Vec<Dot> = kept.iter().map(|b| centroid(img, b, &boxes, o)).collect();
+    cut_dots(&kept, &mut dots, median);
+    dots
+}
+
+/// Mask covariance of a blob (a pixel's own extent included).
+fn covariance(b: &Blob) -> [f64; 3] {
+    let n = b.area as f64;
+    let (mx, my) = (b.sx / n, b.sy / n);
+    [
+        b.sxx / n - mx * mx + 1.0 / 12.0,
+        b.syy / n - my * my + 1.0 / 12.0,
+        b.sxy / n - mx * my,
+    ]
+}
+
+/// A dot cut by an occluder or the image's edge has its centroid pulled towards what remains
+/// of it (half a dot: 0.42 of its radius). Where a dot is clearly smaller than the frame's
+/// median dot, the cut's direction is the one in which its spread shrank most against a whole
+/// dot's, and its centre lies by the shift of a disc's centroid, when a straight cut leaves the
+/// same share of it, to one side or the other. Which side the image does not say reliably (a
+/// blurred occluder's edge leaves neither a flat side nor a one-sided mass): both go to the
+/// tracker.
+fn cut_dots(blobs: &[&Blob], dots: &mut [Dot], median_area: u32) {
+    let whole: Vec<[f64; 3]> = blobs
+        .iter()
+        .filter(|b| b.area as f64 >= 0.9 * median_area as f64)
+        .map(|b| covariance(b))
+        .collect();
+    if whole.len() < 3 {
+        return;
+    }
+    let mean = |k: usize| whole.iter().map(|c| c[k]).sum::<f64>() / whole.len() as f64;
+    let full = [mean(0), mean(1), mean(2)];
+    for (b, d) in blobs.iter().zip(dots.iter_mut()) {
+        let share = b.area as f64 / median_area as f64;
+        if share >= 0.8 {
+            continue;
+        }
+        let c = covariance(b);
+        // The direction of the largest shrinkage: the top eigenvector of full − c.
+        let (dxx, dyy, dxy) = (full[0] - c[0], full[1] - c[1], full[2] - c[2]);
+        let l1 = 0.5 * (dxx + dyy) + (0.25 * (dxx - dyy).powi(2) + dxy * dxy).sqrt();
+        let (nx, ny) = if dxy.abs() > 1e-12 {
+            (l1 - dyy, dxy)
+        } else if dxx >= dyy {
+            (1.0, 0.0)
+        } else {
+            (0.0, 1.0)
+        };
+        let norm = nx.hypot(ny);
+        let (nx, ny) = (nx / norm, ny / norm);
+        let var_full = full[0] * nx * nx + 2.0 * full[2] * nx * ny + full[1] * ny * ny;
+        if l1 < 0.15 * var_full {
+            continue; // smaller all round, not cut
+        }
+        let shift = cut_disc_shift(share.clamp(0.15, 0.99)) * 2.0 * var_full.sqrt();
+        d.cut = Some([
+            (d.x_px + shift * nx, d.y_px + shift * ny),
+            (d.x_px - shift * nx, d.y_px - shift * ny),
+        ]);
+    }
+}
+
+/// How far a unit disc's centroid moves (in radii) when a straight cut leaves `share` of it.
+fn cut_disc_shift(share: f64) -> f64 {
+    // The disc left of x = h: area h√(1−h²) + asin h + π/2, centroid −(2/3)(1−h²)^{3/2}/area.
+    let area = |h: f64| h * (1.0 - h * h).sqrt() + h.asin() + std::f64::consts::FRAC_PI_2;
+    let (mut lo, mut hi) = (-1.0, 1.0);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if area(mid) / std::f64::consts::PI < share {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let h = 0.5 * (lo + hi);
+    (2.0 / 3.0) * (1.0 - h * h).powf(1.5) / area(h)
 }
 
 /// The redness-weighted centroid of a blob over its box widened by [`EDGE_PX`] (its soft
@@ -367,6 +449,7 @@ fn centroid(img: &RgbImage, b: &Blob, boxes: &[[i64; 4]], o: &DetectOptions) -> 
         } else {
             0.0
         },
+        cut: None,
     }
 }
 

@@ -196,7 +196,8 @@ impl MarkerReader {
         tracker: &mut Tracker,
     ) -> archive::Result<FrameRows> {
         let points: Vec<(f64, f64)> = found.dots.iter().map(|d| (d.x_px, d.y_px)).collect();
-        let tracked = tracker.frame(&points);
+        let cuts: Vec<_> = found.dots.iter().map(|d| d.cut).collect();
+        let tracked = tracker.frame_with_cuts(&points, &cuts);
         let ts_s = self.time_of(f.frame);
         let (load, q) = match (ts_s, &self.force) {
             (None, _) => (None, quality::NO_TIME),
@@ -337,16 +338,24 @@ fn points_batch(
             Arc::new(Int32Array::from(tracked.ids.clone())),
             Arc::new(Int32Array::from(tracked.order.clone())),
             Arc::new(Float64Array::from(
-                dots.iter().map(|d| d.x_px).collect::<Vec<_>>(),
+                tracked.positions.iter().map(|p| p.0).collect::<Vec<_>>(),
             )),
             Arc::new(Float64Array::from(
-                dots.iter().map(|d| d.y_px).collect::<Vec<_>>(),
+                tracked.positions.iter().map(|p| p.1).collect::<Vec<_>>(),
             )),
             Arc::new(Float64Array::from(
-                dots.iter().map(|d| mm(d.x_px)).collect::<Vec<_>>(),
+                tracked
+                    .positions
+                    .iter()
+                    .map(|p| mm(p.0))
+                    .collect::<Vec<_>>(),
             )),
             Arc::new(Float64Array::from(
-                dots.iter().map(|d| mm(d.y_px)).collect::<Vec<_>>(),
+                tracked
+                    .positions
+                    .iter()
+                    .map(|p| mm(p.1))
+                    .collect::<Vec<_>>(),
             )),
             Arc::new(Int32Array::from(
                 dots.iter().map(|d| d.area_px as i32).collect::<Vec<_>>(),

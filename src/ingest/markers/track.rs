@@ -34,6 +34,9 @@ pub struct Tracked {
     pub ids: Vec<i32>,
     /// For each dot: its place along the polyline (0 = the start end).
     pub order: Vec<i32>,
+    /// For each dot: its centre (a cut dot's, of its two, the one nearer where its marker was
+    /// expected).
+    pub positions: Vec<(f64, f64)>,
 }
 
 /// The tracker of one sequence.
@@ -90,6 +93,15 @@ impl Tracker {
 
     /// Ids and order of one frame's dots (positions in pixels).
     pub fn frame(&mut self, dots: &[(f64, f64)]) -> Tracked {
+        self.frame_with_cuts(dots, &vec![None; dots.len()])
+    }
+
+    /// As [`Tracker::frame`], with the two possible centres of each dot cut by an occluder.
+    pub fn frame_with_cuts(
+        &mut self,
+        dots: &[(f64, f64)],
+        cuts: &[Option<[(f64, f64); 2]>],
+    ) -> Tracked {
         if self.known.is_empty() {
             return self.first(dots);
         }
@@ -115,10 +127,34 @@ impl Tracker {
             }
         }
         self.match_along_the_braid(dots, &mut id_of_dot, &mut dot_of_known);
+        // A cut dot of a known marker: the centre nearer where the marker was expected.
+        let positions: Vec<(f64, f64)> = (0..dots.len())
+            .map(|d| match (cuts.get(d).copied().flatten(), id_of_dot[d]) {
+                (Some(alts), Some(k)) => {
+                    let m = &self.known[k];
+                    let off = |p: (f64, f64)| {
+                        (m.x - p.0)
+                            .hypot(m.y - p.1)
+                            .min((m.at_x - p.0).hypot(m.at_y - p.1))
+                    };
+                    // Only an expectation nearer than the cut's shift tells the sides apart.
+                    let shift = 0.5 * (alts[0].0 - alts[1].0).hypot(alts[0].1 - alts[1].1);
+                    let (a, b) = (off(alts[0]), off(alts[1]));
+                    if a.min(b) > shift {
+                        dots[d]
+                    } else if a <= b {
+                        alts[0]
+                    } else {
+                        alts[1]
+                    }
+                }
+                _ => dots[d],
+            })
+            .collect();
         // Seen markers: new position and motion.
         for (k, m) in self.known.iter_mut().enumerate() {
             if let Some(d) = dot_of_known[k] {
-                let (x, y) = dots[d];
+                let (x, y) = positions[d];
                 if m.seen_last_frame {
                     (m.vx, m.vy) = (x - m.at_x, y - m.at_y);
                 }
@@ -204,7 +240,11 @@ impl Tracker {
         for (place, &d) in by_rank.iter().enumerate() {
             order[d] = place as i32;
         }
-        Tracked { ids, order }
+        Tracked {
+            ids,
+            order,
+            positions,
+        }
     }
 
     fn first(&mut self, dots: &[(f64, f64)]) -> Tracked {
@@ -229,7 +269,11 @@ impl Tracker {
             });
         }
         self.next_id = dots.len() as i32;
-        Tracked { ids, order: places }
+        Tracked {
+            ids,
+            order: places,
+            positions: dots.to_vec(),
+        }
     }
 }
 
