@@ -221,7 +221,8 @@ pub async fn calibrate(
         model: "braid",
         objective: "load_test",
         parameters: parameters.to_string(),
-        fitness: fit.rms_mm,
+        // Higher is better in calibration_runs, as for every model.
+        fitness: -fit.rms_mm,
         evaluations: fit.evaluations as i64,
         setup: setup_json.to_string(),
         trajectory: per_frame.to_string(),
@@ -317,7 +318,7 @@ pub async fn settling(
         model: "braid",
         objective: "settling",
         parameters: parameters.to_string(),
-        fitness: chosen.rms_mm,
+        fitness: -chosen.rms_mm,
         evaluations: 0,
         setup:
             serde_json::json!({"sequence": sequence, "tip_marker": tip, "records": history.len()})
