@@ -5,7 +5,7 @@
 
 pub mod render;
 
-use crate::archive::{Archive, ArchiveError, AsOf, Snapshot, TxnOptions};
+use crate::archive::{Archive, ArchiveError, AsOf, Snapshot, Txn, TxnOptions};
 use crate::models::braid::creep::{self, Settling, SettlingError};
 use crate::models::braid::fit::{self, BraidFit, FitError, LoadSetup, Observation};
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
@@ -257,8 +257,19 @@ pub struct SettlingCalibrated {
     pub settling: Settling,
 }
 
-/// Tip deflection over time of `frames` (days since the first record, mm from its tip).
-pub fn tip_history(frames: &[ArchivedFrame]) -> Option<(i32, Vec<(f64, f64)>, usize)> {
+/// The tip's deflection through a braid's records.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TipHistory {
+    /// The marker last along the braid in the first record.
+    pub tip_marker: i32,
+    /// (days since the first record, mm from the tip's place in it).
+    pub records: Vec<(f64, f64)>,
+    /// Records without a time or without the tip marker.
+    pub skipped: usize,
+}
+
+/// Tip deflection over time of `frames`.
+pub fn tip_history(frames: &[ArchivedFrame]) -> Option<TipHistory> {
     let first = frames
         .iter()
         .find(|f| f.ts_s.is_some() && !f.markers.is_empty())?;
@@ -271,8 +282,11 @@ pub fn tip_history(frames: &[ArchivedFrame]) -> Option<(i32, Vec<(f64, f64)>, us
             out.push(((t - t0) / 86_400.0, (m.2 - tip.2).hypot(m.3 - tip.3)));
         }
     }
-    let skipped = frames.len() - out.len();
-    Some((tip.0, out, skipped))
+    Some(TipHistory {
+        tip_marker: tip.0,
+        skipped: frames.len() - out.len(),
+        records: out,
+    })
 }
 
 /// Fits both creep laws to the tip deflection of `sequence`'s records as of `as_of`; commits
@@ -285,7 +299,12 @@ pub async fn settling(
 ) -> Result<SettlingCalibrated, BraidError> {
     let snapshot = archive.snapshot(as_of)?;
     let frames = frames_of(&snapshot, sequence).await?;
-    let Some((tip, history, skipped)) = tip_history(&frames) else {
+    let Some(TipHistory {
+        tip_marker: tip,
+        records: history,
+        skipped,
+    }) = tip_history(&frames)
+    else {
         return Err(BraidError::Sequence {
             sequence: sequence.to_string(),
             message: "no record has both a time (ingest with --frame-times) and markers".into(),
@@ -354,7 +373,8 @@ struct Row<'a> {
 }
 
 async fn commit(archive: &Archive, opts: TxnOptions, r: &Row<'_>) -> Result<u64, BraidError> {
-    let version = crate::vmc::commit_calibration_runs(archive, opts, |schema, run_id| {
+    let table = crate::schema::tables::CALIBRATION_RUNS;
+    let version = Txn::commit_derived_rows(archive, opts, table, |schema, run_id| {
         let s = |v: &str| -> ArrayRef { Arc::new(StringArray::from(vec![v])) };
         RecordBatch::try_new(
             schema,

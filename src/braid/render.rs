@@ -14,6 +14,9 @@ const UNLOADING: RGBColor = RGBColor(230, 140, 20);
 
 type Chart<'a> = Result<(), Box<dyn std::error::Error + 'a>>;
 
+/// A frame's predicted rod (its nodes) and markers (id, position).
+pub type Drawn = (Vec<Xy>, Vec<(i32, Xy)>);
+
 fn save(buf: Vec<u8>, path: &Path) -> Result<(), BraidError> {
     let fail = |message: String| BraidError::Output {
         path: path.display().to_string(),
@@ -68,7 +71,7 @@ fn equal_scale(
 pub fn fit_frames(
     sequence: &str,
     frames: &[Observation],
-    predicted: &[(Vec<Xy>, Vec<(i32, Xy)>)],
+    predicted: &[Drawn],
     fit: &BraidFit,
     out: &Path,
 ) -> Result<usize, BraidError> {
@@ -152,7 +155,7 @@ pub fn force_loop(
     sequence: &str,
     reference: &Observation,
     frames: &[Observation],
-    predicted: &[(Vec<Xy>, Vec<(i32, Xy)>)],
+    predicted: &[Drawn],
     fit: &BraidFit,
     out: &Path,
 ) -> Result<(), BraidError> {

@@ -5,7 +5,7 @@ use super::{runtime, CliError, CliResult, EXIT_OK};
 use crate::archive::{Archive, TxnOptions};
 use crate::models::braid::fit::LoadSetup;
 use clap::Args;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// How a load test is set up (calibrate braid, render braid-fit).
 #[derive(Debug, Args, Clone)]
@@ -189,7 +189,7 @@ pub fn calibrate_settling(a: &SettlingArgs, dir: &Path, json: bool, opts: TxnOpt
     Ok(EXIT_OK)
 }
 
-pub fn render_fit(a: &LoadTestArgs, out: &PathBuf, dir: &Path) -> CliResult {
+pub fn render_fit(a: &LoadTestArgs, out: &Path, dir: &Path) -> CliResult {
     let setup = a.setup()?;
     let archive = Archive::open(dir)?;
     let as_of = super::parse_as_of(a.as_of.as_deref())?;

@@ -185,12 +185,7 @@ pub(crate) async fn commit_calibration_runs(
         &str,
     ) -> Result<RecordBatch, arrow::error::ArrowError>,
 ) -> Result<u64, ArchiveError> {
-    let mut txn = Txn::begin(archive, opts).await?;
-    let schema = txn.schemas().get(tables::CALIBRATION_RUNS)?.arrow_schema();
-    let rows = rows(schema, txn.run_id())
-        .map_err(|err| ArchiveError::delta(tables::CALIBRATION_RUNS, err))?;
-    txn.append_derived(tables::CALIBRATION_RUNS, rows).await?;
-    Ok(txn.commit().await?.version)
+    Txn::commit_derived_rows(archive, opts, tables::CALIBRATION_RUNS, rows).await
 }
 
 /// The `q` quantile with linear interpolation (numpy's default).

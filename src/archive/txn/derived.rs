@@ -84,6 +84,24 @@ impl<'a> Txn<'a> {
         Ok(SeenFiles { plan, stats })
     }
 
+    /// Commits, as one archive version, the rows `rows` builds for `table` (a model's results)
+    /// given the table's schema and the run's id; returns the version.
+    pub async fn commit_derived_rows(
+        archive: &'a Archive,
+        opts: TxnOptions,
+        table: &str,
+        rows: impl FnOnce(
+            arrow::datatypes::SchemaRef,
+            &str,
+        ) -> std::result::Result<RecordBatch, arrow::error::ArrowError>,
+    ) -> Result<u64> {
+        let mut txn = Txn::begin(archive, opts).await?;
+        let schema = txn.schemas().get(table)?.arrow_schema();
+        let rows = rows(schema, txn.run_id()).map_err(|err| ArchiveError::delta(table, err))?;
+        txn.append_derived(table, rows).await?;
+        Ok(txn.commit().await?.version)
+    }
+
     /// Appends rows a model or derivation computed (no source file: lineage is the run).
     pub async fn append_derived(&mut self, table: &str, batch: RecordBatch) -> Result<()> {
         let mut stage = self.stage();

@@ -320,8 +320,10 @@ impl Tracker {
             return; // the polyline disagrees with the ids: leave the rest new
         }
         let gate = ORDER_GATE_SPACINGS * self.spacing;
-        // Runs of unmatched places between anchors (None: before the first / after the last).
-        let mut bounds: Vec<(Option<(usize, i32)>, Option<(usize, i32)>)> = vec![];
+        // Runs of unmatched places between anchors (place, id) (None: before the first / after
+        // the last).
+        type Anchor = Option<(usize, i32)>;
+        let mut bounds: Vec<(Anchor, Anchor)> = vec![];
         let mut prev = None;
         for &a in &anchors {
             bounds.push((prev, Some(a)));
@@ -478,9 +480,12 @@ mod tests {
         }
     }
 
+    /// Each frame's dots, their ids, and the tip's largest step in spacings.
+    type Bending = (Vec<Vec<(f64, f64)>>, Vec<Vec<i32>>, f64);
+
     /// 16 dots 40 px apart up a braid bending into an arc from a standing start, the tip
     /// moving up to `peak_motion` spacings a frame; `hidden` ids absent in frames 5 to 9.
-    fn bending(peak_motion: f64, hidden: &[i32]) -> (Vec<Vec<(f64, f64)>>, Vec<Vec<i32>>, f64) {
+    fn bending(peak_motion: f64, hidden: &[i32]) -> Bending {
         let len = 15.0 * 40.0;
         let pos = |id: i32, bend: f64| {
             let s = id as f64 * 40.0;

@@ -452,6 +452,9 @@ pub fn fit(
     })
 }
 
+/// A frame's predicted shape and its markers (id, position).
+pub type Prediction = (Shape, Vec<(i32, Xy)>);
+
 /// Predicted shapes of `frames` under the fitted parameters (for renders): each frame's
 /// polyline of nodes and its markers.
 pub fn predict(
@@ -459,7 +462,7 @@ pub fn predict(
     frames: &[Observation],
     setup: &LoadSetup,
     fit: &BraidFit,
-) -> Result<Vec<(Shape, Vec<(i32, Xy)>)>, FitError> {
+) -> Result<Vec<Prediction>, FitError> {
     let model = Model::new(&reference.markers, setup, reference.frame)?;
     let rod = model.rod(&fit.ei_by_region_n_mm2, None);
     let peak = rod
