@@ -198,10 +198,17 @@ impl Model {
         })
     }
 
-    /// The rod with stiffness `ei` per region and rest shape moved `rho` towards `peak`.
+    /// The rod with stiffness `ei` per region (relieved of its weight, see [`Rod::relieved`])
+    /// and rest shape moved `rho` towards `peak`.
     pub fn rod(&self, ei: &[f64], set: Option<(f64, &Shape)>) -> Rod {
         let mut rod = self.rod.clone();
         rod.ei_n_mm2 = self.region.iter().map(|&r| ei[r]).collect();
+        // The reference was recorded under the braid's weight: its rest shape is relieved of it.
+        if rod.weight_n.iter().any(|w| *w > 0.0) {
+            if let Ok(relieved) = rod.relieved(&[]) {
+                rod = relieved;
+            }
+        }
         if let Some((rho, peak)) = set {
             for (rest, phi) in rod.rest_rad.iter_mut().zip(&peak.angle_rad) {
                 *rest += rho * (phi - *rest);
@@ -424,10 +431,7 @@ pub fn fit(
     }
     let residual_tip_mm = set_rod.as_ref().and_then(|rod| {
         let s = rod.solve(&[]).ok()?;
-        let (a, b) = (
-            *s.nodes_mm.last()?,
-            *model.rod.solve(&[]).ok()?.nodes_mm.last()?,
-        );
+        let (a, b) = (*s.nodes_mm.last()?, *model.rod.rest_nodes_mm().last()?);
         Some((a.0 - b.0).hypot(a.1 - b.1))
     });
     Ok(BraidFit {

@@ -145,3 +145,140 @@ fn a_load_test_without_a_load_or_markers_is_refused() {
         Err(FitError::AttachOff { .. })
     ));
 }
+
+#[test]
+fn two_regions_of_different_stiffness_are_told_apart() {
+    // A braid twice as stiff in its lower half (fibreglass rods end halfway), 16 markers.
+    let centre: Vec<Xy> = (0..=300)
+        .map(|i| (50.0, 250.0 - i as f64 / 300.0 * 180.0))
+        .collect();
+    let mut fine = Rod::through(&centre, 1.0);
+    let (lower, upper) = (6.0e4, 3.0e4);
+    fine.ei_n_mm2 = (0..300)
+        .map(|k| if k < 150 { lower } else { upper })
+        .collect();
+    let markers = |s: &Shape| -> Vec<(i32, Xy)> {
+        (0..16)
+            .map(|id| (id, s.nodes_mm[id as usize * 20]))
+            .collect()
+    };
+    let reference = Observation {
+        frame: 0,
+        force_n: 0.0,
+        markers: markers(&fine.solve(&[]).unwrap()),
+    };
+    let peak = 3.0 * upper / 180.0f64.powi(2);
+    let frames: Vec<Observation> = (1..=20)
+        .map(|f| {
+            let force = peak * f as f64 / 20.0;
+            let s = fine
+                .solve(&[PointLoad {
+                    node: 300,
+                    force_n: (force, 0.0),
+                }])
+                .unwrap();
+            Observation {
+                frame: f,
+                force_n: force,
+                markers: markers(&s),
+            }
+        })
+        .collect();
+    let setup = LoadSetup {
+        regions: 2,
+        ..LoadSetup::default()
+    };
+    let fit = fit(&reference, &frames, &setup).unwrap();
+    let ei = &fit.ei_by_region_n_mm2;
+    assert!(
+        (ei[0] / lower - 1.0).abs() < 0.02,
+        "lower {} against {lower}",
+        ei[0]
+    );
+    assert!(
+        (ei[1] / upper - 1.0).abs() < 0.02,
+        "upper {} against {upper}",
+        ei[1]
+    );
+    // One region for the whole braid fits worse.
+    let one = super::fit(&reference, &frames, &LoadSetup::default()).unwrap();
+    assert!(
+        one.rms_mm > 5.0 * fit.rms_mm,
+        "{} against {}",
+        one.rms_mm,
+        fit.rms_mm
+    );
+}
+
+#[test]
+fn a_leaning_braid_under_its_own_weight_is_fitted_with_the_weight_counted_once() {
+    // A straight braid leaning 35° from upright (y grows downwards, gravity along +y),
+    // 0.004 N/mm; the reference is its shape under its weight alone.
+    let lean = 35f64.to_radians();
+    let centre: Vec<Xy> = (0..=300)
+        .map(|i| {
+            let s = i as f64 / 300.0 * 180.0;
+            (50.0 + s * lean.sin(), 250.0 - s * lean.cos())
+        })
+        .collect();
+    let ei = 3.0e4;
+    let w = 0.004;
+    let mut truth = Rod::through(&centre, ei);
+    truth.weight_n = truth.length_mm.iter().map(|h| h * w).collect();
+    let markers = |s: &Shape| -> Vec<(i32, Xy)> {
+        (0..16)
+            .map(|id| (id, s.nodes_mm[id as usize * 20]))
+            .collect()
+    };
+    let rest = truth.solve(&[]).unwrap();
+    let sag = (rest.nodes_mm[300].0 - centre[300].0).hypot(rest.nodes_mm[300].1 - centre[300].1);
+    assert!(sag > 5.0, "the weight bends it: {sag} mm");
+    let reference = Observation {
+        frame: 0,
+        force_n: 0.0,
+        markers: markers(&rest),
+    };
+    let peak = 2.0 * ei / 180.0f64.powi(2);
+    let frames: Vec<Observation> = (1..=20)
+        .map(|f| {
+            let force = peak * f as f64 / 20.0;
+            let s = truth
+                .solve(&[PointLoad {
+                    node: 300,
+                    force_n: (-force, 0.0),
+                }])
+                .unwrap();
+            Observation {
+                frame: f,
+                force_n: force,
+                markers: markers(&s),
+            }
+        })
+        .collect();
+    let setup = LoadSetup {
+        pull_angle_deg: 180.0,
+        weight_n_per_mm: w,
+        ..LoadSetup::default()
+    };
+    let with = fit(&reference, &frames, &setup).unwrap();
+    assert!(
+        (with.ei_n_mm2 / ei - 1.0).abs() < 0.01,
+        "EI {} against {ei}",
+        with.ei_n_mm2
+    );
+    let without = fit(
+        &reference,
+        &frames,
+        &LoadSetup {
+            weight_n_per_mm: 0.0,
+            ..setup
+        },
+    )
+    .unwrap();
+    assert!(
+        (without.ei_n_mm2 / ei - 1.0).abs() > 3.0 * (with.ei_n_mm2 / ei - 1.0).abs(),
+        "leaving the weight out is worse: {} against {}",
+        without.ei_n_mm2,
+        with.ei_n_mm2
+    );
+}

@@ -93,6 +93,17 @@ impl Rod {
         self.length_mm.len()
     }
 
+    /// Node positions of the rest shape, base first.
+    pub fn rest_nodes_mm(&self) -> Vec<Xy> {
+        let mut p = self.base_mm;
+        let mut out = vec![p];
+        for (h, a) in self.length_mm.iter().zip(&self.rest_rad) {
+            p = (p.0 + h * a.cos(), p.1 + h * a.sin());
+            out.push(p);
+        }
+        out
+    }
+
     /// Arc length of each node from the base.
     pub fn arc_mm(&self) -> Vec<f64> {
         let mut s = vec![0.0];
@@ -206,6 +217,37 @@ impl Rod {
             node_force,
             bound,
         })
+    }
+
+    /// The rod whose equilibrium under `loads` (and its weight) is this rod's rest shape: the
+    /// moments the loads put on that shape are known from it, and each spring's rest turn is
+    /// its turn there less what its moment turns it. A reference shape recorded under
+    /// self-weight is relieved so, or the weight would be counted twice.
+    pub fn relieved(&self, loads: &[PointLoad]) -> Result<Rod, NoEquilibrium> {
+        let p = self.prepare(loads)?;
+        let n = self.segments();
+        // Moments at the nodes, back from the free tip: M_i = M_{i+1} + h_i t_i × g_i.
+        let mut m = vec![0.0; n + 1];
+        for i in (0..n).rev() {
+            let t = (self.rest_rad[i].cos(), self.rest_rad[i].sin());
+            m[i] = m[i + 1] + self.length_mm[i] * cross(t, p.g[i]);
+        }
+        let mut rod = self.clone();
+        for i in 0..n {
+            let turn = if i == 0 {
+                0.0
+            } else {
+                self.rest_rad[i] - self.rest_rad[i - 1]
+            };
+            let previous = if i == 0 { 0.0 } else { rod.rest_rad[i - 1] };
+            let base = if i == 0 {
+                self.rest_rad[0]
+            } else {
+                previous + turn
+            };
+            rod.rest_rad[i] = base - m[i] / p.springs[i];
+        }
+        Ok(rod)
     }
 
     /// The moment left at the free tip when the clamp holds `m0`.
