@@ -9,7 +9,7 @@ use crate::archive::{Archive, ArchiveError, AsOf, Snapshot, Txn, TxnOptions};
 use crate::models::braid::creep::{self, Settling, SettlingError};
 use crate::models::braid::fit::{self, BraidFit, FitError, LoadSetup, Observation};
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
-use polars::prelude::{DataFrame, DataType};
+use polars::prelude::DataFrame;
 use serde::Serialize;
 use std::sync::Arc;
 
@@ -82,22 +82,14 @@ pub async fn frames_of(
 }
 
 fn collect_frames(df: &DataFrame) -> polars::prelude::PolarsResult<Vec<ArchivedFrame>> {
+    // Frame, id and order are int32 columns: their values fit.
     let ints = |n: &str| -> polars::prelude::PolarsResult<Vec<Option<i32>>> {
-        Ok(df
-            .column(n)?
-            .cast(&DataType::Int32)?
-            .i32()?
-            .iter()
+        Ok(crate::query::int_values(df, n)?
+            .into_iter()
+            .map(|v| v.map(|v| v as i32))
             .collect())
     };
-    let floats = |n: &str| -> polars::prelude::PolarsResult<Vec<Option<f64>>> {
-        Ok(df
-            .column(n)?
-            .cast(&DataType::Float64)?
-            .f64()?
-            .iter()
-            .collect())
-    };
+    let floats = |n: &str| crate::query::float_values(df, n);
     let (frame, id, order) = (ints("frame")?, ints("marker_id")?, ints("order")?);
     let (ts, force, x, y) = (
         floats("ts_s")?,

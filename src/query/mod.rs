@@ -314,6 +314,26 @@ pub fn off_runtime<T: Send, E: std::fmt::Display + Send>(
     }
 }
 
+/// A column of a query's result as integers (cast, nulls kept): what models read rows into.
+pub fn int_values(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<i64>>> {
+    Ok(df
+        .column(name)?
+        .cast(&DataType::Int64)?
+        .i64()?
+        .iter()
+        .collect())
+}
+
+/// A column of a query's result as floats (cast, nulls kept).
+pub fn float_values(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<f64>>> {
+    Ok(df
+        .column(name)?
+        .cast(&DataType::Float64)?
+        .f64()?
+        .iter()
+        .collect())
+}
+
 /// Runs `sql` over `snapshot`: the tables it names resolved, the query run off the async
 /// runtime (polars drives one of its own).
 pub async fn sql(snapshot: &Snapshot, sql: &str) -> Result<DataFrame, QueryError> {

@@ -8,7 +8,7 @@ use crate::models::vmc::calibrate::{self, assess, held_out, Assessment, Calibrat
 use crate::models::vmc::history::{GrowthEvent, GrowthOutcome, NodeRecord, Replay};
 use crate::models::vmc::Params;
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
-use polars::prelude::{DataFrame, DataType};
+use polars::prelude::DataFrame;
 use serde::Serialize;
 use std::sync::Arc;
 
@@ -73,22 +73,8 @@ fn events_of_frame(
     structure: &str,
     df: &DataFrame,
 ) -> polars::prelude::PolarsResult<Vec<GrowthEvent>> {
-    let ints = |n: &str| -> polars::prelude::PolarsResult<Vec<Option<i64>>> {
-        Ok(df
-            .column(n)?
-            .cast(&DataType::Int64)?
-            .i64()?
-            .iter()
-            .collect())
-    };
-    let floats = |n: &str| -> polars::prelude::PolarsResult<Vec<Option<f64>>> {
-        Ok(df
-            .column(n)?
-            .cast(&DataType::Float64)?
-            .f64()?
-            .iter()
-            .collect())
-    };
+    let ints = |n: &str| crate::query::int_values(df, n);
+    let floats = |n: &str| crate::query::float_values(df, n);
     let (event, ts, step, node, parent) = (
         ints("event")?,
         ints("ts_ns")?,

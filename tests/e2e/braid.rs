@@ -374,6 +374,29 @@ fn bad_load_tests_are_refused_saying_what_to_do_and_write_nothing() {
         &["--markers", "8", "--up", "3", "--down", "1", "--seed", "4"],
     );
     ingest_load_test(&a, &good, "good");
+    // The fixture's load test: six records half a second apart of a braid being stretched,
+    // which no creep law fits.
+    let stretch = fixture("loadtests/braid-a");
+    let (sd, sf) = (
+        stretch.display().to_string(),
+        stretch.join("force.csv").display().to_string(),
+    );
+    let fixture_args = [
+        "ingest",
+        "markers",
+        &sd,
+        "--sequence",
+        "stretch",
+        "--force-log",
+        &sf,
+        "--fps",
+        "2",
+        "--start-offset",
+        "0.5",
+        "--mm-per-px",
+        "0.25",
+    ];
+    ok(&a, &fixture_args, 0);
     let before = query_csv(&a, "SELECT count(*) FROM calibration_runs", None);
     let version = ok(&a, &["log"], 0);
     for (args, says) in [
@@ -405,6 +428,13 @@ fn bad_load_tests_are_refused_saying_what_to_do_and_write_nothing() {
     let o = florarch(&a, &["calibrate", "braid-settling", "--sequence", "noload"]);
     assert_eq!(code(&o), 2, "{}", stderr(&o));
     assert!(stderr(&o).contains("--frame-times"), "{}", stderr(&o));
+    // A fit that does not converge says so.
+    let o = florarch(
+        &a,
+        &["calibrate", "braid-settling", "--sequence", "stretch"],
+    );
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("did not converge"), "{}", stderr(&o));
     assert_eq!(
         query_csv(&a, "SELECT count(*) FROM calibration_runs", None),
         before

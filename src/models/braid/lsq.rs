@@ -28,23 +28,32 @@ struct Problem<'a, F: Fn(&[f64]) -> Option<Vec<f64>>> {
 }
 
 impl<F: Fn(&[f64]) -> Option<Vec<f64>>> Problem<'_, F> {
+    /// Central differences: two evaluations per parameter (the residuals at x itself are
+    /// not needed).
     fn jac(&self) -> Option<DMatrix<f64>> {
-        let r0 = (self.f)(&self.x)?;
-        let mut j = DMatrix::zeros(r0.len(), self.x.len());
+        let mut columns = Vec::with_capacity(self.x.len());
         for k in 0..self.x.len() {
             let mut hi = self.x.clone();
             let mut lo = self.x.clone();
             hi[k] += self.step[k];
             lo[k] -= self.step[k];
             let (rh, rl) = ((self.f)(&hi)?, (self.f)(&lo)?);
-            if rh.len() != r0.len() || rl.len() != r0.len() {
+            if rh.len() != rl.len() {
                 return None;
             }
-            for i in 0..r0.len() {
-                j[(i, k)] = (rh[i] - rl[i]) / (2.0 * self.step[k]);
-            }
+            let h = 2.0 * self.step[k];
+            columns.push(
+                rh.iter()
+                    .zip(&rl)
+                    .map(|(a, b)| (a - b) / h)
+                    .collect::<Vec<_>>(),
+            );
         }
-        Some(j)
+        let m = columns.first()?.len();
+        if columns.iter().any(|c| c.len() != m) {
+            return None;
+        }
+        Some(DMatrix::from_fn(m, columns.len(), |i, k| columns[k][i]))
     }
 }
 
