@@ -185,3 +185,22 @@ pub fn register_plot_font() -> Result<(), String> {
     })
     .clone()
 }
+
+/// What a chart's drawing returns (plotters' errors borrow the buffer).
+pub type ChartResult<'a> = Result<(), Box<dyn std::error::Error + 'a>>;
+
+/// Draws a chart of `size` pixels into an RGB buffer (white, the font registered) with `f`
+/// and saves it as the PNG `path`; the error says what failed.
+pub fn chart_png(
+    path: &Path,
+    size: (u32, u32),
+    f: impl FnOnce(&mut [u8]) -> ChartResult<'_>,
+) -> Result<(), String> {
+    register_plot_font()?;
+    let mut buf = vec![255u8; (size.0 * size.1 * 3) as usize];
+    f(&mut buf).map_err(|e| e.to_string())?;
+    let img = image::RgbImage::from_raw(size.0, size.1, buf)
+        .ok_or_else(|| "the chart's buffer has the wrong size".to_string())?;
+    img.save_with_format(path, image::ImageFormat::Png)
+        .map_err(|e| e.to_string())
+}

@@ -314,6 +314,48 @@ pub fn same_files(a: &[ActiveFile], b: &[ActiveFile]) -> bool {
     sa == sb
 }
 
+/// Gives a derived table `schema`'s columns and no rows (a schema that is not only additive:
+/// the derivation fills it again; earlier versions keep their columns and rows).
+pub async fn reset_schema(
+    table: DeltaTable,
+    schema: &TableSchema,
+    archive_version: u64,
+    run_id: &str,
+) -> Result<DeltaTable> {
+    let empty = arrow::array::RecordBatch::new_empty(schema.arrow_schema());
+    table
+        .write(vec![empty])
+        .with_save_mode(SaveMode::Overwrite)
+        .with_schema_mode(deltalake::operations::write::SchemaMode::Overwrite)
+        .with_partition_columns(schema.partition_by.clone())
+        .with_commit_properties(commit_properties(archive_version, run_id))
+        .await
+        .map_err(|e| ArchiveError::delta(&schema.name, e))
+}
+
+/// Replaces the rows of one partition (`column = value`), the others untouched.
+pub async fn overwrite_partition(
+    name: &str,
+    table: DeltaTable,
+    batches: Vec<arrow::array::RecordBatch>,
+    partition: (&str, &str),
+    writer_properties: parquet::file::properties::WriterProperties,
+    archive_version: u64,
+    run_id: &str,
+) -> Result<DeltaTable> {
+    let predicate = format!("{} = '{}'", partition.0, partition.1.replace('\'', "''"));
+    let table = table
+        .write(batches)
+        .with_save_mode(SaveMode::Overwrite)
+        .with_replace_where(predicate)
+        .with_writer_properties(writer_properties)
+        .with_commit_properties(commit_properties(archive_version, run_id))
+        .await
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    checkpoint_if_due(name, &table).await?;
+    Ok(table)
+}
+
 /// Replaces a table's whole content with `batches` (one new version; the old files stay on
 /// disk for time travel). Used for derived tables, which are recomputed whole.
 pub async fn overwrite(

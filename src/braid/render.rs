@@ -12,33 +12,16 @@ const OBSERVED: RGBColor = RGBColor(210, 30, 40);
 const PREDICTED: RGBColor = RGBColor(30, 80, 200);
 const UNLOADING: RGBColor = RGBColor(230, 140, 20);
 
-type Chart<'a> = Result<(), Box<dyn std::error::Error + 'a>>;
+type Chart<'a> = crate::util::ChartResult<'a>;
 
 /// A frame's predicted rod (its nodes) and markers (id, position).
 pub type Drawn = (Vec<Xy>, Vec<(i32, Xy)>);
 
-fn save(buf: Vec<u8>, path: &Path) -> Result<(), BraidError> {
-    let fail = |message: String| BraidError::Output {
-        path: path.display().to_string(),
-        message,
-    };
-    let img = image::RgbImage::from_raw(SIZE.0, SIZE.1, buf)
-        .ok_or_else(|| fail("the chart's buffer has the wrong size".into()))?;
-    img.save_with_format(path, image::ImageFormat::Png)
-        .map_err(|e| fail(e.to_string()))
-}
-
 fn draw(path: &Path, f: impl FnOnce(&mut [u8]) -> Chart<'_>) -> Result<(), BraidError> {
-    crate::util::register_plot_font().map_err(|message| BraidError::Output {
+    crate::util::chart_png(path, SIZE, f).map_err(|message| BraidError::Output {
         path: path.display().to_string(),
         message,
-    })?;
-    let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
-    f(&mut buf).map_err(|e| BraidError::Output {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })?;
-    save(buf, path)
+    })
 }
 
 /// The range of `xs` widened by a margin.

@@ -156,7 +156,15 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         Command::Render(RenderCommand::BraidFit { test, out }) => {
             super::braid::render_fit(test, out, &dir)
         }
+        Command::Render(
+            r @ (RenderCommand::Heightmap { .. }
+            | RenderCommand::Growth { .. }
+            | RenderCommand::Timeline { .. }),
+        ) => super::growth::render(&dir, r, g.json),
         Command::Render(r) => super::formation::render(r, g.json),
+        Command::Derive(DeriveCommand::Growth(args)) => {
+            super::growth::derive(&dir, args, txn_opts("derive"), g.json)
+        }
         Command::Derive(DeriveCommand::Occupancy {
             baseline_label,
             window_seconds,

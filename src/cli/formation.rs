@@ -39,10 +39,30 @@ pub fn dispatch(
     match cmd {
         FormationCommand::Evaluate {
             raster,
+            site,
+            timestep,
             states,
             radius,
             as_of,
-        } => evaluate(dir, raster, *states, *radius, as_of.as_deref(), json),
+        } => {
+            let source = match (raster, site, timestep) {
+                (Some(r), _, _) => Evaluated::Raster(r),
+                (None, Some(site), Some(timestep)) => {
+                    if *states != 2 {
+                        return Err(CliError::Usage(
+                            "--states: recorded growth is a binary raster (2 states)".into(),
+                        ));
+                    }
+                    Evaluated::Recorded {
+                        site,
+                        timestep: *timestep,
+                        opts,
+                    }
+                }
+                _ => return Err(CliError::Usage("give a raster or --site and --timestep".into())),
+            };
+            evaluate(dir, source, *states, *radius, as_of.as_deref(), json)
+        }
         FormationCommand::Enumerate {
             width,
             height,
@@ -151,21 +171,58 @@ pub fn render(cmd: &RenderCommand, json: bool) -> CliResult {
     Ok(EXIT_OK)
 }
 
+/// What `formation evaluate` places: a raster file, or a site's recorded growth.
+enum Evaluated<'a> {
+    Raster(&'a std::path::Path),
+    Recorded {
+        site: &'a str,
+        timestep: i32,
+        opts: TxnOptions,
+    },
+}
+
 fn evaluate(
     dir: &std::path::Path,
-    raster: &std::path::Path,
+    source: Evaluated<'_>,
     states: u8,
     radius: u32,
     as_of: Option<&str>,
     json: bool,
 ) -> CliResult {
-    let g = formation::raster::read(raster, states)?;
     let archive = Archive::open(dir)?;
     let snapshot = archive.snapshot(&parse_as_of(as_of)?)?;
-    let ev = runtime()?.block_on(formation::evaluate(&snapshot, &g, states, radius))?;
+    let rt = runtime()?;
+    let (ev, shown, written) = match source {
+        Evaluated::Raster(raster) => {
+            let g = formation::raster::read(raster, states)?;
+            let ev = rt.block_on(formation::evaluate(&snapshot, &g, states, radius))?;
+            (ev, raster.display().to_string(), None)
+        }
+        Evaluated::Recorded {
+            site,
+            timestep,
+            opts,
+        } => {
+            let (_, ev) = rt.block_on(formation::runs::evaluate_recorded(
+                &snapshot, site, timestep, radius,
+            ))?;
+            let version = rt.block_on(crate::archive::Txn::commit_derived_rows(
+                &archive,
+                opts,
+                crate::schema::tables::GROWTH_PLACEMENTS,
+                |schema, run_id| {
+                    formation::runs::placement_rows(schema, run_id, site, timestep, &ev)
+                },
+            ))?;
+            (ev, format!("site {site}, timestep {timestep}"), Some(version))
+        }
+    };
     if json {
         let mut v = serde_json::to_value(&ev).expect("evaluations serialise");
-        v["raster"] = raster.display().to_string().into();
+        v["raster"] = shown.clone().into();
+        if let Some(w) = written {
+            v["version"] = w.into();
+        }
         println!("{v}");
     } else {
         let tag = ev
@@ -175,7 +232,7 @@ fn evaluate(
             .unwrap_or_default();
         println!(
             "{} ({}x{}) against {} runs of {states} states, radius {radius} (archive version {}{tag}):",
-            raster.display(),
+            shown,
             ev.width,
             ev.height,
             ev.runs,
@@ -191,6 +248,9 @@ fn evaluate(
                 p.z.map(|z| format!("{z:.2}")).unwrap_or_else(|| "-".into()),
                 p.percentile
             );
+        }
+        if let Some(w) = written {
+            println!("written to growth_placements: committed archive version {w}");
         }
     }
     Ok(EXIT_OK)

@@ -6,6 +6,7 @@
 mod braid;
 mod commands;
 mod formation;
+mod growth;
 mod ingest;
 mod markers;
 mod vmc;
@@ -53,6 +54,8 @@ pub enum CliError {
     Vmc(#[from] crate::vmc::VmcError),
     #[error(transparent)]
     Braid(#[from] crate::braid::BraidError),
+    #[error(transparent)]
+    GrowthRender(#[from] crate::derive::growth::render::RenderError),
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
 }
@@ -207,6 +210,40 @@ pub enum Command {
 
 #[derive(Debug, Subcommand)]
 pub enum RenderCommand {
+    /// A timestep's height map (`derive growth`): height above the base as a colour ramp,
+    /// with a colour bar and a scale bar.
+    Heightmap {
+        #[arg(long)]
+        site: String,
+        #[arg(long)]
+        timestep: i32,
+        #[arg(long, value_name = "FILE.png")]
+        out: PathBuf,
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
+        as_of: Option<String>,
+    },
+    /// Change between two timesteps: grown cells red, lost blue, over a grey height map.
+    Growth {
+        #[arg(long)]
+        site: String,
+        #[arg(long, value_name = "T1")]
+        from: i32,
+        #[arg(long, value_name = "T2")]
+        to: i32,
+        #[arg(long, value_name = "FILE.png")]
+        out: PathBuf,
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
+        as_of: Option<String>,
+    },
+    /// Volume, height and change of a site over its timesteps.
+    Timeline {
+        #[arg(long)]
+        site: String,
+        #[arg(long, value_name = "FILE.png")]
+        out: PathBuf,
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
+        as_of: Option<String>,
+    },
     /// A braid load test's fit (`calibrate braid`): with --out DIR one picture per frame
     /// (observed markers against the predicted rod), with --out F.png the force–deflection
     /// loop.
@@ -308,7 +345,15 @@ pub enum FormationCommand {
     /// one setup in formation_runs: percentile and z-score per characteristic.
     Evaluate {
         /// Text grid (integers per row) or greyscale PNG.
-        raster: PathBuf,
+        #[arg(required_unless_present = "site", conflicts_with = "site")]
+        raster: Option<PathBuf>,
+        /// Recorded growth instead of a raster: the occupancy raster of this site's height
+        /// map (`derive growth`), written to growth_placements with the version read.
+        #[arg(long, requires = "timestep")]
+        site: Option<String>,
+        /// The timestep of --site.
+        #[arg(long, requires = "site")]
+        timestep: Option<i32>,
         #[arg(long, default_value_t = 2)]
         states: u8,
         #[arg(long, default_value_t = 1)]
@@ -337,6 +382,9 @@ pub enum FormationCommand {
 
 #[derive(Debug, Subcommand)]
 pub enum DeriveCommand {
+    /// Growth histories of a site's scan timesteps (tables growth_metrics, height_maps):
+    /// occupancy, hull, height, height map, cloud-to-cloud change, plant traits.
+    Growth(growth::GrowthArgs),
     /// Presence per ultrasonic sensor and occupancy per window (tables presence, occupancy).
     Occupancy {
         /// Readings whose label starts with this are the empty scene (the baseline).

@@ -5,6 +5,7 @@
 //! versions keep theirs). Its computation is pure (a polars frame in, frames out); this
 //! module only feeds it the files and writes its results.
 
+pub mod growth;
 pub mod occupancy;
 
 use crate::archive::{ArchiveError, Txn};
@@ -21,6 +22,14 @@ pub enum DeriveError {
         derivation: &'static str,
         #[source]
         source: occupancy::ParamError,
+    },
+    #[error(transparent)]
+    Growth(#[from] growth::GrowthError),
+    /// A table the derivation reads could not be read.
+    #[error("{derivation}: {message}")]
+    Read {
+        derivation: &'static str,
+        message: String,
     },
     /// The archive holds no version of the table the derivation reads.
     #[error("{derivation} needs an archive version of {table} to read")]
@@ -40,12 +49,14 @@ pub use occupancy::OccupancyParams;
 #[derive(Debug, Clone, PartialEq)]
 pub enum Derivation {
     Occupancy(OccupancyParams),
+    Growth(growth::GrowthParams),
 }
 
 impl Derivation {
     pub fn name(&self) -> &'static str {
         match self {
             Derivation::Occupancy(_) => "occupancy",
+            Derivation::Growth(_) => "growth",
         }
     }
 
@@ -53,12 +64,17 @@ impl Derivation {
     pub fn inputs(&self) -> &'static [&'static str] {
         match self {
             Derivation::Occupancy(_) => &[crate::schema::tables::SENSOR_READINGS],
+            Derivation::Growth(_) => &[
+                crate::schema::tables::POINTS,
+                crate::schema::tables::SCANS,
+            ],
         }
     }
 
     pub async fn run(&self, txn: &mut Txn<'_>) -> Result<DeriveReport> {
         match self {
             Derivation::Occupancy(p) => run_occupancy(txn, p).await,
+            Derivation::Growth(p) => growth::run_growth(txn, p).await,
         }
     }
 }
@@ -71,6 +87,11 @@ pub struct DeriveReport {
     /// Rows written per table (each table's whole new content).
     pub rows: std::collections::BTreeMap<String, u64>,
     pub seconds: f64,
+    /// Growth: timesteps recomputed and kept as derived before.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timesteps_computed: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timesteps_kept: Option<usize>,
 }
 
 /// Presence and occupancy from the ultrasonic readings (see [`occupancy`]).
@@ -124,11 +145,13 @@ pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<Der
         archive_version_read: version_read,
         rows,
         seconds: start.elapsed().as_secs_f64(),
+        timesteps_computed: None,
+        timesteps_kept: None,
     })
 }
 
 /// Runs `d` over the newest archive version and commits its outputs: the report and the
-/// archive version written.
+/// archive version written (the version read when it wrote nothing).
 pub async fn derive(
     archive: &crate::archive::Archive,
     d: &Derivation,
@@ -136,6 +159,10 @@ pub async fn derive(
 ) -> Result<(DeriveReport, u64)> {
     let mut txn = Txn::begin(archive, opts).await?;
     let report = d.run(&mut txn).await?;
+    // Nothing stale (growth kept every row): no new version.
+    if !txn.has_table_writes() {
+        return Ok((report, txn.parent().unwrap_or(0)));
+    }
     let entry = txn.commit().await?;
     Ok((report, entry.version))
 }

@@ -27,6 +27,9 @@ pub enum FormationError {
         radius: u32,
         version: u64,
     },
+    /// The recorded growth cannot be read (no height map of that site and timestep).
+    #[error("{0}")]
+    Recorded(String),
 }
 
 /// What `simulate` committed.
@@ -159,4 +162,73 @@ pub async fn evaluate(
         placements: place(&c, raster.cells.len(), &runs),
         characteristics: c,
     })
+}
+
+/// A site's recorded growth at one timestep placed among the runs of one setup: the binary
+/// occupancy raster of its height map (`height_maps.occupied`, cells without points empty).
+pub async fn evaluate_recorded(
+    snapshot: &Snapshot,
+    site: &str,
+    timestep: i32,
+    radius: u32,
+) -> Result<(Grid, Evaluation), FormationError> {
+    let map = crate::derive::growth::render::height_map(snapshot, site, timestep)
+        .await
+        .map_err(|e| FormationError::Recorded(e.to_string()))?;
+    let grid = occupancy_raster(&map);
+    let ev = evaluate(snapshot, &grid, 2, radius).await?;
+    Ok((grid, ev))
+}
+
+/// The binary raster of a height map's occupied cells over their bounding rectangle.
+pub fn occupancy_raster(map: &crate::derive::growth::render::HeightMap) -> Grid {
+    let (x0, x1) = map
+        .cells
+        .iter()
+        .fold((i32::MAX, i32::MIN), |a, c| (a.0.min(c.x), a.1.max(c.x)));
+    let (y0, y1) = map
+        .cells
+        .iter()
+        .fold((i32::MAX, i32::MIN), |a, c| (a.0.min(c.y), a.1.max(c.y)));
+    let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+    let mut cells = vec![0u8; w * h];
+    for c in &map.cells {
+        // Row 0 is the top (largest y), as a picture of the map.
+        let row = (y1 - c.y) as usize;
+        cells[row * w + (c.x - x0) as usize] = c.occupied as u8;
+    }
+    Grid::new(w, h, cells)
+}
+
+/// The rows of `growth_placements` for one evaluation.
+pub fn placement_rows(
+    schema: arrow::datatypes::SchemaRef,
+    run_id: &str,
+    site: &str,
+    timestep: i32,
+    ev: &Evaluation,
+) -> Result<arrow::array::RecordBatch, arrow::error::ArrowError> {
+    use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, StringArray};
+    use std::sync::Arc;
+    let p = &ev.placements;
+    let n = p.len();
+    let int = |v: i32| Arc::new(Int32Array::from(vec![v; n])) as ArrayRef;
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from(vec![site; n])),
+        int(timestep),
+        Arc::new(StringArray::from(vec![run_id; n])),
+        int(ev.states as i32),
+        int(ev.radius as i32),
+        int(ev.width as i32),
+        int(ev.height as i32),
+        Arc::new(p.iter().map(|x| Some(x.characteristic.as_str())).collect::<StringArray>()),
+        Arc::new(p.iter().map(|x| Some(x.value)).collect::<Float64Array>()),
+        Arc::new(p.iter().map(|x| x.runs as i64).collect::<Int64Array>()),
+        Arc::new(p.iter().map(|x| Some(x.mean)).collect::<Float64Array>()),
+        Arc::new(p.iter().map(|x| Some(x.sd)).collect::<Float64Array>()),
+        Arc::new(p.iter().map(|x| x.z).collect::<Float64Array>()),
+        Arc::new(p.iter().map(|x| Some(x.percentile)).collect::<Float64Array>()),
+        Arc::new(Int64Array::from(vec![ev.archive_version_read as i64; n])),
+    ];
+    arrow::array::RecordBatch::try_new(schema, columns)
 }

@@ -476,7 +476,12 @@ impl Pipeline {
             let mut table = d.get_ref().clone();
             let name = match table.remove("name") {
                 Some(toml::Value::String(n)) => n,
-                _ => return Err(err(at, "a [[derive]] needs name = \"occupancy\"".into())),
+                _ => {
+                    return Err(err(
+                        at,
+                        "a [[derive]] needs name = \"occupancy\" or \"growth\"".into(),
+                    ))
+                }
             };
             let derivation = match name.as_str() {
                 "occupancy" => {
@@ -490,10 +495,21 @@ impl Pipeline {
                         .map_err(|e| err(at, format!("derive occupancy: {e}")))?;
                     crate::derive::Derivation::Occupancy(params)
                 }
+                "growth" => {
+                    let params: crate::derive::growth::GrowthParams = toml::Value::Table(table)
+                        .try_into()
+                        .map_err(|e: toml::de::Error| {
+                            err(at, format!("derive growth: {}", e.message()))
+                        })?;
+                    params
+                        .check()
+                        .map_err(|e| err(at, format!("derive growth: {e}")))?;
+                    crate::derive::Derivation::Growth(params)
+                }
                 other => {
                     return Err(err(
                         at,
-                        format!("unknown derivation '{other}' (available: occupancy)"),
+                        format!("unknown derivation '{other}' (available: occupancy, growth)"),
                     ))
                 }
             };

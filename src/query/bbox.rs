@@ -15,7 +15,61 @@ pub struct BoundingBox {
     pub max: [f64; 3],
 }
 
+/// A box that cannot be parsed or is empty.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("'{text}' is not a box MINX,MINY,MINZ:MAXX,MAXY,MAXZ (m): {why}")]
+pub struct BoxError {
+    pub text: String,
+    pub why: String,
+}
+
+impl std::str::FromStr for BoundingBox {
+    type Err = BoxError;
+
+    /// `MINX,MINY,MINZ:MAXX,MAXY,MAXZ` in metres, each minimum at most its maximum.
+    fn from_str(text: &str) -> Result<Self, BoxError> {
+        let err = |why: &str| BoxError {
+            text: text.to_string(),
+            why: why.to_string(),
+        };
+        let corner = |part: &str| -> Result<[f64; 3], BoxError> {
+            let v: Vec<f64> = part
+                .split(',')
+                .map(|t| t.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| err("a corner is three numbers x,y,z"))?;
+            match v.as_slice() {
+                [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([*x, *y, *z]),
+                _ => Err(err("a corner is three finite numbers x,y,z")),
+            }
+        };
+        let (lo, hi) = text.split_once(':').ok_or_else(|| err("no ':' between the corners"))?;
+        let b = BoundingBox {
+            min: corner(lo)?,
+            max: corner(hi)?,
+        };
+        if (0..3).any(|i| b.min[i] > b.max[i]) {
+            return Err(err("a minimum is above its maximum"));
+        }
+        Ok(b)
+    }
+}
+
 impl BoundingBox {
+    /// Whether `p` lies inside (bounds included).
+    #[inline]
+    pub fn contains(&self, p: [f64; 3]) -> bool {
+        (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
+    }
+
+    /// The box grown by `m` on every side.
+    pub fn grown(&self, m: f64) -> BoundingBox {
+        BoundingBox {
+            min: self.min.map(|v| v - m),
+            max: self.max.map(|v| v + m),
+        }
+    }
+
     /// The SQL condition selecting the box's points.
     pub fn sql_condition(&self) -> String {
         ["x", "y", "z"]
@@ -69,32 +123,40 @@ pub fn pruning(
         let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
         let reader = SerializedFileReader::new(file).map_err(|e| err(e.to_string()))?;
         let meta = reader.metadata();
-        let schema = meta.file_metadata().schema_descr();
-        let index =
-            |name: &str| (0..schema.num_columns()).find(|&i| schema.column(i).name() == name);
-        let axes = [index("x"), index("y"), index("z")];
+        let needed = row_groups_within(meta, b);
         p.files += 1;
-        for rg in meta.row_groups() {
+        for (i, rg) in meta.row_groups().iter().enumerate() {
             p.row_groups += 1;
             p.rows += rg.num_rows() as u64;
-            let needed = axes.iter().enumerate().all(|(i, col)| {
-                let stats = col.and_then(|c| rg.column(c).statistics());
-                match stats {
-                    Some(Statistics::Double(s)) => match (s.min_opt(), s.max_opt()) {
-                        (Some(lo), Some(hi)) => *hi >= b.min[i] && *lo <= b.max[i],
-                        _ => true,
-                    },
-                    // Without statistics a reader must read the group.
-                    _ => true,
-                }
-            });
-            if needed {
+            if needed.contains(&i) {
                 p.row_groups_needed += 1;
                 p.rows_in_needed_groups += rg.num_rows() as u64;
             }
         }
     }
     Ok(p)
+}
+
+/// The row groups of a points file whose x/y/z statistics can hold points of `b` (a group
+/// without statistics is needed).
+pub fn row_groups_within(meta: &parquet::file::metadata::ParquetMetaData, b: &BoundingBox) -> Vec<usize> {
+    let schema = meta.file_metadata().schema_descr();
+    let index = |name: &str| (0..schema.num_columns()).find(|&i| schema.column(i).name() == name);
+    let axes = [index("x"), index("y"), index("z")];
+    (0..meta.num_row_groups())
+        .filter(|&g| {
+            let rg = meta.row_group(g);
+            axes.iter().enumerate().all(|(i, col)| {
+                match col.and_then(|c| rg.column(c).statistics()) {
+                    Some(Statistics::Double(s)) => match (s.min_opt(), s.max_opt()) {
+                        (Some(lo), Some(hi)) => *hi >= b.min[i] && *lo <= b.max[i],
+                        _ => true,
+                    },
+                    _ => true,
+                }
+            })
+        })
+        .collect()
 }
 
 /// A box query: where, and which partitions (all sites or timesteps when None).

@@ -101,6 +101,10 @@ pub struct TableSchema {
     pub description: String,
     #[serde(default)]
     pub partition_by: Vec<String>,
+    /// Recomputed from other tables: a schema version that is not only additive replaces the
+    /// table's columns (older archive versions keep theirs) instead of needing a migration.
+    #[serde(default)]
+    pub derived: bool,
     #[serde(rename = "column")]
     pub columns: Vec<ColumnSpec>,
 }
@@ -256,6 +260,10 @@ const EMBEDDED: &[(&str, &str)] = &[
     (
         "height_maps.toml",
         include_str!("../../schemas/height_maps.toml"),
+    ),
+    (
+        "growth_placements.toml",
+        include_str!("../../schemas/growth_placements.toml"),
     ),
     (
         "calibration_runs.toml",

@@ -109,8 +109,28 @@ impl<'a> Txn<'a> {
         self.flush_lineage(stage).await
     }
 
+    /// Replaces the rows of one partition of a derived table (`column = value`); the other
+    /// partitions keep theirs.
+    pub async fn replace_partition(
+        &mut self,
+        table: &str,
+        partition: (&str, &str),
+        batches: Vec<RecordBatch>,
+    ) -> Result<u64> {
+        self.replace_with(table, batches, Some(partition)).await
+    }
+
     /// Replaces a derived table's content (a Delta overwrite; earlier versions keep theirs).
     pub async fn replace(&mut self, table: &str, batches: Vec<RecordBatch>) -> Result<u64> {
+        self.replace_with(table, batches, None).await
+    }
+
+    async fn replace_with(
+        &mut self,
+        table: &str,
+        batches: Vec<RecordBatch>,
+        partition: Option<(&str, &str)>,
+    ) -> Result<u64> {
         let schema = self.archive.schemas().get(table)?;
         for b in &batches {
             check_batch(schema, b)?;
@@ -119,15 +139,31 @@ impl<'a> Txn<'a> {
         self.table(table).await?;
         let t = self.tables.remove(table).expect("loaded above");
         let before = delta::active_files(table, &t).await?;
-        let t = delta::overwrite(
-            table,
-            t,
-            batches,
-            writer_properties(),
-            self.version,
-            &self.run_id,
-        )
-        .await?;
+        let t = match partition {
+            None => {
+                delta::overwrite(
+                    table,
+                    t,
+                    batches,
+                    writer_properties(),
+                    self.version,
+                    &self.run_id,
+                )
+                .await?
+            }
+            Some(p) => {
+                delta::overwrite_partition(
+                    table,
+                    t,
+                    batches,
+                    p,
+                    writer_properties(),
+                    self.version,
+                    &self.run_id,
+                )
+                .await?
+            }
+        };
         let after = delta::active_files(table, &t).await?;
         self.record_file_changes(table, &before, &after)?;
         if let Some(pin) = self.pins.get_mut(table) {

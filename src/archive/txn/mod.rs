@@ -204,4 +204,14 @@ impl<'a> Txn<'a> {
     pub fn has_writes(&self) -> bool {
         !self.sources.is_empty() || !self.repaired.is_empty()
     }
+
+    /// Whether any table was written (a derivation's output included).
+    pub fn has_table_writes(&self) -> bool {
+        !self.touched.is_empty() || self.has_writes()
+    }
+
+    /// The archive version this transaction started from.
+    pub fn parent(&self) -> Option<u64> {
+        self.parent
+    }
 }

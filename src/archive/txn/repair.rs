@@ -64,7 +64,23 @@ impl<'a> Txn<'a> {
                 }
             }
             let current = delta::columns(&name, &table)?;
-            let added = schema.added_columns_since(&current)?;
+            let mut reset = false;
+            let added = match schema.added_columns_since(&current) {
+                Ok(added) => added,
+                Err(e) if schema.derived => {
+                    table =
+                        delta::reset_schema(table, &schema, self.version, &self.run_id).await?;
+                    let msg = format!(
+                        "table {name}: schema version {} replaces the derived table's columns ({e}); the next derivation fills it",
+                        schema.version
+                    );
+                    tracing::info!("{msg}");
+                    self.repaired.push(msg);
+                    reset = true;
+                    vec![]
+                }
+                Err(e) => return Err(e.into()),
+            };
             if !added.is_empty() {
                 table =
                     delta::add_columns(&name, table, &added, self.version, &self.run_id).await?;
@@ -78,7 +94,8 @@ impl<'a> Txn<'a> {
                         .join(", ")
                 );
             }
-            let changed = delta::version_of(&table) != latest || !exists || !added.is_empty();
+            let changed =
+                delta::version_of(&table) != latest || !exists || !added.is_empty() || reset;
             let delta_version = if changed {
                 delta::version_of(&table)
             } else {

@@ -1,0 +1,147 @@
+//! `florarch derive growth` and the growth pictures (`render heightmap | growth | timeline`).
+
+use super::{parse_as_of, runtime, CliResult, RenderCommand, EXIT_OK};
+use crate::archive::{Archive, TxnOptions};
+use crate::derive::growth::{render, Align, GrowthParams};
+use crate::derive::Derivation;
+use crate::query::bbox::BoundingBox;
+use clap::Args;
+use std::path::Path;
+
+#[derive(Debug, Args)]
+pub struct GrowthArgs {
+    /// The site (as ingested with --site).
+    #[arg(long)]
+    pub site: String,
+    /// Voxel edge of the occupancy (m).
+    #[arg(long, default_value_t = 0.01)]
+    pub voxel: f64,
+    /// Height-map cell edge (m).
+    #[arg(long, default_value_t = 0.05)]
+    pub cell: f64,
+    /// Align each timestep to the first by point-to-plane ICP on --static-region.
+    #[arg(long, value_enum, default_value_t = Align::None)]
+    pub align: Align,
+    /// What does not grow (pots, floor, targets), in the first timestep's frame (m).
+    #[arg(long, value_name = "MINX,MINY,MINZ:MAXX,MAXY,MAXZ", allow_hyphen_values = true)]
+    pub static_region: Option<BoundingBox>,
+    /// Only the points inside this box (aligned frame, m).
+    #[arg(long, value_name = "MINX,MINY,MINZ:MAXX,MAXY,MAXZ", allow_hyphen_values = true)]
+    pub crop: Option<BoundingBox>,
+    /// A height-map cell is occupied when its top stands this far above the base (m).
+    #[arg(long, default_value_t = 0.02, allow_hyphen_values = true)]
+    pub occupied_above: f64,
+    /// Branches shorter than this beyond their fork are not shoots (m).
+    #[arg(long, default_value_t = 0.03)]
+    pub min_shoot: f64,
+    /// Previous-timestep points above which change is computed in spatial tiles
+    /// (default 21 M: a 1.5 GiB peak).
+    #[arg(long)]
+    pub tile_points: Option<u64>,
+}
+
+impl GrowthArgs {
+    pub fn params(&self) -> GrowthParams {
+        GrowthParams {
+            site: self.site.clone(),
+            voxel: self.voxel,
+            cell: self.cell,
+            align: self.align,
+            static_region: self.static_region,
+            crop: self.crop,
+            occupied_above_m: self.occupied_above,
+            min_shoot_m: self.min_shoot,
+            tile_points: self.tile_points,
+        }
+    }
+}
+
+pub fn derive(dir: &Path, args: &GrowthArgs, opts: TxnOptions, json: bool) -> CliResult {
+    let archive = Archive::open(dir)?;
+    let d = Derivation::Growth(args.params());
+    let (report, version) = runtime()?.block_on(crate::derive::derive(&archive, &d, opts))?;
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"version": version, "derive": report})
+        );
+    } else {
+        let computed = report.timesteps_computed.unwrap_or(0);
+        let kept = report.timesteps_kept.unwrap_or(0);
+        if computed == 0 {
+            println!(
+                "growth of site {}: all {kept} timesteps up to date at archive version {}",
+                args.site, report.archive_version_read
+            );
+        } else {
+            let rows: Vec<String> = report
+                .rows
+                .iter()
+                .map(|(t, n)| format!("{t}: {n} rows"))
+                .collect();
+            println!(
+                "growth of site {} from archive version {}: {computed} timesteps derived, {kept} kept; {} ({:.1} s); committed archive version {version}",
+                args.site,
+                report.archive_version_read,
+                rows.join(", "),
+                report.seconds
+            );
+        }
+    }
+    Ok(EXIT_OK)
+}
+
+pub fn render(dir: &Path, cmd: &RenderCommand, json: bool) -> CliResult {
+    let archive = Archive::open(dir)?;
+    let rt = runtime()?;
+    let (out, version, cells) = match cmd {
+        RenderCommand::Heightmap {
+            site,
+            timestep,
+            out,
+            as_of,
+        } => {
+            let snapshot = archive.snapshot(&parse_as_of(as_of.as_deref())?)?;
+            let map = rt.block_on(render::height_map(&snapshot, site, *timestep))?;
+            render::render_height_map(site, &map, out)?;
+            (out, snapshot.version(), map.cells.len())
+        }
+        RenderCommand::Growth {
+            site,
+            from,
+            to,
+            out,
+            as_of,
+        } => {
+            let snapshot = archive.snapshot(&parse_as_of(as_of.as_deref())?)?;
+            let a = rt.block_on(render::height_map(&snapshot, site, *from))?;
+            let b = rt.block_on(render::height_map(&snapshot, site, *to))?;
+            let (grown, lost) = render::render_change(site, &a, &b, out)?;
+            if !json {
+                println!("{grown} cells grown, {lost} lost");
+            }
+            (out, snapshot.version(), b.cells.len())
+        }
+        RenderCommand::Timeline { site, out, as_of } => {
+            let snapshot = archive.snapshot(&parse_as_of(as_of.as_deref())?)?;
+            let points = rt.block_on(render::timeline(&snapshot, site))?;
+            render::render_timeline(site, &points, out)?;
+            (out, snapshot.version(), points.len())
+        }
+        _ => unreachable!("dispatched by kind"),
+    };
+    let r = render::Rendered {
+        path: out.clone(),
+        archive_version_read: version,
+        cells,
+    };
+    if json {
+        println!("{}", serde_json::to_string(&r).expect("reports serialise"));
+    } else {
+        println!(
+            "wrote {} (archive version {version})",
+            out.display()
+        );
+    }
+    Ok(EXIT_OK)
+}

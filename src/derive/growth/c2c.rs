@@ -1,0 +1,285 @@
+//! Cloud-to-cloud change, exact: for every point of timestep t the distance to its nearest
+//! point of t−1 (a k-d tree, kiddo), as CloudCompare's C2C without its octree approximation.
+//!
+//! A cloud too large for one tree is cut into tiles over x and y. A tile's tree holds the
+//! points of t−1 inside the tile grown by a halo; a point of the tile whose nearest neighbour
+//! lies within the halo has its exact distance (every point of t−1 closer than the halo is in
+//! the tree). The rest — points of new growth far from everything — are searched again in a
+//! box grown by the largest distance found for them, which holds their true neighbours.
+
+use super::cloud::{Cloud, CloudError};
+use crate::query::bbox::BoundingBox;
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use serde::Serialize;
+
+/// How the reference cloud is cut.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tiling {
+    /// Points of t−1 above which the cloud is tiled.
+    pub max_points: u64,
+    /// Margin of a tile's reference points (m).
+    pub halo_m: f64,
+}
+
+/// A tree over reference points.
+pub struct Reference(ImmutableKdTree<f64, 3>);
+
+impl Reference {
+    pub fn build(points: &[[f64; 3]]) -> Result<Reference, String> {
+        ImmutableKdTree::new_from_slice(points)
+            .map(Reference)
+            .map_err(|e| format!("k-d tree: {e}"))
+    }
+
+    /// Distance (m) to the nearest reference point.
+    #[inline]
+    pub fn nearest(&self, q: &[f64; 3]) -> f64 {
+        self.0
+            .query(q)
+            .nearest_one::<SquaredEuclidean<f64>>()
+            .execute()
+            .distance
+            .sqrt()
+    }
+
+    /// The nearest reference point's index and squared distance.
+    #[inline]
+    pub fn nearest_item(&self, q: &[f64; 3]) -> (usize, f64) {
+        let n = self.0.query(q).nearest_one::<SquaredEuclidean<f64>>().execute();
+        (n.item as usize, n.distance)
+    }
+
+    /// Distances of `queries`, on `threads` threads.
+    pub fn distances(&self, queries: &[[f64; 3]], threads: usize) -> Vec<f64> {
+        let mut out = vec![0.0; queries.len()];
+        crate::util::parallel_chunks_mut(&mut out, threads, 1024, |start, part| {
+            for (i, d) in part.iter_mut().enumerate() {
+                *d = self.nearest(&queries[start + i]);
+            }
+        });
+        out
+    }
+}
+
+/// Mean, median, 95th percentile and maximum of the distances (percentiles as numpy's
+/// default: linear interpolation between the closest ranks).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Summary {
+    pub count: u64,
+    pub mean_m: f64,
+    pub median_m: f64,
+    pub p95_m: f64,
+    pub max_m: f64,
+}
+
+/// The summary of `d` (reordered in place); None when empty.
+pub fn summarize(d: &mut [f64]) -> Option<Summary> {
+    if d.is_empty() {
+        return None;
+    }
+    let n = d.len();
+    // Pairwise sums keep the mean's rounding at numpy's level.
+    fn pairwise(v: &[f64]) -> f64 {
+        if v.len() <= 128 {
+            v.iter().sum()
+        } else {
+            let (a, b) = v.split_at(v.len() / 2);
+            pairwise(a) + pairwise(b)
+        }
+    }
+    let mean_m = pairwise(d) / n as f64;
+    let max_m = d.iter().copied().fold(f64::MIN, f64::max);
+    let mut pct = |q: f64| -> f64 {
+        let rank = q / 100.0 * (n - 1) as f64;
+        let lo = rank.floor() as usize;
+        let t = rank - lo as f64;
+        let (_, a, rest) = d.select_nth_unstable_by(lo, f64::total_cmp);
+        let a = *a;
+        if t == 0.0 || rest.is_empty() {
+            return a;
+        }
+        let b = rest.iter().copied().fold(f64::MAX, f64::min);
+        // numpy's _lerp: from the nearer end.
+        if t >= 0.5 {
+            b - (b - a) * (1.0 - t)
+        } else {
+            a + (b - a) * t
+        }
+    };
+    let median_m = pct(50.0);
+    let p95_m = pct(95.0);
+    Some(Summary {
+        count: n as u64,
+        mean_m,
+        median_m,
+        p95_m,
+        max_m,
+    })
+}
+
+/// What the change computation needs of the reference cloud.
+pub struct Previous<'a> {
+    pub cloud: &'a Cloud,
+    pub rows: u64,
+    /// Bounds of its points (aligned frame), if known.
+    pub bounds: Option<BoundingBox>,
+}
+
+/// The distance of every point of `cur` to `prev`, `on_cur` called with every point of `cur`
+/// exactly once (so one pass also accumulates its occupancy).
+pub fn change(
+    prev: &Previous<'_>,
+    cur: &Cloud,
+    cur_bounds: Option<BoundingBox>,
+    tiling: Tiling,
+    threads: usize,
+    mut on_cur: impl FnMut(&[[f64; 3]]) -> Result<(), CloudError>,
+) -> Result<Vec<f64>, CloudError> {
+    let tree_err = |m: String| CloudError {
+        path: prev.cloud.files.first().cloned().unwrap_or_default(),
+        message: m,
+    };
+    let (Some(pb), Some(cb)) = (prev.bounds, cur_bounds) else {
+        // One side has no points: no distances, but `cur` is still seen whole.
+        cur.for_each_batch(None, threads, |b| on_cur(b))?;
+        return Ok(vec![]);
+    };
+    let mut distances = Vec::new();
+    if prev.rows <= tiling.max_points {
+        let reference = Reference::build(&prev.cloud.collect(None, threads)?).map_err(tree_err)?;
+        crate::util::release_free_memory();
+        cur.for_each_batch(None, threads, |b| {
+            on_cur(b)?;
+            distances.extend(reference.distances(b, threads));
+            Ok(())
+        })?;
+        return Ok(distances);
+    }
+    // Tiles over the union of both boxes, about max_points reference points each.
+    let all = BoundingBox {
+        min: std::array::from_fn(|i| pb.min[i].min(cb.min[i])),
+        max: std::array::from_fn(|i| pb.max[i].max(cb.max[i])),
+    };
+    let tiles = prev.rows.div_ceil(tiling.max_points.max(1)) as f64 * 1.5;
+    let (wx, wy) = (
+        (all.max[0] - all.min[0]).max(1e-9),
+        (all.max[1] - all.min[1]).max(1e-9),
+    );
+    let nx = ((tiles * wx / wy).sqrt().ceil() as usize).clamp(1, 4096);
+    let ny = (tiles / nx as f64).ceil().max(1.0) as usize;
+    let (tx, ty) = (wx / nx as f64, wy / ny as f64);
+    let tile_of = |p: &[f64; 3]| {
+        let ix = (((p[0] - all.min[0]) / tx).floor() as isize).clamp(0, nx as isize - 1) as usize;
+        let iy = (((p[1] - all.min[1]) / ty).floor() as isize).clamp(0, ny as isize - 1) as usize;
+        (ix, iy)
+    };
+    let z = (f64::MIN, f64::MAX);
+    for iy in 0..ny {
+        for ix in 0..nx {
+            // Closed on every side; the half-open split is `tile_of`'s.
+            let edge = |i: usize, n: usize, lo: f64, w: f64, first: f64, last: f64| {
+                (
+                    if i == 0 { first } else { lo + i as f64 * w },
+                    if i + 1 == n { last } else { lo + (i + 1) as f64 * w },
+                )
+            };
+            let (x0, x1) = edge(ix, nx, all.min[0], tx, f64::MIN, f64::MAX);
+            let (y0, y1) = edge(iy, ny, all.min[1], ty, f64::MIN, f64::MAX);
+            let tile = BoundingBox {
+                min: [x0, y0, z.0],
+                max: [x1, y1, z.1],
+            };
+            let mut queries: Vec<[f64; 3]> = Vec::new();
+            cur.for_each_batch(Some(&tile), threads, |b| {
+                let mine: Vec<[f64; 3]> =
+                    b.iter().copied().filter(|p| tile_of(p) == (ix, iy)).collect();
+                on_cur(&mine)?;
+                queries.extend(mine);
+                Ok(())
+            })?;
+            if queries.is_empty() {
+                continue;
+            }
+            let refs = prev.cloud.collect(Some(&tile.grown(tiling.halo_m)), threads)?;
+            let mut far: Vec<([f64; 3], f64)> = Vec::new();
+            if refs.is_empty() {
+                far.extend(queries.iter().map(|q| (*q, f64::INFINITY)));
+            } else {
+                let reference = Reference::build(&refs).map_err(tree_err)?;
+                drop(refs);
+                let d = reference.distances(&queries, threads);
+                for (q, d) in queries.iter().zip(d) {
+                    if d <= tiling.halo_m {
+                        distances.push(d);
+                    } else {
+                        far.push((*q, d));
+                    }
+                }
+            }
+            drop(queries);
+            if !far.is_empty() {
+                distances.extend(resolve_far(prev.cloud, &far, threads).map_err(|e| match e {
+                    Far::Cloud(c) => c,
+                    Far::Tree(m) => tree_err(m),
+                })?);
+            }
+            crate::util::release_free_memory();
+        }
+    }
+    Ok(distances)
+}
+
+enum Far {
+    Cloud(CloudError),
+    Tree(String),
+}
+
+/// Exact distances of points whose neighbour lies beyond the halo: their true neighbour is
+/// within the distance found (or anywhere, when none was).
+fn resolve_far(prev: &Cloud, far: &[([f64; 3], f64)], threads: usize) -> Result<Vec<f64>, Far> {
+    let reach = far.iter().map(|f| f.1).fold(0.0f64, f64::max);
+    let within = reach.is_finite().then(|| BoundingBox {
+        min: std::array::from_fn(|i| far.iter().map(|f| f.0[i]).fold(f64::MAX, f64::min)),
+        max: std::array::from_fn(|i| far.iter().map(|f| f.0[i]).fold(f64::MIN, f64::max)),
+    }
+    .grown(reach));
+    let refs = prev.collect(within.as_ref(), threads).map_err(Far::Cloud)?;
+    let reference = Reference::build(&refs).map_err(Far::Tree)?;
+    let queries: Vec<[f64; 3]> = far.iter().map(|f| f.0).collect();
+    Ok(reference.distances(&queries, threads))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_interpolate_as_numpy() {
+        // numpy: percentile([1,2,3,4], 50) = 2.5, 95 -> 3.85; mean 2.5.
+        let mut d = vec![4.0, 1.0, 3.0, 2.0];
+        let s = summarize(&mut d).unwrap();
+        assert_eq!((s.mean_m, s.median_m, s.max_m), (2.5, 2.5, 4.0));
+        assert!((s.p95_m - 3.85).abs() < 1e-15);
+        let mut one = vec![7.0];
+        let s = summarize(&mut one).unwrap();
+        assert_eq!((s.median_m, s.p95_m), (7.0, 7.0));
+        assert!(summarize(&mut []).is_none());
+    }
+
+    #[test]
+    fn nearest_distances_equal_brute_force() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        use rand::{Rng, SeedableRng};
+        let pts: Vec<[f64; 3]> = (0..2000).map(|_| rng.random::<[f64; 3]>()).collect();
+        let qs: Vec<[f64; 3]> = (0..500).map(|_| rng.random::<[f64; 3]>()).collect();
+        let r = Reference::build(&pts).unwrap();
+        let d = r.distances(&qs, 2);
+        for (q, d) in qs.iter().zip(d) {
+            let brute = pts
+                .iter()
+                .map(|p| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
+                .fold(f64::MAX, f64::min);
+            assert_eq!(d, brute);
+        }
+    }
+}

@@ -1,0 +1,344 @@
+//! One site's growth history, timestep by timestep, from its points partitions: what is
+//! stale is recomputed (new points, changed points, a changed previous timestep or changed
+//! parameters), the rest is kept as derived before.
+
+use super::c2c::{self, Previous, Summary, Tiling};
+use super::cloud::{Cloud, CloudError, Rigid};
+use super::icp::{self, Alignment, IcpOptions};
+use super::params::{Align, GrowthParams};
+use super::traits::{self, PlantTraits};
+use super::voxels::{Accumulator, Cell, OutOfGrid, VoxelGrid, VoxelSet};
+use crate::archive::snapshot::TableFiles;
+use crate::query::bbox::BoundingBox;
+use std::collections::BTreeMap;
+
+/// Why a site's growth cannot be derived.
+#[derive(Debug, thiserror::Error)]
+pub enum GrowthError {
+    #[error("{0}")]
+    Param(#[from] super::params::ParamError),
+    #[error("--site: no site '{site}' in scans or points (sites: {known})")]
+    UnknownSite { site: String, known: String },
+    #[error("site {site}, timestep {timestep}: alignment: {source}")]
+    Align {
+        site: String,
+        timestep: i32,
+        #[source]
+        source: icp::IcpError,
+    },
+    #[error("site {site}, timestep {timestep}: {source}")]
+    Grid {
+        site: String,
+        timestep: i32,
+        #[source]
+        source: OutOfGrid,
+    },
+    #[error("site {site}, timestep {timestep}: {source}")]
+    Cloud {
+        site: String,
+        timestep: i32,
+        #[source]
+        source: CloudError,
+    },
+    #[error("growth_metrics row of site {site}, timestep {timestep}: {message}")]
+    Row {
+        site: String,
+        timestep: i32,
+        message: String,
+    },
+}
+
+/// What a kept row says about how it was derived.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeptRow {
+    pub points_fingerprint: String,
+    pub previous_fingerprint: Option<String>,
+    pub params_json: String,
+    pub transform: Option<Rigid>,
+}
+
+/// The metrics of one timestep.
+#[derive(Debug, Clone)]
+pub struct TimestepMetrics {
+    pub timestep: i32,
+    pub points: u64,
+    pub occupied_voxels: u64,
+    pub hull_volume_m3: Option<f64>,
+    pub bounds: Option<BoundingBox>,
+    pub centroid: Option<[f64; 3]>,
+    pub base_z_m: Option<f64>,
+    pub max_height_m: Option<f64>,
+    /// (grown, lost) voxels against the previous timestep.
+    pub change_voxels: Option<(u64, u64)>,
+    pub c2c: Option<Summary>,
+    pub traits: Option<PlantTraits>,
+    pub alignment: Option<Alignment>,
+    pub points_fingerprint: String,
+    pub previous_fingerprint: Option<String>,
+    pub params_json: String,
+    pub cells: Vec<((i32, i32), Cell)>,
+}
+
+/// A site's derivation: rows recomputed, and the timesteps whose rows stay.
+#[derive(Debug, Default)]
+pub struct SiteGrowth {
+    pub computed: Vec<TimestepMetrics>,
+    pub kept: Vec<i32>,
+}
+
+/// One timestep's inputs.
+struct Step {
+    timestep: i32,
+    cloud: Cloud,
+    rows: u64,
+    /// World bounds from the footers.
+    bounds: Option<BoundingBox>,
+    fingerprint: String,
+}
+
+/// The box in the aligned frame holding `b` moved by `t`.
+fn moved_box(b: &BoundingBox, t: &Rigid) -> BoundingBox {
+    let c: Vec<[f64; 3]> = (0..8)
+        .map(|k| t.apply(std::array::from_fn(|i| if k >> i & 1 == 1 { b.max[i] } else { b.min[i] })))
+        .collect();
+    BoundingBox {
+        min: std::array::from_fn(|i| c.iter().map(|p| p[i]).fold(f64::MAX, f64::min)),
+        max: std::array::from_fn(|i| c.iter().map(|p| p[i]).fold(f64::MIN, f64::max)),
+    }
+}
+
+/// Derives `p.site`'s timesteps `timesteps` from `points`, given the rows derived before.
+pub fn compute(
+    points: &TableFiles,
+    timesteps: &[i32],
+    kept_rows: &BTreeMap<i32, KeptRow>,
+    p: &GrowthParams,
+    threads: usize,
+) -> Result<SiteGrowth, GrowthError> {
+    let site = p.site.clone();
+    let cloud_err = |timestep: i32| {
+        let site = site.clone();
+        move |source: CloudError| GrowthError::Cloud {
+            site: site.clone(),
+            timestep,
+            source,
+        }
+    };
+    let mut steps = Vec::new();
+    for &t in timesteps {
+        let cloud = Cloud::of(points, &p.site, t);
+        let (rows, bounds) = cloud.footprint().map_err(cloud_err(t))?;
+        let fingerprint = cloud.fingerprint();
+        steps.push(Step {
+            timestep: t,
+            cloud,
+            rows,
+            bounds,
+            fingerprint,
+        });
+    }
+    let site_min = steps
+        .iter()
+        .filter_map(|s| s.bounds)
+        .map(|b| b.min)
+        .reduce(|a, b| std::array::from_fn(|i| a[i].min(b[i])))
+        .unwrap_or([0.0; 3]);
+    // A margin of a metre: alignment moves points a little.
+    let grid = VoxelGrid::new(p.voxel, site_min.map(|v| v - 1.0));
+    let reference_fp = (p.align == Align::Icp).then(|| steps[0].fingerprint.clone());
+    let params_json = p.key_json(reference_fp.as_deref());
+    let stale: Vec<bool> = steps
+        .iter()
+        .enumerate()
+        .map(|(i, s)| match kept_rows.get(&s.timestep) {
+            None => true,
+            Some(k) => {
+                k.points_fingerprint != s.fingerprint
+                    || k.previous_fingerprint.as_deref()
+                        != i.checked_sub(1).map(|j| steps[j].fingerprint.as_str())
+                    || k.params_json != params_json
+            }
+        })
+        .collect();
+    let mut out = SiteGrowth::default();
+    let icp_options = IcpOptions {
+        voxel_m: p.voxel,
+        max_pair_m: (5.0 * p.voxel).max(0.05),
+        max_iterations: 100,
+        tolerance: 1e-10,
+    };
+    let reference = match (p.align, p.static_region) {
+        (Align::Icp, Some(region)) => {
+            let pts = steps[0]
+                .cloud
+                .collect(Some(&region), threads)
+                .map_err(cloud_err(steps[0].timestep))?;
+            Some(icp::downsample(&pts, icp_options.voxel_m))
+        }
+        _ => None,
+    };
+    // The transform of each timestep, as it is found or as kept rows say.
+    let mut transforms: Vec<Option<Alignment>> = vec![None; steps.len()];
+    let mut last_voxels: Option<(usize, VoxelSet)> = None;
+    for i in 0..steps.len() {
+        if !stale[i] {
+            out.kept.push(steps[i].timestep);
+            continue;
+        }
+        let t = steps[i].timestep;
+        // The previous timestep's transform, when this one is aligned.
+        let transform_of = |j: usize, found: &Vec<Option<Alignment>>| -> Option<Rigid> {
+            found[j].map(|a| a.transform).or_else(|| {
+                kept_rows
+                    .get(&steps[j].timestep)
+                    .filter(|_| !stale[j])
+                    .and_then(|k| k.transform)
+            })
+        };
+        if let Some(reference) = &reference {
+            let region = p.static_region.expect("icp has a static region");
+            let alignment = if i == 0 {
+                Alignment {
+                    transform: Rigid::identity(),
+                    rms_m: 0.0,
+                    iterations: 0,
+                    pairs: reference.len(),
+                }
+            } else if steps[i].rows == 0 {
+                Alignment {
+                    transform: Rigid::identity(),
+                    rms_m: f64::NAN,
+                    iterations: 0,
+                    pairs: 0,
+                }
+            } else {
+                let start = (0..i)
+                    .rev()
+                    .find_map(|j| transform_of(j, &transforms))
+                    .unwrap_or_else(Rigid::identity);
+                let mut raw = steps[i].cloud.clone();
+                raw.crop = None;
+                let pts = raw
+                    .collect(Some(&moved_box(&region, &start.inverse())), threads)
+                    .map_err(cloud_err(t))?;
+                let source = icp::downsample(&pts, icp_options.voxel_m);
+                icp::register(&source, reference, start, &icp_options).map_err(|source| {
+                    GrowthError::Align {
+                        site: site.clone(),
+                        timestep: t,
+                        source,
+                    }
+                })?
+            };
+            transforms[i] = Some(alignment);
+        }
+        let mut cur = steps[i].cloud.clone();
+        cur.transform = transforms[i].map(|a| a.transform).unwrap_or_else(Rigid::identity);
+        cur.crop = p.crop;
+        let cur_bounds = steps[i].bounds.map(|b| moved_box(&b, &cur.transform));
+        let mut acc = Accumulator::new(grid, p.cell, p.static_region);
+        let mut grid_err: Option<OutOfGrid> = None;
+        let mut push = |b: &[[f64; 3]]| {
+            if let Err(e) = acc.push(b) {
+                grid_err.get_or_insert(e);
+            }
+            Ok(())
+        };
+        let mut prev_voxels = None;
+        let distances = if i == 0 {
+            cur.for_each_batch(None, threads, &mut push).map_err(cloud_err(t))?;
+            None
+        } else {
+            let mut prev = steps[i - 1].cloud.clone();
+            prev.transform = if p.align == Align::Icp {
+                transform_of(i - 1, &transforms).unwrap_or_else(Rigid::identity)
+            } else {
+                Rigid::identity()
+            };
+            prev.crop = p.crop;
+            prev_voxels = match last_voxels.take() {
+                Some((j, v)) if j == i - 1 => Some(v),
+                _ => Some(voxels_of(&prev, grid, p.cell, threads).map_err(cloud_err(t - 1))?),
+            };
+            let previous = Previous {
+                cloud: &prev,
+                rows: steps[i - 1].rows,
+                bounds: steps[i - 1].bounds.map(|b| moved_box(&b, &prev.transform)),
+            };
+            let tiling = Tiling {
+                max_points: p.tile_points(),
+                halo_m: (4.0 * p.voxel).max(0.05),
+            };
+            Some(
+                c2c::change(&previous, &cur, cur_bounds, tiling, threads, &mut push)
+                    .map_err(cloud_err(t))?,
+            )
+        };
+        if let Some(source) = grid_err {
+            return Err(GrowthError::Grid {
+                site: site.clone(),
+                timestep: t,
+                source,
+            });
+        }
+        let occ = acc.finish();
+        let c2c = distances.and_then(|mut d| c2c::summarize(&mut d));
+        let change_voxels = prev_voxels.as_ref().map(|pv| {
+            (
+                occ.voxels.count_not_in(pv) as u64,
+                pv.count_not_in(&occ.voxels) as u64,
+            )
+        });
+        let above_z = p.static_region.map(|r| r.max[2]);
+        let has = occ.points > 0;
+        let metrics = TimestepMetrics {
+            timestep: t,
+            points: occ.points,
+            occupied_voxels: occ.voxels.len() as u64,
+            hull_volume_m3: occ.hull_volume_m3,
+            bounds: has.then_some(BoundingBox {
+                min: occ.min,
+                max: occ.max,
+            }),
+            centroid: has.then_some(occ.centroid),
+            base_z_m: occ.base_z_m,
+            max_height_m: occ.base_z_m.filter(|_| has).map(|b| occ.max[2] - b),
+            change_voxels,
+            c2c,
+            traits: traits::traits(&grid, &occ.voxels, above_z, p.min_shoot_m),
+            alignment: transforms[i],
+            points_fingerprint: steps[i].fingerprint.clone(),
+            previous_fingerprint: i.checked_sub(1).map(|j| steps[j].fingerprint.clone()),
+            params_json: params_json.clone(),
+            cells: occ.cells,
+        };
+        out.computed.push(metrics);
+        last_voxels = Some((i, occ.voxels));
+        crate::util::release_free_memory();
+    }
+    Ok(out)
+}
+
+/// The voxels of a cloud (a pass of its own, for a previous timestep kept from before).
+fn voxels_of(
+    cloud: &Cloud,
+    grid: VoxelGrid,
+    cell: f64,
+    threads: usize,
+) -> Result<VoxelSet, CloudError> {
+    let mut acc = Accumulator::new(grid, cell, None);
+    let mut bad = None;
+    cloud.for_each_batch(None, threads, |b| {
+        if let Err(e) = acc.push(b) {
+            bad.get_or_insert(e);
+        }
+        Ok(())
+    })?;
+    if let Some(e) = bad {
+        return Err(CloudError {
+            path: cloud.files.first().cloned().unwrap_or_default(),
+            message: e.to_string(),
+        });
+    }
+    Ok(acc.finish().voxels)
+}

@@ -1,0 +1,157 @@
+//! Growth histories from scan timesteps (`derive growth`): per site and timestep, voxel
+//! occupancy, convex hull and height, a height map, exact cloud-to-cloud change against the
+//! previous timestep, plant traits, all in the frame an optional ICP alignment gives — one
+//! `growth_metrics` row per site and timestep, one `height_maps` row per cell.
+//!
+//! Points are streamed by row group (see [`cloud`]); only the previous timestep's k-d tree
+//! (or one tile of it) and the current distances are held.
+
+pub mod c2c;
+pub mod cloud;
+mod compute;
+pub mod icp;
+mod params;
+pub mod render;
+mod rows;
+pub mod traits;
+pub mod voxels;
+
+pub use compute::{GrowthError, SiteGrowth, TimestepMetrics};
+pub use params::{Align, GrowthParams, ParamError, DEFAULT_TILE_POINTS};
+
+use super::{DeriveError, DeriveReport, Result};
+use crate::archive::Txn;
+use crate::schema::tables;
+use polars::prelude::*;
+
+/// The sites of the scans table and the timesteps of `site` (with or without points).
+fn scan_timesteps(
+    scans: &crate::archive::snapshot::TableFiles,
+    site: &str,
+) -> std::result::Result<(Vec<String>, Vec<i32>), String> {
+    let df = crate::query::lazy_table(scans)
+        .map_err(|e| e.to_string())?
+        .select([col("site"), col("timestep")])
+        .unique(None, UniqueKeepStrategy::Any)
+        .collect()
+        .map_err(|e| e.to_string())?;
+    let sites: Vec<Option<String>> = df
+        .column("site")
+        .and_then(|c| c.str().map(|s| s.iter().map(|v| v.map(String::from)).collect()))
+        .map_err(|e| e.to_string())?;
+    let ts = crate::query::int_values(&df, "timestep").map_err(|e| e.to_string())?;
+    let mut known: Vec<String> = sites.iter().flatten().cloned().collect();
+    known.sort();
+    known.dedup();
+    let mut mine: Vec<i32> = sites
+        .iter()
+        .zip(ts)
+        .filter(|(s, _)| s.as_deref() == Some(site))
+        .filter_map(|(_, t)| t.map(|t| t as i32))
+        .collect();
+    mine.sort_unstable();
+    mine.dedup();
+    Ok((known, mine))
+}
+
+/// Derives `p.site`'s growth in `txn`: the stale timesteps recomputed, the rest kept; both
+/// tables' partition of the site replaced.
+pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveReport> {
+    let start = std::time::Instant::now();
+    p.check().map_err(GrowthError::from)?;
+    txn.flush_tables().await?;
+    let version_read = txn
+        .version_read(tables::POINTS)
+        .ok_or(DeriveError::NothingToRead {
+            derivation: "growth",
+            table: tables::POINTS,
+        })?;
+    let scans = txn.scan_plan(tables::SCANS).await?;
+    let points = txn.scan_plan(tables::POINTS).await?;
+    let (known, mut timesteps) = query_off("growth", move || scan_timesteps(&scans, &p.site))
+        .map_err(|message| DeriveError::Read {
+            derivation: "growth",
+            message,
+        })?;
+    timesteps.extend(cloud::timesteps(&points, &p.site));
+    timesteps.sort_unstable();
+    timesteps.dedup();
+    if timesteps.is_empty() {
+        return Err(GrowthError::UnknownSite {
+            site: p.site.clone(),
+            known: if known.is_empty() {
+                "none".into()
+            } else {
+                known.join(", ")
+            },
+        }
+        .into());
+    }
+    let metrics_schema = txn.schemas().get(tables::GROWTH_METRICS)?.arrow_schema();
+    let maps_schema = txn.schemas().get(tables::HEIGHT_MAPS)?.arrow_schema();
+    let old_metrics_plan = txn.scan_plan(tables::GROWTH_METRICS).await?;
+    let old_maps_plan = txn.scan_plan(tables::HEIGHT_MAPS).await?;
+    let site = p.site.clone();
+    let params = p.clone();
+    let threads = crate::util::cores();
+    let read_err = |message: String| DeriveError::Read {
+        derivation: "growth",
+        message,
+    };
+    let (metrics, maps, computed, kept) = tokio::task::spawn_blocking(move || {
+        let old = rows::read_partition(&old_metrics_plan, metrics_schema.clone(), ("site", &site))
+            .map_err(read_err)?;
+        let kept_rows = rows::kept_rows(&old).map_err(|e| read_err(e.to_string()))?;
+        let g = compute::compute(&points, &timesteps, &kept_rows, &params, threads)?;
+        let arrow_err = |e: arrow::error::ArrowError| read_err(e.to_string());
+        let mut metrics = rows::keep_timesteps(&old, &g.kept).map_err(arrow_err)?;
+        let mut maps = if g.kept.is_empty() {
+            vec![]
+        } else {
+            let old_maps =
+                rows::read_partition(&old_maps_plan, maps_schema.clone(), ("site", &site))
+                    .map_err(read_err)?;
+            rows::keep_timesteps(&old_maps, &g.kept).map_err(arrow_err)?
+        };
+        metrics.push(
+            rows::metrics_batch(metrics_schema, &site, &params, &g.computed, version_read)
+                .map_err(arrow_err)?,
+        );
+        maps.push(
+            rows::height_map_batch(maps_schema, &site, &params, &g.computed, version_read)
+                .map_err(arrow_err)?,
+        );
+        Ok::<_, DeriveError>((metrics, maps, g.computed.len(), g.kept.len()))
+    })
+    .await
+    .map_err(|e| read_err(format!("the growth worker failed: {e}")))??;
+    let mut report_rows = std::collections::BTreeMap::new();
+    if computed > 0 {
+        let part = ("site", p.site.as_str());
+        report_rows.insert(
+            tables::GROWTH_METRICS.to_string(),
+            txn.replace_partition(tables::GROWTH_METRICS, part, metrics)
+                .await?,
+        );
+        report_rows.insert(
+            tables::HEIGHT_MAPS.to_string(),
+            txn.replace_partition(tables::HEIGHT_MAPS, part, maps).await?,
+        );
+    }
+    Ok(DeriveReport {
+        derivation: "growth".into(),
+        archive_version_read: version_read,
+        rows: report_rows,
+        seconds: start.elapsed().as_secs_f64(),
+        timesteps_computed: Some(computed),
+        timesteps_kept: Some(kept),
+    })
+}
+
+/// Runs a small polars read off the async runtime.
+fn query_off<T: Send>(
+    what: &'static str,
+    f: impl FnOnce() -> std::result::Result<T, String> + Send,
+) -> std::result::Result<T, String> {
+    crate::query::off_runtime(what, f).map_err(|e| e.to_string())
+}

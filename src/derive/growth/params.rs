@@ -1,0 +1,201 @@
+//! The parameters of `derive growth`, as the command line and a pipeline's `[[derive]]`
+//! give them, checked before anything is read.
+
+use crate::query::bbox::BoundingBox;
+use serde::{Deserialize, Serialize};
+
+/// How timesteps are brought into one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Align {
+    /// As ingested (the scans' registration).
+    #[default]
+    None,
+    /// Point-to-plane ICP of each timestep to the first on the static region.
+    Icp,
+}
+
+impl Align {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Align::None => "none",
+            Align::Icp => "icp",
+        }
+    }
+}
+
+fn default_voxel() -> f64 {
+    0.01
+}
+fn default_cell() -> f64 {
+    0.05
+}
+fn default_occupied_above() -> f64 {
+    0.02
+}
+fn default_min_shoot() -> f64 {
+    0.03
+}
+
+fn parse_box<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<BoundingBox>, D::Error> {
+    let text: Option<String> = Option::deserialize(d)?;
+    text.map(|t| t.parse().map_err(serde::de::Error::custom))
+        .transpose()
+}
+
+fn show_box<S: serde::Serializer>(b: &Option<BoundingBox>, s: S) -> Result<S::Ok, S::Error> {
+    match b {
+        None => s.serialize_none(),
+        Some(b) => s.serialize_str(&format!(
+            "{},{},{}:{},{},{}",
+            b.min[0], b.min[1], b.min[2], b.max[0], b.max[1], b.max[2]
+        )),
+    }
+}
+
+/// What `derive growth` computes, for one site.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GrowthParams {
+    pub site: String,
+    /// Voxel edge (m).
+    #[serde(default = "default_voxel")]
+    pub voxel: f64,
+    /// Height-map cell edge (m).
+    #[serde(default = "default_cell")]
+    pub cell: f64,
+    #[serde(default)]
+    pub align: Align,
+    /// Pots, floor, targets: what does not grow (first timestep's frame).
+    #[serde(
+        default,
+        deserialize_with = "parse_box",
+        serialize_with = "show_box"
+    )]
+    pub static_region: Option<BoundingBox>,
+    /// Only points inside (aligned frame).
+    #[serde(
+        default,
+        deserialize_with = "parse_box",
+        serialize_with = "show_box"
+    )]
+    pub crop: Option<BoundingBox>,
+    /// A height-map cell is occupied when its highest point stands this far above the base (m).
+    #[serde(default = "default_occupied_above", rename = "occupied_above")]
+    pub occupied_above_m: f64,
+    /// A branch shorter than this beyond its fork is not a shoot (m).
+    #[serde(default = "default_min_shoot", rename = "min_shoot")]
+    pub min_shoot_m: f64,
+    /// Reference points above which cloud-to-cloud change is computed in tiles (None: the
+    /// default, sized for a 1.5 GiB peak).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tile_points: Option<u64>,
+}
+
+/// Points of the previous timestep held in one k-d tree at most (~60 bytes each at the peak).
+pub const DEFAULT_TILE_POINTS: u64 = 21_000_000;
+
+/// A parameter that cannot be used: the option, and why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("--{option}: {message}")]
+pub struct ParamError {
+    pub option: &'static str,
+    pub message: String,
+}
+
+impl GrowthParams {
+    pub fn new(site: &str) -> GrowthParams {
+        GrowthParams {
+            site: site.to_string(),
+            voxel: default_voxel(),
+            cell: default_cell(),
+            align: Align::None,
+            static_region: None,
+            crop: None,
+            occupied_above_m: default_occupied_above(),
+            min_shoot_m: default_min_shoot(),
+            tile_points: None,
+        }
+    }
+
+    pub fn check(&self) -> Result<(), ParamError> {
+        let positive = |option: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(ParamError {
+                    option,
+                    message: format!("must be a length above 0 m, not {v}"),
+                })
+            }
+        };
+        positive("voxel", self.voxel)?;
+        positive("cell", self.cell)?;
+        positive("min-shoot", self.min_shoot_m)?;
+        if !self.occupied_above_m.is_finite() {
+            return Err(ParamError {
+                option: "occupied-above",
+                message: "must be a finite length".into(),
+            });
+        }
+        crate::util::check_partition_name(&self.site).map_err(|e| ParamError {
+            option: "site",
+            message: e.to_string(),
+        })?;
+        if self.align == Align::Icp && self.static_region.is_none() {
+            return Err(ParamError {
+                option: "static-region",
+                message: "--align icp needs the static region to register on".into(),
+            });
+        }
+        if self.tile_points == Some(0) {
+            return Err(ParamError {
+                option: "tile-points",
+                message: "must be 1 or more".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// What a row's values depend on besides the points (stored with every row).
+    pub fn key_json(&self, reference_fingerprint: Option<&str>) -> String {
+        let mut v = serde_json::to_value(self).expect("parameters serialise");
+        v.as_object_mut().map(|o| {
+            o.remove("site");
+            o.remove("tile_points");
+            o.insert(
+                "align_reference".into(),
+                reference_fingerprint.map(String::from).into(),
+            )
+        });
+        v.to_string()
+    }
+
+    pub fn tile_points(&self) -> u64 {
+        self.tile_points.unwrap_or(DEFAULT_TILE_POINTS)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pipeline_keys_parse_and_are_checked() {
+        let p: GrowthParams = toml::from_str(
+            "site = 'bonsai'\nvoxel = 0.02\nalign = 'icp'\nstatic_region = '-1,-1,-0.1:1,1,0.05'",
+        )
+        .unwrap();
+        assert_eq!(p.voxel, 0.02);
+        assert_eq!(p.static_region.unwrap().max, [1.0, 1.0, 0.05]);
+        p.check().unwrap();
+        let bad: Result<GrowthParams, _> = toml::from_str("site = 'b'\ncrop = '1,2:3'");
+        assert!(bad.unwrap_err().to_string().contains("not a box"));
+        let mut q = GrowthParams::new("b");
+        q.voxel = 0.0;
+        assert_eq!(q.check().unwrap_err().option, "voxel");
+        q.voxel = 0.01;
+        q.align = Align::Icp;
+        assert_eq!(q.check().unwrap_err().option, "static-region");
+    }
+}
