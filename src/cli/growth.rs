@@ -14,10 +14,10 @@ pub struct GrowthArgs {
     #[arg(long)]
     pub site: String,
     /// Voxel edge of the occupancy (m).
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = 0.01, allow_hyphen_values = true)]
     pub voxel: f64,
     /// Height-map cell edge (m).
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = 0.05, allow_hyphen_values = true)]
     pub cell: f64,
     /// Align each timestep to the first by point-to-plane ICP on --static-region.
     #[arg(long, value_enum, default_value_t = Align::None)]
@@ -32,7 +32,7 @@ pub struct GrowthArgs {
     #[arg(long, default_value_t = 0.02, allow_hyphen_values = true)]
     pub occupied_above: f64,
     /// Branches shorter than this beyond their fork are not shoots (m).
-    #[arg(long, default_value_t = 0.03)]
+    #[arg(long, default_value_t = 0.05, allow_hyphen_values = true)]
     pub min_shoot: f64,
     /// Previous-timestep points above which change is computed in spatial tiles
     /// (default 21 M: a 1.5 GiB peak).

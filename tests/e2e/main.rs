@@ -12,6 +12,7 @@ mod damage;
 mod derive;
 mod evolution;
 mod formation;
+mod growth;
 mod interop;
 mod markers;
 mod nightly;

@@ -166,6 +166,7 @@ pub fn compute(
         max_pair_m: (5.0 * p.voxel).max(0.05),
         max_iterations: 100,
         tolerance: 1e-10,
+        relative_rms: 1e-7,
     };
     let reference = match (p.align, p.static_region) {
         (Align::Icp, Some(region)) => {

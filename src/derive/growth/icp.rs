@@ -20,6 +20,10 @@ pub struct IcpOptions {
     pub max_iterations: u32,
     /// A step smaller than this ends the run (rad and m).
     pub tolerance: f64,
+    /// So does an RMS that changed by less than this share (Open3D's relative RMSE), or
+    /// that has not improved on its best by this share for a few small steps: pairs switching
+    /// between equally near neighbours otherwise cycle in tiny steps.
+    pub relative_rms: f64,
 }
 
 /// A registration's result.
@@ -35,7 +39,7 @@ pub struct Alignment {
 /// A registration that cannot be done.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum IcpError {
-    #[error("the static region has {found} points after downsampling ({role}); ICP needs at least {needed}")]
+    #[error("found {found} points in the static region after downsampling ({role}); ICP needs at least {needed}")]
     TooFewPoints {
         role: &'static str,
         found: usize,
@@ -53,30 +57,47 @@ pub enum IcpError {
 
 /// Fewest downsampled points a registration accepts.
 pub const MIN_POINTS: usize = 30;
+/// Steps without a better RMS, each below [`SMALL_STEP`] (rad, m), that end a cycling run.
+const STALLED_STEPS: u32 = 5;
+const SMALL_STEP: f64 = 1e-4;
 const NORMAL_NEIGHBOURS: usize = 12;
+const MAX_SURFACE_VARIATION: f64 = 0.02;
+/// cos 20°: the largest angle between the normals of a pair.
+const MIN_NORMAL_COSINE: f64 = 0.94;
 
-/// Voxel centroids of `points`.
+/// One point per voxel: the one nearest the voxel's centroid. A real point, not the
+/// centroid itself, which on a curved surface or an edge lies off the surface, by an amount
+/// that changes as the scene moves through the grid.
 pub fn downsample(points: &[[f64; 3]], voxel_m: f64) -> Vec<[f64; 3]> {
+    let key = |p: &[f64; 3]| p.map(|v| (v / voxel_m).floor() as i64);
     let mut cells: HashMap<[i64; 3], ([f64; 3], u32)> = HashMap::new();
     for p in points {
-        let k = p.map(|v| (v / voxel_m).floor() as i64);
-        let e = cells.entry(k).or_insert(([0.0; 3], 0));
+        let e = cells.entry(key(p)).or_insert(([0.0; 3], 0));
         for a in 0..3 {
             e.0[a] += p[a];
         }
         e.1 += 1;
     }
-    let mut out: Vec<_> = cells
-        .into_values()
-        .map(|(s, n)| s.map(|v| v / n as f64))
-        .collect();
+    let mut nearest: HashMap<[i64; 3], ([f64; 3], f64)> = HashMap::new();
+    for p in points {
+        let k = key(p);
+        let (s, n) = cells[&k];
+        let d: f64 = (0..3).map(|a| (p[a] - s[a] / n as f64).powi(2)).sum();
+        let e = nearest.entry(k).or_insert((*p, f64::INFINITY));
+        if d < e.1 {
+            *e = (*p, d);
+        }
+    }
+    let mut out: Vec<[f64; 3]> = nearest.into_values().map(|(p, _)| p).collect();
     // Hash order is random: sort so a run is repeatable.
     out.sort_by(|a, b| a.partial_cmp(b).expect("finite"));
     out
 }
 
-/// Unit normals of `points` from their nearest neighbours (least-variance direction).
-fn normals(points: &[[f64; 3]]) -> Vec<Vector3<f64>> {
+/// Unit normals of `points` from their nearest neighbours (least-variance direction); None
+/// where the neighbourhood is no plane (an edge, a corner: surface variation λ₀/Σλ above
+/// [`MAX_SURFACE_VARIATION`]), whose pairs would pull the fit off.
+fn normals(points: &[[f64; 3]]) -> Vec<Option<Vector3<f64>>> {
     let tree: ImmutableKdTree<f64, 3> =
         ImmutableKdTree::new_from_slice(points).expect("fewer than 2^32 points");
     let k = std::num::NonZeroUsize::new(NORMAL_NEIGHBOURS.min(points.len())).expect("k ≥ 1");
@@ -94,7 +115,9 @@ fn normals(points: &[[f64; 3]]) -> Vec<Vector3<f64>> {
             });
             let e = cov.symmetric_eigen();
             let i = e.eigenvalues.imin();
-            e.eigenvectors.column(i).into_owned()
+            let total = e.eigenvalues.sum();
+            (total > 0.0 && e.eigenvalues[i] / total <= MAX_SURFACE_VARIATION)
+                .then(|| e.eigenvectors.column(i).into_owned())
         })
         .collect()
 }
@@ -112,6 +135,31 @@ pub fn register(
     start: Rigid,
     o: &IcpOptions,
 ) -> Result<Alignment, IcpError> {
+    // About the target's centroid: rotations about a far origin (georeferenced scans) would
+    // mix into the translations and spoil the normal equations.
+    let n = target.len().max(1) as f64;
+    let c = target.iter().fold(Vector3::zeros(), |s, p| s + v(*p)) / n;
+    let local = |ps: &[[f64; 3]]| -> Vec<[f64; 3]> {
+        ps.iter().map(|p| [p[0] - c.x, p[1] - c.y, p[2] - c.z]).collect()
+    };
+    let start_local = Rigid {
+        r: start.r,
+        t: start.r * c + start.t - c,
+    };
+    let mut a = register_local(&local(source), &local(target), start_local, o)?;
+    a.transform = Rigid {
+        r: a.transform.r,
+        t: a.transform.t - a.transform.r * c + c,
+    };
+    Ok(a)
+}
+
+fn register_local(
+    source: &[[f64; 3]],
+    target: &[[f64; 3]],
+    start: Rigid,
+    o: &IcpOptions,
+) -> Result<Alignment, IcpError> {
     for (role, n) in [("source", source.len()), ("target", target.len())] {
         if n < MIN_POINTS {
             return Err(IcpError::TooFewPoints {
@@ -123,20 +171,32 @@ pub fn register(
     }
     let tree = Reference::build(target).map_err(|_| IcpError::Degenerate)?;
     let target_normals = normals(target);
+    let source_normals = normals(source);
     let mut t = start;
     let max_pair2 = o.max_pair_m * o.max_pair_m;
     let (mut rms, mut step) = (f64::NAN, f64::INFINITY);
+    let mut last_rms = f64::INFINITY;
+    // The best state seen, and for how many small steps it has not been beaten.
+    let mut best: Option<(f64, Rigid, u32, usize)> = None;
+    let mut stalled = 0u32;
     for it in 1..=o.max_iterations {
         let mut a = Matrix6::<f64>::zeros();
         let mut b = Vector6::<f64>::zeros();
         let (mut sq, mut pairs) = (0.0, 0usize);
-        for p in source {
+        for (p, ns) in source.iter().zip(&source_normals) {
             let s = t.apply(*p);
             let (j, d2) = tree.nearest_item(&s);
             if d2 > max_pair2 {
                 continue;
             }
-            let n = target_normals[j];
+            // Both ends on planes that agree: a point near an edge paired with the other
+            // face's points would pull the fit along the edge.
+            let (Some(n), Some(ns)) = (target_normals[j], ns) else {
+                continue;
+            };
+            if (t.r * ns).dot(&n).abs() < MIN_NORMAL_COSINE {
+                continue;
+            }
             let r = (v(s) - v(target[j])).dot(&n);
             let c = v(s).cross(&n);
             let jac = Vector6::new(c.x, c.y, c.z, n.x, n.y, n.z);
@@ -161,10 +221,26 @@ pub fn register(
         let x = a.cholesky().ok_or(IcpError::Degenerate)?.solve(&b);
         let w = Vector3::new(x[0], x[1], x[2]);
         let dt = Vector3::new(x[3], x[4], x[5]);
-        let r = Rotation3::new(w).into_inner();
-        t = Rigid { r, t: dt }.after(&t);
+        if best.is_none_or(|b| rms < b.0 * (1.0 - o.relative_rms)) {
+            best = Some((rms, t, it, pairs));
+            stalled = 0;
+        } else {
+            stalled += 1;
+        }
+        t = Rigid { r: Rotation3::new(w).into_inner(), t: dt }.after(&t);
         step = w.norm().max(dt.norm());
-        if step < o.tolerance {
+        let settled = (last_rms - rms).abs() <= o.relative_rms * rms;
+        last_rms = rms;
+        if stalled >= STALLED_STEPS && step < SMALL_STEP {
+            let (rms_m, transform, iterations, pairs) = best.expect("set above");
+            return Ok(Alignment {
+                transform,
+                rms_m,
+                iterations,
+                pairs,
+            });
+        }
+        if step < o.tolerance || settled {
             return Ok(Alignment {
                 transform: t,
                 rms_m: rms,
@@ -220,6 +296,7 @@ mod tests {
             max_pair_m: 0.1,
             max_iterations: 60,
             tolerance: 1e-9,
+            relative_rms: 1e-7,
         };
         let a = register(&source, &target, Rigid::identity(), &o).unwrap();
         // The found motion undoes `truth`.
@@ -241,6 +318,7 @@ mod tests {
             max_pair_m: 0.1,
             max_iterations: 30,
             tolerance: 1e-9,
+            relative_rms: 1e-7,
         };
         assert_eq!(
             register(&d, &d, Rigid::identity(), &o),

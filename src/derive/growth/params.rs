@@ -34,7 +34,7 @@ fn default_occupied_above() -> f64 {
     0.02
 }
 fn default_min_shoot() -> f64 {
-    0.03
+    0.05
 }
 
 fn parse_box<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<BoundingBox>, D::Error> {

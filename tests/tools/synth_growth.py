@@ -1,0 +1,137 @@
+#!/usr/bin/env python3
+"""synth_growth.py - scan timesteps of a growing plant in a pot with exact truth, as LAS files.
+
+Usage:
+  python synth_growth.py OUT [--seed 0] [--shoots 2,3,4] [--points 60000]
+                         [--motion RX,RY,RZ,TX,TY,TZ] [--pair T0.parquet,T1.parquet]
+
+Timestep k (OUT/t{k}/plant.las) is a floor (0.8 x 0.8 m), a pot (cylinder r 0.1 m, 0.12 m
+high) and a target box on the floor (the static scene), and a plant: a vertical stem from the
+pot's top and `shoots[k]` side shoots (each tip a shoot; the stem's apex one more), sampled on
+their surfaces with Gaussian noise. Timestep k > 0 is the whole scene moved by the rigid motion
+--motion (degrees about x, y, z applied in that order, then mm) k times: what ICP on the static
+region must undo. --pair converts make_growth_pair.py's two Parquet files instead: OUT/t0 and
+OUT/t1 hold them unchanged.
+
+LAS 1.2, point format 0, scale 1e-6 m (coordinates as the archive stores them; compare against
+the archive's points, not these floats). OUT/truth.json: per timestep the tips, the height of
+the first fork above the stem's base, the longest stem-to-tip path, and the motion as a 4x4
+world-to-first-timestep matrix.
+"""
+import argparse, json, os, struct
+import numpy as np
+
+SCALE = 1e-6
+
+
+def write_las(path, pts):
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    lo = np.floor(pts.min(axis=0))
+    q = np.round((pts - lo) / SCALE).astype(np.int64)
+    assert q.max() < 2**31, "scene too large for the scale"
+    rec = np.zeros(len(pts), dtype=[("x", "<i4"), ("y", "<i4"), ("z", "<i4"), ("i", "<u2"),
+                                     ("bits", "u1"), ("cls", "u1"), ("ang", "i1"), ("ud", "u1"),
+                                     ("src", "<u2")])
+    rec["x"], rec["y"], rec["z"] = q[:, 0], q[:, 1], q[:, 2]
+    rec["i"], rec["bits"], rec["cls"] = 1000, 0b001001, 1
+    stored = q * SCALE + lo
+    hi, lo_b = stored.max(axis=0), stored.min(axis=0)
+    header = struct.pack(
+        "<4sHHIHH8sBB32s32sHHHIIBHI5I3d3d6d",
+        b"LASF", 0, 0, 0, 0, 0, bytes(8), 1, 2, b"synth_growth".ljust(32, b"\0"),
+        b"synth_growth.py".ljust(32, b"\0"), 1, 2017, 227, 227, 0, 0, 20, len(pts),
+        len(pts), 0, 0, 0, 0, SCALE, SCALE, SCALE, *lo,
+        hi[0], lo_b[0], hi[1], lo_b[1], hi[2], lo_b[2])
+    with open(path, "wb") as f:
+        f.write(header + rec.tobytes())
+
+
+def cylinder(rng, a, d, length, r, n, noise):
+    d = d / np.linalg.norm(d)
+    helper = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
+    e1 = np.cross(d, helper); e1 /= np.linalg.norm(e1); e2 = np.cross(d, e1)
+    u, phi = rng.random(n) * length, rng.uniform(0, 2 * np.pi, n)
+    p = a + u[:, None] * d + r * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+    return p + rng.normal(0, noise, p.shape)
+
+
+def static_scene(rng, n, noise):
+    nf, npot, nbox = n // 2, n // 3, n - n // 2 - n // 3
+    floor = np.column_stack([rng.uniform(-0.4, 0.4, nf), rng.uniform(-0.4, 0.4, nf), np.zeros(nf)])
+    floor = floor[np.hypot(floor[:, 0], floor[:, 1]) > 0.1]           # under the pot: unseen
+    pot = cylinder(rng, np.array([0, 0, 0.0]), np.array([0, 0, 1.0]), 0.12, 0.1, npot, noise)
+    # A 0.12 x 0.06 x 0.08 m box at (0.22, -0.2): faces sampled by area.
+    size, corner = np.array([0.12, 0.06, 0.08]), np.array([0.16, -0.23, 0.0])
+    faces = []
+    for axis in range(3):
+        for side in (0.0, 1.0):
+            if axis == 2 and side == 0.0:
+                continue
+            m = nbox // 5
+            f = rng.random((m, 3)) * size
+            f[:, axis] = side * size[axis]
+            faces.append(corner + f)
+    box = np.vstack(faces) + rng.normal(0, noise, (5 * (nbox // 5), 3))
+    return np.vstack([floor, pot, box])
+
+
+def plant(rng, shoots, n, noise):
+    base, stem_len = np.array([0, 0, 0.12]), 0.6
+    pieces = [(base, np.array([0, 0, 1.0]), stem_len, 0.01)]
+    heights = np.linspace(0.2, 0.45, max(shoots, 1))[:shoots]
+    longest = stem_len
+    for i, h in enumerate(heights):
+        az = 2 * np.pi * i / max(shoots, 1) * 0.75 + 0.3
+        tilt = np.deg2rad(50)
+        d = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
+        length = 0.16 + 0.04 * rng.random()
+        pieces.append((base + np.array([0, 0, h]), d, length, 0.005))
+        longest = max(longest, h + length)
+    area = np.array([p[2] * p[3] for p in pieces])
+    counts = np.maximum((n * area / area.sum()).astype(int), 1)
+    pts = np.vstack([cylinder(rng, a, d, L, r, c, noise) for (a, d, L, r), c in zip(pieces, counts)])
+    first_fork = float(heights[0]) if shoots else None
+    return pts, dict(tips=shoots + 1, first_fork_height_m=first_fork, longest_path_m=longest)
+
+
+def rotation(deg):
+    rx, ry, rz = np.deg2rad(deg)
+    X = np.array([[1, 0, 0], [0, np.cos(rx), -np.sin(rx)], [0, np.sin(rx), np.cos(rx)]])
+    Y = np.array([[np.cos(ry), 0, np.sin(ry)], [0, 1, 0], [-np.sin(ry), 0, np.cos(ry)]])
+    Z = np.array([[np.cos(rz), -np.sin(rz), 0], [np.sin(rz), np.cos(rz), 0], [0, 0, 1]])
+    return Z @ Y @ X
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out"); ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--shoots", default="2,3,4"); ap.add_argument("--points", type=int, default=60000)
+    ap.add_argument("--motion", default="0,0,0,0,0,0"); ap.add_argument("--noise", type=float, default=0.0003)
+    ap.add_argument("--pair")
+    a = ap.parse_args()
+    if a.pair:
+        import pyarrow.parquet as pq
+        for k, path in enumerate(a.pair.split(",")):
+            t = pq.read_table(path, columns=["x", "y", "z"])
+            pts = np.column_stack([t[c].to_numpy() for c in "xyz"])
+            write_las(os.path.join(a.out, f"t{k}", "plant.las"), pts)
+        return
+    rng = np.random.default_rng(a.seed)
+    m = [float(v) for v in a.motion.split(",")]
+    R1, t1 = rotation(m[:3]), np.array(m[3:]) / 1000.0
+    truth = dict(seed=a.seed, timesteps=[])
+    R, t = np.eye(3), np.zeros(3)
+    for k, shoots in enumerate(int(s) for s in a.shoots.split(",")):
+        scene = static_scene(rng, a.points // 3, a.noise)
+        p, info = plant(rng, shoots, a.points - len(scene), a.noise)
+        pts = np.vstack([scene, p]) @ R.T + t                          # scanned in frame k
+        write_las(os.path.join(a.out, f"t{k}", "plant.las"), pts)
+        inv = np.eye(4); inv[:3, :3] = R.T; inv[:3, 3] = -R.T @ t       # back to timestep 0
+        truth["timesteps"].append(dict(timestep=k, points=len(pts), **info, to_first=inv.tolist()))
+        R, t = R1 @ R, R1 @ t + t1
+    with open(os.path.join(a.out, "truth.json"), "w") as f:
+        json.dump(truth, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
