@@ -162,6 +162,11 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             | RenderCommand::Timeline { .. }),
         ) => super::growth::render(&dir, r, g.json),
         Command::Render(r) => super::formation::render(r, g.json),
+        Command::C2c {
+            reference,
+            compared,
+            threads,
+        } => super::growth::c2c(reference, compared, *threads, g.json),
         Command::Derive(DeriveCommand::Growth(args)) => {
             super::growth::derive(&dir, args, txn_opts("derive"), g.json)
         }

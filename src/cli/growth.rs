@@ -145,3 +145,22 @@ pub fn render(dir: &Path, cmd: &RenderCommand, json: bool) -> CliResult {
     }
     Ok(EXIT_OK)
 }
+
+pub fn c2c(reference: &Path, compared: &Path, threads: Option<usize>, json: bool) -> CliResult {
+    let threads = threads.unwrap_or_else(crate::util::cores).max(1);
+    let r = crate::derive::growth::c2c::between_files(reference, compared, threads)
+        .map_err(|e| super::CliError::Usage(e.to_string()))?;
+    if json {
+        println!("{}", serde_json::to_string(&r).expect("reports serialise"));
+    } else {
+        match &r.summary {
+            None => println!("no points to compare"),
+            Some(s) => println!(
+                "{} points against {}: mean {:.6} m, median {:.6} m, p95 {:.6} m, max {:.6} m (load {:.2} s, build {:.2} s, query {:.2} s on {threads} threads)",
+                s.count, r.count_reference, s.mean_m, s.median_m, s.p95_m, s.max_m,
+                r.load_seconds, r.build_seconds, r.query_seconds
+            ),
+        }
+    }
+    Ok(EXIT_OK)
+}

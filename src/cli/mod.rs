@@ -191,6 +191,15 @@ pub enum Command {
     Repair,
     /// Run a pipeline file: ingest what is new in its sources, in one archive commit.
     Run(RunArgs),
+    /// Cloud-to-cloud distances between two Parquet point files (x, y, z float64): for every
+    /// point of COMPARED its exact distance to the nearest point of REFERENCE (k-d tree).
+    C2c {
+        reference: PathBuf,
+        compared: PathBuf,
+        /// Threads (default: the machine's cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Recompute a derived product from the newest archive version (one archive commit).
     #[command(subcommand)]
     Derive(DeriveCommand),

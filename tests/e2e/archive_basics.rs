@@ -450,7 +450,7 @@ fn schema_command_prints_every_table() {
     let d = tempfile::tempdir().unwrap();
     let a = d.path().join("x");
     let all: serde_json::Value = serde_json::from_str(&ok(&a, &["schema", "--json"], 0)).unwrap();
-    assert_eq!(all.as_array().unwrap().len(), 17);
+    assert_eq!(all.as_array().unwrap().len(), 18);
     assert!(all
         .as_array()
         .unwrap()

@@ -177,18 +177,20 @@ fn change_and_volumes_equal_scipy_and_numpy_and_tiles_change_nothing() {
     assert_eq!(f(r, "occupied_voxels"), reference["voxels_b"].as_f64().unwrap());
     assert!((f(r, "grown_volume_m3") - reference["grown"].as_f64().unwrap() * v3).abs() < 1e-12);
     assert!((f(r, "lost_volume_m3") - reference["lost"].as_f64().unwrap() * v3).abs() < 1e-12);
-    // The hull to the voxel: inside scipy's, by at most its area times a voxel.
+    // The hull to the voxel: the occupied voxels' hull holds scipy's, by less than its area
+    // times a voxel's diagonal.
     let (hull, exact, area) = (
         f(r, "hull_volume_m3"),
         reference["hull_volume"].as_f64().unwrap(),
         reference["hull_area"].as_f64().unwrap(),
     );
-    assert!(hull <= exact * (1.0 + 1e-9) && hull >= exact - area * 0.01, "{hull} against {exact}");
-    for k in ["occupied_voxels", "grown_volume_m3", "tips"] {
+    assert!(
+        hull >= exact * (1.0 - 1e-9) && hull <= exact + area * 0.01 * 3f64.sqrt(),
+        "{hull} against {exact} (area {area})"
+    );
+    for k in ["occupied_voxels", "grown_volume_m3", "hull_volume_m3", "tips"] {
         assert_eq!(rows[1][k], tiled_rows[1][k], "{k}");
     }
-    // Points with equal extremes in a column may be met in another order.
-    assert!((f(&tiled_rows[1], "hull_volume_m3") / hull - 1.0).abs() < 1e-12);
 }
 
 /// Residual of our world-to-first transform against the truth's: (degrees, metres).

@@ -51,6 +51,13 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
     );
     let growth = fixture("growth/tower.jsonl");
     ok(&a, &["ingest", "growth", growth.to_str().unwrap()], 0);
+    // Derived growth (a partition overwrite of growth_metrics and height_maps) reads alike.
+    // The LAZ timestep lies in UTM, far from the E57 ones: cropped away (points 0, nulls).
+    ok(
+        &a,
+        &["derive", "growth", "--site", "lab", "--voxel", "0.05", "--crop=-1000,-1000,-1000:1000,1000,1000"],
+        0,
+    );
     // An exported version is read the same way: its tables are Delta tables of their own.
     let exported = d.path().join("exported");
     ok(&a, &["export", exported.to_str().unwrap()], 0);
@@ -70,7 +77,7 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
         );
         let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
         assert_eq!(last["agree"], serde_json::json!(true), "{out}");
-        assert_eq!(last["tables"].as_u64(), Some(17), "{out}");
+        assert_eq!(last["tables"].as_u64(), Some(18), "{out}");
     }
     assert_same(&content(&exported), &content(&a), "the exported archive");
     ok(&exported, &["verify"], 0);

@@ -8,6 +8,22 @@ use crate::archive::layout::FileSink;
 use crate::archive::{ArchiveError, Result};
 use crate::schema::TableSchema;
 
+/// Rows per row group of `points` (64 Ki): a box of 1 % of a scan's volume then reads a few
+/// per cent of its rows, not the quarter that groups of 1 M rows cost.
+pub const POINTS_GROUP_ROWS: usize = 1 << 16;
+
+/// Rows per data file (1 Mi): files stay few for the Delta log and engines that skip by file.
+const FILE_ROWS: u64 = 1 << 20;
+
+/// Rows per row group: [`POINTS_GROUP_ROWS`], or `FLORARCH_ROW_GROUP_ROWS` when set.
+fn points_group_rows() -> usize {
+    if std::env::var_os("FLORARCH_ROW_GROUP_ROWS").is_some() {
+        crate::archive::row_group_rows()
+    } else {
+        POINTS_GROUP_ROWS
+    }
+}
+
 /// Rows per batch of the merge (a batch of all columns stays within a core's 2 MiB cache
 /// while it is encoded; 65,536 measured no faster and held 25 MiB more).
 const POINTS_BATCH_ROWS: usize = 16_384;
@@ -85,9 +101,11 @@ fn write_range(
         out,
         shared: SharedColumns::new(out.sha, POINTS_BATCH_ROWS),
         file: None,
+        in_group: false,
+        file_rows: FILE_ROWS,
         written: vec![],
     };
-    let mut groups = group::Grouper::new(crate::archive::row_group_rows());
+    let mut groups = group::Grouper::new(points_group_rows());
     let mut cut = vec![];
     for rows in order::merge(runs, range, POINTS_BATCH_ROWS).map_err(sort_err)? {
         groups.push(rows.map_err(sort_err)?, &mut cut);
@@ -95,14 +113,20 @@ fn write_range(
     }
     groups.finish(&mut cut);
     files.take(cut.drain(..))?;
+    if let Some(w) = files.file.take() {
+        files.written.push(w.finish()?);
+    }
     Ok(files.written)
 }
 
-/// Grouped rows into data files: a new file per group.
+/// Grouped rows into data files: row groups as the grouper cuts them, a new file once one
+/// holds `file_rows` (so a timestep is a few files whose Delta statistics still prune).
 struct Files<'a> {
     out: &'a File<'a>,
     shared: SharedColumns,
     file: Option<DataFileWriter>,
+    in_group: bool,
+    file_rows: u64,
     written: Vec<WrittenFile>,
 }
 
@@ -114,10 +138,13 @@ impl Files<'_> {
                     if self.file.is_none() {
                         let mut w = self.out.files.create(self.out.table, self.out.partition)?;
                         w.set_constant("source_sha256", self.out.sha)?;
-                        w.begin_group(self.out.encoders)?;
                         self.file = Some(w);
                     }
                     let w = self.file.as_mut().expect("created above");
+                    if !self.in_group {
+                        w.begin_group(self.out.encoders)?;
+                        self.in_group = true;
+                    }
                     let batch =
                         block::file_batch(w.schema(), &rows, self.out.sha, &mut self.shared)
                             .map_err(|e| ArchiveError::Rows {
@@ -127,8 +154,15 @@ impl Files<'_> {
                     w.write(&batch)?;
                 }
                 group::Out::EndGroup => {
-                    if let Some(w) = self.file.take() {
-                        self.written.push(w.finish()?);
+                    if let Some(w) = self.file.as_mut() {
+                        if self.in_group {
+                            w.end_group()?;
+                            self.in_group = false;
+                        }
+                        if w.rows() >= self.file_rows {
+                            let w = self.file.take().expect("open");
+                            self.written.push(w.finish()?);
+                        }
                     }
                 }
             }

@@ -130,6 +130,7 @@ pub struct Previous<'a> {
 pub fn change(
     prev: &Previous<'_>,
     cur: &Cloud,
+    cur_rows: u64,
     cur_bounds: Option<BoundingBox>,
     tiling: Tiling,
     threads: usize,
@@ -144,7 +145,8 @@ pub fn change(
         cur.for_each_batch(None, threads, |b| on_cur(b))?;
         return Ok(vec![]);
     };
-    let mut distances = Vec::new();
+    // One per point of `cur`: allocated once (doubling would briefly hold 1.5 times as much).
+    let mut distances = Vec::with_capacity(cur_rows as usize);
     if prev.rows <= tiling.max_points {
         let reference = Reference::build(&prev.cloud.collect(None, threads)?).map_err(tree_err)?;
         crate::util::release_free_memory();
@@ -247,6 +249,62 @@ fn resolve_far(prev: &Cloud, far: &[([f64; 3], f64)], threads: usize) -> Result<
     let reference = Reference::build(&refs).map_err(Far::Tree)?;
     let queries: Vec<[f64; 3]> = far.iter().map(|f| f.0).collect();
     Ok(reference.distances(&queries, threads))
+}
+
+/// A plain cloud-to-cloud run between two Parquet files (x, y, z float64), as
+/// `florarch c2c` and the benchmark run it: each phase timed.
+#[derive(Debug, Clone, Serialize)]
+pub struct FilesReport {
+    pub count_reference: u64,
+    pub summary: Option<Summary>,
+    pub load_seconds: f64,
+    pub build_seconds: f64,
+    /// Queries only (the compared file's decoding excluded).
+    pub query_seconds: f64,
+    pub threads: usize,
+}
+
+/// For every point of `compared`, the distance to the nearest point of `reference`; the
+/// compared file is streamed a batch at a time.
+pub fn between_files(
+    reference: &std::path::Path,
+    compared: &std::path::Path,
+    threads: usize,
+) -> Result<FilesReport, CloudError> {
+    let cloud = |p: &std::path::Path| Cloud {
+        site: String::new(),
+        timestep: 0,
+        files: vec![p.to_path_buf()],
+        transform: super::cloud::Rigid::identity(),
+        crop: None,
+    };
+    let t0 = std::time::Instant::now();
+    let refs = cloud(reference).collect(None, threads)?;
+    let load_seconds = t0.elapsed().as_secs_f64();
+    let t1 = std::time::Instant::now();
+    let tree = Reference::build(&refs).map_err(|m| CloudError {
+        path: reference.to_path_buf(),
+        message: m,
+    })?;
+    let build_seconds = t1.elapsed().as_secs_f64();
+    let count_reference = refs.len() as u64;
+    drop(refs);
+    let mut d = Vec::new();
+    let mut query_seconds = 0.0;
+    cloud(compared).for_each_batch(None, threads, |b| {
+        let t = std::time::Instant::now();
+        d.extend(tree.distances(b, threads));
+        query_seconds += t.elapsed().as_secs_f64();
+        Ok(())
+    })?;
+    Ok(FilesReport {
+        count_reference,
+        summary: summarize(&mut d),
+        load_seconds,
+        build_seconds,
+        query_seconds,
+        threads,
+    })
 }
 
 #[cfg(test)]

@@ -271,7 +271,7 @@ pub fn compute(
                 halo_m: (4.0 * p.voxel).max(0.05),
             };
             Some(
-                c2c::change(&previous, &cur, cur_bounds, tiling, threads, &mut push)
+                c2c::change(&previous, &cur, steps[i].rows, cur_bounds, tiling, threads, &mut push)
                     .map_err(cloud_err(t))?,
             )
         };

@@ -200,7 +200,7 @@ fn draw_map(
         )))?;
         c.draw_series(std::iter::once(Text::new(
             format!("{bar} m"),
-            (bx, by + 0.015 * (yr.end - yr.start)),
+            (bx, by + 0.05 * (yr.end - yr.start)),
             ("sans-serif", 16),
         )))?;
         legend(&side).map_err(|e| e.to_string())?;
@@ -420,6 +420,15 @@ pub fn render_timeline(site: &str, points: &[TimelinePoint], path: &Path) -> Res
                 .build_cartesian_2d(xr.clone(), 0.0..ymax)?;
             c.configure_mesh()
                 .x_desc("timestep")
+                .x_labels(points.len().clamp(2, 25) + 2)
+                // Timesteps are whole numbers: no label between them.
+                .x_label_formatter(&|v| {
+                    if (v - v.round()).abs() < 1e-6 {
+                        format!("{}", v.round())
+                    } else {
+                        String::new()
+                    }
+                })
                 .y_desc(*ylabel)
                 .label_style(("sans-serif", 14))
                 .draw()?;

@@ -182,44 +182,6 @@ pub struct Cell {
     pub points: u64,
 }
 
-/// The extreme points of voxel columns along each axis: every point of the cloud lies within
-/// one voxel of their convex hull, so the hull of these is the cloud's hull to the voxel.
-#[derive(Debug, Default)]
-struct HullCandidates {
-    columns: [HashMap<(i64, i64), ([f64; 3], [f64; 3])>; 3],
-}
-
-impl HullCandidates {
-    #[inline]
-    fn push(&mut self, i: [i64; 3], p: [f64; 3]) {
-        for (axis, columns) in self.columns.iter_mut().enumerate() {
-            let (a, b) = ((axis + 1) % 3, (axis + 2) % 3);
-            columns
-                .entry((i[a], i[b]))
-                .and_modify(|(lo, hi)| {
-                    if p[axis] < lo[axis] {
-                        *lo = p;
-                    }
-                    if p[axis] > hi[axis] {
-                        *hi = p;
-                    }
-                })
-                .or_insert((p, p));
-        }
-    }
-
-    fn points(self) -> Vec<[f64; 3]> {
-        let mut v: Vec<[f64; 3]> = self
-            .columns
-            .into_iter()
-            .flat_map(|c| c.into_values().flat_map(|(lo, hi)| [lo, hi]))
-            .collect();
-        v.sort_by(|a, b| a.partial_cmp(b).expect("finite"));
-        v.dedup();
-        v
-    }
-}
-
 /// What one pass over a timestep's points accumulates.
 #[derive(Debug)]
 pub struct Accumulator {
@@ -230,7 +192,6 @@ pub struct Accumulator {
     sum: [f64; 3],
     min: [f64; 3],
     max: [f64; 3],
-    hull: HullCandidates,
     cells: HashMap<(i32, i32), Cell>,
     /// Lowest z inside the static region, if one is given.
     static_region: Option<crate::query::bbox::BoundingBox>,
@@ -268,7 +229,6 @@ impl Accumulator {
             sum: [0.0; 3],
             min: [f64::MAX; 3],
             max: [f64::MIN; 3],
-            hull: HullCandidates::default(),
             cells: HashMap::new(),
             static_region,
             static_min_z: f64::MAX,
@@ -279,7 +239,6 @@ impl Accumulator {
     pub fn push(&mut self, batch: &[[f64; 3]]) -> Result<(), OutOfGrid> {
         for &p in batch {
             self.keys.push(self.grid.key(p)?);
-            self.hull.push(self.grid.index(p), p);
             self.points += 1;
             for a in 0..3 {
                 self.sum[a] += p[a];
@@ -312,7 +271,6 @@ impl Accumulator {
 
     pub fn finish(self) -> Occupancy {
         let n = self.points;
-        let candidates = self.hull.points();
         let mut cells: Vec<_> = self.cells.into_iter().collect();
         cells.sort_by_key(|(k, _)| *k);
         let base_z_m = if self.static_points > 0 {
@@ -320,13 +278,14 @@ impl Accumulator {
         } else {
             (n > 0).then_some(self.min[2])
         };
+        let voxels = self.keys.finish();
         Occupancy {
             points: n,
-            voxels: self.keys.finish(),
+            hull_volume_m3: hull_volume_of_voxels(&self.grid, &voxels),
+            voxels,
             min: self.min,
             max: self.max,
             centroid: self.sum.map(|s| s / n.max(1) as f64),
-            hull_volume_m3: hull_volume(&candidates),
             base_z_m,
             static_points: self.static_points,
             cells,
@@ -334,21 +293,92 @@ impl Accumulator {
     }
 }
 
-/// The volume of the convex hull of `points` (None when they span no volume).
-pub fn hull_volume(points: &[[f64; 3]]) -> Option<f64> {
+/// The volume of the convex hull of the occupied voxels (their corners): it holds every point
+/// and exceeds the points' hull by less than a voxel on each face. Keys sort by height, so a
+/// slab of voxels comes at once; a corner that is a vertex of the 3-D hull is a vertex of the
+/// 2-D hull of its slab's face (it is extreme in some direction, so within its plane too), so
+/// the 3-D hull is taken of those few corners, in memory of one slab at a time.
+pub fn hull_volume_of_voxels(grid: &VoxelGrid, set: &VoxelSet) -> Option<f64> {
+    let mut corners: Vec<[i64; 3]> = Vec::new();
+    let mut slab: Vec<(i64, i64)> = Vec::new();
+    let mut at = 0;
+    while at < set.len() {
+        let iz = grid.unkey(set.0[at])[2];
+        slab.clear();
+        while at < set.len() {
+            let i = grid.unkey(set.0[at]);
+            if i[2] != iz {
+                break;
+            }
+            // The four corners of the voxel's footprint.
+            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                slab.push((i[0] + dx, i[1] + dy));
+            }
+            at += 1;
+        }
+        for (x, y) in hull_2d(&mut slab) {
+            corners.push([x, y, iz]);
+            corners.push([x, y, iz + 1]);
+        }
+    }
+    hull_volume_on_grid(&corners).map(|v| v * grid.voxel_volume_m3())
+}
+
+/// The volume of the convex hull of integer points, exact (in cubed grid units): the hull's
+/// triangles from `chull`, their tetrahedra summed in integers, so that neither the order of
+/// its faces nor how it splits coplanar ones changes a digit.
+pub fn hull_volume_on_grid(points: &[[i64; 3]]) -> Option<f64> {
     if points.len() < 4 {
         return None;
     }
-    // Centred, so the hull's arithmetic does not lose digits to far coordinates.
-    let c: [f64; 3] =
-        std::array::from_fn(|a| points.iter().map(|p| p[a]).sum::<f64>() / points.len() as f64);
+    let lo: [i64; 3] = std::array::from_fn(|a| points.iter().map(|p| p[a]).min().expect("points"));
     let pts: Vec<Vec<f64>> = points
         .iter()
-        .map(|p| (0..3).map(|a| p[a] - c[a]).collect())
+        .map(|p| (0..3).map(|a| (p[a] - lo[a]) as f64).collect())
         .collect();
     let hull = chull::ConvexHullWrapper::try_new(&pts, None).ok()?;
-    let v = hull.volume();
-    (v.is_finite() && v > 0.0).then_some(v)
+    let (vertices, triangles) = hull.vertices_indices();
+    let at = |i: usize| -> [i128; 3] { std::array::from_fn(|a| vertices[i][a].round() as i128) };
+    let six_v: i128 = triangles
+        .chunks_exact(3)
+        .map(|t| {
+            let (a, b, c) = (at(t[0]), at(t[1]), at(t[2]));
+            a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+                + a[2] * (b[0] * c[1] - b[1] * c[0])
+        })
+        .sum();
+    let v = six_v.unsigned_abs() as f64 / 6.0;
+    (v > 0.0).then_some(v)
+}
+
+/// The vertices of the convex hull of grid points (Andrew's monotone chain: integers, so
+/// exact), counter-clockwise; `pts` is sorted and deduplicated in place.
+fn hull_2d(pts: &mut Vec<(i64, i64)>) -> Vec<(i64, i64)> {
+    pts.sort_unstable();
+    pts.dedup();
+    if pts.len() < 3 {
+        return pts.clone();
+    }
+    let cross = |o: (i64, i64), a: (i64, i64), b: (i64, i64)| {
+        (a.0 - o.0) as i128 * (b.1 - o.1) as i128 - (a.1 - o.1) as i128 * (b.0 - o.0) as i128
+    };
+    let mut hull: Vec<(i64, i64)> = Vec::with_capacity(2 * pts.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &(i64, i64)>> = if pass == 0 {
+            Box::new(pts.iter())
+        } else {
+            Box::new(pts.iter().rev())
+        };
+        for &p in iter {
+            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0 {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
 }
 
 #[cfg(test)]
@@ -367,6 +397,34 @@ mod tests {
         let n = VoxelGrid::neighbour(k, [1, -1, 0]).unwrap();
         let i = g.index(p);
         assert_eq!(g.unkey(n), [i[0] + 1, i[1] - 1, i[2]]);
+    }
+
+    #[test]
+    fn the_voxel_hull_is_exact_for_voxel_shapes() {
+        // An L of voxels in one slab plus a voxel above its corner: the hull of the corners.
+        let g = VoxelGrid::new(1.0, [0.0; 3]);
+        let mut keys: Vec<u64> = [[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [0, 2, 0], [0, 0, 1]]
+            .iter()
+            .map(|i: &[i64; 3]| g.key(i.map(|v| v as f64 + 0.5)).unwrap())
+            .collect();
+        keys.sort_unstable();
+        let v = hull_volume_of_voxels(&g, &VoxelSet(keys)).unwrap();
+        // The slab-by-slab corners give the hull of all the voxels' corners.
+        let mut all = vec![];
+        for (x, y, z) in [(0, 0, 0), (1, 0, 0), (2, 0, 0), (0, 1, 0), (0, 2, 0), (0, 0, 1)] {
+            for c in 0..8 {
+                all.push([x + (c & 1), y + (c >> 1 & 1), z + (c >> 2 & 1)]);
+            }
+        }
+        assert_eq!(v, hull_volume_on_grid(&all).unwrap());
+        // The slab alone is a prism of area 7 (the 3×3 square less the triangle (1,3)-(3,3)-
+        // (3,1)); the voxel above adds less than the 7 a second slab would.
+        assert!(v > 7.0 && v < 14.0, "{v}");
+        // A unit cube of corners: 1.
+        let cube: Vec<[i64; 3]> = (0..8).map(|c| [c & 1, c >> 1 & 1, c >> 2 & 1]).collect();
+        assert_eq!(hull_volume_on_grid(&cube), Some(1.0));
+        let mut sq = vec![(0, 0), (2, 0), (1, 1), (2, 2), (0, 2), (1, 0)];
+        assert_eq!(hull_2d(&mut sq), vec![(0, 0), (2, 0), (2, 2), (0, 2)]);
     }
 
     #[test]
@@ -400,8 +458,9 @@ mod tests {
         acc.push(&pts).unwrap();
         let o = acc.finish();
         assert_eq!(o.points, pts.len() as u64);
+        // The voxels' hull: x 0..0.25, y 0..0.15, z 0..0.35 (whole voxels).
         let hull = o.hull_volume_m3.unwrap();
-        assert!((hull - 0.2 * 0.1 * 0.3).abs() < 1e-12, "{hull}");
+        assert!((hull - 0.25 * 0.15 * 0.35).abs() < 1e-12, "{hull}");
         // x 0.005..0.205 in 5 cm voxels: 0..=4; y 0..=2; z 0..=6.
         assert_eq!(o.voxels.len(), 5 * 3 * 7);
         assert_eq!(o.cells.len(), 3 * 2);

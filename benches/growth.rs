@@ -1,0 +1,254 @@
+//! Growth-history benchmark (issue 17), release build, every tool as a process on the same
+//! two cores, rounds alternated, medians with their ranges:
+//!
+//! 1. cloud-to-cloud change, 2 M points against 2 M (../shared/tools/make_growth_pair.py):
+//!    `florarch c2c` against scipy's cKDTree (../shared/tools/peer_c2c_scipy.py, workers=2),
+//!    build + query time of each, wall time and peak RSS, the results compared;
+//! 2. `derive growth` of a 20 M-point timestep against a 20 M-point one (the pair at 20 M,
+//!    ingested as LAS): wall time and peak RSS (goal 1.5 GiB), whole and in tiles;
+//! 3. `derive growth` of an 18-timestep site of 6 M points a timestep
+//!    (tests/tools/synth_growth.py): time per timestep;
+//! 4. box pruning on a 3-scan E57 of 20 M records (16 M valid, ../shared/tools/make_big_e57.py):
+//!    rows read by boxes of 1 % of the bounding volume, and the ingest time, with row groups of
+//!    1 Mi rows (FLORARCH_ROW_GROUP_ROWS=1048576, the old layout) and of 64 Ki (the default).
+//!
+//!     cargo bench --bench growth     # FLORARCH_GROWTH_BENCH=c2c,big,site,box (all by default)
+//!
+//! Data is made once into $FLORARCH_GROWTH_BENCH_DIR (default /tmp/florarch-bench-growth;
+//! seeded) and reused. Needs the peers' venv (FLORARCH_PEERS_PYTHON).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+mod common;
+use common::*;
+
+const ROUNDS: usize = 5;
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_florarch")
+}
+
+fn run(cmd: &mut Command) -> Vec<u8> {
+    let o = cmd.output().unwrap();
+    assert!(
+        o.status.code().unwrap_or(9) <= 1,
+        "{cmd:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o.stdout
+}
+
+fn florarch(archive: &Path) -> Command {
+    let mut c = Command::new(bin());
+    c.arg("--archive").arg(archive);
+    c
+}
+
+fn synth_growth() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/synth_growth.py")
+}
+
+/// make_growth_pair.py at `points` into `dir` (kept when there).
+fn pair(dir: &Path, points: usize) -> (PathBuf, PathBuf) {
+    let (a, b) = (dir.join("t0.parquet"), dir.join("t1.parquet"));
+    if !b.exists() {
+        std::fs::create_dir_all(dir).unwrap();
+        let t = std::time::Instant::now();
+        run(Command::new(python())
+            .arg(shared().join("tools/make_growth_pair.py"))
+            .arg(&a)
+            .arg(&b)
+            .args(["--points", &points.to_string(), "--seed", "0"]));
+        eprintln!("{points}-point pair made in {:.0} s", t.elapsed().as_secs_f64());
+    }
+    (a, b)
+}
+
+/// An archive of `dir`'s LAS timesteps (t{k}/plant.las) as site `site` (kept when there).
+fn archive_of(dir: &Path, site: &str) -> PathBuf {
+    let archive = dir.join("archive");
+    if archive.join("florarch-archive.json").exists() {
+        return archive;
+    }
+    run(florarch(&archive).arg("init"));
+    let t = std::time::Instant::now();
+    let mut k = 0;
+    while dir.join(format!("t{k}")).is_dir() {
+        run(florarch(&archive).args(["ingest", "las", "--site", site, "--timestep"]).arg(k.to_string()).arg(dir.join(format!("t{k}/plant.las"))));
+        k += 1;
+    }
+    eprintln!("{k} timesteps ingested in {:.0} s", t.elapsed().as_secs_f64());
+    archive
+}
+
+/// A fresh copy of `archive` (so every round derives from scratch).
+fn copy_of(archive: &Path, to: &Path) -> PathBuf {
+    let _ = std::fs::remove_dir_all(to);
+    run(Command::new("cp").arg("-r").arg(archive).arg(to));
+    to.to_path_buf()
+}
+
+fn report(name: &str, v: Vec<f64>, unit: &str) -> f64 {
+    let (m, lo, hi) = median_range(v);
+    println!("  {name}: {m:.3} {unit} ({lo:.3}-{hi:.3})");
+    m
+}
+
+fn c2c(dir: &Path) {
+    let (a, b) = pair(&dir.join("pair2m"), 2_000_000);
+    let (mut ours, mut peer) = ((vec![], vec![], vec![]), (vec![], vec![], vec![]));
+    let (mut ours_json, mut peer_json) = (None, None);
+    for _ in 0..ROUNDS {
+        let (w, rss, out) = timed(Command::new(bin()).args(["--json", "c2c"]).arg(&a).arg(&b).args(["--threads", "2"]));
+        let v = last_json(&out);
+        ours.0.push(v["build_seconds"].as_f64().unwrap() + v["query_seconds"].as_f64().unwrap());
+        ours.1.push(w);
+        ours.2.push(rss);
+        ours_json = Some(v);
+        let (w, rss, out) = timed(Command::new(python()).arg(shared().join("tools/peer_c2c_scipy.py")).arg(&a).arg(&b).args(["--workers", "2"]));
+        let v = last_json(&out);
+        peer.0.push(v["build_seconds"].as_f64().unwrap() + v["query_seconds"].as_f64().unwrap());
+        peer.1.push(w);
+        peer.2.push(rss);
+        peer_json = Some(v);
+    }
+    let (o, p) = (ours_json.unwrap(), peer_json.unwrap());
+    println!("C2C 2 M against 2 M points, 2 threads / workers=2, {ROUNDS} alternated rounds:");
+    let ob = report("florarch c2c, build + query", ours.0, "s");
+    let pb = report("scipy cKDTree, build + query", peer.0, "s");
+    let ow = report("florarch c2c, wall (load included)", ours.1, "s");
+    let pw = report("scipy peer, wall (python start and load included)", peer.1, "s");
+    report("florarch peak RSS", ours.2, "MiB");
+    report("scipy peak RSS", peer.2, "MiB");
+    println!(
+        "  build + query {:.2}x faster than scipy (goal 4x: {}); wall {:.2}x",
+        pb / ob,
+        if pb / ob >= 4.0 { "met" } else { "NOT met" },
+        pw / ow
+    );
+    let s = &o["summary"];
+    for (ours, theirs) in [("mean_m", "mean"), ("median_m", "median"), ("p95_m", "p95"), ("max_m", "max")] {
+        let d = (s[ours].as_f64().unwrap() - p[theirs].as_f64().unwrap()).abs();
+        println!("  {theirs}: {:.9} m, |florarch - scipy| = {d:.1e} m", s[ours].as_f64().unwrap());
+        assert!(d <= 1e-9, "{theirs} differs by {d}");
+    }
+}
+
+fn big(dir: &Path) {
+    let d = dir.join("pair20m");
+    let (a, b) = pair(&d, 20_000_000);
+    if !d.join("t1/plant.las").exists() {
+        run(Command::new(python()).arg(synth_growth()).arg(&d).arg("--pair").arg(format!("{},{}", a.display(), b.display())));
+    }
+    let archive = archive_of(&d, "tree");
+    println!("derive growth, a 20 M-point timestep against a 20 M-point one:");
+    for (name, extra) in [("whole", None), ("tiles of 5 M", Some("5000000"))] {
+        let (mut wall, mut rss) = (vec![], vec![]);
+        for r in 0..2 {
+            let work = copy_of(&archive, &dir.join(format!("work-{r}")));
+            let mut cmd = florarch(&work);
+            cmd.args(["--json", "derive", "growth", "--site", "tree"]);
+            if let Some(t) = extra {
+                cmd.args(["--tile-points", t]);
+            }
+            let (w, m, _) = timed(&mut cmd);
+            wall.push(w);
+            rss.push(m);
+            let _ = std::fs::remove_dir_all(&work);
+        }
+        report(&format!("{name}: wall"), wall, "s");
+        let m = report(&format!("{name}: peak RSS"), rss, "MiB");
+        println!("  {name}: goal 1.5 GiB: {}", if m <= 1536.0 { "met" } else { "NOT met" });
+    }
+}
+
+fn site(dir: &Path) {
+    let d = dir.join("site18");
+    if !d.join("t17/plant.las").exists() {
+        let shoots: Vec<String> = (0..18).map(|k| (1 + k / 3).to_string()).collect();
+        let t = std::time::Instant::now();
+        run(Command::new(python()).arg(synth_growth()).arg(&d).args(["--seed", "1", "--points", "6000000", "--shoots", &shoots.join(",")]));
+        eprintln!("18 timesteps made in {:.0} s", t.elapsed().as_secs_f64());
+    }
+    let archive = archive_of(&d, "bonsai");
+    let (mut wall, mut rss) = (vec![], vec![]);
+    for r in 0..2 {
+        let work = copy_of(&archive, &dir.join(format!("work-{r}")));
+        let (w, m, out) = timed(florarch(&work).args(["--json", "derive", "growth", "--site", "bonsai"]));
+        assert_eq!(last_json(&out)["derive"]["timesteps_computed"], 18);
+        wall.push(w / 18.0);
+        rss.push(m);
+        let _ = std::fs::remove_dir_all(&work);
+    }
+    println!("derive growth, 18 timesteps of 6 M points (one commit), 2 rounds:");
+    report("per timestep", wall, "s");
+    report("peak RSS", rss, "MiB");
+}
+
+fn boxes(dir: &Path) {
+    let d = dir.join("box");
+    std::fs::create_dir_all(&d).unwrap();
+    let e57 = d.join("scans.e57");
+    if !e57.exists() {
+        run(Command::new(python()).arg(shared().join("tools/make_big_e57.py")).arg(&e57).args(["--points", "20000000", "--scans", "3", "--seed", "7", "--chunk", "100000"]));
+    }
+    let layouts = [("groups of 1 Mi rows (old)", Some("1048576")), ("groups of 64 Ki rows (default)", None)];
+    let mut ingest: Vec<Vec<f64>> = vec![vec![], vec![]];
+    for r in 0..3 {
+        for (i, (_, rows)) in layouts.iter().enumerate() {
+            let a = d.join(format!("archive-{i}"));
+            let _ = std::fs::remove_dir_all(&a);
+            run(florarch(&a).arg("init"));
+            let mut cmd = florarch(&a);
+            cmd.args(["ingest", "e57", "--site", "room", "--timestep", "0"]).arg(&e57);
+            match rows {
+                Some(n) => cmd.env("FLORARCH_ROW_GROUP_ROWS", n),
+                None => cmd.env_remove("FLORARCH_ROW_GROUP_ROWS"),
+            };
+            let (w, _, _) = timed(&mut cmd);
+            ingest[i].push(w);
+            let _ = r;
+        }
+    }
+    println!("box queries of 1 % of the bounding volume on a 3-scan E57 (20 M records, 16 M valid):");
+    for (i, (name, _)) in layouts.iter().enumerate() {
+        let a = d.join(format!("archive-{i}"));
+        let bounds = last_json(&run(florarch(&a).args(["--json", "query", "--format", "json", "SELECT min(x) x0, max(x) x1, min(y) y0, max(y) y1, min(z) z0, max(z) z1, count(*) n FROM points"])));
+        let b = &bounds[0];
+        let g = |k: &str| b[k].as_f64().unwrap();
+        let (lo, hi) = ([g("x0"), g("y0"), g("z0")], [g("x1"), g("y1"), g("z1")]);
+        let edge: Vec<f64> = (0..3).map(|i| (hi[i] - lo[i]) * 0.01f64.cbrt()).collect();
+        // Boxes centred on points of the cloud (every 1/9 of the rows, in curve order).
+        let n = g("n") as i64;
+        let mut shares = vec![];
+        for k in 1..=9 {
+            let c = last_json(&run(florarch(&a).args(["--json", "query", "--format", "json", &format!("SELECT x, y, z FROM points LIMIT 1 OFFSET {}", n * k / 10)])));
+            let c = [c[0]["x"].as_f64().unwrap(), c[0]["y"].as_f64().unwrap(), c[0]["z"].as_f64().unwrap()];
+            let min = format!("{},{},{}", c[0] - edge[0] / 2.0, c[1] - edge[1] / 2.0, c[2] - edge[2] / 2.0);
+            let max = format!("{},{},{}", c[0] + edge[0] / 2.0, c[1] + edge[1] / 2.0, c[2] + edge[2] / 2.0);
+            let v = last_json(&run(florarch(&a).args(["--json", "box", "--stats-only", "--min", &min, "--max", &max])));
+            let p = &v["pruning"];
+            shares.push(100.0 * p["rows_in_needed_groups"].as_f64().unwrap() / p["rows"].as_f64().unwrap());
+        }
+        println!("  {name}:");
+        report("rows read by a box (9 boxes)", shares.clone(), "%");
+        println!("    worst box {:.2} %; goal under 5 %", shares.iter().copied().fold(0.0, f64::max));
+        report("ingest e57 (3 alternated rounds)", ingest[i].clone(), "s");
+    }
+}
+
+fn main() {
+    let dir = PathBuf::from(std::env::var("FLORARCH_GROWTH_BENCH_DIR").unwrap_or("/tmp/florarch-bench-growth".into()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let parts = std::env::var("FLORARCH_GROWTH_BENCH").unwrap_or("c2c,big,site,box".into());
+    for part in parts.split(',') {
+        match part.trim() {
+            "c2c" => c2c(&dir),
+            "big" => big(&dir),
+            "site" => site(&dir),
+            "box" => boxes(&dir),
+            other => panic!("unknown part {other}"),
+        }
+    }
+}
