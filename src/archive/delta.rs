@@ -333,46 +333,27 @@ pub async fn reset_schema(
         .map_err(|e| ArchiveError::delta(&schema.name, e))
 }
 
-/// Replaces the rows of one partition (`column = value`), the others untouched.
-pub async fn overwrite_partition(
-    name: &str,
-    table: DeltaTable,
-    batches: Vec<arrow::array::RecordBatch>,
-    partition: (&str, &str),
-    writer_properties: parquet::file::properties::WriterProperties,
-    archive_version: u64,
-    run_id: &str,
-) -> Result<DeltaTable> {
-    let predicate = format!("{} = '{}'", partition.0, partition.1.replace('\'', "''"));
-    let table = table
-        .write(batches)
-        .with_save_mode(SaveMode::Overwrite)
-        .with_replace_where(predicate)
-        .with_writer_properties(writer_properties)
-        .with_commit_properties(commit_properties(archive_version, run_id))
-        .await
-        .map_err(|e| ArchiveError::delta(name, e))?;
-    checkpoint_if_due(name, &table).await?;
-    Ok(table)
-}
-
-/// Replaces a table's whole content with `batches` (one new version; the old files stay on
-/// disk for time travel). Used for derived tables, which are recomputed whole.
+/// Replaces a table's whole content with `batches`, or only partition `column = value`'s
+/// (one new version; the old files stay on disk for time travel). Used for derived tables,
+/// which are recomputed whole.
 pub async fn overwrite(
     name: &str,
     table: DeltaTable,
     batches: Vec<arrow::array::RecordBatch>,
+    partition: Option<(&str, &str)>,
     writer_properties: parquet::file::properties::WriterProperties,
     archive_version: u64,
     run_id: &str,
 ) -> Result<DeltaTable> {
-    let table = table
+    let mut write = table
         .write(batches)
         .with_save_mode(SaveMode::Overwrite)
         .with_writer_properties(writer_properties)
-        .with_commit_properties(commit_properties(archive_version, run_id))
-        .await
-        .map_err(|e| ArchiveError::delta(name, e))?;
+        .with_commit_properties(commit_properties(archive_version, run_id));
+    if let Some((column, value)) = partition {
+        write = write.with_replace_where(format!("{column} = '{}'", value.replace('\'', "''")));
+    }
+    let table = write.await.map_err(|e| ArchiveError::delta(name, e))?;
     checkpoint_if_due(name, &table).await?;
     Ok(table)
 }

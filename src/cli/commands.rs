@@ -191,16 +191,11 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
                     serde_json::json!({"version": version, "derive": report})
                 );
             } else {
-                let rows: Vec<String> = report
-                    .rows
-                    .iter()
-                    .map(|(t, n)| format!("{t}: {n} rows"))
-                    .collect();
                 println!(
                     "{} from archive version {}: {}; committed archive version {version}",
                     report.derivation,
                     report.archive_version_read,
-                    rows.join(", ")
+                    report.rows_text()
                 );
             }
             Ok(EXIT_OK)
@@ -534,15 +529,10 @@ fn print_run(r: &RunReport, json: bool) {
     );
     println!("{summary}");
     for d in &r.derived {
-        let rows: Vec<String> = d
-            .rows
-            .iter()
-            .map(|(t, n)| format!("{t}: {n} rows"))
-            .collect();
         println!(
-            "derived {} from the ingested readings: {}",
+            "derived {} from what was ingested: {}",
             d.derivation,
-            rows.join(", ")
+            d.rows_text()
         );
     }
     match (r.dry_run, r.archive_version) {

@@ -74,16 +74,11 @@ pub fn derive(dir: &Path, args: &GrowthArgs, opts: TxnOptions, json: bool) -> Cl
                 args.site, report.archive_version_read
             );
         } else {
-            let rows: Vec<String> = report
-                .rows
-                .iter()
-                .map(|(t, n)| format!("{t}: {n} rows"))
-                .collect();
             println!(
                 "growth of site {} from archive version {}: {computed} timesteps derived, {kept} kept; {} ({:.1} s); committed archive version {version}",
                 args.site,
                 report.archive_version_read,
-                rows.join(", "),
+                report.rows_text(),
                 report.seconds
             );
         }

@@ -94,6 +94,17 @@ pub struct DeriveReport {
     pub timesteps_kept: Option<usize>,
 }
 
+impl DeriveReport {
+    /// "table: N rows, ..." for people.
+    pub fn rows_text(&self) -> String {
+        self.rows
+            .iter()
+            .map(|(t, n)| format!("{t}: {n} rows"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
 /// Presence and occupancy from the ultrasonic readings (see [`occupancy`]).
 pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<DeriveReport> {
     let start = std::time::Instant::now();

@@ -139,31 +139,16 @@ impl<'a> Txn<'a> {
         self.table(table).await?;
         let t = self.tables.remove(table).expect("loaded above");
         let before = delta::active_files(table, &t).await?;
-        let t = match partition {
-            None => {
-                delta::overwrite(
-                    table,
-                    t,
-                    batches,
-                    writer_properties(),
-                    self.version,
-                    &self.run_id,
-                )
-                .await?
-            }
-            Some(p) => {
-                delta::overwrite_partition(
-                    table,
-                    t,
-                    batches,
-                    p,
-                    writer_properties(),
-                    self.version,
-                    &self.run_id,
-                )
-                .await?
-            }
-        };
+        let t = delta::overwrite(
+            table,
+            t,
+            batches,
+            partition,
+            writer_properties(),
+            self.version,
+            &self.run_id,
+        )
+        .await?;
         let after = delta::active_files(table, &t).await?;
         self.record_file_changes(table, &before, &after)?;
         if let Some(pin) = self.pins.get_mut(table) {

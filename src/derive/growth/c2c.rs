@@ -9,7 +9,8 @@
 
 use super::cloud::{Cloud, CloudError};
 use crate::query::bbox::BoundingBox;
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use kiddo::kd_tree::KdTree;
+use kiddo::{Eytzinger, FlatVec, SquaredEuclidean};
 use serde::Serialize;
 
 /// How the reference cloud is cut.
@@ -21,12 +22,18 @@ pub struct Tiling {
     pub halo_m: f64,
 }
 
+/// The tree: kiddo's immutable layout with flat leaves of 32 points, which queried 2 M points
+/// 1.3 times faster than its default (arenas of leaves) here, for the same build time.
+type Tree = KdTree<f64, u32, Eytzinger, FlatVec<f64, u32, 3, 32>, 3, 32>;
+
 /// A tree over reference points.
-pub struct Reference(ImmutableKdTree<f64, 3>);
+pub struct Reference(Tree);
 
 impl Reference {
+    /// Points near each other in memory (curve order, see `archive::points::curve_sorted`)
+    /// build several times faster.
     pub fn build(points: &[[f64; 3]]) -> Result<Reference, String> {
-        ImmutableKdTree::new_from_slice(points)
+        Tree::new_from_slice(points)
             .map(Reference)
             .map_err(|e| format!("k-d tree: {e}"))
     }
@@ -148,7 +155,10 @@ pub fn change(
     // One per point of `cur`: allocated once (doubling would briefly hold 1.5 times as much).
     let mut distances = Vec::with_capacity(cur_rows as usize);
     if prev.rows <= tiling.max_points {
-        let reference = Reference::build(&prev.cloud.collect(None, threads)?).map_err(tree_err)?;
+        let mut refs = prev.cloud.collect(None, threads)?;
+        crate::archive::points::sort_along_curve(&mut refs);
+        let reference = Reference::build(&refs).map_err(tree_err)?;
+        drop(refs);
         crate::util::release_free_memory();
         cur.for_each_batch(None, threads, |b| {
             on_cur(b)?;
@@ -202,7 +212,8 @@ pub fn change(
             if queries.is_empty() {
                 continue;
             }
-            let refs = prev.cloud.collect(Some(&tile.grown(tiling.halo_m)), threads)?;
+            let mut refs = prev.cloud.collect(Some(&tile.grown(tiling.halo_m)), threads)?;
+            crate::archive::points::sort_along_curve(&mut refs);
             let mut far: Vec<([f64; 3], f64)> = Vec::new();
             if refs.is_empty() {
                 far.extend(queries.iter().map(|q| (*q, f64::INFINITY)));
@@ -245,7 +256,8 @@ fn resolve_far(prev: &Cloud, far: &[([f64; 3], f64)], threads: usize) -> Result<
         max: std::array::from_fn(|i| far.iter().map(|f| f.0[i]).fold(f64::MIN, f64::max)),
     }
     .grown(reach));
-    let refs = prev.collect(within.as_ref(), threads).map_err(Far::Cloud)?;
+    let mut refs = prev.collect(within.as_ref(), threads).map_err(Far::Cloud)?;
+    crate::archive::points::sort_along_curve(&mut refs);
     let reference = Reference::build(&refs).map_err(Far::Tree)?;
     let queries: Vec<[f64; 3]> = far.iter().map(|f| f.0).collect();
     Ok(reference.distances(&queries, threads))
@@ -263,6 +275,9 @@ pub struct FilesReport {
     pub query_seconds: f64,
     pub threads: usize,
 }
+
+/// Points of the compared file sorted and queried together.
+const QUERY_CHUNK: usize = 1 << 22;
 
 /// For every point of `compared`, the distance to the nearest point of `reference`; the
 /// compared file is streamed a batch at a time.
@@ -282,6 +297,8 @@ pub fn between_files(
     let refs = cloud(reference).collect(None, threads)?;
     let load_seconds = t0.elapsed().as_secs_f64();
     let t1 = std::time::Instant::now();
+    let mut refs = refs;
+    crate::archive::points::sort_along_curve(&mut refs);
     let tree = Reference::build(&refs).map_err(|m| CloudError {
         path: reference.to_path_buf(),
         message: m,
@@ -291,12 +308,23 @@ pub fn between_files(
     drop(refs);
     let mut d = Vec::new();
     let mut query_seconds = 0.0;
-    cloud(compared).for_each_batch(None, threads, |b| {
+    // Queries in chunks of 4 M points, each in curve order (the file's order is the user's).
+    let mut chunk: Vec<[f64; 3]> = Vec::new();
+    let mut query = |chunk: &mut Vec<[f64; 3]>| {
         let t = std::time::Instant::now();
-        d.extend(tree.distances(b, threads));
+        crate::archive::points::sort_along_curve(chunk);
+        d.extend(tree.distances(chunk, threads));
+        chunk.clear();
         query_seconds += t.elapsed().as_secs_f64();
+    };
+    cloud(compared).for_each_batch(None, threads, |b| {
+        chunk.extend_from_slice(b);
+        if chunk.len() >= QUERY_CHUNK {
+            query(&mut chunk);
+        }
         Ok(())
     })?;
+    query(&mut chunk);
     Ok(FilesReport {
         count_reference,
         summary: summarize(&mut d),

@@ -280,6 +280,16 @@ mod tests {
             .collect()
     }
 
+    fn options(voxel_m: f64) -> IcpOptions {
+        IcpOptions {
+            voxel_m,
+            max_pair_m: 0.1,
+            max_iterations: 60,
+            tolerance: 1e-9,
+            relative_rms: 1e-7,
+        }
+    }
+
     #[test]
     fn recovers_a_known_rigid_motion() {
         let target = downsample(&corner(1, 200_000), 0.02);
@@ -291,13 +301,7 @@ mod tests {
         // The second timestep: other samples, moved by `truth`.
         let moved: Vec<[f64; 3]> = corner(2, 200_000).iter().map(|p| truth.apply(*p)).collect();
         let source = downsample(&moved, 0.02);
-        let o = IcpOptions {
-            voxel_m: 0.02,
-            max_pair_m: 0.1,
-            max_iterations: 60,
-            tolerance: 1e-9,
-            relative_rms: 1e-7,
-        };
+        let o = options(0.02);
         let a = register(&source, &target, Rigid::identity(), &o).unwrap();
         // The found motion undoes `truth`.
         let residual = a.transform.after(&truth);
@@ -313,13 +317,7 @@ mod tests {
             .filter(|p| p[2] == 0.0)
             .collect();
         let d = downsample(&floor, 0.05);
-        let o = IcpOptions {
-            voxel_m: 0.05,
-            max_pair_m: 0.1,
-            max_iterations: 30,
-            tolerance: 1e-9,
-            relative_rms: 1e-7,
-        };
+        let o = options(0.05);
         assert_eq!(
             register(&d, &d, Rigid::identity(), &o),
             Err(IcpError::Degenerate)
