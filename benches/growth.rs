@@ -5,12 +5,13 @@
 //!    `florarch c2c` against scipy's cKDTree (../shared/tools/peer_c2c_scipy.py, workers=2),
 //!    build + query time of each, wall time and peak RSS, the results compared;
 //! 2. `derive growth` of a 20 M-point timestep against a 20 M-point one (the pair at 20 M,
-//!    ingested as LAS): wall time and peak RSS (goal 1.5 GiB), whole and in tiles;
+//!    ingested as LAS): wall time and peak RSS (goal 1.5 GiB), as by default (tiles of at most
+//!    12 M reference points), in one tree, and in tiles of 5 M;
 //! 3. `derive growth` of an 18-timestep site of 6 M points a timestep
 //!    (tests/tools/synth_growth.py): time per timestep;
 //! 4. box pruning on a 3-scan E57 of 20 M records (16 M valid, ../shared/tools/make_big_e57.py):
 //!    rows read by boxes of 1 % of the bounding volume, and the ingest time, with row groups of
-//!    1 Mi rows (FLORARCH_ROW_GROUP_ROWS=1048576, the old layout) and of 64 Ki (the default).
+//!    1 Mi rows (FLORARCH_ROW_GROUP_ROWS=1048576, the old layout) and of 16 Ki (the default).
 //!
 //!     cargo bench --bench growth     # FLORARCH_GROWTH_BENCH=c2c,big,site,box (all by default)
 //!
@@ -143,7 +144,11 @@ fn big(dir: &Path) {
     }
     let archive = archive_of(&d, "tree");
     println!("derive growth, a 20 M-point timestep against a 20 M-point one:");
-    for (name, extra) in [("whole", None), ("tiles of 5 M", Some("5000000"))] {
+    for (name, extra) in [
+        ("default (tiles of at most 12 M)", None),
+        ("one tree (--tile-points 25000000)", Some("25000000")),
+        ("tiles of 5 M", Some("5000000")),
+    ] {
         let (mut wall, mut rss) = (vec![], vec![]);
         for r in 0..2 {
             let work = copy_of(&archive, &dir.join(format!("work-{r}")));
@@ -193,7 +198,7 @@ fn boxes(dir: &Path) {
     if !e57.exists() {
         run(Command::new(python()).arg(shared().join("tools/make_big_e57.py")).arg(&e57).args(["--points", "20000000", "--scans", "3", "--seed", "7", "--chunk", "100000"]));
     }
-    let layouts = [("groups of 1 Mi rows (old)", Some("1048576")), ("groups of 64 Ki rows (default)", None)];
+    let layouts = [("groups of 1 Mi rows (old)", Some("1048576")), ("groups of 16 Ki rows (default)", None)];
     let mut ingest: Vec<Vec<f64>> = vec![vec![], vec![]];
     for r in 0..3 {
         for (i, (_, rows)) in layouts.iter().enumerate() {
@@ -211,29 +216,30 @@ fn boxes(dir: &Path) {
             let _ = r;
         }
     }
-    println!("box queries of 1 % of the bounding volume on a 3-scan E57 (20 M records, 16 M valid):");
+    println!("box queries of 1 % of the bounding volume on a 3-scan E57 (20 M records, 16 M valid), centred on a 3x3x3 lattice (0.2, 0.5, 0.8 of each extent):");
     for (i, (name, _)) in layouts.iter().enumerate() {
         let a = d.join(format!("archive-{i}"));
-        let bounds = last_json(&run(florarch(&a).args(["--json", "query", "--format", "json", "SELECT min(x) x0, max(x) x1, min(y) y0, max(y) y1, min(z) z0, max(z) z1, count(*) n FROM points"])));
-        let b = &bounds[0];
-        let g = |k: &str| b[k].as_f64().unwrap();
-        let (lo, hi) = ([g("x0"), g("y0"), g("z0")], [g("x1"), g("y1"), g("z1")]);
+        let q = |sql: &str| last_json(&run(florarch(&a).args(["--json", "query", "--format", "json", sql])));
+        let b = q("SELECT min(x) x0, max(x) x1, min(y) y0, max(y) y1, min(z) z0, max(z) z1, count(*) n FROM points");
+        let g = |k: &str| b[0][k].as_f64().unwrap();
+        let (lo, hi, n) = ([g("x0"), g("y0"), g("z0")], [g("x1"), g("y1"), g("z1")], g("n"));
         let edge: Vec<f64> = (0..3).map(|i| (hi[i] - lo[i]) * 0.01f64.cbrt()).collect();
-        // Boxes centred on points of the cloud (every 1/9 of the rows, in curve order).
-        let n = g("n") as i64;
-        let mut shares = vec![];
-        for k in 1..=9 {
-            let c = last_json(&run(florarch(&a).args(["--json", "query", "--format", "json", &format!("SELECT x, y, z FROM points LIMIT 1 OFFSET {}", n * k / 10)])));
-            let c = [c[0]["x"].as_f64().unwrap(), c[0]["y"].as_f64().unwrap(), c[0]["z"].as_f64().unwrap()];
-            let min = format!("{},{},{}", c[0] - edge[0] / 2.0, c[1] - edge[1] / 2.0, c[2] - edge[2] / 2.0);
-            let max = format!("{},{},{}", c[0] + edge[0] / 2.0, c[1] + edge[1] / 2.0, c[2] + edge[2] / 2.0);
-            let v = last_json(&run(florarch(&a).args(["--json", "box", "--stats-only", "--min", &min, "--max", &max])));
+        let (mut read, mut inside) = (vec![], vec![]);
+        for f in 0..27 {
+            let at = [0.2, 0.5, 0.8];
+            let c: Vec<f64> = (0..3).map(|a| lo[a] + at[f / 3usize.pow(a as u32) % 3] * (hi[a] - lo[a])).collect();
+            let corner = |s: f64| (0..3).map(|a| (c[a] + s * edge[a] / 2.0).to_string()).collect::<Vec<_>>().join(",");
+            let v = last_json(&run(florarch(&a).args(["--json", "box", "--stats-only", "--min", &corner(-1.0), "--max", &corner(1.0)])));
             let p = &v["pruning"];
-            shares.push(100.0 * p["rows_in_needed_groups"].as_f64().unwrap() / p["rows"].as_f64().unwrap());
+            read.push(100.0 * p["rows_in_needed_groups"].as_f64().unwrap() / p["rows"].as_f64().unwrap());
+            let cond: Vec<String> = ["x", "y", "z"].iter().enumerate().map(|(a, ax)| format!("{ax} BETWEEN {} AND {}", c[a] - edge[a] / 2.0, c[a] + edge[a] / 2.0)).collect();
+            inside.push(100.0 * q(&format!("SELECT count(*) n FROM points WHERE {}", cond.join(" AND ")))[0]["n"].as_f64().unwrap() / n);
         }
         println!("  {name}:");
-        report("rows read by a box (9 boxes)", shares.clone(), "%");
-        println!("    worst box {:.2} %; goal under 5 %", shares.iter().copied().fold(0.0, f64::max));
+        report("points inside a box", inside, "%");
+        let worst = read.iter().copied().fold(0.0, f64::max);
+        report("rows read by a box", read, "%");
+        println!("    worst box {worst:.2} %; goal under 5 %: {}", if worst < 5.0 { "met" } else { "NOT met" });
         report("ingest e57 (3 alternated rounds)", ingest[i].clone(), "s");
     }
 }

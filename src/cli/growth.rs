@@ -35,7 +35,7 @@ pub struct GrowthArgs {
     #[arg(long, default_value_t = 0.05, allow_hyphen_values = true)]
     pub min_shoot: f64,
     /// Previous-timestep points above which change is computed in spatial tiles
-    /// (default 21 M: a 1.5 GiB peak).
+    /// (default 12 M: 20 M points against 20 M peak at 1.15 GiB).
     #[arg(long)]
     pub tile_points: Option<u64>,
 }

@@ -8,9 +8,11 @@ use crate::archive::layout::FileSink;
 use crate::archive::{ArchiveError, Result};
 use crate::schema::TableSchema;
 
-/// Rows per row group of `points` (64 Ki): a box of 1 % of a scan's volume then reads a few
-/// per cent of its rows, not the quarter that groups of 1 M rows cost.
-pub const POINTS_GROUP_ROWS: usize = 1 << 16;
+/// Rows per row group of `points` (16 Ki): a box of 1 % of a scan's volume then reads 1-4 %
+/// of its rows, not the 4-26 % that groups of 1 Mi rows cost (64 Ki: 1-9 %; `cargo bench
+/// --bench growth`). Scans are dense near the scanner and sparse far off: a group of a fixed
+/// row count covers a large cell where points are sparse, so groups must be small.
+pub const POINTS_GROUP_ROWS: usize = 1 << 14;
 
 /// Rows per data file (1 Mi): files stay few for the Delta log and engines that skip by file.
 const FILE_ROWS: u64 = 1 << 20;

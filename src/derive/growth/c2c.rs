@@ -152,14 +152,15 @@ pub fn change(
         cur.for_each_batch(None, threads, |b| on_cur(b))?;
         return Ok(vec![]);
     };
-    // One per point of `cur`: allocated once (doubling would briefly hold 1.5 times as much).
-    let mut distances = Vec::with_capacity(cur_rows as usize);
     if prev.rows <= tiling.max_points {
-        let mut refs = prev.cloud.collect(None, threads)?;
+        let refs = Vec::with_capacity(prev.rows as usize);
+        let mut refs = prev.cloud.collect_into(None, threads, refs)?;
         crate::archive::points::sort_along_curve(&mut refs);
         let reference = Reference::build(&refs).map_err(tree_err)?;
         drop(refs);
         crate::util::release_free_memory();
+        // One per point of `cur`, allocated once and after the tree's points are freed.
+        let mut distances = Vec::with_capacity(cur_rows as usize);
         cur.for_each_batch(None, threads, |b| {
             on_cur(b)?;
             distances.extend(reference.distances(b, threads));
@@ -172,6 +173,7 @@ pub fn change(
         min: std::array::from_fn(|i| pb.min[i].min(cb.min[i])),
         max: std::array::from_fn(|i| pb.max[i].max(cb.max[i])),
     };
+    let mut distances = Vec::with_capacity(cur_rows as usize);
     let tiles = prev.rows.div_ceil(tiling.max_points.max(1)) as f64 * 1.5;
     let (wx, wy) = (
         (all.max[0] - all.min[0]).max(1e-9),

@@ -285,7 +285,17 @@ impl Cloud {
         within: Option<&BoundingBox>,
         threads: usize,
     ) -> Result<Vec<[f64; 3]>, CloudError> {
-        let mut all = Vec::new();
+        self.collect_into(within, threads, Vec::new())
+    }
+
+    /// [`Cloud::collect`] into `all`, allocated by the caller: a vector grown by doubling
+    /// would briefly hold its old and its new buffer, up to three times the points.
+    pub fn collect_into(
+        &self,
+        within: Option<&BoundingBox>,
+        threads: usize,
+        mut all: Vec<[f64; 3]>,
+    ) -> Result<Vec<[f64; 3]>, CloudError> {
         self.for_each_batch(within, threads, |b| {
             all.extend_from_slice(b);
             Ok(())

@@ -187,6 +187,7 @@ pub fn compute(
             continue;
         }
         let t = steps[i].timestep;
+        let started = std::time::Instant::now();
         // The previous timestep's transform, when this one is aligned.
         let transform_of = |j: usize, found: &Vec<Option<Alignment>>| -> Option<Rigid> {
             found[j].map(|a| a.transform).or_else(|| {
@@ -282,7 +283,9 @@ pub fn compute(
                 source,
             });
         }
+        let passed = started.elapsed().as_secs_f64();
         let occ = acc.finish();
+        let finished = started.elapsed().as_secs_f64();
         let c2c = distances.and_then(|mut d| c2c::summarize(&mut d));
         let change_voxels = prev_voxels.as_ref().map(|pv| {
             (
@@ -313,6 +316,12 @@ pub fn compute(
             params_json: params_json.clone(),
             cells: occ.cells,
         };
+        tracing::debug!(
+            "growth of site {site}, timestep {t}: {} points, read and change {passed:.2} s, occupancy and hull {:.2} s, traits and summary {:.2} s",
+            metrics.points,
+            finished - passed,
+            started.elapsed().as_secs_f64() - finished
+        );
         out.computed.push(metrics);
         last_voxels = Some((i, occ.voxels));
         crate::util::release_free_memory();

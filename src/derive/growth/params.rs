@@ -86,14 +86,16 @@ pub struct GrowthParams {
     /// A branch shorter than this beyond its fork is not a shoot (m).
     #[serde(default = "default_min_shoot", rename = "min_shoot")]
     pub min_shoot_m: f64,
-    /// Reference points above which cloud-to-cloud change is computed in tiles (None: the
-    /// default, sized for a 1.5 GiB peak).
+    /// Reference points above which cloud-to-cloud change is computed in tiles (None:
+    /// [`DEFAULT_TILE_POINTS`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tile_points: Option<u64>,
 }
 
-/// Points of the previous timestep held in one k-d tree at most (~60 bytes each at the peak).
-pub const DEFAULT_TILE_POINTS: u64 = 21_000_000;
+/// Points of the previous timestep held in one k-d tree at most: building a tree briefly
+/// holds about 80 bytes a point (the points, kiddo's working copy and the tree), so a 20 M-point
+/// timestep in one tree peaked at 1.6 GiB, in tiles of 12 M at 1.15 GiB and no slower.
+pub const DEFAULT_TILE_POINTS: u64 = 12_000_000;
 
 /// A parameter that cannot be used: the option, and why.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
