@@ -30,6 +30,11 @@ const SECTIONS: &[(&str, &str)] = &[
          min(format) AS format FROM scans GROUP BY site, timestep ORDER BY site, timestep",
     ),
     (
+        "growth per site and timestep",
+        "SELECT site, timestep, points, occupied_volume_m3, max_height_m, grown_volume_m3, \
+         c2c_median_m, tips, archive_version_read FROM growth_metrics ORDER BY site, timestep",
+    ),
+    (
         "load-test frames: load and markers",
         "SELECT sequence, frame, ts_s, force_n, displacement_mm, marker_count AS markers, quality \
          FROM marker_frames ORDER BY sequence, frame",

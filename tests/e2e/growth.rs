@@ -351,3 +351,30 @@ fn renders_and_recorded_growth_in_the_formation_space() {
     );
     assert_eq!(placed as usize, e["placements"].as_array().unwrap().len());
 }
+
+#[test]
+fn the_main_job_derives_the_bonsai_growth_and_a_rerun_changes_nothing() {
+    // pipelines/example.toml as it is, beside a link to the fixtures (its paths are relative).
+    let d = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    std::fs::create_dir(d.path().join("pipelines")).unwrap();
+    std::fs::copy(root.join("pipelines/example.toml"), d.path().join("pipelines/example.toml")).unwrap();
+    std::os::unix::fs::symlink(root.join("fixtures"), d.path().join("fixtures")).unwrap();
+    let pipeline = d.path().join("pipelines/example.toml").display().to_string();
+    let a = d.path().join("archive");
+    // Exit 1: the sensor fixtures' quarantined lines, on purpose.
+    let o = florarch(&a, &["run", &pipeline]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    assert!(stdout(&o).contains("derived growth"), "{}", stdout(&o));
+    let rows = metrics(&a, "bonsai");
+    assert_eq!(rows.len(), 4);
+    assert!(rows[0]["c2c_mean_m"].is_null() && !rows[3]["c2c_mean_m"].is_null());
+    for r in &rows {
+        assert_eq!(r["archive_version_read"].as_u64(), Some(1));
+        assert!(f(r, "points") > 1000.0 && f(r, "occupied_volume_m3") > 0.0);
+    }
+    assert!(ok(&a, &["summary"], 0).contains("growth per site and timestep"));
+    let o = florarch(&a, &["run", &pipeline]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(metrics(&a, "bonsai"), rows);
+}
