@@ -535,6 +535,9 @@ fn print_run(r: &RunReport, json: bool) {
             d.rows_text()
         );
     }
+    for s in &r.skipped_derivations {
+        println!("skipped deriving {s}");
+    }
     match (r.dry_run, r.archive_version) {
         (true, _) => println!("dry run: nothing was changed"),
         (false, Some(v)) => println!("committed archive version {v}"),

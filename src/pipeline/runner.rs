@@ -36,6 +36,8 @@ pub struct RunReport {
     pub sources: Vec<SourceReport>,
     /// Derivations run because their inputs changed.
     pub derived: Vec<crate::derive::DeriveReport>,
+    /// Derivations with nothing to read yet (a site the pipeline names, not scanned yet).
+    pub skipped_derivations: Vec<String>,
     pub repaired: Vec<String>,
     pub seconds: f64,
 }
@@ -273,6 +275,7 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         archive_version: None,
         sources: Vec::new(),
         derived: Vec::new(),
+        skipped_derivations: Vec::new(),
         repaired: Vec::new(),
         seconds: 0.0,
     };
@@ -318,7 +321,16 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         .collect();
     for d in &p.derive {
         if d.inputs().iter().any(|t| changed.contains(t)) {
-            report.derived.push(d.run(&mut txn).await?);
+            match d.run(&mut txn).await {
+                Ok(r) => report.derived.push(r),
+                // The first nights of a recording: the other sources still commit.
+                Err(crate::derive::DeriveError::Growth(
+                    crate::derive::growth::GrowthError::UnknownSite { site, .. },
+                )) => report
+                    .skipped_derivations
+                    .push(format!("growth of site {site}: no scans of it yet")),
+                Err(e) => return Err(e.into()),
+            }
         }
     }
     report.repaired = txn.repaired().to_vec();

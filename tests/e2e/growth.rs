@@ -378,3 +378,31 @@ fn the_main_job_derives_the_bonsai_growth_and_a_rerun_changes_nothing() {
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     assert_eq!(metrics(&a, "bonsai"), rows);
 }
+
+#[test]
+fn a_pipeline_naming_a_site_not_scanned_yet_still_commits_the_rest() {
+    let d = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let pipeline = d.path().join("p.toml");
+    std::fs::write(
+        &pipeline,
+        format!(
+            "archive = \"archive\"\nsettle_seconds = 0\n\n[[source]]\nname = \"scans\"\nreader = \"las\"\nglob = \"{}/fixtures/scans/{{site}}/t{{timestep}}/*.las\"\n\n[[derive]]\nname = \"growth\"\nsite = \"poplar\"\n\n[[derive]]\nname = \"growth\"\nsite = \"bonsai\"\n",
+            root.display()
+        ),
+    )
+    .unwrap();
+    let a = d.path().join("archive");
+    let p = pipeline.display().to_string();
+    let o = florarch(&a, &["--json", "run", &p]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let r = report(&o);
+    assert_eq!(
+        r["skipped_derivations"],
+        serde_json::json!(["growth of site poplar: no scans of it yet"]),
+        "{r}"
+    );
+    assert_eq!(r["derived"].as_array().unwrap().len(), 1);
+    assert_eq!(metrics(&a, "bonsai").len(), 1);
+    assert!(scalar(&a, "SELECT count(*) FROM points", None) > 1000.0);
+}
