@@ -61,7 +61,10 @@ fn pair(dir: &Path, points: usize) -> (PathBuf, PathBuf) {
             .arg(&a)
             .arg(&b)
             .args(["--points", &points.to_string(), "--seed", "0"]));
-        eprintln!("{points}-point pair made in {:.0} s", t.elapsed().as_secs_f64());
+        eprintln!(
+            "{points}-point pair made in {:.0} s",
+            t.elapsed().as_secs_f64()
+        );
     }
     (a, b)
 }
@@ -76,10 +79,16 @@ fn archive_of(dir: &Path, site: &str) -> PathBuf {
     let t = std::time::Instant::now();
     let mut k = 0;
     while dir.join(format!("t{k}")).is_dir() {
-        run(florarch(&archive).args(["ingest", "las", "--site", site, "--timestep"]).arg(k.to_string()).arg(dir.join(format!("t{k}/plant.las"))));
+        run(florarch(&archive)
+            .args(["ingest", "las", "--site", site, "--timestep"])
+            .arg(k.to_string())
+            .arg(dir.join(format!("t{k}/plant.las"))));
         k += 1;
     }
-    eprintln!("{k} timesteps ingested in {:.0} s", t.elapsed().as_secs_f64());
+    eprintln!(
+        "{k} timesteps ingested in {:.0} s",
+        t.elapsed().as_secs_f64()
+    );
     archive
 }
 
@@ -101,15 +110,29 @@ fn c2c(dir: &Path) {
     let (mut ours, mut peer) = ((vec![], vec![], vec![]), (vec![], vec![], vec![]));
     let (mut ours_json, mut peer_json) = (None, None);
     for _ in 0..ROUNDS {
-        let (w, rss, out) = timed(Command::new(bin()).args(["--json", "c2c"]).arg(&a).arg(&b).args(["--threads", "2"]));
+        let (w, rss, out) = timed(
+            Command::new(bin())
+                .args(["--json", "c2c"])
+                .arg(&a)
+                .arg(&b)
+                .args(["--threads", "2"]),
+        );
         let v = last_json(&out);
-        ours.0.push(v["build_seconds"].as_f64().unwrap() + v["query_seconds"].as_f64().unwrap());
+        ours.0
+            .push(v["build_seconds"].as_f64().unwrap() + v["query_seconds"].as_f64().unwrap());
         ours.1.push(w);
         ours.2.push(rss);
         ours_json = Some(v);
-        let (w, rss, out) = timed(Command::new(python()).arg(shared().join("tools/peer_c2c_scipy.py")).arg(&a).arg(&b).args(["--workers", "2"]));
+        let (w, rss, out) = timed(
+            Command::new(python())
+                .arg(shared().join("tools/peer_c2c_scipy.py"))
+                .arg(&a)
+                .arg(&b)
+                .args(["--workers", "2"]),
+        );
         let v = last_json(&out);
-        peer.0.push(v["build_seconds"].as_f64().unwrap() + v["query_seconds"].as_f64().unwrap());
+        peer.0
+            .push(v["build_seconds"].as_f64().unwrap() + v["query_seconds"].as_f64().unwrap());
         peer.1.push(w);
         peer.2.push(rss);
         peer_json = Some(v);
@@ -119,7 +142,11 @@ fn c2c(dir: &Path) {
     let ob = report("florarch c2c, build + query", ours.0, "s");
     let pb = report("scipy cKDTree, build + query", peer.0, "s");
     let ow = report("florarch c2c, wall (load included)", ours.1, "s");
-    let pw = report("scipy peer, wall (python start and load included)", peer.1, "s");
+    let pw = report(
+        "scipy peer, wall (python start and load included)",
+        peer.1,
+        "s",
+    );
     report("florarch peak RSS", ours.2, "MiB");
     report("scipy peak RSS", peer.2, "MiB");
     println!(
@@ -129,9 +156,17 @@ fn c2c(dir: &Path) {
         pw / ow
     );
     let s = &o["summary"];
-    for (ours, theirs) in [("mean_m", "mean"), ("median_m", "median"), ("p95_m", "p95"), ("max_m", "max")] {
+    for (ours, theirs) in [
+        ("mean_m", "mean"),
+        ("median_m", "median"),
+        ("p95_m", "p95"),
+        ("max_m", "max"),
+    ] {
         let d = (s[ours].as_f64().unwrap() - p[theirs].as_f64().unwrap()).abs();
-        println!("  {theirs}: {:.9} m, |florarch - scipy| = {d:.1e} m", s[ours].as_f64().unwrap());
+        println!(
+            "  {theirs}: {:.9} m, |florarch - scipy| = {d:.1e} m",
+            s[ours].as_f64().unwrap()
+        );
         assert!(d <= 1e-9, "{theirs} differs by {d}");
     }
 }
@@ -140,7 +175,11 @@ fn big(dir: &Path) {
     let d = dir.join("pair20m");
     let (a, b) = pair(&d, 20_000_000);
     if !d.join("t1/plant.las").exists() {
-        run(Command::new(python()).arg(synth_growth()).arg(&d).arg("--pair").arg(format!("{},{}", a.display(), b.display())));
+        run(Command::new(python())
+            .arg(synth_growth())
+            .arg(&d)
+            .arg("--pair")
+            .arg(format!("{},{}", a.display(), b.display())));
     }
     let archive = archive_of(&d, "tree");
     println!("derive growth, a 20 M-point timestep against a 20 M-point one:");
@@ -164,7 +203,10 @@ fn big(dir: &Path) {
         }
         report(&format!("{name}: wall"), wall, "s");
         let m = report(&format!("{name}: peak RSS"), rss, "MiB");
-        println!("  {name}: goal 1.5 GiB: {}", if m <= 1536.0 { "met" } else { "NOT met" });
+        println!(
+            "  {name}: goal 1.5 GiB: {}",
+            if m <= 1536.0 { "met" } else { "NOT met" }
+        );
     }
 }
 
@@ -173,14 +215,22 @@ fn site(dir: &Path) {
     if !d.join("t17/plant.las").exists() {
         let shoots: Vec<String> = (0..18).map(|k| (1 + k / 3).to_string()).collect();
         let t = std::time::Instant::now();
-        run(Command::new(python()).arg(synth_growth()).arg(&d).args(["--seed", "1", "--points", "6000000", "--shoots", &shoots.join(",")]));
+        run(Command::new(python()).arg(synth_growth()).arg(&d).args([
+            "--seed",
+            "1",
+            "--points",
+            "6000000",
+            "--shoots",
+            &shoots.join(","),
+        ]));
         eprintln!("18 timesteps made in {:.0} s", t.elapsed().as_secs_f64());
     }
     let archive = archive_of(&d, "bonsai");
     let (mut wall, mut rss) = (vec![], vec![]);
     for r in 0..2 {
         let work = copy_of(&archive, &dir.join(format!("work-{r}")));
-        let (w, m, out) = timed(florarch(&work).args(["--json", "derive", "growth", "--site", "bonsai"]));
+        let (w, m, out) =
+            timed(florarch(&work).args(["--json", "derive", "growth", "--site", "bonsai"]));
         assert_eq!(last_json(&out)["derive"]["timesteps_computed"], 18);
         wall.push(w / 18.0);
         rss.push(m);
@@ -196,9 +246,17 @@ fn boxes(dir: &Path) {
     std::fs::create_dir_all(&d).unwrap();
     let e57 = d.join("scans.e57");
     if !e57.exists() {
-        run(Command::new(python()).arg(shared().join("tools/make_big_e57.py")).arg(&e57).args(["--points", "20000000", "--scans", "3", "--seed", "7", "--chunk", "100000"]));
+        run(Command::new(python())
+            .arg(shared().join("tools/make_big_e57.py"))
+            .arg(&e57)
+            .args([
+                "--points", "20000000", "--scans", "3", "--seed", "7", "--chunk", "100000",
+            ]));
     }
-    let layouts = [("groups of 1 Mi rows (old)", Some("1048576")), ("groups of 16 Ki rows (default)", None)];
+    let layouts = [
+        ("groups of 1 Mi rows (old)", Some("1048576")),
+        ("groups of 16 Ki rows (default)", None),
+    ];
     let mut ingest: Vec<Vec<f64>> = vec![vec![], vec![]];
     for r in 0..3 {
         for (i, (_, rows)) in layouts.iter().enumerate() {
@@ -206,7 +264,8 @@ fn boxes(dir: &Path) {
             let _ = std::fs::remove_dir_all(&a);
             run(florarch(&a).arg("init"));
             let mut cmd = florarch(&a);
-            cmd.args(["ingest", "e57", "--site", "room", "--timestep", "0"]).arg(&e57);
+            cmd.args(["ingest", "e57", "--site", "room", "--timestep", "0"])
+                .arg(&e57);
             match rows {
                 Some(n) => cmd.env("FLORARCH_ROW_GROUP_ROWS", n),
                 None => cmd.env_remove("FLORARCH_ROW_GROUP_ROWS"),
@@ -219,33 +278,82 @@ fn boxes(dir: &Path) {
     println!("box queries of 1 % of the bounding volume on a 3-scan E57 (20 M records, 16 M valid), centred on a 3x3x3 lattice (0.2, 0.5, 0.8 of each extent):");
     for (i, (name, _)) in layouts.iter().enumerate() {
         let a = d.join(format!("archive-{i}"));
-        let q = |sql: &str| last_json(&run(florarch(&a).args(["--json", "query", "--format", "json", sql])));
+        let q = |sql: &str| {
+            last_json(&run(
+                florarch(&a).args(["--json", "query", "--format", "json", sql])
+            ))
+        };
         let b = q("SELECT min(x) x0, max(x) x1, min(y) y0, max(y) y1, min(z) z0, max(z) z1, count(*) n FROM points");
         let g = |k: &str| b[0][k].as_f64().unwrap();
-        let (lo, hi, n) = ([g("x0"), g("y0"), g("z0")], [g("x1"), g("y1"), g("z1")], g("n"));
+        let (lo, hi, n) = (
+            [g("x0"), g("y0"), g("z0")],
+            [g("x1"), g("y1"), g("z1")],
+            g("n"),
+        );
         let edge: Vec<f64> = (0..3).map(|i| (hi[i] - lo[i]) * 0.01f64.cbrt()).collect();
         let (mut read, mut inside) = (vec![], vec![]);
         for f in 0..27 {
             let at = [0.2, 0.5, 0.8];
-            let c: Vec<f64> = (0..3).map(|a| lo[a] + at[f / 3usize.pow(a as u32) % 3] * (hi[a] - lo[a])).collect();
-            let corner = |s: f64| (0..3).map(|a| (c[a] + s * edge[a] / 2.0).to_string()).collect::<Vec<_>>().join(",");
-            let v = last_json(&run(florarch(&a).args(["--json", "box", "--stats-only", "--min", &corner(-1.0), "--max", &corner(1.0)])));
+            let c: Vec<f64> = (0..3)
+                .map(|a| lo[a] + at[f / 3usize.pow(a as u32) % 3] * (hi[a] - lo[a]))
+                .collect();
+            let corner = |s: f64| {
+                (0..3)
+                    .map(|a| (c[a] + s * edge[a] / 2.0).to_string())
+                    .collect::<Vec<_>>()
+                    .join(",")
+            };
+            let v = last_json(&run(florarch(&a).args([
+                "--json",
+                "box",
+                "--stats-only",
+                "--min",
+                &corner(-1.0),
+                "--max",
+                &corner(1.0),
+            ])));
             let p = &v["pruning"];
-            read.push(100.0 * p["rows_in_needed_groups"].as_f64().unwrap() / p["rows"].as_f64().unwrap());
-            let cond: Vec<String> = ["x", "y", "z"].iter().enumerate().map(|(a, ax)| format!("{ax} BETWEEN {} AND {}", c[a] - edge[a] / 2.0, c[a] + edge[a] / 2.0)).collect();
-            inside.push(100.0 * q(&format!("SELECT count(*) n FROM points WHERE {}", cond.join(" AND ")))[0]["n"].as_f64().unwrap() / n);
+            read.push(
+                100.0 * p["rows_in_needed_groups"].as_f64().unwrap() / p["rows"].as_f64().unwrap(),
+            );
+            let cond: Vec<String> = ["x", "y", "z"]
+                .iter()
+                .enumerate()
+                .map(|(a, ax)| {
+                    format!(
+                        "{ax} BETWEEN {} AND {}",
+                        c[a] - edge[a] / 2.0,
+                        c[a] + edge[a] / 2.0
+                    )
+                })
+                .collect();
+            inside.push(
+                100.0
+                    * q(&format!(
+                        "SELECT count(*) n FROM points WHERE {}",
+                        cond.join(" AND ")
+                    ))[0]["n"]
+                        .as_f64()
+                        .unwrap()
+                    / n,
+            );
         }
         println!("  {name}:");
         report("points inside a box", inside, "%");
         let worst = read.iter().copied().fold(0.0, f64::max);
         report("rows read by a box", read, "%");
-        println!("    worst box {worst:.2} %; goal under 5 %: {}", if worst < 5.0 { "met" } else { "NOT met" });
+        println!(
+            "    worst box {worst:.2} %; goal under 5 %: {}",
+            if worst < 5.0 { "met" } else { "NOT met" }
+        );
         report("ingest e57 (3 alternated rounds)", ingest[i].clone(), "s");
     }
 }
 
 fn main() {
-    let dir = PathBuf::from(std::env::var("FLORARCH_GROWTH_BENCH_DIR").unwrap_or("/tmp/florarch-bench-growth".into()));
+    let dir = PathBuf::from(
+        std::env::var("FLORARCH_GROWTH_BENCH_DIR").unwrap_or("/tmp/florarch-bench-growth".into()),
+    );
     std::fs::create_dir_all(&dir).unwrap();
     let parts = std::env::var("FLORARCH_GROWTH_BENCH").unwrap_or("c2c,big,site,box".into());
     for part in parts.split(',') {

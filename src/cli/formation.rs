@@ -59,7 +59,11 @@ pub fn dispatch(
                         opts,
                     }
                 }
-                _ => return Err(CliError::Usage("give a raster or --site and --timestep".into())),
+                _ => {
+                    return Err(CliError::Usage(
+                        "give a raster or --site and --timestep".into(),
+                    ))
+                }
             };
             evaluate(dir, source, *states, *radius, as_of.as_deref(), json)
         }
@@ -214,7 +218,11 @@ fn evaluate(
                     formation::runs::placement_rows(schema, run_id, site, timestep, &ev)
                 },
             ))?;
-            (ev, format!("site {site}, timestep {timestep}"), Some(version))
+            (
+                ev,
+                format!("site {site}, timestep {timestep}"),
+                Some(version),
+            )
         }
     };
     if json {

@@ -23,10 +23,18 @@ pub struct GrowthArgs {
     #[arg(long, value_enum, default_value_t = Align::None)]
     pub align: Align,
     /// What does not grow (pots, floor, targets), in the first timestep's frame (m).
-    #[arg(long, value_name = "MINX,MINY,MINZ:MAXX,MAXY,MAXZ", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        value_name = "MINX,MINY,MINZ:MAXX,MAXY,MAXZ",
+        allow_hyphen_values = true
+    )]
     pub static_region: Option<BoundingBox>,
     /// Only the points inside this box (aligned frame, m).
-    #[arg(long, value_name = "MINX,MINY,MINZ:MAXX,MAXY,MAXZ", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        value_name = "MINX,MINY,MINZ:MAXX,MAXY,MAXZ",
+        allow_hyphen_values = true
+    )]
     pub crop: Option<BoundingBox>,
     /// A height-map cell is occupied when its top stands this far above the base (m).
     #[arg(long, default_value_t = 0.02, allow_hyphen_values = true)]
@@ -133,10 +141,7 @@ pub fn render(dir: &Path, cmd: &RenderCommand, json: bool) -> CliResult {
     if json {
         println!("{}", serde_json::to_string(&r).expect("reports serialise"));
     } else {
-        println!(
-            "wrote {} (archive version {version})",
-            out.display()
-        );
+        println!("wrote {} (archive version {version})", out.display());
     }
     Ok(EXIT_OK)
 }

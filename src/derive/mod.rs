@@ -64,10 +64,7 @@ impl Derivation {
     pub fn inputs(&self) -> &'static [&'static str] {
         match self {
             Derivation::Occupancy(_) => &[crate::schema::tables::SENSOR_READINGS],
-            Derivation::Growth(_) => &[
-                crate::schema::tables::POINTS,
-                crate::schema::tables::SCANS,
-            ],
+            Derivation::Growth(_) => &[crate::schema::tables::POINTS, crate::schema::tables::SCANS],
         }
     }
 

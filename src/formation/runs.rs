@@ -221,13 +221,21 @@ pub fn placement_rows(
         int(ev.radius as i32),
         int(ev.width as i32),
         int(ev.height as i32),
-        Arc::new(p.iter().map(|x| Some(x.characteristic.as_str())).collect::<StringArray>()),
+        Arc::new(
+            p.iter()
+                .map(|x| Some(x.characteristic.as_str()))
+                .collect::<StringArray>(),
+        ),
         Arc::new(p.iter().map(|x| Some(x.value)).collect::<Float64Array>()),
         Arc::new(p.iter().map(|x| x.runs as i64).collect::<Int64Array>()),
         Arc::new(p.iter().map(|x| Some(x.mean)).collect::<Float64Array>()),
         Arc::new(p.iter().map(|x| Some(x.sd)).collect::<Float64Array>()),
         Arc::new(p.iter().map(|x| x.z).collect::<Float64Array>()),
-        Arc::new(p.iter().map(|x| Some(x.percentile)).collect::<Float64Array>()),
+        Arc::new(
+            p.iter()
+                .map(|x| Some(x.percentile))
+                .collect::<Float64Array>(),
+        ),
         Arc::new(Int64Array::from(vec![ev.archive_version_read as i64; n])),
     ];
     arrow::array::RecordBatch::try_new(schema, columns)

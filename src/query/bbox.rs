@@ -43,7 +43,9 @@ impl std::str::FromStr for BoundingBox {
                 _ => Err(err("a corner is three finite numbers x,y,z")),
             }
         };
-        let (lo, hi) = text.split_once(':').ok_or_else(|| err("no ':' between the corners"))?;
+        let (lo, hi) = text
+            .split_once(':')
+            .ok_or_else(|| err("no ':' between the corners"))?;
         let b = BoundingBox {
             min: corner(lo)?,
             max: corner(hi)?,
@@ -139,7 +141,10 @@ pub fn pruning(
 
 /// The row groups of a points file whose x/y/z statistics can hold points of `b` (a group
 /// without statistics is needed).
-pub fn row_groups_within(meta: &parquet::file::metadata::ParquetMetaData, b: &BoundingBox) -> Vec<usize> {
+pub fn row_groups_within(
+    meta: &parquet::file::metadata::ParquetMetaData,
+    b: &BoundingBox,
+) -> Vec<usize> {
     let schema = meta.file_metadata().schema_descr();
     let index = |name: &str| (0..schema.num_columns()).find(|&i| schema.column(i).name() == name);
     let axes = [index("x"), index("y"), index("z")];

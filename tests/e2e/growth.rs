@@ -41,7 +41,15 @@ fn ingest_timesteps(dir: &Path, a: &Path, site: &str) {
         let las = dir.join(format!("t{k}/plant.las")).display().to_string();
         ok(
             a,
-            &["ingest", "las", "--site", site, "--timestep", &k.to_string(), &las],
+            &[
+                "ingest",
+                "las",
+                "--site",
+                site,
+                "--timestep",
+                &k.to_string(),
+                &las,
+            ],
             0,
         );
         k += 1;
@@ -128,24 +136,47 @@ fn change_and_volumes_equal_scipy_and_numpy_and_tiles_change_nothing() {
     let pair = format!("{},{}", t0.display(), t1.display());
     run_py(
         &py,
-        &[script().as_os_str(), las.as_os_str(), "--pair".as_ref(), pair.as_ref()],
+        &[
+            script().as_os_str(),
+            las.as_os_str(),
+            "--pair".as_ref(),
+            pair.as_ref(),
+        ],
     );
     ingest_timesteps(&las, &a, "tree");
     // The same archive, derived again with tiles of 20 k reference points.
     let tiled = d.path().join("tiled");
     copy_dir(&a, &tiled);
-    let v = json(&a, &["derive", "growth", "--site", "tree", "--voxel", "0.01"]);
+    let v = json(
+        &a,
+        &["derive", "growth", "--site", "tree", "--voxel", "0.01"],
+    );
     assert_eq!(v["derive"]["timesteps_computed"], 2);
     json(
         &tiled,
-        &["derive", "growth", "--site", "tree", "--voxel", "0.01", "--tile-points", "20000"],
+        &[
+            "derive",
+            "growth",
+            "--site",
+            "tree",
+            "--voxel",
+            "0.01",
+            "--tile-points",
+            "20000",
+        ],
     );
     let (e0, e1) = (d.path().join("e0.parquet"), d.path().join("e1.parquet"));
     export_points(&a, "tree", 0, &e0);
     export_points(&a, "tree", 1, &e1);
     let peer: serde_json::Value = serde_json::from_str(&run_py(
         &py,
-        &[tools.join("peer_c2c_scipy.py").as_os_str(), e0.as_os_str(), e1.as_os_str(), "--workers".as_ref(), "2".as_ref()],
+        &[
+            tools.join("peer_c2c_scipy.py").as_os_str(),
+            e0.as_os_str(),
+            e1.as_os_str(),
+            "--workers".as_ref(),
+            "2".as_ref(),
+        ],
     ))
     .unwrap();
     let rows = metrics(&a, "tree");
@@ -169,12 +200,24 @@ fn change_and_volumes_equal_scipy_and_numpy_and_tiles_change_nothing() {
     assert!(f(r, "c2c_max_m") > 0.01);
     let reference: serde_json::Value = serde_json::from_str(&run_py(
         &py,
-        &["-c".as_ref(), VOXEL_REFERENCE.as_ref(), e0.as_os_str(), e1.as_os_str(), "0.01".as_ref()],
+        &[
+            "-c".as_ref(),
+            VOXEL_REFERENCE.as_ref(),
+            e0.as_os_str(),
+            e1.as_os_str(),
+            "0.01".as_ref(),
+        ],
     ))
     .unwrap();
     let v3 = 1e-6;
-    assert_eq!(f(&rows[0], "occupied_voxels"), reference["voxels_a"].as_f64().unwrap());
-    assert_eq!(f(r, "occupied_voxels"), reference["voxels_b"].as_f64().unwrap());
+    assert_eq!(
+        f(&rows[0], "occupied_voxels"),
+        reference["voxels_a"].as_f64().unwrap()
+    );
+    assert_eq!(
+        f(r, "occupied_voxels"),
+        reference["voxels_b"].as_f64().unwrap()
+    );
     assert!((f(r, "grown_volume_m3") - reference["grown"].as_f64().unwrap() * v3).abs() < 1e-12);
     assert!((f(r, "lost_volume_m3") - reference["lost"].as_f64().unwrap() * v3).abs() < 1e-12);
     // The hull to the voxel: the occupied voxels' hull holds scipy's, by less than its area
@@ -188,7 +231,12 @@ fn change_and_volumes_equal_scipy_and_numpy_and_tiles_change_nothing() {
         hull >= exact * (1.0 - 1e-9) && hull <= exact + area * 0.01 * 3f64.sqrt(),
         "{hull} against {exact} (area {area})"
     );
-    for k in ["occupied_voxels", "grown_volume_m3", "hull_volume_m3", "tips"] {
+    for k in [
+        "occupied_voxels",
+        "grown_volume_m3",
+        "hull_volume_m3",
+        "tips",
+    ] {
         assert_eq!(rows[1][k], tiled_rows[1][k], "{k}");
     }
 }
@@ -199,7 +247,9 @@ fn residual(ours: &str, truth: &serde_json::Value) -> (f64, f64) {
     let t: Vec<Vec<f64>> = serde_json::from_value(truth.clone()).unwrap();
     // ours · truth⁻¹ (truth is rigid: its inverse is [Rᵀ, −Rᵀt]).
     let rt = |i: usize, j: usize| t[j][i];
-    let ti: Vec<f64> = (0..3).map(|i| -(0..3).map(|j| rt(i, j) * t[j][3]).sum::<f64>()).collect();
+    let ti: Vec<f64> = (0..3)
+        .map(|i| -(0..3).map(|j| rt(i, j) * t[j][3]).sum::<f64>())
+        .collect();
     let mut r = [[0.0; 3]; 3];
     let mut tr = [0.0; 3];
     for i in 0..3 {
@@ -210,7 +260,10 @@ fn residual(ours: &str, truth: &serde_json::Value) -> (f64, f64) {
     }
     let trace = r[0][0] + r[1][1] + r[2][2];
     let angle = ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
-    (angle, (tr[0] * tr[0] + tr[1] * tr[1] + tr[2] * tr[2]).sqrt())
+    (
+        angle,
+        (tr[0] * tr[0] + tr[1] * tr[1] + tr[2] * tr[2]).sqrt(),
+    )
 }
 
 #[test]
@@ -223,15 +276,32 @@ fn icp_undoes_a_known_motion_and_traits_count_the_shoots() {
         &d.path().join("pot"),
         &a,
         "pot",
-        &["--seed", "5", "--shoots", "1,3,5", "--motion", "0.6,-0.4,1.5,9,-6,4"],
+        &[
+            "--seed",
+            "5",
+            "--shoots",
+            "1,3,5",
+            "--motion",
+            "0.6,-0.4,1.5,9,-6,4",
+        ],
     );
-    ok(&a, &["derive", "growth", "--site", "pot", "--align", "icp", STATIC], 0);
+    ok(
+        &a,
+        &[
+            "derive", "growth", "--site", "pot", "--align", "icp", STATIC,
+        ],
+        0,
+    );
     let rows = metrics(&a, "pot");
     let steps = truth["timesteps"].as_array().unwrap();
     assert_eq!(rows.len(), 3);
     for (r, t) in rows.iter().zip(steps) {
         let (angle, shift) = residual(r["align_matrix_json"].as_str().unwrap(), &t["to_first"]);
-        assert!(angle < 0.05 && shift < 0.0005, "timestep {}: {angle}° {shift} m", r["timestep"]);
+        assert!(
+            angle < 0.05 && shift < 0.0005,
+            "timestep {}: {angle}° {shift} m",
+            r["timestep"]
+        );
         assert_eq!(r["tips"], t["tips"], "timestep {}", r["timestep"]);
         let fork = f(r, "first_branch_height_m") - t["first_fork_height_m"].as_f64().unwrap();
         assert!(fork.abs() < 0.03, "first fork off by {fork}");
@@ -240,7 +310,11 @@ fn icp_undoes_a_known_motion_and_traits_count_the_shoots() {
         assert!(r["align"] == "icp" && f(r, "align_rms_m") < 0.002);
     }
     // Moved scenes compare in the first one's frame: old parts change by the sampling only.
-    assert!(f(&rows[1], "c2c_median_m") < 0.002, "{}", rows[1]["c2c_median_m"]);
+    assert!(
+        f(&rows[1], "c2c_median_m") < 0.002,
+        "{}",
+        rows[1]["c2c_median_m"]
+    );
     // Without alignment the motion shows up as change everywhere.
     let plain = d.path().join("plain");
     copy_dir(&a, &plain);
@@ -253,7 +327,13 @@ fn reruns_keep_what_did_not_change_and_bad_input_names_the_option() {
     let Some((py, _)) = peers() else { return };
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
-    synth_site(&py, &d.path().join("s"), &a, "s", &["--seed", "2", "--shoots", "2,3", "--points", "30000"]);
+    synth_site(
+        &py,
+        &d.path().join("s"),
+        &a,
+        "s",
+        &["--seed", "2", "--shoots", "2,3", "--points", "30000"],
+    );
     let first = json(&a, &["derive", "growth", "--site", "s"]);
     let v1 = first["version"].as_u64().unwrap();
     let before = metrics(&a, "s");
@@ -265,10 +345,23 @@ fn reruns_keep_what_did_not_change_and_bad_input_names_the_option() {
     let more = d.path().join("more");
     run_py(
         &py,
-        &[script().as_os_str(), more.as_os_str(), "--seed".as_ref(), "9".as_ref(), "--shoots".as_ref(), "4".as_ref(), "--points".as_ref(), "30000".as_ref()],
+        &[
+            script().as_os_str(),
+            more.as_os_str(),
+            "--seed".as_ref(),
+            "9".as_ref(),
+            "--shoots".as_ref(),
+            "4".as_ref(),
+            "--points".as_ref(),
+            "30000".as_ref(),
+        ],
     );
     let las = more.join("t0/plant.las").display().to_string();
-    ok(&a, &["ingest", "las", "--site", "s", "--timestep", "2", &las], 0);
+    ok(
+        &a,
+        &["ingest", "las", "--site", "s", "--timestep", "2", &las],
+        0,
+    );
     let third = json(&a, &["derive", "growth", "--site", "s"]);
     assert_eq!(third["derive"]["timesteps_computed"], 1);
     assert_eq!(third["derive"]["timesteps_kept"], 2);
@@ -283,9 +376,21 @@ fn reruns_keep_what_did_not_change_and_bad_input_names_the_option() {
         (vec!["--site", "s", "--voxel", "0"], "--voxel"),
         (vec!["--site", "s", "--voxel", "-0.01"], "--voxel"),
         (vec!["--site", "s", "--crop", "1,2:3"], "--crop"),
-        (vec!["--site", "s", "--static-region", "0,0,0"], "--static-region"),
+        (
+            vec!["--site", "s", "--static-region", "0,0,0"],
+            "--static-region",
+        ),
         (vec!["--site", "s", "--align", "icp"], "--static-region"),
-        (vec!["--site", "s", "--align", "icp", "--static-region=5,5,5:6,6,6"], "found 0"),
+        (
+            vec![
+                "--site",
+                "s",
+                "--align",
+                "icp",
+                "--static-region=5,5,5:6,6,6",
+            ],
+            "found 0",
+        ),
     ] {
         let mut all = vec!["derive", "growth"];
         all.extend(args.iter().copied());
@@ -298,10 +403,20 @@ fn reruns_keep_what_did_not_change_and_bad_input_names_the_option() {
     // A crop holding nothing: points 0 and nulls, not a crash.
     let empty = d.path().join("empty");
     copy_dir(&a, &empty);
-    ok(&empty, &["derive", "growth", "--site", "s", "--crop", "5,5,5:6,6,6"], 0);
+    ok(
+        &empty,
+        &["derive", "growth", "--site", "s", "--crop", "5,5,5:6,6,6"],
+        0,
+    );
     for r in metrics(&empty, "s") {
         assert_eq!(r["points"], 0);
-        for k in ["c2c_mean_m", "hull_volume_m3", "max_height_m", "tips", "x_min_m"] {
+        for k in [
+            "c2c_mean_m",
+            "hull_volume_m3",
+            "max_height_m",
+            "tips",
+            "x_min_m",
+        ] {
             assert!(r[k].is_null(), "{k}: {}", r[k]);
         }
     }
@@ -316,32 +431,112 @@ fn renders_and_recorded_growth_in_the_formation_space() {
     let Some((py, _)) = peers() else { return };
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
-    synth_site(&py, &d.path().join("r"), &a, "r", &["--seed", "4", "--shoots", "1,4", "--points", "30000"]);
-    ok(&a, &["derive", "growth", "--site", "r", "--cell", "0.02"], 0);
+    synth_site(
+        &py,
+        &d.path().join("r"),
+        &a,
+        "r",
+        &["--seed", "4", "--shoots", "1,4", "--points", "30000"],
+    );
+    ok(
+        &a,
+        &["derive", "growth", "--site", "r", "--cell", "0.02"],
+        0,
+    );
     let out = |n: &str| d.path().join(n).display().to_string();
-    let v = json(&a, &["render", "heightmap", "--site", "r", "--timestep", "1", "--out", &out("h.png")]);
+    let v = json(
+        &a,
+        &[
+            "render",
+            "heightmap",
+            "--site",
+            "r",
+            "--timestep",
+            "1",
+            "--out",
+            &out("h.png"),
+        ],
+    );
     assert!(v["cells"].as_u64().unwrap() > 100);
     let h = pixels(&d.path().join("h.png"));
     assert_eq!(h.dimensions(), (1000, 820));
     // The ramp's ends: viridis' yellow (the tallest cells) is drawn.
     assert!(h.pixels().any(|p| p[0] > 200 && p[1] > 200 && p[2] < 80));
-    ok(&a, &["render", "growth", "--site", "r", "--from", "0", "--to", "1", "--out", &out("g.png")], 0);
+    ok(
+        &a,
+        &[
+            "render",
+            "growth",
+            "--site",
+            "r",
+            "--from",
+            "0",
+            "--to",
+            "1",
+            "--out",
+            &out("g.png"),
+        ],
+        0,
+    );
     let g = pixels(&d.path().join("g.png"));
     let red = g.pixels().filter(|p| p.0 == [215, 35, 35]).count();
     assert!(red > 500, "new shoots show red: {red} pixels");
-    ok(&a, &["render", "timeline", "--site", "r", "--out", &out("t.png")], 0);
+    ok(
+        &a,
+        &["render", "timeline", "--site", "r", "--out", &out("t.png")],
+        0,
+    );
     assert_eq!(pixels(&d.path().join("t.png")).dimensions(), (1000, 1000));
-    let missing = florarch(&a, &["render", "heightmap", "--site", "r", "--timestep", "7", "--out", &out("x.png")]);
+    let missing = florarch(
+        &a,
+        &[
+            "render",
+            "heightmap",
+            "--site",
+            "r",
+            "--timestep",
+            "7",
+            "--out",
+            &out("x.png"),
+        ],
+    );
     assert_eq!(code(&missing), 2);
     assert!(stderr(&missing).contains("timestep 7"));
     // Recorded growth among simulated runs.
     ok(
         &a,
-        &["formation", "simulate", "--states", "2", "--radius", "1", "--size", "30", "--steps", "30", "--runs", "4", "--seed", "1"],
+        &[
+            "formation",
+            "simulate",
+            "--states",
+            "2",
+            "--radius",
+            "1",
+            "--size",
+            "30",
+            "--steps",
+            "30",
+            "--runs",
+            "4",
+            "--seed",
+            "1",
+        ],
         0,
     );
     let read = json(&a, &["log"]).as_array().unwrap().len() as u64 - 1;
-    let e = json(&a, &["formation", "evaluate", "--site", "r", "--timestep", "1", "--radius", "1"]);
+    let e = json(
+        &a,
+        &[
+            "formation",
+            "evaluate",
+            "--site",
+            "r",
+            "--timestep",
+            "1",
+            "--radius",
+            "1",
+        ],
+    );
     assert_eq!(e["archive_version_read"].as_u64(), Some(read));
     assert_eq!(e["runs"], 4);
     let placed = scalar(
@@ -358,9 +553,17 @@ fn the_main_job_derives_the_bonsai_growth_and_a_rerun_changes_nothing() {
     let d = tempfile::tempdir().unwrap();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     std::fs::create_dir(d.path().join("pipelines")).unwrap();
-    std::fs::copy(root.join("pipelines/example.toml"), d.path().join("pipelines/example.toml")).unwrap();
+    std::fs::copy(
+        root.join("pipelines/example.toml"),
+        d.path().join("pipelines/example.toml"),
+    )
+    .unwrap();
     std::os::unix::fs::symlink(root.join("fixtures"), d.path().join("fixtures")).unwrap();
-    let pipeline = d.path().join("pipelines/example.toml").display().to_string();
+    let pipeline = d
+        .path()
+        .join("pipelines/example.toml")
+        .display()
+        .to_string();
     let a = d.path().join("archive");
     // Exit 1: the sensor fixtures' quarantined lines, on purpose.
     let o = florarch(&a, &["run", &pipeline]);

@@ -55,7 +55,15 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
     // The LAZ timestep lies in UTM, far from the E57 ones: cropped away (points 0, nulls).
     ok(
         &a,
-        &["derive", "growth", "--site", "lab", "--voxel", "0.05", "--crop=-1000,-1000,-1000:1000,1000,1000"],
+        &[
+            "derive",
+            "growth",
+            "--site",
+            "lab",
+            "--voxel",
+            "0.05",
+            "--crop=-1000,-1000,-1000:1000,1000,1000",
+        ],
         0,
     );
     // An exported version is read the same way: its tables are Delta tables of their own.

@@ -68,8 +68,7 @@ impl<'a> Txn<'a> {
             let added = match schema.added_columns_since(&current) {
                 Ok(added) => added,
                 Err(e) if schema.derived => {
-                    table =
-                        delta::reset_schema(table, &schema, self.version, &self.run_id).await?;
+                    table = delta::reset_schema(table, &schema, self.version, &self.run_id).await?;
                     let msg = format!(
                         "table {name}: schema version {} replaces the derived table's columns ({e}); the next derivation fills it",
                         schema.version

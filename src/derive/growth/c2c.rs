@@ -52,7 +52,11 @@ impl Reference {
     /// The nearest reference point's index and squared distance.
     #[inline]
     pub fn nearest_item(&self, q: &[f64; 3]) -> (usize, f64) {
-        let n = self.0.query(q).nearest_one::<SquaredEuclidean<f64>>().execute();
+        let n = self
+            .0
+            .query(q)
+            .nearest_one::<SquaredEuclidean<f64>>()
+            .execute();
         (n.item as usize, n.distance)
     }
 
@@ -194,7 +198,11 @@ pub fn change(
             let edge = |i: usize, n: usize, lo: f64, w: f64, first: f64, last: f64| {
                 (
                     if i == 0 { first } else { lo + i as f64 * w },
-                    if i + 1 == n { last } else { lo + (i + 1) as f64 * w },
+                    if i + 1 == n {
+                        last
+                    } else {
+                        lo + (i + 1) as f64 * w
+                    },
                 )
             };
             let (x0, x1) = edge(ix, nx, all.min[0], tx, f64::MIN, f64::MAX);
@@ -205,8 +213,11 @@ pub fn change(
             };
             let mut queries: Vec<[f64; 3]> = Vec::new();
             cur.for_each_batch(Some(&tile), threads, |b| {
-                let mine: Vec<[f64; 3]> =
-                    b.iter().copied().filter(|p| tile_of(p) == (ix, iy)).collect();
+                let mine: Vec<[f64; 3]> = b
+                    .iter()
+                    .copied()
+                    .filter(|p| tile_of(p) == (ix, iy))
+                    .collect();
                 on_cur(&mine)?;
                 queries.extend(mine);
                 Ok(())
@@ -214,7 +225,9 @@ pub fn change(
             if queries.is_empty() {
                 continue;
             }
-            let mut refs = prev.cloud.collect(Some(&tile.grown(tiling.halo_m)), threads)?;
+            let mut refs = prev
+                .cloud
+                .collect(Some(&tile.grown(tiling.halo_m)), threads)?;
             crate::archive::points::sort_along_curve(&mut refs);
             let mut far: Vec<([f64; 3], f64)> = Vec::new();
             if refs.is_empty() {
@@ -253,11 +266,13 @@ enum Far {
 /// within the distance found (or anywhere, when none was).
 fn resolve_far(prev: &Cloud, far: &[([f64; 3], f64)], threads: usize) -> Result<Vec<f64>, Far> {
     let reach = far.iter().map(|f| f.1).fold(0.0f64, f64::max);
-    let within = reach.is_finite().then(|| BoundingBox {
-        min: std::array::from_fn(|i| far.iter().map(|f| f.0[i]).fold(f64::MAX, f64::min)),
-        max: std::array::from_fn(|i| far.iter().map(|f| f.0[i]).fold(f64::MIN, f64::max)),
-    }
-    .grown(reach));
+    let within = reach.is_finite().then(|| {
+        BoundingBox {
+            min: std::array::from_fn(|i| far.iter().map(|f| f.0[i]).fold(f64::MAX, f64::min)),
+            max: std::array::from_fn(|i| far.iter().map(|f| f.0[i]).fold(f64::MIN, f64::max)),
+        }
+        .grown(reach)
+    });
     let mut refs = prev.collect(within.as_ref(), threads).map_err(Far::Cloud)?;
     crate::archive::points::sort_along_curve(&mut refs);
     let reference = Reference::build(&refs).map_err(Far::Tree)?;
@@ -365,7 +380,9 @@ mod tests {
         for (q, d) in qs.iter().zip(d) {
             let brute = pts
                 .iter()
-                .map(|p| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
+                .map(|p| {
+                    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+                })
                 .fold(f64::MAX, f64::min);
             assert_eq!(d, brute);
         }

@@ -51,7 +51,10 @@ impl Rigid {
 
     pub fn inverse(&self) -> Rigid {
         let rt = self.r.transpose();
-        Rigid { r: rt, t: -(rt * self.t) }
+        Rigid {
+            r: rt,
+            t: -(rt * self.t),
+        }
     }
 
     /// `self` after `first`.
@@ -76,7 +79,9 @@ impl Rigid {
 
     /// The rotation angle (degrees).
     pub fn angle_deg(&self) -> f64 {
-        (((self.r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0)).acos().to_degrees()
+        (((self.r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0))
+            .acos()
+            .to_degrees()
     }
 }
 
@@ -188,10 +193,19 @@ impl Cloud {
             })
             .collect();
         // A hair wider: the inverse rotation rounds.
-        let pad = 1e-9 * (1.0 + b.max.iter().chain(&b.min).fold(0.0f64, |m, v| m.max(v.abs())));
+        let pad = 1e-9
+            * (1.0
+                + b.max
+                    .iter()
+                    .chain(&b.min)
+                    .fold(0.0f64, |m, v| m.max(v.abs())));
         BoundingBox {
-            min: std::array::from_fn(|i| corners.iter().map(|c| c[i]).fold(f64::MAX, f64::min) - pad),
-            max: std::array::from_fn(|i| corners.iter().map(|c| c[i]).fold(f64::MIN, f64::max) + pad),
+            min: std::array::from_fn(|i| {
+                corners.iter().map(|c| c[i]).fold(f64::MAX, f64::min) - pad
+            }),
+            max: std::array::from_fn(|i| {
+                corners.iter().map(|c| c[i]).fold(f64::MIN, f64::max) + pad
+            }),
         }
     }
 
@@ -304,7 +318,9 @@ impl Cloud {
     }
 }
 
-fn footer(path: &Path) -> Result<std::sync::Arc<parquet::file::metadata::ParquetMetaData>, CloudError> {
+fn footer(
+    path: &Path,
+) -> Result<std::sync::Arc<parquet::file::metadata::ParquetMetaData>, CloudError> {
     let file = std::fs::File::open(path).map_err(|e| cloud_err(path, e))?;
     let b = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| cloud_err(path, e))?;
     Ok(b.metadata().clone())

@@ -99,7 +99,15 @@ struct Step {
 /// The box in the aligned frame holding `b` moved by `t`.
 fn moved_box(b: &BoundingBox, t: &Rigid) -> BoundingBox {
     let c: Vec<[f64; 3]> = (0..8)
-        .map(|k| t.apply(std::array::from_fn(|i| if k >> i & 1 == 1 { b.max[i] } else { b.min[i] })))
+        .map(|k| {
+            t.apply(std::array::from_fn(|i| {
+                if k >> i & 1 == 1 {
+                    b.max[i]
+                } else {
+                    b.min[i]
+                }
+            }))
+        })
         .collect();
     BoundingBox {
         min: std::array::from_fn(|i| c.iter().map(|p| p[i]).fold(f64::MAX, f64::min)),
@@ -235,7 +243,9 @@ pub fn compute(
             transforms[i] = Some(alignment);
         }
         let mut cur = steps[i].cloud.clone();
-        cur.transform = transforms[i].map(|a| a.transform).unwrap_or_else(Rigid::identity);
+        cur.transform = transforms[i]
+            .map(|a| a.transform)
+            .unwrap_or_else(Rigid::identity);
         cur.crop = p.crop;
         let cur_bounds = steps[i].bounds.map(|b| moved_box(&b, &cur.transform));
         let mut acc = Accumulator::new(grid, p.cell, p.static_region);
@@ -248,7 +258,8 @@ pub fn compute(
         };
         let mut prev_voxels = None;
         let distances = if i == 0 {
-            cur.for_each_batch(None, threads, &mut push).map_err(cloud_err(t))?;
+            cur.for_each_batch(None, threads, &mut push)
+                .map_err(cloud_err(t))?;
             None
         } else {
             let mut prev = steps[i - 1].cloud.clone();
@@ -272,8 +283,16 @@ pub fn compute(
                 halo_m: (4.0 * p.voxel).max(0.05),
             };
             Some(
-                c2c::change(&previous, &cur, steps[i].rows, cur_bounds, tiling, threads, &mut push)
-                    .map_err(cloud_err(t))?,
+                c2c::change(
+                    &previous,
+                    &cur,
+                    steps[i].rows,
+                    cur_bounds,
+                    tiling,
+                    threads,
+                    &mut push,
+                )
+                .map_err(cloud_err(t))?,
             )
         };
         if let Some(source) = grid_err {

@@ -45,7 +45,9 @@ pub enum IcpError {
         found: usize,
         needed: usize,
     },
-    #[error("ICP did not converge in {iterations} iterations (last step {step:.3e}, RMS {rms_m:.6} m)")]
+    #[error(
+        "ICP did not converge in {iterations} iterations (last step {step:.3e}, RMS {rms_m:.6} m)"
+    )]
     NoConvergence {
         iterations: u32,
         step: f64,
@@ -104,7 +106,10 @@ fn normals(points: &[[f64; 3]]) -> Vec<Option<Vector3<f64>>> {
     points
         .iter()
         .map(|p| {
-            let near = tree.query(p).nearest_n::<SquaredEuclidean<f64>>(k).execute();
+            let near = tree
+                .query(p)
+                .nearest_n::<SquaredEuclidean<f64>>(k)
+                .execute();
             let c = near
                 .iter()
                 .fold(Vector3::zeros(), |s, n| s + v(points[n.item as usize]))
@@ -140,7 +145,9 @@ pub fn register(
     let n = target.len().max(1) as f64;
     let c = target.iter().fold(Vector3::zeros(), |s, p| s + v(*p)) / n;
     let local = |ps: &[[f64; 3]]| -> Vec<[f64; 3]> {
-        ps.iter().map(|p| [p[0] - c.x, p[1] - c.y, p[2] - c.z]).collect()
+        ps.iter()
+            .map(|p| [p[0] - c.x, p[1] - c.y, p[2] - c.z])
+            .collect()
     };
     let start_local = Rigid {
         r: start.r,
@@ -227,7 +234,11 @@ fn register_local(
         } else {
             stalled += 1;
         }
-        t = Rigid { r: Rotation3::new(w).into_inner(), t: dt }.after(&t);
+        t = Rigid {
+            r: Rotation3::new(w).into_inner(),
+            t: dt,
+        }
+        .after(&t);
         step = w.norm().max(dt.norm());
         let settled = (last_rms - rms).abs() <= o.relative_rms * rms;
         last_rms = rms;
@@ -294,8 +305,12 @@ mod tests {
     fn recovers_a_known_rigid_motion() {
         let target = downsample(&corner(1, 200_000), 0.02);
         let truth = Rigid {
-            r: Rotation3::from_euler_angles(0.4f64.to_radians(), -0.7f64.to_radians(), 1.5f64.to_radians())
-                .into_inner(),
+            r: Rotation3::from_euler_angles(
+                0.4f64.to_radians(),
+                -0.7f64.to_radians(),
+                1.5f64.to_radians(),
+            )
+            .into_inner(),
             t: Vector3::new(0.012, -0.007, 0.004),
         };
         // The second timestep: other samples, moved by `truth`.

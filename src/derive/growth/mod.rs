@@ -37,7 +37,10 @@ fn scan_timesteps(
         .map_err(|e| e.to_string())?;
     let sites: Vec<Option<String>> = df
         .column("site")
-        .and_then(|c| c.str().map(|s| s.iter().map(|v| v.map(String::from)).collect()))
+        .and_then(|c| {
+            c.str()
+                .map(|s| s.iter().map(|v| v.map(String::from)).collect())
+        })
         .map_err(|e| e.to_string())?;
     let ts = crate::query::int_values(&df, "timestep").map_err(|e| e.to_string())?;
     let mut known: Vec<String> = sites.iter().flatten().cloned().collect();
@@ -135,7 +138,8 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
         );
         report_rows.insert(
             tables::HEIGHT_MAPS.to_string(),
-            txn.replace_partition(tables::HEIGHT_MAPS, part, maps).await?,
+            txn.replace_partition(tables::HEIGHT_MAPS, part, maps)
+                .await?,
         );
     }
     Ok(DeriveReport {

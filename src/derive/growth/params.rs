@@ -67,18 +67,10 @@ pub struct GrowthParams {
     #[serde(default)]
     pub align: Align,
     /// Pots, floor, targets: what does not grow (first timestep's frame).
-    #[serde(
-        default,
-        deserialize_with = "parse_box",
-        serialize_with = "show_box"
-    )]
+    #[serde(default, deserialize_with = "parse_box", serialize_with = "show_box")]
     pub static_region: Option<BoundingBox>,
     /// Only points inside (aligned frame).
-    #[serde(
-        default,
-        deserialize_with = "parse_box",
-        serialize_with = "show_box"
-    )]
+    #[serde(default, deserialize_with = "parse_box", serialize_with = "show_box")]
     pub crop: Option<BoundingBox>,
     /// A height-map cell is occupied when its highest point stands this far above the base (m).
     #[serde(default = "default_occupied_above", rename = "occupied_above")]

@@ -100,7 +100,10 @@ pub async fn height_map(
     let z = float_values(&cells, "z_max_m").map_err(read)?;
     let occupied: Vec<bool> = cells
         .column("occupied")
-        .and_then(|c| c.bool().map(|b| b.iter().map(|v| v.unwrap_or(false)).collect()))
+        .and_then(|c| {
+            c.bool()
+                .map(|b| b.iter().map(|v| v.unwrap_or(false)).collect())
+        })
         .map_err(read)?;
     let cell_m = float_values(&cells, "cell_size_m").map_err(read)?[0].unwrap_or(f64::NAN);
     let base = float_values(&metrics, "base_z_m").map_err(read)?[0];
@@ -136,9 +139,18 @@ fn scale_bar_m(span: f64) -> f64 {
 }
 
 /// The plot ranges around the cells, widened so a cell is square in a `w` × `h` area.
-fn map_ranges(cells: &[MapCell], cell_m: f64, w: f64, h: f64) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
-    let (x0, x1) = cells.iter().fold((i32::MAX, i32::MIN), |a, c| (a.0.min(c.x), a.1.max(c.x)));
-    let (y0, y1) = cells.iter().fold((i32::MAX, i32::MIN), |a, c| (a.0.min(c.y), a.1.max(c.y)));
+fn map_ranges(
+    cells: &[MapCell],
+    cell_m: f64,
+    w: f64,
+    h: f64,
+) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    let (x0, x1) = cells
+        .iter()
+        .fold((i32::MAX, i32::MIN), |a, c| (a.0.min(c.x), a.1.max(c.x)));
+    let (y0, y1) = cells
+        .iter()
+        .fold((i32::MAX, i32::MIN), |a, c| (a.0.min(c.y), a.1.max(c.y)));
     let (xr, yr) = (
         x0 as f64 * cell_m..(x1 + 1) as f64 * cell_m,
         y0 as f64 * cell_m..(y1 + 1) as f64 * cell_m,
@@ -160,7 +172,9 @@ fn draw_map(
     title: &str,
     map: &HeightMap,
     fill: Fill<'_>,
-    legend: &dyn Fn(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> crate::util::ChartResult<'static>,
+    legend: &dyn Fn(
+        &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    ) -> crate::util::ChartResult<'static>,
 ) -> Result<(), RenderError> {
     let out_err = |message: String| RenderError::Output {
         path: path.to_path_buf(),
@@ -279,17 +293,28 @@ pub fn render_change(
     };
     // Every cell of either map, drawn on `to`'s base.
     let mut cells: Vec<MapCell> = to.cells.clone();
-    cells.extend(from.cells.iter().filter(|c| !after.contains_key(&(c.x, c.y))));
+    cells.extend(
+        from.cells
+            .iter()
+            .filter(|c| !after.contains_key(&(c.x, c.y))),
+    );
     let union = HeightMap {
         cells,
         ..to.clone()
     };
-    let (lo, hi) = union
+    let (lo, hi) = union.cells.iter().fold((f64::MAX, f64::MIN), |a, c| {
+        (a.0.min(c.z_max_m), a.1.max(c.z_max_m))
+    });
+    let grown = union
         .cells
         .iter()
-        .fold((f64::MAX, f64::MIN), |a, c| (a.0.min(c.z_max_m), a.1.max(c.z_max_m)));
-    let grown = union.cells.iter().filter(|c| state((c.x, c.y)) == 1).count();
-    let lost = union.cells.iter().filter(|c| state((c.x, c.y)) == 2).count();
+        .filter(|c| state((c.x, c.y)) == 1)
+        .count();
+    let lost = union
+        .cells
+        .iter()
+        .filter(|c| state((c.x, c.y)) == 2)
+        .count();
     let fill = |c: &MapCell| match state((c.x, c.y)) {
         1 => GROWN,
         2 => LOST,
@@ -381,7 +406,11 @@ pub async fn timeline(snapshot: &Snapshot, site: &str) -> Result<Vec<TimelinePoi
 }
 
 /// Volume, height and change over the timesteps: three panels sharing the timestep axis.
-pub fn render_timeline(site: &str, points: &[TimelinePoint], path: &Path) -> Result<(), RenderError> {
+pub fn render_timeline(
+    site: &str,
+    points: &[TimelinePoint],
+    path: &Path,
+) -> Result<(), RenderError> {
     let t0 = points.first().map_or(0, |p| p.timestep) as f64;
     let t1 = (points.last().map_or(1, |p| p.timestep) as f64).max(t0 + 1.0);
     let xr = t0 - 0.5..t1 + 0.5;
@@ -391,25 +420,45 @@ pub fn render_timeline(site: &str, points: &[TimelinePoint], path: &Path) -> Res
         (
             "volume (m³)",
             vec![
-                ("occupied voxels", RGBColor(30, 120, 60), &|p| Some(p.occupied_volume_m3)),
-                ("convex hull", RGBColor(120, 120, 120), &|p| p.hull_volume_m3),
+                ("occupied voxels", RGBColor(30, 120, 60), &|p| {
+                    Some(p.occupied_volume_m3)
+                }),
+                ("convex hull", RGBColor(120, 120, 120), &|p| {
+                    p.hull_volume_m3
+                }),
             ],
         ),
-        ("max height (m)", vec![("height above base", RGBColor(40, 40, 160), &|p| p.max_height_m)]),
+        (
+            "max height (m)",
+            vec![("height above base", RGBColor(40, 40, 160), &|p| {
+                p.max_height_m
+            })],
+        ),
         (
             "change",
             vec![
-                ("grown (m³ ×1000)", GROWN, &|p| p.grown_volume_m3.map(|v| v * 1000.0)),
-                ("lost (m³ ×1000)", LOST, &|p| p.lost_volume_m3.map(|v| v * 1000.0)),
-                ("C2C mean (mm)", RGBColor(230, 140, 20), &|p| p.c2c_mean_m.map(|v| v * 1000.0)),
-                ("C2C p95 (mm)", RGBColor(140, 60, 160), &|p| p.c2c_p95_m.map(|v| v * 1000.0)),
+                ("grown (m³ ×1000)", GROWN, &|p| {
+                    p.grown_volume_m3.map(|v| v * 1000.0)
+                }),
+                ("lost (m³ ×1000)", LOST, &|p| {
+                    p.lost_volume_m3.map(|v| v * 1000.0)
+                }),
+                ("C2C mean (mm)", RGBColor(230, 140, 20), &|p| {
+                    p.c2c_mean_m.map(|v| v * 1000.0)
+                }),
+                ("C2C p95 (mm)", RGBColor(140, 60, 160), &|p| {
+                    p.c2c_p95_m.map(|v| v * 1000.0)
+                }),
             ],
         ),
     ];
     crate::util::chart_png(path, TIMELINE_SIZE, |buf| {
         let root = BitMapBackend::with_buffer(buf, TIMELINE_SIZE).into_drawing_area();
         root.fill(&WHITE)?;
-        let root = root.titled(&format!("{site}: growth over {} timesteps", points.len()), ("sans-serif", 24))?;
+        let root = root.titled(
+            &format!("{site}: growth over {} timesteps", points.len()),
+            ("sans-serif", 24),
+        )?;
         let areas = root.split_evenly((3, 1));
         for (area, (ylabel, series)) in areas.iter().zip(&panels) {
             let ymax = top(&mut series.iter().flat_map(|s| points.iter().filter_map(s.2)));
@@ -440,7 +489,9 @@ pub fn render_timeline(site: &str, points: &[TimelinePoint], path: &Path) -> Res
                 let colour = *colour;
                 c.draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))?
                     .label(*name)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+                    });
                 c.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, colour.filled())))?;
             }
             c.configure_series_labels()

@@ -1,12 +1,11 @@
 //! The rows `derive growth` writes (`growth_metrics`, `height_maps`), and the rows of a site
 //! it keeps from before, read back from the partition's files.
 
-use super::compute::{KeptRow, TimestepMetrics};
 use super::cloud::Rigid;
+use super::compute::{KeptRow, TimestepMetrics};
 use crate::archive::snapshot::TableFiles;
 use arrow::array::{
-    Array, ArrayRef, BooleanArray, Float64Array, Int32Array, Int64Array, RecordBatch,
-    StringArray,
+    Array, ArrayRef, BooleanArray, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,
 };
 use arrow::datatypes::SchemaRef;
 use nalgebra::{Matrix3, Vector3};
@@ -36,7 +35,11 @@ pub fn metrics_batch(
         Arc::new(m.iter().map(|t| t.points as i64).collect::<Int64Array>()),
         Arc::new(Float64Array::from(vec![p.voxel; m.len()])),
         Arc::new(Float64Array::from(vec![p.cell; m.len()])),
-        Arc::new(m.iter().map(|t| t.occupied_voxels as i64).collect::<Int64Array>()),
+        Arc::new(
+            m.iter()
+                .map(|t| t.occupied_voxels as i64)
+                .collect::<Int64Array>(),
+        ),
         Arc::new(
             m.iter()
                 .map(|t| t.occupied_voxels as f64 * voxel_m3)
@@ -117,11 +120,18 @@ pub fn height_map_batch(
         Arc::new(Float64Array::from(vec![p.cell; n])),
         Arc::new(cells().map(|(_, c)| c.1.z_max_m).collect::<Float64Array>()),
         Arc::new(cells().map(|(_, c)| c.1.z_min_m).collect::<Float64Array>()),
-        Arc::new(cells().map(|(_, c)| c.1.points as i64).collect::<Int64Array>()),
+        Arc::new(
+            cells()
+                .map(|(_, c)| c.1.points as i64)
+                .collect::<Int64Array>(),
+        ),
         Arc::new(
             cells()
                 .map(|(t, c)| {
-                    Some(t.base_z_m.is_some_and(|b| c.1.z_max_m - b > p.occupied_above_m))
+                    Some(
+                        t.base_z_m
+                            .is_some_and(|b| c.1.z_max_m - b > p.occupied_above_m),
+                    )
                 })
                 .collect::<BooleanArray>(),
         ),
@@ -133,7 +143,9 @@ pub fn height_map_batch(
 /// The 4×4 matrix as JSON rows.
 pub fn matrix_json(t: &Rigid) -> String {
     let m = t.matrix();
-    let rows: Vec<Vec<f64>> = (0..4).map(|i| (0..4).map(|j| m[(i, j)]).collect()).collect();
+    let rows: Vec<Vec<f64>> = (0..4)
+        .map(|i| (0..4).map(|j| m[(i, j)]).collect())
+        .collect();
     serde_json::to_string(&rows).expect("numbers serialise")
 }
 
@@ -166,20 +178,20 @@ pub fn read_partition(
         let in_part = path.components().any(|c| {
             let c = c.as_os_str().to_string_lossy();
             c == part
-                || c.strip_prefix(&format!("{}=", partition.0)).is_some_and(|v| {
-                    percent_encoding::percent_decode_str(v).decode_utf8_lossy() == partition.1
-                })
+                || c.strip_prefix(&format!("{}=", partition.0))
+                    .is_some_and(|v| {
+                        percent_encoding::percent_decode_str(v).decode_utf8_lossy() == partition.1
+                    })
         });
         if !in_part {
             continue;
         }
         let err = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
         let file = std::fs::File::open(path).map_err(|e| err(&e))?;
-        let reader =
-            parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
-                .map_err(|e| err(&e))?
-                .build()
-                .map_err(|e| err(&e))?;
+        let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+            .map_err(|e| err(&e))?
+            .build()
+            .map_err(|e| err(&e))?;
         for batch in reader {
             let batch = batch.map_err(|e| err(&e))?;
             let n = batch.num_rows();

@@ -371,7 +371,9 @@ fn hull_2d(pts: &mut Vec<(i64, i64)>) -> Vec<(i64, i64)> {
             Box::new(pts.iter().rev())
         };
         for &p in iter {
-            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0 {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0
+            {
                 hull.pop();
             }
             hull.push(p);
@@ -403,15 +405,29 @@ mod tests {
     fn the_voxel_hull_is_exact_for_voxel_shapes() {
         // An L of voxels in one slab plus a voxel above its corner: the hull of the corners.
         let g = VoxelGrid::new(1.0, [0.0; 3]);
-        let mut keys: Vec<u64> = [[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [0, 2, 0], [0, 0, 1]]
-            .iter()
-            .map(|i: &[i64; 3]| g.key(i.map(|v| v as f64 + 0.5)).unwrap())
-            .collect();
+        let mut keys: Vec<u64> = [
+            [0, 0, 0],
+            [1, 0, 0],
+            [2, 0, 0],
+            [0, 1, 0],
+            [0, 2, 0],
+            [0, 0, 1],
+        ]
+        .iter()
+        .map(|i: &[i64; 3]| g.key(i.map(|v| v as f64 + 0.5)).unwrap())
+        .collect();
         keys.sort_unstable();
         let v = hull_volume_of_voxels(&g, &VoxelSet(keys)).unwrap();
         // The slab-by-slab corners give the hull of all the voxels' corners.
         let mut all = vec![];
-        for (x, y, z) in [(0, 0, 0), (1, 0, 0), (2, 0, 0), (0, 1, 0), (0, 2, 0), (0, 0, 1)] {
+        for (x, y, z) in [
+            (0, 0, 0),
+            (1, 0, 0),
+            (2, 0, 0),
+            (0, 1, 0),
+            (0, 2, 0),
+            (0, 0, 1),
+        ] {
             for c in 0..8 {
                 all.push([x + (c & 1), y + (c >> 1 & 1), z + (c >> 2 & 1)]);
             }
