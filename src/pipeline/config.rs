@@ -483,29 +483,27 @@ impl Pipeline {
                     ))
                 }
             };
+            // A derivation's keys, parsed and checked as its command checks them.
+            fn params<T: serde::de::DeserializeOwned, E: std::fmt::Display>(
+                name: &str,
+                table: toml::Table,
+                check: impl FnOnce(&T) -> Result<(), E>,
+            ) -> Result<T, String> {
+                let p: T = toml::Value::Table(table)
+                    .try_into()
+                    .map_err(|e: toml::de::Error| format!("derive {name}: {}", e.message()))?;
+                check(&p).map_err(|e| format!("derive {name}: {e}"))?;
+                Ok(p)
+            }
             let derivation = match name.as_str() {
-                "occupancy" => {
-                    let params: crate::derive::OccupancyParams = toml::Value::Table(table)
-                        .try_into()
-                        .map_err(|e: toml::de::Error| {
-                            err(at, format!("derive occupancy: {}", e.message()))
-                        })?;
-                    params
-                        .check()
-                        .map_err(|e| err(at, format!("derive occupancy: {e}")))?;
-                    crate::derive::Derivation::Occupancy(params)
-                }
-                "growth" => {
-                    let params: crate::derive::growth::GrowthParams = toml::Value::Table(table)
-                        .try_into()
-                        .map_err(|e: toml::de::Error| {
-                            err(at, format!("derive growth: {}", e.message()))
-                        })?;
-                    params
-                        .check()
-                        .map_err(|e| err(at, format!("derive growth: {e}")))?;
-                    crate::derive::Derivation::Growth(params)
-                }
+                "occupancy" => crate::derive::Derivation::Occupancy(
+                    params("occupancy", table, crate::derive::OccupancyParams::check)
+                        .map_err(|m| err(at, m))?,
+                ),
+                "growth" => crate::derive::Derivation::Growth(
+                    params("growth", table, crate::derive::growth::GrowthParams::check)
+                        .map_err(|m| err(at, m))?,
+                ),
                 other => {
                     return Err(err(
                         at,

@@ -326,6 +326,24 @@ mod tests {
     }
 
     #[test]
+    fn a_run_out_of_iterations_is_an_error_not_a_result() {
+        let target = downsample(&corner(1, 100_000), 0.02);
+        let moved: Vec<[f64; 3]> = corner(2, 100_000)
+            .iter()
+            .map(|p| [p[0] + 0.01, p[1] - 0.02, p[2] + 0.005])
+            .collect();
+        let o = IcpOptions {
+            max_iterations: 1,
+            ..options(0.02)
+        };
+        let r = register(&downsample(&moved, 0.02), &target, Rigid::identity(), &o);
+        assert!(
+            matches!(r, Err(IcpError::NoConvergence { iterations: 1, .. })),
+            "{r:?}"
+        );
+    }
+
+    #[test]
     fn a_plane_alone_is_degenerate_and_few_points_are_named() {
         let floor: Vec<[f64; 3]> = corner(3, 40_000)
             .into_iter()
