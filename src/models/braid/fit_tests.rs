@@ -70,6 +70,38 @@ fn load_test(
     (reference, frames)
 }
 
+/// The unloaded reference and 20 frames of `rod` pulled at its tip along x by up to
+/// `peak_n` (negative: the other way), 16 noise-free markers every 20 nodes.
+fn tip_ramp(rod: &Rod, rest: &Shape, peak_n: f64) -> (Observation, Vec<Observation>) {
+    let markers = |s: &Shape| -> Vec<(i32, Xy)> {
+        (0..16)
+            .map(|id| (id, s.nodes_mm[id as usize * 20]))
+            .collect()
+    };
+    let reference = Observation {
+        frame: 0,
+        force_n: 0.0,
+        markers: markers(rest),
+    };
+    let frames = (1..=20)
+        .map(|f| {
+            let force = peak_n * f as f64 / 20.0;
+            let s = rod
+                .solve(&[PointLoad {
+                    node: 300,
+                    force_n: (force, 0.0),
+                }])
+                .unwrap();
+            Observation {
+                frame: f,
+                force_n: force.abs(),
+                markers: markers(&s),
+            }
+        })
+        .collect();
+    (reference, frames)
+}
+
 #[test]
 fn stiffness_and_set_are_recovered_from_a_load_test_at_a_large_bend() {
     // α = F L²/EI = 4 at the peak: the tip turns by about 75°.
@@ -157,33 +189,8 @@ fn two_regions_of_different_stiffness_are_told_apart() {
     fine.ei_n_mm2 = (0..300)
         .map(|k| if k < 150 { lower } else { upper })
         .collect();
-    let markers = |s: &Shape| -> Vec<(i32, Xy)> {
-        (0..16)
-            .map(|id| (id, s.nodes_mm[id as usize * 20]))
-            .collect()
-    };
-    let reference = Observation {
-        frame: 0,
-        force_n: 0.0,
-        markers: markers(&fine.solve(&[]).unwrap()),
-    };
     let peak = 3.0 * upper / 180.0f64.powi(2);
-    let frames: Vec<Observation> = (1..=20)
-        .map(|f| {
-            let force = peak * f as f64 / 20.0;
-            let s = fine
-                .solve(&[PointLoad {
-                    node: 300,
-                    force_n: (force, 0.0),
-                }])
-                .unwrap();
-            Observation {
-                frame: f,
-                force_n: force,
-                markers: markers(&s),
-            }
-        })
-        .collect();
+    let (reference, frames) = tip_ramp(&fine, &fine.solve(&[]).unwrap(), peak);
     let setup = LoadSetup {
         regions: 2,
         ..LoadSetup::default()
@@ -225,36 +232,12 @@ fn a_leaning_braid_under_its_own_weight_is_fitted_with_the_weight_counted_once()
     let w = 0.004;
     let mut truth = Rod::through(&centre, ei);
     truth.weight_n = truth.length_mm.iter().map(|h| h * w).collect();
-    let markers = |s: &Shape| -> Vec<(i32, Xy)> {
-        (0..16)
-            .map(|id| (id, s.nodes_mm[id as usize * 20]))
-            .collect()
-    };
     let rest = truth.solve(&[]).unwrap();
     let sag = (rest.nodes_mm[300].0 - centre[300].0).hypot(rest.nodes_mm[300].1 - centre[300].1);
     assert!(sag > 5.0, "the weight bends it: {sag} mm");
-    let reference = Observation {
-        frame: 0,
-        force_n: 0.0,
-        markers: markers(&rest),
-    };
+    // Pulled towards −x: along 180°.
     let peak = 2.0 * ei / 180.0f64.powi(2);
-    let frames: Vec<Observation> = (1..=20)
-        .map(|f| {
-            let force = peak * f as f64 / 20.0;
-            let s = truth
-                .solve(&[PointLoad {
-                    node: 300,
-                    force_n: (-force, 0.0),
-                }])
-                .unwrap();
-            Observation {
-                frame: f,
-                force_n: force,
-                markers: markers(&s),
-            }
-        })
-        .collect();
+    let (reference, frames) = tip_ramp(&truth, &rest, -peak);
     let setup = LoadSetup {
         pull_angle_deg: 180.0,
         weight_n_per_mm: w,
