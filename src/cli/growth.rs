@@ -43,7 +43,7 @@ pub struct GrowthArgs {
     #[arg(long, default_value_t = 0.05, allow_hyphen_values = true)]
     pub min_shoot: f64,
     /// Previous-timestep points above which change is computed in spatial tiles
-    /// (default 12 M: 20 M points against 20 M peak at 1.15 GiB).
+    /// (default 12 M: 20 M points against 20 M peak at 1.1 GiB).
     #[arg(long)]
     pub tile_points: Option<u64>,
 }

@@ -86,7 +86,7 @@ pub struct GrowthParams {
 
 /// Points of the previous timestep held in one k-d tree at most: building a tree briefly
 /// holds about 80 bytes a point (the points, kiddo's working copy and the tree), so a 20 M-point
-/// timestep in one tree peaked at 1.6 GiB, in tiles of 12 M at 1.15 GiB and no slower.
+/// timestep in one tree peaked at 1.6 GiB (23 s), in tiles of 12 M at 1.1 GiB (25-28 s).
 pub const DEFAULT_TILE_POINTS: u64 = 12_000_000;
 
 /// A parameter that cannot be used: the option, and why.
