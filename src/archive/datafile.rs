@@ -109,6 +109,8 @@ pub struct FileLayout {
     schema: SchemaRef,
     props: Arc<WriterProperties>,
     descr: Arc<parquet::schema::types::SchemaDescriptor>,
+    /// The columns the Delta statistics of a file bound (all when `None`).
+    stats_columns: Option<Arc<[String]>>,
     /// Column writers for encoding groups away from any file.
     factory: Arc<ArrowRowGroupWriterFactory>,
 }
@@ -189,6 +191,7 @@ impl FileLayout {
             schema: file_schema,
             props,
             descr: Arc::new(descr),
+            stats_columns: schema.stats_columns.as_deref().map(Arc::from),
             factory,
         })
     }
@@ -544,7 +547,11 @@ impl DataFileWriter {
             bytes: inner.bytes,
             rows: self.rows,
             sha256: hex::encode(inner.hasher.finalize()),
-            stats_json: super::file_stats::stats_json(&row_groups, self.rows),
+            stats_json: super::file_stats::stats_json(
+                &row_groups,
+                self.rows,
+                self.layout.stats_columns.as_deref(),
+            ),
         })
     }
 }

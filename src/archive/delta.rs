@@ -66,6 +66,10 @@ async fn create_with(
         .with_configuration_property(TableProperty::LogRetentionDuration, Some(RETENTION))
         .with_configuration_property(TableProperty::DeletedFileRetentionDuration, Some(RETENTION))
         .with_configuration_property(TableProperty::EnableExpiredLogCleanup, Some("false"))
+        .with_configuration_property(
+            TableProperty::DataSkippingStatsColumns,
+            schema.stats_columns.as_ref().map(|c| c.join(",")),
+        )
         .await
         .map_err(|e| ArchiveError::delta(&schema.name, e))
 }
@@ -205,6 +209,7 @@ pub async fn checkpoint_if_due(name: &str, table: &DeltaTable) -> Result<()> {
     let version = version_of(table);
     if version > 0 && version.is_multiple_of(CHECKPOINT_EVERY) {
         deltalake::checkpoints::create_checkpoint(table, None)
+            .instrument(tracing::debug_span!("checkpoint", table = name))
             .await
             .map_err(|e| ArchiveError::delta(name, e))?;
     }
@@ -283,6 +288,34 @@ pub async fn add_columns(
         .map_err(|e| ArchiveError::delta(name, e))?;
     checkpoint_if_due(name, &table).await?;
     Ok(table)
+}
+
+/// Sets the table properties `schema` names that the table lacks (its statistics columns; a
+/// table created by an older schema version); true when that made a new table version.
+pub async fn sync_properties(
+    table: DeltaTable,
+    schema: &TableSchema,
+    archive_version: u64,
+    run_id: &str,
+) -> Result<(DeltaTable, bool)> {
+    const STATS: &str = "delta.dataSkippingStatsColumns";
+    let Some(wanted) = schema.stats_columns.as_ref().map(|c| c.join(",")) else {
+        return Ok((table, false));
+    };
+    let snapshot = table
+        .snapshot()
+        .map_err(|e| ArchiveError::delta(&schema.name, e))?;
+    if snapshot.metadata().configuration().get(STATS) == Some(&wanted) {
+        return Ok((table, false));
+    }
+    let table = table
+        .set_tbl_properties()
+        .with_properties([(STATS.to_string(), wanted)].into())
+        .with_commit_properties(commit_properties(archive_version, run_id))
+        .await
+        .map_err(|e| ArchiveError::delta(&schema.name, e))?;
+    checkpoint_if_due(&schema.name, &table).await?;
+    Ok((table, true))
 }
 
 /// Compacts small files into files of about `target_bytes` (Delta `optimize`). Removed files

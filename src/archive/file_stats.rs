@@ -1,11 +1,16 @@
 //! The Delta statistics of a data file written here (min, max and null count per column, as
-//! engines that skip by file statistics read them), from its Parquet footer.
+//! engines that skip by file statistics read them), from its Parquet footer: of every
+//! column, or of the table's statistics columns (`stats_columns` in its schema).
 
 use parquet::file::metadata::RowGroupMetaData;
 use parquet::file::statistics::Statistics;
 
 /// Delta file statistics from the row-group statistics of a Parquet footer.
-pub(super) fn stats_json(row_groups: &[RowGroupMetaData], rows: u64) -> String {
+pub(super) fn stats_json(
+    row_groups: &[RowGroupMetaData],
+    rows: u64,
+    columns: Option<&[String]>,
+) -> String {
     use serde_json::{json, Map, Value};
     let (mut mins, mut maxs, mut nulls) = (Map::new(), Map::new(), Map::new());
     let Some(first) = row_groups.first() else {
@@ -14,6 +19,13 @@ pub(super) fn stats_json(row_groups: &[RowGroupMetaData], rows: u64) -> String {
     let schema = first.schema_descr();
     for c in 0..schema.num_columns() {
         let name = schema.column(c).name().to_string();
+        if columns.is_some_and(|only| !only.contains(&name)) {
+            continue;
+        }
+        let is_date = matches!(
+            schema.column(c).logical_type_ref(),
+            Some(parquet::basic::LogicalType::Date)
+        );
         let (mut lo, mut hi, mut null_count, mut complete) =
             (None::<Value>, None::<Value>, 0u64, true);
         for rg in row_groups {
@@ -23,6 +35,11 @@ pub(super) fn stats_json(row_groups: &[RowGroupMetaData], rows: u64) -> String {
             };
             null_count += s.null_count_opt().unwrap_or(0);
             let (a, b) = match s {
+                // Delta writes a date's statistics as its ISO day, not Parquet's day number.
+                Statistics::Int32(s) if is_date => (
+                    s.min_opt().and_then(|&v| iso_day(v)),
+                    s.max_opt().and_then(|&v| iso_day(v)),
+                ),
                 Statistics::Int32(s) => {
                     (s.min_opt().map(|v| json!(v)), s.max_opt().map(|v| json!(v)))
                 }
@@ -77,4 +94,10 @@ pub(super) fn stats_json(row_groups: &[RowGroupMetaData], rows: u64) -> String {
     }
     json!({"numRecords": rows, "minValues": mins, "maxValues": maxs, "nullCount": nulls})
         .to_string()
+}
+
+/// A Parquet date (days since 1970-01-01) as Delta's statistics write it.
+fn iso_day(days: i32) -> Option<serde_json::Value> {
+    chrono::DateTime::from_timestamp(days as i64 * 86_400, 0)
+        .map(|t| serde_json::json!(t.format("%Y-%m-%d").to_string()))
 }

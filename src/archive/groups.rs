@@ -219,7 +219,7 @@ mod tests {
     use crate::ingest::sensors::{Reading, ReadingsBuilder};
     use arrow::array::{Array, AsArray};
 
-    /// Two days of readings of three sensors, some with labels, values and nulls.
+    /// Three days of readings of three sensors, some with labels, values and nulls.
     fn groups() -> Vec<ColumnGroup> {
         let mut b = ReadingsBuilder::new("pi", "ultrasonic");
         let day = 86_400_000_000_000i64;
@@ -266,56 +266,78 @@ mod tests {
     }
 
     #[test]
-    fn groups_become_one_file_per_day_that_reads_back_equal() {
+    fn the_groups_of_a_month_become_one_file_that_reads_back_equal() {
         let dir = tempfile::tempdir().unwrap();
         let groups = groups();
         assert_eq!(groups.len(), 3, "3000 minutes span three UTC days");
-        let schema = schema();
-        let expected: Vec<_> = groups
+        // Statistics of every column, to check those of coded columns too (the table keeps
+        // only its `stats_columns`: see below).
+        let mut schema = schema();
+        let stats_columns = schema.stats_columns.take();
+        let batches: Vec<_> = groups
             .iter()
             .map(|g| g.to_batch(&schema, &[]).unwrap())
             .collect();
+        let want = arrow::compute::concat_batches(&batches[0].schema(), &batches).unwrap();
         let mut pool = GroupPool::new(
             dir.path().to_path_buf(),
             schema.clone(),
             crate::archive::layout::file_columns(crate::schema::tables::SENSOR_READINGS),
-            2,
+            1,
         );
         for g in groups {
             pool.write(g).unwrap();
         }
         assert_eq!(pool.rows(), 3000);
-        let mut files = pool.finish().unwrap();
-        files.sort_by(|a, b| a.path.cmp(&b.path));
-        assert_eq!(files.len(), 3);
-        for (f, want) in files.iter().zip(&expected) {
-            assert!(
-                f.path.starts_with("kind=ultrasonic/date=2024-"),
-                "{}",
-                f.path
+        let files = pool.finish().unwrap();
+        assert_eq!(files.len(), 1, "three days of one month, one worker: one file");
+        let f = &files[0];
+        assert!(f.path.starts_with("kind=ultrasonic/month=2024-10/"), "{}", f.path);
+        let got = read(&dir.path().join(&f.path));
+        assert_eq!(got.num_rows() as u64, f.rows);
+        for c in got.schema().fields() {
+            let (g, w) = (
+                got.column_by_name(c.name()).unwrap(),
+                want.column_by_name(c.name()).unwrap(),
             );
-            let got = read(&dir.path().join(&f.path));
-            assert_eq!(got.num_rows() as u64, f.rows);
-            for c in got.schema().fields() {
-                let (g, w) = (
-                    got.column_by_name(c.name()).unwrap(),
-                    want.column_by_name(c.name()).unwrap(),
-                );
-                assert_eq!(g.as_ref(), w.as_ref(), "column {}", c.name());
-            }
-            // Statistics of a coded column: the values present, and its nulls.
-            let stats: serde_json::Value = serde_json::from_str(&f.stats_json).unwrap();
-            let labels = want.column_by_name("label").unwrap().as_string::<i32>();
-            let present: Vec<&str> = labels.iter().flatten().collect();
-            assert_eq!(stats["minValues"]["label"], *present.iter().min().unwrap());
-            assert_eq!(stats["maxValues"]["label"], *present.iter().max().unwrap());
-            assert_eq!(stats["nullCount"]["label"], labels.null_count());
-            assert_eq!(
-                stats["nullCount"]["conversion"],
-                want.column_by_name("conversion").unwrap().null_count()
-            );
-            assert_eq!(stats["minValues"]["device_id"], "pi");
+            assert_eq!(g.as_ref(), w.as_ref(), "column {}", c.name());
         }
+        assert_eq!(
+            got.column_by_name("date").unwrap().as_primitive::<arrow::datatypes::Date32Type>().values()[..],
+            [vec![20_000; 1440], vec![20_001; 1440], vec![20_002; 120]].concat()[..],
+            "the date column of each day"
+        );
+        // Statistics of a coded column: the values present, and its nulls; a date as its day.
+        let stats: serde_json::Value = serde_json::from_str(&f.stats_json).unwrap();
+        let labels = want.column_by_name("label").unwrap().as_string::<i32>();
+        let present: Vec<&str> = labels.iter().flatten().collect();
+        assert_eq!(stats["minValues"]["label"], *present.iter().min().unwrap());
+        assert_eq!(stats["maxValues"]["label"], *present.iter().max().unwrap());
+        assert_eq!(stats["nullCount"]["label"], labels.null_count());
+        assert_eq!(
+            stats["nullCount"]["conversion"],
+            want.column_by_name("conversion").unwrap().null_count()
+        );
+        assert_eq!(stats["minValues"]["device_id"], "pi");
+        assert_eq!(stats["minValues"]["date"], "2024-10-04");
+        assert_eq!(stats["maxValues"]["date"], "2024-10-06");
+        // The table's own statistics: ts_ns alone.
+        schema.stats_columns = stats_columns;
+        let mut pool = GroupPool::new(
+            dir.path().join("only"),
+            schema,
+            crate::archive::layout::file_columns(crate::schema::tables::SENSOR_READINGS),
+            1,
+        );
+        for g in self::groups() {
+            pool.write(g).unwrap();
+        }
+        let stats: serde_json::Value =
+            serde_json::from_str(&pool.finish().unwrap()[0].stats_json).unwrap();
+        let min = stats["minValues"].as_object().unwrap();
+        assert_eq!(min.keys().collect::<Vec<_>>(), ["ts_ns"]);
+        assert_eq!(min["ts_ns"], 20_000 * 86_400_000_000_000i64);
+        assert_eq!(stats["numRecords"], 3000);
     }
 
     #[test]

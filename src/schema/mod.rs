@@ -105,6 +105,11 @@ pub struct TableSchema {
     /// table's columns (older archive versions keep theirs) instead of needing a migration.
     #[serde(default)]
     pub derived: bool,
+    /// The columns whose min/max a data file's Delta statistics hold (all when absent). A
+    /// table that gains a file a night keeps every file's statistics in its log: those of a
+    /// few columns that queries bound are all it needs (`delta.dataSkippingStatsColumns`).
+    #[serde(default)]
+    pub stats_columns: Option<Vec<String>>,
     #[serde(rename = "column")]
     pub columns: Vec<ColumnSpec>,
 }
@@ -129,6 +134,13 @@ impl TableSchema {
                 return Err(invalid(format!(
                     "column '{}' needs a unit and a description",
                     c.name
+                )));
+            }
+        }
+        for c in schema.stats_columns.iter().flatten() {
+            if schema.column(c).is_none() || schema.partition_by.contains(c) {
+                return Err(invalid(format!(
+                    "statistics column '{c}' is not a data column"
                 )));
             }
         }

@@ -458,9 +458,9 @@ fn schema_command_prints_every_table() {
         .any(|t| t["name"] == "growth_events"));
     let one: serde_json::Value =
         serde_json::from_str(&ok(&a, &["schema", "sensor_readings", "--json"], 0)).unwrap();
-    assert_eq!(one["partition_by"], serde_json::json!(["kind", "date"]));
+    assert_eq!(one["partition_by"], serde_json::json!(["kind", "month"]));
     let human = ok(&a, &["schema", "sensor_readings"], 0);
-    assert!(human.contains("ts_ns") && human.contains("ns") && human.contains("schema version 2"));
+    assert!(human.contains("ts_ns") && human.contains("ns") && human.contains("schema version 3"));
     let o = florarch(&a, &["schema", "nope"]);
     assert_eq!(code(&o), 2);
 }

@@ -25,6 +25,24 @@ impl<'a> Txn<'a> {
     /// Writes the `sources` and `runs` rows, commits one Delta version per touched table, and
     /// finally the archive log entry. Returns the committed entry.
     pub async fn commit(mut self) -> Result<LogEntry> {
+        self.write_lineage_rows()
+            .instrument(tracing::debug_span!("lineage_rows"))
+            .await?;
+        crash::point("before-table-commits");
+        self.commit_pending().await?;
+        self.compact_small_files()
+            .instrument(tracing::debug_span!("compact_small_files"))
+            .await?;
+        crash::point("before-log");
+        let entry = self.log_entry();
+        tracing::debug_span!("log_entry")
+            .in_scope(|| log::write_new(&self.archive.log_dir(), &entry))?;
+        crash::point("after-log");
+        Ok(entry)
+    }
+
+    /// The `sources` rows of this commit's sources and its `runs` row, staged for the commit.
+    async fn write_lineage_rows(&mut self) -> Result<()> {
         let rejected = self
             .sources
             .iter()
@@ -82,14 +100,13 @@ impl<'a> Txn<'a> {
         self.write(&mut stage, crate::schema::tables::RUNS, batch)
             .await?;
         self.flush_lineage(stage).await?;
+        self.rows = rows;
+        Ok(())
+    }
 
-        crash::point("before-table-commits");
-        self.commit_pending().await?;
-        self.compact_small_files()
-            .instrument(tracing::debug_span!("compact_small_files"))
-            .await?;
-        crash::point("before-log");
-        let entry = LogEntry {
+    /// The archive log entry of this commit (its tables pinned at their new versions).
+    fn log_entry(&mut self) -> LogEntry {
+        LogEntry {
             version: self.version,
             parent: self.parent,
             time: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Micros, true),
@@ -98,7 +115,7 @@ impl<'a> Txn<'a> {
             command: self.opts.command.clone(),
             florarch_version: env!("CARGO_PKG_VERSION").to_string(),
             tables: self.pins.clone(),
-            rows,
+            rows: std::mem::take(&mut self.rows),
             sources: self
                 .sources
                 .iter()
@@ -111,10 +128,7 @@ impl<'a> Txn<'a> {
             files: std::mem::take(&mut self.files),
             removed_files: std::mem::take(&mut self.removed_files),
             repaired: self.repaired.clone(),
-        };
-        log::write_new(&self.archive.log_dir(), &entry)?;
-        crash::point("after-log");
-        Ok(entry)
+        }
     }
 
     /// Every commit adds a small file to `sources` and `runs` (and often `quarantine`), and

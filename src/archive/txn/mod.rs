@@ -7,11 +7,12 @@
 //! a bad file is committed. `commit` then makes one Delta version per touched table, and
 //! writes the archive log entry last: until that entry exists, none of it is visible.
 //!
-//! One file per concern: `repair` (before writing), `staging` (sources), `derived`
-//! (derivations and maintenance), `commit`.
+//! One file per concern: `repair` (before writing), `migrate` (a table re-partitioned by a
+//! new schema version), `staging` (sources), `derived` (derivations and maintenance), `commit`.
 
 mod commit;
 mod derived;
+mod migrate;
 mod repair;
 mod staging;
 

@@ -63,8 +63,28 @@ impl<'a> Txn<'a> {
                     crash::point(&format!("after-restore:{name}"));
                 }
             }
-            let current = delta::columns(&name, &table)?;
+            let properties_set;
+            (table, properties_set) =
+                delta::sync_properties(table, &schema, self.version, &self.run_id).await?;
+            if properties_set {
+                tracing::info!(
+                    "table {name}: schema version {} keeps statistics of {}",
+                    schema.version,
+                    schema.stats_columns.as_deref().unwrap_or_default().join(", ")
+                );
+            }
             let mut reset = false;
+            if exists
+                && !schema.derived
+                && delta::partition_columns(&name, &table)? != schema.partition_by
+            {
+                let message;
+                (table, message) = self.repartition(table, &schema).await?;
+                tracing::info!("{message}");
+                self.repaired.push(message);
+                reset = true;
+            }
+            let current = delta::columns(&name, &table)?;
             let added = match schema.added_columns_since(&current) {
                 Ok(added) => added,
                 Err(e) if schema.derived => {
@@ -93,8 +113,11 @@ impl<'a> Txn<'a> {
                         .join(", ")
                 );
             }
-            let changed =
-                delta::version_of(&table) != latest || !exists || !added.is_empty() || reset;
+            let changed = delta::version_of(&table) != latest
+                || !exists
+                || !added.is_empty()
+                || reset
+                || properties_set;
             let delta_version = if changed {
                 delta::version_of(&table)
             } else {

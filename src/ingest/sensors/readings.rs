@@ -3,7 +3,7 @@
 //! and conversion) is kept once per channel, and a row holds only the channel's code.
 //!
 //! Rows are kept channel by channel, and finished they become row groups for the archive
-//! ([`ReadingsBuilder::finish_groups`]): one per UTC day (the table's date partition), the
+//! ([`ReadingsBuilder::finish_groups`]): one per UTC day (in the table's month partition), the
 //! rows channel after channel (times and counters then compress to almost nothing, a sensor's
 //! readings are contiguous, and a channel's strings are one run), the string columns as
 //! dictionary codes (`archive::coded`), the source's column left to the driver (lineage). Or
@@ -278,11 +278,12 @@ impl ReadingsBuilder {
     /// partition columns); the channels are empty afterwards.
     fn take_group(&mut self) -> ColumnGroup {
         let n = self.rows;
-        let date = self
+        let month = self
             .day
             .and_then(|d| chrono::DateTime::from_timestamp(d as i64 * 86_400, 0))
-            .map(|d| d.format("%Y-%m-%d").to_string())
+            .map(|d| d.format("%Y-%m").to_string())
             .unwrap_or_default();
+        let date = arrow::array::Date32Array::from(vec![self.day.unwrap_or_default(); n]);
         let chs = &self.channels;
         let coded = GroupColumn::Coded;
         let array = |a: ArrayRef| GroupColumn::Array(a);
@@ -310,13 +311,14 @@ impl ReadingsBuilder {
             // Lineage: the driver fills in the source.
             GroupColumn::Source { rows: n },
             array(Arc::new(Int64Array::from(concat(chs, |c| &c.line)))),
+            array(Arc::new(date)),
             coded(self.per_channel(|c| c.conversion.as_deref())),
         ];
         // Kept with their capacity: the next day's rows need no new memory.
         self.channels.iter_mut().for_each(ChannelRows::clear);
         self.rows = 0;
         ColumnGroup {
-            partition_values: vec![("kind".into(), self.kind.clone()), ("date".into(), date)],
+            partition_values: vec![("kind".into(), self.kind.clone()), ("month".into(), month)],
             columns,
             rows: n,
         }
