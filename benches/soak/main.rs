@@ -10,8 +10,10 @@
 //! and the wall time of a fixed query (last week's readings per kind), each as its own process.
 //! At the end the archive's counts are checked against the generator's tally, `verify` must
 //! pass, and the curve goes to soak.csv and soak.png beside the archive. The goal: the last
-//! runs cost at most 1.2× the tenth (medians over runs 6–15 and the last ten of the days
-//! with sensor logs only, as weekly and monthly inputs make their days heavier).
+//! runs cost at most 1.2× the tenth. The curve gives medians over runs 6–15 and the last ten
+//! of the days with sensor logs only (weekly and monthly inputs make their days heavier);
+//! the ratio judged is measured side by side (`replay`): those same nights, kept as they
+//! were before they ran, replayed afterwards in alternating rounds.
 //!
 //!     cargo bench --bench soak            # FLORARCH_SOAK_DAYS=365, FLORARCH_SOAK_DIR=/tmp/...
 
@@ -23,12 +25,15 @@ use std::process::Command;
 mod common;
 mod data;
 mod plot;
+mod replay;
 use common::*;
 
 const KILLED_DAY: usize = 100;
 const CORRUPT_DAY: usize = 200;
 const FIXED_DAY: usize = 207;
 const COPY_DAY: usize = 300;
+/// The young window of the curve and of the replay (light nights only).
+const YOUNG: std::ops::RangeInclusive<usize> = 6..=15;
 
 const PIPELINE: &str = r#"# The soak's nightly job (benches/soak).
 archive = "../archive"
@@ -176,7 +181,10 @@ fn main() {
             .to_string()
     }));
     let _ = std::fs::remove_dir_all(&root);
-    let (drop, archive) = (root.join("drop"), root.join("archive"));
+    // The drop folder is a link, for the replay of a young night (see `replay`).
+    let (drop_dir, drop, archive) = (root.join("drop.d"), root.join("drop"), root.join("archive"));
+    std::fs::create_dir_all(&drop_dir).unwrap();
+    std::os::unix::fs::symlink(&drop_dir, &drop).unwrap();
     for d in [
         "sensors/garden",
         "sensors/tower",
@@ -201,6 +209,7 @@ fn main() {
     let mut tally = Tally::default();
     let mut nights = vec![];
     let mut good_tower = None;
+    let mut kept: [Vec<replay::Kept>; 2] = [vec![], vec![]];
     println!(
         "soak: {days} nightly runs, seed {seed}, in {}",
         root.display()
@@ -249,6 +258,14 @@ fn main() {
                 &drop.join("sensors/garden"),
                 &drop.join("sensors/garden-backup"),
             );
+        }
+        // The nights of the two windows, kept for the replay; not those whose drop files the
+        // fault days rewrite in place (the kept folders are hard links).
+        let old_window = days.saturating_sub(9).max(YOUNG.end() + 1)..=days;
+        let faulty = (CORRUPT_DAY..=FIXED_DAY).contains(&day) || day == KILLED_DAY;
+        if !heavy && !faulty && (YOUNG.contains(&day) || old_window.contains(&day)) {
+            let night = replay::keep(&root, day, &drop_dir, &archive, last_week(date));
+            kept[usize::from(old_window.contains(&day))].push(night);
         }
         if day == KILLED_DAY {
             killed_run(&pipeline, &root);
@@ -344,10 +361,11 @@ fn main() {
             .iter()
             .filter(move |n| !n.heavy && n.run_s.is_finite() && (lo..=hi).contains(&n.day))
     };
+    let (lo, hi) = (*YOUNG.start(), *YOUNG.end());
     let tenth = (
-        median(light(6, 15).map(|n| n.run_s)),
-        median(light(6, 15).map(|n| n.query_s)),
-        median(light(6, 15).map(|n| n.rss_mib)),
+        median(light(lo, hi).map(|n| n.run_s)),
+        median(light(lo, hi).map(|n| n.query_s)),
+        median(light(lo, hi).map(|n| n.rss_mib)),
     );
     let end = (
         median(light(days - 9, days).map(|n| n.run_s)),
@@ -359,11 +377,34 @@ fn main() {
         tenth.0, tenth.1, tenth.2, end.0, end.0 / tenth.0, end.1, end.1 / tenth.1, end.2
     );
     println!("  soak.csv and soak.png in {}", root.display());
-    println!(
-        "{}",
-        serde_json::json!({"days": days, "seed": seed, "tally_readings": tally.readings, "tally_points": tally.points,
-            "tally_markers": tally.markers, "run_s_tenth": tenth.0, "run_s_last": end.0, "run_ratio": end.0 / tenth.0,
-            "query_s_tenth": tenth.1, "query_s_last": end.1, "query_ratio": end.1 / tenth.1,
-            "rss_mib_tenth": tenth.2, "rss_mib_last": end.2})
-    );
+    let mut figures = serde_json::json!({"days": days, "seed": seed, "tally_readings": tally.readings, "tally_points": tally.points,
+        "tally_markers": tally.markers, "run_s_tenth": tenth.0, "run_s_last": end.0, "run_ratio": end.0 / tenth.0,
+        "query_s_tenth": tenth.1, "query_s_last": end.1, "query_ratio": end.1 / tenth.1,
+        "rss_mib_tenth": tenth.2, "rss_mib_last": end.2});
+    if kept.iter().all(|k| !k.is_empty()) {
+        let rounds = env_or("FLORARCH_SOAK_ROUNDS", 3);
+        let [y, o] = replay::alternate(
+            &root,
+            &drop,
+            &drop_dir,
+            Path::new(env!("CARGO_BIN_EXE_florarch")),
+            [&kept[0], &kept[1]],
+            rounds,
+        );
+        let show = |(m, lo, hi): (f64, f64, f64)| format!("{m:.3} s ({lo:.3}–{hi:.3})");
+        let days_of = |k: &[replay::Kept]| format!("{}–{}", k[0].day, k[k.len() - 1].day);
+        println!(
+            "  replayed side by side ({rounds} rounds, {} and {} runs): nights {} run {}, nights {} run {} ({:.2}×); query {} vs {} ({:.2}×); peak RSS {:.0} vs {:.0} MiB ({:.2}×) (goal ≤ 1.2×)",
+            y.runs, o.runs, days_of(&kept[0]), show(y.run_s), days_of(&kept[1]), show(o.run_s), o.run_s.0 / y.run_s.0,
+            show(y.query_s), show(o.query_s), o.query_s.0 / y.query_s.0, y.rss_mib.0, o.rss_mib.0, o.rss_mib.0 / y.rss_mib.0
+        );
+        figures["replay_rounds"] = serde_json::json!(rounds);
+        figures["replay_run_s"] = serde_json::json!([y.run_s, o.run_s]);
+        figures["replay_run_ratio"] = serde_json::json!(o.run_s.0 / y.run_s.0);
+        figures["replay_query_s"] = serde_json::json!([y.query_s, o.query_s]);
+        figures["replay_query_ratio"] = serde_json::json!(o.query_s.0 / y.query_s.0);
+        figures["replay_rss_mib"] = serde_json::json!([y.rss_mib, o.rss_mib]);
+        figures["replay_rss_ratio"] = serde_json::json!(o.rss_mib.0 / y.rss_mib.0);
+    }
+    println!("{figures}");
 }

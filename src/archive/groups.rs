@@ -290,9 +290,17 @@ mod tests {
         }
         assert_eq!(pool.rows(), 3000);
         let files = pool.finish().unwrap();
-        assert_eq!(files.len(), 1, "three days of one month, one worker: one file");
+        assert_eq!(
+            files.len(),
+            1,
+            "three days of one month, one worker: one file"
+        );
         let f = &files[0];
-        assert!(f.path.starts_with("kind=ultrasonic/month=2024-10/"), "{}", f.path);
+        assert!(
+            f.path.starts_with("kind=ultrasonic/month=2024-10/"),
+            "{}",
+            f.path
+        );
         let got = read(&dir.path().join(&f.path));
         assert_eq!(got.num_rows() as u64, f.rows);
         for c in got.schema().fields() {
@@ -303,7 +311,10 @@ mod tests {
             assert_eq!(g.as_ref(), w.as_ref(), "column {}", c.name());
         }
         assert_eq!(
-            got.column_by_name("date").unwrap().as_primitive::<arrow::datatypes::Date32Type>().values()[..],
+            got.column_by_name("date")
+                .unwrap()
+                .as_primitive::<arrow::datatypes::Date32Type>()
+                .values()[..],
             [vec![20_000; 1440], vec![20_001; 1440], vec![20_002; 120]].concat()[..],
             "the date column of each day"
         );

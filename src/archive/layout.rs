@@ -22,6 +22,23 @@ const SENSOR_READINGS: FileColumns<'static> = FileColumns {
     compression: Some(Compression::LZ4_RAW),
 };
 
+/// Rows per row group of a compacted `sensor_readings` file (about five days of a garden's
+/// four sensors each 30 s): a compaction merges a month, and a night's overlap check reads the
+/// days around its log by the row groups' statistics, not the whole month.
+const SENSOR_READINGS_COMPACTED_GROUP_ROWS: usize = 64 << 10;
+
+/// The Parquet properties of the files a compaction of `table` writes.
+pub fn compaction_properties(table: &str) -> parquet::file::properties::WriterProperties {
+    let rows = super::stage::row_group_rows();
+    let rows = match table {
+        tables::SENSOR_READINGS => rows.min(SENSOR_READINGS_COMPACTED_GROUP_ROWS),
+        _ => rows,
+    };
+    super::stage::writer_properties_builder()
+        .set_max_row_group_row_count(Some(rows))
+        .build()
+}
+
 /// `points` columns with few distinct values, worth a Parquet dictionary. (`source_sha256`,
 /// one value per file, is written from its value: see `DataFileWriter::set_constant`. Scan
 /// index and colours were dictionaries too: 1 % smaller, but the writer hashes every value, 8 %

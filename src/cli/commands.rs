@@ -489,7 +489,12 @@ fn print_run(r: &RunReport, json: bool) {
     for x in &r.repaired {
         eprintln!("florarch: repaired: {x}");
     }
-    println!(
+    // A line a file, buffered: stdout flushes at every line otherwise (a drop folder's
+    // thousand files were a thousand writes).
+    use std::io::Write;
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    let _ = writeln!(
+        out,
         "{:<20} {:<10} {:>8} {:>11} {:>8}  file / error",
         "source", "status", "rows", "quarantined", "seconds"
     );
@@ -503,7 +508,8 @@ fn print_run(r: &RunReport, json: bool) {
             (None, Some(k)) => format!("{name} (in {k})"),
             _ => name,
         };
-        println!(
+        let _ = writeln!(
+            out,
             "{:<20} {:<10} {:>8} {:>11} {:>8.2}  {}",
             s.source.as_deref().unwrap_or("-"),
             s.status,
@@ -527,20 +533,23 @@ fn print_run(r: &RunReport, json: bool) {
         r.sources.iter().map(|s| s.quarantined).sum::<u64>(),
         r.seconds
     );
-    println!("{summary}");
+    let _ = writeln!(out, "{summary}");
     for d in &r.derived {
-        println!(
+        let _ = writeln!(
+            out,
             "derived {} from what was ingested: {}",
             d.derivation,
             d.rows_text()
         );
     }
     for s in &r.skipped_derivations {
-        println!("skipped deriving {s}");
+        let _ = writeln!(out, "skipped deriving {s}");
     }
     match (r.dry_run, r.archive_version) {
-        (true, _) => println!("dry run: nothing was changed"),
-        (false, Some(v)) => println!("committed archive version {v}"),
-        (false, None) => println!("nothing new; the archive is unchanged"),
+        (true, _) => writeln!(out, "dry run: nothing was changed"),
+        (false, Some(v)) => writeln!(out, "committed archive version {v}"),
+        (false, None) => writeln!(out, "nothing new; the archive is unchanged"),
     }
+    .and_then(|()| out.flush())
+    .unwrap_or(());
 }

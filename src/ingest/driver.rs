@@ -147,8 +147,18 @@ pub fn precheck(
     let Ok(meta) = std::fs::metadata(path) else {
         return false;
     };
+    precheck_with(&meta, known, settle_seconds, report)
+}
+
+/// [`precheck`] of a file whose metadata is known (`report.path` names it).
+pub fn precheck_with(
+    meta: &std::fs::Metadata,
+    known: &archive::lineage::KnownSources,
+    settle_seconds: f64,
+    report: &mut SourceReport,
+) -> bool {
     if let Some(k) = known.by_path.get(&report.path) {
-        if k.bytes == meta.len() as i64 && k.mtime_ns.is_some() && k.mtime_ns == mtime_ns(&meta) {
+        if k.bytes == meta.len() as i64 && k.mtime_ns.is_some() && k.mtime_ns == mtime_ns(meta) {
             report.status = SourceStatus::Unchanged;
             report.sha256 = Some(k.sha256.clone());
             report.already_in = Some(format!(
@@ -158,7 +168,7 @@ pub fn precheck(
             return true;
         }
     }
-    let age = age_seconds(&meta);
+    let age = age_seconds(meta);
     if age < settle_seconds {
         report.status = SourceStatus::Unsettled;
         report.error = Some(format!(

@@ -53,7 +53,7 @@ impl RunReport {
 /// with the index of its source; sorted per source, each path once (under the first source
 /// that matches it). A path the walk cannot read (a folder without permission) is an input
 /// of its own, rejected with the reason.
-pub fn plan_files(p: &Pipeline) -> Vec<(usize, Result<PathBuf, glob::GlobError>)> {
+pub fn plan_files(p: &Pipeline) -> Vec<(usize, Result<PlannedFile, glob::GlobError>)> {
     let mut seen = std::collections::HashSet::new();
     let mut out = Vec::new();
     for (i, s) in p.sources.iter().enumerate() {
@@ -65,20 +65,25 @@ pub fn plan_files(p: &Pipeline) -> Vec<(usize, Result<PathBuf, glob::GlobError>)
         for e in entries {
             match e {
                 Ok(path) => {
+                    // One stat a file: a drop folder keeps every night's files, and the
+                    // run decides most of them by this alone (see `driver::precheck_with`).
+                    let Ok(meta) = std::fs::metadata(&path) else {
+                        continue;
+                    };
                     let kind_ok = if s.pattern.folders {
-                        path.is_dir()
+                        meta.is_dir()
                     } else {
-                        path.is_file()
+                        meta.is_file()
                     };
                     if kind_ok && seen.insert(path.clone()) {
-                        files.push(Ok(path));
+                        files.push(Ok(PlannedFile { path, meta }));
                     }
                 }
                 Err(e) => files.push(Err(e)),
             }
         }
         files.sort_by(|a, b| match (a, b) {
-            (Ok(a), Ok(b)) => a.cmp(b),
+            (Ok(a), Ok(b)) => a.path.cmp(&b.path),
             (Ok(_), Err(_)) => std::cmp::Ordering::Less,
             (Err(_), Ok(_)) => std::cmp::Ordering::Greater,
             (Err(a), Err(b)) => a.path().cmp(b.path()),
@@ -86,6 +91,31 @@ pub fn plan_files(p: &Pipeline) -> Vec<(usize, Result<PathBuf, glob::GlobError>)
         out.extend(files.into_iter().map(|f| (i, f)));
     }
     out
+}
+
+/// A path a source's glob matched, and its metadata when it was matched.
+#[derive(Debug)]
+pub struct PlannedFile {
+    pub path: PathBuf,
+    pub meta: std::fs::Metadata,
+}
+
+/// The input of a planned file (or of a glob error, rejected alone, naming its folder).
+fn planned_input(
+    p: &Pipeline,
+    i: usize,
+    f: &Result<PlannedFile, glob::GlobError>,
+    schemas: &SchemaSet,
+) -> Input {
+    match f {
+        Ok(f) => input(&p.sources[i], &f.path, schemas),
+        Err(e) => Input {
+            source: Some(p.sources[i].name.clone()),
+            path: e.path().to_path_buf(),
+            reader: Err(IngestError::new(e.path(), "folder", e.error().to_string())),
+            table: p.sources[i].reader.table(),
+        },
+    }
 }
 
 /// The ingest input of one matched path: its reader with the options of its source and the
@@ -255,18 +285,6 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
     let start = Instant::now();
     let files = tracing::debug_span!("plan_files").in_scope(|| plan_files(p));
     let settle = opts.settle_seconds.unwrap_or(p.settle_seconds);
-    let inputs: Vec<Input> = files
-        .iter()
-        .map(|(i, f)| match f {
-            Ok(f) => input(&p.sources[*i], f, archive.schemas()),
-            Err(e) => Input {
-                source: Some(p.sources[*i].name.clone()),
-                path: e.path().to_path_buf(),
-                reader: Err(IngestError::new(e.path(), "folder", e.error().to_string())),
-                table: p.sources[*i].reader.table(),
-            },
-        })
-        .collect();
     let progress = Progress::new(files.len(), opts.progress_bar);
     let mut report = RunReport {
         pipeline: p.file.display().to_string(),
@@ -284,8 +302,8 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         let sources = snapshot.table(tables::SOURCES).await?;
         let known =
             lineage::known_sources(&sources.table, &archive.table_path(tables::SOURCES)).await?;
-        for input in &inputs {
-            for r in plan_input(input, &known, settle) {
+        for (i, f) in &files {
+            for r in plan_input(&planned_input(p, *i, f, archive.schemas()), &known, settle) {
                 progress.file_done(&r);
                 report.sources.push(r);
             }
@@ -301,9 +319,26 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
     let checks = Checks {
         settle_seconds: Some(settle),
     };
-    for input in &inputs {
+    for (i, f) in &files {
+        // A file the archive has with the same size and mtime, or one still being written:
+        // decided by its planned stat, without a reader or a span.
+        if let (Ok(planned), false) = (f, p.sources[*i].pattern.folders) {
+            let path = crate::util::normalize_path(&planned.path);
+            let spec = &p.sources[*i];
+            let mut r = SourceReport::new(Some(&spec.name), &path, spec.reader.table());
+            let known = txn.known_sources().await?;
+            if driver::precheck_with(&planned.meta, known, settle, &mut r) {
+                if r.status == SourceStatus::Unchanged {
+                    txn.note_skipped();
+                }
+                progress.file_done(&r);
+                report.sources.push(r);
+                continue;
+            }
+        }
+        let input = planned_input(p, *i, f, archive.schemas());
         let span = tracing::debug_span!("input", path = %input.path.display());
-        for r in driver::ingest_input(&mut txn, input, checks)
+        for r in driver::ingest_input(&mut txn, &input, checks)
             .instrument(span)
             .await?
         {

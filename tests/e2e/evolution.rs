@@ -172,7 +172,9 @@ async fn flush(txn: &mut Txn<'_>, stage: florarch::archive::Stage) {
 /// `minutes` (the table's partition columns filled from ts_ns, as a reader does).
 fn readings(schema: &TableSchema, start_ns: i64, minutes: i64) -> RecordBatch {
     let n = (minutes * 3) as usize;
-    let ts: Vec<i64> = (0..n as i64).map(|i| start_ns + (i / 3) * 60_000_000_000).collect();
+    let ts: Vec<i64> = (0..n as i64)
+        .map(|i| start_ns + (i / 3) * 60_000_000_000)
+        .collect();
     let day = |t: i64| chrono::DateTime::from_timestamp(t.div_euclid(1_000_000_000), 0).unwrap();
     let cols: Vec<ArrayRef> = schema
         .arrow_schema()
@@ -265,7 +267,14 @@ fn a_table_partitioned_by_day_is_rewritten_by_month_in_the_next_commit() {
     let dirs: std::collections::BTreeSet<String> = plan
         .files
         .iter()
-        .map(|f| f.parent().unwrap().file_name().unwrap().to_string_lossy().into_owned())
+        .map(|f| {
+            f.parent()
+                .unwrap()
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .into_owned()
+        })
         .collect();
     assert_eq!(
         dirs.into_iter().collect::<Vec<_>>(),
@@ -287,7 +296,13 @@ fn a_table_partitioned_by_day_is_rewritten_by_month_in_the_next_commit() {
         .zip(months.column("n").unwrap().u32().unwrap().iter())
         .map(|(m, n)| (m.unwrap().to_string(), n.unwrap()))
         .collect();
-    assert_eq!(got, [("2027-01".into(), 12 * 60 * 3), ("2027-02".into(), 36 * 60 * 3)]);
+    assert_eq!(
+        got,
+        [
+            ("2027-01".into(), 12 * 60 * 3),
+            ("2027-02".into(), 36 * 60 * 3)
+        ]
+    );
     // The version before still reads its own files, and verify passes on both.
     let v = entry.version - 1;
     assert!(rows(&archive, AsOf::Version(v), sql).equals_missing(&before));

@@ -325,7 +325,7 @@ fn every_reader_survives_damaged_input() {
 
     let mut targets = Vec::new();
     for (spec, f) in pipeline::plan_files(&p) {
-        let path = f.unwrap();
+        let path = f.unwrap().path;
         if path.is_dir() {
             let mut files: Vec<PathBuf> = std::fs::read_dir(&path)
                 .unwrap()

@@ -14,7 +14,7 @@ impl<'a> Txn<'a> {
             table,
             t,
             target_bytes,
-            writer_properties(),
+            crate::archive::layout::compaction_properties(table),
             self.version,
             &self.run_id,
         )

@@ -44,7 +44,8 @@ impl<'a> Txn<'a> {
                 .map_err(|e| unreadable(&path, e))?;
             for batch in reader {
                 let batch = batch.map_err(|e| unreadable(&path, e))?;
-                let batch = conform(&batch, &constants, schema).map_err(|e| unreadable(&path, e))?;
+                let batch =
+                    conform(&batch, &constants, schema).map_err(|e| unreadable(&path, e))?;
                 rows += batch.num_rows() as u64;
                 self.write(&mut stage, &name, batch).await?;
             }

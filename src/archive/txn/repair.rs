@@ -70,7 +70,11 @@ impl<'a> Txn<'a> {
                 tracing::info!(
                     "table {name}: schema version {} keeps statistics of {}",
                     schema.version,
-                    schema.stats_columns.as_deref().unwrap_or_default().join(", ")
+                    schema
+                        .stats_columns
+                        .as_deref()
+                        .unwrap_or_default()
+                        .join(", ")
                 );
             }
             let mut reset = false;

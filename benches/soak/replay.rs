@@ -1,0 +1,139 @@
+//! The year's ratio measured side by side: the nights of the two windows the curve compares
+//! (light nights 6–15 and the last ten) are kept as they were before each ran — the archive
+//! and the drop folder — and replayed afterwards in rounds that pair a young night with an
+//! old one, alternating which goes first. A machine that slows down or speeds up over the
+//! year's minutes then moves both sides alike, which the curve alone cannot tell from the
+//! archive's age; and both sides hold the same mix of nights (checkpoints every 10th table
+//! version and compactions make some nights of each window heavier).
+//!
+//! Kept states and the copies each replay runs on are hard-linked: florarch never changes a
+//! file in place but its writer lock (each copy gets its own), and the soak rewrites drop
+//! files in place only on its fault days, outside both windows. The drop folder is a symbolic
+//! link (`drop` → `drop.d`): sources are recorded by their path through it, so a kept folder
+//! answers to the same paths when the link points at it.
+
+use super::common::{median_range, timed};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// One side's figures over its nights and rounds: (median, min, max) of each.
+pub struct Side {
+    pub runs: usize,
+    pub run_s: (f64, f64, f64),
+    pub query_s: (f64, f64, f64),
+    pub rss_mib: (f64, f64, f64),
+}
+
+/// A night kept for its replay: the drop folder and the archive before it ran, its query.
+pub struct Kept {
+    pub day: usize,
+    drop: PathBuf,
+    archive: PathBuf,
+    query: String,
+}
+
+/// A hard-linked copy of the folder `from` at `to`, with a writer lock file of its own.
+fn linked_copy(from: &Path, to: &Path) {
+    let _ = std::fs::remove_dir_all(to);
+    std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+    let ok = Command::new("cp")
+        .arg("-al")
+        .arg(from)
+        .arg(to)
+        .status()
+        .expect("cp runs")
+        .success();
+    assert!(ok, "cp -al {} {}", from.display(), to.display());
+    let lock = to.join(".florarch.lock");
+    if lock.exists() {
+        std::fs::remove_file(&lock).unwrap();
+        std::fs::write(&lock, b"").unwrap();
+    }
+}
+
+/// Keeps night `day` as it is before its run.
+pub fn keep(root: &Path, day: usize, drop_dir: &Path, archive: &Path, query: String) -> Kept {
+    let dir = root.join(format!("replay/kept-{day:03}"));
+    let (drop, kept) = (dir.join("drop.d"), dir.join("archive"));
+    linked_copy(drop_dir, &drop);
+    linked_copy(archive, &kept);
+    Kept {
+        day,
+        drop,
+        archive: kept,
+        query,
+    }
+}
+
+/// Points the drop folder's link at `target`.
+fn point(link: &Path, target: &Path) {
+    let _ = std::fs::remove_file(link);
+    std::os::unix::fs::symlink(target, link).unwrap();
+}
+
+fn side(figures: &[(f64, f64, f64)]) -> Side {
+    let col = |i: usize| figures.iter().map(|f| [f.0, f.1, f.2][i]).collect();
+    Side {
+        runs: figures.len(),
+        run_s: median_range(col(0)),
+        query_s: median_range(col(1)),
+        rss_mib: median_range(col(2)),
+    }
+}
+
+/// Replays every kept night of `young` and `old` `rounds` times (a young and an old night
+/// in turn, alternating which goes first); the drop link points at `last_drop` afterwards.
+pub fn alternate(
+    root: &Path,
+    link: &Path,
+    last_drop: &Path,
+    florarch: &Path,
+    [young, old]: [&[Kept]; 2],
+    rounds: usize,
+) -> [Side; 2] {
+    let mut figures = [vec![], vec![]];
+    let pairs = young.len().max(old.len());
+    for round in 0..rounds {
+        for pair in 0..pairs {
+            let nights = [&young[pair % young.len()], &old[pair % old.len()]];
+            let order = if (round + pair) % 2 == 0 {
+                [0, 1]
+            } else {
+                [1, 0]
+            };
+            for s in order {
+                let night = nights[s];
+                let archive = root.join("replay/run");
+                linked_copy(&night.archive, &archive);
+                point(link, &night.drop);
+                let (run_s, rss_mib, out) = timed(
+                    Command::new(florarch)
+                        .arg("--archive")
+                        .arg(&archive)
+                        .arg("run")
+                        .arg(link.join("nightly.toml"))
+                        .arg("--json"),
+                );
+                // The night it was: its own two logs ingested, nothing else read.
+                let report: serde_json::Value = serde_json::from_slice(&out).unwrap();
+                let ingested = report["sources"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .filter(|r| r["status"] == "ingested")
+                    .count();
+                assert_eq!(ingested, 2, "night {} replayed: {report}", night.day);
+                let (query_s, _, _) =
+                    timed(Command::new(florarch).arg("--archive").arg(&archive).args([
+                        "query",
+                        "--json",
+                        &night.query,
+                    ]));
+                figures[s].push((run_s, query_s, rss_mib));
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(root.join("replay/run"));
+    point(link, last_drop);
+    [side(&figures[0]), side(&figures[1])]
+}
