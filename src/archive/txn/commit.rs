@@ -10,7 +10,7 @@ const SMALL_FILES: usize = 16;
 /// Tables compacted that way, each towards its file size (a file this large is not small).
 /// The lineage tables are small whole; appended records grow by a file per source, and a
 /// file of 32 MB is large enough to stop rewriting it. (`sensor_readings` is partitioned
-/// by day: a nightly log is one file in a new partition, hourly logs are 24 in one.)
+/// by month: a month's nightly logs, or a day's hourly ones, are merged in their month.)
 const COMPACTED: [(&str, u64); 7] = [
     (tables::SOURCES, 256 << 20),
     (tables::RUNS, 256 << 20),
