@@ -3,6 +3,11 @@
 //! Each entry pins every table (Delta version and schema version), so resolving an archive
 //! version needs only its own entry. It also lists the data files the commit added with their
 //! sha256, which is what `verify` checks.
+//!
+//! The newest version is found without listing the folder: `_head` names the version of the
+//! last commit that wrote it, and the entries after it (a writer that died between its entry
+//! and the hint) are found by asking for each next one. The hint only saves work: missing,
+//! unreadable or naming a version that has no entry, the folder is listed instead.
 
 use super::{ArchiveError, Result};
 use serde::{Deserialize, Serialize};
@@ -115,9 +120,47 @@ pub fn read(dir: &Path, version: u64) -> Result<LogEntry> {
     Ok(entry)
 }
 
+/// The name of the newest-version hint in the log folder.
+const HEAD_HINT: &str = "_head";
+
+/// Whether archive version `version` has an entry.
+pub fn exists(dir: &Path, version: u64) -> bool {
+    dir.join(entry_name(version)).is_file()
+}
+
+/// The newest committed version (none in an empty log): from the hint and the entries after
+/// it, or by listing the folder when the hint cannot be used.
+pub fn latest(dir: &Path) -> Result<Option<u64>> {
+    let hint = std::fs::read_to_string(dir.join(HEAD_HINT))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["version"].as_u64())
+        .filter(|&v| exists(dir, v));
+    match hint {
+        Some(mut v) => {
+            while exists(dir, v + 1) {
+                v += 1;
+            }
+            Ok(Some(v))
+        }
+        None => Ok(versions(dir)?.last().copied()),
+    }
+}
+
+/// Records `version` as the newest (after its entry is written). Written whole under a
+/// temporary name and renamed; a writer killed before it leaves the older hint, which the
+/// next reader walks forward from.
+fn write_hint(dir: &Path, version: u64) {
+    let tmp = dir.join(format!(".tmp-head-{}", uuid::Uuid::new_v4()));
+    let text = serde_json::json!({ "version": version }).to_string();
+    if std::fs::write(&tmp, text).is_ok() && std::fs::rename(&tmp, dir.join(HEAD_HINT)).is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+}
+
 pub fn head(dir: &Path) -> Result<Option<LogEntry>> {
-    match versions(dir)?.last() {
-        Some(&v) => read(dir, v).map(Some),
+    match latest(dir)? {
+        Some(v) => read(dir, v).map(Some),
         None => Ok(None),
     }
 }
@@ -174,6 +217,7 @@ pub fn write_new(dir: &Path, entry: &LogEntry) -> Result<PathBuf> {
     if let Ok(d) = std::fs::File::open(dir) {
         let _ = d.sync_all();
     }
+    write_hint(dir, entry.version);
     Ok(final_path)
 }
 
@@ -222,8 +266,42 @@ mod tests {
         let err = write_new(d.path(), &entry(2)).unwrap_err();
         assert!(matches!(err, ArchiveError::Conflict { .. }), "{err}");
         // no temporary file is left behind by the failed attempt
-        let names: Vec<_> = std::fs::read_dir(d.path()).unwrap().flatten().collect();
+        let names: Vec<_> = std::fs::read_dir(d.path())
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name() != HEAD_HINT)
+            .collect();
         assert_eq!(names.len(), 4);
+    }
+
+    #[test]
+    fn the_head_is_found_from_the_hint_and_without_it() {
+        let d = tempfile::tempdir().unwrap();
+        assert_eq!(latest(d.path()).unwrap(), None);
+        for v in 0..4 {
+            write_new(d.path(), &entry(v)).unwrap();
+        }
+        assert_eq!(latest(d.path()).unwrap(), Some(3));
+        // A writer that died between its entry and the hint: the entries after are found.
+        std::fs::write(d.path().join(HEAD_HINT), r#"{"version": 1}"#).unwrap();
+        assert_eq!(latest(d.path()).unwrap(), Some(3));
+        // A hint naming no entry, an unreadable one, or none: the folder is listed.
+        for hint in [Some(r#"{"version": 9}"#), Some("garbage"), None] {
+            match hint {
+                Some(h) => std::fs::write(d.path().join(HEAD_HINT), h).unwrap(),
+                None => std::fs::remove_file(d.path().join(HEAD_HINT)).unwrap(),
+            }
+            assert_eq!(latest(d.path()).unwrap(), Some(3), "{hint:?}");
+        }
+        // An exported archive's log holds one entry, not numbered from 0.
+        let e = tempfile::tempdir().unwrap();
+        std::fs::write(
+            e.path().join(entry_name(7)),
+            serde_json::to_vec(&entry(7)).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(head(e.path()).unwrap().unwrap().version, 7);
+        assert!(exists(e.path(), 7) && !exists(e.path(), 6));
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! ```text
 //! <archive>/florarch-archive.json     marker: format, id, creation time
 //! <archive>/_archive_log/<20 digits>.json   one archive version each, written last
+//! <archive>/_archive_log/_head        the newest version, a hint (see `log`)
 //! <archive>/.florarch.lock            the writer lock (flock), held by one writer at a time
 //! <archive>/<table>/_delta_log/...    a Delta table per schema in schemas/
 //! ```

@@ -101,23 +101,23 @@ pub struct Snapshot {
 impl Snapshot {
     pub fn resolve(archive: &Archive, as_of: &AsOf) -> Result<Snapshot> {
         let dir = archive.log_dir();
-        let versions = log::versions(&dir)?;
-        let Some(&latest) = versions.last() else {
+        // The newest version and a pinned one are found without listing the log folder.
+        let Some(latest) = log::latest(&dir)? else {
             return Err(archive.head().unwrap_err());
         };
         let version = match as_of {
             AsOf::Head => latest,
             AsOf::Tag(name) => super::tags::version_of(archive, name)?,
             AsOf::Version(v) => {
-                if !versions.contains(v) {
+                if !log::exists(&dir, *v) {
                     return Err(ArchiveError::NoSuchVersion { asked: *v, latest });
                 }
                 *v
             }
             AsOf::Time(t) => {
-                // Entries are few and small; read them newest first until one is old enough.
+                // Entries are small; read them newest first until one is old enough.
                 let mut found = None;
-                for &v in versions.iter().rev() {
+                for &v in log::versions(&dir)?.iter().rev() {
                     let e = log::read(&dir, v)?;
                     if e.time_utc().is_some_and(|et| et <= *t) {
                         found = Some(v);

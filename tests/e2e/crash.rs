@@ -114,7 +114,11 @@ fn written(a: &Path) -> (u64, usize) {
         .iter()
         .map(|p| std::fs::metadata(p).map_or(0, |m| m.len()))
         .sum();
-    let entries = std::fs::read_dir(a.join("_archive_log")).map_or(0, |rd| rd.count());
+    let entries = std::fs::read_dir(a.join("_archive_log")).map_or(0, |rd| {
+        rd.flatten()
+            .filter(|e| e.file_name().to_string_lossy().ends_with(".json"))
+            .count()
+    });
     (total, entries)
 }
 

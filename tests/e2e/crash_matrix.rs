@@ -50,8 +50,10 @@ fn content_all(a: &Path) -> Vec<String> {
 fn log_entries(a: &Path) -> Vec<(String, String)> {
     let mut v: Vec<(String, String)> = std::fs::read_dir(a.join("_archive_log"))
         .unwrap()
-        .map(|e| {
-            let p = e.unwrap().path();
+        .map(|e| e.unwrap().path())
+        // Entries only: `_head`, the newest-version hint, is written after an entry.
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .map(|p| {
             (
                 p.display().to_string(),
                 std::fs::read_to_string(&p).unwrap(),
