@@ -29,6 +29,7 @@ pub mod lineage;
 pub mod lock;
 pub mod log;
 pub mod maintain;
+pub mod manifest;
 pub mod points;
 pub mod snapshot;
 mod stage;

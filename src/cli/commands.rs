@@ -49,6 +49,45 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         Command::Summary { as_of } => summary(&dir, as_of.as_deref(), g.json),
         Command::Bbox(args) => run_box(&dir, args, g.json),
         Command::Log { table } => log(&dir, table.as_deref(), g.json),
+        Command::Manifest {
+            as_of,
+            table,
+            format,
+            out,
+        } => {
+            let archive = Archive::open(&dir)?;
+            let as_of = parse_as_of(as_of.as_deref())?;
+            let m = runtime()?.block_on(crate::archive::manifest::manifest(
+                &archive,
+                &as_of,
+                table.as_deref(),
+            ))?;
+            let files: usize = m.tables.iter().map(|t| t.files.len()).sum();
+            if format == "symlink" {
+                let Some(out) = out else {
+                    return Err(CliError::Usage(
+                        "--format symlink needs --out DIR for the manifest folders".into(),
+                    ));
+                };
+                let n = crate::archive::manifest::write_symlink_format(&m, out)?;
+                eprintln!(
+                    "florarch: archive version {}: {n} manifests of {files} files in {}",
+                    m.archive_version,
+                    out.display()
+                );
+            } else {
+                println!(
+                    "{}",
+                    serde_json::to_string(&m).expect("manifests serialise")
+                );
+                eprintln!(
+                    "florarch: archive version {}: {} tables, {files} files",
+                    m.archive_version,
+                    m.tables.len()
+                );
+            }
+            Ok(0)
+        }
         Command::Export { dest, as_of } => {
             let archive = Archive::open(&dir)?;
             let as_of = parse_as_of(as_of.as_deref())?;

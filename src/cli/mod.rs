@@ -168,6 +168,23 @@ pub enum Command {
         #[arg(long, value_name = "VERSION|TIME|TAG")]
         as_of: Option<String>,
     },
+    /// The exact data files of one archive version, per table, with partition values: for
+    /// Spark, Dask, Trino or Athena to read that version (JSON on stdout, or Delta's
+    /// symlink-format manifests under --out).
+    Manifest {
+        /// The version (default: the newest).
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
+        as_of: Option<String>,
+        /// Only this table.
+        #[arg(long)]
+        table: Option<String>,
+        /// json (stdout) or symlink (`<out>/<table>/_symlink_format_manifest/.../manifest`).
+        #[arg(long, default_value = "json", value_parser = ["json", "symlink"])]
+        format: String,
+        /// The folder for --format symlink.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// List archive versions: time, command, rows per table, sources, tags.
     Log {
         /// Only versions that added rows to this table.

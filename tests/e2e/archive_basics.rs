@@ -513,3 +513,95 @@ fn committed_fixtures_are_what_the_generator_makes() {
         );
     }
 }
+
+#[test]
+fn a_manifest_lists_exactly_the_files_of_a_version() {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let files = fixture_logs();
+    assert!(code(&ingest(&a, &files[..1])) <= 1);
+    ok(&a, &["tag", "paper"], 0);
+    assert!(code(&ingest(&a, &files[1..])) <= 1);
+    let m: serde_json::Value = serde_json::from_str(&ok(
+        &a,
+        &["manifest", "--as-of", "paper", "--table", "sensor_readings"],
+        0,
+    ))
+    .unwrap();
+    assert_eq!(m["archive_version"], 1, "{m}");
+    assert_eq!(m["tag"], "paper");
+    let tables = m["tables"].as_array().unwrap();
+    assert_eq!(tables.len(), 1);
+    let t = &tables[0];
+    assert_eq!(t["partition_by"], serde_json::json!(["kind", "month"]));
+    // The files hold the version's rows, counted from their own footers; each lies in the
+    // folders of its partition values.
+    let mut rows = 0i64;
+    let mut uris = std::collections::BTreeSet::new();
+    for f in t["files"].as_array().unwrap() {
+        let uri = f["uri"].as_str().unwrap();
+        let path = url::Url::parse(uri).unwrap().to_file_path().unwrap();
+        let reader = parquet::file::serialized_reader::SerializedFileReader::new(
+            std::fs::File::open(&path).unwrap(),
+        )
+        .unwrap();
+        let n = parquet::file::reader::FileReader::metadata(&reader)
+            .file_metadata()
+            .num_rows();
+        assert_eq!(f["rows"].as_i64(), Some(n), "{uri}");
+        rows += n;
+        let pv = &f["partition_values"];
+        let dirs = format!(
+            "kind={}/month={}/",
+            pv["kind"].as_str().unwrap(),
+            pv["month"].as_str().unwrap()
+        );
+        assert!(f["path"].as_str().unwrap().starts_with(&dirs), "{f}");
+        uris.insert(uri.to_string());
+    }
+    let count = "SELECT count(*) FROM sensor_readings";
+    assert_eq!(rows as f64, scalar(&a, count, Some("paper")));
+    assert!(
+        rows as f64 != scalar(&a, count, None),
+        "the newest version has more rows"
+    );
+    // Delta's symlink-format manifests list the same files, a manifest per partition.
+    let out = d.path().join("manifests");
+    ok(
+        &a,
+        &[
+            "manifest",
+            "--as-of",
+            "1",
+            "--format",
+            "symlink",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        0,
+    );
+    let root = out.join("sensor_readings/_symlink_format_manifest");
+    let mut listed = std::collections::BTreeSet::new();
+    let mut manifests = vec![];
+    walk(&root)
+        .into_iter()
+        .map(std::path::PathBuf::from)
+        .filter(|p| p.file_name().is_some_and(|n| n == "manifest"))
+        .for_each(|p| {
+            let text = std::fs::read_to_string(&p).unwrap();
+            listed.extend(text.lines().map(String::from));
+            manifests.push(p.strip_prefix(&root).unwrap().display().to_string());
+        });
+    assert_eq!(listed, uris);
+    assert!(
+        manifests.iter().all(|m| m.starts_with("kind=")),
+        "{manifests:?}"
+    );
+    // Every table of the version is in the whole manifest.
+    let all: serde_json::Value =
+        serde_json::from_str(&ok(&a, &["manifest", "--as-of", "paper"], 0)).unwrap();
+    assert_eq!(all["tables"].as_array().unwrap().len(), 18);
+    // Bad requests: exit 2, nothing written.
+    assert_eq!(code(&florarch(&a, &["manifest", "--format", "symlink"])), 2);
+    assert_eq!(code(&florarch(&a, &["manifest", "--table", "nope"])), 2);
+}
