@@ -90,10 +90,7 @@ pub async fn ingest_input(
             let path = crate::util::normalize_path(&input.path);
             let mut r = SourceReport::new(source, &path, reader.table());
             if let Some(settle) = checks.settle_seconds {
-                if precheck(&path, txn.known_sources().await?, settle, &mut r) {
-                    if r.status == SourceStatus::Unchanged {
-                        txn.note_skipped();
-                    }
+                if skip_by_stat(txn, &mut r, None, settle).await? {
                     return Ok(vec![r]);
                 }
             }
@@ -148,6 +145,33 @@ pub fn precheck(
         return false;
     };
     precheck_with(&meta, known, settle_seconds, report)
+}
+
+/// [`precheck`] in a transaction: true when the file `report.path` names is decided without
+/// reading it (an unchanged one counted as skipped). `meta` is its metadata if known (the
+/// run's planning stat), else it is stat-ed here.
+pub async fn skip_by_stat(
+    txn: &mut Txn<'_>,
+    report: &mut SourceReport,
+    meta: Option<&std::fs::Metadata>,
+    settle_seconds: f64,
+) -> archive::Result<bool> {
+    let stat;
+    let meta = match meta {
+        Some(m) => m,
+        None => match std::fs::metadata(&report.path) {
+            Ok(m) => {
+                stat = m;
+                &stat
+            }
+            Err(_) => return Ok(false),
+        },
+    };
+    let decided = precheck_with(meta, txn.known_sources().await?, settle_seconds, report);
+    if decided && report.status == SourceStatus::Unchanged {
+        txn.note_skipped();
+    }
+    Ok(decided)
 }
 
 /// [`precheck`] of a file whose metadata is known (`report.path` names it).

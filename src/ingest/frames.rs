@@ -282,10 +282,7 @@ pub async fn ingest_sequence(
         if let Some(settle) = checks.settle_seconds {
             let shown = crate::util::normalize_path(&path);
             let mut r = SourceReport::new(source, &shown, table);
-            if driver::precheck(&shown, txn.known_sources().await?, settle, &mut r) {
-                if r.status == SourceStatus::Unchanged {
-                    txn.note_skipped();
-                }
+            if driver::skip_by_stat(txn, &mut r, None, settle).await? {
                 reports.push(r);
                 continue;
             }

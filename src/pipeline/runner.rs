@@ -326,11 +326,7 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
             let path = crate::util::normalize_path(&planned.path);
             let spec = &p.sources[*i];
             let mut r = SourceReport::new(Some(&spec.name), &path, spec.reader.table());
-            let known = txn.known_sources().await?;
-            if driver::precheck_with(&planned.meta, known, settle, &mut r) {
-                if r.status == SourceStatus::Unchanged {
-                    txn.note_skipped();
-                }
+            if driver::skip_by_stat(&mut txn, &mut r, Some(&planned.meta), settle).await? {
                 progress.file_done(&r);
                 report.sources.push(r);
                 continue;

@@ -49,6 +49,25 @@ impl Rigid {
         [q.x, q.y, q.z]
     }
 
+    /// The axis-aligned box holding `b` moved by this transform (its 8 corners moved).
+    pub fn apply_box(&self, b: &BoundingBox) -> BoundingBox {
+        let corners: Vec<[f64; 3]> = (0..8)
+            .map(|k| {
+                self.apply(std::array::from_fn(|i| {
+                    if k >> i & 1 == 1 {
+                        b.max[i]
+                    } else {
+                        b.min[i]
+                    }
+                }))
+            })
+            .collect();
+        BoundingBox {
+            min: std::array::from_fn(|i| corners.iter().map(|c| c[i]).fold(f64::MAX, f64::min)),
+            max: std::array::from_fn(|i| corners.iter().map(|c| c[i]).fold(f64::MIN, f64::max)),
+        }
+    }
+
     pub fn inverse(&self) -> Rigid {
         let rt = self.r.transpose();
         Rigid {
@@ -180,18 +199,7 @@ impl Cloud {
 
     /// The world-frame box that holds every aligned-frame point of `b`.
     fn world_box(&self, b: &BoundingBox) -> BoundingBox {
-        let inv = self.transform.inverse();
-        let corners: Vec<[f64; 3]> = (0..8)
-            .map(|k| {
-                inv.apply(std::array::from_fn(|i| {
-                    if k >> i & 1 == 1 {
-                        b.max[i]
-                    } else {
-                        b.min[i]
-                    }
-                }))
-            })
-            .collect();
+        let world = self.transform.inverse().apply_box(b);
         // A hair wider: the inverse rotation rounds.
         let pad = 1e-9
             * (1.0
@@ -200,12 +208,8 @@ impl Cloud {
                     .chain(&b.min)
                     .fold(0.0f64, |m, v| m.max(v.abs())));
         BoundingBox {
-            min: std::array::from_fn(|i| {
-                corners.iter().map(|c| c[i]).fold(f64::MAX, f64::min) - pad
-            }),
-            max: std::array::from_fn(|i| {
-                corners.iter().map(|c| c[i]).fold(f64::MIN, f64::max) + pad
-            }),
+            min: world.min.map(|v| v - pad),
+            max: world.max.map(|v| v + pad),
         }
     }
 

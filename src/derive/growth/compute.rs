@@ -96,25 +96,6 @@ struct Step {
     fingerprint: String,
 }
 
-/// The box in the aligned frame holding `b` moved by `t`.
-fn moved_box(b: &BoundingBox, t: &Rigid) -> BoundingBox {
-    let c: Vec<[f64; 3]> = (0..8)
-        .map(|k| {
-            t.apply(std::array::from_fn(|i| {
-                if k >> i & 1 == 1 {
-                    b.max[i]
-                } else {
-                    b.min[i]
-                }
-            }))
-        })
-        .collect();
-    BoundingBox {
-        min: std::array::from_fn(|i| c.iter().map(|p| p[i]).fold(f64::MAX, f64::min)),
-        max: std::array::from_fn(|i| c.iter().map(|p| p[i]).fold(f64::MIN, f64::max)),
-    }
-}
-
 /// Derives `p.site`'s timesteps `timesteps` from `points`, given the rows derived before.
 pub fn compute(
     points: &TableFiles,
@@ -229,7 +210,7 @@ pub fn compute(
                 let mut raw = steps[i].cloud.clone();
                 raw.crop = None;
                 let pts = raw
-                    .collect(Some(&moved_box(&region, &start.inverse())), threads)
+                    .collect(Some(&start.inverse().apply_box(&region)), threads)
                     .map_err(cloud_err(t))?;
                 let source = icp::downsample(&pts, icp_options.voxel_m);
                 icp::register(&source, reference, start, &icp_options).map_err(|source| {
@@ -247,7 +228,7 @@ pub fn compute(
             .map(|a| a.transform)
             .unwrap_or_else(Rigid::identity);
         cur.crop = p.crop;
-        let cur_bounds = steps[i].bounds.map(|b| moved_box(&b, &cur.transform));
+        let cur_bounds = steps[i].bounds.map(|b| cur.transform.apply_box(&b));
         let mut acc = Accumulator::new(grid, p.cell, p.static_region);
         let mut grid_err: Option<OutOfGrid> = None;
         let mut push = |b: &[[f64; 3]]| {
@@ -276,7 +257,7 @@ pub fn compute(
             let previous = Previous {
                 cloud: &prev,
                 rows: steps[i - 1].rows,
-                bounds: steps[i - 1].bounds.map(|b| moved_box(&b, &prev.transform)),
+                bounds: steps[i - 1].bounds.map(|b| prev.transform.apply_box(&b)),
             };
             let tiling = Tiling {
                 max_points: p.tile_points(),
