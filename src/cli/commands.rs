@@ -76,10 +76,16 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
                     out.display()
                 );
             } else {
-                println!(
-                    "{}",
-                    serde_json::to_string(&m).expect("manifests serialise")
-                );
+                let json = serde_json::to_string(&m).expect("manifests serialise");
+                match out {
+                    Some(path) => {
+                        std::fs::write(path, json + "\n").map_err(|source| CliError::Output {
+                            path: path.clone(),
+                            source,
+                        })?
+                    }
+                    None => println!("{json}"),
+                }
                 eprintln!(
                     "florarch: archive version {}: {} tables, {files} files",
                     m.archive_version,

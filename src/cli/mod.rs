@@ -56,6 +56,12 @@ pub enum CliError {
     Braid(#[from] crate::braid::BraidError),
     #[error(transparent)]
     GrowthRender(#[from] crate::derive::growth::render::RenderError),
+    /// A file the command writes (a manifest) cannot be written.
+    #[error("{}: cannot write: {source}", path.display())]
+    Output {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
 }
@@ -169,8 +175,8 @@ pub enum Command {
         as_of: Option<String>,
     },
     /// The exact data files of one archive version, per table, with partition values: for
-    /// Spark, Dask, Trino or Athena to read that version (JSON on stdout, or Delta's
-    /// symlink-format manifests under --out).
+    /// Spark, Dask, Trino or Athena to read that version (JSON, or Delta's symlink-format
+    /// manifests under --out).
     Manifest {
         /// The version (default: the newest).
         #[arg(long, value_name = "VERSION|TIME|TAG")]
@@ -181,7 +187,7 @@ pub enum Command {
         /// json (stdout) or symlink (`<out>/<table>/_symlink_format_manifest/.../manifest`).
         #[arg(long, default_value = "json", value_parser = ["json", "symlink"])]
         format: String,
-        /// The folder for --format symlink.
+        /// The file for --format json (default: stdout), the folder for --format symlink.
         #[arg(long)]
         out: Option<PathBuf>,
     },
