@@ -237,6 +237,7 @@ pub fn placement_rows(
                 .collect::<Float64Array>(),
         ),
         Arc::new(Int64Array::from(vec![ev.archive_version_read as i64; n])),
+        Arc::new(StringArray::from(vec![ev.tag_read.as_deref(); n])),
     ];
     arrow::array::RecordBatch::try_new(schema, columns)
 }

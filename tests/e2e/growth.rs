@@ -524,6 +524,8 @@ fn renders_and_recorded_growth_in_the_formation_space() {
         0,
     );
     let read = json(&a, &["log"]).as_array().unwrap().len() as u64 - 1;
+    // Read by tag: the placements record it beside the version.
+    ok(&a, &["tag", "ca-runs"], 0);
     let e = json(
         &a,
         &[
@@ -535,13 +537,16 @@ fn renders_and_recorded_growth_in_the_formation_space() {
             "1",
             "--radius",
             "1",
+            "--as-of",
+            "ca-runs",
         ],
     );
+    assert_eq!(e["tag_read"], "ca-runs");
     assert_eq!(e["archive_version_read"].as_u64(), Some(read));
     assert_eq!(e["runs"], 4);
     let placed = scalar(
         &a,
-        &format!("SELECT count(*) FROM growth_placements WHERE site = 'r' AND timestep = 1 AND archive_version_read = {read}"),
+        &format!("SELECT count(*) FROM growth_placements WHERE site = 'r' AND timestep = 1 AND archive_version_read = {read} AND tag_read = 'ca-runs'"),
         None,
     );
     assert_eq!(placed as usize, e["placements"].as_array().unwrap().len());
