@@ -186,6 +186,34 @@ pub fn read_all(dir: &Path) -> Result<Vec<LogEntry>> {
     versions(dir)?.into_iter().map(|v| read(dir, v)).collect()
 }
 
+/// The newest `n` entries that `keep` accepts, oldest first: read from the head backwards,
+/// so that the cost does not grow with the length of the log. A gap (an exported archive's
+/// log starts at its version) is crossed by listing the folder once.
+pub fn newest(dir: &Path, n: usize, keep: impl Fn(&LogEntry) -> bool) -> Result<Vec<LogEntry>> {
+    let mut found = Vec::new();
+    let mut next = latest(dir)?;
+    let mut listed: Option<Vec<u64>> = None;
+    while let (Some(v), true) = (next, found.len() < n) {
+        let e = read(dir, v)?;
+        if keep(&e) {
+            found.push(e);
+        }
+        next = match v.checked_sub(1) {
+            Some(p) if exists(dir, p) => Some(p),
+            Some(_) => {
+                let all = match &listed {
+                    Some(all) => all,
+                    None => listed.insert(versions(dir)?),
+                };
+                all.iter().rev().find(|&&p| p < v).copied()
+            }
+            None => None,
+        };
+    }
+    found.reverse();
+    Ok(found)
+}
+
 /// Writes `entry` as a new version: the file is written and synced under a temporary name,
 /// then hard-linked to its final name, which fails if that version already exists. So an
 /// entry appears complete or not at all, and two writers can never both commit one version.
@@ -302,6 +330,26 @@ mod tests {
         .unwrap();
         assert_eq!(head(e.path()).unwrap().unwrap().version, 7);
         assert!(exists(e.path(), 7) && !exists(e.path(), 6));
+    }
+
+    #[test]
+    fn the_newest_entries_are_read_back_from_the_head_across_gaps() {
+        let d = tempfile::tempdir().unwrap();
+        for v in [0, 1, 2, 10, 11] {
+            write_new(d.path(), &entry(v)).unwrap();
+        }
+        let got = |n, keep: &dyn Fn(&LogEntry) -> bool| -> Vec<u64> {
+            newest(d.path(), n, keep)
+                .unwrap()
+                .iter()
+                .map(|e| e.version)
+                .collect()
+        };
+        assert_eq!(got(1, &|_| true), vec![11]);
+        assert_eq!(got(3, &|_| true), vec![2, 10, 11]);
+        assert_eq!(got(9, &|_| true), vec![0, 1, 2, 10, 11]);
+        assert_eq!(got(2, &|e| e.version % 2 == 0), vec![2, 10]);
+        assert_eq!(got(0, &|_| true), Vec::<u64>::new());
     }
 
     #[test]

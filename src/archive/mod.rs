@@ -252,6 +252,11 @@ impl Archive {
         log::read_all(&self.log_dir())
     }
 
+    /// The newest `n` log entries that `keep` accepts, oldest first (see [`log::newest`]).
+    pub fn log_newest(&self, n: usize, keep: impl Fn(&LogEntry) -> bool) -> Result<Vec<LogEntry>> {
+        log::newest(&self.log_dir(), n, keep)
+    }
+
     /// The snapshot of the archive at a version or time.
     pub fn snapshot(&self, as_of: &AsOf) -> Result<Snapshot> {
         Snapshot::resolve(self, as_of)

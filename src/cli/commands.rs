@@ -48,7 +48,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         Command::Query(args) => run_query(&dir, args, g.json),
         Command::Summary { as_of } => summary(&dir, as_of.as_deref(), g.json),
         Command::Bbox(args) => run_box(&dir, args, g.json),
-        Command::Log { table } => log(&dir, table.as_deref(), g.json),
+        Command::Log { table, max_count } => log(&dir, table.as_deref(), *max_count, g.json),
         Command::Manifest {
             as_of,
             table,
@@ -419,7 +419,12 @@ fn tag(
     Ok(EXIT_OK)
 }
 
-fn log(dir: &std::path::Path, table: Option<&str>, json: bool) -> CliResult {
+fn log(
+    dir: &std::path::Path,
+    table: Option<&str>,
+    max_count: Option<usize>,
+    json: bool,
+) -> CliResult {
     let archive = Archive::open(dir)?;
     let tags = tags::list(&archive)?;
     let tags_of = |v: u64| -> Vec<&str> {
@@ -433,11 +438,11 @@ fn log(dir: &std::path::Path, table: Option<&str>, json: bool) -> CliResult {
             return Err(CliError::Usage(format!("no table '{t}' in the archive")));
         }
     }
-    let entries: Vec<LogEntry> = archive
-        .log()?
-        .into_iter()
-        .filter(|e| table.is_none_or(|t| e.rows.contains_key(t) || e.version == 0))
-        .collect();
+    let keep = |e: &LogEntry| table.is_none_or(|t| e.rows.contains_key(t) || e.version == 0);
+    let entries: Vec<LogEntry> = match max_count {
+        Some(n) => archive.log_newest(n, keep)?,
+        None => archive.log()?.into_iter().filter(keep).collect(),
+    };
     if json {
         let v: Vec<serde_json::Value> = entries
             .iter()

@@ -195,6 +195,9 @@ pub enum Command {
     Log {
         /// Only versions that added rows to this table.
         table: Option<String>,
+        /// Only the newest N versions (read from the head back, however long the log).
+        #[arg(short = 'n', long = "max-count", value_name = "N")]
+        max_count: Option<usize>,
     },
     /// Recompute the sha256 of every data file and compare with the recorded one.
     Verify {
