@@ -90,6 +90,38 @@ pub fn walk_bytes(dir: &Path) -> u64 {
     n
 }
 
+/// Files under `dir`, recursively.
+pub fn walk_files(dir: &Path) -> u64 {
+    let mut n = 0;
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            let p = e.path();
+            n += if p.is_dir() { walk_files(&p) } else { 1 };
+        }
+    }
+    n
+}
+
+/// A hard-linked copy of the folder `from` at `to`, with a writer lock file of its own:
+/// florarch changes no file of an archive in place but that lock.
+pub fn linked_copy(from: &Path, to: &Path) {
+    let _ = std::fs::remove_dir_all(to);
+    std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+    let ok = Command::new("cp")
+        .arg("-al")
+        .arg(from)
+        .arg(to)
+        .status()
+        .expect("cp runs")
+        .success();
+    assert!(ok, "cp -al {} {}", from.display(), to.display());
+    let lock = to.join(".florarch.lock");
+    if lock.exists() {
+        std::fs::remove_file(&lock).unwrap();
+        std::fs::write(&lock, b"").unwrap();
+    }
+}
+
 /// Registers DejaVu Sans as plotters' "sans-serif" (the benchmarks' pictures).
 #[allow(dead_code)]
 pub fn register_plot_font() {

@@ -12,7 +12,7 @@
 //! link (`drop` → `drop.d`): sources are recorded by their path through it, so a kept folder
 //! answers to the same paths when the link points at it.
 
-use super::common::{median_range, timed};
+use super::common::{linked_copy, median_range, timed};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -30,25 +30,6 @@ pub struct Kept {
     drop: PathBuf,
     archive: PathBuf,
     query: String,
-}
-
-/// A hard-linked copy of the folder `from` at `to`, with a writer lock file of its own.
-fn linked_copy(from: &Path, to: &Path) {
-    let _ = std::fs::remove_dir_all(to);
-    std::fs::create_dir_all(to.parent().unwrap()).unwrap();
-    let ok = Command::new("cp")
-        .arg("-al")
-        .arg(from)
-        .arg(to)
-        .status()
-        .expect("cp runs")
-        .success();
-    assert!(ok, "cp -al {} {}", from.display(), to.display());
-    let lock = to.join(".florarch.lock");
-    if lock.exists() {
-        std::fs::remove_file(&lock).unwrap();
-        std::fs::write(&lock, b"").unwrap();
-    }
 }
 
 /// Keeps night `day` as it is before its run.
