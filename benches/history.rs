@@ -156,7 +156,11 @@ fn main() {
                 // One row of four readings, at a time of its own (nothing overlaps).
                 row += 1;
                 let one = logs.join(format!("one_{row}.csv"));
-                let t = date_of(versions + 10).and_hms_opt(0, 0, 0).unwrap().and_utc().timestamp()
+                let t = date_of(versions + 10)
+                    .and_hms_opt(0, 0, 0)
+                    .unwrap()
+                    .and_utc()
+                    .timestamp()
                     + row as i64 * 60;
                 std::fs::write(
                     &one,
@@ -167,9 +171,14 @@ fn main() {
                 m.commit_s.push(s);
                 std::fs::remove_file(&one).unwrap();
             }
-            let (s, _, out) = timed(florarch(&m.dir).args(["query", "--json", &day_query(date_of(m.ingests))]));
+            let (s, _, out) =
+                timed(florarch(&m.dir).args(["query", "--json", &day_query(date_of(m.ingests))]));
             let rows: serde_json::Value = serde_json::from_slice(&out).unwrap();
-            assert_eq!(rows.as_array().unwrap().len(), data::GARDEN_SENSORS, "{rows}");
+            assert_eq!(
+                rows.as_array().unwrap().len(),
+                data::GARDEN_SENSORS,
+                "{rows}"
+            );
             m.query_s.push(s);
             let (s, _, _) = timed(florarch(&m.dir).args(["log", "-n", "1"]));
             m.log_s.push(s);
@@ -191,7 +200,11 @@ fn main() {
             &v,
         ]));
         let got: serde_json::Value = serde_json::from_slice(&out).unwrap();
-        assert_eq!(got[0]["n"].as_u64(), Some((n * per_log) as u64), "as of version {v}");
+        assert_eq!(
+            got[0]["n"].as_u64(),
+            Some((n * per_log) as u64),
+            "as of version {v}"
+        );
         travelled.push(n);
     }
     must(florarch(&archive).arg("verify"));

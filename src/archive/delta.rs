@@ -53,6 +53,7 @@ async fn create_with(
     if let Ok(dir) = url.to_file_path() {
         std::fs::create_dir_all(&dir).map_err(|e| ArchiveError::io(&dir, e))?;
     }
+    super::store::register();
     let table = DeltaTable::try_from_url(url)
         .await
         .map_err(|e| ArchiveError::delta(&schema.name, e))?;
@@ -76,6 +77,7 @@ async fn create_with(
 
 /// Loads a table at a version (the latest when `None`).
 pub async fn load(table: &str, url: Url, version: Option<u64>) -> Result<DeltaTable> {
+    super::store::register();
     let result = async {
         match version {
             Some(v) => deltalake::open_table_with_version(url, v).await,

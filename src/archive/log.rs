@@ -122,6 +122,18 @@ pub fn read(dir: &Path, version: u64) -> Result<LogEntry> {
 
 /// The name of the newest-version hint in the log folder.
 const HEAD_HINT: &str = "_head";
+/// Where entries and the hint are written before they get their names: a folder of its own,
+/// so that cleaning up after a killed writer does not list every entry of the log.
+const TMP_DIR: &str = ".tmp";
+
+/// A new temporary path in the log's temporary folder (created when missing).
+fn temporary(dir: &Path, what: &str) -> Result<PathBuf> {
+    let tmp = dir.join(TMP_DIR);
+    if !tmp.is_dir() {
+        std::fs::create_dir_all(&tmp).map_err(|e| ArchiveError::io(&tmp, e))?;
+    }
+    Ok(tmp.join(format!("{what}-{}", uuid::Uuid::new_v4())))
+}
 
 /// Whether archive version `version` has an entry.
 pub fn exists(dir: &Path, version: u64) -> bool {
@@ -151,7 +163,9 @@ pub fn latest(dir: &Path) -> Result<Option<u64>> {
 /// temporary name and renamed; a writer killed before it leaves the older hint, which the
 /// next reader walks forward from.
 fn write_hint(dir: &Path, version: u64) {
-    let tmp = dir.join(format!(".tmp-head-{}", uuid::Uuid::new_v4()));
+    let Ok(tmp) = temporary(dir, "head") else {
+        return;
+    };
     let text = serde_json::json!({ "version": version }).to_string();
     if std::fs::write(&tmp, text).is_ok() && std::fs::rename(&tmp, dir.join(HEAD_HINT)).is_err() {
         let _ = std::fs::remove_file(&tmp);
@@ -220,7 +234,7 @@ pub fn newest(dir: &Path, n: usize, keep: impl Fn(&LogEntry) -> bool) -> Result<
 pub fn write_new(dir: &Path, entry: &LogEntry) -> Result<PathBuf> {
     std::fs::create_dir_all(dir).map_err(|e| ArchiveError::io(dir, e))?;
     let final_path = dir.join(entry_name(entry.version));
-    let tmp = dir.join(format!(".tmp-{}-{}", entry.version, uuid::Uuid::new_v4()));
+    let tmp = temporary(dir, &entry.version.to_string())?;
     let text = serde_json::to_vec_pretty(entry).expect("log entries serialise");
     {
         let mut f = std::fs::File::create(&tmp).map_err(|e| ArchiveError::io(&tmp, e))?;
@@ -249,8 +263,19 @@ pub fn write_new(dir: &Path, entry: &LogEntry) -> Result<PathBuf> {
     Ok(final_path)
 }
 
-/// Removes temporary files a killed writer left in the log folder.
+/// Removes temporary files a killed writer left in the log's temporary folder (and, from
+/// florarch versions before it, beside the entries).
 pub fn clean_temporaries(dir: &Path) {
+    if let Ok(rd) = std::fs::read_dir(dir.join(TMP_DIR)) {
+        for e in rd.flatten() {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
+/// Temporary files of florarch versions before [`TMP_DIR`], beside the entries: removed by
+/// `repair`, which may list the whole log.
+pub fn clean_old_temporaries(dir: &Path) {
     if let Ok(rd) = std::fs::read_dir(dir) {
         for e in rd.flatten() {
             if e.file_name().to_string_lossy().starts_with(".tmp-") {
@@ -297,7 +322,7 @@ mod tests {
         let names: Vec<_> = std::fs::read_dir(d.path())
             .unwrap()
             .flatten()
-            .filter(|e| e.file_name() != HEAD_HINT)
+            .filter(|e| e.file_name() != HEAD_HINT && e.file_name() != TMP_DIR)
             .collect();
         assert_eq!(names.len(), 4);
     }

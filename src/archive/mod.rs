@@ -33,6 +33,7 @@ pub mod manifest;
 pub mod points;
 pub mod snapshot;
 mod stage;
+pub mod store;
 pub mod tags;
 pub mod txn;
 pub mod verify;

@@ -15,6 +15,7 @@ use crate::schema::tables;
 use crate::util::sha256_file;
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime};
+use tracing::Instrument;
 
 /// A reader of either shape.
 pub enum AnyReader {
@@ -299,6 +300,7 @@ pub async fn ingest_one(
         let (column, value) = partition;
         let seen = txn
             .files_seen(reader.table(), Some((column, &value)))
+            .instrument(tracing::debug_span!("files_seen"))
             .await?;
         if !seen.plan.files.is_empty() {
             match reader.prior(&ctx) {
@@ -308,7 +310,10 @@ pub async fn ingest_one(
                         None => seen.plan,
                     };
                     if !plan.files.is_empty() {
-                        ctx.prior_rows = Some(std::sync::Arc::new(query_prior(plan, q).await?))
+                        let rows = query_prior(plan, q)
+                            .instrument(tracing::debug_span!("prior_rows"))
+                            .await?;
+                        ctx.prior_rows = Some(std::sync::Arc::new(rows))
                     }
                 }
                 Ok(None) => {}
@@ -326,7 +331,9 @@ pub async fn ingest_one(
         reader.kind(),
     );
     let mut stage = txn.stage();
-    let result = run_reader(txn, &mut stage, reader, &ctx, &mut record).await;
+    let result = run_reader(txn, &mut stage, reader, &ctx, &mut record)
+        .instrument(tracing::debug_span!("read"))
+        .await;
     report.format = Some(record.format.clone());
     if let Some(pending) = &ctx.pending_sha256 {
         match pending.wait() {
