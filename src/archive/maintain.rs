@@ -57,6 +57,8 @@ pub async fn compact(
 /// repaired, committed as an archive version of its own; empty when nothing needed it.
 pub async fn repair(archive: &Archive, opts: TxnOptions) -> Result<Vec<String>> {
     let txn = Txn::begin(archive, opts).await?;
+    // Only an explicit repair lists the whole log for an older florarch's leftovers.
+    super::log::clean_old_temporaries(&archive.log_dir());
     let repaired = txn.repaired().to_vec();
     if !repaired.is_empty() {
         txn.commit().await?;
