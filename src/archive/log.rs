@@ -263,12 +263,19 @@ pub fn write_new(dir: &Path, entry: &LogEntry) -> Result<PathBuf> {
     Ok(final_path)
 }
 
-/// Removes temporary files a killed writer left in the log's temporary folder (and, from
-/// florarch versions before it, beside the entries).
+/// Removes temporary files a killed writer left in the log's temporary folder: those older
+/// than a minute (a temporary lives for milliseconds; younger ones may be a waiting writer's
+/// claim being created, see `archive::claim`).
 pub fn clean_temporaries(dir: &Path) {
+    let old = std::time::SystemTime::now() - std::time::Duration::from_secs(60);
     if let Ok(rd) = std::fs::read_dir(dir.join(TMP_DIR)) {
         for e in rd.flatten() {
-            let _ = std::fs::remove_file(e.path());
+            if e.metadata()
+                .and_then(|m| m.modified())
+                .is_ok_and(|t| t < old)
+            {
+                let _ = std::fs::remove_file(e.path());
+            }
         }
     }
 }

@@ -16,6 +16,7 @@
 //! writer left behind are never pinned, so readers never see them, and the next writer
 //! restores those tables to their pinned versions before it writes ([`txn`]).
 
+pub mod claim;
 pub mod coded;
 mod column_group;
 pub mod crash;

@@ -254,3 +254,105 @@ fn two_writers_released_together_at_a_barrier() {
 fn eight_writers_released_together_while_a_reader_queries() {
     released_together(8, true);
 }
+
+/// 8 processes × 50 commits each to one archive with the file lock turned off
+/// (`FLORARCH_WRITER_LOCK=claim`): each process ingests 45 logs of its own and tries 5
+/// logs that all 8 try. Every commit lands or is reported; none is lost, no source is in
+/// twice, the versions are contiguous, every reading is there, and `verify` is clean.
+#[test]
+fn eight_writers_without_the_file_lock_commit_fifty_times_each() {
+    const WRITERS: usize = 8;
+    const COMMITS: usize = 50;
+    const SHARED: usize = 5;
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    let logs = d.path().join("logs");
+    std::fs::create_dir(&logs).unwrap();
+    // One reading a log, at a time of its own: log i at minute i.
+    let log = |name: String, i: usize| {
+        let path = logs.join(name);
+        let t = 1_478_563_200 + i as i64 * 60;
+        std::fs::write(&path, format!("Time,HCSR04_001\n{t},{}\n", 100 + i % 50)).unwrap();
+        path
+    };
+    let shared: Vec<_> = (0..SHARED)
+        .map(|s| log(format!("shared_{s}.csv"), s))
+        .collect();
+    let writers: Vec<_> = (0..WRITERS)
+        .map(|w| {
+            let mine: Vec<_> = (0..COMMITS)
+                .map(|k| match k % (COMMITS / SHARED) {
+                    0 => shared[k / (COMMITS / SHARED)].clone(),
+                    _ => log(format!("w{w}_{k}.csv"), SHARED + w * COMMITS + k),
+                })
+                .collect();
+            let a = a.clone();
+            std::thread::spawn(move || {
+                mine.iter()
+                    .map(|file| {
+                        let o = Command::new(bin())
+                            .arg("--archive")
+                            .arg(&a)
+                            .args(["--lock-timeout", "300", "ingest", "sensors"])
+                            .arg(file)
+                            .args(["--kind", "ultrasonic", "--device", "pi"])
+                            .env("FLORARCH_WRITER_LOCK", "claim")
+                            .env_remove("FLORARCH_TEST_PAUSE_AT")
+                            .output()
+                            .unwrap();
+                        (file.clone(), o)
+                    })
+                    .collect::<Vec<_>>()
+            })
+        })
+        .collect();
+    let mut ingested = std::collections::BTreeSet::new();
+    let mut already = 0;
+    for w in writers {
+        for (file, o) in w.join().unwrap() {
+            assert_eq!(
+                code(&o),
+                0,
+                "{}: {}{}",
+                file.display(),
+                stdout(&o),
+                stderr(&o)
+            );
+            let said = stdout(&o);
+            if said.contains("already in the archive") {
+                already += 1;
+            } else {
+                assert!(said.contains("ingested"), "{said}");
+                assert!(ingested.insert(file), "ingested twice: {said}");
+            }
+        }
+    }
+    let distinct = WRITERS * (COMMITS - SHARED) + SHARED;
+    assert_eq!(ingested.len(), distinct);
+    assert_eq!(already, WRITERS * SHARED - SHARED);
+    assert_eq!(
+        log_versions(&a),
+        (0..=distinct as u64).collect::<Vec<_>>(),
+        "one version per ingested log, contiguous"
+    );
+    assert_eq!(
+        scalar(&a, "SELECT count(DISTINCT sha256) FROM sources", None) as usize,
+        distinct
+    );
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sources", None) as usize,
+        distinct
+    );
+    assert_eq!(
+        scalar(&a, "SELECT count(*) FROM sensor_readings", None) as usize,
+        distinct
+    );
+    ok(&a, &["verify"], 0);
+    assert!(
+        std::fs::read_dir(a.join("_archive_log/.claims"))
+            .unwrap()
+            .next()
+            .is_none(),
+        "no claim left behind"
+    );
+}

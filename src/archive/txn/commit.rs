@@ -37,6 +37,9 @@ impl<'a> Txn<'a> {
         let entry = self.log_entry();
         tracing::debug_span!("log_entry")
             .in_scope(|| log::write_new(&self.archive.log_dir(), &entry))?;
+        if let Some(claim) = self.claim.take() {
+            claim.committed();
+        }
         crash::point("after-log");
         Ok(entry)
     }

@@ -47,7 +47,9 @@ pub struct TxnOptions {
 /// An archive write transaction (see the module docs).
 pub struct Txn<'a> {
     archive: &'a Archive,
-    _lock: WriterLock,
+    _lock: Option<WriterLock>,
+    /// The claim of `version` (see `archive::claim`); removed when the transaction ends.
+    claim: Option<super::claim::Claim>,
     parent: Option<u64>,
     version: u64,
     run_id: String,
@@ -75,9 +77,15 @@ impl<'a> Txn<'a> {
     /// Takes the writer lock, repairs leftovers of killed writers, evolves schemas, and
     /// prepares archive version head + 1.
     pub async fn begin(archive: &'a Archive, opts: TxnOptions) -> Result<Txn<'a>> {
-        let lock = WriterLock::acquire(archive.root(), &opts.command, opts.lock_timeout)?;
-        let head = archive.head()?;
+        let lock = writer_lock(archive, &opts)?;
+        let (head, claim) = loop {
+            let head = archive.head()?;
+            if let Some(claim) = claim_version(archive, head.version + 1, &opts)? {
+                break (head, claim);
+            }
+        };
         let mut txn = Txn::new(archive, lock, Some(head.version), head.version + 1, opts);
+        txn.claim = Some(claim);
         // Scratch files of a killed writer: only a writer uses them, and we hold the lock.
         let _ = std::fs::remove_dir_all(txn.scratch_dir());
         txn.pins = head.tables.clone();
@@ -95,18 +103,22 @@ impl<'a> Txn<'a> {
             command: command.into(),
             lock_timeout: Duration::from_secs(60),
         };
-        let lock = WriterLock::acquire(archive.root(), command, opts.lock_timeout)?;
+        let lock = writer_lock(archive, &opts)?;
         if log::head(&archive.log_dir())?.is_some() {
             return Ok(None);
         }
+        let Some(claim) = claim_version(archive, 0, &opts)? else {
+            return Ok(None);
+        };
         let mut txn = Txn::new(archive, lock, None, 0, opts);
+        txn.claim = Some(claim);
         txn.prepare_tables().await?;
         Ok(Some(txn))
     }
 
     fn new(
         archive: &'a Archive,
-        lock: WriterLock,
+        lock: Option<WriterLock>,
         parent: Option<u64>,
         version: u64,
         opts: TxnOptions,
@@ -114,6 +126,7 @@ impl<'a> Txn<'a> {
         Txn {
             archive,
             _lock: lock,
+            claim: None,
             parent,
             version,
             run_id: uuid::Uuid::new_v4().to_string(),
@@ -215,4 +228,40 @@ impl<'a> Txn<'a> {
     pub fn parent(&self) -> Option<u64> {
         self.parent
     }
+}
+
+/// The variable that turns the file lock off (`claim`): for file systems whose flock is not
+/// to be trusted; the claim of the next version alone then keeps writers apart.
+pub const WRITER_LOCK_VAR: &str = "FLORARCH_WRITER_LOCK";
+
+/// The file lock (gives a waiting writer the friendly "busy"), unless turned off.
+fn writer_lock(archive: &Archive, opts: &TxnOptions) -> Result<Option<WriterLock>> {
+    match std::env::var(WRITER_LOCK_VAR).as_deref() {
+        Ok("claim") => {
+            super::crash::barrier();
+            Ok(None)
+        }
+        Ok("flock") | Err(_) => {
+            WriterLock::acquire(archive.root(), &opts.command, opts.lock_timeout).map(Some)
+        }
+        Ok(other) => Err(ArchiveError::Invalid(format!(
+            "{WRITER_LOCK_VAR}={other}: expected flock (the default) or claim"
+        ))),
+    }
+}
+
+/// The claim of archive version `version`, or None when it was committed meanwhile.
+fn claim_version(
+    archive: &Archive,
+    version: u64,
+    opts: &TxnOptions,
+) -> Result<Option<super::claim::Claim>> {
+    let dir = archive.log_dir();
+    let claimed = super::claim::acquire(&dir, version, &opts.command, opts.lock_timeout, |v| {
+        log::exists(&dir, v)
+    })?;
+    Ok(match claimed {
+        super::claim::Claimed::Held(c) => Some(c),
+        super::claim::Claimed::Committed => None,
+    })
 }
