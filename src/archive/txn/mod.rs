@@ -1,6 +1,7 @@
 //! Archive commits: one command or run writes one archive version.
 //!
-//! A [`Txn`] holds the writer lock from [`Txn::begin`] to [`Txn::commit`]. It first repairs
+//! A [`Txn`] holds the writer lock (unless turned off) and the claim of the version it will
+//! commit (`archive::claim`) from [`Txn::begin`] to [`Txn::commit`]. It first repairs
 //! what a killed writer left (table versions newer than the head pins, restored to the pinned
 //! content) and applies schema evolution. Each source file is written through its own
 //! [`Stage`]: accepted, its files join the commit; rejected, they are discarded, so nothing of
@@ -86,7 +87,7 @@ impl<'a> Txn<'a> {
         };
         let mut txn = Txn::new(archive, lock, Some(head.version), head.version + 1, opts);
         txn.claim = Some(claim);
-        // Scratch files of a killed writer: only a writer uses them, and we hold the lock.
+        // Scratch files of a killed writer: only the claim's holder uses them.
         let _ = std::fs::remove_dir_all(txn.scratch_dir());
         txn.pins = head.tables.clone();
         txn.prepare_tables()
