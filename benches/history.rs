@@ -29,29 +29,10 @@ const MARKS: [usize; 4] = [10, 100, 1000, 2000];
 const COMMITS: usize = 10;
 const TIME_TRAVEL_CHECKS: usize = 12;
 
-fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
-
 fn florarch(archive: &Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_florarch"));
     c.arg("--archive").arg(archive);
     c
-}
-
-/// A command on the archive that must succeed (exit 0): its stdout.
-fn must(cmd: &mut Command) -> Vec<u8> {
-    let o = cmd.output().unwrap();
-    assert!(
-        o.status.success(),
-        "{cmd:?}: {}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    o.stdout
 }
 
 fn ingest(archive: &Path, log: &Path) -> Command {

@@ -69,6 +69,26 @@ pub fn timed(cmd: &mut Command) -> (f64, f64, Vec<u8>) {
     (secs, kib / 1024.0, out.stdout)
 }
 
+/// A benchmark setting from the environment, or its default.
+pub fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+/// Runs a command that must succeed (exit 0): its stdout.
+pub fn must(cmd: &mut Command) -> Vec<u8> {
+    let o = cmd.output().unwrap();
+    assert!(
+        o.status.success(),
+        "{cmd:?}: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o.stdout
+}
+
 /// (median, lowest, highest) of a round's figures.
 pub fn median_range(mut v: Vec<f64>) -> (f64, f64, f64) {
     v.sort_by(f64::total_cmp);

@@ -88,32 +88,13 @@ struct Night {
     statuses: String,
 }
 
-fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
-
 fn florarch() -> Command {
     Command::new(env!("CARGO_BIN_EXE_florarch"))
 }
 
 /// A command on the archive that must succeed: its stdout.
 fn on_archive(archive: &Path, args: &[&str]) -> Vec<u8> {
-    let o = florarch()
-        .arg("--archive")
-        .arg(archive)
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "{args:?}: {}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    o.stdout
+    must(florarch().arg("--archive").arg(archive).args(args))
 }
 
 fn query(archive: &Path, sql: &str) -> serde_json::Value {

@@ -19,7 +19,6 @@
 
 use super::{ArchiveError, Result};
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -131,23 +130,8 @@ fn read_holder(path: &Path) -> Option<Holder> {
 
 /// Creates claim `path` holding `holder`, put-if-absent: false if it exists.
 fn create(log_dir: &Path, path: &Path, holder: &Holder) -> Result<bool> {
-    let tmp = log_dir
-        .join(".tmp")
-        .join(format!("claim-{}", uuid::Uuid::new_v4()));
-    std::fs::create_dir_all(tmp.parent().expect("a parent"))
-        .map_err(|e| ArchiveError::io(&tmp, e))?;
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(|e| ArchiveError::io(&tmp, e))?;
-        f.write_all(&serde_json::to_vec(holder).expect("holders serialise"))
-            .map_err(|e| ArchiveError::io(&tmp, e))?;
-    }
-    let linked = std::fs::hard_link(&tmp, path);
-    let _ = std::fs::remove_file(&tmp);
-    match linked {
-        Ok(()) => Ok(true),
-        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(false),
-        Err(e) => Err(ArchiveError::io(path, e)),
-    }
+    let bytes = serde_json::to_vec(holder).expect("holders serialise");
+    super::log::put_if_absent(log_dir, path, &bytes, false)
 }
 
 /// Claims archive version `version` of the log in `log_dir`, waiting up to `timeout` for a

@@ -228,33 +228,46 @@ pub fn newest(dir: &Path, n: usize, keep: impl Fn(&LogEntry) -> bool) -> Result<
     Ok(found)
 }
 
+/// Creates `path` holding `bytes` unless it exists (false then): written and synced under a
+/// name in the log's temporary folder (`log_dir`'s, on the same file system as `path`), then
+/// hard-linked to `path`, so that it appears whole or not at all. Log entries, tags and
+/// claims are created this way; `durable`: synced first (a claim need not outlive a crash).
+pub fn put_if_absent(log_dir: &Path, path: &Path, bytes: &[u8], durable: bool) -> Result<bool> {
+    let what = path
+        .file_name()
+        .map_or("file".into(), |n| n.to_string_lossy());
+    let tmp = temporary(log_dir, &what)?;
+    {
+        let mut f = std::fs::File::create(&tmp).map_err(|e| ArchiveError::io(&tmp, e))?;
+        f.write_all(bytes).map_err(|e| ArchiveError::io(&tmp, e))?;
+        if durable {
+            f.sync_all().map_err(|e| ArchiveError::io(&tmp, e))?;
+        }
+    }
+    let linked = std::fs::hard_link(&tmp, path);
+    let _ = std::fs::remove_file(&tmp);
+    match linked {
+        Ok(()) => Ok(true),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(false),
+        Err(e) => Err(ArchiveError::io(path, e)),
+    }
+}
+
 /// Writes `entry` as a new version: the file is written and synced under a temporary name,
 /// then hard-linked to its final name, which fails if that version already exists. So an
 /// entry appears complete or not at all, and two writers can never both commit one version.
 pub fn write_new(dir: &Path, entry: &LogEntry) -> Result<PathBuf> {
     std::fs::create_dir_all(dir).map_err(|e| ArchiveError::io(dir, e))?;
     let final_path = dir.join(entry_name(entry.version));
-    let tmp = temporary(dir, &entry.version.to_string())?;
     let text = serde_json::to_vec_pretty(entry).expect("log entries serialise");
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(|e| ArchiveError::io(&tmp, e))?;
-        f.write_all(&text).map_err(|e| ArchiveError::io(&tmp, e))?;
-        f.sync_all().map_err(|e| ArchiveError::io(&tmp, e))?;
-    }
-    let linked = std::fs::hard_link(&tmp, &final_path);
-    let _ = std::fs::remove_file(&tmp);
-    match linked {
-        Ok(()) => {}
-        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-            return Err(ArchiveError::Conflict {
-                path: dir.display().to_string(),
-                message: format!(
-                    "archive version {} was committed by another writer meanwhile",
-                    entry.version
-                ),
-            })
-        }
-        Err(e) => return Err(ArchiveError::io(&final_path, e)),
+    if !put_if_absent(dir, &final_path, &text, true)? {
+        return Err(ArchiveError::Conflict {
+            path: dir.display().to_string(),
+            message: format!(
+                "archive version {} was committed by another writer meanwhile",
+                entry.version
+            ),
+        });
     }
     if let Ok(d) = std::fs::File::open(dir) {
         let _ = d.sync_all();

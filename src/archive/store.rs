@@ -47,9 +47,7 @@ impl ObjectStoreFactory for LocalStoreFactory {
     ) -> DeltaResult<(ObjectStoreRef, Path)> {
         let (_, path) = object_store::ObjectStoreScheme::parse(url)
             .map_err(|e| deltalake::DeltaTableError::Generic(e.to_string()))?;
-        let mut store: ObjectStoreRef = Arc::new(LocalStore {
-            inner: Arc::new(LocalFileSystem::new()),
-        });
+        let mut store: ObjectStoreRef = Arc::new(LocalStore::new());
         // As deltalake's own factory does.
         if let Some(runtime) = &config.runtime {
             store = Arc::new(DeltaIOStorageBackend::new(store, runtime.clone()));
@@ -85,6 +83,12 @@ fn plain(name: &str) -> bool {
 const PROBE_VERSIONS: u64 = 64;
 
 impl LocalStore {
+    fn new() -> LocalStore {
+        LocalStore {
+            inner: Arc::new(LocalFileSystem::new()),
+        }
+    }
+
     /// The entries of a Delta log folder after `offset` (`<version>` or `<version>.<ext>`),
     /// found by name: the commits from that version on are contiguous, so probing
     /// `<v>.json` and `<v>.checkpoint.parquet` for v = version, version + 1, ... until a
@@ -327,9 +331,7 @@ mod tests {
     #[tokio::test]
     async fn the_delta_log_probed_by_name_lists_what_local_file_system_lists() {
         let d = tempfile::tempdir().unwrap();
-        let ours = LocalStore {
-            inner: Arc::new(LocalFileSystem::new()),
-        };
+        let ours = LocalStore::new();
         let theirs = LocalFileSystem::new();
         let classic = delta_log(
             &d.path().join("a/_delta_log"),
@@ -377,9 +379,7 @@ mod tests {
         std::fs::write(log.join(format!("{:020}.checkpoint.parquet", 20)), b"cp").unwrap();
         std::fs::write(log.join("_last_checkpoint"), b"{}").unwrap();
         std::fs::write(log.join("_commits/00000000000000000031.uuid.json"), b"c").unwrap();
-        let ours = LocalStore {
-            inner: Arc::new(LocalFileSystem::new()),
-        };
+        let ours = LocalStore::new();
         let theirs = LocalFileSystem::new();
         let prefix = Path::from_absolute_path(&log).unwrap();
         for after in [

@@ -5,7 +5,6 @@
 
 use super::{Archive, ArchiveError, AsOf, Result};
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// One tag: the archive version it names, and why.
@@ -51,26 +50,15 @@ pub fn create(archive: &Archive, name: &str, as_of: &AsOf, message: Option<&str>
     let dir = dir(archive);
     std::fs::create_dir_all(&dir).map_err(|e| ArchiveError::io(&dir, e))?;
     let path = dir.join(format!("{name}.json"));
-    let tmp = dir.join(format!(".tmp-{name}-{}", uuid::Uuid::new_v4()));
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(|e| ArchiveError::io(&tmp, e))?;
-        let text = serde_json::to_vec_pretty(&tag).expect("tags serialise");
-        f.write_all(&text).map_err(|e| ArchiveError::io(&tmp, e))?;
-        f.sync_all().map_err(|e| ArchiveError::io(&tmp, e))?;
+    let text = serde_json::to_vec_pretty(&tag).expect("tags serialise");
+    if super::log::put_if_absent(&archive.log_dir(), &path, &text, true)? {
+        return Ok(tag);
     }
-    let linked = std::fs::hard_link(&tmp, &path);
-    let _ = std::fs::remove_file(&tmp);
-    match linked {
-        Ok(()) => Ok(tag),
-        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-            let existing = read(&path)?;
-            Err(ArchiveError::Invalid(format!(
-                "tag '{name}' exists already (archive version {}); tags never change, choose another name",
-                existing.version
-            )))
-        }
-        Err(e) => Err(ArchiveError::io(&path, e)),
-    }
+    let existing = read(&path)?;
+    Err(ArchiveError::Invalid(format!(
+        "tag '{name}' exists already (archive version {}); tags never change, choose another name",
+        existing.version
+    )))
 }
 
 fn read(path: &Path) -> Result<Tag> {
