@@ -204,3 +204,15 @@ pub fn chart_png(
     img.save_with_format(path, image::ImageFormat::Png)
         .map_err(|e| e.to_string())
 }
+
+/// Writes `bytes` to `path` whole or not at all: a temporary file beside it, renamed.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let name = path
+        .file_name()
+        .map_or("file".into(), |n| n.to_string_lossy());
+    let tmp = path.with_file_name(format!(".{name}.{}.tmp", uuid::Uuid::new_v4()));
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path).inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })
+}

@@ -17,9 +17,11 @@
 //! The holder removes its claim when its transaction ends, and every claim of its version
 //! once that version is committed.
 
+use super::remote::Remote;
 use super::{ArchiveError, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 const CLAIMS: &str = ".claims";
@@ -39,9 +41,10 @@ pub struct Holder {
 /// A held claim of archive version `version`; dropping it removes it.
 #[derive(Debug)]
 pub struct Claim {
-    dir: PathBuf,
-    path: PathBuf,
+    at: ClaimsAt,
+    name: String,
     pub version: u64,
+    beat: Option<Heartbeat>,
 }
 
 /// What [`acquire`] found.
@@ -107,59 +110,154 @@ fn name(version: u64, epoch: u64) -> String {
     format!("{version:020}-{epoch:06}")
 }
 
-/// The claims of `version`: (epoch, path), ascending.
-fn claims_of(dir: &Path, version: u64) -> Vec<(u64, PathBuf)> {
-    let prefix = format!("{version:020}-");
-    let mut v: Vec<(u64, PathBuf)> = std::fs::read_dir(dir)
-        .into_iter()
-        .flatten()
-        .flatten()
-        .filter_map(|e| {
-            let n = e.file_name().to_string_lossy().into_owned();
-            let epoch = n.strip_prefix(&prefix)?.parse().ok()?;
-            Some((epoch, e.path()))
-        })
-        .collect();
-    v.sort();
-    v
+/// Where claims are kept: the log folder of a local archive, or the bucket of one on object
+/// storage (`_archive_log/.claims/` in both).
+#[derive(Debug, Clone)]
+pub enum ClaimsAt {
+    Local(PathBuf),
+    /// A bucket: claims of other hosts expire when not renewed for `lease`.
+    Remote {
+        remote: Arc<Remote>,
+        lease: Duration,
+    },
 }
 
-fn read_holder(path: &Path) -> Option<Holder> {
-    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+/// How long a claim in a bucket lives without being renewed (its holder renews it every
+/// quarter of that): `FLORARCH_CLAIM_LEASE_S`, 10 minutes by default. A claim of another
+/// host has no `/proc` to ask, so a writer killed there blocks the version until then.
+pub const LEASE_VAR: &str = "FLORARCH_CLAIM_LEASE_S";
+
+pub fn lease() -> Duration {
+    std::env::var(LEASE_VAR)
+        .ok()
+        .and_then(|s| s.parse::<f64>().ok())
+        .filter(|s| *s > 0.0)
+        .map_or(Duration::from_secs(600), Duration::from_secs_f64)
 }
 
-/// Creates claim `path` holding `holder`, put-if-absent: false if it exists.
-fn create(log_dir: &Path, path: &Path, holder: &Holder) -> Result<bool> {
-    let bytes = serde_json::to_vec(holder).expect("holders serialise");
-    super::log::put_if_absent(log_dir, path, &bytes, false)
+impl ClaimsAt {
+    fn rel(name: &str) -> String {
+        format!("_archive_log/{CLAIMS}/{name}")
+    }
+
+    fn prepare(&self) -> Result<()> {
+        match self {
+            ClaimsAt::Local(log_dir) => {
+                let dir = log_dir.join(CLAIMS);
+                std::fs::create_dir_all(&dir).map_err(|e| ArchiveError::io(&dir, e))
+            }
+            ClaimsAt::Remote { .. } => Ok(()),
+        }
+    }
+
+    /// The claims of `version`: (epoch, name), ascending.
+    fn claims_of(&self, version: u64) -> Result<Vec<(u64, String)>> {
+        let prefix = format!("{version:020}-");
+        let names: Vec<String> = match self {
+            ClaimsAt::Local(log_dir) => std::fs::read_dir(log_dir.join(CLAIMS))
+                .into_iter()
+                .flatten()
+                .flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect(),
+            ClaimsAt::Remote { remote, .. } => {
+                remote.list_names(&format!("_archive_log/{CLAIMS}/"))?
+            }
+        };
+        let mut v: Vec<(u64, String)> = names
+            .into_iter()
+            .filter_map(|n| Some((n.strip_prefix(&prefix)?.parse().ok()?, n)))
+            .collect();
+        v.sort();
+        Ok(v)
+    }
+
+    /// The holder of claim `name`, and how long ago it was written or renewed.
+    fn read(&self, name: &str) -> Result<Option<(Holder, Duration)>> {
+        let (bytes, modified) = match self {
+            ClaimsAt::Local(log_dir) => {
+                let path = log_dir.join(CLAIMS).join(name);
+                let modified = std::fs::metadata(&path).and_then(|m| m.modified()).ok();
+                (std::fs::read(&path).ok(), modified)
+            }
+            ClaimsAt::Remote { remote, .. } => match remote.get_with_time(&Self::rel(name))? {
+                Some((b, t)) => (Some(b), Some(t)),
+                None => (None, None),
+            },
+        };
+        let age = modified
+            .and_then(|t| std::time::SystemTime::now().duration_since(t).ok())
+            .unwrap_or_default();
+        Ok(bytes
+            .and_then(|b| serde_json::from_slice(&b).ok())
+            .map(|h| (h, age)))
+    }
+
+    /// Creates claim `name` holding `holder`, put-if-absent: false if it exists.
+    fn create(&self, name: &str, holder: &Holder) -> Result<bool> {
+        let bytes = serde_json::to_vec(holder).expect("holders serialise");
+        match self {
+            ClaimsAt::Local(log_dir) => {
+                super::log::put_if_absent(log_dir, &log_dir.join(CLAIMS).join(name), &bytes, false)
+            }
+            ClaimsAt::Remote { remote, .. } => remote.put_if_absent(&Self::rel(name), bytes),
+        }
+    }
+
+    fn remove(&self, name: &str) {
+        match self {
+            ClaimsAt::Local(log_dir) => {
+                let _ = std::fs::remove_file(log_dir.join(CLAIMS).join(name));
+            }
+            ClaimsAt::Remote { remote, .. } => remote.delete_quietly(&Self::rel(name)),
+        }
+    }
+
+    /// Whether `h`'s claim, written `age` ago, is a dead writer's.
+    fn is_stale(&self, h: &Holder, age: Duration) -> bool {
+        match self {
+            ClaimsAt::Remote { lease, .. } if h.host != host() => age > *lease,
+            _ => is_stale(h),
+        }
+    }
+
+    fn place(&self) -> String {
+        match self {
+            ClaimsAt::Local(log_dir) => log_dir.parent().unwrap_or(log_dir).display().to_string(),
+            ClaimsAt::Remote { remote, .. } => remote.url().to_string(),
+        }
+    }
 }
 
-/// Claims archive version `version` of the log in `log_dir`, waiting up to `timeout` for a
-/// live holder; `exists` tells whether the version has been committed.
+/// Claims archive version `version` at `at`, waiting up to `timeout` for a live holder;
+/// `exists` tells whether the version has been committed.
 pub fn acquire(
-    log_dir: &Path,
+    at: &ClaimsAt,
     version: u64,
     command: &str,
     timeout: Duration,
-    exists: impl Fn(u64) -> bool,
+    exists: impl Fn(u64) -> Result<bool>,
 ) -> Result<Claimed> {
-    let dir = log_dir.join(CLAIMS);
-    std::fs::create_dir_all(&dir).map_err(|e| ArchiveError::io(&dir, e))?;
+    at.prepare()?;
     let holder = me(command);
     let start = Instant::now();
     let mut pause = Duration::from_millis(2);
+    let most = match at {
+        ClaimsAt::Local(_) => Duration::from_millis(50),
+        ClaimsAt::Remote { .. } => Duration::from_millis(400),
+    };
     loop {
-        if exists(version) {
+        if exists(version)? {
             return Ok(Claimed::Committed);
         }
-        let claims = claims_of(&dir, version);
+        let claims = at.claims_of(version)?;
         let next = match claims.last() {
             None => Some(0),
-            Some((epoch, path)) => match read_holder(path) {
-                Some(h) if !is_stale(&h) => {
+            Some((epoch, name)) => match at.read(name)? {
+                Some((h, age)) if !at.is_stale(&h, age) => {
                     if start.elapsed() >= timeout {
                         return Err(ArchiveError::Busy {
-                            path: log_dir.parent().unwrap_or(log_dir).display().to_string(),
+                            path: at.place(),
                             holder: format!(
                                 "another florarch process is committing version {version} (pid {} on {}, `{}`, since {})",
                                 h.pid, h.host, h.command, h.since
@@ -169,21 +267,31 @@ pub fn acquire(
                     None
                 }
                 // Gone, or unreadable (a writer killed between creating and filling it
-                // cannot leave that: the claim is linked whole).
+                // cannot leave that: the claim is created whole).
                 _ => Some(epoch + 1),
             },
         };
         match next {
             Some(epoch) => {
-                let path = dir.join(name(version, epoch));
-                if create(log_dir, &path, &holder)? {
+                let name = name(version, epoch);
+                if at.create(&name, &holder)? {
+                    let beat = match at {
+                        ClaimsAt::Remote { remote, lease } => Some(Heartbeat::start(
+                            Arc::clone(remote),
+                            ClaimsAt::rel(&name),
+                            serde_json::to_vec(&holder).expect("holders serialise"),
+                            *lease / 4,
+                        )),
+                        ClaimsAt::Local(_) => None,
+                    };
                     let claim = Claim {
-                        dir: dir.clone(),
-                        path,
+                        at: at.clone(),
+                        name,
                         version,
+                        beat,
                     };
                     // Committed between the check above and the claim: not ours to write.
-                    if exists(version) {
+                    if exists(version)? {
                         return Ok(Claimed::Committed);
                     }
                     return Ok(Claimed::Held(claim));
@@ -191,8 +299,42 @@ pub fn acquire(
             }
             None => {
                 std::thread::sleep(pause);
-                pause = (pause * 2).min(Duration::from_millis(50));
+                pause = (pause * 2).min(most);
             }
+        }
+    }
+}
+
+/// Renews a claim in a bucket (rewrites it, which only its holder does) until dropped.
+#[derive(Debug)]
+struct Heartbeat {
+    stop: std::sync::mpsc::Sender<()>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Heartbeat {
+    fn start(remote: Arc<Remote>, rel: String, bytes: Vec<u8>, every: Duration) -> Heartbeat {
+        let (stop, stopped) = std::sync::mpsc::channel::<()>();
+        let thread = std::thread::spawn(move || {
+            while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = stopped.recv_timeout(every)
+            {
+                if let Err(e) = remote.overwrite(&rel, bytes.clone()) {
+                    tracing::warn!("renewing the claim {rel}: {e}");
+                }
+            }
+        });
+        Heartbeat {
+            stop,
+            thread: Some(thread),
+        }
+    }
+}
+
+impl Drop for Heartbeat {
+    fn drop(&mut self) {
+        let _ = self.stop.send(());
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
         }
     }
 }
@@ -200,16 +342,18 @@ pub fn acquire(
 impl Claim {
     /// Removes every claim of this version (its own and stale ones): called once the version
     /// is committed.
-    pub fn committed(self) {
-        for (_, path) in claims_of(&self.dir, self.version) {
-            let _ = std::fs::remove_file(path);
+    pub fn committed(mut self) {
+        self.beat.take();
+        for (_, name) in self.at.claims_of(self.version).unwrap_or_default() {
+            self.at.remove(&name);
         }
     }
 }
 
 impl Drop for Claim {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.path);
+        self.beat.take();
+        self.at.remove(&self.name);
     }
 }
 
@@ -222,12 +366,13 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let log = d.path().join("_archive_log");
         std::fs::create_dir_all(&log).unwrap();
-        let never = |_| false;
-        let Claimed::Held(a) = acquire(&log, 5, "a", Duration::ZERO, never).unwrap() else {
+        let at = ClaimsAt::Local(log.clone());
+        let never = |_| Ok(false);
+        let Claimed::Held(a) = acquire(&at, 5, "a", Duration::ZERO, never).unwrap() else {
             panic!("the first claim is held");
         };
         // A live holder (this process): the second writer is told who, after its timeout.
-        let err = acquire(&log, 5, "b", Duration::from_millis(20), never).unwrap_err();
+        let err = acquire(&at, 5, "b", Duration::from_millis(20), never).unwrap_err();
         assert!(err.to_string().contains("committing version 5"), "{err}");
         assert!(
             err.to_string()
@@ -236,28 +381,29 @@ mod tests {
         );
         // A committed version is not claimed.
         assert!(matches!(
-            acquire(&log, 5, "c", Duration::ZERO, |v| v == 5).unwrap(),
+            acquire(&at, 5, "c", Duration::ZERO, |v| Ok(v == 5)).unwrap(),
             Claimed::Committed
         ));
         drop(a);
-        assert!(claims_of(&log.join(CLAIMS), 5).is_empty());
+        assert!(at.claims_of(5).unwrap().is_empty());
         // A dead holder's claim (a pid that cannot exist) is superseded by the next epoch.
         let dead = Holder {
             pid: u32::MAX / 2,
             ..me("killed")
         };
         assert!(is_stale(&dead));
-        assert!(create(&log, &log.join(CLAIMS).join(name(6, 0)), &dead).unwrap());
-        let Claimed::Held(b) = acquire(&log, 6, "b", Duration::ZERO, never).unwrap() else {
+        assert!(at.create(&name(6, 0), &dead).unwrap());
+        let Claimed::Held(b) = acquire(&at, 6, "b", Duration::ZERO, never).unwrap() else {
             panic!("a stale claim is superseded");
         };
-        assert!(b.path.ends_with(name(6, 1)));
+        assert_eq!(b.name, name(6, 1));
         b.committed();
-        assert!(claims_of(&log.join(CLAIMS), 6).is_empty());
-        // Another host's claim is never judged stale.
-        assert!(!is_stale(&Holder {
+        assert!(at.claims_of(6).unwrap().is_empty());
+        // Another host's claim is never judged stale in a local archive.
+        let elsewhere = Holder {
             host: "elsewhere".into(),
             ..dead
-        }));
+        };
+        assert!(!at.is_stale(&elsewhere, Duration::from_secs(86_400)));
     }
 }

@@ -33,11 +33,11 @@ pub async fn export(
     let snapshot = archive.snapshot(as_of)?;
     let version = snapshot.version();
     let recorded = log::recorded_files(&archive.log_dir(), version)?;
-    let out = Archive::create_folder(dest, archive.schemas().clone())?;
+    let out = Archive::create_destination(dest, archive.schemas().clone())?;
     let run_id = uuid::Uuid::new_v4().to_string();
     let mut report = ExportReport {
         archive_version: version,
-        destination: out.root().display().to_string(),
+        destination: out.name(),
         tables: 0,
         files: 0,
         bytes: 0,
@@ -55,6 +55,7 @@ pub async fn export(
             if let Some(parent) = dst.parent() {
                 std::fs::create_dir_all(parent).map_err(|e| ArchiveError::io(parent, e))?;
             }
+            super::remote::fetch_one(&src)?;
             let bytes = std::fs::copy(&src, &dst).map_err(|e| ArchiveError::io(&src, e))?;
             let (_, sha256) = recorded.get(&(name.clone(), rel.clone())).ok_or_else(|| {
                 ArchiveError::Invalid(format!(
@@ -101,6 +102,7 @@ pub async fn export(
         repaired: vec![],
     };
     log::write_new(&out.log_dir(), &entry)?;
+    out.publish()?;
     for t in tags::list(archive)?
         .into_iter()
         .filter(|t| t.version == version)

@@ -187,6 +187,7 @@ pub async fn known_sources(
     let mut out = KnownSources::default();
     for file in delta::active_files(crate::schema::tables::SOURCES, table).await? {
         let path = table_dir.join(&file.path);
+        super::remote::fetch_one(&path)?;
         let f = std::fs::File::open(&path).map_err(|e| ArchiveError::io(&path, e))?;
         let builder = ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| {
             ArchiveError::delta(

@@ -12,7 +12,7 @@ use std::path::Path;
 /// One data file of a pinned table version.
 #[derive(Debug, Clone, Serialize)]
 pub struct ManifestFile {
-    /// Absolute URI (`file:///...`).
+    /// Absolute URI (`file:///...`, or `s3://...` for an archive in a bucket).
     pub uri: String,
     /// Path relative to the table folder.
     pub path: String,
@@ -60,16 +60,22 @@ pub async fn manifest(archive: &Archive, as_of: &AsOf, only: Option<&str>) -> Re
         let mut files = Vec::new();
         for (rel, add) in delta::active_adds(name, &table).await? {
             let path = dir.join(&rel);
-            let uri = url::Url::from_file_path(&path).map_err(|()| {
-                ArchiveError::Invalid(format!("{}: not an absolute path", path.display()))
-            })?;
+            // An archive in a bucket is read from the bucket, not this machine's mirror.
+            let uri = match archive.remote() {
+                Some(_) => archive.uri_of(&path),
+                None => url::Url::from_file_path(&path)
+                    .map_err(|()| {
+                        ArchiveError::Invalid(format!("{}: not an absolute path", path.display()))
+                    })?
+                    .to_string(),
+            };
             let rows = add
                 .stats
                 .as_deref()
                 .and_then(|s| serde_json::from_str::<serde_json::Value>(s).ok())
                 .and_then(|s| s["numRecords"].as_u64());
             files.push(ManifestFile {
-                uri: uri.to_string(),
+                uri,
                 path: rel,
                 partition_values: add.partition_values.into_iter().collect(),
                 bytes: add.size,

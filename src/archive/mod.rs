@@ -32,6 +32,7 @@ pub mod log;
 pub mod maintain;
 pub mod manifest;
 pub mod points;
+pub mod remote;
 pub mod snapshot;
 mod stage;
 pub mod store;
@@ -46,8 +47,10 @@ pub use snapshot::{AsOf, Snapshot};
 pub use txn::{row_group_rows, SourceOutcome, SourceRecord, Stage, Txn, TxnOptions};
 
 use crate::schema::{SchemaError, SchemaSet};
+use lock::WriterLock;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use url::Url;
 
 /// Errors of the archive layer. Each names the archive, table or file it concerns.
@@ -90,6 +93,9 @@ pub enum ArchiveError {
     /// A worker of the writer stopped or panicked.
     #[error("a writer thread failed: {0}")]
     Worker(String),
+    /// The object store of an archive in a bucket failed or refused a request.
+    #[error("archive {url}: {message}")]
+    Remote { url: String, message: String },
     /// The archive or a request to it is not usable as it stands.
     #[error("{0}")]
     Invalid(String),
@@ -125,8 +131,10 @@ struct Marker {
 /// An archive folder and the schemas its tables follow.
 #[derive(Debug, Clone)]
 pub struct Archive {
+    /// The archive's folder: for an archive in a bucket, its mirror on this machine.
     root: PathBuf,
     schemas: SchemaSet,
+    remote: Option<Arc<remote::Remote>>,
 }
 
 impl Archive {
@@ -138,7 +146,36 @@ impl Archive {
     /// Opens an existing archive whose tables follow `schemas` (newer schema versions are
     /// applied by the next writer as added nullable columns).
     pub fn open_with_schemas(root: impl AsRef<Path>, schemas: SchemaSet) -> Result<Archive> {
-        let root = absolute(root.as_ref())?;
+        if let Some(remote) = connect(root.as_ref())? {
+            return Self::open_remote(remote, schemas);
+        }
+        Self::open_local(root.as_ref(), schemas)
+    }
+
+    /// An archive in a bucket: its mirror brought up to date (unless a writer sharing the
+    /// mirror is at work: it is then read as it stands), then opened.
+    fn open_remote(remote: Arc<remote::Remote>, schemas: SchemaSet) -> Result<Archive> {
+        let tables: Vec<String> = schemas.iter().map(|s| s.name.clone()).collect();
+        match WriterLock::acquire(remote.mirror(), "pull", std::time::Duration::ZERO) {
+            Ok(_lock) => remote.pull(&tables)?,
+            Err(ArchiveError::Busy { .. }) => {
+                tracing::info!(
+                    "{}: a writer on this machine is at work; reading the mirror as it stands",
+                    remote.url()
+                )
+            }
+            Err(e) => return Err(e),
+        }
+        let mut archive = Self::open_local(remote.mirror(), schemas).map_err(|e| match e {
+            ArchiveError::NotAnArchive(_) => ArchiveError::NotAnArchive(remote.url().to_string()),
+            e => e,
+        })?;
+        archive.remote = Some(remote);
+        Ok(archive)
+    }
+
+    fn open_local(root: &Path, schemas: SchemaSet) -> Result<Archive> {
+        let root = absolute(root)?;
         let marker_path = root.join(MARKER);
         let text = match std::fs::read_to_string(&marker_path) {
             Ok(t) => t,
@@ -160,7 +197,11 @@ impl Archive {
                 marker.format
             )));
         }
-        Ok(Archive { root, schemas })
+        Ok(Archive {
+            root,
+            schemas,
+            remote: None,
+        })
     }
 
     /// Makes `root` (a new or empty folder) an archive folder without any version yet: what
@@ -169,10 +210,11 @@ impl Archive {
         let root = absolute(root)?;
         check_path_is_usable(&root)?;
         std::fs::create_dir_all(&root).map_err(|e| ArchiveError::io(&root, e))?;
+        // florarch's own lock and mirror state (an archive in a bucket) do not count.
         let nonempty = std::fs::read_dir(&root)
             .map_err(|e| ArchiveError::io(&root, e))?
-            .next()
-            .is_some();
+            .flatten()
+            .any(|e| !e.file_name().to_string_lossy().starts_with(".florarch"));
         if nonempty {
             return Err(ArchiveError::Invalid(format!(
                 "{} is not empty and not an archive; an archive is made in an empty or new folder",
@@ -187,7 +229,26 @@ impl Archive {
         let marker_path = root.join(MARKER);
         let text = serde_json::to_string_pretty(&marker).expect("marker serialises");
         std::fs::write(&marker_path, text).map_err(|e| ArchiveError::io(&marker_path, e))?;
-        Archive::open_with_schemas(&root, schemas)
+        Archive::open_local(&root, schemas)
+    }
+
+    /// A new archive without any version yet at `dest`, a new or empty folder or a bucket
+    /// prefix that holds no archive: where `export` writes.
+    pub(crate) fn create_destination(dest: &Path, schemas: SchemaSet) -> Result<Archive> {
+        let Some(remote) = connect(dest)? else {
+            return Archive::create_folder(dest, schemas);
+        };
+        let tables: Vec<String> = schemas.iter().map(|s| s.name.clone()).collect();
+        remote.pull(&tables)?;
+        if remote.mirror().join(MARKER).exists() {
+            return Err(ArchiveError::Invalid(format!(
+                "{} holds an archive already; export to a new prefix",
+                remote.url()
+            )));
+        }
+        let mut out = Archive::create_folder(remote.mirror(), schemas)?;
+        out.remote = Some(remote);
+        Ok(out)
     }
 
     /// Creates an archive (or finishes creating one an earlier `init` left half-done) and
@@ -202,12 +263,23 @@ impl Archive {
         schemas: SchemaSet,
         command: &str,
     ) -> Result<(Archive, bool)> {
-        let root = absolute(root.as_ref())?;
-        let archive = if root.join(MARKER).exists() {
-            Archive::open_with_schemas(&root, schemas)?
+        let remote = connect(root.as_ref())?;
+        if let Some(r) = &remote {
+            let tables: Vec<String> = schemas.iter().map(|s| s.name.clone()).collect();
+            let _lock =
+                WriterLock::acquire(r.mirror(), command, std::time::Duration::from_secs(60))?;
+            r.pull(&tables)?;
+        }
+        let root = match &remote {
+            Some(r) => r.mirror().to_path_buf(),
+            None => absolute(root.as_ref())?,
+        };
+        let mut archive = if root.join(MARKER).exists() {
+            Archive::open_local(&root, schemas)?
         } else {
             Archive::create_folder(&root, schemas)?
         };
+        archive.remote = remote;
         let txn = Txn::begin_init(&archive, command).await?;
         let created = txn.is_some();
         if let Some(txn) = txn {
@@ -218,6 +290,53 @@ impl Archive {
 
     pub fn root(&self) -> &Path {
         &self.root
+    }
+
+    /// The bucket this archive lives in, when it is not a local folder.
+    pub fn remote(&self) -> Option<&Arc<remote::Remote>> {
+        self.remote.as_ref()
+    }
+
+    /// The archive as its users name it: the folder, or the bucket's URL.
+    pub fn name(&self) -> String {
+        match &self.remote {
+            Some(r) => r.url().to_string(),
+            None => self.root.display().to_string(),
+        }
+    }
+
+    /// Where an engine reading this archive finds `path` (a file of the archive's folder):
+    /// its absolute local path, or its URL in the bucket.
+    pub fn uri_of(&self, path: &Path) -> String {
+        match self
+            .remote
+            .as_ref()
+            .and_then(|r| Some((r, r.rel_of(path)?)))
+        {
+            Some((r, rel)) => r.uri_of(&rel),
+            None => path.display().to_string(),
+        }
+    }
+
+    fn table_names(&self) -> Vec<String> {
+        self.schemas.iter().map(|s| s.name.clone()).collect()
+    }
+
+    /// Brings the mirror up to the bucket (a writer, under the mirror's lock); nothing for a
+    /// local archive.
+    pub(crate) fn refresh(&self) -> Result<()> {
+        match &self.remote {
+            Some(r) => r.pull(&self.table_names()),
+            None => Ok(()),
+        }
+    }
+
+    /// Publishes to the bucket what was committed in the mirror; nothing for a local archive.
+    pub(crate) fn publish(&self) -> Result<()> {
+        match &self.remote {
+            Some(r) => r.push(&self.table_names()),
+            None => Ok(()),
+        }
     }
 
     pub fn schemas(&self) -> &SchemaSet {
@@ -265,8 +384,17 @@ impl Archive {
     }
 }
 
-/// The archive's folder as an absolute path. A URL (`s3://bucket/prefix`) is refused: until
-/// object storage is supported, it would otherwise be taken for a relative folder `s3:`.
+/// The remote of an archive given as a URL (`s3://...`), None for a folder.
+fn connect(root: &Path) -> Result<Option<Arc<remote::Remote>>> {
+    let text = root.to_string_lossy();
+    match remote::scheme_of(&text) {
+        Some(_) => remote::Remote::connect(&text).map(Some),
+        None => Ok(None),
+    }
+}
+
+/// The archive's folder as an absolute path. A URL is refused where a folder is needed (it
+/// would otherwise be taken for a relative folder `s3:`).
 fn absolute(p: &Path) -> Result<PathBuf> {
     let text = p.to_string_lossy();
     if let Some((scheme, _)) = text.split_once("://") {
@@ -276,7 +404,7 @@ fn absolute(p: &Path) -> Result<PathBuf> {
                 .all(|c| c.is_ascii_alphanumeric() || c == '+')
         {
             return Err(ArchiveError::Invalid(format!(
-                "{text}: archives on object storage ({scheme}://) are not supported yet; give a local folder"
+                "{text}: a URL ({scheme}://) where a local folder is needed"
             )));
         }
     }

@@ -68,6 +68,7 @@ impl TableFiles {
             .into_iter()
             .map(|f| dir.join(f.path))
             .collect();
+        super::remote::fetch_missing(&plan.files)?;
         Ok(plan)
     }
 
@@ -186,6 +187,7 @@ impl Snapshot {
         });
         files.sort();
         plan.files = files.into_iter().map(|(rel, _)| dir.join(rel)).collect();
+        super::remote::fetch_missing(&plan.files)?;
         Ok(plan)
     }
 
@@ -193,11 +195,12 @@ impl Snapshot {
     pub async fn table(&self, name: &str) -> Result<SnapshotTable> {
         let table = self.load(name).await?;
         let dir = self.archive.table_path(name);
-        let files = delta::active_files(name, &table)
+        let files: Vec<PathBuf> = delta::active_files(name, &table)
             .await?
             .into_iter()
             .map(|f| dir.join(f.path))
             .collect();
+        super::remote::fetch_missing(&files)?;
         Ok(SnapshotTable {
             name: name.to_string(),
             table,

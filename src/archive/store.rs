@@ -191,6 +191,28 @@ impl LocalStore {
     }
 }
 
+impl LocalStore {
+    /// Whether a file missing here was fetched now: a data file of an archive in a bucket
+    /// that its mirror did not hold yet (Delta reads it, e.g. to compact).
+    fn fetched(&self, location: &Path) -> bool {
+        // Delta probes for log files that may not exist (`_last_checkpoint`): those are
+        // the mirror's metadata, kept by `remote::sync`, never fetched one by one.
+        if location.parts().any(|p| p.as_ref() == "_delta_log") {
+            return false;
+        }
+        let Ok(path) = self.inner.path_to_filesystem(location) else {
+            return false;
+        };
+        match crate::archive::remote::fetch_one(&path) {
+            Ok(fetched) => fetched && path.exists(),
+            Err(e) => {
+                tracing::warn!("{e}");
+                false
+            }
+        }
+    }
+}
+
 #[async_trait]
 impl ObjectStore for LocalStore {
     async fn put_opts(
@@ -215,7 +237,12 @@ impl ObjectStore for LocalStore {
         location: &Path,
         options: GetOptions,
     ) -> object_store::Result<GetResult> {
-        self.inner.get_opts(location, options).await
+        match self.inner.get_opts(location, options.clone()).await {
+            Err(object_store::Error::NotFound { .. }) if self.fetched(location) => {
+                self.inner.get_opts(location, options).await
+            }
+            r => r,
+        }
     }
 
     async fn get_ranges(
@@ -223,7 +250,12 @@ impl ObjectStore for LocalStore {
         location: &Path,
         ranges: &[Range<u64>],
     ) -> object_store::Result<Vec<bytes::Bytes>> {
-        self.inner.get_ranges(location, ranges).await
+        match self.inner.get_ranges(location, ranges).await {
+            Err(object_store::Error::NotFound { .. }) if self.fetched(location) => {
+                self.inner.get_ranges(location, ranges).await
+            }
+            r => r,
+        }
     }
 
     fn delete_stream(

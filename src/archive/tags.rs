@@ -52,7 +52,21 @@ pub fn create(archive: &Archive, name: &str, as_of: &AsOf, message: Option<&str>
     let path = dir.join(format!("{name}.json"));
     let text = serde_json::to_vec_pretty(&tag).expect("tags serialise");
     if super::log::put_if_absent(&archive.log_dir(), &path, &text, true)? {
-        return Ok(tag);
+        // In a bucket, the tag exists once published there; another machine's tag of the
+        // same name, made meanwhile, wins.
+        return match archive.publish() {
+            Ok(()) => Ok(tag),
+            Err(e) => {
+                let _ = std::fs::remove_file(&path);
+                Err(match e {
+                    ArchiveError::Conflict { .. } => ArchiveError::Invalid(format!(
+                        "tag '{name}' exists already in {}; tags never change, choose another name",
+                        archive.name()
+                    )),
+                    e => e,
+                })
+            }
+        };
     }
     let existing = read(&path)?;
     Err(ArchiveError::Invalid(format!(

@@ -74,7 +74,12 @@ pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
                 ));
                 continue;
             };
-            match sha256_file(&path) {
+            // An archive in a bucket is verified in the bucket, not in this machine's mirror.
+            let hashed = match archive.remote() {
+                Some(r) => r.sha256_of(&format!("{name}/{}", file.path)),
+                None => sha256_file(&path),
+            };
+            match hashed {
                 Err(e) if e.kind() == std::io::ErrorKind::NotFound => report.problems.push(
                     problem("missing", format!("{} does not exist", path.display())),
                 ),

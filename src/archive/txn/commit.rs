@@ -37,6 +37,8 @@ impl<'a> Txn<'a> {
         let entry = self.log_entry();
         tracing::debug_span!("log_entry")
             .in_scope(|| log::write_new(&self.archive.log_dir(), &entry))?;
+        // In a bucket the version exists once published; until then only this mirror has it.
+        self.archive.publish()?;
         if let Some(claim) = self.claim.take() {
             claim.committed();
         }

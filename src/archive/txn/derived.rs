@@ -81,6 +81,7 @@ impl<'a> Txn<'a> {
         files.sort();
         let (paths, stats) = files.into_iter().map(|(rel, s)| (dir.join(rel), s)).unzip();
         plan.files = paths;
+        crate::archive::remote::fetch_missing(&plan.files)?;
         Ok(SeenFiles { plan, stats })
     }
 

@@ -80,6 +80,7 @@ impl<'a> Txn<'a> {
     pub async fn begin(archive: &'a Archive, opts: TxnOptions) -> Result<Txn<'a>> {
         let lock = writer_lock(archive, &opts)?;
         let (head, claim) = loop {
+            archive.refresh()?;
             let head = archive.head()?;
             if let Some(claim) = claim_version(archive, head.version + 1, &opts)? {
                 break (head, claim);
@@ -235,8 +236,12 @@ impl<'a> Txn<'a> {
 /// to be trusted; the claim of the next version alone then keeps writers apart.
 pub const WRITER_LOCK_VAR: &str = "FLORARCH_WRITER_LOCK";
 
-/// The file lock (gives a waiting writer the friendly "busy"), unless turned off.
+/// The file lock (gives a waiting writer the friendly "busy"), unless turned off. The
+/// mirror of an archive in a bucket is always locked: it is one machine's working copy.
 fn writer_lock(archive: &Archive, opts: &TxnOptions) -> Result<Option<WriterLock>> {
+    if archive.remote().is_some() {
+        return WriterLock::acquire(archive.root(), &opts.command, opts.lock_timeout).map(Some);
+    }
     match std::env::var(WRITER_LOCK_VAR).as_deref() {
         Ok("claim") => {
             super::crash::barrier();
@@ -257,10 +262,26 @@ fn claim_version(
     version: u64,
     opts: &TxnOptions,
 ) -> Result<Option<super::claim::Claim>> {
+    use super::claim::ClaimsAt;
     let dir = archive.log_dir();
-    let claimed = super::claim::acquire(&dir, version, &opts.command, opts.lock_timeout, |v| {
-        log::exists(&dir, v)
-    })?;
+    let claimed = match archive.remote() {
+        None => super::claim::acquire(
+            &ClaimsAt::Local(dir.clone()),
+            version,
+            &opts.command,
+            opts.lock_timeout,
+            |v| Ok(log::exists(&dir, v)),
+        )?,
+        Some(remote) => {
+            let at = ClaimsAt::Remote {
+                remote: std::sync::Arc::clone(remote),
+                lease: super::claim::lease(),
+            };
+            super::claim::acquire(&at, version, &opts.command, opts.lock_timeout, |v| {
+                remote.has_entry(v)
+            })?
+        }
+    };
     Ok(match claimed {
         super::claim::Claimed::Held(c) => Some(c),
         super::claim::Claimed::Committed => None,

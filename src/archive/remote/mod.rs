@@ -1,0 +1,360 @@
+//! Archives on object storage (`s3://BUCKET/PREFIX`): the bucket holds the archive, and
+//! each machine works in a local mirror of it, as git works in a clone.
+//!
+//! The bucket is the truth. A command first brings the mirror's metadata up to the bucket's
+//! (`sync::pull`: the archive log, tags, each table's Delta log), then runs exactly as on a
+//! local archive, and a writer publishes what it committed (`sync::push`): data files first,
+//! then the Delta commits and the archive log entry, each created put-if-absent
+//! (`If-None-Match: *`), the archive log entry last. So the bucket is an ordinary Delta
+//! archive at every moment, which Spark, Trino, DuckDB or Dask read with no florarch; a
+//! writer cut off midway leaves versions nobody pins, which the next writer restores as on
+//! a local archive. Data files are immutable: a reader fetches each one it needs into the
+//! mirror once (`fetch`), so a query reads only what it asks for.
+//!
+//! Writers on different machines are kept apart by the claim of the next version, created
+//! put-if-absent in the bucket (`archive::claim`); writers sharing a mirror, by its file
+//! lock too.
+
+pub(crate) mod sync;
+
+use super::{ArchiveError, Result};
+use object_store::aws::AmazonS3Builder;
+use object_store::path::Path as ObjPath;
+use object_store::{ClientOptions, ObjectStore, RetryConfig};
+use std::future::Future;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock, RwLock};
+use std::time::Duration;
+use url::Url;
+
+/// Where mirrors live: `$FLORARCH_CACHE_DIR/mirrors/<scheme>/<bucket>/<prefix>`.
+pub const CACHE_DIR_VAR: &str = "FLORARCH_CACHE_DIR";
+
+/// An archive's bucket and its mirror on this machine.
+#[derive(Debug)]
+pub struct Remote {
+    url: Url,
+    store: Arc<dyn ObjectStore>,
+    prefix: ObjPath,
+    mirror: PathBuf,
+    /// The remote's I/O runs here, so that the archive layer calls it from sync code (and
+    /// from inside the command's own runtime) alike.
+    rt: tokio::runtime::Runtime,
+}
+
+/// Whether `text` is a URL florarch takes for object storage (`scheme://...`).
+pub fn scheme_of(text: &str) -> Option<&str> {
+    let (scheme, _) = text.split_once("://")?;
+    (!scheme.is_empty()
+        && scheme
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '+'))
+    .then_some(scheme)
+}
+
+fn registry() -> &'static RwLock<Vec<Arc<Remote>>> {
+    static REMOTES: OnceLock<RwLock<Vec<Arc<Remote>>>> = OnceLock::new();
+    REMOTES.get_or_init(Default::default)
+}
+
+impl Remote {
+    /// The remote of `url` (one per URL and process), its mirror created.
+    pub fn connect(url_text: &str) -> Result<Arc<Remote>> {
+        let url = parse(url_text)?;
+        if let Some(r) = registry()
+            .read()
+            .expect("registry")
+            .iter()
+            .find(|r| r.url == url)
+        {
+            return Ok(Arc::clone(r));
+        }
+        let bucket = url.host_str().unwrap_or_default().to_string();
+        let prefix = ObjPath::parse(url.path().trim_matches('/')).map_err(|e| {
+            ArchiveError::Invalid(format!("{url_text}: not a usable object path: {e}"))
+        })?;
+        let store = build_s3(&bucket).map_err(|e| remote_err(&url, "connecting", e))?;
+        let mirror = mirror_dir(&url)?;
+        std::fs::create_dir_all(&mirror).map_err(|e| ArchiveError::io(&mirror, e))?;
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .thread_name("florarch-remote")
+            .enable_all()
+            .build()
+            .map_err(|e| ArchiveError::io(&mirror, e))?;
+        let remote = Arc::new(Remote {
+            url,
+            store: Arc::new(store),
+            prefix,
+            mirror,
+            rt,
+        });
+        registry()
+            .write()
+            .expect("registry")
+            .push(Arc::clone(&remote));
+        Ok(remote)
+    }
+
+    pub fn url(&self) -> &Url {
+        &self.url
+    }
+
+    /// The local mirror folder this machine works in.
+    pub fn mirror(&self) -> &Path {
+        &self.mirror
+    }
+
+    /// The object key of `rel` (a `/`-separated path inside the archive).
+    pub(crate) fn key(&self, rel: &str) -> ObjPath {
+        let mut key = self.prefix.clone();
+        for part in rel.split('/').filter(|p| !p.is_empty()) {
+            key = key.join(part);
+        }
+        key
+    }
+
+    /// The URL of `rel` in the bucket (what engines reading the bucket are given).
+    pub fn uri_of(&self, rel: &str) -> String {
+        format!(
+            "s3://{}/{}",
+            self.url.host_str().unwrap_or_default(),
+            self.key(rel)
+        )
+    }
+
+    /// Runs `fut` on the remote's runtime and waits for it.
+    pub(crate) fn run<T: Send + 'static>(
+        &self,
+        fut: impl Future<Output = T> + Send + 'static,
+    ) -> T {
+        let task = self.rt.spawn(fut);
+        futures::executor::block_on(task).expect("a remote task panicked")
+    }
+
+    pub(crate) fn store(&self) -> Arc<dyn ObjectStore> {
+        Arc::clone(&self.store)
+    }
+
+    /// An error of this remote while `doing`.
+    pub(crate) fn err(&self, doing: &str, e: object_store::Error) -> ArchiveError {
+        remote_err(&self.url, doing, e)
+    }
+
+    /// The path `local` has inside the mirror (`/`-separated), if it is in it.
+    pub(crate) fn rel_of(&self, local: &Path) -> Option<String> {
+        let rel = local.strip_prefix(&self.mirror).ok()?;
+        let parts: Vec<_> = rel
+            .components()
+            .map(|c| c.as_os_str().to_string_lossy())
+            .collect();
+        Some(parts.join("/"))
+    }
+
+    /// Fetches into the mirror each of `paths` (files of the mirror) it does not hold yet.
+    pub fn fetch(&self, paths: &[PathBuf]) -> Result<()> {
+        let missing: Vec<(PathBuf, ObjPath)> = paths
+            .iter()
+            .filter(|p| !p.exists())
+            .filter_map(|p| Some((p.clone(), self.key(&self.rel_of(p)?))))
+            .collect();
+        if missing.is_empty() {
+            return Ok(());
+        }
+        let _span = tracing::debug_span!("fetch", files = missing.len()).entered();
+        let store = self.store();
+        let tmp = self.mirror.join(".florarch-tmp");
+        let results = self.run(async move {
+            use futures::StreamExt;
+            futures::stream::iter(missing)
+                .map(|(path, key)| {
+                    let (store, tmp) = (Arc::clone(&store), tmp.clone());
+                    async move { (download(&*store, &key, &path, &tmp).await, key) }
+                })
+                .buffer_unordered(4)
+                .collect::<Vec<_>>()
+                .await
+        });
+        for (r, key) in results {
+            r.map_err(|e| match e {
+                Fetch::Store(e) => self.err(&format!("fetching {key}"), e),
+                Fetch::Local(path, e) => ArchiveError::io(&path, e),
+            })?;
+        }
+        Ok(())
+    }
+}
+
+/// Fetches into their mirror the files of `paths` that belong to an archive on object
+/// storage and are not there yet; nothing for a local archive's files.
+pub fn fetch_missing(paths: &[PathBuf]) -> Result<()> {
+    let remotes = registry().read().expect("registry").clone();
+    if remotes.is_empty() {
+        return Ok(());
+    }
+    for r in remotes {
+        let mine: Vec<PathBuf> = paths
+            .iter()
+            .filter(|p| p.starts_with(&r.mirror))
+            .cloned()
+            .collect();
+        r.fetch(&mine)?;
+    }
+    Ok(())
+}
+
+/// As [`fetch_missing`] for one file; whether it was fetched (false: not a mirror's file).
+pub(crate) fn fetch_one(path: &Path) -> Result<bool> {
+    let remotes = registry().read().expect("registry").clone();
+    match remotes.iter().find(|r| path.starts_with(&r.mirror)) {
+        Some(r) => r.fetch(&[path.to_path_buf()]).map(|_| true),
+        None => Ok(false),
+    }
+}
+
+pub(crate) enum Fetch {
+    Store(object_store::Error),
+    Local(PathBuf, std::io::Error),
+}
+
+/// Streams object `key` into `path`, through a temporary file in `tmp` renamed into place, so
+/// a file of the mirror is whole or absent.
+pub(crate) async fn download(
+    store: &dyn ObjectStore,
+    key: &ObjPath,
+    path: &Path,
+    tmp: &Path,
+) -> std::result::Result<(), Fetch> {
+    use futures::StreamExt;
+    use std::io::Write;
+    let local = |p: &Path| {
+        let p = p.to_path_buf();
+        move |e| Fetch::Local(p, e)
+    };
+    let result = store
+        .get_opts(key, Default::default())
+        .await
+        .map_err(Fetch::Store)?;
+    std::fs::create_dir_all(tmp).map_err(local(tmp))?;
+    let part = tmp.join(format!("fetch-{}", uuid::Uuid::new_v4()));
+    let written = async {
+        let mut file = std::fs::File::create(&part).map_err(local(&part))?;
+        let mut stream = result.into_stream();
+        while let Some(chunk) = stream.next().await {
+            file.write_all(&chunk.map_err(Fetch::Store)?)
+                .map_err(local(&part))?;
+        }
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(local(dir))?;
+        }
+        std::fs::rename(&part, path).map_err(local(path))
+    }
+    .await;
+    if written.is_err() {
+        let _ = std::fs::remove_file(&part);
+    }
+    written
+}
+
+fn parse(text: &str) -> Result<Url> {
+    let url = Url::parse(text.trim_end_matches('/'))
+        .map_err(|e| ArchiveError::Invalid(format!("{text}: not a URL: {e}")))?;
+    if url.scheme() != "s3" {
+        return Err(ArchiveError::Invalid(format!(
+            "{text}: archives on {}:// are not supported; give a local folder or s3://BUCKET/PREFIX",
+            url.scheme()
+        )));
+    }
+    if url.host_str().unwrap_or_default().is_empty() {
+        return Err(ArchiveError::Invalid(format!(
+            "{text}: no bucket; give s3://BUCKET/PREFIX"
+        )));
+    }
+    if url.query().is_some() || url.fragment().is_some() || text.contains('=') {
+        return Err(ArchiveError::Invalid(format!(
+            "{text}: an archive URL is s3://BUCKET/PREFIX, without '=', '?' or '#'"
+        )));
+    }
+    Ok(url)
+}
+
+/// How long a request may take before the command gives up on the endpoint: connect 5 s,
+/// a request 120 s, retried 3 times within 20 s (object_store's default waits 3 minutes).
+fn build_s3(bucket: &str) -> object_store::Result<impl ObjectStore> {
+    let client = ClientOptions::new()
+        .with_connect_timeout(Duration::from_secs(5))
+        .with_timeout(Duration::from_secs(120));
+    let retry = RetryConfig {
+        max_retries: 3,
+        retry_timeout: Duration::from_secs(20),
+        ..Default::default()
+    };
+    let mut builder = AmazonS3Builder::new()
+        .with_client_options(client)
+        .with_retry(retry)
+        .with_region("us-east-1");
+    // The standard variables (AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, AWS_REGION,
+    // AWS_ENDPOINT_URL, AWS_ALLOW_HTTP, ...), as `AmazonS3Builder::from_env` reads them,
+    // applied over the timeouts above.
+    for (key, value) in std::env::vars() {
+        if key.starts_with("AWS_") {
+            if let Ok(k) = key.to_ascii_lowercase().parse() {
+                builder = builder.with_config(k, value);
+            }
+        }
+    }
+    builder.with_bucket_name(bucket).build()
+}
+
+fn mirror_dir(url: &Url) -> Result<PathBuf> {
+    let base = match std::env::var_os(CACHE_DIR_VAR) {
+        Some(d) => PathBuf::from(d),
+        None => match std::env::var_os("XDG_CACHE_HOME") {
+            Some(d) => PathBuf::from(d).join("florarch"),
+            None => PathBuf::from(std::env::var_os("HOME").unwrap_or_else(|| ".".into()))
+                .join(".cache/florarch"),
+        },
+    };
+    let mut dir = crate::util::normalize_path(&base)
+        .join("mirrors")
+        .join(url.scheme())
+        .join(url.host_str().unwrap_or_default());
+    for part in url
+        .path()
+        .split('/')
+        .filter(|p| !p.is_empty() && *p != "..")
+    {
+        dir = dir.join(part);
+    }
+    Ok(dir)
+}
+
+/// An object-store error as the user needs to read it: what was being done, where, and what
+/// to check.
+fn remote_err(url: &Url, doing: &str, e: object_store::Error) -> ArchiveError {
+    let text = e.to_string();
+    let lower = text.to_ascii_lowercase();
+    let hint = if lower.contains("nosuchbucket") || lower.contains("bucket does not exist") {
+        "the bucket does not exist: create it, or correct the URL"
+    } else if lower.contains("403")
+        || lower.contains("accessdenied")
+        || lower.contains("signaturedoesnotmatch")
+        || lower.contains("invalidaccesskeyid")
+        || lower.contains("credential")
+    {
+        "access was refused: check AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY"
+    } else if lower.contains("connect")
+        || lower.contains("timed out")
+        || lower.contains("timeout")
+        || lower.contains("dns")
+        || lower.contains("error sending request")
+    {
+        "the endpoint cannot be reached: check AWS_ENDPOINT_URL and the network"
+    } else {
+        "the object store refused the request"
+    };
+    ArchiveError::Remote {
+        url: url.to_string(),
+        message: format!("{doing}: {hint} ({text})"),
+    }
+}
