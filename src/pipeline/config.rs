@@ -515,7 +515,13 @@ impl Pipeline {
         }
         Ok(Pipeline {
             file: file.to_path_buf(),
-            archive: raw.archive.map(|a| resolve(a.get_ref())),
+            // A bucket URL (`s3://...`) is taken as it is; a folder, relative to this file.
+            archive: raw
+                .archive
+                .map(|a| match crate::archive::remote::scheme_of(a.get_ref()) {
+                    Some(_) => PathBuf::from(a.get_ref()),
+                    None => resolve(a.get_ref()),
+                }),
             settle_seconds,
             sources,
             derive,

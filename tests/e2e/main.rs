@@ -18,6 +18,7 @@ mod markers;
 mod nightly;
 mod pipelines;
 mod pointclouds;
+mod s3;
 mod scaleout;
 mod sensors;
 mod stems;

@@ -334,7 +334,11 @@ fn mirror_dir(url: &Url) -> Result<PathBuf> {
 fn remote_err(url: &Url, doing: &str, e: object_store::Error) -> ArchiveError {
     let text = e.to_string();
     let lower = text.to_ascii_lowercase();
-    let hint = if lower.contains("nosuchbucket") || lower.contains("bucket does not exist") {
+    let hint = if lower.contains("169.254.169.254")
+        && std::env::var_os("AWS_ACCESS_KEY_ID").is_none()
+    {
+        "no credentials: set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY (instance credentials were not found either)"
+    } else if lower.contains("nosuchbucket") || lower.contains("bucket does not exist") {
         "the bucket does not exist: create it, or correct the URL"
     } else if lower.contains("403")
         || lower.contains("accessdenied")

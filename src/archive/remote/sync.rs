@@ -136,14 +136,25 @@ impl Remote {
         let _span = tracing::debug_span!("pull").entered();
         let mut state = self.read_state();
         let marker_path = self.mirror.join(MARKER);
-        if !marker_path.exists() {
-            match self.get_bytes(MARKER)? {
-                Some(bytes) => {
-                    crate::util::write_atomic(&marker_path, &bytes)
-                        .map_err(|e| ArchiveError::io(&marker_path, e))?;
-                }
-                None => return Ok(()), // not an archive (yet): `open` says so
+        let Some(marker) = self.get_bytes(MARKER)? else {
+            return Ok(()); // not an archive (yet): `open` says so, `init` makes one
+        };
+        match std::fs::read(&marker_path) {
+            Ok(local) if local == marker => {}
+            Ok(_) => {
+                // Another archive than the one mirrored here (the prefix was emptied and
+                // made anew): the mirror starts over.
+                tracing::warn!(
+                    "{}: the bucket holds another archive than this mirror; mirroring it anew",
+                    self.url
+                );
+                self.clear_mirror()?;
+                state = State::default();
+                crate::util::write_atomic(&marker_path, &marker)
+                    .map_err(|e| ArchiveError::io(&marker_path, e))?;
             }
+            Err(_) => crate::util::write_atomic(&marker_path, &marker)
+                .map_err(|e| ArchiveError::io(&marker_path, e))?,
         }
         let folders = folders(tables);
         let store = self.store();
@@ -209,6 +220,26 @@ impl Remote {
         }
         self.download_all(downloads)?;
         self.write_state(&state)
+    }
+
+    /// Empties the mirror but for its lock (held by the caller).
+    fn clear_mirror(&self) -> Result<()> {
+        for e in std::fs::read_dir(&self.mirror)
+            .map_err(|e| ArchiveError::io(&self.mirror, e))?
+            .flatten()
+        {
+            if e.file_name() == ".florarch.lock" {
+                continue;
+            }
+            let p = e.path();
+            let removed = if p.is_dir() {
+                std::fs::remove_dir_all(&p)
+            } else {
+                std::fs::remove_file(&p)
+            };
+            removed.map_err(|e| ArchiveError::io(&p, e))?;
+        }
+        Ok(())
     }
 
     fn download_all(&self, files: Vec<(PathBuf, ObjPath)>) -> Result<()> {
@@ -320,6 +351,7 @@ impl Remote {
             }
         }
         self.upload_data(data)?;
+        crate::archive::crash::point("push:after-data");
         for rel in &commits {
             let bytes = self.read_local(rel)?;
             if !self.put_if_absent(rel, bytes)? {
@@ -338,6 +370,7 @@ impl Remote {
                 self.overwrite(rel, bytes)?;
             }
         }
+        crate::archive::crash::point("push:before-entry");
         for rel in &entries {
             let bytes = self.read_local(rel)?;
             if !self.put_if_absent(rel, bytes)? {

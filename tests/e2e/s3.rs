@@ -1,0 +1,647 @@
+//! Archives in a bucket, through the binary, against a real S3 API server on 127.0.0.1:
+//! moto in server mode, started and stopped here (`moto_server` of the venv that
+//! tests/tools/setup-scaleout.sh makes; FLORARCH_SCALEOUT_PYTHON, set by .ci/run). Each
+//! writer process works in a mirror of its own, as writers on different machines do.
+
+use crate::common::*;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// A moto server on a free port; killed when dropped.
+struct Moto {
+    child: Child,
+    port: u16,
+    python: PathBuf,
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+impl Moto {
+    /// `auth_free`: the number of first requests moto serves without checking credentials
+    /// (None: it never checks them).
+    fn start(auth_free: Option<u32>) -> Option<Moto> {
+        let python = PathBuf::from(match std::env::var("FLORARCH_SCALEOUT_PYTHON") {
+            Ok(p) if !p.is_empty() => p,
+            _ => {
+                return skip(
+                    "FLORARCH_SCALEOUT_PYTHON is not set (bash tests/tools/setup-scaleout.sh installs moto)",
+                )
+            }
+        });
+        let server = python.with_file_name("moto_server");
+        let port = free_port();
+        let mut cmd = Command::new(&server);
+        cmd.args(["-H", "127.0.0.1", "-p", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null());
+        if let Some(n) = auth_free {
+            cmd.env("INITIAL_NO_AUTH_ACTION_COUNT", n.to_string());
+        }
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("{}: {e}", server.display()));
+        let start = Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "moto did not start"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Some(Moto {
+            child,
+            port,
+            python,
+        })
+    }
+
+    fn endpoint(&self) -> String {
+        format!("http://127.0.0.1:{}", self.port)
+    }
+
+    /// Runs a Python script with boto3 against this server; its stdout.
+    fn boto(&self, script: &str) -> String {
+        let o = Command::new(&self.python)
+            .arg("-c")
+            .arg(format!(
+                "import boto3, sys\nkw = dict(endpoint_url='{}', region_name='us-east-1', aws_access_key_id='test', aws_secret_access_key='test')\n{script}",
+                self.endpoint()
+            ))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "boto3: {}", stderr(&o));
+        stdout(&o)
+    }
+
+    fn create_bucket(&self, bucket: &str) {
+        self.boto(&format!(
+            "boto3.client('s3', **kw).create_bucket(Bucket='{bucket}')"
+        ));
+    }
+
+    /// The keys under `prefix` in `bucket`.
+    fn keys(&self, bucket: &str, prefix: &str) -> Vec<String> {
+        let out = self.boto(&format!(
+            "s3 = boto3.client('s3', **kw)\nfor page in s3.get_paginator('list_objects_v2').paginate(Bucket='{bucket}', Prefix='{prefix}'):\n    for o in page.get('Contents', []): print(o['Key'])"
+        ));
+        out.lines().map(String::from).collect()
+    }
+}
+
+impl Drop for Moto {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// How florarch reaches a bucket: endpoint, credentials, and this process's mirror folder.
+#[derive(Clone)]
+struct Client {
+    endpoint: String,
+    key: String,
+    secret: String,
+    cache: PathBuf,
+}
+
+impl Client {
+    fn new(moto: &Moto, cache: &Path) -> Client {
+        Client {
+            endpoint: moto.endpoint(),
+            key: "test".into(),
+            secret: "test".into(),
+            cache: cache.to_path_buf(),
+        }
+    }
+
+    fn command(&self, archive: &str, args: &[&str]) -> Command {
+        let mut c = Command::new(bin());
+        c.arg("--archive")
+            .arg(archive)
+            .args(args)
+            .env("AWS_ENDPOINT_URL", &self.endpoint)
+            .env("AWS_ACCESS_KEY_ID", &self.key)
+            .env("AWS_SECRET_ACCESS_KEY", &self.secret)
+            .env("AWS_REGION", "us-east-1")
+            .env("AWS_ALLOW_HTTP", "true")
+            .env("FLORARCH_CACHE_DIR", &self.cache)
+            .env_remove("FLORARCH_TEST_PAUSE_AT");
+        c
+    }
+
+    fn run(&self, archive: &str, args: &[&str]) -> Output {
+        self.command(archive, args).output().unwrap()
+    }
+
+    fn ok(&self, archive: &str, args: &[&str], want: i32) -> String {
+        let o = self.run(archive, args);
+        assert_eq!(
+            code(&o),
+            want,
+            "florarch --archive {archive} {args:?}\nstdout: {}\nstderr: {}",
+            stdout(&o),
+            stderr(&o)
+        );
+        stdout(&o)
+    }
+
+    fn query(&self, archive: &str, sql: &str, as_of: Option<&str>) -> Vec<String> {
+        let mut args = vec!["query", sql, "--format", "csv"];
+        if let Some(v) = as_of {
+            args.extend(["--as-of", v]);
+        }
+        self.ok(archive, &args, 0)
+            .lines()
+            .map(String::from)
+            .collect()
+    }
+}
+
+fn versions(log_json: &str) -> Vec<u64> {
+    let log: serde_json::Value = serde_json::from_str(log_json).unwrap();
+    log.as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["version"].as_u64().unwrap())
+        .collect()
+}
+
+/// What both archives must hold alike: readings, sources, quarantine, points per timestep.
+const CONTENT: [&str; 4] = [
+    "SELECT source_sha256, source_line, sensor_id, ts_ns, value, quality FROM sensor_readings ORDER BY source_sha256, source_line, sensor_id",
+    "SELECT sha256, status, rows, quarantined FROM sources ORDER BY sha256, status",
+    "SELECT source_sha256, line, reason FROM quarantine ORDER BY source_sha256, line",
+    "SELECT site, timestep, count(*) AS n, sum(x) AS sx FROM points GROUP BY site, timestep ORDER BY site, timestep",
+];
+
+/// Every command on `s3://lab/garden` as on a local folder: init, ingest of sensor logs and
+/// E57 timesteps, a pipeline run, tag, compact, repair, verify, log, manifest, export (to a
+/// folder and to another prefix). A second machine's mirror reads the same content as the
+/// local archive holds, the manifest names the bucket's objects, and deltalake (Python,
+/// reading the bucket itself) counts the same rows.
+#[test]
+fn every_command_works_on_a_bucket_as_on_a_local_folder() {
+    let Some(moto) = Moto::start(None) else {
+        return;
+    };
+    moto.create_bucket("lab");
+    let d = tempfile::tempdir().unwrap();
+    let local = d.path().join("local");
+    let local_s = local.display().to_string();
+    let url = "s3://lab/garden";
+    let here = Client::new(&moto, &d.path().join("machine-1"));
+    let there = Client::new(&moto, &d.path().join("machine-2"));
+    let f = |rel: &str| fixture(rel).display().to_string();
+    let logs: Vec<String> = fixture_logs()
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    let mut sensors = vec![
+        "ingest",
+        "sensors",
+        "--kind",
+        "ultrasonic",
+        "--device",
+        "pi",
+    ];
+    sensors.extend(logs.iter().map(String::as_str));
+    let e57 = |t: u32| {
+        vec![
+            "ingest".to_string(),
+            "e57".into(),
+            f(&format!("scans/bonsai/t{t:02}/bonsai_t{t:02}.e57")),
+            "--site".into(),
+            "bonsai".into(),
+            "--timestep".into(),
+            t.to_string(),
+        ]
+    };
+    let pipeline = |archive: &str, name: &str| {
+        let path = d.path().join(name);
+        std::fs::write(
+            &path,
+            format!(
+                "archive = \"{archive}\"\nsettle_seconds = 0\n[[source]]\nname = \"phyto\"\nreader = \"sensors\"\nglob = \"{}/*.csv\"\nkind = \"phytosensor\"\ndevice = \"rpi1\"\ntimezone = \"Europe/Copenhagen\"\n",
+                f("sensors/phytosensor")
+            ),
+        )
+        .unwrap();
+        path.display().to_string()
+    };
+    let (p_local, p_bucket) = (
+        pipeline(&local_s, "local.toml"),
+        pipeline(url, "bucket.toml"),
+    );
+    let steps: Vec<Vec<String>> = vec![
+        vec!["init".into()],
+        sensors.iter().map(|s| s.to_string()).collect(),
+        e57(0),
+        vec![
+            "tag".into(),
+            "paper-1".into(),
+            "--message".into(),
+            "two nights, one scan".into(),
+        ],
+        e57(1),
+        vec!["run".into(), "PIPELINE".into()],
+        vec!["compact".into()],
+        vec!["repair".into()],
+        // Again: nothing new.
+        sensors.iter().map(|s| s.to_string()).collect(),
+    ];
+    for step in &steps {
+        let at = |p: &str| -> Vec<String> {
+            step.iter()
+                .map(|s| {
+                    if s == "PIPELINE" {
+                        p.to_string()
+                    } else {
+                        s.clone()
+                    }
+                })
+                .collect()
+        };
+        let (a, b) = (at(&p_local), at(&p_bucket));
+        let a: Vec<&str> = a.iter().map(String::as_str).collect();
+        let b: Vec<&str> = b.iter().map(String::as_str).collect();
+        let want = code(&florarch(&local, &a));
+        here.ok(url, &b, want);
+    }
+    // The other machine sees what this one committed, as the local archive holds it.
+    for sql in CONTENT {
+        let want = query_csv(&local, sql, None);
+        assert!(want.len() > 1, "{sql}: {want:?}");
+        assert_same(&there.query(url, sql, None), &want, sql);
+        assert_same(
+            &there.query(url, sql, Some("paper-1")),
+            &query_csv(&local, sql, Some("paper-1")),
+            sql,
+        );
+    }
+    let log = there.ok(url, &["log", "--json"], 0);
+    assert_eq!(
+        versions(&log),
+        versions(&ok(&local, &["log", "--json"], 0)),
+        "the same versions"
+    );
+    assert!(log.contains("paper-1"), "log shows the tag: {log}");
+    there.ok(url, &["verify"], 0);
+    there.ok(url, &["verify", "--as-of", "paper-1"], 0);
+    // Tags are immutable across machines too.
+    let o = there.run(url, &["tag", "paper-1"]);
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("exists already"), "{}", stderr(&o));
+
+    // The manifest names the bucket's objects, each of which exists there.
+    let manifest: serde_json::Value = serde_json::from_str(&there.ok(
+        url,
+        &[
+            "manifest",
+            "--as-of",
+            "paper-1",
+            "--table",
+            "sensor_readings",
+        ],
+        0,
+    ))
+    .unwrap();
+    let uris: Vec<String> = manifest["tables"][0]["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["uri"].as_str().unwrap().to_string())
+        .collect();
+    assert!(!uris.is_empty());
+    let keys = moto.keys("lab", "garden/sensor_readings/");
+    for uri in &uris {
+        let key = uri
+            .strip_prefix("s3://lab/")
+            .expect("an s3:// URI of the bucket");
+        assert!(keys.iter().any(|k| k == key), "{uri} is not in the bucket");
+    }
+
+    // An independent reader of the bucket: deltalake (Python) reads the Delta tables there.
+    if let Some((py, _)) = peers() {
+        let script = format!(
+            "import deltalake\nopts = {{'AWS_ENDPOINT_URL': '{}', 'AWS_ACCESS_KEY_ID': 'test', 'AWS_SECRET_ACCESS_KEY': 'test', 'AWS_REGION': 'us-east-1', 'AWS_ALLOW_HTTP': 'true'}}\nfor t in ['sensor_readings', 'points', 'sources']:\n    print(t, deltalake.DeltaTable('s3://lab/garden/' + t, storage_options=opts).to_pyarrow_dataset().count_rows(), flush=True)",
+            moto.endpoint()
+        );
+        let o = Command::new(&py).arg("-c").arg(&script).output().unwrap();
+        assert!(o.status.success(), "deltalake: {}", stderr(&o));
+        for line in stdout(&o).lines() {
+            let (table, n) = line.split_once(' ').unwrap();
+            let want = scalar(&local, &format!("SELECT count(*) FROM {table}"), None);
+            assert_eq!(
+                n.parse::<f64>().unwrap(),
+                want,
+                "{table} rows read by deltalake"
+            );
+        }
+    }
+
+    // Export of the tagged version, to a folder and to another prefix of the bucket.
+    let folder = d.path().join("paper-folder");
+    here.ok(
+        url,
+        &[
+            "export",
+            "--as-of",
+            "paper-1",
+            &folder.display().to_string(),
+        ],
+        0,
+    );
+    ok(&folder, &["verify"], 0);
+    let paper = "s3://lab/paper-1";
+    here.ok(url, &["export", "--as-of", "paper-1", paper], 0);
+    there.ok(paper, &["verify"], 0);
+    for sql in CONTENT {
+        let want = query_csv(&local, sql, Some("paper-1"));
+        assert_same(&query_csv(&folder, sql, None), &want, sql);
+        assert_same(&there.query(paper, sql, None), &want, sql);
+    }
+}
+
+/// 8 processes × 50 commits to one bucket, each in a mirror of its own (as on 8 machines):
+/// each ingests 45 logs of its own and tries 5 that all 8 try. Every commit lands or is
+/// reported; none is lost, no source is in twice, the versions are contiguous, every
+/// reading is there, `verify` is clean and no claim is left in the bucket.
+#[test]
+fn eight_writers_to_one_bucket_commit_fifty_times_each() {
+    const WRITERS: usize = 8;
+    const COMMITS: usize = 50;
+    const SHARED: usize = 5;
+    let Some(moto) = Moto::start(None) else {
+        return;
+    };
+    moto.create_bucket("lab");
+    let d = tempfile::tempdir().unwrap();
+    let url = "s3://lab/busy";
+    let reader = Client::new(&moto, &d.path().join("reader"));
+    reader.ok(url, &["init"], 0);
+    let logs = d.path().join("logs");
+    std::fs::create_dir(&logs).unwrap();
+    let log = |name: String, i: usize| {
+        let path = logs.join(name);
+        let t = 1_478_563_200 + i as i64 * 60;
+        std::fs::write(&path, format!("Time,HCSR04_001\n{t},{}\n", 100 + i % 50)).unwrap();
+        path
+    };
+    let shared: Vec<_> = (0..SHARED)
+        .map(|s| log(format!("shared_{s}.csv"), s))
+        .collect();
+    let writers: Vec<_> = (0..WRITERS)
+        .map(|w| {
+            let mine: Vec<_> = (0..COMMITS)
+                .map(|k| match k % (COMMITS / SHARED) {
+                    0 => shared[k / (COMMITS / SHARED)].clone(),
+                    _ => log(format!("w{w}_{k}.csv"), SHARED + w * COMMITS + k),
+                })
+                .collect();
+            let client = Client::new(&moto, &d.path().join(format!("machine-{w}")));
+            std::thread::spawn(move || {
+                mine.iter()
+                    .map(|file| {
+                        let file_s = file.display().to_string();
+                        let args = [
+                            "--lock-timeout",
+                            "600",
+                            "ingest",
+                            "sensors",
+                            &file_s,
+                            "--kind",
+                            "ultrasonic",
+                            "--device",
+                            "pi",
+                        ];
+                        (file.clone(), client.run(url, &args))
+                    })
+                    .collect::<Vec<_>>()
+            })
+        })
+        .collect();
+    let mut ingested = std::collections::BTreeSet::new();
+    let mut already = 0;
+    for w in writers {
+        for (file, o) in w.join().unwrap() {
+            assert_eq!(
+                code(&o),
+                0,
+                "{}: {}{}",
+                file.display(),
+                stdout(&o),
+                stderr(&o)
+            );
+            let said = stdout(&o);
+            if said.contains("already in the archive") {
+                already += 1;
+            } else {
+                assert!(said.contains("ingested"), "{said}");
+                assert!(ingested.insert(file), "ingested twice: {said}");
+            }
+        }
+    }
+    let distinct = WRITERS * (COMMITS - SHARED) + SHARED;
+    assert_eq!(ingested.len(), distinct);
+    assert_eq!(already, WRITERS * SHARED - SHARED);
+    assert_eq!(
+        versions(&reader.ok(url, &["log", "--json"], 0)),
+        (0..=distinct as u64).collect::<Vec<_>>(),
+        "one version per ingested log, contiguous"
+    );
+    let count = |sql: &str| reader.query(url, sql, None)[1].parse::<usize>().unwrap();
+    assert_eq!(
+        count("SELECT count(DISTINCT sha256) FROM sources"),
+        distinct
+    );
+    assert_eq!(count("SELECT count(*) FROM sources"), distinct);
+    assert_eq!(count("SELECT count(*) FROM sensor_readings"), distinct);
+    reader.ok(url, &["verify"], 0);
+    assert_eq!(
+        moto.keys("lab", "busy/_archive_log/.claims/"),
+        Vec::<String>::new(),
+        "no claim is left behind"
+    );
+}
+
+/// Faults: an endpoint nobody listens on, a bucket that does not exist, wrong credentials:
+/// exit 2 with an error that says which, quickly. A network cut in the middle of a commit
+/// (after the data files and Delta commits are in the bucket, as the archive log entry is
+/// sent): exit 2, the previous version intact for every reader, and the next writer
+/// restores the tables the cut writer left ahead and commits.
+#[test]
+fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
+    let Some(moto) = Moto::start(None) else {
+        return;
+    };
+    moto.create_bucket("lab");
+    let d = tempfile::tempdir().unwrap();
+    let client = Client::new(&moto, &d.path().join("machine-1"));
+    let refused = |c: &Client, archive: &str, args: &[&str], says: &str| {
+        let start = Instant::now();
+        let o = c.run(archive, args);
+        assert_eq!(code(&o), 2, "{args:?}: {}{}", stdout(&o), stderr(&o));
+        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains(archive),
+            "names the archive: {}",
+            stderr(&o)
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "{args:?} took {:?}",
+            start.elapsed()
+        );
+    };
+    let nobody = Client {
+        endpoint: format!("http://127.0.0.1:{}", free_port()),
+        ..client.clone()
+    };
+    refused(&nobody, "s3://lab/x", &["init"], "cannot be reached");
+    refused(&nobody, "s3://lab/x", &["log"], "cannot be reached");
+    refused(
+        &client,
+        "s3://no-such-bucket/x",
+        &["init"],
+        "bucket does not exist",
+    );
+    refused(
+        &client,
+        "s3://lab/never-made",
+        &["log"],
+        "not a florarch archive",
+    );
+
+    // Wrong credentials, on a server that checks them (moto with IAM: a user with an access
+    // key and a policy allowing S3, made by the first requests, which moto lets through).
+    let Some(strict) = Moto::start(Some(4)) else {
+        return;
+    };
+    let keys = strict.boto(
+        "iam = boto3.client('iam', **kw)\niam.create_user(UserName='lab')\niam.put_user_policy(UserName='lab', PolicyName='s3', PolicyDocument='{\"Version\": \"2012-10-17\", \"Statement\": [{\"Effect\": \"Allow\", \"Action\": \"s3:*\", \"Resource\": \"*\"}]}')\nk = iam.create_access_key(UserName='lab')['AccessKey']\nboto3.client('s3', **kw).create_bucket(Bucket='lab')\nprint(k['AccessKeyId'], k['SecretAccessKey'])",
+    );
+    let (id, secret) = keys.trim().split_once(' ').unwrap();
+    let good = Client {
+        endpoint: strict.endpoint(),
+        key: id.into(),
+        secret: secret.into(),
+        cache: d.path().join("strict"),
+    };
+    good.ok("s3://lab/a", &["init"], 0);
+    let wrong = Client {
+        secret: "not-the-secret".into(),
+        ..good.clone()
+    };
+    refused(&wrong, "s3://lab/a", &["log"], "access was refused");
+    let logs = fixture_logs();
+    let (log1, log2) = (logs[0].display().to_string(), logs[1].display().to_string());
+    let ingest = |log: &str| {
+        vec![
+            "ingest",
+            "sensors",
+            "--kind",
+            "ultrasonic",
+            "--device",
+            "pi",
+        ]
+        .into_iter()
+        .map(String::from)
+        .chain([log.to_string()])
+        .collect::<Vec<_>>()
+    };
+    fn args(v: &[String]) -> Vec<&str> {
+        v.iter().map(String::as_str).collect()
+    }
+    let i1 = ingest(&log1);
+    refused(&wrong, "s3://lab/a", &args(&i1), "access was refused");
+
+    // The network cut: a proxy that drops every connection when the entry of version 2 is
+    // sent, after the data files and Delta commits of that version went through it.
+    let url = "s3://lab/cut";
+    client.ok(url, &["init"], 0);
+    let c1 = code(&client.run(url, &args(&i1)));
+    assert!(c1 <= 1);
+    let before = client.query(url, "SELECT count(*) FROM sensor_readings", None);
+    let port = free_port();
+    let proxy_script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/cutproxy.py");
+    let mut proxy = Command::new(&moto.python)
+        .arg(&proxy_script)
+        .args([
+            &port.to_string(),
+            &moto.port.to_string(),
+            "PUT /lab/cut/_archive_log/00000000000000000002.json",
+        ])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    {
+        use std::io::BufRead;
+        let mut line = String::new();
+        std::io::BufReader::new(proxy.stdout.as_mut().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        assert_eq!(line.trim(), "ready");
+    }
+    let through_proxy = Client {
+        endpoint: format!("http://127.0.0.1:{port}"),
+        ..client.clone()
+    };
+    let i2 = ingest(&log2);
+    refused(&through_proxy, url, &args(&i2), "cannot be reached");
+    let _ = proxy.kill();
+    let _ = proxy.wait();
+    // What the cut writer sent: Delta commits past the pins, and no entry 2.
+    let keys = moto.keys("lab", "cut/");
+    assert!(!keys
+        .iter()
+        .any(|k| k.ends_with("_archive_log/00000000000000000002.json")));
+    assert!(
+        keys.iter()
+            .any(|k| k.starts_with("cut/sensor_readings/_delta_log/") && k.ends_with("1.json")),
+        "the cut writer's Delta commit is in the bucket: {keys:?}"
+    );
+    // Every reader (a fresh mirror, and the cut writer's own) sees version 1 intact.
+    let other = Client::new(&moto, &d.path().join("machine-2"));
+    for c in [&other, &client] {
+        assert_eq!(versions(&c.ok(url, &["log", "--json"], 0)), vec![0, 1]);
+        assert_eq!(
+            c.query(url, "SELECT count(*) FROM sensor_readings", None),
+            before
+        );
+        c.ok(url, &["verify"], 0);
+    }
+    // The next writer (on the cut writer's machine) restores and commits.
+    let c2 = code(&client.run(url, &args(&i2)));
+    assert!(c2 <= 1);
+    let log: serde_json::Value =
+        serde_json::from_str(&other.ok(url, &["log", "--json"], 0)).unwrap();
+    let entries = log.as_array().unwrap();
+    assert_eq!(entries.len(), 3);
+    let repaired = entries[2]["repaired"].as_array().unwrap();
+    assert!(
+        repaired
+            .iter()
+            .any(|m| m.as_str().unwrap().contains("sensor_readings")),
+        "version 2 restored the cut writer's sensor_readings: {repaired:?}"
+    );
+    let local = d.path().join("local");
+    ok(&local, &["init"], 0);
+    for log in [&i1, &i2] {
+        let _ = florarch(&local, &args(log));
+    }
+    for sql in CONTENT {
+        assert_same(
+            &other.query(url, sql, None),
+            &query_csv(&local, sql, None),
+            sql,
+        );
+    }
+    other.ok(url, &["verify"], 0);
+}
