@@ -1,21 +1,21 @@
 //! The claim of the next archive version: what makes writers safe without the file lock.
 //!
 //! A writer that will commit version N first creates `_archive_log/.claims/<N>-<epoch>`
-//! (written under a temporary name, then hard-linked to its name, which fails if it exists:
-//! put-if-absent). Of two writers racing for N one creates it and the other waits: until the
-//! entry N appears (then it starts again from the new head: its sources are checked against
-//! that version) or the claim is gone. Only the holder of N's claim writes table versions for
-//! N, so the table versions a writer finds past the head's pins are a dead writer's, and the
-//! repair that restores them (`txn/repair.rs`) never undoes a live one's.
+//! put-if-absent (locally: written under a temporary name, then hard-linked to its name; in
+//! a bucket: `If-None-Match: *`). Of two writers racing for N one creates it and the other
+//! waits: until the entry N appears (then it starts again from the new head: its sources
+//! are checked against that version) or the claim is released or stale. Only the holder of
+//! N's claim writes table versions for N, so the table versions a writer finds past the
+//! head's pins are a dead writer's, and the repair that restores them (`txn/repair.rs`)
+//! never undoes a live one's.
 //!
 //! A claim names its process (host, pid, and the pid's start time, so that a reused pid is
-//! not taken for it). A claim whose process is gone — on this host: `/proc` says so — is
-//! superseded by a claim of the next epoch, never deleted by another writer, so two writers
-//! that both find it stale cannot both win. A claim of another host is never judged stale:
-//! its writer is waited for, and past the timeout the error names it.
-//!
-//! The holder removes its claim when its transaction ends, and every claim of its version
-//! once that version is committed.
+//! not taken for it). A claim whose process is gone — on this host: `/proc` says so; in a
+//! bucket, a claim of another host not renewed for its lease — is superseded by a claim of
+//! the next epoch. A holder that ends without a commit marks its claim released
+//! (`<claim>.released`), which frees the next epoch too. No claim is removed before its
+//! version is committed: epochs only grow, and each is created once, so two writers can
+//! never both hold one. Once version N is committed, its committer removes every claim of N.
 
 use super::remote::Remote;
 use super::{ArchiveError, Result};
@@ -25,6 +25,12 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 const CLAIMS: &str = ".claims";
+/// The mark of a claim given up without a commit (`<claim>.released`): a claim is never
+/// removed before its version is committed, so that epochs only grow and each is created
+/// once — a claim removed and made again at a lower epoch would let two writers hold it.
+const RELEASED: &str = ".released";
+/// How often a writer waiting on a claim in a bucket reads it again (to find it stale).
+const REREAD: Duration = Duration::from_secs(2);
 
 /// Who holds a claim.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -38,13 +44,14 @@ pub struct Holder {
     pub token: String,
 }
 
-/// A held claim of archive version `version`; dropping it removes it.
+/// A held claim of archive version `version`; dropping it without a commit releases it.
 #[derive(Debug)]
 pub struct Claim {
     at: ClaimsAt,
     name: String,
     pub version: u64,
     beat: Option<Heartbeat>,
+    committed: bool,
 }
 
 /// What [`acquire`] found.
@@ -150,10 +157,32 @@ impl ClaimsAt {
         }
     }
 
-    /// The claims of `version`: (epoch, name), ascending.
-    fn claims_of(&self, version: u64) -> Result<Vec<(u64, String)>> {
+    /// The claims of `version`: (epoch, name, released), ascending.
+    fn claims_of(&self, version: u64) -> Result<Vec<(u64, String, bool)>> {
         let prefix = format!("{version:020}-");
-        let names: Vec<String> = match self {
+        let mut v: Vec<(u64, String, bool)> = Vec::new();
+        let mut released = std::collections::BTreeSet::new();
+        for n in self.names()? {
+            let Some(rest) = n.strip_prefix(&prefix) else {
+                continue;
+            };
+            match rest.strip_suffix(RELEASED) {
+                Some(e) => {
+                    released.extend(e.parse::<u64>().ok());
+                }
+                None => v.extend(rest.parse().ok().map(|e| (e, n.clone(), false))),
+            }
+        }
+        for c in &mut v {
+            c.2 = released.contains(&c.0);
+        }
+        v.sort();
+        Ok(v)
+    }
+
+    /// Every name in the claims folder (claims and their release marks).
+    fn names(&self) -> Result<Vec<String>> {
+        Ok(match self {
             ClaimsAt::Local(log_dir) => std::fs::read_dir(log_dir.join(CLAIMS))
                 .into_iter()
                 .flatten()
@@ -163,13 +192,7 @@ impl ClaimsAt {
             ClaimsAt::Remote { remote, .. } => {
                 remote.list_names(&format!("_archive_log/{CLAIMS}/"))?
             }
-        };
-        let mut v: Vec<(u64, String)> = names
-            .into_iter()
-            .filter_map(|n| Some((n.strip_prefix(&prefix)?.parse().ok()?, n)))
-            .collect();
-        v.sort();
-        Ok(v)
+        })
     }
 
     /// The holder of claim `name`, and how long ago it was written or renewed.
@@ -246,15 +269,28 @@ pub fn acquire(
         ClaimsAt::Local(_) => Duration::from_millis(50),
         ClaimsAt::Remote { .. } => Duration::from_millis(400),
     };
+    // The live holder last read, and when: in a bucket, a waiting writer asks only whether
+    // the version is committed, and reads the claims again every `REREAD`.
+    let mut seen: Option<(Holder, Duration, Instant)> = None;
     loop {
         if exists(version)? {
             return Ok(Claimed::Committed);
         }
+        if let Some((h, age, at_time)) = &seen {
+            let fresh = matches!(at, ClaimsAt::Remote { .. }) && at_time.elapsed() < REREAD;
+            if fresh && !at.is_stale(h, *age + at_time.elapsed()) && start.elapsed() < timeout {
+                std::thread::sleep(pause);
+                pause = (pause * 2).min(most);
+                continue;
+            }
+        }
         let claims = at.claims_of(version)?;
         let next = match claims.last() {
             None => Some(0),
-            Some((epoch, name)) => match at.read(name)? {
+            Some((epoch, _, true)) => Some(epoch + 1),
+            Some((epoch, name, false)) => match at.read(name)? {
                 Some((h, age)) if !at.is_stale(&h, age) => {
+                    seen = Some((h.clone(), age, Instant::now()));
                     if start.elapsed() >= timeout {
                         return Err(ArchiveError::Busy {
                             path: at.place(),
@@ -266,9 +302,11 @@ pub fn acquire(
                     }
                     None
                 }
-                // Gone, or unreadable (a writer killed between creating and filling it
-                // cannot leave that: the claim is created whole).
-                _ => Some(epoch + 1),
+                Some(_) => Some(epoch + 1),
+                // Gone since it was listed: its version was committed (the loop sees it),
+                // or the claims were tidied. A claim is created whole, so it is never
+                // unreadable while it exists.
+                None => None,
             },
         };
         match next {
@@ -289,6 +327,7 @@ pub fn acquire(
                         name,
                         version,
                         beat,
+                        committed: false,
                     };
                     // Committed between the check above and the claim: not ours to write.
                     if exists(version)? {
@@ -340,12 +379,21 @@ impl Drop for Heartbeat {
 }
 
 impl Claim {
+    /// Whether this claim replaced a stale one (a dead writer's).
+    pub fn superseded(&self) -> bool {
+        !self.name.ends_with("-000000")
+    }
+
     /// Removes every claim of this version (its own and stale ones): called once the version
     /// is committed.
     pub fn committed(mut self) {
         self.beat.take();
-        for (_, name) in self.at.claims_of(self.version).unwrap_or_default() {
-            self.at.remove(&name);
+        self.committed = true;
+        let prefix = format!("{:020}-", self.version);
+        for name in self.at.names().unwrap_or_default() {
+            if name.starts_with(&prefix) {
+                self.at.remove(&name);
+            }
         }
     }
 }
@@ -353,7 +401,24 @@ impl Claim {
 impl Drop for Claim {
     fn drop(&mut self) {
         self.beat.take();
-        self.at.remove(&self.name);
+        // A commit cut off after its table versions reached the bucket keeps its claim: the
+        // writer that supersedes it then looks for those versions (`txn::Txn::begin`).
+        if let ClaimsAt::Remote { remote, .. } = &self.at {
+            if remote.published_partly() {
+                tracing::warn!(
+                    "{}: leaving the claim of version {}: table versions of this commit are in the bucket without its entry",
+                    remote.url(),
+                    self.version
+                );
+                return;
+            }
+        }
+        if !self.committed {
+            let mark = format!("{}{RELEASED}", self.name);
+            if let Err(e) = self.at.create(&mark, &me("released")) {
+                tracing::warn!("releasing the claim of version {}: {e}", self.version);
+            }
+        }
     }
 }
 
@@ -384,8 +449,18 @@ mod tests {
             acquire(&at, 5, "c", Duration::ZERO, |v| Ok(v == 5)).unwrap(),
             Claimed::Committed
         ));
+        // Given up without a commit: released, never removed, and the next epoch is free.
         drop(a);
-        assert!(at.claims_of(5).unwrap().is_empty());
+        assert_eq!(at.claims_of(5).unwrap(), vec![(0, name(5, 0), true)]);
+        let Claimed::Held(c) = acquire(&at, 5, "c", Duration::ZERO, never).unwrap() else {
+            panic!("a released claim frees the next epoch");
+        };
+        assert_eq!(c.name, name(5, 1));
+        c.committed();
+        assert!(
+            at.names().unwrap().is_empty(),
+            "a commit removes every claim of its version"
+        );
         // A dead holder's claim (a pid that cannot exist) is superseded by the next epoch.
         let dead = Holder {
             pid: u32::MAX / 2,

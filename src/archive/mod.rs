@@ -157,7 +157,7 @@ impl Archive {
     fn open_remote(remote: Arc<remote::Remote>, schemas: SchemaSet) -> Result<Archive> {
         let tables: Vec<String> = schemas.iter().map(|s| s.name.clone()).collect();
         match WriterLock::acquire(remote.mirror(), "pull", std::time::Duration::ZERO) {
-            Ok(_lock) => remote.pull(&tables)?,
+            Ok(_lock) => remote.pull(&tables, false)?,
             Err(ArchiveError::Busy { .. }) => {
                 tracing::info!(
                     "{}: a writer on this machine is at work; reading the mirror as it stands",
@@ -239,7 +239,7 @@ impl Archive {
             return Archive::create_folder(dest, schemas);
         };
         let tables: Vec<String> = schemas.iter().map(|s| s.name.clone()).collect();
-        remote.pull(&tables)?;
+        remote.pull(&tables, false)?;
         if remote.mirror().join(MARKER).exists() {
             return Err(ArchiveError::Invalid(format!(
                 "{} holds an archive already; export to a new prefix",
@@ -268,7 +268,7 @@ impl Archive {
             let tables: Vec<String> = schemas.iter().map(|s| s.name.clone()).collect();
             let _lock =
                 WriterLock::acquire(r.mirror(), command, std::time::Duration::from_secs(60))?;
-            r.pull(&tables)?;
+            r.pull(&tables, false)?;
         }
         let root = match &remote {
             Some(r) => r.mirror().to_path_buf(),
@@ -322,11 +322,12 @@ impl Archive {
         self.schemas.iter().map(|s| s.name.clone()).collect()
     }
 
-    /// Brings the mirror up to the bucket (a writer, under the mirror's lock); nothing for a
-    /// local archive.
-    pub(crate) fn refresh(&self) -> Result<()> {
+    /// Brings the mirror up to the bucket (a writer, under the mirror's lock); `thorough`: by
+    /// listing every folder, to find table versions a dead writer left. Nothing for a local
+    /// archive.
+    pub(crate) fn refresh(&self, thorough: bool) -> Result<()> {
         match &self.remote {
-            Some(r) => r.pull(&self.table_names()),
+            Some(r) => r.pull(&self.table_names(), thorough),
             None => Ok(()),
         }
     }

@@ -85,6 +85,9 @@ fn read(path: &Path) -> Result<Tag> {
 
 /// Every tag of the archive, by name.
 pub fn list(archive: &Archive) -> Result<Vec<Tag>> {
+    if let Some(r) = archive.remote() {
+        r.pull_tags()?;
+    }
     let dir = dir(archive);
     let rd = match std::fs::read_dir(&dir) {
         Ok(rd) => rd,
@@ -109,7 +112,12 @@ pub fn list(archive: &Archive) -> Result<Vec<Tag>> {
 /// The archive version a tag names.
 pub fn version_of(archive: &Archive, name: &str) -> Result<u64> {
     let path = dir(archive).join(format!("{name}.json"));
-    if !path.is_file() {
+    // An archive in a bucket: its tags are read by name.
+    let fetched = match archive.remote() {
+        Some(r) if !path.is_file() && check_name(name).is_ok() => r.fetch_tag(name)?,
+        _ => false,
+    };
+    if !fetched && !path.is_file() {
         let known: Vec<String> = list(archive)?.into_iter().map(|t| t.name).collect();
         return Err(ArchiveError::Invalid(format!(
             "no tag '{name}' in the archive (tags: {}); --as-of takes an archive version (an integer), an RFC 3339 time or a tag",

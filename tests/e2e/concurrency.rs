@@ -348,11 +348,24 @@ fn eight_writers_without_the_file_lock_commit_fifty_times_each() {
         distinct
     );
     ok(&a, &["verify"], 0);
-    assert!(
-        std::fs::read_dir(a.join("_archive_log/.claims"))
-            .unwrap()
-            .next()
-            .is_none(),
-        "no claim left behind"
-    );
+    // Claims of committed versions are gone; a writer with nothing to do after the last
+    // commit released its claim of the next version.
+    let names: Vec<String> = std::fs::read_dir(a.join("_archive_log/.claims"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_no_claim_held(&names, distinct as u64);
+}
+
+/// Every claim left in a claims folder (`names`) is of the version after `head` and released.
+pub fn assert_no_claim_held(names: &[String], head: u64) {
+    let next = format!("{:020}-", head + 1);
+    for n in names {
+        assert!(
+            n.starts_with(&next),
+            "a claim of a committed version is left: {n}"
+        );
+        let released = n.ends_with(".released") || names.contains(&format!("{n}.released"));
+        assert!(released, "a claim is left held: {n} ({names:?})");
+    }
 }

@@ -464,11 +464,12 @@ fn eight_writers_to_one_bucket_commit_fifty_times_each() {
     assert_eq!(count("SELECT count(*) FROM sources"), distinct);
     assert_eq!(count("SELECT count(*) FROM sensor_readings"), distinct);
     reader.ok(url, &["verify"], 0);
-    assert_eq!(
-        moto.keys("lab", "busy/_archive_log/.claims/"),
-        Vec::<String>::new(),
-        "no claim is left behind"
-    );
+    let names: Vec<String> = moto
+        .keys("lab", "busy/_archive_log/.claims/")
+        .iter()
+        .map(|k| k.rsplit('/').next().unwrap().to_string())
+        .collect();
+    crate::concurrency::assert_no_claim_held(&names, distinct as u64);
 }
 
 /// Faults: an endpoint nobody listens on, a bucket that does not exist, wrong credentials:

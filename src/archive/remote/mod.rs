@@ -2,8 +2,8 @@
 //! each machine works in a local mirror of it, as git works in a clone.
 //!
 //! The bucket is the truth. A command first brings the mirror's metadata up to the bucket's
-//! (`sync::pull`: the archive log, tags, each table's Delta log), then runs exactly as on a
-//! local archive, and a writer publishes what it committed (`sync::push`): data files first,
+//! (`pull`: the archive log and each table's Delta log), then runs exactly as on a
+//! local archive, and a writer publishes what it committed (`push`): data files first,
 //! then the Delta commits and the archive log entry, each created put-if-absent
 //! (`If-None-Match: *`), the archive log entry last. So the bucket is an ordinary Delta
 //! archive at every moment, which Spark, Trino, DuckDB or Dask read with no florarch; a
@@ -15,7 +15,9 @@
 //! put-if-absent in the bucket (`archive::claim`); writers sharing a mirror, by its file
 //! lock too.
 
-pub(crate) mod sync;
+mod objects;
+mod pull;
+mod push;
 
 use super::{ArchiveError, Result};
 use object_store::aws::AmazonS3Builder;
@@ -23,6 +25,7 @@ use object_store::path::Path as ObjPath;
 use object_store::{ClientOptions, ObjectStore, RetryConfig};
 use std::future::Future;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock, RwLock};
 use std::time::Duration;
 use url::Url;
@@ -37,6 +40,10 @@ pub struct Remote {
     store: Arc<dyn ObjectStore>,
     prefix: ObjPath,
     mirror: PathBuf,
+    /// The bucket holds table versions of this process's commit but not yet its entry.
+    partial: AtomicBool,
+    /// This process has pulled (the first writer's pull after `open` is then not needed).
+    pulled: AtomicBool,
     /// The remote's I/O runs here, so that the archive layer calls it from sync code (and
     /// from inside the command's own runtime) alike.
     rt: tokio::runtime::Runtime,
@@ -87,6 +94,8 @@ impl Remote {
             store: Arc::new(store),
             prefix,
             mirror,
+            partial: AtomicBool::new(false),
+            pulled: AtomicBool::new(false),
             rt,
         });
         registry()
@@ -128,8 +137,13 @@ impl Remote {
         &self,
         fut: impl Future<Output = T> + Send + 'static,
     ) -> T {
-        let task = self.rt.spawn(fut);
-        futures::executor::block_on(task).expect("a remote task panicked")
+        // A real blocking wait: polling a JoinHandle from inside the command's runtime spins
+        // once that task's cooperative budget is spent.
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        self.rt.spawn(async move {
+            let _ = tx.send(fut.await);
+        });
+        rx.recv().expect("a remote task panicked")
     }
 
     pub(crate) fn store(&self) -> Arc<dyn ObjectStore> {
@@ -139,6 +153,17 @@ impl Remote {
     /// An error of this remote while `doing`.
     pub(crate) fn err(&self, doing: &str, e: object_store::Error) -> ArchiveError {
         remote_err(&self.url, doing, e)
+    }
+
+    /// Whether this process published table versions of a commit whose entry is not in
+    /// the bucket (it failed in between): its claim must then stay, for the next writer.
+    pub(crate) fn published_partly(&self) -> bool {
+        self.partial.load(Ordering::SeqCst)
+    }
+
+    /// Whether this process has pulled the mirror already.
+    pub(crate) fn has_pulled(&self) -> bool {
+        self.pulled.load(Ordering::SeqCst)
     }
 
     /// The path `local` has inside the mirror (`/`-separated), if it is in it.

@@ -10,6 +10,15 @@ impl<'a> Txn<'a> {
         self.table(table).await?;
         let t = self.tables.remove(table).expect("loaded above");
         let before = delta::active_files(table, &t).await?;
+        // In a bucket: the files to merge, into the mirror first (Delta's optimize reads
+        // them through DataFusion's own file store, not florarch's).
+        let dir = self.archive.table_path(table);
+        let small: Vec<_> = before
+            .iter()
+            .filter(|f| (f.bytes as u64) < target_bytes)
+            .map(|f| dir.join(&f.path))
+            .collect();
+        crate::archive::remote::fetch_missing(&small)?;
         let (t, added, removed) = delta::compact(
             table,
             t,

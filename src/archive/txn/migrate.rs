@@ -38,6 +38,7 @@ impl<'a> Txn<'a> {
                 .collect();
             derive_constants(&name, &mut constants);
             let path = dir.join(rel);
+            crate::archive::remote::fetch_one(&path)?;
             let file = std::fs::File::open(&path).map_err(|e| ArchiveError::io(&path, e))?;
             let reader = ParquetRecordBatchReaderBuilder::try_new(file)
                 .and_then(|b| b.with_batch_size(BATCH_ROWS).build())

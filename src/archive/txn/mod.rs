@@ -79,13 +79,25 @@ impl<'a> Txn<'a> {
     /// prepares archive version head + 1.
     pub async fn begin(archive: &'a Archive, opts: TxnOptions) -> Result<Txn<'a>> {
         let lock = writer_lock(archive, &opts)?;
+        // An archive in a bucket: the mirror is brought up to it under the lock (unless
+        // `open` just did), and again whenever another writer commits the version waited for.
+        let mut pulled = archive.remote().is_some_and(|r| r.has_pulled());
         let (head, claim) = loop {
-            archive.refresh()?;
+            if !pulled {
+                archive.refresh(opts.operation == "repair")?;
+            }
+            pulled = false;
             let head = archive.head()?;
             if let Some(claim) = claim_version(archive, head.version + 1, &opts)? {
+                tracing::debug!(version = head.version + 1, epoch_superseded = claim.superseded(), pins = ?head.tables.iter().map(|(t, p)| (t.as_str(), p.delta_version)).filter(|(t, _)| *t == "runs").collect::<Vec<_>>(), "claimed");
                 break (head, claim);
             }
         };
+        // Taken over from a dead writer, which may have published table versions: those
+        // are found by listing, for the repair below to restore.
+        if claim.superseded() && archive.remote().is_some() {
+            archive.refresh(true)?;
+        }
         let mut txn = Txn::new(archive, lock, Some(head.version), head.version + 1, opts);
         txn.claim = Some(claim);
         // Scratch files of a killed writer: only the claim's holder uses them.
