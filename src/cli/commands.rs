@@ -31,13 +31,13 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             } else if created {
                 println!(
                     "created archive {} (version 0, {} tables)",
-                    archive.root().display(),
+                    archive.name(),
                     head.tables.len()
                 );
             } else {
                 println!(
                     "{} is already an archive (newest version {})",
-                    archive.root().display(),
+                    archive.name(),
                     head.version
                 );
             }
@@ -315,7 +315,7 @@ fn summary(dir: &std::path::Path, as_of: Option<&str>, json: bool) -> CliResult 
     let entry = snapshot.entry();
     println!(
         "archive {} at version {} ({}, {})",
-        archive.root().display(),
+        archive.name(),
         summary.archive_version,
         entry.time,
         entry.command

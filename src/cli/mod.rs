@@ -105,7 +105,7 @@ pub struct Cli {
 
 #[derive(Debug, Args)]
 pub struct GlobalArgs {
-    /// Archive folder (default: $FLORARCH_ARCHIVE, else ./archive).
+    /// Archive folder, or s3://BUCKET/PREFIX (default: $FLORARCH_ARCHIVE, else ./archive).
     #[arg(long, global = true, env = "FLORARCH_ARCHIVE", value_name = "DIR")]
     pub archive: Option<PathBuf>,
     /// Machine-readable JSON on stdout.

@@ -288,7 +288,7 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
     let progress = Progress::new(files.len(), opts.progress_bar);
     let mut report = RunReport {
         pipeline: p.file.display().to_string(),
-        archive: archive.root().display().to_string(),
+        archive: archive.name(),
         dry_run: opts.dry_run,
         archive_version: None,
         sources: Vec::new(),

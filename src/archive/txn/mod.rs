@@ -89,7 +89,11 @@ impl<'a> Txn<'a> {
             pulled = false;
             let head = archive.head()?;
             if let Some(claim) = claim_version(archive, head.version + 1, &opts)? {
-                tracing::debug!(version = head.version + 1, epoch_superseded = claim.superseded(), pins = ?head.tables.iter().map(|(t, p)| (t.as_str(), p.delta_version)).filter(|(t, _)| *t == "runs").collect::<Vec<_>>(), "claimed");
+                tracing::debug!(
+                    version = head.version + 1,
+                    superseded = claim.superseded(),
+                    "claimed"
+                );
                 break (head, claim);
             }
         };
