@@ -369,6 +369,54 @@ fn every_command_works_on_a_bucket_as_on_a_local_folder() {
     }
 }
 
+/// The main job on a bucket: pipelines/example.toml (every reader — sensor logs of every kind,
+/// E57 and LAS timesteps, a marker load test, a stem sequence, growth events — and the
+/// occupancy and growth derivations), then `derive occupancy` again, gives the summary a
+/// local folder gives, read from another machine's mirror.
+#[test]
+fn the_main_job_on_a_bucket_reads_as_on_a_local_folder() {
+    let Some(moto) = Moto::start(None) else {
+        return;
+    };
+    moto.create_bucket("lab");
+    let d = tempfile::tempdir().unwrap();
+    let repo = env!("CARGO_MANIFEST_DIR");
+    let example = std::fs::read_to_string(format!("{repo}/pipelines/example.toml")).unwrap();
+    let pipeline = |archive: &str, name: &str| {
+        let text: String = example
+            .replace("\"../", &format!("\"{repo}/"))
+            .lines()
+            .map(|l| match l.starts_with("archive = ") {
+                true => format!("archive = \"{archive}\"\n"),
+                false => format!("{l}\n"),
+            })
+            .collect();
+        let path = d.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        path.display().to_string()
+    };
+    let local = d.path().join("local");
+    let url = "s3://lab/example";
+    let here = Client::new(&moto, &d.path().join("machine-1"));
+    let there = Client::new(&moto, &d.path().join("machine-2"));
+    let p_local = pipeline(&local.display().to_string(), "local.toml");
+    let p_bucket = pipeline(url, "bucket.toml");
+    let want = code(&florarch(&local, &["run", &p_local]));
+    assert!(want <= 1, "the example runs on a folder");
+    here.ok(url, &["run", &p_bucket], want);
+    ok(&local, &["derive", "occupancy"], 0);
+    here.ok(url, &["derive", "occupancy"], 0);
+    // The first line names the archive and the command; the rest is the content.
+    let body = |text: String| text.lines().skip(1).map(String::from).collect::<Vec<_>>();
+    let want = body(ok(&local, &["summary"], 0));
+    assert!(
+        want.iter().any(|l| l.starts_with("marker_points")),
+        "{want:?}"
+    );
+    assert_same(&body(there.ok(url, &["summary"], 0)), &want, "summary");
+    there.ok(url, &["verify"], 0);
+}
+
 /// 8 processes × 50 commits to one bucket, each in a mirror of its own (as on 8 machines):
 /// each ingests 45 logs of its own and tries 5 that all 8 try. Every commit lands or is
 /// reported; none is lost, no source is in twice, the versions are contiguous, every
