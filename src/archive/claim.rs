@@ -303,9 +303,15 @@ pub fn acquire(
                     None
                 }
                 Some(_) => Some(epoch + 1),
-                // Gone since it was listed: its version was committed (the loop sees it),
-                // or the claims were tidied. A claim is created whole, so it is never
-                // unreadable while it exists.
+                // Gone since it was listed: its version was committed (the loop sees it
+                // next). A claim is created whole, so one that stays unreadable was damaged
+                // by hand: an error once the timeout has passed.
+                None if start.elapsed() >= timeout => {
+                    return Err(ArchiveError::Invalid(format!(
+                        "{}: the claim {name} of version {version} cannot be read; remove it if no florarch process runs",
+                        at.place()
+                    )))
+                }
                 None => None,
             },
         };

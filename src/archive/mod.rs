@@ -398,16 +398,10 @@ fn connect(root: &Path) -> Result<Option<Arc<remote::Remote>>> {
 /// would otherwise be taken for a relative folder `s3:`).
 fn absolute(p: &Path) -> Result<PathBuf> {
     let text = p.to_string_lossy();
-    if let Some((scheme, _)) = text.split_once("://") {
-        if !scheme.is_empty()
-            && scheme
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '+')
-        {
-            return Err(ArchiveError::Invalid(format!(
-                "{text}: a URL ({scheme}://) where a local folder is needed"
-            )));
-        }
+    if let Some(scheme) = remote::scheme_of(&text) {
+        return Err(ArchiveError::Invalid(format!(
+            "{text}: a URL ({scheme}://) where a local folder is needed"
+        )));
     }
     Ok(crate::util::normalize_path(p))
 }

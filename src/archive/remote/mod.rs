@@ -187,26 +187,38 @@ impl Remote {
             return Ok(());
         }
         let _span = tracing::debug_span!("fetch", files = missing.len()).entered();
-        let store = self.store();
-        let tmp = self.mirror.join(".florarch-tmp");
+        self.download_many(missing)
+    }
+
+    /// Downloads objects into files of the mirror, 8 at a time.
+    pub(crate) fn download_many(&self, files: Vec<(PathBuf, ObjPath)>) -> Result<()> {
+        if files.is_empty() {
+            return Ok(());
+        }
+        let (store, tmp) = (self.store(), self.mirror.join(".florarch-tmp"));
         let results = self.run(async move {
             use futures::StreamExt;
-            futures::stream::iter(missing)
+            futures::stream::iter(files)
                 .map(|(path, key)| {
                     let (store, tmp) = (Arc::clone(&store), tmp.clone());
                     async move { (download(&*store, &key, &path, &tmp).await, key) }
                 })
-                .buffer_unordered(4)
+                .buffer_unordered(8)
                 .collect::<Vec<_>>()
                 .await
         });
         for (r, key) in results {
-            r.map_err(|e| match e {
-                Fetch::Store(e) => self.err(&format!("fetching {key}"), e),
-                Fetch::Local(path, e) => ArchiveError::io(&path, e),
-            })?;
+            r.map_err(|e| self.transfer_err(&format!("fetching {key}"), e))?;
         }
         Ok(())
+    }
+
+    /// A failed transfer as an archive error: the store's, or the local file's.
+    pub(crate) fn transfer_err(&self, doing: &str, e: Fetch) -> ArchiveError {
+        match e {
+            Fetch::Store(e) => self.err(doing, e),
+            Fetch::Local(path, e) => ArchiveError::io(&path, e),
+        }
     }
 }
 
@@ -237,6 +249,7 @@ pub(crate) fn fetch_one(path: &Path) -> Result<bool> {
     }
 }
 
+/// Why a transfer between the bucket and the mirror failed.
 pub(crate) enum Fetch {
     Store(object_store::Error),
     Local(PathBuf, std::io::Error),

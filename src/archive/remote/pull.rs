@@ -269,7 +269,7 @@ impl Remote {
                 .folders
                 .insert(folder.clone(), Folder { marker, after });
         }
-        self.download_all(downloads)
+        self.download_many(downloads)
     }
 
     fn remove_unpublished(&self, folder: &str, name: &str) -> Result<()> {
@@ -332,7 +332,7 @@ impl Remote {
                 checkpoints.push((folder.clone(), *known, *pin));
             }
         }
-        self.download_all(downloads)?;
+        self.download_many(downloads)?;
         // A checkpoint written since: `_last_checkpoint` names it.
         for (folder, known, pin) in &checkpoints {
             let rel = format!("{folder}{LAST_CHECKPOINT}");
@@ -345,7 +345,7 @@ impl Remote {
             if let Some(c) = version.filter(|c| c > known && c <= pin) {
                 let name = format!("{c:020}.checkpoint.parquet");
                 let path = self.mirror.join(folder).join(&name);
-                self.download_all(vec![(path, self.key(&format!("{folder}{name}")))])?;
+                self.download_many(vec![(path, self.key(&format!("{folder}{name}")))])?;
                 let path = self.mirror.join(&rel);
                 crate::util::write_atomic(&path, &bytes).map_err(|e| ArchiveError::io(&path, e))?;
             }
@@ -401,31 +401,6 @@ impl Remote {
                 std::fs::remove_file(&p)
             };
             removed.map_err(|e| ArchiveError::io(&p, e))?;
-        }
-        Ok(())
-    }
-
-    fn download_all(&self, files: Vec<(PathBuf, ObjPath)>) -> Result<()> {
-        if files.is_empty() {
-            return Ok(());
-        }
-        let (store, tmp) = (self.store(), self.mirror.join(".florarch-tmp"));
-        let results = self.run(async move {
-            use futures::StreamExt;
-            futures::stream::iter(files)
-                .map(|(path, key)| {
-                    let (store, tmp) = (Arc::clone(&store), tmp.clone());
-                    async move { (super::download(&*store, &key, &path, &tmp).await, key) }
-                })
-                .buffer_unordered(8)
-                .collect::<Vec<_>>()
-                .await
-        });
-        for (r, key) in results {
-            r.map_err(|e| match e {
-                super::Fetch::Store(e) => self.err(&format!("fetching {key}"), e),
-                super::Fetch::Local(p, e) => ArchiveError::io(&p, e),
-            })?;
         }
         Ok(())
     }

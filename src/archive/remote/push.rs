@@ -153,10 +153,7 @@ impl Remote {
                 .await
         });
         for (r, rel) in results {
-            r.map_err(|e| match e {
-                super::Fetch::Store(e) => self.err(&format!("uploading {rel}"), e),
-                super::Fetch::Local(p, e) => ArchiveError::io(&p, e),
-            })?;
+            r.map_err(|e| self.transfer_err(&format!("uploading {rel}"), e))?;
         }
         Ok(())
     }
