@@ -196,7 +196,7 @@ impl LocalStore {
     /// that its mirror did not hold yet (Delta reads it, e.g. to compact).
     fn fetched(&self, location: &Path) -> bool {
         // Delta probes for log files that may not exist (`_last_checkpoint`): those are
-        // the mirror's metadata, kept by `remote::sync`, never fetched one by one.
+        // the mirror's metadata, kept by `remote::pull`, never fetched one by one.
         if location.parts().any(|p| p.as_ref() == "_delta_log") {
             return false;
         }
