@@ -62,7 +62,12 @@ pub enum Claimed {
     Committed,
 }
 
+/// This machine's name, as claims record it. `FLORARCH_TEST_HOST` stands in for it in tests
+/// of writers on several machines (claims of another host are judged by their lease).
 fn host() -> String {
+    if let Ok(h) = std::env::var("FLORARCH_TEST_HOST") {
+        return h;
+    }
     std::fs::read_to_string("/proc/sys/kernel/hostname")
         .map(|h| h.trim().to_string())
         .unwrap_or_else(|_| "unknown".into())
@@ -131,7 +136,8 @@ pub enum ClaimsAt {
 
 /// How long a claim in a bucket lives without being renewed (its holder renews it every
 /// quarter of that): `FLORARCH_CLAIM_LEASE_S`, 10 minutes by default. A claim of another
-/// host has no `/proc` to ask, so a writer killed there blocks the version until then.
+/// host has no `/proc` to ask, so a writer killed there blocks the version until then. S3
+/// keeps times to the second, so a lease shorter than a few seconds would expire live claims.
 pub const LEASE_VAR: &str = "FLORARCH_CLAIM_LEASE_S";
 
 pub fn lease() -> Duration {

@@ -164,6 +164,10 @@ impl Client {
     }
 }
 
+fn args(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
 fn versions(log_json: &str) -> Vec<u64> {
     let log: serde_json::Value = serde_json::from_str(log_json).unwrap();
     log.as_array()
@@ -605,9 +609,6 @@ fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
         .chain([log.to_string()])
         .collect::<Vec<_>>()
     };
-    fn args(v: &[String]) -> Vec<&str> {
-        v.iter().map(String::as_str).collect()
-    }
     let i1 = ingest(&log1);
     refused(&wrong, "s3://lab/a", &args(&i1), "access was refused");
 
@@ -693,4 +694,87 @@ fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
         );
     }
     other.ok(url, &["verify"], 0);
+}
+
+/// Writers on two machines (`FLORARCH_TEST_HOST`), claims with a lease of 1 s: a live
+/// holder's renewals keep its claim (the other machine's writer is told who holds the
+/// version, and gives up after its timeout), and once the holder is killed its claim
+/// expires and the other machine's writer takes the version over and commits it.
+#[test]
+fn a_claim_of_another_machine_lives_while_renewed_and_expires_after_its_lease() {
+    let Some(moto) = Moto::start(None) else {
+        return;
+    };
+    moto.create_bucket("lab");
+    let d = tempfile::tempdir().unwrap();
+    let url = "s3://lab/lease";
+    let a = Client::new(&moto, &d.path().join("machine-a"));
+    let b = Client::new(&moto, &d.path().join("machine-b"));
+    a.ok(url, &["init"], 0);
+    let logs = fixture_logs();
+    let ingest = |log: &Path| {
+        vec![
+            "ingest".to_string(),
+            "sensors".into(),
+            "--kind".into(),
+            "ultrasonic".into(),
+            "--device".into(),
+            "pi".into(),
+            log.display().to_string(),
+        ]
+    };
+    let marker = d.path().join("paused");
+    let (ia, ib) = (ingest(&logs[0]), ingest(&logs[1]));
+    let mut holder = a
+        .command(url, &args(&ia))
+        .env("FLORARCH_TEST_HOST", "machine-a")
+        .env("FLORARCH_CLAIM_LEASE_S", "5")
+        .env("FLORARCH_TEST_PAUSE_AT", "before-table-commits")
+        .env("FLORARCH_TEST_PAUSE_FILE", &marker)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for(&marker, &mut holder);
+    // Held past its lease: renewed, so never stale.
+    std::thread::sleep(Duration::from_millis(6000));
+    let mut other = vec!["--lock-timeout".to_string(), "3".into()];
+    other.extend(ib.iter().cloned());
+    let o = b
+        .command(url, &args(&other))
+        .env("FLORARCH_TEST_HOST", "machine-b")
+        .env("FLORARCH_CLAIM_LEASE_S", "5")
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 2, "{}{}", stdout(&o), stderr(&o));
+    assert!(
+        stderr(&o).contains("committing version 1") && stderr(&o).contains("on machine-a"),
+        "{}",
+        stderr(&o)
+    );
+    // The holder dies: no more renewals, and after its lease the claim is taken over.
+    holder.kill().unwrap();
+    holder.wait().unwrap();
+    let start = Instant::now();
+    let o = b
+        .command(url, &args(&ib))
+        .env("FLORARCH_TEST_HOST", "machine-b")
+        .env("FLORARCH_CLAIM_LEASE_S", "5")
+        .output()
+        .unwrap();
+    assert!(code(&o) <= 1, "{}{}", stdout(&o), stderr(&o));
+    assert!(start.elapsed() < Duration::from_secs(30));
+    let other_reader = Client::new(&moto, &d.path().join("machine-c"));
+    assert_eq!(
+        versions(&other_reader.ok(url, &["log", "--json"], 0)),
+        vec![0, 1]
+    );
+    let sha = florarch::util::sha256_file(&logs[1]).unwrap().0;
+    let sources = other_reader.query(url, "SELECT sha256 FROM sources", None);
+    assert_eq!(
+        sources[1..].to_vec(),
+        vec![sha],
+        "version 1 is the second machine's log"
+    );
+    other_reader.ok(url, &["verify"], 0);
 }
