@@ -273,7 +273,7 @@ pub fn acquire(
     let mut pause = Duration::from_millis(2);
     let most = match at {
         ClaimsAt::Local(_) => Duration::from_millis(50),
-        ClaimsAt::Remote { .. } => Duration::from_millis(400),
+        ClaimsAt::Remote { .. } => Duration::from_millis(100),
     };
     // The live holder last read, and when: in a bucket, a waiting writer asks only whether
     // the version is committed, and reads the claims again every `REREAD`.

@@ -185,9 +185,10 @@ pub async fn known_sources(
     use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
     use parquet::arrow::ProjectionMask;
     let mut out = KnownSources::default();
-    for file in delta::active_files(crate::schema::tables::SOURCES, table).await? {
-        let path = table_dir.join(&file.path);
-        super::remote::fetch_one(&path)?;
+    let files = delta::active_files(crate::schema::tables::SOURCES, table).await?;
+    let paths: Vec<_> = files.iter().map(|f| table_dir.join(&f.path)).collect();
+    super::remote::fetch_missing(&paths)?;
+    for path in paths {
         let f = std::fs::File::open(&path).map_err(|e| ArchiveError::io(&path, e))?;
         let builder = ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| {
             ArchiveError::delta(

@@ -204,15 +204,30 @@ fn a_tag_names_a_version_for_as_of_and_log() {
             stderr(&o)
         );
     }
-    // An object-storage URL is refused, not taken for a local folder named `s3:`.
-    let o = std::process::Command::new(bin())
-        .current_dir(d.path())
-        .args(["--archive", "s3://bucket/archive", "init"])
-        .output()
-        .unwrap();
+    // A URL is never taken for a local folder named `gs:` or `s3:`: a scheme other than s3
+    // is refused, and s3 without credentials says so (tests/e2e/s3.rs has the rest).
+    let url = |archive: &str| {
+        std::process::Command::new(bin())
+            .current_dir(d.path())
+            .args(["--archive", archive, "init"])
+            .env("FLORARCH_CACHE_DIR", d.path().join("cache"))
+            .env("AWS_ENDPOINT_URL", "http://127.0.0.1:9")
+            .env_remove("AWS_ACCESS_KEY_ID")
+            .env_remove("AWS_SECRET_ACCESS_KEY")
+            .output()
+            .unwrap()
+    };
+    let o = url("gs://bucket/archive");
     assert_eq!(code(&o), 2, "{}", stderr(&o));
-    assert!(stderr(&o).contains("not supported yet"), "{}", stderr(&o));
-    assert!(!d.path().join("s3:").exists());
+    assert!(
+        stderr(&o).contains("gs:// are not supported"),
+        "{}",
+        stderr(&o)
+    );
+    let o = url("s3://bucket/archive");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("s3://bucket/archive"), "{}", stderr(&o));
+    assert!(!d.path().join("gs:").exists() && !d.path().join("s3:").exists());
     let o = florarch(&a, &["query", "SELECT 1", "--as-of", "no-such-tag"]);
     assert_eq!(code(&o), 2);
     assert!(

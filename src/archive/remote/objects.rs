@@ -3,6 +3,7 @@
 use super::Remote;
 use crate::archive::{ArchiveError, Result};
 use object_store::{ObjectStore, ObjectStoreExt, PutMode, PutOptions, PutPayload};
+use std::sync::Arc;
 
 impl Remote {
     /// The bytes of `rel` in the bucket, or None when it has no such object.
@@ -127,16 +128,48 @@ impl Remote {
         .map(|_| ())
         .map_err(|e| self.err(&format!("writing {rel}"), e))
     }
+    /// The bytes of each of `rels` in the bucket (None: no such object), asked for at once.
+    pub(crate) fn get_many(&self, rels: &[String]) -> Result<Vec<Option<Vec<u8>>>> {
+        let store = self.store();
+        let keys: Vec<_> = rels.iter().map(|r| self.key(r)).collect();
+        let got = self.run(async move {
+            use futures::StreamExt;
+            futures::stream::iter(keys)
+                .map(|key| {
+                    let store = Arc::clone(&store);
+                    async move {
+                        match store.get_opts(&key, Default::default()).await {
+                            Ok(r) => r.bytes().await.map(|b| Some(b.to_vec())),
+                            Err(object_store::Error::NotFound { .. }) => Ok(None),
+                            Err(e) => Err(e),
+                        }
+                    }
+                })
+                .buffered(8)
+                .collect::<Vec<_>>()
+                .await
+        });
+        rels.iter()
+            .zip(got)
+            .map(|(rel, r)| r.map_err(|e| self.err(&format!("reading {rel}"), e)))
+            .collect()
+    }
+
+    /// Writes `bytes` as the mirror's file `rel`, whole or not at all.
+    pub(crate) fn write_mirrored(&self, rel: &str, bytes: &[u8]) -> Result<()> {
+        let path = self.mirror.join(rel);
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| ArchiveError::io(dir, e))?;
+        }
+        crate::util::write_atomic(&path, bytes).map_err(|e| ArchiveError::io(&path, e))
+    }
+
     /// The bytes of `rel` in the bucket, if it has the object, written into the mirror.
     pub(crate) fn fetch_small(&self, rel: &str) -> Result<Option<Vec<u8>>> {
         let Some(bytes) = self.get_bytes(rel)? else {
             return Ok(None);
         };
-        let path = self.mirror.join(rel);
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(|e| ArchiveError::io(dir, e))?;
-        }
-        crate::util::write_atomic(&path, &bytes).map_err(|e| ArchiveError::io(&path, e))?;
+        self.write_mirrored(rel, &bytes)?;
         Ok(Some(bytes))
     }
 }

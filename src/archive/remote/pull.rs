@@ -288,12 +288,21 @@ impl Remote {
         let Some(mut last) = version_of(&folder.marker) else {
             return Ok(());
         };
-        loop {
-            let rel = format!("{LOG}{:020}.json", last + 1);
-            if self.fetch_small(&rel)?.is_none() {
-                break;
+        // Asked for a few at a time: a mirror some versions behind catches up in one round.
+        const AHEAD: u64 = 4;
+        'more: loop {
+            let rels: Vec<String> = (last + 1..=last + AHEAD)
+                .map(|v| format!("{LOG}{v:020}.json"))
+                .collect();
+            // Entries are contiguous: the first missing one ends the log (one committed
+            // after it was asked for is fetched by the next pull).
+            for (rel, bytes) in rels.iter().zip(self.get_many(&rels)?) {
+                let Some(bytes) = bytes else {
+                    break 'more;
+                };
+                self.write_mirrored(rel, &bytes)?;
+                last += 1;
             }
-            last += 1;
         }
         for name in self.local_after(LOG, &format!("{last:020}.json")) {
             self.remove_unpublished(LOG, &name)?;
@@ -329,7 +338,12 @@ impl Remote {
                     let name = format!("{v:020}.json");
                     downloads.push((dir.join(&name), self.key(&format!("{folder}{name}"))));
                 }
-                checkpoints.push((folder.clone(), *known, *pin));
+                // florarch checkpoints every CHECKPOINT_EVERY versions: only a pin past
+                // such a version can have brought a checkpoint.
+                let every = crate::archive::delta::CHECKPOINT_EVERY;
+                if pin / every > known / every {
+                    checkpoints.push((folder.clone(), *known, *pin));
+                }
             }
         }
         self.download_many(downloads)?;

@@ -80,28 +80,40 @@ impl<'a> Txn<'a> {
     pub async fn begin(archive: &'a Archive, opts: TxnOptions) -> Result<Txn<'a>> {
         let lock = writer_lock(archive, &opts)?;
         // An archive in a bucket: the mirror is brought up to it under the lock (unless
-        // `open` just did), and again whenever another writer commits the version waited for.
-        let mut pulled = archive.remote().is_some_and(|r| r.has_pulled());
-        let (head, claim) = loop {
-            if !pulled {
-                archive.refresh(opts.operation == "repair")?;
+        // `open` just did). A writer that finds the version it waited for committed tries
+        // the next one at once, and pulls only once it holds a claim: of many waiting
+        // writers, only the one that goes next reads what was committed.
+        let remote = archive.remote().is_some();
+        if !archive.remote().is_some_and(|r| r.has_pulled()) {
+            archive.refresh(opts.operation == "repair")?;
+        }
+        let mut version = archive.head()?.version + 1;
+        let claim = loop {
+            if let Some(claim) = claim_version(archive, version, &opts)? {
+                break claim;
             }
-            pulled = false;
-            let head = archive.head()?;
-            if let Some(claim) = claim_version(archive, head.version + 1, &opts)? {
-                tracing::debug!(
-                    version = head.version + 1,
-                    superseded = claim.superseded(),
-                    "claimed"
-                );
-                break (head, claim);
-            }
+            version = match remote {
+                true => version + 1,
+                false => archive.head()?.version + 1,
+            };
         };
         // Taken over from a dead writer, which may have published table versions: those
         // are found by listing, for the repair below to restore.
-        if claim.superseded() && archive.remote().is_some() {
-            archive.refresh(true)?;
+        let mut head = archive.head()?;
+        if remote && (claim.superseded() || head.version + 1 != version) {
+            archive.refresh(claim.superseded())?;
+            head = archive.head()?;
         }
+        if head.version + 1 != version {
+            return Err(ArchiveError::Conflict {
+                path: archive.name(),
+                message: format!(
+                    "holding the claim of version {version}, the newest version found is {}; run the command again",
+                    head.version
+                ),
+            });
+        }
+        tracing::debug!(version, superseded = claim.superseded(), "claimed");
         let mut txn = Txn::new(archive, lock, Some(head.version), head.version + 1, opts);
         txn.claim = Some(claim);
         // Scratch files of a killed writer: only the claim's holder uses them.
