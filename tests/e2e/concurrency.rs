@@ -2,6 +2,7 @@
 //! barrier while a reader queries in a loop.
 
 use crate::common::*;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 /// The archive versions `florarch log` lists.
@@ -266,26 +267,9 @@ fn eight_writers_without_the_file_lock_commit_fifty_times_each() {
     const SHARED: usize = 5;
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
-    let logs = d.path().join("logs");
-    std::fs::create_dir(&logs).unwrap();
-    // One reading a log, at a time of its own: log i at minute i.
-    let log = |name: String, i: usize| {
-        let path = logs.join(name);
-        let t = 1_478_563_200 + i as i64 * 60;
-        std::fs::write(&path, format!("Time,HCSR04_001\n{t},{}\n", 100 + i % 50)).unwrap();
-        path
-    };
-    let shared: Vec<_> = (0..SHARED)
-        .map(|s| log(format!("shared_{s}.csv"), s))
-        .collect();
-    let writers: Vec<_> = (0..WRITERS)
-        .map(|w| {
-            let mine: Vec<_> = (0..COMMITS)
-                .map(|k| match k % (COMMITS / SHARED) {
-                    0 => shared[k / (COMMITS / SHARED)].clone(),
-                    _ => log(format!("w{w}_{k}.csv"), SHARED + w * COMMITS + k),
-                })
-                .collect();
+    let writers: Vec<_> = busy_plan(&d.path().join("logs"), WRITERS, COMMITS, SHARED)
+        .into_iter()
+        .map(|mine| {
             let a = a.clone();
             std::thread::spawn(move || {
                 mine.iter()
@@ -306,30 +290,7 @@ fn eight_writers_without_the_file_lock_commit_fifty_times_each() {
             })
         })
         .collect();
-    let mut ingested = std::collections::BTreeSet::new();
-    let mut already = 0;
-    for w in writers {
-        for (file, o) in w.join().unwrap() {
-            assert_eq!(
-                code(&o),
-                0,
-                "{}: {}{}",
-                file.display(),
-                stdout(&o),
-                stderr(&o)
-            );
-            let said = stdout(&o);
-            if said.contains("already in the archive") {
-                already += 1;
-            } else {
-                assert!(said.contains("ingested"), "{said}");
-                assert!(ingested.insert(file), "ingested twice: {said}");
-            }
-        }
-    }
-    let distinct = WRITERS * (COMMITS - SHARED) + SHARED;
-    assert_eq!(ingested.len(), distinct);
-    assert_eq!(already, WRITERS * SHARED - SHARED);
+    let distinct = assert_each_log_once(writers, WRITERS, COMMITS, SHARED);
     assert_eq!(
         log_versions(&a),
         (0..=distinct as u64).collect::<Vec<_>>(),
@@ -368,4 +329,65 @@ pub fn assert_no_claim_held(names: &[String], head: u64) {
         let released = n.ends_with(".released") || names.contains(&format!("{n}.released"));
         assert!(released, "a claim is left held: {n} ({names:?})");
     }
+}
+
+/// The logs of `writers` busy writers, `commits` each (a reading per log, at a time of its
+/// own), in `dir`: every writer's `shared` logs are the same files, the others its own.
+pub fn busy_plan(dir: &Path, writers: usize, commits: usize, shared: usize) -> Vec<Vec<PathBuf>> {
+    std::fs::create_dir(dir).unwrap();
+    let log = |name: String, i: usize| {
+        let path = dir.join(name);
+        let t = 1_478_563_200 + i as i64 * 60;
+        std::fs::write(&path, format!("Time,HCSR04_001\n{t},{}\n", 100 + i % 50)).unwrap();
+        path
+    };
+    let common: Vec<_> = (0..shared)
+        .map(|s| log(format!("shared_{s}.csv"), s))
+        .collect();
+    (0..writers)
+        .map(|w| {
+            (0..commits)
+                .map(|k| match k % (commits / shared) {
+                    0 => common[k / (commits / shared)].clone(),
+                    _ => log(format!("w{w}_{k}.csv"), shared + w * commits + k),
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// What the writers of a [`busy_plan`] said: every process exited 0, each log was ingested
+/// once and every other try of a shared log was "already in the archive". Returns the
+/// number of distinct logs.
+pub fn assert_each_log_once(
+    writers: Vec<std::thread::JoinHandle<Vec<(PathBuf, std::process::Output)>>>,
+    n_writers: usize,
+    commits: usize,
+    shared: usize,
+) -> usize {
+    let mut ingested = std::collections::BTreeSet::new();
+    let mut already = 0;
+    for w in writers {
+        for (file, o) in w.join().unwrap() {
+            assert_eq!(
+                code(&o),
+                0,
+                "{}: {}{}",
+                file.display(),
+                stdout(&o),
+                stderr(&o)
+            );
+            let said = stdout(&o);
+            if said.contains("already in the archive") {
+                already += 1;
+            } else {
+                assert!(said.contains("ingested"), "{said}");
+                assert!(ingested.insert(file), "ingested twice: {said}");
+            }
+        }
+    }
+    let distinct = n_writers * (commits - shared) + shared;
+    assert_eq!(ingested.len(), distinct);
+    assert_eq!(already, n_writers * shared - shared);
+    distinct
 }

@@ -4,6 +4,7 @@
 //! writer process works in a mirror of its own, as writers on different machines do.
 
 use crate::common::*;
+use crate::concurrency::{assert_each_log_once, assert_no_claim_held, busy_plan};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -93,6 +94,13 @@ impl Moto {
         ));
         out.lines().map(String::from).collect()
     }
+}
+
+/// A moto server with a bucket `lab`, and a folder for the test's mirrors and files.
+fn bucket() -> Option<(Moto, tempfile::TempDir)> {
+    let moto = Moto::start(None)?;
+    moto.create_bucket("lab");
+    Some((moto, tempfile::tempdir().unwrap()))
 }
 
 impl Drop for Moto {
@@ -192,11 +200,9 @@ const CONTENT: [&str; 4] = [
 /// reading the bucket itself) counts the same rows.
 #[test]
 fn every_command_works_on_a_bucket_as_on_a_local_folder() {
-    let Some(moto) = Moto::start(None) else {
+    let Some((moto, d)) = bucket() else {
         return;
     };
-    moto.create_bucket("lab");
-    let d = tempfile::tempdir().unwrap();
     let local = d.path().join("local");
     let local_s = local.display().to_string();
     let url = "s3://lab/garden";
@@ -379,11 +385,9 @@ fn every_command_works_on_a_bucket_as_on_a_local_folder() {
 /// local folder gives, read from another machine's mirror.
 #[test]
 fn the_main_job_on_a_bucket_reads_as_on_a_local_folder() {
-    let Some(moto) = Moto::start(None) else {
+    let Some((moto, d)) = bucket() else {
         return;
     };
-    moto.create_bucket("lab");
-    let d = tempfile::tempdir().unwrap();
     let repo = env!("CARGO_MANIFEST_DIR");
     let example = std::fs::read_to_string(format!("{repo}/pipelines/example.toml")).unwrap();
     let pipeline = |archive: &str, name: &str| {
@@ -430,33 +434,16 @@ fn eight_writers_to_one_bucket_commit_fifty_times_each() {
     const WRITERS: usize = 8;
     const COMMITS: usize = 50;
     const SHARED: usize = 5;
-    let Some(moto) = Moto::start(None) else {
+    let Some((moto, d)) = bucket() else {
         return;
     };
-    moto.create_bucket("lab");
-    let d = tempfile::tempdir().unwrap();
     let url = "s3://lab/busy";
     let reader = Client::new(&moto, &d.path().join("reader"));
     reader.ok(url, &["init"], 0);
-    let logs = d.path().join("logs");
-    std::fs::create_dir(&logs).unwrap();
-    let log = |name: String, i: usize| {
-        let path = logs.join(name);
-        let t = 1_478_563_200 + i as i64 * 60;
-        std::fs::write(&path, format!("Time,HCSR04_001\n{t},{}\n", 100 + i % 50)).unwrap();
-        path
-    };
-    let shared: Vec<_> = (0..SHARED)
-        .map(|s| log(format!("shared_{s}.csv"), s))
-        .collect();
-    let writers: Vec<_> = (0..WRITERS)
-        .map(|w| {
-            let mine: Vec<_> = (0..COMMITS)
-                .map(|k| match k % (COMMITS / SHARED) {
-                    0 => shared[k / (COMMITS / SHARED)].clone(),
-                    _ => log(format!("w{w}_{k}.csv"), SHARED + w * COMMITS + k),
-                })
-                .collect();
+    let writers: Vec<_> = busy_plan(&d.path().join("logs"), WRITERS, COMMITS, SHARED)
+        .into_iter()
+        .enumerate()
+        .map(|(w, mine)| {
             let client = Client::new(&moto, &d.path().join(format!("machine-{w}")));
             std::thread::spawn(move || {
                 mine.iter()
@@ -479,30 +466,7 @@ fn eight_writers_to_one_bucket_commit_fifty_times_each() {
             })
         })
         .collect();
-    let mut ingested = std::collections::BTreeSet::new();
-    let mut already = 0;
-    for w in writers {
-        for (file, o) in w.join().unwrap() {
-            assert_eq!(
-                code(&o),
-                0,
-                "{}: {}{}",
-                file.display(),
-                stdout(&o),
-                stderr(&o)
-            );
-            let said = stdout(&o);
-            if said.contains("already in the archive") {
-                already += 1;
-            } else {
-                assert!(said.contains("ingested"), "{said}");
-                assert!(ingested.insert(file), "ingested twice: {said}");
-            }
-        }
-    }
-    let distinct = WRITERS * (COMMITS - SHARED) + SHARED;
-    assert_eq!(ingested.len(), distinct);
-    assert_eq!(already, WRITERS * SHARED - SHARED);
+    let distinct = assert_each_log_once(writers, WRITERS, COMMITS, SHARED);
     assert_eq!(
         versions(&reader.ok(url, &["log", "--json"], 0)),
         (0..=distinct as u64).collect::<Vec<_>>(),
@@ -521,7 +485,7 @@ fn eight_writers_to_one_bucket_commit_fifty_times_each() {
         .iter()
         .map(|k| k.rsplit('/').next().unwrap().to_string())
         .collect();
-    crate::concurrency::assert_no_claim_held(&names, distinct as u64);
+    assert_no_claim_held(&names, distinct as u64);
 }
 
 /// Faults: an endpoint nobody listens on, a bucket that does not exist, wrong credentials:
@@ -531,11 +495,9 @@ fn eight_writers_to_one_bucket_commit_fifty_times_each() {
 /// restores the tables the cut writer left ahead and commits.
 #[test]
 fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
-    let Some(moto) = Moto::start(None) else {
+    let Some((moto, d)) = bucket() else {
         return;
     };
-    moto.create_bucket("lab");
-    let d = tempfile::tempdir().unwrap();
     let client = Client::new(&moto, &d.path().join("machine-1"));
     let refused = |c: &Client, archive: &str, args: &[&str], says: &str| {
         let start = Instant::now();
@@ -702,11 +664,9 @@ fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
 /// expires and the other machine's writer takes the version over and commits it.
 #[test]
 fn a_claim_of_another_machine_lives_while_renewed_and_expires_after_its_lease() {
-    let Some(moto) = Moto::start(None) else {
+    let Some((moto, d)) = bucket() else {
         return;
     };
-    moto.create_bucket("lab");
-    let d = tempfile::tempdir().unwrap();
     let url = "s3://lab/lease";
     let a = Client::new(&moto, &d.path().join("machine-a"));
     let b = Client::new(&moto, &d.path().join("machine-b"));

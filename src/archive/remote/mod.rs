@@ -192,23 +192,47 @@ impl Remote {
 
     /// Downloads objects into files of the mirror, 8 at a time.
     pub(crate) fn download_many(&self, files: Vec<(PathBuf, ObjPath)>) -> Result<()> {
-        if files.is_empty() {
+        let tmp = self.mirror.join(".florarch-tmp");
+        let jobs = files
+            .into_iter()
+            .map(|(path, key)| (format!("fetching {key}"), (path, key)))
+            .collect();
+        self.transfer_all(jobs, 8, move |store, (path, key)| {
+            let tmp = tmp.clone();
+            async move { download(&*store, &key, &path, &tmp).await }
+        })
+    }
+
+    /// Runs `op` on each job (labelled with what it does, for its error), `width` at a time,
+    /// on the remote's runtime; the first failure is the error.
+    pub(crate) fn transfer_all<J, F, Fut>(
+        &self,
+        jobs: Vec<(String, J)>,
+        width: usize,
+        op: F,
+    ) -> Result<()>
+    where
+        J: Send + 'static,
+        F: Fn(Arc<dyn ObjectStore>, J) -> Fut + Send + Sync + 'static,
+        Fut: Future<Output = std::result::Result<(), Fetch>> + Send + 'static,
+    {
+        if jobs.is_empty() {
             return Ok(());
         }
-        let (store, tmp) = (self.store(), self.mirror.join(".florarch-tmp"));
+        let store = self.store();
         let results = self.run(async move {
             use futures::StreamExt;
-            futures::stream::iter(files)
-                .map(|(path, key)| {
-                    let (store, tmp) = (Arc::clone(&store), tmp.clone());
-                    async move { (download(&*store, &key, &path, &tmp).await, key) }
+            futures::stream::iter(jobs)
+                .map(|(doing, job)| {
+                    let done = op(Arc::clone(&store), job);
+                    async move { (done.await, doing) }
                 })
-                .buffer_unordered(8)
+                .buffer_unordered(width)
                 .collect::<Vec<_>>()
                 .await
         });
-        for (r, key) in results {
-            r.map_err(|e| self.transfer_err(&format!("fetching {key}"), e))?;
+        for (r, doing) in results {
+            r.map_err(|e| self.transfer_err(&doing, e))?;
         }
         Ok(())
     }

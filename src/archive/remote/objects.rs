@@ -8,15 +8,7 @@ use std::sync::Arc;
 impl Remote {
     /// The bytes of `rel` in the bucket, or None when it has no such object.
     pub(crate) fn get_bytes(&self, rel: &str) -> Result<Option<Vec<u8>>> {
-        let (store, key) = (self.store(), self.key(rel));
-        let got = self.run(async move {
-            match store.get_opts(&key, Default::default()).await {
-                Ok(r) => r.bytes().await.map(|b| Some(b.to_vec())),
-                Err(object_store::Error::NotFound { .. }) => Ok(None),
-                Err(e) => Err(e),
-            }
-        });
-        got.map_err(|e| self.err(&format!("reading {rel}"), e))
+        Ok(self.get_many(&[rel.to_string()])?.pop().flatten())
     }
 
     /// Creates `rel` holding `bytes` unless it exists (false then).

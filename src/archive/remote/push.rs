@@ -9,7 +9,6 @@ use object_store::path::Path as ObjPath;
 use object_store::{ObjectStore, PutPayload};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
-use std::sync::Arc;
 
 impl Remote {
     /// Publishes what this mirror committed since the last pull or push: the data files the
@@ -136,26 +135,18 @@ impl Remote {
             return Ok(());
         }
         let _span = tracing::debug_span!("upload", files = files.len()).entered();
-        let jobs: Vec<(PathBuf, ObjPath, String)> = files
+        let jobs = files
             .into_iter()
-            .map(|rel| (self.mirror.join(&rel), self.key(&rel), rel))
+            .map(|rel| {
+                (
+                    format!("uploading {rel}"),
+                    (self.mirror.join(&rel), self.key(&rel)),
+                )
+            })
             .collect();
-        let store = self.store();
-        let results = self.run(async move {
-            use futures::StreamExt;
-            futures::stream::iter(jobs)
-                .map(|(path, key, rel)| {
-                    let store = Arc::clone(&store);
-                    async move { (upload(&*store, &path, &key).await, rel) }
-                })
-                .buffer_unordered(4)
-                .collect::<Vec<_>>()
-                .await
-        });
-        for (r, rel) in results {
-            r.map_err(|e| self.transfer_err(&format!("uploading {rel}"), e))?;
-        }
-        Ok(())
+        self.transfer_all(jobs, 4, |store, (path, key): (PathBuf, ObjPath)| async move {
+            upload(&*store, &path, &key).await
+        })
     }
 }
 
