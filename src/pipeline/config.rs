@@ -216,6 +216,20 @@ impl ReaderSpec {
             ReaderSpec::Growth => tables::GROWTH_EVENTS,
         }
     }
+
+    /// The files a sequence reader reads in folder `dir` besides its frames (frame times, a
+    /// force log, a baseline); none for readers of single files.
+    pub fn companion_paths(&self, dir: &Path) -> Vec<PathBuf> {
+        match self {
+            ReaderSpec::Markers { opts, .. } => [&opts.frame_times, &opts.force_log]
+                .into_iter()
+                .flatten()
+                .map(|f| dir.join(f))
+                .collect(),
+            ReaderSpec::Stems { baseline, .. } => vec![dir.join(baseline)],
+            _ => Vec::new(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]

@@ -283,9 +283,18 @@ pub enum RunError {
 /// Runs the pipeline over `archive` (one archive commit), or plans it with `dry_run`.
 pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<RunReport, RunError> {
     let start = Instant::now();
-    let files = tracing::debug_span!("plan_files").in_scope(|| plan_files(p));
+    // The globs are walked (a stat a file) on a thread of their own while the transaction
+    // starts and loads what the archive knows of its sources: a drop folder that keeps every
+    // night's files then adds little to a run's time.
+    let pipeline = p.clone();
+    let planning = tokio::task::spawn_blocking(move || {
+        tracing::debug_span!("plan_files").in_scope(|| plan_files(&pipeline))
+    });
+    let planned = |done: Result<_, tokio::task::JoinError>| match done {
+        Ok(files) => files,
+        Err(e) => std::panic::resume_unwind(e.into_panic()),
+    };
     let settle = opts.settle_seconds.unwrap_or(p.settle_seconds);
-    let progress = Progress::new(files.len(), opts.progress_bar);
     let mut report = RunReport {
         pipeline: p.file.display().to_string(),
         archive: archive.name(),
@@ -298,6 +307,8 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         seconds: 0.0,
     };
     if opts.dry_run {
+        let files = planned(planning.await);
+        let progress = Progress::new(files.len(), opts.progress_bar);
         let snapshot = archive.snapshot(&AsOf::Head)?;
         let sources = snapshot.table(tables::SOURCES).await?;
         let known =
@@ -316,6 +327,9 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
     let mut txn = Txn::begin(archive, opts.txn.clone())
         .instrument(tracing::debug_span!("begin"))
         .await?;
+    txn.known_sources().await?;
+    let files = planned(planning.await);
+    let progress = Progress::new(files.len(), opts.progress_bar);
     let checks = Checks {
         settle_seconds: Some(settle),
     };
@@ -329,6 +343,17 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
             if driver::skip_by_stat(&mut txn, &mut r, Some(&planned.meta), settle).await? {
                 progress.file_done(&r);
                 report.sources.push(r);
+                continue;
+            }
+        }
+        if let (Ok(planned), true) = (f, p.sources[*i].pattern.folders) {
+            if let Some(frames) =
+                unchanged_sequence(&mut txn, &p.sources[*i], &planned.path, settle).await?
+            {
+                for r in frames {
+                    progress.file_done(&r);
+                    report.sources.push(r);
+                }
                 continue;
             }
         }
@@ -369,17 +394,17 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         report.archive_version = Some(txn.version());
         report.seconds = start.elapsed().as_secs_f64();
         // Stored without the files that were unchanged (a count instead): a drop folder
-        // keeps every night's files, and the runs table should not grow with it.
-        let mut stored = serde_json::to_value(&report).expect("reports serialise");
-        let unchanged = report
-            .sources
+        // keeps every night's files, and the runs table should not grow with it (nor the
+        // time spent serialising them).
+        let all = std::mem::take(&mut report.sources);
+        report.sources = all
             .iter()
-            .filter(|s| s.status == SourceStatus::Unchanged)
-            .count();
-        if let Some(list) = stored["sources"].as_array_mut() {
-            list.retain(|s| s["status"] != "unchanged");
-        }
-        stored["unchanged_files"] = serde_json::json!(unchanged);
+            .filter(|s| s.status != SourceStatus::Unchanged)
+            .cloned()
+            .collect();
+        let mut stored = serde_json::to_value(&report).expect("reports serialise");
+        stored["unchanged_files"] = serde_json::json!(all.len() - report.sources.len());
+        report.sources = all;
         let json = stored.to_string();
         txn.set_report(Some(report.pipeline.clone()), json);
         txn.commit()
@@ -388,6 +413,49 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
     }
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// The frames of sequence folder `dir`, reported unchanged, when they and the companion files
+/// its reader reads (force log, frame times, baseline) all have the path, size and mtime of
+/// archived sources: decided without opening the reader, which reads and hashes the force log
+/// (a drop folder keeps every load test). None when anything in it is new, changed, unsettled
+/// or unreadable: the reader then decides and reports as always.
+async fn unchanged_sequence(
+    txn: &mut Txn<'_>,
+    spec: &SourceSpec,
+    dir: &Path,
+    settle: f64,
+) -> archive::Result<Option<Vec<SourceReport>>> {
+    let companions = spec.reader.companion_paths(dir);
+    let Ok(listing) = ingest::frames::frame_files(dir, &companions) else {
+        return Ok(None);
+    };
+    if listing.frames.is_empty() || !listing.not_frames.is_empty() {
+        return Ok(None);
+    }
+    let known = txn.known_sources().await?;
+    let archived = |path: &Path| {
+        let path = crate::util::normalize_path(path);
+        let mut r = SourceReport::new(Some(&spec.name), &path, spec.reader.table());
+        let meta = std::fs::metadata(&path).ok()?;
+        (driver::precheck_with(&meta, known, settle, &mut r) && r.status == SourceStatus::Unchanged)
+            .then_some(r)
+    };
+    if !companions.iter().all(|c| archived(c).is_some()) {
+        return Ok(None);
+    }
+    let Some(frames) = listing
+        .frames
+        .iter()
+        .map(|(_, path)| archived(path))
+        .collect::<Option<Vec<_>>>()
+    else {
+        return Ok(None);
+    };
+    for _ in &frames {
+        txn.note_skipped();
+    }
+    Ok(Some(frames))
 }
 
 /// What a run would do with one input (`--dry-run`): per file, or per frame of a sequence.
