@@ -73,6 +73,9 @@ pub fn alternate(
     rounds: usize,
 ) -> [Side; 2] {
     let mut figures = [vec![], vec![]];
+    // Each night's runs, for the line per night printed at the end (which nights of a
+    // window are the heavy ones: checkpoints, compactions).
+    let mut by_night = std::collections::BTreeMap::<usize, Vec<f64>>::new();
     let pairs = young.len().max(old.len());
     for round in 0..rounds {
         for pair in 0..pairs {
@@ -111,9 +114,15 @@ pub fn alternate(
                         &night.query,
                     ]));
                 figures[s].push((run_s, query_s, rss_mib));
+                by_night.entry(night.day).or_default().push(run_s);
             }
         }
     }
+    let nights: Vec<String> = by_night
+        .into_iter()
+        .map(|(day, runs)| format!("{day}: {:.0} ms", median_range(runs).0 * 1e3))
+        .collect();
+    println!("  replayed, each night's median run: {}", nights.join(", "));
     let _ = std::fs::remove_dir_all(root.join("replay/run"));
     point(link, last_drop);
     [side(&figures[0]), side(&figures[1])]
