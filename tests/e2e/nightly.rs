@@ -206,6 +206,90 @@ fn one_pipeline_over_every_reader_matches_the_truth_and_runs_again_as_a_no_op() 
     assert_eq!(content_all(&a), before);
 }
 
+/// Sequences whose frames are all archived are decided by stat alone only while their
+/// companion files (force log, baseline) are archived as they are; otherwise their reader
+/// decides, as before: a touched force log changes nothing, a deleted one is an error naming
+/// it, and a touched frame is found a copy of itself.
+#[test]
+fn archived_sequences_report_as_their_reader_does_when_their_companions_change() {
+    let t = tempfile::tempdir().unwrap();
+    let drop = drop_folder(t.path());
+    let a = drop.join("archive");
+    assert_eq!(code(&run(&drop, &[])), 0);
+    let seq = drop.join("loadtests/braid-a");
+    let frames = |r: &serde_json::Value| -> Vec<(String, String)> {
+        statuses(r)
+            .into_iter()
+            .filter(|(n, _)| n.starts_with("frame_"))
+            .collect()
+    };
+    let marker_rows_before = marker_rows(&a);
+    assert!(marker_rows_before.len() > 10, "{marker_rows_before:?}");
+
+    // The force log rewritten with its own content (a new mtime): the reader reads it, and
+    // every frame is still unchanged; nothing is committed.
+    let force = std::fs::read(seq.join("force.csv")).unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    std::fs::write(seq.join("force.csv"), &force).unwrap();
+    let o = run(&drop, &["--json"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let r = report(&o);
+    assert!(r["archive_version"].is_null(), "{r}");
+    let f = frames(&r);
+    assert!(
+        f.len() >= 10 && f.iter().all(|(_, s)| s == "unchanged"),
+        "{f:?}"
+    );
+
+    // The force log deleted: the sequence's reader cannot open, and says so.
+    std::fs::remove_file(seq.join("force.csv")).unwrap();
+    let o = run(&drop, &["--json"]);
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    let r = report(&o);
+    let errors: Vec<&str> = r["sources"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|s| s["error"].as_str())
+        .collect();
+    assert_eq!(errors.len(), 1, "{errors:?}");
+    assert!(
+        errors[0].contains("loadtests/braid-a") && errors[0].contains("force.csv"),
+        "{errors:?}"
+    );
+    std::fs::write(seq.join("force.csv"), &force).unwrap();
+
+    // A frame touched (same content, new mtime): hashed and found in the archive, a copy of
+    // itself, and unchanged from then on.
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let frame = std::fs::read(seq.join("frame_000.png")).unwrap();
+    std::fs::write(seq.join("frame_000.png"), &frame).unwrap();
+    let r = report(&run(&drop, &["--json"]));
+    let f = frames(&r);
+    assert!(
+        f.contains(&("frame_000.png".into(), "skipped".into())),
+        "{f:?}"
+    );
+    let r = report(&run(&drop, &["--json"]));
+    assert!(frames(&r).iter().all(|(_, s)| s == "unchanged"), "{r}");
+    // The frames' rows are what they were: nothing read twice.
+    assert_eq!(marker_rows(&a), marker_rows_before);
+}
+
+fn marker_rows(a: &Path) -> Vec<String> {
+    let mut out = query_csv(
+        a,
+        "SELECT sequence, frame, force_n FROM marker_frames ORDER BY sequence, frame",
+        None,
+    );
+    out.extend(query_csv(
+        a,
+        "SELECT plant, frame, count(*) AS n FROM stem_tracks GROUP BY plant, frame ORDER BY plant, frame",
+        None,
+    ));
+    out
+}
+
 /// A copy of a PNG frame with one pixel changed: other content, still a good frame.
 fn altered_frame(from: &Path, to: &Path) {
     let mut img = image::open(from).unwrap().to_rgb8();
