@@ -2,6 +2,8 @@
 //! point (after creating the file named by `FLORARCH_TEST_PAUSE_FILE`, if set) and waits to be
 //! killed. The crash tests SIGKILL it there, so every point between two durable steps of an
 //! archive commit is exercised with a real killed process. Unset, this costs one env lookup.
+//! With `FLORARCH_TEST_PAUSE_RESUME` as well, the writer waits only until the test deletes the
+//! pause file, then goes on.
 //!
 //! With `FLORARCH_TEST_TRACE_POINTS=<file>` every point a writer passes is appended to the
 //! file: the crash matrix learns a command's points from an uninterrupted run.
@@ -30,7 +32,16 @@ pub fn point(name: &str) {
         return;
     }
     if let Ok(file) = std::env::var("FLORARCH_TEST_PAUSE_FILE") {
-        let _ = std::fs::write(file, name);
+        let _ = std::fs::write(&file, name);
+        // With FLORARCH_TEST_PAUSE_RESUME the writer goes on once the test deletes the
+        // file: a test that kills the S3 server under a paused writer lets it run into
+        // the dead server.
+        if std::env::var_os("FLORARCH_TEST_PAUSE_RESUME").is_some() {
+            while std::path::Path::new(&file).exists() {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            return;
+        }
     }
     eprintln!("florarch: paused at {name} (FLORARCH_TEST_PAUSE_AT); waiting to be killed");
     loop {

@@ -19,6 +19,7 @@ mod nightly;
 mod pipelines;
 mod pointclouds;
 mod s3;
+mod s3_faults;
 mod scaleout;
 mod sensors;
 mod stems;

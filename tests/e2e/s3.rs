@@ -10,13 +10,13 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// A moto server on a free port; killed when dropped.
-struct Moto {
+pub(super) struct Moto {
     child: Child,
-    port: u16,
-    python: PathBuf,
+    pub(super) port: u16,
+    pub(super) python: PathBuf,
 }
 
-fn free_port() -> u16 {
+pub(super) fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
@@ -27,7 +27,22 @@ fn free_port() -> u16 {
 impl Moto {
     /// `auth_free`: the number of first requests moto serves without checking credentials
     /// (None: it never checks them).
-    fn start(auth_free: Option<u32>) -> Option<Moto> {
+    pub(super) fn start(auth_free: Option<u32>) -> Option<Moto> {
+        Moto::start_with(auth_free, None, None)
+    }
+
+    /// A server that appends every request it serves to `recording` (moto's recorder), on
+    /// `port` if given: one started again on the recording of a killed one, and told to
+    /// [`Moto::replay`] it, holds what the killed one held.
+    pub(super) fn recorded(recording: &Path, port: Option<u16>) -> Option<Moto> {
+        Moto::start_with(None, port, Some(recording))
+    }
+
+    fn start_with(
+        auth_free: Option<u32>,
+        port: Option<u16>,
+        recording: Option<&Path>,
+    ) -> Option<Moto> {
         let python = PathBuf::from(match std::env::var("FLORARCH_SCALEOUT_PYTHON") {
             Ok(p) if !p.is_empty() => p,
             _ => {
@@ -37,13 +52,17 @@ impl Moto {
             }
         });
         let server = python.with_file_name("moto_server");
-        let port = free_port();
+        let port = port.unwrap_or_else(free_port);
         let mut cmd = Command::new(&server);
         cmd.args(["-H", "127.0.0.1", "-p", &port.to_string()])
             .stdout(Stdio::null())
             .stderr(Stdio::null());
         if let Some(n) = auth_free {
             cmd.env("INITIAL_NO_AUTH_ACTION_COUNT", n.to_string());
+        }
+        if let Some(file) = recording {
+            cmd.env("MOTO_ENABLE_RECORDING", "True")
+                .env("MOTO_RECORDER_FILEPATH", file);
         }
         let child = cmd
             .spawn()
@@ -63,12 +82,32 @@ impl Moto {
         })
     }
 
-    fn endpoint(&self) -> String {
+    /// Replays the recording this server was started on (every request the killed server
+    /// served, in order).
+    pub(super) fn replay(&self) {
+        let o = Command::new(&self.python)
+            .arg("-c")
+            .arg(format!(
+                "import requests\nr = requests.post('{}/moto-api/recorder/replay-recording')\nr.raise_for_status()",
+                self.endpoint()
+            ))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "replay: {}", stderr(&o));
+    }
+
+    /// SIGKILL, as a crashed server.
+    pub(super) fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    pub(super) fn endpoint(&self) -> String {
         format!("http://127.0.0.1:{}", self.port)
     }
 
     /// Runs a Python script with boto3 against this server; its stdout.
-    fn boto(&self, script: &str) -> String {
+    pub(super) fn boto(&self, script: &str) -> String {
         let o = Command::new(&self.python)
             .arg("-c")
             .arg(format!(
@@ -81,14 +120,14 @@ impl Moto {
         stdout(&o)
     }
 
-    fn create_bucket(&self, bucket: &str) {
+    pub(super) fn create_bucket(&self, bucket: &str) {
         self.boto(&format!(
             "boto3.client('s3', **kw).create_bucket(Bucket='{bucket}')"
         ));
     }
 
     /// The keys under `prefix` in `bucket`.
-    fn keys(&self, bucket: &str, prefix: &str) -> Vec<String> {
+    pub(super) fn keys(&self, bucket: &str, prefix: &str) -> Vec<String> {
         let out = self.boto(&format!(
             "s3 = boto3.client('s3', **kw)\nfor page in s3.get_paginator('list_objects_v2').paginate(Bucket='{bucket}', Prefix='{prefix}'):\n    for o in page.get('Contents', []): print(o['Key'])"
         ));
@@ -97,7 +136,7 @@ impl Moto {
 }
 
 /// A moto server with a bucket `lab`, and a folder for the test's mirrors and files.
-fn bucket() -> Option<(Moto, tempfile::TempDir)> {
+pub(super) fn bucket() -> Option<(Moto, tempfile::TempDir)> {
     let moto = Moto::start(None)?;
     moto.create_bucket("lab");
     Some((moto, tempfile::tempdir().unwrap()))
@@ -112,15 +151,15 @@ impl Drop for Moto {
 
 /// How florarch reaches a bucket: endpoint, credentials, and this process's mirror folder.
 #[derive(Clone)]
-struct Client {
-    endpoint: String,
-    key: String,
-    secret: String,
-    cache: PathBuf,
+pub(super) struct Client {
+    pub(super) endpoint: String,
+    pub(super) key: String,
+    pub(super) secret: String,
+    pub(super) cache: PathBuf,
 }
 
 impl Client {
-    fn new(moto: &Moto, cache: &Path) -> Client {
+    pub(super) fn new(moto: &Moto, cache: &Path) -> Client {
         Client {
             endpoint: moto.endpoint(),
             key: "test".into(),
@@ -129,7 +168,7 @@ impl Client {
         }
     }
 
-    fn command(&self, archive: &str, args: &[&str]) -> Command {
+    pub(super) fn command(&self, archive: &str, args: &[&str]) -> Command {
         let mut c = Command::new(bin());
         c.arg("--archive")
             .arg(archive)
@@ -144,11 +183,11 @@ impl Client {
         c
     }
 
-    fn run(&self, archive: &str, args: &[&str]) -> Output {
+    pub(super) fn run(&self, archive: &str, args: &[&str]) -> Output {
         self.command(archive, args).output().unwrap()
     }
 
-    fn ok(&self, archive: &str, args: &[&str], want: i32) -> String {
+    pub(super) fn ok(&self, archive: &str, args: &[&str], want: i32) -> String {
         let o = self.run(archive, args);
         assert_eq!(
             code(&o),
@@ -160,7 +199,7 @@ impl Client {
         stdout(&o)
     }
 
-    fn query(&self, archive: &str, sql: &str, as_of: Option<&str>) -> Vec<String> {
+    pub(super) fn query(&self, archive: &str, sql: &str, as_of: Option<&str>) -> Vec<String> {
         let mut args = vec!["query", sql, "--format", "csv"];
         if let Some(v) = as_of {
             args.extend(["--as-of", v]);
@@ -172,11 +211,11 @@ impl Client {
     }
 }
 
-fn args(v: &[String]) -> Vec<&str> {
+pub(super) fn args(v: &[String]) -> Vec<&str> {
     v.iter().map(String::as_str).collect()
 }
 
-fn versions(log_json: &str) -> Vec<u64> {
+pub(super) fn versions(log_json: &str) -> Vec<u64> {
     let log: serde_json::Value = serde_json::from_str(log_json).unwrap();
     log.as_array()
         .unwrap()
@@ -186,7 +225,7 @@ fn versions(log_json: &str) -> Vec<u64> {
 }
 
 /// What both archives must hold alike: readings, sources, quarantine, points per timestep.
-const CONTENT: [&str; 4] = [
+pub(super) const CONTENT: [&str; 4] = [
     "SELECT source_sha256, source_line, sensor_id, ts_ns, value, quality FROM sensor_readings ORDER BY source_sha256, source_line, sensor_id",
     "SELECT sha256, status, rows, quarantined FROM sources ORDER BY sha256, status",
     "SELECT source_sha256, line, reason FROM quarantine ORDER BY source_sha256, line",
@@ -486,176 +525,6 @@ fn eight_writers_to_one_bucket_commit_fifty_times_each() {
         .map(|k| k.rsplit('/').next().unwrap().to_string())
         .collect();
     assert_no_claim_held(&names, distinct as u64);
-}
-
-/// Faults: an endpoint nobody listens on, a bucket that does not exist, wrong credentials:
-/// exit 2 with an error that says which, quickly. A network cut in the middle of a commit
-/// (after the data files and Delta commits are in the bucket, as the archive log entry is
-/// sent): exit 2, the previous version intact for every reader, and the next writer
-/// restores the tables the cut writer left ahead and commits.
-#[test]
-fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
-    let Some((moto, d)) = bucket() else {
-        return;
-    };
-    let client = Client::new(&moto, &d.path().join("machine-1"));
-    let refused = |c: &Client, archive: &str, args: &[&str], says: &str| {
-        let start = Instant::now();
-        let o = c.run(archive, args);
-        assert_eq!(code(&o), 2, "{args:?}: {}{}", stdout(&o), stderr(&o));
-        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
-        assert!(
-            stderr(&o).contains(archive),
-            "names the archive: {}",
-            stderr(&o)
-        );
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "{args:?} took {:?}",
-            start.elapsed()
-        );
-    };
-    let nobody = Client {
-        endpoint: format!("http://127.0.0.1:{}", free_port()),
-        ..client.clone()
-    };
-    refused(&nobody, "s3://lab/x", &["init"], "cannot be reached");
-    refused(&nobody, "s3://lab/x", &["log"], "cannot be reached");
-    refused(
-        &client,
-        "s3://no-such-bucket/x",
-        &["init"],
-        "bucket does not exist",
-    );
-    refused(
-        &client,
-        "s3://lab/never-made",
-        &["log"],
-        "not a florarch archive",
-    );
-
-    // Wrong credentials, on a server that checks them (moto with IAM: a user with an access
-    // key and a policy allowing S3, made by the first requests, which moto lets through).
-    let Some(strict) = Moto::start(Some(4)) else {
-        return;
-    };
-    let keys = strict.boto(
-        "iam = boto3.client('iam', **kw)\niam.create_user(UserName='lab')\niam.put_user_policy(UserName='lab', PolicyName='s3', PolicyDocument='{\"Version\": \"2012-10-17\", \"Statement\": [{\"Effect\": \"Allow\", \"Action\": \"s3:*\", \"Resource\": \"*\"}]}')\nk = iam.create_access_key(UserName='lab')['AccessKey']\nboto3.client('s3', **kw).create_bucket(Bucket='lab')\nprint(k['AccessKeyId'], k['SecretAccessKey'])",
-    );
-    let (id, secret) = keys.trim().split_once(' ').unwrap();
-    let good = Client {
-        endpoint: strict.endpoint(),
-        key: id.into(),
-        secret: secret.into(),
-        cache: d.path().join("strict"),
-    };
-    good.ok("s3://lab/a", &["init"], 0);
-    let wrong = Client {
-        secret: "not-the-secret".into(),
-        ..good.clone()
-    };
-    refused(&wrong, "s3://lab/a", &["log"], "access was refused");
-    let logs = fixture_logs();
-    let (log1, log2) = (logs[0].display().to_string(), logs[1].display().to_string());
-    let ingest = |log: &str| {
-        vec![
-            "ingest",
-            "sensors",
-            "--kind",
-            "ultrasonic",
-            "--device",
-            "pi",
-        ]
-        .into_iter()
-        .map(String::from)
-        .chain([log.to_string()])
-        .collect::<Vec<_>>()
-    };
-    let i1 = ingest(&log1);
-    refused(&wrong, "s3://lab/a", &args(&i1), "access was refused");
-
-    // The network cut: a proxy that drops every connection when the entry of version 2 is
-    // sent, after the data files and Delta commits of that version went through it.
-    let url = "s3://lab/cut";
-    client.ok(url, &["init"], 0);
-    let c1 = code(&client.run(url, &args(&i1)));
-    assert!(c1 <= 1);
-    let before = client.query(url, "SELECT count(*) FROM sensor_readings", None);
-    let port = free_port();
-    let proxy_script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/cutproxy.py");
-    let mut proxy = Command::new(&moto.python)
-        .arg(&proxy_script)
-        .args([
-            &port.to_string(),
-            &moto.port.to_string(),
-            "PUT /lab/cut/_archive_log/00000000000000000002.json",
-        ])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    {
-        use std::io::BufRead;
-        let mut line = String::new();
-        std::io::BufReader::new(proxy.stdout.as_mut().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        assert_eq!(line.trim(), "ready");
-    }
-    let through_proxy = Client {
-        endpoint: format!("http://127.0.0.1:{port}"),
-        ..client.clone()
-    };
-    let i2 = ingest(&log2);
-    refused(&through_proxy, url, &args(&i2), "cannot be reached");
-    let _ = proxy.kill();
-    let _ = proxy.wait();
-    // What the cut writer sent: Delta commits past the pins, and no entry 2.
-    let keys = moto.keys("lab", "cut/");
-    assert!(!keys
-        .iter()
-        .any(|k| k.ends_with("_archive_log/00000000000000000002.json")));
-    assert!(
-        keys.iter()
-            .any(|k| k.starts_with("cut/sensor_readings/_delta_log/") && k.ends_with("1.json")),
-        "the cut writer's Delta commit is in the bucket: {keys:?}"
-    );
-    // Every reader (a fresh mirror, and the cut writer's own) sees version 1 intact.
-    let other = Client::new(&moto, &d.path().join("machine-2"));
-    for c in [&other, &client] {
-        assert_eq!(versions(&c.ok(url, &["log", "--json"], 0)), vec![0, 1]);
-        assert_eq!(
-            c.query(url, "SELECT count(*) FROM sensor_readings", None),
-            before
-        );
-        c.ok(url, &["verify"], 0);
-    }
-    // The next writer (on the cut writer's machine) restores and commits.
-    let c2 = code(&client.run(url, &args(&i2)));
-    assert!(c2 <= 1);
-    let log: serde_json::Value =
-        serde_json::from_str(&other.ok(url, &["log", "--json"], 0)).unwrap();
-    let entries = log.as_array().unwrap();
-    assert_eq!(entries.len(), 3);
-    let repaired = entries[2]["repaired"].as_array().unwrap();
-    assert!(
-        repaired
-            .iter()
-            .any(|m| m.as_str().unwrap().contains("sensor_readings")),
-        "version 2 restored the cut writer's sensor_readings: {repaired:?}"
-    );
-    let local = d.path().join("local");
-    ok(&local, &["init"], 0);
-    for log in [&i1, &i2] {
-        let _ = florarch(&local, &args(log));
-    }
-    for sql in CONTENT {
-        assert_same(
-            &other.query(url, sql, None),
-            &query_csv(&local, sql, None),
-            sql,
-        );
-    }
-    other.ok(url, &["verify"], 0);
 }
 
 /// Writers on two machines (`FLORARCH_TEST_HOST`), claims with a lease of 1 s: a live

@@ -1,0 +1,252 @@
+//! Faults on a bucket: unreachable endpoints, missing buckets, wrong credentials, a network
+//! cut and a killed S3 server in the middle of a commit (moto, as in `s3`).
+
+use crate::common::*;
+use crate::s3::{args, bucket, free_port, versions, Client, Moto, CONTENT};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The ingests of two sensor logs (versions 1 and 2).
+fn two_ingests() -> (Vec<String>, Vec<String>) {
+    let logs = fixture_logs();
+    let ingest = |log: &Path| {
+        [
+            "ingest",
+            "sensors",
+            "--kind",
+            "ultrasonic",
+            "--device",
+            "pi",
+        ]
+        .into_iter()
+        .map(String::from)
+        .chain([log.display().to_string()])
+        .collect::<Vec<_>>()
+    };
+    (ingest(&logs[0]), ingest(&logs[1]))
+}
+
+/// Faults: an endpoint nobody listens on, a bucket that does not exist, wrong credentials:
+/// exit 2 with an error that says which, quickly. A network cut in the middle of a commit
+/// (after the data files and Delta commits are in the bucket, as the archive log entry is
+/// sent): exit 2, the previous version intact for every reader, and the next writer
+/// restores the tables the cut writer left ahead and commits.
+#[test]
+fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
+    let Some((moto, d)) = bucket() else {
+        return;
+    };
+    let client = Client::new(&moto, &d.path().join("machine-1"));
+    let refused = |c: &Client, archive: &str, args: &[&str], says: &str| {
+        let start = Instant::now();
+        let o = c.run(archive, args);
+        assert_eq!(code(&o), 2, "{args:?}: {}{}", stdout(&o), stderr(&o));
+        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains(archive),
+            "names the archive: {}",
+            stderr(&o)
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "{args:?} took {:?}",
+            start.elapsed()
+        );
+    };
+    let nobody = Client {
+        endpoint: format!("http://127.0.0.1:{}", free_port()),
+        ..client.clone()
+    };
+    refused(&nobody, "s3://lab/x", &["init"], "cannot be reached");
+    refused(&nobody, "s3://lab/x", &["log"], "cannot be reached");
+    refused(
+        &client,
+        "s3://no-such-bucket/x",
+        &["init"],
+        "bucket does not exist",
+    );
+    refused(
+        &client,
+        "s3://lab/never-made",
+        &["log"],
+        "not a florarch archive",
+    );
+
+    // Wrong credentials, on a server that checks them (moto with IAM: a user with an access
+    // key and a policy allowing S3, made by the first requests, which moto lets through).
+    let Some(strict) = Moto::start(Some(4)) else {
+        return;
+    };
+    let keys = strict.boto(
+        "iam = boto3.client('iam', **kw)\niam.create_user(UserName='lab')\niam.put_user_policy(UserName='lab', PolicyName='s3', PolicyDocument='{\"Version\": \"2012-10-17\", \"Statement\": [{\"Effect\": \"Allow\", \"Action\": \"s3:*\", \"Resource\": \"*\"}]}')\nk = iam.create_access_key(UserName='lab')['AccessKey']\nboto3.client('s3', **kw).create_bucket(Bucket='lab')\nprint(k['AccessKeyId'], k['SecretAccessKey'])",
+    );
+    let (id, secret) = keys.trim().split_once(' ').unwrap();
+    let good = Client {
+        endpoint: strict.endpoint(),
+        key: id.into(),
+        secret: secret.into(),
+        cache: d.path().join("strict"),
+    };
+    good.ok("s3://lab/a", &["init"], 0);
+    let wrong = Client {
+        secret: "not-the-secret".into(),
+        ..good.clone()
+    };
+    refused(&wrong, "s3://lab/a", &["log"], "access was refused");
+    let (i1, i2) = two_ingests();
+    refused(&wrong, "s3://lab/a", &args(&i1), "access was refused");
+
+    // The network cut: a proxy that drops every connection when the entry of version 2 is
+    // sent, after the data files and Delta commits of that version went through it.
+    let url = "s3://lab/cut";
+    client.ok(url, &["init"], 0);
+    let c1 = code(&client.run(url, &args(&i1)));
+    assert!(c1 <= 1);
+    let before = client.query(url, "SELECT count(*) FROM sensor_readings", None);
+    let port = free_port();
+    let proxy_script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/cutproxy.py");
+    let mut proxy = Command::new(&moto.python)
+        .arg(&proxy_script)
+        .args([
+            &port.to_string(),
+            &moto.port.to_string(),
+            "PUT /lab/cut/_archive_log/00000000000000000002.json",
+        ])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    {
+        use std::io::BufRead;
+        let mut line = String::new();
+        std::io::BufReader::new(proxy.stdout.as_mut().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        assert_eq!(line.trim(), "ready");
+    }
+    let through_proxy = Client {
+        endpoint: format!("http://127.0.0.1:{port}"),
+        ..client.clone()
+    };
+    refused(&through_proxy, url, &args(&i2), "cannot be reached");
+    let _ = proxy.kill();
+    let _ = proxy.wait();
+    the_next_writer_repairs(&moto, &client, url, &before, [&i1, &i2], d.path());
+}
+
+/// The S3 server killed in the middle of a commit: moto is SIGKILLed while the writer is
+/// paused after its data files and Delta commits went in, before its archive log entry; the
+/// writer then runs into the dead server and exits 2 saying the bucket cannot be reached.
+/// moto started again on the same port replays its recording (moto's recorder), so it
+/// holds what the killed one held; then, as after a network cut, version 1 is intact for
+/// every reader and the next writer repairs and commits.
+#[test]
+fn a_killed_s3_server_mid_commit_is_a_clear_error_and_the_next_writer_repairs() {
+    let d = tempfile::tempdir().unwrap();
+    let recording = d.path().join("moto-recording.jsonl");
+    let Some(mut moto) = Moto::recorded(&recording, None) else {
+        return;
+    };
+    moto.create_bucket("lab");
+    let client = Client::new(&moto, &d.path().join("machine-1"));
+    let url = "s3://lab/killed";
+    client.ok(url, &["init"], 0);
+    let (i1, i2) = two_ingests();
+    assert!(code(&client.run(url, &args(&i1))) <= 1);
+    let before = client.query(url, "SELECT count(*) FROM sensor_readings", None);
+    let pause = d.path().join("paused");
+    let mut writer = client
+        .command(url, &args(&i2))
+        .env("FLORARCH_TEST_PAUSE_AT", "push:before-entry")
+        .env("FLORARCH_TEST_PAUSE_FILE", &pause)
+        .env("FLORARCH_TEST_PAUSE_RESUME", "1")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for(&pause, &mut writer);
+    let port = moto.port;
+    moto.kill();
+    let start = Instant::now();
+    std::fs::remove_file(&pause).unwrap();
+    let o = writer.wait_with_output().unwrap();
+    assert_eq!(code(&o), 2, "{}{}", stdout(&o), stderr(&o));
+    assert!(
+        stderr(&o).contains("cannot be reached") && stderr(&o).contains(url),
+        "{}",
+        stderr(&o)
+    );
+    assert!(
+        start.elapsed() < Duration::from_secs(60),
+        "{:?}",
+        start.elapsed()
+    );
+    drop(moto);
+    let moto = Moto::recorded(&recording, Some(port)).expect("moto started before");
+    moto.replay();
+    the_next_writer_repairs(&moto, &client, url, &before, [&i1, &i2], d.path());
+}
+
+/// After a writer cut off in the middle of its commit of version 2 (its data files and Delta
+/// commits in the bucket, not its archive log entry): every reader (a fresh mirror, and the
+/// cut writer's own) sees version 1 intact and `verify` passes; the next writer restores the
+/// tables the cut writer left ahead and commits; the result equals a local archive's.
+fn the_next_writer_repairs(
+    moto: &Moto,
+    client: &Client,
+    url: &str,
+    before: &[String],
+    [i1, i2]: [&[String]; 2],
+    d: &Path,
+) {
+    let prefix = url.trim_start_matches("s3://lab/");
+    // What the cut writer sent: Delta commits past the pins, and no entry 2.
+    let keys = moto.keys("lab", &format!("{prefix}/"));
+    assert!(!keys
+        .iter()
+        .any(|k| k.ends_with("_archive_log/00000000000000000002.json")));
+    assert!(
+        keys.iter().any(
+            |k| k.starts_with(&format!("{prefix}/sensor_readings/_delta_log/"))
+                && k.ends_with("1.json")
+        ),
+        "the cut writer's Delta commit is in the bucket: {keys:?}"
+    );
+    // Every reader (a fresh mirror, and the cut writer's own) sees version 1 intact.
+    let other = Client::new(moto, &d.join("machine-2"));
+    for c in [&other, &client] {
+        assert_eq!(versions(&c.ok(url, &["log", "--json"], 0)), vec![0, 1]);
+        assert_eq!(
+            c.query(url, "SELECT count(*) FROM sensor_readings", None),
+            before
+        );
+        c.ok(url, &["verify"], 0);
+    }
+    // The next writer (on the cut writer's machine) restores and commits.
+    let c2 = code(&client.run(url, &args(i2)));
+    assert!(c2 <= 1);
+    let log: serde_json::Value =
+        serde_json::from_str(&other.ok(url, &["log", "--json"], 0)).unwrap();
+    let entries = log.as_array().unwrap();
+    assert_eq!(entries.len(), 3);
+    let repaired = entries[2]["repaired"].as_array().unwrap();
+    assert!(
+        repaired
+            .iter()
+            .any(|m| m.as_str().unwrap().contains("sensor_readings")),
+        "version 2 restored the cut writer's sensor_readings: {repaired:?}"
+    );
+    let local = d.join("local");
+    ok(&local, &["init"], 0);
+    for log in [i1, i2] {
+        let _ = florarch(&local, &args(log));
+    }
+    for sql in CONTENT {
+        assert_same(
+            &other.query(url, sql, None),
+            &query_csv(&local, sql, None),
+            sql,
+        );
+    }
+    other.ok(url, &["verify"], 0);
+}
