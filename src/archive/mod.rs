@@ -44,7 +44,10 @@ pub use lineage::KnownSource;
 pub use log::{FileRecord, LogEntry, SourceRef, TablePin};
 pub use maintain::{compact, repair, CompactReport};
 pub use snapshot::{AsOf, Snapshot};
-pub use txn::{row_group_rows, SourceOutcome, SourceRecord, Stage, Txn, TxnOptions};
+pub use txn::{
+    retryable, row_group_rows, SourceOutcome, SourceRecord, Stage, Txn, TxnOptions,
+    CONFLICT_RETRIES,
+};
 
 use crate::schema::{SchemaError, SchemaSet};
 use lock::WriterLock;

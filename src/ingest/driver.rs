@@ -54,8 +54,31 @@ pub struct Checks {
     pub settle_seconds: Option<f64>,
 }
 
-/// Ingests `inputs` into one archive commit (none when nothing was new).
+/// Ingests `inputs` into one archive commit (none when nothing was new). A commit that lost
+/// a race to another writer is run again from the start, up to a bound (see
+/// [`archive::retryable`]).
 pub async fn ingest_inputs(
+    archive: &Archive,
+    inputs: &[Input],
+    checks: Checks,
+    opts: TxnOptions,
+) -> archive::Result<IngestReport> {
+    let mut attempt = 0;
+    loop {
+        match ingest_once(archive, inputs, checks, opts.clone()).await {
+            Err(e) if attempt < archive::CONFLICT_RETRIES && archive::retryable(archive, &e) => {
+                attempt += 1;
+                tracing::warn!(
+                    "{e}; running again ({attempt} of {})",
+                    archive::CONFLICT_RETRIES
+                );
+            }
+            done => return done,
+        }
+    }
+}
+
+async fn ingest_once(
     archive: &Archive,
     inputs: &[Input],
     checks: Checks,

@@ -290,10 +290,6 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
     let planning = tokio::task::spawn_blocking(move || {
         tracing::debug_span!("plan_files").in_scope(|| plan_files(&pipeline))
     });
-    let planned = |done: Result<_, tokio::task::JoinError>| match done {
-        Ok(files) => files,
-        Err(e) => std::panic::resume_unwind(e.into_panic()),
-    };
     let settle = opts.settle_seconds.unwrap_or(p.settle_seconds);
     let mut report = RunReport {
         pipeline: p.file.display().to_string(),
@@ -307,7 +303,7 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         seconds: 0.0,
     };
     if opts.dry_run {
-        let files = planned(planning.await);
+        let files = joined(planning.await);
         let progress = Progress::new(files.len(), opts.progress_bar);
         let snapshot = archive.snapshot(&AsOf::Head)?;
         let sources = snapshot.table(tables::SOURCES).await?;
@@ -324,16 +320,70 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         return Ok(report);
     }
 
+    // A commit that lost a race to another writer is run again from the start, up to a bound
+    // (see `archive::retryable`); the globs are not walked again.
+    let mut planning = Some(planning);
+    let mut planned = Vec::new();
+    let mut attempt = 0;
+    loop {
+        let done = commit_run(
+            archive,
+            p,
+            &opts,
+            (&mut planning, &mut planned),
+            report.clone(),
+            start,
+        )
+        .await;
+        match done {
+            Err(RunError::Archive(e))
+                if attempt < archive::CONFLICT_RETRIES && archive::retryable(archive, &e) =>
+            {
+                attempt += 1;
+                tracing::warn!(
+                    "{e}; running again ({attempt} of {})",
+                    archive::CONFLICT_RETRIES
+                );
+            }
+            done => return done,
+        }
+    }
+}
+
+type Planned = Vec<(usize, Result<PlannedFile, glob::GlobError>)>;
+
+/// The planned files, or the planning's panic.
+fn joined<T>(done: Result<T, tokio::task::JoinError>) -> T {
+    match done {
+        Ok(files) => files,
+        Err(e) => std::panic::resume_unwind(e.into_panic()),
+    }
+}
+
+/// One attempt of a run's commit: the files planned (awaited once the transaction has
+/// started and loaded `sources`), decided and ingested, the derivations, the commit.
+async fn commit_run(
+    archive: &Archive,
+    p: &Pipeline,
+    opts: &RunOptions,
+    (planning, planned): (&mut Option<tokio::task::JoinHandle<Planned>>, &mut Planned),
+    mut report: RunReport,
+    start: Instant,
+) -> Result<RunReport, RunError> {
+    let settle = opts.settle_seconds.unwrap_or(p.settle_seconds);
     let mut txn = Txn::begin(archive, opts.txn.clone())
         .instrument(tracing::debug_span!("begin"))
         .await?;
     txn.known_sources().await?;
-    let files = planned(planning.await);
+    if let Some(planning) = planning.take() {
+        *planned = joined(planning.await);
+    }
+    let files = &*planned;
     let progress = Progress::new(files.len(), opts.progress_bar);
     let checks = Checks {
         settle_seconds: Some(settle),
     };
-    for (i, f) in &files {
+    for (i, f) in files {
         // A file the archive has with the same size and mtime, or one still being written:
         // decided by its planned stat, without a reader or a span.
         if let (Ok(planned), false) = (f, p.sources[*i].pattern.folders) {

@@ -28,21 +28,15 @@ impl Moto {
     /// `auth_free`: the number of first requests moto serves without checking credentials
     /// (None: it never checks them).
     pub(super) fn start(auth_free: Option<u32>) -> Option<Moto> {
-        Moto::start_with(auth_free, None, None)
+        Moto::start_with(auth_free, None)
     }
 
-    /// A server that appends every request it serves to `recording` (moto's recorder), on
-    /// `port` if given: one started again on the recording of a killed one, and told to
-    /// [`Moto::replay`] it, holds what the killed one held.
-    pub(super) fn recorded(recording: &Path, port: Option<u16>) -> Option<Moto> {
-        Moto::start_with(None, port, Some(recording))
+    /// A server on `port` (that of a killed one, say).
+    pub(super) fn start_on(port: u16) -> Option<Moto> {
+        Moto::start_with(None, Some(port))
     }
 
-    fn start_with(
-        auth_free: Option<u32>,
-        port: Option<u16>,
-        recording: Option<&Path>,
-    ) -> Option<Moto> {
+    fn start_with(auth_free: Option<u32>, port: Option<u16>) -> Option<Moto> {
         let python = PathBuf::from(match std::env::var("FLORARCH_SCALEOUT_PYTHON") {
             Ok(p) if !p.is_empty() => p,
             _ => {
@@ -59,10 +53,6 @@ impl Moto {
             .stderr(Stdio::null());
         if let Some(n) = auth_free {
             cmd.env("INITIAL_NO_AUTH_ACTION_COUNT", n.to_string());
-        }
-        if let Some(file) = recording {
-            cmd.env("MOTO_ENABLE_RECORDING", "True")
-                .env("MOTO_RECORDER_FILEPATH", file);
         }
         let child = cmd
             .spawn()
@@ -82,18 +72,21 @@ impl Moto {
         })
     }
 
-    /// Replays the recording this server was started on (every request the killed server
-    /// served, in order).
-    pub(super) fn replay(&self) {
-        let o = Command::new(&self.python)
-            .arg("-c")
-            .arg(format!(
-                "import requests\nr = requests.post('{}/moto-api/recorder/replay-recording')\nr.raise_for_status()",
-                self.endpoint()
-            ))
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "replay: {}", stderr(&o));
+    /// Every object of `bucket`, saved under `dir` by key (a server's state, to give to the
+    /// one started after it is killed: moto keeps its buckets in memory only).
+    pub(super) fn save(&self, bucket: &str, dir: &Path) {
+        self.boto(&format!(
+            "import os\ns3 = boto3.client('s3', **kw)\nfor page in s3.get_paginator('list_objects_v2').paginate(Bucket='{bucket}'):\n    for o in page.get('Contents', []):\n        p = os.path.join('{dir}', o['Key'])\n        os.makedirs(os.path.dirname(p), exist_ok=True)\n        open(p, 'wb').write(s3.get_object(Bucket='{bucket}', Key=o['Key'])['Body'].read())",
+            dir = dir.display()
+        ));
+    }
+
+    /// Bucket `bucket` made anew from what [`Moto::save`] saved under `dir`.
+    pub(super) fn restore(&self, bucket: &str, dir: &Path) {
+        self.boto(&format!(
+            "import os\ns3 = boto3.client('s3', **kw)\ns3.create_bucket(Bucket='{bucket}')\nfor root, _, files in os.walk('{dir}'):\n    for f in files:\n        p = os.path.join(root, f)\n        s3.put_object(Bucket='{bucket}', Key=os.path.relpath(p, '{dir}'), Body=open(p, 'rb').read())",
+            dir = dir.display()
+        ));
     }
 
     /// SIGKILL, as a crashed server.

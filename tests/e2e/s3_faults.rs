@@ -137,17 +137,15 @@ fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
 /// The S3 server killed in the middle of a commit: moto is SIGKILLed while the writer is
 /// paused after its data files and Delta commits went in, before its archive log entry; the
 /// writer then runs into the dead server and exits 2 saying the bucket cannot be reached.
-/// moto started again on the same port replays its recording (moto's recorder), so it
-/// holds what the killed one held; then, as after a network cut, version 1 is intact for
-/// every reader and the next writer repairs and commits.
+/// moto keeps buckets in memory only, so the test saves the bucket's objects (the writer
+/// paused, nothing in flight) and gives them to the server it starts again on the same port,
+/// as a store that survives its crash; then, as after a network cut, version 1 is intact
+/// for every reader and the next writer repairs and commits.
 #[test]
 fn a_killed_s3_server_mid_commit_is_a_clear_error_and_the_next_writer_repairs() {
-    let d = tempfile::tempdir().unwrap();
-    let recording = d.path().join("moto-recording.jsonl");
-    let Some(mut moto) = Moto::recorded(&recording, None) else {
+    let Some((mut moto, d)) = bucket() else {
         return;
     };
-    moto.create_bucket("lab");
     let client = Client::new(&moto, &d.path().join("machine-1"));
     let url = "s3://lab/killed";
     client.ok(url, &["init"], 0);
@@ -165,6 +163,8 @@ fn a_killed_s3_server_mid_commit_is_a_clear_error_and_the_next_writer_repairs() 
         .spawn()
         .unwrap();
     wait_for(&pause, &mut writer);
+    let saved = d.path().join("bucket-at-the-kill");
+    moto.save("lab", &saved);
     let port = moto.port;
     moto.kill();
     let start = Instant::now();
@@ -182,8 +182,8 @@ fn a_killed_s3_server_mid_commit_is_a_clear_error_and_the_next_writer_repairs() 
         start.elapsed()
     );
     drop(moto);
-    let moto = Moto::recorded(&recording, Some(port)).expect("moto started before");
-    moto.replay();
+    let moto = Moto::start_on(port).expect("moto started before");
+    moto.restore("lab", &saved);
     the_next_writer_repairs(&moto, &client, url, &before, [&i1, &i2], d.path());
 }
 
@@ -239,6 +239,90 @@ fn the_next_writer_repairs(
     let local = d.join("local");
     ok(&local, &["init"], 0);
     for log in [i1, i2] {
+        let _ = florarch(&local, &args(log));
+    }
+    for sql in CONTENT {
+        assert_same(
+            &other.query(url, sql, None),
+            &query_csv(&local, sql, None),
+            sql,
+        );
+    }
+    other.ok(url, &["verify"], 0);
+}
+
+/// A writer whose commit loses a race runs the command again: another writer's Delta commit
+/// (here planted: a copy of the table's newest commit, under the next version's name, which
+/// no entry pins) is where the writer's first commit goes. Its publish fails before anything
+/// of it is in the bucket; it pulls by listing, restores the table the stray version left
+/// ahead, and commits; the result equals a local archive's.
+#[test]
+fn a_commit_that_loses_a_race_runs_again_and_commits_once() {
+    let Some((moto, d)) = bucket() else {
+        return;
+    };
+    let client = Client::new(&moto, &d.path().join("machine-1"));
+    let url = "s3://lab/race";
+    client.ok(url, &["init"], 0);
+    // Clean logs: their ingests write `runs`, `sensor_readings` and `sources`, published in
+    // name order, so `runs` is the first (a log with rejected lines writes `quarantine`).
+    let ingest = |name: &str, t: i64| {
+        let log = d.path().join(name);
+        std::fs::write(&log, format!("Time,HCSR04_001\n{t},120\n{},121\n", t + 60)).unwrap();
+        [
+            "ingest",
+            "sensors",
+            "--kind",
+            "ultrasonic",
+            "--device",
+            "pi",
+        ]
+        .into_iter()
+        .map(String::from)
+        .chain([log.display().to_string()])
+        .collect::<Vec<_>>()
+    };
+    let (i1, i2) = (
+        ingest("a.csv", 1_478_563_200),
+        ingest("b.csv", 1_478_649_600),
+    );
+    assert_eq!(code(&client.run(url, &args(&i1))), 0);
+    let newest = moto
+        .keys("lab", "race/runs/_delta_log/")
+        .into_iter()
+        .filter(|k| k.ends_with(".json") && !k.contains("_last"))
+        .max()
+        .unwrap();
+    let v: u64 = newest.rsplit('/').next().unwrap()[..20].parse().unwrap();
+    moto.boto(&format!(
+        "s3 = boto3.client('s3', **kw)\nb = s3.get_object(Bucket='lab', Key='{newest}')['Body'].read()\ns3.put_object(Bucket='lab', Key='race/runs/_delta_log/{:020}.json', Body=b)",
+        v + 1
+    ));
+    let o = client.run(url, &args(&i2));
+    assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
+    assert!(
+        stderr(&o).contains("conflict") && stderr(&o).contains("running again (1 of 3)"),
+        "{}",
+        stderr(&o)
+    );
+    let other = Client::new(&moto, &d.path().join("machine-2"));
+    let log: serde_json::Value =
+        serde_json::from_str(&other.ok(url, &["log", "--json"], 0)).unwrap();
+    let entries = log.as_array().unwrap();
+    assert_eq!(
+        versions(&other.ok(url, &["log", "--json"], 0)),
+        vec![0, 1, 2]
+    );
+    let repaired = entries[2]["repaired"].as_array().unwrap();
+    assert!(
+        repaired
+            .iter()
+            .any(|m| m.as_str().unwrap().contains("runs")),
+        "version 2 restored the stray version of runs: {repaired:?}"
+    );
+    let local = d.path().join("local");
+    ok(&local, &["init"], 0);
+    for log in [&i1, &i2] {
         let _ = florarch(&local, &args(log));
     }
     for sql in CONTENT {

@@ -74,6 +74,8 @@ impl Remote {
                 // lease): the next pull lists every table, and repair restores them.
                 state.thorough = true;
                 self.write_state(&state)?;
+                // This process's next writer (a command run again) pulls before it writes.
+                self.pulled.store(false, Ordering::SeqCst);
                 return Err(self.conflict(&format!(
                     "{rel} was written by another writer meanwhile; this commit is not in the bucket, run the command again"
                 )));

@@ -45,6 +45,20 @@ pub struct TxnOptions {
     pub lock_timeout: Duration,
 }
 
+/// How many times a command whose commit lost a race to another writer is run again from
+/// its start. Each run reads the archive anew and checks its sources against it (a source
+/// the winner ingested is then skipped), so the command commits once or not at all.
+pub const CONFLICT_RETRIES: usize = 3;
+
+/// Whether a command that failed with `e` may run again: a conflict (in a bucket, another
+/// writer's object where this commit's went; or the version committed meanwhile) that left
+/// nothing of this commit in the bucket. A commit that published some of its table versions
+/// keeps its claim for the next writer to repair them, and is not run again.
+pub fn retryable(archive: &Archive, e: &ArchiveError) -> bool {
+    matches!(e, ArchiveError::Conflict { .. })
+        && !archive.remote().is_some_and(|r| r.published_partly())
+}
+
 /// An archive write transaction (see the module docs).
 pub struct Txn<'a> {
     archive: &'a Archive,
