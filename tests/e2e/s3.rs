@@ -204,6 +204,22 @@ impl Client {
     }
 }
 
+/// `florarch ingest sensors` of HC-SR04 logs.
+pub(super) fn sensor_ingest(logs: &[PathBuf]) -> Vec<String> {
+    [
+        "ingest",
+        "sensors",
+        "--kind",
+        "ultrasonic",
+        "--device",
+        "pi",
+    ]
+    .into_iter()
+    .map(String::from)
+    .chain(logs.iter().map(|l| l.display().to_string()))
+    .collect()
+}
+
 pub(super) fn args(v: &[String]) -> Vec<&str> {
     v.iter().map(String::as_str).collect()
 }
@@ -241,19 +257,8 @@ fn every_command_works_on_a_bucket_as_on_a_local_folder() {
     let here = Client::new(&moto, &d.path().join("machine-1"));
     let there = Client::new(&moto, &d.path().join("machine-2"));
     let f = |rel: &str| fixture(rel).display().to_string();
-    let logs: Vec<String> = fixture_logs()
-        .iter()
-        .map(|p| p.display().to_string())
-        .collect();
-    let mut sensors = vec![
-        "ingest",
-        "sensors",
-        "--kind",
-        "ultrasonic",
-        "--device",
-        "pi",
-    ];
-    sensors.extend(logs.iter().map(String::as_str));
+    let sensors_args = sensor_ingest(&fixture_logs());
+    let sensors = args(&sensors_args);
     let e57 = |t: u32| {
         vec![
             "ingest".to_string(),

@@ -2,7 +2,7 @@
 //! cut and a killed S3 server in the middle of a commit (moto, as in `s3`).
 
 use crate::common::*;
-use crate::s3::{args, bucket, free_port, versions, Client, Moto, CONTENT};
+use crate::s3::{args, bucket, free_port, sensor_ingest, versions, Client, Moto, CONTENT};
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -10,21 +10,25 @@ use std::time::{Duration, Instant};
 /// The ingests of two sensor logs (versions 1 and 2).
 fn two_ingests() -> (Vec<String>, Vec<String>) {
     let logs = fixture_logs();
-    let ingest = |log: &Path| {
-        [
-            "ingest",
-            "sensors",
-            "--kind",
-            "ultrasonic",
-            "--device",
-            "pi",
-        ]
-        .into_iter()
-        .map(String::from)
-        .chain([log.display().to_string()])
-        .collect::<Vec<_>>()
-    };
-    (ingest(&logs[0]), ingest(&logs[1]))
+    (sensor_ingest(&logs[..1]), sensor_ingest(&logs[1..2]))
+}
+
+/// The bucket's content as `other` reads it equals a local archive's after the same ingests,
+/// and `verify` passes.
+fn equals_a_local_archive(other: &Client, url: &str, ingests: [&[String]; 2], d: &Path) {
+    let local = d.join("local");
+    ok(&local, &["init"], 0);
+    for log in ingests {
+        let _ = florarch(&local, &args(log));
+    }
+    for sql in CONTENT {
+        assert_same(
+            &other.query(url, sql, None),
+            &query_csv(&local, sql, None),
+            sql,
+        );
+    }
+    other.ok(url, &["verify"], 0);
 }
 
 /// Faults: an endpoint nobody listens on, a bucket that does not exist, wrong credentials:
@@ -236,19 +240,7 @@ fn the_next_writer_repairs(
             .any(|m| m.as_str().unwrap().contains("sensor_readings")),
         "version 2 restored the cut writer's sensor_readings: {repaired:?}"
     );
-    let local = d.join("local");
-    ok(&local, &["init"], 0);
-    for log in [i1, i2] {
-        let _ = florarch(&local, &args(log));
-    }
-    for sql in CONTENT {
-        assert_same(
-            &other.query(url, sql, None),
-            &query_csv(&local, sql, None),
-            sql,
-        );
-    }
-    other.ok(url, &["verify"], 0);
+    equals_a_local_archive(&other, url, [i1, i2], d);
 }
 
 /// A writer whose commit loses a race runs the command again: another writer's Delta commit
@@ -269,18 +261,7 @@ fn a_commit_that_loses_a_race_runs_again_and_commits_once() {
     let ingest = |name: &str, t: i64| {
         let log = d.path().join(name);
         std::fs::write(&log, format!("Time,HCSR04_001\n{t},120\n{},121\n", t + 60)).unwrap();
-        [
-            "ingest",
-            "sensors",
-            "--kind",
-            "ultrasonic",
-            "--device",
-            "pi",
-        ]
-        .into_iter()
-        .map(String::from)
-        .chain([log.display().to_string()])
-        .collect::<Vec<_>>()
+        sensor_ingest(&[log])
     };
     let (i1, i2) = (
         ingest("a.csv", 1_478_563_200),
@@ -320,17 +301,5 @@ fn a_commit_that_loses_a_race_runs_again_and_commits_once() {
             .any(|m| m.as_str().unwrap().contains("runs")),
         "version 2 restored the stray version of runs: {repaired:?}"
     );
-    let local = d.path().join("local");
-    ok(&local, &["init"], 0);
-    for log in [&i1, &i2] {
-        let _ = florarch(&local, &args(log));
-    }
-    for sql in CONTENT {
-        assert_same(
-            &other.query(url, sql, None),
-            &query_csv(&local, sql, None),
-            sql,
-        );
-    }
-    other.ok(url, &["verify"], 0);
+    equals_a_local_archive(&other, url, [&i1, &i2], d.path());
 }
