@@ -334,15 +334,20 @@ pub fn acquire(
                         )),
                         ClaimsAt::Local(_) => None,
                     };
-                    let claim = Claim {
+                    let mut claim = Claim {
                         at: at.clone(),
                         name,
                         version,
                         beat,
                         committed: false,
                     };
-                    // Committed between the check above and the claim: not ours to write.
+                    // Committed between the check above and the claim (whose committer may
+                    // have cleared the version's claims already): not ours to write, and
+                    // removed, not marked released, so that nothing of it is left.
                     if exists(version)? {
+                        claim.beat.take();
+                        claim.committed = true;
+                        claim.at.remove(&claim.name);
                         return Ok(Claimed::Committed);
                     }
                     return Ok(Claimed::Held(claim));
