@@ -287,9 +287,12 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
     // starts and loads what the archive knows of its sources: a drop folder that keeps every
     // night's files then adds little to a run's time.
     let pipeline = p.clone();
-    let planning = tokio::task::spawn_blocking(move || {
-        tracing::debug_span!("plan_files").in_scope(|| plan_files(&pipeline))
-    });
+    let mut plan = Plan {
+        walking: Some(tokio::task::spawn_blocking(move || {
+            tracing::debug_span!("plan_files").in_scope(|| plan_files(&pipeline))
+        })),
+        files: Vec::new(),
+    };
     let settle = opts.settle_seconds.unwrap_or(p.settle_seconds);
     let mut report = RunReport {
         pipeline: p.file.display().to_string(),
@@ -303,13 +306,13 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         seconds: 0.0,
     };
     if opts.dry_run {
-        let files = joined(planning.await);
+        let files = plan.files().await;
         let progress = Progress::new(files.len(), opts.progress_bar);
         let snapshot = archive.snapshot(&AsOf::Head)?;
         let sources = snapshot.table(tables::SOURCES).await?;
         let known =
             lineage::known_sources(&sources.table, &archive.table_path(tables::SOURCES)).await?;
-        for (i, f) in &files {
+        for (i, f) in files {
             for r in plan_input(&planned_input(p, *i, f, archive.schemas()), &known, settle) {
                 progress.file_done(&r);
                 report.sources.push(r);
@@ -322,19 +325,9 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
 
     // A commit that lost a race to another writer is run again from the start, up to a bound
     // (see `archive::retryable`); the globs are not walked again.
-    let mut planning = Some(planning);
-    let mut planned = Vec::new();
     let mut attempt = 0;
     loop {
-        let done = commit_run(
-            archive,
-            p,
-            &opts,
-            (&mut planning, &mut planned),
-            report.clone(),
-            start,
-        )
-        .await;
+        let done = commit_run(archive, p, &opts, &mut plan, report.clone(), start).await;
         match done {
             Err(RunError::Archive(e))
                 if attempt < archive::CONFLICT_RETRIES && archive::retryable(archive, &e) =>
@@ -352,11 +345,22 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
 
 type Planned = Vec<(usize, Result<PlannedFile, glob::GlobError>)>;
 
-/// The planned files, or the planning's panic.
-fn joined<T>(done: Result<T, tokio::task::JoinError>) -> T {
-    match done {
-        Ok(files) => files,
-        Err(e) => std::panic::resume_unwind(e.into_panic()),
+/// A run's planned files: walked on a thread of their own, awaited when first needed.
+struct Plan {
+    walking: Option<tokio::task::JoinHandle<Planned>>,
+    files: Planned,
+}
+
+impl Plan {
+    /// The files, once the walk is done (its panic, if it panicked).
+    async fn files(&mut self) -> &Planned {
+        if let Some(walking) = self.walking.take() {
+            self.files = match walking.await {
+                Ok(files) => files,
+                Err(e) => std::panic::resume_unwind(e.into_panic()),
+            };
+        }
+        &self.files
     }
 }
 
@@ -366,7 +370,7 @@ async fn commit_run(
     archive: &Archive,
     p: &Pipeline,
     opts: &RunOptions,
-    (planning, planned): (&mut Option<tokio::task::JoinHandle<Planned>>, &mut Planned),
+    plan: &mut Plan,
     mut report: RunReport,
     start: Instant,
 ) -> Result<RunReport, RunError> {
@@ -375,10 +379,7 @@ async fn commit_run(
         .instrument(tracing::debug_span!("begin"))
         .await?;
     txn.known_sources().await?;
-    if let Some(planning) = planning.take() {
-        *planned = joined(planning.await);
-    }
-    let files = &*planned;
+    let files = plan.files().await;
     let progress = Progress::new(files.len(), opts.progress_bar);
     let checks = Checks {
         settle_seconds: Some(settle),

@@ -60,6 +60,14 @@ fn drop_folder(root: &Path) -> PathBuf {
     d
 }
 
+/// The drop folder of [`drop_folder`] after a first, clean run, and its archive.
+fn ingested_once(root: &Path) -> (PathBuf, PathBuf) {
+    let drop = drop_folder(root);
+    assert_eq!(code(&run(&drop, &[])), 0);
+    let a = drop.join("archive");
+    (drop, a)
+}
+
 fn run(drop: &Path, extra: &[&str]) -> std::process::Output {
     Command::new(bin())
         .arg("run")
@@ -213,9 +221,7 @@ fn one_pipeline_over_every_reader_matches_the_truth_and_runs_again_as_a_no_op() 
 #[test]
 fn archived_sequences_report_as_their_reader_does_when_their_companions_change() {
     let t = tempfile::tempdir().unwrap();
-    let drop = drop_folder(t.path());
-    let a = drop.join("archive");
-    assert_eq!(code(&run(&drop, &[])), 0);
+    let (drop, a) = ingested_once(t.path());
     let seq = drop.join("loadtests/braid-a");
     let frames = |r: &serde_json::Value| -> Vec<(String, String)> {
         statuses(r)
@@ -301,9 +307,7 @@ fn altered_frame(from: &Path, to: &Path) {
 #[test]
 fn a_new_timestep_and_new_frames_are_ingested_alone_and_tracking_resumes() {
     let t = tempfile::tempdir().unwrap();
-    let drop = drop_folder(t.path());
-    let a = drop.join("archive");
-    assert_eq!(code(&run(&drop, &[])), 0);
+    let (drop, a) = ingested_once(t.path());
     // Timestep 4: the LAS of timestep 3 with another creation day (other content).
     let t4 = drop.join("scans/bonsai/t04");
     std::fs::create_dir_all(&t4).unwrap();

@@ -4,7 +4,7 @@
 use crate::common::*;
 use crate::s3::{args, bucket, free_port, sensor_ingest, versions, Client, Moto, CONTENT};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// The ingests of two sensor logs (versions 1 and 2).
@@ -31,6 +31,23 @@ fn equals_a_local_archive(other: &Client, url: &str, ingests: [&[String]; 2], d:
     other.ok(url, &["verify"], 0);
 }
 
+/// A command refused as a fault is: exit 2, an error that says `says` and names the
+/// archive, within a minute of `start`.
+fn assert_refused(o: &Output, start: Instant, archive: &str, says: &str) {
+    assert_eq!(code(o), 2, "{}{}", stdout(o), stderr(o));
+    assert!(stderr(o).contains(says), "{}", stderr(o));
+    assert!(
+        stderr(o).contains(archive),
+        "names the archive: {}",
+        stderr(o)
+    );
+    assert!(
+        start.elapsed() < Duration::from_secs(60),
+        "took {:?}",
+        start.elapsed()
+    );
+}
+
 /// Faults: an endpoint nobody listens on, a bucket that does not exist, wrong credentials:
 /// exit 2 with an error that says which, quickly. A network cut in the middle of a commit
 /// (after the data files and Delta commits are in the bucket, as the archive log entry is
@@ -44,19 +61,7 @@ fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
     let client = Client::new(&moto, &d.path().join("machine-1"));
     let refused = |c: &Client, archive: &str, args: &[&str], says: &str| {
         let start = Instant::now();
-        let o = c.run(archive, args);
-        assert_eq!(code(&o), 2, "{args:?}: {}{}", stdout(&o), stderr(&o));
-        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
-        assert!(
-            stderr(&o).contains(archive),
-            "names the archive: {}",
-            stderr(&o)
-        );
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "{args:?} took {:?}",
-            start.elapsed()
-        );
+        assert_refused(&c.run(archive, args), start, archive, says);
     };
     let nobody = Client {
         endpoint: format!("http://127.0.0.1:{}", free_port()),
@@ -174,17 +179,7 @@ fn a_killed_s3_server_mid_commit_is_a_clear_error_and_the_next_writer_repairs() 
     let start = Instant::now();
     std::fs::remove_file(&pause).unwrap();
     let o = writer.wait_with_output().unwrap();
-    assert_eq!(code(&o), 2, "{}{}", stdout(&o), stderr(&o));
-    assert!(
-        stderr(&o).contains("cannot be reached") && stderr(&o).contains(url),
-        "{}",
-        stderr(&o)
-    );
-    assert!(
-        start.elapsed() < Duration::from_secs(60),
-        "{:?}",
-        start.elapsed()
-    );
+    assert_refused(&o, start, url, "cannot be reached");
     drop(moto);
     let moto = Moto::start_on(port).expect("moto started before");
     moto.restore("lab", &saved);
