@@ -308,7 +308,10 @@ pub fn acquire(
                     }
                     None
                 }
-                Some(_) => Some(epoch + 1),
+                Some((h, age)) => {
+                    tracing::debug!(claim = name.as_str(), pid = h.pid, host = h.host.as_str(), age_s = age.as_secs_f64(), "stale claim superseded");
+                    Some(epoch + 1)
+                }
                 // Gone since it was listed: its version was committed (the loop sees it
                 // next). A claim is created whole, so one that stays unreadable was damaged
                 // by hand: an error once the timeout has passed.
@@ -325,6 +328,11 @@ pub fn acquire(
             Some(epoch) => {
                 let name = name(version, epoch);
                 if at.create(&name, &holder)? {
+                    tracing::debug!(
+                        claim = name.as_str(),
+                        token = holder.token.as_str(),
+                        "claim created"
+                    );
                     let beat = match at {
                         ClaimsAt::Remote { remote, lease } => Some(Heartbeat::start(
                             Arc::clone(remote),
@@ -345,6 +353,10 @@ pub fn acquire(
                     // have cleared the version's claims already): not ours to write, and
                     // removed, not marked released, so that nothing of it is left.
                     if exists(version)? {
+                        tracing::debug!(
+                            claim = claim.name.as_str(),
+                            "version committed meanwhile: claim removed"
+                        );
                         claim.beat.take();
                         claim.committed = true;
                         claim.at.remove(&claim.name);
@@ -409,6 +421,7 @@ impl Claim {
         let prefix = format!("{:020}-", self.version);
         for name in self.at.names().unwrap_or_default() {
             if name.starts_with(&prefix) {
+                tracing::debug!(claim = name.as_str(), "committed: claim removed");
                 self.at.remove(&name);
             }
         }
@@ -432,6 +445,7 @@ impl Drop for Claim {
         }
         if !self.committed {
             let mark = format!("{}{RELEASED}", self.name);
+            tracing::debug!(claim = self.name.as_str(), "claim released");
             if let Err(e) = self.at.create(&mark, &me("released")) {
                 tracing::warn!("releasing the claim of version {}: {e}", self.version);
             }

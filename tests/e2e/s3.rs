@@ -126,6 +126,25 @@ impl Moto {
         ));
         out.lines().map(String::from).collect()
     }
+
+    /// The bytes of object `key` in `bucket`.
+    pub(super) fn object(&self, bucket: &str, key: &str) -> Vec<u8> {
+        let hex = self.boto(&format!(
+            "print(boto3.client('s3', **kw).get_object(Bucket='{bucket}', Key='{key}')['Body'].read().hex())"
+        ));
+        (0..hex.trim().len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap())
+            .collect()
+    }
+}
+
+/// The mirror a client whose cache is `cache` keeps of `s3://BUCKET/PREFIX` (as florarch
+/// places it: `mirrors/s3/BUCKET/PREFIX` under `FLORARCH_CACHE_DIR`).
+pub(super) fn mirror_of(cache: &Path, url: &str) -> PathBuf {
+    cache
+        .join("mirrors/s3")
+        .join(url.strip_prefix("s3://").unwrap())
 }
 
 /// A moto server with a bucket `lab`, and a folder for the test's mirrors and files.
@@ -176,8 +195,21 @@ impl Client {
         c
     }
 
+    /// Runs florarch; with `FLORARCH_TEST_LOG_DIR` set (and `FLORARCH_LOG`, say
+    /// `florarch=debug`), each process's stderr is kept there, to trace a race afterwards.
     pub(super) fn run(&self, archive: &str, args: &[&str]) -> Output {
-        self.command(archive, args).output().unwrap()
+        let o = self.command(archive, args).output().unwrap();
+        if let Some(dir) = std::env::var_os("FLORARCH_TEST_LOG_DIR") {
+            let machine = self.cache.file_name().unwrap().to_string_lossy();
+            let at = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_nanos();
+            let path = Path::new(&dir).join(format!("{at}-{machine}.log"));
+            let head = format!("{args:?} exit {}\n", code(&o));
+            std::fs::write(path, [head.as_bytes(), &o.stderr].concat()).unwrap();
+        }
+        o
     }
 
     pub(super) fn ok(&self, archive: &str, args: &[&str], want: i32) -> String {

@@ -2,7 +2,9 @@
 //! cut and a killed S3 server in the middle of a commit (moto, as in `s3`).
 
 use crate::common::*;
-use crate::s3::{args, bucket, free_port, sensor_ingest, versions, Client, Moto, CONTENT};
+use crate::s3::{
+    args, bucket, free_port, mirror_of, sensor_ingest, versions, Client, Moto, CONTENT,
+};
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -239,10 +241,11 @@ fn the_next_writer_repairs(
 }
 
 /// A writer whose commit loses a race runs the command again: another writer's Delta commit
-/// (here planted: a copy of the table's newest commit, under the next version's name, which
-/// no entry pins) is where the writer's first commit goes. Its publish fails before anything
-/// of it is in the bucket; it pulls by listing, restores the table the stray version left
-/// ahead, and commits; the result equals a local archive's.
+/// (here planted under the next version's name, which no entry pins: it removes the row the
+/// first ingest added) is where the writer's first commit goes. Its publish fails before
+/// anything of it is in the bucket; it pulls by listing, drops its own commit of that name for
+/// the bucket's, restores the table the stray version left ahead, and commits; every version
+/// keeps its `runs` row, and the result equals a local archive's.
 #[test]
 fn a_commit_that_loses_a_race_runs_again_and_commits_once() {
     let Some((moto, d)) = bucket() else {
@@ -270,9 +273,9 @@ fn a_commit_that_loses_a_race_runs_again_and_commits_once() {
         .max()
         .unwrap();
     let v: u64 = newest.rsplit('/').next().unwrap()[..20].parse().unwrap();
+    let stray = format!("race/runs/_delta_log/{:020}.json", v + 1);
     moto.boto(&format!(
-        "s3 = boto3.client('s3', **kw)\nb = s3.get_object(Bucket='lab', Key='{newest}')['Body'].read()\ns3.put_object(Bucket='lab', Key='race/runs/_delta_log/{:020}.json', Body=b)",
-        v + 1
+        "import json\ns3 = boto3.client('s3', **kw)\nb = s3.get_object(Bucket='lab', Key='{newest}')['Body'].read()\nadds = [json.loads(l)['add']['path'] for l in b.splitlines() if b'\"add\"' in l]\nlines = [json.dumps({{'remove': {{'path': p, 'deletionTimestamp': 0, 'dataChange': True}}}}) for p in adds]\nlines.append(json.dumps({{'commitInfo': {{'operation': 'DELETE'}}}}))\ns3.put_object(Bucket='lab', Key='{stray}', Body='\\n'.join(lines).encode())"
     ));
     let o = client.run(url, &args(&i2));
     assert_eq!(code(&o), 0, "{}{}", stdout(&o), stderr(&o));
@@ -288,6 +291,20 @@ fn a_commit_that_loses_a_race_runs_again_and_commits_once() {
     assert_eq!(
         versions(&other.ok(url, &["log", "--json"], 0)),
         vec![0, 1, 2]
+    );
+    // The loser's mirror holds the bucket's commit of that name, not its own.
+    let mirrored = std::fs::read(mirror_of(&d.path().join("machine-1"), url).join(&stray[5..]));
+    assert_eq!(
+        String::from_utf8_lossy(&mirrored.unwrap()),
+        String::from_utf8_lossy(&moto.object("lab", &stray))
+    );
+    assert_eq!(
+        other.query(
+            url,
+            "SELECT archive_version_written FROM runs ORDER BY 1",
+            None
+        )[1..],
+        ["0", "1", "2"]
     );
     let repaired = entries[2]["repaired"].as_array().unwrap();
     assert!(

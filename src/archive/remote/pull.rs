@@ -5,7 +5,8 @@
 //! `_last_checkpoint`, the one file that is rewritten). For each folder the mirror remembers
 //! the last version-named file it has in common with the bucket (`marker`; names sort as
 //! versions do). A file of the mirror past the marker is what a writer committed here and
-//! never published (it was killed, or cut off): it is removed, as the bucket never had it.
+//! never published (it was killed, or cut off), or one that lost to another writer's file
+//! of the same name: it is removed, and the bucket's copy, if any, fetched.
 //!
 //! A pull costs a request or two when nothing changed: the entries after the marker are
 //! asked for by name, and each table's new Delta commits are those its pin in the newest
@@ -243,8 +244,11 @@ impl Remote {
                 .into_iter()
                 .filter(|(n, _)| wanted(folder, n))
                 .collect();
+            // Past the marker, only the names in `after` are known to be the bucket's: any
+            // other was committed here and never published, or lost to another writer's
+            // object of the same name (a conflict) and is then the bucket's to give.
             for name in self.local_after(folder, &old.marker) {
-                if !remote.contains_key(&name) {
+                if !remote.contains_key(&name) || !old.after.contains_key(&name) {
                     self.remove_unpublished(folder, &name)?;
                 }
             }
@@ -275,7 +279,7 @@ impl Remote {
     fn remove_unpublished(&self, folder: &str, name: &str) -> Result<()> {
         let path = self.mirror.join(folder).join(name);
         tracing::info!(
-            "{}: removing {folder}{name}, committed here but never published",
+            "{}: removing {folder}{name}, committed here but not the bucket's",
             self.url
         );
         std::fs::remove_file(&path).map_err(|e| ArchiveError::io(&path, e))
