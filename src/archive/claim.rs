@@ -52,6 +52,9 @@ pub struct Claim {
     pub version: u64,
     beat: Option<Heartbeat>,
     committed: bool,
+    /// Made over a dead writer's claim (not one given up), whose table versions may be in
+    /// the bucket.
+    took_over: bool,
 }
 
 /// What [`acquire`] found.
@@ -291,9 +294,10 @@ pub fn acquire(
             }
         }
         let claims = at.claims_of(version)?;
+        // The epoch to claim, and whether it takes over a dead writer's claim.
         let next = match claims.last() {
-            None => Some(0),
-            Some((epoch, _, true)) => Some(epoch + 1),
+            None => Some((0, false)),
+            Some((epoch, _, true)) => Some((epoch + 1, false)),
             Some((epoch, name, false)) => match at.read(name)? {
                 Some((h, age)) if !at.is_stale(&h, age) => {
                     seen = Some((h.clone(), age, Instant::now()));
@@ -310,7 +314,7 @@ pub fn acquire(
                 }
                 Some((h, age)) => {
                     tracing::debug!(claim = name.as_str(), pid = h.pid, host = h.host.as_str(), age_s = age.as_secs_f64(), "stale claim superseded");
-                    Some(epoch + 1)
+                    Some((epoch + 1, true))
                 }
                 // Gone since it was listed: its version was committed (the loop sees it
                 // next). A claim is created whole, so one that stays unreadable was damaged
@@ -325,7 +329,7 @@ pub fn acquire(
             },
         };
         match next {
-            Some(epoch) => {
+            Some((epoch, took_over)) => {
                 let name = name(version, epoch);
                 if at.create(&name, &holder)? {
                     tracing::debug!(
@@ -348,6 +352,7 @@ pub fn acquire(
                         version,
                         beat,
                         committed: false,
+                        took_over,
                     };
                     // Committed between the check above and the claim (whose committer may
                     // have cleared the version's claims already): not ours to write, and
@@ -408,9 +413,10 @@ impl Drop for Heartbeat {
 }
 
 impl Claim {
-    /// Whether this claim replaced a stale one (a dead writer's).
+    /// Whether this claim replaced a stale one (a dead writer's, which may have published
+    /// table versions); a claim after one given up follows a writer that published nothing.
     pub fn superseded(&self) -> bool {
-        !self.name.ends_with("-000000")
+        self.took_over
     }
 
     /// Removes every claim of this version (its own and stale ones): called once the version
@@ -487,6 +493,7 @@ mod tests {
             panic!("a released claim frees the next epoch");
         };
         assert_eq!(c.name, name(5, 1));
+        assert!(!c.superseded(), "a claim given up is not a dead writer's");
         c.committed();
         assert!(
             at.names().unwrap().is_empty(),
@@ -503,6 +510,7 @@ mod tests {
             panic!("a stale claim is superseded");
         };
         assert_eq!(b.name, name(6, 1));
+        assert!(b.superseded());
         b.committed();
         assert!(at.claims_of(6).unwrap().is_empty());
         // Another host's claim is never judged stale in a local archive.
