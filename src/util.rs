@@ -216,3 +216,23 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         let _ = std::fs::remove_file(&tmp);
     })
 }
+
+/// Copies `from` to `to` whole or not at all (a temporary file beside `to`, synced, renamed),
+/// keeping its modification time: a move to another file system.
+pub fn copy_durably(from: &Path, to: &Path) -> std::io::Result<()> {
+    let name = to
+        .file_name()
+        .map_or("file".into(), |n| n.to_string_lossy());
+    let tmp = to.with_file_name(format!(".{name}.{}.tmp", uuid::Uuid::new_v4()));
+    let copied = (|| {
+        std::fs::copy(from, &tmp)?;
+        let file = std::fs::OpenOptions::new().write(true).open(&tmp)?;
+        file.set_modified(std::fs::metadata(from)?.modified()?)?;
+        file.sync_all()?;
+        std::fs::rename(&tmp, to)
+    })();
+    if copied.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    copied
+}

@@ -595,6 +595,17 @@ fn print_run(r: &RunReport, json: bool) {
     for s in &r.skipped_derivations {
         let _ = writeln!(out, "skipped deriving {s}");
     }
+    if let Some(first) = r.moves.moved.first() {
+        let _ = writeln!(
+            out,
+            "moved {} archived file(s) and folder(s) out of the drop folder (the first to {})",
+            r.moves.moved.len(),
+            first.to
+        );
+    }
+    for m in &r.moves.not_moved {
+        let _ = writeln!(out, "not moved: {}: {}", m.path, m.reason);
+    }
     match (r.dry_run, r.archive_version) {
         (true, _) => writeln!(out, "dry run: nothing was changed"),
         (false, Some(v)) => writeln!(out, "committed archive version {v}"),

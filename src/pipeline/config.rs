@@ -44,6 +44,7 @@ pub struct ConfigError {
 struct RawPipeline {
     archive: Option<Spanned<String>>,
     settle_seconds: Option<Spanned<f64>>,
+    move_archived_to: Option<Spanned<String>>,
     #[serde(default, rename = "source")]
     sources: Vec<Spanned<RawSource>>,
     #[serde(default, rename = "derive")]
@@ -247,6 +248,12 @@ pub struct Pipeline {
     pub file: PathBuf,
     pub archive: Option<PathBuf>,
     pub settle_seconds: f64,
+    /// The folder the globs are relative to (the pipeline file's).
+    pub folder: PathBuf,
+    /// Where files and sequence folders go once the archive holds them (`move_archived_to`,
+    /// relative to the pipeline file), under their paths relative to `folder`; None: they
+    /// stay (see `pipeline::moving`).
+    pub move_archived_to: Option<PathBuf>,
     pub sources: Vec<SourceSpec>,
     /// Derivations to run after the ingest when their inputs changed.
     pub derive: Vec<crate::derive::Derivation>,
@@ -527,6 +534,20 @@ impl Pipeline {
             };
             derive.push(derivation);
         }
+        let move_archived_to = match &raw.move_archived_to {
+            None => None,
+            Some(m) => {
+                let dir = resolve(m.get_ref());
+                // Moved files must leave the drop folder, not land where a glob finds them.
+                if m.get_ref().trim().is_empty() || dir == crate::util::normalize_path(&base) {
+                    return Err(err(
+                        m.span().start,
+                        "move_archived_to must name a folder other than the pipeline's own (\"../archived\", say)".into(),
+                    ));
+                }
+                Some(dir)
+            }
+        };
         Ok(Pipeline {
             file: file.to_path_buf(),
             // A bucket URL (`s3://...`) is taken as it is; a folder, relative to this file.
@@ -537,6 +558,8 @@ impl Pipeline {
                     None => resolve(a.get_ref()),
                 }),
             settle_seconds,
+            folder: crate::util::normalize_path(&base),
+            move_archived_to,
             sources,
             derive,
         })

@@ -53,6 +53,21 @@ fn errors_name_the_line() {
     assert_eq!(e.line, 2, "{e}");
     let e = parse(&GOOD.replace("settle_seconds = 5", "settle_seconds = \"soon\"")).unwrap_err();
     assert_eq!(e.line, 2, "{e}");
+    // Moved files must leave the pipeline's folder.
+    for dest in ["", ".", "logs/.."] {
+        let text = GOOD.replace(
+            "settle_seconds = 5",
+            &format!("move_archived_to = \"{dest}\""),
+        );
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.line, 2, "{e}");
+        assert!(e.to_string().contains("move_archived_to"), "{e}");
+    }
+    let p = parse(&GOOD.replace("settle_seconds = 5", "move_archived_to = \"../done\"")).unwrap();
+    assert_eq!(
+        p.move_archived_to.unwrap(),
+        p.folder.parent().unwrap().join("done")
+    );
 }
 
 /// Found by the fuzzer (tests/fuzz, seed 0 case 47: a NUL in a comment): toml gives some

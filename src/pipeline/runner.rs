@@ -39,13 +39,16 @@ pub struct RunReport {
     /// Derivations with nothing to read yet (a site the pipeline names, not scanned yet).
     pub skipped_derivations: Vec<String>,
     pub repaired: Vec<String>,
+    /// What left the drop folder once committed (`move_archived_to`), and what could not.
+    pub moves: super::MoveReport,
     pub seconds: f64,
 }
 
 impl RunReport {
-    /// 1 when some file was rejected or some record quarantined, else 0.
+    /// 1 when some file was rejected, some record quarantined or some archived file could
+    /// not be moved, else 0.
     pub fn has_rejections(&self) -> bool {
-        ingest::has_rejections(&self.sources)
+        ingest::has_rejections(&self.sources) || !self.moves.not_moved.is_empty()
     }
 }
 
@@ -303,6 +306,7 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         derived: Vec::new(),
         skipped_derivations: Vec::new(),
         repaired: Vec::new(),
+        moves: Default::default(),
         seconds: 0.0,
     };
     if opts.dry_run {
@@ -384,6 +388,13 @@ async fn commit_run(
     let checks = Checks {
         settle_seconds: Some(settle),
     };
+    // What may leave the drop folder once this commit is in (`move_archived_to`).
+    let mut to_move = Vec::new();
+    let mut movable = |path: &Path, folder: bool, reports: &[SourceReport]| {
+        if p.move_archived_to.is_some() {
+            to_move.extend(super::moving::candidate(path, folder, reports));
+        }
+    };
     for (i, f) in files {
         // A file the archive has with the same size and mtime, or one still being written:
         // decided by its planned stat, without a reader or a span.
@@ -393,6 +404,7 @@ async fn commit_run(
             let mut r = SourceReport::new(Some(&spec.name), &path, spec.reader.table());
             if driver::skip_by_stat(&mut txn, &mut r, Some(&planned.meta), settle).await? {
                 progress.file_done(&r);
+                movable(&path, false, std::slice::from_ref(&r));
                 report.sources.push(r);
                 continue;
             }
@@ -401,6 +413,7 @@ async fn commit_run(
             if let Some(frames) =
                 unchanged_sequence(&mut txn, &p.sources[*i], &planned.path, settle).await?
             {
+                movable(&planned.path, true, &frames);
                 for r in frames {
                     progress.file_done(&r);
                     report.sources.push(r);
@@ -410,10 +423,13 @@ async fn commit_run(
         }
         let input = planned_input(p, *i, f, archive.schemas());
         let span = tracing::debug_span!("input", path = %input.path.display());
-        for r in driver::ingest_input(&mut txn, &input, checks)
+        let reports = driver::ingest_input(&mut txn, &input, checks)
             .instrument(span)
-            .await?
-        {
+            .await?;
+        if f.is_ok() {
+            movable(&input.path, p.sources[*i].pattern.folders, &reports);
+        }
+        for r in reports {
             progress.file_done(&r);
             report.sources.push(r);
         }
@@ -461,7 +477,11 @@ async fn commit_run(
         txn.commit()
             .instrument(tracing::debug_span!("txn_commit"))
             .await?;
+    } else {
+        drop(txn);
     }
+    // Only once the commit is in: a run killed before leaves every file in place.
+    report.moves = super::moving::move_archived(p, &to_move);
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
 }

@@ -15,6 +15,7 @@ mod formation;
 mod growth;
 mod interop;
 mod markers;
+mod moving;
 mod nightly;
 mod pipelines;
 mod pointclouds;

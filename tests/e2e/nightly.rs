@@ -45,7 +45,7 @@ device = "pi"
 "#;
 
 /// A drop folder with the fixtures of every kind and the pipeline over it.
-fn drop_folder(root: &Path) -> PathBuf {
+pub(super) fn drop_folder(root: &Path) -> PathBuf {
     let d = root.join("drop");
     for kind in ["scans", "loadtests", "stems"] {
         copy_dir(&fixture(kind), &d.join(kind));
@@ -68,7 +68,7 @@ fn ingested_once(root: &Path) -> (PathBuf, PathBuf) {
     (drop, a)
 }
 
-fn run(drop: &Path, extra: &[&str]) -> std::process::Output {
+pub(super) fn run(drop: &Path, extra: &[&str]) -> std::process::Output {
     Command::new(bin())
         .arg("run")
         .arg(drop.join("nightly.toml"))
@@ -80,7 +80,7 @@ fn run(drop: &Path, extra: &[&str]) -> std::process::Output {
 }
 
 /// What the archive holds, table by table, in a comparable form.
-fn content_all(a: &Path) -> Vec<String> {
+pub(super) fn content_all(a: &Path) -> Vec<String> {
     let mut out = Vec::new();
     for sql in [
         "SELECT site, timestep, count(*) AS n, sum(x) AS sx FROM points GROUP BY site, timestep ORDER BY site, timestep",
