@@ -1,10 +1,14 @@
 //! A year of nightly runs on one archive (issue 14): 365 runs of one pipeline, each over a
 //! day of sensor logs (an HC-SR04 garden log, a tower robot's photoresistors), with a weekly
 //! LAS scan timestep of a growing poplar and a monthly load test (frames and force log), all
-//! generated seeded (FLORARCH_SOAK_SEED) into a drop folder that keeps growing, as a lab's does.
+//! generated seeded (FLORARCH_SOAK_SEED) into a drop folder. The pipeline moves what the
+//! archive holds out of it once committed (`move_archived_to = "../archived"`, as a lab's
+//! nightly job is set up); `FLORARCH_SOAK_KEEP=1` keeps every night's files there instead,
+//! so that every run stats a year of files.
 //! Faults: on day 100 the run is SIGKILLed after its first table commit (the next night repairs
 //! it); on day 200 the tower log is garbage (rejected every night until the operator puts the
-//! good file back on day 207); on day 300 the garden folder is copied whole beside itself.
+//! good file back on day 207); on day 300 the garden's 300 logs are copied beside the garden
+//! folder (from where the moves took them, as a restore would, and the drop folder).
 //!
 //! Per run: the run's wall time (file to committed version, as cron sees it), its peak RSS,
 //! and the wall time of a fixed query (last week's readings per kind), each as its own process.
@@ -175,7 +179,15 @@ fn main() {
         std::fs::create_dir_all(drop.join(d)).unwrap();
     }
     let pipeline = drop.join("nightly.toml");
-    std::fs::write(&pipeline, PIPELINE).unwrap();
+    let keep_files = std::env::var("FLORARCH_SOAK_KEEP").is_ok_and(|v| v == "1");
+    let text = match keep_files {
+        true => PIPELINE.to_string(),
+        false => PIPELINE.replace(
+            "settle_seconds = 0\n",
+            "settle_seconds = 0\nmove_archived_to = \"../archived\"\n",
+        ),
+    };
+    std::fs::write(&pipeline, text).unwrap();
     let first = NaiveDate::from_ymd_opt(2027, 1, 1).unwrap();
     let last_week = |date: NaiveDate| {
         let ns =
@@ -192,8 +204,12 @@ fn main() {
     let mut good_tower = None;
     let mut kept: [Vec<replay::Kept>; 2] = [vec![], vec![]];
     println!(
-        "soak: {days} nightly runs, seed {seed}, in {}",
-        root.display()
+        "soak: {days} nightly runs, seed {seed}, in {}; the drop folder {}",
+        root.display(),
+        match keep_files {
+            true => "keeps every file (FLORARCH_SOAK_KEEP=1)",
+            false => "moves what is archived to ../archived",
+        }
     );
     for day in 1..=days {
         let date = first + Duration::days(day as i64 - 1);
@@ -235,10 +251,14 @@ fn main() {
             std::fs::write(path, good).unwrap();
         }
         if day == COPY_DAY {
-            copy_dir(
-                &drop.join("sensors/garden"),
-                &drop.join("sensors/garden-backup"),
-            );
+            // The garden's logs so far copied whole beside them: from the drop folder, and
+            // (when archived files move out) from where they went, as a restore would.
+            let backup = drop.join("sensors/garden-backup");
+            let mut copied = copy_dir(&drop.join("sensors/garden"), &backup);
+            if !keep_files {
+                copied += copy_dir(&root.join("archived/sensors/garden"), &backup);
+            }
+            assert_eq!(copied, COPY_DAY, "the garden's logs so far");
         }
         // The nights of the two windows, kept for the replay; not those whose drop files the
         // fault days rewrite in place (the kept folders are hard links).

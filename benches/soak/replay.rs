@@ -10,7 +10,9 @@
 //! file in place but its writer lock (each copy gets its own), and the soak rewrites drop
 //! files in place only on its fault days, outside both windows. The drop folder is a symbolic
 //! link (`drop` → `drop.d`): sources are recorded by their path through it, so a kept folder
-//! answers to the same paths when the link points at it.
+//! answers to the same paths when the link points at it. A run that moves what it archived
+//! (`move_archived_to`) runs on a linked copy of the kept folder, into an empty `archived`
+//! (the year's is set aside meanwhile), so that it moves that night's files as it did.
 
 use super::common::{linked_copy, median_range, timed};
 use std::path::{Path, PathBuf};
@@ -77,6 +79,11 @@ pub fn alternate(
     // window are the heavy ones: checkpoints, compactions).
     let mut by_night = std::collections::BTreeMap::<usize, Vec<f64>>::new();
     let pairs = young.len().max(old.len());
+    let (moved, year) = (root.join("archived"), root.join("archived.year"));
+    let had_moves = moved.exists();
+    if had_moves {
+        std::fs::rename(&moved, &year).unwrap();
+    }
     for round in 0..rounds {
         for pair in 0..pairs {
             let nights = [&young[pair % young.len()], &old[pair % old.len()]];
@@ -89,7 +96,10 @@ pub fn alternate(
                 let night = nights[s];
                 let archive = root.join("replay/run");
                 linked_copy(&night.archive, &archive);
-                point(link, &night.drop);
+                let drop = root.join("replay/run-drop");
+                linked_copy(&night.drop, &drop);
+                let _ = std::fs::remove_dir_all(&moved);
+                point(link, &drop);
                 let (run_s, rss_mib, out) = timed(
                     Command::new(florarch)
                         .arg("--archive")
@@ -124,6 +134,11 @@ pub fn alternate(
         .collect();
     println!("  replayed, each night's median run: {}", nights.join(", "));
     let _ = std::fs::remove_dir_all(root.join("replay/run"));
+    let _ = std::fs::remove_dir_all(root.join("replay/run-drop"));
+    let _ = std::fs::remove_dir_all(&moved);
+    if had_moves {
+        std::fs::rename(&year, &moved).unwrap();
+    }
     point(link, last_drop);
     [side(&figures[0]), side(&figures[1])]
 }
