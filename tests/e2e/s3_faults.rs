@@ -1,12 +1,13 @@
 //! Faults on a bucket: unreachable endpoints, missing buckets, wrong credentials, a network
-//! cut and a killed S3 server in the middle of a commit (moto, as in `s3`).
+//! cut and a killed S3 server in the middle of a commit, a lost answer (moto, as in `s3`).
 
 use crate::common::*;
 use crate::s3::{
     args, bucket, free_port, mirror_of, sensor_ingest, versions, Client, Moto, CONTENT,
 };
+use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// The ingests of two sensor logs (versions 1 and 2).
@@ -115,34 +116,94 @@ fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
     let c1 = code(&client.run(url, &args(&i1)));
     assert!(c1 <= 1);
     let before = client.query(url, "SELECT count(*) FROM sensor_readings", None);
-    let port = free_port();
-    let proxy_script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/cutproxy.py");
-    let mut proxy = Command::new(&moto.python)
-        .arg(&proxy_script)
-        .args([
-            &port.to_string(),
-            &moto.port.to_string(),
-            "PUT /lab/cut/_archive_log/00000000000000000002.json",
-        ])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    {
-        use std::io::BufRead;
-        let mut line = String::new();
-        std::io::BufReader::new(proxy.stdout.as_mut().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        assert_eq!(line.trim(), "ready");
-    }
-    let through_proxy = Client {
-        endpoint: format!("http://127.0.0.1:{port}"),
-        ..client.clone()
-    };
+    let (mut proxy, through_proxy) = proxy(
+        &moto,
+        &client,
+        "PUT /lab/cut/_archive_log/00000000000000000002.json",
+        false,
+    );
     refused(&through_proxy, url, &args(&i2), "cannot be reached");
     let _ = proxy.kill();
     let _ = proxy.wait();
     the_next_writer_repairs(&moto, &client, url, &before, [&i1, &i2], d.path());
+}
+
+/// `tests/tools/cutproxy.py` between `client` and moto, acting on the request that holds
+/// `cue`: every connection cut, or (`lose_answer`) the server's answer replaced by a 500.
+/// Returns the proxy and `client` through it.
+fn proxy(moto: &Moto, client: &Client, cue: &str, lose_answer: bool) -> (Child, Client) {
+    let port = free_port();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/cutproxy.py");
+    let mut proxy = Command::new(&moto.python)
+        .arg(&script)
+        .args([&port.to_string(), &moto.port.to_string(), cue])
+        .args(lose_answer.then_some("--lose-answer"))
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(proxy.stdout.as_mut().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert_eq!(line.trim(), "ready");
+    let through = Client {
+        endpoint: format!("http://127.0.0.1:{port}"),
+        ..client.clone()
+    };
+    (proxy, through)
+}
+
+/// A put whose answer is lost: the server stores the object, the answer never comes (here a
+/// 500 in its place), and object_store sends the put again, which finds the object there.
+/// The writer reads it back, knows it for its own and goes on: no conflict, no second run.
+/// Lost here: the answer to an archive log entry (version 1), then the answer to the first
+/// Delta commit of version 2.
+#[test]
+fn a_put_whose_answer_is_lost_is_known_for_the_writers_own() {
+    let Some((moto, d)) = bucket() else {
+        return;
+    };
+    let client = Client::new(&moto, &d.path().join("machine-1"));
+    let url = "s3://lab/lost";
+    client.ok(url, &["init"], 0);
+    let (i1, i2) = two_ingests();
+    let through_proxy = |cue: &str, ingest: &[String]| {
+        let (mut proxy, through) = proxy(&moto, &client, cue, true);
+        let o = through.run(url, &args(ingest));
+        let mut said = String::new();
+        let _ = proxy.kill();
+        let _ = proxy.wait();
+        let _ = proxy.stdout.take().unwrap().read_to_string(&mut said);
+        assert_eq!(said.trim(), "lost", "the proxy lost an answer");
+        assert!(code(&o) <= 1, "{}{}", stdout(&o), stderr(&o));
+        assert!(
+            stderr(&o).contains("found its own object") && !stderr(&o).contains("running again"),
+            "{}",
+            stderr(&o)
+        );
+    };
+    through_proxy("PUT /lab/lost/_archive_log/00000000000000000001.json", &i1);
+    let newest = moto
+        .keys("lab", "lost/runs/_delta_log/")
+        .into_iter()
+        .filter(|k| k.ends_with(".json") && !k.contains("_last"))
+        .max()
+        .unwrap();
+    let v: u64 = newest.rsplit('/').next().unwrap()[..20].parse().unwrap();
+    through_proxy(
+        &format!("PUT /lab/lost/runs/_delta_log/{:020}.json", v + 1),
+        &i2,
+    );
+    let other = Client::new(&moto, &d.path().join("machine-2"));
+    assert_eq!(
+        versions(&other.ok(url, &["log", "--json"], 0)),
+        vec![0, 1, 2]
+    );
+    assert!(
+        moto.keys("lab", "lost/_archive_log/.claims/").is_empty(),
+        "no claim is left"
+    );
+    equals_a_local_archive(&other, url, [&i1, &i2], d.path());
 }
 
 /// The S3 server killed in the middle of a commit: moto is SIGKILLed while the writer is

@@ -12,19 +12,36 @@ impl Remote {
     }
 
     /// Creates `rel` holding `bytes` unless it exists (false then).
+    ///
+    /// object_store sends a put again after a 5xx answer, and a server may have stored the
+    /// object before it failed to answer (or the answer was lost): the second request then
+    /// finds the object of the first. An object that exists already is therefore read back,
+    /// and one holding exactly `bytes` is this put's own: no two writers put the same bytes
+    /// (a claim names its token, an entry its run, a Delta commit its time and files).
     pub(crate) fn put_if_absent(&self, rel: &str, bytes: Vec<u8>) -> Result<bool> {
         let (store, key) = (self.store(), self.key(rel));
+        let payload = bytes::Bytes::from(bytes);
+        let sent = payload.clone();
         let put = self.run(async move {
             let opts = PutOptions {
                 mode: PutMode::Create,
                 ..Default::default()
             };
-            store.put_opts(&key, PutPayload::from(bytes), opts).await
+            store.put_opts(&key, PutPayload::from(sent), opts).await
         });
         match put {
             Ok(_) => Ok(true),
             Err(object_store::Error::AlreadyExists { .. })
-            | Err(object_store::Error::Precondition { .. }) => Ok(false),
+            | Err(object_store::Error::Precondition { .. }) => {
+                let own = self.get_bytes(rel)?.is_some_and(|b| b == payload);
+                if own {
+                    tracing::warn!(
+                        "{}: {rel} was stored by this writer's request whose answer was lost (sent again, it found its own object)",
+                        self.url
+                    );
+                }
+                Ok(own)
+            }
             Err(e) => Err(self.err(&format!("creating {rel}"), e)),
         }
     }
