@@ -153,6 +153,18 @@ fn proxy(moto: &Moto, client: &Client, cue: &str, lose_answer: bool) -> (Child, 
     (proxy, through)
 }
 
+/// The key and version of the newest Delta commit of `table` (`prefix/table`) in bucket lab.
+fn newest_commit(moto: &Moto, table: &str) -> (String, u64) {
+    let newest = moto
+        .keys("lab", &format!("{table}/_delta_log/"))
+        .into_iter()
+        .filter(|k| k.ends_with(".json") && !k.contains("_last"))
+        .max()
+        .unwrap();
+    let v = newest.rsplit('/').next().unwrap()[..20].parse().unwrap();
+    (newest, v)
+}
+
 /// A put whose answer is lost: the server stores the object, the answer never comes (here a
 /// 500 in its place), and object_store sends the put again, which finds the object there.
 /// The writer reads it back, knows it for its own and goes on: no conflict, no second run.
@@ -183,13 +195,7 @@ fn a_put_whose_answer_is_lost_is_known_for_the_writers_own() {
         );
     };
     through_proxy("PUT /lab/lost/_archive_log/00000000000000000001.json", &i1);
-    let newest = moto
-        .keys("lab", "lost/runs/_delta_log/")
-        .into_iter()
-        .filter(|k| k.ends_with(".json") && !k.contains("_last"))
-        .max()
-        .unwrap();
-    let v: u64 = newest.rsplit('/').next().unwrap()[..20].parse().unwrap();
+    let (_, v) = newest_commit(&moto, "lost/runs");
     through_proxy(
         &format!("PUT /lab/lost/runs/_delta_log/{:020}.json", v + 1),
         &i2,
@@ -327,13 +333,7 @@ fn a_commit_that_loses_a_race_runs_again_and_commits_once() {
         ingest("b.csv", 1_478_649_600),
     );
     assert_eq!(code(&client.run(url, &args(&i1))), 0);
-    let newest = moto
-        .keys("lab", "race/runs/_delta_log/")
-        .into_iter()
-        .filter(|k| k.ends_with(".json") && !k.contains("_last"))
-        .max()
-        .unwrap();
-    let v: u64 = newest.rsplit('/').next().unwrap()[..20].parse().unwrap();
+    let (newest, v) = newest_commit(&moto, "race/runs");
     let stray = format!("race/runs/_delta_log/{:020}.json", v + 1);
     moto.boto(&format!(
         "import json\ns3 = boto3.client('s3', **kw)\nb = s3.get_object(Bucket='lab', Key='{newest}')['Body'].read()\nadds = [json.loads(l)['add']['path'] for l in b.splitlines() if b'\"add\"' in l]\nlines = [json.dumps({{'remove': {{'path': p, 'deletionTimestamp': 0, 'dataChange': True}}}}) for p in adds]\nlines.append(json.dumps({{'commitInfo': {{'operation': 'DELETE'}}}}))\ns3.put_object(Bucket='lab', Key='{stray}', Body='\\n'.join(lines).encode())"
