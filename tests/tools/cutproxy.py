@@ -19,10 +19,9 @@ import threading
 
 listen_port, target_port, cue = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3].encode()
 lose_answer = "--lose-answer" in sys.argv[4:]
+LOST_BODY = b"<Error><Code>InternalError</Code><Message>We encountered an internal error.</Message></Error>"
 LOST = (b"HTTP/1.1 500 Internal Server Error\r\nContent-Type: application/xml\r\n"
-        b"Content-Length: 93\r\nConnection: close\r\n\r\n"
-        b"<Error><Code>InternalError</Code><Message>We encountered an internal error.</Message></Error>")
-assert LOST.endswith(b"</Error>") and len(LOST.split(b"\r\n\r\n", 1)[1]) == 93
+        b"Content-Length: %d\r\nConnection: close\r\n\r\n" % len(LOST_BODY)) + LOST_BODY
 lost_once = threading.Event()
 server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
 server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
