@@ -419,14 +419,16 @@ impl Claim {
         self.took_over
     }
 
-    /// Removes every claim of this version (its own and stale ones): called once the version
-    /// is committed.
+    /// Removes every claim of this version (its own and stale ones) and of earlier ones, all
+    /// committed: called once the version is committed. Earlier ones, because a writer that
+    /// gives up a claim of a version committed meanwhile can mark it released after that
+    /// version's committer cleared it; the next commit sweeps the mark away.
     pub fn committed(mut self) {
         self.beat.take();
         self.committed = true;
-        let prefix = format!("{:020}-", self.version);
         for name in self.at.names().unwrap_or_default() {
-            if name.starts_with(&prefix) {
+            let of = name.get(..20).and_then(|v| v.parse::<u64>().ok());
+            if of.is_some_and(|v| v <= self.version) {
                 tracing::debug!(claim = name.as_str(), "committed: claim removed");
                 self.at.remove(&name);
             }
@@ -511,8 +513,14 @@ mod tests {
         };
         assert_eq!(b.name, name(6, 1));
         assert!(b.superseded());
+        // A mark of version 5 made after its commit cleared its claims, and a claim of the
+        // version after: the commit of 6 sweeps the first and leaves the second.
+        let late = format!("{}{RELEASED}", name(5, 2));
+        assert!(at.create(&late, &me("late")).unwrap());
+        assert!(at.create(&name(7, 0), &me("next")).unwrap());
         b.committed();
         assert!(at.claims_of(6).unwrap().is_empty());
+        assert_eq!(at.names().unwrap(), vec![name(7, 0)]);
         // Another host's claim is never judged stale in a local archive.
         let elsewhere = Holder {
             host: "elsewhere".into(),
