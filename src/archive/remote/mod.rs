@@ -395,14 +395,29 @@ fn mirror_dir(url: &Url) -> Result<PathBuf> {
 /// to check.
 fn remote_err(url: &Url, doing: &str, e: object_store::Error) -> ArchiveError {
     let text = e.to_string();
-    let lower = text.to_ascii_lowercase();
-    let hint = if lower.contains("169.254.169.254")
-        && std::env::var_os("AWS_ACCESS_KEY_ID").is_none()
-    {
+    let hint = remote_hint(&e, &text);
+    ArchiveError::Remote {
+        url: url.to_string(),
+        message: format!("{doing}: {hint} ({text})"),
+    }
+}
+
+/// What to check, read from the error's kind and, where object_store folds a status into a
+/// generic error (listing), from the status text. Never from a bare number: a port (40317)
+/// or a timing (403.5 ms) in the message is not a status.
+fn remote_hint(e: &object_store::Error, text: &str) -> &'static str {
+    // Every retried request's message holds "retry_timeout: 20s", which is not a timeout.
+    let lower = text.to_ascii_lowercase().replace("retry_timeout", "");
+    let status = |code: &str| lower.contains(&format!("status code: {code}"));
+    if lower.contains("169.254.169.254") && std::env::var_os("AWS_ACCESS_KEY_ID").is_none() {
         "no credentials: set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY (instance credentials were not found either)"
     } else if lower.contains("nosuchbucket") || lower.contains("bucket does not exist") {
         "the bucket does not exist: create it, or correct the URL"
-    } else if lower.contains("403")
+    } else if matches!(
+        e,
+        object_store::Error::PermissionDenied { .. } | object_store::Error::Unauthenticated { .. }
+    ) || status("403")
+        || status("401")
         || lower.contains("accessdenied")
         || lower.contains("signaturedoesnotmatch")
         || lower.contains("invalidaccesskeyid")
@@ -418,9 +433,45 @@ fn remote_err(url: &Url, doing: &str, e: object_store::Error) -> ArchiveError {
         "the endpoint cannot be reached: check AWS_ENDPOINT_URL and the network"
     } else {
         "the object store refused the request"
-    };
-    ArchiveError::Remote {
-        url: url.to_string(),
-        message: format!("{doing}: {hint} ({text})"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::remote_hint;
+
+    fn generic(text: &str) -> object_store::Error {
+        object_store::Error::Generic {
+            store: "S3",
+            source: text.into(),
+        }
+    }
+
+    fn hint(text: &str) -> &'static str {
+        remote_hint(&generic(text), text)
+    }
+
+    #[test]
+    fn a_port_or_a_timing_that_holds_403_is_not_a_refusal() {
+        // Both from CI: a killed endpoint on port 40317, and one that answered in 403.5 ms.
+        for text in [
+            "Error performing GET http://127.0.0.1:40317/lab/x/florarch-archive.json in 413.96ms, after 3 retries, max_retries: 3, retry_timeout: 20s  - HTTP error: error sending request",
+            "Error performing PUT http://127.0.0.1:42177/lab/k/_archive_log/2.json in 403.504024ms, after 3 retries, max_retries: 3, retry_timeout: 20s  - HTTP error: error sending request",
+        ] {
+            assert!(hint(text).starts_with("the endpoint cannot be reached"), "{text}");
+        }
+    }
+
+    #[test]
+    fn a_status_is_read_from_its_status_text_and_retries_are_not_a_timeout() {
+        let forbidden = "Error performing GET http://h:9000/b?list-type=2 in 2ms - Server returned non-2xx status code: 403 Forbidden: <Code>AccessDenied</Code>";
+        assert!(hint(forbidden).starts_with("access was refused"));
+        let busy = "Error performing PUT http://h:9000/b/k in 9ms, after 3 retries, max_retries: 3, retry_timeout: 20s  - Server returned non-2xx status code: 503 Service Unavailable: ";
+        assert_eq!(hint(busy), "the object store refused the request");
+        let denied = object_store::Error::PermissionDenied {
+            path: "k".into(),
+            source: "no".into(),
+        };
+        assert!(remote_hint(&denied, "no").starts_with("access was refused"));
     }
 }
