@@ -4,7 +4,7 @@ use super::{ArchiveError, Result};
 use crate::schema::{ColumnSpec, TableSchema};
 use deltalake::kernel::engine::arrow_conversion::TryIntoKernel;
 use deltalake::kernel::transaction::{CommitBuilder, CommitProperties};
-use deltalake::kernel::{Action, Add, StructField, StructType, Transaction};
+use deltalake::kernel::{Action, Add, Remove, StructField, StructType, Transaction};
 use deltalake::protocol::{DeltaOperation, SaveMode};
 use deltalake::{DeltaTable, TableProperty};
 use futures::TryStreamExt;
@@ -320,26 +320,47 @@ pub async fn sync_properties(
     Ok((table, true))
 }
 
-/// Compacts small files into files of about `target_bytes` (Delta `optimize`). Removed files
-/// stay on disk, so earlier versions remain readable. Returns the table with the numbers of
-/// files added and removed.
-pub async fn compact(
+/// Commits a compaction (one new table version): `merged` replace `replaced`, the same rows
+/// in fewer files. The replaced files stay on disk, so earlier versions remain readable.
+pub async fn commit_compaction(
     name: &str,
-    table: DeltaTable,
+    table: &mut DeltaTable,
+    replaced: Vec<Add>,
+    merged: Vec<Add>,
     target_bytes: u64,
-    writer_properties: parquet::file::properties::WriterProperties,
     archive_version: u64,
     run_id: &str,
-) -> Result<(DeltaTable, u64, u64)> {
-    let (table, metrics) = table
-        .optimize()
-        .with_target_size(std::num::NonZeroU64::new(target_bytes.max(1)).expect("max(1) > 0"))
-        .with_writer_properties(writer_properties)
-        .with_commit_properties(commit_properties(archive_version, run_id))
+) -> Result<u64> {
+    let snapshot = table.snapshot().map_err(|e| ArchiveError::delta(name, e))?;
+    let now_ms = crate::util::now_ns() / 1_000_000;
+    let removes = replaced.into_iter().map(|a| {
+        Action::Remove(Remove {
+            path: a.path,
+            data_change: false,
+            deletion_timestamp: Some(now_ms),
+            extended_file_metadata: Some(true),
+            partition_values: Some(a.partition_values),
+            size: Some(a.size),
+            tags: a.tags,
+            deletion_vector: None,
+            base_row_id: a.base_row_id,
+            default_row_commit_version: a.default_row_commit_version,
+        })
+    });
+    let actions: Vec<Action> = removes.chain(merged.into_iter().map(Action::Add)).collect();
+    let operation = DeltaOperation::Optimize {
+        predicate: None,
+        target_size: target_bytes.min(i64::MAX as u64) as i64,
+    };
+    let finalized = CommitBuilder::from(commit_properties(archive_version, run_id))
+        .with_actions(actions)
+        .build(Some(snapshot), table.log_store(), operation)
         .await
         .map_err(|e| ArchiveError::delta(name, e))?;
-    checkpoint_if_due(name, &table).await?;
-    Ok((table, metrics.num_files_added, metrics.num_files_removed))
+    let version = finalized.version();
+    table.state = Some(finalized.snapshot);
+    checkpoint_if_due(name, table).await?;
+    Ok(version)
 }
 
 /// Whether two versions have the same active files (a leftover version that changed nothing).

@@ -27,16 +27,13 @@ const SENSOR_READINGS: FileColumns<'static> = FileColumns {
 /// days around its log by the row groups' statistics, not the whole month.
 const SENSOR_READINGS_COMPACTED_GROUP_ROWS: usize = 64 << 10;
 
-/// The Parquet properties of the files a compaction of `table` writes.
-pub fn compaction_properties(table: &str) -> parquet::file::properties::WriterProperties {
+/// Rows per row group of the files a compaction of `table` writes.
+pub fn compaction_group_rows(table: &str) -> usize {
     let rows = super::stage::row_group_rows();
-    let rows = match table {
+    match table {
         tables::SENSOR_READINGS => rows.min(SENSOR_READINGS_COMPACTED_GROUP_ROWS),
         _ => rows,
-    };
-    super::stage::writer_properties_builder()
-        .set_max_row_group_row_count(Some(rows))
-        .build()
+    }
 }
 
 /// `points` columns with few distinct values, worth a Parquet dictionary. (`source_sha256`,

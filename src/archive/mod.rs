@@ -19,6 +19,7 @@
 pub mod claim;
 pub mod coded;
 mod column_group;
+mod compaction;
 pub mod crash;
 pub mod datafile;
 pub mod delta;

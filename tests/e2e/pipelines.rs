@@ -483,8 +483,10 @@ fn a_long_life_keeps_runs_cheap_copies_recorded_checkpoints_and_lineage_compacte
 }
 
 /// Hourly logs of one day land in one partition of `sensor_readings`: the commit after which
-/// it holds 16 small files compacts them, and the versions before read as they did. A query
-/// bounded by `ts_ns` opens only the files whose statistics allow it, with the same result.
+/// it holds 16 small files compacts them, and the versions before read as they did; the next
+/// 16 are merged into a file of their own, the first merge left as it is (a merge is never
+/// rewritten with small files). A query bounded by `ts_ns` opens only the files whose
+/// statistics allow it, with the same result.
 #[test]
 fn hourly_logs_are_compacted_in_their_day_and_a_bounded_query_opens_only_its_files() {
     let d = tempfile::tempdir().unwrap();
@@ -508,25 +510,41 @@ fn hourly_logs_are_compacted_in_their_day_and_a_bounded_query_opens_only_its_fil
         let a = florarch::archive::Archive::open(&archive).unwrap();
         let snapshot = a.snapshot(as_of).unwrap();
         let rt = tokio::runtime::Runtime::new().unwrap();
-        rt.block_on(snapshot.table_files("sensor_readings"))
+        let mut files: Vec<String> = rt
+            .block_on(snapshot.table_files("sensor_readings"))
             .unwrap()
             .files
-            .len()
+            .iter()
+            .map(|f| f.to_string_lossy().into_owned())
+            .collect();
+        files.sort();
+        files
     };
     let mut versions = vec![];
-    for hour in 0..17 {
+    for hour in 0..24 {
         log(&format!("h{hour:02}.csv"), day0 + hour * 3600);
         let r = report(&run(&pipeline, &["--json"]));
         versions.push(r["archive_version"].as_u64().unwrap());
     }
-    // 15 files after 15 runs; the 16th run's commit compacted the day's 16 into one.
+    for hour in 0..9 {
+        log(&format!("i{hour:02}.csv"), day0 + hour * 3600 + 1800);
+        let r = report(&run(&pipeline, &["--json"]));
+        versions.push(r["archive_version"].as_u64().unwrap());
+    }
+    // 15 files after 15 runs; the 16th run's commit compacted the day's 16 into one, the
+    // 32nd the next 16 into another, leaving the first as it was.
     let at = |v: u64| florarch::archive::AsOf::Version(v);
-    assert_eq!(partition_files(&at(versions[14])), 15);
-    assert_eq!(partition_files(&at(versions[15])), 1);
-    assert_eq!(partition_files(&florarch::archive::AsOf::Head), 2);
+    assert_eq!(partition_files(&at(versions[14])).len(), 15);
+    let first = partition_files(&at(versions[15]));
+    assert_eq!(first.len(), 1);
+    assert_eq!(partition_files(&at(versions[30])).len(), 16);
+    let second = partition_files(&at(versions[31]));
+    assert_eq!(second.len(), 2, "{second:?}");
+    assert!(second.contains(&first[0]), "{second:?} lost {first:?}");
+    assert_eq!(partition_files(&florarch::archive::AsOf::Head).len(), 3);
     assert_eq!(
         scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
-        17.0 * 60.0
+        33.0 * 60.0
     );
     let v14 = versions[14].to_string();
     assert_eq!(
@@ -534,7 +552,7 @@ fn hourly_logs_are_compacted_in_their_day_and_a_bounded_query_opens_only_its_fil
         15.0 * 60.0
     );
     ok(&archive, &["verify"], 0);
-    // Three more days, one file each: a query of the last two opens two files of five,
+    // Three more days, one file each: a query of the last two opens two files of six,
     // and counts what an unprunable form of the same condition counts.
     for day in 1..=3 {
         log(&format!("day{day}.csv"), day0 + day * 86_400);
@@ -553,7 +571,7 @@ fn hourly_logs_are_compacted_in_their_day_and_a_bounded_query_opens_only_its_fil
     let plans = rt
         .block_on(florarch::query::plan(&snapshot, &unbounded))
         .unwrap();
-    assert_eq!(plans[0].files.len(), 5);
+    assert_eq!(plans[0].files.len(), 6);
     assert_eq!(scalar(&archive, &bounded, None), 2.0 * 60.0);
     assert_eq!(scalar(&archive, &unbounded, None), 2.0 * 60.0);
 }

@@ -4,8 +4,8 @@
 use super::*;
 use tracing::Instrument;
 
-/// Small files a partition may hold before a commit that wrote to its table compacts them
-/// (compaction merges files within a partition only).
+/// Files of one size tier a partition may hold before a commit that wrote to its table
+/// merges them (compaction merges files within a partition only).
 const SMALL_FILES: usize = 16;
 /// Tables compacted that way, each towards its file size (a file this large is not small).
 /// The lineage tables are small whole; appended records grow by a file per source, and a
@@ -143,18 +143,11 @@ impl<'a> Txn<'a> {
     /// the same after years as in the first weeks (the soak benchmark).
     async fn compact_small_files(&mut self) -> Result<()> {
         for (table, target_bytes) in COMPACTED {
-            if !self.touched.contains(table) {
-                continue;
-            }
-            let t = self.table(table).await?;
-            let mut small = std::collections::HashMap::<&str, usize>::new();
-            let files = delta::active_files(table, t).await?;
-            for f in files.iter().filter(|f| (f.bytes as u64) < target_bytes) {
-                let partition = f.path.rsplit_once('/').map_or("", |(dir, _)| dir);
-                *small.entry(partition).or_default() += 1;
-            }
-            if small.values().any(|&n| n >= SMALL_FILES) {
-                self.compact(table, target_bytes).await?;
+            if self.touched.contains(table) {
+                let pick = compaction::Pick::Tiered {
+                    min_files: SMALL_FILES,
+                };
+                self.compact(table, target_bytes, pick).await?;
             }
         }
         Ok(())

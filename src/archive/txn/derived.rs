@@ -4,42 +4,67 @@
 use super::*;
 
 impl<'a> Txn<'a> {
-    /// Compacts a table's small files (Delta optimize). Time travel is kept: removed files
-    /// stay on disk and earlier versions still read them.
-    pub async fn compact(&mut self, table: &str, target_bytes: u64) -> Result<(u64, u64)> {
-        self.table(table).await?;
-        let t = self.tables.remove(table).expect("loaded above");
-        let before = delta::active_files(table, &t).await?;
-        // In a bucket: the files to merge, into the mirror first (Delta's optimize reads
-        // them through DataFusion's own file store, not florarch's).
+    /// Compacts a table's small files into files of about `target_bytes`, those `pick` picks
+    /// (see [`crate::archive::compaction`]). Time travel is kept: removed files stay on disk
+    /// and earlier versions still read them. Returns the numbers of files added and removed.
+    pub async fn compact(
+        &mut self,
+        table: &str,
+        target_bytes: u64,
+        pick: compaction::Pick,
+    ) -> Result<(u64, u64)> {
+        let schema = self.archive.schemas().get(table)?.clone();
+        let order_column = schema
+            .stats_columns
+            .as_ref()
+            .and_then(|c| c.first().cloned());
+        let t = self.table(table).await?;
+        let adds = delta::active_adds(table, t).await?;
+        let merges = compaction::plan(adds, target_bytes, pick, order_column.as_deref());
+        if merges.is_empty() {
+            return Ok((0, 0));
+        }
+        // In a bucket: the files to merge, into the mirror first.
         let dir = self.archive.table_path(table);
-        let small: Vec<_> = before
-            .iter()
-            .filter(|f| (f.bytes as u64) < target_bytes)
-            .map(|f| dir.join(&f.path))
-            .collect();
-        crate::archive::remote::fetch_missing(&small)?;
-        let (t, added, removed) = delta::compact(
-            table,
-            t,
-            target_bytes,
-            crate::archive::layout::compaction_properties(table),
-            self.version,
-            &self.run_id,
-        )
-        .await?;
-        if added > 0 || removed > 0 {
-            let after = delta::active_files(table, &t).await?;
-            self.record_file_changes(table, &before, &after)?;
-            if let Some(pin) = self.pins.get_mut(table) {
-                pin.delta_version = delta::version_of(&t);
-            }
-            self.touched.insert(table.to_string());
+        let inputs: Vec<_> = merges.iter().flatten().map(|a| dir.join(&a.path)).collect();
+        crate::archive::remote::fetch_missing(&inputs)?;
+        let layout = FileLayout::new(&schema, &crate::archive::layout::file_columns(table))?;
+        let group_rows = crate::archive::layout::compaction_group_rows(table);
+        let threads = crate::util::cores();
+        let (mut replaced, mut merged, mut records) = (Vec::new(), Vec::new(), Vec::new());
+        let span = tracing::debug_span!("merge", table, files = inputs.len());
+        for files in merges {
+            let file = span.in_scope(|| {
+                compaction::merge(&dir, &schema, &layout, &files, group_rows, threads)
+            })?;
+            records.push(FileRecord {
+                path: file.path.clone(),
+                bytes: file.bytes,
+                sha256: file.sha256.clone(),
+            });
+            merged.push(compaction::merged_add(file));
+            replaced.extend(files);
         }
-        self.tables.insert(table.to_string(), t);
-        if added > 0 || removed > 0 {
-            crash::point(&format!("after-compact:{table}"));
+        let (added, removed) = (merged.len() as u64, replaced.len() as u64);
+        let gone: Vec<String> = replaced.iter().map(|a| a.path.clone()).collect();
+        let (version, run_id) = (self.version, self.run_id.clone());
+        let t = self.table(table).await?;
+        let v =
+            delta::commit_compaction(table, t, replaced, merged, target_bytes, version, &run_id)
+                .await?;
+        self.files
+            .entry(table.to_string())
+            .or_default()
+            .extend(records);
+        self.removed_files
+            .entry(table.to_string())
+            .or_default()
+            .extend(gone);
+        if let Some(pin) = self.pins.get_mut(table) {
+            pin.delta_version = v;
         }
+        self.touched.insert(table.to_string());
+        crash::point(&format!("after-compact:{table}"));
         Ok((added, removed))
     }
 

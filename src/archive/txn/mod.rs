@@ -17,12 +17,13 @@ mod migrate;
 mod repair;
 mod staging;
 
+use super::datafile::FileLayout;
 use super::lineage::{self, KnownSource, KnownSources, RunRecord};
 use super::lock::WriterLock;
 use super::log::{self, FileRecord, LogEntry, SourceRef, TablePin};
 use super::stage::{record_file, single_partition, StageWriter, FLUSH_ROWS, TARGET_FILE_BYTES};
 pub use super::stage::{row_group_rows, writer_properties, Stage, ROW_GROUP_ROWS};
-use super::{crash, delta, Archive, ArchiveError, Result};
+use super::{compaction, crash, delta, Archive, ArchiveError, Result};
 use crate::schema::{check_batch, tables};
 use crate::util::now_ns;
 use arrow::array::RecordBatch;

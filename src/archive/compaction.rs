@@ -1,0 +1,284 @@
+//! Compaction: which small files of a table merge into which new ones, and the merge itself.
+//!
+//! delta-rs's optimize cannot be told which files to merge: it re-bins every file of a
+//! partition under the target size, so a month of readings compacted mid-month was read and
+//! written again at each later compaction of that month (209 ms on the soak's last night,
+//! against 37 ms for the first). Here a commit's own compaction is tiered by rows: it merges
+//! files of about one size only once enough of them gather, and leaves the files earlier
+//! merges made alone until enough of *those* gather. The `compact` command merges every small
+//! file of a partition, as optimize did. Merged files are written in the order of their rows'
+//! first values (a file's statistics), so a compacted month's row groups follow the days.
+
+use super::datafile::{DataFileWriter, FileLayout, WrittenFile};
+use super::{ArchiveError, Result};
+use crate::schema::TableSchema;
+use arrow::array::{new_null_array, ArrayRef, RecordBatch};
+use deltalake::kernel::Add;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// How a compaction picks the files it merges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pick {
+    /// A tier (files of fewer than [`TIER_RATIO`] times its smallest's rows) is merged once
+    /// it holds `min_files`; each merge makes a file of the next tier.
+    Tiered { min_files: usize },
+    /// Every file under the target size, in each partition holding two or more.
+    Whole,
+}
+
+/// A tier's files hold fewer than this many times the rows of its smallest: the nightly files
+/// of a partition fall in one tier, and a merge of 16 of them in the next.
+pub const TIER_RATIO: i64 = 8;
+
+/// Files to merge into one, in the order their rows are written.
+pub type MergeSet = Vec<Add>;
+
+/// The merges of `adds` (a table version's active files, by decoded path) towards files of
+/// about `target_bytes`: files at or over it are never merged, and no merge holds more than
+/// it. `order_column` is the statistics column whose minimum orders a merge's files.
+pub fn plan(
+    adds: Vec<(String, Add)>,
+    target_bytes: u64,
+    pick: Pick,
+    order_column: Option<&str>,
+) -> Vec<MergeSet> {
+    let target = target_bytes.min(i64::MAX as u64) as i64;
+    let mut partitions: BTreeMap<String, Vec<Add>> = BTreeMap::new();
+    for (path, add) in adds {
+        // A file with a null partition value or a deletion vector is left as it is.
+        if add.size >= target
+            || add.deletion_vector.is_some()
+            || add.partition_values.values().any(Option::is_none)
+        {
+            continue;
+        }
+        let partition = path.rsplit_once('/').map_or("", |(dir, _)| dir).to_string();
+        partitions.entry(partition).or_default().push(add);
+    }
+    let mut out = Vec::new();
+    for (_, mut files) in partitions {
+        files.sort_by_cached_key(|f| (weight(f), f.path.clone()));
+        let tiers: Vec<Vec<Add>> = match pick {
+            Pick::Whole => vec![files],
+            Pick::Tiered { min_files } => {
+                let mut tiers = Vec::new();
+                let mut rest = files.as_slice();
+                while let Some(first) = rest.first() {
+                    let bound = weight(first).max(1).saturating_mul(TIER_RATIO);
+                    let n = rest.iter().take_while(|f| weight(f) < bound).count();
+                    if n >= min_files {
+                        tiers.push(rest[..n].to_vec());
+                    }
+                    rest = &rest[n..];
+                }
+                tiers
+            }
+        };
+        for mut tier in tiers {
+            tier.sort_by_cached_key(|f| (first_value(f, order_column), f.modification_time));
+            let mut bin: MergeSet = Vec::new();
+            let mut bytes = 0i64;
+            for f in tier {
+                if !bin.is_empty() && bytes + f.size > target {
+                    push_merge(&mut out, std::mem::take(&mut bin));
+                    bytes = 0;
+                }
+                bytes += f.size;
+                bin.push(f);
+            }
+            push_merge(&mut out, bin);
+        }
+    }
+    out
+}
+
+fn push_merge(out: &mut Vec<MergeSet>, bin: MergeSet) {
+    if bin.len() >= 2 {
+        out.push(bin);
+    }
+}
+
+fn stats(add: &Add) -> Option<serde_json::Value> {
+    serde_json::from_str(add.stats.as_deref()?).ok()
+}
+
+/// What places a file in a tier: its rows (a small Parquet file is mostly its footer, so a
+/// merge of 16 files of 30 rows is not 8 times the bytes of one), its bytes without statistics.
+fn weight(add: &Add) -> i64 {
+    stats(add)
+        .and_then(|s| s["numRecords"].as_i64())
+        .unwrap_or(add.size)
+}
+
+/// The minimum of `column` a file's statistics give (files without come first).
+fn first_value(add: &Add, column: Option<&str>) -> Option<i64> {
+    stats(add)?["minValues"][column?].as_i64()
+}
+
+/// Writes the rows of `files` (under `table_dir`, in their order) into one new file of
+/// `layout`, in row groups of `group_rows`, its columns encoded on `threads` threads. A file
+/// written by an older schema version lacks the columns added since: they are null.
+pub fn merge(
+    table_dir: &Path,
+    schema: &TableSchema,
+    layout: &FileLayout,
+    files: &[Add],
+    group_rows: usize,
+    threads: usize,
+) -> Result<WrittenFile> {
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+    let partition: Vec<(String, String)> = schema
+        .partition_by
+        .iter()
+        .map(|c| {
+            let value = files[0].partition_values.get(c).cloned().flatten();
+            (c.clone(), value.unwrap_or_default())
+        })
+        .collect();
+    let mut out = DataFileWriter::create_with(table_dir, layout, &partition)?;
+    let file_schema = out.schema().clone();
+    let mut in_group = 0usize;
+    for add in files {
+        let path = table_dir.join(&add.path);
+        let bad = |e: &dyn std::fmt::Display| {
+            ArchiveError::delta(&schema.name, format!("{}: {e}", path.display()))
+        };
+        let file = std::fs::File::open(&path).map_err(|e| ArchiveError::io(&path, e))?;
+        let reader = ParquetRecordBatchReaderBuilder::try_new(file)
+            .and_then(|b| b.with_batch_size(8192).build())
+            .map_err(|e| bad(&e))?;
+        for batch in reader {
+            let batch = batch.map_err(|e| bad(&e))?;
+            let columns = file_schema
+                .fields()
+                .iter()
+                .map(|field| match batch.column_by_name(field.name()) {
+                    Some(c) if c.data_type() == field.data_type() => Ok(c.clone()),
+                    Some(c) => arrow::compute::cast(c, field.data_type()).map_err(|e| bad(&e)),
+                    None => Ok(new_null_array(field.data_type(), batch.num_rows())),
+                })
+                .collect::<Result<Vec<ArrayRef>>>()?;
+            let batch = RecordBatch::try_new(file_schema.clone(), columns).map_err(|e| bad(&e))?;
+            let mut start = 0;
+            while start < batch.num_rows() {
+                if in_group == 0 {
+                    out.begin_group(threads)?;
+                }
+                let n = (group_rows - in_group).min(batch.num_rows() - start);
+                out.write(&batch.slice(start, n))?;
+                (start, in_group) = (start + n, in_group + n);
+                if in_group == group_rows {
+                    out.end_group()?;
+                    in_group = 0;
+                }
+            }
+        }
+    }
+    out.finish()
+}
+
+/// The add action of a merged file (no data change: the same rows in fewer files).
+pub fn merged_add(file: WrittenFile) -> Add {
+    Add {
+        path: file.path,
+        partition_values: file
+            .partition_values
+            .into_iter()
+            .map(|(k, v)| (k, Some(v)))
+            .collect(),
+        size: file.bytes as i64,
+        modification_time: crate::util::now_ns() / 1_000_000,
+        data_change: false,
+        stats: Some(file.stats_json),
+        tags: None,
+        deletion_vector: None,
+        base_row_id: None,
+        default_row_commit_version: None,
+        clustering_provider: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn add(path: &str, size: i64, first_ts: i64) -> (String, Add) {
+        let (dir, _) = path.rsplit_once('/').unwrap_or(("", path));
+        let partition_values = dir
+            .split('/')
+            .filter_map(|kv| kv.split_once('='))
+            .map(|(k, v)| (k.to_string(), Some(v.to_string())))
+            .collect();
+        let rows = size / 10;
+        let stats = format!(r#"{{"numRecords":{rows},"minValues":{{"ts_ns":{first_ts}}}}}"#);
+        let add = Add {
+            path: path.to_string(),
+            partition_values,
+            size,
+            modification_time: 0,
+            data_change: true,
+            stats: Some(stats),
+            tags: None,
+            deletion_vector: None,
+            base_row_id: None,
+            default_row_commit_version: None,
+            clustering_provider: None,
+        };
+        (path.to_string(), add)
+    }
+
+    fn paths(plan: &[MergeSet]) -> Vec<Vec<&str>> {
+        plan.iter()
+            .map(|m| m.iter().map(|a| a.path.as_str()).collect())
+            .collect()
+    }
+
+    #[test]
+    fn a_tier_merges_once_full_and_leaves_the_earlier_merge_alone() {
+        let tiered = Pick::Tiered { min_files: 3 };
+        // A month: one merged file of 16 nights (1600 bytes) and nightly files of ~100.
+        let mut adds = vec![add("m=12/merged.parquet", 1600, 0)];
+        adds.push(add("m=12/d20.parquet", 110, 20));
+        adds.push(add("m=12/d18.parquet", 100, 18));
+        let plan2 = plan(adds.clone(), 1 << 20, tiered, Some("ts_ns"));
+        assert!(plan2.is_empty(), "two nightly files are not a tier yet");
+        adds.push(add("m=12/d19.parquet", 95, 19));
+        adds.push(add("m=11/d30.parquet", 100, 30));
+        let plan3 = plan(adds, 1 << 20, tiered, Some("ts_ns"));
+        // Merged in the order of their first readings; November's one file stays.
+        assert_eq!(
+            paths(&plan3),
+            [["m=12/d18.parquet", "m=12/d19.parquet", "m=12/d20.parquet"]]
+        );
+    }
+
+    #[test]
+    fn merges_of_merges_form_when_their_tier_fills() {
+        let tiered = Pick::Tiered { min_files: 2 };
+        let adds = vec![
+            add("a.parquet", 1000, 2),
+            add("b.parquet", 1200, 1),
+            add("c.parquet", 100, 3),
+        ];
+        // 100 and 1000 are two tiers; only the second holds two files.
+        assert_eq!(
+            paths(&plan(adds, 1 << 20, tiered, Some("ts_ns"))),
+            [["b.parquet", "a.parquet"]]
+        );
+    }
+
+    #[test]
+    fn whole_merges_every_small_file_in_bins_under_the_target() {
+        let adds = vec![
+            add("k=a/1.parquet", 40, 1),
+            add("k=a/2.parquet", 450, 2),
+            add("k=a/3.parquet", 50, 3),
+            add("k=a/big.parquet", 1000, 0),
+            add("k=b/1.parquet", 10, 1),
+        ];
+        let plan = plan(adds, 500, Pick::Whole, Some("ts_ns"));
+        // 40 + 450 fill a bin; 50 alone is no merge; the big file and k=b's one file stay.
+        assert_eq!(paths(&plan), [["k=a/1.parquet", "k=a/2.parquet"]]);
+    }
+}
