@@ -1,13 +1,12 @@
 //! Compaction: which small files of a table merge into which new ones, and the merge itself.
 //!
-//! delta-rs's optimize cannot be told which files to merge: it re-bins every file of a
-//! partition under the target size, so a month of readings compacted mid-month was read and
-//! written again at each later compaction of that month (209 ms on the soak's last night,
-//! against 37 ms for the first). Here a commit's own compaction is tiered by rows: it merges
-//! files of about one size only once enough of them gather, and leaves the files earlier
-//! merges made alone until enough of *those* gather. The `compact` command merges every small
-//! file of a partition, as optimize did. Merged files are written in the order of their rows'
-//! first values (a file's statistics), so a compacted month's row groups follow the days.
+//! florarch merges the files itself rather than through delta-rs's optimize, which cannot be
+//! told which partition to merge: a commit that found one partition with 16 small files had
+//! every partition with two or more rewritten, through a DataFusion plan whose set-up alone
+//! cost 25–35 ms for a lineage table of a few hundred rows (the soak's upkeep nights). Here a
+//! partition is merged when it holds `min_files` small files, and only that partition; its
+//! files are written in the order of their rows' first values (a file's statistics), so a
+//! compacted month's row groups follow its days.
 
 use super::datafile::{DataFileWriter, FileLayout, WrittenFile};
 use super::{ArchiveError, Result};
@@ -17,30 +16,17 @@ use deltalake::kernel::Add;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-/// How a compaction picks the files it merges.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Pick {
-    /// A tier (files of fewer than [`TIER_RATIO`] times its smallest's rows) is merged once
-    /// it holds `min_files`; each merge makes a file of the next tier.
-    Tiered { min_files: usize },
-    /// Every file under the target size, in each partition holding two or more.
-    Whole,
-}
-
-/// A tier's files hold fewer than this many times the rows of its smallest: the nightly files
-/// of a partition fall in one tier, and a merge of 16 of them in the next.
-pub const TIER_RATIO: i64 = 8;
-
 /// Files to merge into one, in the order their rows are written.
 pub type MergeSet = Vec<Add>;
 
 /// The merges of `adds` (a table version's active files, by decoded path) towards files of
-/// about `target_bytes`: files at or over it are never merged, and no merge holds more than
-/// it. `order_column` is the statistics column whose minimum orders a merge's files.
+/// about `target_bytes`: each partition holding `min_files` files under that size has them
+/// merged, into files of at most about that size. `order_column` is the statistics column
+/// whose minimum orders a merge's files.
 pub fn plan(
     adds: Vec<(String, Add)>,
     target_bytes: u64,
-    pick: Pick,
+    min_files: usize,
     order_column: Option<&str>,
 ) -> Vec<MergeSet> {
     let target = target_bytes.min(i64::MAX as u64) as i64;
@@ -58,37 +44,27 @@ pub fn plan(
     }
     let mut out = Vec::new();
     for (_, mut files) in partitions {
-        files.sort_by_cached_key(|f| (weight(f), f.path.clone()));
-        let tiers: Vec<Vec<Add>> = match pick {
-            Pick::Whole => vec![files],
-            Pick::Tiered { min_files } => {
-                let mut tiers = Vec::new();
-                let mut rest = files.as_slice();
-                while let Some(first) = rest.first() {
-                    let bound = weight(first).max(1).saturating_mul(TIER_RATIO);
-                    let n = rest.iter().take_while(|f| weight(f) < bound).count();
-                    if n >= min_files {
-                        tiers.push(rest[..n].to_vec());
-                    }
-                    rest = &rest[n..];
-                }
-                tiers
-            }
-        };
-        for mut tier in tiers {
-            tier.sort_by_cached_key(|f| (first_value(f, order_column), f.modification_time));
-            let mut bin: MergeSet = Vec::new();
-            let mut bytes = 0i64;
-            for f in tier {
-                if !bin.is_empty() && bytes + f.size > target {
-                    push_merge(&mut out, std::mem::take(&mut bin));
-                    bytes = 0;
-                }
-                bytes += f.size;
-                bin.push(f);
-            }
-            push_merge(&mut out, bin);
+        if files.len() < min_files.max(2) {
+            continue;
         }
+        files.sort_by_cached_key(|f| {
+            (
+                first_value(f, order_column),
+                f.modification_time,
+                f.path.clone(),
+            )
+        });
+        let mut bin: MergeSet = Vec::new();
+        let mut bytes = 0i64;
+        for f in files {
+            if !bin.is_empty() && bytes + f.size > target {
+                push_merge(&mut out, std::mem::take(&mut bin));
+                bytes = 0;
+            }
+            bytes += f.size;
+            bin.push(f);
+        }
+        push_merge(&mut out, bin);
     }
     out
 }
@@ -99,21 +75,10 @@ fn push_merge(out: &mut Vec<MergeSet>, bin: MergeSet) {
     }
 }
 
-fn stats(add: &Add) -> Option<serde_json::Value> {
-    serde_json::from_str(add.stats.as_deref()?).ok()
-}
-
-/// What places a file in a tier: its rows (a small Parquet file is mostly its footer, so a
-/// merge of 16 files of 30 rows is not 8 times the bytes of one), its bytes without statistics.
-fn weight(add: &Add) -> i64 {
-    stats(add)
-        .and_then(|s| s["numRecords"].as_i64())
-        .unwrap_or(add.size)
-}
-
 /// The minimum of `column` a file's statistics give (files without come first).
 fn first_value(add: &Add, column: Option<&str>) -> Option<i64> {
-    stats(add)?["minValues"][column?].as_i64()
+    let stats: serde_json::Value = serde_json::from_str(add.stats.as_deref()?).ok()?;
+    stats["minValues"][column?].as_i64()
 }
 
 /// Writes the rows of `files` (under `table_dir`, in their order) into one new file of
@@ -178,27 +143,6 @@ pub fn merge(
     out.finish()
 }
 
-/// The add action of a merged file (no data change: the same rows in fewer files).
-pub fn merged_add(file: WrittenFile) -> Add {
-    Add {
-        path: file.path,
-        partition_values: file
-            .partition_values
-            .into_iter()
-            .map(|(k, v)| (k, Some(v)))
-            .collect(),
-        size: file.bytes as i64,
-        modification_time: crate::util::now_ns() / 1_000_000,
-        data_change: false,
-        stats: Some(file.stats_json),
-        tags: None,
-        deletion_vector: None,
-        base_row_id: None,
-        default_row_commit_version: None,
-        clustering_provider: None,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -210,8 +154,7 @@ mod tests {
             .filter_map(|kv| kv.split_once('='))
             .map(|(k, v)| (k.to_string(), Some(v.to_string())))
             .collect();
-        let rows = size / 10;
-        let stats = format!(r#"{{"numRecords":{rows},"minValues":{{"ts_ns":{first_ts}}}}}"#);
+        let stats = format!(r#"{{"numRecords":1,"minValues":{{"ts_ns":{first_ts}}}}}"#);
         let add = Add {
             path: path.to_string(),
             partition_values,
@@ -235,41 +178,28 @@ mod tests {
     }
 
     #[test]
-    fn a_tier_merges_once_full_and_leaves_the_earlier_merge_alone() {
-        let tiered = Pick::Tiered { min_files: 3 };
-        // A month: one merged file of 16 nights (1600 bytes) and nightly files of ~100.
+    fn a_partition_merges_once_it_holds_min_files_in_the_order_of_its_rows() {
+        // December: a merge of 16 nights and two nightly files; November one file.
         let mut adds = vec![add("m=12/merged.parquet", 1600, 0)];
         adds.push(add("m=12/d20.parquet", 110, 20));
         adds.push(add("m=12/d18.parquet", 100, 18));
-        let plan2 = plan(adds.clone(), 1 << 20, tiered, Some("ts_ns"));
-        assert!(plan2.is_empty(), "two nightly files are not a tier yet");
-        adds.push(add("m=12/d19.parquet", 95, 19));
         adds.push(add("m=11/d30.parquet", 100, 30));
-        let plan3 = plan(adds, 1 << 20, tiered, Some("ts_ns"));
-        // Merged in the order of their first readings; November's one file stays.
+        assert!(plan(adds.clone(), 1 << 20, 4, Some("ts_ns")).is_empty());
+        adds.push(add("m=12/d19.parquet", 95, 19));
+        // Four files in December: merged, the earlier merge first; November's one stays.
         assert_eq!(
-            paths(&plan3),
-            [["m=12/d18.parquet", "m=12/d19.parquet", "m=12/d20.parquet"]]
+            paths(&plan(adds, 1 << 20, 4, Some("ts_ns"))),
+            [[
+                "m=12/merged.parquet",
+                "m=12/d18.parquet",
+                "m=12/d19.parquet",
+                "m=12/d20.parquet"
+            ]]
         );
     }
 
     #[test]
-    fn merges_of_merges_form_when_their_tier_fills() {
-        let tiered = Pick::Tiered { min_files: 2 };
-        let adds = vec![
-            add("a.parquet", 1000, 2),
-            add("b.parquet", 1200, 1),
-            add("c.parquet", 100, 3),
-        ];
-        // 100 and 1000 are two tiers; only the second holds two files.
-        assert_eq!(
-            paths(&plan(adds, 1 << 20, tiered, Some("ts_ns"))),
-            [["b.parquet", "a.parquet"]]
-        );
-    }
-
-    #[test]
-    fn whole_merges_every_small_file_in_bins_under_the_target() {
+    fn every_small_file_merges_in_bins_under_the_target() {
         let adds = vec![
             add("k=a/1.parquet", 40, 1),
             add("k=a/2.parquet", 450, 2),
@@ -277,8 +207,21 @@ mod tests {
             add("k=a/big.parquet", 1000, 0),
             add("k=b/1.parquet", 10, 1),
         ];
-        let plan = plan(adds, 500, Pick::Whole, Some("ts_ns"));
+        let plan = plan(adds, 500, 2, Some("ts_ns"));
         // 40 + 450 fill a bin; 50 alone is no merge; the big file and k=b's one file stay.
         assert_eq!(paths(&plan), [["k=a/1.parquet", "k=a/2.parquet"]]);
+    }
+
+    #[test]
+    fn files_without_statistics_merge_in_the_order_they_were_added() {
+        let mut adds = vec![add("b.parquet", 10, 0), add("a.parquet", 10, 0)];
+        for (i, (_, a)) in adds.iter_mut().enumerate() {
+            a.stats = None;
+            a.modification_time = i as i64;
+        }
+        assert_eq!(
+            paths(&plan(adds, 500, 2, Some("ts_ns"))),
+            [["b.parquet", "a.parquet"]]
+        );
     }
 }

@@ -57,6 +57,30 @@ pub struct WrittenFile {
     pub stats_json: String,
 }
 
+impl WrittenFile {
+    /// The file's add action; `data_change` false for a compaction's (the same rows in fewer
+    /// files).
+    pub fn into_add(self, data_change: bool) -> deltalake::kernel::Add {
+        deltalake::kernel::Add {
+            path: self.path,
+            partition_values: self
+                .partition_values
+                .into_iter()
+                .map(|(k, v)| (k, Some(v)))
+                .collect(),
+            size: self.bytes as i64,
+            modification_time: crate::util::now_ns() / 1_000_000,
+            data_change,
+            stats: Some(self.stats_json),
+            tags: None,
+            deletion_vector: None,
+            base_row_id: None,
+            default_row_commit_version: None,
+            clustering_provider: None,
+        }
+    }
+}
+
 /// Counts and hashes what goes through it.
 struct HashingFile {
     file: std::io::BufWriter<std::fs::File>,

@@ -37,9 +37,7 @@ pub async fn compact(
     let mut txn = Txn::begin(archive, opts).await?;
     let mut out = std::collections::BTreeMap::new();
     for t in names {
-        let (files_added, files_removed) = txn
-            .compact(&t, target_bytes, super::compaction::Pick::Whole)
-            .await?;
+        let (files_added, files_removed) = txn.compact(&t, target_bytes, 2).await?;
         out.insert(
             t,
             Compacted {

@@ -4,8 +4,8 @@
 use super::*;
 use tracing::Instrument;
 
-/// Files of one size tier a partition may hold before a commit that wrote to its table
-/// merges them (compaction merges files within a partition only).
+/// Small files a partition may hold before a commit that wrote to its table compacts them
+/// (compaction merges files within a partition only).
 const SMALL_FILES: usize = 16;
 /// Tables compacted that way, each towards its file size (a file this large is not small).
 /// The lineage tables are small whole; appended records grow by a file per source, and a
@@ -144,10 +144,7 @@ impl<'a> Txn<'a> {
     async fn compact_small_files(&mut self) -> Result<()> {
         for (table, target_bytes) in COMPACTED {
             if self.touched.contains(table) {
-                let pick = compaction::Pick::Tiered {
-                    min_files: SMALL_FILES,
-                };
-                self.compact(table, target_bytes, pick).await?;
+                self.compact(table, target_bytes, SMALL_FILES).await?;
             }
         }
         Ok(())

@@ -129,23 +129,7 @@ impl<'a> Txn<'a> {
                         sha256: f.sha256.clone(),
                     },
                 );
-                entry.0.push(Add {
-                    path: f.path,
-                    partition_values: f
-                        .partition_values
-                        .into_iter()
-                        .map(|(k, v)| (k, Some(v)))
-                        .collect(),
-                    size: f.bytes as i64,
-                    modification_time: now_ns() / 1_000_000,
-                    data_change: true,
-                    stats: Some(f.stats_json),
-                    tags: None,
-                    deletion_vector: None,
-                    base_row_id: None,
-                    default_row_commit_version: None,
-                    clustering_provider: None,
-                });
+                entry.0.push(f.into_add(true));
             }
         }
         for (table, (adds, rows)) in writers {
