@@ -1,32 +1,61 @@
 //! Compaction: which small files of a table merge into which new ones, and the merge itself.
 //!
 //! florarch merges the files itself rather than through delta-rs's optimize, which cannot be
-//! told which partition to merge: a commit that found one partition with 16 small files had
-//! every partition with two or more rewritten, through a DataFusion plan whose set-up alone
-//! cost 25–35 ms for a lineage table of a few hundred rows (the soak's upkeep nights). Here a
-//! partition is merged when it holds `min_files` small files, and only that partition; its
-//! files are written in the order of their rows' first values (a file's statistics), so a
-//! compacted month's row groups follow its days.
+//! told which files to merge: a commit that found one partition with 16 small files had every
+//! partition with two or more rewritten, each with every file under the target size, through
+//! a DataFusion plan whose set-up alone cost 25–35 ms for a lineage table of a few hundred
+//! rows; and a month of readings compacted mid-month was read and written again at the
+//! month's second compaction (209 ms on the soak's last night).
+//!
+//! A commit's own compaction is tiered by rows: in a partition the commit wrote, files of
+//! about one size are merged once 16 of them gather, and the files earlier merges made are
+//! left alone until 16 of *those* gather. A partition the commit did not write (a month gone
+//! by) has its lowest tier merged once, when a higher tier exists, so that it is left as a
+//! few merges, not a merge and 15 nightly files. The `compact` command merges every small
+//! file of a partition, as optimize did. Merged files are written in the order of their rows'
+//! first values (a file's statistics), so a compacted month's row groups follow its days.
 
 use super::datafile::{DataFileWriter, FileLayout, WrittenFile};
 use super::{ArchiveError, Result};
 use crate::schema::TableSchema;
 use arrow::array::{new_null_array, ArrayRef, RecordBatch};
 use deltalake::kernel::Add;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
+
+/// How a compaction picks the files it merges.
+#[derive(Debug, Clone, Copy)]
+pub enum Pick<'a> {
+    /// A commit's upkeep: in the partitions in `written` (their folders, relative to the
+    /// table's), a tier (files of fewer than [`TIER_RATIO`] times its smallest's rows) is
+    /// merged once it holds `min_files`; in any other, the lowest tier once a higher exists.
+    Tiered {
+        min_files: usize,
+        written: &'a BTreeSet<String>,
+    },
+    /// Every file under the target size, in each partition holding two or more.
+    Whole,
+}
+
+/// A tier's files hold fewer than this many times the rows of its smallest: the nightly files
+/// of a partition fall in one tier, and a merge of 16 of them in the next.
+pub const TIER_RATIO: i64 = 8;
 
 /// Files to merge into one, in the order their rows are written.
 pub type MergeSet = Vec<Add>;
 
+/// The partition folder of a file's path relative to its table ("" when unpartitioned).
+pub fn partition_of(path: &str) -> &str {
+    path.rsplit_once('/').map_or("", |(dir, _)| dir)
+}
+
 /// The merges of `adds` (a table version's active files, by decoded path) towards files of
-/// about `target_bytes`: each partition holding `min_files` files under that size has them
-/// merged, into files of at most about that size. `order_column` is the statistics column
-/// whose minimum orders a merge's files.
+/// about `target_bytes`: files at or over it are never merged, and no merge holds more than
+/// it. `order_column` is the statistics column whose minimum orders a merge's files.
 pub fn plan(
     adds: Vec<(String, Add)>,
     target_bytes: u64,
-    min_files: usize,
+    pick: Pick<'_>,
     order_column: Option<&str>,
 ) -> Vec<MergeSet> {
     let target = target_bytes.min(i64::MAX as u64) as i64;
@@ -39,34 +68,62 @@ pub fn plan(
         {
             continue;
         }
-        let partition = path.rsplit_once('/').map_or("", |(dir, _)| dir).to_string();
-        partitions.entry(partition).or_default().push(add);
+        partitions
+            .entry(partition_of(&path).to_string())
+            .or_default()
+            .push(add);
     }
     let mut out = Vec::new();
-    for (_, mut files) in partitions {
-        if files.len() < min_files.max(2) {
-            continue;
-        }
-        files.sort_by_cached_key(|f| {
-            (
-                first_value(f, order_column),
-                f.modification_time,
-                f.path.clone(),
-            )
-        });
-        let mut bin: MergeSet = Vec::new();
-        let mut bytes = 0i64;
-        for f in files {
-            if !bin.is_empty() && bytes + f.size > target {
-                push_merge(&mut out, std::mem::take(&mut bin));
-                bytes = 0;
+    for (partition, files) in partitions {
+        let chosen: Vec<Vec<Add>> = match pick {
+            Pick::Whole => vec![files],
+            Pick::Tiered { min_files, written } => {
+                let tiers = tiers(files);
+                if written.contains(&partition) {
+                    tiers.into_iter().filter(|t| t.len() >= min_files).collect()
+                } else if tiers.len() > 1 {
+                    tiers.into_iter().take(1).collect()
+                } else {
+                    vec![]
+                }
             }
-            bytes += f.size;
-            bin.push(f);
+        };
+        for mut files in chosen {
+            files.sort_by_cached_key(|f| {
+                (
+                    first_value(f, order_column),
+                    f.modification_time,
+                    f.path.clone(),
+                )
+            });
+            let mut bin: MergeSet = Vec::new();
+            let mut bytes = 0i64;
+            for f in files {
+                if !bin.is_empty() && bytes + f.size > target {
+                    push_merge(&mut out, std::mem::take(&mut bin));
+                    bytes = 0;
+                }
+                bytes += f.size;
+                bin.push(f);
+            }
+            push_merge(&mut out, bin);
         }
-        push_merge(&mut out, bin);
     }
     out
+}
+
+/// A partition's files in tiers, the lowest first.
+fn tiers(mut files: Vec<Add>) -> Vec<Vec<Add>> {
+    files.sort_by_cached_key(|f| (weight(f), f.path.clone()));
+    let mut tiers = Vec::new();
+    let mut rest = files.as_slice();
+    while let Some(first) = rest.first() {
+        let bound = weight(first).max(1).saturating_mul(TIER_RATIO);
+        let n = rest.iter().take_while(|f| weight(f) < bound).count();
+        tiers.push(rest[..n].to_vec());
+        rest = &rest[n..];
+    }
+    tiers
 }
 
 fn push_merge(out: &mut Vec<MergeSet>, bin: MergeSet) {
@@ -75,10 +132,21 @@ fn push_merge(out: &mut Vec<MergeSet>, bin: MergeSet) {
     }
 }
 
+fn stats(add: &Add) -> Option<serde_json::Value> {
+    serde_json::from_str(add.stats.as_deref()?).ok()
+}
+
+/// What places a file in a tier: its rows (a small Parquet file is mostly its footer, so a
+/// merge of 16 files of 30 rows is not 8 times the bytes of one), its bytes without statistics.
+fn weight(add: &Add) -> i64 {
+    stats(add)
+        .and_then(|s| s["numRecords"].as_i64())
+        .unwrap_or(add.size)
+}
+
 /// The minimum of `column` a file's statistics give (files without come first).
 fn first_value(add: &Add, column: Option<&str>) -> Option<i64> {
-    let stats: serde_json::Value = serde_json::from_str(add.stats.as_deref()?).ok()?;
-    stats["minValues"][column?].as_i64()
+    stats(add)?["minValues"][column?].as_i64()
 }
 
 /// Writes the rows of `files` (under `table_dir`, in their order) into one new file of
@@ -154,7 +222,8 @@ mod tests {
             .filter_map(|kv| kv.split_once('='))
             .map(|(k, v)| (k.to_string(), Some(v.to_string())))
             .collect();
-        let stats = format!(r#"{{"numRecords":1,"minValues":{{"ts_ns":{first_ts}}}}}"#);
+        let rows = size / 10;
+        let stats = format!(r#"{{"numRecords":{rows},"minValues":{{"ts_ns":{first_ts}}}}}"#);
         let add = Add {
             path: path.to_string(),
             partition_values,
@@ -177,29 +246,76 @@ mod tests {
             .collect()
     }
 
+    fn written(partitions: &[&str]) -> BTreeSet<String> {
+        partitions.iter().map(|p| p.to_string()).collect()
+    }
+
     #[test]
-    fn a_partition_merges_once_it_holds_min_files_in_the_order_of_its_rows() {
-        // December: a merge of 16 nights and two nightly files; November one file.
+    fn a_tier_merges_once_full_and_leaves_the_earlier_merge_alone() {
+        let open = written(&["m=12"]);
+        let tiered = Pick::Tiered {
+            min_files: 3,
+            written: &open,
+        };
+        // A month: one merge of 16 nights (160 rows) and nightly files of ~10 rows.
         let mut adds = vec![add("m=12/merged.parquet", 1600, 0)];
         adds.push(add("m=12/d20.parquet", 110, 20));
         adds.push(add("m=12/d18.parquet", 100, 18));
-        adds.push(add("m=11/d30.parquet", 100, 30));
-        assert!(plan(adds.clone(), 1 << 20, 4, Some("ts_ns")).is_empty());
+        assert!(plan(adds.clone(), 1 << 20, tiered, Some("ts_ns")).is_empty());
         adds.push(add("m=12/d19.parquet", 95, 19));
-        // Four files in December: merged, the earlier merge first; November's one stays.
+        // Merged in the order of their first readings, the earlier merge left alone.
         assert_eq!(
-            paths(&plan(adds, 1 << 20, 4, Some("ts_ns"))),
-            [[
-                "m=12/merged.parquet",
-                "m=12/d18.parquet",
-                "m=12/d19.parquet",
-                "m=12/d20.parquet"
-            ]]
+            paths(&plan(adds, 1 << 20, tiered, Some("ts_ns"))),
+            [["m=12/d18.parquet", "m=12/d19.parquet", "m=12/d20.parquet"]]
         );
     }
 
     #[test]
-    fn every_small_file_merges_in_bins_under_the_target() {
+    fn a_partition_gone_by_has_its_lowest_tier_merged_once() {
+        let open = written(&["m=01"]);
+        let tiered = Pick::Tiered {
+            min_files: 16,
+            written: &open,
+        };
+        // December after the year's turn: a merge and two nightly files; November a merge
+        // and one; October two merges of one tier. Only December's two merge.
+        let adds = vec![
+            add("m=12/merged.parquet", 1600, 0),
+            add("m=12/d31.parquet", 100, 31),
+            add("m=12/d30.parquet", 100, 30),
+            add("m=11/merged.parquet", 1600, 0),
+            add("m=11/d30.parquet", 100, 30),
+            add("m=10/a.parquet", 1600, 0),
+            add("m=10/b.parquet", 1500, 16),
+            add("m=01/d01.parquet", 100, 1),
+        ];
+        assert_eq!(
+            paths(&plan(adds, 1 << 20, tiered, Some("ts_ns"))),
+            [["m=12/d30.parquet", "m=12/d31.parquet"]]
+        );
+    }
+
+    #[test]
+    fn merges_of_merges_form_when_their_tier_fills() {
+        let open = written(&[""]);
+        let tiered = Pick::Tiered {
+            min_files: 2,
+            written: &open,
+        };
+        let adds = vec![
+            add("a.parquet", 1000, 2),
+            add("b.parquet", 1200, 1),
+            add("c.parquet", 100, 3),
+        ];
+        // 10 rows and 100 are two tiers; only the second holds two files.
+        assert_eq!(
+            paths(&plan(adds, 1 << 20, tiered, Some("ts_ns"))),
+            [["b.parquet", "a.parquet"]]
+        );
+    }
+
+    #[test]
+    fn whole_merges_every_small_file_in_bins_under_the_target() {
         let adds = vec![
             add("k=a/1.parquet", 40, 1),
             add("k=a/2.parquet", 450, 2),
@@ -207,7 +323,7 @@ mod tests {
             add("k=a/big.parquet", 1000, 0),
             add("k=b/1.parquet", 10, 1),
         ];
-        let plan = plan(adds, 500, 2, Some("ts_ns"));
+        let plan = plan(adds, 500, Pick::Whole, Some("ts_ns"));
         // 40 + 450 fill a bin; 50 alone is no merge; the big file and k=b's one file stay.
         assert_eq!(paths(&plan), [["k=a/1.parquet", "k=a/2.parquet"]]);
     }
@@ -220,7 +336,7 @@ mod tests {
             a.modification_time = i as i64;
         }
         assert_eq!(
-            paths(&plan(adds, 500, 2, Some("ts_ns"))),
+            paths(&plan(adds, 500, Pick::Whole, Some("ts_ns"))),
             [["b.parquet", "a.parquet"]]
         );
     }

@@ -37,7 +37,9 @@ pub async fn compact(
     let mut txn = Txn::begin(archive, opts).await?;
     let mut out = std::collections::BTreeMap::new();
     for t in names {
-        let (files_added, files_removed) = txn.compact(&t, target_bytes, 2).await?;
+        let (files_added, files_removed) = txn
+            .compact(&t, target_bytes, super::compaction::Pick::Whole)
+            .await?;
         out.insert(
             t,
             Compacted {

@@ -483,9 +483,11 @@ fn a_long_life_keeps_runs_cheap_copies_recorded_checkpoints_and_lineage_compacte
 }
 
 /// Hourly logs of one day land in one partition of `sensor_readings`: the commit after which
-/// it holds 16 small files compacts them, and the versions before read as they did; once 15
-/// more join that merge, the 16 are merged again, and no other partition is touched. A query
-/// bounded by `ts_ns` opens only the files whose statistics allow it, with the same result.
+/// it holds 16 small files compacts them, and the versions before read as they did; the next
+/// 16 are merged into a file of their own, the first merge left as it is (a merge is never
+/// rewritten with small files). A query bounded by `ts_ns` opens only the files whose
+/// statistics allow it, with the same result. Once the month is over, the next month's first
+/// commit merges its remaining small files once.
 #[test]
 fn hourly_logs_are_compacted_in_their_day_and_a_bounded_query_opens_only_its_files() {
     let d = tempfile::tempdir().unwrap();
@@ -531,22 +533,15 @@ fn hourly_logs_are_compacted_in_their_day_and_a_bounded_query_opens_only_its_fil
         versions.push(r["archive_version"].as_u64().unwrap());
     }
     // 15 files after 15 runs; the 16th run's commit compacted the day's 16 into one, the
-    // 31st that one and the 15 after it.
+    // 32nd the next 16 into another, leaving the first as it was.
     let at = |v: u64| florarch::archive::AsOf::Version(v);
     assert_eq!(partition_files(&at(versions[14])).len(), 15);
     let first = partition_files(&at(versions[15]));
     assert_eq!(first.len(), 1);
-    let before = partition_files(&at(versions[29]));
-    assert_eq!(before.len(), 15);
-    assert!(before.contains(&first[0]), "{before:?} lost {first:?}");
-    let second = partition_files(&at(versions[30]));
-    assert_eq!(second.len(), 1, "{second:?}");
-    assert_ne!(second, first);
-    let v30 = versions[30].to_string();
-    assert_eq!(
-        scalar(&archive, "SELECT count(*) FROM sensor_readings", Some(&v30)),
-        31.0 * 60.0
-    );
+    assert_eq!(partition_files(&at(versions[30])).len(), 16);
+    let second = partition_files(&at(versions[31]));
+    assert_eq!(second.len(), 2, "{second:?}");
+    assert!(second.contains(&first[0]), "{second:?} lost {first:?}");
     assert_eq!(partition_files(&florarch::archive::AsOf::Head).len(), 3);
     assert_eq!(
         scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
@@ -580,4 +575,16 @@ fn hourly_logs_are_compacted_in_their_day_and_a_bounded_query_opens_only_its_fil
     assert_eq!(plans[0].files.len(), 6);
     assert_eq!(scalar(&archive, &bounded, None), 2.0 * 60.0);
     assert_eq!(scalar(&archive, &unbounded, None), 2.0 * 60.0);
+    // December: November's two merges stay, its four small files become a third.
+    let november = partition_files(&florarch::archive::AsOf::Head);
+    log("dec.csv", day0 + 30 * 86_400);
+    report(&run(&pipeline, &["--json"]));
+    let now = partition_files(&florarch::archive::AsOf::Head);
+    let kept: Vec<_> = now.iter().filter(|f| november.contains(f)).collect();
+    assert_eq!((november.len(), now.len(), kept.len()), (6, 4, 2), "{now:?}");
+    assert_eq!(
+        scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
+        37.0 * 60.0
+    );
+    ok(&archive, &["verify"], 0);
 }

@@ -4,8 +4,8 @@
 use super::*;
 use tracing::Instrument;
 
-/// Small files a partition may hold before a commit that wrote to its table compacts them
-/// (compaction merges files within a partition only).
+/// Files of one tier a partition may hold before a commit that wrote to it merges them
+/// (compaction merges files within a partition only; see `archive::compaction`).
 const SMALL_FILES: usize = 16;
 /// Tables compacted that way, each towards its file size (a file this large is not small).
 /// The lineage tables are small whole; appended records grow by a file per source, and a
@@ -143,9 +143,22 @@ impl<'a> Txn<'a> {
     /// the same after years as in the first weeks (the soak benchmark).
     async fn compact_small_files(&mut self) -> Result<()> {
         for (table, target_bytes) in COMPACTED {
-            if self.touched.contains(table) {
-                self.compact(table, target_bytes, SMALL_FILES).await?;
+            if !self.touched.contains(table) {
+                continue;
             }
+            // The partitions this commit wrote (its files so far are all added ones).
+            let written: std::collections::BTreeSet<String> = self
+                .files
+                .get(table)
+                .into_iter()
+                .flatten()
+                .map(|f| compaction::partition_of(&f.path).to_string())
+                .collect();
+            let pick = compaction::Pick::Tiered {
+                min_files: SMALL_FILES,
+                written: &written,
+            };
+            self.compact(table, target_bytes, pick).await?;
         }
         Ok(())
     }

@@ -4,15 +4,15 @@
 use super::*;
 
 impl<'a> Txn<'a> {
-    /// Merges the small files of each partition of a table that holds `min_files` of them into
-    /// files of about `target_bytes` (see [`crate::archive::compaction`]). Time travel is kept:
-    /// removed files stay on disk and earlier versions still read them. Returns the numbers of
-    /// files added and removed.
+    /// Merges the small files of a table that `pick` picks into files of about
+    /// `target_bytes` (see [`crate::archive::compaction`]). Time travel is kept: removed files
+    /// stay on disk and earlier versions still read them. Returns the numbers of files added
+    /// and removed.
     pub async fn compact(
         &mut self,
         table: &str,
         target_bytes: u64,
-        min_files: usize,
+        pick: compaction::Pick<'_>,
     ) -> Result<(u64, u64)> {
         let schema = self.archive.schemas().get(table)?.clone();
         let order_column = schema
@@ -21,7 +21,7 @@ impl<'a> Txn<'a> {
             .and_then(|c| c.first().cloned());
         let t = self.table(table).await?;
         let adds = delta::active_adds(table, t).await?;
-        let merges = compaction::plan(adds, target_bytes, min_files, order_column.as_deref());
+        let merges = compaction::plan(adds, target_bytes, pick, order_column.as_deref());
         if merges.is_empty() {
             return Ok((0, 0));
         }
