@@ -581,7 +581,11 @@ fn hourly_logs_are_compacted_in_their_day_and_a_bounded_query_opens_only_its_fil
     report(&run(&pipeline, &["--json"]));
     let now = partition_files(&florarch::archive::AsOf::Head);
     let kept: Vec<_> = now.iter().filter(|f| november.contains(f)).collect();
-    assert_eq!((november.len(), now.len(), kept.len()), (6, 4, 2), "{now:?}");
+    assert_eq!(
+        (november.len(), now.len(), kept.len()),
+        (6, 4, 2),
+        "{now:?}"
+    );
     assert_eq!(
         scalar(&archive, "SELECT count(*) FROM sensor_readings", None),
         37.0 * 60.0
