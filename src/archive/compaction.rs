@@ -59,7 +59,7 @@ pub fn plan(
     order_column: Option<&str>,
 ) -> Vec<MergeSet> {
     let target = target_bytes.min(i64::MAX as u64) as i64;
-    let mut partitions: BTreeMap<String, Vec<Add>> = BTreeMap::new();
+    let mut partitions: BTreeMap<String, Vec<Candidate>> = BTreeMap::new();
     for (path, add) in adds {
         // A file with a null partition value or a deletion vector is left as it is.
         if add.size >= target
@@ -71,11 +71,11 @@ pub fn plan(
         partitions
             .entry(partition_of(&path).to_string())
             .or_default()
-            .push(add);
+            .push(Candidate::new(add, order_column));
     }
     let mut out = Vec::new();
     for (partition, files) in partitions {
-        let chosen: Vec<Vec<Add>> = match pick {
+        let chosen: Vec<Vec<Candidate>> = match pick {
             Pick::Whole => vec![files],
             Pick::Tiered { min_files, written } => {
                 let tiers = tiers(files);
@@ -89,22 +89,22 @@ pub fn plan(
             }
         };
         for mut files in chosen {
-            files.sort_by_cached_key(|f| {
-                (
-                    first_value(f, order_column),
-                    f.modification_time,
-                    f.path.clone(),
-                )
+            files.sort_by(|a, b| {
+                (a.first, a.add.modification_time, &a.add.path).cmp(&(
+                    b.first,
+                    b.add.modification_time,
+                    &b.add.path,
+                ))
             });
             let mut bin: MergeSet = Vec::new();
             let mut bytes = 0i64;
             for f in files {
-                if !bin.is_empty() && bytes + f.size > target {
+                if !bin.is_empty() && bytes + f.add.size > target {
                     push_merge(&mut out, std::mem::take(&mut bin));
                     bytes = 0;
                 }
-                bytes += f.size;
-                bin.push(f);
+                bytes += f.add.size;
+                bin.push(f.add);
             }
             push_merge(&mut out, bin);
         }
@@ -112,16 +112,45 @@ pub fn plan(
     out
 }
 
+/// A file that may be merged, with what its statistics say (read once).
+struct Candidate {
+    add: Add,
+    /// What places it in a tier: its rows (a small Parquet file is mostly its footer, so a
+    /// merge of 16 files of 30 rows is not 8 times the bytes of one), its bytes without
+    /// statistics.
+    rows: i64,
+    /// The minimum of the order column (files without come first).
+    first: Option<i64>,
+}
+
+impl Candidate {
+    fn new(add: Add, order_column: Option<&str>) -> Candidate {
+        let stats: Option<serde_json::Value> = add
+            .stats
+            .as_deref()
+            .and_then(|s| serde_json::from_str(s).ok());
+        let rows = stats.as_ref().and_then(|s| s["numRecords"].as_i64());
+        let first = stats
+            .as_ref()
+            .zip(order_column)
+            .and_then(|(s, c)| s["minValues"][c].as_i64());
+        Candidate {
+            rows: rows.unwrap_or(add.size),
+            first,
+            add,
+        }
+    }
+}
+
 /// A partition's files in tiers, the lowest first.
-fn tiers(mut files: Vec<Add>) -> Vec<Vec<Add>> {
-    files.sort_by_cached_key(|f| (weight(f), f.path.clone()));
+fn tiers(mut files: Vec<Candidate>) -> Vec<Vec<Candidate>> {
+    files.sort_by(|a, b| (a.rows, &a.add.path).cmp(&(b.rows, &b.add.path)));
     let mut tiers = Vec::new();
-    let mut rest = files.as_slice();
-    while let Some(first) = rest.first() {
-        let bound = weight(first).max(1).saturating_mul(TIER_RATIO);
-        let n = rest.iter().take_while(|f| weight(f) < bound).count();
-        tiers.push(rest[..n].to_vec());
-        rest = &rest[n..];
+    while let Some(first) = files.first() {
+        let bound = first.rows.max(1).saturating_mul(TIER_RATIO);
+        let n = files.iter().take_while(|f| f.rows < bound).count();
+        let rest = files.split_off(n);
+        tiers.push(std::mem::replace(&mut files, rest));
     }
     tiers
 }
@@ -130,23 +159,6 @@ fn push_merge(out: &mut Vec<MergeSet>, bin: MergeSet) {
     if bin.len() >= 2 {
         out.push(bin);
     }
-}
-
-fn stats(add: &Add) -> Option<serde_json::Value> {
-    serde_json::from_str(add.stats.as_deref()?).ok()
-}
-
-/// What places a file in a tier: its rows (a small Parquet file is mostly its footer, so a
-/// merge of 16 files of 30 rows is not 8 times the bytes of one), its bytes without statistics.
-fn weight(add: &Add) -> i64 {
-    stats(add)
-        .and_then(|s| s["numRecords"].as_i64())
-        .unwrap_or(add.size)
-}
-
-/// The minimum of `column` a file's statistics give (files without come first).
-fn first_value(add: &Add, column: Option<&str>) -> Option<i64> {
-    stats(add)?["minValues"][column?].as_i64()
 }
 
 /// Writes the rows of `files` (under `table_dir`, in their order) into one new file of
@@ -250,13 +262,14 @@ mod tests {
         partitions.iter().map(|p| p.to_string()).collect()
     }
 
+    fn tiered(min_files: usize, written: &BTreeSet<String>) -> Pick<'_> {
+        Pick::Tiered { min_files, written }
+    }
+
     #[test]
     fn a_tier_merges_once_full_and_leaves_the_earlier_merge_alone() {
         let open = written(&["m=12"]);
-        let tiered = Pick::Tiered {
-            min_files: 3,
-            written: &open,
-        };
+        let tiered = tiered(3, &open);
         // A month: one merge of 16 nights (160 rows) and nightly files of ~10 rows.
         let mut adds = vec![add("m=12/merged.parquet", 1600, 0)];
         adds.push(add("m=12/d20.parquet", 110, 20));
@@ -273,10 +286,7 @@ mod tests {
     #[test]
     fn a_partition_gone_by_has_its_lowest_tier_merged_once() {
         let open = written(&["m=01"]);
-        let tiered = Pick::Tiered {
-            min_files: 16,
-            written: &open,
-        };
+        let tiered = tiered(16, &open);
         // December after the year's turn: a merge and two nightly files; November a merge
         // and one; October two merges of one tier. Only December's two merge.
         let adds = vec![
@@ -298,10 +308,7 @@ mod tests {
     #[test]
     fn merges_of_merges_form_when_their_tier_fills() {
         let open = written(&[""]);
-        let tiered = Pick::Tiered {
-            min_files: 2,
-            written: &open,
-        };
+        let tiered = tiered(2, &open);
         let adds = vec![
             add("a.parquet", 1000, 2),
             add("b.parquet", 1200, 1),

@@ -14,7 +14,8 @@ impl<'a> Txn<'a> {
         target_bytes: u64,
         pick: compaction::Pick<'_>,
     ) -> Result<(u64, u64)> {
-        let schema = self.archive.schemas().get(table)?.clone();
+        let archive = self.archive;
+        let schema = archive.schemas().get(table)?;
         let order_column = schema
             .stats_columns
             .as_ref()
@@ -29,14 +30,14 @@ impl<'a> Txn<'a> {
         let dir = self.archive.table_path(table);
         let inputs: Vec<_> = merges.iter().flatten().map(|a| dir.join(&a.path)).collect();
         crate::archive::remote::fetch_missing(&inputs)?;
-        let layout = FileLayout::new(&schema, &crate::archive::layout::file_columns(table))?;
+        let layout = FileLayout::new(schema, &crate::archive::layout::file_columns(table))?;
         let group_rows = crate::archive::layout::compaction_group_rows(table);
         let threads = crate::util::cores();
         let (mut replaced, mut merged, mut records) = (Vec::new(), Vec::new(), Vec::new());
         let span = tracing::debug_span!("merge", table, files = inputs.len());
         for files in merges {
             let file = span.in_scope(|| {
-                compaction::merge(&dir, &schema, &layout, &files, group_rows, threads)
+                compaction::merge(&dir, schema, &layout, &files, group_rows, threads)
             })?;
             records.push(FileRecord {
                 path: file.path.clone(),
