@@ -245,6 +245,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             }
             Ok(EXIT_OK)
         }
+        Command::Mirror { evict, max_size } => mirror(&dir, *evict, max_size.as_deref(), g.json),
         Command::Repair => {
             let archive = Archive::open(&dir)?;
             let repaired =
@@ -415,6 +416,51 @@ fn tag(
             "florarch: tag {} names archive version {}",
             t.name, t.version
         );
+    }
+    Ok(EXIT_OK)
+}
+
+fn mirror(dir: &std::path::Path, evict: bool, max_size: Option<&str>, json: bool) -> CliResult {
+    use crate::archive::remote;
+    let text = dir.to_string_lossy();
+    if remote::scheme_of(&text).is_none() {
+        return Err(CliError::Usage(format!(
+            "{text} is a local folder: only an archive in a bucket has a mirror"
+        )));
+    }
+    let r = remote::Remote::connect(&text)?;
+    let usage = match (evict, max_size) {
+        (false, _) => r.usage()?,
+        (true, Some(size)) => r.evict(remote::parse_size(size)?)?,
+        (true, None) => match remote::max_bytes()? {
+            Some(max) => r.evict(max)?,
+            None => r.usage()?,
+        },
+    };
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(&usage).expect("usage serialises")
+        );
+        return Ok(EXIT_OK);
+    }
+    let size = |b: u64| bytesize::ByteSize(b).display().iec().to_string();
+    println!("{}: mirror {}", r.url(), usage.mirror.display());
+    println!(
+        "{} data files, {} (limit {})",
+        usage.data_files,
+        size(usage.data_bytes),
+        usage.max_bytes.map_or("unlimited".into(), size)
+    );
+    if usage.evicted_files > 0 {
+        println!(
+            "evicted {} data files, {}",
+            usage.evicted_files,
+            size(usage.evicted_bytes)
+        );
+    }
+    if usage.deferred {
+        println!("eviction put off: another florarch process uses this mirror");
     }
     Ok(EXIT_OK)
 }

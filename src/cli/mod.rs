@@ -215,6 +215,17 @@ pub enum Command {
     },
     /// Repair what an interrupted writer left (every writing command does this first).
     Repair,
+    /// This machine's mirror of an archive in a bucket: its data files, and the limit
+    /// (FLORARCH_MIRROR_MAX_SIZE, 20GiB by default) every command keeps them under when it
+    /// ends by evicting the least recently used.
+    Mirror {
+        /// Evict now, down to the limit or --max-size.
+        #[arg(long)]
+        evict: bool,
+        /// The size to evict down to (say 5GiB; 0 empties it of data files).
+        #[arg(long, value_name = "SIZE", requires = "evict")]
+        max_size: Option<String>,
+    },
     /// Run a pipeline file: ingest what is new in its sources, in one archive commit.
     Run(RunArgs),
     /// Cloud-to-cloud distances between two Parquet point files (x, y, z float64): for every
@@ -709,11 +720,13 @@ pub fn run(cli: Cli, argv: &[String]) -> i32 {
         .chain(argv.iter().skip(1).map(String::as_str))
         .collect::<Vec<_>>()
         .join(" ");
-    match commands::dispatch(&cli, &command_line) {
+    let code = match commands::dispatch(&cli, &command_line) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("florarch: error: {e:#}");
             EXIT_FAILED
         }
-    }
+    };
+    crate::archive::remote::evict_mirrors();
+    code
 }

@@ -5,8 +5,10 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-pub fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_florarch")
+/// The florarch binary under test: cargo's build, or `FLORARCH_TEST_BIN` (a copy kept
+/// apart, say for a long stress loop while the tree is rebuilt).
+pub fn bin() -> String {
+    std::env::var("FLORARCH_TEST_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_florarch").into())
 }
 
 pub fn florarch(archive: &Path, args: &[&str]) -> Output {

@@ -168,6 +168,8 @@ pub(super) struct Client {
     pub(super) key: String,
     pub(super) secret: String,
     pub(super) cache: PathBuf,
+    /// More variables of every command (a mirror's size limit, say).
+    pub(super) env: Vec<(String, String)>,
 }
 
 impl Client {
@@ -177,7 +179,15 @@ impl Client {
             key: "test".into(),
             secret: "test".into(),
             cache: cache.to_path_buf(),
+            env: Vec::new(),
         }
+    }
+
+    /// This client with `var=value` set for its commands.
+    pub(super) fn with_env(&self, var: &str, value: &str) -> Client {
+        let mut c = self.clone();
+        c.env.push((var.into(), value.into()));
+        c
     }
 
     pub(super) fn command(&self, archive: &str, args: &[&str]) -> Command {
@@ -191,7 +201,9 @@ impl Client {
             .env("AWS_REGION", "us-east-1")
             .env("AWS_ALLOW_HTTP", "true")
             .env("FLORARCH_CACHE_DIR", &self.cache)
-            .env_remove("FLORARCH_TEST_PAUSE_AT");
+            .env_remove("FLORARCH_TEST_PAUSE_AT")
+            .env_remove("FLORARCH_MIRROR_MAX_SIZE")
+            .envs(self.env.iter().map(|(k, v)| (k, v)));
         c
     }
 
@@ -636,4 +648,119 @@ fn a_claim_of_another_machine_lives_while_renewed_and_expires_after_its_lease() 
         "version 1 is the second machine's log"
     );
     other_reader.ok(url, &["verify"], 0);
+}
+
+/// The data files of a mirror (Parquet files of its tables, outside the Delta logs): count
+/// and bytes.
+fn mirror_data(mirror: &Path) -> (u64, u64) {
+    walkdir::WalkDir::new(mirror)
+        .into_iter()
+        .filter_entry(|e| e.file_name() != "_delta_log")
+        .flatten()
+        .filter(|e| e.file_type().is_file() && e.depth() > 1)
+        .filter(|e| e.path().extension().is_some_and(|x| x == "parquet"))
+        .fold((0, 0), |(n, b), e| (n + 1, b + e.metadata().unwrap().len()))
+}
+
+/// A mirror's data files are a cache, kept under `FLORARCH_MIRROR_MAX_SIZE`: a machine whose
+/// limit is half of what its queries read ends each command under it (the least recently
+/// used evicted), reads what a machine keeping everything reads, and fetches again what it
+/// evicted; its metadata stays. A writer whose mirror keeps no data file commits as usual.
+/// While another process uses the mirror, eviction is put off; `mirror` shows and evicts;
+/// a limit that is not a size is an error naming the variable.
+#[test]
+fn a_mirror_stays_under_its_size_limit_and_fetches_again_what_it_evicted() {
+    let Some((moto, d)) = bucket() else {
+        return;
+    };
+    let url = "s3://lab/cache";
+    let writer = Client::new(&moto, &d.path().join("writer"));
+    writer.ok(url, &["init"], 0);
+    // Exit 1: the fixtures' bad lines are quarantined.
+    writer.ok(url, &args(&sensor_ingest(&fixture_logs())), 1);
+    for t in [0u32, 1] {
+        let scan = fixture(&format!("scans/bonsai/t{t:02}/bonsai_t{t:02}.e57"));
+        let (scan, t) = (scan.display().to_string(), t.to_string());
+        let ingest = ["ingest", "e57", &scan, "--site", "bonsai", "--timestep", &t];
+        writer.ok(url, &ingest, 0);
+    }
+    let keeps_all = Client::new(&moto, &d.path().join("keeps-all"))
+        .with_env("FLORARCH_MIRROR_MAX_SIZE", "unlimited");
+    let want: Vec<Vec<String>> = CONTENT
+        .iter()
+        .map(|sql| keeps_all.query(url, sql, None))
+        .collect();
+    let (files, full) = mirror_data(&mirror_of(&keeps_all.cache, url));
+    assert!(files > 4 && full > 10_000, "{files} files, {full} bytes");
+
+    let limit = full / 2;
+    let small = Client::new(&moto, &d.path().join("small"))
+        .with_env("FLORARCH_MIRROR_MAX_SIZE", &limit.to_string());
+    let mirror = mirror_of(&small.cache, url);
+    for _round in 0..2 {
+        for (sql, want) in CONTENT.iter().zip(&want) {
+            assert_same(&small.query(url, sql, None), want, sql);
+            let (_, bytes) = mirror_data(&mirror);
+            assert!(bytes <= limit, "{bytes} bytes kept, limit {limit}: {sql}");
+        }
+    }
+    let log = |c: &Client| versions(&c.ok(url, &["log", "--json"], 0));
+    assert_eq!(log(&small), log(&keeps_all), "the metadata stays");
+    let usage = |c: &Client, args: &[&str]| -> serde_json::Value {
+        let mut all = vec!["--json", "mirror"];
+        all.extend(args);
+        serde_json::from_str(&c.ok(url, &all, 0)).unwrap()
+    };
+    let u = usage(&small, &[]);
+    let (n, bytes) = mirror_data(&mirror);
+    assert!(n > 0, "the last query's files are kept");
+    assert_eq!(u["data_files"], n);
+    assert_eq!(u["data_bytes"], bytes);
+    assert_eq!(u["max_bytes"], limit);
+    assert_eq!(u["mirror"], mirror.display().to_string());
+
+    // Another process uses the mirror (its users' lock, shared): eviction is put off.
+    let users = std::fs::File::open(mirror.join(".florarch-users.lock")).unwrap();
+    users.lock_shared().unwrap();
+    let tiny = small.with_env("FLORARCH_MIRROR_MAX_SIZE", "1");
+    assert_same(&tiny.query(url, CONTENT[0], None), &want[0], CONTENT[0]);
+    let u = usage(&tiny, &["--evict", "--max-size", "0"]);
+    assert_eq!(u["deferred"], true, "{u}");
+    assert_eq!(u["evicted_files"], 0);
+    assert!(mirror_data(&mirror).0 > 0);
+    drop(users);
+    let u = usage(&tiny, &["--evict", "--max-size", "0"]);
+    assert_eq!(
+        (u["deferred"].clone(), u["data_files"].clone()),
+        (false.into(), 0.into()),
+        "{u}"
+    );
+    assert!(u["evicted_files"].as_u64().unwrap() > 0, "{u}");
+    assert_eq!(mirror_data(&mirror), (0, 0));
+    for (sql, want) in CONTENT.iter().zip(&want) {
+        assert_same(&tiny.query(url, sql, None), want, sql);
+    }
+
+    // A writer keeping no data file: its commit reads what it needs from the bucket.
+    let lean_writer = writer.with_env("FLORARCH_MIRROR_MAX_SIZE", "0");
+    let more = d.path().join("more.csv");
+    std::fs::write(&more, "Time,HCSR04_001\n1478563200,123\n").unwrap();
+    lean_writer.ok(url, &args(&sensor_ingest(&[more])), 0);
+    assert_eq!(mirror_data(&mirror_of(&writer.cache, url)), (0, 0));
+    lean_writer.ok(url, &args(&sensor_ingest(&fixture_logs())), 0);
+    keeps_all.ok(url, &["verify"], 0);
+    let count = |c: &Client| c.query(url, "SELECT count(*) FROM sources", None);
+    assert_eq!(count(&tiny), count(&keeps_all));
+
+    let bad = small.with_env("FLORARCH_MIRROR_MAX_SIZE", "lots");
+    let o = bad.run(url, &["log"]);
+    assert_eq!(code(&o), 2);
+    assert!(
+        stderr(&o).contains("FLORARCH_MIRROR_MAX_SIZE=lots: not a size"),
+        "{}",
+        stderr(&o)
+    );
+    let local = florarch(&d.path().join("folder"), &["mirror"]);
+    assert_eq!(code(&local), 2);
+    assert!(stderr(&local).contains("only an archive in a bucket has a mirror"));
 }

@@ -99,6 +99,7 @@ fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
         key: id.into(),
         secret: secret.into(),
         cache: d.path().join("strict"),
+        env: Vec::new(),
     };
     good.ok("s3://lab/a", &["init"], 0);
     let wrong = Client {

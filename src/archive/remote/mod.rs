@@ -15,9 +15,12 @@
 //! put-if-absent in the bucket (`archive::claim`); writers sharing a mirror, by its file
 //! lock too.
 
+mod evict;
 mod objects;
 mod pull;
 mod push;
+
+pub use evict::{evict_mirrors, max_bytes, parse_size, MirrorUsage, MAX_SIZE_VAR};
 
 use super::{ArchiveError, Result};
 use object_store::aws::AmazonS3Builder;
@@ -44,6 +47,8 @@ pub struct Remote {
     partial: AtomicBool,
     /// This process has pulled (the first writer's pull after `open` is then not needed).
     pulled: AtomicBool,
+    /// The shared lock of the mirror's users, held while this process lives (`evict`).
+    users: std::fs::File,
     /// The remote's I/O runs here, so that the archive layer calls it from sync code (and
     /// from inside the command's own runtime) alike.
     rt: tokio::runtime::Runtime,
@@ -83,6 +88,8 @@ impl Remote {
         let store = build_s3(&bucket).map_err(|e| remote_err(&url, "connecting", e))?;
         let mirror = mirror_dir(&url)?;
         std::fs::create_dir_all(&mirror).map_err(|e| ArchiveError::io(&mirror, e))?;
+        evict::max_bytes()?;
+        let users = Self::open_users(&mirror)?;
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
             .thread_name("florarch-remote")
@@ -96,6 +103,7 @@ impl Remote {
             mirror,
             partial: AtomicBool::new(false),
             pulled: AtomicBool::new(false),
+            users,
             rt,
         });
         registry()
@@ -177,10 +185,13 @@ impl Remote {
     }
 
     /// Fetches into the mirror each of `paths` (files of the mirror) it does not hold yet.
+    /// Those it holds are marked used (the mirror evicts the least recently used).
     pub fn fetch(&self, paths: &[PathBuf]) -> Result<()> {
-        let missing: Vec<(PathBuf, ObjPath)> = paths
-            .iter()
-            .filter(|p| !p.exists())
+        let (held, missing): (Vec<&PathBuf>, Vec<&PathBuf>) =
+            paths.iter().partition(|p| p.exists());
+        evict::touch(&held.iter().map(|p| p.as_path()).collect::<Vec<_>>());
+        let missing: Vec<(PathBuf, ObjPath)> = missing
+            .into_iter()
             .filter_map(|p| Some((p.clone(), self.key(&self.rel_of(p)?))))
             .collect();
         if missing.is_empty() {
@@ -192,7 +203,7 @@ impl Remote {
 
     /// Downloads objects into files of the mirror, 8 at a time.
     pub(crate) fn download_many(&self, files: Vec<(PathBuf, ObjPath)>) -> Result<()> {
-        let tmp = self.mirror.join(".florarch-tmp");
+        let tmp = self.mirror.join(evict::TMP);
         let jobs = files
             .into_iter()
             .map(|(path, key)| (format!("fetching {key}"), (path, key)))

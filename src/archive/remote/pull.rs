@@ -403,13 +403,13 @@ impl Remote {
         self.write_state(&state)
     }
 
-    /// Empties the mirror but for its lock (held by the caller).
+    /// Empties the mirror but for its locks (held by the caller and this process).
     fn clear_mirror(&self) -> Result<()> {
         for e in std::fs::read_dir(&self.mirror)
             .map_err(|e| ArchiveError::io(&self.mirror, e))?
             .flatten()
         {
-            if e.file_name() == ".florarch.lock" {
+            if e.file_name() == ".florarch.lock" || e.file_name() == super::evict::USERS {
                 continue;
             }
             let p = e.path();
