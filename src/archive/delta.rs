@@ -226,14 +226,37 @@ pub async fn commit_adds(
     archive_version: u64,
     run_id: &str,
 ) -> Result<u64> {
-    let snapshot = table.snapshot().map_err(|e| ArchiveError::delta(name, e))?;
-    let partition_cols: Vec<String> = snapshot.metadata().partition_columns().to_vec();
-    let operation = DeltaOperation::Write {
-        mode: SaveMode::Append,
+    let operation = write_operation(name, table, SaveMode::Append, None)?;
+    let actions = adds.into_iter().map(Action::Add).collect();
+    commit(name, table, actions, operation, archive_version, run_id).await
+}
+
+/// A write of `mode` to the table's partitions (`predicate`: the rows it replaces).
+fn write_operation(
+    name: &str,
+    table: &DeltaTable,
+    mode: SaveMode,
+    predicate: Option<String>,
+) -> Result<DeltaOperation> {
+    let partition_cols = partition_columns(name, table)?;
+    Ok(DeltaOperation::Write {
+        mode,
         partition_by: (!partition_cols.is_empty()).then_some(partition_cols),
-        predicate: None,
-    };
-    let actions: Vec<Action> = adds.into_iter().map(Action::Add).collect();
+        predicate,
+    })
+}
+
+/// Commits `actions` as the table's next version, with florarch's transaction and metadata,
+/// and a checkpoint when one is due.
+async fn commit(
+    name: &str,
+    table: &mut DeltaTable,
+    actions: Vec<Action>,
+    operation: DeltaOperation,
+    archive_version: u64,
+    run_id: &str,
+) -> Result<u64> {
+    let snapshot = table.snapshot().map_err(|e| ArchiveError::delta(name, e))?;
     let finalized = CommitBuilder::from(commit_properties(archive_version, run_id))
         .with_actions(actions)
         .build(Some(snapshot), table.log_store(), operation)
@@ -245,6 +268,23 @@ pub async fn commit_adds(
     table.state = Some(finalized.snapshot);
     checkpoint_if_due(name, table).await?;
     Ok(version)
+}
+
+/// The remove action of an active file (`data_change`: false when the same rows stay, in
+/// other files).
+fn remove_of(a: Add, data_change: bool, now_ms: i64) -> Action {
+    Action::Remove(Remove {
+        path: a.path,
+        data_change,
+        deletion_timestamp: Some(now_ms),
+        extended_file_metadata: Some(true),
+        partition_values: Some(a.partition_values),
+        size: Some(a.size),
+        tags: a.tags,
+        deletion_vector: None,
+        base_row_id: a.base_row_id,
+        default_row_commit_version: a.default_row_commit_version,
+    })
 }
 
 /// Restores a table's content to `version` (a new table version; no file is deleted).
@@ -331,36 +371,14 @@ pub async fn commit_compaction(
     archive_version: u64,
     run_id: &str,
 ) -> Result<u64> {
-    let snapshot = table.snapshot().map_err(|e| ArchiveError::delta(name, e))?;
     let now_ms = crate::util::now_ns() / 1_000_000;
-    let removes = replaced.into_iter().map(|a| {
-        Action::Remove(Remove {
-            path: a.path,
-            data_change: false,
-            deletion_timestamp: Some(now_ms),
-            extended_file_metadata: Some(true),
-            partition_values: Some(a.partition_values),
-            size: Some(a.size),
-            tags: a.tags,
-            deletion_vector: None,
-            base_row_id: a.base_row_id,
-            default_row_commit_version: a.default_row_commit_version,
-        })
-    });
+    let removes = replaced.into_iter().map(|a| remove_of(a, false, now_ms));
     let actions: Vec<Action> = removes.chain(merged.into_iter().map(Action::Add)).collect();
     let operation = DeltaOperation::Optimize {
         predicate: None,
         target_size: target_bytes.min(i64::MAX as u64) as i64,
     };
-    let finalized = CommitBuilder::from(commit_properties(archive_version, run_id))
-        .with_actions(actions)
-        .build(Some(snapshot), table.log_store(), operation)
-        .await
-        .map_err(|e| ArchiveError::delta(name, e))?;
-    let version = finalized.version();
-    table.state = Some(finalized.snapshot);
-    checkpoint_if_due(name, table).await?;
-    Ok(version)
+    commit(name, table, actions, operation, archive_version, run_id).await
 }
 
 /// Whether two versions have the same active files (a leftover version that changed nothing).
@@ -370,23 +388,59 @@ pub fn same_files(a: &[ActiveFile], b: &[ActiveFile]) -> bool {
     sa == sb
 }
 
-/// Gives a derived table `schema`'s columns and no rows (a schema that is not only additive:
-/// the derivation fills it again; earlier versions keep their columns and rows).
+/// Gives a derived table `schema`'s columns and partitions and no rows (a schema that is not
+/// only additive: the derivation fills it again; earlier versions keep their columns and
+/// rows). One version: the table's metadata with the new schema, and every file removed.
 pub async fn reset_schema(
-    table: DeltaTable,
+    mut table: DeltaTable,
     schema: &TableSchema,
     archive_version: u64,
     run_id: &str,
 ) -> Result<DeltaTable> {
-    let empty = arrow::array::RecordBatch::new_empty(schema.arrow_schema());
-    table
-        .write(vec![empty])
-        .with_save_mode(SaveMode::Overwrite)
-        .with_schema_mode(deltalake::operations::write::SchemaMode::Overwrite)
-        .with_partition_columns(schema.partition_by.clone())
-        .with_commit_properties(commit_properties(archive_version, run_id))
-        .await
-        .map_err(|e| ArchiveError::delta(&schema.name, e))
+    let name = schema.name.as_str();
+    let kernel: StructType = schema
+        .arrow_schema()
+        .as_ref()
+        .try_into_kernel()
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    let snapshot = table.snapshot().map_err(|e| ArchiveError::delta(name, e))?;
+    let old = snapshot.metadata();
+    // The table keeps its id, name, description and properties (deltalake has no builder of
+    // a changed Metadata but its JSON form).
+    let metadata: deltalake::kernel::Metadata = serde_json::from_value(serde_json::json!({
+        "id": old.id(),
+        "name": old.name(),
+        "description": old.description(),
+        "format": { "provider": "parquet", "options": {} },
+        "schemaString": serde_json::to_string(&kernel).map_err(|e| ArchiveError::delta(name, e))?,
+        "partitionColumns": schema.partition_by,
+        "configuration": old.configuration(),
+        "createdTime": old.created_time(),
+    }))
+    .map_err(|e| ArchiveError::delta(name, e))?;
+    let now_ms = crate::util::now_ns() / 1_000_000;
+    let removes = active_adds(name, &table)
+        .await?
+        .into_iter()
+        .map(|(_, a)| remove_of(a, true, now_ms));
+    let actions = std::iter::once(Action::Metadata(metadata))
+        .chain(removes)
+        .collect();
+    let operation = DeltaOperation::Write {
+        mode: SaveMode::Overwrite,
+        partition_by: (!schema.partition_by.is_empty()).then(|| schema.partition_by.clone()),
+        predicate: None,
+    };
+    commit(
+        name,
+        &mut table,
+        actions,
+        operation,
+        archive_version,
+        run_id,
+    )
+    .await?;
+    Ok(table)
 }
 
 /// Replaces a table's whole content with `batches`, or only partition `column = value`'s
@@ -394,22 +448,58 @@ pub async fn reset_schema(
 /// which are recomputed whole.
 pub async fn overwrite(
     name: &str,
-    table: DeltaTable,
+    mut table: DeltaTable,
     batches: Vec<arrow::array::RecordBatch>,
     partition: Option<(&str, &str)>,
     writer_properties: parquet::file::properties::WriterProperties,
     archive_version: u64,
     run_id: &str,
 ) -> Result<DeltaTable> {
-    let mut write = table
-        .write(batches)
-        .with_save_mode(SaveMode::Overwrite)
-        .with_writer_properties(writer_properties)
-        .with_commit_properties(commit_properties(archive_version, run_id));
-    if let Some((column, value)) = partition {
-        write = write.with_replace_where(format!("{column} = '{}'", value.replace('\'', "''")));
+    use deltalake::writer::{DeltaWriter, RecordBatchWriter};
+    let mut writer = RecordBatchWriter::for_table(&table)
+        .map_err(|e| ArchiveError::delta(name, e))?
+        .with_writer_properties(writer_properties);
+    for batch in batches.into_iter().filter(|b| b.num_rows() > 0) {
+        writer
+            .write(batch)
+            .await
+            .map_err(|e| ArchiveError::delta(name, e))?;
     }
-    let table = write.await.map_err(|e| ArchiveError::delta(name, e))?;
-    checkpoint_if_due(name, &table).await?;
+    let adds = writer
+        .flush()
+        .await
+        .map_err(|e| ArchiveError::delta(name, e))?;
+    let in_partition = |a: &Add| match partition {
+        Some((column, value)) => {
+            a.partition_values.get(column).and_then(|v| v.as_deref()) == Some(value)
+        }
+        None => true,
+    };
+    if let Some(outside) = adds.iter().find(|a| !in_partition(a)) {
+        let (column, value) = partition.expect("every file is in the whole table");
+        return Err(ArchiveError::Invalid(format!(
+            "{name}: rows replacing partition {column}={value} fall in another ({})",
+            outside.path
+        )));
+    }
+    let now_ms = crate::util::now_ns() / 1_000_000;
+    let removes = active_adds(name, &table)
+        .await?
+        .into_iter()
+        .map(|(_, a)| a)
+        .filter(|a| in_partition(a))
+        .map(|a| remove_of(a, true, now_ms));
+    let actions = removes.chain(adds.into_iter().map(Action::Add)).collect();
+    let predicate = partition.map(|(c, v)| format!("{c} = '{}'", v.replace('\'', "''")));
+    let operation = write_operation(name, &table, SaveMode::Overwrite, predicate)?;
+    commit(
+        name,
+        &mut table,
+        actions,
+        operation,
+        archive_version,
+        run_id,
+    )
+    .await?;
     Ok(table)
 }

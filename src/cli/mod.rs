@@ -205,7 +205,7 @@ pub enum Command {
         #[arg(long, value_name = "VERSION|TIME|TAG")]
         as_of: Option<String>,
     },
-    /// Compact small data files (Delta optimize), keeping time travel to older versions.
+    /// Compact small data files (a Delta OPTIMIZE version), keeping time travel to older versions.
     Compact {
         /// Tables to compact (default: all).
         tables: Vec<String>,
