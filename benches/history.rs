@@ -65,7 +65,10 @@ struct Mark {
     ingests: usize,
     version: u64,
     dir: PathBuf,
+    /// Every file of the archive folder (time travel keeps each version's).
     files: u64,
+    /// The data files its newest version is made of (what a reader of it may open).
+    active_files: u64,
     commit_s: Vec<f64>,
     query_s: Vec<f64>,
     log_s: Vec<f64>,
@@ -114,6 +117,7 @@ fn main() {
                 ingests: n,
                 version: newest_version(&dir),
                 files: walk_files(&dir),
+                active_files: active_files(&dir),
                 dir,
                 commit_s: vec![],
                 query_s: vec![],
@@ -196,12 +200,13 @@ fn main() {
     println!("  side by side, {rounds} rounds ({COMMITS} commits each):");
     for m in &marks {
         println!(
-            "  version {:>5}: 1-row commit {}, query of a day {}, log -n 1 {}, {} files",
+            "  version {:>5}: 1-row commit {}, query of a day {}, log -n 1 {}, {} files ({} data files active)",
             m.version,
             show(&m.commit_s),
             show(&m.query_s),
             show(&m.log_s),
-            m.files
+            m.files,
+            m.active_files
         );
     }
     let med = |v: &[f64]| median_range(v.to_vec()).0;
@@ -211,6 +216,7 @@ fn main() {
         "query": med(&z.query_s) / med(&a.query_s),
         "log": med(&z.log_s) / med(&a.log_s),
         "files": z.files as f64 / a.files as f64,
+        "active_files": z.active_files as f64 / a.active_files as f64,
     });
     println!(
         "  version {} against {}: {ratio} (goal ≤ 1.2×); time travel checked at versions {travelled:?}; verify clean",
@@ -219,11 +225,23 @@ fn main() {
     let figures = serde_json::json!({
         "versions": versions, "seed": seed, "rounds": rounds, "commits_per_round": COMMITS,
         "marks": marks.iter().map(|m| serde_json::json!({
-            "version": m.version, "files": m.files,
+            "version": m.version, "files": m.files, "active_files": m.active_files,
             "commit_s": median_range(m.commit_s.clone()), "query_s": median_range(m.query_s.clone()),
             "log_s": median_range(m.log_s.clone()),
         })).collect::<Vec<_>>(),
         "ratio": ratio, "time_travel_versions": travelled,
     });
     println!("{figures}");
+}
+
+/// The data files of the newest version of the archive at `dir`, every table (its manifest).
+fn active_files(dir: &Path) -> u64 {
+    let out = must(florarch(dir).args(["manifest", "--format", "json"]));
+    let manifest: serde_json::Value = serde_json::from_slice(&out).unwrap();
+    manifest["tables"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["files"].as_array().unwrap().len() as u64)
+        .sum()
 }

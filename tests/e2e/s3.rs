@@ -1,6 +1,7 @@
 //! Archives in a bucket, through the binary, against a real S3 API server on 127.0.0.1:
-//! moto in server mode, started and stopped here (`moto_server` of the venv that
-//! tests/tools/setup-scaleout.sh makes; FLORARCH_SCALEOUT_PYTHON, set by .ci/run). Each
+//! moto in server mode, started and stopped here (moto_server of the venv that
+//! tests/tools/setup-scaleout.sh makes, FLORARCH_SCALEOUT_PYTHON, set by .ci/run; through
+//! tests/tools/moto_atomic.py, which makes its conditional writes atomic as S3's are). Each
 //! writer process works in a mirror of its own, as writers on different machines do.
 
 use crate::common::*;
@@ -45,10 +46,12 @@ impl Moto {
                 )
             }
         });
-        let server = python.with_file_name("moto_server");
+        // moto_server with its conditional writes made atomic, as S3's are (see the script).
+        let server = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/moto_atomic.py");
         let port = port.unwrap_or_else(free_port);
-        let mut cmd = Command::new(&server);
-        cmd.args(["-H", "127.0.0.1", "-p", &port.to_string()])
+        let mut cmd = Command::new(&python);
+        cmd.arg(&server)
+            .args(["-H", "127.0.0.1", "-p", &port.to_string()])
             .stdout(Stdio::null())
             .stderr(Stdio::null());
         if let Some(n) = auth_free {
