@@ -88,6 +88,29 @@ pub fn peers() -> Option<(String, PathBuf)> {
     Some((py.to_string_lossy().into_owned(), tools))
 }
 
+/// python deltalake, polars and DuckDB read every Delta table of `archive` with florarch's
+/// rows (../shared/tools/check_delta_interop.py --content); returns its summary line. Skipped
+/// without the peers (see [`skip`]).
+pub fn assert_engines_agree(archive: &Path) -> Option<serde_json::Value> {
+    let (python, tools) = peers()?;
+    let o = Command::new(&python)
+        .arg(tools.join("check_delta_interop.py"))
+        .arg(archive)
+        .arg("--content")
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "interop check of {} failed:\n{out}\n{}",
+        archive.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(last["agree"], serde_json::json!(true), "{out}");
+    Some(last)
+}
+
 /// The shared public sample data, or None (skipped, see [`skip`]) when absent.
 pub fn shared(rel: &str) -> Option<PathBuf> {
     let mut candidates = vec![];

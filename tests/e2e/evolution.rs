@@ -317,4 +317,7 @@ fn a_table_partitioned_by_day_is_rewritten_by_month_in_the_next_commit() {
         let txn = Txn::begin(&archive, opts()).await.unwrap();
         assert!(txn.repaired().is_empty(), "{:?}", txn.repaired());
     });
+    // The rewrite (a Delta version of the new metadata removing every file, then the rows
+    // in the new layout) reads in other engines as in florarch.
+    crate::common::assert_engines_agree(&root);
 }

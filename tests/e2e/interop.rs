@@ -7,10 +7,9 @@ use crate::common::*;
 
 #[test]
 fn python_deltalake_polars_and_duckdb_read_every_table() {
-    let Some((python, tools)) = peers() else {
+    if peers().is_none() {
         return;
-    };
-    let checker = tools.join("check_delta_interop.py");
+    }
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
     let logs = fixture_logs();
@@ -70,22 +69,8 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
     let exported = d.path().join("exported");
     ok(&a, &["export", exported.to_str().unwrap()], 0);
     for archive in [&a, &exported] {
-        let o = std::process::Command::new(&python)
-            .arg(&checker)
-            .arg(archive)
-            .arg("--content")
-            .output()
-            .unwrap();
-        let out = String::from_utf8_lossy(&o.stdout);
-        assert!(
-            o.status.success(),
-            "interop check of {} failed:\n{out}\n{}",
-            archive.display(),
-            String::from_utf8_lossy(&o.stderr)
-        );
-        let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
-        assert_eq!(last["agree"], serde_json::json!(true), "{out}");
-        assert_eq!(last["tables"].as_u64(), Some(18), "{out}");
+        let last = assert_engines_agree(archive).expect("the peers were found above");
+        assert_eq!(last["tables"].as_u64(), Some(18), "{last}");
     }
     assert_same(&content(&exported), &content(&a), "the exported archive");
     ok(&exported, &["verify"], 0);
