@@ -392,7 +392,7 @@ pub fn same_files(a: &[ActiveFile], b: &[ActiveFile]) -> bool {
 /// only additive: the derivation fills it again; earlier versions keep their columns and
 /// rows). One version: the table's metadata with the new schema, and every file removed.
 pub async fn reset_schema(
-    mut table: DeltaTable,
+    table: DeltaTable,
     schema: &TableSchema,
     archive_version: u64,
     run_id: &str,
@@ -418,29 +418,24 @@ pub async fn reset_schema(
         "createdTime": old.created_time(),
     }))
     .map_err(|e| ArchiveError::delta(name, e))?;
-    let now_ms = crate::util::now_ns() / 1_000_000;
-    let removes = active_adds(name, &table)
-        .await?
-        .into_iter()
-        .map(|(_, a)| remove_of(a, true, now_ms));
-    let actions = std::iter::once(Action::Metadata(metadata))
-        .chain(removes)
-        .collect();
     let operation = DeltaOperation::Write {
         mode: SaveMode::Overwrite,
         partition_by: (!schema.partition_by.is_empty()).then(|| schema.partition_by.clone()),
         predicate: None,
     };
-    commit(
+    let first = vec![Action::Metadata(metadata)];
+    let (version, run) = (archive_version, run_id);
+    replace_files(
         name,
-        &mut table,
-        actions,
+        table,
+        first,
+        |_| true,
+        vec![],
         operation,
-        archive_version,
-        run_id,
+        version,
+        run,
     )
-    .await?;
-    Ok(table)
+    .await
 }
 
 /// Replaces a table's whole content with `batches`, or only partition `column = value`'s
@@ -448,7 +443,7 @@ pub async fn reset_schema(
 /// which are recomputed whole.
 pub async fn overwrite(
     name: &str,
-    mut table: DeltaTable,
+    table: DeltaTable,
     batches: Vec<arrow::array::RecordBatch>,
     partition: Option<(&str, &str)>,
     writer_properties: parquet::file::properties::WriterProperties,
@@ -482,16 +477,47 @@ pub async fn overwrite(
             outside.path
         )));
     }
+    let predicate = partition.map(|(c, v)| format!("{c} = '{}'", v.replace('\'', "''")));
+    let operation = write_operation(name, &table, SaveMode::Overwrite, predicate)?;
+    let (version, run) = (archive_version, run_id);
+    replace_files(
+        name,
+        table,
+        vec![],
+        in_partition,
+        adds,
+        operation,
+        version,
+        run,
+    )
+    .await
+}
+
+/// Commits one version of `first` (a new metadata, say), the removal of every active file
+/// `replaced` picks, and `adds`; the removed files stay on disk for time travel.
+#[allow(clippy::too_many_arguments)]
+async fn replace_files(
+    name: &str,
+    mut table: DeltaTable,
+    first: Vec<Action>,
+    replaced: impl Fn(&Add) -> bool,
+    adds: Vec<Add>,
+    operation: DeltaOperation,
+    archive_version: u64,
+    run_id: &str,
+) -> Result<DeltaTable> {
     let now_ms = crate::util::now_ns() / 1_000_000;
     let removes = active_adds(name, &table)
         .await?
         .into_iter()
         .map(|(_, a)| a)
-        .filter(|a| in_partition(a))
+        .filter(|a| replaced(a))
         .map(|a| remove_of(a, true, now_ms));
-    let actions = removes.chain(adds.into_iter().map(Action::Add)).collect();
-    let predicate = partition.map(|(c, v)| format!("{c} = '{}'", v.replace('\'', "''")));
-    let operation = write_operation(name, &table, SaveMode::Overwrite, predicate)?;
+    let actions = first
+        .into_iter()
+        .chain(removes)
+        .chain(adds.into_iter().map(Action::Add))
+        .collect();
     commit(
         name,
         &mut table,
