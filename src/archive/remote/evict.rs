@@ -139,14 +139,17 @@ impl Remote {
 
     /// The mirror's data files and the limit they are kept under.
     pub fn usage(&self) -> Result<MirrorUsage> {
-        let files = cached_files(&self.mirror);
-        Ok(MirrorUsage {
+        Ok(self.usage_of(&cached_files(&self.mirror), max_bytes()?))
+    }
+
+    fn usage_of(&self, files: &[Cached], max_bytes: Option<u64>) -> MirrorUsage {
+        MirrorUsage {
             mirror: self.mirror.clone(),
             data_files: files.len() as u64,
             data_bytes: files.iter().map(|f| f.bytes).sum(),
-            max_bytes: max_bytes()?,
+            max_bytes,
             ..Default::default()
-        })
+        }
     }
 
     /// Removes the least recently used data files until the rest hold at most `max_bytes`
@@ -155,19 +158,23 @@ impl Remote {
     /// must not be planned when it is called: a command calls it when it ends.
     pub fn evict(&self, max_bytes: u64) -> Result<MirrorUsage> {
         let users = self.mirror.join(USERS);
-        let mut usage = self.usage()?;
-        usage.max_bytes = Some(max_bytes);
-        match self.users.try_lock() {
-            Ok(()) => {}
+        let locked = match self.users.try_lock() {
+            Ok(()) => true,
             Err(TryLockError::WouldBlock) => {
                 // A failed conversion may have dropped the shared lock: taken again.
                 self.users
                     .lock_shared()
                     .map_err(|e| ArchiveError::io(&users, e))?;
-                usage.deferred = usage.data_bytes > max_bytes;
-                return Ok(usage);
+                false
             }
             Err(TryLockError::Error(e)) => return Err(ArchiveError::io(&users, e)),
+        };
+        // One walk of the mirror (under the lock, when held): what it holds, and what goes.
+        let files = cached_files(&self.mirror);
+        let mut usage = self.usage_of(&files, Some(max_bytes));
+        if !locked {
+            usage.deferred = usage.data_bytes > max_bytes;
+            return Ok(usage);
         }
         let evicted = (|| {
             // No process downloads now: what is in the temporary folder is a dead one's.
@@ -176,7 +183,7 @@ impl Remote {
                 std::fs::remove_dir_all(&tmp).map_err(|e| ArchiveError::io(&tmp, e))?;
             }
             let mut evicted = Vec::new();
-            for f in pick(cached_files(&self.mirror), max_bytes) {
+            for f in pick(files, max_bytes) {
                 match std::fs::remove_file(&f.path) {
                     Ok(()) => evicted.push(f),
                     Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
