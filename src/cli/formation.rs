@@ -1,13 +1,15 @@
 //! `florarch formation ...`: run the formation-space models and print or archive the results.
 
 use super::{parse_as_of, runtime, CliError, CliResult};
-use super::{FormationCommand, RenderCommand, RuleArgs, SetupArgs, EXIT_OK};
+use super::{RenderCommand, EXIT_OK};
 use crate::archive::{Archive, TxnOptions};
 use crate::formation::render::{Output, Picture};
 use crate::formation::runs::MAX_RADIUS;
 use crate::formation::{self, Experiment};
 use crate::models::ca::{Rule, Tie};
 use crate::models::phase;
+use clap::{Args, Subcommand};
+use std::path::PathBuf;
 
 /// `3`, `2..5` (inclusive) or `2,3,5`.
 fn parse_set<T: std::str::FromStr + Copy + PartialOrd + Into<u64> + TryFrom<u64>>(
@@ -300,4 +302,102 @@ fn rule_of(states: u8, radius: u32, tie: Tie, r: &RuleArgs) -> Result<Rule, CliE
         boundary: r.boundary,
         tie,
     })
+}
+
+// The arguments of `florarch formation`.
+
+/// The setups of a formation experiment (simulate, render ca).
+#[derive(Debug, Args, Clone)]
+pub struct SetupArgs {
+    /// States: a number, a range 2..5, or a list 2,3,5.
+    #[arg(long, default_value = "2..5")]
+    pub states: String,
+    /// Radii: a number, a range 1..5, or a list.
+    #[arg(long, default_value = "1..5")]
+    pub radius: String,
+    /// Grid edge in cells (square grids).
+    #[arg(long, default_value_t = 100)]
+    pub size: usize,
+    /// Updates at most per run (a run stops at its steady state).
+    #[arg(long, default_value_t = 100)]
+    pub steps: usize,
+    /// Run every run to --steps, past its steady state.
+    #[arg(long)]
+    pub run_to_limit: bool,
+    /// Threads (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Seed of the experiment; every run's own seed is derived from it and stored.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value_t = crate::models::ca::Tie::Random)]
+    pub tie: crate::models::ca::Tie,
+    #[command(flatten)]
+    pub rule: RuleArgs,
+}
+
+/// The options shared by the formation commands: the rule's variants.
+#[derive(Debug, Args, Clone)]
+pub struct RuleArgs {
+    #[arg(long, value_enum, default_value_t = crate::models::ca::Neighbourhood::Moore)]
+    pub neighbourhood: crate::models::ca::Neighbourhood,
+    /// Windows wider than the grid: wrap counts a cell once per offset reaching it (PyCX),
+    /// distinct once.
+    #[arg(long, value_enum, default_value_t = crate::models::ca::Counting::Wrap)]
+    pub counting: crate::models::ca::Counting,
+    #[arg(long, value_enum, default_value_t = crate::models::ca::Boundary::Periodic)]
+    pub boundary: crate::models::ca::Boundary,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum FormationCommand {
+    /// Runs of every setup (states x radius) from seeded random grids, into formation_runs,
+    /// with the attractor estimate of each characteristic per setup.
+    Simulate {
+        #[command(flatten)]
+        setups: SetupArgs,
+        /// Runs per setup.
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+        /// Start every run from this raster (text grid or greyscale PNG) instead of a random grid.
+        #[arg(long, value_name = "RASTER")]
+        init: Option<PathBuf>,
+    },
+    /// Place a raster's characteristics (e.g. a recorded occupancy raster) against the runs of
+    /// one setup in formation_runs: percentile and z-score per characteristic.
+    Evaluate {
+        /// Text grid (integers per row) or greyscale PNG.
+        #[arg(required_unless_present = "site", conflicts_with = "site")]
+        raster: Option<PathBuf>,
+        /// Recorded growth instead of a raster: the occupancy raster of this site's height
+        /// map (`derive growth`), written to growth_placements with the version read.
+        #[arg(long, requires = "timestep")]
+        site: Option<String>,
+        /// The timestep of --site.
+        #[arg(long, requires = "site")]
+        timestep: Option<i32>,
+        #[arg(long, default_value_t = 2)]
+        states: u8,
+        #[arg(long, default_value_t = 1)]
+        radius: u32,
+        /// Archive version, RFC 3339 time or tag of the runs to compare with (default: newest).
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
+        as_of: Option<String>,
+    },
+    /// The whole phase space of a small automaton: attractors, basins, Garden of Eden, and
+    /// the configurations grouped by boundary length.
+    Enumerate {
+        #[arg(long)]
+        width: usize,
+        #[arg(long)]
+        height: usize,
+        #[arg(long, default_value_t = 2)]
+        states: u8,
+        #[arg(long, default_value_t = 1)]
+        radius: u32,
+        #[arg(long, value_enum, default_value_t = crate::models::ca::Tie::Keep)]
+        tie: crate::models::ca::Tie,
+        #[command(flatten)]
+        rule: RuleArgs,
+    },
 }
