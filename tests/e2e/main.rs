@@ -5,6 +5,7 @@ mod common;
 
 mod archive_basics;
 mod braid;
+mod bucket;
 mod concurrency;
 mod crash;
 mod crash_matrix;

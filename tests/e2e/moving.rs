@@ -3,9 +3,9 @@
 //! its moves leaves everything in place for the next run to move, and the archive's content
 //! is that of a run that keeps its files.
 
+use crate::bucket::versions;
 use crate::common::*;
 use crate::nightly::{content_all, drop_folder, run};
-use crate::s3::versions;
 use std::path::{Path, PathBuf};
 
 /// Every file under `dir` but the archive and the pipeline, relative to it, sorted.

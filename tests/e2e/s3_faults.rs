@@ -1,10 +1,10 @@
 //! Faults on a bucket: unreachable endpoints, missing buckets, wrong credentials, a network
 //! cut and a killed S3 server in the middle of a commit, a lost answer (moto, as in `s3`).
 
-use crate::common::*;
-use crate::s3::{
+use crate::bucket::{
     args, bucket, free_port, mirror_of, sensor_ingest, versions, Client, Moto, CONTENT,
 };
+use crate::common::*;
 use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};

@@ -1,0 +1,287 @@
+//! The S3 API server the bucket tests run against, and how florarch reaches it: moto in
+//! server mode on a free port of 127.0.0.1 (moto_server of the venv that
+//! tests/tools/setup-scaleout.sh makes, FLORARCH_SCALEOUT_PYTHON, set by .ci/run), started
+//! through tests/tools/moto_atomic.py, which makes its conditional writes atomic as S3's are.
+
+use crate::common::*;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// A moto server on a free port; killed when dropped.
+pub(super) struct Moto {
+    child: Child,
+    pub(super) port: u16,
+    pub(super) python: PathBuf,
+}
+
+pub(super) fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+impl Moto {
+    /// `auth_free`: the number of first requests moto serves without checking credentials
+    /// (None: it never checks them).
+    pub(super) fn start(auth_free: Option<u32>) -> Option<Moto> {
+        Moto::start_with(auth_free, None)
+    }
+
+    /// A server on `port` (that of a killed one, say).
+    pub(super) fn start_on(port: u16) -> Option<Moto> {
+        Moto::start_with(None, Some(port))
+    }
+
+    fn start_with(auth_free: Option<u32>, port: Option<u16>) -> Option<Moto> {
+        let python = PathBuf::from(match std::env::var("FLORARCH_SCALEOUT_PYTHON") {
+            Ok(p) if !p.is_empty() => p,
+            _ => {
+                return skip(
+                    "FLORARCH_SCALEOUT_PYTHON is not set (bash tests/tools/setup-scaleout.sh installs moto)",
+                )
+            }
+        });
+        // moto_server with its conditional writes made atomic, as S3's are (see the script).
+        let server = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/moto_atomic.py");
+        let port = port.unwrap_or_else(free_port);
+        let mut cmd = Command::new(&python);
+        cmd.arg(&server)
+            .args(["-H", "127.0.0.1", "-p", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null());
+        if let Some(n) = auth_free {
+            cmd.env("INITIAL_NO_AUTH_ACTION_COUNT", n.to_string());
+        }
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("{}: {e}", server.display()));
+        let start = Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "moto did not start"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Some(Moto {
+            child,
+            port,
+            python,
+        })
+    }
+
+    /// Every object of `bucket`, saved under `dir` by key (a server's state, to give to the
+    /// one started after it is killed: moto keeps its buckets in memory only).
+    pub(super) fn save(&self, bucket: &str, dir: &Path) {
+        self.boto(&format!(
+            "import os\ns3 = boto3.client('s3', **kw)\nfor page in s3.get_paginator('list_objects_v2').paginate(Bucket='{bucket}'):\n    for o in page.get('Contents', []):\n        p = os.path.join('{dir}', o['Key'])\n        os.makedirs(os.path.dirname(p), exist_ok=True)\n        open(p, 'wb').write(s3.get_object(Bucket='{bucket}', Key=o['Key'])['Body'].read())",
+            dir = dir.display()
+        ));
+    }
+
+    /// Bucket `bucket` made anew from what [`Moto::save`] saved under `dir`.
+    pub(super) fn restore(&self, bucket: &str, dir: &Path) {
+        self.boto(&format!(
+            "import os\ns3 = boto3.client('s3', **kw)\ns3.create_bucket(Bucket='{bucket}')\nfor root, _, files in os.walk('{dir}'):\n    for f in files:\n        p = os.path.join(root, f)\n        s3.put_object(Bucket='{bucket}', Key=os.path.relpath(p, '{dir}'), Body=open(p, 'rb').read())",
+            dir = dir.display()
+        ));
+    }
+
+    /// SIGKILL, as a crashed server.
+    pub(super) fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    pub(super) fn endpoint(&self) -> String {
+        format!("http://127.0.0.1:{}", self.port)
+    }
+
+    /// Runs a Python script with boto3 against this server; its stdout.
+    pub(super) fn boto(&self, script: &str) -> String {
+        let o = Command::new(&self.python)
+            .arg("-c")
+            .arg(format!(
+                "import boto3, sys\nkw = dict(endpoint_url='{}', region_name='us-east-1', aws_access_key_id='test', aws_secret_access_key='test')\n{script}",
+                self.endpoint()
+            ))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "boto3: {}", stderr(&o));
+        stdout(&o)
+    }
+
+    pub(super) fn create_bucket(&self, bucket: &str) {
+        self.boto(&format!(
+            "boto3.client('s3', **kw).create_bucket(Bucket='{bucket}')"
+        ));
+    }
+
+    /// The keys under `prefix` in `bucket`.
+    pub(super) fn keys(&self, bucket: &str, prefix: &str) -> Vec<String> {
+        let out = self.boto(&format!(
+            "s3 = boto3.client('s3', **kw)\nfor page in s3.get_paginator('list_objects_v2').paginate(Bucket='{bucket}', Prefix='{prefix}'):\n    for o in page.get('Contents', []): print(o['Key'])"
+        ));
+        out.lines().map(String::from).collect()
+    }
+
+    /// The bytes of object `key` in `bucket`.
+    pub(super) fn object(&self, bucket: &str, key: &str) -> Vec<u8> {
+        let hex = self.boto(&format!(
+            "print(boto3.client('s3', **kw).get_object(Bucket='{bucket}', Key='{key}')['Body'].read().hex())"
+        ));
+        (0..hex.trim().len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap())
+            .collect()
+    }
+}
+
+/// The mirror a client whose cache is `cache` keeps of `s3://BUCKET/PREFIX` (as florarch
+/// places it: `mirrors/s3/BUCKET/PREFIX` under `FLORARCH_CACHE_DIR`).
+pub(super) fn mirror_of(cache: &Path, url: &str) -> PathBuf {
+    cache
+        .join("mirrors/s3")
+        .join(url.strip_prefix("s3://").unwrap())
+}
+
+/// A moto server with a bucket `lab`, and a folder for the test's mirrors and files.
+pub(super) fn bucket() -> Option<(Moto, tempfile::TempDir)> {
+    let moto = Moto::start(None)?;
+    moto.create_bucket("lab");
+    Some((moto, tempfile::tempdir().unwrap()))
+}
+
+impl Drop for Moto {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// How florarch reaches a bucket: endpoint, credentials, and this process's mirror folder.
+#[derive(Clone)]
+pub(super) struct Client {
+    pub(super) endpoint: String,
+    pub(super) key: String,
+    pub(super) secret: String,
+    pub(super) cache: PathBuf,
+    /// More variables of every command (a mirror's size limit, say).
+    pub(super) env: Vec<(String, String)>,
+}
+
+impl Client {
+    pub(super) fn new(moto: &Moto, cache: &Path) -> Client {
+        Client {
+            endpoint: moto.endpoint(),
+            key: "test".into(),
+            secret: "test".into(),
+            cache: cache.to_path_buf(),
+            env: Vec::new(),
+        }
+    }
+
+    /// This client with `var=value` set for its commands.
+    pub(super) fn with_env(&self, var: &str, value: &str) -> Client {
+        let mut c = self.clone();
+        c.env.push((var.into(), value.into()));
+        c
+    }
+
+    pub(super) fn command(&self, archive: &str, args: &[&str]) -> Command {
+        let mut c = Command::new(bin());
+        c.arg("--archive")
+            .arg(archive)
+            .args(args)
+            .env("AWS_ENDPOINT_URL", &self.endpoint)
+            .env("AWS_ACCESS_KEY_ID", &self.key)
+            .env("AWS_SECRET_ACCESS_KEY", &self.secret)
+            .env("AWS_REGION", "us-east-1")
+            .env("AWS_ALLOW_HTTP", "true")
+            .env("FLORARCH_CACHE_DIR", &self.cache)
+            .env_remove("FLORARCH_TEST_PAUSE_AT")
+            .env_remove("FLORARCH_MIRROR_MAX_SIZE")
+            .envs(self.env.iter().map(|(k, v)| (k, v)));
+        c
+    }
+
+    /// Runs florarch; with `FLORARCH_TEST_LOG_DIR` set (and `FLORARCH_LOG`, say
+    /// `florarch=debug`), each process's stderr is kept there, to trace a race afterwards.
+    pub(super) fn run(&self, archive: &str, args: &[&str]) -> Output {
+        let o = self.command(archive, args).output().unwrap();
+        if let Some(dir) = std::env::var_os("FLORARCH_TEST_LOG_DIR") {
+            let machine = self.cache.file_name().unwrap().to_string_lossy();
+            let at = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_nanos();
+            let path = Path::new(&dir).join(format!("{at}-{machine}.log"));
+            let head = format!("{args:?} exit {}\n", code(&o));
+            std::fs::write(path, [head.as_bytes(), &o.stderr].concat()).unwrap();
+        }
+        o
+    }
+
+    pub(super) fn ok(&self, archive: &str, args: &[&str], want: i32) -> String {
+        let o = self.run(archive, args);
+        assert_eq!(
+            code(&o),
+            want,
+            "florarch --archive {archive} {args:?}\nstdout: {}\nstderr: {}",
+            stdout(&o),
+            stderr(&o)
+        );
+        stdout(&o)
+    }
+
+    pub(super) fn query(&self, archive: &str, sql: &str, as_of: Option<&str>) -> Vec<String> {
+        let mut args = vec!["query", sql, "--format", "csv"];
+        if let Some(v) = as_of {
+            args.extend(["--as-of", v]);
+        }
+        self.ok(archive, &args, 0)
+            .lines()
+            .map(String::from)
+            .collect()
+    }
+}
+
+/// `florarch ingest sensors` of HC-SR04 logs.
+pub(super) fn sensor_ingest(logs: &[PathBuf]) -> Vec<String> {
+    [
+        "ingest",
+        "sensors",
+        "--kind",
+        "ultrasonic",
+        "--device",
+        "pi",
+    ]
+    .into_iter()
+    .map(String::from)
+    .chain(logs.iter().map(|l| l.display().to_string()))
+    .collect()
+}
+
+pub(super) fn args(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+pub(super) fn versions(log_json: &str) -> Vec<u64> {
+    let log: serde_json::Value = serde_json::from_str(log_json).unwrap();
+    log.as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["version"].as_u64().unwrap())
+        .collect()
+}
+
+/// What both archives must hold alike: readings, sources, quarantine, points per timestep.
+pub(super) const CONTENT: [&str; 4] = [
+    "SELECT source_sha256, source_line, sensor_id, ts_ns, value, quality FROM sensor_readings ORDER BY source_sha256, source_line, sensor_id",
+    "SELECT sha256, status, rows, quarantined FROM sources ORDER BY sha256, status",
+    "SELECT source_sha256, line, reason FROM quarantine ORDER BY source_sha256, line",
+    "SELECT site, timestep, count(*) AS n, sum(x) AS sx FROM points GROUP BY site, timestep ORDER BY site, timestep",
+];
