@@ -20,6 +20,7 @@ mod moving;
 mod nightly;
 mod pipelines;
 mod pointclouds;
+mod pointclouds_synthetic;
 mod s3;
 mod s3_faults;
 mod scaleout;
