@@ -5,11 +5,11 @@
 #   bash benches/ab.sh OLD_BINARY NEW_BINARY [ROUNDS] [WORK_DIR]
 set -euo pipefail
 old=$1 new=$2 rounds=${3:-4} work=${4:-/tmp/florarch-ab}
-shared=${FLORARCH_SHARED:-$(cd "$(dirname "$0")/../../shared" && pwd)}
-py=${FLORARCH_PEERS_PYTHON:-$HOME/.cache/florarch-peers/bin/python}
+tools=$(cd "$(dirname "$0")/../tests/tools" && pwd)
+py=${FLORARCH_PEERS_PYTHON:-$(bash "$tools/venv.sh" "$tools/requirements-peers.txt" | tail -n 1)}
 mkdir -p "$work" && cd "$work"
-[ -f big.e57 ] || "$py" "$shared/tools/make_big_e57.py" big.e57 --points 20000000 --scans 3 --seed 7 --chunk 100000 >/dev/null
-[ -f big.csv ] || "$py" "$shared/tools/make_big_csv.py" big.csv --rows 5000000 >/dev/null
+[ -f big.e57 ] || "$py" "$tools/make_big_e57.py" big.e57 --points 20000000 --scans 3 --seed 7 --chunk 100000 >/dev/null
+[ -f big.csv ] || "$py" "$tools/make_big_csv.py" big.csv --rows 5000000 >/dev/null
 echo "round binary workload seconds peak_mib"
 for round in $(seq "$rounds"); do
   for b in old new; do

@@ -10,6 +10,9 @@ use florarch::ingest::sensors::{Reading, ReadingsBuilder};
 use florarch::query;
 use std::time::{Duration, Instant};
 
+mod common;
+use common::{fig, median_range, BenchResult};
+
 const NS: i64 = 1_000_000_000;
 const T0: i64 = 1_478_502_000 * NS;
 
@@ -198,10 +201,26 @@ fn main() {
     println!(
         "{}",
         serde_json::json!({
-            "rows": rows, "commit_1row_ms": median(one) * 1e3, "commit_1m_ms": median(million) * 1e3,
+            "rows": rows, "commit_1row_ms": median(one.clone()) * 1e3, "commit_1m_ms": median(million.clone()) * 1e3,
             "bulk_commit_s": bulk, "query_selective_ms": t_sel * 1e3, "query_full_ms": t_full * 1e3,
             "selective_over_full": t_sel / t_full, "verify_mb_per_s": v.mb_per_s, "verify_mb": v.bytes as f64 / 1e6,
             "peak_rss_mib": peak_rss_mib(),
         })
     );
+    for (measure, runs) in [
+        ("commit of 1 row", &one),
+        ("commit of 1 M readings", &million),
+    ] {
+        BenchResult {
+            bench: "archive",
+            measure,
+            florarch: fig(median_range(runs.clone()), "s"),
+            peer: None,
+            ratio: None,
+            goal: None,
+            met: None,
+            extra: serde_json::json!({"runs": runs.len(), "rows": rows}),
+        }
+        .record();
+    }
 }

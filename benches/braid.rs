@@ -47,7 +47,6 @@ fn main() {
             .arg(&script)
             .arg(&frames)
             .args(ARGS)
-            .env("FLORARCH_SHARED", shared())
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -125,6 +124,18 @@ fn main() {
         "  the fit alone: {s:.2} s ({slo:.2}-{shi:.2}); goal under 2 s: {}",
         if w < 2.0 { "met" } else { "NOT met" }
     );
+    BenchResult {
+        bench: "braid",
+        measure: "calibrate braid, 200 frames × 30 markers, as a process",
+        florarch: fig((w, wlo, whi), "s"),
+        peer: None,
+        ratio: None,
+        goal: Some("< 2 s"),
+        met: Some(w < 2.0),
+        extra: serde_json::json!({"rounds": ROUNDS, "fit_s": fig((s, slo, shi), "s"),
+            "peak_rss_mib": m, "ei_error_percent": 100.0 * (ei / truth - 1.0)}),
+    }
+    .record();
     println!(
         "  EI {ei:.5e} against {truth:.5e} ({:+.3} %), set {:.4} against {}, rms {:.3} mm",
         100.0 * (ei / truth - 1.0),

@@ -1,5 +1,5 @@
 //! Formation-space benchmark (issue 15), side by side in one run: steps per second of the
-//! majority rule (random ties, Moore window, periodic) against ../shared/tools/peer_ca_numpy.py
+//! majority rule (random ties, Moore window, periodic) against tests/tools/peer_ca_numpy.py
 //! (numpy, box filter by cumulative sums) for r = 1, 3, 5 and s = 2, 5 on 100×100 and
 //! 1000×1000; then the Fig. 8 experiment end to end (start-up and commit included) and the
 //! phase-space enumeration (4×4 binary against the peer, 5×5 binary alone: the peer stops at
@@ -11,7 +11,7 @@
 //! Steps/s are the update phase as each side reports it: the peer times its updates; florarch
 //! its updates for one run, and the wall time of the runs (final characteristics included)
 //! for two runs side by side. numpy runs on one core; florarch is shown on one thread and on
-//! both cores (two runs side by side on 100×100, a run's rows split on 1000×1000). Needs the peers' venv (FLORARCH_PEERS_PYTHON or setup-peers.sh).
+//! both cores (two runs side by side on 100×100, a run's rows split on 1000×1000). Needs the peers' venv (FLORARCH_PEERS_PYTHON, or the venv of tests/tools/requirements-peers.txt).
 
 use std::process::Command;
 use std::time::Instant;
@@ -111,7 +111,7 @@ fn main() {
     let sides = Sides {
         archive: work.join("archive"),
         py: python(),
-        tools: shared().join("tools"),
+        tools: tools(),
         bin: env!("CARGO_BIN_EXE_florarch"),
     };
     assert!(Command::new(sides.bin)
@@ -168,6 +168,19 @@ fn main() {
                     o.0 / p.0,
                     t.0 / p.0
                 );
+                if size == 100 && states == 5 && radius == 5 {
+                    BenchResult {
+                        bench: "formation",
+                        measure: "majority rule 100×100, r 5, 5 states, random ties: steps/s",
+                        florarch: fig(t, "steps/s"),
+                        peer: Some(("numpy (peer_ca_numpy.py)", fig(p, "steps/s"))),
+                        ratio: Some(t.0 / p.0),
+                        goal: Some("florarch ≥ 20× the peer"),
+                        met: Some(t.0 / p.0 >= 20.0),
+                        extra: serde_json::json!({"rounds": ROUNDS, "one_thread_ratio": o.0 / p.0}),
+                    }
+                    .record();
+                }
                 json.push(serde_json::json!({
                     "size": size, "states": states, "radius": radius,
                     "numpy_steps_per_s": p, "florarch_1_thread_steps_per_s": o,
@@ -203,6 +216,17 @@ fn main() {
         "Fig. 8 experiment (formation simulate --states 2..5 --radius 1..5 --size 100 --steps 100 --runs 5), wall incl. start-up and commit: {:.2} s ({:.2}–{:.2})",
         fig8.0, fig8.1, fig8.2
     );
+    BenchResult {
+        bench: "formation",
+        measure: "the Fig. 8 experiment (20 setups × 5 runs, 100×100), committed",
+        florarch: fig(fig8, "s"),
+        peer: None,
+        ratio: None,
+        goal: Some("< 2 s"),
+        met: Some(fig8.0 < 2.0),
+        extra: serde_json::json!({"rounds": ROUNDS}),
+    }
+    .record();
     // Phase spaces.
     let enumerate = |w: usize| {
         let mut c = Command::new(sides.bin);

@@ -1,15 +1,15 @@
 //! Growth-history benchmark (issue 17), release build, every tool as a process on the same
 //! two cores, rounds alternated, medians with their ranges:
 //!
-//! 1. cloud-to-cloud change, 2 M points against 2 M (../shared/tools/make_growth_pair.py):
-//!    `florarch c2c` against scipy's cKDTree (../shared/tools/peer_c2c_scipy.py, workers=2),
+//! 1. cloud-to-cloud change, 2 M points against 2 M (tests/tools/make_growth_pair.py):
+//!    `florarch c2c` against scipy's cKDTree (tests/tools/peer_c2c_scipy.py, workers=2),
 //!    build + query time of each, wall time and peak RSS, the results compared;
 //! 2. `derive growth` of a 20 M-point timestep against a 20 M-point one (the pair at 20 M,
 //!    ingested as LAS): wall time and peak RSS (goal 1.5 GiB), as by default (tiles of at most
 //!    12 M reference points), in one tree, and in tiles of 5 M;
 //! 3. `derive growth` of an 18-timestep site of 6 M points a timestep
 //!    (tests/tools/synth_growth.py): time per timestep;
-//! 4. box pruning on a 3-scan E57 of 20 M records (16 M valid, ../shared/tools/make_big_e57.py):
+//! 4. box pruning on a 3-scan E57 of 20 M records (16 M valid, tests/tools/make_big_e57.py):
 //!    rows read by boxes of 1 % of the bounding volume, and the ingest time, with row groups of
 //!    1 Mi rows (FLORARCH_ROW_GROUP_ROWS=1048576, the old layout) and of 16 Ki (the default).
 //!
@@ -57,7 +57,7 @@ fn pair(dir: &Path, points: usize) -> (PathBuf, PathBuf) {
         std::fs::create_dir_all(dir).unwrap();
         let t = std::time::Instant::now();
         run(Command::new(python())
-            .arg(shared().join("tools/make_growth_pair.py"))
+            .arg(tools().join("make_growth_pair.py"))
             .arg(&a)
             .arg(&b)
             .args(["--points", &points.to_string(), "--seed", "0"]));
@@ -99,10 +99,10 @@ fn copy_of(archive: &Path, to: &Path) -> PathBuf {
     to.to_path_buf()
 }
 
-fn report(name: &str, v: Vec<f64>, unit: &str) -> f64 {
+fn report(name: &str, v: Vec<f64>, unit: &str) -> (f64, f64, f64) {
     let (m, lo, hi) = median_range(v);
     println!("  {name}: {m:.3} {unit} ({lo:.3}-{hi:.3})");
-    m
+    (m, lo, hi)
 }
 
 fn c2c(dir: &Path) {
@@ -125,7 +125,7 @@ fn c2c(dir: &Path) {
         ours_json = Some(v);
         let (w, rss, out) = timed(
             Command::new(python())
-                .arg(shared().join("tools/peer_c2c_scipy.py"))
+                .arg(tools().join("peer_c2c_scipy.py"))
                 .arg(&a)
                 .arg(&b)
                 .args(["--workers", "2"]),
@@ -139,16 +139,30 @@ fn c2c(dir: &Path) {
     }
     let (o, p) = (ours_json.unwrap(), peer_json.unwrap());
     println!("C2C 2 M against 2 M points, 2 threads / workers=2, {ROUNDS} alternated rounds:");
-    let ob = report("florarch c2c, build + query", ours.0, "s");
-    let pb = report("scipy cKDTree, build + query", peer.0, "s");
-    let ow = report("florarch c2c, wall (load included)", ours.1, "s");
+    let ob3 = report("florarch c2c, build + query", ours.0, "s");
+    let pb3 = report("scipy cKDTree, build + query", peer.0, "s");
+    let ow = report("florarch c2c, wall (load included)", ours.1, "s").0;
     let pw = report(
         "scipy peer, wall (python start and load included)",
         peer.1,
         "s",
-    );
-    report("florarch peak RSS", ours.2, "MiB");
-    report("scipy peak RSS", peer.2, "MiB");
+    )
+    .0;
+    let orss = report("florarch peak RSS", ours.2, "MiB");
+    let prss = report("scipy peak RSS", peer.2, "MiB");
+    let (ob, pb) = (ob3.0, pb3.0);
+    BenchResult {
+        bench: "growth",
+        measure: "c2c, 2 M points against 2 M, build + query",
+        florarch: fig(ob3, "s"),
+        peer: Some(("scipy cKDTree (workers=2)", fig(pb3, "s"))),
+        ratio: Some(pb / ob),
+        goal: Some("florarch ≥ 4× faster"),
+        met: Some(pb / ob >= 4.0),
+        extra: serde_json::json!({"rounds": ROUNDS, "wall_ratio": pw / ow,
+            "peak_rss_mib": {"florarch": orss.0, "scipy": prss.0}}),
+    }
+    .record();
     println!(
         "  build + query {:.2}x faster than scipy (goal 4x: {}); wall {:.2}x",
         pb / ob,
@@ -201,12 +215,24 @@ fn big(dir: &Path) {
             rss.push(m);
             let _ = std::fs::remove_dir_all(&work);
         }
-        report(&format!("{name}: wall"), wall, "s");
-        let m = report(&format!("{name}: peak RSS"), rss, "MiB");
+        let w = report(&format!("{name}: wall"), wall, "s");
+        let m3 = report(&format!("{name}: peak RSS"), rss, "MiB");
+        let m = m3.0;
         println!(
             "  {name}: goal 1.5 GiB: {}",
             if m <= 1536.0 { "met" } else { "NOT met" }
         );
+        BenchResult {
+            bench: "growth",
+            measure: &format!("derive growth, 20 M points against 20 M, {name}: peak RSS"),
+            florarch: fig(m3, "MiB"),
+            peer: None,
+            ratio: None,
+            goal: Some("≤ 1,536 MiB"),
+            met: Some(m <= 1536.0),
+            extra: serde_json::json!({"wall_s": fig(w, "s"), "rounds": 2}),
+        }
+        .record();
     }
 }
 
@@ -237,8 +263,19 @@ fn site(dir: &Path) {
         let _ = std::fs::remove_dir_all(&work);
     }
     println!("derive growth, 18 timesteps of 6 M points (one commit), 2 rounds:");
-    report("per timestep", wall, "s");
-    report("peak RSS", rss, "MiB");
+    let per = report("per timestep", wall, "s");
+    let m = report("peak RSS", rss, "MiB");
+    BenchResult {
+        bench: "growth",
+        measure: "derive growth, 18 timesteps of 6 M points: per timestep",
+        florarch: fig(per, "s"),
+        peer: None,
+        ratio: None,
+        goal: None,
+        met: None,
+        extra: serde_json::json!({"peak_rss_mib": fig(m, "MiB"), "rounds": 2}),
+    }
+    .record();
 }
 
 fn boxes(dir: &Path) {
@@ -247,7 +284,7 @@ fn boxes(dir: &Path) {
     let e57 = d.join("scans.e57");
     if !e57.exists() {
         run(Command::new(python())
-            .arg(shared().join("tools/make_big_e57.py"))
+            .arg(tools().join("make_big_e57.py"))
             .arg(&e57)
             .args([
                 "--points", "20000000", "--scans", "3", "--seed", "7", "--chunk", "100000",
@@ -341,11 +378,22 @@ fn boxes(dir: &Path) {
         println!("  {name}:");
         report("points inside a box", inside, "%");
         let worst = read.iter().copied().fold(0.0, f64::max);
-        report("rows read by a box", read, "%");
+        let r = report("rows read by a box", read, "%");
         println!(
             "    worst box {worst:.2} %; goal under 5 %: {}",
             if worst < 5.0 { "met" } else { "NOT met" }
         );
+        BenchResult {
+            bench: "growth",
+            measure: &format!("box of 1 % of the volume, 20 M records, {name}: rows read"),
+            florarch: fig(r, "%"),
+            peer: None,
+            ratio: None,
+            goal: Some("worst box < 5 %"),
+            met: Some(worst < 5.0),
+            extra: serde_json::json!({"worst_percent": worst, "boxes": 27}),
+        }
+        .record();
         report("ingest e57 (3 alternated rounds)", ingest[i].clone(), "s");
     }
 }

@@ -232,6 +232,40 @@ fn main() {
         "ratio": ratio, "time_travel_versions": travelled,
     });
     println!("{figures}");
+    // One result per measure: the newest version (florarch) against the first kept (its
+    // "peer": the same archive, young).
+    let young = format!("version {}", a.version);
+    for (measure, old, new, unit) in [
+        ("1-row commit", &a.commit_s, &z.commit_s, "s"),
+        ("query of the newest day", &a.query_s, &z.query_s, "s"),
+        ("log -n 1", &a.log_s, &z.log_s, "s"),
+    ] {
+        BenchResult {
+            bench: "history",
+            measure: &format!("{measure} at version {} against {}", z.version, a.version),
+            florarch: fig(median_range(new.clone()), unit),
+            peer: Some((&young, fig(median_range(old.clone()), unit))),
+            ratio: Some(med(new) / med(old)),
+            goal: Some("old/young ≤ 1.2×"),
+            met: Some(med(new) / med(old) <= 1.2),
+            extra: serde_json::json!({"seed": seed, "rounds": rounds}),
+        }
+        .record();
+    }
+    BenchResult {
+        bench: "history",
+        measure: &format!("files at version {} against {}", z.version, a.version),
+        florarch: fig((z.files as f64, z.files as f64, z.files as f64), "files"),
+        peer: Some((
+            &young,
+            fig((a.files as f64, a.files as f64, a.files as f64), "files"),
+        )),
+        ratio: Some(z.files as f64 / a.files as f64),
+        goal: Some("old/young ≤ 1.2× (cannot hold: a Delta commit file per version)"),
+        met: Some(z.files as f64 / a.files as f64 <= 1.2),
+        extra: serde_json::json!({"active_data_files": [a.active_files, z.active_files]}),
+    }
+    .record();
 }
 
 /// The data files of the newest version of the archive at `dir`, every table (its manifest).

@@ -1,5 +1,5 @@
 //! Marker benchmark (issues 5 and 14), side by side in one run: florarch against
-//! ../shared/tools/peer_markers_opencv.py (OpenCV: HSV threshold, open,
+//! tests/tools/peer_markers_opencv.py (OpenCV: HSV threshold, open,
 //! connectedComponentsWithStats, greedy ordering) on the same synth_markers.py frames, at 720p
 //! (JPEG) and 1080p (PNG).
 //!
@@ -14,7 +14,7 @@
 //!
 //!     cargo bench --bench markers
 //!
-//! Needs the peers' venv (FLORARCH_PEERS_PYTHON, or ~/.cache/florarch-peers from setup-peers.sh).
+//! Needs the peers' venv (FLORARCH_PEERS_PYTHON, or the venv of tests/tools/requirements-peers.txt).
 
 use florarch::ingest::markers::detect::{detect, DetectOptions};
 use florarch::ingest::markers::order::{order, Start};
@@ -144,7 +144,7 @@ fn main() {
     if let Ok(dir) = std::env::var(CHILD) {
         return child(Path::new(&dir));
     }
-    let tools = shared().join("tools");
+    let tools = tools();
     let py = python();
     let work = std::env::temp_dir().join("florarch-bench-markers");
     std::fs::create_dir_all(&work).unwrap();
@@ -267,6 +267,18 @@ fn main() {
             "florarch_score": ours.score, "opencv_score": plain.score, "opencv_weighted_score": weighted.score,
             "florarch_command_ms_per_frame": cmd,
         }));
+        BenchResult {
+            bench: "markers",
+            measure: &format!("marker detection and ordering per frame, {name}"),
+            florarch: fig(o, "ms"),
+            peer: Some(("OpenCV (peer_markers_opencv.py)", fig(p, "ms"))),
+            ratio: Some(p.0 / o.0),
+            goal: None,
+            met: None,
+            extra: serde_json::json!({"rounds": ROUNDS, "florarch_error_px": ours.score["mean_err_px"],
+                "opencv_error_px": plain.score["mean_err_px"], "ingest_ms_per_frame": cmd}),
+        }
+        .record();
     }
     println!("{}", serde_json::Value::Array(json));
 }

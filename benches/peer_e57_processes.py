@@ -1,4 +1,4 @@
-"""The pye57 + pyarrow peer (../shared/tools/peer_e57_to_parquet.py) given as many processes as
+"""The pye57 + pyarrow peer (tests/tools/peer_e57_to_parquet.py) given as many processes as
 florarch has cores: scans are read in a process pool, each worker converting one scan with the
 shared peer's own read_scan and writing it as one Parquet file of a dataset folder (as a Python
 user with several cores would), so the peer decodes in parallel as florarch does.

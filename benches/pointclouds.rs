@@ -1,11 +1,11 @@
 //! Point-cloud ingest benchmark (issue 3), side by side in one run on a synthetic FARO-like E57
-//! from ../shared/tools/make_big_e57.py (3 scans, 20 % invalid points):
+//! from tests/tools/make_big_e57.py (3 scans, 20 % invalid points):
 //!
 //! - florarch ingest e57: file to committed archive version (decode in parallel, Hilbert-order
 //!   external sort, Parquet + Delta commit), wall time and peak RSS of the process;
 //! - the peer, pye57 + pyarrow (what a Python user would write), given as many processes as
 //!   florarch has cores (benches/peer_e57_processes.py: the shared peer's own per-scan code in
-//!   a process pool, a Parquet file per scan), and as ../shared/tools/peer_e57_to_parquet.py
+//!   a process pool, a Parquet file per scan), and as tests/tools/peer_e57_to_parquet.py
 //!   alone in one process;
 //! - the e57 crate's own iteration over the same file in this process, the scans shared by as
 //!   many threads (raw values: the decode floor; and the simple iterator), and on one thread.
@@ -342,7 +342,7 @@ fn ingest(bin: &str, dir: &Path, file: &Path, measure_storage: bool) -> Ingest {
 fn main() {
     let points = env_usize("FLORARCH_BENCH_POINTS", 20_000_000);
     let big = env_usize("FLORARCH_BENCH_BIG_POINTS", 100_000_000);
-    let tools = shared().join("tools");
+    let tools = tools();
     let py = python();
     let dir = PathBuf::from(
         std::env::var("FLORARCH_BENCH_DIR").unwrap_or_else(|_| "/tmp/florarch-bench-points".into()),
@@ -423,6 +423,11 @@ fn main() {
         spread(&peer_par_s),
         spread(&raw1_s),
     ];
+    let lohi = |v: &[f64]| {
+        let lo = v.iter().cloned().fold(f64::INFINITY, f64::min);
+        (lo, v.iter().cloned().fold(f64::NEG_INFINITY, f64::max))
+    };
+    let (ours_range, peer_range, raw_range) = (lohi(&ours_s), lohi(&peer_par_s), lohi(&raw_s));
     ours.seconds = median(&mut ours_s);
     ours.peak_mib = ours_mib;
     let (peer_s, raw_s, simple_s, peer_par_s, raw1_s) = (
@@ -522,4 +527,30 @@ fn main() {
             "big": big_run, "storage": ours.storage,
         })
     );
+    let with = |m: f64, (lo, hi): (f64, f64)| (m, lo, hi);
+    BenchResult {
+        bench: "pointclouds",
+        measure: "E57 ingest, 20 M records in 3 posed scans, file to committed version",
+        florarch: fig(with(ours.seconds, ours_range), "s"),
+        peer: Some((
+            &format!("pye57 + pyarrow, {cores} processes"),
+            fig(with(peer_par_s, peer_range), "s"),
+        )),
+        ratio: Some(peer_par_s / ours.seconds),
+        goal: Some("florarch ≥ 2× the peer's throughput"),
+        met: Some(peer_par_s / ours.seconds >= 2.0),
+        extra: serde_json::json!({"records": points, "rounds": rounds, "peak_rss_mib": ours.peak_mib}),
+    }
+    .record();
+    BenchResult {
+        bench: "pointclouds",
+        measure: "E57 ingest against the e57 crate's raw iteration (the decode floor)",
+        florarch: fig(with(ours.seconds, ours_range), "s"),
+        peer: Some(("e57 crate raw iteration", fig(with(raw_s, raw_range), "s"))),
+        ratio: Some(raw_s / ours.seconds),
+        goal: Some("florarch ≥ 70 % of the floor's throughput (ratio ≥ 0.7)"),
+        met: Some(raw_s / ours.seconds >= 0.7),
+        extra: serde_json::json!({"records": points, "rounds": rounds}),
+    }
+    .record();
 }

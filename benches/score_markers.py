@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """score_markers.py DIR CSV [--gate 4] - scores a detections CSV (frame, order, x_px, y_px, area)
-against DIR/gt.csv with the metric of ../shared/tools/peer_markers_opencv.py (one-to-one
+against DIR/gt.csv with the metric of tests/tools/peer_markers_opencv.py (one-to-one
 Hungarian matching within the gate against visible markers; detections near hidden markers are
 not false positives; a frame is ordered when its matched ids form one monotonic run). The
 markers benchmark scores florarch's and the peer's output with this one script, and checks it

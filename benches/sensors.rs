@@ -1,12 +1,12 @@
 //! Sensor-log ingest benchmark (issue 4), side by side in one run: a wide HC-SR04 CSV from
-//! ../shared/tools/make_big_csv.py into the archive (parse, validate, flag, write Delta, commit)
-//! against ../shared/tools/peer_csv_long_parquet.py with polars and with DuckDB (wide to long
+//! tests/tools/make_big_csv.py into the archive (parse, validate, flag, write Delta, commit)
+//! against tests/tools/peer_csv_long_parquet.py with polars and with DuckDB (wide to long
 //! Parquet, no validation).
 //!
 //!     cargo bench --bench sensors      # FLORARCH_BENCH_CSV_ROWS=5000000 by default
 //!
-//! Needs the peers' venv (FLORARCH_PEERS_PYTHON, or ~/.cache/florarch-peers from
-//! setup-peers.sh) and /usr/bin/time for florarch's peak RSS. Prints a table and a JSON line.
+//! Needs the peers' venv (FLORARCH_PEERS_PYTHON, or the venv of
+//! tests/tools/requirements-peers.txt) and /usr/bin/time for florarch's peak RSS. Prints a table and a JSON line.
 
 use std::process::Command;
 
@@ -18,7 +18,7 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(5_000_000);
-    let tools = shared().join("tools");
+    let tools = tools();
     let py = python();
     let work = std::env::temp_dir().join("florarch-bench-sensors");
     std::fs::create_dir_all(&work).unwrap();
@@ -123,4 +123,17 @@ fn main() {
             "ratio_to_fastest_peer": ours_s / fastest,
         })
     );
+    let best = peers.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
+    let one = |x: f64| (x, x, x);
+    BenchResult {
+        bench: "sensors",
+        measure: "ingest of a 5 M-row wide CSV (validated, flagged, committed)",
+        florarch: fig(one(ours_s), "s"),
+        peer: Some((&format!("{} (wide to long Parquet)", best.0), fig(one(best.1), "s"))),
+        ratio: Some(best.1 / ours_s),
+        goal: Some("florarch within 1.5× of the faster peer's time (ratio ≥ 0.67)"),
+        met: Some(ours_s / fastest <= 1.5),
+        extra: serde_json::json!({"rows": rows, "rounds": 1, "peak_rss_mib": {"florarch": ours_mib, "peer": best.2}}),
+    }
+    .record();
 }

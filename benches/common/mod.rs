@@ -1,30 +1,35 @@
-//! Helpers shared by the benchmarks: the shared folder, the peers' python, timing a command.
+//! Helpers of the benchmarks: the project's peers and generators, their python, timing a
+//! command.
 
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-pub fn shared() -> PathBuf {
-    for c in [
-        std::env::var("FLORARCH_SHARED").unwrap_or_default(),
-        "../shared".into(),
-        "/work/shared".into(),
-    ] {
-        if !c.is_empty() && Path::new(&c).join("tools").is_dir() {
-            return PathBuf::from(c);
-        }
-    }
-    panic!("../shared not found; set FLORARCH_SHARED");
+/// The project's peers and generators (tests/tools).
+pub fn tools() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools")
 }
 
+/// The peers' python: FLORARCH_PEERS_PYTHON, or the venv that tests/tools/venv.sh makes from
+/// tests/tools/requirements-peers.txt (made here when missing).
 pub fn python() -> String {
-    std::env::var("FLORARCH_PEERS_PYTHON").unwrap_or_else(|_| {
-        format!(
-            "{}/.cache/florarch-peers/bin/python",
-            std::env::var("HOME").unwrap_or_default()
-        )
+    static PY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    PY.get_or_init(|| {
+        if let Ok(py) = std::env::var("FLORARCH_PEERS_PYTHON") {
+            return py;
+        }
+        let o = Command::new("bash")
+            .arg(tools().join("venv.sh"))
+            .arg(tools().join("requirements-peers.txt"))
+            .stderr(std::process::Stdio::inherit())
+            .output()
+            .expect("bash tests/tools/venv.sh");
+        assert!(o.status.success(), "the peers' venv could not be made");
+        let out = String::from_utf8_lossy(&o.stdout);
+        out.lines().last().unwrap().to_string()
     })
+    .clone()
 }
 
 pub fn last_json(out: &[u8]) -> serde_json::Value {
@@ -146,4 +151,77 @@ pub fn linked_copy(from: &Path, to: &Path) {
 #[allow(dead_code)]
 pub fn register_plot_font() {
     florarch::util::register_plot_font().unwrap_or_else(|e| panic!("{e}"));
+}
+
+/// A figure of a result: median and the range of its rounds, in `unit`.
+pub fn fig(median_min_max: (f64, f64, f64), unit: &str) -> serde_json::Value {
+    let (m, lo, hi) = median_min_max;
+    serde_json::json!({"median": m, "min": lo, "max": hi, "unit": unit})
+}
+
+/// One measured result, kept as a JSON line in benches/results/<bench>.jsonl when the run
+/// is given FLORARCH_BENCH_RECORD=1 (printed either way): the machine, commit and date, the
+/// figures (`florarch`, and `peer` with its `name` where one ran beside it), the ratio, the
+/// goal and whether it was met, and `extra` (seeds, sizes, the command).
+pub struct BenchResult<'a> {
+    pub bench: &'a str,
+    pub measure: &'a str,
+    pub florarch: serde_json::Value,
+    pub peer: Option<(&'a str, serde_json::Value)>,
+    pub ratio: Option<f64>,
+    pub goal: Option<&'a str>,
+    pub met: Option<bool>,
+    pub extra: serde_json::Value,
+}
+
+impl BenchResult<'_> {
+    pub fn record(self) {
+        let commit = Command::new("git")
+            .args(["rev-parse", "--short", "HEAD"])
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+            .unwrap_or_else(|| "unknown".into());
+        let cpu = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|t| {
+                t.lines()
+                    .find(|l| l.starts_with("model name"))
+                    .and_then(|l| l.split(':').nth(1))
+                    .map(|s| s.trim().to_string())
+            })
+            .unwrap_or_else(|| "unknown CPU".into());
+        let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+        let mut line = serde_json::json!({
+            "bench": self.bench,
+            "measure": self.measure,
+            "date": chrono::Utc::now().format("%Y-%m-%d").to_string(),
+            "commit": commit,
+            "machine": format!("{cpu}, {cores} cores"),
+            "florarch": self.florarch,
+            "ratio": self.ratio.map(|r| (r * 100.0).round() / 100.0),
+            "goal": self.goal,
+            "met": self.met,
+            "extra": self.extra,
+        });
+        if let Some((name, mut v)) = self.peer {
+            v["name"] = name.into();
+            line["peer"] = v;
+        }
+        let text = line.to_string();
+        println!("result: {text}");
+        if std::env::var("FLORARCH_BENCH_RECORD").is_ok_and(|v| v == "1") {
+            use std::io::Write;
+            let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/results");
+            std::fs::create_dir_all(&dir).unwrap();
+            let mut f = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(dir.join(format!("{}.jsonl", self.bench)))
+                .unwrap();
+            writeln!(f, "{text}").unwrap();
+        }
+    }
 }

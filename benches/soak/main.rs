@@ -406,6 +406,28 @@ fn main() {
         figures["replay_query_ratio"] = serde_json::json!(o.query_s.0 / y.query_s.0);
         figures["replay_rss_mib"] = serde_json::json!([y.rss_mib, o.rss_mib]);
         figures["replay_rss_ratio"] = serde_json::json!(o.rss_mib.0 / y.rss_mib.0);
+        let young = format!("nights {}", days_of(&kept[0]));
+        for (measure, a, b, unit) in [
+            ("a night's run", y.run_s, o.run_s, "s"),
+            ("the fixed query", y.query_s, o.query_s, "s"),
+            ("a night's peak RSS", y.rss_mib, o.rss_mib, "MiB"),
+        ] {
+            BenchResult {
+                bench: "soak",
+                measure: &format!(
+                    "{measure}, nights {} against {}, replayed",
+                    days_of(&kept[1]),
+                    young
+                ),
+                florarch: fig(b, unit),
+                peer: Some((&young, fig(a, unit))),
+                ratio: Some(b.0 / a.0),
+                goal: Some("old/young ≤ 1.2×"),
+                met: Some(b.0 / a.0 <= 1.2),
+                extra: serde_json::json!({"rounds": rounds, "days": figures["days"]}),
+            }
+            .record();
+        }
     }
     println!("{figures}");
 }

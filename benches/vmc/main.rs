@@ -89,6 +89,20 @@ fn main() {
                 "{objective:<9} {optimizer:<9} {m:>7.2} ({lo:.2}–{hi:.2})  {:>11}  {fm:.3} ({flo:.3}–{fhi:.3})",
                 json["simulations"]
             );
+            if objective == "light" {
+                BenchResult {
+                    bench: "vmc",
+                    measure: &format!("the text's evolution (28,800 growths), {optimizer}"),
+                    florarch: fig((m, lo, hi), "s"),
+                    peer: None,
+                    ratio: None,
+                    goal: Some("< 30 s"),
+                    met: Some(m < 30.0),
+                    extra: serde_json::json!({"rounds": rounds, "seed": 2027,
+                        "simulations": json["simulations"]}),
+                }
+                .record();
+            }
             best.insert((objective.to_string(), optimizer.to_string()), fitness);
             curves.push(((objective.to_string(), optimizer.to_string()), json.clone()));
         }

@@ -66,8 +66,10 @@ pub enum Claimed {
 }
 
 /// This machine's name, as claims record it. `FLORARCH_TEST_HOST` stands in for it in tests
-/// of writers on several machines (claims of another host are judged by their lease).
+/// of writers on several machines (claims of another host are judged by their lease); only
+/// with the cargo feature `test-hooks`.
 fn host() -> String {
+    #[cfg(feature = "test-hooks")]
     if let Ok(h) = std::env::var("FLORARCH_TEST_HOST") {
         return h;
     }

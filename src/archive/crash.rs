@@ -11,9 +11,25 @@
 //! A barrier for concurrency tests: with `FLORARCH_TEST_BARRIER=<file>` a writer announces
 //! itself (`<file>.waiting.<pid>`) and waits for `<file>` to exist before it asks for the
 //! writer lock, so that a test releases many writers at one instant.
+//!
+//! All of this is compiled only with the cargo feature `test-hooks`, which the tests enable
+//! (`bash tests/run.sh`); the binary a lab builds has none of it and ignores the variables.
 
+#[cfg(feature = "test-hooks")]
 use std::time::Duration;
 
+/// Passes the named point of a commit (see the module docs); nothing without `test-hooks`.
+#[cfg(not(feature = "test-hooks"))]
+#[inline(always)]
+pub fn point(_name: &str) {}
+
+/// Waits at the test barrier; nothing without `test-hooks`.
+#[cfg(not(feature = "test-hooks"))]
+#[inline(always)]
+pub fn barrier() {}
+
+/// Passes the named point of a commit (see the module docs).
+#[cfg(feature = "test-hooks")]
 pub fn point(name: &str) {
     if let Ok(trace) = std::env::var("FLORARCH_TEST_TRACE_POINTS") {
         use std::io::Write;
@@ -50,6 +66,7 @@ pub fn point(name: &str) {
 }
 
 /// Waits at the test barrier, if one is set (see the module docs).
+#[cfg(feature = "test-hooks")]
 pub fn barrier() {
     let Ok(file) = std::env::var("FLORARCH_TEST_BARRIER") else {
         return;

@@ -411,9 +411,7 @@ pub fn walk(dir: &std::path::Path) -> Vec<String> {
 
 #[test]
 fn real_hcsr04_logs_match_an_independent_parse() {
-    let Some((_d, a, files)) = shared_hcsr04_archive() else {
-        return;
-    };
+    let (_d, a, files) = real_hcsr04_archive();
     let (mut n, mut sum) = (0, 0.0);
     for f in &files {
         let (fn_, fs) = expected_readings(f);
@@ -504,10 +502,8 @@ fn committed_fixtures_are_what_the_generator_makes() {
         .arg(&gen)
         .arg(d.path())
         .env("PYTHONDONTWRITEBYTECODE", "1")
-        .output();
-    let Some(o) = o.ok().or_else(|| skip("python3 not found")) else {
-        return;
-    };
+        .output()
+        .expect("python3 runs fixtures/make_fixtures.py");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (mut committed, mut fresh) = (Vec::new(), Vec::new());
     data_files(&fixture(""), &fixture(""), &mut committed);

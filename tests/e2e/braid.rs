@@ -8,12 +8,11 @@ use std::path::{Path, PathBuf};
 
 /// Runs the generator into `dir` with `args`; returns its meta.json.
 fn synth(py: &str, tools: &Path, dir: &Path, args: &[&str]) -> serde_json::Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/synth_braid.py");
+    let script = tools.join("synth_braid.py");
     let o = std::process::Command::new(py)
         .arg(&script)
         .arg(dir)
         .args(args)
-        .env("FLORARCH_SHARED", tools.parent().unwrap())
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -64,9 +63,7 @@ fn distinct_ids(a: &Path, sequence: &str) -> f64 {
 
 #[test]
 fn stiffness_and_set_are_recovered_from_frames_of_an_independent_elastica() {
-    let Some((py, tools)) = peers() else {
-        return;
-    };
+    let (py, tools) = peers();
     let t = tempfile::tempdir().unwrap();
     let a = init(t.path());
     let dir: PathBuf = t.path().join("load");
@@ -143,9 +140,7 @@ fn stiffness_and_set_are_recovered_from_frames_of_an_independent_elastica() {
 
 #[test]
 fn stiffness_is_recovered_at_bends_past_90_degrees_with_two_markers_hidden() {
-    let Some((py, tools)) = peers() else {
-        return;
-    };
+    let (py, tools) = peers();
     let t = tempfile::tempdir().unwrap();
     let a = init(t.path());
     let dir: PathBuf = t.path().join("bend");
@@ -214,9 +209,7 @@ fn stiffness_is_recovered_at_bends_past_90_degrees_with_two_markers_hidden() {
 
 #[test]
 fn settling_histories_choose_the_creep_law_that_made_them() {
-    let Some((py, tools)) = peers() else {
-        return;
-    };
+    let (py, tools) = peers();
     let t = tempfile::tempdir().unwrap();
     let a = init(t.path());
     // Distinct seeds: identical first frames would be one source, ingested once.
@@ -289,9 +282,7 @@ fn settling_histories_choose_the_creep_law_that_made_them() {
 
 #[test]
 fn bad_load_tests_are_refused_saying_what_to_do_and_write_nothing() {
-    let Some((py, tools)) = peers() else {
-        return;
-    };
+    let (py, tools) = peers();
     let t = tempfile::tempdir().unwrap();
     let a = init(t.path());
     // Each sequence its own images: one image is one source, ingested once.

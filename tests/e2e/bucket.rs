@@ -1,6 +1,6 @@
 //! The S3 API server the bucket tests run against, and how florarch reaches it: moto in
 //! server mode on a free port of 127.0.0.1 (moto_server of the venv that
-//! tests/tools/setup-scaleout.sh makes, FLORARCH_SCALEOUT_PYTHON, set by .ci/run), started
+//! tests/tools/requirements-scaleout.txt, see common::scaleout_python), started
 //! through tests/tools/moto_atomic.py, which makes its conditional writes atomic as S3's are.
 
 use crate::common::*;
@@ -26,24 +26,17 @@ pub(super) fn free_port() -> u16 {
 impl Moto {
     /// `auth_free`: the number of first requests moto serves without checking credentials
     /// (None: it never checks them).
-    pub(super) fn start(auth_free: Option<u32>) -> Option<Moto> {
+    pub(super) fn start(auth_free: Option<u32>) -> Moto {
         Moto::start_with(auth_free, None)
     }
 
     /// A server on `port` (that of a killed one, say).
-    pub(super) fn start_on(port: u16) -> Option<Moto> {
+    pub(super) fn start_on(port: u16) -> Moto {
         Moto::start_with(None, Some(port))
     }
 
-    fn start_with(auth_free: Option<u32>, port: Option<u16>) -> Option<Moto> {
-        let python = PathBuf::from(match std::env::var("FLORARCH_SCALEOUT_PYTHON") {
-            Ok(p) if !p.is_empty() => p,
-            _ => {
-                return skip(
-                    "FLORARCH_SCALEOUT_PYTHON is not set (bash tests/tools/setup-scaleout.sh installs moto)",
-                )
-            }
-        });
+    fn start_with(auth_free: Option<u32>, port: Option<u16>) -> Moto {
+        let python = PathBuf::from(scaleout_python());
         // moto_server with its conditional writes made atomic, as S3's are (see the script).
         let server = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/moto_atomic.py");
         let port = port.unwrap_or_else(free_port);
@@ -66,11 +59,11 @@ impl Moto {
             );
             std::thread::sleep(Duration::from_millis(50));
         }
-        Some(Moto {
+        Moto {
             child,
             port,
             python,
-        })
+        }
     }
 
     /// Every object of `bucket`, saved under `dir` by key (a server's state, to give to the
@@ -149,10 +142,10 @@ pub(super) fn mirror_of(cache: &Path, url: &str) -> PathBuf {
 }
 
 /// A moto server with a bucket `lab`, and a folder for the test's mirrors and files.
-pub(super) fn bucket() -> Option<(Moto, tempfile::TempDir)> {
-    let moto = Moto::start(None)?;
+pub(super) fn bucket() -> (Moto, tempfile::TempDir) {
+    let moto = Moto::start(None);
     moto.create_bucket("lab");
-    Some((moto, tempfile::tempdir().unwrap()))
+    (moto, tempfile::tempdir().unwrap())
 }
 
 impl Drop for Moto {

@@ -1,4 +1,5 @@
-//! Helpers: run the binary, locate fixtures and shared data, read query results.
+//! Helpers: run the binary, locate fixtures, vendored data and the Python peers, read query
+//! results.
 
 #![allow(dead_code)]
 
@@ -61,38 +62,57 @@ pub fn fixture_logs() -> Vec<PathBuf> {
     v
 }
 
-/// A prerequisite (shared data, the Python peers) is missing: under CI that fails the test;
-/// elsewhere the test is skipped with one line on the terminal (written past the test
-/// harness's capture, so that `cargo test` shows what it did not run).
-pub fn skip<T>(reason: &str) -> Option<T> {
-    let test = std::thread::current()
-        .name()
-        .unwrap_or("a test")
-        .to_string();
-    if std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "false") {
-        panic!("{test}: missing prerequisite under CI: {reason}");
-    }
-    use std::io::Write;
-    let _ = writeln!(std::io::stderr(), "SKIPPED {test}: {reason}");
-    None
+/// The tests' own folder (`tests/`): the Python peers and generators under `tools/`, the
+/// vendored public sample files under `data/`.
+pub fn tests_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests")
 }
 
-/// The peers' python (FLORARCH_PEERS_PYTHON, from setup-peers.sh) and ../shared/tools.
-pub fn peers() -> Option<(String, PathBuf)> {
-    let Some(py) = std::env::var_os("FLORARCH_PEERS_PYTHON") else {
-        return skip(
-            "FLORARCH_PEERS_PYTHON is not set (bash ../shared/tools/setup-peers.sh makes the venv)",
-        );
-    };
-    let tools = shared("tools")?;
-    Some((py.to_string_lossy().into_owned(), tools))
+/// The python of a venv made from `tests/tools/<requirements>.txt` by `tests/tools/venv.sh`
+/// (made once per test process; `env` names a python to use instead). A venv that cannot be
+/// made fails the test, naming the requirements file: nothing is skipped.
+fn venv_python(env: &str, requirements: &str) -> String {
+    if let Some(py) = std::env::var_os(env) {
+        return py.to_string_lossy().into_owned();
+    }
+    let tools = tests_dir().join("tools");
+    let o = Command::new("bash")
+        .arg(tools.join("venv.sh"))
+        .arg(tools.join(requirements))
+        .stderr(std::process::Stdio::inherit())
+        .output()
+        .unwrap_or_else(|e| panic!("bash tests/tools/venv.sh {requirements}: {e}"));
+    assert!(
+        o.status.success(),
+        "tests/tools/{requirements}: its venv could not be made (tests/tools/venv.sh)"
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    out.lines()
+        .last()
+        .expect("venv.sh prints the python")
+        .to_string()
+}
+
+/// The peers' python (tests/tools/requirements-peers.txt, or FLORARCH_PEERS_PYTHON) and the
+/// tools folder.
+pub fn peers() -> (String, PathBuf) {
+    static PY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    let py = PY.get_or_init(|| venv_python("FLORARCH_PEERS_PYTHON", "requirements-peers.txt"));
+    (py.clone(), tests_dir().join("tools"))
+}
+
+/// The scale-out engines' and moto's python (tests/tools/requirements-scaleout.txt, or
+/// FLORARCH_SCALEOUT_PYTHON).
+pub fn scaleout_python() -> String {
+    static PY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    PY.get_or_init(|| venv_python("FLORARCH_SCALEOUT_PYTHON", "requirements-scaleout.txt"))
+        .clone()
 }
 
 /// python deltalake, polars and DuckDB read every Delta table of `archive` with florarch's
-/// rows (../shared/tools/check_delta_interop.py --content); returns its summary line. Skipped
-/// without the peers (see [`skip`]).
-pub fn assert_engines_agree(archive: &Path) -> Option<serde_json::Value> {
-    let (python, tools) = peers()?;
+/// rows (tests/tools/check_delta_interop.py --content); returns its summary line.
+pub fn assert_engines_agree(archive: &Path) -> serde_json::Value {
+    let (python, tools) = peers();
     let o = Command::new(&python)
         .arg(tools.join("check_delta_interop.py"))
         .arg(archive)
@@ -108,26 +128,54 @@ pub fn assert_engines_agree(archive: &Path) -> Option<serde_json::Value> {
     );
     let last: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
     assert_eq!(last["agree"], serde_json::json!(true), "{out}");
-    Some(last)
+    last
 }
 
-/// The shared public sample data, or None (skipped, see [`skip`]) when absent.
-pub fn shared(rel: &str) -> Option<PathBuf> {
-    let mut candidates = vec![];
-    if let Some(s) = std::env::var_os("FLORARCH_SHARED") {
-        candidates.push(PathBuf::from(s));
+/// A vendored public sample file or folder under tests/data (see tests/data/SOURCES.md).
+pub fn data(rel: &str) -> PathBuf {
+    let p = tests_dir().join("data").join(rel);
+    assert!(p.exists(), "tests/data/{rel} is missing from the checkout");
+    p
+}
+
+/// The synthetic red-marker sequence of seed 0 (10 frames, 24 markers, occlusion from frame 6,
+/// exact truth in gt.csv), made once per test process by tests/tools/synth_markers.py.
+pub fn synth_markers_seed0() -> PathBuf {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+            .join(format!("synth-markers-seed0-{}", std::process::id()));
+        let (py, tools) = peers();
+        let o = Command::new(py)
+            .arg(tools.join("synth_markers.py"))
+            .arg(&dir)
+            .args(["--seed", "0"])
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "synth_markers.py: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        dir
+    })
+    .clone()
+}
+
+/// The stress tier (`FLORARCH_STRESS=1`, as `bash tests/run.sh --stress` runs it): the heavy
+/// tests run their full case (8 × 50 writers, every kill point, every random kill); the default
+/// tier runs one smaller case of each kind.
+pub fn stress() -> bool {
+    std::env::var("FLORARCH_STRESS").is_ok_and(|v| v == "1")
+}
+
+/// `default` in the default tier, `stress` in the stress tier (see [`stress`]).
+pub fn tier<T>(default: T, stress_case: T) -> T {
+    if stress() {
+        stress_case
+    } else {
+        default
     }
-    candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"));
-    candidates.push(PathBuf::from("/work/shared"));
-    for c in candidates {
-        let p = c.join(rel);
-        if p.exists() {
-            return Some(p);
-        }
-    }
-    skip(&format!(
-        "shared data {rel} not found (set FLORARCH_SHARED)"
-    ))
 }
 
 pub fn init(dir: &Path) -> PathBuf {
@@ -274,10 +322,9 @@ pub fn wait_for(marker: &Path, child: &mut std::process::Child) {
     }
 }
 
-/// A new archive with the real HC-SR04 logs of ../shared ingested, and the files; None
-/// (skipped, see [`skip`]) where the shared data is absent.
-pub fn shared_hcsr04_archive() -> Option<(tempfile::TempDir, PathBuf, Vec<PathBuf>)> {
-    let dir = shared("data/sensors/hcsr04")?;
+/// A new archive with the real HC-SR04 logs of tests/data ingested, and the files.
+pub fn real_hcsr04_archive() -> (tempfile::TempDir, PathBuf, Vec<PathBuf>) {
+    let dir = data("sensors/hcsr04");
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
     let mut files: Vec<_> = std::fs::read_dir(&dir)
@@ -287,7 +334,7 @@ pub fn shared_hcsr04_archive() -> Option<(tempfile::TempDir, PathBuf, Vec<PathBu
     files.sort();
     let o = ingest(&a, &files);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
-    Some((d, a, files))
+    (d, a, files)
 }
 
 /// The JSON report a command printed (`--json`: its last line of stdout).

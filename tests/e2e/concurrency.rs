@@ -256,18 +256,17 @@ fn eight_writers_released_together_while_a_reader_queries() {
     released_together(8, true);
 }
 
-/// 8 processes × 50 commits each to one archive with the file lock turned off
-/// (`FLORARCH_WRITER_LOCK=claim`): each process ingests 45 logs of its own and tries 5
-/// logs that all 8 try. Every commit lands or is reported; none is lost, no source is in
-/// twice, the versions are contiguous, every reading is there, and `verify` is clean.
+/// Processes committing many times each to one archive with the file lock turned off
+/// (`FLORARCH_WRITER_LOCK=claim`): in the stress tier 8 processes × 50 commits, each ingesting
+/// 45 logs of its own and trying 5 logs that all 8 try; in the default tier 4 × 12 (3 logs
+/// all try). Every commit lands or is reported; none is lost, no source is in twice, the
+/// versions are contiguous, every reading is there, and `verify` is clean.
 #[test]
-fn eight_writers_without_the_file_lock_commit_fifty_times_each() {
-    const WRITERS: usize = 8;
-    const COMMITS: usize = 50;
-    const SHARED: usize = 5;
+fn writers_without_the_file_lock_commit_many_times_each() {
+    let (n_writers, commits, shared_logs) = tier((4, 12, 3), (8, 50, 5));
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
-    let writers: Vec<_> = busy_plan(&d.path().join("logs"), WRITERS, COMMITS, SHARED)
+    let writers: Vec<_> = busy_plan(&d.path().join("logs"), n_writers, commits, shared_logs)
         .into_iter()
         .map(|mine| {
             let a = a.clone();
@@ -290,7 +289,7 @@ fn eight_writers_without_the_file_lock_commit_fifty_times_each() {
             })
         })
         .collect();
-    let distinct = assert_each_log_once(writers, WRITERS, COMMITS, SHARED);
+    let distinct = assert_each_log_once(writers, n_writers, commits, shared_logs);
     assert_eq!(
         log_versions(&a),
         (0..=distinct as u64).collect::<Vec<_>>(),

@@ -150,15 +150,16 @@ fn sigkill_at_random_byte_counts_lands_mid_write_and_never_corrupts() {
     let (start_bytes, start_entries) = written(&empty);
     let (end_bytes, _) = written(&d.path().join("reference"));
     let span = end_bytes - start_bytes;
-    // The kill points: 20 byte counts drawn (seed 5) over the first 90 % of what the ingest
-    // writes, so each lands before the log entry.
+    // The kill points: byte counts drawn (seed 5) over the first 90 % of what the ingest
+    // writes, so each lands before the log entry: 20 in the stress tier, 5 in the default.
+    let kills = tier(5, 20);
     let mut seed: u64 = 5;
     let mut draw = || {
         seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
         start_bytes + 1 + (seed >> 11) % (span * 9 / 10)
     };
     let mut landed = 0;
-    for k in 0..20 {
+    for k in 0..kills {
         let at = draw();
         let a = d.path().join(format!("r{k}"));
         copy_dir(&empty, &a);
@@ -199,9 +200,57 @@ fn sigkill_at_random_byte_counts_lands_mid_write_and_never_corrupts() {
         }
         std::fs::remove_dir_all(&a).unwrap();
     }
-    eprintln!("random kills: {landed} of 20 landed mid-write ({span} bytes written per ingest)");
+    eprintln!(
+        "random kills: {landed} of {kills} landed mid-write ({span} bytes written per ingest)"
+    );
     assert_eq!(
-        landed, 20,
+        landed, kills,
         "every kill landed between the first byte and the log entry"
     );
+}
+
+/// The binary a lab builds (without the cargo feature `test-hooks`; tests/run.sh builds it and
+/// names it in FLORARCH_PLAIN_BIN) ignores the test variables: told to pause before its log
+/// entry, it commits and exits.
+#[test]
+fn a_binary_without_test_hooks_ignores_the_pause_point() {
+    let plain = std::env::var("FLORARCH_PLAIN_BIN").expect(
+        "FLORARCH_PLAIN_BIN names the binary built without test-hooks (bash tests/run.sh builds it)",
+    );
+    let d = tempfile::tempdir().unwrap();
+    let a = d.path().join("archive");
+    let marker = d.path().join("paused");
+    let run = |args: &[&std::ffi::OsStr]| {
+        Command::new(&plain)
+            .arg("--archive")
+            .arg(&a)
+            .args(args)
+            .env("FLORARCH_TEST_PAUSE_AT", "before-log")
+            .env("FLORARCH_TEST_PAUSE_FILE", &marker)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let mut init = run(&["init".as_ref()]);
+    assert!(init.wait().unwrap().success());
+    let logs = fixture_logs();
+    let mut args: Vec<&std::ffi::OsStr> = vec!["ingest".as_ref(), "sensors".as_ref()];
+    args.push(logs[0].as_os_str());
+    args.extend(["--kind", "ultrasonic", "--device", "pi"].map(std::ffi::OsStr::new));
+    let mut child = run(&args);
+    let start = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if start.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            panic!("{plain} paused at a test hook: it was built with test-hooks");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.code().is_some_and(|c| c <= 1), "{status}");
+    assert!(!marker.exists(), "the pause file was written");
+    assert!(scalar(&a, "SELECT count(*) FROM sensor_readings", None) > 0.0);
 }

@@ -379,6 +379,12 @@ fn matrix(names: &[&str]) {
             "{}: {points:?}",
             case.name
         );
+        // The default tier kills each command just before and just after its log entry; the
+        // stress tier at every point it passes.
+        if !stress() {
+            points.retain(|p| p == "before-log" || p == "after-log");
+            assert_eq!(points.len(), 2, "{}: {points:?}", case.name);
+        }
         for point in &points {
             let a = dir.join(format!("killed-{}", point.replace(':', "-")));
             copy_dir(&start, &a);

@@ -1,6 +1,6 @@
-//! The formation-space models against ../shared/tools/peer_ca_numpy.py (the PyCX rule in
+//! The formation-space models against tests/tools/peer_ca_numpy.py (the PyCX rule in
 //! numpy): phase-space figures exactly, deterministic runs exactly from the same initial grid,
-//! the random tie rule statistically. Needs FLORARCH_PEERS_PYTHON (CI sets it).
+//! the random tie rule statistically. The peers run in the venv of tests/tools/requirements-peers.txt.
 
 use crate::common::*;
 use florarch::models::ca::{self, Boundary, Counting, Grid, Neighbourhood, Rule, Tie};
@@ -18,7 +18,7 @@ fn json_of(out: &std::process::Output) -> serde_json::Value {
 
 #[test]
 fn phase_spaces_match_the_peer() {
-    let Some((py, tools)) = peers() else { return };
+    let (py, tools) = peers();
     for (w, h, s, tie) in [
         (2, 2, 2, "keep"),
         (3, 3, 2, "keep"),
@@ -115,7 +115,7 @@ fn peer_run(
 
 #[test]
 fn deterministic_runs_match_the_peer_from_the_same_grid() {
-    let Some((py, tools)) = peers() else { return };
+    let (py, tools) = peers();
     for (size, states, radius, tie, t) in [
         (40, 2, 1, Tie::Keep, 30),
         (30, 3, 2, Tie::Lowest, 20),
@@ -166,7 +166,7 @@ fn deterministic_runs_match_the_peer_from_the_same_grid() {
 
 #[test]
 fn random_ties_agree_with_the_peer_statistically() {
-    let Some((py, tools)) = peers() else { return };
+    let (py, tools) = peers();
     // 3 states, r = 1: ties are frequent. Mean final boundary over 8 seeds each.
     let rule = Rule {
         states: 3,

@@ -1,5 +1,5 @@
 //! Growth histories end to end (issue 17): synthetic scan timesteps with exact truth
-//! (tests/tools/synth_growth.py; ../shared/tools/make_growth_pair.py) as LAS files through
+//! (tests/tools/synth_growth.py; tests/tools/make_growth_pair.py) as LAS files through
 //! `ingest las`, `derive growth`, the renders and `formation evaluate --site`, against
 //! independent references: scipy's cKDTree (peer_c2c_scipy.py) for cloud-to-cloud change,
 //! numpy for voxel counts, scipy's ConvexHull for the hull.
@@ -116,7 +116,7 @@ print(json.dumps(dict(voxels_a=len(va), voxels_b=len(vb), grown=len(vb - va), lo
 
 #[test]
 fn change_and_volumes_equal_scipy_and_numpy_and_tiles_change_nothing() {
-    let Some((py, tools)) = peers() else { return };
+    let (py, tools) = peers();
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
     let (t0, t1) = (d.path().join("t0.parquet"), d.path().join("t1.parquet"));
@@ -268,7 +268,7 @@ fn residual(ours: &str, truth: &serde_json::Value) -> (f64, f64) {
 
 #[test]
 fn icp_undoes_a_known_motion_and_traits_count_the_shoots() {
-    let Some((py, _)) = peers() else { return };
+    let (py, _) = peers();
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
     let truth = synth_site(
@@ -324,7 +324,7 @@ fn icp_undoes_a_known_motion_and_traits_count_the_shoots() {
 
 #[test]
 fn reruns_keep_what_did_not_change_and_bad_input_names_the_option() {
-    let Some((py, _)) = peers() else { return };
+    let (py, _) = peers();
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
     synth_site(
@@ -428,7 +428,7 @@ fn pixels(path: &Path) -> image::RgbImage {
 
 #[test]
 fn renders_and_recorded_growth_in_the_formation_space() {
-    let Some((py, _)) = peers() else { return };
+    let (py, _) = peers();
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
     synth_site(

@@ -1,15 +1,11 @@
 //! Interoperability: python deltalake, polars and DuckDB read every table of an archive the
 //! tests build, and an export of it, with the same rows and columns
-//! (../shared/tools/check_delta_interop.py).
-//! Runs where FLORARCH_PEERS_PYTHON names the peers' python (CI sets it); skipped otherwise.
+//! (tests/tools/check_delta_interop.py).
 
 use crate::common::*;
 
 #[test]
 fn python_deltalake_polars_and_duckdb_read_every_table() {
-    if peers().is_none() {
-        return;
-    }
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
     let logs = fixture_logs();
@@ -18,12 +14,7 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
     ok(&a, &["derive", "occupancy"], 0);
     ok(&a, &["compact", "sources"], 0);
     // Point clouds too: scans with different fields (nulls), images, a LAZ file.
-    let pc = |rel: &str| {
-        shared(&format!("data/pointclouds/{rel}"))
-            .unwrap()
-            .display()
-            .to_string()
-    };
+    let pc = |rel: &str| data(&format!("pointclouds/{rel}")).display().to_string();
     let (pump, dims) = (
         pc("e57/pye57/pumpAVisualReferenceImage.e57"),
         pc("e57/pdal/A_B_different_dims.e57"),
@@ -69,7 +60,7 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
     let exported = d.path().join("exported");
     ok(&a, &["export", exported.to_str().unwrap()], 0);
     for archive in [&a, &exported] {
-        let last = assert_engines_agree(archive).expect("the peers were found above");
+        let last = assert_engines_agree(archive);
         assert_eq!(last["tables"].as_u64(), Some(18), "{last}");
     }
     assert_same(&content(&exported), &content(&a), "the exported archive");

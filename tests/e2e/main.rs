@@ -1,9 +1,16 @@
-//! End-to-end tests: the real `florarch` binary over the project's fixtures and the shared
-//! public sample data. One test binary (modules below) keeps the link step single.
+//! End-to-end tests: the real `florarch` binary over the project's fixtures and the public
+//! sample files vendored under tests/data. One test binary (modules below) keeps the link step single.
+
+#[cfg(not(feature = "test-hooks"))]
+compile_error!(
+    "the end-to-end tests kill and pause florarch at its test hooks: run `bash tests/run.sh` \
+     (or `cargo test --features test-hooks`)"
+);
 
 mod common;
 
 mod archive_basics;
+mod book;
 mod braid;
 mod bucket;
 mod concurrency;
@@ -21,6 +28,7 @@ mod nightly;
 mod pipelines;
 mod pointclouds;
 mod pointclouds_synthetic;
+mod repository;
 mod s3;
 mod s3_faults;
 mod scaleout;

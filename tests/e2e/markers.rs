@@ -1,6 +1,5 @@
-//! Red-marker sequences (issue 5): ../shared/data/markers/synth-seed0 and sequences made with
-//! ../shared/tools/synth_markers.py (distractors, flicker, a fold; needs FLORARCH_PEERS_PYTHON
-//! for OpenCV, CI sets it), compared with their exact ground truth (gt.csv); bad frames;
+//! Red-marker sequences (issue 5): the sequence of seed 0 and others made with
+//! tests/tools/synth_markers.py (distractors, flicker, a fold), compared with their exact ground truth (gt.csv); bad frames;
 //! re-ingest and a growing sequence; the track pictures.
 
 use crate::common::*;
@@ -168,9 +167,7 @@ fn assert_goals(name: &str, s: &Score) {
 
 #[test]
 fn synthetic_sequences_meet_the_accuracy_goals() {
-    let Some((py, tools)) = peers() else {
-        return;
-    };
+    let (py, tools) = peers();
     let tool = tools.join("synth_markers.py");
     let t = tempfile::tempdir().unwrap();
     let a = init(t.path());
@@ -253,9 +250,7 @@ fn copy_frames(src: &Path, dir: &Path, frames: std::ops::Range<usize>) {
 
 #[test]
 fn a_growing_sequence_keeps_its_ids_and_a_rerun_is_a_no_op() {
-    let Some(src) = shared("data/markers/synth-seed0") else {
-        return;
-    };
+    let src = synth_markers_seed0();
     let t = tempfile::tempdir().unwrap();
     let a = init(t.path());
     let dir = t.path().join("frames");
@@ -306,9 +301,7 @@ fn a_growing_sequence_keeps_its_ids_and_a_rerun_is_a_no_op() {
 
 #[test]
 fn bad_frames_are_quarantined_and_the_rest_proceeds() {
-    let Some(src) = shared("data/markers/synth-seed0") else {
-        return;
-    };
+    let src = synth_markers_seed0();
     let t = tempfile::tempdir().unwrap();
     let a = init(t.path());
     let dir = t.path().join("frames");
@@ -381,13 +374,11 @@ fn bad_frames_are_quarantined_and_the_rest_proceeds() {
 /// marker, in order along the braid.
 #[test]
 fn ids_follow_the_braid_when_a_ramp_moves_the_tip_most_of_a_spacing_a_frame() {
-    let Some((py, tools)) = peers() else {
-        return;
-    };
+    let (py, tools) = peers();
     let t = tempfile::tempdir().unwrap();
     let a = init(t.path());
     let dir = t.path().join("ramp");
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/synth_braid.py");
+    let script = tools.join("synth_braid.py");
     let args = [
         "--markers",
         "16",
@@ -412,7 +403,6 @@ fn ids_follow_the_braid_when_a_ramp_moves_the_tip_most_of_a_spacing_a_frame() {
         .arg(&script)
         .arg(&dir)
         .args(args)
-        .env("FLORARCH_SHARED", tools.parent().unwrap())
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

@@ -1,14 +1,14 @@
-//! Point-cloud ingest over ../shared/data/pointclouds (every manifest file with its expected
-//! outcome), against pye57 (through ../shared/tools/peer_e57_to_parquet.py) and laspy
+//! Point-cloud ingest over tests/data/pointclouds (every manifest file with its expected
+//! outcome), against pye57 (through tests/tools/peer_e57_to_parquet.py) and laspy
 //! (tests/reference/las_to_parquet.py); synthetic clouds are in pointclouds_synthetic.rs. The
-//! reference comparisons need FLORARCH_PEERS_PYTHON (CI sets it).
+//! reference comparisons run in the venv of tests/tools/requirements-peers.txt.
 
 use crate::common::*;
 use polars::prelude::*;
 use std::path::{Path, PathBuf};
 
-pub(super) fn e57(rel: &str) -> Option<PathBuf> {
-    shared(&format!("data/pointclouds/e57/{rel}"))
+pub(super) fn e57(rel: &str) -> PathBuf {
+    data(&format!("pointclouds/e57/{rel}"))
 }
 
 pub(super) fn run_json(cmd: &mut std::process::Command) -> serde_json::Value {
@@ -191,12 +191,9 @@ const MANIFEST: &[(&str, Scans, &str)] = &[
 
 #[test]
 fn e57_manifest_files_have_their_expected_scans() {
-    let Some(_) = e57("pye57/pumpAVisualReferenceImage.e57") else {
-        return;
-    };
     let dir = tempfile::tempdir().unwrap();
     let a = init(dir.path());
-    let files: Vec<PathBuf> = MANIFEST.iter().map(|(f, _, _)| e57(f).unwrap()).collect();
+    let files: Vec<PathBuf> = MANIFEST.iter().map(|(f, _, _)| e57(f)).collect();
     let (status, report) = ingest_pc(
         &a,
         "e57",
@@ -282,7 +279,7 @@ fn e57_manifest_files_have_their_expected_scans() {
         );
     }
     // A pose without rotation translates by (4, 5, 6).
-    let t = e57("pye57/translationWithoutRotation.e57").unwrap();
+    let t = e57("pye57/translationWithoutRotation.e57");
     let pose = query_csv(
         &a,
         &format!("SELECT translation_x, translation_y, translation_z, rotation_w FROM scans WHERE source_sha256 = '{}'", sha(&t)),
@@ -291,7 +288,7 @@ fn e57_manifest_files_have_their_expected_scans() {
     assert_eq!(pose[1], "4.0,5.0,6.0,1.0");
     // Intensity stays raw per scan (PDAL A_B: maxima 0.873 and 257.9, not both 1.0); a scan
     // whose limits have min == max gets no NaN.
-    let ab = e57("pdal/A_B.e57").unwrap();
+    let ab = e57("pdal/A_B.e57");
     let maxima = f64s(
         &query_df(&a, &format!("SELECT max(intensity) AS m FROM points WHERE source_sha256 = '{}' GROUP BY scan_index ORDER BY scan_index", sha(&ab))),
         "m",
@@ -307,7 +304,7 @@ fn e57_manifest_files_have_their_expected_scans() {
     assert!(intensity.height() > 155_000);
     assert!(f64s(&intensity, "intensity").iter().all(|v| v.is_finite()));
     // No colour invented from intensity: scans without colour have null colour.
-    let dims = e57("pdal/A_B_different_dims.e57").unwrap();
+    let dims = e57("pdal/A_B_different_dims.e57");
     let colour = query_csv(
         &a,
         &format!("SELECT scan_index, count(red) AS c, count(intensity) AS i FROM points WHERE source_sha256 = '{}' GROUP BY scan_index ORDER BY scan_index", sha(&dims)),
@@ -322,9 +319,7 @@ fn e57_manifest_files_have_their_expected_scans() {
 
 #[test]
 fn broken_e57_files_are_rejected_alone() {
-    let Some(pump) = e57("pye57/pumpAVisualReferenceImage.e57") else {
-        return;
-    };
+    let pump = e57("pye57/pumpAVisualReferenceImage.e57");
     let dir = tempfile::tempdir().unwrap();
     let a = init(dir.path());
     // A truncated copy: the first half of pumpA.
@@ -332,18 +327,15 @@ fn broken_e57_files_are_rejected_alone() {
     let cut = dir.path().join("pump_cut.e57");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let bad = [
-        (e57("cry-inc-e57/corrupt_crc.e57").unwrap(), "checksum"),
+        (e57("cry-inc-e57/corrupt_crc.e57"), "checksum"),
+        (e57("libE57Format-test-data/self_bad-crc.e57"), "checksum"),
         (
-            e57("libE57Format-test-data/self_bad-crc.e57").unwrap(),
-            "checksum",
-        ),
-        (
-            e57("libE57Format-test-data/self_InvalidCVHeader.e57").unwrap(),
+            e57("libE57Format-test-data/self_InvalidCVHeader.e57"),
             "scan 0",
         ),
         (cut.clone(), "truncated"),
     ];
-    let good = e57("pdal/A_B.e57").unwrap();
+    let good = e57("pdal/A_B.e57");
     let mut files: Vec<PathBuf> = bad.iter().map(|b| b.0.clone()).collect();
     files.insert(2, good.clone());
     let (status, report) = ingest_pc(&a, "e57", &files, &[]);
@@ -449,7 +441,7 @@ fn compare_points(archive: &Path, file: &Path, reference: &Path, columns: &[&str
 
 #[test]
 fn e57_points_match_pye57() {
-    let Some((py, tools)) = peers() else { return };
+    let (py, tools) = peers();
     let dir = tempfile::tempdir().unwrap();
     let a = init(dir.path());
     let cases: &[(&str, &[&str])] = &[
@@ -472,7 +464,7 @@ fn e57_points_match_pye57() {
         ("pdal/A_B.e57", &["intensity"]),
         ("pdal/A_moved_B.e57", &[]),
     ];
-    let files: Vec<PathBuf> = cases.iter().map(|c| e57(c.0).unwrap()).collect();
+    let files: Vec<PathBuf> = cases.iter().map(|c| e57(c.0)).collect();
     assert_eq!(ingest_pc(&a, "e57", &files, &[]).0, 0);
     for ((_, cols), file) in cases.iter().zip(&files) {
         let out = dir.path().join("peer.parquet");
@@ -488,10 +480,8 @@ fn e57_points_match_pye57() {
 
 #[test]
 fn las_files_match_laspy() {
-    let Some((py, _)) = peers() else { return };
-    let Some(las_dir) = shared("data/pointclouds/las") else {
-        return;
-    };
+    let (py, _) = peers();
+    let las_dir = data("pointclouds/las");
     let dir = tempfile::tempdir().unwrap();
     let a = init(dir.path());
     let mut files: Vec<PathBuf> = glob::glob(&format!("{}/*/*", las_dir.display()))

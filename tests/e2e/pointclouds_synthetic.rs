@@ -25,7 +25,7 @@ fn truth_hash(df: &DataFrame) -> String {
 
 #[test]
 fn synthetic_e57_matches_its_truth_and_boxes_prune_row_groups() {
-    let Some((py, tools)) = peers() else { return };
+    let (py, tools) = peers();
     let dir = tempfile::tempdir().unwrap();
     let a = init(dir.path());
     let mut files = vec![];
@@ -124,9 +124,7 @@ fn synthetic_e57_matches_its_truth_and_boxes_prune_row_groups() {
 
 #[test]
 fn a_killed_point_cloud_ingest_leaves_nothing_and_the_next_run_completes() {
-    let Some(pump) = e57("pye57/pumpAVisualReferenceImage.e57") else {
-        return;
-    };
+    let pump = e57("pye57/pumpAVisualReferenceImage.e57");
     let dir = tempfile::tempdir().unwrap();
     let a = init(dir.path());
     let args = [
@@ -173,11 +171,9 @@ fn a_killed_point_cloud_ingest_leaves_nothing_and_the_next_run_completes() {
 
 #[test]
 fn truncated_las_and_laz_files_are_rejected_alone() {
-    let Some(las) = shared("data/pointclouds/las/pdal/simple.las") else {
-        return;
-    };
-    let laz = shared("data/pointclouds/las/pdal/simple.laz").unwrap();
-    let good = shared("data/pointclouds/las/pdal/100-points.las").unwrap();
+    let las = data("pointclouds/las/pdal/simple.las");
+    let laz = data("pointclouds/las/pdal/simple.laz");
+    let good = data("pointclouds/las/pdal/100-points.las");
     let dir = tempfile::tempdir().unwrap();
     let a = init(dir.path());
     let cut = |src: &Path, name: &str| {
@@ -216,9 +212,7 @@ fn truncated_las_and_laz_files_are_rejected_alone() {
 
 #[test]
 fn box_returns_exactly_the_points_inside() {
-    let Some(pump) = e57("pye57/pumpAVisualReferenceImage.e57") else {
-        return;
-    };
+    let pump = e57("pye57/pumpAVisualReferenceImage.e57");
     let dir = tempfile::tempdir().unwrap();
     let a = init(dir.path());
     ingest_small_groups(&a, "e57", &[pump.clone()], "pump", 8192);

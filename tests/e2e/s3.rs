@@ -16,9 +16,7 @@ use std::time::{Duration, Instant};
 /// reading the bucket itself) counts the same rows.
 #[test]
 fn every_command_works_on_a_bucket_as_on_a_local_folder() {
-    let Some((moto, d)) = bucket() else {
-        return;
-    };
+    let (moto, d) = bucket();
     let local = d.path().join("local");
     let local_s = local.display().to_string();
     let url = "s3://lab/garden";
@@ -143,7 +141,8 @@ fn every_command_works_on_a_bucket_as_on_a_local_folder() {
     }
 
     // An independent reader of the bucket: deltalake (Python) reads the Delta tables there.
-    if let Some((py, _)) = peers() {
+    {
+        let (py, _) = peers();
         let script = format!(
             "import deltalake\nopts = {{'AWS_ENDPOINT_URL': '{}', 'AWS_ACCESS_KEY_ID': 'test', 'AWS_SECRET_ACCESS_KEY': 'test', 'AWS_REGION': 'us-east-1', 'AWS_ALLOW_HTTP': 'true'}}\nfor t in ['sensor_readings', 'points', 'sources']:\n    print(t, deltalake.DeltaTable('s3://lab/garden/' + t, storage_options=opts).to_pyarrow_dataset().count_rows(), flush=True)",
             moto.endpoint()
@@ -190,9 +189,7 @@ fn every_command_works_on_a_bucket_as_on_a_local_folder() {
 /// local folder gives, read from another machine's mirror.
 #[test]
 fn the_main_job_on_a_bucket_reads_as_on_a_local_folder() {
-    let Some((moto, d)) = bucket() else {
-        return;
-    };
+    let (moto, d) = bucket();
     let repo = env!("CARGO_MANIFEST_DIR");
     let example = std::fs::read_to_string(format!("{repo}/pipelines/example.toml")).unwrap();
     let pipeline = |archive: &str, name: &str| {
@@ -230,22 +227,19 @@ fn the_main_job_on_a_bucket_reads_as_on_a_local_folder() {
     there.ok(url, &["verify"], 0);
 }
 
-/// 8 processes × 50 commits to one bucket, each in a mirror of its own (as on 8 machines):
-/// each ingests 45 logs of its own and tries 5 that all 8 try. Every commit lands or is
+/// Processes committing many times to one bucket, each in a mirror of its own (as on as many
+/// machines): in the stress tier 8 × 50, each ingesting 45 logs of its own and trying 5 that
+/// all 8 try; in the default tier 4 × 12 (3 logs all try). Every commit lands or is
 /// reported; none is lost, no source is in twice, the versions are contiguous, every
 /// reading is there, `verify` is clean and no claim is left in the bucket.
 #[test]
-fn eight_writers_to_one_bucket_commit_fifty_times_each() {
-    const WRITERS: usize = 8;
-    const COMMITS: usize = 50;
-    const SHARED: usize = 5;
-    let Some((moto, d)) = bucket() else {
-        return;
-    };
+fn writers_on_many_machines_commit_many_times_each_to_one_bucket() {
+    let (n_writers, commits, shared_logs) = tier((4, 12, 3), (8, 50, 5));
+    let (moto, d) = bucket();
     let url = "s3://lab/busy";
     let reader = Client::new(&moto, &d.path().join("reader"));
     reader.ok(url, &["init"], 0);
-    let writers: Vec<_> = busy_plan(&d.path().join("logs"), WRITERS, COMMITS, SHARED)
+    let writers: Vec<_> = busy_plan(&d.path().join("logs"), n_writers, commits, shared_logs)
         .into_iter()
         .enumerate()
         .map(|(w, mine)| {
@@ -271,7 +265,7 @@ fn eight_writers_to_one_bucket_commit_fifty_times_each() {
             })
         })
         .collect();
-    let distinct = assert_each_log_once(writers, WRITERS, COMMITS, SHARED);
+    let distinct = assert_each_log_once(writers, n_writers, commits, shared_logs);
     assert_eq!(
         versions(&reader.ok(url, &["log", "--json"], 0)),
         (0..=distinct as u64).collect::<Vec<_>>(),
@@ -299,9 +293,7 @@ fn eight_writers_to_one_bucket_commit_fifty_times_each() {
 /// expires and the other machine's writer takes the version over and commits it.
 #[test]
 fn a_claim_of_another_machine_lives_while_renewed_and_expires_after_its_lease() {
-    let Some((moto, d)) = bucket() else {
-        return;
-    };
+    let (moto, d) = bucket();
     let url = "s3://lab/lease";
     let a = Client::new(&moto, &d.path().join("machine-a"));
     let b = Client::new(&moto, &d.path().join("machine-b"));
@@ -394,9 +386,7 @@ fn mirror_data(mirror: &Path) -> (u64, u64) {
 /// a limit that is not a size is an error naming the variable.
 #[test]
 fn a_mirror_stays_under_its_size_limit_and_fetches_again_what_it_evicted() {
-    let Some((moto, d)) = bucket() else {
-        return;
-    };
+    let (moto, d) = bucket();
     let url = "s3://lab/cache";
     let writer = Client::new(&moto, &d.path().join("writer"));
     writer.ok(url, &["init"], 0);

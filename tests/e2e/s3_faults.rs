@@ -58,9 +58,7 @@ fn assert_refused(o: &Output, start: Instant, archive: &str, says: &str) {
 /// restores the tables the cut writer left ahead and commits.
 #[test]
 fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
-    let Some((moto, d)) = bucket() else {
-        return;
-    };
+    let (moto, d) = bucket();
     let client = Client::new(&moto, &d.path().join("machine-1"));
     let refused = |c: &Client, archive: &str, args: &[&str], says: &str| {
         let start = Instant::now();
@@ -87,9 +85,7 @@ fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
 
     // Wrong credentials, on a server that checks them (moto with IAM: a user with an access
     // key and a policy allowing S3, made by the first requests, which moto lets through).
-    let Some(strict) = Moto::start(Some(4)) else {
-        return;
-    };
+    let strict = Moto::start(Some(4));
     let keys = strict.boto(
         "iam = boto3.client('iam', **kw)\niam.create_user(UserName='lab')\niam.put_user_policy(UserName='lab', PolicyName='s3', PolicyDocument='{\"Version\": \"2012-10-17\", \"Statement\": [{\"Effect\": \"Allow\", \"Action\": \"s3:*\", \"Resource\": \"*\"}]}')\nk = iam.create_access_key(UserName='lab')['AccessKey']\nboto3.client('s3', **kw).create_bucket(Bucket='lab')\nprint(k['AccessKeyId'], k['SecretAccessKey'])",
     );
@@ -173,9 +169,7 @@ fn newest_commit(moto: &Moto, table: &str) -> (String, u64) {
 /// Delta commit of version 2.
 #[test]
 fn a_put_whose_answer_is_lost_is_known_for_the_writers_own() {
-    let Some((moto, d)) = bucket() else {
-        return;
-    };
+    let (moto, d) = bucket();
     let client = Client::new(&moto, &d.path().join("machine-1"));
     let url = "s3://lab/lost";
     client.ok(url, &["init"], 0);
@@ -222,9 +216,7 @@ fn a_put_whose_answer_is_lost_is_known_for_the_writers_own() {
 /// for every reader and the next writer repairs and commits.
 #[test]
 fn a_killed_s3_server_mid_commit_is_a_clear_error_and_the_next_writer_repairs() {
-    let Some((mut moto, d)) = bucket() else {
-        return;
-    };
+    let (mut moto, d) = bucket();
     let client = Client::new(&moto, &d.path().join("machine-1"));
     let url = "s3://lab/killed";
     client.ok(url, &["init"], 0);
@@ -251,7 +243,7 @@ fn a_killed_s3_server_mid_commit_is_a_clear_error_and_the_next_writer_repairs() 
     let o = writer.wait_with_output().unwrap();
     assert_refused(&o, start, url, "cannot be reached");
     drop(moto);
-    let moto = Moto::start_on(port).expect("moto started before");
+    let moto = Moto::start_on(port);
     moto.restore("lab", &saved);
     the_next_writer_repairs(&moto, &client, url, &before, [&i1, &i2], d.path());
 }
@@ -316,9 +308,7 @@ fn the_next_writer_repairs(
 /// keeps its `runs` row, and the result equals a local archive's.
 #[test]
 fn a_commit_that_loses_a_race_runs_again_and_commits_once() {
-    let Some((moto, d)) = bucket() else {
-        return;
-    };
+    let (moto, d) = bucket();
     let client = Client::new(&moto, &d.path().join("machine-1"));
     let url = "s3://lab/race";
     client.ok(url, &["init"], 0);

@@ -2,21 +2,12 @@
 //! (local[2], on Java 17) read an archive version that is not the newest through
 //! `florarch manifest`, and agree with `florarch query --as-of` at that version: point counts
 //! per site and timestep exactly, per-sensor daily means within 1e-12 (relative).
-//! The engines run in the venv of tests/tools/setup-scaleout.sh (FLORARCH_SCALEOUT_PYTHON,
-//! set by .ci/run); skipped elsewhere without it.
+//! The engines run in the venv of tests/tools/requirements-scaleout.txt, made by the
+//! tests themselves (or FLORARCH_SCALEOUT_PYTHON).
 
 use crate::common::*;
 use serde_json::Value;
 use std::path::Path;
-
-fn scaleout_python() -> Option<String> {
-    match std::env::var("FLORARCH_SCALEOUT_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ => skip(
-            "FLORARCH_SCALEOUT_PYTHON is not set (bash tests/tools/setup-scaleout.sh makes the venv)",
-        ),
-    }
-}
 
 /// Six archive versions: readings and scans alternate, then a compaction whose removed
 /// files stay in the table folders. Version 4 (tagged) holds two days of readings and two
@@ -80,9 +71,7 @@ fn query_json(a: &Path, sql: &str, as_of: &str) -> Vec<Value> {
 
 #[test]
 fn dask_and_spark_read_a_pinned_version_through_the_manifest_as_florarch_does() {
-    let Some(python) = scaleout_python() else {
-        return;
-    };
+    let python = scaleout_python();
     let d = tempfile::tempdir().unwrap();
     let a = archive_with_history(d.path());
     let manifest = d.path().join("manifest.json");

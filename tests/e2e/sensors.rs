@@ -160,9 +160,7 @@ fn every_format_flags_exactly_the_injected_faults() {
 
 #[test]
 fn real_hcsr04_fault_counts_match_an_independent_count() {
-    let Some((_d, a, files)) = shared_hcsr04_archive() else {
-        return;
-    };
+    let (_d, a, files) = real_hcsr04_archive();
     // Counted here from the CSV text, without florarch: cm values out of 2..=400, and 0 / -1.
     let (mut out_of_range, mut sentinel, mut ok) = (0, 0, 0);
     for f in &files {

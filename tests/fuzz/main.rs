@@ -1,7 +1,8 @@
 //! Seeded mutation fuzzing of every reader: the fixtures of every kind (each sensor format,
 //! E57, LAS, marker and stem frames, force logs, the pipeline file, rasters) flipped, cut,
 //! spliced, given huge counts and edited as people edit text, case after case until the time
-//! budget is spent (`FLORARCH_FUZZ_SECONDS`, default 60; `FLORARCH_FUZZ_SEED` picks another
+//! budget is spent (`FLORARCH_FUZZ_SECONDS`: 30 s in the default tier, 300 s in the stress tier,
+//! `FLORARCH_STRESS=1`; `FLORARCH_FUZZ_SEED` picks another
 //! sequence of cases). Each case is bounded in time and memory and must end in rows or in a
 //! rejection that names the file and the place, never a panic. Every 16th case of a file, and
 //! every frame case, goes through a whole pipeline run into one archive: the damaged file is
@@ -282,7 +283,11 @@ fn is_text(path: &Path) -> bool {
 
 #[test]
 fn every_reader_survives_damaged_input() {
-    let budget = Duration::from_secs(env_u64("FLORARCH_FUZZ_SECONDS", 60));
+    let stress = std::env::var("FLORARCH_STRESS").is_ok_and(|v| v == "1");
+    let budget = Duration::from_secs(env_u64(
+        "FLORARCH_FUZZ_SECONDS",
+        if stress { 300 } else { 30 },
+    ));
     let seed = env_u64("FLORARCH_FUZZ_SEED", 0);
     let only = std::env::var("FLORARCH_FUZZ_CASE")
         .ok()

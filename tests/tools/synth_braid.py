@@ -18,7 +18,7 @@ frames. --settle LAW: instead, --records frames of a braid settling over 180 day
 deflection following the law (tip loads found by bisection), with frame_times.csv.
 
 Dots are drawn as synth_markers.py draws them (supersampled ellipses, texture, blur, noise),
-by importing it from $FLORARCH_SHARED/tools. Writes frame_NNN.png, force.csv (time_s,
+by importing it from this folder. Writes frame_NNN.png, force.csv (time_s,
 displacement_mm, force_N at 50 Hz; the frame's load from 0.03 s before its time),
 frame_times.csv, gt.csv (frame, marker_id, x_px, y_px, x_mm, y_mm, drawn), meta.json.
 """
@@ -27,7 +27,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-sys.path.insert(0, os.path.join(os.environ.get("FLORARCH_SHARED", "../shared"), "tools"))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import cv2  # noqa: E402
 import synth_markers as sm  # noqa: E402
 

@@ -1,3 +1,5 @@
+//! Unit tests of the braid fit: load tests made with a finer rod, fitted back (EI, the set).
+
 use super::*;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};

@@ -1,3 +1,5 @@
+//! Unit tests of the discrete rod against the closed-form elastica (Carlson's elliptic integrals).
+
 use super::*;
 
 /// Carlson's symmetric integrals by duplication (the reference's elliptic integrals).

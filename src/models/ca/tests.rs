@@ -1,3 +1,5 @@
+//! Unit tests of the majority rule: the window counts against the direct count, ties, runs.
+
 use super::direct::neighbourhood;
 use super::*;
 

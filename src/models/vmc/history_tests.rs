@@ -1,3 +1,5 @@
+//! Unit tests of growth histories: events recorded, checked, replayed and calibrated.
+
 use super::calibrate::{assess, calibrate, Calibration};
 use super::history::{events_of, GrowthEvent, GrowthOutcome, Replay};
 use super::search::{Optimizer, Search};

@@ -1,3 +1,5 @@
+//! Unit tests of the VMC: the controller, the robot and a growth.
+
 use super::controller::{Controller, Reading};
 use super::params::{Consumption, Params, Settings, UpdateOrder, VesselLaw};
 use super::simulate::{grow, Setup};
