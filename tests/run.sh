@@ -5,7 +5,8 @@
 #   bash tests/run.sh --stress   # the stress tier: the heavy tests' full cases (8 x 50 writers,
 #                                # every kill point, 20 random kills, a 300 s fuzz)
 #
-# Installs what is missing (Debian's fonts-dejavu-core for the charts, Java 17 for Spark,
+# Installs what is missing (Debian's fonts-dejavu-core for the charts, time for peak memory,
+# Java 17 for Spark,
 # mdBook for the book's test), makes the Python venvs of tests/tools/requirements-*.txt, builds
 # the binary a lab runs (no test hooks) beside the tests' one, and runs cargo test. A
 # prerequisite that cannot be installed stops it with an error naming it: nothing is skipped.
@@ -30,6 +31,7 @@ apt_install() { # PACKAGE: Debian's package, installed as root
     fail "apt-get install $1 failed"
 }
 [ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || apt_install fonts-dejavu-core
+[ -x /usr/bin/time ] || apt_install time
 command -v java >/dev/null || apt_install openjdk-17-jre-headless
 java_major=$(java -version 2>&1 | sed -n 's/.*version "\([0-9]*\).*/\1/p' | head -n 1)
 [ "${java_major:-0}" -ge 17 ] || fail "Spark needs Java 17 or newer; java is ${java_major:-unknown}"

@@ -263,6 +263,50 @@ impl ClaimsAt {
     }
 }
 
+/// A claim nobody will commit or release: its writer died (on this host: `/proc` says so;
+/// in a bucket, another host's claim not renewed for its lease).
+#[derive(Debug, Clone)]
+pub struct StaleClaim {
+    pub name: String,
+    pub version: u64,
+    pub holder: Holder,
+    pub age: Duration,
+}
+
+impl ClaimsAt {
+    /// The claims of archive versions after `head` that are neither released nor held by a
+    /// live writer (the next writer of that version supersedes them).
+    pub fn stale_after(&self, head: u64) -> Result<Vec<StaleClaim>> {
+        let names = self.names()?;
+        let mut versions: Vec<u64> = names
+            .iter()
+            .filter_map(|n| n.get(..20)?.parse().ok())
+            .filter(|&v| v > head)
+            .collect();
+        versions.sort();
+        versions.dedup();
+        let mut stale = Vec::new();
+        for version in versions {
+            for (_, name, released) in self.claims_of(version)? {
+                if released {
+                    continue;
+                }
+                if let Some((holder, age)) = self.read(&name)? {
+                    if self.is_stale(&holder, age) {
+                        stale.push(StaleClaim {
+                            name,
+                            version,
+                            holder,
+                            age,
+                        });
+                    }
+                }
+            }
+        }
+        Ok(stale)
+    }
+}
+
 /// Claims archive version `version` at `at`, waiting up to `timeout` for a live holder;
 /// `exists` tells whether the version has been committed.
 pub fn acquire(

@@ -100,6 +100,10 @@ pub enum ArchiveError {
     /// The object store of an archive in a bucket failed or refused a request.
     #[error("archive {url}: {message}")]
     Remote { url: String, message: String },
+    /// The bucket no longer holds what this machine's mirror took from it: versions were
+    /// removed or replaced behind florarch's back. Nothing is re-published or dropped.
+    #[error("archive {url}: {message}")]
+    Diverged { url: String, message: String },
     /// The archive or a request to it is not usable as it stands.
     #[error("{0}")]
     Invalid(String),
@@ -320,6 +324,32 @@ impl Archive {
             Some((r, rel)) => r.uri_of(&rel),
             None => path.display().to_string(),
         }
+    }
+
+    /// Where this archive's claims are: its log folder, or its bucket.
+    pub(crate) fn claims_at(&self) -> claim::ClaimsAt {
+        match &self.remote {
+            None => claim::ClaimsAt::Local(self.log_dir()),
+            Some(r) => claim::ClaimsAt::Remote {
+                remote: Arc::clone(r),
+                lease: claim::lease(),
+            },
+        }
+    }
+
+    /// Puts back into the bucket what it lost or holds damaged of which this machine's mirror
+    /// holds good copies (see `remote::audit`), before anything reads the mirror: what
+    /// `repair` does first on an archive in a bucket. None for a local archive.
+    pub fn restore_bucket(root: impl AsRef<Path>) -> Result<Option<remote::Restored>> {
+        let Some(remote) = connect(root.as_ref())? else {
+            return Ok(None);
+        };
+        let _lock = WriterLock::acquire(
+            remote.mirror(),
+            "repair",
+            std::time::Duration::from_secs(60),
+        )?;
+        remote.repair_bucket().map(Some)
     }
 
     fn table_names(&self) -> Vec<String> {

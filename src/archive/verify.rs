@@ -80,9 +80,13 @@ pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
                 None => sha256_file(&path),
             };
             match hashed {
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => report.problems.push(
-                    problem("missing", format!("{} does not exist", path.display())),
-                ),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                    let detail = match archive.remote() {
+                        Some(_) => e.to_string(),
+                        None => format!("{} does not exist", path.display()),
+                    };
+                    report.problems.push(problem("missing", detail))
+                }
                 Err(e) => report.problems.push(problem("unreadable", e.to_string())),
                 Ok((actual, n)) => {
                     report.bytes += n;
@@ -95,6 +99,34 @@ pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
                 }
             }
         }
+    }
+    // In a bucket, its metadata too: what the mirror took from it must still be there.
+    if let Some(remote) = archive.remote() {
+        for d in remote.metadata_damage()? {
+            report.problems.push(Problem {
+                table: d.table,
+                path: d.path,
+                kind: d.kind.into(),
+                detail: d.detail,
+            });
+        }
+    }
+    for c in archive.claims_at().stale_after(archive.head()?.version)? {
+        report.problems.push(Problem {
+            table: "archive log".into(),
+            path: format!(".claims/{}", c.name),
+            kind: "stale-claim".into(),
+            detail: format!(
+                "the claim of version {} by pid {} on {} ({}), since {}, was not renewed for {:.0} s and its writer is gone; the next writer of version {} supersedes it",
+                c.version,
+                c.holder.pid,
+                c.holder.host,
+                c.holder.command,
+                c.holder.since,
+                c.age.as_secs_f64(),
+                c.version
+            ),
+        });
     }
     report.seconds = start.elapsed().as_secs_f64();
     report.mb_per_s = if report.seconds > 0.0 {

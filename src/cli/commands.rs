@@ -247,19 +247,38 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         }
         Command::Mirror { evict, max_size } => mirror(&dir, *evict, max_size.as_deref(), g.json),
         Command::Repair => {
+            // In a bucket, what it lost or holds damaged is put back first (from this
+            // machine's mirror, where that holds good copies), before anything reads it.
+            let bucket = Archive::restore_bucket(&dir)?.unwrap_or_default();
+            if !g.json {
+                for f in &bucket.restored {
+                    println!("restored {f} in the bucket from this machine's mirror");
+                }
+                for (f, why) in &bucket.cannot {
+                    println!("cannot restore {f}: {why}");
+                }
+            }
             let archive = Archive::open(&dir)?;
             let repaired =
                 runtime()?.block_on(crate::archive::repair(&archive, txn_opts("repair")))?;
             if g.json {
-                println!("{}", serde_json::json!({"repaired": repaired}));
-            } else if repaired.is_empty() {
+                println!(
+                    "{}",
+                    serde_json::json!({"repaired": repaired, "restored": bucket.restored, "cannot_restore": bucket.cannot})
+                );
+            } else if repaired.is_empty() && bucket.restored.is_empty() && bucket.cannot.is_empty()
+            {
                 println!("nothing to repair");
             } else {
                 for r in repaired {
                     println!("{r}");
                 }
             }
-            Ok(EXIT_OK)
+            Ok(if bucket.cannot.is_empty() {
+                EXIT_OK
+            } else {
+                EXIT_REJECTED
+            })
         }
     }
 }

@@ -100,6 +100,19 @@ pub fn move_archived(p: &Pipeline, candidates: &[Candidate]) -> MoveReport {
         if c.path.starts_with(dest_root) {
             continue;
         }
+        // Reached through a symbolic link to a folder elsewhere: moving it would take a file
+        // out of a folder the pipeline does not name. It stays (a link itself moves as a link).
+        if let Some(real) = outside_through_a_link(&p.folder, &c.path) {
+            report.not_moved.push(NotMoved {
+                path: shown,
+                reason: format!(
+                    "reached through a symbolic link to {}, outside the pipeline's folder {}: left where it is",
+                    real.display(),
+                    p.folder.display()
+                ),
+            });
+            continue;
+        }
         let to = dest_root.join(rel);
         match move_one(&c.path, &to, c.sha256.as_deref()) {
             Ok(()) => report.moved.push(Moved {
@@ -122,6 +135,16 @@ pub fn move_archived(p: &Pipeline, candidates: &[Candidate]) -> MoveReport {
         );
     }
     report
+}
+
+/// Where `path` really lies when a symbolic link on its way (its folders, not the file
+/// itself) leads out of `folder`; None when it lies in `folder`.
+fn outside_through_a_link(folder: &Path, path: &Path) -> Option<PathBuf> {
+    let parent = path.parent()?;
+    let real_parent = std::fs::canonicalize(parent).ok()?;
+    let real_folder = std::fs::canonicalize(folder).ok()?;
+    let name = path.file_name()?;
+    (!real_parent.starts_with(&real_folder)).then(|| real_parent.join(name))
 }
 
 /// Moves `from` to `to` (a rename; a copy and a removal across file systems, for a file).
@@ -171,6 +194,46 @@ mod tests {
     fn pipeline(folder: &Path) -> Pipeline {
         let text = "move_archived_to = \"../archived\"\n[[source]]\nname = \"s\"\nreader = \"sensors\"\nglob = \"logs/*.csv\"\nkind = \"ultrasonic\"\n";
         Pipeline::parse(&folder.join("p.toml"), text).unwrap()
+    }
+
+    #[test]
+    fn a_file_reached_through_a_linked_folder_is_not_moved_out_of_its_real_folder() {
+        let d = tempfile::tempdir().unwrap();
+        let (drop, elsewhere) = (d.path().join("drop"), d.path().join("elsewhere"));
+        std::fs::create_dir_all(drop.join("logs")).unwrap();
+        std::fs::create_dir_all(&elsewhere).unwrap();
+        std::fs::write(elsewhere.join("x.csv"), "x").unwrap();
+        std::os::unix::fs::symlink(&elsewhere, drop.join("logs/linked")).unwrap();
+        // A link to a file moves as a link; its target stays.
+        std::fs::write(elsewhere.join("y.csv"), "y").unwrap();
+        std::os::unix::fs::symlink(elsewhere.join("y.csv"), drop.join("logs/y.csv")).unwrap();
+        let p = pipeline(&drop);
+        let via = drop.join("logs/linked/x.csv");
+        let link = drop.join("logs/y.csv");
+        let c = vec![
+            candidate(&via, false, &[report(&via, SourceStatus::Ingested, None)]).unwrap(),
+            candidate(&link, false, &[report(&link, SourceStatus::Ingested, None)]).unwrap(),
+        ];
+        let r = move_archived(&p, &c);
+        assert_eq!(r.not_moved.len(), 1, "{:?}", r.not_moved);
+        assert!(
+            r.not_moved[0].reason.contains("symbolic link"),
+            "{:?}",
+            r.not_moved
+        );
+        assert!(
+            elsewhere.join("x.csv").is_file(),
+            "the linked folder's file stays"
+        );
+        assert!(
+            elsewhere.join("y.csv").is_file(),
+            "a linked file's target stays"
+        );
+        let moved = d.path().join("archived/logs/y.csv");
+        assert!(std::fs::symlink_metadata(&moved)
+            .unwrap()
+            .file_type()
+            .is_symlink());
     }
 
     #[test]

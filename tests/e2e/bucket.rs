@@ -107,6 +107,21 @@ impl Moto {
         stdout(&o)
     }
 
+    /// Puts `bytes` at `key` of `bucket`, over what is there (a change behind florarch's back).
+    pub(super) fn put(&self, bucket: &str, key: &str, bytes: &[u8]) {
+        let hex: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+        self.boto(&format!(
+            "boto3.client('s3', **kw).put_object(Bucket='{bucket}', Key='{key}', Body=bytes.fromhex('{hex}'))"
+        ));
+    }
+
+    /// Deletes `key` of `bucket`.
+    pub(super) fn delete(&self, bucket: &str, key: &str) {
+        self.boto(&format!(
+            "boto3.client('s3', **kw).delete_object(Bucket='{bucket}', Key='{key}')"
+        ));
+    }
+
     pub(super) fn create_bucket(&self, bucket: &str) {
         self.boto(&format!(
             "boto3.client('s3', **kw).create_bucket(Bucket='{bucket}')"
@@ -133,11 +148,17 @@ impl Moto {
     }
 }
 
-/// The mirror a client whose cache is `cache` keeps of `s3://BUCKET/PREFIX` (as florarch
-/// places it: `mirrors/s3/BUCKET/PREFIX` under `FLORARCH_CACHE_DIR`).
-pub(super) fn mirror_of(cache: &Path, url: &str) -> PathBuf {
-    cache
+/// The mirror a client keeps of `s3://BUCKET/PREFIX` (as florarch places it:
+/// `mirrors/s3/<endpoint host_port>/BUCKET/PREFIX` under `FLORARCH_CACHE_DIR`).
+pub(super) fn mirror_of(client: &Client, url: &str) -> PathBuf {
+    let endpoint = client
+        .endpoint
+        .trim_start_matches("http://")
+        .replace(':', "_");
+    client
+        .cache
         .join("mirrors/s3")
+        .join(endpoint)
         .join(url.strip_prefix("s3://").unwrap())
 }
 

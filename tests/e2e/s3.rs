@@ -404,13 +404,13 @@ fn a_mirror_stays_under_its_size_limit_and_fetches_again_what_it_evicted() {
         .iter()
         .map(|sql| keeps_all.query(url, sql, None))
         .collect();
-    let (files, full) = mirror_data(&mirror_of(&keeps_all.cache, url));
+    let (files, full) = mirror_data(&mirror_of(&keeps_all, url));
     assert!(files > 4 && full > 10_000, "{files} files, {full} bytes");
 
     let limit = full / 2;
     let small = Client::new(&moto, &d.path().join("small"))
         .with_env("FLORARCH_MIRROR_MAX_SIZE", &limit.to_string());
-    let mirror = mirror_of(&small.cache, url);
+    let mirror = mirror_of(&small, url);
     for _round in 0..2 {
         for (sql, want) in CONTENT.iter().zip(&want) {
             assert_same(&small.query(url, sql, None), want, sql);
@@ -460,7 +460,7 @@ fn a_mirror_stays_under_its_size_limit_and_fetches_again_what_it_evicted() {
     let more = d.path().join("more.csv");
     std::fs::write(&more, "Time,HCSR04_001\n1478563200,123\n").unwrap();
     lean_writer.ok(url, &args(&sensor_ingest(&[more])), 0);
-    assert_eq!(mirror_data(&mirror_of(&writer.cache, url)), (0, 0));
+    assert_eq!(mirror_data(&mirror_of(&writer, url)), (0, 0));
     lean_writer.ok(url, &args(&sensor_ingest(&fixture_logs())), 0);
     keeps_all.ok(url, &["verify"], 0);
     let count = |c: &Client| c.query(url, "SELECT count(*) FROM sources", None);

@@ -345,7 +345,7 @@ fn a_commit_that_loses_a_race_runs_again_and_commits_once() {
         vec![0, 1, 2]
     );
     // The loser's mirror holds the bucket's commit of that name, not its own.
-    let mirrored = std::fs::read(mirror_of(&d.path().join("machine-1"), url).join(&stray[5..]));
+    let mirrored = std::fs::read(mirror_of(&client, url).join(&stray[5..]));
     assert_eq!(
         String::from_utf8_lossy(&mirrored.unwrap()),
         String::from_utf8_lossy(&moto.object("lab", &stray))

@@ -15,11 +15,13 @@
 //! put-if-absent in the bucket (`archive::claim`); writers sharing a mirror, by its file
 //! lock too.
 
+mod audit;
 mod evict;
 mod objects;
 mod pull;
 mod push;
 
+pub use audit::{Damage, Restored};
 pub use evict::{evict_mirrors, max_bytes, parse_size, MirrorUsage, MAX_SIZE_VAR};
 
 use super::{ArchiveError, Result};
@@ -33,7 +35,9 @@ use std::sync::{Arc, OnceLock, RwLock};
 use std::time::Duration;
 use url::Url;
 
-/// Where mirrors live: `$FLORARCH_CACHE_DIR/mirrors/<scheme>/<bucket>/<prefix>`.
+/// Where mirrors live: `$FLORARCH_CACHE_DIR/mirrors/<scheme>/<endpoint>/<bucket>/<prefix>`
+/// (`<endpoint>`: `aws`, or the host and port of `AWS_ENDPOINT_URL`), so that one bucket name
+/// on two servers is two mirrors.
 pub const CACHE_DIR_VAR: &str = "FLORARCH_CACHE_DIR";
 
 /// An archive's bucket and its mirror on this machine.
@@ -391,6 +395,12 @@ fn mirror_dir(url: &Url) -> Result<PathBuf> {
     let mut dir = crate::util::normalize_path(&base)
         .join("mirrors")
         .join(url.scheme())
+        .join(endpoint_key(
+            std::env::var("AWS_ENDPOINT_URL")
+                .or_else(|_| std::env::var("AWS_ENDPOINT"))
+                .ok()
+                .as_deref(),
+        ))
         .join(url.host_str().unwrap_or_default());
     for part in url
         .path()
@@ -400,6 +410,32 @@ fn mirror_dir(url: &Url) -> Result<PathBuf> {
         dir = dir.join(part);
     }
     Ok(dir)
+}
+
+/// The endpoint's part of a mirror's path: `aws` without an endpoint URL, else its host and
+/// port (`127.0.0.1_9000`), other characters than letters, digits, `.` and `-` made `_`.
+fn endpoint_key(endpoint: Option<&str>) -> String {
+    let Some(text) = endpoint.filter(|e| !e.trim().is_empty()) else {
+        return "aws".into();
+    };
+    let authority = match Url::parse(text.trim()) {
+        Ok(u) => match (u.host_str(), u.port_or_known_default()) {
+            (Some(h), Some(p)) => format!("{h}_{p}"),
+            (Some(h), None) => h.to_string(),
+            _ => text.to_string(),
+        },
+        Err(_) => text.to_string(),
+    };
+    authority
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '.' || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
 }
 
 /// An object-store error as the user needs to read it: what was being done, where, and what
@@ -420,7 +456,9 @@ fn remote_hint(e: &object_store::Error, text: &str) -> &'static str {
     // Every retried request's message holds "retry_timeout: 20s", which is not a timeout.
     let lower = text.to_ascii_lowercase().replace("retry_timeout", "");
     let status = |code: &str| lower.contains(&format!("status code: {code}"));
-    if lower.contains("169.254.169.254") && std::env::var_os("AWS_ACCESS_KEY_ID").is_none() {
+    if matches!(e, object_store::Error::NotFound { .. }) {
+        "the bucket has no such object: it was removed behind florarch's back (`florarch verify` names what is missing; `florarch repair` on a machine whose mirror holds it puts it back)"
+    } else if lower.contains("169.254.169.254") && std::env::var_os("AWS_ACCESS_KEY_ID").is_none() {
         "no credentials: set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY (instance credentials were not found either)"
     } else if lower.contains("nosuchbucket") || lower.contains("bucket does not exist") {
         "the bucket does not exist: create it, or correct the URL"
@@ -449,7 +487,27 @@ fn remote_hint(e: &object_store::Error, text: &str) -> &'static str {
 
 #[cfg(test)]
 mod tests {
-    use super::remote_hint;
+    use super::{endpoint_key, remote_hint};
+
+    #[test]
+    fn one_bucket_name_on_two_servers_is_two_mirrors() {
+        assert_eq!(endpoint_key(None), "aws");
+        assert_eq!(endpoint_key(Some("")), "aws");
+        assert_eq!(
+            endpoint_key(Some("http://127.0.0.1:9000")),
+            "127.0.0.1_9000"
+        );
+        assert_eq!(
+            endpoint_key(Some("http://127.0.0.1:9001/")),
+            "127.0.0.1_9001"
+        );
+        assert_eq!(
+            endpoint_key(Some("https://s3.lab.example")),
+            "s3.lab.example_443"
+        );
+        // Nothing of a path or of credentials in the URL reaches the folder name as `/`.
+        assert!(!endpoint_key(Some("http://u:p@h:1/../x")).contains('/'));
+    }
 
     fn generic(text: &str) -> object_store::Error {
         object_store::Error::Generic {

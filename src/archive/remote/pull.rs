@@ -147,6 +147,7 @@ impl Remote {
         if !self.pull_marker(&mut state)? {
             return Ok(()); // not an archive (yet): `open` says so, `init` makes one
         }
+        self.check_not_behind(&state)?;
         if thorough || state.thorough || !state.folders.contains_key(LOG) {
             self.pull_listed(&mut state, &all_folders(tables))?;
             state.thorough = false;
@@ -186,6 +187,19 @@ impl Remote {
     fn pull_marker(&self, state: &mut State) -> Result<bool> {
         let path = self.mirror.join(MARKER);
         let Some(marker) = self.get_bytes(MARKER)? else {
+            // The bucket holds no archive: what the mirror holds (of an archive made on
+            // another server, or in the bucket before it was emptied) is not this bucket's,
+            // and must not be taken for it. The mirror starts over; `init` makes one here.
+            if path.exists() || !state.folders.is_empty() {
+                tracing::warn!(
+                    "{}: the bucket holds no archive; this machine's mirror of another one ({}) is not used and is emptied",
+                    self.url,
+                    self.mirror.display()
+                );
+                self.clear_mirror()?;
+                *state = State::default();
+                self.write_state(state)?;
+            }
             return Ok(false);
         };
         match std::fs::read(&path) {
@@ -204,6 +218,59 @@ impl Remote {
         }
         crate::util::write_atomic(&path, &marker).map_err(|e| ArchiveError::io(&path, e))?;
         Ok(true)
+    }
+
+    /// The bucket still holds, byte for byte, the newest archive log entry this mirror took
+    /// from it. An entry the bucket lost or replaced is an error that says so: the mirror's
+    /// copy is never published again, and never dropped silently either.
+    fn check_not_behind(&self, state: &State) -> Result<()> {
+        let Some(folder) = state.folders.get(LOG) else {
+            return Ok(());
+        };
+        let Some(version) = version_of(&folder.marker) else {
+            return Ok(());
+        };
+        let rel = format!("{LOG}{}", folder.marker);
+        let Ok(mine) = std::fs::read(self.mirror.join(&rel)) else {
+            return Ok(()); // nothing to compare with: the pull takes the bucket's
+        };
+        let what = match self.get_bytes(&rel)? {
+            Some(theirs) if theirs == mine => return Ok(()),
+            Some(_) => format!(
+                "archive version {version} in the bucket is not the one this machine took from it (its log entry {rel} was replaced)"
+            ),
+            None => {
+                let newest = self.newest_entry_in_bucket()?;
+                format!(
+                    "the bucket's archive log ends {} but this machine took version {version} from it: versions were removed from the bucket (or it was restored from an older copy)",
+                    match newest {
+                        Some(v) => format!("at version {v}"),
+                        None => "before version 0".to_string(),
+                    }
+                )
+            }
+        };
+        Err(ArchiveError::Diverged {
+            url: self.url.to_string(),
+            message: format!(
+                "{what}. florarch neither publishes this machine's copy again nor drops it: restore the bucket's objects (the mirror {} holds the log and Delta logs up to version {version} and the data files it fetched), or, if the bucket is right as it is, move the mirror aside and run the command again to mirror the bucket anew",
+                self.mirror.display()
+            ),
+        })
+    }
+
+    /// The newest entry of the bucket's archive log, by listing it.
+    fn newest_entry_in_bucket(&self) -> Result<Option<u64>> {
+        let store = self.store();
+        let key = self.key(LOG);
+        let listing = self
+            .run(async move { Self::list_after(store, key, String::new()).await })
+            .map_err(|e| self.err(&format!("listing {LOG}"), e))?;
+        Ok(listing
+            .iter()
+            .filter(|(n, _)| wanted(LOG, n))
+            .filter_map(|(n, _)| version_of(n))
+            .max())
     }
 
     /// Folders brought up to the bucket by listing them after their markers: the archive

@@ -132,7 +132,7 @@ impl Remote {
     }
 
     /// Uploads data files (immutable, uniquely named: a plain put), streamed in parts.
-    fn upload_data(&self, files: Vec<String>) -> Result<()> {
+    pub(super) fn upload_data(&self, files: Vec<String>) -> Result<()> {
         if files.is_empty() {
             return Ok(());
         }

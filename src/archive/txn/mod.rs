@@ -305,21 +305,13 @@ fn claim_version(
     version: u64,
     opts: &TxnOptions,
 ) -> Result<Option<super::claim::Claim>> {
-    use super::claim::ClaimsAt;
     let dir = archive.log_dir();
+    let at = archive.claims_at();
     let claimed = match archive.remote() {
-        None => super::claim::acquire(
-            &ClaimsAt::Local(dir.clone()),
-            version,
-            &opts.command,
-            opts.lock_timeout,
-            |v| Ok(log::exists(&dir, v)),
-        )?,
+        None => super::claim::acquire(&at, version, &opts.command, opts.lock_timeout, |v| {
+            Ok(log::exists(&dir, v))
+        })?,
         Some(remote) => {
-            let at = ClaimsAt::Remote {
-                remote: std::sync::Arc::clone(remote),
-                lease: super::claim::lease(),
-            };
             super::claim::acquire(&at, version, &opts.command, opts.lock_timeout, |v| {
                 remote.has_entry(v)
             })?
