@@ -78,6 +78,7 @@ async fn create_with(
 /// Loads a table at a version (the latest when `None`).
 pub async fn load(table: &str, url: Url, version: Option<u64>) -> Result<DeltaTable> {
     super::store::register();
+    let log_url = url.clone();
     let result = async {
         match version {
             Some(v) => deltalake::open_table_with_version(url, v).await,
@@ -86,7 +87,76 @@ pub async fn load(table: &str, url: Url, version: Option<u64>) -> Result<DeltaTa
     }
     .instrument(tracing::debug_span!("load", table))
     .await;
-    result.map_err(|e| ArchiveError::delta(table, e))
+    result.map_err(|e| match damaged_commit(&log_url, version) {
+        Some(file) => ArchiveError::delta(table, format!("{file}: {e}")),
+        None => ArchiveError::delta(table, e),
+    })
+}
+
+/// The Delta commit file of version `version` of the table in `table_dir`.
+pub fn commit_path(table_dir: &std::path::Path, version: u64) -> std::path::PathBuf {
+    table_dir
+        .join("_delta_log")
+        .join(format!("{version:020}.json"))
+}
+
+/// Whether the pinned Delta commit of `table` (in `table_dir`) is the one archive version
+/// `archive_version` recorded (`sha256`): an error naming the file when it is not.
+pub fn check_pinned_commit(
+    table: &str,
+    table_dir: &std::path::Path,
+    version: u64,
+    archive_version: u64,
+    sha256: &str,
+) -> Result<()> {
+    let path = commit_path(table_dir, version);
+    let (actual, _) = crate::util::sha256_file(&path).map_err(|e| ArchiveError::io(&path, e))?;
+    if actual == sha256 {
+        return Ok(());
+    }
+    Err(ArchiveError::delta(
+        table,
+        format!(
+            "{}: its sha256 {actual} is not the {sha256} archive version {archive_version} recorded: the commit was changed after it was written",
+            path.display()
+        ),
+    ))
+}
+
+/// The first Delta commit of a table's log (up to `version`) that is not one JSON action a
+/// line, named with its line: what a load that failed on the log names. None for a table
+/// whose log is not a local folder, or whose commits all parse.
+fn damaged_commit(url: &Url, version: Option<u64>) -> Option<String> {
+    let dir = url.to_file_path().ok()?.join("_delta_log");
+    let mut commits: Vec<(u64, std::path::PathBuf)> = std::fs::read_dir(&dir)
+        .ok()?
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let v: u64 = name.strip_suffix(".json")?.parse().ok()?;
+            Some((v, e.path()))
+        })
+        .filter(|(v, _)| version.is_none_or(|max| *v <= max))
+        .collect();
+    commits.sort();
+    for (_, path) in commits {
+        let Ok(text) = std::fs::read_to_string(&path) else {
+            return Some(format!("{} is not UTF-8 text", path.display()));
+        };
+        if text.trim().is_empty() {
+            return Some(format!("{} is empty", path.display()));
+        }
+        for (n, line) in text.lines().enumerate() {
+            if !line.trim().is_empty() && serde_json::from_str::<serde_json::Value>(line).is_err() {
+                return Some(format!(
+                    "{} is damaged: line {} is not a JSON action (truncated or changed?)",
+                    path.display(),
+                    n + 1
+                ));
+            }
+        }
+    }
+    None
 }
 
 pub fn version_of(table: &DeltaTable) -> u64 {

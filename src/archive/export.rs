@@ -100,6 +100,8 @@ pub async fn export(
         files,
         removed_files: BTreeMap::new(),
         repaired: vec![],
+        commit_sha256: Default::default(),
+        entry_sha256: None,
     };
     log::write_new(&out.log_dir(), &entry)?;
     out.publish()?;

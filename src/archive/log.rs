@@ -65,9 +65,30 @@ pub struct LogEntry {
     /// What the writer repaired before it wrote (table versions a killed writer left).
     #[serde(default)]
     pub repaired: Vec<String>,
+    /// Per table, the sha256 of the Delta commit file its pin names (`_delta_log/<v>.json`):
+    /// a commit replaced or edited after the fact (its adds gone, a path changed) is found
+    /// when the table is loaded, instead of read as other rows. Carried forward from the
+    /// parent entry for the tables this commit did not write. Empty in older entries.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub commit_sha256: BTreeMap<String, String>,
+    /// The sha256 of the entry's content (the entry without this field, as compact JSON):
+    /// a byte changed in an entry after it was written (a pin, a row count) is found when it
+    /// is read, not taken for another version's pins. Absent in entries of older florarch.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub entry_sha256: Option<String>,
 }
 
 impl LogEntry {
+    /// The sha256 of this entry's content, whatever its `entry_sha256` says.
+    pub fn content_sha256(&self) -> String {
+        use sha2::{Digest, Sha256};
+        let mut content = self.clone();
+        content.entry_sha256 = None;
+        hex::encode(Sha256::digest(
+            serde_json::to_vec(&content).expect("log entries serialise"),
+        ))
+    }
+
     pub fn time_utc(&self) -> Option<chrono::DateTime<chrono::Utc>> {
         chrono::DateTime::parse_from_rfc3339(&self.time)
             .ok()
@@ -116,6 +137,17 @@ pub fn read(dir: &Path, version: u64) -> Result<LogEntry> {
             file: path.display().to_string(),
             message: format!("it says version {}", entry.version),
         });
+    }
+    if let Some(sealed) = &entry.entry_sha256 {
+        let actual = entry.content_sha256();
+        if &actual != sealed {
+            return Err(ArchiveError::CorruptLog {
+                file: path.display().to_string(),
+                message: format!(
+                    "its content (sha256 {actual}) is not what was written (entry_sha256 {sealed}): it was changed after its commit"
+                ),
+            });
+        }
     }
     Ok(entry)
 }
@@ -259,7 +291,9 @@ pub fn put_if_absent(log_dir: &Path, path: &Path, bytes: &[u8], durable: bool) -
 pub fn write_new(dir: &Path, entry: &LogEntry) -> Result<PathBuf> {
     std::fs::create_dir_all(dir).map_err(|e| ArchiveError::io(dir, e))?;
     let final_path = dir.join(entry_name(entry.version));
-    let text = serde_json::to_vec_pretty(entry).expect("log entries serialise");
+    let mut sealed = entry.clone();
+    sealed.entry_sha256 = Some(entry.content_sha256());
+    let text = serde_json::to_vec_pretty(&sealed).expect("log entries serialise");
     if !put_if_absent(dir, &final_path, &text, true)? {
         return Err(ArchiveError::Conflict {
             path: dir.display().to_string(),
@@ -324,6 +358,8 @@ mod tests {
             files: BTreeMap::new(),
             removed_files: BTreeMap::new(),
             repaired: vec![],
+            commit_sha256: BTreeMap::new(),
+            entry_sha256: None,
         }
     }
 
@@ -404,5 +440,36 @@ mod tests {
         std::fs::write(d.path().join(entry_name(1)), b"{\"version\": 1, trunc").unwrap();
         let err = head(d.path()).unwrap_err().to_string();
         assert!(err.contains("00000000000000000001.json"), "{err}");
+    }
+
+    #[test]
+    fn an_entry_changed_after_its_commit_is_refused_and_one_of_older_florarch_is_read() {
+        let d = tempfile::tempdir().unwrap();
+        let path = write_new(d.path(), &entry(0)).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains("entry_sha256"));
+        assert_eq!(read(d.path(), 0).unwrap(), {
+            let mut e = entry(0);
+            e.entry_sha256 = Some(e.content_sha256());
+            e
+        });
+        // Reformatted, it is the same content.
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        std::fs::write(&path, v.to_string()).unwrap();
+        read(d.path(), 0).unwrap();
+        // A changed value that still parses is found.
+        let changed = text.replace("\"run_id\": \"", "\"run_id\": \"x");
+        assert_ne!(changed, text);
+        std::fs::write(&path, changed).unwrap();
+        let err = read(d.path(), 0).unwrap_err().to_string();
+        assert!(
+            err.contains("changed after its commit") && err.contains(&entry_name(0)),
+            "{err}"
+        );
+        // Without the seal (an older florarch's entry): read as it stands.
+        let mut old: serde_json::Value = serde_json::from_str(&text).unwrap();
+        old.as_object_mut().unwrap().remove("entry_sha256");
+        std::fs::write(&path, old.to_string()).unwrap();
+        assert_eq!(read(d.path(), 0).unwrap(), entry(0));
     }
 }

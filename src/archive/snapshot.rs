@@ -218,6 +218,10 @@ impl Snapshot {
             ))
         })?;
         let url = self.archive.table_url(name)?;
+        if let Some(sha) = self.entry.commit_sha256.get(name) {
+            let dir = self.archive.table_path(name);
+            delta::check_pinned_commit(name, &dir, pin.delta_version, self.entry.version, sha)?;
+        }
         delta::load(name, url, Some(pin.delta_version)).await
     }
 }

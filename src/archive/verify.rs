@@ -45,6 +45,20 @@ pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
         report.tables += 1;
         let pin = snapshot.entry().tables[&name];
         let url = archive.table_url(&name)?;
+        if let Some(sha) = snapshot.entry().commit_sha256.get(&name) {
+            let dir = archive.table_path(&name);
+            if let Err(e) =
+                delta::check_pinned_commit(&name, &dir, pin.delta_version, snapshot.version(), sha)
+            {
+                report.problems.push(Problem {
+                    table: name.clone(),
+                    path: format!("_delta_log/{:020}.json", pin.delta_version),
+                    kind: "modified".into(),
+                    detail: e.to_string(),
+                });
+                continue;
+            }
+        }
         let table = match delta::load(&name, url, Some(pin.delta_version)).await {
             Ok(t) => t,
             Err(e) => {

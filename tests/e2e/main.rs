@@ -10,6 +10,7 @@ compile_error!(
 mod common;
 
 mod archive_basics;
+mod archive_files;
 mod book;
 mod braid;
 mod bucket;

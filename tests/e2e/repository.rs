@@ -51,6 +51,7 @@ fn vendored_point_clouds_match_their_manifest() {
     // Every licence SOURCES.md names is there.
     let sources = std::fs::read_to_string(data("SOURCES.md")).unwrap();
     for name in sources.split('`').filter(|w| w.ends_with(".LICENSE")) {
+        let name = name.trim_start_matches("licences/");
         assert!(data(&format!("licences/{name}")).is_file(), "{name}");
     }
 }

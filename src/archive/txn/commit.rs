@@ -133,7 +133,34 @@ impl<'a> Txn<'a> {
             files: std::mem::take(&mut self.files),
             removed_files: std::mem::take(&mut self.removed_files),
             repaired: self.repaired.clone(),
+            commit_sha256: self.commit_hashes(),
+            entry_sha256: None,
         }
+    }
+
+    /// The sha256 of each table's pinned Delta commit: carried from the parent entry where
+    /// the pin did not move (so that damage since is not blessed), hashed where it moved or
+    /// the parent has none.
+    fn commit_hashes(&self) -> std::collections::BTreeMap<String, String> {
+        let parent = self
+            .parent
+            .and_then(|p| super::super::log::read(&self.archive.log_dir(), p).ok());
+        self.pins
+            .iter()
+            .filter_map(|(table, pin)| {
+                let carried = parent.as_ref().and_then(|e| {
+                    let same = e.tables.get(table)?.delta_version == pin.delta_version;
+                    same.then(|| e.commit_sha256.get(table).cloned()).flatten()
+                });
+                if let Some(h) = carried {
+                    return Some((table.clone(), h));
+                }
+                let dir = self.archive.table_path(table);
+                let path = super::super::delta::commit_path(&dir, pin.delta_version);
+                let (sha, _) = crate::util::sha256_file(&path).ok()?;
+                Some((table.clone(), sha))
+            })
+            .collect()
     }
 
     /// Every commit adds a small file to `sources` and `runs` (and often `quarantine`), and
