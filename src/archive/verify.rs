@@ -25,6 +25,9 @@ pub struct VerifyReport {
     pub seconds: f64,
     pub mb_per_s: f64,
     pub problems: Vec<Problem>,
+    /// What is not damage but worth knowing: claims left by dead writers, which the next
+    /// writer of their version supersedes.
+    pub notes: Vec<Problem>,
 }
 
 pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
@@ -39,26 +42,20 @@ pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
         seconds: 0.0,
         mb_per_s: 0.0,
         problems: vec![],
+        notes: vec![],
     };
     let names: Vec<String> = snapshot.table_names().map(String::from).collect();
     for name in names {
         report.tables += 1;
         let pin = snapshot.entry().tables[&name];
         let url = archive.table_url(&name)?;
-        if let Some(sha) = snapshot.entry().commit_sha256.get(&name) {
+        // The pinned commit against the hash its archive version recorded; a table whose log
+        // does not load at all is unreadable, one that loads from a changed commit modified.
+        let changed = snapshot.entry().commit_sha256.get(&name).and_then(|sha| {
             let dir = archive.table_path(&name);
-            if let Err(e) =
-                delta::check_pinned_commit(&name, &dir, pin.delta_version, snapshot.version(), sha)
-            {
-                report.problems.push(Problem {
-                    table: name.clone(),
-                    path: format!("_delta_log/{:020}.json", pin.delta_version),
-                    kind: "modified".into(),
-                    detail: e.to_string(),
-                });
-                continue;
-            }
-        }
+            delta::check_pinned_commit(&name, &dir, pin.delta_version, snapshot.version(), sha)
+                .err()
+        });
         let table = match delta::load(&name, url, Some(pin.delta_version)).await {
             Ok(t) => t,
             Err(e) => {
@@ -71,6 +68,15 @@ pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
                 continue;
             }
         };
+        if let Some(e) = changed {
+            report.problems.push(Problem {
+                table: name.clone(),
+                path: format!("_delta_log/{:020}.json", pin.delta_version),
+                kind: "modified".into(),
+                detail: e.to_string(),
+            });
+            continue;
+        }
         let dir = archive.table_path(&name);
         for file in delta::active_files(&name, &table).await? {
             report.files += 1;
@@ -126,7 +132,7 @@ pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
         }
     }
     for c in archive.claims_at().stale_after(archive.head()?.version)? {
-        report.problems.push(Problem {
+        report.notes.push(Problem {
             table: "archive log".into(),
             path: format!(".claims/{}", c.name),
             kind: "stale-claim".into(),

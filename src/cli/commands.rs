@@ -143,7 +143,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
                     serde_json::to_string(&report).expect("report serialises")
                 );
             } else {
-                for p in &report.problems {
+                for p in report.problems.iter().chain(&report.notes) {
                     println!("{}\t{}/{}\t{}", p.kind, p.table, p.path, p.detail);
                 }
                 println!(

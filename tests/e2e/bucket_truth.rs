@@ -317,21 +317,21 @@ fn objects_changed_behind_florarchs_back_are_named_and_what_can_be_is_restored()
         n,
         "the other machine reads every row again"
     );
-    // The entry put back by hand: verify is clean but for the claim, which the next writer
-    // supersedes.
+    // The entry put back by hand: verify is clean, and notes the claim, which the next
+    // writer supersedes.
     moto.put(
         "lab",
         &entry1,
         &std::fs::read(mirror_of(&here, url).join("_archive_log/00000000000000000001.json"))
             .unwrap(),
     );
-    let report = here.ok(url, &["verify"], 1);
-    assert_eq!(
-        report
-            .lines()
-            .filter(|l| !l.starts_with("archive version"))
-            .count(),
-        1,
+    let report = here.ok(url, &["verify"], 0);
+    let notes: Vec<&str> = report
+        .lines()
+        .filter(|l| !l.starts_with("archive version"))
+        .collect();
+    assert!(
+        notes.len() == 1 && notes[0].starts_with("stale-claim"),
         "{report}"
     );
     ingest(&here, url, &logs[2..], want(&logs[2..]));

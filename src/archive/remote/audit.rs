@@ -10,7 +10,7 @@
 //! A metadata file the bucket holds in another, well-formed form cannot be decided here
 //! (another writer's, or an edit), and is reported, not overwritten.
 
-use super::pull::{versioned, LAST_CHECKPOINT, LOG, TAGS};
+use super::pull::{wanted, LAST_CHECKPOINT, LOG, TAGS};
 use super::Remote;
 use crate::archive::{log, ArchiveError, Result};
 use std::collections::BTreeMap;
@@ -210,21 +210,12 @@ impl Remote {
             .collect())
     }
 
-    /// The mirror's version-named files of `folder` up to and including `marker` (and, for
-    /// tags, all of them).
+    /// The mirror's metadata files of `folder` up to and including `marker` (and, for tags,
+    /// all of them).
     fn local_up_to(&self, folder: &str, marker: &str) -> Vec<String> {
-        std::fs::read_dir(self.mirror.join(folder))
-            .into_iter()
-            .flatten()
-            .flatten()
-            .filter(|e| e.path().is_file())
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| {
-                (folder == TAGS && n.ends_with(".json"))
-                    || (versioned(n) && !n.ends_with(".tmp") && n.as_str() <= marker)
-            })
-            .filter(|n| folder != LOG || n.len() == 25)
-            .collect()
+        let mut names = self.local_names(folder);
+        names.retain(|n| wanted(folder, n) && (folder == TAGS || n.as_str() <= marker));
+        names
     }
 }
 

@@ -49,7 +49,7 @@ pub(super) struct Folder {
 }
 
 /// Whether `name` (relative to `folder`) is metadata the mirror keeps equal to the bucket.
-fn wanted(folder: &str, name: &str) -> bool {
+pub(super) fn wanted(folder: &str, name: &str) -> bool {
     if name.contains('/') {
         return false;
     }
@@ -127,16 +127,22 @@ impl Remote {
             .collect())
     }
 
-    /// The mirror's files of `folder` named after `marker`.
-    pub(super) fn local_after(&self, folder: &str, marker: &str) -> Vec<String> {
+    /// The names of the mirror's files in `folder`.
+    pub(super) fn local_names(&self, folder: &str) -> Vec<String> {
         std::fs::read_dir(self.mirror.join(folder))
             .into_iter()
             .flatten()
             .flatten()
             .filter(|e| e.path().is_file())
             .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| n.as_str() > marker && wanted(folder, n))
             .collect()
+    }
+
+    /// The mirror's files of `folder` named after `marker`.
+    pub(super) fn local_after(&self, folder: &str, marker: &str) -> Vec<String> {
+        let mut names = self.local_names(folder);
+        names.retain(|n| n.as_str() > marker && wanted(folder, n));
+        names
     }
 
     /// Brings the mirror's metadata to the bucket's (see the module docs); `thorough`: by
