@@ -143,14 +143,33 @@ fn a_bucket_whose_log_lost_or_replaced_a_version_the_mirror_took_is_an_error() {
     assert!(mirror_of(&client, url)
         .join("_archive_log/00000000000000000002.json")
         .exists());
+    // `repair` puts the lost entry back from this machine's mirror, on request.
+    let out = client.ok(url, &["repair"], 0);
+    assert!(
+        out.contains("restored archive log/00000000000000000002.json in the bucket"),
+        "{out}"
+    );
+    assert_eq!(moto.object("lab", newest), entry);
+    assert_eq!(
+        versions(&client.ok(url, &["log", "--json"], 0)),
+        vec![0, 1, 2]
+    );
 
-    // Replaced by other bytes: the same refusal, naming the replacement.
+    // Replaced by other bytes: the same refusal, naming the replacement; `repair` cannot
+    // tell which is right and says so.
     let mut other: serde_json::Value = serde_json::from_slice(&entry).unwrap();
     other["command"] = "florarch something else".into();
     moto.put("lab", newest, other.to_string().as_bytes());
     let o = client.run(url, &["query", "SELECT count(*) FROM sources"]);
     assert_eq!(code(&o), 2);
     assert!(stderr(&o).contains("was replaced"), "{}", stderr(&o));
+    let o = client.run(url, &["repair"]);
+    assert_eq!(code(&o), 2, "{}", stdout(&o));
+    assert!(
+        stdout(&o).contains("cannot restore archive log/00000000000000000002.json"),
+        "{}",
+        stdout(&o)
+    );
 
     // The bucket restored: everything as before.
     moto.put("lab", newest, &entry);

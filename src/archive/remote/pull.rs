@@ -259,7 +259,7 @@ impl Remote {
         Err(ArchiveError::Diverged {
             url: self.url.to_string(),
             message: format!(
-                "{what}. florarch neither publishes this machine's copy again nor drops it: restore the bucket's objects (the mirror {} holds the log and Delta logs up to version {version} and the data files it fetched), or, if the bucket is right as it is, move the mirror aside and run the command again to mirror the bucket anew",
+                "{what}. florarch neither publishes this machine's copy again nor drops it: restore the bucket's objects (`florarch repair` puts back what this machine's mirror {} holds good copies of: the log and Delta logs up to version {version} and the data files it fetched), or, if the bucket is right as it is, move the mirror aside and run the command again to mirror the bucket anew",
                 self.mirror.display()
             ),
         })
