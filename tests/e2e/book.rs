@@ -402,7 +402,7 @@ fn the_readme_is_a_short_manual_that_starts_with_the_two_commands() {
     assert!(ci.contains("\nbash tests/run.sh\n") && ci.contains("\nbash tests/run.sh --stress\n"));
 }
 
-/// The README's tour ("A night, in five commands"): every `florarch` line of its `sh` blocks,
+/// The README's tour ("A night and the morning after"): every `florarch` line of its `sh` blocks,
 /// in order, on a copy of the pipelines and fixtures, exits 0 (or 1 for the run, whose
 /// fixtures are quarantined on purpose) and the output it names is there.
 #[test]
