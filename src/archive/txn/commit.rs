@@ -142,18 +142,13 @@ impl<'a> Txn<'a> {
     /// the pin did not move (so that damage since is not blessed), hashed where it moved or
     /// the parent has none.
     fn commit_hashes(&self) -> std::collections::BTreeMap<String, String> {
-        let parent = self
-            .parent
-            .and_then(|p| super::super::log::read(&self.archive.log_dir(), p).ok());
         self.pins
             .iter()
             .filter_map(|(table, pin)| {
-                let carried = parent.as_ref().and_then(|e| {
-                    let same = e.tables.get(table)?.delta_version == pin.delta_version;
-                    same.then(|| e.commit_sha256.get(table).cloned()).flatten()
-                });
-                if let Some(h) = carried {
-                    return Some((table.clone(), h));
+                if let Some((v, sha)) = self.parent_commits.get(table) {
+                    if *v == pin.delta_version {
+                        return Some((table.clone(), sha.clone()));
+                    }
                 }
                 let dir = self.archive.table_path(table);
                 let path = super::super::delta::commit_path(&dir, pin.delta_version);

@@ -72,6 +72,9 @@ pub struct Txn<'a> {
     opts: TxnOptions,
     started_ns: i64,
     pins: BTreeMap<String, TablePin>,
+    /// The parent entry's pinned Delta versions and the sha256 of each pinned commit, carried
+    /// into this commit's entry for the tables whose pin does not move.
+    parent_commits: BTreeMap<String, (u64, String)>,
     tables: BTreeMap<String, DeltaTable>,
     pending: BTreeMap<String, Vec<Add>>,
     rows: BTreeMap<String, u64>,
@@ -134,6 +137,13 @@ impl<'a> Txn<'a> {
         // Scratch files of a killed writer: only the claim's holder uses them.
         let _ = std::fs::remove_dir_all(txn.scratch_dir());
         txn.pins = head.tables.clone();
+        txn.parent_commits = head
+            .commit_sha256
+            .iter()
+            .filter_map(|(t, sha)| {
+                Some((t.clone(), (head.tables.get(t)?.delta_version, sha.clone())))
+            })
+            .collect();
         txn.prepare_tables()
             .instrument(tracing::debug_span!("prepare_tables"))
             .await?;
@@ -178,6 +188,7 @@ impl<'a> Txn<'a> {
             opts,
             started_ns: now_ns(),
             pins: BTreeMap::new(),
+            parent_commits: BTreeMap::new(),
             tables: BTreeMap::new(),
             pending: BTreeMap::new(),
             rows: BTreeMap::new(),
