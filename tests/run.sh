@@ -3,12 +3,13 @@
 #
 #   bash tests/run.sh            # the default tier: every test, one case of each heavy kind
 #   bash tests/run.sh --stress   # the stress tier: the heavy tests' full cases (8 x 50 writers,
-#                                # every kill point, 20 random kills, a 300 s fuzz)
+#                                # every kill point, 20 random kills, a 300 s fuzz) and the
+#                                # bucket tests on Garage
 #
 # Installs what is missing (Debian's fonts-dejavu-core for the charts, time for peak memory,
-# Java 17 for Spark,
-# mdBook for the book's test), makes the Python venvs of tests/tools/requirements-*.txt, builds
-# the binary a lab runs (no test hooks) beside the tests' one, and runs cargo test. A
+# Java 17 for Spark, mdBook for the book's test, Garage for the stress tier), makes the
+# Python venvs of tests/tools/requirements-*.txt, builds the binary a lab runs (no test
+# hooks) beside the tests' one, and runs cargo test. A
 # prerequisite that cannot be installed stops it with an error naming it: nothing is skipped.
 # Extra arguments go to cargo test (say, a test's name).
 set -euo pipefail
@@ -44,6 +45,18 @@ if ! "$tools/bin/mdbook" --version 2>/dev/null | grep -q "v0.5.4"; then
     --root "$tools" >/dev/null 2>&1 || fail "cargo install mdbook 0.5.4 failed"
 fi
 export FLORARCH_MDBOOK="$tools/bin/mdbook"
+# Garage, the real S3 server of the stress tier's bucket tests (tests/e2e/garage.rs), built
+# once the same way with only the features a one-node sqlite server needs.
+garage="$tools/garage-2.5.0/bin/garage"
+if [ "$tier" = stress ] || [[ " $* " == *garage* ]]; then
+  if ! "$garage" --version 2>/dev/null | grep -q "cargo:2.5.0"; then
+    echo "tests/run.sh: building Garage 2.5.0 into $tools/garage-2.5.0 (once)" >&2
+    cargo install garage --version 2.5.0 --locked --no-default-features \
+      --features bundled-libs,sqlite --root "$tools/garage-2.5.0" >/dev/null 2>&1 ||
+      fail "cargo install garage 2.5.0 failed"
+  fi
+  export FLORARCH_GARAGE="$garage"
+fi
 FLORARCH_PEERS_PYTHON=$(bash tests/tools/venv.sh tests/tools/requirements-peers.txt | tail -n 1) ||
   fail "the peers' venv (tests/tools/requirements-peers.txt) could not be made"
 FLORARCH_SCALEOUT_PYTHON=$(bash tests/tools/venv.sh tests/tools/requirements-scaleout.txt | tail -n 1) ||
@@ -57,10 +70,12 @@ target=$(cargo metadata --format-version 1 --no-deps --locked |
 cp "$target/debug/florarch" "$target/florarch-plain"
 export FLORARCH_PLAIN_BIN="$target/florarch-plain"
 if [ "$tier" = default ]; then
+  # Garage's tests are the stress tier's (unless named).
+  [ $# -gt 0 ] || set -- -- --skip garage::
   cargo test --locked --features test-hooks "$@"
 else
   FLORARCH_STRESS=1 cargo test --locked --features test-hooks --test e2e --test fuzz "$@" -- \
     crash_matrix:: crash::sigkill_at_random concurrency::writers_without_the_file_lock \
-    s3::writers_on_many_machines every_reader_survives_damaged_input
+    s3::writers_on_many_machines every_reader_survives_damaged_input garage::
 fi
 echo "tests/run.sh: the $tier tier passed in $(($(date +%s) - started)) s (setup and build included)"

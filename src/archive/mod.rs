@@ -134,6 +134,9 @@ struct Marker {
     format: u32,
     archive_id: String,
     created: String,
+    /// Of an archive in a bucket: what `init` found of the server's conditional writes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    conditional_writes: Option<remote::Probe>,
 }
 
 /// An archive folder and the schemas its tables follow.
@@ -215,6 +218,16 @@ impl Archive {
     /// Makes `root` (a new or empty folder) an archive folder without any version yet: what
     /// `init` and `export` start from.
     pub(crate) fn create_folder(root: &Path, schemas: SchemaSet) -> Result<Archive> {
+        Self::create_folder_probed(root, schemas, None)
+    }
+
+    /// As [`Archive::create_folder`], the marker recording what a probe found of the
+    /// bucket's server (a mirror's folder).
+    fn create_folder_probed(
+        root: &Path,
+        schemas: SchemaSet,
+        conditional_writes: Option<remote::Probe>,
+    ) -> Result<Archive> {
         let root = absolute(root)?;
         check_path_is_usable(&root)?;
         std::fs::create_dir_all(&root).map_err(|e| ArchiveError::io(&root, e))?;
@@ -233,6 +246,7 @@ impl Archive {
             format: FORMAT,
             archive_id: uuid::Uuid::new_v4().to_string(),
             created: chrono::Utc::now().to_rfc3339(),
+            conditional_writes,
         };
         let marker_path = root.join(MARKER);
         let text = serde_json::to_string_pretty(&marker).expect("marker serialises");
@@ -254,7 +268,8 @@ impl Archive {
                 remote.url()
             )));
         }
-        let mut out = Archive::create_folder(remote.mirror(), schemas)?;
+        let probe = remote.probe_conditional_writes()?;
+        let mut out = Archive::create_folder_probed(remote.mirror(), schemas, Some(probe))?;
         out.remote = Some(remote);
         Ok(out)
     }
@@ -285,7 +300,12 @@ impl Archive {
         let mut archive = if root.join(MARKER).exists() {
             Archive::open_local(&root, schemas)?
         } else {
-            Archive::create_folder(&root, schemas)?
+            // A new archive in a bucket first finds what the server's creates are.
+            let probe = match &remote {
+                Some(r) => Some(r.probe_conditional_writes()?),
+                None => None,
+            };
+            Archive::create_folder_probed(&root, schemas, probe)?
         };
         archive.remote = remote;
         let txn = Txn::begin_init(&archive, command).await?;

@@ -1,18 +1,29 @@
-//! The S3 API server the bucket tests run against, and how florarch reaches it: moto in
-//! server mode on a free port of 127.0.0.1 (moto_server of the venv that
-//! tests/tools/requirements-scaleout.txt, see common::scaleout_python), started
-//! through tests/tools/moto_atomic.py, which makes its conditional writes atomic as S3's are.
+//! The S3 API servers the bucket tests run against, and how florarch reaches them, each on
+//! a free port of 127.0.0.1:
+//!
+//! - moto in server mode (moto_server of the venv of tests/tools/requirements-scaleout.txt,
+//!   see common::scaleout_python), started through tests/tools/moto_atomic.py, which makes
+//!   its conditional writes atomic as S3's are: every bucket test;
+//! - Garage 2.5.0, a real S3 server labs self-host (one node; `FLORARCH_GARAGE` names its
+//!   binary, which `tests/run.sh --stress` builds once into the tools cache), whose
+//!   conditional writes are not atomic: the tests of `garage.rs`, in the stress tier.
 
 use crate::common::*;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-/// A moto server on a free port; killed when dropped.
-pub(super) struct Moto {
+/// An S3 server on a free port; killed when dropped.
+pub(super) struct Server {
     child: Child,
     pub(super) port: u16,
     pub(super) python: PathBuf,
+    pub(super) region: String,
+    pub(super) key: String,
+    pub(super) secret: String,
+    /// Garage's configuration, metadata and data, removed when dropped (None: moto, which
+    /// keeps all in memory).
+    _files: Option<tempfile::TempDir>,
 }
 
 pub(super) fn free_port() -> u16 {
@@ -23,19 +34,30 @@ pub(super) fn free_port() -> u16 {
         .port()
 }
 
-impl Moto {
-    /// `auth_free`: the number of first requests moto serves without checking credentials
-    /// (None: it never checks them).
-    pub(super) fn start(auth_free: Option<u32>) -> Moto {
-        Moto::start_with(auth_free, None)
+fn wait_for_port(port: u16, what: &str) {
+    let start = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "{what} did not start"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+impl Server {
+    /// moto. `auth_free`: the number of first requests it serves without checking
+    /// credentials (None: it never checks them).
+    pub(super) fn moto(auth_free: Option<u32>) -> Server {
+        Server::moto_with(auth_free, None)
     }
 
-    /// A server on `port` (that of a killed one, say).
-    pub(super) fn start_on(port: u16) -> Moto {
-        Moto::start_with(None, Some(port))
+    /// moto on `port` (that of a killed one, say).
+    pub(super) fn moto_on(port: u16) -> Server {
+        Server::moto_with(None, Some(port))
     }
 
-    fn start_with(auth_free: Option<u32>, port: Option<u16>) -> Moto {
+    fn moto_with(auth_free: Option<u32>, port: Option<u16>) -> Server {
         let python = PathBuf::from(scaleout_python());
         // moto_server with its conditional writes made atomic, as S3's are (see the script).
         let server = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/moto_atomic.py");
@@ -51,19 +73,105 @@ impl Moto {
         let child = cmd
             .spawn()
             .unwrap_or_else(|e| panic!("{}: {e}", server.display()));
-        let start = Instant::now();
-        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-            assert!(
-                start.elapsed() < Duration::from_secs(30),
-                "moto did not start"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        Moto {
+        wait_for_port(port, "moto");
+        Server {
             child,
             port,
             python,
+            region: "us-east-1".into(),
+            key: "test".into(),
+            secret: "test".into(),
+            _files: None,
         }
+    }
+
+    /// A one-node Garage (sqlite metadata, in a folder of its own) with a bucket `lab` and a
+    /// key that may read and write it.
+    pub(super) fn garage() -> Server {
+        let bin = std::env::var("FLORARCH_GARAGE").unwrap_or_else(|_| {
+            panic!("FLORARCH_GARAGE is not set: run the stress tier with `bash tests/run.sh --stress`, which builds Garage 2.5.0 once")
+        });
+        let dir = tempfile::tempdir().unwrap();
+        let (port, rpc) = (free_port(), free_port());
+        let config = dir.path().join("garage.toml");
+        let rpc_secret: String = (0u32..32)
+            .map(|i| format!("{:02x}", (i * 37 + 11) % 256))
+            .collect();
+        std::fs::write(
+            &config,
+            format!(
+                "metadata_dir = \"{d}/meta\"\ndata_dir = \"{d}/data\"\ndb_engine = \"sqlite\"\nreplication_factor = 1\nrpc_bind_addr = \"127.0.0.1:{rpc}\"\nrpc_public_addr = \"127.0.0.1:{rpc}\"\nrpc_secret = \"{rpc_secret}\"\n\n[s3_api]\ns3_region = \"garage\"\napi_bind_addr = \"127.0.0.1:{port}\"\n",
+                d = dir.path().display()
+            ),
+        )
+        .unwrap();
+        let log = std::fs::File::create(dir.path().join("server.log")).unwrap();
+        let child = Command::new(&bin)
+            .arg("-c")
+            .arg(&config)
+            .arg("server")
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .spawn()
+            .unwrap_or_else(|e| panic!("{bin}: {e}"));
+        wait_for_port(rpc, "garage");
+        // Each command again until the node answers it (it starts in the background).
+        let garage = |args: &[&str]| -> String {
+            let start = Instant::now();
+            loop {
+                let o = Command::new(&bin)
+                    .arg("-c")
+                    .arg(&config)
+                    .args(args)
+                    .output()
+                    .unwrap();
+                if o.status.success() {
+                    return stdout(&o);
+                }
+                assert!(
+                    start.elapsed() < Duration::from_secs(30),
+                    "garage {args:?}: {}",
+                    stderr(&o)
+                );
+                std::thread::sleep(Duration::from_millis(200));
+            }
+        };
+        let node = garage(&["node", "id", "-q"]);
+        let node = node.trim().split('@').next().unwrap().to_string();
+        garage(&["layout", "assign", "-z", "dc1", "-c", "1G", &node]);
+        garage(&["layout", "apply", "--version", "1"]);
+        garage(&["bucket", "create", "lab"]);
+        let made = garage(&["key", "create", "florarch-tests"]);
+        let field = |name: &str| {
+            made.lines()
+                .find_map(|l| l.trim().strip_prefix(name))
+                .map(|v| v.trim_start_matches(':').trim().to_string())
+                .unwrap_or_else(|| panic!("garage key create printed no {name}: {made}"))
+        };
+        let (key, secret) = (field("Key ID"), field("Secret key"));
+        garage(&[
+            "bucket", "allow", "--read", "--write", "--owner", "lab", "--key", &key,
+        ]);
+        wait_for_port(port, "garage's S3 API");
+        let server = Server {
+            child,
+            port,
+            python: PathBuf::from(scaleout_python()),
+            region: "garage".into(),
+            key,
+            secret,
+            _files: Some(dir),
+        };
+        let start = Instant::now();
+        while let Err(e) = server.try_boto("boto3.client('s3', **kw).list_objects_v2(Bucket='lab')")
+        {
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "garage's bucket lab is not usable: {e}"
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        server
     }
 
     /// Every object of `bucket`, saved under `dir` by key (a server's state, to give to the
@@ -75,7 +183,7 @@ impl Moto {
         ));
     }
 
-    /// Bucket `bucket` made anew from what [`Moto::save`] saved under `dir`.
+    /// Bucket `bucket` made anew from what [`Server::save`] saved under `dir`.
     pub(super) fn restore(&self, bucket: &str, dir: &Path) {
         self.boto(&format!(
             "import os\ns3 = boto3.client('s3', **kw)\ns3.create_bucket(Bucket='{bucket}')\nfor root, _, files in os.walk('{dir}'):\n    for f in files:\n        p = os.path.join(root, f)\n        s3.put_object(Bucket='{bucket}', Key=os.path.relpath(p, '{dir}'), Body=open(p, 'rb').read())",
@@ -95,16 +203,27 @@ impl Moto {
 
     /// Runs a Python script with boto3 against this server; its stdout.
     pub(super) fn boto(&self, script: &str) -> String {
+        self.try_boto(script)
+            .unwrap_or_else(|e| panic!("boto3: {e}"))
+    }
+
+    fn try_boto(&self, script: &str) -> Result<String, String> {
         let o = Command::new(&self.python)
             .arg("-c")
             .arg(format!(
-                "import boto3, sys\nkw = dict(endpoint_url='{}', region_name='us-east-1', aws_access_key_id='test', aws_secret_access_key='test')\n{script}",
-                self.endpoint()
+                "import boto3, sys\nkw = dict(endpoint_url='{}', region_name='{}', aws_access_key_id='{}', aws_secret_access_key='{}')\n{script}",
+                self.endpoint(),
+                self.region,
+                self.key,
+                self.secret
             ))
             .output()
             .unwrap();
-        assert!(o.status.success(), "boto3: {}", stderr(&o));
-        stdout(&o)
+        if o.status.success() {
+            Ok(stdout(&o))
+        } else {
+            Err(stderr(&o))
+        }
     }
 
     /// Puts `bytes` at `key` of `bucket`, over what is there (a change behind florarch's back).
@@ -163,13 +282,18 @@ pub(super) fn mirror_of(client: &Client, url: &str) -> PathBuf {
 }
 
 /// A moto server with a bucket `lab`, and a folder for the test's mirrors and files.
-pub(super) fn bucket() -> (Moto, tempfile::TempDir) {
-    let moto = Moto::start(None);
+pub(super) fn bucket() -> (Server, tempfile::TempDir) {
+    let moto = Server::moto(None);
     moto.create_bucket("lab");
     (moto, tempfile::tempdir().unwrap())
 }
 
-impl Drop for Moto {
+/// A Garage server with a bucket `lab`, and a folder for the test's mirrors and files.
+pub(super) fn garage_bucket() -> (Server, tempfile::TempDir) {
+    (Server::garage(), tempfile::tempdir().unwrap())
+}
+
+impl Drop for Server {
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
@@ -182,17 +306,19 @@ pub(super) struct Client {
     pub(super) endpoint: String,
     pub(super) key: String,
     pub(super) secret: String,
+    pub(super) region: String,
     pub(super) cache: PathBuf,
     /// More variables of every command (a mirror's size limit, say).
     pub(super) env: Vec<(String, String)>,
 }
 
 impl Client {
-    pub(super) fn new(moto: &Moto, cache: &Path) -> Client {
+    pub(super) fn new(server: &Server, cache: &Path) -> Client {
         Client {
-            endpoint: moto.endpoint(),
-            key: "test".into(),
-            secret: "test".into(),
+            endpoint: server.endpoint(),
+            key: server.key.clone(),
+            secret: server.secret.clone(),
+            region: server.region.clone(),
             cache: cache.to_path_buf(),
             env: Vec::new(),
         }
@@ -213,7 +339,7 @@ impl Client {
             .env("AWS_ENDPOINT_URL", &self.endpoint)
             .env("AWS_ACCESS_KEY_ID", &self.key)
             .env("AWS_SECRET_ACCESS_KEY", &self.secret)
-            .env("AWS_REGION", "us-east-1")
+            .env("AWS_REGION", &self.region)
             .env("AWS_ALLOW_HTTP", "true")
             .env("FLORARCH_CACHE_DIR", &self.cache)
             .env_remove("FLORARCH_TEST_PAUSE_AT")

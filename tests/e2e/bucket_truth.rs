@@ -49,7 +49,7 @@ fn a_fresh_server_with_the_same_bucket_name_holds_no_archive_until_init() {
     assert_eq!(n, readings_in(&logs[..1]));
 
     // Another server, another endpoint, the same bucket name and the same machine.
-    let second = Moto::start(None);
+    let second = Server::moto(None);
     second.create_bucket("lab");
     let two = Client::new(&second, &d.path().join("machine"));
     for args in [
@@ -81,7 +81,7 @@ fn a_fresh_server_with_the_same_bucket_name_holds_no_archive_until_init() {
     // The first server's bucket emptied and made anew at the same endpoint.
     let port = first.port;
     first.kill();
-    let first = Moto::start_on(port);
+    let first = Server::moto_on(port);
     first.create_bucket("lab");
     let again = Client::new(&first, &d.path().join("machine"));
     let o = again.run(url, &["log"]);
@@ -236,6 +236,12 @@ fn two_machines_on_one_bucket_see_and_build_on_each_others_versions() {
 #[test]
 fn objects_changed_behind_florarchs_back_are_named_and_what_can_be_is_restored() {
     let (moto, d) = bucket();
+    objects_changed_behind_florarchs_back(&moto, &d);
+}
+
+/// The body of [`objects_changed_behind_florarchs_back_are_named_and_what_can_be_is_restored`]
+/// on `moto` (moto, or Garage: `garage.rs`), bucket `lab`.
+pub(super) fn objects_changed_behind_florarchs_back(moto: &Server, d: &tempfile::TempDir) {
     let url = "s3://lab/damaged";
     let logs = fixture_logs();
     let here =

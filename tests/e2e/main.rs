@@ -22,6 +22,7 @@ mod damage;
 mod derive;
 mod evolution;
 mod formation;
+mod garage;
 mod growth;
 mod interop;
 mod markers;

@@ -17,6 +17,12 @@ use std::time::{Duration, Instant};
 #[test]
 fn every_command_works_on_a_bucket_as_on_a_local_folder() {
     let (moto, d) = bucket();
+    every_command_works_as_on_a_local_folder(&moto, &d);
+}
+
+/// The body of [`every_command_works_on_a_bucket_as_on_a_local_folder`] on `moto` (moto, or
+/// Garage: `garage.rs`), bucket `lab`.
+pub(super) fn every_command_works_as_on_a_local_folder(moto: &Server, d: &tempfile::TempDir) {
     let local = d.path().join("local");
     let local_s = local.display().to_string();
     let url = "s3://lab/garden";
@@ -144,8 +150,11 @@ fn every_command_works_on_a_bucket_as_on_a_local_folder() {
     {
         let (py, _) = peers();
         let script = format!(
-            "import deltalake\nopts = {{'AWS_ENDPOINT_URL': '{}', 'AWS_ACCESS_KEY_ID': 'test', 'AWS_SECRET_ACCESS_KEY': 'test', 'AWS_REGION': 'us-east-1', 'AWS_ALLOW_HTTP': 'true'}}\nfor t in ['sensor_readings', 'points', 'sources']:\n    print(t, deltalake.DeltaTable('s3://lab/garden/' + t, storage_options=opts).to_pyarrow_dataset().count_rows(), flush=True)",
-            moto.endpoint()
+            "import deltalake\nopts = {{'AWS_ENDPOINT_URL': '{}', 'AWS_ACCESS_KEY_ID': '{}', 'AWS_SECRET_ACCESS_KEY': '{}', 'AWS_REGION': '{}', 'AWS_ALLOW_HTTP': 'true'}}\nfor t in ['sensor_readings', 'points', 'sources']:\n    print(t, deltalake.DeltaTable('s3://lab/garden/' + t, storage_options=opts).to_pyarrow_dataset().count_rows(), flush=True)",
+            moto.endpoint(),
+            moto.key,
+            moto.secret,
+            moto.region
         );
         let o = Command::new(&py).arg("-c").arg(&script).output().unwrap();
         assert!(o.status.success(), "deltalake: {}", stderr(&o));
@@ -236,6 +245,18 @@ fn the_main_job_on_a_bucket_reads_as_on_a_local_folder() {
 fn writers_on_many_machines_commit_many_times_each_to_one_bucket() {
     let (n_writers, commits, shared_logs) = tier((4, 12, 3), (8, 50, 5));
     let (moto, d) = bucket();
+    writers_on_many_machines(&moto, &d, n_writers, commits, shared_logs);
+}
+
+/// The body of [`writers_on_many_machines_commit_many_times_each_to_one_bucket`] on `moto`
+/// (moto, or Garage: `garage.rs`): `n_writers` × `commits`, `shared_logs` tried by all.
+pub(super) fn writers_on_many_machines(
+    moto: &Server,
+    d: &tempfile::TempDir,
+    n_writers: usize,
+    commits: usize,
+    shared_logs: usize,
+) {
     let url = "s3://lab/busy";
     let reader = Client::new(&moto, &d.path().join("reader"));
     reader.ok(url, &["init"], 0);

@@ -2,7 +2,7 @@
 //! cut and a killed S3 server in the middle of a commit, a lost answer (moto, as in `s3`).
 
 use crate::bucket::{
-    args, bucket, free_port, mirror_of, sensor_ingest, versions, Client, Moto, CONTENT,
+    args, bucket, free_port, mirror_of, sensor_ingest, versions, Client, Server, CONTENT,
 };
 use crate::common::*;
 use std::io::{BufRead, BufReader, Read};
@@ -85,17 +85,15 @@ fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
 
     // Wrong credentials, on a server that checks them (moto with IAM: a user with an access
     // key and a policy allowing S3, made by the first requests, which moto lets through).
-    let strict = Moto::start(Some(4));
+    let strict = Server::moto(Some(4));
     let keys = strict.boto(
         "iam = boto3.client('iam', **kw)\niam.create_user(UserName='lab')\niam.put_user_policy(UserName='lab', PolicyName='s3', PolicyDocument='{\"Version\": \"2012-10-17\", \"Statement\": [{\"Effect\": \"Allow\", \"Action\": \"s3:*\", \"Resource\": \"*\"}]}')\nk = iam.create_access_key(UserName='lab')['AccessKey']\nboto3.client('s3', **kw).create_bucket(Bucket='lab')\nprint(k['AccessKeyId'], k['SecretAccessKey'])",
     );
     let (id, secret) = keys.trim().split_once(' ').unwrap();
     let good = Client {
-        endpoint: strict.endpoint(),
         key: id.into(),
         secret: secret.into(),
-        cache: d.path().join("strict"),
-        env: Vec::new(),
+        ..Client::new(&strict, &d.path().join("strict"))
     };
     good.ok("s3://lab/a", &["init"], 0);
     let wrong = Client {
@@ -128,7 +126,7 @@ fn faults_on_a_bucket_are_clear_errors_and_the_next_writer_repairs() {
 /// `tests/tools/cutproxy.py` between `client` and moto, acting on the request that holds
 /// `cue`: every connection cut, or (`lose_answer`) the server's answer replaced by a 500.
 /// Returns the proxy and `client` through it.
-fn proxy(moto: &Moto, client: &Client, cue: &str, lose_answer: bool) -> (Child, Client) {
+fn proxy(moto: &Server, client: &Client, cue: &str, lose_answer: bool) -> (Child, Client) {
     let port = free_port();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/cutproxy.py");
     let mut proxy = Command::new(&moto.python)
@@ -151,7 +149,7 @@ fn proxy(moto: &Moto, client: &Client, cue: &str, lose_answer: bool) -> (Child, 
 }
 
 /// The key and version of the newest Delta commit of `table` (`prefix/table`) in bucket lab.
-fn newest_commit(moto: &Moto, table: &str) -> (String, u64) {
+fn newest_commit(moto: &Server, table: &str) -> (String, u64) {
     let newest = moto
         .keys("lab", &format!("{table}/_delta_log/"))
         .into_iter()
@@ -243,7 +241,7 @@ fn a_killed_s3_server_mid_commit_is_a_clear_error_and_the_next_writer_repairs() 
     let o = writer.wait_with_output().unwrap();
     assert_refused(&o, start, url, "cannot be reached");
     drop(moto);
-    let moto = Moto::start_on(port);
+    let moto = Server::moto_on(port);
     moto.restore("lab", &saved);
     the_next_writer_repairs(&moto, &client, url, &before, [&i1, &i2], d.path());
 }
@@ -253,7 +251,7 @@ fn a_killed_s3_server_mid_commit_is_a_clear_error_and_the_next_writer_repairs() 
 /// cut writer's own) sees version 1 intact and `verify` passes; the next writer restores the
 /// tables the cut writer left ahead and commits; the result equals a local archive's.
 fn the_next_writer_repairs(
-    moto: &Moto,
+    moto: &Server,
     client: &Client,
     url: &str,
     before: &[String],

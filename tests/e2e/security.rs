@@ -58,7 +58,7 @@ fn credentials_never_appear_in_any_output_or_in_the_archive() {
     }
     // Failures: a server that checks credentials and refuses these, an endpoint nobody
     // answers, a bucket that does not exist.
-    let strict = Moto::start(Some(0));
+    let strict = Server::moto(Some(0));
     let refused = Client {
         endpoint: strict.endpoint(),
         ..client.clone()

@@ -16,12 +16,14 @@
 //! lock too.
 
 mod audit;
+mod conditional;
 mod evict;
 mod objects;
 mod pull;
 mod push;
 
 pub use audit::{Damage, Restored};
+pub use conditional::{settle, ConditionalWrites, Probe, SETTLE_VAR};
 pub use evict::{evict_mirrors, max_bytes, parse_size, MirrorUsage, MAX_SIZE_VAR};
 
 use super::{ArchiveError, Result};
@@ -53,6 +55,8 @@ pub struct Remote {
     pulled: AtomicBool,
     /// The shared lock of the mirror's users, held while this process lives (`evict`).
     users: std::fs::File,
+    /// How the server's creates are made (`conditional`): as the marker records, or probed.
+    conditional: OnceLock<conditional::ConditionalWrites>,
     /// The remote's I/O runs here, so that the archive layer calls it from sync code (and
     /// from inside the command's own runtime) alike.
     rt: tokio::runtime::Runtime,
@@ -108,6 +112,7 @@ impl Remote {
             partial: AtomicBool::new(false),
             pulled: AtomicBool::new(false),
             users,
+            conditional: OnceLock::new(),
             rt,
         });
         registry()
@@ -395,12 +400,7 @@ fn mirror_dir(url: &Url) -> Result<PathBuf> {
     let mut dir = crate::util::normalize_path(&base)
         .join("mirrors")
         .join(url.scheme())
-        .join(endpoint_key(
-            std::env::var("AWS_ENDPOINT_URL")
-                .or_else(|_| std::env::var("AWS_ENDPOINT"))
-                .ok()
-                .as_deref(),
-        ))
+        .join(endpoint_in_env())
         .join(url.host_str().unwrap_or_default());
     for part in url
         .path()
@@ -410,6 +410,16 @@ fn mirror_dir(url: &Url) -> Result<PathBuf> {
         dir = dir.join(part);
     }
     Ok(dir)
+}
+
+/// [`endpoint_key`] of the endpoint the environment names (`AWS_ENDPOINT_URL`).
+fn endpoint_in_env() -> String {
+    endpoint_key(
+        std::env::var("AWS_ENDPOINT_URL")
+            .or_else(|_| std::env::var("AWS_ENDPOINT"))
+            .ok()
+            .as_deref(),
+    )
 }
 
 /// The endpoint's part of a mirror's path: `aws` without an endpoint URL, else its host and

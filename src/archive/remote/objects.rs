@@ -18,9 +18,14 @@ impl Remote {
     /// finds the object of the first. An object that exists already is therefore read back,
     /// and one holding exactly `bytes` is this put's own: no two writers put the same bytes
     /// (a claim names its token, an entry its run, a Delta commit its time and files).
+    /// Where the server's creates are not atomic, florarch makes the create itself, with a
+    /// check and a settle (`conditional`).
     pub(crate) fn put_if_absent(&self, rel: &str, bytes: Vec<u8>) -> Result<bool> {
-        let (store, key) = (self.store(), self.key(rel));
         let payload = bytes::Bytes::from(bytes);
+        if self.conditional_writes()? != super::ConditionalWrites::Atomic {
+            return self.create_settled(rel, payload);
+        }
+        let (store, key) = (self.store(), self.key(rel));
         let sent = payload.clone();
         let put = self.run(async move {
             let opts = PutOptions {

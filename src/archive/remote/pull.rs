@@ -208,6 +208,7 @@ impl Remote {
             }
             return Ok(false);
         };
+        self.take_recorded(&marker);
         match std::fs::read(&path) {
             Ok(local) if local == marker => return Ok(true),
             Ok(_) => {
