@@ -46,13 +46,15 @@ if ! "$tools/bin/mdbook" --version 2>/dev/null | grep -q "v0.5.4"; then
 fi
 export FLORARCH_MDBOOK="$tools/bin/mdbook"
 # Garage, the real S3 server of the stress tier's bucket tests (tests/e2e/garage.rs), built
-# once the same way with only the features a one-node sqlite server needs.
-garage="$tools/garage-2.5.0/bin/garage"
+# once the same way: unoptimised (on this 2-core machine 512 s with the stress tier running
+# beside it, against 750 s alone for a release build; its tests take about as long) and with
+# only what a one-node sqlite server needs.
+garage="$tools/garage-2.5.0-debug/bin/garage"
 if [ "$tier" = stress ] || [[ " $* " == *garage* ]]; then
   if ! "$garage" --version 2>/dev/null | grep -q "cargo:2.5.0"; then
-    echo "tests/run.sh: building Garage 2.5.0 into $tools/garage-2.5.0 (once)" >&2
-    cargo install garage --version 2.5.0 --locked --no-default-features \
-      --features bundled-libs,sqlite --root "$tools/garage-2.5.0" >/dev/null 2>&1 ||
+    echo "tests/run.sh: building Garage 2.5.0 into $tools/garage-2.5.0-debug (once)" >&2
+    cargo install garage --version 2.5.0 --locked --debug --no-default-features \
+      --features bundled-libs,sqlite --root "$tools/garage-2.5.0-debug" >/dev/null 2>&1 ||
       fail "cargo install garage 2.5.0 failed"
   fi
   export FLORARCH_GARAGE="$garage"
