@@ -95,7 +95,7 @@ impl Remote {
         let rel = |name: &str| format!("_archive_log/.probe/{run}/{name}");
         let create = |rel: String, body: String| {
             let (store, key) = (self.store(), self.key(&rel));
-            async move { create(&*store, &key, body).await }
+            async move { create(&*store, &key, body.into()).await }
         };
         let twice = rel("twice");
         let first = self.run(create(twice.clone(), "first".into()));
@@ -191,11 +191,12 @@ impl Remote {
     }
 }
 
-/// A create of `key` holding `body`: true if made, false if the object exists.
-async fn create(
+/// A create (`If-None-Match: *`) of `key` holding `body`: true if the server made it, false
+/// if it answered that the object exists.
+pub(super) async fn create(
     store: &dyn ObjectStore,
     key: &object_store::path::Path,
-    body: String,
+    body: bytes::Bytes,
 ) -> std::result::Result<bool, object_store::Error> {
     let opts = PutOptions {
         mode: PutMode::Create,

@@ -2,7 +2,7 @@
 
 use super::Remote;
 use crate::archive::{ArchiveError, Result};
-use object_store::{ObjectStore, ObjectStoreExt, PutMode, PutOptions, PutPayload};
+use object_store::{ObjectStore, ObjectStoreExt, PutPayload};
 use std::sync::Arc;
 
 impl Remote {
@@ -27,17 +27,10 @@ impl Remote {
         }
         let (store, key) = (self.store(), self.key(rel));
         let sent = payload.clone();
-        let put = self.run(async move {
-            let opts = PutOptions {
-                mode: PutMode::Create,
-                ..Default::default()
-            };
-            store.put_opts(&key, PutPayload::from(sent), opts).await
-        });
-        match put {
-            Ok(_) => Ok(true),
-            Err(object_store::Error::AlreadyExists { .. })
-            | Err(object_store::Error::Precondition { .. }) => {
+        let made = self.run(async move { super::conditional::create(&*store, &key, sent).await });
+        match made {
+            Ok(true) => Ok(true),
+            Ok(false) => {
                 let own = self.get_bytes(rel)?.is_some_and(|b| b == payload);
                 if own {
                     tracing::warn!(
