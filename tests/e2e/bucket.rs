@@ -13,9 +13,16 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+/// Which server a [`Server`] runs, and how to start it again after a kill.
+enum Kind {
+    Moto,
+    Garage { bin: PathBuf, config: PathBuf },
+}
+
 /// An S3 server on a free port; killed when dropped.
 pub(super) struct Server {
     child: Child,
+    kind: Kind,
     pub(super) port: u16,
     pub(super) python: PathBuf,
     pub(super) region: String,
@@ -32,6 +39,41 @@ pub(super) fn free_port() -> u16 {
         .local_addr()
         .unwrap()
         .port()
+}
+
+/// moto_server with its conditional writes made atomic, as S3's are (see the script).
+fn spawn_moto(python: &Path, port: u16, auth_free: Option<u32>) -> Child {
+    let server = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/moto_atomic.py");
+    let mut cmd = Command::new(python);
+    cmd.arg(&server)
+        .args(["-H", "127.0.0.1", "-p", &port.to_string()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    if let Some(n) = auth_free {
+        cmd.env("INITIAL_NO_AUTH_ACTION_COUNT", n.to_string());
+    }
+    let child = cmd
+        .spawn()
+        .unwrap_or_else(|e| panic!("{}: {e}", server.display()));
+    wait_for_port(port, "moto");
+    child
+}
+
+/// Garage's server on `config`, its output appended to server.log beside it.
+fn spawn_garage(bin: &Path, config: &Path) -> Child {
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(config.with_file_name("server.log"))
+        .unwrap();
+    Command::new(bin)
+        .arg("-c")
+        .arg(config)
+        .arg("server")
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .unwrap_or_else(|e| panic!("{}: {e}", bin.display()))
 }
 
 fn wait_for_port(port: u16, what: &str) {
@@ -59,23 +101,11 @@ impl Server {
 
     fn moto_with(auth_free: Option<u32>, port: Option<u16>) -> Server {
         let python = PathBuf::from(scaleout_python());
-        // moto_server with its conditional writes made atomic, as S3's are (see the script).
-        let server = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/moto_atomic.py");
         let port = port.unwrap_or_else(free_port);
-        let mut cmd = Command::new(&python);
-        cmd.arg(&server)
-            .args(["-H", "127.0.0.1", "-p", &port.to_string()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null());
-        if let Some(n) = auth_free {
-            cmd.env("INITIAL_NO_AUTH_ACTION_COUNT", n.to_string());
-        }
-        let child = cmd
-            .spawn()
-            .unwrap_or_else(|e| panic!("{}: {e}", server.display()));
-        wait_for_port(port, "moto");
+        let child = spawn_moto(&python, port, auth_free);
         Server {
             child,
+            kind: Kind::Moto,
             port,
             python,
             region: "us-east-1".into(),
@@ -83,6 +113,25 @@ impl Server {
             secret: "test".into(),
             _files: None,
         }
+    }
+
+    /// moto checking credentials, with a bucket `lab`: this server's key and secret are an
+    /// IAM user's allowed S3, made by its first requests (which moto lets through).
+    pub(super) fn moto_checking_credentials() -> Server {
+        let mut strict = Server::moto(Some(4));
+        let keys = strict.boto(
+            "iam = boto3.client('iam', **kw)\niam.create_user(UserName='lab')\niam.put_user_policy(UserName='lab', PolicyName='s3', PolicyDocument='{\"Version\": \"2012-10-17\", \"Statement\": [{\"Effect\": \"Allow\", \"Action\": \"s3:*\", \"Resource\": \"*\"}]}')\nk = iam.create_access_key(UserName='lab')['AccessKey']\nboto3.client('s3', **kw).create_bucket(Bucket='lab')\nprint(k['AccessKeyId'], k['SecretAccessKey'])",
+        );
+        let (id, secret) = keys.trim().split_once(' ').unwrap();
+        strict.key = id.into();
+        strict.secret = secret.into();
+        strict
+    }
+
+    /// Whether this server's creates (`If-None-Match: *`) are atomic, as S3's: moto's (made
+    /// so by moto_atomic.py) are, Garage 2.5.0's are not.
+    pub(super) fn atomic_creates(&self) -> bool {
+        matches!(self.kind, Kind::Moto)
     }
 
     /// A one-node Garage (sqlite metadata, in a folder of its own) with a bucket `lab` and a
@@ -105,15 +154,7 @@ impl Server {
             ),
         )
         .unwrap();
-        let log = std::fs::File::create(dir.path().join("server.log")).unwrap();
-        let child = Command::new(&bin)
-            .arg("-c")
-            .arg(&config)
-            .arg("server")
-            .stdout(log.try_clone().unwrap())
-            .stderr(log)
-            .spawn()
-            .unwrap_or_else(|e| panic!("{bin}: {e}"));
+        let child = spawn_garage(Path::new(&bin), &config);
         wait_for_port(rpc, "garage");
         // Each command again until the node answers it (it starts in the background).
         let garage = |args: &[&str]| -> String {
@@ -155,6 +196,10 @@ impl Server {
         wait_for_port(port, "garage's S3 API");
         let server = Server {
             child,
+            kind: Kind::Garage {
+                bin: bin.into(),
+                config,
+            },
             port,
             python: PathBuf::from(scaleout_python()),
             region: "garage".into(),
@@ -162,21 +207,24 @@ impl Server {
             secret,
             _files: Some(dir),
         };
+        server.wait_until_lab_is_usable();
+        server
+    }
+
+    fn wait_until_lab_is_usable(&self) {
         let start = Instant::now();
-        while let Err(e) = server.try_boto("boto3.client('s3', **kw).list_objects_v2(Bucket='lab')")
-        {
+        while let Err(e) = self.try_boto("boto3.client('s3', **kw).list_objects_v2(Bucket='lab')") {
             assert!(
                 start.elapsed() < Duration::from_secs(30),
-                "garage's bucket lab is not usable: {e}"
+                "bucket lab is not usable: {e}"
             );
             std::thread::sleep(Duration::from_millis(200));
         }
-        server
     }
 
     /// Every object of `bucket`, saved under `dir` by key (a server's state, to give to the
     /// one started after it is killed: moto keeps its buckets in memory only).
-    pub(super) fn save(&self, bucket: &str, dir: &Path) {
+    fn save(&self, bucket: &str, dir: &Path) {
         self.boto(&format!(
             "import os\ns3 = boto3.client('s3', **kw)\nfor page in s3.get_paginator('list_objects_v2').paginate(Bucket='{bucket}'):\n    for o in page.get('Contents', []):\n        p = os.path.join('{dir}', o['Key'])\n        os.makedirs(os.path.dirname(p), exist_ok=True)\n        open(p, 'wb').write(s3.get_object(Bucket='{bucket}', Key=o['Key'])['Body'].read())",
             dir = dir.display()
@@ -184,7 +232,7 @@ impl Server {
     }
 
     /// Bucket `bucket` made anew from what [`Server::save`] saved under `dir`.
-    pub(super) fn restore(&self, bucket: &str, dir: &Path) {
+    fn restore(&self, bucket: &str, dir: &Path) {
         self.boto(&format!(
             "import os\ns3 = boto3.client('s3', **kw)\ns3.create_bucket(Bucket='{bucket}')\nfor root, _, files in os.walk('{dir}'):\n    for f in files:\n        p = os.path.join(root, f)\n        s3.put_object(Bucket='{bucket}', Key=os.path.relpath(p, '{dir}'), Body=open(p, 'rb').read())",
             dir = dir.display()
@@ -195,6 +243,32 @@ impl Server {
     pub(super) fn kill(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
+    }
+
+    /// [`Server::kill`], keeping what a crashed store keeps: moto holds its buckets in memory
+    /// only, so its bucket `lab` is first saved under `keep`, for [`Server::start_again`] to
+    /// give to the server started after it (the caller sees to it that nothing is in flight);
+    /// Garage keeps its objects on disk.
+    pub(super) fn crash(&mut self, keep: &Path) {
+        if self.atomic_creates() {
+            self.save("lab", keep);
+        }
+        self.kill();
+    }
+
+    /// The crashed server started again on its port, with the bucket `lab` it held.
+    pub(super) fn start_again(&mut self, keep: &Path) {
+        match &self.kind {
+            Kind::Moto => {
+                self.child = spawn_moto(&self.python, self.port, None);
+                self.restore("lab", keep);
+            }
+            Kind::Garage { bin, config } => {
+                self.child = spawn_garage(bin, config);
+                wait_for_port(self.port, "garage's S3 API");
+                self.wait_until_lab_is_usable();
+            }
+        }
     }
 
     pub(super) fn endpoint(&self) -> String {

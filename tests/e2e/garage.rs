@@ -2,8 +2,10 @@
 //! by `tests/run.sh --stress`), which ignores conditional writes (a create replaces an
 //! existing object). florarch finds that at `init`, records it in the archive's marker, and
 //! makes each create there as a check, a put and a read-back after a settle: every command,
-//! four writers on as many machines, and objects changed behind its back behave as on moto,
-//! and no commit reported made is missing. In the stress tier.
+//! four writers on as many machines, objects changed behind its back and the faults of
+//! `s3_faults` (a network cut, a lost answer, a killed server, a lost race, wrong
+//! credentials) behave as on moto, and no commit reported made is missing. In the stress
+//! tier.
 
 use crate::bucket::*;
 use crate::common::*;
@@ -78,4 +80,30 @@ fn four_writers_on_garage_lose_no_commit() {
 fn objects_changed_behind_florarchs_back_on_garage_are_named_and_restored() {
     let (garage, d) = garage_bucket();
     crate::bucket_truth::objects_changed_behind_florarchs_back(&garage, &d);
+}
+
+/// Garage checks credentials itself: the server of the wrong-credentials case is the same.
+#[test]
+fn faults_on_garage_are_clear_errors_and_the_next_writer_repairs() {
+    let (garage, d) = garage_bucket();
+    crate::s3_faults::faults_are_clear_errors_and_the_next_writer_repairs(&garage, &garage, &d);
+}
+
+#[test]
+fn a_lost_answer_on_garage_is_known_for_the_writers_own() {
+    let (garage, d) = garage_bucket();
+    crate::s3_faults::a_lost_answer_is_known_for_the_writers_own(&garage, &d);
+}
+
+/// Garage keeps its objects on disk: it is started again on the same folder.
+#[test]
+fn a_killed_garage_mid_commit_is_a_clear_error_and_the_next_writer_repairs() {
+    let (mut garage, d) = garage_bucket();
+    crate::s3_faults::a_killed_server_is_a_clear_error_and_the_next_writer_repairs(&mut garage, &d);
+}
+
+#[test]
+fn a_commit_that_loses_a_race_on_garage_runs_again_and_commits_once() {
+    let (garage, d) = garage_bucket();
+    crate::s3_faults::a_lost_race_runs_again_and_commits_once(&garage, &d);
 }

@@ -466,12 +466,14 @@ fn remote_hint(e: &object_store::Error, text: &str) -> &'static str {
     // Every retried request's message holds "retry_timeout: 20s", which is not a timeout.
     let lower = text.to_ascii_lowercase().replace("retry_timeout", "");
     let status = |code: &str| lower.contains(&format!("status code: {code}"));
-    if matches!(e, object_store::Error::NotFound { .. }) {
+    // A missing bucket before a missing object: Garage answers a put into a bucket that does
+    // not exist with 404 NoSuchBucket, which object_store reports as NotFound.
+    if lower.contains("nosuchbucket") || lower.contains("bucket does not exist") {
+        "the bucket does not exist: create it, or correct the URL"
+    } else if matches!(e, object_store::Error::NotFound { .. }) {
         "the bucket has no such object: it was removed behind florarch's back (`florarch verify` names what is missing; `florarch repair` on a machine whose mirror holds it puts it back)"
     } else if lower.contains("169.254.169.254") && std::env::var_os("AWS_ACCESS_KEY_ID").is_none() {
         "no credentials: set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY (instance credentials were not found either)"
-    } else if lower.contains("nosuchbucket") || lower.contains("bucket does not exist") {
-        "the bucket does not exist: create it, or correct the URL"
     } else if matches!(
         e,
         object_store::Error::PermissionDenied { .. } | object_store::Error::Unauthenticated { .. }
@@ -552,5 +554,22 @@ mod tests {
             source: "no".into(),
         };
         assert!(remote_hint(&denied, "no").starts_with("access was refused"));
+    }
+
+    #[test]
+    fn a_put_into_a_bucket_that_does_not_exist_says_so() {
+        // Garage 2.5.0's answer, which object_store reports as NotFound.
+        let text = "Object at location x/k not found: Error performing PUT http://127.0.0.1:38405/no-such-bucket/x/k in 2.26ms - Server returned non-2xx status code: 404 Not Found: <Error><Code>NoSuchBucket</Code><Message>Bucket not found: no-such-bucket</Message></Error>";
+        let missing = object_store::Error::NotFound {
+            path: "x/k".into(),
+            source: text.into(),
+        };
+        assert!(remote_hint(&missing, text).starts_with("the bucket does not exist"));
+        let gone = object_store::Error::NotFound {
+            path: "x/k".into(),
+            source: "404 Not Found: <Code>NoSuchKey</Code>".into(),
+        };
+        assert!(remote_hint(&gone, "404 Not Found: <Code>NoSuchKey</Code>")
+            .starts_with("the bucket has no such object"));
     }
 }
