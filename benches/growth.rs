@@ -4,16 +4,19 @@
 //! 1. cloud-to-cloud change, 2 M points against 2 M (tests/tools/make_growth_pair.py):
 //!    `florarch c2c` against scipy's cKDTree (tests/tools/peer_c2c_scipy.py, workers=2),
 //!    build + query time of each, wall time and peak RSS, the results compared;
-//! 2. `derive growth` of a 20 M-point timestep against a 20 M-point one (the pair at 20 M,
+//! 2. M3C2 of the same pair, every point of the earlier file a core point: `florarch m3c2`
+//!    against py4dgeo 1.2 (tests/tools/peer_m3c2_py4dgeo.py, OMP_NUM_THREADS=2), trees and
+//!    computation of each, wall time and peak RSS, the results compared;
+//! 3. `derive growth` of a 20 M-point timestep against a 20 M-point one (the pair at 20 M,
 //!    ingested as LAS): wall time and peak RSS (goal 1.5 GiB), as by default (tiles of at most
 //!    12 M reference points), in one tree, and in tiles of 5 M;
-//! 3. `derive growth` of an 18-timestep site of 6 M points a timestep
+//! 4. `derive growth` of an 18-timestep site of 6 M points a timestep
 //!    (tests/tools/synth_growth.py): time per timestep;
-//! 4. box pruning on a 3-scan E57 of 20 M records (16 M valid, tests/tools/make_big_e57.py):
+//! 5. box pruning on a 3-scan E57 of 20 M records (16 M valid, tests/tools/make_big_e57.py):
 //!    rows read by boxes of 1 % of the bounding volume, and the ingest time, with row groups of
 //!    1 Mi rows (FLORARCH_ROW_GROUP_ROWS=1048576, the old layout) and of 16 Ki (the default).
 //!
-//!     cargo bench --bench growth     # FLORARCH_GROWTH_BENCH=c2c,big,site,box (all by default)
+//!     cargo bench --bench growth     # FLORARCH_GROWTH_BENCH=c2c,m3c2,big,site,box (all by default)
 //!
 //! Data is made once into $FLORARCH_GROWTH_BENCH_DIR (default /tmp/florarch-bench-growth;
 //! seeded) and reused. Needs the peers' venv (FLORARCH_PEERS_PYTHON).
@@ -183,6 +186,111 @@ fn c2c(dir: &Path) {
         );
         assert!(d <= 1e-9, "{theirs} differs by {d}");
     }
+}
+
+/// M3C2 rounds (py4dgeo takes minutes a round on 2 M core points).
+const M3C2_ROUNDS: usize = 3;
+
+fn m3c2(dir: &Path) {
+    let (a, b) = pair(&dir.join("pair2m"), 2_000_000);
+    let params = [
+        "--normal-radius",
+        "0.01",
+        "--cyl-radius",
+        "0.005",
+        // An odd number of py4dgeo's segments (21), which count the core point once.
+        "--max-depth",
+        "0.105",
+        "--registration-error",
+        "0.0005",
+    ];
+    let (ours_out, peer_out) = (
+        dir.join("m3c2-ours.parquet"),
+        dir.join("m3c2-py4dgeo.parquet"),
+    );
+    let (mut ours, mut peer) = ((vec![], vec![], vec![]), (vec![], vec![], vec![]));
+    let mut summary = None;
+    for _ in 0..M3C2_ROUNDS {
+        // Every point of the earlier file is a core point: py4dgeo reads them from it.
+        let (w, rss, out) = timed(
+            Command::new(bin())
+                .args(["--json", "m3c2"])
+                .arg(&a)
+                .arg(&b)
+                .args(params)
+                .args(["--threads", "2", "--out"])
+                .arg(&ours_out),
+        );
+        let v = last_json(&out);
+        ours.0
+            .push(v["build_seconds"].as_f64().unwrap() + v["compute_seconds"].as_f64().unwrap());
+        ours.1.push(w);
+        ours.2.push(rss);
+        summary = Some(v["summary"].clone());
+        let (w, rss, out) = timed(
+            Command::new(python())
+                .env("OMP_NUM_THREADS", "2")
+                .arg(tools().join("peer_m3c2_py4dgeo.py"))
+                .arg(&a)
+                .arg(&b)
+                .arg(&a)
+                .arg(&peer_out)
+                .args(params),
+        );
+        peer.0.push(last_json(&out)["seconds"].as_f64().unwrap());
+        peer.1.push(w);
+        peer.2.push(rss);
+    }
+    println!("M3C2, 2 M core points of a 2 M-point pair, 2 threads each, {M3C2_ROUNDS} alternated rounds:");
+    let o = report("florarch m3c2, trees + normals + cylinders", ours.0, "s");
+    let p = report("py4dgeo 1.2, epochs + normals + cylinders", peer.0, "s");
+    let ow = report("florarch m3c2, wall (load and write included)", ours.1, "s").0;
+    let pw = report(
+        "py4dgeo peer, wall (python start, load and write included)",
+        peer.1,
+        "s",
+    )
+    .0;
+    let orss = report("florarch peak RSS", ours.2, "MiB");
+    let prss = report("py4dgeo peak RSS", peer.2, "MiB");
+    let ratio = p.0 / o.0;
+    // The two agree (the e2e test checks row by row on a smaller pair): same significant count.
+    let compare = must(Command::new(python()).arg("-c").arg(
+        "import sys, json, numpy as np, pyarrow.parquet as pq
+o, t = pq.read_table(sys.argv[1]), pq.read_table(sys.argv[2])
+d1, d2 = o['distance_m'].to_numpy(zero_copy_only=False).astype(float), t['distance_m'].to_numpy()
+l1, l2 = o['lod_m'].to_numpy(zero_copy_only=False).astype(float), t['lod_m'].to_numpy()
+close = lambda a, b: (np.isnan(a) & np.isnan(b)) | (np.abs(a - b) <= 1e-6)
+print(json.dumps(dict(distance_close=float(close(d1, d2).mean()), lod_close=float(close(l1, l2).mean()), significant=int((np.abs(d2) > l2).sum()))))",
+    ).arg(&ours_out).arg(&peer_out));
+    let agree = last_json(&compare);
+    let s = summary.unwrap();
+    println!(
+        "  agreement: {agree}; florarch significant {}",
+        s["significant"]
+    );
+    assert!(
+        agree["distance_close"].as_f64().unwrap() >= 0.999,
+        "{agree}"
+    );
+    assert_eq!(agree["significant"], s["significant"]);
+    BenchResult {
+        bench: "growth",
+        measure: "m3c2, 2 M core points of a 2 M-point pair",
+        florarch: fig(o, "s"),
+        peer: Some(("py4dgeo 1.2 (OMP_NUM_THREADS=2)", fig(p, "s"))),
+        ratio: Some(ratio),
+        goal: Some("florarch ≥ 10× faster"),
+        met: Some(ratio >= 10.0),
+        extra: serde_json::json!({"rounds": M3C2_ROUNDS, "wall_ratio": pw / ow,
+            "peak_rss_mib": {"florarch": orss.0, "py4dgeo": prss.0}, "agreement": agree}),
+    }
+    .record();
+    println!(
+        "  {ratio:.1}x py4dgeo's speed (goal 10x: {}); wall {:.1}x",
+        if ratio >= 10.0 { "met" } else { "NOT met" },
+        pw / ow
+    );
 }
 
 fn big(dir: &Path) {
@@ -403,10 +511,11 @@ fn main() {
         std::env::var("FLORARCH_GROWTH_BENCH_DIR").unwrap_or("/tmp/florarch-bench-growth".into()),
     );
     std::fs::create_dir_all(&dir).unwrap();
-    let parts = std::env::var("FLORARCH_GROWTH_BENCH").unwrap_or("c2c,big,site,box".into());
+    let parts = std::env::var("FLORARCH_GROWTH_BENCH").unwrap_or("c2c,m3c2,big,site,box".into());
     for part in parts.split(',') {
         match part.trim() {
             "c2c" => c2c(&dir),
+            "m3c2" => m3c2(&dir),
             "big" => big(&dir),
             "site" => site(&dir),
             "box" => boxes(&dir),

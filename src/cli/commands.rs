@@ -212,6 +212,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
             compared,
             threads,
         } => super::growth::c2c(reference, compared, *threads, g.json),
+        Command::M3c2(a) => super::growth::m3c2(a, g.json),
         Command::Derive(DeriveCommand::Growth(args)) => {
             super::growth::derive(&dir, args, txn_opts("derive"), g.json)
         }

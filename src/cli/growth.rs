@@ -2,7 +2,7 @@
 
 use super::{parse_as_of, runtime, CliResult, RenderCommand, EXIT_OK};
 use crate::archive::{Archive, TxnOptions};
-use crate::derive::growth::{render, Align, GrowthParams};
+use crate::derive::growth::{render, Align, Change, GrowthParams};
 use crate::derive::Derivation;
 use crate::query::bbox::BoundingBox;
 use clap::Args;
@@ -46,6 +46,26 @@ pub struct GrowthArgs {
     /// (default 12 M: 20 M points against 20 M peak at 1.1 GiB).
     #[arg(long)]
     pub tile_points: Option<u64>,
+    /// Change against the previous timestep: cloud-to-cloud, M3C2 with its level of
+    /// detection, or both.
+    #[arg(long, value_enum, default_value_t = Change::Both)]
+    pub change: Change,
+    /// M3C2's normal radius (m).
+    #[arg(long, default_value_t = 0.01, allow_hyphen_values = true)]
+    pub normal_radius: f64,
+    /// M3C2's cylinder radius (m).
+    #[arg(long, default_value_t = 0.005, allow_hyphen_values = true)]
+    pub cyl_radius: f64,
+    /// How far M3C2's cylinder reaches on each side of a core point (m).
+    #[arg(long, default_value_t = 0.1, allow_hyphen_values = true)]
+    pub max_depth: f64,
+    /// One M3C2 core point per voxel of this edge (m; default: --voxel).
+    #[arg(long, allow_hyphen_values = true)]
+    pub core_spacing: Option<f64>,
+    /// Registration error M3C2's level of detection adds (m; default: the ICP residuals of
+    /// both timesteps in quadrature, 0 without --align icp).
+    #[arg(long, allow_hyphen_values = true)]
+    pub registration_error: Option<f64>,
 }
 
 impl GrowthArgs {
@@ -60,6 +80,12 @@ impl GrowthArgs {
             occupied_above_m: self.occupied_above,
             min_shoot_m: self.min_shoot,
             tile_points: self.tile_points,
+            change: self.change,
+            normal_radius_m: self.normal_radius,
+            cyl_radius_m: self.cyl_radius,
+            max_depth_m: self.max_depth,
+            core_spacing_m: self.core_spacing,
+            registration_error_m: self.registration_error,
         }
     }
 }
@@ -161,6 +187,58 @@ pub fn c2c(reference: &Path, compared: &Path, threads: Option<usize>, json: bool
                 r.load_seconds, r.build_seconds, r.query_seconds
             ),
         }
+    }
+    Ok(EXIT_OK)
+}
+
+pub fn m3c2(a: &super::M3c2Args, json: bool) -> CliResult {
+    use crate::derive::growth::m3c2::{files, M3c2Params, Orientation};
+    let threads = a.threads.unwrap_or_else(crate::util::cores).max(1);
+    let p = M3c2Params {
+        normal_radii_m: a.normal_radius.clone(),
+        cyl_radius_m: a.cyl_radius,
+        max_depth_m: a.max_depth,
+        registration_error_m: a.registration_error,
+        orientation: match a.towards {
+            Some(o) => Orientation::Towards(o),
+            None => Orientation::Vector(a.orientation),
+        },
+    };
+    let r = files::between_files(
+        &a.earlier,
+        &a.later,
+        &p,
+        a.core_spacing,
+        a.out.as_deref(),
+        threads,
+    )
+    .map_err(|e| super::CliError::Usage(e.to_string()))?;
+    if json {
+        println!("{}", serde_json::to_string(&r).expect("reports serialise"));
+        return Ok(EXIT_OK);
+    }
+    let s = &r.summary;
+    let mm = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{:.3} mm", v * 1e3));
+    println!(
+        "{} core points ({} points earlier, {} later): {} with a distance, {} with a level of detection, {} significant ({}: {} grown, {} receded); mean significant change {}, median level of detection {} (load {:.2} s, build {:.2} s, compute {:.2} s on {threads} threads)",
+        s.core_points,
+        r.points_earlier,
+        r.points_later,
+        s.with_distance,
+        s.with_lod,
+        s.significant,
+        s.significant_share
+            .map_or("-".to_string(), |v| format!("{:.1} %", v * 100.0)),
+        s.grown,
+        s.receded,
+        mm(s.mean_significant_m),
+        mm(s.lod_median_m),
+        r.load_seconds,
+        r.build_seconds,
+        r.compute_seconds
+    );
+    if let Some(out) = &r.out {
+        println!("wrote {}", out.display());
     }
     Ok(EXIT_OK)
 }

@@ -239,6 +239,11 @@ pub enum Command {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// M3C2 change between two Parquet point files (x, y, z float64): per core point of
+    /// EARLIER (every point, or one per --core-spacing voxel), the signed distance to LATER
+    /// along the local normal, its 95 % level of detection and whether it is significant
+    /// (py4dgeo's formulas). The summary on stdout; one row per core point with --out.
+    M3c2(M3c2Args),
     /// Recompute a derived product from the newest archive version (one archive commit).
     #[command(subcommand)]
     Derive(DeriveCommand),
@@ -449,4 +454,44 @@ pub fn run(cli: Cli, argv: &[String]) -> i32 {
     };
     crate::archive::remote::evict_mirrors();
     code
+}
+
+/// `florarch m3c2`.
+#[derive(Debug, Args)]
+pub struct M3c2Args {
+    pub earlier: PathBuf,
+    pub later: PathBuf,
+    /// Radius of the normal's neighbourhood (m); several, comma-separated: the most planar.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "0.01",
+        allow_hyphen_values = true
+    )]
+    pub normal_radius: Vec<f64>,
+    /// Radius of the projection cylinder (m).
+    #[arg(long, default_value_t = 0.005, allow_hyphen_values = true)]
+    pub cyl_radius: f64,
+    /// How far the cylinder reaches along the normal on each side (m).
+    #[arg(long, default_value_t = 0.1, allow_hyphen_values = true)]
+    pub max_depth: f64,
+    /// Registration error of the two files (m), added to the level of detection.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub registration_error: f64,
+    /// One core point per voxel of this size (m) instead of every point of EARLIER.
+    #[arg(long, allow_hyphen_values = true)]
+    pub core_spacing: Option<f64>,
+    /// Normals point along this vector.
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_xyz, default_value = "0,0,1",
+          conflicts_with = "towards", allow_hyphen_values = true)]
+    pub orientation: [f64; 3],
+    /// Normals point towards this point (the scanner's origin).
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_xyz, allow_hyphen_values = true)]
+    pub towards: Option<[f64; 3]>,
+    /// Write one row per core point to this Parquet file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Threads (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
 }

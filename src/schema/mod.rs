@@ -274,6 +274,10 @@ const EMBEDDED: &[(&str, &str)] = &[
         include_str!("../../schemas/height_maps.toml"),
     ),
     (
+        "growth_change.toml",
+        include_str!("../../schemas/growth_change.toml"),
+    ),
+    (
         "growth_placements.toml",
         include_str!("../../schemas/growth_placements.toml"),
     ),

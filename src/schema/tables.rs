@@ -18,6 +18,7 @@ pub const FORMATION_RUNS: &str = "formation_runs";
 pub const CALIBRATION_RUNS: &str = "calibration_runs";
 pub const GROWTH_METRICS: &str = "growth_metrics";
 pub const HEIGHT_MAPS: &str = "height_maps";
+pub const GROWTH_CHANGE: &str = "growth_change";
 pub const GROWTH_PLACEMENTS: &str = "growth_placements";
 
 /// Every table, in the order `florarch schema` lists them.
@@ -39,6 +40,7 @@ pub const ALL: &[&str] = &[
     CALIBRATION_RUNS,
     GROWTH_METRICS,
     HEIGHT_MAPS,
+    GROWTH_CHANGE,
     GROWTH_PLACEMENTS,
 ];
 

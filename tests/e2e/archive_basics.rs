@@ -463,7 +463,7 @@ fn schema_command_prints_every_table() {
     let d = tempfile::tempdir().unwrap();
     let a = d.path().join("x");
     let all: serde_json::Value = serde_json::from_str(&ok(&a, &["schema", "--json"], 0)).unwrap();
-    assert_eq!(all.as_array().unwrap().len(), 18);
+    assert_eq!(all.as_array().unwrap().len(), table_count());
     assert!(all
         .as_array()
         .unwrap()
@@ -611,7 +611,7 @@ fn a_manifest_lists_exactly_the_files_of_a_version() {
     // Every table of the version is in the whole manifest.
     let all: serde_json::Value =
         serde_json::from_str(&ok(&a, &["manifest", "--as-of", "paper"], 0)).unwrap();
-    assert_eq!(all["tables"].as_array().unwrap().len(), 18);
+    assert_eq!(all["tables"].as_array().unwrap().len(), table_count());
     // Bad requests: exit 2, nothing written.
     assert_eq!(code(&florarch(&a, &["manifest", "--format", "symlink"])), 2);
     assert_eq!(code(&florarch(&a, &["manifest", "--table", "nope"])), 2);

@@ -239,6 +239,42 @@ fn change_and_volumes_equal_scipy_and_numpy_and_tiles_change_nothing() {
     ] {
         assert_eq!(rows[1][k], tiled_rows[1][k], "{k}");
     }
+    // M3C2 in the archive equals `florarch m3c2` of the exported timesteps (one core point
+    // per 1 cm voxel of t0, the other parameters at their defaults), and tiles change nothing.
+    let m = json(
+        &a,
+        &[
+            "m3c2",
+            e0.to_str().unwrap(),
+            e1.to_str().unwrap(),
+            "--core-spacing",
+            "0.01",
+        ],
+    );
+    let s = &m["summary"];
+    assert!(rows[0]["m3c2_core_points"].is_null());
+    assert_eq!(f(r, "m3c2_core_points"), f(s, "core_points"));
+    for (ours, theirs) in [
+        ("m3c2_significant_share", "significant_share"),
+        ("m3c2_mean_significant_m", "mean_significant_m"),
+        ("m3c2_lod_median_m", "lod_median_m"),
+    ] {
+        let (o, p) = (f(r, ours), f(s, theirs));
+        assert!(
+            (o - p).abs() <= 1e-12,
+            "{ours}: {o} against the command's {p}"
+        );
+        let t = f(&tiled_rows[1], ours);
+        assert!((t - o).abs() <= 1e-12, "{ours}: tiled {t} against {o}");
+    }
+    assert!((f(r, "m3c2_grown_area_m2") - f(s, "grown") * 1e-4).abs() < 1e-12);
+    assert_eq!(f(r, "m3c2_registration_error_m"), 0.0);
+    let n = scalar(
+        &a,
+        "SELECT count(*) FROM growth_change WHERE site = 'tree' AND timestep = 1 AND significant",
+        None,
+    );
+    assert_eq!(n, f(s, "significant"));
 }
 
 /// Residual of our world-to-first transform against the truth's: (degrees, metres).

@@ -61,7 +61,11 @@ fn python_deltalake_polars_and_duckdb_read_every_table() {
     ok(&a, &["export", exported.to_str().unwrap()], 0);
     for archive in [&a, &exported] {
         let last = assert_engines_agree(archive);
-        assert_eq!(last["tables"].as_u64(), Some(18), "{last}");
+        assert_eq!(
+            last["tables"].as_u64(),
+            Some(table_count() as u64),
+            "{last}"
+        );
     }
     assert_same(&content(&exported), &content(&a), "the exported archive");
     ok(&exported, &["verify"], 0);

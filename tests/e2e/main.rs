@@ -25,6 +25,7 @@ mod formation;
 mod garage;
 mod growth;
 mod interop;
+mod m3c2;
 mod markers;
 mod moving;
 mod nightly;

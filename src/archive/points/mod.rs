@@ -27,8 +27,13 @@ use std::path::{Path, PathBuf};
 /// in order, 3-5 times faster than in random order (measured on 2 M points). Extra memory: a
 /// key and an index per point.
 pub fn sort_along_curve(points: &mut [[f64; 3]]) {
+    sort_along_curve_by(points, |p| *p);
+}
+
+/// [`sort_along_curve`] of items that have a position (a core point and its change, say).
+pub fn sort_along_curve_by<T>(items: &mut [T], xyz: impl Fn(&T) -> [f64; 3]) {
     let (mut min, mut max) = ([f64::MAX; 3], [f64::MIN; 3]);
-    for p in points.iter() {
+    for p in items.iter().map(&xyz) {
         for a in 0..3 {
             min[a] = min[a].min(p[a]);
             max[a] = max[a].max(p[a]);
@@ -36,7 +41,7 @@ pub fn sort_along_curve(points: &mut [[f64; 3]]) {
     }
     if let Some(grid) = curve::CurveGrid::over(min, max) {
         let mut keys = grid.keys();
-        points.sort_by_cached_key(|p| keys.key(*p));
+        items.sort_by_cached_key(|p| keys.key(xyz(p)));
     }
 }
 

@@ -5,6 +5,7 @@
 use super::c2c::{self, Previous, Summary, Tiling};
 use super::cloud::{Cloud, CloudError, Rigid};
 use super::icp::{self, Alignment, IcpOptions};
+use super::m3c2::{self, files::ChangeSummary, CoreChange};
 use super::params::{Align, GrowthParams};
 use super::traits::{self, PlantTraits};
 use super::voxels::{Accumulator, Cell, OutOfGrid, VoxelGrid, VoxelSet};
@@ -55,6 +56,8 @@ pub struct KeptRow {
     pub previous_fingerprint: Option<String>,
     pub params_json: String,
     pub transform: Option<Rigid>,
+    /// The alignment's RMS residual (m).
+    pub rms_m: Option<f64>,
 }
 
 /// The metrics of one timestep.
@@ -71,12 +74,23 @@ pub struct TimestepMetrics {
     /// (grown, lost) voxels against the previous timestep.
     pub change_voxels: Option<(u64, u64)>,
     pub c2c: Option<Summary>,
+    pub m3c2: Option<M3c2Change>,
     pub traits: Option<PlantTraits>,
     pub alignment: Option<Alignment>,
     pub points_fingerprint: String,
     pub previous_fingerprint: Option<String>,
     pub params_json: String,
     pub cells: Vec<((i32, i32), Cell)>,
+}
+
+/// M3C2 of a timestep against the previous one.
+#[derive(Debug, Clone)]
+pub struct M3c2Change {
+    pub summary: ChangeSummary,
+    pub spacing_m: f64,
+    pub registration_error_m: f64,
+    /// Each core point and its change, in curve order.
+    pub rows: Vec<([f64; 3], CoreChange)>,
 }
 
 /// A site's derivation: rows recomputed, and the timesteps whose rows stay.
@@ -186,6 +200,15 @@ pub fn compute(
                     .and_then(|k| k.transform)
             })
         };
+        // The previous timestep's RMS residual, likewise.
+        let rms_of = |j: usize, found: &Vec<Option<Alignment>>| -> Option<f64> {
+            found[j].map(|a| a.rms_m).or_else(|| {
+                kept_rows
+                    .get(&steps[j].timestep)
+                    .filter(|_| !stale[j])
+                    .and_then(|k| k.rms_m)
+            })
+        };
         if let Some(reference) = &reference {
             let region = p.static_region.expect("icp has a static region");
             let alignment = if i == 0 {
@@ -238,6 +261,7 @@ pub fn compute(
             Ok(())
         };
         let mut prev_voxels = None;
+        let mut m3c2 = None;
         let distances = if i == 0 {
             cur.for_each_batch(None, threads, &mut push)
                 .map_err(cloud_err(t))?;
@@ -263,18 +287,63 @@ pub fn compute(
                 max_points: p.tile_points(),
                 halo_m: (4.0 * p.voxel).max(0.05),
             };
-            Some(
-                c2c::change(
-                    &previous,
-                    &cur,
-                    steps[i].rows,
-                    cur_bounds,
-                    tiling,
-                    threads,
-                    &mut push,
+            if p.change.m3c2() {
+                // Both timesteps aligned to the first: their residuals add in quadrature.
+                let registration_error_m = if p.align == Align::Icp {
+                    let rms = |a: Option<f64>| a.filter(|r| r.is_finite()).unwrap_or(0.0);
+                    rms(rms_of(i - 1, &transforms)).hypot(rms(transforms[i].map(|a| a.rms_m)))
+                } else {
+                    0.0
+                };
+                let params = p.m3c2(registration_error_m);
+                let pair = m3c2::tiles::Pair {
+                    earlier: &prev,
+                    earlier_rows: steps[i - 1].rows,
+                    earlier_bounds: previous.bounds,
+                    later: &cur,
+                };
+                let mut rows =
+                    m3c2::tiles::change(&pair, &params, p.core_spacing(), p.tile_points(), threads)
+                        .map_err(cloud_err(t))?;
+                crate::archive::points::sort_along_curve_by(&mut rows, |r| r.0);
+                let changes: Vec<CoreChange> = rows.iter().map(|r| r.1).collect();
+                let summary = ChangeSummary::of(&changes);
+                if summary.core_points > 0 && summary.with_normal == 0 {
+                    return Err(super::params::ParamError {
+                        option: "normal-radius",
+                        message: format!(
+                            "site {site}, timestep {}: no core point has a normal at {} m (fewer than 3 points within it, or all on a line); try a radius of several point spacings",
+                            steps[i - 1].timestep,
+                            p.normal_radius_m
+                        ),
+                    }
+                    .into());
+                }
+                m3c2 = Some(M3c2Change {
+                    summary,
+                    spacing_m: p.core_spacing(),
+                    registration_error_m: params.registration_error_m,
+                    rows,
+                });
+            }
+            if p.change.c2c() {
+                Some(
+                    c2c::change(
+                        &previous,
+                        &cur,
+                        steps[i].rows,
+                        cur_bounds,
+                        tiling,
+                        threads,
+                        &mut push,
+                    )
+                    .map_err(cloud_err(t))?,
                 )
-                .map_err(cloud_err(t))?,
-            )
+            } else {
+                cur.for_each_batch(None, threads, &mut push)
+                    .map_err(cloud_err(t))?;
+                None
+            }
         };
         if let Some(source) = grid_err {
             return Err(GrowthError::Grid {
@@ -309,6 +378,7 @@ pub fn compute(
             max_height_m: occ.base_z_m.filter(|_| has).map(|b| occ.max[2] - b),
             change_voxels,
             c2c,
+            m3c2,
             traits: traits::traits(&grid, &occ.voxels, above_z, p.min_shoot_m),
             alignment: transforms[i],
             points_fingerprint: steps[i].fingerprint.clone(),

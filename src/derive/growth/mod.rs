@@ -1,7 +1,8 @@
 //! Growth histories from scan timesteps (`derive growth`): per site and timestep, voxel
-//! occupancy, convex hull and height, a height map, exact cloud-to-cloud change against the
-//! previous timestep, plant traits, all in the frame an optional ICP alignment gives — one
-//! `growth_metrics` row per site and timestep, one `height_maps` row per cell.
+//! occupancy, convex hull and height, a height map, exact cloud-to-cloud change and M3C2 change
+//! with its level of detection against the previous timestep, plant traits, all in the frame
+//! an optional ICP alignment gives — one `growth_metrics` row per site and timestep, one
+//! `height_maps` row per cell, one `growth_change` row per M3C2 core point.
 //!
 //! Points are streamed by row group (see [`cloud`]); only the previous timestep's k-d tree
 //! (or one tile of it) and the current distances are held.
@@ -10,6 +11,7 @@ pub mod c2c;
 pub mod cloud;
 mod compute;
 pub mod icp;
+pub mod m3c2;
 mod params;
 pub mod render;
 mod rows;
@@ -17,7 +19,7 @@ pub mod traits;
 pub mod voxels;
 
 pub use compute::{GrowthError, SiteGrowth, TimestepMetrics};
-pub use params::{Align, GrowthParams, ParamError, DEFAULT_TILE_POINTS};
+pub use params::{Align, Change, GrowthParams, ParamError, DEFAULT_TILE_POINTS};
 
 use super::{DeriveError, DeriveReport, Result};
 use crate::archive::Txn;
@@ -92,8 +94,10 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
     }
     let metrics_schema = txn.schemas().get(tables::GROWTH_METRICS)?.arrow_schema();
     let maps_schema = txn.schemas().get(tables::HEIGHT_MAPS)?.arrow_schema();
+    let change_schema = txn.schemas().get(tables::GROWTH_CHANGE)?.arrow_schema();
     let old_metrics_plan = txn.scan_plan(tables::GROWTH_METRICS).await?;
     let old_maps_plan = txn.scan_plan(tables::HEIGHT_MAPS).await?;
+    let old_change_plan = txn.scan_plan(tables::GROWTH_CHANGE).await?;
     let site = p.site.clone();
     let params = p.clone();
     let threads = crate::util::cores();
@@ -101,21 +105,25 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
         derivation: "growth",
         message,
     };
-    let (metrics, maps, computed, kept) = tokio::task::spawn_blocking(move || {
+    let (metrics, maps, change, computed, kept) = tokio::task::spawn_blocking(move || {
         let old = rows::read_partition(&old_metrics_plan, metrics_schema.clone(), ("site", &site))
             .map_err(read_err)?;
         let kept_rows = rows::kept_rows(&old).map_err(|e| read_err(e.to_string()))?;
         let g = compute::compute(&points, &timesteps, &kept_rows, &params, threads)?;
         let arrow_err = |e: arrow::error::ArrowError| read_err(e.to_string());
         let mut metrics = rows::keep_timesteps(&old, &g.kept).map_err(arrow_err)?;
-        let mut maps = if g.kept.is_empty() {
-            vec![]
-        } else {
-            let old_maps =
-                rows::read_partition(&old_maps_plan, maps_schema.clone(), ("site", &site))
-                    .map_err(read_err)?;
-            rows::keep_timesteps(&old_maps, &g.kept).map_err(arrow_err)?
+        // Rows of kept timesteps, read back from the partition's files.
+        let kept_of = |plan: &crate::archive::snapshot::TableFiles,
+                       schema: &arrow::datatypes::SchemaRef| {
+            if g.kept.is_empty() {
+                return Ok(vec![]);
+            }
+            let old =
+                rows::read_partition(plan, schema.clone(), ("site", &site)).map_err(read_err)?;
+            rows::keep_timesteps(&old, &g.kept).map_err(arrow_err)
         };
+        let mut maps = kept_of(&old_maps_plan, &maps_schema)?;
+        let mut change = kept_of(&old_change_plan, &change_schema)?;
         metrics.push(
             rows::metrics_batch(metrics_schema, &site, &params, &g.computed, version_read)
                 .map_err(arrow_err)?,
@@ -124,7 +132,11 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
             rows::height_map_batch(maps_schema, &site, &params, &g.computed, version_read)
                 .map_err(arrow_err)?,
         );
-        Ok::<_, DeriveError>((metrics, maps, g.computed.len(), g.kept.len()))
+        change.push(
+            rows::change_batch(change_schema, &site, &g.computed, version_read)
+                .map_err(arrow_err)?,
+        );
+        Ok::<_, DeriveError>((metrics, maps, change, g.computed.len(), g.kept.len()))
     })
     .await
     .map_err(|e| read_err(format!("the growth worker failed: {e}")))??;
@@ -139,6 +151,11 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
         report_rows.insert(
             tables::HEIGHT_MAPS.to_string(),
             txn.replace_partition(tables::HEIGHT_MAPS, part, maps)
+                .await?,
+        );
+        report_rows.insert(
+            tables::GROWTH_CHANGE.to_string(),
+            txn.replace_partition(tables::GROWTH_CHANGE, part, change)
                 .await?,
         );
     }

@@ -24,6 +24,38 @@ impl Align {
     }
 }
 
+/// What change against the previous timestep is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Change {
+    /// Cloud-to-cloud distances only.
+    C2c,
+    /// M3C2 with its level of detection only.
+    M3c2,
+    #[default]
+    Both,
+}
+
+impl Change {
+    pub fn c2c(&self) -> bool {
+        matches!(self, Change::C2c | Change::Both)
+    }
+
+    pub fn m3c2(&self) -> bool {
+        matches!(self, Change::M3c2 | Change::Both)
+    }
+}
+
+fn default_normal_radius() -> f64 {
+    0.01
+}
+fn default_cyl_radius() -> f64 {
+    0.005
+}
+fn default_max_depth() -> f64 {
+    0.1
+}
+
 fn default_voxel() -> f64 {
     0.01
 }
@@ -82,6 +114,32 @@ pub struct GrowthParams {
     /// [`DEFAULT_TILE_POINTS`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tile_points: Option<u64>,
+    #[serde(default)]
+    pub change: Change,
+    /// M3C2's normal radius (m).
+    #[serde(default = "default_normal_radius", rename = "normal_radius")]
+    pub normal_radius_m: f64,
+    /// M3C2's cylinder radius (m).
+    #[serde(default = "default_cyl_radius", rename = "cyl_radius")]
+    pub cyl_radius_m: f64,
+    /// How far M3C2's cylinder reaches on each side of a core point (m).
+    #[serde(default = "default_max_depth", rename = "max_depth")]
+    pub max_depth_m: f64,
+    /// One M3C2 core point per voxel of this edge (m; None: the occupancy voxel).
+    #[serde(
+        default,
+        rename = "core_spacing",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub core_spacing_m: Option<f64>,
+    /// The registration error M3C2's level of detection adds (m; None: the alignment's RMS
+    /// residuals of both timesteps in quadrature, or 0 without alignment).
+    #[serde(
+        default,
+        rename = "registration_error",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub registration_error_m: Option<f64>,
 }
 
 /// Points of the previous timestep held in one k-d tree at most: building a tree briefly
@@ -109,7 +167,28 @@ impl GrowthParams {
             occupied_above_m: default_occupied_above(),
             min_shoot_m: default_min_shoot(),
             tile_points: None,
+            change: Change::Both,
+            normal_radius_m: default_normal_radius(),
+            cyl_radius_m: default_cyl_radius(),
+            max_depth_m: default_max_depth(),
+            core_spacing_m: None,
+            registration_error_m: None,
         }
+    }
+
+    /// M3C2's parameters, with the registration error of the timestep pair.
+    pub fn m3c2(&self, registration_error_m: f64) -> crate::derive::growth::m3c2::M3c2Params {
+        crate::derive::growth::m3c2::M3c2Params {
+            normal_radii_m: vec![self.normal_radius_m],
+            cyl_radius_m: self.cyl_radius_m,
+            max_depth_m: self.max_depth_m,
+            registration_error_m: self.registration_error_m.unwrap_or(registration_error_m),
+            orientation: crate::derive::growth::m3c2::Orientation::Vector([0.0, 0.0, 1.0]),
+        }
+    }
+
+    pub fn core_spacing(&self) -> f64 {
+        self.core_spacing_m.unwrap_or(self.voxel)
     }
 
     pub fn check(&self) -> Result<(), ParamError> {
@@ -126,6 +205,10 @@ impl GrowthParams {
         positive("voxel", self.voxel)?;
         positive("cell", self.cell)?;
         positive("min-shoot", self.min_shoot_m)?;
+        if let Some(s) = self.core_spacing_m {
+            positive("core-spacing", s)?;
+        }
+        self.m3c2(0.0).check()?;
         if !self.occupied_above_m.is_finite() {
             return Err(ParamError {
                 option: "occupied-above",

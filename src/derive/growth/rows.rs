@@ -1,5 +1,5 @@
-//! The rows `derive growth` writes (`growth_metrics`, `height_maps`), and the rows of a site
-//! it keeps from before, read back from the partition's files.
+//! The rows `derive growth` writes (`growth_metrics`, `height_maps`, `growth_change`), and the
+//! rows of a site it keeps from before, read back from the partition's files.
 
 use super::cloud::Rigid;
 use super::compute::{KeptRow, TimestepMetrics};
@@ -98,7 +98,51 @@ pub fn metrics_batch(
                 .collect::<StringArray>(),
         ),
         Arc::new(Int64Array::from(vec![version_read as i64; m.len()])),
+        Arc::new(
+            m.iter()
+                .map(|t| t.m3c2.as_ref().map(|c| c.summary.core_points as i64))
+                .collect::<Int64Array>(),
+        ),
+        f(&|t| t.m3c2.as_ref().and_then(|c| c.summary.significant_share)),
+        f(&|t| t.m3c2.as_ref().and_then(|c| c.summary.mean_significant_m)),
+        f(&|t| t.m3c2.as_ref().and_then(|c| c.summary.lod_median_m)),
+        f(&|t| {
+            t.m3c2
+                .as_ref()
+                .map(|c| c.summary.grown as f64 * c.spacing_m.powi(2))
+        }),
+        f(&|t| {
+            t.m3c2
+                .as_ref()
+                .map(|c| c.summary.receded as f64 * c.spacing_m.powi(2))
+        }),
+        f(&|t| t.m3c2.as_ref().map(|c| c.registration_error_m)),
     ];
+    RecordBatch::try_new(schema, columns)
+}
+
+/// The `growth_change` rows of the computed timesteps (each timestep's in curve order).
+pub fn change_batch(
+    schema: SchemaRef,
+    site: &str,
+    m: &[TimestepMetrics],
+    version_read: u64,
+) -> Rows<RecordBatch> {
+    let (mut ts, mut core, mut changes) = (Vec::new(), Vec::new(), Vec::new());
+    for t in m {
+        for (c, ch) in t.m3c2.iter().flat_map(|c| c.rows.iter()) {
+            ts.push(t.timestep);
+            core.push(*c);
+            changes.push(*ch);
+        }
+    }
+    let n = ts.len();
+    let mut columns: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from(vec![site; n])),
+        Arc::new(Int32Array::from(ts)),
+    ];
+    columns.extend(super::m3c2::files::change_columns(&core, &changes));
+    columns.push(Arc::new(Int64Array::from(vec![version_read as i64; n])));
     RecordBatch::try_new(schema, columns)
 }
 
@@ -253,6 +297,10 @@ pub fn kept_rows(batches: &[RecordBatch]) -> Rows<BTreeMap<i32, KeptRow>> {
             s("params_json")?,
             s("align_matrix_json")?,
         );
+        let rms = b
+            .column_by_name("align_rms_m")
+            .and_then(|c| c.as_any().downcast_ref::<Float64Array>())
+            .ok_or_else(|| arrow::error::ArrowError::SchemaError("no align_rms_m".into()))?;
         for i in 0..b.num_rows() {
             let text = |a: &StringArray| (!a.is_null(i)).then(|| a.value(i).to_string());
             out.insert(
@@ -262,6 +310,7 @@ pub fn kept_rows(batches: &[RecordBatch]) -> Rows<BTreeMap<i32, KeptRow>> {
                     previous_fingerprint: text(prev),
                     params_json: text(params).unwrap_or_default(),
                     transform: text(matrix).and_then(|m| matrix_from_json(&m)),
+                    rms_m: (!rms.is_null(i)).then(|| rms.value(i)),
                 },
             );
         }

@@ -1,0 +1,209 @@
+//! `florarch m3c2` against py4dgeo 1.2 (tests/tools/peer_m3c2_py4dgeo.py) on a growing
+//! plant pair (tests/tools/make_growth_pair.py), with the same core points and parameters,
+//! and its parameter errors.
+
+use crate::common::*;
+use std::path::Path;
+use std::process::Command;
+
+fn run_py(py: &str, args: &[&std::ffi::OsStr]) -> String {
+    let o = Command::new(py).args(args).output().unwrap();
+    assert!(
+        o.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn m3c2(args: &[&str]) -> std::process::Output {
+    Command::new(bin()).arg("m3c2").args(args).output().unwrap()
+}
+
+/// numpy's comparison of florarch's rows (OURS) with py4dgeo's (THEIRS), row by row.
+const COMPARE: &str = r#"
+import json, sys
+import numpy as np, pyarrow.parquet as pq
+ours, theirs = pq.read_table(sys.argv[1]).to_pandas(), pq.read_table(sys.argv[2]).to_pandas()
+d1, d2 = ours["distance_m"].to_numpy(float), theirs["distance_m"].to_numpy(float)
+l1, l2 = ours["lod_m"].to_numpy(float), theirs["lod_m"].to_numpy(float)
+close = lambda a, b: (np.isnan(a) & np.isnan(b)) | (np.abs(a - b) <= 1e-6)
+sig2 = np.abs(d2) > l2
+both = ~np.isnan(d1) & ~np.isnan(d2)
+n1 = ours[["normal_x", "normal_y", "normal_z"]].to_numpy(float)
+n2 = theirs[["normal_x", "normal_y", "normal_z"]].to_numpy(float)
+print(json.dumps(dict(
+    rows=len(ours), peer_rows=len(theirs),
+    nan_differs=int((np.isnan(d1) != np.isnan(d2)).sum()),
+    lod_nan_differs=int((np.isnan(l1) != np.isnan(l2)).sum()),
+    distance_close=float(close(d1, d2).mean()), lod_close=float(close(l1, l2).mean()),
+    significant_differs=int((ours["significant"].to_numpy() != sig2).sum()),
+    significant=int(sig2.sum()), nan=int(np.isnan(d2).sum()),
+    normal_min_dot=float(np.nanmin(np.abs((n1 * n2).sum(axis=1)))),
+    counts_differ=int(((ours["count1"].to_numpy() != theirs["count1"].to_numpy()) |
+                       (ours["count2"].to_numpy() != theirs["count2"].to_numpy())).sum()),
+    max_abs_distance=float(np.nanmax(np.abs(d1[both] - d2[both]))),
+)))
+"#;
+
+/// With one normal radius, py4dgeo as it comes (its k-d tree).
+#[test]
+fn m3c2_equals_py4dgeo_on_a_growing_plant_pair() {
+    equals_py4dgeo("0.01", "kdtree");
+}
+
+/// With two normal radii (the most planar taken), py4dgeo searching with its octree: its k-d
+/// tree search does not clear its result between radii (the second radius sees the first
+/// one's points twice), its octree search does.
+#[test]
+fn multiscale_normals_equal_py4dgeo_with_its_octree() {
+    equals_py4dgeo("0.01,0.02", "octree");
+}
+
+/// The same core points, normal radii, cylinder, depth and registration error: distances and
+/// levels of detection within 1e-6 m on at least 99.9 % of the core points, the same NaN set
+/// and the same significant set.
+fn equals_py4dgeo(normal_radii: &str, search_tree: &str) {
+    let (py, tools) = peers();
+    let d = tempfile::tempdir().unwrap();
+    let (t0, t1) = (d.path().join("t0.parquet"), d.path().join("t1.parquet"));
+    run_py(
+        &py,
+        &[
+            tools.join("make_growth_pair.py").as_os_str(),
+            t0.as_os_str(),
+            t1.as_os_str(),
+            "--points".as_ref(),
+            "100000".as_ref(),
+            "--seed".as_ref(),
+            "5".as_ref(),
+        ],
+    );
+    let (ours, theirs) = (
+        d.path().join("ours.parquet"),
+        d.path().join("theirs.parquet"),
+    );
+    let params = [
+        "--normal-radius",
+        normal_radii,
+        "--cyl-radius",
+        "0.005",
+        // 21 segments of py4dgeo's cylinder: with an even number it counts the core point
+        // (on the boundary of the middle two) twice or not at all, as the rounding falls.
+        "--max-depth",
+        "0.105",
+        "--registration-error",
+        "0.0005",
+    ];
+    let mut args = vec![t0.to_str().unwrap(), t1.to_str().unwrap()];
+    args.extend(params);
+    args.extend([
+        "--core-spacing",
+        "0.01",
+        "--json",
+        "--out",
+        ours.to_str().unwrap(),
+    ]);
+    let o = m3c2(&args);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let report: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let s = &report["summary"];
+    assert!(s["core_points"].as_u64().unwrap() > 3_000, "{s}");
+    // A core point with fewer than 3 neighbours has no normal (nor has it in py4dgeo).
+    assert!(
+        s["with_normal"].as_f64().unwrap() >= 0.999 * s["core_points"].as_f64().unwrap(),
+        "{s}"
+    );
+    let script = tools.join("peer_m3c2_py4dgeo.py");
+    let mut peer: Vec<&std::ffi::OsStr> = vec![
+        script.as_os_str(),
+        t0.as_os_str(),
+        t1.as_os_str(),
+        ours.as_os_str(),
+        theirs.as_os_str(),
+    ];
+    peer.extend(params.iter().map(std::ffi::OsStr::new));
+    peer.extend(["--search-tree", search_tree].map(std::ffi::OsStr::new));
+    run_py(&py, &peer);
+    let cmp: serde_json::Value = serde_json::from_str(&run_py(
+        &py,
+        &[
+            "-c".as_ref(),
+            COMPARE.as_ref(),
+            ours.as_os_str(),
+            theirs.as_os_str(),
+        ],
+    ))
+    .unwrap();
+    eprintln!("florarch against py4dgeo: {cmp}");
+    assert_eq!(cmp["rows"], cmp["peer_rows"]);
+    assert_eq!(cmp["nan_differs"], 0, "{cmp}");
+    assert_eq!(cmp["lod_nan_differs"], 0, "{cmp}");
+    assert!(cmp["distance_close"].as_f64().unwrap() >= 0.999, "{cmp}");
+    assert!(cmp["lod_close"].as_f64().unwrap() >= 0.999, "{cmp}");
+    assert_eq!(cmp["significant_differs"], 0, "{cmp}");
+    // The pair has growth and noise both: some change is significant, some is not.
+    let sig = cmp["significant"].as_u64().unwrap();
+    assert!(sig > 0 && sig < s["core_points"].as_u64().unwrap(), "{cmp}");
+    assert_eq!(s["significant"].as_u64().unwrap(), sig);
+}
+
+/// Bad parameters are exit 2 naming the option and what to try; the summary is printed.
+#[test]
+fn m3c2_refuses_bad_parameters_naming_the_option() {
+    let d = tempfile::tempdir().unwrap();
+    let pts = d.path().join("p.parquet");
+    write_plane(&pts, 0.0);
+    let p = pts.to_str().unwrap();
+    for (args, says) in [
+        (vec!["--cyl-radius", "0"], "--cyl-radius"),
+        (vec!["--normal-radius", "-1"], "--normal-radius"),
+        (vec!["--max-depth", "nan"], "--max-depth"),
+        (vec!["--core-spacing", "0"], "--core-spacing"),
+        // Far below the 5 mm point spacing: no normal anywhere.
+        (
+            vec!["--normal-radius", "0.0001"],
+            "try a radius of several point spacings",
+        ),
+    ] {
+        let mut all = vec![p, p];
+        all.extend(&args);
+        let o = m3c2(&all);
+        assert_eq!(code(&o), 2, "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+    }
+    let o = m3c2(&[p, "/no/such.parquet"]);
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("/no/such.parquet"), "{}", stderr(&o));
+    // A plane against itself moved up 3 mm: every core point grew 3 mm, significantly.
+    let up = d.path().join("up.parquet");
+    write_plane(&up, 0.003);
+    let o = m3c2(&[
+        p,
+        up.to_str().unwrap(),
+        "--normal-radius",
+        "0.02",
+        "--cyl-radius",
+        "0.01",
+    ]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("100.0 %") && stdout(&o).contains("3.000 mm"),
+        "{}",
+        stdout(&o)
+    );
+}
+
+/// A 0.2 m square grid of points 5 mm apart at height z, as a Parquet point file.
+fn write_plane(path: &Path, z: f64) {
+    let (py, _) = peers();
+    run_py(
+        &py,
+        &[
+            "-c".as_ref(),
+            "import sys, numpy as np, pyarrow as pa, pyarrow.parquet as pq\ng = np.arange(0, 0.2, 0.005)\nx, y = [a.ravel() for a in np.meshgrid(g, g)]\npq.write_table(pa.table({'x': x, 'y': y, 'z': np.full(x.size, float(sys.argv[2]))}), sys.argv[1])".as_ref(),
+            path.as_os_str(),
+            z.to_string().as_ref(),
+        ],
+    );
+}
