@@ -72,6 +72,17 @@ impl Reference {
             .visit(|r| f(&r.point));
     }
 
+    /// `f` with the index of every reference point strictly closer than `radius_m` to `q`.
+    #[inline]
+    pub fn within_items(&self, q: &[f64; 3], radius_m: f64, mut f: impl FnMut(usize)) {
+        self.0
+            .query(q)
+            .within::<SquaredEuclidean<f64>>(radius_m * radius_m)
+            .unsorted()
+            .exclusive_boundaries()
+            .visit(|r| f(r.item as usize));
+    }
+
     /// Distances of `queries`, on `threads` threads.
     pub fn distances(&self, queries: &[[f64; 3]], threads: usize) -> Vec<f64> {
         let mut out = vec![0.0; queries.len()];

@@ -22,10 +22,9 @@
 //! - a cylinder with no point gives no distance (NaN), one with a single point no spread and
 //!   no level of detection; a change is significant when |distance| > level of detection.
 //!
-//! py4dgeo searches a long cylinder as ⌈depth / radius⌉ balls along its axis. Here each ball
-//! is first tested with one nearest-neighbour query: a ball whose centre is farther than its
-//! radius from every point is empty, and so are the next balls as far as that distance
-//! allows (sphere tracing), which skips the empty space on both sides of a surface.
+//! A long cylinder is searched as py4dgeo searches it, as ⌈depth / radius⌉ balls along its
+//! axis (a radius search of empty space is cheap; a nearest-neighbour query there, to skip
+//! it, cost 2.5 times as much on a plant pair). Core points are searched in curve order.
 
 pub mod files;
 pub mod tiles;
@@ -62,9 +61,9 @@ pub struct M3c2Params {
 /// The 95 % quantile of the standard normal, as Lague et al. and py4dgeo use it.
 pub const Z95: f64 = 1.96;
 
-/// An epoch: the k-d tree of its points (None when it has none).
+/// An epoch: its points in curve order and their k-d tree (None when it has none).
 pub struct Epoch {
-    tree: Option<Reference>,
+    tree: Option<(Vec<[f64; 3]>, Reference)>,
 }
 
 impl Epoch {
@@ -74,9 +73,18 @@ impl Epoch {
             return Ok(Epoch { tree: None });
         }
         crate::archive::points::sort_along_curve(&mut points);
+        let tree = Reference::build(&points)?;
         Ok(Epoch {
-            tree: Some(Reference::build(&points)?),
+            tree: Some((points, tree)),
         })
+    }
+
+    /// `f` with every point strictly closer than `radius_m` to `q`.
+    #[inline]
+    fn within(&self, q: &[f64; 3], radius_m: f64, mut f: impl FnMut(&[f64; 3])) {
+        if let Some((points, tree)) = &self.tree {
+            tree.within_items(q, radius_m, |i| f(&points[i]));
+        }
     }
 }
 
@@ -179,8 +187,8 @@ pub fn normal(c: &[f64; 3], epoch: &Epoch, p: &M3c2Params) -> Option<[f64; 3]> {
     for &r in &p.normal_radii_m {
         // Sums about the core point: the products stay small, the covariance exact.
         let (mut n, mut s1, mut s2) = (0u64, [0.0f64; 3], [0.0f64; 6]);
-        if let Some(tree) = &epoch.tree {
-            tree.within(c, r, |q| {
+        {
+            epoch.within(c, r, |q| {
                 let (x, y, z) = (q[0] - c[0], q[1] - c[1], q[2] - c[2]);
                 n += 1;
                 s1[0] += x;
@@ -248,9 +256,9 @@ impl Along {
 /// The points of `epoch` in the cylinder through `c` along `axis`.
 fn cylinder(c: &[f64; 3], axis: &[f64; 3], epoch: &Epoch, p: &M3c2Params) -> Along {
     let mut along = Along::default();
-    let Some(tree) = &epoch.tree else {
+    if epoch.tree.is_none() {
         return along;
-    };
+    }
     let r = p.cyl_radius_m;
     // py4dgeo's segments: ⌈depth / r⌉ of them over ±depth, or one over ±r.
     let (segments, reach) = if p.max_depth_m > r {
@@ -265,15 +273,7 @@ fn cylinder(c: &[f64; 3], axis: &[f64; 3], epoch: &Epoch, p: &M3c2Params) -> Alo
     while i < segments {
         let a = (2.0 * i as f64 + 1.0 - segments as f64) / segments as f64 * reach;
         let centre = [c[0] + a * axis[0], c[1] + a * axis[1], c[2] + a * axis[2]];
-        let nearest = tree.nearest(&centre);
-        if nearest >= ball {
-            // No point within `nearest` of this centre: the balls whose whole reach lies
-            // inside that distance are empty too (a hair short of it, for rounding).
-            let clear = (nearest - ball) * (1.0 - 1e-9);
-            i += (clear / (2.0 * half)).floor().min(segments as f64) as usize + 1;
-            continue;
-        }
-        tree.within(&centre, ball, |q| {
+        epoch.within(&centre, ball, |q| {
             let v = [q[0] - c[0], q[1] - c[1], q[2] - c[2]];
             let t = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2];
             // Each point counts once, in the segment its position falls in (balls overlap;
