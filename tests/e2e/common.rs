@@ -385,3 +385,14 @@ pub fn table_count() -> usize {
         })
         .count()
 }
+
+/// Runs `py` with `args`, which must succeed; its stdout.
+pub fn run_py(py: &str, args: &[&std::ffi::OsStr]) -> String {
+    let o = Command::new(py).args(args).output().unwrap();
+    assert!(
+        o.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}

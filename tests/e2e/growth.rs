@@ -13,17 +13,6 @@ fn script() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/synth_growth.py")
 }
 
-fn run_py(py: &str, args: &[&std::ffi::OsStr]) -> String {
-    let o = std::process::Command::new(py).args(args).output().unwrap();
-    assert!(
-        o.status.success(),
-        "{:?}: {}",
-        args,
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
 /// Synthetic timesteps into `dir` (synth_growth.py `args`), ingested as site `site`.
 fn synth_site(py: &str, dir: &Path, a: &Path, site: &str, args: &[&str]) -> serde_json::Value {
     let s = script();

@@ -6,16 +6,6 @@ use crate::common::*;
 use std::path::Path;
 use std::process::Command;
 
-fn run_py(py: &str, args: &[&std::ffi::OsStr]) -> String {
-    let o = Command::new(py).args(args).output().unwrap();
-    assert!(
-        o.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
 fn m3c2(args: &[&str]) -> std::process::Output {
     Command::new(bin()).arg("m3c2").args(args).output().unwrap()
 }

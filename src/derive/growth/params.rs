@@ -147,6 +147,18 @@ pub struct GrowthParams {
 /// timestep in one tree peaked at 1.6 GiB (23 s), in tiles of 12 M at 1.1 GiB (25-28 s).
 pub const DEFAULT_TILE_POINTS: u64 = 12_000_000;
 
+/// A length option that must be finite and above 0.
+pub(crate) fn positive(option: &'static str, v: f64) -> Result<(), ParamError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ParamError {
+            option,
+            message: format!("must be a length above 0 m, not {v}"),
+        })
+    }
+}
+
 /// A parameter that cannot be used: the option, and why.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("--{option}: {message}")]
@@ -192,16 +204,6 @@ impl GrowthParams {
     }
 
     pub fn check(&self) -> Result<(), ParamError> {
-        let positive = |option: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(ParamError {
-                    option,
-                    message: format!("must be a length above 0 m, not {v}"),
-                })
-            }
-        };
         positive("voxel", self.voxel)?;
         positive("cell", self.cell)?;
         positive("min-shoot", self.min_shoot_m)?;

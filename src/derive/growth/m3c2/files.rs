@@ -3,6 +3,7 @@
 
 use super::{m3c2, subsample, CoreChange, Epoch, M3c2Params};
 use crate::derive::growth::cloud::{Cloud, CloudError, Rigid};
+use crate::derive::growth::params::positive;
 use crate::derive::growth::ParamError;
 use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int32Array};
 use arrow::datatypes::{DataType, Field, Schema};
@@ -25,16 +26,6 @@ pub enum M3c2Error {
 impl M3c2Params {
     /// Every length above 0 (the depth and the registration error at least 0), finite.
     pub fn check(&self) -> Result<(), ParamError> {
-        let above_zero = |option: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(ParamError {
-                    option,
-                    message: format!("must be a length above 0 m, not {v}"),
-                })
-            }
-        };
         if self.normal_radii_m.is_empty() {
             return Err(ParamError {
                 option: "normal-radius",
@@ -42,9 +33,9 @@ impl M3c2Params {
             });
         }
         for &r in &self.normal_radii_m {
-            above_zero("normal-radius", r)?;
+            positive("normal-radius", r)?;
         }
-        above_zero("cyl-radius", self.cyl_radius_m)?;
+        positive("cyl-radius", self.cyl_radius_m)?;
         for (option, v) in [
             ("max-depth", self.max_depth_m),
             ("registration-error", self.registration_error_m),
@@ -153,13 +144,7 @@ pub fn between_files(
 ) -> Result<FilesReport, M3c2Error> {
     p.check()?;
     if let Some(s) = core_spacing_m {
-        if !(s.is_finite() && s > 0.0) {
-            return Err(ParamError {
-                option: "core-spacing",
-                message: format!("must be a length above 0 m, not {s}"),
-            }
-            .into());
-        }
+        positive("core-spacing", s)?;
     }
     let t0 = std::time::Instant::now();
     let one = read(earlier, threads)?;
