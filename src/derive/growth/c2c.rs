@@ -60,18 +60,6 @@ impl Reference {
         (n.item as usize, n.distance)
     }
 
-    /// `f` with every reference point strictly closer than `radius_m` to `q` (in no order).
-    #[inline]
-    pub fn within(&self, q: &[f64; 3], radius_m: f64, mut f: impl FnMut(&[f64; 3])) {
-        self.0
-            .query(q)
-            .within::<SquaredEuclidean<f64>>(radius_m * radius_m)
-            .unsorted()
-            .exclusive_boundaries()
-            .with_points()
-            .visit(|r| f(&r.point));
-    }
-
     /// `f` with the index of every reference point strictly closer than `radius_m` to `q`.
     #[inline]
     pub fn within_items(&self, q: &[f64; 3], radius_m: f64, mut f: impl FnMut(usize)) {

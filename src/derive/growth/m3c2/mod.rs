@@ -187,21 +187,19 @@ pub fn normal(c: &[f64; 3], epoch: &Epoch, p: &M3c2Params) -> Option<[f64; 3]> {
     for &r in &p.normal_radii_m {
         // Sums about the core point: the products stay small, the covariance exact.
         let (mut n, mut s1, mut s2) = (0u64, [0.0f64; 3], [0.0f64; 6]);
-        {
-            epoch.within(c, r, |q| {
-                let (x, y, z) = (q[0] - c[0], q[1] - c[1], q[2] - c[2]);
-                n += 1;
-                s1[0] += x;
-                s1[1] += y;
-                s1[2] += z;
-                s2[0] += x * x;
-                s2[1] += x * y;
-                s2[2] += x * z;
-                s2[3] += y * y;
-                s2[4] += y * z;
-                s2[5] += z * z;
-            });
-        }
+        epoch.within(c, r, |q| {
+            let (x, y, z) = (q[0] - c[0], q[1] - c[1], q[2] - c[2]);
+            n += 1;
+            s1[0] += x;
+            s1[1] += y;
+            s1[2] += z;
+            s2[0] += x * x;
+            s2[1] += x * y;
+            s2[2] += x * z;
+            s2[3] += y * y;
+            s2[4] += y * z;
+            s2[5] += z * z;
+        });
         // Two points define no plane (their covariance's planarity is 0 but for rounding).
         if n < 3 {
             continue;
