@@ -255,14 +255,12 @@ fn m3c2(dir: &Path) {
     let prss = report("py4dgeo peak RSS", peer.2, "MiB");
     let ratio = p.0 / o.0;
     // The two agree (the e2e test checks row by row on a smaller pair): same significant count.
-    let compare = must(Command::new(python()).arg("-c").arg(
-        "import sys, json, numpy as np, pyarrow.parquet as pq
-o, t = pq.read_table(sys.argv[1]), pq.read_table(sys.argv[2])
-d1, d2 = o['distance_m'].to_numpy(zero_copy_only=False).astype(float), t['distance_m'].to_numpy()
-l1, l2 = o['lod_m'].to_numpy(zero_copy_only=False).astype(float), t['lod_m'].to_numpy()
-close = lambda a, b: (np.isnan(a) & np.isnan(b)) | (np.abs(a - b) <= 1e-6)
-print(json.dumps(dict(distance_close=float(close(d1, d2).mean()), lod_close=float(close(l1, l2).mean()), significant=int((np.abs(d2) > l2).sum()))))",
-    ).arg(&ours_out).arg(&peer_out));
+    let compare = must(
+        Command::new(python())
+            .arg(tools().join("compare_m3c2.py"))
+            .arg(&ours_out)
+            .arg(&peer_out),
+    );
     let agree = last_json(&compare);
     let s = summary.unwrap();
     println!(

@@ -396,3 +396,23 @@ pub fn run_py(py: &str, args: &[&std::ffi::OsStr]) -> String {
     );
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
+
+/// Two timesteps of a growing plant (tests/tools/make_growth_pair.py, `points` each, seeded)
+/// as `dir`/t0.parquet and `dir`/t1.parquet.
+pub fn growth_pair(dir: &Path, points: usize, seed: u64) -> (PathBuf, PathBuf) {
+    let (py, tools) = peers();
+    let (t0, t1) = (dir.join("t0.parquet"), dir.join("t1.parquet"));
+    run_py(
+        &py,
+        &[
+            tools.join("make_growth_pair.py").as_os_str(),
+            t0.as_os_str(),
+            t1.as_os_str(),
+            "--points".as_ref(),
+            points.to_string().as_ref(),
+            "--seed".as_ref(),
+            seed.to_string().as_ref(),
+        ],
+    );
+    (t0, t1)
+}

@@ -108,19 +108,7 @@ fn change_and_volumes_equal_scipy_and_numpy_and_tiles_change_nothing() {
     let (py, tools) = peers();
     let d = tempfile::tempdir().unwrap();
     let a = init(d.path());
-    let (t0, t1) = (d.path().join("t0.parquet"), d.path().join("t1.parquet"));
-    run_py(
-        &py,
-        &[
-            tools.join("make_growth_pair.py").as_os_str(),
-            t0.as_os_str(),
-            t1.as_os_str(),
-            "--points".as_ref(),
-            "150000".as_ref(),
-            "--seed".as_ref(),
-            "3".as_ref(),
-        ],
-    );
+    let (t0, t1) = growth_pair(d.path(), 150_000, 3);
     let las = d.path().join("pair");
     let pair = format!("{},{}", t0.display(), t1.display());
     run_py(

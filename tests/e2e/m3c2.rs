@@ -10,32 +10,6 @@ fn m3c2(args: &[&str]) -> std::process::Output {
     Command::new(bin()).arg("m3c2").args(args).output().unwrap()
 }
 
-/// numpy's comparison of florarch's rows (OURS) with py4dgeo's (THEIRS), row by row.
-const COMPARE: &str = r#"
-import json, sys
-import numpy as np, pyarrow.parquet as pq
-ours, theirs = pq.read_table(sys.argv[1]).to_pandas(), pq.read_table(sys.argv[2]).to_pandas()
-d1, d2 = ours["distance_m"].to_numpy(float), theirs["distance_m"].to_numpy(float)
-l1, l2 = ours["lod_m"].to_numpy(float), theirs["lod_m"].to_numpy(float)
-close = lambda a, b: (np.isnan(a) & np.isnan(b)) | (np.abs(a - b) <= 1e-6)
-sig2 = np.abs(d2) > l2
-both = ~np.isnan(d1) & ~np.isnan(d2)
-n1 = ours[["normal_x", "normal_y", "normal_z"]].to_numpy(float)
-n2 = theirs[["normal_x", "normal_y", "normal_z"]].to_numpy(float)
-print(json.dumps(dict(
-    rows=len(ours), peer_rows=len(theirs),
-    nan_differs=int((np.isnan(d1) != np.isnan(d2)).sum()),
-    lod_nan_differs=int((np.isnan(l1) != np.isnan(l2)).sum()),
-    distance_close=float(close(d1, d2).mean()), lod_close=float(close(l1, l2).mean()),
-    significant_differs=int((ours["significant"].to_numpy() != sig2).sum()),
-    significant=int(sig2.sum()), nan=int(np.isnan(d2).sum()),
-    normal_min_dot=float(np.nanmin(np.abs((n1 * n2).sum(axis=1)))),
-    counts_differ=int(((ours["count1"].to_numpy() != theirs["count1"].to_numpy()) |
-                       (ours["count2"].to_numpy() != theirs["count2"].to_numpy())).sum()),
-    max_abs_distance=float(np.nanmax(np.abs(d1[both] - d2[both]))),
-)))
-"#;
-
 /// With one normal radius, py4dgeo as it comes (its k-d tree).
 #[test]
 fn m3c2_equals_py4dgeo_on_a_growing_plant_pair() {
@@ -56,19 +30,7 @@ fn multiscale_normals_equal_py4dgeo_with_its_octree() {
 fn equals_py4dgeo(normal_radii: &str, search_tree: &str) {
     let (py, tools) = peers();
     let d = tempfile::tempdir().unwrap();
-    let (t0, t1) = (d.path().join("t0.parquet"), d.path().join("t1.parquet"));
-    run_py(
-        &py,
-        &[
-            tools.join("make_growth_pair.py").as_os_str(),
-            t0.as_os_str(),
-            t1.as_os_str(),
-            "--points".as_ref(),
-            "100000".as_ref(),
-            "--seed".as_ref(),
-            "5".as_ref(),
-        ],
-    );
+    let (t0, t1) = growth_pair(d.path(), 100_000, 5);
     let (ours, theirs) = (
         d.path().join("ours.parquet"),
         d.path().join("theirs.parquet"),
@@ -115,14 +77,10 @@ fn equals_py4dgeo(normal_radii: &str, search_tree: &str) {
     peer.extend(params.iter().map(std::ffi::OsStr::new));
     peer.extend(["--search-tree", search_tree].map(std::ffi::OsStr::new));
     run_py(&py, &peer);
+    let compare = tools.join("compare_m3c2.py");
     let cmp: serde_json::Value = serde_json::from_str(&run_py(
         &py,
-        &[
-            "-c".as_ref(),
-            COMPARE.as_ref(),
-            ours.as_os_str(),
-            theirs.as_os_str(),
-        ],
+        &[compare.as_os_str(), ours.as_os_str(), theirs.as_os_str()],
     ))
     .unwrap();
     eprintln!("florarch against py4dgeo: {cmp}");

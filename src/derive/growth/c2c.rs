@@ -189,13 +189,11 @@ pub fn change(
         max: std::array::from_fn(|i| pb.max[i].max(cb.max[i])),
     };
     let mut distances = Vec::with_capacity(cur_rows as usize);
-    let tiles = prev.rows.div_ceil(tiling.max_points.max(1)) as f64 * 1.5;
     let (wx, wy) = (
         (all.max[0] - all.min[0]).max(1e-9),
         (all.max[1] - all.min[1]).max(1e-9),
     );
-    let nx = ((tiles * wx / wy).sqrt().ceil() as usize).clamp(1, 4096);
-    let ny = (tiles / nx as f64).ceil().max(1.0) as usize;
+    let (nx, ny) = tile_counts(prev.rows, tiling.max_points, wx, wy);
     let (tx, ty) = (wx / nx as f64, wy / ny as f64);
     let tile_of = |p: &[f64; 3]| {
         let ix = (((p[0] - all.min[0]) / tx).floor() as isize).clamp(0, nx as isize - 1) as usize;
@@ -266,6 +264,16 @@ pub fn change(
         }
     }
     Ok(distances)
+}
+
+/// Tiles over x and y of a `wx` × `wy` area holding `rows` reference points: about
+/// `max_points` each (half as many again as that would need, as the points are not spread
+/// evenly), near-square.
+pub fn tile_counts(rows: u64, max_points: u64, wx: f64, wy: f64) -> (usize, usize) {
+    let tiles = rows.div_ceil(max_points.max(1)) as f64 * 1.5;
+    let nx = ((tiles * wx / wy).sqrt().ceil() as usize).clamp(1, 4096);
+    let ny = (tiles / nx as f64).ceil().max(1.0) as usize;
+    (nx, ny)
 }
 
 enum Far {

@@ -191,23 +191,19 @@ pub fn compute(
         }
         let t = steps[i].timestep;
         let started = std::time::Instant::now();
+        // A timestep's row kept from before (its transform and residual stand).
+        let kept_of = |j: usize| kept_rows.get(&steps[j].timestep).filter(|_| !stale[j]);
         // The previous timestep's transform, when this one is aligned.
         let transform_of = |j: usize, found: &Vec<Option<Alignment>>| -> Option<Rigid> {
-            found[j].map(|a| a.transform).or_else(|| {
-                kept_rows
-                    .get(&steps[j].timestep)
-                    .filter(|_| !stale[j])
-                    .and_then(|k| k.transform)
-            })
+            found[j]
+                .map(|a| a.transform)
+                .or_else(|| kept_of(j).and_then(|k| k.transform))
         };
         // The previous timestep's RMS residual, likewise.
         let rms_of = |j: usize, found: &Vec<Option<Alignment>>| -> Option<f64> {
-            found[j].map(|a| a.rms_m).or_else(|| {
-                kept_rows
-                    .get(&steps[j].timestep)
-                    .filter(|_| !stale[j])
-                    .and_then(|k| k.rms_m)
-            })
+            found[j]
+                .map(|a| a.rms_m)
+                .or_else(|| kept_of(j).and_then(|k| k.rms_m))
         };
         if let Some(reference) = &reference {
             let region = p.static_region.expect("icp has a static region");

@@ -63,9 +63,8 @@ pub fn change(
     let (vx0, vy0) = (voxel(bounds.min[0]), voxel(bounds.min[1]));
     let (vx1, vy1) = (voxel(bounds.max[0]), voxel(bounds.max[1]));
     let (wx, wy) = ((vx1 - vx0 + 1) as f64, (vy1 - vy0 + 1) as f64);
-    let tiles = pair.earlier_rows.div_ceil(max_points.max(1)) as f64 * 1.5;
-    let nx = ((tiles * wx / wy).sqrt().ceil() as i64).clamp(1, 4096);
-    let ny = ((tiles / nx as f64).ceil() as i64).max(1);
+    let (nx, ny) = crate::derive::growth::c2c::tile_counts(pair.earlier_rows, max_points, wx, wy);
+    let (nx, ny) = (nx as i64, ny as i64);
     let (kx, ky) = (
         ((wx / nx as f64).ceil() as i64).max(1),
         ((wy / ny as f64).ceil() as i64).max(1),
