@@ -160,8 +160,8 @@ pub fn between_files(
         let path = path.to_path_buf();
         move |message| CloudError { path, message }
     };
-    let e1 = Epoch::new(one).map_err(tree_err(earlier))?;
-    let e2 = Epoch::new(two).map_err(tree_err(later))?;
+    let e1 = Epoch::new(one, p).map_err(tree_err(earlier))?;
+    let e2 = Epoch::new(two, p).map_err(tree_err(later))?;
     let build_seconds = t1.elapsed().as_secs_f64();
     let t2 = std::time::Instant::now();
     let changes = m3c2(&core, &e1, &e2, p, threads);

@@ -22,14 +22,17 @@
 //! - a cylinder with no point gives no distance (NaN), one with a single point no spread and
 //!   no level of detection; a change is significant when |distance| > level of detection.
 //!
-//! A long cylinder is searched as py4dgeo searches it, as ⌈depth / radius⌉ balls along its
-//! axis (a radius search of empty space is cheap; a nearest-neighbour query there, to skip
-//! it, cost 2.5 times as much on a plant pair). Core points are searched in curve order.
+//! Searches go through a grid of cells one cylinder radius wide (`grid`): a cylinder visits
+//! the cells it can reach, a normal's ball those within its radius; a normal radius of more
+//! than three cells is searched in a k-d tree instead. Core points are searched in curve
+//! order.
 
 pub mod files;
+mod grid;
 pub mod tiles;
 
 use super::c2c::Reference;
+use grid::CellGrid;
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use serde::Serialize;
 
@@ -61,29 +64,42 @@ pub struct M3c2Params {
 /// The 95 % quantile of the standard normal, as Lague et al. and py4dgeo use it.
 pub const Z95: f64 = 1.96;
 
-/// An epoch: its points in curve order and their k-d tree (None when it has none).
+/// An epoch: its points in a grid of cells, and a k-d tree of them when a normal radius is
+/// too wide for the grid.
 pub struct Epoch {
-    tree: Option<(Vec<[f64; 3]>, Reference)>,
+    grid: CellGrid,
+    tree: Option<Reference>,
 }
 
+/// A ball wider than this many cells is searched in the k-d tree (a ball visits about
+/// (2 · this + 1)³ cells).
+const BALL_CELLS: f64 = 3.0;
+
 impl Epoch {
-    /// The tree of `points` (reordered along the space-filling curve first: it builds faster).
-    pub fn new(mut points: Vec<[f64; 3]>) -> Result<Epoch, String> {
-        if points.is_empty() {
-            return Ok(Epoch { tree: None });
-        }
-        crate::archive::points::sort_along_curve(&mut points);
-        let tree = Reference::build(&points)?;
-        Ok(Epoch {
-            tree: Some((points, tree)),
-        })
+    /// The searches M3C2 with `p` makes in `points`.
+    pub fn new(points: Vec<[f64; 3]>, p: &M3c2Params) -> Result<Epoch, String> {
+        let grid = CellGrid::new(points, p.cyl_radius_m)?;
+        let wide = p
+            .normal_radii_m
+            .iter()
+            .any(|&r| r > BALL_CELLS * p.cyl_radius_m);
+        let tree = if wide && !grid.points().is_empty() {
+            Some(Reference::build(grid.points())?)
+        } else {
+            None
+        };
+        Ok(Epoch { grid, tree })
     }
 
     /// `f` with every point strictly closer than `radius_m` to `q`.
     #[inline]
     fn within(&self, q: &[f64; 3], radius_m: f64, mut f: impl FnMut(&[f64; 3])) {
-        if let Some((points, tree)) = &self.tree {
-            tree.within_items(q, radius_m, |i| f(&points[i]));
+        match &self.tree {
+            Some(tree) if radius_m > BALL_CELLS * self.grid.cell_m() => {
+                let points = self.grid.points();
+                tree.within_items(q, radius_m, |i| f(&points[i]))
+            }
+            _ => self.grid.ball(q, radius_m, f),
         }
     }
 }
@@ -251,42 +267,14 @@ impl Along {
     }
 }
 
-/// The points of `epoch` in the cylinder through `c` along `axis`.
+/// The points of `epoch` in the cylinder through `c` along `axis`: within the cylinder
+/// radius of it, strictly within the maximum depth (at least the radius) along it.
 fn cylinder(c: &[f64; 3], axis: &[f64; 3], epoch: &Epoch, p: &M3c2Params) -> Along {
     let mut along = Along::default();
-    if epoch.tree.is_none() {
-        return along;
-    }
-    let r = p.cyl_radius_m;
-    // py4dgeo's segments: ⌈depth / r⌉ of them over ±depth, or one over ±r.
-    let (segments, reach) = if p.max_depth_m > r {
-        ((p.max_depth_m / r).ceil() as usize, p.max_depth_m)
-    } else {
-        (1, r)
-    };
-    let half = reach / segments as f64;
-    let ball = (r * r + half * half).sqrt();
-    let r2 = r * r;
-    let mut i = 0;
-    while i < segments {
-        let a = (2.0 * i as f64 + 1.0 - segments as f64) / segments as f64 * reach;
-        let centre = [c[0] + a * axis[0], c[1] + a * axis[1], c[2] + a * axis[2]];
-        epoch.within(&centre, ball, |q| {
-            let v = [q[0] - c[0], q[1] - c[1], q[2] - c[2]];
-            let t = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2];
-            // Each point counts once, in the segment its position falls in (balls overlap;
-            // a point on the boundary of two, as the core point itself is when their number
-            // is even, goes to the upper one).
-            let segment = (((t + reach) / (2.0 * half)).floor() as usize).min(segments - 1);
-            if segment == i
-                && t.abs() < reach
-                && v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t <= r2
-            {
-                along.add(t);
-            }
-        });
-        i += 1;
-    }
+    let reach = p.max_depth_m.max(p.cyl_radius_m);
+    epoch
+        .grid
+        .cylinder(c, axis, p.cyl_radius_m, reach, |t| along.add(t));
     along
 }
 
@@ -369,8 +357,8 @@ mod tests {
         let one = patch(1, 40_000, 0.0, 0.0002);
         let two = patch(2, 40_000, 0.012, 0.0002);
         let (e1, e2) = (
-            Epoch::new(one.clone()).unwrap(),
-            Epoch::new(two.clone()).unwrap(),
+            Epoch::new(one.clone(), &p).unwrap(),
+            Epoch::new(two.clone(), &p).unwrap(),
         );
         let core: Vec<[f64; 3]> = one[..400]
             .iter()
@@ -408,7 +396,7 @@ mod tests {
                 .filter(|q| (0.03..0.17).contains(&q[0]) && (0.03..0.17).contains(&q[1]))
                 .take(100)
                 .collect();
-            let (e1, e2) = (Epoch::new(one).unwrap(), Epoch::new(two).unwrap());
+            let (e1, e2) = (Epoch::new(one, &p).unwrap(), Epoch::new(two, &p).unwrap());
             p.registration_error_m = 0.0;
             let got = m3c2(&core, &e1, &e2, &p, 2);
             significant += got.iter().filter(|g| g.significant()).count();
@@ -429,18 +417,18 @@ mod tests {
     fn an_empty_cylinder_has_no_distance_and_a_single_point_no_level_of_detection() {
         let p = params();
         let one = patch(3, 5_000, 0.0, 0.0005);
-        let e1 = Epoch::new(one.clone()).unwrap();
-        let nothing = Epoch::new(vec![]).unwrap();
+        let e1 = Epoch::new(one.clone(), &p).unwrap();
+        let nothing = Epoch::new(vec![], &p).unwrap();
         let g = m3c2(&one[..5], &e1, &nothing, &p, 1);
         assert!(g
             .iter()
             .all(|g| g.distance_m.is_nan() && g.count2 == 0 && !g.significant()));
-        let single = Epoch::new(vec![[one[0][0], one[0][1], 0.01]]).unwrap();
+        let single = Epoch::new(vec![[one[0][0], one[0][1], 0.01]], &p).unwrap();
         let g = m3c2(&one[..1], &e1, &single, &p, 1)[0];
         assert_eq!(g.count2, 1);
         assert!(g.distance_m.is_finite() && g.lod_m.is_nan() && !g.significant());
         // Too few points within the normal radius: no normal, nothing else.
-        let sparse = Epoch::new(one[..2].to_vec()).unwrap();
+        let sparse = Epoch::new(one[..2].to_vec(), &p).unwrap();
         let g = m3c2(&one[..1], &sparse, &e1, &p, 1)[0];
         assert!(g.normal[0].is_nan() && g.distance_m.is_nan());
     }
@@ -449,13 +437,32 @@ mod tests {
     fn normals_point_along_the_orientation_or_towards_the_scanner() {
         let mut p = params();
         let one = patch(4, 20_000, 0.0, 0.0002);
-        let e = Epoch::new(one).unwrap();
+        let e = Epoch::new(one, &p).unwrap();
         let c = [0.1, 0.1, 0.0];
         assert!(normal(&c, &e, &p).unwrap()[2] > 0.999);
         p.orientation = Orientation::Vector([0.0, 0.0, -1.0]);
         assert!(normal(&c, &e, &p).unwrap()[2] < -0.999);
         p.orientation = Orientation::Towards([0.1, 0.1, -5.0]);
         assert!(normal(&c, &e, &p).unwrap()[2] < -0.999);
+    }
+
+    #[test]
+    fn a_wide_normal_radius_searches_the_tree_and_finds_what_the_grid_finds() {
+        let mut p = params();
+        p.normal_radii_m = vec![0.05];
+        let one = patch(5, 20_000, 0.0, 0.0005);
+        let e = Epoch::new(one, &p).unwrap();
+        assert!(e.tree.is_some());
+        for c in [[0.1, 0.1, 0.0], [0.02, 0.15, 0.001], [0.3, 0.3, 0.0]] {
+            for r in [0.012, 0.05] {
+                let (mut by_tree, mut by_grid) = (Vec::new(), Vec::new());
+                e.within(&c, r, |q| by_tree.push(q.map(f64::to_bits)));
+                e.grid.ball(&c, r, |q| by_grid.push(q.map(f64::to_bits)));
+                by_tree.sort();
+                by_grid.sort();
+                assert_eq!(by_tree, by_grid);
+            }
+        }
     }
 
     #[test]

@@ -48,8 +48,8 @@ pub fn change(
                within: Option<&BoundingBox>|
      -> Result<Vec<([f64; 3], CoreChange)>, CloudError> {
         let later = pair.later.collect(within, threads)?;
-        let e1 = Epoch::new(earlier).map_err(tree_err(pair.earlier))?;
-        let e2 = Epoch::new(later).map_err(tree_err(pair.later))?;
+        let e1 = Epoch::new(earlier, p).map_err(tree_err(pair.earlier))?;
+        let e2 = Epoch::new(later, p).map_err(tree_err(pair.later))?;
         let changes = m3c2(&core, &e1, &e2, p, threads);
         Ok(core.into_iter().zip(changes).collect())
     };

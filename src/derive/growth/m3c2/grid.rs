@@ -1,0 +1,383 @@
+//! An epoch's points in a uniform grid of cubic cells, for M3C2's fixed-radius searches.
+//!
+//! A cylinder 5 mm wide and 20 cm long crosses a scanned surface once or twice: a k-d tree
+//! answers it as 20 overlapping balls, each descending the tree and scanning whole leaves
+//! (on a 2 M-point plant pair about 50 points scanned for each one inside). The grid visits
+//! only the cells the cylinder can reach, layer by layer along the axis's main direction,
+//! and scans the points of the occupied ones: each point is tested once, with the same exact
+//! test. Cells are ordered along a Morton curve, so neighbouring cells are near in memory.
+//! Most cells a cylinder reaches are empty, and a hash lookup of one misses the cache: a
+//! bitmap of occupied blocks of cells (small enough to stay in cache) answers those first.
+
+use rustc_hash::FxHashMap;
+
+/// Points sorted by cell, and where each occupied cell's points are.
+pub struct CellGrid {
+    cell_m: f64,
+    origin: [f64; 3],
+    points: Vec<[f64; 3]>,
+    cells: FxHashMap<[i32; 3], (u32, u32)>,
+    blocks: Blocks,
+}
+
+/// Which blocks of `side`³ cells hold a point, over the cells from the origin to the top.
+struct Blocks {
+    side: i32,
+    /// Cells along each axis.
+    cells: [i32; 3],
+    /// Blocks along each axis.
+    dims: [usize; 3],
+    bits: Vec<u64>,
+}
+
+/// The bitmap's size at most (bits): 8 MiB.
+const BLOCK_BITS: usize = 1 << 26;
+
+impl Blocks {
+    fn new(cells: [i32; 3]) -> Blocks {
+        let mut side = 4i32;
+        let dims = |side: i32| cells.map(|n| (n as usize).div_ceil(side as usize).max(1));
+        while dims(side).iter().product::<usize>() > BLOCK_BITS {
+            side *= 2;
+        }
+        let dims = dims(side);
+        Blocks {
+            side,
+            cells,
+            dims,
+            bits: vec![0; dims.iter().product::<usize>().div_ceil(64)],
+        }
+    }
+
+    fn bit(&self, cell: [i32; 3]) -> Option<usize> {
+        if (0..3).any(|a| cell[a] < 0 || cell[a] >= self.cells[a]) {
+            return None;
+        }
+        let b = cell.map(|c| (c / self.side) as usize);
+        Some((b[0] * self.dims[1] + b[1]) * self.dims[2] + b[2])
+    }
+
+    fn set(&mut self, cell: [i32; 3]) {
+        if let Some(i) = self.bit(cell) {
+            self.bits[i / 64] |= 1 << (i % 64);
+        }
+    }
+
+    /// Whether a block holds a point among the cells from `lo` to `hi` (inclusive).
+    fn any(&self, lo: [i32; 3], hi: [i32; 3]) -> bool {
+        let range = |a: usize| {
+            let l = lo[a].max(0);
+            let h = hi[a].min(self.cells[a] - 1);
+            (l / self.side) as usize..=(h.max(0) / self.side) as usize
+        };
+        if (0..3).any(|a| lo[a].max(0) > hi[a].min(self.cells[a] - 1)) {
+            return false;
+        }
+        range(0).any(|x| {
+            range(1).any(|y| {
+                range(2).any(|z| {
+                    let i = (x * self.dims[1] + y) * self.dims[2] + z;
+                    self.bits[i / 64] & (1 << (i % 64)) != 0
+                })
+            })
+        })
+    }
+
+    #[inline]
+    fn occupied(&self, cell: [i32; 3]) -> bool {
+        self.bit(cell)
+            .is_some_and(|i| self.bits[i / 64] & (1 << (i % 64)) != 0)
+    }
+}
+
+/// Bounds are widened by this share of a cell against rounding; the exact tests decide.
+const PAD: f64 = 1e-6;
+
+/// The lowest 21 bits of three cell indices, interleaved.
+fn morton(c: [i32; 3]) -> u64 {
+    fn spread(v: i32) -> u64 {
+        let mut x = (v as u32 as u64) & 0x1f_ffff;
+        x = (x | x << 32) & 0x1f_0000_0000_ffff;
+        x = (x | x << 16) & 0x1f_0000_ff00_00ff;
+        x = (x | x << 8) & 0x100f_00f0_0f00_f00f;
+        x = (x | x << 4) & 0x10c3_0c30_c30c_30c3;
+        (x | x << 2) & 0x1249_2492_4924_9249
+    }
+    spread(c[0]) | spread(c[1]) << 1 | spread(c[2]) << 2
+}
+
+impl CellGrid {
+    /// The grid of `points` in cells of `cell_m`.
+    pub fn new(mut points: Vec<[f64; 3]>, cell_m: f64) -> Result<CellGrid, String> {
+        if points.len() > u32::MAX as usize {
+            return Err(format!(
+                "{} points: at most {} per tile",
+                points.len(),
+                u32::MAX
+            ));
+        }
+        let mut origin = [f64::MAX; 3];
+        let mut top = [f64::MIN; 3];
+        for p in &points {
+            for a in 0..3 {
+                origin[a] = origin[a].min(p[a]);
+                top[a] = top[a].max(p[a]);
+            }
+        }
+        if points.is_empty() {
+            origin = [0.0; 3];
+            top = [0.0; 3];
+        }
+        if (0..3).any(|a| (top[a] - origin[a]) / cell_m >= i32::MAX as f64 / 2.0) {
+            return Err(format!(
+                "the points span more than {} cells of {cell_m} m",
+                i32::MAX / 2
+            ));
+        }
+        let top_cell = [0, 1, 2].map(|a| ((top[a] - origin[a]) / cell_m).floor() as i32 + 1);
+        let mut grid = CellGrid {
+            cell_m,
+            origin,
+            points: Vec::new(),
+            cells: FxHashMap::default(),
+            blocks: Blocks::new(top_cell),
+        };
+        points.sort_by_cached_key(|p| {
+            let c = grid.cell_of(p);
+            (morton(c), c)
+        });
+        let mut start = 0usize;
+        while start < points.len() {
+            let c = grid.cell_of(&points[start]);
+            let mut end = start + 1;
+            while end < points.len() && grid.cell_of(&points[end]) == c {
+                end += 1;
+            }
+            grid.cells.insert(c, (start as u32, end as u32));
+            grid.blocks.set(c);
+            start = end;
+        }
+        grid.points = points;
+        Ok(grid)
+    }
+
+    pub fn cell_m(&self) -> f64 {
+        self.cell_m
+    }
+
+    /// The points, in the grid's order.
+    pub fn points(&self) -> &[[f64; 3]] {
+        &self.points
+    }
+
+    fn cell_of(&self, p: &[f64; 3]) -> [i32; 3] {
+        [0, 1, 2].map(|a| ((p[a] - self.origin[a]) / self.cell_m).floor() as i32)
+    }
+
+    /// The cell index along axis `a` of coordinate `v`, clamped to what an i32 holds.
+    fn index(&self, v: f64, a: usize) -> i32 {
+        ((v - self.origin[a]) / self.cell_m)
+            .floor()
+            .clamp(i32::MIN as f64, i32::MAX as f64) as i32
+    }
+
+    #[inline]
+    fn scan(&self, cell: [i32; 3], f: &mut impl FnMut(&[f64; 3])) {
+        if !self.blocks.occupied(cell) {
+            return;
+        }
+        if let Some(&(start, end)) = self.cells.get(&cell) {
+            self.points[start as usize..end as usize]
+                .iter()
+                .for_each(&mut *f);
+        }
+    }
+
+    /// `f` with every point strictly closer than `radius_m` to `c` (the k-d tree's test:
+    /// the squared distance, summed x, y, z, below the squared radius).
+    pub fn ball(&self, c: &[f64; 3], radius_m: f64, mut f: impl FnMut(&[f64; 3])) {
+        let g = self.cell_m;
+        let r2 = radius_m * radius_m;
+        let pad = radius_m + PAD * g;
+        let lo = [0, 1, 2].map(|a| self.index(c[a] - pad, a));
+        let hi = [0, 1, 2].map(|a| self.index(c[a] + pad, a));
+        // The squared distance from c to the cell's box along one axis.
+        let gap = |i: i32, a: usize| {
+            let low = self.origin[a] + i as f64 * g;
+            (low - c[a]).max(c[a] - low - g).max(0.0).powi(2)
+        };
+        for x in lo[0]..=hi[0] {
+            let gx = gap(x, 0);
+            for y in lo[1]..=hi[1] {
+                let gxy = gx + gap(y, 1);
+                if gxy > pad * pad {
+                    continue;
+                }
+                for z in lo[2]..=hi[2] {
+                    if gxy + gap(z, 2) > pad * pad {
+                        continue;
+                    }
+                    self.scan([x, y, z], &mut |q| {
+                        let d2 =
+                            (q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2) + (q[2] - c[2]).powi(2);
+                        if d2 < r2 {
+                            f(q)
+                        }
+                    });
+                }
+            }
+        }
+    }
+
+    /// `f` with the position along `axis` (a unit vector) of every point whose distance to
+    /// the axis through `c` is at most `radius_m` and whose position is strictly within
+    /// ±`reach_m`.
+    pub fn cylinder(
+        &self,
+        c: &[f64; 3],
+        axis: &[f64; 3],
+        radius_m: f64,
+        reach_m: f64,
+        mut f: impl FnMut(f64),
+    ) {
+        let g = self.cell_m;
+        let r2 = radius_m * radius_m;
+        // How far a point off the axis can be along each coordinate.
+        let e = axis.map(|v| radius_m * (1.0 - v * v).max(0.0).sqrt() + PAD * g);
+        // Layers across the axis's main direction k; the other two, i and j, within a layer.
+        let k = (0..3)
+            .max_by(|&a, &b| axis[a].abs().total_cmp(&axis[b].abs()))
+            .unwrap_or(2);
+        let (i, j) = ((k + 1) % 3, (k + 2) % 3);
+        let extent = reach_m * axis[k].abs() + e[k];
+        // A cell whose centre is farther from the axis than this holds no point of it.
+        let near = radius_m + g * (3f64.sqrt() / 2.0 + PAD);
+        let mut cell = [0i32; 3];
+        for layer in self.index(c[k] - extent, k)..=self.index(c[k] + extent, k) {
+            let low = self.origin[k] + layer as f64 * g;
+            let (t0, t1) = (
+                (low - e[k] - c[k]) / axis[k],
+                (low + g + e[k] - c[k]) / axis[k],
+            );
+            let (t0, t1) = (t0.min(t1).max(-reach_m), t0.max(t1).min(reach_m));
+            if t0 > t1 {
+                continue;
+            }
+            let range = |a: usize| {
+                let (u, v) = (c[a] + t0 * axis[a], c[a] + t1 * axis[a]);
+                (
+                    self.index(u.min(v) - e[a], a),
+                    self.index(u.max(v) + e[a], a),
+                )
+            };
+            let ((i0, i1), (j0, j1)) = (range(i), range(j));
+            // Far from the surface a whole layer's cells are in empty blocks.
+            let (mut lo, mut hi) = ([layer; 3], [layer; 3]);
+            (lo[i], hi[i], lo[j], hi[j]) = (i0, i1, j0, j1);
+            if !self.blocks.any(lo, hi) {
+                continue;
+            }
+            cell[k] = layer;
+            for ci in i0..=i1 {
+                cell[i] = ci;
+                for cj in j0..=j1 {
+                    cell[j] = cj;
+                    let centre = [0, 1, 2].map(|a| self.origin[a] + (cell[a] as f64 + 0.5) * g);
+                    let v = [0, 1, 2].map(|a| centre[a] - c[a]);
+                    let t = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2];
+                    if v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t > near * near {
+                        continue;
+                    }
+                    self.scan(cell, &mut |q| {
+                        let v = [q[0] - c[0], q[1] - c[1], q[2] - c[2]];
+                        let t = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2];
+                        if t.abs() < reach_m
+                            && v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t <= r2
+                        {
+                            f(t)
+                        }
+                    });
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn cloud(seed: u64, n: usize) -> Vec<[f64; 3]> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| [0, 1, 2].map(|_| rng.random_range(-0.05..0.05)))
+            .collect()
+    }
+
+    #[test]
+    fn balls_and_cylinders_find_exactly_what_a_scan_of_every_point_finds() {
+        let points = cloud(7, 20_000);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(8);
+        for cell_m in [0.002, 0.005, 0.013] {
+            let grid = CellGrid::new(points.clone(), cell_m).unwrap();
+            assert_eq!(grid.points().len(), points.len());
+            for _ in 0..200 {
+                let c = [0, 1, 2].map(|_| rng.random_range(-0.06..0.06));
+                let mut axis = [0, 1, 2].map(|_| rng.random_range(-1.0..1.0f64));
+                let norm = axis.iter().map(|v| v * v).sum::<f64>().sqrt();
+                axis = axis.map(|v| v / norm);
+                let (radius, reach) =
+                    (rng.random_range(0.001..0.02), rng.random_range(0.001..0.08));
+                let (mut balls, mut sticks) = (Vec::new(), Vec::new());
+                grid.ball(&c, radius, |q| balls.push(*q));
+                grid.cylinder(&c, &axis, radius, reach, |t| sticks.push(t));
+                let (mut want_balls, mut want_sticks) = (Vec::new(), Vec::new());
+                for q in &points {
+                    let d2 = (q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2) + (q[2] - c[2]).powi(2);
+                    if d2 < radius * radius {
+                        want_balls.push(*q);
+                    }
+                    let v = [q[0] - c[0], q[1] - c[1], q[2] - c[2]];
+                    let t = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2];
+                    if t.abs() < reach
+                        && v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t <= radius * radius
+                    {
+                        want_sticks.push(t);
+                    }
+                }
+                let key = |p: &[f64; 3]| p.map(f64::to_bits);
+                balls.sort_by_key(key);
+                want_balls.sort_by_key(key);
+                sticks.sort_by(f64::total_cmp);
+                want_sticks.sort_by(f64::total_cmp);
+                assert_eq!(balls, want_balls);
+                assert_eq!(sticks, want_sticks);
+            }
+        }
+        // Axis-aligned cylinders (one layer direction, zero spread across it).
+        let grid = CellGrid::new(points.clone(), 0.005).unwrap();
+        for axis in [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]] {
+            let mut n = 0;
+            grid.cylinder(&[0.0; 3], &axis, 0.01, 0.05, |_| n += 1);
+            let want = points
+                .iter()
+                .filter(|q| {
+                    let t = q[0] * axis[0] + q[1] * axis[1] + q[2] * axis[2];
+                    t.abs() < 0.05 && q[0] * q[0] + q[1] * q[1] + q[2] * q[2] - t * t <= 1e-4
+                })
+                .count();
+            assert_eq!(n, want);
+            assert!(n > 100);
+        }
+    }
+
+    #[test]
+    fn an_empty_grid_finds_nothing() {
+        let grid = CellGrid::new(Vec::new(), 0.01).unwrap();
+        grid.ball(&[0.0; 3], 1.0, |_| panic!("nothing to find"));
+        grid.cylinder(&[0.0; 3], &[0.0, 0.0, 1.0], 1.0, 1.0, |_| {
+            panic!("nothing to find")
+        });
+    }
+}
