@@ -7,7 +7,8 @@
 #                                # bucket tests on Garage
 #
 # Installs what is missing (Debian's fonts-dejavu-core for the charts, time for peak memory,
-# Java 17 for Spark, mdBook for the book's test, Garage for the stress tier), makes the
+# libusb for Open3D, Java 17 for Spark, mdBook for the book's test, Garage for the stress
+# tier), makes the
 # Python venvs of tests/tools/requirements-*.txt, builds the binary a lab runs (no test
 # hooks) beside the tests' one, and runs cargo test. A
 # prerequisite that cannot be installed stops it with an error naming it: nothing is skipped.
@@ -33,6 +34,8 @@ apt_install() { # PACKAGE: Debian's package, installed as root
 }
 [ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || apt_install fonts-dejavu-core
 [ -x /usr/bin/time ] || apt_install time
+# Open3D (ICP's peer) loads libusb when imported.
+ls /usr/lib/*/libusb-1.0.so.0 >/dev/null 2>&1 || apt_install libusb-1.0-0
 command -v java >/dev/null || apt_install openjdk-17-jre-headless
 java_major=$(java -version 2>&1 | sed -n 's/.*version "\([0-9]*\).*/\1/p' | head -n 1)
 [ "${java_major:-0}" -ge 17 ] || fail "Spark needs Java 17 or newer; java is ${java_major:-unknown}"

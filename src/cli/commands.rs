@@ -204,6 +204,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         Command::Render(
             r @ (RenderCommand::Heightmap { .. }
             | RenderCommand::Growth { .. }
+            | RenderCommand::Change { .. }
             | RenderCommand::Timeline { .. }),
         ) => super::growth::render(&dir, r, g.json),
         Command::Render(r) => super::formation::render(r, g.json),

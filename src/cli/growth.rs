@@ -29,6 +29,10 @@ pub struct GrowthArgs {
         allow_hyphen_values = true
     )]
     pub static_region: Option<BoundingBox>,
+    /// Most static-region points ICP registers of each timestep: all of them up to this,
+    /// an even stride through more.
+    #[arg(long, default_value_t = crate::derive::growth::DEFAULT_ALIGN_POINTS)]
+    pub align_points: usize,
     /// Only the points inside this box (aligned frame, m).
     #[arg(
         long,
@@ -62,8 +66,8 @@ pub struct GrowthArgs {
     /// One M3C2 core point per voxel of this edge (m; default: --voxel).
     #[arg(long, allow_hyphen_values = true)]
     pub core_spacing: Option<f64>,
-    /// Registration error M3C2's level of detection adds (m; default: the ICP residuals of
-    /// both timesteps in quadrature, 0 without --align icp).
+    /// Registration error M3C2's level of detection adds (m; default: the ICP uncertainties
+    /// of both timesteps in quadrature, 0 without --align icp).
     #[arg(long, allow_hyphen_values = true)]
     pub registration_error: Option<f64>,
 }
@@ -76,6 +80,7 @@ impl GrowthArgs {
             cell: self.cell,
             align: self.align,
             static_region: self.static_region,
+            align_points: self.align_points,
             crop: self.crop,
             occupied_above_m: self.occupied_above,
             min_shoot_m: self.min_shoot,
@@ -123,7 +128,7 @@ pub fn derive(dir: &Path, args: &GrowthArgs, opts: TxnOptions, json: bool) -> Cl
 pub fn render(dir: &Path, cmd: &RenderCommand, json: bool) -> CliResult {
     let archive = Archive::open(dir)?;
     let rt = runtime()?;
-    let (out, version, cells) = match cmd {
+    let (out, version, cells, change) = match cmd {
         RenderCommand::Heightmap {
             site,
             timestep,
@@ -133,7 +138,7 @@ pub fn render(dir: &Path, cmd: &RenderCommand, json: bool) -> CliResult {
             let snapshot = archive.snapshot(&parse_as_of(as_of.as_deref())?)?;
             let map = rt.block_on(render::height_map(&snapshot, site, *timestep))?;
             render::render_height_map(site, &map, out)?;
-            (out, snapshot.version(), map.cells.len())
+            (out, snapshot.version(), map.cells.len(), None)
         }
         RenderCommand::Growth {
             site,
@@ -149,13 +154,31 @@ pub fn render(dir: &Path, cmd: &RenderCommand, json: bool) -> CliResult {
             if !json {
                 println!("{grown} cells grown, {lost} lost");
             }
-            (out, snapshot.version(), b.cells.len())
+            (out, snapshot.version(), b.cells.len(), None)
         }
         RenderCommand::Timeline { site, out, as_of } => {
             let snapshot = archive.snapshot(&parse_as_of(as_of.as_deref())?)?;
             let points = rt.block_on(render::timeline(&snapshot, site))?;
             render::render_timeline(site, &points, out)?;
-            (out, snapshot.version(), points.len())
+            (out, snapshot.version(), points.len(), None)
+        }
+        RenderCommand::Change {
+            site,
+            timestep,
+            out,
+            as_of,
+        } => {
+            use crate::derive::growth::m3c2::render as change;
+            let snapshot = archive.snapshot(&parse_as_of(as_of.as_deref())?)?;
+            let map = rt.block_on(change::change_map(&snapshot, site, *timestep))?;
+            let counts = change::render_change_map(site, &map, out)?;
+            if !json {
+                println!(
+                    "{} core points: {} grown, {} receded significantly (colour bar ±{} mm)",
+                    counts.core_points, counts.grown, counts.receded, counts.colour_bar_mm
+                );
+            }
+            (out, snapshot.version(), counts.core_points, Some(counts))
         }
         _ => unreachable!("dispatched by kind"),
     };
@@ -163,6 +186,7 @@ pub fn render(dir: &Path, cmd: &RenderCommand, json: bool) -> CliResult {
         path: out.clone(),
         archive_version_read: version,
         cells,
+        change,
     };
     if json {
         println!("{}", serde_json::to_string(&r).expect("reports serialise"));

@@ -288,6 +288,20 @@ pub enum RenderCommand {
         #[arg(long, value_name = "VERSION|TIME|TAG")]
         as_of: Option<String>,
     },
+    /// A timestep's M3C2 change (`derive growth`) seen from above: core points coloured by
+    /// their significant signed distance (receded blue, grown red, a colour bar in mm),
+    /// insignificant ones grey.
+    Change {
+        #[arg(long)]
+        site: String,
+        /// The later timestep of the pair.
+        #[arg(long)]
+        timestep: i32,
+        #[arg(long, value_name = "FILE.png")]
+        out: PathBuf,
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
+        as_of: Option<String>,
+    },
     /// Volume, height and change of a site over its timesteps.
     Timeline {
         #[arg(long)]

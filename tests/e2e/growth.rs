@@ -7,14 +7,20 @@
 use crate::common::*;
 use std::path::{Path, PathBuf};
 
-const STATIC: &str = "--static-region=-0.5,-0.5,-0.05:0.5,0.5,0.125";
+pub(crate) const STATIC: &str = "--static-region=-0.5,-0.5,-0.05:0.5,0.5,0.125";
 
 fn script() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/synth_growth.py")
 }
 
 /// Synthetic timesteps into `dir` (synth_growth.py `args`), ingested as site `site`.
-fn synth_site(py: &str, dir: &Path, a: &Path, site: &str, args: &[&str]) -> serde_json::Value {
+pub(crate) fn synth_site(
+    py: &str,
+    dir: &Path,
+    a: &Path,
+    site: &str,
+    args: &[&str],
+) -> serde_json::Value {
     let s = script();
     let mut all: Vec<&std::ffi::OsStr> = vec![s.as_os_str(), dir.as_os_str()];
     all.extend(args.iter().map(std::ffi::OsStr::new));
@@ -52,7 +58,7 @@ fn json(a: &Path, args: &[&str]) -> serde_json::Value {
 }
 
 /// The site's growth_metrics rows as JSON objects, by timestep.
-fn metrics(a: &Path, site: &str) -> Vec<serde_json::Value> {
+pub(crate) fn metrics(a: &Path, site: &str) -> Vec<serde_json::Value> {
     let out = ok(
         a,
         &[
@@ -67,12 +73,12 @@ fn metrics(a: &Path, site: &str) -> Vec<serde_json::Value> {
     v.as_array().unwrap().clone()
 }
 
-fn f(v: &serde_json::Value, k: &str) -> f64 {
+pub(crate) fn f(v: &serde_json::Value, k: &str) -> f64 {
     v[k].as_f64().unwrap_or_else(|| panic!("{k} is {}", v[k]))
 }
 
 /// The archive's points of one timestep as a Parquet file (what the peers read).
-fn export_points(a: &Path, site: &str, t: i32, out: &Path) {
+pub(crate) fn export_points(a: &Path, site: &str, t: i32, out: &Path) {
     ok(
         a,
         &[
@@ -255,7 +261,7 @@ fn change_and_volumes_equal_scipy_and_numpy_and_tiles_change_nothing() {
 }
 
 /// Residual of our world-to-first transform against the truth's: (degrees, metres).
-fn residual(ours: &str, truth: &serde_json::Value) -> (f64, f64) {
+pub(crate) fn residual(ours: &str, truth: &serde_json::Value) -> (f64, f64) {
     let m: Vec<Vec<f64>> = serde_json::from_str(ours).unwrap();
     let t: Vec<Vec<f64>> = serde_json::from_value(truth.clone()).unwrap();
     // ours · truth⁻¹ (truth is rigid: its inverse is [Rᵀ, −Rᵀt]).
@@ -435,7 +441,7 @@ fn reruns_keep_what_did_not_change_and_bad_input_names_the_option() {
     }
 }
 
-fn pixels(path: &Path) -> image::RgbImage {
+pub(crate) fn pixels(path: &Path) -> image::RgbImage {
     image::open(path).unwrap().to_rgb8()
 }
 
@@ -499,7 +505,10 @@ fn renders_and_recorded_growth_in_the_formation_space() {
         &["render", "timeline", "--site", "r", "--out", &out("t.png")],
         0,
     );
-    assert_eq!(pixels(&d.path().join("t.png")).dimensions(), (1000, 1000));
+    let t = pixels(&d.path().join("t.png"));
+    assert_eq!(t.dimensions(), (1000, 1000));
+    // M3C2's significant share is a series of its own (its teal markers).
+    assert!(t.pixels().any(|p| p.0 == [20, 150, 150]));
     let missing = florarch(
         &a,
         &[

@@ -155,3 +155,79 @@ fn write_plane(path: &Path, z: f64) {
         ],
     );
 }
+
+/// `render change`: the picture of a timestep's `growth_change` rows, its counts those of the
+/// table, new shoots red, the insignificant grey.
+#[test]
+fn render_change_draws_what_growth_change_holds() {
+    let (py, _) = peers();
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    crate::growth::synth_site(
+        &py,
+        &d.path().join("r"),
+        &a,
+        "r",
+        &["--seed", "4", "--shoots", "1,4", "--points", "30000"],
+    );
+    ok(&a, &["derive", "growth", "--site", "r"], 0);
+    let png = d.path().join("c.png");
+    let args = [
+        "render",
+        "change",
+        "--site",
+        "r",
+        "--timestep",
+        "1",
+        "--out",
+    ];
+    let out = ok(
+        &a,
+        &[&["--json"][..], &args[..], &[png.to_str().unwrap()]].concat(),
+        0,
+    );
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let count = |filter: &str| {
+        scalar(
+            &a,
+            &format!(
+                "SELECT count(*) FROM growth_change WHERE site = 'r' AND timestep = 1{filter}"
+            ),
+            None,
+        ) as u64
+    };
+    assert_eq!(v["cells"].as_u64(), Some(count("")));
+    assert_eq!(
+        v["grown"].as_u64(),
+        Some(count(" AND significant = true AND distance_m > 0"))
+    );
+    assert_eq!(
+        v["receded"].as_u64(),
+        Some(count(" AND significant = true AND distance_m < 0"))
+    );
+    assert!(v["grown"].as_u64().unwrap() > 20, "{v}");
+    let p = crate::growth::pixels(&png);
+    assert_eq!(p.dimensions(), (1000, 820));
+    let reds = p
+        .pixels()
+        .filter(|c| c[0] > 150 && c[1] < 100 && c[2] < 100)
+        .count();
+    assert!(reds > 100, "new shoots show red: {reds} pixels");
+    assert!(p.pixels().any(|c| c.0 == [190, 190, 190]));
+    // The first timestep has nothing to compare with.
+    let first = florarch(
+        &a,
+        &[
+            "render",
+            "change",
+            "--site",
+            "r",
+            "--timestep",
+            "0",
+            "--out",
+            png.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code(&first), 2);
+    assert!(stderr(&first).contains("timestep 0"), "{}", stderr(&first));
+}

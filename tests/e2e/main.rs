@@ -9,6 +9,7 @@ compile_error!(
 
 mod common;
 
+mod alignment;
 mod archive_basics;
 mod archive_files;
 mod book;

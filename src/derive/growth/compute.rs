@@ -56,8 +56,8 @@ pub struct KeptRow {
     pub previous_fingerprint: Option<String>,
     pub params_json: String,
     pub transform: Option<Rigid>,
-    /// The alignment's RMS residual (m).
-    pub rms_m: Option<f64>,
+    /// The alignment's uncertainty over the timestep (m).
+    pub uncertainty_m: Option<f64>,
 }
 
 /// The metrics of one timestep.
@@ -77,6 +77,9 @@ pub struct TimestepMetrics {
     pub m3c2: Option<M3c2Change>,
     pub traits: Option<PlantTraits>,
     pub alignment: Option<Alignment>,
+    /// The standard deviation of the alignment's displacement at the farthest corner of the
+    /// timestep's aligned bounds (m); 0 for the reference timestep.
+    pub align_uncertainty_m: Option<f64>,
     pub points_fingerprint: String,
     pub previous_fingerprint: Option<String>,
     pub params_json: String,
@@ -165,7 +168,7 @@ pub fn compute(
         .collect();
     let mut out = SiteGrowth::default();
     let icp_options = IcpOptions {
-        voxel_m: p.voxel,
+        max_points: p.align_points,
         max_pair_m: (5.0 * p.voxel).max(0.05),
         max_iterations: 100,
         tolerance: 1e-10,
@@ -177,12 +180,14 @@ pub fn compute(
                 .cloud
                 .collect(Some(&region), threads)
                 .map_err(cloud_err(steps[0].timestep))?;
-            Some(icp::downsample(&pts, icp_options.voxel_m))
+            Some(icp::sample(&pts, icp_options.max_points))
         }
         _ => None,
     };
     // The transform of each timestep, as it is found or as kept rows say.
     let mut transforms: Vec<Option<Alignment>> = vec![None; steps.len()];
+    // And the uncertainty of each, likewise.
+    let mut uncertainties: Vec<Option<f64>> = vec![None; steps.len()];
     let mut last_voxels: Option<(usize, VoxelSet)> = None;
     for i in 0..steps.len() {
         if !stale[i] {
@@ -199,11 +204,9 @@ pub fn compute(
                 .map(|a| a.transform)
                 .or_else(|| kept_of(j).and_then(|k| k.transform))
         };
-        // The previous timestep's RMS residual, likewise.
-        let rms_of = |j: usize, found: &Vec<Option<Alignment>>| -> Option<f64> {
-            found[j]
-                .map(|a| a.rms_m)
-                .or_else(|| kept_of(j).and_then(|k| k.rms_m))
+        // The previous timestep's alignment uncertainty, likewise.
+        let uncertainty_of = |j: usize, found: &Vec<Option<f64>>| -> Option<f64> {
+            found[j].or_else(|| kept_of(j).and_then(|k| k.uncertainty_m))
         };
         if let Some(reference) = &reference {
             let region = p.static_region.expect("icp has a static region");
@@ -212,14 +215,18 @@ pub fn compute(
                     transform: Rigid::identity(),
                     rms_m: 0.0,
                     iterations: 0,
+                    points: reference.len(),
                     pairs: reference.len(),
+                    uncertainty: Some(icp::Uncertainty::none()),
                 }
             } else if steps[i].rows == 0 {
                 Alignment {
                     transform: Rigid::identity(),
                     rms_m: f64::NAN,
                     iterations: 0,
+                    points: 0,
                     pairs: 0,
+                    uncertainty: None,
                 }
             } else {
                 let start = (0..i)
@@ -231,7 +238,7 @@ pub fn compute(
                 let pts = raw
                     .collect(Some(&start.inverse().apply_box(&region)), threads)
                     .map_err(cloud_err(t))?;
-                let source = icp::downsample(&pts, icp_options.voxel_m);
+                let source = icp::sample(&pts, icp_options.max_points);
                 icp::register(&source, reference, start, &icp_options).map_err(|source| {
                     GrowthError::Align {
                         site: site.clone(),
@@ -248,6 +255,7 @@ pub fn compute(
             .unwrap_or_else(Rigid::identity);
         cur.crop = p.crop;
         let cur_bounds = steps[i].bounds.map(|b| cur.transform.apply_box(&b));
+        uncertainties[i] = transforms[i].and_then(|a| a.uncertainty_in(cur_bounds.as_ref()));
         let mut acc = Accumulator::new(grid, p.cell, p.static_region);
         let mut grid_err: Option<OutOfGrid> = None;
         let mut push = |b: &[[f64; 3]]| {
@@ -284,10 +292,10 @@ pub fn compute(
                 halo_m: (4.0 * p.voxel).max(0.05),
             };
             if p.change.m3c2() {
-                // Both timesteps aligned to the first: their residuals add in quadrature.
+                // Both timesteps aligned to the first: their uncertainties add in quadrature.
                 let registration_error_m = if p.align == Align::Icp {
-                    let rms = |a: Option<f64>| a.filter(|r| r.is_finite()).unwrap_or(0.0);
-                    rms(rms_of(i - 1, &transforms)).hypot(rms(transforms[i].map(|a| a.rms_m)))
+                    let u = |a: Option<f64>| a.filter(|r| r.is_finite()).unwrap_or(0.0);
+                    u(uncertainty_of(i - 1, &uncertainties)).hypot(u(uncertainties[i]))
                 } else {
                     0.0
                 };
@@ -377,6 +385,7 @@ pub fn compute(
             m3c2,
             traits: traits::traits(&grid, &occ.voxels, above_z, p.min_shoot_m),
             alignment: transforms[i],
+            align_uncertainty_m: uncertainties[i],
             points_fingerprint: steps[i].fingerprint.clone(),
             previous_fingerprint: i.checked_sub(1).map(|j| steps[j].fingerprint.clone()),
             params_json: params_json.clone(),

@@ -1,20 +1,31 @@
 //! Rigid point-to-plane ICP (Chen and Medioni), as PDAL's `filters.icp` and Open3D's
-//! registration do it: both clouds downsampled to voxel centroids, normals of the target from
-//! its nearest neighbours, each step the linearised least-squares motion that moves the
-//! source onto the target's tangent planes, until the step is negligible.
+//! registration do it: normals of both clouds from their nearest neighbours, each step the
+//! linearised least-squares motion that moves the source onto the target's tangent planes,
+//! until the step is negligible.
+//!
+//! The clouds are registered at their own resolution: every point up to a budget, above it
+//! an even stride through the points (the archive's curve order), never a grid. A grid's
+//! one point per voxel (the occupancy voxel, say 1 cm) leaves each surface sampled at the
+//! voxel, and the pairs' residuals are then the voxel's, not the scanner's: on a moved plant
+//! pair that was 19 % of error in the aligned change (measured against Open3D, which
+//! registers at full resolution).
+//!
+//! The result carries its uncertainty: the covariance of the six motion parameters from the
+//! normal equations, σ² (JᵀJ)⁻¹ with σ² the residuals' variance, propagated to any point as
+//! the standard deviation of its displacement.
 
 use super::c2c::Reference;
 use super::cloud::Rigid;
+use crate::query::bbox::BoundingBox;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 use serde::Serialize;
-use std::collections::HashMap;
 
 /// Settings of one registration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IcpOptions {
-    /// Voxel of the downsampled copies (m).
-    pub voxel_m: f64,
+    /// Most points of each cloud registered (an even stride through more).
+    pub max_points: usize,
     /// Pairs farther apart than this are not matched (m).
     pub max_pair_m: f64,
     pub max_iterations: u32,
@@ -33,7 +44,81 @@ pub struct Alignment {
     pub transform: Rigid,
     pub rms_m: f64,
     pub iterations: u32,
+    /// Source points registered, and pairs of them with the target at the end.
+    pub points: usize,
     pub pairs: usize,
+    #[serde(skip)]
+    pub uncertainty: Option<Uncertainty>,
+}
+
+impl Alignment {
+    /// The uncertainty over `bounds` (aligned frame; at the centre without them), None when
+    /// the registration has none (an empty timestep).
+    pub fn uncertainty_in(&self, bounds: Option<&BoundingBox>) -> Option<f64> {
+        let u = self.uncertainty?;
+        Some(bounds.map_or(u.at(u.centre.into()), |b| u.at_most_in(b.min, b.max)))
+    }
+}
+
+/// The covariance of a registration's motion (rotation vector in rad, then translation in
+/// m), linearised about `centre` (aligned frame).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Uncertainty {
+    pub covariance: Matrix6<f64>,
+    pub centre: Vector3<f64>,
+}
+
+impl Uncertainty {
+    /// A registration known exactly (the reference timestep's own).
+    pub fn none() -> Uncertainty {
+        Uncertainty {
+            covariance: Matrix6::zeros(),
+            centre: Vector3::zeros(),
+        }
+    }
+
+    /// The standard deviation of the rotation (rad) and of the translation at the centre (m):
+    /// the square roots of the traces of their blocks.
+    pub fn sigmas(&self) -> (f64, f64) {
+        let c = &self.covariance;
+        let trace = |k: usize| {
+            (c[(k, k)] + c[(k + 1, k + 1)] + c[(k + 2, k + 2)])
+                .max(0.0)
+                .sqrt()
+        };
+        (trace(0), trace(3))
+    }
+
+    /// The standard deviation of the displacement the registration gives point `q` (aligned
+    /// frame, m): √trace(J Σ Jᵀ) with J = [−[q − centre]ₓ | I].
+    pub fn at(&self, q: [f64; 3]) -> f64 {
+        let d = v(q) - self.centre;
+        let mut j = nalgebra::Matrix3x6::<f64>::zeros();
+        // ω × d = −[d]ₓ ω
+        j.fixed_view_mut::<3, 3>(0, 0).copy_from(&-d.cross_matrix());
+        j.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&Matrix3::identity());
+        (j * self.covariance * j.transpose())
+            .trace()
+            .max(0.0)
+            .sqrt()
+    }
+
+    /// The largest [`Uncertainty::at`] over the corners of a box (aligned frame): for a
+    /// rigid motion's linearised error, the farthest points of a box are its corners.
+    pub fn at_most_in(&self, min: [f64; 3], max: [f64; 3]) -> f64 {
+        (0..8)
+            .map(|k| {
+                self.at(std::array::from_fn(|i| {
+                    if k >> i & 1 == 1 {
+                        max[i]
+                    } else {
+                        min[i]
+                    }
+                }))
+            })
+            .fold(0.0, f64::max)
+    }
 }
 
 /// A registration that cannot be done.
@@ -67,33 +152,12 @@ const MAX_SURFACE_VARIATION: f64 = 0.02;
 /// cos 20°: the largest angle between the normals of a pair.
 const MIN_NORMAL_COSINE: f64 = 0.94;
 
-/// One point per voxel: the one nearest the voxel's centroid. A real point, not the
-/// centroid itself, which on a curved surface or an edge lies off the surface, by an amount
-/// that changes as the scene moves through the grid.
-pub fn downsample(points: &[[f64; 3]], voxel_m: f64) -> Vec<[f64; 3]> {
-    let key = |p: &[f64; 3]| p.map(|v| (v / voxel_m).floor() as i64);
-    let mut cells: HashMap<[i64; 3], ([f64; 3], u32)> = HashMap::new();
-    for p in points {
-        let e = cells.entry(key(p)).or_insert(([0.0; 3], 0));
-        for a in 0..3 {
-            e.0[a] += p[a];
-        }
-        e.1 += 1;
-    }
-    let mut nearest: HashMap<[i64; 3], ([f64; 3], f64)> = HashMap::new();
-    for p in points {
-        let k = key(p);
-        let (s, n) = cells[&k];
-        let d: f64 = (0..3).map(|a| (p[a] - s[a] / n as f64).powi(2)).sum();
-        let e = nearest.entry(k).or_insert((*p, f64::INFINITY));
-        if d < e.1 {
-            *e = (*p, d);
-        }
-    }
-    let mut out: Vec<[f64; 3]> = nearest.into_values().map(|(p, _)| p).collect();
-    // Hash order is random: sort so a run is repeatable.
-    out.sort_by(|a, b| a.partial_cmp(b).expect("finite"));
-    out
+/// At most `max_points` of `points`: all of them, or every k-th (the first of each k). The
+/// archive's points are in Hilbert-curve order, so a stride samples space evenly (in a
+/// scanner's own order it could alias with the scan lines).
+pub fn sample(points: &[[f64; 3]], max_points: usize) -> Vec<[f64; 3]> {
+    let stride = points.len().div_ceil(max_points.max(1)).max(1);
+    points.iter().step_by(stride).copied().collect()
 }
 
 /// Unit normals of `points` from their nearest neighbours (least-variance direction); None
@@ -158,6 +222,9 @@ pub fn register(
         r: a.transform.r,
         t: a.transform.t - a.transform.r * c + c,
     };
+    if let Some(u) = &mut a.uncertainty {
+        u.centre = c;
+    }
     Ok(a)
 }
 
@@ -184,7 +251,7 @@ fn register_local(
     let (mut rms, mut step) = (f64::NAN, f64::INFINITY);
     let mut last_rms = f64::INFINITY;
     // The best state seen, and for how many small steps it has not been beaten.
-    let mut best: Option<(f64, Rigid, u32, usize)> = None;
+    let mut best: Option<(f64, Rigid, u32, usize, Option<Uncertainty>)> = None;
     let mut stalled = 0u32;
     for it in 1..=o.max_iterations {
         let mut a = Matrix6::<f64>::zeros();
@@ -196,12 +263,14 @@ fn register_local(
             if d2 > max_pair2 {
                 continue;
             }
-            // Both ends on planes that agree: a point near an edge paired with the other
-            // face's points would pull the fit along the edge.
-            let (Some(n), Some(ns)) = (target_normals[j], ns) else {
+            // The target end on a plane, and the source end on none (an edge) or on one
+            // that agrees: a point of one face paired with the other face's points would
+            // pull the fit along the edge. (Requiring a source plane too dropped the
+            // points near edges and left the fit 0.007° off on a moved pot, against 0.002°.)
+            let Some(n) = target_normals[j] else {
                 continue;
             };
-            if (t.r * ns).dot(&n).abs() < MIN_NORMAL_COSINE {
+            if ns.is_some_and(|ns| (t.r * ns).dot(&n).abs() < MIN_NORMAL_COSINE) {
                 continue;
             }
             let r = (v(s) - v(target[j])).dot(&n);
@@ -225,11 +294,17 @@ fn register_local(
         if !(lo > hi * 1e-10) {
             return Err(IcpError::Degenerate);
         }
-        let x = a.cholesky().ok_or(IcpError::Degenerate)?.solve(&b);
+        let cholesky = a.cholesky().ok_or(IcpError::Degenerate)?;
+        let x = cholesky.solve(&b);
+        // σ² (JᵀJ)⁻¹, about the local origin (the target's centroid).
+        let uncertainty = (pairs > 6).then(|| Uncertainty {
+            covariance: cholesky.inverse() * (sq / (pairs - 6) as f64),
+            centre: Vector3::zeros(),
+        });
         let w = Vector3::new(x[0], x[1], x[2]);
         let dt = Vector3::new(x[3], x[4], x[5]);
         if best.is_none_or(|b| rms < b.0 * (1.0 - o.relative_rms)) {
-            best = Some((rms, t, it, pairs));
+            best = Some((rms, t, it, pairs, uncertainty));
             stalled = 0;
         } else {
             stalled += 1;
@@ -243,12 +318,14 @@ fn register_local(
         let settled = (last_rms - rms).abs() <= o.relative_rms * rms;
         last_rms = rms;
         if stalled >= STALLED_STEPS && step < SMALL_STEP {
-            let (rms_m, transform, iterations, pairs) = best.expect("set above");
+            let (rms_m, transform, iterations, pairs, uncertainty) = best.expect("set above");
             return Ok(Alignment {
                 transform,
                 rms_m,
                 iterations,
+                points: source.len(),
                 pairs,
+                uncertainty,
             });
         }
         if step < o.tolerance || settled {
@@ -256,7 +333,9 @@ fn register_local(
                 transform: t,
                 rms_m: rms,
                 iterations: it,
+                points: source.len(),
                 pairs,
+                uncertainty,
             });
         }
     }
@@ -291,9 +370,9 @@ mod tests {
             .collect()
     }
 
-    fn options(voxel_m: f64) -> IcpOptions {
+    fn options() -> IcpOptions {
         IcpOptions {
-            voxel_m,
+            max_points: 50_000,
             max_pair_m: 0.1,
             max_iterations: 60,
             tolerance: 1e-9,
@@ -301,46 +380,105 @@ mod tests {
         }
     }
 
-    #[test]
-    fn recovers_a_known_rigid_motion() {
-        let target = downsample(&corner(1, 200_000), 0.02);
-        let truth = Rigid {
+    /// `corner` with Gaussian noise of `noise_m`, moved by `motion`.
+    fn scan(seed: u64, n: usize, noise_m: f64, motion: &Rigid) -> Vec<[f64; 3]> {
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed + 1000);
+        let noise = Normal::new(0.0, noise_m).unwrap();
+        corner(seed, n)
+            .into_iter()
+            .map(|p| motion.apply(p.map(|v| v + noise.sample(&mut rng))))
+            .collect()
+    }
+
+    /// About 2° and 2 cm.
+    fn truth() -> Rigid {
+        Rigid {
             r: Rotation3::from_euler_angles(
-                0.4f64.to_radians(),
-                -0.7f64.to_radians(),
-                1.5f64.to_radians(),
+                0.8f64.to_radians(),
+                -1.1f64.to_radians(),
+                1.4f64.to_radians(),
             )
             .into_inner(),
-            t: Vector3::new(0.012, -0.007, 0.004),
-        };
-        // The second timestep: other samples, moved by `truth`.
-        let moved: Vec<[f64; 3]> = corner(2, 200_000).iter().map(|p| truth.apply(*p)).collect();
-        let source = downsample(&moved, 0.02);
-        let o = options(0.02);
-        let a = register(&source, &target, Rigid::identity(), &o).unwrap();
+            t: Vector3::new(0.012, -0.014, 0.006),
+        }
+    }
+
+    #[test]
+    fn recovers_a_known_rigid_motion_at_full_resolution() {
+        // Other samples of the scene, with 0.3 mm of noise, moved by `truth`.
+        let target = scan(1, 20_000, 0.0003, &Rigid::identity());
+        let source = scan(2, 20_000, 0.0003, &truth());
+        let a = register(
+            &sample(&source, 50_000),
+            &target,
+            Rigid::identity(),
+            &options(),
+        )
+        .unwrap();
         // The found motion undoes `truth`.
-        let residual = a.transform.after(&truth);
-        assert!(residual.angle_deg() < 0.05, "{}", residual.angle_deg());
-        assert!(residual.t.norm() < 0.0005, "{}", residual.t.norm());
-        assert!(a.iterations > 1 && a.rms_m < 0.005, "{a:?}");
+        let residual = a.transform.after(&truth());
+        assert!(residual.angle_deg() < 0.01, "{}", residual.angle_deg());
+        assert!(residual.t.norm() < 0.0001, "{}", residual.t.norm());
+        assert!(a.iterations > 1 && a.rms_m < 0.001, "{a:?}");
+        assert_eq!((a.points, sample(&source, 5_000).len()), (20_000, 5_000));
+        let u = a.uncertainty.unwrap();
+        let (rotation, translation) = u.sigmas();
+        assert!(
+            rotation > 0.0 && rotation < 0.01f64.to_radians(),
+            "{rotation}"
+        );
+        assert!(translation > 0.0 && translation < 0.0001, "{translation}");
+        // Farther from the centre the same rotation moves points more.
+        assert!(u.at([2.0, 2.0, 1.0]) > u.at(u.centre.into()));
+        assert!(u.at_most_in([-1.0; 3], [1.0; 3]) >= u.at([0.5, 0.5, 0.5]));
+    }
+
+    /// Over independent scans, the errors of a far corner's displacement are about as large
+    /// as the uncertainty says: their RMS in units of the predicted σ is near 1.
+    #[test]
+    fn the_uncertainty_is_the_size_of_the_errors() {
+        let q = [1.0, 1.0, 1.0];
+        let mut z2 = Vec::new();
+        for seed in 0..6 {
+            let target = scan(10 + 2 * seed, 6_000, 0.001, &Rigid::identity());
+            let source = scan(11 + 2 * seed, 6_000, 0.001, &truth());
+            let a = register(&source, &target, Rigid::identity(), &options()).unwrap();
+            let moved_back = a.transform.apply(truth().apply(q));
+            let error = (v(moved_back) - v(q)).norm();
+            z2.push((error / a.uncertainty.unwrap().at(q)).powi(2));
+        }
+        let z = (z2.iter().sum::<f64>() / z2.len() as f64).sqrt();
+        eprintln!("errors in units of the predicted sigma: RMS {z:.2}");
+        assert!((0.3..3.0).contains(&z), "{z}");
     }
 
     #[test]
     fn a_run_out_of_iterations_is_an_error_not_a_result() {
-        let target = downsample(&corner(1, 100_000), 0.02);
-        let moved: Vec<[f64; 3]> = corner(2, 100_000)
+        // A stride of 5: `corner` deals its points to the four surfaces in turn.
+        let target = sample(&corner(1, 20_000), 4_000);
+        let moved: Vec<[f64; 3]> = corner(2, 20_000)
             .iter()
             .map(|p| [p[0] + 0.01, p[1] - 0.02, p[2] + 0.005])
             .collect();
         let o = IcpOptions {
             max_iterations: 1,
-            ..options(0.02)
+            ..options()
         };
-        let r = register(&downsample(&moved, 0.02), &target, Rigid::identity(), &o);
+        let r = register(&sample(&moved, 4_000), &target, Rigid::identity(), &o);
         assert!(
             matches!(r, Err(IcpError::NoConvergence { iterations: 1, .. })),
             "{r:?}"
         );
+    }
+
+    #[test]
+    fn a_sample_keeps_every_point_up_to_the_budget_then_an_even_stride() {
+        let pts: Vec<[f64; 3]> = (0..10).map(|i| [i as f64, 0.0, 0.0]).collect();
+        assert_eq!(sample(&pts, 10), pts);
+        assert_eq!(sample(&pts, 100), pts);
+        let got: Vec<f64> = sample(&pts, 4).iter().map(|p| p[0]).collect();
+        assert_eq!(got, [0.0, 3.0, 6.0, 9.0]);
     }
 
     #[test]
@@ -349,8 +487,8 @@ mod tests {
             .into_iter()
             .filter(|p| p[2] == 0.0)
             .collect();
-        let d = downsample(&floor, 0.05);
-        let o = options(0.05);
+        let d = sample(&floor, 2_000);
+        let o = options();
         assert_eq!(
             register(&d, &d, Rigid::identity(), &o),
             Err(IcpError::Degenerate)

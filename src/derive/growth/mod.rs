@@ -19,7 +19,9 @@ pub mod traits;
 pub mod voxels;
 
 pub use compute::{GrowthError, SiteGrowth, TimestepMetrics};
-pub use params::{Align, Change, GrowthParams, ParamError, DEFAULT_TILE_POINTS};
+pub use params::{
+    Align, Change, GrowthParams, ParamError, DEFAULT_ALIGN_POINTS, DEFAULT_TILE_POINTS,
+};
 
 use super::{DeriveError, DeriveReport, Result};
 use crate::archive::Txn;

@@ -59,6 +59,12 @@ fn default_max_depth() -> f64 {
 fn default_voxel() -> f64 {
     0.01
 }
+/// About a second of ICP on 2 cores in a release build; a plant pot's static region at a
+/// scanner's millimetre spacing holds fewer.
+pub const DEFAULT_ALIGN_POINTS: usize = 200_000;
+fn default_align_points() -> usize {
+    DEFAULT_ALIGN_POINTS
+}
 fn default_cell() -> f64 {
     0.05
 }
@@ -101,6 +107,10 @@ pub struct GrowthParams {
     /// Pots, floor, targets: what does not grow (first timestep's frame).
     #[serde(default, deserialize_with = "parse_box", serialize_with = "show_box")]
     pub static_region: Option<BoundingBox>,
+    /// Most points of the static region ICP registers, of each timestep (an even stride
+    /// through more; never a grid).
+    #[serde(default = "default_align_points")]
+    pub align_points: usize,
     /// Only points inside (aligned frame).
     #[serde(default, deserialize_with = "parse_box", serialize_with = "show_box")]
     pub crop: Option<BoundingBox>,
@@ -132,8 +142,8 @@ pub struct GrowthParams {
         skip_serializing_if = "Option::is_none"
     )]
     pub core_spacing_m: Option<f64>,
-    /// The registration error M3C2's level of detection adds (m; None: the alignment's RMS
-    /// residuals of both timesteps in quadrature, or 0 without alignment).
+    /// The registration error M3C2's level of detection adds (m; None: the alignment
+    /// uncertainties of both timesteps in quadrature, or 0 without alignment).
     #[serde(
         default,
         rename = "registration_error",
@@ -175,6 +185,7 @@ impl GrowthParams {
             cell: default_cell(),
             align: Align::None,
             static_region: None,
+            align_points: default_align_points(),
             crop: None,
             occupied_above_m: default_occupied_above(),
             min_shoot_m: default_min_shoot(),
@@ -225,6 +236,15 @@ impl GrowthParams {
             return Err(ParamError {
                 option: "static-region",
                 message: "--align icp needs the static region to register on".into(),
+            });
+        }
+        if self.align_points < crate::derive::growth::icp::MIN_POINTS {
+            return Err(ParamError {
+                option: "align-points",
+                message: format!(
+                    "must be {} or more (ICP's fewest points)",
+                    crate::derive::growth::icp::MIN_POINTS
+                ),
             });
         }
         if self.tile_points == Some(0) {

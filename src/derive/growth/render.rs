@@ -55,7 +55,11 @@ pub struct HeightMap {
 pub struct Rendered {
     pub path: PathBuf,
     pub archive_version_read: u64,
+    /// Cells, timesteps or core points drawn.
     pub cells: usize,
+    /// What `render change` shows.
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub change: Option<crate::derive::growth::m3c2::render::ChangeCounts>,
 }
 
 fn quoted(s: &str) -> String {
@@ -165,6 +169,60 @@ fn map_ranges(
 
 type Fill<'a> = &'a dyn Fn(&MapCell) -> RGBColor;
 
+/// A plan view: x and y in metres.
+pub(crate) type Plan<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    plotters::coord::cartesian::Cartesian2d<
+        plotters::coord::types::RangedCoordf64,
+        plotters::coord::types::RangedCoordf64,
+    >,
+>;
+type DrawResult<T> = Result<T, Box<dyn std::error::Error>>;
+
+/// The plan view of `plot` over `xr` × `yr` (m), titled, its axes labelled.
+pub(crate) fn plan_view<'a, 'b>(
+    plot: &'a DrawingArea<BitMapBackend<'b>, plotters::coord::Shift>,
+    title: &str,
+    title_px: u32,
+    xr: std::ops::Range<f64>,
+    yr: std::ops::Range<f64>,
+) -> DrawResult<Plan<'a, 'b>> {
+    let mut c = ChartBuilder::on(plot)
+        .caption(title, ("sans-serif", title_px))
+        .margin(14)
+        .x_label_area_size(44)
+        .y_label_area_size(60)
+        .build_cartesian_2d(xr, yr)?;
+    c.configure_mesh()
+        .disable_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style(("sans-serif", 15))
+        .draw()?;
+    Ok(c)
+}
+
+/// A scale bar of a round length in the plan view's lower left.
+pub(crate) fn scale_bar(c: &mut Plan<'_, '_>) -> DrawResult<()> {
+    let (xr, yr) = (c.x_range(), c.y_range());
+    let bar = scale_bar_m(xr.end - xr.start);
+    let (bx, by) = (
+        xr.start + 0.04 * (xr.end - xr.start),
+        yr.start + 0.04 * (yr.end - yr.start),
+    );
+    c.draw_series(std::iter::once(Rectangle::new(
+        [(bx, by), (bx + bar, by + 0.008 * (yr.end - yr.start))],
+        BLACK.filled(),
+    )))?;
+    c.draw_series(std::iter::once(Text::new(
+        format!("{bar} m"),
+        (bx, by + 0.05 * (yr.end - yr.start)),
+        ("sans-serif", 16),
+    )))?;
+    Ok(())
+}
+
 /// Draws cells coloured by `fill` with axes in metres, a scale bar, and `legend` on the
 /// right; the plot area is about 760 × 700 pixels.
 fn draw_map(
@@ -185,38 +243,13 @@ fn draw_map(
         let root = BitMapBackend::with_buffer(buf, MAP_SIZE).into_drawing_area();
         root.fill(&WHITE)?;
         let (plot, side) = root.split_horizontally(850);
-        let mut c = ChartBuilder::on(&plot)
-            .caption(title, ("sans-serif", 22))
-            .margin(14)
-            .x_label_area_size(44)
-            .y_label_area_size(60)
-            .build_cartesian_2d(xr.clone(), yr.clone())?;
-        c.configure_mesh()
-            .disable_mesh()
-            .x_desc("x (m)")
-            .y_desc("y (m)")
-            .label_style(("sans-serif", 15))
-            .draw()?;
+        let mut c = plan_view(&plot, title, 22, xr, yr).map_err(|e| e.to_string())?;
         let s = map.cell_m;
         c.draw_series(map.cells.iter().map(|cell| {
             let (x, y) = (cell.x as f64 * s, cell.y as f64 * s);
             Rectangle::new([(x, y), (x + s, y + s)], fill(cell).filled())
         }))?;
-        // Scale bar, lower left.
-        let bar = scale_bar_m(xr.end - xr.start);
-        let (bx, by) = (
-            xr.start + 0.04 * (xr.end - xr.start),
-            yr.start + 0.04 * (yr.end - yr.start),
-        );
-        c.draw_series(std::iter::once(Rectangle::new(
-            [(bx, by), (bx + bar, by + 0.008 * (yr.end - yr.start))],
-            BLACK.filled(),
-        )))?;
-        c.draw_series(std::iter::once(Text::new(
-            format!("{bar} m"),
-            (bx, by + 0.05 * (yr.end - yr.start)),
-            ("sans-serif", 16),
-        )))?;
+        scale_bar(&mut c).map_err(|e| e.to_string())?;
         legend(&side).map_err(|e| e.to_string())?;
         Ok(())
     })
@@ -359,6 +392,8 @@ pub struct TimelinePoint {
     pub lost_volume_m3: Option<f64>,
     pub c2c_mean_m: Option<f64>,
     pub c2c_p95_m: Option<f64>,
+    /// Share of M3C2's core points whose change is significant.
+    pub m3c2_significant_share: Option<f64>,
 }
 
 /// The site's rows of `growth_metrics`, in timestep order.
@@ -367,7 +402,7 @@ pub async fn timeline(snapshot: &Snapshot, site: &str) -> Result<Vec<TimelinePoi
         snapshot,
         &format!(
             "SELECT timestep, occupied_volume_m3, hull_volume_m3, max_height_m, grown_volume_m3, \
-             lost_volume_m3, c2c_mean_m, c2c_p95_m FROM growth_metrics WHERE site = '{}' ORDER BY timestep",
+             lost_volume_m3, c2c_mean_m, c2c_p95_m, m3c2_significant_share FROM growth_metrics WHERE site = '{}' ORDER BY timestep",
             quoted(site)
         ),
     )
@@ -382,7 +417,7 @@ pub async fn timeline(snapshot: &Snapshot, site: &str) -> Result<Vec<TimelinePoi
     let read = |e: polars::error::PolarsError| RenderError::Read(e.to_string());
     let ts = int_values(&df, "timestep").map_err(read)?;
     let f = |n: &str| float_values(&df, n).map_err(read);
-    let (occ, hull, height, grown, lost, mean, p95) = (
+    let (occ, hull, height, grown, lost, mean, p95, share) = (
         f("occupied_volume_m3")?,
         f("hull_volume_m3")?,
         f("max_height_m")?,
@@ -390,6 +425,7 @@ pub async fn timeline(snapshot: &Snapshot, site: &str) -> Result<Vec<TimelinePoi
         f("lost_volume_m3")?,
         f("c2c_mean_m")?,
         f("c2c_p95_m")?,
+        f("m3c2_significant_share")?,
     );
     Ok((0..ts.len())
         .map(|i| TimelinePoint {
@@ -401,6 +437,7 @@ pub async fn timeline(snapshot: &Snapshot, site: &str) -> Result<Vec<TimelinePoi
             lost_volume_m3: lost[i],
             c2c_mean_m: mean[i],
             c2c_p95_m: p95[i],
+            m3c2_significant_share: share[i],
         })
         .collect())
 }
@@ -449,6 +486,11 @@ pub fn render_timeline(
                 ("C2C p95 (mm)", RGBColor(140, 60, 160), &|p| {
                     p.c2c_p95_m.map(|v| v * 1000.0)
                 }),
+                (
+                    "M3C2 significant (% of core points)",
+                    RGBColor(20, 150, 150),
+                    &|p| p.m3c2_significant_share.map(|v| v * 100.0),
+                ),
             ],
         ),
     ];

@@ -117,6 +117,22 @@ pub fn metrics_batch(
                 .map(|c| c.summary.receded as f64 * c.spacing_m.powi(2))
         }),
         f(&|t| t.m3c2.as_ref().map(|c| c.registration_error_m)),
+        Arc::new(
+            m.iter()
+                .map(|t| t.alignment.map(|a| a.points as i64))
+                .collect::<Int64Array>(),
+        ),
+        Arc::new(
+            m.iter()
+                .map(|t| t.alignment.map(|a| a.pairs as i64))
+                .collect::<Int64Array>(),
+        ),
+        f(&|t| t.align_uncertainty_m),
+        f(&|t| {
+            let u = t.alignment?.uncertainty?;
+            Some(u.sigmas().0.to_degrees())
+        }),
+        f(&|t| Some(t.alignment?.uncertainty?.sigmas().1)),
     ];
     RecordBatch::try_new(schema, columns)
 }
@@ -297,10 +313,11 @@ pub fn kept_rows(batches: &[RecordBatch]) -> Rows<BTreeMap<i32, KeptRow>> {
             s("params_json")?,
             s("align_matrix_json")?,
         );
-        let rms = b
-            .column_by_name("align_rms_m")
-            .and_then(|c| c.as_any().downcast_ref::<Float64Array>())
-            .ok_or_else(|| arrow::error::ArrowError::SchemaError("no align_rms_m".into()))?;
+        // Rows of schema version 3 and older have none (and other parameters: they are
+        // derived again).
+        let uncertainty = b
+            .column_by_name("align_uncertainty_m")
+            .and_then(|c| c.as_any().downcast_ref::<Float64Array>());
         for i in 0..b.num_rows() {
             let text = |a: &StringArray| (!a.is_null(i)).then(|| a.value(i).to_string());
             out.insert(
@@ -310,7 +327,7 @@ pub fn kept_rows(batches: &[RecordBatch]) -> Rows<BTreeMap<i32, KeptRow>> {
                     previous_fingerprint: text(prev),
                     params_json: text(params).unwrap_or_default(),
                     transform: text(matrix).and_then(|m| matrix_from_json(&m)),
-                    rms_m: (!rms.is_null(i)).then(|| rms.value(i)),
+                    uncertainty_m: uncertainty.filter(|u| !u.is_null(i)).map(|u| u.value(i)),
                 },
             );
         }

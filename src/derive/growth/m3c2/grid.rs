@@ -7,7 +7,8 @@
 //! and scans the points of the occupied ones: each point is tested once, with the same exact
 //! test. Cells are ordered along a Morton curve, so neighbouring cells are near in memory.
 //! Most cells a cylinder reaches are empty, and a hash lookup of one misses the cache: a
-//! bitmap of occupied blocks of cells (small enough to stay in cache) answers those first.
+//! mask of the occupied cells of each block of 4 × 4 × 4 answers those first (and skips a
+//! whole layer of the cylinder whose blocks are empty).
 
 use rustc_hash::FxHashMap;
 
@@ -20,24 +21,26 @@ pub struct CellGrid {
     blocks: Blocks,
 }
 
-/// Which blocks of `side`³ cells hold a point, over the cells from the origin to the top.
+/// Which cells hold a point, by blocks of `side`³ cells over the cells from the origin to
+/// the top: per block a mask of its 4 × 4 × 4 cells (or, on a grid too large for that, of
+/// nothing finer than the block: all ones when it holds a point).
 struct Blocks {
     side: i32,
     /// Cells along each axis.
     cells: [i32; 3],
     /// Blocks along each axis.
     dims: [usize; 3],
-    bits: Vec<u64>,
+    masks: Vec<u64>,
 }
 
-/// The bitmap's size at most (bits): 8 MiB.
-const BLOCK_BITS: usize = 1 << 26;
+/// Blocks at most: 32 MiB of masks.
+const MAX_BLOCKS: usize = 1 << 22;
 
 impl Blocks {
     fn new(cells: [i32; 3]) -> Blocks {
         let mut side = 4i32;
         let dims = |side: i32| cells.map(|n| (n as usize).div_ceil(side as usize).max(1));
-        while dims(side).iter().product::<usize>() > BLOCK_BITS {
+        while dims(side).iter().product::<usize>() > MAX_BLOCKS {
             side *= 2;
         }
         let dims = dims(side);
@@ -45,21 +48,28 @@ impl Blocks {
             side,
             cells,
             dims,
-            bits: vec![0; dims.iter().product::<usize>().div_ceil(64)],
+            masks: vec![0; dims.iter().product::<usize>()],
         }
     }
 
-    fn bit(&self, cell: [i32; 3]) -> Option<usize> {
+    /// The block of `cell`, and the cell's bit in its mask.
+    #[inline]
+    fn at(&self, cell: [i32; 3]) -> Option<(usize, u64)> {
         if (0..3).any(|a| cell[a] < 0 || cell[a] >= self.cells[a]) {
             return None;
         }
         let b = cell.map(|c| (c / self.side) as usize);
-        Some((b[0] * self.dims[1] + b[1]) * self.dims[2] + b[2])
+        let bit = if self.side == 4 {
+            1 << ((cell[0] % 4) * 16 + (cell[1] % 4) * 4 + cell[2] % 4)
+        } else {
+            u64::MAX
+        };
+        Some(((b[0] * self.dims[1] + b[1]) * self.dims[2] + b[2], bit))
     }
 
     fn set(&mut self, cell: [i32; 3]) {
-        if let Some(i) = self.bit(cell) {
-            self.bits[i / 64] |= 1 << (i % 64);
+        if let Some((i, bit)) = self.at(cell) {
+            self.masks[i] |= bit;
         }
     }
 
@@ -75,18 +85,51 @@ impl Blocks {
         }
         range(0).any(|x| {
             range(1).any(|y| {
-                range(2).any(|z| {
-                    let i = (x * self.dims[1] + y) * self.dims[2] + z;
-                    self.bits[i / 64] & (1 << (i % 64)) != 0
-                })
+                range(2).any(|z| self.masks[(x * self.dims[1] + y) * self.dims[2] + z] != 0)
             })
         })
     }
 
+    /// Whether `cell` may hold a point (it does, unless the grid is too large for masks).
     #[inline]
     fn occupied(&self, cell: [i32; 3]) -> bool {
-        self.bit(cell)
-            .is_some_and(|i| self.bits[i / 64] & (1 << (i % 64)) != 0)
+        self.at(cell)
+            .is_some_and(|(i, bit)| self.masks[i] & bit != 0)
+    }
+}
+
+/// Positions along a cylinder's axis (m): their count, sum and sum of squares.
+#[derive(Debug, Default, Clone, Copy, PartialEq)]
+pub struct Sums {
+    pub n: f64,
+    pub t: f64,
+    pub t2: f64,
+}
+
+/// Moments of points about a centre: their count, the sums of their offsets and of the
+/// offsets' products (xx, xy, xz, yy, yz, zz).
+#[derive(Debug, Default, Clone, Copy, PartialEq)]
+pub struct Moments {
+    pub n: f64,
+    pub s1: [f64; 3],
+    pub s2: [f64; 6],
+}
+
+impl Moments {
+    /// Adds offset `d` with weight `w` (1, or 0 for a point outside).
+    #[inline]
+    pub fn add(&mut self, d: [f64; 3], w: f64) {
+        let [x, y, z] = d.map(|v| v * w);
+        self.n += w;
+        self.s1[0] += x;
+        self.s1[1] += y;
+        self.s1[2] += z;
+        self.s2[0] += x * d[0];
+        self.s2[1] += x * d[1];
+        self.s2[2] += x * d[2];
+        self.s2[3] += y * d[1];
+        self.s2[4] += y * d[2];
+        self.s2[5] += z * d[2];
     }
 }
 
@@ -181,23 +224,25 @@ impl CellGrid {
             .clamp(i32::MIN as f64, i32::MAX as f64) as i32
     }
 
+    /// The points of one cell (none for an empty one).
     #[inline]
-    fn scan(&self, cell: [i32; 3], f: &mut impl FnMut(&[f64; 3])) {
+    fn cell(&self, cell: [i32; 3]) -> &[[f64; 3]] {
         if !self.blocks.occupied(cell) {
-            return;
+            return &[];
         }
-        if let Some(&(start, end)) = self.cells.get(&cell) {
-            self.points[start as usize..end as usize]
-                .iter()
-                .for_each(&mut *f);
+        match self.cells.get(&cell) {
+            Some(&(start, end)) => &self.points[start as usize..end as usize],
+            None => &[],
         }
     }
 
-    /// `f` with every point strictly closer than `radius_m` to `c` (the k-d tree's test:
-    /// the squared distance, summed x, y, z, below the squared radius).
-    pub fn ball(&self, c: &[f64; 3], radius_m: f64, mut f: impl FnMut(&[f64; 3])) {
-        let g = self.cell_m;
+    /// The moments about `c` of the points strictly closer than `radius_m` to it (the k-d
+    /// tree's test: the squared distance, summed x, y, z, below the squared radius), summed
+    /// without a branch as in [`CellGrid::cylinder`].
+    pub fn ball(&self, c: &[f64; 3], radius_m: f64) -> Moments {
+        let mut m = Moments::default();
         let r2 = radius_m * radius_m;
+        let g = self.cell_m;
         let pad = radius_m + PAD * g;
         let lo = [0, 1, 2].map(|a| self.index(c[a] - pad, a));
         let hi = [0, 1, 2].map(|a| self.index(c[a] + pad, a));
@@ -217,29 +262,24 @@ impl CellGrid {
                     if gxy + gap(z, 2) > pad * pad {
                         continue;
                     }
-                    self.scan([x, y, z], &mut |q| {
-                        let d2 =
-                            (q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2) + (q[2] - c[2]).powi(2);
-                        if d2 < r2 {
-                            f(q)
-                        }
-                    });
+                    for q in self.cell([x, y, z]) {
+                        let d = [q[0] - c[0], q[1] - c[1], q[2] - c[2]];
+                        let w = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < r2) as u8 as f64;
+                        m.add(d, w);
+                    }
                 }
             }
         }
+        m
     }
 
-    /// `f` with the position along `axis` (a unit vector) of every point whose distance to
-    /// the axis through `c` is at most `radius_m` and whose position is strictly within
-    /// ±`reach_m`.
-    pub fn cylinder(
-        &self,
-        c: &[f64; 3],
-        axis: &[f64; 3],
-        radius_m: f64,
-        reach_m: f64,
-        mut f: impl FnMut(f64),
-    ) {
+    /// The positions along `axis` (a unit vector) of the points whose distance to the axis
+    /// through `c` is at most `radius_m` and whose position is strictly within ±`reach_m`:
+    /// their count, sum and sum of squares. Summed without a branch (a point inside adds
+    /// itself, one outside zeros): about half the points scanned are inside, and a branch on
+    /// that would mispredict about as often as not.
+    pub fn cylinder(&self, c: &[f64; 3], axis: &[f64; 3], radius_m: f64, reach_m: f64) -> Sums {
+        let mut sums = Sums::default();
         let g = self.cell_m;
         let r2 = radius_m * radius_m;
         // How far a point off the axis can be along each coordinate.
@@ -288,18 +328,20 @@ impl CellGrid {
                     if v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t > near * near {
                         continue;
                     }
-                    self.scan(cell, &mut |q| {
+                    for q in self.cell(cell) {
                         let v = [q[0] - c[0], q[1] - c[1], q[2] - c[2]];
                         let t = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2];
-                        if t.abs() < reach_m
-                            && v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t <= r2
-                        {
-                            f(t)
-                        }
-                    });
+                        let inside = (t.abs() < reach_m)
+                            & (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t <= r2);
+                        let w = inside as u8 as f64;
+                        sums.n += w;
+                        sums.t += w * t;
+                        sums.t2 += w * t * t;
+                    }
                 }
             }
         }
+        sums
     }
 }
 
@@ -313,6 +355,50 @@ mod tests {
         (0..n)
             .map(|_| [0, 1, 2].map(|_| rng.random_range(-0.05..0.05)))
             .collect()
+    }
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() <= 1e-12 * (1.0 + a.abs().max(b.abs()))
+    }
+
+    /// What a scan of every point finds.
+    fn brute(
+        points: &[[f64; 3]],
+        c: &[f64; 3],
+        axis: &[f64; 3],
+        radius: f64,
+        reach: f64,
+    ) -> (Moments, Sums) {
+        let (mut m, mut s) = (Moments::default(), Sums::default());
+        for q in points {
+            let d = [q[0] - c[0], q[1] - c[1], q[2] - c[2]];
+            if (q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2) + (q[2] - c[2]).powi(2)
+                < radius * radius
+            {
+                m.add(d, 1.0);
+            }
+            let t = d[0] * axis[0] + d[1] * axis[1] + d[2] * axis[2];
+            if t.abs() < reach && d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - t * t <= radius * radius
+            {
+                s.n += 1.0;
+                s.t += t;
+                s.t2 += t * t;
+            }
+        }
+        (m, s)
+    }
+
+    fn assert_same(got: (Moments, Sums), want: (Moments, Sums)) {
+        let (gm, gs) = got;
+        let (wm, ws) = want;
+        assert_eq!((gm.n, gs.n), (wm.n, ws.n));
+        assert!(close(gs.t, ws.t) && close(gs.t2, ws.t2), "{gs:?} {ws:?}");
+        for k in 0..3 {
+            assert!(close(gm.s1[k], wm.s1[k]), "{gm:?} {wm:?}");
+        }
+        for k in 0..6 {
+            assert!(close(gm.s2[k], wm.s2[k]), "{gm:?} {wm:?}");
+        }
     }
 
     #[test]
@@ -329,55 +415,42 @@ mod tests {
                 axis = axis.map(|v| v / norm);
                 let (radius, reach) =
                     (rng.random_range(0.001..0.02), rng.random_range(0.001..0.08));
-                let (mut balls, mut sticks) = (Vec::new(), Vec::new());
-                grid.ball(&c, radius, |q| balls.push(*q));
-                grid.cylinder(&c, &axis, radius, reach, |t| sticks.push(t));
-                let (mut want_balls, mut want_sticks) = (Vec::new(), Vec::new());
-                for q in &points {
-                    let d2 = (q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2) + (q[2] - c[2]).powi(2);
-                    if d2 < radius * radius {
-                        want_balls.push(*q);
-                    }
-                    let v = [q[0] - c[0], q[1] - c[1], q[2] - c[2]];
-                    let t = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2];
-                    if t.abs() < reach
-                        && v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t <= radius * radius
-                    {
-                        want_sticks.push(t);
-                    }
-                }
-                let key = |p: &[f64; 3]| p.map(f64::to_bits);
-                balls.sort_by_key(key);
-                want_balls.sort_by_key(key);
-                sticks.sort_by(f64::total_cmp);
-                want_sticks.sort_by(f64::total_cmp);
-                assert_eq!(balls, want_balls);
-                assert_eq!(sticks, want_sticks);
+                let got = (
+                    grid.ball(&c, radius),
+                    grid.cylinder(&c, &axis, radius, reach),
+                );
+                assert_same(got, brute(&points, &c, &axis, radius, reach));
             }
         }
         // Axis-aligned cylinders (one layer direction, zero spread across it).
         let grid = CellGrid::new(points.clone(), 0.005).unwrap();
         for axis in [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]] {
-            let mut n = 0;
-            grid.cylinder(&[0.0; 3], &axis, 0.01, 0.05, |_| n += 1);
-            let want = points
-                .iter()
-                .filter(|q| {
-                    let t = q[0] * axis[0] + q[1] * axis[1] + q[2] * axis[2];
-                    t.abs() < 0.05 && q[0] * q[0] + q[1] * q[1] + q[2] * q[2] - t * t <= 1e-4
-                })
-                .count();
-            assert_eq!(n, want);
-            assert!(n > 100);
+            let got = grid.cylinder(&[0.0; 3], &axis, 0.01, 0.05);
+            assert_eq!(got.n, brute(&points, &[0.0; 3], &axis, 0.01, 0.05).1.n);
+            assert!(got.n > 100.0);
+        }
+    }
+
+    #[test]
+    fn a_grid_too_large_for_cell_masks_still_finds_every_point() {
+        let mut points = cloud(9, 2_000);
+        points.push([50.0, 50.0, 50.0]);
+        let grid = CellGrid::new(points.clone(), 0.005).unwrap();
+        assert!(grid.blocks.side > 4);
+        let axis = [0.6, 0.0, 0.8];
+        for c in [[0.0; 3], [0.01, -0.02, 0.03], [50.0, 50.0, 49.99]] {
+            let got = (grid.ball(&c, 0.02), grid.cylinder(&c, &axis, 0.02, 0.05));
+            assert_same(got, brute(&points, &c, &axis, 0.02, 0.05));
         }
     }
 
     #[test]
     fn an_empty_grid_finds_nothing() {
         let grid = CellGrid::new(Vec::new(), 0.01).unwrap();
-        grid.ball(&[0.0; 3], 1.0, |_| panic!("nothing to find"));
-        grid.cylinder(&[0.0; 3], &[0.0, 0.0, 1.0], 1.0, 1.0, |_| {
-            panic!("nothing to find")
-        });
+        assert_eq!(grid.ball(&[0.0; 3], 1.0), Moments::default());
+        assert_eq!(
+            grid.cylinder(&[0.0; 3], &[0.0, 0.0, 1.0], 1.0, 1.0),
+            Sums::default()
+        );
     }
 }

@@ -29,10 +29,11 @@
 
 pub mod files;
 mod grid;
+pub mod render;
 pub mod tiles;
 
 use super::c2c::Reference;
-use grid::CellGrid;
+use grid::{CellGrid, Moments, Sums};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use serde::Serialize;
 
@@ -91,15 +92,19 @@ impl Epoch {
         Ok(Epoch { grid, tree })
     }
 
-    /// `f` with every point strictly closer than `radius_m` to `q`.
+    /// The moments about `q` of the points strictly closer than `radius_m` to it.
     #[inline]
-    fn within(&self, q: &[f64; 3], radius_m: f64, mut f: impl FnMut(&[f64; 3])) {
+    fn moments(&self, q: &[f64; 3], radius_m: f64) -> Moments {
         match &self.tree {
             Some(tree) if radius_m > BALL_CELLS * self.grid.cell_m() => {
-                let points = self.grid.points();
-                tree.within_items(q, radius_m, |i| f(&points[i]))
+                let (points, mut m) = (self.grid.points(), Moments::default());
+                tree.within_items(q, radius_m, |i| {
+                    let p = points[i];
+                    m.add([p[0] - q[0], p[1] - q[1], p[2] - q[2]], 1.0)
+                });
+                m
             }
-            _ => self.grid.ball(q, radius_m, f),
+            _ => self.grid.ball(q, radius_m),
         }
     }
 }
@@ -173,23 +178,22 @@ fn at(c: &[f64; 3], earlier: &Epoch, later: &Epoch, p: &M3c2Params) -> CoreChang
     };
     let one = cylinder(c, &n, earlier, p);
     let two = cylinder(c, &n, later, p);
-    let (spread1_m, spread2_m) = (one.spread(), two.spread());
-    let distance_m = if one.n == 0 || two.n == 0 {
+    let (spread1_m, spread2_m) = (spread(&one), spread(&two));
+    let distance_m = if one.n == 0.0 || two.n == 0.0 {
         f64::NAN
     } else {
-        two.mean - one.mean
+        two.t / two.n - one.t / one.n
     };
     let lod_m = Z95
-        * ((spread1_m.powi(2) / one.n as f64 + spread2_m.powi(2) / two.n as f64).sqrt()
-            + p.registration_error_m);
+        * ((spread1_m.powi(2) / one.n + spread2_m.powi(2) / two.n).sqrt() + p.registration_error_m);
     CoreChange {
         normal: n,
         distance_m,
         lod_m,
         spread1_m,
         spread2_m,
-        count1: one.n,
-        count2: two.n,
+        count1: one.n as u32,
+        count2: two.n as u32,
     }
 }
 
@@ -202,25 +206,11 @@ pub fn normal(c: &[f64; 3], epoch: &Epoch, p: &M3c2Params) -> Option<[f64; 3]> {
     let mut best: Option<(f64, Vector3<f64>)> = None;
     for &r in &p.normal_radii_m {
         // Sums about the core point: the products stay small, the covariance exact.
-        let (mut n, mut s1, mut s2) = (0u64, [0.0f64; 3], [0.0f64; 6]);
-        epoch.within(c, r, |q| {
-            let (x, y, z) = (q[0] - c[0], q[1] - c[1], q[2] - c[2]);
-            n += 1;
-            s1[0] += x;
-            s1[1] += y;
-            s1[2] += z;
-            s2[0] += x * x;
-            s2[1] += x * y;
-            s2[2] += x * z;
-            s2[3] += y * y;
-            s2[4] += y * z;
-            s2[5] += z * z;
-        });
+        let Moments { n: nf, s1, s2 } = epoch.moments(c, r);
         // Two points define no plane (their covariance's planarity is 0 but for rounding).
-        if n < 3 {
+        if nf < 3.0 {
             continue;
         }
-        let nf = n as f64;
         let (s1, mean) = (Vector3::from(s1), Vector3::from(s1) / nf);
         let sums = Matrix3::new(
             s2[0], s2[1], s2[2], s2[1], s2[3], s2[4], s2[2], s2[4], s2[5],
@@ -240,42 +230,22 @@ pub fn normal(c: &[f64; 3], epoch: &Epoch, p: &M3c2Params) -> Option<[f64; 3]> {
     best.map(|(_, e)| [e.x, e.y, e.z])
 }
 
-/// Points of one epoch in one cylinder, as positions along its axis.
-#[derive(Debug, Default)]
-struct Along {
-    n: u32,
-    mean: f64,
-    /// Sum of squared deviations from the mean (Welford).
-    m2: f64,
-}
-
-impl Along {
-    fn add(&mut self, t: f64) {
-        self.n += 1;
-        let d = t - self.mean;
-        self.mean += d / self.n as f64;
-        self.m2 += d * (t - self.mean);
-    }
-
-    /// Standard deviation (n − 1); NaN for fewer than 2 points, as py4dgeo's 0/0.
-    fn spread(&self) -> f64 {
-        if self.n < 2 {
-            f64::NAN
-        } else {
-            (self.m2 / (self.n - 1) as f64).sqrt()
-        }
+/// The standard deviation (n − 1) of a cylinder's positions; NaN for fewer than 2 points,
+/// as py4dgeo's 0/0. From the sums (positions are within ±depth of the core point, spreads
+/// rarely below a thousandth of that: about 10 of 16 digits remain).
+fn spread(s: &Sums) -> f64 {
+    if s.n < 2.0 {
+        f64::NAN
+    } else {
+        ((s.t2 - s.t * s.t / s.n).max(0.0) / (s.n - 1.0)).sqrt()
     }
 }
 
 /// The points of `epoch` in the cylinder through `c` along `axis`: within the cylinder
 /// radius of it, strictly within the maximum depth (at least the radius) along it.
-fn cylinder(c: &[f64; 3], axis: &[f64; 3], epoch: &Epoch, p: &M3c2Params) -> Along {
-    let mut along = Along::default();
+fn cylinder(c: &[f64; 3], axis: &[f64; 3], epoch: &Epoch, p: &M3c2Params) -> Sums {
     let reach = p.max_depth_m.max(p.cyl_radius_m);
-    epoch
-        .grid
-        .cylinder(c, axis, p.cyl_radius_m, reach, |t| along.add(t));
-    along
+    epoch.grid.cylinder(c, axis, p.cyl_radius_m, reach)
 }
 
 /// One core point per voxel of `spacing_m`: the point nearest the voxel's centre (the first
@@ -338,16 +308,17 @@ mod tests {
     /// The same sums by looking at every point.
     fn brute(c: &[f64; 3], n: &[f64; 3], pts: &[[f64; 3]], p: &M3c2Params) -> (u32, f64) {
         let reach = p.max_depth_m.max(p.cyl_radius_m);
-        let mut a = Along::default();
+        let (mut count, mut sum) = (0u32, 0.0);
         for q in pts {
             let v = [q[0] - c[0], q[1] - c[1], q[2] - c[2]];
             let t = v[0] * n[0] + v[1] * n[1] + v[2] * n[2];
             let radial = v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t;
             if t.abs() < reach && radial <= p.cyl_radius_m.powi(2) {
-                a.add(t);
+                count += 1;
+                sum += t;
             }
         }
-        (a.n, a.mean)
+        (count, sum / count as f64)
     }
 
     #[test]
@@ -455,12 +426,15 @@ mod tests {
         assert!(e.tree.is_some());
         for c in [[0.1, 0.1, 0.0], [0.02, 0.15, 0.001], [0.3, 0.3, 0.0]] {
             for r in [0.012, 0.05] {
-                let (mut by_tree, mut by_grid) = (Vec::new(), Vec::new());
-                e.within(&c, r, |q| by_tree.push(q.map(f64::to_bits)));
-                e.grid.ball(&c, r, |q| by_grid.push(q.map(f64::to_bits)));
-                by_tree.sort();
-                by_grid.sort();
-                assert_eq!(by_tree, by_grid);
+                let (by_tree, by_grid) = (e.moments(&c, r), e.grid.ball(&c, r));
+                assert_eq!(by_tree.n, by_grid.n);
+                let sums = |m: &Moments| [m.s1.to_vec(), m.s2.to_vec()].concat();
+                for (a, b) in sums(&by_tree).iter().zip(sums(&by_grid)) {
+                    assert!(
+                        (a - b).abs() < 1e-12 * (1.0 + a.abs()),
+                        "{by_tree:?} {by_grid:?}"
+                    );
+                }
             }
         }
     }
