@@ -487,7 +487,7 @@ pub fn render_timeline(
                     p.c2c_p95_m.map(|v| v * 1000.0)
                 }),
                 (
-                    "M3C2 significant (% of core points)",
+                    "M3C2 significant (% of core points with a LoD)",
                     RGBColor(20, 150, 150),
                     &|p| p.m3c2_significant_share.map(|v| v * 100.0),
                 ),
