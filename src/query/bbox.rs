@@ -58,6 +58,19 @@ impl std::str::FromStr for BoundingBox {
 }
 
 impl BoundingBox {
+    /// The 8 corners.
+    pub fn corners(&self) -> [[f64; 3]; 8] {
+        std::array::from_fn(|k| {
+            std::array::from_fn(|i| {
+                if k >> i & 1 == 1 {
+                    self.max[i]
+                } else {
+                    self.min[i]
+                }
+            })
+        })
+    }
+
     /// Whether `p` lies inside (bounds included).
     #[inline]
     pub fn contains(&self, p: [f64; 3]) -> bool {

@@ -51,17 +51,7 @@ impl Rigid {
 
     /// The axis-aligned box holding `b` moved by this transform (its 8 corners moved).
     pub fn apply_box(&self, b: &BoundingBox) -> BoundingBox {
-        let corners: Vec<[f64; 3]> = (0..8)
-            .map(|k| {
-                self.apply(std::array::from_fn(|i| {
-                    if k >> i & 1 == 1 {
-                        b.max[i]
-                    } else {
-                        b.min[i]
-                    }
-                }))
-            })
-            .collect();
+        let corners = b.corners().map(|c| self.apply(c));
         BoundingBox {
             min: std::array::from_fn(|i| corners.iter().map(|c| c[i]).fold(f64::MAX, f64::min)),
             max: std::array::from_fn(|i| corners.iter().map(|c| c[i]).fold(f64::MIN, f64::max)),

@@ -56,7 +56,7 @@ impl Alignment {
     /// the registration has none (an empty timestep).
     pub fn uncertainty_in(&self, bounds: Option<&BoundingBox>) -> Option<f64> {
         let u = self.uncertainty?;
-        Some(bounds.map_or(u.at(u.centre.into()), |b| u.at_most_in(b.min, b.max)))
+        Some(bounds.map_or(u.at(u.centre.into()), |b| u.at_most_in(b)))
     }
 }
 
@@ -106,17 +106,10 @@ impl Uncertainty {
 
     /// The largest [`Uncertainty::at`] over the corners of a box (aligned frame): for a
     /// rigid motion's linearised error, the farthest points of a box are its corners.
-    pub fn at_most_in(&self, min: [f64; 3], max: [f64; 3]) -> f64 {
-        (0..8)
-            .map(|k| {
-                self.at(std::array::from_fn(|i| {
-                    if k >> i & 1 == 1 {
-                        max[i]
-                    } else {
-                        min[i]
-                    }
-                }))
-            })
+    pub fn at_most_in(&self, b: &BoundingBox) -> f64 {
+        b.corners()
+            .into_iter()
+            .map(|q| self.at(q))
             .fold(0.0, f64::max)
     }
 }
@@ -431,7 +424,11 @@ mod tests {
         assert!(translation > 0.0 && translation < 0.0001, "{translation}");
         // Farther from the centre the same rotation moves points more.
         assert!(u.at([2.0, 2.0, 1.0]) > u.at(u.centre.into()));
-        assert!(u.at_most_in([-1.0; 3], [1.0; 3]) >= u.at([0.5, 0.5, 0.5]));
+        let b = BoundingBox {
+            min: [-1.0; 3],
+            max: [1.0; 3],
+        };
+        assert!(u.at_most_in(&b) >= u.at([0.5, 0.5, 0.5]));
     }
 
     /// Over independent scans, the errors of a far corner's displacement are about as large
