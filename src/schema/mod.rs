@@ -278,6 +278,11 @@ const EMBEDDED: &[(&str, &str)] = &[
         include_str!("../../schemas/growth_change.toml"),
     ),
     (
+        "skeletons.toml",
+        include_str!("../../schemas/skeletons.toml"),
+    ),
+    ("shoots.toml", include_str!("../../schemas/shoots.toml")),
+    (
         "growth_placements.toml",
         include_str!("../../schemas/growth_placements.toml"),
     ),

@@ -19,6 +19,8 @@ pub const CALIBRATION_RUNS: &str = "calibration_runs";
 pub const GROWTH_METRICS: &str = "growth_metrics";
 pub const HEIGHT_MAPS: &str = "height_maps";
 pub const GROWTH_CHANGE: &str = "growth_change";
+pub const SKELETONS: &str = "skeletons";
+pub const SHOOTS: &str = "shoots";
 pub const GROWTH_PLACEMENTS: &str = "growth_placements";
 
 /// Every table, in the order `florarch schema` lists them.
@@ -41,6 +43,8 @@ pub const ALL: &[&str] = &[
     GROWTH_METRICS,
     HEIGHT_MAPS,
     GROWTH_CHANGE,
+    SKELETONS,
+    SHOOTS,
     GROWTH_PLACEMENTS,
 ];
 

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 pub(crate) const STATIC: &str = "--static-region=-0.5,-0.5,-0.05:0.5,0.5,0.125";
 
-fn script() -> PathBuf {
+pub(crate) fn script() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/synth_growth.py")
 }
 
@@ -30,7 +30,7 @@ pub(crate) fn synth_site(
         .unwrap()
 }
 
-fn ingest_timesteps(dir: &Path, a: &Path, site: &str) {
+pub(crate) fn ingest_timesteps(dir: &Path, a: &Path, site: &str) {
     let mut k = 0;
     while dir.join(format!("t{k}")).is_dir() {
         let las = dir.join(format!("t{k}/plant.las")).display().to_string();

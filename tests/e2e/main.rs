@@ -39,6 +39,7 @@ mod s3_faults;
 mod scaleout;
 mod security;
 mod sensors;
+mod shoots;
 mod stems;
 mod vmc;
 mod vmc_calibrate;

@@ -3,14 +3,15 @@
 
 Usage:
   python synth_growth.py OUT [--seed 0] [--shoots 2,3,4] [--points 60000]
-                         [--motion RX,RY,RZ,TX,TY,TZ] [--pair T0.parquet,T1.parquet [--copies N]]
+                         [--motion RX,RY,RZ,TX,TY,TZ] [--grow] [--pair T0.parquet,T1.parquet [--copies N]]
 
 Timestep k (OUT/t{k}/plant.las) is a floor (0.8 x 0.8 m), a pot (cylinder r 0.1 m, 0.12 m
 high) and a target box on the floor (the static scene), and a plant: a vertical stem from the
 pot's top and `shoots[k]` side shoots (each tip a shoot; the stem's apex one more), sampled on
 their surfaces with Gaussian noise. Timestep k > 0 is the whole scene moved by the rigid motion
 --motion (degrees about x, y, z applied in that order, then mm) k times: what ICP on the static
-region must undo. --pair converts make_growth_pair.py's two Parquet files instead: OUT/t0 and
+region must undo. With --grow the shoots persist and grow from timestep to timestep (see
+growing_plant), and truth.json lists each shoot's id, length and tip. --pair converts make_growth_pair.py's two Parquet files instead: OUT/t0 and
 OUT/t1 hold them unchanged (with --copies N, N copies of each 3 m apart along x: a site of
 N trees, as the poplar recording's 8).
 
@@ -104,6 +105,34 @@ def plant(rng, shoots, n, noise):
     return pts, dict(tips=shoots + 1, first_fork_height_m=first_fork, longest_path_m=longest)
 
 
+def growing_plant(rng, k, born, n, noise):
+    """Timestep k of a plant whose shoots persist: shoot i (born at timestep born[i]) keeps its
+    height and azimuth (golden angle), starts 14 cm long, grows 4 cm and droops 2 degrees per timestep; the stem
+    grows 5 cm. Truth per shoot: id (0 the stem, i + 1 side shoot i), length from the stem's
+    axis, tip, the timestep first seen."""
+    base = np.array([0, 0, 0.12])
+    stem_len = 0.55 + 0.05 * k
+    pieces = [(base, np.array([0, 0, 1.0]), stem_len, 0.01)]
+    shoots = [dict(shoot_id=0, parent_id=None, length_m=stem_len, first_seen=0,
+                   tip=(base + [0, 0, stem_len]).tolist())]
+    heights = np.linspace(0.18, 0.36, max(len(born), 1))
+    for i, b in enumerate(born):
+        if b > k:
+            continue
+        az, tilt = np.deg2rad(137.5 * i + 20), np.deg2rad(50 + 2 * (k - b))
+        d = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
+        length, a = 0.14 + 0.04 * (k - b), base + np.array([0, 0, heights[i]])
+        pieces.append((a, d, length, 0.005))
+        shoots.append(dict(shoot_id=i + 1, parent_id=0, length_m=length, first_seen=int(b),
+                           tip=(a + length * d).tolist()))
+    area = np.array([p[2] * p[3] for p in pieces])
+    counts = np.maximum((n * area / area.sum()).astype(int), 1)
+    pts = np.vstack([cylinder(rng, a, d, L, r, c, noise) for (a, d, L, r), c in zip(pieces, counts)])
+    first = min((h for h, b in zip(heights, born) if b <= k), default=None)
+    return pts, dict(tips=len(shoots), first_fork_height_m=first,
+                     longest_path_m=stem_len, shoots=shoots)
+
+
 def rotation(deg):
     rx, ry, rz = np.deg2rad(deg)
     X = np.array([[1, 0, 0], [0, np.cos(rx), -np.sin(rx)], [0, np.sin(rx), np.cos(rx)]])
@@ -118,6 +147,8 @@ def main():
     ap.add_argument("--shoots", default="2,3,4"); ap.add_argument("--points", type=int, default=60000)
     ap.add_argument("--motion", default="0,0,0,0,0,0"); ap.add_argument("--noise", type=float, default=0.0003)
     ap.add_argument("--pair"); ap.add_argument("--copies", type=int, default=1)
+    ap.add_argument("--grow", action="store_true",
+                    help="shoots persist and grow: --shoots gives the count per timestep (non-decreasing)")
     a = ap.parse_args()
     if a.pair:
         import pyarrow.parquet as pq
@@ -132,9 +163,14 @@ def main():
     R1, t1 = rotation(m[:3]), np.array(m[3:]) / 1000.0
     truth = dict(seed=a.seed, timesteps=[])
     R, t = np.eye(3), np.zeros(3)
-    for k, shoots in enumerate(int(s) for s in a.shoots.split(",")):
+    counts = [int(s) for s in a.shoots.split(",")]
+    born = [next(k for k, c in enumerate(counts) if c > i) for i in range(max(counts))]
+    for k, shoots in enumerate(counts):
         scene = static_scene(rng, a.points // 3, a.noise)
-        p, info = plant(rng, shoots, a.points - len(scene), a.noise)
+        if a.grow:
+            p, info = growing_plant(rng, k, born, a.points - len(scene), a.noise)
+        else:
+            p, info = plant(rng, shoots, a.points - len(scene), a.noise)
         pts = np.vstack([scene, p]) @ R.T + t                          # scanned in frame k
         write_las(os.path.join(a.out, f"t{k}", "plant.las"), pts)
         inv = np.eye(4); inv[:3, :3] = R.T; inv[:3, 3] = -R.T @ t       # back to timestep 0

@@ -7,7 +7,8 @@ use super::cloud::{Cloud, CloudError, Rigid};
 use super::icp::{self, Alignment, IcpOptions};
 use super::m3c2::{self, files::ChangeSummary, CoreChange};
 use super::params::{Align, GrowthParams};
-use super::traits::{self, PlantTraits};
+use super::shoots::{self, Shoot};
+use super::traits::{self, PlantTraits, Structure};
 use super::voxels::{Accumulator, Cell, OutOfGrid, VoxelGrid, VoxelSet};
 use crate::archive::snapshot::TableFiles;
 use crate::query::bbox::BoundingBox;
@@ -58,6 +59,8 @@ pub struct KeptRow {
     pub transform: Option<Rigid>,
     /// The alignment's uncertainty over the timestep (m).
     pub uncertainty_m: Option<f64>,
+    /// Whether the structure defined traits (and so shoots).
+    pub traits_defined: bool,
 }
 
 /// The metrics of one timestep.
@@ -76,6 +79,10 @@ pub struct TimestepMetrics {
     pub c2c: Option<Summary>,
     pub m3c2: Option<M3c2Change>,
     pub traits: Option<PlantTraits>,
+    /// The plant's skeleton and why traits are missing, when they are.
+    pub structure: Option<Structure>,
+    /// Its shoots, when it defines traits (the main shoot first).
+    pub shoots: Vec<Shoot>,
     pub alignment: Option<Alignment>,
     /// The standard deviation of the alignment's displacement at the farthest corner of the
     /// timestep's aligned bounds (m); 0 for the reference timestep.
@@ -368,6 +375,7 @@ pub fn compute(
         });
         let above_z = p.static_region.map(|r| r.max[2]);
         let has = occ.points > 0;
+        let structure = traits::structure(&grid, &occ.voxels, above_z, p.min_shoot_m);
         let metrics = TimestepMetrics {
             timestep: t,
             points: occ.points,
@@ -383,7 +391,13 @@ pub fn compute(
             change_voxels,
             c2c,
             m3c2,
-            traits: traits::traits(&grid, &occ.voxels, above_z, p.min_shoot_m),
+            traits: structure.as_ref().and_then(|s| s.traits),
+            shoots: structure
+                .as_ref()
+                .filter(|s| s.traits.is_some())
+                .map(|s| shoots::shoots(&s.skeleton))
+                .unwrap_or_default(),
+            structure,
             alignment: transforms[i],
             align_uncertainty_m: uncertainties[i],
             points_fingerprint: steps[i].fingerprint.clone(),

@@ -15,6 +15,8 @@ pub mod m3c2;
 mod params;
 pub mod render;
 mod rows;
+pub mod shoots;
+pub mod skeleton;
 pub mod traits;
 pub mod voxels;
 
@@ -97,9 +99,12 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
     let metrics_schema = txn.schemas().get(tables::GROWTH_METRICS)?.arrow_schema();
     let maps_schema = txn.schemas().get(tables::HEIGHT_MAPS)?.arrow_schema();
     let change_schema = txn.schemas().get(tables::GROWTH_CHANGE)?.arrow_schema();
+    let skeleton_schema = txn.schemas().get(tables::SKELETONS)?.arrow_schema();
+    let shoots_schema = txn.schemas().get(tables::SHOOTS)?.arrow_schema();
     let old_metrics_plan = txn.scan_plan(tables::GROWTH_METRICS).await?;
     let old_maps_plan = txn.scan_plan(tables::HEIGHT_MAPS).await?;
     let old_change_plan = txn.scan_plan(tables::GROWTH_CHANGE).await?;
+    let old_skeleton_plan = txn.scan_plan(tables::SKELETONS).await?;
     let site = p.site.clone();
     let params = p.clone();
     let threads = crate::util::cores();
@@ -107,7 +112,7 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
         derivation: "growth",
         message,
     };
-    let (metrics, maps, change, computed, kept) = tokio::task::spawn_blocking(move || {
+    let (tables_out, computed, kept) = tokio::task::spawn_blocking(move || {
         let old = rows::read_partition(&old_metrics_plan, metrics_schema.clone(), ("site", &site))
             .map_err(read_err)?;
         let kept_rows = rows::kept_rows(&old).map_err(|e| read_err(e.to_string()))?;
@@ -126,6 +131,8 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
         };
         let mut maps = kept_of(&old_maps_plan, &maps_schema)?;
         let mut change = kept_of(&old_change_plan, &change_schema)?;
+        let mut skeletons = kept_of(&old_skeleton_plan, &skeleton_schema)?;
+        let shoot_rows = site_shoots(&params, &g, &kept_rows, &skeletons).map_err(arrow_err)?;
         metrics.push(
             rows::metrics_batch(metrics_schema, &site, &params, &g.computed, version_read)
                 .map_err(arrow_err)?,
@@ -138,28 +145,34 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
             rows::change_batch(change_schema, &site, &g.computed, version_read)
                 .map_err(arrow_err)?,
         );
-        Ok::<_, DeriveError>((metrics, maps, change, g.computed.len(), g.kept.len()))
+        skeletons.push(
+            rows::skeleton_batch(skeleton_schema, &site, &g.computed, version_read)
+                .map_err(arrow_err)?,
+        );
+        let shoots = vec![
+            rows::shoots_batch(shoots_schema, &site, &shoot_rows, version_read)
+                .map_err(arrow_err)?,
+        ];
+        let tables_out = [
+            (tables::GROWTH_METRICS, metrics),
+            (tables::HEIGHT_MAPS, maps),
+            (tables::GROWTH_CHANGE, change),
+            (tables::SKELETONS, skeletons),
+            (tables::SHOOTS, shoots),
+        ];
+        Ok::<_, DeriveError>((tables_out, g.computed.len(), g.kept.len()))
     })
     .await
     .map_err(|e| read_err(format!("the growth worker failed: {e}")))??;
     let mut report_rows = std::collections::BTreeMap::new();
     if computed > 0 {
         let part = ("site", p.site.as_str());
-        report_rows.insert(
-            tables::GROWTH_METRICS.to_string(),
-            txn.replace_partition(tables::GROWTH_METRICS, part, metrics)
-                .await?,
-        );
-        report_rows.insert(
-            tables::HEIGHT_MAPS.to_string(),
-            txn.replace_partition(tables::HEIGHT_MAPS, part, maps)
-                .await?,
-        );
-        report_rows.insert(
-            tables::GROWTH_CHANGE.to_string(),
-            txn.replace_partition(tables::GROWTH_CHANGE, part, change)
-                .await?,
-        );
+        for (table, batches) in tables_out {
+            report_rows.insert(
+                table.to_string(),
+                txn.replace_partition(table, part, batches).await?,
+            );
+        }
     }
     Ok(DeriveReport {
         derivation: "growth".into(),
@@ -169,6 +182,31 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
         timesteps_computed: Some(computed),
         timesteps_kept: Some(kept),
     })
+}
+
+/// The shoots of a site through all its timesteps: the skeletons computed now and those kept
+/// (read back from their rows), of the timesteps whose structure defines traits.
+fn site_shoots(
+    p: &GrowthParams,
+    g: &SiteGrowth,
+    kept_rows: &std::collections::BTreeMap<i32, compute::KeptRow>,
+    kept_skeletons: &[arrow::array::RecordBatch],
+) -> std::result::Result<Vec<shoots::ShootRow>, arrow::error::ArrowError> {
+    let level_m = f64::from(traits::LEVEL_VOXELS) * p.voxel;
+    let mut steps: Vec<(i32, Vec<shoots::Shoot>)> = g
+        .computed
+        .iter()
+        .filter(|t| t.traits.is_some())
+        .map(|t| (t.timestep, t.shoots.clone()))
+        .collect();
+    for (t, nodes) in rows::skeleton_nodes(kept_skeletons)? {
+        if g.kept.contains(&t) && kept_rows.get(&t).is_some_and(|k| k.traits_defined) {
+            let sk = skeleton::Skeleton::from_nodes(nodes, level_m);
+            steps.push((t, shoots::shoots(&sk)));
+        }
+    }
+    steps.sort_by_key(|s| s.0);
+    Ok(shoots::track(&steps, shoots::match_m(level_m)))
 }
 
 /// Runs a small polars read off the async runtime.

@@ -157,6 +157,10 @@ pub struct GrowthParams {
 /// timestep in one tree peaked at 1.6 GiB (23 s), in tiles of 12 M at 1.1 GiB (25-28 s).
 pub const DEFAULT_TILE_POINTS: u64 = 12_000_000;
 
+/// What `derive growth` computes, numbered: rows derived by an older one are derived again
+/// (5: skeletons, shoots and traits_note).
+const DERIVATION: u32 = 5;
+
 /// A length option that must be finite and above 0.
 pub(crate) fn positive(option: &'static str, v: f64) -> Result<(), ParamError> {
     if v.is_finite() && v > 0.0 {
@@ -262,6 +266,8 @@ impl GrowthParams {
         v.as_object_mut().map(|o| {
             o.remove("site");
             o.remove("tile_points");
+            // What the derivation computes: rows of an older one are derived again.
+            o.insert("derivation".into(), DERIVATION.into());
             o.insert(
                 "align_reference".into(),
                 reference_fingerprint.map(String::from).into(),

@@ -3,6 +3,8 @@
 
 use super::cloud::Rigid;
 use super::compute::{KeptRow, TimestepMetrics};
+use super::shoots::ShootRow;
+use super::skeleton::Node;
 use crate::archive::snapshot::TableFiles;
 use arrow::array::{
     Array, ArrayRef, BooleanArray, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,
@@ -133,6 +135,16 @@ pub fn metrics_batch(
             Some(u.sigmas().0.to_degrees())
         }),
         f(&|t| Some(t.alignment?.uncertainty?.sigmas().1)),
+        Arc::new(
+            m.iter()
+                .map(|t| t.structure.as_ref().and_then(|s| s.note.as_deref()))
+                .collect::<StringArray>(),
+        ),
+        Arc::new(
+            m.iter()
+                .map(|t| t.traits.map(|_| t.shoots.len() as i32))
+                .collect::<Int32Array>(),
+        ),
     ];
     RecordBatch::try_new(schema, columns)
 }
@@ -159,6 +171,157 @@ pub fn change_batch(
     ];
     columns.extend(super::m3c2::files::change_columns(&core, &changes));
     columns.push(Arc::new(Int64Array::from(vec![version_read as i64; n])));
+    RecordBatch::try_new(schema, columns)
+}
+
+/// The `skeletons` rows of the computed timesteps.
+pub fn skeleton_batch(
+    schema: SchemaRef,
+    site: &str,
+    m: &[TimestepMetrics],
+    version_read: u64,
+) -> Rows<RecordBatch> {
+    let nodes = || {
+        m.iter().flat_map(|t| {
+            t.structure
+                .iter()
+                .flat_map(move |s| s.skeleton.nodes.iter().enumerate().map(move |n| (t, n)))
+        })
+    };
+    let n = nodes().count();
+    let f = |g: &dyn Fn(&Node) -> f64| -> ArrayRef {
+        Arc::new(nodes().map(|(_, (_, x))| g(x)).collect::<Float64Array>())
+    };
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from(vec![site; n])),
+        Arc::new(nodes().map(|(t, _)| t.timestep).collect::<Int32Array>()),
+        Arc::new(nodes().map(|(_, (i, _))| i as i32).collect::<Int32Array>()),
+        Arc::new(
+            nodes()
+                .map(|(_, (_, x))| x.parent.map(|p| p as i32))
+                .collect::<Int32Array>(),
+        ),
+        f(&|x| x.xyz[0]),
+        f(&|x| x.xyz[1]),
+        f(&|x| x.xyz[2]),
+        f(&|x| x.radius_m),
+        Arc::new(
+            nodes()
+                .map(|(_, (_, x))| x.level as i32)
+                .collect::<Int32Array>(),
+        ),
+        Arc::new(
+            nodes()
+                .map(|(_, (_, x))| x.voxels as i32)
+                .collect::<Int32Array>(),
+        ),
+        f(&|x| x.far[0]),
+        f(&|x| x.far[1]),
+        f(&|x| x.far[2]),
+        f(&|x| x.far_m),
+        f(&|x| x.low_z_m),
+        Arc::new(Int64Array::from(vec![version_read as i64; n])),
+    ];
+    RecordBatch::try_new(schema, columns)
+}
+
+/// The nodes of the `skeletons` rows, by timestep (rows of a timestep in node order).
+pub fn skeleton_nodes(batches: &[RecordBatch]) -> Rows<BTreeMap<i32, Vec<Node>>> {
+    let mut out: BTreeMap<i32, Vec<(i32, Node)>> = BTreeMap::new();
+    for b in batches {
+        let ts = timestep_column(b)?;
+        let i32s = |name: &str| -> Rows<&Int32Array> {
+            b.column_by_name(name)
+                .and_then(|c| c.as_any().downcast_ref::<Int32Array>())
+                .ok_or_else(|| arrow::error::ArrowError::SchemaError(format!("no {name}")))
+        };
+        let f64s = |name: &str| -> Rows<&Float64Array> {
+            b.column_by_name(name)
+                .and_then(|c| c.as_any().downcast_ref::<Float64Array>())
+                .ok_or_else(|| arrow::error::ArrowError::SchemaError(format!("no {name}")))
+        };
+        let (node, parent, level, voxels) = (
+            i32s("node")?,
+            i32s("parent_node")?,
+            i32s("level")?,
+            i32s("voxels")?,
+        );
+        let g: Vec<&Float64Array> = [
+            "x_m",
+            "y_m",
+            "z_m",
+            "radius_m",
+            "far_x_m",
+            "far_y_m",
+            "far_z_m",
+            "far_path_m",
+            "low_z_m",
+        ]
+        .iter()
+        .map(|c| f64s(c))
+        .collect::<Rows<_>>()?;
+        for i in 0..b.num_rows() {
+            let v = |k: usize| g[k].value(i);
+            out.entry(ts.value(i)).or_default().push((
+                node.value(i),
+                Node {
+                    parent: (!parent.is_null(i)).then(|| parent.value(i) as u32),
+                    xyz: [v(0), v(1), v(2)],
+                    radius_m: v(3),
+                    level: level.value(i) as u32,
+                    voxels: voxels.value(i) as u32,
+                    far: [v(4), v(5), v(6)],
+                    far_m: v(7),
+                    low_z_m: v(8),
+                },
+            ));
+        }
+    }
+    Ok(out
+        .into_iter()
+        .map(|(t, mut nodes)| {
+            nodes.sort_by_key(|n| n.0);
+            (t, nodes.into_iter().map(|n| n.1).collect())
+        })
+        .collect())
+}
+
+/// The `shoots` rows of a site.
+pub fn shoots_batch(
+    schema: SchemaRef,
+    site: &str,
+    rows: &[ShootRow],
+    version_read: u64,
+) -> Rows<RecordBatch> {
+    let n = rows.len();
+    let tip = |k: usize| -> ArrayRef {
+        Arc::new(rows.iter().map(|r| r.tip[k]).collect::<Float64Array>())
+    };
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from(vec![site; n])),
+        Arc::new(rows.iter().map(|r| r.timestep).collect::<Int32Array>()),
+        Arc::new(
+            rows.iter()
+                .map(|r| r.shoot_id as i32)
+                .collect::<Int32Array>(),
+        ),
+        Arc::new(
+            rows.iter()
+                .map(|r| r.parent_id.map(|p| p as i32))
+                .collect::<Int32Array>(),
+        ),
+        Arc::new(
+            rows.iter()
+                .map(|r| Some(r.status.name()))
+                .collect::<StringArray>(),
+        ),
+        Arc::new(rows.iter().map(|r| r.length_m).collect::<Float64Array>()),
+        tip(0),
+        tip(1),
+        tip(2),
+        Arc::new(rows.iter().map(|r| r.first_seen).collect::<Int32Array>()),
+        Arc::new(Int64Array::from(vec![version_read as i64; n])),
+    ];
     RecordBatch::try_new(schema, columns)
 }
 
@@ -318,6 +481,9 @@ pub fn kept_rows(batches: &[RecordBatch]) -> Rows<BTreeMap<i32, KeptRow>> {
         let uncertainty = b
             .column_by_name("align_uncertainty_m")
             .and_then(|c| c.as_any().downcast_ref::<Float64Array>());
+        let tips = b
+            .column_by_name("tips")
+            .and_then(|c| c.as_any().downcast_ref::<Int32Array>());
         for i in 0..b.num_rows() {
             let text = |a: &StringArray| (!a.is_null(i)).then(|| a.value(i).to_string());
             out.insert(
@@ -328,6 +494,7 @@ pub fn kept_rows(batches: &[RecordBatch]) -> Rows<BTreeMap<i32, KeptRow>> {
                     params_json: text(params).unwrap_or_default(),
                     transform: text(matrix).and_then(|m| matrix_from_json(&m)),
                     uncertainty_m: uncertainty.filter(|u| !u.is_null(i)).map(|u| u.value(i)),
+                    traits_defined: tips.is_some_and(|t| !t.is_null(i)),
                 },
             );
         }

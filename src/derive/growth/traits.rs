@@ -1,17 +1,28 @@
-//! Plant traits from the voxels of one timestep: tips, main-stem length and the height of the
-//! first branching.
+//! Plant traits from the skeleton of one timestep: tips, main-stem length and the height of
+//! the first branching — or, where the structure does not define them, none and the reason.
 //!
-//! The plant is the largest 26-connected component of the occupied voxels (above the static
-//! region when one is given); its root is its lowest voxel. Geodesic distances from the root
-//! (Dijkstra over voxel centres) are cut into levels a few voxels thick; the connected parts
-//! of each level are the nodes of a skeleton tree, each attached to the part of the level
-//! below it touches (the level-set skeleton of Verroust and Lazarus). A branch shorter than
-//! `min_shoot_m` beyond its fork is surface noise and is not a shoot.
+//! A trait is reported only when the skeleton it comes from does not depend on the scale it
+//! was taken at: the skeleton is built at levels of [`LEVEL_VOXELS`] and again at each of
+//! [`CHECK_LEVEL_VOXELS`] voxels, and every tip one of them finds reaching at least
+//! [`FIRM_REACH`] times min_shoot beyond its fork must be found by all (within the shoots'
+//! match distance). A branching plant sampled
+//! well gives the same tree at both; an amorphous canopy, or a surface sampled so sparsely
+//! that voxel paths wander through it, gives counts that jump with the scale (the bonsai
+//! fixture's 10, 19, 9, 17). Its nodes must be cross-sections of shoots: at most
+//! [`MAX_WIDE_SHARE`] of its voxels may lie in nodes wider than a level is deep (a canopy's
+//! surface cut by levels gives wide arcs). And the plant must be one piece: its largest
+//! connected part must hold most of the voxels above the static region.
 
+use super::skeleton::{self, Skeleton};
 use super::voxels::{VoxelGrid, VoxelSet};
 use serde::Serialize;
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
+
+/// The level thickness of the skeleton (voxels).
+pub const LEVEL_VOXELS: u32 = 3;
+/// The other scales the skeleton must agree at.
+pub const CHECK_LEVEL_VOXELS: [u32; 2] = [4, 5];
+/// The least share of the voxels above the static region the plant's component must hold.
+pub const MIN_PLANT_SHARE: f64 = 0.8;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PlantTraits {
@@ -23,191 +34,117 @@ pub struct PlantTraits {
     pub plant_voxels: u64,
 }
 
-/// The traits of the voxels `set` of `grid` whose centres lie above `above_z` (all if None).
-pub fn traits(
+/// A timestep's skeleton and what it defines.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Structure {
+    pub skeleton: Skeleton,
+    /// None when the structure does not define traits; `note` says why.
+    pub traits: Option<PlantTraits>,
+    pub note: Option<String>,
+}
+
+/// The skeleton and traits of the voxels `set` of `grid` above `above_z` (all if None); None
+/// when there is no voxel there.
+pub fn structure(
     grid: &VoxelGrid,
     set: &VoxelSet,
     above_z: Option<f64>,
     min_shoot_m: f64,
-) -> Option<PlantTraits> {
-    let keys: Vec<u64> = set
-        .0
-        .iter()
-        .copied()
-        .filter(|&k| above_z.is_none_or(|z| grid.centre(grid.unkey(k))[2] > z))
-        .collect();
-    if keys.is_empty() {
-        return None;
-    }
-    let plant = VoxelSet(keys);
-    let n = plant.len();
-    let offsets: Vec<[i64; 3]> = (0..27)
-        .map(|i| [i % 3 - 1, i / 3 % 3 - 1, i / 9 - 1])
-        .filter(|d| d != &[0, 0, 0])
-        .collect();
-    let neighbours = |i: usize, out: &mut Vec<(usize, f64)>| {
-        out.clear();
-        for d in &offsets {
-            if let Some(j) = VoxelGrid::neighbour(plant.0[i], *d).and_then(|k| plant.position(k)) {
-                let len = ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) as f64).sqrt();
-                out.push((j, len * grid.size_m));
-            }
+) -> Option<Structure> {
+    let sk = skeleton::skeleton(grid, set, above_z, LEVEL_VOXELS, min_shoot_m)?;
+    let share = sk.plant_voxels as f64 / sk.candidate_voxels as f64;
+    let note = if share < MIN_PLANT_SHARE {
+        Some(format!(
+            "fragmented: the largest connected part holds {:.0} % of the {} voxels above the static region (at least {:.0} % needed): leave the scene out with --static-region, or take a coarser --voxel for this sampling",
+            100.0 * share,
+            sk.candidate_voxels,
+            100.0 * MIN_PLANT_SHARE
+        ))
+    } else if wide_share(&sk) > MAX_WIDE_SHARE {
+        Some(format!(
+            "amorphous: {:.0} % of the skeleton's voxels are in nodes wider than a level is deep (radius over {} m): a surface or a canopy, not shoots; the structure does not define tips or forks",
+            100.0 * wide_share(&sk),
+            sk.level_m
+        ))
+    } else {
+        let mut all = vec![sk.clone()];
+        for level in CHECK_LEVEL_VOXELS {
+            all.push(skeleton::skeleton(grid, set, above_z, level, min_shoot_m)?);
         }
+        let tips: Vec<usize> = all.iter().map(Skeleton::tips).collect();
+        let within_m = super::shoots::match_m(all.iter().map(|s| s.level_m).fold(0.0, f64::max));
+        let firm = FIRM_REACH * min_shoot_m;
+        let agree = all
+            .iter()
+            .all(|a| all.iter().all(|b| tips_found_in(a, b, firm, within_m)));
+        (!agree).then(|| {
+            let levels: Vec<String> = std::iter::once(LEVEL_VOXELS)
+                .chain(CHECK_LEVEL_VOXELS)
+                .map(|l| l.to_string())
+                .collect();
+            let counts: Vec<String> = tips.iter().map(|t| t.to_string()).collect();
+            format!(
+                "amorphous: the skeleton has {} tips at levels {} voxels thick; the structure does not define tips or forks",
+                counts.join(", "),
+                levels.join(", ")
+            )
+        })
     };
-    // Components; keep the largest.
-    let mut comp = vec![u32::MAX; n];
-    let mut sizes = vec![];
-    let mut buf = Vec::new();
-    for s in 0..n {
-        if comp[s] != u32::MAX {
-            continue;
-        }
-        let c = sizes.len() as u32;
-        let mut stack = vec![s];
-        comp[s] = c;
-        let mut size = 0usize;
-        while let Some(i) = stack.pop() {
-            size += 1;
-            neighbours(i, &mut buf);
-            for &(j, _) in &buf {
-                if comp[j] == u32::MAX {
-                    comp[j] = c;
-                    stack.push(j);
-                }
-            }
-        }
-        sizes.push(size);
-    }
-    let main = (0..sizes.len()).max_by_key(|&c| sizes[c])? as u32;
-    // Keys sort by z first: the first voxel of the component is its lowest.
-    let root = (0..n).find(|&i| comp[i] == main)?;
-    // Geodesic distances.
-    let mut dist = vec![f64::INFINITY; n];
-    dist[root] = 0.0;
-    let mut heap = BinaryHeap::new();
-    heap.push(Reverse((Ordered(0.0), root)));
-    while let Some(Reverse((Ordered(d), i))) = heap.pop() {
-        if d > dist[i] {
-            continue;
-        }
-        neighbours(i, &mut buf);
-        for &(j, w) in &buf {
-            if d + w < dist[j] {
-                dist[j] = d + w;
-                heap.push(Reverse((Ordered(d + w), j)));
-            }
-        }
-    }
-    let main_stem_m = dist
-        .iter()
-        .copied()
-        .filter(|d| d.is_finite())
-        .fold(0.0, f64::max);
-    // Level parts: a voxel's level, and parts found by flood fill within a level.
-    let level_m = 3.0 * grid.size_m;
-    let level = |d: f64| (d / level_m).floor() as i64;
-    let mut part = vec![u32::MAX; n];
-    let mut parts: Vec<(i64, f64)> = vec![]; // (level, lowest z)
-    for s in 0..n {
-        if comp[s] != main || part[s] != u32::MAX {
-            continue;
-        }
-        let p = parts.len() as u32;
-        let l = level(dist[s]);
-        let mut stack = vec![s];
-        part[s] = p;
-        let mut low = f64::MAX;
-        while let Some(i) = stack.pop() {
-            low = low.min(grid.centre(grid.unkey(plant.0[i]))[2]);
-            neighbours(i, &mut buf);
-            for &(j, _) in &buf {
-                if part[j] == u32::MAX && comp[j] == main && level(dist[j]) == l {
-                    part[j] = p;
-                    stack.push(j);
-                }
-            }
-        }
-        parts.push((l, low));
-    }
-    // Parent of a part: the part of the level below it touches most.
-    let m = parts.len();
-    let mut parent = vec![usize::MAX; m];
-    let mut touches: std::collections::HashMap<(usize, usize), u32> = Default::default();
-    for i in 0..n {
-        if comp[i] != main {
-            continue;
-        }
-        let pi = part[i] as usize;
-        neighbours(i, &mut buf);
-        for &(j, _) in &buf {
-            let pj = part[j] as usize;
-            if parts[pj].0 + 1 == parts[pi].0 {
-                *touches.entry((pi, pj)).or_default() += 1;
-            }
-        }
-    }
-    let mut best = vec![0u32; m];
-    for (&(c, p), &count) in &touches {
-        if count > best[c] || (count == best[c] && p < parent[c]) {
-            best[c] = count;
-            parent[c] = p;
-        }
-    }
-    // Reach of every part: the deepest level below it, children before parents.
-    let mut order: Vec<usize> = (0..m).collect();
-    order.sort_by_key(|&p| Reverse(parts[p].0));
-    let mut deepest: Vec<i64> = parts.iter().map(|p| p.0).collect();
-    for &p in &order {
-        if parent[p] != usize::MAX {
-            deepest[parent[p]] = deepest[parent[p]].max(deepest[p]);
-        }
-    }
-    let min_levels = (min_shoot_m / level_m).ceil() as i64;
-    let mut children: Vec<Vec<usize>> = vec![vec![]; m];
-    for p in 0..m {
-        if parent[p] != usize::MAX && deepest[p] - parts[parent[p]].0 >= min_levels {
-            children[parent[p]].push(p);
-        }
-    }
-    let root_part = part[root] as usize;
-    // Tips: leaves of the pruned skeleton under the root.
-    let mut tips = 0u32;
-    let mut stack = vec![root_part];
-    while let Some(p) = stack.pop() {
-        if children[p].is_empty() {
-            tips += 1;
-        }
-        stack.extend(&children[p]);
-    }
-    // First fork along the chain from the root.
-    let root_z = grid.centre(grid.unkey(plant.0[root]))[2];
-    let mut at = root_part;
-    let first_branch_height_m = loop {
-        match children[at].as_slice() {
-            [] => break None,
-            [one] => at = *one,
-            _ => break Some(parts[at].1 - root_z),
-        }
-    };
-    Some(PlantTraits {
-        tips,
-        main_stem_m,
-        first_branch_height_m,
-        plant_voxels: sizes[main as usize] as u64,
+    let traits = note.is_none().then(|| traits_of(&sk));
+    Some(Structure {
+        skeleton: sk,
+        traits,
+        note,
     })
 }
 
-/// A total order on distances for the heap.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Ordered(f64);
-impl Eq for Ordered {}
-impl PartialOrd for Ordered {
-    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(o))
-    }
+/// The largest share of the skeleton's voxels that may lie in wide nodes.
+pub const MAX_WIDE_SHARE: f64 = 0.5;
+
+/// The share of a skeleton's voxels in nodes whose radius exceeds the level thickness: parts
+/// of a sheet (a canopy's surface, a leaf), not cross-sections of a shoot.
+fn wide_share(sk: &Skeleton) -> f64 {
+    let all: u64 = sk.nodes.iter().map(|n| u64::from(n.voxels)).sum();
+    let wide: u64 = sk
+        .nodes
+        .iter()
+        .filter(|n| n.radius_m > sk.level_m)
+        .map(|n| u64::from(n.voxels))
+        .sum();
+    wide as f64 / all.max(1) as f64
 }
-impl Ord for Ordered {
-    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
-        self.0.total_cmp(&o.0)
+
+/// How many times min_shoot a tip must reach beyond its fork for every scale to have to see
+/// it (a young shoot near min_shoot is kept at one level thickness and pruned at another).
+pub const FIRM_REACH: f64 = 2.0;
+
+/// Whether every tip of `a` reaching `firm_m` beyond its fork has a tip of `b` within
+/// `within_m`.
+fn tips_found_in(a: &Skeleton, b: &Skeleton, firm_m: f64, within_m: f64) -> bool {
+    a.tip_reach.iter().filter(|t| t.1 >= firm_m).all(|(p, _)| {
+        b.tip_reach.iter().any(|(q, _)| {
+            let d: f64 = (0..3).map(|i| (p[i] - q[i]).powi(2)).sum();
+            d.sqrt() <= within_m
+        })
+    })
+}
+
+/// The traits a skeleton gives.
+pub fn traits_of(sk: &Skeleton) -> PlantTraits {
+    let children = sk.children();
+    // First fork along the chain from the root.
+    let mut at = 0usize;
+    let first_branch_height_m = loop {
+        match children[at].as_slice() {
+            [] => break None,
+            [one] => at = *one as usize,
+            _ => break Some(sk.nodes[at].low_z_m - sk.root[2]),
+        }
+    };
+    PlantTraits {
+        tips: sk.tips() as u32,
+        main_stem_m: sk.longest_path_m,
+        first_branch_height_m,
+        plant_voxels: sk.plant_voxels,
     }
 }
