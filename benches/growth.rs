@@ -2,8 +2,10 @@
 //! two cores, rounds alternated, medians with their ranges:
 //!
 //! 1. cloud-to-cloud change, 2 M points against 2 M (tests/tools/make_growth_pair.py):
-//!    `florarch c2c` against scipy's cKDTree (tests/tools/peer_c2c_scipy.py, workers=2),
-//!    build + query time of each, wall time and peak RSS, the results compared;
+//!    `florarch c2c` against scipy's cKDTree (tests/tools/peer_c2c_scipy.py, workers=2) and
+//!    CloudCompare (Debian's 2.11, headless, `-C2C_DIST -MAX_TCOUNT 2` on the same points as
+//!    PLY), build + query time of each (CloudCompare's own computation time), wall time and
+//!    peak RSS, the results compared;
 //! 2. M3C2 of the same pair, every point of the earlier file a core point: `florarch m3c2`
 //!    against py4dgeo 1.2 (tests/tools/peer_m3c2_py4dgeo.py, OMP_NUM_THREADS=2), trees and
 //!    computation of each, wall time and peak RSS, the results compared;
@@ -19,7 +21,8 @@
 //!     cargo bench --bench growth     # FLORARCH_GROWTH_BENCH=c2c,m3c2,big,site,box (all by default)
 //!
 //! Data is made once into $FLORARCH_GROWTH_BENCH_DIR (default /tmp/florarch-bench-growth;
-//! seeded) and reused. Needs the peers' venv (FLORARCH_PEERS_PYTHON).
+//! seeded) and reused. Needs the peers' venv (FLORARCH_PEERS_PYTHON) and CloudCompare
+//! (`apt-get install cloudcompare`, or FLORARCH_CLOUDCOMPARE).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -111,7 +114,18 @@ fn report(name: &str, v: Vec<f64>, unit: &str) -> (f64, f64, f64) {
 fn c2c(dir: &Path) {
     let (a, b) = pair(&dir.join("pair2m"), 2_000_000);
     let (mut ours, mut peer) = ((vec![], vec![], vec![]), (vec![], vec![], vec![]));
-    let (mut ours_json, mut peer_json) = (None, None);
+    let mut cc = (vec![], vec![], vec![]);
+    let (mut ours_json, mut peer_json, mut cc_mean) = (None, None, None);
+    // CloudCompare reads PLY: the same points, written once.
+    let (a_ply, b_ply) = (a.with_extension("ply"), b.with_extension("ply"));
+    for (from, to) in [(&a, &a_ply), (&b, &b_ply)] {
+        if !to.exists() {
+            run(Command::new(python())
+                .arg(tools().join("parquet_to_ply.py"))
+                .arg(from)
+                .arg(to));
+        }
+    }
     for _ in 0..ROUNDS {
         let (w, rss, out) = timed(
             Command::new(bin())
@@ -139,6 +153,20 @@ fn c2c(dir: &Path) {
         peer.1.push(w);
         peer.2.push(rss);
         peer_json = Some(v);
+        let (w, rss, out) = timed(
+            Command::new(cloudcompare())
+                .env("QT_QPA_PLATFORM", "offscreen")
+                .args(["-SILENT", "-NO_TIMESTAMP", "-AUTO_SAVE", "OFF", "-O"])
+                .arg(&b_ply)
+                .arg("-O")
+                .arg(&a_ply)
+                .args(["-C2C_DIST", "-MAX_TCOUNT", "2"]),
+        );
+        let (seconds, mean) = cloudcompare_c2c(&out);
+        cc.0.push(seconds);
+        cc.1.push(w);
+        cc.2.push(rss);
+        cc_mean = Some(mean);
     }
     let (o, p) = (ours_json.unwrap(), peer_json.unwrap());
     println!("C2C 2 M against 2 M points, 2 threads / workers=2, {ROUNDS} alternated rounds:");
@@ -172,7 +200,40 @@ fn c2c(dir: &Path) {
         if pb / ob >= 4.0 { "met" } else { "NOT met" },
         pw / ow
     );
+    let cc3 = report("CloudCompare C2C_DIST, its computation", cc.0, "s");
+    let ccw = report(
+        "CloudCompare, wall (start and PLY load included)",
+        cc.1,
+        "s",
+    )
+    .0;
+    let ccrss = report("CloudCompare peak RSS", cc.2, "MiB");
+    BenchResult {
+        bench: "growth",
+        measure: "c2c, 2 M points against 2 M, against CloudCompare",
+        florarch: fig(ob3, "s"),
+        peer: Some(("CloudCompare 2.11 -C2C_DIST -MAX_TCOUNT 2", fig(cc3, "s"))),
+        ratio: Some(cc3.0 / ob),
+        goal: None,
+        met: None,
+        extra: serde_json::json!({"rounds": ROUNDS, "wall_ratio": ccw / ow,
+            "peak_rss_mib": {"florarch": orss.0, "cloudcompare": ccrss.0}}),
+    }
+    .record();
+    println!(
+        "  {:.2}x CloudCompare's speed (its computation against build + query); wall {:.2}x",
+        cc3.0 / ob,
+        ccw / ow
+    );
     let s = &o["summary"];
+    let cc_mean = cc_mean.unwrap();
+    let d = (s["mean_m"].as_f64().unwrap() - cc_mean).abs();
+    println!("  CloudCompare's mean {cc_mean:.9} m, |florarch - CloudCompare| = {d:.1e} m");
+    // CloudCompare prints its mean rounded; its distances are floats.
+    assert!(
+        d <= 1e-6 * cc_mean.max(1e-3),
+        "CloudCompare's mean differs by {d}"
+    );
     for (ours, theirs) in [
         ("mean_m", "mean"),
         ("median_m", "median"),
@@ -186,6 +247,35 @@ fn c2c(dir: &Path) {
         );
         assert!(d <= 1e-9, "{theirs} differs by {d}");
     }
+}
+
+/// CloudCompare's binary: FLORARCH_CLOUDCOMPARE, or Debian's (`apt-get install cloudcompare`).
+fn cloudcompare() -> String {
+    let cc = std::env::var("FLORARCH_CLOUDCOMPARE").unwrap_or("CloudCompare".into());
+    let found = Command::new("sh")
+        .args(["-c", &format!("command -v {cc}")])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    assert!(found, "no {cc}: install Debian's cloudcompare (apt-get install cloudcompare) or set FLORARCH_CLOUDCOMPARE");
+    cc
+}
+
+/// CloudCompare's C2C log: (its computation in seconds, the mean distance in m).
+fn cloudcompare_c2c(out: &[u8]) -> (f64, f64) {
+    let text = String::from_utf8_lossy(out);
+    let number_after = |tag: &str| -> Option<f64> {
+        let line = text.lines().find(|l| l.contains(tag))?;
+        let rest = &line[line.find(tag)? + tag.len()..];
+        rest.split(|c: char| !(c.is_ascii_digit() || c == '.' || c == '-' || c == 'e'))
+            .find(|t| !t.is_empty())?
+            .parse()
+            .ok()
+    };
+    let seconds = number_after("[ComputeDistances] Time:")
+        .unwrap_or_else(|| panic!("no computation time in CloudCompare's log: {text}"));
+    let mean = number_after("Mean distance =")
+        .unwrap_or_else(|| panic!("no mean distance in CloudCompare's log: {text}"));
+    (seconds, mean)
 }
 
 /// M3C2 rounds (py4dgeo takes minutes a round on 2 M core points).

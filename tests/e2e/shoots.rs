@@ -1,10 +1,11 @@
-//! Shoots with identities (issue 37, item 3): a synthetic plant whose shoots persist and grow
-//! (tests/tools/synth_growth.py --grow, exact truth per shoot) through `ingest las` and
-//! `derive growth` into the `skeletons` and `shoots` tables; and the bonsai of the main job,
-//! whose amorphous canopy defines no tips.
+//! Shoots with identities and the §3.3 morphology (issue 37, items 3 and 4): a synthetic
+//! plant whose shoots persist and grow (tests/tools/synth_growth.py --grow, exact truth per
+//! shoot) through `ingest las` and `derive growth` into the `skeletons` and `shoots` tables;
+//! the bonsai of the main job, whose amorphous canopy defines no tips; and the morphology
+//! columns of `growth_metrics` against numpy and scipy.
 
 use crate::common::*;
-use crate::growth::{f, ingest_timesteps, metrics, script, STATIC};
+use crate::growth::{export_points, f, ingest_timesteps, metrics, script, synth_site, STATIC};
 use serde_json::Value;
 use std::collections::BTreeMap;
 
@@ -230,4 +231,130 @@ fn the_bonsai_canopy_defines_no_tips_and_says_why() {
     }
     assert_eq!(scalar(&a, "SELECT count(*) FROM shoots", None), 0.0);
     assert!(scalar(&a, "SELECT count(*) FROM skeletons", None) > 0.0);
+}
+
+/// numpy and scipy on the exported points: the §3.3 morphology of the voxels above `above`.
+const MORPHOLOGY_REFERENCE: &str = r#"
+import json, sys
+import numpy as np, pyarrow.parquet as pq
+from scipy import ndimage
+from scipy.spatial import ConvexHull
+t = pq.read_table(sys.argv[1]); p = np.column_stack([t[c].to_numpy() for c in "xyz"])
+voxel, above = float(sys.argv[2]), float(sys.argv[3])
+idx = np.unique(np.floor(p / voxel).astype(np.int64), axis=0)
+idx = idx[(idx[:, 2] + 0.5) * voxel > above]
+lo = idx.min(0)
+g = np.zeros(idx.max(0) - lo + 3, bool)
+g[tuple((idx - lo + 1).T)] = True
+lab, count = ndimage.label(g, structure=np.ones((3, 3, 3)))
+sizes = np.bincount(lab.ravel())[1:]
+faces = sum(int(np.count_nonzero(np.diff(g.astype(np.int8), axis=a))) for a in range(3))
+_, counts = np.unique(np.floor_divide(idx, 5), axis=0, return_counts=True)
+local = counts / 125.0
+corner = np.array([[i & 1, i >> 1 & 1, i >> 2 & 1] for i in range(8)])
+corners = np.unique((idx[:, None, :] + corner[None]).reshape(-1, 3), axis=0)
+hull = ConvexHull(corners.astype(float)).volume * voxel ** 3
+# Free boxes of a given size (voxels; the bounding box is under 64 voxels on every axis, so
+# the cells are voxels): whether one fits, by a summed-volume table.
+occ = g[1:-1, 1:-1, 1:-1].astype(np.int64)
+sat = np.zeros(np.array(occ.shape) + 1, np.int64)
+sat[1:, 1:, 1:] = occ.cumsum(0).cumsum(1).cumsum(2)
+def fits(b):
+    b = [int(v) for v in b]
+    if any(v < 1 or v > s for v, s in zip(b, occ.shape)):
+        return False
+    X, Y, Z = b
+    total = (sat[X:, Y:, Z:] - sat[:-X, Y:, Z:] - sat[X:, :-Y, Z:] - sat[X:, Y:, :-Z]
+             + sat[:-X, :-Y, Z:] + sat[:-X, Y:, :-Z] + sat[X:, :-Y, :-Z] - sat[:-X, :-Y, :-Z])
+    return bool((total == 0).any())
+box = [round(float(v) / voxel) for v in sys.argv[4].split(",")]
+grown = [fits([box[i] + (i == a) for i in range(3)]) for a in range(3)]
+print(json.dumps(dict(voxels=len(idx), clusters=int(count), largest=int(sizes.max()), faces=faces,
+                      span=[int(v) for v in occ.shape], box_fits=fits(box), grown_fits=grown,
+                      local_mean=float(local.mean()), heterogeneity=float(local.std() / local.mean()),
+                      hull=hull)))
+"#;
+
+#[test]
+fn morphology_equals_numpy_and_scipy_on_every_timestep() {
+    let (py, _) = peers();
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    synth_site(
+        &py,
+        &d.path().join("pot"),
+        &a,
+        "pot",
+        &["--seed", "5", "--shoots", "1,3", "--points", "30000"],
+    );
+    ok(&a, &["derive", "growth", "--site", "pot", STATIC], 0);
+    let rows = metrics(&a, "pot");
+    assert_eq!(rows.len(), 2);
+    let script = d.path().join("morphology.py");
+    std::fs::write(&script, MORPHOLOGY_REFERENCE).unwrap();
+    for r in &rows {
+        let t = r["timestep"].as_i64().unwrap() as i32;
+        let pts = d.path().join(format!("t{t}.parquet"));
+        export_points(&a, "pot", t, &pts);
+        let free_box = ["x", "y", "z"].map(|a| f(r, &format!("morph_free_box_{a}_m")).to_string());
+        let out = run_py(
+            &py,
+            &[
+                script.as_os_str(),
+                pts.as_os_str(),
+                "0.01".as_ref(),
+                "0.125".as_ref(),
+                free_box.join(",").as_ref(),
+            ],
+        );
+        let want: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        let n = want["voxels"].as_f64().unwrap();
+        let close = |k: &str, w: f64, tol: f64| {
+            let g = f(r, k);
+            assert!(
+                (g - w).abs() <= tol * w.abs().max(1.0),
+                "timestep {t}: {k} {g} against {w}"
+            );
+        };
+        close("morph_clusters", want["clusters"].as_f64().unwrap(), 0.0);
+        close(
+            "morph_largest_cluster_share",
+            want["largest"].as_f64().unwrap() / n,
+            1e-12,
+        );
+        close(
+            "morph_boundary_m2",
+            want["faces"].as_f64().unwrap() * 1e-4,
+            1e-9,
+        );
+        close(
+            "morph_density_local_mean",
+            want["local_mean"].as_f64().unwrap(),
+            1e-9,
+        );
+        close(
+            "morph_heterogeneity",
+            want["heterogeneity"].as_f64().unwrap(),
+            1e-9,
+        );
+        let hull = want["hull"].as_f64().unwrap();
+        close("morph_density_global", n * 1e-6 / hull, 1e-9);
+        close("morph_residual_m3", hull - n * 1e-6, 1e-9);
+        // The largest free box is free, and no box one voxel longer on any axis is.
+        let span = want["span"].as_array().unwrap();
+        assert!(
+            span.iter().all(|s| s.as_i64() < Some(64)),
+            "cells are voxels: {span:?}"
+        );
+        assert!(f(r, "morph_free_box_m3") > 0.0, "timestep {t}");
+        assert_eq!(
+            want["box_fits"], true,
+            "timestep {t}: the box {free_box:?} is not free"
+        );
+        assert_eq!(
+            want["grown_fits"],
+            serde_json::json!([false, false, false]),
+            "timestep {t}"
+        );
+    }
 }

@@ -81,6 +81,8 @@ pub struct TimestepMetrics {
     pub traits: Option<PlantTraits>,
     /// The plant's skeleton and why traits are missing, when they are.
     pub structure: Option<Structure>,
+    /// The §3.3 morphology of its voxels above the static region.
+    pub morphology: Option<super::morphology::Morphology>,
     /// Its shoots, when it defines traits (the main shoot first).
     pub shoots: Vec<Shoot>,
     pub alignment: Option<Alignment>,
@@ -391,6 +393,7 @@ pub fn compute(
             change_voxels,
             c2c,
             m3c2,
+            morphology: super::morphology::morphology(&grid, &occ.voxels, above_z),
             traits: structure.as_ref().and_then(|s| s.traits),
             shoots: structure
                 .as_ref()

@@ -12,6 +12,7 @@ pub mod cloud;
 mod compute;
 pub mod icp;
 pub mod m3c2;
+pub mod morphology;
 mod params;
 pub mod render;
 mod rows;

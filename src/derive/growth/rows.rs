@@ -145,6 +145,21 @@ pub fn metrics_batch(
                 .map(|t| t.traits.map(|_| t.shoots.len() as i32))
                 .collect::<Int32Array>(),
         ),
+        f(&|t| t.morphology.and_then(|m| m.density_global)),
+        f(&|t| t.morphology.map(|m| m.density_local_mean)),
+        f(&|t| t.morphology.map(|m| m.heterogeneity)),
+        Arc::new(
+            m.iter()
+                .map(|t| t.morphology.map(|m| m.clusters as i64))
+                .collect::<Int64Array>(),
+        ),
+        f(&|t| t.morphology.map(|m| m.largest_cluster_share)),
+        f(&|t| t.morphology.map(|m| m.boundary_m2)),
+        f(&|t| t.morphology.and_then(|m| m.residual_m3)),
+        f(&|t| t.morphology.map(|m| m.free_box_m[0])),
+        f(&|t| t.morphology.map(|m| m.free_box_m[1])),
+        f(&|t| t.morphology.map(|m| m.free_box_m[2])),
+        f(&|t| t.morphology.map(|m| m.free_box_m3)),
     ];
     RecordBatch::try_new(schema, columns)
 }
