@@ -229,11 +229,8 @@ fn c2c(dir: &Path) {
     let cc_mean = cc_mean.unwrap();
     let d = (s["mean_m"].as_f64().unwrap() - cc_mean).abs();
     println!("  CloudCompare's mean {cc_mean:.9} m, |florarch - CloudCompare| = {d:.1e} m");
-    // CloudCompare prints its mean rounded; its distances are floats.
-    assert!(
-        d <= 1e-6 * cc_mean.max(1e-3),
-        "CloudCompare's mean differs by {d}"
-    );
+    // CloudCompare prints its mean to 6 decimals ("Mean distance = 0.001385").
+    assert!(d <= 1e-6, "CloudCompare's mean differs by {d}");
     for (ours, theirs) in [
         ("mean_m", "mean"),
         ("median_m", "median"),
@@ -273,7 +270,7 @@ fn cloudcompare_c2c(out: &[u8]) -> (f64, f64) {
     };
     let seconds = number_after("[ComputeDistances] Time:")
         .unwrap_or_else(|| panic!("no computation time in CloudCompare's log: {text}"));
-    let mean = number_after("Mean distance =")
+    let mean = number_after("[ComputeDistances] Mean distance =")
         .unwrap_or_else(|| panic!("no mean distance in CloudCompare's log: {text}"));
     (seconds, mean)
 }

@@ -259,6 +259,13 @@ fn evaluate(
                 p.percentile
             );
         }
+        if let Some(m) = &ev.morphology {
+            println!("  the timestep's voxels in 3-D (§3.3, growth_metrics morph_*):");
+            for (name, v) in m {
+                let v = v.map(|v| format!("{v:.6}")).unwrap_or_else(|| "-".into());
+                println!("    {name:<24} {v:>14}");
+            }
+        }
         if let Some(w) = written {
             println!("written to growth_placements: committed archive version {w}");
         }

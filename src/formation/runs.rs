@@ -109,6 +109,11 @@ pub struct Evaluation {
     pub runs: usize,
     pub characteristics: Characteristics,
     pub placements: Vec<Placement>,
+    /// For a site's recorded growth: the §3.3 morphology of that timestep's voxels in 3-D
+    /// (growth_metrics' morph_* columns, by name without the prefix), which the raster's
+    /// 2-D characteristics flatten.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub morphology: Option<std::collections::BTreeMap<String, Option<f64>>>,
 }
 
 /// Places `raster` against the runs with `states` and `radius` that `snapshot` holds.
@@ -161,6 +166,7 @@ pub async fn evaluate(
         runs: runs.len(),
         placements: place(&c, raster.cells.len(), &runs),
         characteristics: c,
+        morphology: None,
     })
 }
 
@@ -176,8 +182,45 @@ pub async fn evaluate_recorded(
         .await
         .map_err(|e| FormationError::Recorded(e.to_string()))?;
     let grid = occupancy_raster(&map);
-    let ev = evaluate(snapshot, &grid, 2, radius).await?;
+    let mut ev = evaluate(snapshot, &grid, 2, radius).await?;
+    ev.morphology = recorded_morphology(snapshot, site, timestep).await?;
     Ok((grid, ev))
+}
+
+/// The morph_* columns of a site's growth_metrics row at `timestep`; None without the row.
+async fn recorded_morphology(
+    snapshot: &Snapshot,
+    site: &str,
+    timestep: i32,
+) -> Result<Option<std::collections::BTreeMap<String, Option<f64>>>, FormationError> {
+    // Every column: an archive derived before the morphology has none of them.
+    let sql = format!(
+        "SELECT * FROM growth_metrics WHERE site = '{}' AND timestep = {timestep}",
+        site.replace('\'', "''")
+    );
+    let df = crate::query::sql(snapshot, &sql).await?;
+    if df.height() == 0 {
+        return Ok(None);
+    }
+    let names: Vec<String> = df
+        .get_column_names()
+        .iter()
+        .map(|n| n.to_string())
+        .filter(|n| n.starts_with("morph_"))
+        .collect();
+    if names.is_empty() {
+        return Ok(None);
+    }
+    let mut out = std::collections::BTreeMap::new();
+    for n in &names {
+        let v = df
+            .column(n)
+            .ok()
+            .and_then(|c| c.cast(&polars::prelude::DataType::Float64).ok())
+            .and_then(|c| c.f64().ok().and_then(|ca| ca.get(0)));
+        out.insert(n.trim_start_matches("morph_").to_string(), v);
+    }
+    Ok(Some(out))
 }
 
 /// The binary raster of a height map's occupied cells over their bounding rectangle.

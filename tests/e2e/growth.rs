@@ -566,6 +566,23 @@ fn renders_and_recorded_growth_in_the_formation_space() {
     assert_eq!(e["tag_read"], "ca-runs");
     assert_eq!(e["archive_version_read"].as_u64(), Some(read));
     assert_eq!(e["runs"], 4);
+    // Beside the raster's 2-D characteristics, the timestep's 3-D morphology as derived.
+    let row = &metrics(&a, "r")[1];
+    for k in [
+        "density_global",
+        "heterogeneity",
+        "clusters",
+        "boundary_m2",
+        "free_box_m3",
+    ] {
+        let want = f(row, &format!("morph_{k}"));
+        assert_eq!(
+            e["morphology"][k].as_f64(),
+            Some(want),
+            "{k}: {}",
+            e["morphology"]
+        );
+    }
     let placed = scalar(
         &a,
         &format!("SELECT count(*) FROM growth_placements WHERE site = 'r' AND timestep = 1 AND archive_version_read = {read} AND tag_read = 'ca-runs'"),

@@ -377,7 +377,9 @@ pub fn compute(
         });
         let above_z = p.static_region.map(|r| r.max[2]);
         let has = occ.points > 0;
-        let structure = traits::structure(&grid, &occ.voxels, above_z, p.min_shoot_m);
+        // The artifact above its static scene.
+        let artifact = occ.voxels.above(&grid, above_z);
+        let structure = traits::structure(&grid, &artifact, p.min_shoot_m);
         let metrics = TimestepMetrics {
             timestep: t,
             points: occ.points,
@@ -393,7 +395,7 @@ pub fn compute(
             change_voxels,
             c2c,
             m3c2,
-            morphology: super::morphology::morphology(&grid, &occ.voxels, above_z),
+            morphology: super::morphology::morphology(&grid, &artifact),
             traits: structure.as_ref().and_then(|s| s.traits),
             shoots: structure
                 .as_ref()

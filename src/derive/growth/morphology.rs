@@ -38,23 +38,16 @@ pub struct Morphology {
     pub free_box_m3: f64,
 }
 
-/// The morphology of the voxels `set` of `grid` whose centres lie above `above_z` (all if
-/// None); None when there are none.
-pub fn morphology(grid: &VoxelGrid, set: &VoxelSet, above_z: Option<f64>) -> Option<Morphology> {
-    let keys: Vec<u64> = set
-        .0
-        .iter()
-        .copied()
-        .filter(|&k| above_z.is_none_or(|z| grid.centre(grid.unkey(k))[2] > z))
-        .collect();
-    if keys.is_empty() {
+/// The morphology of the voxels `set` of `grid` (those above the static region); None when
+/// there are none.
+pub fn morphology(grid: &VoxelGrid, set: &VoxelSet) -> Option<Morphology> {
+    if set.is_empty() {
         return None;
     }
-    let set = VoxelSet(keys);
     let n = set.len();
     let v = grid.size_m;
     let occupied_m3 = n as f64 * v.powi(3);
-    let hull_m3 = hull_volume_of_voxels(grid, &set);
+    let hull_m3 = hull_volume_of_voxels(grid, set);
     let index: Vec<[i64; 3]> = set.0.iter().map(|&k| grid.unkey(k)).collect();
     // Local density over windows.
     let mut windows: FxHashMap<[i64; 3], u32> = FxHashMap::default();
@@ -87,7 +80,7 @@ pub fn morphology(grid: &VoxelGrid, set: &VoxelSet, above_z: Option<f64>) -> Opt
             }
         }
     }
-    let (clusters, largest) = clusters(&set);
+    let (clusters, largest) = clusters(set);
     let (free_box_m, free_box_m3) = largest_free_box(&index, v);
     Some(Morphology {
         voxels: n as u64,
@@ -225,7 +218,7 @@ mod tests {
     #[test]
     fn a_solid_cube_is_dense_one_cluster_and_has_no_free_space() {
         let grid = VoxelGrid::new(0.1, [0.0; 3]);
-        let m = morphology(&grid, &set_of(&grid, cube([0, 0, 0], 10)), None).unwrap();
+        let m = morphology(&grid, &set_of(&grid, cube([0, 0, 0], 10))).unwrap();
         assert_eq!((m.voxels, m.clusters), (1000, 1));
         assert!((m.density_global.unwrap() - 1.0).abs() < 1e-12);
         assert!((m.density_local_mean - 1.0).abs() < 1e-12 && m.heterogeneity.abs() < 1e-12);
@@ -239,14 +232,14 @@ mod tests {
         let grid = VoxelGrid::new(0.1, [0.0; 3]);
         // A 10-voxel shell one voxel thick: an 8 × 8 × 8 room inside.
         let shell = cube([0, 0, 0], 10).filter(|i| i.iter().any(|&c| c == 0 || c == 9));
-        let m = morphology(&grid, &set_of(&grid, shell), None).unwrap();
+        let m = morphology(&grid, &set_of(&grid, shell)).unwrap();
         assert_eq!(m.voxels, 1000 - 512);
         assert_eq!(m.free_box_m.map(|e| (e * 10.0).round() as i64), [8, 8, 8]);
         assert!((m.residual_m3.unwrap() - 0.512).abs() < 1e-9);
         // Outer faces and the room's: 6 · 100 + 6 · 64 faces of 0.01 m².
         assert!((m.boundary_m2 - (600.0 + 384.0) * 0.01).abs() < 1e-9);
         let two = cube([0, 0, 0], 3).chain(cube([5, 0, 0], 3));
-        let m = morphology(&grid, &set_of(&grid, two), None).unwrap();
+        let m = morphology(&grid, &set_of(&grid, two)).unwrap();
         assert_eq!(m.clusters, 2);
         assert!((m.largest_cluster_share - 0.5).abs() < 1e-12);
         // Between them a free slab 2 voxels wide, 3 deep and 3 high.

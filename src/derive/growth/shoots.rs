@@ -463,7 +463,7 @@ mod tests {
                 ([0.0, 0.0, 0.3], d, 0.2, 0.005),
             ],
         );
-        let sk = skeleton::skeleton(&grid, &set, None, 3, 0.05).unwrap();
+        let sk = skeleton::skeleton(&grid, &set, 3, 0.05).unwrap();
         assert_eq!(sk.tips(), 2);
         let s = shoots(&sk);
         assert_eq!(s.len(), 2);

@@ -98,25 +98,17 @@ fn offsets() -> Vec<([i64; 3], f64)> {
         .collect()
 }
 
-/// The skeleton of the voxels `set` of `grid` whose centres lie above `above_z` (all if None);
-/// None when there are none.
+/// The skeleton of the voxels `plant` of `grid` (those above the static region); None when
+/// there are none.
 pub fn skeleton(
     grid: &VoxelGrid,
-    set: &VoxelSet,
-    above_z: Option<f64>,
+    plant: &VoxelSet,
     level_voxels: u32,
     min_shoot_m: f64,
 ) -> Option<Skeleton> {
-    let keys: Vec<u64> = set
-        .0
-        .iter()
-        .copied()
-        .filter(|&k| above_z.is_none_or(|z| grid.centre(grid.unkey(k))[2] > z))
-        .collect();
-    if keys.is_empty() {
+    if plant.is_empty() {
         return None;
     }
-    let plant = VoxelSet(keys);
     let n = plant.len();
     let centre = |i: usize| grid.centre(grid.unkey(plant.0[i]));
     // Each voxel's neighbours once, as (index, length in m).

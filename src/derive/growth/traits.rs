@@ -43,15 +43,10 @@ pub struct Structure {
     pub note: Option<String>,
 }
 
-/// The skeleton and traits of the voxels `set` of `grid` above `above_z` (all if None); None
-/// when there is no voxel there.
-pub fn structure(
-    grid: &VoxelGrid,
-    set: &VoxelSet,
-    above_z: Option<f64>,
-    min_shoot_m: f64,
-) -> Option<Structure> {
-    let sk = skeleton::skeleton(grid, set, above_z, LEVEL_VOXELS, min_shoot_m)?;
+/// The skeleton and traits of the voxels `plant` of `grid` (those above the static region);
+/// None when there are none.
+pub fn structure(grid: &VoxelGrid, plant: &VoxelSet, min_shoot_m: f64) -> Option<Structure> {
+    let sk = skeleton::skeleton(grid, plant, LEVEL_VOXELS, min_shoot_m)?;
     let share = sk.plant_voxels as f64 / sk.candidate_voxels as f64;
     let note = if share < MIN_PLANT_SHARE {
         Some(format!(
@@ -69,7 +64,7 @@ pub fn structure(
     } else {
         let mut all = vec![sk.clone()];
         for level in CHECK_LEVEL_VOXELS {
-            all.push(skeleton::skeleton(grid, set, above_z, level, min_shoot_m)?);
+            all.push(skeleton::skeleton(grid, plant, level, min_shoot_m)?);
         }
         let tips: Vec<usize> = all.iter().map(Skeleton::tips).collect();
         let within_m = super::shoots::match_m(all.iter().map(|s| s.level_m).fold(0.0, f64::max));

@@ -114,6 +114,21 @@ impl VoxelSet {
         self.0.binary_search(&k).ok()
     }
 
+    /// The voxels whose centres lie above `z` (all of them if None): the artifact above its
+    /// static scene, which the skeleton and the morphology read.
+    pub fn above(&self, grid: &VoxelGrid, z: Option<f64>) -> VoxelSet {
+        match z {
+            None => self.clone(),
+            Some(z) => VoxelSet(
+                self.0
+                    .iter()
+                    .copied()
+                    .filter(|&k| grid.centre(grid.unkey(k))[2] > z)
+                    .collect(),
+            ),
+        }
+    }
+
     /// Keys of `self` not in `other` (a merge of the two sorted sets).
     pub fn count_not_in(&self, other: &VoxelSet) -> usize {
         let (a, b) = (&self.0, &other.0);
