@@ -5,10 +5,9 @@
 //! was taken at: the skeleton is built at levels of [`LEVEL_VOXELS`] and again at each of
 //! [`CHECK_LEVEL_VOXELS`] voxels, and every tip one of them finds reaching at least
 //! [`FIRM_REACH`] times min_shoot beyond its fork must be found by all (within the shoots'
-//! match distance). A branching plant sampled
-//! well gives the same tree at both; an amorphous canopy, or a surface sampled so sparsely
-//! that voxel paths wander through it, gives counts that jump with the scale (the bonsai
-//! fixture's 10, 19, 9, 17). Its nodes must be cross-sections of shoots: at most
+//! match distance). A branching plant sampled well gives the same tree at every scale; an
+//! amorphous canopy, or a surface sampled so sparsely that voxel paths wander through it,
+//! gives counts that jump with the scale (the bonsai fixture's 10, 19, 9, 17). Its nodes must be cross-sections of shoots: at most
 //! [`MAX_WIDE_SHARE`] of its voxels may lie in nodes wider than a level is deep (a canopy's
 //! surface cut by levels gives wide arcs). And the plant must be one piece: its largest
 //! connected part must hold most of the voxels above the static region.
