@@ -8,6 +8,7 @@ use super::icp::{self, Alignment, IcpOptions};
 use super::m3c2::{self, files::ChangeSummary, CoreChange};
 use super::params::{Align, GrowthParams};
 use super::shoots::{self, Shoot};
+use super::skeleton::Geodesic;
 use super::traits::{self, PlantTraits, Structure};
 use super::voxels::{Accumulator, Cell, OutOfGrid, VoxelGrid, VoxelSet};
 use crate::archive::snapshot::TableFiles;
@@ -379,7 +380,9 @@ pub fn compute(
         let has = occ.points > 0;
         // The artifact above its static scene.
         let artifact = occ.voxels.above(&grid, above_z);
-        let structure = traits::structure(&grid, &artifact, p.min_shoot_m);
+        // Its graph and geodesic distances, which the skeleton and the morphology share.
+        let graph = Geodesic::of(&grid, &artifact);
+        let structure = graph.as_ref().map(|g| traits::structure(g, p.min_shoot_m));
         let metrics = TimestepMetrics {
             timestep: t,
             points: occ.points,
@@ -395,7 +398,7 @@ pub fn compute(
             change_voxels,
             c2c,
             m3c2,
-            morphology: super::morphology::morphology(&grid, &artifact),
+            morphology: graph.as_ref().map(super::morphology::morphology),
             traits: structure.as_ref().and_then(|s| s.traits),
             shoots: structure
                 .as_ref()

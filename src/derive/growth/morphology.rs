@@ -14,7 +14,8 @@
 //!   with no occupied voxel in it, on cells of max(v, extent / [`BOX_CELLS`]) per axis (a cell
 //!   is free when no occupied voxel touches it), so a site of any size costs the same.
 
-use super::voxels::{hull_volume_of_voxels, VoxelGrid, VoxelSet};
+use super::skeleton::Geodesic;
+use super::voxels::{hull_volume_of_voxels, VoxelGrid};
 use rustc_hash::FxHashMap;
 
 /// The edge of a local-density window (voxels).
@@ -38,12 +39,10 @@ pub struct Morphology {
     pub free_box_m3: f64,
 }
 
-/// The morphology of the voxels `set` of `grid` (those above the static region); None when
-/// there are none.
-pub fn morphology(grid: &VoxelGrid, set: &VoxelSet) -> Option<Morphology> {
-    if set.is_empty() {
-        return None;
-    }
+/// The morphology of a plant's voxels (those above the static region), its components those
+/// of its geodesic graph.
+pub fn morphology(graph: &Geodesic<'_>) -> Morphology {
+    let (grid, set) = (graph.grid(), graph.voxels());
     let n = set.len();
     let v = grid.size_m;
     let occupied_m3 = n as f64 * v.powi(3);
@@ -80,54 +79,20 @@ pub fn morphology(grid: &VoxelGrid, set: &VoxelSet) -> Option<Morphology> {
             }
         }
     }
-    let (clusters, largest) = clusters(set);
+    let (clusters, largest) = graph.components();
     let (free_box_m, free_box_m3) = largest_free_box(&index, v);
-    Some(Morphology {
+    Morphology {
         voxels: n as u64,
         density_global: hull_m3.filter(|h| *h > 0.0).map(|h| occupied_m3 / h),
         density_local_mean: mean,
         heterogeneity: if mean > 0.0 { var.sqrt() / mean } else { 0.0 },
-        clusters,
+        clusters: clusters as u64,
         largest_cluster_share: largest as f64 / n as f64,
         boundary_m2: boundary as f64 * v * v,
         residual_m3: hull_m3.map(|h| (h - occupied_m3).max(0.0)),
         free_box_m,
         free_box_m3,
-    })
-}
-
-/// The 26-connected components of a voxel set: their count and the largest's size.
-fn clusters(set: &VoxelSet) -> (u64, usize) {
-    let n = set.len();
-    let mut seen = vec![false; n];
-    let (mut count, mut largest) = (0u64, 0usize);
-    let mut stack = vec![];
-    for s in 0..n {
-        if seen[s] {
-            continue;
-        }
-        count += 1;
-        seen[s] = true;
-        stack.push(s);
-        let mut size = 0;
-        while let Some(i) = stack.pop() {
-            size += 1;
-            for d in 0..27i64 {
-                let off = [d % 3 - 1, d / 3 % 3 - 1, d / 9 - 1];
-                if off == [0, 0, 0] {
-                    continue;
-                }
-                if let Some(j) = VoxelGrid::neighbour(set.0[i], off).and_then(|k| set.position(k)) {
-                    if !seen[j] {
-                        seen[j] = true;
-                        stack.push(j);
-                    }
-                }
-            }
-        }
-        largest = largest.max(size);
     }
-    (count, largest)
 }
 
 /// The largest axis-aligned box free of the voxels `index` (of edge `v`) inside their
@@ -203,6 +168,7 @@ fn largest_rectangle(heights: &[usize]) -> (usize, usize, usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::derive::growth::voxels::VoxelSet;
 
     fn set_of(grid: &VoxelGrid, cells: impl Iterator<Item = [i64; 3]>) -> VoxelSet {
         let mut keys: Vec<u64> = cells.map(|i| grid.key(grid.centre(i)).unwrap()).collect();
@@ -218,7 +184,8 @@ mod tests {
     #[test]
     fn a_solid_cube_is_dense_one_cluster_and_has_no_free_space() {
         let grid = VoxelGrid::new(0.1, [0.0; 3]);
-        let m = morphology(&grid, &set_of(&grid, cube([0, 0, 0], 10))).unwrap();
+        let set = set_of(&grid, cube([0, 0, 0], 10));
+        let m = morphology(&Geodesic::of(&grid, &set).unwrap());
         assert_eq!((m.voxels, m.clusters), (1000, 1));
         assert!((m.density_global.unwrap() - 1.0).abs() < 1e-12);
         assert!((m.density_local_mean - 1.0).abs() < 1e-12 && m.heterogeneity.abs() < 1e-12);
@@ -232,14 +199,16 @@ mod tests {
         let grid = VoxelGrid::new(0.1, [0.0; 3]);
         // A 10-voxel shell one voxel thick: an 8 × 8 × 8 room inside.
         let shell = cube([0, 0, 0], 10).filter(|i| i.iter().any(|&c| c == 0 || c == 9));
-        let m = morphology(&grid, &set_of(&grid, shell)).unwrap();
+        let set = set_of(&grid, shell);
+        let m = morphology(&Geodesic::of(&grid, &set).unwrap());
         assert_eq!(m.voxels, 1000 - 512);
         assert_eq!(m.free_box_m.map(|e| (e * 10.0).round() as i64), [8, 8, 8]);
         assert!((m.residual_m3.unwrap() - 0.512).abs() < 1e-9);
         // Outer faces and the room's: 6 · 100 + 6 · 64 faces of 0.01 m².
         assert!((m.boundary_m2 - (600.0 + 384.0) * 0.01).abs() < 1e-9);
         let two = cube([0, 0, 0], 3).chain(cube([5, 0, 0], 3));
-        let m = morphology(&grid, &set_of(&grid, two)).unwrap();
+        let set = set_of(&grid, two);
+        let m = morphology(&Geodesic::of(&grid, &set).unwrap());
         assert_eq!(m.clusters, 2);
         assert!((m.largest_cluster_share - 0.5).abs() < 1e-12);
         // Between them a free slab 2 voxels wide, 3 deep and 3 high.

@@ -98,6 +98,265 @@ fn offsets() -> Vec<([i64; 3], f64)> {
         .collect()
 }
 
+/// A plant's voxel graph and geodesic distances: what every level thickness cuts the same.
+pub struct Geodesic<'a> {
+    grid: &'a VoxelGrid,
+    plant: &'a VoxelSet,
+    /// Each voxel's neighbours, as (index, length in m): `adjacent[start[i]..start[i + 1]]`.
+    start: Vec<usize>,
+    adjacent: Vec<(u32, f32)>,
+    comp: Vec<u32>,
+    /// Components (26-connected), the largest of them and its voxels.
+    components: usize,
+    main: u32,
+    main_size: usize,
+    root: usize,
+    dist: Vec<f64>,
+}
+
+impl<'a> Geodesic<'a> {
+    /// The graph of the voxels `plant` of `grid` (those above the static region), its largest
+    /// component and the distances from that component's lowest voxel; None without voxels.
+    pub fn of(grid: &'a VoxelGrid, plant: &'a VoxelSet) -> Option<Geodesic<'a>> {
+        if plant.is_empty() {
+            return None;
+        }
+        let n = plant.len();
+        let offsets = offsets();
+        let mut start = Vec::with_capacity(n + 1);
+        let mut adjacent: Vec<(u32, f32)> = Vec::with_capacity(8 * n);
+        for i in 0..n {
+            start.push(adjacent.len());
+            for (d, len) in &offsets {
+                if let Some(j) =
+                    VoxelGrid::neighbour(plant.0[i], *d).and_then(|k| plant.position(k))
+                {
+                    adjacent.push((j as u32, (len * grid.size_m) as f32));
+                }
+            }
+        }
+        start.push(adjacent.len());
+        let around = |i: usize| &adjacent[start[i]..start[i + 1]];
+        // Components; keep the largest.
+        let mut comp = vec![u32::MAX; n];
+        let mut sizes = vec![];
+        for s in 0..n {
+            if comp[s] != u32::MAX {
+                continue;
+            }
+            let c = sizes.len() as u32;
+            let mut stack = vec![s];
+            comp[s] = c;
+            let mut size = 0usize;
+            while let Some(i) = stack.pop() {
+                size += 1;
+                for &(j, _) in around(i) {
+                    if comp[j as usize] == u32::MAX {
+                        comp[j as usize] = c;
+                        stack.push(j as usize);
+                    }
+                }
+            }
+            sizes.push(size);
+        }
+        let main = (0..sizes.len()).max_by_key(|&c| sizes[c])? as u32;
+        // Keys sort by z first: the first voxel of the component is its lowest.
+        let root = (0..n).find(|&i| comp[i] == main)?;
+        let dist = geodesic(n, root, around);
+        Some(Geodesic {
+            grid,
+            plant,
+            main_size: sizes[main as usize],
+            components: sizes.len(),
+            start,
+            adjacent,
+            comp,
+            main,
+            root,
+            dist,
+        })
+    }
+
+    pub fn grid(&self) -> &VoxelGrid {
+        self.grid
+    }
+
+    pub fn voxels(&self) -> &VoxelSet {
+        self.plant
+    }
+
+    /// The number of 26-connected components and the largest's voxels.
+    pub fn components(&self) -> (usize, usize) {
+        (self.components, self.main_size)
+    }
+
+    fn around(&self, i: usize) -> &[(u32, f32)] {
+        &self.adjacent[self.start[i]..self.start[i + 1]]
+    }
+
+    /// The skeleton at levels `level_voxels` thick, branches reaching less than
+    /// `min_shoot_m` beyond their fork pruned.
+    pub fn skeleton(&self, level_voxels: u32, min_shoot_m: f64) -> Skeleton {
+        let (grid, plant, comp, main, root, dist) = (
+            self.grid, self.plant, &self.comp, self.main, self.root, &self.dist,
+        );
+        let n = plant.len();
+        let centre = |i: usize| grid.centre(grid.unkey(plant.0[i]));
+        let around = |i: usize| self.around(i);
+        let longest_path_m = dist
+            .iter()
+            .copied()
+            .filter(|d| d.is_finite())
+            .fold(0.0, f64::max);
+        // Level parts, found by flood fill within a level.
+        let level_m = f64::from(level_voxels) * grid.size_m;
+        let level = |d: f64| (d / level_m).floor() as u32;
+        let mut part = vec![u32::MAX; n];
+        let mut parts: Vec<Part> = vec![];
+        for s in 0..n {
+            if comp[s] != main || part[s] != u32::MAX {
+                continue;
+            }
+            let p = parts.len() as u32;
+            let l = level(dist[s]);
+            let mut stack = vec![s];
+            part[s] = p;
+            let mut acc = Part::new(l);
+            while let Some(i) = stack.pop() {
+                acc.add(centre(i), dist[i]);
+                for &(j, _) in around(i) {
+                    let j = j as usize;
+                    if part[j] == u32::MAX && comp[j] == main && level(dist[j]) == l {
+                        part[j] = p;
+                        stack.push(j);
+                    }
+                }
+            }
+            parts.push(acc);
+        }
+        // Parent of a part: the part of the level below it touches most (ties: the lower index).
+        let m = parts.len();
+        let mut touches: HashMap<(u32, u32), u32> = HashMap::new();
+        for i in 0..n {
+            if comp[i] != main {
+                continue;
+            }
+            let pi = part[i];
+            for &(j, _) in around(i) {
+                let pj = part[j as usize];
+                if parts[pj as usize].level + 1 == parts[pi as usize].level {
+                    *touches.entry((pi, pj)).or_default() += 1;
+                }
+            }
+        }
+        let mut parent = vec![u32::MAX; m];
+        let mut best = vec![0u32; m];
+        let mut sorted: Vec<_> = touches.into_iter().collect();
+        sorted.sort_unstable();
+        for ((c, p), count) in sorted {
+            if count > best[c as usize] {
+                best[c as usize] = count;
+                parent[c as usize] = p;
+            }
+        }
+        // Reach of every part: the farthest geodesic distance below it, children before parents.
+        let mut order: Vec<usize> = (0..m).collect();
+        order.sort_by_key(|&p| Reverse(parts[p].level));
+        let mut reach: Vec<f64> = parts.iter().map(|p| p.far_m).collect();
+        for &p in &order {
+            if parent[p] != u32::MAX {
+                let q = parent[p] as usize;
+                reach[q] = reach[q].max(reach[p]);
+            }
+        }
+        // At a fork, the child reaching farthest continues; another is kept when it reaches
+        // min_shoot_m beyond the nearest voxel of the fork's part (a length in metres, the same
+        // at every level thickness).
+        let mut candidates: Vec<Vec<usize>> = vec![vec![]; m];
+        for p in 0..m {
+            if parent[p] != u32::MAX {
+                candidates[parent[p] as usize].push(p);
+            }
+        }
+        let mut children: Vec<Vec<usize>> = vec![vec![]; m];
+        for (q, kids) in candidates.iter().enumerate() {
+            let first = kids
+                .iter()
+                .copied()
+                .max_by(|&a, &b| reach[a].total_cmp(&reach[b]).then(b.cmp(&a)));
+            for &p in kids {
+                if Some(p) == first || reach[p] - parts[q].near_m >= min_shoot_m {
+                    children[q].push(p);
+                }
+            }
+        }
+        // The kept tree, breadth first from the root's part.
+        let root_part = part[root] as usize;
+        let mut index = vec![u32::MAX; m];
+        let mut bfs = vec![root_part];
+        index[root_part] = 0;
+        let mut at = 0;
+        while at < bfs.len() {
+            let p = bfs[at];
+            at += 1;
+            for &c in &children[p] {
+                index[c] = bfs.len() as u32;
+                bfs.push(c);
+            }
+        }
+        // Each tip and its reach beyond its fork.
+        let mut tip_reach = vec![];
+        for &p in &bfs {
+            if !children[p].is_empty() {
+                continue;
+            }
+            let mut q = p;
+            while q != root_part && children[q].len() < 2 {
+                q = parent[q] as usize;
+            }
+            let fork_m = if children[q].len() >= 2 {
+                parts[q].near_m
+            } else {
+                0.0
+            };
+            tip_reach.push((parts[p].far, parts[p].far_m - fork_m));
+        }
+        let nodes = bfs
+            .iter()
+            .map(|&p| {
+                let up = (p != root_part).then(|| index[parent[p] as usize]);
+                let a = &parts[p];
+                let xyz = a.centroid();
+                let axis = up.map(|q| {
+                    let c = parts[bfs[q as usize]].centroid();
+                    let d = [xyz[0] - c[0], xyz[1] - c[1], xyz[2] - c[2]];
+                    let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                    d.map(|v| v / len)
+                });
+                Node {
+                    parent: up,
+                    xyz,
+                    radius_m: a.radius_across(axis),
+                    level: a.level,
+                    voxels: a.count as u32,
+                    far: a.far,
+                    far_m: a.far_m,
+                    low_z_m: a.low_z,
+                }
+            })
+            .collect();
+        Skeleton {
+            nodes,
+            level_m,
+            root: centre(root),
+            longest_path_m,
+            plant_voxels: self.main_size as u64,
+            candidate_voxels: n as u64,
+            tip_reach,
+        }
+    }
+}
+
 /// The skeleton of the voxels `plant` of `grid` (those above the static region); None when
 /// there are none.
 pub fn skeleton(
@@ -106,202 +365,7 @@ pub fn skeleton(
     level_voxels: u32,
     min_shoot_m: f64,
 ) -> Option<Skeleton> {
-    if plant.is_empty() {
-        return None;
-    }
-    let n = plant.len();
-    let centre = |i: usize| grid.centre(grid.unkey(plant.0[i]));
-    // Each voxel's neighbours once, as (index, length in m).
-    let offsets = offsets();
-    let mut start = Vec::with_capacity(n + 1);
-    let mut adjacent: Vec<(u32, f32)> = Vec::with_capacity(8 * n);
-    for i in 0..n {
-        start.push(adjacent.len());
-        for (d, len) in &offsets {
-            if let Some(j) = VoxelGrid::neighbour(plant.0[i], *d).and_then(|k| plant.position(k)) {
-                adjacent.push((j as u32, (len * grid.size_m) as f32));
-            }
-        }
-    }
-    start.push(adjacent.len());
-    let around = |i: usize| &adjacent[start[i]..start[i + 1]];
-    // Components; keep the largest.
-    let mut comp = vec![u32::MAX; n];
-    let mut sizes = vec![];
-    for s in 0..n {
-        if comp[s] != u32::MAX {
-            continue;
-        }
-        let c = sizes.len() as u32;
-        let mut stack = vec![s];
-        comp[s] = c;
-        let mut size = 0usize;
-        while let Some(i) = stack.pop() {
-            size += 1;
-            for &(j, _) in around(i) {
-                if comp[j as usize] == u32::MAX {
-                    comp[j as usize] = c;
-                    stack.push(j as usize);
-                }
-            }
-        }
-        sizes.push(size);
-    }
-    let main = (0..sizes.len()).max_by_key(|&c| sizes[c])? as u32;
-    // Keys sort by z first: the first voxel of the component is its lowest.
-    let root = (0..n).find(|&i| comp[i] == main)?;
-    let dist = geodesic(n, root, |i| around(i));
-    let longest_path_m = dist
-        .iter()
-        .copied()
-        .filter(|d| d.is_finite())
-        .fold(0.0, f64::max);
-    // Level parts, found by flood fill within a level.
-    let level_m = f64::from(level_voxels) * grid.size_m;
-    let level = |d: f64| (d / level_m).floor() as u32;
-    let mut part = vec![u32::MAX; n];
-    let mut parts: Vec<Part> = vec![];
-    for s in 0..n {
-        if comp[s] != main || part[s] != u32::MAX {
-            continue;
-        }
-        let p = parts.len() as u32;
-        let l = level(dist[s]);
-        let mut stack = vec![s];
-        part[s] = p;
-        let mut acc = Part::new(l);
-        while let Some(i) = stack.pop() {
-            acc.add(centre(i), dist[i]);
-            for &(j, _) in around(i) {
-                let j = j as usize;
-                if part[j] == u32::MAX && comp[j] == main && level(dist[j]) == l {
-                    part[j] = p;
-                    stack.push(j);
-                }
-            }
-        }
-        parts.push(acc);
-    }
-    // Parent of a part: the part of the level below it touches most (ties: the lower index).
-    let m = parts.len();
-    let mut touches: HashMap<(u32, u32), u32> = HashMap::new();
-    for i in 0..n {
-        if comp[i] != main {
-            continue;
-        }
-        let pi = part[i];
-        for &(j, _) in around(i) {
-            let pj = part[j as usize];
-            if parts[pj as usize].level + 1 == parts[pi as usize].level {
-                *touches.entry((pi, pj)).or_default() += 1;
-            }
-        }
-    }
-    let mut parent = vec![u32::MAX; m];
-    let mut best = vec![0u32; m];
-    let mut sorted: Vec<_> = touches.into_iter().collect();
-    sorted.sort_unstable();
-    for ((c, p), count) in sorted {
-        if count > best[c as usize] {
-            best[c as usize] = count;
-            parent[c as usize] = p;
-        }
-    }
-    // Reach of every part: the farthest geodesic distance below it, children before parents.
-    let mut order: Vec<usize> = (0..m).collect();
-    order.sort_by_key(|&p| Reverse(parts[p].level));
-    let mut reach: Vec<f64> = parts.iter().map(|p| p.far_m).collect();
-    for &p in &order {
-        if parent[p] != u32::MAX {
-            let q = parent[p] as usize;
-            reach[q] = reach[q].max(reach[p]);
-        }
-    }
-    // At a fork, the child reaching farthest continues; another is kept when it reaches
-    // min_shoot_m beyond the nearest voxel of the fork's part (a length in metres, the same
-    // at every level thickness).
-    let mut candidates: Vec<Vec<usize>> = vec![vec![]; m];
-    for p in 0..m {
-        if parent[p] != u32::MAX {
-            candidates[parent[p] as usize].push(p);
-        }
-    }
-    let mut children: Vec<Vec<usize>> = vec![vec![]; m];
-    for (q, kids) in candidates.iter().enumerate() {
-        let first = kids
-            .iter()
-            .copied()
-            .max_by(|&a, &b| reach[a].total_cmp(&reach[b]).then(b.cmp(&a)));
-        for &p in kids {
-            if Some(p) == first || reach[p] - parts[q].near_m >= min_shoot_m {
-                children[q].push(p);
-            }
-        }
-    }
-    // The kept tree, breadth first from the root's part.
-    let root_part = part[root] as usize;
-    let mut index = vec![u32::MAX; m];
-    let mut bfs = vec![root_part];
-    index[root_part] = 0;
-    let mut at = 0;
-    while at < bfs.len() {
-        let p = bfs[at];
-        at += 1;
-        for &c in &children[p] {
-            index[c] = bfs.len() as u32;
-            bfs.push(c);
-        }
-    }
-    // Each tip and its reach beyond its fork.
-    let mut tip_reach = vec![];
-    for &p in &bfs {
-        if !children[p].is_empty() {
-            continue;
-        }
-        let mut q = p;
-        while q != root_part && children[q].len() < 2 {
-            q = parent[q] as usize;
-        }
-        let fork_m = if children[q].len() >= 2 {
-            parts[q].near_m
-        } else {
-            0.0
-        };
-        tip_reach.push((parts[p].far, parts[p].far_m - fork_m));
-    }
-    let nodes = bfs
-        .iter()
-        .map(|&p| {
-            let up = (p != root_part).then(|| index[parent[p] as usize]);
-            let a = &parts[p];
-            let xyz = a.centroid();
-            let axis = up.map(|q| {
-                let c = parts[bfs[q as usize]].centroid();
-                let d = [xyz[0] - c[0], xyz[1] - c[1], xyz[2] - c[2]];
-                let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                d.map(|v| v / len)
-            });
-            Node {
-                parent: up,
-                xyz,
-                radius_m: a.radius_across(axis),
-                level: a.level,
-                voxels: a.count as u32,
-                far: a.far,
-                far_m: a.far_m,
-                low_z_m: a.low_z,
-            }
-        })
-        .collect();
-    Some(Skeleton {
-        nodes,
-        level_m,
-        root: centre(root),
-        longest_path_m,
-        plant_voxels: sizes[main as usize] as u64,
-        candidate_voxels: n as u64,
-        tip_reach,
-    })
+    Some(Geodesic::of(grid, plant)?.skeleton(level_voxels, min_shoot_m))
 }
 
 /// Geodesic distances from `root` over the graph `around` gives (m); infinite where unreached.

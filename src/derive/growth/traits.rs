@@ -12,8 +12,7 @@
 //! surface cut by levels gives wide arcs). And the plant must be one piece: its largest
 //! connected part must hold most of the voxels above the static region.
 
-use super::skeleton::{self, Skeleton};
-use super::voxels::{VoxelGrid, VoxelSet};
+use super::skeleton::{Geodesic, Skeleton};
 use serde::Serialize;
 
 /// The level thickness of the skeleton (voxels).
@@ -42,10 +41,10 @@ pub struct Structure {
     pub note: Option<String>,
 }
 
-/// The skeleton and traits of the voxels `plant` of `grid` (those above the static region);
-/// None when there are none.
-pub fn structure(grid: &VoxelGrid, plant: &VoxelSet, min_shoot_m: f64) -> Option<Structure> {
-    let sk = skeleton::skeleton(grid, plant, LEVEL_VOXELS, min_shoot_m)?;
+/// The skeleton and traits of a plant's voxels (those above the static region): one graph and
+/// one set of geodesic distances, cut at every level thickness.
+pub fn structure(graph: &Geodesic<'_>, min_shoot_m: f64) -> Structure {
+    let sk = graph.skeleton(LEVEL_VOXELS, min_shoot_m);
     let share = sk.plant_voxels as f64 / sk.candidate_voxels as f64;
     let note = if share < MIN_PLANT_SHARE {
         Some(format!(
@@ -63,7 +62,7 @@ pub fn structure(grid: &VoxelGrid, plant: &VoxelSet, min_shoot_m: f64) -> Option
     } else {
         let mut all = vec![sk.clone()];
         for level in CHECK_LEVEL_VOXELS {
-            all.push(skeleton::skeleton(grid, plant, level, min_shoot_m)?);
+            all.push(graph.skeleton(level, min_shoot_m));
         }
         let tips: Vec<usize> = all.iter().map(Skeleton::tips).collect();
         let within_m = super::shoots::match_m(all.iter().map(|s| s.level_m).fold(0.0, f64::max));
@@ -85,11 +84,11 @@ pub fn structure(grid: &VoxelGrid, plant: &VoxelSet, min_shoot_m: f64) -> Option
         })
     };
     let traits = note.is_none().then(|| traits_of(&sk));
-    Some(Structure {
+    Structure {
         skeleton: sk,
         traits,
         note,
-    })
+    }
 }
 
 /// The largest share of the skeleton's voxels that may lie in wide nodes.
