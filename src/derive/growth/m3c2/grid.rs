@@ -6,19 +6,31 @@
 //! only the cells the cylinder can reach, layer by layer along the axis's main direction,
 //! and scans the points of the occupied ones: each point is tested once, with the same exact
 //! test. Cells are ordered along a Morton curve, so neighbouring cells are near in memory.
-//! Most cells a cylinder reaches are empty, and a hash lookup of one misses the cache: a
-//! mask of the occupied cells of each block of 4 × 4 × 4 answers those first (and skips a
-//! whole layer of the cylinder whose blocks are empty).
+//! Most cells a cylinder reaches are empty: a mask of the occupied cells of each block of
+//! 4 × 4 × 4 answers those first (and skips a whole layer of the cylinder whose blocks are
+//! empty). The mask's bits are the cells' Morton order within the block, so an occupied
+//! cell's points are found by its rank among the block's occupied cells, with no hash.
 
 use rustc_hash::FxHashMap;
 
 /// Points sorted by cell, and where each occupied cell's points are.
 pub struct CellGrid {
     cell_m: f64,
+    /// 1 / `cell_m`: cells are found by a product (a division is several times slower).
+    cells_per_m: f64,
     origin: [f64; 3],
     points: Vec<[f64; 3]>,
-    cells: FxHashMap<[i32; 3], (u32, u32)>,
+    cells: Cells,
     blocks: Blocks,
+}
+
+/// Where each occupied cell's points start.
+enum Cells {
+    /// Per block, the rank of its first occupied cell in `starts`; per occupied cell in the
+    /// points' order, where its points start (and, last, the number of points).
+    Ranked { first: Vec<u32>, starts: Vec<u32> },
+    /// A grid too large for cell masks (or for the Morton code to order its blocks).
+    Hashed(FxHashMap<[i32; 3], (u32, u32)>),
 }
 
 /// Which cells hold a point, by blocks of `side`³ cells over the cells from the origin to
@@ -26,6 +38,9 @@ pub struct CellGrid {
 /// nothing finer than the block: all ones when it holds a point).
 struct Blocks {
     side: i32,
+    /// log2 of `side` (a cell's block is found by a shift: a division costs tens of cycles,
+    /// and runs for every cell a cylinder visits).
+    shift: u32,
     /// Cells along each axis.
     cells: [i32; 3],
     /// Blocks along each axis.
@@ -46,6 +61,7 @@ impl Blocks {
         let dims = dims(side);
         Blocks {
             side,
+            shift: side.trailing_zeros(),
             cells,
             dims,
             masks: vec![0; dims.iter().product::<usize>()],
@@ -58,13 +74,23 @@ impl Blocks {
         if (0..3).any(|a| cell[a] < 0 || cell[a] >= self.cells[a]) {
             return None;
         }
-        let b = cell.map(|c| (c / self.side) as usize);
+        let b = cell.map(|c| (c >> self.shift) as usize);
         let bit = if self.side == 4 {
-            1 << ((cell[0] % 4) * 16 + (cell[1] % 4) * 4 + cell[2] % 4)
+            // The cell's Morton order within its block (x, y, z interleaved from bit 0).
+            let [x, y, z] = cell;
+            let order =
+                (x & 1) | (y & 1) << 1 | (z & 1) << 2 | (x & 2) << 2 | (y & 2) << 3 | (z & 2) << 4;
+            1 << order
         } else {
             u64::MAX
         };
         Some(((b[0] * self.dims[1] + b[1]) * self.dims[2] + b[2], bit))
+    }
+
+    /// Whether cells are ranked within their blocks: every block has a mask of cells, and the
+    /// Morton code (21 bits an axis) keeps each block's cells together.
+    fn ranked(&self) -> bool {
+        self.side == 4 && self.cells.iter().all(|&n| n <= 1 << 21)
     }
 
     fn set(&mut self, cell: [i32; 3]) {
@@ -78,23 +104,20 @@ impl Blocks {
         let range = |a: usize| {
             let l = lo[a].max(0);
             let h = hi[a].min(self.cells[a] - 1);
-            (l / self.side) as usize..=(h.max(0) / self.side) as usize
+            (l >> self.shift) as usize..=(h.max(0) >> self.shift) as usize
         };
         if (0..3).any(|a| lo[a].max(0) > hi[a].min(self.cells[a] - 1)) {
             return false;
         }
-        range(0).any(|x| {
-            range(1).any(|y| {
-                range(2).any(|z| self.masks[(x * self.dims[1] + y) * self.dims[2] + z] != 0)
-            })
-        })
-    }
-
-    /// Whether `cell` may hold a point (it does, unless the grid is too large for masks).
-    #[inline]
-    fn occupied(&self, cell: [i32; 3]) -> bool {
-        self.at(cell)
-            .is_some_and(|(i, bit)| self.masks[i] & bit != 0)
+        for x in range(0) {
+            for y in range(1) {
+                let row = (x * self.dims[1] + y) * self.dims[2];
+                if range(2).any(|z| self.masks[row + z] != 0) {
+                    return true;
+                }
+            }
+        }
+        false
     }
 }
 
@@ -130,6 +153,49 @@ impl Moments {
         self.s2[3] += y * d[1];
         self.s2[4] += y * d[2];
         self.s2[5] += z * d[2];
+    }
+}
+
+/// Points summed side by side, each lane with its own sums: a single running sum is a chain
+/// of dependent additions that leaves the processor waiting (and its order of addition is
+/// fixed, so the compiler may not split it).
+const LANES: usize = 2;
+
+/// A cylinder's sums, one per lane.
+#[derive(Default)]
+struct Lanes {
+    n: [f64; LANES],
+    t: [f64; LANES],
+    t2: [f64; LANES],
+}
+
+impl Lanes {
+    /// Adds point `q` to lane `l` when it is in the cylinder about `c` along `axis`.
+    #[inline(always)]
+    fn add(
+        &mut self,
+        l: usize,
+        q: &[f64; 3],
+        c: &[f64; 3],
+        axis: &[f64; 3],
+        r2: f64,
+        reach_m: f64,
+    ) {
+        let v = [q[0] - c[0], q[1] - c[1], q[2] - c[2]];
+        let t = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2];
+        let inside = (t.abs() < reach_m) & (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t <= r2);
+        let w = inside as u8 as f64;
+        self.n[l] += w;
+        self.t[l] += w * t;
+        self.t2[l] += w * t * t;
+    }
+
+    fn sums(&self) -> Sums {
+        Sums {
+            n: self.n.iter().sum(),
+            t: self.t.iter().sum(),
+            t2: self.t2.iter().sum(),
+        }
     }
 }
 
@@ -177,13 +243,24 @@ impl CellGrid {
                 i32::MAX / 2
             ));
         }
-        let top_cell = [0, 1, 2].map(|a| ((top[a] - origin[a]) / cell_m).floor() as i32 + 1);
+        // As `cell_of` finds the top point's cell, so that it is inside.
+        let top_cell =
+            [0, 1, 2].map(|a| ((top[a] - origin[a]) * (1.0 / cell_m)).floor() as i32 + 1);
+        let blocks = Blocks::new(top_cell);
         let mut grid = CellGrid {
             cell_m,
+            cells_per_m: 1.0 / cell_m,
             origin,
             points: Vec::new(),
-            cells: FxHashMap::default(),
-            blocks: Blocks::new(top_cell),
+            cells: if blocks.ranked() {
+                Cells::Ranked {
+                    first: vec![u32::MAX; blocks.masks.len()],
+                    starts: Vec::new(),
+                }
+            } else {
+                Cells::Hashed(FxHashMap::default())
+            },
+            blocks,
         };
         points.sort_by_cached_key(|p| {
             let c = grid.cell_of(p);
@@ -196,9 +273,23 @@ impl CellGrid {
             while end < points.len() && grid.cell_of(&points[end]) == c {
                 end += 1;
             }
-            grid.cells.insert(c, (start as u32, end as u32));
             grid.blocks.set(c);
+            match &mut grid.cells {
+                Cells::Ranked { first, starts } => {
+                    let (b, _) = grid.blocks.at(c).expect("a point's cell is in the grid");
+                    if first[b] == u32::MAX {
+                        first[b] = starts.len() as u32;
+                    }
+                    starts.push(start as u32);
+                }
+                Cells::Hashed(cells) => {
+                    cells.insert(c, (start as u32, end as u32));
+                }
+            }
             start = end;
+        }
+        if let Cells::Ranked { starts, .. } = &mut grid.cells {
+            starts.push(points.len() as u32);
         }
         grid.points = points;
         Ok(grid)
@@ -214,26 +305,40 @@ impl CellGrid {
     }
 
     fn cell_of(&self, p: &[f64; 3]) -> [i32; 3] {
-        [0, 1, 2].map(|a| ((p[a] - self.origin[a]) / self.cell_m).floor() as i32)
+        [0, 1, 2].map(|a| ((p[a] - self.origin[a]) * self.cells_per_m).floor() as i32)
     }
 
     /// The cell index along axis `a` of coordinate `v`, clamped to what an i32 holds.
+    #[inline]
     fn index(&self, v: f64, a: usize) -> i32 {
-        ((v - self.origin[a]) / self.cell_m)
-            .floor()
-            .clamp(i32::MIN as f64, i32::MAX as f64) as i32
+        // Truncated and stepped down below zero: `f64::floor` is a library call on the
+        // baseline x86-64 (no SSE4.1), and this runs several times a cylinder layer.
+        let x = ((v - self.origin[a]) * self.cells_per_m).clamp(i32::MIN as f64, i32::MAX as f64);
+        let t = x as i32;
+        t - i32::from((t as f64) > x)
     }
 
     /// The points of one cell (none for an empty one).
     #[inline]
     fn cell(&self, cell: [i32; 3]) -> &[[f64; 3]] {
-        if !self.blocks.occupied(cell) {
+        let Some((b, bit)) = self.blocks.at(cell) else {
+            return &[];
+        };
+        let mask = self.blocks.masks[b];
+        if mask & bit == 0 {
             return &[];
         }
-        match self.cells.get(&cell) {
-            Some(&(start, end)) => &self.points[start as usize..end as usize],
-            None => &[],
-        }
+        let (start, end) = match &self.cells {
+            Cells::Ranked { first, starts } => {
+                let k = (first[b] + (mask & (bit - 1)).count_ones()) as usize;
+                (starts[k], starts[k + 1])
+            }
+            Cells::Hashed(cells) => match cells.get(&cell) {
+                Some(&range) => range,
+                None => return &[],
+            },
+        };
+        &self.points[start as usize..end as usize]
     }
 
     /// The moments about `c` of the points strictly closer than `radius_m` to it (the k-d
@@ -279,7 +384,7 @@ impl CellGrid {
     /// itself, one outside zeros): about half the points scanned are inside, and a branch on
     /// that would mispredict about as often as not.
     pub fn cylinder(&self, c: &[f64; 3], axis: &[f64; 3], radius_m: f64, reach_m: f64) -> Sums {
-        let mut sums = Sums::default();
+        let mut lanes = Lanes::default();
         let g = self.cell_m;
         let r2 = radius_m * radius_m;
         // How far a point off the axis can be along each coordinate.
@@ -328,20 +433,20 @@ impl CellGrid {
                     if v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t > near * near {
                         continue;
                     }
-                    for q in self.cell(cell) {
-                        let v = [q[0] - c[0], q[1] - c[1], q[2] - c[2]];
-                        let t = v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2];
-                        let inside = (t.abs() < reach_m)
-                            & (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - t * t <= r2);
-                        let w = inside as u8 as f64;
-                        sums.n += w;
-                        sums.t += w * t;
-                        sums.t2 += w * t * t;
+                    let points = self.cell(cell);
+                    let mut pairs = points.chunks_exact(LANES);
+                    for pair in &mut pairs {
+                        for (l, q) in pair.iter().enumerate() {
+                            lanes.add(l, q, c, axis, r2, reach_m);
+                        }
+                    }
+                    for q in pairs.remainder() {
+                        lanes.add(0, q, c, axis, r2, reach_m);
                     }
                 }
             }
         }
-        sums
+        lanes.sums()
     }
 }
 
@@ -408,6 +513,7 @@ mod tests {
         for cell_m in [0.002, 0.005, 0.013] {
             let grid = CellGrid::new(points.clone(), cell_m).unwrap();
             assert_eq!(grid.points().len(), points.len());
+            assert!(matches!(grid.cells, Cells::Ranked { .. }));
             for _ in 0..200 {
                 let c = [0, 1, 2].map(|_| rng.random_range(-0.06..0.06));
                 let mut axis = [0, 1, 2].map(|_| rng.random_range(-1.0..1.0f64));
@@ -442,6 +548,21 @@ mod tests {
             let got = (grid.ball(&c, 0.02), grid.cylinder(&c, &axis, 0.02, 0.05));
             assert_same(got, brute(&points, &c, &axis, 0.02, 0.05));
         }
+        // Masks of cells, but more cells along x than the Morton code orders (21 bits): the
+        // cells are hashed.
+        // (A thin rod: a few blocks across.)
+        let mut points: Vec<[f64; 3]> = cloud(10, 2_000)
+            .into_iter()
+            .map(|p| [p[0], p[1] * 0.03, p[2] * 0.03])
+            .collect();
+        points.push([2_100.0, 0.0, 0.0]);
+        let grid = CellGrid::new(points.clone(), 0.001).unwrap();
+        assert!(grid.blocks.side == 4 && matches!(grid.cells, Cells::Hashed(_)));
+        for c in [[0.0; 3], [0.01, -0.001, 0.001], [2_100.0, 0.0, 0.001]] {
+            let got = (grid.ball(&c, 0.003), grid.cylinder(&c, &axis, 0.003, 0.05));
+            assert_same(got, brute(&points, &c, &axis, 0.003, 0.05));
+        }
+        assert!(grid.cylinder(&[0.0; 3], &axis, 0.003, 0.05).n > 10.0);
     }
 
     #[test]
