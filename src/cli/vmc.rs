@@ -3,6 +3,7 @@
 use super::{runtime, CliResult, EXIT_OK};
 use crate::archive::{Archive, TxnOptions};
 use crate::models::vmc::evolve::{Evolution, Objective, Optimizer};
+use crate::models::vmc::occupancy::{Goal, Measure};
 use crate::models::vmc::params::{UpdateOrder, VesselLaw};
 use crate::models::vmc::search::Search;
 use crate::models::vmc::{Choice, Environment, Impulse, Params, Settings, Setup};
@@ -66,6 +67,16 @@ pub enum VmcCommand {
         /// Worker threads (default: the machine's cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// With `--objective morphology`: the measure of the structure's 2-D occupancy.
+        #[arg(long, value_enum)]
+        measure: Option<Measure>,
+        /// With `--objective morphology`: bring the measure near this value (module lengths,
+        /// or a share) instead of maximising it.
+        #[arg(long, requires = "measure")]
+        target: Option<f64>,
+        /// With `--objective morphology`: modules to grow to, the base included.
+        #[arg(long, requires = "measure", default_value_t = 20)]
+        modules: usize,
     },
 }
 
@@ -158,8 +169,16 @@ pub fn dispatch(
             seed,
             impulse,
             threads,
+            measure,
+            target,
+            modules,
         } => {
             let mut e = Evolution::text(*objective, *optimizer, *seed);
+            e.morphology = measure.map(|measure| Goal {
+                measure,
+                target: *target,
+                modules: *modules,
+            });
             e.runs = *runs;
             e.generations = *generations;
             e.population = *population;

@@ -132,6 +132,7 @@ pub async fn evolve(
                 .into(),
         ));
     }
+    check_morphology(e)?;
     let read = archive.snapshot(&AsOf::Head)?.version();
     let started = std::time::Instant::now();
     let runs = evolve::evolve(e);
@@ -175,6 +176,25 @@ pub async fn evolve(
     })
 }
 
+/// A morphology objective has a goal, a finite target and modules to grow; the others none.
+fn check_morphology(e: &Evolution) -> Result<(), VmcError> {
+    let invalid = |m: &str| Err(VmcError::Invalid(m.into()));
+    match (e.objective, e.morphology) {
+        (evolve::Objective::Morphology, None) => {
+            invalid("--objective morphology needs --measure (density, boundary, heterogeneity, open-areas or largest-open-area)")
+        }
+        (evolve::Objective::Morphology, Some(g)) if g.target.is_some_and(|t| !t.is_finite()) => {
+            invalid("--target must be a finite number (in the measure's units: module lengths, or a share)")
+        }
+        (evolve::Objective::Morphology, Some(g)) if g.modules < 2 => {
+            invalid("--modules must be 2 or more (the base and a module)")
+        }
+        (evolve::Objective::Morphology, Some(_)) => Ok(()),
+        (_, Some(_)) => invalid("--measure, --target and --modules are for --objective morphology"),
+        (_, None) => Ok(()),
+    }
+}
+
 /// Commits the `calibration_runs` rows `rows` builds (given the table's schema and the run's
 /// id) as one archive version; returns it.
 pub(crate) async fn commit_calibration_runs(
@@ -210,7 +230,7 @@ fn calibration_rows(
     let strings = |v: Vec<String>| -> ArrayRef { Arc::new(StringArray::from(v)) };
     let setup = serde_json::json!({
         "evolution": e,
-        "setup": e.objective.setup(e.impulse),
+        "setup": e.setup(),
         "genes": e.objective.genes().iter().map(|&i| crate::models::vmc::params::PARAMS[i].name).collect::<Vec<_>>(),
     })
     .to_string();

@@ -92,6 +92,75 @@ fn the_hand_set_parameters_grow_bushier_in_light_and_taller_in_shadow_through_th
     assert!(mean("uniform", "childless_modules") > mean("shadow", "childless_modules"));
 }
 
+/// The morphology objective through the binary: a structure's boundary brought near a
+/// target, the goal and the setup stored with the runs (the library's test shows that the
+/// population comes near the target).
+#[test]
+fn an_evolution_towards_a_morphology_target_stores_its_goal_and_comes_near_it() {
+    let d = tempfile::tempdir().unwrap();
+    let archive = init(d.path());
+    let out = ok(
+        &archive,
+        &[
+            "--json",
+            "vmc",
+            "evolve",
+            "--objective",
+            "morphology",
+            "--measure",
+            "boundary",
+            "--target",
+            "14",
+            "--modules",
+            "12",
+            "--runs",
+            "2",
+            "--generations",
+            "6",
+            "--population",
+            "8",
+            "--evaluations",
+            "2",
+            "--seed",
+            "5",
+        ],
+        0,
+    );
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["simulations"], 2 * 6 * 8 * 2);
+    let goal = &v["evolution"]["morphology"];
+    assert_eq!(goal["measure"], "boundary");
+    assert_eq!(goal["target"], 14.0);
+    assert_eq!(goal["modules"], 12);
+    for g in v["median_best_by_generation"].as_array().unwrap() {
+        // −|boundary − 14|: never above 0.
+        assert!(g.as_f64().unwrap() <= 0.0, "{v}");
+    }
+    let rows = ok(
+        &archive,
+        &[
+            "--json",
+            "query",
+            "SELECT objective, fitness, setup_json FROM calibration_runs ORDER BY run_index",
+        ],
+        0,
+    );
+    let rows: serde_json::Value = serde_json::from_str(&rows).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for (row, best) in rows.iter().zip(v["best_fitness"].as_array().unwrap()) {
+        assert_eq!(row["objective"], "morphology");
+        assert_eq!(row["fitness"], *best);
+        let setup: serde_json::Value =
+            serde_json::from_str(row["setup_json"].as_str().unwrap()).unwrap();
+        assert_eq!(
+            setup["setup"]["modules"], 12,
+            "the setup grows 12 modules: {setup}"
+        );
+        assert_eq!(setup["evolution"]["morphology"], *goal);
+    }
+}
+
 #[test]
 fn an_evolution_lands_in_calibration_runs_with_the_version_it_read() {
     let d = tempfile::tempdir().unwrap();
@@ -198,6 +267,56 @@ fn bad_parameters_and_settings_are_refused_naming_the_item() {
         (
             vec!["vmc", "evolve", "--objective", "tall", "--population", "1"],
             "--population 2 or more",
+        ),
+        (
+            vec!["vmc", "evolve", "--objective", "morphology"],
+            "--objective morphology needs --measure",
+        ),
+        (
+            vec![
+                "vmc",
+                "evolve",
+                "--objective",
+                "tall",
+                "--measure",
+                "density",
+            ],
+            "are for --objective morphology",
+        ),
+        (
+            vec![
+                "vmc",
+                "evolve",
+                "--objective",
+                "morphology",
+                "--target",
+                "3",
+            ],
+            "--measure",
+        ),
+        (
+            vec![
+                "vmc",
+                "evolve",
+                "--objective",
+                "morphology",
+                "--measure",
+                "boundary",
+                "--target",
+                "NaN",
+            ],
+            "--target must be a finite number",
+        ),
+        (
+            vec![
+                "vmc",
+                "evolve",
+                "--objective",
+                "morphology",
+                "--measure",
+                "volume",
+            ],
+            "invalid value 'volume'",
         ),
     ] {
         let o = florarch(&archive, &args);

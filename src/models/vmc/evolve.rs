@@ -5,10 +5,11 @@
 //! a run gives the same genomes whatever the number of threads, and the same seed the same
 //! best genomes.
 
+use super::occupancy::Goal;
 use super::params::{Params, PARAMS};
 pub use super::search::Optimizer;
 use super::search::{search, Found, Gene, Search};
-use super::simulate::{grow, Impulse, Setup};
+use super::simulate::{grow, Grown, Impulse, Setup};
 use super::world::Environment;
 use serde::{Deserialize, Serialize};
 
@@ -21,6 +22,9 @@ pub enum Objective {
     Bushy,
     /// Light at the leaves of 80 modules in the layered environment.
     Light,
+    /// A measure of the structure's 2-D occupancy (`occupancy`), maximised or brought near
+    /// a target, in uniform light.
+    Morphology,
 }
 
 impl Objective {
@@ -33,6 +37,7 @@ impl Objective {
             },
             Objective::Bushy => Setup::new(Environment::Uniform, 10),
             Objective::Light => Setup::new(Environment::Layered, 80),
+            Objective::Morphology => Setup::new(Environment::Uniform, 20),
         }
     }
 
@@ -41,16 +46,8 @@ impl Objective {
     /// well), then ρ_const, α, β and c. The others stay 0 (the competition exponent 1).
     pub fn genes(self) -> &'static [usize] {
         match self {
-            Objective::Tall | Objective::Bushy => &[0, 1, 3, 5, 6, 7],
+            Objective::Tall | Objective::Bushy | Objective::Morphology => &[0, 1, 3, 5, 6, 7],
             Objective::Light => &[0, 1, 2, 3, 4, 5, 6, 7],
-        }
-    }
-
-    pub fn fitness(self, o: &super::Outcome) -> f64 {
-        match self {
-            Objective::Tall => o.height,
-            Objective::Bushy => o.childless_modules as f64,
-            Objective::Light => o.light,
         }
     }
 }
@@ -74,6 +71,8 @@ pub struct Evolution {
     pub mutation_sd: f64,
     pub tournament: usize,
     pub threads: usize,
+    /// What `Objective::Morphology` asks (none for the other objectives).
+    pub morphology: Option<Goal>,
 }
 
 impl Evolution {
@@ -93,6 +92,29 @@ impl Evolution {
             mutation_sd: 0.2,
             tournament: 2,
             threads: crate::util::cores(),
+            morphology: None,
+        }
+    }
+
+    /// The setup each growth of the evolution starts from.
+    pub fn setup(&self) -> Setup {
+        let mut setup = self.objective.setup(self.impulse);
+        if let (Objective::Morphology, Some(goal)) = (self.objective, self.morphology) {
+            setup.modules = goal.modules;
+        }
+        setup
+    }
+
+    /// The fitness of one growth.
+    pub fn fitness(&self, g: &Grown) -> f64 {
+        let o = &g.outcome;
+        match (self.objective, self.morphology) {
+            (Objective::Tall, _) => o.height,
+            (Objective::Bushy, _) => o.childless_modules as f64,
+            (Objective::Light, _) => o.light,
+            (Objective::Morphology, Some(goal)) => goal.fitness(&g.robot),
+            // Refused before a run starts (`vmc::evolve`).
+            (Objective::Morphology, None) => f64::NAN,
         }
     }
 }
@@ -146,7 +168,7 @@ fn evaluate(e: &Evolution, setup: &Setup, genome: &[f64], seeds: &[u64]) -> f64 
     let p = params_of(e.objective, genome);
     seeds
         .iter()
-        .map(|&s| e.objective.fitness(&grow(p, setup, s).outcome))
+        .map(|&s| e.fitness(&grow(p, setup, s)))
         .fold(f64::INFINITY, f64::min)
 }
 
@@ -168,7 +190,7 @@ pub fn genes_of(objective: Objective) -> Vec<Gene> {
 
 /// Runs every run of `e`, on `e.threads` threads (one run per thread at a time).
 pub fn evolve(e: &Evolution) -> Vec<Run> {
-    let setup = e.objective.setup(e.impulse);
+    let setup = e.setup();
     let genes = genes_of(e.objective);
     let s = Search {
         optimizer: e.optimizer,
@@ -245,6 +267,33 @@ mod tests {
         let (u, p) = mann_whitney(&[1.0, 2.0, 3.0, 4.0, 5.0], &[3.0, 6.0, 7.0, 8.0, 9.0]);
         assert_eq!(u, 2.5);
         assert!((p - 0.03614514204656228).abs() < 1e-10, "{p}");
+    }
+
+    /// Brought towards an outline of 14 module lengths, 12 modules: the population's mean
+    /// distance to the target falls, and the best structures, grown again, are nearer it
+    /// than the first generation's mean.
+    #[test]
+    fn a_morphology_objective_brings_the_structures_near_its_target() {
+        use crate::models::vmc::occupancy::{measure, occupancy, segments, Goal, Measure};
+        let mut e = Evolution::text(Objective::Morphology, Optimizer::Ga, 3);
+        let goal = Goal {
+            measure: Measure::Boundary,
+            target: Some(14.0),
+            modules: 12,
+        };
+        e.morphology = Some(goal);
+        (e.runs, e.generations, e.population, e.threads) = (2, 10, 10, 2);
+        let runs = evolve(&e);
+        e.threads = 1;
+        assert_eq!(runs, evolve(&e), "the same seed, any threads");
+        assert_eq!(e.setup().modules, 12);
+        for r in &runs {
+            let (first, last) = (r.mean_by_generation[0], r.mean_by_generation[9]);
+            assert!(last > first, "mean fitness {first} → {last}");
+            let grown = grow(r.best_params, &e.setup(), derive_seed(&[r.seed, 99]));
+            let outline = measure(&occupancy(&segments(&grown.robot), 12), Measure::Boundary);
+            assert!((outline - 14.0).abs() < -first, "{outline} against {first}");
+        }
     }
 
     #[test]

@@ -1,11 +1,12 @@
 //! The Vascular Morphogenesis Controller of D3.1 §3.2 steering a 2-D modular robot: the
 //! controller (`controller`), its parameters (`params`), the robot and its physics (`robot`),
-//! the environments (`world`) and one growth (`simulate`).
+//! the environments (`world`), one growth (`simulate`) and its occupancy (`occupancy`).
 
 pub mod calibrate;
 pub mod controller;
 pub mod evolve;
 pub mod history;
+pub mod occupancy;
 pub mod params;
 pub mod robot;
 pub mod search;
