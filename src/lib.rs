@@ -15,6 +15,7 @@ pub mod ingest;
 pub mod models;
 pub mod pipeline;
 pub mod query;
+pub mod report;
 pub mod schema;
 pub mod util;
 pub mod vmc;

@@ -7,7 +7,7 @@
 #                                # bucket tests on Garage
 #
 # Installs what is missing (Debian's fonts-dejavu-core for the charts, time for peak memory,
-# libusb for Open3D, Java 17 for Spark, mdBook for the book's test, Garage for the stress
+# libusb for Open3D, Java 17 for Spark, Chromium for the report's test, mdBook for the book's test, Garage for the stress
 # tier), makes the
 # Python venvs of tests/tools/requirements-*.txt, builds the binary a lab runs (no test
 # hooks) beside the tests' one, and runs cargo test. A
@@ -37,6 +37,8 @@ apt_install() { # PACKAGE: Debian's package, installed as root
 # Open3D (ICP's peer) loads libusb when imported.
 ls /usr/lib/*/libusb-1.0.so.0 >/dev/null 2>&1 || apt_install libusb-1.0-0
 command -v java >/dev/null || apt_install openjdk-17-jre-headless
+# Chromium, headless, opens the morning report as a reader would (tests/e2e/report.rs).
+command -v chromium >/dev/null || apt_install chromium
 java_major=$(java -version 2>&1 | sed -n 's/.*version "\([0-9]*\).*/\1/p' | head -n 1)
 [ "${java_major:-0}" -ge 17 ] || fail "Spark needs Java 17 or newer; java is ${java_major:-unknown}"
 command -v python3 >/dev/null || fail "python3 is missing (the peers' venvs are made with it)"

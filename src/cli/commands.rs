@@ -47,6 +47,7 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         Command::Ingest(cmd) => super::ingest::ingest(&dir, cmd, g.json, txn_opts("ingest")),
         Command::Query(args) => run_query(&dir, args, g.json),
         Command::Summary { as_of } => summary(&dir, as_of.as_deref(), g.json),
+        Command::Report { as_of, days, out } => report(&dir, as_of.as_deref(), *days, out, g.json),
         Command::Bbox(args) => run_box(&dir, args, g.json),
         Command::Log { table, max_count } => log(&dir, table.as_deref(), *max_count, g.json),
         Command::Manifest {
@@ -345,6 +346,43 @@ fn summary(dir: &std::path::Path, as_of: Option<&str>, json: bool) -> CliResult 
     for s in &summary.sections {
         println!("\n== {}", s.title);
         print!("{}", query::plain_table(&s.rows));
+    }
+    Ok(EXIT_OK)
+}
+
+fn report(
+    dir: &std::path::Path,
+    as_of: Option<&str>,
+    days: u32,
+    out: &std::path::Path,
+    json: bool,
+) -> CliResult {
+    let archive = Archive::open(dir)?;
+    let snapshot = archive.snapshot(&parse_as_of(as_of)?)?;
+    let opts = crate::report::ReportOptions { days };
+    let made = runtime()?.block_on(crate::report::report(
+        &snapshot,
+        &archive.name(),
+        &opts,
+        out,
+    ))?;
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(&made).expect("the outcome serialises")
+        );
+    } else {
+        println!(
+            "{}: the report of archive version {} ({} charts, {} bytes; sections {})",
+            made.out.display(),
+            made.archive_version,
+            made.charts,
+            made.bytes,
+            made.sections.join(", ")
+        );
+        for (device, last) in &made.quiet_devices {
+            println!("quiet over the last {days} days: {device} (last reading {last})");
+        }
     }
     Ok(EXIT_OK)
 }
@@ -672,6 +710,23 @@ fn print_run(r: &RunReport, json: bool) {
     }
     for m in &r.moves.not_moved {
         let _ = writeln!(out, "not moved: {}: {}", m.path, m.reason);
+    }
+    match &r.page {
+        Some(crate::pipeline::PageReport {
+            path,
+            bytes: Some(b),
+            ..
+        }) => {
+            let _ = writeln!(out, "wrote the report {path} ({b} bytes)");
+        }
+        Some(crate::pipeline::PageReport {
+            path,
+            error: Some(e),
+            ..
+        }) => {
+            let _ = writeln!(out, "could not write the report {path}: {e}");
+        }
+        _ => {}
     }
     match (r.dry_run, r.archive_version) {
         (true, _) => writeln!(out, "dry run: nothing was changed"),

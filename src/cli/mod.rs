@@ -58,6 +58,8 @@ pub enum CliError {
     Braid(#[from] crate::braid::BraidError),
     #[error(transparent)]
     GrowthRender(#[from] crate::derive::growth::render::RenderError),
+    #[error(transparent)]
+    Report(#[from] crate::report::ReportError),
     /// A file the command writes (a manifest) cannot be written.
     #[error("{}: cannot write: {source}", path.display())]
     Output {
@@ -154,6 +156,20 @@ pub enum Command {
         /// Archive version, RFC 3339 time or tag (default: the newest).
         #[arg(long, value_name = "VERSION|TIME|TAG")]
         as_of: Option<String>,
+    },
+    /// The morning report: one self-contained HTML page of an archive version (the last run
+    /// and its sources, sensor charts of the last days, growth timelines, load tests,
+    /// calibrations, the archive's tables).
+    Report {
+        /// Archive version, RFC 3339 time or tag (default: the newest).
+        #[arg(long, value_name = "VERSION|TIME|TAG")]
+        as_of: Option<String>,
+        /// Days of sensor readings charted, up to the newest reading.
+        #[arg(long, default_value_t = 7, value_parser = clap::value_parser!(u32).range(1..))]
+        days: u32,
+        /// The page to write.
+        #[arg(long, value_name = "F.html")]
+        out: PathBuf,
     },
     /// Name an archive version (a paper's data, a calibration's input): an immutable tag,
     /// accepted wherever --as-of is. Without NAME, list the tags.

@@ -3,6 +3,7 @@
 //! ```toml
 //! archive = "../archive"            # relative paths are relative to this file's folder
 //! settle_seconds = 60               # files younger than this are left for the next run
+//! report = "../reports/{date}.html"  # the morning report, written after every run
 //!
 //! [[source]]
 //! name = "garden-ultrasonic"         # names the source in reports
@@ -45,6 +46,7 @@ struct RawPipeline {
     archive: Option<Spanned<String>>,
     settle_seconds: Option<Spanned<f64>>,
     move_archived_to: Option<Spanned<String>>,
+    report: Option<Spanned<String>>,
     #[serde(default, rename = "source")]
     sources: Vec<Spanned<RawSource>>,
     #[serde(default, rename = "derive")]
@@ -254,6 +256,9 @@ pub struct Pipeline {
     /// relative to the pipeline file), under their paths relative to `folder`; None: they
     /// stay (see `pipeline::moving`).
     pub move_archived_to: Option<PathBuf>,
+    /// The morning report's page (`report`, relative to the pipeline file), `{date}` the run's
+    /// UTC date (YYYY-MM-DD); written after every run that is not a dry run.
+    pub report: Option<PathBuf>,
     pub sources: Vec<SourceSpec>,
     /// Derivations to run after the ingest when their inputs changed.
     pub derive: Vec<crate::derive::Derivation>,
@@ -548,8 +553,19 @@ impl Pipeline {
                 Some(dir)
             }
         };
+        let report = match &raw.report {
+            None => None,
+            Some(r) if !r.get_ref().ends_with(".html") || r.get_ref().trim() == ".html" => {
+                return Err(err(
+                    r.span().start,
+                    "report must name an HTML file (\"../reports/{date}.html\", say)".into(),
+                ))
+            }
+            Some(r) => Some(resolve(r.get_ref())),
+        };
         Ok(Pipeline {
             file: file.to_path_buf(),
+            report,
             // A bucket URL (`s3://...`) is taken as it is; a folder, relative to this file.
             archive: raw
                 .archive

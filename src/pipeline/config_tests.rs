@@ -68,6 +68,21 @@ fn errors_name_the_line() {
         p.move_archived_to.unwrap(),
         p.folder.parent().unwrap().join("done")
     );
+    // The report is an HTML page, relative to the pipeline file, its date left for the run.
+    for bad in ["", "reports/", "r.txt", ".html"] {
+        let e =
+            parse(&GOOD.replace("settle_seconds = 5", &format!("report = \"{bad}\""))).unwrap_err();
+        assert_eq!(e.line, 2, "{e}");
+        assert!(
+            e.to_string().contains("report must name an HTML file"),
+            "{e}"
+        );
+    }
+    let p = parse(&GOOD.replace("settle_seconds = 5", "report = \"../r/{date}.html\"")).unwrap();
+    assert_eq!(
+        p.report.unwrap(),
+        p.folder.parent().unwrap().join("r/{date}.html")
+    );
 }
 
 /// Found by the fuzzer (tests/fuzz, seed 0 case 47: a NUL in a comment): toml gives some

@@ -41,14 +41,27 @@ pub struct RunReport {
     pub repaired: Vec<String>,
     /// What left the drop folder once committed (`move_archived_to`), and what could not.
     pub moves: super::MoveReport,
+    /// The morning report written after the run (`report`), or why it could not be.
+    pub page: Option<PageReport>,
     pub seconds: f64,
 }
 
+/// The morning report a run wrote.
+#[derive(Debug, Clone, Serialize)]
+pub struct PageReport {
+    pub path: String,
+    /// Its size; none when it could not be written.
+    pub bytes: Option<u64>,
+    pub error: Option<String>,
+}
+
 impl RunReport {
-    /// 1 when some file was rejected, some record quarantined or some archived file could
-    /// not be moved, else 0.
+    /// 1 when some file was rejected, some record quarantined, some archived file could
+    /// not be moved or the report could not be written, else 0.
     pub fn has_rejections(&self) -> bool {
-        ingest::has_rejections(&self.sources) || !self.moves.not_moved.is_empty()
+        ingest::has_rejections(&self.sources)
+            || !self.moves.not_moved.is_empty()
+            || self.page.as_ref().is_some_and(|p| p.error.is_some())
     }
 }
 
@@ -307,6 +320,7 @@ pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<Ru
         skipped_derivations: Vec::new(),
         repaired: Vec::new(),
         moves: Default::default(),
+        page: None,
         seconds: 0.0,
     };
     if opts.dry_run {
@@ -482,8 +496,33 @@ async fn commit_run(
     }
     // Only once the commit is in: a run killed before leaves every file in place.
     report.moves = super::moving::move_archived(p, &to_move);
+    // After the commit: a page that cannot be written is reported, and undoes nothing.
+    if let Some(pattern) = &p.report {
+        report.page = Some(write_page(archive, pattern).await);
+    }
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
+}
+
+/// The morning report of the archive's newest version, at `pattern` with `{date}` today's
+/// UTC date.
+async fn write_page(archive: &Archive, pattern: &Path) -> PageReport {
+    let date = chrono::Utc::now().format("%Y-%m-%d").to_string();
+    let path = PathBuf::from(pattern.to_string_lossy().replace("{date}", &date));
+    let written = match archive.snapshot(&AsOf::Head) {
+        Ok(snapshot) => {
+            let opts = crate::report::ReportOptions { days: 7 };
+            crate::report::report(&snapshot, &archive.name(), &opts, &path)
+                .await
+                .map_err(|e| e.to_string())
+        }
+        Err(e) => Err(e.to_string()),
+    };
+    PageReport {
+        path: path.display().to_string(),
+        bytes: written.as_ref().ok().map(|m| m.bytes),
+        error: written.err(),
+    }
 }
 
 /// The frames of sequence folder `dir`, reported unchanged, when they and the companion files

@@ -33,6 +33,7 @@ mod nightly;
 mod pipelines;
 mod pointclouds;
 mod pointclouds_synthetic;
+mod report;
 mod repository;
 mod s3;
 mod s3_faults;
