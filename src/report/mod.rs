@@ -93,8 +93,9 @@ pub async fn report(
         }
     }
     if has("calibration_runs") {
-        if let Some(s) = sections::calibrations(snapshot).await? {
+        if let Some((s, n)) = sections::calibrations(snapshot).await? {
             sections.push(s);
+            charts += n;
         }
     }
     sections.push(sections::archive(snapshot).await?);

@@ -20,7 +20,10 @@ pub fn escape(s: &str) -> String {
     out
 }
 
-/// A query's rows as an HTML table (nulls blank).
+/// Characters a table cell shows.
+const LONG_CELL: usize = 60;
+
+/// A query's rows as an HTML table (nulls blank, long texts cut).
 pub fn table(df: &DataFrame) -> String {
     let mut out = String::from("<table><thead><tr>");
     for name in df.get_column_names() {
@@ -36,7 +39,19 @@ pub fn table(df: &DataFrame) -> String {
                 Ok(polars::prelude::AnyValue::StringOwned(s)) => s.to_string(),
                 Ok(v) => v.to_string(),
             };
-            let _ = write!(out, "<td>{}</td>", escape(&cell));
+            // A long text (a trait's note, an error) is cut, whole in its tooltip: one cell
+            // must not stretch a row over the screen.
+            if cell.chars().count() > LONG_CELL {
+                let cut: String = cell.chars().take(LONG_CELL - 1).collect();
+                let _ = write!(
+                    out,
+                    "<td title=\"{}\">{}…</td>",
+                    escape(&cell),
+                    escape(&cut)
+                );
+            } else {
+                let _ = write!(out, "<td>{}</td>", escape(&cell));
+            }
         }
         out.push_str("</tr>");
     }
@@ -95,5 +110,10 @@ mod tests {
         assert!(t.contains("<th>name</th><th>n</th>"), "{t}");
         assert!(t.contains("<td>&lt;x&gt;</td><td>1</td>"), "{t}");
         assert!(t.contains("<td>y</td><td></td>"), "{t}");
+        let long = "fragmented: ".repeat(10);
+        let df = polars::df!("note" => [long.as_str()]).unwrap();
+        let t = table(&df);
+        assert!(t.contains(&format!("title=\"{long}\"")), "{t}");
+        assert!(t.contains(&format!(">{}…</td>", &long[..59])), "{t}");
     }
 }

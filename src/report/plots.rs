@@ -23,6 +23,26 @@ pub struct Chart<'a> {
     pub shaded: Vec<(f64, f64)>,
 }
 
+impl<'a> Chart<'a> {
+    /// A chart of lines alone (no marks, no shading).
+    pub fn lines(
+        title: &'a str,
+        x_label: &'a str,
+        y_label: &'a str,
+        series: Vec<Series>,
+    ) -> Chart<'a> {
+        Chart {
+            title,
+            x_label,
+            y_label,
+            series,
+            marks: vec![],
+            marks_name: "",
+            shaded: vec![],
+        }
+    }
+}
+
 const SIZE: (u32, u32) = (760, 280);
 
 /// Fixed colours, told apart in print as on screen (plotters' palette99 order).

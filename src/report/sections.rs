@@ -403,17 +403,10 @@ pub async fn growth(s: &Snapshot) -> Result<Option<(Section, usize)>, ReportErro
                 continue;
             }
             let title = format!("{name}: {what}");
-            body.push_str(&figure(&Chart {
-                title: &title,
-                x_label: "timestep",
-                y_label: y,
-                series: vec![series],
-                marks: vec![],
-                marks_name: "",
-                shaded: vec![],
-            })?);
+            body.push_str(&figure(&Chart::lines(&title, "timestep", y, vec![series]))?);
             n += 1;
         }
+        body.push_str(&newest_height_map(s, name).await?);
     }
     body.push_str("<h3>Per timestep</h3>");
     body.push_str(&table(&rows));
@@ -455,36 +448,32 @@ pub async fn load_tests(s: &Snapshot) -> Result<Option<(Section, usize)>, Report
         let _ = write!(body, "<h3>{}</h3>", escape(name));
         if !loop_points.is_empty() {
             let title = format!("{name}: force against deflection, frame by frame");
-            body.push_str(&figure(&Chart {
-                title: &title,
-                x_label: "displacement (mm)",
-                y_label: "force (N)",
-                series: vec![Series {
-                    name: "load".into(),
-                    points: loop_points,
-                }],
-                marks: vec![],
-                marks_name: "",
-                shaded: vec![],
-            })?);
+            let load = Series {
+                name: "load".into(),
+                points: loop_points,
+            };
+            body.push_str(&figure(&Chart::lines(
+                &title,
+                "displacement (mm)",
+                "force (N)",
+                vec![load],
+            ))?);
             n += 1;
         }
         let title = format!("{name}: markers found per frame");
-        body.push_str(&figure(&Chart {
-            title: &title,
-            x_label: "frame",
-            y_label: "markers (1)",
-            series: vec![Series {
-                name: "markers".into(),
-                points: idx
-                    .iter()
-                    .map(|&i| (frame[i].unwrap_or(0) as f64, markers[i]))
-                    .collect(),
-            }],
-            marks: vec![],
-            marks_name: "",
-            shaded: vec![],
-        })?);
+        let found = Series {
+            name: "markers".into(),
+            points: idx
+                .iter()
+                .map(|&i| (frame[i].unwrap_or(0) as f64, markers[i]))
+                .collect(),
+        };
+        body.push_str(&figure(&Chart::lines(
+            &title,
+            "frame",
+            "markers (1)",
+            vec![found],
+        ))?);
         n += 1;
     }
     Ok(Some((
@@ -497,8 +486,9 @@ pub async fn load_tests(s: &Snapshot) -> Result<Option<(Section, usize)>, Report
     )))
 }
 
-/// Every calibration run: what it fitted, how well, and the version (and tag) it read.
-pub async fn calibrations(s: &Snapshot) -> Result<Option<Section>, ReportError> {
+/// Every calibration run: what it fitted, how well, and the version (and tag) it read; and
+/// per model and objective, the best fitness of each generation of each run.
+pub async fn calibrations(s: &Snapshot) -> Result<Option<(Section, usize)>, ReportError> {
     let rows = sql(
         s,
         "SELECT model, objective, optimizer, run_index, fitness, simulations, seed, archive_version_read, tag_read \
@@ -508,11 +498,108 @@ pub async fn calibrations(s: &Snapshot) -> Result<Option<Section>, ReportError> 
     if rows.height() == 0 {
         return Ok(None);
     }
-    Ok(Some(Section {
-        id: "calibrations",
-        title: "Calibrations",
-        body: table(&rows),
-    }))
+    let runs = sql(
+        s,
+        "SELECT model, objective, optimizer, archive_version_read, run_index, trajectory_json \
+         FROM calibration_runs ORDER BY model, objective, archive_version_read, run_index LIMIT 500",
+    )
+    .await?;
+    let (model, objective, optimizer, json) = (
+        strings(&runs, "model")?,
+        strings(&runs, "objective")?,
+        strings(&runs, "optimizer")?,
+        strings(&runs, "trajectory_json")?,
+    );
+    let version = int_values(&runs, "archive_version_read").map_err(polars_err)?;
+    let run = int_values(&runs, "run_index").map_err(polars_err)?;
+    // (model, objective) → one line per run that recorded its generations' best.
+    let mut curves: BTreeMap<(String, String), Vec<Series>> = BTreeMap::new();
+    for i in 0..runs.height() {
+        let best = json[i]
+            .as_deref()
+            .and_then(|j| serde_json::from_str::<serde_json::Value>(j).ok())
+            .and_then(|v| v["best_by_generation"].as_array().cloned());
+        let Some(best) = best else { continue };
+        curves
+            .entry((
+                model[i].clone().unwrap_or_default(),
+                objective[i].clone().unwrap_or_default(),
+            ))
+            .or_default()
+            .push(Series {
+                name: format!(
+                    "{} run {} (v{})",
+                    optimizer[i].as_deref().unwrap_or(""),
+                    run[i].unwrap_or(0),
+                    version[i].unwrap_or(0)
+                ),
+                points: best
+                    .iter()
+                    .enumerate()
+                    .map(|(g, f)| (g as f64, f.as_f64()))
+                    .collect(),
+            });
+    }
+    let mut body = table(&rows);
+    let mut n = 0;
+    for ((model, objective), mut series) in curves {
+        // A legend of a dozen runs is legible; more are summed up by the table.
+        series.truncate(12);
+        let title = format!("{model}, {objective}: best fitness by generation");
+        body.push_str(&figure(&Chart::lines(
+            &title,
+            "generation",
+            "fitness (objective's units)",
+            series,
+        ))?);
+        n += 1;
+    }
+    Ok(Some((
+        Section {
+            id: "calibrations",
+            title: "Calibrations",
+            body,
+        },
+        n,
+    )))
+}
+
+/// The site's newest height map, as the `render heightmap` picture embedded in the page.
+async fn newest_height_map(s: &Snapshot, site: &str) -> Result<String, ReportError> {
+    use crate::derive::growth::render;
+    let newest = sql(
+        s,
+        &format!(
+            "SELECT max(timestep) AS t FROM height_maps WHERE site = '{}'",
+            site.replace('\'', "''")
+        ),
+    )
+    .await?;
+    let Some(t) = int_values(&newest, "t").map_err(polars_err)?[0] else {
+        return Ok(String::new());
+    };
+    let chart = |e: render::RenderError| ReportError::Chart(e.to_string());
+    let map = render::height_map(s, site, t as i32).await.map_err(chart)?;
+    // plotters' bitmap backend writes a file: a scratch one, read back and removed.
+    static SCRATCH: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let png = std::env::temp_dir().join(format!(
+        "florarch-report-{}-{}.png",
+        std::process::id(),
+        SCRATCH.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    let drawn = render::render_height_map(site, &map, &png)
+        .map_err(chart)
+        .and_then(|()| {
+            std::fs::read(&png).map_err(|e| ReportError::Chart(format!("{}: {e}", png.display())))
+        });
+    let _ = std::fs::remove_file(&png);
+    let bytes = drawn?;
+    use base64::Engine;
+    Ok(format!(
+        "<figure><img alt=\"{}: height map of timestep {t}\" src=\"data:image/png;base64,{}\"></figure>",
+        escape(site),
+        base64::engine::general_purpose::STANDARD.encode(bytes)
+    ))
 }
 
 /// The archive's versions, and per table its schema version, rows, files and bytes at this

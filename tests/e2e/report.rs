@@ -156,6 +156,24 @@ fn the_morning_report_has_a_section_per_kind_of_record_and_every_chart_is_labell
     assert!(html.contains("bonsai: occupied volume") && html.contains("volume (m³)"));
     assert!(html.contains("force against deflection") && html.contains("force (N)"));
     assert!(elements(&html, "section")[4].contains("<td>tall</td>"));
+    assert!(html.contains("vmc, tall: best fitness by generation"));
+    // The bonsai's newest height map, embedded: a PNG that decodes, of the render's size.
+    let img = html
+        .split("src=\"data:image/png;base64,")
+        .nth(1)
+        .expect("an embedded height map");
+    use base64::Engine;
+    let png = base64::engine::general_purpose::STANDARD
+        .decode(&img[..img.find('"').unwrap()])
+        .unwrap();
+    let map = image::load_from_memory(&png).expect("the height map decodes");
+    assert!(
+        map.width() >= 400 && map.height() >= 300,
+        "{}x{}",
+        map.width(),
+        map.height()
+    );
+    assert!(html.contains("alt=\"bonsai: height map of timestep 3\""));
     // The main job's own page (its pipeline's `report`), written after its commit: of
     // version 1, the run's date in its name.
     let pages: Vec<_> = std::fs::read_dir(d.path().join("reports"))
