@@ -218,6 +218,30 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         Command::Derive(DeriveCommand::Growth(args)) => {
             super::growth::derive(&dir, args, txn_opts("derive"), g.json)
         }
+        Command::Derive(DeriveCommand::Rollups) => {
+            let archive = Archive::open(&dir)?;
+            let (report, version) = runtime()?.block_on(crate::derive::derive(
+                &archive,
+                &Derivation::Rollups,
+                txn_opts("derive"),
+            ))?;
+            if g.json {
+                println!(
+                    "{}",
+                    serde_json::json!({"version": version, "derive": report})
+                );
+            } else if report.rows.is_empty() {
+                println!("rollups: every sensor_readings file of archive version {version} is rolled up; nothing changed");
+            } else {
+                println!(
+                    "rollups from archive version {}: {} buckets recomputed; {}; committed archive version {version}",
+                    report.archive_version_read,
+                    report.buckets_computed.unwrap_or(0),
+                    report.rows_text()
+                );
+            }
+            Ok(EXIT_OK)
+        }
         Command::Derive(DeriveCommand::Occupancy {
             baseline_label,
             window_seconds,

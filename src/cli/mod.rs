@@ -372,6 +372,9 @@ pub enum DeriveCommand {
     /// Growth histories of a site's scan timesteps (tables growth_metrics, height_maps):
     /// occupancy, hull, height, height map, cloud-to-cloud change, plant traits.
     Growth(growth::GrowthArgs),
+    /// Hourly and daily sensor rollups (table sensor_rollups): count, flagged, min, mean, max
+    /// and the longest gap per sensor, recomputed only where new or late files touch them.
+    Rollups,
     /// Presence per ultrasonic sensor and occupancy per window (tables presence, occupancy).
     Occupancy {
         /// Readings whose label starts with this are the empty scene (the baseline).

@@ -7,6 +7,7 @@
 
 pub mod growth;
 pub mod occupancy;
+pub mod rollups;
 
 use crate::archive::{ArchiveError, Txn};
 
@@ -50,6 +51,8 @@ pub use occupancy::OccupancyParams;
 pub enum Derivation {
     Occupancy(OccupancyParams),
     Growth(growth::GrowthParams),
+    /// Hourly and daily sensor rollups, recomputed where new files touch them.
+    Rollups,
 }
 
 impl Derivation {
@@ -57,6 +60,7 @@ impl Derivation {
         match self {
             Derivation::Occupancy(_) => "occupancy",
             Derivation::Growth(_) => "growth",
+            Derivation::Rollups => "rollups",
         }
     }
 
@@ -65,6 +69,7 @@ impl Derivation {
         match self {
             Derivation::Occupancy(_) => &[crate::schema::tables::SENSOR_READINGS],
             Derivation::Growth(_) => &[crate::schema::tables::POINTS, crate::schema::tables::SCANS],
+            Derivation::Rollups => &[crate::schema::tables::SENSOR_READINGS],
         }
     }
 
@@ -72,6 +77,7 @@ impl Derivation {
         match self {
             Derivation::Occupancy(p) => run_occupancy(txn, p).await,
             Derivation::Growth(p) => growth::run_growth(txn, p).await,
+            Derivation::Rollups => rollups::run_rollups(txn).await,
         }
     }
 }
@@ -89,6 +95,9 @@ pub struct DeriveReport {
     pub timesteps_computed: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub timesteps_kept: Option<usize>,
+    /// Rollups: hour and day buckets recomputed (the others kept).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub buckets_computed: Option<usize>,
 }
 
 impl DeriveReport {
@@ -155,6 +164,7 @@ pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<Der
         seconds: start.elapsed().as_secs_f64(),
         timesteps_computed: None,
         timesteps_kept: None,
+        buckets_computed: None,
     })
 }
 

@@ -505,7 +505,7 @@ impl Pipeline {
                 _ => {
                     return Err(err(
                         at,
-                        "a [[derive]] needs name = \"occupancy\" or \"growth\"".into(),
+                        "a [[derive]] needs name = \"occupancy\", \"growth\" or \"rollups\"".into(),
                     ))
                 }
             };
@@ -530,10 +530,16 @@ impl Pipeline {
                     params("growth", table, crate::derive::growth::GrowthParams::check)
                         .map_err(|m| err(at, m))?,
                 ),
+                "rollups" if table.is_empty() => crate::derive::Derivation::Rollups,
+                "rollups" => {
+                    return Err(err(at, "derive rollups takes no keys".into()));
+                }
                 other => {
                     return Err(err(
                         at,
-                        format!("unknown derivation '{other}' (available: occupancy, growth)"),
+                        format!(
+                            "unknown derivation '{other}' (available: occupancy, growth, rollups)"
+                        ),
                     ))
                 }
             };

@@ -68,6 +68,17 @@ fn errors_name_the_line() {
         p.move_archived_to.unwrap(),
         p.folder.parent().unwrap().join("done")
     );
+    // Rollups take no keys.
+    let with = |extra: &str| GOOD.to_string() + "\n[[derive]]\nname = \"rollups\"\n" + extra;
+    assert_eq!(
+        parse(&with("")).unwrap().derive,
+        vec![crate::derive::Derivation::Rollups]
+    );
+    let e = parse(&with("window = 3\n")).unwrap_err();
+    assert!(
+        e.to_string().contains("derive rollups takes no keys"),
+        "{e}"
+    );
     // The report is an HTML page, relative to the pipeline file, its date left for the run.
     for bad in ["", "reports/", "r.txt", ".html"] {
         let e =

@@ -324,6 +324,17 @@ pub fn int_values(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<i64>>> 
         .collect())
 }
 
+/// A column of a query's result as strings (cast, nulls kept).
+pub fn string_values(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<String>>> {
+    Ok(df
+        .column(name)?
+        .cast(&DataType::String)?
+        .str()?
+        .iter()
+        .map(|s| s.map(String::from))
+        .collect())
+}
+
 /// A column of a query's result as floats (cast, nulls kept).
 pub fn float_values(df: &DataFrame, name: &str) -> PolarsResult<Vec<Option<f64>>> {
     Ok(df

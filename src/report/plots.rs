@@ -21,6 +21,8 @@ pub struct Chart<'a> {
     pub marks_name: &'a str,
     /// Spans of x shaded grey (gaps with no record).
     pub shaded: Vec<(f64, f64)>,
+    /// The x axis's range, when it is not the data's (a year, whatever part of it was read).
+    pub x_range: Option<(f64, f64)>,
 }
 
 impl<'a> Chart<'a> {
@@ -39,6 +41,7 @@ impl<'a> Chart<'a> {
             marks: vec![],
             marks_name: "",
             shaded: vec![],
+            x_range: None,
         }
     }
 }
@@ -107,7 +110,7 @@ fn draw<DB: DrawingBackend>(
         .iter()
         .flat_map(|s| s.points.iter().filter_map(|p| p.1))
         .chain(c.marks.iter().map(|m| m.1));
-    let ((x0, x1), (y0, y1)) = (span(xs), span(ys));
+    let ((x0, x1), (y0, y1)) = (c.x_range.unwrap_or_else(|| span(xs)), span(ys));
     let mut chart = ChartBuilder::on(root)
         .caption(c.title, ("sans-serif", 16))
         .margin(8)
@@ -205,6 +208,7 @@ mod tests {
             marks: vec![(2.0, 3.0)],
             marks_name: "flagged",
             shaded: vec![(0.5, 1.5)],
+            x_range: None,
         };
         let s = svg(&c).unwrap();
         assert!(s.starts_with("<svg"), "{}", &s[..60.min(s.len())]);

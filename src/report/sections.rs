@@ -209,6 +209,9 @@ pub async fn sensors(
         let buckets = (per_sensor / 2).clamp(1, BUCKETS);
         n += device_charts(s, device, (first, last), buckets, &mut body).await?;
     }
+    if s.table_names().any(|t| t == "sensor_rollups") {
+        n += year_overview(s, end, &mut body).await?;
+    }
     let per_day = sql(
         s,
         &format!(
@@ -228,6 +231,93 @@ pub async fn sensors(
         n,
         quiet,
     )))
+}
+
+/// Per device and quantity, the daily means of the year up to `end` from `sensor_rollups`
+/// (no reading is read again), flagged days marked.
+async fn year_overview(s: &Snapshot, end: i64, body: &mut String) -> Result<usize, ReportError> {
+    let from = end - 365 * DAY_NS;
+    let rows = sql(
+        s,
+        &format!(
+            "SELECT device_id, quantity, unit, sensor_id, bucket_start_ns, mean_value, flagged \
+             FROM sensor_rollups WHERE resolution = 'day' AND bucket_start_ns >= {from} \
+             ORDER BY device_id, quantity, sensor_id, bucket_start_ns"
+        ),
+    )
+    .await?;
+    if rows.height() == 0 {
+        return Ok(0);
+    }
+    let (dev, qty, unit, sensor) = (
+        strings(&rows, "device_id")?,
+        strings(&rows, "quantity")?,
+        strings(&rows, "unit")?,
+        strings(&rows, "sensor_id")?,
+    );
+    let start = int_values(&rows, "bucket_start_ns").map_err(polars_err)?;
+    let mean = float_values(&rows, "mean_value").map_err(polars_err)?;
+    let flagged = int_values(&rows, "flagged").map_err(polars_err)?;
+    let day = |t: i64| ((t - from) / DAY_NS) as f64;
+    let mut charts: BTreeMap<
+        (String, String, String),
+        BTreeMap<String, BTreeMap<i64, Option<f64>>>,
+    > = BTreeMap::new();
+    let mut marks: BTreeMap<(String, String, String), Vec<(f64, f64)>> = BTreeMap::new();
+    for i in 0..rows.height() {
+        let key = (
+            dev[i].clone().unwrap_or_default(),
+            qty[i].clone().unwrap_or_default(),
+            unit[i].clone().unwrap_or_default(),
+        );
+        let t = start[i].unwrap_or(0);
+        if let (Some(m), true) = (mean[i], flagged[i].unwrap_or(0) > 0) {
+            marks.entry(key.clone()).or_default().push((day(t), m));
+        }
+        charts
+            .entry(key)
+            .or_default()
+            .entry(sensor[i].clone().unwrap_or_default())
+            .or_default()
+            .insert(t, mean[i]);
+    }
+    let _ = write!(
+        body,
+        "<h3>The year up to {}, daily (from sensor_rollups)</h3>",
+        utc(end)
+    );
+    let x_label = format!("days since {}", utc(from));
+    for ((device, quantity, unit), sensors) in &charts {
+        // A day without a reading breaks the line.
+        let series = sensors
+            .iter()
+            .map(|(name, days)| {
+                let (lo, hi) = (
+                    *days.keys().next().unwrap_or(&0),
+                    *days.keys().last().unwrap_or(&0),
+                );
+                Series {
+                    name: name.clone(),
+                    points: (0..=(hi - lo) / DAY_NS)
+                        .map(|k| {
+                            let t = lo + k * DAY_NS;
+                            (day(t), days.get(&t).copied().flatten())
+                        })
+                        .collect(),
+                }
+            })
+            .collect();
+        let title = format!("{device}: {quantity}, daily mean over the year");
+        let y = format!("{quantity} ({unit})");
+        let key = (device.clone(), quantity.clone(), unit.clone());
+        body.push_str(&figure(&Chart {
+            marks: marks.remove(&key).unwrap_or_default(),
+            marks_name: "a flagged reading that day",
+            x_range: Some((0.0, 365.0)),
+            ..Chart::lines(&title, &x_label, &y, series)
+        })?);
+    }
+    Ok(charts.len())
 }
 
 /// The charts of one device's readings from `first` to `last` (ns), one per quantity, in
@@ -325,6 +415,7 @@ async fn device_charts(
             marks,
             marks_name: "flagged",
             shaded,
+            x_range: None,
         })?);
     }
     Ok(charts.len())

@@ -5,6 +5,8 @@ pub const SOURCES: &str = "sources";
 pub const RUNS: &str = "runs";
 pub const QUARANTINE: &str = "quarantine";
 pub const SENSOR_READINGS: &str = "sensor_readings";
+pub const SENSOR_ROLLUPS: &str = "sensor_rollups";
+pub const SENSOR_ROLLUP_INPUTS: &str = "sensor_rollup_inputs";
 pub const PRESENCE: &str = "presence";
 pub const OCCUPANCY: &str = "occupancy";
 pub const POINTS: &str = "points";
@@ -29,6 +31,8 @@ pub const ALL: &[&str] = &[
     RUNS,
     QUARANTINE,
     SENSOR_READINGS,
+    SENSOR_ROLLUPS,
+    SENSOR_ROLLUP_INPUTS,
     PRESENCE,
     OCCUPANCY,
     POINTS,

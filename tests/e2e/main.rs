@@ -35,6 +35,7 @@ mod pointclouds;
 mod pointclouds_synthetic;
 mod report;
 mod repository;
+mod rollups;
 mod s3;
 mod s3_faults;
 mod scaleout;

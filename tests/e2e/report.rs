@@ -138,6 +138,11 @@ fn the_morning_report_has_a_section_per_kind_of_record_and_every_chart_is_labell
     for sensor in ["HCSR04_001", "HCSR04_004", "flagged"] {
         assert!(t.iter().any(|s| s == sensor), "{sensor}: {t:?}");
     }
+    // The year-long overview, from the main job's rollups.
+    assert!(
+        html.contains("social-garden-pi: distance, daily mean over the year"),
+        "the year's chart of the garden"
+    );
     let quiet = made["quiet_devices"].as_array().unwrap();
     assert_eq!(quiet.len(), 1, "{quiet:?}");
     assert_eq!(quiet[0][0], "mecmesin");

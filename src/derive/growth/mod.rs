@@ -182,6 +182,7 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
         seconds: start.elapsed().as_secs_f64(),
         timesteps_computed: Some(computed),
         timesteps_kept: Some(kept),
+        buckets_computed: None,
     })
 }
 

@@ -1,0 +1,110 @@
+//! `derive rollups`: hourly and daily sensor buckets equal to a direct aggregate of the
+//! readings, and a late log (last Tuesday's, arriving today) recomputes its own buckets only.
+
+use crate::common::*;
+
+/// Every bucket of one resolution as "device,sensor,quantity,start,readings,flagged,min,max"
+/// lines, from the rollups or straight from the readings.
+fn rolled(a: &std::path::Path, resolution: &str) -> Vec<String> {
+    query_csv(
+        a,
+        &format!(
+            "SELECT device_id, sensor_id, quantity, bucket_start_ns, readings, flagged, min_value, max_value, \
+             round(mean_value, 6) AS mean FROM sensor_rollups WHERE resolution = '{resolution}' \
+             ORDER BY device_id, sensor_id, quantity, bucket_start_ns"
+        ),
+        None,
+    )
+}
+
+fn direct(a: &std::path::Path, bucket_ns: i64) -> Vec<String> {
+    query_csv(
+        a,
+        &format!(
+            "SELECT device_id, sensor_id, quantity, CAST(ts_ns / {bucket_ns} AS BIGINT) * {bucket_ns} AS bucket_start_ns, \
+             count(*) AS readings, sum(CASE WHEN quality = 0 THEN 0 ELSE 1 END) AS flagged, \
+             min(value) AS min_value, max(value) AS max_value, round(avg(value), 6) AS mean \
+             FROM sensor_readings GROUP BY device_id, sensor_id, quantity, bucket_start_ns \
+             ORDER BY device_id, sensor_id, quantity, bucket_start_ns"
+        ),
+        None,
+    )
+}
+
+const HOUR: i64 = 3_600_000_000_000;
+
+#[test]
+fn rollups_equal_the_readings_and_a_late_log_recomputes_only_its_own_buckets() {
+    let d = tempfile::tempdir().unwrap();
+    let a = init(d.path());
+    // Tuesday's log first (version 1), rolled up (version 2).
+    let tuesday = fixture("sensors/hcsr04/garden_20161108.csv");
+    assert_eq!(
+        code(&ingest(&a, &[tuesday])),
+        1,
+        "two records quarantined on purpose"
+    );
+    let first: serde_json::Value =
+        serde_json::from_str(ok(&a, &["--json", "derive", "rollups"], 0).trim()).unwrap();
+    assert_eq!(first["version"], 2);
+    assert_eq!(rolled(&a, "hour"), direct(&a, HOUR));
+    assert_eq!(rolled(&a, "day"), direct(&a, 24 * HOUR));
+    let tuesday_hours = scalar(
+        &a,
+        "SELECT count(*) FROM sensor_rollups WHERE resolution = 'hour'",
+        None,
+    );
+    assert!(tuesday_hours >= 4.0, "{tuesday_hours}");
+    // Nothing new: nothing recomputed, no version.
+    let again: serde_json::Value =
+        serde_json::from_str(ok(&a, &["--json", "derive", "rollups"], 0).trim()).unwrap();
+    assert_eq!(again["version"], 2, "{again}");
+    // Monday's log arrives late (version 3): only Monday's buckets are recomputed; Tuesday's
+    // keep the version they were computed from.
+    let monday = fixture("sensors/hcsr04/garden_20161107.csv");
+    assert_eq!(code(&ingest(&a, &[monday])), 0);
+    let late: serde_json::Value =
+        serde_json::from_str(ok(&a, &["--json", "derive", "rollups"], 0).trim()).unwrap();
+    assert_eq!(late["version"], 4);
+    assert_eq!(rolled(&a, "hour"), direct(&a, HOUR));
+    assert_eq!(rolled(&a, "day"), direct(&a, 24 * HOUR));
+    let by_version = query_csv(
+        &a,
+        "SELECT archive_version_read, min(bucket_start_ns) AS first, max(bucket_start_ns) AS last, count(*) AS n \
+         FROM sensor_rollups WHERE resolution = 'hour' GROUP BY archive_version_read ORDER BY archive_version_read",
+        None,
+    );
+    assert_eq!(by_version.len(), 3, "{by_version:?}");
+    let row = |i: usize| -> Vec<i64> {
+        by_version[i]
+            .split(',')
+            .map(|v| v.parse().unwrap())
+            .collect()
+    };
+    let (tue, mon) = (row(1), row(2));
+    assert_eq!(tue[0], 1, "Tuesday's hours were computed from version 1");
+    assert_eq!(tue[3] as f64, tuesday_hours, "and all of them kept");
+    assert_eq!(mon[0], 3, "Monday's from version 3");
+    assert!(
+        mon[2] < tue[1],
+        "Monday's hours are before Tuesday's: {by_version:?}"
+    );
+    assert_eq!(
+        late["derive"]["buckets_computed"].as_u64().unwrap() as f64,
+        scalar(
+            &a,
+            "SELECT count(*) FROM sensor_rollups WHERE archive_version_read = 3",
+            None
+        ),
+        "exactly Monday's buckets were computed"
+    );
+    // Older versions keep their rollups.
+    assert_eq!(
+        scalar(
+            &a,
+            "SELECT count(*) FROM sensor_rollups WHERE resolution = 'hour'",
+            Some("2")
+        ),
+        tuesday_hours
+    );
+}
