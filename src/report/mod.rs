@@ -12,6 +12,7 @@
 pub mod page;
 pub mod plots;
 mod sections;
+mod sensors;
 
 use crate::archive::Snapshot;
 use crate::query::QueryError;
@@ -74,7 +75,7 @@ pub async fn report(
         sections.push(s);
     }
     if has("sensor_readings") {
-        if let Some((s, n, q)) = sections::sensors(snapshot, opts.days).await? {
+        if let Some((s, n, q)) = sensors::sensors(snapshot, opts.days).await? {
             sections.push(s);
             charts += n;
             quiet = q;

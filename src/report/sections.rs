@@ -10,18 +10,16 @@ use polars::prelude::DataFrame;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
-const DAY_NS: i64 = 86_400_000_000_000;
-/// Buckets a sensor chart's window is cut into (half-hours over a week).
-const BUCKETS: i64 = 336;
+pub(super) const DAY_NS: i64 = 86_400_000_000_000;
 
-fn polars_err(e: polars::prelude::PolarsError) -> ReportError {
+pub(super) fn polars_err(e: polars::prelude::PolarsError) -> ReportError {
     ReportError::Query(query::QueryError::Sql {
         message: e.to_string(),
         hint: String::new(),
     })
 }
 
-fn strings(df: &DataFrame, name: &str) -> Result<Vec<Option<String>>, ReportError> {
+pub(super) fn strings(df: &DataFrame, name: &str) -> Result<Vec<Option<String>>, ReportError> {
     let c = df
         .column(name)
         .and_then(|c| c.cast(&polars::prelude::DataType::String))
@@ -33,13 +31,13 @@ fn strings(df: &DataFrame, name: &str) -> Result<Vec<Option<String>>, ReportErro
         .collect())
 }
 
-fn utc(ts_ns: i64) -> String {
+pub(super) fn utc(ts_ns: i64) -> String {
     chrono::DateTime::from_timestamp_nanos(ts_ns)
         .format("%Y-%m-%d %H:%M UTC")
         .to_string()
 }
 
-fn figure(c: &Chart<'_>) -> Result<String, ReportError> {
+pub(super) fn figure(c: &Chart<'_>) -> Result<String, ReportError> {
     Ok(format!(
         "<figure>{}</figure>",
         svg(c).map_err(ReportError::Chart)?
@@ -135,290 +133,6 @@ pub async fn night(s: &Snapshot) -> Result<Option<Section>, ReportError> {
         title: "The night",
         body,
     }))
-}
-
-/// A time axis's unit, by the span it covers: its name and length (ns).
-fn time_unit(span_ns: i64) -> (&'static str, f64) {
-    if span_ns < 120_000_000_000 {
-        ("seconds", 1e9)
-    } else if span_ns < 2 * 3_600_000_000_000 {
-        ("minutes", 6e10)
-    } else if span_ns < 2 * DAY_NS {
-        ("hours", 3.6e12)
-    } else {
-        ("days", DAY_NS as f64)
-    }
-}
-
-/// A chart per device and quantity of the last `days` days, up to the newest reading; the
-/// devices quiet over that window; readings and flagged readings per device and day.
-pub async fn sensors(
-    s: &Snapshot,
-    days: u32,
-) -> Result<Option<(Section, usize, Vec<(String, String)>)>, ReportError> {
-    let end = sql(s, "SELECT max(ts_ns) AS end_ns FROM sensor_readings").await?;
-    let Some(end) = int_values(&end, "end_ns").map_err(polars_err)?[0] else {
-        return Ok(None);
-    };
-    let start = end - i64::from(days) * DAY_NS + 1;
-    let devices = sql(
-        s,
-        &format!(
-            "SELECT device_id, max(ts_ns) AS last_ns, \
-             min(CASE WHEN ts_ns >= {start} THEN ts_ns END) AS first_in_ns, \
-             sum(CASE WHEN ts_ns >= {start} THEN 1 ELSE 0 END) AS readings_in, \
-             count(DISTINCT sensor_id) AS sensors \
-             FROM sensor_readings GROUP BY device_id ORDER BY device_id"
-        ),
-    )
-    .await?;
-    let names = strings(&devices, "device_id")?;
-    let lasts = int_values(&devices, "last_ns").map_err(polars_err)?;
-    let firsts = int_values(&devices, "first_in_ns").map_err(polars_err)?;
-    let readings = int_values(&devices, "readings_in").map_err(polars_err)?;
-    let sensors = int_values(&devices, "sensors").map_err(polars_err)?;
-    let quiet: Vec<(String, String)> = names
-        .iter()
-        .zip(&lasts)
-        .filter(|(_, l)| l.is_some_and(|l| l < start))
-        .map(|(n, l)| (n.clone().unwrap_or_default(), utc(l.unwrap_or(0))))
-        .collect();
-    let mut body = format!(
-        "<p class=\"note\">The {days} days up to the newest reading ({}). A chart per device and quantity over its readings in that window, cut into at most {BUCKETS} buckets (two readings of a sensor a bucket or more): each line a sensor's mean per bucket, red crosses where a bucket holds a flagged reading, grey where no sensor of the chart read.</p>",
-        utc(end),
-    );
-    if !quiet.is_empty() {
-        let list: Vec<String> = quiet
-            .iter()
-            .map(|(d, t)| format!("{} ({t})", escape(d)))
-            .collect();
-        let _ = write!(
-            body,
-            "<p class=\"bad\">Quiet over the window (last reading): {}</p>",
-            list.join(", ")
-        );
-    }
-    let mut n = 0;
-    for (i, device) in names.iter().enumerate() {
-        let (Some(device), Some(first), Some(last)) = (device, firsts[i], lasts[i]) else {
-            continue;
-        };
-        // Two readings of a sensor a bucket at least, so that a line is a line and a gap a
-        // gap, not every other bucket.
-        let per_sensor = readings[i].unwrap_or(0) / sensors[i].unwrap_or(1).max(1);
-        let buckets = (per_sensor / 2).clamp(1, BUCKETS);
-        n += device_charts(s, device, (first, last), buckets, &mut body).await?;
-    }
-    if s.table_names().any(|t| t == "sensor_rollups") {
-        n += year_overview(s, end, &mut body).await?;
-    }
-    let per_day = sql(
-        s,
-        &format!(
-            "SELECT device_id, date, count(*) AS readings, sum(CASE WHEN quality = 0 THEN 0 ELSE 1 END) AS flagged \
-             FROM sensor_readings WHERE ts_ns >= {start} GROUP BY device_id, date ORDER BY device_id, date"
-        ),
-    )
-    .await?;
-    body.push_str("<h3>Readings and flagged readings per device and day</h3>");
-    body.push_str(&table(&per_day));
-    Ok(Some((
-        Section {
-            id: "sensors",
-            title: "Sensors",
-            body,
-        },
-        n,
-        quiet,
-    )))
-}
-
-/// Per device and quantity, the daily means of the year up to `end` from `sensor_rollups`
-/// (no reading is read again), flagged days marked.
-async fn year_overview(s: &Snapshot, end: i64, body: &mut String) -> Result<usize, ReportError> {
-    let from = end - 365 * DAY_NS;
-    let rows = sql(
-        s,
-        &format!(
-            "SELECT device_id, quantity, unit, sensor_id, bucket_start_ns, mean_value, flagged \
-             FROM sensor_rollups WHERE resolution = 'day' AND bucket_start_ns >= {from} \
-             ORDER BY device_id, quantity, sensor_id, bucket_start_ns"
-        ),
-    )
-    .await?;
-    if rows.height() == 0 {
-        return Ok(0);
-    }
-    let (dev, qty, unit, sensor) = (
-        strings(&rows, "device_id")?,
-        strings(&rows, "quantity")?,
-        strings(&rows, "unit")?,
-        strings(&rows, "sensor_id")?,
-    );
-    let start = int_values(&rows, "bucket_start_ns").map_err(polars_err)?;
-    let mean = float_values(&rows, "mean_value").map_err(polars_err)?;
-    let flagged = int_values(&rows, "flagged").map_err(polars_err)?;
-    let day = |t: i64| ((t - from) / DAY_NS) as f64;
-    let mut charts: BTreeMap<
-        (String, String, String),
-        BTreeMap<String, BTreeMap<i64, Option<f64>>>,
-    > = BTreeMap::new();
-    let mut marks: BTreeMap<(String, String, String), Vec<(f64, f64)>> = BTreeMap::new();
-    for i in 0..rows.height() {
-        let key = (
-            dev[i].clone().unwrap_or_default(),
-            qty[i].clone().unwrap_or_default(),
-            unit[i].clone().unwrap_or_default(),
-        );
-        let t = start[i].unwrap_or(0);
-        if let (Some(m), true) = (mean[i], flagged[i].unwrap_or(0) > 0) {
-            marks.entry(key.clone()).or_default().push((day(t), m));
-        }
-        charts
-            .entry(key)
-            .or_default()
-            .entry(sensor[i].clone().unwrap_or_default())
-            .or_default()
-            .insert(t, mean[i]);
-    }
-    let _ = write!(
-        body,
-        "<h3>The year up to {}, daily (from sensor_rollups)</h3>",
-        utc(end)
-    );
-    let x_label = format!("days since {}", utc(from));
-    for ((device, quantity, unit), sensors) in &charts {
-        // A day without a reading breaks the line.
-        let series = sensors
-            .iter()
-            .map(|(name, days)| {
-                let (lo, hi) = (
-                    *days.keys().next().unwrap_or(&0),
-                    *days.keys().last().unwrap_or(&0),
-                );
-                Series {
-                    name: name.clone(),
-                    points: (0..=(hi - lo) / DAY_NS)
-                        .map(|k| {
-                            let t = lo + k * DAY_NS;
-                            (day(t), days.get(&t).copied().flatten())
-                        })
-                        .collect(),
-                }
-            })
-            .collect();
-        let title = format!("{device}: {quantity}, daily mean over the year");
-        let y = format!("{quantity} ({unit})");
-        let key = (device.clone(), quantity.clone(), unit.clone());
-        body.push_str(&figure(&Chart {
-            marks: marks.remove(&key).unwrap_or_default(),
-            marks_name: "a flagged reading that day",
-            x_range: Some((0.0, 365.0)),
-            ..Chart::lines(&title, &x_label, &y, series)
-        })?);
-    }
-    Ok(charts.len())
-}
-
-/// The charts of one device's readings from `first` to `last` (ns), one per quantity, in
-/// `buckets` buckets aggregated by the query.
-async fn device_charts(
-    s: &Snapshot,
-    device: &str,
-    (first, last): (i64, i64),
-    buckets: i64,
-    body: &mut String,
-) -> Result<usize, ReportError> {
-    let bucket = ((last - first) / buckets + 1).max(1);
-    let rows = sql(
-        s,
-        &format!(
-            "SELECT quantity, unit, sensor_id, CAST((ts_ns - {first}) / {bucket} AS BIGINT) AS b, \
-             avg(value) AS mean, sum(CASE WHEN quality = 0 THEN 0 ELSE 1 END) AS flagged \
-             FROM sensor_readings WHERE device_id = '{}' AND ts_ns >= {first} \
-             GROUP BY quantity, unit, sensor_id, b ORDER BY quantity, sensor_id, b",
-            device.replace('\'', "''")
-        ),
-    )
-    .await?;
-    let (qty, unit, sensor) = (
-        strings(&rows, "quantity")?,
-        strings(&rows, "unit")?,
-        strings(&rows, "sensor_id")?,
-    );
-    let b = int_values(&rows, "b").map_err(polars_err)?;
-    let mean = float_values(&rows, "mean").map_err(polars_err)?;
-    let flagged = int_values(&rows, "flagged").map_err(polars_err)?;
-    // (quantity, unit) → sensor → bucket → (mean, flagged readings)
-    type Buckets = BTreeMap<i64, (Option<f64>, i64)>;
-    let mut charts: BTreeMap<(String, String), BTreeMap<String, Buckets>> = BTreeMap::new();
-    for i in 0..rows.height() {
-        let key = (
-            qty[i].clone().unwrap_or_default(),
-            unit[i].clone().unwrap_or_default(),
-        );
-        charts
-            .entry(key)
-            .or_default()
-            .entry(sensor[i].clone().unwrap_or_default())
-            .or_default()
-            .insert(b[i].unwrap_or(0), (mean[i], flagged[i].unwrap_or(0)));
-    }
-    let (unit_name, unit_ns) = time_unit(last - first);
-    // A bucket's centre, and its width, in the axis's unit.
-    let at = |k: i64| (k as f64 + 0.5) * bucket as f64 / unit_ns;
-    let width = bucket as f64 / unit_ns;
-    let x_label = format!("{unit_name} since {}", utc(first));
-    for ((quantity, unit), sensors) in &charts {
-        let occupied: std::collections::BTreeSet<i64> =
-            sensors.values().flat_map(|m| m.keys().copied()).collect();
-        let (lo, hi) = (
-            *occupied.first().unwrap_or(&0),
-            *occupied.last().unwrap_or(&0),
-        );
-        let mut series = Vec::new();
-        let mut marks = Vec::new();
-        for (name, buckets) in sensors {
-            marks.extend(
-                buckets
-                    .iter()
-                    .filter(|(_, v)| v.1 > 0)
-                    .filter_map(|(&k, v)| v.0.map(|m| (at(k), m))),
-            );
-            series.push(Series {
-                name: name.clone(),
-                points: (lo..=hi)
-                    .map(|k| (at(k), buckets.get(&k).and_then(|v| v.0)))
-                    .collect(),
-            });
-        }
-        // Runs of buckets no sensor of the chart read.
-        let mut shaded = Vec::new();
-        let mut k = lo;
-        while k <= hi {
-            if !occupied.contains(&k) {
-                let from = k;
-                while k <= hi && !occupied.contains(&k) {
-                    k += 1;
-                }
-                shaded.push((at(from) - width / 2.0, at(k - 1) + width / 2.0));
-            }
-            k += 1;
-        }
-        let title = format!("{device}: {quantity}");
-        let y = format!("{quantity} ({unit})");
-        body.push_str(&figure(&Chart {
-            title: &title,
-            x_label: &x_label,
-            y_label: &y,
-            series,
-            marks,
-            marks_name: "flagged",
-            shaded,
-            x_range: None,
-        })?);
-    }
-    Ok(charts.len())
 }
 
 /// Per site, the timeline of volume, height and change.
