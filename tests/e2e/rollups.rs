@@ -98,6 +98,42 @@ fn rollups_equal_the_readings_and_a_late_log_recomputes_only_its_own_buckets() {
         ),
         "exactly Monday's buckets were computed"
     );
+    // The longest gap of every hour bucket, against the readings' own timestamps.
+    let stamps = query_csv(
+        &a,
+        "SELECT device_id, sensor_id, quantity, ts_ns FROM sensor_readings ORDER BY device_id, sensor_id, quantity, ts_ns",
+        None,
+    );
+    let mut want: std::collections::BTreeMap<String, i64> = std::collections::BTreeMap::new();
+    let mut last: Option<(String, i64)> = None;
+    for line in &stamps[1..] {
+        let (key, ts) = line.rsplit_once(',').unwrap();
+        let ts: i64 = ts.parse().unwrap();
+        let bucket = format!("{key},{}", ts.div_euclid(HOUR) * HOUR);
+        if let Some((k, prev)) = &last {
+            if *k == bucket {
+                let gap = want.entry(bucket.clone()).or_insert(0);
+                *gap = (*gap).max(ts - prev);
+            }
+        }
+        want.entry(bucket.clone()).or_insert(0);
+        last = Some((bucket, ts));
+    }
+    let got = query_csv(
+        &a,
+        "SELECT device_id, sensor_id, quantity, bucket_start_ns, coalesce(longest_gap_ns, 0) AS gap \
+         FROM sensor_rollups WHERE resolution = 'hour' ORDER BY device_id, sensor_id, quantity, bucket_start_ns",
+        None,
+    );
+    let got: std::collections::BTreeMap<String, i64> = got[1..]
+        .iter()
+        .map(|l| {
+            let (k, g) = l.rsplit_once(',').unwrap();
+            (k.to_string(), g.parse().unwrap())
+        })
+        .collect();
+    assert_eq!(got, want);
+    assert!(got.values().any(|&g| g > 0));
     // Older versions keep their rollups.
     assert_eq!(
         scalar(
