@@ -71,8 +71,8 @@ const SECTIONS: &[(&str, &str)] = &[
     ),
 ];
 
-/// The summary of `snapshot`.
-pub async fn summary(snapshot: &Snapshot) -> Result<Summary, QueryError> {
+/// The rows of each table the snapshot holds, in `tables::ALL`'s order (empty ones included).
+pub async fn table_rows(snapshot: &Snapshot) -> Result<Vec<(&'static str, u64)>, QueryError> {
     let mut counts = Vec::new();
     for t in tables::ALL {
         if snapshot.table_names().any(|n| n == *t) {
@@ -83,11 +83,16 @@ pub async fn summary(snapshot: &Snapshot) -> Result<Summary, QueryError> {
                 .and_then(|c| c.cast(&polars::prelude::DataType::UInt64).ok())
                 .and_then(|c| c.u64().ok().and_then(|c| c.get(0)))
                 .unwrap_or(0);
-            if n > 0 {
-                counts.push((*t, n));
-            }
+            counts.push((*t, n));
         }
     }
+    Ok(counts)
+}
+
+/// The summary of `snapshot`.
+pub async fn summary(snapshot: &Snapshot) -> Result<Summary, QueryError> {
+    let mut counts = table_rows(snapshot).await?;
+    counts.retain(|c| c.1 > 0);
     let mut sections = vec![Section {
         title: "rows per table",
         rows: DataFrame::new_infer_height(vec![

@@ -20,15 +20,7 @@ pub(super) fn polars_err(e: polars::prelude::PolarsError) -> ReportError {
 }
 
 pub(super) fn strings(df: &DataFrame, name: &str) -> Result<Vec<Option<String>>, ReportError> {
-    let c = df
-        .column(name)
-        .and_then(|c| c.cast(&polars::prelude::DataType::String))
-        .map_err(polars_err)?;
-    Ok(c.str()
-        .map_err(polars_err)?
-        .iter()
-        .map(|s| s.map(String::from))
-        .collect())
+    query::string_values(df, name).map_err(polars_err)
 }
 
 pub(super) fn utc(ts_ns: i64) -> String {
@@ -431,15 +423,14 @@ pub async fn archive(s: &Snapshot) -> Result<Section, ReportError> {
     let mut body = String::from(
         "<table><thead><tr><th>table</th><th>schema version</th><th>rows</th><th>files</th><th>bytes</th></tr></thead><tbody>",
     );
-    for (t, pin) in &s.entry().tables {
-        let n = sql(s, &format!("SELECT count(*) AS n FROM {t}")).await?;
-        let rows = int_values(&n, "n").map_err(polars_err)?[0].unwrap_or(0);
+    let pins = &s.entry().tables;
+    for (t, rows) in query::summary::table_rows(s).await? {
         let f = files.get(t);
         let _ = write!(
             body,
             "<tr><td>{}</td><td>{}</td><td>{rows}</td><td>{}</td><td>{}</td></tr>",
             escape(t),
-            pin.schema_version,
+            pins.get(t).map_or(0, |p| p.schema_version),
             f.map_or(0, |f| f.len()),
             f.map_or(0, |f| f.values().sum::<u64>()),
         );
