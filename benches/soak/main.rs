@@ -19,7 +19,7 @@
 //! the ratio judged is measured side by side (`replay`): those same nights, kept as they
 //! were before they ran, replayed afterwards in alternating rounds.
 //!
-//!     cargo bench --bench soak            # FLORARCH_SOAK_DAYS=365, FLORARCH_SOAK_DIR=/tmp/...
+//!     cargo bench --features test-hooks --bench soak   # FLORARCH_SOAK_DAYS=365, FLORARCH_SOAK_DIR=/tmp/...
 
 use chrono::{Datelike, Duration, NaiveDate};
 use std::path::{Path, PathBuf};
@@ -30,6 +30,7 @@ mod common;
 mod data;
 mod plot;
 mod replay;
+mod scale;
 use common::*;
 
 const KILLED_DAY: usize = 100;
@@ -71,7 +72,23 @@ force_log = "force.csv"
 fps = 2
 start_offset_s = 0.5
 mm_per_px = 0.25
+
+# After a new scan timestep: the poplar's growth history (the report's growth section).
+[[derive]]
+name = "growth"
+site = "poplar"
+voxel = 0.02
+cell = 0.1
+
+# After new or late sensor logs: their hourly and daily rollups (the report's year).
+[[derive]]
+name = "rollups"
 "#;
+
+/// The derivation of the nightly pipeline, left out of `PLAIN` (the rollups' share of a
+/// night is the two replayed side by side).
+const ROLLUPS: &str = "\n# After new or late sensor logs: their hourly and daily rollups (the report's year).\n[[derive]]\nname = \"rollups\"\n";
+const PLAIN: &str = "nightly-plain.toml";
 
 /// What the generator wrote and what the archive must hold at the end.
 #[derive(Default, Debug)]
@@ -88,6 +105,8 @@ struct Night {
     run_s: f64,
     rss_mib: f64,
     query_s: f64,
+    /// The rollups' own seconds inside the run (its `derived` report).
+    rollups_s: f64,
     heavy: bool,
     statuses: String,
 }
@@ -187,6 +206,8 @@ fn main() {
             "settle_seconds = 0\nmove_archived_to = \"../archived\"\n",
         ),
     };
+    assert!(text.contains(ROLLUPS), "the pipeline names its rollups");
+    std::fs::write(drop.join(PLAIN), text.replace(ROLLUPS, "")).unwrap();
     std::fs::write(&pipeline, text).unwrap();
     let first = NaiveDate::from_ymd_opt(2027, 1, 1).unwrap();
     let last_week = |date: NaiveDate| {
@@ -275,6 +296,7 @@ fn main() {
                 run_s: f64::NAN,
                 rss_mib: f64::NAN,
                 query_s: f64::NAN,
+                rollups_s: f64::NAN,
                 heavy,
                 statuses: "killed".into(),
             });
@@ -293,6 +315,12 @@ fn main() {
             .map(|(k, v)| format!("{k} {v}"))
             .collect::<Vec<_>>()
             .join(", ");
+        let rollups_s = report["derived"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|d| d["derivation"] == "rollups")
+            .map_or(f64::NAN, |d| d["seconds"].as_f64().unwrap());
         let (query_s, _, _) = timed(florarch().arg("--archive").arg(&archive).args([
             "query",
             "--json",
@@ -309,6 +337,7 @@ fn main() {
             run_s,
             rss_mib,
             query_s,
+            rollups_s,
             heavy,
             statuses,
         });
@@ -342,11 +371,11 @@ fn main() {
         "the archive holds what was generated"
     );
     // The curve.
-    let mut csv = String::from("day,run_s,peak_rss_mib,query_s,heavy,statuses\n");
+    let mut csv = String::from("day,run_s,peak_rss_mib,query_s,rollups_s,heavy,statuses\n");
     for n in &nights {
         csv += &format!(
-            "{},{:.4},{:.1},{:.4},{},\"{}\"\n",
-            n.day, n.run_s, n.rss_mib, n.query_s, n.heavy, n.statuses
+            "{},{:.4},{:.1},{:.4},{:.4},{},\"{}\"\n",
+            n.day, n.run_s, n.rss_mib, n.query_s, n.rollups_s, n.heavy, n.statuses
         );
     }
     std::fs::write(root.join("soak.csv"), csv).unwrap();
@@ -389,7 +418,7 @@ fn main() {
             &drop,
             &drop_dir,
             Path::new(env!("CARGO_BIN_EXE_florarch")),
-            [&kept[0], &kept[1]],
+            [(&kept[0], "nightly.toml"), (&kept[1], "nightly.toml")],
             rounds,
         );
         let show = |(m, lo, hi): (f64, f64, f64)| format!("{m:.3} s ({lo:.3}–{hi:.3})");
@@ -406,6 +435,23 @@ fn main() {
         figures["replay_query_ratio"] = serde_json::json!(o.query_s.0 / y.query_s.0);
         figures["replay_rss_mib"] = serde_json::json!([y.rss_mib, o.rss_mib]);
         figures["replay_rss_ratio"] = serde_json::json!(o.rss_mib.0 / y.rss_mib.0);
+        let old_days = kept[1].iter().map(|k| k.day).collect::<Vec<_>>();
+        let in_run = nights
+            .iter()
+            .filter(|n| old_days.contains(&n.day))
+            .map(|n| n.rollups_s / n.run_s)
+            .collect();
+        let share = scale::rollups_share(
+            &root,
+            &drop,
+            &drop_dir,
+            Path::new(env!("CARGO_BIN_EXE_florarch")),
+            &kept[1],
+            [PLAIN, "nightly.toml"],
+            env_or("FLORARCH_SOAK_ROLLUP_ROUNDS", 5),
+            in_run,
+        );
+        figures["rollups"] = share;
         let young = format!("nights {}", days_of(&kept[0]));
         for (measure, a, b, unit) in [
             ("a night's run", y.run_s, o.run_s, "s"),
@@ -429,5 +475,11 @@ fn main() {
             .record();
         }
     }
+    figures["report"] = scale::report(
+        &root,
+        &archive,
+        Path::new(env!("CARGO_BIN_EXE_florarch")),
+        env_or("FLORARCH_SOAK_REPORT_ROUNDS", 5),
+    );
     println!("{figures}");
 }

@@ -64,20 +64,22 @@ fn side(figures: &[(f64, f64, f64)]) -> Side {
     }
 }
 
-/// Replays every kept night of `young` and `old` `rounds` times (a young and an old night
-/// in turn, alternating which goes first); the drop link points at `last_drop` afterwards.
+/// Replays every kept night of two sides `rounds` times (a night of each in turn,
+/// alternating which goes first), each side its nights run with its pipeline file (in the
+/// drop folder): the young and the old nights with one pipeline, or the same nights with two.
+/// The drop link points at `last_drop` afterwards.
 pub fn alternate(
     root: &Path,
     link: &Path,
     last_drop: &Path,
     florarch: &Path,
-    [young, old]: [&[Kept]; 2],
+    [(young, young_pipeline), (old, old_pipeline)]: [(&[Kept], &str); 2],
     rounds: usize,
 ) -> [Side; 2] {
     let mut figures = [vec![], vec![]];
     // Each night's runs, for the line per night printed at the end (which nights of a
     // window are the heavy ones: checkpoints, compactions).
-    let mut by_night = std::collections::BTreeMap::<usize, Vec<f64>>::new();
+    let mut by_night = std::collections::BTreeMap::<(usize, &str), Vec<f64>>::new();
     let pairs = young.len().max(old.len());
     let (moved, year) = (root.join("archived"), root.join("archived.year"));
     let had_moves = moved.exists();
@@ -87,6 +89,7 @@ pub fn alternate(
     for round in 0..rounds {
         for pair in 0..pairs {
             let nights = [&young[pair % young.len()], &old[pair % old.len()]];
+            let pipelines = [young_pipeline, old_pipeline];
             let order = if (round + pair) % 2 == 0 {
                 [0, 1]
             } else {
@@ -105,7 +108,7 @@ pub fn alternate(
                         .arg("--archive")
                         .arg(&archive)
                         .arg("run")
-                        .arg(link.join("nightly.toml"))
+                        .arg(link.join(pipelines[s]))
                         .arg("--json"),
                 );
                 // The night it was: its own two logs ingested, nothing else read.
@@ -124,13 +127,22 @@ pub fn alternate(
                         &night.query,
                     ]));
                 figures[s].push((run_s, query_s, rss_mib));
-                by_night.entry(night.day).or_default().push(run_s);
+                by_night
+                    .entry((night.day, pipelines[s]))
+                    .or_default()
+                    .push(run_s);
             }
         }
     }
     let nights: Vec<String> = by_night
         .into_iter()
-        .map(|(day, runs)| format!("{day}: {:.0} ms", median_range(runs).0 * 1e3))
+        .map(|((day, pipeline), runs)| {
+            let with = match young_pipeline == old_pipeline {
+                true => String::new(),
+                false => format!(" ({pipeline})"),
+            };
+            format!("{day}{with}: {:.0} ms", median_range(runs).0 * 1e3)
+        })
         .collect();
     println!("  replayed, each night's median run: {}", nights.join(", "));
     let _ = std::fs::remove_dir_all(root.join("replay/run"));

@@ -224,14 +224,14 @@ pub async fn active_adds(name: &str, table: &DeltaTable) -> Result<Vec<(String, 
 /// Whether a file's statistics put every value of an Int64 column outside `lo..=hi`; a
 /// file without statistics for the column may hold any value.
 pub fn stats_outside(stats: Option<&str>, (column, lo, hi): (&str, i64, i64)) -> bool {
-    let Some(stats) = stats.and_then(|s| serde_json::from_str::<serde_json::Value>(s).ok()) else {
-        return false;
-    };
+    stats_bounds(stats, column).is_some_and(|(min, max)| max < lo || min > hi)
+}
+
+/// The least and greatest value of an Int64 column by a file's statistics, if they have them.
+pub fn stats_bounds(stats: Option<&str>, column: &str) -> Option<(i64, i64)> {
+    let stats = serde_json::from_str::<serde_json::Value>(stats?).ok()?;
     let bound = |which: &str| stats[which][column].as_i64();
-    match (bound("minValues"), bound("maxValues")) {
-        (Some(min), Some(max)) => max < lo || min > hi,
-        _ => false,
-    }
+    Some((bound("minValues")?, bound("maxValues")?))
 }
 
 /// Column names and Arrow types of a loaded table version.
@@ -508,6 +508,17 @@ pub async fn reset_schema(
     .await
 }
 
+/// What a derived table's new rows replace.
+#[derive(Debug, Clone, Copy)]
+pub enum Replaced<'a> {
+    /// Every row.
+    All,
+    /// The rows of one partition (`column = value`).
+    Partition(&'a str, &'a str),
+    /// The rows of these data files (paths relative to the table); none: an append.
+    Files(&'a BTreeSet<String>),
+}
+
 /// Replaces a table's whole content with `batches`, or only partition `column = value`'s
 /// (one new version; the old files stay on disk for time travel). Used for derived tables,
 /// which are recomputed whole.
@@ -515,12 +526,16 @@ pub async fn overwrite(
     name: &str,
     table: DeltaTable,
     batches: Vec<arrow::array::RecordBatch>,
-    partition: Option<(&str, &str)>,
+    replaced: Replaced<'_>,
     writer_properties: parquet::file::properties::WriterProperties,
     archive_version: u64,
     run_id: &str,
 ) -> Result<DeltaTable> {
     use deltalake::writer::{DeltaWriter, RecordBatchWriter};
+    let partition = match replaced {
+        Replaced::Partition(column, value) => Some((column, value)),
+        _ => None,
+    };
     let mut writer = RecordBatchWriter::for_table(&table)
         .map_err(|e| ArchiveError::delta(name, e))?
         .with_writer_properties(writer_properties);
@@ -540,6 +555,14 @@ pub async fn overwrite(
         }
         None => true,
     };
+    let is_replaced = |a: &Add| match replaced {
+        Replaced::Files(files) => files.contains(
+            percent_encoding::percent_decode_str(&a.path)
+                .decode_utf8_lossy()
+                .as_ref(),
+        ),
+        _ => in_partition(a),
+    };
     if let Some(outside) = adds.iter().find(|a| !in_partition(a)) {
         let (column, value) = partition.expect("every file is in the whole table");
         return Err(ArchiveError::Invalid(format!(
@@ -548,13 +571,17 @@ pub async fn overwrite(
         )));
     }
     let predicate = partition.map(|(c, v)| format!("{c} = '{}'", v.replace('\'', "''")));
-    let operation = write_operation(name, &table, SaveMode::Overwrite, predicate)?;
+    let mode = match replaced {
+        Replaced::Files(files) if files.is_empty() => SaveMode::Append,
+        _ => SaveMode::Overwrite,
+    };
+    let operation = write_operation(name, &table, mode, predicate)?;
     let (version, run) = (archive_version, run_id);
     replace_files(
         name,
         table,
         vec![],
-        in_partition,
+        is_replaced,
         adds,
         operation,
         version,

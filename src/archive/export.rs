@@ -99,6 +99,7 @@ pub async fn export(
         sources: vec![],
         files,
         removed_files: BTreeMap::new(),
+        compacted: BTreeMap::new(),
         repaired: vec![],
         commit_sha256: Default::default(),
         entry_sha256: None,

@@ -62,6 +62,11 @@ pub struct LogEntry {
     /// Data files this commit removed from the active set (compaction), per table.
     #[serde(default)]
     pub removed_files: BTreeMap<String, Vec<String>>,
+    /// Per table, the small data files compaction merged in this commit and the files it
+    /// made of them (`[merged, made]`), told apart from a derived table's replacement, which
+    /// also removes files. Absent when nothing was compacted, and in older entries.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub compacted: BTreeMap<String, [u64; 2]>,
     /// What the writer repaired before it wrote (table versions a killed writer left).
     #[serde(default)]
     pub repaired: Vec<String>,
@@ -357,6 +362,7 @@ mod tests {
             sources: vec![],
             files: BTreeMap::new(),
             removed_files: BTreeMap::new(),
+            compacted: BTreeMap::new(),
             repaired: vec![],
             commit_sha256: BTreeMap::new(),
             entry_sha256: None,

@@ -3,7 +3,7 @@
 
 use super::{delta, log, Archive, AsOf, Result};
 use crate::util::sha256_file;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -154,5 +154,92 @@ pub async fn verify(archive: &Archive, as_of: &AsOf) -> Result<VerifyReport> {
     } else {
         0.0
     };
+    // A check that cannot be kept (a read-only archive) is still the check it was.
+    if let Err(e) = record(archive, &report) {
+        report.notes.push(Problem {
+            table: "archive log".into(),
+            path: VERIFIED_DIR.into(),
+            kind: "unrecorded-check".into(),
+            detail: format!("this check could not be kept for the morning report: {e}"),
+        });
+    }
     Ok(report)
+}
+
+/// A `verify`'s outcome, kept on the machine that ran it in `_archive_log/verified/` (a check
+/// changes no data, so it is not an archive version); the morning report names the newest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Verified {
+    /// When the check ended, RFC 3339 UTC.
+    pub time: String,
+    pub archive_version: u64,
+    pub tables: usize,
+    pub files: usize,
+    pub bytes: u64,
+    pub seconds: f64,
+    pub problems: usize,
+}
+
+const VERIFIED_DIR: &str = "verified";
+/// Checks kept (the oldest go): a nightly check's year is a few hundred small files.
+const VERIFIED_KEPT: usize = 400;
+
+fn record(archive: &Archive, r: &VerifyReport) -> Result<()> {
+    let now = chrono::Utc::now();
+    let kept = Verified {
+        time: now.to_rfc3339_opts(chrono::SecondsFormat::Secs, true),
+        archive_version: r.archive_version,
+        tables: r.tables,
+        files: r.files,
+        bytes: r.bytes,
+        seconds: r.seconds,
+        problems: r.problems.len(),
+    };
+    let log_dir = archive.log_dir();
+    let dir = log_dir.join(VERIFIED_DIR);
+    std::fs::create_dir_all(&dir).map_err(|e| super::ArchiveError::io(&dir, e))?;
+    // Named by time, so that names sort as checks were made.
+    let name = format!(
+        "{}-{:020}.json",
+        now.format("%Y%m%dT%H%M%S%.6fZ"),
+        r.archive_version
+    );
+    let text = serde_json::to_vec_pretty(&kept).expect("checks serialise");
+    log::put_if_absent(&log_dir, &dir.join(name), &text, false)?;
+    let names = checks(&dir)?;
+    for old in names.iter().take(names.len().saturating_sub(VERIFIED_KEPT)) {
+        let _ = std::fs::remove_file(dir.join(old));
+    }
+    Ok(())
+}
+
+/// The kept checks' file names, oldest first.
+fn checks(dir: &std::path::Path) -> Result<Vec<String>> {
+    let mut names: Vec<String> = match std::fs::read_dir(dir) {
+        Ok(rd) => rd
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".json") && !n.starts_with('.'))
+            .collect(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => vec![],
+        Err(e) => return Err(super::ArchiveError::io(dir, e)),
+    };
+    names.sort();
+    Ok(names)
+}
+
+/// The newest check this machine kept of `archive`, if any.
+pub fn last_verified(archive: &Archive) -> Result<Option<Verified>> {
+    let dir = archive.log_dir().join(VERIFIED_DIR);
+    let Some(name) = checks(&dir)?.pop() else {
+        return Ok(None);
+    };
+    let path = dir.join(name);
+    let text = std::fs::read(&path).map_err(|e| super::ArchiveError::io(&path, e))?;
+    serde_json::from_slice(&text)
+        .map(Some)
+        .map_err(|e| super::ArchiveError::CorruptLog {
+            file: path.display().to_string(),
+            message: e.to_string(),
+        })
 }

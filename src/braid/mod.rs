@@ -3,6 +3,7 @@
 //! repeated records fitted by creep laws (`calibrate braid-settling`), each one
 //! `calibration_runs` row; and pictures of a fit (`render`).
 
+pub mod fitted;
 pub mod render;
 
 use crate::archive::{Archive, ArchiveError, AsOf, Snapshot, Txn, TxnOptions};
@@ -410,7 +411,7 @@ pub async fn render_fit(
         source,
     };
     let fit = fit::fit(&reference, &after, setup).map_err(fitted)?;
-    let predicted: Vec<_> = fit::predict(&reference, &after, setup, &fit)
+    let predicted: Vec<_> = fit::predict(&reference, &after, setup, &fit.fitted())
         .map_err(fitted)?
         .into_iter()
         .map(|(shape, markers)| (shape.nodes_mm, markers))

@@ -2,21 +2,25 @@
 //! UTC hour and day summed up (count, flagged, min, mean, max, the longest gap), the
 //! continuous aggregate the morning report's year-long charts read.
 //!
-//! Incremental: `sensor_rollup_inputs` lists the `sensor_readings` data files the rollups
-//! hold. A file not in it (new, a late log for last Tuesday, or a compaction's output) has
-//! its (device, sensor, quantity, hour) keys found, and only those hours and their days are
-//! recomputed, from the files whose statistics reach them; every other bucket is kept as it
-//! was, with the archive version it was computed from.
+//! Incremental: the `sensor_readings` data files added since the rollups were last written
+//! (the archive log's record of each commit's files says which: new files, a late log for
+//! last Tuesday, a compaction's output) have their (device, sensor, quantity, hour) keys
+//! found, and only those hours and their days are recomputed, from the files whose
+//! statistics reach them. Only the rollup files holding buckets of those days are rewritten
+//! (a night's new day is an append); every other bucket is kept as it was, with the archive
+//! version it was computed from.
 
 use super::{DeriveError, DeriveReport, Result};
 use crate::archive::Txn;
 use crate::query;
-use crate::schema::tables::{SENSOR_READINGS, SENSOR_ROLLUPS, SENSOR_ROLLUP_INPUTS};
+use crate::schema::tables::{SENSOR_READINGS, SENSOR_ROLLUPS};
 use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use polars::prelude::*;
-use std::collections::{BTreeMap, HashSet};
+use rustc_hash::{FxHashMap, FxHashSet};
+use std::collections::{BTreeMap, BTreeSet, HashSet};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use tracing::Instrument;
 
 const HOUR_NS: i64 = 3_600_000_000_000;
 const KEYS: [&str; 3] = ["device_id", "sensor_id", "quantity"];
@@ -51,14 +55,13 @@ impl Bucket {
     }
 }
 
-/// A data file's path below its table's folder (the same on every machine and in a bucket's
-/// mirror).
-fn relative(file: &Path) -> String {
+/// A data file's path below its table's folder (as the archive log and the Delta log name it).
+fn relative(file: &Path, table: &str) -> String {
     let parts: Vec<String> = file
         .components()
         .map(|c| c.as_os_str().to_string_lossy().into_owned())
         .collect();
-    match parts.iter().rposition(|p| p == SENSOR_READINGS) {
+    match parts.iter().rposition(|p| p == table) {
         Some(i) => parts[i + 1..].join("/"),
         None => file.display().to_string(),
     }
@@ -87,39 +90,25 @@ pub async fn run_rollups(txn: &mut Txn<'_>) -> Result<DeriveReport> {
             derivation: "rollups",
             table: SENSOR_READINGS,
         })?;
-    // What the rollups hold: their files and buckets.
-    let (mut covered, held) = if txn.version_read(SENSOR_ROLLUP_INPUTS).is_some() {
-        let inputs = txn.scan_plan(SENSOR_ROLLUP_INPUTS).await?;
-        let buckets = txn.scan_plan(SENSOR_ROLLUPS).await?;
-        query::off_runtime("rollups", || {
-            let inputs = lazy(&inputs)?.collect()?;
-            let paths = query::string_values(&inputs, "path")?;
-            let versions = query::int_values(&inputs, "archive_version_read")?;
-            let covered: BTreeMap<String, i64> = paths
-                .into_iter()
-                .zip(versions)
-                .filter_map(|(p, v)| Some((p?, v.unwrap_or(0))))
-                .collect();
-            let held = buckets_of(&lazy(&buckets)?.collect()?, None)?;
-            Ok::<_, PolarsError>((covered, held))
-        })?
-    } else {
-        (BTreeMap::new(), Vec::new())
-    };
-    let seen = txn.files_seen(SENSOR_READINGS, None).await?;
-    let now: Vec<(String, PathBuf)> = seen
+    // The files not rolled up yet: added since the rollups were last written (the archive
+    // log says which), or every file when they never were.
+    let added = tracing::debug_span!("added_since")
+        .in_scope(|| txn.files_added_since(SENSOR_READINGS, SENSOR_ROLLUPS))?;
+    let seen = txn
+        .files_seen(SENSOR_READINGS, None)
+        .instrument(tracing::debug_span!("readings_seen"))
+        .await?;
+    let fresh: Vec<PathBuf> = seen
         .plan
         .files
         .iter()
-        .map(|f| (relative(f), f.clone()))
+        .filter(|f| {
+            added
+                .as_ref()
+                .is_none_or(|a| a.contains(&relative(f, SENSOR_READINGS)))
+        })
+        .cloned()
         .collect();
-    let fresh: Vec<PathBuf> = now
-        .iter()
-        .filter(|(rel, _)| !covered.contains_key(rel))
-        .map(|(_, f)| f.clone())
-        .collect();
-    let names: HashSet<&str> = now.iter().map(|(rel, _)| rel.as_str()).collect();
-    let gone = covered.keys().any(|p| !names.contains(p.as_str()));
     let mut report = DeriveReport {
         derivation: "rollups".into(),
         archive_version_read: version_read,
@@ -129,22 +118,59 @@ pub async fn run_rollups(txn: &mut Txn<'_>) -> Result<DeriveReport> {
         timesteps_kept: None,
         buckets_computed: None,
     };
-    if fresh.is_empty() && !gone {
+    if fresh.is_empty() {
         report.seconds = started.elapsed().as_secs_f64();
         return Ok(report);
     }
+    // The days the fresh files reach, from their statistics when every one has them; the
+    // readings of those days are read once.
+    let day = 24 * HOUR_NS;
+    let is_fresh: HashSet<&PathBuf> = fresh.iter().collect();
+    let span = seen
+        .bounds(|f| is_fresh.contains(f), "ts_ns")
+        .map(|(lo, hi)| (lo.div_euclid(day) * day, (hi.div_euclid(day) + 1) * day - 1));
     let mut fresh_plan = seen.plan.clone();
-    fresh_plan.files = fresh;
-    // The hours the fresh files touch, and the span of their days.
-    let touched = query::off_runtime("rollups", || {
-        let lf = lazy(&fresh_plan)?;
+    fresh_plan.files = fresh.clone();
+    let readings = |plan: &crate::archive::snapshot::TableFiles, span: Option<(i64, i64)>| {
+        let mut lf = lazy(plan)?.select([
+            col("device_id"),
+            col("sensor_id"),
+            col("quantity"),
+            col("unit"),
+            col("ts_ns"),
+            col("value"),
+            col("quality"),
+        ]);
+        if let Some((lo, hi)) = span {
+            lf = lf.filter(col("ts_ns").gt_eq(lit(lo)).and(col("ts_ns").lt_eq(lit(hi))));
+        }
+        lf.with_column(col("ts_ns").floor_div(lit(HOUR_NS)).alias("hour"))
+            .collect()
+    };
+    let touched_keys = |df: DataFrame| {
         let mut select: Vec<Expr> = KEYS.iter().map(|k| col(*k)).collect();
-        select.push(col("ts_ns").floor_div(lit(HOUR_NS)).alias("hour"));
-        Ok::<_, PolarsError>(
-            lf.select(select)
-                .unique(None, UniqueKeepStrategy::Any)
-                .collect()?,
-        )
+        select.push(col("hour"));
+        df.lazy()
+            .select(select)
+            .unique(None, UniqueKeepStrategy::Any)
+            .collect()
+    };
+    let reading = tracing::debug_span!("read");
+    let (span, reach, touched) = reading.in_scope(|| {
+        query::off_runtime("rollups", || {
+            // A night's new day: the fresh files are all that reach it, read once.
+            if let Some(span) = span {
+                let reach = seen.clone_within(("ts_ns", span.0, span.1));
+                if reach.files.iter().all(|f| is_fresh.contains(f)) {
+                    let rows = readings(&reach, Some(span))?;
+                    let touched = touched_keys(rows.clone())?;
+                    return Ok::<_, PolarsError>((Some(span), Some(rows), touched));
+                }
+            }
+            // Else (a late file, a compaction's output): the hours the fresh files touch first.
+            let touched = touched_keys(readings(&fresh_plan, None)?)?;
+            Ok((span, None, touched))
+        })
     })?;
     let hours = query::int_values(&touched, "hour").map_err(read_err)?;
     let (lo, hi) = hours
@@ -153,72 +179,43 @@ pub async fn run_rollups(txn: &mut Txn<'_>) -> Result<DeriveReport> {
         .fold((i64::MAX, i64::MIN), |(a, b), &h| (a.min(h), b.max(h)));
     let mut buckets: Vec<Bucket> = Vec::new();
     if lo <= hi {
-        let day = 24 * HOUR_NS;
-        let span = (lo.div_euclid(24) * day, (hi.div_euclid(24) + 1) * day - 1);
-        let reach = seen.within(("ts_ns", span.0, span.1));
+        let span = span.unwrap_or((lo.div_euclid(24) * day, (hi.div_euclid(24) + 1) * day - 1));
         let version = version_read as i64;
+        let _computing = tracing::debug_span!("buckets").entered();
         buckets = query::off_runtime("rollups", || {
-            let mut out = Vec::new();
-            for (resolution, per) in [("hour", 1i64), ("day", 24)] {
-                let bucket = col("hour").floor_div(lit(per));
-                let wanted = touched
-                    .clone()
-                    .lazy()
-                    .with_column(bucket.clone().alias("bucket"))
-                    .select([
-                        col("device_id"),
-                        col("sensor_id"),
-                        col("quantity"),
-                        col("bucket"),
-                    ])
-                    .unique(None, UniqueKeepStrategy::Any);
-                let keys: Vec<Expr> = ["device_id", "sensor_id", "quantity", "bucket"]
-                    .iter()
-                    .map(|k| col(*k))
-                    .collect();
-                let sorted = || col("ts_ns").sort(SortOptions::default());
-                let df = lazy(&reach)?
-                    .select([
-                        col("device_id"),
-                        col("sensor_id"),
-                        col("quantity"),
-                        col("unit"),
-                        col("ts_ns"),
-                        col("value"),
-                        col("quality"),
-                    ])
-                    .with_column(col("ts_ns").floor_div(lit(HOUR_NS)).alias("hour"))
-                    .with_column(bucket.alias("bucket"))
-                    .join(wanted, keys.clone(), keys, JoinArgs::new(JoinType::Inner))
-                    .group_by([
-                        col("device_id"),
-                        col("sensor_id"),
-                        col("quantity"),
-                        col("unit"),
-                        col("bucket"),
-                    ])
-                    .agg([
-                        len().cast(DataType::Int64).alias("readings"),
-                        col("quality")
-                            .neq(lit(0))
-                            .cast(DataType::Int64)
-                            .sum()
-                            .alias("flagged"),
-                        col("value").min().alias("min_value"),
-                        col("value").mean().alias("mean_value"),
-                        col("value").max().alias("max_value"),
-                        (sorted() - sorted().shift(lit(1)))
-                            .max()
-                            .alias("longest_gap_ns"),
-                    ])
-                    .with_column((col("bucket") * lit(per * HOUR_NS)).alias("bucket_start_ns"))
-                    .collect()?;
-                out.extend(buckets_of(&df, Some((resolution, version)))?);
-            }
-            Ok::<_, PolarsError>(out)
+            let rows = match reach {
+                Some(rows) => rows,
+                None => readings(&seen.clone_within(("ts_ns", span.0, span.1)), Some(span))?,
+            };
+            let _summing = tracing::debug_span!("sum_up", rows = rows.height()).entered();
+            sum_up(&rows, &touched, version)
         })?;
     }
-    // Every bucket held that no fresh file touched is kept as it was.
+    // The rollup files holding buckets of those days are read and rewritten: every bucket
+    // of theirs no fresh file touched kept as it was. Other files are left alone, so that a
+    // night costs its own day, not the year's.
+    let (held, replaced) = match (lo <= hi, txn.version_read(SENSOR_ROLLUPS)) {
+        (true, Some(_)) => {
+            let day = 24 * HOUR_NS;
+            let span = (lo.div_euclid(24) * day, (hi.div_euclid(24) + 1) * day - 1);
+            let plan = txn
+                .files_seen(SENSOR_ROLLUPS, None)
+                .instrument(tracing::debug_span!("rollups_seen"))
+                .await?
+                .within(("bucket_start_ns", span.0, span.1));
+            let replaced: BTreeSet<String> = plan
+                .files
+                .iter()
+                .map(|f| relative(f, SENSOR_ROLLUPS))
+                .collect();
+            let held = match plan.files.is_empty() {
+                true => vec![],
+                false => query::off_runtime("rollups", || buckets_of(&lazy(&plan)?.collect()?))?,
+            };
+            (held, replaced)
+        }
+        _ => (vec![], BTreeSet::new()),
+    };
     let recomputed: HashSet<_> = buckets.iter().map(Bucket::key).collect();
     let touched_hours: HashSet<(String, String, String, i64)> = {
         let cols: Vec<Vec<Option<String>>> = KEYS
@@ -250,27 +247,12 @@ pub async fn run_rollups(txn: &mut Txn<'_>) -> Result<DeriveReport> {
     let computed = buckets.len();
     buckets.extend(held.into_iter().filter(|b| !is_touched(b)));
     buckets.sort_by(|a, b| a.key().cmp(&b.key()));
-    // The files held now: those held before (their version kept) and the fresh ones.
-    covered.retain(|p, _| names.contains(p.as_str()));
-    for (rel, _) in &now {
-        covered.entry(rel.clone()).or_insert(version_read as i64);
-    }
     let rollups = batch(txn, SENSOR_ROLLUPS, columns(&buckets))?;
-    let inputs = batch(
-        txn,
-        SENSOR_ROLLUP_INPUTS,
-        vec![
-            Arc::new(StringArray::from_iter_values(covered.keys())) as ArrayRef,
-            Arc::new(Int64Array::from_iter_values(covered.values().copied())),
-        ],
-    )?;
     report.rows.insert(
         SENSOR_ROLLUPS.into(),
-        txn.replace(SENSOR_ROLLUPS, vec![rollups]).await?,
-    );
-    report.rows.insert(
-        SENSOR_ROLLUP_INPUTS.into(),
-        txn.replace(SENSOR_ROLLUP_INPUTS, vec![inputs]).await?,
+        txn.replace_files(SENSOR_ROLLUPS, &replaced, vec![rollups])
+            .instrument(tracing::debug_span!("rollups_write"))
+            .await?,
     );
     report.buckets_computed = Some(computed);
     report.seconds = started.elapsed().as_secs_f64();
@@ -282,9 +264,129 @@ fn batch(txn: &Txn<'_>, table: &str, columns: Vec<ArrayRef>) -> Result<RecordBat
     RecordBatch::try_new(schema, columns).map_err(read_err)
 }
 
-/// The buckets of a frame of rollup rows: `sensor_rollups` rows as stored, or fresh ones of
-/// `(resolution, version)`.
-fn buckets_of(df: &DataFrame, fresh: Option<(&'static str, i64)>) -> PolarsResult<Vec<Bucket>> {
+/// One bucket's running sums.
+#[derive(Default)]
+struct Sums {
+    readings: i64,
+    flagged: i64,
+    values: usize,
+    sum: f64,
+    min: Option<f64>,
+    max: Option<f64>,
+    ts_ns: Vec<i64>,
+}
+
+/// The hour and day buckets of `rows` (readings with their `hour`) that `touched` (device,
+/// sensor, quantity, hour) reaches: an hour bucket of a touched hour, a day bucket of a day
+/// with a touched hour. Summed here rather than by a polars group-by: a night's buckets are a
+/// few hundred groups of a day's readings, and the group-by's setup cost was most of a
+/// night's rollups (19 ms of a day of the soak against 2 ms).
+fn sum_up(rows: &DataFrame, touched: &DataFrame, version: i64) -> PolarsResult<Vec<Bucket>> {
+    // Borrowed strings: a day of readings is tens of thousands of rows.
+    let text = |df: &DataFrame, n: &str| -> PolarsResult<Vec<Option<String>>> {
+        query::string_values(df, n)
+    };
+    let (td, ts, tq, th) = (
+        text(touched, "device_id")?,
+        text(touched, "sensor_id")?,
+        text(touched, "quantity")?,
+        query::int_values(touched, "hour")?,
+    );
+    let mut hours: FxHashSet<(&str, &str, &str, i64)> = FxHashSet::default();
+    let mut days: FxHashSet<(&str, &str, &str, i64)> = FxHashSet::default();
+    for i in 0..touched.height() {
+        if let (Some(d), Some(s), Some(q), Some(h)) = (&td[i], &ts[i], &tq[i], th[i]) {
+            hours.insert((d, s, q, h));
+            days.insert((d, s, q, h.div_euclid(24)));
+        }
+    }
+    let strs = |n: &str| -> PolarsResult<Vec<Option<&str>>> {
+        Ok(rows.column(n)?.str()?.iter().collect())
+    };
+    let (device, sensor, quantity, unit) = (
+        strs("device_id")?,
+        strs("sensor_id")?,
+        strs("quantity")?,
+        strs("unit")?,
+    );
+    let ts_ns = query::int_values(rows, "ts_ns")?;
+    let value = query::float_values(rows, "value")?;
+    let quality = query::int_values(rows, "quality")?;
+    type Key<'a> = (&'a str, &'a str, &'a str, &'a str, &'static str, i64);
+    let mut index: FxHashMap<Key<'_>, usize> = FxHashMap::default();
+    let mut sums: Vec<(Key<'_>, Sums)> = Vec::new();
+    // A log's rows come sensor by sensor in time order: the last bucket of each resolution is
+    // most often the row's.
+    let mut last: [Option<(Key<'_>, usize)>; 2] = [None, None];
+    for i in 0..rows.height() {
+        let (Some(d), Some(s), Some(q), Some(t)) = (device[i], sensor[i], quantity[i], ts_ns[i])
+        else {
+            continue;
+        };
+        let u = unit[i].unwrap_or("");
+        let hour = t.div_euclid(HOUR_NS);
+        for (r, resolution, bucket) in [(0, "hour", hour), (1, "day", hour.div_euclid(24))] {
+            let key = (d, s, q, u, resolution, bucket);
+            let at = match last[r] {
+                Some((k, at)) if k == key => at,
+                _ => {
+                    let wanted = match r {
+                        0 => hours.contains(&(d, s, q, bucket)),
+                        _ => days.contains(&(d, s, q, bucket)),
+                    };
+                    if !wanted {
+                        continue;
+                    }
+                    let at = *index.entry(key).or_insert_with(|| {
+                        sums.push((key, Sums::default()));
+                        sums.len() - 1
+                    });
+                    last[r] = Some((key, at));
+                    at
+                }
+            };
+            let b = &mut sums[at].1;
+            b.readings += 1;
+            b.flagged += i64::from(quality[i].unwrap_or(0) != 0);
+            if let Some(v) = value[i] {
+                b.values += 1;
+                b.sum += v;
+                b.min = Some(b.min.map_or(v, |m| m.min(v)));
+                b.max = Some(b.max.map_or(v, |m| m.max(v)));
+            }
+            b.ts_ns.push(t);
+        }
+    }
+    Ok(sums
+        .into_iter()
+        .map(|((d, s, q, u, resolution, bucket), mut b)| {
+            b.ts_ns.sort_unstable();
+            let per = if resolution == "hour" {
+                HOUR_NS
+            } else {
+                24 * HOUR_NS
+            };
+            Bucket {
+                device_id: d.to_string(),
+                sensor_id: s.to_string(),
+                quantity: q.to_string(),
+                unit: u.to_string(),
+                resolution,
+                start_ns: bucket * per,
+                readings: b.readings,
+                flagged: b.flagged,
+                min: b.min,
+                mean: (b.values > 0).then(|| b.sum / b.values as f64),
+                max: b.max,
+                longest_gap_ns: b.ts_ns.windows(2).map(|w| w[1] - w[0]).max(),
+                version,
+            }
+        })
+        .collect())
+}
+
+/// The buckets of a frame of `sensor_rollups` rows as stored.
+fn buckets_of(df: &DataFrame) -> PolarsResult<Vec<Bucket>> {
     if df.height() == 0 {
         return Ok(Vec::new());
     }
@@ -300,24 +402,14 @@ fn buckets_of(df: &DataFrame, fresh: Option<(&'static str, i64)>) -> PolarsResul
         i("longest_gap_ns")?,
     );
     let (min, mean, max) = (f("min_value")?, f("mean_value")?, f("max_value")?);
-    let stored = match fresh {
-        Some(_) => None,
-        None => Some((s("resolution")?, i("archive_version_read")?)),
-    };
+    let (resolutions, versions) = (s("resolution")?, i("archive_version_read")?);
     Ok((0..df.height())
         .map(|k| {
-            let (resolution, version) = match (&stored, fresh) {
-                (_, Some(f)) => f,
-                (Some((r, v)), None) => (
-                    if r[k].as_deref() == Some("day") {
-                        "day"
-                    } else {
-                        "hour"
-                    },
-                    v[k].unwrap_or(0),
-                ),
-                (None, None) => ("hour", 0),
+            let resolution = match resolutions[k].as_deref() {
+                Some("day") => "day",
+                _ => "hour",
             };
+            let version = versions[k].unwrap_or(0);
             Bucket {
                 device_id: device[k].clone().unwrap_or_default(),
                 sensor_id: sensor[k].clone().unwrap_or_default(),

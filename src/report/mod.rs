@@ -9,6 +9,7 @@
 //! `days` days up to the newest reading in the archive, so a device that went quiet shows as
 //! quiet rather than as its own last week. Layering: report → query → archive.
 
+mod load_tests;
 pub mod page;
 pub mod plots;
 mod sections;
@@ -88,7 +89,7 @@ pub async fn report(
         }
     }
     if has("marker_frames") {
-        if let Some((s, n)) = sections::load_tests(snapshot).await? {
+        if let Some((s, n)) = load_tests::load_tests(snapshot).await? {
             sections.push(s);
             charts += n;
         }

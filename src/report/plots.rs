@@ -10,15 +10,20 @@ pub struct Series {
     pub points: Vec<(f64, Option<f64>)>,
 }
 
+/// Points of one kind marked by one symbol (the readings of one quality flag).
+pub struct Marks {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+}
+
 /// What a chart shows.
 pub struct Chart<'a> {
     pub title: &'a str,
     pub x_label: &'a str,
     pub y_label: &'a str,
     pub series: Vec<Series>,
-    /// Points marked with a red cross (flagged readings), named in the legend.
-    pub marks: Vec<(f64, f64)>,
-    pub marks_name: &'a str,
+    /// Marked points (flagged readings), a symbol per kind, each named in the legend.
+    pub marks: Vec<Marks>,
     /// Spans of x shaded grey (gaps with no record).
     pub shaded: Vec<(f64, f64)>,
     /// The x axis's range, when it is not the data's (a year, whatever part of it was read).
@@ -39,7 +44,6 @@ impl<'a> Chart<'a> {
             y_label,
             series,
             marks: vec![],
-            marks_name: "",
             shaded: vec![],
             x_range: None,
         }
@@ -61,6 +65,18 @@ fn colour(i: usize) -> RGBColor {
         RGBColor(23, 190, 207),
     ];
     C[i % C.len()]
+}
+
+/// The ink of the `i`th kind of mark: its symbol is `i % 4` (a cross, a triangle, a square, a
+/// ring), its colour red, black or magenta, so that the ten quality flags are told apart in
+/// print as on screen.
+fn ink(i: usize) -> ShapeStyle {
+    const INK: [RGBColor; 3] = [
+        RGBColor(214, 39, 40),
+        RGBColor(0, 0, 0),
+        RGBColor(180, 0, 180),
+    ];
+    INK[(i / 4) % INK.len()].stroke_width(2)
 }
 
 /// The range of `values`, widened when it is a single value.
@@ -104,12 +120,12 @@ fn draw<DB: DrawingBackend>(
         .series
         .iter()
         .flat_map(|s| s.points.iter().map(|p| p.0))
-        .chain(c.marks.iter().map(|m| m.0));
+        .chain(c.marks.iter().flat_map(|m| m.points.iter().map(|p| p.0)));
     let ys = c
         .series
         .iter()
         .flat_map(|s| s.points.iter().filter_map(|p| p.1))
-        .chain(c.marks.iter().map(|m| m.1));
+        .chain(c.marks.iter().flat_map(|m| m.points.iter().map(|p| p.1)));
     let ((x0, x1), (y0, y1)) = (c.x_range.unwrap_or_else(|| span(xs)), span(ys));
     let mut chart = ChartBuilder::on(root)
         .caption(c.title, ("sans-serif", 16))
@@ -131,7 +147,7 @@ fn draw<DB: DrawingBackend>(
             RGBColor(220, 220, 220).mix(0.6).filled(),
         )))?;
     }
-    let legend = c.series.len() + usize::from(!c.marks.is_empty()) > 1;
+    let legend = c.series.len() + c.marks.len() > 1;
     for (i, s) in c.series.iter().enumerate() {
         let style = colour(i).stroke_width(2);
         // A line per run of defined points.
@@ -157,17 +173,31 @@ fn draw<DB: DrawingBackend>(
             first = false;
         }
     }
-    if !c.marks.is_empty() {
-        let drawn = chart.draw_series(
-            c.marks
-                .iter()
-                .map(|&p| Cross::new(p, 4, RED.stroke_width(2))),
-        )?;
-        if legend {
-            drawn
-                .label(c.marks_name)
-                .legend(|(x, y)| Cross::new((x + 9, y), 4, RED.stroke_width(2)));
-        }
+    for (i, m) in c.marks.iter().enumerate() {
+        let (style, name, at) = (ink(i), m.name.as_str(), m.points.iter().copied());
+        // A legend entry only where the chart has one (several series or kinds).
+        let name = if legend { name } else { "" };
+        let square = |p| EmptyElement::at(p) + Rectangle::new([(-4, -4), (4, 4)], style);
+        match i % 4 {
+            0 => chart
+                .draw_series(at.map(|p| Cross::new(p, 4, style)))?
+                .label(name)
+                .legend(move |(x, y)| Cross::new((x + 9, y), 4, style)),
+            1 => chart
+                .draw_series(at.map(|p| TriangleMarker::new(p, 5, style)))?
+                .label(name)
+                .legend(move |(x, y)| TriangleMarker::new((x + 9, y), 5, style)),
+            2 => chart
+                .draw_series(at.map(square))?
+                .label(name)
+                .legend(move |(x, y)| {
+                    EmptyElement::at((x + 9, y)) + Rectangle::new([(-4, -4), (4, 4)], style)
+                }),
+            _ => chart
+                .draw_series(at.map(|p| Circle::new(p, 4, style)))?
+                .label(name)
+                .legend(move |(x, y)| Circle::new((x + 9, y), 4, style)),
+        };
     }
     if legend {
         chart
@@ -205,8 +235,16 @@ mod tests {
                     points: vec![(0.0, Some(2.0)), (3.0, Some(2.5))],
                 },
             ],
-            marks: vec![(2.0, 3.0)],
-            marks_name: "flagged",
+            marks: vec![
+                Marks {
+                    name: "out of range".into(),
+                    points: vec![(2.0, 3.0)],
+                },
+                Marks {
+                    name: "sentinel".into(),
+                    points: vec![(3.0, 2.0)],
+                },
+            ],
             shaded: vec![(0.5, 1.5)],
             x_range: None,
         };
@@ -218,7 +256,8 @@ mod tests {
             "distance (mm)",
             "US0",
             "US1",
-            "flagged",
+            "out of range",
+            "sentinel",
         ] {
             assert!(s.contains(text), "{text} is missing");
         }

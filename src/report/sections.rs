@@ -217,72 +217,6 @@ pub async fn growth(s: &Snapshot) -> Result<Option<(Section, usize)>, ReportErro
     )))
 }
 
-/// Per load-test sequence, the force–deflection loop and the markers found per frame.
-pub async fn load_tests(s: &Snapshot) -> Result<Option<(Section, usize)>, ReportError> {
-    let rows = sql(
-        s,
-        "SELECT sequence, frame, force_n, displacement_mm, marker_count FROM marker_frames ORDER BY sequence, frame",
-    )
-    .await?;
-    if rows.height() == 0 {
-        return Ok(None);
-    }
-    let seq = strings(&rows, "sequence")?;
-    let frame = int_values(&rows, "frame").map_err(polars_err)?;
-    let force = float_values(&rows, "force_n").map_err(polars_err)?;
-    let disp = float_values(&rows, "displacement_mm").map_err(polars_err)?;
-    let markers = float_values(&rows, "marker_count").map_err(polars_err)?;
-    let names: std::collections::BTreeSet<String> = seq.iter().flatten().cloned().collect();
-    let (mut body, mut n) = (String::new(), 0);
-    for name in &names {
-        let idx: Vec<usize> = (0..rows.height())
-            .filter(|&i| seq[i].as_deref() == Some(name))
-            .collect();
-        let loop_points: Vec<(f64, Option<f64>)> = idx
-            .iter()
-            .filter_map(|&i| disp[i].map(|d| (d, force[i])))
-            .collect();
-        let _ = write!(body, "<h3>{}</h3>", escape(name));
-        if !loop_points.is_empty() {
-            let title = format!("{name}: force against deflection, frame by frame");
-            let load = Series {
-                name: "load".into(),
-                points: loop_points,
-            };
-            body.push_str(&figure(&Chart::lines(
-                &title,
-                "displacement (mm)",
-                "force (N)",
-                vec![load],
-            ))?);
-            n += 1;
-        }
-        let title = format!("{name}: markers found per frame");
-        let found = Series {
-            name: "markers".into(),
-            points: idx
-                .iter()
-                .map(|&i| (frame[i].unwrap_or(0) as f64, markers[i]))
-                .collect(),
-        };
-        body.push_str(&figure(&Chart::lines(
-            &title,
-            "frame",
-            "markers (1)",
-            vec![found],
-        ))?);
-        n += 1;
-    }
-    Ok(Some((
-        Section {
-            id: "load-tests",
-            title: "Load tests",
-            body,
-        },
-        n,
-    )))
-}
-
 /// Every calibration run: what it fitted, how well, and the version (and tag) it read; and
 /// per model and objective, the best fitness of each generation of each run.
 pub async fn calibrations(s: &Snapshot) -> Result<Option<(Section, usize)>, ReportError> {
@@ -399,8 +333,70 @@ async fn newest_height_map(s: &Snapshot, site: &str) -> Result<String, ReportErr
     ))
 }
 
+/// The newest compactions up to the version: per commit, the tables whose small files were
+/// merged, and how many into how many.
+fn compactions(upto: &[&crate::archive::LogEntry]) -> String {
+    let merged: Vec<_> = upto.iter().filter(|e| !e.compacted.is_empty()).collect();
+    if merged.is_empty() {
+        return "<p class=\"note\">No compaction up to this version (small files are merged as they add up, or by <code>florarch compact</code>).</p>".into();
+    }
+    let mut body = format!(
+        "<h3>Compactions: {} up to this version (the newest five)</h3><table><thead><tr><th>version</th><th>time</th><th>command</th><th>files merged</th></tr></thead><tbody>",
+        merged.len()
+    );
+    for e in merged.iter().rev().take(5) {
+        let tables: Vec<String> = e
+            .compacted
+            .iter()
+            .map(|(t, [from, to])| format!("{t}: {from} into {to}"))
+            .collect();
+        let _ = write!(
+            body,
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            e.version,
+            escape(&e.time),
+            escape(&e.command),
+            escape(&tables.join("; "))
+        );
+    }
+    body.push_str("</tbody></table>");
+    body
+}
+
+/// The newest `verify` this machine kept: when, of which version, what it found.
+fn last_verify(s: &Snapshot) -> Result<String, ReportError> {
+    let Some(v) = crate::archive::verify::last_verified(s.archive())? else {
+        return Ok("<p class=\"bad\">Never verified on this machine (<code>florarch verify</code> rehashes every data file against the log).</p>".into());
+    };
+    let (class, found) = match v.problems {
+        0 => ("note", "every file intact".to_string()),
+        n => (
+            "bad",
+            format!("{n} problem(s): run <code>florarch verify</code> for them"),
+        ),
+    };
+    let since = match s.version().cmp(&v.archive_version) {
+        std::cmp::Ordering::Equal => String::new(),
+        std::cmp::Ordering::Greater => format!(
+            " ({} version(s) before this one)",
+            s.version() - v.archive_version
+        ),
+        std::cmp::Ordering::Less => " (a later version than this one)".into(),
+    };
+    Ok(format!(
+        "<h3>The last verify</h3><p class=\"{class}\">{}: version {}{since}, {} tables, {} files, {:.1} MB rehashed in {:.2} s: {found}.</p>",
+        escape(&v.time),
+        v.archive_version,
+        v.tables,
+        v.files,
+        v.bytes as f64 / 1e6,
+        v.seconds
+    ))
+}
+
 /// The archive's versions, and per table its schema version, rows, files and bytes at this
-/// version (from the archive's own log: the files each commit added and removed).
+/// version (from the archive's own log: the files each commit added and removed), its
+/// compactions and the last verify.
 pub async fn archive(s: &Snapshot) -> Result<Section, ReportError> {
     let log = s.archive().log()?;
     let upto: Vec<_> = log.iter().filter(|e| e.version <= s.version()).collect();
@@ -453,6 +449,8 @@ pub async fn archive(s: &Snapshot) -> Result<Section, ReportError> {
         );
     }
     body.push_str("</tbody></table>");
+    body.push_str(&compactions(&upto));
+    body.push_str(&last_verify(s)?);
     Ok(Section {
         id: "archive",
         title: "The archive",

@@ -2,10 +2,11 @@
 //! by the query), the quiet devices, the year from the rollups, readings per day.
 
 use super::page::{escape, table, Section};
-use super::plots::{Chart, Series};
+use super::plots::{Chart, Marks, Series};
 use super::sections::{figure, polars_err, strings, utc, DAY_NS};
 use super::ReportError;
 use crate::archive::Snapshot;
+use crate::ingest::sensors::quality;
 use crate::query::{float_values, int_values, sql};
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -60,7 +61,7 @@ pub async fn sensors(
         .map(|(n, l)| (n.clone().unwrap_or_default(), utc(l.unwrap_or(0))))
         .collect();
     let mut body = format!(
-        "<p class=\"note\">The {days} days up to the newest reading ({}). A chart per device and quantity over its readings in that window, cut into at most {BUCKETS} buckets (two readings of a sensor a bucket or more): each line a sensor's mean per bucket, red crosses where a bucket holds a flagged reading, grey where no sensor of the chart read.</p>",
+        "<p class=\"note\">The {days} days up to the newest reading ({}). A chart per device and quantity over its readings in that window, cut into at most {BUCKETS} buckets (two readings of a sensor a bucket or more): each line a sensor's mean per bucket, a symbol per quality flag where a bucket holds a reading with that flag (named in the legend), grey where no sensor of the chart read.</p>",
         utc(end),
     );
     if !quiet.is_empty() {
@@ -139,7 +140,7 @@ async fn year_overview(s: &Snapshot, end: i64, body: &mut String) -> Result<usiz
         (String, String, String),
         BTreeMap<String, BTreeMap<i64, Option<f64>>>,
     > = BTreeMap::new();
-    let mut marks: BTreeMap<(String, String, String), Vec<(f64, f64)>> = BTreeMap::new();
+    let mut marks: BTreeMap<(String, String, String), Marks> = BTreeMap::new();
     for i in 0..rows.height() {
         let key = (
             dev[i].clone().unwrap_or_default(),
@@ -148,7 +149,14 @@ async fn year_overview(s: &Snapshot, end: i64, body: &mut String) -> Result<usiz
         );
         let t = start[i].unwrap_or(0);
         if let (Some(m), true) = (mean[i], flagged[i].unwrap_or(0) > 0) {
-            marks.entry(key.clone()).or_default().push((day(t), m));
+            marks
+                .entry(key.clone())
+                .or_insert_with(|| Marks {
+                    name: "a flagged reading that day".into(),
+                    points: vec![],
+                })
+                .points
+                .push((day(t), m));
         }
         charts
             .entry(key)
@@ -187,8 +195,7 @@ async fn year_overview(s: &Snapshot, end: i64, body: &mut String) -> Result<usiz
         let y = format!("{quantity} ({unit})");
         let key = (device.clone(), quantity.clone(), unit.clone());
         body.push_str(&figure(&Chart {
-            marks: marks.remove(&key).unwrap_or_default(),
-            marks_name: "a flagged reading that day",
+            marks: marks.remove(&key).into_iter().collect(),
             x_range: Some((0.0, 365.0)),
             ..Chart::lines(&title, &x_label, &y, series)
         })?);
@@ -206,17 +213,46 @@ async fn device_charts(
     body: &mut String,
 ) -> Result<usize, ReportError> {
     let bucket = ((last - first) / buckets + 1).max(1);
+    let device_sql = device.replace('\'', "''");
     let rows = sql(
         s,
         &format!(
             "SELECT quantity, unit, sensor_id, CAST((ts_ns - {first}) / {bucket} AS BIGINT) AS b, \
-             avg(value) AS mean, sum(CASE WHEN quality = 0 THEN 0 ELSE 1 END) AS flagged \
-             FROM sensor_readings WHERE device_id = '{}' AND ts_ns >= {first} \
-             GROUP BY quantity, unit, sensor_id, b ORDER BY quantity, sensor_id, b",
-            device.replace('\'', "''")
+             avg(value) AS mean FROM sensor_readings WHERE device_id = '{device_sql}' AND ts_ns >= {first} \
+             GROUP BY quantity, unit, sensor_id, b ORDER BY quantity, sensor_id, b"
         ),
     )
     .await?;
+    // The flags of each bucket: its distinct quality values, OR-ed here (few rows: only
+    // buckets that hold a flagged reading).
+    let flags = sql(
+        s,
+        &format!(
+            "SELECT quantity, unit, sensor_id, CAST((ts_ns - {first}) / {bucket} AS BIGINT) AS b, quality \
+             FROM sensor_readings WHERE device_id = '{device_sql}' AND ts_ns >= {first} AND quality <> 0 \
+             GROUP BY quantity, unit, sensor_id, b, quality"
+        ),
+    )
+    .await?;
+    let mut flagged: BTreeMap<(String, String, String, i64), i32> = BTreeMap::new();
+    {
+        let (qty, unit, sensor) = (
+            strings(&flags, "quantity")?,
+            strings(&flags, "unit")?,
+            strings(&flags, "sensor_id")?,
+        );
+        let b = int_values(&flags, "b").map_err(polars_err)?;
+        let q = int_values(&flags, "quality").map_err(polars_err)?;
+        for i in 0..flags.height() {
+            let key = (
+                qty[i].clone().unwrap_or_default(),
+                unit[i].clone().unwrap_or_default(),
+                sensor[i].clone().unwrap_or_default(),
+                b[i].unwrap_or(0),
+            );
+            *flagged.entry(key).or_default() |= q[i].unwrap_or(0) as i32;
+        }
+    }
     let (qty, unit, sensor) = (
         strings(&rows, "quantity")?,
         strings(&rows, "unit")?,
@@ -224,21 +260,26 @@ async fn device_charts(
     );
     let b = int_values(&rows, "b").map_err(polars_err)?;
     let mean = float_values(&rows, "mean").map_err(polars_err)?;
-    let flagged = int_values(&rows, "flagged").map_err(polars_err)?;
-    // (quantity, unit) → sensor → bucket → (mean, flagged readings)
-    type Buckets = BTreeMap<i64, (Option<f64>, i64)>;
+    // (quantity, unit) → sensor → bucket → (mean, the flags of its readings)
+    type Buckets = BTreeMap<i64, (Option<f64>, i32)>;
     let mut charts: BTreeMap<(String, String), BTreeMap<String, Buckets>> = BTreeMap::new();
     for i in 0..rows.height() {
-        let key = (
+        let (q, u, name, k) = (
             qty[i].clone().unwrap_or_default(),
             unit[i].clone().unwrap_or_default(),
+            sensor[i].clone().unwrap_or_default(),
+            b[i].unwrap_or(0),
         );
+        let bits = flagged
+            .get(&(q.clone(), u.clone(), name.clone(), k))
+            .copied()
+            .unwrap_or(0);
         charts
-            .entry(key)
+            .entry((q, u))
             .or_default()
-            .entry(sensor[i].clone().unwrap_or_default())
+            .entry(name)
             .or_default()
-            .insert(b[i].unwrap_or(0), (mean[i], flagged[i].unwrap_or(0)));
+            .insert(k, (mean[i], bits));
     }
     let (unit_name, unit_ns) = time_unit(last - first);
     // A bucket's centre, and its width, in the axis's unit.
@@ -253,14 +294,22 @@ async fn device_charts(
             *occupied.last().unwrap_or(&0),
         );
         let mut series = Vec::new();
-        let mut marks = Vec::new();
+        // A bucket with no value (its readings missing) is marked at the chart's lowest mean.
+        let floor = sensors
+            .values()
+            .flat_map(|m| m.values().filter_map(|v| v.0))
+            .fold(f64::INFINITY, f64::min);
+        let floor = if floor.is_finite() { floor } else { 0.0 };
+        let mut by_flag: BTreeMap<i32, Vec<(f64, f64)>> = BTreeMap::new();
         for (name, buckets) in sensors {
-            marks.extend(
-                buckets
-                    .iter()
-                    .filter(|(_, v)| v.1 > 0)
-                    .filter_map(|(&k, v)| v.0.map(|m| (at(k), m))),
-            );
+            for (&k, &(m, bits)) in buckets.iter().filter(|(_, v)| v.1 != 0) {
+                for (flag, _) in quality::NAMES.iter().filter(|(f, _)| bits & f != 0) {
+                    by_flag
+                        .entry(*flag)
+                        .or_default()
+                        .push((at(k), m.unwrap_or(floor)));
+                }
+            }
             series.push(Series {
                 name: name.clone(),
                 points: (lo..=hi)
@@ -281,6 +330,15 @@ async fn device_charts(
             }
             k += 1;
         }
+        let marks = quality::NAMES
+            .iter()
+            .filter_map(|(flag, name)| {
+                Some(Marks {
+                    name: format!("flagged: {name}"),
+                    points: by_flag.remove(flag)?,
+                })
+            })
+            .collect();
         let title = format!("{device}: {quantity}");
         let y = format!("{quantity} ({unit})");
         body.push_str(&figure(&Chart {
@@ -289,7 +347,6 @@ async fn device_charts(
             y_label: &y,
             series,
             marks,
-            marks_name: "flagged",
             shaded,
             x_range: None,
         })?);

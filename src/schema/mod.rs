@@ -258,10 +258,6 @@ const EMBEDDED: &[(&str, &str)] = &[
         include_str!("../../schemas/sensor_rollups.toml"),
     ),
     (
-        "sensor_rollup_inputs.toml",
-        include_str!("../../schemas/sensor_rollup_inputs.toml"),
-    ),
-    (
         "marker_frames.toml",
         include_str!("../../schemas/marker_frames.toml"),
     ),

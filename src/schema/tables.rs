@@ -6,7 +6,6 @@ pub const RUNS: &str = "runs";
 pub const QUARANTINE: &str = "quarantine";
 pub const SENSOR_READINGS: &str = "sensor_readings";
 pub const SENSOR_ROLLUPS: &str = "sensor_rollups";
-pub const SENSOR_ROLLUP_INPUTS: &str = "sensor_rollup_inputs";
 pub const PRESENCE: &str = "presence";
 pub const OCCUPANCY: &str = "occupancy";
 pub const POINTS: &str = "points";
@@ -32,7 +31,6 @@ pub const ALL: &[&str] = &[
     QUARANTINE,
     SENSOR_READINGS,
     SENSOR_ROLLUPS,
-    SENSOR_ROLLUP_INPUTS,
     PRESENCE,
     OCCUPANCY,
     POINTS,

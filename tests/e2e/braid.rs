@@ -7,7 +7,7 @@ use crate::common::*;
 use std::path::{Path, PathBuf};
 
 /// Runs the generator into `dir` with `args`; returns its meta.json.
-fn synth(py: &str, tools: &Path, dir: &Path, args: &[&str]) -> serde_json::Value {
+pub fn synth(py: &str, tools: &Path, dir: &Path, args: &[&str]) -> serde_json::Value {
     let script = tools.join("synth_braid.py");
     let o = std::process::Command::new(py)
         .arg(&script)
@@ -19,7 +19,7 @@ fn synth(py: &str, tools: &Path, dir: &Path, args: &[&str]) -> serde_json::Value
     serde_json::from_str(&std::fs::read_to_string(dir.join("meta.json")).unwrap()).unwrap()
 }
 
-fn ingest_load_test(a: &Path, dir: &Path, sequence: &str) {
+pub fn ingest_load_test(a: &Path, dir: &Path, sequence: &str) {
     let force = dir.join("force.csv").display().to_string();
     let d = dir.display().to_string();
     ok(

@@ -40,6 +40,22 @@ fn main_job(d: &Path) -> PathBuf {
     a
 }
 
+/// The archive log's entries that record a compaction, read from its files.
+fn compactions_in_log(a: &Path) -> usize {
+    std::fs::read_dir(a.join("_archive_log"))
+        .unwrap()
+        .filter_map(|e| {
+            let p = e.unwrap().path();
+            (p.extension()? == "json").then_some(p)
+        })
+        .filter(|p| {
+            let v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
+            v["compacted"].as_object().is_some_and(|c| !c.is_empty())
+        })
+        .count()
+}
+
 /// The chunks of `html` from each `<tag` to its closing tag.
 fn elements<'a>(html: &'a str, tag: &str) -> Vec<&'a str> {
     let (open, close) = (format!("<{tag}"), format!("</{tag}>"));
@@ -69,6 +85,25 @@ fn texts(svg: &str) -> Vec<String> {
 fn the_morning_report_has_a_section_per_kind_of_record_and_every_chart_is_labelled() {
     let d = tempfile::tempdir().unwrap();
     let a = main_job(d.path());
+    // A load test of an independent elastica, calibrated (version 3), and a verify.
+    let (py, tools) = peers();
+    let load = d.path().join("load");
+    crate::braid::synth(
+        &py,
+        &tools,
+        &load,
+        &[
+            "--noise", "0.02", "--up", "30", "--down", "15", "--set", "0.15", "--seed", "5",
+        ],
+    );
+    crate::braid::ingest_load_test(&a, &load, "load");
+    let fit: serde_json::Value = serde_json::from_str(&ok(
+        &a,
+        &["--json", "calibrate", "braid", "--sequence", "load"],
+        0,
+    ))
+    .unwrap();
+    ok(&a, &["verify"], 0);
     let out = d.path().join("morning/night.html");
     let made: serde_json::Value = serde_json::from_str(
         ok(&a, &["--json", "report", "--out", out.to_str().unwrap()], 0).trim(),
@@ -76,9 +111,9 @@ fn the_morning_report_has_a_section_per_kind_of_record_and_every_chart_is_labell
     .unwrap();
     let html = std::fs::read_to_string(&out).unwrap();
     assert_eq!(made["bytes"].as_u64(), Some(html.len() as u64));
-    assert_eq!(made["archive_version"], 2);
+    assert_eq!(made["archive_version"], 4);
     assert!(
-        html.contains("at version <b>2</b>"),
+        html.contains("at version <b>4</b>"),
         "the page names its version"
     );
     // A section for every kind of record the archive holds.
@@ -135,9 +170,56 @@ fn the_morning_report_has_a_section_per_kind_of_record_and_every_chart_is_labell
         .expect("the garden's ultrasonic chart");
     let t = texts(garden);
     assert!(t.iter().any(|s| s == "distance (mm)"), "{t:?}");
-    for sensor in ["HCSR04_001", "HCSR04_004", "flagged"] {
+    for sensor in ["HCSR04_001", "HCSR04_004"] {
         assert!(t.iter().any(|s| s == sensor), "{sensor}: {t:?}");
     }
+    // Flagged readings marked by their flag: a legend entry for each flag the garden's
+    // readings in the window carry (the schema's bits), and no other.
+    let newest = scalar(&a, "SELECT max(ts_ns) FROM sensor_readings", None);
+    let window_ns = newest as i64 - 7 * 86_400_000_000_000 + 1;
+    let out_q = ok(
+        &a,
+        &[
+            "query",
+            "--format",
+            "json",
+            &format!("SELECT DISTINCT quality FROM sensor_readings WHERE device_id = 'social-garden-pi' AND quality <> 0 AND ts_ns >= {window_ns}"),
+        ],
+        0,
+    );
+    let bits = serde_json::from_str::<serde_json::Value>(&out_q)
+        .unwrap()
+        .as_array()
+        .unwrap()
+        .iter()
+        .fold(0, |acc, r| acc | r["quality"].as_i64().unwrap());
+    let names = [
+        (1, "missing"),
+        (2, "out of range"),
+        (4, "sentinel"),
+        (8, "clock jump"),
+        (16, "duplicate"),
+        (32, "ambiguous local time"),
+        (64, "nonexistent local time"),
+        (128, "stuck"),
+        (256, "floating"),
+        (512, "saturated"),
+    ];
+    let want: Vec<String> = names
+        .iter()
+        .filter(|(b, _)| bits & b != 0)
+        .map(|(_, n)| format!("flagged: {n}"))
+        .collect();
+    let legend: Vec<String> = t
+        .iter()
+        .filter(|s| s.starts_with("flagged: "))
+        .cloned()
+        .collect();
+    assert!(
+        want.len() >= 2,
+        "the fixtures' garden holds several kinds of flag: {want:?}"
+    );
+    assert_eq!(legend, want);
     // The year-long overview, from the main job's rollups.
     assert!(
         html.contains("social-garden-pi: distance, daily mean over the year"),
@@ -147,19 +229,48 @@ fn the_morning_report_has_a_section_per_kind_of_record_and_every_chart_is_labell
     assert_eq!(quiet.len(), 1, "{quiet:?}");
     assert_eq!(quiet[0][0], "mecmesin");
     assert!(html.contains("Quiet over the window"));
-    // The night: every source of the run with its status, the crashed empty log included,
-    // and exactly the records that run quarantined.
+    // The night is the newest run or ingest: the load test's.
     let night = elements(&html, "section")[0];
     assert!(
-        night.contains("garden_20161109_crashed.csv</td><td>empty"),
-        "the empty log"
+        night.contains(" ingest markers "),
+        "the newest ingest: {night}"
     );
-    let quarantined = scalar(&a, "SELECT count(*) FROM quarantine", None);
-    assert!(quarantined > 0.0);
-    assert!(night.contains(&format!("Quarantined by this run: {quarantined}")));
     // Growth: the bonsai's timeline; load tests: the loop; calibrations: the run.
     assert!(html.contains("bonsai: occupied volume") && html.contains("volume (m³)"));
     assert!(html.contains("force against deflection") && html.contains("force (N)"));
+    // The calibrated load test's loop against its fit: the row's EI and read version in the
+    // title, observed frames and the fit's lines, loading and unloading, in the legend.
+    let loop_chart = svgs
+        .iter()
+        .find(|s| s.contains("load: force against tip deflection, braid fit"))
+        .expect("the fitted loop");
+    let t = texts(loop_chart);
+    let title = format!("EI {:.3e} N·mm²", fit["ei_n_mm2"].as_f64().unwrap());
+    assert!(
+        t[0].contains(&title) && t[0].contains("(version 3)"),
+        "{title}: {t:?}"
+    );
+    for entry in [
+        "loading, fit",
+        "loading, observed",
+        "unloading, fit",
+        "unloading, observed",
+        "tip deflection (mm)",
+    ] {
+        assert!(t.iter().any(|s| s == entry), "{entry}: {t:?}");
+    }
+    // The archive: the last verify, of this version, and no compaction yet.
+    let archive = elements(&html, "section")[5];
+    assert!(
+        archive.contains("The last verify") && archive.contains("Z: version 4, "),
+        "the verify"
+    );
+    assert!(archive.contains("every file intact"));
+    let compactions = compactions_in_log(&a);
+    assert!(
+        archive.contains(&format!("Compactions: {compactions} up to this version")),
+        "{compactions} compactions in the log"
+    );
     assert!(elements(&html, "section")[4].contains("<td>tall</td>"));
     assert!(html.contains("vmc, tall: best fitness by generation"));
     // The bonsai's newest height map, embedded: a PNG that decodes, of the render's size.
@@ -192,6 +303,31 @@ fn the_morning_report_has_a_section_per_kind_of_record_and_every_chart_is_labell
     );
     let nightly = std::fs::read_to_string(d.path().join("reports").join(&pages[0])).unwrap();
     assert!(nightly.contains("at version <b>1</b>"));
+    assert!(nightly.contains("Never verified on this machine"));
+    // The main job's night: every source of its run with its status, the crashed empty log included,
+    // and exactly the records that run quarantined.
+    let night = elements(&nightly, "section")[0];
+    assert!(
+        night.contains("garden_20161109_crashed.csv</td><td>empty"),
+        "the empty log"
+    );
+    let quarantined = scalar(&a, "SELECT count(*) FROM quarantine", None);
+    assert!(quarantined > 0.0);
+    assert!(night.contains(&format!("Quarantined by this run: {quarantined}")));
+    // A compaction is named, table by table.
+    ok(&a, &["compact"], 0);
+    let after = d.path().join("compacted.html");
+    ok(&a, &["report", "--out", after.to_str().unwrap()], 0);
+    let after = std::fs::read_to_string(&after).unwrap();
+    assert_eq!(compactions_in_log(&a), compactions + 1);
+    assert!(
+        after.contains(&format!(
+            "Compactions: {} up to this version",
+            compactions + 1
+        )),
+        "the compaction"
+    );
+    assert!(after.contains("sensor_readings: "), "its tables");
     // An older version's page is that version's.
     let old = d.path().join("v1.html");
     ok(

@@ -1,5 +1,6 @@
 //! `derive rollups`: hourly and daily sensor buckets equal to a direct aggregate of the
-//! readings, and a late log (last Tuesday's, arriving today) recomputes its own buckets only.
+//! readings, and a late log (last Monday's, arriving after Tuesday's; a fifth sensor's of
+//! Tuesday morning) recomputes its own buckets only.
 
 use crate::common::*;
 
@@ -97,6 +98,50 @@ fn rollups_equal_the_readings_and_a_late_log_recomputes_only_its_own_buckets() {
             None
         ),
         "exactly Monday's buckets were computed"
+    );
+    // A late log of a fifth sensor on Tuesday morning (version 5): its buckets are computed
+    // (from version 5) beside Tuesday's others, read from Tuesday's files, and those others
+    // keep their version, though the rollup file holding them is rewritten.
+    let kept_before = scalar(
+        &a,
+        "SELECT count(*) FROM sensor_rollups WHERE archive_version_read = 1",
+        None,
+    );
+    let fifth = d.path().join("garden_20161108_fifth.csv");
+    let mut text = String::from("Time,HCSR04_005,ObjectClass\n");
+    for k in 0..90 {
+        // 09:00 to 10:29 UTC, a reading a minute; one out of range.
+        let mm = if k == 7 { 9000.0 } else { 1500.0 + k as f64 };
+        text += &format!("{},{:.2},EMPTY\n", 1_478_595_600 + 60 * k, mm / 10.0);
+    }
+    std::fs::write(&fifth, text).unwrap();
+    assert_eq!(code(&ingest(&a, &[fifth])), 0);
+    let overlap: serde_json::Value =
+        serde_json::from_str(ok(&a, &["--json", "derive", "rollups"], 0).trim()).unwrap();
+    assert_eq!(overlap["version"], 6);
+    assert_eq!(rolled(&a, "hour"), direct(&a, HOUR));
+    assert_eq!(rolled(&a, "day"), direct(&a, 24 * HOUR));
+    assert_eq!(
+        overlap["derive"]["buckets_computed"].as_u64(),
+        Some(3),
+        "two hours and a day of the fifth sensor"
+    );
+    assert_eq!(
+        scalar(
+            &a,
+            "SELECT count(*) FROM sensor_rollups WHERE archive_version_read = 5",
+            None
+        ),
+        3.0
+    );
+    assert_eq!(
+        scalar(
+            &a,
+            "SELECT count(*) FROM sensor_rollups WHERE archive_version_read = 1",
+            None
+        ),
+        kept_before,
+        "Tuesday's other buckets keep their version"
     );
     // The longest gap of every hour bucket, against the readings' own timestamps.
     let stamps = query_csv(

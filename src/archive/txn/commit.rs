@@ -11,7 +11,7 @@ const SMALL_FILES: usize = 16;
 /// The lineage tables are small whole; appended records grow by a file per source, and a
 /// file of 32 MB is large enough to stop rewriting it. (`sensor_readings` is partitioned
 /// by month: a month's nightly logs, or a day's hourly ones, are merged in their month.)
-const COMPACTED: [(&str, u64); 7] = [
+const COMPACTED: [(&str, u64); 8] = [
     (tables::SOURCES, 256 << 20),
     (tables::RUNS, 256 << 20),
     (tables::QUARANTINE, 256 << 20),
@@ -19,6 +19,8 @@ const COMPACTED: [(&str, u64); 7] = [
     (tables::MARKER_FRAMES, 32 << 20),
     (tables::MARKER_POINTS, 32 << 20),
     (tables::STEM_TRACKS, 32 << 20),
+    // A night's rollups are a small file of their own (see `derive::rollups`).
+    (tables::SENSOR_ROLLUPS, 32 << 20),
 ];
 
 impl<'a> Txn<'a> {
@@ -132,6 +134,7 @@ impl<'a> Txn<'a> {
                 .collect(),
             files: std::mem::take(&mut self.files),
             removed_files: std::mem::take(&mut self.removed_files),
+            compacted: std::mem::take(&mut self.compacted),
             repaired: self.repaired.clone(),
             commit_sha256: self.commit_hashes(),
             entry_sha256: None,

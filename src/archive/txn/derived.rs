@@ -62,6 +62,9 @@ impl<'a> Txn<'a> {
             .entry(table.to_string())
             .or_default()
             .extend(gone);
+        let c = self.compacted.entry(table.to_string()).or_default();
+        c[0] += removed;
+        c[1] += added;
         if let Some(pin) = self.pins.get_mut(table) {
             pin.delta_version = v;
         }
@@ -154,19 +157,72 @@ impl<'a> Txn<'a> {
         partition: (&str, &str),
         batches: Vec<RecordBatch>,
     ) -> Result<u64> {
-        self.replace_with(table, batches, Some(partition)).await
+        let (column, value) = partition;
+        self.replace_with(table, batches, delta::Replaced::Partition(column, value))
+            .await
     }
 
     /// Replaces a derived table's content (a Delta overwrite; earlier versions keep theirs).
     pub async fn replace(&mut self, table: &str, batches: Vec<RecordBatch>) -> Result<u64> {
-        self.replace_with(table, batches, None).await
+        self.replace_with(table, batches, delta::Replaced::All)
+            .await
+    }
+
+    /// Replaces the rows of a derived table's data files `files` (paths relative to the
+    /// table) with `batches`, the other files keeping theirs: an incremental derivation
+    /// rewrites what it recomputed only. No file: an append.
+    pub async fn replace_files(
+        &mut self,
+        table: &str,
+        files: &std::collections::BTreeSet<String>,
+        batches: Vec<RecordBatch>,
+    ) -> Result<u64> {
+        self.replace_with(table, batches, delta::Replaced::Files(files))
+            .await
+    }
+
+    /// The data files added to `table` since the newest archive version whose commit wrote
+    /// rows to `marker` (the version a derivation of `table` into `marker` last ran at), and
+    /// those this transaction added so far; paths relative to the table. None when no
+    /// version wrote `marker`: every file is new to it.
+    pub fn files_added_since(
+        &self,
+        table: &str,
+        marker: &str,
+    ) -> Result<Option<std::collections::BTreeSet<String>>> {
+        let mut added: std::collections::BTreeSet<String> = self
+            .files
+            .get(table)
+            .into_iter()
+            .flatten()
+            .map(|f| f.path.clone())
+            .collect();
+        let dir = self.archive.log_dir();
+        let mut at = self.parent;
+        while let Some(v) = at {
+            let entry = log::read(&dir, v)?;
+            if entry.rows.contains_key(marker) {
+                return Ok(Some(added));
+            }
+            // Compactions' merges too: their rows may be of files never rolled up.
+            added.extend(
+                entry
+                    .files
+                    .get(table)
+                    .into_iter()
+                    .flatten()
+                    .map(|f| f.path.clone()),
+            );
+            at = entry.parent;
+        }
+        Ok(None)
     }
 
     async fn replace_with(
         &mut self,
         table: &str,
         batches: Vec<RecordBatch>,
-        partition: Option<(&str, &str)>,
+        replaced: delta::Replaced<'_>,
     ) -> Result<u64> {
         let schema = self.archive.schemas().get(table)?;
         for b in &batches {
@@ -180,7 +236,7 @@ impl<'a> Txn<'a> {
             table,
             t,
             batches,
-            partition,
+            replaced,
             writer_properties(),
             self.version,
             &self.run_id,
@@ -234,6 +290,37 @@ pub struct SeenFiles {
 impl SeenFiles {
     /// Without the files whose statistics put every value of an Int64 column outside the
     /// bounds.
+    /// [`SeenFiles::within`], keeping these files for another look.
+    pub fn clone_within(&self, bounds: (&str, i64, i64)) -> crate::archive::snapshot::TableFiles {
+        let mut plan = self.plan.clone();
+        plan.files = self
+            .plan
+            .files
+            .iter()
+            .zip(&self.stats)
+            .filter(|(_, s)| !delta::stats_outside(s.as_deref(), bounds))
+            .map(|(f, _)| f.clone())
+            .collect();
+        plan
+    }
+
+    /// The least and greatest value of an Int64 column over the files `keep` picks, from
+    /// their statistics; None when one of them has none (or none is picked).
+    pub fn bounds(
+        &self,
+        keep: impl Fn(&std::path::PathBuf) -> bool,
+        column: &str,
+    ) -> Option<(i64, i64)> {
+        let mut out: Option<(i64, i64)> = None;
+        for (f, s) in self.plan.files.iter().zip(&self.stats) {
+            if keep(f) {
+                let (lo, hi) = delta::stats_bounds(s.as_deref(), column)?;
+                out = Some(out.map_or((lo, hi), |(a, b)| (a.min(lo), b.max(hi))));
+            }
+        }
+        out
+    }
+
     pub fn within(self, bounds: (&str, i64, i64)) -> crate::archive::snapshot::TableFiles {
         let mut plan = self.plan;
         plan.files = std::mem::take(&mut plan.files)

@@ -83,6 +83,8 @@ pub struct Txn<'a> {
     /// Records of files written by readers, known without reading them again.
     written: std::collections::HashMap<(String, String), FileRecord>,
     removed_files: BTreeMap<String, Vec<String>>,
+    /// Per table, files merged and made by compaction (`[merged, made]`).
+    compacted: BTreeMap<String, [u64; 2]>,
     repaired: Vec<String>,
     known: Option<KnownSources>,
     skipped: u64,
@@ -196,6 +198,7 @@ impl<'a> Txn<'a> {
             files: BTreeMap::new(),
             written: Default::default(),
             removed_files: BTreeMap::new(),
+            compacted: BTreeMap::new(),
             repaired: Vec::new(),
             known: None,
             skipped: 0,

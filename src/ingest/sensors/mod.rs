@@ -22,6 +22,20 @@ pub mod quality {
     pub const STUCK: i32 = 128;
     pub const FLOATING: i32 = 256;
     pub const SATURATED: i32 = 512;
+
+    /// Each flag and its name, in bit order.
+    pub const NAMES: [(i32, &str); 10] = [
+        (MISSING, "missing"),
+        (OUT_OF_RANGE, "out of range"),
+        (SENTINEL, "sentinel"),
+        (CLOCK_JUMP, "clock jump"),
+        (DUPLICATE, "duplicate"),
+        (AMBIGUOUS_TIME, "ambiguous local time"),
+        (NONEXISTENT_TIME, "nonexistent local time"),
+        (STUCK, "stuck"),
+        (FLOATING, "floating"),
+        (SATURATED, "saturated"),
+    ];
 }
 
 /// Readings per row group handed to the archive (a row group of `sensor_readings`).

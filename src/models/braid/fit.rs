@@ -9,7 +9,7 @@
 
 use super::lsq::{self, NotConverged};
 use super::rod::{PointLoad, Rod, Shape, Xy};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// One frame's markers (id, position in mm) and load.
@@ -21,7 +21,7 @@ pub struct Observation {
 }
 
 /// How the load test is set up.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LoadSetup {
     /// Arc length of the string's attachment from the base (None: the last marker).
     pub attach_mm: Option<f64>,
@@ -36,7 +36,7 @@ pub struct LoadSetup {
     /// Segments of the discrete rod (about; a whole number per marker interval).
     pub segments: usize,
     /// Worker threads over the frames.
-    #[serde(skip)]
+    #[serde(skip, default = "crate::util::cores")]
     pub threads: usize,
 }
 
@@ -459,22 +459,42 @@ pub fn fit(
 /// A frame's predicted shape and its markers (id, position).
 pub type Prediction = (Shape, Vec<(i32, Xy)>);
 
+/// What a prediction takes of a fit: a fresh one's, or a committed one's parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fitted<'a> {
+    pub ei_by_region_n_mm2: &'a [f64],
+    pub residual_fraction: Option<f64>,
+    pub peak_frame: i32,
+    pub peak_force_n: f64,
+}
+
+impl BraidFit {
+    pub fn fitted(&self) -> Fitted<'_> {
+        Fitted {
+            ei_by_region_n_mm2: &self.ei_by_region_n_mm2,
+            residual_fraction: self.residual_fraction,
+            peak_frame: self.peak_frame,
+            peak_force_n: self.peak_force_n,
+        }
+    }
+}
+
 /// Predicted shapes of `frames` under the fitted parameters (for renders): each frame's
 /// polyline of nodes and its markers.
 pub fn predict(
     reference: &Observation,
     frames: &[Observation],
     setup: &LoadSetup,
-    fit: &BraidFit,
+    fit: &Fitted<'_>,
 ) -> Result<Vec<Prediction>, FitError> {
     let model = Model::new(&reference.markers, setup, reference.frame)?;
-    let rod = model.rod(&fit.ei_by_region_n_mm2, None);
+    let rod = model.rod(fit.ei_by_region_n_mm2, None);
     let peak = rod
         .solve(&[model.load(fit.peak_force_n)])
         .map_err(|_| FitError::NoEquilibrium(fit.peak_frame))?;
     let set = fit
         .residual_fraction
-        .map(|r| model.rod(&fit.ei_by_region_n_mm2, Some((r, &peak))));
+        .map(|r| model.rod(fit.ei_by_region_n_mm2, Some((r, &peak))));
     let mut after_peak = false;
     frames
         .iter()
