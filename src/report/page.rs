@@ -5,6 +5,15 @@ use polars::prelude::DataFrame;
 use std::fmt::Write;
 
 /// Text made safe inside HTML.
+/// A table row of `cells`, each escaped.
+pub fn row(cells: &[String]) -> String {
+    let cells: String = cells
+        .iter()
+        .map(|c| format!("<td>{}</td>", escape(c)))
+        .collect();
+    format!("<tr>{cells}</tr>")
+}
+
 pub fn escape(s: &str) -> String {
     let mut out = String::with_capacity(s.len());
     for ch in s.chars() {

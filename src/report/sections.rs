@@ -1,7 +1,7 @@
 //! The report's sections, each from queries of the pinned version: a section is left out
 //! when the archive holds no record of its kind.
 
-use super::page::{escape, table, Section};
+use super::page::{escape, row, table, Section};
 use super::plots::{svg, Chart, Series};
 use super::ReportError;
 use crate::archive::Snapshot;
@@ -350,14 +350,12 @@ fn compactions(upto: &[&crate::archive::LogEntry]) -> String {
             .iter()
             .map(|(t, [from, to])| format!("{t}: {from} into {to}"))
             .collect();
-        let _ = write!(
-            body,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-            e.version,
-            escape(&e.time),
-            escape(&e.command),
-            escape(&tables.join("; "))
-        );
+        body.push_str(&row(&[
+            e.version.to_string(),
+            e.time.clone(),
+            e.command.clone(),
+            tables.join("; "),
+        ]));
     }
     body.push_str("</tbody></table>");
     body
@@ -438,15 +436,13 @@ pub async fn archive(s: &Snapshot) -> Result<Section, ReportError> {
         upto.len()
     );
     for e in upto.iter().rev().take(10) {
-        let _ = write!(
-            body,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-            e.version,
-            escape(&e.time),
-            escape(&e.operation),
-            escape(&e.command),
-            e.rows.values().sum::<u64>()
-        );
+        body.push_str(&row(&[
+            e.version.to_string(),
+            e.time.clone(),
+            e.operation.clone(),
+            e.command.clone(),
+            e.rows.values().sum::<u64>().to_string(),
+        ]));
     }
     body.push_str("</tbody></table>");
     body.push_str(&compactions(&upto));

@@ -203,6 +203,29 @@ async fn year_overview(s: &Snapshot, end: i64, body: &mut String) -> Result<usiz
     Ok(charts.len())
 }
 
+/// A chart bucket's (quantity, unit, sensor, bucket).
+type BucketKey = (String, String, String, i64);
+
+/// Each row's key of a frame of per-bucket rows (columns quantity, unit, sensor_id, b).
+fn bucket_keys(df: &polars::prelude::DataFrame) -> Result<Vec<BucketKey>, ReportError> {
+    let (qty, unit, sensor) = (
+        strings(df, "quantity")?,
+        strings(df, "unit")?,
+        strings(df, "sensor_id")?,
+    );
+    let b = int_values(df, "b").map_err(polars_err)?;
+    Ok((0..df.height())
+        .map(|i| {
+            (
+                qty[i].clone().unwrap_or_default(),
+                unit[i].clone().unwrap_or_default(),
+                sensor[i].clone().unwrap_or_default(),
+                b[i].unwrap_or(0),
+            )
+        })
+        .collect())
+}
+
 /// The charts of one device's readings from `first` to `last` (ns), one per quantity, in
 /// `buckets` buckets aggregated by the query.
 async fn device_charts(
@@ -234,52 +257,24 @@ async fn device_charts(
         ),
     )
     .await?;
-    let mut flagged: BTreeMap<(String, String, String, i64), i32> = BTreeMap::new();
-    {
-        let (qty, unit, sensor) = (
-            strings(&flags, "quantity")?,
-            strings(&flags, "unit")?,
-            strings(&flags, "sensor_id")?,
-        );
-        let b = int_values(&flags, "b").map_err(polars_err)?;
-        let q = int_values(&flags, "quality").map_err(polars_err)?;
-        for i in 0..flags.height() {
-            let key = (
-                qty[i].clone().unwrap_or_default(),
-                unit[i].clone().unwrap_or_default(),
-                sensor[i].clone().unwrap_or_default(),
-                b[i].unwrap_or(0),
-            );
-            *flagged.entry(key).or_default() |= q[i].unwrap_or(0) as i32;
-        }
+    let mut flagged: BTreeMap<BucketKey, i32> = BTreeMap::new();
+    let quality = int_values(&flags, "quality").map_err(polars_err)?;
+    for (key, q) in bucket_keys(&flags)?.into_iter().zip(quality) {
+        *flagged.entry(key).or_default() |= q.unwrap_or(0) as i32;
     }
-    let (qty, unit, sensor) = (
-        strings(&rows, "quantity")?,
-        strings(&rows, "unit")?,
-        strings(&rows, "sensor_id")?,
-    );
-    let b = int_values(&rows, "b").map_err(polars_err)?;
     let mean = float_values(&rows, "mean").map_err(polars_err)?;
     // (quantity, unit) → sensor → bucket → (mean, the flags of its readings)
     type Buckets = BTreeMap<i64, (Option<f64>, i32)>;
     let mut charts: BTreeMap<(String, String), BTreeMap<String, Buckets>> = BTreeMap::new();
-    for i in 0..rows.height() {
-        let (q, u, name, k) = (
-            qty[i].clone().unwrap_or_default(),
-            unit[i].clone().unwrap_or_default(),
-            sensor[i].clone().unwrap_or_default(),
-            b[i].unwrap_or(0),
-        );
-        let bits = flagged
-            .get(&(q.clone(), u.clone(), name.clone(), k))
-            .copied()
-            .unwrap_or(0);
+    for (key, mean) in bucket_keys(&rows)?.into_iter().zip(mean) {
+        let bits = flagged.get(&key).copied().unwrap_or(0);
+        let (q, u, name, k) = key;
         charts
             .entry((q, u))
             .or_default()
             .entry(name)
             .or_default()
-            .insert(k, (mean[i], bits));
+            .insert(k, (mean, bits));
     }
     let (unit_name, unit_ns) = time_unit(last - first);
     // A bucket's centre, and its width, in the axis's unit.
