@@ -113,7 +113,8 @@ pub async fn sensors(
 /// Per device and quantity, the daily means of the year up to `end` from `sensor_rollups`
 /// (no reading is read again), flagged days marked.
 async fn year_overview(s: &Snapshot, end: i64, body: &mut String) -> Result<usize, ReportError> {
-    let from = end - 365 * DAY_NS;
+    // The 365 UTC days up to the newest reading's, from a midnight (a day bucket's start).
+    let from = (end.div_euclid(DAY_NS) - 364) * DAY_NS;
     let rows = sql(
         s,
         &format!(
