@@ -68,10 +68,10 @@ pub fn rollups_share(
 /// `florarch report` of the whole archive, `rounds` times as a process: seconds and bytes.
 pub fn report(root: &Path, archive: &Path, florarch: &Path, rounds: usize) -> serde_json::Value {
     let out = root.join("reports/year.html");
-    let mut secs = Vec::new();
+    let (mut secs, mut rss) = (Vec::new(), Vec::new());
     let mut made = serde_json::Value::Null;
     for _ in 0..rounds {
-        let (s, _, stdout) = timed(
+        let (s, mib, stdout) = timed(
             Command::new(florarch)
                 .arg("--archive")
                 .arg(archive)
@@ -79,6 +79,7 @@ pub fn report(root: &Path, archive: &Path, florarch: &Path, rounds: usize) -> se
                 .arg(&out),
         );
         secs.push(s);
+        rss.push(mib);
         made = serde_json::from_slice(&stdout).unwrap();
     }
     let bytes = std::fs::metadata(&out).unwrap().len();
@@ -93,18 +94,19 @@ pub fn report(root: &Path, archive: &Path, florarch: &Path, rounds: usize) -> se
     for wanted in ["night", "sensors", "growth", "load-tests", "archive"] {
         assert!(sections.contains(&wanted), "{wanted} is missing: {made}");
     }
-    let t = median_range(secs);
+    let (t, peak) = (median_range(secs), median_range(rss));
     let mb = bytes as f64 / 1e6;
     println!(
-        "  the report of the year's archive ({rounds} rounds): {:.2} s ({:.2}–{:.2}; goal ≤ {REPORT_S} s), {mb:.2} MB (goal ≤ {REPORT_MB} MB), {} charts, in {}",
+        "  the report of the year's archive ({rounds} rounds): {:.2} s ({:.2}–{:.2}; goal ≤ {REPORT_S} s), {mb:.2} MB (goal ≤ {REPORT_MB} MB), peak RSS {:.0} MiB, {} charts, in {}",
         t.0,
         t.1,
         t.2,
+        peak.0,
         made["charts"],
         out.display()
     );
     let extra = serde_json::json!({"rounds": rounds, "charts": made["charts"], "sections": sections,
-        "archive_version": made["archive_version"]});
+        "archive_version": made["archive_version"], "peak_rss_mib": peak.0});
     BenchResult {
         bench: "soak",
         measure: "the morning report of the year's archive, made as a process",

@@ -33,33 +33,12 @@ pub async fn sensors(
     s: &Snapshot,
     days: u32,
 ) -> Result<Option<(Section, usize, Vec<(String, String)>)>, ReportError> {
-    let end = sql(s, "SELECT max(ts_ns) AS end_ns FROM sensor_readings").await?;
-    let Some(end) = int_values(&end, "end_ns").map_err(polars_err)?[0] else {
+    let rolled = s.table_names().any(|t| t == "sensor_rollups");
+    let Some(w) = window(s, days, rolled).await? else {
         return Ok(None);
     };
-    let start = end - i64::from(days) * DAY_NS + 1;
-    let devices = sql(
-        s,
-        &format!(
-            "SELECT device_id, max(ts_ns) AS last_ns, \
-             min(CASE WHEN ts_ns >= {start} THEN ts_ns END) AS first_in_ns, \
-             sum(CASE WHEN ts_ns >= {start} THEN 1 ELSE 0 END) AS readings_in, \
-             count(DISTINCT sensor_id) AS sensors \
-             FROM sensor_readings GROUP BY device_id ORDER BY device_id"
-        ),
-    )
-    .await?;
-    let names = strings(&devices, "device_id")?;
-    let lasts = int_values(&devices, "last_ns").map_err(polars_err)?;
-    let firsts = int_values(&devices, "first_in_ns").map_err(polars_err)?;
-    let readings = int_values(&devices, "readings_in").map_err(polars_err)?;
-    let sensors = int_values(&devices, "sensors").map_err(polars_err)?;
-    let quiet: Vec<(String, String)> = names
-        .iter()
-        .zip(&lasts)
-        .filter(|(_, l)| l.is_some_and(|l| l < start))
-        .map(|(n, l)| (n.clone().unwrap_or_default(), utc(l.unwrap_or(0))))
-        .collect();
+    let (end, start) = (w.end, w.start);
+    let quiet: Vec<(String, String)> = w.quiet.iter().map(|(n, l)| (n.clone(), utc(*l))).collect();
     let mut body = format!(
         "<p class=\"note\">The {days} days up to the newest reading ({}). A chart per device and quantity over its readings in that window, cut into at most {BUCKETS} buckets (two readings of a sensor a bucket or more): each line a sensor's mean per bucket, a symbol per quality flag where a bucket holds a reading with that flag (named in the legend), grey where no sensor of the chart read.</p>",
         utc(end),
@@ -76,17 +55,14 @@ pub async fn sensors(
         );
     }
     let mut n = 0;
-    for (i, device) in names.iter().enumerate() {
-        let (Some(device), Some(first), Some(last)) = (device, firsts[i], lasts[i]) else {
-            continue;
-        };
+    for d in &w.devices {
         // Two readings of a sensor a bucket at least, so that a line is a line and a gap a
         // gap, not every other bucket.
-        let per_sensor = readings[i].unwrap_or(0) / sensors[i].unwrap_or(1).max(1);
+        let per_sensor = d.readings / d.sensors.max(1);
         let buckets = (per_sensor / 2).clamp(1, BUCKETS);
-        n += device_charts(s, device, (first, last), buckets, &mut body).await?;
+        n += device_charts(s, &d.name, (d.first_ns, d.last_ns), buckets, &mut body).await?;
     }
-    if s.table_names().any(|t| t == "sensor_rollups") {
+    if rolled {
         n += year_overview(s, end, &mut body).await?;
     }
     let per_day = sql(
@@ -108,6 +84,140 @@ pub async fn sensors(
         n,
         quiet,
     )))
+}
+
+/// A device's readings in the charted window.
+struct InWindow {
+    name: String,
+    first_ns: i64,
+    last_ns: i64,
+    readings: i64,
+    sensors: i64,
+}
+
+/// The charted window: its end (the newest reading) and start, the devices that read in it,
+/// and those quiet over it with their last reading.
+struct Window {
+    end: i64,
+    start: i64,
+    devices: Vec<InWindow>,
+    quiet: Vec<(String, i64)>,
+}
+
+/// A single Int64 aggregate of a query, if any row has one.
+async fn one_value(s: &Snapshot, sql_text: &str) -> Result<Option<i64>, ReportError> {
+    let df = sql(s, sql_text).await?;
+    Ok(int_values(&df, "v")
+        .map_err(polars_err)?
+        .first()
+        .copied()
+        .flatten())
+}
+
+/// Per device, an Int64 aggregate of a query of (device_id, v).
+async fn per_device(s: &Snapshot, sql_text: &str) -> Result<BTreeMap<String, i64>, ReportError> {
+    let df = sql(s, sql_text).await?;
+    let names = strings(&df, "device_id")?;
+    let values = int_values(&df, "v").map_err(polars_err)?;
+    Ok(names
+        .into_iter()
+        .zip(values)
+        .filter_map(|(n, v)| Some((n?, v?)))
+        .collect())
+}
+
+/// The window of the `days` days up to the newest reading. With rollups, the readings read
+/// are only those of the window and after the rollups' newest hour (the rest are pruned by
+/// their files' and row groups' statistics), so that a year of readings is not held: the
+/// newest reading, and a quiet device's last one, are looked up from its newest hour on.
+async fn window(s: &Snapshot, days: u32, rolled: bool) -> Result<Option<Window>, ReportError> {
+    // The readings from the rollups' newest hour on (all of them without rollups).
+    let rolled_hour =
+        match rolled {
+            true => one_value(
+                s,
+                "SELECT max(bucket_start_ns) AS v FROM sensor_rollups WHERE resolution = 'hour'",
+            )
+            .await?,
+            false => None,
+        };
+    let since = rolled_hour.map_or(String::new(), |h| format!("WHERE ts_ns >= {h}"));
+    let Some(end) = one_value(
+        s,
+        &format!("SELECT max(ts_ns) AS v FROM sensor_readings {since}"),
+    )
+    .await?
+    else {
+        return Ok(None);
+    };
+    let start = end - i64::from(days) * DAY_NS + 1;
+    let inside = sql(
+        s,
+        &format!(
+            "SELECT device_id, min(ts_ns) AS first_ns, max(ts_ns) AS last_ns, count(*) AS readings, \
+             count(DISTINCT sensor_id) AS sensors FROM sensor_readings WHERE ts_ns >= {start} \
+             GROUP BY device_id ORDER BY device_id"
+        ),
+    )
+    .await?;
+    let names = strings(&inside, "device_id")?;
+    let (firsts, lasts, readings, sensors) = (
+        int_values(&inside, "first_ns").map_err(polars_err)?,
+        int_values(&inside, "last_ns").map_err(polars_err)?,
+        int_values(&inside, "readings").map_err(polars_err)?,
+        int_values(&inside, "sensors").map_err(polars_err)?,
+    );
+    let devices: Vec<InWindow> = (0..inside.height())
+        .filter_map(|i| {
+            Some(InWindow {
+                name: names[i].clone()?,
+                first_ns: firsts[i]?,
+                last_ns: lasts[i]?,
+                readings: readings[i].unwrap_or(0),
+                sensors: sensors[i].unwrap_or(1),
+            })
+        })
+        .collect();
+    // Every device's last reading, or (with rollups) its newest hour, then its last reading
+    // from that hour on.
+    let mut last = per_device(
+        s,
+        &format!(
+            "SELECT device_id, max(ts_ns) AS v FROM sensor_readings {since} GROUP BY device_id"
+        ),
+    )
+    .await?;
+    if rolled {
+        let hours = per_device(
+            s,
+            "SELECT device_id, max(bucket_start_ns) AS v FROM sensor_rollups WHERE resolution = 'hour' GROUP BY device_id",
+        )
+        .await?;
+        let older: Vec<(String, i64)> = hours
+            .into_iter()
+            .filter(|(d, _)| !last.contains_key(d))
+            .collect();
+        for (device, hour) in older {
+            let at = one_value(
+                s,
+                &format!(
+                    "SELECT max(ts_ns) AS v FROM sensor_readings WHERE device_id = '{}' AND ts_ns >= {hour}",
+                    device.replace('\'', "''")
+                ),
+            )
+            .await?;
+            if let Some(at) = at {
+                last.insert(device, at);
+            }
+        }
+    }
+    let quiet = last.into_iter().filter(|(_, l)| *l < start).collect();
+    Ok(Some(Window {
+        end,
+        start,
+        devices,
+        quiet,
+    }))
 }
 
 /// Per device and quantity, the daily means of the year up to `end` from `sensor_rollups`
