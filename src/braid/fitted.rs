@@ -2,6 +2,7 @@
 //! load tests): the newest `calibration_runs` row of model `braid` per sequence, its EI and
 //! set solved again for each frame's load (no fit again), beside the tip deflection observed.
 
+use super::render::tip_deflection;
 use super::{frames_of, load_test, BraidError};
 use crate::archive::Snapshot;
 use crate::models::braid::fit::{self, Fitted, LoadSetup};
@@ -30,12 +31,6 @@ pub struct FittedLoop {
     pub residual_fraction: Option<f64>,
     pub rms_mm: f64,
     pub frames: Vec<LoopFrame>,
-}
-
-/// The distance between the last markers of two polylines (mm).
-fn tip_deflection(reference: &[(i32, (f64, f64))], markers: &[(i32, (f64, f64))]) -> Option<f64> {
-    let (a, b) = (reference.last()?.1, markers.last()?.1);
-    Some((b.0 - a.0).hypot(b.1 - a.1))
 }
 
 fn bad(sequence: &str, message: String) -> BraidError {
@@ -149,8 +144,8 @@ async fn one(
             let f = LoopFrame {
                 frame: o.frame,
                 force_n: o.force_n,
-                observed_mm: tip_deflection(&reference.markers, &o.markers),
-                predicted_mm: tip_deflection(&reference.markers, markers),
+                observed_mm: tip_deflection(&reference, &o.markers),
+                predicted_mm: tip_deflection(&reference, markers),
                 unloading,
             };
             unloading |= o.frame == peak_frame;

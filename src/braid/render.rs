@@ -125,11 +125,12 @@ pub fn fit_frames(
     Ok(frames.len())
 }
 
-/// Tip deflection (mm from the reference's tip marker) of observed and predicted markers.
+/// Tip deflection (mm) of observed or predicted markers from the reference's tip: the last
+/// marker in polyline order of each, whatever id tracking gave it (the same loop here and in
+/// the morning report).
 pub fn tip_deflection(reference: &Observation, markers: &[(i32, Xy)]) -> Option<f64> {
-    let tip = reference.markers.last()?;
-    let at = markers.iter().find(|m| m.0 == tip.0)?;
-    Some((at.1 .0 - tip.1 .0).hypot(at.1 .1 - tip.1 .1))
+    let (a, b) = (reference.markers.last()?.1, markers.last()?.1);
+    Some((b.0 - a.0).hypot(b.1 - a.1))
 }
 
 /// The force–deflection loop into `out`: the tip marker's deflection against the load, the
