@@ -261,17 +261,39 @@ pub fn partition_columns(name: &str, table: &DeltaTable) -> Result<Vec<String>> 
 /// nightly run costs the same in its tenth year as in its first week (the soak benchmark).
 pub const CHECKPOINT_EVERY: u64 = 10;
 
+/// Keys a writer adds to a commit's `commitInfo` beside florarch's own (archive version, run
+/// id): what it wants the next writer to know without loading the table (see
+/// [`super::unloaded::note`]).
+pub type Notes = std::collections::BTreeMap<String, serde_json::Value>;
+
 fn commit_properties(archive_version: u64, run_id: &str) -> CommitProperties {
+    commit_properties_noted(archive_version, run_id, &Notes::new())
+}
+
+fn commit_properties_noted(archive_version: u64, run_id: &str, notes: &Notes) -> CommitProperties {
+    let (metadata, txn) = stamp(archive_version, run_id, notes);
     CommitProperties::default()
         .with_create_checkpoint(false)
-        .with_application_transaction(Transaction::new(APP_ID, archive_version as i64))
-        .with_metadata([
-            (
-                "florarch.archiveVersion".to_string(),
-                serde_json::json!(archive_version),
-            ),
-            ("florarch.runId".to_string(), serde_json::json!(run_id)),
-        ])
+        .with_application_transaction(txn)
+        .with_metadata(metadata)
+}
+
+/// What every florarch commit carries: its archive version and run in `commitInfo` (with the
+/// writer's notes), and the archive version as the `florarch` application transaction.
+pub(super) fn stamp(
+    archive_version: u64,
+    run_id: &str,
+    notes: &Notes,
+) -> (Vec<(String, serde_json::Value)>, Transaction) {
+    let mut metadata = vec![
+        (
+            "florarch.archiveVersion".to_string(),
+            serde_json::json!(archive_version),
+        ),
+        ("florarch.runId".to_string(), serde_json::json!(run_id)),
+    ];
+    metadata.extend(notes.iter().map(|(k, v)| (k.clone(), v.clone())));
+    (metadata, Transaction::new(APP_ID, archive_version as i64))
 }
 
 /// Writes the checkpoint of a table's loaded version when it is due. A checkpoint only
@@ -295,10 +317,12 @@ pub async fn commit_adds(
     adds: Vec<Add>,
     archive_version: u64,
     run_id: &str,
+    notes: &Notes,
 ) -> Result<u64> {
     let operation = write_operation(name, table, SaveMode::Append, None)?;
     let actions = adds.into_iter().map(Action::Add).collect();
-    commit(name, table, actions, operation, archive_version, run_id).await
+    let properties = commit_properties_noted(archive_version, run_id, notes);
+    commit(name, table, actions, operation, properties).await
 }
 
 /// A write of `mode` to the table's partitions (`predicate`: the rows it replaces).
@@ -323,11 +347,10 @@ async fn commit(
     table: &mut DeltaTable,
     actions: Vec<Action>,
     operation: DeltaOperation,
-    archive_version: u64,
-    run_id: &str,
+    properties: CommitProperties,
 ) -> Result<u64> {
     let snapshot = table.snapshot().map_err(|e| ArchiveError::delta(name, e))?;
-    let finalized = CommitBuilder::from(commit_properties(archive_version, run_id))
+    let finalized = CommitBuilder::from(properties)
         .with_actions(actions)
         .build(Some(snapshot), table.log_store(), operation)
         .await
@@ -448,7 +471,8 @@ pub async fn commit_compaction(
         predicate: None,
         target_size: target_bytes.min(i64::MAX as u64) as i64,
     };
-    commit(name, table, actions, operation, archive_version, run_id).await
+    let properties = commit_properties(archive_version, run_id);
+    commit(name, table, actions, operation, properties).await
 }
 
 /// Whether two versions have the same active files (a leftover version that changed nothing).
@@ -494,18 +518,8 @@ pub async fn reset_schema(
         predicate: None,
     };
     let first = vec![Action::Metadata(metadata)];
-    let (version, run) = (archive_version, run_id);
-    replace_files(
-        name,
-        table,
-        first,
-        |_| true,
-        vec![],
-        operation,
-        version,
-        run,
-    )
-    .await
+    let properties = commit_properties(archive_version, run_id);
+    replace_files(name, table, first, |_| true, vec![], operation, properties).await
 }
 
 /// What a derived table's new rows replace.
@@ -522,6 +536,7 @@ pub enum Replaced<'a> {
 /// Replaces a table's whole content with `batches`, or only partition `column = value`'s
 /// (one new version; the old files stay on disk for time travel). Used for derived tables,
 /// which are recomputed whole.
+#[allow(clippy::too_many_arguments)]
 pub async fn overwrite(
     name: &str,
     table: DeltaTable,
@@ -530,6 +545,7 @@ pub async fn overwrite(
     writer_properties: parquet::file::properties::WriterProperties,
     archive_version: u64,
     run_id: &str,
+    notes: &Notes,
 ) -> Result<DeltaTable> {
     use deltalake::writer::{DeltaWriter, RecordBatchWriter};
     let partition = match replaced {
@@ -576,7 +592,7 @@ pub async fn overwrite(
         _ => SaveMode::Overwrite,
     };
     let operation = write_operation(name, &table, mode, predicate)?;
-    let (version, run) = (archive_version, run_id);
+    let properties = commit_properties_noted(archive_version, run_id, notes);
     replace_files(
         name,
         table,
@@ -584,15 +600,13 @@ pub async fn overwrite(
         is_replaced,
         adds,
         operation,
-        version,
-        run,
+        properties,
     )
     .await
 }
 
 /// Commits one version of `first` (a new metadata, say), the removal of every active file
 /// `replaced` picks, and `adds`; the removed files stay on disk for time travel.
-#[allow(clippy::too_many_arguments)]
 async fn replace_files(
     name: &str,
     mut table: DeltaTable,
@@ -600,8 +614,7 @@ async fn replace_files(
     replaced: impl Fn(&Add) -> bool,
     adds: Vec<Add>,
     operation: DeltaOperation,
-    archive_version: u64,
-    run_id: &str,
+    properties: CommitProperties,
 ) -> Result<DeltaTable> {
     let now_ms = crate::util::now_ns() / 1_000_000;
     let removes = active_adds(name, &table)
@@ -615,14 +628,6 @@ async fn replace_files(
         .chain(removes)
         .chain(adds.into_iter().map(Action::Add))
         .collect();
-    commit(
-        name,
-        &mut table,
-        actions,
-        operation,
-        archive_version,
-        run_id,
-    )
-    .await?;
+    commit(name, &mut table, actions, operation, properties).await?;
     Ok(table)
 }

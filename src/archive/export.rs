@@ -75,7 +75,15 @@ pub async fn export(
         let delta_version = if adds.is_empty() {
             delta::version_of(&table)
         } else {
-            delta::commit_adds(name, &mut table, adds, version, &run_id).await?
+            delta::commit_adds(
+                name,
+                &mut table,
+                adds,
+                version,
+                &run_id,
+                &Default::default(),
+            )
+            .await?
         };
         pins.insert(
             name.clone(),

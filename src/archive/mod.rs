@@ -39,6 +39,7 @@ mod stage;
 pub mod store;
 pub mod tags;
 pub mod txn;
+mod unloaded;
 pub mod verify;
 
 pub use lineage::KnownSource;

@@ -32,6 +32,7 @@ fn content_all(a: &Path) -> Vec<String> {
         "SELECT source_sha256, line, reason FROM quarantine ORDER BY source_sha256, line",
         "SELECT structure, count(*) AS n, sum(light) AS sl FROM growth_events GROUP BY structure ORDER BY structure",
         "SELECT objective, optimizer, run_index, seed, fitness, archive_version_read FROM calibration_runs ORDER BY objective, run_index",
+        "SELECT resolution, count(*) AS n, sum(readings) AS r, max(bucket_start_ns) AS newest FROM sensor_rollups GROUP BY resolution ORDER BY resolution",
     ] {
         let df = rt.block_on(florarch::query::sql(&snapshot, sql)).unwrap();
         for i in 0..df.height() {
@@ -220,6 +221,20 @@ fn cases(work: &Path) -> Vec<Case> {
             setup: Box::new(move |a: &Path| {
                 ok(a, &["init"], 0);
                 ingest(a, std::slice::from_ref(&first));
+            }),
+        },
+        // A new day's rollups: appended without loading sensor_rollups (`archive::unloaded`).
+        Case {
+            name: "derive rollups",
+            args: s(&["derive", "rollups"]),
+            setup: Box::new({
+                let logs = logs.clone();
+                move |a: &Path| {
+                    ok(a, &["init"], 0);
+                    ingest(a, &logs[..1]);
+                    ok(a, &["derive", "rollups"], 0);
+                    ingest(a, &logs[1..2]);
+                }
             }),
         },
         Case {
@@ -442,7 +457,7 @@ fn every_ingest_killed_at_every_durable_write_is_invisible_or_whole() {
 
 #[test]
 fn run_and_derive_killed_at_every_durable_write_are_invisible_or_whole() {
-    matrix(&["run", "derive"]);
+    matrix(&["run", "derive", "derive rollups"]);
 }
 
 #[test]

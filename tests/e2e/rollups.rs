@@ -179,6 +179,75 @@ fn rollups_equal_the_readings_and_a_late_log_recomputes_only_its_own_buckets() {
         .collect();
     assert_eq!(got, want);
     assert!(got.values().any(|&g| g > 0));
+    // A new day after every bucket (Wednesday, version 7): appended as one file without
+    // loading sensor_rollups (its log is not replayed; the Delta commit is only the add),
+    // read like any other by florarch and by the other engines.
+    let wednesday = d.path().join("garden_20161109.csv");
+    let mut text = String::from("Time,HCSR04_001,HCSR04_002,ObjectClass\n");
+    for k in 0..180 {
+        // 00:00 to 02:59 UTC on 9 November 2016, a reading a minute.
+        let t = 1_478_649_600 + 60 * k;
+        text += &format!(
+            "{t},{:.2},{:.2},EMPTY\n",
+            100.0 + k as f64,
+            200.0 - k as f64
+        );
+    }
+    std::fs::write(&wednesday, text).unwrap();
+    assert_eq!(code(&ingest(&a, &[wednesday])), 0);
+    let o = std::process::Command::new(bin())
+        .arg("--archive")
+        .arg(&a)
+        .args(["--json", "derive", "rollups"])
+        .env("FLORARCH_LOG", "florarch=debug")
+        .env("NO_COLOR", "1")
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let next: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert_eq!(next["version"], 8, "{next}");
+    assert_eq!(
+        next["derive"]["buckets_computed"].as_u64(),
+        Some(2 * 3 + 2),
+        "three hours and a day of two sensors: {next}"
+    );
+    let log = stderr(&o);
+    assert!(log.contains("rollups_append"), "{log}");
+    assert!(
+        !log.contains("load{table=\"sensor_rollups\"}"),
+        "sensor_rollups was loaded: {log}"
+    );
+    assert_eq!(rolled(&a, "hour"), direct(&a, HOUR));
+    assert_eq!(rolled(&a, "day"), direct(&a, 24 * HOUR));
+    let commits = a.join("sensor_rollups/_delta_log");
+    let newest = std::fs::read_dir(&commits)
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.ends_with(".json"))
+        .max()
+        .unwrap();
+    let actions: Vec<serde_json::Value> = std::fs::read_to_string(commits.join(&newest))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let kinds: Vec<&str> = actions
+        .iter()
+        .map(|a| a.as_object().unwrap().keys().next().unwrap().as_str())
+        .collect();
+    assert_eq!(kinds, ["commitInfo", "add", "txn"], "{actions:?}");
+    assert_eq!(actions[0]["commitInfo"]["florarch.archiveVersion"], 8);
+    assert_eq!(
+        actions[0]["commitInfo"]["florarch.rollups.newestBucketStartNs"].as_f64(),
+        Some(scalar(
+            &a,
+            "SELECT max(bucket_start_ns) FROM sensor_rollups",
+            None
+        )),
+    );
+    assert_eq!(actions[2]["txn"]["version"], 8);
+    ok(&a, &["verify"], 0);
+    assert_engines_agree(&a);
     // Older versions keep their rollups.
     assert_eq!(
         scalar(

@@ -168,7 +168,9 @@ impl<'a> Txn<'a> {
     /// the same after years as in the first weeks (the soak benchmark).
     async fn compact_small_files(&mut self) -> Result<()> {
         for (table, target_bytes) in COMPACTED {
-            if !self.touched.contains(table) {
+            // A table appended without loading its log is looked at when it is loaded for its
+            // checkpoint: it gathers at most `CHECKPOINT_EVERY` small files more.
+            if !self.touched.contains(table) || !self.tables.contains_key(table) {
                 continue;
             }
             // The partitions this commit wrote (its files so far are all added ones).
@@ -206,10 +208,40 @@ impl<'a> Txn<'a> {
                 }
             }
             let (version, run_id) = (self.version, self.run_id.clone());
-            let table = self.table(&name).await?;
-            let v = delta::commit_adds(&name, table, adds, version, &run_id)
-                .instrument(tracing::debug_span!("commit", table = name.as_str()))
-                .await?;
+            let notes = self.notes.remove(&name).unwrap_or_default();
+            let span = tracing::debug_span!("commit", table = name.as_str());
+            let v = match self.tables.get_mut(&name) {
+                Some(table) => {
+                    delta::commit_adds(&name, table, adds, version, &run_id, &notes)
+                        .instrument(span)
+                        .await?
+                }
+                // Never loaded: its pin is its latest version (see `archive::unloaded`).
+                None => {
+                    let pin = self
+                        .pins
+                        .get(&name)
+                        .ok_or_else(|| ArchiveError::UnknownTable(name.clone()))?;
+                    let url = self.archive.table_url(&name)?;
+                    let partition_by = &self.archive.schemas().get(&name)?.partition_by;
+                    let (v, loaded) = unloaded::append(
+                        &name,
+                        url,
+                        partition_by,
+                        pin.delta_version,
+                        adds,
+                        version,
+                        &run_id,
+                        &notes,
+                    )
+                    .instrument(span)
+                    .await?;
+                    if let Some(table) = loaded {
+                        self.tables.insert(name.clone(), table);
+                    }
+                    v
+                }
+            };
             self.pins
                 .get_mut(&name)
                 .expect("open tables are pinned")

@@ -149,6 +149,56 @@ impl<'a> Txn<'a> {
         self.flush_lineage(stage).await
     }
 
+    /// Appends rows a derivation computed to an unpartitioned table as one data file of
+    /// florarch's writer (see `archive::datafile`), which needs no loaded table: a table
+    /// the transaction did not read is then committed without loading its log (see
+    /// `archive::unloaded`).
+    pub async fn append_derived_file(&mut self, table: &str, batch: RecordBatch) -> Result<()> {
+        let schema = self.archive.schemas().get(table)?;
+        check_batch(schema, &batch)?;
+        if !schema.partition_by.is_empty() {
+            return Err(ArchiveError::Invalid(format!(
+                "{table} is partitioned: its derived rows are appended by the Delta writer"
+            )));
+        }
+        let mut stage = self.stage();
+        if batch.num_rows() > 0 {
+            let columns = crate::archive::layout::file_columns(table);
+            let dir = self.archive.table_path(table);
+            let mut file =
+                crate::archive::datafile::DataFileWriter::create(&dir, schema, &[], &columns)?;
+            file.begin_group(1)?;
+            file.write(&batch)?;
+            self.add_file(&mut stage, table, file.finish()?);
+        }
+        self.flush_lineage(stage).await
+    }
+
+    /// A note for `table`'s next commit in this transaction: `key` and `value` in its
+    /// `commitInfo`, read back by a later transaction without loading the table
+    /// ([`Txn::pinned_note`]).
+    pub fn note(&mut self, table: &str, key: &str, value: serde_json::Value) {
+        self.notes
+            .entry(table.to_string())
+            .or_default()
+            .insert(key.to_string(), value);
+    }
+
+    /// The note `key` of the commit `table` is pinned at (see [`Txn::note`]): None when that
+    /// commit left none (another kind of commit, an older florarch).
+    pub fn pinned_note(&self, table: &str, key: &str) -> Result<Option<serde_json::Value>> {
+        let pin = self
+            .pins
+            .get(table)
+            .ok_or_else(|| ArchiveError::UnknownTable(table.to_string()))?;
+        unloaded::note(
+            table,
+            &self.archive.table_path(table),
+            pin.delta_version,
+            key,
+        )
+    }
+
     /// Replaces the rows of one partition of a derived table (`column = value`); the other
     /// partitions keep theirs.
     pub async fn replace_partition(
@@ -232,6 +282,7 @@ impl<'a> Txn<'a> {
         self.table(table).await?;
         let t = self.tables.remove(table).expect("loaded above");
         let before = delta::active_files(table, &t).await?;
+        let notes = self.notes.remove(table).unwrap_or_default();
         let t = delta::overwrite(
             table,
             t,
@@ -240,6 +291,7 @@ impl<'a> Txn<'a> {
             writer_properties(),
             self.version,
             &self.run_id,
+            &notes,
         )
         .await?;
         let after = delta::active_files(table, &t).await?;

@@ -23,7 +23,7 @@ use super::lock::WriterLock;
 use super::log::{self, FileRecord, LogEntry, SourceRef, TablePin};
 use super::stage::{record_file, single_partition, StageWriter, FLUSH_ROWS, TARGET_FILE_BYTES};
 pub use super::stage::{row_group_rows, writer_properties, Stage, ROW_GROUP_ROWS};
-use super::{compaction, crash, delta, Archive, ArchiveError, Result};
+use super::{compaction, crash, delta, unloaded, Archive, ArchiveError, Result};
 use crate::schema::{check_batch, tables};
 use crate::util::now_ns;
 use arrow::array::RecordBatch;
@@ -92,6 +92,8 @@ pub struct Txn<'a> {
     report_json: Option<String>,
     /// Tables this transaction has written a Delta version of.
     touched: std::collections::BTreeSet<String>,
+    /// Per table, the notes its next commit in this transaction carries (see [`Txn::note`]).
+    notes: BTreeMap<String, delta::Notes>,
 }
 
 impl<'a> Txn<'a> {
@@ -205,6 +207,7 @@ impl<'a> Txn<'a> {
             pipeline: None,
             report_json: None,
             touched: Default::default(),
+            notes: BTreeMap::new(),
         }
     }
 
@@ -278,9 +281,12 @@ impl<'a> Txn<'a> {
         !self.sources.is_empty() || !self.repaired.is_empty()
     }
 
-    /// Whether any table was written (a derivation's output included).
+    /// Whether any table was written (a derivation's output included, committed or still
+    /// pending).
     pub fn has_table_writes(&self) -> bool {
-        !self.touched.is_empty() || self.has_writes()
+        !self.touched.is_empty()
+            || self.pending.values().any(|adds| !adds.is_empty())
+            || self.has_writes()
     }
 
     /// The archive version this transaction started from.

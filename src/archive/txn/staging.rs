@@ -59,7 +59,7 @@ impl<'a> Txn<'a> {
     }
 
     /// Adds a data file written into `table`'s folder (see `datafile`) to the stage.
-    fn add_file(
+    pub(super) fn add_file(
         &mut self,
         stage: &mut Stage,
         table: &str,
@@ -121,15 +121,7 @@ impl<'a> Txn<'a> {
             let entry = writers.entry(table.clone()).or_default();
             for f in files {
                 entry.1 += f.rows;
-                self.written.insert(
-                    (table.clone(), f.path.clone()),
-                    FileRecord {
-                        path: f.path.clone(),
-                        bytes: f.bytes,
-                        sha256: f.sha256.clone(),
-                    },
-                );
-                entry.0.push(f.into_add(true));
+                entry.0.push(self.known_file(&table, f));
             }
         }
         for (table, (adds, rows)) in writers {
@@ -225,13 +217,39 @@ impl<'a> Txn<'a> {
 
     /// Lineage rows are accepted like a source's, without a sources row of their own.
     pub(super) async fn flush_lineage(&mut self, stage: Stage) -> Result<()> {
+        let mut finished: Vec<(String, Vec<Add>, u64)> = Vec::new();
         for (table, w) in stage.writers {
             let (adds, rows) = w.finish(&table).await?;
+            finished.push((table, adds, rows));
+        }
+        for (table, files) in stage.files {
+            let rows = files.iter().map(|f| f.rows).sum();
+            let adds = files
+                .into_iter()
+                .map(|f| self.known_file(&table, f))
+                .collect();
+            finished.push((table, adds, rows));
+        }
+        for (table, adds, rows) in finished {
             self.pending.entry(table.clone()).or_default().extend(adds);
             if table != crate::schema::tables::RUNS {
                 *self.rows.entry(table).or_default() += rows;
             }
         }
         Ok(())
+    }
+
+    /// A data file of florarch's writer joins the commit: its record (size, sha256) kept, so
+    /// that the commit does not read it again, and its add action.
+    fn known_file(&mut self, table: &str, f: crate::archive::datafile::WrittenFile) -> Add {
+        self.written.insert(
+            (table.to_string(), f.path.clone()),
+            FileRecord {
+                path: f.path.clone(),
+                bytes: f.bytes,
+                sha256: f.sha256.clone(),
+            },
+        );
+        f.into_add(true)
     }
 }
