@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# A/B of two florarch binaries on the same inputs, rounds alternated: wall seconds and peak
-# RSS (MiB) of `ingest e57` (make_big_e57.py, 20 M records in 3 scans) and `ingest sensors`
-# (make_big_csv.py, 5 M rows). Used to check that a redesign keeps each figure within 5 %.
+# A/B of two florarch binaries on the same inputs, rounds alternated (odd rounds the old
+# binary first, even rounds the new): wall seconds and peak RSS (MiB) of `ingest e57`
+# (make_big_e57.py, 20 M records in 3 scans) and `ingest sensors` (make_big_csv.py, 5 M rows).
+# Used to check that a redesign keeps each figure within 5 %. A run that fails (an exit
+# status other than 0, or 1 for records quarantined) fails the script: a crash is not fast.
 #   bash benches/ab.sh OLD_BINARY NEW_BINARY [ROUNDS] [WORK_DIR]
 set -euo pipefail
 old=$1 new=$2 rounds=${3:-4} work=${4:-/tmp/florarch-ab}
@@ -12,16 +14,23 @@ mkdir -p "$work" && cd "$work"
 [ -f big.csv ] || "$py" "$tools/make_big_csv.py" big.csv --rows 5000000 >/dev/null
 echo "round binary workload seconds peak_mib"
 for round in $(seq "$rounds"); do
-  for b in old new; do
+  order="old new"; [ $((round % 2)) = 0 ] && order="new old"
+  for b in $order; do
     bin=$old; [ $b = new ] && bin=$new
     for w in e57 csv; do
-      rm -rf "arch-$b-$w"; "$bin" init --archive "arch-$b-$w" >/dev/null 2>&1
+      rm -rf "arch-$b-$w"; "$bin" init --archive "arch-$b-$w" >/dev/null
       if [ $w = e57 ]; then args=(ingest e57 big.e57 --site s --timestep 0)
       else args=(ingest sensors big.csv --kind ultrasonic --device pi); fi
       s=$(date +%s.%N)
-      /usr/bin/time -f "%M" -o rss.txt "$bin" --archive "arch-$b-$w" "${args[@]}" >/dev/null 2>&1 || true
+      status=0
+      /usr/bin/time -f "%M" -o rss.txt "$bin" --archive "arch-$b-$w" "${args[@]}" >run.out 2>run.err || status=$?
       e=$(date +%s.%N)
-      echo "$round $b $w $(echo "$e - $s" | bc) $(( $(cat rss.txt) / 1024 ))"
+      if [ "$status" -gt 1 ]; then
+        echo "round $round: $bin ${args[*]} failed with status $status:" >&2
+        tail -n 20 run.err >&2
+        exit 1
+      fi
+      echo "$round $b $w $(echo "$e - $s" | bc) $(( $(tail -n 1 rss.txt) / 1024 ))"
     done
   done
 done

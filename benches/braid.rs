@@ -122,17 +122,19 @@ fn main() {
     println!("  calibrate braid (process, archive read and commit): {w:.2} s ({wlo:.2}-{whi:.2}), peak RSS {m:.0} MiB");
     println!(
         "  the fit alone: {s:.2} s ({slo:.2}-{shi:.2}); goal under 2 s: {}",
-        if w < 2.0 { "met" } else { "NOT met" }
+        if s < 2.0 { "met" } else { "NOT met" }
     );
+    // The goal is the fit's (issue 19); the process's wall, archive read and commit
+    // included, goes beside it.
     BenchResult {
         bench: "braid",
-        measure: "calibrate braid, 200 frames × 30 markers, as a process",
-        florarch: fig((w, wlo, whi), "s"),
+        measure: "calibrate braid, 200 frames × 30 markers: the fit",
+        florarch: fig((s, slo, shi), "s"),
         peer: None,
         ratio: None,
         goal: Some("< 2 s"),
-        met: Some(w < 2.0),
-        extra: serde_json::json!({"rounds": ROUNDS, "fit_s": fig((s, slo, shi), "s"),
+        met: Some(s < 2.0),
+        extra: serde_json::json!({"rounds": ROUNDS, "process_wall_s": fig((w, wlo, whi), "s"),
             "peak_rss_mib": m, "ei_error_percent": 100.0 * (ei / truth - 1.0)}),
     }
     .record();

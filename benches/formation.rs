@@ -7,7 +7,8 @@
 //!
 //!     cargo bench --bench formation
 //!
-//! Both sides run as processes, rounds alternate, three rounds, medians with their range.
+//! Both sides run as processes on the same grids and step counts, three rounds in which the
+//! side that goes first alternates, medians with their range.
 //! Steps/s are the update phase as each side reports it: the peer times its updates; florarch
 //! its updates for one run, and the wall time of the runs (final characteristics included)
 //! for two runs side by side. numpy runs on one core; florarch is shown on one thread and on
@@ -135,7 +136,8 @@ fn main() {
         "1 thr ×",
         "2 cores ×"
     );
-    for (size, peer_steps, our_steps) in [(100usize, 200usize, 400usize), (1000, 5, 40)] {
+    // Both sides take the same steps of the same grids.
+    for (size, steps) in [(100usize, 400usize), (1000, 20)] {
         for states in [2u8, 5] {
             for radius in [1u32, 3, 5] {
                 let (mut peer, mut one, mut two) = (vec![], vec![], vec![]);
@@ -144,17 +146,21 @@ fn main() {
                         size,
                         states,
                         radius,
-                        steps: our_steps,
+                        steps,
                         seed: round as u64 + 1,
                     };
-                    peer.push(sides.peer_steps_per_s(Workload {
-                        steps: peer_steps,
-                        ..w
-                    }));
-                    one.push(sides.ours_steps_per_s(w, 1, 1));
                     // Both cores: two runs side by side, or one run's rows split.
                     let runs = if size <= 100 { 2 } else { 1 };
-                    two.push(sides.ours_steps_per_s(w, runs, 2));
+                    // The side that goes first alternates from round to round.
+                    if round % 2 == 1 {
+                        one.push(sides.ours_steps_per_s(w, 1, 1));
+                        two.push(sides.ours_steps_per_s(w, runs, 2));
+                    }
+                    peer.push(sides.peer_steps_per_s(w));
+                    if round % 2 == 0 {
+                        one.push(sides.ours_steps_per_s(w, 1, 1));
+                        two.push(sides.ours_steps_per_s(w, runs, 2));
+                    }
                 }
                 let (p, o, t) = (median_range(peer), median_range(one), median_range(two));
                 println!(
@@ -250,21 +256,29 @@ fn main() {
         c
     };
     let (mut ours4, mut peer4) = (vec![], vec![]);
-    for _ in 0..ROUNDS {
+    for round in 0..ROUNDS {
+        let peer = || {
+            wall(
+                Command::new(&sides.py)
+                    .arg(sides.tools.join("peer_ca_numpy.py"))
+                    .args([
+                        "--enumerate",
+                        "--width",
+                        "4",
+                        "--height",
+                        "4",
+                        "--tie",
+                        "keep",
+                    ]),
+            )
+        };
+        if round % 2 == 1 {
+            peer4.push(peer());
+        }
         ours4.push(wall(&mut enumerate(4)));
-        peer4.push(wall(
-            Command::new(&sides.py)
-                .arg(sides.tools.join("peer_ca_numpy.py"))
-                .args([
-                    "--enumerate",
-                    "--width",
-                    "4",
-                    "--height",
-                    "4",
-                    "--tie",
-                    "keep",
-                ]),
-        ));
+        if round % 2 == 0 {
+            peer4.push(peer());
+        }
     }
     let (ours4, peer4) = (median_range(ours4), median_range(peer4));
     println!(

@@ -126,47 +126,60 @@ fn c2c(dir: &Path) {
                 .arg(to));
         }
     }
-    for _ in 0..ROUNDS {
-        let (w, rss, out) = timed(
-            Command::new(bin())
-                .args(["--json", "c2c"])
-                .arg(&a)
-                .arg(&b)
-                .args(["--threads", "2"]),
-        );
-        let v = last_json(&out);
-        ours.0
-            .push(v["build_seconds"].as_f64().unwrap() + v["query_seconds"].as_f64().unwrap());
-        ours.1.push(w);
-        ours.2.push(rss);
-        ours_json = Some(v);
-        let (w, rss, out) = timed(
-            Command::new(python())
-                .arg(tools().join("peer_c2c_scipy.py"))
-                .arg(&a)
-                .arg(&b)
-                .args(["--workers", "2"]),
-        );
-        let v = last_json(&out);
-        peer.0
-            .push(v["build_seconds"].as_f64().unwrap() + v["query_seconds"].as_f64().unwrap());
-        peer.1.push(w);
-        peer.2.push(rss);
-        peer_json = Some(v);
-        let (w, rss, out) = timed(
-            Command::new(cloudcompare())
-                .env("QT_QPA_PLATFORM", "offscreen")
-                .args(["-SILENT", "-NO_TIMESTAMP", "-AUTO_SAVE", "OFF", "-O"])
-                .arg(&b_ply)
-                .arg("-O")
-                .arg(&a_ply)
-                .args(["-C2C_DIST", "-MAX_TCOUNT", "2"]),
-        );
-        let (seconds, mean) = cloudcompare_c2c(&out);
-        cc.0.push(seconds);
-        cc.1.push(w);
-        cc.2.push(rss);
-        cc_mean = Some(mean);
+    // The three sides take turns going first.
+    for round in 0..ROUNDS {
+        for side in (0..3).map(|k| (k + round) % 3) {
+            match side {
+                0 => {
+                    let (w, rss, out) = timed(
+                        Command::new(bin())
+                            .args(["--json", "c2c"])
+                            .arg(&a)
+                            .arg(&b)
+                            .args(["--threads", "2"]),
+                    );
+                    let v = last_json(&out);
+                    ours.0.push(
+                        v["build_seconds"].as_f64().unwrap() + v["query_seconds"].as_f64().unwrap(),
+                    );
+                    ours.1.push(w);
+                    ours.2.push(rss);
+                    ours_json = Some(v);
+                }
+                1 => {
+                    let (w, rss, out) = timed(
+                        Command::new(python())
+                            .arg(tools().join("peer_c2c_scipy.py"))
+                            .arg(&a)
+                            .arg(&b)
+                            .args(["--workers", "2"]),
+                    );
+                    let v = last_json(&out);
+                    peer.0.push(
+                        v["build_seconds"].as_f64().unwrap() + v["query_seconds"].as_f64().unwrap(),
+                    );
+                    peer.1.push(w);
+                    peer.2.push(rss);
+                    peer_json = Some(v);
+                }
+                _ => {
+                    let (w, rss, out) = timed(
+                        Command::new(cloudcompare())
+                            .env("QT_QPA_PLATFORM", "offscreen")
+                            .args(["-SILENT", "-NO_TIMESTAMP", "-AUTO_SAVE", "OFF", "-O"])
+                            .arg(&b_ply)
+                            .arg("-O")
+                            .arg(&a_ply)
+                            .args(["-C2C_DIST", "-MAX_TCOUNT", "2"]),
+                    );
+                    let (seconds, mean) = cloudcompare_c2c(&out);
+                    cc.0.push(seconds);
+                    cc.1.push(w);
+                    cc.2.push(rss);
+                    cc_mean = Some(mean);
+                }
+            }
+        }
     }
     let (o, p) = (ours_json.unwrap(), peer_json.unwrap());
     println!("C2C 2 M against 2 M points, 2 threads / workers=2, {ROUNDS} alternated rounds:");
@@ -297,36 +310,43 @@ fn m3c2(dir: &Path) {
     );
     let (mut ours, mut peer) = ((vec![], vec![], vec![]), (vec![], vec![], vec![]));
     let mut summary = None;
-    for _ in 0..M3C2_ROUNDS {
-        // Every point of the earlier file is a core point: py4dgeo reads them from it.
-        let (w, rss, out) = timed(
-            Command::new(bin())
-                .args(["--json", "m3c2"])
-                .arg(&a)
-                .arg(&b)
-                .args(params)
-                .args(["--threads", "2", "--out"])
-                .arg(&ours_out),
-        );
-        let v = last_json(&out);
-        ours.0
-            .push(v["build_seconds"].as_f64().unwrap() + v["compute_seconds"].as_f64().unwrap());
-        ours.1.push(w);
-        ours.2.push(rss);
-        summary = Some(v["summary"].clone());
-        let (w, rss, out) = timed(
-            Command::new(python())
-                .env("OMP_NUM_THREADS", "2")
-                .arg(tools().join("peer_m3c2_py4dgeo.py"))
-                .arg(&a)
-                .arg(&b)
-                .arg(&a)
-                .arg(&peer_out)
-                .args(params),
-        );
-        peer.0.push(last_json(&out)["seconds"].as_f64().unwrap());
-        peer.1.push(w);
-        peer.2.push(rss);
+    for round in 0..M3C2_ROUNDS {
+        // The side that goes first alternates.
+        for side in [round % 2, (round + 1) % 2] {
+            if side == 0 {
+                let (w, rss, out) = timed(
+                    Command::new(bin())
+                        .args(["--json", "m3c2"])
+                        .arg(&a)
+                        .arg(&b)
+                        .args(params)
+                        .args(["--threads", "2", "--out"])
+                        .arg(&ours_out),
+                );
+                let v = last_json(&out);
+                ours.0.push(
+                    v["build_seconds"].as_f64().unwrap() + v["compute_seconds"].as_f64().unwrap(),
+                );
+                ours.1.push(w);
+                ours.2.push(rss);
+                summary = Some(v["summary"].clone());
+                continue;
+            }
+            // Every point of the earlier file is a core point: py4dgeo reads them from it.
+            let (w, rss, out) = timed(
+                Command::new(python())
+                    .env("OMP_NUM_THREADS", "2")
+                    .arg(tools().join("peer_m3c2_py4dgeo.py"))
+                    .arg(&a)
+                    .arg(&b)
+                    .arg(&a)
+                    .arg(&peer_out)
+                    .args(params),
+            );
+            peer.0.push(last_json(&out)["seconds"].as_f64().unwrap());
+            peer.1.push(w);
+            peer.2.push(rss);
+        }
     }
     println!("M3C2, 2 M core points of a 2 M-point pair, 2 threads each, {M3C2_ROUNDS} alternated rounds:");
     let o = report("florarch m3c2, trees + normals + cylinders", ours.0, "s");

@@ -1,17 +1,21 @@
 //! Sensor-log ingest benchmark (issue 4), side by side in one run: a wide HC-SR04 CSV from
 //! tests/tools/make_big_csv.py into the archive (parse, validate, flag, write Delta, commit)
 //! against tests/tools/peer_csv_long_parquet.py with polars and with DuckDB (wide to long
-//! Parquet, no validation).
+//! Parquet, no validation). Three rounds (FLORARCH_BENCH_ROUNDS), each side a process pinned
+//! to the same two cores (`taskset`), timed from outside, the first side turning each round.
 //!
 //!     cargo bench --bench sensors      # FLORARCH_BENCH_CSV_ROWS=5000000 by default
 //!
 //! Needs the peers' venv (FLORARCH_PEERS_PYTHON, or the venv of
-//! tests/tools/requirements-peers.txt) and /usr/bin/time for florarch's peak RSS. Prints a table and a JSON line.
+//! tests/tools/requirements-peers.txt), /usr/bin/time for the peak RSS and taskset. Prints a table and a JSON line.
 
 use std::process::Command;
 
 mod common;
 use common::*;
+
+/// The cores every side may use.
+const THREADS: usize = 2;
 
 fn main() {
     let rows: usize = std::env::var("FLORARCH_BENCH_CSV_ROWS")
@@ -35,22 +39,60 @@ fn main() {
     let csv_mb = std::fs::metadata(&csv).unwrap().len() as f64 / 1e6;
     let bin = env!("CARGO_BIN_EXE_florarch");
     let archive = work.join("archive");
-    let _ = std::fs::remove_dir_all(&archive);
-    let o = Command::new(bin)
-        .arg("init")
-        .arg("--archive")
-        .arg(&archive)
-        .output()
-        .unwrap();
-    assert!(o.status.success());
-    let (ours_s, ours_mib, _) = timed(
-        Command::new(bin)
-            .arg("--archive")
-            .arg(&archive)
-            .args(["ingest", "sensors"])
-            .arg(&csv)
-            .args(["--kind", "ultrasonic", "--json"]),
-    );
+    let rounds: usize = std::env::var("FLORARCH_BENCH_ROUNDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3);
+    // Every side a process on the same two cores (florarch sizes its pools by the cores it
+    // may use; the peers are told `--threads 2` too), timed from outside the same way, the
+    // side that goes first turning from round to round.
+    let pinned = |program: &str| {
+        let mut c = Command::new("taskset");
+        c.args(["--cpu-list", &format!("0-{}", THREADS - 1), program]);
+        c
+    };
+    let engines = ["polars", "duckdb"];
+    let mut walls: Vec<Vec<f64>> = vec![vec![]; 1 + engines.len()];
+    let mut rss: Vec<Vec<f64>> = vec![vec![]; 1 + engines.len()];
+    let mut peer_json: Vec<serde_json::Value> = vec![serde_json::Value::Null; engines.len()];
+    for round in 0..rounds {
+        for k in 0..=engines.len() {
+            let side = (k + round) % (1 + engines.len());
+            let (secs, mib) = if side == 0 {
+                let _ = std::fs::remove_dir_all(&archive);
+                let o = Command::new(bin)
+                    .arg("init")
+                    .arg("--archive")
+                    .arg(&archive)
+                    .output()
+                    .unwrap();
+                assert!(o.status.success());
+                let (secs, mib, _) = timed(
+                    pinned(bin)
+                        .arg("--archive")
+                        .arg(&archive)
+                        .args(["ingest", "sensors"])
+                        .arg(&csv)
+                        .args(["--kind", "ultrasonic", "--json"]),
+                );
+                (secs, mib)
+            } else {
+                let engine = engines[side - 1];
+                let out = work.join(format!("peer_{engine}.parquet"));
+                let (secs, mib, stdout) = timed(
+                    pinned(&py)
+                        .arg(tools.join("peer_csv_long_parquet.py"))
+                        .arg(&csv)
+                        .arg(&out)
+                        .args(["--engine", engine, "--threads", &THREADS.to_string()]),
+                );
+                peer_json[side - 1] = last_json(&stdout);
+                (secs, mib)
+            };
+            walls[side].push(secs);
+            rss[side].push(mib);
+        }
+    }
     let long_rows = {
         let o = Command::new(bin)
             .arg("--archive")
@@ -68,72 +110,76 @@ fn main() {
             .unwrap()
     };
     let archive_mb = walk_bytes(&archive.join("sensor_readings")) as f64 / 1e6;
-    let mut peers = vec![];
-    for engine in ["polars", "duckdb"] {
-        let out = work.join(format!("peer_{engine}.parquet"));
-        let o = Command::new(&py)
-            .arg(tools.join("peer_csv_long_parquet.py"))
-            .arg(&csv)
-            .arg(&out)
-            .args(["--engine", engine, "--threads", "2"])
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let j = last_json(&o.stdout);
-        peers.push((
-            engine,
-            j["seconds"].as_f64().unwrap(),
-            j["peak_rss_kib"].as_f64().unwrap() / 1024.0,
-            j["long_rows"].as_u64().unwrap(),
-            j["out_bytes"].as_f64().unwrap() / 1e6,
-        ));
-    }
-    let fastest = peers.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
-    println!("sensor ingest benchmark: {rows} wide rows ({csv_mb:.0} MB CSV)");
+    let ours = median_range(walls[0].clone());
+    let ours_mib = median_range(rss[0].clone()).0;
+    let peers: Vec<_> = engines
+        .iter()
+        .enumerate()
+        .map(|(i, engine)| {
+            let j = &peer_json[i];
+            assert_eq!(
+                j["long_rows"].as_u64(),
+                Some(long_rows),
+                "{engine} wrote other rows than florarch: {j}"
+            );
+            (
+                *engine,
+                median_range(walls[i + 1].clone()),
+                median_range(rss[i + 1].clone()).0,
+                j["out_bytes"].as_f64().unwrap() / 1e6,
+            )
+        })
+        .collect();
+    let show = |(m, lo, hi): (f64, f64, f64)| format!("{m:.2} ({lo:.2}–{hi:.2})");
+    let polars = peers[0].1;
     println!(
-        "  {:<28} {:>9} {:>10} {:>12} {:>10} {:>9}",
-        "", "seconds", "peak MiB", "long rows", "out MB", "vs best"
+        "sensor ingest benchmark: {rows} wide rows ({csv_mb:.0} MB CSV), {rounds} rounds, each side a process on {THREADS} cores timed from outside"
     );
     println!(
-        "  {:<28} {:>9.2} {:>10.0} {:>12} {:>10.1} {:>9.2}",
+        "  {:<28} {:>20} {:>10} {:>12} {:>10} {:>10}",
+        "", "seconds", "peak MiB", "long rows", "out MB", "vs polars"
+    );
+    println!(
+        "  {:<28} {:>20} {:>10.0} {:>12} {:>10.1} {:>10.2}",
         "florarch ingest (validated)",
-        ours_s,
+        show(ours),
         ours_mib,
         long_rows,
         archive_mb,
-        ours_s / fastest
+        ours.0 / polars.0
     );
-    for (e, s, m, n, mb) in &peers {
+    for (e, t, m, mb) in &peers {
         println!(
-            "  {:<28} {:>9.2} {:>10.0} {:>12} {:>10.1} {:>9.2}",
+            "  {:<28} {:>20} {:>10.0} {:>12} {:>10.1} {:>10.2}",
             format!("peer {e}"),
-            s,
+            show(*t),
             m,
-            n,
+            long_rows,
             mb,
-            s / fastest
+            t.0 / polars.0
         );
     }
     println!(
         "{}",
         serde_json::json!({
-            "rows": rows, "long_rows": long_rows, "florarch_seconds": ours_s, "florarch_peak_mib": ours_mib,
-            "florarch_archive_mb": archive_mb,
-            "peers": peers.iter().map(|(e, s, m, n, mb)| serde_json::json!({"engine": e, "seconds": s, "peak_mib": m, "long_rows": n, "out_mb": mb})).collect::<Vec<_>>(),
-            "ratio_to_fastest_peer": ours_s / fastest,
+            "rows": rows, "rounds": rounds, "threads": THREADS, "long_rows": long_rows,
+            "florarch_seconds": ours, "florarch_peak_mib": ours_mib, "florarch_archive_mb": archive_mb,
+            "peers": peers.iter().map(|(e, t, m, mb)| serde_json::json!({"engine": e, "seconds": t, "peak_mib": m, "out_mb": mb})).collect::<Vec<_>>(),
+            "ratio_to_polars": ours.0 / polars.0,
         })
     );
-    let best = peers.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
-    let one = |x: f64| (x, x, x);
     BenchResult {
         bench: "sensors",
-        measure: "ingest of a 5 M-row wide CSV (validated, flagged, committed)",
-        florarch: fig(one(ours_s), "s"),
-        peer: Some((&format!("{} (wide to long Parquet)", best.0), fig(one(best.1), "s"))),
-        ratio: Some(best.1 / ours_s),
-        goal: Some("florarch within 1.5× of the faster peer's time (ratio ≥ 0.67)"),
-        met: Some(ours_s / fastest <= 1.5),
-        extra: serde_json::json!({"rows": rows, "rounds": 1, "peak_rss_mib": {"florarch": ours_mib, "peer": best.2}}),
+        measure: "ingest of a 5 M-row wide CSV (validated, flagged, committed), against polars",
+        florarch: fig(ours, "s"),
+        peer: Some(("polars streaming (wide to long Parquet)", fig(polars, "s"))),
+        ratio: Some(ours.0 / polars.0),
+        goal: Some("florarch's time ≤ 1.0× polars'"),
+        met: Some(ours.0 <= polars.0),
+        extra: serde_json::json!({"rows": rows, "rounds": rounds, "threads": THREADS,
+            "duckdb_s": fig(peers[1].1, "s"),
+            "peak_rss_mib": {"florarch": ours_mib, "polars": peers[0].2, "duckdb": peers[1].2},
+            "bytes_mb": {"florarch": archive_mb, "polars": peers[0].3, "duckdb": peers[1].3}}),
     }
     .record();
 }

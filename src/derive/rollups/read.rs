@@ -19,8 +19,9 @@ fn read_err(path: &Path, e: impl std::fmt::Display) -> DeriveError {
     }
 }
 
-/// The columns `columns` (name and the type they are read as: a dictionary or view of
-/// strings becomes plain strings) of `files`, in that order; with `within` (an Int64 column
+/// The columns `columns` (name and the type they are read as: strings as plain strings or
+/// as a dictionary of them, which keeps a file's dictionary pages undecoded) of `files`, in
+/// that order; with `within` (an Int64 column
 /// and its bounds), only the row groups whose statistics reach the bounds (rows outside them
 /// may remain: the caller filters).
 pub(super) fn columns(
@@ -38,8 +39,7 @@ pub(super) fn columns(
     let mut out = Vec::new();
     for path in files {
         let file = std::fs::File::open(path).map_err(|e| read_err(path, e))?;
-        let builder =
-            ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| read_err(path, e))?;
+        let builder = reader(file, columns).map_err(|e| read_err(path, e))?;
         let descr = builder.parquet_schema();
         let index = |name: &str| (0..descr.num_columns()).find(|&i| descr.column(i).name() == name);
         let leaves: Vec<usize> = columns
@@ -91,4 +91,42 @@ pub(super) fn columns(
         }
     }
     Ok(out)
+}
+
+/// A reader of `file` whose string columns that `columns` wants as dictionaries are read as
+/// such: the Parquet dictionary is kept, each row a key, no string made per row.
+fn reader(
+    file: std::fs::File,
+    columns: &[(&str, DataType)],
+) -> parquet::errors::Result<ParquetRecordBatchReaderBuilder<std::fs::File>> {
+    use parquet::arrow::arrow_reader::{ArrowReaderMetadata, ArrowReaderOptions};
+    let metadata = ArrowReaderMetadata::load(&file, ArrowReaderOptions::new())?;
+    let wanted = |name: &str, t: &DataType| {
+        columns.iter().any(|(n, w)| {
+            *n == name && t == &DataType::Utf8 && matches!(w, DataType::Dictionary(..))
+        })
+    };
+    let fields: Vec<Field> = metadata
+        .schema()
+        .fields()
+        .iter()
+        .map(|f| match wanted(f.name(), f.data_type()) {
+            true => f.as_ref().clone().with_data_type(dictionary()),
+            false => f.as_ref().clone(),
+        })
+        .collect();
+    let hinted = Arc::new(Schema::new_with_metadata(
+        fields,
+        metadata.schema().metadata().clone(),
+    ));
+    let options = ArrowReaderOptions::new().with_schema(hinted);
+    let metadata = ArrowReaderMetadata::try_new(metadata.metadata().clone(), options)?;
+    Ok(ParquetRecordBatchReaderBuilder::new_with_metadata(
+        file, metadata,
+    ))
+}
+
+/// Strings as a dictionary with 32-bit keys.
+pub(super) fn dictionary() -> DataType {
+    DataType::Dictionary(Box::new(DataType::Int32), Box::new(DataType::Utf8))
 }

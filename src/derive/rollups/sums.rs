@@ -9,13 +9,15 @@ use std::sync::Arc;
 pub(super) const HOUR_NS: i64 = 3_600_000_000_000;
 pub(super) const DAY_NS: i64 = 24 * HOUR_NS;
 
-/// The columns of `sensor_readings` the buckets are summed from, as [`sum_up`] reads them.
+/// The columns of `sensor_readings` the buckets are summed from, as [`sum_up`] reads them
+/// (the names as dictionaries: a file's are a few values, compared by key row by row).
 pub(super) fn reading_columns() -> [(&'static str, DataType); 7] {
+    let names = super::read::dictionary();
     [
-        ("device_id", DataType::Utf8),
-        ("sensor_id", DataType::Utf8),
-        ("quantity", DataType::Utf8),
-        ("unit", DataType::Utf8),
+        ("device_id", names.clone()),
+        ("sensor_id", names.clone()),
+        ("quantity", names.clone()),
+        ("unit", names),
         ("ts_ns", DataType::Int64),
         ("value", DataType::Float64),
         ("quality", DataType::Int32),
@@ -80,22 +82,20 @@ impl Touched {
     /// The hours and days of every row of `batches` (read as [`reading_columns`]).
     pub fn of(batches: &[RecordBatch]) -> Touched {
         let mut t = Touched::default();
-        let mut last: Option<(&str, &str, &str, i64)> = None;
         for b in batches {
-            let (d, s, q) = (strings(b, 0), strings(b, 1), strings(b, 2));
+            let mut last: Option<(i32, i32, i32, i64)> = None;
+            let (d, s, q) = (Names::of(b, 0), Names::of(b, 1), Names::of(b, 2));
             let ts = b.column(4).as_primitive::<Int64Type>();
             for i in 0..b.num_rows() {
-                if d.is_null(i) || s.is_null(i) || q.is_null(i) || ts.is_null(i) {
+                let (Some(kd), Some(ks), Some(kq)) = (d.key(i), s.key(i), q.key(i)) else {
+                    continue;
+                };
+                if ts.is_null(i) {
                     continue;
                 }
-                let key = (
-                    d.value(i),
-                    s.value(i),
-                    q.value(i),
-                    ts.value(i).div_euclid(HOUR_NS),
-                );
+                let key = (kd, ks, kq, ts.value(i).div_euclid(HOUR_NS));
                 if last != Some(key) {
-                    let (d, s, q, h) = key;
+                    let (d, s, q, h) = (d.name(kd), s.name(ks), q.name(kq), key.3);
                     t.hours.insert((d.into(), s.into(), q.into(), h));
                     t.days
                         .insert((d.into(), s.into(), q.into(), h.div_euclid(24)));
@@ -119,120 +119,230 @@ fn strings(b: &RecordBatch, i: usize) -> &StringArray {
     b.column(i).as_string::<i32>()
 }
 
-/// One bucket's running sums.
-#[derive(Default)]
-struct Sums {
+/// A column of names read as a dictionary ([`reading_columns`]): a key per row, and the
+/// names the keys stand for.
+struct Names<'a> {
+    keys: &'a arrow::array::Int32Array,
+    names: &'a StringArray,
+}
+
+impl<'a> Names<'a> {
+    fn of(b: &'a RecordBatch, i: usize) -> Names<'a> {
+        let d = b.column(i).as_dictionary::<Int32Type>();
+        Names {
+            keys: d.keys(),
+            names: d.values().as_string::<i32>(),
+        }
+    }
+
+    /// Row `i`'s key; None for a missing name.
+    fn key(&self, i: usize) -> Option<i32> {
+        (!self.keys.is_null(i)).then(|| self.keys.value(i))
+    }
+
+    fn name(&self, key: i32) -> &'a str {
+        self.names.value(key as usize)
+    }
+}
+
+/// One hour's running sums of one channel.
+struct Hour {
     readings: i64,
     flagged: i64,
     values: usize,
     sum: f64,
-    min: Option<f64>,
-    max: Option<f64>,
+    min: f64,
+    max: f64,
+    /// Every reading's time (sorted at the end: a log's are in order already).
     ts_ns: Vec<i64>,
+}
+
+impl Default for Hour {
+    fn default() -> Hour {
+        Hour {
+            readings: 0,
+            flagged: 0,
+            values: 0,
+            sum: 0.0,
+            min: f64::INFINITY,
+            max: f64::NEG_INFINITY,
+            ts_ns: Vec::new(),
+        }
+    }
+}
+
+impl Hour {
+    fn add(&mut self, o: &Hour) {
+        self.readings += o.readings;
+        self.flagged += o.flagged;
+        self.values += o.values;
+        self.sum += o.sum;
+        self.min = self.min.min(o.min);
+        self.max = self.max.max(o.max);
+    }
+
+    fn bucket(&self, (d, s, q, u): Row<'_>, resolution: &'static str, start_ns: i64) -> Bucket {
+        let some = self.values > 0;
+        Bucket {
+            device_id: d.to_string(),
+            sensor_id: s.to_string(),
+            quantity: q.to_string(),
+            unit: u.to_string(),
+            resolution,
+            start_ns,
+            readings: self.readings,
+            flagged: self.flagged,
+            min: some.then_some(self.min),
+            mean: some.then(|| self.sum / self.values as f64),
+            max: some.then_some(self.max),
+            longest_gap_ns: None,
+            version: 0,
+        }
+    }
 }
 
 /// (device, sensor, quantity, unit) of a row.
 type Row<'a> = (&'a str, &'a str, &'a str, &'a str);
-type Key<'a> = (Row<'a>, &'static str, i64);
 
 /// The hour and day buckets of the rows of `batches` (read as [`reading_columns`]) within
 /// `span` (ns, inclusive): of every hour and day when `touched` is None, else of its hours and
 /// days only. Summed here rather than by a group-by: a night's buckets are a few hundred
 /// groups of a day's readings, and a polars group-by's setup was most of a night's rollups.
+/// Rows are summed per hour, a run of rows of one channel and hour at a time (a log's rows
+/// come channel by channel in time order), and a day is the sum of its hours.
 pub(super) fn sum_up(
     batches: &[RecordBatch],
     span: (i64, i64),
     touched: Option<&Touched>,
     version: i64,
 ) -> Vec<Bucket> {
-    let mut index: FxHashMap<Key<'_>, usize> = FxHashMap::default();
-    let mut sums: Vec<(Key<'_>, Sums)> = Vec::new();
-    // A log's rows come sensor by sensor in time order: a row's channel is most often the
-    // last row's, and its bucket of each resolution too (kept with whether it is wanted).
-    let mut channel: Option<Row<'_>> = None;
-    let mut last: [Option<(i64, Option<usize>)>; 2] = [None, None];
+    let mut index: FxHashMap<(Row<'_>, i64), usize> = FxHashMap::default();
+    let mut hours: Vec<((Row<'_>, i64), Hour)> = Vec::new();
     for b in batches {
-        let (device, sensor, quantity, unit) =
-            (strings(b, 0), strings(b, 1), strings(b, 2), strings(b, 3));
+        let (device, sensor, quantity, unit) = (
+            Names::of(b, 0),
+            Names::of(b, 1),
+            Names::of(b, 2),
+            Names::of(b, 3),
+        );
         let ts_ns = b.column(4).as_primitive::<Int64Type>();
         let value = b.column(5).as_primitive::<Float64Type>();
         let quality = b.column(6).as_primitive::<Int32Type>();
-        for i in 0..b.num_rows() {
-            if device.is_null(i) || sensor.is_null(i) || quantity.is_null(i) || ts_ns.is_null(i) {
+        let keys = |i: usize| {
+            let k = (
+                device.key(i)?,
+                sensor.key(i)?,
+                quantity.key(i)?,
+                unit.key(i),
+            );
+            (!ts_ns.is_null(i)).then_some(k)
+        };
+        let (n, mut i) = (b.num_rows(), 0);
+        while i < n {
+            let Some(run) = keys(i) else {
+                i += 1;
                 continue;
-            }
-            let t = ts_ns.value(i);
-            if t < span.0 || t > span.1 {
-                continue;
-            }
-            let u = if unit.is_null(i) { "" } else { unit.value(i) };
-            let row = (device.value(i), sensor.value(i), quantity.value(i), u);
-            if channel != Some(row) {
-                channel = Some(row);
-                last = [None, None];
-            }
-            let hour = t.div_euclid(HOUR_NS);
-            for (r, resolution, bucket) in [(0, "hour", hour), (1, "day", hour.div_euclid(24))] {
-                let at = match last[r] {
-                    Some((k, at)) if k == bucket => at,
-                    _ => {
-                        let (d, s, q, _) = row;
-                        let channel = || (d.to_string(), s.to_string(), q.to_string(), bucket);
-                        let wanted = touched.is_none_or(|t| match r {
-                            0 => t.hours.contains(&channel()),
-                            _ => t.days.contains(&channel()),
-                        });
-                        let key = (row, resolution, bucket);
-                        let at = wanted.then(|| {
-                            *index.entry(key).or_insert_with(|| {
-                                sums.push((key, Sums::default()));
-                                sums.len() - 1
-                            })
-                        });
-                        last[r] = Some((bucket, at));
-                        at
-                    }
-                };
-                let Some(at) = at else { continue };
-                let b = &mut sums[at].1;
-                b.readings += 1;
-                b.flagged += i64::from(!quality.is_null(i) && quality.value(i) != 0);
-                if !value.is_null(i) {
-                    let v = value.value(i);
-                    b.values += 1;
-                    b.sum += v;
-                    b.min = Some(b.min.map_or(v, |m| m.min(v)));
-                    b.max = Some(b.max.map_or(v, |m| m.max(v)));
+            };
+            let hour = ts_ns.value(i).div_euclid(HOUR_NS);
+            let row = (
+                device.name(run.0),
+                sensor.name(run.1),
+                quantity.name(run.2),
+                run.3.map_or("", |k| unit.name(k)),
+            );
+            // A day is wanted whole when one of its hours is (see `Touched`).
+            let day = hour.div_euclid(24);
+            let wanted = touched.is_none_or(|t| {
+                t.days
+                    .contains(&(row.0.to_string(), row.1.to_string(), row.2.to_string(), day))
+            });
+            let at = *index.entry((row, hour)).or_insert_with(|| {
+                hours.push(((row, hour), Hour::default()));
+                hours.len() - 1
+            });
+            let h = &mut hours[at].1;
+            let mut sums = Hour::default();
+            while i < n && keys(i) == Some(run) {
+                let t = ts_ns.value(i);
+                if t.div_euclid(HOUR_NS) != hour {
+                    break;
                 }
-                b.ts_ns.push(t);
+                let k = i;
+                i += 1;
+                if !wanted || t < span.0 || t > span.1 {
+                    continue;
+                }
+                sums.readings += 1;
+                sums.flagged += i64::from(!quality.is_null(k) && quality.value(k) != 0);
+                if !value.is_null(k) {
+                    let v = value.value(k);
+                    sums.values += 1;
+                    sums.sum += v;
+                    sums.min = sums.min.min(v);
+                    sums.max = sums.max.max(v);
+                }
+                h.ts_ns.push(t);
+            }
+            h.add(&sums);
+        }
+    }
+    hours.retain(|(_, h)| h.readings > 0);
+    hours.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut out = Vec::new();
+    let mut day: Option<(Row<'_>, i64, Hour, Option<i64>)> = None;
+    let gap = |ts: &[i64]| ts.windows(2).map(|w| w[1] - w[0]).max();
+    for ((row, hour), mut h) in hours {
+        h.ts_ns.sort_unstable();
+        let (first, last) = (h.ts_ns[0], h.ts_ns[h.ts_ns.len() - 1]);
+        let hour_gap = gap(&h.ts_ns);
+        let channel = || {
+            (
+                row.0.to_string(),
+                row.1.to_string(),
+                row.2.to_string(),
+                hour,
+            )
+        };
+        if touched.is_none_or(|t| t.hours.contains(&channel())) {
+            let mut b = h.bucket(row, "hour", hour * HOUR_NS);
+            b.longest_gap_ns = hour_gap;
+            b.version = version;
+            out.push(b);
+        }
+        // The day so far: its sums, its longest gap, and its last reading's time.
+        let this_day = hour.div_euclid(24);
+        match &mut day {
+            Some((r, d, sums, longest)) if *r == row && *d == this_day => {
+                sums.add(&h);
+                let across = first - sums.ts_ns[0];
+                *longest = [*longest, hour_gap, Some(across)]
+                    .into_iter()
+                    .flatten()
+                    .max();
+                sums.ts_ns[0] = last;
+            }
+            _ => {
+                if let Some((r, d, sums, longest)) = day.take() {
+                    out.push(day_bucket(r, d, &sums, longest, version));
+                }
+                let mut sums = Hour::default();
+                sums.add(&h);
+                sums.ts_ns = vec![last];
+                day = Some((row, this_day, sums, hour_gap));
             }
         }
     }
-    sums.into_iter()
-        .map(|(((d, s, q, u), resolution, bucket), mut b)| {
-            b.ts_ns.sort_unstable();
-            let per = if resolution == "hour" {
-                HOUR_NS
-            } else {
-                DAY_NS
-            };
-            Bucket {
-                device_id: d.to_string(),
-                sensor_id: s.to_string(),
-                quantity: q.to_string(),
-                unit: u.to_string(),
-                resolution,
-                start_ns: bucket * per,
-                readings: b.readings,
-                flagged: b.flagged,
-                min: b.min,
-                mean: (b.values > 0).then(|| b.sum / b.values as f64),
-                max: b.max,
-                longest_gap_ns: b.ts_ns.windows(2).map(|w| w[1] - w[0]).max(),
-                version,
-            }
-        })
-        .collect()
+    if let Some((r, d, sums, longest)) = day {
+        out.push(day_bucket(r, d, &sums, longest, version));
+    }
+    out
+}
+
+fn day_bucket(row: Row<'_>, day: i64, sums: &Hour, longest: Option<i64>, version: i64) -> Bucket {
+    let mut b = sums.bucket(row, "day", day * DAY_NS);
+    b.longest_gap_ns = longest;
+    b.version = version;
+    b
 }
 
 /// The columns of `sensor_rollups` in the schema's order, as [`buckets_of`] reads them.
