@@ -262,8 +262,9 @@ pub fn partition_columns(name: &str, table: &DeltaTable) -> Result<Vec<String>> 
 pub const CHECKPOINT_EVERY: u64 = 10;
 
 /// Keys a writer adds to a commit's `commitInfo` beside florarch's own (archive version, run
-/// id): what it wants the next writer to know without loading the table (see
-/// [`super::unloaded::note`]).
+/// id), each starting with `florarch.note.`: facts about the table's content the next writer
+/// reads without loading the table (see [`super::unloaded::notes`]). A compaction, which
+/// changes no row, carries its predecessor's forward.
 pub type Notes = std::collections::BTreeMap<String, serde_json::Value>;
 
 fn commit_properties(archive_version: u64, run_id: &str) -> CommitProperties {
@@ -463,6 +464,7 @@ pub async fn commit_compaction(
     target_bytes: u64,
     archive_version: u64,
     run_id: &str,
+    notes: &Notes,
 ) -> Result<u64> {
     let now_ms = crate::util::now_ns() / 1_000_000;
     let removes = replaced.into_iter().map(|a| remove_of(a, false, now_ms));
@@ -471,7 +473,7 @@ pub async fn commit_compaction(
         predicate: None,
         target_size: target_bytes.min(i64::MAX as u64) as i64,
     };
-    let properties = commit_properties(archive_version, run_id);
+    let properties = commit_properties_noted(archive_version, run_id, notes);
     commit(name, table, actions, operation, properties).await
 }
 

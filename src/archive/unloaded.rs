@@ -70,14 +70,12 @@ pub async fn append(
     Ok((version, Some(table)))
 }
 
-/// The value of `key` in the `commitInfo` of version `version` of the table in `table_dir`
-/// (a note its writer left, see [`Notes`]); None when the commit has no such key.
-pub fn note(
-    table: &str,
-    table_dir: &std::path::Path,
-    version: u64,
-    key: &str,
-) -> Result<Option<serde_json::Value>> {
+/// The prefix of a note's key in a commit's `commitInfo` (see [`Notes`]).
+pub const NOTE_PREFIX: &str = "florarch.note.";
+
+/// The notes (keys starting with [`NOTE_PREFIX`]) in the `commitInfo` of version `version`
+/// of the table in `table_dir`: what its writer left for the next one.
+pub fn notes(table: &str, table_dir: &std::path::Path, version: u64) -> Result<Notes> {
     let path = delta::commit_path(table_dir, version);
     let text = std::fs::read_to_string(&path).map_err(|e| ArchiveError::io(&path, e))?;
     for (n, line) in text.lines().enumerate() {
@@ -87,7 +85,14 @@ pub fn note(
         let action: serde_json::Value = serde_json::from_str(line).map_err(|e| {
             ArchiveError::delta(table, format!("{} line {}: {e}", path.display(), n + 1))
         })?;
-        return Ok(action["commitInfo"].get(key).cloned());
+        let info = action["commitInfo"]
+            .as_object()
+            .cloned()
+            .unwrap_or_default();
+        return Ok(info
+            .into_iter()
+            .filter(|(k, _)| k.starts_with(NOTE_PREFIX))
+            .collect());
     }
-    Ok(None)
+    Ok(Notes::new())
 }

@@ -34,6 +34,79 @@ fn direct(a: &std::path::Path, bucket_ns: i64) -> Vec<String> {
 
 const HOUR: i64 = 3_600_000_000_000;
 
+/// The note of the rollups' commits: no bucket starts after it.
+const NOTE: &str = "florarch.note.rollupsNewestBucketStartNs";
+
+/// A log of two sensors from `start_s` (a UTC midnight) on: three hours, a reading a minute.
+fn day_log(dir: &std::path::Path, name: &str, start_s: i64) -> std::path::PathBuf {
+    let mut text = String::from("Time,HCSR04_001,HCSR04_002,ObjectClass\n");
+    for k in 0..180 {
+        let t = start_s + 60 * k;
+        text += &format!(
+            "{t},{:.2},{:.2},EMPTY\n",
+            100.0 + k as f64,
+            200.0 - k as f64
+        );
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// The actions of sensor_rollups' newest Delta commit.
+fn newest_commit(a: &std::path::Path) -> Vec<serde_json::Value> {
+    let commits = a.join("sensor_rollups/_delta_log");
+    let newest = std::fs::read_dir(&commits)
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.ends_with(".json"))
+        .max()
+        .unwrap();
+    std::fs::read_to_string(commits.join(&newest))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// `derive rollups` of a new day's log (three hours and a day of two sensors) makes archive
+/// version `version` by an append that does not load sensor_rollups (its debug log says), its
+/// buckets those of the readings, its note the table's newest bucket.
+fn appended_without_loading(a: &std::path::Path, version: u64) {
+    let o = std::process::Command::new(bin())
+        .arg("--archive")
+        .arg(a)
+        .args(["--json", "derive", "rollups"])
+        .env("FLORARCH_LOG", "florarch=debug")
+        .env("NO_COLOR", "1")
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let next: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert_eq!(next["version"], version, "{next}");
+    assert_eq!(
+        next["derive"]["buckets_computed"].as_u64(),
+        Some(2 * 3 + 2),
+        "three hours and a day of two sensors: {next}"
+    );
+    let log = stderr(&o);
+    assert!(log.contains("rollups_append"), "{log}");
+    assert!(
+        !log.contains("load{table=\"sensor_rollups\"}"),
+        "sensor_rollups was loaded: {log}"
+    );
+    assert_eq!(rolled(a, "hour"), direct(a, HOUR));
+    assert_eq!(rolled(a, "day"), direct(a, 24 * HOUR));
+    assert_eq!(
+        newest_commit(a)[0]["commitInfo"][NOTE].as_f64(),
+        Some(scalar(
+            a,
+            "SELECT max(bucket_start_ns) FROM sensor_rollups",
+            None
+        )),
+    );
+}
+
 #[test]
 fn rollups_equal_the_readings_and_a_late_log_recomputes_only_its_own_buckets() {
     let d = tempfile::tempdir().unwrap();
@@ -182,70 +255,32 @@ fn rollups_equal_the_readings_and_a_late_log_recomputes_only_its_own_buckets() {
     // A new day after every bucket (Wednesday, version 7): appended as one file without
     // loading sensor_rollups (its log is not replayed; the Delta commit is only the add),
     // read like any other by florarch and by the other engines.
-    let wednesday = d.path().join("garden_20161109.csv");
-    let mut text = String::from("Time,HCSR04_001,HCSR04_002,ObjectClass\n");
-    for k in 0..180 {
-        // 00:00 to 02:59 UTC on 9 November 2016, a reading a minute.
-        let t = 1_478_649_600 + 60 * k;
-        text += &format!(
-            "{t},{:.2},{:.2},EMPTY\n",
-            100.0 + k as f64,
-            200.0 - k as f64
-        );
-    }
-    std::fs::write(&wednesday, text).unwrap();
+    let wednesday = day_log(d.path(), "garden_20161109.csv", 1_478_649_600);
     assert_eq!(code(&ingest(&a, &[wednesday])), 0);
-    let o = std::process::Command::new(bin())
-        .arg("--archive")
-        .arg(&a)
-        .args(["--json", "derive", "rollups"])
-        .env("FLORARCH_LOG", "florarch=debug")
-        .env("NO_COLOR", "1")
-        .output()
-        .unwrap();
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    let next: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
-    assert_eq!(next["version"], 8, "{next}");
-    assert_eq!(
-        next["derive"]["buckets_computed"].as_u64(),
-        Some(2 * 3 + 2),
-        "three hours and a day of two sensors: {next}"
-    );
-    let log = stderr(&o);
-    assert!(log.contains("rollups_append"), "{log}");
-    assert!(
-        !log.contains("load{table=\"sensor_rollups\"}"),
-        "sensor_rollups was loaded: {log}"
-    );
-    assert_eq!(rolled(&a, "hour"), direct(&a, HOUR));
-    assert_eq!(rolled(&a, "day"), direct(&a, 24 * HOUR));
-    let commits = a.join("sensor_rollups/_delta_log");
-    let newest = std::fs::read_dir(&commits)
-        .unwrap()
-        .filter_map(|e| e.ok()?.file_name().into_string().ok())
-        .filter(|n| n.ends_with(".json"))
-        .max()
-        .unwrap();
-    let actions: Vec<serde_json::Value> = std::fs::read_to_string(commits.join(&newest))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    let kinds: Vec<&str> = actions
+    appended_without_loading(&a, 8);
+    let commit = newest_commit(&a);
+    let kinds: Vec<&str> = commit
         .iter()
         .map(|a| a.as_object().unwrap().keys().next().unwrap().as_str())
         .collect();
-    assert_eq!(kinds, ["commitInfo", "add", "txn"], "{actions:?}");
-    assert_eq!(actions[0]["commitInfo"]["florarch.archiveVersion"], 8);
+    assert_eq!(kinds, ["commitInfo", "add", "txn"], "{commit:?}");
+    assert_eq!(commit[0]["commitInfo"]["florarch.archiveVersion"], 8);
+    assert_eq!(commit[2]["txn"]["version"], 8);
+    // A compaction of the rollups changes no bucket: its commit carries the note forward,
+    // and Thursday (version 10) is appended as Wednesday was.
+    ok(&a, &["compact", "sensor_rollups"], 0);
+    let compaction = newest_commit(&a);
     assert_eq!(
-        actions[0]["commitInfo"]["florarch.rollups.newestBucketStartNs"].as_f64(),
-        Some(scalar(
-            &a,
-            "SELECT max(bucket_start_ns) FROM sensor_rollups",
-            None
-        )),
+        compaction[0]["commitInfo"]["operation"], "OPTIMIZE",
+        "{compaction:?}"
     );
-    assert_eq!(actions[2]["txn"]["version"], 8);
+    assert_eq!(
+        compaction[0]["commitInfo"][NOTE], commit[0]["commitInfo"][NOTE],
+        "{compaction:?}"
+    );
+    let thursday = day_log(d.path(), "garden_20161110.csv", 1_478_736_000);
+    assert_eq!(code(&ingest(&a, &[thursday])), 0);
+    appended_without_loading(&a, 11);
     ok(&a, &["verify"], 0);
     assert_engines_agree(&a);
     // Older versions keep their rollups.

@@ -50,10 +50,21 @@ impl<'a> Txn<'a> {
         let (added, removed) = (merged.len() as u64, replaced.len() as u64);
         let gone: Vec<String> = replaced.iter().map(|a| a.path.clone()).collect();
         let (version, run_id) = (self.version, self.run_id.clone());
+        // The same rows: what the last commit noted of them stays true.
+        let pinned = self.pins.get(table).map_or(0, |p| p.delta_version);
+        let notes = unloaded::notes(table, &dir, pinned)?;
         let t = self.table(table).await?;
-        let v =
-            delta::commit_compaction(table, t, replaced, merged, target_bytes, version, &run_id)
-                .await?;
+        let v = delta::commit_compaction(
+            table,
+            t,
+            replaced,
+            merged,
+            target_bytes,
+            version,
+            &run_id,
+            &notes,
+        )
+        .await?;
         self.files
             .entry(table.to_string())
             .or_default()
@@ -174,9 +185,9 @@ impl<'a> Txn<'a> {
         self.flush_lineage(stage).await
     }
 
-    /// A note for `table`'s next commit in this transaction: `key` and `value` in its
-    /// `commitInfo`, read back by a later transaction without loading the table
-    /// ([`Txn::pinned_note`]).
+    /// A note for `table`'s next commit in this transaction: `key` (which starts with
+    /// `florarch.note.`) and `value` in its `commitInfo`, read back by a later transaction
+    /// without loading the table ([`Txn::pinned_note`]).
     pub fn note(&mut self, table: &str, key: &str, value: serde_json::Value) {
         self.notes
             .entry(table.to_string())
@@ -191,12 +202,8 @@ impl<'a> Txn<'a> {
             .pins
             .get(table)
             .ok_or_else(|| ArchiveError::UnknownTable(table.to_string()))?;
-        unloaded::note(
-            table,
-            &self.archive.table_path(table),
-            pin.delta_version,
-            key,
-        )
+        let dir = self.archive.table_path(table);
+        Ok(unloaded::notes(table, &dir, pin.delta_version)?.remove(key))
     }
 
     /// Replaces the rows of one partition of a derived table (`column = value`); the other

@@ -29,7 +29,7 @@ use tracing::Instrument;
 
 /// The note of every rollups commit (see [`Txn::note`]): no bucket of the table starts
 /// after it (ns since the epoch).
-pub const NEWEST_NOTE: &str = "florarch.rollups.newestBucketStartNs";
+pub const NEWEST_NOTE: &str = "florarch.note.rollupsNewestBucketStartNs";
 
 /// A data file's path below its table's folder (as the archive log and the Delta log name it).
 fn relative(file: &Path, table: &str) -> String {
