@@ -225,6 +225,49 @@ fn the_main_job_on_a_bucket_reads_as_on_a_local_folder() {
     here.ok(url, &["run", &p_bucket], want);
     ok(&local, &["derive", "occupancy"], 0);
     here.ok(url, &["derive", "occupancy"], 0);
+    // A later day's log, rolled up by the other machine: its buckets are appended without
+    // loading sensor_rollups (`archive::unloaded`), through its mirror into the bucket.
+    let later = d.path().join("garden_20300101.csv");
+    let mut text = String::from("Time,HCSR04_001,HCSR04_002,ObjectClass\n");
+    for k in 0..120 {
+        text += &format!(
+            "{},{:.2},{:.2},EMPTY\n",
+            1_893_456_000 + 60 * k,
+            100.0 + k as f64,
+            50.0
+        );
+    }
+    std::fs::write(&later, text).unwrap();
+    let later = later.display().to_string();
+    let ingest = [
+        "ingest",
+        "sensors",
+        &later,
+        "--kind",
+        "ultrasonic",
+        "--device",
+        "pi",
+    ];
+    ok(&local, &ingest, 0);
+    ok(&local, &["derive", "rollups"], 0);
+    there.ok(url, &ingest, 0);
+    let derived = there
+        .with_env("FLORARCH_LOG", "florarch=debug")
+        .with_env("NO_COLOR", "1")
+        .run(url, &["derive", "rollups"]);
+    assert_eq!(code(&derived), 0, "{}", stderr(&derived));
+    let log = stderr(&derived);
+    assert!(log.contains("rollups_append"), "{log}");
+    assert!(!log.contains("load{table=\"sensor_rollups\"}"), "{log}");
+    let rollups = "SELECT device_id, sensor_id, quantity, resolution, bucket_start_ns, readings, \
+                   min_value, max_value FROM sensor_rollups ORDER BY device_id, sensor_id, quantity, \
+                   resolution, bucket_start_ns";
+    let want = ok(&local, &["query", "--format", "csv", rollups], 0);
+    assert!(want.contains("1893456000000000000"), "{want}");
+    assert_eq!(
+        here.ok(url, &["query", "--format", "csv", rollups], 0),
+        want
+    );
     // The first line names the archive and the command; the rest is the content.
     let body = |text: String| text.lines().skip(1).map(String::from).collect::<Vec<_>>();
     let want = body(ok(&local, &["summary"], 0));
