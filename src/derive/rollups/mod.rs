@@ -148,8 +148,8 @@ pub async fn run_rollups(txn: &mut Txn<'_>) -> Result<DeriveReport> {
     Ok(report)
 }
 
-/// The newest bucket start the rollups' pinned commit noted; None when it noted none (a
-/// compaction's commit, the table's creation, an older florarch).
+/// The newest bucket start the rollups' pinned commit noted; None when it noted none (the
+/// table's creation, a restore, an older florarch).
 fn newest_bucket(txn: &Txn<'_>) -> Result<Option<i64>> {
     Ok(txn
         .pinned_note(SENSOR_ROLLUPS, NEWEST_NOTE)?
