@@ -8,7 +8,9 @@ use std::path::Path;
 pub fn sha256_file(path: &Path) -> std::io::Result<(String, u64)> {
     let mut file = std::fs::File::open(path)?;
     let mut hasher = Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
+    // Reads of up to 1 MiB, no larger than the file: a frame of 100 kB costs no 1 MiB buffer.
+    let len = file.metadata().map_or(1 << 20, |m| m.len());
+    let mut buf = vec![0u8; len.clamp(4096, 1 << 20) as usize];
     let mut total = 0u64;
     loop {
         let n = file.read(&mut buf)?;

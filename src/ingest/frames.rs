@@ -8,7 +8,6 @@ use super::report::{SourceReport, SourceStatus};
 use super::{quarantine, IngestError, PriorQuery, Rejected, SourceContext};
 use crate::archive::{self, SourceRecord, Txn};
 use arrow::array::RecordBatch;
-use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -71,8 +70,8 @@ pub struct Companion {
 impl Companion {
     /// Hashes `path` (an error names it).
     pub fn hash(path: &Path, format: &str, kind: &str) -> Result<Companion, IngestError> {
-        let (sha256, bytes) =
-            sha256_bytes(path).map_err(|e| IngestError::new(path, "file", e.to_string()))?;
+        let (sha256, bytes) = crate::util::sha256_file(path)
+            .map_err(|e| IngestError::new(path, "file", e.to_string()))?;
         Ok(Companion {
             path: path.to_path_buf(),
             sha256,
@@ -223,11 +222,6 @@ fn check_jpeg_end(bytes: &[u8]) -> Result<(), FrameError> {
     }
 }
 
-pub fn sha256_bytes(path: &Path) -> Result<(String, u64), std::io::Error> {
-    let bytes = std::fs::read(path)?;
-    Ok((hex::encode(Sha256::digest(&bytes)), bytes.len() as u64))
-}
-
 fn record(path: &Path, sha256: &str, bytes: u64, format: &str, kind: &str) -> SourceRecord {
     let mtime_ns = std::fs::metadata(path)
         .ok()
@@ -291,7 +285,7 @@ pub async fn ingest_sequence(
     }
 
     // Hash every frame first (a cheap pass): frames already archived are skipped, not decoded.
-    let hashed = parallel(&files, threads, |(_, p)| sha256_bytes(p));
+    let hashed = parallel(&files, threads, |(_, p)| crate::util::sha256_file(p));
     let mut new = Vec::new();
     for ((frame, path), h) in files.iter().zip(hashed) {
         let mut report = SourceReport::new(source, &crate::util::normalize_path(path), table);
