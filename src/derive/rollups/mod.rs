@@ -124,7 +124,8 @@ pub async fn run_rollups(txn: &mut Txn<'_>) -> Result<DeriveReport> {
             // Else (a late file, a compaction's output): the hours the fresh files touch
             // first, then their days from every file that reaches them.
             _ => {
-                let touched = Touched::of(&read::columns(&fresh, &columns, None)?);
+                let fresh_rows = read::columns(&fresh, &columns, None)?;
+                let touched = Touched::of(&fresh_rows);
                 let (lo, hi) = touched
                     .hours
                     .iter()
@@ -132,9 +133,16 @@ pub async fn run_rollups(txn: &mut Txn<'_>) -> Result<DeriveReport> {
                 let span = days(lo.saturating_mul(HOUR_NS), hi.saturating_mul(HOUR_NS));
                 let buckets = match lo <= hi {
                     true => {
+                        // The other files reaching those days; the fresh ones are read.
                         let reach = seen.clone_within(("ts_ns", span.0, span.1));
+                        let others: Vec<PathBuf> = reach
+                            .files
+                            .into_iter()
+                            .filter(|f| !is_fresh.contains(f))
+                            .collect();
                         let within = Some(("ts_ns", span.0, span.1));
-                        let rows = read::columns(&reach.files, &columns, within)?;
+                        let mut rows = read::columns(&others, &columns, within)?;
+                        rows.extend(fresh_rows);
                         sums::sum_up(&rows, span, Some(&touched), version)
                     }
                     false => vec![],
@@ -213,11 +221,13 @@ async fn replace(
             .collect();
         held = sums::buckets_of(&read::columns(&plan.files, &sums::rollup_columns(), None)?);
     }
-    let recomputed: HashSet<_> = buckets.iter().map(Bucket::key).collect();
-    buckets.extend(
+    let kept: Vec<Bucket> = {
+        let recomputed: HashSet<_> = buckets.iter().map(Bucket::key).collect();
         held.into_iter()
-            .filter(|b| !recomputed.contains(&b.key()) && !touched.reaches(b)),
-    );
+            .filter(|b| !recomputed.contains(&b.key()) && !touched.reaches(b))
+            .collect()
+    };
+    buckets.extend(kept);
     buckets.sort_by(|a, b| a.key().cmp(&b.key()));
     if let Some(newest) = stored_newest {
         let through = buckets.iter().map(|b| b.start_ns).fold(newest, i64::max);

@@ -46,11 +46,11 @@ pub(super) struct Bucket {
 pub(super) type Channel = (String, String, String, i64);
 
 impl Bucket {
-    pub fn key(&self) -> (String, String, String, &'static str, i64) {
+    pub fn key(&self) -> (&str, &str, &str, &'static str, i64) {
         (
-            self.device_id.clone(),
-            self.sensor_id.clone(),
-            self.quantity.clone(),
+            &self.device_id,
+            &self.sensor_id,
+            &self.quantity,
             self.resolution,
             self.start_ns,
         )
@@ -181,7 +181,14 @@ impl Hour {
         self.max = self.max.max(o.max);
     }
 
-    fn bucket(&self, (d, s, q, u): Row<'_>, resolution: &'static str, start_ns: i64) -> Bucket {
+    /// The bucket these sums make, starting at `start_ns`.
+    fn bucket(
+        &self,
+        (d, s, q, u): Row<'_>,
+        (resolution, start_ns): (&'static str, i64),
+        longest_gap_ns: Option<i64>,
+        version: i64,
+    ) -> Bucket {
         let some = self.values > 0;
         Bucket {
             device_id: d.to_string(),
@@ -195,8 +202,8 @@ impl Hour {
             min: some.then_some(self.min),
             mean: some.then(|| self.sum / self.values as f64),
             max: some.then_some(self.max),
-            longest_gap_ns: None,
-            version: 0,
+            longest_gap_ns,
+            version,
         }
     }
 }
@@ -289,7 +296,7 @@ pub(super) fn sum_up(
     hours.retain(|(_, h)| h.readings > 0);
     hours.sort_by(|a, b| a.0.cmp(&b.0));
     let mut out = Vec::new();
-    let mut day: Option<(Row<'_>, i64, Hour, Option<i64>)> = None;
+    let mut day: Option<Day<'_>> = None;
     let gap = |ts: &[i64]| ts.windows(2).map(|w| w[1] - w[0]).max();
     for ((row, hour), mut h) in hours {
         h.ts_ns.sort_unstable();
@@ -304,45 +311,54 @@ pub(super) fn sum_up(
             )
         };
         if touched.is_none_or(|t| t.hours.contains(&channel())) {
-            let mut b = h.bucket(row, "hour", hour * HOUR_NS);
-            b.longest_gap_ns = hour_gap;
-            b.version = version;
-            out.push(b);
+            out.push(h.bucket(row, ("hour", hour * HOUR_NS), hour_gap, version));
         }
-        // The day so far: its sums, its longest gap, and its last reading's time.
         let this_day = hour.div_euclid(24);
         match &mut day {
-            Some((r, d, sums, longest)) if *r == row && *d == this_day => {
-                sums.add(&h);
-                let across = first - sums.ts_ns[0];
-                *longest = [*longest, hour_gap, Some(across)]
+            Some(d) if d.row == row && d.day == this_day => {
+                d.sums.add(&h);
+                let across = first - d.last_ns;
+                d.longest = [d.longest, hour_gap, Some(across)]
                     .into_iter()
                     .flatten()
                     .max();
-                sums.ts_ns[0] = last;
+                d.last_ns = last;
             }
             _ => {
-                if let Some((r, d, sums, longest)) = day.take() {
-                    out.push(day_bucket(r, d, &sums, longest, version));
+                if let Some(d) = day.take() {
+                    out.push(d.bucket(version));
                 }
                 let mut sums = Hour::default();
                 sums.add(&h);
-                sums.ts_ns = vec![last];
-                day = Some((row, this_day, sums, hour_gap));
+                day = Some(Day {
+                    row,
+                    day: this_day,
+                    sums,
+                    longest: hour_gap,
+                    last_ns: last,
+                });
             }
         }
     }
-    if let Some((r, d, sums, longest)) = day {
-        out.push(day_bucket(r, d, &sums, longest, version));
-    }
+    out.extend(day.map(|d| d.bucket(version)));
     out
 }
 
-fn day_bucket(row: Row<'_>, day: i64, sums: &Hour, longest: Option<i64>, version: i64) -> Bucket {
-    let mut b = sums.bucket(row, "day", day * DAY_NS);
-    b.longest_gap_ns = longest;
-    b.version = version;
-    b
+/// A day being summed from its hours: its sums, its longest gap so far, and the time of its
+/// last reading so far.
+struct Day<'a> {
+    row: Row<'a>,
+    day: i64,
+    sums: Hour,
+    longest: Option<i64>,
+    last_ns: i64,
+}
+
+impl Day<'_> {
+    fn bucket(&self, version: i64) -> Bucket {
+        let start = ("day", self.day * DAY_NS);
+        self.sums.bucket(self.row, start, self.longest, version)
+    }
 }
 
 /// The columns of `sensor_rollups` in the schema's order, as [`buckets_of`] reads them.
