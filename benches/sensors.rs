@@ -3,6 +3,8 @@
 //! against tests/tools/peer_csv_long_parquet.py with polars and with DuckDB (wide to long
 //! Parquet, no validation). Three rounds (FLORARCH_BENCH_ROUNDS), each side a process pinned
 //! to the same two cores (`taskset`), timed from outside, the first side turning each round.
+//! Two results: the time (goal ≤ 1.0× polars') and the bytes of the same readings (the
+//! `sensor_readings` folder against polars' file; goal ≤ 1.5×).
 //!
 //!     cargo bench --bench sensors      # FLORARCH_BENCH_CSV_ROWS=5000000 by default
 //!
@@ -180,6 +182,22 @@ fn main() {
             "duckdb_s": fig(peers[1].1, "s"),
             "peak_rss_mib": {"florarch": ours_mib, "polars": peers[0].2, "duckdb": peers[1].2},
             "bytes_mb": {"florarch": archive_mb, "polars": peers[0].3, "duckdb": peers[1].3}}),
+    }
+    .record();
+    // The bytes of the same readings: the table (16 columns with lineage, its Delta log too)
+    // against polars' 3-column file. The same in every round, so one figure.
+    let bytes = |mb: f64| fig((mb, mb, mb), "MB");
+    BenchResult {
+        bench: "sensors",
+        measure: "sensor_readings bytes of a 5 M-row wide CSV's readings, against polars' long Parquet (zstd)",
+        florarch: bytes(archive_mb),
+        peer: Some(("polars (ts, sensor_id, value)", bytes(peers[0].3))),
+        ratio: Some(archive_mb / peers[0].3),
+        goal: Some("≤ 1.5× polars' file"),
+        met: Some(archive_mb <= 1.5 * peers[0].3),
+        extra: serde_json::json!({"rows": rows, "long_rows": long_rows,
+            "bytes_per_reading": archive_mb * 1e6 / long_rows as f64,
+            "duckdb_mb": peers[1].3}),
     }
     .record();
 }

@@ -448,7 +448,7 @@ fn main() {
             Path::new(env!("CARGO_BIN_EXE_florarch")),
             &kept[1],
             [PLAIN, "nightly.toml"],
-            env_or("FLORARCH_SOAK_ROLLUP_ROUNDS", 5),
+            env_or("FLORARCH_SOAK_ROLLUP_ROUNDS", 8),
             in_run,
         );
         figures["rollups"] = share;

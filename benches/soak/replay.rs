@@ -21,6 +21,9 @@ use std::process::Command;
 /// One side's figures over its nights and rounds: (median, min, max) of each.
 pub struct Side {
     pub runs: usize,
+    /// Each run's seconds, in the order of the rounds and pairs (a side's i-th run is paired
+    /// with the other side's i-th).
+    pub each_run_s: Vec<f64>,
     pub run_s: (f64, f64, f64),
     pub query_s: (f64, f64, f64),
     pub rss_mib: (f64, f64, f64),
@@ -58,6 +61,7 @@ fn side(figures: &[(f64, f64, f64)]) -> Side {
     let col = |i: usize| figures.iter().map(|f| [f.0, f.1, f.2][i]).collect();
     Side {
         runs: figures.len(),
+        each_run_s: col(0),
         run_s: median_range(col(0)),
         query_s: median_range(col(1)),
         rss_mib: median_range(col(2)),

@@ -35,16 +35,30 @@ pub fn rollups_share(
         [(old, plain), (old, with)],
         rounds,
     );
-    let ratio = w.run_s.0 / p.run_s.0;
+    // Paired: each night's run with its rollups over the same night's run without, the two
+    // run one after the other (the order alternating). The nights' own spread (checkpoints,
+    // compactions, the machine's moods across a round) then cancels, which the ratio of the
+    // two sides' medians leaves in (printed beside it).
+    let paired = median_range(
+        w.each_run_s
+            .iter()
+            .zip(&p.each_run_s)
+            .map(|(w, p)| w / p)
+            .collect(),
+    );
+    let ratio = paired.0;
+    let of_medians = w.run_s.0 / p.run_s.0;
     let share = median_range(in_run);
     let show = |(m, lo, hi): (f64, f64, f64)| {
         format!("{:.1} ms ({:.1}–{:.1})", m * 1e3, lo * 1e3, hi * 1e3)
     };
     println!(
-        "  the rollups' share of a night ({rounds} rounds, {} runs each): without {}, with {} ({ratio:.3}×, goal ≤ {ROLLUPS_RATIO}×); inside the year's runs {:.1} % of the run ({:.1}–{:.1} %)",
+        "  the rollups' share of a night ({rounds} rounds, {} runs each): without {}, with {}; paired {ratio:.3}× ({:.3}–{:.3}; goal ≤ {ROLLUPS_RATIO}×), the medians' ratio {of_medians:.3}×; inside the year's runs {:.1} % of the run ({:.1}–{:.1} %)",
         p.runs,
         show(p.run_s),
         show(w.run_s),
+        paired.1,
+        paired.2,
         100.0 * share.0,
         100.0 * share.1,
         100.0 * share.2
@@ -56,9 +70,11 @@ pub fn rollups_share(
         florarch: fig(w.run_s, "s"),
         peer: Some(("the same nights without rollups", fig(p.run_s, "s"))),
         ratio: Some(ratio),
-        goal: Some("with/without ≤ 1.05×"),
+        goal: Some("with/without ≤ 1.05× (the median of the paired runs' ratios)"),
         met: Some(ratio <= ROLLUPS_RATIO),
         extra: serde_json::json!({"rounds": rounds, "runs": p.runs,
+            "paired_ratio": {"median": paired.0, "min": paired.1, "max": paired.2},
+            "ratio_of_medians": of_medians,
             "rollups_share_in_run": {"median": share.0, "min": share.1, "max": share.2}}),
     }
     .record();

@@ -31,9 +31,9 @@ pub struct FileColumns<'a> {
     pub encodings: &'a [(&'a str, parquet::basic::Encoding)],
     /// Columns whose Arrow type in the file differs from the table's (e.g. a dictionary type).
     pub types: &'a [(&'a str, DataType)],
-    /// Columns left uncompressed: encoded small already (deltas of even steps, dictionary
-    /// codes), where a compressor per column chunk would cost more than it saves.
-    pub uncompressed: &'a [&'a str],
+    /// Columns with a codec of their own: UNCOMPRESSED where the encoding leaves little for a
+    /// compressor (deltas of even steps), zstd where it pays for its cost.
+    pub codecs: &'a [(&'a str, parquet::basic::Compression)],
     /// The codec of the other columns, if not zstd level 1.
     pub compression: Option<parquet::basic::Compression>,
 }
@@ -186,9 +186,8 @@ impl FileLayout {
             );
         for f in file_schema.fields() {
             let c = parquet::schema::types::ColumnPath::from(f.name().as_str());
-            if columns.uncompressed.contains(&f.name().as_str()) {
-                props = props
-                    .set_column_compression(c.clone(), parquet::basic::Compression::UNCOMPRESSED);
+            if let Some((_, codec)) = columns.codecs.iter().find(|(n, _)| n == f.name()) {
+                props = props.set_column_compression(c.clone(), *codec);
             }
             if let Some((_, e)) = columns.encodings.iter().find(|(n, _)| n == f.name()) {
                 props = props.set_column_encoding(c, *e);

@@ -6,21 +6,33 @@ use super::datafile::{constant_string_type, FileColumns};
 use crate::schema::tables;
 use parquet::basic::{Compression, Encoding};
 
-/// `sensor_readings`: one row group per channel and UTC day; times and counters
-/// delta-encode to almost nothing, so those are left uncompressed; LZ4 for the rest (zstd
-/// measured 23 % slower for 26 % less space).
-const SENSOR_READINGS: FileColumns<'static> = FileColumns {
-    dictionary: &[],
-    encodings: &[
-        ("ts_ns", Encoding::DELTA_BINARY_PACKED),
-        ("quality", Encoding::DELTA_BINARY_PACKED),
-        ("seq", Encoding::DELTA_BINARY_PACKED),
-        ("source_line", Encoding::DELTA_BINARY_PACKED),
-    ],
-    types: &[],
-    uncompressed: &["seq", "source_line", "quality"],
-    compression: Some(Compression::LZ4_RAW),
-};
+/// `sensor_readings`: one row group per channel and UTC day. Times and counters as deltas;
+/// values byte-stream split, raw values plain (split, the file's decimals compressed to
+/// twice the size: 6.4 against 2.7 bytes a reading); zstd level 3 for the three, which hold
+/// nearly all the bytes (the benchmark log's readings: 11.3 bytes each with LZ4, 5.6 with
+/// zstd), LZ4 for the small counters.
+fn sensor_readings() -> FileColumns<'static> {
+    FileColumns {
+        dictionary: &[],
+        encodings: &[
+            ("ts_ns", Encoding::DELTA_BINARY_PACKED),
+            ("quality", Encoding::DELTA_BINARY_PACKED),
+            ("seq", Encoding::DELTA_BINARY_PACKED),
+            ("source_line", Encoding::DELTA_BINARY_PACKED),
+            ("raw_value", Encoding::PLAIN),
+        ],
+        types: &[],
+        codecs: &[
+            ("seq", Compression::LZ4_RAW),
+            ("source_line", Compression::LZ4_RAW),
+            ("quality", Compression::LZ4_RAW),
+            ("date", Compression::LZ4_RAW),
+        ],
+        compression: Some(Compression::ZSTD(
+            parquet::basic::ZstdLevel::try_new(3).expect("level 3 is valid"),
+        )),
+    }
+}
 
 /// Rows per row group of a compacted `sensor_readings` file (about five days of a garden's
 /// four sensors each 30 s): a compaction merges a month, and a night's overlap check reads the
@@ -73,7 +85,7 @@ impl FileSink {
 /// The layout of `table`'s data files written directly (not through the Delta writer).
 pub fn file_columns(table: &str) -> FileColumns<'static> {
     match table {
-        tables::SENSOR_READINGS => SENSOR_READINGS,
+        tables::SENSOR_READINGS => sensor_readings(),
         // LZ4 for points: zstd-1 took +0.5 s of a 20 M-point ingest for 3 % less space.
         tables::POINTS => FileColumns {
             dictionary: &POINTS_DICTIONARY,

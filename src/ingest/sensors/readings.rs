@@ -57,13 +57,6 @@ pub struct Values {
 
 const NS_PER_DAY: i64 = 86_400_000_000_000;
 
-/// How `sensor_readings` files are encoded: times, counters and flags as deltas (a channel's
-/// times step evenly, lines count up, flags are nearly all 0), values byte-stream split and
-/// LZ4. LZ4 rather than zstd: a day of readings is a file of its own, and the parquet crate
-/// makes a zstd compressor (and decompressor) per column chunk, which with the compression
-/// itself took a fifth of the ingest (measured on the 5 M-line benchmark log: 4.6 s with zstd,
-/// 3.7 s with LZ4; 8.2 against 11 bytes per reading).
-
 /// The rows of one channel in the current group.
 #[derive(Default)]
 struct ChannelRows {
