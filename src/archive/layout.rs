@@ -8,9 +8,9 @@ use parquet::basic::{Compression, Encoding};
 
 /// `sensor_readings`: one row group per channel and UTC day. Times and counters as deltas;
 /// values byte-stream split, raw values plain (split, the file's decimals compressed to
-/// twice the size: 6.4 against 2.7 bytes a reading); zstd level 3 for the three, which hold
-/// nearly all the bytes (the benchmark log's readings: 11.3 bytes each with LZ4, 5.6 with
-/// zstd), LZ4 for the small counters.
+/// twice the size: 6.4 against 2.7 bytes a reading); zstd level 1 for the three, which hold
+/// nearly all the bytes (the benchmark log's readings: 11.3 bytes each with LZ4, 6.0 with
+/// zstd-1, 5.6 with zstd-3, which took 7 % longer: 5.2 against 4.9 s), LZ4 for the counters.
 fn sensor_readings() -> FileColumns<'static> {
     FileColumns {
         dictionary: &[],
@@ -29,7 +29,7 @@ fn sensor_readings() -> FileColumns<'static> {
             ("date", Compression::LZ4_RAW),
         ],
         compression: Some(Compression::ZSTD(
-            parquet::basic::ZstdLevel::try_new(3).expect("level 3 is valid"),
+            parquet::basic::ZstdLevel::try_new(1).expect("level 1 is valid"),
         )),
     }
 }
