@@ -31,8 +31,8 @@ pub struct FileColumns<'a> {
     pub encodings: &'a [(&'a str, parquet::basic::Encoding)],
     /// Columns whose Arrow type in the file differs from the table's (e.g. a dictionary type).
     pub types: &'a [(&'a str, DataType)],
-    /// Columns with a codec of their own: UNCOMPRESSED where the encoding leaves little for a
-    /// compressor (deltas of even steps), zstd where it pays for its cost.
+    /// Columns with a codec of their own (e.g. LZ4 for the small counters of a file whose
+    /// values take zstd: it is cheaper per column chunk).
     pub codecs: &'a [(&'a str, parquet::basic::Compression)],
     /// The codec of the other columns, if not zstd level 1.
     pub compression: Option<parquet::basic::Compression>,
