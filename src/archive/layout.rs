@@ -93,6 +93,13 @@ pub fn file_columns(table: &str) -> FileColumns<'static> {
             compression: Some(Compression::LZ4_RAW),
             ..Default::default()
         },
+        // A night's buckets are a few hundred rows: a zstd compressor per column chunk cost
+        // more than it saved (the soak's night wrote its file in 1.1 ms, in 0.5 with LZ4),
+        // for bytes that do not matter.
+        tables::SENSOR_ROLLUPS => FileColumns {
+            compression: Some(Compression::LZ4_RAW),
+            ..Default::default()
+        },
         _ => FileColumns::default(),
     }
 }
