@@ -11,28 +11,25 @@ use parquet::basic::{Compression, Encoding};
 /// twice the size: 6.4 against 2.7 bytes a reading); zstd level 1 for the three, which hold
 /// nearly all the bytes (the benchmark log's readings: 11.3 bytes each with LZ4, 6.0 with
 /// zstd-1, 5.6 with zstd-3, which took 7 % longer: 5.2 against 4.9 s), LZ4 for the counters.
-fn sensor_readings() -> FileColumns<'static> {
-    FileColumns {
-        dictionary: &[],
-        encodings: &[
-            ("ts_ns", Encoding::DELTA_BINARY_PACKED),
-            ("quality", Encoding::DELTA_BINARY_PACKED),
-            ("seq", Encoding::DELTA_BINARY_PACKED),
-            ("source_line", Encoding::DELTA_BINARY_PACKED),
-            ("raw_value", Encoding::PLAIN),
-        ],
-        types: &[],
-        codecs: &[
-            ("seq", Compression::LZ4_RAW),
-            ("source_line", Compression::LZ4_RAW),
-            ("quality", Compression::LZ4_RAW),
-            ("date", Compression::LZ4_RAW),
-        ],
-        compression: Some(Compression::ZSTD(
-            parquet::basic::ZstdLevel::try_new(1).expect("level 1 is valid"),
-        )),
-    }
-}
+const SENSOR_READINGS: FileColumns<'static> = FileColumns {
+    dictionary: &[],
+    encodings: &[
+        ("ts_ns", Encoding::DELTA_BINARY_PACKED),
+        ("quality", Encoding::DELTA_BINARY_PACKED),
+        ("seq", Encoding::DELTA_BINARY_PACKED),
+        ("source_line", Encoding::DELTA_BINARY_PACKED),
+        ("raw_value", Encoding::PLAIN),
+    ],
+    types: &[],
+    codecs: &[
+        ("seq", Compression::LZ4_RAW),
+        ("source_line", Compression::LZ4_RAW),
+        ("quality", Compression::LZ4_RAW),
+        ("date", Compression::LZ4_RAW),
+    ],
+    // The writer's own codec for the rest: zstd level 1.
+    compression: None,
+};
 
 /// Rows per row group of a compacted `sensor_readings` file (about five days of a garden's
 /// four sensors each 30 s): a compaction merges a month, and a night's overlap check reads the
@@ -85,7 +82,7 @@ impl FileSink {
 /// The layout of `table`'s data files written directly (not through the Delta writer).
 pub fn file_columns(table: &str) -> FileColumns<'static> {
     match table {
-        tables::SENSOR_READINGS => sensor_readings(),
+        tables::SENSOR_READINGS => SENSOR_READINGS,
         // LZ4 for points: zstd-1 took +0.5 s of a 20 M-point ingest for 3 % less space.
         tables::POINTS => FileColumns {
             dictionary: &POINTS_DICTIONARY,
