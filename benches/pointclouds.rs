@@ -10,6 +10,10 @@
 //! - the e57 crate's own iteration over the same file in this process, the scans shared by as
 //!   many threads (raw values: the decode floor; and the simple iterator), and on one thread.
 //!
+//! - the bytes of the points table against LAZ of the same points (tests/tools/points_vs_laz.py:
+//!   laspy + lazrs at 0.1 mm, the archive's quantum), for the E57's points and for the growth
+//!   pair's later timestep (make_growth_pair.py, 2 M points, as LAS at 0.1 mm).
+//!
 //! Then a larger file (FLORARCH_BENCH_BIG_POINTS, default 100 M; 0 skips it) through florarch
 //! only, to show that peak RSS does not grow with the point count.
 //!
@@ -127,169 +131,73 @@ struct Ingest {
     peak_mib: f64,
     points: u64,
     archive_bytes: u64,
-    /// Coordinate storage alternatives measured on one data file of the run.
-    storage: Vec<Storage>,
+    /// The points table against LAZ of the same points (tests/tools/points_vs_laz.py).
+    laz: serde_json::Value,
 }
 
-/// One way to store x, y, z: bytes per point (LZ4, as the archive writes `points`) and the
-/// largest error, on the file's points and on the same points moved 1 km away.
-#[derive(Debug, serde::Serialize)]
-struct Storage {
-    name: &'static str,
-    bytes_per_point: f64,
-    max_error_m: f64,
-    max_error_1km_m: f64,
+/// The bytes of `archive`'s points against LAZ of the same points, in their order and (for a
+/// scanner grid) in the scanner's (tests/tools/points_vs_laz.py).
+fn against_laz(archive: &Path) -> serde_json::Value {
+    last_json(&must(
+        Command::new(python())
+            .arg(tools().join("points_vs_laz.py"))
+            .arg(archive.join("points")),
+    ))
 }
 
-fn storage_alternatives(file: &Path) -> Vec<Storage> {
-    use arrow::array::{Array, ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch};
-    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-    use parquet::basic::{Compression, Encoding};
-    use parquet::file::properties::WriterProperties;
-    use std::sync::Arc;
-    let reader = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(file).unwrap())
-        .unwrap()
-        .build()
-        .unwrap();
-    let mut xyz: [Vec<f64>; 3] = [vec![], vec![], vec![]];
-    for b in reader {
-        let b = b.unwrap();
-        for (i, c) in ["x", "y", "z"].iter().enumerate() {
-            let a = b
-                .column_by_name(c)
-                .unwrap()
-                .as_any()
-                .downcast_ref::<Float64Array>()
-                .unwrap();
-            xyz[i].extend(a.values().iter());
-        }
+/// The growth pair's later timestep (tests/tools/make_growth_pair.py, 2 M points, seed 0) as
+/// LAS at 0.1 mm, ingested: its points table against LAZ of the same points. The pair's
+/// points are in the order they were sampled (a random one); LAZ in the archive's curve order
+/// is reported beside it.
+fn growth_pair_against_laz(bin: &str, dir: &Path) -> serde_json::Value {
+    let pair = dir.join("pair");
+    std::fs::create_dir_all(&pair).unwrap();
+    let (t0, t1, las) = (
+        pair.join("t0.parquet"),
+        pair.join("t1.parquet"),
+        pair.join("t1.las"),
+    );
+    if !las.exists() {
+        must(
+            Command::new(python())
+                .arg(tools().join("make_growth_pair.py"))
+                .args([&t0, &t1])
+                .args(["--points", "2000000", "--seed", "0"]),
+        );
+        must(
+            Command::new(python())
+                .arg(tools().join("points_vs_laz.py"))
+                .arg("--to-las")
+                .args([&t1, &las]),
+        );
     }
-    let n = xyz[0].len();
-    let size = |cols: Vec<ArrayRef>, encoding: Option<Encoding>| -> f64 {
-        let batch = RecordBatch::try_from_iter(["x", "y", "z"].into_iter().zip(cols)).unwrap();
-        let mut props = WriterProperties::builder()
-            .set_compression(Compression::LZ4_RAW)
-            .set_dictionary_enabled(false);
-        if let Some(e) = encoding {
-            props = props.set_encoding(e);
-        }
-        let mut out = vec![];
-        let mut w =
-            parquet::arrow::ArrowWriter::try_new(&mut out, batch.schema(), Some(props.build()))
-                .unwrap();
-        w.write(&batch).unwrap();
-        w.close().unwrap();
-        out.len() as f64 / n as f64
-    };
-    let f64s = |shift: f64| -> Vec<ArrayRef> {
-        (0..3)
-            .map(|i| {
-                Arc::new(Float64Array::from_iter_values(
-                    xyz[i].iter().map(|v| v + if i == 0 { shift } else { 0.0 }),
-                )) as ArrayRef
-            })
-            .collect()
-    };
-    // f32 after subtracting an offset (the file's mean, as a per-scan offset would be).
-    let offset: Vec<f64> = (0..3)
-        .map(|i| xyz[i].iter().sum::<f64>() / n as f64)
-        .collect();
-    let f32_err = |shift: f64| -> f64 {
-        (0..3)
-            .flat_map(|i| {
-                let o = offset[i];
-                xyz[i].iter().map(move |v| {
-                    let v = v + if i == 0 { shift } else { 0.0 };
-                    ((((v - o) as f32) as f64 + o) - v).abs()
-                })
-            })
-            .fold(0.0, f64::max)
-    };
-    let f32s: Vec<ArrayRef> = (0..3)
-        .map(|i| {
-            Arc::new(Float32Array::from_iter_values(
-                xyz[i].iter().map(|v| (v - offset[i]) as f32),
-            )) as ArrayRef
-        })
-        .collect();
-    // Scaled integers at 0.1 mm (LAS style), offset as above.
-    const SCALE: f64 = 1e-4;
-    let i32_err = |shift: f64| -> f64 {
-        (0..3)
-            .flat_map(|i| {
-                let o = offset[i];
-                xyz[i].iter().map(move |v| {
-                    let v = v + if i == 0 { shift } else { 0.0 };
-                    ((((v - o) / SCALE).round() * SCALE + o) - v).abs()
-                })
-            })
-            .fold(0.0, f64::max)
-    };
-    let i32s: Vec<ArrayRef> = (0..3)
-        .map(|i| {
-            Arc::new(Int32Array::from_iter_values(
-                xyz[i]
-                    .iter()
-                    .map(|v| ((v - offset[i]) / SCALE).round() as i32),
-            )) as ArrayRef
-        })
-        .collect();
-    vec![
-        Storage {
-            name: "float64, byte-stream split (chosen)",
-            bytes_per_point: size(f64s(0.0), Some(Encoding::BYTE_STREAM_SPLIT)),
-            max_error_m: 0.0,
-            max_error_1km_m: 0.0,
-        },
-        Storage {
-            name: "float64, plain",
-            bytes_per_point: size(f64s(0.0), None),
-            max_error_m: 0.0,
-            max_error_1km_m: 0.0,
-        },
-        Storage {
-            name: "float32 after an offset, byte-stream split",
-            bytes_per_point: size(f32s, Some(Encoding::BYTE_STREAM_SPLIT)),
-            max_error_m: f32_err(0.0),
-            max_error_1km_m: f32_err(1000.0),
-        },
-        Storage {
-            name: "int32 at 0.1 mm after an offset, delta",
-            bytes_per_point: size(i32s.clone(), Some(Encoding::DELTA_BINARY_PACKED)),
-            max_error_m: i32_err(0.0),
-            max_error_1km_m: i32_err(1000.0),
-        },
-        Storage {
-            name: "int32 at 0.1 mm after an offset, plain",
-            bytes_per_point: size(i32s, None),
-            max_error_m: i32_err(0.0),
-            max_error_1km_m: i32_err(1000.0),
-        },
-    ]
-}
-
-/// The largest data file of a table folder.
-fn largest_parquet(dir: &Path) -> Option<PathBuf> {
-    let mut best: Option<(u64, PathBuf)> = None;
-    for e in std::fs::read_dir(dir).ok()?.flatten() {
-        let p = e.path();
-        let cand = if p.is_dir() {
-            largest_parquet(&p).map(|f| (std::fs::metadata(&f).unwrap().len(), f))
-        } else if p.extension().is_some_and(|x| x == "parquet") {
-            Some((e.metadata().unwrap().len(), p))
-        } else {
-            None
-        };
-        if let Some(c) = cand {
-            if best.as_ref().is_none_or(|b| c.0 > b.0) {
-                best = Some(c);
-            }
-        }
+    let laz = pair.join("t1.laz");
+    if !laz.exists() {
+        // The source as a lab would keep it: the same LAS, compressed (laspy + lazrs).
+        must(Command::new(python()).arg("-c").arg(format!(
+            "import laspy; laspy.read({:?}).write({:?})",
+            las.display().to_string(),
+            laz.display().to_string()
+        )));
     }
-    best.map(|b| b.1)
+    let archive = pair.join("archive");
+    let _ = std::fs::remove_dir_all(&archive);
+    must(Command::new(bin).arg("--archive").arg(&archive).arg("init"));
+    must(
+        Command::new(bin)
+            .arg("--archive")
+            .arg(&archive)
+            .args(["ingest", "las", "--site", "pair", "--timestep", "1"])
+            .arg(&las),
+    );
+    let mut r = against_laz(&archive);
+    let source_laz = std::fs::metadata(&laz).unwrap().len() as f64;
+    r["source_laz_b_per_point"] = serde_json::json!(source_laz / r["points"].as_f64().unwrap());
+    let _ = std::fs::remove_dir_all(&archive);
+    r
 }
 
-fn ingest(bin: &str, dir: &Path, file: &Path, measure_storage: bool) -> Ingest {
+fn ingest(bin: &str, dir: &Path, file: &Path, measure_bytes: bool) -> Ingest {
     let archive = dir.join("archive");
     let _ = std::fs::remove_dir_all(&archive);
     let o = Command::new(bin)
@@ -322,12 +230,10 @@ fn ingest(bin: &str, dir: &Path, file: &Path, measure_storage: bool) -> Ingest {
         .as_u64()
         .unwrap();
     let archive_bytes = walk_bytes(&archive.join("points"));
-    let storage = if measure_storage {
-        largest_parquet(&archive.join("points"))
-            .map(|f| storage_alternatives(&f))
-            .unwrap_or_default()
+    let laz = if measure_bytes {
+        against_laz(&archive)
     } else {
-        vec![]
+        serde_json::Value::Null
     };
     let _ = std::fs::remove_dir_all(&archive);
     Ingest {
@@ -335,7 +241,7 @@ fn ingest(bin: &str, dir: &Path, file: &Path, measure_storage: bool) -> Ingest {
         peak_mib,
         points,
         archive_bytes,
-        storage,
+        laz,
     }
 }
 
@@ -490,13 +396,27 @@ fn main() {
         e57_bytes as f64 / points as f64,
         e57_bytes as f64 / valid as f64
     );
-    println!("  coordinate storage, measured on one data file of the run:");
-    for st in &ours.storage {
-        println!(
-            "    {:<44} {:>6.2} bytes/point  max error {:.1e} m, 1 km away {:.1e} m",
-            st.name, st.bytes_per_point, st.max_error_m, st.max_error_1km_m
-        );
-    }
+    let pair = growth_pair_against_laz(bin, &dir);
+    let b = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let e57_laz = b(&ours.laz["laz"], "laz (scanner order)");
+    let e57_laz_f32 = b(&ours.laz["laz"], "laz_float_intensity (scanner order)");
+    let e57_ours = b(&ours.laz, "florarch_b_per_point");
+    println!(
+        "  points table {e57_ours:.2} B/point; LAZ of the same points at 0.1 mm in the scanner's \
+         order {e57_laz:.2} (16-bit intensity), {e57_laz_f32:.2} (float intensity kept), in the \
+         archive's order {:.2} / {:.2}",
+        b(&ours.laz["laz"], "laz"),
+        b(&ours.laz["laz"], "laz_float_intensity")
+    );
+    let (pair_ours, pair_laz) = (
+        b(&pair, "florarch_b_per_point"),
+        b(&pair, "source_laz_b_per_point"),
+    );
+    println!(
+        "  growth pair (2 M points, LAS at 0.1 mm): points table {pair_ours:.2} B/point, \
+         its LAZ {pair_laz:.2}, LAZ in the archive's order {:.2}",
+        b(&pair["laz"], "laz")
+    );
     let mut big_run = serde_json::Value::Null;
     if big > 0 {
         let big_file = make_e57(&py, &tools, &dir, big);
@@ -524,7 +444,7 @@ fn main() {
             "throughput_vs_peer": peer_par_s / ours.seconds,
             "throughput_vs_peer_one_process": peer_s / ours.seconds,
             "throughput_vs_decode_floor": raw_s / ours.seconds,
-            "big": big_run, "storage": ours.storage,
+            "big": big_run, "laz": ours.laz, "growth_pair_laz": pair,
         })
     );
     let with = |m: f64, (lo, hi): (f64, f64)| (m, lo, hi);
@@ -540,6 +460,29 @@ fn main() {
         goal: Some("florarch ≥ 2× the peer's throughput"),
         met: Some(peer_par_s / ours.seconds >= 2.0),
         extra: serde_json::json!({"records": points, "rounds": rounds, "peak_rss_mib": ours.peak_mib}),
+    }
+    .record();
+    let bytes = |m: f64| fig((m, m, m), "B/point");
+    BenchResult {
+        bench: "pointclouds",
+        measure: "points table bytes of the E57 bench's points, against LAZ of the same points (0.1 mm, scanner order, float intensity kept)",
+        florarch: bytes(e57_ours),
+        peer: Some(("LAZ (laspy + lazrs), float32 intensity as an extra dimension", bytes(e57_laz_f32))),
+        ratio: Some(e57_ours / e57_laz_f32),
+        goal: Some("≤ 1.0× LAZ"),
+        met: Some(e57_ours <= e57_laz_f32),
+        extra: serde_json::json!({"records": points, "laz": ours.laz}),
+    }
+    .record();
+    BenchResult {
+        bench: "pointclouds",
+        measure: "points table bytes of the growth pair's 2 M points (LAS at 0.1 mm), against the same LAS as LAZ",
+        florarch: bytes(pair_ours),
+        peer: Some(("LAZ (laspy + lazrs) of the source LAS", bytes(pair_laz))),
+        ratio: Some(pair_ours / pair_laz),
+        goal: Some("≤ 1.0× LAZ"),
+        met: Some(pair_ours <= pair_laz),
+        extra: pair.clone(),
     }
     .record();
     BenchResult {

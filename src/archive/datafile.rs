@@ -36,6 +36,9 @@ pub struct FileColumns<'a> {
     pub codecs: &'a [(&'a str, parquet::basic::Compression)],
     /// The codec of the other columns, if not zstd level 1.
     pub compression: Option<parquet::basic::Compression>,
+    /// Statistics per column chunk only, no page index (for row groups of about one page
+    /// each, where the page index repeats the chunk's statistics).
+    pub chunk_statistics_only: bool,
 }
 
 /// A column chunk encoded by one of the writer's threads.
@@ -184,6 +187,10 @@ impl FileLayout {
                         parquet::basic::ZstdLevel::try_new(1).expect("level 1 is valid"),
                     )),
             );
+        if columns.chunk_statistics_only {
+            props =
+                props.set_statistics_enabled(parquet::file::properties::EnabledStatistics::Chunk);
+        }
         for f in file_schema.fields() {
             let c = parquet::schema::types::ColumnPath::from(f.name().as_str());
             if let Some((_, codec)) = columns.codecs.iter().find(|(n, _)| n == f.name()) {

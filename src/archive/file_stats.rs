@@ -26,6 +26,17 @@ pub(super) fn stats_json(
             schema.column(c).logical_type_ref(),
             Some(parquet::basic::LogicalType::Date)
         );
+        // Delta writes a decimal's statistics as its number (metres for coordinates).
+        let scale = match schema.column(c).logical_type_ref() {
+            Some(parquet::basic::LogicalType::Decimal(d)) => Some(d.scale),
+            _ => None,
+        };
+        let decimal = |v: i64| {
+            json!(crate::schema::metres::decimal_value(
+                v as i128,
+                scale.unwrap_or_default()
+            ))
+        };
         let (mut lo, mut hi, mut null_count, mut complete) =
             (None::<Value>, None::<Value>, 0u64, true);
         for rg in row_groups {
@@ -43,6 +54,10 @@ pub(super) fn stats_json(
                 Statistics::Int32(s) => {
                     (s.min_opt().map(|v| json!(v)), s.max_opt().map(|v| json!(v)))
                 }
+                Statistics::Int64(s) if scale.is_some() => (
+                    s.min_opt().map(|&v| decimal(v)),
+                    s.max_opt().map(|&v| decimal(v)),
+                ),
                 Statistics::Int64(s) => {
                     (s.min_opt().map(|v| json!(v)), s.max_opt().map(|v| json!(v)))
                 }

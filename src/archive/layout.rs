@@ -29,6 +29,7 @@ const SENSOR_READINGS: FileColumns<'static> = FileColumns {
     ],
     // The writer's own codec for the rest: zstd level 1.
     compression: None,
+    chunk_statistics_only: false,
 };
 
 /// Rows per row group of a compacted `sensor_readings` file (about five days of a garden's
@@ -50,6 +51,15 @@ pub fn compaction_group_rows(table: &str) -> usize {
 /// index and colours were dictionaries too: 1 % smaller, but the writer hashes every value, 8 %
 /// of the merge phase.)
 const POINTS_DICTIONARY: [&str; 3] = ["return_number", "return_count", "classification"];
+
+/// `points` coordinates are decimals whose neighbours along the curve differ by a few
+/// hundred units: delta-packed they take about a byte each (on the growth pair 0.9 B per
+/// coordinate, against 6.2 for byte-split f64 and 1.05 for byte-split integers).
+const POINTS_ENCODINGS: [(&str, Encoding); 3] = [
+    ("x", Encoding::DELTA_BINARY_PACKED),
+    ("y", Encoding::DELTA_BINARY_PACKED),
+    ("z", Encoding::DELTA_BINARY_PACKED),
+];
 
 /// Where readers that order their own rows (point clouds in curve order) write data files:
 /// the archive's table folders, each file laid out as [`file_columns`] says. The files join
@@ -86,6 +96,10 @@ pub fn file_columns(table: &str) -> FileColumns<'static> {
         // LZ4 for points: zstd-1 took +0.5 s of a 20 M-point ingest for 3 % less space.
         tables::POINTS => FileColumns {
             dictionary: &POINTS_DICTIONARY,
+            encodings: &POINTS_ENCODINGS,
+            // A group of 16 Ki rows is one page a column: its page index only repeated its
+            // statistics (0.1 bytes a point of footer).
+            chunk_statistics_only: true,
             types: points_types(),
             compression: Some(Compression::LZ4_RAW),
             ..Default::default()

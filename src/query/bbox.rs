@@ -5,7 +5,6 @@
 use super::QueryError;
 use crate::archive::snapshot::TableFiles;
 use parquet::file::reader::{FileReader, SerializedFileReader};
-use parquet::file::statistics::Statistics;
 use serde::Serialize;
 
 /// An axis-aligned box in world coordinates (m), bounds included.
@@ -165,12 +164,9 @@ pub fn row_groups_within(
         .filter(|&g| {
             let rg = meta.row_group(g);
             axes.iter().enumerate().all(|(i, col)| {
-                match col.and_then(|c| rg.column(c).statistics()) {
-                    Some(Statistics::Double(s)) => match (s.min_opt(), s.max_opt()) {
-                        (Some(lo), Some(hi)) => *hi >= b.min[i] && *lo <= b.max[i],
-                        _ => true,
-                    },
-                    _ => true,
+                match col.and_then(|c| crate::schema::metres::chunk_range(rg.column(c))) {
+                    Some((lo, hi)) => hi >= b.min[i] && lo <= b.max[i],
+                    None => true,
                 }
             })
         })

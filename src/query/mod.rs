@@ -146,6 +146,7 @@ fn polars_type(t: &arrow::datatypes::DataType) -> Option<DataType> {
         A::Float64 => DataType::Float64,
         A::Date32 => DataType::Date,
         A::Binary | A::LargeBinary | A::BinaryView => DataType::Binary,
+        A::Decimal128(p, s) if *s >= 0 => DataType::Decimal(*p as usize, *s as usize),
         // The schema types (src/schema) map to the types above only.
         _ => return None,
     })
@@ -204,7 +205,16 @@ pub fn lazy_table(plan: &ScanPlan) -> Result<LazyFrame, QueryError> {
         .map(|p| PlRefPath::new(p.to_string_lossy().as_ref()))
         .collect();
     let lf = LazyFrame::scan_parquet_files(paths.into_iter().collect(), args).map_err(scan_err)?;
-    let order: Vec<Expr> = plan.columns.iter().map(|(n, _)| col(n.as_str())).collect();
+    // Coordinates are decimals in the files (every engine reads metres); queries here see
+    // them as the metres they are, in f64, as they did before schema version 3.
+    let order: Vec<Expr> = plan
+        .columns
+        .iter()
+        .map(|(n, t)| match t {
+            arrow::datatypes::DataType::Decimal128(..) => col(n.as_str()).cast(DataType::Float64),
+            _ => col(n.as_str()),
+        })
+        .collect();
     Ok(lf.select(order))
 }
 

@@ -6,6 +6,7 @@
 //! [`TableSchema::added_columns_since`]); anything else needs a migration of its own.
 
 mod check;
+pub mod metres;
 pub mod tables;
 
 pub use check::check_batch;
@@ -45,6 +46,10 @@ pub enum ColumnType {
     /// Calendar date (Arrow Date32, Delta date).
     Date,
     Binary,
+    /// A length in metres to 0.1 mm, as every engine reads it: Parquet DECIMAL(18,4) on
+    /// INT64 (Arrow Decimal128(18, 4), Delta decimal(18,4)); see [`metres`].
+    #[serde(rename = "decimal(18,4)")]
+    Decimal18x4,
 }
 
 impl ColumnType {
@@ -60,6 +65,7 @@ impl ColumnType {
             ColumnType::Float64 => DataType::Float64,
             ColumnType::Date => DataType::Date32,
             ColumnType::Binary => DataType::Binary,
+            ColumnType::Decimal18x4 => DataType::Decimal128(metres::PRECISION, metres::SCALE),
         }
     }
 
@@ -75,6 +81,7 @@ impl ColumnType {
             ColumnType::Float64 => "float64",
             ColumnType::Date => "date",
             ColumnType::Binary => "binary",
+            ColumnType::Decimal18x4 => "decimal(18,4)",
         }
     }
 }
@@ -151,7 +158,10 @@ impl TableSchema {
             if col.nullable
                 || matches!(
                     col.ty,
-                    ColumnType::Binary | ColumnType::Float32 | ColumnType::Float64
+                    ColumnType::Binary
+                        | ColumnType::Float32
+                        | ColumnType::Float64
+                        | ColumnType::Decimal18x4
                 )
             {
                 return Err(invalid(format!(
@@ -182,14 +192,29 @@ impl TableSchema {
         Arc::new(Schema::new(fields))
     }
 
+    /// Columns of `older` whose type `self` changed in a way florarch migrates by rewriting
+    /// the table's files (float64 metres to decimal(18,4): `points` version 3).
+    pub fn migrated_columns_since(&self, older: &[(String, DataType)]) -> Vec<String> {
+        older
+            .iter()
+            .filter(|(name, ty)| {
+                self.column(name)
+                    .is_some_and(|c| c.ty == ColumnType::Decimal18x4 && *ty == DataType::Float64)
+            })
+            .map(|(name, _)| name.clone())
+            .collect()
+    }
+
     /// Columns of `self` missing from `older`, if the change from `older` to `self` only adds
     /// nullable columns; an error naming the first column that changed otherwise.
     pub fn added_columns_since(
         &self,
         older_names: &[(String, DataType)],
     ) -> Result<Vec<ColumnSpec>, SchemaError> {
+        let migrated = self.migrated_columns_since(older_names);
         for (name, ty) in older_names {
             match self.column(name) {
+                Some(_) if migrated.contains(name) => {}
                 None => {
                     return Err(self.mismatch(name, "column was removed: needs a migration".into()))
                 }

@@ -17,6 +17,7 @@ mod braid;
 mod bucket;
 mod bucket_truth;
 mod concurrency;
+mod coordinates;
 mod crash;
 mod crash_matrix;
 mod damage;

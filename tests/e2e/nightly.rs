@@ -132,9 +132,17 @@ fn one_pipeline_over_every_reader_matches_the_truth_and_runs_again_as_a_no_op() 
                 let want = want.as_f64().unwrap();
                 assert!((got - want).abs() <= tol, "timestep {k}: {got} vs {want}");
             };
-            near(f[2 + 2 * i], &step["world_min"][i], 1e-9);
-            near(f[3 + 2 * i], &step["world_max"][i], 1e-9);
-            near(f[8 + i], &step["world_sum"][i], 1e-6);
+            // Stored to the nearest 0.1 mm: each point at most half of it from the truth.
+            let half =
+                |m: &serde_json::Value| florarch::schema::metres::max_error_m(m.as_f64().unwrap());
+            let (lo, hi) = (&step["world_min"][i], &step["world_max"][i]);
+            near(f[2 + 2 * i], lo, half(lo));
+            near(f[3 + 2 * i], hi, half(hi));
+            near(
+                f[8 + i],
+                &step["world_sum"][i],
+                half(hi).max(half(lo)) * f[1],
+            );
         }
     }
     let scans = query_csv(

@@ -110,6 +110,27 @@ pub(super) fn box_pruning(
     v["pruning"].clone()
 }
 
+/// `reference` with its x, y, z as the archive stores them (the nearest 0.1 mm); panics if
+/// that moves a coordinate by more than the stated bound (half the quantum).
+pub(super) fn at_quantum(mut reference: DataFrame) -> DataFrame {
+    use florarch::schema::metres;
+    for c in ["x", "y", "z"] {
+        let v = f64s(&reference, c);
+        let q: Vec<f64> = v
+            .iter()
+            .map(|&m| metres::of_units(metres::units(m).unwrap()))
+            .collect();
+        for (a, b) in v.iter().zip(&q) {
+            assert!(
+                (a - b).abs() <= metres::max_error_m(*a),
+                "{c}: {a} stored as {b}"
+            );
+        }
+        reference.replace(c, Column::new(c.into(), q)).unwrap();
+    }
+    reference
+}
+
 pub(super) fn f64s(df: &DataFrame, c: &str) -> Vec<f64> {
     df.column(c)
         .unwrap()
@@ -407,11 +428,11 @@ fn compare_points(archive: &Path, file: &Path, reference: &Path, columns: &[&str
             sha(file)
         ),
     ));
-    let theirs = sort(
+    let theirs = sort(at_quantum(
         ParquetReader::new(std::fs::File::open(reference).unwrap())
             .finish()
             .unwrap(),
-    );
+    ));
     assert_eq!(ours.height(), theirs.height(), "{}", file.display());
     for c in ["x", "y", "z"] {
         let (a, b) = (f64s(&ours, c), f64s(&theirs, c));
@@ -506,9 +527,11 @@ fn las_files_match_laspy() {
             s["format"].as_str().unwrap().ends_with(version),
             "{s} vs laspy {meta}"
         );
-        let theirs = ParquetReader::new(std::fs::File::open(&out).unwrap())
-            .finish()
-            .unwrap();
+        let theirs = at_quantum(
+            ParquetReader::new(std::fs::File::open(&out).unwrap())
+                .finish()
+                .unwrap(),
+        );
         let mut cols = vec![
             "x",
             "y",

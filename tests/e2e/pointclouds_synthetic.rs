@@ -9,15 +9,15 @@ use crate::pointclouds::{
 use polars::prelude::*;
 use std::path::Path;
 
-/// sha256 of rint(world * 1e6) as little-endian int64, rows [x, y, z], in the file's order
-/// (make_big_e57.py writes scans in order, each column by column).
+/// sha256 of rint(world * 1e4) (the archive's 0.1 mm) as little-endian int64, rows [x, y, z],
+/// in the file's order (make_big_e57.py writes scans in order, each column by column).
 fn truth_hash(df: &DataFrame) -> String {
     use sha2::{Digest, Sha256};
     let (x, y, z) = (f64s(df, "x"), f64s(df, "y"), f64s(df, "z"));
     let mut h = Sha256::new();
     for i in 0..x.len() {
         for v in [x[i], y[i], z[i]] {
-            h.update(((v * 1e6).round_ties_even() as i64).to_le_bytes());
+            h.update(((v * 1e4).round_ties_even() as i64).to_le_bytes());
         }
     }
     hex::encode(h.finalize())
@@ -50,7 +50,7 @@ fn synthetic_e57_matches_its_truth_and_boxes_prune_row_groups() {
         );
         assert_eq!(
             truth_hash(&df),
-            truth["sha256_world_um"].as_str().unwrap(),
+            truth["sha256_world_q4"].as_str().unwrap(),
             "{}",
             f.display()
         );

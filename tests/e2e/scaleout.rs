@@ -57,8 +57,8 @@ fn archive_with_history(dir: &Path) -> std::path::PathBuf {
 
 const MEANS: &str = "SELECT device_id, sensor_id, date, avg(value) AS m FROM sensor_readings \
                      GROUP BY device_id, sensor_id, date ORDER BY device_id, sensor_id, date";
-const COUNTS: &str = "SELECT site, timestep, count(*) AS n FROM points \
-                      GROUP BY site, timestep ORDER BY site, timestep";
+const COUNTS: &str = "SELECT site, timestep, count(*) AS n, min(z) AS lo, max(z) AS hi \
+                      FROM points GROUP BY site, timestep ORDER BY site, timestep";
 
 fn query_json(a: &Path, sql: &str, as_of: &str) -> Vec<Value> {
     let out = ok(a, &["query", sql, "--as-of", as_of, "--format", "json"], 0);
@@ -117,11 +117,11 @@ fn dask_and_spark_read_a_pinned_version_through_the_manifest_as_florarch_does() 
         let got_counts = got["point_counts"].as_array().unwrap();
         let want_counts: Vec<Value> = counts
             .iter()
-            .map(|r| serde_json::json!([r["site"], r["timestep"], r["n"]]))
+            .map(|r| serde_json::json!([r["site"], r["timestep"], r["n"], r["lo"], r["hi"]]))
             .collect();
         assert_eq!(
             got_counts, &want_counts,
-            "{engine}: points per site and timestep"
+            "{engine}: points per site and timestep, and their z range in metres (decimals)"
         );
         let got_means = got["daily_means"].as_array().unwrap();
         assert_eq!(got_means.len(), means.len(), "{engine}: {got_means:?}");

@@ -59,8 +59,14 @@ def duckdb_con(force_fallback):
 def summary(tab, content):
     s = dict(rows=tab.num_rows, columns=list(tab.column_names))
     if content:
-        s["stats"] = {c: (tab[c].null_count, pc.sum(tab[c]).as_py() if pa.types.is_integer(tab[c].type)
-                          or pa.types.is_floating(tab[c].type) else None) for c in tab.column_names}
+        def total(col):
+            if pa.types.is_integer(col.type) or pa.types.is_floating(col.type):
+                return pc.sum(col).as_py()
+            if pa.types.is_decimal(col.type):  # metres as decimal(18,4): compared as floats
+                v = pc.sum(col).as_py()
+                return None if v is None else float(v)
+            return None
+        s["stats"] = {c: (tab[c].null_count, total(tab[c])) for c in tab.column_names}
     return s
 
 

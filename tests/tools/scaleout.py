@@ -9,10 +9,11 @@ removed by compaction, are there too), adds each file's partition values as colu
 computes two results at that version:
 
 - the mean reading per device, sensor and day (sensor_readings; nulls skipped, as SQL AVG);
-- the number of points per site and timestep (points).
+- the number of points per site and timestep, and their lowest and highest z in metres
+  (points; the coordinates are decimal(18,4), which both engines read as metres).
 
 Prints one JSON object: {"engine", "archive_version", "daily_means": [[device, sensor, day,
-mean], ...], "point_counts": [[site, timestep, n], ...]}, rows sorted.
+mean], ...], "point_counts": [[site, timestep, n, z_min_m, z_max_m], ...]}, rows sorted.
 
 Dask runs on a LocalCluster of 2 worker processes (one thread each); Spark runs local[2].
 """
@@ -31,6 +32,7 @@ TYPES = {
     "Float64": ("float64", "double"),
     "Utf8": ("string", "string"),
     "Date32": ("date32", "date"),
+    "Decimal128(18, 4)": ("decimal128(18, 4)", "decimal(18,4)"),
 }
 
 
@@ -57,7 +59,7 @@ def rows_sorted(daily, counts):
     daily = sorted(
         [d, s, day, None if m is None or m != m else float(m)] for d, s, day, m in daily
     )
-    counts = sorted([site, int(ts), int(n)] for site, ts, n in counts)
+    counts = sorted([site, int(ts), int(n), float(lo), float(hi)] for site, ts, n, lo, hi in counts)
     return daily, counts
 
 
@@ -78,6 +80,10 @@ def run_dask(manifest):
                 arr = pa.array([parts[c]] * tab.num_rows, pa.string())
                 tab = tab.append_column(c, arr.cast(TYPES[types[c]][0]))
         # Days as datetime64, not Python dates: Dask would turn an object column into strings.
+        # Metres as floats: pandas would hold decimals as Python objects.
+        for i, f in enumerate(tab.schema):
+            if pa.types.is_decimal(f.type):
+                tab = tab.set_column(i, f.name, tab.column(i).cast(pa.float64()))
         return tab.select(wanted).to_pandas(date_as_object=False)
 
     def frame(name, wanted):
@@ -92,10 +98,12 @@ def run_dask(manifest):
     ):
         r = frame("sensor_readings", ["device_id", "sensor_id", "date", "value"])
         means = r.groupby(["device_id", "sensor_id", "date"])["value"].mean().compute()
-        p = frame("points", ["site", "timestep"])
-        counts = p.groupby(["site", "timestep"]).size().compute()
+        p = frame("points", ["site", "timestep", "z"])
+        counts = p.groupby(["site", "timestep"])["z"].agg(["count", "min", "max"]).compute()
     daily = [(d, s, day.date().isoformat(), m) for (d, s, day), m in means.items()]
-    return rows_sorted(daily, [(site, ts, n) for (site, ts), n in counts.items()])
+    return rows_sorted(
+        daily, [(site, ts, r["count"], r["min"], r["max"]) for (site, ts), r in counts.iterrows()]
+    )
 
 
 def run_spark(manifest):
@@ -138,9 +146,10 @@ def run_spark(manifest):
             (x.device_id, x.sensor_id, x.date.isoformat(), x.m) for x in means.collect()
         ]
         p = frame("points")
-        counts = [
-            (x.site, x.timestep, x["count"]) for x in p.groupBy("site", "timestep").count().collect()
-        ]
+        z = p.groupBy("site", "timestep").agg(
+            F.count("*").alias("n"), F.min("z").alias("lo"), F.max("z").alias("hi")
+        )
+        counts = [(x.site, x.timestep, x.n, x.lo, x.hi) for x in z.collect()]
     finally:
         spark.stop()
     return rows_sorted(daily, counts)

@@ -19,6 +19,7 @@ mod write;
 
 pub use block::{Attributes, DeclaredRange};
 pub(crate) use write::write_sorted;
+pub use write::{points_group_rows, POINTS_GROUP_ROWS};
 
 use std::path::{Path, PathBuf};
 

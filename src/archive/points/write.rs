@@ -18,7 +18,7 @@ pub const POINTS_GROUP_ROWS: usize = 1 << 14;
 const FILE_ROWS: u64 = 1 << 20;
 
 /// Rows per row group: [`POINTS_GROUP_ROWS`], or `FLORARCH_ROW_GROUP_ROWS` when set.
-fn points_group_rows() -> usize {
+pub fn points_group_rows() -> usize {
     if std::env::var_os("FLORARCH_ROW_GROUP_ROWS").is_some() {
         crate::archive::row_group_rows()
     } else {

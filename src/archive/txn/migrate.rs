@@ -1,10 +1,12 @@
-//! A table whose Delta partition columns are not its schema's (a schema version that changed
-//! them: `sensor_readings` 3 partitions by month, not day) is rewritten by the next writer in
-//! the same archive commit: its rows, file by file, into the new layout. Earlier archive
-//! versions keep reading the old files (nothing is deleted); a writer killed half-way leaves
-//! table versions ahead of the head's pin, which the next writer restores as any other.
+//! A table whose files no longer fit its schema is rewritten by the next writer in the same
+//! archive commit, its rows file by file into the new form: a schema version that changed
+//! its partition columns (`sensor_readings` 3 partitions by month, not day) or stores a
+//! column in a new type (`points` 3 stores coordinates as decimals, not float64). Earlier
+//! archive versions keep reading the old files (nothing is deleted); a writer killed half-way
+//! leaves table versions ahead of the head's pin, which the next writer restores as any other.
 
 use super::*;
+use crate::archive::datafile::WrittenFile;
 use arrow::array::{Array, ArrayRef};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use std::collections::HashMap;
@@ -13,14 +15,24 @@ use std::sync::Arc;
 /// Rows read from an old file at a time (bounded memory; the stage flushes on its own).
 const BATCH_ROWS: usize = 64 * 1024;
 
+/// Why a table's files are rewritten.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Rewrite {
+    /// The schema partitions the table by other columns.
+    Partitions,
+    /// The schema stores these columns in a new type.
+    Types(Vec<String>),
+}
+
 impl<'a> Txn<'a> {
-    /// Rewrites `table` (loaded at its latest version) into `schema`'s partitioning: a Delta
-    /// version that gives it the schema's columns and partitions and no files, then the old
-    /// rows as this commit's files. Returns the table, and what was done for the log entry.
-    pub(super) async fn repartition(
+    /// Rewrites `table` (loaded at its latest version) into `schema`'s form: a Delta version
+    /// that gives it the schema's columns and partitions and no files, then the old rows as
+    /// this commit's files. Returns the table, and what was done for the log entry.
+    pub(super) async fn rewrite(
         &mut self,
         table: DeltaTable,
         schema: &crate::schema::TableSchema,
+        why: Rewrite,
     ) -> Result<(DeltaTable, String)> {
         let name = schema.name.clone();
         let before = delta::partition_columns(&name, &table)?;
@@ -39,14 +51,17 @@ impl<'a> Txn<'a> {
             derive_constants(&name, &mut constants);
             let path = dir.join(rel);
             crate::archive::remote::fetch_one(&path)?;
-            let file = std::fs::File::open(&path).map_err(|e| ArchiveError::io(&path, e))?;
-            let reader = ParquetRecordBatchReaderBuilder::try_new(file)
-                .and_then(|b| b.with_batch_size(BATCH_ROWS).build())
-                .map_err(|e| unreadable(&path, e))?;
-            for batch in reader {
-                let batch = batch.map_err(|e| unreadable(&path, e))?;
+            if name == tables::POINTS {
+                // Points keep their own layout: the rows in their curve order, row groups
+                // of `points_group_rows`, coordinates delta-packed.
+                let file = rewrite_points_file(self.archive, schema, &path, &constants)?;
+                rows += file.rows;
+                self.add_file(&mut stage, &name, file);
+                continue;
+            }
+            for batch in old_rows(&path, BATCH_ROWS)? {
                 let batch =
-                    conform(&batch, &constants, schema).map_err(|e| unreadable(&path, e))?;
+                    conform(&batch?, &constants, schema).map_err(|e| unreadable(&path, e))?;
                 rows += batch.num_rows() as u64;
                 self.write(&mut stage, &name, batch).await?;
             }
@@ -56,21 +71,100 @@ impl<'a> Txn<'a> {
             let (adds, _) = w.finish(&t).await?;
             self.pending.entry(t).or_default().extend(adds);
         }
+        for (t, files) in stage.files {
+            for f in files {
+                let add = self.known_file(&t, f);
+                self.pending.entry(t.clone()).or_default().push(add);
+            }
+        }
         let table = self.tables.remove(&name).expect("inserted above");
+        let what = match &why {
+            Rewrite::Partitions => format!(
+                "partitions it by {} (was {})",
+                schema.partition_by.join(", "),
+                if before.is_empty() {
+                    "none".to_string()
+                } else {
+                    before.join(", ")
+                },
+            ),
+            Rewrite::Types(columns) => format!(
+                "stores {} as {} (was float64)",
+                columns.join(", "),
+                crate::schema::ColumnType::Decimal18x4.name()
+            ),
+        };
         let message = format!(
-            "table {name}: schema version {} partitions it by {} (was {}): {rows} rows of {} files rewritten; earlier archive versions read the old files",
+            "table {name}: schema version {} {what}: {rows} rows of {} files rewritten; earlier archive versions read the old files",
             schema.version,
-            schema.partition_by.join(", "),
-            if before.is_empty() { "none".to_string() } else { before.join(", ") },
             old.len()
         );
         Ok((table, message))
     }
 }
 
+/// The batches of an old data file, `rows` at a time.
+fn old_rows(
+    path: &std::path::Path,
+    rows: usize,
+) -> Result<impl Iterator<Item = Result<RecordBatch>> + '_> {
+    let file = std::fs::File::open(path).map_err(|e| ArchiveError::io(path, e))?;
+    let reader = ParquetRecordBatchReaderBuilder::try_new(file)
+        .and_then(|b| b.with_batch_size(rows).build())
+        .map_err(|e| unreadable(path, e))?;
+    Ok(reader.map(move |b| b.map_err(|e| unreadable(path, e))))
+}
+
+/// One old `points` file as a new one in the same partition, row group by row group.
+fn rewrite_points_file(
+    archive: &Archive,
+    schema: &crate::schema::TableSchema,
+    path: &std::path::Path,
+    constants: &HashMap<String, String>,
+) -> Result<WrittenFile> {
+    let partition: Vec<(String, String)> = schema
+        .partition_by
+        .iter()
+        .filter_map(|p| Some((p.clone(), constants.get(p)?.clone())))
+        .collect();
+    let sink = crate::archive::layout::FileSink::new(archive.root().to_path_buf());
+    let mut w = sink.create(schema, &partition)?;
+    let mut sha = None;
+    for batch in old_rows(path, crate::archive::points::points_group_rows())? {
+        let batch = conform(&batch?, constants, schema).map_err(|e| unreadable(path, e))?;
+        if sha.is_none() {
+            use arrow::array::AsArray;
+            let s = batch
+                .column_by_name("source_sha256")
+                .and_then(|c| c.as_string_opt::<i32>())
+                .filter(|c| !c.is_empty() && c.is_valid(0))
+                .map(|c| c.value(0).to_string())
+                .ok_or_else(|| unreadable(path, "no source_sha256"))?;
+            w.set_constant("source_sha256", &s)?;
+            sha = Some(s);
+        }
+        let file_schema = w.schema().clone();
+        let n = batch.num_rows();
+        let columns = file_schema
+            .fields()
+            .iter()
+            .map(|f| match batch.column_by_name(f.name()) {
+                Some(c) if c.data_type() == f.data_type() => c.clone(),
+                // The constant column (a dictionary in the file), written from its value.
+                _ => crate::archive::datafile::constant_string(sha.as_deref().unwrap_or(""), n),
+            })
+            .collect();
+        let batch = RecordBatch::try_new(file_schema, columns).map_err(|e| unreadable(path, e))?;
+        w.begin_group(crate::util::cores())?;
+        w.write(&batch)?;
+        w.end_group()?;
+    }
+    w.finish()
+}
+
 fn unreadable(path: &std::path::Path, e: impl std::fmt::Display) -> ArchiveError {
     ArchiveError::Invalid(format!(
-        "{}: cannot be rewritten into the new partitioning: {e}",
+        "{}: cannot be rewritten into the table's new schema version: {e}",
         path.display()
     ))
 }
@@ -115,6 +209,12 @@ fn conform(
             };
             if column.data_type() == f.data_type() {
                 Ok(column)
+            } else if let (Some(m), arrow::datatypes::DataType::Decimal128(..)) = (
+                column.as_any().downcast_ref::<arrow::array::Float64Array>(),
+                f.data_type(),
+            ) {
+                // Exactly as a new file is written (the nearest 0.1 mm).
+                crate::schema::metres::decimal_of_float(m)
             } else {
                 arrow::compute::cast(&column, f.data_type())
             }

@@ -14,6 +14,7 @@
 mod commit;
 mod derived;
 mod migrate;
+use migrate::Rewrite;
 mod repair;
 mod staging;
 

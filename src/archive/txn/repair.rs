@@ -78,12 +78,17 @@ impl<'a> Txn<'a> {
                 );
             }
             let mut reset = false;
-            if exists
-                && !schema.derived
-                && delta::partition_columns(&name, &table)? != schema.partition_by
-            {
+            let rewrite = if !exists || schema.derived {
+                None
+            } else if delta::partition_columns(&name, &table)? != schema.partition_by {
+                Some(Rewrite::Partitions)
+            } else {
+                let retyped = schema.migrated_columns_since(&delta::columns(&name, &table)?);
+                (!retyped.is_empty()).then_some(Rewrite::Types(retyped))
+            };
+            if let Some(why) = rewrite {
                 let message;
-                (table, message) = self.repartition(table, &schema).await?;
+                (table, message) = self.rewrite(table, &schema, why).await?;
                 tracing::info!("{message}");
                 self.repaired.push(message);
                 reset = true;

@@ -241,7 +241,11 @@ impl<'a> Txn<'a> {
 
     /// A data file of florarch's writer joins the commit: its record (size, sha256) kept, so
     /// that the commit does not read it again, and its add action.
-    fn known_file(&mut self, table: &str, f: crate::archive::datafile::WrittenFile) -> Add {
+    pub(super) fn known_file(
+        &mut self,
+        table: &str,
+        f: crate::archive::datafile::WrittenFile,
+    ) -> Add {
         self.written.insert(
             (table.to_string(), f.path.clone()),
             FileRecord {

@@ -216,10 +216,14 @@ pub fn change(
             };
             let (x0, x1) = edge(ix, nx, all.min[0], tx, f64::MIN, f64::MAX);
             let (y0, y1) = edge(iy, ny, all.min[1], ty, f64::MIN, f64::MAX);
+            // Grown by a hair: a point on an edge (common, coordinates being multiples of
+            // 0.1 mm) may be `tile_of` this tile while rounding puts it just outside the
+            // edge computed here; `tile_of` alone decides which tile a point is in.
             let tile = BoundingBox {
                 min: [x0, y0, z.0],
                 max: [x1, y1, z.1],
-            };
+            }
+            .grown(EDGE_SLACK * tx.max(ty));
             let mut queries: Vec<[f64; 3]> = Vec::new();
             cur.for_each_batch(Some(&tile), threads, |b| {
                 let mine: Vec<[f64; 3]> = b
@@ -265,6 +269,10 @@ pub fn change(
     }
     Ok(distances)
 }
+
+/// How much a tile's box is grown beyond its edges, per metre of tile width (far more than
+/// the rounding of an edge, far less than any point spacing).
+const EDGE_SLACK: f64 = 1e-9;
 
 /// Tiles over x and y of a `wx` × `wy` area holding `rows` reference points: about
 /// `max_points` each (half as many again as that would need, as the points are not spread

@@ -4,7 +4,6 @@
 
 use crate::archive::snapshot::TableFiles;
 use crate::query::bbox::{row_groups_within, BoundingBox};
-use arrow::array::{Array, Float64Array};
 use nalgebra::{Matrix3, Matrix4, Vector3};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ProjectionMask;
@@ -262,11 +261,11 @@ impl Cloud {
         let mut out = Vec::new();
         for batch in reader {
             let batch = batch.map_err(|e| cloud_err(path, e))?;
-            let axis = |name: &str| -> Result<&Float64Array, CloudError> {
-                batch
+            let axis = |name: &str| -> Result<crate::schema::metres::Column<'_>, CloudError> {
+                let c = batch
                     .column_by_name(name)
-                    .and_then(|c| c.as_any().downcast_ref::<Float64Array>())
-                    .ok_or_else(|| cloud_err(path, format!("no float64 column {name}")))
+                    .ok_or_else(|| cloud_err(path, format!("no column {name}")))?;
+                crate::schema::metres::Column::of(c.as_ref()).map_err(|e| cloud_err(path, e))
             };
             let (x, y, z) = (axis("x")?, axis("y")?, axis("z")?);
             if x.null_count() + y.null_count() + z.null_count() > 0 {
@@ -322,7 +321,6 @@ fn footer(
 
 /// The bounds the x/y/z statistics of a file's row groups give.
 fn stats_bounds(meta: &parquet::file::metadata::ParquetMetaData) -> Option<BoundingBox> {
-    use parquet::file::statistics::Statistics;
     let schema = meta.file_metadata().schema_descr();
     let mut b = BoundingBox {
         min: [f64::MAX; 3],
@@ -331,13 +329,9 @@ fn stats_bounds(meta: &parquet::file::metadata::ParquetMetaData) -> Option<Bound
     for (i, name) in ["x", "y", "z"].iter().enumerate() {
         let c = (0..schema.num_columns()).find(|&c| schema.column(c).name() == *name)?;
         for rg in meta.row_groups() {
-            match rg.column(c).statistics() {
-                Some(Statistics::Double(s)) => {
-                    b.min[i] = b.min[i].min(*s.min_opt()?);
-                    b.max[i] = b.max[i].max(*s.max_opt()?);
-                }
-                _ => return None,
-            }
+            let (lo, hi) = crate::schema::metres::chunk_range(rg.column(c))?;
+            b.min[i] = b.min[i].min(lo);
+            b.max[i] = b.max[i].max(hi);
         }
     }
     (b.min[0] <= b.max[0]).then_some(b)

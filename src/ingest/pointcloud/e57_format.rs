@@ -364,6 +364,15 @@ pub fn describe(pc: &PointCloud) -> ScanInfo {
             .and_then(|d| gps_to_unix_ns(d.gps_time)),
         sensor: (!sensor.is_empty()).then(|| sensor.join(" ")),
         header_json: None,
+        // Scaled integers have a quantum; floats (and angles) do not.
+        source_scale_m: f.cartesian.and_then(|xyz| {
+            xyz.iter()
+                .map(|&i| match pc.prototype[i].data_type {
+                    RecordDataType::ScaledInteger { scale, .. } => Some(scale),
+                    _ => None,
+                })
+                .try_fold(f64::INFINITY, |a, s| Some(a.min(s?)))
+        }),
     }
 }
 

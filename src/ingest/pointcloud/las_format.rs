@@ -136,6 +136,7 @@ pub fn describe(file: &LasFile) -> ScanInfo {
         acquisition_start_ns: None,
         sensor: None,
         header_json: Some(header.to_string()),
+        source_scale_m: Some(t.x.scale.min(t.y.scale).min(t.z.scale)),
     }
 }
 

@@ -85,6 +85,8 @@ pub struct ScanInfo {
     pub acquisition_start_ns: Option<i64>,
     pub sensor: Option<String>,
     pub header_json: Option<String>,
+    /// The quantum of the stored coordinates (m), for integer coordinates.
+    pub source_scale_m: Option<f64>,
 }
 
 /// One image listed in `scan_images`.

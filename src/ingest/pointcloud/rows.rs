@@ -127,6 +127,7 @@ pub(super) fn scans_batch(
     c.i64("captured_at_ns", &rows, |_| o.captured_at_ns);
     c.str("sensor", &rows, |r| r.1.sensor.clone());
     c.str("header_json", &rows, |r| r.1.header_json.clone());
+    c.f64("source_scale_m", &rows, |r| r.1.source_scale_m);
     c.finish()
 }
 

@@ -1,0 +1,207 @@
+//! Coordinates stored as decimals: a length in metres to 0.1 mm (Parquet DECIMAL(18,4) on
+//! INT64), so that Spark, DuckDB, polars and Trino read metres with no convention to apply,
+//! while the file holds integers that delta-encode to a byte or so per coordinate.
+//!
+//! Why 0.1 mm for every source: a Delta column has one type, so the quantum is the table's,
+//! not a file's. A terrestrial scanner's ranging noise is about a millimetre and LAS writers
+//! use 1 mm or finer; 0.1 mm is below both, and a source with a coarser quantum (LAS at
+//! 1 mm) is stored exactly (its offset a multiple of 0.1 mm, no pose). Why 64-bit storage:
+//! a georeferenced LAS (UTM eastings of 600 km) does not fit 32 bits at 0.1 mm, and
+//! DELTA_BINARY_PACKED stores the differences of neighbouring points, whose bit width is
+//! the same at either width (measured: the same bytes per point).
+
+use arrow::array::{Array, ArrayRef, Decimal128Array, Float64Array};
+use arrow::datatypes::DataType;
+use std::sync::Arc;
+
+/// Decimal digits of a coordinate (Parquet INT64 storage holds up to 18).
+pub const PRECISION: u8 = 18;
+/// Digits after the point: 4, a quantum of 0.1 mm.
+pub const SCALE: i8 = 4;
+/// Units of the stored integer per metre.
+const UNITS_PER_M: f64 = 10_000.0;
+/// The largest coordinate a column holds: ±(10^14 - 1) m, far beyond any site.
+const MAX_UNITS: i128 = 10i128.pow(PRECISION as u32) - 1;
+
+/// The largest error of a stored coordinate: half the quantum, 0.05 mm (see [`max_error_m`]).
+pub const MAX_ERROR_M: f64 = 0.5 / UNITS_PER_M;
+
+/// The largest difference between a coordinate of `m` metres and its stored value: half the
+/// quantum, plus the last bits of a double of that size (a value a hair from a tie is
+/// rounded by its double, which may be the tie itself).
+pub fn max_error_m(m: f64) -> f64 {
+    MAX_ERROR_M + 4.0 * f64::EPSILON * m.abs().max(1.0)
+}
+
+/// The stored integer of `m` metres: the nearest multiple of 0.1 mm (ties away from zero);
+/// None for a value that is not finite or beyond the column's range.
+#[inline]
+pub fn units(m: f64) -> Option<i128> {
+    let u = (m * UNITS_PER_M).round();
+    (u.is_finite() && u.abs() <= MAX_UNITS as f64).then_some(u as i128)
+}
+
+/// Metres of a stored integer: the double nearest to the decimal (one correctly rounded
+/// division of two exact doubles).
+#[inline]
+pub fn of_units(u: i128) -> f64 {
+    u as f64 / UNITS_PER_M
+}
+
+/// The value of a decimal's integer `u` with `scale` digits after the point (as
+/// [`of_units`], for a decimal of any scale).
+#[inline]
+pub fn decimal_value(u: i128, scale: i32) -> f64 {
+    if scale >= 0 {
+        u as f64 / 10f64.powi(scale)
+    } else {
+        u as f64 * 10f64.powi(-scale)
+    }
+}
+
+/// The decimal column of `values` in metres; an error names the first value it cannot hold.
+pub fn to_decimal(values: &[f64]) -> Result<ArrayRef, arrow::error::ArrowError> {
+    let mut out = Vec::with_capacity(values.len());
+    for (row, &m) in values.iter().enumerate() {
+        out.push(units(m).ok_or_else(|| {
+            arrow::error::ArrowError::InvalidArgumentError(format!(
+                "coordinate {m} m at row {row} is not a finite length within ±10^14 m"
+            ))
+        })?);
+    }
+    decimal(out)
+}
+
+/// A Float64 column of metres as the decimal column (the migration of schema version 2's
+/// coordinates); nulls stay null.
+pub fn decimal_of_float(a: &Float64Array) -> Result<ArrayRef, arrow::error::ArrowError> {
+    if a.null_count() == 0 {
+        return to_decimal(a.values());
+    }
+    let values = a.iter().map(|v| v.unwrap_or(0.0)).collect::<Vec<_>>();
+    let d = to_decimal(&values)?;
+    let d = d
+        .as_any()
+        .downcast_ref::<Decimal128Array>()
+        .expect("decimal");
+    Ok(Arc::new(
+        Decimal128Array::new(d.values().clone(), a.nulls().cloned())
+            .with_precision_and_scale(PRECISION, SCALE)?,
+    ))
+}
+
+fn decimal(units: Vec<i128>) -> Result<ArrayRef, arrow::error::ArrowError> {
+    Ok(Arc::new(
+        Decimal128Array::from(units).with_precision_and_scale(PRECISION, SCALE)?,
+    ))
+}
+
+/// The values of a coordinate column in metres, whichever way its file stores them: the
+/// decimal of schema version 3 or the Float64 of earlier versions (old archive versions keep
+/// reading their files). Nulls read as NaN.
+pub fn values_m(a: &dyn Array) -> Result<Vec<f64>, arrow::error::ArrowError> {
+    let c = Column::of(a)?;
+    Ok((0..a.len())
+        .map(|i| if a.is_null(i) { f64::NAN } else { c.value(i) })
+        .collect())
+}
+
+/// A coordinate column read as metres in place, whichever way its file stores it (see
+/// [`values_m`]); for loops that read three axes row by row.
+pub enum Column<'a> {
+    Float(&'a Float64Array),
+    Decimal(&'a Decimal128Array, i32),
+}
+
+impl<'a> Column<'a> {
+    /// The column `a` as metres; an error for a type that is not a coordinate's.
+    pub fn of(a: &'a dyn Array) -> Result<Column<'a>, arrow::error::ArrowError> {
+        if let Some(f) = a.as_any().downcast_ref::<Float64Array>() {
+            return Ok(Column::Float(f));
+        }
+        match (a.data_type(), a.as_any().downcast_ref::<Decimal128Array>()) {
+            (DataType::Decimal128(_, scale), Some(d)) => Ok(Column::Decimal(d, *scale as i32)),
+            (other, _) => Err(arrow::error::ArrowError::CastError(format!(
+                "a coordinate column of type {other}: expected decimal(18,4) or float64"
+            ))),
+        }
+    }
+
+    /// Row `i` in metres (whatever its validity).
+    #[inline]
+    pub fn value(&self, i: usize) -> f64 {
+        match self {
+            Column::Float(f) => f.value(i),
+            Column::Decimal(d, scale) => decimal_value(d.value(i), *scale),
+        }
+    }
+
+    pub fn null_count(&self) -> usize {
+        match self {
+            Column::Float(f) => f.null_count(),
+            Column::Decimal(d, _) => d.null_count(),
+        }
+    }
+}
+
+/// The min and max (m) a coordinate column chunk's statistics give: decimals (schema
+/// version 3) or doubles (earlier); None without both.
+pub fn chunk_range(chunk: &parquet::file::metadata::ColumnChunkMetaData) -> Option<(f64, f64)> {
+    use parquet::file::statistics::Statistics;
+    match (chunk.statistics()?, chunk.column_descr().logical_type_ref()) {
+        (Statistics::Double(s), _) => Some((*s.min_opt()?, *s.max_opt()?)),
+        (Statistics::Int64(s), Some(parquet::basic::LogicalType::Decimal(d))) => Some((
+            decimal_value(*s.min_opt()? as i128, d.scale),
+            decimal_value(*s.max_opt()? as i128, d.scale),
+        )),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn coordinates_round_to_the_nearest_tenth_of_a_millimetre_and_read_back_as_metres() {
+        let m = [
+            0.0,
+            0.12,
+            -0.119998,
+            635616.31,
+            1.23456,
+            -1.23455,
+            4_999_999.99995,
+        ];
+        let d = to_decimal(&m).unwrap();
+        assert_eq!(d.data_type(), &DataType::Decimal128(18, 4));
+        let back = values_m(d.as_ref()).unwrap();
+        for (a, b) in m.iter().zip(&back) {
+            assert!((a - b).abs() <= max_error_m(*a), "{a} -> {b}");
+        }
+        // Exact where the value is a multiple of the quantum: the double nearest the decimal.
+        assert_eq!(back[1], 0.12);
+        assert_eq!(back[3], 635616.31);
+        assert_eq!(back[2], -0.12);
+        assert!(to_decimal(&[f64::NAN])
+            .unwrap_err()
+            .to_string()
+            .contains("row 0"));
+        assert!(to_decimal(&[0.0, 1e15])
+            .unwrap_err()
+            .to_string()
+            .contains("row 1"));
+    }
+
+    #[test]
+    fn old_float_columns_read_as_they_are_and_convert_exactly_as_new_ones_are_written() {
+        let f = Float64Array::from(vec![Some(1.00004), None, Some(-2.5)]);
+        let d = decimal_of_float(&f).unwrap();
+        assert_eq!(d.null_count(), 1);
+        let back = values_m(d.as_ref()).unwrap();
+        assert_eq!(back[0], 1.0);
+        assert!(back[1].is_nan());
+        assert_eq!(back[2], -2.5);
+        assert_eq!(values_m(&f).unwrap()[2], -2.5);
+    }
+}
