@@ -115,9 +115,19 @@ pub fn file_columns(table: &str) -> FileColumns<'static> {
     }
 }
 
-/// `points.source_sha256` in the file: one value per file, as an 8-bit dictionary.
+/// `points.source_sha256` in the file: one value per file, as an 8-bit dictionary; the
+/// coordinates as Decimal64, the INT64 they are written as (no conversion from Decimal128
+/// in the writer).
 fn points_types() -> &'static [(&'static str, arrow::datatypes::DataType)] {
-    static TYPES: std::sync::OnceLock<[(&str, arrow::datatypes::DataType); 1]> =
+    static TYPES: std::sync::OnceLock<[(&str, arrow::datatypes::DataType); 4]> =
         std::sync::OnceLock::new();
-    TYPES.get_or_init(|| [("source_sha256", constant_string_type())])
+    TYPES.get_or_init(|| {
+        let c = crate::schema::metres::file_type;
+        [
+            ("source_sha256", constant_string_type()),
+            ("x", c()),
+            ("y", c()),
+            ("z", c()),
+        ]
+    })
 }

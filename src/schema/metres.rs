@@ -10,7 +10,7 @@
 //! DELTA_BINARY_PACKED stores the differences of neighbouring points, whose bit width is
 //! the same at either width (measured: the same bytes per point).
 
-use arrow::array::{Array, ArrayRef, Decimal128Array, Float64Array};
+use arrow::array::{Array, ArrayRef, Decimal128Array, Decimal64Array, Float64Array};
 use arrow::datatypes::DataType;
 use std::sync::Arc;
 
@@ -20,8 +20,8 @@ pub const PRECISION: u8 = 18;
 pub const SCALE: i8 = 4;
 /// Units of the stored integer per metre.
 const UNITS_PER_M: f64 = 10_000.0;
-/// The largest coordinate a column holds: ±(10^14 - 1) m, far beyond any site.
-const MAX_UNITS: i128 = 10i128.pow(PRECISION as u32) - 1;
+/// The largest coordinate a column holds: ±(10^14 - 10^-4) m, far beyond any site.
+const MAX_UNITS: f64 = 999_999_999_999_999_999.0;
 
 /// The largest error of a stored coordinate: half the quantum, 0.05 mm (see [`max_error_m`]).
 pub const MAX_ERROR_M: f64 = 0.5 / UNITS_PER_M;
@@ -33,18 +33,31 @@ pub fn max_error_m(m: f64) -> f64 {
     MAX_ERROR_M + 4.0 * f64::EPSILON * m.abs().max(1.0)
 }
 
-/// The stored integer of `m` metres: the nearest multiple of 0.1 mm (ties away from zero);
-/// None for a value that is not finite or beyond the column's range.
+/// The Arrow type a `points` data file holds coordinates in: Decimal64, the Parquet INT64
+/// it is written as (the table's type is Decimal128(18, 4), what readers get back).
+pub fn file_type() -> DataType {
+    DataType::Decimal64(PRECISION, SCALE)
+}
+
+/// The stored integer of `m` metres: the nearest multiple of 0.1 mm (ties away from zero,
+/// as `f64::round`, without its libm call in the loop of every point); None for a value that
+/// is not finite or beyond the column's range.
 #[inline]
-pub fn units(m: f64) -> Option<i128> {
-    let u = (m * UNITS_PER_M).round();
-    (u.is_finite() && u.abs() <= MAX_UNITS as f64).then_some(u as i128)
+pub fn units(m: f64) -> Option<i64> {
+    let t = m * UNITS_PER_M;
+    // Also false for NaN.
+    if !(t.abs() <= MAX_UNITS) {
+        return None;
+    }
+    let whole = t as i64;
+    let frac = t - whole as f64;
+    Some(whole + (frac >= 0.5) as i64 - (frac <= -0.5) as i64)
 }
 
 /// Metres of a stored integer: the double nearest to the decimal (one correctly rounded
 /// division of two exact doubles).
 #[inline]
-pub fn of_units(u: i128) -> f64 {
+pub fn of_units(u: i64) -> f64 {
     u as f64 / UNITS_PER_M
 }
 
@@ -59,8 +72,8 @@ pub fn decimal_value(u: i128, scale: i32) -> f64 {
     }
 }
 
-/// The decimal column of `values` in metres; an error names the first value it cannot hold.
-pub fn to_decimal(values: &[f64]) -> Result<ArrayRef, arrow::error::ArrowError> {
+/// The stored integers of `values` (m); an error names the first value it cannot hold.
+fn all_units(values: &[f64]) -> Result<Vec<i64>, arrow::error::ArrowError> {
     let mut out = Vec::with_capacity(values.len());
     for (row, &m) in values.iter().enumerate() {
         out.push(units(m).ok_or_else(|| {
@@ -69,11 +82,27 @@ pub fn to_decimal(values: &[f64]) -> Result<ArrayRef, arrow::error::ArrowError> 
             ))
         })?);
     }
-    decimal(out)
+    Ok(out)
 }
 
-/// A Float64 column of metres as the decimal column (the migration of schema version 2's
-/// coordinates); nulls stay null.
+/// The file column ([`file_type`]) of `values` in metres.
+pub fn to_file_decimal(values: &[f64]) -> Result<ArrayRef, arrow::error::ArrowError> {
+    Ok(Arc::new(
+        Decimal64Array::from(all_units(values)?).with_precision_and_scale(PRECISION, SCALE)?,
+    ))
+}
+
+/// The table's decimal column of `values` in metres.
+pub fn to_decimal(values: &[f64]) -> Result<ArrayRef, arrow::error::ArrowError> {
+    let units = all_units(values)?;
+    Ok(Arc::new(
+        Decimal128Array::from_iter_values(units.into_iter().map(i128::from))
+            .with_precision_and_scale(PRECISION, SCALE)?,
+    ))
+}
+
+/// A Float64 column of metres as the table's decimal column (the migration of schema version
+/// 2's coordinates); nulls stay null.
 pub fn decimal_of_float(a: &Float64Array) -> Result<ArrayRef, arrow::error::ArrowError> {
     if a.null_count() == 0 {
         return to_decimal(a.values());
@@ -87,12 +116,6 @@ pub fn decimal_of_float(a: &Float64Array) -> Result<ArrayRef, arrow::error::Arro
     Ok(Arc::new(
         Decimal128Array::new(d.values().clone(), a.nulls().cloned())
             .with_precision_and_scale(PRECISION, SCALE)?,
-    ))
-}
-
-fn decimal(units: Vec<i128>) -> Result<ArrayRef, arrow::error::ArrowError> {
-    Ok(Arc::new(
-        Decimal128Array::from(units).with_precision_and_scale(PRECISION, SCALE)?,
     ))
 }
 
@@ -111,20 +134,27 @@ pub fn values_m(a: &dyn Array) -> Result<Vec<f64>, arrow::error::ArrowError> {
 pub enum Column<'a> {
     Float(&'a Float64Array),
     Decimal(&'a Decimal128Array, i32),
+    Decimal64(&'a Decimal64Array, i32),
 }
 
 impl<'a> Column<'a> {
     /// The column `a` as metres; an error for a type that is not a coordinate's.
     pub fn of(a: &'a dyn Array) -> Result<Column<'a>, arrow::error::ArrowError> {
-        if let Some(f) = a.as_any().downcast_ref::<Float64Array>() {
-            return Ok(Column::Float(f));
+        let any = a.as_any();
+        match a.data_type() {
+            DataType::Float64 => any.downcast_ref().map(Column::Float),
+            DataType::Decimal128(_, s) => any.downcast_ref().map(|d| Column::Decimal(d, *s as i32)),
+            DataType::Decimal64(_, s) => {
+                any.downcast_ref().map(|d| Column::Decimal64(d, *s as i32))
+            }
+            _ => None,
         }
-        match (a.data_type(), a.as_any().downcast_ref::<Decimal128Array>()) {
-            (DataType::Decimal128(_, scale), Some(d)) => Ok(Column::Decimal(d, *scale as i32)),
-            (other, _) => Err(arrow::error::ArrowError::CastError(format!(
-                "a coordinate column of type {other}: expected decimal(18,4) or float64"
-            ))),
-        }
+        .ok_or_else(|| {
+            arrow::error::ArrowError::CastError(format!(
+                "a coordinate column of type {}: expected decimal(18,4) or float64",
+                a.data_type()
+            ))
+        })
     }
 
     /// Row `i` in metres (whatever its validity).
@@ -133,6 +163,7 @@ impl<'a> Column<'a> {
         match self {
             Column::Float(f) => f.value(i),
             Column::Decimal(d, scale) => decimal_value(d.value(i), *scale),
+            Column::Decimal64(d, scale) => decimal_value(d.value(i) as i128, *scale),
         }
     }
 
@@ -140,6 +171,7 @@ impl<'a> Column<'a> {
         match self {
             Column::Float(f) => f.null_count(),
             Column::Decimal(d, _) => d.null_count(),
+            Column::Decimal64(d, _) => d.null_count(),
         }
     }
 }
@@ -187,6 +219,12 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("row 0"));
+        assert_eq!(units(2.5e-4), Some(3));
+        assert_eq!(units(-2.5e-4), Some(-3));
+        assert_eq!(units(-0.00014999), Some(-1));
+        let file = to_file_decimal(&m).unwrap();
+        assert_eq!(file.data_type(), &file_type());
+        assert_eq!(values_m(file.as_ref()).unwrap(), back);
         assert!(to_decimal(&[0.0, 1e15])
             .unwrap_err()
             .to_string()

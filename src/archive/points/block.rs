@@ -415,12 +415,12 @@ pub fn file_batch(
                     .unwrap_or_else(|| crate::archive::datafile::constant_string(source_sha256, n)),
                 name => match merged.column_by_name(name) {
                     // Carried as f64 through the sort; stored to 0.1 mm.
-                    Some(c) if matches!(f.data_type(), DataType::Decimal128(..)) => {
+                    Some(c) if matches!(f.data_type(), DataType::Decimal64(..)) => {
                         let m = c.as_any().downcast_ref::<arrow::array::Float64Array>();
                         let m = m.ok_or_else(|| {
                             arrow::error::ArrowError::CastError(format!("{name} is not f64"))
                         })?;
-                        crate::schema::metres::to_decimal(m.values())?
+                        crate::schema::metres::to_file_decimal(m.values())?
                     }
                     // Carried narrow through the sort (see `RunLayout`).
                     Some(c) => cast_exact(c, f.data_type())?,

@@ -149,11 +149,19 @@ fn rewrite_points_file(
             .fields()
             .iter()
             .map(|f| match batch.column_by_name(f.name()) {
-                Some(c) if c.data_type() == f.data_type() => c.clone(),
                 // The constant column (a dictionary in the file), written from its value.
-                _ => crate::archive::datafile::constant_string(sha.as_deref().unwrap_or(""), n),
+                _ if f.name() == "source_sha256" => Ok(crate::archive::datafile::constant_string(
+                    sha.as_deref().unwrap_or(""),
+                    n,
+                )),
+                Some(c) => crate::archive::points::block::cast_exact(c, f.data_type()),
+                None => Err(arrow::error::ArrowError::SchemaError(format!(
+                    "no column {}",
+                    f.name()
+                ))),
             })
-            .collect();
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .map_err(|e| unreadable(path, e))?;
         let batch = RecordBatch::try_new(file_schema, columns).map_err(|e| unreadable(path, e))?;
         w.begin_group(crate::util::cores())?;
         w.write(&batch)?;
