@@ -133,19 +133,23 @@ pub fn values_m(a: &dyn Array) -> Result<Vec<f64>, arrow::error::ArrowError> {
 /// [`values_m`]); for loops that read three axes row by row.
 pub enum Column<'a> {
     Float(&'a Float64Array),
-    Decimal(&'a Decimal128Array, i32),
-    Decimal64(&'a Decimal64Array, i32),
+    /// Values and the divisor of their scale (10^scale).
+    Decimal(&'a Decimal128Array, f64),
+    Decimal64(&'a Decimal64Array, f64),
 }
 
 impl<'a> Column<'a> {
     /// The column `a` as metres; an error for a type that is not a coordinate's.
     pub fn of(a: &'a dyn Array) -> Result<Column<'a>, arrow::error::ArrowError> {
         let any = a.as_any();
+        let per = |s: &i8| 10f64.powi(*s as i32);
         match a.data_type() {
             DataType::Float64 => any.downcast_ref().map(Column::Float),
-            DataType::Decimal128(_, s) => any.downcast_ref().map(|d| Column::Decimal(d, *s as i32)),
-            DataType::Decimal64(_, s) => {
-                any.downcast_ref().map(|d| Column::Decimal64(d, *s as i32))
+            DataType::Decimal128(p, s) if *p <= PRECISION && *s >= 0 => {
+                any.downcast_ref().map(|d| Column::Decimal(d, per(s)))
+            }
+            DataType::Decimal64(_, s) if *s >= 0 => {
+                any.downcast_ref().map(|d| Column::Decimal64(d, per(s)))
             }
             _ => None,
         }
@@ -157,13 +161,15 @@ impl<'a> Column<'a> {
         })
     }
 
-    /// Row `i` in metres (whatever its validity).
+    /// Row `i` in metres (whatever its validity): the double nearest the decimal, as
+    /// [`decimal_value`] (an integer of at most 18 digits converts to i64, then exactly
+    /// enough to f64 for one correctly rounded division; i128 to f64 is a slow routine).
     #[inline]
     pub fn value(&self, i: usize) -> f64 {
         match self {
             Column::Float(f) => f.value(i),
-            Column::Decimal(d, scale) => decimal_value(d.value(i), *scale),
-            Column::Decimal64(d, scale) => decimal_value(d.value(i) as i128, *scale),
+            Column::Decimal(d, per) => d.value(i) as i64 as f64 / per,
+            Column::Decimal64(d, per) => d.value(i) as f64 / per,
         }
     }
 
@@ -174,6 +180,27 @@ impl<'a> Column<'a> {
             Column::Decimal64(d, _) => d.null_count(),
         }
     }
+}
+
+/// `schema` (a Parquet file's, as Arrow reads it) with its decimals of up to 18 digits as
+/// Decimal64, the INT64 they are stored as: a reader given it as its schema skips widening
+/// every coordinate to 16 bytes.
+pub fn narrow_decimals(schema: &arrow::datatypes::Schema) -> arrow::datatypes::SchemaRef {
+    let fields: Vec<arrow::datatypes::Field> = schema
+        .fields()
+        .iter()
+        .map(|f| match f.data_type() {
+            DataType::Decimal128(p, s) if *p <= PRECISION => f
+                .as_ref()
+                .clone()
+                .with_data_type(DataType::Decimal64(*p, *s)),
+            _ => f.as_ref().clone(),
+        })
+        .collect();
+    Arc::new(arrow::datatypes::Schema::new_with_metadata(
+        fields,
+        schema.metadata().clone(),
+    ))
 }
 
 /// The min and max (m) a coordinate column chunk's statistics give: decimals (schema

@@ -241,8 +241,7 @@ impl Cloud {
         want: Option<&BoundingBox>,
     ) -> Result<Vec<Vec<[f64; 3]>>, CloudError> {
         let file = std::fs::File::open(path).map_err(|e| cloud_err(path, e))?;
-        let builder =
-            ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| cloud_err(path, e))?;
+        let builder = coordinates_reader(file).map_err(|e| cloud_err(path, e))?;
         let groups = match world {
             Some(b) => row_groups_within(builder.metadata(), b),
             None => (0..builder.metadata().num_row_groups()).collect(),
@@ -309,6 +308,28 @@ impl Cloud {
         })?;
         Ok(all)
     }
+}
+
+/// A reader of a points file that gives its decimal coordinates as Decimal64 (see
+/// `metres::narrow_decimals`).
+fn coordinates_reader(
+    file: std::fs::File,
+) -> parquet::errors::Result<ParquetRecordBatchReaderBuilder<std::fs::File>> {
+    use parquet::arrow::arrow_reader::{ArrowReaderMetadata, ArrowReaderOptions};
+    let meta = ArrowReaderMetadata::load(&file, ArrowReaderOptions::new())?;
+    let narrow = crate::schema::metres::narrow_decimals(meta.schema());
+    if narrow.as_ref() == meta.schema().as_ref() {
+        return Ok(ParquetRecordBatchReaderBuilder::new_with_metadata(
+            file, meta,
+        ));
+    }
+    let meta = ArrowReaderMetadata::try_new(
+        meta.metadata().clone(),
+        ArrowReaderOptions::new().with_schema(narrow),
+    )?;
+    Ok(ParquetRecordBatchReaderBuilder::new_with_metadata(
+        file, meta,
+    ))
 }
 
 fn footer(
