@@ -47,6 +47,15 @@ fn xyz(path: &Path) -> (Vec<[f64; 3]>, parquet::schema::types::ColumnDescPtr) {
     (out, x)
 }
 
+/// autzen.laz ingested as site autzen at `timestep`; its stderr.
+fn ingest_autzen(archive: &Path, timestep: &str) -> String {
+    let laz = data("pointclouds/las/las-rs/autzen.laz");
+    let args = ["ingest", "las", "--site", "autzen", "--timestep", timestep];
+    let o = florarch(archive, &[&args[..], &[laz.to_str().unwrap()]].concat());
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    stderr(&o)
+}
+
 #[test]
 fn an_archive_of_float_coordinates_is_rewritten_to_decimals_by_the_next_writer() {
     let d = tempfile::tempdir().unwrap();
@@ -62,26 +71,12 @@ fn an_archive_of_float_coordinates_is_rewritten_to_decimals_by_the_next_writer()
     }
 
     // Any writer migrates the table in its own commit: here a LAZ of a new timestep.
-    let laz = data("pointclouds/las/las-rs/autzen.laz");
-    let o = florarch(
-        &a,
-        &[
-            "ingest",
-            "las",
-            "--site",
-            "autzen",
-            "--timestep",
-            "1",
-            laz.to_str().unwrap(),
-        ],
-    );
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let o = ingest_autzen(&a, "1");
     assert!(
-        stderr(&o).contains(
+        o.contains(
             "table points: schema version 3 stores x, y, z as decimal(18,4) (was float64): 1863 rows of 2 files rewritten"
         ),
-        "{}",
-        stderr(&o)
+        "{o}"
     );
     let new = points_files(&a, 3);
     assert_eq!(new.len(), 3);
@@ -157,20 +152,8 @@ fn an_archive_of_float_coordinates_is_rewritten_to_decimals_by_the_next_writer()
     );
     assert_eq!(scale, ["source_scale_m", "0.01"]);
     // A second writer has nothing to migrate.
-    let o = florarch(
-        &a,
-        &[
-            "ingest",
-            "las",
-            "--site",
-            "autzen",
-            "--timestep",
-            "2",
-            laz.to_str().unwrap(),
-        ],
-    );
-    assert_eq!(code(&o), 0, "{}", stderr(&o));
-    assert!(!stderr(&o).contains("rewritten"), "{}", stderr(&o));
+    let o = ingest_autzen(&a, "2");
+    assert!(!o.contains("rewritten"), "{o}");
     ok(&a, &["verify"], 0);
 
     // DuckDB, polars and deltalake read the same rows; DuckDB sees metres as DECIMAL(18,4).
