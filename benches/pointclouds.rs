@@ -152,11 +152,8 @@ fn against_laz(archive: &Path) -> serde_json::Value {
 fn growth_pair_against_laz(bin: &str, dir: &Path) -> serde_json::Value {
     let pair = dir.join("pair");
     std::fs::create_dir_all(&pair).unwrap();
-    let (t0, t1, las) = (
-        pair.join("t0.parquet"),
-        pair.join("t1.parquet"),
-        pair.join("t1.las"),
-    );
+    let (t0, t1) = (pair.join("t0.parquet"), pair.join("t1.parquet"));
+    let las = pair.join("las/t1/plant.las");
     if !las.exists() {
         must(
             Command::new(python())
@@ -164,14 +161,16 @@ fn growth_pair_against_laz(bin: &str, dir: &Path) -> serde_json::Value {
                 .args([&t0, &t1])
                 .args(["--points", "2000000", "--seed", "0"]),
         );
+        // The project's LAS writer, at the 0.1 mm a lab's LAS of it would have.
+        let both = format!("{},{}", t0.display(), t1.display());
         must(
             Command::new(python())
-                .arg(tools().join("points_vs_laz.py"))
-                .arg("--to-las")
-                .args([&t1, &las]),
+                .arg(tools().join("synth_growth.py"))
+                .arg(pair.join("las"))
+                .args(["--pair", &both, "--scale", "0.0001"]),
         );
     }
-    let laz = pair.join("t1.laz");
+    let laz = las.with_extension("laz");
     if !laz.exists() {
         // The source as a lab would keep it: the same LAS, compressed (laspy + lazrs).
         must(Command::new(python()).arg("-c").arg(format!(

@@ -3,9 +3,8 @@
 
 Usage:
   python points_vs_laz.py POINTS_DIR            # a points table folder of a one-ingest archive
-  python points_vs_laz.py --to-las IN.parquet OUT.las [--scale 0.0001]
 
-The first form reads every Parquet file under POINTS_DIR (an archive with one ingest: all its
+It reads every Parquet file under POINTS_DIR (an archive with one ingest: all its
 files are active), sums their bytes, and writes the same points, in the same row order, as
 LAZ with laspy + lazrs at 0.1 mm (the archive's quantum), in two forms:
 
@@ -18,9 +17,6 @@ With row and column indices (a scanner grid), each is also written in the scanne
 (scan, row, column): LAZ's best case, whose point-to-point prediction follows the grid.
 Prints one JSON line: {"points", "florarch_bytes", "florarch_b_per_point", "laz": {name:
 bytes per point}, "columns": {column: bytes per point}, "seconds"}.
-
---to-las writes a Parquet file's x, y, z (make_growth_pair.py's output) as LAS 1.2 point
-format 0 at --scale, offsets the floor of each axis' minimum.
 """
 import argparse, glob, json, os, tempfile, time
 T0 = time.perf_counter()
@@ -87,25 +83,10 @@ def compare(points_dir):
             "columns": {k: v / n for k, v in sorted(cols.items(), key=lambda kv: -kv[1])}}
 
 
-def to_las(src, out, scale):
-    t = pq.read_table(src)
-    x, y, z = (t[a].to_numpy() for a in "xyz")
-    h = laspy.LasHeader(point_format=0, version="1.2")
-    h.scales = [scale] * 3
-    h.offsets = [float(np.floor(v.min())) for v in (x, y, z)]
-    las = laspy.LasData(h)
-    las.x, las.y, las.z = x, y, z
-    las.write(out)
-    return {"points": t.num_rows, "las": out}
-
-
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("points_dir", nargs="?")
-    p.add_argument("--to-las", nargs=2, metavar=("IN", "OUT"))
-    p.add_argument("--scale", type=float, default=1e-4)
-    a = p.parse_args()
-    r = to_las(*a.to_las, a.scale) if a.to_las else compare(a.points_dir)
+    p.add_argument("points_dir")
+    r = compare(p.parse_args().points_dir)
     r["seconds"] = round(time.perf_counter() - T0, 3)
     print(json.dumps(r))
 

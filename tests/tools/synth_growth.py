@@ -3,7 +3,7 @@
 
 Usage:
   python synth_growth.py OUT [--seed 0] [--shoots 2,3,4] [--points 60000]
-                         [--motion RX,RY,RZ,TX,TY,TZ] [--grow] [--pair T0.parquet,T1.parquet [--copies N]]
+                         [--motion RX,RY,RZ,TX,TY,TZ] [--grow] [--pair T0.parquet,T1.parquet [--copies N]] [--scale M]
 
 Timestep k (OUT/t{k}/plant.las) is a floor (0.8 x 0.8 m), a pot (cylinder r 0.1 m, 0.12 m
 high) and a target box on the floor (the static scene), and a plant: a vertical stem from the
@@ -15,8 +15,8 @@ growing_plant), and truth.json lists each shoot's id, length and tip. --pair con
 OUT/t1 hold them unchanged (with --copies N, N copies of each 3 m apart along x: a site of
 N trees, as the poplar recording's 8).
 
-LAS 1.2, point format 0, scale 1e-6 m (coordinates as the archive stores them; compare against
-the archive's points, not these floats). OUT/truth.json: per timestep the tips, the height of
+LAS 1.2, point format 0, scale --scale m (default 1e-6; the archive then stores the points to
+0.1 mm: compare against the archive's points, not these floats). OUT/truth.json: per timestep the tips, the height of
 the first fork above the stem's base, the longest stem-to-tip path, and the motion as a 4x4
 world-to-first-timestep matrix.
 """
@@ -26,24 +26,24 @@ import numpy as np
 SCALE = 1e-6
 
 
-def write_las(path, pts, copies=1, spacing=0.0):
+def write_las(path, pts, copies=1, spacing=0.0, scale=SCALE):
     """pts, and copies - 1 more of it shifted by `spacing` m along x each (a site of several
     plants), written a copy at a time."""
     os.makedirs(os.path.dirname(path), exist_ok=True)
     lo = np.floor(pts.min(axis=0))
     span = np.array([spacing * (copies - 1), 0, 0])
-    assert ((pts.max(axis=0) + span - lo) / SCALE).max() < 2**31, "scene too large for the scale"
+    assert ((pts.max(axis=0) + span - lo) / scale).max() < 2**31, "scene too large for the scale"
     hi_b, lo_b = np.full(3, -np.inf), np.full(3, np.inf)
     with open(path, "wb") as f:
         f.write(bytes(227))
         for c in range(copies):
-            q = np.round((pts + c * np.array([spacing, 0, 0]) - lo) / SCALE).astype(np.int64)
+            q = np.round((pts + c * np.array([spacing, 0, 0]) - lo) / scale).astype(np.int64)
             rec = np.zeros(len(pts), dtype=[("x", "<i4"), ("y", "<i4"), ("z", "<i4"), ("i", "<u2"),
                                              ("bits", "u1"), ("cls", "u1"), ("ang", "i1"),
                                              ("ud", "u1"), ("src", "<u2")])
             rec["x"], rec["y"], rec["z"] = q[:, 0], q[:, 1], q[:, 2]
             rec["i"], rec["bits"], rec["cls"] = 1000, 0b001001, 1
-            stored = q * SCALE + lo
+            stored = q * scale + lo
             hi_b, lo_b = np.maximum(hi_b, stored.max(axis=0)), np.minimum(lo_b, stored.min(axis=0))
             f.write(rec.tobytes())
         n = len(pts) * copies
@@ -51,7 +51,7 @@ def write_las(path, pts, copies=1, spacing=0.0):
             "<4sHHIHH8sBB32s32sHHHIIBHI5I3d3d6d",
             b"LASF", 0, 0, 0, 0, 0, bytes(8), 1, 2, b"synth_growth".ljust(32, b"\0"),
             b"synth_growth.py".ljust(32, b"\0"), 1, 2017, 227, 227, 0, 0, 20, n,
-            n, 0, 0, 0, 0, SCALE, SCALE, SCALE, *lo,
+            n, 0, 0, 0, 0, scale, scale, scale, *lo,
             hi_b[0], lo_b[0], hi_b[1], lo_b[1], hi_b[2], lo_b[2])
         f.seek(0)
         f.write(header)
@@ -147,6 +147,7 @@ def main():
     ap.add_argument("--shoots", default="2,3,4"); ap.add_argument("--points", type=int, default=60000)
     ap.add_argument("--motion", default="0,0,0,0,0,0"); ap.add_argument("--noise", type=float, default=0.0003)
     ap.add_argument("--pair"); ap.add_argument("--copies", type=int, default=1)
+    ap.add_argument("--scale", type=float, default=SCALE)
     ap.add_argument("--grow", action="store_true",
                     help="shoots persist and grow: --shoots gives the count per timestep (non-decreasing)")
     a = ap.parse_args()
@@ -156,7 +157,7 @@ def main():
             t = pq.read_table(path, columns=["x", "y", "z"])
             pts = np.column_stack([t[c].to_numpy() for c in "xyz"])
             del t
-            write_las(os.path.join(a.out, f"t{k}", "plant.las"), pts, a.copies, 3.0)
+            write_las(os.path.join(a.out, f"t{k}", "plant.las"), pts, a.copies, 3.0, a.scale)
         return
     rng = np.random.default_rng(a.seed)
     m = [float(v) for v in a.motion.split(",")]
@@ -172,7 +173,7 @@ def main():
         else:
             p, info = plant(rng, shoots, a.points - len(scene), a.noise)
         pts = np.vstack([scene, p]) @ R.T + t                          # scanned in frame k
-        write_las(os.path.join(a.out, f"t{k}", "plant.las"), pts)
+        write_las(os.path.join(a.out, f"t{k}", "plant.las"), pts, scale=a.scale)
         inv = np.eye(4); inv[:3, :3] = R.T; inv[:3, 3] = -R.T @ t       # back to timestep 0
         truth["timesteps"].append(dict(timestep=k, points=len(pts), **info, to_first=inv.tolist()))
         R, t = R1 @ R, R1 @ t + t1

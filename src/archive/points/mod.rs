@@ -18,8 +18,8 @@ mod spill;
 mod write;
 
 pub use block::{Attributes, DeclaredRange};
+pub use write::points_group_rows;
 pub(crate) use write::write_sorted;
-pub use write::{points_group_rows, POINTS_GROUP_ROWS};
 
 use std::path::{Path, PathBuf};
 
