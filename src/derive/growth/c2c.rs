@@ -8,6 +8,7 @@
 //! box grown by the largest distance found for them, which holds their true neighbours.
 
 use super::cloud::{Cloud, CloudError};
+use super::hierarchy::{Hierarchy, Scratch};
 use crate::query::bbox::BoundingBox;
 use kiddo::kd_tree::KdTree;
 use kiddo::{Eytzinger, FlatVec, SquaredEuclidean};
@@ -70,16 +71,62 @@ impl Reference {
             .exclusive_boundaries()
             .visit(|r| f(r.item as usize));
     }
+}
 
-    /// Distances of `queries`, on `threads` threads.
+/// Nearest distances to a cloud, exact, near it and far from it. Queries go in runs along
+/// the curve: to the k-d tree while runs end near the cloud, to the hierarchy of tight boxes
+/// ([`Hierarchy`]) while they end far from it, where the tree's loose cells cost most (a
+/// 6 M-point timestep's new shoots: 1.2 M queries at 17–28 µs each in the tree, 2.2 µs in
+/// the boxes). Near the cloud the tree is the faster of the two.
+pub struct Nearest {
+    tree: Reference,
+    boxes: Hierarchy,
+    /// A run whose farthest query is nearer than this (m²) hands the next run to the tree.
+    near_m2: f64,
+}
+
+/// Queries a worker takes at a time: far queries cluster along the curve, so chunks are
+/// small enough for the workers to share them out.
+const NEAREST_CHUNK: usize = 4096;
+/// Queries a run (its queries share one walk down the boxes).
+const RUN: usize = 32;
+/// How many leaves' widths from the cloud a run may end and the next still go to the tree.
+const NEAR_LEAVES: f64 = 2.0;
+
+impl Nearest {
+    /// Over `points`, sorted along the curve.
+    pub fn build(points: Vec<[f64; 3]>) -> Result<Nearest, String> {
+        let tree = Reference::build(&points)?;
+        let boxes = Hierarchy::new(points);
+        let near_m = NEAR_LEAVES * boxes.leaf_diagonal_m();
+        Ok(Nearest {
+            tree,
+            boxes,
+            near_m2: near_m * near_m,
+        })
+    }
+
+    /// Distances (m) of `queries` (best in curve order), on `threads` threads.
     pub fn distances(&self, queries: &[[f64; 3]], threads: usize) -> Vec<f64> {
-        let mut out = vec![0.0; queries.len()];
-        crate::util::parallel_chunks_mut(&mut out, threads, 1024, |start, part| {
-            for (i, d) in part.iter_mut().enumerate() {
-                *d = self.nearest(&queries[start + i]);
+        let chunks = queries.len().div_ceil(NEAREST_CHUNK);
+        crate::util::parallel(chunks, threads, |c| {
+            let part = &queries[c * NEAREST_CHUNK..((c + 1) * NEAREST_CHUNK).min(queries.len())];
+            let mut scratch = Scratch::default();
+            let mut found: Vec<(usize, f64)> = Vec::with_capacity(part.len());
+            let mut near = true;
+            for run in part.chunks(RUN) {
+                let at = found.len();
+                if near {
+                    found.extend(run.iter().map(|q| self.tree.nearest_item(q)));
+                } else {
+                    let hint = found.last().map_or(0, |f| f.0);
+                    self.boxes.nearest_run(run, hint, &mut found, &mut scratch);
+                }
+                near = found[at..].iter().all(|f| f.1 <= self.near_m2);
             }
-        });
-        out
+            found.iter().map(|f| f.1.sqrt()).collect::<Vec<f64>>()
+        })
+        .concat()
     }
 }
 
@@ -171,10 +218,9 @@ pub fn change(
         let refs = Vec::with_capacity(prev.rows as usize);
         let mut refs = prev.cloud.collect_into(None, threads, refs)?;
         crate::archive::points::sort_along_curve(&mut refs);
-        let reference = Reference::build(&refs).map_err(tree_err)?;
-        drop(refs);
+        let reference = Nearest::build(refs).map_err(tree_err)?;
         crate::util::release_free_memory();
-        // One per point of `cur`, allocated once and after the tree's points are freed.
+        // One per point of `cur`, allocated once.
         let mut distances = Vec::with_capacity(cur_rows as usize);
         cur.for_each_batch(None, threads, |b| {
             on_cur(b)?;
@@ -246,8 +292,7 @@ pub fn change(
             if refs.is_empty() {
                 far.extend(queries.iter().map(|q| (*q, f64::INFINITY)));
             } else {
-                let reference = Reference::build(&refs).map_err(tree_err)?;
-                drop(refs);
+                let reference = Nearest::build(refs).map_err(tree_err)?;
                 let d = reference.distances(&queries, threads);
                 for (q, d) in queries.iter().zip(d) {
                     if d <= tiling.halo_m {
@@ -302,7 +347,7 @@ fn resolve_far(prev: &Cloud, far: &[([f64; 3], f64)], threads: usize) -> Result<
     });
     let mut refs = prev.collect(within.as_ref(), threads).map_err(Far::Cloud)?;
     crate::archive::points::sort_along_curve(&mut refs);
-    let reference = Reference::build(&refs).map_err(Far::Tree)?;
+    let reference = Nearest::build(refs).map_err(Far::Tree)?;
     let queries: Vec<[f64; 3]> = far.iter().map(|f| f.0).collect();
     Ok(reference.distances(&queries, threads))
 }
@@ -343,13 +388,12 @@ pub fn between_files(
     let t1 = std::time::Instant::now();
     let mut refs = refs;
     crate::archive::points::sort_along_curve(&mut refs);
-    let tree = Reference::build(&refs).map_err(|m| CloudError {
+    let count_reference = refs.len() as u64;
+    let tree = Nearest::build(refs).map_err(|m| CloudError {
         path: reference.to_path_buf(),
         message: m,
     })?;
     let build_seconds = t1.elapsed().as_secs_f64();
-    let count_reference = refs.len() as u64;
-    drop(refs);
     let mut d = Vec::new();
     let mut query_seconds = 0.0;
     // Queries in chunks of 4 M points, each in curve order (the file's order is the user's).
@@ -397,21 +441,45 @@ mod tests {
     }
 
     #[test]
-    fn nearest_distances_equal_brute_force() {
+    fn nearest_distances_equal_brute_force_near_and_far() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(7);
         use rand::{Rng, SeedableRng};
-        let pts: Vec<[f64; 3]> = (0..2000).map(|_| rng.random::<[f64; 3]>()).collect();
-        let qs: Vec<[f64; 3]> = (0..500).map(|_| rng.random::<[f64; 3]>()).collect();
-        let r = Reference::build(&pts).unwrap();
+        // A dense, thin patch, as a scanned surface; queries on it and up to 0.3 m above it
+        // (new shoots), in curve order so that near and far ones come in runs.
+        let mut pts: Vec<[f64; 3]> = (0..20_000)
+            .map(|_| {
+                [
+                    rng.random::<f64>(),
+                    rng.random::<f64>(),
+                    1e-3 * rng.random::<f64>(),
+                ]
+            })
+            .collect();
+        crate::archive::points::sort_along_curve(&mut pts);
+        let mut qs: Vec<[f64; 3]> = (0..6000)
+            .map(|k| {
+                let z = if k % 3 == 0 {
+                    0.3 * rng.random::<f64>()
+                } else {
+                    0.0
+                };
+                [rng.random::<f64>(), rng.random::<f64>(), z]
+            })
+            .collect();
+        crate::archive::points::sort_along_curve(&mut qs);
+        let r = Nearest::build(pts.clone()).unwrap();
         let d = r.distances(&qs, 2);
+        assert_eq!(d.len(), qs.len());
         for (q, d) in qs.iter().zip(d) {
             let brute = pts
                 .iter()
                 .map(|p| {
-                    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+                    let (x, y, z) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
+                    x * x + y * y + z * z
                 })
-                .fold(f64::MAX, f64::min);
-            assert_eq!(d, brute);
+                .fold(f64::MAX, f64::min)
+                .sqrt();
+            assert_eq!(d, brute, "query {q:?}");
         }
     }
 }

@@ -10,6 +10,7 @@
 pub mod c2c;
 pub mod cloud;
 mod compute;
+mod hierarchy;
 pub mod icp;
 pub mod m3c2;
 pub mod morphology;
