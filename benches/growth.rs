@@ -484,8 +484,8 @@ fn site(dir: &Path) {
         florarch: fig(per, "s"),
         peer: None,
         ratio: None,
-        goal: None,
-        met: None,
+        goal: Some("≤ 5 s"),
+        met: Some(per.0 <= 5.0),
         extra: serde_json::json!({"peak_rss_mib": fig(m, "MiB"), "rounds": 2}),
     }
     .record();

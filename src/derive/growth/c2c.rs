@@ -1,5 +1,6 @@
 //! Cloud-to-cloud change, exact: for every point of timestep t the distance to its nearest
-//! point of t−1 (a k-d tree, kiddo), as CloudCompare's C2C without its octree approximation.
+//! point of t−1 (a k-d tree, kiddo, near t−1; tight boxes, `hierarchy`, far from it), as
+//! CloudCompare's C2C without its octree approximation.
 //!
 //! A cloud too large for one tree is cut into tiles over x and y. A tile's tree holds the
 //! points of t−1 inside the tile grown by a halo; a point of the tile whose nearest neighbour
@@ -90,6 +91,8 @@ pub struct Nearest {
 const NEAREST_CHUNK: usize = 4096;
 /// Queries a run (its queries share one walk down the boxes).
 const RUN: usize = 32;
+/// Near runs between two tries of the slower way.
+const TRY_OTHER_EVERY: usize = 16;
 /// How many leaves' widths from the cloud a run may end and the next still go to the tree.
 const NEAR_LEAVES: f64 = 2.0;
 
@@ -114,13 +117,34 @@ impl Nearest {
             let mut scratch = Scratch::default();
             let mut found: Vec<(usize, f64)> = Vec::with_capacity(part.len());
             let mut near = true;
+            // Which is faster near the cloud depends on the data (tree 0.4 µs a query and boxes
+            // 0.6 on the 2 M-point pair, 0.9 and 0.6 on the 6 M-point site): each near run
+            // takes the one whose last runs took less a query, the other tried now and then.
+            let mut cost_ns = [0.0f64; 2];
+            let mut near_runs = 0usize;
             for run in part.chunks(RUN) {
                 let at = found.len();
-                if near {
-                    found.extend(run.iter().map(|q| self.tree.nearest_item(q)));
-                } else {
+                let started = std::time::Instant::now();
+                let by_boxes = !near || {
+                    let cheaper = (cost_ns[1] < cost_ns[0]) as usize;
+                    near_runs += 1;
+                    let pick = if near_runs % TRY_OTHER_EVERY < 2 {
+                        near_runs % 2
+                    } else {
+                        cheaper
+                    };
+                    pick == 1
+                };
+                if by_boxes {
                     let hint = found.last().map_or(0, |f| f.0);
                     self.boxes.nearest_run(run, hint, &mut found, &mut scratch);
+                } else {
+                    found.extend(run.iter().map(|q| self.tree.nearest_item(q)));
+                }
+                if near {
+                    let ns = started.elapsed().as_nanos() as f64 / run.len() as f64;
+                    let c = &mut cost_ns[by_boxes as usize];
+                    *c = if *c == 0.0 { ns } else { 0.75 * *c + 0.25 * ns };
                 }
                 near = found[at..].iter().all(|f| f.1 <= self.near_m2);
             }
