@@ -80,7 +80,8 @@ impl Reference {
 /// 6 M-point timestep's new shoots: 1.2 M queries at 17–28 µs each in the tree, 2.2 µs in
 /// the boxes). Near the cloud the tree is the faster of the two.
 pub struct Nearest {
-    tree: Reference,
+    /// None where memory is short (a tile): the boxes alone, 28 bytes a point less.
+    tree: Option<Reference>,
     boxes: Hierarchy,
     /// A run whose farthest query is nearer than this (m²) hands the next run to the tree.
     near_m2: f64,
@@ -97,9 +98,9 @@ const TRY_OTHER_EVERY: usize = 16;
 const NEAR_LEAVES: f64 = 2.0;
 
 impl Nearest {
-    /// Over `points`, sorted along the curve.
-    pub fn build(points: Vec<[f64; 3]>) -> Result<Nearest, String> {
-        let tree = Reference::build(&points)?;
+    /// Over `points`, sorted along the curve; with the k-d tree when `with_tree`.
+    pub fn build(points: Vec<[f64; 3]>, with_tree: bool) -> Result<Nearest, String> {
+        let tree = with_tree.then(|| Reference::build(&points)).transpose()?;
         let boxes = Hierarchy::new(points);
         let near_m = NEAR_LEAVES * boxes.leaf_diagonal_m();
         Ok(Nearest {
@@ -125,7 +126,7 @@ impl Nearest {
             for run in part.chunks(RUN) {
                 let at = found.len();
                 let started = std::time::Instant::now();
-                let by_boxes = !near || {
+                let by_boxes = !near || self.tree.is_none() || {
                     let cheaper = (cost_ns[1] < cost_ns[0]) as usize;
                     near_runs += 1;
                     let pick = if near_runs % TRY_OTHER_EVERY < 2 {
@@ -139,7 +140,8 @@ impl Nearest {
                     let hint = found.last().map_or(0, |f| f.0);
                     self.boxes.nearest_run(run, hint, &mut found, &mut scratch);
                 } else {
-                    found.extend(run.iter().map(|q| self.tree.nearest_item(q)));
+                    let tree = self.tree.as_ref().expect("a tree when not by boxes");
+                    found.extend(run.iter().map(|q| tree.nearest_item(q)));
                 }
                 if near {
                     let ns = started.elapsed().as_nanos() as f64 / run.len() as f64;
@@ -242,7 +244,7 @@ pub fn change(
         let refs = Vec::with_capacity(prev.rows as usize);
         let mut refs = prev.cloud.collect_into(None, threads, refs)?;
         crate::archive::points::sort_along_curve(&mut refs);
-        let reference = Nearest::build(refs).map_err(tree_err)?;
+        let reference = Nearest::build(refs, true).map_err(tree_err)?;
         crate::util::release_free_memory();
         // One per point of `cur`, allocated once.
         let mut distances = Vec::with_capacity(cur_rows as usize);
@@ -316,7 +318,9 @@ pub fn change(
             if refs.is_empty() {
                 far.extend(queries.iter().map(|q| (*q, f64::INFINITY)));
             } else {
-                let reference = Nearest::build(refs).map_err(tree_err)?;
+                // Tiles are for clouds too large to hold twice: the boxes alone (on the
+                // 20 M-point pair as fast as with the tree, and 65 MiB less at the peak).
+                let reference = Nearest::build(refs, false).map_err(tree_err)?;
                 let d = reference.distances(&queries, threads);
                 for (q, d) in queries.iter().zip(d) {
                     if d <= tiling.halo_m {
@@ -371,7 +375,7 @@ fn resolve_far(prev: &Cloud, far: &[([f64; 3], f64)], threads: usize) -> Result<
     });
     let mut refs = prev.collect(within.as_ref(), threads).map_err(Far::Cloud)?;
     crate::archive::points::sort_along_curve(&mut refs);
-    let reference = Nearest::build(refs).map_err(Far::Tree)?;
+    let reference = Nearest::build(refs, true).map_err(Far::Tree)?;
     let queries: Vec<[f64; 3]> = far.iter().map(|f| f.0).collect();
     Ok(reference.distances(&queries, threads))
 }
@@ -413,7 +417,7 @@ pub fn between_files(
     let mut refs = refs;
     crate::archive::points::sort_along_curve(&mut refs);
     let count_reference = refs.len() as u64;
-    let tree = Nearest::build(refs).map_err(|m| CloudError {
+    let tree = Nearest::build(refs, true).map_err(|m| CloudError {
         path: reference.to_path_buf(),
         message: m,
     })?;
@@ -491,7 +495,7 @@ mod tests {
             })
             .collect();
         crate::archive::points::sort_along_curve(&mut qs);
-        let r = Nearest::build(pts.clone()).unwrap();
+        let r = Nearest::build(pts.clone(), true).unwrap();
         let d = r.distances(&qs, 2);
         assert_eq!(d.len(), qs.len());
         for (q, d) in qs.iter().zip(d) {

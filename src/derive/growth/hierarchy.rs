@@ -111,7 +111,9 @@ pub struct Hierarchy {
 }
 
 impl Hierarchy {
-    pub fn new(points: Vec<[f64; 3]>) -> Hierarchy {
+    pub fn new(mut points: Vec<[f64; 3]>) -> Hierarchy {
+        // Kept while the queries run: not with the spare room of a vector grown by doubling.
+        points.shrink_to_fit();
         let leaves: Vec<Bounds> = points
             .chunks(LEAF)
             .map(|c| {
