@@ -495,10 +495,13 @@ mod tests {
             })
             .collect();
         crate::archive::points::sort_along_curve(&mut qs);
-        let r = Nearest::build(pts.clone(), true).unwrap();
-        let d = r.distances(&qs, 2);
-        assert_eq!(d.len(), qs.len());
-        for (q, d) in qs.iter().zip(d) {
+        let both = Nearest::build(pts.clone(), true).unwrap().distances(&qs, 2);
+        let boxes = Nearest::build(pts.clone(), false)
+            .unwrap()
+            .distances(&qs, 2);
+        assert_eq!(both, boxes);
+        assert_eq!(both.len(), qs.len());
+        for (q, d) in qs.iter().zip(both) {
             let brute = pts
                 .iter()
                 .map(|p| {
