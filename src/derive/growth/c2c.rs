@@ -40,17 +40,6 @@ impl Reference {
             .map_err(|e| format!("k-d tree: {e}"))
     }
 
-    /// Distance (m) to the nearest reference point.
-    #[inline]
-    pub fn nearest(&self, q: &[f64; 3]) -> f64 {
-        self.0
-            .query(q)
-            .nearest_one::<SquaredEuclidean<f64>>()
-            .execute()
-            .distance
-            .sqrt()
-    }
-
     /// The nearest reference point's index and squared distance.
     #[inline]
     pub fn nearest_item(&self, q: &[f64; 3]) -> (usize, f64) {

@@ -1,15 +1,19 @@
 //! Nearest points for queries far from a dense cloud: a hierarchy of tight boxes over the
-//! cloud's points in curve order, searched best first.
+//! cloud's points in curve order, searched a run of queries at a time.
 //!
 //! Why not the k-d tree alone: a k-d tree's cells are the space between split planes, so a
 //! leaf of a scanned surface reaches far out into the empty space beside it. A query a few
 //! centimetres off a surface scanned at 0.4 mm then visits every leaf whose cell its ball
-//! touches — hundreds, 30 µs a query — and new shoots are made of such queries. Here each box
-//! is the bounds of its points, so the search leaves a surface's boxes when their distance
-//! exceeds the best found: for a query 2 cm off that surface it visits tens of boxes.
+//! touches: 17–28 µs a query on the 18-timestep bench site, whose new shoots are 1.2 M such
+//! queries a timestep. Here each box is the bounds of its points, so a search leaves a
+//! surface's boxes once they are farther than the best point found: 2.2 µs a query there.
 //!
 //! The boxes are those of consecutive points along the curve (a linear bounding-volume
 //! hierarchy), so building it is one pass: [`LEAF`] points a leaf, [`FAN`] boxes a parent.
+//! A run of queries near each other along the curve shares one walk: the nearest point of
+//! its middle query, found best first, bounds every query's distance; the leaves within that
+//! bound of the run's box are gathered once, nearest first, and each query scans those that
+//! can still hold a nearer point.
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
