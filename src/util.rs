@@ -66,6 +66,47 @@ pub fn reuse_freed_memory() {
     }
 }
 
+/// A Parquet reader of `file` whose columns are read as `retype` says (None: as Arrow would):
+/// a schema hint that keeps what the file stores, such as a dictionary of strings or a
+/// decimal's INT64, instead of widening it for every row.
+pub fn parquet_reader_as(
+    file: std::fs::File,
+    retype: impl Fn(&arrow::datatypes::Field) -> Option<arrow::datatypes::DataType>,
+) -> parquet::errors::Result<
+    parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder<std::fs::File>,
+> {
+    use parquet::arrow::arrow_reader::{
+        ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
+    };
+    let meta = ArrowReaderMetadata::load(&file, ArrowReaderOptions::new())?;
+    let fields: Vec<arrow::datatypes::Field> = meta
+        .schema()
+        .fields()
+        .iter()
+        .map(|f| match retype(f) {
+            Some(t) => f.as_ref().clone().with_data_type(t),
+            None => f.as_ref().clone(),
+        })
+        .collect();
+    let meta = if fields
+        .iter()
+        .zip(meta.schema().fields())
+        .all(|(a, b)| a == b.as_ref())
+    {
+        meta
+    } else {
+        let hinted =
+            arrow::datatypes::Schema::new_with_metadata(fields, meta.schema().metadata().clone());
+        ArrowReaderMetadata::try_new(
+            meta.metadata().clone(),
+            ArrowReaderOptions::new().with_schema(std::sync::Arc::new(hinted)),
+        )?
+    };
+    Ok(ParquetRecordBatchReaderBuilder::new_with_metadata(
+        file, meta,
+    ))
+}
+
 /// Now as UTC nanoseconds since the Unix epoch.
 pub fn now_ns() -> i64 {
     chrono::Utc::now().timestamp_nanos_opt().unwrap_or(i64::MAX)

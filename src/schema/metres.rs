@@ -182,25 +182,13 @@ impl<'a> Column<'a> {
     }
 }
 
-/// `schema` (a Parquet file's, as Arrow reads it) with its decimals of up to 18 digits as
-/// Decimal64, the INT64 they are stored as: a reader given it as its schema skips widening
-/// every coordinate to 16 bytes.
-pub fn narrow_decimals(schema: &arrow::datatypes::Schema) -> arrow::datatypes::SchemaRef {
-    let fields: Vec<arrow::datatypes::Field> = schema
-        .fields()
-        .iter()
-        .map(|f| match f.data_type() {
-            DataType::Decimal128(p, s) if *p <= PRECISION => f
-                .as_ref()
-                .clone()
-                .with_data_type(DataType::Decimal64(*p, *s)),
-            _ => f.as_ref().clone(),
-        })
-        .collect();
-    Arc::new(arrow::datatypes::Schema::new_with_metadata(
-        fields,
-        schema.metadata().clone(),
-    ))
+/// A decimal of up to 18 digits as Decimal64, the INT64 it is stored as (None for any other
+/// type): given to a reader as its schema, it skips widening every coordinate to 16 bytes.
+pub fn narrow_decimal(t: &DataType) -> Option<DataType> {
+    match t {
+        DataType::Decimal128(p, s) if *p <= PRECISION => Some(DataType::Decimal64(*p, *s)),
+        _ => None,
+    }
 }
 
 /// The min and max (m) a coordinate column chunk's statistics give: decimals (schema

@@ -311,25 +311,13 @@ impl Cloud {
 }
 
 /// A reader of a points file that gives its decimal coordinates as Decimal64 (see
-/// `metres::narrow_decimals`).
+/// `metres::narrow_decimal`).
 fn coordinates_reader(
     file: std::fs::File,
 ) -> parquet::errors::Result<ParquetRecordBatchReaderBuilder<std::fs::File>> {
-    use parquet::arrow::arrow_reader::{ArrowReaderMetadata, ArrowReaderOptions};
-    let meta = ArrowReaderMetadata::load(&file, ArrowReaderOptions::new())?;
-    let narrow = crate::schema::metres::narrow_decimals(meta.schema());
-    if narrow.as_ref() == meta.schema().as_ref() {
-        return Ok(ParquetRecordBatchReaderBuilder::new_with_metadata(
-            file, meta,
-        ));
-    }
-    let meta = ArrowReaderMetadata::try_new(
-        meta.metadata().clone(),
-        ArrowReaderOptions::new().with_schema(narrow),
-    )?;
-    Ok(ParquetRecordBatchReaderBuilder::new_with_metadata(
-        file, meta,
-    ))
+    crate::util::parquet_reader_as(file, |f| {
+        crate::schema::metres::narrow_decimal(f.data_type())
+    })
 }
 
 fn footer(

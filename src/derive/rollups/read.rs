@@ -99,31 +99,12 @@ fn reader(
     file: std::fs::File,
     columns: &[(&str, DataType)],
 ) -> parquet::errors::Result<ParquetRecordBatchReaderBuilder<std::fs::File>> {
-    use parquet::arrow::arrow_reader::{ArrowReaderMetadata, ArrowReaderOptions};
-    let metadata = ArrowReaderMetadata::load(&file, ArrowReaderOptions::new())?;
     let wanted = |name: &str, t: &DataType| {
         columns.iter().any(|(n, w)| {
             *n == name && t == &DataType::Utf8 && matches!(w, DataType::Dictionary(..))
         })
     };
-    let fields: Vec<Field> = metadata
-        .schema()
-        .fields()
-        .iter()
-        .map(|f| match wanted(f.name(), f.data_type()) {
-            true => f.as_ref().clone().with_data_type(dictionary()),
-            false => f.as_ref().clone(),
-        })
-        .collect();
-    let hinted = Arc::new(Schema::new_with_metadata(
-        fields,
-        metadata.schema().metadata().clone(),
-    ));
-    let options = ArrowReaderOptions::new().with_schema(hinted);
-    let metadata = ArrowReaderMetadata::try_new(metadata.metadata().clone(), options)?;
-    Ok(ParquetRecordBatchReaderBuilder::new_with_metadata(
-        file, metadata,
-    ))
+    crate::util::parquet_reader_as(file, |f| wanted(f.name(), f.data_type()).then(dictionary))
 }
 
 /// Strings as a dictionary with 32-bit keys.
