@@ -114,6 +114,34 @@ pub fn now_ns() -> i64 {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn parallel_sort_by_cached_key_equals_the_standard_stable_sort() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        // Many equal keys, so that stability shows; long enough to go parallel.
+        let items: Vec<(u32, u32)> = (0..300_000)
+            .map(|i| (rng.random_range(0..1000), i))
+            .collect();
+        let mut expected = items.clone();
+        expected.sort_by_cached_key(|x| x.0);
+        for threads in [1, 2, 3] {
+            let mut got = items.clone();
+            let calls = std::sync::atomic::AtomicUsize::new(0);
+            super::in_pool(threads, || {
+                super::par_sort_by_cached_key(
+                    &mut got,
+                    || (),
+                    |_, x| {
+                        calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        x.0
+                    },
+                )
+            });
+            assert_eq!(got, expected, "{threads} threads");
+            assert_eq!(calls.into_inner(), items.len(), "one key an item");
+        }
+    }
+
     use super::*;
 
     #[test]
@@ -165,6 +193,59 @@ pub fn parallel<R: Send>(n: usize, threads: usize, f: impl Fn(usize) -> R + Sync
     });
     out.sort_by_key(|(i, _)| *i);
     out.into_iter().map(|(_, r)| r).collect()
+}
+
+/// `f` on a rayon pool of `threads` workers: the rayon sorts and kiddo tree builds within it
+/// ([`par_sort_by_cached_key`]) take that many threads, as [`parallel`] does. On the global
+/// pool (as many workers as cores) if a pool cannot be made.
+pub fn in_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+    match rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+    {
+        Ok(pool) => pool.install(f),
+        Err(e) => {
+            tracing::warn!("a pool of {threads} threads: {e}; on the global pool");
+            f()
+        }
+    }
+}
+
+/// Sorts `items` as the standard `sort_by_cached_key` does (stable, `key` called once an
+/// item), on the current rayon pool: keys a range of items at a time, each range with the
+/// state `init` gives (a curve's keys reuse the last point's levels), then the (key, index)
+/// pairs sorted.
+pub fn par_sort_by_cached_key<T: Send + Sync, K: Ord + Send, S>(
+    items: &mut [T],
+    init: impl Fn() -> S + Sync,
+    key: impl Fn(&mut S, &T) -> K + Sync,
+) {
+    use rayon::prelude::*;
+    // Below this, one thread sorts faster than a pool shares out.
+    const CHUNK: usize = 1 << 16;
+    if items.len() <= CHUNK || rayon::current_num_threads() < 2 {
+        let mut state = init();
+        items.sort_by_cached_key(|x| key(&mut state, x));
+        return;
+    }
+    // Indexed, so collected straight into one vector; a state per split of the range.
+    let mut order: Vec<(K, usize)> = items
+        .par_iter()
+        .enumerate()
+        .with_min_len(CHUNK)
+        .map_init(&init, |state, (i, x)| (key(state, x), i))
+        .collect();
+    // Unique pairs: any sort of them is stable in the items.
+    order.par_sort_unstable();
+    // Each item to its place, following the cycles (as the standard library does).
+    for i in 0..order.len() {
+        let mut from = order[i].1;
+        while from < i {
+            from = order[from].1;
+        }
+        order[i].1 = from;
+        items.swap(i, from);
+    }
 }
 
 /// `f(start, chunk)` over `data` cut into one contiguous chunk per thread (up to

@@ -653,3 +653,119 @@ fn a_pipeline_naming_a_site_not_scanned_yet_still_commits_the_rest() {
     assert_eq!(metrics(&a, "bonsai").len(), 1);
     assert!(scalar(&a, "SELECT count(*) FROM points", None) > 1000.0);
 }
+
+/// Every column of a site's rows but those that name the run or the version read.
+fn derived_rows(a: &Path, table: &str, site: &str) -> Vec<serde_json::Value> {
+    let out = ok(
+        a,
+        &[
+            "query",
+            "--format",
+            "json",
+            &format!(
+                "SELECT * EXCLUDE (archive_version_read) FROM {table} WHERE site = '{site}' \
+                 ORDER BY timestep, x, y, z"
+            ),
+        ],
+        0,
+    );
+    serde_json::from_str::<serde_json::Value>(&out)
+        .unwrap()
+        .as_array()
+        .unwrap()
+        .clone()
+}
+
+/// Held pairs (each timestep read once, its M3C2 grid carried to the next pair) give the rows
+/// of a tile-by-tile derivation, which reads every tile from the files; and so does a pair
+/// whose earlier timestep was kept from an earlier run (read again, alone).
+#[test]
+fn held_timesteps_give_the_rows_tiles_and_reruns_give() {
+    let (py, _) = peers();
+    let d = tempfile::tempdir().unwrap();
+    let dir = d.path().join("s");
+    run_py(
+        &py,
+        &[
+            script().as_os_str(),
+            dir.as_os_str(),
+            "--seed".as_ref(),
+            "6".as_ref(),
+            "--shoots".as_ref(),
+            "1,2,4".as_ref(),
+            "--points".as_ref(),
+            "30000".as_ref(),
+        ],
+    );
+    let whole = init(d.path());
+    ingest_timesteps(&dir, &whole, "s");
+    let tiled = d.path().join("tiled");
+    copy_dir(&whole, &tiled);
+    // Timesteps 0-1 derived first, then 2 alone against the kept 1.
+    let rerun = d.path().join("rerun");
+    let aside = d.path().join("t2-later");
+    std::fs::rename(dir.join("t2"), &aside).unwrap();
+    ok(&rerun, &["init"], 0);
+    ingest_timesteps(&dir, &rerun, "s");
+    let first = json(&rerun, &["derive", "growth", "--site", "s"]);
+    assert_eq!(first["derive"]["timesteps_computed"], 2);
+    std::fs::rename(&aside, dir.join("t2")).unwrap();
+    ingest_timesteps(&dir, &rerun, "s");
+    let second = json(&rerun, &["derive", "growth", "--site", "s"]);
+    assert_eq!(second["derive"]["timesteps_computed"], 1);
+    let v = json(&whole, &["derive", "growth", "--site", "s"]);
+    assert_eq!(v["derive"]["timesteps_computed"], 3);
+    json(
+        &tiled,
+        &["derive", "growth", "--site", "s", "--tile-points", "5000"],
+    );
+    let rows = metrics(&whole, "s");
+    assert_eq!(rows.len(), 3);
+    // The third timestep has a new shoot: change beyond the halo, significant M3C2.
+    assert!(f(&rows[2], "c2c_max_m") > 0.05, "{}", rows[2]["c2c_max_m"]);
+    assert!(f(&rows[2], "m3c2_significant_share") > 0.0);
+    let changes = derived_rows(&whole, "growth_change", "s");
+    assert!(changes.iter().any(|r| r["timestep"] == 2));
+    // Tiles sum in another order (the centroid; a normal's covariance over a tile's grid, of
+    // which an ill-conditioned one moves its normal by 1e-9), and so does a rerun whose points
+    // files were compacted in between: within py4dgeo's 1e-6.
+    for other in [&tiled, &rerun] {
+        let tolerance = 1e-6;
+        let theirs = metrics(other, "s");
+        assert_eq!(theirs.len(), rows.len());
+        for (ours, theirs) in rows.iter().zip(&theirs) {
+            for (k, v) in ours.as_object().unwrap() {
+                // The fingerprints name each archive's own files.
+                if ![
+                    "archive_version_read",
+                    "points_fingerprint",
+                    "previous_fingerprint",
+                ]
+                .contains(&k.as_str())
+                {
+                    let at = format!("{}: timestep {}, {k}", other.display(), ours["timestep"]);
+                    assert_close(v, &theirs[k], tolerance, &at);
+                }
+            }
+        }
+        let their_changes = derived_rows(other, "growth_change", "s");
+        assert_eq!(their_changes.len(), changes.len());
+        for (i, (ours, theirs)) in changes.iter().zip(&their_changes).enumerate() {
+            for (k, v) in ours.as_object().unwrap() {
+                let at = format!("{}: growth_change row {i}, {k}", other.display());
+                assert_close(v, &theirs[k], tolerance, &at);
+            }
+        }
+    }
+}
+
+/// Equal values, numbers within `tolerance` of each other (relative, at least 1 m).
+fn assert_close(ours: &serde_json::Value, theirs: &serde_json::Value, tolerance: f64, at: &str) {
+    match (ours.as_f64(), theirs.as_f64()) {
+        (Some(a), Some(b)) if tolerance > 0.0 => assert!(
+            (a - b).abs() <= tolerance * a.abs().max(1.0),
+            "{at}: {a} against {b}"
+        ),
+        _ => assert_eq!(ours, theirs, "{at}"),
+    }
+}

@@ -32,7 +32,7 @@ pub fn sort_along_curve(points: &mut [[f64; 3]]) {
 }
 
 /// [`sort_along_curve`] of items that have a position (a core point and its change, say).
-pub fn sort_along_curve_by<T>(items: &mut [T], xyz: impl Fn(&T) -> [f64; 3]) {
+pub fn sort_along_curve_by<T: Send + Sync>(items: &mut [T], xyz: impl Fn(&T) -> [f64; 3] + Sync) {
     let (mut min, mut max) = ([f64::MAX; 3], [f64::MIN; 3]);
     for p in items.iter().map(&xyz) {
         for a in 0..3 {
@@ -41,8 +41,7 @@ pub fn sort_along_curve_by<T>(items: &mut [T], xyz: impl Fn(&T) -> [f64; 3]) {
         }
     }
     if let Some(grid) = curve::CurveGrid::over(min, max) {
-        let mut keys = grid.keys();
-        items.sort_by_cached_key(|p| keys.key(xyz(p)));
+        crate::util::par_sort_by_cached_key(items, || grid.keys(), |keys, p| keys.key(xyz(p)));
     }
 }
 

@@ -99,6 +99,14 @@ impl Nearest {
         })
     }
 
+    /// Over a whole cloud, in any order: sorted along the curve, with the k-d tree.
+    pub fn whole(mut points: Vec<[f64; 3]>) -> Result<Nearest, String> {
+        crate::archive::points::sort_along_curve(&mut points);
+        let nearest = Nearest::build(points, true)?;
+        crate::util::release_free_memory();
+        Ok(nearest)
+    }
+
     /// Distances (m) of `queries` (best in curve order), on `threads` threads.
     pub fn distances(&self, queries: &[[f64; 3]], threads: usize) -> Vec<f64> {
         let chunks = queries.len().div_ceil(NEAREST_CHUNK);
@@ -231,10 +239,8 @@ pub fn change(
     };
     if prev.rows <= tiling.max_points {
         let refs = Vec::with_capacity(prev.rows as usize);
-        let mut refs = prev.cloud.collect_into(None, threads, refs)?;
-        crate::archive::points::sort_along_curve(&mut refs);
-        let reference = Nearest::build(refs, true).map_err(tree_err)?;
-        crate::util::release_free_memory();
+        let refs = prev.cloud.collect_into(None, threads, refs)?;
+        let reference = Nearest::whole(refs).map_err(tree_err)?;
         // One per point of `cur`, allocated once.
         let mut distances = Vec::with_capacity(cur_rows as usize);
         cur.for_each_batch(None, threads, |b| {
@@ -388,6 +394,14 @@ const QUERY_CHUNK: usize = 1 << 22;
 /// For every point of `compared`, the distance to the nearest point of `reference`; the
 /// compared file is streamed a batch at a time.
 pub fn between_files(
+    reference: &std::path::Path,
+    compared: &std::path::Path,
+    threads: usize,
+) -> Result<FilesReport, CloudError> {
+    crate::util::in_pool(threads, || files_on_pool(reference, compared, threads))
+}
+
+fn files_on_pool(
     reference: &std::path::Path,
     compared: &std::path::Path,
     threads: usize,

@@ -2,10 +2,11 @@
 //! stale is recomputed (new points, changed points, a changed previous timestep or changed
 //! parameters), the rest is kept as derived before.
 
-use super::c2c::{self, Previous, Summary, Tiling};
+use super::c2c::{self, Summary, Tiling};
 use super::cloud::{Cloud, CloudError, Rigid};
 use super::icp::{self, Alignment, IcpOptions};
-use super::m3c2::{self, files::ChangeSummary, CoreChange};
+use super::m3c2::{files::ChangeSummary, CoreChange};
+use super::pair::{self, Held, Methods, Side};
 use super::params::{Align, GrowthParams};
 use super::shoots::{self, Shoot};
 use super::skeleton::Geodesic;
@@ -199,6 +200,12 @@ pub fn compute(
     // And the uncertainty of each, likewise.
     let mut uncertainties: Vec<Option<f64>> = vec![None; steps.len()];
     let mut last_voxels: Option<(usize, VoxelSet)> = None;
+    // The last timestep's points, when the pair it begins is held whole.
+    let mut held: Option<(usize, Held)> = None;
+    let tiling = Tiling {
+        max_points: p.tile_points(),
+        halo_m: (4.0 * p.voxel).max(0.05),
+    };
     for i in 0..steps.len() {
         if !stale[i] {
             out.kept.push(steps[i].timestep);
@@ -276,9 +283,26 @@ pub fn compute(
         };
         let mut prev_voxels = None;
         let mut m3c2 = None;
+        let later = Side {
+            cloud: &cur,
+            rows: steps[i].rows,
+            bounds: cur_bounds,
+        };
+        // Held for the next pair when that is computed and held whole.
+        let hold = i + 1 < steps.len()
+            && stale[i + 1]
+            && pair::whole(&tiling, steps[i].rows, steps[i + 1].rows);
+        let carried = held.take().filter(|(j, _)| j + 1 == i).map(|(_, h)| h);
         let distances = if i == 0 {
-            cur.for_each_batch(None, threads, &mut push)
-                .map_err(cloud_err(t))?;
+            if hold {
+                held = Some((
+                    i,
+                    Held::read(&later, threads, &mut push).map_err(cloud_err(t))?,
+                ));
+            } else {
+                cur.for_each_batch(None, threads, &mut push)
+                    .map_err(cloud_err(t))?;
+            }
             None
         } else {
             let mut prev = steps[i - 1].cloud.clone();
@@ -292,33 +316,30 @@ pub fn compute(
                 Some((j, v)) if j == i - 1 => Some(v),
                 _ => Some(voxels_of(&prev, grid, p.cell, threads).map_err(cloud_err(t - 1))?),
             };
-            let previous = Previous {
+            let earlier = Side {
                 cloud: &prev,
                 rows: steps[i - 1].rows,
                 bounds: steps[i - 1].bounds.map(|b| prev.transform.apply_box(&b)),
             };
-            let tiling = Tiling {
-                max_points: p.tile_points(),
-                halo_m: (4.0 * p.voxel).max(0.05),
+            // Both timesteps aligned to the first: their uncertainties add in quadrature.
+            let registration_error_m = if p.align == Align::Icp {
+                let u = |a: Option<f64>| a.filter(|r| r.is_finite()).unwrap_or(0.0);
+                u(uncertainty_of(i - 1, &uncertainties)).hypot(u(uncertainties[i]))
+            } else {
+                0.0
             };
-            if p.change.m3c2() {
-                // Both timesteps aligned to the first: their uncertainties add in quadrature.
-                let registration_error_m = if p.align == Align::Icp {
-                    let u = |a: Option<f64>| a.filter(|r| r.is_finite()).unwrap_or(0.0);
-                    u(uncertainty_of(i - 1, &uncertainties)).hypot(u(uncertainties[i]))
-                } else {
-                    0.0
-                };
-                let params = p.m3c2(registration_error_m);
-                let pair = m3c2::tiles::Pair {
-                    earlier: &prev,
-                    earlier_rows: steps[i - 1].rows,
-                    earlier_bounds: previous.bounds,
-                    later: &cur,
-                };
-                let mut rows =
-                    m3c2::tiles::change(&pair, &params, p.core_spacing(), p.tile_points(), threads)
-                        .map_err(cloud_err(t))?;
+            let params = p.m3c2(registration_error_m);
+            let methods = Methods {
+                m3c2: p.change.m3c2().then_some((&params, p.core_spacing())),
+                c2c: p.change.c2c(),
+                tiling,
+            };
+            let (changes, kept) = pair::change(
+                &earlier, &later, carried, hold, &methods, threads, &mut push,
+            )
+            .map_err(cloud_err(t))?;
+            held = kept.map(|h| (i, h));
+            if let Some(mut rows) = changes.m3c2 {
                 crate::archive::points::sort_along_curve_by(&mut rows, |r| r.0);
                 let changes: Vec<CoreChange> = rows.iter().map(|r| r.1).collect();
                 let summary = ChangeSummary::of(&changes);
@@ -340,24 +361,7 @@ pub fn compute(
                     rows,
                 });
             }
-            if p.change.c2c() {
-                Some(
-                    c2c::change(
-                        &previous,
-                        &cur,
-                        steps[i].rows,
-                        cur_bounds,
-                        tiling,
-                        threads,
-                        &mut push,
-                    )
-                    .map_err(cloud_err(t))?,
-                )
-            } else {
-                cur.for_each_batch(None, threads, &mut push)
-                    .map_err(cloud_err(t))?;
-                None
-            }
+            changes.distances
         };
         if let Some(source) = grid_err {
             return Err(GrowthError::Grid {

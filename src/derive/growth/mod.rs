@@ -14,6 +14,7 @@ mod hierarchy;
 pub mod icp;
 pub mod m3c2;
 pub mod morphology;
+mod pair;
 mod params;
 pub mod render;
 mod rows;
@@ -118,7 +119,9 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
         let old = rows::read_partition(&old_metrics_plan, metrics_schema.clone(), ("site", &site))
             .map_err(read_err)?;
         let kept_rows = rows::kept_rows(&old).map_err(|e| read_err(e.to_string()))?;
-        let g = compute::compute(&points, &timesteps, &kept_rows, &params, threads)?;
+        let g = crate::util::in_pool(threads, || {
+            compute::compute(&points, &timesteps, &kept_rows, &params, threads)
+        })?;
         let arrow_err = |e: arrow::error::ArrowError| read_err(e.to_string());
         let mut metrics = rows::keep_timesteps(&old, &g.kept).map_err(arrow_err)?;
         // Rows of kept timesteps, read back from the partition's files.

@@ -264,8 +264,11 @@ impl GrowthParams {
     pub fn key_json(&self, reference_fingerprint: Option<&str>) -> String {
         let mut v = serde_json::to_value(self).expect("parameters serialise");
         v.as_object_mut().map(|o| {
+            // (serde_json keeps insertion order here, and `remove` moves the last key into the
+            // hole: the order rows already carry. The tiles change no value, so their key goes
+            // without reordering the rest.)
             o.remove("site");
-            o.remove("tile_points");
+            o.shift_remove("tile_points");
             // What the derivation computes: rows of an older one are derived again.
             o.insert("derivation".into(), DERIVATION.into());
             o.insert(
@@ -284,6 +287,14 @@ impl GrowthParams {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tiles_leave_the_key_as_it_is() {
+        let mut p: GrowthParams = toml::from_str("site = 'bonsai'").unwrap();
+        let untiled = p.key_json(None);
+        p.tile_points = Some(5000);
+        assert_eq!(p.key_json(None), untiled);
+    }
 
     #[test]
     fn pipeline_keys_parse_and_are_checked() {

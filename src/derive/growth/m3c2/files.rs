@@ -142,6 +142,19 @@ pub fn between_files(
     out: Option<&Path>,
     threads: usize,
 ) -> Result<FilesReport, M3c2Error> {
+    crate::util::in_pool(threads, || {
+        files_on_pool(earlier, later, p, core_spacing_m, out, threads)
+    })
+}
+
+fn files_on_pool(
+    earlier: &Path,
+    later: &Path,
+    p: &M3c2Params,
+    core_spacing_m: Option<f64>,
+    out: Option<&Path>,
+    threads: usize,
+) -> Result<FilesReport, M3c2Error> {
     p.check()?;
     if let Some(s) = core_spacing_m {
         positive("core-spacing", s)?;

@@ -202,6 +202,9 @@ impl Lanes {
 /// Bounds are widened by this share of a cell against rounding; the exact tests decide.
 const PAD: f64 = 1e-6;
 
+/// Cells per axis a Morton key tells apart.
+const MORTON_SPAN: i32 = 1 << 21;
+
 /// The lowest 21 bits of three cell indices, interleaved.
 fn morton(c: [i32; 3]) -> u64 {
     fn spread(v: i32) -> u64 {
@@ -262,10 +265,20 @@ impl CellGrid {
             },
             blocks,
         };
-        points.sort_by_cached_key(|p| {
-            let c = grid.cell_of(p);
-            (morton(c), c)
-        });
+        // `top_cell` is one past the last cell on each axis.
+        if top_cell.iter().all(|&c| c <= MORTON_SPAN) {
+            // Each cell its own key: half the sort's memory of (key, cell).
+            crate::util::par_sort_by_cached_key(&mut points, || (), |_, p| morton(grid.cell_of(p)));
+        } else {
+            crate::util::par_sort_by_cached_key(
+                &mut points,
+                || (),
+                |_, p| {
+                    let c = grid.cell_of(p);
+                    (morton(c), c)
+                },
+            );
+        }
         let mut start = 0usize;
         while start < points.len() {
             let c = grid.cell_of(&points[start]);
@@ -302,6 +315,11 @@ impl CellGrid {
     /// The points, in the grid's order.
     pub fn points(&self) -> &[[f64; 3]] {
         &self.points
+    }
+
+    /// The points, the grid given up.
+    pub fn into_points(self) -> Vec<[f64; 3]> {
+        self.points
     }
 
     fn cell_of(&self, p: &[f64; 3]) -> [i32; 3] {

@@ -92,6 +92,16 @@ impl Epoch {
         Ok(Epoch { grid, tree })
     }
 
+    /// Its points, in the grid's order.
+    pub fn points(&self) -> &[[f64; 3]] {
+        self.grid.points()
+    }
+
+    /// Its points (in the grid's order), the searches given up.
+    pub fn into_points(self) -> Vec<[f64; 3]> {
+        self.grid.into_points()
+    }
+
     /// The moments about `q` of the points strictly closer than `radius_m` to it.
     #[inline]
     fn moments(&self, q: &[f64; 3], radius_m: f64) -> Moments {
@@ -251,8 +261,7 @@ fn cylinder(c: &[f64; 3], axis: &[f64; 3], epoch: &Epoch, p: &M3c2Params) -> Sum
 /// One core point per voxel of `spacing_m`: the point nearest the voxel's centre (the first
 /// of equals), in the order the voxels are first met.
 pub fn subsample(points: &[[f64; 3]], spacing_m: f64) -> Vec<[f64; 3]> {
-    let mut best: std::collections::HashMap<[i64; 3], (usize, f64)> =
-        std::collections::HashMap::new();
+    let mut best: rustc_hash::FxHashMap<[i64; 3], (usize, f64)> = Default::default();
     let mut order = Vec::new();
     for (k, q) in points.iter().enumerate() {
         let cell = q.map(|v| (v / spacing_m).floor() as i64);
