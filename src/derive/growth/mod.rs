@@ -4,8 +4,8 @@
 //! an optional ICP alignment gives — one `growth_metrics` row per site and timestep, one
 //! `height_maps` row per cell, one `growth_change` row per M3C2 core point.
 //!
-//! Points are streamed by row group (see [`cloud`]); only the previous timestep's k-d tree
-//! (or one tile of it) and the current distances are held.
+//! Points are read by row group (see [`cloud`]), each timestep once: a pair of timesteps up
+//! to `--tile-points` is held whole (`pair`), a larger one tile by tile.
 
 pub mod c2c;
 pub mod cloud;
