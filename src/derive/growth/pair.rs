@@ -3,11 +3,11 @@
 //!
 //! Two timesteps of at most `--tile-points` points each are held whole, and each timestep is
 //! read once: its points stay in memory (inside M3C2's epoch when M3C2 is computed) for the
-//! pair it is the earlier timestep of. The later epoch's grid serves as the C2C queries, and
-//! the earlier's points become the C2C reference, so a timestep's points are held at most
-//! twice. Reading them per method instead (four reads of 6 M points a pair, and one epoch
-//! built twice) cost the 6 M-point site 1.4 s a timestep. Larger timesteps go in tiles
-//! ([`c2c::change`], [`m3c2::tiles::change`]), read tile by tile.
+//! pair it is the earlier timestep of. The later epoch's points are the C2C queries, and the
+//! earlier's points move into the C2C reference, so no timestep's points are copied: a pair
+//! holds each of its two timesteps once. Reading them per method instead (four reads of 6 M
+//! points a pair, and one epoch built twice) cost the 6 M-point site 1.4 s a timestep.
+//! Larger timesteps go in tiles ([`c2c::change`], [`m3c2::tiles::change`]), read tile by tile.
 //!
 //! Both ways give the same values: the points are read in the same order, so M3C2's core
 //! points and grids are the ones it builds from the files; C2C is exact in any order (only
