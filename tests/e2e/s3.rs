@@ -147,10 +147,13 @@ pub(super) fn every_command_works_as_on_a_local_folder(moto: &Server, d: &tempfi
     }
 
     // An independent reader of the bucket: deltalake (Python) reads the Delta tables there.
+    // It leaves by `os._exit` once its lines are out: its runtime's threads can abort the
+    // interpreter's teardown ("terminate called without an active exception",
+    // delta-io/delta-rs#2184; seen here under load).
     {
         let (py, _) = peers();
         let script = format!(
-            "import deltalake\nopts = {{'AWS_ENDPOINT_URL': '{}', 'AWS_ACCESS_KEY_ID': '{}', 'AWS_SECRET_ACCESS_KEY': '{}', 'AWS_REGION': '{}', 'AWS_ALLOW_HTTP': 'true'}}\nfor t in ['sensor_readings', 'points', 'sources']:\n    print(t, deltalake.DeltaTable('s3://lab/garden/' + t, storage_options=opts).to_pyarrow_dataset().count_rows(), flush=True)",
+            "import deltalake\nopts = {{'AWS_ENDPOINT_URL': '{}', 'AWS_ACCESS_KEY_ID': '{}', 'AWS_SECRET_ACCESS_KEY': '{}', 'AWS_REGION': '{}', 'AWS_ALLOW_HTTP': 'true'}}\nfor t in ['sensor_readings', 'points', 'sources']:\n    print(t, deltalake.DeltaTable('s3://lab/garden/' + t, storage_options=opts).to_pyarrow_dataset().count_rows(), flush=True)\nimport os\nos._exit(0)",
             moto.endpoint(),
             moto.key,
             moto.secret,

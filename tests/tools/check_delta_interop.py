@@ -22,7 +22,7 @@ sum, relative tolerance 1e-9. Prints a table, then one JSON line
 {"tables":N,"agree":bool,"duckdb_mode":...,"disagreements":[...],"seconds","peak_rss_kib"};
 exits 1 on any disagreement or reader error, 2 when no table is found.
 """
-import argparse, glob, json, os, resource, time
+import argparse, glob, json, os, resource, sys, time
 T0 = time.perf_counter()
 import duckdb
 import polars as pl
@@ -158,7 +158,10 @@ def main():
                           polars=pl.__version__, duckdb=duckdb.__version__, disagreements=problems,
                           seconds=round(time.perf_counter() - T0, 3),
                           peak_rss_kib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)))
-    raise SystemExit(2 if not tables else (0 if agree else 1))
+    sys.stdout.flush()
+    # Not through the interpreter's teardown, which deltalake's runtime threads can abort
+    # ("terminate called without an active exception", delta-io/delta-rs#2184).
+    os._exit(2 if not tables else (0 if agree else 1))
 
 
 if __name__ == "__main__":

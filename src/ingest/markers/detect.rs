@@ -167,45 +167,130 @@ fn red_mask(img: &RgbImage, o: &DetectOptions) -> Vec<u8> {
     mask
 }
 
-/// A 3×3 binary opening (erosion, then dilation), each as two separable passes over bytes.
-/// imageproc's `open` does the same through distance transforms at 4.3 ms per 720p frame;
-/// this takes a fraction of that.
-fn open3x3(mask: &mut [u8], w: usize, h: usize) {
+/// Columns `x0..x1` of each row of a mask outside which the row is zero (`x0 == x1`: empty).
+/// Markers are a small part of a frame: the opening and the blob search visit only these.
+type Spans = Vec<(usize, usize)>;
+
+/// The spans of a 0/1 mask's rows.
+fn spans_of(mask: &[u8], w: usize) -> Spans {
+    mask.chunks_exact(w).map(|row| tight(row, (0, w))).collect()
+}
+
+/// The span of the ones of `row` within `lo..hi` (a 0/1 row, zero outside it).
+fn tight(row: &[u8], (lo, hi): (usize, usize)) -> (usize, usize) {
+    let part = &row[lo..hi.max(lo)];
+    match memchr::memchr(1, part) {
+        Some(a) => (lo + a, lo + memchr::memrchr(1, part).map_or(a, |b| b) + 1),
+        None => (0, 0),
+    }
+}
+
+/// A 3×3 binary opening (erosion, then dilation), each as two separable passes over bytes,
+/// within the rows' spans (updated to the result's). imageproc's `open` does the same through
+/// distance transforms at 4.3 ms per 720p frame; four passes over the whole frame took 1.5 ms.
+fn open3x3(mask: &mut [u8], w: usize, spans: &mut Spans) {
+    let h = spans.len();
+    let row = |y: usize| y * w..(y + 1) * w;
     let mut tmp = vec![0u8; mask.len()];
-    let pass = |src: &[u8], dst: &mut [u8], op: fn(u8, u8) -> u8, horizontal: bool| {
-        if horizontal {
-            for (s, d) in src.chunks_exact(w).zip(dst.chunks_exact_mut(w)) {
-                for x in 0..w {
-                    let l = if x > 0 { s[x - 1] } else { 0 };
-                    let r = if x + 1 < w { s[x + 1] } else { 0 };
-                    d[x] = op(op(l, s[x]), r);
-                }
-            }
-        } else {
-            for y in 0..h {
-                let row = |k: usize| &src[k * w..(k + 1) * w];
-                let zero = vec![0u8; w];
-                let up = if y > 0 { row(y - 1) } else { &zero[..] };
-                let down = if y + 1 < h { row(y + 1) } else { &zero[..] };
-                let mid = row(y);
-                let d = &mut dst[y * w..(y + 1) * w];
-                for x in 0..w {
-                    d[x] = op(op(up[x], mid[x]), down[x]);
-                }
-            }
-        }
-    };
+    let zero = vec![0u8; w];
     let and = |a: u8, b: u8| a & b;
     let or = |a: u8, b: u8| a | b;
-    pass(mask, &mut tmp, and, true);
-    pass(&tmp, mask, and, false);
-    pass(mask, &mut tmp, or, true);
-    pass(&tmp, mask, or, false);
+    // Erosion: a row's pixels stay within its span, and within its neighbours' down.
+    for y in 0..h {
+        across(&mask[row(y)], &mut tmp[row(y)], spans[y], and);
+    }
+    let mut eroded: Spans = vec![(0, 0); h];
+    for y in 0..h {
+        let (a, b) = spans[y];
+        mask[y * w + a..y * w + b].fill(0);
+        if y == 0 || y + 1 == h {
+            continue;
+        }
+        let lo = a.max(spans[y - 1].0).max(spans[y + 1].0);
+        let hi = b.min(spans[y - 1].1).min(spans[y + 1].1);
+        if lo < hi {
+            let near = [&tmp[row(y - 1)], &tmp[row(y)], &tmp[row(y + 1)]];
+            down(near, &mut mask[row(y)], (lo, hi), and);
+        }
+        // Noise wide apart leaves a wide span and nothing in it.
+        eroded[y] = tight(&mask[row(y)], (lo, hi));
+    }
+    for (y, &(a, b)) in spans.iter().enumerate() {
+        tmp[y * w + a..y * w + b].fill(0);
+    }
+    // Dilation: a row's pixels reach one column beyond its span, and one row down each way.
+    let mut grown: Spans = vec![(0, 0); h];
+    for y in 0..h {
+        let (a, b) = eroded[y];
+        if a < b {
+            grown[y] = (a.saturating_sub(1), (b + 1).min(w));
+            across(&mask[row(y)], &mut tmp[row(y)], grown[y], or);
+        }
+    }
+    for y in 0..h {
+        let up = y.checked_sub(1);
+        let below = (y + 1 < h).then_some(y + 1);
+        let (lo, hi) = [up, Some(y), below]
+            .iter()
+            .flatten()
+            .map(|&k| grown[k])
+            .filter(|(a, b)| a < b)
+            .fold((w, 0), |(lo, hi), (a, b)| (lo.min(a), hi.max(b)));
+        // The eroded row's pixels are inside [lo, hi): all rewritten.
+        if lo < hi {
+            let at = |k: Option<usize>| k.map_or(&zero[..], |k| &tmp[row(k)]);
+            down(
+                [at(up), at(Some(y)), at(below)],
+                &mut mask[row(y)],
+                (lo, hi),
+                or,
+            );
+        }
+        spans[y] = tight(&mask[row(y)], (lo, hi));
+    }
+}
+
+/// `dst[x] = op(op(src[x − 1], src[x]), src[x + 1])` over `lo..hi`, 0 beyond the row; the
+/// inside as slices the compiler vectorises.
+fn across(src: &[u8], dst: &mut [u8], (lo, hi): (usize, usize), op: impl Fn(u8, u8) -> u8) {
+    let w = src.len();
+    let (a, b) = (lo.max(1), hi.min(w.saturating_sub(1)));
+    let edge = |x: usize| {
+        let l = if x > 0 { src[x - 1] } else { 0 };
+        let r = if x + 1 < w { src[x + 1] } else { 0 };
+        op(op(l, src[x]), r)
+    };
+    if a < b {
+        let (l, c, r) = (&src[a - 1..b - 1], &src[a..b], &src[a + 1..b + 1]);
+        for (((d, &l), &c), &r) in dst[a..b].iter_mut().zip(l).zip(c).zip(r) {
+            *d = op(op(l, c), r);
+        }
+        for x in (lo..a).chain(b..hi) {
+            dst[x] = edge(x);
+        }
+    } else {
+        for x in lo..hi {
+            dst[x] = edge(x);
+        }
+    }
+}
+
+/// `dst[x] = op(op(up[x], mid[x]), down[x])` over `lo..hi`.
+fn down(
+    [up, mid, below]: [&[u8]; 3],
+    dst: &mut [u8],
+    (lo, hi): (usize, usize),
+    op: impl Fn(u8, u8) -> u8,
+) {
+    let (u, m, b) = (&up[lo..hi], &mid[lo..hi], &below[lo..hi]);
+    for (((d, &u), &m), &b) in dst[lo..hi].iter_mut().zip(u).zip(m).zip(b) {
+        *d = op(op(u, m), b);
+    }
 }
 
 /// Connected components (8-connected) of a sparse mask, by runs: each row's runs are joined
 /// to the runs of the row above they touch.
-fn blobs_of(mask: &[u8], w: usize) -> Vec<Blob> {
+fn blobs_of(mask: &[u8], w: usize, spans: &Spans) -> Vec<Blob> {
     struct Run {
         y: u32,
         x0: u32,
@@ -224,14 +309,14 @@ fn blobs_of(mask: &[u8], w: usize) -> Vec<Blob> {
     let mut prev = 0..0;
     for (y, row) in mask.chunks_exact(w).enumerate() {
         let start = runs.len();
-        let mut x = 0;
-        while x < w {
+        let (mut x, end) = spans[y];
+        while x < end {
             if row[x] == 0 {
                 x += 1;
                 continue;
             }
             let x0 = x;
-            while x < w && row[x] != 0 {
+            while x < end && row[x] != 0 {
                 x += 1;
             }
             runs.push(Run {
@@ -275,10 +360,11 @@ fn blobs_of(mask: &[u8], w: usize) -> Vec<Blob> {
 
 /// The dots of a frame, in no particular order.
 pub fn detect(img: &RgbImage, o: &DetectOptions) -> Vec<Dot> {
-    let (w, h) = (img.width() as usize, img.height() as usize);
+    let w = img.width() as usize;
     let mut mask = red_mask(img, o);
-    open3x3(&mut mask, w, h);
-    let blobs = blobs_of(&mask, w);
+    let mut spans = spans_of(&mask, w);
+    open3x3(&mut mask, w, &mut spans);
+    let blobs = blobs_of(&mask, w, &spans);
     // Shape: elongation and solidity from the second moments.
     let shaped: Vec<&Blob> = blobs
         .iter()
@@ -456,6 +542,80 @@ fn centroid(img: &RgbImage, b: &Blob, boxes: &[[i64; 4]], o: &DetectOptions) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The opening as four passes over the whole frame, bytes beyond it 0.
+    fn open3x3_whole(mask: &mut [u8], w: usize, h: usize) {
+        let at = |m: &[u8], x: isize, y: isize| -> u8 {
+            if x < 0 || y < 0 || x >= w as isize || y >= h as isize {
+                0
+            } else {
+                m[y as usize * w + x as usize]
+            }
+        };
+        let pass = |src: &[u8], op: fn(u8, u8) -> u8, (dx, dy): (isize, isize)| -> Vec<u8> {
+            let mut out = vec![0u8; src.len()];
+            for y in 0..h as isize {
+                for x in 0..w as isize {
+                    let v = op(
+                        op(at(src, x - dx, y - dy), at(src, x, y)),
+                        at(src, x + dx, y + dy),
+                    );
+                    out[y as usize * w + x as usize] = v;
+                }
+            }
+            out
+        };
+        let (and, or): (fn(u8, u8) -> u8, fn(u8, u8) -> u8) = (|a, b| a & b, |a, b| a | b);
+        let e = pass(&pass(mask, and, (1, 0)), and, (0, 1));
+        mask.copy_from_slice(&pass(&pass(&e, or, (1, 0)), or, (0, 1)));
+    }
+
+    #[test]
+    fn the_opening_within_spans_equals_the_whole_frames() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        for (w, h, blots, density) in [
+            (40, 30, 6, 0.8),
+            (64, 48, 20, 0.6),
+            (17, 5, 3, 0.9),
+            (9, 1, 2, 1.0),
+        ] {
+            for _ in 0..20 {
+                // Blots of random pixels, some touching the frame's edges.
+                let mut mask = vec![0u8; w * h];
+                for _ in 0..blots {
+                    let (cx, cy) = (rng.random_range(0..w), rng.random_range(0..h));
+                    let (rx, ry) = (rng.random_range(0..6usize), rng.random_range(0..6usize));
+                    for y in cy.saturating_sub(ry)..(cy + ry + 1).min(h) {
+                        for x in cx.saturating_sub(rx)..(cx + rx + 1).min(w) {
+                            if rng.random::<f64>() < density {
+                                mask[y * w + x] = 1;
+                            }
+                        }
+                    }
+                }
+                let mut expected = mask.clone();
+                open3x3_whole(&mut expected, w, h);
+                let mut spans = spans_of(&mask, w);
+                open3x3(&mut mask, w, &mut spans);
+                assert_eq!(mask, expected, "{w}x{h}");
+                // The spans bound the result, and the blobs are those of a whole-frame search.
+                for (y, &(a, b)) in spans.iter().enumerate() {
+                    let row = &mask[y * w..(y + 1) * w];
+                    assert!(row[..a].iter().chain(&row[b..]).all(|&m| m == 0));
+                }
+                let whole: Spans = vec![(0, w); h];
+                let (ours, theirs) = (blobs_of(&mask, w, &spans), blobs_of(&mask, w, &whole));
+                assert_eq!(ours.len(), theirs.len());
+                for (a, b) in ours.iter().zip(&theirs) {
+                    assert_eq!(
+                        (a.area, a.x0, a.y0, a.x1, a.y1),
+                        (b.area, b.x0, b.y0, b.x1, b.y1)
+                    );
+                }
+            }
+        }
+    }
 
     /// A frame with anti-aliased red ellipses on a grey gradient, drawn here by supersampling.
     fn frame(dots: &[(f64, f64)], gain: f32) -> RgbImage {
