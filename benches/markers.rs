@@ -273,8 +273,9 @@ fn main() {
             florarch: fig(o, "ms"),
             peer: Some(("OpenCV (peer_markers_opencv.py)", fig(p, "ms"))),
             ratio: Some(p.0 / o.0),
-            goal: None,
-            met: None,
+            // Issue 41: at most half of OpenCV's time (its speed at least twice).
+            goal: Some("florarch's time ≤ 0.5× OpenCV's (ratio ≥ 2)"),
+            met: Some(p.0 / o.0 >= 2.0),
             extra: serde_json::json!({"rounds": ROUNDS, "florarch_error_px": ours.score["mean_err_px"],
                 "opencv_error_px": plain.score["mean_err_px"], "ingest_ms_per_frame": cmd}),
         }
