@@ -187,9 +187,10 @@ fn tight(row: &[u8], (lo, hi): (usize, usize)) -> (usize, usize) {
 
 /// A 3×3 binary opening (erosion, then dilation), each as two separable passes over bytes,
 /// within the rows' spans (updated to the result's). imageproc's `open` does the same through
-/// distance transforms at 4.3 ms per 720p frame. With four passes over the whole frame a
-/// 1080p frame's detection and ordering took 13.8 ms in the markers bench, within the spans
-/// 7.5 ms (its PNG frames' scattered red noise is why spans narrow after each pass).
+/// distance transforms at 4.3 ms per 720p frame. A 1080p frame's detection and ordering in
+/// the markers bench: 19.3 ms with four passes over the whole frame, 13.8 ms within spans
+/// kept from the threshold, 7.5 ms with spans narrowed after each pass (the PNG frames'
+/// scattered red noise widens a row's first span) and the passes vectorised.
 fn open3x3(mask: &mut [u8], w: usize, spans: &mut Spans) {
     let h = spans.len();
     let row = |y: usize| y * w..(y + 1) * w;
