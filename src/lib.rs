@@ -1,13 +1,17 @@
 //! florarch: raw records of growing artifacts (scans, image sequences, sensor logs) into
 //! versioned Delta Lake growth histories, and those histories out to the models that steer growth.
 //!
-//! Layers, from the bottom: [`schema`] (table definitions from `schemas/`), [`archive`]
-//! (Delta tables, archive commits, lineage, time travel, integrity), [`ingest`] (one reader
-//! per format, streaming Arrow batches), [`query`] (polars SQL over a pinned snapshot) and
-//! [`cli`] (argument parsing only). Dependencies point downwards only.
+//! Rooms, from the bottom: [`schema`] (table definitions from `schemas/`), [`archive`] (Delta
+//! tables, archive commits, lineage, time travel, integrity), [`query`] (polars SQL over a
+//! pinned snapshot); above them [`ingest`] (one reader per format, streaming Arrow batches),
+//! [`derive`] (products of archived rows), [`calibrate`] (models fitted to archived rows),
+//! [`formation`] (the formation experiments' runs), [`render`] (every picture) and [`report`]
+//! (the morning page); then [`pipeline`] and [`cli`] (argument parsing and printing only).
+//! Dependencies point downwards. [`models`] depends on nothing of florarch; [`simulate`] grows
+//! a model to files, with no archive.
 
 pub mod archive;
-pub mod braid;
+pub mod calibrate;
 pub mod cli;
 pub mod derive;
 pub mod formation;
@@ -15,7 +19,8 @@ pub mod ingest;
 pub mod models;
 pub mod pipeline;
 pub mod query;
+pub mod render;
 pub mod report;
 pub mod schema;
+pub mod simulate;
 pub mod util;
-pub mod vmc;

@@ -290,45 +290,6 @@ pub fn check_partition_name(name: &str) -> Result<(), PartitionNameError> {
     Ok(())
 }
 
-/// The font of charts: DejaVu Sans (`$FLORARCH_FONT` for another TTF), registered with
-/// plotters as "sans-serif" once.
-pub fn register_plot_font() -> Result<(), String> {
-    static DONE: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
-    DONE.get_or_init(|| {
-        let path = std::env::var("FLORARCH_FONT")
-            .unwrap_or_else(|_| "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf".into());
-        let font = std::fs::read(&path).map_err(|e| {
-            format!("{path}: {e} (the charts' font: apt install fonts-dejavu-core, or set FLORARCH_FONT)")
-        })?;
-        plotters::style::register_font(
-            "sans-serif",
-            plotters::style::FontStyle::Normal,
-            Box::leak(font.into_boxed_slice()),
-        )
-        .map_err(|_| format!("{path}: not a font plotters can load"))
-    })
-    .clone()
-}
-
-/// What a chart's drawing returns (plotters' errors borrow the buffer).
-pub type ChartResult<'a> = Result<(), Box<dyn std::error::Error + 'a>>;
-
-/// Draws a chart of `size` pixels into an RGB buffer (white, the font registered) with `f`
-/// and saves it as the PNG `path`; the error says what failed.
-pub fn chart_png(
-    path: &Path,
-    size: (u32, u32),
-    f: impl FnOnce(&mut [u8]) -> ChartResult<'_>,
-) -> Result<(), String> {
-    register_plot_font()?;
-    let mut buf = vec![255u8; (size.0 * size.1 * 3) as usize];
-    f(&mut buf).map_err(|e| e.to_string())?;
-    let img = image::RgbImage::from_raw(size.0, size.1, buf)
-        .ok_or_else(|| "the chart's buffer has the wrong size".to_string())?;
-    img.save_with_format(path, image::ImageFormat::Png)
-        .map_err(|e| e.to_string())
-}
-
 /// Writes `bytes` to `path` whole or not at all: a temporary file beside it, renamed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let name = path

@@ -150,7 +150,7 @@ pub fn linked_copy(from: &Path, to: &Path) {
 /// Registers DejaVu Sans as plotters' "sans-serif" (the benchmarks' pictures).
 #[allow(dead_code)]
 pub fn register_plot_font() {
-    florarch::util::register_plot_font().unwrap_or_else(|e| panic!("{e}"));
+    florarch::render::register_plot_font().unwrap_or_else(|e| panic!("{e}"));
 }
 
 /// A figure of a result: median and the range of its rounds, in `unit`.

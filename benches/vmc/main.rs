@@ -160,7 +160,7 @@ fn main() {
         let cells: Vec<String> = (0..names.len())
             .map(|i| {
                 let mut xs: Vec<f64> = g.iter().map(|x| x[i]).collect();
-                let mut q = |p: f64| florarch::vmc::quantile(&mut xs, p);
+                let mut q = |p: f64| florarch::calibrate::quantile(&mut xs, p);
                 let (median, q1, q3) = (q(0.5), q(0.25), q(0.75));
                 format!("{median:>6.2} [{q1:>5.2},{q3:>5.2}]")
             })

@@ -92,7 +92,7 @@ pub fn calibrate_braid(a: &LoadTestArgs, dir: &Path, json: bool, opts: TxnOption
     let setup = a.setup()?;
     let archive = Archive::open(dir)?;
     let as_of = super::parse_as_of(a.as_of.as_deref())?;
-    let done = runtime()?.block_on(crate::braid::calibrate(
+    let done = runtime()?.block_on(crate::calibrate::braid::calibrate(
         &archive,
         &a.sequence,
         &as_of,
@@ -151,7 +151,12 @@ pub fn calibrate_braid(a: &LoadTestArgs, dir: &Path, json: bool, opts: TxnOption
 pub fn calibrate_settling(a: &SettlingArgs, dir: &Path, json: bool, opts: TxnOptions) -> CliResult {
     let archive = Archive::open(dir)?;
     let as_of = super::parse_as_of(a.as_of.as_deref())?;
-    let done = runtime()?.block_on(crate::braid::settling(&archive, &a.sequence, &as_of, opts))?;
+    let done = runtime()?.block_on(crate::calibrate::braid::settling(
+        &archive,
+        &a.sequence,
+        &as_of,
+        opts,
+    ))?;
     if json {
         println!(
             "{}",
@@ -193,7 +198,7 @@ pub fn render_fit(a: &LoadTestArgs, out: &Path, dir: &Path) -> CliResult {
     let setup = a.setup()?;
     let archive = Archive::open(dir)?;
     let as_of = super::parse_as_of(a.as_of.as_deref())?;
-    let n = runtime()?.block_on(crate::braid::render_fit(
+    let n = runtime()?.block_on(crate::calibrate::braid::render_fit(
         &archive,
         &a.sequence,
         &as_of,

@@ -193,7 +193,9 @@ pub fn dispatch(cli: &Cli, command_line: &str) -> CliResult {
         Command::Run(args) => run_pipeline(cli, args, command_line),
         Command::Formation(f) => super::formation::dispatch(f, &dir, g.json, txn_opts("formation")),
         Command::Vmc(v) => super::vmc::dispatch(v, &dir, g.json, txn_opts("vmc")),
-        Command::Calibrate(c) => super::vmc::calibrate(c, &dir, g.json, txn_opts("calibrate")),
+        Command::Calibrate(c) => {
+            super::calibrate::calibrate(c, &dir, g.json, txn_opts("calibrate"))
+        }
         Command::Render(RenderCommand::Tracks {
             sequence,
             out,

@@ -3,11 +3,11 @@
 use super::{parse_as_of, runtime, CliError, CliResult};
 use super::{RenderCommand, EXIT_OK};
 use crate::archive::{Archive, TxnOptions};
-use crate::formation::render::{Output, Picture};
 use crate::formation::runs::MAX_RADIUS;
 use crate::formation::{self, Experiment};
 use crate::models::ca::{Rule, Tie};
 use crate::models::phase;
+use crate::render::formation::{Output, Picture};
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
 
@@ -107,7 +107,7 @@ pub fn dispatch(
             let mut e = experiment(setups, *runs)?;
             if let Some(p) = init {
                 let states = e.states.iter().copied().min().unwrap_or(2);
-                e.init = Some(formation::raster::read(p, states)?);
+                e.init = Some(crate::models::formation::raster::read(p, states)?);
             }
             let archive = Archive::open(dir)?;
             let done = runtime()?.block_on(formation::simulate(&archive, &e, opts))?;
@@ -163,7 +163,7 @@ pub fn render(cmd: &RenderCommand, json: bool) -> CliResult {
         }
         false => Output::Folder(out.clone()),
     };
-    let written = formation::render::render_ca(&e, *scale, &out)?;
+    let written = crate::render::formation::render_ca(&e, *scale, &out)?;
     if json {
         println!(
             "{}",
@@ -200,7 +200,7 @@ fn evaluate(
     let rt = runtime()?;
     let (ev, shown, written) = match source {
         Evaluated::Raster(raster) => {
-            let g = formation::raster::read(raster, states)?;
+            let g = crate::models::formation::raster::read(raster, states)?;
             let ev = rt.block_on(formation::evaluate(&snapshot, &g, states, radius))?;
             (ev, raster.display().to_string(), None)
         }

@@ -2,9 +2,10 @@
 
 use super::{parse_as_of, runtime, CliResult, RenderCommand, EXIT_OK};
 use crate::archive::{Archive, TxnOptions};
-use crate::derive::growth::{render, Align, Change, GrowthParams};
+use crate::derive::growth::{Align, Change, GrowthParams};
 use crate::derive::Derivation;
 use crate::query::bbox::BoundingBox;
+use crate::render::growth as render;
 use clap::Args;
 use std::path::Path;
 
@@ -168,7 +169,7 @@ pub fn render(dir: &Path, cmd: &RenderCommand, json: bool) -> CliResult {
             out,
             as_of,
         } => {
-            use crate::derive::growth::m3c2::render as change;
+            use crate::render::change;
             let snapshot = archive.snapshot(&parse_as_of(as_of.as_deref())?)?;
             let map = rt.block_on(change::change_map(&snapshot, site, *timestep))?;
             let counts = change::render_change_map(site, &map, out)?;

@@ -40,7 +40,7 @@ pub fn ingest(
         }
         IngestCommand::Growth { files } => {
             let reader = || -> Result<AnyReader, CliError> {
-                let r = ingest::growth::GrowthLogReader::new(archive.schemas())?;
+                let r = ingest::growth_events::GrowthLogReader::new(archive.schemas())?;
                 Ok(AnyReader::File(Box::new(r)))
             };
             let inputs = files.iter().map(|f| Ok(file_input(f, reader()?)));

@@ -2,7 +2,7 @@
 
 use super::{parse_as_of, runtime, CliError, CliResult, EXIT_OK};
 use crate::archive::Archive;
-use crate::ingest::markers::render;
+use crate::render::markers as render;
 use std::path::Path;
 
 pub fn render_tracks(dir: &Path, sequence: &str, out: &Path, as_of: Option<&str>) -> CliResult {

@@ -4,15 +4,17 @@
 //! problems; 2 nothing done (bad arguments, archive unusable or busy).
 
 mod braid;
+mod calibrate;
 mod commands;
 mod formation;
 mod growth;
 mod ingest;
 mod markers;
 mod vmc;
+pub use calibrate::CalibrateCommand;
 pub use formation::{FormationCommand, RuleArgs, SetupArgs};
 pub use ingest::{IngestCommand, MarkerArgs, PointCloudArgs, SensorArgs, StemArgs};
-pub use vmc::{CalibrateCommand, VmcCommand};
+pub use vmc::VmcCommand;
 
 use crate::archive::{ArchiveError, AsOf};
 use crate::pipeline;
@@ -41,23 +43,23 @@ pub enum CliError {
     #[error(transparent)]
     SensorOptions(#[from] crate::ingest::sensors::OptionError),
     #[error(transparent)]
-    Raster(#[from] crate::formation::raster::RasterError),
+    Raster(#[from] crate::models::formation::raster::RasterError),
     #[error(transparent)]
     AsOf(#[from] crate::archive::snapshot::ParseAsOfError),
     #[error(transparent)]
     Phase(#[from] crate::models::phase::PhaseError),
     #[error(transparent)]
-    Render(#[from] crate::ingest::markers::render::RenderError),
+    Render(#[from] crate::render::RenderError),
     #[error(transparent)]
     Derive(#[from] crate::derive::DeriveError),
     #[error(transparent)]
     Run(#[from] pipeline::RunError),
     #[error(transparent)]
-    Vmc(#[from] crate::vmc::VmcError),
+    Vmc(#[from] crate::calibrate::VmcError),
     #[error(transparent)]
-    Braid(#[from] crate::braid::BraidError),
+    Simulate(#[from] crate::simulate::SimulateError),
     #[error(transparent)]
-    GrowthRender(#[from] crate::derive::growth::render::RenderError),
+    Braid(#[from] crate::calibrate::braid::BraidError),
     #[error(transparent)]
     Report(#[from] crate::report::ReportError),
     /// A file the command writes (a manifest) cannot be written.

@@ -2,9 +2,6 @@
 //! their final characteristics into `formation_runs`, and per setup the attractor estimate of
 //! each characteristic (mean and spread, and how the mean settles as runs are added).
 
-pub mod evaluate;
-pub mod raster;
-pub mod render;
 pub mod runs;
 
 pub use runs::{evaluate, simulate, Evaluation, FormationError, Simulated};

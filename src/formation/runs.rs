@@ -2,11 +2,11 @@
 //! `formation_runs`; `evaluate` places a raster against the runs of one setup that a pinned
 //! archive version holds.
 
-use super::evaluate::{place, Placement, RunPoint};
 use super::{batch, estimates, Estimate, Experiment};
 use crate::archive::{Archive, ArchiveError, Snapshot, Txn, TxnOptions};
 use crate::models::ca::Grid;
 use crate::models::characteristics::{characteristics, Characteristics};
+use crate::models::formation::evaluate::{place, Placement, RunPoint};
 use crate::schema::tables;
 use serde::Serialize;
 
@@ -17,6 +17,8 @@ pub enum FormationError {
     Archive(#[from] ArchiveError),
     #[error(transparent)]
     Query(#[from] crate::query::QueryError),
+    #[error(transparent)]
+    Render(#[from] crate::render::RenderError),
     /// The experiment or raster cannot be run as given.
     #[error("{0}")]
     Invalid(String),
@@ -178,7 +180,7 @@ pub async fn evaluate_recorded(
     timestep: i32,
     radius: u32,
 ) -> Result<(Grid, Evaluation), FormationError> {
-    let map = crate::derive::growth::render::height_map(snapshot, site, timestep)
+    let map = crate::render::growth::height_map(snapshot, site, timestep)
         .await
         .map_err(|e| FormationError::Recorded(e.to_string()))?;
     let grid = occupancy_raster(&map);
@@ -224,7 +226,7 @@ async fn recorded_morphology(
 }
 
 /// The binary raster of a height map's occupied cells over their bounding rectangle.
-pub fn occupancy_raster(map: &crate::derive::growth::render::HeightMap) -> Grid {
+pub fn occupancy_raster(map: &crate::render::growth::HeightMap) -> Grid {
     let (x0, x1) = map
         .cells
         .iter()

@@ -17,7 +17,7 @@
 pub mod csvcells;
 pub mod driver;
 pub mod frames;
-pub mod growth;
+pub mod growth_events;
 pub mod lines;
 pub mod markers;
 pub mod pointcloud;

@@ -4,5 +4,6 @@
 pub mod braid;
 pub mod ca;
 pub mod characteristics;
+pub mod formation;
 pub mod phase;
 pub mod vmc;

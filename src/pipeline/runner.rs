@@ -228,7 +228,7 @@ fn reader(spec: &SourceSpec, path: &Path, schemas: &SchemaSet) -> Result<AnyRead
             ))
         }
         ReaderSpec::Growth => AnyReader::File(Box::new(
-            crate::ingest::growth::GrowthLogReader::new(schemas)
+            crate::ingest::growth_events::GrowthLogReader::new(schemas)
                 .map_err(|e| IngestError::new(path, "schemas", e.to_string()))?,
         )),
     })

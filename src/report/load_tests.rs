@@ -30,8 +30,11 @@ pub async fn load_tests(s: &Snapshot) -> Result<Option<(Section, usize)>, Report
     // The newest braid calibration of each sequence, its loop solved again.
     let mut fits = BTreeMap::new();
     if s.table_names().any(|t| t == "calibration_runs") {
-        for (sequence, f) in crate::braid::fitted::loops(s).await.map_err(braid_err)? {
-            use crate::braid::BraidError::{Fit, Sequence};
+        for (sequence, f) in crate::calibrate::braid_loops::loops(s)
+            .await
+            .map_err(braid_err)?
+        {
+            use crate::calibrate::braid::BraidError::{Fit, Sequence};
             let drawn = match f {
                 Ok(f) => Ok(f),
                 // The sequence's own trouble is shown in its place; the archive's fails the page.
@@ -105,17 +108,17 @@ pub async fn load_tests(s: &Snapshot) -> Result<Option<(Section, usize)>, Report
     )))
 }
 
-fn braid_err(e: crate::braid::BraidError) -> ReportError {
+fn braid_err(e: crate::calibrate::braid::BraidError) -> ReportError {
     match e {
-        crate::braid::BraidError::Query(e) => ReportError::Query(e),
-        crate::braid::BraidError::Archive(e) => ReportError::Archive(e),
+        crate::calibrate::braid::BraidError::Query(e) => ReportError::Query(e),
+        crate::calibrate::braid::BraidError::Archive(e) => ReportError::Archive(e),
         e => ReportError::Chart(e.to_string()),
     }
 }
 
 /// A load test's loop against its braid calibration: force against the tip's deflection,
 /// the frames observed as symbols, the fit's prediction as lines (loading and unloading).
-fn fit_chart<'a>(f: &crate::braid::fitted::FittedLoop, title: &'a str) -> Chart<'a> {
+fn fit_chart<'a>(f: &crate::calibrate::braid_loops::FittedLoop, title: &'a str) -> Chart<'a> {
     let part = |unloading: bool, predicted: bool| {
         f.frames
             .iter()
@@ -151,7 +154,7 @@ fn fit_chart<'a>(f: &crate::braid::fitted::FittedLoop, title: &'a str) -> Chart<
     }
 }
 
-fn fit_title(f: &crate::braid::fitted::FittedLoop) -> String {
+fn fit_title(f: &crate::calibrate::braid_loops::FittedLoop) -> String {
     let set = f
         .residual_fraction
         .map_or("no unloading".into(), |r| format!("set {:.1} %", 100.0 * r));

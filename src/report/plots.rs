@@ -100,7 +100,7 @@ fn span(values: impl Iterator<Item = f64>) -> (f64, f64) {
 /// The chart as an SVG element.
 pub fn svg(c: &Chart<'_>) -> Result<String, String> {
     // The text is laid out with the charts' font (and drawn by the browser's sans-serif).
-    crate::util::register_plot_font()?;
+    crate::render::register_plot_font()?;
     let mut out = String::new();
     {
         let root = SVGBackend::with_string(&mut out, SIZE).into_drawing_area();

@@ -297,7 +297,7 @@ pub async fn calibrations(s: &Snapshot) -> Result<Option<(Section, usize)>, Repo
 
 /// The site's newest height map, as the `render heightmap` picture embedded in the page.
 async fn newest_height_map(s: &Snapshot, site: &str) -> Result<String, ReportError> {
-    use crate::derive::growth::render;
+    use crate::render::growth as render;
     let newest = sql(
         s,
         &format!(
@@ -309,7 +309,7 @@ async fn newest_height_map(s: &Snapshot, site: &str) -> Result<String, ReportErr
     let Some(t) = int_values(&newest, "t").map_err(polars_err)?[0] else {
         return Ok(String::new());
     };
-    let chart = |e: render::RenderError| ReportError::Chart(e.to_string());
+    let chart = |e: crate::render::RenderError| ReportError::Chart(e.to_string());
     let map = render::height_map(s, site, t as i32).await.map_err(chart)?;
     // plotters' bitmap backend writes a file: a scratch one, read back and removed.
     static SCRATCH: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);

@@ -161,11 +161,15 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
 fn the_layout_page_names_every_source_file_by_its_header() {
     let mut s = format!(
         "{NOTE}\n\n# Layout of the code\n\nEvery source file, with the first paragraph of its \
-         module header (`//!`, or a script's leading comment). The layers, from the bottom: \
+         module header (`//!`, or a script's leading comment). The rooms, from the bottom: \
          `schema` (tables from `schemas/`), `archive` (Delta tables, archive commits, \
-         lineage, time travel, integrity, buckets), `ingest` (one reader per format, \
-         streaming), `derive` and `models` (pure computations), `query`, `pipeline`, and \
-         `cli` (arguments and printing only); dependencies point downwards.\n"
+         lineage, time travel, integrity, buckets), `query` (SQL over a pinned version); \
+         above them `ingest` (one reader per format, streaming), `derive` (products of \
+         archived rows), `calibrate` (models fitted to archived rows), `formation` (the \
+         formation experiments' runs), `render` (every picture) and `report` (the morning \
+         page); then `pipeline` and `cli` (arguments and printing only). Dependencies point \
+         downwards. `models` (the automaton, the VMC, the braid rod, characteristics) \
+         depends on nothing of florarch, and `simulate` grows a model to files.\n"
     );
     let mut missing = vec![];
     for (top, title) in [

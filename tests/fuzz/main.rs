@@ -434,7 +434,7 @@ fn every_reader_survives_damaged_input() {
                     }
                 }
                 Target::Raster(path, states) => {
-                    match florarch::formation::raster::read(path, *states) {
+                    match florarch::models::formation::raster::read(path, *states) {
                         Ok(_) => Ok(Outcome::Read { quarantined: 0 }),
                         Err(e) if !e.message.contains("grid.") => {
                             Err(format!("a raster error that does not name the file: {e}"))

@@ -16,7 +16,6 @@ pub mod m3c2;
 pub mod morphology;
 mod pair;
 mod params;
-pub mod render;
 mod rows;
 pub mod shoots;
 pub mod skeleton;

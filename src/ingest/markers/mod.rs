@@ -5,7 +5,6 @@
 pub mod detect;
 pub mod force;
 pub mod order;
-pub mod render;
 pub mod track;
 
 use crate::archive;

@@ -29,7 +29,6 @@
 
 pub mod files;
 mod grid;
-pub mod render;
 pub mod tiles;
 
 use super::c2c::Reference;

@@ -1,7 +1,7 @@
 //! Pictures of a braid fit: each frame's observed markers against the predicted rod, and the
 //! force–deflection loop of the whole test (loading and unloading, observed and predicted).
 
-use super::BraidError;
+use super::RenderError;
 use crate::models::braid::fit::{BraidFit, Observation};
 use crate::models::braid::rod::Xy;
 use plotters::prelude::*;
@@ -12,16 +12,13 @@ const OBSERVED: RGBColor = RGBColor(210, 30, 40);
 const PREDICTED: RGBColor = RGBColor(30, 80, 200);
 const UNLOADING: RGBColor = RGBColor(230, 140, 20);
 
-type Chart<'a> = crate::util::ChartResult<'a>;
+type Chart<'a> = crate::render::ChartResult<'a>;
 
 /// A frame's predicted rod (its nodes) and markers (id, position).
 pub type Drawn = (Vec<Xy>, Vec<(i32, Xy)>);
 
-fn draw(path: &Path, f: impl FnOnce(&mut [u8]) -> Chart<'_>) -> Result<(), BraidError> {
-    crate::util::chart_png(path, SIZE, f).map_err(|message| BraidError::Output {
-        path: path.display().to_string(),
-        message,
-    })
+fn draw(path: &Path, f: impl FnOnce(&mut [u8]) -> Chart<'_>) -> Result<(), RenderError> {
+    crate::render::chart_png(path, SIZE, f).map_err(|message| RenderError::output(path, message))
 }
 
 /// The range of `xs` widened by a margin.
@@ -57,11 +54,8 @@ pub fn fit_frames(
     predicted: &[Drawn],
     fit: &BraidFit,
     out: &Path,
-) -> Result<usize, BraidError> {
-    std::fs::create_dir_all(out).map_err(|e| BraidError::Output {
-        path: out.display().to_string(),
-        message: e.to_string(),
-    })?;
+) -> Result<usize, RenderError> {
+    std::fs::create_dir_all(out).map_err(|e| RenderError::output(out, e))?;
     let all = frames
         .iter()
         .flat_map(|o| o.markers.iter().map(|m| m.1))
@@ -142,7 +136,7 @@ pub fn force_loop(
     predicted: &[Drawn],
     fit: &BraidFit,
     out: &Path,
-) -> Result<(), BraidError> {
+) -> Result<(), RenderError> {
     let peak = frames
         .iter()
         .position(|o| o.frame == fit.peak_frame)

@@ -2,11 +2,11 @@
 //! load tests): the newest `calibration_runs` row of model `braid` per sequence, its EI and
 //! set solved again for each frame's load (no fit again), beside the tip deflection observed.
 
-use super::render::tip_deflection;
-use super::{frames_of, load_test, BraidError};
+use super::braid::{frames_of, load_test, BraidError};
 use crate::archive::Snapshot;
 use crate::models::braid::fit::{self, Fitted, LoadSetup};
 use crate::query::{int_values, sql, string_values};
+use crate::render::braid::tip_deflection;
 
 /// One frame of a fitted loop.
 #[derive(Debug, Clone, PartialEq)]

@@ -1,5 +1,6 @@
 //! A frame with its polyline drawn over it.
 
+use super::RenderError;
 use image::Rgb;
 use imageproc::drawing::{draw_hollow_circle_mut, draw_line_segment_mut};
 use std::path::Path;
@@ -21,23 +22,7 @@ pub fn draw_tracks(frame: &Path, points: &[(f32, f32)], out: &Path) -> Result<()
         draw_hollow_circle_mut(&mut img, (x.round() as i32, y.round() as i32), 9, colour);
     }
     img.save_with_format(out, image::ImageFormat::Png)
-        .map_err(|e| RenderError::Output {
-            path: out.display().to_string(),
-            message: e.to_string(),
-        })
-}
-
-/// Errors of `render tracks`.
-#[derive(Debug, thiserror::Error)]
-pub enum RenderError {
-    #[error(transparent)]
-    Query(#[from] crate::query::QueryError),
-    #[error("no markers of sequence '{sequence}' in archive version {version}")]
-    NoMarkers { sequence: String, version: u64 },
-    #[error("{path}: {message}")]
-    Frame { path: String, message: String },
-    #[error("{path}: {message}")]
-    Output { path: String, message: String },
+        .map_err(|e| RenderError::output(out, e))
 }
 
 /// Draws every archived frame of `sequence` with its markers joined in order into the folder
@@ -83,10 +68,7 @@ pub async fn render_sequence(
         .column("path")
         .and_then(|c| c.str().cloned())
         .map_err(bad)?;
-    std::fs::create_dir_all(out).map_err(|e| RenderError::Output {
-        path: out.display().to_string(),
-        message: e.to_string(),
-    })?;
+    std::fs::create_dir_all(out).map_err(|e| RenderError::output(out, e))?;
     let (mut written, mut i) = (0, 0);
     while i < df.height() {
         let frame = frames.get(i).unwrap_or_default();

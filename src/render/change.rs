@@ -3,8 +3,9 @@
 //! through white to grown red, a colour bar in mm) and grey where it is not, the highest
 //! points drawn last. Drawn from the archive's `growth_change` rows alone.
 
+use super::growth::{plan_view, scale_bar};
+use super::RenderError;
 use crate::archive::Snapshot;
-use crate::derive::growth::render::{plan_view, scale_bar, RenderError};
 use crate::query::{float_values, int_values};
 use plotters::prelude::*;
 use serde::Serialize;
@@ -181,7 +182,7 @@ pub fn render_change_map(
         map.timestep,
         map.archive_version_read
     );
-    crate::util::chart_png(path, SIZE, |buf| {
+    crate::render::chart_png(path, SIZE, |buf| {
         let root = BitMapBackend::with_buffer(buf, SIZE).into_drawing_area();
         root.fill(&WHITE)?;
         let (plot, side) = root.split_horizontally(850);

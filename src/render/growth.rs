@@ -2,6 +2,7 @@
 //! the change between two timesteps (grown red, lost blue over a grey height map), and the
 //! timeline of volume, height and change. Each is drawn from the archive's rows alone.
 
+use super::RenderError;
 use crate::archive::Snapshot;
 use crate::query::{float_values, int_values};
 use plotters::prelude::*;
@@ -13,23 +14,6 @@ const MAP_SIZE: (u32, u32) = (1000, 820);
 const TIMELINE_SIZE: (u32, u32) = (1000, 1000);
 const GROWN: RGBColor = RGBColor(215, 35, 35);
 const LOST: RGBColor = RGBColor(35, 90, 215);
-
-/// Why a picture cannot be drawn.
-#[derive(Debug, thiserror::Error)]
-pub enum RenderError {
-    #[error(transparent)]
-    Query(#[from] crate::query::QueryError),
-    #[error("{what}: no rows in the archive (version {version}); run `florarch derive growth --site {site}` first")]
-    NoRows {
-        what: String,
-        site: String,
-        version: u64,
-    },
-    #[error("{path}: {message}")]
-    Output { path: PathBuf, message: String },
-    #[error("{0}")]
-    Read(String),
-}
 
 /// One height-map cell as drawn.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -59,7 +43,7 @@ pub struct Rendered {
     pub cells: usize,
     /// What `render change` shows.
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
-    pub change: Option<crate::derive::growth::m3c2::render::ChangeCounts>,
+    pub change: Option<crate::render::change::ChangeCounts>,
 }
 
 fn quoted(s: &str) -> String {
@@ -232,14 +216,14 @@ fn draw_map(
     fill: Fill<'_>,
     legend: &dyn Fn(
         &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
-    ) -> crate::util::ChartResult<'static>,
+    ) -> crate::render::ChartResult<'static>,
 ) -> Result<(), RenderError> {
     let out_err = |message: String| RenderError::Output {
         path: path.to_path_buf(),
         message,
     };
     let (xr, yr) = map_ranges(&map.cells, map.cell_m, 760.0, 700.0);
-    crate::util::chart_png(path, MAP_SIZE, |buf| {
+    crate::render::chart_png(path, MAP_SIZE, |buf| {
         let root = BitMapBackend::with_buffer(buf, MAP_SIZE).into_drawing_area();
         root.fill(&WHITE)?;
         let (plot, side) = root.split_horizontally(850);
@@ -264,7 +248,7 @@ pub fn render_height_map(site: &str, map: &HeightMap, path: &Path) -> Result<(),
     let hi = hs.iter().copied().fold(f64::MIN, f64::max).max(lo + 1e-6);
     let colour = move |h: f64| ViridisRGB.get_color_normalized(h as f32, lo as f32, hi as f32);
     let fill = |c: &MapCell| colour(c.z_max_m - map.base_z_m);
-    let legend = move |area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>| -> crate::util::ChartResult<'static> {
+    let legend = move |area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>| -> crate::render::ChartResult<'static> {
         let mut c = ChartBuilder::on(area)
             .margin_top(60)
             .margin_bottom(60)
@@ -356,7 +340,7 @@ pub fn render_change(
             RGBColor(v, v, v)
         }
     };
-    let legend = move |area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>| -> crate::util::ChartResult<'static> {
+    let legend = move |area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>| -> crate::render::ChartResult<'static> {
         for (i, (colour, text)) in [
             (GROWN, format!("grown ({grown} cells)")),
             (LOST, format!("lost ({lost} cells)")),
@@ -494,7 +478,7 @@ pub fn render_timeline(
             ],
         ),
     ];
-    crate::util::chart_png(path, TIMELINE_SIZE, |buf| {
+    crate::render::chart_png(path, TIMELINE_SIZE, |buf| {
         let root = BitMapBackend::with_buffer(buf, TIMELINE_SIZE).into_drawing_area();
         root.fill(&WHITE)?;
         let root = root.titled(

@@ -199,6 +199,11 @@ pub async fn score(
     temperature: f64,
     c: &Calibration,
 ) -> Result<Scored, VmcError> {
+    if !(temperature > 0.0 && temperature.is_finite()) {
+        return Err(VmcError::Invalid(
+            "--temperature must be a positive number".into(),
+        ));
+    }
     let snapshot = archive.snapshot(as_of)?;
     let replay = load_history(&snapshot, structure).await?;
     let choices = replay.replay(params, c.settings, c.steps_per_module);

@@ -1,6 +1,7 @@
 //! Pictures of formation experiments: the contact sheet of final grids (Fig. 8 of D3.1) and
 //! their boundaries (Fig. 9), one tile per setup.
 
+use super::RenderError;
 use crate::models::ca::Grid;
 use image::{Rgb, RgbImage};
 
@@ -167,10 +168,10 @@ pub enum Output {
 /// Draws the first run of every setup of `e` (as `simulate` runs it with the same seed),
 /// labelled, into `out`: the paths written.
 pub fn render_ca(
-    e: &super::Experiment,
+    e: &crate::formation::Experiment,
     scale: u32,
     out: &Output,
-) -> Result<Vec<std::path::PathBuf>, super::runs::FormationError> {
+) -> Result<Vec<std::path::PathBuf>, crate::formation::FormationError> {
     e.check()?;
     let grids = e.final_grids();
     let rows: Vec<Vec<(Grid, u8)>> = e
@@ -187,9 +188,7 @@ pub fn render_ca(
     let wanted: Vec<(std::path::PathBuf, Picture)> = match out {
         Output::File(p, picture) => vec![(p.clone(), *picture)],
         Output::Folder(dir) => {
-            std::fs::create_dir_all(dir).map_err(|err| {
-                super::runs::FormationError::Invalid(format!("{}: {err}", dir.display()))
-            })?;
+            std::fs::create_dir_all(dir).map_err(|err| RenderError::output(dir, err))?;
             [Picture::ContactSheet, Picture::Boundaries]
                 .into_iter()
                 .map(|p| (dir.join(p.file_name()), p))
@@ -201,9 +200,7 @@ pub fn render_ca(
         let plain = sheet(&rows, scale, picture == Picture::Boundaries);
         labelled(&plain, &e.states, &e.radii)
             .save(&path)
-            .map_err(|err| {
-                super::runs::FormationError::Invalid(format!("{}: {err}", path.display()))
-            })?;
+            .map_err(|err| RenderError::output(&path, err))?;
         written.push(path);
     }
     Ok(written)

@@ -1,104 +1,13 @@
-//! The VMC as commands: grow one structure (`simulate`, no archive), and evolve parameters
-//! into `calibration_runs` (`evolve`, one archive commit naming the version it ran against).
+//! `florarch vmc evolve`: VMC parameters evolved against an objective (§3.2.4), one
+//! `calibration_runs` row per run in one archive commit naming the version it ran against.
 
-pub mod calibrate;
-pub mod render;
-
-use crate::archive::{Archive, ArchiveError, AsOf, Txn, TxnOptions};
+use super::{commit_calibration_runs, quantile, serde_name, VmcError};
+use crate::archive::{Archive, AsOf, TxnOptions};
 use crate::models::vmc::evolve::{self, Evolution, Run};
-use crate::models::vmc::params::ParamError;
-use crate::models::vmc::{grow_with, Choice, Environment, Grown, Outcome, Params, Setup};
-use crate::schema::tables;
+use crate::models::vmc::Params;
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
 use serde::Serialize;
-use std::path::Path;
 use std::sync::Arc;
-
-#[derive(Debug, thiserror::Error)]
-pub enum VmcError {
-    #[error(transparent)]
-    Params(#[from] ParamError),
-    #[error(transparent)]
-    Archive(#[from] ArchiveError),
-    /// The command cannot run as given.
-    #[error("{0}")]
-    Invalid(String),
-    #[error("{path}: {message}")]
-    Output { path: String, message: String },
-}
-
-/// What `vmc simulate` grew.
-#[derive(Debug, Clone, Serialize)]
-pub struct Simulated {
-    #[serde(flatten)]
-    pub outcome: Outcome,
-    pub environment: Environment,
-    pub params: Params,
-    pub setup: Setup,
-}
-
-/// Where `vmc simulate` writes what it grew, besides its outcome.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct SimulateOutputs<'a> {
-    /// A picture of the structure.
-    pub render: Option<&'a Path>,
-    /// Its history as a growth-event log, and the structure's name in it.
-    pub history: Option<(&'a Path, &'a str)>,
-}
-
-/// Grows one structure, choosing leaves by `choice`; writes `out`.
-pub fn simulate(
-    params: Params,
-    setup: &Setup,
-    seed: u64,
-    choice: Choice,
-    out: SimulateOutputs,
-) -> Result<(Simulated, Grown), VmcError> {
-    if setup.modules < 1 {
-        return Err(VmcError::Invalid("--modules must be 1 or more".into()));
-    }
-    if let Some((_, name)) = out.history {
-        crate::util::check_partition_name(name)
-            .map_err(|e| VmcError::Invalid(format!("--structure {e}")))?;
-    }
-    let grown = grow_with(params, setup, seed, choice, out.history.is_some());
-    if let Some(path) = out.render {
-        save_png(&render::structure(&grown, setup.environment), path)?;
-    }
-    if let Some((path, name)) = out.history {
-        write_history(path, name, &grown)?;
-    }
-    let simulated = Simulated {
-        outcome: grown.outcome.clone(),
-        environment: setup.environment,
-        params,
-        setup: *setup,
-    };
-    Ok((simulated, grown))
-}
-
-/// A grown structure's events as a growth-event log (one JSON object per line).
-fn write_history(path: &Path, structure: &str, grown: &Grown) -> Result<(), VmcError> {
-    use std::io::Write;
-    let fail = |e: std::io::Error| VmcError::Output {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    };
-    let mut w = std::io::BufWriter::new(std::fs::File::create(path).map_err(fail)?);
-    for e in crate::models::vmc::history::events_of(structure, grown) {
-        serde_json::to_writer(&mut w, &e).map_err(|e| fail(e.into()))?;
-        w.write_all(b"\n").map_err(fail)?;
-    }
-    w.flush().map_err(fail)
-}
-
-pub(crate) fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), VmcError> {
-    img.save_with_format(path, image::ImageFormat::Png)
-        .map_err(|e| VmcError::Output {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })
-}
 
 /// What `vmc evolve` found and committed.
 #[derive(Debug, Clone, Serialize)]
@@ -118,6 +27,16 @@ pub struct Evolved {
     pub q3_best_by_generation: Vec<f64>,
     #[serde(skip)]
     pub runs: Vec<Run>,
+}
+
+impl Evolved {
+    /// The median, least and greatest of the runs' best fitness.
+    pub fn best_fitness_spread(&self) -> (f64, f64, f64) {
+        let mut best = self.best_fitness.clone();
+        let median = quantile(&mut best, 0.5);
+        let (min, max) = (best.first(), best.last());
+        (median, *min.unwrap_or(&f64::NAN), *max.unwrap_or(&f64::NAN))
+    }
 }
 
 /// Checks `e`, runs it, and commits one `calibration_runs` row per run.
@@ -195,30 +114,6 @@ fn check_morphology(e: &Evolution) -> Result<(), VmcError> {
     }
 }
 
-/// Commits the `calibration_runs` rows `rows` builds (given the table's schema and the run's
-/// id) as one archive version; returns it.
-pub(crate) async fn commit_calibration_runs(
-    archive: &Archive,
-    opts: TxnOptions,
-    rows: impl FnOnce(
-        arrow::datatypes::SchemaRef,
-        &str,
-    ) -> Result<RecordBatch, arrow::error::ArrowError>,
-) -> Result<u64, ArchiveError> {
-    Txn::commit_derived_rows(archive, opts, tables::CALIBRATION_RUNS, rows).await
-}
-
-/// The `q` quantile with linear interpolation (numpy's default).
-pub fn quantile(xs: &mut [f64], q: f64) -> f64 {
-    if xs.is_empty() {
-        return f64::NAN;
-    }
-    xs.sort_by(f64::total_cmp);
-    let h = q * (xs.len() - 1) as f64;
-    let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
-    xs[lo] + (h - lo as f64) * (xs[hi] - xs[lo])
-}
-
 fn calibration_rows(
     runs: &[Run],
     e: &Evolution,
@@ -254,12 +149,4 @@ fn calibration_rows(
         Arc::new(StringArray::from(vec![None::<String>; n])),
     ];
     RecordBatch::try_new(schema, columns)
-}
-
-/// The serde name of a unit enum value (`tall`, `cmaes`).
-pub(crate) fn serde_name<T: Serialize>(v: &T) -> String {
-    serde_json::to_value(v)
-        .ok()
-        .and_then(|v| v.as_str().map(String::from))
-        .unwrap_or_default()
 }

@@ -1,10 +1,7 @@
-//! The braid model as commands: a load test's marker tracks (`marker_points`, `marker_frames`
-//! at a pinned archive version) fitted by the elastic rod (`calibrate braid`), a braid's
-//! repeated records fitted by creep laws (`calibrate braid-settling`), each one
-//! `calibration_runs` row; and pictures of a fit (`render`).
-
-pub mod fitted;
-pub mod render;
+//! The braid calibrations: a load test's marker tracks (`marker_points`, `marker_frames` at a
+//! pinned archive version) fitted by the elastic rod (`calibrate braid`), a braid's repeated
+//! records fitted by creep laws (`calibrate braid-settling`), each one `calibration_runs` row;
+//! and a fit drawn again without committing it (`render braid-fit`).
 
 use crate::archive::{Archive, ArchiveError, AsOf, Snapshot, Txn, TxnOptions};
 use crate::models::braid::creep::{self, Settling, SettlingError};
@@ -30,8 +27,8 @@ pub enum BraidError {
         sequence: String,
         source: SettlingError,
     },
-    #[error("{path}: {message}")]
-    Output { path: String, message: String },
+    #[error(transparent)]
+    Render(#[from] crate::render::RenderError),
 }
 
 /// One archived frame: its load and time, and its markers (id, order, x_mm, y_mm).
@@ -420,9 +417,11 @@ pub async fn render_fit(
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("png"));
     if is_png {
-        render::force_loop(sequence, &reference, &after, &predicted, &fit, out)?;
+        crate::render::braid::force_loop(sequence, &reference, &after, &predicted, &fit, out)?;
         Ok(1)
     } else {
-        render::fit_frames(sequence, &after, &predicted, &fit, out)
+        Ok(crate::render::braid::fit_frames(
+            sequence, &after, &predicted, &fit, out,
+        )?)
     }
 }
