@@ -16,7 +16,7 @@ pub mod cli;
 pub mod derive;
 pub mod formation;
 pub mod ingest;
-pub mod models;
+pub use florarch_models as models;
 pub mod pipeline;
 pub mod query;
 pub mod render;

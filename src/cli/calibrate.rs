@@ -31,7 +31,7 @@ pub struct CalibrateVmcArgs {
     /// Archive version, RFC 3339 time or tag to read (default: the newest).
     #[arg(long)]
     pub as_of: Option<String>,
-    #[arg(long, value_enum, default_value_t = Optimizer::Cmaes)]
+    #[arg(long, value_parser = super::choice::<Optimizer>(), default_value = super::name(Optimizer::Cmaes))]
     pub optimizer: Optimizer,
     /// Independent runs; the best fit to the training events is reported.
     #[arg(long, default_value_t = 4)]

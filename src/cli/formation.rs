@@ -337,7 +337,7 @@ pub struct SetupArgs {
     /// Seed of the experiment; every run's own seed is derived from it and stored.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    #[arg(long, value_enum, default_value_t = crate::models::ca::Tie::Random)]
+    #[arg(long, value_parser = super::choice::<crate::models::ca::Tie>(), default_value = super::name(crate::models::ca::Tie::Random))]
     pub tie: crate::models::ca::Tie,
     #[command(flatten)]
     pub rule: RuleArgs,
@@ -346,13 +346,13 @@ pub struct SetupArgs {
 /// The options shared by the formation commands: the rule's variants.
 #[derive(Debug, Args, Clone)]
 pub struct RuleArgs {
-    #[arg(long, value_enum, default_value_t = crate::models::ca::Neighbourhood::Moore)]
+    #[arg(long, value_parser = super::choice::<crate::models::ca::Neighbourhood>(), default_value = super::name(crate::models::ca::Neighbourhood::Moore))]
     pub neighbourhood: crate::models::ca::Neighbourhood,
     /// Windows wider than the grid: wrap counts a cell once per offset reaching it (PyCX),
     /// distinct once.
-    #[arg(long, value_enum, default_value_t = crate::models::ca::Counting::Wrap)]
+    #[arg(long, value_parser = super::choice::<crate::models::ca::Counting>(), default_value = super::name(crate::models::ca::Counting::Wrap))]
     pub counting: crate::models::ca::Counting,
-    #[arg(long, value_enum, default_value_t = crate::models::ca::Boundary::Periodic)]
+    #[arg(long, value_parser = super::choice::<crate::models::ca::Boundary>(), default_value = super::name(crate::models::ca::Boundary::Periodic))]
     pub boundary: crate::models::ca::Boundary,
 }
 
@@ -402,7 +402,7 @@ pub enum FormationCommand {
         states: u8,
         #[arg(long, default_value_t = 1)]
         radius: u32,
-        #[arg(long, value_enum, default_value_t = crate::models::ca::Tie::Keep)]
+        #[arg(long, value_parser = super::choice::<crate::models::ca::Tie>(), default_value = super::name(crate::models::ca::Tie::Keep))]
         tie: crate::models::ca::Tie,
         #[command(flatten)]
         rule: RuleArgs,

@@ -83,6 +83,34 @@ pub fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
         .map_err(CliError::Runtime)
 }
 
+/// A model's choice (`--tie keep`) as the command line parses and lists it: the names and
+/// help of the model's enum (the models know nothing of clap).
+pub(crate) fn choice<T>() -> impl clap::builder::TypedValueParser<Value = T>
+where
+    T: strum::VariantArray + strum::EnumMessage + Copy + Into<&'static str>,
+    T: std::str::FromStr + Send + Sync + 'static,
+    <T as std::str::FromStr>::Err: std::error::Error + Send + Sync + 'static,
+{
+    let values = T::VARIANTS.iter().map(|&v| {
+        let value = clap::builder::PossibleValue::new(v.into());
+        match v.get_documentation() {
+            // As clap shows a doc comment: one line, without its closing full stop.
+            Some(doc) => {
+                let help = doc.split_whitespace().collect::<Vec<_>>().join(" ");
+                value.help(help.strip_suffix('.').unwrap_or(&help).to_string())
+            }
+            None => value,
+        }
+    });
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(values).try_map(|s| s.parse::<T>())
+}
+
+/// A model's choice by its command-line name (a default value).
+pub(crate) fn name<T: Into<&'static str>>(choice: T) -> &'static str {
+    choice.into()
+}
+
 pub fn parse_as_of(s: Option<&str>) -> Result<AsOf, CliError> {
     match s {
         None => Ok(AsOf::Head),

@@ -18,14 +18,14 @@ pub enum VmcCommand {
         /// rho_light, alpha, beta, c, competition).
         #[arg(long, value_name = "FILE|k=v,...")]
         params: Option<String>,
-        #[arg(long, value_enum, default_value_t = Environment::Uniform)]
+        #[arg(long, value_parser = super::choice::<Environment>(), default_value = super::name(Environment::Uniform))]
         environment: Environment,
         /// Modules to grow to, the base included.
         #[arg(long, default_value_t = 20)]
         modules: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        #[arg(long, value_enum, default_value_t = Impulse::None)]
+        #[arg(long, value_parser = super::choice::<Impulse>(), default_value = super::name(Impulse::None))]
         impulse: Impulse,
         #[command(flatten)]
         controller: ControllerArgs,
@@ -40,14 +40,14 @@ pub enum VmcCommand {
         #[arg(long, default_value = "simulated")]
         structure: String,
         /// How the growing leaf is chosen: the VMC's richest, or at random (a null history).
-        #[arg(long, value_enum, default_value_t = Choice::Richest)]
+        #[arg(long, value_parser = super::choice::<Choice>(), default_value = super::name(Choice::Richest))]
         choice: Choice,
     },
     /// Evolve the parameters for an objective (§3.2.3), one calibration_runs row per run.
     Evolve {
-        #[arg(long, value_enum)]
+        #[arg(long, value_parser = super::choice::<Objective>())]
         objective: Objective,
-        #[arg(long, value_enum, default_value_t = Optimizer::Ga)]
+        #[arg(long, value_parser = super::choice::<Optimizer>(), default_value = super::name(Optimizer::Ga))]
         optimizer: Optimizer,
         #[arg(long, default_value_t = 20)]
         runs: usize,
@@ -61,13 +61,13 @@ pub enum VmcCommand {
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Impulses at the base while growing tall (low, or high: three times as strong).
-        #[arg(long, value_enum, default_value_t = Impulse::Low)]
+        #[arg(long, value_parser = super::choice::<Impulse>(), default_value = super::name(Impulse::Low))]
         impulse: Impulse,
         /// Worker threads (default: the machine's cores).
         #[arg(long)]
         threads: Option<usize>,
         /// With `--objective morphology`: the measure of the structure's 2-D occupancy.
-        #[arg(long, value_enum)]
+        #[arg(long, value_parser = super::choice::<Measure>())]
         measure: Option<Measure>,
         /// With `--objective morphology`: bring the measure near this value (module lengths,
         /// or a share) instead of maximising it.
@@ -81,9 +81,9 @@ pub enum VmcCommand {
 
 #[derive(Debug, Args)]
 pub struct ControllerArgs {
-    #[arg(long, value_enum, default_value_t = VesselLaw::B)]
+    #[arg(long, value_parser = super::choice::<VesselLaw>(), default_value = super::name(VesselLaw::B))]
     pub vessel_law: VesselLaw,
-    #[arg(long, value_enum, default_value_t = UpdateOrder::Sweep)]
+    #[arg(long, value_parser = super::choice::<UpdateOrder>(), default_value = super::name(UpdateOrder::Sweep))]
     pub update_order: UpdateOrder,
     /// Controller steps between two growths.
     #[arg(long, default_value_t = 150)]

@@ -6,4 +6,5 @@ pub mod ca;
 pub mod characteristics;
 pub mod formation;
 pub mod phase;
+pub mod pool;
 pub mod vmc;

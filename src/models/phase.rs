@@ -44,7 +44,7 @@ fn successors(w: usize, h: usize, rule: Rule) -> Vec<u32> {
     let total = (rule.states as u64).pow(n as u32);
     let mut out = vec![0u32; total as usize];
     let binary = (rule.states == 2).then(|| Binary::new(w, h, rule));
-    crate::util::parallel_chunks_mut(&mut out, crate::util::cores(), 1, |start, part| {
+    crate::pool::parallel_chunks_mut(&mut out, crate::pool::cores(), 1, |start, part| {
         if let Some(b) = &binary {
             b.successors(start as u64, part);
             return;
@@ -321,7 +321,7 @@ pub fn enumerate(w: usize, h: usize, rule: Rule) -> Result<PhaseSpace, PhaseErro
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::models::ca::{Boundary, Counting, Neighbourhood};
+    use crate::ca::{Boundary, Counting, Neighbourhood};
 
     fn rule(tie: Tie, counting: Counting) -> Rule {
         Rule {

@@ -36,7 +36,7 @@ pub struct LoadSetup {
     /// Segments of the discrete rod (about; a whole number per marker interval).
     pub segments: usize,
     /// Worker threads over the frames.
-    #[serde(skip, default = "crate::util::cores")]
+    #[serde(skip, default = "crate::pool::cores")]
     pub threads: usize,
 }
 
@@ -49,7 +49,7 @@ impl Default for LoadSetup {
             regions: 1,
             weight_n_per_mm: 0.0,
             segments: 120,
-            threads: crate::util::cores(),
+            threads: crate::pool::cores(),
         }
     }
 }
@@ -288,7 +288,7 @@ impl<'a> Frames<'a> {
     }
 
     fn residuals(&self, rod: &Rod) -> Option<Vec<f64>> {
-        let per_frame = crate::util::parallel(self.obs.len(), self.threads, |k| {
+        let per_frame = crate::pool::parallel(self.obs.len(), self.threads, |k| {
             let s = self.shape(k, rod)?;
             let mut out = Vec::with_capacity(2 * self.obs[k].markers.len());
             self.model.residuals(&s, self.obs[k], &mut out);

@@ -352,7 +352,7 @@ impl Window {
             return rows(next, 0, h);
         }
         let bands = std::sync::Mutex::new(Vec::new());
-        crate::util::parallel_chunks_mut(next, threads, w, |start, part| {
+        crate::pool::parallel_chunks_mut(next, threads, w, |start, part| {
             let stats = rows(part, start / w, (start + part.len()) / w);
             bands.lock().unwrap_or_else(|e| e.into_inner()).push(stats);
         });

@@ -6,7 +6,7 @@
 //! heterogeneity (share of differing 4-adjacent pairs), the largest open area's share of the
 //! cells, and for binary grids the marching-squares contour length per cell.
 
-use crate::models::characteristics::Characteristics;
+use crate::characteristics::Characteristics;
 use serde::Serialize;
 
 /// One run of the distribution: (heterogeneity, open share, contour per cell).

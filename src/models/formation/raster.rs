@@ -2,7 +2,7 @@
 //! separated by spaces or commas, as numpy's savetxt writes) or a greyscale PNG (levels
 //! quantised to the states). An occupancy raster from the growth metrics is one of them.
 
-use crate::models::ca::Grid;
+use crate::ca::Grid;
 use std::path::Path;
 
 /// A raster that cannot be read: the file, and what is wrong where.

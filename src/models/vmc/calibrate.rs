@@ -109,7 +109,7 @@ fn decode(idx: &[usize], genome: &[f64]) -> (Params, f64) {
 pub fn calibrate(replay: &Replay, c: &Calibration) -> Vec<Fitted> {
     let (idx, genes) = genes(c.settings);
     let train = |e: u32| !held_out(c.seed, e, c.holdout_share);
-    crate::util::parallel(c.runs, c.threads, |r| {
+    crate::pool::parallel(c.runs, c.threads, |r| {
         let seed = derive_seed(&[c.seed, r as u64]);
         let found = search(&c.search, &genes, seed, |_, _, genome| {
             let (p, t) = decode(&idx, genome);

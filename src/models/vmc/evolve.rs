@@ -13,7 +13,20 @@ use super::simulate::{grow, Grown, Impulse, Setup};
 use super::world::Environment;
 use serde::{Deserialize, Serialize};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::EnumMessage,
+)]
+#[strum(serialize_all = "kebab-case")]
 #[serde(rename_all = "snake_case")]
 pub enum Objective {
     /// The height of the highest module of 10 (uniform light, impulses at the base).
@@ -91,7 +104,7 @@ impl Evolution {
             crossover: 0.2,
             mutation_sd: 0.2,
             tournament: 2,
-            threads: crate::util::cores(),
+            threads: crate::pool::cores(),
             morphology: None,
         }
     }
@@ -202,7 +215,7 @@ pub fn evolve(e: &Evolution) -> Vec<Run> {
         mutation_sd_last: e.mutation_sd,
         tournament: e.tournament,
     };
-    crate::util::parallel(e.runs, e.threads, |r| {
+    crate::pool::parallel(e.runs, e.threads, |r| {
         let seed = derive_seed(&[e.seed, r as u64]);
         let found: Found = search(&s, &genes, seed, |g, k, genome| {
             let seeds: Vec<u64> = (0..e.evaluations)
@@ -274,7 +287,7 @@ mod tests {
     /// than the first generation's mean.
     #[test]
     fn a_morphology_objective_brings_the_structures_near_its_target() {
-        use crate::models::vmc::occupancy::{measure, occupancy, segments, Goal, Measure};
+        use crate::vmc::occupancy::{measure, occupancy, segments, Goal, Measure};
         let mut e = Evolution::text(Objective::Morphology, Optimizer::Ga, 3);
         let goal = Goal {
             measure: Measure::Boundary,

@@ -16,8 +16,8 @@
 //! - `largest-open-area`: the largest free region's area (module lengths²).
 
 use super::robot::{point_segment, Robot, CLEARANCE};
-use crate::models::ca::Grid;
-use crate::models::characteristics::characteristics;
+use crate::ca::Grid;
+use crate::characteristics::characteristics;
 use serde::{Deserialize, Serialize};
 
 /// A cell's edge, in module lengths.
@@ -26,7 +26,20 @@ pub const CELL_MODULES: f64 = 0.25;
 pub const HALF_WIDTH_MODULES: f64 = CLEARANCE / 2.0;
 
 /// A measure of the occupancy, one of the module header's.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::EnumMessage,
+)]
+#[strum(serialize_all = "kebab-case")]
 #[serde(rename_all = "kebab-case")]
 pub enum Measure {
     Density,
