@@ -83,6 +83,39 @@ pub struct LogEntry {
     pub entry_sha256: Option<String>,
 }
 
+/// One archive version as `florarch log` shows it: what the commit did, the tables' pins,
+/// and the tags that name it (not its file lists).
+#[derive(Debug, Clone, Serialize)]
+pub struct Logged {
+    pub version: u64,
+    pub time: String,
+    pub command: String,
+    pub operation: String,
+    pub run_id: String,
+    pub rows: BTreeMap<String, u64>,
+    pub sources: Vec<SourceRef>,
+    pub tables: BTreeMap<String, TablePin>,
+    pub repaired: Vec<String>,
+    pub tags: Vec<String>,
+}
+
+impl Logged {
+    pub fn of(e: LogEntry, tags: Vec<String>) -> Self {
+        Logged {
+            version: e.version,
+            time: e.time,
+            command: e.command,
+            operation: e.operation,
+            run_id: e.run_id,
+            rows: e.rows,
+            sources: e.sources,
+            tables: e.tables,
+            repaired: e.repaired,
+            tags,
+        }
+    }
+}
+
 impl LogEntry {
     /// The sha256 of this entry's content, whatever its `entry_sha256` says.
     pub fn content_sha256(&self) -> String {

@@ -102,6 +102,12 @@ pub async fn manifest(archive: &Archive, as_of: &AsOf, only: Option<&str>) -> Re
     })
 }
 
+/// Writes `m` as JSON (one line) to the file `out`.
+pub fn write_json(m: &Manifest, out: &Path) -> Result<()> {
+    let json = serde_json::to_string(m).expect("manifests serialise");
+    std::fs::write(out, json + "\n").map_err(|e| ArchiveError::io(out, e))
+}
+
 /// Writes `m` as Delta's symlink-format manifests under `out`:
 /// `<out>/<table>/_symlink_format_manifest/[<column>=<value>/...]manifest`, one URI a line.
 /// Returns the number of manifest files written.

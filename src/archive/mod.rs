@@ -44,7 +44,7 @@ pub mod verify;
 
 pub use lineage::KnownSource;
 pub use log::{FileRecord, LogEntry, SourceRef, TablePin};
-pub use maintain::{compact, repair, CompactReport};
+pub use maintain::{compact, repair, repair_archive, CompactReport, Repaired};
 pub use snapshot::{AsOf, Snapshot};
 pub use txn::{
     retryable, row_group_rows, SourceOutcome, SourceRecord, Stage, Txn, TxnOptions,
@@ -432,6 +432,35 @@ impl Archive {
     /// The newest `n` log entries that `keep` accepts, oldest first (see [`log::newest`]).
     pub fn log_newest(&self, n: usize, keep: impl Fn(&LogEntry) -> bool) -> Result<Vec<LogEntry>> {
         log::newest(&self.log_dir(), n, keep)
+    }
+
+    /// The archive's versions as `florarch log` lists them, oldest first: those that added
+    /// rows to `table` (and version 0), or every one; the newest `max_count` of them; each
+    /// with the tags that name it.
+    pub fn history(
+        &self,
+        table: Option<&str>,
+        max_count: Option<usize>,
+    ) -> Result<Vec<log::Logged>> {
+        if let Some(t) = table {
+            if !self.head()?.tables.contains_key(t) {
+                return Err(ArchiveError::UnknownTable(t.into()));
+            }
+        }
+        let tags = tags::list(self)?;
+        let keep = |e: &LogEntry| table.is_none_or(|t| e.rows.contains_key(t) || e.version == 0);
+        let entries: Vec<LogEntry> = match max_count {
+            Some(n) => self.log_newest(n, keep)?,
+            None => self.log()?.into_iter().filter(keep).collect(),
+        };
+        Ok(entries
+            .into_iter()
+            .map(|e| {
+                let tagged = tags.iter().filter(|t| t.version == e.version);
+                let names = tagged.map(|t| t.name.clone()).collect();
+                log::Logged::of(e, names)
+            })
+            .collect())
     }
 
     /// The snapshot of the archive at a version or time.

@@ -29,6 +29,30 @@ pub enum BraidError {
     },
     #[error(transparent)]
     Render(#[from] crate::render::RenderError),
+    /// The load setup cannot be fitted as given.
+    #[error("{0}")]
+    Setup(String),
+}
+
+/// A load setup's values checked as a fit needs them, the message naming the option.
+pub fn check_setup(setup: &LoadSetup) -> Result<(), BraidError> {
+    let bad = |m: &str| Err(BraidError::Setup(m.into()));
+    if !setup.pull_angle_deg.is_finite() {
+        return bad("--pull-angle-deg must be a number");
+    }
+    if !(setup.unloaded_n >= 0.0 && setup.unloaded_n.is_finite()) {
+        return bad("--unloaded-n must be 0 or more");
+    }
+    if !(setup.weight_n_per_mm >= 0.0 && setup.weight_n_per_mm.is_finite()) {
+        return bad("--weight-n-per-mm must be 0 or more");
+    }
+    if setup.attach_mm.is_some_and(|a| !(a > 0.0 && a.is_finite())) {
+        return bad("--attach-mm must be a positive number");
+    }
+    if setup.segments == 0 || setup.segments > 100_000 {
+        return bad("--segments must be 1 to 100000");
+    }
+    Ok(())
 }
 
 /// One archived frame: its load and time, and its markers (id, order, x_mm, y_mm).
@@ -184,6 +208,7 @@ pub async fn calibrate(
     setup: &LoadSetup,
     opts: TxnOptions,
 ) -> Result<BraidCalibrated, BraidError> {
+    check_setup(setup)?;
     let snapshot = archive.snapshot(as_of)?;
     let frames = frames_of(&snapshot, sequence).await?;
     let (reference, after) = load_test(sequence, &frames, setup.unloaded_n)?;
@@ -400,6 +425,7 @@ pub async fn render_fit(
     setup: &LoadSetup,
     out: &std::path::Path,
 ) -> Result<usize, BraidError> {
+    check_setup(setup)?;
     let snapshot = archive.snapshot(as_of)?;
     let frames = frames_of(&snapshot, sequence).await?;
     let (reference, after) = load_test(sequence, &frames, setup.unloaded_n)?;

@@ -1,7 +1,7 @@
 //! `florarch calibrate braid`, `calibrate braid-settling`, `render braid-fit`: arguments to
 //! the braid model's library calls, results printed.
 
-use super::{runtime, CliError, CliResult, EXIT_OK};
+use super::{runtime, CliResult, EXIT_OK};
 use crate::archive::{Archive, TxnOptions};
 use crate::models::braid::fit::LoadSetup;
 use clap::Args;
@@ -38,34 +38,8 @@ pub struct LoadTestArgs {
 }
 
 impl LoadTestArgs {
-    fn setup(&self) -> Result<LoadSetup, CliError> {
-        let finite = |v: f64, name: &str| {
-            if v.is_finite() {
-                Ok(v)
-            } else {
-                Err(CliError::Usage(format!("--{name} must be a number")))
-            }
-        };
-        finite(self.pull_angle_deg, "pull-angle-deg")?;
-        if !(self.unloaded_n >= 0.0 && self.unloaded_n.is_finite()) {
-            return Err(CliError::Usage("--unloaded-n must be 0 or more".into()));
-        }
-        if !(self.weight_n_per_mm >= 0.0 && self.weight_n_per_mm.is_finite()) {
-            return Err(CliError::Usage(
-                "--weight-n-per-mm must be 0 or more".into(),
-            ));
-        }
-        if let Some(a) = self.attach_mm {
-            if !(a > 0.0 && a.is_finite()) {
-                return Err(CliError::Usage(
-                    "--attach-mm must be a positive number".into(),
-                ));
-            }
-        }
-        if self.segments == 0 || self.segments > 100_000 {
-            return Err(CliError::Usage("--segments must be 1 to 100000".into()));
-        }
-        Ok(LoadSetup {
+    fn setup(&self) -> LoadSetup {
+        LoadSetup {
             attach_mm: self.attach_mm,
             pull_angle_deg: self.pull_angle_deg,
             unloaded_n: self.unloaded_n,
@@ -73,7 +47,7 @@ impl LoadTestArgs {
             weight_n_per_mm: self.weight_n_per_mm,
             segments: self.segments,
             threads: crate::util::cores(),
-        })
+        }
     }
 }
 
@@ -89,7 +63,7 @@ pub struct SettlingArgs {
 }
 
 pub fn calibrate_braid(a: &LoadTestArgs, dir: &Path, json: bool, opts: TxnOptions) -> CliResult {
-    let setup = a.setup()?;
+    let setup = a.setup();
     let archive = Archive::open(dir)?;
     let as_of = super::parse_as_of(a.as_of.as_deref())?;
     let done = runtime()?.block_on(crate::calibrate::braid::calibrate(
@@ -195,7 +169,7 @@ pub fn calibrate_settling(a: &SettlingArgs, dir: &Path, json: bool, opts: TxnOpt
 }
 
 pub fn render_fit(a: &LoadTestArgs, out: &Path, dir: &Path) -> CliResult {
-    let setup = a.setup()?;
+    let setup = a.setup();
     let archive = Archive::open(dir)?;
     let as_of = super::parse_as_of(a.as_of.as_deref())?;
     let n = runtime()?.block_on(crate::calibrate::braid::render_fit(

@@ -209,16 +209,8 @@ fn evaluate(
             timestep,
             opts,
         } => {
-            let (_, ev) = rt.block_on(formation::runs::evaluate_recorded(
-                &snapshot, site, timestep, radius,
-            ))?;
-            let version = rt.block_on(crate::archive::Txn::commit_derived_rows(
-                &archive,
-                opts,
-                crate::schema::tables::GROWTH_PLACEMENTS,
-                |schema, run_id| {
-                    formation::runs::placement_rows(schema, run_id, site, timestep, &ev)
-                },
+            let (ev, version) = rt.block_on(formation::runs::place_recorded(
+                &archive, &snapshot, site, timestep, radius, opts,
             ))?;
             (
                 ev,

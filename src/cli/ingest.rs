@@ -3,9 +3,9 @@
 
 use super::{CliError, CliResult, EXIT_OK, EXIT_REJECTED};
 use crate::archive::{Archive, TxnOptions};
-use crate::ingest::driver::Checks;
 use crate::ingest::markers::{MarkerOptions, MarkerReader};
 use crate::ingest::stems::{StemOptions, StemReader};
+use crate::ingest::Checks;
 use crate::ingest::{self, pointcloud, sensors, AnyReader, IngestReport, Input, SourceStatus};
 use clap::{Args, Subcommand};
 use std::path::PathBuf;

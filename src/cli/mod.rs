@@ -3,13 +3,17 @@
 //! Exit status: 0 success; 1 some inputs rejected (the rest committed) or `verify` found
 //! problems; 2 nothing done (bad arguments, archive unusable or busy).
 
+mod archive;
 mod braid;
 mod calibrate;
 mod commands;
+mod derive;
 mod formation;
 mod growth;
 mod ingest;
 mod markers;
+mod read;
+mod run;
 mod vmc;
 pub use calibrate::CalibrateCommand;
 pub use formation::{FormationCommand, RuleArgs, SetupArgs};

@@ -111,6 +111,12 @@ impl DeriveReport {
     }
 }
 
+impl From<crate::query::Panicked> for DeriveError {
+    fn from(p: crate::query::Panicked) -> Self {
+        DeriveError::Archive(p.into())
+    }
+}
+
 /// Presence and occupancy from the ultrasonic readings (see [`occupancy`]).
 pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<DeriveReport> {
     let start = std::time::Instant::now();
@@ -137,14 +143,18 @@ pub async fn run_occupancy(txn: &mut Txn<'_>, p: &OccupancyParams) -> Result<Der
         .get(crate::schema::tables::OCCUPANCY)?
         .arrow_schema();
     let params = p.clone();
+    let read = |e: &dyn std::fmt::Display| DeriveError::Read {
+        derivation: "occupancy",
+        message: e.to_string(),
+    };
     let (presence, occupancy) = query::off_runtime("occupancy", || {
-        let lf = query::lazy_table(&input).map_err(|e| e.to_string())?;
-        let (presence, occupancy) = occupancy::compute(lf, &params).map_err(|e| e.to_string())?;
+        let lf = query::lazy_table(&input).map_err(|e| read(&e))?;
+        let (presence, occupancy) = occupancy::compute(lf, &params).map_err(|e| read(&e))?;
         let pb = occupancy::presence_batches(&presence, presence_schema, &params, version_read)
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| read(&e))?;
         let ob = occupancy::occupancy_batches(&occupancy, occupancy_schema, &params, version_read)
-            .map_err(|e| e.to_string())?;
-        Ok::<_, String>((pb, ob))
+            .map_err(|e| read(&e))?;
+        Ok::<_, DeriveError>((pb, ob))
     })?;
     let mut rows = std::collections::BTreeMap::new();
     rows.insert(

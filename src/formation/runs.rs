@@ -189,6 +189,28 @@ pub async fn evaluate_recorded(
     Ok((grid, ev))
 }
 
+/// A site's recorded growth at one timestep placed among the runs of one setup
+/// ([`evaluate_recorded`]) and committed into `growth_placements`: the evaluation and the
+/// archive version written.
+pub async fn place_recorded(
+    archive: &Archive,
+    snapshot: &Snapshot,
+    site: &str,
+    timestep: i32,
+    radius: u32,
+    opts: TxnOptions,
+) -> Result<(Evaluation, u64), FormationError> {
+    let (_, ev) = evaluate_recorded(snapshot, site, timestep, radius).await?;
+    let version = Txn::commit_derived_rows(
+        archive,
+        opts,
+        tables::GROWTH_PLACEMENTS,
+        |schema, run_id| placement_rows(schema, run_id, site, timestep, &ev),
+    )
+    .await?;
+    Ok((ev, version))
+}
+
 /// The morph_* columns of a site's growth_metrics row at `timestep`; None without the row.
 async fn recorded_morphology(
     snapshot: &Snapshot,
@@ -246,7 +268,7 @@ pub fn occupancy_raster(map: &crate::render::growth::HeightMap) -> Grid {
 }
 
 /// The rows of `growth_placements` for one evaluation.
-pub fn placement_rows(
+fn placement_rows(
     schema: arrow::datatypes::SchemaRef,
     run_id: &str,
     site: &str,

@@ -3,8 +3,8 @@
 //! skipped when archived; companion files (force log, baseline) recorded with the first new
 //! frames; rejected frames quarantined with their number.
 
-use super::driver::{self, Checks};
 use super::report::{SourceReport, SourceStatus};
+use super::sources::{self, Checks};
 use super::{quarantine, IngestError, PriorQuery, Rejected, SourceContext};
 use crate::archive::{self, SourceRecord, Txn};
 use arrow::array::RecordBatch;
@@ -225,7 +225,7 @@ fn check_jpeg_end(bytes: &[u8]) -> Result<(), FrameError> {
 fn record(path: &Path, sha256: &str, bytes: u64, format: &str, kind: &str) -> SourceRecord {
     let mtime_ns = std::fs::metadata(path)
         .ok()
-        .and_then(|m| super::driver::mtime_ns(&m));
+        .and_then(|m| sources::mtime_ns(&m));
     let shown = crate::util::normalize_path(path).display().to_string();
     SourceRecord::ingesting(sha256, shown, bytes, mtime_ns, format, kind)
 }
@@ -276,7 +276,7 @@ pub async fn ingest_sequence(
         if let Some(settle) = checks.settle_seconds {
             let shown = crate::util::normalize_path(&path);
             let mut r = SourceReport::new(source, &shown, table);
-            if driver::skip_by_stat(txn, &mut r, None, settle).await? {
+            if sources::skip_by_stat(txn, &mut r, None, settle).await? {
                 reports.push(r);
                 continue;
             }
@@ -304,7 +304,7 @@ pub async fn ingest_sequence(
                         &sha256,
                         report.path.clone(),
                         bytes,
-                        meta.as_ref().and_then(driver::mtime_ns),
+                        meta.as_ref().and_then(sources::mtime_ns),
                         "copy",
                         reader.kind(),
                     );
@@ -336,7 +336,7 @@ pub async fn ingest_sequence(
         }
     }
     let resume = match reader.resume(new[0].frame) {
-        Some(q) => prior_rows(txn, q).await?,
+        Some(q) => sources::prior_rows(txn, q).await?,
         None => None,
     };
     let results = reader.read_frames(&new, resume, threads);
@@ -351,7 +351,7 @@ pub async fn ingest_sequence(
                     txn.write(&mut stage, table, batch).await?;
                 }
                 rec.format = rows.format;
-                driver::accept(txn, stage, rec, &mut report).await?;
+                sources::accept(txn, stage, rec, &mut report).await?;
             }
             Err(reason) => {
                 reject_frame(txn, f, rec, table, &reason.to_string(), &mut report).await?
@@ -361,19 +361,6 @@ pub async fn ingest_sequence(
         reports.push(report);
     }
     Ok(reports)
-}
-
-/// The archived rows a reader asked for, as this transaction sees them; None when its table
-/// has no files yet.
-async fn prior_rows(
-    txn: &mut Txn<'_>,
-    q: PriorQuery,
-) -> archive::Result<Option<polars::prelude::DataFrame>> {
-    let plan = txn.files_seen(q.table, None).await?.plan;
-    if plan.files.is_empty() {
-        return Ok(None);
-    }
-    super::driver::query_prior(plan, q).await.map(Some)
 }
 
 /// Records frame `f` as rejected for `reason`, with a quarantine row naming it (for `table`).

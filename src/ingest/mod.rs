@@ -12,7 +12,10 @@
 //! The driver hashes each source, skips content already in the archive, leaves files still
 //! being written, writes each source through its own stage so that a source that fails is
 //! committed not at all (its rejection goes to quarantine with its reason), and the caller
-//! commits once for the whole command.
+//! commits once for the whole command. What files and frames share (the checks by stat,
+//! acceptance, the archived rows a reader resumes from) is [`sources`]; the driver's file
+//! path and [`frames`] both build on it, and neither calls back into the other's internals.
+//! Ingest reads archived rows through `query` (below it) and draws nothing (`render` does).
 
 pub mod csvcells;
 pub mod driver;
@@ -24,6 +27,7 @@ pub mod pointcloud;
 pub mod quarantine;
 pub mod report;
 pub mod sensors;
+pub mod sources;
 pub mod stems;
 
 use crate::util::sha256_file;
@@ -34,6 +38,7 @@ pub use driver::{ingest_inputs, AnyReader, Input};
 pub use frames::{Companion, FrameFile, FrameReader, FrameRows};
 pub use quarantine::Rejected;
 pub use report::{has_rejections, IngestReport, SourceReport, SourceStatus};
+pub use sources::Checks;
 
 /// A reader's error: the file and the place in it (line, byte offset, scan, frame).
 #[derive(Debug, thiserror::Error)]

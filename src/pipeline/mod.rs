@@ -15,4 +15,6 @@ mod runner;
 pub use config::{ConfigError, FromPath, Pipeline, ReaderSpec, SourceSpec};
 pub use moving::MoveReport;
 pub use pattern::Pattern;
-pub use runner::{input, plan_files, run, PageReport, RunError, RunOptions, RunReport};
+pub use runner::{
+    input, open_archive, plan_files, run, PageReport, RunError, RunOptions, RunReport,
+};

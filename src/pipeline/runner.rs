@@ -3,9 +3,10 @@
 use super::config::{FromPath, Pipeline, ReaderSpec, SourceSpec};
 use crate::archive::lineage;
 use crate::archive::{self, Archive, AsOf, Txn, TxnOptions};
-use crate::ingest::driver::{self, Checks};
+use crate::ingest::driver;
 use crate::ingest::markers::MarkerReader;
 use crate::ingest::pointcloud::{PointCloudOptions, PointCloudReader};
+use crate::ingest::sources::{self, Checks};
 use crate::ingest::stems::{StemOptions, StemReader};
 use crate::ingest::{self, sensors, AnyReader, IngestError, Input, SourceReport, SourceStatus};
 use crate::schema::{tables, SchemaSet};
@@ -82,7 +83,7 @@ pub fn plan_files(p: &Pipeline) -> Vec<(usize, Result<PlannedFile, glob::GlobErr
             match e {
                 Ok(path) => {
                     // One stat a file: a drop folder keeps every night's files, and the
-                    // run decides most of them by this alone (see `driver::precheck_with`).
+                    // run decides most of them by this alone (see `sources::precheck_with`).
                     let Ok(meta) = std::fs::metadata(&path) else {
                         continue;
                     };
@@ -296,6 +297,21 @@ pub enum RunError {
     Derive(#[from] crate::derive::DeriveError),
 }
 
+/// The archive a pipeline runs into, at `dir`: opened, or created when it does not exist yet
+/// (unless `dry_run`, which changes nothing).
+pub async fn open_archive(
+    dir: &std::path::Path,
+    dry_run: bool,
+    command_line: &str,
+) -> Result<Archive, archive::ArchiveError> {
+    match Archive::open(dir) {
+        Err(archive::ArchiveError::NotAnArchive(_)) if !dir.exists() && !dry_run => {
+            Ok(Archive::init(dir, command_line).await?.0)
+        }
+        opened => opened,
+    }
+}
+
 /// Runs the pipeline over `archive` (one archive commit), or plans it with `dry_run`.
 pub async fn run(archive: &Archive, p: &Pipeline, opts: RunOptions) -> Result<RunReport, RunError> {
     let start = Instant::now();
@@ -416,7 +432,7 @@ async fn commit_run(
             let path = crate::util::normalize_path(&planned.path);
             let spec = &p.sources[*i];
             let mut r = SourceReport::new(Some(&spec.name), &path, spec.reader.table());
-            if driver::skip_by_stat(&mut txn, &mut r, Some(&planned.meta), settle).await? {
+            if sources::skip_by_stat(&mut txn, &mut r, Some(&planned.meta), settle).await? {
                 progress.file_done(&r);
                 movable(&path, false, std::slice::from_ref(&r));
                 report.sources.push(r);
@@ -548,7 +564,8 @@ async fn unchanged_sequence(
         let path = crate::util::normalize_path(path);
         let mut r = SourceReport::new(Some(&spec.name), &path, spec.reader.table());
         let meta = std::fs::metadata(&path).ok()?;
-        (driver::precheck_with(&meta, known, settle, &mut r) && r.status == SourceStatus::Unchanged)
+        (sources::precheck_with(&meta, known, settle, &mut r)
+            && r.status == SourceStatus::Unchanged)
             .then_some(r)
     };
     if !companions.iter().all(|c| archived(c).is_some()) {
@@ -597,7 +614,7 @@ fn plan_input(input: &Input, known: &lineage::KnownSources, settle: f64) -> Vec<
             let t = Instant::now();
             let path = crate::util::normalize_path(file);
             let mut r = SourceReport::new(source, &path, input.table);
-            if !driver::precheck(&path, known, settle, &mut r) {
+            if !sources::precheck(&path, known, settle, &mut r) {
                 match sha256_file(&path) {
                     Err(e) => r.error = Some(format!("cannot read: {e}")),
                     Ok((sha, _)) => {

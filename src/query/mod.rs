@@ -305,22 +305,26 @@ pub fn write_output(
     sink.flush().map_err(|e| out_err(e.to_string()))
 }
 
+/// A worker thread that panicked, named by what it was doing.
+#[derive(Debug, thiserror::Error)]
+#[error("{0} panicked")]
+pub struct Panicked(pub String);
+
+impl From<Panicked> for ArchiveError {
+    fn from(p: Panicked) -> Self {
+        ArchiveError::Worker(p.to_string())
+    }
+}
+
 /// Runs `f` — polars work, which drives an async runtime of its own — on a thread outside
-/// the caller's runtime; `what` names the work in its error.
-pub fn off_runtime<T: Send, E: std::fmt::Display + Send>(
+/// the caller's runtime: its error as it is, a panic as [`Panicked`] naming `what`.
+pub fn off_runtime<T: Send, E: Send + From<Panicked>>(
     what: &str,
     f: impl FnOnce() -> Result<T, E> + Send,
-) -> Result<T, crate::archive::ArchiveError> {
-    let found = std::thread::scope(|s| s.spawn(f).join());
-    match found {
-        Ok(Ok(v)) => Ok(v),
-        Ok(Err(e)) => Err(crate::archive::ArchiveError::Read {
-            what: what.into(),
-            message: e.to_string(),
-        }),
-        Err(_) => Err(crate::archive::ArchiveError::Worker(format!(
-            "{what} panicked"
-        ))),
+) -> Result<T, E> {
+    match std::thread::scope(|s| s.spawn(f).join()) {
+        Ok(done) => done,
+        Err(_) => Err(Panicked(what.into()).into()),
     }
 }
 

@@ -26,6 +26,7 @@ mod evolution;
 mod formation;
 mod garage;
 mod growth;
+mod house;
 mod interop;
 mod m3c2;
 mod markers;

@@ -15,6 +15,7 @@ use crate::archive::{ArchiveError, Result};
 use serde::Serialize;
 use std::fs::{File, TryLockError};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::SystemTime;
 
 /// The largest size of a mirror's data files once a command ends: a size ("20GiB", "500 MB",
@@ -25,6 +26,30 @@ const DEFAULT_MAX_BYTES: u64 = 20 << 30;
 pub(super) const USERS: &str = ".florarch-users.lock";
 /// Where downloads are written before they get their names (see `remote::download`).
 pub(super) const TMP: &str = ".florarch-tmp";
+
+/// `florarch mirror`: the mirror of the archive in the bucket `url` and what it holds; with
+/// `evict`, first cut to `max_size` (else to `FLORARCH_MIRROR_MAX_SIZE`, if set).
+pub fn mirror(
+    url: &str,
+    evict: bool,
+    max_size: Option<&str>,
+) -> Result<(Arc<Remote>, MirrorUsage)> {
+    if super::scheme_of(url).is_none() {
+        return Err(ArchiveError::Invalid(format!(
+            "{url} is a local folder: only an archive in a bucket has a mirror"
+        )));
+    }
+    let r = Remote::connect(url)?;
+    let usage = match (evict, max_size) {
+        (false, _) => r.usage()?,
+        (true, Some(size)) => r.evict(parse_size(size)?)?,
+        (true, None) => match max_bytes()? {
+            Some(max) => r.evict(max)?,
+            None => r.usage()?,
+        },
+    };
+    Ok((r, usage))
+}
 
 /// The size limit `FLORARCH_MIRROR_MAX_SIZE` sets: None when unlimited.
 pub fn max_bytes() -> Result<Option<u64>> {

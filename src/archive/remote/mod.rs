@@ -24,7 +24,7 @@ mod push;
 
 pub use audit::{Damage, Restored};
 pub use conditional::{settle, ConditionalWrites, Probe, SETTLE_VAR};
-pub use evict::{evict_mirrors, max_bytes, parse_size, MirrorUsage, MAX_SIZE_VAR};
+pub use evict::{evict_mirrors, max_bytes, mirror, parse_size, MirrorUsage, MAX_SIZE_VAR};
 
 use super::{ArchiveError, Result};
 use object_store::aws::AmazonS3Builder;

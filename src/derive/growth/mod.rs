@@ -36,21 +36,25 @@ use polars::prelude::*;
 fn scan_timesteps(
     scans: &crate::archive::snapshot::TableFiles,
     site: &str,
-) -> std::result::Result<(Vec<String>, Vec<i32>), String> {
+) -> Result<(Vec<String>, Vec<i32>)> {
+    let read = |e: &dyn std::fmt::Display| DeriveError::Read {
+        derivation: "growth",
+        message: e.to_string(),
+    };
     let df = crate::query::lazy_table(scans)
-        .map_err(|e| e.to_string())?
+        .map_err(|e| read(&e))?
         .select([col("site"), col("timestep")])
         .unique(None, UniqueKeepStrategy::Any)
         .collect()
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| read(&e))?;
     let sites: Vec<Option<String>> = df
         .column("site")
         .and_then(|c| {
             c.str()
                 .map(|s| s.iter().map(|v| v.map(String::from)).collect())
         })
-        .map_err(|e| e.to_string())?;
-    let ts = crate::query::int_values(&df, "timestep").map_err(|e| e.to_string())?;
+        .map_err(|e| read(&e))?;
+    let ts = crate::query::int_values(&df, "timestep").map_err(|e| read(&e))?;
     let mut known: Vec<String> = sites.iter().flatten().cloned().collect();
     known.sort();
     known.dedup();
@@ -79,11 +83,8 @@ pub async fn run_growth(txn: &mut Txn<'_>, p: &GrowthParams) -> Result<DeriveRep
         })?;
     let scans = txn.scan_plan(tables::SCANS).await?;
     let points = txn.scan_plan(tables::POINTS).await?;
-    let (known, mut timesteps) = query_off("growth", move || scan_timesteps(&scans, &p.site))
-        .map_err(|message| DeriveError::Read {
-            derivation: "growth",
-            message,
-        })?;
+    let (known, mut timesteps) =
+        crate::query::off_runtime("growth", move || scan_timesteps(&scans, &p.site))?;
     timesteps.extend(cloud::timesteps(&points, &p.site));
     timesteps.sort_unstable();
     timesteps.dedup();
@@ -212,12 +213,4 @@ fn site_shoots(
     }
     steps.sort_by_key(|s| s.0);
     Ok(shoots::track(&steps, shoots::match_m(level_m)))
-}
-
-/// Runs a small polars read off the async runtime.
-fn query_off<T: Send>(
-    what: &'static str,
-    f: impl FnOnce() -> std::result::Result<T, String> + Send,
-) -> std::result::Result<T, String> {
-    crate::query::off_runtime(what, f).map_err(|e| e.to_string())
 }
