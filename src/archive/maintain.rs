@@ -3,28 +3,14 @@
 use super::{Archive, Result, Txn, TxnOptions};
 use serde::Serialize;
 
-/// What `florarch repair` did: what it put back into the bucket (an archive in one) and
-/// what it could not, then what the repair commit repaired.
+/// What `florarch repair` did: what it put back into the bucket (an archive in one, by
+/// `Archive::restore_bucket`) and what it could not, then what the repair commit repaired.
 #[derive(Debug, Clone, Serialize)]
 pub struct Repaired {
     pub repaired: Vec<String>,
     pub restored: Vec<String>,
     /// (file, why it cannot be put back from this machine)
     pub cannot_restore: Vec<(String, String)>,
-}
-
-/// Repairs the archive at `root`: in a bucket, what it lost or holds damaged is put back
-/// first (from this machine's mirror, where that holds good copies), before anything reads
-/// it; then what killed writers left is repaired ([`repair`]).
-pub async fn repair_archive(root: &std::path::Path, opts: TxnOptions) -> Result<Repaired> {
-    let bucket = Archive::restore_bucket(root)?.unwrap_or_default();
-    let archive = Archive::open(root)?;
-    let repaired = repair(&archive, opts).await?;
-    Ok(Repaired {
-        repaired,
-        restored: bucket.restored,
-        cannot_restore: bucket.cannot,
-    })
 }
 
 /// What `compact` did to one table.

@@ -44,7 +44,7 @@ pub mod verify;
 
 pub use lineage::KnownSource;
 pub use log::{FileRecord, LogEntry, SourceRef, TablePin};
-pub use maintain::{compact, repair, repair_archive, CompactReport, Repaired};
+pub use maintain::{compact, repair, CompactReport, Repaired};
 pub use snapshot::{AsOf, Snapshot};
 pub use txn::{
     retryable, row_group_rows, SourceOutcome, SourceRecord, Stage, Txn, TxnOptions,

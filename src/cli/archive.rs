@@ -269,22 +269,34 @@ pub fn mirror(dir: &Path, evict: bool, max_size: Option<&str>, json: bool) -> Cl
 }
 
 pub fn repair(dir: &Path, opts: TxnOptions, json: bool) -> CliResult {
-    let done = runtime()?.block_on(crate::archive::repair_archive(dir, opts))?;
+    // In a bucket, what it lost or holds damaged is put back first (from this machine's
+    // mirror, where that holds good copies), and said before the repair commit, which fails
+    // on what could not be put back.
+    let bucket = Archive::restore_bucket(dir)?.unwrap_or_default();
+    if !json {
+        for f in &bucket.restored {
+            println!("restored {f} in the bucket from this machine's mirror");
+        }
+        for (f, why) in &bucket.cannot {
+            println!("cannot restore {f}: {why}");
+        }
+    }
+    let archive = Archive::open(dir)?;
+    let repaired = runtime()?.block_on(crate::archive::repair(&archive, opts))?;
+    let done = crate::archive::Repaired {
+        repaired,
+        restored: bucket.restored,
+        cannot_restore: bucket.cannot,
+    };
     if json {
         println!(
             "{}",
             serde_json::to_string(&done).expect("reports serialise")
         );
+    } else if done.repaired.is_empty() && done.restored.is_empty() && done.cannot_restore.is_empty()
+    {
+        println!("nothing to repair");
     } else {
-        for f in &done.restored {
-            println!("restored {f} in the bucket from this machine's mirror");
-        }
-        for (f, why) in &done.cannot_restore {
-            println!("cannot restore {f}: {why}");
-        }
-        if done.repaired.is_empty() && done.restored.is_empty() && done.cannot_restore.is_empty() {
-            println!("nothing to repair");
-        }
         for r in &done.repaired {
             println!("{r}");
         }

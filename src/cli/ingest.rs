@@ -3,8 +3,11 @@
 
 use super::{CliError, CliResult, EXIT_OK, EXIT_REJECTED};
 use crate::archive::{Archive, TxnOptions};
-use crate::ingest::markers::{MarkerOptions, MarkerReader};
-use crate::ingest::stems::{StemOptions, StemReader};
+use crate::ingest::markers::{MarkerReader, MarkerSettings};
+use crate::ingest::pointcloud::PointCloudSettings;
+use crate::ingest::sensors::SensorSettings;
+use crate::ingest::settings::SettingError;
+use crate::ingest::stems::{StemReader, StemSettings};
 use crate::ingest::Checks;
 use crate::ingest::{self, pointcloud, sensors, AnyReader, IngestReport, Input, SourceStatus};
 use clap::{Args, Subcommand};
@@ -19,9 +22,10 @@ pub fn ingest(
     let archive = Archive::open(dir)?;
     let inputs = match cmd {
         IngestCommand::Sensors(args) => {
-            let opts = args.options()?;
+            let opts = args.settings.options().map_err(setting)?;
             let files = args.files.iter().map(|f| {
-                let reader = sensors::reader_for(opts.clone())?;
+                let reader = sensors::reader_for(opts.clone())
+                    .map_err(|e| CliError::Usage(e.to_string()))?;
                 Ok(file_input(f, AnyReader::File(reader)))
             });
             files.collect::<Result<Vec<_>, CliError>>()?
@@ -29,13 +33,15 @@ pub fn ingest(
         IngestCommand::E57(args) => points(&archive, args, pointcloud::Format::E57)?,
         IngestCommand::Las(args) => points(&archive, args, pointcloud::Format::Las)?,
         IngestCommand::Markers(args) => {
-            let reader = MarkerReader::open(marker_options(args)?, archive.schemas())
-                .map_err(CliError::Input)?;
+            check_name("sequence", &args.sequence)?;
+            let opts = args.settings.options(&args.sequence).map_err(setting)?;
+            let reader = MarkerReader::open(opts, archive.schemas()).map_err(CliError::Input)?;
             vec![file_input(&args.dir, AnyReader::Frames(Box::new(reader)))]
         }
         IngestCommand::Stems(args) => {
-            let reader = StemReader::open(&stem_options(args)?, archive.schemas())
-                .map_err(CliError::Input)?;
+            check_name("plant", &args.plant)?;
+            let opts = args.settings.options(&args.plant).map_err(setting)?;
+            let reader = StemReader::open(&opts, archive.schemas()).map_err(CliError::Input)?;
             vec![file_input(&args.dir, AnyReader::Frames(Box::new(reader)))]
         }
         IngestCommand::Growth { files } => {
@@ -75,7 +81,11 @@ fn points(
     args: &PointCloudArgs,
     format: pointcloud::Format,
 ) -> Result<Vec<Input>, CliError> {
-    let opts = args.options()?;
+    check_name("site", &args.site)?;
+    let opts = args
+        .settings
+        .options(&args.site, args.timestep)
+        .map_err(setting)?;
     Ok(args
         .files
         .iter()
@@ -91,37 +101,9 @@ fn check_name(flag: &str, name: &str) -> Result<(), CliError> {
     crate::util::check_partition_name(name).map_err(|e| CliError::Usage(format!("--{flag} {e}")))
 }
 
-fn marker_options(args: &MarkerArgs) -> Result<MarkerOptions, CliError> {
-    check_name("sequence", &args.sequence)?;
-    if let Some(f) = args.fps.filter(|f| !(*f > 0.0 && f.is_finite())) {
-        return Err(CliError::Usage(format!(
-            "--fps {f} must be a positive number"
-        )));
-    }
-    Ok(MarkerOptions {
-        sequence: args.sequence.clone(),
-        force_log: args.force_log.clone(),
-        fps: args.fps,
-        start_offset_s: args.start_offset,
-        frame_times: args.frame_times.clone(),
-        mm_per_px: args.mm_per_px,
-        start: args
-            .start
-            .parse()
-            .map_err(|e: ingest::markers::UnknownStart| CliError::Usage(e.to_string()))?,
-        tolerance_s: args.tolerance,
-        threads: args.threads,
-        detect: Default::default(),
-    })
-}
-
-fn stem_options(args: &StemArgs) -> Result<StemOptions, CliError> {
-    check_name("plant", &args.plant)?;
-    Ok(StemOptions {
-        plant: args.plant.clone(),
-        baseline: args.baseline.clone(),
-        threads: args.threads,
-    })
+/// A setting's error as the command line names it: by its flag.
+fn setting(e: SettingError) -> CliError {
+    CliError::Usage(format!("{} {}", e.flag(), e.message))
 }
 
 fn print_ingest(report: &IngestReport, json: bool) {
@@ -195,12 +177,8 @@ pub struct StemArgs {
     /// Name of the plant (a partition of stem_tracks).
     #[arg(long)]
     pub plant: String,
-    /// The background without the plant, same framing and size as the frames.
-    #[arg(long)]
-    pub baseline: PathBuf,
-    /// Frames traced in parallel (default: the machine's cores).
-    #[arg(long)]
-    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub settings: StemSettings,
 }
 
 #[derive(Debug, Args)]
@@ -210,30 +188,8 @@ pub struct MarkerArgs {
     /// Name of the sequence (a partition of the marker tables).
     #[arg(long)]
     pub sequence: String,
-    /// The force tester's log (time_s, displacement_mm, force_N), joined by frame time.
-    #[arg(long)]
-    pub force_log: Option<PathBuf>,
-    /// Frames per second: frame k at START_OFFSET + k / FPS in the force log's time base.
-    #[arg(long, conflicts_with = "frame_times")]
-    pub fps: Option<f64>,
-    /// Force-log time of frame 0, in seconds (with --fps).
-    #[arg(long, default_value_t = 0.0, requires = "fps")]
-    pub start_offset: f64,
-    /// A CSV frame,time_s of frame times in the force log's time base.
-    #[arg(long)]
-    pub frame_times: Option<PathBuf>,
-    /// Scale for x_mm and y_mm.
-    #[arg(long)]
-    pub mm_per_px: Option<f64>,
-    /// The end of the braid its polyline starts at: top, bottom, left, right.
-    #[arg(long, default_value = "top")]
-    pub start: String,
-    /// Largest gap in seconds between a frame time and the force reading used for it.
-    #[arg(long, default_value_t = 0.05)]
-    pub tolerance: f64,
-    /// Frames decoded in parallel (default: the machine's cores).
-    #[arg(long)]
-    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub settings: MarkerSettings,
 }
 
 #[derive(Debug, Args)]
@@ -247,37 +203,8 @@ pub struct PointCloudArgs {
     /// Recording timestep of the site (a partition of points).
     #[arg(long)]
     pub timestep: i32,
-    /// When the site was scanned (RFC 3339), stored in scans.captured_at_ns.
-    #[arg(long, value_name = "TIME")]
-    pub captured_at: Option<String>,
-    /// Scans decoded in parallel (default: the machine's cores).
-    #[arg(long)]
-    pub threads: Option<usize>,
-}
-
-impl PointCloudArgs {
-    pub fn options(&self) -> Result<crate::ingest::pointcloud::PointCloudOptions, CliError> {
-        crate::util::check_partition_name(&self.site)
-            .map_err(|e| CliError::Usage(format!("--site {e}")))?;
-        let captured_at_ns = self
-            .captured_at
-            .as_deref()
-            .map(|t| {
-                chrono::DateTime::parse_from_rfc3339(t)
-                    .ok()
-                    .and_then(|d| d.timestamp_nanos_opt())
-                    .ok_or_else(|| {
-                        CliError::Usage(format!("--captured-at '{t}' is not an RFC 3339 time"))
-                    })
-            })
-            .transpose()?;
-        Ok(crate::ingest::pointcloud::PointCloudOptions {
-            site: self.site.clone(),
-            timestep: self.timestep,
-            captured_at_ns,
-            threads: self.threads,
-        })
-    }
+    #[command(flatten)]
+    pub settings: PointCloudSettings,
 }
 
 #[derive(Debug, Args)]
@@ -285,68 +212,6 @@ pub struct SensorArgs {
     /// Log files.
     #[arg(required = true)]
     pub files: Vec<PathBuf>,
-    /// Kind of sensor: ultrasonic, phytosensor, photoresistor, ir_proximity, force_tester.
-    #[arg(long)]
-    pub kind: String,
-    /// Logging device id.
-    #[arg(long, default_value = "unknown")]
-    pub device: String,
-    /// Time zone of local times in the logs (IANA name, e.g. Europe/Copenhagen).
-    #[arg(long)]
-    pub timezone: Option<String>,
-    /// Ultrasonic: unit of the logged distances (mm, cm, m; default from the header, else cm).
-    #[arg(long)]
-    pub unit: Option<String>,
-    /// Ultrasonic: the configured maximum distance in metres; readings equal to it are clamps.
-    #[arg(long)]
-    pub max_distance_m: Option<f64>,
-    /// Photoresistor, IR proximity: ADC bit depth (8, 10, 12, 16; default detected).
-    #[arg(long)]
-    pub adc_bits: Option<u32>,
-    /// Photoresistor: ADC reference voltage in volts (default 3.3).
-    #[arg(long)]
-    pub vref: Option<f64>,
-    /// Force tester: start of the test (RFC 3339, or local with --timezone).
-    #[arg(long)]
-    pub start_time: Option<String>,
-    /// The time column, when the header does not name it Time, timestamp or datetime.
-    #[arg(long)]
-    pub time_column: Option<String>,
-    /// The label column (kept as `label`, not read as a sensor).
-    #[arg(long)]
-    pub label_column: Option<String>,
-    /// Columns to leave out (neither time nor sensor); repeat the option for several.
-    #[arg(long = "skip-column")]
-    pub skip_columns: Vec<String>,
-}
-
-impl SensorArgs {
-    pub fn options(
-        &self,
-    ) -> Result<crate::ingest::sensors::SensorOptions, crate::ingest::sensors::OptionError> {
-        use crate::ingest::sensors;
-        let timezone = self
-            .timezone
-            .as_deref()
-            .map(sensors::parse_timezone)
-            .transpose()?;
-        Ok(sensors::SensorOptions {
-            kind: self.kind.clone(),
-            device_id: self.device.clone(),
-            timezone,
-            unit: self.unit.clone(),
-            max_distance_m: self.max_distance_m,
-            adc_bits: self.adc_bits,
-            vref: self.vref,
-            start_time_ns: self
-                .start_time
-                .as_deref()
-                .map(|t| sensors::parse_start_time(t, timezone))
-                .transpose()?,
-            time_column: self.time_column.clone(),
-            label_column: self.label_column.clone(),
-            skip_columns: self.skip_columns.clone(),
-            rename: Default::default(),
-        })
-    }
+    #[command(flatten)]
+    pub settings: SensorSettings,
 }

@@ -45,8 +45,6 @@ pub enum CliError {
     #[error(transparent)]
     Formation(#[from] crate::formation::FormationError),
     #[error(transparent)]
-    SensorOptions(#[from] crate::ingest::sensors::OptionError),
-    #[error(transparent)]
     Raster(#[from] crate::models::formation::raster::RasterError),
     #[error(transparent)]
     AsOf(#[from] crate::archive::snapshot::ParseAsOfError),

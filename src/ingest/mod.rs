@@ -27,6 +27,7 @@ pub mod pointcloud;
 pub mod quarantine;
 pub mod report;
 pub mod sensors;
+pub mod settings;
 pub mod sources;
 pub mod stems;
 

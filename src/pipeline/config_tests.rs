@@ -105,3 +105,87 @@ fn a_control_character_is_an_error_with_a_reason_and_its_line() {
     assert_eq!(e.line, 4, "{e}");
     assert!(!e.message.trim().is_empty(), "{e:?}");
 }
+
+/// A source's keys are the flags of `florarch ingest`: the same names, defaults and checks.
+#[test]
+fn a_source_takes_the_flags_of_its_ingest_command_by_the_same_names() {
+    use crate::cli::{Cli, Command, IngestCommand};
+    use clap::Parser;
+    let markers = |keys: &str| {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("loads/b1")).unwrap();
+        let file = dir.path().join("p.toml");
+        let text = format!("[[source]]\nname = \"m\"\nreader = \"markers\"\nglob = \"loads/{{sequence}}/\"\n{keys}");
+        std::fs::write(&file, text).unwrap();
+        Pipeline::load(&file)
+    };
+    let cli = |flags: &[&str]| {
+        let args = ["florarch", "ingest", "markers", "d", "--sequence", "b1"];
+        let cli = Cli::try_parse_from(args.iter().chain(flags)).unwrap();
+        let Command::Ingest(IngestCommand::Markers(m)) = cli.command else {
+            panic!("ingest markers")
+        };
+        m.settings
+            .options("")
+            .map_err(|e| format!("{} {}", e.flag(), e.message))
+    };
+    // Every default and every given value alike.
+    for (keys, flags) in [
+        ("", vec![]),
+        (
+            "fps = 5.0\nstart_offset_s = 1.5\ntolerance_s = 0.2\nstart = \"left\"\nforce_log = \"f.csv\"\n",
+            vec!["--fps", "5", "--start-offset-s", "1.5", "--tolerance-s", "0.2", "--start", "left", "--force-log", "f.csv"],
+        ),
+    ] {
+        let p = markers(keys).unwrap();
+        let ReaderSpec::Markers { opts, .. } = &p.sources[0].reader else {
+            panic!("a markers source")
+        };
+        assert_eq!(opts, &cli(&flags).unwrap(), "{keys}");
+    }
+    // The older flag names stay aliases.
+    assert_eq!(
+        cli(&["--fps", "5", "--start-offset", "1.5", "--tolerance", "0.2"]).unwrap(),
+        cli(&[
+            "--fps",
+            "5",
+            "--start-offset-s",
+            "1.5",
+            "--tolerance-s",
+            "0.2"
+        ])
+        .unwrap()
+    );
+    // One check, one message: named by the flag on the command line, by the key and its line
+    // in a file.
+    assert_eq!(
+        cli(&["--fps", "0"]).unwrap_err(),
+        "--fps 0 must be a positive number"
+    );
+    let e = markers("tolerance_s = 0.1\nfps = 0.0\n").unwrap_err();
+    assert_eq!(e.line, 6, "{e}");
+    assert!(
+        e.message.ends_with("fps: 0 must be a positive number"),
+        "{e}"
+    );
+    // A key of the wrong type is an error at its line.
+    let e = markers("start = \"top\"\nfps = \"fast\"\n").unwrap_err();
+    assert_eq!(e.line, 6, "{e}");
+    assert!(e.message.contains("fps"), "{e}");
+    // The keys are the flags' names.
+    let flags: Vec<String> =
+        crate::ingest::settings::keys::<crate::ingest::markers::MarkerSettings>();
+    assert_eq!(
+        flags,
+        [
+            "force_log",
+            "fps",
+            "start_offset_s",
+            "frame_times",
+            "mm_per_px",
+            "start",
+            "tolerance_s",
+            "threads"
+        ]
+    );
+}

@@ -11,6 +11,7 @@ pub mod config;
 pub mod moving;
 pub mod pattern;
 mod runner;
+mod source;
 
 pub use config::{ConfigError, FromPath, Pipeline, ReaderSpec, SourceSpec};
 pub use moving::MoveReport;

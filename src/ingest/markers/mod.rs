@@ -9,6 +9,7 @@ pub mod track;
 
 use crate::archive;
 use crate::ingest::frames::{load_rgb, parallel, FrameError};
+use crate::ingest::settings::{self, SettingError};
 use crate::ingest::{Companion, FrameFile, FrameReader, FrameRows, IngestError, PriorQuery};
 use crate::schema::tables;
 use arrow::array::{ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch, StringArray};
@@ -37,6 +38,91 @@ pub struct MarkerOptions {
     pub tolerance_s: f64,
     pub threads: Option<usize>,
     pub detect: DetectOptions,
+}
+
+/// The settings of a marker sequence, as `florarch ingest markers` and a pipeline's markers
+/// source give them (see `ingest::settings`); the sequence is named apart.
+#[derive(Debug, Clone, PartialEq, clap::Args, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MarkerSettings {
+    /// The force tester's log (time_s, displacement_mm, force_N), joined by frame time (in a
+    /// pipeline file, relative to the sequence folder).
+    #[arg(long)]
+    pub force_log: Option<PathBuf>,
+    /// Frames per second: frame k at START_OFFSET_S + k / FPS in the force log's time base.
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// Force-log time of frame 0, in seconds (with --fps).
+    #[arg(long, visible_alias = "start-offset", default_value_t = 0.0)]
+    pub start_offset_s: f64,
+    /// A CSV frame,time_s of frame times in the force log's time base (instead of --fps).
+    #[arg(long)]
+    pub frame_times: Option<PathBuf>,
+    /// Scale for x_mm and y_mm.
+    #[arg(long)]
+    pub mm_per_px: Option<f64>,
+    /// The end of the braid its polyline starts at: top, bottom, left, right.
+    #[arg(long, default_value = "top")]
+    pub start: String,
+    /// Largest gap in seconds between a frame time and the force reading used for it.
+    #[arg(long, visible_alias = "tolerance", default_value_t = TOLERANCE_S)]
+    pub tolerance_s: f64,
+    /// Frames decoded in parallel (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// The default largest gap between a frame's time and its force reading.
+pub const TOLERANCE_S: f64 = 0.05;
+
+impl Default for MarkerSettings {
+    fn default() -> Self {
+        MarkerSettings {
+            force_log: None,
+            fps: None,
+            start_offset_s: 0.0,
+            frame_times: None,
+            mm_per_px: None,
+            start: "top".into(),
+            tolerance_s: TOLERANCE_S,
+            threads: None,
+        }
+    }
+}
+
+impl MarkerSettings {
+    /// The options of the sequence `sequence` (checked as a partition name by the caller).
+    pub fn options(&self, sequence: &str) -> Result<MarkerOptions, SettingError> {
+        let fps = settings::positive("fps", self.fps)?;
+        if fps.is_some() && self.frame_times.is_some() {
+            return Err(SettingError::new(
+                "frame_times",
+                "give fps or frame_times, not both",
+            ));
+        }
+        if self.start_offset_s != 0.0 && fps.is_none() {
+            return Err(SettingError::new(
+                "start_offset_s",
+                "is for fps: give fps too",
+            ));
+        }
+        let start = self
+            .start
+            .parse()
+            .map_err(|e: UnknownStart| SettingError::new("start", e.to_string()))?;
+        Ok(MarkerOptions {
+            sequence: sequence.into(),
+            force_log: settings::file("force_log", &self.force_log)?,
+            fps,
+            start_offset_s: self.start_offset_s,
+            frame_times: settings::file("frame_times", &self.frame_times)?,
+            mm_per_px: self.mm_per_px,
+            start,
+            tolerance_s: self.tolerance_s,
+            threads: self.threads,
+            detect: Default::default(),
+        })
+    }
 }
 
 /// Quality flags of `marker_frames.quality`.

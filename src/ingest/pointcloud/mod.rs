@@ -30,6 +30,38 @@ pub struct PointCloudOptions {
     pub threads: Option<usize>,
 }
 
+/// The settings of a point-cloud source, as `florarch ingest e57|las` and a pipeline's e57 or
+/// las source give them (see `ingest::settings`); the site and timestep are named apart.
+#[derive(Debug, Clone, Default, PartialEq, clap::Args, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PointCloudSettings {
+    /// When the site was scanned (RFC 3339), stored in scans.captured_at_ns.
+    #[arg(long, value_name = "TIME")]
+    pub captured_at: Option<String>,
+    /// Scans decoded in parallel (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+impl PointCloudSettings {
+    /// The options of the site's timestep (the site checked as a partition name by the caller).
+    pub fn options(
+        &self,
+        site: &str,
+        timestep: i32,
+    ) -> Result<PointCloudOptions, crate::ingest::settings::SettingError> {
+        Ok(PointCloudOptions {
+            site: site.into(),
+            timestep,
+            captured_at_ns: crate::ingest::settings::rfc3339_ns(
+                "captured_at",
+                self.captured_at.as_deref(),
+            )?,
+            threads: self.threads,
+        })
+    }
+}
+
 /// A scan's pose: unit quaternion (w, x, y, z) and translation (m), local to world.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose {

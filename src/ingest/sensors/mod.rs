@@ -41,6 +41,8 @@ pub mod quality {
 /// Readings per row group handed to the archive (a row group of `sensor_readings`).
 pub const BATCH_ROWS: usize = 1 << 20;
 
+use crate::ingest::settings::SettingError;
+
 /// Options of `florarch ingest sensors` (and of a pipeline's sensor source).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SensorOptions {
@@ -64,6 +66,115 @@ pub struct SensorOptions {
     pub label_column: Option<String>,
     pub skip_columns: Vec<String>,
     pub rename: std::collections::BTreeMap<String, String>,
+}
+
+/// The settings of a sensor log, as `florarch ingest sensors` and a pipeline's sensors source
+/// give them (see `ingest::settings`).
+#[derive(Debug, Clone, PartialEq, clap::Args, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorSettings {
+    /// Kind of sensor: ultrasonic, phytosensor, photoresistor, ir_proximity, force_tester.
+    #[arg(long, required = true)]
+    pub kind: Option<String>,
+    /// Logging device id.
+    #[arg(long, default_value = DEVICE)]
+    pub device: String,
+    /// Time zone of local times in the logs (IANA name, e.g. Europe/Copenhagen).
+    #[arg(long)]
+    pub timezone: Option<String>,
+    /// Ultrasonic: unit of the logged distances (mm, cm, m; default from the header, else cm).
+    #[arg(long)]
+    pub unit: Option<String>,
+    /// Ultrasonic: the configured maximum distance in metres; readings equal to it are clamps.
+    #[arg(long)]
+    pub max_distance_m: Option<f64>,
+    /// Photoresistor, IR proximity: ADC bit depth (8, 10, 12, 16; default detected).
+    #[arg(long)]
+    pub adc_bits: Option<u32>,
+    /// Photoresistor: ADC reference voltage in volts (default 3.3).
+    #[arg(long)]
+    pub vref: Option<f64>,
+    /// Force tester: start of the test (RFC 3339, or local with --timezone).
+    #[arg(long)]
+    pub start_time: Option<String>,
+    /// The time column, when the header does not name it Time, timestamp or datetime.
+    #[arg(long)]
+    pub time_column: Option<String>,
+    /// The label column (kept as `label`, not read as a sensor).
+    #[arg(long)]
+    pub label_column: Option<String>,
+    /// Columns to leave out (neither time nor sensor); repeat the option for several.
+    #[arg(long = "skip-column")]
+    pub skip_columns: Vec<String>,
+    /// Sensor ids for columns (`column = "sensor id"`): a pipeline file's table.
+    #[arg(skip)]
+    pub rename: std::collections::BTreeMap<String, String>,
+}
+
+/// The device id of logs that do not say which device wrote them.
+pub const DEVICE: &str = "unknown";
+
+impl Default for SensorSettings {
+    fn default() -> Self {
+        SensorSettings {
+            kind: None,
+            device: DEVICE.into(),
+            timezone: None,
+            unit: None,
+            max_distance_m: None,
+            adc_bits: None,
+            vref: None,
+            start_time: None,
+            time_column: None,
+            label_column: None,
+            skip_columns: Vec::new(),
+            rename: Default::default(),
+        }
+    }
+}
+
+impl SensorSettings {
+    /// The options of the logs, checked as their reader needs them.
+    pub fn options(&self) -> Result<SensorOptions, SettingError> {
+        let Some(kind) = &self.kind else {
+            return Err(SettingError::new(
+                "kind",
+                format!("needed: the kind of sensor ({})", KINDS.join(", ")),
+            ));
+        };
+        let setting =
+            |key: &'static str| move |e: OptionError| SettingError::new(key, e.to_string());
+        check_kind(kind).map_err(setting("kind"))?;
+        let timezone = self
+            .timezone
+            .as_deref()
+            .map(parse_timezone)
+            .transpose()
+            .map_err(setting("timezone"))?;
+        let start_time_ns = self
+            .start_time
+            .as_deref()
+            .map(|t| parse_start_time(t, timezone))
+            .transpose()
+            .map_err(setting("start_time"))?;
+        let opts = SensorOptions {
+            kind: kind.clone(),
+            device_id: self.device.clone(),
+            timezone,
+            unit: self.unit.clone(),
+            max_distance_m: self.max_distance_m,
+            adc_bits: self.adc_bits,
+            vref: self.vref,
+            start_time_ns,
+            time_column: self.time_column.clone(),
+            label_column: self.label_column.clone(),
+            skip_columns: self.skip_columns.clone(),
+            rename: self.rename.clone(),
+        };
+        // The reader checks the rest (the bit depth) as it is made.
+        reader_for(opts.clone()).map_err(setting("adc_bits"))?;
+        Ok(opts)
+    }
 }
 
 /// Sensor kinds with a reader.

@@ -12,6 +12,8 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use trace::{trace, Stem, STEP_PX};
 
+use crate::ingest::settings::SettingError;
+
 /// Options of `florarch ingest stems`.
 #[derive(Debug, Clone, Default)]
 pub struct StemOptions {
@@ -19,6 +21,34 @@ pub struct StemOptions {
     /// The background without the plant (same framing and size).
     pub baseline: PathBuf,
     pub threads: Option<usize>,
+}
+
+/// The settings of a plant's frames, as `florarch ingest stems` and a pipeline's stems source
+/// give them (see `ingest::settings`); the plant is named apart.
+#[derive(Debug, Clone, Default, PartialEq, clap::Args, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StemSettings {
+    /// The background without the plant, same framing and size as the frames (in a pipeline
+    /// file, relative to the sequence folder).
+    #[arg(long, required = true)]
+    pub baseline: Option<PathBuf>,
+    /// Frames traced in parallel (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+impl StemSettings {
+    /// The options of the plant `plant` (checked as a partition name by the caller).
+    pub fn options(&self, plant: &str) -> Result<StemOptions, SettingError> {
+        let baseline = crate::ingest::settings::file("baseline", &self.baseline)?.ok_or_else(|| {
+            SettingError::new("baseline", "needed: the background without the plant (\"background.png\", relative to the sequence folder)")
+        })?;
+        Ok(StemOptions {
+            plant: plant.into(),
+            baseline,
+            threads: self.threads,
+        })
+    }
 }
 
 fn rows(
