@@ -4,7 +4,7 @@
 //! Rooms, from the bottom: [`schema`] (table definitions from `schemas/`), [`archive`] (Delta
 //! tables, archive commits, lineage, time travel, integrity), [`query`] (polars SQL over a
 //! pinned snapshot); above them [`ingest`] (one reader per format, streaming Arrow batches),
-//! [`derive`] (products of archived rows), [`calibrate`] (models fitted to archived rows),
+//! [`derive`](mod@derive) (products of archived rows), [`calibrate`] (models fitted to archived rows),
 //! [`formation`] (the formation experiments' runs), [`render`] (every picture) and [`report`]
 //! (the morning page); then [`pipeline`] and [`cli`] (argument parsing and printing only).
 //! Dependencies point downwards. [`models`] depends on nothing of florarch; [`simulate`] grows

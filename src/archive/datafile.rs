@@ -103,7 +103,7 @@ impl Write for HashingFile {
     }
 }
 
-/// Writes one Parquet data file of a table, one row group per [`DataFileWriter::write_group`].
+/// Writes one Parquet data file of a table, one row group per [`DataFileWriter::write_columns`].
 pub struct DataFileWriter {
     table: String,
     path: PathBuf,
@@ -379,7 +379,7 @@ impl DataFileWriter {
         })
     }
 
-    /// The file's columns (what a batch given to [`Self::write_group`] must have).
+    /// The file's columns (what a batch given to [`Self::write_columns`] must have).
     pub fn schema(&self) -> &SchemaRef {
         &self.schema
     }

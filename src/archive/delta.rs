@@ -263,7 +263,7 @@ pub const CHECKPOINT_EVERY: u64 = 10;
 
 /// Keys a writer adds to a commit's `commitInfo` beside florarch's own (archive version, run
 /// id), each starting with `florarch.note.`: facts about the table's content the next writer
-/// reads without loading the table (see [`super::unloaded::notes`]). A compaction, which
+/// reads without loading the table (see `super::unloaded::notes`). A compaction, which
 /// changes no row, carries its predecessor's forward.
 pub type Notes = std::collections::BTreeMap<String, serde_json::Value>;
 

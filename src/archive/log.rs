@@ -365,7 +365,7 @@ pub fn clean_temporaries(dir: &Path) {
     }
 }
 
-/// Temporary files of florarch versions before [`TMP_DIR`], beside the entries: removed by
+/// Temporary files of florarch versions before `TMP_DIR`, beside the entries: removed by
 /// `repair`, which may list the whole log.
 pub fn clean_old_temporaries(dir: &Path) {
     if let Ok(rd) = std::fs::read_dir(dir) {

@@ -4,10 +4,10 @@
 //!
 //! A reader hands world coordinates and attributes to a [`PointSink`], one [`Collector`] per
 //! decoding thread; nothing of the order is in its interface. Each collector keys its points
-//! on the curve ([`curve`]), sorts them in runs of bounded size and spills the runs to the
-//! archive's scratch folder ([`order`]), so memory stays bounded whatever the point count. The
+//! on the curve (`curve`), sorts them in runs of bounded size and spills the runs to the
+//! archive's scratch folder (`order`), so memory stays bounded whatever the point count. The
 //! transaction then merges the runs in key order and cuts them into row groups that follow the
-//! curve ([`group`]), several key ranges in parallel, one data file per row group
+//! curve (`group`), several key ranges in parallel, one data file per row group
 //! ([`write`]).
 
 pub mod block;

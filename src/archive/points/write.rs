@@ -17,7 +17,7 @@ pub const POINTS_GROUP_ROWS: usize = 1 << 14;
 /// Rows per data file (1 Mi): files stay few for the Delta log and engines that skip by file.
 const FILE_ROWS: u64 = 1 << 20;
 
-/// Rows per row group: [`POINTS_GROUP_ROWS`], or `FLORARCH_ROW_GROUP_ROWS` when set.
+/// Rows per row group: `POINTS_GROUP_ROWS`, or `FLORARCH_ROW_GROUP_ROWS` when set.
 pub fn points_group_rows() -> usize {
     if std::env::var_os("FLORARCH_ROW_GROUP_ROWS").is_some() {
         crate::archive::row_group_rows()

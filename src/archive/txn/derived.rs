@@ -5,7 +5,7 @@ use super::*;
 
 impl<'a> Txn<'a> {
     /// Merges the small files of a table that `pick` picks into files of about
-    /// `target_bytes` (see [`crate::archive::compaction`]). Time travel is kept: removed files
+    /// `target_bytes` (see `crate::archive::compaction`). Time travel is kept: removed files
     /// stay on disk and earlier versions still read them. Returns the numbers of files added
     /// and removed.
     pub async fn compact(

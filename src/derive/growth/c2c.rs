@@ -65,7 +65,7 @@ impl Reference {
 
 /// Nearest distances to a cloud, exact, near it and far from it. Queries go in runs along
 /// the curve: to the k-d tree while runs end near the cloud, to the hierarchy of tight boxes
-/// ([`Hierarchy`]) while they end far from it, where the tree's loose cells cost most (a
+/// (`Hierarchy`) while they end far from it, where the tree's loose cells cost most (a
 /// 6 M-point timestep's new shoots: 1.2 M queries at 17–28 µs each in the tree, 2.2 µs in
 /// the boxes). Near the cloud the tree is the faster of the two.
 pub struct Nearest {

@@ -213,8 +213,8 @@ enum Counter {
     Direct(direct::Direct),
 }
 
-/// Steps one grid shape under one rule: by window counts ([`window`]) wherever they apply,
-/// else by the direct count ([`direct`]).
+/// Steps one grid shape under one rule: by window counts (`window`) wherever they apply,
+/// else by the direct count (`direct`).
 pub struct Stepper {
     width: usize,
     height: usize,
