@@ -48,7 +48,8 @@ impl std::fmt::Debug for GroupColumn {
     }
 }
 
-/// A whole row group of one data file, written by [`DataFileWriter::write_columns`](super::datafile::DataFileWriter::write_columns).
+/// A whole row group of one data file: encoded by the table's layout, then appended by
+/// [`DataFileWriter::append`](super::datafile::DataFileWriter::append).
 #[derive(Debug, Clone)]
 pub struct ColumnGroup {
     /// The partition of the rows (the table's partition columns, in order).

@@ -103,7 +103,7 @@ impl Write for HashingFile {
     }
 }
 
-/// Writes one Parquet data file of a table, one row group per [`DataFileWriter::write_columns`].
+/// Writes one Parquet data file of a table, one row group per [`DataFileWriter::append`].
 pub struct DataFileWriter {
     table: String,
     path: PathBuf,
@@ -379,7 +379,7 @@ impl DataFileWriter {
         })
     }
 
-    /// The file's columns (what a batch given to [`Self::write_columns`] must have).
+    /// The file's columns (what a group given to [`Self::append`] must have).
     pub fn schema(&self) -> &SchemaRef {
         &self.schema
     }
@@ -517,13 +517,6 @@ impl DataFileWriter {
     /// Rows written so far.
     pub fn rows(&self) -> u64 {
         self.rows
-    }
-
-    /// Writes `group` as one row group, its columns encoded on up to `threads` threads
-    /// (waiting for late columns).
-    pub fn write_columns(&mut self, group: &ColumnGroup, threads: usize) -> Result<()> {
-        let encoded = self.layout.encode(group.clone(), threads)?;
-        self.append(encoded)
     }
 
     /// Appends an encoded row group (waiting for its late columns).

@@ -16,19 +16,19 @@
 //! writer left behind are never pinned, so readers never see them, and the next writer
 //! restores those tables to their pinned versions before it writes ([`txn`]).
 
-pub mod claim;
-pub mod coded;
+pub(crate) mod claim;
+pub(crate) mod coded;
 mod column_group;
 mod compaction;
-pub mod crash;
-pub mod datafile;
-pub mod delta;
+pub(crate) mod crash;
+pub(crate) mod datafile;
+pub(crate) mod delta;
 pub mod export;
 mod file_stats;
 mod groups;
-pub mod layout;
+pub(crate) mod layout;
 pub mod lineage;
-pub mod lock;
+pub(crate) mod lock;
 pub mod log;
 pub mod maintain;
 pub mod manifest;
@@ -36,7 +36,7 @@ pub mod points;
 pub mod remote;
 pub mod snapshot;
 mod stage;
-pub mod store;
+pub(crate) mod store;
 pub mod tags;
 pub mod txn;
 mod unloaded;

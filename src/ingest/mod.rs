@@ -17,14 +17,14 @@
 //! path and [`frames`] both build on it, and neither calls back into the other's internals.
 //! Ingest reads archived rows through `query` (below it) and draws nothing (`render` does).
 
-pub mod csvcells;
+pub(crate) mod csvcells;
 pub mod driver;
 pub mod frames;
 pub mod growth_events;
-pub mod lines;
+pub(crate) mod lines;
 pub mod markers;
 pub mod pointcloud;
-pub mod quarantine;
+pub(crate) mod quarantine;
 pub mod report;
 pub mod sensors;
 pub mod settings;
