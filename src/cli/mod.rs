@@ -64,12 +64,6 @@ pub enum CliError {
     Braid(#[from] crate::calibrate::braid::BraidError),
     #[error(transparent)]
     Report(#[from] crate::report::ReportError),
-    /// A file the command writes (a manifest) cannot be written.
-    #[error("{}: cannot write: {source}", path.display())]
-    Output {
-        path: PathBuf,
-        source: std::io::Error,
-    },
     #[error("cannot start the async runtime: {0}")]
     Runtime(std::io::Error),
 }
