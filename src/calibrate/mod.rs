@@ -30,8 +30,6 @@ pub enum VmcError {
     /// The command cannot run as given.
     #[error("{0}")]
     Invalid(String),
-    #[error("{path}: {message}")]
-    Output { path: String, message: String },
 }
 
 /// Commits the `calibration_runs` rows `rows` builds (given the table's schema and the run's
