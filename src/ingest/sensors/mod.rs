@@ -171,8 +171,7 @@ impl SensorSettings {
             skip_columns: self.skip_columns.clone(),
             rename: self.rename.clone(),
         };
-        // The reader checks the rest (the bit depth) as it is made.
-        reader_for(opts.clone()).map_err(setting("adc_bits"))?;
+        check_adc_bits(opts.adc_bits).map_err(setting("adc_bits"))?;
         Ok(opts)
     }
 }
@@ -238,10 +237,14 @@ pub fn check_kind(kind: &str) -> Result<(), OptionError> {
 /// The reader for a sensor kind.
 pub fn reader_for(opts: SensorOptions) -> Result<Box<dyn Reader>, OptionError> {
     check_kind(&opts.kind)?;
-    if let Some(b) = opts.adc_bits {
-        if ![8, 10, 12, 16].contains(&b) {
-            return Err(OptionError::AdcBits(b));
-        }
-    }
+    check_adc_bits(opts.adc_bits)?;
     Ok(Box::new(formats::SensorLogReader::new(opts)))
+}
+
+/// An ADC bit depth, if given: 8, 10, 12 or 16.
+pub fn check_adc_bits(bits: Option<u32>) -> Result<(), OptionError> {
+    match bits {
+        Some(b) if ![8, 10, 12, 16].contains(&b) => Err(OptionError::AdcBits(b)),
+        _ => Ok(()),
+    }
 }
